@@ -1,0 +1,77 @@
+"""Reading TOML files with errors that name the file and key (shared by robot and scene)."""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from .errors import ConfigError
+
+__all__ = ["load_toml", "check_header", "take_number", "check_no_unknown", "take_vector"]
+
+
+def load_toml(path: str | Path) -> dict[str, Any]:
+    """Parse a TOML file; a missing or malformed file raises ConfigError naming it."""
+    path = Path(path)
+    try:
+        with path.open("rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: file not found") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot be read: {exc}") from None
+
+
+def check_header(data: dict, fmt: str, version: int, where: str) -> None:
+    """Check the ``format`` and ``version`` keys every project file carries."""
+    if data.get("format") != fmt:
+        raise ConfigError(f"{where}: format must be {fmt!r}, got {data.get('format')!r}")
+    if data.get("version") != version:
+        raise ConfigError(
+            f"{where}: version {data.get('version')!r} is not supported (this reader knows {version})"
+        )
+
+
+def take_number(
+    table: dict, key: str, where: str, *, minimum: float | None = None,
+    strict: bool = False, default: float | None = None,
+) -> float:
+    """A finite number from ``table[key]``; ``minimum`` with ``strict`` means > minimum."""
+    if key not in table:
+        if default is not None:
+            return float(default)
+        raise ConfigError(f"{where}: missing key {key!r}")
+    value = table[key]
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise ConfigError(f"{where}: {key} must be a finite number, got {value!r}")
+    value = float(value)
+    if minimum is not None and (value <= minimum if strict else value < minimum):
+        bound = f"> {minimum:g}" if strict else f">= {minimum:g}"
+        raise ConfigError(f"{where}: {key} = {value:g} is out of range (must be {bound})")
+    return value
+
+
+def take_vector(table: dict, key: str, where: str, length: int) -> list[float]:
+    """A list of ``length`` finite numbers from ``table[key]``."""
+    value = table[key]
+    if (
+        not isinstance(value, list)
+        or len(value) != length
+        or not all(isinstance(x, int | float) and not isinstance(x, bool) for x in value)
+        or not all(math.isfinite(x) for x in value)
+    ):
+        raise ConfigError(f"{where}: {key} must be a list of {length} finite numbers, got {value!r}")
+    return [float(x) for x in value]
+
+
+def check_no_unknown(table: dict, allowed: set[str], where: str) -> None:
+    """Refuse keys the format does not define, so typos do not pass silently."""
+    unknown = sorted(set(table) - allowed)
+    if unknown:
+        raise ConfigError(
+            f"{where}: unknown key {unknown[0]!r} (allowed: {', '.join(sorted(allowed))})"
+        )

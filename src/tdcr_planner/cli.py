@@ -1,0 +1,97 @@
+"""The ``tdcr-planner`` command line.
+
+Each sub-command lives in its own module under :mod:`tdcr_planner.commands`
+with a ``register(subparsers)`` function that adds its parser and sets
+``func(args) -> int``. Errors in user input are reported in one line with a
+non-zero exit; no traceback reaches the user.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from .errors import ConfigError
+
+__all__ = ["main", "parse_vector", "load_robot", "add_robot_option", "CliError"]
+
+#: Sub-command modules, in the order ``--help`` lists them.
+COMMANDS = ("fk", "ik", "demo")
+
+EXIT_USAGE = 2
+
+
+class CliError(Exception):
+    """A user-facing error: printed as one line, exit code ``code``."""
+
+    def __init__(self, message: str, code: int = EXIT_USAGE):
+        super().__init__(message)
+        self.code = code
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # one line, not usage + traceback
+        raise CliError(f"{self.prog}: {message}")
+
+
+def parse_vector(text: str, n: int, name: str) -> np.ndarray:
+    """Parse ``"a,b,c"`` into n finite floats; CliError naming the option otherwise."""
+    parts = [p.strip() for p in str(text).split(",")]
+    try:
+        values = np.array([float(p) for p in parts])
+    except ValueError:
+        raise CliError(f"{name} must be {n} comma-separated numbers, got {text!r}") from None
+    if values.size != n or not np.all(np.isfinite(values)):
+        raise CliError(f"{name} must be {n} comma-separated finite numbers, got {text!r}")
+    return values
+
+
+def add_robot_option(parser: argparse.ArgumentParser) -> None:
+    """The ``--robot FILE`` option every robot-using command has."""
+    parser.add_argument("--robot", metavar="FILE", type=Path, default=None,
+                        help="robot TOML file (default: the paper-like built-in robot)")
+
+
+def load_robot(path: Path | None):
+    """The robot named by ``--robot`` (built-in default when None)."""
+    from .robot import Robot
+
+    return Robot.default() if path is None else Robot.from_toml(path)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser with every registered sub-command."""
+    parser = _Parser(prog="tdcr-planner", description=__doc__.splitlines()[0])
+    from . import __version__
+
+    parser.add_argument("--version", action="version", version=f"tdcr-planner {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+    for name in COMMANDS:
+        importlib.import_module(f".commands.{name}", __package__).register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point; returns the exit code."""
+    try:
+        args = build_parser().parse_args(argv)
+        return int(args.func(args) or 0)
+    except CliError as exc:
+        print(f"tdcr-planner: error: {exc}", file=sys.stderr)
+        return exc.code
+    except (ConfigError, ValueError, FileNotFoundError) as exc:
+        print(f"tdcr-planner: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("tdcr-planner: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

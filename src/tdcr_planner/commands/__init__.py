@@ -1,0 +1,1 @@
+"""One module per ``tdcr-planner`` sub-command (see :mod:`tdcr_planner.cli`)."""

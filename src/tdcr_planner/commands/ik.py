@@ -1,0 +1,41 @@
+"""``tdcr-planner ik``: inverse kinematics of a tip (and optional mid) target, as JSON."""
+
+from __future__ import annotations
+
+import json
+
+from ..cli import add_robot_option, load_robot, parse_vector
+from ..io import to_jsonable
+
+EXIT_UNREACHABLE = 3
+
+
+def register(sub) -> None:
+    p = sub.add_parser("ik", help="inverse kinematics of a tip (and mid) position (JSON out)")
+    p.add_argument("--tip", required=True, metavar="x,y,z", help="tip position, mm")
+    p.add_argument("--mid", metavar="x,y,z", help="mid position, mm (the paper's two-point IK)")
+    p.add_argument("--segment1", choices=("exact", "gaussian"), default="exact",
+                   help="segment-1 solution from the mid position (default: exact)")
+    add_robot_option(p)
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    robot = load_robot(args.robot)
+    tip = parse_vector(args.tip, 3, "--tip")
+    mid = None if args.mid is None else parse_vector(args.mid, 3, "--mid")
+    res = robot.inverse(tip, mid, segment1=args.segment1)
+    out = {
+        "success": bool(res.success),
+        "message": res.message,
+        "q": res.q,
+        "tip_residual_mm": res.residual_mm,
+        "iterations": res.iterations,
+        "tip_position_mm": robot.tip_position(res.q),
+        "mid_position_mm": robot.mid_position(res.q),
+    }
+    if mid is not None:
+        out["mid_residual_mm"] = res.mid_residual_mm
+    print(json.dumps(to_jsonable(out)))
+    # An unreachable target is an answer, not a usage error: JSON out and its own exit code.
+    return 0 if res.success else EXIT_UNREACHABLE

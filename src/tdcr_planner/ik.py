@@ -1,0 +1,394 @@
+"""Inverse kinematics of the two-segment TDCR (paper Section 3.1, Algorithm 1).
+
+Two problems, both batched over targets of shape ``(..., 3)``:
+
+* **mid + tip** (the paper's): segment 1 and z_T from the mid position, in
+  closed form (``segment1="exact"``: the monotone radial equation solved by
+  safeguarded bisection, then z_T; or ``"gaussian"``: the paper's 5-term
+  Gaussian fit of p_z(R) on the z_T = 0 surface followed by the exact
+  ``theta1 = 2 arctan(R / (p_z - L0 - z_T + L_mid/2))``), then segment 2 by
+  Algorithm 1's Newton iteration made singularity-free: it runs in the bending
+  vector ``(u2, v2) = theta2 (cos phi2, sin phi2)`` and solves the full 3-D tip
+  residual by Gauss-Newton (the paper matches x, y only), started from the
+  in-plane solution (the segment-2 tip lies in its bending plane, so
+  ``phi2 = atan2(d_y, d_x)`` in segment 2's base frame).
+* **tip only**: the redundancy (5 unknowns, 3 equations) is resolved by the
+  *least-bending* rule: among configurations that reach the tip within the
+  joint limits, the one that minimises ``theta1**2 + theta2**2`` found by
+  null-space descent from the straight robot (locally least; starts at three
+  z_T values and the best kept). With ``q0`` and ``rule="nearest"`` it returns
+  the solution nearest to q0 instead (continuation along a path).
+
+Failures are reported, never raised: an unreachable target gives
+``success=False``, a status code and a message, and finite numbers.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import numpy as np
+
+from . import kinematics as kin
+
+__all__ = ["IKResult", "inverse", "segment1_from_mid", "GaussianSurfaceFit", "STATUS"]
+
+#: Meaning of ``IKResult.status`` codes.
+STATUS = {
+    0: "solved",
+    1: "did not converge (residual above tolerance)",
+    2: "mid position out of reach of segment 1 (radial distance too large)",
+    3: "mid position needs z_T outside [z_min, z_max]",
+    4: "tip not reachable from the segment-1 configuration the mid position fixes",
+    5: "tip out of reach within the joint limits",
+    6: "target is not finite",
+}
+
+
+@dataclass
+class IKResult:
+    """Result of :func:`inverse`.
+
+    Attributes
+    ----------
+    q : ndarray, shape (..., 5)
+        Configurations (theta1, phi1, theta2, phi2, z_T); finite even on failure.
+    residual_mm : ndarray, shape (...)
+        Tip position error |f_wc(q) - tip|, mm.
+    mid_residual_mm : ndarray, shape (...) or None
+        Mid position error, mm, when a mid target was given.
+    iterations : ndarray of int, shape (...)
+        Newton iterations used per target.
+    success : ndarray of bool, shape (...)
+    status : ndarray of int, shape (...)
+        Codes of :data:`STATUS`.
+    message : str
+        One-line summary naming the first failure.
+    """
+
+    q: np.ndarray
+    residual_mm: np.ndarray
+    mid_residual_mm: np.ndarray | None
+    iterations: np.ndarray
+    success: np.ndarray
+    status: np.ndarray
+    message: str = field(default="")
+
+    @property
+    def x(self) -> np.ndarray:
+        """Alias of ``q`` (scipy's name for a solution)."""
+        return self.q
+
+
+def _segment1_radius(geom: kin.Geometry, theta):
+    """Radial distance R(theta1) of the mid position and its z at z_T = 0."""
+    g, f, _, _ = kin._even_functions(np.square(theta))
+    R = geom.L1 * theta * g + 0.5 * geom.Lmid * np.sin(theta)
+    z = geom.L0 + geom.L1 * f + 0.5 * geom.Lmid * np.cos(theta)
+    return R, z
+
+
+@lru_cache(maxsize=32)
+def _theta1_monotone_limit(geom: kin.Geometry, bend_max: float) -> float:
+    """Largest theta1 <= bend_max up to which R(theta1) increases (bisection bracket)."""
+    th = np.linspace(0.0, bend_max, 4001)
+    R, _ = _segment1_radius(geom, th)
+    stop = np.nonzero(np.diff(R) <= 0)[0]
+    return float(th[stop[0]]) if stop.size else bend_max
+
+
+class GaussianSurfaceFit:
+    """The paper's eq. (14): p_z = sum_i a_i exp(-((R - b_i) / c_i)**2) on z_T = 0.
+
+    Fitted by nonlinear least squares (scipy ``least_squares``, Levenberg-Marquardt) on ``samples``
+    points of the z_T = 0 mid-position surface for theta1 in [0, bend_max].
+
+    Attributes
+    ----------
+    params : ndarray, shape (5, 3)
+        Rows (a_i, b_i, c_i).
+    max_error_mm : float
+        Largest |p_z - f_z(R)| over a dense check grid.
+    """
+
+    def __init__(self, geom: kin.Geometry, bend_max: float, samples: int = 400):
+        from scipy.optimize import least_squares
+
+        theta = np.linspace(0.0, _theta1_monotone_limit(geom, bend_max), samples)
+        R, z = _segment1_radius(geom, theta)
+        centres = np.linspace(R.min(), R.max(), 5)
+        width = np.full(5, max(R.max() - R.min(), 1e-6) / 2)
+        # Amplitudes are linear given centres and widths: start from their least-squares values.
+        basis = np.exp(-(((R[:, None] - centres) / width) ** 2))
+        amps = np.linalg.lstsq(basis, z, rcond=None)[0]
+        p0 = np.column_stack([amps, centres, width]).ravel()
+        params = least_squares(lambda p: self._model(R, *p) - z, p0, method="lm",
+                               xtol=1e-15, ftol=1e-15, max_nfev=20000).x
+        self.params = params.reshape(5, 3)
+        check_t = np.linspace(theta[0], theta[-1], 5 * samples)
+        Rc, zc = _segment1_radius(geom, check_t)
+        self.max_error_mm = float(np.max(np.abs(self(Rc) - zc)))
+
+    @staticmethod
+    def _model(R, *p):
+        p = np.asarray(p).reshape(5, 3)
+        R = np.asarray(R)[..., None]
+        return np.sum(p[:, 0] * np.exp(-(((R - p[:, 1]) / p[:, 2]) ** 2)), axis=-1)
+
+    def __call__(self, R) -> np.ndarray:
+        """f_z(R), mm."""
+        return self._model(R, *self.params.ravel())
+
+
+@lru_cache(maxsize=32)
+def _gaussian_fit(geom: kin.Geometry, bend_max: float) -> GaussianSurfaceFit:
+    return GaussianSurfaceFit(geom, bend_max)
+
+
+def segment1_from_mid(robot, mid, method: str = "exact"):
+    """Segment 1 and z_T from mid positions (eq. 10-15).
+
+    Parameters
+    ----------
+    robot : Robot
+    mid : array_like, shape (..., 3), mm
+    method : {"exact", "gaussian"}
+
+    Returns
+    -------
+    theta1, phi1, z_T : ndarray, shape (...)
+    status : ndarray of int, shape (...)
+        0, or 2 (radially out of reach) / 3 (z_T out of range) of :data:`STATUS`.
+    """
+    geom = robot.geometry
+    mid = np.asarray(mid, dtype=float)
+    px, py, pz = mid[..., 0], mid[..., 1], mid[..., 2]
+    phi1 = np.arctan2(py, px)
+    R = np.hypot(px, py)
+    hi = _theta1_monotone_limit(geom, robot.bend_max)
+    R_hi, _ = _segment1_radius(geom, hi)
+    status = np.where(R > R_hi * (1 + 1e-12) + 1e-12, 2, 0)
+    Rc = np.minimum(R, R_hi)
+    if method == "exact":
+        lo_t, hi_t = np.zeros_like(Rc), np.full_like(Rc, hi)
+        for _ in range(60):  # bisection: R(theta) is monotone on [0, hi]
+            m = 0.5 * (lo_t + hi_t)
+            below = _segment1_radius(geom, m)[0] < Rc
+            lo_t, hi_t = np.where(below, m, lo_t), np.where(below, hi_t, m)
+        theta1 = 0.5 * (lo_t + hi_t)
+        z_T = pz - _segment1_radius(geom, theta1)[1]
+    elif method == "gaussian":
+        z_T = pz - _gaussian_fit(geom, robot.bend_max)(Rc)
+        theta1 = 2 * np.arctan2(Rc, pz - geom.L0 - z_T + 0.5 * geom.Lmid)
+    else:
+        raise ValueError(f"unknown segment-1 method {method!r} (valid: 'exact', 'gaussian')")
+    tol = 1e-9
+    status = np.where((status == 0) & ((z_T < robot.z_min - tol) | (z_T > robot.z_max + tol)),
+                      3, status)
+    z_T = np.clip(z_T, robot.z_min, robot.z_max)
+    phi1 = np.where(R > 0, phi1, 0.0)
+    return theta1, kin._wrap(phi1), z_T, status
+
+
+def _segment2_start(robot, w, tip):
+    """In-plane initial guess for (u2, v2) given segment 1 in w, shape (..., 2)."""
+    geom = robot.geometry
+    base = kin.body_points(geom, w, [geom.L1 + geom.Lmid])[..., 0, :]
+    _, R1 = kin.arc(w[..., 0], w[..., 1], 1.0)
+    d = np.einsum("...ji,...j->...i", R1, tip - base)
+    phi2 = np.arctan2(d[..., 1], d[..., 0])
+    target_angle = np.arctan2(np.hypot(d[..., 0], d[..., 1]), d[..., 2])
+    lo, hi = np.zeros(phi2.shape), np.full(phi2.shape, robot.bend_max)
+    for _ in range(40):  # the tip's polar angle in the bending plane grows with theta2
+        m = 0.5 * (lo + hi)
+        g, f, _, _ = kin._even_functions(m * m)
+        rho = geom.L2 * m * g + geom.Ltip * np.sin(m)
+        z = geom.L2 * f + geom.Ltip * np.cos(m)
+        below = np.arctan2(rho, z) < target_angle
+        lo, hi = np.where(below, m, lo), np.where(below, hi, m)
+    theta2 = 0.5 * (lo + hi)
+    return np.stack([theta2 * np.cos(phi2), theta2 * np.sin(phi2)], axis=-1)
+
+
+def _gauss_newton(robot, w, tip, cols, max_iter, tol, weight=None, ref=None, step=0.5,
+                  ref_weight=None):
+    """Damped Gauss-Newton on the tip residual over the columns ``cols`` of w.
+
+    With ``ref`` (a (..., 5) reference) the null-space of the tip Jacobian is
+    used to descend ``|w_bend - ref_bend|**2`` while the tip is tracked
+    (tip-only redundancy resolution). ``weight`` scales the columns so mm and
+    rad are comparable; ``ref_weight`` weighs the objective per column (0 leaves
+    a column out of it). A column whose bound is active and whose step points
+    outward is frozen for that step (z_T's bounds), so the others take up the
+    motion instead of the clip wasting it. Returns the updated w, tip residual
+    and iterations.
+    """
+    geom = robot.geometry
+    cols = np.asarray(cols)
+    scale = np.ones(len(cols)) if weight is None else np.asarray(weight, float)
+    ref_weight = np.ones(len(cols)) if ref_weight is None else np.asarray(ref_weight, float)
+    z_col = int(np.flatnonzero(cols == 4)[0]) if 4 in cols else None
+    iters = np.zeros(w.shape[:-1], dtype=int)
+    active = np.ones(w.shape[:-1], dtype=bool)
+    lam = 1e-9
+    for _ in range(max_iter):
+        pts, J = kin.body_jacobian_uv(geom, w, [geom.total_length])
+        e = tip - pts[..., 0, :]
+        err = np.linalg.norm(e, axis=-1)
+        done = err < tol
+        if ref is None:
+            active &= ~done
+            if not active.any():
+                break
+        free = np.ones(w.shape[:-1] + (len(cols),))
+        for _pass in range(2):
+            Js = J[..., 0, :, :][..., cols] * (scale * free)[..., None, :]  # (..., 3, k)
+            JT = np.swapaxes(Js, -1, -2)
+            A = Js @ JT + lam * np.eye(3)
+            dx = (JT @ np.linalg.solve(A, e[..., None]))[..., 0]
+            if ref is not None:
+                grad = free * ref_weight * (w[..., cols] - ref[..., cols]) / scale
+                Jpinv_J = JT @ np.linalg.solve(A, Js)
+                dx = dx - step * (grad - np.einsum("...ij,...j->...i", Jpinv_J, grad))
+            if z_col is None:
+                break
+            z = w[..., 4]
+            out = ((z <= robot.z_min) & (dx[..., z_col] < 0)) | (
+                (z >= robot.z_max) & (dx[..., z_col] > 0))
+            if not out.any():
+                break
+            free[..., z_col] = np.where(out, 0.0, 1.0)
+        # Steps of more than a few degrees are cut: Newton overshoots far from the solution.
+        n = np.linalg.norm(dx, axis=-1, keepdims=True)
+        dx = dx * np.minimum(1.0, 0.3 / np.maximum(n, 1e-300))
+        upd = np.where(active[..., None], dx * scale, 0.0)
+        w = w.copy()
+        w[..., cols] += upd
+        w = robot.clip_uv(w)
+        iters += active
+    pts = kin.body_points(geom, w, [geom.total_length])[..., 0, :]
+    return w, np.linalg.norm(tip - pts, axis=-1), iters
+
+
+def inverse(
+    robot,
+    tip,
+    mid=None,
+    *,
+    q0=None,
+    rule: str = "least_bending",
+    segment1: str = "exact",
+    tol: float = 1e-6,
+    max_iter: int = 30,
+) -> IKResult:
+    """Inverse kinematics for tip (and optionally mid) targets.
+
+    Parameters
+    ----------
+    robot : Robot
+    tip : array_like, shape (..., 3)
+        Tip targets, mm.
+    mid : array_like, shape (..., 3), optional
+        Mid-position targets, mm (the paper's two-point IK). Without it the
+        redundancy is resolved by ``rule``.
+    q0 : array_like, shape (..., 5), optional
+        Start configurations for the tip-only solve (and the reference of
+        ``rule="nearest"``).
+    rule : {"least_bending", "nearest"}
+        Tip-only redundancy rule.
+    segment1 : {"exact", "gaussian"}
+        Segment-1 solution from the mid position.
+    tol : float
+        Success threshold on the tip (and mid) residual, mm.
+    max_iter : int
+        Newton iterations of the segment-2 solve (tip-only uses 8x as many).
+
+    Returns
+    -------
+    IKResult
+    """
+    tip = np.asarray(tip, dtype=float)
+    if tip.shape[-1:] != (3,):
+        raise ValueError(f"tip must have shape (..., 3), got {tip.shape}")
+    finite = np.all(np.isfinite(tip), axis=-1)
+    if mid is not None:
+        mid = np.asarray(mid, dtype=float)
+        if mid.shape[-1:] != (3,):
+            raise ValueError(f"mid must have shape (..., 3), got {mid.shape}")
+        tip, mid = np.broadcast_arrays(tip, mid)
+        finite &= np.all(np.isfinite(mid), axis=-1)
+        res = _inverse_mid_tip(robot, np.where(finite[..., None], tip, 0.0),
+                               np.where(finite[..., None], mid, 0.0), segment1, tol, max_iter)
+    else:
+        if rule not in ("least_bending", "nearest"):
+            raise ValueError(f"unknown rule {rule!r} (valid: 'least_bending', 'nearest')")
+        if rule == "nearest" and q0 is None:
+            raise ValueError("rule='nearest' needs q0")
+        res = _inverse_tip(robot, np.where(finite[..., None], tip, 0.0), q0, rule, tol, max_iter)
+    res.status = np.where(finite, res.status, 6)
+    res.success = res.status == 0
+    res.message = _summary(res.status)
+    return res
+
+
+def _inverse_mid_tip(robot, tip, mid, segment1, tol, max_iter) -> IKResult:
+    geom = robot.geometry
+    th1, ph1, z, status = segment1_from_mid(robot, mid, segment1)
+    w = np.zeros(tip.shape[:-1] + (5,))
+    w[..., 0], w[..., 1], w[..., 4] = th1 * np.cos(ph1), th1 * np.sin(ph1), z
+    w[..., 2:4] = _segment2_start(robot, w, tip)
+    w, err, iters = _gauss_newton(robot, w, tip, [2, 3], max_iter, tol * 1e-3)
+    mid_err = np.linalg.norm(kin.body_points(geom, w, [geom.mid_arc_length])[..., 0, :] - mid,
+                             axis=-1)
+    status = np.where((status == 0) & (err > tol), 4, status)
+    status = np.where((status == 0) & (mid_err > tol), 1, status)
+    q = kin.uv_to_configuration(w)
+    return IKResult(q, err, mid_err, iters, status == 0, status)
+
+
+def _inverse_tip(robot, tip, q0, rule, tol, max_iter) -> IKResult:
+    shape = tip.shape[:-1]
+    # z_T in mm is scaled to the size of a bending step so one metric serves both.
+    weight = np.array([1.0, 1.0, 1.0, 1.0, 50.0])
+    if q0 is not None:
+        starts = [robot.clip_uv(np.broadcast_to(kin.configuration_to_uv(q0), shape + (5,)))]
+    else:
+        starts = []
+        for z in np.linspace(robot.z_min, robot.z_max, 3):
+            w0 = np.zeros(shape + (5,))
+            w0[..., 0] = w0[..., 2] = 1e-3  # off the straight pose: any direction is a descent
+            w0[..., 4] = z
+            starts.append(w0)
+    best = None
+    for w0 in starts:
+        ref = w0 if rule == "nearest" else np.zeros_like(w0)
+        # least bending leaves z_T out of the objective; nearest counts it too.
+        ref_weight = np.array([1, 1, 1, 1, 1.0 if rule == "nearest" else 0.0])
+        # Descend the objective while tracking the tip, then polish the tip alone.
+        w, _, it1 = _gauss_newton(robot, w0, tip, [0, 1, 2, 3, 4], 8 * max_iter, 0.0,
+                                  weight=weight, ref=ref, step=0.2, ref_weight=ref_weight)
+        w, err, it2 = _gauss_newton(robot, w, tip, [0, 1, 2, 3, 4], max_iter, tol * 1e-3,
+                                    weight=weight)
+        bend = np.sum((w[..., :4] - ref[..., :4]) ** 2, axis=-1)
+        score = np.where(err <= tol, bend, 1e6 + err)
+        if best is None:
+            best = [w, err, it1 + it2, score]
+        else:
+            better = score < best[3]
+            best = [np.where(better[..., None], w, best[0]), np.where(better, err, best[1]),
+                    np.where(better, it1 + it2, best[2]), np.where(better, score, best[3])]
+    w, err, iters, _ = best
+    status = np.where(err <= tol, 0, 5)
+    return IKResult(kin.uv_to_configuration(w), err, None, iters, status == 0, status)
+
+
+def _summary(status: np.ndarray) -> str:
+    status = np.asarray(status)
+    n = status.size
+    bad = np.flatnonzero(status.ravel() != 0)
+    if bad.size == 0:
+        return "solved" if n == 1 else f"all {n} targets solved"
+    first = int(bad[0])
+    where = "" if n == 1 else f" ({bad.size} of {n} failed; first at flat index {first})"
+    return STATUS[int(status.ravel()[first])] + where

@@ -1,0 +1,317 @@
+"""Batched constant-curvature kinematics of a two-segment TDCR.
+
+Every function takes configurations ``q`` of shape ``(..., 5)`` ordered
+``(theta1, phi1, theta2, phi2, z_T)`` in rad, rad, rad, rad, mm (DESIGN.md).
+
+Internally each segment's bending is carried as the *bending vector*
+``(u, v) = (theta cos phi, theta sin phi)``. Position, rotation and their
+derivatives are smooth functions of ``(u, v)`` (they only involve even
+functions of theta, evaluated by series near 0), so theta = 0 gives finite,
+continuous values and Jacobians without any division by theta. The
+``(theta, phi)`` Jacobians follow by the chain rule
+``d(u, v)/d(theta, phi) = [[cos phi, -theta sin phi], [sin phi, theta cos phi]]``.
+
+Body points are addressed by arc length ``s`` (mm) along the backbone,
+measured from the start of segment 1: ``[0, L1]`` segment 1, then the rigid
+link ``L_mid``, then segment 2, then the rigid tip ``L_tip``. One formula serves
+every part of the body: with ``s1 = clip(s, 0, L1)``, ``sl = clip(s - L1, 0,
+L_mid)``, ``s2 = clip(s - L1 - L_mid, 0, L2)``, ``st = clip(s - L1 - L_mid - L2,
+0, L_tip)``::
+
+    p(s) = b + P(c1 w1, s1) + R(c1 w1) [sl z + P(c2 w2, s2) + R(c2 w2) st z]
+
+where ``c_k = s_k / L_k`` is the fraction of segment k bent so far (constant
+curvature), ``P(w, l)`` the position of an arc of length l and bending vector
+w, ``R(w)`` its rotation and ``b = (0, 0, L0 + z_T)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = [
+    "Geometry",
+    "arc",
+    "bending_vectors",
+    "body_points",
+    "body_jacobian_uv",
+    "body_jacobian",
+    "tip_direction",
+    "tip_rotation",
+    "uv_to_configuration",
+    "configuration_to_uv",
+    "uv_jacobian_of_configuration",
+]
+
+_SERIES_CUTOFF = 1e-2  # below this |theta| the series are exact to double precision
+
+
+@dataclass(frozen=True)
+class Geometry:
+    """Lengths of the kinematic chain, mm.
+
+    Attributes
+    ----------
+    L0, L1, Lmid, L2, Ltip : float
+        Rigid stem (base frame origin to segment 1 at z_T = 0), segment 1,
+        rigid link, segment 2, rigid tip.
+    """
+
+    L0: float
+    L1: float
+    Lmid: float
+    L2: float
+    Ltip: float
+
+    @property
+    def total_length(self) -> float:
+        """Backbone length from the start of segment 1 to the tip end, mm."""
+        return self.L1 + self.Lmid + self.L2 + self.Ltip
+
+    @property
+    def mid_arc_length(self) -> float:
+        """Arc length of the mid position (centre of the rigid link), mm."""
+        return self.L1 + 0.5 * self.Lmid
+
+
+def _even_functions(t2: np.ndarray):
+    """Smooth even functions of theta, given theta**2.
+
+    Returns ``g = (1 - cos t)/t**2``, ``f = sin(t)/t``, ``gp = g'(t)/t`` and
+    ``fp = f'(t)/t``, all finite at t = 0 (series below the cutoff).
+    """
+    t2 = np.asarray(t2, dtype=float)
+    small = t2 < _SERIES_CUTOFF**2
+    ts = np.where(small, 1.0, t2)  # safe denominator, overwritten where small
+    t = np.sqrt(ts)
+    c, s = np.cos(t), np.sin(t)
+    g = np.where(small, 0.5 - t2 / 24 + t2**2 / 720, (1 - c) / ts)
+    f = np.where(small, 1 - t2 / 6 + t2**2 / 120, s / t)
+    gp = np.where(small, -1 / 12 + t2 / 180 - t2**2 / 6720, (t * s - 2 * (1 - c)) / ts**2)
+    fp = np.where(small, -1 / 3 + t2 / 30 - t2**2 / 840, (t * c - s) / (ts * t))
+    return g, f, gp, fp
+
+
+def arc(u, v, length, derivatives: bool = False):
+    """Tip position and rotation of a constant-curvature arc.
+
+    Parameters
+    ----------
+    u, v : array_like, shape (...)
+        Bending vector ``theta * (cos phi, sin phi)`` of the arc, rad.
+    length : array_like, shape (...)
+        Arc length, mm.
+    derivatives : bool
+        Also return the derivatives with respect to ``u`` and ``v``.
+
+    Returns
+    -------
+    p : ndarray, shape (..., 3)
+        Arc end position in the arc's base frame, mm.
+    R : ndarray, shape (..., 3, 3)
+        ``Rot_z(phi) Rot_y(theta) Rot_z(-phi)``.
+    dp, dR : ndarray, shape (..., 2, 3) and (..., 2, 3, 3)
+        Only with ``derivatives``: d/du (index 0) and d/dv (index 1).
+    """
+    u, v, length = np.broadcast_arrays(
+        np.asarray(u, float), np.asarray(v, float), np.asarray(length, float)
+    )
+    t2 = u * u + v * v
+    g, f, gp, fp = _even_functions(t2)
+    cos_t = 1 - t2 * g
+    p = np.stack([length * u * g, length * v * g, length * f], axis=-1)
+    R = np.empty(u.shape + (3, 3))
+    R[..., 0, 0] = 1 - u * u * g
+    R[..., 0, 1] = -u * v * g
+    R[..., 0, 2] = u * f
+    R[..., 1, 0] = -u * v * g
+    R[..., 1, 1] = 1 - v * v * g
+    R[..., 1, 2] = v * f
+    R[..., 2, 0] = -u * f
+    R[..., 2, 1] = -v * f
+    R[..., 2, 2] = cos_t
+    if not derivatives:
+        return p, R
+    dp = np.empty(u.shape + (2, 3))
+    dR = np.empty(u.shape + (2, 3, 3))
+    # d g/du = g'(t) u / t = gp u, likewise for f; d cos t / du = -u f.
+    for k, (a, b) in enumerate(((u, v), (v, u))):
+        dg = gp * a
+        df = fp * a
+        # Position: (a g, b g, f) with a the differentiated component.
+        pa = length * (g + a * dg)
+        pb = length * b * dg
+        pz = length * df
+        if k == 0:
+            dp[..., 0, :] = np.stack([pa, pb, pz], axis=-1)
+        else:
+            dp[..., 1, :] = np.stack([pb, pa, pz], axis=-1)
+        d_aa = -(2 * a * g + a * a * dg)
+        d_bb = -(b * b * dg)
+        d_ab = -(b * g + a * b * dg)
+        d_af = f + a * df
+        d_bf = b * df
+        d_zz = -a * f
+        M = dR[..., k, :, :]
+        if k == 0:  # a = u, b = v
+            M[..., 0, 0], M[..., 1, 1] = d_aa, d_bb
+            M[..., 0, 2], M[..., 1, 2] = d_af, d_bf
+            M[..., 2, 0], M[..., 2, 1] = -d_af, -d_bf
+        else:  # a = v, b = u
+            M[..., 0, 0], M[..., 1, 1] = d_bb, d_aa
+            M[..., 0, 2], M[..., 1, 2] = d_bf, d_af
+            M[..., 2, 0], M[..., 2, 1] = -d_bf, -d_af
+        M[..., 0, 1] = M[..., 1, 0] = d_ab
+        M[..., 2, 2] = d_zz
+    return p, R, dp, dR
+
+
+def configuration_to_uv(q) -> np.ndarray:
+    """Map ``(theta1, phi1, theta2, phi2, z_T)`` to ``(u1, v1, u2, v2, z_T)``, shape (..., 5)."""
+    q = np.asarray(q, dtype=float)
+    th1, ph1, th2, ph2, z = np.moveaxis(q, -1, 0)
+    return np.stack(
+        [th1 * np.cos(ph1), th1 * np.sin(ph1), th2 * np.cos(ph2), th2 * np.sin(ph2), z], axis=-1
+    )
+
+
+def uv_to_configuration(w) -> np.ndarray:
+    """Inverse of :func:`configuration_to_uv`; phi in [-pi, pi), and phi = 0 where theta = 0."""
+    w = np.asarray(w, dtype=float)
+    u1, v1, u2, v2, z = np.moveaxis(w, -1, 0)
+    return np.stack(
+        [np.hypot(u1, v1), _wrap(np.arctan2(v1, u1)), np.hypot(u2, v2), _wrap(np.arctan2(v2, u2)), z],
+        axis=-1,
+    )
+
+
+def _wrap(phi):
+    """Wrap angles to [-pi, pi)."""
+    return (np.asarray(phi) + np.pi) % (2 * np.pi) - np.pi
+
+
+def uv_jacobian_of_configuration(q) -> np.ndarray:
+    """``d(u1, v1, u2, v2, z_T) / d(theta1, phi1, theta2, phi2, z_T)``, shape (..., 5, 5)."""
+    q = np.asarray(q, dtype=float)
+    D = np.zeros(q.shape[:-1] + (5, 5))
+    for k in (0, 2):
+        th, ph = q[..., k], q[..., k + 1]
+        c, s = np.cos(ph), np.sin(ph)
+        D[..., k, k], D[..., k, k + 1] = c, -th * s
+        D[..., k + 1, k], D[..., k + 1, k + 1] = s, th * c
+    D[..., 4, 4] = 1.0
+    return D
+
+
+def bending_vectors(q) -> np.ndarray:
+    """Alias of :func:`configuration_to_uv` named for readers of the IK."""
+    return configuration_to_uv(q)
+
+
+def _split_arc_lengths(geom: Geometry, s):
+    s = np.asarray(s, dtype=float)
+    s1 = np.clip(s, 0, geom.L1)
+    sl = np.clip(s - geom.L1, 0, geom.Lmid)
+    s2 = np.clip(s - geom.L1 - geom.Lmid, 0, geom.L2)
+    st = np.clip(s - geom.L1 - geom.Lmid - geom.L2, 0, geom.Ltip)
+    return s1, sl, s2, st
+
+
+def body_points(geom: Geometry, w, s) -> np.ndarray:
+    """Backbone points at arc lengths ``s``.
+
+    Parameters
+    ----------
+    geom : Geometry
+    w : array_like, shape (..., 5)
+        Bending vectors and translation ``(u1, v1, u2, v2, z_T)``.
+    s : array_like, shape (m,)
+        Arc lengths from the start of segment 1, mm (clipped to the body).
+
+    Returns
+    -------
+    ndarray, shape (..., m, 3)
+        Points in the base frame, mm.
+    """
+    w = np.asarray(w, dtype=float)[..., None, :]  # (..., 1, 5) against s (m,)
+    s1, sl, s2, st = _split_arc_lengths(geom, s)
+    c1, c2 = s1 / geom.L1, s2 / geom.L2
+    p1, R1 = arc(w[..., 0] * c1, w[..., 1] * c1, s1)
+    p2, R2 = arc(w[..., 2] * c2, w[..., 3] * c2, s2)
+    inner = p2 + R2[..., :, 2] * st[..., None]
+    inner[..., 2] += sl
+    out = p1 + np.einsum("...ij,...j->...i", R1, inner)
+    out[..., 2] += geom.L0 + w[..., 4]
+    return out
+
+
+def body_jacobian_uv(geom: Geometry, w, s):
+    """Body points and their Jacobian with respect to ``(u1, v1, u2, v2, z_T)``.
+
+    Parameters
+    ----------
+    geom : Geometry
+    w : array_like, shape (..., 5)
+    s : array_like, shape (m,)
+
+    Returns
+    -------
+    points : ndarray, shape (..., m, 3)
+    J : ndarray, shape (..., m, 3, 5)
+        ``d points / d w``; mm per rad for the bending columns, 1 for z_T.
+    """
+    w = np.asarray(w, dtype=float)[..., None, :]
+    s1, sl, s2, st = _split_arc_lengths(geom, s)
+    c1, c2 = s1 / geom.L1, s2 / geom.L2
+    p1, R1, dp1, dR1 = arc(w[..., 0] * c1, w[..., 1] * c1, s1, derivatives=True)
+    p2, R2, dp2, dR2 = arc(w[..., 2] * c2, w[..., 3] * c2, s2, derivatives=True)
+    inner = p2 + R2[..., :, 2] * st[..., None]
+    inner[..., 2] += sl
+    pts = p1 + np.einsum("...ij,...j->...i", R1, inner)
+    pts[..., 2] += geom.L0 + w[..., 4]
+    J = np.zeros(pts.shape + (5,))
+    # Segment 1: d/dw1 of p1(c1 w1) + R1(c1 w1) inner, the chain factor c1.
+    J[..., :, 0:2] = np.swapaxes(
+        (dp1 + np.einsum("...kij,...j->...ki", dR1, inner)) * c1[..., None, None], -1, -2
+    )
+    # Segment 2 moves the body only through inner: R1 (dp2 + dR2[:, :, 2] st) c2.
+    d_inner = (dp2 + dR2[..., :, :, 2] * st[..., None, None]) * c2[..., None, None]
+    J[..., :, 2:4] = np.einsum("...ij,...kj->...ik", R1, d_inner)
+    J[..., 2, 4] = 1.0
+    return pts, J
+
+
+def body_jacobian(geom: Geometry, q, s):
+    """Body points and their Jacobian with respect to the configuration q.
+
+    Parameters
+    ----------
+    geom : Geometry
+    q : array_like, shape (..., 5)
+    s : array_like, shape (m,)
+
+    Returns
+    -------
+    points : ndarray, shape (..., m, 3)
+    J : ndarray, shape (..., m, 3, 5)
+        ``d points / d q`` in mm/rad (bending columns) and 1 (z_T).
+    """
+    q = np.asarray(q, dtype=float)
+    pts, Juv = body_jacobian_uv(geom, configuration_to_uv(q), s)
+    D = uv_jacobian_of_configuration(q)[..., None, :, :]
+    return pts, Juv @ D
+
+
+def tip_rotation(w) -> np.ndarray:
+    """Tip frame orientation ``R1 R2`` for bending vectors w, shape (..., 3, 3)."""
+    w = np.asarray(w, dtype=float)
+    _, R1 = arc(w[..., 0], w[..., 1], 1.0)
+    _, R2 = arc(w[..., 2], w[..., 3], 1.0)
+    return R1 @ R2
+
+
+def tip_direction(w) -> np.ndarray:
+    """Unit tip direction ``R1 R2 z`` (eq. 6) for bending vectors w, shape (..., 3)."""
+    return tip_rotation(w)[..., :, 2]

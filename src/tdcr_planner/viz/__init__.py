@@ -1,0 +1,1 @@
+"""Figures (matplotlib) and interactive views. Solvers never import this package."""

@@ -1,0 +1,70 @@
+"""3D drawings of the robot: backbone, segment frames, obstacles."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only: the CLI runs on machines with no display
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from .. import kinematics as kin  # noqa: E402
+
+__all__ = ["new_axes", "draw_robot", "draw_frames", "set_equal_aspect", "draw_spheres"]
+
+
+def new_axes(figsize=(7, 7)):
+    """A figure with one 3D axes, mm labels."""
+    fig = plt.figure(figsize=figsize)
+    ax = fig.add_subplot(projection="3d")
+    ax.set_xlabel("x (mm)")
+    ax.set_ylabel("y (mm)")
+    ax.set_zlabel("z (mm)")
+    return fig, ax
+
+
+def draw_robot(ax, robot, q, color="C0", label=None, alpha=1.0, points_per_segment=25):
+    """Draw the stem, both segments, link and tip of configuration q (5,)."""
+    q = np.asarray(q, dtype=float)
+    s = np.linspace(0.0, robot.total_length, 4 * points_per_segment)
+    pts = robot.body_points(q, s)
+    base = np.array([[0, 0, 0], [0, 0, robot.base_length + q[4]]])
+    ax.plot(*base.T, color="0.4", lw=3, alpha=alpha)
+    ax.plot(*pts.T, color=color, lw=max(2.0, robot.outer_diameter / 3), alpha=alpha, label=label)
+    ends = robot.body_points(q, [robot.segment1_length, robot.mid_arc_length, robot.total_length])
+    ax.scatter(*ends.T, color=color, s=12, alpha=alpha)
+
+
+def draw_frames(ax, robot, q, scale=15.0):
+    """Draw the base, segment-1 end and tip frames of q (5,) as RGB axes."""
+    q = np.asarray(q, dtype=float)
+    w = kin.configuration_to_uv(q)
+    _, R1 = kin.arc(w[0], w[1], 1.0)
+    frames = [
+        (np.array([0.0, 0.0, robot.base_length + q[4]]), np.eye(3)),
+        (robot.body_points(q, [robot.segment1_length])[0], R1),
+        (robot.tip_position(q), robot.tip_rotation(q)),
+    ]
+    for origin, R in frames:
+        for k, c in enumerate(("r", "g", "b")):
+            ax.quiver(*origin, *(scale * R[:, k]), color=c, lw=1)
+
+
+def draw_spheres(ax, centres: Sequence, radii: Sequence, color="0.5", alpha=0.35):
+    """Draw sphere obstacles as surfaces."""
+    uu, vv = np.mgrid[0 : 2 * np.pi : 24j, 0 : np.pi : 12j]
+    for c, r in zip(centres, radii, strict=True):
+        ax.plot_surface(c[0] + r * np.cos(uu) * np.sin(vv), c[1] + r * np.sin(uu) * np.sin(vv),
+                        c[2] + r * np.cos(vv), color=color, alpha=alpha, linewidth=0)
+
+
+def set_equal_aspect(ax, points: np.ndarray) -> None:
+    """Equal mm per unit on all axes around ``points`` (n, 3)."""
+    points = np.asarray(points).reshape(-1, 3)
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    centre, half = (lo + hi) / 2, max(np.max(hi - lo) / 2, 1.0)
+    for setter, c in zip((ax.set_xlim, ax.set_ylim, ax.set_zlim), centre, strict=True):
+        setter(c - half, c + half)
+    ax.set_box_aspect((1, 1, 1))
