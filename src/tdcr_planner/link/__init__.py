@@ -1,0 +1,1 @@
+"""Links between the controller and a robot: in-process simulation or UDP (PROTOCOL.md)."""
