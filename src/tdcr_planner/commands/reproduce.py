@@ -1,0 +1,52 @@
+"""``tdcr-planner reproduce``: rerun one of the paper's tables (or all) into a folder."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from ..cli import CliError
+from ..io import to_jsonable
+
+
+def register(sub) -> None:
+    from ..experiments import TABLES
+
+    p = sub.add_parser("reproduce", help="reproduce a table of the paper (Markdown, JSON, figures)")
+    p.add_argument("table", help=f"one of: {', '.join(sorted(TABLES))}, all")
+    p.add_argument("--out", type=Path, required=True, help="output folder")
+    p.add_argument("--runs", type=int, default=None, help="seeds per method (default: the table's own)")
+    p.add_argument("--quick", action="store_true", help="fewer seeds and iterations, for a first look")
+    p.set_defaults(func=run)
+
+
+def progress_printer(prefix: str):
+    """A progress callback drawing a one-line bar on a terminal (silent otherwise)."""
+    tty = sys.stderr.isatty()
+
+    def progress(fraction: float, text: str = "") -> None:
+        if not tty:
+            return
+        n = int(30 * min(max(fraction, 0.0), 1.0))
+        sys.stderr.write(f"\r{prefix} [{'#' * n}{'.' * (30 - n)}] {fraction:4.0%} {text[:40]:<40}")
+        if fraction >= 1.0:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+    return progress
+
+
+def run(args) -> int:
+    from ..experiments import TABLES, get_table
+
+    if args.runs is not None and args.runs < 1:
+        raise CliError(f"--runs must be >= 1, got {args.runs}")
+    if args.table == "all":
+        raise CliError("reproduce all is not available yet")
+    if args.table not in TABLES:
+        raise CliError(f"unknown table {args.table!r} (valid: {', '.join(sorted(TABLES))}, all)")
+    out = args.out / args.table if args.table == "all" else args.out
+    summary = get_table(args.table)(out, args.runs, args.quick, progress_printer(args.table))
+    print(json.dumps(to_jsonable({"table": args.table, "out": str(out), **summary}), indent=1))
+    return 0

@@ -1,0 +1,27 @@
+"""Reproductions of the paper's tables and figures, one module per table.
+
+``TABLES`` maps a name to ``"module:function"``; the function has the signature
+``run(out_dir: Path, runs: int | None, quick: bool, progress) -> dict``: it
+writes its Markdown, JSON and figures into ``out_dir`` and returns a summary
+with the paper's numbers beside ours and a one-sentence ``"verdict"``.
+``progress(fraction: float, text: str)`` reports progress (may be a no-op).
+Modules are imported only when their table is run.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable
+
+__all__ = ["TABLES", "get_table"]
+
+TABLES: dict[str, str] = {
+}
+
+
+def get_table(name: str) -> Callable:
+    """The ``run`` function of a table; ValueError listing the valid names otherwise."""
+    if name not in TABLES:
+        raise ValueError(f"unknown table {name!r} (valid: {', '.join(sorted(TABLES)) or 'none yet'})")
+    module, func = TABLES[name].split(":")
+    return getattr(importlib.import_module(module), func)
