@@ -1,0 +1,302 @@
+"""Scenes: sphere obstacles, required clearance, start and goal; whole-body clearance queries.
+
+File format (``format = "tdcr-scene"``, ``version = 1``), lengths in mm::
+
+    clearance = 2.0                 # epsilon: free distance required between body surface and obstacle
+    start = [x, y, z]               # optional tip start (or start_configuration = [5 values])
+    goal = [x, y, z]                # optional tip goal
+    [[obstacle]]
+    type = "sphere"
+    center = [x, y, z]
+    radius = r
+
+The body is a chain of capsules of radius ``outer_diameter / 2`` around the
+backbone polyline (from the start of segment 1 to the tip; the rigid stem
+below segment 1 is taken as part of the base and not checked). Clearance of a
+configuration to an obstacle is ``|c - closest backbone point| - d/2 - R``:
+the free gap between body surface and obstacle surface; it is below the
+scene's ``clearance`` when the configuration violates the margin and negative
+when the body intersects the obstacle.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ._toml import check_header, check_no_unknown, load_toml, take_number, take_vector
+from .errors import ConfigError, UnreachableError
+
+__all__ = ["Scene", "Clearance", "load_scene", "capsule_clearance", "BUILTIN_SCENES"]
+
+BUILTIN_SCENES = ("case1", "case2", "case3")
+_TOP_KEYS = {"format", "version", "name", "description", "clearance", "start",
+             "start_configuration", "goal", "obstacle"}
+
+
+@dataclass
+class Clearance:
+    """Whole-body clearance of a batch of backbones to every obstacle.
+
+    Attributes
+    ----------
+    per_obstacle : ndarray, shape (..., K)
+        Gap between body surface and each obstacle's surface, mm.
+    closest_point : ndarray, shape (..., K, 3)
+        Closest backbone (centreline) point to each obstacle centre, mm.
+    closest_arc_length : ndarray, shape (..., K)
+        Arc length of that point from the start of segment 1, mm (use it with
+        ``robot.body_jacobian`` to move the point).
+    """
+
+    per_obstacle: np.ndarray
+    closest_point: np.ndarray
+    closest_arc_length: np.ndarray
+
+    @property
+    def minimum(self) -> np.ndarray:
+        """Smallest gap over obstacles, shape (...); +inf with no obstacle."""
+        if self.per_obstacle.shape[-1] == 0:
+            return np.full(self.per_obstacle.shape[:-1], np.inf)
+        return self.per_obstacle.min(axis=-1)
+
+    @property
+    def nearest_obstacle(self) -> np.ndarray:
+        """Index of the nearest obstacle, shape (...)."""
+        return np.argmin(self.per_obstacle, axis=-1)
+
+
+def capsule_clearance(points, arc_lengths, centers, radii, body_radius: float) -> Clearance:
+    """Clearance of capsule chains to spheres, vectorised.
+
+    Parameters
+    ----------
+    points : array_like, shape (..., n, 3)
+        Backbone polylines, mm.
+    arc_lengths : array_like, shape (n,)
+        Arc length of each polyline point, mm.
+    centers : array_like, shape (K, 3)
+    radii : array_like, shape (K,)
+    body_radius : float
+        Capsule radius (half the outer diameter), mm.
+
+    Returns
+    -------
+    Clearance
+    """
+    points = np.asarray(points, dtype=float)
+    centers = np.asarray(centers, dtype=float).reshape(-1, 3)
+    radii = np.asarray(radii, dtype=float).reshape(-1)
+    arc = np.asarray(arc_lengths, dtype=float)
+    a, b = points[..., :-1, :], points[..., 1:, :]  # (..., n-1, 3)
+    ab = b - a
+    ab2 = np.einsum("...i,...i->...", ab, ab)  # (..., n-1)
+    rel = centers[:, None, :] - a[..., None, :, :]  # (..., K, n-1, 3)
+    t = np.einsum("...kji,...ji->...kj", rel, ab) / np.where(ab2 > 0, ab2, 1.0)[..., None, :]
+    t = np.clip(np.where(ab2[..., None, :] > 0, t, 0.0), 0.0, 1.0)
+    closest = a[..., None, :, :] + t[..., None] * ab[..., None, :, :]  # (..., K, n-1, 3)
+    dist = np.linalg.norm(centers[:, None, :] - closest, axis=-1)  # (..., K, n-1)
+    j = np.argmin(dist, axis=-1)  # (..., K)
+    d_min = np.take_along_axis(dist, j[..., None], axis=-1)[..., 0]
+    point = np.take_along_axis(closest, j[..., None, None], axis=-2)[..., 0, :]
+    t_min = np.take_along_axis(t, j[..., None], axis=-1)[..., 0]
+    s = arc[j] + t_min * (arc[j + 1] - arc[j])
+    return Clearance(d_min - body_radius - radii, point, s)
+
+
+@dataclass
+class Scene:
+    """Obstacles (spheres), the required clearance and optional start/goal.
+
+    Attributes
+    ----------
+    centers : ndarray, shape (K, 3), mm
+    radii : ndarray, shape (K,), mm
+    clearance : float
+        Required gap epsilon between body and obstacle surfaces, mm.
+    start, goal : ndarray (3,) or None
+        Tip start and goal, mm.
+    start_configuration : ndarray (5,) or None
+        Start configuration; takes precedence over ``start`` when given.
+    """
+
+    centers: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    radii: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    clearance: float = 0.0
+    start: np.ndarray | None = None
+    goal: np.ndarray | None = None
+    start_configuration: np.ndarray | None = None
+    name: str = "scene"
+    description: str = ""
+    source: str = "<scene>"
+
+    def __post_init__(self) -> None:
+        self.centers = np.asarray(self.centers, dtype=float).reshape(-1, 3)
+        self.radii = np.asarray(self.radii, dtype=float).reshape(-1)
+        if len(self.centers) != len(self.radii):
+            raise ConfigError(f"{self.source}: {len(self.centers)} centers but {len(self.radii)} radii")
+        if np.any(self.radii <= 0) or not np.all(np.isfinite(self.centers)):
+            raise ConfigError(f"{self.source}: obstacle radii must be > 0 and centers finite")
+        for name in ("start", "goal"):
+            v = getattr(self, name)
+            if v is not None:
+                setattr(self, name, np.asarray(v, dtype=float).reshape(3))
+        if self.start_configuration is not None:
+            self.start_configuration = np.asarray(self.start_configuration, dtype=float).reshape(5)
+
+    @property
+    def n_obstacles(self) -> int:
+        """Number of obstacles K."""
+        return len(self.radii)
+
+    # ------------------------------------------------------------------ files
+    @classmethod
+    def from_toml(cls, path: str | Path) -> Scene:
+        """Load a ``tdcr-scene`` TOML file; invalid content raises ConfigError naming the field."""
+        path = Path(path)
+        return cls.from_dict(load_toml(path), where=str(path), name=path.stem)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], where: str = "<scene>", name: str = "scene") -> Scene:
+        """Build a scene from the parsed TOML structure (same checks as :meth:`from_toml`)."""
+        check_header(data, "tdcr-scene", 1, where)
+        check_no_unknown(data, _TOP_KEYS, where)
+        clearance = take_number(data, "clearance", where, minimum=0.0)
+        vectors = {}
+        for key, n in (("start", 3), ("goal", 3), ("start_configuration", 5)):
+            vectors[key] = None if key not in data else np.array(take_vector(data, key, where, n))
+        if vectors["start"] is not None and vectors["start_configuration"] is not None:
+            raise ConfigError(f"{where}: give start or start_configuration, not both")
+        obstacles = data.get("obstacle", [])
+        if not isinstance(obstacles, list):
+            raise ConfigError(f"{where}: obstacle must be an array of tables ([[obstacle]])")
+        centers, radii = [], []
+        for i, ob in enumerate(obstacles):
+            at = f"{where} obstacle[{i}]"
+            if not isinstance(ob, dict):
+                raise ConfigError(f"{at}: must be a table")
+            check_no_unknown(ob, {"type", "center", "radius"}, at)
+            if ob.get("type") != "sphere":
+                raise ConfigError(f"{at}: type must be 'sphere', got {ob.get('type')!r}")
+            if "center" not in ob:
+                raise ConfigError(f"{at}: missing key 'center'")
+            centers.append(take_vector(ob, "center", at, 3))
+            radii.append(take_number(ob, "radius", at, minimum=0.0, strict=True))
+        for key in ("name", "description"):
+            if key in data and not isinstance(data[key], str):
+                raise ConfigError(f"{where}: {key} must be a string")
+        return cls(
+            centers=np.array(centers).reshape(-1, 3), radii=np.array(radii), clearance=clearance,
+            start=vectors["start"], goal=vectors["goal"],
+            start_configuration=vectors["start_configuration"],
+            name=data.get("name", name), description=data.get("description", ""), source=where,
+        )
+
+    @classmethod
+    def builtin(cls, name: str) -> Scene:
+        """One of the built-in scenes ``case1``, ``case2``, ``case3``."""
+        if name not in BUILTIN_SCENES:
+            raise ConfigError(f"unknown built-in scene {name!r} (valid: {', '.join(BUILTIN_SCENES)})")
+        ref = resources.files("tdcr_planner") / "data" / "scenes" / f"{name}.toml"
+        with resources.as_file(ref) as path:
+            scene = cls.from_toml(path)
+        scene.source = name
+        return scene
+
+    def to_dict(self) -> dict[str, Any]:
+        """The scene as its TOML/JSON structure (what plan files store under ``scene``)."""
+        out: dict[str, Any] = {"format": "tdcr-scene", "version": 1, "name": self.name}
+        if self.description:
+            out["description"] = self.description
+        out["clearance"] = self.clearance
+        for key in ("start", "start_configuration", "goal"):
+            v = getattr(self, key)
+            if v is not None:
+                out[key] = [float(x) for x in v]
+        out["obstacle"] = [
+            {"type": "sphere", "center": [float(x) for x in c], "radius": float(r)}
+            for c, r in zip(self.centers, self.radii, strict=True)
+        ]
+        return out
+
+    def with_endpoints(self, start=None, goal=None) -> Scene:
+        """A copy with the tip start and/or goal replaced (None keeps the scene's)."""
+        import copy
+
+        out = copy.copy(self)
+        if start is not None:
+            out.start, out.start_configuration = np.asarray(start, float).reshape(3), None
+        if goal is not None:
+            out.goal = np.asarray(goal, float).reshape(3)
+        return out
+
+    # -------------------------------------------------------------- queries
+    def clearance_of_points(self, points, arc_lengths, body_radius: float) -> Clearance:
+        """Clearance of backbone polylines (..., n, 3) at ``arc_lengths`` (n,)."""
+        return capsule_clearance(points, arc_lengths, self.centers, self.radii, body_radius)
+
+    def clearance_of(self, robot, q, points_per_segment: int = 12) -> Clearance:
+        """Whole-body clearance of configurations q (..., 5) to every obstacle.
+
+        The backbone is sampled with ``points_per_segment`` points per bent
+        segment (the chord error of 12 points is below 0.2 mm at 90 degrees of
+        bending for 75 mm segments).
+        """
+        s = robot.backbone_arc_lengths(points_per_segment)
+        return self.clearance_of_points(robot.body_points(q, s), s, 0.5 * robot.outer_diameter)
+
+    def collision_free(self, robot, q, points_per_segment: int = 12) -> np.ndarray:
+        """Whether each configuration keeps at least ``clearance`` to every obstacle, shape (...)."""
+        return self.clearance_of(robot, q, points_per_segment).minimum >= self.clearance
+
+    def endpoints(self, robot) -> tuple[np.ndarray, np.ndarray]:
+        """Start configuration (5,) and goal tip (3,), checked against robot and obstacles.
+
+        The start configuration is ``start_configuration`` or the least-bending
+        IK of ``start``. Raises UnreachableError for an unreachable or
+        obstructed start or goal, ConfigError when either is missing.
+        """
+        if self.goal is None:
+            raise ConfigError(f"{self.source}: no goal given (scene key 'goal' or --goal)")
+        if self.start_configuration is not None:
+            q0 = self.start_configuration
+            if not robot.within_limits(q0):
+                raise UnreachableError(f"{self.source}: start_configuration {q0.tolist()} is outside the "
+                                       "robot's joint limits")
+        elif self.start is not None:
+            res = robot.inverse(self.start)
+            if not res.success:
+                raise UnreachableError(f"{self.source}: start {self.start.tolist()} is not reachable by the "
+                                       f"robot ({res.message}; residual {float(res.residual_mm):.2f} mm)")
+            q0 = res.q
+        else:
+            raise ConfigError(f"{self.source}: no start given (scene key 'start' or 'start_configuration',"
+                              " or --start)")
+        goal_ik = robot.inverse(self.goal)
+        if not goal_ik.success:
+            raise UnreachableError(f"{self.source}: goal {self.goal.tolist()} is not reachable by the robot "
+                                   f"({goal_ik.message}; residual {float(goal_ik.residual_mm):.2f} mm)")
+        if self.n_obstacles:
+            c0 = self.clearance_of(robot, q0)
+            if c0.minimum < 0:
+                k = int(c0.nearest_obstacle)
+                raise UnreachableError(f"{self.source}: the start configuration intersects obstacle {k} "
+                                       f"(gap {float(c0.minimum):.2f} mm)")
+            tip_gap = np.linalg.norm(self.centers - self.goal, axis=-1) - self.radii \
+                - 0.5 * robot.outer_diameter
+            if np.any(tip_gap < 0):
+                k = int(np.argmin(tip_gap))
+                raise UnreachableError(f"{self.source}: the goal {self.goal.tolist()} lies inside obstacle "
+                                       f"{k} (the tip's surface would be {-tip_gap[k]:.2f} mm inside it)")
+        return q0, self.goal
+
+
+def load_scene(name_or_path: str | Path) -> Scene:
+    """A built-in scene by name (``case1``...) or a scene file by path."""
+    if str(name_or_path) in BUILTIN_SCENES:
+        return Scene.builtin(str(name_or_path))
+    return Scene.from_toml(name_or_path)
