@@ -1,0 +1,66 @@
+"""Path metrics shared by every planning method (paper Table 3), so methods compare fairly.
+
+The tip path of every method is first resampled by arc length to the same
+spacing (``DEFAULT_SPACING_MM``); curvature is then the discrete (Menger)
+curvature of consecutive point triples, and gamma (eq. 44) its population
+standard deviation.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["DEFAULT_SPACING_MM", "path_length", "resample_path", "discrete_curvature",
+           "curvature_std", "kappa"]
+
+#: Resampling spacing of the tip path for curvature metrics, mm.
+DEFAULT_SPACING_MM = 2.0
+
+
+def path_length(points) -> float:
+    """Polyline length of ``points`` (M, 3), mm (eq. 17)."""
+    points = np.asarray(points, dtype=float)
+    return float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=-1)))
+
+
+def resample_path(points, spacing: float = DEFAULT_SPACING_MM) -> np.ndarray:
+    """Points evenly spaced by arc length along the polyline ``points`` (M, 3).
+
+    Returns (K, 3) with the first and last points kept; consecutive duplicate
+    points are dropped first. A path shorter than ``spacing`` gives its two ends.
+    """
+    if spacing <= 0:
+        raise ValueError(f"spacing must be > 0, got {spacing}")
+    points = np.asarray(points, dtype=float)
+    seg = np.linalg.norm(np.diff(points, axis=0), axis=-1)
+    keep = np.concatenate([[True], seg > 1e-12])
+    points = points[keep]
+    if len(points) < 2:
+        return points.copy()
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=-1))])
+    n = max(int(np.ceil(s[-1] / spacing - 1e-9)), 1)
+    t = np.linspace(0.0, s[-1], n + 1)
+    return np.column_stack([np.interp(t, s, points[:, k]) for k in range(3)])
+
+
+def discrete_curvature(points) -> np.ndarray:
+    """Menger curvature ``4 area / (|a| |b| |c|)`` of consecutive triples, (M - 2,), 1/mm."""
+    p = np.asarray(points, dtype=float)
+    a, b = p[1:-1] - p[:-2], p[2:] - p[1:-1]
+    c = p[2:] - p[:-2]
+    cross = np.linalg.norm(np.cross(a, b), axis=-1)  # = 2 * triangle area
+    denom = np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1) * np.linalg.norm(c, axis=-1)
+    return np.where(denom > 0, 2.0 * cross / np.where(denom > 0, denom, 1.0), 0.0)
+
+
+def curvature_std(points, spacing: float = DEFAULT_SPACING_MM) -> float:
+    """Gamma (eq. 44): population std of the tip path's curvature after resampling, 1/mm."""
+    c = discrete_curvature(resample_path(points, spacing))
+    return float(np.std(c)) if c.size else 0.0
+
+
+def kappa(length_mm: float, time_s: float) -> float:
+    """The paper's combined metric ``(1 / length) / time * 1e4`` (1/(mm s))."""
+    if length_mm <= 0 or time_s <= 0:
+        return float("nan")
+    return 1e4 / (length_mm * time_s)

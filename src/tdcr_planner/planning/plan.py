@@ -1,0 +1,188 @@
+"""The plan file (``format = "tdcr-plan"``, ``version = 1``): one format for every method.
+
+JSON fields: ``format``, ``version``, ``method``, ``seed``, ``robot`` (the
+robot's TOML structure), ``scene`` (the scene's), ``key_frames`` (N x 5),
+``configurations`` (M x 5 dense), ``actuations`` (M x 5), ``tip_path`` (M x 3),
+``mid_path`` (M x 3), ``history`` (best fitness per generation), ``metrics``
+{``fitness``, ``tip_path_length_mm``, ``curvature_std``, ``min_clearance_mm``,
+``collision_free``, ``goal_error_mm``, ``time_s``, ``evaluations``, plus
+``kappa``}, and ``info`` (method-specific details, e.g. RRT*'s exact or
+approximate solution). Configurations in rad/mm, actuations and paths in mm.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .._toml import check_header
+from ..errors import ConfigError
+from ..io import write_json
+from ..robot import Robot
+from ..scene import Scene
+from . import metrics as pm
+
+__all__ = ["Plan", "plan_metrics"]
+
+_REQUIRED = ("method", "seed", "robot", "scene", "key_frames", "configurations", "actuations",
+             "tip_path", "mid_path", "history", "metrics")
+_METRICS = ("fitness", "tip_path_length_mm", "curvature_std", "min_clearance_mm", "collision_free",
+            "goal_error_mm", "time_s", "evaluations")
+
+
+def plan_metrics(robot: Robot, scene: Scene, configurations, *, fitness: float, time_s: float,
+                 evaluations: int, goal=None, points_per_segment: int = 16) -> dict[str, Any]:
+    """The metrics every plan carries, computed the same way for every method.
+
+    ``collision_free`` and ``min_clearance_mm`` come from a whole-body check of
+    every dense configuration with ``points_per_segment`` backbone points per
+    segment, independent of the sampling the planner itself used.
+    """
+    q = np.asarray(configurations, dtype=float)
+    tip = robot.tip_position(q)
+    clear = scene.clearance_of(robot, q, points_per_segment).minimum
+    goal = scene.goal if goal is None else np.asarray(goal, float)
+    length = pm.path_length(tip)
+    min_clear = float(np.min(clear)) if clear.size else float("inf")
+    return {
+        "fitness": float(fitness),
+        "tip_path_length_mm": length,
+        "curvature_std": pm.curvature_std(tip),
+        "min_clearance_mm": min_clear,
+        "collision_free": bool(min_clear >= scene.clearance and np.all(robot.within_limits(q))),
+        "goal_error_mm": float(np.linalg.norm(tip[-1] - goal)) if goal is not None else float("nan"),
+        "time_s": float(time_s),
+        "evaluations": int(evaluations),
+        "kappa": pm.kappa(length, time_s),
+    }
+
+
+@dataclass
+class Plan:
+    """A planned motion, as stored in a plan file.
+
+    Attributes
+    ----------
+    method : str
+    seed : int or None
+    robot : Robot
+    scene : Scene
+    key_frames : ndarray, shape (N, 5)
+    configurations : ndarray, shape (M, 5)
+    history : ndarray, shape (G,)
+        Best fitness per generation (empty for methods without generations).
+    metrics : dict
+    info : dict
+        Method-specific details.
+    """
+
+    method: str
+    seed: int | None
+    robot: Robot
+    scene: Scene
+    key_frames: np.ndarray
+    configurations: np.ndarray
+    history: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    metrics: dict[str, Any] = field(default_factory=dict)
+    info: dict[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def build(cls, method: str, seed, robot: Robot, scene: Scene, key_frames, configurations, *,
+              fitness: float, time_s: float, evaluations: int, history=(), info=None) -> Plan:
+        """A plan with its metrics computed by :func:`plan_metrics`."""
+        q = np.asarray(configurations, dtype=float)
+        return cls(method, seed, robot, scene, np.asarray(key_frames, float), q,
+                   np.asarray(history, float),
+                   plan_metrics(robot, scene, q, fitness=fitness, time_s=time_s, evaluations=evaluations),
+                   dict(info or {}))
+
+    @property
+    def actuations(self) -> np.ndarray:
+        """Dense actuation sequence (M, 5), mm."""
+        return self.robot.to_actuation(self.configurations)
+
+    @property
+    def tip_path(self) -> np.ndarray:
+        """Dense tip positions (M, 3), mm."""
+        return self.robot.tip_position(self.configurations)
+
+    @property
+    def mid_path(self) -> np.ndarray:
+        """Dense mid positions (M, 3), mm."""
+        return self.robot.mid_position(self.configurations)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON structure of the plan file."""
+        return {
+            "format": "tdcr-plan", "version": 1, "method": self.method, "seed": self.seed,
+            "robot": self.robot.to_dict(), "scene": self.scene.to_dict(),
+            "key_frames": self.key_frames, "configurations": self.configurations,
+            "actuations": self.actuations, "tip_path": self.tip_path, "mid_path": self.mid_path,
+            "history": self.history, "metrics": self.metrics, "info": self.info,
+        }
+
+    def save(self, path: str | Path) -> Path:
+        """Write the plan file atomically (temporary file and rename)."""
+        return write_json(path, self.to_dict())
+
+    @classmethod
+    def load(cls, path: str | Path) -> Plan:
+        """Read a plan file; ConfigError naming the field when it is invalid."""
+        path = Path(path)
+        where = str(path)
+        try:
+            data = json.loads(path.read_text())
+        except FileNotFoundError:
+            raise ConfigError(f"{where}: file not found") from None
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise ConfigError(f"{where}: not a readable JSON plan file: {exc}") from None
+        return cls.from_dict(data, where)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], where: str = "<plan>") -> Plan:
+        """Build a plan from its JSON structure (the dense arrays are checked, not recomputed)."""
+        if not isinstance(data, dict):
+            raise ConfigError(f"{where}: a plan file holds a JSON object")
+        check_header(data, "tdcr-plan", 1, where)
+        for key in _REQUIRED:
+            if key not in data:
+                raise ConfigError(f"{where}: missing field {key!r}")
+        robot = Robot.from_dict(data["robot"], f"{where} robot")
+        scene = Scene.from_dict(data["scene"], f"{where} scene", name=data["scene"].get("name", "scene"))
+        arrays = {}
+        for key, width in (("key_frames", 5), ("configurations", 5), ("actuations", 5),
+                           ("tip_path", 3), ("mid_path", 3)):
+            try:
+                a = np.asarray(data[key], dtype=float)
+            except (TypeError, ValueError):
+                raise ConfigError(f"{where}: {key} must be a list of rows of numbers") from None
+            if a.ndim != 2 or a.shape[1] != width or len(a) == 0 or not np.all(np.isfinite(a)):
+                raise ConfigError(f"{where}: {key} must be a non-empty N x {width} array of finite "
+                                  f"numbers, got shape {a.shape}")
+            arrays[key] = a
+        m = len(arrays["configurations"])
+        for key in ("actuations", "tip_path", "mid_path"):
+            if len(arrays[key]) != m:
+                raise ConfigError(f"{where}: {key} has {len(arrays[key])} rows, configurations has {m}")
+        q = arrays["configurations"]
+        for key, derived in (("actuations", robot.to_actuation(q)), ("tip_path", robot.tip_position(q)),
+                             ("mid_path", robot.mid_position(q))):
+            worst = float(np.max(np.abs(arrays[key] - derived)))
+            if worst > 1e-3:
+                raise ConfigError(f"{where}: {key} disagrees with configurations by {worst:.3g} mm "
+                                  "(recompute it from the configurations)")
+        if not isinstance(data["metrics"], dict):
+            raise ConfigError(f"{where}: metrics must be an object")
+        missing = [k for k in _METRICS if k not in data["metrics"]]
+        if missing:
+            raise ConfigError(f"{where}: metrics is missing {missing[0]!r}")
+        seed = data["seed"]
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
+            raise ConfigError(f"{where}: seed must be an integer or null, got {seed!r}")
+        return cls(str(data["method"]), seed, robot, scene, arrays["key_frames"], q,
+                   np.asarray(data["history"] or [], float), dict(data["metrics"]),
+                   dict(data.get("info", {})))
