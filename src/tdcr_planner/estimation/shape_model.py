@@ -1,0 +1,127 @@
+"""Variable-curvature backbone of the shape estimator (paper eq. 24-29, DIGEST section 5).
+
+Segment k bends with a linearly varying curvature and a linearly drifting
+azimuth around the constant-curvature values ``(theta_bar_k, phi_bar_k)`` that
+the encoders give::
+
+    theta_k(t) = theta_bar_k t + eta_k t**2 / 2        (eq. 24)
+    phi_k(t)   = phi_bar_k - sigma_k t                  (eq. 25)
+    p_k(t)     = L_k * integral_0^t [sin th cos ph, sin th sin ph, cos th] dt'   (eq. 26)
+
+with ``t = s / L_k`` the *normalised* arc length of the segment. The paper
+does not state the units of ``eta`` and ``sigma``; with ``s`` in mm its
+``Q_UKF = 1e-3 I`` would be a random walk of tens of radians per step, so the
+project reads ``s`` as normalised: ``eta_k`` and ``sigma_k`` are in rad (the
+change of the segment's end bending angle is ``eta_k / 2``, of its end azimuth
+``-sigma_k``). The segment's end frame is ``Rot_z(phi) Rot_y(theta) Rot_z(-phi)``
+at the end values (eq. 27), so the z axis is the backbone tangent and the
+chain is the constant-curvature one of :mod:`tdcr_planner.kinematics` exactly
+when ``psi = 0``.
+
+Integration: eq. 26 is evaluated at each requested arc length with
+``GAUSS_NODES``-point Gauss-Legendre quadrature on ``[0, t]``. The integrand
+is analytic with angles below a few radians, so the quadrature error is below
+1e-9 mm for the project's robots (tested against a 20 000-interval Simpson
+reference), far inside the 0.01 mm required.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .. import kinematics as kin
+
+__all__ = ["GAUSS_NODES", "shape_points", "shape_tip_pose", "shape_frames"]
+
+GAUSS_NODES = 10
+_X, _W = np.polynomial.legendre.leggauss(GAUSS_NODES)
+_X01 = 0.5 * (_X + 1.0)  # nodes on [0, 1]
+_W01 = 0.5 * _W
+
+
+def _segments(theta_bar, phi_bar, eta, sigma, t, length):
+    """Both segments at once.
+
+    theta_bar, phi_bar, length : (2,); eta, sigma : (2, n); t : (2, m) normalised arc lengths.
+    Returns local positions (2, n, m, 3) and end rotations (2, n, 3, 3).
+    """
+    tau = t[..., None] * _X01  # (2, m, G) quadrature nodes on [0, t]
+    th = theta_bar[:, None, None, None] * tau[:, None] + 0.5 * eta[..., None, None] * tau[:, None] ** 2
+    ph = phi_bar[:, None, None, None] - sigma[..., None, None] * tau[:, None]
+    sin_th = np.sin(th)
+    tangent = np.stack([sin_th * np.cos(ph), sin_th * np.sin(ph), np.cos(th)], axis=-1)
+    weights = (length[:, None] * t)[..., None] * _W01  # (2, m, G): dt' = t dx, times L_k
+    pos = np.einsum("kmg,knmgi->knmi", weights, tangent)
+    # End frame Rot_z(phi) Rot_y(theta) Rot_z(-phi) at the end values, written out.
+    th_e = theta_bar[:, None] + 0.5 * eta
+    ph_e = phi_bar[:, None] - sigma
+    c, s = np.cos(th_e), np.sin(th_e)
+    cp, sp = np.cos(ph_e), np.sin(ph_e)
+    R = np.empty(eta.shape + (3, 3))
+    R[..., 0, 0] = cp * cp * c + sp * sp
+    R[..., 0, 1] = R[..., 1, 0] = cp * sp * (c - 1.0)
+    R[..., 1, 1] = sp * sp * c + cp * cp
+    R[..., 0, 2] = cp * s
+    R[..., 1, 2] = sp * s
+    R[..., 2, 0] = -cp * s
+    R[..., 2, 1] = -sp * s
+    R[..., 2, 2] = c
+    return pos, R
+
+
+def shape_frames(robot, q_a, psi, s):
+    """Body points at arc lengths s and the tip frame of the variable-curvature model.
+
+    Parameters
+    ----------
+    robot : Robot
+    q_a : array_like, shape (5,)
+        Encoder actuation ``(q11, q12, q21, q22, z_T)``, mm (decoupled convention).
+    psi : array_like, shape (4,) or (n, 4)
+        ``(eta1, sigma1, eta2, sigma2)``, rad.
+    s : array_like, shape (m,)
+        Arc lengths from the start of segment 1, mm (clipped to the body).
+
+    Returns
+    -------
+    points : ndarray, shape (m, 3) or (n, m, 3)
+        Base frame, mm.
+    R_tip : ndarray, shape (3, 3) or (n, 3, 3)
+        Tip frame orientation ``R1 R2``.
+    """
+    psi = np.asarray(psi, dtype=float)
+    single = psi.ndim == 1
+    psi = np.atleast_2d(psi)
+    if psi.shape[-1] != 4 or psi.ndim != 2:
+        raise ValueError(f"psi must have shape (4,) or (n, 4), got {psi.shape}")
+    q_a = np.asarray(q_a, dtype=float)
+    if q_a.shape != (5,):
+        raise ValueError(f"q_a must have shape (5,), got {q_a.shape}")
+    th1, ph1, th2, ph2, z = robot.to_configuration(q_a)
+    g = robot.geometry
+    s1, sl, s2, st = kin._split_arc_lengths(g, np.atleast_1d(np.asarray(s, dtype=float)))
+    lengths = np.array([g.L1, g.L2])
+    p, R = _segments(np.array([th1, th2]), np.array([ph1, ph2]), psi[:, 0::2].T, psi[:, 1::2].T,
+                     np.stack([s1, s2]) / lengths[:, None], lengths)
+    p1, p2, R1, R2 = p[0], p[1], R[0], R[1]
+    # Points before the end of segment 1 have s2 = st = sl = 0: the R1 term is then 0,
+    # so one chained formula serves the whole body (as in kinematics.body_points).
+    inner = p2 + R2[:, None, :, 2] * st[:, None]
+    inner[..., 2] += sl
+    pts = p1 + np.einsum("nij,nmj->nmi", R1, inner)
+    pts[..., 2] += g.L0 + z
+    R_tip = R1 @ R2
+    if single:
+        return pts[0], R_tip[0]
+    return pts, R_tip
+
+
+def shape_points(robot, q_a, psi, s) -> np.ndarray:
+    """Variable-curvature body points (eq. 24-29); see :func:`shape_frames` for shapes."""
+    return shape_frames(robot, q_a, psi, s)[0]
+
+
+def shape_tip_pose(robot, q_a, psi) -> tuple[np.ndarray, np.ndarray]:
+    """Tip position (mm) and unit tip direction, each (3,) or (n, 3) for psi (4,) or (n, 4)."""
+    pts, R = shape_frames(robot, q_a, psi, [robot.total_length])
+    return pts[..., 0, :], R[..., :, 2]
