@@ -1,0 +1,217 @@
+"""Unscented Kalman filter over the shape parameters psi (paper section 4, eq. 29-31).
+
+State ``psi = (eta1, sigma1, eta2, sigma2)`` (rad, see
+:mod:`tdcr_planner.estimation.shape_model`), random-walk prediction,
+measurement ``z = (tip position mm, unit tip direction)`` in R^6 through the
+variable-curvature model at the current encoders. Sigma points and weights are
+Van der Merwe's scaled set, and every step follows filterpy's
+``UnscentedKalmanFilter`` with ``MerweScaledSigmaPoints`` operation for
+operation (the tests check equality to 1e-9), but the 2 n + 1 sigma points go
+through the measurement model in one vectorised call.
+
+Outlier gate: a measurement whose innovation ``y`` has a squared Mahalanobis
+distance ``y^T (S + M)^-1 y`` above the chi-square quantile of 6 degrees of
+freedom at probability ``gate`` is not used (``last_update_status =
+"outlier-gated"``; the state stays at the prior). ``M`` (``gate_margin``,
+default ``diag(1 mm^2 x 3, 1e-4 x 3)``) stands for what ``S`` leaves out: the
+estimator's model is not the robot's, and the paper's ``R`` (0.16 mm) is
+below a tracker's real noise, so without it ordinary innovations of a moving
+robot (up to about 2 mm) would be rejected. A 20 mm jump is rejected. So that a persistent change (say a robot
+that was moved by hand) cannot lock the filter out, the measurement is
+accepted anyway after ``max_gated`` consecutive rejections.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.stats import chi2
+
+from .shape_model import shape_points, shape_tip_pose
+
+__all__ = ["ShapeEstimator", "PAPER_Q", "PAPER_R", "merwe_weights"]
+
+#: The paper's process and measurement noise covariances (DIGEST section 5).
+PAPER_Q = 1e-3 * np.eye(4)
+PAPER_R = 1e-3 * np.diag([27.0, 27.0, 27.0, 0.025, 0.025, 0.025])
+
+
+def merwe_weights(n: int, alpha: float, beta: float, kappa: float):
+    """Van der Merwe's scaled sigma-point weights.
+
+    Returns
+    -------
+    lam : float
+        ``alpha^2 (n + kappa) - n``.
+    Wm, Wc : ndarray, shape (2 n + 1,)
+        Mean and covariance weights.
+    """
+    lam = alpha**2 * (n + kappa) - n
+    Wm = np.full(2 * n + 1, 0.5 / (n + lam))
+    Wc = Wm.copy()
+    Wm[0] = lam / (n + lam)
+    Wc[0] = lam / (n + lam) + (1.0 - alpha**2 + beta)
+    return lam, Wm, Wc
+
+
+def _matrix(value, n: int, name: str) -> np.ndarray:
+    M = np.array(value, dtype=float)
+    if M.ndim == 1 and M.shape == (n,):
+        M = np.diag(M)
+    if M.shape != (n, n) or not np.all(np.isfinite(M)):
+        raise ValueError(f"{name} must be a finite ({n}, {n}) matrix or ({n},) diagonal, got shape {M.shape}")
+    if not np.allclose(M, M.T) or np.any(np.linalg.eigvalsh(0.5 * (M + M.T)) <= 0):
+        raise ValueError(f"{name} must be symmetric positive definite")
+    return 0.5 * (M + M.T)
+
+
+class ShapeEstimator:
+    """UKF estimate of the robot's shape parameters from tip pose and encoders.
+
+    Parameters
+    ----------
+    robot : Robot
+    Q : array_like, shape (4, 4) or (4,), optional
+        Process noise covariance per step (default the paper's ``1e-3 I``).
+    R : array_like, shape (6, 6) or (6,), optional
+        Measurement noise covariance (default the paper's
+        ``1e-3 diag(27, 27, 27, 0.025, 0.025, 0.025)``; mm^2 and unit-vector^2).
+    alpha, beta, kappa : float
+        Sigma-point spread and prior parameters (paper: 0.01, 2; kappa 0).
+    x0 : array_like, shape (4,), optional
+        Initial psi (default 0: constant curvature).
+    P0 : array_like, shape (4, 4) or (4,), optional
+        Initial covariance (default ``0.1 I``: about 0.3 rad of uncertainty).
+    gate : float or None
+        Chi-square probability of the outlier gate (None: no gating).
+    gate_margin : array_like, shape (6, 6) or (6,), optional
+        Covariance added to S for the gate only (see the module docstring).
+    max_gated : int
+        Consecutive gated measurements after which the next one is accepted.
+
+    Attributes
+    ----------
+    x, P : ndarray, shapes (4,), (4, 4)
+        Current estimate and covariance.
+    x_prior, P_prior, x_post, P_post : ndarray
+        After the last :meth:`predict` and :meth:`update`.
+    y, S, K : ndarray or None
+        Innovation, its covariance and the gain of the last update with a measurement.
+    mahalanobis : float or None
+        ``sqrt(y^T (S + M)^-1 y)`` of the last measurement (the gated distance).
+    last_update_status : str
+        ``"ok"``, ``"missing"``, ``"outlier-gated"`` or ``"accepted-after-gating"``.
+    """
+
+    dim_x = 4
+    dim_z = 6
+
+    def __init__(self, robot, Q=None, R=None, alpha: float = 0.01, beta: float = 2.0,
+                 kappa: float = 0.0, x0=None, P0=None, gate: float | None = 1 - 1e-6,
+                 gate_margin=None, max_gated: int = 5):
+        self.robot = robot
+        self.Q = _matrix(PAPER_Q if Q is None else Q, 4, "Q")
+        self.R = _matrix(PAPER_R if R is None else R, 6, "R")
+        if not alpha > 0:
+            raise ValueError(f"alpha must be > 0, got {alpha!r}")
+        self.alpha, self.beta, self.kappa = float(alpha), float(beta), float(kappa)
+        self._lam, self.Wm, self.Wc = merwe_weights(4, self.alpha, self.beta, self.kappa)
+        if self._lam + 4 <= 0:
+            raise ValueError(f"alpha^2 (n + kappa) must be > 0, got alpha={alpha}, kappa={kappa}")
+        self.x = np.zeros(4) if x0 is None else np.array(x0, dtype=float).reshape(4)
+        self.P = _matrix(0.1 * np.eye(4) if P0 is None else P0, 4, "P0")
+        if gate is not None and not 0.0 < gate < 1.0:
+            raise ValueError(f"gate must be a probability in (0, 1) or None, got {gate!r}")
+        self.gate = gate
+        self.gate_threshold = None if gate is None else float(chi2.ppf(gate, self.dim_z))
+        self.gate_margin = _matrix(np.array([1.0, 1.0, 1.0, 1e-4, 1e-4, 1e-4])
+                                   if gate_margin is None else gate_margin, 6, "gate_margin")
+        self.max_gated = int(max_gated)
+        self._gated_in_row = 0
+        self.encoders = np.array([0.0, 0.0, 0.0, 0.0, robot.z_min])
+        self.x_prior, self.P_prior = self.x.copy(), self.P.copy()
+        self.x_post, self.P_post = self.x.copy(), self.P.copy()
+        self.sigmas_f = self.sigma_points(self.x, self.P)
+        self.y = self.S = self.K = None
+        self.mahalanobis: float | None = None
+        self.last_update_status = "none"
+
+    def sigma_points(self, x, P) -> np.ndarray:
+        """Scaled sigma points (9, 4): x, then x plus and minus the rows of chol((lam + n) P)."""
+        U = np.linalg.cholesky((self._lam + 4) * P).T  # upper factor, as scipy.linalg.cholesky
+        return np.concatenate([x[None], x + U, x - U])
+
+    def _transform(self, sigmas, noise):
+        mean = self.Wm @ sigmas
+        d = sigmas - mean
+        return mean, d.T @ (self.Wc[:, None] * d) + noise
+
+    def predict(self) -> None:
+        """Random-walk prediction: ``psi_{k+1} = psi_k + w``, ``w ~ N(0, Q)``."""
+        sigmas = self.sigma_points(self.x, self.P)
+        self.x, self.P = self._transform(sigmas, self.Q)
+        self.sigmas_f = self.sigma_points(self.x, self.P)
+        self.x_prior, self.P_prior = self.x.copy(), self.P.copy()
+
+    def update(self, z: np.ndarray | None, encoders: np.ndarray) -> None:
+        """Correct with a measured tip pose z (6,) at encoders (5,); None: no measurement.
+
+        The encoders are kept for :meth:`backbone` in either case.
+        """
+        enc = np.array(encoders, dtype=float).reshape(5)
+        if not np.all(np.isfinite(enc)):
+            raise ValueError(f"encoders must be 5 finite numbers, got {encoders!r}")
+        self.encoders = enc
+        if z is None:
+            self.x_post, self.P_post = self.x.copy(), self.P.copy()
+            self.last_update_status = "missing"
+            return
+        z = np.array(z, dtype=float).reshape(6)
+        if not np.all(np.isfinite(z)):
+            raise ValueError(f"measurement must be 6 finite numbers, got {z!r}")
+        pos, direction = shape_tip_pose(self.robot, enc, self.sigmas_f)
+        sigmas_h = np.concatenate([pos, direction], axis=1)
+        zp, S = self._transform(sigmas_h, self.R)
+        SI = np.linalg.inv(S)
+        Pxz = (self.sigmas_f - self.x).T @ (self.Wc[:, None] * (sigmas_h - zp))
+        y = z - zp
+        d2 = float(y @ np.linalg.solve(S + self.gate_margin, y))
+        self.y, self.S, self.mahalanobis = y, S, float(np.sqrt(max(d2, 0.0)))
+        status = "ok"
+        if self.gate_threshold is not None and d2 > self.gate_threshold:
+            if self._gated_in_row < self.max_gated:
+                self._gated_in_row += 1
+                self.x_post, self.P_post = self.x.copy(), self.P.copy()
+                self.last_update_status = "outlier-gated"
+                return
+            status = "accepted-after-gating"
+        self._gated_in_row = 0
+        self.K = Pxz @ SI
+        self.x = self.x + self.K @ y
+        P = self.P - self.K @ (S @ self.K.T)
+        self.P = self._keep_positive(0.5 * (P + P.T))
+        self.x_post, self.P_post = self.x.copy(), self.P.copy()
+        self.last_update_status = status
+
+    def _keep_positive(self, P):
+        """Guard against round-off making P indefinite: lift the smallest eigenvalues to 1e-12."""
+        try:
+            np.linalg.cholesky(P)
+            return P
+        except np.linalg.LinAlgError:
+            vals, vecs = np.linalg.eigh(P)
+            return (vecs * np.maximum(vals, 1e-12)) @ vecs.T
+
+    def step(self, z: np.ndarray | None, encoders: np.ndarray) -> np.ndarray:
+        """One filter cycle, :meth:`predict` then :meth:`update`; returns the new psi (4,)."""
+        self.predict()
+        self.update(z, encoders)
+        return self.x.copy()
+
+    def backbone(self, s, encoders=None) -> np.ndarray:
+        """Estimated body points (m, 3) mm at arc lengths s (m,), for the latest (or given) encoders."""
+        enc = self.encoders if encoders is None else encoders
+        return shape_points(self.robot, enc, self.x, s)
+
+    def tip_pose(self, encoders=None) -> tuple[np.ndarray, np.ndarray]:
+        """Estimated tip position (3,) and direction (3,) for the latest (or given) encoders."""
+        return shape_tip_pose(self.robot, self.encoders if encoders is None else encoders, self.x)

@@ -1,0 +1,84 @@
+"""The in-process simulated robot behind the :class:`~tdcr_planner.link.base.RobotLink` interface."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from ..sim.plant import FrictionPlant
+from ..sim.sensors import Sensors
+from .base import Feedback, LinkError, RobotLink, TrueState
+
+__all__ = ["SimLink"]
+
+
+class SimLink(RobotLink):
+    """A :class:`FrictionPlant` measured by :class:`Sensors`, one period per :meth:`receive`.
+
+    Parameters
+    ----------
+    robot : Robot
+    plant : FrictionPlant, optional
+        Default: a plant of ``robot`` with its ``[plant]`` parameters.
+    sensors : Sensors, optional
+        Default: :class:`Sensors` with the default noise.
+    period : float
+        Control period, s.
+    rng : None, int or numpy.random.Generator
+        Seeds the default plant and sensors (independent streams).
+    q_a0 : array_like, shape (5,), optional
+        Initial actuation of the default plant, mm.
+    """
+
+    realtime = False
+
+    def __init__(self, robot, plant: FrictionPlant | None = None, sensors: Sensors | None = None,
+                 period: float = 0.04, rng=None, q_a0=None):
+        if not period > 0:
+            raise ValueError(f"period must be > 0, got {period!r}")
+        plant_rng, sensor_rng = np.random.default_rng(rng).spawn(2)
+        self.robot = robot
+        self.plant = FrictionPlant(robot, rng=plant_rng, q_a0=q_a0) if plant is None else plant
+        self.sensors = Sensors(rng=sensor_rng) if sensors is None else sensors
+        self.period = float(period)
+        self.t = 0.0
+        self._target = self.plant.encoders()
+        self._seq = -1
+        self._open = False
+
+    def open(self) -> Feedback:
+        """Start the session: feedback of the initial state at t = 0."""
+        self._open = True
+        self.t = 0.0
+        self._target = self.plant.encoders()
+        return self._measure()
+
+    def send(self, q_a) -> None:
+        """Set the actuation target q_A (5,), mm; applied from the next :meth:`receive`."""
+        if not self._open:
+            raise LinkError("send() before open()")
+        q_a = np.asarray(q_a, dtype=float)
+        if q_a.shape != (5,) or not np.all(np.isfinite(q_a)):
+            raise ValueError(f"actuation target must be 5 finite numbers, got {q_a!r}")
+        self._target = q_a.copy()
+        self._seq += 1
+
+    def receive(self) -> Feedback:
+        """Advance the plant one period toward the last target and measure it."""
+        if not self._open:
+            raise LinkError("receive() before open()")
+        self.plant.step(self._target, self.period)
+        self.t += self.period
+        return self._measure()
+
+    def _measure(self) -> Feedback:
+        return dataclasses.replace(self.sensors.measure(self.plant, self.t), ack_seq=self._seq)
+
+    def close(self) -> None:
+        """End the session; the plant keeps its state."""
+        self._open = False
+
+    def truth(self) -> TrueState:
+        """The plant's true backbone at ``robot.backbone_arc_lengths(20)``."""
+        return TrueState(backbone=self.plant.backbone(self.robot.backbone_arc_lengths(20)))

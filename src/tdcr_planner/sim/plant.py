@@ -1,0 +1,300 @@
+"""The simulated robot: a chain of vertebrae bent by tendons with capstan friction.
+
+Each segment is ``n`` rigid vertebrae of pitch ``h = L_k / n`` joined by 2-DOF
+bending joints (joint j at arc length ``(j + 1/2) h``) of rotational stiffness
+``k_j`` (N mm/rad, spread per joint by manufacturing scatter drawn from ``rng``).
+Quasi-static equilibrium per step, per segment:
+
+* Tendons apply the bending moment vector ``m`` (N mm, tension times the
+  tendon radius) at the proximal end. Along the segment the tension follows
+  the capstan law ``T_j = T_0 exp(-lambda mu alpha_j)``, ``alpha_j`` the wrap
+  angle accumulated up to joint j (a fixed wrap per vertebra passage plus the
+  bending of the joints before it). ``lambda`` in [-1, 1] is the mobilised
+  friction: +1 while the tendon is being pulled (tension decays distally),
+  -1 while it is released (friction holds the distal tension up), moving
+  between the two over ``friction_travel_mm`` of tendon travel (a Dahl-type
+  law). Loading and unloading therefore give different shapes: hysteresis.
+* Joint j bends by ``b_j = Rot(tau_j) (m g_j / k_j + c_j)``: ``g_j`` the
+  tension profile, ``c_j`` the joint's bending by gravity (zero unless the
+  vertebrae have mass), ``Rot(tau_j)`` a small azimuthal twist of the bending
+  plane growing quadratically along the segment.
+* The tendon displacement fixes the total bending seen in the tendon frame,
+  less the tendon's elastic stretch ``T L_tendon / EA``:
+  ``sum_j (m g_j / k_j + c_j) + m L_tendon / (EA r^2) = w_bar``, with ``w_bar``
+  the constant-curvature bending vector of the encoders. Solved for ``m`` in
+  closed form, iterating over the wrap angles (and gravity) a few times.
+
+This is deliberately not the estimator's model (linear curvature, linear
+azimuth drift): the curvature profile is exponential, history dependent and
+discrete, and the total bending falls short of the command. With the default
+parameters the constant-curvature model's tip error is about 3-6 % of the
+manipulator length over the workspace (``reproduce table4`` reports it).
+
+``[plant]`` keys (defaults in :class:`PlantParams`): ``vertebrae_per_segment``,
+``joint_stiffness``, ``stiffness_spread``, ``friction_coefficient``,
+``wrap_per_vertebra``, ``friction_travel_mm``, ``tendon_stiffness``, ``twist``,
+``vertebra_mass_g``, ``iterations``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from .._toml import check_no_unknown, take_number
+from ..errors import ConfigError
+
+__all__ = ["PlantParams", "FrictionPlant"]
+
+_G = 9.81e-3  # N per gram
+
+
+@dataclass(frozen=True)
+class PlantParams:
+    """Parameters of :class:`FrictionPlant` (the robot TOML's ``[plant]`` table).
+
+    Attributes
+    ----------
+    vertebrae_per_segment : int
+        Joints per segment (21: 42 vertebrae in all, as the paper's robot).
+    joint_stiffness : float
+        Rotational stiffness of one joint, N mm/rad.
+    stiffness_spread : float
+        Relative standard deviation of the per-joint stiffness (drawn from rng).
+    friction_coefficient : float
+        Capstan friction coefficient mu between tendon and vertebra.
+    wrap_per_vertebra : float
+        Wrap angle of a tendon passing one vertebra hole with the joint straight, rad.
+    friction_travel_mm : float
+        Tendon travel over which the friction reverses after a change of direction, mm.
+    tendon_stiffness : float
+        Axial stiffness E A of a tendon, N.
+    twist : float
+        Azimuthal twist of the bending plane at a segment's end, rad.
+    vertebra_mass_g : float
+        Mass of one vertebra, g; 0 turns gravity (along -z of the base frame) off.
+    iterations : int
+        Fixed-point iterations of the equilibrium per step.
+    """
+
+    vertebrae_per_segment: int = 21
+    joint_stiffness: float = 40.0
+    stiffness_spread: float = 0.1
+    friction_coefficient: float = 0.3
+    wrap_per_vertebra: float = 0.03
+    friction_travel_mm: float = 0.5
+    tendon_stiffness: float = 300.0
+    twist: float = 0.12
+    vertebra_mass_g: float = 0.0
+    iterations: int = 4
+
+    @classmethod
+    def from_robot(cls, robot) -> PlantParams:
+        """Parameters from ``robot.plant``; ConfigError naming the key when invalid."""
+        return cls.from_dict(robot.plant, where=f"{robot.source} [plant]")
+
+    @classmethod
+    def from_dict(cls, table: dict, where: str = "[plant]") -> PlantParams:
+        """Parameters from a ``[plant]`` table (missing keys take the defaults)."""
+        names = {f.name for f in fields(cls)}
+        check_no_unknown(table, names, where)
+        values = {}
+        defaults = cls()
+        for name in names:
+            default = getattr(defaults, name)
+            strict = name in {"vertebrae_per_segment", "joint_stiffness", "friction_travel_mm",
+                              "tendon_stiffness", "iterations"}
+            value = take_number(table, name, where, minimum=0.0, strict=strict, default=default)
+            if isinstance(default, int):
+                if value != int(value):
+                    raise ConfigError(f"{where}: {name} must be an integer, got {table[name]!r}")
+                value = int(value)
+            values[name] = value
+        if values["stiffness_spread"] >= 0.5:
+            raise ConfigError(f"{where}: stiffness_spread = {values['stiffness_spread']:g} "
+                              "is out of range (must be < 0.5)")
+        return cls(**values)
+
+
+class FrictionPlant:
+    """A simulated two-segment TDCR with tendon friction, hysteresis and twist.
+
+    Parameters
+    ----------
+    robot : Robot
+    params : PlantParams, optional
+        Default: :meth:`PlantParams.from_robot` (the robot's ``[plant]`` table).
+    rng : None, int or numpy.random.Generator
+        Draws the per-joint stiffness scatter; same seed, same robot.
+    q_a0 : array_like, shape (5,), optional
+        Initial actuation, mm (default straight at ``z_min``). Clipped to the limits.
+
+    Attributes
+    ----------
+    q_a : ndarray, shape (5,)
+        True actuator positions, mm.
+    limit_hit : bool
+        Whether the last command was outside the actuation limits (and clamped).
+    joint_bending : ndarray, shape (2, n, 2)
+        Bending vector (u, v) of every joint, rad.
+    """
+
+    def __init__(self, robot, params: PlantParams | None = None, rng=None, q_a0=None):
+        self.robot = robot
+        self.params = PlantParams.from_robot(robot) if params is None else params
+        rng = np.random.default_rng(rng)
+        p, g = self.params, robot.geometry
+        n = p.vertebrae_per_segment
+        scatter = np.clip(1.0 + p.stiffness_spread * rng.standard_normal((2, n)), 0.5, 1.5)
+        self._k = p.joint_stiffness * scatter  # (2, n)
+        self._h = np.array([g.L1, g.L2]) / n
+        frac = (np.arange(n) + 0.5) / n
+        tau = p.twist * frac**2
+        self._twist = np.stack([[np.cos(tau), -np.sin(tau)], [np.sin(tau), np.cos(tau)]])  # (2,2,n)
+        self._wrap0 = p.wrap_per_vertebra * (np.arange(n) + 0.5)  # (n,)
+        r = robot.tendon_radius
+        tendon_length = g.L0 + np.array([g.L1, g.L1 + g.Lmid + g.L2])
+        self._compliance = tendon_length / (p.tendon_stiffness * r * r)  # rad per N mm
+        self._mass = p.vertebra_mass_g * _G  # N per joint
+        # Arc lengths of the chain's nodes: segment start, every joint, segment end (per segment).
+        s_seg = np.concatenate([[0.0], (np.arange(n) + 0.5), [n]])
+        self._node_s = np.concatenate([s_seg * self._h[0], g.L1 + g.Lmid + s_seg * self._h[1],
+                                       [g.total_length]])
+        self._lambda = np.ones(2)
+        self.limit_hit = False
+        q0 = np.array([0.0, 0.0, 0.0, 0.0, robot.z_min]) if q_a0 is None else np.asarray(q_a0, float)
+        if q0.shape != (5,) or not np.all(np.isfinite(q0)):
+            raise ValueError(f"q_a0 must be 5 finite numbers, got {q_a0!r}")
+        self.q_a = robot.clip_actuation(q0)
+        self.joint_bending = np.zeros((2, n, 2))
+        self._solve()
+
+    # ---------------------------------------------------------------- motion
+    def step(self, q_a_command, dt: float) -> None:
+        """Move the actuators toward ``q_a_command`` (5,) mm for ``dt`` s and settle the body.
+
+        The command is clamped to the actuation limits (``limit_hit`` tells)
+        and the motion to ``robot.actuation_rate_max``.
+        """
+        cmd = np.asarray(q_a_command, dtype=float)
+        if cmd.shape != (5,) or not np.all(np.isfinite(cmd)):
+            raise ValueError(f"actuation command must be 5 finite numbers, got {q_a_command!r}")
+        if not dt > 0:
+            raise ValueError(f"dt must be > 0, got {dt!r}")
+        clipped = self.robot.clip_actuation(cmd)
+        self.limit_hit = bool(np.any(np.abs(clipped - cmd) > 1e-9))
+        limit = self.robot.actuation_rate_max * dt
+        old = self.q_a
+        self.q_a = old + np.clip(clipped - old, -limit, limit)
+        # Mobilised friction follows the travel of the pulled tendon (Dahl-type law).
+        travel = np.hypot(self.q_a[0:4:2], self.q_a[1:4:2]) - np.hypot(old[0:4:2], old[1:4:2])
+        direction = np.sign(travel)
+        decay = np.exp(-np.abs(travel) / self.params.friction_travel_mm)
+        self._lambda = np.where(direction != 0, direction + (self._lambda - direction) * decay,
+                                self._lambda)
+        self._solve()
+
+    def _solve(self) -> None:
+        """Quasi-static joint bending for the current actuation and friction state."""
+        p, r = self.params, self.robot.tendon_radius
+        w_bar = -self.q_a[:4].reshape(2, 2) / r  # constant-curvature bending vectors (2, 2)
+        b = np.repeat(w_bar[:, None, :] / p.vertebrae_per_segment, p.vertebrae_per_segment, axis=1)
+        gravity = np.zeros_like(b)
+        for _ in range(p.iterations):
+            mag = np.hypot(b[..., 0], b[..., 1])
+            wrap = self._wrap0 + np.cumsum(mag, axis=1) - 0.5 * mag
+            profile = np.exp(-self._lambda[:, None] * p.friction_coefficient * wrap)  # (2, n)
+            if self._mass > 0:
+                gravity = self._gravity_bending(b)
+            flex = profile / self._k
+            m = (w_bar - gravity.sum(axis=1)) / (flex.sum(axis=1) + self._compliance)[:, None]
+            local = m[:, None, :] * flex[..., None] + gravity  # tendon frame (2, n, 2)
+            b = np.einsum("ijn,knj->kni", self._twist, local)
+        self.joint_bending = b
+        self._nodes, self._R_tip = self._chain(b)
+
+    def _chain(self, b):
+        """Node positions (2 n + 5, 3) and tip rotation of joint bendings b (2, n, 2)."""
+        g = self.robot.geometry
+        n = b.shape[1]
+        R_joint = _rotations(b)  # (2, n, 3, 3)
+        nodes = np.empty((len(self._node_s), 3))
+        p = np.array([0.0, 0.0, g.L0 + self.q_a[4]])
+        R = np.eye(3)
+        i = 0
+        for k in range(2):
+            h = self._h[k]
+            nodes[i] = p
+            i += 1
+            for j in range(n):
+                p = p + R[:, 2] * (0.5 * h if j == 0 else h)
+                nodes[i] = p
+                i += 1
+                R = R @ R_joint[k, j]
+            p = p + R[:, 2] * (0.5 * h)
+            nodes[i] = p
+            i += 1
+            if k == 0:
+                p = p + R[:, 2] * g.Lmid
+        nodes[i] = p + R[:, 2] * g.Ltip
+        return nodes, R
+
+    def _gravity_bending(self, b):
+        """Joint bending by the weight of the distal vertebrae, tendon frame (2, n, 2)."""
+        n = b.shape[1]
+        R_joint = _rotations(b)
+        frames = np.empty((2 * n, 3, 3))
+        R = np.eye(3)
+        for idx in range(2 * n):
+            frames[idx] = R
+            R = R @ R_joint[idx // n, idx % n]
+        nodes = self._chain(b)[0]
+        joints = np.concatenate([nodes[1:n + 1], nodes[n + 3:2 * n + 3]])  # (2n, 3)
+        weight = np.array([0.0, 0.0, -self._mass])
+        # Moment at joint j of the joints distal to it: sum_i>j (p_i - p_j) x W.
+        distal_sum = np.cumsum(joints[::-1], axis=0)[::-1]
+        count = np.arange(2 * n, 0, -1)[:, None]
+        arm = (distal_sum - joints * count)  # sum over i >= j, the i = j term is zero
+        torque = np.cross(arm, weight)
+        local = np.einsum("nji,nj->ni", frames, torque)  # R^T torque
+        k = self._k.reshape(-1)
+        uv = np.stack([local[:, 1], -local[:, 0]], axis=-1) / k[:, None]  # rotation (wx, wy) -> (u, v)
+        uv = uv.reshape(2, n, 2)
+        return np.einsum("jin,knj->kni", self._twist, uv)  # into the tendon frame: Rot(-tau)
+
+    # ------------------------------------------------------------- readings
+    def encoders(self) -> np.ndarray:
+        """True encoder values (the actuator positions), (5,), mm."""
+        return self.q_a.copy()
+
+    def backbone(self, s) -> np.ndarray:
+        """True body points at arc lengths s (m,) from the start of segment 1, (m, 3), mm."""
+        s = np.clip(np.atleast_1d(np.asarray(s, dtype=float)), 0.0, self.robot.total_length)
+        idx = np.clip(np.searchsorted(self._node_s, s, side="right") - 1, 0, len(self._node_s) - 2)
+        s0, s1 = self._node_s[idx], self._node_s[idx + 1]
+        frac = np.where(s1 > s0, (s - s0) / np.where(s1 > s0, s1 - s0, 1.0), 0.0)
+        return self._nodes[idx] + frac[:, None] * (self._nodes[idx + 1] - self._nodes[idx])
+
+    def tip_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """True tip position (3,) mm and unit tip direction (3,)."""
+        return self._nodes[-1].copy(), self._R_tip[:, 2].copy()
+
+
+def _rotations(b):
+    """Rotation matrices of bending vectors b (..., 2): about (-v, u, 0) by |b|."""
+    u, v = b[..., 0], b[..., 1]
+    th = np.hypot(u, v)
+    safe = np.where(th > 0, th, 1.0)
+    cp, sp = np.where(th > 0, u / safe, 1.0), np.where(th > 0, v / safe, 0.0)
+    c, s = np.cos(th), np.sin(th)
+    R = np.empty(b.shape[:-1] + (3, 3))
+    R[..., 0, 0] = cp * cp * c + sp * sp
+    R[..., 0, 1] = R[..., 1, 0] = cp * sp * (c - 1.0)
+    R[..., 1, 1] = sp * sp * c + cp * cp
+    R[..., 0, 2] = cp * s
+    R[..., 1, 2] = sp * s
+    R[..., 2, 0] = -cp * s
+    R[..., 2, 1] = -sp * s
+    R[..., 2, 2] = c
+    return R

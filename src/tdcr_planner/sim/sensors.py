@@ -1,0 +1,91 @@
+"""Simulated sensors: motion-capture tip pose and motor encoders, with noise, dropouts, outliers."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..link.base import STATUS_LIMIT, STATUS_SENSOR_INVALID, Feedback
+
+__all__ = ["SensorParams", "Sensors"]
+
+
+@dataclass(frozen=True)
+class SensorParams:
+    """Noise model of the measurements.
+
+    Attributes
+    ----------
+    mocap_sigma_mm : float
+        Standard deviation of each tip position coordinate, mm (paper: 0.52 mm calibration).
+    direction_sigma : float
+        Standard deviation of the tip direction's angular error about each of
+        the two axes normal to it, rad.
+    encoder_resolution_mm : float
+        Encoder quantisation step, mm (0: exact).
+    dropout_prob : float
+        Probability that a sample has no tip pose (tracker lost the markers).
+    outlier_prob : float
+        Probability that the tip position jumps by ``outlier_mm`` in a random direction.
+    outlier_mm : float
+        Size of an outlier, mm.
+    """
+
+    mocap_sigma_mm: float = 0.5
+    direction_sigma: float = 0.005
+    encoder_resolution_mm: float = 0.001
+    dropout_prob: float = 0.0
+    outlier_prob: float = 0.0
+    outlier_mm: float = 20.0
+
+    def __post_init__(self) -> None:
+        for name in ("mocap_sigma_mm", "direction_sigma", "encoder_resolution_mm", "outlier_mm"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0):
+                raise ValueError(f"SensorParams.{name} must be a finite number >= 0, got {value!r}")
+        for name in ("dropout_prob", "outlier_prob"):
+            value = getattr(self, name)
+            if not (0.0 <= value <= 1.0):
+                raise ValueError(f"SensorParams.{name} must be in [0, 1], got {value!r}")
+
+
+class Sensors:
+    """Measures a :class:`~tdcr_planner.sim.plant.FrictionPlant`.
+
+    Parameters
+    ----------
+    params : SensorParams, optional
+    rng : None, int or numpy.random.Generator
+        Noise source; same seed, same measurements.
+    """
+
+    def __init__(self, params: SensorParams | None = None, rng=None):
+        self.params = SensorParams() if params is None else params
+        self._rng = np.random.default_rng(rng)
+
+    def measure(self, plant, t: float) -> Feedback:
+        """One sample of the plant at time t (s).
+
+        The tip pose is None (status ``STATUS_SENSOR_INVALID``) on a dropout;
+        ``STATUS_LIMIT`` is set when the plant's last command was clamped.
+        """
+        p, rng = self.params, self._rng
+        enc = plant.encoders()
+        if p.encoder_resolution_mm > 0:
+            enc = np.round(enc / p.encoder_resolution_mm) * p.encoder_resolution_mm
+        status = STATUS_LIMIT if plant.limit_hit else 0
+        # Draw every random number each sample so the noise stream does not depend on the events.
+        noise = rng.standard_normal(6)
+        events = rng.random(2)
+        jump = rng.standard_normal(3)
+        if events[0] < p.dropout_prob:
+            return Feedback(float(t), enc, None, None, status | STATUS_SENSOR_INVALID)
+        tip, direction = plant.tip_pose()
+        tip = tip + p.mocap_sigma_mm * noise[:3]
+        if events[1] < p.outlier_prob:
+            tip = tip + p.outlier_mm * jump / np.linalg.norm(jump)
+        tilt = p.direction_sigma * noise[3:]
+        tilt -= direction * (tilt @ direction)  # small rotation: perturb normal to the direction
+        direction = direction + tilt
+        return Feedback(float(t), enc, tip, direction / np.linalg.norm(direction), status)
