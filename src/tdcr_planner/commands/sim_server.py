@@ -1,0 +1,106 @@
+"""``tdcr-planner sim-server``: the simulated friction robot behind the UDP protocol (PROTOCOL.md)."""
+
+from __future__ import annotations
+
+import json
+import signal
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from ..cli import CliError, add_robot_option, load_robot
+
+
+def register(sub) -> None:
+    p = sub.add_parser("sim-server", help="serve the simulated robot over UDP (stands in for hardware)")
+    add_robot_option(p)
+    p.add_argument("--scene", default=None, metavar="S",
+                   help="built-in scene name or scene file: the robot starts at its start "
+                        "(default: straight, z_T at its lower limit)")
+    p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
+    p.add_argument("--port", type=int, default=None, metavar="P",
+                   help="UDP port (default 47600; 0: any free port, printed)")
+    p.add_argument("--rate", type=float, default=25.0, help="feedback and simulation rate, Hz")
+    p.add_argument("--watchdog-s", type=float, default=0.5, metavar="S",
+                   help="time without a valid command before the safe state, s")
+    p.add_argument("--loss", type=float, default=0.0, metavar="P",
+                   help="probability a datagram is lost, each direction, in [0, 1)")
+    p.add_argument("--latency-ms", type=float, default=0.0, metavar="M", help="one-way delay, ms")
+    p.add_argument("--jitter-ms", type=float, default=0.0, metavar="J",
+                   help="extra one-way delay drawn uniformly from [0, J], ms")
+    p.add_argument("--seed", type=int, default=None, metavar="N",
+                   help="seed of plant, sensors and network faults")
+    p.add_argument("--max-seconds", type=float, default=None, metavar="T",
+                   help="stop after T seconds (default: until Ctrl-C / SIGTERM)")
+    p.set_defaults(func=run)
+
+
+def start_actuation(robot, scene_name: str | Path | None) -> np.ndarray:
+    """The robot's initial actuation (5,) mm: the scene's start, or straight at z_min."""
+    if scene_name is None:
+        return robot.to_actuation(np.array([0.0, 0.0, 0.0, 0.0, robot.z_min]))
+    from ..scene import load_scene
+
+    scene = load_scene(scene_name)
+    if scene.start_configuration is not None:
+        q0 = scene.start_configuration
+    elif scene.start is not None:
+        res = robot.inverse(scene.start)
+        if not res.success:
+            raise CliError(f"--scene {scene_name}: start {scene.start.tolist()} is not reachable "
+                           f"({res.message})")
+        q0 = res.q
+    else:
+        return start_actuation(robot, None)
+    if not robot.within_limits(q0):
+        raise CliError(f"--scene {scene_name}: start configuration {np.round(q0, 4).tolist()} is outside "
+                       "the robot's limits")
+    return robot.to_actuation(q0)
+
+
+def run(args) -> int:
+    from ..link.server import SimServer
+    from ..link.udp import DEFAULT_PORT
+    from ..sim.plant import FrictionPlant
+    from ..sim.sensors import Sensors
+
+    robot = load_robot(args.robot)
+    port = DEFAULT_PORT if args.port is None else args.port
+    if not 0 <= port <= 65535:
+        raise CliError(f"--port must be in 0..65535, got {port}")
+    for name, value, ok in (("--rate", args.rate, args.rate > 0), ("--watchdog-s", args.watchdog_s,
+                            args.watchdog_s > 0), ("--loss", args.loss, 0 <= args.loss < 1),
+                            ("--latency-ms", args.latency_ms, args.latency_ms >= 0),
+                            ("--jitter-ms", args.jitter_ms, args.jitter_ms >= 0)):
+        if not (np.isfinite(value) and ok):
+            raise CliError(f"{name} = {value:g} is out of range")
+    if args.max_seconds is not None and not args.max_seconds > 0:
+        raise CliError(f"--max-seconds must be positive, got {args.max_seconds:g}")
+    q_a0 = start_actuation(robot, args.scene)
+    plant_rng, sensor_rng, net_rng = np.random.SeedSequence(args.seed).spawn(3)
+    plant = FrictionPlant(robot, rng=np.random.default_rng(plant_rng), q_a0=q_a0)
+    sensors = Sensors(rng=np.random.default_rng(sensor_rng))
+    try:
+        server = SimServer(robot, plant, sensors, host=args.host, port=port, rate=args.rate,
+                           watchdog_s=args.watchdog_s, loss=args.loss, latency_ms=args.latency_ms,
+                           jitter_ms=args.jitter_ms, rng=np.random.default_rng(net_rng))
+    except OSError as exc:
+        raise CliError(str(exc), 1) from None
+
+    def on_signal(signum, frame):
+        server.request_stop()
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    print(f"sim-server listening on {server.url} (rate {args.rate:g} Hz, watchdog {args.watchdog_s:g} s, "
+          f"start q_A {np.round(q_a0, 3).tolist()} mm)", flush=True)
+    try:
+        server.serve(args.max_seconds)
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+        server.stop()
+    counts = {k: v for k, v in server.counters().items() if v}
+    print(f"sim-server stopped: {json.dumps(counts)}", flush=True)
+    sys.stdout.flush()
+    return 0

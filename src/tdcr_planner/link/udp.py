@@ -1,0 +1,308 @@
+"""The controller's side of the UDP robot link (PROTOCOL.md): a :class:`RobotLink` to a remote robot.
+
+The socket is non-blocking: :meth:`UdpLink.receive` drains whatever arrived
+since the last call and returns the newest valid feedback, so the loop never
+waits on the network. Safety on this side:
+
+- every command is clipped onto the robot's actuation limits and its step from
+  the previous command is scaled down to the rate limits (``actuation_rate_max *
+  period``) before it is sent;
+- a feedback is fresh for two control periods after it arrives; a period
+  without a new feedback returns None (the loop runs its prediction step only);
+- after ``max_missing`` periods without feedback, or when the robot reports its
+  safe state (estop) or says bye, the link re-sends the last target (hold) and
+  raises :class:`LinkError` so the loop stops the motion.
+"""
+
+from __future__ import annotations
+
+import math
+import select
+import socket
+import time
+from dataclasses import dataclass
+from urllib.parse import urlsplit
+
+import numpy as np
+
+from . import protocol as p
+from .base import STATUS_ESTOP, Feedback, LinkError, RobotLink, TrueState
+
+__all__ = ["UdpLink", "LinkTiming", "link_from_url", "check_start", "DEFAULT_PORT",
+           "START_TOLERANCE_MM"]
+
+#: Port ``tdcr-planner sim-server`` listens on unless told otherwise.
+DEFAULT_PORT = 47600
+#: Largest difference per actuation (tendon or translation) between the robot's encoders and the
+#: plan's start before a run refuses to move, mm.
+START_TOLERANCE_MM = 0.5
+_NAMES = ("q11", "q12", "q21", "q22", "z_T")
+
+
+@dataclass(frozen=True)
+class LinkTiming:
+    """Timing of the commands sent so far.
+
+    Attributes
+    ----------
+    cycles : int
+        Commands sent.
+    achieved_rate_hz : float
+        ``(cycles - 1) / (last send - first send)``; nan with fewer than two.
+    missed_deadlines : int
+        Intervals between consecutive commands longer than 1.5 control periods.
+    max_interval_s : float
+        Longest interval between consecutive commands, s (0 with fewer than two).
+    """
+
+    cycles: int
+    achieved_rate_hz: float
+    missed_deadlines: int
+    max_interval_s: float
+
+
+class UdpLink(RobotLink):
+    """Talk to a robot (or ``tdcr-planner sim-server``) at ``host:port``.
+
+    Parameters
+    ----------
+    robot : Robot
+        Limits used to clamp commands.
+    host, port : str, int
+        The robot's address.
+    period : float
+        Control period, s.
+    bind_host : str
+        Local address to bind (an ephemeral port on it).
+    open_timeout : float
+        Time :meth:`open` waits for the first feedback, s (the hello is re-sent every period).
+    max_missing : int
+        Control periods without feedback after which the motion is stopped.
+    truth : callable, optional
+        Returns a :class:`TrueState`; only for a simulated robot running in the same
+        process (tests, benchmarks), since ground truth does not travel over the protocol.
+    """
+
+    realtime = True
+
+    def __init__(self, robot, host: str = "127.0.0.1", port: int = DEFAULT_PORT, *,
+                 period: float = 0.04, bind_host: str = "127.0.0.1", open_timeout: float = 2.0,
+                 max_missing: int = 10, truth=None):
+        if not (math.isfinite(period) and period > 0):
+            raise ValueError(f"period = {period!r} s must be positive")
+        if int(max_missing) < 1:
+            raise ValueError(f"max_missing = {max_missing!r} must be >= 1")
+        self.robot = robot
+        self.peer = (socket.gethostbyname(host), int(port))
+        self.period = float(period)
+        self.bind_host = bind_host
+        self.open_timeout = float(open_timeout)
+        self.max_missing = int(max_missing)
+        self._truth = truth
+        self._sock: socket.socket | None = None
+        self._seq = 0
+        self._hello_seq = 0
+        self._fb_seq: int | None = None
+        self._last_arrival = 0.0
+        self._last_sent: np.ndarray | None = None
+        self._send_times: list[float] = []
+        self._counters = dict.fromkeys(p.REASONS + ("received", "feedback", "sent", "clamped_commands",
+                                                    "missing_periods"), 0)
+
+    @property
+    def url(self) -> str:
+        return f"udp://{self.peer[0]}:{self.peer[1]}"
+
+    # ------------------------------------------------------------- session
+    def open(self) -> Feedback:
+        """Send hello and wait for the first feedback (LinkError after ``open_timeout``)."""
+        if self._sock is not None:
+            raise LinkError(f"link to {self.url} is already open")
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            sock.bind((self.bind_host, 0))
+        except OSError as exc:
+            sock.close()
+            raise LinkError(f"cannot bind {self.bind_host}: {exc.strerror or exc}") from None
+        sock.setblocking(False)
+        self._sock = sock
+        try:
+            return self._handshake()
+        except LinkError:
+            self._shut()
+            raise
+
+    def _handshake(self) -> Feedback:
+        sock, deadline = self._sock, time.monotonic() + self.open_timeout
+        while True:
+            self._hello_seq = self._seq
+            self._send(p.encode(p.Hello(self._next())))
+            resend = min(time.monotonic() + self.period, deadline)
+            while (now := time.monotonic()) < resend:
+                select.select([sock], [], [], resend - now)
+                msg = self._drain()
+                if msg is not None:
+                    self._last_sent = np.asarray(msg.encoders, dtype=float).copy()
+                    return self._feedback(msg)
+            if time.monotonic() >= deadline:
+                raise LinkError(f"no answer from {self.url} within {self.open_timeout:g} s "
+                                "(is the robot or `tdcr-planner sim-server` running there?)")
+
+    def send(self, q_a: np.ndarray) -> None:
+        """Send target q_A (5,) mm, clipped to the limits and rate-limited from the last target."""
+        sock = self._require()
+        q = np.asarray(q_a, dtype=float).reshape(-1)
+        if q.size != 5 or not np.all(np.isfinite(q)):
+            raise ValueError(f"q_a must be 5 finite numbers, got {q_a!r}")
+        target = self.robot.clip_actuation(q)
+        delta = target - self._last_sent
+        max_step = self.robot.actuation_rate_max * self.period
+        # one scale on all axes keeps the step on the line to the target (inside the convex limit set)
+        scale = min(1.0, float(np.min(max_step / np.maximum(np.abs(delta), 1e-300))))
+        target = self._last_sent + scale * delta
+        if scale < 1.0 or np.any(np.abs(target - q) > 1e-9):
+            self._counters["clamped_commands"] += 1
+        self._last_sent = target
+        self._send_times.append(time.monotonic())
+        self._send(p.encode(p.Command(self._next(), time.monotonic_ns(), target)), sock)
+
+    def receive(self) -> Feedback | None:
+        """The newest feedback that arrived since the last call, or None.
+
+        Raises LinkError (after re-sending the last target) when no feedback came
+        for ``max_missing`` periods, when the robot is in its safe state, or when
+        it ended the session.
+        """
+        self._require()
+        msg = self._drain()
+        now = time.monotonic()
+        if msg is None:
+            self._counters["missing_periods"] += 1
+            silent = now - self._last_arrival
+            if silent > self.max_missing * self.period:
+                self._hold()
+                raise LinkError(f"no valid feedback from {self.url} for {silent:.2f} s (more than "
+                                f"{self.max_missing} control periods): motion stopped, holding position")
+            return None
+        if msg.status & STATUS_ESTOP:
+            self._hold()
+            raise LinkError(f"robot at {self.url} is in its safe state (estop: no valid command for its "
+                            "watchdog time); motion stopped")
+        return self._feedback(msg)
+
+    def close(self) -> None:
+        """Say bye and close the socket (idempotent)."""
+        if self._sock is not None:
+            self._send(p.encode(p.Bye(self._next())))
+            self._shut()
+
+    def truth(self) -> TrueState | None:
+        return self._truth() if self._truth is not None else None
+
+    def counters(self) -> dict[str, int]:
+        """Dropped datagrams by reason (:data:`protocol.REASONS`), plus traffic counts."""
+        return dict(self._counters)
+
+    def timing(self) -> LinkTiming:
+        """Achieved command rate and missed deadlines so far."""
+        t = np.asarray(self._send_times)
+        if t.size < 2:
+            return LinkTiming(int(t.size), math.nan, 0, 0.0)
+        dt = np.diff(t)
+        return LinkTiming(int(t.size), float((t.size - 1) / (t[-1] - t[0])),
+                          int(np.sum(dt > 1.5 * self.period)), float(dt.max()))
+
+    # ------------------------------------------------------------- helpers
+    def _require(self) -> socket.socket:
+        if self._sock is None:
+            raise LinkError(f"link to {self.url} is not open")
+        return self._sock
+
+    def _next(self) -> int:
+        seq, self._seq = self._seq, p.next_seq(self._seq)
+        return seq
+
+    def _send(self, data: bytes, sock: socket.socket | None = None) -> None:
+        try:
+            (sock or self._sock).sendto(data, self.peer)
+        except OSError as exc:
+            raise LinkError(f"cannot send to {self.url}: {exc.strerror or exc}") from None
+        self._counters["sent"] += 1
+
+    def _shut(self) -> None:
+        self._sock.close()
+        self._sock = None
+
+    def _hold(self) -> None:
+        """Re-send the last target so the robot stops there rather than waiting for its watchdog."""
+        if self._last_sent is None:  # no feedback yet: nothing was commanded
+            return
+        try:
+            self._send(p.encode(p.Command(self._next(), time.monotonic_ns(), self._last_sent)))
+        except LinkError:
+            pass  # the robot's watchdog holds it anyway
+
+    def _drain(self) -> p.FeedbackMessage | None:
+        """Read every waiting datagram; the newest valid feedback, or None. LinkError on bye."""
+        newest = None
+        while True:
+            try:
+                data, addr = self._sock.recvfrom(65536)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:  # ICMP port unreachable: the robot is not (yet) there
+                continue
+            self._counters["received"] += 1
+            if addr[:2] != self.peer:
+                self._counters["foreign_peer"] += 1
+                continue
+            msg = p.decode(data, accept=(p.KIND_FEEDBACK, p.KIND_BYE))
+            if isinstance(msg, p.Rejected):
+                self._counters[msg.reason] += 1
+            elif isinstance(msg, p.Bye):
+                self._hold()
+                raise LinkError(f"robot at {self.url} ended the session (bye)")
+            elif self._fb_seq is not None and not p.seq_after(msg.seq, self._fb_seq):
+                self._counters["stale"] += 1
+            else:
+                self._fb_seq = msg.seq
+                self._counters["feedback"] += 1
+                newest = msg
+        if newest is not None:
+            self._last_arrival = time.monotonic()
+        return newest
+
+    def _feedback(self, msg: p.FeedbackMessage) -> Feedback:
+        ack = -1 if msg.ack_seq == self._hello_seq else msg.ack_seq
+        return Feedback(t=msg.t_ns * 1e-9, encoders=msg.encoders, tip_position=msg.tip_position,
+                        tip_direction=msg.tip_direction, status=msg.status, ack_seq=ack)
+
+
+def link_from_url(url: str, robot, period: float = 0.04, **options) -> UdpLink:
+    """A :class:`UdpLink` for ``udp://HOST:PORT`` (ValueError naming the URL otherwise)."""
+    parts = urlsplit(str(url))
+    try:
+        port = parts.port
+    except ValueError:
+        port = None
+    if parts.scheme != "udp" or not parts.hostname or port is None or parts.path not in ("", "/"):
+        raise ValueError(f"--link must be udp://HOST:PORT, got {url!r}")
+    try:
+        return UdpLink(robot, parts.hostname, port, period=period, **options)
+    except OSError as exc:
+        raise ValueError(f"--link {url!r}: cannot resolve host {parts.hostname!r} ({exc})") from None
+
+
+def check_start(encoders, q_a_start, tol: float = START_TOLERANCE_MM) -> None:
+    """Refuse to move when the robot is not at the plan's start.
+
+    Raises LinkError naming the worst actuation when any of the five encoder
+    readings (mm) differs from ``q_a_start`` (5,) by more than ``tol`` mm.
+    """
+    diff = np.abs(np.asarray(encoders, dtype=float) - np.asarray(q_a_start, dtype=float))
+    k = int(np.argmax(diff))
+    if diff[k] > tol:
+        raise LinkError(f"robot encoders differ from the plan's start by {diff[k]:.2f} mm on {_NAMES[k]} "
+                        f"(encoders {np.round(encoders, 3).tolist()}, plan start "
+                        f"{np.round(q_a_start, 3).tolist()}, tolerance {tol:g} mm): move the robot to the "
+                        "plan's start configuration first")

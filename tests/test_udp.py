@@ -1,0 +1,449 @@
+"""UDP link over loopback: client, simulated robot server, faults. Ephemeral ports only."""
+
+from __future__ import annotations
+
+import os
+import select
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from tdcr_planner.link import protocol as p
+from tdcr_planner.link.base import STATUS_ESTOP, STATUS_LIMIT, STATUS_REJECTED, Feedback, LinkError
+from tdcr_planner.link.server import DROP_REASONS, SimServer
+from tdcr_planner.link.udp import UdpLink, check_start, link_from_url
+from tdcr_planner.robot import Robot
+
+ROBOT = Robot.default()
+Q0 = ROBOT.to_actuation(np.array([0.3, 0.5, 0.2, -1.0, 10.0]))
+
+
+class IdealPlant:
+    """Test-only plant: follows its set point exactly (server mechanics, not physics)."""
+
+    limit_hit = False
+
+    def __init__(self, q_a0):
+        self.q_a = np.array(q_a0, dtype=float)
+        self.steps = []
+
+    def step(self, q_a, dt):
+        self.steps.append(np.array(q_a))
+        self.q_a = np.array(q_a, dtype=float)
+
+
+class IdealSensors:
+    """Test-only sensors: exact encoders and constant-curvature tip pose."""
+
+    def measure(self, plant, t):
+        q = ROBOT.to_configuration(plant.q_a)
+        return Feedback(t, plant.q_a.copy(), ROBOT.tip_position(q), ROBOT.tip_direction(q), 0)
+
+
+def make_server(q_a0=Q0, **options):
+    options = {"rate": 50.0, "watchdog_s": 0.3, **options}
+    plant = IdealPlant(q_a0)
+    return SimServer(ROBOT, plant, IdealSensors(), **options), plant
+
+
+def wait_for(predicate, timeout=3.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(0.005)
+    return False
+
+
+def run_cycles(link, n, target_fn):
+    """Drive the link like the loop does: send, sleep one period, receive."""
+    fbs = []
+    for k in range(n):
+        link.send(target_fn(k))
+        time.sleep(link.period)
+        fbs.append(link.receive())
+    return fbs
+
+
+def within(q_a):
+    return np.allclose(ROBOT.clip_actuation(q_a), q_a, atol=1e-9, rtol=0)
+
+
+def test_open_send_receive_and_ack():
+    server, plant = make_server()
+    with server, UdpLink(ROBOT, *server.address, period=0.02) as link:
+        first = link.open()
+        np.testing.assert_allclose(first.encoders, Q0)
+        assert first.ack_seq == -1 and first.status == 0
+        goal = Q0 + np.array([0.1, -0.1, 0.05, 0.0, 0.2])
+        fbs = run_cycles(link, 10, lambda k: goal)
+        last = [f for f in fbs if f is not None][-1]
+        np.testing.assert_allclose(last.encoders, goal, atol=1e-12)
+        assert last.ack_seq == 10  # hello had seq 0, commands 1..10
+        assert server.counters()["commands"] == 10 and server.dropped() == 0
+        assert link.counters()["clamped_commands"] == 0
+    assert server.state().peer is None
+
+
+def test_client_clamps_and_rate_limits_before_sending():
+    server, plant = make_server()
+    with server, UdpLink(ROBOT, *server.address, period=0.02) as link:
+        link.open()
+        far = np.array([100.0, 0.0, 0.0, 0.0, 500.0])  # outside both tendon and z limits
+        run_cycles(link, 3, lambda k: far)
+        assert wait_for(lambda: server.counters()["commands"] == 3)
+        target = server.state().target
+        step = ROBOT.actuation_rate_max * 0.02
+        direction = ROBOT.clip_actuation(far) - Q0
+        scale = np.min(step / np.abs(direction))
+        np.testing.assert_allclose(target, Q0 + 3 * scale * direction, atol=1e-9)
+        assert link.counters()["clamped_commands"] == 3
+        assert server.counters()["clamped"] == 0 and server.counters()["rejected"] == 0
+
+
+class RawController:
+    """A bare protocol speaker, to send what UdpLink never would."""
+
+    def __init__(self, server):
+        self.addr = server.address
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(2.0)
+        self.seq = 0
+
+    def send(self, msg):
+        self.sock.sendto(p.encode(msg), self.addr)
+
+    def hello(self):
+        self.seq += 1
+        self.send(p.Hello(self.seq))
+        return self.feedback()
+
+    def command(self, q_a):
+        self.seq += 1
+        self.send(p.Command(self.seq, time.monotonic_ns(), np.asarray(q_a, float)))
+        return self.seq
+
+    def feedback(self, after_seq=None):
+        """Next feedback (optionally the first acknowledging ``after_seq`` or later)."""
+        while True:
+            msg = p.decode(self.sock.recv(2048))
+            if isinstance(msg, p.FeedbackMessage) and (after_seq is None or msg.ack_seq >= after_seq):
+                return msg
+
+    def fresh(self):
+        """The next feedback sent after everything already queued."""
+        self.sock.setblocking(False)
+        try:
+            while True:
+                self.sock.recv(2048)
+        except BlockingIOError:
+            pass
+        self.sock.settimeout(2.0)
+        return self.feedback()
+
+    def close(self):
+        self.sock.close()
+
+
+def test_server_clamps_out_of_limit_targets_and_rejects_jumps():
+    edge = ROBOT.clip_actuation(np.array([ROBOT.tendon_max, 0, 0, 0, ROBOT.z_max]))
+    server, plant = make_server(q_a0=edge)
+    raw = RawController(server)
+    with server:
+        raw.hello()
+        seq = raw.command(edge + np.array([0.05, 0, 0, 0, 0.05]))  # just outside: clamp
+        fb = raw.feedback(seq)
+        assert fb.status & STATUS_LIMIT and not fb.status & STATUS_REJECTED
+        np.testing.assert_allclose(server.state().target, edge, atol=1e-9)
+        jump = edge - np.array([8.0, 0, 0, 0, 20.0])  # 20 mm in one command: more than 0.3 s of travel
+        raw.command(jump)
+        assert wait_for(lambda: server.counters()["rejected"] == 1)
+        fb = raw.fresh()
+        assert fb.status & STATUS_REJECTED and fb.ack_seq == seq
+        np.testing.assert_allclose(server.state().target, edge, atol=1e-9)
+        ok = raw.command(edge - np.array([1.0, 0, 0, 0, 1.0]))
+        fb = raw.feedback(ok)
+        assert not fb.status & STATUS_REJECTED
+        assert wait_for(lambda: np.allclose(plant.q_a, edge - np.array([1.0, 0, 0, 0, 1.0])))
+    raw.close()
+    steps = np.array(plant.steps)
+    assert all(within(q) for q in steps)
+    assert np.all(np.abs(np.diff(steps, axis=0)) <= ROBOT.actuation_rate_max / 50.0 + 1e-9)
+    assert server.counters()["clamped"] == 1
+
+
+def test_peer_lock_and_watchdog_safe_state():
+    server, plant = make_server(watchdog_s=0.2)
+    owner, intruder = RawController(server), RawController(server)
+    with server:
+        owner.hello()
+        intruder.send(p.Hello(1))
+        intruder.send(p.Command(2, 0, Q0 + 0.5))
+        assert wait_for(lambda: server.counters()["foreign_peer"] == 2)
+        assert server.state().peer == owner.sock.getsockname()
+        seq = owner.command(Q0 + 0.1)
+        t_last = time.monotonic()
+        owner.feedback(seq)
+        # the owner goes silent: estop within the watchdog time, position held
+        assert wait_for(lambda: server.state().estop, timeout=2.0)
+        elapsed = time.monotonic() - t_last
+        state = server.state()
+        assert 0.2 <= state.watchdog_trip_s <= 0.2 + server.period
+        assert elapsed >= 0.2
+        held = state.setpoint.copy()
+        np.testing.assert_allclose(state.target, held)
+        assert owner.fresh().status & STATUS_ESTOP
+        owner.command(Q0 + 0.3)
+        assert wait_for(lambda: server.counters()["estop"] == 1)
+        np.testing.assert_allclose(server.state().target, held)
+        # a new controller may take over a robot in its safe state; hello clears estop
+        fb = intruder.hello()
+        assert not fb.status & STATUS_ESTOP
+        assert server.state().peer == intruder.sock.getsockname()
+        assert server.counters()["watchdog_trips"] == 1
+    owner.close()
+    intruder.close()
+
+
+def test_stopping_the_controller_mid_run_trips_watchdog():
+    server, plant = make_server(watchdog_s=0.25)
+    with server:
+        link = UdpLink(ROBOT, *server.address, period=0.02)
+        link.open()
+        run_cycles(link, 10, lambda k: Q0 + 0.02 * k)
+        link._sock.close()  # the controller dies: no bye, no more commands
+        link._sock = None
+        assert wait_for(lambda: server.state().estop, timeout=2.0)
+        assert 0.25 <= server.state().watchdog_trip_s <= 0.25 + server.period
+        held = server.state().setpoint
+        time.sleep(0.1)
+        np.testing.assert_allclose(server.state().setpoint, held)
+
+
+def test_link_raises_on_estop_and_rearms_with_hello():
+    server, _ = make_server(watchdog_s=0.15)
+    with server, UdpLink(ROBOT, *server.address, period=0.02) as link:
+        link.open()
+        time.sleep(0.3)  # no command within the watchdog time
+        with pytest.raises(LinkError, match=r"is in its safe state \(estop"):
+            for _ in range(5):
+                link.receive()
+                time.sleep(0.02)
+    with server.__class__(ROBOT, IdealPlant(Q0), IdealSensors(), rate=50.0) as again:
+        with UdpLink(ROBOT, *again.address, period=0.02) as link:
+            assert not link.open().status & STATUS_ESTOP
+
+
+class SilentRobot:
+    """Answers the hello with one feedback, then reads commands and says nothing."""
+
+    def __init__(self):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(2.0)
+
+    def answer_hello(self):
+        data, addr = self.sock.recvfrom(2048)
+        hello = p.decode(data)
+        assert isinstance(hello, p.Hello)
+        self.sock.sendto(p.encode(p.FeedbackMessage(0, 0, hello.seq, 0, Q0, None, None, 0)), addr)
+
+    def commands(self):
+        out = []
+        self.sock.settimeout(0.0)
+        try:
+            while True:
+                out.append(p.decode(self.sock.recv(2048)))
+        except BlockingIOError:
+            return out
+
+
+def test_missing_feedback_stops_motion_and_holds():
+    robot = SilentRobot()
+    link = UdpLink(ROBOT, *robot.sock.getsockname(), period=0.01, max_missing=5)
+
+    t = threading.Thread(target=robot.answer_hello)
+    t.start()
+    first = link.open()
+    t.join()
+    assert first.tip_position is None and first.ack_seq == -1
+    link.send(Q0 + 0.05)
+    with pytest.raises(LinkError, match=r"no valid feedback from udp://127\.0\.0\.1:\d+ for 0\.\d\d s "
+                                        r"\(more than 5 control periods\): motion stopped, holding position"):
+        for _ in range(100):
+            assert link.receive() is None
+            time.sleep(0.01)
+    assert 5 <= link.counters()["missing_periods"] <= 10
+    link.close()
+    cmds = robot.commands()
+    assert [type(m).__name__ for m in cmds] == ["Command", "Command", "Bye"]
+    np.testing.assert_allclose(cmds[1].q_a, cmds[0].q_a)  # the hold re-sends the last target
+    robot.sock.close()
+
+
+def test_open_times_out_with_clear_message():
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))  # bound but never answering
+    link = UdpLink(ROBOT, *s.getsockname(), period=0.02, open_timeout=0.1)
+    with pytest.raises(LinkError, match=r"no answer from udp://127\.0\.0\.1:\d+ within 0\.1 s \(is the"):
+        link.open()
+    with pytest.raises(LinkError, match="is not open"):
+        link.send(Q0)
+    s.close()
+
+
+def test_link_from_url_and_start_check():
+    link = link_from_url("udp://127.0.0.1:5005", ROBOT, 0.04)
+    assert link.peer == ("127.0.0.1", 5005) and link.period == 0.04 and link.realtime
+    for bad in ("127.0.0.1:5005", "tcp://127.0.0.1:5005", "udp://127.0.0.1", "udp://h:99999", "udp://h:1/x"):
+        with pytest.raises(ValueError, match=r"--link must be udp://HOST:PORT, got "):
+            link_from_url(bad, ROBOT)
+    check_start(Q0 + 0.4, Q0)
+    with pytest.raises(LinkError, match=r"robot encoders differ from the plan's start by 0\.60 mm on q21 "):
+        check_start(Q0 + np.array([0, 0.1, 0.6, 0, 0]), Q0)
+
+
+def test_injected_loss_is_seeded():
+    counts = []
+    for _ in range(2):
+        server, _ = make_server(loss=0.3, rng=7)
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        with server:
+            for i in range(200):
+                s.sendto(bytes([i % 256]) * 8, server.address)
+            assert wait_for(lambda srv=server: srv.counters()["received"] == 200)
+        s.close()
+        c = server.counters()
+        counts.append(c["lost_in"])
+        assert c["lost_in"] + c["length"] == 200
+    expected = int(np.sum(np.random.default_rng(7).random(200) < 0.3))
+    assert counts == [expected, expected]
+
+
+def test_latency_delays_feedback():
+    server, _ = make_server(latency_ms=60.0)
+    raw = RawController(server)
+    with server:
+        t0 = time.monotonic()
+        raw.hello()
+        assert time.monotonic() - t0 >= 0.12  # hello in, feedback out: two one-way delays
+    raw.close()
+
+
+def hostile_datagrams(rng, replays):
+    """The k-th hostile datagram: random bytes, bad CRC, NaN payload, replay, bad header."""
+    kinds = rng.integers(0, 6, size=10_000)
+    for k in kinds:
+        if k == 0:
+            yield "own", rng.bytes(int(rng.integers(0, 200)))
+        elif k == 1:
+            good = bytearray(p.encode(p.Command(int(rng.integers(2**32)), 0, Q0)))
+            good[int(rng.integers(12, 64))] ^= 0xFF
+            yield "own", bytes(good)
+        elif k == 2:
+            q = Q0.copy()
+            q[int(rng.integers(5))] = [np.nan, np.inf, -np.inf][int(rng.integers(3))]
+            body = np.array([0], "<u8").tobytes() + q.astype("<f8").tobytes()
+            yield "own", p.frame(p.KIND_COMMAND, 2**31, body)
+        elif k == 3:
+            yield "own", replays[int(rng.integers(len(replays)))]
+        elif k == 4:
+            yield "other", p.encode(p.Command(int(rng.integers(2**32)), 0, Q0 + 1.0))
+        else:
+            yield "other", p.encode(p.Hello(int(rng.integers(2**32))))
+
+
+@pytest.mark.slow
+def test_ten_thousand_hostile_datagrams_do_not_disturb_the_controller():
+    server, plant = make_server(rate=25.0, watchdog_s=0.5)
+    link = UdpLink(ROBOT, *server.address, period=0.04)
+    other = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    other.bind(("127.0.0.1", 0))
+    rng = np.random.default_rng(1)
+    goal = Q0 + np.array([2.0, -1.0, 1.5, 0.5, 3.0])
+    with server:
+        link.open()
+        # record real commands to replay them later from the controller's own address
+        captured = []
+        orig_send = link._send
+
+        def capture(data, sock=None):
+            captured.append(data)
+            orig_send(data, sock)
+
+        link._send = capture
+
+        fbs, errors = [], []
+        stop = threading.Event()
+
+        def controller():
+            k = 0
+            try:
+                while not stop.is_set():
+                    link.send(Q0 + (goal - Q0) * min(1.0, k / 50))
+                    time.sleep(0.04)
+                    fbs.append(link.receive())
+                    k += 1
+            except Exception as exc:  # surfaces in the main thread
+                errors.append(exc)
+
+        thread = threading.Thread(target=controller)
+        thread.start()
+        assert wait_for(lambda: len(captured) > 3)
+        replays = list(captured[:3])
+        sent = 0
+        for i, (source, data) in enumerate(hostile_datagrams(rng, replays)):
+            (link._sock if source == "own" else other).sendto(data, server.address)
+            sent += 1
+            if i % 200 == 199:  # pace so the kernel's receive buffer never overflows
+                assert wait_for(lambda n=sent: server.dropped() >= n - 10, timeout=5.0)
+        assert wait_for(lambda: server.dropped() == sent, timeout=5.0)
+        time.sleep(0.2)
+        stop.set()
+        thread.join()
+        link.close()
+    other.close()
+    assert not errors
+    c = server.counters()
+    assert server.dropped() == 10_000
+    assert c["received"] == 10_000 + c["commands"] + c["hellos"] + c["byes"]
+    assert c["rejected"] == 0 and c["watchdog_trips"] == 0 and not server.state().estop
+    for reason in ("length", "crc", "nonfinite", "stale", "foreign_peer"):
+        assert c[reason] > 0, reason
+    assert set(k for k in DROP_REASONS if c[k]) <= {"length", "magic", "version", "kind", "crc",
+                                                     "nonfinite", "stale", "foreign_peer"}
+    # the real controller kept being served: every command applied, feedback most periods
+    assert c["commands"] == link.counters()["sent"] - 2  # all but hello and bye
+    assert sum(f is not None for f in fbs) >= 0.8 * len(fbs)
+    assert all(within(q) for q in plant.steps)
+    assert np.all(np.abs(np.diff(np.array(plant.steps), axis=0)) <= ROBOT.actuation_rate_max / 25 + 1e-9)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_sim_server_cli_shuts_down_cleanly(sig, tmp_path):
+    proc = subprocess.Popen([sys.executable, "-m", "tdcr_planner.cli", "sim-server", "--port", "0",
+                             "--max-seconds", "20"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    try:
+        ready, _, _ = select.select([proc.stdout], [], [], 15.0)
+        assert ready
+        line = proc.stdout.readline()
+        assert line.startswith("sim-server listening on udp://127.0.0.1:")
+        link = link_from_url(line.split()[3], ROBOT, 0.04)
+        first = link.open()
+        np.testing.assert_allclose(first.encoders, np.zeros(5), atol=0.05)  # straight without a scene
+        link.send(first.encoders)
+        link.close()
+        proc.send_signal(sig)
+        out, err = proc.communicate(timeout=10)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, err
+    assert "sim-server stopped" in out and '"hellos": 1' in out
