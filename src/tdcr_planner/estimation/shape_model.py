@@ -90,10 +90,10 @@ def shape_frames(robot, q_a, psi, s):
         Tip frame orientation ``R1 R2``.
     """
     psi = np.asarray(psi, dtype=float)
+    if psi.shape[-1:] != (4,) or psi.ndim > 2:
+        raise ValueError(f"psi must have shape (4,) or (n, 4), got {psi.shape}")
     single = psi.ndim == 1
     psi = np.atleast_2d(psi)
-    if psi.shape[-1] != 4 or psi.ndim != 2:
-        raise ValueError(f"psi must have shape (4,) or (n, 4), got {psi.shape}")
     q_a = np.asarray(q_a, dtype=float)
     if q_a.shape != (5,):
         raise ValueError(f"q_a must have shape (5,), got {q_a.shape}")

@@ -1,0 +1,66 @@
+"""Simulated sensors."""
+
+import numpy as np
+import pytest
+
+from tdcr_planner.link.base import STATUS_LIMIT, STATUS_SENSOR_INVALID
+from tdcr_planner.robot import Robot
+from tdcr_planner.sim.plant import FrictionPlant
+from tdcr_planner.sim.sensors import SensorParams, Sensors
+
+ROBOT = Robot.default()
+
+
+@pytest.fixture
+def plant():
+    return FrictionPlant(ROBOT, rng=0, q_a0=ROBOT.to_actuation([1.0, 0.5, 0.8, -1.0, 10.0]))
+
+
+def test_noise_statistics(plant):
+    sensors = Sensors(rng=1)
+    tip, d = plant.tip_pose()
+    samples = [sensors.measure(plant, 0.0) for _ in range(4000)]
+    pos = np.array([f.tip_position for f in samples])
+    dirs = np.array([f.tip_direction for f in samples])
+    assert np.std(pos - tip, axis=0) == pytest.approx([0.5, 0.5, 0.5], rel=0.06)
+    np.testing.assert_allclose(np.linalg.norm(dirs, axis=1), 1.0, atol=1e-12)
+    angle = np.arccos(np.clip(dirs @ d, -1, 1))
+    # Two normal axes with sigma 0.005 rad each: the angle is Rayleigh, rms = sqrt(2) sigma.
+    assert np.sqrt(np.mean(angle**2)) == pytest.approx(0.005 * np.sqrt(2), rel=0.06)
+    assert all(f.status == 0 for f in samples)
+
+
+def test_encoder_quantisation(plant):
+    plant.q_a = np.array([0.12345, -1.00049, 2.0, 0.0, 3.33333])
+    f = Sensors(SensorParams(encoder_resolution_mm=0.01), rng=0).measure(plant, 1.5)
+    np.testing.assert_allclose(f.encoders, [0.12, -1.0, 2.0, 0.0, 3.33], atol=1e-12)
+    assert f.t == 1.5
+
+
+def test_dropouts_and_outliers(plant):
+    sensors = Sensors(SensorParams(dropout_prob=0.2, outlier_prob=0.1, outlier_mm=20.0), rng=3)
+    tip = plant.tip_pose()[0]
+    samples = [sensors.measure(plant, 0.0) for _ in range(2000)]
+    dropped = [f for f in samples if f.tip_position is None]
+    assert len(dropped) / 2000 == pytest.approx(0.2, abs=0.03)
+    assert all(f.tip_direction is None and f.status & STATUS_SENSOR_INVALID for f in dropped)
+    err = np.array([np.linalg.norm(f.tip_position - tip) for f in samples if f.tip_position is not None])
+    assert np.mean(err > 10) == pytest.approx(0.1, abs=0.025)
+
+
+def test_limit_status(plant):
+    plant.step([-50.0, 0, 0, 0, 0], 0.04)
+    assert Sensors(rng=0).measure(plant, 0.0).status & STATUS_LIMIT
+
+
+def test_same_seed_same_measurements(plant):
+    a = [Sensors(rng=5).measure(plant, 0.0).tip_position for _ in range(1)]
+    b = [Sensors(rng=5).measure(plant, 0.0).tip_position for _ in range(1)]
+    np.testing.assert_array_equal(a, b)
+
+
+def test_bad_params():
+    with pytest.raises(ValueError, match=r"SensorParams.dropout_prob must be in \[0, 1\], got 1.5"):
+        SensorParams(dropout_prob=1.5)
+    with pytest.raises(ValueError, match="SensorParams.mocap_sigma_mm must be a finite number >= 0, got -1"):
+        SensorParams(mocap_sigma_mm=-1)
