@@ -19,6 +19,8 @@ from tdcr_planner.link.base import STATUS_ESTOP, STATUS_LIMIT, STATUS_REJECTED, 
 from tdcr_planner.link.server import DROP_REASONS, SimServer
 from tdcr_planner.link.udp import UdpLink, check_start, link_from_url
 from tdcr_planner.robot import Robot
+from tdcr_planner.sim.plant import FrictionPlant
+from tdcr_planner.sim.sensors import Sensors
 
 ROBOT = Robot.default()
 Q0 = ROBOT.to_actuation(np.array([0.3, 0.5, 0.2, -1.0, 10.0]))
@@ -44,6 +46,26 @@ class IdealSensors:
     def measure(self, plant, t):
         q = ROBOT.to_configuration(plant.q_a)
         return Feedback(t, plant.q_a.copy(), ROBOT.tip_position(q), ROBOT.tip_direction(q), 0)
+
+
+class RecordingPlant(FrictionPlant):
+    """The real simulated robot, remembering every set point it was given and where it went."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.steps, self.positions, self.limit_history = [], [], []
+
+    def step(self, q_a, dt):
+        self.steps.append(np.array(q_a))
+        super().step(q_a, dt)
+        self.positions.append(self.q_a.copy())
+        self.limit_history.append(self.limit_hit)
+
+
+def make_friction_server(q_a0=Q0, seed=0, **options):
+    plant_rng, sensor_rng = np.random.default_rng(seed).spawn(2)
+    plant = RecordingPlant(ROBOT, rng=plant_rng, q_a0=q_a0)
+    return SimServer(ROBOT, plant, Sensors(rng=sensor_rng), **options), plant
 
 
 def make_server(q_a0=Q0, **options):
@@ -213,18 +235,22 @@ def test_peer_lock_and_watchdog_safe_state():
 
 
 def test_stopping_the_controller_mid_run_trips_watchdog():
-    server, plant = make_server(watchdog_s=0.25)
+    server, plant = make_friction_server(rate=25.0, watchdog_s=0.25)
     with server:
-        link = UdpLink(ROBOT, *server.address, period=0.02)
+        link = UdpLink(ROBOT, *server.address, period=0.04)
         link.open()
-        run_cycles(link, 10, lambda k: Q0 + 0.02 * k)
+        fbs = run_cycles(link, 10, lambda k: Q0 + 0.02 * k)
+        assert sum(f is not None for f in fbs) >= 6
         link._sock.close()  # the controller dies: no bye, no more commands
         link._sock = None
         assert wait_for(lambda: server.state().estop, timeout=2.0)
         assert 0.25 <= server.state().watchdog_trip_s <= 0.25 + server.period
         held = server.state().setpoint
+        n = len(plant.steps)
         time.sleep(0.1)
         np.testing.assert_allclose(server.state().setpoint, held)
+        assert len(plant.steps) > n  # still simulating, at the held set point
+        np.testing.assert_allclose(plant.steps[-1], held)
 
 
 def test_link_raises_on_estop_and_rearms_with_hello():
@@ -362,7 +388,7 @@ def hostile_datagrams(rng, replays):
 
 @pytest.mark.slow
 def test_ten_thousand_hostile_datagrams_do_not_disturb_the_controller():
-    server, plant = make_server(rate=25.0, watchdog_s=0.5)
+    server, plant = make_friction_server(rate=25.0, watchdog_s=0.5)
     link = UdpLink(ROBOT, *server.address, period=0.04)
     other = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     other.bind(("127.0.0.1", 0))
@@ -422,7 +448,8 @@ def test_ten_thousand_hostile_datagrams_do_not_disturb_the_controller():
     # the real controller kept being served: every command applied, feedback most periods
     assert c["commands"] == link.counters()["sent"] - 2  # all but hello and bye
     assert sum(f is not None for f in fbs) >= 0.8 * len(fbs)
-    assert all(within(q) for q in plant.steps)
+    assert all(within(q) for q in plant.steps) and all(within(q) for q in plant.positions)
+    assert not any(server_limit for server_limit in plant.limit_history)
     assert np.all(np.abs(np.diff(np.array(plant.steps), axis=0)) <= ROBOT.actuation_rate_max / 25 + 1e-9)
 
 

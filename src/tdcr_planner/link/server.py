@@ -205,10 +205,10 @@ class SimServer:
                                self._setpoint.copy(), self._last_seq, self._trip_s)
 
     def truth(self) -> TrueState | None:
-        """The plant's true backbone (from the start of segment 1 to the tip), when it has one."""
+        """The plant's true backbone at ``robot.backbone_arc_lengths(20)``, when it has one."""
         if not hasattr(self.plant, "backbone"):
             return None
-        s = self.robot.backbone_arc_lengths(12)
+        s = self.robot.backbone_arc_lengths(20)  # as SimLink.truth
         with self._lock:
             return TrueState(np.asarray(self.plant.backbone(s), dtype=float))
 
