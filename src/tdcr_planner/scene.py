@@ -94,16 +94,20 @@ def capsule_clearance(points, arc_lengths, centers, radii, body_radius: float) -
     arc = np.asarray(arc_lengths, dtype=float)
     a, b = points[..., :-1, :], points[..., 1:, :]  # (..., n-1, 3)
     ab = b - a
-    ab2 = np.einsum("...i,...i->...", ab, ab)  # (..., n-1)
-    rel = centers[:, None, :] - a[..., None, :, :]  # (..., K, n-1, 3)
-    t = np.einsum("...kji,...ji->...kj", rel, ab) / np.where(ab2 > 0, ab2, 1.0)[..., None, :]
-    t = np.clip(np.where(ab2[..., None, :] > 0, t, 0.0), 0.0, 1.0)
-    closest = a[..., None, :, :] + t[..., None] * ab[..., None, :, :]  # (..., K, n-1, 3)
-    dist = np.linalg.norm(centers[:, None, :] - closest, axis=-1)  # (..., K, n-1)
-    j = np.argmin(dist, axis=-1)  # (..., K)
-    d_min = np.take_along_axis(dist, j[..., None], axis=-1)[..., 0]
-    point = np.take_along_axis(closest, j[..., None, None], axis=-2)[..., 0, :]
-    t_min = np.take_along_axis(t, j[..., None], axis=-1)[..., 0]
+    # Every term of |c - a - t ab|^2 is a dot product with c, so one matrix product per term
+    # gives all obstacle-segment pairs at once (BLAS) instead of (..., K, n-1, 3) temporaries.
+    ab2 = np.einsum("...i,...i->...", ab, ab)[..., None]  # (..., n-1, 1)
+    rel_ab = ab @ centers.T - np.einsum("...i,...i->...", a, ab)[..., None]  # (c - a).ab, (..., n-1, K)
+    rel2 = (np.einsum("...i,...i->...", a, a)[..., None] - 2.0 * (a @ centers.T)
+            + np.einsum("ki,ki->k", centers, centers))  # |c - a|^2
+    t = np.clip(np.divide(rel_ab, ab2, out=np.zeros_like(rel_ab), where=ab2 > 0), 0.0, 1.0)
+    dist2 = np.maximum(rel2 - 2.0 * t * rel_ab + t * t * ab2, 0.0)  # (..., n-1, K)
+    j = np.argmin(dist2, axis=-2)  # (..., K)
+    d_min = np.sqrt(np.take_along_axis(dist2, j[..., None, :], axis=-2)[..., 0, :])
+    t_min = np.take_along_axis(t, j[..., None, :], axis=-2)[..., 0, :]
+    a_j = np.take_along_axis(a, j[..., None], axis=-2)  # (..., K, 3)
+    ab_j = np.take_along_axis(ab, j[..., None], axis=-2)
+    point = a_j + t_min[..., None] * ab_j
     s = arc[j] + t_min * (arc[j + 1] - arc[j])
     return Clearance(d_min - body_radius - radii, point, s)
 
