@@ -379,7 +379,7 @@ def hostile_datagrams(rng, replays):
             body = np.array([0], "<u8").tobytes() + q.astype("<f8").tobytes()
             yield "own", p.frame(p.KIND_COMMAND, 2**31, body)
         elif k == 3:
-            yield "own", replays[int(rng.integers(len(replays)))]
+            yield "own", replays[int(rng.integers(len(replays)))]  # includes the session's hello
         elif k == 4:
             yield "other", p.encode(p.Command(int(rng.integers(2**32)), 0, Q0 + 1.0))
         else:
@@ -395,8 +395,7 @@ def test_ten_thousand_hostile_datagrams_do_not_disturb_the_controller():
     rng = np.random.default_rng(1)
     goal = Q0 + np.array([2.0, -1.0, 1.5, 0.5, 3.0])
     with server:
-        link.open()
-        # record real commands to replay them later from the controller's own address
+        # record the real hello and commands to replay them later from the controller's own address
         captured = []
         orig_send = link._send
 
@@ -405,6 +404,7 @@ def test_ten_thousand_hostile_datagrams_do_not_disturb_the_controller():
             orig_send(data, sock)
 
         link._send = capture
+        link.open()
 
         fbs, errors = [], []
         stop = threading.Event()
@@ -422,8 +422,9 @@ def test_ten_thousand_hostile_datagrams_do_not_disturb_the_controller():
 
         thread = threading.Thread(target=controller)
         thread.start()
-        assert wait_for(lambda: len(captured) > 3)
-        replays = list(captured[:3])
+        assert wait_for(lambda: len(captured) > 4)
+        replays = list(captured[:4])
+        assert p.decode(replays[0]) == p.Hello(0)
         sent = 0
         for i, (source, data) in enumerate(hostile_datagrams(rng, replays)):
             (link._sock if source == "own" else other).sendto(data, server.address)

@@ -110,11 +110,11 @@ def frame(kind: int, seq: int, body: bytes = b"", flags: int = 0) -> bytes:
     return data + _CRC.pack(zlib.crc32(data))
 
 
-def _finite(name: str, values, n: int) -> tuple[float, ...]:
-    arr = np.asarray(values, dtype=float).reshape(-1)
-    if arr.size != n or not np.all(np.isfinite(arr)):
+def _finite(name: str, values, n: int) -> list[float]:
+    out = np.asarray(values, dtype=float).reshape(-1).tolist()
+    if len(out) != n or not all(map(math.isfinite, out)):
         raise ValueError(f"{name} must be {n} finite numbers, got {values!r}")
-    return tuple(float(x) for x in arr)
+    return out
 
 
 def _u32(name: str, value: int) -> int:

@@ -10,6 +10,8 @@ side of the protocol:
   any other address are dropped (``foreign_peer``). The lock is released by a
   bye from the peer, or by a hello from another address once the robot is in
   its safe state (so a crashed controller can be replaced without a restart).
+  During a session, commands and hellos whose seq is not newer than the last
+  applied one (modulo 2^32) are dropped (``stale``): replays cannot rewind it.
 - **limits**: a target outside the actuation limits is clamped onto them
   (status bit 1); a target farther from the current set point than the robot
   can travel in ``reject_s`` seconds is rejected (status bit 2, last valid
@@ -289,7 +291,10 @@ class SimServer:
                 self._count("foreign_peer")
             return
         if isinstance(msg, p.Hello):
-            self._hello(msg, addr, now)
+            if self._peer is not None and not self._estop and not p.seq_after(msg.seq, self._last_seq):
+                self._count("stale")  # a replayed hello must not rewind the session's seq
+            else:
+                self._hello(msg, addr, now)
         elif isinstance(msg, p.Bye):
             if self._peer is None:
                 self._count("no_session")
