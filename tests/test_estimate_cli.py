@@ -1,0 +1,100 @@
+"""``tdcr-planner estimate`` and the run-log CSV reader."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tdcr_planner.cli import main
+from tdcr_planner.errors import ConfigError
+from tdcr_planner.estimation.csvlog import LOG_COLUMNS, read_run_log, shapes_header
+from tdcr_planner.robot import Robot
+
+EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "recorded_run.csv"
+ROBOT = Robot.default()
+
+
+def _read(path):
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_example_log_estimates_better_than_constant_curvature_at_the_tip(tmp_path, capsys):
+    out = tmp_path / "shapes.csv"
+    assert main(["estimate", "--log", str(EXAMPLE), "--out", str(out), "--points", "4"]) == 0
+    rows = _read(out)
+    assert list(rows[0]) == shapes_header(4)
+    assert len(rows) == 100
+    assert {r["status"] for r in rows} == {"ok", "missing"}
+    # The last point is the tip: the estimate follows the measured tip, constant curvature does not.
+    log = _read(EXAMPLE)
+    errs_ukf, errs_cc = [], []
+    for r, m in zip(rows[-20:], log[-20:], strict=True):
+        if not m["tip_x"]:
+            continue
+        tip = np.array([float(m[k]) for k in ("tip_x", "tip_y", "tip_z")])
+        errs_ukf.append(np.linalg.norm([float(r[f"p4_{a}"]) for a in "xyz"] - tip))
+        errs_cc.append(np.linalg.norm([float(r[f"cc4_{a}"]) for a in "xyz"] - tip))
+    assert np.mean(errs_ukf) < 1.5 < np.mean(errs_cc)
+    assert "100 rows estimated, 0 skipped" in capsys.readouterr().err
+
+
+def test_bad_rows_are_reported_with_line_numbers_and_the_run_continues(tmp_path, capsys):
+    lines = EXAMPLE.read_text().splitlines()[:11]
+    lines[3] = lines[3].replace(lines[3].split(",")[1], "abc", 1)  # line 4: bad q11 -> skipped
+    cells = lines[5].split(",")
+    cells[7] = ""  # line 6: tip_y empty, others present -> missing measurement
+    lines[5] = ",".join(cells)
+    cells = lines[7].split(",")
+    cells[9:12] = ["0.5", "0", "0"]  # line 8: direction of length 0.5 -> missing measurement
+    lines[7] = ",".join(cells)
+    lines[9] = lines[9] + ",7"  # line 10: too many cells -> skipped
+    log = tmp_path / "bad.csv"
+    log.write_text("\n".join(lines) + "\n")
+    out = tmp_path / "shapes.csv"
+    assert main(["estimate", "--log", str(log), "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert f"{log}: line 4: q11 = 'abc' is not a finite number (row skipped)" in err
+    assert f"{log}: line 6: tip_y = '' is not a finite number (used as a missing measurement)" in err
+    assert f"{log}: line 8: tip direction has length 0.5, not 1 (used as a missing measurement)" in err
+    assert f"{log}: line 10: 13 cells, the header has 12 (row skipped)" in err
+    rows = _read(out)
+    assert [int(r["line"]) for r in rows] == [2, 3, 5, 6, 7, 8, 9, 11]
+    assert [r["status"] for r in rows if r["line"] in ("6", "8")] == ["missing", "missing"]
+
+
+def test_missing_columns_and_files(tmp_path, capsys):
+    log = tmp_path / "cols.csv"
+    log.write_text("t,q11,q12\n0,0,0\n")
+    assert main(["estimate", "--log", str(log), "--out", str(tmp_path / "o.csv")]) == 2
+    err = capsys.readouterr().err
+    assert f"{log}: missing column(s) q21, q22, z_T, tip_x" in err
+    assert not (tmp_path / "o.csv").exists()
+    assert main(["estimate", "--log", str(tmp_path / "none.csv"), "--out", str(tmp_path / "o.csv")]) == 2
+    assert "none.csv: file not found" in capsys.readouterr().err
+    empty = tmp_path / "empty.csv"
+    empty.write_text("")
+    with pytest.raises(ConfigError, match="empty file"):
+        read_run_log(empty)
+    assert main(["estimate", "--log", str(EXAMPLE), "--out", str(tmp_path / "o.csv"), "--points", "0"]) == 2
+    assert "--points must be >= 1, got 0" in capsys.readouterr().err
+
+
+def test_columns_in_any_order_and_extra_columns(tmp_path):
+    rows = _read(EXAMPLE)[:5]
+    header = ["extra"] + list(reversed(LOG_COLUMNS))
+    log = tmp_path / "reordered.csv"
+    with open(log, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(header)
+        for r in rows:
+            w.writerow(["x"] + [r[c] for c in reversed(LOG_COLUMNS)])
+    parsed, problems = read_run_log(log)
+    reference, _ = read_run_log(EXAMPLE)
+    assert problems == [] and len(parsed) == 5
+    for a, b in zip(parsed, reference[:5], strict=True):
+        np.testing.assert_array_equal(a.encoders, b.encoders)
+        assert a.t == b.t and a.line == b.line
