@@ -475,3 +475,32 @@ def test_sim_server_cli_shuts_down_cleanly(sig, tmp_path):
         proc.kill()
     assert proc.returncode == 0, err
     assert "sim-server stopped" in out and '"hellos": 1' in out
+
+
+def test_sim_server_starts_where_the_planner_starts(tmp_path):
+    from tdcr_planner.commands.sim_server import start_actuation
+    from tdcr_planner.scene import load_scene
+
+    q0_plan, _ = load_scene("case3").endpoints(ROBOT)
+    np.testing.assert_allclose(start_actuation(ROBOT, "case3"), ROBOT.to_actuation(q0_plan), atol=1e-9)
+    scene = tmp_path / "s.toml"
+    scene.write_text('format = "tdcr-scene"\nversion = 1\nclearance = 2.0\n'
+                     'start_configuration = [0.4, 1.0, 0.3, -2.0, 12.0]\n')
+    np.testing.assert_allclose(start_actuation(ROBOT, scene),
+                               ROBOT.to_actuation(np.array([0.4, 1.0, 0.3, -2.0, 12.0])))
+    np.testing.assert_allclose(start_actuation(ROBOT, None), [0, 0, 0, 0, ROBOT.z_min])
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["--loss", "1"], "--loss = 1 is out of range"),
+    (["--rate", "0"], "--rate = 0 is out of range"),
+    (["--jitter-ms", "-2"], "--jitter-ms = -2 is out of range"),
+    (["--port", "70000"], "--port must be in 0..65535, got 70000"),
+    (["--max-seconds", "0"], "--max-seconds must be positive, got 0"),
+    (["--scene", "nowhere.toml"], "nowhere.toml: file not found"),
+])
+def test_sim_server_cli_errors(argv, message, capsys):
+    from tdcr_planner.cli import main
+
+    assert main(["sim-server", *argv]) == 2
+    assert capsys.readouterr().err.strip() == f"tdcr-planner: error: {message}"
