@@ -1,0 +1,530 @@
+"""W-Space RRT* baseline (Meng et al., the paper's ref. [10]) on OMPL's ``RRTstar``.
+
+The only module that imports :mod:`ompl`; OMPL's camelCase stays inside it.
+
+Design. OMPL plans over tip positions (a ``RealVectorStateSpace(3)`` box
+around start and goal, clipped to the robot's reachable box) with the cost
+``PathLengthOptimizationObjective`` (tip path length). The robot is redundant
+(5 joints, 3 tip coordinates), so a tip position alone does not fix the body:
+every tree node carries a configuration, kept in a dict keyed by the node's
+coordinates, and a custom ``MotionValidator`` decides edges. For an edge
+``s1 -> s2`` it takes ``s1``'s configuration and follows the straight tip
+segment with resolved-rate (damped least-squares Jacobian) IK in steps of
+``step_mm`` (:func:`track_tip_path`); the edge is valid when every step reaches
+its tip target within the joint limits and every intermediate body keeps the
+scene's clearance. The configuration reached at ``s2`` is stored for it.
+
+OMPL's RRT* (with ``delayCC``, set explicitly) calls the validator in three
+ways, told apart by ``s2``: an unknown ``s2`` is a new sample (extension from
+its nearest node); ``s2`` equal to the newest node is the choice of a cheaper
+parent (the last valid call wins, so its configuration replaces the stored
+one); any other known ``s2`` is a rewire of an existing node. A rewire changes
+the configuration a node's subtree was validated from, so it is accepted only
+for a leaf or when the new configuration is within ``rewire_tolerance`` of the
+stored one (weighted like the IK: rad, and z_T / 50 mm).
+
+The final path's configuration sequence is recomputed independently: the
+same continuation, from the start configuration, along the whole path at a
+finer step and tighter tolerance, without stopping at a failure; the
+:class:`~tdcr_planner.planning.plan.Plan` built from it checks collisions with
+the shared whole-body check. A path that fails either check is reported
+(``info["valid"]`` false with the reason), never hidden.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from ompl import base as ob
+from ompl import geometric as og
+from ompl import util as ou
+
+from .. import kinematics as kin
+from ..robot import Robot
+from ..scene import Scene
+from .plan import Plan
+
+__all__ = ["RRTStarResult", "TipTrack", "solve_rrtstar", "plan_rrtstar", "plan_from_result",
+           "track_tip_path", "workspace_bounds", "DEFAULTS"]
+
+#: Default settings of :func:`solve_rrtstar` (mm, s).
+DEFAULTS: dict[str, Any] = {
+    "time_budget_s": 10.0, "range_mm": 10.0, "goal_bias": 0.05, "goal_threshold_mm": 0.5,
+    "step_mm": 2.0, "tol_mm": 0.1, "margin_mm": 50.0, "rewire_tolerance": 0.05,
+    "points_per_segment": 12,
+}
+
+# Column weights of the IK steps: z_T (mm) counts like 1/50 rad of bending, as in tdcr_planner.ik.
+_WEIGHT = np.array([1.0, 1.0, 1.0, 1.0, 50.0])
+_MAX_STEP = 0.3  # largest weighted step per iteration; Newton overshoots beyond a few degrees
+_DAMPING = 1e-9
+
+
+@dataclass
+class TipTrack:
+    """Result of :func:`track_tip_path`.
+
+    Attributes
+    ----------
+    q : ndarray, shape (M, 5)
+        Configuration at each dense target (the first is the start).
+    targets : ndarray, shape (M, 3)
+        Dense tip targets, mm.
+    residual_mm : ndarray, shape (M,)
+        Tip error at each target, mm.
+    waypoint_index : ndarray of int, shape (K,)
+        Index in the dense sequence of each input waypoint.
+    success : bool
+        Every target reached within the tolerance.
+    message : str
+    """
+
+    q: np.ndarray
+    targets: np.ndarray
+    residual_mm: np.ndarray
+    waypoint_index: np.ndarray
+    success: bool
+    message: str
+
+
+def _densify(waypoints: np.ndarray, step_mm: float) -> tuple[np.ndarray, np.ndarray]:
+    """Targets along the polyline at most ``step_mm`` apart (first point included) and waypoint indices."""
+    out, index = [waypoints[:1]], [0]
+    for a, b in zip(waypoints[:-1], waypoints[1:], strict=True):
+        n = max(int(np.ceil(np.linalg.norm(b - a) / step_mm - 1e-9)), 1)
+        t = np.arange(1, n + 1)[:, None] / n
+        out.append(a + t * (b - a))
+        index.append(index[-1] + n)
+    return np.concatenate(out), np.array(index)
+
+
+def track_tip_path(robot: Robot, q0, waypoints, *, step_mm: float = 1.0, tol_mm: float = 0.01,
+                   max_iter: int = 6, stop_on_failure: bool = False) -> TipTrack:
+    """Jacobian IK continuation of ``q0`` along a tip polyline.
+
+    The polyline is cut into targets at most ``step_mm`` apart; each is reached
+    by damped least-squares steps in the bending vectors from the previous
+    configuration (the minimum-norm, i.e. nearest, solution of the redundant
+    robot), clipped to the joint limits (z_T frozen at an active bound).
+
+    Parameters
+    ----------
+    robot : Robot
+    q0 : array_like, shape (5,)
+        Start configuration; its tip should be ``waypoints[0]``.
+    waypoints : array_like, shape (K, 3)
+        Tip polyline, mm.
+    step_mm, tol_mm : float
+        Target spacing and the tip error accepted at each target, mm.
+    max_iter : int
+        Newton steps allowed per target.
+    stop_on_failure : bool
+        Return at the first target missed (the returned arrays end there).
+
+    Returns
+    -------
+    TipTrack
+    """
+    geom = robot.geometry
+    waypoints = np.asarray(waypoints, dtype=float).reshape(-1, 3)
+    targets, index = _densify(waypoints, step_mm)
+    w = robot.clip_uv(kin.configuration_to_uv(np.asarray(q0, dtype=float)))
+    pts, J = kin.body_jacobian_uv(geom, w, [geom.total_length])
+    ws, res = np.empty((len(targets), 5)), np.empty(len(targets))
+    first_miss = None
+    for i, target in enumerate(targets):
+        for it in range(max_iter + 1):
+            e = target - pts[0]
+            err = float(np.sqrt(e @ e))
+            if err <= tol_mm or it == max_iter:
+                break
+            Js = J[0] * _WEIGHT
+            dx = Js.T @ np.linalg.solve(Js @ Js.T + _DAMPING * np.eye(3), e)
+            at_bound = (w[4] <= robot.z_min and dx[4] < 0) or (w[4] >= robot.z_max and dx[4] > 0)
+            if at_bound:  # let the bending joints take up the motion the clip would waste
+                Js[:, 4] = 0.0
+                dx = Js.T @ np.linalg.solve(Js @ Js.T + _DAMPING * np.eye(3), e)
+            n = float(np.sqrt(dx @ dx))
+            if n > _MAX_STEP:
+                dx *= _MAX_STEP / n
+            w = robot.clip_uv(w + dx * _WEIGHT)
+            pts, J = kin.body_jacobian_uv(geom, w, [geom.total_length])
+        ws[i], res[i] = w, err
+        if err > tol_mm and first_miss is None:
+            first_miss = i
+            if stop_on_failure:
+                ws, res, targets = ws[: i + 1], res[: i + 1], targets[: i + 1]
+                break
+    ok = first_miss is None
+    message = "every target reached" if ok else (
+        f"tip target {first_miss} of {len(index) and index[-1] + 1} missed by {res[first_miss]:.3g} mm "
+        "(joint limits or singular Jacobian)")
+    return TipTrack(kin.uv_to_configuration(ws), targets, res, index, ok, message)
+
+
+def workspace_bounds(robot: Robot, points, margin_mm: float) -> tuple[np.ndarray, np.ndarray]:
+    """Sampling box: the box around ``points`` (n, 3) grown by ``margin_mm``, clipped to the reachable box.
+
+    The reachable box is the bounding box of the tips of a grid of
+    configurations over the joint limits (7 bending angles, 12 azimuths per
+    segment, both z_T bounds).
+    """
+    th = np.linspace(0.0, robot.bend_max, 7)
+    ph = np.linspace(-np.pi, np.pi, 12, endpoint=False)
+    grid = np.stack(np.meshgrid(th, ph, th, ph, [robot.z_min, robot.z_max], indexing="ij"), -1)
+    tips = robot.tip_position(grid.reshape(-1, 5))
+    points = np.asarray(points, dtype=float).reshape(-1, 3)
+    lo = np.maximum(points.min(axis=0) - margin_mm, tips.min(axis=0))
+    hi = np.minimum(points.max(axis=0) + margin_mm, tips.max(axis=0))
+    return lo, hi
+
+
+@dataclass
+class RRTStarResult:
+    """Result of :func:`solve_rrtstar` (or one of its checkpoints).
+
+    Attributes
+    ----------
+    x : ndarray, shape (K, 3)
+        Tip waypoints of the best path, start to end, mm.
+    configurations : ndarray, shape (K, 5)
+        The configuration each waypoint's tree node carries.
+    fun : float
+        Tip path length of ``x`` (the RRT* cost), mm.
+    success, exact : bool
+        Whether the path reaches the goal within ``goal_threshold_mm``
+        (OMPL's exact solution); an approximate path ends at the node nearest
+        to the goal.
+    status, message : str
+        OMPL's planner status and a one-line summary.
+    nodes : int
+        Tree vertices.
+    nit : int
+        RRT* iterations.
+    nfev : int
+        Validity-checker calls (state and motion checks).
+    time_s : float
+        Wall time of the search up to this result, s.
+    timings : dict
+        ``solve_s`` (in OMPL), ``motion_check_s`` (in our validator),
+        ``first_exact_s`` (time of the first exact solution, checked between
+        solve chunks, or None).
+    counters : dict
+        Motion checks by kind and outcome, configurations checked.
+    settings : dict
+        The options used, the OMPL seed and the sampling box.
+    snapshots : list of RRTStarResult
+        The best path at each requested checkpoint time (see ``checkpoints``).
+    """
+
+    x: np.ndarray
+    configurations: np.ndarray
+    fun: float
+    success: bool
+    exact: bool
+    status: str
+    message: str
+    nodes: int
+    nit: int
+    nfev: int
+    time_s: float
+    timings: dict[str, Any] = field(default_factory=dict)
+    counters: dict[str, int] = field(default_factory=dict)
+    settings: dict[str, Any] = field(default_factory=dict)
+    snapshots: list[RRTStarResult] = field(default_factory=list)
+
+
+class _TreeConfigurations:
+    """Configurations carried by the tree nodes and the edge checks that fill them."""
+
+    def __init__(self, robot: Robot, scene: Scene, q_start: np.ndarray, opts: dict[str, Any]):
+        self.robot, self.scene, self.opts = robot, scene, opts
+        self.q: dict[tuple, np.ndarray] = {}
+        self.parent: dict[tuple, tuple] = {}
+        self.children: Counter = Counter()
+        self.newest: tuple | None = None
+        self.counters: Counter = Counter()
+        self.check_s = 0.0
+        self.body_radius = 0.5 * robot.outer_diameter
+        self.start_key = tuple(float(v) for v in robot.tip_position(q_start))
+        self.q[self.start_key] = np.asarray(q_start, dtype=float)
+
+    def tip_free(self, p: np.ndarray) -> bool:
+        """Whether a tip at p keeps the clearance (a necessary condition, cheap)."""
+        if not self.scene.n_obstacles:
+            return True
+        gap = np.linalg.norm(self.scene.centers - p, axis=-1) - self.scene.radii - self.body_radius
+        return bool(np.min(gap) >= self.scene.clearance)
+
+    def state_valid(self, state) -> bool:
+        self.counters["state_checks"] += 1
+        return self.tip_free(np.array([state[0], state[1], state[2]]))
+
+    def _link(self, k1: tuple, k2: tuple, q2: np.ndarray) -> None:
+        old = self.parent.get(k2)
+        if old is not None:
+            self.children[old] -= 1
+        self.parent[k2] = k1
+        self.children[k1] += 1
+        self.q[k2] = q2
+
+    def check_motion(self, s1, s2) -> bool:
+        t0 = time.perf_counter()
+        try:
+            return self._check_motion((s1[0], s1[1], s1[2]), (s2[0], s2[1], s2[2]))
+        finally:
+            self.check_s += time.perf_counter() - t0
+
+    def _check_motion(self, k1: tuple, k2: tuple) -> bool:
+        c = self.counters
+        c["motion_checks"] += 1
+        q1 = self.q.get(k1)
+        if q1 is None:  # OMPL only extends from tree nodes; counted so a violation would show
+            c["unknown_parent"] += 1
+            return False
+        kind = "extend" if k2 not in self.q else ("parent" if k2 == self.newest else "rewire")
+        c[kind] += 1
+        p2 = np.array(k2)
+        if not self.tip_free(p2):
+            c[f"{kind}_invalid"] += 1
+            return False
+        o = self.opts
+        track = track_tip_path(self.robot, q1, np.array([k1, k2]), step_mm=o["step_mm"], tol_mm=o["tol_mm"],
+                               stop_on_failure=True)
+        q = track.q[1:]
+        c["configurations_checked"] += len(q)
+        ok = track.success and bool(np.all(
+            self.scene.collision_free(self.robot, q, o["points_per_segment"])))
+        if ok and kind == "rewire" and self.children[k2] > 0:
+            d = (kin.configuration_to_uv(q[-1]) - kin.configuration_to_uv(self.q[k2])) / _WEIGHT
+            ok = float(np.max(np.abs(d))) <= o["rewire_tolerance"]
+            if not ok:
+                c["rewire_inconsistent"] += 1
+        if not ok:
+            c[f"{kind}_invalid"] += 1
+            return False
+        self._link(k1, k2, q[-1])
+        if kind == "extend":
+            self.newest = k2
+        return True
+
+
+def _ompl_seed(rng) -> int:
+    """A positive 31-bit seed for OMPL from None, an int or a Generator (OMPL rejects 0)."""
+    return int(np.random.default_rng(rng).integers(1, 2**31 - 1))
+
+
+def solve_rrtstar(robot: Robot, scene: Scene, *, rng=None, time_budget_s: float = DEFAULTS["time_budget_s"],
+                  range_mm: float = DEFAULTS["range_mm"], goal_bias: float = DEFAULTS["goal_bias"],
+                  goal_threshold_mm: float = DEFAULTS["goal_threshold_mm"],
+                  step_mm: float = DEFAULTS["step_mm"], tol_mm: float = DEFAULTS["tol_mm"],
+                  margin_mm: float = DEFAULTS["margin_mm"],
+                  rewire_tolerance: float = DEFAULTS["rewire_tolerance"],
+                  points_per_segment: int = DEFAULTS["points_per_segment"],
+                  max_iterations: int | None = None, checkpoints: Sequence[float] = (),
+                  progress: Callable[[float, str], None] | None = None,
+                  verbose: bool = False) -> RRTStarResult:
+    """Plan the tip path from the scene's start to its goal with W-Space RRT* on OMPL.
+
+    Parameters
+    ----------
+    robot : Robot
+    scene : Scene
+        Obstacles, clearance, start and goal (see :meth:`Scene.endpoints`).
+    rng : None, int or numpy.random.Generator
+        Source of OMPL's seed (same seed and ``max_iterations``, same result).
+    time_budget_s : float
+        Wall time of the search; RRT* keeps improving until it runs out.
+    range_mm : float
+        RRT*'s maximum edge length, mm.
+    goal_bias : float
+        Probability of sampling the goal.
+    goal_threshold_mm : float
+        Distance to the goal at which a path counts as exact, mm.
+    step_mm, tol_mm : float
+        IK continuation step and tip tolerance of the edge checks, mm.
+    margin_mm : float
+        Growth of the sampling box around start and goal, mm.
+    rewire_tolerance : float
+        Largest weighted configuration change a rewire may make to a node with
+        children.
+    points_per_segment : int
+        Backbone sampling of the edge collision checks.
+    max_iterations : int, optional
+        Also stop after this many RRT* iterations (repeatable runs).
+    checkpoints : sequence of float
+        Times (s, below the budget) at which the best path so far is also
+        returned, in ``snapshots`` (one search serves several budgets).
+    progress : callable, optional
+        ``progress(fraction, text)``, called about twice a second.
+    verbose : bool
+        Keep OMPL's console log (silenced by default).
+
+    Returns
+    -------
+    RRTStarResult
+        Failure to find an exact path is ``success=False``, not an exception.
+    """
+    if not time_budget_s > 0:
+        raise ValueError(f"time_budget_s must be > 0, got {time_budget_s}")
+    for name, value in (("range_mm", range_mm), ("step_mm", step_mm), ("tol_mm", tol_mm),
+                        ("goal_threshold_mm", goal_threshold_mm)):
+        if not value > 0:
+            raise ValueError(f"{name} must be > 0, got {value}")
+    if not 0.0 <= goal_bias <= 1.0:
+        raise ValueError(f"goal_bias must be in [0, 1], got {goal_bias}")
+    if max_iterations is not None and max_iterations < 1:
+        raise ValueError(f"max_iterations must be >= 1, got {max_iterations}")
+    q_start, goal = scene.endpoints(robot)
+    seed = _ompl_seed(rng)
+    opts = {"step_mm": step_mm, "tol_mm": tol_mm, "rewire_tolerance": rewire_tolerance,
+            "points_per_segment": points_per_segment}
+    tree = _TreeConfigurations(robot, scene, q_start, opts)
+    lo, hi = workspace_bounds(robot, [tree.start_key, goal], margin_mm)
+    settings = {"planner": "RRTstar", "ompl_seed": seed, "time_budget_s": float(time_budget_s),
+                "range_mm": float(range_mm), "goal_bias": float(goal_bias),
+                "goal_threshold_mm": float(goal_threshold_mm), "margin_mm": float(margin_mm),
+                "max_iterations": max_iterations, "bounds_low": lo, "bounds_high": hi, **opts}
+    ou.setLogLevel(ou.LogLevel.LOG_INFO if verbose else ou.LogLevel.LOG_NONE)
+    # Every OMPL object lives in this call only: nanobind then frees them before interpreter
+    # exit instead of reporting them as leaked.
+    stops = sorted(t for t in checkpoints if 0 < t < time_budget_s)
+    return _search(tree, goal, lo, hi, seed, settings, stops, progress)
+
+
+def _search(tree: _TreeConfigurations, goal, lo, hi, seed, settings, checkpoints, progress) -> RRTStarResult:
+    ou.RNG.setSeed(seed)  # before the planner and its samplers create their generators
+    space = ob.RealVectorStateSpace(3)
+    bounds = ob.RealVectorBounds(3)
+    for i in range(3):
+        bounds.setLow(i, float(lo[i]))
+        bounds.setHigh(i, float(hi[i]))
+    space.setBounds(bounds)
+    ss = og.SimpleSetup(space)
+    ss.setStateValidityChecker(tree.state_valid)
+    si = ss.getSpaceInformation()
+
+    class _Validator(ob.MotionValidator):
+        def checkMotion(self, s1, s2):  # noqa: N802 (OMPL's name)
+            return tree.check_motion(s1, s2)
+
+    validator = _Validator(si)
+    si.setMotionValidator(validator)
+    start, target = space.allocState(), space.allocState()
+    for i in range(3):
+        start[i], target[i] = tree.start_key[i], float(goal[i])
+    ss.setStartAndGoalStates(start, target, settings["goal_threshold_mm"])
+    planner = og.RRTstar(si)
+    planner.setRange(settings["range_mm"])
+    planner.setGoalBias(settings["goal_bias"])
+    planner.setDelayCC(True)  # _TreeConfigurations relies on the first valid cheaper parent being kept
+    ss.setPlanner(planner)
+    ss.setOptimizationObjective(ob.PathLengthOptimizationObjective(si))
+
+    budget, max_it = settings["time_budget_s"], settings["max_iterations"]
+    t0 = time.perf_counter()
+    solve_s, first_exact, status = 0.0, None, None
+    snapshots: list[RRTStarResult] = []
+    for stop in [*checkpoints, budget]:
+        while True:
+            elapsed = time.perf_counter() - t0
+            chunk_end = min(stop, elapsed + 0.5)
+
+            def done(end=chunk_end) -> bool:
+                return (time.perf_counter() - t0 >= end
+                        or (max_it is not None and planner.numIterations() >= max_it))
+
+            ts = time.perf_counter()
+            status = ss.solve(ob.PlannerTerminationCondition(done))
+            solve_s += time.perf_counter() - ts
+            elapsed = time.perf_counter() - t0
+            if first_exact is None and ss.haveExactSolutionPath():
+                first_exact = elapsed
+            if progress is not None:
+                progress(min(elapsed / budget, 1.0), f"{planner.numIterations()} iterations")
+            hit_max = max_it is not None and planner.numIterations() >= max_it
+            if elapsed >= stop or hit_max:
+                break
+        snapshots.append(_snapshot(tree, ss, si, planner, goal, str(status), elapsed, solve_s, first_exact,
+                                   settings))
+        if hit_max:
+            break
+    final = snapshots.pop()
+    final.snapshots = snapshots
+    ss.clear()
+    return final
+
+
+def _snapshot(tree, ss, si, planner, goal, status, elapsed, solve_s, first_exact, settings) -> RRTStarResult:
+    data = ob.PlannerData(si)
+    planner.getPlannerData(data)
+    nodes = int(data.numVertices())
+    counters = dict(tree.counters)
+    nfev = counters.get("state_checks", 0) + counters.get("motion_checks", 0)
+    timings = {"solve_s": solve_s, "motion_check_s": tree.check_s, "first_exact_s": first_exact}
+    common = {"nodes": nodes, "nit": int(planner.numIterations()), "nfev": nfev, "time_s": elapsed,
+              "timings": timings, "counters": counters, "settings": dict(settings)}
+    if not ss.haveSolutionPath():
+        q0 = tree.q[tree.start_key]
+        return RRTStarResult(np.array([tree.start_key]), q0[None], 0.0, False, False, status,
+                             "no path found (the tree did not grow)", **common)
+    path = ss.getSolutionPath()
+    x = np.array([[path.getState(i)[j] for j in range(3)] for i in range(path.getStateCount())])
+    configurations = np.array([tree.q[tuple(float(v) for v in p)] for p in x])
+    exact = bool(ss.haveExactSolutionPath())
+    length = float(np.sum(np.linalg.norm(np.diff(x, axis=0), axis=-1)))
+    message = (f"exact solution, {len(x)} waypoints, {length:.1f} mm" if exact else
+               f"approximate solution only: ends {np.linalg.norm(x[-1] - goal):.1f} mm from the goal")
+    return RRTStarResult(x, configurations, length, exact, exact, status, message, **common)
+
+
+def plan_from_result(robot: Robot, scene: Scene, result: RRTStarResult, seed=None, *,
+                     dense_step_mm: float = 1.0, tol_mm: float = 0.01) -> Plan:
+    """The plan of an RRT* result, its configurations recomputed along the path.
+
+    :func:`track_tip_path` follows the whole tip path (every edge cut into
+    steps of at most ``dense_step_mm``) from the start configuration; the
+    plan's metrics then check every configuration for collisions. The plan's
+    ``info`` says whether the path is exact, whether the continuation reached
+    every target, and ``valid`` (all checks passed) with the reason otherwise.
+    """
+    t0 = time.perf_counter()
+    # The first waypoint is the start, its configuration the scene's start configuration.
+    track = track_tip_path(robot, result.configurations[0], result.x, step_mm=dense_step_mm, tol_mm=tol_mm)
+    check_s = time.perf_counter() - t0
+    key_frames = track.q[track.waypoint_index]
+    tree_dev = (kin.configuration_to_uv(key_frames)
+                - kin.configuration_to_uv(result.configurations)) / _WEIGHT
+    s = result.settings
+    info: dict[str, Any] = {
+        "exact": result.exact, "ompl_planner": s.get("planner", "RRTstar"), "ompl_status": result.status,
+        "ompl_seed": s.get("ompl_seed"), "time_budget_s": s.get("time_budget_s"),
+        "range_mm": s.get("range_mm"), "goal_bias": s.get("goal_bias"), "step_mm": s.get("step_mm"),
+        "nodes": result.nodes, "iterations": result.nit, "message": result.message,
+        "timings": {**result.timings, "continuation_check_s": check_s}, "counters": result.counters,
+        "ik_continuation": {
+            "ok": track.success, "message": track.message, "step_mm": dense_step_mm, "tol_mm": tol_mm,
+            "max_tip_error_mm": float(np.max(track.residual_mm)),
+            "max_deviation_from_tree": float(np.max(np.abs(tree_dev))),
+        },
+    }
+    plan = Plan.build("rrtstar", seed, robot, scene, key_frames, track.q, fitness=result.fun,
+                      time_s=result.time_s, evaluations=result.nfev, info=info)
+    reasons = [r for r, bad in (("no exact solution", not result.exact),
+                                ("IK continuation missed the path", not track.success),
+                                ("the recomputed configurations collide", not plan.metrics["collision_free"]))
+               if bad]
+    plan.info["valid"] = not reasons
+    plan.info["invalid_reason"] = "; ".join(reasons)
+    return plan
+
+
+def plan_rrtstar(robot: Robot, scene: Scene, rng=None, **options) -> Plan:
+    """Plan with W-Space RRT* (:func:`solve_rrtstar` options) and return the checked :class:`Plan`."""
+    seed = rng if isinstance(rng, int | None) else None
+    return plan_from_result(robot, scene, solve_rrtstar(robot, scene, rng=rng, **options), seed)

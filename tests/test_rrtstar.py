@@ -1,0 +1,166 @@
+"""W-Space RRT* on OMPL: a path around one obstacle, the IK continuation, the checks that report failure."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from tdcr_planner import PAPER_GOAL, PAPER_START, Robot
+from tdcr_planner.planning.plan import Plan
+from tdcr_planner.planning.rrtstar import (
+    RRTStarResult,
+    plan_from_result,
+    solve_rrtstar,
+    track_tip_path,
+    workspace_bounds,
+)
+from tdcr_planner.scene import Scene
+
+ROBOT = Robot.default()
+# Least-bending IK of the paper's start point (fixed here so the tests skip that solve).
+Q_START = np.array([0.621070795921408, 0.9297613042477408, 0.1882891654358298, 0.9297613042477417,
+                    14.409304643766223])
+CENTRE = np.array([73.5, 73.0, 262.0])  # on the straight tip line from start to goal
+
+
+def one_obstacle_scene(radius: float = 12.0) -> Scene:
+    return Scene(centers=[CENTRE], radii=[radius], clearance=2.0, start_configuration=Q_START,
+                 goal=PAPER_GOAL, name="one-sphere")
+
+
+@pytest.fixture(scope="module")
+def solved():
+    scene = one_obstacle_scene()
+    result = solve_rrtstar(ROBOT, scene, rng=3, time_budget_s=120.0, max_iterations=300)
+    return scene, result, plan_from_result(ROBOT, scene, result, seed=3)
+
+
+def test_start_configuration_reaches_the_paper_start():
+    assert np.allclose(ROBOT.tip_position(Q_START), PAPER_START, atol=1e-5)
+
+
+def test_straight_tip_line_collides_so_the_obstacle_matters():
+    track = track_tip_path(ROBOT, Q_START, [PAPER_START, PAPER_GOAL], step_mm=2.0)
+    assert track.success
+    assert not np.all(one_obstacle_scene().collision_free(ROBOT, track.q))
+
+
+def test_finds_collision_free_exact_path_around_one_obstacle(solved):
+    scene, result, plan = solved
+    assert result.success and result.exact, result.message
+    assert result.nit == 300
+    assert np.allclose(result.x[0], PAPER_START) and np.linalg.norm(result.x[-1] - PAPER_GOAL) <= 0.5
+    assert result.fun == pytest.approx(np.sum(np.linalg.norm(np.diff(result.x, axis=0), axis=1)))
+    assert result.fun > np.linalg.norm(PAPER_GOAL - PAPER_START)
+    assert result.nodes >= len(result.x)
+    assert result.nfev == result.counters["motion_checks"] + result.counters["state_checks"]
+    assert result.counters.get("unknown_parent", 0) == 0  # OMPL only extends from tree nodes
+    # Every waypoint's tree configuration puts the tip on the waypoint (within the edge tolerance).
+    assert np.max(np.linalg.norm(ROBOT.tip_position(result.configurations) - result.x, axis=1)) <= 0.1
+    m = plan.metrics
+    assert plan.info["valid"], plan.info["invalid_reason"]
+    assert m["collision_free"] and m["min_clearance_mm"] >= scene.clearance
+    assert m["goal_error_mm"] <= 0.5
+    assert m["tip_path_length_mm"] == pytest.approx(result.fun, abs=0.05)
+    assert m["evaluations"] == result.nfev and m["fitness"] == result.fun
+    ik = plan.info["ik_continuation"]
+    assert ik["ok"] and ik["max_tip_error_mm"] <= 0.01
+    assert ik["max_deviation_from_tree"] < 0.05  # the tree's configurations are the recomputed ones
+    assert plan.info["exact"] is True and plan.info["ompl_planner"] == "RRTstar"
+    assert plan.info["ompl_status"] == "Exact solution"
+    assert plan.key_frames.shape == (len(result.x), 5)
+    # Dense configurations at most 1 mm of tip motion apart (each tip within 0.01 mm of its target).
+    assert np.max(np.linalg.norm(np.diff(plan.tip_path, axis=0), axis=1)) <= 1.0 + 2 * 0.01
+
+
+def test_plan_file_round_trip(solved, tmp_path):
+    _, _, plan = solved
+    back = Plan.load(plan.save(tmp_path / "p.json"))
+    assert back.method == "rrtstar" and back.seed == 3
+    assert np.allclose(back.configurations, plan.configurations)
+    assert back.info["exact"] is True and back.info["valid"] is True
+
+
+def test_same_seed_same_path_and_different_seed_differs():
+    scene = one_obstacle_scene()
+    a, b, c = (solve_rrtstar(ROBOT, scene, rng=s, time_budget_s=60.0, max_iterations=60) for s in (5, 5, 6))
+    assert a.x.shape == b.x.shape and np.array_equal(a.x, b.x)
+    assert a.counters == b.counters
+    assert not (a.x.shape == c.x.shape and np.array_equal(a.x, c.x))
+
+
+def test_checkpoint_returns_the_path_at_that_time():
+    r = solve_rrtstar(ROBOT, Scene(clearance=1.0, start_configuration=Q_START, goal=PAPER_GOAL), rng=1,
+                      time_budget_s=1.0, checkpoints=[0.4, 5.0])
+    assert len(r.snapshots) == 1  # 5.0 s is beyond the budget
+    snap = r.snapshots[0]
+    assert 0.4 <= snap.time_s < r.time_s and r.time_s >= 1.0
+    assert snap.nit <= r.nit and snap.settings == r.settings
+
+
+def test_colliding_path_is_reported_not_hidden():
+    scene = one_obstacle_scene()
+    track = track_tip_path(ROBOT, Q_START, [PAPER_START, PAPER_GOAL], step_mm=5.0)
+    x = track.targets[track.waypoint_index]
+    fake = RRTStarResult(x, track.q[track.waypoint_index], float(np.linalg.norm(x[-1] - x[0])), True, True,
+                         "Exact solution", "test", 2, 1, 1, 0.1)
+    plan = plan_from_result(ROBOT, scene, fake)
+    assert not plan.metrics["collision_free"]
+    assert plan.info["valid"] is False
+    assert plan.info["invalid_reason"] == "the recomputed configurations collide"
+
+
+def test_unreachable_waypoint_is_reported_by_the_continuation():
+    far = PAPER_START + np.array([0.0, 0.0, 200.0])  # 200 mm above the tip: beyond the robot
+    track = track_tip_path(ROBOT, Q_START, [PAPER_START, far], step_mm=5.0)
+    assert not track.success
+    assert track.message.startswith("tip target ") and "(joint limits or singular Jacobian)" in track.message
+    assert np.all(ROBOT.within_limits(track.q))
+    short = track_tip_path(ROBOT, Q_START, [PAPER_START, far], step_mm=5.0, stop_on_failure=True)
+    assert len(short.q) < len(track.q) and short.residual_mm[-1] > 0.01
+
+
+def test_track_follows_the_line_within_tolerance():
+    goal = PAPER_START + np.array([10.0, -5.0, -8.0])
+    track = track_tip_path(ROBOT, Q_START, [PAPER_START, goal], step_mm=1.0, tol_mm=1e-3)
+    assert track.success and track.message == "every target reached"
+    assert len(track.q) == 15  # ceil(|d| = 13.7 mm / 1 mm) + the start
+    assert np.max(np.linalg.norm(ROBOT.tip_position(track.q) - track.targets, axis=1)) <= 1e-3
+    assert np.all(ROBOT.within_limits(track.q))
+    assert list(track.waypoint_index) == [0, 14]
+
+
+def test_workspace_bounds_grow_and_clip():
+    lo, hi = workspace_bounds(ROBOT, [PAPER_START, PAPER_GOAL], 50.0)
+    assert np.allclose(lo, np.minimum(PAPER_START, PAPER_GOAL) - 50.0)
+    assert np.allclose(hi[1:], np.maximum(PAPER_START, PAPER_GOAL)[1:] + 50.0)
+    assert 98.5 < hi[0] < 98.5 + 50.0  # clipped: the tip's x reaches about 138 mm at most
+    # The straight robot at z_max is the highest tip: 140 + 60 + 165 mm; the box stops there.
+    _, hi = workspace_bounds(ROBOT, [PAPER_START, PAPER_GOAL], 100.0)
+    assert hi[2] == pytest.approx(365.0)
+
+
+@pytest.mark.parametrize(("option", "value", "message"), [
+    ("time_budget_s", 0.0, "time_budget_s must be > 0, got 0.0"),
+    ("range_mm", -1.0, "range_mm must be > 0, got -1.0"),
+    ("goal_bias", 1.5, "goal_bias must be in [0, 1], got 1.5"),
+    ("max_iterations", 0, "max_iterations must be >= 1, got 0"),
+])
+def test_bad_options_raise_with_the_option_named(option, value, message):
+    with pytest.raises(ValueError, match=f"^{message.replace('[', '.').replace(']', '.')}$"):
+        solve_rrtstar(ROBOT, one_obstacle_scene(), **{option: value})
+
+
+def test_no_leak_warnings_at_interpreter_exit():
+    code = ("from tdcr_planner import Robot, PAPER_GOAL\nfrom tdcr_planner.scene import Scene\n"
+            "from tdcr_planner.planning.rrtstar import solve_rrtstar\nimport numpy as np\n"
+            f"q = np.array({Q_START.tolist()})\n"
+            "r = solve_rrtstar(Robot.default(), Scene(start_configuration=q, goal=PAPER_GOAL), rng=1,"
+            " time_budget_s=5.0, max_iterations=20)\nprint(r.nit)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "20"
+    assert out.stderr == ""
