@@ -96,9 +96,14 @@ def capsule_clearance(points, arc_lengths, centers, radii, body_radius: float) -
     ab = b - a
     # Every term of |c - a - t ab|^2 is a dot product with c, so one matrix product per term
     # gives all obstacle-segment pairs at once (BLAS) instead of (..., K, n-1, 3) temporaries.
+    lead = a.shape[:-1]
+
+    def dot_centers(v):  # v . c for every obstacle centre c, (..., n-1, K), as one 2-D product
+        return (v.reshape(-1, 3) @ centers.T).reshape(lead + (len(radii),))
+
     ab2 = np.einsum("...i,...i->...", ab, ab)[..., None]  # (..., n-1, 1)
-    rel_ab = ab @ centers.T - np.einsum("...i,...i->...", a, ab)[..., None]  # (c - a).ab, (..., n-1, K)
-    rel2 = (np.einsum("...i,...i->...", a, a)[..., None] - 2.0 * (a @ centers.T)
+    rel_ab = dot_centers(ab) - np.einsum("...i,...i->...", a, ab)[..., None]  # (c - a).ab
+    rel2 = (np.einsum("...i,...i->...", a, a)[..., None] - 2.0 * dot_centers(a)
             + np.einsum("ki,ki->k", centers, centers))  # |c - a|^2
     t = np.clip(np.divide(rel_ab, ab2, out=np.zeros_like(rel_ab), where=ab2 > 0), 0.0, 1.0)
     dist2 = np.maximum(rel2 - 2.0 * t * rel_ab + t * t * ab2, 0.0)  # (..., n-1, K)

@@ -1,0 +1,227 @@
+"""The planning cost (paper eq. 17-21) and the key-frame encoding the optimisers search.
+
+``g = f_L + w_eta f_eta + w_a sum_i g_a(i) + sum_j P_j``:
+
+* ``f_L`` (eq. 17) :func:`path_length_term`: tip path length of the dense sequence.
+* ``f_eta`` (eq. 18-19) :func:`uniformity_term`: ``sigma/mu`` of the distances
+  between consecutive key frames' mid positions plus the same for the tips.
+* ``g_a`` (eq. 20) :func:`turning_term`: sum of the angles (rad) between
+  consecutive segments of the key frames' mid-position polyline.
+* ``P_j`` (eq. 21) :func:`collision_penalty`. The paper's sum runs to
+  N_obs, so it is read as **one penalty P per obstacle** that any dense
+  configuration comes within the clearance of (gap <= epsilon, i.e.
+  rho <= R_obs + d/2 + epsilon); several colliding configurations near the
+  same obstacle cost P once. ``per="configuration"`` instead charges P for
+  every (configuration, obstacle) pair in violation.
+
+Joint limits are hard bounds of the search box, not penalties.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .trajectory import DEFAULT_KEY_FRAMES, DEFAULT_SAMPLES, GoalFrames, MidTipTable, Trajectory, continuise
+
+__all__ = ["CostWeights", "CostTerms", "PlanningProblem", "path_length_term", "uniformity_term",
+           "turning_term", "collision_penalty"]
+
+@dataclass(frozen=True)
+class CostWeights:
+    """Weights of eq. (20) and the penalty of eq. (21); defaults are the paper's Table 1."""
+
+    eta: float = 10.0
+    angle: float = 5.0
+    penalty: float = 50.0
+
+
+def path_length_term(tip_path) -> np.ndarray:
+    """f_L (eq. 17): polyline length of tip paths (..., M, 3) -> (...), mm."""
+    return np.linalg.norm(np.diff(np.asarray(tip_path, float), axis=-2), axis=-1).sum(axis=-1)
+
+
+def _spread(points) -> np.ndarray:
+    d = np.linalg.norm(np.diff(points, axis=-2), axis=-1)  # (..., N-1)
+    mu = d.mean(axis=-1)
+    sigma = d.std(axis=-1)  # population std: eq. (19) divides by N - 1 distances
+    return np.divide(sigma, mu, out=np.zeros_like(mu), where=mu > 0)
+
+
+def uniformity_term(mid_keys, tip_keys) -> np.ndarray:
+    """f_eta (eq. 18-19): ``sigma_1/mu_1 + sigma_2/mu_2`` of key-frame spacing, (..., N, 3) -> (...).
+
+    Key frames that all coincide (mu = 0) contribute 0.
+    """
+    return _spread(np.asarray(mid_keys, float)) + _spread(np.asarray(tip_keys, float))
+
+
+def turning_term(mid_keys) -> np.ndarray:
+    """Sum of g_a (eq. 20): turning angles (rad) of the key frames' mid polyline, (..., N, 3) -> (...).
+
+    The angle at key frame i+1 is between ``m_{i+1} - m_i`` and ``m_{i+2} - m_{i+1}``;
+    a zero-length segment turns by 0.
+    """
+    d = np.diff(np.asarray(mid_keys, float), axis=-2)
+    a, b = d[..., :-1, :], d[..., 1:, :]
+    cross = np.linalg.norm(np.cross(a, b), axis=-1)
+    dot = np.einsum("...i,...i->...", a, b)
+    return np.arctan2(cross, dot).sum(axis=-1)  # atan2 is exact near 0 and pi, unlike arccos
+
+
+def collision_penalty(gaps, clearance: float, penalty: float, per: str = "obstacle") -> np.ndarray:
+    """Sum of P_i (eq. 21) over a dense sequence.
+
+    Parameters
+    ----------
+    gaps : array_like, shape (..., M, K)
+        Body-surface to obstacle-surface gap of each configuration and obstacle, mm.
+    clearance : float
+        epsilon, mm; a gap <= epsilon is a violation.
+    penalty : float
+        P.
+    per : {"obstacle", "configuration"}
+        P once per violated obstacle (default), or per violating (configuration, obstacle).
+
+    Returns
+    -------
+    ndarray, shape (...)
+    """
+    hit = np.asarray(gaps, float) <= clearance
+    if per == "obstacle":
+        return penalty * hit.any(axis=-2).sum(axis=-1)
+    if per == "configuration":
+        return penalty * hit.sum(axis=(-2, -1))
+    raise ValueError(f"unknown penalty mode {per!r} (valid: 'obstacle', 'configuration')")
+
+
+@dataclass
+class CostTerms:
+    """Every term of the cost of a batch, each shape (...); ``total`` is eq. (20)."""
+
+    length: np.ndarray
+    uniformity: np.ndarray
+    turning: np.ndarray
+    collision: np.ndarray
+    total: np.ndarray
+    min_gap: np.ndarray
+
+
+class PlanningProblem:
+    """Key-frame encoding and cost of planning from a start configuration to a tip goal.
+
+    Decision vector x (D,) with ``D = 5 (N - 2) + 3``: the N - 2 intermediate
+    key frames as ``(theta1, phi1, theta2, phi2, z_T)`` each, then the goal
+    key frame's segment-1 genes ``(theta1, phi1, z_T hint)``. The first key
+    frame is the start configuration. The goal frame is decoded by
+    :class:`GoalFrames`: segment 2 and z_T solved so that the tip is on the
+    goal (the z_T root nearest the hint), or, when that segment 1 cannot
+    reach the goal, the nearest sampled goal configuration. Every decoded
+    sequence therefore ends on the goal.
+
+    Parameters
+    ----------
+    robot : Robot
+    scene : Scene
+        Obstacles and clearance.
+    start_configuration : array_like (5,)
+    goal : array_like (3,)
+        Tip goal, mm.
+    goal_configuration : array_like (5,), optional
+        A configuration reaching the goal, added to the goal-frame table.
+    key_frames : int
+        N, including start and goal frames (>= 3).
+    samples : int
+        M, dense configurations per sequence.
+    weights : CostWeights
+    penalty_per : {"obstacle", "configuration"}
+        How P is summed (:func:`collision_penalty`).
+    points_per_segment : int
+        Backbone points per segment for the clearance inside the cost.
+    """
+
+    def __init__(self, robot, scene, start_configuration, goal, *, goal_configuration=None,
+                 key_frames: int = DEFAULT_KEY_FRAMES,
+                 samples: int = DEFAULT_SAMPLES, weights: CostWeights = CostWeights(),
+                 penalty_per: str = "obstacle", points_per_segment: int = 6):
+        if key_frames < 3:
+            raise ValueError(f"key_frames must be >= 3 (start, goal and one free frame), got {key_frames}")
+        if samples < key_frames:
+            raise ValueError(f"samples must be >= key_frames ({key_frames}), got {samples}")
+        if penalty_per not in ("obstacle", "configuration"):
+            raise ValueError(f"unknown penalty mode {penalty_per!r} (valid: 'obstacle', 'configuration')")
+        self.robot, self.scene = robot, scene
+        self.start = np.asarray(start_configuration, float).reshape(5)
+        self.goal = np.asarray(goal, float).reshape(3)
+        self.n_key, self.samples, self.weights = int(key_frames), int(samples), weights
+        self.penalty_per = penalty_per
+        self.table = MidTipTable(robot)
+        self.goal_frames = GoalFrames(self.table, self.goal, fallback=goal_configuration)
+        self._arc = robot.backbone_arc_lengths(points_per_segment)
+        free = self.n_key - 2
+        lo = np.tile([0.0, -np.pi, 0.0, -np.pi, robot.z_min], free).tolist() + [0.0, -np.pi, robot.z_min]
+        hi = np.tile([robot.bend_max, np.pi, robot.bend_max, np.pi, robot.z_max], free).tolist() \
+            + [robot.bend_max, np.pi, robot.z_max]
+        #: Search box, shape (D, 2).
+        self.bounds = np.column_stack([lo, hi])
+        #: Which variables are angles that wrap around (phi), shape (D,).
+        self.periodic = np.zeros(self.dim, dtype=bool)
+        self.periodic[[5 * i + k for i in range(free) for k in (1, 3)] + [5 * free + 1]] = True
+        seg1 = [5 * i + k for i in range(free) for k in (0, 1, 4)] + [5 * free + k for k in range(3)]
+        seg2 = [5 * i + k for i in range(free) for k in (2, 3)]
+        #: Variable indices of the segment-1 (theta1, phi1, z_T) and segment-2 (theta2, phi2) genes.
+        self.groups = (np.array(seg1), np.array(seg2))
+
+    @property
+    def dim(self) -> int:
+        """D, the number of decision variables."""
+        return 5 * (self.n_key - 2) + 3
+
+    def decode(self, x) -> np.ndarray:
+        """Key frames (..., N, 5) of decision vectors (..., D)."""
+        x = np.asarray(x, float)
+        if x.shape[-1] != self.dim:
+            raise ValueError(f"decision vectors must have {self.dim} entries, got shape {x.shape}")
+        batch = x.shape[:-1]
+        free = self.n_key - 2
+        keys = np.empty(batch + (self.n_key, 5))
+        keys[..., 0, :] = self.start
+        keys[..., 1:-1, :] = x[..., :5 * free].reshape(batch + (free, 5))
+        g = x[..., 5 * free:]
+        keys[..., -1, :] = self.goal_frames(g[..., 0], g[..., 1], g[..., 2])
+        return keys
+
+    def trajectory(self, x, exact: bool = False) -> Trajectory:
+        """Dense sequence of decision vectors (..., D); ``exact`` uses ``robot.inverse``."""
+        keys = self.decode(x)
+        return continuise(self.robot, keys, self.samples, exact=exact, table=self.table)
+
+    def terms_of(self, key_frames, trajectory: Trajectory) -> CostTerms:
+        """Every cost term of key frames (..., N, 5) and their dense trajectory."""
+        robot, w = self.robot, self.weights
+        mid_k, tip_k = robot.mid_position(key_frames), robot.tip_position(key_frames)
+        q = trajectory.configurations
+        batch = q.shape[:-2]
+        body = robot.body_points(q, self._arc)  # its last point is the tip (arc length = total length)
+        length = path_length_term(body[..., -1, :])
+        unif = uniformity_term(mid_k, tip_k)
+        turn = turning_term(mid_k)
+        if self.scene.n_obstacles:
+            gaps = self.scene.clearance_of_points(body, self._arc, 0.5 * robot.outer_diameter).per_obstacle
+            coll = collision_penalty(gaps, self.scene.clearance, w.penalty, self.penalty_per)
+            min_gap = gaps.min(axis=(-2, -1))
+        else:
+            coll, min_gap = np.zeros(batch), np.full(batch, np.inf)
+        total = length + w.eta * unif + w.angle * turn + coll
+        return CostTerms(length, unif, turn, coll, total, min_gap)
+
+    def terms(self, x, exact: bool = False) -> CostTerms:
+        """Every cost term of decision vectors (..., D)."""
+        keys = self.decode(x)
+        traj = continuise(self.robot, keys, self.samples, exact=exact, table=self.table)
+        return self.terms_of(keys, traj)
+
+    def __call__(self, x) -> np.ndarray:
+        """Cost g (eq. 20) of decision vectors (..., D) -> (...): the optimisers' vectorised objective."""
+        return self.terms(x).total

@@ -1,0 +1,327 @@
+"""Continuisation (paper Section 3.1): key frames -> tip and mid splines -> dense configurations.
+
+Every key frame ``C_i`` (..., N, 5) gives a tip and a mid position (eq. 2 and
+5). A not-a-knot cubic spline through the N tip positions
+and one through the N mid positions, both over the uniform knot parameter
+``t_i = i / (N - 1)``, are sampled at ``M`` uniform parameter values (default
+:data:`DEFAULT_SAMPLES`), and each sampled pair (mid, tip) = (s1, s2) is turned
+into a configuration by the mid + tip IK. The first and last dense
+configurations are the first and last key frames themselves, so the plan
+starts exactly at the start configuration and ends exactly where the last key
+frame puts the tip.
+
+Because the knots are shared, the splines are one linear map: the dense
+positions are ``W @ key positions`` with a fixed (M, N) matrix ``W``
+(:func:`spline_matrix`), which makes a whole population one matrix product.
+
+Two IK back ends produce the dense configurations: the foundation's
+``robot.inverse(tip, mid)`` (``exact=True``, used for the final plan), and
+:class:`MidTipTable`, a table inversion of the same closed forms that the
+optimiser uses on (population, M) batches because it is about 20 times faster
+(it returns the in-plane segment-2 solution, which is exact whenever the pair
+is reachable; tested against ``robot.inverse``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property, lru_cache
+
+import numpy as np
+
+from .. import kinematics as kin
+
+__all__ = ["DEFAULT_SAMPLES", "DEFAULT_KEY_FRAMES", "spline_matrix", "MidTipTable", "GoalFrames",
+           "Trajectory", "continuise"]
+
+#: Number of key frames N, start and goal frames included (not given by the paper).
+DEFAULT_KEY_FRAMES = 6
+#: Dense samples M along the splines (the paper does not give M): 8 per key-frame interval.
+DEFAULT_SAMPLES = 41
+
+
+@lru_cache(maxsize=64)
+def _spline_matrix(n_key: int, n_dense: int) -> np.ndarray:
+    from scipy.interpolate import CubicSpline
+
+    knots = np.linspace(0.0, 1.0, n_key)
+    t = np.linspace(0.0, 1.0, n_dense)
+    # Splining the identity gives each key frame's weight at every dense sample.
+    bc = "not-a-knot" if n_key >= 4 else "natural"
+    W = CubicSpline(knots, np.eye(n_key), axis=0, bc_type=bc)(t)
+    W[0], W[-1] = np.eye(n_key)[0], np.eye(n_key)[-1]
+    W.setflags(write=False)
+    return W
+
+
+def spline_matrix(n_key: int, n_dense: int) -> np.ndarray:
+    """The (M, N) matrix mapping N key positions to M cubic-spline samples.
+
+    Knots at ``i / (N - 1)``, samples at ``j / (M - 1)``; not-a-knot end
+    conditions (natural for N < 4). Rows sum to 1; the first and last rows
+    pick the first and last key frame. Read-only (cached).
+    """
+    if n_key < 2:
+        raise ValueError(f"need at least 2 key frames, got {n_key}")
+    if n_dense < 2:
+        raise ValueError(f"need at least 2 dense samples, got {n_dense}")
+    return _spline_matrix(int(n_key), int(n_dense))
+
+
+class MidTipTable:
+    """Fast mid + tip inverse kinematics by table inversion of the closed forms.
+
+    Segment 1: ``phi1 = atan2(y, x)`` of the mid position and ``theta1`` from
+    the monotone radial distance ``R(theta1)`` (eq. 11-13) by interpolation in
+    a table, then ``z_T`` exactly. Segment 2: in segment 2's base frame the tip
+    lies in the bending plane (``phi2``) at a polar angle that grows
+    monotonically with ``theta2``; ``theta2`` is read from a table of that
+    angle. Targets out of reach are clipped to the nearest limit, so the result
+    is always a valid configuration; ``tip_error`` says how far it misses.
+
+    Parameters
+    ----------
+    robot : Robot
+    size : int
+        Table entries over [0, bend_max]; 2049 keeps the interpolation error
+        below 1e-4 mm for the default robot.
+    """
+
+    def __init__(self, robot, size: int = 2049):
+        g = robot.geometry
+        self.robot = robot
+        th = np.linspace(0.0, robot.bend_max, size)
+        gg, f, _, _ = kin._even_functions(th * th)
+        radius = g.L1 * th * gg + 0.5 * g.Lmid * np.sin(th)
+        self._th1, self._r1 = _monotone_prefix(th, radius)
+        rho = g.L2 * th * gg + g.Ltip * np.sin(th)
+        height = g.L2 * f + g.Ltip * np.cos(th)
+        self._th2, self._a2 = _monotone_prefix(th, np.arctan2(rho, height))
+        # Distance from segment 2's base to the tip shrinks monotonically as it bends.
+        th_r, neg_r = _monotone_prefix(th, -np.hypot(rho, height))
+        self._th_r, self._r2 = th_r[::-1], -neg_r[::-1]  # increasing distance for np.interp
+
+    def __call__(self, tip, mid) -> np.ndarray:
+        """Configurations (..., 5) for tip and mid targets (..., 3), mm."""
+        robot, g = self.robot, self.robot.geometry
+        tip, mid = np.broadcast_arrays(np.asarray(tip, float), np.asarray(mid, float))
+        phi1 = np.arctan2(mid[..., 1], mid[..., 0])
+        th1 = np.interp(np.hypot(mid[..., 0], mid[..., 1]), self._r1, self._th1)
+        gg, f, _, _ = kin._even_functions(th1 * th1)
+        z = np.clip(mid[..., 2] - g.L0 - g.L1 * f - 0.5 * g.Lmid * np.cos(th1), robot.z_min, robot.z_max)
+        u1, v1 = th1 * np.cos(phi1), th1 * np.sin(phi1)
+        p1, R1 = kin.arc(u1, v1, g.L1)
+        base = p1 + g.Lmid * R1[..., :, 2]
+        base[..., 2] += g.L0 + z
+        d = np.einsum("...ji,...j->...i", R1, tip - base)  # R1^T (tip - base)
+        phi2 = np.arctan2(d[..., 1], d[..., 0])
+        th2 = np.interp(np.arctan2(np.hypot(d[..., 0], d[..., 1]), d[..., 2]), self._a2, self._th2)
+        return np.stack([th1, kin._wrap(phi1), th2, kin._wrap(phi2), z], axis=-1)
+
+    def _segment2_base(self, u1, v1, z):
+        """Segment-2 base position (..., 3) and segment-1 rotation (..., 3, 3)."""
+        g = self.robot.geometry
+        p1, R1 = kin.arc(u1, v1, g.L1)
+        base = p1 + g.Lmid * R1[..., :, 2]
+        base[..., 2] += g.L0 + z
+        return base, R1
+
+    def reach_with_segment1(self, theta1, phi1, z_hint, tip, grid: int = 41, refine: int = 20):
+        """Segment 2 and z_T that put the tip on ``tip`` with segment 1 fixed at (theta1, phi1).
+
+        z_T moves segment 2's base along the robot axis; the tip is reachable
+        where the base-to-tip vector has the length and polar angle of one
+        segment-2 bend. That 1-D condition is bracketed on a grid of ``grid``
+        z_T values and refined by ``refine`` Illinois (regula falsi) steps;
+        of several roots the one nearest ``z_hint`` is taken. Shapes (...)
+        for the angles and z_hint, (..., 3) for tip (mm).
+
+        Returns
+        -------
+        q : ndarray, shape (..., 5)
+        error : ndarray, shape (...)
+            Tip error of q, mm (large where no z_T in range reaches the tip).
+        """
+        robot = self.robot
+        theta1, phi1, z_hint = np.broadcast_arrays(*(np.asarray(a, float) for a in (theta1, phi1, z_hint)))
+        tip = np.broadcast_to(np.asarray(tip, float), theta1.shape + (3,))
+        u1, v1 = theta1 * np.cos(phi1), theta1 * np.sin(phi1)
+        base0, R1 = self._segment2_base(u1, v1, np.zeros_like(u1))
+        d0 = np.einsum("...ji,...j->...i", R1, tip - base0)  # local base-to-tip at z_T = 0
+        e = R1[..., 2, :]  # R1^T z: what 1 mm of z_T subtracts from the local vector
+
+        def mismatch(z):
+            d = d0[..., None, :] - z[..., None] * e[..., None, :] if z.ndim > theta1.ndim \
+                else d0 - z[..., None] * e
+            r = np.linalg.norm(d, axis=-1)
+            polar = np.arctan2(np.hypot(d[..., 0], d[..., 1]), d[..., 2])
+            th2 = np.interp(r, self._r2, self._th_r)
+            valid = (r >= self._r2[0]) & (r <= self._r2[-1])
+            return polar - np.interp(th2, self._th2, self._a2), valid
+
+        zs = np.linspace(robot.z_min, robot.z_max, grid)
+        F, valid = mismatch(np.broadcast_to(zs, theta1.shape + (grid,)))
+        # Out of segment 2's distance range theta2 saturates, which keeps F continuous; a root
+        # there misses the tip, so roots inside the range come first.
+        change = np.sign(F[..., :-1]) != np.sign(F[..., 1:])
+        mids = 0.5 * (zs[:-1] + zs[1:])
+        outside = ~(valid[..., :-1] & valid[..., 1:])
+        dist = np.where(change, np.abs(mids - z_hint[..., None]) + 1e3 * outside, np.inf)
+        k = np.argmin(dist, axis=-1)
+        found = np.isfinite(np.take_along_axis(dist, k[..., None], axis=-1)[..., 0])
+        lo, hi = zs[k], zs[k + 1]
+        f_lo = np.take_along_axis(F, k[..., None], axis=-1)[..., 0]
+        f_hi = np.take_along_axis(F, k[..., None] + 1, axis=-1)[..., 0]
+        for _ in range(refine):
+            denom = np.where(f_hi != f_lo, f_hi - f_lo, 1.0)
+            z = np.clip(lo - f_lo * (hi - lo) / denom, lo, hi)
+            f, _ = mismatch(z)
+            left = np.sign(f) == np.sign(f_lo)
+            # Illinois: halve the stale end's value so the bracket keeps shrinking from both sides.
+            f_hi = np.where(left, f_hi * 0.5, f)
+            hi = np.where(left, hi, z)
+            f_lo = np.where(left, f, f_lo * 0.5)
+            lo = np.where(left, z, lo)
+        z = np.where(found, z, np.clip(z_hint, robot.z_min, robot.z_max))
+        base, _ = self._segment2_base(u1, v1, z)
+        d = np.einsum("...ji,...j->...i", R1, tip - base)
+        phi2 = np.arctan2(d[..., 1], d[..., 0])
+        th2 = np.interp(np.arctan2(np.hypot(d[..., 0], d[..., 1]), d[..., 2]), self._a2, self._th2)
+        q = np.stack([theta1, kin._wrap(phi1), th2, kin._wrap(phi2), z], axis=-1)
+        return q, np.linalg.norm(robot.tip_position(q) - tip, axis=-1)
+
+
+class GoalFrames:
+    """Configurations that put the tip on a goal, chosen by their segment-1 genes.
+
+    :meth:`MidTipTable.reach_with_segment1` solves segment 2 and z_T for a
+    given segment 1, but most segment-1 bends cannot reach a given goal at
+    all. So a table of goal configurations is sampled once on a (theta1, phi1)
+    grid (every z_T root found from three hints, plus ``fallback``); genes
+    whose own segment 1 reaches the goal keep it, the others take the table
+    entry nearest in bending-vector space, so every decoded frame is on the
+    goal.
+
+    Parameters
+    ----------
+    table : MidTipTable
+    goal : array_like (3,), mm
+    fallback : array_like (5,), optional
+        A configuration known to reach the goal (e.g. its least-bending IK),
+        always in the table.
+    tol : float
+        Largest accepted tip error, mm.
+    grid : (int, int)
+        theta1 and phi1 grid sizes.
+    """
+
+    def __init__(self, table: MidTipTable, goal, fallback=None, tol: float = 1e-3,
+                 grid: tuple[int, int] = (61, 120)):
+        from scipy.spatial import cKDTree
+
+        robot = table.robot
+        self.table, self.goal, self.tol = table, np.asarray(goal, float).reshape(3), float(tol)
+        th, ph = np.meshgrid(np.linspace(0.0, robot.bend_max, grid[0]),
+                             np.linspace(-np.pi, np.pi, grid[1], endpoint=False), indexing="ij")
+        found = []
+        for hint in np.linspace(robot.z_min, robot.z_max, 3):
+            q, err = table.reach_with_segment1(th.ravel(), ph.ravel(), hint, self.goal)
+            found.append(q[err <= tol])
+        if fallback is not None:
+            found.append(np.asarray(fallback, float).reshape(1, 5))
+        q = np.unique(np.round(np.concatenate(found), 9), axis=0)
+        if len(q) == 0:
+            raise ValueError(f"no configuration of the robot reaches the goal {self.goal.tolist()}")
+        #: Sampled goal configurations, shape (n, 5).
+        self.configurations = q
+        self._tree = cKDTree(self._key(q[:, 0], q[:, 1], q[:, 4]))
+
+    @staticmethod
+    def _key(theta1, phi1, z):
+        # z_T scaled like the IK's weighting: 50 mm of translation counts like 1 rad of bending.
+        return np.stack([theta1 * np.cos(phi1), theta1 * np.sin(phi1), z / 50.0], axis=-1)
+
+    def __call__(self, theta1, phi1, z_hint) -> np.ndarray:
+        """Goal configurations (..., 5) for segment-1 genes (...) (rad, rad, mm)."""
+        q, err = self.table.reach_with_segment1(theta1, phi1, z_hint, self.goal)
+        miss = err > self.tol
+        if miss.any():
+            th, ph, z = np.broadcast_arrays(theta1, phi1, z_hint)
+            _, k = self._tree.query(self._key(th[miss], ph[miss], z[miss]))
+            q[miss] = self.configurations[k]
+        return q
+
+
+def _monotone_prefix(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The leading part of the table where y increases strictly (np.interp needs it)."""
+    stop = np.flatnonzero(np.diff(y) <= 0)
+    n = stop[0] + 1 if stop.size else len(y)
+    return x[:n], y[:n]
+
+
+@dataclass
+class Trajectory:
+    """Dense configuration sequence of key frames.
+
+    Attributes
+    ----------
+    robot : Robot
+    configurations : ndarray, shape (..., M, 5)
+    tip_spline, mid_spline : ndarray, shape (..., M, 3)
+        The spline samples the IK was asked to reach, mm.
+    """
+
+    robot: object
+    configurations: np.ndarray
+    tip_spline: np.ndarray
+    mid_spline: np.ndarray
+
+    @cached_property
+    def tip_path(self) -> np.ndarray:
+        """Tip positions of the configurations (forward kinematics), (..., M, 3), mm."""
+        return self.robot.tip_position(self.configurations)
+
+    @cached_property
+    def mid_path(self) -> np.ndarray:
+        """Mid positions of the configurations, (..., M, 3), mm."""
+        return self.robot.mid_position(self.configurations)
+
+    @property
+    def ik_error(self) -> np.ndarray:
+        """Largest tip or mid miss of the IK along each sequence, shape (...), mm."""
+        e = np.maximum(np.linalg.norm(self.tip_path - self.tip_spline, axis=-1),
+                       np.linalg.norm(self.mid_path - self.mid_spline, axis=-1))
+        return e.max(axis=-1)
+
+
+def continuise(robot, key_frames, samples: int = DEFAULT_SAMPLES, *, exact: bool = True,
+               table: MidTipTable | None = None) -> Trajectory:
+    """Dense configurations along the tip and mid splines of key frames.
+
+    Parameters
+    ----------
+    robot : Robot
+    key_frames : array_like, shape (..., N, 5)
+    samples : int
+        M, the number of dense configurations (first and last are the end key frames).
+    exact : bool
+        IK by ``robot.inverse`` (True) or by a :class:`MidTipTable` (False, fast).
+    table : MidTipTable, optional
+        Table to reuse with ``exact=False`` (built for ``robot`` otherwise).
+
+    Returns
+    -------
+    Trajectory
+    """
+    key = np.asarray(key_frames, dtype=float)
+    if key.ndim < 2 or key.shape[-1] != 5:
+        raise ValueError(f"key_frames must have shape (..., N, 5), got {key.shape}")
+    W = spline_matrix(key.shape[-2], samples)
+    tip_s = W @ robot.tip_position(key)  # (M, N) @ (..., N, 3)
+    mid_s = W @ robot.mid_position(key)
+    if exact:
+        q = robot.inverse(tip_s, mid_s).q
+    else:
+        q = (table or MidTipTable(robot))(tip_s, mid_s)
+    q[..., 0, :], q[..., -1, :] = key[..., 0, :], key[..., -1, :]
+    return Trajectory(robot, q, tip_s, mid_s)
