@@ -112,19 +112,26 @@ class GaussianSurfaceFit:
         Largest |p_z - f_z(R)| over a dense check grid.
     """
 
-    def __init__(self, geom: kin.Geometry, bend_max: float, samples: int = 400):
+    def __init__(self, geom: kin.Geometry, bend_max: float, samples: int = 200):
         from scipy.optimize import least_squares
 
         theta = np.linspace(0.0, _theta1_monotone_limit(geom, bend_max), samples)
         R, z = _segment1_radius(geom, theta)
         centres = np.linspace(R.min(), R.max(), 5)
-        width = np.full(5, max(R.max() - R.min(), 1e-6) / 2)
+        width = np.full(5, max(R.max() - R.min(), 1e-6) / 8)
         # Amplitudes are linear given centres and widths: start from their least-squares values.
         basis = np.exp(-(((R[:, None] - centres) / width) ** 2))
         amps = np.linalg.lstsq(basis, z, rcond=None)[0]
         p0 = np.column_stack([amps, centres, width]).ravel()
-        params = least_squares(lambda p: self._model(R, *p) - z, p0, method="lm",
-                               xtol=1e-15, ftol=1e-15, max_nfev=20000).x
+
+        def jac(p):
+            a, b, c = p.reshape(5, 3).T
+            d = (R[:, None] - b) / c
+            E = np.exp(-d * d)
+            return np.stack([E, a * E * 2 * d / c, a * E * 2 * d * d / c], axis=-1).reshape(len(R), 15)
+
+        params = least_squares(lambda p: self._model(R, *p) - z, p0, jac=jac, method="lm", x_scale="jac",
+                               xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=5000).x
         self.params = params.reshape(5, 3)
         check_t = np.linspace(theta[0], theta[-1], 5 * samples)
         Rc, zc = _segment1_radius(geom, check_t)

@@ -27,6 +27,7 @@ w, ``R(w)`` its rotation and ``b = (0, 0, L0 + z_T)``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -45,7 +46,8 @@ __all__ = [
     "uv_jacobian_of_configuration",
 ]
 
-_SERIES_CUTOFF = 1e-2  # below this |theta| the series are exact to double precision
+_SERIES_CUTOFF = 0.2  # below this |theta| the 8-term series are exact to double precision,
+# and above it the closed forms lose at most ~1e-12 to cancellation
 
 
 @dataclass(frozen=True)
@@ -76,6 +78,23 @@ class Geometry:
         return self.L1 + 0.5 * self.Lmid
 
 
+def _series(coef: np.ndarray, t2: np.ndarray) -> np.ndarray:
+    """Evaluate sum_k coef[k] t2**k by Horner's rule."""
+    out = np.zeros_like(t2)
+    for c in coef[::-1]:
+        out = out * t2 + c
+    return out
+
+
+_K = np.arange(8)
+_FACT = np.array([math.factorial(n) for n in range(20)], dtype=float)
+_SIGN = (-1.0) ** _K
+_G_COEF = _SIGN / _FACT[2 * _K + 2]  # (1 - cos t)/t^2
+_F_COEF = _SIGN / _FACT[2 * _K + 1]  # sin t / t
+_GP_COEF = -_SIGN * 2 * (_K + 1) / _FACT[2 * _K + 4]  # g'(t)/t
+_FP_COEF = -_SIGN * 2 * (_K + 1) / _FACT[2 * _K + 3]  # f'(t)/t
+
+
 def _even_functions(t2: np.ndarray):
     """Smooth even functions of theta, given theta**2.
 
@@ -87,10 +106,10 @@ def _even_functions(t2: np.ndarray):
     ts = np.where(small, 1.0, t2)  # safe denominator, overwritten where small
     t = np.sqrt(ts)
     c, s = np.cos(t), np.sin(t)
-    g = np.where(small, 0.5 - t2 / 24 + t2**2 / 720, (1 - c) / ts)
-    f = np.where(small, 1 - t2 / 6 + t2**2 / 120, s / t)
-    gp = np.where(small, -1 / 12 + t2 / 180 - t2**2 / 6720, (t * s - 2 * (1 - c)) / ts**2)
-    fp = np.where(small, -1 / 3 + t2 / 30 - t2**2 / 840, (t * c - s) / (ts * t))
+    g = np.where(small, _series(_G_COEF, t2), (1 - c) / ts)
+    f = np.where(small, _series(_F_COEF, t2), s / t)
+    gp = np.where(small, _series(_GP_COEF, t2), (t * s - 2 * (1 - c)) / ts**2)
+    fp = np.where(small, _series(_FP_COEF, t2), (t * c - s) / (ts * t))
     return g, f, gp, fp
 
 
@@ -181,10 +200,11 @@ def uv_to_configuration(w) -> np.ndarray:
     """Inverse of :func:`configuration_to_uv`; phi in [-pi, pi), and phi = 0 where theta = 0."""
     w = np.asarray(w, dtype=float)
     u1, v1, u2, v2, z = np.moveaxis(w, -1, 0)
-    return np.stack(
-        [np.hypot(u1, v1), _wrap(np.arctan2(v1, u1)), np.hypot(u2, v2), _wrap(np.arctan2(v2, u2)), z],
-        axis=-1,
-    )
+    th1, th2 = np.hypot(u1, v1), np.hypot(u2, v2)
+    # Straight segments get phi = 0 (arctan2 of signed zeros would give -pi).
+    ph1 = np.where(th1 > 0, _wrap(np.arctan2(v1, u1)), 0.0)
+    ph2 = np.where(th2 > 0, _wrap(np.arctan2(v2, u2)), 0.0)
+    return np.stack([th1, ph1, th2, ph2, z], axis=-1)
 
 
 def _wrap(phi):

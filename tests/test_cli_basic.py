@@ -1,0 +1,59 @@
+"""The fk, ik and demo commands, and how the CLI reports bad arguments."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from tdcr_planner.cli import main
+
+
+def run(capsys, *argv):
+    code = main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_fk_json(capsys):
+    code, out, _ = run(capsys, "fk", "--q", "1.5707963267948966,0,0,0,0")
+    data = json.loads(out)
+    assert code == 0 and data["within_limits"] is True
+    assert np.allclose(data["tip_position_mm"], [150 / np.pi + 90, 0, 140 + 150 / np.pi])
+
+
+def test_ik_json_round_trip(capsys, robot):
+    q = np.array([0.6, 0.9, 0.3, -0.4, 20.0])
+    tip, mid = robot.tip_position(q), robot.mid_position(q)
+    code, out, _ = run(capsys, "ik", "--tip", ",".join(map(str, tip)), "--mid", ",".join(map(str, mid)))
+    data = json.loads(out)
+    assert code == 0 and data["success"] and data["tip_residual_mm"] < 1e-6
+    assert np.allclose(data["q"], q, atol=1e-8)
+
+
+def test_ik_unreachable_exits_3_with_json(capsys):
+    code, out, _ = run(capsys, "ik", "--tip", "1000,0,0")
+    assert code == 3 and json.loads(out)["success"] is False
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["fk", "--q", "1,2"], "--q must be 5 comma-separated finite numbers, got '1,2'"),
+    (["fk", "--q", "a,b,c,d,e"], "--q must be 5 comma-separated numbers, got 'a,b,c,d,e'"),
+    (["ik", "--tip", "1,2,nan"], "--tip must be 3 comma-separated finite numbers, got '1,2,nan'"),
+    (["fk"], "the following arguments are required: --q"),
+    (["fly"], "invalid choice: 'fly'"),
+    (["fk", "--q", "0,0,0,0,0", "--robot", "/no/such/robot.toml"], "/no/such/robot.toml: file not found"),
+])
+def test_bad_arguments_give_one_line_and_exit_2(capsys, argv, message):
+    code, out, err = run(capsys, *argv)
+    assert code == 2 and out == ""
+    assert message in err and err.count("\n") == 1 and "Traceback" not in err
+
+
+def test_console_script_entry_point_runs():
+    proc = subprocess.run([sys.executable, "-m", "tdcr_planner.cli", "fk", "--q", "0,0,0,0,0"],
+                          capture_output=True, text=True, check=False)
+    assert proc.returncode == 0 and json.loads(proc.stdout)["tip_position_mm"] == [0, 0, 305]
