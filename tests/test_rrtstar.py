@@ -98,7 +98,7 @@ def test_checkpoint_returns_the_path_at_that_time():
     assert len(r.snapshots) == 1  # 5.0 s is beyond the budget
     snap = r.snapshots[0]
     assert 0.4 <= snap.time_s < r.time_s and r.time_s >= 1.0
-    assert snap.nit <= r.nit and snap.settings == r.settings
+    assert snap.nit <= r.nit and snap.settings == {**r.settings, "time_budget_s": 0.4}
 
 
 def test_colliding_path_is_reported_not_hidden():

@@ -217,7 +217,8 @@ class RRTStarResult:
     counters : dict
         Motion checks by kind and outcome, configurations checked.
     settings : dict
-        The options used, the OMPL seed and the sampling box.
+        The options used, the OMPL seed and the sampling box (a snapshot's
+        ``time_budget_s`` is its checkpoint).
     snapshots : list of RRTStarResult
         The best path at each requested checkpoint time (see ``checkpoints``).
     """
@@ -451,7 +452,7 @@ def _search(tree: _TreeConfigurations, goal, lo, hi, seed, settings, checkpoints
             if elapsed >= stop or hit_max:
                 break
         snapshots.append(_snapshot(tree, ss, si, planner, goal, str(status), elapsed, solve_s, first_exact,
-                                   settings))
+                                   {**settings, "time_budget_s": float(stop)}))
         if hit_max:
             break
     final = snapshots.pop()

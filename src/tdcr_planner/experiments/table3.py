@@ -1,0 +1,224 @@
+"""Table 3 and Figure 8: CoDE against W-Space RRT* on the three built-in cases.
+
+Protocol: for each case (``case1``..``case3``, P_ST -> P_ED among 1, 3 and 5
+spheres; the paper does not give its obstacles, these are ours) and each seed
+``0 .. runs - 1``: CoDE with the paper's Table 1 settings through
+:func:`tdcr_planner.planning.planner.plan`; then one RRT* search with the same
+seed that runs for ``max(RRT_BUDGET_S, CoDE's time)`` and returns its best path
+at both times: "RRT*" is the fixed budget, "RRT* (CoDE's time)" the same wall
+time as that seed's CoDE run. Every plan is checked by the shared whole-body
+check of :func:`~tdcr_planner.planning.plan.plan_metrics`.
+
+Metrics (shared by every method, :mod:`tdcr_planner.planning.metrics`): tip
+path length (mm); gamma, the standard deviation of the Menger curvature of
+the tip path resampled every ``DEFAULT_SPACING_MM`` mm (1/mm, eq. 44);
+computation time (s, wall clock on this machine); kappa = 1e4 / (length x
+time). Mean, standard deviation, min and max over the valid runs (collision
+free, goal reached; for RRT* also an exact solution whose configuration
+sequence the IK continuation reproduced); invalid runs are counted, not
+averaged in.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..io import atomic_write_text, write_json
+from ..planning.metrics import DEFAULT_SPACING_MM
+from ..planning.plan import Plan
+from ..robot import Robot
+from ..scene import load_scene
+
+__all__ = ["run", "PAPER", "CASES", "METHODS", "RRT_BUDGET_S"]
+
+CASES = ("case1", "case2", "case3")
+#: Row keys and labels.
+METHODS = {"code": "CoDE", "rrtstar": "W-Space RRT*", "rrtstar_same_time": "W-Space RRT* (CoDE's time)"}
+RUNS = 5
+QUICK_RUNS = 2
+#: Fixed time budget of the RRT* row, s (the paper's RRT* took 11-42 s).
+RRT_BUDGET_S = 20.0
+QUICK_RRT_BUDGET_S = 4.0
+QUICK_CODE_ITERATIONS = 20
+GOAL_TOLERANCE_MM = 1.0
+#: The paper's Table 3: tip path length (mm), gamma (1/mm), time (s), kappa.
+PAPER = {
+    "case1": {"rrtstar": (210.8, 2.5e-2, 11.2, 4.23), "code": (201.9, 2e-3, 18.4, 2.69)},
+    "case2": {"rrtstar": (249.8, 7.6e-2, 42.3, 0.95), "code": (170.4, 5e-4, 27.2, 2.16)},
+    "case3": {"rrtstar": (207.3, 3.1e-2, 33.1, 1.46), "code": (176.9, 1e-3, 37.5, 1.51)},
+}
+_METRICS = (("length", "tip_path_length_mm"), ("gamma", "curvature_std"), ("time", "time_s"),
+            ("kappa", "kappa"))
+
+
+def _valid(plan: Plan) -> bool:
+    m = plan.metrics
+    ok = bool(m["collision_free"]) and m["goal_error_mm"] <= GOAL_TOLERANCE_MM
+    return ok and bool(plan.info.get("valid", True))
+
+
+def _run_code(robot: Robot, scene, seed: int, quick: bool) -> Plan:
+    from ..planning.planner import plan
+
+    options = {"maxiter": QUICK_CODE_ITERATIONS} if quick else {}
+    return plan(robot, scene, method="code", rng=seed, **options)
+
+
+def _run_rrtstar(robot: Robot, scene, seed: int, budget: float, code_time: float) -> tuple[Plan, Plan]:
+    from ..planning.rrtstar import plan_from_result, solve_rrtstar
+
+    long, short = max(budget, code_time), min(budget, code_time)
+    result = solve_rrtstar(robot, scene, rng=seed, time_budget_s=long, checkpoints=[short])
+    at_short = result.snapshots[0] if result.snapshots else result
+    final = plan_from_result(robot, scene, result, seed)
+    early = plan_from_result(robot, scene, at_short, seed) if at_short is not result else final
+    return (final, early) if budget >= code_time else (early, final)
+
+
+def _stats(values: list[float]) -> dict[str, float] | None:
+    if not values:
+        return None
+    a = np.asarray(values, float)
+    return {"mean": float(a.mean()), "std": float(a.std(ddof=1)) if a.size > 1 else 0.0,
+            "min": float(a.min()), "max": float(a.max())}
+
+
+def _summarise(plans: list[Plan]) -> dict[str, Any]:
+    valid = [p for p in plans if _valid(p)]
+    out: dict[str, Any] = {"runs": len(plans), "valid": len(valid)}
+    for name, key in _METRICS:
+        out[name] = _stats([float(p.metrics[key]) for p in valid])
+    if plans and plans[0].method == "rrtstar":  # both RRT* rows
+        out["exact"] = sum(bool(p.info.get("exact")) for p in plans)
+        out["nodes_mean"] = float(np.mean([p.info["nodes"] for p in plans]))
+    return out
+
+
+def _fmt(stats: dict | None, digits: str) -> str:
+    if stats is None:
+        return "no valid run"
+    return f"{stats['mean']:{digits}} ± {stats['std']:{digits}}"
+
+
+def _median_plan(plans: list[Plan]) -> Plan:
+    """The valid plan of median length (the first plan when none is valid), for the figures."""
+    pool = [p for p in plans if _valid(p)] or plans[:1]
+    lengths = [p.metrics["tip_path_length_mm"] for p in pool]
+    return pool[int(np.argsort(lengths)[(len(pool) - 1) // 2])]
+
+
+def _markdown(summary: dict, runs: int, budget: float, quick: bool, verdict: str, targets: dict) -> str:
+    lines = [
+        "# Table 3: configuration planning, CoDE vs W-Space RRT*", "",
+        f"{runs} seeds per case; mean ± standard deviation over the valid runs; paper value in brackets. "
+        f"RRT* budget {budget:g} s; the third row of each case is RRT* stopped at the same wall time as "
+        "CoDE's run with the same seed." + (" **Quick mode** (fewer seeds, shorter runs)." if quick else ""),
+        f"gamma: std of the Menger curvature of the tip path resampled every {DEFAULT_SPACING_MM:g} mm "
+        "(1/mm); kappa = 1e4 / (length × time). Times are wall-clock on this machine.", "",
+        "| case | method | valid | tip path length (mm) | gamma (1/mm) | time (s) | kappa |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for case in CASES:
+        for method, label in METHODS.items():
+            s = summary[case][method]
+            paper = PAPER[case].get(method)
+            cells = []
+            for (name, _), digits in zip(_METRICS, (".1f", ".2e", ".1f", ".2f"), strict=True):
+                cell = _fmt(s[name], digits)
+                if paper is not None:
+                    cell += f" [{paper[[m for m, _ in _METRICS].index(name)]:{digits.replace('.2e', '.1e')}}]"
+                cells.append(cell)
+            lines.append(f"| {case} | {label} | {s['valid']}/{s['runs']} | " + " | ".join(cells) + " |")
+    lines += ["", "## Targets (paper: in cases 2 and 3 CoDE is shorter and >= 10x smoother)", ""]
+    for case, t in targets.items():
+        lines.append(f"- {case}: CoDE shorter: {t['code_shorter']}; gamma ratio RRT*/CoDE: "
+                     f"{t['gamma_ratio'] if t['gamma_ratio'] is None else format(t['gamma_ratio'], '.1f')} "
+                     f"(>= 10: {t['ten_times_smoother']})")
+    lines += ["", f"**Verdict:** {verdict}", "",
+              "The paper does not give its obstacles; the scenes are ours (see `tdcr-planner` built-in "
+              "scenes case1-case3), so absolute numbers are not comparable, only the trends.", ""]
+    return "\n".join(lines)
+
+
+def _targets(summary: dict) -> dict:
+    out = {}
+    for case in ("case2", "case3"):
+        code, rrt = summary[case]["code"], summary[case]["rrtstar"]
+        shorter = ratio = None
+        if code["length"] and rrt["length"]:
+            shorter = code["length"]["mean"] < rrt["length"]["mean"]
+            g_code = code["gamma"]["mean"]
+            ratio = rrt["gamma"]["mean"] / g_code if g_code > 0 else float("inf")
+        out[case] = {"code_shorter": shorter, "gamma_ratio": ratio,
+                     "ten_times_smoother": None if ratio is None else ratio >= 10.0}
+    return out
+
+
+def _verdict(targets: dict) -> str:
+    met = [c for c, t in targets.items() if t["code_shorter"] and t["ten_times_smoother"]]
+    missing = [c for c, t in targets.items() if t["code_shorter"] is None]
+    if missing:
+        return (f"Not comparable in {', '.join(missing)}: a method had no valid run there, so the paper's "
+                "claim could not be checked.")
+    if len(met) == len(targets):
+        return ("Agrees with the paper: in cases 2 and 3 CoDE's tip path is shorter and at least 10x "
+                "smoother (gamma) than W-Space RRT*'s.")
+    parts = []
+    for c, t in targets.items():
+        parts.append(f"{c}: CoDE {'shorter' if t['code_shorter'] else 'NOT shorter'}, gamma ratio "
+                     f"{t['gamma_ratio']:.1f}")
+    return "Disagrees with the paper in part (" + "; ".join(parts) + ")."
+
+
+def run(out_dir: Path, runs: int | None = None, quick: bool = False, progress=None) -> dict:
+    """Run the comparison and write ``table3.md``, ``table3.json``, plans and Figure 8 panels."""
+    from ..viz.plan_figure import close, plan_figure
+
+    out_dir = Path(out_dir)
+    runs = runs or (QUICK_RUNS if quick else RUNS)
+    budget = QUICK_RRT_BUDGET_S if quick else RRT_BUDGET_S
+    progress = progress or (lambda fraction, text="": None)
+    robot = Robot.default()
+    plans: dict[str, dict[str, list[Plan]]] = {c: {m: [] for m in METHODS} for c in CASES}
+    t_start = time.perf_counter()
+    total = len(CASES) * runs
+    for ci, case in enumerate(CASES):
+        scene = load_scene(case)
+        for seed in range(runs):
+            progress((ci * runs + seed) / total, f"{case} seed {seed} CoDE")
+            code = _run_code(robot, scene, seed, quick)
+            progress((ci * runs + seed + 0.5) / total, f"{case} seed {seed} RRT*")
+            fixed, same = _run_rrtstar(robot, scene, seed, budget, float(code.metrics["time_s"]))
+            for method, p in (("code", code), ("rrtstar", fixed), ("rrtstar_same_time", same)):
+                plans[case][method].append(p)
+                p.save(out_dir / "plans" / f"{case}_{method}_seed{seed}.json")
+    progress(1.0, "figures")
+    summary = {c: {m: _summarise(plans[c][m]) for m in METHODS} for c in CASES}
+    figures = []
+    for case in CASES:
+        for method, label in (("rrtstar", "W-Space RRT*"), ("code", "CoDE")):
+            p = _median_plan(plans[case][method])
+            fig = plan_figure(p, f"Figure 8: {label}, {case} (seed {p.seed})")
+            path = out_dir / f"fig8_{case}_{method}.png"
+            path.parent.mkdir(parents=True, exist_ok=True)
+            fig.savefig(path, dpi=110)
+            close(fig)
+            figures.append(path.name)
+    targets = _targets(summary)
+    verdict = _verdict(targets)
+    per_run = {c: {m: [{"seed": p.seed, "valid": _valid(p), **p.metrics,
+                        **({"exact": p.info.get("exact"), "invalid_reason": p.info.get("invalid_reason")}
+                           if "exact" in p.info else {})}
+                       for p in plans[c][m]] for m in METHODS} for c in CASES}
+    paper = {c: {m: dict(zip([n for n, _ in _METRICS], v, strict=True)) for m, v in PAPER[c].items()}
+             for c in CASES}
+    result = {"verdict": verdict, "targets": targets, "paper": paper, "ours": summary,
+              "runs": runs, "quick": quick, "rrt_budget_s": budget, "spacing_mm": DEFAULT_SPACING_MM,
+              "wall_time_s": time.perf_counter() - t_start, "figures": figures}
+    write_json(out_dir / "table3.json", {**result, "per_run": per_run})
+    atomic_write_text(out_dir / "table3.md", _markdown(summary, runs, budget, quick, verdict, targets))
+    return result
