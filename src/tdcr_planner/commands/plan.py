@@ -1,0 +1,78 @@
+"""``tdcr-planner plan``: plan a collision-free motion for a scene and write the plan file."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from ..cli import CliError, add_robot_option, load_robot, parse_vector
+from ..io import to_jsonable
+
+#: Exit code when the plan was written but is not collision-free.
+EXIT_NOT_COLLISION_FREE = 3
+
+
+def register(sub) -> None:
+    from ..planning.planner import METHODS
+
+    p = sub.add_parser("plan", help="plan a collision-free motion (CoDE, DE, ...) and write plan.json")
+    p.add_argument("--scene", required=True, metavar="FILE|case1|case2|case3",
+                   help="scene TOML file or built-in scene name")
+    p.add_argument("--start", metavar="x,y,z", help="tip start, mm (overrides the scene's)")
+    p.add_argument("--goal", metavar="x,y,z", help="tip goal, mm (overrides the scene's)")
+    p.add_argument("--method", default="code", help=f"one of: {', '.join(sorted(METHODS))} (default: code)")
+    p.add_argument("--seed", type=int, default=None,
+                   help="random seed (default: drawn from the OS and stored in the plan)")
+    p.add_argument("--iterations", type=int, default=None, metavar="G",
+                   help="generations of code/de (default: Table 1, 150)")
+    p.add_argument("--popsize", type=int, default=None, metavar="N",
+                   help="population of code (per sub-population, default 20) or de (default 40)")
+    p.add_argument("--out", type=Path, required=True, help="plan file to write (JSON)")
+    p.add_argument("--plot", type=Path, default=None, help="also write the plan figure (PNG)")
+    add_robot_option(p)
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from ..planning.planner import METHODS, plan
+    from ..scene import load_scene
+    from .reproduce import progress_printer
+
+    if args.method not in METHODS:
+        raise CliError(f"unknown method {args.method!r} (valid: {', '.join(sorted(METHODS))})")
+    options = {}
+    for name, key in (("iterations", "maxiter"), ("popsize", "popsize")):
+        value = getattr(args, name)
+        if value is not None:
+            if args.method not in ("code", "de"):
+                raise CliError(f"--{name} applies to code and de only, not {args.method}")
+            if value < (0 if name == "iterations" else 4):
+                raise CliError(f"--{name} must be >= {0 if name == 'iterations' else 4}, got {value}")
+            options[key] = value
+    robot = load_robot(args.robot)
+    scene = load_scene(args.scene)
+    start = None if args.start is None else parse_vector(args.start, 3, "--start")
+    goal = None if args.goal is None else parse_vector(args.goal, 3, "--goal")
+    scene = scene.with_endpoints(start, goal)
+    scene.endpoints(robot)  # refuse an unreachable or obstructed start/goal before any work
+    seed = args.seed if args.seed is not None else int(np.random.SeedSequence().entropy % 2**32)
+    result = plan(robot, scene, args.method, rng=seed, progress=progress_printer(f"plan {args.method}"),
+                  **options)
+    result.save(args.out)
+    written = [str(args.out)]
+    if args.plot is not None:
+        from ..viz.plan_plots import plot_plan
+
+        plot_plan(result, args.plot)
+        written.append(str(args.plot))
+    m = result.metrics
+    print(json.dumps(to_jsonable({"wrote": written, "method": result.method, "seed": seed,
+                                  "scene": scene.name, **m})))
+    if not m["collision_free"]:
+        print(f"tdcr-planner: no collision-free plan found (min clearance {m['min_clearance_mm']:.2f} mm, "
+              f"required {scene.clearance:g} mm); the plan was written anyway", file=sys.stderr)
+        return EXIT_NOT_COLLISION_FREE
+    return 0
