@@ -504,3 +504,18 @@ def test_sim_server_cli_errors(argv, message, capsys):
 
     assert main(["sim-server", *argv]) == 2
     assert capsys.readouterr().err.strip() == f"tdcr-planner: error: {message}"
+
+
+def test_open_refuses_when_robot_is_not_at_the_plan_start():
+    server, plant = make_server()
+    with server:
+        far = Q0 + np.array([0.0, 0.0, 0.0, 0.0, 0.8])
+        link = UdpLink(ROBOT, *server.address, period=0.02, start=far)
+        with pytest.raises(LinkError, match=r"robot encoders differ from the plan's start by 0\.80 mm on z_T "
+                                            r".*tolerance 0\.5 mm\): move the robot to the plan's start"):
+            link.open()
+        assert wait_for(lambda: server.counters()["byes"] == 1)
+        assert server.counters()["commands"] == 0
+        near = UdpLink(ROBOT, *server.address, period=0.02, start=Q0 + 0.3)
+        near.open()
+        near.close()

@@ -78,6 +78,12 @@ class UdpLink(RobotLink):
         Time :meth:`open` waits for the first feedback, s (the hello is re-sent every period).
     max_missing : int
         Control periods without feedback after which the motion is stopped.
+    start : array_like, shape (5,), optional
+        The actuation the robot must be at (the plan's start, mm): :meth:`open` refuses
+        (LinkError, see :func:`check_start`) when the first feedback's encoders differ by
+        more than ``start_tolerance`` mm on any actuation.
+    start_tolerance : float
+        mm, per tendon displacement and for the translation.
     truth : callable, optional
         Returns a :class:`TrueState`; only for a simulated robot running in the same
         process (tests, benchmarks), since ground truth does not travel over the protocol.
@@ -87,7 +93,8 @@ class UdpLink(RobotLink):
 
     def __init__(self, robot, host: str = "127.0.0.1", port: int = DEFAULT_PORT, *,
                  period: float = 0.04, bind_host: str = "127.0.0.1", open_timeout: float = 2.0,
-                 max_missing: int = 10, truth=None):
+                 max_missing: int = 10, start=None, start_tolerance: float = START_TOLERANCE_MM,
+                 truth=None):
         if not (math.isfinite(period) and period > 0):
             raise ValueError(f"period = {period!r} s must be positive")
         if int(max_missing) < 1:
@@ -98,6 +105,8 @@ class UdpLink(RobotLink):
         self.bind_host = bind_host
         self.open_timeout = float(open_timeout)
         self.max_missing = int(max_missing)
+        self.start = None if start is None else np.asarray(start, dtype=float).reshape(5)
+        self.start_tolerance = float(start_tolerance)
         self._truth = truth
         self._sock: socket.socket | None = None
         self._seq = 0
@@ -115,7 +124,10 @@ class UdpLink(RobotLink):
 
     # ------------------------------------------------------------- session
     def open(self) -> Feedback:
-        """Send hello and wait for the first feedback (LinkError after ``open_timeout``)."""
+        """Send hello and wait for the first feedback (LinkError after ``open_timeout``).
+
+        With ``start`` given, also LinkError when the robot is not at it (nothing is sent but bye).
+        """
         if self._sock is not None:
             raise LinkError(f"link to {self.url} is already open")
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -127,10 +139,17 @@ class UdpLink(RobotLink):
         sock.setblocking(False)
         self._sock = sock
         try:
-            return self._handshake()
+            first = self._handshake()
         except LinkError:
             self._shut()
             raise
+        if self.start is not None:
+            try:
+                check_start(first.encoders, self.start, self.start_tolerance)
+            except LinkError:
+                self.close()  # bye before anything moved
+                raise
+        return first
 
     def _handshake(self) -> Feedback:
         sock, deadline = self._sock, time.monotonic() + self.open_timeout
