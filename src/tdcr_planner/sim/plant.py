@@ -27,8 +27,10 @@ Quasi-static equilibrium per step, per segment:
 This is deliberately not the estimator's model (linear curvature, linear
 azimuth drift): the curvature profile is exponential, history dependent and
 discrete, and the total bending falls short of the command. With the default
-parameters the constant-curvature model's tip error is about 3-6 % of the
-manipulator length over the workspace (``reproduce table4`` reports it).
+parameters the constant-curvature model's tip error is about 5 % of the
+manipulator length on average over the workspace (about 8 mm of 165 mm; up
+to about 9 %; ``reproduce table4`` reports it). Most of it is the tendons'
+elastic stretch; the friction mostly redistributes the curvature.
 
 ``[plant]`` keys (defaults in :class:`PlantParams`): ``vertebrae_per_segment``,
 ``joint_stiffness``, ``stiffness_spread``, ``friction_coefficient``,
@@ -84,7 +86,7 @@ class PlantParams:
     friction_coefficient: float = 0.3
     wrap_per_vertebra: float = 0.03
     friction_travel_mm: float = 0.5
-    tendon_stiffness: float = 300.0
+    tendon_stiffness: float = 200.0
     twist: float = 0.12
     vertebra_mass_g: float = 0.0
     iterations: int = 4
