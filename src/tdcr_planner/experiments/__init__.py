@@ -16,6 +16,8 @@ from collections.abc import Callable
 __all__ = ["TABLES", "get_table"]
 
 TABLES: dict[str, str] = {
+    "table3": "tdcr_planner.experiments.table3:run",
+    "table4": "tdcr_planner.experiments.table4:run",
 }
 
 
