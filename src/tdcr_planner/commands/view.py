@@ -1,0 +1,28 @@
+"""``tdcr-planner view``: a self-contained interactive 3D page of a plan or a run."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ..cli import CliError
+
+
+def register(sub) -> None:
+    p = sub.add_parser("view", help="interactive 3D page (HTML, works offline) of a plan or a run")
+    p.add_argument("input", type=Path, help="plan.json or run.csv")
+    p.add_argument("--out", type=Path, required=True, help="HTML file to write")
+    p.add_argument("--max-frames", type=int, default=200, help="animation frames at most (default 200)")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from ..viz.interactive import write_html
+    from ..viz.views import view_data
+
+    if args.max_frames < 2:
+        raise CliError(f"--max-frames must be >= 2, got {args.max_frames}")
+    if not args.input.exists():
+        raise CliError(f"{args.input}: file not found")
+    write_html(view_data(args.input), args.out, args.max_frames)
+    print(f"wrote {args.out}")
+    return 0

@@ -1,0 +1,61 @@
+"""GIF animations of a plan or a run (matplotlib + Pillow), from the same ViewData as the page."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .interactive import ViewData, frame_indices
+from .robot3d import draw_spheres, new_axes, plt, set_equal_aspect
+
+__all__ = ["write_gif"]
+
+
+def write_gif(data: ViewData, path: str | Path, max_frames: int = 120, fps: int = 15) -> Path:
+    """Write an animated GIF of ``data`` with at most ``max_frames`` frames.
+
+    The file is written next to its destination and renamed, so a failed run
+    leaves no partial GIF.
+    """
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    path = Path(path)
+    steps = frame_indices(len(data.times), max_frames)
+    fig, ax = new_axes(figsize=(6, 6))
+    if len(data.radii):
+        draw_spheres(ax, data.centers, data.radii)
+    for name, (pts, color) in data.paths.items():
+        pts = np.asarray(pts)
+        ax.plot(*pts.T, color=color, lw=1, label=name)
+    lines = [ax.plot([], [], [], color=sh.color, lw=3, ls="--" if sh.dash != "solid" else "-",
+                     label=sh.name)[0] for sh in data.shapes]
+    stem = ax.plot([], [], [], color="0.4", lw=3)[0] if data.base is not None else None
+    extent = [np.asarray(sh.points).reshape(-1, 3) for sh in data.shapes]
+    if len(data.radii):
+        extent += [data.centers + data.radii[:, None], data.centers - data.radii[:, None]]
+    set_equal_aspect(ax, np.concatenate(extent))
+    ax.legend(loc="upper left", fontsize=7)
+    title = ax.set_title("")
+
+    def update(k):
+        i = steps[k]
+        for line, sh in zip(lines, data.shapes, strict=True):
+            p = sh.points[i]
+            line.set_data_3d(p[:, 0], p[:, 1], p[:, 2])
+        if stem is not None:
+            b = data.base[i]
+            stem.set_data_3d(b[:, 0], b[:, 1], b[:, 2])
+        title.set_text(f"{data.title[:70]}\nt = {data.times[i]:.2f}")
+        return lines
+
+    anim = FuncAnimation(fig, update, frames=len(steps), blit=False)
+    tmp = path.with_name(f".{path.name}.tmp.gif")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        anim.save(tmp, writer=PillowWriter(fps=fps))
+        tmp.replace(path)
+    finally:
+        tmp.unlink(missing_ok=True)
+        plt.close(fig)
+    return path

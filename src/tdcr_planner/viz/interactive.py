@@ -1,0 +1,132 @@
+"""Self-contained interactive 3D pages (plotly): a plan or a run with a time slider.
+
+The page embeds plotly.js, so it opens with no network access. Every step of
+the motion is a frame; the slider and the play button move through them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["Shape", "ViewData", "figure", "write_html", "frame_indices"]
+
+
+@dataclass
+class Shape:
+    """One body drawn at every step: name, colour, points (T, n, 3) in mm."""
+
+    name: str
+    points: np.ndarray
+    color: str
+    width: float = 8.0
+    dash: str = "solid"
+
+
+@dataclass
+class ViewData:
+    """What a page shows.
+
+    Attributes
+    ----------
+    title : str
+    times : ndarray, shape (T,)
+        Time (s) or step index of each frame.
+    shapes : list of Shape
+        Bodies that move (planned, measured, estimated, true...).
+    paths : dict of name -> (ndarray (P, 3), colour)
+        Static polylines (tip and mid paths, planned and actual).
+    centers, radii : obstacle spheres (K, 3), (K,)
+    """
+
+    title: str
+    times: np.ndarray
+    shapes: list[Shape]
+    paths: dict[str, tuple[np.ndarray, str]] = field(default_factory=dict)
+    centers: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    radii: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    base: np.ndarray | None = None  # (T, 2, 3) rigid stem per frame, optional
+
+
+def _sphere_mesh(center, radius, n: int = 16):
+    u, v = np.meshgrid(np.linspace(0, 2 * np.pi, n), np.linspace(0, np.pi, n // 2))
+    x = center[0] + radius * np.cos(u) * np.sin(v)
+    y = center[1] + radius * np.sin(u) * np.sin(v)
+    z = center[2] + radius * np.cos(v)
+    return x, y, z
+
+
+def frame_indices(n: int, max_frames: int) -> np.ndarray:
+    """At most ``max_frames`` evenly spread indices of n steps, first and last included."""
+    return np.unique(np.linspace(0, n - 1, min(n, max_frames)).round().astype(int))
+
+
+def figure(data: ViewData, max_frames: int = 200):
+    """The plotly figure of ``data`` with at most ``max_frames`` animation frames."""
+    import plotly.graph_objects as go
+
+    steps = frame_indices(len(data.times), max_frames)
+    static = []
+    for c, r in zip(data.centers, data.radii, strict=True):
+        x, y, z = _sphere_mesh(c, r)
+        static.append(go.Surface(x=x, y=y, z=z, showscale=False, opacity=0.45, hoverinfo="skip",
+                                 colorscale=[[0, "#888"], [1, "#888"]], name="obstacle"))
+    for name, (pts, color) in data.paths.items():
+        pts = np.asarray(pts)
+        static.append(go.Scatter3d(x=pts[:, 0], y=pts[:, 1], z=pts[:, 2], mode="lines", name=name,
+                                   line={"color": color, "width": 3}))
+
+    def moving(i: int):
+        traces = []
+        if data.base is not None:
+            b = data.base[i]
+            traces.append(go.Scatter3d(x=b[:, 0], y=b[:, 1], z=b[:, 2], mode="lines", name="stem",
+                                       line={"color": "#555", "width": 10}, showlegend=False))
+        for sh in data.shapes:
+            p = sh.points[i]
+            traces.append(go.Scatter3d(x=p[:, 0], y=p[:, 1], z=p[:, 2], mode="lines", name=sh.name,
+                                       line={"color": sh.color, "width": sh.width, "dash": sh.dash}))
+        return traces
+
+    n_static = len(static)
+    first = moving(steps[0])
+    moving_idx = list(range(n_static, n_static + len(first)))
+    frames = [go.Frame(name=str(k), data=moving(i), traces=moving_idx) for k, i in enumerate(steps)]
+    extent = [np.asarray(sh.points).reshape(-1, 3) for sh in data.shapes]
+    extent += [np.asarray(p).reshape(-1, 3) for p, _ in data.paths.values()]
+    if len(data.radii):
+        extent += [data.centers + data.radii[:, None], data.centers - data.radii[:, None]]
+    everything = np.concatenate(extent)
+    lo, hi = everything.min(axis=0), everything.max(axis=0)
+    half = max(np.max(hi - lo) / 2, 1.0) * 1.05
+    mid = (lo + hi) / 2
+    axis = {k: {"range": [mid[j] - half, mid[j] + half], "title": f"{k[0]} (mm)"}
+            for j, k in enumerate(("xaxis", "yaxis", "zaxis"))}
+    slider = {
+        "active": 0, "pad": {"t": 40}, "currentvalue": {"prefix": "t = "},
+        "steps": [{"label": f"{data.times[i]:.2f}", "method": "animate",
+                   "args": [[str(k)], {"mode": "immediate", "frame": {"duration": 0, "redraw": True},
+                                       "transition": {"duration": 0}}]}
+                  for k, i in enumerate(steps)],
+    }
+    play = {"type": "buttons", "showactive": False, "x": 0.0, "y": 0.0,
+            "buttons": [{"label": "Play", "method": "animate",
+                         "args": [None, {"frame": {"duration": 60, "redraw": True}, "fromcurrent": True,
+                                         "transition": {"duration": 0}}]},
+                        {"label": "Pause", "method": "animate",
+                         "args": [[None], {"mode": "immediate", "frame": {"duration": 0, "redraw": False}}]}]}
+    fig = go.Figure(data=static + first, frames=frames)
+    fig.update_layout(title=data.title, scene={**axis, "aspectmode": "cube"}, sliders=[slider],
+                      updatemenus=[play], legend={"x": 0.0, "y": 1.0}, margin={"l": 0, "r": 0, "t": 40})
+    return fig
+
+
+def write_html(data: ViewData, path, max_frames: int = 200) -> None:
+    """Write the self-contained page (plotly.js embedded) atomically."""
+    from ..io import atomic_write_text
+
+    html = figure(data, max_frames).to_html(include_plotlyjs=True, full_html=True, auto_play=False,
+                                             div_id="tdcr-view")
+    atomic_write_text(path, html)
+

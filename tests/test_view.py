@@ -1,0 +1,98 @@
+"""The interactive page renders in headless Chromium with no console errors; the GIF is written."""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from tdcr_planner.cli import main
+from tdcr_planner.planning.plan import Plan
+from tdcr_planner.scene import load_scene
+
+# Records every console error and uncaught exception of the page into the DOM, so that
+# --dump-dom shows them; inserted first in <head> of a copy of the page under test.
+TRAP = """<script>
+window.__errors = [];
+window.addEventListener('error', e => window.__errors.push('uncaught: ' + e.message));
+const __origError = console.error;
+console.error = (...a) => { window.__errors.push('console.error: ' + a.join(' ')); __origError(...a); };
+window.addEventListener('load', () => setTimeout(() => {
+  const d = document.createElement('pre'); d.id = '__errors';
+  d.textContent = JSON.stringify(window.__errors); document.body.appendChild(d);
+}, 1500));
+</script>"""
+
+
+@pytest.fixture(scope="module")
+def chromium():
+    exe = shutil.which("chromium") or shutil.which("chromium-browser")
+    if exe is None:
+        if os.environ.get("CI"):
+            pytest.fail("chromium is missing: `make test` installs Debian's chromium package")
+        pytest.skip("chromium not installed (make test installs it)")
+    return exe
+
+
+@pytest.fixture(scope="module")
+def plan_file(tmp_path_factory):
+    from tdcr_planner import Robot
+
+    robot, scene = Robot.default(), load_scene("case2")
+    q0, goal = scene.endpoints(robot)
+    q = np.linspace(q0, robot.inverse(goal).q, 30)
+    path = tmp_path_factory.mktemp("view") / "plan.json"
+    Plan.build("linear", 0, robot, scene, q[[0, -1]], q, fitness=0.0, time_s=0.0, evaluations=0).save(path)
+    return path
+
+
+def render(chromium, html_path, tmp_path) -> str:
+    page = html_path.read_text()
+    trapped = tmp_path / "trapped.html"
+    trapped.write_text(page.replace("<head>", "<head>" + TRAP, 1))
+    proc = subprocess.run(
+        [chromium, "--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader",
+         "--disable-quic", "--no-first-run", "--disable-background-networking",
+         "--disable-component-update", "--disable-sync", f"--user-data-dir={tmp_path / 'profile'}",
+         "--virtual-time-budget=8000", "--dump-dom", trapped.as_uri()],
+        capture_output=True, text=True, timeout=120, check=False)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return proc.stdout
+
+
+def test_plan_page_renders_offline_without_console_errors(chromium, plan_file, tmp_path, capsys):
+    out = tmp_path / "view.html"
+    assert main(["view", str(plan_file), "--out", str(out), "--max-frames", "20"]) == 0
+    html = out.read_text()
+    # Self-contained: plotly.js is inside, nothing is fetched from the network.
+    assert not re.search(r"<script[^>]+src=[\"']https?:", html)
+    assert "Plotly.newPlot" in html or "Plotly.newPlot".lower() in html.lower()
+    dom = render(chromium, out, tmp_path)
+    assert 'class="gl-container"' in dom and "<canvas" in dom  # the 3D scene was drawn
+    errors = re.search(r'<pre id="__errors">(.*?)</pre>', dom, re.S)
+    assert errors is not None, "the page never finished loading"
+    assert errors.group(1) == "[]"
+    for name in ("planned body", "planned tip path", "planned mid path"):
+        assert name in dom
+    assert "slider" in dom  # the time slider is there
+
+
+def test_animate_plan_writes_a_gif(plan_file, tmp_path, capsys):
+    out = tmp_path / "run.gif"
+    assert main(["animate", str(plan_file), "--out", str(out), "--max-frames", "6"]) == 0
+    with Image.open(out) as im:
+        assert im.format == "GIF" and im.n_frames == 6
+
+
+def test_view_refuses_unknown_inputs(tmp_path, capsys):
+    bad = tmp_path / "x.txt"
+    bad.write_text("hi")
+    assert main(["view", str(bad), "--out", str(tmp_path / "v.html")]) == 2
+    assert "view takes a plan (.json) or a run log (.csv)" in capsys.readouterr().err
+    assert main(["view", str(tmp_path / "none.json"), "--out", str(tmp_path / "v.html")]) == 2
+    assert not (tmp_path / "v.html").exists()
