@@ -164,3 +164,55 @@ def test_no_leak_warnings_at_interpreter_exit():
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "20"
     assert out.stderr == ""
+
+
+def _scene_file(tmp_path, obstacles: str = "") -> str:
+    path = tmp_path / "scene.toml"
+    path.write_text('format = "tdcr-scene"\nversion = 1\nclearance = 2.0\n'
+                    f"start_configuration = {Q_START.tolist()}\ngoal = {PAPER_GOAL.tolist()}\n" + obstacles)
+    return str(path)
+
+
+def test_cli_plan_rrtstar_writes_a_checked_plan_file(tmp_path, capsys):
+    from tdcr_planner.cli import main
+
+    out = tmp_path / "plan.json"
+    rc = main(["plan", "--scene", _scene_file(tmp_path), "--method", "rrtstar", "--seed", "7",
+               "--time-budget", "2", "--out", str(out)])
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    assert captured.err == ""
+    plan = Plan.load(out)
+    assert plan.method == "rrtstar" and plan.seed == 7
+    assert plan.info["exact"] is True and plan.info["valid"] is True
+    assert plan.info["time_budget_s"] == 2.0
+    assert '"method": "rrtstar"' in captured.out
+
+
+def test_cli_plan_rrtstar_without_exact_path_exits_3_and_says_why(tmp_path, capsys):
+    from tdcr_planner.cli import main
+
+    # Six spheres caging the goal: gaps of 5.5 mm between them, narrower than the 12 mm body.
+    centres = PAPER_GOAL + 18.0 * np.vstack([np.eye(3), -np.eye(3)])
+    cage = "".join(f'[[obstacle]]\ntype = "sphere"\ncenter = {c.tolist()}\nradius = 10.0\n' for c in centres)
+    out = tmp_path / "plan.json"
+    rc = main(["plan", "--scene", _scene_file(tmp_path, cage), "--method", "rrtstar", "--seed", "1",
+               "--time-budget", "0.5", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 3
+    assert err == ("tdcr-planner: the rrtstar plan is not valid (no exact solution); "
+                   "the plan was written anyway\n")
+    plan = Plan.load(out)
+    assert plan.info["exact"] is False and plan.metrics["goal_error_mm"] > 0.5
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["--method", "code", "--time-budget", "3"], "--time-budget applies to rrtstar only, not code"),
+    (["--method", "rrtstar", "--time-budget", "0"], "--time-budget must be > 0 s, got 0.0"),
+])
+def test_cli_time_budget_errors(tmp_path, capsys, argv, message):
+    from tdcr_planner.cli import main
+
+    rc = main(["plan", "--scene", "case1", "--out", str(tmp_path / "p.json"), *argv])
+    assert rc == 2
+    assert capsys.readouterr().err == f"tdcr-planner: error: {message}\n"

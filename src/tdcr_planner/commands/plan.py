@@ -30,6 +30,8 @@ def register(sub) -> None:
                    help="generations of code/de (default: Table 1, 150)")
     p.add_argument("--popsize", type=int, default=None, metavar="N",
                    help="population of code (per sub-population, default 20) or de (default 40)")
+    p.add_argument("--time-budget", type=float, default=None, metavar="S",
+                   help="search time of rrtstar, s (default: 10)")
     p.add_argument("--out", type=Path, required=True, help="plan file to write (JSON)")
     p.add_argument("--plot", type=Path, default=None, help="also write the plan figure (PNG)")
     add_robot_option(p)
@@ -52,12 +54,17 @@ def run(args) -> int:
             if value < (0 if name == "iterations" else 4):
                 raise CliError(f"--{name} must be >= {0 if name == 'iterations' else 4}, got {value}")
             options[key] = value
+    if args.time_budget is not None:
+        if args.method != "rrtstar":
+            raise CliError(f"--time-budget applies to rrtstar only, not {args.method}")
+        if not args.time_budget > 0:
+            raise CliError(f"--time-budget must be > 0 s, got {args.time_budget}")
+        options["time_budget_s"] = args.time_budget
     robot = load_robot(args.robot)
     scene = load_scene(args.scene)
     start = None if args.start is None else parse_vector(args.start, 3, "--start")
     goal = None if args.goal is None else parse_vector(args.goal, 3, "--goal")
     scene = scene.with_endpoints(start, goal)
-    scene.endpoints(robot)  # refuse an unreachable or obstructed start/goal before any work
     seed = args.seed if args.seed is not None else int(np.random.SeedSequence().entropy % 2**32)
     result = plan(robot, scene, args.method, rng=seed, progress=progress_printer(f"plan {args.method}"),
                   **options)
@@ -74,5 +81,9 @@ def run(args) -> int:
     if not m["collision_free"]:
         print(f"tdcr-planner: no collision-free plan found (min clearance {m['min_clearance_mm']:.2f} mm, "
               f"required {scene.clearance:g} mm); the plan was written anyway", file=sys.stderr)
+        return EXIT_NOT_COLLISION_FREE
+    if result.info.get("valid") is False:  # rrtstar: no exact path, or its IK continuation failed
+        print(f"tdcr-planner: the {result.method} plan is not valid ({result.info['invalid_reason']}); "
+              "the plan was written anyway", file=sys.stderr)
         return EXIT_NOT_COLLISION_FREE
     return 0

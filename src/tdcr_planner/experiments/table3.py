@@ -176,7 +176,7 @@ def _verdict(targets: dict) -> str:
 
 def run(out_dir: Path, runs: int | None = None, quick: bool = False, progress=None) -> dict:
     """Run the comparison and write ``table3.md``, ``table3.json``, plans and Figure 8 panels."""
-    from ..viz.plan_figure import close, plan_figure
+    from ..viz.plan_plots import plot_plan
 
     out_dir = Path(out_dir)
     runs = runs or (QUICK_RUNS if quick else RUNS)
@@ -202,12 +202,12 @@ def run(out_dir: Path, runs: int | None = None, quick: bool = False, progress=No
     for case in CASES:
         for method, label in (("rrtstar", "W-Space RRT*"), ("code", "CoDE")):
             p = _median_plan(plans[case][method])
-            fig = plan_figure(p, f"Figure 8: {label}, {case} (seed {p.seed})")
-            path = out_dir / f"fig8_{case}_{method}.png"
-            path.parent.mkdir(parents=True, exist_ok=True)
-            fig.savefig(path, dpi=110)
-            close(fig)
-            figures.append(path.name)
+            m = p.metrics
+            title = (f"Figure 8: {label}, {case}, seed {p.seed} (median length of the valid runs)\n"
+                     f"tip path {m['tip_path_length_mm']:.1f} mm, gamma {m['curvature_std']:.2e} /mm, "
+                     f"{m['time_s']:.1f} s, min gap {m['min_clearance_mm']:.1f} mm"
+                     + ("" if _valid(p) else ", NOT VALID"))
+            figures.append(plot_plan(p, out_dir / f"fig8_{case}_{method}.png", title=title).name)
     targets = _targets(summary)
     verdict = _verdict(targets)
     per_run = {c: {m: [{"seed": p.seed, "valid": _valid(p), **p.metrics,

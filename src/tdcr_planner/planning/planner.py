@@ -36,6 +36,7 @@ TABLE1 = {"popsize": 20, "mutation": 1.0, "recombination": 0.8, "maxiter": 150,
 METHODS: dict[str, str] = {
     "code": "tdcr_planner.planning.planner:plan_code",
     "de": "tdcr_planner.planning.planner:plan_de",
+    "rrtstar": "tdcr_planner.planning.rrtstar:plan_rrtstar",
 }
 
 
@@ -112,9 +113,8 @@ def plan_evolutionary(robot, scene, method: str = "code", *, rng=None, progress=
     seed = rng if isinstance(rng, int) and not isinstance(rng, bool) else None
     rng = np.random.default_rng(rng)
     weights = CostWeights(TABLE1["eta"], TABLE1["angle"], TABLE1["penalty"]) if weights is None else weights
-    q0, goal = scene.endpoints(robot)
-    goal_ik = robot.inverse(goal)
-    problem = PlanningProblem(robot, scene, q0, goal, goal_configuration=goal_ik.q, key_frames=key_frames,
+    q0, q_goal = scene.endpoint_configurations(robot)
+    problem = PlanningProblem(robot, scene, q0, scene.goal, goal_configuration=q_goal, key_frames=key_frames,
                               samples=samples, weights=weights, penalty_per=penalty_per)
 
     def on_generation(res: EvolutionResult) -> bool:

@@ -525,7 +525,11 @@ def plan_from_result(robot: Robot, scene: Scene, result: RRTStarResult, seed=Non
     return plan
 
 
-def plan_rrtstar(robot: Robot, scene: Scene, rng=None, **options) -> Plan:
-    """Plan with W-Space RRT* (:func:`solve_rrtstar` options) and return the checked :class:`Plan`."""
-    seed = rng if isinstance(rng, int | None) else None
-    return plan_from_result(robot, scene, solve_rrtstar(robot, scene, rng=rng, **options), seed)
+def plan_rrtstar(robot: Robot, scene: Scene, rng=None, progress=None, **options) -> Plan:
+    """Plan with W-Space RRT* (options of :func:`solve_rrtstar`) and return the checked :class:`Plan`.
+
+    The ``"rrtstar"`` method of :func:`tdcr_planner.planning.planner.plan`.
+    """
+    seed = rng if isinstance(rng, int) and not isinstance(rng, bool) else None
+    result = solve_rrtstar(robot, scene, rng=rng, progress=progress, **options)
+    return plan_from_result(robot, scene, result, seed)
