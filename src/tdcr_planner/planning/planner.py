@@ -113,8 +113,9 @@ def plan_evolutionary(robot, scene, method: str = "code", *, rng=None, progress=
     seed = rng if isinstance(rng, int) and not isinstance(rng, bool) else None
     rng = np.random.default_rng(rng)
     weights = CostWeights(TABLE1["eta"], TABLE1["angle"], TABLE1["penalty"]) if weights is None else weights
-    q0, q_goal = scene.endpoint_configurations(robot)
-    problem = PlanningProblem(robot, scene, q0, scene.goal, goal_configuration=q_goal, key_frames=key_frames,
+    q0, goal = scene.endpoints(robot)
+    goal_ik = robot.inverse(goal)
+    problem = PlanningProblem(robot, scene, q0, goal, goal_configuration=goal_ik.q, key_frames=key_frames,
                               samples=samples, weights=weights, penalty_per=penalty_per)
 
     def on_generation(res: EvolutionResult) -> bool:
