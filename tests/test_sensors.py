@@ -64,3 +64,27 @@ def test_bad_params():
         SensorParams(dropout_prob=1.5)
     with pytest.raises(ValueError, match="SensorParams.mocap_sigma_mm must be a finite number >= 0, got -1"):
         SensorParams(mocap_sigma_mm=-1)
+
+
+def test_sim_link_cycle():
+    from tdcr_planner.link.base import LinkError
+    from tdcr_planner.link.sim import SimLink
+
+    link = SimLink(ROBOT, rng=0)
+    with pytest.raises(LinkError, match=r"receive\(\) before open\(\)"):
+        link.receive()
+    first = link.open()
+    assert first.t == 0.0 and first.ack_seq == -1
+    np.testing.assert_allclose(first.encoders, [0, 0, 0, 0, ROBOT.z_min], atol=1e-12)
+    link.send([-2.0, 0, 0, 0, 10.0])
+    fb = link.receive()
+    assert fb.t == pytest.approx(0.04) and fb.ack_seq == 0
+    np.testing.assert_allclose(fb.encoders, [-0.8, 0, 0, 0, 0.8], atol=1e-12)  # 20 mm/s for 40 ms
+    truth = link.truth().backbone
+    assert truth.shape == (41, 3)
+    np.testing.assert_allclose(truth, link.plant.backbone(ROBOT.backbone_arc_lengths(20)))
+    # Same seed, same run.
+    other = SimLink(ROBOT, rng=0)
+    other.open()
+    other.send([-2.0, 0, 0, 0, 10.0])
+    np.testing.assert_array_equal(other.receive().tip_position, fb.tip_position)
