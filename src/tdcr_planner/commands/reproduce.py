@@ -43,10 +43,14 @@ def run(args) -> int:
     if args.runs is not None and args.runs < 1:
         raise CliError(f"--runs must be >= 1, got {args.runs}")
     if args.table == "all":
-        raise CliError("reproduce all is not available yet")
+        from ..experiments.report import reproduce_all
+
+        summary = reproduce_all(args.out, args.runs, args.quick, progress_printer("all"))
+        print(json.dumps(to_jsonable({"table": "all", "out": str(args.out), **summary}), indent=1))
+        # A failed table is in REPORT.md with its error; the exit code says so too.
+        return 4 if summary["failed"] else 0
     if args.table not in TABLES:
         raise CliError(f"unknown table {args.table!r} (valid: {', '.join(sorted(TABLES))}, all)")
-    out = args.out / args.table if args.table == "all" else args.out
-    summary = get_table(args.table)(out, args.runs, args.quick, progress_printer(args.table))
-    print(json.dumps(to_jsonable({"table": args.table, "out": str(out), **summary}), indent=1))
+    summary = get_table(args.table)(args.out, args.runs, args.quick, progress_printer(args.table))
+    print(json.dumps(to_jsonable({"table": args.table, "out": str(args.out), **summary}), indent=1))
     return 0

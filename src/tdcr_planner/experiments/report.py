@@ -1,0 +1,97 @@
+"""``reproduce all``: every table of the paper into one folder, with a readable REPORT.md.
+
+Each table runs into its own sub-folder (``DIR/table2`` ...). A table that
+fails is reported in REPORT.md with its error and the others still run, so a
+long reproduction never loses what it has already computed.
+"""
+
+from __future__ import annotations
+
+import platform
+import re
+import time
+import traceback
+from datetime import UTC, datetime
+from pathlib import Path
+
+from .. import experiments
+from ..io import atomic_write_text, write_json
+
+__all__ = ["reproduce_all", "render_report"]
+
+_LINK = re.compile(r"(!?\[[^\]]*\]\()(?!https?:|/|#)([^)]+)\)")
+
+
+def _inline(markdown: str, folder: str) -> str:
+    """A table's Markdown placed in REPORT.md: headings one level down, links into its folder."""
+    markdown = _LINK.sub(lambda m: f"{m.group(1)}{folder}/{m.group(2)})", markdown)
+    return re.sub(r"^(#+) ", lambda m: "#" + m.group(1) + " ", markdown, flags=re.M)
+
+
+def render_report(out_dir: Path, results: dict, quick: bool, runs: int | None) -> str:
+    """The text of REPORT.md for the tables in ``results`` (name -> summary or error)."""
+    from .. import __version__
+
+    lines = [
+        "# tdcr-planner: reproduction of Yuan et al., Sensors 2026, 26(4), 1129",
+        "",
+        f"Generated {datetime.now(UTC):%Y-%m-%d %H:%M UTC} by tdcr-planner {__version__} "
+        f"(Python {platform.python_version()}, {platform.machine()}), "
+        f"{'quick mode (fewer seeds and configurations)' if quick else 'full settings'}"
+        f"{f', {runs} runs per method' if runs else ''}.",
+        "",
+        "Every number below was measured in this run; the paper's numbers stand beside ours. "
+        "The paper's experiments ran on hardware; ours run on the simulated friction robot of "
+        "`tdcr_planner.sim` and on our built-in scenes (the paper gives neither the obstacle positions "
+        "nor the robot's full dimensions), so the comparison is of effects, not of exact values.",
+        "",
+        "| table | verdict | time (s) |",
+        "|---|---|---|",
+    ]
+    for name, res in results.items():
+        verdict = res.get("verdict", "") if "error" not in res else f"FAILED: {res['error']}"
+        lines.append(f"| [{name}](#{name}) | {verdict} | {res.get('wall_time_s', float('nan')):.0f} |")
+    for name, res in results.items():
+        lines += ["", f"## {name}", ""]
+        if "error" in res:
+            lines += [f"This table failed: `{res['error']}`", "", "```", res.get("traceback", ""), "```"]
+            continue
+        lines += [f"**Verdict.** {res.get('verdict', '')}", ""]
+        folder = out_dir / name
+        md_files = sorted(folder.glob("*.md"))
+        for md in md_files:
+            lines += [_inline(md.read_text(), name), ""]
+        shown = "\n".join(lines)
+        for png in sorted(folder.glob("*.png")):
+            if f"{name}/{png.name}" not in shown:
+                lines += [f"![{png.stem}]({name}/{png.name})", ""]
+        settings = {k: v for k, v in res.items() if k in ("settings", "seeds", "runs")}
+        if settings:
+            lines += ["Settings and seeds: `" + str(settings) + "`", ""]
+    return "\n".join(lines) + "\n"
+
+
+def reproduce_all(out_dir: Path, runs: int | None, quick: bool, progress) -> dict:
+    """Run every registered table into ``out_dir/<table>`` and write REPORT.md and summary.json."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    names = sorted(experiments.TABLES)
+    results: dict[str, dict] = {}
+    for i, name in enumerate(names):
+        def sub(fraction, text="", i=i, name=name):
+            progress((i + min(max(fraction, 0.0), 1.0)) / len(names), f"{name} {text}")
+
+        t0 = time.perf_counter()
+        try:
+            summary = dict(experiments.get_table(name)(out_dir / name, runs, quick, sub))
+        except Exception as exc:  # one table's failure must not lose the others
+            summary = {"error": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc()}
+        summary["wall_time_s"] = time.perf_counter() - t0
+        results[name] = summary
+        # Written after every table, so an interrupted run keeps the finished ones.
+        write_json(out_dir / "summary.json", results)
+        atomic_write_text(out_dir / "REPORT.md", render_report(out_dir, results, quick, runs))
+    progress(1.0, "done")
+    return {"report": str(out_dir / "REPORT.md"),
+            "verdicts": {k: v.get("verdict", v.get("error")) for k, v in results.items()},
+            "failed": [k for k, v in results.items() if "error" in v]}
