@@ -66,7 +66,8 @@ def load_robot(path: Path | None):
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every registered sub-command."""
-    parser = _Parser(prog="tdcr-planner", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="tdcr-planner", description="Plan and execute collision-free motion of "
+                     "two-segment tendon-driven continuum robots (Yuan et al., Sensors 2026).")
     from . import __version__
 
     parser.add_argument("--version", action="version", version=f"tdcr-planner {__version__}")
