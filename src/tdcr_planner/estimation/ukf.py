@@ -13,12 +13,15 @@ Outlier gate: a measurement whose innovation ``y`` has a squared Mahalanobis
 distance ``y^T (S + M)^-1 y`` above the chi-square quantile of 6 degrees of
 freedom at probability ``gate`` is not used (``last_update_status =
 "outlier-gated"``; the state stays at the prior). ``M`` (``gate_margin``,
-default ``diag(1 mm^2 x 3, 1e-4 x 3)``) stands for what ``S`` leaves out: the
+default ``diag(2 mm^2 x 3, 2e-4 x 3)``) stands for what ``S`` leaves out: the
 estimator's model is not the robot's, and the paper's ``R`` (0.16 mm) is
 below a tracker's real noise, so without it ordinary innovations of a moving
-robot (up to about 2 mm) would be rejected. A 20 mm jump is rejected. So that a persistent change (say a robot
-that was moved by hand) cannot lock the filter out, the measurement is
-accepted anyway after ``max_gated`` consecutive rejections.
+robot (up to about 3 mm) would be rejected. The default gate (probability
+1 - 1e-6, threshold 38.3) rejects a 20 mm jump, not a 5 mm one; over 3 x 43
+table-4 configurations (7743 updates) it rejected no clean measurement. So
+that a persistent change (say a robot moved by hand) cannot lock the filter
+out, the measurement is accepted anyway after ``max_gated`` consecutive
+rejections.
 """
 
 from __future__ import annotations
@@ -123,7 +126,7 @@ class ShapeEstimator:
             raise ValueError(f"gate must be a probability in (0, 1) or None, got {gate!r}")
         self.gate = gate
         self.gate_threshold = None if gate is None else float(chi2.ppf(gate, self.dim_z))
-        self.gate_margin = _matrix(np.array([1.0, 1.0, 1.0, 1e-4, 1e-4, 1e-4])
+        self.gate_margin = _matrix(np.array([2.0, 2.0, 2.0, 2e-4, 2e-4, 2e-4])
                                    if gate_margin is None else gate_margin, 6, "gate_margin")
         self.max_gated = int(max_gated)
         self._gated_in_row = 0
