@@ -1,0 +1,136 @@
+"""What every online controller shares: its result, its interface, the open-loop baseline.
+
+A controller is called once per control cycle with the measured actuation,
+the *estimated* body points at its own ``arc_lengths`` and the reference
+window of its horizon; it returns a :class:`RefinerResult` whose ``command``
+is the absolute actuation target to send.
+"""
+
+from __future__ import annotations
+
+import abc
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .reference import ReferenceWindow
+
+__all__ = ["RefinerResult", "Controller", "OpenLoop", "rate_limited"]
+
+
+@dataclass
+class RefinerResult:
+    """One control cycle's solve.
+
+    Attributes
+    ----------
+    x : ndarray
+        The decision variables: for the MPC the input corrections Delta u
+        (N_p, 5), mm/s; for NSP and open loop the applied rate (1, 5).
+    fun : float
+        Objective value at ``x`` (0 when the method has none).
+    nit : int
+        Outer (SQP) iterations.
+    status : str
+        ``"solved"``, ``"max_iterations"``, ``"fallback"`` (QP failed, plan
+        command sent), ``"nsp"`` or ``"open_loop"``.
+    success : bool
+        False when the method failed and the plan's command was sent instead.
+    message : str
+    solve_time : float
+        Wall time of the solve, s.
+    command : ndarray, shape (5,)
+        Absolute actuation target for the next cycle, mm (within the limits).
+    rate : ndarray, shape (5,)
+        Commanded rate ``(command - q_a) / T``, mm/s.
+    info : dict
+        Method-specific details (e.g. OSQP iterations, predicted distances).
+    """
+
+    x: np.ndarray
+    fun: float
+    nit: int
+    status: str
+    success: bool
+    message: str
+    solve_time: float
+    command: np.ndarray
+    rate: np.ndarray
+    info: dict = field(default_factory=dict)
+
+
+def rate_limited(robot, q_a, target, period: float) -> np.ndarray:
+    """``target`` moved no further from ``q_a`` than one period at the rate limits, within the limits."""
+    step = robot.actuation_rate_max * period
+    q_a = np.asarray(q_a, dtype=float)
+    return robot.clip_actuation(q_a + np.clip(np.asarray(target, float) - q_a, -step, step))
+
+
+class Controller(abc.ABC):
+    """A per-cycle controller.
+
+    Attributes
+    ----------
+    name : str
+    robot : Robot
+    period : float
+        Control period T, s.
+    horizon : int
+        Reference steps the controller reads per cycle.
+    arc_lengths : ndarray, shape (m,)
+        Where the loop must evaluate the estimated body points it passes in;
+        ``robot.backbone_arc_lengths(points_per_segment)`` (the tip last, the
+        rigid link between indices ``points_per_segment - 1`` and
+        ``points_per_segment``).
+    """
+
+    name: str = "controller"
+    horizon: int = 1
+
+    def __init__(self, robot, period: float = 0.04, points_per_segment: int = 10):
+        if not period > 0:
+            raise ValueError(f"period must be > 0, got {period!r}")
+        self.robot = robot
+        self.period = float(period)
+        self.points_per_segment = int(points_per_segment)
+        self.arc_lengths = robot.backbone_arc_lengths(points_per_segment)
+
+    def shape_state(self, points) -> np.ndarray:
+        """State x = (tip, mid) (6,) of body points at :attr:`arc_lengths`.
+
+        The mid position is the centre of the rigid (straight) link, so it is
+        exactly the midpoint of the link's two end points.
+        """
+        n = self.points_per_segment
+        return np.concatenate([points[-1], 0.5 * (points[n - 1] + points[n])])
+
+    @abc.abstractmethod
+    def step(self, q_a, points, window: ReferenceWindow) -> RefinerResult:
+        """One cycle.
+
+        Parameters
+        ----------
+        q_a : ndarray, shape (5,)
+            Measured actuation (encoders), mm.
+        points : ndarray, shape (m, 3)
+            Estimated body points at :attr:`arc_lengths`, mm.
+        window : ReferenceWindow
+            Reference over :attr:`horizon` steps from this cycle.
+        """
+
+    def reset(self) -> None:  # noqa: B027 - stateless controllers have nothing to forget
+        """Forget warm-start state (a new run begins)."""
+
+
+class OpenLoop(Controller):
+    """The plan without refinement: sends the plan's next actuation, rate-limited and clamped."""
+
+    name = "none"
+
+    def step(self, q_a, points, window: ReferenceWindow) -> RefinerResult:
+        t0 = time.perf_counter()
+        cmd = rate_limited(self.robot, q_a, window.actuation[1], self.period)
+        rate = (cmd - np.asarray(q_a, float)) / self.period
+        return RefinerResult(rate[None, :], 0.0, 0, "open_loop", True, "plan command",
+                             time.perf_counter() - t0, cmd, rate)

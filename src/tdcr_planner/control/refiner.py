@@ -1,0 +1,351 @@
+"""Online configuration refiner: condensed MPC with an obstacle penalty, solved by SQP on OSQP.
+
+Paper section 5 (DIGEST section 6). State x = (p_tip, p_mid) in R^6, input
+u = actuation rate in R^5 (mm/s). Linearised, forward-Euler model (eq. 33-36)
+around the measured actuation q_A(k):
+
+    x(k+i+1) = x(k+i) + B u(k+i),   B = J_q T,   J_q = d(tip, mid)/d q_A   (analytic)
+
+with x(k) the tip and mid of the *estimated* shape. The inputs are
+u = u_ref + Delta u, u_ref the rate of the timed plan (:mod:`.reference`).
+Condensed over N_p steps with N_c free moves (eq. 37-38; the last move is held
+to the end of the prediction horizon)::
+
+    J(dU) = sum_{i=1}^{N_p} |x(k+i) - x_ref(k+i)|^2_Q + sum_{i=0}^{N_c-1} |T du(k+i)|^2_R
+            + k_obs sum_i sum_j phi(rho_j(k+i)),   phi(rho) = 1 / (rho^2 + eps)
+          = dU' H dU + 2 f' dU + const + k_obs P_obs(dU),   H = Theta' Qbar Theta + Rbar
+
+Obstacle distances (eq. 39-42). For each obstacle j the closest point P_j on
+the estimated shape and its arc length s_j are found (whole-body capsule
+query), and that body point itself is moved by its own analytic actuation
+Jacobian ``robot.actuation_jacobian(q_A, s_j)`` -- not only the tip and mid --
+i.e. the predicted estimated body = constant-curvature body + the current
+estimated deformation offset: ``P_j(k+i) = P_j + J_j T sum_{l<i} u(k+l)``.
+rho_j is the gap between the body's surface and the obstacle's surface,
+``|P_j - c_j| - R_j - d/2`` (the scene's clearance), so that one k_obs serves
+every obstacle size; the digest's gradient ``-2 rho v / (rho^2 + eps)^2``,
+v the unit vector from the obstacle centre to P_j, holds as written. Below
+``rho_f = sqrt(eps / 3)`` (where |phi'| peaks) phi is continued linearly so
+that the push never fades inside an obstacle.
+
+Units of k_obs: the paper's 9e4 belongs to units the paper does not state. In
+mm it dominates the tracking terms at every distance: on case 3 it held the
+tip 9 mm off the goal and the mid 8 mm off its path with every obstacle more
+than 7 mm away. The default ``k_obs = 1e3`` (mm^2) makes the penalty a local
+barrier: at a 10 mm gap it moves the equilibrium by under 1 mm, at 2 mm it
+outweighs any tracking error. ``MPCSettings(k_obs=9e4)`` restores the paper's
+number.
+
+SQP: each QP subproblem is the quadratic part plus the penalty's gradient and
+a Gauss-Newton (positive semi-definite) Hessian at the current iterate; a
+backtracking line search on J accepts the step. The QPs go to one OSQP solver
+set up once: P (dense upper triangle) and A keep a fixed sparsity pattern and
+are updated in place each iteration, and the solver is warm-started from the
+previous cycle's solution shifted by one step.
+
+Constraints: rate limits ``|u| <= robot.actuation_rate_max`` on every step,
+and the predicted actuation within the position limits: z_T in
+[z_min, z_max] and, per segment, the tendon disk |(q_k1, q_k2)| <= r bend_max
+linearised as the tangent half-space at the current direction (the command is
+finally clamped to the exact limits).
+
+Units of the paper's R: applied to mm/s, R = 20 would make a 5 mm tracking
+error take tens of seconds to correct; the project applies R to the per-cycle
+actuation increment ``T du`` (mm), which gives a sub-second response with the
+paper's Q and R unchanged.
+
+A QP that OSQP does not solve makes the cycle fall back to the plan's next
+actuation (rate-limited, clamped); ``status == "fallback"`` and the message
+name OSQP's status.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import osqp
+from scipy import sparse
+
+from .base import Controller, RefinerResult, rate_limited
+from .reference import ReferenceWindow
+
+__all__ = ["MPCSettings", "MPCRefiner", "barrier"]
+
+_OK = ("solved", "solved inaccurate")
+
+
+@dataclass(frozen=True)
+class MPCSettings:
+    """Refiner parameters: the paper's N_p, Q and R (6.3.3); k_obs see the module docstring.
+
+    Attributes
+    ----------
+    horizon : int
+        Prediction horizon N_p, steps.
+    control_horizon : int
+        N_c <= N_p free moves: steps 0 .. N_c - 2 each have their own
+        correction, the last is held to the end of the horizon (the paper
+        does not give N_c; 3 keeps the QP at 15 variables).
+    q_weights : tuple of 6 floats
+        Diagonal of Q for (tip, mid), 1/mm^2.
+    r_weights : tuple of 5 floats
+        Diagonal of R for the per-cycle actuation increment, 1/mm^2.
+    k_obs : float
+        Obstacle penalty weight, mm^2 (the paper's 9e4 is in unstated units).
+    epsilon : float
+        Regulariser of 1 / (rho^2 + eps), mm^2 (not given by the paper).
+    max_iterations : int
+        SQP iterations per cycle.
+    tolerance : float
+        Relative objective decrease below which SQP stops.
+    osqp_eps : float
+        OSQP absolute and relative tolerance.
+    osqp_max_iter : int
+    """
+
+    horizon: int = 10
+    control_horizon: int = 3
+    q_weights: tuple = (2.0, 2.0, 2.0, 0.8, 0.8, 0.8)
+    r_weights: tuple = (20.0, 20.0, 20.0, 20.0, 6.0)
+    k_obs: float = 1e3
+    epsilon: float = 1.0
+    max_iterations: int = 3
+    tolerance: float = 1e-3
+    osqp_eps: float = 1e-5
+    osqp_max_iter: int = 4000
+
+    def __post_init__(self) -> None:
+        if int(self.horizon) != self.horizon or self.horizon < 1:
+            raise ValueError(f"horizon must be a positive integer, got {self.horizon!r}")
+        if int(self.control_horizon) != self.control_horizon or self.control_horizon < 1:
+            raise ValueError(f"control_horizon must be a positive integer, got {self.control_horizon!r}")
+        if len(self.q_weights) != 6 or min(self.q_weights) < 0:
+            raise ValueError(f"q_weights must be 6 numbers >= 0, got {self.q_weights!r}")
+        if len(self.r_weights) != 5 or min(self.r_weights) <= 0:
+            raise ValueError(f"r_weights must be 5 numbers > 0, got {self.r_weights!r}")
+        if self.k_obs < 0 or self.epsilon <= 0:
+            raise ValueError(f"need k_obs >= 0 and epsilon > 0, got {self.k_obs!r}, {self.epsilon!r}")
+        if self.max_iterations < 1:
+            raise ValueError(f"max_iterations must be >= 1, got {self.max_iterations!r}")
+
+
+def barrier(rho, epsilon: float):
+    """phi(rho) = 1 / (rho^2 + eps), continued linearly below sqrt(eps / 3).
+
+    Returns
+    -------
+    phi, dphi, d2phi : ndarray
+        Value and first two derivatives with respect to rho, same shape as rho.
+    """
+    rho = np.asarray(rho, dtype=float)
+    rf = math.sqrt(epsilon / 3.0)
+    r = np.maximum(rho, rf)
+    den = r * r + epsilon
+    phi = 1.0 / den
+    dphi = -2.0 * r / den**2
+    d2phi = (6.0 * r * r - 2.0 * epsilon) / den**3
+    below = rho < rf
+    phi = np.where(below, phi + dphi * (rho - rf), phi)
+    d2phi = np.where(below, 0.0, d2phi)
+    return phi, dphi, d2phi
+
+
+class MPCRefiner(Controller):
+    """The hybrid framework's online refiner (MPC/SQP on OSQP).
+
+    Parameters
+    ----------
+    robot : Robot
+    scene : Scene
+    settings : MPCSettings, optional
+    period : float
+        Control period T, s.
+    points_per_segment : int
+        Estimated body points per segment used for the closest-point query.
+    """
+
+    name = "mpc"
+
+    def __init__(self, robot, scene, settings: MPCSettings | None = None, period: float = 0.04,
+                 points_per_segment: int = 10):
+        super().__init__(robot, period, points_per_segment)
+        self.scene = scene
+        self.settings = s = settings or MPCSettings()
+        self.horizon = N = int(s.horizon)
+        self.control_horizon = Nc = min(int(s.control_horizon), N)
+        self._Q = np.asarray(s.q_weights, float)
+        self._R = np.asarray(s.r_weights, float)
+        self._jac_s = np.array([robot.total_length, robot.mid_arc_length])
+        self._gap_offset = scene.radii + 0.5 * robot.outer_diameter
+        # Move blocking: step i uses free move min(i, Nc - 1); C[i, j] counts the steps l <= i
+        # using move j, so the actuation after step i is a0 + T (cumsum(U_ref)_i + sum_j C[i, j] du_j).
+        block = np.minimum(np.arange(N), Nc - 1)
+        self._block_of_step = block
+        self._C = np.cumsum(np.eye(Nc)[block], axis=0)  # (N, Nc)
+        self._CtC = self._C.T @ self._C
+        n = 5 * Nc
+        self._n_var = n
+        # Fixed sparsity patterns. P: the dense upper triangle, column by column (CSC order).
+        self._p_rows = np.concatenate([np.arange(j + 1) for j in range(n)])
+        self._p_cols = np.concatenate([np.full(j + 1, j) for j in range(n)])
+        P0 = sparse.csc_matrix((np.where(self._p_rows == self._p_cols, 1.0, 0.0), self._p_rows,
+                                np.concatenate([[0], np.cumsum(np.arange(1, n + 1))])), shape=(n, n))
+        # A: identity (rate bounds of the moves), then per step the z row and the two tendon
+        # half-space rows: kron(C, G), G (3, 5) holding T and the current tendon directions.
+        g_mask = np.zeros((3, 5), dtype=bool)
+        g_mask[0, 4] = g_mask[1, 0:2] = g_mask[2, 2:4] = True
+        mask = np.vstack([np.eye(n, dtype=bool), np.kron(self._C > 0, g_mask)])
+        cols, rows = np.nonzero(mask.T)  # column-major = CSC order
+        self._a_rows, self._a_cols = rows, cols
+        self._A = mask.astype(float)
+        indptr = np.concatenate([[0], np.cumsum(mask.sum(axis=0))])
+        A0 = sparse.csc_matrix((self._A[rows, cols], rows, indptr), shape=mask.shape)
+        self._solver = osqp.OSQP()
+        self._solver.setup(P0, np.zeros(n), A0, -np.ones(mask.shape[0]), np.ones(mask.shape[0]),
+                           warm_starting=True, verbose=False, eps_abs=s.osqp_eps, eps_rel=s.osqp_eps,
+                           max_iter=s.osqp_max_iter, polishing=False)
+        self._previous = np.zeros((Nc, 5))
+
+    def reset(self) -> None:
+        self._previous = np.zeros((self.control_horizon, 5))
+
+    # --------------------------------------------------------------- problem
+    def linearise(self, q_a, points, window: ReferenceWindow) -> dict:
+        """The cycle's condensed problem in the moves dU (Nc, 5), mm/s.
+
+        Returns a dict with ``H`` (5 Nc, 5 Nc), ``f`` (5 Nc,) and ``const`` of
+        the quadratic part ``dU' H dU + 2 f' dU + const``, the state ``x0``,
+        ``B = J_q T``, ``U_ref`` (N, 5), and per obstacle the closest point of
+        the estimated shape ``closest`` (K, 3) with its Jacobian times T
+        ``Jc`` (K, 3, 5). Exposed for tests and diagnostics.
+        """
+        robot, scene, T, Nc = self.robot, self.scene, self.period, self.control_horizon
+        points = np.asarray(points, dtype=float)
+        x0 = self.shape_state(points)
+        clr = scene.clearance_of_points(points, self.arc_lengths, 0.5 * robot.outer_diameter)
+        _, J = robot.actuation_jacobian(q_a, np.concatenate([self._jac_s, clr.closest_arc_length]))
+        B = T * np.concatenate([J[0], J[1]], axis=0)  # (6, 5)
+        H = np.kron(self._CtC, B.T @ (self._Q[:, None] * B)) + np.kron(np.eye(Nc), np.diag(T * T * self._R))
+        U_ref = window.rate
+        E = x0 + np.cumsum(U_ref @ B.T, axis=0) - window.state  # (N, 6) errors with dU = 0
+        f = (self._C.T @ (E * self._Q) @ B).reshape(-1)
+        return {"H": H, "f": f, "const": float(np.sum(E * E * self._Q)), "B": B, "x0": x0,
+                "U_ref": U_ref, "ref_sum": np.cumsum(U_ref, axis=0), "closest": clr.closest_point,
+                "Jc": T * J[2:]}
+
+    def penalty(self, prob: dict, dU, derivatives: bool = False):
+        """k_obs sum_ij phi(rho_ij) at moves dU (Nc, 5).
+
+        Returns the value and rho (N, K); with ``derivatives`` also the
+        gradient (5 Nc,) and the Gauss-Newton Hessian (5 Nc, 5 Nc).
+        """
+        s, scene, C = self.settings, self.scene, self._C
+        dU = np.asarray(dU, float).reshape(-1, 5)
+        moved = np.einsum("kcm,im->ikc", prob["Jc"], prob["ref_sum"] + C @ dU)
+        d = prob["closest"] + moved - scene.centers  # (N, K, 3)
+        dist = np.sqrt(np.einsum("ikc,ikc->ik", d, d))
+        rho = dist - self._gap_offset
+        phi, dphi, d2phi = barrier(rho, s.epsilon)
+        value = s.k_obs * float(phi.sum())
+        if not derivatives:
+            return value, rho
+        a = np.einsum("ikc,kcm->ikm", d / np.maximum(dist, 1e-12)[..., None], prob["Jc"])  # d rho/d u_i
+        grad = (C.T @ np.einsum("ik,ikm->im", s.k_obs * dphi, a)).reshape(-1)
+        S = np.einsum("ik,ikm,ikn->imn", s.k_obs * np.maximum(d2phi, 0.0), a, a)
+        n = self._n_var
+        hess = np.einsum("ij,il,imn->jmln", C, C, S).reshape(n, n)
+        return value, rho, grad, hess
+
+    def objective(self, prob: dict, dU) -> float:
+        """Full SQP objective J(dU) (tracking + input + obstacle penalty)."""
+        x = np.asarray(dU, float).reshape(-1)
+        return float(x @ prob["H"] @ x + 2.0 * prob["f"] @ x + prob["const"]) + self.penalty(prob, x)[0]
+
+    def _bounds(self, q_a, prob):
+        """l, u of A dU (move rate rows, then per step z and tendon half-space rows) and A's values."""
+        robot, T, n = self.robot, self.period, self._n_var
+        rmax = robot.actuation_rate_max
+        U_ref = prob["U_ref"]
+        # A move held over several steps must respect the rate limit at each of them.
+        lo = np.full((self.control_horizon, 5), -np.inf)
+        hi = np.full((self.control_horizon, 5), np.inf)
+        np.maximum.at(lo, self._block_of_step, -rmax - U_ref)
+        np.minimum.at(hi, self._block_of_step, rmax - U_ref)
+        a_ref = q_a + T * prob["ref_sum"]  # (N, 5) predicted actuation with dU = 0
+        G = np.zeros((3, 5))
+        G[0, 4] = T
+        pos_lo = np.full((len(a_ref), 3), -np.inf)
+        pos_hi = np.empty((len(a_ref), 3))
+        pos_lo[:, 0] = robot.z_min - a_ref[:, 4]
+        pos_hi[:, 0] = robot.z_max - a_ref[:, 4]
+        for j, k in enumerate((0, 2)):
+            v = q_a[k:k + 2]
+            nv = math.hypot(v[0], v[1])
+            normal = v / nv if nv > 1e-9 else np.array([1.0, 0.0])
+            G[1 + j, k:k + 2] = T * normal
+            pos_hi[:, 1 + j] = robot.tendon_max - a_ref[:, k:k + 2] @ normal
+        self._A[n:] = np.kron(self._C, G)
+        return (np.concatenate([lo.reshape(-1), pos_lo.reshape(-1)]),
+                np.concatenate([hi.reshape(-1), pos_hi.reshape(-1)]), self._A[self._a_rows, self._a_cols])
+
+    # ------------------------------------------------------------------ solve
+    def step(self, q_a, points, window: ReferenceWindow) -> RefinerResult:
+        """One refiner cycle; see the module docstring."""
+        t0 = time.perf_counter()
+        s, T, N, Nc = self.settings, self.period, self.horizon, self.control_horizon
+        if window.horizon != N:
+            raise ValueError(f"reference window has {window.horizon} steps, the refiner needs {N}")
+        q_a = np.asarray(q_a, dtype=float)
+        prob = self.linearise(q_a, points, window)
+        lo, hi, Ax = self._bounds(q_a, prob)
+        solver = self._solver
+        solver.update(l=lo, u=hi, Ax=Ax)
+        n = self._n_var
+        dU = np.concatenate([self._previous[1:], self._previous[-1:]]).reshape(-1)
+        dU = np.clip(dU, lo[:n], hi[:n])
+        H2 = 2.0 * prob["H"]
+        fun = np.inf
+        status, nit, qp_iter, message = "max_iterations", 0, 0, ""
+        for it in range(s.max_iterations):
+            _, _, grad, hess = self.penalty(prob, dU, derivatives=True)
+            P = H2 + hess
+            solver.update(Px=P[self._p_rows, self._p_cols], q=2.0 * prob["f"] + grad - hess @ dU)
+            solver.warm_start(x=dU)
+            res = solver.solve(raise_error=False)
+            qp_iter += int(res.info.iter)
+            nit = it + 1
+            if res.info.status not in _OK:
+                message = f"OSQP: {res.info.status}"
+                break
+            candidate = np.asarray(res.x, dtype=float)
+            if it == 0:  # the warm start may violate the new position rows: take the QP point
+                dU, new = candidate, self.objective(prob, candidate)
+            else:
+                alpha, new = 1.0, self.objective(prob, candidate)
+                while new > fun and alpha > 0.1:
+                    alpha *= 0.5
+                    new = self.objective(prob, dU + alpha * (candidate - dU))
+                if new > fun:
+                    status, message = "solved", f"no further decrease after {it} SQP iterations"
+                    break
+                dU = dU + alpha * (candidate - dU)
+            decrease, fun = fun - new, new
+            if decrease <= s.tolerance * (1.0 + abs(fun)):
+                status, message = "solved", f"converged in {nit} SQP iterations"
+                break
+        if message.startswith("OSQP") or not np.isfinite(fun):
+            self._previous = np.zeros((Nc, 5))
+            cmd = rate_limited(self.robot, q_a, window.actuation[1], T)
+            return RefinerResult(np.zeros((Nc, 5)), float("nan"), nit, "fallback", False,
+                                 f"{message or 'OSQP gave no solution'}; sent the plan's command",
+                                 time.perf_counter() - t0, cmd, (cmd - q_a) / T, {"qp_iterations": qp_iter})
+        if status == "max_iterations":
+            message = f"stopped after {nit} SQP iterations"
+        dU = dU.reshape(Nc, 5)
+        self._previous = dU
+        cmd = self.robot.clip_actuation(q_a + T * (prob["U_ref"][0] + dU[0]))
+        return RefinerResult(dU, fun, nit, status, True, message, time.perf_counter() - t0, cmd,
+                             (cmd - q_a) / T, {"qp_iterations": qp_iter})
