@@ -1,0 +1,98 @@
+"""Table 3 experiment: aggregation, targets and verdict, files written (planners replaced by fixed plans)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from tdcr_planner import Robot
+from tdcr_planner.experiments import get_table, table3
+from tdcr_planner.planning.plan import Plan
+from tdcr_planner.scene import Scene
+
+ROBOT = Robot.default()
+Q_A = np.array([0.6, 0.93, 0.19, 0.93, 14.4])
+Q_B = np.array([0.9, 0.4, 0.5, 0.2, 30.0])
+
+
+def fixed_plan(method: str, seed: int, wiggle: float, time_s: float, valid: bool = True) -> Plan:
+    """A plan from Q_A to Q_B; ``wiggle`` bends its tip path (raises gamma and length)."""
+    t = np.linspace(0, 1, 80)[:, None]
+    q = Q_A + t * (Q_B - Q_A)
+    q[:, 2] += wiggle * np.sin(12 * np.pi * t[:, 0])
+    q[:, 2] = np.abs(q[:, 2])
+    scene = Scene(clearance=1.0, goal=ROBOT.tip_position(q[-1]), name="fixed")
+    info = {"exact": valid, "valid": valid, "nodes": 10} if method == "rrtstar" else {}
+    return Plan.build(method, seed, ROBOT, scene, q[[0, -1]], q, fitness=1.0, time_s=time_s, evaluations=1,
+                      info=info)
+
+
+def test_registered_as_table3():
+    assert get_table("table3") is table3.run
+
+
+def test_stats_and_summary_count_invalid_runs_out():
+    plans = [fixed_plan("rrtstar", s, 0.05, 2.0, valid=s != 1) for s in range(3)]
+    s = table3._summarise(plans)
+    assert (s["runs"], s["valid"], s["exact"]) == (3, 2, 2)
+    assert s["time"] == {"mean": 2.0, "std": 0.0, "min": 2.0, "max": 2.0}
+    assert table3._stats([]) is None
+    two = table3._stats([1.0, 3.0])
+    assert two == {"mean": 2.0, "std": pytest.approx(np.sqrt(2)), "min": 1.0, "max": 3.0}
+
+
+def summary(code_len, code_gamma, rrt_len, rrt_gamma):
+    def row(length, gamma):
+        return {"runs": 1, "valid": 1, "length": {"mean": length}, "gamma": {"mean": gamma}}
+    return {c: {"code": row(code_len, code_gamma), "rrtstar": row(rrt_len, rrt_gamma)}
+            for c in ("case2", "case3")}
+
+
+def test_verdict_agrees_when_code_is_shorter_and_ten_times_smoother():
+    t = table3._targets(summary(170.0, 1e-3, 250.0, 2e-2))
+    assert t["case2"] == {"code_shorter": True, "gamma_ratio": pytest.approx(20.0),
+                          "ten_times_smoother": True}
+    assert table3._verdict(t).startswith("Agrees with the paper")
+
+
+def test_verdict_says_plainly_where_it_disagrees():
+    t = table3._targets(summary(170.0, 1e-2, 160.0, 2e-2))
+    assert t["case3"]["code_shorter"] is False and t["case3"]["ten_times_smoother"] is False
+    assert table3._verdict(t) == ("Disagrees with the paper in part (case2: CoDE NOT shorter, gamma ratio "
+                                  "2.0; case3: CoDE NOT shorter, gamma ratio 2.0).")
+
+
+def test_verdict_when_a_method_has_no_valid_run():
+    s = summary(170.0, 1e-3, 250.0, 2e-2)
+    s["case3"]["rrtstar"]["length"] = None
+    assert table3._verdict(table3._targets(s)).startswith("Not comparable in case3")
+
+
+def test_run_writes_markdown_json_plans_and_figure8(tmp_path, monkeypatch):
+    calls = []
+
+    def code(robot, scene, seed, quick):
+        return fixed_plan("code", seed, 0.0, 3.0)
+
+    def rrt(robot, scene, seed, budget, code_time):
+        calls.append((scene.name, seed, budget, code_time))
+        return fixed_plan("rrtstar", seed, 0.08, budget), fixed_plan("rrtstar", seed, 0.1, code_time)
+
+    monkeypatch.setattr(table3, "_run_code", code)
+    monkeypatch.setattr(table3, "_run_rrtstar", rrt)
+    out = table3.run(tmp_path, runs=2, quick=True)
+    assert calls == [(c, s, table3.QUICK_RRT_BUDGET_S, 3.0) for c in table3.CASES for s in range(2)]
+    assert out["verdict"].startswith("Agrees with the paper")  # the wiggly path is longer and rougher
+    assert out["paper"]["case2"]["code"] == {"length": 170.4, "gamma": 5e-4, "time": 27.2, "kappa": 2.16}
+    assert out["ours"]["case1"]["rrtstar_same_time"]["time"]["mean"] == 3.0
+    data = json.loads((tmp_path / "table3.json").read_text())
+    assert len(data["per_run"]["case3"]["rrtstar"]) == 2 and data["per_run"]["case3"]["rrtstar"][0]["exact"]
+    md = (tmp_path / "table3.md").read_text()
+    assert "| case2 | CoDE | 2/2 |" in md and "[170.4]" in md and "[5.0e-04]" in md
+    assert "| case2 | W-Space RRT* (CoDE's time) | 2/2 |" in md
+    names = [f"fig8_{c}_{m}.png" for c in table3.CASES for m in ("code", "rrtstar")]
+    assert sorted(out["figures"]) == sorted(names)
+    assert all((tmp_path / f).stat().st_size > 10_000 for f in out["figures"])
+    assert len(list((tmp_path / "plans").glob("*.json"))) == 3 * 3 * 2
