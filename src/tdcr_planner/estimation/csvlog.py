@@ -20,14 +20,19 @@ from __future__ import annotations
 
 import csv
 import math
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..errors import ConfigError
 from .ukf import ShapeEstimator
+
+if TYPE_CHECKING:
+    from ..robot import Robot
 
 __all__ = ["LOG_COLUMNS", "LogRow", "LogProblem", "read_run_log", "write_run_log", "estimate_rows",
            "shapes_header", "observation_arc_lengths"]
@@ -138,7 +143,7 @@ def _parse_row(cells, index, width, line):
     return LogRow(line, head[0], np.array(head[1:]), z), None
 
 
-def write_run_log(path: str | Path, t, encoders, tips) -> Path:
+def write_run_log(path: str | Path, t: ArrayLike, encoders: ArrayLike, tips: ArrayLike) -> Path:
     """Write a run log in the input contract (tips: (n, 6) with NaN rows for missing samples)."""
     from ..io import atomic_write_text
 
@@ -149,7 +154,7 @@ def write_run_log(path: str | Path, t, encoders, tips) -> Path:
     return atomic_write_text(path, "\n".join(lines) + "\n")
 
 
-def observation_arc_lengths(robot, n_points: int) -> np.ndarray:
+def observation_arc_lengths(robot: Robot, n_points: int) -> np.ndarray:
     """Arc lengths ``i L / n`` (i = 1..n) of the output points, (n,), mm."""
     if int(n_points) < 1:
         raise ValueError(f"number of points must be >= 1, got {n_points}")
@@ -164,8 +169,8 @@ def shapes_header(n_points: int) -> list[str]:
     return cols
 
 
-def estimate_rows(robot, rows, n_points: int = 6, estimator: ShapeEstimator | None = None
-                  ) -> Iterator[list]:
+def estimate_rows(robot: Robot, rows: Iterable[LogRow], n_points: int = 6,
+                  estimator: ShapeEstimator | None = None) -> Iterator[list]:
     """Run the shape UKF over log rows (one predict + update each) and yield output rows.
 
     Each yielded row follows :func:`shapes_header` (numbers as floats).

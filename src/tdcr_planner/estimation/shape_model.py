@@ -27,9 +27,15 @@ reference), far inside the 0.01 mm required.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .. import kinematics as kin
+
+if TYPE_CHECKING:
+    from ..robot import Robot
 
 __all__ = ["GAUSS_NODES", "shape_points", "shape_tip_pose", "shape_frames"]
 
@@ -69,7 +75,8 @@ def _segments(theta_bar, phi_bar, eta, sigma, t, length):
     return pos, R
 
 
-def shape_frames(robot, q_a, psi, s):
+def shape_frames(robot: Robot, q_a: ArrayLike, psi: ArrayLike, s: ArrayLike
+                 ) -> tuple[np.ndarray, np.ndarray]:
     """Body points at arc lengths s and the tip frame of the variable-curvature model.
 
     Parameters
@@ -116,12 +123,12 @@ def shape_frames(robot, q_a, psi, s):
     return pts, R_tip
 
 
-def shape_points(robot, q_a, psi, s) -> np.ndarray:
+def shape_points(robot: Robot, q_a: ArrayLike, psi: ArrayLike, s: ArrayLike) -> np.ndarray:
     """Variable-curvature body points (eq. 24-29); see :func:`shape_frames` for shapes."""
     return shape_frames(robot, q_a, psi, s)[0]
 
 
-def shape_tip_pose(robot, q_a, psi) -> tuple[np.ndarray, np.ndarray]:
+def shape_tip_pose(robot: Robot, q_a: ArrayLike, psi: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     """Tip position (mm) and unit tip direction, each (3,) or (n, 3) for psi (4,) or (n, 4)."""
     pts, R = shape_frames(robot, q_a, psi, [robot.total_length])
     return pts[..., 0, :], R[..., :, 2]

@@ -26,10 +26,16 @@ rejections.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.stats import chi2
 
 from .shape_model import shape_points, shape_tip_pose
+
+if TYPE_CHECKING:
+    from ..robot import Robot
 
 __all__ = ["ShapeEstimator", "PAPER_Q", "PAPER_R", "merwe_weights"]
 
@@ -38,7 +44,7 @@ PAPER_Q = 1e-3 * np.eye(4)
 PAPER_R = 1e-3 * np.diag([27.0, 27.0, 27.0, 0.025, 0.025, 0.025])
 
 
-def merwe_weights(n: int, alpha: float, beta: float, kappa: float):
+def merwe_weights(n: int, alpha: float, beta: float, kappa: float) -> tuple[float, np.ndarray, np.ndarray]:
     """Van der Merwe's scaled sigma-point weights.
 
     Returns
@@ -108,7 +114,7 @@ class ShapeEstimator:
     dim_x = 4
     dim_z = 6
 
-    def __init__(self, robot, Q=None, R=None, alpha: float = 0.01, beta: float = 2.0,
+    def __init__(self, robot: Robot, Q=None, R=None, alpha: float = 0.01, beta: float = 2.0,
                  kappa: float = 0.0, x0=None, P0=None, gate: float | None = 1 - 1e-6,
                  gate_margin=None, max_gated: int = 5):
         self.robot = robot
@@ -138,7 +144,7 @@ class ShapeEstimator:
         self.mahalanobis: float | None = None
         self.last_update_status = "none"
 
-    def sigma_points(self, x, P) -> np.ndarray:
+    def sigma_points(self, x: np.ndarray, P: np.ndarray) -> np.ndarray:
         """Scaled sigma points (9, 4): x, then x plus and minus the rows of chol((lam + n) P)."""
         U = np.linalg.cholesky((self._lam + 4) * P).T  # upper factor, as scipy.linalg.cholesky
         return np.concatenate([x[None], x + U, x - U])
@@ -155,7 +161,7 @@ class ShapeEstimator:
         self.sigmas_f = self.sigma_points(self.x, self.P)
         self.x_prior, self.P_prior = self.x.copy(), self.P.copy()
 
-    def update(self, z: np.ndarray | None, encoders: np.ndarray) -> None:
+    def update(self, z: ArrayLike | None, encoders: ArrayLike) -> None:
         """Correct with a measured tip pose z (6,) at encoders (5,); None: no measurement.
 
         The encoders are kept for :meth:`backbone` in either case.
@@ -204,17 +210,17 @@ class ShapeEstimator:
             vals, vecs = np.linalg.eigh(P)
             return (vecs * np.maximum(vals, 1e-12)) @ vecs.T
 
-    def step(self, z: np.ndarray | None, encoders: np.ndarray) -> np.ndarray:
+    def step(self, z: ArrayLike | None, encoders: ArrayLike) -> np.ndarray:
         """One filter cycle, :meth:`predict` then :meth:`update`; returns the new psi (4,)."""
         self.predict()
         self.update(z, encoders)
         return self.x.copy()
 
-    def backbone(self, s, encoders=None) -> np.ndarray:
+    def backbone(self, s: ArrayLike, encoders: ArrayLike | None = None) -> np.ndarray:
         """Estimated body points (m, 3) mm at arc lengths s (m,), for the latest (or given) encoders."""
         enc = self.encoders if encoders is None else encoders
         return shape_points(self.robot, enc, self.x, s)
 
-    def tip_pose(self, encoders=None) -> tuple[np.ndarray, np.ndarray]:
+    def tip_pose(self, encoders: ArrayLike | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Estimated tip position (3,) and direction (3,) for the latest (or given) encoders."""
         return shape_tip_pose(self.robot, self.encoders if encoders is None else encoders, self.x)

@@ -3,12 +3,17 @@
 from __future__ import annotations
 
 import dataclasses
+from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..sim.plant import FrictionPlant
 from ..sim.sensors import Sensors
 from .base import Feedback, LinkError, RobotLink, TrueState
+
+if TYPE_CHECKING:
+    from ..robot import Robot
 
 __all__ = ["SimLink"]
 
@@ -33,8 +38,8 @@ class SimLink(RobotLink):
 
     realtime = False
 
-    def __init__(self, robot, plant: FrictionPlant | None = None, sensors: Sensors | None = None,
-                 period: float = 0.04, rng=None, q_a0=None):
+    def __init__(self, robot: Robot, plant: FrictionPlant | None = None, sensors: Sensors | None = None,
+                 period: float = 0.04, rng=None, q_a0: ArrayLike | None = None):
         if not period > 0:
             raise ValueError(f"period must be > 0, got {period!r}")
         plant_rng, sensor_rng = np.random.default_rng(rng).spawn(2)
@@ -54,7 +59,7 @@ class SimLink(RobotLink):
         self._target = self.plant.encoders()
         return self._measure()
 
-    def send(self, q_a) -> None:
+    def send(self, q_a: ArrayLike) -> None:
         """Set the actuation target q_A (5,), mm; applied from the next :meth:`receive`."""
         if not self._open:
             raise LinkError("send() before open()")

@@ -41,11 +41,16 @@ elastic stretch; the friction mostly redistributes the curvature.
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
+from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .._toml import check_no_unknown, take_number
 from ..errors import ConfigError
+
+if TYPE_CHECKING:
+    from ..robot import Robot
 
 __all__ = ["PlantParams", "FrictionPlant"]
 
@@ -92,7 +97,7 @@ class PlantParams:
     iterations: int = 4
 
     @classmethod
-    def from_robot(cls, robot) -> PlantParams:
+    def from_robot(cls, robot: Robot) -> PlantParams:
         """Parameters from ``robot.plant``; ConfigError naming the key when invalid."""
         return cls.from_dict(robot.plant, where=f"{robot.source} [plant]")
 
@@ -142,7 +147,8 @@ class FrictionPlant:
         Bending vector (u, v) of every joint, rad.
     """
 
-    def __init__(self, robot, params: PlantParams | None = None, rng=None, q_a0=None):
+    def __init__(self, robot: Robot, params: PlantParams | None = None, rng=None,
+                 q_a0: ArrayLike | None = None):
         self.robot = robot
         self.params = PlantParams.from_robot(robot) if params is None else params
         rng = np.random.default_rng(rng)
@@ -173,7 +179,7 @@ class FrictionPlant:
         self._solve()
 
     # ---------------------------------------------------------------- motion
-    def step(self, q_a_command, dt: float) -> None:
+    def step(self, q_a_command: ArrayLike, dt: float) -> None:
         """Move the actuators toward ``q_a_command`` (5,) mm for ``dt`` s and settle the body.
 
         The command is clamped to the actuation limits (``limit_hit`` tells)
@@ -270,7 +276,7 @@ class FrictionPlant:
         """True encoder values (the actuator positions), (5,), mm."""
         return self.q_a.copy()
 
-    def backbone(self, s) -> np.ndarray:
+    def backbone(self, s: ArrayLike) -> np.ndarray:
         """True body points at arc lengths s (m,) from the start of segment 1, (m, 3), mm."""
         s = np.clip(np.atleast_1d(np.asarray(s, dtype=float)), 0.0, self.robot.total_length)
         idx = np.clip(np.searchsorted(self._node_s, s, side="right") - 1, 0, len(self._node_s) - 2)

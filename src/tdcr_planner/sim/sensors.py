@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..link.base import STATUS_LIMIT, STATUS_SENSOR_INVALID, Feedback
+from .plant import FrictionPlant
 
 __all__ = ["SensorParams", "Sensors"]
 
@@ -64,7 +65,7 @@ class Sensors:
         self.params = SensorParams() if params is None else params
         self._rng = np.random.default_rng(rng)
 
-    def measure(self, plant, t: float) -> Feedback:
+    def measure(self, plant: FrictionPlant, t: float) -> Feedback:
         """One sample of the plant at time t (s).
 
         The tip pose is None (status ``STATUS_SENSOR_INVALID``) on a dropout;
