@@ -10,6 +10,7 @@ import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -519,3 +520,97 @@ def test_open_refuses_when_robot_is_not_at_the_plan_start():
         near = UdpLink(ROBOT, *server.address, period=0.02, start=Q0 + 0.3)
         near.open()
         near.close()
+
+
+# ------------------------------------------------------------------ the closed loop over UDP
+@pytest.fixture(scope="module")
+def case3_plan():
+    """A collision-free case-3 plan, frozen so these link tests do not move with the planner.
+
+    Written by ``tdcr-planner plan --scene case3 --seed 1`` at commit 2d1cb44 (min clearance 5.4 mm).
+    """
+    from tdcr_planner.planning.plan import Plan
+
+    result = Plan.load(Path(__file__).parent / "data" / "case3_plan_seed1.json")
+    assert result.metrics["collision_free"]
+    return result
+
+
+def _fast_reference(plan):
+    from tdcr_planner.control.reference import Reference
+
+    return Reference.from_plan(plan, 0.04, speed=1.0, hold_s=0.4)  # keeps the real-time runs short
+
+
+def _udp_run(plan, seed, log_path=None, callback=None, **faults):
+    from tdcr_planner.control.loop import run_closed_loop
+    from tdcr_planner.control.refiner import MPCRefiner
+
+    q0 = plan.actuations[0]
+    server, plant = make_friction_server(q_a0=q0, seed=seed, rng=11, **faults)
+    with server:
+        link = UdpLink(ROBOT, *server.address, period=0.04, start=q0, truth=server.truth)
+        try:
+            result = run_closed_loop(plan, link, MPCRefiner(ROBOT, plan.scene),
+                                     reference=_fast_reference(plan), log_path=log_path, callback=callback)
+        finally:
+            counters = server.counters()
+    return result, link, counters, server, plant
+
+
+@pytest.mark.slow
+def test_udp_run_gives_the_in_process_verdict_on_case3(case3_plan):
+    from tdcr_planner.control.loop import run_closed_loop
+    from tdcr_planner.control.refiner import MPCRefiner
+    from tdcr_planner.link.sim import SimLink
+
+    q0 = case3_plan.actuations[0]
+    local = run_closed_loop(case3_plan, SimLink(ROBOT, rng=3, q_a0=q0), MPCRefiner(ROBOT, case3_plan.scene),
+                            reference=_fast_reference(case3_plan))
+    remote, link, counters, _, plant = _udp_run(case3_plan, seed=3)
+    assert local.collided is False and remote.collided is False
+    assert remote.cycles == local.cycles
+    assert abs(remote.min_true_clearance_mm - local.min_true_clearance_mm) < 1.0
+    assert abs(remote.final_tip_error_mm - local.final_tip_error_mm) < 1.0
+    assert counters["commands"] == remote.cycles and counters["watchdog_trips"] == 0
+    assert remote.missed_deadlines <= 2 and 24.0 < remote.achieved_rate_hz < 26.0
+    assert all(within(q) for q in plant.positions)
+
+
+@pytest.mark.slow
+def test_hybrid_loop_stays_safe_with_loss_and_jitter(case3_plan):
+    result, link, counters, _, plant = _udp_run(case3_plan, seed=4, loss=0.1, jitter_ms=20.0)
+    assert result.collided is False and not result.interrupted
+    assert counters["lost_in"] > 0 and counters["lost_out"] > 0
+    assert result.missing_feedback >= counters["lost_out"] // 2
+    assert result.final_tip_error_mm < 5.0
+    assert all(within(q) for q in plant.positions)
+
+
+@pytest.mark.slow
+def test_network_outage_stops_the_run_and_keeps_the_log(case3_plan, tmp_path):
+    from tdcr_planner.control.loop import run_closed_loop
+    from tdcr_planner.control.refiner import MPCRefiner
+    from tdcr_planner.control.runlog import read_run_log
+
+    q0 = case3_plan.actuations[0]
+    server, plant = make_friction_server(q_a0=q0, seed=5, rate=25.0, watchdog_s=0.5)
+
+    def outage(k, row):
+        if k == 20:
+            server.loss = 0.999999  # from now on nothing gets through, either way
+
+    with server:
+        link = UdpLink(ROBOT, *server.address, period=0.04, start=q0, max_missing=10)
+        with pytest.raises(LinkError, match=r"no valid feedback from .* \(more than 10 control periods\): "
+                                            r"motion stopped, holding position"):
+            run_closed_loop(case3_plan, link, MPCRefiner(ROBOT, case3_plan.scene),
+                            reference=_fast_reference(case3_plan), log_path=tmp_path / "run.csv",
+                            callback=outage)
+        # the robot, cut off from its controller, goes to its safe state on its own
+        assert wait_for(lambda: server.state().estop, timeout=2.0)
+        held = server.state().setpoint
+    log = read_run_log(tmp_path / "run.csv")
+    assert 21 + 10 <= len(log["cycle"]) <= 21 + 14
+    np.testing.assert_array_equal(log["cycle"], np.arange(len(log["cycle"])))
+    np.testing.assert_allclose(plant.steps[-1], held)
