@@ -222,41 +222,37 @@ class FrictionPlant:
         self.joint_bending = b
         self._nodes, self._R_tip = self._chain(b)
 
+    def _frames(self, b):
+        """Cumulative rotations C_j = M_0 ... M_j of the 2 n joints in body order, (2 n, 3, 3)."""
+        C = _rotations(b).reshape(-1, 3, 3)
+        d = 1
+        while d < len(C):  # inclusive prefix product in log2(2 n) batched steps (Hillis-Steele)
+            C = np.concatenate([C[:d], C[:-d] @ C[d:]])
+            d *= 2
+        return C
+
     def _chain(self, b):
         """Node positions (2 n + 5, 3) and tip rotation of joint bendings b (2, n, 2)."""
         g = self.robot.geometry
         n = b.shape[1]
-        R_joint = _rotations(b)  # (2, n, 3, 3)
+        C = self._frames(b)
+        z = C[:, :, 2]  # tangent after each joint
+        h1, h2 = self._h
+        # Tangent and length of each straight piece between consecutive nodes.
+        dirs = np.concatenate([[[0.0, 0.0, 1.0]], z[:n - 1], z[n - 1:n], z[n - 1:n], z[n - 1:n],
+                               z[n:2 * n - 1], z[2 * n - 1:], z[2 * n - 1:]])
+        lengths = np.concatenate([[0.5 * h1], np.full(n - 1, h1), [0.5 * h1, g.Lmid, 0.5 * h2],
+                                  np.full(n - 1, h2), [0.5 * h2, g.Ltip]])
         nodes = np.empty((len(self._node_s), 3))
-        p = np.array([0.0, 0.0, g.L0 + self.q_a[4]])
-        R = np.eye(3)
-        i = 0
-        for k in range(2):
-            h = self._h[k]
-            nodes[i] = p
-            i += 1
-            for j in range(n):
-                p = p + R[:, 2] * (0.5 * h if j == 0 else h)
-                nodes[i] = p
-                i += 1
-                R = R @ R_joint[k, j]
-            p = p + R[:, 2] * (0.5 * h)
-            nodes[i] = p
-            i += 1
-            if k == 0:
-                p = p + R[:, 2] * g.Lmid
-        nodes[i] = p + R[:, 2] * g.Ltip
-        return nodes, R
+        nodes[0] = [0.0, 0.0, g.L0 + self.q_a[4]]
+        nodes[1:] = nodes[0] + np.cumsum(dirs * lengths[:, None], axis=0)
+        return nodes, C[-1]
 
     def _gravity_bending(self, b):
         """Joint bending by the weight of the distal vertebrae, tendon frame (2, n, 2)."""
         n = b.shape[1]
-        R_joint = _rotations(b)
-        frames = np.empty((2 * n, 3, 3))
-        R = np.eye(3)
-        for idx in range(2 * n):
-            frames[idx] = R
-            R = R @ R_joint[idx // n, idx % n]
+        C = self._frames(b)
+        frames = np.concatenate([np.eye(3)[None], C[:-1]])  # frame before each joint
         nodes = self._chain(b)[0]
         joints = np.concatenate([nodes[1:n + 1], nodes[n + 3:2 * n + 3]])  # (2n, 3)
         weight = np.array([0.0, 0.0, -self._mass])
