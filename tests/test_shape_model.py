@@ -2,6 +2,8 @@
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from tdcr_planner.estimation.shape_model import shape_frames, shape_points, shape_tip_pose
 from tdcr_planner.robot import Robot
@@ -80,3 +82,11 @@ def test_bad_shapes():
         shape_points(ROBOT, QA, [0, 0, 0], S)
     with pytest.raises(ValueError, match=r"q_a must have shape \(5,\), got \(4,\)"):
         shape_points(ROBOT, QA[:4], np.zeros(4), S)
+
+
+@given(th1=st.floats(0, 1.5), ph1=st.floats(-3.1, 3.1), th2=st.floats(0, 1.5), ph2=st.floats(-3.1, 3.1),
+       z=st.floats(0, 60))
+def test_property_zero_psi_matches_constant_curvature_everywhere(th1, ph1, th2, ph2, z):
+    q = np.array([th1, ph1, th2, ph2, z])
+    qa = ROBOT.to_actuation(q)
+    np.testing.assert_allclose(shape_points(ROBOT, qa, np.zeros(4), S), ROBOT.body_points(q, S), atol=1e-9)
