@@ -269,6 +269,14 @@ class Scene:
         IK of ``start``. Raises UnreachableError for an unreachable or
         obstructed start or goal, ConfigError when either is missing.
         """
+        q0, _ = self.endpoint_configurations(robot)
+        return q0, self.goal
+
+    def endpoint_configurations(self, robot) -> tuple[np.ndarray, np.ndarray]:
+        """Start configuration (5,) and the least-bending IK configuration of the goal (5,).
+
+        Same checks and errors as :meth:`endpoints` (which it serves).
+        """
         if self.goal is None:
             raise ConfigError(f"{self.source}: no goal given (scene key 'goal' or --goal)")
         if self.start_configuration is not None:
@@ -301,7 +309,7 @@ class Scene:
                 k = int(np.argmin(tip_gap))
                 raise UnreachableError(f"{self.source}: the goal {self.goal.tolist()} lies inside obstacle "
                                        f"{k} (the tip's surface would be {-tip_gap[k]:.2f} mm inside it)")
-        return q0, self.goal
+        return q0, goal_ik.q
 
 
 def load_scene(name_or_path: str | Path) -> Scene:

@@ -8,11 +8,13 @@
 * ``g_a`` (eq. 20) :func:`turning_term`: sum of the angles (rad) between
   consecutive segments of the key frames' mid-position polyline.
 * ``P_j`` (eq. 21) :func:`collision_penalty`. The paper's sum runs to
-  N_obs, so it is read as **one penalty P per obstacle** that any dense
-  configuration comes within the clearance of (gap <= epsilon, i.e.
+  N_obs, so it is read as **one penalty P per obstacle** that the dense
+  sequence comes within the clearance of (gap <= epsilon, i.e.
   rho <= R_obs + d/2 + epsilon); several colliding configurations near the
   same obstacle cost P once. ``per="configuration"`` instead charges P for
-  every (configuration, obstacle) pair in violation.
+  every (configuration, obstacle) pair in violation. The capsule chain of
+  the cost is widened by the chord sagitta of its coarse backbone sampling,
+  so its gap never overestimates the true one.
 
 Joint limits are hard bounds of the search box, not penalties.
 """
@@ -98,7 +100,10 @@ def collision_penalty(gaps, clearance: float, penalty: float, per: str = "obstac
 
 @dataclass
 class CostTerms:
-    """Every term of the cost of a batch, each shape (...); ``total`` is eq. (20)."""
+    """Every term of the cost of a batch, each shape (...); ``total`` is eq. (20).
+
+    ``min_gap`` is the smallest gap over the sequence and obstacles, mm.
+    """
 
     length: np.ndarray
     uniformity: np.ndarray
@@ -144,7 +149,7 @@ class PlanningProblem:
     def __init__(self, robot, scene, start_configuration, goal, *, goal_configuration=None,
                  key_frames: int = DEFAULT_KEY_FRAMES,
                  samples: int = DEFAULT_SAMPLES, weights: CostWeights = CostWeights(),
-                 penalty_per: str = "obstacle", points_per_segment: int = 6):
+                 penalty_per: str = "obstacle", points_per_segment: int = 5):
         if key_frames < 3:
             raise ValueError(f"key_frames must be >= 3 (start, goal and one free frame), got {key_frames}")
         if samples < key_frames:
@@ -159,6 +164,12 @@ class PlanningProblem:
         self.table = MidTipTable(robot)
         self.goal_frames = GoalFrames(self.table, self.goal, fallback=goal_configuration)
         self._arc = robot.backbone_arc_lengths(points_per_segment)
+        # The chords between backbone samples cut inside the arcs by at most the sagitta of the
+        # sharpest allowed bend: widening the capsules by it makes the sampled gap a lower bound.
+        chord_angle = robot.bend_max / (points_per_segment - 1)
+        sagitta = max(robot.segment1_length, robot.segment2_length) / robot.bend_max \
+            * (1.0 - np.cos(0.5 * chord_angle))
+        self._body_radius = 0.5 * robot.outer_diameter + sagitta
         free = self.n_key - 2
         lo = np.tile([0.0, -np.pi, 0.0, -np.pi, robot.z_min], free).tolist() + [0.0, -np.pi, robot.z_min]
         hi = np.tile([robot.bend_max, np.pi, robot.bend_max, np.pi, robot.z_max], free).tolist() \
@@ -192,23 +203,21 @@ class PlanningProblem:
         keys[..., -1, :] = self.goal_frames(g[..., 0], g[..., 1], g[..., 2])
         return keys
 
-    def trajectory(self, x, exact: bool = False) -> Trajectory:
+    def trajectory(self, x, exact: bool = False, samples: int | None = None) -> Trajectory:
         """Dense sequence of decision vectors (..., D); ``exact`` uses ``robot.inverse``."""
-        keys = self.decode(x)
-        return continuise(self.robot, keys, self.samples, exact=exact, table=self.table)
+        return continuise(self.robot, self.decode(x), samples or self.samples, exact=exact, table=self.table)
 
-    def terms_of(self, key_frames, trajectory: Trajectory) -> CostTerms:
-        """Every cost term of key frames (..., N, 5) and their dense trajectory."""
+    def terms_of(self, trajectory: Trajectory) -> CostTerms:
+        """Every cost term of dense trajectories (batch (...))."""
         robot, w = self.robot, self.weights
-        mid_k, tip_k = robot.mid_position(key_frames), robot.tip_position(key_frames)
         q = trajectory.configurations
         batch = q.shape[:-2]
         body = robot.body_points(q, self._arc)  # its last point is the tip (arc length = total length)
         length = path_length_term(body[..., -1, :])
-        unif = uniformity_term(mid_k, tip_k)
-        turn = turning_term(mid_k)
+        unif = uniformity_term(trajectory.key_mid, trajectory.key_tip)
+        turn = turning_term(trajectory.key_mid)
         if self.scene.n_obstacles:
-            gaps = self.scene.clearance_of_points(body, self._arc, 0.5 * robot.outer_diameter).per_obstacle
+            gaps = self.scene.clearance_of_points(body, self._arc, self._body_radius).per_obstacle
             coll = collision_penalty(gaps, self.scene.clearance, w.penalty, self.penalty_per)
             min_gap = gaps.min(axis=(-2, -1))
         else:
@@ -216,11 +225,9 @@ class PlanningProblem:
         total = length + w.eta * unif + w.angle * turn + coll
         return CostTerms(length, unif, turn, coll, total, min_gap)
 
-    def terms(self, x, exact: bool = False) -> CostTerms:
-        """Every cost term of decision vectors (..., D)."""
-        keys = self.decode(x)
-        traj = continuise(self.robot, keys, self.samples, exact=exact, table=self.table)
-        return self.terms_of(keys, traj)
+    def terms(self, x, exact: bool = False, samples: int | None = None) -> CostTerms:
+        """Every cost term of decision vectors (..., D) (``samples`` overrides M)."""
+        return self.terms_of(self.trajectory(x, exact, samples))
 
     def __call__(self, x) -> np.ndarray:
         """Cost g (eq. 20) of decision vectors (..., D) -> (...): the optimisers' vectorised objective."""

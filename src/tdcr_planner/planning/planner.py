@@ -10,7 +10,7 @@ The evolutionary methods (``"code"``, ``"de"``) plan from the scene's start
 (configuration, or least-bending IK of the start tip) to its goal with the
 paper's Table 1 settings by default: CoDE with two sub-populations of N_p =
 20, DE with one population of 2 N_p = 40, F = 1, CR = 0.8, 150 generations,
-w_eta = 10, w_a = 5, P = 50; N = 6 key frames and M = 41 dense samples.
+w_eta = 10, w_a = 5, P = 50; N = 6 key frames and M = 31 dense samples.
 """
 
 from __future__ import annotations
@@ -113,9 +113,8 @@ def plan_evolutionary(robot, scene, method: str = "code", *, rng=None, progress=
     seed = rng if isinstance(rng, int) and not isinstance(rng, bool) else None
     rng = np.random.default_rng(rng)
     weights = CostWeights(TABLE1["eta"], TABLE1["angle"], TABLE1["penalty"]) if weights is None else weights
-    q0, goal = scene.endpoints(robot)
-    goal_ik = robot.inverse(goal)
-    problem = PlanningProblem(robot, scene, q0, goal, goal_configuration=goal_ik.q, key_frames=key_frames,
+    q0, q_goal = scene.endpoint_configurations(robot)
+    problem = PlanningProblem(robot, scene, q0, scene.goal, goal_configuration=q_goal, key_frames=key_frames,
                               samples=samples, weights=weights, penalty_per=penalty_per)
 
     def on_generation(res: EvolutionResult) -> bool:
@@ -131,9 +130,8 @@ def plan_evolutionary(robot, scene, method: str = "code", *, rng=None, progress=
     else:
         popsize = 2 * TABLE1["popsize"] if popsize is None else popsize
         res = solve_de(problem, problem.bounds, popsize=popsize, **common)
-    keys = problem.decode(res.x)
     traj = problem.trajectory(res.x, exact=True)
-    terms = problem.terms_of(keys, traj)
+    terms = problem.terms_of(traj)
     info = {
         "solver": {"nit": res.nit, "nfev": res.nfev, "success": res.success, "message": res.message,
                    "optimiser_fitness": res.fun, "timings": res.timings},
@@ -145,8 +143,9 @@ def plan_evolutionary(robot, scene, method: str = "code", *, rng=None, progress=
                      "weights": {"eta": weights.eta, "angle": weights.angle, "penalty": weights.penalty},
                      "penalty_per": penalty_per},
     }
-    return Plan.build(method, seed, robot, scene, keys, traj.configurations, fitness=float(terms.total),
-                      time_s=time.perf_counter() - t0, evaluations=res.nfev, history=res.history, info=info)
+    return Plan.build(method, seed, robot, scene, problem.decode(res.x), traj.configurations,
+                      fitness=float(terms.total), time_s=time.perf_counter() - t0, evaluations=res.nfev,
+                      history=res.history, info=info)
 
 
 def plan_code(robot, scene, rng=None, progress=None, **options) -> Plan:

@@ -36,8 +36,8 @@ __all__ = ["DEFAULT_SAMPLES", "DEFAULT_KEY_FRAMES", "spline_matrix", "MidTipTabl
 
 #: Number of key frames N, start and goal frames included (not given by the paper).
 DEFAULT_KEY_FRAMES = 6
-#: Dense samples M along the splines (the paper does not give M): 8 per key-frame interval.
-DEFAULT_SAMPLES = 41
+#: Dense samples M (the paper does not give M): 6 per key-frame interval, about 5 mm of tip motion.
+DEFAULT_SAMPLES = 31
 
 
 @lru_cache(maxsize=64)
@@ -216,7 +216,7 @@ class GoalFrames:
     """
 
     def __init__(self, table: MidTipTable, goal, fallback=None, tol: float = 1e-3,
-                 grid: tuple[int, int] = (61, 120)):
+                 grid: tuple[int, int] = (41, 90)):
         from scipy.spatial import cKDTree
 
         robot = table.robot
@@ -269,12 +269,16 @@ class Trajectory:
     configurations : ndarray, shape (..., M, 5)
     tip_spline, mid_spline : ndarray, shape (..., M, 3)
         The spline samples the IK was asked to reach, mm.
+    key_tip, key_mid : ndarray, shape (..., N, 3)
+        Tip and mid positions of the key frames, mm.
     """
 
     robot: object
     configurations: np.ndarray
     tip_spline: np.ndarray
     mid_spline: np.ndarray
+    key_tip: np.ndarray
+    key_mid: np.ndarray
 
     @cached_property
     def tip_path(self) -> np.ndarray:
@@ -317,11 +321,12 @@ def continuise(robot, key_frames, samples: int = DEFAULT_SAMPLES, *, exact: bool
     if key.ndim < 2 or key.shape[-1] != 5:
         raise ValueError(f"key_frames must have shape (..., N, 5), got {key.shape}")
     W = spline_matrix(key.shape[-2], samples)
-    tip_s = W @ robot.tip_position(key)  # (M, N) @ (..., N, 3)
-    mid_s = W @ robot.mid_position(key)
+    ends = robot.body_points(key, [robot.mid_arc_length, robot.total_length])  # (..., N, 2, 3)
+    key_mid, key_tip = ends[..., 0, :], ends[..., 1, :]
+    tip_s, mid_s = W @ key_tip, W @ key_mid  # (M, N) @ (..., N, 3)
     if exact:
         q = robot.inverse(tip_s, mid_s).q
     else:
         q = (table or MidTipTable(robot))(tip_s, mid_s)
     q[..., 0, :], q[..., -1, :] = key[..., 0, :], key[..., -1, :]
-    return Trajectory(robot, q, tip_s, mid_s)
+    return Trajectory(robot, q, tip_s, mid_s, key_tip, key_mid)
