@@ -55,8 +55,9 @@ def measure(robot: Robot, n_configurations: int, seed: int, progress=None, **est
     -------
     dict with ``ukf_errors``, ``cc_errors`` (n, 6) mm; ``true``, ``ukf``, ``cc``
     (n, 6, 3) mm; ``dense_true``, ``dense_ukf``, ``dense_cc`` (n, 40, 3) mm;
-    ``configurations`` (n, 5); ``ukf_step_ms`` mean time of one predict + update;
-    ``cycles``.
+    ``configurations`` (n, 5); ``friction_state`` (n, 2) the plant's mobilised
+    friction per segment at the measurement (+1 loading, -1 unloading);
+    ``ukf_step_ms`` mean time of one predict + update; ``cycles``.
     """
     rng = np.random.default_rng(seed)
     link = SimLink(robot, rng=rng.spawn(1)[0])
@@ -66,7 +67,7 @@ def measure(robot: Robot, n_configurations: int, seed: int, progress=None, **est
     s_dense = np.linspace(0.0, robot.total_length, 40)
     keys = ("ukf_errors", "cc_errors", "true", "ukf", "cc", "dense_true", "dense_ukf", "dense_cc")
     out: dict[str, list] = {k: [] for k in keys}
-    configs, ukf_time, cycles = [], 0.0, 0
+    configs, friction, ukf_time, cycles = [], [], 0.0, 0
 
     def cycle(target):
         nonlocal fb, ukf_time, cycles
@@ -101,10 +102,12 @@ def measure(robot: Robot, n_configurations: int, seed: int, progress=None, **est
         out["ukf_errors"].append(np.linalg.norm(out["ukf"][-1] - out["true"][-1], axis=1))
         out["cc_errors"].append(np.linalg.norm(out["cc"][-1] - out["true"][-1], axis=1))
         configs.append(q)
+        friction.append(link.plant.friction_state)
         if progress is not None:
             progress((i + 1) / n_configurations, f"configuration {i + 1}/{n_configurations}")
     result = {k: np.array(v) for k, v in out.items()}
-    result.update(configurations=np.array(configs), ukf_step_ms=1e3 * ukf_time / cycles, cycles=cycles)
+    result.update(configurations=np.array(configs), friction_state=np.array(friction),
+                  ukf_step_ms=1e3 * ukf_time / cycles, cycles=cycles)
     return result
 
 
@@ -152,6 +155,7 @@ def run(out_dir: Path, runs: int | None, quick: bool, progress) -> dict:
         "observation_arc_lengths_mm": observation_arc_lengths(robot, OBSERVATION_POINTS),
         "paper": PAPER, "ukf": ukf, "constant_curvature": cc, "mae_ratio_cc_over_ukf": ratio,
         "ukf_step_ms": step_ms,
+        "arrivals_loading_fraction": float(np.mean(data["friction_state"] > 0)),
         "cc_tip_error_percent": {"mean": 100 * float(cc_tip.mean()) / L,
                                  "max": 100 * float(cc_tip.max()) / L},
         "targets": {"MAE_percent_max": 1.2, "ratio_min": 3.0, "met": meets},
@@ -188,7 +192,9 @@ def _markdown(s: dict) -> str:
         "",
         f"MAE ratio constant curvature / UKF: {s['mae_ratio_cc_over_ukf']:.2f} (target >= 3). "
         f"Constant-curvature tip error: mean {s['cc_tip_error_percent']['mean']:.2f} %, "
-        f"max {s['cc_tip_error_percent']['max']:.2f} % of the length.",
+        f"max {s['cc_tip_error_percent']['max']:.2f} % of the length. "
+        f"{100 * s['arrivals_loading_fraction']:.0f} % of the segment arrivals were loading "
+        "(the rest unloading), so both friction branches are measured.",
         "",
         s["verdict"],
         "",

@@ -14,6 +14,9 @@ Quasi-static equilibrium per step, per segment:
   -1 while it is released (friction holds the distal tension up), moving
   between the two over ``friction_travel_mm`` of tendon travel (a Dahl-type
   law). Loading and unloading therefore give different shapes: hysteresis.
+  The travel is that of the segment's bending magnitude ``|w_bar|`` (the
+  pulled tendons); a pure change of bending plane at constant magnitude
+  leaves the friction state as it was.
 * Joint j bends by ``b_j = Rot(tau_j) (m g_j / k_j + c_j)``: ``g_j`` the
   tension profile, ``c_j`` the joint's bending by gravity (zero unless the
   vertebrae have mass), ``Rot(tau_j)`` a small azimuthal twist of the bending
@@ -268,6 +271,11 @@ class FrictionPlant:
         return np.einsum("jin,knj->kni", self._twist, uv)  # into the tendon frame: Rot(-tau)
 
     # ------------------------------------------------------------- readings
+    @property
+    def friction_state(self) -> np.ndarray:
+        """Mobilised friction lambda of each segment's tendons, (2,): +1 loading, -1 unloading."""
+        return self._lambda.copy()
+
     def encoders(self) -> np.ndarray:
         """True encoder values (the actuator positions), (5,), mm."""
         return self.q_a.copy()
