@@ -53,8 +53,8 @@ def test_hysteresis_loading_and_unloading_differ():
     unloading = FrictionPlant(ROBOT, rng=2, q_a0=ROBOT.to_actuation([1.5, 0.0, 0.0, 0.0, 0.0]))
     _settle(unloading, qa)
     np.testing.assert_allclose(loading.encoders(), unloading.encoders())
-    assert loading.friction_state[0] == pytest.approx(1.0)
-    assert unloading.friction_state[0] == pytest.approx(-1.0)
+    assert loading.friction_state[0] == pytest.approx(1.0)  # never reversed
+    assert unloading.friction_state[0] < -0.99  # 3 mm of release: exp(-6) of loading left
     gap = np.linalg.norm(loading.tip_pose()[0] - unloading.tip_pose()[0])
     assert gap > 1.0
     # Loading: curvature decays distally; unloading: it grows.
