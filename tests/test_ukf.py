@@ -132,3 +132,15 @@ def test_bad_arguments():
     est = ShapeEstimator(ROBOT)
     with pytest.raises(ValueError, match="measurement must be 6 finite numbers"):
         est.update(np.full(6, np.nan), np.zeros(5))
+
+
+def test_covariance_stays_symmetric_positive_definite():
+    est = ShapeEstimator(ROBOT)
+    for _ in range(5):
+        est.step(None, np.zeros(5))
+    np.testing.assert_allclose(est.P, 0.1 * np.eye(4) + 5 * PAPER_Q, atol=1e-12)
+    # Round-off that makes P indefinite is repaired by lifting the eigenvalues.
+    bad = np.diag([1.0, 1.0, 1.0, -1e-15])
+    fixed = est._keep_positive(bad)
+    np.testing.assert_allclose(fixed, np.diag([1.0, 1.0, 1.0, 1e-12]), atol=1e-15)
+    np.linalg.cholesky(fixed)
