@@ -1,5 +1,7 @@
 """The simulated friction robot."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -123,3 +125,16 @@ def test_bad_commands():
         plant.step([0, 0, 0, np.nan, 0], 0.04)
     with pytest.raises(ValueError, match="dt must be > 0, got 0"):
         plant.step(np.zeros(5), 0)
+
+
+def test_plant_table_from_a_robot_file(tmp_path):
+    text = (Path(__file__).resolve().parents[1] / "examples" / "robot.toml").read_text()
+    good = tmp_path / "good.toml"
+    good.write_text(text + "\n[plant]\nfriction_coefficient = 0.1\ntwist = 0.0\n")
+    plant = FrictionPlant(Robot.from_toml(good), rng=0)
+    assert plant.params.friction_coefficient == 0.1 and plant.params.twist == 0.0
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text + "\n[plant]\njoint_stiffness = 0\n")
+    msg = rf"{bad} \[plant\]: joint_stiffness = 0 is out of range \(must be > 0\)"
+    with pytest.raises(ConfigError, match=msg):
+        FrictionPlant(Robot.from_toml(bad))
