@@ -45,26 +45,45 @@ def test_menger_curvature_of_points_on_a_circle_is_one_over_radius():
 
 
 @pytest.mark.parametrize("radius", [20.0, 50.0, 120.0])
-def test_gamma_of_a_circle_is_zero_and_its_mean_curvature_one_over_radius(radius):
-    p = circle(radius, 4000)  # dense: the chords of the resampled polyline are on the circle
-    assert pm.curvature_std(p) < 1e-4
-    assert np.mean(pm.discrete_curvature(pm.resample_path(p))) == pytest.approx(1 / radius, rel=1e-3)
+def test_gamma_of_a_circle_is_zero_and_its_curvature_one_over_radius(radius):
+    p = circle(radius, 4000)
+    assert pm.curvature_std(p) < 1e-6
+    assert np.allclose(pm.spline_curvature(p), 1 / radius, rtol=1e-4)
+
+
+@pytest.mark.parametrize("radius", [20.0, 50.0, 120.0])
+def test_gamma_of_a_coarsely_sampled_circle_is_still_near_zero(radius):
+    # Every 4 mm, as a planner's dense sequence may be: the spline recovers the circle, while
+    # linear resampling would see chords and vertices and report about 0.6 / R.
+    p = circle(radius, int(1.5 * np.pi * radius / 4) + 1)
+    assert pm.curvature_std(p) < 0.01 / radius
+    assert np.mean(pm.spline_curvature(p)) == pytest.approx(1 / radius, rel=2e-3)
+    linear = np.std(pm.discrete_curvature(pm.resample_path(p)))
+    assert linear == pytest.approx(0.6 / radius, rel=0.1)
 
 
 def test_gamma_of_a_straight_line_is_zero():
     p = np.linspace([0.0, 0.0, 200.0], [40.0, -30.0, 260.0], 37)
     assert pm.curvature_std(p) < 1e-12
-    assert pm.curvature_std(p[:2]) == 0.0  # too short for a curvature
+    assert pm.curvature_std(p[:2]) == 0.0  # two points: a line
+    assert pm.curvature_std(p[:1]) == 0.0 and pm.spline_curvature(p[:1]).size == 0
+    with pytest.raises(ValueError, match=r"^spacing must be > 0, got -1$"):
+        pm.spline_curvature(p, -1)
 
 
-def test_gamma_of_a_corner_path_is_large_and_exact():
-    # Two straight legs meeting at 90 degrees, resampled at 2 mm with a point on the corner:
-    # one sample of curvature 2 sin(90 deg) / |c| = 2 / (2 sqrt 2) mm^-1 among zeros.
-    p = np.array([[0.0, 0, 0], [20, 0, 0], [20, 20, 0]])
-    c = pm.discrete_curvature(pm.resample_path(p, 2.0))
-    assert c.size == 19 and np.count_nonzero(c) == 1
-    assert c.max() == pytest.approx(1 / np.sqrt(2))
-    assert pm.curvature_std(p, 2.0) == pytest.approx(np.std(np.r_[np.zeros(18), 1 / np.sqrt(2)]))
+def test_gamma_of_a_cornered_polyline_is_large():
+    # Two straight 20 mm legs at 90 degrees given every 1 mm (as an RRT* plan's tip path is):
+    # the curvature peaks at the corner and vanishes along the legs.
+    legs = np.concatenate([np.linspace([0.0, 0, 0], [20.0, 0, 0], 21),
+                           np.linspace([20.0, 0, 0], [20.0, 20, 0], 21)[1:]])
+    c = pm.spline_curvature(legs, 2.0)
+    assert c.size == 21 and np.argmax(c) == 10
+    assert c.max() > 0.5 and np.all(c[:6] < 1e-3) and np.all(c[-6:] < 1e-3)
+    assert pm.curvature_std(legs) > 0.1
+    # A quarter circle between the same ends is smooth.
+    t = np.linspace(0, np.pi / 2, 32)[:, None]
+    arc = np.hstack([20 * np.sin(t), 20 * (1 - np.cos(t)), 0 * t])
+    assert pm.curvature_std(arc) < 1e-4
 
 
 @pytest.mark.parametrize(("length", "time", "paper"), [
@@ -80,20 +99,16 @@ def test_kappa_formula_and_degenerate_inputs():
     assert np.isnan(pm.kappa(0.0, 1.0)) and np.isnan(pm.kappa(100.0, 0.0))
 
 
-def test_gamma_does_not_depend_on_how_a_method_samples_the_same_path():
-    # An RRT*-like polyline (few waypoints) and the same polyline densified the way a
-    # method with a dense configuration sequence would give it: identical metrics.
-    way = np.array([[48.5, 65, 292.8], [60, 60, 280], [70, 85, 262], [85, 80, 245], [98.5, 81.2, 232]])
-    dense = np.concatenate([np.linspace(a, b, 17)[:-1] for a, b in zip(way[:-1], way[1:], strict=True)]
-                           + [way[-1:]])
-    assert pm.path_length(dense) == pytest.approx(pm.path_length(way), rel=1e-12)
-    assert pm.curvature_std(dense) == pytest.approx(pm.curvature_std(way), rel=1e-9)
-    # A smooth path sampled at 300 or 1000 points: same gamma to well below its size.
-    t = np.linspace(0, 1, 1000)
-    helix = np.column_stack([30 * np.cos(3 * t), 30 * np.sin(3 * t), 250 - 40 * t])
-    g = pm.curvature_std(helix)
-    assert abs(pm.curvature_std(helix[::3]) - g) < 1e-4
-    assert pm.curvature_std(helix) < 1e-4  # a helix has constant curvature
+def test_gamma_does_not_depend_on_how_a_method_samples_a_smooth_path():
+    def helix(n):
+        t = np.linspace(0, 1, n)
+        return np.column_stack([30 * np.cos(3 * t), 30 * np.sin(3 * t), 250 - 40 * t])
+
+    g = pm.curvature_std(helix(1000))
+    assert g < 1e-4  # a helix has constant curvature
+    for n in (300, 50, 25):  # down to about 4 mm apart
+        assert abs(pm.curvature_std(helix(n)) - g) < 1e-4
+    assert pm.path_length(helix(25)) == pytest.approx(pm.path_length(helix(1000)), rel=2e-3)
 
 
 def test_plan_metrics_are_the_same_functions_for_every_method():

@@ -67,13 +67,13 @@ def test_finds_collision_free_exact_path_around_one_obstacle(solved):
     assert m["tip_path_length_mm"] == pytest.approx(result.fun, abs=0.05)
     assert m["evaluations"] == result.nfev and m["fitness"] == result.fun
     ik = plan.info["ik_continuation"]
-    assert ik["ok"] and ik["max_tip_error_mm"] <= 0.01
+    assert ik["ok"] and ik["max_tip_error_mm"] <= 1e-4
     assert ik["max_deviation_from_tree"] < 0.05  # the tree's configurations are the recomputed ones
     assert plan.info["exact"] is True and plan.info["ompl_planner"] == "RRTstar"
     assert plan.info["ompl_status"] == "Exact solution"
     assert plan.key_frames.shape == (len(result.x), 5)
-    # Dense configurations at most 1 mm of tip motion apart (each tip within 0.01 mm of its target).
-    assert np.max(np.linalg.norm(np.diff(plan.tip_path, axis=0), axis=1)) <= 1.0 + 2 * 0.01
+    # Dense configurations at most 1 mm of tip motion apart (each tip within 1e-4 mm of its target).
+    assert np.max(np.linalg.norm(np.diff(plan.tip_path, axis=0), axis=1)) <= 1.0 + 2e-4
 
 
 def test_plan_file_round_trip(solved, tmp_path):

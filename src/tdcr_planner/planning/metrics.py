@@ -1,17 +1,25 @@
 """Path metrics shared by every planning method (paper Table 3), so methods compare fairly.
 
-The tip path of every method is first resampled by arc length to the same
-spacing (``DEFAULT_SPACING_MM``); curvature is then the discrete (Menger)
-curvature of consecutive point triples, and gamma (eq. 44) its population
-standard deviation.
+Gamma (eq. 44) is the population standard deviation of the tip path's
+curvature sampled every ``DEFAULT_SPACING_MM`` mm. The curvature is that of
+the interpolating cubic spline (not-a-knot, parametrised by chord length)
+through the plan's tip positions, ``|r' x r''| / |r'|**3``: it is the same
+for a smooth path however densely a method samples it (a circle sampled
+every 4 mm has gamma ~1e-5 /mm), while a polyline's corners, which a tip
+really follows when it moves straight between nodes, show as curvature
+peaks. (Linear resampling would not do: its chords and vertices give a
+4-mm-sampled circle of radius R a gamma of about 0.6 / R.) The discrete
+(Menger) curvature of point triples and a linear arc-length resampling are
+kept for polylines.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from scipy.interpolate import CubicSpline
 
 __all__ = ["DEFAULT_SPACING_MM", "path_length", "resample_path", "discrete_curvature",
-           "curvature_std", "kappa"]
+           "spline_curvature", "curvature_std", "kappa"]
 
 #: Resampling spacing of the tip path for curvature metrics, mm.
 DEFAULT_SPACING_MM = 2.0
@@ -53,9 +61,33 @@ def discrete_curvature(points) -> np.ndarray:
     return np.where(denom > 0, 2.0 * cross / np.where(denom > 0, denom, 1.0), 0.0)
 
 
+def spline_curvature(points, spacing: float = DEFAULT_SPACING_MM) -> np.ndarray:
+    """Curvature of the cubic spline through ``points`` (M, 3), every ``spacing`` mm of chord length.
+
+    Consecutive duplicate points are dropped first. Returns (K,) in 1/mm,
+    both ends included; empty for fewer than two distinct points (two give a
+    line, three a parabola).
+    """
+    if spacing <= 0:
+        raise ValueError(f"spacing must be > 0, got {spacing}")
+    p = np.asarray(points, dtype=float)
+    if len(p) == 0:
+        return np.zeros(0)
+    p = p[np.concatenate([[True], np.linalg.norm(np.diff(p, axis=0), axis=-1) > 1e-9])]
+    if len(p) < 2:
+        return np.zeros(0)
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=-1))])
+    spline = CubicSpline(s, p, bc_type="not-a-knot")
+    t = np.linspace(0.0, s[-1], max(int(np.ceil(s[-1] / spacing - 1e-9)), 1) + 1)
+    d1, d2 = spline(t, 1), spline(t, 2)
+    speed = np.linalg.norm(d1, axis=-1)
+    cross = np.linalg.norm(np.cross(d1, d2), axis=-1)
+    return np.where(speed > 1e-12, cross / np.maximum(speed, 1e-12) ** 3, 0.0)
+
+
 def curvature_std(points, spacing: float = DEFAULT_SPACING_MM) -> float:
-    """Gamma (eq. 44): population std of the tip path's curvature after resampling, 1/mm."""
-    c = discrete_curvature(resample_path(points, spacing))
+    """Gamma (eq. 44): population std of :func:`spline_curvature` of the tip path, 1/mm."""
+    c = spline_curvature(points, spacing)
     return float(np.std(c)) if c.size else 0.0
 
 

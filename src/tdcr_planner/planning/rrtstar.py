@@ -485,11 +485,12 @@ def _snapshot(tree, ss, si, planner, goal, status, elapsed, solve_s, first_exact
 
 
 def plan_from_result(robot: Robot, scene: Scene, result: RRTStarResult, seed=None, *,
-                     dense_step_mm: float = 1.0, tol_mm: float = 0.01) -> Plan:
+                     dense_step_mm: float = 1.0, tol_mm: float = 1e-4) -> Plan:
     """The plan of an RRT* result, its configurations recomputed along the path.
 
     :func:`track_tip_path` follows the whole tip path (every edge cut into
-    steps of at most ``dense_step_mm``) from the start configuration; the
+    steps of at most ``dense_step_mm``) from the start configuration, to
+    ``tol_mm`` (tight, so IK error does not show in the curvature metric); the
     plan's metrics then check every configuration for collisions. The plan's
     ``info`` says whether the path is exact, whether the continuation reached
     every target, and ``valid`` (all checks passed) with the reason otherwise.
