@@ -1,0 +1,111 @@
+"""Planning end to end: plan() on case1 checked independently, the plan command, bad input."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import tdcr_planner
+from tdcr_planner.cli import main
+from tdcr_planner.kinematics import configuration_to_uv, uv_to_configuration
+from tdcr_planner.planning.plan import Plan
+from tdcr_planner.planning.planner import METHODS, get_method, plan
+from tdcr_planner.scene import load_scene
+
+QUICK = ["--iterations", "25", "--popsize", "10"]
+
+
+@pytest.fixture(scope="module")
+def case1_plan():
+    from tdcr_planner import Robot
+
+    return plan(Robot.default(), load_scene("case1"), "code", rng=3, maxiter=40, popsize=12)
+
+
+def test_case1_plan_is_collision_free_by_an_independent_dense_check(case1_plan):
+    p = case1_plan
+    robot, scene, q = p.robot, p.scene, p.configurations
+    assert p.metrics["collision_free"] and p.metrics["goal_error_mm"] < 0.5
+    assert np.all(robot.within_limits(q))
+    # Every plan configuration keeps the clearance with a 4x finer backbone than the planner's.
+    assert scene.clearance_of(robot, q, 24).minimum.min() >= scene.clearance
+    # Between consecutive configurations (linear in bending vectors) the body never touches an obstacle.
+    w = configuration_to_uv(q)
+    t = np.linspace(0, 1, 9)[:, None, None]
+    between = uv_to_configuration(w[:-1] + t * (w[1:] - w[:-1])).reshape(-1, 5)
+    assert scene.clearance_of(robot, between, 24).minimum.min() > 0.0
+    np.testing.assert_allclose(robot.tip_position(q[0]), scene.start, atol=1e-6)
+    assert len(p.history) == 41 and np.all(np.diff(p.history) <= 0)
+    assert p.metrics["evaluations"] == p.info["solver"]["nfev"]
+    assert p.metrics["fitness"] == pytest.approx(p.info["solver"]["optimiser_fitness"], rel=0.05)
+
+
+def test_same_seed_same_plan(robot):
+    scene = load_scene("case1")
+    a = plan(robot, scene, "de", rng=11, maxiter=5, popsize=8)
+    b = plan(robot, scene, "de", rng=11, maxiter=5, popsize=8)
+    np.testing.assert_array_equal(a.configurations, b.configurations)
+    np.testing.assert_array_equal(a.history, b.history)
+    assert a.seed == 11 and a.method == "de" and a.key_frames.shape == (6, 5)
+
+
+def test_method_registry():
+    assert {"code", "de"} <= set(METHODS)
+    assert get_method("code").__name__ == "plan_code"
+    valid = ", ".join(sorted(METHODS))
+    with pytest.raises(ValueError, match=r"unknown planning method 'pso' \(valid: " + valid):
+        get_method("pso")
+
+
+def test_plan_command_writes_a_loadable_plan_and_figure(tmp_path, capsys):
+    out, png = tmp_path / "plan.json", tmp_path / "plan.png"
+    code = main(["plan", "--scene", "case1", "--method", "code", "--seed", "3", "--out", str(out),
+                 "--plot", str(png), "--iterations", "40", "--popsize", "12"])
+    captured = capsys.readouterr()
+    assert code == 0, captured.err
+    assert captured.err == ""  # no progress bar when stderr is not a terminal
+    summary = json.loads(captured.out)
+    assert summary["collision_free"] is True and summary["wrote"] == [str(out), str(png)]
+    p = Plan.load(out)
+    assert p.method == "code" and p.seed == 3 and p.configurations.shape == (31, 5)
+    data = json.loads(out.read_text())
+    assert data["format"] == "tdcr-plan" and data["version"] == 1
+    assert set(data["metrics"]) >= {"fitness", "tip_path_length_mm", "curvature_std", "min_clearance_mm",
+                                    "collision_free", "goal_error_mm", "time_s", "evaluations"}
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert not list(tmp_path.glob(".*.tmp"))  # atomic write left no temporary file
+
+
+def test_plan_command_exit_3_still_writes_the_plan(tmp_path, capsys):
+    scene = tmp_path / "tight.toml"
+    text = (Path(tdcr_planner.__file__).parent / "data" / "scenes" / "case1.toml").read_text()
+    # 21 mm of required clearance: start and goal are obstacle-free, no motion keeps the margin.
+    scene.write_text(text.replace("clearance = 2.0", "clearance = 21.0"))
+    out = tmp_path / "plan.json"
+    code = main(["plan", "--scene", str(scene), "--method", "de", "--seed", "0", "--out", str(out), *QUICK])
+    captured = capsys.readouterr()
+    assert code == 3
+    assert "no collision-free plan found" in captured.err and "the plan was written anyway" in captured.err
+    p = Plan.load(out)
+    assert p.metrics["collision_free"] is False and p.metrics["min_clearance_mm"] < 21.0
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--method", "pso"], "unknown method 'pso' (valid: "),
+    (["--goal", "1,2"], "--goal must be 3 comma-separated finite numbers, got '1,2'"),
+    (["--goal", "0,0,500"], "case1: goal [0.0, 0.0, 500.0] is not reachable by the robot"),
+    (["--scene", "case7"], "case7: file not found"),
+    (["--iterations", "-1"], "--iterations must be >= 0, got -1"),
+    (["--popsize", "2"], "--popsize must be >= 4, got 2"),
+])
+def test_plan_command_refuses_bad_input(tmp_path, capsys, args, message):
+    base = {"--scene": "case1", "--method": "code"}
+    for flag, value in zip(args[::2], args[1::2], strict=True):
+        base[flag] = value
+    argv = ["plan", *[x for kv in base.items() for x in kv], "--out", str(tmp_path / "p.json")]
+    assert main(argv) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "p.json").exists()
