@@ -118,9 +118,16 @@ def test_unreachable_waypoint_is_reported_by_the_continuation():
     track = track_tip_path(ROBOT, Q_START, [PAPER_START, far], step_mm=5.0)
     assert not track.success
     assert track.message.startswith("tip target ") and "(joint limits or singular Jacobian)" in track.message
+    assert f" of {len(track.q)} missed by " in track.message
     assert np.all(ROBOT.within_limits(track.q))
     short = track_tip_path(ROBOT, Q_START, [PAPER_START, far], step_mm=5.0, stop_on_failure=True)
     assert len(short.q) < len(track.q) and short.residual_mm[-1] > 0.01
+
+
+def test_track_rejects_bad_arguments():
+    with pytest.raises(ValueError, match=r"^track_tip_path needs waypoints, step_mm > 0 and tol_mm > 0 \(got "
+                       r"0 waypoints, step_mm=1.0, tol_mm=0.01\)$"):
+        track_tip_path(ROBOT, Q_START, np.zeros((0, 3)))
 
 
 def test_track_follows_the_line_within_tolerance():

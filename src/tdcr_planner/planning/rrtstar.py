@@ -132,6 +132,9 @@ def track_tip_path(robot: Robot, q0, waypoints, *, step_mm: float = 1.0, tol_mm:
     """
     geom = robot.geometry
     waypoints = np.asarray(waypoints, dtype=float).reshape(-1, 3)
+    if len(waypoints) == 0 or not step_mm > 0 or not tol_mm > 0:
+        raise ValueError(f"track_tip_path needs waypoints, step_mm > 0 and tol_mm > 0 (got "
+                         f"{len(waypoints)} waypoints, step_mm={step_mm}, tol_mm={tol_mm})")
     targets, index = _densify(waypoints, step_mm)
     w = robot.clip_uv(kin.configuration_to_uv(np.asarray(q0, dtype=float)))
     pts, J = kin.body_jacobian_uv(geom, w, [geom.total_length])
@@ -162,7 +165,7 @@ def track_tip_path(robot: Robot, q0, waypoints, *, step_mm: float = 1.0, tol_mm:
                 break
     ok = first_miss is None
     message = "every target reached" if ok else (
-        f"tip target {first_miss} of {len(index) and index[-1] + 1} missed by {res[first_miss]:.3g} mm "
+        f"tip target {first_miss} of {index[-1] + 1} missed by {res[first_miss]:.3g} mm "
         "(joint limits or singular Jacobian)")
     return TipTrack(kin.uv_to_configuration(ws), targets, res, index, ok, message)
 
