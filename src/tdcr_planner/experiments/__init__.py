@@ -16,6 +16,7 @@ from collections.abc import Callable
 __all__ = ["TABLES", "get_table"]
 
 TABLES: dict[str, str] = {
+    "table2": "tdcr_planner.experiments.table2:run",
     "table3": "tdcr_planner.experiments.table3:run",
     "table4": "tdcr_planner.experiments.table4:run",
 }

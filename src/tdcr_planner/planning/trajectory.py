@@ -126,7 +126,7 @@ class MidTipTable:
         base[..., 2] += g.L0 + z
         return base, R1
 
-    def reach_with_segment1(self, theta1, phi1, z_hint, tip, grid: int = 41, refine: int = 20):
+    def reach_with_segment1(self, theta1, phi1, z_hint, tip, grid: int = 25, refine: int = 16):
         """Segment 2 and z_T that put the tip on ``tip`` with segment 1 fixed at (theta1, phi1).
 
         z_T moves segment 2's base along the robot axis; the tip is reachable

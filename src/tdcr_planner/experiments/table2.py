@@ -1,0 +1,118 @@
+"""Table 2 and Figure 7: DE against CoDE on the planning cost, five runs from P_ST to P_ED.
+
+Protocol: the default robot plans from P_ST = (48.5, 65, 292.8) to
+P_ED = (98.5, 81.2, 232) mm with the paper's Table 1 settings (CoDE: two
+sub-populations of N_p = 20; DE: one population of 2 N_p = 40; F = 1,
+CR = 0.8, 150 generations, w_eta = 10, w_a = 5, P = 50), one run per seed
+0..runs-1 for each method. The paper does not say which obstacles Table 2
+used; we use the built-in one-sphere scene ``case1`` (our placement).
+
+Reported per method: best, worst, mean and RMS over the runs of the final
+plan's fitness (eq. 20 on the written plan), how many plans are
+collision-free, mean wall time and evaluations; Figure 7 is the best
+fitness per generation of every run.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..io import atomic_write_text, write_json
+from ..robot import Robot
+from ..scene import load_scene
+
+__all__ = ["run", "PAPER", "SCENE", "TARGET_RATIO"]
+
+#: The paper's Table 2 (fitness).
+PAPER = {"de": {"best": 228.6, "worst": 251.6, "mean": 245.9, "rms": 246.2},
+         "code": {"best": 179.3, "worst": 188.6, "mean": 183.6, "rms": 183.6}}
+SCENE = "case1"
+RUNS = 5
+#: Our target: CoDE's mean best fitness at most this fraction of DE's (paper: 0.75).
+TARGET_RATIO = 0.85
+QUICK = {"runs": 2, "maxiter": 30}
+
+
+def _stats(values) -> dict:
+    v = np.asarray(values, float)
+    return {"best": float(v.min()), "worst": float(v.max()), "mean": float(v.mean()),
+            "rms": float(np.sqrt(np.mean(v**2)))}
+
+
+def run(out_dir: Path, runs: int | None, quick: bool, progress) -> dict:
+    """Reproduce Table 2 into out_dir (table2.md, table2.json, fig7.png)."""
+    from ..planning.planner import plan
+    from ..viz.plan_plots import plot_convergence
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    robot, scene = Robot.default(), load_scene(SCENE)
+    n_runs = runs or (QUICK["runs"] if quick else RUNS)
+    options = {"maxiter": QUICK["maxiter"]} if quick else {}
+    results: dict[str, list] = {"de": [], "code": []}
+    total = 2 * n_runs
+    for seed in range(n_runs):
+        for method in ("de", "code"):
+            done = len(results["de"]) + len(results["code"])
+
+            def sub(f, text, done=done, method=method, seed=seed):
+                progress((done + f) / total, f"{method} seed {seed}: {text}")
+
+            p = plan(robot, scene, method, rng=seed, progress=sub, **options)
+            results[method].append({"seed": seed, "fitness": p.metrics["fitness"],
+                                    "collision_free": p.metrics["collision_free"],
+                                    "tip_path_length_mm": p.metrics["tip_path_length_mm"],
+                                    "time_s": p.metrics["time_s"], "evaluations": p.metrics["evaluations"],
+                                    "history": p.history})
+    ours = {}
+    for method, rows in results.items():
+        ours[method] = {**_stats([r["fitness"] for r in rows]),
+                        "collision_free": int(sum(r["collision_free"] for r in rows)), "runs": len(rows),
+                        "mean_time_s": float(np.mean([r["time_s"] for r in rows])),
+                        "mean_evaluations": float(np.mean([r["evaluations"] for r in rows]))}
+    ratio = ours["code"]["mean"] / ours["de"]["mean"]
+    paper_ratio = PAPER["code"]["mean"] / PAPER["de"]["mean"]
+    met = ratio <= TARGET_RATIO
+    verdict = (f"CoDE's mean fitness {ours['code']['mean']:.1f} is {ratio:.2f} x DE's "
+               f"{ours['de']['mean']:.1f} over {n_runs} runs on {SCENE} (paper: {paper_ratio:.2f}); "
+               f"the target <= {TARGET_RATIO} is "
+               + ("met." if met else "not met."))
+    summary = {"format": "tdcr-table2", "version": 1, "scene": SCENE, "runs": n_runs, "quick": quick,
+               "settings": {"code_popsize": 20, "de_popsize": 40, "F": 1.0, "CR": 0.8,
+                            "maxiter": options.get("maxiter", 150), "w_eta": 10.0, "w_a": 5.0, "P": 50.0,
+                            "key_frames": 6, "samples": 31},
+               "paper": PAPER, "ours": ours, "code_over_de": ratio, "paper_code_over_de": paper_ratio,
+               "target": {"code_over_de_max": TARGET_RATIO, "met": met}, "verdict": verdict}
+    write_json(out_dir / "table2.json", {**summary, "runs_detail": results})
+    atomic_write_text(out_dir / "table2.md", _markdown(summary))
+    plot_convergence({"DE": [r["history"] for r in results["de"]],
+                      "CoDE": [r["history"] for r in results["code"]]}, out_dir / "fig7.png",
+                     title=f"Figure 7: best fitness per generation ({n_runs} runs each, {SCENE})")
+    progress(1.0, "done")
+    return {k: summary[k] for k in ("scene", "runs", "paper", "ours", "code_over_de", "verdict")}
+
+
+def _markdown(s: dict) -> str:
+    lines = [
+        "# Table 2: performance of DE and CoDE over repeated runs",
+        "",
+        f"{s['runs']} runs per method (seeds 0..{s['runs'] - 1}) from P_ST to P_ED on scene `{s['scene']}` "
+        "(the paper does not give Table 2's obstacles; ours are the built-in case1). Fitness is eq. (20) of "
+        "the written plan; Table 1 settings" + (" except fewer generations (--quick)" if s["quick"] else "")
+        + ".",
+        "",
+        "| Method | Best | Worst | Average | RMS | paper Best | paper Worst | paper Average | paper RMS "
+        "| collision-free | mean time (s) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for key, name in (("de", "DE"), ("code", "CoDE")):
+        o, p = s["ours"][key], s["paper"][key]
+        lines.append(f"| {name} | {o['best']:.1f} | {o['worst']:.1f} | {o['mean']:.1f} | {o['rms']:.1f} | "
+                     f"{p['best']} | {p['worst']} | {p['mean']} | {p['rms']} | "
+                     f"{o['collision_free']}/{o['runs']} | {o['mean_time_s']:.2f} |")
+    lines += ["", f"CoDE / DE mean fitness: {s['code_over_de']:.3f} (paper {s['paper_code_over_de']:.3f}, "
+              f"target <= {s['target']['code_over_de_max']}).", "", s["verdict"], "",
+              "Figure 7: `fig7.png`.", ""]
+    return "\n".join(lines)
