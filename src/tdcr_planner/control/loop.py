@@ -38,7 +38,7 @@ __all__ = ["RunResult", "run_closed_loop", "log_columns", "EXIT_COLLIDED"]
 #: Exit code of ``tdcr-planner run`` when the (true) body intersected an obstacle.
 EXIT_COLLIDED = 4
 
-_ACT = ("q11", "q12", "q21", "q22", "z")
+_ACT = ("q11", "q12", "q21", "q22", "z_T")
 _XYZ = ("x", "y", "z")
 
 
@@ -46,7 +46,8 @@ def log_columns(n_obstacles: int) -> list[str]:
     """Header of the run log for a scene with ``n_obstacles`` obstacles."""
     cols = ["cycle", "t", "status", "measured", "link_status", "ukf_status",
             "est_min_clearance_mm", "true_min_clearance_mm", "estimator_ms", "refiner_ms", "sqp_iterations"]
-    cols += [f"cmd_{a}" for a in _ACT] + [f"enc_{a}" for a in _ACT] + [f"ref_{a}" for a in _ACT]
+    # Measured encoders under their bare names: the run-log contract `tdcr-planner estimate` reads.
+    cols += list(_ACT) + [f"cmd_{a}" for a in _ACT] + [f"ref_{a}" for a in _ACT]
     cols += [f"tip_{c}" for c in _XYZ] + [f"dir_{c}" for c in _XYZ]
     cols += ["psi_eta1", "psi_sigma1", "psi_eta2", "psi_sigma2"]
     for name in ("est_tip", "est_mid", "ref_tip", "ref_mid", "true_tip"):
@@ -266,7 +267,8 @@ def _row(k, fb, res, encoders, estimator, controller, points, window, reference,
            "est_min_clearance_mm": float(est_gap.min()) if est_gap.size else None,
            "true_min_clearance_mm": None if true_gap is None or not true_gap.size else float(true_gap.min()),
            "estimator_ms": est_ms, "refiner_ms": ref_ms, "sqp_iterations": res.nit}
-    for name, values in (("cmd", res.command), ("enc", encoders), ("ref", window.actuation[0])):
+    row.update({a: float(v) for a, v in zip(_ACT, encoders, strict=True)})
+    for name, values in (("cmd", res.command), ("ref", window.actuation[0])):
         row.update({f"{name}_{a}": float(v) for a, v in zip(_ACT, values, strict=True)})
     tip = None if fb is None else fb.tip_position
     direction = None if fb is None else fb.tip_direction

@@ -4,16 +4,17 @@ The tip follows its planned path through a damped pseudoinverse of the tip's
 actuation Jacobian J (3 x 5); the two remaining degrees of freedom descend
 the repulsive potential in the Jacobian's null space::
 
-    u = J+ (v_ref + k_p (p_ref - p_tip)) - k_n (I - J+ J) grad_qA U
+    u = J+ (v_ref(k) + k_p (p_ref(k) - p_tip)) - k_n (I - J+ J) grad_qA U
     U = sum_j (k_r / gamma) (1/d_j - 1/d_l)^gamma   for d_j <= d_l, else 0
 
 ``J+ = J' (J J' + lambda^2 I)^-1``; ``d_j`` the gap between the estimated
 body's surface and obstacle j's surface (the same whole-body closest-point
 query as the refiner, moved by that body point's own actuation Jacobian);
-``p_tip`` the estimated tip. The rate is scaled down uniformly to the rate
-limits (keeping its direction) and the command clamped to the actuation
-limits. Paper defaults k_r = 200, gamma = 2, d_l = 30 mm; the paper gives no
-gains, so ``k_p = 5 /s`` and ``k_n = 1`` (mm/s per unit of gradient).
+``p_tip`` the estimated tip. At the rate limits the tip task keeps priority:
+the null-space motion is shortened first, and only a task rate beyond the
+limits is scaled down (keeping its direction); the command is clamped to the
+actuation limits. Paper defaults k_r = 200, gamma = 2, d_l = 30 mm; the paper gives no
+gains, so ``k_p = 10 /s`` and ``k_n = 1`` (mm/s per unit of gradient).
 """
 
 from __future__ import annotations
@@ -50,9 +51,9 @@ class NSPSettings:
     k_r: float = 200.0
     gamma: float = 2.0
     d_l: float = 30.0
-    tip_gain: float = 5.0
+    tip_gain: float = 10.0
     null_gain: float = 1.0
-    damping: float = 0.5
+    damping: float = 0.1
     min_distance: float = 0.1
 
     def __post_init__(self) -> None:
@@ -95,18 +96,28 @@ class NSPController(Controller):
         _, J = robot.actuation_jacobian(q_a, np.concatenate([[robot.total_length], clr.closest_arc_length]))
         Jt = J[0]
         pinv = Jt.T @ np.linalg.inv(Jt @ Jt.T + s.damping**2 * np.eye(3))
-        v = (window.state[0, :3] - window.current[:3]) / T + s.tip_gain * (window.state[0, :3] - tip)
+        v = (window.state[0, :3] - window.current[:3]) / T + s.tip_gain * (window.current[:3] - tip)
         d = np.maximum(clr.per_obstacle, s.min_distance)
         value, slope = repulsive_potential(d, s.k_r, s.gamma, s.d_l)
         normal = clr.closest_point - self.scene.centers
         normal /= np.maximum(np.linalg.norm(normal, axis=-1, keepdims=True), 1e-12)
         grad = np.einsum("k,kc,kcm->m", slope, normal, J[1:])
-        u = pinv @ v - s.null_gain * (np.eye(5) - pinv @ Jt) @ grad
-        scale = float(np.max(np.abs(u) / robot.actuation_rate_max))
-        if scale > 1.0:
-            u = u / scale
+        null = -s.null_gain * (np.eye(5) - pinv @ Jt) @ grad
+        u, scaled = _saturate(pinv @ v, null, robot.actuation_rate_max)
         cmd = robot.clip_actuation(q_a + T * u)
         rate = (cmd - q_a) / T
         return RefinerResult(u[None, :], float(value.sum()), 1, "nsp", True,
-                             "rate scaled to the limits" if scale > 1.0 else "ok",
+                             "rate scaled to the limits" if scaled else "ok",
                              time.perf_counter() - t0, cmd, rate, {"potential": float(value.sum())})
+
+
+def _saturate(task, null, rmax):
+    """task + beta null within |u| <= rmax with the largest beta in [0, 1] (the task has priority);
+    when the task alone exceeds the limits it is scaled down uniformly and the null motion dropped."""
+    scale = float(np.max(np.abs(task) / rmax))
+    if scale > 1.0:
+        return task / scale, True
+    with np.errstate(divide="ignore", invalid="ignore"):
+        room = np.where(null > 0, (rmax - task) / null, np.where(null < 0, (-rmax - task) / null, np.inf))
+    beta = float(min(1.0, room.min()))
+    return task + beta * null, beta < 1.0

@@ -2,7 +2,8 @@
 
 A plan is a dense configuration sequence without timing. :meth:`Reference.from_plan`
 times it so that every actuator moves at no more than ``speed`` times its rate
-limit (each plan step takes as long as its slowest actuator needs), samples the
+limit and the tip and mid positions at no more than ``tip_speed`` (each plan
+step takes as long as the most demanding of these needs), samples the
 result at the control period, and holds the final configuration for
 ``hold_s`` seconds so that the controllers can settle on the goal. The
 controllers then read fixed-length windows from any cycle index.
@@ -67,8 +68,9 @@ class Reference:
     motion_cycles: int
 
     @classmethod
-    def from_plan(cls, plan, period: float = 0.04, speed: float = 0.5, hold_s: float = 1.0) -> Reference:
-        """Time the plan's dense actuation at ``speed`` times the rate limits.
+    def from_plan(cls, plan, period: float = 0.04, speed: float = 0.5, tip_speed: float = 25.0,
+                  hold_s: float = 1.0) -> Reference:
+        """Time the plan's dense actuation (see the module docstring).
 
         Parameters
         ----------
@@ -78,6 +80,10 @@ class Reference:
         speed : float
             Fraction (0, 1] of the robot's actuation rate limits the reference
             may use; the rest is the controllers' authority to correct.
+        tip_speed : float
+            Largest speed of the tip and mid positions, mm/s (the default
+            robot's tendon rates would otherwise sweep the tip at over
+            100 mm/s, beyond what a 25 Hz loop with a tracker can follow).
         hold_s : float
             Time the final configuration is held after the motion, s.
         """
@@ -85,11 +91,15 @@ class Reference:
             raise ValueError(f"speed must be in (0, 1], got {speed!r}")
         if not period > 0:
             raise ValueError(f"period must be > 0, got {period!r}")
+        if not tip_speed > 0:
+            raise ValueError(f"tip_speed must be > 0, got {tip_speed!r}")
         if hold_s < 0:
             raise ValueError(f"hold_s must be >= 0, got {hold_s!r}")
         robot = plan.robot
         a = plan.actuations
         steps = np.max(np.abs(np.diff(a, axis=0)) / (speed * robot.actuation_rate_max), axis=-1)
+        for path in (plan.tip_path, plan.mid_path):
+            steps = np.maximum(steps, np.linalg.norm(np.diff(path, axis=0), axis=-1) / tip_speed)
         t_plan = np.concatenate([[0.0], np.cumsum(steps)])
         motion = int(np.ceil(t_plan[-1] / period - 1e-9))
         t = np.arange(motion + 1 + int(round(hold_s / period))) * period

@@ -8,6 +8,10 @@ around the measured actuation q_A(k):
 
 with x(k) the tip and mid of the *estimated* shape. The inputs are
 u = u_ref + Delta u, u_ref the rate of the timed plan (:mod:`.reference`).
+The reference part of the motion is taken from the plan itself,
+``x(k+i) = x(k) + (x_ref(k+i) - x_ref(k)) + B sum_{l<i} Delta u(k+l)``, so
+that a robot on its plan is predicted to stay on it (B held constant over
+0.4 s would otherwise predict a drift the refiner would "correct").
 Condensed over N_p steps with N_c free moves (eq. 37-38; the last move is held
 to the end of the prediction horizon)::
 
@@ -230,7 +234,9 @@ class MPCRefiner(Controller):
         B = T * np.concatenate([J[0], J[1]], axis=0)  # (6, 5)
         H = np.kron(self._CtC, B.T @ (self._Q[:, None] * B)) + np.kron(np.eye(Nc), np.diag(T * T * self._R))
         U_ref = window.rate
-        E = x0 + np.cumsum(U_ref @ B.T, axis=0) - window.state  # (N, 6) errors with dU = 0
+        # Errors with dU = 0: the reference's own motion moves the state as the plan says (exact on the
+        # plan, where B's constant linearisation would drift over the horizon), the corrections by B.
+        E = np.broadcast_to(x0 - window.current, window.state.shape)
         f = (self._C.T @ (E * self._Q) @ B).reshape(-1)
         return {"H": H, "f": f, "const": float(np.sum(E * E * self._Q)), "B": B, "x0": x0,
                 "U_ref": U_ref, "ref_sum": np.cumsum(U_ref, axis=0), "closest": clr.closest_point,
@@ -346,6 +352,8 @@ class MPCRefiner(Controller):
             message = f"stopped after {nit} SQP iterations"
         dU = dU.reshape(Nc, 5)
         self._previous = dU
-        cmd = self.robot.clip_actuation(q_a + T * (prob["U_ref"][0] + dU[0]))
+        # OSQP meets the bounds to its tolerance only: clip so that the command never exceeds them.
+        rmax = self.robot.actuation_rate_max
+        cmd = self.robot.clip_actuation(q_a + T * np.clip(prob["U_ref"][0] + dU[0], -rmax, rmax))
         return RefinerResult(dU, fun, nit, status, True, message, time.perf_counter() - t0, cmd,
                              (cmd - q_a) / T, {"qp_iterations": qp_iter})

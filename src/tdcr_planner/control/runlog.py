@@ -1,10 +1,12 @@
 """The per-cycle run log: a CSV file written one flushed row per control cycle.
 
-Format: a first comment line ``# tdcr-run-log version 1``, a header row, then
-one row per cycle. Empty fields are missing values (e.g. the measured tip in a
-cycle without a tracker sample). Every row is flushed to the operating system
-as soon as it is written, so a run that is killed keeps every completed cycle;
-:func:`read_run_log` ignores a last line cut off mid-write.
+Format: a header row, then one row per cycle (the header is the format: the
+columns ``t, q11, q12, q21, q22, z_T, tip_x .. dir_z`` are the run-log
+contract that ``tdcr-planner estimate`` reads, see README). Empty fields are
+missing values (e.g. the measured tip in a cycle without a tracker sample).
+Every row is flushed to the operating system as soon as it is written, so a
+run that is killed keeps every completed cycle; :func:`read_run_log` ignores a
+last line cut off mid-write.
 """
 
 from __future__ import annotations
@@ -17,9 +19,8 @@ import numpy as np
 
 from ..errors import ConfigError
 
-__all__ = ["RunLog", "read_run_log", "LOG_FORMAT_LINE"]
+__all__ = ["RunLog", "read_run_log"]
 
-LOG_FORMAT_LINE = "# tdcr-run-log version 1"
 #: Columns holding text; every other column is numeric.
 TEXT_COLUMNS = ("status", "ukf_status")
 
@@ -52,7 +53,6 @@ class RunLog:
         self.columns = list(columns)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._fh = open(self.path, "w", newline="")  # noqa: SIM115 - closed by close()
-        self._fh.write(LOG_FORMAT_LINE + "\n")
         self._writer = csv.writer(self._fh)
         self._writer.writerow(self.columns)
         self._fh.flush()
@@ -87,18 +87,18 @@ def read_run_log(path: str | Path) -> dict[str, np.ndarray]:
         lines = path.read_text().splitlines()
     except FileNotFoundError:
         raise ConfigError(f"{path}: file not found") from None
-    if not lines or lines[0].strip() != LOG_FORMAT_LINE:
-        raise ConfigError(f"{path}: not a tdcr run log (first line must be {LOG_FORMAT_LINE!r})")
-    rows = list(csv.reader(lines[1:]))
+    rows = list(csv.reader(lines))
     if not rows:
         raise ConfigError(f"{path}: missing header row")
     header, body = rows[0], rows[1:]
+    if "t" not in header:
+        raise ConfigError(f"{path}: not a run log (the header row has no 't' column)")
     if body and len(body[-1]) != len(header):
         body = body[:-1]
     out: dict[str, list] = {c: [] for c in header}
     for i, r in enumerate(body):
         if len(r) != len(header):
-            raise ConfigError(f"{path}: line {i + 3} has {len(r)} fields, the header has {len(header)}")
+            raise ConfigError(f"{path}: line {i + 2} has {len(r)} fields, the header has {len(header)}")
         for c, v in zip(header, r, strict=True):
             if c in TEXT_COLUMNS:
                 out[c].append(v)
@@ -106,5 +106,5 @@ def read_run_log(path: str | Path) -> dict[str, np.ndarray]:
                 try:
                     out[c].append(float(v) if v else math.nan)
                 except ValueError:
-                    raise ConfigError(f"{path}: line {i + 3} column {c!r}: {v!r} is not a number") from None
+                    raise ConfigError(f"{path}: line {i + 2} column {c!r}: {v!r} is not a number") from None
     return {c: np.array(v, dtype=str if c in TEXT_COLUMNS else float) for c, v in out.items()}

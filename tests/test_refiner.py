@@ -1,0 +1,164 @@
+"""MPC/SQP refiner: tracking without obstacles, penalty gradient, QP against an independent solver."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.optimize import minimize
+
+from control_plans import CASE1_TIGHT_VIA, via_plan
+from tdcr_planner import Robot
+from tdcr_planner.control import MPCRefiner, MPCSettings, Reference
+from tdcr_planner.control.base import rate_limited
+from tdcr_planner.control.refiner import barrier
+from tdcr_planner.scene import Scene
+
+
+def cc_points(robot, ctl, q_a):
+    """The constant-curvature body at the controller's arc lengths (a perfect 'estimate')."""
+    return robot.body_points(robot.to_configuration(q_a), ctl.arc_lengths)
+
+
+@pytest.fixture(scope="module")
+def case1_plan():
+    return via_plan(Robot.default(), "case1", CASE1_TIGHT_VIA)
+
+
+def closest_cycle(plan, ctl, ref):
+    """Cycle of the reference where the plan passes closest to an obstacle."""
+    gaps = [plan.scene.clearance_of_points(cc_points(plan.robot, ctl, a), ctl.arc_lengths, 6.0).minimum
+            for a in ref.actuation]
+    return int(np.argmin(gaps))
+
+
+def test_no_obstacles_tracks_the_reference_from_an_offset_start(robot, case1_plan):
+    free = Scene(name="empty")
+    ctl = MPCRefiner(robot, free)
+    ref = Reference.from_plan(case1_plan, hold_s=2.0)
+    a = ref.actuation[0] + np.array([1.5, -1.0, 1.0, 0.5, 2.0])  # start off the plan
+    errors = []
+    for k in range(ref.cycles):
+        res = ctl.step(a, cc_points(robot, ctl, a), ref.window(k, ctl.horizon))
+        assert res.success and res.status in ("solved", "max_iterations")
+        a = res.command  # a perfect actuator on the model
+        x = ctl.shape_state(cc_points(robot, ctl, a))
+        errors.append(np.linalg.norm(x[:3] - ref.tip[min(k + 1, ref.cycles - 1)]))
+    assert errors[0] > 2.0
+    assert max(errors[ref.motion_cycles // 2:]) < 0.5
+    assert errors[-1] < 0.05
+
+
+def test_on_the_plan_without_obstacles_the_correction_vanishes(robot, case1_plan):
+    ctl = MPCRefiner(robot, Scene(name="empty"))
+    ref = Reference.from_plan(case1_plan)
+    k = 5
+    res = ctl.step(ref.actuation[k], cc_points(robot, ctl, ref.actuation[k]), ref.window(k, ctl.horizon))
+    # Only the linearisation error of the model is left to correct: well below the rate scale.
+    assert np.max(np.abs(res.x)) < 0.5
+    np.testing.assert_allclose(res.command, ref.actuation[k + 1], atol=0.03)
+
+
+def test_quadratic_part_equals_an_explicit_rollout(robot, case1_plan):
+    ctl = MPCRefiner(robot, case1_plan.scene)
+    ref = Reference.from_plan(case1_plan)
+    a = ref.actuation[10] + 0.3
+    w = ref.window(10, ctl.horizon)
+    prob = ctl.linearise(a, cc_points(robot, ctl, a), w)
+    rng = np.random.default_rng(3)
+    dU = rng.normal(0.0, 2.0, (ctl.control_horizon, 5))
+    moved, cost = np.zeros(6), 0.0
+    Q, R, T = np.array(ctl.settings.q_weights), np.array(ctl.settings.r_weights), ctl.period
+    for i in range(ctl.horizon):
+        moved = moved + prob["B"] @ dU[min(i, ctl.control_horizon - 1)]
+        x = prob["x0"] + (w.state[i] - w.current) + moved  # the plan's motion plus the corrections
+        cost += np.sum(Q * (x - w.state[i]) ** 2)
+    cost += sum(np.sum(R * (T * du) ** 2) for du in dU)
+    v = dU.reshape(-1)
+    assert v @ prob["H"] @ v + 2 * prob["f"] @ v + prob["const"] == pytest.approx(cost, rel=1e-10)
+
+
+def test_penalty_gradient_matches_finite_differences(robot, case1_plan):
+    ctl = MPCRefiner(robot, case1_plan.scene)
+    ref = Reference.from_plan(case1_plan)
+    k = closest_cycle(case1_plan, ctl, ref)
+    a = ref.actuation[k]
+    prob = ctl.linearise(a, cc_points(robot, ctl, a), ref.window(k, ctl.horizon))
+    dU = np.random.default_rng(0).normal(0.0, 1.0, 5 * ctl.control_horizon)
+    value, rho, grad, hess = ctl.penalty(prob, dU, derivatives=True)
+    assert rho.min() < 5.0  # the obstacle is close: the penalty is active
+    h = 1e-5
+    fd = np.array([(ctl.penalty(prob, dU + h * e)[0] - ctl.penalty(prob, dU - h * e)[0]) / (2 * h)
+                   for e in np.eye(len(dU))])
+    np.testing.assert_allclose(grad, fd, rtol=1e-6, atol=1e-6 * np.abs(fd).max())
+    assert np.all(np.linalg.eigvalsh(hess) >= -1e-9 * np.abs(hess).max())  # Gauss-Newton: PSD
+
+
+def test_barrier_is_continuous_with_its_linear_extension():
+    eps = 1.0
+    rf = np.sqrt(eps / 3)
+    phi, dphi, _ = barrier(np.array([rf - 1e-9, rf + 1e-9]), eps)
+    assert phi[0] == pytest.approx(phi[1], abs=1e-8)
+    assert dphi[0] == pytest.approx(dphi[1], rel=1e-6)
+    assert barrier(-5.0, eps)[0] > barrier(0.0, eps)[0] > barrier(rf, eps)[0]  # pushes out even inside
+
+
+def test_sqp_solution_matches_an_independent_solver(robot, case1_plan):
+    s = MPCSettings(max_iterations=40, tolerance=1e-14, osqp_eps=1e-9, osqp_max_iter=20000)
+    ctl = MPCRefiner(robot, case1_plan.scene, s)
+    ref = Reference.from_plan(case1_plan)
+    k = closest_cycle(case1_plan, ctl, ref)
+    a = ref.actuation[k] + np.array([0.5, 0.5, -0.5, 0.3, 0.0])
+    pts, w = cc_points(robot, ctl, a), ref.window(k, ctl.horizon)
+    res = ctl.step(a, pts, w)
+    assert res.success
+    prob = ctl.linearise(a, pts, w)
+    lo, hi, _ = ctl._bounds(a, prob)
+    A = ctl._A.copy()
+
+    def gradient(x):
+        return 2 * prob["H"] @ x + 2 * prob["f"] + ctl.penalty(prob, x, derivatives=True)[2]
+
+    up, low = np.isfinite(hi), np.isfinite(lo)
+    constraints = [{"type": "ineq", "fun": lambda x: hi[up] - A[up] @ x, "jac": lambda x: -A[up]},
+                   {"type": "ineq", "fun": lambda x: A[low] @ x - lo[low], "jac": lambda x: A[low]}]
+    ref_sol = minimize(lambda x: ctl.objective(prob, x), np.zeros(A.shape[1]), jac=gradient, method="SLSQP",
+                       constraints=constraints, options={"ftol": 1e-14, "maxiter": 1000})
+    assert ref_sol.success, ref_sol.message
+    assert res.fun == pytest.approx(ref_sol.fun, rel=1e-8)
+    np.testing.assert_allclose(res.x.reshape(-1), ref_sol.x, atol=1e-3)
+
+
+def test_rates_and_command_stay_within_the_limits(robot, case1_plan):
+    ctl = MPCRefiner(robot, case1_plan.scene)
+    ref = Reference.from_plan(case1_plan)
+    a = ref.actuation[0] + np.array([-6.0, 6.0, 5.0, -5.0, 25.0])  # far off: the MPC wants large rates
+    res = ctl.step(a, cc_points(robot, ctl, a), ref.window(0, ctl.horizon))
+    assert res.success
+    assert np.all(np.abs(res.rate) <= robot.actuation_rate_max + 1e-6)
+    assert np.max(np.abs(res.rate) / robot.actuation_rate_max) > 0.99  # saturated, not ignored
+    np.testing.assert_allclose(robot.clip_actuation(res.command), res.command)
+
+
+def test_failed_qp_falls_back_to_the_plan_command(robot, case1_plan):
+    ctl = MPCRefiner(robot, case1_plan.scene, MPCSettings(osqp_max_iter=1))
+    ref = Reference.from_plan(case1_plan)
+    a = ref.actuation[3] + 1.0
+    res = ctl.step(a, cc_points(robot, ctl, a), ref.window(3, ctl.horizon))
+    assert (res.status, res.success) == ("fallback", False)
+    assert res.message == "OSQP: maximum iterations reached; sent the plan's command"
+    np.testing.assert_allclose(res.command, rate_limited(robot, a, ref.actuation[4], ctl.period))
+
+
+def test_settings_are_validated():
+    with pytest.raises(ValueError, match=r"^q_weights must be 6 numbers >= 0, got \(1, 2\)$"):
+        MPCSettings(q_weights=(1, 2))
+    with pytest.raises(ValueError, match="^horizon must be a positive integer, got 0$"):
+        MPCSettings(horizon=0)
+
+
+def test_window_of_the_wrong_length_is_refused(robot, case1_plan):
+    ctl = MPCRefiner(robot, case1_plan.scene)
+    ref = Reference.from_plan(case1_plan)
+    a = ref.actuation[0]
+    with pytest.raises(ValueError, match="^reference window has 4 steps, the refiner needs 10$"):
+        ctl.step(a, cc_points(robot, ctl, a), ref.window(0, 4))
