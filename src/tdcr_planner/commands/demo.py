@@ -11,7 +11,7 @@ from ..io import write_json
 
 
 def register(sub) -> None:
-    p = sub.add_parser("demo", help="solve the paper's test points and draw the robot")
+    p = sub.add_parser("demo", help="solve the paper's test points, plan case3 with CoDE, draw both")
     p.add_argument("--out", type=Path, default=Path("demo-out"), help="output folder")
     add_robot_option(p)
     p.set_defaults(func=run)
@@ -40,4 +40,22 @@ def run(args) -> int:
     write_json(args.out / "ik_test_points.json",
                {"targets_mm": targets, "q": res.q, "residual_mm": res.residual_mm})
     print(f"wrote {png} and {args.out / 'ik_test_points.json'}")
-    return 0
+    return _plan_case3(robot, args.out)
+
+
+def _plan_case3(robot, out: Path) -> int:
+    """Plan the cluttered built-in scene with CoDE (Table 1 settings, seed 0); plan file and figure."""
+    from ..planning.planner import plan
+    from ..scene import load_scene
+    from ..viz.plan_plots import plot_plan
+    from .reproduce import progress_printer
+
+    result = plan(robot, load_scene("case3"), "code", rng=0, progress=progress_printer("demo: CoDE case3"))
+    result.save(out / "plan_case3.json")
+    plot_plan(result, out / "plan_case3.png")
+    m = result.metrics
+    state = "collision-free" if m["collision_free"] else "NOT collision-free"
+    print(f"wrote {out / 'plan_case3.json'} and {out / 'plan_case3.png'}: CoDE on case3, fitness "
+          f"{m['fitness']:.1f}, tip path {m['tip_path_length_mm']:.1f} mm, min clearance "
+          f"{m['min_clearance_mm']:.2f} mm, {state}, {m['time_s']:.1f} s")
+    return 0 if m["collision_free"] else 3
