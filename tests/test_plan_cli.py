@@ -109,3 +109,31 @@ def test_plan_command_refuses_bad_input(tmp_path, capsys, args, message):
     assert main(argv) == 2
     assert message in capsys.readouterr().err
     assert not (tmp_path / "p.json").exists()
+
+
+@pytest.mark.slow
+def test_demo_plans_case3_and_keeps_the_ik_figure(tmp_path, capsys):
+    assert main(["demo", "--out", str(tmp_path)]) == 0
+    names = {p.name for p in tmp_path.iterdir()}
+    assert {"ik_test_points.png", "ik_test_points.json", "plan_case3.json", "plan_case3.png"} <= names
+    p = Plan.load(tmp_path / "plan_case3.json")
+    assert p.method == "code" and p.scene.name == "case3" and p.metrics["collision_free"]
+    assert "CoDE on case3" in capsys.readouterr().out
+
+
+def test_table2_quick_writes_table_json_and_figure(tmp_path):
+    from tdcr_planner.experiments import get_table, table2
+
+    calls = []
+    table2.QUICK.update(runs=1, maxiter=3)  # the smallest run that exercises every output
+    try:
+        summary = get_table("table2")(tmp_path, None, True, lambda f, t: calls.append(f))
+    finally:
+        table2.QUICK.update(runs=2, maxiter=30)
+    assert summary["runs"] == 1 and summary["paper"]["code"]["mean"] == 183.6
+    assert set(summary["ours"]) == {"de", "code"} and calls[-1] == 1.0
+    md = (tmp_path / "table2.md").read_text()
+    assert "| CoDE |" in md and "183.6" in md and "245.9" in md
+    data = json.loads((tmp_path / "table2.json").read_text())
+    assert data["format"] == "tdcr-table2" and len(data["runs_detail"]["code"][0]["history"]) == 31
+    assert (tmp_path / "fig7.png").read_bytes()[:4] == b"\x89PNG"
