@@ -6,4 +6,20 @@ from .reference import Reference, ReferenceWindow
 from .refiner import MPCRefiner, MPCSettings
 
 __all__ = ["Controller", "OpenLoop", "RefinerResult", "NSPController", "NSPSettings", "MPCRefiner",
-           "MPCSettings", "Reference", "ReferenceWindow"]
+           "MPCSettings", "Reference", "ReferenceWindow", "CONTROLLERS", "make_controller"]
+
+#: Controller names of ``tdcr-planner run --refiner``.
+CONTROLLERS = ("mpc", "nsp", "none")
+
+
+def make_controller(name: str, robot, scene, period: float = 0.04, **settings) -> Controller:
+    """The controller ``name`` (one of :data:`CONTROLLERS`); ``settings`` go to its settings class."""
+    if name == "mpc":
+        return MPCRefiner(robot, scene, MPCSettings(**settings), period)
+    if name == "nsp":
+        return NSPController(robot, scene, NSPSettings(**settings), period)
+    if name == "none":
+        if settings:
+            raise ValueError(f"the open loop takes no settings, got {sorted(settings)}")
+        return OpenLoop(robot, period)
+    raise ValueError(f"unknown refiner {name!r} (valid: {', '.join(CONTROLLERS)})")

@@ -1,0 +1,116 @@
+"""``tdcr-planner run``: execute a plan in closed loop (UKF + refiner) and log every cycle.
+
+Exit codes: 0 the run finished and the true body never entered an obstacle
+(or the link gives no ground truth); ``EXIT_COLLIDED`` = 4 the simulated robot's
+true body intersected an obstacle; 2 bad input; 130 interrupted (the log and
+the summary of the completed cycles are still written).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+from ..cli import CliError
+from ..control.loop import EXIT_COLLIDED
+
+EXIT_INTERRUPTED = 130
+LINKS = ("sim",)
+
+
+def register(sub) -> None:
+    from ..control import CONTROLLERS
+
+    p = sub.add_parser("run", help="run a plan in closed loop on the simulated robot and log each cycle",
+                       epilog=f"exit codes: 0 safe, {EXIT_COLLIDED} collided (true body inside an obstacle), "
+                              f"2 bad input, {EXIT_INTERRUPTED} interrupted")
+    p.add_argument("--plan", type=Path, required=True, help="plan file (JSON) from `tdcr-planner plan`")
+    p.add_argument("--scene", default=None, metavar="FILE|case1|case2|case3",
+                   help="obstacles to run against (default: the plan's scene)")
+    p.add_argument("--refiner", default="mpc", help=f"one of: {', '.join(CONTROLLERS)} (default: mpc)")
+    p.add_argument("--link", default="sim", help="robot link: sim (in-process friction robot, default)")
+    p.add_argument("--log", type=Path, required=True, help="per-cycle CSV log to write")
+    p.add_argument("--plot", type=Path, default=None, help="also write the run figure (PNG)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the simulated robot and sensors (default 0)")
+    p.add_argument("--speed", type=float, default=0.5,
+                   help="fraction of the actuation rate limits the plan is timed at (default 0.5)")
+    p.add_argument("--tip-speed", type=float, default=25.0,
+                   help="largest tip and mid speed, mm/s (default 25)")
+    p.add_argument("--hold", type=float, default=1.0, help="time the goal is held after the motion, s")
+    p.add_argument("--k-obs", type=float, default=None,
+                   help="obstacle weight of the mpc refiner (default 1e3)")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    p.set_defaults(func=run)
+
+
+def make_link(spec: str, plan, seed: int):
+    """The robot link named by ``--link``, started at the plan's first actuation."""
+    from ..link.sim import SimLink
+
+    if spec == "sim":
+        return SimLink(plan.robot, rng=seed, q_a0=plan.actuations[0])
+    raise CliError(f"unknown --link {spec!r} (valid: {', '.join(LINKS)})")
+
+
+def run(args) -> int:
+    from ..control import CONTROLLERS, Reference, make_controller
+    from ..control.loop import run_closed_loop
+    from ..planning.plan import Plan
+    from ..scene import load_scene
+
+    if args.refiner not in CONTROLLERS:
+        raise CliError(f"unknown --refiner {args.refiner!r} (valid: {', '.join(CONTROLLERS)})")
+    if args.k_obs is not None and args.refiner != "mpc":
+        raise CliError(f"--k-obs applies to the mpc refiner only, not {args.refiner}")
+    for name in ("speed", "tip_speed", "hold", "k_obs"):
+        value = getattr(args, name)
+        if value is not None and not (math.isfinite(value) and value >= 0):
+            raise CliError(f"--{name.replace('_', '-')} must be a finite number >= 0, got {value}")
+    if not 0 < args.speed <= 1:
+        raise CliError(f"--speed must be in (0, 1], got {args.speed}")
+    if not args.tip_speed > 0:
+        raise CliError(f"--tip-speed must be > 0, got {args.tip_speed}")
+    plan = Plan.load(args.plan)
+    scene = plan.scene if args.scene is None else load_scene(args.scene)
+    link = make_link(args.link, plan, args.seed)
+    settings = {} if args.k_obs is None else {"k_obs": args.k_obs}
+    controller = make_controller(args.refiner, plan.robot, scene, link.period, **settings)
+    reference = Reference.from_plan(plan, link.period, speed=args.speed, tip_speed=args.tip_speed,
+                                    hold_s=args.hold)
+    result = run_closed_loop(plan, link, controller, log_path=args.log, reference=reference, scene=scene)
+    summary = result.summary()
+    if args.plot is not None:
+        from ..control.runlog import read_run_log
+        from ..viz.run_plots import plot_run
+
+        plot_run(read_run_log(args.log), scene, args.plot,
+                 title=f"{args.plan.name}: {controller.name} on {scene.name} ({summary['result']})")
+    if args.json:
+        from ..io import to_jsonable
+
+        print(json.dumps(to_jsonable(summary)))
+    else:
+        print(_text(summary, scene, args))
+    if result.interrupted:
+        return EXIT_INTERRUPTED
+    return EXIT_COLLIDED if result.collided else 0
+
+
+def _text(s: dict, scene, args) -> str:
+    intruded = ", ".join(str(j) for j in s["intruded_obstacles"]) or "none"
+    lines = [
+        f"{s['result'].upper()}: refiner {s['controller']}, {s['cycles']} cycles"
+        f"{' (interrupted)' if s['interrupted'] else ''} on {scene.name}",
+        f"  obstacles intruded: {intruded} of {scene.n_obstacles}"
+        f"; below the {scene.clearance:g} mm clearance: "
+        f"{', '.join(str(j) for j in s['margin_violated_obstacles']) or 'none'}",
+        f"  minimum true clearance {s['min_true_clearance_mm']:.2f} mm, "
+        f"estimated {s['min_est_clearance_mm']:.2f} mm",
+        f"  final tip error {s['final_tip_error_mm']:.2f} mm",
+        f"  compute per cycle: mean {s['compute_ms_mean']:.2f} ms, p99 {s['compute_ms_p99']:.2f} ms "
+        f"(estimator {s['estimator_ms_mean']:.2f}, refiner {s['refiner_ms_mean']:.2f}); "
+        f"statuses {s['status_counts']}; missing feedback {s['missing_feedback']}",
+        f"  log: {args.log}" + (f", plot: {args.plot}" if args.plot else ""),
+    ]
+    return "\n".join(lines)

@@ -1,0 +1,137 @@
+"""Closed-loop run figures from run logs (:mod:`tdcr_planner.control.runlog`).
+
+``plot_run`` is the ``tdcr-planner run --plot`` figure; ``figure11`` (compute
+time per cycle), ``figure13`` (planned vs actual tip and mid paths, and the
+actuation) and ``figure14`` (minimum distance per method) are the paper's
+Figures 11, 13 and 14 as ``reproduce table5`` draws them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+
+from .robot3d import draw_spheres, plt, set_equal_aspect
+
+__all__ = ["plot_run", "figure11", "figure13", "figure14"]
+
+_ACT = ("q11", "q12", "q21", "q22", "z_T")
+
+
+def _xyz(log: Mapping, name: str) -> np.ndarray:
+    return np.column_stack([log[f"{name}_{c}"] for c in "xyz"])
+
+
+def _clearance_axes(ax, log: Mapping, scene, label: str = "") -> None:
+    t = log["t"]
+    if np.any(np.isfinite(log["true_min_clearance_mm"])):
+        ax.plot(t, log["true_min_clearance_mm"], label=f"{label}true".strip())
+    ax.plot(t, log["est_min_clearance_mm"], ls="--", label=f"{label}estimated".strip())
+    ax.axhline(0.0, color="tab:red", lw=1, label="contact")
+    ax.axhline(scene.clearance, color="tab:orange", lw=1, ls=":", label=f"clearance {scene.clearance:g} mm")
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("minimum body-obstacle gap (mm)")
+
+
+def plot_run(log: Mapping, scene, path: str | Path, title: str | None = None) -> Path:
+    """Three panels of one run: gaps, tip and mid tracking errors, commanded vs measured actuation."""
+    fig, axes = plt.subplots(3, 1, figsize=(8, 10), sharex=True)
+    _clearance_axes(axes[0], log, scene)
+    axes[0].legend(loc="best", fontsize=8)
+    t = log["t"]
+    tip = _xyz(log, "true_tip") if np.any(np.isfinite(log["true_tip_x"])) else _xyz(log, "tip")
+    axes[1].plot(t, np.linalg.norm(tip - _xyz(log, "ref_tip"), axis=1), label="tip (true or measured)")
+    axes[1].plot(t, np.linalg.norm(_xyz(log, "est_mid") - _xyz(log, "ref_mid"), axis=1),
+                 label="mid (estimated)")
+    axes[1].set_ylabel("distance to the plan (mm)")
+    axes[1].legend(loc="best", fontsize=8)
+    for i, a in enumerate(_ACT):
+        axes[2].plot(t, log[f"cmd_{a}"], color=f"C{i}", label=f"{a} command")
+        axes[2].plot(t, log[a], color=f"C{i}", ls=":", lw=1)
+        axes[2].plot(t, log[f"ref_{a}"], color=f"C{i}", ls="--", lw=0.8, alpha=0.6)
+    axes[2].set_ylabel("actuation (mm): command, measured (:), plan (--)")
+    axes[2].set_xlabel("t (s)")
+    axes[2].legend(loc="best", fontsize=7, ncol=3)
+    fig.suptitle(title or "closed-loop run")
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def figure11(log: Mapping, path: str | Path, period_ms: float = 40.0, title: str | None = None) -> Path:
+    """Compute time per control cycle, estimator and refiner stacked (paper Fig. 11)."""
+    fig, ax = plt.subplots(figsize=(8, 4))
+    k = log["cycle"]
+    est, ref = log["estimator_ms"], log["refiner_ms"]
+    ax.bar(k, est, width=1.0, color="tab:blue", label=f"UKF estimator (mean {np.mean(est):.2f} ms)")
+    ax.bar(k, ref, width=1.0, bottom=est, color="tab:orange",
+           label=f"refiner (mean {np.mean(ref):.2f} ms)")
+    total = est + ref
+    ax.axhline(np.mean(total), color="k", lw=1, label=f"mean total {np.mean(total):.2f} ms")
+    ax.axhline(np.percentile(total, 99), color="k", ls=":", lw=1,
+               label=f"p99 {np.percentile(total, 99):.2f} ms")
+    ax.set_xlabel("control cycle")
+    ax.set_ylabel("compute time (ms)")
+    ax.set_title(title or f"Figure 11: compute time per cycle (period {period_ms:g} ms, paper mean 25.8 ms)")
+    ax.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def figure13(log: Mapping, scene, path: str | Path, title: str | None = None) -> Path:
+    """Planned vs actual tip and mid paths in 3D, and the actuation over time (paper Fig. 13)."""
+    fig = plt.figure(figsize=(13, 6))
+    ax = fig.add_subplot(1, 2, 1, projection="3d")
+    if scene.n_obstacles:
+        draw_spheres(ax, scene.centers, scene.radii, color="tab:red", alpha=0.25)
+    tip = _xyz(log, "true_tip") if np.any(np.isfinite(log["true_tip_x"])) else _xyz(log, "tip")
+    ref_tip, ref_mid, mid = _xyz(log, "ref_tip"), _xyz(log, "ref_mid"), _xyz(log, "est_mid")
+    ax.plot(*ref_tip.T, color="tab:red", ls="--", label="planned tip")
+    ax.plot(*ref_mid.T, color="tab:cyan", ls="--", label="planned mid")
+    ax.plot(*tip.T, color="tab:blue", label="actual tip")
+    ax.plot(*mid.T, color="tab:green", label="mid (estimated)")
+    pts = [ref_tip, ref_mid, tip[np.all(np.isfinite(tip), axis=1)]]
+    if scene.n_obstacles:
+        pts += [scene.centers + scene.radii[:, None], scene.centers - scene.radii[:, None]]
+    set_equal_aspect(ax, np.concatenate(pts))
+    ax.legend(loc="upper left", fontsize=8)
+    ax2 = fig.add_subplot(1, 2, 2)
+    t = log["t"]
+    for i, a in enumerate(_ACT):
+        ax2.plot(t, log[a], color=f"C{i}", label=f"{a} measured")
+        ax2.plot(t, log[f"ref_{a}"], color=f"C{i}", ls="--", lw=0.8)
+    ax2.set_xlabel("t (s)")
+    ax2.set_ylabel("actuation (mm); plan dashed")
+    ax2.legend(loc="best", fontsize=8)
+    fig.suptitle(title or "Figure 13: planned (dashed) vs actual paths and actuation")
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def figure14(logs: Mapping[str, Mapping], scene, path: str | Path, title: str | None = None) -> Path:
+    """True minimum body-obstacle gap over time for each method (paper Fig. 14)."""
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for name, log in logs.items():
+        ax.plot(log["t"], log["true_min_clearance_mm"], label=name)
+    ax.axhspan(min(0.0, *(np.nanmin(lg["true_min_clearance_mm"]) for lg in logs.values())) - 1.0, 0.0,
+               color="tab:red", alpha=0.15, label="inside an obstacle")
+    ax.axhline(scene.clearance, color="tab:orange", lw=1, ls=":", label=f"clearance {scene.clearance:g} mm")
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("minimum true gap body-obstacle (mm)")
+    ax.set_title(title or "Figure 14: minimum distance to the obstacles per method")
+    ax.legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -1,0 +1,61 @@
+"""`tdcr-planner run`: summary, exit codes, log and plot files, input errors."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from control_plans import CASE1_TIGHT_VIA, via_plan
+from tdcr_planner import Robot
+from tdcr_planner.cli import main
+from tdcr_planner.control.runlog import read_run_log
+
+
+@pytest.fixture(scope="module")
+def plan_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("plans") / "case1.json"
+    via_plan(Robot.default(), "case1", CASE1_TIGHT_VIA).save(path)
+    return path
+
+
+def test_hybrid_run_is_safe_and_writes_log_and_plot(plan_file, tmp_path, capsys):
+    log, png = tmp_path / "run.csv", tmp_path / "run.png"
+    code = main(["run", "--plan", str(plan_file), "--log", str(log), "--plot", str(png), "--seed", "1"])
+    out = capsys.readouterr().out
+    assert code == 0, out
+    assert out.startswith("SAFE: refiner mpc, ")
+    assert "obstacles intruded: none of 1" in out
+    data = read_run_log(log)
+    assert {"t", "est_min_clearance_mm", "true_min_clearance_mm", "estimator_ms", "refiner_ms",
+            "status", "q11", "z_T", "tip_x", "dir_z", "psi_eta1", "cmd_q11"} <= set(data)
+    assert data["true_min_clearance_mm"].min() > 2.0
+    assert png.stat().st_size > 10_000
+
+
+def test_open_loop_collides_with_exit_code_4(plan_file, tmp_path, capsys):
+    code = main(["run", "--plan", str(plan_file), "--log", str(tmp_path / "run.csv"), "--refiner", "none",
+                 "--seed", "1", "--json"])
+    summary = json.loads(capsys.readouterr().out)
+    assert code == 4
+    assert summary["result"] == "collided" and summary["intruded_obstacles"] == [0]
+    assert summary["min_true_clearance_mm"] < 0
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--refiner", "pid"], "unknown --refiner 'pid' (valid: mpc, nsp, none)"),
+    (["--link", "serial"], "unknown --link 'serial' (valid: sim)"),
+    (["--speed", "1.5"], "--speed must be in (0, 1], got 1.5"),
+    (["--refiner", "nsp", "--k-obs", "10"], "--k-obs applies to the mpc refiner only, not nsp"),
+])
+def test_bad_options_are_reported_in_one_line(plan_file, tmp_path, capsys, argv, message):
+    code = main(["run", "--plan", str(plan_file), "--log", str(tmp_path / "x.csv"), *argv])
+    assert code == 2
+    assert capsys.readouterr().err.strip() == f"tdcr-planner: error: {message}"
+    assert not (tmp_path / "x.csv").exists()
+
+
+def test_missing_plan_file(tmp_path, capsys):
+    code = main(["run", "--plan", str(tmp_path / "nope.json"), "--log", str(tmp_path / "x.csv")])
+    assert code == 2
+    assert capsys.readouterr().err.strip() == f"tdcr-planner: error: {tmp_path / 'nope.json'}: file not found"
