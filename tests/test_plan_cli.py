@@ -122,14 +122,10 @@ def test_demo_plans_case3_and_keeps_the_ik_figure(tmp_path, capsys):
 
 
 def test_table2_quick_writes_table_json_and_figure(tmp_path):
-    from tdcr_planner.experiments import get_table, table2
+    from tdcr_planner.experiments import get_table
 
     calls = []
-    table2.QUICK.update(runs=1, maxiter=3)  # the smallest run that exercises every output
-    try:
-        summary = get_table("table2")(tmp_path, None, True, lambda f, t: calls.append(f))
-    finally:
-        table2.QUICK.update(runs=2, maxiter=30)
+    summary = get_table("table2")(tmp_path, 1, True, lambda f, t: calls.append(f))
     assert summary["runs"] == 1 and summary["paper"]["code"]["mean"] == 183.6
     assert set(summary["ours"]) == {"de", "code"} and calls[-1] == 1.0
     md = (tmp_path / "table2.md").read_text()
