@@ -19,6 +19,7 @@ TABLES: dict[str, str] = {
     "table2": "tdcr_planner.experiments.table2:run",
     "table3": "tdcr_planner.experiments.table3:run",
     "table4": "tdcr_planner.experiments.table4:run",
+    "table5": "tdcr_planner.experiments.table5:run",
 }
 
 

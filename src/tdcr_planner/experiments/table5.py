@@ -1,0 +1,209 @@
+"""Table 5 and Figures 11, 13, 14: collision avoidance on the friction robot, four methods.
+
+Protocol (the paper's section 6.3.3 on the simulated friction robot of
+:mod:`tdcr_planner.sim` instead of hardware): scene ``case3`` (five spheres),
+the default robot. Per seed: a W-Space RRT* plan and a CoDE plan of the scene
+(planner seeded with it), and one simulated robot (stiffness scatter and
+sensor noise seeded with it) on which every method runs from the plan's start:
+
+* ``rrtstar_open_loop``: the RRT* plan's actuation sent as planned;
+* ``code_open_loop``: the CoDE plan without refinement;
+* ``hybrid``: the CoDE plan with the UKF and the MPC/SQP refiner (the paper's framework);
+* ``nsp``: the CoDE plan's tip path tracked by the NSP baseline (eq. 45).
+
+The loop runs at 25 Hz with the UKF in every method (it drives the logged
+estimated clearance; the open-loop methods ignore it). A method *collided*
+when the true body entered an obstacle (gap < 0) in any cycle; *intruded* is
+the number of distinct obstacles it entered (the paper's "zones").
+The hybrid is also run on every built-in scene (one CoDE plan each) against
+the same open-loop and NSP baselines.
+
+Outputs in ``out_dir``: ``table5.md``, ``table5.json``, one CSV run log per
+run, ``fig11.png`` (compute time per cycle of the hybrid), ``fig13.png``
+(planned vs actual tip and mid paths and the actuation of the hybrid),
+``fig14.png`` (minimum true gap per method over time), all from the first seed.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..control import make_controller
+from ..control.loop import run_closed_loop
+from ..control.runlog import read_run_log
+from ..io import atomic_write_text, write_json
+from ..link.sim import SimLink
+from ..robot import Robot
+from ..scene import BUILTIN_SCENES, load_scene
+
+__all__ = ["run", "METHODS", "PAPER"]
+
+#: Method -> (plan, controller) of the protocol.
+METHODS = {"rrtstar_open_loop": ("rrtstar", "none"), "code_open_loop": ("code", "none"),
+           "hybrid": ("code", "mpc"), "nsp": ("code", "nsp")}
+LABELS = {"rrtstar_open_loop": "W-Space RRT* (open loop)", "code_open_loop": "CoDE without refinement",
+          "hybrid": "Hybrid: CoDE + UKF + MPC/SQP", "nsp": "NSP (CoDE tip path)"}
+#: Paper Table 5 (and Fig. 14 for NSP, which collided; its zone count is not given).
+PAPER = {"rrtstar_open_loop": {"collided": True, "intruded": 2},
+         "code_open_loop": {"collided": True, "intruded": 1},
+         "hybrid": {"collided": False, "intruded": 0},
+         "nsp": {"collided": True, "intruded": None}}
+
+
+def _plans(robot, scene, seed: int, quick: bool, methods=("code", "rrtstar")) -> dict:
+    from ..planning.planner import plan
+
+    out = {}
+    if "code" in methods:
+        out["code"] = plan(robot, scene, "code", rng=seed, **({"maxiter": 60} if quick else {}))
+    if "rrtstar" in methods:
+        out["rrtstar"] = plan(robot, scene, "rrtstar", rng=seed, time_budget_s=3.0 if quick else 10.0)
+    return out
+
+
+def _run_one(plan, controller: str, seed: int, log_path: Path) -> dict:
+    link = SimLink(plan.robot, rng=seed, q_a0=plan.actuations[0])
+    ctl = make_controller(controller, plan.robot, plan.scene, link.period)
+    res = run_closed_loop(plan, link, ctl, log_path=log_path)
+    s = res.summary()
+    s["intruded_count"] = len(res.intruded)
+    s["plan_min_clearance_mm"] = float(plan.metrics["min_clearance_mm"])
+    s["plan_collision_free"] = bool(plan.metrics["collision_free"])
+    s["log"] = log_path.name
+    return s
+
+
+def run(out_dir: Path, runs: int | None, quick: bool, progress) -> dict:
+    """Reproduce Table 5 into out_dir; ``runs`` seeds (default 1), pooled per method."""
+    t0 = time.perf_counter()
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    robot = Robot.default()
+    scene = load_scene("case3")
+    seeds = list(range(runs or 1))
+    other_scenes = [s for s in BUILTIN_SCENES if s != "case3"]
+    steps = len(seeds) * 5 + len(other_scenes) * 4
+    done = 0
+
+    def tick(text):
+        nonlocal done
+        done += 1
+        progress(min(done / steps, 0.99), text)
+
+    per_run: list[dict] = []
+    for seed in seeds:
+        plans = _plans(robot, scene, seed, quick)
+        tick(f"seed {seed}: plans")
+        for method, (planner, controller) in METHODS.items():
+            s = _run_one(plans[planner], controller, seed, out_dir / f"case3_seed{seed}_{method}.csv")
+            per_run.append({"scene": "case3", "seed": seed, "method": method, **s})
+            tick(f"seed {seed}: {method}")
+    scenes_rows = [r for r in per_run if r["seed"] == seeds[0] and r["method"] != "rrtstar_open_loop"]
+    for name in other_scenes:
+        sc = load_scene(name)
+        code = _plans(robot, sc, seeds[0], quick, methods=("code",))["code"]
+        tick(f"{name}: plan")
+        for method in ("code_open_loop", "hybrid", "nsp"):
+            s = _run_one(code, METHODS[method][1], seeds[0], out_dir / f"{name}_seed{seeds[0]}_{method}.csv")
+            scenes_rows.append({"scene": name, "seed": seeds[0], "method": method, **s})
+            tick(f"{name}: {method}")
+
+    methods = {}
+    for method in METHODS:
+        rows = [r for r in per_run if r["method"] == method]
+        methods[method] = {
+            "label": LABELS[method], "runs": len(rows),
+            "collided_runs": sum(r["result"] == "collided" for r in rows),
+            "intruded_obstacles_per_run": [r["intruded_obstacles"] for r in rows],
+            "max_intruded": max(r["intruded_count"] for r in rows),
+            "min_true_clearance_mm": min(r["min_true_clearance_mm"] for r in rows),
+            "final_tip_error_mm_mean": float(np.mean([r["final_tip_error_mm"] for r in rows])),
+            "plans_collision_free": sum(r["plan_collision_free"] for r in rows),
+            "compute_ms_mean": float(np.mean([r["compute_ms_mean"] for r in rows])),
+            "compute_ms_p99": float(max(r["compute_ms_p99"] for r in rows)),
+            "fallback_cycles": sum(r["status_counts"].get("fallback", 0) for r in rows),
+        }
+    hybrid_collided = methods["hybrid"]["collided_runs"]
+    hybrid_safe_everywhere = hybrid_collided == 0 and all(
+        r["result"] == "safe" for r in scenes_rows if r["method"] == "hybrid")
+    intruding = [LABELS[m] for m in ("rrtstar_open_loop", "code_open_loop", "nsp")
+                 if methods[m]["collided_runs"]]
+    verdict = (f"Case 3 on the simulated friction robot, {len(seeds)} seed(s): the hybrid framework "
+               + ("never collided" if hybrid_collided == 0 else f"collided in {hybrid_collided} run(s)")
+               + (" and was safe on every built-in scene; " if hybrid_safe_everywhere else "; ")
+               + (f"{', '.join(intruding)} intruded, as in the paper." if len(intruding) == 3 else
+                  f"intruding baselines: {', '.join(intruding) or 'none'} (the paper: all three)."))
+    summary = {
+        "format": "tdcr-table5", "version": 1, "scene": "case3", "seeds": seeds, "quick": quick,
+        "paper": PAPER, "methods": methods, "scenes": _scene_table(scenes_rows),
+        "hybrid_safe_on_every_scene": hybrid_safe_everywhere, "verdict": verdict,
+        "wall_time_s": time.perf_counter() - t0,
+    }
+    write_json(out_dir / "table5.json", {**summary, "runs": per_run + [r for r in scenes_rows
+                                                                       if r["scene"] != "case3"]})
+    atomic_write_text(out_dir / "table5.md", _markdown(summary))
+    _figures(out_dir, scene, seeds[0])
+    progress(1.0, "done")
+    return {k: summary[k] for k in ("scene", "seeds", "paper", "methods", "scenes",
+                                    "hybrid_safe_on_every_scene", "verdict")}
+
+
+def _scene_table(rows: list[dict]) -> dict:
+    table: dict = {}
+    for r in rows:
+        keys = ("result", "intruded_obstacles", "min_true_clearance_mm", "final_tip_error_mm",
+                "plan_min_clearance_mm")
+        table.setdefault(r["scene"], {})[r["method"]] = {k: r[k] for k in keys}
+    return table
+
+
+def _figures(out_dir: Path, scene, seed: int) -> None:
+    from ..viz.run_plots import figure11, figure13, figure14
+
+    logs = {m: read_run_log(out_dir / f"case3_seed{seed}_{m}.csv") for m in METHODS}
+    figure11(logs["hybrid"], out_dir / "fig11.png")
+    figure13(logs["hybrid"], scene, out_dir / "fig13.png")
+    figure14({LABELS[m]: lg for m, lg in logs.items()}, scene, out_dir / "fig14.png")
+
+
+def _markdown(s: dict) -> str:
+    def yes(b):
+        return "collided" if b else "safe"
+
+    lines = [
+        "# Table 5: collision avoidance on case 3 (friction robot)",
+        "",
+        f"Simulated friction robot, scene case3 (5 spheres), seeds {s['seeds']}"
+        f"{' (quick: CoDE 60 generations, RRT* 3 s)' if s['quick'] else ''}. The paper ran hardware; "
+        "a run *collided* when the true body entered an obstacle; zones = distinct obstacles entered.",
+        "",
+        "| method | paper | paper zones | ours: collided runs | ours: zones (per run) | min true gap (mm) "
+        "| final tip error (mm) | compute mean / p99 (ms) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for m, r in s["methods"].items():
+        p = s["paper"][m]
+        zones = "; ".join(str(len(z)) for z in r["intruded_obstacles_per_run"])
+        paper_zones = "-" if p["intruded"] is None else p["intruded"]
+        lines.append(f"| {r['label']} | {yes(p['collided'])} | {paper_zones} "
+                     f"| {r['collided_runs']} / {r['runs']} | {zones} | {r['min_true_clearance_mm']:.2f} "
+                     f"| {r['final_tip_error_mm_mean']:.2f} "
+                     f"| {r['compute_ms_mean']:.2f} / {r['compute_ms_p99']:.2f} |")
+    lines += ["", "Every built-in scene (first seed, one CoDE plan each):", "",
+              "| scene | plan min gap (mm) | CoDE open loop | hybrid | NSP |", "|---|---|---|---|---|"]
+    for name, row in s["scenes"].items():
+        cells = []
+        for m in ("code_open_loop", "hybrid", "nsp"):
+            r = row[m]
+            zones = len(r["intruded_obstacles"])
+            cells.append(f"{r['result']} ({zones} zones, min {r['min_true_clearance_mm']:.1f})")
+        plan_gap = row["hybrid"]["plan_min_clearance_mm"]
+        lines.append(f"| {name} | {plan_gap:.2f} | " + " | ".join(cells) + " |")
+    lines += ["", s["verdict"], "",
+              "Figures: `fig11.png` (compute time per cycle, hybrid), "
+              "`fig13.png` (planned vs actual tip and mid paths and actuation, hybrid), "
+              "`fig14.png` (minimum true gap per method)."]
+    return "\n".join(lines) + "\n"
