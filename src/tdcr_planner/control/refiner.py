@@ -265,6 +265,11 @@ class MPCRefiner(Controller):
         hess = np.einsum("ij,il,imn->jmln", C, C, S).reshape(n, n)
         return value, rho, grad, hess
 
+    def _evaluate(self, prob: dict, x):
+        """Objective, penalty gradient and penalty Gauss-Newton Hessian at x (5 Nc,)."""
+        value, _, grad, hess = self.penalty(prob, x, derivatives=True)
+        return float(x @ prob["H"] @ x + 2.0 * prob["f"] @ x + prob["const"]) + value, grad, hess
+
     def objective(self, prob: dict, dU) -> float:
         """Full SQP objective J(dU) (tracking + input + obstacle penalty)."""
         x = np.asarray(dU, float).reshape(-1)
@@ -315,8 +320,9 @@ class MPCRefiner(Controller):
         H2 = 2.0 * prob["H"]
         fun = np.inf
         status, nit, qp_iter, message = "max_iterations", 0, 0, ""
+        lin = self._evaluate(prob, dU)  # (objective, penalty gradient, penalty GN Hessian) at dU
         for it in range(s.max_iterations):
-            _, _, grad, hess = self.penalty(prob, dU, derivatives=True)
+            _, grad, hess = lin
             P = H2 + hess
             solver.update(Px=P[self._p_rows, self._p_cols], q=2.0 * prob["f"] + grad - hess @ dU)
             solver.warm_start(x=dU)
@@ -327,17 +333,19 @@ class MPCRefiner(Controller):
                 message = f"OSQP: {res.info.status}"
                 break
             candidate = np.asarray(res.x, dtype=float)
-            if it == 0:  # the warm start may violate the new position rows: take the QP point
-                dU, new = candidate, self.objective(prob, candidate)
-            else:
-                alpha, new = 1.0, self.objective(prob, candidate)
+            lin = self._evaluate(prob, candidate)
+            new = lin[0]
+            if it > 0 and new > fun:  # backtrack toward the QP point (after the first, which is taken:
+                alpha = 1.0            # the warm start may violate the new position rows)
                 while new > fun and alpha > 0.1:
                     alpha *= 0.5
                     new = self.objective(prob, dU + alpha * (candidate - dU))
                 if new > fun:
                     status, message = "solved", f"no further decrease after {it} SQP iterations"
                     break
-                dU = dU + alpha * (candidate - dU)
+                candidate = dU + alpha * (candidate - dU)
+                lin = self._evaluate(prob, candidate)
+            dU = candidate
             decrease, fun = fun - new, new
             if decrease <= s.tolerance * (1.0 + abs(fun)):
                 status, message = "solved", f"converged in {nit} SQP iterations"
