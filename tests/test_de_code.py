@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from tdcr_planner.planning.code import CoDESolver, solve_code
-from tdcr_planner.planning.de import DESolver, rand1bin, solve_de
+from tdcr_planner.planning.de import DESolver, rand1bin, solve_de, trials
 
 SHIFT = np.array([0.5, -1.0, 2.0, 0.25, -0.75])
 BOUNDS = np.tile([-5.0, 5.0], (5, 1))
@@ -135,7 +135,9 @@ def test_nan_costs_never_win():
     ({"bounds": [[1.0, 0.0]]}, "bounds must be finite with lower <= upper in every row"),
     ({"popsize": 3}, "popsize must be >= 4, got 3"),
     ({"recombination": 1.5}, r"recombination must be in \[0, 1\], got 1.5"),
-    ({"mutation": 0.0}, "mutation must be > 0, got 0.0"),
+    ({"mutation": 0.0}, r"mutation must be > 0 or a \(low, high\) dithering range, got 0.0"),
+    ({"mutation": (1.0, 0.5)}, r"mutation must be > 0 or a \(low, high\) dithering range, got \(1.0, 0.5\)"),
+    ({"strategy": "best2exp"}, r"unknown strategy 'best2exp' \(valid: rand1bin, best1bin\)"),
     ({"maxiter": -1}, "maxiter must be >= 0, got -1"),
     ({"periodic": [True]}, r"periodic must have 5 entries, got shape \(1,\)"),
 ])
@@ -150,3 +152,19 @@ def test_de_refuses_bad_settings(kwargs, message):
 def test_code_refuses_groups_that_do_not_partition(groups):
     with pytest.raises(ValueError, match="groups must split range"):
         solve_code(Counting(), BOUNDS, groups)
+
+
+def test_best1bin_and_dithering():
+    rng = np.random.default_rng(0)
+    pop = rng.normal(size=(8, 3))
+    energies = np.arange(8.0)[::-1]  # member 7 is the best
+    v = trials(pop, energies, "best1bin", 0.5, 1.0, np.random.default_rng(1))
+    for row in v:  # x_best + F (x_r1 - x_r2)
+        pairs = [(a, b) for a in range(8) for b in range(8) if a != b]
+        assert any(np.allclose(row, pop[7] + 0.5 * (pop[a] - pop[b])) for a, b in pairs)
+    s = DESolver(Counting(), BOUNDS, popsize=6, maxiter=0, mutation=(0.5, 1.0), rng=0)
+    F = [s.scale_factor() for _ in range(200)]
+    assert 0.5 <= min(F) < 0.55 and 0.95 < max(F) <= 1.0
+    res = solve_code(Counting(), BOUNDS, GROUPS, popsize=10, mutation=(0.5, 1.0), recombination=0.7,
+                     maxiter=60, rng=0, strategy="best1bin")
+    assert res.fun < 1e-6

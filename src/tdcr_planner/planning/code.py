@@ -3,7 +3,8 @@
 The decision vector is split into groups of coordinates (for the planner:
 segment 1's ``(theta1, phi1, z_T)`` genes of every key frame, and segment
 2's ``(theta2, phi2)``). Each group evolves as its own sub-population of
-``popsize`` vectors by DE/rand/1/bin. A representative pool T holds one
+``popsize`` vectors by DE/rand/1/bin (or ``strategy="best1bin"``, each
+sub-population's own best as the base vector). A representative pool T holds one
 member per sub-population, initially a random one. A member or trial of
 sub-population k is evaluated *combined* with the representatives of the
 other groups. After every generation the best member of each
@@ -22,7 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .de import EvolutionResult, EvolutionSolver, rand1bin
+from .de import EvolutionResult, EvolutionSolver
 
 __all__ = ["CoDESolver", "solve_code"]
 
@@ -41,7 +42,7 @@ class CoDESolver(EvolutionSolver):
         Members per sub-population (Table 1: N_p = 20).
     **options
         ``mutation``, ``recombination``, ``maxiter``, ``periodic``, ``rng``,
-        ``callback`` as for :class:`~tdcr_planner.planning.de.DESolver`.
+        ``callback``, ``strategy`` as for :class:`~tdcr_planner.planning.de.DESolver`.
     """
 
     def __init__(self, func, bounds, groups, *, popsize: int = 20, **options):
@@ -92,8 +93,9 @@ class CoDESolver(EvolutionSolver):
         self._context_stale = changed
 
     def _generation(self) -> None:
-        trials = [self.project(rand1bin(p, self.mutation, self.recombination, self.rng), g)
-                  for p, g in zip(self.subpops, self.groups, strict=True)]
+        F = self.scale_factor()
+        trials = [self.project(self._trials(p, e, F), g)
+                  for p, e, g in zip(self.subpops, self.energies, self.groups, strict=True)]
         f = self._evaluate_groups(trials, with_context=self._context_stale)
         for k in range(len(self.groups)):
             better = f[k] <= self.energies[k]
@@ -105,9 +107,9 @@ class CoDESolver(EvolutionSolver):
         return X, np.concatenate(self.energies)
 
 
-def solve_code(func, bounds, groups, *, popsize: int = 20, mutation: float = 1.0,
+def solve_code(func, bounds, groups, *, popsize: int = 20, mutation=1.0,
                recombination: float = 0.8, maxiter: int = 150, periodic=None, rng=None,
-               callback=None) -> EvolutionResult:
+               callback=None, strategy: str = "rand1bin") -> EvolutionResult:
     """Minimise a vectorised ``func(X (n, D)) -> (n,)`` by co-evolutionary DE.
 
     Parameters
@@ -119,14 +121,18 @@ def solve_code(func, bounds, groups, *, popsize: int = 20, mutation: float = 1.0
         Partition of the coordinates into sub-populations.
     popsize : int
         Members per sub-population (Table 1: N_p = 20).
-    mutation, recombination : float
-        F and CR (Table 1: 1 and 0.8).
+    mutation : float or (float, float)
+        F (Table 1: 1), or a dithering range drawn from every generation.
+    recombination : float
+        CR (Table 1: 0.8).
     maxiter : int
         Generations (Table 1: 150).
     periodic : array_like of bool (D,), optional
     rng : None, int or numpy.random.Generator
     callback : callable, optional
         ``callback(intermediate_result) -> bool``; True (or StopIteration) stops.
+    strategy : {"rand1bin", "best1bin"}
+        Mutation inside each sub-population (the paper's DE/rand/1/bin by default).
 
     Returns
     -------
@@ -135,4 +141,4 @@ def solve_code(func, bounds, groups, *, popsize: int = 20, mutation: float = 1.0
     """
     return CoDESolver(func, bounds, groups, popsize=popsize, mutation=mutation,
                       recombination=recombination, maxiter=maxiter, periodic=periodic, rng=rng,
-                      callback=callback).solve()
+                      callback=callback, strategy=strategy).solve()

@@ -1,5 +1,7 @@
 """Differential evolution, DE/rand/1/bin with greedy selection (paper eq. 22-25).
 
+(DE/best/1/bin and dithered F, scipy's defaults, are available for comparison.)
+
 Shaped like scipy's ``differential_evolution``: a thin :func:`solve_de` over
 :class:`DESolver`, one generation per ``next(solver)``, the whole population
 evaluated as one vectorised call ``func(X (n, D)) -> (n,)``, an
@@ -19,7 +21,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["EvolutionResult", "EvolutionSolver", "DESolver", "solve_de", "rand1bin"]
+__all__ = ["EvolutionResult", "EvolutionSolver", "DESolver", "solve_de", "rand1bin", "trials", "STRATEGIES"]
+
+#: Mutation strategies: the paper's DE/rand/1/bin and scipy's default DE/best/1/bin.
+STRATEGIES = ("rand1bin", "best1bin")
 
 
 @dataclass
@@ -66,13 +71,31 @@ def rand1bin(pop: np.ndarray, mutation: float, recombination: float, rng: np.ran
     ``v_i = x_r1 + F (x_r2 - x_r3)`` with r1, r2, r3 distinct and different
     from i; binomial crossover with probability CR and one forced coordinate.
     """
+    return trials(pop, None, "rand1bin", mutation, recombination, rng)
+
+
+def trials(pop: np.ndarray, energies, strategy: str, mutation: float, recombination: float,
+           rng: np.random.Generator) -> np.ndarray:
+    """Trial vectors of ``strategy`` for a population (n, D), n >= 4.
+
+    ``"rand1bin"`` (the paper's eq. 23): ``v_i = x_r1 + F (x_r2 - x_r3)``;
+    ``"best1bin"`` (scipy's default): ``v_i = x_best + F (x_r1 - x_r2)``, with
+    x_best the member of lowest ``energies``. The r's are distinct and differ
+    from i; binomial crossover (eq. 24) with probability CR and one forced
+    coordinate.
+    """
     n, d = pop.shape
     if n < 4:
         raise ValueError(f"DE/rand/1 needs a population of at least 4, got {n}")
     keys = rng.random((n, n))
     keys[np.arange(n), np.arange(n)] = np.inf  # never pick the target itself
     r = np.argsort(keys, axis=1)[:, :3]
-    mutant = pop[r[:, 0]] + mutation * (pop[r[:, 1]] - pop[r[:, 2]])
+    if strategy == "rand1bin":
+        mutant = pop[r[:, 0]] + mutation * (pop[r[:, 1]] - pop[r[:, 2]])
+    elif strategy == "best1bin":
+        mutant = pop[int(np.argmin(energies))] + mutation * (pop[r[:, 0]] - pop[r[:, 1]])
+    else:
+        raise ValueError(f"unknown strategy {strategy!r} (valid: {', '.join(STRATEGIES)})")
     cross = rng.random((n, d)) < recombination
     cross[np.arange(n), rng.integers(0, d, n)] = True
     return np.where(cross, mutant, pop)
@@ -85,9 +108,9 @@ class EvolutionSolver:
     which evaluate through :meth:`_evaluate` and keep ``best_x``/``best_f``.
     """
 
-    def __init__(self, func: Callable[[np.ndarray], np.ndarray], bounds, *, mutation: float = 1.0,
+    def __init__(self, func: Callable[[np.ndarray], np.ndarray], bounds, *, mutation=1.0,
                  recombination: float = 0.8, maxiter: int = 150, periodic=None, rng=None,
-                 callback: Callable | None = None):
+                 callback: Callable | None = None, strategy: str = "rand1bin"):
         b = np.asarray(bounds, dtype=float)
         if b.ndim != 2 or b.shape[1] != 2 or len(b) == 0:
             raise ValueError(f"bounds must have shape (D, 2), got {b.shape}")
@@ -95,15 +118,19 @@ class EvolutionSolver:
             raise ValueError("bounds must be finite with lower <= upper in every row")
         if not 0.0 <= recombination <= 1.0:
             raise ValueError(f"recombination must be in [0, 1], got {recombination}")
-        if not mutation > 0.0:
-            raise ValueError(f"mutation must be > 0, got {mutation}")
+        m = np.atleast_1d(np.asarray(mutation, dtype=float))
+        if m.size not in (1, 2) or not np.all(m > 0.0) or (m.size == 2 and m[1] < m[0]):
+            raise ValueError(f"mutation must be > 0 or a (low, high) dithering range, got {mutation}")
+        if strategy not in STRATEGIES:
+            raise ValueError(f"unknown strategy {strategy!r} (valid: {', '.join(STRATEGIES)})")
         if maxiter < 0:
             raise ValueError(f"maxiter must be >= 0, got {maxiter}")
         self.func, self.lower, self.upper = func, b[:, 0].copy(), b[:, 1].copy()
         self.periodic = np.zeros(len(b), bool) if periodic is None else np.asarray(periodic, bool)
         if self.periodic.shape != (len(b),):
             raise ValueError(f"periodic must have {len(b)} entries, got shape {self.periodic.shape}")
-        self.mutation, self.recombination, self.maxiter = float(mutation), float(recombination), int(maxiter)
+        self._mutation = m
+        self.strategy, self.recombination, self.maxiter = strategy, float(recombination), int(maxiter)
         self.rng = np.random.default_rng(rng)
         self.callback = callback
         self.nit = self.nfev = 0
@@ -123,6 +150,14 @@ class EvolutionSolver:
         """n uniform random vectors in the bounds (eq. 22), restricted to ``cols`` if given."""
         lo, hi = (self.lower, self.upper) if cols is None else (self.lower[cols], self.upper[cols])
         return lo + self.rng.random((n, len(lo))) * (hi - lo)
+
+    def scale_factor(self) -> float:
+        """F of this generation: fixed, or drawn uniformly from the dithering range (as scipy does)."""
+        m = self._mutation
+        return float(m[0]) if m.size == 1 else float(self.rng.uniform(m[0], m[1]))
+
+    def _trials(self, pop: np.ndarray, energies: np.ndarray, F: float) -> np.ndarray:
+        return trials(pop, energies, self.strategy, F, self.recombination, self.rng)
 
     def project(self, x: np.ndarray, cols=None) -> np.ndarray:
         """Bring vectors (..., k) into the bounds of ``cols``: reflect, or wrap periodic ones."""
@@ -202,7 +237,7 @@ class DESolver(EvolutionSolver):
         self.energies = self._evaluate(self.pop)
 
     def _generation(self) -> None:
-        trial = self.project(rand1bin(self.pop, self.mutation, self.recombination, self.rng))
+        trial = self.project(self._trials(self.pop, self.energies, self.scale_factor()))
         f = self._evaluate(trial)
         better = f <= self.energies  # eq. (25): ties go to the trial
         self.pop[better], self.energies[better] = trial[better], f[better]
@@ -211,8 +246,9 @@ class DESolver(EvolutionSolver):
         return self.pop.copy(), self.energies.copy()
 
 
-def solve_de(func, bounds, *, popsize: int = 40, mutation: float = 1.0, recombination: float = 0.8,
-             maxiter: int = 150, periodic=None, rng=None, callback=None) -> EvolutionResult:
+def solve_de(func, bounds, *, popsize: int = 40, mutation=1.0, recombination: float = 0.8,
+             maxiter: int = 150, periodic=None, rng=None, callback=None,
+             strategy: str = "rand1bin") -> EvolutionResult:
     """Minimise a vectorised ``func(X (n, D)) -> (n,)`` over a box by DE/rand/1/bin.
 
     Parameters
@@ -222,8 +258,10 @@ def solve_de(func, bounds, *, popsize: int = 40, mutation: float = 1.0, recombin
     bounds : array_like, shape (D, 2)
     popsize : int
         Population size (the paper's DE baseline uses 2 N_p = 40).
-    mutation, recombination : float
-        F and CR (Table 1: 1 and 0.8).
+    mutation : float or (float, float)
+        F (Table 1: 1), or a range it is drawn from every generation (dithering).
+    recombination : float
+        CR (Table 1: 0.8).
     maxiter : int
         Generations (Table 1: 150).
     periodic : array_like of bool (D,), optional
@@ -231,10 +269,12 @@ def solve_de(func, bounds, *, popsize: int = 40, mutation: float = 1.0, recombin
     rng : None, int or numpy.random.Generator
     callback : callable, optional
         ``callback(intermediate_result) -> bool``; True (or StopIteration) stops.
+    strategy : {"rand1bin", "best1bin"}
+        Mutation (the paper's DE/rand/1/bin by default).
 
     Returns
     -------
     EvolutionResult
     """
     return DESolver(func, bounds, popsize=popsize, mutation=mutation, recombination=recombination,
-                    maxiter=maxiter, periodic=periodic, rng=rng, callback=callback).solve()
+                    maxiter=maxiter, periodic=periodic, rng=rng, callback=callback, strategy=strategy).solve()
