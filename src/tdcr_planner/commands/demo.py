@@ -40,7 +40,8 @@ def run(args) -> int:
     write_json(args.out / "ik_test_points.json",
                {"targets_mm": targets, "q": res.q, "residual_mm": res.residual_mm})
     print(f"wrote {png} and {args.out / 'ik_test_points.json'}")
-    return _plan_case3(robot, args.out)
+    code = _plan_case3(robot, args.out)
+    return _run_case3(args.out, code)
 
 
 def _plan_case3(robot, out: Path) -> int:
@@ -59,3 +60,52 @@ def _plan_case3(robot, out: Path) -> int:
           f"{m['fitness']:.1f}, tip path {m['tip_path_length_mm']:.1f} mm, min clearance "
           f"{m['min_clearance_mm']:.2f} mm, {state}, {m['time_s']:.1f} s")
     return 0 if m["collision_free"] else 3
+
+
+def _run_case3(out: Path, plan_code: int) -> int:
+    """Run the case-3 plan in the hybrid loop (UKF + MPC) on the simulated friction robot.
+
+    Writes the run log, the run figure, the planned-vs-actual figure and
+    ``SUMMARY.md``; exit 4 when the true body collided, else the planner's code.
+    """
+    from ..control import make_controller
+    from ..control.loop import EXIT_COLLIDED, run_closed_loop
+    from ..control.runlog import read_run_log
+    from ..io import atomic_write_text
+    from ..link.sim import SimLink
+    from ..planning.plan import Plan
+    from ..viz.run_plots import figure13, plot_run
+
+    plan = Plan.load(out / "plan_case3.json")
+    link = SimLink(plan.robot, rng=0, q_a0=plan.actuations[0])
+    res = run_closed_loop(plan, link, make_controller("mpc", plan.robot, plan.scene, link.period),
+                          log_path=out / "run_case3.csv")
+    s = res.summary()
+    log = read_run_log(out / "run_case3.csv")
+    plot_run(log, plan.scene, out / "run_case3.png", title=f"hybrid loop on case3 ({s['result']})")
+    figure13(log, plan.scene, out / "run_case3_paths.png", title="case3: planned (dashed) vs actual paths")
+    m = plan.metrics
+    intruded = ", ".join(map(str, s["intruded_obstacles"])) or "none"
+    atomic_write_text(out / "SUMMARY.md", "\n".join([
+        "# tdcr-planner demo: the hybrid pipeline on case3",
+        "",
+        f"1. **Offline plan** (CoDE, Table 1 settings, seed 0): tip path {m['tip_path_length_mm']:.1f} mm, "
+        f"minimum clearance {m['min_clearance_mm']:.2f} mm for the constant-curvature model, "
+        f"{'collision-free' if m['collision_free'] else 'NOT collision-free'}, {m['time_s']:.1f} s "
+        "(`plan_case3.json`, `plan_case3.png`).",
+        f"2. **Closed loop** on the simulated friction robot at 25 Hz, UKF shape estimate + MPC/SQP refiner: "
+        f"**{s['result']}**, {s['cycles']} cycles, obstacles intruded: {intruded}; minimum true clearance "
+        f"{s['min_true_clearance_mm']:.2f} mm (estimated {s['min_est_clearance_mm']:.2f} mm); "
+        f"final tip error {s['final_tip_error_mm']:.2f} mm; "
+        f"compute per cycle {s['compute_ms_mean']:.2f} ms mean, "
+        f"{s['compute_ms_p99']:.2f} ms p99 of the 40 ms period (`run_case3.csv`, `run_case3.png`, "
+        "`run_case3_paths.png`).",
+        "",
+        "Compare the plan without refinement: `tdcr-planner run --plan plan_case3.json --refiner none "
+        "--log open.csv`.",
+        "",
+    ]))
+    print(f"wrote {out / 'run_case3.csv'}, {out / 'run_case3.png'}, {out / 'run_case3_paths.png'} and "
+          f"{out / 'SUMMARY.md'}: hybrid loop {s['result']}, min true clearance "
+          f"{s['min_true_clearance_mm']:.2f} mm, final tip error {s['final_tip_error_mm']:.2f} mm")
+    return EXIT_COLLIDED if res.collided else plan_code
