@@ -50,6 +50,9 @@ def test_same_seed_same_plan(robot):
     np.testing.assert_array_equal(a.configurations, b.configurations)
     np.testing.assert_array_equal(a.history, b.history)
     assert a.seed == 11 and a.method == "de" and a.key_frames.shape == (6, 5)
+    assert a.info["settings"]["strategy"] == "rand1bin" and a.info["settings"]["mutation"] == 1.0
+    c = plan(robot, scene, "code", rng=11, maxiter=5, popsize=8, strategy="best1bin", mutation=(0.5, 1.0))
+    assert c.info["settings"]["strategy"] == "best1bin" and len(c.history) == 6
 
 
 def test_method_registry():
@@ -100,6 +103,7 @@ def test_plan_command_exit_3_still_writes_the_plan(tmp_path, capsys):
     (["--scene", "case7"], "case7: file not found"),
     (["--iterations", "-1"], "--iterations must be >= 0, got -1"),
     (["--popsize", "2"], "--popsize must be >= 4, got 2"),
+    (["--strategy", "best2exp"], "argument --strategy: invalid choice: 'best2exp'"),
 ])
 def test_plan_command_refuses_bad_input(tmp_path, capsys, args, message):
     base = {"--scene": "case1", "--method": "code"}

@@ -30,6 +30,9 @@ def register(sub) -> None:
                    help="generations of code/de (default: Table 1, 150)")
     p.add_argument("--popsize", type=int, default=None, metavar="N",
                    help="population of code (per sub-population, default 20) or de (default 40)")
+    p.add_argument("--strategy", choices=("rand1bin", "best1bin"), default=None,
+                   help="DE mutation of code/de: the paper's rand1bin with F = 1 (default), or best1bin "
+                   "with F dithered in [0.5, 1] (converges faster)")
     p.add_argument("--time-budget", type=float, default=None, metavar="S",
                    help="search time of rrtstar, s (default: 10)")
     p.add_argument("--out", type=Path, required=True, help="plan file to write (JSON)")
@@ -46,14 +49,16 @@ def run(args) -> int:
     if args.method not in METHODS:
         raise CliError(f"unknown method {args.method!r} (valid: {', '.join(sorted(METHODS))})")
     options = {}
-    for name, key in (("iterations", "maxiter"), ("popsize", "popsize")):
+    for name, key in (("iterations", "maxiter"), ("popsize", "popsize"), ("strategy", "strategy")):
         value = getattr(args, name)
         if value is not None:
             if args.method not in ("code", "de"):
                 raise CliError(f"--{name} applies to code and de only, not {args.method}")
-            if value < (0 if name == "iterations" else 4):
+            if name != "strategy" and value < (0 if name == "iterations" else 4):
                 raise CliError(f"--{name} must be >= {0 if name == 'iterations' else 4}, got {value}")
             options[key] = value
+    if options.get("strategy") == "best1bin":
+        options["mutation"] = (0.5, 1.0)
     if args.time_budget is not None:
         if args.method != "rrtstar":
             raise CliError(f"--time-budget applies to rrtstar only, not {args.method}")

@@ -77,7 +77,7 @@ def plan_evolutionary(robot, scene, method: str = "code", *, rng=None, progress=
                       recombination: float = TABLE1["recombination"], maxiter: int = TABLE1["maxiter"],
                       weights: CostWeights | None = None, key_frames: int = DEFAULT_KEY_FRAMES,
                       samples: int = DEFAULT_SAMPLES, penalty_per: str = "obstacle",
-                      callback=None) -> Plan:
+                      strategy: str = "rand1bin", callback=None) -> Plan:
     """Plan with CoDE (``method="code"``) or DE (``"de"``) on the eq. (20) cost.
 
     Parameters
@@ -90,13 +90,17 @@ def plan_evolutionary(robot, scene, method: str = "code", *, rng=None, progress=
     popsize : int, optional
         Per sub-population for CoDE (default N_p = 20), whole population for DE (default 2 N_p = 40).
     mutation, recombination, maxiter
-        F, CR and generations (Table 1).
+        F (or a dithering range), CR and generations (Table 1).
     weights : CostWeights, optional
         Table 1 weights by default.
     key_frames, samples : int
         N (start and goal included) and M.
     penalty_per : {"obstacle", "configuration"}
         How the collision penalty is summed (see :mod:`~tdcr_planner.planning.cost`).
+    strategy : {"rand1bin", "best1bin"}
+        DE mutation: the paper's DE/rand/1/bin, or DE/best/1/bin (faster
+        convergence; with ``mutation=(0.5, 1.0)``, ``recombination=0.7``
+        scipy's defaults).
     callback : callable, optional
         ``callback(intermediate_result) -> bool`` of the solver; True stops early.
 
@@ -123,7 +127,7 @@ def plan_evolutionary(robot, scene, method: str = "code", *, rng=None, progress=
         return bool(callback(res)) if callback is not None else False
 
     common = {"mutation": mutation, "recombination": recombination, "maxiter": maxiter,
-              "periodic": problem.periodic, "rng": rng, "callback": on_generation}
+              "periodic": problem.periodic, "rng": rng, "callback": on_generation, "strategy": strategy}
     if method == "code":
         popsize = TABLE1["popsize"] if popsize is None else popsize
         res = solve_code(problem, problem.bounds, problem.groups, popsize=popsize, **common)
@@ -138,8 +142,9 @@ def plan_evolutionary(robot, scene, method: str = "code", *, rng=None, progress=
         "cost_terms": {"tip_path_length": float(terms.length), "uniformity": float(terms.uniformity),
                        "turning_rad": float(terms.turning), "collision_penalty": float(terms.collision)},
         "ik_error_mm": float(traj.ik_error),
-        "settings": {"popsize": popsize, "mutation": mutation, "recombination": recombination,
-                     "maxiter": maxiter, "key_frames": key_frames, "samples": samples,
+        "settings": {"strategy": strategy, "popsize": popsize, "mutation": mutation,
+                     "recombination": recombination, "maxiter": maxiter, "key_frames": key_frames,
+                     "samples": samples,
                      "weights": {"eta": weights.eta, "angle": weights.angle, "penalty": weights.penalty},
                      "penalty_per": penalty_per},
     }
