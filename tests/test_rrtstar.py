@@ -130,6 +130,16 @@ def test_track_rejects_bad_arguments():
         track_tip_path(ROBOT, Q_START, np.zeros((0, 3)))
 
 
+def test_track_accept_threshold_is_separate_from_the_newton_target():
+    # 0.05 mm above the highest tip the robot has (straight at z_max: 365 mm), so never reached.
+    q0 = np.array([0.05, 0.0, 0.05, 0.0, 60.0])
+    path = [ROBOT.tip_position(q0), [0.0, 0.0, 365.05]]
+    strict = track_tip_path(ROBOT, q0, path, tol_mm=1e-4)
+    loose = track_tip_path(ROBOT, q0, path, tol_mm=1e-4, accept_mm=1.0)
+    assert not strict.success and loose.success
+    assert np.array_equal(strict.q, loose.q) and strict.residual_mm[-1] > 0.05
+
+
 def test_track_follows_the_line_within_tolerance():
     goal = PAPER_START + np.array([10.0, -5.0, -8.0])
     track = track_tip_path(ROBOT, Q_START, [PAPER_START, goal], step_mm=1.0, tol_mm=1e-3)

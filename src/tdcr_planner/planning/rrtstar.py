@@ -104,7 +104,8 @@ def _densify(waypoints: np.ndarray, step_mm: float) -> tuple[np.ndarray, np.ndar
 
 
 def track_tip_path(robot: Robot, q0, waypoints, *, step_mm: float = 1.0, tol_mm: float = 0.01,
-                   max_iter: int = 6, stop_on_failure: bool = False) -> TipTrack:
+                   accept_mm: float | None = None, max_iter: int = 6,
+                   stop_on_failure: bool = False) -> TipTrack:
     """Jacobian IK continuation of ``q0`` along a tip polyline.
 
     The polyline is cut into targets at most ``step_mm`` apart; each is reached
@@ -120,7 +121,10 @@ def track_tip_path(robot: Robot, q0, waypoints, *, step_mm: float = 1.0, tol_mm:
     waypoints : array_like, shape (K, 3)
         Tip polyline, mm.
     step_mm, tol_mm : float
-        Target spacing and the tip error accepted at each target, mm.
+        Target spacing and the tip error the Newton steps aim at, mm.
+    accept_mm : float, optional
+        Largest tip error at a target that still counts as reached, mm
+        (default ``tol_mm``; larger where a joint limit stops the tip just short).
     max_iter : int
         Newton steps allowed per target.
     stop_on_failure : bool
@@ -135,6 +139,7 @@ def track_tip_path(robot: Robot, q0, waypoints, *, step_mm: float = 1.0, tol_mm:
     if len(waypoints) == 0 or not step_mm > 0 or not tol_mm > 0:
         raise ValueError(f"track_tip_path needs waypoints, step_mm > 0 and tol_mm > 0 (got "
                          f"{len(waypoints)} waypoints, step_mm={step_mm}, tol_mm={tol_mm})")
+    accept_mm = tol_mm if accept_mm is None else max(accept_mm, tol_mm)
     targets, index = _densify(waypoints, step_mm)
     w = robot.clip_uv(kin.configuration_to_uv(np.asarray(q0, dtype=float)))
     pts, J = kin.body_jacobian_uv(geom, w, [geom.total_length])
@@ -158,7 +163,7 @@ def track_tip_path(robot: Robot, q0, waypoints, *, step_mm: float = 1.0, tol_mm:
             w = robot.clip_uv(w + dx * _WEIGHT)
             pts, J = kin.body_jacobian_uv(geom, w, [geom.total_length])
         ws[i], res[i] = w, err
-        if err > tol_mm and first_miss is None:
+        if err > accept_mm and first_miss is None:
             first_miss = i
             if stop_on_failure:
                 ws, res, targets = ws[: i + 1], res[: i + 1], targets[: i + 1]
@@ -492,15 +497,18 @@ def plan_from_result(robot: Robot, scene: Scene, result: RRTStarResult, seed=Non
     """The plan of an RRT* result, its configurations recomputed along the path.
 
     :func:`track_tip_path` follows the whole tip path (every edge cut into
-    steps of at most ``dense_step_mm``) from the start configuration, to
-    ``tol_mm`` (tight, so IK error does not show in the curvature metric); the
+    steps of at most ``dense_step_mm``) from the start configuration, aiming
+    at ``tol_mm`` (tight, so IK error does not show in the curvature metric)
+    and accepting the edge checks' tolerance (a joint limit may stop the tip
+    that far short); the
     plan's metrics then check every configuration for collisions. The plan's
     ``info`` says whether the path is exact, whether the continuation reached
     every target, and ``valid`` (all checks passed) with the reason otherwise.
     """
     t0 = time.perf_counter()
     # The first waypoint is the start, its configuration the scene's start configuration.
-    track = track_tip_path(robot, result.configurations[0], result.x, step_mm=dense_step_mm, tol_mm=tol_mm)
+    track = track_tip_path(robot, result.configurations[0], result.x, step_mm=dense_step_mm, tol_mm=tol_mm,
+                           accept_mm=result.settings.get("tol_mm", DEFAULTS["tol_mm"]))
     check_s = time.perf_counter() - t0
     key_frames = track.q[track.waypoint_index]
     tree_dev = (kin.configuration_to_uv(key_frames)
@@ -514,6 +522,7 @@ def plan_from_result(robot: Robot, scene: Scene, result: RRTStarResult, seed=Non
         "timings": {**result.timings, "continuation_check_s": check_s}, "counters": result.counters,
         "ik_continuation": {
             "ok": track.success, "message": track.message, "step_mm": dense_step_mm, "tol_mm": tol_mm,
+            "accept_mm": result.settings.get("tol_mm", DEFAULTS["tol_mm"]),
             "max_tip_error_mm": float(np.max(track.residual_mm)),
             "max_deviation_from_tree": float(np.max(np.abs(tree_dev))),
         },
