@@ -539,7 +539,7 @@ def case3_plan():
 def _fast_reference(plan):
     from tdcr_planner.control.reference import Reference
 
-    return Reference.from_plan(plan, 0.04, speed=1.0, hold_s=0.4)  # keeps the real-time runs short
+    return Reference.from_plan(plan, 0.04, speed=1.0, tip_speed=80.0, hold_s=0.4)  # short real-time runs
 
 
 def _udp_run(plan, seed, log_path=None, callback=None, **faults):
@@ -614,3 +614,64 @@ def test_network_outage_stops_the_run_and_keeps_the_log(case3_plan, tmp_path):
     assert 21 + 10 <= len(log["cycle"]) <= 21 + 14
     np.testing.assert_array_equal(log["cycle"], np.arange(len(log["cycle"])))
     np.testing.assert_allclose(plant.steps[-1], held)
+
+
+def _start_sim_server(*argv):
+    proc = subprocess.Popen([sys.executable, "-m", "tdcr_planner.cli", "sim-server", "--port", "0",
+                             "--max-seconds", "60", *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    ready, _, _ = select.select([proc.stdout], [], [], 30.0)
+    assert ready, "sim-server did not start"
+    line = proc.stdout.readline()
+    assert line.startswith("sim-server listening on udp://127.0.0.1:"), line
+    return proc, line.split()[3]
+
+
+@pytest.mark.slow
+def test_run_command_over_udp_against_sim_server(tmp_path, capsys):
+    import json
+
+    from tdcr_planner.cli import main
+    from tdcr_planner.control.runlog import read_run_log
+
+    plan = Path(__file__).parent / "data" / "case3_plan_seed1.json"
+    proc, url = _start_sim_server("--scene", "case3", "--seed", "2")
+    try:
+        code = main(["run", "--plan", str(plan), "--link", url, "--log", str(tmp_path / "run.csv"),
+                     "--speed", "1", "--tip-speed", "80", "--hold", "0.2", "--json"])
+        out = capsys.readouterr().out
+        proc.send_signal(signal.SIGINT)
+        server_out, _ = proc.communicate(timeout=10)
+    finally:
+        proc.kill()
+    assert code == 0
+    summary = json.loads(out.strip().splitlines()[-1])  # the summary is the last line
+    assert summary["result"] == "unknown"  # no ground truth over the wire
+    assert summary["final_tip_error_mm"] < 5.0 and summary["missed_deadlines"] <= 3
+    assert 24.0 < summary["achieved_rate_hz"] < 26.0
+    assert summary["link_counters"]["sent"] == summary["cycles"] + 2  # hello, commands, bye
+    assert len(read_run_log(tmp_path / "run.csv")["cycle"]) == summary["cycles"]
+    assert f'"commands": {summary["cycles"]}' in server_out and '"watchdog_trips"' not in server_out
+
+
+def test_run_command_refuses_a_robot_away_from_the_plan_start(tmp_path, capsys):
+    from tdcr_planner.cli import main
+
+    plan = Path(__file__).parent / "data" / "case3_plan_seed1.json"
+    server, plant = make_server(q_a0=np.array([0.0, 0.0, 0.0, 0.0, 0.0]))  # straight, not the plan's start
+    with server:
+        code = main(["run", "--plan", str(plan), "--link", server.url, "--log", str(tmp_path / "run.csv")])
+    err = capsys.readouterr().err
+    assert code == 5
+    assert err.startswith("tdcr-planner: error: run stopped: robot encoders differ from the plan's start by ")
+    assert "tolerance 0.5 mm): move the robot to the plan's start configuration first" in err
+    assert server.counters()["commands"] == 0 and np.all(plant.q_a == 0.0)
+
+
+def test_run_command_link_errors(tmp_path, capsys):
+    from tdcr_planner.cli import main
+
+    plan = Path(__file__).parent / "data" / "case3_plan_seed1.json"
+    log = str(tmp_path / "r.csv")
+    assert main(["run", "--plan", str(plan), "--link", "udp://127.0.0.1", "--log", log]) == 2
+    assert "--link must be udp://HOST:PORT, got 'udp://127.0.0.1'" in capsys.readouterr().err

@@ -2,8 +2,11 @@
 
 Exit codes: 0 the run finished and the true body never entered an obstacle
 (or the link gives no ground truth); ``EXIT_COLLIDED`` = 4 the simulated robot's
-true body intersected an obstacle; 2 bad input; 130 interrupted (the log and
-the summary of the completed cycles are still written).
+true body intersected an obstacle; 2 bad input; ``EXIT_LINK`` = 5 the robot
+link failed (no answer, robot not at the plan's start, feedback lost for too
+many periods, robot in its safe state; the log of the completed cycles is
+kept); 130 interrupted (the log and the summary of the completed cycles are
+still written).
 """
 
 from __future__ import annotations
@@ -16,7 +19,8 @@ from ..cli import CliError
 from ..control.loop import EXIT_COLLIDED
 
 EXIT_INTERRUPTED = 130
-LINKS = ("sim",)
+EXIT_LINK = 5
+LINKS = ("sim", "udp://HOST:PORT")
 
 
 def register(sub) -> None:
@@ -24,12 +28,15 @@ def register(sub) -> None:
 
     p = sub.add_parser("run", help="run a plan in closed loop on the simulated robot and log each cycle",
                        epilog=f"exit codes: 0 safe, {EXIT_COLLIDED} collided (true body inside an obstacle), "
-                              f"2 bad input, {EXIT_INTERRUPTED} interrupted")
+                              f"2 bad input, {EXIT_LINK} robot link failed, {EXIT_INTERRUPTED} interrupted")
     p.add_argument("--plan", type=Path, required=True, help="plan file (JSON) from `tdcr-planner plan`")
     p.add_argument("--scene", default=None, metavar="FILE|case1|case2|case3",
                    help="obstacles to run against (default: the plan's scene)")
     p.add_argument("--refiner", default="mpc", help=f"one of: {', '.join(CONTROLLERS)} (default: mpc)")
-    p.add_argument("--link", default="sim", help="robot link: sim (in-process friction robot, default)")
+    p.add_argument("--link", default="sim",
+                   help="robot link: sim (in-process friction robot, default) or udp://HOST:PORT (a robot "
+                        "or `tdcr-planner sim-server` speaking PROTOCOL.md, in real time; it must be at the "
+                        "plan's start within 0.5 mm per actuation)")
     p.add_argument("--log", type=Path, required=True, help="per-cycle CSV log to write")
     p.add_argument("--plot", type=Path, default=None, help="also write the run figure (PNG)")
     p.add_argument("--seed", type=int, default=0, help="seed of the simulated robot and sensors (default 0)")
@@ -50,6 +57,10 @@ def make_link(spec: str, plan, seed: int):
 
     if spec == "sim":
         return SimLink(plan.robot, rng=seed, q_a0=plan.actuations[0])
+    if spec.startswith("udp:"):
+        from ..link.udp import link_from_url
+
+        return link_from_url(spec, plan.robot, start=plan.actuations[0])
     raise CliError(f"unknown --link {spec!r} (valid: {', '.join(LINKS)})")
 
 
@@ -78,8 +89,15 @@ def run(args) -> int:
     controller = make_controller(args.refiner, plan.robot, scene, link.period, **settings)
     reference = Reference.from_plan(plan, link.period, speed=args.speed, tip_speed=args.tip_speed,
                                     hold_s=args.hold)
-    result = run_closed_loop(plan, link, controller, log_path=args.log, reference=reference, scene=scene)
+    from ..link.base import LinkError
+
+    try:
+        result = run_closed_loop(plan, link, controller, log_path=args.log, reference=reference, scene=scene)
+    except LinkError as exc:
+        raise CliError(f"run stopped: {exc} (log of the completed cycles: {args.log})", EXIT_LINK) from None
     summary = result.summary()
+    if link.realtime:
+        summary["link_counters"] = {k: v for k, v in link.counters().items() if v}
     if args.plot is not None:
         from ..control.runlog import read_run_log
         from ..viz.run_plots import plot_run
@@ -113,4 +131,7 @@ def _text(s: dict, scene, args) -> str:
         f"statuses {s['status_counts']}; missing feedback {s['missing_feedback']}",
         f"  log: {args.log}" + (f", plot: {args.plot}" if args.plot else ""),
     ]
+    if "link_counters" in s:  # a real-time link
+        lines.insert(-1, f"  real time: achieved {s['achieved_rate_hz']:.2f} Hz, missed deadlines "
+                         f"{s['missed_deadlines']}; link {s['link_counters']}")
     return "\n".join(lines)
