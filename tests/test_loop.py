@@ -132,3 +132,13 @@ def test_realtime_link_is_paced_and_missed_deadlines_counted(case1_plan):
 def test_controller_and_link_periods_must_agree(case1_plan):
     with pytest.raises(ValueError, match=r"^controller period 0.05 s differs from the link's 0.04 s$"):
         run_closed_loop(case1_plan, sim(case1_plan), OpenLoop(case1_plan.robot, period=0.05))
+
+
+def test_a_failed_qp_is_logged_with_its_reason(case1_plan, tmp_path):
+    from tdcr_planner.control import MPCSettings
+
+    ctl = MPCRefiner(case1_plan.robot, case1_plan.scene, MPCSettings(osqp_max_iter=1))
+    res = run_closed_loop(case1_plan, sim(case1_plan), ctl, log_path=tmp_path / "run.csv", max_cycles=3)
+    assert res.status_counts == {"fallback": 3}
+    log = read_run_log(tmp_path / "run.csv")
+    assert list(log["message"]) == ["OSQP: maximum iterations reached; sent the plan's command"] * 3

@@ -71,3 +71,21 @@ def test_demo_runs_the_whole_pipeline_into_one_folder(tmp_path, capsys):
     log = read_run_log(tmp_path / "run_case3.csv")
     assert log["true_min_clearance_mm"].min() > 0
     assert "hybrid loop safe" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_table5_quick_writes_table_figures_and_logs(tmp_path):
+    from tdcr_planner.experiments import get_table
+
+    calls = []
+    summary = get_table("table5")(tmp_path, None, True, lambda f, t: calls.append(f))
+    assert set(summary["methods"]) == {"rrtstar_open_loop", "code_open_loop", "hybrid", "nsp"}
+    assert summary["paper"]["code_open_loop"] == {"collided": True, "intruded": 1}
+    hybrid = summary["methods"]["hybrid"]
+    assert hybrid["runs"] == 1 and hybrid["collided_runs"] == 0 and hybrid["fallback_cycles"] == 0
+    assert summary["hybrid_safe_on_every_scene"] and set(summary["scenes"]) == {"case1", "case2", "case3"}
+    assert calls[-1] == 1.0
+    for name in ("table5.md", "table5.json", "fig11.png", "fig13.png", "fig14.png",
+                 "case3_seed0_hybrid.csv", "case2_seed0_nsp.csv"):
+        assert (tmp_path / name).stat().st_size > 0, name
+    assert "| Hybrid: CoDE + UKF + MPC/SQP | safe | 0 | 0 / 1 |" in (tmp_path / "table5.md").read_text()

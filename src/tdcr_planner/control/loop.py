@@ -44,7 +44,7 @@ _XYZ = ("x", "y", "z")
 
 def log_columns(n_obstacles: int) -> list[str]:
     """Header of the run log for a scene with ``n_obstacles`` obstacles."""
-    cols = ["cycle", "t", "status", "measured", "link_status", "ukf_status",
+    cols = ["cycle", "t", "status", "message", "measured", "link_status", "ukf_status",
             "est_min_clearance_mm", "true_min_clearance_mm", "estimator_ms", "refiner_ms", "sqp_iterations"]
     # Measured encoders under their bare names: the run-log contract `tdcr-planner estimate` reads.
     cols += list(_ACT) + [f"cmd_{a}" for a in _ACT] + [f"ref_{a}" for a in _ACT]
@@ -262,7 +262,8 @@ def run_closed_loop(plan, link, controller: Controller, estimator: ShapeEstimato
 
 def _row(k, fb, res, encoders, estimator, controller, points, window, reference, est_gap, true_gap,
          true_tip, est_ms, ref_ms) -> dict:
-    row = {"cycle": k, "t": k * reference.period, "status": res.status, "measured": fb is not None,
+    row = {"cycle": k, "t": k * reference.period, "status": res.status,
+           "message": None if res.success else res.message, "measured": fb is not None,
            "link_status": None if fb is None else int(fb.status), "ukf_status": estimator.last_update_status,
            "est_min_clearance_mm": float(est_gap.min()) if est_gap.size else None,
            "true_min_clearance_mm": None if true_gap is None or not true_gap.size else float(true_gap.min()),

@@ -22,7 +22,7 @@ from ..errors import ConfigError
 __all__ = ["RunLog", "read_run_log"]
 
 #: Columns holding text; every other column is numeric.
-TEXT_COLUMNS = ("status", "ukf_status")
+TEXT_COLUMNS = ("status", "message", "ukf_status")
 
 
 def _field(value) -> str:

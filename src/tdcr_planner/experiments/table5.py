@@ -134,8 +134,10 @@ def run(out_dir: Path, runs: int | None, quick: bool, progress) -> dict:
     verdict = (f"Case 3 on the simulated friction robot, {len(seeds)} seed(s): the hybrid framework "
                + ("never collided" if hybrid_collided == 0 else f"collided in {hybrid_collided} run(s)")
                + (" and was safe on every built-in scene; " if hybrid_safe_everywhere else "; ")
-               + (f"{', '.join(intruding)} intruded, as in the paper." if len(intruding) == 3 else
-                  f"intruding baselines: {', '.join(intruding) or 'none'} (the paper: all three)."))
+               + (f"{', '.join(intruding)} intruded" if len(intruding) == 3 else
+                  f"intruding baselines: {', '.join(intruding) or 'none'} (the paper: all three)")
+               + " (collided runs: " + ", ".join(f"{LABELS[m]} {methods[m]['collided_runs']}/{len(seeds)}"
+                                                 for m in METHODS) + ").")
     summary = {
         "format": "tdcr-table5", "version": 1, "scene": "case3", "seeds": seeds, "quick": quick,
         "paper": PAPER, "methods": methods, "scenes": _scene_table(scenes_rows),
