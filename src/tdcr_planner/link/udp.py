@@ -37,6 +37,9 @@ DEFAULT_PORT = 47600
 #: plan's start before a run refuses to move, mm.
 START_TOLERANCE_MM = 0.5
 _NAMES = ("q11", "q12", "q21", "q22", "z_T")
+# QP solvers overshoot a rate bound by micrometres (their tolerance); such a command is still
+# clamped, but counted as clamped only when the change is larger than this, mm.
+_CLAMP_COUNT_MM = 1e-4
 
 
 @dataclass(frozen=True)
@@ -179,7 +182,7 @@ class UdpLink(RobotLink):
         # one scale on all axes keeps the step on the line to the target (inside the convex limit set)
         scale = min(1.0, float(np.min(max_step / np.maximum(np.abs(delta), 1e-300))))
         target = self._last_sent + scale * delta
-        if scale < 1.0 or np.any(np.abs(target - q) > 1e-9):
+        if np.any(np.abs(target - q) > _CLAMP_COUNT_MM):
             self._counters["clamped_commands"] += 1
         self._last_sent = target
         self._send_times.append(time.monotonic())
