@@ -44,7 +44,7 @@ def test_open_loop_collides_with_exit_code_4(plan_file, tmp_path, capsys):
 
 @pytest.mark.parametrize("argv, message", [
     (["--refiner", "pid"], "unknown --refiner 'pid' (valid: mpc, nsp, none)"),
-    (["--link", "serial"], "unknown --link 'serial' (valid: sim)"),
+    (["--link", "serial"], "unknown --link 'serial' (valid: sim, udp://HOST:PORT)"),
     (["--speed", "1.5"], "--speed must be in (0, 1], got 1.5"),
     (["--refiner", "nsp", "--k-obs", "10"], "--k-obs applies to the mpc refiner only, not nsp"),
 ])
