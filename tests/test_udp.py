@@ -675,3 +675,10 @@ def test_run_command_link_errors(tmp_path, capsys):
     log = str(tmp_path / "r.csv")
     assert main(["run", "--plan", str(plan), "--link", "udp://127.0.0.1", "--log", log]) == 2
     assert "--link must be udp://HOST:PORT, got 'udp://127.0.0.1'" in capsys.readouterr().err
+
+
+def test_sim_server_cli_reports_a_bind_failure(capsys):
+    from tdcr_planner.cli import main
+
+    assert main(["sim-server", "--host", "192.0.2.1", "--port", "0"]) == 1  # TEST-NET-1: not ours
+    assert capsys.readouterr().err.startswith("tdcr-planner: error: cannot bind udp://192.0.2.1:0: ")
