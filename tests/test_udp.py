@@ -682,3 +682,10 @@ def test_sim_server_cli_reports_a_bind_failure(capsys):
 
     assert main(["sim-server", "--host", "192.0.2.1", "--port", "0"]) == 1  # TEST-NET-1: not ours
     assert capsys.readouterr().err.startswith("tdcr-planner: error: cannot bind udp://192.0.2.1:0: ")
+
+
+@pytest.mark.parametrize(("option", "value"), [("rate", 0.0), ("watchdog_s", -1.0), ("reject_s", 0.0),
+                                               ("loss", 1.0), ("latency_ms", np.nan), ("jitter_ms", -1.0)])
+def test_server_refuses_bad_settings(option, value):
+    with pytest.raises(ValueError, match=rf"^{option} = {value!r} is out of range$"):
+        SimServer(ROBOT, IdealPlant(Q0), IdealSensors(), **{option: value})

@@ -110,15 +110,17 @@ class SimServer:
     def __init__(self, robot, plant, sensors, *, host: str = "127.0.0.1", port: int = 0,
                  rate: float = 25.0, watchdog_s: float = 0.5, reject_s: float | None = None,
                  loss: float = 0.0, latency_ms: float = 0.0, jitter_ms: float = 0.0, rng=None):
+        reject_s = watchdog_s if reject_s is None else reject_s
         for name, value, ok in (("rate", rate, rate > 0), ("watchdog_s", watchdog_s, watchdog_s > 0),
-                                ("loss", loss, 0 <= loss < 1), ("latency_ms", latency_ms, latency_ms >= 0),
+                                ("reject_s", reject_s, reject_s > 0), ("loss", loss, 0 <= loss < 1),
+                                ("latency_ms", latency_ms, latency_ms >= 0),
                                 ("jitter_ms", jitter_ms, jitter_ms >= 0)):
             if not (math.isfinite(value) and ok):
                 raise ValueError(f"{name} = {value!r} is out of range")
         self.robot, self.plant, self.sensors = robot, plant, sensors
         self.period = 1.0 / rate
         self.watchdog_s = float(watchdog_s)
-        self._reject_step = robot.actuation_rate_max * (watchdog_s if reject_s is None else reject_s)
+        self._reject_step = robot.actuation_rate_max * reject_s
         self._max_step = robot.actuation_rate_max * self.period
         self.loss, self._latency, self._jitter = float(loss), latency_ms / 1e3, jitter_ms / 1e3
         self._rng = np.random.default_rng(rng)

@@ -7,8 +7,10 @@ waits on the network. Safety on this side:
 - every command is clipped onto the robot's actuation limits and its step from
   the previous command is scaled down to the rate limits (``actuation_rate_max *
   period``) before it is sent;
-- a feedback is fresh for two control periods after it arrives; a period
-  without a new feedback returns None (the loop runs its prediction step only);
+- each feedback is returned once, by the first :meth:`UdpLink.receive` after it
+  arrived, so the loop never sees one older than about a period (PROTOCOL.md
+  allows two; ages are taken on arrival because the robot's clock is not the
+  controller's); a period without a new one returns None (prediction only);
 - after ``max_missing`` periods without feedback, or when the robot reports its
   safe state (estop) or says bye, the link re-sends the last target (hold) and
   raises :class:`LinkError` so the loop stops the motion.
