@@ -44,11 +44,15 @@ def test_menger_curvature_of_points_on_a_circle_is_one_over_radius():
     assert np.allclose(pm.discrete_curvature([[0, 0, 0], [1, 0, 0], [2, 0, 0], [2, 0, 0]]), 0.0)
 
 
+def spline_curvature(p, spacing=pm.DEFAULT_SPACING_MM):
+    return pm.discrete_curvature(pm.resample_path(p, spacing, kind="spline"))
+
+
 @pytest.mark.parametrize("radius", [20.0, 50.0, 120.0])
 def test_gamma_of_a_circle_is_zero_and_its_curvature_one_over_radius(radius):
     p = circle(radius, 4000)
     assert pm.curvature_std(p) < 1e-6
-    assert np.allclose(pm.spline_curvature(p), 1 / radius, rtol=1e-4)
+    assert np.allclose(spline_curvature(p), 1 / radius, rtol=1e-4)
 
 
 @pytest.mark.parametrize("radius", [20.0, 50.0, 120.0])
@@ -57,29 +61,48 @@ def test_gamma_of_a_coarsely_sampled_circle_is_still_near_zero(radius):
     # linear resampling would see chords and vertices and report about 0.6 / R.
     p = circle(radius, int(1.5 * np.pi * radius / 4) + 1)
     assert pm.curvature_std(p) < 0.01 / radius
-    assert np.mean(pm.spline_curvature(p)) == pytest.approx(1 / radius, rel=2e-3)
+    assert np.mean(spline_curvature(p)) == pytest.approx(1 / radius, rel=2e-3)
     linear = np.std(pm.discrete_curvature(pm.resample_path(p)))
     assert linear == pytest.approx(0.6 / radius, rel=0.1)
+
+
+def test_spline_resampling_keeps_the_ends_and_the_spacing():
+    p = circle(50.0, 30)
+    r = pm.resample_path(p, 2.0, kind="spline")
+    assert np.allclose(r[[0, -1]], p[[0, -1]])
+    assert np.allclose(np.linalg.norm(np.diff(r, axis=0), axis=1), 2.0, rtol=1e-2)
+    assert np.allclose(np.linalg.norm(r[:, :2], axis=1), 50.0, atol=1e-3)  # on the circle
+    with pytest.raises(ValueError, match=r"^unknown kind 'cubic' \(valid: 'linear', 'spline'\)$"):
+        pm.resample_path(p, 2.0, kind="cubic")
 
 
 def test_gamma_of_a_straight_line_is_zero():
     p = np.linspace([0.0, 0.0, 200.0], [40.0, -30.0, 260.0], 37)
     assert pm.curvature_std(p) < 1e-12
     assert pm.curvature_std(p[:2]) == 0.0  # two points: a line
-    assert pm.curvature_std(p[:1]) == 0.0 and pm.spline_curvature(p[:1]).size == 0
+    assert pm.curvature_std(p[:1]) == 0.0 and pm.curvature_std(np.zeros((0, 3))) == 0.0
     with pytest.raises(ValueError, match=r"^spacing must be > 0, got -1$"):
-        pm.spline_curvature(p, -1)
+        pm.curvature_std(p, -1)
 
 
-def test_gamma_of_a_cornered_polyline_is_large():
-    # Two straight 20 mm legs at 90 degrees given every 1 mm (as an RRT* plan's tip path is):
-    # the curvature peaks at the corner and vanishes along the legs.
-    legs = np.concatenate([np.linspace([0.0, 0, 0], [20.0, 0, 0], 21),
-                           np.linspace([20.0, 0, 0], [20.0, 20, 0], 21)[1:]])
-    c = pm.spline_curvature(legs, 2.0)
-    assert c.size == 21 and np.argmax(c) == 10
-    assert c.max() > 0.5 and np.all(c[:6] < 1e-3) and np.all(c[-6:] < 1e-3)
-    assert pm.curvature_std(legs) > 0.1
+def legs(step: float) -> np.ndarray:
+    """Two straight 20 mm legs at 90 degrees, given every ``step`` mm."""
+    n = int(round(20 / step)) + 1
+    return np.concatenate([np.linspace([0.0, 0, 0], [20.0, 0, 0], n),
+                           np.linspace([20.0, 0, 0], [20.0, 20, 0], n)[1:]])
+
+
+def test_gamma_of_a_cornered_polyline_is_large_and_set_by_the_spacing():
+    # As an RRT* plan's tip path: the curvature peaks at the corner (about angle / spacing) and
+    # vanishes along the legs, the same however densely the polyline is given.
+    c = spline_curvature(legs(1.0))
+    assert c.size == 19 and np.argmax(c) == 9
+    assert c.max() == pytest.approx((np.pi / 2) / 2.0, rel=0.25)
+    assert np.all(c[:6] < 1e-3) and np.all(c[-6:] < 1e-3)
+    g = pm.curvature_std(legs(1.0))
+    assert g > 0.1
+    for step in (0.5, 2.0):
+        assert pm.curvature_std(legs(step)) == pytest.approx(g, rel=0.1)
     # A quarter circle between the same ends is smooth.
     t = np.linspace(0, np.pi / 2, 32)[:, None]
     arc = np.hstack([20 * np.sin(t), 20 * (1 - np.cos(t)), 0 * t])

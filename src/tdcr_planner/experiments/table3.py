@@ -10,9 +10,9 @@ time as that seed's CoDE run. Every plan is checked by the shared whole-body
 check of :func:`~tdcr_planner.planning.plan.plan_metrics`.
 
 Metrics (shared by every method, :mod:`tdcr_planner.planning.metrics`): tip
-path length (mm); gamma, the standard deviation of the curvature of the
-cubic spline through the tip path, sampled every ``DEFAULT_SPACING_MM`` mm
-(1/mm, eq. 44);
+path length (mm); gamma, the standard deviation of the discrete curvature
+of the tip path resampled every ``DEFAULT_SPACING_MM`` mm along the cubic
+spline through its points (1/mm, eq. 44);
 computation time (s, wall clock on this machine); kappa = 1e4 / (length x
 time). Mean, standard deviation, min and max over the valid runs (collision
 free, goal reached; for RRT* also an exact solution whose configuration
@@ -118,9 +118,9 @@ def _markdown(summary: dict, runs: int, budget: float, quick: bool, verdict: str
         f"{runs} seeds per case; mean ± standard deviation over the valid runs; paper value in brackets. "
         f"RRT* budget {budget:g} s; the third row of each case is RRT* stopped at the same wall time as "
         "CoDE's run with the same seed." + (" **Quick mode** (fewer seeds, shorter runs)." if quick else ""),
-        "gamma: std of the curvature of the cubic spline through the plan's tip positions, sampled every "
-        f"{DEFAULT_SPACING_MM:g} mm (1/mm); kappa = 1e4 / (length × time). Times are wall-clock on this "
-        "machine.", "",
+        "gamma: std of the discrete (Menger) curvature of the tip path resampled every "
+        f"{DEFAULT_SPACING_MM:g} mm along the cubic spline through the plan's tip positions (1/mm); "
+        "kappa = 1e4 / (length × time). Times are wall-clock on this machine.", "",
         "| case | method | valid | tip path length (mm) | gamma (1/mm) | time (s) | kappa |",
         "|---|---|---|---|---|---|---|",
     ]
