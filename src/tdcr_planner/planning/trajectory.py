@@ -197,7 +197,7 @@ class GoalFrames:
     :meth:`MidTipTable.reach_with_segment1` solves segment 2 and z_T for a
     given segment 1, but most segment-1 bends cannot reach a given goal at
     all. So a table of goal configurations is sampled once on a (theta1, phi1)
-    grid (every z_T root found from three hints, plus ``fallback``); genes
+    grid (the lowest and the highest z_T root, plus ``fallback``); genes
     whose own segment 1 reaches the goal keep it, the others take the table
     entry nearest in bending-vector space, so every decoded frame is on the
     goal.
@@ -216,7 +216,7 @@ class GoalFrames:
     """
 
     def __init__(self, table: MidTipTable, goal, fallback=None, tol: float = 1e-3,
-                 grid: tuple[int, int] = (41, 90)):
+                 grid: tuple[int, int] = (31, 72)):
         from scipy.spatial import cKDTree
 
         robot = table.robot
@@ -224,7 +224,7 @@ class GoalFrames:
         th, ph = np.meshgrid(np.linspace(0.0, robot.bend_max, grid[0]),
                              np.linspace(-np.pi, np.pi, grid[1], endpoint=False), indexing="ij")
         found = []
-        for hint in np.linspace(robot.z_min, robot.z_max, 3):
+        for hint in (robot.z_min, robot.z_max):  # the lowest and the highest z_T root
             q, err = table.reach_with_segment1(th.ravel(), ph.ravel(), hint, self.goal)
             found.append(q[err <= tol])
         if fallback is not None:
