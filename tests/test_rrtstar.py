@@ -195,14 +195,14 @@ def test_cli_plan_rrtstar_writes_a_checked_plan_file(tmp_path, capsys):
 
     out = tmp_path / "plan.json"
     rc = main(["plan", "--scene", _scene_file(tmp_path), "--method", "rrtstar", "--seed", "7",
-               "--time-budget", "2", "--out", str(out)])
+               "--time-budget", "6", "--out", str(out)])
     captured = capsys.readouterr()
     assert rc == 0, captured.err
     assert captured.err == ""
     plan = Plan.load(out)
     assert plan.method == "rrtstar" and plan.seed == 7
     assert plan.info["exact"] is True and plan.info["valid"] is True
-    assert plan.info["time_budget_s"] == 2.0
+    assert plan.info["time_budget_s"] == 6.0
     assert '"method": "rrtstar"' in captured.out
 
 

@@ -217,11 +217,12 @@ class RRTStarResult:
     nfev : int
         Validity-checker calls (state and motion checks).
     time_s : float
-        Wall time of the search up to this result, s.
+        Wall time of the call up to this result (set-up and search), s.
     timings : dict
-        ``solve_s`` (in OMPL), ``motion_check_s`` (in our validator),
-        ``first_exact_s`` (time of the first exact solution, checked between
-        solve chunks, or None).
+        ``setup_s`` (start and goal IK, sampling box), ``solve_s`` (in OMPL),
+        ``motion_check_s`` (in our validator, part of ``solve_s``),
+        ``first_exact_s`` (time from the call of the first exact solution,
+        checked between half-second solve chunks, or None).
     counters : dict
         Motion checks by kind and outcome, configurations checked.
     settings : dict
@@ -348,7 +349,9 @@ def solve_rrtstar(robot: Robot, scene: Scene, *, rng=None, time_budget_s: float 
     rng : None, int or numpy.random.Generator
         Source of OMPL's seed (same seed and ``max_iterations``, same result).
     time_budget_s : float
-        Wall time of the search; RRT* keeps improving until it runs out.
+        Wall time of this call, s, the start and goal IK of the set-up
+        included (so that it compares with other methods' total times); RRT*
+        keeps improving its path until it runs out.
     range_mm : float
         RRT*'s maximum edge length, mm.
     goal_bias : float
@@ -367,8 +370,9 @@ def solve_rrtstar(robot: Robot, scene: Scene, *, rng=None, time_budget_s: float 
     max_iterations : int, optional
         Also stop after this many RRT* iterations (repeatable runs).
     checkpoints : sequence of float
-        Times (s, below the budget) at which the best path so far is also
-        returned, in ``snapshots`` (one search serves several budgets).
+        Times (s from the call, below the budget) at which the best path so
+        far is also returned, in ``snapshots`` (one search serves several
+        budgets).
     progress : callable, optional
         ``progress(fraction, text)``, called about twice a second.
     verbose : bool
@@ -379,6 +383,7 @@ def solve_rrtstar(robot: Robot, scene: Scene, *, rng=None, time_budget_s: float 
     RRTStarResult
         Failure to find an exact path is ``success=False``, not an exception.
     """
+    t_call = time.perf_counter()
     if not time_budget_s > 0:
         raise ValueError(f"time_budget_s must be > 0, got {time_budget_s}")
     for name, value in (("range_mm", range_mm), ("step_mm", step_mm), ("tol_mm", tol_mm),
@@ -403,10 +408,11 @@ def solve_rrtstar(robot: Robot, scene: Scene, *, rng=None, time_budget_s: float 
     # Every OMPL object lives in this call only: nanobind then frees them before interpreter
     # exit instead of reporting them as leaked.
     stops = sorted(t for t in checkpoints if 0 < t < time_budget_s)
-    return _search(tree, goal, lo, hi, seed, settings, stops, progress)
+    return _search(tree, goal, lo, hi, seed, settings, stops, progress, t_call)
 
 
-def _search(tree: _TreeConfigurations, goal, lo, hi, seed, settings, checkpoints, progress) -> RRTStarResult:
+def _search(tree: _TreeConfigurations, goal, lo, hi, seed, settings, checkpoints, progress,
+            t0: float) -> RRTStarResult:
     ou.RNG.setSeed(seed)  # before the planner and its samplers create their generators
     space = ob.RealVectorStateSpace(3)
     bounds = ob.RealVectorBounds(3)
@@ -436,7 +442,7 @@ def _search(tree: _TreeConfigurations, goal, lo, hi, seed, settings, checkpoints
     ss.setOptimizationObjective(ob.PathLengthOptimizationObjective(si))
 
     budget, max_it = settings["time_budget_s"], settings["max_iterations"]
-    t0 = time.perf_counter()
+    setup_s = time.perf_counter() - t0
     solve_s, first_exact, status = 0.0, None, None
     snapshots: list[RRTStarResult] = []
     for stop in [*checkpoints, budget]:
@@ -459,7 +465,9 @@ def _search(tree: _TreeConfigurations, goal, lo, hi, seed, settings, checkpoints
             hit_max = max_it is not None and planner.numIterations() >= max_it
             if elapsed >= stop or hit_max:
                 break
-        snapshots.append(_snapshot(tree, ss, si, planner, goal, str(status), elapsed, solve_s, first_exact,
+        timings = {"setup_s": setup_s, "solve_s": solve_s, "motion_check_s": tree.check_s,
+                   "first_exact_s": first_exact}
+        snapshots.append(_snapshot(tree, ss, si, planner, goal, str(status), elapsed, timings,
                                    {**settings, "time_budget_s": float(stop)}))
         if hit_max:
             break
@@ -469,13 +477,12 @@ def _search(tree: _TreeConfigurations, goal, lo, hi, seed, settings, checkpoints
     return final
 
 
-def _snapshot(tree, ss, si, planner, goal, status, elapsed, solve_s, first_exact, settings) -> RRTStarResult:
+def _snapshot(tree, ss, si, planner, goal, status, elapsed, timings, settings) -> RRTStarResult:
     data = ob.PlannerData(si)
     planner.getPlannerData(data)
     nodes = int(data.numVertices())
     counters = dict(tree.counters)
     nfev = counters.get("state_checks", 0) + counters.get("motion_checks", 0)
-    timings = {"solve_s": solve_s, "motion_check_s": tree.check_s, "first_exact_s": first_exact}
     common = {"nodes": nodes, "nit": int(planner.numIterations()), "nfev": nfev, "time_s": elapsed,
               "timings": timings, "counters": counters, "settings": dict(settings)}
     if not ss.haveSolutionPath():
@@ -500,8 +507,9 @@ def plan_from_result(robot: Robot, scene: Scene, result: RRTStarResult, seed=Non
     steps of at most ``dense_step_mm``) from the start configuration, aiming
     at ``tol_mm`` (tight, so IK error does not show in the curvature metric)
     and accepting the edge checks' tolerance (a joint limit may stop the tip
-    that far short); the
-    plan's metrics then check every configuration for collisions. The plan's
+    that far short); the plan's metrics then check every configuration for
+    collisions. Its ``time_s`` is the search's wall time plus this
+    recomputation. The plan's
     ``info`` says whether the path is exact, whether the continuation reached
     every target, and ``valid`` (all checks passed) with the reason otherwise.
     """
@@ -528,7 +536,7 @@ def plan_from_result(robot: Robot, scene: Scene, result: RRTStarResult, seed=Non
         },
     }
     plan = Plan.build("rrtstar", seed, robot, scene, key_frames, track.q, fitness=result.fun,
-                      time_s=result.time_s, evaluations=result.nfev, info=info)
+                      time_s=result.time_s + check_s, evaluations=result.nfev, info=info)
     reasons = [r for r, bad in (("no exact solution", not result.exact),
                                 ("IK continuation missed the path", not track.success),
                                 ("the recomputed configurations collide", not plan.metrics["collision_free"]))
