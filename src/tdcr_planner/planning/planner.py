@@ -107,9 +107,11 @@ def plan_evolutionary(robot, scene, method: str = "code", *, rng=None, progress=
     Returns
     -------
     Plan
-        ``metrics["fitness"]`` is the cost of the final plan (whose dense
-        configurations come from ``robot.inverse``); ``info`` holds the solver's
-        numbers, every cost term and the settings.
+        ``metrics["fitness"]`` is the cost of the written plan, the very
+        sequence the search evaluated (same decoding and IK), so it equals the
+        solver's best; ``metrics`` come from the shared, independent check of
+        :func:`~tdcr_planner.planning.plan.plan_metrics`; ``info`` holds the
+        solver's numbers, every cost term and the settings.
     """
     if method not in ("code", "de"):
         raise ValueError(f"unknown evolutionary method {method!r} (valid: 'code', 'de')")
@@ -134,7 +136,9 @@ def plan_evolutionary(robot, scene, method: str = "code", *, rng=None, progress=
     else:
         popsize = 2 * TABLE1["popsize"] if popsize is None else popsize
         res = solve_de(problem, problem.bounds, popsize=popsize, **common)
-    traj = problem.trajectory(res.x, exact=True)
+    # The plan is the sequence the search scored: the table IK, not robot.inverse, whose least-squares
+    # segment 2 differs (slightly) where an interpolated (mid, tip) pair is not exactly reachable.
+    traj = problem.trajectory(res.x)
     terms = problem.terms_of(traj)
     info = {
         "solver": {"nit": res.nit, "nfev": res.nfev, "success": res.success, "message": res.message,

@@ -15,11 +15,13 @@ positions are ``W @ key positions`` with a fixed (M, N) matrix ``W``
 (:func:`spline_matrix`), which makes a whole population one matrix product.
 
 Two IK back ends produce the dense configurations: the foundation's
-``robot.inverse(tip, mid)`` (``exact=True``, used for the final plan), and
-:class:`MidTipTable`, a table inversion of the same closed forms that the
-optimiser uses on (population, M) batches because it is about 20 times faster
-(it returns the in-plane segment-2 solution, which is exact whenever the pair
-is reachable; tested against ``robot.inverse``).
+``robot.inverse(tip, mid)`` (``exact=True``), and :class:`MidTipTable`, a
+table inversion of the same closed forms, about 20 times faster on
+(population, M) batches, which the planner uses both in the search and for
+the plan it writes. It returns the in-plane segment-2 solution: the same as
+``robot.inverse`` whenever the pair is reachable (tested); where an
+interpolated pair is not exactly reachable, ``robot.inverse`` minimises the
+tip miss instead.
 """
 
 from __future__ import annotations
