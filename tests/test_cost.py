@@ -104,6 +104,23 @@ def test_total_is_the_weighted_sum_of_terms(problem):
     assert t.turning[3] == pytest.approx(turning_term(mid_k))
 
 
+def test_best_feasible_is_the_cheapest_collision_free_vector_seen(robot):
+    scene = load_scene("case1")
+    q0, qg = scene.endpoint_configurations(robot)
+    pb = PlanningProblem(robot, scene, q0, scene.goal, goal_configuration=qg)
+    assert pb.best_feasible is None
+    rng = np.random.default_rng(8)
+    X = rng.uniform(pb.bounds[:, 0], pb.bounds[:, 1], (60, pb.dim))
+    t = pb.terms(X)
+    pb(X[:30])
+    pb(X[30:])
+    free = t.collision == 0
+    assert 0 < free.sum() < 60
+    k = int(np.argmin(np.where(free, t.total, np.inf)))
+    assert pb.best_feasible[0] == pytest.approx(t.total[k])
+    np.testing.assert_array_equal(pb.best_feasible[1], X[k])
+
+
 def test_collision_penalty_of_a_sequence_through_an_obstacle(problem, robot):
     """The least-bending tip line from start to goal hits the case1 sphere: exactly one P."""
     line = problem.scene.start + np.linspace(0, 1, 6)[:, None] * (problem.goal - problem.scene.start)

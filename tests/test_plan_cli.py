@@ -40,6 +40,7 @@ def test_case1_plan_is_collision_free_by_an_independent_dense_check(case1_plan):
     np.testing.assert_allclose(robot.tip_position(q[0]), scene.start, atol=1e-6)
     assert len(p.history) == 41 and np.all(np.diff(p.history) <= 0)
     assert p.metrics["evaluations"] == p.info["solver"]["nfev"]
+    assert p.info["selected"] == "best"
     assert p.metrics["fitness"] == pytest.approx(p.info["solver"]["optimiser_fitness"], rel=1e-12)
 
 

@@ -161,6 +161,8 @@ class PlanningProblem:
         self.goal = np.asarray(goal, float).reshape(3)
         self.n_key, self.samples, self.weights = int(key_frames), int(samples), weights
         self.penalty_per = penalty_per
+        #: (cost, x) of the best evaluated vector without collision penalty, or None (see __call__).
+        self.best_feasible: tuple[float, np.ndarray] | None = None
         self.table = MidTipTable(robot)
         self.goal_frames = GoalFrames(self.table, self.goal, fallback=goal_configuration)
         self._arc = robot.backbone_arc_lengths(points_per_segment)
@@ -230,5 +232,19 @@ class PlanningProblem:
         return self.terms_of(self.trajectory(x, exact, samples))
 
     def __call__(self, x) -> np.ndarray:
-        """Cost g (eq. 20) of decision vectors (..., D) -> (...): the optimisers' vectorised objective."""
-        return self.terms(x).total
+        """Cost g (eq. 20) of decision vectors (..., D) -> (...): the optimisers' vectorised objective.
+
+        Also keeps :attr:`best_feasible`, the lowest-cost vector evaluated so
+        far whose sequence has no collision penalty: with P = 50 the
+        optimiser may end on a short colliding sequence although it has seen
+        a valid one.
+        """
+        x = np.asarray(x, float)
+        t = self.terms(x)
+        free = (t.collision == 0).ravel()
+        if free.any():
+            flat = np.where(free, t.total.ravel(), np.inf)
+            k = int(np.argmin(flat))
+            if self.best_feasible is None or flat[k] < self.best_feasible[0]:
+                self.best_feasible = (float(flat[k]), x.reshape(-1, self.dim)[k].copy())
+        return t.total

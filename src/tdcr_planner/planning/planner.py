@@ -107,9 +107,11 @@ def plan_evolutionary(robot, scene, method: str = "code", *, rng=None, progress=
     Returns
     -------
     Plan
+        The solver's best vector, or, when that one collides, the best
+        collision-free vector the search evaluated (``info["selected"]``).
         ``metrics["fitness"]`` is the cost of the written plan, the very
-        sequence the search evaluated (same decoding and IK), so it equals the
-        solver's best; ``metrics`` come from the shared, independent check of
+        sequence the search evaluated (same decoding and IK); the other
+        ``metrics`` come from the shared, independent check of
         :func:`~tdcr_planner.planning.plan.plan_metrics`; ``info`` holds the
         solver's numbers, every cost term and the settings.
     """
@@ -136,13 +138,18 @@ def plan_evolutionary(robot, scene, method: str = "code", *, rng=None, progress=
     else:
         popsize = 2 * TABLE1["popsize"] if popsize is None else popsize
         res = solve_de(problem, problem.bounds, popsize=popsize, **common)
+    x, selected = res.x, "best"
+    if problem.terms(x).collision > 0 and problem.best_feasible is not None:
+        # A valid plan beats a cheaper colliding one.
+        x, selected = problem.best_feasible[1], "best collision-free"
     # The plan is the sequence the search scored: the table IK, not robot.inverse, whose least-squares
     # segment 2 differs (slightly) where an interpolated (mid, tip) pair is not exactly reachable.
-    traj = problem.trajectory(res.x)
+    traj = problem.trajectory(x)
     terms = problem.terms_of(traj)
     info = {
         "solver": {"nit": res.nit, "nfev": res.nfev, "success": res.success, "message": res.message,
                    "optimiser_fitness": res.fun, "timings": res.timings},
+        "selected": selected,
         "cost_terms": {"tip_path_length": float(terms.length), "uniformity": float(terms.uniformity),
                        "turning_rad": float(terms.turning), "collision_penalty": float(terms.collision)},
         "ik_error_mm": float(traj.ik_error),
@@ -152,7 +159,7 @@ def plan_evolutionary(robot, scene, method: str = "code", *, rng=None, progress=
                      "weights": {"eta": weights.eta, "angle": weights.angle, "penalty": weights.penalty},
                      "penalty_per": penalty_per},
     }
-    return Plan.build(method, seed, robot, scene, problem.decode(res.x), traj.configurations,
+    return Plan.build(method, seed, robot, scene, problem.decode(x), traj.configurations,
                       fitness=float(terms.total), time_s=time.perf_counter() - t0, evaluations=res.nfev,
                       history=res.history, info=info)
 
