@@ -162,3 +162,22 @@ def test_window_of_the_wrong_length_is_refused(robot, case1_plan):
     a = ref.actuation[0]
     with pytest.raises(ValueError, match="^reference window has 4 steps, the refiner needs 10$"):
         ctl.step(a, cc_points(robot, ctl, a), ref.window(0, 4))
+
+
+def test_predicted_actuation_respects_the_position_limit(robot, case1_plan):
+    from tdcr_planner.control import ReferenceWindow
+
+    ctl = MPCRefiner(robot, Scene(name="empty"))
+    a = Reference.from_plan(case1_plan).actuation[20].copy()
+    a[4] = robot.z_max - 0.2
+    pts = cc_points(robot, ctl, a)
+    x0 = ctl.shape_state(pts)
+    up = np.array([0, 0, 10.0, 0, 0, 10.0])  # the reference is 10 mm higher: the MPC wants +z
+    N = ctl.horizon
+    w = ReferenceWindow(np.repeat(a[None], N + 1, axis=0), np.zeros((N, 5)), np.repeat((x0 + up)[None], N, 0),
+                        x0 + up)
+    res = ctl.step(a, pts, w)
+    assert res.success
+    z = a[4] + ctl.period * (ctl._C @ res.x)[:, 4]  # C counts the steps each move is applied
+    assert z.max() <= robot.z_max + 1e-4
+    assert z.max() > robot.z_max - 0.01  # it does go as far as it may
