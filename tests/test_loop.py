@@ -142,3 +142,14 @@ def test_a_failed_qp_is_logged_with_its_reason(case1_plan, tmp_path):
     assert res.status_counts == {"fallback": 3}
     log = read_run_log(tmp_path / "run.csv")
     assert list(log["message"]) == ["OSQP: maximum iterations reached; sent the plan's command"] * 3
+
+
+def test_a_scene_without_obstacles_is_safe_with_infinite_clearance(case1_plan, tmp_path):
+    from tdcr_planner.scene import Scene
+
+    empty = Scene(name="empty")
+    res = run_closed_loop(case1_plan, sim(case1_plan), MPCRefiner(case1_plan.robot, empty), scene=empty,
+                          log_path=tmp_path / "run.csv", max_cycles=5)
+    assert res.collided is False and res.intruded == []
+    assert res.min_true_clearance_mm == np.inf and res.min_est_clearance_mm == np.inf
+    assert np.all(np.isnan(read_run_log(tmp_path / "run.csv")["true_min_clearance_mm"]))

@@ -243,8 +243,8 @@ def run_closed_loop(plan, link, controller: Controller, estimator: ShapeEstimato
             log.close()
         link.close()
     cycles = len(est_ms)
-    gaps = np.array(true_gap_rows).reshape(-1, K) if true_gap_rows else np.zeros((0, K))
-    if gaps.size or (true_gap_rows and K == 0):
+    gaps = np.array(true_gap_rows, dtype=float).reshape(len(true_gap_rows), K)
+    if true_gap_rows:
         intruded = [int(j) for j in np.nonzero(np.any(gaps < 0, axis=0))[0]]
         margin = [int(j) for j in np.nonzero(np.any(gaps < scene.clearance, axis=0))[0]]
         collided: bool | None = bool(intruded)

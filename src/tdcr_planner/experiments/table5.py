@@ -72,6 +72,8 @@ def _run_one(plan, controller: str, seed: int, log_path: Path) -> dict:
     s["intruded_count"] = len(res.intruded)
     s["plan_min_clearance_mm"] = float(plan.metrics["min_clearance_mm"])
     s["plan_collision_free"] = bool(plan.metrics["collision_free"])
+    s["plan_valid"] = bool(plan.info.get("valid", plan.metrics["collision_free"]))
+    s["plan_note"] = str(plan.info.get("invalid_reason", ""))
     s["log"] = log_path.name
     return s
 
@@ -194,6 +196,11 @@ def _markdown(s: dict) -> str:
                      f"| {r['collided_runs']} / {r['runs']} | {zones} | {r['min_true_clearance_mm']:.2f} "
                      f"| {r['final_tip_error_mm_mean']:.2f} "
                      f"| {r['compute_ms_mean']:.2f} / {r['compute_ms_p99']:.2f} |")
+    notes = [f"{r['label']}: {r['plans_collision_free']} of {r['runs']} plans collision-free for the "
+             "constant-curvature model" for r in s["methods"].values()
+             if r["plans_collision_free"] < r["runs"]]
+    if notes:
+        lines += ["", "Plans: " + "; ".join(notes) + " (every plan is run as it is, like the paper's)."]
     lines += ["", "Every built-in scene (first seed, one CoDE plan each):", "",
               "| scene | plan min gap (mm) | CoDE open loop | hybrid | NSP |", "|---|---|---|---|---|"]
     for name, row in s["scenes"].items():
