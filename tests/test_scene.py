@@ -11,7 +11,7 @@ import pytest
 from helpers import random_configurations
 from tdcr_planner.errors import ConfigError, UnreachableError
 from tdcr_planner.robot import PAPER_GOAL, PAPER_START, Robot
-from tdcr_planner.scene import BUILTIN_SCENES, Scene, capsule_clearance, load_scene
+from tdcr_planner.scene import BUILTIN_SCENES, Scene, capsule_clearance, capsule_gaps, load_scene
 
 GOOD = """format = "tdcr-scene"
 version = 1
@@ -159,6 +159,8 @@ def test_clearance_matches_brute_force_sampling(robot):
     again = robot.body_points(q[0], c.closest_arc_length[0])
     np.testing.assert_allclose(again, c.closest_point[0], atol=0.2)  # chord vs arc of 12 points
     np.testing.assert_array_equal(c.minimum, c.per_obstacle.min(axis=-1))
+    pts = robot.backbone(q, 12)
+    np.testing.assert_allclose(capsule_gaps(pts, centers, radii, 6.0), c.per_obstacle, atol=1e-12)
     np.testing.assert_array_equal(scene.collision_free(robot, q), c.minimum >= 2.0)
 
 

@@ -31,7 +31,7 @@ import numpy as np
 from ._toml import check_header, check_no_unknown, load_toml, take_number, take_vector
 from .errors import ConfigError, UnreachableError
 
-__all__ = ["Scene", "Clearance", "load_scene", "capsule_clearance", "BUILTIN_SCENES"]
+__all__ = ["Scene", "Clearance", "load_scene", "capsule_clearance", "capsule_gaps", "BUILTIN_SCENES"]
 
 BUILTIN_SCENES = ("case1", "case2", "case3")
 _TOP_KEYS = {"format", "version", "name", "description", "clearance", "start",
@@ -70,6 +70,39 @@ class Clearance:
         return np.argmin(self.per_obstacle, axis=-1)
 
 
+def _segment_distances(points, centers, n_obstacles: int):
+    """Squared distance of every obstacle centre to every polyline segment, and its parameter t.
+
+    Every term of ``|c - a - t ab|^2`` is a dot product with c, so one matrix
+    product per term gives all obstacle-segment pairs at once (BLAS) instead
+    of (..., K, n-1, 3) temporaries. Returns a, ab (..., n-1, 3) and t, dist2
+    (..., n-1, K).
+    """
+    a, b = points[..., :-1, :], points[..., 1:, :]  # (..., n-1, 3)
+    ab = b - a
+    lead = a.shape[:-1]
+
+    def dot_centers(v):  # v . c for every obstacle centre c, (..., n-1, K), as one 2-D product
+        return (v.reshape(-1, 3) @ centers.T).reshape(lead + (n_obstacles,))
+
+    ab2 = np.einsum("...i,...i->...", ab, ab)[..., None]  # (..., n-1, 1)
+    rel_ab = dot_centers(ab) - np.einsum("...i,...i->...", a, ab)[..., None]  # (c - a).ab
+    rel2 = (np.einsum("...i,...i->...", a, a)[..., None] - 2.0 * dot_centers(a)
+            + np.einsum("ki,ki->k", centers, centers))  # |c - a|^2
+    t = np.clip(np.divide(rel_ab, ab2, out=np.zeros_like(rel_ab), where=ab2 > 0), 0.0, 1.0)
+    dist2 = np.maximum(rel2 - 2.0 * t * rel_ab + t * t * ab2, 0.0)
+    return a, ab, t, dist2
+
+
+def capsule_gaps(points, centers, radii, body_radius: float) -> np.ndarray:
+    """Only the gaps of :func:`capsule_clearance`, shape (..., K), mm (no closest points: faster)."""
+    points = np.asarray(points, dtype=float)
+    centers = np.asarray(centers, dtype=float).reshape(-1, 3)
+    radii = np.asarray(radii, dtype=float).reshape(-1)
+    dist2 = _segment_distances(points, centers, len(radii))[3]
+    return np.sqrt(dist2.min(axis=-2)) - body_radius - radii
+
+
 def capsule_clearance(points, arc_lengths, centers, radii, body_radius: float) -> Clearance:
     """Clearance of capsule chains to spheres, vectorised.
 
@@ -92,21 +125,7 @@ def capsule_clearance(points, arc_lengths, centers, radii, body_radius: float) -
     centers = np.asarray(centers, dtype=float).reshape(-1, 3)
     radii = np.asarray(radii, dtype=float).reshape(-1)
     arc = np.asarray(arc_lengths, dtype=float)
-    a, b = points[..., :-1, :], points[..., 1:, :]  # (..., n-1, 3)
-    ab = b - a
-    # Every term of |c - a - t ab|^2 is a dot product with c, so one matrix product per term
-    # gives all obstacle-segment pairs at once (BLAS) instead of (..., K, n-1, 3) temporaries.
-    lead = a.shape[:-1]
-
-    def dot_centers(v):  # v . c for every obstacle centre c, (..., n-1, K), as one 2-D product
-        return (v.reshape(-1, 3) @ centers.T).reshape(lead + (len(radii),))
-
-    ab2 = np.einsum("...i,...i->...", ab, ab)[..., None]  # (..., n-1, 1)
-    rel_ab = dot_centers(ab) - np.einsum("...i,...i->...", a, ab)[..., None]  # (c - a).ab
-    rel2 = (np.einsum("...i,...i->...", a, a)[..., None] - 2.0 * dot_centers(a)
-            + np.einsum("ki,ki->k", centers, centers))  # |c - a|^2
-    t = np.clip(np.divide(rel_ab, ab2, out=np.zeros_like(rel_ab), where=ab2 > 0), 0.0, 1.0)
-    dist2 = np.maximum(rel2 - 2.0 * t * rel_ab + t * t * ab2, 0.0)  # (..., n-1, K)
+    a, ab, t, dist2 = _segment_distances(points, centers, len(radii))
     j = np.argmin(dist2, axis=-2)  # (..., K)
     d_min = np.sqrt(np.take_along_axis(dist2, j[..., None, :], axis=-2)[..., 0, :])
     t_min = np.take_along_axis(t, j[..., None, :], axis=-2)[..., 0, :]

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..scene import capsule_gaps
 from .trajectory import DEFAULT_KEY_FRAMES, DEFAULT_SAMPLES, GoalFrames, MidTipTable, Trajectory, continuise
 
 __all__ = ["CostWeights", "CostTerms", "PlanningProblem", "path_length_term", "uniformity_term",
@@ -219,7 +220,7 @@ class PlanningProblem:
         unif = uniformity_term(trajectory.key_mid, trajectory.key_tip)
         turn = turning_term(trajectory.key_mid)
         if self.scene.n_obstacles:
-            gaps = self.scene.clearance_of_points(body, self._arc, self._body_radius).per_obstacle
+            gaps = capsule_gaps(body, self.scene.centers, self.scene.radii, self._body_radius)
             coll = collision_penalty(gaps, self.scene.clearance, w.penalty, self.penalty_per)
             min_gap = gaps.min(axis=(-2, -1))
         else:
