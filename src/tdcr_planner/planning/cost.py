@@ -202,8 +202,9 @@ class PlanningProblem:
         keys = np.empty(batch + (self.n_key, 5))
         keys[..., 0, :] = self.start
         keys[..., 1:-1, :] = x[..., :5 * free].reshape(batch + (free, 5))
-        g = x[..., 5 * free:]
-        keys[..., -1, :] = self.goal_frames(g[..., 0], g[..., 1], g[..., 2])
+        # CoDE's segment-2 trials all carry the representative's goal genes: solve each distinct one once.
+        g, inverse = np.unique(x[..., 5 * free:].reshape(-1, 3), axis=0, return_inverse=True)
+        keys[..., -1, :] = self.goal_frames(g[:, 0], g[:, 1], g[:, 2])[inverse.ravel()].reshape(batch + (5,))
         return keys
 
     def trajectory(self, x, exact: bool = False, samples: int | None = None) -> Trajectory:
