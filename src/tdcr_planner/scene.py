@@ -296,26 +296,32 @@ class Scene:
 
         Same checks and errors as :meth:`endpoints` (which it serves).
         """
+        from .ik import STATUS
+
         if self.goal is None:
             raise ConfigError(f"{self.source}: no goal given (scene key 'goal' or --goal)")
+        if self.start_configuration is None and self.start is None:
+            raise ConfigError(f"{self.source}: no start given (scene key 'start' or 'start_configuration',"
+                              " or --start)")
+        # Start and goal in one batch: the least-bending IK costs the same for two targets as for one.
+        targets = [self.goal] if self.start_configuration is not None else [self.start, self.goal]
+        res = robot.inverse(np.stack(targets))
         if self.start_configuration is not None:
             q0 = self.start_configuration
             if not robot.within_limits(q0):
                 raise UnreachableError(f"{self.source}: start_configuration {q0.tolist()} is outside the "
                                        "robot's joint limits")
-        elif self.start is not None:
-            res = robot.inverse(self.start)
-            if not res.success:
-                raise UnreachableError(f"{self.source}: start {self.start.tolist()} is not reachable by the "
-                                       f"robot ({res.message}; residual {float(res.residual_mm):.2f} mm)")
-            q0 = res.q
         else:
-            raise ConfigError(f"{self.source}: no start given (scene key 'start' or 'start_configuration',"
-                              " or --start)")
-        goal_ik = robot.inverse(self.goal)
-        if not goal_ik.success:
+            if not res.success[0]:
+                raise UnreachableError(f"{self.source}: start {self.start.tolist()} is not reachable by the "
+                                       f"robot ({STATUS[int(res.status[0])]}; residual "
+                                       f"{float(res.residual_mm[0]):.2f} mm)")
+            q0 = res.q[0]
+        if not res.success[-1]:
             raise UnreachableError(f"{self.source}: goal {self.goal.tolist()} is not reachable by the robot "
-                                   f"({goal_ik.message}; residual {float(goal_ik.residual_mm):.2f} mm)")
+                                   f"({STATUS[int(res.status[-1])]}; residual "
+                                   f"{float(res.residual_mm[-1]):.2f} mm)")
+        goal_q = res.q[-1]
         if self.n_obstacles:
             c0 = self.clearance_of(robot, q0)
             if c0.minimum < 0:
@@ -328,7 +334,7 @@ class Scene:
                 k = int(np.argmin(tip_gap))
                 raise UnreachableError(f"{self.source}: the goal {self.goal.tolist()} lies inside obstacle "
                                        f"{k} (the tip's surface would be {-tip_gap[k]:.2f} mm inside it)")
-        return q0, goal_ik.q
+        return q0, goal_q
 
 
 def load_scene(name_or_path: str | Path) -> Scene:
