@@ -219,8 +219,6 @@ class GoalFrames:
 
     def __init__(self, table: MidTipTable, goal, fallback=None, tol: float = 1e-3,
                  grid: tuple[int, int] = (31, 72)):
-        from scipy.spatial import cKDTree
-
         robot = table.robot
         self.table, self.goal, self.tol = table, np.asarray(goal, float).reshape(3), float(tol)
         th, ph = np.meshgrid(np.linspace(0.0, robot.bend_max, grid[0]),
@@ -236,7 +234,7 @@ class GoalFrames:
             raise ValueError(f"no configuration of the robot reaches the goal {self.goal.tolist()}")
         #: Sampled goal configurations, shape (n, 5).
         self.configurations = q
-        self._tree = cKDTree(self._key(q[:, 0], q[:, 1], q[:, 4]))
+        self._keys = self._key(q[:, 0], q[:, 1], q[:, 4])  # (n, 3); a few hundred: brute force is quick
 
     @staticmethod
     def _key(theta1, phi1, z):
@@ -249,8 +247,8 @@ class GoalFrames:
         miss = err > self.tol
         if miss.any():
             th, ph, z = np.broadcast_arrays(theta1, phi1, z_hint)
-            _, k = self._tree.query(self._key(th[miss], ph[miss], z[miss]))
-            q[miss] = self.configurations[k]
+            d = self._key(th[miss], ph[miss], z[miss])[:, None, :] - self._keys
+            q[miss] = self.configurations[np.argmin(np.einsum("mki,mki->mk", d, d), axis=1)]
         return q
 
 
