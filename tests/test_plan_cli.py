@@ -138,3 +138,15 @@ def test_table2_quick_writes_table_json_and_figure(tmp_path):
     data = json.loads((tmp_path / "table2.json").read_text())
     assert data["format"] == "tdcr-table2" and len(data["runs_detail"]["code"][0]["history"]) == 31
     assert (tmp_path / "fig7.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_plan_command_start_and_goal_override_the_scene(tmp_path, capsys):
+    out = tmp_path / "plan.json"
+    code = main(["plan", "--scene", "case2", "--start", "40,60,295", "--goal", "95,80,235", "--method", "de",
+                 "--seed", "1", "--out", str(out), *QUICK])
+    assert code in (0, 3), capsys.readouterr().err
+    p = Plan.load(out)
+    np.testing.assert_allclose(p.scene.start, [40, 60, 295])
+    np.testing.assert_allclose(p.tip_path[0], [40, 60, 295], atol=1e-6)
+    np.testing.assert_allclose(p.tip_path[-1], [95, 80, 235], atol=0.5)
+    assert p.metrics["goal_error_mm"] < 0.5 and p.scene.n_obstacles == 3
