@@ -53,7 +53,8 @@ def summary(code_len, code_gamma, rrt_len, rrt_gamma):
 def test_verdict_agrees_when_code_is_shorter_and_ten_times_smoother():
     t = table3._targets(summary(170.0, 1e-3, 250.0, 2e-2))
     assert t["case2"] == {"code_shorter": True, "gamma_ratio": pytest.approx(20.0),
-                          "ten_times_smoother": True}
+                          "ten_times_smoother": True, "code_length_mm": 170.0, "rrtstar_length_mm": 250.0,
+                          "code_gamma": 1e-3, "rrtstar_gamma": 2e-2}
     assert table3._verdict(t).startswith("Agrees with the paper")
 
 
@@ -92,6 +93,7 @@ def test_run_writes_markdown_json_plans_and_figure8(tmp_path, monkeypatch):
     md = (tmp_path / "table3.md").read_text()
     assert "| case2 | CoDE | 2/2 |" in md and "[170.4]" in md and "[5.0e-04]" in md
     assert "| case2 | W-Space RRT* (CoDE's time) | 2/2 |" in md
+    assert "- case2: tip path CoDE " in md and "(>= 10: True)" in md
     names = [f"fig8_{c}_{m}.png" for c in table3.CASES for m in ("code", "rrtstar")]
     assert sorted(out["figures"]) == sorted(names)
     assert all((tmp_path / f).stat().st_size > 10_000 for f in out["figures"])

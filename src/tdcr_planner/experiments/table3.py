@@ -117,7 +117,9 @@ def _markdown(summary: dict, runs: int, budget: float, quick: bool, verdict: str
         "# Table 3: configuration planning, CoDE vs W-Space RRT*", "",
         f"{runs} seeds per case; mean ± standard deviation over the valid runs; paper value in brackets. "
         f"RRT* budget {budget:g} s; the third row of each case is RRT* stopped at the same wall time as "
-        "CoDE's run with the same seed." + (" **Quick mode** (fewer seeds, shorter runs)." if quick else ""),
+        "CoDE's run with the same seed. RRT* times include the set-up (start and goal IK, as CoDE's do) and "
+        "the final recomputation of its configuration sequence (a fraction of a second)."
+        + (" **Quick mode** (fewer seeds, shorter runs)." if quick else ""),
         "gamma: std of the discrete (Menger) curvature of the tip path resampled every "
         f"{DEFAULT_SPACING_MM:g} mm along the cubic spline through the plan's tip positions (1/mm); "
         "kappa = 1e4 / (length × time). Times are wall-clock on this machine.", "",
@@ -137,9 +139,13 @@ def _markdown(summary: dict, runs: int, budget: float, quick: bool, verdict: str
             lines.append(f"| {case} | {label} | {s['valid']}/{s['runs']} | " + " | ".join(cells) + " |")
     lines += ["", "## Targets (paper: in cases 2 and 3 CoDE is shorter and >= 10x smoother)", ""]
     for case, t in targets.items():
-        lines.append(f"- {case}: CoDE shorter: {t['code_shorter']}; gamma ratio RRT*/CoDE: "
-                     f"{t['gamma_ratio'] if t['gamma_ratio'] is None else format(t['gamma_ratio'], '.1f')} "
-                     f"(>= 10: {t['ten_times_smoother']})")
+        if t["gamma_ratio"] is None:
+            lines.append(f"- {case}: not comparable (a method has no valid run)")
+            continue
+        lines.append(f"- {case}: tip path CoDE {t['code_length_mm']:.1f} mm vs RRT* "
+                     f"{t['rrtstar_length_mm']:.1f} mm (CoDE shorter: {t['code_shorter']}); gamma CoDE "
+                     f"{t['code_gamma']:.2e} vs RRT* {t['rrtstar_gamma']:.2e} /mm, "
+                     f"ratio {t['gamma_ratio']:.1f} (>= 10: {t['ten_times_smoother']})")
     lines += ["", f"**Verdict:** {verdict}", "",
               "The paper does not give its obstacles; the scenes are ours (see `tdcr-planner` built-in "
               "scenes case1-case3), so absolute numbers are not comparable, only the trends.", ""]
@@ -157,6 +163,9 @@ def _targets(summary: dict) -> dict:
             ratio = rrt["gamma"]["mean"] / g_code if g_code > 0 else float("inf")
         out[case] = {"code_shorter": shorter, "gamma_ratio": ratio,
                      "ten_times_smoother": None if ratio is None else ratio >= 10.0}
+        if ratio is not None:
+            out[case].update(code_length_mm=code["length"]["mean"], rrtstar_length_mm=rrt["length"]["mean"],
+                             code_gamma=code["gamma"]["mean"], rrtstar_gamma=rrt["gamma"]["mean"])
     return out
 
 
