@@ -92,7 +92,7 @@ def test_rand1bin_mutant_and_crossover():
         hits = [(a, b, c) for a in others for b in others for c in others if len({a, b, c}) == 3
                 and np.allclose(v, pop[a] + pop[b] - pop[c])]
         assert hits
-    with pytest.raises(ValueError, match="DE/rand/1 needs a population of at least 4, got 3"):
+    with pytest.raises(ValueError, match="rand1bin needs a population of at least 4, got 3"):
         rand1bin(pop[:3], 1.0, 0.5, rng)
 
 

@@ -86,7 +86,7 @@ def trials(pop: np.ndarray, energies, strategy: str, mutation: float, recombinat
     """
     n, d = pop.shape
     if n < 4:
-        raise ValueError(f"DE/rand/1 needs a population of at least 4, got {n}")
+        raise ValueError(f"{strategy} needs a population of at least 4, got {n}")
     keys = rng.random((n, n))
     keys[np.arange(n), np.arange(n)] = np.inf  # never pick the target itself
     r = np.argsort(keys, axis=1)[:, :3]
