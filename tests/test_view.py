@@ -96,3 +96,47 @@ def test_view_refuses_unknown_inputs(tmp_path, capsys):
     assert "view takes a plan (.json) or a run log (.csv)" in capsys.readouterr().err
     assert main(["view", str(tmp_path / "none.json"), "--out", str(tmp_path / "v.html")]) == 2
     assert not (tmp_path / "v.html").exists()
+
+
+@pytest.fixture(scope="module")
+def run_file(tmp_path_factory):
+    from pathlib import Path
+
+    plan = Path(__file__).parent / "data" / "case3_plan_seed1.json"
+    log = tmp_path_factory.mktemp("run") / "run.csv"
+    assert main(["run", "--plan", str(plan), "--log", str(log), "--hold", "0.2"]) == 0
+    return log
+
+
+def test_run_page_shows_planned_estimated_and_true_shapes(chromium, run_file, tmp_path, capsys):
+    out = tmp_path / "run.html"
+    assert main(["view", str(run_file), "--out", str(out), "--max-frames", "15"]) == 0
+    dom = render(chromium, out, tmp_path)
+    assert 'class="gl-container"' in dom
+    assert re.search(r'<pre id="__errors">(.*?)</pre>', dom, re.S).group(1) == "[]"
+    for name in ("planned body", "estimated body (UKF)", "true body (simulation)", "planned tip path",
+                 "true tip path", "min true clearance"):
+        assert name in dom
+
+
+def test_run_view_without_meta_uses_the_default_robot(run_file, tmp_path, capsys):
+    import shutil as sh
+
+    lone = tmp_path / "lone.csv"
+    sh.copy(run_file, lone)
+    from tdcr_planner.viz.views import view_data
+
+    data = view_data(lone)
+    assert "no .meta.json" in data.title and len(data.radii) == 0
+    with_meta = view_data(run_file)
+    assert len(with_meta.radii) == 5 and len(with_meta.shapes) == 4
+    # The logged true body and the estimate agree to a few mm on a safe run.
+    est, true = with_meta.shapes[2].points, with_meta.shapes[3].points
+    assert np.nanmax(np.linalg.norm(est - true, axis=-1)) < 10.0
+
+
+def test_animate_run_writes_a_gif(run_file, tmp_path, capsys):
+    out = tmp_path / "run.gif"
+    assert main(["animate", str(run_file), "--out", str(out), "--max-frames", "5"]) == 0
+    with Image.open(out) as im:
+        assert im.n_frames == 5

@@ -29,17 +29,20 @@ from pathlib import Path
 import numpy as np
 
 from ..estimation.ukf import ShapeEstimator
+from ..io import write_json
 from .base import Controller
 from .reference import Reference
 from .runlog import RunLog
 
-__all__ = ["RunResult", "run_closed_loop", "log_columns", "EXIT_COLLIDED"]
+__all__ = ["RunResult", "run_closed_loop", "log_columns", "meta_path", "EXIT_COLLIDED", "BODY_POINTS"]
 
 #: Exit code of ``tdcr-planner run`` when the (true) body intersected an obstacle.
 EXIT_COLLIDED = 4
 
 _ACT = ("q11", "q12", "q21", "q22", "z_T")
 _XYZ = ("x", "y", "z")
+#: Body points logged per cycle for the estimated and the true shape (evenly along the body).
+BODY_POINTS = 11
 
 
 def log_columns(n_obstacles: int) -> list[str]:
@@ -53,7 +56,29 @@ def log_columns(n_obstacles: int) -> list[str]:
     for name in ("est_tip", "est_mid", "ref_tip", "ref_mid", "true_tip"):
         cols += [f"{name}_{c}" for c in _XYZ]
     cols += [f"est_gap_{j}" for j in range(n_obstacles)] + [f"true_gap_{j}" for j in range(n_obstacles)]
+    for name in ("est_body", "true_body"):
+        cols += [f"{name}_{i}_{c}" for i in range(BODY_POINTS) for c in _XYZ]
     return cols
+
+
+def meta_path(log_path: str | Path) -> Path:
+    """The run's description beside its log: ``run.csv`` -> ``run.meta.json``."""
+    return Path(log_path).with_suffix(".meta.json")
+
+
+def _write_meta(log_path, plan, scene, controller, link) -> None:
+    """Robot, scene and settings of a run, so a log can be viewed and replayed on its own."""
+    write_json(meta_path(log_path), {
+        "format": "tdcr-run", "version": 1, "log": Path(log_path).name, "controller": controller.name,
+        "period_s": link.period, "realtime_link": link.realtime, "plan_method": plan.method,
+        "plan_seed": plan.seed, "plan_metrics": plan.metrics, "robot": plan.robot.to_dict(),
+        "scene": scene.to_dict(), "body_points": BODY_POINTS,
+    })
+
+
+def _even(points: np.ndarray) -> np.ndarray:
+    """BODY_POINTS rows evenly spread over a (m, 3) polyline's points."""
+    return points[np.linspace(0, len(points) - 1, BODY_POINTS).round().astype(int)]
 
 
 @dataclass
@@ -180,6 +205,8 @@ def run_closed_loop(plan, link, controller: Controller, estimator: ShapeEstimato
     min_est = np.inf
     interrupted = False
     log = RunLog(log_path, log_columns(K)) if log_path is not None else None
+    if log_path is not None:
+        _write_meta(log_path, plan, scene, controller, link)
     t_start = time.monotonic()
     last_truth_tip = last_meas_tip = None
     k = 0
@@ -209,14 +236,15 @@ def run_closed_loop(plan, link, controller: Controller, estimator: ShapeEstimato
             ref_ms.append(1e3 * (t2 - t1))
             statuses[res.status] += 1
             est_gap = scene.clearance_of_points(points, arc, body_r).per_obstacle
-            true_gap, true_tip = _true_gaps(scene, robot, link.truth())
+            truth = link.truth()
+            true_gap, true_tip = _true_gaps(scene, robot, truth)
             if true_gap is not None:
                 true_gap_rows.append(true_gap)
                 last_truth_tip = true_tip
             min_est = min(min_est, float(est_gap.min()) if K else np.inf)
             if log is not None or callback is not None:
                 row = _row(k, fb, res, encoders, estimator, controller, points, window, reference,
-                           est_gap, true_gap, true_tip, 1e3 * (t1 - t0), 1e3 * (t2 - t1))
+                           est_gap, true_gap, true_tip, 1e3 * (t1 - t0), 1e3 * (t2 - t1), truth)
                 if log is not None:
                     log.write(row)
                 if callback is not None:
@@ -261,7 +289,7 @@ def run_closed_loop(plan, link, controller: Controller, estimator: ShapeEstimato
 
 
 def _row(k, fb, res, encoders, estimator, controller, points, window, reference, est_gap, true_gap,
-         true_tip, est_ms, ref_ms) -> dict:
+         true_tip, est_ms, ref_ms, truth) -> dict:
     row = {"cycle": k, "t": k * reference.period, "status": res.status,
            "message": None if res.success else res.message, "measured": fb is not None,
            "link_status": None if fb is None else int(fb.status), "ukf_status": estimator.last_update_status,
@@ -287,4 +315,8 @@ def _row(k, fb, res, encoders, estimator, controller, points, window, reference,
     row.update({f"est_gap_{j}": float(g) for j, g in enumerate(est_gap)})
     if true_gap is not None:
         row.update({f"true_gap_{j}": float(g) for j, g in enumerate(true_gap)})
+    bodies = [("est_body", points)] + ([] if truth is None else [("true_body", np.asarray(truth.backbone))])
+    for name, pts in bodies:
+        row.update({f"{name}_{i}_{c}": float(v) for i, p in enumerate(_even(pts))
+                    for c, v in zip(_XYZ, p, strict=True)})
     return row

@@ -9,7 +9,9 @@ import numpy as np
 from ..errors import ConfigError
 from .interactive import Shape, ViewData
 
-__all__ = ["view_data", "plan_view"]
+__all__ = ["view_data", "plan_view", "run_view"]
+
+_ACT = ("q11", "q12", "q21", "q22", "z_T")
 
 
 def plan_view(plan) -> ViewData:
@@ -29,6 +31,79 @@ def plan_view(plan) -> ViewData:
         centers=plan.scene.centers, radii=plan.scene.radii, base=base)
 
 
+def _columns(log: dict, prefix: str, n: int | None = None) -> np.ndarray | None:
+    """Stack ``prefix_x, _y, _z`` (or ``prefix_i_x`` for i < n) columns; None when absent or empty."""
+    names = ([f"{prefix}_{c}" for c in "xyz"] if n is None
+             else [f"{prefix}_{i}_{c}" for i in range(n) for c in "xyz"])
+    if not all(c in log for c in names):
+        return None
+    a = np.column_stack([log[c] for c in names])
+    if np.all(np.isnan(a)):
+        return None
+    return a if n is None else a.reshape(len(a), n, 3)
+
+
+def run_view(path: Path) -> ViewData:
+    """Planned, estimated and (in simulation) true body at every cycle; planned and actual paths.
+
+    Robot and scene come from the run's ``.meta.json`` beside the log (written
+    by ``tdcr-planner run``); without it, the default robot and no obstacles.
+    """
+    import json
+
+    from ..control.loop import meta_path
+    from ..control.runlog import read_run_log
+    from ..robot import Robot
+    from ..scene import Scene
+
+    log = read_run_log(path)
+    if not len(log["t"]):
+        raise ConfigError(f"{path}: the run log has no rows")
+    missing = [c for c in _ACT if c not in log]
+    if missing:
+        raise ConfigError(f"{path}: not a run log of tdcr-planner run (no column {missing[0]!r})")
+    meta_file = meta_path(path)
+    robot, scene, note = Robot.default(), Scene(), " (no .meta.json: default robot, no obstacles)"
+    if meta_file.exists():
+        try:
+            meta = json.loads(meta_file.read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise ConfigError(f"{meta_file}: not readable JSON: {exc}") from None
+        robot = Robot.from_dict(meta["robot"], f"{meta_file} robot")
+        scene = Scene.from_dict(meta["scene"], f"{meta_file} scene")
+        note = f" with {meta.get('controller', '?')}"
+    measured = np.column_stack([log[c] for c in _ACT])
+    q_meas = robot.to_configuration(np.nan_to_num(measured))
+    shapes = []
+    ref = np.column_stack([log[f"ref_{c}"] for c in _ACT]) if f"ref_{_ACT[0]}" in log else None
+    if ref is not None:
+        shapes.append(Shape("planned body", robot.backbone(robot.to_configuration(ref), 8), "#1f77b4",
+                            width=5, dash="dash"))
+    shapes.append(Shape("constant curvature of encoders", robot.backbone(q_meas, 8), "#7f7f7f", width=4,
+                        dash="dot"))
+    for prefix, name, color in (("est_body", "estimated body (UKF)", "#ff7f0e"),
+                                ("true_body", "true body (simulation)", "#2ca02c")):
+        pts = _columns(log, prefix, 11)
+        if pts is not None:
+            shapes.append(Shape(name, np.nan_to_num(pts), color))
+    base = np.zeros((len(q_meas), 2, 3))
+    base[:, 1, 2] = robot.base_length + q_meas[:, 4]
+    paths = {}
+    for prefix, name, color in (("ref_tip", "planned tip path", "#1f77b4"),
+                                ("ref_mid", "planned mid path", "#17becf"),
+                                ("true_tip", "true tip path", "#2ca02c"),
+                                ("tip", "measured tip", "#d62728"),
+                                ("est_tip", "estimated tip path", "#ff7f0e")):
+        pts = _columns(log, prefix)
+        if pts is not None:
+            paths[name] = (pts[~np.any(np.isnan(pts), axis=1)], color)
+    title = f"run {Path(path).name}{note}"
+    if "true_min_clearance_mm" in log and not np.all(np.isnan(log["true_min_clearance_mm"])):
+        title += f": min true clearance {np.nanmin(log['true_min_clearance_mm']):.2f} mm"
+    return ViewData(title=title, times=log["t"], shapes=shapes, paths=paths, centers=scene.centers,
+                    radii=scene.radii, base=base)
+
+
 def view_data(path: Path) -> ViewData:
     """ViewData for a plan file (JSON) or a run log (CSV)."""
     path = Path(path)
@@ -36,4 +111,6 @@ def view_data(path: Path) -> ViewData:
         from ..planning.plan import Plan
 
         return plan_view(Plan.load(path))
+    if path.suffix.lower() == ".csv":
+        return run_view(path)
     raise ConfigError(f"{path}: view takes a plan (.json) or a run log (.csv)")
