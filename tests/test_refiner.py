@@ -149,6 +149,19 @@ def test_failed_qp_falls_back_to_the_plan_command(robot, case1_plan):
     np.testing.assert_allclose(res.command, rate_limited(robot, a, ref.actuation[4], ctl.period))
 
 
+def test_invalid_qp_data_falls_back_without_osqp_printing(robot, case1_plan, capfd):
+    ctl = MPCRefiner(robot, case1_plan.scene)
+    ref = Reference.from_plan(case1_plan)
+    a = ref.actuation[3]
+    points = cc_points(robot, ctl, a)
+    points[4] = np.nan  # e.g. a diverged estimate
+    res = ctl.step(a, points, ref.window(3, ctl.horizon))
+    assert (res.status, res.success) == ("fallback", False)
+    assert res.message.startswith("QP data invalid (non-finite")
+    assert np.all(np.isfinite(res.command))
+    assert capfd.readouterr().out == ""  # OSQP was never handed the bad data
+
+
 def test_settings_are_validated():
     with pytest.raises(ValueError, match=r"^q_weights must be 6 numbers >= 0, got \(1, 2\)$"):
         MPCSettings(q_weights=(1, 2))

@@ -628,7 +628,7 @@ def _start_sim_server(*argv):
 
 
 @pytest.mark.slow
-def test_run_command_over_udp_against_sim_server(tmp_path, capsys):
+def test_run_command_over_udp_against_sim_server(tmp_path, capfd):
     import json
 
     from tdcr_planner.cli import main
@@ -639,13 +639,14 @@ def test_run_command_over_udp_against_sim_server(tmp_path, capsys):
     try:
         code = main(["run", "--plan", str(plan), "--link", url, "--log", str(tmp_path / "run.csv"),
                      "--speed", "1", "--tip-speed", "80", "--hold", "0.2", "--json"])
-        out = capsys.readouterr().out
+        out = capfd.readouterr().out  # capfd: also what C libraries (OSQP) print on fd 1
         proc.send_signal(signal.SIGINT)
         server_out, _ = proc.communicate(timeout=10)
     finally:
         proc.kill()
     assert code == 0
-    summary = json.loads(out.strip().splitlines()[-1])  # the summary is the last line
+    assert len(out.strip().splitlines()) == 1, out  # --json: exactly one JSON line, nothing else
+    summary = json.loads(out)
     assert summary["result"] == "unknown"  # no ground truth over the wire
     assert summary["final_tip_error_mm"] < 5.0 and summary["missed_deadlines"] <= 3
     assert 24.0 < summary["achieved_rate_hz"] < 26.0

@@ -303,6 +303,15 @@ class MPCRefiner(Controller):
                 np.concatenate([hi.reshape(-1), pos_hi.reshape(-1)]), self._A[self._a_rows, self._a_cols])
 
     # ------------------------------------------------------------------ solve
+    def _fallback(self, q_a, window, nit, qp_iter, reason, t0) -> RefinerResult:
+        """The plan's next command, rate-limited and clamped, reported as a failed refinement."""
+        T, Nc = self.period, self.control_horizon
+        self._previous = np.zeros((Nc, 5))
+        cmd = rate_limited(self.robot, q_a, window.actuation[1], T)
+        return RefinerResult(np.zeros((Nc, 5)), float("nan"), nit, "fallback", False,
+                             f"{reason}; sent the plan's command", time.perf_counter() - t0, cmd,
+                             (cmd - q_a) / T, {"qp_iterations": qp_iter})
+
     def step(self, q_a, points, window: ReferenceWindow) -> RefinerResult:
         """One refiner cycle; see the module docstring."""
         t0 = time.perf_counter()
@@ -312,6 +321,11 @@ class MPCRefiner(Controller):
         q_a = np.asarray(q_a, dtype=float)
         prob = self.linearise(q_a, points, window)
         lo, hi, Ax = self._bounds(q_a, prob)
+        # OSQP refuses such data with a message printed on stdout (its C library's printf), which
+        # would corrupt the CLI's JSON output: check here and fall back with the reason instead.
+        invalid = _invalid_qp_data(lo, hi, Ax, prob)
+        if invalid:
+            return self._fallback(q_a, window, 0, 0, f"QP data invalid ({invalid})", t0)
         solver = self._solver
         solver.update(l=lo, u=hi, Ax=Ax)
         n = self._n_var
@@ -324,7 +338,11 @@ class MPCRefiner(Controller):
         for it in range(s.max_iterations):
             _, grad, hess = lin
             P = H2 + hess
-            solver.update(Px=P[self._p_rows, self._p_cols], q=2.0 * prob["f"] + grad - hess @ dU)
+            q = 2.0 * prob["f"] + grad - hess @ dU
+            if not (np.all(np.isfinite(P)) and np.all(np.isfinite(q))):
+                return self._fallback(q_a, window, nit, qp_iter, "QP data invalid (non-finite obstacle "
+                                      "penalty: is the estimated shape finite?)", t0)
+            solver.update(Px=P[self._p_rows, self._p_cols], q=q)
             solver.warm_start(x=dU)
             res = solver.solve(raise_error=False)
             qp_iter += int(res.info.iter)
@@ -351,11 +369,7 @@ class MPCRefiner(Controller):
                 status, message = "solved", f"converged in {nit} SQP iterations"
                 break
         if message.startswith("OSQP") or not np.isfinite(fun):
-            self._previous = np.zeros((Nc, 5))
-            cmd = rate_limited(self.robot, q_a, window.actuation[1], T)
-            return RefinerResult(np.zeros((Nc, 5)), float("nan"), nit, "fallback", False,
-                                 f"{message or 'OSQP gave no solution'}; sent the plan's command",
-                                 time.perf_counter() - t0, cmd, (cmd - q_a) / T, {"qp_iterations": qp_iter})
+            return self._fallback(q_a, window, nit, qp_iter, message or "OSQP gave no solution", t0)
         if status == "max_iterations":
             message = f"stopped after {nit} SQP iterations"
         dU = dU.reshape(Nc, 5)
@@ -365,3 +379,15 @@ class MPCRefiner(Controller):
         cmd = self.robot.clip_actuation(q_a + T * np.clip(prob["U_ref"][0] + dU[0], -rmax, rmax))
         return RefinerResult(dU, fun, nit, status, True, message, time.perf_counter() - t0, cmd,
                              (cmd - q_a) / T, {"qp_iterations": qp_iter})
+
+
+def _invalid_qp_data(lo, hi, Ax, prob) -> str:
+    """Why OSQP would refuse this cycle's data ('' when it is valid)."""
+    if np.any(np.isnan(lo)) or np.any(np.isnan(hi)) or not np.all(np.isfinite(Ax)):
+        return "non-finite bounds or constraint matrix"
+    if not (np.all(np.isfinite(prob["H"])) and np.all(np.isfinite(prob["f"]))):
+        return "non-finite cost"
+    if np.any(lo > hi):
+        k = int(np.argmax(lo > hi))
+        return f"lower bound above upper bound in row {k}"
+    return ""
