@@ -89,8 +89,8 @@ def test_values_near_straight_are_finite_and_continuous(robot, theta):
 
 def test_even_functions_are_continuous_across_the_series_cutoff():
     t = kin._SERIES_CUTOFF
-    below = np.array(kin._even_functions(np.array([(t * (1 - 1e-9)) ** 2])))
-    above = np.array(kin._even_functions(np.array([(t * (1 + 1e-9)) ** 2])))
+    below = np.array(kin.even_functions(np.array([(t * (1 - 1e-9)) ** 2]), derivatives=True))
+    above = np.array(kin.even_functions(np.array([(t * (1 + 1e-9)) ** 2]), derivatives=True))
     assert np.allclose(below, above, rtol=1e-9, atol=1e-12)
 
 

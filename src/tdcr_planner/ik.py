@@ -83,7 +83,7 @@ class IKResult:
 
 def _segment1_radius(geom: kin.Geometry, theta):
     """Radial distance R(theta1) of the mid position and its z at z_T = 0."""
-    g, f, _, _ = kin._even_functions(np.square(theta))
+    g, f = kin.even_functions(np.square(theta))
     R = geom.L1 * theta * g + 0.5 * geom.Lmid * np.sin(theta)
     z = geom.L0 + geom.L1 * f + 0.5 * geom.Lmid * np.cos(theta)
     return R, z
@@ -209,7 +209,7 @@ def _segment2_start(robot, w, tip):
     lo, hi = np.zeros(phi2.shape), np.full(phi2.shape, robot.bend_max)
     for _ in range(40):  # the tip's polar angle in the bending plane grows with theta2
         m = 0.5 * (lo + hi)
-        g, f, _, _ = kin._even_functions(m * m)
+        g, f = kin.even_functions(m * m)
         rho = geom.L2 * m * g + geom.Ltip * np.sin(m)
         z = geom.L2 * f + geom.Ltip * np.cos(m)
         below = np.arctan2(rho, z) < target_angle
@@ -268,6 +268,8 @@ def _gauss_newton(robot, w, tip, cols, max_iter, tol, weight=None, ref=None, ste
             free[..., z_col] = np.where(out, 0.0, 1.0)
         # Steps of more than a few degrees are cut: Newton overshoots far from the solution.
         n = np.linalg.norm(dx, axis=-1, keepdims=True)
+        if ref is not None and float(n.max(initial=0.0)) < 1e-12:
+            break  # the descent has stopped moving everywhere: a stationary point of the objective
         dx = dx * np.minimum(1.0, 0.3 / np.maximum(n, 1e-300))
         upd = np.where(active[..., None], dx * scale, 0.0)
         w = w.copy()
@@ -359,33 +361,25 @@ def _inverse_tip(robot, tip, q0, rule, tol, max_iter) -> IKResult:
     # z_T in mm is scaled to the size of a bending step so one metric serves both.
     weight = np.array([1.0, 1.0, 1.0, 1.0, 50.0])
     if q0 is not None:
-        starts = [robot.clip_uv(np.broadcast_to(kin.configuration_to_uv(q0), shape + (5,)))]
+        w0 = robot.clip_uv(np.broadcast_to(kin.configuration_to_uv(q0), shape + (5,)))[None]
     else:
-        starts = []
-        for z in np.linspace(robot.z_min, robot.z_max, 3):
-            w0 = np.zeros(shape + (5,))
-            w0[..., 0] = w0[..., 2] = 1e-3  # off the straight pose: any direction is a descent
-            w0[..., 4] = z
-            starts.append(w0)
-    best = None
-    for w0 in starts:
-        ref = w0 if rule == "nearest" else np.zeros_like(w0)
-        # least bending leaves z_T out of the objective; nearest counts it too.
-        ref_weight = np.array([1, 1, 1, 1, 1.0 if rule == "nearest" else 0.0])
-        # Descend the objective while tracking the tip, then polish the tip alone.
-        w, _, it1 = _gauss_newton(robot, w0, tip, [0, 1, 2, 3, 4], 8 * max_iter, 0.0,
-                                  weight=weight, ref=ref, step=0.2, ref_weight=ref_weight)
-        w, err, it2 = _gauss_newton(robot, w, tip, [0, 1, 2, 3, 4], max_iter, tol * 1e-3,
-                                    weight=weight)
-        bend = np.sum((w[..., :4] - ref[..., :4]) ** 2, axis=-1)
-        score = np.where(err <= tol, bend, 1e6 + err)
-        if best is None:
-            best = [w, err, it1 + it2, score]
-        else:
-            better = score < best[3]
-            best = [np.where(better[..., None], w, best[0]), np.where(better, err, best[1]),
-                    np.where(better, it1 + it2, best[2]), np.where(better, score, best[3])]
-    w, err, iters, _ = best
+        # Three starts (z_T low, middle, high), solved as one batch along a leading axis.
+        w0 = np.zeros((3,) + shape + (5,))
+        w0[..., 0] = w0[..., 2] = 1e-3  # off the straight pose: any direction is a descent
+        w0[..., 4] = np.linspace(robot.z_min, robot.z_max, 3).reshape((3,) + (1,) * len(shape))
+    targets = np.broadcast_to(tip, w0.shape[:-1] + (3,))
+    ref = w0 if rule == "nearest" else np.zeros_like(w0)
+    # least bending leaves z_T out of the objective; nearest counts it too.
+    ref_weight = np.array([1, 1, 1, 1, 1.0 if rule == "nearest" else 0.0])
+    # Descend the objective while tracking the tip, then polish the tip alone.
+    w, _, it1 = _gauss_newton(robot, w0, targets, [0, 1, 2, 3, 4], 8 * max_iter, 0.0,
+                              weight=weight, ref=ref, step=0.2, ref_weight=ref_weight)
+    w, err, it2 = _gauss_newton(robot, w, targets, [0, 1, 2, 3, 4], max_iter, tol * 1e-3, weight=weight)
+    bend = np.sum(((w - ref) * ref_weight)[..., :4] ** 2, axis=-1)
+    best = np.argmin(np.where(err <= tol, bend, 1e6 + err), axis=0)[None]
+    w = np.take_along_axis(w, best[..., None], axis=0)[0]
+    err = np.take_along_axis(err, best, axis=0)[0]
+    iters = np.take_along_axis(it1 + it2, best, axis=0)[0]
     status = np.where(err <= tol, 0, 5)
     return IKResult(kin.uv_to_configuration(w), err, None, iters, status == 0, status)
 

@@ -34,6 +34,7 @@ import numpy as np
 
 __all__ = [
     "Geometry",
+    "even_functions",
     "arc",
     "bending_vectors",
     "body_points",
@@ -95,22 +96,30 @@ _GP_COEF = -_SIGN * 2 * (_K + 1) / _FACT[2 * _K + 4]  # g'(t)/t
 _FP_COEF = -_SIGN * 2 * (_K + 1) / _FACT[2 * _K + 3]  # f'(t)/t
 
 
-def _even_functions(t2: np.ndarray):
-    """Smooth even functions of theta, given theta**2.
+def even_functions(t2, derivatives: bool = False):
+    """Smooth even functions of theta, given theta**2 (any shape).
 
-    Returns ``g = (1 - cos t)/t**2``, ``f = sin(t)/t``, ``gp = g'(t)/t`` and
-    ``fp = f'(t)/t``, all finite at t = 0 (series below the cutoff).
+    Returns ``g = (1 - cos t)/t**2`` and ``f = sin(t)/t``, and with
+    ``derivatives`` also ``gp = g'(t)/t`` and ``fp = f'(t)/t``; all finite at
+    t = 0 (series below the cutoff, computed only where needed).
     """
     t2 = np.asarray(t2, dtype=float)
     small = t2 < _SERIES_CUTOFF**2
-    ts = np.where(small, 1.0, t2)  # safe denominator, overwritten where small
+    any_small = bool(small.any())
+    ts = np.where(small, 1.0, t2) if any_small else t2  # safe denominator, replaced where small
     t = np.sqrt(ts)
     c, s = np.cos(t), np.sin(t)
-    g = np.where(small, _series(_G_COEF, t2), (1 - c) / ts)
-    f = np.where(small, _series(_F_COEF, t2), s / t)
-    gp = np.where(small, _series(_GP_COEF, t2), (t * s - 2 * (1 - c)) / ts**2)
-    fp = np.where(small, _series(_FP_COEF, t2), (t * c - s) / (ts * t))
-    return g, f, gp, fp
+    one_c = 1.0 - c
+    out = [one_c / ts, s / t]
+    if derivatives:
+        out += [(t * s - 2.0 * one_c) / (ts * ts), (t * c - s) / (ts * t)]
+    out = [np.asarray(v) for v in out]  # 0-d inputs give numpy scalars, which cannot be assigned into
+    if any_small:
+        x = t2[small]
+        coefs = (_G_COEF, _F_COEF, _GP_COEF, _FP_COEF)
+        for values, coef in zip(out, coefs, strict=False):
+            values[small] = _series(coef, x)
+    return tuple(out)
 
 
 def arc(u, v, length, derivatives: bool = False):
@@ -138,14 +147,15 @@ def arc(u, v, length, derivatives: bool = False):
         np.asarray(u, float), np.asarray(v, float), np.asarray(length, float)
     )
     t2 = u * u + v * v
-    g, f, gp, fp = _even_functions(t2)
+    g, f, *more = even_functions(t2, derivatives)
     cos_t = 1 - t2 * g
     p = np.stack([length * u * g, length * v * g, length * f], axis=-1)
     R = np.empty(u.shape + (3, 3))
+    uvg = -u * v * g
     R[..., 0, 0] = 1 - u * u * g
-    R[..., 0, 1] = -u * v * g
+    R[..., 0, 1] = uvg
     R[..., 0, 2] = u * f
-    R[..., 1, 0] = -u * v * g
+    R[..., 1, 0] = uvg
     R[..., 1, 1] = 1 - v * v * g
     R[..., 1, 2] = v * f
     R[..., 2, 0] = -u * f
@@ -153,6 +163,7 @@ def arc(u, v, length, derivatives: bool = False):
     R[..., 2, 2] = cos_t
     if not derivatives:
         return p, R
+    gp, fp = more
     dp = np.empty(u.shape + (2, 3))
     dR = np.empty(u.shape + (2, 3, 3))
     # d g/du = g'(t) u / t = gp u, likewise for f; d cos t / du = -u f.

@@ -93,7 +93,7 @@ class MidTipTable:
         g = robot.geometry
         self.robot = robot
         th = np.linspace(0.0, robot.bend_max, size)
-        gg, f, _, _ = kin._even_functions(th * th)
+        gg, f = kin.even_functions(th * th)
         radius = g.L1 * th * gg + 0.5 * g.Lmid * np.sin(th)
         self._th1, self._r1 = _monotone_prefix(th, radius)
         rho = g.L2 * th * gg + g.Ltip * np.sin(th)
@@ -109,7 +109,7 @@ class MidTipTable:
         tip, mid = np.broadcast_arrays(np.asarray(tip, float), np.asarray(mid, float))
         phi1 = np.arctan2(mid[..., 1], mid[..., 0])
         th1 = np.interp(np.hypot(mid[..., 0], mid[..., 1]), self._r1, self._th1)
-        gg, f, _, _ = kin._even_functions(th1 * th1)
+        gg, f = kin.even_functions(th1 * th1)
         z = np.clip(mid[..., 2] - g.L0 - g.L1 * f - 0.5 * g.Lmid * np.cos(th1), robot.z_min, robot.z_max)
         u1, v1 = th1 * np.cos(phi1), th1 * np.sin(phi1)
         p1, R1 = kin.arc(u1, v1, g.L1)
