@@ -61,8 +61,14 @@ def test_verdict_agrees_when_code_is_shorter_and_ten_times_smoother():
 def test_verdict_says_plainly_where_it_disagrees():
     t = table3._targets(summary(170.0, 1e-2, 160.0, 2e-2))
     assert t["case3"]["code_shorter"] is False and t["case3"]["ten_times_smoother"] is False
-    assert table3._verdict(t) == ("Disagrees with the paper in part (case2: CoDE NOT shorter, gamma ratio "
-                                  "2.0; case3: CoDE NOT shorter, gamma ratio 2.0).")
+    assert table3._verdict(t) == ("Disagrees with the paper: CoDE is neither shorter nor 10x smoother than "
+                                  "W-Space RRT* in case 2 or 3 (case2: CoDE NOT shorter, gamma ratio "
+                                  "RRT*/CoDE 2.0; case3: CoDE NOT shorter, gamma ratio RRT*/CoDE 2.0).")
+    s = summary(170.0, 1e-2, 160.0, 2e-2)
+    s["case2"]["code"]["length"]["mean"] = 150.0
+    assert table3._verdict(table3._targets(s)) == (
+        "Disagrees with the paper in part (case2: CoDE shorter, gamma ratio RRT*/CoDE 2.0; case3: CoDE NOT "
+        "shorter, gamma ratio RRT*/CoDE 2.0).")
 
 
 def test_verdict_when_a_method_has_no_valid_run():

@@ -181,8 +181,11 @@ def _verdict(targets: dict) -> str:
     parts = []
     for c, t in targets.items():
         parts.append(f"{c}: CoDE {'shorter' if t['code_shorter'] else 'NOT shorter'}, gamma ratio "
-                     f"{t['gamma_ratio']:.1f}")
-    return "Disagrees with the paper in part (" + "; ".join(parts) + ")."
+                     f"RRT*/CoDE {t['gamma_ratio']:.1f}")
+    held = sum(bool(t["code_shorter"]) + bool(t["ten_times_smoother"]) for t in targets.values())
+    head = ("Disagrees with the paper: CoDE is neither shorter nor 10x smoother than W-Space RRT* in case 2 "
+            "or 3" if held == 0 else "Disagrees with the paper in part")
+    return f"{head} ({'; '.join(parts)})."
 
 
 def run(out_dir: Path, runs: int | None = None, quick: bool = False, progress=None) -> dict:
