@@ -250,6 +250,22 @@ def _split_arc_lengths(geom: Geometry, s):
     return s1, sl, s2, st
 
 
+def _chain(geom: Geometry, w, s, derivatives: bool):
+    """Body points at arc lengths s (module docstring's formula) and the pieces the Jacobian needs."""
+    w = np.asarray(w, dtype=float)[..., None, :]  # (..., 1, 5) against s (m,)
+    s1, sl, s2, st = _split_arc_lengths(geom, s)
+    c1, c2 = s1 / geom.L1, s2 / geom.L2
+    arc1 = arc(w[..., 0] * c1, w[..., 1] * c1, s1, derivatives)
+    arc2 = arc(w[..., 2] * c2, w[..., 3] * c2, s2, derivatives)
+    p1, R1 = arc1[:2]
+    p2, R2 = arc2[:2]
+    inner = p2 + R2[..., :, 2] * st[..., None]
+    inner[..., 2] += sl
+    pts = p1 + np.einsum("...ij,...j->...i", R1, inner)
+    pts[..., 2] += geom.L0 + w[..., 4]
+    return pts, (c1, c2, st, R1, inner, arc1, arc2)
+
+
 def body_points(geom: Geometry, w, s) -> np.ndarray:
     """Backbone points at arc lengths ``s``.
 
@@ -266,16 +282,7 @@ def body_points(geom: Geometry, w, s) -> np.ndarray:
     ndarray, shape (..., m, 3)
         Points in the base frame, mm.
     """
-    w = np.asarray(w, dtype=float)[..., None, :]  # (..., 1, 5) against s (m,)
-    s1, sl, s2, st = _split_arc_lengths(geom, s)
-    c1, c2 = s1 / geom.L1, s2 / geom.L2
-    p1, R1 = arc(w[..., 0] * c1, w[..., 1] * c1, s1)
-    p2, R2 = arc(w[..., 2] * c2, w[..., 3] * c2, s2)
-    inner = p2 + R2[..., :, 2] * st[..., None]
-    inner[..., 2] += sl
-    out = p1 + np.einsum("...ij,...j->...i", R1, inner)
-    out[..., 2] += geom.L0 + w[..., 4]
-    return out
+    return _chain(geom, w, s, False)[0]
 
 
 def body_jacobian_uv(geom: Geometry, w, s):
@@ -293,15 +300,7 @@ def body_jacobian_uv(geom: Geometry, w, s):
     J : ndarray, shape (..., m, 3, 5)
         ``d points / d w``; mm per rad for the bending columns, 1 for z_T.
     """
-    w = np.asarray(w, dtype=float)[..., None, :]
-    s1, sl, s2, st = _split_arc_lengths(geom, s)
-    c1, c2 = s1 / geom.L1, s2 / geom.L2
-    p1, R1, dp1, dR1 = arc(w[..., 0] * c1, w[..., 1] * c1, s1, derivatives=True)
-    p2, R2, dp2, dR2 = arc(w[..., 2] * c2, w[..., 3] * c2, s2, derivatives=True)
-    inner = p2 + R2[..., :, 2] * st[..., None]
-    inner[..., 2] += sl
-    pts = p1 + np.einsum("...ij,...j->...i", R1, inner)
-    pts[..., 2] += geom.L0 + w[..., 4]
+    pts, (c1, c2, st, R1, inner, (_, _, dp1, dR1), (_, _, dp2, dR2)) = _chain(geom, w, s, True)
     J = np.zeros(pts.shape + (5,))
     # Segment 1: d/dw1 of p1(c1 w1) + R1(c1 w1) inner, the chain factor c1.
     J[..., :, 0:2] = np.swapaxes(

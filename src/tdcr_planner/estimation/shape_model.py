@@ -33,6 +33,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .. import kinematics as kin
+from ..kinematics import arc
 
 if TYPE_CHECKING:
     from ..robot import Robot
@@ -58,20 +59,10 @@ def _segments(theta_bar, phi_bar, eta, sigma, t, length):
     tangent = np.stack([sin_th * np.cos(ph), sin_th * np.sin(ph), np.cos(th)], axis=-1)
     weights = (length[:, None] * t)[..., None] * _W01  # (2, m, G): dt' = t dx, times L_k
     pos = np.einsum("kmg,knmgi->knmi", weights, tangent)
-    # End frame Rot_z(phi) Rot_y(theta) Rot_z(-phi) at the end values, written out.
+    # End frame Rot_z(phi) Rot_y(theta) Rot_z(-phi) at the end values (the foundation's arc rotation).
     th_e = theta_bar[:, None] + 0.5 * eta
     ph_e = phi_bar[:, None] - sigma
-    c, s = np.cos(th_e), np.sin(th_e)
-    cp, sp = np.cos(ph_e), np.sin(ph_e)
-    R = np.empty(eta.shape + (3, 3))
-    R[..., 0, 0] = cp * cp * c + sp * sp
-    R[..., 0, 1] = R[..., 1, 0] = cp * sp * (c - 1.0)
-    R[..., 1, 1] = sp * sp * c + cp * cp
-    R[..., 0, 2] = cp * s
-    R[..., 1, 2] = sp * s
-    R[..., 2, 0] = -cp * s
-    R[..., 2, 1] = -sp * s
-    R[..., 2, 2] = c
+    _, R = arc(th_e * np.cos(ph_e), th_e * np.sin(ph_e), 1.0)
     return pos, R
 
 

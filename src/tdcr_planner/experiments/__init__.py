@@ -10,8 +10,9 @@ Modules are imported only when their table is run.
 
 from __future__ import annotations
 
-import importlib
 from collections.abc import Callable
+
+from .._registry import resolve
 
 __all__ = ["TABLES", "get_table"]
 
@@ -25,7 +26,4 @@ TABLES: dict[str, str] = {
 
 def get_table(name: str) -> Callable:
     """The ``run`` function of a table; ValueError listing the valid names otherwise."""
-    if name not in TABLES:
-        raise ValueError(f"unknown table {name!r} (valid: {', '.join(sorted(TABLES)) or 'none yet'})")
-    module, func = TABLES[name].split(":")
-    return getattr(importlib.import_module(module), func)
+    return resolve(TABLES, name, "table")

@@ -15,12 +15,12 @@ w_eta = 10, w_a = 5, P = 50; N = 6 key frames and M = 31 dense samples.
 
 from __future__ import annotations
 
-import importlib
 import time
 from collections.abc import Callable
 
 import numpy as np
 
+from .._registry import resolve
 from .code import solve_code
 from .cost import CostWeights, PlanningProblem
 from .de import EvolutionResult, solve_de
@@ -42,10 +42,7 @@ METHODS: dict[str, str] = {
 
 def get_method(name: str) -> Callable:
     """The planning function registered as ``name``; ValueError listing the valid names otherwise."""
-    if name not in METHODS:
-        raise ValueError(f"unknown planning method {name!r} (valid: {', '.join(sorted(METHODS))})")
-    module, func = METHODS[name].split(":")
-    return getattr(importlib.import_module(module), func)
+    return resolve(METHODS, name, "planning method")
 
 
 def plan(robot, scene, method: str = "code", *, rng=None, progress=None, **options) -> Plan:

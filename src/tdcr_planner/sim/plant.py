@@ -51,6 +51,7 @@ from numpy.typing import ArrayLike
 
 from .._toml import check_no_unknown, take_number
 from ..errors import ConfigError
+from ..kinematics import arc
 
 if TYPE_CHECKING:
     from ..robot import Robot
@@ -295,18 +296,4 @@ class FrictionPlant:
 
 def _rotations(b):
     """Rotation matrices of bending vectors b (..., 2): about (-v, u, 0) by |b|."""
-    u, v = b[..., 0], b[..., 1]
-    th = np.hypot(u, v)
-    safe = np.where(th > 0, th, 1.0)
-    cp, sp = np.where(th > 0, u / safe, 1.0), np.where(th > 0, v / safe, 0.0)
-    c, s = np.cos(th), np.sin(th)
-    R = np.empty(b.shape[:-1] + (3, 3))
-    R[..., 0, 0] = cp * cp * c + sp * sp
-    R[..., 0, 1] = R[..., 1, 0] = cp * sp * (c - 1.0)
-    R[..., 1, 1] = sp * sp * c + cp * cp
-    R[..., 0, 2] = cp * s
-    R[..., 1, 2] = sp * s
-    R[..., 2, 0] = -cp * s
-    R[..., 2, 1] = -sp * s
-    R[..., 2, 2] = c
-    return R
+    return arc(b[..., 0], b[..., 1], 1.0)[1]
