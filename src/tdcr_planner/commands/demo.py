@@ -19,7 +19,8 @@ def register(sub) -> None:
 
 def run(args) -> int:
     from ..robot import PAPER_GOAL, PAPER_START
-    from ..viz.robot3d import draw_frames, draw_robot, new_axes, plt, set_equal_aspect
+    from ..viz.figures import save_figure
+    from ..viz.robot3d import draw_frames, draw_robot, new_axes, set_equal_aspect
 
     robot = load_robot(args.robot)
     targets = np.stack([PAPER_START, PAPER_GOAL])
@@ -35,8 +36,7 @@ def run(args) -> int:
     ax.legend(loc="upper left")
     ax.set_title("Least-bending IK of the paper's test points")
     png = args.out / "ik_test_points.png"
-    fig.savefig(png, dpi=120)
-    plt.close(fig)
+    save_figure(fig, png, dpi=120, tight=False)
     write_json(args.out / "ik_test_points.json",
                {"targets_mm": targets, "q": res.q, "residual_mm": res.residual_mm})
     print(f"wrote {png} and {args.out / 'ik_test_points.json'}")

@@ -205,7 +205,7 @@ def _markdown(s: dict) -> str:
 
 
 def _figure9(path: Path, data: dict) -> None:
-    from ..viz.robot3d import plt
+    from ..viz.figures import plt, save_figure
 
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
     idx = np.arange(1, data["ukf_errors"].shape[1] + 1)
@@ -222,13 +222,12 @@ def _figure9(path: Path, data: dict) -> None:
     b.set_ylabel("mean error over the 6 points (mm)")
     b.set_title("Fig. 9c: error per configuration")
     b.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def _figure10(path: Path, robot: Robot, data: dict) -> None:
-    from ..viz.robot3d import new_axes, plt, set_equal_aspect
+    from ..viz.figures import save_figure
+    from ..viz.robot3d import new_axes, set_equal_aspect
 
     order = np.argsort(data["ukf_errors"].mean(axis=1))
     picks = order[np.linspace(0, len(order) - 1, min(5, len(order))).astype(int)]
@@ -244,5 +243,4 @@ def _figure10(path: Path, robot: Robot, data: dict) -> None:
     set_equal_aspect(ax, np.concatenate([shown, [[0, 0, robot.base_length]]]))
     ax.set_title("Fig. 10: true (thick), UKF (solid), constant curvature (dotted)")
     ax.legend(loc="upper left")
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, tight=False)

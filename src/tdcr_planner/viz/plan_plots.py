@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .figures import save_figure
 from .robot3d import draw_robot, draw_spheres, new_axes, plt, set_equal_aspect
 
 __all__ = ["draw_plan", "plot_plan", "plot_convergence"]
@@ -46,11 +47,10 @@ def plot_plan(plan, path: str | Path, poses: int = 6, title: str | None = None) 
         ax.set_title(title or (f"{plan.method} on {plan.scene.name}: tip path {m['tip_path_length_mm']:.1f} "
                                f"mm, min gap {m['min_clearance_mm']:.1f} mm, {state}"), fontsize=9)
         ax.legend(loc="upper left", fontsize=7)
-        path = Path(path)
-        fig.savefig(path, dpi=120)
-    finally:
+    except BaseException:
         plt.close(fig)
-    return path
+        raise
+    return save_figure(fig, path, dpi=120, tight=False)
 
 
 def plot_convergence(histories: Mapping[str, Sequence[Sequence[float]]], path: str | Path,
@@ -74,9 +74,7 @@ def plot_convergence(histories: Mapping[str, Sequence[Sequence[float]]], path: s
         ax.set_title(title)
         ax.grid(alpha=0.3)
         ax.legend()
-        fig.tight_layout()
-        path = Path(path)
-        fig.savefig(path, dpi=120)
-    finally:
+    except BaseException:
         plt.close(fig)
-    return path
+        raise
+    return save_figure(fig, path, dpi=120)

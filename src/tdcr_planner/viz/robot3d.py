@@ -4,15 +4,12 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")  # files only: the CLI runs on machines with no display
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+from .. import kinematics as kin
+from .figures import plt
 
-from .. import kinematics as kin  # noqa: E402
-
-__all__ = ["new_axes", "draw_robot", "draw_frames", "set_equal_aspect", "draw_spheres"]
+__all__ = ["new_axes", "draw_robot", "draw_frames", "set_equal_aspect", "draw_spheres", "plt"]
 
 
 def new_axes(figsize=(7, 7)):

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .figures import save_figure
 from .robot3d import draw_spheres, plt, set_equal_aspect
 
 __all__ = ["plot_run", "figure11", "figure13", "figure14"]
@@ -55,11 +56,7 @@ def plot_run(log: Mapping, scene, path: str | Path, title: str | None = None) ->
     axes[2].set_xlabel("t (s)")
     axes[2].legend(loc="best", fontsize=7, ncol=3)
     fig.suptitle(title or "closed-loop run")
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def figure11(log: Mapping, path: str | Path, period_ms: float = 40.0, title: str | None = None) -> Path:
@@ -78,11 +75,7 @@ def figure11(log: Mapping, path: str | Path, period_ms: float = 40.0, title: str
     ax.set_ylabel("compute time (ms)")
     ax.set_title(title or f"Figure 11: compute time per cycle (period {period_ms:g} ms, paper mean 25.8 ms)")
     ax.legend(loc="upper right", fontsize=8)
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def figure13(log: Mapping, scene, path: str | Path, title: str | None = None) -> Path:
@@ -111,11 +104,7 @@ def figure13(log: Mapping, scene, path: str | Path, title: str | None = None) ->
     ax2.set_ylabel("actuation (mm); plan dashed")
     ax2.legend(loc="best", fontsize=8)
     fig.suptitle(title or "Figure 13: planned (dashed) vs actual paths and actuation")
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def figure14(logs: Mapping[str, Mapping], scene, path: str | Path, title: str | None = None) -> Path:
@@ -130,8 +119,4 @@ def figure14(logs: Mapping[str, Mapping], scene, path: str | Path, title: str | 
     ax.set_ylabel("minimum true gap body-obstacle (mm)")
     ax.set_title(title or "Figure 14: minimum distance to the obstacles per method")
     ax.legend(loc="best", fontsize=8)
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
