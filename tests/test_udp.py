@@ -611,7 +611,9 @@ def test_network_outage_stops_the_run_and_keeps_the_log(case3_plan, tmp_path):
         assert wait_for(lambda: server.state().estop, timeout=2.0)
         held = server.state().setpoint
     log = read_run_log(tmp_path / "run.csv")
-    assert 21 + 10 <= len(log["cycle"]) <= 21 + 14
+    # Silence is timed from the last feedback received, which can precede the outage by up to two
+    # periods (the feedback in flight when it began): 10 silent periods end 8 to 14 cycles later.
+    assert 21 + 8 <= len(log["cycle"]) <= 21 + 14
     np.testing.assert_array_equal(log["cycle"], np.arange(len(log["cycle"])))
     np.testing.assert_allclose(plant.steps[-1], held)
 
