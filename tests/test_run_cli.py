@@ -65,7 +65,8 @@ def test_missing_plan_file(tmp_path, capsys):
 def test_demo_runs_the_whole_pipeline_into_one_folder(tmp_path, capsys):
     assert main(["demo", "--out", str(tmp_path)]) == 0
     names = {p.name for p in tmp_path.iterdir()}
-    assert {"plan_case3.json", "run_case3.csv", "run_case3.png", "run_case3_paths.png", "SUMMARY.md"} <= names
+    assert {"plan_case3.json", "run_case3.csv", "run_case3.png", "run_case3_paths.png", "run_case3.html",
+            "SUMMARY.md"} <= names
     summary = (tmp_path / "SUMMARY.md").read_text()
     assert "**safe**" in summary and "obstacles intruded: none" in summary
     log = read_run_log(tmp_path / "run_case3.csv")

@@ -74,7 +74,9 @@ def _run_case3(out: Path, plan_code: int) -> int:
     from ..io import atomic_write_text
     from ..link.sim import SimLink
     from ..planning.plan import Plan
+    from ..viz.interactive import write_html
     from ..viz.run_plots import figure13, plot_run
+    from ..viz.views import view_data
 
     plan = Plan.load(out / "plan_case3.json")
     link = SimLink(plan.robot, rng=0, q_a0=plan.actuations[0])
@@ -84,6 +86,7 @@ def _run_case3(out: Path, plan_code: int) -> int:
     log = read_run_log(out / "run_case3.csv")
     plot_run(log, plan.scene, out / "run_case3.png", title=f"hybrid loop on case3 ({s['result']})")
     figure13(log, plan.scene, out / "run_case3_paths.png", title="case3: planned (dashed) vs actual paths")
+    write_html(view_data(out / "run_case3.csv"), out / "run_case3.html")
     m = plan.metrics
     intruded = ", ".join(map(str, s["intruded_obstacles"])) or "none"
     atomic_write_text(out / "SUMMARY.md", "\n".join([
@@ -100,12 +103,14 @@ def _run_case3(out: Path, plan_code: int) -> int:
         f"compute per cycle {s['compute_ms_mean']:.2f} ms mean, "
         f"{s['compute_ms_p99']:.2f} ms p99 of the 40 ms period (`run_case3.csv`, `run_case3.png`, "
         "`run_case3_paths.png`).",
+        "3. **Interactive view** of the run (planned, estimated and true body with a time slider; opens "
+        "offline in a browser): `run_case3.html`.",
         "",
         "Compare the plan without refinement: `tdcr-planner run --plan plan_case3.json --refiner none "
         "--log open.csv`.",
         "",
     ]))
-    print(f"wrote {out / 'run_case3.csv'}, {out / 'run_case3.png'}, {out / 'run_case3_paths.png'} and "
-          f"{out / 'SUMMARY.md'}: hybrid loop {s['result']}, min true clearance "
+    print(f"wrote {out / 'run_case3.csv'}, {out / 'run_case3.png'}, {out / 'run_case3_paths.png'}, "
+          f"{out / 'run_case3.html'} and {out / 'SUMMARY.md'}: hybrid loop {s['result']}, min true clearance "
           f"{s['min_true_clearance_mm']:.2f} mm, final tip error {s['final_tip_error_mm']:.2f} mm")
     return EXIT_COLLIDED if res.collided else plan_code
