@@ -42,7 +42,7 @@ def test_reproduce_all_writes_report_and_keeps_going_after_a_failure(fake_tables
     assert "![figure](table_a/fig1.png)" in report  # its links point into its folder
     assert "![fig2](table_a/fig2.png)" in report  # figures it did not link are shown too
     assert report.count("table_a/fig1.png") == 1
-    assert "quick mode" in report and "'seeds': [0]" in report
+    assert "quick mode" in report and "Settings and seeds: seeds = [0]." in report
     stored = json.loads((tmp_path / "summary.json").read_text())
     assert stored["table_a"]["verdict"] == "The effect holds." and "error" in stored["table_b"]
 

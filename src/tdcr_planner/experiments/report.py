@@ -19,6 +19,9 @@ from ..io import atomic_write_text, write_json
 
 __all__ = ["reproduce_all", "render_report"]
 
+#: Summary keys that describe how a table was run (shown under it in the report).
+_SETTINGS = ("settings", "runs", "seeds", "scene", "scenes", "configurations", "rrt_budget_s",
+             "spacing_mm", "quick")
 _LINK = re.compile(r"(!?\[[^\]]*\]\()(?!https?:|/|#)([^)]+)\)")
 
 
@@ -65,9 +68,9 @@ def render_report(out_dir: Path, results: dict, quick: bool, runs: int | None) -
         for png in sorted(folder.glob("*.png")):
             if f"{name}/{png.name}" not in shown:
                 lines += [f"![{png.stem}]({name}/{png.name})", ""]
-        settings = {k: v for k, v in res.items() if k in ("settings", "seeds", "runs")}
+        settings = [f"{k} = {res[k]}" for k in _SETTINGS if k in res and not isinstance(res[k], dict)]
         if settings:
-            lines += ["Settings and seeds: `" + str(settings) + "`", ""]
+            lines += ["Settings and seeds: " + "; ".join(settings) + ".", ""]
     return "\n".join(lines) + "\n"
 
 
