@@ -5,11 +5,13 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from tdcr_planner.cli import main
+from tdcr_planner.io import to_jsonable
 
 
 def run(capsys, *argv):
@@ -57,3 +59,34 @@ def test_console_script_entry_point_runs():
     proc = subprocess.run([sys.executable, "-m", "tdcr_planner.cli", "fk", "--q", "0,0,0,0,0"],
                           capture_output=True, text=True, check=False)
     assert proc.returncode == 0 and json.loads(proc.stdout)["tip_position_mm"] == [0, 0, 305]
+
+
+EXAMPLES = Path(__file__).parent.parent / "examples"
+
+
+def test_an_output_that_cannot_be_written_is_one_line_not_a_traceback(capsys, tmp_path):
+    code, out, err = run(capsys, "estimate", "--log", str(EXAMPLES / "recorded_run.csv"), "--out",
+                         str(tmp_path))
+    assert code == 2
+    assert err.strip() == f"tdcr-planner: error: {tmp_path}: is a folder; give a file name to write"
+
+
+def test_malformed_plan_and_run_metadata_are_refused_by_field(capsys, tmp_path, robot):
+    from tdcr_planner.planning.plan import Plan
+    from tdcr_planner.scene import load_scene
+
+    scene = load_scene("case1")
+    q0, goal = scene.endpoints(robot)
+    q = np.linspace(q0, robot.inverse(goal).q, 5)
+    good = Plan.build("linear", 0, robot, scene, q[[0, -1]], q, fitness=0, time_s=0, evaluations=0)
+    data = json.loads(json.dumps(to_jsonable(good.to_dict())))
+    data["robot"] = 1
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(data))
+    code, _, err = run(capsys, "view", str(bad), "--out", str(tmp_path / "v.html"))
+    assert code == 2 and f"{bad} robot: must be a table / JSON object, got int" in err
+    log = tmp_path / "run.csv"
+    log.write_text("t,q11,q12,q21,q22,z_T\n0,0,0,0,0,0\n")
+    (tmp_path / "run.meta.json").write_text(json.dumps({"format": "tdcr-run", "version": 1}))
+    code, _, err = run(capsys, "view", str(log), "--out", str(tmp_path / "v.html"))
+    assert code == 2 and "run.meta.json: missing field 'robot'" in err

@@ -28,6 +28,8 @@ def load_toml(path: str | Path) -> dict[str, Any]:
 
 def check_header(data: dict, fmt: str, version: int, where: str) -> None:
     """Check the ``format`` and ``version`` keys every project file carries."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where}: must be a table / JSON object, got {type(data).__name__}")
     if data.get("format") != fmt:
         raise ConfigError(f"{where}: format must be {fmt!r}, got {data.get('format')!r}")
     if data.get("version") != version:

@@ -28,18 +28,21 @@ from pathlib import Path
 
 import numpy as np
 
+from .._toml import check_header
+from ..errors import ConfigError
 from ..estimation.ukf import ShapeEstimator
 from ..io import write_json
 from .base import Controller
 from .reference import Reference
-from .runlog import RunLog
+from .runlog import ACTUATION_COLUMNS, RunLog
 
-__all__ = ["RunResult", "run_closed_loop", "log_columns", "meta_path", "EXIT_COLLIDED", "BODY_POINTS"]
+__all__ = ["RunResult", "run_closed_loop", "log_columns", "meta_path", "read_meta", "EXIT_COLLIDED",
+           "BODY_POINTS"]
 
 #: Exit code of ``tdcr-planner run`` when the (true) body intersected an obstacle.
 EXIT_COLLIDED = 4
 
-_ACT = ("q11", "q12", "q21", "q22", "z_T")
+_ACT = ACTUATION_COLUMNS
 _XYZ = ("x", "y", "z")
 #: Body points logged per cycle for the estimated and the true shape (evenly along the body).
 BODY_POINTS = 11
@@ -74,6 +77,24 @@ def _write_meta(log_path, plan, scene, controller, link) -> None:
         "plan_seed": plan.seed, "plan_metrics": plan.metrics, "robot": plan.robot.to_dict(),
         "scene": scene.to_dict(), "body_points": BODY_POINTS,
     })
+
+
+def read_meta(path: str | Path) -> dict:
+    """The ``run.meta.json`` written beside a run log, checked; ConfigError naming what is wrong."""
+    import json
+
+    path = Path(path)
+    try:
+        meta = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: file not found") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ConfigError(f"{path}: not readable JSON: {exc}") from None
+    check_header(meta, "tdcr-run", 1, str(path))
+    for key in ("robot", "scene"):
+        if key not in meta:
+            raise ConfigError(f"{path}: missing field {key!r}")
+    return meta
 
 
 def _even(points: np.ndarray) -> np.ndarray:

@@ -19,7 +19,10 @@ import numpy as np
 
 from ..errors import ConfigError
 
-__all__ = ["RunLog", "read_run_log"]
+__all__ = ["RunLog", "read_run_log", "ACTUATION_COLUMNS"]
+
+#: Names of the actuation (encoder) columns, in q_A order: the contract ``estimate`` reads.
+ACTUATION_COLUMNS = ("q11", "q12", "q21", "q22", "z_T")
 
 #: Columns holding text; every other column is numeric.
 TEXT_COLUMNS = ("status", "message", "ukf_status")

@@ -145,14 +145,12 @@ class Plan:
     @classmethod
     def from_dict(cls, data: dict[str, Any], where: str = "<plan>") -> Plan:
         """Build a plan from its JSON structure (the dense arrays are checked, not recomputed)."""
-        if not isinstance(data, dict):
-            raise ConfigError(f"{where}: a plan file holds a JSON object")
         check_header(data, "tdcr-plan", 1, where)
         for key in _REQUIRED:
             if key not in data:
                 raise ConfigError(f"{where}: missing field {key!r}")
         robot = Robot.from_dict(data["robot"], f"{where} robot")
-        scene = Scene.from_dict(data["scene"], f"{where} scene", name=data["scene"].get("name", "scene"))
+        scene = Scene.from_dict(data["scene"], f"{where} scene")
         arrays = {}
         for key, width in (("key_frames", 5), ("configurations", 5), ("actuations", 5),
                            ("tip_path", 3), ("mid_path", 3)):

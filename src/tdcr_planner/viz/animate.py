@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -15,8 +17,8 @@ __all__ = ["write_gif"]
 def write_gif(data: ViewData, path: str | Path, max_frames: int = 120, fps: int = 15) -> Path:
     """Write an animated GIF of ``data`` with at most ``max_frames`` frames.
 
-    The file is written next to its destination and renamed, so a failed run
-    leaves no partial GIF.
+    The file is written under a unique temporary name next to its destination
+    and renamed, so a failed run leaves no partial GIF.
     """
     from matplotlib.animation import FuncAnimation, PillowWriter
 
@@ -50,12 +52,14 @@ def write_gif(data: ViewData, path: str | Path, max_frames: int = 120, fps: int 
         return lines
 
     anim = FuncAnimation(fig, update, frames=len(steps), blit=False)
-    tmp = path.with_name(f".{path.name}.tmp.gif")
     path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".gif", dir=path.parent)
+    os.close(fd)
     try:
         anim.save(tmp, writer=PillowWriter(fps=fps))
-        tmp.replace(path)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
     finally:
-        tmp.unlink(missing_ok=True)
+        Path(tmp).unlink(missing_ok=True)
         plt.close(fig)
     return path

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import matplotlib
@@ -13,16 +14,19 @@ __all__ = ["plt", "save_figure"]
 
 
 def save_figure(fig, path: str | Path, dpi: int = 110, tight: bool = True) -> Path:
-    """Save ``fig`` to ``path`` atomically (temporary file, then rename) and close it."""
+    """Save ``fig`` to ``path`` atomically and close it.
+
+    The format is the file's suffix (PNG without one); the bytes go through
+    :func:`tdcr_planner.io.atomic_write_bytes`, so a reader never sees half a figure.
+    """
+    from ..io import atomic_write_bytes
+
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
+    buf = io.BytesIO()
     try:
         if tight:
             fig.tight_layout()
-        fig.savefig(tmp, dpi=dpi)
-        tmp.replace(path)
+        fig.savefig(buf, format=path.suffix[1:].lower() or "png", dpi=dpi)
     finally:
-        tmp.unlink(missing_ok=True)
         plt.close(fig)
-    return path
+    return atomic_write_bytes(path, buf.getvalue())

@@ -13,12 +13,13 @@ from pathlib import Path
 
 import numpy as np
 
+from ..control.runlog import ACTUATION_COLUMNS
 from .figures import save_figure
 from .robot3d import draw_spheres, plt, set_equal_aspect
 
 __all__ = ["plot_run", "figure11", "figure13", "figure14"]
 
-_ACT = ("q11", "q12", "q21", "q22", "z_T")
+_ACT = ACTUATION_COLUMNS
 
 
 def _xyz(log: Mapping, name: str) -> np.ndarray:

@@ -11,8 +11,6 @@ from .interactive import Shape, ViewData
 
 __all__ = ["view_data", "plan_view", "run_view"]
 
-_ACT = ("q11", "q12", "q21", "q22", "z_T")
-
 
 def plan_view(plan) -> ViewData:
     """Planned body at every dense step, tip and mid paths, obstacles."""
@@ -49,9 +47,8 @@ def run_view(path: Path) -> ViewData:
     Robot and scene come from the run's ``.meta.json`` beside the log (written
     by ``tdcr-planner run``); without it, the default robot and no obstacles.
     """
-    import json
-
-    from ..control.loop import meta_path
+    from ..control.loop import meta_path, read_meta
+    from ..control.runlog import ACTUATION_COLUMNS as _ACT
     from ..control.runlog import read_run_log
     from ..robot import Robot
     from ..scene import Scene
@@ -65,10 +62,7 @@ def run_view(path: Path) -> ViewData:
     meta_file = meta_path(path)
     robot, scene, note = Robot.default(), Scene(), " (no .meta.json: default robot, no obstacles)"
     if meta_file.exists():
-        try:
-            meta = json.loads(meta_file.read_text())
-        except (OSError, json.JSONDecodeError) as exc:
-            raise ConfigError(f"{meta_file}: not readable JSON: {exc}") from None
+        meta = read_meta(meta_file)
         robot = Robot.from_dict(meta["robot"], f"{meta_file} robot")
         scene = Scene.from_dict(meta["scene"], f"{meta_file} scene")
         note = f" with {meta.get('controller', '?')}"
