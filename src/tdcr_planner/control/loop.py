@@ -233,7 +233,9 @@ def run_closed_loop(plan, link, controller: Controller, estimator: ShapeEstimato
     k = 0
     try:
         fb = link.open()
-        encoders = np.asarray(fb.encoders, dtype=float)
+        # Deadlines count from the first feedback: the hand-shake (hello resent each period on a
+        # lossy link) must not make the first cycles late and fire them in a burst.
+        t_start = time.monotonic()
         for k in range(n_cycles):
             deadline = t_start + (k + 1) * link.period
             z = None

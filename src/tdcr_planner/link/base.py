@@ -8,7 +8,7 @@ so the loop does not know which one it has.
 from __future__ import annotations
 
 import abc
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -66,7 +66,6 @@ class TrueState:
     """
 
     backbone: np.ndarray
-    extra: dict = field(default_factory=dict)
 
 
 class RobotLink(abc.ABC):

@@ -217,8 +217,12 @@ class UdpLink(RobotLink):
     def close(self) -> None:
         """Say bye and close the socket (idempotent)."""
         if self._sock is not None:
-            self._send(p.encode(p.Bye(self._next())))
-            self._shut()
+            try:
+                self._send(p.encode(p.Bye(self._next())))
+            except (LinkError, OSError):
+                pass  # the bye is a courtesy: a dead link must not hide why the run ended
+            finally:
+                self._shut()
 
     def truth(self) -> TrueState | None:
         return self._truth() if self._truth is not None else None
