@@ -36,7 +36,6 @@ __all__ = [
     "Geometry",
     "even_functions",
     "arc",
-    "bending_vectors",
     "body_points",
     "body_jacobian_uv",
     "body_jacobian",
@@ -234,11 +233,6 @@ def uv_jacobian_of_configuration(q) -> np.ndarray:
         D[..., k + 1, k], D[..., k + 1, k + 1] = s, th * c
     D[..., 4, 4] = 1.0
     return D
-
-
-def bending_vectors(q) -> np.ndarray:
-    """Alias of :func:`configuration_to_uv` named for readers of the IK."""
-    return configuration_to_uv(q)
 
 
 def _split_arc_lengths(geom: Geometry, s):

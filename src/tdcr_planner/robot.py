@@ -223,20 +223,26 @@ class Robot:
         compensation must pull: segment 1's term is added (the segment-2
         tendons pass segment 1 at the same angles and radius).
         """
-        w = kin.configuration_to_uv(q)
-        r = self.tendon_radius
-        qa = np.concatenate([-r * w[..., :4], w[..., 4:]], axis=-1)
+        qa = self._uv_to_actuation(kin.configuration_to_uv(q))
         if coupled:
             qa[..., 2:4] += qa[..., 0:2]
         return qa
 
-    def to_configuration(self, q_a, coupled: bool = False) -> np.ndarray:
-        """Inverse of :meth:`to_actuation` (eq. 8-9); phi in [-pi, pi), phi = 0 when straight."""
+    def _uv_to_actuation(self, w) -> np.ndarray:
+        """Bending vectors and z_T (..., 5) to decoupled actuation: q_k = -r (u_k, v_k)."""
+        w = np.asarray(w, dtype=float)
+        return np.concatenate([-self.tendon_radius * w[..., :4], w[..., 4:]], axis=-1)
+
+    def _actuation_to_uv(self, q_a, coupled: bool = False) -> np.ndarray:
+        """Inverse of :meth:`_uv_to_actuation` (after removing segment 1's term when coupled)."""
         q_a = np.array(q_a, dtype=float)
         if coupled:
             q_a[..., 2:4] -= q_a[..., 0:2]
-        w = np.concatenate([-q_a[..., :4] / self.tendon_radius, q_a[..., 4:]], axis=-1)
-        return kin.uv_to_configuration(w)
+        return np.concatenate([-q_a[..., :4] / self.tendon_radius, q_a[..., 4:]], axis=-1)
+
+    def to_configuration(self, q_a, coupled: bool = False) -> np.ndarray:
+        """Inverse of :meth:`to_actuation` (eq. 8-9); phi in [-pi, pi), phi = 0 when straight."""
+        return kin.uv_to_configuration(self._actuation_to_uv(q_a, coupled))
 
     def actuation_jacobian(self, q_a, s, coupled: bool = False):
         """Body points and ``d points / d q_A`` at arc lengths s (m,), for q_A (..., 5).
@@ -248,11 +254,7 @@ class Robot:
         points : ndarray, shape (..., m, 3)
         J : ndarray, shape (..., m, 3, 5), mm/mm
         """
-        q_a = np.array(q_a, dtype=float)
-        if coupled:
-            q_a[..., 2:4] -= q_a[..., 0:2]
-        w = np.concatenate([-q_a[..., :4] / self.tendon_radius, q_a[..., 4:]], axis=-1)
-        pts, J = kin.body_jacobian_uv(self.geometry, w, s)
+        pts, J = kin.body_jacobian_uv(self.geometry, self._actuation_to_uv(q_a, coupled), s)
         J = J.copy()
         J[..., :4] *= -1.0 / self.tendon_radius
         if coupled:  # q21 = q21' + q11: d/dq11 of the decoupled value is -1 times d/dq21
@@ -301,10 +303,7 @@ class Robot:
 
     def clip_actuation(self, q_a) -> np.ndarray:
         """Project decoupled actuations (..., 5) onto the actuation limits, mm."""
-        w = np.concatenate([-np.asarray(q_a, float)[..., :4] / self.tendon_radius,
-                            np.asarray(q_a, float)[..., 4:]], axis=-1)
-        w = self.clip_uv(w)
-        return np.concatenate([-self.tendon_radius * w[..., :4], w[..., 4:]], axis=-1)
+        return self._uv_to_actuation(self.clip_uv(self._actuation_to_uv(q_a)))
 
     @property
     def actuation_rate_max(self) -> np.ndarray:
