@@ -255,7 +255,6 @@ class Robot:
         J : ndarray, shape (..., m, 3, 5), mm/mm
         """
         pts, J = kin.body_jacobian_uv(self.geometry, self._actuation_to_uv(q_a, coupled), s)
-        J = J.copy()
         J[..., :4] *= -1.0 / self.tendon_radius
         if coupled:  # q21 = q21' + q11: d/dq11 of the decoupled value is -1 times d/dq21
             J[..., 0:2] -= J[..., 2:4]

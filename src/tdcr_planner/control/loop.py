@@ -32,6 +32,7 @@ from .._toml import check_header
 from ..errors import ConfigError
 from ..estimation.ukf import ShapeEstimator
 from ..io import write_json
+from ..scene import capsule_gaps
 from .base import Controller
 from .reference import Reference
 from .runlog import ACTUATION_COLUMNS, RunLog
@@ -178,9 +179,7 @@ def _true_gaps(scene, robot, truth):
     if truth is None:
         return None, None
     pts = np.asarray(truth.backbone, dtype=float)
-    # Only the gaps are used, so any increasing arc-length labels do.
-    gaps = scene.clearance_of_points(pts, np.arange(len(pts), dtype=float), 0.5 * robot.outer_diameter)
-    return gaps.per_obstacle, pts[-1]
+    return capsule_gaps(pts, scene.centers, scene.radii, 0.5 * robot.outer_diameter), pts[-1]
 
 
 def run_closed_loop(plan, link, controller: Controller, estimator: ShapeEstimator | None = None, *,
@@ -258,7 +257,7 @@ def run_closed_loop(plan, link, controller: Controller, estimator: ShapeEstimato
             est_ms.append(1e3 * (t1 - t0))
             ref_ms.append(1e3 * (t2 - t1))
             statuses[res.status] += 1
-            est_gap = scene.clearance_of_points(points, arc, body_r).per_obstacle
+            est_gap = capsule_gaps(points, scene.centers, scene.radii, body_r)
             truth = link.truth()
             true_gap, true_tip = _true_gaps(scene, robot, truth)
             if true_gap is not None:
