@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["atomic_write_text", "atomic_write_bytes", "write_json", "to_jsonable"]
+__all__ = ["atomic_write_text", "atomic_write_bytes", "write_json", "read_json", "to_jsonable"]
 
 _UMASK = os.umask(0)
 os.umask(_UMASK)
@@ -67,3 +67,19 @@ def to_jsonable(obj: Any) -> Any:
 def write_json(path: str | Path, obj: Any, indent: int | None = 1) -> Path:
     """Atomically write ``obj`` as JSON (numpy values converted)."""
     return atomic_write_text(path, json.dumps(to_jsonable(obj), indent=indent) + "\n")
+
+
+def read_json(path: str | Path, what: str = "JSON") -> Any:
+    """Parse a JSON file; a missing or unreadable file raises ConfigError naming it.
+
+    ``what`` names the kind of file in the message ("plan file", "run description").
+    """
+    from .errors import ConfigError
+
+    path = Path(path)
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: file not found") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ConfigError(f"{path}: not a readable {what}: {exc}") from None

@@ -31,7 +31,7 @@ import numpy as np
 from .._toml import check_header
 from ..errors import ConfigError
 from ..estimation.ukf import ShapeEstimator
-from ..io import write_json
+from ..io import read_json, write_json
 from ..scene import capsule_gaps
 from .base import Controller
 from .reference import Reference
@@ -82,15 +82,8 @@ def _write_meta(log_path, plan, scene, controller, link) -> None:
 
 def read_meta(path: str | Path) -> dict:
     """The ``run.meta.json`` written beside a run log, checked; ConfigError naming what is wrong."""
-    import json
-
     path = Path(path)
-    try:
-        meta = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: file not found") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ConfigError(f"{path}: not readable JSON: {exc}") from None
+    meta = read_json(path, "JSON run description")
     check_header(meta, "tdcr-run", 1, str(path))
     for key in ("robot", "scene"):
         if key not in meta:

@@ -12,7 +12,6 @@ approximate solution). Configurations in rad/mm, actuations and paths in mm.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -21,7 +20,7 @@ import numpy as np
 
 from .._toml import check_header
 from ..errors import ConfigError
-from ..io import write_json
+from ..io import read_json, write_json
 from ..robot import Robot
 from ..scene import Scene
 from . import metrics as pm
@@ -134,12 +133,7 @@ class Plan:
         """Read a plan file; ConfigError naming the field when it is invalid."""
         path = Path(path)
         where = str(path)
-        try:
-            data = json.loads(path.read_text())
-        except FileNotFoundError:
-            raise ConfigError(f"{where}: file not found") from None
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise ConfigError(f"{where}: not a readable JSON plan file: {exc}") from None
+        data = read_json(path, "JSON plan file")
         return cls.from_dict(data, where)
 
     @classmethod
