@@ -56,6 +56,23 @@ def test_same_seed_same_plan(robot):
     assert c.info["settings"]["strategy"] == "best1bin" and len(c.history) == 6
 
 
+def test_plan_command_passes_the_search_settings(tmp_path, capsys):
+    out = tmp_path / "plan.json"
+    code = main(["plan", "--scene", "case1", "--method", "code", "--seed", "2", "--out", str(out), *QUICK,
+                 "--mutation", "0.5", "--recombination", "0.9", "--key-frames", "4"])
+    assert code in (0, 3), capsys.readouterr().err
+    p = Plan.load(out)
+    settings = p.info["settings"]
+    assert (settings["mutation"], settings["recombination"], settings["key_frames"]) == (0.5, 0.9, 4)
+    assert settings["strategy"] == "rand1bin" and p.key_frames.shape == (4, 5)
+    main(["plan", "--scene", "case1", "--method", "de", "--seed", "2", "--out", str(out), *QUICK,
+          "--strategy", "best1bin", "--mutation", "0.4,0.8"])
+    assert Plan.load(out).info["settings"]["mutation"] == [0.4, 0.8]
+    main(["plan", "--scene", "case1", "--method", "de", "--seed", "2", "--out", str(out), *QUICK,
+          "--strategy", "best1bin"])
+    assert Plan.load(out).info["settings"]["mutation"] == [0.5, 1.0]
+
+
 def test_method_registry():
     assert {"code", "de"} <= set(METHODS)
     assert get_method("code").__name__ == "plan_code"
@@ -105,6 +122,14 @@ def test_plan_command_exit_3_still_writes_the_plan(tmp_path, capsys):
     (["--iterations", "-1"], "--iterations must be >= 0, got -1"),
     (["--popsize", "2"], "--popsize must be >= 4, got 2"),
     (["--strategy", "best2exp"], "argument --strategy: invalid choice: 'best2exp'"),
+    (["--mutation", "0"], "--mutation must be F > 0 or LO,HI with 0 < LO <= HI, got '0'"),
+    (["--mutation", "1,0.5"], "--mutation must be F > 0 or LO,HI with 0 < LO <= HI, got '1,0.5'"),
+    (["--mutation", "big"], "--mutation must be F > 0 or LO,HI with 0 < LO <= HI, got 'big'"),
+    (["--mutation", "nan"], "--mutation must be F > 0 or LO,HI with 0 < LO <= HI, got 'nan'"),
+    (["--recombination", "1.5"], "--recombination must be in [0, 1], got 1.5"),
+    (["--key-frames", "2"], "--key-frames must be >= 3, got 2"),
+    (["--key-frames", "32"], "--key-frames must be <= 31 (the dense samples), got 32"),
+    (["--method", "rrtstar", "--mutation", "0.5"], "--mutation applies to code and de only, not rrtstar"),
 ])
 def test_plan_command_refuses_bad_input(tmp_path, capsys, args, message):
     base = {"--scene": "case1", "--method": "code"}

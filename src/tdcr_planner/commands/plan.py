@@ -10,6 +10,7 @@ import numpy as np
 
 from ..cli import CliError, add_robot_option, load_robot, parse_vector
 from ..io import to_jsonable
+from ..planning.trajectory import DEFAULT_SAMPLES
 
 #: Exit code when the plan was written but is not collision-free.
 EXIT_NOT_COLLISION_FREE = 3
@@ -31,14 +32,62 @@ def register(sub) -> None:
     p.add_argument("--popsize", type=int, default=None, metavar="N",
                    help="population of code (per sub-population, default 20) or de (default 40)")
     p.add_argument("--strategy", choices=("rand1bin", "best1bin"), default=None,
-                   help="DE mutation of code/de: the paper's rand1bin with F = 1 (default), or best1bin "
-                   "with F dithered in [0.5, 1] (converges faster)")
+                   help="DE mutation of code/de: the paper's rand1bin (default), or best1bin "
+                   "(with F dithered in [0.5, 1] unless --mutation is given)")
+    p.add_argument("--mutation", default=None, metavar="F|LO,HI",
+                   help="F of code/de, or a range it is drawn from every generation "
+                   "(default: Table 1, 1; 0.5 plans much shorter paths, see the README)")
+    p.add_argument("--recombination", type=float, default=None, metavar="CR",
+                   help="crossover probability of code/de (default: Table 1, 0.8)")
+    p.add_argument("--key-frames", type=int, default=None, metavar="N",
+                   help="key frames of code/de, start and goal included (default: 6)")
     p.add_argument("--time-budget", type=float, default=None, metavar="S",
                    help="search time of rrtstar, s (default: 10)")
     p.add_argument("--out", type=Path, required=True, help="plan file to write (JSON)")
     p.add_argument("--plot", type=Path, default=None, help="also write the plan figure (PNG)")
     add_robot_option(p)
     p.set_defaults(func=run)
+
+
+#: Options of the evolutionary methods: flag attribute -> (plan() keyword, smallest valid value).
+_EVOLUTION_FLAGS = {"iterations": ("maxiter", 0), "popsize": ("popsize", 4), "key_frames": ("key_frames", 3),
+                    "strategy": ("strategy", None), "mutation": ("mutation", None),
+                    "recombination": ("recombination", None)}
+
+
+def _mutation(text: str):
+    """--mutation: ``F`` or ``LO,HI``, every value > 0 and LO <= HI."""
+    parts = text.split(",")
+    try:
+        values = [float(v) for v in parts]
+    except ValueError:
+        values = []
+    if len(parts) not in (1, 2) or len(values) != len(parts) or not all(np.isfinite(v) and v > 0 for v in values) \
+            or values != sorted(values):
+        raise CliError(f"--mutation must be F > 0 or LO,HI with 0 < LO <= HI, got {text!r}")
+    return values[0] if len(values) == 1 else tuple(values)
+
+
+def _evolution_options(args) -> dict:
+    """plan() keywords of the code/de flags given; CliError for a bad value or another method."""
+    options = {}
+    for name, (key, least) in _EVOLUTION_FLAGS.items():
+        value = getattr(args, name)
+        if value is None:
+            continue
+        flag = "--" + name.replace("_", "-")
+        if args.method not in ("code", "de"):
+            raise CliError(f"{flag} applies to code and de only, not {args.method}")
+        if least is not None and value < least:
+            raise CliError(f"{flag} must be >= {least}, got {value}")
+        if name == "recombination" and not 0.0 <= value <= 1.0:
+            raise CliError(f"--recombination must be in [0, 1], got {value}")
+        if name == "key_frames" and value > DEFAULT_SAMPLES:
+            raise CliError(f"--key-frames must be <= {DEFAULT_SAMPLES} (the dense samples), got {value}")
+        options[key] = _mutation(value) if name == "mutation" else value
+    if options.get("strategy") == "best1bin" and "mutation" not in options:
+        options["mutation"] = (0.5, 1.0)  # scipy's dithering, with which best1bin is usually run
+    return options
 
 
 def run(args) -> int:
@@ -48,17 +97,7 @@ def run(args) -> int:
 
     if args.method not in METHODS:
         raise CliError(f"unknown method {args.method!r} (valid: {', '.join(sorted(METHODS))})")
-    options = {}
-    for name, key in (("iterations", "maxiter"), ("popsize", "popsize"), ("strategy", "strategy")):
-        value = getattr(args, name)
-        if value is not None:
-            if args.method not in ("code", "de"):
-                raise CliError(f"--{name} applies to code and de only, not {args.method}")
-            if name != "strategy" and value < (0 if name == "iterations" else 4):
-                raise CliError(f"--{name} must be >= {0 if name == 'iterations' else 4}, got {value}")
-            options[key] = value
-    if options.get("strategy") == "best1bin":
-        options["mutation"] = (0.5, 1.0)
+    options = _evolution_options(args)
     if args.time_budget is not None:
         if args.method != "rrtstar":
             raise CliError(f"--time-budget applies to rrtstar only, not {args.method}")
