@@ -168,3 +168,29 @@ def test_best1bin_and_dithering():
     res = solve_code(Counting(), BOUNDS, GROUPS, popsize=10, mutation=(0.5, 1.0), recombination=0.7,
                      maxiter=60, rng=0, strategy="best1bin")
     assert res.fun < 1e-6
+
+
+def _rastrigin(X):
+    X = np.atleast_2d(X) - SHIFT
+    return 10 * X.shape[1] + np.sum(X**2 - 10 * np.cos(2 * np.pi * X), axis=1)
+
+
+def test_de_rand1bin_converges_like_scipys_with_the_same_settings():
+    """scipy's differential_evolution as the reference for our DE/rand/1/bin on a multimodal cost.
+
+    Same operators (rand1bin, F = 0.7, CR = 0.9), population 20, 100 generations, uniform random
+    starts; over 8 seeds each, the median best costs agree within a factor of 2.
+    """
+    from scipy.optimize import differential_evolution
+
+    ours, ref = [], []
+    for seed in range(8):
+        ours.append(solve_de(_rastrigin, BOUNDS, popsize=20, mutation=0.7, recombination=0.9, maxiter=100,
+                             rng=seed).fun)
+        rng = np.random.default_rng(100 + seed)
+        init = rng.uniform(-5, 5, (20, 5))
+        ref.append(differential_evolution(lambda x: _rastrigin(x.T), BOUNDS, strategy="rand1bin", mutation=0.7,
+                                          recombination=0.9, init=init, maxiter=100, tol=0, polish=False,
+                                          vectorized=True, updating="deferred", rng=rng).fun)
+    ratio = np.median(ours) / np.median(ref)
+    assert 0.5 < ratio < 2.0, (ours, ref)
