@@ -52,6 +52,7 @@ def run(out_dir: Path, runs: int | None, quick: bool, progress) -> dict:
     n_runs = runs or (QUICK["runs"] if quick else RUNS)
     options = {"maxiter": QUICK["maxiter"]} if quick else {}
     results: dict[str, list] = {"de": [], "code": []}
+    settings = {}  # each method's search settings, as its plans record them
     total = 2 * n_runs
     for seed in range(n_runs):
         for method in ("de", "code"):
@@ -61,6 +62,7 @@ def run(out_dir: Path, runs: int | None, quick: bool, progress) -> dict:
                 progress((done + f) / total, f"{method} seed {seed}: {text}")
 
             p = plan(robot, scene, method, rng=seed, progress=sub, **options)
+            settings[method] = p.info["settings"]
             results[method].append({"seed": seed, "fitness": p.metrics["fitness"],
                                     "collision_free": p.metrics["collision_free"],
                                     "tip_path_length_mm": p.metrics["tip_path_length_mm"],
@@ -80,9 +82,7 @@ def run(out_dir: Path, runs: int | None, quick: bool, progress) -> dict:
                f"the target <= {TARGET_RATIO} is "
                + ("met." if met else "not met."))
     summary = {"format": "tdcr-table2", "version": 1, "scene": SCENE, "runs": n_runs, "quick": quick,
-               "settings": {"code_popsize": 20, "de_popsize": 40, "F": 1.0, "CR": 0.8,
-                            "maxiter": options.get("maxiter", 150), "w_eta": 10.0, "w_a": 5.0, "P": 50.0,
-                            "key_frames": 6, "samples": 31},
+               "settings": settings,
                "paper": PAPER, "ours": ours, "code_over_de": ratio, "paper_code_over_de": paper_ratio,
                "target": {"code_over_de_max": TARGET_RATIO, "met": met}, "verdict": verdict}
     write_json(out_dir / "table2.json", {**summary, "runs_detail": results})
