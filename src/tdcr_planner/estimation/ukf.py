@@ -4,10 +4,13 @@ State ``psi = (eta1, sigma1, eta2, sigma2)`` (rad, see
 :mod:`tdcr_planner.estimation.shape_model`), random-walk prediction,
 measurement ``z = (tip position mm, unit tip direction)`` in R^6 through the
 variable-curvature model at the current encoders. Sigma points and weights are
-Van der Merwe's scaled set, and every step follows filterpy's
-``UnscentedKalmanFilter`` with ``MerweScaledSigmaPoints`` operation for
-operation (the tests check equality to 1e-9), but the 2 n + 1 sigma points go
-through the measurement model in one vectorised call.
+Van der Merwe's scaled set, and the filter equals filterpy's
+``UnscentedKalmanFilter`` with ``MerweScaledSigmaPoints`` (the tests check
+equality to 1e-9): the update follows it operation for operation, but the
+2 n + 1 sigma points go through the measurement model in one vectorised call;
+the prediction is the closed form ``P + Q`` (x unchanged), which is what the
+unscented transform through the identity returns, to round-off, without its
+Cholesky factorisation.
 
 Outlier gate: a measurement whose innovation ``y`` has a squared Mahalanobis
 distance ``y^T (S + M)^-1 y`` above the chi-square quantile of 6 degrees of
@@ -155,9 +158,12 @@ class ShapeEstimator:
         return mean, d.T @ (self.Wc[:, None] * d) + noise
 
     def predict(self) -> None:
-        """Random-walk prediction: ``psi_{k+1} = psi_k + w``, ``w ~ N(0, Q)``."""
-        sigmas = self.sigma_points(self.x, self.P)
-        self.x, self.P = self._transform(sigmas, self.Q)
+        """Random-walk prediction: ``psi_{k+1} = psi_k + w``, ``w ~ N(0, Q)``.
+
+        The sigma points of an identity process model carry the prior's mean and
+        covariance through unchanged, so only ``Q`` is added (see the module docstring).
+        """
+        self.P = self.P + self.Q
         self.sigmas_f = self.sigma_points(self.x, self.P)
         self.x_prior, self.P_prior = self.x.copy(), self.P.copy()
 
