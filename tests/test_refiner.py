@@ -11,6 +11,7 @@ from tdcr_planner import Robot
 from tdcr_planner.control import MPCRefiner, MPCSettings, Reference
 from tdcr_planner.control.base import rate_limited
 from tdcr_planner.control.refiner import barrier
+from tdcr_planner.rate_limit import limit_step
 from tdcr_planner.scene import Scene
 
 
@@ -137,6 +138,22 @@ def test_rates_and_command_stay_within_the_limits(robot, case1_plan):
     assert np.all(np.abs(res.rate) <= robot.actuation_rate_max + 1e-6)
     assert np.max(np.abs(res.rate) / robot.actuation_rate_max) > 0.99  # saturated, not ignored
     np.testing.assert_allclose(robot.clip_actuation(res.command), res.command)
+
+
+def test_limit_step_per_axis_or_on_the_line_to_the_target(robot):
+    step = robot.actuation_rate_max * 0.04  # 0.8 mm per axis
+    start, target = np.zeros(5), np.array([2.0, 0.4, 0.0, 0.0, -0.2])
+    q, limited = limit_step(robot, start, target, 0.04)
+    np.testing.assert_array_equal(q, [step[0], 0.4, 0.0, 0.0, -0.2])  # each axis on its own
+    assert limited
+    q, limited = limit_step(robot, start, target, 0.04, straight=True)
+    np.testing.assert_allclose(q, target * step[0] / 2.0)  # one scale: on the segment to the target
+    assert limited
+    near = np.array([0.1, -0.3, 0.2, 0.0, 0.5])
+    for straight in (False, True):
+        q, limited = limit_step(robot, start, near, 0.04, straight=straight)
+        np.testing.assert_array_equal(q, near)
+        assert not limited
 
 
 def test_failed_qp_falls_back_to_the_plan_command(robot, case1_plan):

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..rate_limit import limit_step
 from .reference import ReferenceWindow
 
 __all__ = ["RefinerResult", "Controller", "OpenLoop", "rate_limited"]
@@ -61,10 +62,12 @@ class RefinerResult:
 
 
 def rate_limited(robot, q_a, target, period: float) -> np.ndarray:
-    """``target`` moved no further from ``q_a`` than one period at the rate limits, within the limits."""
-    step = robot.actuation_rate_max * period
-    q_a = np.asarray(q_a, dtype=float)
-    return robot.clip_actuation(q_a + np.clip(np.asarray(target, float) - q_a, -step, step))
+    """The command (5,) mm toward ``target`` (5,) mm from ``q_a`` (5,) mm for one period (s).
+
+    Each axis moves at most its rate limit times ``period`` (the box the MPC
+    plans in), then the command is clipped onto the actuation limits.
+    """
+    return robot.clip_actuation(limit_step(robot, q_a, target, period)[0])
 
 
 class Controller(abc.ABC):

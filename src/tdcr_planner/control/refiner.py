@@ -374,9 +374,8 @@ class MPCRefiner(Controller):
             message = f"stopped after {nit} SQP iterations"
         dU = dU.reshape(Nc, 5)
         self._previous = dU
-        # OSQP meets the bounds to its tolerance only: clip so that the command never exceeds them.
-        rmax = self.robot.actuation_rate_max
-        cmd = self.robot.clip_actuation(q_a + T * np.clip(prob["U_ref"][0] + dU[0], -rmax, rmax))
+        # OSQP meets the bounds to its tolerance only: limit so that the command never exceeds them.
+        cmd = rate_limited(self.robot, q_a, q_a + T * (prob["U_ref"][0] + dU[0]), T)
         return RefinerResult(dU, fun, nit, status, True, message, time.perf_counter() - t0, cmd,
                              (cmd - q_a) / T, {"qp_iterations": qp_iter})
 

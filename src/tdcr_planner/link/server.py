@@ -39,6 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..rate_limit import limit_step
 from . import protocol as p
 from .base import STATUS_ESTOP, STATUS_LIMIT, STATUS_REJECTED, TrueState
 
@@ -121,7 +122,6 @@ class SimServer:
         self.period = 1.0 / rate
         self.watchdog_s = float(watchdog_s)
         self._reject_step = robot.actuation_rate_max * reject_s
-        self._max_step = robot.actuation_rate_max * self.period
         self.loss, self._latency, self._jitter = float(loss), latency_ms / 1e3, jitter_ms / 1e3
         self._rng = np.random.default_rng(rng)
 
@@ -352,11 +352,9 @@ class SimServer:
 
     def _tick(self, now: float) -> None:
         with self._lock:
-            delta = self._target - self._setpoint
-            # one scale for all axes: the set point moves on the straight line to the target
-            scale = min(1.0, float(np.min(self._max_step / np.maximum(np.abs(delta), 1e-300))))
-            rate_limited = scale < 1.0
-            self._setpoint = self._setpoint + scale * delta
+            # straight: the set point moves on the line to the target, never leaving the limit set
+            self._setpoint, rate_limited = limit_step(self.robot, self._setpoint, self._target,
+                                                      self.period, straight=True)
             self.plant.step(self._setpoint.copy(), self.period)
             self._count_locked("ticks")
             self._limit_now = rate_limited or bool(getattr(self.plant, "limit_hit", False))

@@ -27,6 +27,7 @@ from urllib.parse import urlsplit
 
 import numpy as np
 
+from ..rate_limit import limit_step
 from . import protocol as p
 from .base import STATUS_ESTOP, Feedback, LinkError, RobotLink, TrueState
 
@@ -178,12 +179,9 @@ class UdpLink(RobotLink):
         q = np.asarray(q_a, dtype=float).reshape(-1)
         if q.size != 5 or not np.all(np.isfinite(q)):
             raise ValueError(f"q_a must be 5 finite numbers, got {q_a!r}")
-        target = self.robot.clip_actuation(q)
-        delta = target - self._last_sent
-        max_step = self.robot.actuation_rate_max * self.period
-        # one scale on all axes keeps the step on the line to the target (inside the convex limit set)
-        scale = min(1.0, float(np.min(max_step / np.maximum(np.abs(delta), 1e-300))))
-        target = self._last_sent + scale * delta
+        # straight: the step stays on the line to the clipped target, inside the convex limit set
+        target, _ = limit_step(self.robot, self._last_sent, self.robot.clip_actuation(q), self.period,
+                               straight=True)
         if np.any(np.abs(target - q) > _CLAMP_COUNT_MM):
             self._counters["clamped_commands"] += 1
         self._last_sent = target

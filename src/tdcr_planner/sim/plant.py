@@ -52,6 +52,7 @@ from numpy.typing import ArrayLike
 from .._toml import check_no_unknown, take_number
 from ..errors import ConfigError
 from ..kinematics import arc
+from ..rate_limit import limit_step
 
 if TYPE_CHECKING:
     from ..robot import Robot
@@ -196,9 +197,8 @@ class FrictionPlant:
             raise ValueError(f"dt must be > 0, got {dt!r}")
         clipped = self.robot.clip_actuation(cmd)
         self.limit_hit = bool(np.any(np.abs(clipped - cmd) > 1e-9))
-        limit = self.robot.actuation_rate_max * dt
         old = self.q_a
-        self.q_a = old + np.clip(clipped - old, -limit, limit)
+        self.q_a, _ = limit_step(self.robot, old, clipped, dt)  # each drive at its own rate limit
         # Mobilised friction follows the travel of the pulled tendon (Dahl-type law).
         travel = np.hypot(self.q_a[0:4:2], self.q_a[1:4:2]) - np.hypot(old[0:4:2], old[1:4:2])
         direction = np.sign(travel)
