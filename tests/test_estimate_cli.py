@@ -1,4 +1,4 @@
-"""``tdcr-planner estimate`` and the run-log CSV reader."""
+"""``tdcr-planner estimate`` and the experiment-log CSV reader and writer."""
 
 from __future__ import annotations
 
@@ -10,8 +10,15 @@ import pytest
 
 from tdcr_planner.cli import main
 from tdcr_planner.errors import ConfigError
-from tdcr_planner.estimation.csvlog import LOG_COLUMNS, read_run_log, shapes_header
+from tdcr_planner.estimation.csvlog import (
+    LOG_COLUMNS,
+    read_experiment_log,
+    shapes_header,
+    write_experiment_log,
+)
 from tdcr_planner.robot import Robot
+from tdcr_planner.sim.plant import FrictionPlant
+from tdcr_planner.sim.sensors import SensorParams, Sensors
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "recorded_run.csv"
 ROBOT = Robot.default()
@@ -78,7 +85,7 @@ def test_missing_columns_and_files(tmp_path, capsys):
     empty = tmp_path / "empty.csv"
     empty.write_text("")
     with pytest.raises(ConfigError, match="empty file"):
-        read_run_log(empty)
+        read_experiment_log(empty)
     assert main(["estimate", "--log", str(EXAMPLE), "--out", str(tmp_path / "o.csv"), "--points", "0"]) == 2
     assert "--points must be >= 1, got 0" in capsys.readouterr().err
 
@@ -92,9 +99,50 @@ def test_columns_in_any_order_and_extra_columns(tmp_path):
         w.writerow(header)
         for r in rows:
             w.writerow(["x"] + [r[c] for c in reversed(LOG_COLUMNS)])
-    parsed, problems = read_run_log(log)
-    reference, _ = read_run_log(EXAMPLE)
+    parsed, problems = read_experiment_log(log)
+    reference, _ = read_experiment_log(EXAMPLE)
     assert problems == [] and len(parsed) == 5
     for a, b in zip(parsed, reference[:5], strict=True):
         np.testing.assert_array_equal(a.encoders, b.encoders)
         assert a.t == b.t and a.line == b.line
+
+
+def test_simulated_experiment_log_round_trip_and_estimate(tmp_path, capsys):
+    plant = FrictionPlant(ROBOT, rng=0)
+    sensors = Sensors(SensorParams(dropout_prob=0.2), rng=1)
+    target = ROBOT.to_actuation([1.0, 0.6, 0.8, -1.5, 20.0])
+    t, encoders, tips = [], [], []
+    for k in range(40):
+        plant.step(target, 0.04)
+        fb = sensors.measure(plant, 0.04 * (k + 1))
+        t.append(fb.t)
+        encoders.append(fb.encoders)
+        tips.append(np.full(6, np.nan) if fb.tip_position is None
+                    else np.concatenate([fb.tip_position, fb.tip_direction]))
+    tips = np.array(tips)
+    dropped = np.isnan(tips[:, 0])
+    assert 0 < dropped.sum() < len(t)  # the log exercises both kinds of row
+    log = write_experiment_log(tmp_path / "sim.csv", t, encoders, tips)
+    lines = log.read_text().splitlines()
+    assert lines[0] == ",".join(LOG_COLUMNS)
+    assert [line.endswith("," * 6) for line in lines[1:]] == dropped.tolist()
+
+    rows, problems = read_experiment_log(log)
+    assert problems == [] and len(rows) == len(t)
+    for k, row in enumerate(rows):
+        assert row.line == k + 2
+        assert abs(row.t - t[k]) <= 0.5e-4  # printed to 4 decimals
+        np.testing.assert_allclose(row.encoders, encoders[k], atol=0.5e-6, rtol=0)  # 6 decimals
+        if dropped[k]:
+            assert row.z is None  # six empty cells: a missing measurement, not a problem
+        else:
+            np.testing.assert_allclose(row.z[:3], tips[k, :3], atol=0.5e-6, rtol=0)
+            # the direction is renormalised on reading: rounding its cells moves it by up to ~1.4e-6
+            np.testing.assert_allclose(row.z[3:], tips[k, 3:], atol=2e-6, rtol=0)
+
+    out = tmp_path / "shapes.csv"
+    assert main(["estimate", "--log", str(log), "--out", str(out)]) == 0
+    assert f"{len(t)} rows estimated, 0 skipped, 0 used as missing measurements" in capsys.readouterr().err
+    shapes = _read(out)
+    assert [int(r["line"]) for r in shapes] == [row.line for row in rows]
+    assert [r["status"] == "missing" for r in shapes] == dropped.tolist()

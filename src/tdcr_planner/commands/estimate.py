@@ -1,4 +1,4 @@
-"""``tdcr-planner estimate``: offline UKF shape estimation over a recorded run (CSV in, CSV out).
+"""``tdcr-planner estimate``: offline UKF shape estimation over an experiment log (CSV in, CSV out).
 
 Input and output columns: :mod:`tdcr_planner.estimation.csvlog`. Rows with
 bad values are reported on stderr with their line number and skipped (bad
@@ -19,7 +19,8 @@ def register(sub) -> None:
     p = sub.add_parser("estimate", help="estimate the backbone shape over a recorded run (CSV)")
     add_robot_option(p)
     p.add_argument("--log", type=Path, required=True, metavar="FILE.csv",
-                   help="run log: t, q11, q12, q21, q22, z_T, tip_x, tip_y, tip_z, dir_x, dir_y, dir_z")
+                   help="experiment log: t, q11, q12, q21, q22, z_T, tip_x, tip_y, tip_z, "
+                        "dir_x, dir_y, dir_z")
     p.add_argument("--out", type=Path, required=True, metavar="shapes.csv", help="output CSV")
     p.add_argument("--points", type=int, default=6, metavar="N",
                    help="backbone points per row, at arc lengths i L / N, i = 1..N (default 6)")
@@ -27,12 +28,12 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from ..estimation.csvlog import estimate_rows, read_run_log, shapes_header
+    from ..estimation.csvlog import estimate_rows, read_experiment_log, shapes_header
 
     if args.points < 1:
         raise CliError(f"--points must be >= 1, got {args.points}")
     robot = load_robot(args.robot)
-    rows, problems = read_run_log(args.log)
+    rows, problems = read_experiment_log(args.log)
     for problem in problems:
         print(f"tdcr-planner: warning: {args.log}: {problem}", file=sys.stderr)
     lines = [",".join(shapes_header(args.points))]

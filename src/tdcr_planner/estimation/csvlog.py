@@ -1,4 +1,7 @@
-"""Recorded runs in CSV, and offline shape estimation over them (``tdcr-planner estimate``).
+"""Experiment logs in CSV, and offline shape estimation over them (``tdcr-planner estimate``).
+
+An experiment log holds what a robot measured (encoders and tracked tip pose);
+it is not the closed-loop run log of :mod:`tdcr_planner.control.runlog`.
 
 Input contract: a header row naming at least the columns of :data:`LOG_COLUMNS`
 (``t`` s; ``q11 q12 q21 q22 z_T`` encoder actuation, mm; ``tip_x tip_y tip_z``
@@ -34,8 +37,8 @@ from .ukf import ShapeEstimator
 if TYPE_CHECKING:
     from ..robot import Robot
 
-__all__ = ["LOG_COLUMNS", "LogRow", "LogProblem", "read_run_log", "write_run_log", "estimate_rows",
-           "shapes_header", "observation_arc_lengths"]
+__all__ = ["LOG_COLUMNS", "LogRow", "LogProblem", "read_experiment_log", "write_experiment_log",
+           "estimate_rows", "shapes_header", "observation_arc_lengths"]
 
 LOG_COLUMNS = ("t", "q11", "q12", "q21", "q22", "z_T", "tip_x", "tip_y", "tip_z", "dir_x", "dir_y", "dir_z")
 _DIRECTION_TOLERANCE = 0.05  # |dir| may be 1 +- this (rounded logs); it is then normalised
@@ -72,8 +75,8 @@ def _number(text: str) -> float | None:
     return value if math.isfinite(value) else None
 
 
-def read_run_log(path: str | Path) -> tuple[list[LogRow], list[LogProblem]]:
-    """Read a run log; ConfigError (naming the file) when it cannot be used at all.
+def read_experiment_log(path: str | Path) -> tuple[list[LogRow], list[LogProblem]]:
+    """Read an experiment log; ConfigError (naming the file) when it cannot be used at all.
 
     Returns the usable rows and the problems found, in line order.
     """
@@ -143,8 +146,13 @@ def _parse_row(cells, index, width, line):
     return LogRow(line, head[0], np.array(head[1:]), z), None
 
 
-def write_run_log(path: str | Path, t: ArrayLike, encoders: ArrayLike, tips: ArrayLike) -> Path:
-    """Write a run log in the input contract (tips: (n, 6) with NaN rows for missing samples)."""
+def write_experiment_log(path: str | Path, t: ArrayLike, encoders: ArrayLike, tips: ArrayLike) -> Path:
+    """Write an experiment log in the input contract.
+
+    ``t`` (n,) s, ``encoders`` (n, 5) mm, ``tips`` (n, 6) tip position mm and
+    unit direction, a row with a NaN for a missing sample (written as six
+    empty cells). Times are printed to 4 decimals, the rest to 6.
+    """
     from ..io import atomic_write_text
 
     lines = [",".join(LOG_COLUMNS)]
