@@ -130,6 +130,18 @@ def test_endpoint_configurations_reach_start_and_goal(robot):
     np.testing.assert_array_equal(s.endpoints(robot)[0], q0)
 
 
+def test_resolved_start_is_the_endpoints_start_and_needs_no_goal(robot):
+    s = load_scene("case2")
+    np.testing.assert_allclose(s.resolved_start(robot), s.endpoints(robot)[0], atol=1e-9)
+    q = np.array([0.4, 1.0, 0.3, -2.0, 12.0])
+    np.testing.assert_array_equal(Scene(start_configuration=q, source="s").resolved_start(robot), q)
+    assert Scene(source="s", goal=PAPER_GOAL).resolved_start(robot) is None
+    with raises(UnreachableError, "s: start [400.0, 0.0, 200.0] is not reachable by the robot"):
+        Scene(start=[400.0, 0.0, 200.0], source="s").resolved_start(robot)
+    with raises(UnreachableError, "s: start_configuration [0.0, 0.0, 0.0, 0.0, 99.0] is outside the robot's"):
+        Scene(start_configuration=[0, 0, 0, 0, 99.0], source="s").resolved_start(robot)
+
+
 def _brute_force_gap(robot, q, centers, radii, n=4000):
     """Gap by dense point sampling of the backbone polyline (no capsule algebra)."""
     s = robot.backbone_arc_lengths(12)

@@ -291,6 +291,33 @@ class Scene:
         q0, _ = self.endpoint_configurations(robot)
         return q0, self.goal
 
+    def resolved_start(self, robot) -> np.ndarray | None:
+        """The start configuration (5,), resolved as :meth:`endpoints` does; None without a start.
+
+        Only the robot's limits and reach are checked (no goal needed, obstacles
+        not consulted): what a robot placed at the start needs.
+        """
+        if self.start_configuration is None and self.start is None:
+            return None
+        ik = None if self.start_configuration is not None else robot.inverse(self.start[None])
+        return self._checked_start(robot, ik)
+
+    def _checked_start(self, robot, res) -> np.ndarray:
+        """``start_configuration`` within the limits, or the IK of ``start`` from row 0 of ``res``."""
+        from .ik import STATUS
+
+        if self.start_configuration is not None:
+            q0 = self.start_configuration
+            if not robot.within_limits(q0):
+                raise UnreachableError(f"{self.source}: start_configuration {q0.tolist()} is outside the "
+                                       "robot's joint limits")
+            return q0
+        if not res.success[0]:
+            raise UnreachableError(f"{self.source}: start {self.start.tolist()} is not reachable by the "
+                                   f"robot ({STATUS[int(res.status[0])]}; residual "
+                                   f"{float(res.residual_mm[0]):.2f} mm)")
+        return res.q[0]
+
     def endpoint_configurations(self, robot) -> tuple[np.ndarray, np.ndarray]:
         """Start configuration (5,) and the least-bending IK configuration of the goal (5,).
 
@@ -306,17 +333,7 @@ class Scene:
         # Start and goal in one batch: the least-bending IK costs the same for two targets as for one.
         targets = [self.goal] if self.start_configuration is not None else [self.start, self.goal]
         res = robot.inverse(np.stack(targets))
-        if self.start_configuration is not None:
-            q0 = self.start_configuration
-            if not robot.within_limits(q0):
-                raise UnreachableError(f"{self.source}: start_configuration {q0.tolist()} is outside the "
-                                       "robot's joint limits")
-        else:
-            if not res.success[0]:
-                raise UnreachableError(f"{self.source}: start {self.start.tolist()} is not reachable by the "
-                                       f"robot ({STATUS[int(res.status[0])]}; residual "
-                                       f"{float(res.residual_mm[0]):.2f} mm)")
-            q0 = res.q[0]
+        q0 = self._checked_start(robot, res)
         if not res.success[-1]:
             raise UnreachableError(f"{self.source}: goal {self.goal.tolist()} is not reachable by the robot "
                                    f"({STATUS[int(res.status[-1])]}; residual "

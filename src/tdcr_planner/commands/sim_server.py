@@ -37,25 +37,16 @@ def register(sub) -> None:
 
 
 def start_actuation(robot, scene_name: str | Path | None) -> np.ndarray:
-    """The robot's initial actuation (5,) mm: the scene's start, or straight at z_min."""
-    if scene_name is None:
-        return robot.to_actuation(np.array([0.0, 0.0, 0.0, 0.0, robot.z_min]))
+    """The robot's initial actuation (5,) mm: the scene's start, or straight at z_min.
+
+    The start is resolved by the scene as the planner resolves it, so a run of a
+    plan of that scene starts where the robot is.
+    """
     from ..scene import load_scene
 
-    scene = load_scene(scene_name)
-    if scene.start_configuration is not None:
-        q0 = scene.start_configuration
-    elif scene.start is not None:
-        res = robot.inverse(scene.start)
-        if not res.success:
-            raise CliError(f"--scene {scene_name}: start {scene.start.tolist()} is not reachable "
-                           f"({res.message})")
-        q0 = res.q
-    else:
-        return start_actuation(robot, None)
-    if not robot.within_limits(q0):
-        raise CliError(f"--scene {scene_name}: start configuration {np.round(q0, 4).tolist()} is outside "
-                       "the robot's limits")
+    q0 = None if scene_name is None else load_scene(scene_name).resolved_start(robot)
+    if q0 is None:
+        q0 = np.array([0.0, 0.0, 0.0, 0.0, robot.z_min])
     return robot.to_actuation(q0)
 
 
