@@ -32,7 +32,20 @@ import numpy as np
 
 from . import kinematics as kin
 
-__all__ = ["IKResult", "inverse", "segment1_from_mid", "GaussianSurfaceFit", "STATUS"]
+__all__ = ["IKResult", "inverse", "segment1_from_mid", "GaussianSurfaceFit", "STATUS", "Z_WEIGHT_MM",
+           "UV_WEIGHTS", "dls_step"]
+
+#: mm of z_T that count like 1 rad of bending wherever the two are weighed together: the
+#: column scaling of the Jacobian steps (:func:`dls_step`) and distances between configurations.
+Z_WEIGHT_MM = 50.0
+#: Weights of the columns (u1, v1, u2, v2, z_T) of a bending-vector configuration, shape (5,):
+#: ``w / UV_WEIGHTS`` is in rad throughout (read-only).
+UV_WEIGHTS = np.array([1.0, 1.0, 1.0, 1.0, Z_WEIGHT_MM])
+UV_WEIGHTS.setflags(write=False)
+# Damping lambda * I (3 x 3) of the least-squares solve: it only keeps it regular at singular poses.
+_DLS_DAMPING = 1e-9 * np.eye(3)
+# Largest weighted step: Newton overshoots far from the solution beyond a few degrees.
+_DLS_MAX_STEP = 0.3
 
 #: Meaning of ``IKResult.status`` codes.
 STATUS = {
@@ -218,27 +231,84 @@ def _segment2_start(robot, w, tip):
     return np.stack([theta2 * np.cos(phi2), theta2 * np.sin(phi2)], axis=-1)
 
 
+def dls_step(robot, w, J, e, cols=(0, 1, 2, 3, 4), weight=None, *, grad=None, step=0.5):
+    """One damped least-squares (Gauss-Newton) step towards a tip target, batched over (...).
+
+    The columns ``cols`` of w move (k of them). Their Jacobian columns are
+    scaled by ``weight`` so that mm and rad are comparable; the step is the
+    minimum-norm one in those weighted units. The z_T column (index 4), when it
+    moves, is frozen for this step where z_T is at a bound and the step points
+    outward, so the other columns take up the motion instead of the clip
+    wasting it.
+
+    Parameters
+    ----------
+    robot : Robot
+        Its z_T bounds, mm.
+    w : ndarray, shape (..., 5)
+        Bending vectors and translation (u1, v1, u2, v2, z_T), rad and mm.
+    J : ndarray, shape (..., 3, 5)
+        Tip Jacobian d tip / d w at w (:func:`~tdcr_planner.kinematics.body_jacobian_uv`), mm/rad and 1.
+    e : ndarray, shape (..., 3)
+        Tip error, target minus tip, mm.
+    cols : sequence of int
+        Columns of w that move.
+    weight : array_like, shape (k,), optional
+        Scale of each moving column (e.g. ``UV_WEIGHTS[cols]``); ones by default.
+    grad : ndarray, shape (..., k), optional
+        Direction of an objective in the weighted columns, descended by
+        ``step * grad`` in the null space of the tip Jacobian, so the tip keeps
+        tracking its target (redundancy resolution).
+    step : float
+        Null-space step size (used with ``grad`` only).
+
+    Returns
+    -------
+    dx : ndarray, shape (..., k)
+        The step in weighted units, its norm cut to 0.3: ``w[..., cols]``
+        changes by ``dx * weight``.
+    """
+    cols = list(cols)
+    scale = np.ones(len(cols)) if weight is None else np.asarray(weight, float)
+    z_col = cols.index(4) if 4 in cols else None
+    free = np.ones(w.shape[:-1] + (len(cols),))  # 0 where a column is frozen for this step
+    for _pass in range(2):
+        Js = J[..., cols] * (scale * free)[..., None, :]  # (..., 3, k)
+        JT = np.swapaxes(Js, -1, -2)
+        A = Js @ JT + _DLS_DAMPING
+        dx = (JT @ np.linalg.solve(A, e[..., None]))[..., 0]
+        if grad is not None:
+            g = free * grad
+            Jpinv_J = JT @ np.linalg.solve(A, Js)
+            dx = dx - step * (g - np.einsum("...ij,...j->...i", Jpinv_J, g))
+        if z_col is None:
+            break
+        z = w[..., 4]
+        out = ((z <= robot.z_min) & (dx[..., z_col] < 0)) | (
+            (z >= robot.z_max) & (dx[..., z_col] > 0))
+        if not out.any():
+            break
+        free[..., z_col] = np.where(out, 0.0, 1.0)
+    n = np.sqrt(np.sum(dx * dx, axis=-1, keepdims=True))
+    return dx * np.minimum(1.0, _DLS_MAX_STEP / np.maximum(n, 1e-300))
+
+
 def _gauss_newton(robot, w, tip, cols, max_iter, tol, weight=None, ref=None, step=0.5,
                   ref_weight=None):
-    """Damped Gauss-Newton on the tip residual over the columns ``cols`` of w.
+    """Damped Gauss-Newton (:func:`dls_step`) on the tip residual over the columns ``cols`` of w.
 
     With ``ref`` (a (..., 5) reference) the null-space of the tip Jacobian is
     used to descend ``|w_bend - ref_bend|**2`` while the tip is tracked
     (tip-only redundancy resolution). ``weight`` scales the columns so mm and
     rad are comparable; ``ref_weight`` weighs the objective per column (0 leaves
-    a column out of it). A column whose bound is active and whose step points
-    outward is frozen for that step (z_T's bounds), so the others take up the
-    motion instead of the clip wasting it. Returns the updated w, tip residual
-    and iterations.
+    a column out of it). Returns the updated w, tip residual and iterations.
     """
     geom = robot.geometry
     cols = np.asarray(cols)
     scale = np.ones(len(cols)) if weight is None else np.asarray(weight, float)
     ref_weight = np.ones(len(cols)) if ref_weight is None else np.asarray(ref_weight, float)
-    z_col = int(np.flatnonzero(cols == 4)[0]) if 4 in cols else None
     iters = np.zeros(w.shape[:-1], dtype=int)
     active = np.ones(w.shape[:-1], dtype=bool)
-    lam = 1e-9
     for _ in range(max_iter):
         pts, J = kin.body_jacobian_uv(geom, w, [geom.total_length])
         e = tip - pts[..., 0, :]
@@ -248,29 +318,10 @@ def _gauss_newton(robot, w, tip, cols, max_iter, tol, weight=None, ref=None, ste
             active &= ~done
             if not active.any():
                 break
-        free = np.ones(w.shape[:-1] + (len(cols),))
-        for _pass in range(2):
-            Js = J[..., 0, :, :][..., cols] * (scale * free)[..., None, :]  # (..., 3, k)
-            JT = np.swapaxes(Js, -1, -2)
-            A = Js @ JT + lam * np.eye(3)
-            dx = (JT @ np.linalg.solve(A, e[..., None]))[..., 0]
-            if ref is not None:
-                grad = free * ref_weight * (w[..., cols] - ref[..., cols]) / scale
-                Jpinv_J = JT @ np.linalg.solve(A, Js)
-                dx = dx - step * (grad - np.einsum("...ij,...j->...i", Jpinv_J, grad))
-            if z_col is None:
-                break
-            z = w[..., 4]
-            out = ((z <= robot.z_min) & (dx[..., z_col] < 0)) | (
-                (z >= robot.z_max) & (dx[..., z_col] > 0))
-            if not out.any():
-                break
-            free[..., z_col] = np.where(out, 0.0, 1.0)
-        # Steps of more than a few degrees are cut: Newton overshoots far from the solution.
-        n = np.linalg.norm(dx, axis=-1, keepdims=True)
-        if ref is not None and float(n.max(initial=0.0)) < 1e-12:
+        grad = None if ref is None else ref_weight * (w[..., cols] - ref[..., cols]) / scale
+        dx = dls_step(robot, w, J[..., 0, :, :], e, cols, scale, grad=grad, step=step)
+        if ref is not None and float(np.linalg.norm(dx, axis=-1).max(initial=0.0)) < 1e-12:
             break  # the descent has stopped moving everywhere: a stationary point of the objective
-        dx = dx * np.minimum(1.0, 0.3 / np.maximum(n, 1e-300))
         upd = np.where(active[..., None], dx * scale, 0.0)
         w = w.copy()
         w[..., cols] += upd
@@ -358,8 +409,6 @@ def _inverse_mid_tip(robot, tip, mid, segment1, tol, max_iter) -> IKResult:
 
 def _inverse_tip(robot, tip, q0, rule, tol, max_iter) -> IKResult:
     shape = tip.shape[:-1]
-    # z_T in mm is scaled to the size of a bending step so one metric serves both.
-    weight = np.array([1.0, 1.0, 1.0, 1.0, 50.0])
     if q0 is not None:
         w0 = robot.clip_uv(np.broadcast_to(kin.configuration_to_uv(q0), shape + (5,)))[None]
     else:
@@ -371,10 +420,11 @@ def _inverse_tip(robot, tip, q0, rule, tol, max_iter) -> IKResult:
     ref = w0 if rule == "nearest" else np.zeros_like(w0)
     # least bending leaves z_T out of the objective; nearest counts it too.
     ref_weight = np.array([1, 1, 1, 1, 1.0 if rule == "nearest" else 0.0])
-    # Descend the objective while tracking the tip, then polish the tip alone.
+    # Descend the objective while tracking the tip, then polish the tip alone; z_T in mm is
+    # scaled to the size of a bending step (UV_WEIGHTS) so one metric serves both.
     w, _, it1 = _gauss_newton(robot, w0, targets, [0, 1, 2, 3, 4], 8 * max_iter, 0.0,
-                              weight=weight, ref=ref, step=0.2, ref_weight=ref_weight)
-    w, err, it2 = _gauss_newton(robot, w, targets, [0, 1, 2, 3, 4], max_iter, tol * 1e-3, weight=weight)
+                              weight=UV_WEIGHTS, ref=ref, step=0.2, ref_weight=ref_weight)
+    w, err, it2 = _gauss_newton(robot, w, targets, [0, 1, 2, 3, 4], max_iter, tol * 1e-3, weight=UV_WEIGHTS)
     bend = np.sum(((w - ref) * ref_weight)[..., :4] ** 2, axis=-1)
     best = np.argmin(np.where(err <= tol, bend, 1e6 + err), axis=0)[None]
     w = np.take_along_axis(w, best[..., None], axis=0)[0]

@@ -21,7 +21,7 @@ parent (the last valid call wins, so its configuration replaces the stored
 one); any other known ``s2`` is a rewire of an existing node. A rewire changes
 the configuration a node's subtree was validated from, so it is accepted only
 for a leaf or when the new configuration is within ``rewire_tolerance`` of the
-stored one (weighted like the IK: rad, and z_T / 50 mm).
+stored one (weighted like the IK steps: rad, and z_T / ``ik.Z_WEIGHT_MM``).
 
 The final path's configuration sequence is recomputed independently: the
 same continuation, from the start configuration, along the whole path at a
@@ -45,6 +45,7 @@ from ompl import geometric as og
 from ompl import util as ou
 
 from .. import kinematics as kin
+from ..ik import UV_WEIGHTS, dls_step
 from ..robot import Robot
 from ..scene import Scene
 from .plan import Plan
@@ -58,11 +59,6 @@ DEFAULTS: dict[str, Any] = {
     "step_mm": 2.0, "tol_mm": 0.1, "margin_mm": 50.0, "rewire_tolerance": 0.05,
     "points_per_segment": 12,
 }
-
-# Column weights of the IK steps: z_T (mm) counts like 1/50 rad of bending, as in tdcr_planner.ik.
-_WEIGHT = np.array([1.0, 1.0, 1.0, 1.0, 50.0])
-_MAX_STEP = 0.3  # largest weighted step per iteration; Newton overshoots beyond a few degrees
-_DAMPING = 1e-9
 
 
 @dataclass
@@ -109,7 +105,8 @@ def track_tip_path(robot: Robot, q0, waypoints, *, step_mm: float = 1.0, tol_mm:
     """Jacobian IK continuation of ``q0`` along a tip polyline.
 
     The polyline is cut into targets at most ``step_mm`` apart; each is reached
-    by damped least-squares steps in the bending vectors from the previous
+    by damped least-squares steps (:func:`tdcr_planner.ik.dls_step`, columns
+    weighted by ``UV_WEIGHTS``) in the bending vectors from the previous
     configuration (the minimum-norm, i.e. nearest, solution of the redundant
     robot), clipped to the joint limits (z_T frozen at an active bound).
 
@@ -151,16 +148,7 @@ def track_tip_path(robot: Robot, q0, waypoints, *, step_mm: float = 1.0, tol_mm:
             err = float(np.sqrt(e @ e))
             if err <= tol_mm or it == max_iter:
                 break
-            Js = J[0] * _WEIGHT
-            dx = Js.T @ np.linalg.solve(Js @ Js.T + _DAMPING * np.eye(3), e)
-            at_bound = (w[4] <= robot.z_min and dx[4] < 0) or (w[4] >= robot.z_max and dx[4] > 0)
-            if at_bound:  # let the bending joints take up the motion the clip would waste
-                Js[:, 4] = 0.0
-                dx = Js.T @ np.linalg.solve(Js @ Js.T + _DAMPING * np.eye(3), e)
-            n = float(np.sqrt(dx @ dx))
-            if n > _MAX_STEP:
-                dx *= _MAX_STEP / n
-            w = robot.clip_uv(w + dx * _WEIGHT)
+            w = robot.clip_uv(w + dls_step(robot, w, J[0], e, weight=UV_WEIGHTS) * UV_WEIGHTS)
             pts, J = kin.body_jacobian_uv(geom, w, [geom.total_length])
         ws[i], res[i] = w, err
         if err > accept_mm and first_miss is None:
@@ -311,7 +299,7 @@ class _TreeConfigurations:
         ok = track.success and bool(np.all(
             self.scene.collision_free(self.robot, q, o["points_per_segment"])))
         if ok and kind == "rewire" and self.children[k2] > 0:
-            d = (kin.configuration_to_uv(q[-1]) - kin.configuration_to_uv(self.q[k2])) / _WEIGHT
+            d = (kin.configuration_to_uv(q[-1]) - kin.configuration_to_uv(self.q[k2])) / UV_WEIGHTS
             ok = float(np.max(np.abs(d))) <= o["rewire_tolerance"]
             if not ok:
                 c["rewire_inconsistent"] += 1
@@ -520,7 +508,7 @@ def plan_from_result(robot: Robot, scene: Scene, result: RRTStarResult, seed=Non
     check_s = time.perf_counter() - t0
     key_frames = track.q[track.waypoint_index]
     tree_dev = (kin.configuration_to_uv(key_frames)
-                - kin.configuration_to_uv(result.configurations)) / _WEIGHT
+                - kin.configuration_to_uv(result.configurations)) / UV_WEIGHTS
     s = result.settings
     info: dict[str, Any] = {
         "exact": result.exact, "ompl_planner": s.get("planner", "RRTstar"), "ompl_status": result.status,

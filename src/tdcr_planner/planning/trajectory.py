@@ -32,6 +32,7 @@ from functools import cached_property, lru_cache
 import numpy as np
 
 from .. import kinematics as kin
+from ..ik import Z_WEIGHT_MM
 
 __all__ = ["DEFAULT_SAMPLES", "DEFAULT_KEY_FRAMES", "spline_matrix", "MidTipTable", "GoalFrames",
            "Trajectory", "continuise"]
@@ -238,8 +239,8 @@ class GoalFrames:
 
     @staticmethod
     def _key(theta1, phi1, z):
-        # z_T scaled like the IK's weighting: 50 mm of translation counts like 1 rad of bending.
-        return np.stack([theta1 * np.cos(phi1), theta1 * np.sin(phi1), z / 50.0], axis=-1)
+        # z_T scaled like the IK steps weigh it, so translation and bending share one distance.
+        return np.stack([theta1 * np.cos(phi1), theta1 * np.sin(phi1), z / Z_WEIGHT_MM], axis=-1)
 
     def __call__(self, theta1, phi1, z_hint) -> np.ndarray:
         """Goal configurations (..., 5) for segment-1 genes (...) (rad, rad, mm)."""
