@@ -41,10 +41,10 @@ SETTINGS = {"table1": ("rand1bin", 1.0, 0.8), "f05": ("rand1bin", 0.5, 0.8),
             "scipy": ("best1bin", (0.5, 1.0), 0.7)}
 
 
-def _timed(run) -> tuple[float, float, int]:
-    """(best fitness, wall s, evaluations) of ``run()`` -> (fun, nfev)."""
+def _timed(run, *args, **kwargs) -> tuple[float, float, int]:
+    """(best fitness, wall s, evaluations) of ``run(*args, **kwargs)`` -> (fun, nfev)."""
     t = time.perf_counter()
-    fun, nfev = run()
+    fun, nfev = run(*args, **kwargs)
     return float(fun), time.perf_counter() - t, int(nfev)
 
 
@@ -80,24 +80,27 @@ def main() -> None:
     for name, ops in SETTINGS.items():
         rows = {"code": [], "scipy_de": []} | ({"de": []} if name == "table1" else {})
         for seed in SEEDS:
-            rows["code"].append(_timed(lambda: _ours(solve_code, problem, seed, *ops, groups=problem.groups)))
+            rows["code"].append(_timed(_ours, solve_code, problem, seed, *ops, groups=problem.groups))
             if "de" in rows:
-                rows["de"].append(_timed(lambda: _ours(solve_de, problem, seed, *ops, popsize=POPULATION)))
+                rows["de"].append(_timed(_ours, solve_de, problem, seed, *ops, popsize=POPULATION))
             budget = rows["code"][-1][2]
-            rows["scipy_de"].append(_timed(lambda: _scipy(problem, seed, budget, *ops)))
+            rows["scipy_de"].append(_timed(_scipy, problem, seed, budget, *ops))
         block = {"strategy": ops[0], "mutation": ops[1], "recombination": ops[2]}
         block |= {k: _summary(r) for k, r in rows.items()}
-        block["code_beats_scipy_de"] = block["code"]["mean_best_fitness"] < block["scipy_de"]["mean_best_fitness"]
+        mean = {k: block[k]["mean_best_fitness"] for k in rows}
+        block["code_beats_scipy_de"] = mean["code"] < mean["scipy_de"]
         out[name] = block
     t1 = out["table1"]
     out["code_over_de"] = round(t1["code"]["mean_best_fitness"] / t1["de"]["mean_best_fitness"], 3)
     # The strongest reference: scipy with its own defaults, against CoDE in each setting.
     ref = out["scipy"]["scipy_de"]["mean_best_fitness"]
-    out["code_beats_scipy_defaults"] = {name: out[name]["code"]["mean_best_fitness"] < ref for name in SETTINGS}
+    out["code_beats_scipy_defaults"] = {name: out[name]["code"]["mean_best_fitness"] < ref
+                                        for name in SETTINGS}
     plans = []
     for seed in SEEDS:
         p = plan(robot, scene, "code", rng=seed)
-        plans.append((p.metrics["time_s"], p.info["solver"]["timings"]["total_s"], p.metrics["collision_free"]))
+        search_s = p.info["solver"]["timings"]["total_s"]
+        plans.append((p.metrics["time_s"], search_s, p.metrics["collision_free"]))
     p = np.array(plans, float)
     out["plan_table1"] = {"mean_wall_s": round(float(p[:, 0].mean()), 3),
                           "mean_search_s": round(float(p[:, 1].mean()), 3),

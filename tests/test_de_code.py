@@ -189,8 +189,8 @@ def test_de_rand1bin_converges_like_scipys_with_the_same_settings():
                              rng=seed).fun)
         rng = np.random.default_rng(100 + seed)
         init = rng.uniform(-5, 5, (20, 5))
-        ref.append(differential_evolution(lambda x: _rastrigin(x.T), BOUNDS, strategy="rand1bin", mutation=0.7,
-                                          recombination=0.9, init=init, maxiter=100, tol=0, polish=False,
-                                          vectorized=True, updating="deferred", rng=rng).fun)
+        ref.append(differential_evolution(lambda x: _rastrigin(x.T), BOUNDS, strategy="rand1bin",
+                                          mutation=0.7, recombination=0.9, init=init, maxiter=100, tol=0,
+                                          polish=False, vectorized=True, updating="deferred", rng=rng).fun)
     ratio = np.median(ours) / np.median(ref)
     assert 0.5 < ratio < 2.0, (ours, ref)
