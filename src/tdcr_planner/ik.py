@@ -102,13 +102,61 @@ def _segment1_radius(geom: kin.Geometry, theta):
     return R, z
 
 
+def _monotone_prefix(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The leading part of a sampled curve y(x), shapes (n,), where y increases strictly.
+
+    What bisection and ``np.interp`` need to invert the curve.
+    """
+    stop = np.flatnonzero(np.diff(y) <= 0)
+    n = stop[0] + 1 if stop.size else len(y)
+    return x[:n], y[:n]
+
+
 @lru_cache(maxsize=32)
 def _theta1_monotone_limit(geom: kin.Geometry, bend_max: float) -> float:
     """Largest theta1 <= bend_max up to which R(theta1) increases (bisection bracket)."""
     th = np.linspace(0.0, bend_max, 4001)
-    R, _ = _segment1_radius(geom, th)
-    stop = np.nonzero(np.diff(R) <= 0)[0]
-    return float(th[stop[0]]) if stop.size else bend_max
+    th, _ = _monotone_prefix(th, _segment1_radius(geom, th)[0])
+    return float(th[-1])
+
+
+def _segment2_tip(geom: kin.Geometry, theta):
+    """Tip of segment 2 (rigid tip included) in its bending plane for bends theta (...), rad.
+
+    Returns the distance from segment 2's base axis and the height along it,
+    both shape (...), mm; their polar angle grows with theta.
+    """
+    g, f = kin.even_functions(np.square(theta))
+    return geom.L2 * theta * g + geom.Ltip * np.sin(theta), geom.L2 * f + geom.Ltip * np.cos(theta)
+
+
+def _segment2_base(geom: kin.Geometry, u1, v1, z_T):
+    """Segment 2's base (end of the rigid link) for segment 1 (u1, v1), rad, and z_T, mm, shapes (...).
+
+    Returns its position (..., 3), mm, and segment 1's rotation (..., 3, 3),
+    the orientation of segment 2's base frame.
+    """
+    p1, R1 = kin.arc(u1, v1, geom.L1)
+    base = p1 + geom.Lmid * R1[..., :, 2]
+    base[..., 2] += geom.L0 + z_T
+    return base, R1
+
+
+def _polar_angle(d):
+    """Angle between vectors d (..., 3) and the z axis, shape (...), rad."""
+    return np.arctan2(np.hypot(d[..., 0], d[..., 1]), d[..., 2])
+
+
+def _segment2_direction(geom: kin.Geometry, u1, v1, z_T, tip):
+    """Tip targets (..., 3), mm, seen from segment 2's base in its frame (segment 1 and z_T as in
+    :func:`_segment2_base`).
+
+    Returns the azimuth phi2 of the bending plane that holds the target and
+    the target's polar angle, shapes (...), rad.
+    """
+    base, R1 = _segment2_base(geom, u1, v1, z_T)
+    d = np.einsum("...ji,...j->...i", R1, tip - base)  # R1^T (tip - base)
+    return np.arctan2(d[..., 1], d[..., 0]), _polar_angle(d)
 
 
 class GaussianSurfaceFit:
@@ -214,18 +262,11 @@ def segment1_from_mid(robot, mid, method: str = "exact"):
 def _segment2_start(robot, w, tip):
     """In-plane initial guess for (u2, v2) given segment 1 in w, shape (..., 2)."""
     geom = robot.geometry
-    base = kin.body_points(geom, w, [geom.L1 + geom.Lmid])[..., 0, :]
-    _, R1 = kin.arc(w[..., 0], w[..., 1], 1.0)
-    d = np.einsum("...ji,...j->...i", R1, tip - base)
-    phi2 = np.arctan2(d[..., 1], d[..., 0])
-    target_angle = np.arctan2(np.hypot(d[..., 0], d[..., 1]), d[..., 2])
+    phi2, target_angle = _segment2_direction(geom, w[..., 0], w[..., 1], w[..., 4], tip)
     lo, hi = np.zeros(phi2.shape), np.full(phi2.shape, robot.bend_max)
     for _ in range(40):  # the tip's polar angle in the bending plane grows with theta2
         m = 0.5 * (lo + hi)
-        g, f = kin.even_functions(m * m)
-        rho = geom.L2 * m * g + geom.Ltip * np.sin(m)
-        z = geom.L2 * f + geom.Ltip * np.cos(m)
-        below = np.arctan2(rho, z) < target_angle
+        below = np.arctan2(*_segment2_tip(geom, m)) < target_angle
         lo, hi = np.where(below, m, lo), np.where(below, hi, m)
     theta2 = 0.5 * (lo + hi)
     return np.stack([theta2 * np.cos(phi2), theta2 * np.sin(phi2)], axis=-1)

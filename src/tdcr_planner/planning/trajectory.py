@@ -32,7 +32,16 @@ from functools import cached_property, lru_cache
 import numpy as np
 
 from .. import kinematics as kin
-from ..ik import Z_WEIGHT_MM
+from ..ik import (
+    Z_WEIGHT_MM,
+    _monotone_prefix,
+    _polar_angle,
+    _segment1_radius,
+    _segment2_base,
+    _segment2_direction,
+    _segment2_tip,
+    _theta1_monotone_limit,
+)
 
 __all__ = ["DEFAULT_SAMPLES", "DEFAULT_KEY_FRAMES", "spline_matrix", "MidTipTable", "GoalFrames",
            "Trajectory", "continuise"]
@@ -74,31 +83,34 @@ def spline_matrix(n_key: int, n_dense: int) -> np.ndarray:
 class MidTipTable:
     """Fast mid + tip inverse kinematics by table inversion of the closed forms.
 
-    Segment 1: ``phi1 = atan2(y, x)`` of the mid position and ``theta1`` from
-    the monotone radial distance ``R(theta1)`` (eq. 11-13) by interpolation in
-    a table, then ``z_T`` exactly. Segment 2: in segment 2's base frame the tip
-    lies in the bending plane (``phi2``) at a polar angle that grows
-    monotonically with ``theta2``; ``theta2`` is read from a table of that
-    angle. Targets out of reach are clipped to the nearest limit, so the result
-    is always a valid configuration; ``tip_error`` says how far it misses.
+    The closed forms are :mod:`tdcr_planner.ik`'s; only their inversion
+    differs (tables and ``np.interp`` here, bisection there). Segment 1:
+    ``phi1 = atan2(y, x)`` of the mid position and ``theta1`` from the
+    monotone radial distance ``R(theta1)`` (eq. 11-13) by interpolation in a
+    table up to where R stops growing, then ``z_T`` exactly. Segment 2: in
+    segment 2's base frame the tip lies in the bending plane (``phi2``) at a
+    polar angle that grows monotonically with ``theta2``; ``theta2`` is read
+    from a table of that angle. Targets out of reach are clipped to the
+    nearest limit, so the result is always a valid configuration;
+    ``tip_error`` says how far it misses.
 
     Parameters
     ----------
     robot : Robot
     size : int
-        Table entries over [0, bend_max]; 2049 keeps the interpolation error
-        below 1e-4 mm for the default robot.
+        Table entries per segment (theta over [0, bend_max], for segment 1 up
+        to where R stops growing); 2049 keeps the interpolation error below
+        1e-4 mm for the default robot.
     """
 
     def __init__(self, robot, size: int = 2049):
         g = robot.geometry
         self.robot = robot
+        th1 = np.linspace(0.0, _theta1_monotone_limit(g, robot.bend_max), size)
+        # That limit was found on another grid: the prefix keeps np.interp's table increasing.
+        self._th1, self._r1 = _monotone_prefix(th1, _segment1_radius(g, th1)[0])
         th = np.linspace(0.0, robot.bend_max, size)
-        gg, f = kin.even_functions(th * th)
-        radius = g.L1 * th * gg + 0.5 * g.Lmid * np.sin(th)
-        self._th1, self._r1 = _monotone_prefix(th, radius)
-        rho = g.L2 * th * gg + g.Ltip * np.sin(th)
-        height = g.L2 * f + g.Ltip * np.cos(th)
+        rho, height = _segment2_tip(g, th)
         self._th2, self._a2 = _monotone_prefix(th, np.arctan2(rho, height))
         # Distance from segment 2's base to the tip shrinks monotonically as it bends.
         th_r, neg_r = _monotone_prefix(th, -np.hypot(rho, height))
@@ -110,24 +122,13 @@ class MidTipTable:
         tip, mid = np.broadcast_arrays(np.asarray(tip, float), np.asarray(mid, float))
         phi1 = np.arctan2(mid[..., 1], mid[..., 0])
         th1 = np.interp(np.hypot(mid[..., 0], mid[..., 1]), self._r1, self._th1)
-        gg, f = kin.even_functions(th1 * th1)
-        z = np.clip(mid[..., 2] - g.L0 - g.L1 * f - 0.5 * g.Lmid * np.cos(th1), robot.z_min, robot.z_max)
-        u1, v1 = th1 * np.cos(phi1), th1 * np.sin(phi1)
-        p1, R1 = kin.arc(u1, v1, g.L1)
-        base = p1 + g.Lmid * R1[..., :, 2]
-        base[..., 2] += g.L0 + z
-        d = np.einsum("...ji,...j->...i", R1, tip - base)  # R1^T (tip - base)
-        phi2 = np.arctan2(d[..., 1], d[..., 0])
-        th2 = np.interp(np.arctan2(np.hypot(d[..., 0], d[..., 1]), d[..., 2]), self._a2, self._th2)
-        return np.stack([th1, kin._wrap(phi1), th2, kin._wrap(phi2), z], axis=-1)
+        z = np.clip(mid[..., 2] - _segment1_radius(g, th1)[1], robot.z_min, robot.z_max)
+        phi2, polar = _segment2_direction(g, th1 * np.cos(phi1), th1 * np.sin(phi1), z, tip)
+        return np.stack([th1, kin._wrap(phi1), self._theta2(polar), kin._wrap(phi2), z], axis=-1)
 
-    def _segment2_base(self, u1, v1, z):
-        """Segment-2 base position (..., 3) and segment-1 rotation (..., 3, 3)."""
-        g = self.robot.geometry
-        p1, R1 = kin.arc(u1, v1, g.L1)
-        base = p1 + g.Lmid * R1[..., :, 2]
-        base[..., 2] += g.L0 + z
-        return base, R1
+    def _theta2(self, polar):
+        """Bend theta2 (...) that puts the tip at polar angles ``polar`` (...) from segment 2's base, rad."""
+        return np.interp(polar, self._a2, self._th2)
 
     def reach_with_segment1(self, theta1, phi1, z_hint, tip, grid: int = 25, refine: int = 16):
         """Segment 2 and z_T that put the tip on ``tip`` with segment 1 fixed at (theta1, phi1).
@@ -149,7 +150,7 @@ class MidTipTable:
         theta1, phi1, z_hint = np.broadcast_arrays(*(np.asarray(a, float) for a in (theta1, phi1, z_hint)))
         tip = np.broadcast_to(np.asarray(tip, float), theta1.shape + (3,))
         u1, v1 = theta1 * np.cos(phi1), theta1 * np.sin(phi1)
-        base0, R1 = self._segment2_base(u1, v1, np.zeros_like(u1))
+        base0, R1 = _segment2_base(robot.geometry, u1, v1, np.zeros_like(u1))
         d0 = np.einsum("...ji,...j->...i", R1, tip - base0)  # local base-to-tip at z_T = 0
         e = R1[..., 2, :]  # R1^T z: what 1 mm of z_T subtracts from the local vector
 
@@ -157,7 +158,7 @@ class MidTipTable:
             d = d0[..., None, :] - z[..., None] * e[..., None, :] if z.ndim > theta1.ndim \
                 else d0 - z[..., None] * e
             r = np.linalg.norm(d, axis=-1)
-            polar = np.arctan2(np.hypot(d[..., 0], d[..., 1]), d[..., 2])
+            polar = _polar_angle(d)
             th2 = np.interp(r, self._r2, self._th_r)
             valid = (r >= self._r2[0]) & (r <= self._r2[-1])
             return polar - np.interp(th2, self._th2, self._a2), valid
@@ -186,11 +187,8 @@ class MidTipTable:
             f_lo = np.where(left, f, f_lo * 0.5)
             lo = np.where(left, z, lo)
         z = np.where(found, z, np.clip(z_hint, robot.z_min, robot.z_max))
-        base, _ = self._segment2_base(u1, v1, z)
-        d = np.einsum("...ji,...j->...i", R1, tip - base)
-        phi2 = np.arctan2(d[..., 1], d[..., 0])
-        th2 = np.interp(np.arctan2(np.hypot(d[..., 0], d[..., 1]), d[..., 2]), self._a2, self._th2)
-        q = np.stack([theta1, kin._wrap(phi1), th2, kin._wrap(phi2), z], axis=-1)
+        phi2, polar = _segment2_direction(robot.geometry, u1, v1, z, tip)
+        q = np.stack([theta1, kin._wrap(phi1), self._theta2(polar), kin._wrap(phi2), z], axis=-1)
         return q, np.linalg.norm(robot.tip_position(q) - tip, axis=-1)
 
 
@@ -251,13 +249,6 @@ class GoalFrames:
             d = self._key(th[miss], ph[miss], z[miss])[:, None, :] - self._keys
             q[miss] = self.configurations[np.argmin(np.einsum("mki,mki->mk", d, d), axis=1)]
         return q
-
-
-def _monotone_prefix(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The leading part of the table where y increases strictly (np.interp needs it)."""
-    stop = np.flatnonzero(np.diff(y) <= 0)
-    n = stop[0] + 1 if stop.size else len(y)
-    return x[:n], y[:n]
 
 
 @dataclass
