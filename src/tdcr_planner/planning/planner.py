@@ -135,14 +135,16 @@ def plan_evolutionary(robot, scene, method: str = "code", *, rng=None, progress=
     else:
         popsize = 2 * TABLE1["popsize"] if popsize is None else popsize
         res = solve_de(problem, problem.bounds, popsize=popsize, **common)
-    x, selected = res.x, "best"
-    if problem.terms(x).collision > 0 and problem.best_feasible is not None:
-        # A valid plan beats a cheaper colliding one.
-        x, selected = problem.best_feasible[1], "best collision-free"
     # The plan is the sequence the search scored: the table IK, not robot.inverse, whose least-squares
     # segment 2 differs (slightly) where an interpolated (mid, tip) pair is not exactly reachable.
+    x, selected = res.x, "best"
     traj = problem.trajectory(x)
     terms = problem.terms_of(traj)
+    if terms.collision > 0 and problem.best_feasible is not None:
+        # A valid plan beats a cheaper colliding one.
+        x, selected = problem.best_feasible[1], "best collision-free"
+        traj = problem.trajectory(x)
+        terms = problem.terms_of(traj)
     info = {
         "solver": {"nit": res.nit, "nfev": res.nfev, "success": res.success, "message": res.message,
                    "optimiser_fitness": res.fun, "timings": res.timings},
