@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -42,6 +43,14 @@ def test_case1_plan_is_collision_free_by_an_independent_dense_check(case1_plan):
     assert p.metrics["evaluations"] == p.info["solver"]["nfev"]
     assert p.info["selected"] == "best"
     assert p.metrics["fitness"] == pytest.approx(p.info["solver"]["optimiser_fitness"], rel=1e-12)
+    assert p.valid and p.invalid_reason is None  # CoDE gives no verdict of its own
+
+
+def test_plans_without_a_verdict_load_as_valid():
+    """A plan file written before Plan.valid existed (a CoDE plan: no info["valid"])."""
+    p = Plan.load(Path(__file__).parent / "data" / "case3_plan_seed1.json")
+    assert "valid" not in p.info
+    assert p.valid and p.invalid_reason is None
 
 
 def test_same_seed_same_plan(robot):
@@ -112,6 +121,21 @@ def test_plan_command_exit_3_still_writes_the_plan(tmp_path, capsys):
     assert "no collision-free plan found" in captured.err and "the plan was written anyway" in captured.err
     p = Plan.load(out)
     assert p.metrics["collision_free"] is False and p.metrics["min_clearance_mm"] < 21.0
+
+
+def test_plan_command_exit_3_for_a_plan_its_method_marked_invalid(case1_plan, tmp_path, capsys, monkeypatch):
+    from tdcr_planner.planning import planner
+
+    invalid = dataclasses.replace(case1_plan, method="rrtstar", info={
+        **case1_plan.info, "valid": False, "invalid_reason": "no exact solution"})
+    monkeypatch.setattr(planner, "plan", lambda *args, **kwargs: invalid)
+    out = tmp_path / "plan.json"
+    code = main(["plan", "--scene", "case1", "--method", "rrtstar", "--seed", "0", "--out", str(out)])
+    captured = capsys.readouterr()
+    assert invalid.metrics["collision_free"] and code == 3
+    assert "the rrtstar plan is not valid (no exact solution); the plan was written anyway" in captured.err
+    back = Plan.load(out)
+    assert back.info["valid"] is False and back.invalid_reason == "no exact solution"
 
 
 @pytest.mark.parametrize("args, message", [

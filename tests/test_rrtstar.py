@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 
@@ -9,6 +10,7 @@ import numpy as np
 import pytest
 
 from tdcr_planner import PAPER_GOAL, PAPER_START, Robot
+from tdcr_planner.io import to_jsonable
 from tdcr_planner.planning.plan import Plan
 from tdcr_planner.planning.rrtstar import (
     RRTStarResult,
@@ -62,6 +64,7 @@ def test_finds_collision_free_exact_path_around_one_obstacle(solved):
     assert np.max(np.linalg.norm(ROBOT.tip_position(result.configurations) - result.x, axis=1)) <= 0.1
     m = plan.metrics
     assert plan.info["valid"], plan.info["invalid_reason"]
+    assert plan.valid and plan.invalid_reason is None and plan.info["invalid_reason"] == ""
     assert m["collision_free"] and m["min_clearance_mm"] >= scene.clearance
     assert m["goal_error_mm"] <= 0.5
     assert m["tip_path_length_mm"] == pytest.approx(result.fun, abs=0.05)
@@ -82,6 +85,7 @@ def test_plan_file_round_trip(solved, tmp_path):
     assert back.method == "rrtstar" and back.seed == 3
     assert np.allclose(back.configurations, plan.configurations)
     assert back.info["exact"] is True and back.info["valid"] is True
+    assert back.valid and back.invalid_reason is None
 
 
 def test_same_seed_same_path_and_different_seed_differs():
@@ -111,6 +115,9 @@ def test_colliding_path_is_reported_not_hidden():
     assert not plan.metrics["collision_free"]
     assert plan.info["valid"] is False
     assert plan.info["invalid_reason"] == "the recomputed configurations collide"
+    assert not plan.valid and plan.invalid_reason == "the recomputed configurations collide"
+    back = Plan.from_dict(json.loads(json.dumps(to_jsonable(plan.to_dict()))))
+    assert not back.valid and back.invalid_reason == plan.invalid_reason
 
 
 def test_unreachable_waypoint_is_reported_by_the_continuation():

@@ -126,8 +126,8 @@ def run(args) -> int:
         print(f"tdcr-planner: no collision-free plan found (min clearance {m['min_clearance_mm']:.2f} mm, "
               f"required {scene.clearance:g} mm); the plan was written anyway", file=sys.stderr)
         return EXIT_NOT_COLLISION_FREE
-    if result.info.get("valid") is False:  # rrtstar: no exact path, or its IK continuation failed
-        print(f"tdcr-planner: the {result.method} plan is not valid ({result.info['invalid_reason']}); "
+    if not result.valid:  # rrtstar: no exact path, or its IK continuation failed
+        print(f"tdcr-planner: the {result.method} plan is not valid ({result.invalid_reason}); "
               "the plan was written anyway", file=sys.stderr)
         return EXIT_NOT_COLLISION_FREE
     return 0

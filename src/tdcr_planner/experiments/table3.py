@@ -59,7 +59,7 @@ _METRICS = (("length", "tip_path_length_mm"), ("gamma", "curvature_std"), ("time
 def _valid(plan: Plan) -> bool:
     m = plan.metrics
     ok = bool(m["collision_free"]) and m["goal_error_mm"] <= GOAL_TOLERANCE_MM
-    return ok and bool(plan.info.get("valid", True))
+    return ok and plan.valid
 
 
 def _run_code(robot: Robot, scene, seed: int, quick: bool) -> Plan:
@@ -225,7 +225,7 @@ def run(out_dir: Path, runs: int | None = None, quick: bool = False, progress=No
     targets = _targets(summary)
     verdict = _verdict(targets)
     per_run = {c: {m: [{"seed": p.seed, "valid": _valid(p), **p.metrics,
-                        **({"exact": p.info.get("exact"), "invalid_reason": p.info.get("invalid_reason")}
+                        **({"exact": p.info.get("exact"), "invalid_reason": p.invalid_reason or ""}
                            if "exact" in p.info else {})}
                        for p in plans[c][m]] for m in METHODS} for c in CASES}
     paper = {c: {m: dict(zip([n for n, _ in _METRICS], v, strict=True)) for m, v in PAPER[c].items()}

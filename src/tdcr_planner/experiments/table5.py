@@ -72,8 +72,9 @@ def _run_one(plan, controller: str, seed: int, log_path: Path) -> dict:
     s["intruded_count"] = len(res.intruded)
     s["plan_min_clearance_mm"] = float(plan.metrics["min_clearance_mm"])
     s["plan_collision_free"] = bool(plan.metrics["collision_free"])
-    s["plan_valid"] = bool(plan.info.get("valid", plan.metrics["collision_free"]))
-    s["plan_note"] = str(plan.info.get("invalid_reason", ""))
+    # The method's own verdict where it gives one (RRT*'s counts collisions too), and the shared check.
+    s["plan_valid"] = plan.valid and bool(plan.metrics["collision_free"])
+    s["plan_note"] = plan.invalid_reason or ""
     s["log"] = log_path.name
     return s
 

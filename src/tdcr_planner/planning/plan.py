@@ -8,6 +8,13 @@ robot's TOML structure), ``scene`` (the scene's), ``key_frames`` (N x 5),
 ``collision_free``, ``goal_error_mm``, ``time_s``, ``evaluations``, plus
 ``kappa``}, and ``info`` (method-specific details, e.g. RRT*'s exact or
 approximate solution). Configurations in rad/mm, actuations and paths in mm.
+
+A method that checks its own result records the verdict in ``info``:
+``info["valid"]`` (false when the method rejects the plan) and
+``info["invalid_reason"]`` (RRT*: no exact path, IK continuation failed, or
+collision). Read them through :attr:`Plan.valid` and
+:attr:`Plan.invalid_reason`; plans without them (every other method, older
+files) are valid.
 """
 
 from __future__ import annotations
@@ -76,7 +83,7 @@ class Plan:
         Best fitness per generation (empty for methods without generations).
     metrics : dict
     info : dict
-        Method-specific details.
+        Method-specific details (the method's own verdict: :attr:`valid`).
     """
 
     method: str
@@ -98,6 +105,22 @@ class Plan:
                    np.asarray(history, float),
                    plan_metrics(robot, scene, q, fitness=fitness, time_s=time_s, evaluations=evaluations),
                    dict(info or {}))
+
+    @property
+    def valid(self) -> bool:
+        """False only when the planning method marked the plan invalid (``info["valid"]`` false).
+
+        Not the shared collision check every plan gets (``metrics["collision_free"]``),
+        though RRT*'s verdict includes it.
+        """
+        return bool(self.info.get("valid", True))
+
+    @property
+    def invalid_reason(self) -> str | None:
+        """Why the method marked the plan invalid (``info["invalid_reason"]``); None for a valid plan."""
+        if self.valid:
+            return None
+        return str(self.info.get("invalid_reason") or "marked invalid by the planning method")
 
     @property
     def actuations(self) -> np.ndarray:

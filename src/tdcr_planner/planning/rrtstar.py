@@ -28,7 +28,10 @@ same continuation, from the start configuration, along the whole path at a
 finer step and tighter tolerance, without stopping at a failure; the
 :class:`~tdcr_planner.planning.plan.Plan` built from it checks collisions with
 the shared whole-body check. A path that fails either check is reported
-(``info["valid"]`` false with the reason), never hidden.
+(``info["valid"]`` false with ``info["invalid_reason"]``, read as
+:attr:`Plan.valid <tdcr_planner.planning.plan.Plan.valid>` and
+:attr:`Plan.invalid_reason <tdcr_planner.planning.plan.Plan.invalid_reason>`),
+never hidden.
 """
 
 from __future__ import annotations
