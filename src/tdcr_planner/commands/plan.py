@@ -62,8 +62,8 @@ def _mutation(text: str):
         values = [float(v) for v in parts]
     except ValueError:
         values = []
-    if len(parts) not in (1, 2) or len(values) != len(parts) or not all(np.isfinite(v) and v > 0 for v in values) \
-            or values != sorted(values):
+    if len(parts) not in (1, 2) or len(values) != len(parts) \
+            or not all(np.isfinite(v) and v > 0 for v in values) or values != sorted(values):
         raise CliError(f"--mutation must be F > 0 or LO,HI with 0 < LO <= HI, got {text!r}")
     return values[0] if len(values) == 1 else tuple(values)
 
