@@ -186,6 +186,9 @@ def test_table2_quick_writes_table_json_and_figure(tmp_path):
     assert "| CoDE |" in md and "183.6" in md and "245.9" in md
     data = json.loads((tmp_path / "table2.json").read_text())
     assert data["format"] == "tdcr-table2" and len(data["runs_detail"]["code"][0]["history"]) == 31
+    # The settings are the plans' own: Table 1 but for the quick run's generations.
+    assert data["settings"]["code"]["popsize"] == 20 and data["settings"]["de"]["popsize"] == 40
+    assert data["settings"]["code"]["mutation"] == 1.0 and data["settings"]["code"]["maxiter"] == 30
     assert (tmp_path / "fig7.png").read_bytes()[:4] == b"\x89PNG"
 
 
