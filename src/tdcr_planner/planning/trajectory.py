@@ -50,6 +50,11 @@ __all__ = ["DEFAULT_SAMPLES", "DEFAULT_KEY_FRAMES", "spline_matrix", "MidTipTabl
 DEFAULT_KEY_FRAMES = 6
 #: Dense samples M (the paper does not give M): 6 per key-frame interval, about 5 mm of tip motion.
 DEFAULT_SAMPLES = 31
+#: Polar-angle mismatch (rad) at which the z_T root of a goal frame counts as found: 1e-10 mm at
+#: segment 2's reach, far below the 1e-4 mm of the table interpolation.
+_ROOT_TOL_RAD = 1e-12
+#: z_T bracket width (mm) at which the root search stops.
+_ROOT_TOL_MM = 1e-9
 
 
 @lru_cache(maxsize=64)
@@ -176,16 +181,23 @@ class MidTipTable:
         lo, hi = zs[k], zs[k + 1]
         f_lo = np.take_along_axis(F, k[..., None], axis=-1)[..., 0]
         f_hi = np.take_along_axis(F, k[..., None] + 1, axis=-1)[..., 0]
+        last_left = np.zeros(theta1.shape, bool)  # which end the previous step replaced
+        last_right = np.zeros(theta1.shape, bool)
         for _ in range(refine):
             denom = np.where(f_hi != f_lo, f_hi - f_lo, 1.0)
             z = np.clip(lo - f_lo * (hi - lo) / denom, lo, hi)
             f, _ = mismatch(z)
             left = np.sign(f) == np.sign(f_lo)
-            # Illinois: halve the stale end's value so the bracket keeps shrinking from both sides.
-            f_hi = np.where(left, f_hi * 0.5, f)
-            hi = np.where(left, hi, z)
-            f_lo = np.where(left, f, f_lo * 0.5)
-            lo = np.where(left, z, lo)
+            # Illinois: when the same end is replaced twice running, halve the other end's value,
+            # so that end moves too and the bracket closes superlinearly instead of one-sidedly.
+            f_hi = np.where(left, np.where(last_left, 0.5 * f_hi, f_hi), f)
+            f_lo = np.where(left, f, np.where(last_right, 0.5 * f_lo, f_lo))
+            lo, hi = np.where(left, z, lo), np.where(left, hi, z)
+            last_left, last_right = left, ~left
+            # Stop once every bracket holds a root or has closed on a jump of F (a sign change
+            # without a root): the remaining steps would change nothing that matters.
+            if np.all((np.abs(f) <= _ROOT_TOL_RAD) | (hi - lo <= _ROOT_TOL_MM) | ~found):
+                break
         z = np.where(found, z, np.clip(z_hint, robot.z_min, robot.z_max))
         phi2, polar = _segment2_direction(robot.geometry, u1, v1, z, tip)
         q = np.stack([theta1, kin._wrap(phi1), self._theta2(polar), kin._wrap(phi2), z], axis=-1)
