@@ -285,6 +285,12 @@ class MPCRefiner(Controller):
         hi = np.full((self.control_horizon, 5), np.inf)
         np.maximum.at(lo, self._block_of_step, -rmax - U_ref)
         np.minimum.at(hi, self._block_of_step, rmax - U_ref)
+        # A reference at the full rate limit (speed = 1) that reverses within a held move's steps
+        # leaves that move a single feasible value, du = 0 (lo = hi), which round-off can turn into
+        # lo > hi: an infeasible QP and a fallback. Only move 0 is ever sent (and it is limited
+        # again), so where the held steps disagree the move takes the middle of the two bounds.
+        crossed = lo > hi
+        lo[crossed] = hi[crossed] = 0.5 * (lo[crossed] + hi[crossed])
         a_ref = q_a + T * prob["ref_sum"]  # (N, 5) predicted actuation with dU = 0
         G = np.zeros((3, 5))
         G[0, 4] = T
