@@ -34,3 +34,28 @@ def test_refiner_solves_a_full_speed_reference_that_reverses_within_its_horizon(
         res = ctl.step(act[k], points, ref.window(k, ctl.horizon))
         assert res.success and res.status != "fallback", res.message
         np.testing.assert_allclose(res.command, act[k + 1], atol=1e-6)
+
+
+def _raw_feedback(status, encoders, tip, direction, seq=1):
+    import struct
+    import zlib
+
+    head = struct.pack("<4sBBHI", b"TDCR", 1, 2, 0, seq)
+    body = struct.pack("<QII5d3d3dQ", 123, 0, status, *encoders, *tip, *direction, 123)
+    return head + body + struct.pack("<I", zlib.crc32(head + body))
+
+
+def test_sensor_invalid_feedback_may_hold_nan_in_its_tip_fields():
+    # A robot that marks a missing tracker sample with status bit 3 may fill the unused tip
+    # fields with NaN: its encoders are still good. Decoding dropped the whole datagram as
+    # "nonfinite", so a run against such a robot could not even start (no answer to hello).
+    from tdcr_planner.link import protocol as p
+
+    nan3 = (float("nan"),) * 3
+    out = p.decode(_raw_feedback(8, [1.0, 2.0, 3.0, 4.0, 5.0], nan3, nan3))
+    assert isinstance(out, p.FeedbackMessage)
+    assert out.tip_position is None and out.tip_direction is None
+    assert out.encoders.tolist() == [1.0, 2.0, 3.0, 4.0, 5.0]
+    # Values in use must still be finite: NaN tips without bit 3, or NaN encoders, are dropped.
+    assert p.decode(_raw_feedback(0, [0.0] * 5, nan3, nan3)) == p.Rejected("nonfinite")
+    assert p.decode(_raw_feedback(8, [0.0, float("inf"), 0, 0, 0], nan3, nan3)) == p.Rejected("nonfinite")

@@ -67,7 +67,8 @@ class FeedbackMessage:
     """Robot -> controller: one measurement.
 
     ``tip_position`` (3,) mm and ``tip_direction`` (3,) are None when status bit 3
-    (sensor invalid) is set; they then travel as zeros.
+    (sensor invalid) is set; they then travel as zeros (on decoding, whatever they hold, NaN
+    included, is ignored).
     """
 
     seq: int
@@ -190,10 +191,12 @@ def decode(data: bytes, accept: Iterable[int] | None = None) -> Message | Reject
             return Rejected("nonfinite")
         return Command(seq, t_ns, np.array(q_a))
     t_ns, ack_seq, status, *values, mocap_t_ns = _FEEDBACK.unpack_from(data, HEADER_SIZE)
-    if not all(map(math.isfinite, values)):
+    valid = not status & _STATUS_SENSOR_INVALID
+    # With status bit 3 (sensor invalid) the tip fields carry no value: a robot may fill them with
+    # NaN rather than zeros, and its encoders are still good, so only the fields in use must be finite.
+    if not all(map(math.isfinite, values if valid else values[:5])):
         return Rejected("nonfinite")
     values = np.array(values)
-    valid = not status & _STATUS_SENSOR_INVALID
     return FeedbackMessage(seq, t_ns, ack_seq, status, values[:5],
                            values[5:8] if valid else None, values[8:11] if valid else None,
                            mocap_t_ns)
