@@ -4,7 +4,9 @@ One cycle k, on any :class:`~tdcr_planner.link.base.RobotLink` (the loop does
 not know which one it has):
 
 1. the feedback of this period (encoders and tip pose; None when the link
-   has nothing: the last encoders are kept and the UKF only predicts);
+   has nothing: the last encoders are kept and the UKF only predicts; a tip
+   pose without a unit direction, :func:`~tdcr_planner.estimation.ukf.tip_measurement`,
+   is a missing measurement too);
 2. UKF ``predict`` and ``update(z or None, encoders)``, then the estimated
    body at the controller's arc lengths (``estimator_ms``);
 3. the controller's command from the reference window (``refiner_ms``);
@@ -30,7 +32,7 @@ import numpy as np
 
 from .._toml import check_header
 from ..errors import ConfigError
-from ..estimation.ukf import ShapeEstimator
+from ..estimation.ukf import ShapeEstimator, tip_measurement
 from ..io import read_json, write_json
 from ..scene import capsule_gaps
 from .base import Controller
@@ -234,8 +236,10 @@ def run_closed_loop(plan, link, controller: Controller, estimator: ShapeEstimato
             if fb is not None:
                 encoders = np.asarray(fb.encoders, dtype=float)
                 if fb.tip_position is not None and fb.tip_direction is not None:
-                    z = np.concatenate([fb.tip_position, fb.tip_direction])
-                    last_meas_tip = np.asarray(fb.tip_position, float)
+                    # a direction far from unit length is no measurement (prediction only)
+                    z, _ = tip_measurement(fb.tip_position, fb.tip_direction)
+                    if z is not None:
+                        last_meas_tip = z[:3]
             if z is None:
                 missing += 1
             t0 = time.perf_counter()

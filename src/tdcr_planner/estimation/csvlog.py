@@ -32,7 +32,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ..errors import ConfigError
-from .ukf import ShapeEstimator
+from .ukf import ShapeEstimator, tip_measurement
 
 if TYPE_CHECKING:
     from ..robot import Robot
@@ -41,7 +41,6 @@ __all__ = ["LOG_COLUMNS", "LogRow", "LogProblem", "read_experiment_log", "write_
            "estimate_rows", "shapes_header", "observation_arc_lengths"]
 
 LOG_COLUMNS = ("t", "q11", "q12", "q21", "q22", "z_T", "tip_x", "tip_y", "tip_z", "dir_x", "dir_y", "dir_z")
-_DIRECTION_TOLERANCE = 0.05  # |dir| may be 1 +- this (rounded logs); it is then normalised
 
 
 @dataclass(frozen=True)
@@ -137,12 +136,9 @@ def _parse_row(cells, index, width, line):
             row = LogRow(line, head[0], np.array(head[1:]), None)
             return row, LogProblem(line, f"{name} = {text!r} is not a finite number", False)
         z.append(value)
-    z = np.array(z)
-    norm = np.linalg.norm(z[3:])
-    if abs(norm - 1.0) > _DIRECTION_TOLERANCE:
-        row = LogRow(line, head[0], np.array(head[1:]), None)
-        return row, LogProblem(line, f"tip direction has length {norm:.3g}, not 1", False)
-    z[3:] /= norm
+    z, why = tip_measurement(z[:3], z[3:])
+    if z is None:
+        return LogRow(line, head[0], np.array(head[1:]), None), LogProblem(line, why, False)
     return LogRow(line, head[0], np.array(head[1:]), z), None
 
 

@@ -40,11 +40,40 @@ from .shape_model import shape_points, shape_tip_pose
 if TYPE_CHECKING:
     from ..robot import Robot
 
-__all__ = ["ShapeEstimator", "PAPER_Q", "PAPER_R", "merwe_weights"]
+__all__ = ["ShapeEstimator", "PAPER_Q", "PAPER_R", "merwe_weights", "tip_measurement",
+           "DIRECTION_TOLERANCE"]
 
 #: The paper's process and measurement noise covariances (DIGEST section 5).
 PAPER_Q = 1e-3 * np.eye(4)
 PAPER_R = 1e-3 * np.diag([27.0, 27.0, 27.0, 0.025, 0.025, 0.025])
+#: A measured tip direction may have length 1 +- this (rounded logs, single-precision trackers);
+#: it is then normalised. Farther from unit length it is not a direction: no measurement.
+DIRECTION_TOLERANCE = 0.05
+
+
+def tip_measurement(position: ArrayLike, direction: ArrayLike,
+                    tolerance: float = DIRECTION_TOLERANCE) -> tuple[np.ndarray | None, str]:
+    """The UKF measurement z (6,) of a measured tip pose, or None and why it cannot be one.
+
+    ``position`` (3,) mm and ``direction`` (3,) must be finite; the direction's
+    length must be within ``tolerance`` of 1 and is normalised. A direction far
+    from unit length (zero, or scaled) would otherwise be fitted as it is: the
+    gate rejects it, but only ``max_gated`` times in a row, and then the filter
+    takes it and bends the estimate to match.
+
+    >>> z, why = tip_measurement([0, 0, 300], [0, 0, 1.01]); float(z[-1]), why
+    (1.0, '')
+    >>> tip_measurement([0, 0, 300], [0, 0, 2])
+    (None, 'tip direction has length 2, not 1')
+    """
+    pos = np.asarray(position, dtype=float).reshape(-1)
+    d = np.asarray(direction, dtype=float).reshape(-1)
+    if pos.size != 3 or d.size != 3 or not (np.all(np.isfinite(pos)) and np.all(np.isfinite(d))):
+        return None, "tip pose must be 6 finite numbers"
+    norm = float(np.linalg.norm(d))
+    if not abs(norm - 1.0) <= tolerance:
+        return None, f"tip direction has length {norm:.3g}, not 1"
+    return np.concatenate([pos, d / norm]), ""
 
 
 def merwe_weights(n: int, alpha: float, beta: float, kappa: float) -> tuple[float, np.ndarray, np.ndarray]:
