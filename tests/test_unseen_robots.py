@@ -107,3 +107,89 @@ def test_loop_takes_no_tip_direction_far_from_unit_length_and_normalises_near_on
         assert res.cycles == 10
         assert set(log["ukf_status"]) == {status}, scale
         assert res.missing_feedback == (10 if status == "missing" else 0)
+
+
+class RawRobot:
+    """A robot written from PROTOCOL.md alone (struct and socket, no project codec), in a thread.
+
+    ``answer(n_hello, hello_seq) -> status`` decides the status of the feedback that answers the
+    n-th hello (None: do not answer); it then streams at ``rate`` Hz with that status.
+    """
+
+    def __init__(self, q_a0, *, answer=lambda n, seq: 0, rate=50.0):
+        import socket
+        import threading
+
+        self.q = [float(v) for v in q_a0]
+        self.answer, self.rate, self.stream_status = answer, rate, 0
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.002)
+        self.address = self.sock.getsockname()
+        self.commands, self.hellos, self.seq = 0, 0, 0
+        self.peer, self._next = None, None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._serve, daemon=True)
+
+    def __enter__(self):
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._thread.join(2.0)
+        self.sock.close()
+
+    def _feedback(self, status):
+        self.sock.sendto(_raw_feedback(status, self.q, (0.0, 0.0, 300.0), (0.0, 0.0, 1.0), self.seq),
+                         self.peer)
+        self.seq += 1
+
+    def _serve(self):
+        import struct
+        import time
+
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if self._next is not None and now >= self._next:
+                self._feedback(self.stream_status)
+                self._next += 1.0 / self.rate
+            try:
+                data, addr = self.sock.recvfrom(2048)
+            except OSError:  # timeout included
+                continue
+            kind, seq = data[5], struct.unpack_from("<I", data, 8)[0]
+            if kind == 3:
+                self.hellos += 1
+                status = self.answer(self.hellos, seq)
+                if status is not None:
+                    self.peer, self.stream_status = addr, status
+                    self._feedback(status)
+                    self._next = time.monotonic() + 1.0 / self.rate
+            elif kind == 1 and addr == self.peer:
+                self.commands += 1
+                self.q = list(struct.unpack_from("<5d", data, 20))
+            elif kind == 4:
+                self._next = None
+
+
+def test_link_never_starts_a_robot_that_reports_estop_and_waits_for_it_to_rearm():
+    # The answer to hello was taken as it came: a robot in estop started a run that was then
+    # stopped after one command. Now open() waits (re-sending hello) for feedback without estop;
+    # a robot whose first answer still flags estop (hello re-arms it) starts normally.
+    import pytest
+
+    from tdcr_planner.link.base import STATUS_ESTOP, LinkError
+    from tdcr_planner.link.udp import UdpLink
+
+    robot = Robot.default()
+    q0 = [0.0, 0.0, 0.0, 0.0, 10.0]
+    with RawRobot(q0, answer=lambda n, seq: STATUS_ESTOP) as raw:
+        link = UdpLink(robot, *raw.address, period=0.02, open_timeout=0.3)
+        with pytest.raises(LinkError, match="reports estop"):
+            link.open()
+        assert raw.commands == 0 and link._sock is None
+    with RawRobot(q0, answer=lambda n, seq: STATUS_ESTOP if n == 1 else 0) as raw:
+        with UdpLink(robot, *raw.address, period=0.02, open_timeout=2.0) as link:
+            first = link.open()
+            assert not first.status & STATUS_ESTOP and raw.hellos >= 2

@@ -130,7 +130,7 @@ class UdpLink(RobotLink):
 
     # ------------------------------------------------------------- session
     def open(self) -> Feedback:
-        """Send hello and wait for the first feedback (LinkError after ``open_timeout``).
+        """Send hello and wait for the first feedback without estop (LinkError after ``open_timeout``).
 
         With ``start`` given, also LinkError when the robot is not at it (nothing is sent but bye).
         """
@@ -159,6 +159,7 @@ class UdpLink(RobotLink):
 
     def _handshake(self) -> Feedback:
         sock, deadline = self._sock, time.monotonic() + self.open_timeout
+        estop = False
         while True:
             self._hello_seq = self._seq
             self._send(p.encode(p.Hello(self._next())))
@@ -166,10 +167,17 @@ class UdpLink(RobotLink):
             while (now := time.monotonic()) < resend:
                 select.select([sock], [], [], resend - now)
                 msg = self._drain()
-                if msg is not None:
+                # A robot in its safe state may still flag estop in the feedback that answers the
+                # hello re-arming it: wait (re-sending hello) for one without; never start in estop.
+                if msg is not None and msg.status & STATUS_ESTOP:
+                    estop = True
+                elif msg is not None:
                     self._last_sent = np.asarray(msg.encoders, dtype=float).copy()
                     return self._feedback(msg)
             if time.monotonic() >= deadline:
+                if estop:
+                    raise LinkError(f"robot at {self.url} answers but reports estop (status bit 0) for "
+                                    f"{self.open_timeout:g} s: release its e-stop (nothing was moved)")
                 raise LinkError(f"no answer from {self.url} within {self.open_timeout:g} s "
                                 "(is the robot or `tdcr-planner sim-server` running there?)")
 
@@ -208,8 +216,8 @@ class UdpLink(RobotLink):
             return None
         if msg.status & STATUS_ESTOP:
             self._hold()
-            raise LinkError(f"robot at {self.url} is in its safe state (estop: no valid command for its "
-                            "watchdog time); motion stopped")
+            raise LinkError(f"robot at {self.url} is in its safe state (estop, status bit 0: its e-stop or "
+                            "its watchdog tripped); motion stopped")
         return self._feedback(msg)
 
     def close(self) -> None:
