@@ -7,7 +7,8 @@ Input contract: a header row naming at least the columns of :data:`LOG_COLUMNS`
 (``t`` s; ``q11 q12 q21 q22 z_T`` encoder actuation, mm; ``tip_x tip_y tip_z``
 mm; ``dir_x dir_y dir_z`` unit tip direction), in any order; other columns
 are ignored. Six empty tip cells mean the tracker had no sample (a missing
-measurement). A row with a bad time or encoder value is skipped; a row with
+measurement). UTF-8 with or without a BOM (or UTF-16 with one), any line
+endings. A row with a bad time or encoder value is skipped; a row with
 a bad tip pose (some cells empty, not a number, or a direction far from unit
 length) is used as a missing measurement. Either way the problem is reported
 with the row's line number and the run goes on.
@@ -22,6 +23,7 @@ encoders at the same arc lengths, ``cc1_x .. ccN_z`` (mm).
 from __future__ import annotations
 
 import csv
+import io
 import math
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
@@ -74,50 +76,72 @@ def _number(text: str) -> float | None:
     return value if math.isfinite(value) else None
 
 
-def read_experiment_log(path: str | Path) -> tuple[list[LogRow], list[LogProblem]]:
-    """Read an experiment log; ConfigError (naming the file) when it cannot be used at all.
+def _log_text(path: Path) -> str:
+    """The file's text: UTF-8 with or without a BOM (or UTF-16 with one).
 
-    Returns the usable rows and the problems found, in line order.
+    Undecodable bytes become U+FFFD instead of refusing the file: the columns
+    read are numbers, so such bytes only matter in a cell read, which is then
+    reported with its line like any other bad value (a non-UTF-8 name of an
+    ignored extra column costs nothing).
     """
-    path = Path(path)
     try:
-        fh = path.open(newline="", encoding="utf-8")
+        data = path.read_bytes()
     except FileNotFoundError:
         raise ConfigError(f"{path}: file not found") from None
     except OSError as exc:
         raise ConfigError(f"{path}: cannot be read: {exc}") from None
+    if data.startswith((b"\xff\xfe", b"\xfe\xff")):
+        return data.decode("utf-16", errors="replace")
+    return data.decode("utf-8-sig", errors="replace")
+
+
+def read_experiment_log(path: str | Path) -> tuple[list[LogRow], list[LogProblem]]:
+    """Read an experiment log; ConfigError (naming the file) when it cannot be used at all.
+
+    Returns the usable rows and the problems found, in line order. A row's line
+    is the file line it starts on (a quoted cell may span lines). Rows may
+    carry empty cells beyond the header (a trailing delimiter) and may lack
+    cells of columns that are not read; a row that cannot be parsed as CSV
+    is reported and skipped like any other bad row.
+    """
+    path = Path(path)
+    reader = csv.reader(io.StringIO(_log_text(path), newline=""))
+    try:
+        header = [h.strip() for h in next(reader)]
+    except StopIteration:
+        raise ConfigError(f"{path}: empty file (expected a header row)") from None
+    except csv.Error as exc:
+        raise ConfigError(f"{path}: line 1: not a CSV header row: {exc}") from None
+    missing = [c for c in LOG_COLUMNS if c not in header]
+    if missing:
+        raise ConfigError(f"{path}: missing column(s) {', '.join(missing)} "
+                          f"(required: {', '.join(LOG_COLUMNS)})")
+    index = [header.index(c) for c in LOG_COLUMNS]
     rows: list[LogRow] = []
     problems: list[LogProblem] = []
-    with fh:
-        reader = csv.reader(fh)
+    while True:
+        line = reader.line_num + 1  # where the next record starts
         try:
-            header = [h.strip() for h in next(reader)]
+            cells = next(reader)
         except StopIteration:
-            raise ConfigError(f"{path}: empty file (expected a header row)") from None
-        except (csv.Error, UnicodeDecodeError) as exc:
-            raise ConfigError(f"{path}: not a CSV file: {exc}") from None
-        missing = [c for c in LOG_COLUMNS if c not in header]
-        if missing:
-            raise ConfigError(f"{path}: missing column(s) {', '.join(missing)} "
-                              f"(required: {', '.join(LOG_COLUMNS)})")
-        index = [header.index(c) for c in LOG_COLUMNS]
-        try:
-            for cells in reader:
-                line = reader.line_num
-                if not cells or all(not c.strip() for c in cells):
-                    continue
-                row, problem = _parse_row(cells, index, len(header), line)
-                if problem is not None:
-                    problems.append(problem)
-                if row is not None:
-                    rows.append(row)
-        except (csv.Error, UnicodeDecodeError) as exc:
-            raise ConfigError(f"{path}: line {reader.line_num}: not valid CSV: {exc}") from None
+            break
+        except csv.Error as exc:
+            problems.append(LogProblem(line, f"not valid CSV: {exc}", True))
+            continue
+        if not cells or all(not c.strip() for c in cells):
+            continue
+        row, problem = _parse_row(cells, index, len(header), line)
+        if problem is not None:
+            problems.append(problem)
+        if row is not None:
+            rows.append(row)
     return rows, problems
 
 
 def _parse_row(cells, index, width, line):
-    if len(cells) != width:
+    if len(cells) > width and any(c.strip() for c in cells[width:]):
+        return None, LogProblem(line, f"{len(cells)} cells, the header has {width}", True)
+    if len(cells) <= max(index):
         return None, LogProblem(line, f"{len(cells)} cells, the header has {width}", True)
     values = [cells[i].strip() for i in index]
     head = []
