@@ -39,7 +39,8 @@ def run(args) -> int:
     lines = [",".join(shapes_header(args.points))]
     for out in estimate_rows(robot, rows, args.points):
         line, t, status, *numbers = out
-        lines.append(",".join([str(line), f"{t:.6g}", status] + [f"{v:.6f}" for v in numbers]))
+        # t as read, to full precision: 6 significant digits turned clock times (1.7e9 s) into one value
+        lines.append(",".join([str(line), repr(float(t)), status] + [f"{v:.6f}" for v in numbers]))
     atomic_write_text(args.out, "\n".join(lines) + "\n")
     skipped = sum(p.skipped for p in problems)
     print(f"estimate: {len(rows)} rows estimated, {skipped} skipped, "
