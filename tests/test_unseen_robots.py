@@ -259,7 +259,8 @@ def test_estimate_reports_the_line_a_row_starts_on_and_goes_on_after_a_csv_error
     rows = _example_rows(4)
     first, *rest = rows[1].split(",")
     split_t = '"' + first + '\n7"'  # a quoted t over lines 3-4: not a number
-    lines = [_HEADER, rows[0], split_t + "," + ",".join(rest), "9" * 200_000 + ",1,2,3,4,5,,,,,,", rows[2], rows[3]]
+    huge = "9" * 200_000 + ",1,2,3,4,5,,,,,,"  # line 5: a cell over the csv module's field limit
+    lines = [_HEADER, rows[0], split_t + "," + ",".join(rest), huge, rows[2], rows[3]]
     code, err, out = _estimate(tmp_path, "\n".join(lines).encode(), capsys)
     assert code == 1
     assert "line 3: t = " in err and "line 5: not valid CSV" in err
