@@ -273,3 +273,41 @@ def test_estimate_writes_times_to_full_precision(tmp_path, capsys):
     code, err, out = _estimate(tmp_path, "\n".join([_HEADER] + rows).encode(), capsys)
     assert code == 0, err
     assert [float(r["t"]) for r in out] == [1.7e9, 1.7e9 + 0.04]
+
+
+def test_link_says_why_a_robot_that_answers_was_not_heard():
+    # A robot answering from another port (or with another version, a wrong CRC...) got "no
+    # answer ... is the robot running there?", although it was; the message now names the drops.
+    import socket
+    import threading
+
+    import pytest
+
+    from tdcr_planner.link.base import LinkError
+    from tdcr_planner.link.udp import UdpLink
+
+    rx, tx = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
+    rx.bind(("127.0.0.1", 0))
+    tx.bind(("127.0.0.1", 0))
+    rx.settimeout(2.0)
+    done = threading.Event()
+
+    def serve():  # answers every hello, from its second socket
+        while not done.is_set():
+            try:
+                _, addr = rx.recvfrom(64)
+            except OSError:
+                return
+            tx.sendto(_raw_feedback(0, [0.0] * 5, (0.0, 0.0, 300.0), (0.0, 0.0, 1.0)), addr)
+
+    thread = threading.Thread(target=serve, daemon=True)
+    thread.start()
+    try:
+        link = UdpLink(Robot.default(), *rx.getsockname(), period=0.02, open_timeout=0.2)
+        with pytest.raises(LinkError, match=r"every datagram received was dropped \(\d+ foreign_peer\)"):
+            link.open()
+    finally:
+        done.set()
+        rx.close()
+        tx.close()
+        thread.join(2.0)

@@ -178,6 +178,10 @@ class UdpLink(RobotLink):
                 if estop:
                     raise LinkError(f"robot at {self.url} answers but reports estop (status bit 0) for "
                                     f"{self.open_timeout:g} s: release its e-stop (nothing was moved)")
+                dropped = self._dropped()
+                if dropped:
+                    raise LinkError(f"no valid answer from {self.url} within {self.open_timeout:g} s: "
+                                    f"every datagram received was dropped ({dropped})")
                 raise LinkError(f"no answer from {self.url} within {self.open_timeout:g} s "
                                 "(is the robot or `tdcr-planner sim-server` running there?)")
 
@@ -211,8 +215,10 @@ class UdpLink(RobotLink):
             silent = now - self._last_arrival
             if silent > self.max_missing * self.period:
                 self._hold()
+                dropped = self._dropped()
                 raise LinkError(f"no valid feedback from {self.url} for {silent:.2f} s (more than "
-                                f"{self.max_missing} control periods): motion stopped, holding position")
+                                f"{self.max_missing} control periods): motion stopped, holding position"
+                                + (f"; dropped so far: {dropped}" if dropped else ""))
             return None
         if msg.status & STATUS_ESTOP:
             self._hold()
@@ -247,6 +253,11 @@ class UdpLink(RobotLink):
                           int(np.sum(dt > 1.5 * self.period)), float(dt.max()))
 
     # ------------------------------------------------------------- helpers
+    def _dropped(self) -> str:
+        """Dropped datagrams by reason, for error messages ('' when none was dropped)."""
+        counts = {r: self._counters[r] for r in p.REASONS if self._counters[r]}
+        return ", ".join(f"{n} {r}" for r, n in counts.items())
+
     def _require(self) -> socket.socket:
         if self._sock is None:
             raise LinkError(f"link to {self.url} is not open")
