@@ -116,14 +116,14 @@ class RawRobot:
     n-th hello (None: do not answer); it then streams at ``rate`` Hz with that status.
     """
 
-    def __init__(self, q_a0, *, answer=lambda n, seq: 0, rate=50.0):
+    def __init__(self, q_a0, *, answer=lambda n, seq: 0, rate=50.0, host="127.0.0.1"):
         import socket
         import threading
 
         self.q = [float(v) for v in q_a0]
         self.answer, self.rate, self.stream_status = answer, rate, 0
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", 0))
+        self.sock.bind((host, 0))
         self.sock.settimeout(0.002)
         self.address = self.sock.getsockname()
         self.commands, self.hellos, self.seq = 0, 0, 0
@@ -311,3 +311,24 @@ def test_link_says_why_a_robot_that_answers_was_not_heard():
         rx.close()
         tx.close()
         thread.join(2.0)
+
+
+def test_link_can_send_to_a_robot_that_is_not_on_the_loopback():
+    # The client always bound 127.0.0.1, from where no datagram can leave the machine: against a
+    # robot at a network address every send failed ("cannot send ...: Invalid argument", exit 5).
+    import pytest
+
+    from tdcr_planner.link.base import LinkError
+    from tdcr_planner.link.udp import UdpLink, local_address_for
+
+    assert local_address_for(("127.0.0.1", 47600)) == "127.0.0.1"
+    remote = ("203.0.113.1", 47600)  # TEST-NET-3: routable, never answers
+    if local_address_for(remote) == "0.0.0.0":
+        pytest.skip("no route off this machine")
+    link = UdpLink(Robot.default(), *remote, period=0.02, open_timeout=0.1)
+    assert not link.bind_host.startswith("127.")
+    with pytest.raises(LinkError, match="no answer from") as info:
+        link.open()  # the hellos went out; nobody answers
+    assert "cannot send" not in str(info.value)
+    for host in ("localhost", "127.0.0.1"):
+        assert UdpLink(Robot.default(), host, 47600).bind_host == "127.0.0.1"

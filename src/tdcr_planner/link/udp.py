@@ -31,7 +31,7 @@ from ..rate_limit import limit_step
 from . import protocol as p
 from .base import STATUS_ESTOP, Feedback, LinkError, RobotLink, TrueState
 
-__all__ = ["UdpLink", "LinkTiming", "link_from_url", "check_start", "DEFAULT_PORT",
+__all__ = ["UdpLink", "LinkTiming", "link_from_url", "check_start", "local_address_for", "DEFAULT_PORT",
            "START_TOLERANCE_MM"]
 
 #: Port ``tdcr-planner sim-server`` listens on unless told otherwise.
@@ -78,8 +78,11 @@ class UdpLink(RobotLink):
         The robot's address.
     period : float
         Control period, s.
-    bind_host : str
-        Local address to bind (an ephemeral port on it).
+    bind_host : str, optional
+        Local address to bind (an ephemeral port on it). Default: 127.0.0.1 for a
+        robot on the loopback (PROTOCOL.md's default), else the local address the
+        system routes to the robot by (a socket bound to 127.0.0.1 cannot send to a
+        robot on the network: every send failed with "Invalid argument").
     open_timeout : float
         Time :meth:`open` waits for the first feedback, s (the hello is re-sent every period).
     max_missing : int
@@ -98,7 +101,7 @@ class UdpLink(RobotLink):
     realtime = True
 
     def __init__(self, robot, host: str = "127.0.0.1", port: int = DEFAULT_PORT, *,
-                 period: float = 0.04, bind_host: str = "127.0.0.1", open_timeout: float = 2.0,
+                 period: float = 0.04, bind_host: str | None = None, open_timeout: float = 2.0,
                  max_missing: int = 10, start=None, start_tolerance: float = START_TOLERANCE_MM,
                  truth=None):
         if not (math.isfinite(period) and period > 0):
@@ -108,7 +111,7 @@ class UdpLink(RobotLink):
         self.robot = robot
         self.peer = (socket.gethostbyname(host), int(port))
         self.period = float(period)
-        self.bind_host = bind_host
+        self.bind_host = local_address_for(self.peer) if bind_host is None else bind_host
         self.open_timeout = float(open_timeout)
         self.max_missing = int(max_missing)
         self.start = None if start is None else np.asarray(start, dtype=float).reshape(5)
@@ -321,6 +324,27 @@ class UdpLink(RobotLink):
         ack = -1 if msg.ack_seq == self._hello_seq else msg.ack_seq
         return Feedback(t=msg.t_ns * 1e-9, encoders=msg.encoders, tip_position=msg.tip_position,
                         tip_direction=msg.tip_direction, status=msg.status, ack_seq=ack)
+
+
+def local_address_for(peer: tuple[str, int]) -> str:
+    """The local address to bind for talking to ``peer`` (host, port).
+
+    127.0.0.1 when the peer is on the loopback (PROTOCOL.md: both sides bind to it unless
+    told otherwise); else the address of the interface the system routes to the peer by
+    (found by connecting a UDP socket, which sends nothing), or all interfaces when there
+    is no route yet.
+    """
+    host = peer[0]
+    if host.startswith("127."):
+        return "127.0.0.1"
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        probe.connect(peer)
+        return probe.getsockname()[0]
+    except OSError:
+        return "0.0.0.0"
+    finally:
+        probe.close()
 
 
 def link_from_url(url: str, robot, period: float = 0.04, **options) -> UdpLink:
