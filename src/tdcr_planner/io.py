@@ -58,7 +58,7 @@ def to_jsonable(obj: Any) -> Any:
     if isinstance(obj, np.integer):
         return int(obj)
     if isinstance(obj, np.floating):
-        return float(obj)
+        obj = float(obj)  # then as a float: inf and NaN too become null
     if isinstance(obj, float) and not np.isfinite(obj):
         return None  # JSON has no NaN/inf; null is what other tools can read
     return obj
@@ -66,7 +66,7 @@ def to_jsonable(obj: Any) -> Any:
 
 def write_json(path: str | Path, obj: Any, indent: int | None = 1) -> Path:
     """Atomically write ``obj`` as JSON (numpy values converted)."""
-    return atomic_write_text(path, json.dumps(to_jsonable(obj), indent=indent) + "\n")
+    return atomic_write_text(path, json.dumps(to_jsonable(obj), indent=indent, allow_nan=False) + "\n")
 
 
 def read_json(path: str | Path, what: str = "JSON") -> Any:

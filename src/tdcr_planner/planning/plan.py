@@ -195,9 +195,37 @@ class Plan:
         missing = [k for k in _METRICS if k not in data["metrics"]]
         if missing:
             raise ConfigError(f"{where}: metrics is missing {missing[0]!r}")
+        metrics = _read_metrics(data["metrics"], where)
         seed = data["seed"]
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
             raise ConfigError(f"{where}: seed must be an integer or null, got {seed!r}")
         return cls(str(data["method"]), seed, robot, scene, arrays["key_frames"], q,
-                   np.asarray(data["history"] or [], float), dict(data["metrics"]),
+                   np.asarray(data["history"] or [], float), metrics,
                    dict(data.get("info", {})))
+
+
+#: Values a metric written as JSON null (JSON has no inf or NaN) stands for: the minimum clearance
+#: of a scene without obstacles is +inf; any other undefined number (a goal error without a goal,
+#: kappa of a zero-time plan) is NaN.
+_NULL_METRIC = {"min_clearance_mm": float("inf")}
+_NUMBER_METRICS = ("fitness", "tip_path_length_mm", "curvature_std", "min_clearance_mm", "goal_error_mm",
+                   "time_s", "kappa")
+
+
+def _read_metrics(raw: dict, where: str) -> dict[str, Any]:
+    """The metrics of a plan file with JSON nulls back as the inf/NaN they were written from."""
+    metrics = dict(raw)
+    for key in _NUMBER_METRICS:
+        if key not in metrics:
+            continue
+        value = metrics[key]
+        if value is None:
+            metrics[key] = _NULL_METRIC.get(key, float("nan"))
+        elif isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"{where}: metrics.{key} must be a number or null, got {value!r}")
+        else:
+            metrics[key] = float(value)
+    if not isinstance(metrics["collision_free"], bool):
+        raise ConfigError(f"{where}: metrics.collision_free must be true or false, "
+                          f"got {metrics['collision_free']!r}")
+    return metrics

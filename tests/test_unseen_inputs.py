@@ -1,0 +1,119 @@
+"""Robots, scenes and files unlike the built-in ones: valid-but-unusual input works, bad input is
+refused in one line naming the file and field (exit 2), never with a traceback."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from tdcr_planner import Robot
+from tdcr_planner.cli import main
+from tdcr_planner.errors import ConfigError
+from tdcr_planner.planning.plan import Plan
+from tdcr_planner.planning.planner import plan
+from tdcr_planner.scene import Scene
+
+QUICK = ["--iterations", "3", "--popsize", "4", "--seed", "0"]
+
+#: Robots unlike the default: short and thin, long with a bend limit past 90 degrees and a negative
+#: z_T range, a tight bend limit.
+ROBOTS = {
+    "short": dict(base_length=50.0, segment1_length=40.0, link_length=5.0, segment2_length=40.0,
+                  tip_length=2.0, outer_diameter=6.0, tendon_radius=2.5, bend_max=1.2, z_min=0.0,
+                  z_max=20.0, tendon_rate_max=5.0, translation_rate_max=5.0),
+    "long": dict(base_length=300.0, segment1_length=200.0, link_length=20.0, segment2_length=200.0,
+                 tip_length=15.0, outer_diameter=20.0, tendon_radius=8.0, bend_max=2.5, z_min=-50.0,
+                 z_max=100.0, tendon_rate_max=50.0, translation_rate_max=50.0),
+    "tight": dict(base_length=140.0, segment1_length=75.0, link_length=10.0, segment2_length=75.0,
+                  tip_length=5.0, outer_diameter=12.0, tendon_radius=5.0, bend_max=0.3, z_min=10.0,
+                  z_max=30.0, tendon_rate_max=20.0, translation_rate_max=20.0),
+}
+
+
+def _robot_toml(values: dict, extra: str = "") -> str:
+    geo = ("base_length", "segment1_length", "link_length", "segment2_length", "tip_length",
+           "outer_diameter", "tendon_radius")
+    lines = ['format = "tdcr-robot"', "version = 1", "[geometry]"]
+    lines += [f"{k} = {values[k]!r}" for k in geo]
+    lines.append("[limits]")
+    lines += [f"{k} = {v!r}" for k, v in values.items() if k not in geo]
+    return "\n".join(lines) + "\n" + extra
+
+
+def _scene_toml(clearance=2.0, start=None, goal=None, start_configuration=None, obstacles=()) -> str:
+    lines = ['format = "tdcr-scene"', "version = 1", f"clearance = {clearance!r}"]
+    for key, v in (("start", start), ("goal", goal), ("start_configuration", start_configuration)):
+        if v is not None:
+            lines.append(f"{key} = {[float(x) for x in v]}")
+    for c, r in obstacles:
+        lines += ["[[obstacle]]", 'type = "sphere"', f"center = {[float(x) for x in c]}", f"radius = {r!r}"]
+    return "\n".join(lines) + "\n"
+
+
+def _run(capsys, *argv) -> tuple[int, str, str]:
+    code = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def _one_line_error(err: str, *names: str) -> None:
+    """A user error: one line on stderr, naming each of ``names``, no traceback."""
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert "Traceback" not in err
+    for name in names:
+        assert name in lines[0], (name, lines[0])
+
+
+# ------------------------------------------------------------------ JSON of numpy non-finites
+def test_numpy_inf_and_nan_become_json_null(tmp_path, capsys):
+    """JSON has no inf/NaN: numpy scalars too must become null (the ik command printed
+    ``Infinity`` for the residual of a target 1e300 mm away: not JSON other tools can read)."""
+    from tdcr_planner.io import to_jsonable, write_json
+
+    assert to_jsonable({"a": np.float64("inf"), "b": np.float32("nan"), "c": np.float64(2.5)}) == \
+        {"a": None, "b": None, "c": 2.5}
+    path = write_json(tmp_path / "x.json", {"m": np.float64("-inf")})
+    assert json.loads(path.read_text()) == {"m": None}
+    code, out, err = _run(capsys, "ik", "--tip", "0,0,1e300")
+    assert code == 3 and err == ""
+    assert json.loads(out, parse_constant=lambda c: pytest.fail(f"not JSON: {c}"))["success"] is False
+
+
+# ------------------------------------------------------------------ plans without obstacles
+def test_a_plan_of_a_scene_without_obstacles_loads_and_views(tmp_path, capsys):
+    """min_clearance_mm of an obstacle-free scene is +inf, written as JSON null: reading it back
+    must give inf again (view, animate, run all format it), not None."""
+    robot = Robot(**ROBOTS["short"])
+    q0 = np.array([0.6, 0.3, 0.5, -0.5, 10.0])
+    goal = robot.tip_position(np.array([0.7, 1.6, 0.6, 0.8, 6.0]))
+    scene = Scene(start_configuration=q0, goal=goal, clearance=1.0)
+    p = plan(robot, scene, "code", rng=0, maxiter=2, popsize=4)
+    assert p.metrics["min_clearance_mm"] == math.inf
+    path = p.save(tmp_path / "free.json")
+    assert json.loads(path.read_text())["metrics"]["min_clearance_mm"] is None
+    loaded = Plan.load(path)
+    assert loaded.metrics["min_clearance_mm"] == math.inf
+    assert loaded.metrics["collision_free"] is True
+    code, out, err = _run(capsys, "view", path, "--out", tmp_path / "free.html")
+    assert code == 0, err
+    assert (tmp_path / "free.html").stat().st_size > 0
+
+
+def test_plan_metrics_of_the_wrong_type_are_refused_naming_the_field(tmp_path):
+    robot = Robot.default()
+    scene = Scene(start_configuration=np.array([0.3, 0.0, 0.3, 0.0, 10.0]),
+                  goal=robot.tip_position(np.array([0.5, 1.0, 0.4, 0.0, 20.0])))
+    data = plan(robot, scene, "code", rng=0, maxiter=1, popsize=4).to_dict()
+    from tdcr_planner.io import to_jsonable
+
+    data = to_jsonable(data)
+    bad = dict(data, metrics=dict(data["metrics"], collision_free="yes"))
+    with pytest.raises(ConfigError, match="collision_free"):
+        Plan.from_dict(bad, "p.json")
+    bad = dict(data, metrics=dict(data["metrics"], goal_error_mm="small"))
+    with pytest.raises(ConfigError, match="goal_error_mm"):
+        Plan.from_dict(bad, "p.json")
