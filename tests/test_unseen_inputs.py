@@ -117,3 +117,38 @@ def test_plan_metrics_of_the_wrong_type_are_refused_naming_the_field(tmp_path):
     bad = dict(data, metrics=dict(data["metrics"], goal_error_mm="small"))
     with pytest.raises(ConfigError, match="goal_error_mm"):
         Plan.from_dict(bad, "p.json")
+
+
+# --------------------------------------------------------------- IK at the joint limits
+@pytest.mark.parametrize("name", ["default", "short", "long", "tight"])
+def test_tip_ik_reaches_targets_that_need_a_segment_at_its_bend_limit(name):
+    """FK of configurations with both bends near bend_max (and z_T at a bound) is reachable by
+    construction; the least-bending IK used to stall on the limit short of such targets and the
+    planner then refused a reachable start or goal."""
+    robot = Robot.default() if name == "default" else Robot(**ROBOTS[name])
+    rng = np.random.default_rng(0)
+    n = 120
+    q = np.column_stack([robot.bend_max * rng.uniform(0.9, 1.0, n), rng.uniform(-np.pi, np.pi, n),
+                         robot.bend_max * rng.uniform(0.9, 1.0, n), rng.uniform(-np.pi, np.pi, n),
+                         np.where(rng.uniform(size=n) < 0.5, robot.z_min, robot.z_max)])
+    tip = robot.tip_position(q)
+    res = robot.inverse(tip)
+    assert res.success.all(), res.residual_mm.max()
+    assert np.all(robot.within_limits(res.q))
+    assert np.max(np.linalg.norm(robot.tip_position(res.q) - tip, axis=-1)) < 1e-6
+
+
+def test_scene_start_at_the_workspace_boundary_is_accepted():
+    robot = Robot(**ROBOTS["tight"])
+    start = robot.tip_position(np.array([0.2997, 0.0, 0.2997, 0.0, robot.z_max]))
+    goal = robot.tip_position(np.array([0.2997, 2.5, 0.297, -1.0, robot.z_min]))
+    q0, q_goal = Scene(start=start, goal=goal).endpoint_configurations(robot)
+    assert np.linalg.norm(robot.tip_position(q0) - start) < 1e-6
+    assert np.linalg.norm(robot.tip_position(q_goal) - goal) < 1e-6
+
+
+def test_unreachable_tip_still_fails_cleanly():
+    robot = Robot(**ROBOTS["long"])
+    res = robot.inverse(np.array([[5000.0, 0.0, 0.0], [0.0, 0.0, -2000.0]]))
+    assert not res.success.any()
+    assert np.all(np.isfinite(res.q)) and np.all(robot.within_limits(res.q))

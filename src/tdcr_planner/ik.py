@@ -25,6 +25,7 @@ Failures are reported, never raised: an unreachable target gives
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field
 from functools import lru_cache
 
@@ -277,15 +278,20 @@ def dls_step(robot, w, J, e, cols=(0, 1, 2, 3, 4), weight=None, *, grad=None, st
 
     The columns ``cols`` of w move (k of them). Their Jacobian columns are
     scaled by ``weight`` so that mm and rad are comparable; the step is the
-    minimum-norm one in those weighted units. The z_T column (index 4), when it
-    moves, is frozen for this step where z_T is at a bound and the step points
-    outward, so the other columns take up the motion instead of the clip
-    wasting it.
+    minimum-norm one in those weighted units. Where the step would leave the
+    joint limits, the limit is made active for this step, so the other
+    directions take up the motion instead of the clip wasting it: the z_T
+    column (index 4), when it moves, is frozen where z_T is at a bound and the
+    step points outward; in a plain tip step (no ``grad``) a segment's bending
+    vector (columns 0-1 or 2-3, both moving, equally weighted) at ``|(u, v)| =
+    bend_max`` with an outward step may only turn (change phi). Without the second rule a target that needs a
+    segment at its bend limit stalled short of it: the step pointed outward and
+    the clip pulled it back, every iteration.
 
     Parameters
     ----------
     robot : Robot
-        Its z_T bounds, mm.
+        Its z_T bounds, mm, and bend limit, rad.
     w : ndarray, shape (..., 5)
         Bending vectors and translation (u1, v1, u2, v2, z_T), rad and mm.
     J : ndarray, shape (..., 3, 5)
@@ -310,26 +316,51 @@ def dls_step(robot, w, J, e, cols=(0, 1, 2, 3, 4), weight=None, *, grad=None, st
         changes by ``dx * weight``.
     """
     cols = list(cols)
-    scale = np.ones(len(cols)) if weight is None else np.asarray(weight, float)
+    k = len(cols)
+    scale = np.ones(k) if weight is None else np.asarray(weight, float)
     z_col = cols.index(4) if 4 in cols else None
-    free = np.ones(w.shape[:-1] + (len(cols),))  # 0 where a column is frozen for this step
-    for _pass in range(2):
-        Js = J[..., cols] * (scale * free)[..., None, :]  # (..., 3, k)
+    # Bending vectors both of whose columns move: their (u, v) indices among cols.
+    pairs = [] if grad is not None else \
+        [(cols.index(a), cols.index(a + 1)) for a in (0, 2) if a in cols and a + 1 in cols]
+    lead = w.shape[:-1]
+    wf = w.reshape(-1, w.shape[-1])
+    Jw = (J[..., cols] * scale).reshape(-1, 3, k)
+    ef = np.broadcast_to(e, lead + (3,)).reshape(-1, 3)
+    gf = None if grad is None else np.broadcast_to(grad, lead + (k,)).reshape(-1, k)
+    # P (B, k, k): the directions that may move in this step, identity less the active limits; the
+    # step is P times the least-squares step of the restricted Jacobian J P (P is a projection).
+    P = np.broadcast_to(np.eye(k), (len(wf), k, k)).copy()
+    for _pass in range(1 + (z_col is not None) + len(pairs)):
+        Js = Jw @ P
         JT = np.swapaxes(Js, -1, -2)
         A = Js @ JT + _DLS_DAMPING
-        dx = (JT @ np.linalg.solve(A, e[..., None]))[..., 0]
-        if grad is not None:
-            g = free * grad
+        dx = (JT @ np.linalg.solve(A, ef[..., None]))[..., 0]
+        if gf is not None:
+            g = np.einsum("bij,bj->bi", P, gf)
             Jpinv_J = JT @ np.linalg.solve(A, Js)
-            dx = dx - step * (g - np.einsum("...ij,...j->...i", Jpinv_J, g))
-        if z_col is None:
+            dx = dx - step * (g - np.einsum("bij,bj->bi", Jpinv_J, g))
+        changed = False
+        if z_col is not None:
+            z = wf[:, 4]
+            out = (((z <= robot.z_min) & (dx[:, z_col] < 0)) | ((z >= robot.z_max) & (dx[:, z_col] > 0))) \
+                & (P[:, z_col, z_col] != 0)
+            if out.any():
+                P[out, z_col, :] = 0.0
+                P[out, :, z_col] = 0.0
+                changed = True
+        for iu, iv in pairs:
+            u, v = wf[:, cols[iu]], wf[:, cols[iv]]
+            n = np.hypot(u, v)
+            out = (n >= robot.bend_max * (1 - 1e-9)) & (u * dx[:, iu] + v * dx[:, iv] > 0) \
+                & (P[:, iu, iu] == 1.0)
+            if out.any():
+                t = np.stack([-v[out], u[out]], axis=-1) / n[out, None]  # the turning direction
+                rows = np.flatnonzero(out)
+                P[np.ix_(rows, [iu, iv], [iu, iv])] = t[:, :, None] * t[:, None, :]
+                changed = True
+        if not changed:
             break
-        z = w[..., 4]
-        out = ((z <= robot.z_min) & (dx[..., z_col] < 0)) | (
-            (z >= robot.z_max) & (dx[..., z_col] > 0))
-        if not out.any():
-            break
-        free[..., z_col] = np.where(out, 0.0, 1.0)
+    dx = dx.reshape(lead + (k,))
     n = np.sqrt(np.sum(dx * dx, axis=-1, keepdims=True))
     return dx * np.minimum(1.0, _DLS_MAX_STEP / np.maximum(n, 1e-300))
 
@@ -363,6 +394,8 @@ def _gauss_newton(robot, w, tip, cols, max_iter, tol, weight=None, ref=None, ste
         dx = dls_step(robot, w, J[..., 0, :, :], e, cols, scale, grad=grad, step=step)
         if ref is not None and float(np.linalg.norm(dx, axis=-1).max(initial=0.0)) < 1e-12:
             break  # the descent has stopped moving everywhere: a stationary point of the objective
+        if ref is None:
+            active &= np.linalg.norm(dx, axis=-1) >= 1e-12  # stationary: the closest it gets
         upd = np.where(active[..., None], dx * scale, 0.0)
         w = w.copy()
         w[..., cols] += upd
@@ -409,6 +442,12 @@ def inverse(
     -------
     IKResult
     """
+    # Far-off targets (1e300 mm) overflow to inf residuals: a failure to report, not a warning.
+    with np.errstate(over="ignore", invalid="ignore"):
+        return _inverse(robot, tip, mid, q0, rule, segment1, tol, max_iter)
+
+
+def _inverse(robot, tip, mid, q0, rule, segment1, tol, max_iter) -> IKResult:
     tip = np.asarray(tip, dtype=float)
     if tip.shape[-1:] != (3,):
         raise ValueError(f"tip must have shape (..., 3), got {tip.shape}")
@@ -448,6 +487,11 @@ def _inverse_mid_tip(robot, tip, mid, segment1, tol, max_iter) -> IKResult:
     return IKResult(q, err, mid_err, iters, status == 0, status)
 
 
+#: Bends (theta1, theta2) of the retry starts, as fractions of bend_max (each towards and away from
+#: the target's azimuth, at z_min and at z_max).
+_RETRY_BENDS = ((0.5, 0.5), (0.95, 0.95), (0.95, 0.3), (0.3, 0.95))
+
+
 def _inverse_tip(robot, tip, q0, rule, tol, max_iter) -> IKResult:
     shape = tip.shape[:-1]
     if q0 is not None:
@@ -457,22 +501,65 @@ def _inverse_tip(robot, tip, q0, rule, tol, max_iter) -> IKResult:
         w0 = np.zeros((3,) + shape + (5,))
         w0[..., 0] = w0[..., 2] = 1e-3  # off the straight pose: any direction is a descent
         w0[..., 4] = np.linspace(robot.z_min, robot.z_max, 3).reshape((3,) + (1,) * len(shape))
-    targets = np.broadcast_to(tip, w0.shape[:-1] + (3,))
     ref = w0 if rule == "nearest" else np.zeros_like(w0)
+    w, err, iters = _tip_starts(robot, w0, tip, ref, rule, tol, max_iter)
+    fail = err > tol
+    if fail.any():
+        # Targets far out need both segments well bent: the descent from near-straight starts can
+        # end on a joint limit short of them. Retry those from bent starts towards the target.
+        t = tip[fail]
+        starts = []
+        for f1, f2 in _RETRY_BENDS:
+            # Bent towards the target's azimuth, or away from it (curled back past the axis).
+            for a, z in itertools.product(np.arctan2(t[:, 1], t[:, 0]) + np.array([[0.0], [np.pi]]),
+                                          (robot.z_min, robot.z_max)):
+                s0 = np.zeros((len(t), 5))
+                s0[:, 0], s0[:, 1] = f1 * robot.bend_max * np.cos(a), f1 * robot.bend_max * np.sin(a)
+                s0[:, 2], s0[:, 3] = f2 * robot.bend_max * np.cos(a), f2 * robot.bend_max * np.sin(a)
+                s0[:, 4] = z
+                starts.append(s0)
+        w1 = np.stack(starts)
+        ref1 = np.broadcast_to(ref[:, fail][:1], w1.shape) if rule == "nearest" else np.zeros_like(w1)
+        # Reach the target first (plain tip steps), then descend the objective from there.
+        wr, er, ir = _tip_starts(robot, w1, t, ref1, rule, tol, max_iter, descend=False)
+        solved = np.flatnonzero(er <= tol)
+        if solved.size:
+            wd, ed, idd = _tip_starts(robot, wr[solved][None], t[solved], ref1[:1, solved], rule, tol,
+                                      max_iter)
+            keep = solved[ed <= tol]
+            wr[keep], er[keep] = wd[ed <= tol], ed[ed <= tol]
+            ir[keep] += idd[ed <= tol]
+        better = er < err[fail]
+        idx = np.flatnonzero(fail.ravel())[better]
+        w.reshape(-1, 5)[idx], err.reshape(-1)[idx] = wr[better], er[better]
+        iters.reshape(-1)[idx] += ir[better]
+    status = np.where(err <= tol, 0, 5)
+    return IKResult(kin.uv_to_configuration(w), err, None, iters, status == 0, status)
+
+
+def _tip_starts(robot, w0, tip, ref, rule, tol, max_iter, descend=True):
+    """Tip-only solves from a stack of starts w0 (S, ..., 5); the best per target, shapes (...).
+
+    Best: the least objective among the starts that reach the tip within tol,
+    else the smallest tip error.
+    """
+    targets = np.broadcast_to(tip, w0.shape[:-1] + (3,))
     # least bending leaves z_T out of the objective; nearest counts it too.
     ref_weight = np.array([1, 1, 1, 1, 1.0 if rule == "nearest" else 0.0])
     # Descend the objective while tracking the tip, then polish the tip alone; z_T in mm is
     # scaled to the size of a bending step (UV_WEIGHTS) so one metric serves both.
-    w, _, it1 = _gauss_newton(robot, w0, targets, [0, 1, 2, 3, 4], 8 * max_iter, 0.0,
-                              weight=UV_WEIGHTS, ref=ref, step=0.2, ref_weight=ref_weight)
-    w, err, it2 = _gauss_newton(robot, w, targets, [0, 1, 2, 3, 4], max_iter, tol * 1e-3, weight=UV_WEIGHTS)
+    w, it1 = w0, 0
+    if descend:
+        w, _, it1 = _gauss_newton(robot, w0, targets, [0, 1, 2, 3, 4], 8 * max_iter, 0.0,
+                                  weight=UV_WEIGHTS, ref=ref, step=0.2, ref_weight=ref_weight)
+    w, err, it2 = _gauss_newton(robot, w, targets, [0, 1, 2, 3, 4], max_iter * (1 if descend else 3),
+                                tol * 1e-3, weight=UV_WEIGHTS)
     bend = np.sum(((w - ref) * ref_weight)[..., :4] ** 2, axis=-1)
     best = np.argmin(np.where(err <= tol, bend, 1e6 + err), axis=0)[None]
     w = np.take_along_axis(w, best[..., None], axis=0)[0]
     err = np.take_along_axis(err, best, axis=0)[0]
     iters = np.take_along_axis(it1 + it2, best, axis=0)[0]
-    status = np.where(err <= tol, 0, 5)
-    return IKResult(kin.uv_to_configuration(w), err, None, iters, status == 0, status)
+    return w, err, iters
 
 
 def _summary(status: np.ndarray) -> str:
