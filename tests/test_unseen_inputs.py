@@ -152,3 +152,14 @@ def test_unreachable_tip_still_fails_cleanly():
     res = robot.inverse(np.array([[5000.0, 0.0, 0.0], [0.0, 0.0, -2000.0]]))
     assert not res.success.any()
     assert np.all(np.isfinite(res.q)) and np.all(robot.within_limits(res.q))
+
+
+# ------------------------------------------------------------------ bad robot and scene files
+def test_a_binary_robot_file_is_refused_naming_it(tmp_path, capsys):
+    path = tmp_path / "robot.toml"
+    path.write_bytes(b"\x00\xff\xfe format")
+    with pytest.raises(ConfigError, match="robot.toml: not valid TOML"):
+        Robot.from_toml(path)
+    code, _, err = _run(capsys, "fk", "--robot", path, "--q", "0.3,0,0.3,0,10")
+    assert code == 2
+    _one_line_error(err, "robot.toml")
