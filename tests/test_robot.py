@@ -97,6 +97,6 @@ def test_missing_and_malformed_files(tmp_path):
 
 
 def test_plant_table_is_kept_for_the_simulator(tmp_path):
-    r = Robot.from_toml(write(tmp_path, GOOD + "[plant]\nfriction = 0.1\n"))
-    assert r.plant == {"friction": 0.1}
-    assert r.to_dict()["plant"] == {"friction": 0.1}
+    r = Robot.from_toml(write(tmp_path, GOOD + "[plant]\nfriction_coefficient = 0.1\n"))
+    assert r.plant == {"friction_coefficient": 0.1}
+    assert r.to_dict()["plant"] == {"friction_coefficient": 0.1}

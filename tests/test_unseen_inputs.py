@@ -163,3 +163,29 @@ def test_a_binary_robot_file_is_refused_naming_it(tmp_path, capsys):
     code, _, err = _run(capsys, "fk", "--robot", path, "--q", "0.3,0,0.3,0,10")
     assert code == 2
     _one_line_error(err, "robot.toml")
+
+
+@pytest.mark.parametrize("plant, key", [("fricton_coefficient = 0.5", "fricton_coefficient"),
+                                        ('friction_coefficient = "a"', "friction_coefficient"),
+                                        ("vertebrae_per_segment = 0", "vertebrae_per_segment")])
+def test_a_bad_plant_table_is_refused_when_the_robot_is_loaded(tmp_path, capsys, plant, key):
+    """[plant] was only checked when a simulation built the plant: a typo passed fk and plan
+    silently (the default used instead) and was copied into the plan file."""
+    path = tmp_path / "robot.toml"
+    path.write_text(_robot_toml(ROBOTS["short"], f"[plant]\n{plant}\n"))
+    with pytest.raises(ConfigError, match=key):
+        Robot.from_toml(path)
+    code, _, err = _run(capsys, "fk", "--robot", path, "--q", "0.3,0,0.3,0,10")
+    assert code == 2
+    _one_line_error(err, "robot.toml", "[plant]", key)
+
+
+def test_a_valid_plant_table_loads_and_round_trips(tmp_path):
+    path = tmp_path / "robot.toml"
+    path.write_text(_robot_toml(ROBOTS["long"], "[plant]\nvertebrae_per_segment = 10\n"
+                                "friction_coefficient = 0.1\n"))
+    robot = Robot.from_toml(path)
+    assert robot.plant == {"vertebrae_per_segment": 10, "friction_coefficient": 0.1}
+    again = tmp_path / "again.toml"
+    again.write_text(robot.to_toml())
+    assert Robot.from_toml(again) == robot and Robot.from_toml(again).plant == robot.plant

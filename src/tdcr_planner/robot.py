@@ -110,6 +110,11 @@ class Robot:
         plant = data.get("plant", {})
         if not isinstance(plant, dict):
             raise ConfigError(f"{where}: [plant] must be a table")
+        # Checked here, with the rest of the file, not first when a simulation builds the plant: a
+        # typo in [plant] would otherwise pass fk and plan, and be copied into every plan file.
+        from .sim.plant import PlantParams
+
+        PlantParams.from_dict(plant, where=f"{where} [plant]")
         return cls(**values, plant=dict(plant), source=where)
 
     def to_dict(self) -> dict[str, Any]:
