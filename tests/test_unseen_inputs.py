@@ -189,3 +189,38 @@ def test_a_valid_plant_table_loads_and_round_trips(tmp_path):
     again = tmp_path / "again.toml"
     again.write_text(robot.to_toml())
     assert Robot.from_toml(again) == robot and Robot.from_toml(again).plant == robot.plant
+
+
+@pytest.fixture(scope="module")
+def plan_dict():
+    from tdcr_planner.io import to_jsonable
+
+    robot = Robot.default()
+    scene = Scene(start_configuration=np.array([0.3, 0.0, 0.3, 0.0, 10.0]),
+                  goal=robot.tip_position(np.array([0.5, 1.0, 0.4, 0.0, 20.0])))
+    return to_jsonable(plan(robot, scene, "code", rng=0, maxiter=1, popsize=4).to_dict())
+
+
+@pytest.mark.parametrize("field, value, message", [
+    ("info", [1], "info must be an object"),
+    ("history", [[1, 2], [3]], "history must be a list of numbers"),
+    ("history", [[1.0], [2.0]], "history must be a list of numbers"),
+    ("method", None, "method must be a non-empty string"),
+    ("method", 3, "method must be a non-empty string"),
+])
+def test_plan_files_with_malformed_fields_are_refused_naming_them(tmp_path, capsys, plan_dict, field, value,
+                                                                  message):
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps(dict(plan_dict, **{field: value})))
+    with pytest.raises(ConfigError, match=message):
+        Plan.load(path)
+    code, _, err = _run(capsys, "view", path, "--out", tmp_path / "v.html")
+    assert code == 2
+    _one_line_error(err, "bad.json", field)
+
+
+def test_plan_files_with_null_info_or_history_still_load(tmp_path, plan_dict):
+    path = tmp_path / "old.json"
+    path.write_text(json.dumps(dict(plan_dict, info=None, history=None)))
+    p = Plan.load(path)
+    assert p.info == {} and p.history.shape == (0,)

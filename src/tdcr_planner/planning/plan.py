@@ -196,12 +196,24 @@ class Plan:
         if missing:
             raise ConfigError(f"{where}: metrics is missing {missing[0]!r}")
         metrics = _read_metrics(data["metrics"], where)
+        if not isinstance(data["method"], str) or not data["method"]:
+            raise ConfigError(f"{where}: method must be a non-empty string, got {data['method']!r}")
+        info = data.get("info", {})
+        if info is None:
+            info = {}
+        if not isinstance(info, dict):
+            raise ConfigError(f"{where}: info must be an object, got {type(info).__name__}")
+        try:
+            history = np.asarray(data["history"] or [], float)
+        except (TypeError, ValueError):
+            history = None
+        if history is None or history.ndim != 1:
+            raise ConfigError(f"{where}: history must be a list of numbers (best fitness per generation)")
         seed = data["seed"]
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
             raise ConfigError(f"{where}: seed must be an integer or null, got {seed!r}")
         return cls(str(data["method"]), seed, robot, scene, arrays["key_frames"], q,
-                   np.asarray(data["history"] or [], float), metrics,
-                   dict(data.get("info", {})))
+                   history, metrics, dict(info))
 
 
 #: Values a metric written as JSON null (JSON has no inf or NaN) stands for: the minimum clearance
