@@ -224,3 +224,38 @@ def test_plan_files_with_null_info_or_history_still_load(tmp_path, plan_dict):
     path.write_text(json.dumps(dict(plan_dict, info=None, history=None)))
     p = Plan.load(path)
     assert p.info == {} and p.history.shape == (0,)
+
+
+# ------------------------------------------------------------------ outputs that cannot be written
+@pytest.mark.parametrize("option", ["--out", "--plot"])
+def test_plan_refuses_an_output_folder_before_planning(tmp_path, capsys, monkeypatch, option):
+    """A folder (or a path under a file) as --out/--plot was found only when the plan was saved,
+    after the whole search: the plan was lost. Now nothing is planned."""
+    import tdcr_planner.planning.planner as planner
+
+    def no_planning(*args, **kwargs):
+        raise AssertionError("planned before checking the outputs")
+
+    monkeypatch.setattr(planner, "plan", no_planning)
+    (tmp_path / "folder").mkdir()
+    (tmp_path / "afile").write_text("")
+    for bad, says in ((tmp_path / "folder", "is a folder"), (tmp_path / "afile" / "p.json", "is a file")):
+        outs = {"--out": tmp_path / "p.json", "--plot": None, option: bad}
+        argv = ["plan", "--scene", "case1", *QUICK, "--out", outs["--out"]]
+        if outs["--plot"] is not None:
+            argv += ["--plot", outs["--plot"]]
+        code, _, err = _run(capsys, *argv)
+        assert code == 2
+        _one_line_error(err, str(bad), says)
+    assert not (tmp_path / "p.json").exists()
+
+
+def test_view_and_animate_refuse_an_output_folder_in_one_line(tmp_path, capsys, plan_dict):
+    path = tmp_path / "p.json"
+    path.write_text(json.dumps(plan_dict))
+    (tmp_path / "folder").mkdir()
+    for cmd in ("view", "animate"):
+        code, _, err = _run(capsys, cmd, path, "--out", tmp_path / "folder")
+        assert code == 2
+        _one_line_error(err, "folder", "is a folder")
+        assert ".tmp" not in err and ".gif" not in err  # no temporary file names

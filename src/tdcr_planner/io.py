@@ -10,10 +10,28 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["atomic_write_text", "atomic_write_bytes", "write_json", "read_json", "to_jsonable"]
+__all__ = ["check_output_path", "atomic_write_text", "atomic_write_bytes", "write_json", "read_json",
+           "to_jsonable"]
 
 _UMASK = os.umask(0)
 os.umask(_UMASK)
+
+
+def check_output_path(path: str | Path) -> Path:
+    """``path`` as a Path if a file can be written there; IsADirectoryError / NotADirectoryError otherwise.
+
+    Cheap enough to call before a long computation whose result goes there,
+    so that a bad ``--out`` fails first instead of losing the result.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise IsADirectoryError(f"{path}: is a folder; give a file name to write")
+    for parent in path.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise NotADirectoryError(f"{path}: cannot be written, {parent} is a file, not a folder")
+            break
+    return path
 
 
 def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
@@ -22,9 +40,7 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
     A reader never sees a half-written file, and a failure leaves any older
     file in place.
     """
-    path = Path(path)
-    if path.is_dir():
-        raise IsADirectoryError(f"{path}: is a folder; give a file name to write")
+    path = check_output_path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:

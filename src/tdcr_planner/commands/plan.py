@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from ..cli import CliError, add_robot_option, load_robot, parse_vector
-from ..io import to_jsonable
+from ..io import check_output_path, to_jsonable
 from ..planning.trajectory import DEFAULT_SAMPLES
 
 #: Exit code when the plan was written but is not collision-free.
@@ -104,6 +104,9 @@ def run(args) -> int:
         if not args.time_budget > 0:
             raise CliError(f"--time-budget must be > 0 s, got {args.time_budget}")
         options["time_budget_s"] = args.time_budget
+    for out in (args.out, args.plot):  # before planning: a bad output must not cost the plan
+        if out is not None:
+            check_output_path(out)
     robot = load_robot(args.robot)
     scene = load_scene(args.scene)
     start = None if args.start is None else parse_vector(args.start, 3, "--start")

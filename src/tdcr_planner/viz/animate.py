@@ -22,7 +22,9 @@ def write_gif(data: ViewData, path: str | Path, max_frames: int = 120, fps: int 
     """
     from matplotlib.animation import FuncAnimation, PillowWriter
 
-    path = Path(path)
+    from ..io import check_output_path
+
+    path = check_output_path(path)
     steps = frame_indices(len(data.times), max_frames)
     fig, ax = new_axes(figsize=(6, 6))
     if len(data.radii):
