@@ -168,7 +168,7 @@ def test_workspace_bounds_grow_and_clip():
 
 
 @pytest.mark.parametrize(("option", "value", "message"), [
-    ("time_budget_s", 0.0, "time_budget_s must be > 0, got 0.0"),
+    ("time_budget_s", 0.0, "time_budget_s must be a finite number > 0, got 0.0"),
     ("range_mm", -1.0, "range_mm must be > 0, got -1.0"),
     ("goal_bias", 1.5, "goal_bias must be in [0, 1], got 1.5"),
     ("max_iterations", 0, "max_iterations must be >= 1, got 0"),
@@ -232,7 +232,7 @@ def test_cli_plan_rrtstar_without_exact_path_exits_3_and_says_why(tmp_path, caps
 
 @pytest.mark.parametrize(("argv", "message"), [
     (["--method", "code", "--time-budget", "3"], "--time-budget applies to rrtstar only, not code"),
-    (["--method", "rrtstar", "--time-budget", "0"], "--time-budget must be > 0 s, got 0.0"),
+    (["--method", "rrtstar", "--time-budget", "0"], "--time-budget must be a finite number > 0 s, got 0.0"),
 ])
 def test_cli_time_budget_errors(tmp_path, capsys, argv, message):
     from tdcr_planner.cli import main

@@ -259,3 +259,18 @@ def test_view_and_animate_refuse_an_output_folder_in_one_line(tmp_path, capsys, 
         assert code == 2
         _one_line_error(err, "folder", "is a folder")
         assert ".tmp" not in err and ".gif" not in err  # no temporary file names
+
+
+# ------------------------------------------------------------------ RRT* budget
+def test_an_infinite_rrtstar_budget_is_refused_not_run_forever(capsys):
+    from tdcr_planner.planning.rrtstar import solve_rrtstar
+
+    robot = Robot.default()
+    scene = Scene(start_configuration=np.array([0.3, 0.0, 0.3, 0.0, 10.0]),
+                  goal=robot.tip_position(np.array([0.5, 1.0, 0.4, 0.0, 20.0])))
+    with pytest.raises(ValueError, match="finite"):
+        solve_rrtstar(robot, scene, time_budget_s=math.inf)
+    code, _, err = _run(capsys, "plan", "--scene", "case1", "--method", "rrtstar", "--time-budget", "inf",
+                        "--out", "never.json")
+    assert code == 2
+    _one_line_error(err, "--time-budget", "finite")

@@ -101,8 +101,8 @@ def run(args) -> int:
     if args.time_budget is not None:
         if args.method != "rrtstar":
             raise CliError(f"--time-budget applies to rrtstar only, not {args.method}")
-        if not args.time_budget > 0:
-            raise CliError(f"--time-budget must be > 0 s, got {args.time_budget}")
+        if not 0 < args.time_budget < float("inf"):
+            raise CliError(f"--time-budget must be a finite number > 0 s, got {args.time_budget}")
         options["time_budget_s"] = args.time_budget
     for out in (args.out, args.plot):  # before planning: a bad output must not cost the plan
         if out is not None:

@@ -36,6 +36,7 @@ never hidden.
 
 from __future__ import annotations
 
+import math
 import time
 from collections import Counter
 from collections.abc import Callable, Sequence
@@ -375,8 +376,8 @@ def solve_rrtstar(robot: Robot, scene: Scene, *, rng=None, time_budget_s: float 
         Failure to find an exact path is ``success=False``, not an exception.
     """
     t_call = time.perf_counter()
-    if not time_budget_s > 0:
-        raise ValueError(f"time_budget_s must be > 0, got {time_budget_s}")
+    if not 0 < time_budget_s < math.inf:  # inf: RRT* keeps improving its path and never returns
+        raise ValueError(f"time_budget_s must be a finite number > 0, got {time_budget_s}")
     for name, value in (("range_mm", range_mm), ("step_mm", step_mm), ("tol_mm", tol_mm),
                         ("goal_threshold_mm", goal_threshold_mm)):
         if not value > 0:
