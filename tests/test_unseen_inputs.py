@@ -274,3 +274,19 @@ def test_an_infinite_rrtstar_budget_is_refused_not_run_forever(capsys):
                         "--out", "never.json")
     assert code == 2
     _one_line_error(err, "--time-budget", "finite")
+
+
+# ------------------------------------------------------------------ CLI vectors starting with a minus
+def test_vectors_with_a_negative_first_value_are_values_not_options(tmp_path, capsys):
+    """argparse took "-48.5,65,292.8" for an unknown option: `ik --tip -48.5,...` failed with
+    'expected one argument'. A negative x is an ordinary tip position."""
+    code, out, err = _run(capsys, "ik", "--tip", "-48.5,65,292.8")
+    assert code == 0, err
+    assert np.allclose(json.loads(out)["tip_position_mm"], [-48.5, 65, 292.8], atol=1e-6)
+    code, out, err = _run(capsys, "fk", "--q", "-0.3,0,0.3,0,10")
+    assert code == 0, err
+    assert json.loads(out)["within_limits"] is False
+    code, out, err = _run(capsys, "plan", "--scene", "case1", "--start", "-10,20,290",
+                          "--goal", "-5.5,-60,280", *QUICK, "--out", tmp_path / "neg.json")
+    assert code in (0, 3), err
+    assert np.allclose(Plan.load(tmp_path / "neg.json").scene.goal, [-5.5, -60, 280])

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import re
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -35,6 +36,13 @@ class CliError(Exception):
 
 
 class _Parser(argparse.ArgumentParser):
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        # argparse takes "-48.5,65,292.8" for an option (only a lone number like "-48.5" counts as
+        # a value), so `ik --tip -48.5,65,292.8` failed with "expected one argument". No option
+        # here starts with a digit: anything that does is a value, such as a vector.
+        self._negative_number_matcher = re.compile(r"^-\.?\d")
+
     def error(self, message: str):  # one line, not usage + traceback
         raise CliError(f"{self.prog}: {message}")
 
