@@ -250,6 +250,21 @@ def test_plan_refuses_an_output_folder_before_planning(tmp_path, capsys, monkeyp
     assert not (tmp_path / "p.json").exists()
 
 
+def test_plan_refuses_a_figure_format_it_cannot_write_before_planning(tmp_path, capsys, monkeypatch):
+    """--plot plan.xyz failed after the search with matplotlib's message, which named no file."""
+    import tdcr_planner.planning.planner as planner
+    from tdcr_planner.viz.figures import plt, save_figure
+
+    monkeypatch.setattr(planner, "plan", lambda *a, **k: pytest.fail("planned before checking --plot"))
+    code, _, err = _run(capsys, "plan", "--scene", "case1", *QUICK, "--out", tmp_path / "p.json",
+                        "--plot", tmp_path / "p.xyz")
+    assert code == 2
+    _one_line_error(err, "p.xyz", "'xyz'")
+    with pytest.raises(ConfigError, match="p.xyz"):
+        save_figure(plt.figure(), tmp_path / "p.xyz")
+    assert save_figure(plt.figure(), tmp_path / "p.svg").stat().st_size > 0
+
+
 def test_view_and_animate_refuse_an_output_folder_in_one_line(tmp_path, capsys, plan_dict):
     path = tmp_path / "p.json"
     path.write_text(json.dumps(plan_dict))

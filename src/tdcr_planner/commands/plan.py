@@ -104,9 +104,11 @@ def run(args) -> int:
         if not 0 < args.time_budget < float("inf"):
             raise CliError(f"--time-budget must be a finite number > 0 s, got {args.time_budget}")
         options["time_budget_s"] = args.time_budget
-    for out in (args.out, args.plot):  # before planning: a bad output must not cost the plan
-        if out is not None:
-            check_output_path(out)
+    check_output_path(args.out)  # before planning: a bad output must not cost the plan
+    if args.plot is not None:
+        from ..viz.figures import check_figure_path
+
+        check_figure_path(args.plot)
     robot = load_robot(args.robot)
     scene = load_scene(args.scene)
     start = None if args.start is None else parse_vector(args.start, 3, "--start")

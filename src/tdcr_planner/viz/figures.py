@@ -10,7 +10,28 @@ import matplotlib
 matplotlib.use("Agg")  # files only: the CLI runs on machines with no display
 import matplotlib.pyplot as plt  # noqa: E402
 
-__all__ = ["plt", "save_figure"]
+__all__ = ["plt", "save_figure", "check_figure_path"]
+
+
+def check_figure_path(path: str | Path) -> Path:
+    """``path`` as a Path if a figure can be written there in the format its suffix names.
+
+    ConfigError naming the file for a format matplotlib cannot write (PNG when
+    there is no suffix); the checks of :func:`tdcr_planner.io.check_output_path`
+    too. Cheap: call it before the work whose figure it is.
+    """
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    from ..errors import ConfigError
+    from ..io import check_output_path
+
+    path = check_output_path(path)
+    fmt = path.suffix[1:].lower() or "png"
+    supported = FigureCanvasBase.get_supported_filetypes()
+    if fmt not in supported:
+        raise ConfigError(f"{path}: cannot write a figure as {fmt!r} "
+                          f"(use one of: {', '.join(sorted(supported))})")
+    return path
 
 
 def save_figure(fig, path: str | Path, dpi: int = 110, tight: bool = True) -> Path:
@@ -21,7 +42,11 @@ def save_figure(fig, path: str | Path, dpi: int = 110, tight: bool = True) -> Pa
     """
     from ..io import atomic_write_bytes
 
-    path = Path(path)
+    try:
+        path = check_figure_path(path)
+    except BaseException:
+        plt.close(fig)
+        raise
     buf = io.BytesIO()
     try:
         if tight:
