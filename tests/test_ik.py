@@ -55,6 +55,11 @@ def test_gaussian_fit_error_is_reported_and_small(robot):
     # The fit's z_T error moves the whole robot; the tip then misses by about the same.
     assert res.mid_residual_mm.max() < 5e-3 and res.residual_mm.max() < 5e-3
     assert np.abs(res.q[:, 4] - q[:, 4]).max() < 5e-3
+    # Success is judged against the fit's own accuracy: a reachable target is not "unreachable".
+    assert res.success.all(), res.message
+    far = robot.inverse(robot.tip_position(q[:3]) + [0.0, 0.0, 0.1], robot.mid_position(q[:3]),
+                        segment1="gaussian")
+    assert not far.success.any()  # 0.1 mm off the reachable tip is still a miss
 
 
 def test_tip_only_reaches_random_targets_with_least_bending(robot):

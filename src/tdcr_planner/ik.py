@@ -413,7 +413,7 @@ def inverse(
     q0=None,
     rule: str = "least_bending",
     segment1: str = "exact",
-    tol: float = 1e-6,
+    tol: float | None = None,
     max_iter: int = 30,
 ) -> IKResult:
     """Inverse kinematics for tip (and optionally mid) targets.
@@ -433,8 +433,12 @@ def inverse(
         Tip-only redundancy rule.
     segment1 : {"exact", "gaussian"}
         Segment-1 solution from the mid position.
-    tol : float
-        Success threshold on the tip (and mid) residual, mm.
+    tol : float, optional
+        Success threshold on the tip (and mid) residual, mm. Default 1e-6; with
+        ``segment1="gaussian"`` and a mid target, 1e-6 plus twice the fit's own
+        error (``GaussianSurfaceFit.max_error_mm``, about 2.5e-3 mm for the
+        default robot), which the fitted z_T carries into both positions: an
+        answer as good as the fit is a success, not "unreachable".
     max_iter : int
         Newton iterations of the segment-2 solve (tip-only uses 8x as many).
 
@@ -443,6 +447,10 @@ def inverse(
     IKResult
     """
     # Far-off targets (1e300 mm) overflow to inf residuals: a failure to report, not a warning.
+    if tol is None:
+        tol = 1e-6
+        if segment1 == "gaussian" and mid is not None:
+            tol += 2.0 * _gaussian_fit(robot.geometry, robot.bend_max).max_error_mm
     with np.errstate(over="ignore", invalid="ignore"):
         return _inverse(robot, tip, mid, q0, rule, segment1, tol, max_iter)
 
