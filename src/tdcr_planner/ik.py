@@ -329,31 +329,37 @@ def dls_step(robot, w, J, e, cols=(0, 1, 2, 3, 4), weight=None, *, grad=None, st
     gf = None if grad is None else np.broadcast_to(grad, lead + (k,)).reshape(-1, k)
     # P (B, k, k): the directions that may move in this step, identity less the active limits; the
     # step is P times the least-squares step of the restricted Jacobian J P (P is a projection).
-    P = np.broadcast_to(np.eye(k), (len(wf), k, k)).copy()
+    # None stands for the identity until a limit is active: most steps have none, and the edge
+    # checks of RRT* take one step at a time, where every array operation saved counts.
+    P = None
     for _pass in range(1 + (z_col is not None) + len(pairs)):
-        Js = Jw @ P
+        Js = Jw if P is None else Jw @ P
         JT = np.swapaxes(Js, -1, -2)
         A = Js @ JT + _DLS_DAMPING
         dx = (JT @ np.linalg.solve(A, ef[..., None]))[..., 0]
         if gf is not None:
-            g = np.einsum("bij,bj->bi", P, gf)
+            g = gf if P is None else np.einsum("bij,bj->bi", P, gf)
             Jpinv_J = JT @ np.linalg.solve(A, Js)
             dx = dx - step * (g - np.einsum("bij,bj->bi", Jpinv_J, g))
         changed = False
         if z_col is not None:
             z = wf[:, 4]
-            out = (((z <= robot.z_min) & (dx[:, z_col] < 0)) | ((z >= robot.z_max) & (dx[:, z_col] > 0))) \
-                & (P[:, z_col, z_col] != 0)
+            out = ((z <= robot.z_min) & (dx[:, z_col] < 0)) | ((z >= robot.z_max) & (dx[:, z_col] > 0))
+            if P is not None:
+                out &= P[:, z_col, z_col] != 0
             if out.any():
+                P = np.broadcast_to(np.eye(k), (len(wf), k, k)).copy() if P is None else P
                 P[out, z_col, :] = 0.0
                 P[out, :, z_col] = 0.0
                 changed = True
         for iu, iv in pairs:
             u, v = wf[:, cols[iu]], wf[:, cols[iv]]
             n = np.hypot(u, v)
-            out = (n >= robot.bend_max * (1 - 1e-9)) & (u * dx[:, iu] + v * dx[:, iv] > 0) \
-                & (P[:, iu, iu] == 1.0)
+            out = (n >= robot.bend_max * (1 - 1e-9)) & (u * dx[:, iu] + v * dx[:, iv] > 0)
+            if P is not None:
+                out &= P[:, iu, iu] == 1.0
             if out.any():
+                P = np.broadcast_to(np.eye(k), (len(wf), k, k)).copy() if P is None else P
                 t = np.stack([-v[out], u[out]], axis=-1) / n[out, None]  # the turning direction
                 rows = np.flatnonzero(out)
                 P[np.ix_(rows, [iu, iv], [iu, iv])] = t[:, :, None] * t[:, None, :]
