@@ -452,11 +452,11 @@ def inverse(
     -------
     IKResult
     """
-    # Far-off targets (1e300 mm) overflow to inf residuals: a failure to report, not a warning.
     if tol is None:
         tol = 1e-6
         if segment1 == "gaussian" and mid is not None:
             tol += 2.0 * _gaussian_fit(robot.geometry, robot.bend_max).max_error_mm
+    # Far-off targets (1e300 mm) overflow to inf residuals: a failure to report, not a warning.
     with np.errstate(over="ignore", invalid="ignore"):
         return _inverse(robot, tip, mid, q0, rule, segment1, tol, max_iter)
 

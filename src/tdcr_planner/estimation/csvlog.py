@@ -139,9 +139,8 @@ def read_experiment_log(path: str | Path) -> tuple[list[LogRow], list[LogProblem
 
 
 def _parse_row(cells, index, width, line):
-    if len(cells) > width and any(c.strip() for c in cells[width:]):
-        return None, LogProblem(line, f"{len(cells)} cells, the header has {width}", True)
-    if len(cells) <= max(index):
+    # Extra cells may be empty (a trailing delimiter); missing ones only beyond the columns read.
+    if (len(cells) > width and any(c.strip() for c in cells[width:])) or len(cells) <= max(index):
         return None, LogProblem(line, f"{len(cells)} cells, the header has {width}", True)
     values = [cells[i].strip() for i in index]
     head = []

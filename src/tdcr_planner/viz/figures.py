@@ -13,6 +13,11 @@ import matplotlib.pyplot as plt  # noqa: E402
 __all__ = ["plt", "save_figure", "check_figure_path"]
 
 
+def _figure_format(path: Path) -> str:
+    """The figure format a file name asks for: its suffix, PNG without one."""
+    return path.suffix[1:].lower() or "png"
+
+
 def check_figure_path(path: str | Path) -> Path:
     """``path`` as a Path if a figure can be written there in the format its suffix names.
 
@@ -26,7 +31,7 @@ def check_figure_path(path: str | Path) -> Path:
     from ..io import check_output_path
 
     path = check_output_path(path)
-    fmt = path.suffix[1:].lower() or "png"
+    fmt = _figure_format(path)
     supported = FigureCanvasBase.get_supported_filetypes()
     if fmt not in supported:
         raise ConfigError(f"{path}: cannot write a figure as {fmt!r} "
@@ -42,16 +47,12 @@ def save_figure(fig, path: str | Path, dpi: int = 110, tight: bool = True) -> Pa
     """
     from ..io import atomic_write_bytes
 
-    try:
-        path = check_figure_path(path)
-    except BaseException:
-        plt.close(fig)
-        raise
     buf = io.BytesIO()
-    try:
+    try:  # the figure is closed whatever fails, the path check included
+        path = check_figure_path(path)
         if tight:
             fig.tight_layout()
-        fig.savefig(buf, format=path.suffix[1:].lower() or "png", dpi=dpi)
+        fig.savefig(buf, format=_figure_format(path), dpi=dpi)
     finally:
         plt.close(fig)
     return atomic_write_bytes(path, buf.getvalue())
