@@ -6,8 +6,18 @@ robot's TOML structure), ``scene`` (the scene's), ``key_frames`` (N x 5),
 ``mid_path`` (M x 3), ``history`` (best fitness per generation), ``metrics``
 {``fitness``, ``tip_path_length_mm``, ``curvature_std``, ``min_clearance_mm``,
 ``collision_free``, ``goal_error_mm``, ``time_s``, ``evaluations``, plus
-``kappa``}, and ``info`` (method-specific details, e.g. RRT*'s exact or
-approximate solution). Configurations in rad/mm, actuations and paths in mm.
+``kappa``}, ``certificate`` (how ``min_clearance_mm`` and ``collision_free``
+were certified: :meth:`Certificate.to_dict
+<tdcr_planner.planning.certify.Certificate.to_dict>`; optional on reading,
+files written before it have none) and ``info`` (method-specific details,
+e.g. RRT*'s exact or approximate solution). Configurations in rad/mm,
+actuations and paths in mm.
+
+``min_clearance_mm`` and ``collision_free`` are properties of the continuous
+motion the controller executes (actuation interpolated linearly between the
+dense configurations), certified by :func:`~tdcr_planner.planning.certify.certify`:
+the clearance is a lower bound of the true one at every instant, not only at
+the samples.
 
 A method that checks its own result records the verdict in ``info``:
 ``info["valid"]`` (false when the method rejects the plan) and
@@ -31,6 +41,7 @@ from ..io import read_json, write_json
 from ..robot import Robot
 from ..scene import Scene
 from . import metrics as pm
+from .certify import Certificate, certify
 
 __all__ = ["Plan", "plan_metrics"]
 
@@ -41,25 +52,24 @@ _METRICS = ("fitness", "tip_path_length_mm", "curvature_std", "min_clearance_mm"
 
 
 def plan_metrics(robot: Robot, scene: Scene, configurations, *, fitness: float, time_s: float,
-                 evaluations: int, goal=None, points_per_segment: int = 16) -> dict[str, Any]:
+                 evaluations: int, goal=None, certificate: Certificate | None = None) -> dict[str, Any]:
     """The metrics every plan carries, computed the same way for every method.
 
-    ``collision_free`` and ``min_clearance_mm`` come from a whole-body check of
-    every dense configuration with ``points_per_segment`` backbone points per
-    segment, independent of the sampling the planner itself used.
+    ``collision_free`` and ``min_clearance_mm`` are those of ``certificate``
+    (by default :func:`~tdcr_planner.planning.certify.certify` of the whole
+    continuous motion), independent of the sampling the planner itself used.
     """
     q = np.asarray(configurations, dtype=float)
     tip = robot.tip_position(q)
-    clear = scene.clearance_of(robot, q, points_per_segment).minimum
+    cert = certify(robot, scene, q) if certificate is None else certificate
     goal = scene.goal if goal is None else np.asarray(goal, float)
     length = pm.path_length(tip)
-    min_clear = float(np.min(clear)) if clear.size else float("inf")
     return {
         "fitness": float(fitness),
         "tip_path_length_mm": length,
         "curvature_std": pm.curvature_std(tip),
-        "min_clearance_mm": min_clear,
-        "collision_free": bool(min_clear >= scene.clearance and np.all(robot.within_limits(q))),
+        "min_clearance_mm": float(cert.min_clearance_mm),
+        "collision_free": bool(cert.collision_free),
         "goal_error_mm": float(np.linalg.norm(tip[-1] - goal)) if goal is not None else float("nan"),
         "time_s": float(time_s),
         "evaluations": int(evaluations),
@@ -84,6 +94,9 @@ class Plan:
     metrics : dict
     info : dict
         Method-specific details (the method's own verdict: :attr:`valid`).
+    certificate : dict or None
+        How the metrics' clearance was certified (``Certificate.to_dict()``);
+        None for a file written before certification (:meth:`certify` makes one).
     """
 
     method: str
@@ -95,16 +108,28 @@ class Plan:
     history: np.ndarray = field(default_factory=lambda: np.zeros(0))
     metrics: dict[str, Any] = field(default_factory=dict)
     info: dict[str, Any] = field(default_factory=dict)
+    certificate: dict[str, Any] | None = None
 
     @classmethod
     def build(cls, method: str, seed, robot: Robot, scene: Scene, key_frames, configurations, *,
-              fitness: float, time_s: float, evaluations: int, history=(), info=None) -> Plan:
-        """A plan with its metrics computed by :func:`plan_metrics`."""
+              fitness: float, time_s: float, evaluations: int, history=(), info=None,
+              certificate: Certificate | None = None) -> Plan:
+        """A plan with its metrics computed by :func:`plan_metrics` (certified unless given)."""
         q = np.asarray(configurations, dtype=float)
+        cert = certify(robot, scene, q) if certificate is None else certificate
         return cls(method, seed, robot, scene, np.asarray(key_frames, float), q,
                    np.asarray(history, float),
-                   plan_metrics(robot, scene, q, fitness=fitness, time_s=time_s, evaluations=evaluations),
-                   dict(info or {}))
+                   plan_metrics(robot, scene, q, fitness=fitness, time_s=time_s, evaluations=evaluations,
+                                certificate=cert),
+                   dict(info or {}), cert.to_dict())
+
+    def certify(self, scene: Scene | None = None, **options) -> Certificate:
+        """Certify this plan's continuous motion against ``scene`` (default: its own), anew.
+
+        Options of :func:`~tdcr_planner.planning.certify.certify`. What ``run``
+        does before it moves: a plan file is not trusted for its own claim.
+        """
+        return certify(self.robot, self.scene if scene is None else scene, self.configurations, **options)
 
     @property
     def valid(self) -> bool:
@@ -145,6 +170,7 @@ class Plan:
             "key_frames": self.key_frames, "configurations": self.configurations,
             "actuations": self.actuations, "tip_path": self.tip_path, "mid_path": self.mid_path,
             "history": self.history, "metrics": self.metrics, "info": self.info,
+            **({} if self.certificate is None else {"certificate": self.certificate}),
         }
 
     def save(self, path: str | Path) -> Path:
@@ -212,8 +238,11 @@ class Plan:
         seed = data["seed"]
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
             raise ConfigError(f"{where}: seed must be an integer or null, got {seed!r}")
+        certificate = data.get("certificate")
+        if certificate is not None and not isinstance(certificate, dict):
+            raise ConfigError(f"{where}: certificate must be an object, got {type(certificate).__name__}")
         return cls(str(data["method"]), seed, robot, scene, arrays["key_frames"], q,
-                   history, metrics, dict(info))
+                   history, metrics, dict(info), None if certificate is None else dict(certificate))
 
 
 #: Values a metric written as JSON null (JSON has no inf or NaN) stands for: the minimum clearance

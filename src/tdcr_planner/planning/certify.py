@@ -1,0 +1,244 @@
+"""Certified clearance of a continuous motion: a lower bound over every instant, not only the samples.
+
+What is certified. A plan is a dense configuration sequence q_0 .. q_{M-1};
+the controller executes it by interpolating the *actuation* linearly in time
+between consecutive samples (:class:`~tdcr_planner.control.reference.Reference`).
+The decoupled actuation is ``-r (u1, v1, u2, v2)`` and ``z_T``, linear in the
+bending vectors ``w = (u1, v1, u2, v2, z_T)`` (``u = theta cos phi``, ``v =
+theta sin phi``), so the executed motion between samples i and i + 1 is the
+straight line ``w(t) = w_i + t (w_{i+1} - w_i)``, t in [0, 1], in
+bending-vector space: there is no azimuth to wrap (a line through theta = 0
+passes through the straight robot, as the tendons do), and the joint limits
+hold along it when they hold at its ends (theta = |(u, v)| is convex along a
+line, z_T is linear). The body is the set of balls of radius d/2 centred on
+the continuous constant-curvature backbone p(s, t), s from the start of
+segment 1 to the tip end; the clearance to a sphere (c, R) is
+``min_s |c - p(s, t)| - d/2 - R``.
+
+The bound. Two errors separate a finite evaluation from that minimum:
+
+* *Along the body.* At one instant the backbone is sampled at arc lengths
+  that include every segment boundary, so each chord between neighbouring
+  samples spans a single circular arc (or a straight piece) of curvature
+  ``kappa = theta_k / L_k``. Every point of such an arc lies within its
+  sagitta ``rho (1 - cos(kappa l / 2)) <= kappa l^2 / 8`` of the chord (l the
+  arc length between the samples), and every chord point within it of the
+  arc. Hence ``dist(c, chord) - sag <= dist(c, arc) <= dist(c, chord) + sag``.
+* *In time.* The frame at arc length sigma is ``R(c1 w1) [R(c2 w2)]`` with
+  ``c_k`` the fraction of segment k below sigma, each factor the exponential
+  of a rotation vector ``c_k (-v_k, u_k, 0)`` whose angular velocity is at
+  most ``c_k |d w_k / dt|`` (the SO(3) Jacobian of exp has operator norm 1).
+  The tangent turns no faster than the frame and ``p(s) = (0, 0, L0 + z_T) +
+  integral_0^s tangent``, so along a line in w a backbone point moves at most
+  ``V(s) = |dz_T| + A1(s) |dw1| + A2(s) |dw2|`` mm per unit t, with
+  ``A_k(s) = integral_0^s c_k(sigma) dsigma`` (the distances the segments'
+  bending lever over). On a sub-interval of half-width h/2 around t_m no
+  point is farther than ``(h/2) V(s)`` from where it is at t_m.
+
+Together, for every t in the sub-interval and every obstacle j,
+``gap_j(t) >= min_k [dist(c_j, chord_k(t_m)) - sag_k(t_m) - (h/2) V(s_k+)]
+- d/2 - R_j`` with ``s_k+`` the upper end of chord k (V grows along the
+body): a lower bound of the true clearance, never above it. The chord
+distance plus the sagitta at t_m is an upper bound of the true clearance at
+t_m. A branch and bound over sub-intervals (all intervals of a plan in one
+vectorised batch) halves every sub-interval whose lower bound is below the
+best upper bound minus ``tolerance_mm`` and whose time error can still
+shrink, so the certified minimum ends within about the tolerance of the true
+minimum. The backbone sampling is chosen from the tolerance so that twice
+the largest sagitta is below a quarter of it.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+from .. import kinematics as kin
+from ..scene import _segment_distances
+
+__all__ = ["Certificate", "certify", "DEFAULT_TOLERANCE_MM", "points_per_segment_for"]
+
+#: Default gap between the certified lower bound and the true minimum clearance it aims at, mm.
+DEFAULT_TOLERANCE_MM = 0.05
+#: Sub-intervals are not split below this width (a motion whose clearance is still not settled
+#: there has a bound that cannot be refined by time, and keeps it).
+_MIN_WIDTH = 2.0**-24
+_METHOD = "lipschitz-subdivision"
+_INTERPOLATION = "linear in actuation (bending vectors u, v and z_T) between consecutive configurations"
+
+
+@dataclass(frozen=True)
+class Certificate:
+    """The certified clearance of a continuous motion (see the module docstring).
+
+    Attributes
+    ----------
+    min_clearance_mm : float
+        Lower bound of the body-to-obstacle gap over the whole motion, mm
+        (+inf without obstacles).
+    upper_bound_mm : float
+        A gap the motion does reach (evaluated on the continuous body), mm:
+        the true minimum lies in ``[min_clearance_mm, upper_bound_mm]``.
+    required_mm : float
+        The scene's clearance epsilon, mm.
+    collision_free : bool
+        ``min_clearance_mm >= required_mm`` and every configuration within
+        the joint limits (which then hold along the whole motion).
+    within_limits : bool
+    interval : int
+        Index i of the step q_i -> q_{i+1} holding the certified minimum (-1
+        without obstacles or steps).
+    t : float
+        Fraction of that step at the centre of the sub-interval holding it.
+    obstacle : int
+        Obstacle nearest there (-1 without obstacles).
+    tolerance_mm : float
+    points_per_segment : int
+        Backbone samples per bent segment.
+    evaluations : int
+        Body evaluations (configurations) the bound took.
+    time_s : float
+    method, interpolation : str
+        How it was certified.
+    """
+
+    min_clearance_mm: float
+    upper_bound_mm: float
+    required_mm: float
+    collision_free: bool
+    within_limits: bool
+    interval: int
+    t: float
+    obstacle: int
+    tolerance_mm: float
+    points_per_segment: int
+    evaluations: int
+    time_s: float
+    method: str = _METHOD
+    interpolation: str = _INTERPOLATION
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON structure plan files store under ``certificate``."""
+        return asdict(self)
+
+
+def points_per_segment_for(robot, tolerance_mm: float) -> int:
+    """Backbone samples per segment whose worst chord error (sagitta) is 1/8 of ``tolerance_mm``.
+
+    ``sag = kappa l^2 / 8`` with ``kappa = bend_max / L`` and ``l = L / (n - 1)``.
+    """
+    longest = max(robot.segment1_length, robot.segment2_length)
+    n = 1 + math.ceil(math.sqrt(robot.bend_max * longest / tolerance_mm))
+    return int(min(max(n, 4), 400))
+
+
+def _lever_arms(geom: kin.Geometry, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``A1(s), A2(s)``: integral over [0, s] of the bent fraction of segment 1 and 2, mm."""
+    def integral(start, length):
+        inside = np.clip(s - start, 0.0, length)
+        return inside**2 / (2.0 * length) + np.maximum(s - start - length, 0.0)
+
+    return integral(0.0, geom.L1), integral(geom.L1 + geom.Lmid, geom.L2)
+
+
+def certify(robot, scene, configurations, *, tolerance_mm: float = DEFAULT_TOLERANCE_MM,
+            points_per_segment: int | None = None, max_evaluations: int = 2_000_000) -> Certificate:
+    """Certified minimum clearance of the motion through ``configurations``.
+
+    Parameters
+    ----------
+    robot : Robot
+    scene : Scene
+    configurations : array_like, shape (M, 5)
+        The dense sequence, executed with actuation interpolated linearly
+        between consecutive rows (module docstring). One row is a motionless
+        configuration.
+    tolerance_mm : float
+        How far below the true minimum the bound may end, mm (> 0).
+    points_per_segment : int, optional
+        Backbone samples per segment (default: from the tolerance,
+        :func:`points_per_segment_for`).
+    max_evaluations : int
+        Body evaluations after which refinement stops; the bound stays a
+        valid lower bound, only looser.
+
+    Returns
+    -------
+    Certificate
+    """
+    t_start = time.perf_counter()
+    if not tolerance_mm > 0:
+        raise ValueError(f"tolerance_mm must be > 0, got {tolerance_mm}")
+    q = np.asarray(configurations, dtype=float).reshape(-1, 5)
+    if len(q) == 0:
+        raise ValueError("certify needs at least one configuration")
+    limits = bool(np.all(robot.within_limits(q)))
+    n = points_per_segment_for(robot, tolerance_mm) if points_per_segment is None else int(points_per_segment)
+    required = float(scene.clearance)
+    if scene.n_obstacles == 0:
+        return Certificate(math.inf, math.inf, required, limits, limits, -1, 0.0, -1, float(tolerance_mm), n, 0,
+                           time.perf_counter() - t_start)
+    geom = robot.geometry
+    s = robot.backbone_arc_lengths(n)
+    ds = np.diff(s)  # (P-1,) arc length of each chord
+    # Which constant-curvature part each chord lies in: 0 segment 1, 1 segment 2, -1 straight.
+    mid_s = 0.5 * (s[:-1] + s[1:])
+    part = np.where(mid_s < geom.L1, 0, np.where((mid_s > geom.L1 + geom.Lmid)
+                                                 & (mid_s < geom.L1 + geom.Lmid + geom.L2), 1, -1))
+    length = np.where(part == 0, geom.L1, geom.L2)
+    a1, a2 = _lever_arms(geom, s[1:])  # at each chord's upper end, (P-1,)
+    w = kin.configuration_to_uv(q)
+    if len(w) == 1:
+        w = np.repeat(w, 2, axis=0)  # a motionless step
+    dw = np.diff(w, axis=0)  # (I, 5)
+    speed = (np.abs(dw[:, 4:5]) + a1 * np.hypot(dw[:, 0], dw[:, 1])[:, None]
+             + a2 * np.hypot(dw[:, 2], dw[:, 3])[:, None])  # (I, P-1): V per chord, mm per unit t
+    centers, radii = scene.centers, scene.radii
+    body_r = 0.5 * robot.outer_diameter
+
+    # Work items: step index, sub-interval start and width.
+    idx = np.arange(len(dw))
+    t0 = np.zeros(len(dw))
+    h = np.ones(len(dw))
+    best_ub, evaluations = math.inf, 0
+    done_lb: list[np.ndarray] = []
+    done_where: list[np.ndarray] = []  # (idx, t, obstacle) of each finished item
+    while len(idx):
+        tm = t0 + 0.5 * h
+        wm = w[idx] + tm[:, None] * dw[idx]
+        pts = kin.body_points(geom, wm, s)  # (n_items, P, 3)
+        evaluations += len(idx)
+        d = np.sqrt(_segment_distances(pts, centers, len(radii))[3])  # (n_items, P-1, K)
+        theta = np.stack([np.hypot(wm[:, 0], wm[:, 1]), np.hypot(wm[:, 2], wm[:, 3])], axis=-1)
+        kappa = np.where(part >= 0, theta[:, np.maximum(part, 0)] / length, 0.0)  # (n_items, P-1)
+        sag = kappa * ds**2 / 8.0
+        motion = 0.5 * h[:, None] * speed[idx]  # (n_items, P-1)
+        lower = d - (sag + motion)[..., None] - radii  # (n_items, P-1, K)
+        upper = d + sag[..., None] - radii
+        flat = lower.reshape(len(idx), -1)
+        k_best = np.argmin(flat, axis=1)
+        lb = flat[np.arange(len(idx)), k_best] - body_r
+        best_ub = min(best_ub, float(upper.min()) - body_r)
+        settled = ((lb >= best_ub - tolerance_mm) | (motion.max(axis=1) <= 0.25 * tolerance_mm)
+                   | (h <= _MIN_WIDTH) | (evaluations >= max_evaluations))
+        if settled.any():
+            done_lb.append(lb[settled])
+            done_where.append(np.column_stack([idx[settled], tm[settled],
+                                               (k_best % len(radii))[settled]]))
+        keep = ~settled
+        idx, t0, h = idx[keep], t0[keep], 0.5 * h[keep]
+        idx, t0, h = np.repeat(idx, 2), np.stack([t0, t0 + h], axis=1).ravel(), np.repeat(h, 2)
+    lbs = np.concatenate(done_lb)
+    where = np.concatenate(done_where)
+    k = int(np.argmin(lbs))
+    lower_bound = float(min(lbs[k], best_ub))
+    return Certificate(
+        min_clearance_mm=lower_bound, upper_bound_mm=float(best_ub), required_mm=required,
+        collision_free=bool(limits and lower_bound >= required), within_limits=limits,
+        interval=int(where[k, 0]) if len(q) > 1 else 0, t=float(where[k, 1]), obstacle=int(where[k, 2]),
+        tolerance_mm=float(tolerance_mm), points_per_segment=n, evaluations=int(evaluations),
+        time_s=time.perf_counter() - t_start)
