@@ -23,7 +23,7 @@ QUICK = ["--iterations", "25", "--popsize", "10"]
 def case1_plan():
     from tdcr_planner import Robot
 
-    return plan(Robot.default(), load_scene("case1"), "code", rng=3, maxiter=40, popsize=12)
+    return plan(Robot.default(), load_scene("case1"), "code", rng=3, maxiter=40, popsize=12, preset="paper")
 
 
 def test_case1_plan_is_collision_free_by_an_independent_dense_check(case1_plan):
@@ -55,8 +55,8 @@ def test_plans_without_a_verdict_load_as_valid():
 
 def test_same_seed_same_plan(robot):
     scene = load_scene("case1")
-    a = plan(robot, scene, "de", rng=11, maxiter=5, popsize=8)
-    b = plan(robot, scene, "de", rng=11, maxiter=5, popsize=8)
+    a = plan(robot, scene, "de", rng=11, maxiter=5, popsize=8, preset="paper")
+    b = plan(robot, scene, "de", rng=11, maxiter=5, popsize=8, preset="paper")
     np.testing.assert_array_equal(a.configurations, b.configurations)
     np.testing.assert_array_equal(a.history, b.history)
     assert a.seed == 11 and a.method == "de" and a.key_frames.shape == (6, 5)
@@ -112,15 +112,15 @@ def test_plan_command_writes_a_loadable_plan_and_figure(tmp_path, capsys):
 def test_plan_command_exit_3_still_writes_the_plan(tmp_path, capsys):
     scene = tmp_path / "tight.toml"
     text = (Path(tdcr_planner.__file__).parent / "data" / "scenes" / "case1.toml").read_text()
-    # 21 mm of required clearance: start and goal are obstacle-free, no motion keeps the margin.
-    scene.write_text(text.replace("clearance = 2.0", "clearance = 21.0"))
+    # 40 mm of required clearance: start and goal are obstacle-free, but the goal is closer than that.
+    scene.write_text(text.replace("clearance = 2.0", "clearance = 40.0"))
     out = tmp_path / "plan.json"
     code = main(["plan", "--scene", str(scene), "--method", "de", "--seed", "0", "--out", str(out), *QUICK])
     captured = capsys.readouterr()
     assert code == 3
     assert "no collision-free plan found" in captured.err and "the plan was written anyway" in captured.err
     p = Plan.load(out)
-    assert p.metrics["collision_free"] is False and p.metrics["min_clearance_mm"] < 21.0
+    assert p.metrics["collision_free"] is False and p.metrics["min_clearance_mm"] < 40.0
 
 
 def test_plan_command_exit_3_for_a_plan_its_method_marked_invalid(case1_plan, tmp_path, capsys, monkeypatch):

@@ -27,8 +27,12 @@ def register(sub) -> None:
     p.add_argument("--method", default="code", help=f"one of: {', '.join(sorted(METHODS))} (default: code)")
     p.add_argument("--seed", type=int, default=None,
                    help="random seed (default: drawn from the OS and stored in the plan)")
+    p.add_argument("--preset", default=None, metavar="NAME",
+                   help="settings of code/de: default (robust: warm starts, graded penalty, restarts "
+                   "within the time budget) or paper (Table 1 exactly, one search); the flags below "
+                   "override single settings")
     p.add_argument("--iterations", type=int, default=None, metavar="G",
-                   help="generations of code/de (default: Table 1, 150)")
+                   help="generations of code/de per search (default: Table 1, 150)")
     p.add_argument("--popsize", type=int, default=None, metavar="N",
                    help="population of code (per sub-population, default 20) or de (default 40)")
     p.add_argument("--strategy", choices=("rand1bin", "best1bin"), default=None,
@@ -50,7 +54,8 @@ def register(sub) -> None:
 
 
 #: Options of the evolutionary methods: flag attribute -> (plan() keyword, smallest valid value).
-_EVOLUTION_FLAGS = {"iterations": ("maxiter", 0), "popsize": ("popsize", 4), "key_frames": ("key_frames", 3),
+_EVOLUTION_FLAGS = {"preset": ("preset", None), "iterations": ("maxiter", 1), "popsize": ("popsize", 4),
+                    "key_frames": ("key_frames", 3),
                     "strategy": ("strategy", None), "mutation": ("mutation", None),
                     "recombination": ("recombination", None)}
 
@@ -70,6 +75,8 @@ def _mutation(text: str):
 
 def _evolution_options(args) -> dict:
     """plan() keywords of the code/de flags given; CliError for a bad value or another method."""
+    from ..planning.planner import PRESETS
+
     options = {}
     for name, (key, least) in _EVOLUTION_FLAGS.items():
         value = getattr(args, name)
@@ -80,6 +87,8 @@ def _evolution_options(args) -> dict:
             raise CliError(f"{flag} applies to code and de only, not {args.method}")
         if least is not None and value < least:
             raise CliError(f"{flag} must be >= {least}, got {value}")
+        if name == "preset" and value not in PRESETS:
+            raise CliError(f"unknown --preset {value!r} (valid: {', '.join(PRESETS)})")
         if name == "recombination" and not 0.0 <= value <= 1.0:
             raise CliError(f"--recombination must be in [0, 1], got {value}")
         if name == "key_frames" and value > DEFAULT_SAMPLES:

@@ -50,7 +50,7 @@ def run(out_dir: Path, runs: int | None, quick: bool, progress) -> dict:
     out_dir.mkdir(parents=True, exist_ok=True)
     robot, scene = Robot.default(), load_scene(SCENE)
     n_runs = runs or (QUICK["runs"] if quick else RUNS)
-    options = {"maxiter": QUICK["maxiter"]} if quick else {}
+    options = {"preset": "paper", **({"maxiter": QUICK["maxiter"]} if quick else {})}
     results: dict[str, list] = {"de": [], "code": []}
     settings = {}  # each method's search settings, as its plans record them
     total = 2 * n_runs

@@ -76,6 +76,11 @@ class CoDESolver(EvolutionSolver):
     def _initialise(self) -> None:
         self.subpops = [self.random_vectors(self.popsize, g) for g in self.groups]
         pick = [int(self.rng.integers(self.popsize)) for _ in self.groups]
+        n0 = min(len(self.x0), self.popsize)
+        if n0:  # warm starts: their parts replace the first members, the first one is T
+            for k, g in enumerate(self.groups):
+                self.subpops[k][:n0] = self.x0[:n0][:, g]
+            pick = [0] * len(self.groups)
         self.context = np.empty(self.dim)  # the representative pool T, as one full vector
         for k, g in enumerate(self.groups):
             self.context[g] = self.subpops[k][pick[k]]
@@ -109,7 +114,7 @@ class CoDESolver(EvolutionSolver):
 
 def solve_code(func, bounds, groups, *, popsize: int = 20, mutation=1.0,
                recombination: float = 0.8, maxiter: int = 150, periodic=None, rng=None,
-               callback=None, strategy: str = "rand1bin") -> EvolutionResult:
+               callback=None, strategy: str = "rand1bin", x0=None) -> EvolutionResult:
     """Minimise a vectorised ``func(X (n, D)) -> (n,)`` by co-evolutionary DE.
 
     Parameters
@@ -133,6 +138,10 @@ def solve_code(func, bounds, groups, *, popsize: int = 20, mutation=1.0,
         ``callback(intermediate_result) -> bool``; True (or StopIteration) stops.
     strategy : {"rand1bin", "best1bin"}
         Mutation inside each sub-population (the paper's DE/rand/1/bin by default).
+    x0 : array_like, shape (D,) or (n0, D), optional
+        Warm-start vectors: each group's part replaces the first n0 members of
+        its sub-population, and the first vector is the initial
+        representative pool T.
 
     Returns
     -------
@@ -141,4 +150,4 @@ def solve_code(func, bounds, groups, *, popsize: int = 20, mutation=1.0,
     """
     return CoDESolver(func, bounds, groups, popsize=popsize, mutation=mutation,
                       recombination=recombination, maxiter=maxiter, periodic=periodic, rng=rng,
-                      callback=callback, strategy=strategy).solve()
+                      callback=callback, strategy=strategy, x0=x0).solve()

@@ -15,6 +15,13 @@
   every (configuration, obstacle) pair in violation. The capsule chain of
   the cost is widened by the chord sagitta of its coarse backbone sampling,
   so its gap never overestimates the true one.
+* Beyond the paper (the default preset): a *graded* penalty adds
+  ``w_depth`` per mm of the deepest violation of each obstacle
+  (:attr:`CostWeights.depth`), so that among colliding sequences the search
+  prefers the shallower ones and finds its way out (the binary P is flat
+  inside a violation); and the search may demand a margin above epsilon
+  (``margin_mm``) so that the motion *between* the dense samples, which the
+  certificate judges (:mod:`~tdcr_planner.planning.certify`), keeps epsilon.
 
 Joint limits are hard bounds of the search box, not penalties.
 """
@@ -33,11 +40,16 @@ __all__ = ["CostWeights", "CostTerms", "PlanningProblem", "path_length_term", "u
 
 @dataclass(frozen=True)
 class CostWeights:
-    """Weights of eq. (20) and the penalty of eq. (21); defaults are the paper's Table 1."""
+    """Weights of eq. (20) and the penalty of eq. (21); defaults are the paper's Table 1.
+
+    ``depth`` (per mm, 0 in the paper) grades the penalty by the depth of each
+    obstacle's deepest violation (:func:`collision_penalty`).
+    """
 
     eta: float = 10.0
     angle: float = 5.0
     penalty: float = 50.0
+    depth: float = 0.0
 
 
 def path_length_term(tip_path) -> np.ndarray:
@@ -73,8 +85,9 @@ def turning_term(mid_keys) -> np.ndarray:
     return np.arctan2(cross, dot).sum(axis=-1)  # atan2 is exact near 0 and pi, unlike arccos
 
 
-def collision_penalty(gaps, clearance: float, penalty: float, per: str = "obstacle") -> np.ndarray:
-    """Sum of P_i (eq. 21) over a dense sequence.
+def collision_penalty(gaps, clearance: float, penalty: float, per: str = "obstacle",
+                      depth: float = 0.0) -> np.ndarray:
+    """Sum of P_i (eq. 21) over a dense sequence, optionally graded by depth.
 
     Parameters
     ----------
@@ -86,17 +99,25 @@ def collision_penalty(gaps, clearance: float, penalty: float, per: str = "obstac
         P.
     per : {"obstacle", "configuration"}
         P once per violated obstacle (default), or per violating (configuration, obstacle).
+    depth : float
+        Added per mm of ``clearance - gap`` at each obstacle's deepest
+        violation (0: the paper's binary penalty).
 
     Returns
     -------
     ndarray, shape (...)
     """
-    hit = np.asarray(gaps, float) <= clearance
+    gaps = np.asarray(gaps, float)
+    hit = gaps <= clearance
     if per == "obstacle":
-        return penalty * hit.any(axis=-2).sum(axis=-1)
-    if per == "configuration":
-        return penalty * hit.sum(axis=(-2, -1))
-    raise ValueError(f"unknown penalty mode {per!r} (valid: 'obstacle', 'configuration')")
+        out = penalty * hit.any(axis=-2).sum(axis=-1)
+    elif per == "configuration":
+        out = penalty * hit.sum(axis=(-2, -1))
+    else:
+        raise ValueError(f"unknown penalty mode {per!r} (valid: 'obstacle', 'configuration')")
+    if depth:
+        out = out + depth * np.maximum(clearance - gaps.min(axis=-2), 0.0).sum(axis=-1)
+    return out
 
 
 @dataclass
@@ -145,12 +166,15 @@ class PlanningProblem:
         How P is summed (:func:`collision_penalty`).
     points_per_segment : int
         Backbone points per segment for the clearance inside the cost.
+    margin_mm : float
+        Gap demanded above the scene's clearance at the dense samples, mm (0:
+        the paper).
     """
 
     def __init__(self, robot, scene, start_configuration, goal, *, goal_configuration=None,
                  key_frames: int = DEFAULT_KEY_FRAMES,
                  samples: int = DEFAULT_SAMPLES, weights: CostWeights = CostWeights(),
-                 penalty_per: str = "obstacle", points_per_segment: int = 5):
+                 penalty_per: str = "obstacle", points_per_segment: int = 5, margin_mm: float = 0.0):
         if key_frames < 3:
             raise ValueError(f"key_frames must be >= 3 (start, goal and one free frame), got {key_frames}")
         if samples < key_frames:
@@ -162,6 +186,10 @@ class PlanningProblem:
         self.goal = np.asarray(goal, float).reshape(3)
         self.n_key, self.samples, self.weights = int(key_frames), int(samples), weights
         self.penalty_per = penalty_per
+        if not margin_mm >= 0:
+            raise ValueError(f"margin_mm must be >= 0, got {margin_mm}")
+        #: Gap the cost demands at the samples: the scene's clearance plus the search margin, mm.
+        self.search_clearance = float(scene.clearance) + float(margin_mm)
         #: (cost, x) of the best evaluated vector without collision penalty, or None (see __call__).
         self.best_feasible: tuple[float, np.ndarray] | None = None
         self.table = MidTipTable(robot)
@@ -222,7 +250,7 @@ class PlanningProblem:
         turn = turning_term(trajectory.key_mid)
         if self.scene.n_obstacles:
             gaps = capsule_gaps(body, self.scene.centers, self.scene.radii, self._body_radius)
-            coll = collision_penalty(gaps, self.scene.clearance, w.penalty, self.penalty_per)
+            coll = collision_penalty(gaps, self.search_clearance, w.penalty, self.penalty_per, w.depth)
             min_gap = gaps.min(axis=(-2, -1))
         else:
             coll, min_gap = np.zeros(batch), np.full(batch, np.inf)

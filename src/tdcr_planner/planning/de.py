@@ -110,7 +110,7 @@ class EvolutionSolver:
 
     def __init__(self, func: Callable[[np.ndarray], np.ndarray], bounds, *, mutation=1.0,
                  recombination: float = 0.8, maxiter: int = 150, periodic=None, rng=None,
-                 callback: Callable | None = None, strategy: str = "rand1bin"):
+                 callback: Callable | None = None, strategy: str = "rand1bin", x0=None):
         b = np.asarray(bounds, dtype=float)
         if b.ndim != 2 or b.shape[1] != 2 or len(b) == 0:
             raise ValueError(f"bounds must have shape (D, 2), got {b.shape}")
@@ -132,6 +132,11 @@ class EvolutionSolver:
         self._mutation = m
         self.strategy, self.recombination, self.maxiter = strategy, float(recombination), int(maxiter)
         self.rng = np.random.default_rng(rng)
+        x0 = np.zeros((0, len(b))) if x0 is None else np.atleast_2d(np.asarray(x0, dtype=float))
+        if x0.ndim != 2 or x0.shape[1] != len(b) or not np.all(np.isfinite(x0)):
+            raise ValueError(f"x0 must be finite vectors of {len(b)} entries, got shape {x0.shape}")
+        #: Warm-start vectors (n0, D), brought into the bounds; they replace the first random members.
+        self.x0 = self.project(x0) if len(x0) else x0
         self.callback = callback
         self.nit = self.nfev = 0
         self.best_x, self.best_f = np.full(len(b), np.nan), np.inf
@@ -234,6 +239,8 @@ class DESolver(EvolutionSolver):
 
     def _initialise(self) -> None:
         self.pop = self.random_vectors(self.popsize)
+        n0 = min(len(self.x0), self.popsize)
+        self.pop[:n0] = self.x0[:n0]
         self.energies = self._evaluate(self.pop)
 
     def _generation(self) -> None:
@@ -248,7 +255,7 @@ class DESolver(EvolutionSolver):
 
 def solve_de(func, bounds, *, popsize: int = 40, mutation=1.0, recombination: float = 0.8,
              maxiter: int = 150, periodic=None, rng=None, callback=None,
-             strategy: str = "rand1bin") -> EvolutionResult:
+             strategy: str = "rand1bin", x0=None) -> EvolutionResult:
     """Minimise a vectorised ``func(X (n, D)) -> (n,)`` over a box by DE/rand/1/bin.
 
     Parameters
@@ -271,10 +278,15 @@ def solve_de(func, bounds, *, popsize: int = 40, mutation=1.0, recombination: fl
         ``callback(intermediate_result) -> bool``; True (or StopIteration) stops.
     strategy : {"rand1bin", "best1bin"}
         Mutation (the paper's DE/rand/1/bin by default).
+    x0 : array_like, shape (D,) or (n0, D), optional
+        Warm-start vectors: they take the place of the first n0 random
+        members of the initial population (the random draws stay the same,
+        so without x0 nothing changes).
 
     Returns
     -------
     EvolutionResult
     """
     return DESolver(func, bounds, popsize=popsize, mutation=mutation, recombination=recombination,
-                    maxiter=maxiter, periodic=periodic, rng=rng, callback=callback, strategy=strategy).solve()
+                    maxiter=maxiter, periodic=periodic, rng=rng, callback=callback, strategy=strategy,
+                    x0=x0).solve()

@@ -1,37 +1,78 @@
 """``plan(robot, scene, method=...)``: one entry point over every planning method.
 
 ``METHODS`` maps a method name to ``"module:function"`` (imported only when
-used, so the OMPL-based baseline costs nothing until asked for). Every
+used, so the OMPL-based baselines cost nothing until asked for). Every
 function has the signature ``func(robot, scene, rng=None, progress=None,
 **options) -> Plan``; ``progress(fraction, text)`` reports progress and may
 be None. Register another method by adding it to ``METHODS``.
 
 The evolutionary methods (``"code"``, ``"de"``) plan from the scene's start
-(configuration, or least-bending IK of the start tip) to its goal with the
-paper's Table 1 settings by default: CoDE with two sub-populations of N_p =
-20, DE with one population of 2 N_p = 40, F = 1, CR = 0.8, 150 generations,
-w_eta = 10, w_a = 5, P = 50; N = 6 key frames and M = 31 dense samples.
+(configuration, or least-bending IK of the start tip) to its goal. Two
+presets (:data:`PRESETS`) set every option:
+
+* ``"paper"``: the paper exactly, Table 1: CoDE with two sub-populations of
+  N_p = 20 (DE: one of 2 N_p = 40), F = 1, CR = 0.8, 150 generations,
+  w_eta = 10, w_a = 5, binary penalty P = 50, random initialisation, N = 6
+  key frames, M = 31 dense samples; one search. ``reproduce`` uses it.
+* ``"default"``: what the success benchmark (``benchmarks/bench_success.py``)
+  measured to work: N = 4 key frames (then 6, 5 and 8 on restarts), F = 0.5,
+  a graded penalty (P plus 20 per mm of each obstacle's deepest violation),
+  a 1 mm search margin above the clearance at the samples, warm starts
+  (straight bending-vector motions from the start to the scene's goal IK
+  solutions, the cheapest of them seed the initial population), restarts
+  until a certified plan is found or the time budget (5 s) runs out. (A
+  final local polish was measured and left out: scipy's Powell made plans
+  worse on this discontinuous cost, Nelder-Mead shortened them by under 1 %
+  for 7 s.)
+
+Whatever the preset, the written plan is certified
+(:mod:`~tdcr_planner.planning.certify`): a best vector whose continuous
+motion fails the certificate is repaired by sampling its key-frame splines
+more densely (M -> 2M - 1 -> 4M - 3), and a plan that still fails is written
+with ``collision_free`` false, never claimed collision-free.
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
+from .. import kinematics as kin
 from .._registry import resolve
+from .certify import Certificate, certify
 from .code import solve_code
 from .cost import CostWeights, PlanningProblem
 from .de import EvolutionResult, solve_de
 from .plan import Plan
-from .trajectory import DEFAULT_KEY_FRAMES, DEFAULT_SAMPLES
+from .trajectory import DEFAULT_SAMPLES, Trajectory
 
-__all__ = ["METHODS", "get_method", "plan", "plan_evolutionary", "plan_code", "plan_de", "TABLE1"]
+__all__ = ["METHODS", "PRESETS", "get_method", "plan", "plan_evolutionary", "plan_code", "plan_de", "TABLE1",
+           "GOAL_TOLERANCE_MM"]
 
 #: The paper's Table 1 (CoDE; DE uses twice the population).
 TABLE1 = {"popsize": 20, "mutation": 1.0, "recombination": 0.8, "maxiter": 150,
           "eta": 10.0, "angle": 5.0, "penalty": 50.0}
+
+#: Largest tip distance from the goal at which a plan counts as reaching it, mm.
+GOAL_TOLERANCE_MM = 0.5
+
+#: Every option of the evolutionary methods, per preset (``popsize`` None: N_p for CoDE, 2 N_p for DE).
+PRESETS: dict[str, dict[str, Any]] = {
+    "paper": {"popsize": None, "mutation": TABLE1["mutation"], "recombination": TABLE1["recombination"],
+              "maxiter": TABLE1["maxiter"], "key_frames": 6, "samples": DEFAULT_SAMPLES,
+              "penalty_per": "obstacle", "strategy": "rand1bin",
+              "weights": CostWeights(TABLE1["eta"], TABLE1["angle"], TABLE1["penalty"]),
+              "margin_mm": 0.0, "warm_starts": 0, "time_budget_s": None, "restart_key_frames": ()},
+    "default": {"popsize": None, "mutation": 0.5, "recombination": TABLE1["recombination"],
+                "maxiter": TABLE1["maxiter"], "key_frames": 4, "samples": DEFAULT_SAMPLES,
+                "penalty_per": "obstacle", "strategy": "rand1bin",
+                "weights": CostWeights(TABLE1["eta"], TABLE1["angle"], TABLE1["penalty"], depth=20.0),
+                "margin_mm": 1.0, "warm_starts": 8, "time_budget_s": 5.0, "restart_key_frames": (6, 5, 8)},
+}
 
 METHODS: dict[str, str] = {
     "code": "tdcr_planner.planning.planner:plan_code",
@@ -60,107 +101,242 @@ def plan(robot, scene, method: str = "code", *, rng=None, progress=None, **optio
     progress : callable, optional
         ``progress(fraction, text)``.
     **options
-        Passed to the method (for ``"code"``/``"de"`` see :func:`plan_evolutionary`).
+        Passed to the method (for ``"code"``/``"de"`` see :func:`plan_evolutionary`,
+        e.g. ``preset="paper"``).
 
     Returns
     -------
     Plan
+        Certified: ``plan.metrics["collision_free"]`` holds for the whole
+        continuous motion (``plan.certificate`` says how it was judged).
     """
     return get_method(method)(robot, scene, rng=rng, progress=progress, **options)
 
 
-def plan_evolutionary(robot, scene, method: str = "code", *, rng=None, progress=None,
-                      popsize: int | None = None, mutation: float = TABLE1["mutation"],
-                      recombination: float = TABLE1["recombination"], maxiter: int = TABLE1["maxiter"],
-                      weights: CostWeights | None = None, key_frames: int = DEFAULT_KEY_FRAMES,
-                      samples: int = DEFAULT_SAMPLES, penalty_per: str = "obstacle",
-                      strategy: str = "rand1bin", callback=None) -> Plan:
+@dataclass
+class _Candidate:
+    """One search's chosen vector, its dense trajectory and certificate."""
+
+    problem: PlanningProblem
+    x: np.ndarray
+    trajectory: Trajectory
+    certificate: Certificate
+    fitness: float
+    selected: str
+    result: EvolutionResult
+    repair: dict[str, Any]
+
+    @property
+    def goal_error(self) -> float:
+        return float(np.linalg.norm(self.trajectory.tip_path[-1] - self.problem.goal))
+
+    @property
+    def ok(self) -> bool:
+        return self.certificate.collision_free and self.goal_error <= GOAL_TOLERANCE_MM
+
+    @property
+    def rank(self) -> tuple:
+        """Sort key: certified plans first (by cost), then by how far the certificate fails."""
+        if self.ok:
+            return (0, self.fitness)
+        return (1, -self.certificate.min_clearance_mm + self.goal_error)
+
+
+def _certified(problem: PlanningProblem, x: np.ndarray) -> tuple[Trajectory, Certificate, dict[str, Any]]:
+    """The trajectory of x and its certificate; densified (M -> 2M - 1 -> 4M - 3) while it fails.
+
+    A denser sampling of the same key-frame splines follows them more
+    closely between the samples, where the certificate found the motion too
+    close (the straight actuation motion cuts the splines' corners).
+    """
+    samples = problem.samples
+    trajectory = problem.trajectory(x)
+    cert = certify(problem.robot, problem.scene, trajectory.configurations)
+    tried = [samples]
+    for _ in range(2):
+        if cert.collision_free:
+            break
+        samples = 2 * samples - 1
+        tried.append(samples)
+        dense = problem.trajectory(x, samples=samples)
+        dense_cert = certify(problem.robot, problem.scene, dense.configurations)
+        if dense_cert.min_clearance_mm > cert.min_clearance_mm:
+            trajectory, cert = dense, dense_cert
+    repair = {"samples_tried": tried, "samples": int(trajectory.configurations.shape[-2]),
+              "repaired": len(tried) > 1 and cert.collision_free}
+    return trajectory, cert, repair
+
+
+def _warm_starts(problem: PlanningProblem, count: int) -> np.ndarray:
+    """Decision vectors of straight bending-vector motions from the start to goal configurations.
+
+    Every goal configuration of the problem's goal table is a candidate: its
+    key frames are spaced evenly along the straight line in (u1, v1, u2, v2,
+    z_T) from the start (the motion the controller would execute between two
+    samples), the goal genes are its segment-1 bend and z_T. The ``count``
+    cheapest by the problem's own cost are returned, shape (<= count, D).
+    """
+    if count <= 0:
+        return np.zeros((0, problem.dim))
+    goals = problem.goal_frames.configurations  # (G, 5)
+    w0 = kin.configuration_to_uv(problem.start)
+    wg = kin.configuration_to_uv(goals)
+    frac = np.linspace(0.0, 1.0, problem.n_key)[1:-1]  # the free key frames
+    w = w0 + frac[None, :, None] * (wg - w0)[:, None, :]  # (G, N - 2, 5)
+    keys = kin.uv_to_configuration(w)
+    x = np.concatenate([keys.reshape(len(goals), -1), goals[:, [0, 1, 4]]], axis=1)
+    x = np.clip(x, problem.bounds[:, 0], problem.bounds[:, 1])
+    cost = problem(x)
+    return x[np.argsort(cost)[:count]]
+
+
+def _search(problem: PlanningProblem, method: str, settings: dict[str, Any], rng, x0, deadline, callback):
+    """One CoDE/DE run on ``problem``; stops at ``deadline`` (perf_counter s) or by ``callback``."""
+    def on_generation(res: EvolutionResult) -> bool:
+        if deadline is not None and time.perf_counter() >= deadline:
+            return True
+        return bool(callback(res)) if callback is not None else False
+
+    common = {"mutation": settings["mutation"], "recombination": settings["recombination"],
+              "maxiter": settings["maxiter"], "periodic": problem.periodic, "rng": rng,
+              "callback": on_generation, "strategy": settings["strategy"], "x0": x0}
+    if method == "code":
+        return solve_code(problem, problem.bounds, problem.groups, popsize=settings["popsize"], **common)
+    return solve_de(problem, problem.bounds, popsize=settings["popsize"], **common)
+
+
+def _candidate(problem: PlanningProblem, res: EvolutionResult) -> _Candidate:
+    """The search's best vector, or its best collision-free one when the best collides; certified."""
+    x, selected = res.x, "best"
+    terms = problem.terms(x)
+    if terms.collision > 0 and problem.best_feasible is not None:
+        # A valid plan beats a cheaper colliding one.
+        x, selected = problem.best_feasible[1], "best collision-free"
+    trajectory, cert, repair = _certified(problem, x)
+    fitness = float(problem.terms_of(trajectory).total)
+    return _Candidate(problem, x, trajectory, cert, fitness, selected, res, repair)
+
+
+def plan_evolutionary(robot, scene, method: str = "code", *, preset: str = "default", rng=None, progress=None,
+                      time_budget_s: float | None = None, callback=None, **options) -> Plan:
     """Plan with CoDE (``method="code"``) or DE (``"de"``) on the eq. (20) cost.
 
     Parameters
     ----------
     robot, scene
     method : {"code", "de"}
+    preset : {"default", "paper"}
+        The settings every option not given takes (:data:`PRESETS`).
     rng : None, int or Generator
     progress : callable, optional
         ``progress(fraction, text)`` after every generation.
-    popsize : int, optional
-        Per sub-population for CoDE (default N_p = 20), whole population for DE (default 2 N_p = 40).
-    mutation, recombination, maxiter
-        F (or a dithering range), CR and generations (Table 1).
-    weights : CostWeights, optional
-        Table 1 weights by default.
-    key_frames, samples : int
-        N (start and goal included) and M.
-    penalty_per : {"obstacle", "configuration"}
-        How the collision penalty is summed (see :mod:`~tdcr_planner.planning.cost`).
-    strategy : {"rand1bin", "best1bin"}
-        DE mutation: the paper's DE/rand/1/bin, or DE/best/1/bin (faster
-        convergence; with ``mutation=(0.5, 1.0)``, ``recombination=0.7``
-        scipy's defaults).
+    time_budget_s : float, optional
+        Wall time for the searches, s (the default preset: 5 s; the paper
+        preset: none, one full search). Restarts stop when it runs out; the
+        search under way stops at the end of its generation.
     callback : callable, optional
         ``callback(intermediate_result) -> bool`` of the solver; True stops early.
+    **options
+        Override the preset: ``popsize`` (per sub-population for CoDE,
+        default N_p = 20; whole population for DE, default 2 N_p = 40),
+        ``mutation`` (F or a dithering range), ``recombination`` (CR),
+        ``maxiter`` (generations), ``weights`` (CostWeights), ``key_frames``
+        (N, start and goal included), ``samples`` (M), ``penalty_per``
+        ({"obstacle", "configuration"}), ``strategy`` ({"rand1bin",
+        "best1bin"}), ``margin_mm`` (search margin above the clearance),
+        ``warm_starts`` (how many straight-motion seeds), ``restart_key_frames``
+        (key-frame counts of the restarts).
 
     Returns
     -------
     Plan
-        The solver's best vector, or, when that one collides, the best
-        collision-free vector the search evaluated (``info["selected"]``).
-        ``metrics["fitness"]`` is the cost of the written plan, the very
-        sequence the search evaluated (same decoding and IK); the other
-        ``metrics`` come from the shared, independent check of
-        :func:`~tdcr_planner.planning.plan.plan_metrics`; ``info`` holds the
-        solver's numbers, every cost term and the settings.
+        The best certified plan of the searches, or, when none is
+        certified, the candidate that fails the certificate least
+        (``collision_free`` false). ``metrics["fitness"]`` is the cost of the
+        written plan (same decoding and IK the search scored); ``info`` holds
+        the solver's numbers, every cost term, each attempt, the repair and
+        ``settings`` (the preset and every value used).
     """
     if method not in ("code", "de"):
         raise ValueError(f"unknown evolutionary method {method!r} (valid: 'code', 'de')")
+    if preset not in PRESETS:
+        raise ValueError(f"unknown preset {preset!r} (valid: {', '.join(PRESETS)})")
+    unknown = sorted(set(options) - set(PRESETS[preset]))
+    if unknown:
+        valid = ", ".join([*sorted(PRESETS[preset]), "preset", "time_budget_s", "callback"])
+        raise TypeError(f"unknown option {unknown[0]!r} of {method} (valid: {valid})")
+    settings = {**PRESETS[preset], **options}
+    if settings["popsize"] is None:
+        settings["popsize"] = TABLE1["popsize"] * (1 if method == "code" else 2)
+    if time_budget_s is None:
+        time_budget_s = settings["time_budget_s"]
+    if time_budget_s is not None and not 0 < time_budget_s < float("inf"):
+        raise ValueError(f"time_budget_s must be a finite number > 0, got {time_budget_s}")
     t0 = time.perf_counter()
+    deadline = None if time_budget_s is None else t0 + float(time_budget_s)
     seed = rng if isinstance(rng, int) and not isinstance(rng, bool) else None
     rng = np.random.default_rng(rng)
-    weights = CostWeights(TABLE1["eta"], TABLE1["angle"], TABLE1["penalty"]) if weights is None else weights
     q0, q_goal = scene.endpoint_configurations(robot)
-    problem = PlanningProblem(robot, scene, q0, scene.goal, goal_configuration=q_goal, key_frames=key_frames,
-                              samples=samples, weights=weights, penalty_per=penalty_per)
+    schedule = [int(settings["key_frames"]), *(int(n) for n in settings["restart_key_frames"])]
+    attempts: list[dict[str, Any]] = []
+    best: _Candidate | None = None
+    evaluations = 0
+    while True:
+        n_key = schedule[len(attempts) % len(schedule)]
+        problem = PlanningProblem(robot, scene, q0, scene.goal, goal_configuration=q_goal, key_frames=n_key,
+                                  samples=settings["samples"], weights=settings["weights"],
+                                  penalty_per=settings["penalty_per"], margin_mm=settings["margin_mm"])
+        x0 = _warm_starts(problem, int(settings["warm_starts"]))
+        done = len(attempts)
+        stopped: list[bool] = []
 
-    def on_generation(res: EvolutionResult) -> bool:
-        if progress is not None:
-            progress(res.nit / max(maxiter, 1), f"generation {res.nit}, best {res.fun:.1f}")
-        return bool(callback(res)) if callback is not None else False
+        def report(res: EvolutionResult, done=done, stopped=stopped) -> bool:
+            if progress is not None:
+                frac = res.nit / max(settings["maxiter"], 1)
+                if deadline is not None:
+                    frac = max(frac, (time.perf_counter() - t0) / time_budget_s)
+                progress(min(frac, 1.0), f"search {done + 1}, generation {res.nit}, best {res.fun:.1f}")
+            if callback is not None and callback(res):
+                stopped.append(True)
+            return bool(stopped)
 
-    common = {"mutation": mutation, "recombination": recombination, "maxiter": maxiter,
-              "periodic": problem.periodic, "rng": rng, "callback": on_generation, "strategy": strategy}
-    if method == "code":
-        popsize = TABLE1["popsize"] if popsize is None else popsize
-        res = solve_code(problem, problem.bounds, problem.groups, popsize=popsize, **common)
-    else:
-        popsize = 2 * TABLE1["popsize"] if popsize is None else popsize
-        res = solve_de(problem, problem.bounds, popsize=popsize, **common)
-    # The plan is the sequence the search scored: the table IK, not robot.inverse, whose least-squares
-    # segment 2 differs (slightly) where an interpolated (mid, tip) pair is not exactly reachable.
-    x, selected = res.x, "best"
-    traj = problem.trajectory(x)
-    terms = problem.terms_of(traj)
-    if terms.collision > 0 and problem.best_feasible is not None:
-        # A valid plan beats a cheaper colliding one.
-        x, selected = problem.best_feasible[1], "best collision-free"
-        traj = problem.trajectory(x)
-        terms = problem.terms_of(traj)
+        res = _search(problem, method, settings, rng, x0 if len(x0) else None, deadline, report)
+        evaluations += res.nfev + len(x0)
+        cand = _candidate(problem, res)
+        attempts.append({"key_frames": n_key, "warm_starts": int(len(x0)), "nit": res.nit, "nfev": res.nfev,
+                         "fitness": cand.fitness, "certified_clearance_mm": cand.certificate.min_clearance_mm,
+                         "ok": cand.ok, "selected": cand.selected, "repair": cand.repair})
+        if best is None or cand.rank < best.rank:
+            best = cand
+        # One search without a budget (the paper preset); otherwise restart until a certified plan.
+        if best.ok or deadline is None or time.perf_counter() >= deadline or stopped \
+                or not settings["restart_key_frames"]:
+            break
+    res, terms = best.result, best.problem.terms_of(best.trajectory)
     info = {
         "solver": {"nit": res.nit, "nfev": res.nfev, "success": res.success, "message": res.message,
                    "optimiser_fitness": res.fun, "timings": res.timings},
-        "selected": selected,
+        "selected": best.selected,
         "cost_terms": {"tip_path_length": float(terms.length), "uniformity": float(terms.uniformity),
                        "turning_rad": float(terms.turning), "collision_penalty": float(terms.collision)},
-        "ik_error_mm": float(traj.ik_error),
-        "settings": {"strategy": strategy, "popsize": popsize, "mutation": mutation,
-                     "recombination": recombination, "maxiter": maxiter, "key_frames": key_frames,
-                     "samples": samples,
-                     "weights": {"eta": weights.eta, "angle": weights.angle, "penalty": weights.penalty},
-                     "penalty_per": penalty_per},
+        "ik_error_mm": float(best.trajectory.ik_error),
+        "attempts": attempts,
+        "repair": best.repair,
+        "settings": _settings_record(preset, settings, time_budget_s, best.problem.n_key),
     }
-    return Plan.build(method, seed, robot, scene, problem.decode(x), traj.configurations,
-                      fitness=float(terms.total), time_s=time.perf_counter() - t0, evaluations=res.nfev,
-                      history=res.history, info=info)
+    return Plan.build(method, seed, robot, scene, best.problem.decode(best.x), best.trajectory.configurations,
+                      fitness=best.fitness, time_s=time.perf_counter() - t0, evaluations=evaluations,
+                      history=res.history, info=info, certificate=best.certificate)
+
+
+def _settings_record(preset: str, settings: dict[str, Any], time_budget_s, key_frames: int) -> dict[str, Any]:
+    """Every setting a plan was made with, as plan files record it (``info.settings``)."""
+    w = settings["weights"]
+    out = {k: v for k, v in settings.items() if k not in ("weights", "time_budget_s")}
+    out.update({"preset": preset, "key_frames": key_frames, "initial_key_frames": settings["key_frames"],
+                "restart_key_frames": list(settings["restart_key_frames"]), "time_budget_s": time_budget_s,
+                "weights": {"eta": w.eta, "angle": w.angle, "penalty": w.penalty, "depth": w.depth}})
+    return out
 
 
 def plan_code(robot, scene, rng=None, progress=None, **options) -> Plan:
