@@ -1,7 +1,14 @@
 """``tdcr-planner run``: execute a plan in closed loop (UKF + refiner) and log every cycle.
 
+Before it moves, the plan's continuous motion is certified anew against the
+scene it will run in (:meth:`Plan.certify <tdcr_planner.planning.plan.Plan.certify>`:
+a plan file's own claim is not trusted, and ``--scene`` may differ from the
+plan's); a plan that is not certified collision-free is refused with exit 3
+unless ``--force`` is given.
+
 Exit codes: 0 the run finished and the true body never entered an obstacle
-(or the link gives no ground truth); ``EXIT_COLLIDED`` = 4 the simulated robot's
+(or the link gives no ground truth); 3 the plan is not certified
+collision-free in the scene (nothing moved); ``EXIT_COLLIDED`` = 4 the simulated robot's
 true body intersected an obstacle; 2 bad input; ``EXIT_LINK`` = 5 the robot
 link failed (no answer, robot not at the plan's start, feedback lost for too
 many periods, robot in its safe state; the log of the completed cycles is
@@ -13,6 +20,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 from pathlib import Path
 
 from ..cli import CliError
@@ -20,6 +28,7 @@ from ..control.loop import EXIT_COLLIDED
 
 EXIT_INTERRUPTED = 130
 EXIT_LINK = 5
+EXIT_NOT_CERTIFIED = 3
 LINKS = ("sim", "udp://HOST:PORT")
 
 
@@ -27,8 +36,10 @@ def register(sub) -> None:
     from ..control import CONTROLLERS
 
     p = sub.add_parser("run", help="run a plan in closed loop on the simulated robot and log each cycle",
-                       epilog=f"exit codes: 0 safe, {EXIT_COLLIDED} collided (true body inside an obstacle), "
-                              f"2 bad input, {EXIT_LINK} robot link failed, {EXIT_INTERRUPTED} interrupted")
+                       epilog=f"exit codes: 0 safe, {EXIT_NOT_CERTIFIED} plan not certified collision-free "
+                              f"(nothing moved; --force runs it), {EXIT_COLLIDED} collided (true body inside "
+                              f"an obstacle), 2 bad input, {EXIT_LINK} robot link failed, "
+                              f"{EXIT_INTERRUPTED} interrupted")
     p.add_argument("--plan", type=Path, required=True, help="plan file (JSON) from `tdcr-planner plan`")
     p.add_argument("--scene", default=None, metavar="FILE|case1|case2|case3",
                    help="obstacles to run against (default: the plan's scene)")
@@ -47,6 +58,8 @@ def register(sub) -> None:
     p.add_argument("--hold", type=float, default=1.0, help="time the goal is held after the motion, s")
     p.add_argument("--k-obs", type=float, default=None,
                    help="obstacle weight of the mpc refiner (default 1e3)")
+    p.add_argument("--force", action="store_true",
+                   help="run a plan whose motion is not certified collision-free in the scene")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.set_defaults(func=run)
 
@@ -84,6 +97,16 @@ def run(args) -> int:
         raise CliError(f"--tip-speed must be > 0, got {args.tip_speed}")
     plan = Plan.load(args.plan)
     scene = plan.scene if args.scene is None else load_scene(args.scene)
+    certificate = plan.certify(scene)  # before anything moves, and before the link is opened
+    if not certificate.collision_free:
+        why = (f"certified clearance {certificate.min_clearance_mm:.2f} mm, required {scene.clearance:g} mm"
+               if certificate.within_limits else "a configuration is outside the robot's limits")
+        if not args.force:
+            raise CliError(f"the plan {args.plan} is not certified collision-free in {scene.name} ({why}, "
+                           f"step {certificate.interval}); nothing moved (--force runs it anyway)",
+                           EXIT_NOT_CERTIFIED)
+        print(f"tdcr-planner: warning: running a plan that is not certified collision-free ({why})",
+              file=sys.stderr)
     link = make_link(args.link, plan, args.seed)
     settings = {} if args.k_obs is None else {"k_obs": args.k_obs}
     controller = make_controller(args.refiner, plan.robot, scene, link.period, **settings)
@@ -96,6 +119,7 @@ def run(args) -> int:
     except LinkError as exc:
         raise CliError(f"run stopped: {exc} (log of the completed cycles: {args.log})", EXIT_LINK) from None
     summary = result.summary()
+    summary["plan_certified_clearance_mm"] = certificate.min_clearance_mm
     if link.realtime:
         summary["link_counters"] = {k: v for k, v in link.counters().items() if v}
     if args.plot is not None:
@@ -124,7 +148,8 @@ def _text(s: dict, scene, args) -> str:
         f"; below the {scene.clearance:g} mm clearance: "
         f"{', '.join(str(j) for j in s['margin_violated_obstacles']) or 'none'}",
         f"  minimum true clearance {s['min_true_clearance_mm']:.2f} mm, "
-        f"estimated {s['min_est_clearance_mm']:.2f} mm",
+        f"estimated {s['min_est_clearance_mm']:.2f} mm; the plan's certified clearance "
+        f"{s['plan_certified_clearance_mm']:.2f} mm",
         f"  final tip error {s['final_tip_error_mm']:.2f} mm",
         f"  compute per cycle: mean {s['compute_ms_mean']:.2f} ms, p99 {s['compute_ms_p99']:.2f} ms "
         f"(estimator {s['estimator_ms_mean']:.2f}, refiner {s['refiner_ms_mean']:.2f}); "

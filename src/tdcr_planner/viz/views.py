@@ -19,9 +19,13 @@ def plan_view(plan) -> ViewData:
     base = np.zeros((len(q), 2, 3))
     base[:, 1, 2] = robot.base_length + q[:, 4]
     m = plan.metrics
+    # The clearance shown is certified for the continuous motion: a file written before plans carried
+    # a certificate (its min_clearance_mm judged the samples only) is certified here.
+    cert = plan.certify() if plan.certificate is None else None
+    clear = m["min_clearance_mm"] if cert is None else cert.min_clearance_mm
+    free = m["collision_free"] if cert is None else cert.collision_free
     title = (f"{plan.method} plan on {plan.scene.name}: tip path {m['tip_path_length_mm']:.1f} mm, "
-             f"min clearance {m['min_clearance_mm']:.2f} mm, "
-             f"{'collision-free' if m['collision_free'] else 'COLLIDES'}")
+             f"certified min clearance {clear:.2f} mm, {'collision-free' if free else 'COLLIDES'}")
     return ViewData(
         title=title, times=np.arange(len(q), dtype=float), shapes=[Shape("planned body", body, "#1f77b4")],
         paths={"planned tip path": (plan.tip_path, "#d62728"),
