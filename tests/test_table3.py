@@ -80,8 +80,8 @@ def test_verdict_when_a_method_has_no_valid_run():
 def test_run_writes_markdown_json_plans_and_figure8(tmp_path, monkeypatch):
     calls = []
 
-    def code(robot, scene, seed, quick):
-        return fixed_plan("code", seed, 0.0, 3.0)
+    def code(robot, scene, seed, quick, preset):
+        return fixed_plan("code", seed, 0.0, 3.0 if preset == "default" else 4.0)
 
     def rrt(robot, scene, seed, budget, code_time):
         calls.append((scene.name, seed, budget, code_time))
@@ -91,16 +91,21 @@ def test_run_writes_markdown_json_plans_and_figure8(tmp_path, monkeypatch):
     monkeypatch.setattr(table3, "_run_rrtstar", rrt)
     out = table3.run(tmp_path, runs=2, quick=True)
     assert calls == [(c, s, table3.QUICK_RRT_BUDGET_S, 3.0) for c in table3.CASES for s in range(2)]
-    assert out["verdict"].startswith("Agrees with the paper")  # the wiggly path is longer and rougher
+    # The wiggly path is longer and rougher: both presets agree with the paper.
+    assert out["verdicts"]["code"].startswith("Agrees with the paper")
+    assert out["verdicts"]["code_default"].startswith("Agrees with the paper")
+    assert out["verdict"].startswith("Paper preset: Agrees") and "Default preset: Agrees" in out["verdict"]
     assert out["paper"]["case2"]["code"] == {"length": 170.4, "gamma": 5e-4, "time": 27.2, "kappa": 2.16}
     assert out["ours"]["case1"]["rrtstar_same_time"]["time"]["mean"] == 3.0
     data = json.loads((tmp_path / "table3.json").read_text())
     assert len(data["per_run"]["case3"]["rrtstar"]) == 2 and data["per_run"]["case3"]["rrtstar"][0]["exact"]
     md = (tmp_path / "table3.md").read_text()
-    assert "| case2 | CoDE | 2/2 |" in md and "[170.4]" in md and "[5.0e-04]" in md
-    assert "| case2 | W-Space RRT* (CoDE's time) | 2/2 |" in md
-    assert "- case2: tip path CoDE " in md and "(>= 10: True)" in md
-    names = [f"fig8_{c}_{m}.png" for c in table3.CASES for m in ("code", "rrtstar")]
+    assert "| case2 | CoDE (paper preset) | 2/2 |" in md and "| case2 | CoDE (default preset) | 2/2 |" in md
+    assert out["ours"]["case1"]["code"]["time"]["mean"] == 4.0
+    assert md and "[170.4]" in md and "[5.0e-04]" in md
+    assert "| case2 | W-Space RRT* (default's time) | 2/2 |" in md
+    assert "- default preset, case2: tip path CoDE " in md and "(>= 10: True)" in md
+    names = [f"fig8_{c}_{m}.png" for c in table3.CASES for m in ("code", "code_default", "rrtstar")]
     assert sorted(out["figures"]) == sorted(names)
     assert all((tmp_path / f).stat().st_size > 10_000 for f in out["figures"])
-    assert len(list((tmp_path / "plans").glob("*.json"))) == 3 * 3 * 2
+    assert len(list((tmp_path / "plans").glob("*.json"))) == 3 * 4 * 2

@@ -1,13 +1,15 @@
-"""Table 3 and Figure 8: CoDE against W-Space RRT* on the three built-in cases.
+"""Table 3 and Figure 8: CoDE (paper preset and default preset) against W-Space RRT* on the built-in cases.
 
 Protocol: for each case (``case1``..``case3``, P_ST -> P_ED among 1, 3 and 5
 spheres; the paper does not give its obstacles, these are ours) and each seed
-``0 .. runs - 1``: CoDE with the paper's Table 1 settings through
+``0 .. runs - 1``: CoDE with the paper's Table 1 settings (``preset="paper"``)
+and CoDE with the default preset, both through
 :func:`tdcr_planner.planning.planner.plan`; then one RRT* search with the same
-seed that runs for ``max(RRT_BUDGET_S, CoDE's time)`` and returns its best path
-at both times: "RRT*" is the fixed budget, "RRT* (CoDE's time)" the same wall
-time as that seed's CoDE run. Every plan is checked by the shared whole-body
-check of :func:`~tdcr_planner.planning.plan.plan_metrics`.
+seed that runs for ``max(RRT_BUDGET_S, the default's time)`` and returns its
+best path at both times: "RRT*" is the fixed budget, "RRT* (default's time)"
+the same wall time as that seed's default-preset run. Every plan is judged by
+the shared certificate of :func:`~tdcr_planner.planning.plan.plan_metrics`
+(clearance of the whole continuous motion).
 
 Metrics (shared by every method, :mod:`tdcr_planner.planning.metrics`): tip
 path length (mm); gamma, the standard deviation of the discrete curvature
@@ -38,7 +40,10 @@ __all__ = ["run", "PAPER", "CASES", "METHODS", "RRT_BUDGET_S"]
 
 CASES = ("case1", "case2", "case3")
 #: Row keys and labels.
-METHODS = {"code": "CoDE", "rrtstar": "W-Space RRT*", "rrtstar_same_time": "W-Space RRT* (CoDE's time)"}
+METHODS = {"code": "CoDE (paper preset)", "code_default": "CoDE (default preset)", "rrtstar": "W-Space RRT*",
+           "rrtstar_same_time": "W-Space RRT* (default's time)"}
+#: The CoDE rows, each compared with RRT*.
+CODE_ROWS = {"code": "paper", "code_default": "default"}
 RUNS = 5
 QUICK_RUNS = 2
 #: Fixed time budget of the RRT* row, s (the paper's RRT* took 11-42 s).
@@ -62,11 +67,11 @@ def _valid(plan: Plan) -> bool:
     return ok and plan.valid
 
 
-def _run_code(robot: Robot, scene, seed: int, quick: bool) -> Plan:
+def _run_code(robot: Robot, scene, seed: int, quick: bool, preset: str) -> Plan:
     from ..planning.planner import plan
 
     options = {"maxiter": QUICK_CODE_ITERATIONS} if quick else {}
-    return plan(robot, scene, method="code", rng=seed, **options)
+    return plan(robot, scene, method="code", rng=seed, preset=preset, **options)
 
 
 def _run_rrtstar(robot: Robot, scene, seed: int, budget: float, code_time: float) -> tuple[Plan, Plan]:
@@ -112,13 +117,14 @@ def _median_plan(plans: list[Plan]) -> Plan:
     return pool[int(np.argsort(lengths)[(len(pool) - 1) // 2])]
 
 
-def _markdown(summary: dict, runs: int, budget: float, quick: bool, verdict: str, targets: dict) -> str:
+def _markdown(summary: dict, runs: int, budget: float, quick: bool, verdict: dict, targets: dict) -> str:
     lines = [
         "# Table 3: configuration planning, CoDE vs W-Space RRT*", "",
-        f"{runs} seeds per case; mean ± standard deviation over the valid runs; paper value in brackets. "
-        f"RRT* budget {budget:g} s; the third row of each case is RRT* stopped at the same wall time as "
-        "CoDE's run with the same seed. RRT* times include the set-up (start and goal IK, as CoDE's do) and "
-        "the final recomputation of its configuration sequence (a fraction of a second)."
+        f"{runs} seeds per case; mean ± standard deviation over the valid runs (certified collision-free "
+        "over the whole continuous motion, goal reached); paper value in brackets. "
+        f"RRT* budget {budget:g} s; the last row of each case is RRT* stopped at the same wall time as "
+        "the default preset's run with the same seed. RRT* times include the set-up (start and goal IK, "
+        "as CoDE's do) and the final recomputation of its configuration sequence (a fraction of a second)."
         + (" **Quick mode** (fewer seeds, shorter runs)." if quick else ""),
         "gamma: std of the discrete (Menger) curvature of the tip path resampled every "
         f"{DEFAULT_SPACING_MM:g} mm along the cubic spline through the plan's tip positions (1/mm); "
@@ -138,24 +144,25 @@ def _markdown(summary: dict, runs: int, budget: float, quick: bool, verdict: str
                 cells.append(cell)
             lines.append(f"| {case} | {label} | {s['valid']}/{s['runs']} | " + " | ".join(cells) + " |")
     lines += ["", "## Targets (paper: in cases 2 and 3 CoDE is shorter and >= 10x smoother)", ""]
-    for case, t in targets.items():
-        if t["gamma_ratio"] is None:
-            lines.append(f"- {case}: not comparable (a method has no valid run)")
-            continue
-        lines.append(f"- {case}: tip path CoDE {t['code_length_mm']:.1f} mm vs RRT* "
-                     f"{t['rrtstar_length_mm']:.1f} mm (CoDE shorter: {t['code_shorter']}); gamma CoDE "
-                     f"{t['code_gamma']:.2e} vs RRT* {t['rrtstar_gamma']:.2e} /mm, "
-                     f"ratio {t['gamma_ratio']:.1f} (>= 10: {t['ten_times_smoother']})")
-    lines += ["", f"**Verdict:** {verdict}", "",
+    for key, preset in CODE_ROWS.items():
+        for case, t in targets[key].items():
+            if t["gamma_ratio"] is None:
+                lines.append(f"- {preset} preset, {case}: not comparable (a method has no valid run)")
+                continue
+            lines.append(f"- {preset} preset, {case}: tip path CoDE {t['code_length_mm']:.1f} mm vs RRT* "
+                         f"{t['rrtstar_length_mm']:.1f} mm (CoDE shorter: {t['code_shorter']}); gamma CoDE "
+                         f"{t['code_gamma']:.2e} vs RRT* {t['rrtstar_gamma']:.2e} /mm, "
+                         f"ratio {t['gamma_ratio']:.1f} (>= 10: {t['ten_times_smoother']})")
+    lines += [""] + [f"**Verdict, {CODE_ROWS[k]} preset:** {v}" for k, v in verdict.items()] + ["",
               "The paper does not give its obstacles; the scenes are ours (see `tdcr-planner` built-in "
               "scenes case1-case3), so absolute numbers are not comparable, only the trends.", ""]
     return "\n".join(lines)
 
 
-def _targets(summary: dict) -> dict:
+def _targets(summary: dict, code_row: str = "code") -> dict:
     out = {}
     for case in ("case2", "case3"):
-        code, rrt = summary[case]["code"], summary[case]["rrtstar"]
+        code, rrt = summary[case][code_row], summary[case]["rrtstar"]
         shorter = ratio = None
         if code["length"] and rrt["length"]:
             shorter = code["length"]["mean"] < rrt["length"]["mean"]
@@ -204,17 +211,20 @@ def run(out_dir: Path, runs: int | None = None, quick: bool = False, progress=No
         scene = load_scene(case)
         for seed in range(runs):
             progress((ci * runs + seed) / total, f"{case} seed {seed} CoDE")
-            code = _run_code(robot, scene, seed, quick)
+            code = _run_code(robot, scene, seed, quick, "paper")
+            default = _run_code(robot, scene, seed, quick, "default")
             progress((ci * runs + seed + 0.5) / total, f"{case} seed {seed} RRT*")
-            fixed, same = _run_rrtstar(robot, scene, seed, budget, float(code.metrics["time_s"]))
-            for method, p in (("code", code), ("rrtstar", fixed), ("rrtstar_same_time", same)):
+            fixed, same = _run_rrtstar(robot, scene, seed, budget, float(default.metrics["time_s"]))
+            for method, p in (("code", code), ("code_default", default), ("rrtstar", fixed),
+                              ("rrtstar_same_time", same)):
                 plans[case][method].append(p)
                 p.save(out_dir / "plans" / f"{case}_{method}_seed{seed}.json")
     progress(1.0, "figures")
     summary = {c: {m: _summarise(plans[c][m]) for m in METHODS} for c in CASES}
     figures = []
     for case in CASES:
-        for method, label in (("rrtstar", "W-Space RRT*"), ("code", "CoDE")):
+        for method, label in (("rrtstar", "W-Space RRT*"), ("code", "CoDE, paper preset"),
+                              ("code_default", "CoDE, default preset")):
             p = _median_plan(plans[case][method])
             m = p.metrics
             title = (f"Figure 8: {label}, {case}, seed {p.seed} (median length of the valid runs)\n"
@@ -222,15 +232,16 @@ def run(out_dir: Path, runs: int | None = None, quick: bool = False, progress=No
                      f"{m['time_s']:.1f} s, min gap {m['min_clearance_mm']:.1f} mm"
                      + ("" if _valid(p) else ", NOT VALID"))
             figures.append(plot_plan(p, out_dir / f"fig8_{case}_{method}.png", title=title).name)
-    targets = _targets(summary)
-    verdict = _verdict(targets)
+    targets = {key: _targets(summary, key) for key in CODE_ROWS}
+    verdict = {key: _verdict(t) for key, t in targets.items()}
     per_run = {c: {m: [{"seed": p.seed, "valid": _valid(p), **p.metrics,
                         **({"exact": p.info.get("exact"), "invalid_reason": p.invalid_reason or ""}
                            if "exact" in p.info else {})}
                        for p in plans[c][m]] for m in METHODS} for c in CASES}
     paper = {c: {m: dict(zip([n for n, _ in _METRICS], v, strict=True)) for m, v in PAPER[c].items()}
              for c in CASES}
-    result = {"verdict": verdict, "targets": targets, "paper": paper, "ours": summary,
+    combined = " ".join(f"{CODE_ROWS[k].capitalize()} preset: {v}" for k, v in verdict.items())
+    result = {"verdict": combined, "verdicts": verdict, "targets": targets, "paper": paper, "ours": summary,
               "runs": runs, "quick": quick, "rrt_budget_s": budget, "spacing_mm": DEFAULT_SPACING_MM,
               "wall_time_s": time.perf_counter() - t_start, "figures": figures}
     write_json(out_dir / "table3.json", {**result, "per_run": per_run})

@@ -58,7 +58,8 @@ def _plans(robot, scene, seed: int, quick: bool, methods=("code", "rrtstar")) ->
 
     out = {}
     if "code" in methods:
-        out["code"] = plan(robot, scene, "code", rng=seed, preset="paper", **({"maxiter": 60} if quick else {}))
+        quick_options = {"maxiter": 60} if quick else {}
+        out["code"] = plan(robot, scene, "code", rng=seed, preset="paper", **quick_options)
     if "rrtstar" in methods:
         out["rrtstar"] = plan(robot, scene, "rrtstar", rng=seed, time_budget_s=3.0 if quick else 10.0)
     return out

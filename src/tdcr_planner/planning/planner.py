@@ -152,7 +152,7 @@ def _certified(problem: PlanningProblem, x: np.ndarray) -> tuple[Trajectory, Cer
     samples = problem.samples
     trajectory = problem.trajectory(x)
     cert = certify(problem.robot, problem.scene, trajectory.configurations)
-    tried = [samples]
+    tried, spent = [samples], cert.time_s
     for _ in range(2):
         if cert.collision_free:
             break
@@ -160,10 +160,11 @@ def _certified(problem: PlanningProblem, x: np.ndarray) -> tuple[Trajectory, Cer
         tried.append(samples)
         dense = problem.trajectory(x, samples=samples)
         dense_cert = certify(problem.robot, problem.scene, dense.configurations)
+        spent += dense_cert.time_s
         if dense_cert.min_clearance_mm > cert.min_clearance_mm:
             trajectory, cert = dense, dense_cert
     repair = {"samples_tried": tried, "samples": int(trajectory.configurations.shape[-2]),
-              "repaired": len(tried) > 1 and cert.collision_free}
+              "repaired": len(tried) > 1 and cert.collision_free, "certify_s": spent}
     return trajectory, cert, repair
 
 
@@ -322,6 +323,7 @@ def plan_evolutionary(robot, scene, method: str = "code", *, preset: str = "defa
         "ik_error_mm": float(best.trajectory.ik_error),
         "attempts": attempts,
         "repair": best.repair,
+        "certify_s": float(sum(a["repair"]["certify_s"] for a in attempts)),
         "settings": _settings_record(preset, settings, time_budget_s, best.problem.n_key),
     }
     return Plan.build(method, seed, robot, scene, best.problem.decode(best.x), best.trajectory.configurations,
