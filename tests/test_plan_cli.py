@@ -143,7 +143,7 @@ def test_plan_command_exit_3_for_a_plan_its_method_marked_invalid(case1_plan, tm
     (["--goal", "1,2"], "--goal must be 3 comma-separated finite numbers, got '1,2'"),
     (["--goal", "0,0,500"], "case1: goal [0.0, 0.0, 500.0] is not reachable by the robot"),
     (["--scene", "case7"], "case7: file not found"),
-    (["--iterations", "-1"], "--iterations must be >= 0, got -1"),
+    (["--iterations", "-1"], "--iterations must be >= 1, got -1"),
     (["--popsize", "2"], "--popsize must be >= 4, got 2"),
     (["--strategy", "best2exp"], "argument --strategy: invalid choice: 'best2exp'"),
     (["--mutation", "0"], "--mutation must be F > 0 or LO,HI with 0 < LO <= HI, got '0'"),
@@ -202,3 +202,40 @@ def test_plan_command_start_and_goal_override_the_scene(tmp_path, capsys):
     np.testing.assert_allclose(p.tip_path[0], [40, 60, 295], atol=1e-6)
     np.testing.assert_allclose(p.tip_path[-1], [95, 80, 235], atol=0.5)
     assert p.metrics["goal_error_mm"] < 0.5 and p.scene.n_obstacles == 3
+
+
+def test_default_preset_records_every_setting_and_honours_the_time_budget(tmp_path, capsys):
+    out = tmp_path / "plan.json"
+    assert main(["plan", "--scene", "case3", "--seed", "4", "--time-budget", "2.5", "--out", str(out)]) == 0
+    p = Plan.load(out)
+    s = p.info["settings"]
+    assert s["preset"] == "default" and s["time_budget_s"] == 2.5 and s["key_frames"] in (4, 6, 5, 8)
+    assert s["weights"]["depth"] > 0 and s["margin_mm"] > 0 and s["warm_starts"] > 0
+    assert p.metrics["collision_free"] and p.certificate["collision_free"]
+    assert p.metrics["min_clearance_mm"] == p.certificate["min_clearance_mm"] >= 2.0
+    # The search stops at the end of the generation under way when the budget runs out.
+    assert p.metrics["time_s"] < 2.5 + 1.0
+
+
+def test_presets_are_reproducible_by_seed():
+    from tdcr_planner import Robot
+
+    robot, scene = Robot.default(), load_scene("case2")
+    for preset in ("paper", "default"):
+        a, b = (plan(robot, scene, "code", rng=5, preset=preset, maxiter=20) for _ in range(2))
+        np.testing.assert_array_equal(a.configurations, b.configurations)
+        assert a.info["settings"]["preset"] == preset
+        assert [at["fitness"] for at in a.info["attempts"]] == [at["fitness"] for at in b.info["attempts"]]
+
+
+def test_unknown_preset_and_options_are_refused(tmp_path, capsys):
+    from tdcr_planner import Robot
+
+    with pytest.raises(ValueError, match=r"unknown preset 'fast' \(valid: paper, default\)"):
+        plan(Robot.default(), load_scene("case1"), "code", preset="fast")
+    with pytest.raises(TypeError, match="unknown option 'generations' of code"):
+        plan(Robot.default(), load_scene("case1"), "code", generations=3)
+    assert main(["plan", "--scene", "case1", "--preset", "fast", "--out", str(tmp_path / "p.json")]) == 2
+    assert "unknown --preset 'fast' (valid: paper, default)" in capsys.readouterr().err
+    assert main(["plan", "--scene", "case1", "--iterations", "0", "--out", str(tmp_path / "p.json")]) == 2
+    assert "--iterations must be >= 1, got 0" in capsys.readouterr().err

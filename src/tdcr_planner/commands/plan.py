@@ -46,7 +46,8 @@ def register(sub) -> None:
     p.add_argument("--key-frames", type=int, default=None, metavar="N",
                    help="key frames of code/de, start and goal included (default: 6)")
     p.add_argument("--time-budget", type=float, default=None, metavar="S",
-                   help="search time of rrtstar, s (default: 10)")
+                   help="wall time of the search, s (code/de default preset: 5, restarts stop when it "
+                   "runs out; paper preset: none; rrtstar: 10)")
     p.add_argument("--out", type=Path, required=True, help="plan file to write (JSON)")
     p.add_argument("--plot", type=Path, default=None, help="also write the plan figure (PNG)")
     add_robot_option(p)
@@ -107,9 +108,7 @@ def run(args) -> int:
     if args.method not in METHODS:
         raise CliError(f"unknown method {args.method!r} (valid: {', '.join(sorted(METHODS))})")
     options = _evolution_options(args)
-    if args.time_budget is not None:
-        if args.method != "rrtstar":
-            raise CliError(f"--time-budget applies to rrtstar only, not {args.method}")
+    if args.time_budget is not None:  # every registered method takes one
         if not 0 < args.time_budget < float("inf"):
             raise CliError(f"--time-budget must be a finite number > 0 s, got {args.time_budget}")
         options["time_budget_s"] = args.time_budget
@@ -137,8 +136,9 @@ def run(args) -> int:
     print(json.dumps(to_jsonable({"wrote": written, "method": result.method, "seed": seed,
                                   "scene": scene.name, **m})))
     if not m["collision_free"]:
-        print(f"tdcr-planner: no collision-free plan found (min clearance {m['min_clearance_mm']:.2f} mm, "
-              f"required {scene.clearance:g} mm); the plan was written anyway", file=sys.stderr)
+        print(f"tdcr-planner: no collision-free plan found (certified min clearance "
+              f"{m['min_clearance_mm']:.2f} mm over the whole motion, required {scene.clearance:g} mm); "
+              "the plan was written anyway", file=sys.stderr)
         return EXIT_NOT_COLLISION_FREE
     if not result.valid:  # rrtstar: no exact path, or its IK continuation failed
         print(f"tdcr-planner: the {result.method} plan is not valid ({result.invalid_reason}); "

@@ -20,7 +20,8 @@ presets (:data:`PRESETS`) set every option:
   a 1 mm search margin above the clearance at the samples, warm starts
   (straight bending-vector motions from the start to the scene's goal IK
   solutions, the cheapest of them seed the initial population), restarts
-  until a certified plan is found or the time budget (5 s) runs out. (A
+  until a certified plan is found or the time budget (5 s) runs out, each
+  search stopped once its best cost gains under 0.1 % in 40 generations. (A
   final local polish was measured and left out: scipy's Powell made plans
   worse on this discontinuous cost, Nelder-Mead shortened them by under 1 %
   for 7 s.)
@@ -66,12 +67,14 @@ PRESETS: dict[str, dict[str, Any]] = {
               "maxiter": TABLE1["maxiter"], "key_frames": 6, "samples": DEFAULT_SAMPLES,
               "penalty_per": "obstacle", "strategy": "rand1bin",
               "weights": CostWeights(TABLE1["eta"], TABLE1["angle"], TABLE1["penalty"]),
-              "margin_mm": 0.0, "warm_starts": 0, "time_budget_s": None, "restart_key_frames": ()},
+              "margin_mm": 0.0, "warm_starts": 0, "time_budget_s": None, "restart_key_frames": (),
+              "patience": None},
     "default": {"popsize": None, "mutation": 0.5, "recombination": TABLE1["recombination"],
                 "maxiter": TABLE1["maxiter"], "key_frames": 4, "samples": DEFAULT_SAMPLES,
                 "penalty_per": "obstacle", "strategy": "rand1bin",
                 "weights": CostWeights(TABLE1["eta"], TABLE1["angle"], TABLE1["penalty"], depth=20.0),
-                "margin_mm": 1.0, "warm_starts": 8, "time_budget_s": 5.0, "restart_key_frames": (6, 5, 8)},
+                "margin_mm": 1.0, "warm_starts": 8, "time_budget_s": 5.0, "restart_key_frames": (6, 5, 8),
+                "patience": 40},
 }
 
 METHODS: dict[str, str] = {
@@ -234,7 +237,10 @@ def plan_evolutionary(robot, scene, method: str = "code", *, preset: str = "defa
     time_budget_s : float, optional
         Wall time for the searches, s (the default preset: 5 s; the paper
         preset: none, one full search). Restarts stop when it runs out; the
-        search under way stops at the end of its generation.
+        search under way stops at the end of its generation. Same seed, same
+        plan, unless the budget is what ended a search (as for RRT*: a
+        wall-clock limit depends on the machine); a budget the searches do
+        not reach, or the paper preset, makes a run repeatable.
     callback : callable, optional
         ``callback(intermediate_result) -> bool`` of the solver; True stops early.
     **options
@@ -246,7 +252,8 @@ def plan_evolutionary(robot, scene, method: str = "code", *, preset: str = "defa
         ({"obstacle", "configuration"}), ``strategy`` ({"rand1bin",
         "best1bin"}), ``margin_mm`` (search margin above the clearance),
         ``warm_starts`` (how many straight-motion seeds), ``restart_key_frames``
-        (key-frame counts of the restarts).
+        (key-frame counts of the restarts), ``patience`` (stop a search whose
+        best cost improved by under 0.1 % in that many generations; None: never).
 
     Returns
     -------
@@ -299,7 +306,7 @@ def plan_evolutionary(robot, scene, method: str = "code", *, preset: str = "defa
                 progress(min(frac, 1.0), f"search {done + 1}, generation {res.nit}, best {res.fun:.1f}")
             if callback is not None and callback(res):
                 stopped.append(True)
-            return bool(stopped)
+            return bool(stopped) or _converged(res.history, settings["patience"])
 
         res = _search(problem, method, settings, rng, x0 if len(x0) else None, deadline, report)
         evaluations += res.nfev + len(x0)
@@ -329,6 +336,18 @@ def plan_evolutionary(robot, scene, method: str = "code", *, preset: str = "defa
     return Plan.build(method, seed, robot, scene, best.problem.decode(best.x), best.trajectory.configurations,
                       fitness=best.fitness, time_s=time.perf_counter() - t0, evaluations=evaluations,
                       history=res.history, info=info, certificate=best.certificate)
+
+
+def _converged(history: np.ndarray, patience: int | None, rel_tol: float = 1e-3) -> bool:
+    """Whether the best cost gained under ``rel_tol`` (relative) in the last ``patience`` generations.
+
+    DE's last generations polish a settled path by fractions of a millimetre;
+    the default preset spends that time on a restart instead, when one is needed.
+    """
+    if patience is None or len(history) <= patience:
+        return False
+    old, new = history[-patience - 1], history[-1]
+    return bool(np.isfinite(old) and old - new <= rel_tol * abs(old))
 
 
 def _settings_record(preset: str, settings: dict[str, Any], time_budget_s, key_frames: int) -> dict[str, Any]:
