@@ -22,7 +22,8 @@ from tdcr_planner.scene import load_scene
 SCENES = ("case1", "case2", "case3")
 SEEDS = range(3)
 #: plan() options of each setting compared.
-SETTINGS = {"table1": {}, "f05": {"mutation": 0.5}, "key_frames_4": {"key_frames": 4}}
+SETTINGS = {"table1": {"preset": "paper"}, "f05": {"preset": "paper", "mutation": 0.5},
+            "key_frames_4": {"preset": "paper", "key_frames": 4}, "default": {"preset": "default"}}
 
 
 def main() -> None:

@@ -98,7 +98,7 @@ def main() -> None:
                                         for name in SETTINGS}
     plans = []
     for seed in SEEDS:
-        p = plan(robot, scene, "code", rng=seed)
+        p = plan(robot, scene, "code", rng=seed, preset="paper")
         search_s = p.info["solver"]["timings"]["total_s"]
         plans.append((p.metrics["time_s"], search_s, p.metrics["collision_free"]))
     p = np.array(plans, float)
