@@ -2,7 +2,8 @@
 
 For each built-in scene and seeds 0-2: whole ``plan()`` calls with Table 1
 (F = 1, N = 6 key frames), with F = 0.5 (``--mutation 0.5``), and with N = 4
-key frames (``--key-frames 4``), everything else Table 1, the same budget.
+key frames (``--key-frames 4``), everything else Table 1, the same budget; and
+the default preset (its own settings and time budget).
 Prints one JSON line with the means of the plan metrics of each (tip path
 length mm, curvature std gamma 1/mm, fitness) and how many plans were
 collision-free. (Fitness is comparable between settings of equal N only: the
