@@ -1,4 +1,4 @@
-"""Reading TOML files with errors that name the file and key (shared by robot and scene)."""
+"""Reading TOML files with errors that name the file and key, and writing TOML values (robot and scene)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from typing import Any
 
 from .errors import ConfigError
 
-__all__ = ["load_toml", "check_header", "take_number", "check_no_unknown", "take_vector"]
+__all__ = ["load_toml", "check_header", "take_number", "check_no_unknown", "take_vector", "toml_value"]
 
 
 def load_toml(path: str | Path) -> dict[str, Any]:
@@ -80,3 +80,27 @@ def check_no_unknown(table: dict, allowed: set[str], where: str) -> None:
         raise ConfigError(
             f"{where}: unknown key {unknown[0]!r} (allowed: {', '.join(sorted(allowed))})"
         )
+
+
+# TOML basic strings must escape the quote, the backslash and control characters; the short forms
+# where TOML has them, \uXXXX otherwise (a description with a newline stays one valid line).
+_STRING_ESCAPES = {'"': '\\"', "\\": "\\\\", "\b": "\\b", "\t": "\\t", "\n": "\\n", "\f": "\\f",
+                   "\r": "\\r"}
+
+
+def toml_value(v: Any) -> str:
+    """``v`` (bool, int, float, str or a list of them, nested) as a TOML value.
+
+    Floats are written with ``repr`` so that reading the file back gives the
+    same float exactly (``inf`` and ``nan`` are TOML too).
+    """
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int | float):
+        return repr(float(v)) if isinstance(v, float) else str(v)
+    if isinstance(v, str):
+        return '"' + "".join(_STRING_ESCAPES.get(ch, f"\\u{ord(ch):04x}" if ord(ch) < 0x20 or ord(ch) == 0x7F
+                                                  else ch) for ch in v) + '"'
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {type(v).__name__} to TOML")

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from . import kinematics as kin
-from ._toml import check_header, check_no_unknown, load_toml, take_number
+from ._toml import check_header, check_no_unknown, load_toml, take_number, toml_value
 from .errors import ConfigError
 
 __all__ = ["Robot", "PAPER_START", "PAPER_GOAL"]
@@ -136,7 +136,7 @@ class Robot:
         for name, table in self.to_dict().items():
             if isinstance(table, dict):
                 lines.append(f"\n[{name}]")
-                lines.extend(f"{k} = {_toml_value(v)}" for k, v in table.items())
+                lines.extend(f"{k} = {toml_value(v)}" for k, v in table.items())
         return "\n".join(lines) + "\n"
 
     # -------------------------------------------------------------- geometry
@@ -322,14 +322,3 @@ class Robot:
 
         return inverse(self, tip, mid, **options)
 
-
-def _toml_value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int | float):
-        return repr(float(v)) if isinstance(v, float) else str(v)
-    if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(v, list | tuple):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    raise TypeError(f"cannot write {type(v).__name__} to TOML")

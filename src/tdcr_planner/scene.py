@@ -5,6 +5,7 @@ File format (``format = "tdcr-scene"``, ``version = 1``), lengths in mm::
     clearance = 2.0                 # epsilon: free distance required between body surface and obstacle
     start = [x, y, z]               # optional tip start (or start_configuration = [5 values])
     goal = [x, y, z]                # optional tip goal
+    certificate_motion = [[5 values], [5 values], ...]   # optional: a certified start-to-goal motion
     [[obstacle]]
     type = "sphere"
     center = [x, y, z]
@@ -17,6 +18,15 @@ configuration to an obstacle is ``|c - closest backbone point| - d/2 - R``:
 the free gap between body surface and obstacle surface; it is below the
 scene's ``clearance`` when the configuration violates the margin and negative
 when the body intersects the obstacle.
+
+``certificate_motion`` (optional, at least 2 rows of theta1, phi1, theta2,
+phi2, z_T in rad, rad, rad, rad, mm) is written by the scene generator
+(:mod:`tdcr_planner.scene_gen`): a motion from the scene's start to its goal,
+executed with actuation interpolated linearly between rows (linear in the
+bending vectors, :mod:`tdcr_planner.planning.certify`), whose continuous
+clearance was certified when the scene was made. It proves that the scene is
+feasible; it is evidence for checking that, not a hint: planners must not read
+it.
 """
 
 from __future__ import annotations
@@ -28,14 +38,14 @@ from typing import Any
 
 import numpy as np
 
-from ._toml import check_header, check_no_unknown, load_toml, take_number, take_vector
+from ._toml import check_header, check_no_unknown, load_toml, take_number, take_vector, toml_value
 from .errors import ConfigError, UnreachableError
 
 __all__ = ["Scene", "Clearance", "load_scene", "capsule_clearance", "capsule_gaps", "BUILTIN_SCENES"]
 
 BUILTIN_SCENES = ("case1", "case2", "case3")
 _TOP_KEYS = {"format", "version", "name", "description", "clearance", "start",
-             "start_configuration", "goal", "obstacle"}
+             "start_configuration", "goal", "certificate_motion", "obstacle"}
 
 
 @dataclass
@@ -150,6 +160,12 @@ class Scene:
         Tip start and goal, mm.
     start_configuration : ndarray (5,) or None
         Start configuration; takes precedence over ``start`` when given.
+    certificate_motion : ndarray (n, 5) or None
+        A motion from the start to the goal (n >= 2 configurations; rad, rad,
+        rad, rad, mm) whose continuous clearance was certified when the scene
+        was generated (:func:`tdcr_planner.planning.certify.certify`, actuation
+        linear between rows). For verifying that the scene is feasible only:
+        planners must not read it.
     """
 
     centers: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
@@ -158,6 +174,7 @@ class Scene:
     start: np.ndarray | None = None
     goal: np.ndarray | None = None
     start_configuration: np.ndarray | None = None
+    certificate_motion: np.ndarray | None = None
     name: str = "scene"
     description: str = ""
     source: str = "<scene>"
@@ -175,6 +192,12 @@ class Scene:
                 setattr(self, name, np.asarray(v, dtype=float).reshape(3))
         if self.start_configuration is not None:
             self.start_configuration = np.asarray(self.start_configuration, dtype=float).reshape(5)
+        if self.certificate_motion is not None:
+            motion = np.asarray(self.certificate_motion, dtype=float)
+            if motion.ndim != 2 or motion.shape[1] != 5 or len(motion) < 2 or not np.all(np.isfinite(motion)):
+                raise ConfigError(f"{self.source}: certificate_motion must be at least 2 rows of 5 finite "
+                                  f"numbers (theta1, phi1, theta2, phi2, z_T), got shape {motion.shape}")
+            self.certificate_motion = motion
 
     @property
     def n_obstacles(self) -> int:
@@ -199,6 +222,7 @@ class Scene:
             vectors[key] = None if key not in data else np.array(take_vector(data, key, where, n))
         if vectors["start"] is not None and vectors["start_configuration"] is not None:
             raise ConfigError(f"{where}: give start or start_configuration, not both")
+        motion = _take_motion(data, "certificate_motion", where) if "certificate_motion" in data else None
         obstacles = data.get("obstacle", [])
         if not isinstance(obstacles, list):
             raise ConfigError(f"{where}: obstacle must be an array of tables ([[obstacle]])")
@@ -220,7 +244,7 @@ class Scene:
         return cls(
             centers=np.array(centers).reshape(-1, 3), radii=np.array(radii), clearance=clearance,
             start=vectors["start"], goal=vectors["goal"],
-            start_configuration=vectors["start_configuration"],
+            start_configuration=vectors["start_configuration"], certificate_motion=motion,
             name=data.get("name", name), description=data.get("description", ""), source=where,
         )
 
@@ -245,21 +269,57 @@ class Scene:
             v = getattr(self, key)
             if v is not None:
                 out[key] = [float(x) for x in v]
+        if self.certificate_motion is not None:
+            out["certificate_motion"] = [[float(x) for x in row] for row in self.certificate_motion]
         out["obstacle"] = [
             {"type": "sphere", "center": [float(x) for x in c], "radius": float(r)}
             for c, r in zip(self.centers, self.radii, strict=True)
         ]
         return out
 
+    def to_toml(self) -> str:
+        """The scene as ``tdcr-scene`` TOML text; :meth:`from_toml` reads it back to the same scene.
+
+        Floats are written with ``repr``, so every number reads back exactly.
+        """
+        data = self.to_dict()
+        lines = []
+        for key, value in data.items():
+            if key == "obstacle":
+                continue
+            if key == "certificate_motion":  # one configuration per line: readable, and still TOML
+                lines.append(f"{key} = [")
+                lines.extend(f"    {toml_value(row)}," for row in value)
+                lines.append("]")
+            else:
+                lines.append(f"{key} = {toml_value(value)}")
+        for ob in data["obstacle"]:
+            lines.append("\n[[obstacle]]")
+            lines.extend(f"{k} = {toml_value(v)}" for k, v in ob.items())
+        return "\n".join(lines) + "\n"
+
     def with_endpoints(self, start=None, goal=None) -> Scene:
-        """A copy with the tip start and/or goal replaced (None keeps the scene's)."""
+        """A copy with the tip start and/or goal replaced (None keeps the scene's).
+
+        ``certificate_motion`` is kept only when the endpoints stay what they
+        were: a motion to the old goal, or from the old start, proves nothing
+        about the new ones.
+        """
         import copy
 
         out = copy.copy(self)
         if start is not None:
-            out.start, out.start_configuration = np.asarray(start, float).reshape(3), None
+            start = np.asarray(start, float).reshape(3)
+            # A tip start replaces a start configuration even at the same tip: IK resolves it anew.
+            same = self.start is not None and np.array_equal(start, self.start)
+            if self.start_configuration is not None or not same:
+                out.certificate_motion = None
+            out.start, out.start_configuration = start, None
         if goal is not None:
-            out.goal = np.asarray(goal, float).reshape(3)
+            goal = np.asarray(goal, float).reshape(3)
+            if self.goal is None or not np.array_equal(goal, self.goal):
+                out.certificate_motion = None
+            out.goal = goal
         return out
 
     # -------------------------------------------------------------- queries
@@ -352,6 +412,17 @@ class Scene:
                 raise UnreachableError(f"{self.source}: the goal {self.goal.tolist()} lies inside obstacle "
                                        f"{k} (the tip's surface would be {-tip_gap[k]:.2f} mm inside it)")
         return q0, goal_q
+
+
+def _take_motion(data: dict, key: str, where: str) -> np.ndarray:
+    """``data[key]`` as an (n, 5) array of finite numbers, n >= 2; ConfigError naming the key and row."""
+    rows = data[key]
+    if not isinstance(rows, list) or len(rows) < 2:
+        got = f"{len(rows)} row(s)" if isinstance(rows, list) else repr(rows)
+        raise ConfigError(f"{where}: {key} must be a list of at least 2 configurations [theta1, phi1, "
+                          f"theta2, phi2, z_T], got {got}")
+    return np.array([take_vector({f"{key}[{i}]": row}, f"{key}[{i}]", where, 5)
+                     for i, row in enumerate(rows)])
 
 
 def load_scene(name_or_path: str | Path) -> Scene:

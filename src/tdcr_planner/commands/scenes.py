@@ -1,0 +1,60 @@
+"""``tdcr-planner scenes``: generate random scenes that are feasible by construction, one TOML file each."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+from ..cli import CliError, add_robot_option, load_robot
+
+#: Exit code when the family cannot be generated for the robot (too small for the clearance asked).
+EXIT_NOT_GENERATED = 3
+
+
+def register(sub) -> None:
+    from ..scene_gen import FAMILIES
+
+    p = sub.add_parser("scenes", help="generate random scenes feasible by construction (TOML files)")
+    p.add_argument("--family", required=True, metavar="|".join(FAMILIES),
+                   help="how the spheres are placed: "
+                        + ", ".join(f"{name} ({k} spheres)" for name, k in FAMILIES.items()))
+    p.add_argument("--count", type=int, required=True, metavar="N", help="number of scenes (>= 1)")
+    p.add_argument("--seed", type=int, required=True, metavar="S",
+                   help="seed (the same seed gives the same scenes)")
+    add_robot_option(p)
+    p.add_argument("--obstacles", type=int, default=None, metavar="K",
+                   help="spheres per scene (default: the family's)")
+    p.add_argument("--clearance", type=float, default=2.0, metavar="MM",
+                   help="the scenes' required clearance, mm (default 2)")
+    p.add_argument("--out", type=Path, required=True, metavar="DIR",
+                   help="folder to write <name>.toml into (created if missing)")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from ..scene_gen import FAMILIES, generate_scenes, write_scene_toml
+
+    if args.family not in FAMILIES:
+        raise CliError(f"--family must be one of {', '.join(FAMILIES)}, got {args.family!r}")
+    if args.count < 1:
+        raise CliError(f"--count must be >= 1, got {args.count}")
+    if args.obstacles is not None and args.obstacles < 0:
+        raise CliError(f"--obstacles must be >= 0, got {args.obstacles}")
+    if not (math.isfinite(args.clearance) and args.clearance >= 0):
+        raise CliError(f"--clearance must be a finite number >= 0 mm, got {args.clearance:g}")
+    if args.out.exists() and not args.out.is_dir():
+        raise CliError(f"--out {args.out} is a file, not a folder")
+    robot = load_robot(args.robot)  # before the work: a bad robot file is refused at once
+    try:
+        scenes = generate_scenes(robot, args.family, args.count, rng=args.seed, obstacles=args.obstacles,
+                                 clearance=args.clearance)
+    except RuntimeError as exc:
+        raise CliError(str(exc), code=EXIT_NOT_GENERATED) from None
+    # Written only once every scene exists: a failed set leaves no partial folder behind.
+    created = not args.out.exists()
+    files = [str(write_scene_toml(scene, args.out / f"{scene.name}.toml")) for scene in scenes]
+    print(json.dumps({"family": args.family, "seed": args.seed, "count": len(files),
+                      "obstacles": scenes[0].n_obstacles, "clearance_mm": args.clearance,
+                      "out": str(args.out), "created_out": created, "files": files}))
+    return 0
