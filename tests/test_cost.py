@@ -154,3 +154,14 @@ def test_weights_and_bad_settings(problem, robot):
         PlanningProblem(*args, samples=5)
     with pytest.raises(ValueError, match=r"unknown penalty mode 'x'"):
         PlanningProblem(*args, penalty_per="x")
+
+
+def test_curvature_spread_is_zero_on_a_circle_and_weighted_into_the_cost():
+    from tdcr_planner.planning.cost import tip_curvature_spread
+
+    a = np.linspace(0, 2.0, 31)
+    circle = np.stack([40 * np.cos(a), 40 * np.sin(a), np.zeros_like(a)], axis=-1)
+    kink = circle.copy()
+    kink[15] += [3.0, 0.0, 0.0]
+    spread = tip_curvature_spread(np.stack([circle, kink]))
+    assert spread.shape == (2,) and spread[0] == pytest.approx(0.0, abs=1e-12) and spread[1] > 0.01

@@ -19,7 +19,10 @@
   ``w_depth`` per mm of the deepest violation of each obstacle
   (:attr:`CostWeights.depth`), so that among colliding sequences the search
   prefers the shallower ones and finds its way out (the binary P is flat
-  inside a violation); and the search may demand a margin above epsilon
+  inside a violation); ``w_kappa`` times the spread of the dense tip path's
+  curvature (:func:`tip_curvature_spread`, :attr:`CostWeights.curvature`)
+  rewards the smooth paths the paper's gamma metric measures; and the
+  search may demand a margin above epsilon
   (``margin_mm``) so that the motion *between* the dense samples, which the
   certificate judges (:mod:`~tdcr_planner.planning.certify`), keeps epsilon.
 
@@ -33,23 +36,26 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..scene import capsule_gaps
+from .metrics import discrete_curvature
 from .trajectory import DEFAULT_KEY_FRAMES, DEFAULT_SAMPLES, GoalFrames, MidTipTable, Trajectory, continuise
 
 __all__ = ["CostWeights", "CostTerms", "PlanningProblem", "path_length_term", "uniformity_term",
-           "turning_term", "collision_penalty"]
+           "turning_term", "collision_penalty", "tip_curvature_spread"]
 
 @dataclass(frozen=True)
 class CostWeights:
     """Weights of eq. (20) and the penalty of eq. (21); defaults are the paper's Table 1.
 
     ``depth`` (per mm, 0 in the paper) grades the penalty by the depth of each
-    obstacle's deepest violation (:func:`collision_penalty`).
+    obstacle's deepest violation (:func:`collision_penalty`); ``curvature``
+    (mm, 0 in the paper) weighs :func:`tip_curvature_spread`.
     """
 
     eta: float = 10.0
     angle: float = 5.0
     penalty: float = 50.0
     depth: float = 0.0
+    curvature: float = 0.0
 
 
 def path_length_term(tip_path) -> np.ndarray:
@@ -83,6 +89,15 @@ def turning_term(mid_keys) -> np.ndarray:
     cross = np.linalg.norm(np.cross(a, b), axis=-1)
     dot = np.einsum("...i,...i->...", a, b)
     return np.arctan2(cross, dot).sum(axis=-1)  # atan2 is exact near 0 and pi, unlike arccos
+
+
+def tip_curvature_spread(tip_path) -> np.ndarray:
+    """Std of the Menger curvature of consecutive dense tip positions, (..., M, 3) -> (...), 1/mm.
+
+    The cheap in-search counterpart of the gamma metric (eq. 44), which
+    resamples a spline first.
+    """
+    return discrete_curvature(tip_path).std(axis=-1)
 
 
 def collision_penalty(gaps, clearance: float, penalty: float, per: str = "obstacle",
@@ -255,6 +270,8 @@ class PlanningProblem:
         else:
             coll, min_gap = np.zeros(batch), np.full(batch, np.inf)
         total = length + w.eta * unif + w.angle * turn + coll
+        if w.curvature:
+            total = total + w.curvature * tip_curvature_spread(body[..., -1, :])
         return CostTerms(length, unif, turn, coll, total, min_gap)
 
     def terms(self, x, exact: bool = False, samples: int | None = None) -> CostTerms:

@@ -65,10 +65,13 @@ def resample_path(points, spacing: float = DEFAULT_SPACING_MM, kind: str = "line
 
 
 def discrete_curvature(points) -> np.ndarray:
-    """Menger curvature ``4 area / (|a| |b| |c|)`` of consecutive triples, (M - 2,), 1/mm."""
+    """Menger curvature ``4 area / (|a| |b| |c|)`` of consecutive triples, (..., M, 3) -> (..., M - 2), 1/mm.
+
+    Coincident points count as straight (0).
+    """
     p = np.asarray(points, dtype=float)
-    a, b = p[1:-1] - p[:-2], p[2:] - p[1:-1]
-    c = p[2:] - p[:-2]
+    a, b = p[..., 1:-1, :] - p[..., :-2, :], p[..., 2:, :] - p[..., 1:-1, :]
+    c = p[..., 2:, :] - p[..., :-2, :]
     cross = np.linalg.norm(np.cross(a, b), axis=-1)  # = 2 * triangle area
     denom = np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1) * np.linalg.norm(c, axis=-1)
     return np.where(denom > 0, 2.0 * cross / np.where(denom > 0, denom, 1.0), 0.0)

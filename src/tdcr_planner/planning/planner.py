@@ -17,6 +17,8 @@ presets (:data:`PRESETS`) set every option:
 * ``"default"``: what the success benchmark (``benchmarks/bench_success.py``)
   measured to work: N = 4 key frames (then 6, 5 and 8 on restarts), F = 0.5,
   a graded penalty (P plus 20 per mm of each obstacle's deepest violation),
+  a smoothness term (2000 mm times the std of the dense tip path's curvature:
+  case 3's gamma 0.020 -> 0.005 /mm for 8 % more length),
   a 1 mm search margin above the clearance at the samples, warm starts
   (straight bending-vector motions from the start to the scene's goal IK
   solutions, the cheapest of them seed the initial population), restarts
@@ -72,7 +74,8 @@ PRESETS: dict[str, dict[str, Any]] = {
     "default": {"popsize": None, "mutation": 0.5, "recombination": TABLE1["recombination"],
                 "maxiter": TABLE1["maxiter"], "key_frames": 4, "samples": DEFAULT_SAMPLES,
                 "penalty_per": "obstacle", "strategy": "rand1bin",
-                "weights": CostWeights(TABLE1["eta"], TABLE1["angle"], TABLE1["penalty"], depth=20.0),
+                "weights": CostWeights(TABLE1["eta"], TABLE1["angle"], TABLE1["penalty"], depth=20.0,
+                                       curvature=2000.0),
                 "margin_mm": 1.0, "warm_starts": 8, "time_budget_s": 5.0, "restart_key_frames": (6, 5, 8),
                 "patience": 40},
 }
@@ -81,6 +84,13 @@ METHODS: dict[str, str] = {
     "code": "tdcr_planner.planning.planner:plan_code",
     "de": "tdcr_planner.planning.planner:plan_de",
     "rrtstar": "tdcr_planner.planning.rrtstar:plan_rrtstar",
+    "informedrrtstar": "tdcr_planner.planning.ompl_planners:plan_informedrrtstar",
+    "sorrtstar": "tdcr_planner.planning.ompl_planners:plan_sorrtstar",
+    "bitstar": "tdcr_planner.planning.ompl_planners:plan_bitstar",
+    "prmstar": "tdcr_planner.planning.ompl_planners:plan_prmstar",
+    "fmt": "tdcr_planner.planning.ompl_planners:plan_fmt",
+    "bfmt": "tdcr_planner.planning.ompl_planners:plan_bfmt",
+    "aorrtc": "tdcr_planner.planning.ompl_planners:plan_aorrtc",
 }
 
 
@@ -356,7 +366,8 @@ def _settings_record(preset: str, settings: dict[str, Any], time_budget_s, key_f
     out = {k: v for k, v in settings.items() if k not in ("weights", "time_budget_s")}
     out.update({"preset": preset, "key_frames": key_frames, "initial_key_frames": settings["key_frames"],
                 "restart_key_frames": list(settings["restart_key_frames"]), "time_budget_s": time_budget_s,
-                "weights": {"eta": w.eta, "angle": w.angle, "penalty": w.penalty, "depth": w.depth}})
+                "weights": {"eta": w.eta, "angle": w.angle, "penalty": w.penalty, "depth": w.depth,
+                            "curvature": w.curvature}})
     return out
 
 
