@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 
@@ -13,8 +14,11 @@ from tdcr_planner import PAPER_GOAL, PAPER_START, Robot
 from tdcr_planner.io import to_jsonable
 from tdcr_planner.planning.plan import Plan
 from tdcr_planner.planning.rrtstar import (
+    DEFAULTS,
+    REFERENCE_LENGTH_MM,
     RRTStarResult,
     plan_from_result,
+    scaled_defaults,
     solve_rrtstar,
     track_tip_path,
     workspace_bounds,
@@ -114,8 +118,10 @@ def test_colliding_path_is_reported_not_hidden():
     plan = plan_from_result(ROBOT, scene, fake)
     assert not plan.metrics["collision_free"]
     assert plan.info["valid"] is False
-    assert plan.info["invalid_reason"] == "the recomputed configurations collide"
-    assert not plan.valid and plan.invalid_reason == "the recomputed configurations collide"
+    reason = f"certified clearance {plan.metrics['min_clearance_mm']:.2f} mm below the required 2 mm"
+    assert plan.metrics["min_clearance_mm"] < 0 and plan.certificate["collision_free"] is False
+    assert plan.info["invalid_reason"] == reason
+    assert not plan.valid and plan.invalid_reason == reason
     back = Plan.from_dict(json.loads(json.dumps(to_jsonable(plan.to_dict()))))
     assert not back.valid and back.invalid_reason == plan.invalid_reason
 
@@ -210,6 +216,7 @@ def test_cli_plan_rrtstar_writes_a_checked_plan_file(tmp_path, capsys):
     assert plan.method == "rrtstar" and plan.seed == 7
     assert plan.info["exact"] is True and plan.info["valid"] is True
     assert plan.info["time_budget_s"] == 6.0
+    assert plan.info["settings"]["range_mm"] == 10.0 and plan.info["settings"]["margin_mm"] == 50.0
     assert '"method": "rrtstar"' in captured.out
 
 
@@ -224,14 +231,62 @@ def test_cli_plan_rrtstar_without_exact_path_exits_3_and_says_why(tmp_path, caps
                "--time-budget", "0.5", "--out", str(out)])
     err = capsys.readouterr().err
     assert rc == 3
-    assert err == ("tdcr-planner: the rrtstar plan is not valid (no exact solution); "
+    plan = Plan.load(out)  # written anyway
+    assert plan.info["exact"] is False and plan.info["valid"] is False
+    gap = float(np.linalg.norm(plan.tip_path[-1] - PAPER_GOAL))
+    assert gap > 0.5 and plan.metrics["goal_error_mm"] == pytest.approx(gap)
+    assert plan.invalid_reason.startswith(f"goal not reached ({gap:.1f} mm)")
+    assert err == (f"tdcr-planner: the rrtstar plan is not valid ({plan.invalid_reason}); "
                    "the plan was written anyway\n")
-    plan = Plan.load(out)
-    assert plan.info["exact"] is False and plan.metrics["goal_error_mm"] > 0.5
+
+
+def test_goal_not_reached_within_the_iterations_is_invalid_with_its_distance():
+    scene = one_obstacle_scene()
+    result = solve_rrtstar(ROBOT, scene, rng=3, time_budget_s=60.0, max_iterations=10)
+    assert not result.exact and result.nit == 10
+    plan = plan_from_result(ROBOT, scene, result, seed=3)
+    gap = float(np.linalg.norm(plan.tip_path[-1] - scene.goal))
+    assert gap > 10.0  # ten 10 mm steps cannot cover the 80 mm to the goal around the sphere
+    assert not plan.valid and plan.info["valid"] is False
+    assert re.fullmatch(r"goal not reached \(\d+\.\d mm\)", plan.invalid_reason), plan.invalid_reason
+    assert plan.invalid_reason == f"goal not reached ({gap:.1f} mm)"  # collision-free and followed
+
+
+def test_reference_length_is_the_default_robots():
+    assert ROBOT.total_length == REFERENCE_LENGTH_MM
+    assert scaled_defaults(ROBOT) == DEFAULTS  # the default robot's numbers, to the bit
+
+
+def _doubled(robot: Robot) -> Robot:
+    """The robot with every length twice as long (angles and rates as they were)."""
+    return Robot(base_length=2 * robot.base_length, segment1_length=2 * robot.segment1_length,
+                 link_length=2 * robot.link_length, segment2_length=2 * robot.segment2_length,
+                 tip_length=2 * robot.tip_length, outer_diameter=2 * robot.outer_diameter,
+                 tendon_radius=2 * robot.tendon_radius, bend_max=robot.bend_max, z_min=2 * robot.z_min,
+                 z_max=2 * robot.z_max)
+
+
+def test_defaults_scale_with_the_robot_and_explicit_options_override():
+    big = _doubled(ROBOT)
+    scene = Scene(start_configuration=Q_START, goal=big.tip_position(Q_START + [0.1, 0.0, 0.1, 0.0, 5.0]))
+    d = scaled_defaults(big)
+    assert (d["range_mm"], d["step_mm"], d["margin_mm"]) == (20.0, 4.0, 100.0)
+    assert d["goal_threshold_mm"] == 0.5 and d["tol_mm"] == DEFAULTS["tol_mm"]  # accuracies, not sizes
+    r = solve_rrtstar(big, scene, rng=1, time_budget_s=30.0, max_iterations=3)
+    s = r.settings
+    assert (s["range_mm"], s["step_mm"], s["margin_mm"], s["length_scale"]) == (20.0, 4.0, 100.0, 2.0)
+    assert s["goal_threshold_mm"] == 0.5
+    plan = plan_from_result(big, scene, r)
+    assert plan.info["range_mm"] == 20.0 and plan.info["settings"]["margin_mm"] == 100.0
+    r = solve_rrtstar(big, scene, rng=1, time_budget_s=30.0, max_iterations=3, range_mm=7.0, step_mm=1.5,
+                      margin_mm=30.0)
+    assert (r.settings["range_mm"], r.settings["step_mm"], r.settings["margin_mm"]) == (7.0, 1.5, 30.0)
+    r = solve_rrtstar(ROBOT, one_obstacle_scene(), rng=1, time_budget_s=30.0, max_iterations=3)
+    assert (r.settings["range_mm"], r.settings["step_mm"], r.settings["margin_mm"]) == (10.0, 2.0, 50.0)
 
 
 @pytest.mark.parametrize(("argv", "message"), [
-    (["--method", "code", "--time-budget", "3"], "--time-budget applies to rrtstar only, not code"),
+    (["--method", "code", "--time-budget", "inf"], "--time-budget must be a finite number > 0 s, got inf"),
     (["--method", "rrtstar", "--time-budget", "0"], "--time-budget must be a finite number > 0 s, got 0.0"),
 ])
 def test_cli_time_budget_errors(tmp_path, capsys, argv, message):

@@ -47,7 +47,7 @@ def register(sub) -> None:
                    help="key frames of code/de, start and goal included (default: 6)")
     p.add_argument("--time-budget", type=float, default=None, metavar="S",
                    help="wall time of the search, s (code/de default preset: 5, restarts stop when it "
-                   "runs out; paper preset: none; rrtstar: 10)")
+                   "runs out; paper preset: none; the OMPL methods, rrtstar, bitstar, ...: 10)")
     p.add_argument("--out", type=Path, required=True, help="plan file to write (JSON)")
     p.add_argument("--plot", type=Path, default=None, help="also write the plan figure (PNG)")
     add_robot_option(p)
@@ -135,13 +135,15 @@ def run(args) -> int:
     m = result.metrics
     print(json.dumps(to_jsonable({"wrote": written, "method": result.method, "seed": seed,
                                   "scene": scene.name, **m})))
+    if not result.valid:
+        # The OMPL methods' own verdict comes first: it names every failure (goal not reached, IK
+        # continuation missed, certified clearance), where the clearance alone would hide a missed goal.
+        print(f"tdcr-planner: the {result.method} plan is not valid ({result.invalid_reason}); "
+              "the plan was written anyway", file=sys.stderr)
+        return EXIT_NOT_COLLISION_FREE
     if not m["collision_free"]:
         print(f"tdcr-planner: no collision-free plan found (certified min clearance "
               f"{m['min_clearance_mm']:.2f} mm over the whole motion, required {scene.clearance:g} mm); "
-              "the plan was written anyway", file=sys.stderr)
-        return EXIT_NOT_COLLISION_FREE
-    if not result.valid:  # rrtstar: no exact path, or its IK continuation failed
-        print(f"tdcr-planner: the {result.method} plan is not valid ({result.invalid_reason}); "
               "the plan was written anyway", file=sys.stderr)
         return EXIT_NOT_COLLISION_FREE
     return 0

@@ -1,6 +1,9 @@
 """W-Space RRT* baseline (Meng et al., the paper's ref. [10]) on OMPL's ``RRTstar``.
 
-The only module that imports :mod:`ompl`; OMPL's camelCase stays inside it.
+One of the two adapter modules that import :mod:`ompl` (the other,
+:mod:`~tdcr_planner.planning.ompl_planners`, puts OMPL's other asymptotically
+optimal planners on the same workspace problem and reuses this module's search
+driver); OMPL's camelCase stays inside them.
 
 Design. OMPL plans over tip positions (a ``RealVectorStateSpace(3)`` box
 around start and goal, clipped to the robot's reachable box) with the cost
@@ -23,12 +26,20 @@ the configuration a node's subtree was validated from, so it is accepted only
 for a leaf or when the new configuration is within ``rewire_tolerance`` of the
 stored one (weighted like the IK steps: rad, and z_T / ``ik.Z_WEIGHT_MM``).
 
+Lengths scale with the robot: the defaults of ``range_mm``, ``step_mm``
+and ``margin_mm`` (:data:`DEFAULTS`, for the default robot) are multiplied by
+``robot.total_length / REFERENCE_LENGTH_MM`` (:func:`scaled_defaults`); the
+goal threshold and the IK tolerance are accuracies and stay in mm.
+
 The final path's configuration sequence is recomputed independently: the
 same continuation, from the start configuration, along the whole path at a
 finer step and tighter tolerance, without stopping at a failure; the
-:class:`~tdcr_planner.planning.plan.Plan` built from it checks collisions with
-the shared whole-body check. A path that fails either check is reported
-(``info["valid"]`` false with ``info["invalid_reason"]``, read as
+:class:`~tdcr_planner.planning.plan.Plan` built from it certifies the
+clearance of the continuous motion (:func:`~tdcr_planner.planning.certify.certify`).
+A plan that misses the goal (OMPL found an approximate path only: "goal not
+reached (X mm)"), whose continuation misses the path, or whose certified
+clearance is below the scene's is reported (``info["valid"]`` false with
+``info["invalid_reason"]``, read as
 :attr:`Plan.valid <tdcr_planner.planning.plan.Plan.valid>` and
 :attr:`Plan.invalid_reason <tdcr_planner.planning.plan.Plan.invalid_reason>`),
 never hidden.
@@ -55,14 +66,31 @@ from ..scene import Scene
 from .plan import Plan
 
 __all__ = ["RRTStarResult", "TipTrack", "solve_rrtstar", "plan_rrtstar", "plan_from_result",
-           "track_tip_path", "workspace_bounds", "DEFAULTS"]
+           "track_tip_path", "workspace_bounds", "scaled_defaults", "DEFAULTS", "SCALED_DEFAULTS",
+           "REFERENCE_LENGTH_MM"]
 
-#: Default settings of :func:`solve_rrtstar` (mm, s).
+#: Default settings of :func:`solve_rrtstar` for the default robot (mm, s); the lengths of
+#: :data:`SCALED_DEFAULTS` scale with the robot (:func:`scaled_defaults`).
 DEFAULTS: dict[str, Any] = {
     "time_budget_s": 10.0, "range_mm": 10.0, "goal_bias": 0.05, "goal_threshold_mm": 0.5,
     "step_mm": 2.0, "tol_mm": 0.1, "margin_mm": 50.0, "rewire_tolerance": 0.05,
     "points_per_segment": 12,
 }
+#: The defaults that are proportional to the robot's size (edge length, IK step, box margin).
+SCALED_DEFAULTS = ("range_mm", "step_mm", "margin_mm")
+#: ``total_length`` of the default robot (``Robot.default()``, segment 1 to the tip end), mm: the
+#: size :data:`DEFAULTS` were chosen for.
+REFERENCE_LENGTH_MM = 165.0
+
+
+def scaled_defaults(robot: Robot) -> dict[str, Any]:
+    """:data:`DEFAULTS` with the :data:`SCALED_DEFAULTS` lengths scaled to ``robot.total_length``.
+
+    The ratio is exactly 1 for the default robot, whose values are
+    :data:`DEFAULTS` to the bit (earlier results do not move).
+    """
+    scale = robot.total_length / REFERENCE_LENGTH_MM
+    return {k: v * scale if k in SCALED_DEFAULTS else v for k, v in DEFAULTS.items()}
 
 
 @dataclass
@@ -186,7 +214,10 @@ def workspace_bounds(robot: Robot, points, margin_mm: float) -> tuple[np.ndarray
 
 @dataclass
 class RRTStarResult:
-    """Result of :func:`solve_rrtstar` (or one of its checkpoints).
+    """Result of :func:`solve_rrtstar` (or one of its checkpoints), or of another OMPL planner.
+
+    :func:`~tdcr_planner.planning.ompl_planners.solve_ompl` returns the same
+    structure (``configurations`` then come from its state map).
 
     Attributes
     ----------
@@ -202,10 +233,10 @@ class RRTStarResult:
         to the goal.
     status, message : str
         OMPL's planner status and a one-line summary.
-    nodes : int
-        Tree vertices.
-    nit : int
-        RRT* iterations.
+    nodes : int or None
+        Vertices of the planner's tree or graph (None where not read).
+    nit : int or None
+        Planner iterations (None for a planner that counts none).
     nfev : int
         Validity-checker calls (state and motion checks).
     time_s : float
@@ -231,8 +262,8 @@ class RRTStarResult:
     exact: bool
     status: str
     message: str
-    nodes: int
-    nit: int
+    nodes: int | None
+    nit: int | None
     nfev: int
     time_s: float
     timings: dict[str, Any] = field(default_factory=dict)
@@ -255,6 +286,10 @@ class _TreeConfigurations:
         self.body_radius = 0.5 * robot.outer_diameter
         self.start_key = tuple(float(v) for v in robot.tip_position(q_start))
         self.q[self.start_key] = np.asarray(q_start, dtype=float)
+
+    def configuration(self, key: tuple) -> np.ndarray:
+        """The configuration node ``key`` carries (every solution waypoint is a tree node)."""
+        return self.q[key]
 
     def tip_free(self, p: np.ndarray) -> bool:
         """Whether a tip at p keeps the clearance (a necessary condition, cheap)."""
@@ -321,11 +356,22 @@ def _ompl_seed(rng) -> int:
     return int(np.random.default_rng(rng).integers(1, 2**31 - 1))
 
 
+def check_common_options(time_budget_s: float, lengths: dict[str, float], max_iterations: int | None) -> None:
+    """ValueError naming the option for a budget, length or iteration cap out of range."""
+    if not 0 < time_budget_s < math.inf:  # inf: an anytime planner keeps improving and never returns
+        raise ValueError(f"time_budget_s must be a finite number > 0, got {time_budget_s}")
+    for name, value in lengths.items():
+        if not value > 0:
+            raise ValueError(f"{name} must be > 0, got {value}")
+    if max_iterations is not None and max_iterations < 1:
+        raise ValueError(f"max_iterations must be >= 1, got {max_iterations}")
+
+
 def solve_rrtstar(robot: Robot, scene: Scene, *, rng=None, time_budget_s: float = DEFAULTS["time_budget_s"],
-                  range_mm: float = DEFAULTS["range_mm"], goal_bias: float = DEFAULTS["goal_bias"],
+                  range_mm: float | None = None, goal_bias: float = DEFAULTS["goal_bias"],
                   goal_threshold_mm: float = DEFAULTS["goal_threshold_mm"],
-                  step_mm: float = DEFAULTS["step_mm"], tol_mm: float = DEFAULTS["tol_mm"],
-                  margin_mm: float = DEFAULTS["margin_mm"],
+                  step_mm: float | None = None, tol_mm: float = DEFAULTS["tol_mm"],
+                  margin_mm: float | None = None,
                   rewire_tolerance: float = DEFAULTS["rewire_tolerance"],
                   points_per_segment: int = DEFAULTS["points_per_segment"],
                   max_iterations: int | None = None, checkpoints: Sequence[float] = (),
@@ -344,16 +390,19 @@ def solve_rrtstar(robot: Robot, scene: Scene, *, rng=None, time_budget_s: float 
         Wall time of this call, s, the start and goal IK of the set-up
         included (so that it compares with other methods' total times); RRT*
         keeps improving its path until it runs out.
-    range_mm : float
-        RRT*'s maximum edge length, mm.
+    range_mm : float, optional
+        RRT*'s maximum edge length, mm (default 10 mm for the default robot,
+        scaled to the robot's ``total_length``: :func:`scaled_defaults`).
     goal_bias : float
         Probability of sampling the goal.
     goal_threshold_mm : float
-        Distance to the goal at which a path counts as exact, mm.
-    step_mm, tol_mm : float
-        IK continuation step and tip tolerance of the edge checks, mm.
-    margin_mm : float
-        Growth of the sampling box around start and goal, mm.
+        Distance to the goal at which a path counts as exact, mm (not scaled).
+    step_mm : float, optional
+        IK continuation step of the edge checks, mm (default 2 mm, scaled).
+    tol_mm : float
+        Tip tolerance of the edge checks, mm (not scaled).
+    margin_mm : float, optional
+        Growth of the sampling box around start and goal, mm (default 50 mm, scaled).
     rewire_tolerance : float
         Largest weighted configuration change a rewire may make to a node with
         children.
@@ -374,18 +423,17 @@ def solve_rrtstar(robot: Robot, scene: Scene, *, rng=None, time_budget_s: float 
     -------
     RRTStarResult
         Failure to find an exact path is ``success=False``, not an exception.
+        ``settings`` holds the resolved lengths.
     """
     t_call = time.perf_counter()
-    if not 0 < time_budget_s < math.inf:  # inf: RRT* keeps improving its path and never returns
-        raise ValueError(f"time_budget_s must be a finite number > 0, got {time_budget_s}")
-    for name, value in (("range_mm", range_mm), ("step_mm", step_mm), ("tol_mm", tol_mm),
-                        ("goal_threshold_mm", goal_threshold_mm)):
-        if not value > 0:
-            raise ValueError(f"{name} must be > 0, got {value}")
+    d = scaled_defaults(robot)
+    range_mm = d["range_mm"] if range_mm is None else range_mm
+    step_mm = d["step_mm"] if step_mm is None else step_mm
+    margin_mm = d["margin_mm"] if margin_mm is None else margin_mm
+    check_common_options(time_budget_s, {"range_mm": range_mm, "step_mm": step_mm, "tol_mm": tol_mm,
+                                         "goal_threshold_mm": goal_threshold_mm}, max_iterations)
     if not 0.0 <= goal_bias <= 1.0:
         raise ValueError(f"goal_bias must be in [0, 1], got {goal_bias}")
-    if max_iterations is not None and max_iterations < 1:
-        raise ValueError(f"max_iterations must be >= 1, got {max_iterations}")
     q_start, goal = scene.endpoints(robot)
     seed = _ompl_seed(rng)
     opts = {"step_mm": step_mm, "tol_mm": tol_mm, "rewire_tolerance": rewire_tolerance,
@@ -395,16 +443,82 @@ def solve_rrtstar(robot: Robot, scene: Scene, *, rng=None, time_budget_s: float 
     settings = {"planner": "RRTstar", "ompl_seed": seed, "time_budget_s": float(time_budget_s),
                 "range_mm": float(range_mm), "goal_bias": float(goal_bias),
                 "goal_threshold_mm": float(goal_threshold_mm), "margin_mm": float(margin_mm),
+                "length_scale": robot.total_length / REFERENCE_LENGTH_MM,
                 "max_iterations": max_iterations, "bounds_low": lo, "bounds_high": hi, **opts}
-    ou.setLogLevel(ou.LogLevel.LOG_INFO if verbose else ou.LogLevel.LOG_NONE)
+    set_log_level(verbose)
     # Every OMPL object lives in this call only: nanobind then frees them before interpreter
     # exit instead of reporting them as leaked.
     stops = sorted(t for t in checkpoints if 0 < t < time_budget_s)
-    return _search(tree, goal, lo, hi, seed, settings, stops, progress, t_call)
+    return run_search(tree, goal, lo, hi, seed, settings, stops, progress, t_call, _make_rrtstar)
 
 
-def _search(tree: _TreeConfigurations, goal, lo, hi, seed, settings, checkpoints, progress,
-            t0: float) -> RRTStarResult:
+def set_log_level(verbose: bool) -> None:
+    """OMPL's console log: informative when ``verbose``, silent otherwise."""
+    ou.setLogLevel(ou.LogLevel.LOG_INFO if verbose else ou.LogLevel.LOG_NONE)
+
+
+def _make_rrtstar(si, settings: dict[str, Any]):
+    planner = og.RRTstar(si)
+    planner.setRange(settings["range_mm"])
+    planner.setGoalBias(settings["goal_bias"])
+    planner.setDelayCC(True)  # _TreeConfigurations relies on the first valid cheaper parent being kept
+    return planner
+
+
+def _num_iterations(planner) -> int | None:
+    return int(planner.numIterations())
+
+
+def run_search(configs, goal, lo, hi, seed, settings, checkpoints, progress, t0: float, make_planner,
+               iterations: Callable[[Any], int | None] = _num_iterations,
+               resumable: bool = True, timed_termination: bool = False,
+               count_nodes: bool = True) -> RRTStarResult:
+    """Run one OMPL planner on the workspace problem: the search driver every OMPL method shares.
+
+    Parameters
+    ----------
+    configs
+        The state configurations and their checks: ``state_valid(state)``,
+        ``check_motion(s1, s2)``, ``configuration(key)``, ``start_key``,
+        ``counters``, ``check_s`` (:class:`_TreeConfigurations` or the
+        deterministic map of :mod:`~tdcr_planner.planning.ompl_planners`).
+    goal : ndarray, shape (3,)
+        Goal tip, mm.
+    lo, hi : ndarray, shape (3,)
+        Sampling box, mm.
+    seed : int
+        OMPL's seed, set before any planner object exists.
+    settings : dict
+        ``time_budget_s``, ``goal_threshold_mm``, ``max_iterations`` and what
+        ``make_planner`` reads; stored in the result.
+    checkpoints : sequence of float
+        Sorted times below the budget with a snapshot each (resumable planners only).
+    progress : callable or None
+    t0 : float
+        ``time.perf_counter()`` at the call the budget counts from.
+    make_planner : callable
+        ``make_planner(space_information, settings)``: the configured planner.
+    iterations : callable
+        ``iterations(planner)``: iterations so far, or None for a planner that counts none.
+    resumable : bool
+        Whether ``solve`` continues the same search when called again: the
+        search then runs in half-second chunks (progress, checkpoints, the time
+        of the first exact path); otherwise in one call (progress from the
+        termination condition).
+    timed_termination : bool
+        End each chunk with OMPL's own timed termination condition instead of
+        a Python one: for a planner whose ``solve`` checks it from a second
+        thread (PRM*), which would wait for the interpreter lock the planning
+        thread holds, for ever. Progress and iteration caps are then per chunk.
+    count_nodes : bool
+        Read the planner's vertex count from its planner data (``nodes``;
+        None otherwise: BIT*'s planner data keeps its space information alive,
+        which nanobind then reports leaked at interpreter exit).
+
+    Returns
+    -------
+    RRTStarResult
+    """
     ou.RNG.setSeed(seed)  # before the planner and its samplers create their generators
     space = ob.RealVectorStateSpace(3)
     bounds = ob.RealVectorBounds(3)
@@ -413,77 +527,113 @@ def _search(tree: _TreeConfigurations, goal, lo, hi, seed, settings, checkpoints
         bounds.setHigh(i, float(hi[i]))
     space.setBounds(bounds)
     ss = og.SimpleSetup(space)
-    ss.setStateValidityChecker(tree.state_valid)
+    ss.setStateValidityChecker(configs.state_valid)
     si = ss.getSpaceInformation()
 
     class _Validator(ob.MotionValidator):
         def checkMotion(self, s1, s2):  # noqa: N802 (OMPL's name)
-            return tree.check_motion(s1, s2)
+            return configs.check_motion(s1, s2)
 
     validator = _Validator(si)
     si.setMotionValidator(validator)
     start, target = space.allocState(), space.allocState()
     for i in range(3):
-        start[i], target[i] = tree.start_key[i], float(goal[i])
+        start[i], target[i] = configs.start_key[i], float(goal[i])
     ss.setStartAndGoalStates(start, target, settings["goal_threshold_mm"])
-    planner = og.RRTstar(si)
-    planner.setRange(settings["range_mm"])
-    planner.setGoalBias(settings["goal_bias"])
-    planner.setDelayCC(True)  # _TreeConfigurations relies on the first valid cheaper parent being kept
+    planner = make_planner(si, settings)
     ss.setPlanner(planner)
     ss.setOptimizationObjective(ob.PathLengthOptimizationObjective(si))
 
     budget, max_it = settings["time_budget_s"], settings["max_iterations"]
+    # The termination conditions reach the planner only through this dict, emptied after the
+    # search: a planner that keeps its condition (AORRTC does) would otherwise hold itself through
+    # it, and nanobind would report it leaked at interpreter exit.
+    live = {"planner": planner}
+
+    def count() -> int | None:
+        return iterations(live["planner"]) if live else None
+
+    def hit_max() -> bool:
+        n = count()
+        return max_it is not None and n is not None and n >= max_it
+
+    def report(elapsed: float) -> None:
+        if progress is not None:
+            n = count()
+            progress(min(elapsed / budget, 1.0), f"{n} iterations" if n is not None
+                     else f"{configs.counters['motion_checks']} motion checks")
+
     setup_s = time.perf_counter() - t0
     solve_s, first_exact, status = 0.0, None, None
     snapshots: list[RRTStarResult] = []
-    for stop in [*checkpoints, budget]:
-        while True:
+    if not resumable:
+        last = [time.perf_counter()]
+
+        def done_once() -> bool:
+            now = time.perf_counter()
+            if now - last[0] >= 0.5:
+                last[0] = now
+                report(now - t0)
+            return now - t0 >= budget or hit_max()
+
+        ts = time.perf_counter()
+        status = ss.solve(ob.PlannerTerminationCondition(done_once))
+        solve_s = time.perf_counter() - ts
+        elapsed = time.perf_counter() - t0
+        first_exact = elapsed if ss.haveExactSolutionPath() else None
+        report(elapsed)
+        checkpoints = []
+    stops = [*checkpoints, budget] if resumable else [budget]
+    for stop in stops:
+        while resumable:
             elapsed = time.perf_counter() - t0
             chunk_end = min(stop, elapsed + 0.5)
 
             def done(end=chunk_end) -> bool:
-                return (time.perf_counter() - t0 >= end
-                        or (max_it is not None and planner.numIterations() >= max_it))
+                return time.perf_counter() - t0 >= end or hit_max()
 
             ts = time.perf_counter()
-            status = ss.solve(ob.PlannerTerminationCondition(done))
+            ptc = (ob.timedPlannerTerminationCondition(max(chunk_end - (ts - t0), 0.0)) if timed_termination
+                   else ob.PlannerTerminationCondition(done))
+            status = ss.solve(ptc)
             solve_s += time.perf_counter() - ts
             elapsed = time.perf_counter() - t0
             if first_exact is None and ss.haveExactSolutionPath():
                 first_exact = elapsed
-            if progress is not None:
-                progress(min(elapsed / budget, 1.0), f"{planner.numIterations()} iterations")
-            hit_max = max_it is not None and planner.numIterations() >= max_it
-            if elapsed >= stop or hit_max:
+            report(elapsed)
+            if elapsed >= stop or hit_max():
                 break
-        timings = {"setup_s": setup_s, "solve_s": solve_s, "motion_check_s": tree.check_s,
+        timings = {"setup_s": setup_s, "solve_s": solve_s, "motion_check_s": configs.check_s,
                    "first_exact_s": first_exact}
-        snapshots.append(_snapshot(tree, ss, si, planner, goal, str(status), elapsed, timings,
-                                   {**settings, "time_budget_s": float(stop)}))
-        if hit_max:
+        snapshots.append(_snapshot(configs, ss, si, planner, goal, str(status), elapsed, timings,
+                                   {**settings, "time_budget_s": float(stop)}, iterations, count_nodes))
+        if hit_max():
             break
     final = snapshots.pop()
     final.snapshots = snapshots
+    live.clear()
     ss.clear()
     return final
 
 
-def _snapshot(tree, ss, si, planner, goal, status, elapsed, timings, settings) -> RRTStarResult:
-    data = ob.PlannerData(si)
-    planner.getPlannerData(data)
-    nodes = int(data.numVertices())
-    counters = dict(tree.counters)
+def _snapshot(configs, ss, si, planner, goal, status, elapsed, timings, settings, iterations,
+              count_nodes) -> RRTStarResult:
+    nodes = None
+    if count_nodes:
+        data = ob.PlannerData(si)
+        planner.getPlannerData(data)
+        nodes = int(data.numVertices())
+    counters = dict(configs.counters)
     nfev = counters.get("state_checks", 0) + counters.get("motion_checks", 0)
-    common = {"nodes": nodes, "nit": int(planner.numIterations()), "nfev": nfev, "time_s": elapsed,
+    common = {"nodes": nodes, "nit": iterations(planner), "nfev": nfev, "time_s": elapsed,
               "timings": timings, "counters": counters, "settings": dict(settings)}
     if not ss.haveSolutionPath():
-        q0 = tree.q[tree.start_key]
-        return RRTStarResult(np.array([tree.start_key]), q0[None], 0.0, False, False, status,
+        q0 = configs.configuration(configs.start_key)
+        return RRTStarResult(np.array([configs.start_key]), q0[None], 0.0, False, False, status,
                              "no path found (the tree did not grow)", **common)
     path = ss.getSolutionPath()
     x = np.array([[path.getState(i)[j] for j in range(3)] for i in range(path.getStateCount())])
-    configurations = np.array([tree.q[tuple(float(v) for v in p)] for p in x])
+    configurations = np.array([configs.configuration(tuple(float(v) for v in p)) for p in x])
     exact = bool(ss.haveExactSolutionPath())
     length = float(np.sum(np.linalg.norm(np.diff(x, axis=0), axis=-1)))
     message = (f"exact solution, {len(x)} waypoints, {length:.1f} mm" if exact else
@@ -491,48 +641,97 @@ def _snapshot(tree, ss, si, planner, goal, status, elapsed, timings, settings) -
     return RRTStarResult(x, configurations, length, exact, exact, status, message, **common)
 
 
-def plan_from_result(robot: Robot, scene: Scene, result: RRTStarResult, seed=None, *,
-                     dense_step_mm: float = 1.0, tol_mm: float = 1e-4) -> Plan:
-    """The plan of an RRT* result, its configurations recomputed along the path.
+def _track_edges(robot: Robot, configurations: np.ndarray, x: np.ndarray,
+                 **track) -> tuple[TipTrack, np.ndarray]:
+    """The continuation of every edge from its first waypoint's configuration, concatenated.
+
+    Returns the concatenated track (its ``waypoint_index``: the row where each
+    waypoint's own configuration starts its edge, the last row for the last)
+    and the row at which the continuation arrived at each waypoint.
+    """
+    if len(x) == 1:
+        return track_tip_path(robot, configurations[0], x, **track), np.zeros(1, dtype=int)
+    parts = [track_tip_path(robot, configurations[i], x[i:i + 2], **track) for i in range(len(x) - 1)]
+    sizes = np.array([len(t.q) for t in parts])
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    arrived = np.concatenate([[0], starts + sizes - 1])
+    missed = [i for i, t in enumerate(parts) if not t.success]
+    message = "every target reached" if not missed else f"edge {missed[0]}: {parts[missed[0]].message}"
+    joined = TipTrack(np.concatenate([t.q for t in parts]), np.concatenate([t.targets for t in parts]),
+                      np.concatenate([t.residual_mm for t in parts]), np.append(starts, arrived[-1]),
+                      not missed, message)
+    return joined, arrived
+
+
+def plan_from_result(robot: Robot, scene: Scene, result: RRTStarResult, seed=None, *, method: str = "rrtstar",
+                     dense_step_mm: float = 1.0, tol_mm: float = 1e-4,
+                     restart_at_waypoints: bool = False) -> Plan:
+    """The plan of an OMPL result (RRT* or another planner's), its configurations recomputed along the path.
 
     :func:`track_tip_path` follows the whole tip path (every edge cut into
     steps of at most ``dense_step_mm``) from the start configuration, aiming
     at ``tol_mm`` (tight, so IK error does not show in the curvature metric)
     and accepting the edge checks' tolerance (a joint limit may stop the tip
-    that far short); the plan's metrics then check every configuration for
-    collisions. Its ``time_s`` is the search's wall time plus this
-    recomputation. The plan's
-    ``info`` says whether the path is exact, whether the continuation reached
-    every target, and ``valid`` (all checks passed) with the reason otherwise.
+    that far short); :meth:`Plan.build` then certifies the clearance of the
+    continuous motion. With ``restart_at_waypoints`` every edge's
+    continuation starts instead from its first waypoint's configuration in
+    ``result.configurations``: the very motion the edge check validated, for
+    a planner whose states carry configurations that the continuation along
+    the path need not reproduce (the state map of
+    :mod:`~tdcr_planner.planning.ompl_planners`); where one edge arrived and
+    the next starts, the configuration changes by up to the planner's match
+    tolerance in one step, at the tip's waypoint, a step the certificate
+    covers like any other. Its ``time_s`` is the search's wall time plus this
+    recomputation. ``method`` names the plan's method. The plan's ``info``
+    says whether the path is exact, whether the continuation reached every
+    target and how far from the waypoints' configurations it arrived
+    (``max_deviation_from_tree``), the settings the search resolved
+    (``settings``), and ``valid`` (all checks passed) with the reason
+    otherwise: ``"goal not reached (X.X mm)"`` (X the distance of the plan's
+    end tip to the scene's goal) when OMPL found an approximate path only,
+    ``"IK continuation missed the path"``, ``"certified clearance X.XX mm
+    below the required Y mm"``, joined by ``"; "``.
     """
     t0 = time.perf_counter()
-    # The first waypoint is the start, its configuration the scene's start configuration.
-    track = track_tip_path(robot, result.configurations[0], result.x, step_mm=dense_step_mm, tol_mm=tol_mm,
-                           accept_mm=result.settings.get("tol_mm", DEFAULTS["tol_mm"]))
+    s = result.settings
+    accept_mm = s.get("tol_mm", DEFAULTS["tol_mm"])
+    opts = {"step_mm": dense_step_mm, "tol_mm": tol_mm, "accept_mm": accept_mm}
+    if restart_at_waypoints:
+        track, arrived = _track_edges(robot, result.configurations, result.x, **opts)
+    else:
+        # The first waypoint is the start, its configuration the scene's start configuration.
+        track = track_tip_path(robot, result.configurations[0], result.x, **opts)
+        arrived = track.waypoint_index
     check_s = time.perf_counter() - t0
     key_frames = track.q[track.waypoint_index]
-    tree_dev = (kin.configuration_to_uv(key_frames)
+    tree_dev = (kin.configuration_to_uv(track.q[arrived])
                 - kin.configuration_to_uv(result.configurations)) / UV_WEIGHTS
-    s = result.settings
     info: dict[str, Any] = {
         "exact": result.exact, "ompl_planner": s.get("planner", "RRTstar"), "ompl_status": result.status,
         "ompl_seed": s.get("ompl_seed"), "time_budget_s": s.get("time_budget_s"),
         "range_mm": s.get("range_mm"), "goal_bias": s.get("goal_bias"), "step_mm": s.get("step_mm"),
         "nodes": result.nodes, "iterations": result.nit, "message": result.message,
         "timings": {**result.timings, "continuation_check_s": check_s}, "counters": result.counters,
+        "settings": dict(s),
         "ik_continuation": {
             "ok": track.success, "message": track.message, "step_mm": dense_step_mm, "tol_mm": tol_mm,
-            "accept_mm": result.settings.get("tol_mm", DEFAULTS["tol_mm"]),
+            "accept_mm": accept_mm, "restart_at_waypoints": restart_at_waypoints,
             "max_tip_error_mm": float(np.max(track.residual_mm)),
             "max_deviation_from_tree": float(np.max(np.abs(tree_dev))),
         },
     }
-    plan = Plan.build("rrtstar", seed, robot, scene, key_frames, track.q, fitness=result.fun,
+    plan = Plan.build(method, seed, robot, scene, key_frames, track.q, fitness=result.fun,
                       time_s=result.time_s + check_s, evaluations=result.nfev, info=info)
-    reasons = [r for r, bad in (("no exact solution", not result.exact),
-                                ("IK continuation missed the path", not track.success),
-                                ("the recomputed configurations collide", not plan.metrics["collision_free"]))
-               if bad]
+    m, cert = plan.metrics, plan.certificate or {}
+    reasons = []
+    if not result.exact:
+        reasons.append(f"goal not reached ({m['goal_error_mm']:.1f} mm)")
+    if not track.success:
+        reasons.append("IK continuation missed the path")
+    if not m["collision_free"]:
+        reasons.append("certified motion leaves the joint limits" if not cert.get("within_limits", True) else
+                       f"certified clearance {m['min_clearance_mm']:.2f} mm below the required "
+                       f"{scene.clearance:g} mm")
     plan.info["valid"] = not reasons
     plan.info["invalid_reason"] = "; ".join(reasons)
     return plan
