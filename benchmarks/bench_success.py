@@ -16,7 +16,9 @@ median gamma, median and p90 wall time, per family and over all scenes; the
 default planner's line also has the share of its wall time spent certifying.
 
     python benchmarks/bench_success.py [--count 50] [--families sparse,dense]
-        [--methods default,paper,de,rrtstar] [--budget 5] [--workers 2] [--seed 0]
+        [--methods default,paper,de,rrtstar,...] [--budget 5] [--workers 2] [--seed 0]
+
+(``--methods all`` runs every entry of ``METHODS``.)
 """
 
 from __future__ import annotations
@@ -44,9 +46,12 @@ METHODS = {
     "de": ("de", {"preset": "paper"}),
     "rrtstar": ("rrtstar", {"budget": True}),
     "informedrrtstar": ("informedrrtstar", {"budget": True}),
+    "sorrtstar": ("sorrtstar", {"budget": True}),
     "bitstar": ("bitstar", {"budget": True}),
-    "aitstar": ("aitstar", {"budget": True}),
     "prmstar": ("prmstar", {"budget": True}),
+    "fmt": ("fmt", {"budget": True}),
+    "bfmt": ("bfmt", {"budget": True}),
+    "aorrtc": ("aorrtc", {"budget": True}),
 }
 STEP_MM = 0.5
 POINTS = 40
@@ -158,7 +163,10 @@ def main() -> None:
     robot = Robot.default()
     families = args.families.split(",")
     scenes = {f: generate_scenes(robot, f, args.count, rng=args.seed) for f in families}
-    labels = args.methods.split(",")
+    labels = list(METHODS) if args.methods == "all" else args.methods.split(",")
+    unknown = [m for m in labels if m not in METHODS]
+    if unknown:
+        ap.error(f"unknown method {unknown[0]!r} (valid: {', '.join(METHODS)}, all)")
     jobs = [(label, *METHODS[label], scene, k, args.budget)
             for label in labels for f in families for k, scene in enumerate(scenes[f])]
     with ProcessPoolExecutor(args.workers) as pool:

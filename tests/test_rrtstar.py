@@ -118,7 +118,7 @@ def test_colliding_path_is_reported_not_hidden():
     plan = plan_from_result(ROBOT, scene, fake)
     assert not plan.metrics["collision_free"]
     assert plan.info["valid"] is False
-    reason = f"certified clearance {plan.metrics['min_clearance_mm']:.2f} mm below the required 2 mm"
+    reason = f"certified clearance {plan.metrics['min_clearance_mm']:.3f} mm below the required 2 mm"
     assert plan.metrics["min_clearance_mm"] < 0 and plan.certificate["collision_free"] is False
     assert plan.info["invalid_reason"] == reason
     assert not plan.valid and plan.invalid_reason == reason

@@ -21,8 +21,8 @@ the samples.
 
 A method that checks its own result records the verdict in ``info``:
 ``info["valid"]`` (false when the method rejects the plan) and
-``info["invalid_reason"]`` (RRT*: no exact path, IK continuation failed, or
-collision). Read them through :attr:`Plan.valid` and
+``info["invalid_reason"]`` (the OMPL methods: "goal not reached (X mm)", IK
+continuation failed, certified clearance below the required one). Read them through :attr:`Plan.valid` and
 :attr:`Plan.invalid_reason`; plans without them (every other method, older
 files) are valid.
 """

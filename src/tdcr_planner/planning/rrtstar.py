@@ -730,7 +730,7 @@ def plan_from_result(robot: Robot, scene: Scene, result: RRTStarResult, seed=Non
         reasons.append("IK continuation missed the path")
     if not m["collision_free"]:
         reasons.append("certified motion leaves the joint limits" if not cert.get("within_limits", True) else
-                       f"certified clearance {m['min_clearance_mm']:.2f} mm below the required "
+                       f"certified clearance {m['min_clearance_mm']:.3f} mm below the required "
                        f"{scene.clearance:g} mm")
     plan.info["valid"] = not reasons
     plan.info["invalid_reason"] = "; ".join(reasons)
