@@ -1,7 +1,7 @@
 """Per-cycle compute time of the closed loop: UKF estimator + refiner, against the 40 ms period.
 
 The hybrid loop (UKF + MPC/SQP refiner) runs the CoDE plan of the built-in
-``case3`` scene (seed 0, Table 1 settings) on the simulated friction robot
+``case3`` scene (seed 0, the default preset) on the simulated friction robot
 (seed 0); the NSP baseline and the open loop run the same plan and robot side
 by side. Per cycle the loop times the estimator (predict, update, estimated
 body) and the controller (everything from the estimated body to the command);

@@ -9,11 +9,13 @@ verdict ``plan.valid`` holds). A *false claim* is a plan that says it is
 collision-free but that an independent dense check finds closer than the
 clearance: its own constant-curvature kinematics (scipy rotations, not the
 package's series), the actuation-linear motion between samples cut into steps
-of at most 0.5 mm of body motion, 40 points per segment, point-to-sphere gaps.
+of at most 0.5 mm of body motion, the backbone as a polyline of 40 points per
+segment plus the rigid link and tip, and the exact distance of each sphere
+centre to that polyline (the chords sit at most 0.01 mm inside the arcs).
 
 One JSON line per method: success rate, false-claim rate, median tip path,
-median gamma, median and p90 wall time, per family and over all scenes; the
-default planner's line also has the share of its wall time spent certifying.
+median gamma, median and p90 wall time, per family and over all scenes, and
+the share of the wall time spent certifying. Each family has its own seed.
 
     python benchmarks/bench_success.py [--count 50] [--families sparse,dense]
         [--methods default,paper,de,rrtstar,...] [--budget 5] [--workers 2] [--seed 0]
@@ -86,11 +88,25 @@ def independent_body(robot: Robot, q: np.ndarray) -> np.ndarray:
     return np.vstack([seg1, link_end, seg2, tip])
 
 
+def polyline_gap(points: np.ndarray, centers: np.ndarray, radii: np.ndarray, body_radius: float) -> float:
+    """Smallest gap (mm) between spheres and the capsule chain around a polyline (m, 3), directly."""
+    a, b = points[:-1], points[1:]
+    ab = b - a
+    rel = centers[:, None, :] - a  # (K, m-1, 3)
+    ab2 = np.einsum("ij,ij->i", ab, ab)
+    t = np.clip(np.divide(np.einsum("kij,ij->ki", rel, ab), ab2, out=np.zeros(rel.shape[:2]),
+                          where=ab2 > 0), 0.0, 1.0)
+    d = np.linalg.norm(rel - t[..., None] * ab, axis=-1).min(axis=1)
+    return float(np.min(d - radii) - body_radius)
+
+
 def dense_check(robot: Robot, scene, configurations) -> float:
     """Smallest gap (mm) along the actuation-linear motion, steps of <= STEP_MM of body motion."""
     if scene.n_obstacles == 0:
         return float("inf")
     w = robot.to_actuation(configurations)  # the controller interpolates these linearly
+    if not np.all(np.isfinite(w)):
+        return float("-inf")
     bodies = [independent_body(robot, q) for q in robot.to_configuration(w)]
     gaps = []
     for i in range(len(w) - 1):
@@ -110,10 +126,10 @@ def dense_check(robot: Robot, scene, configurations) -> float:
                 new_t.append(ts[k + 1])
                 new_p.append(pts[k + 1])
             ts, pts = np.array(new_t), new_p
-        p = np.concatenate(pts)
-        d = np.linalg.norm(p[:, None, :] - scene.centers, axis=-1) - scene.radii
-        gaps.append(float(d.min()) - 0.5 * robot.outer_diameter)
-    return min(gaps) if gaps else float("inf")
+        gaps += [polyline_gap(p, scene.centers, scene.radii, 0.5 * robot.outer_diameter) for p in pts]
+    if len(bodies) == 1:
+        gaps.append(polyline_gap(bodies[0], scene.centers, scene.radii, 0.5 * robot.outer_diameter))
+    return min(gaps)
 
 
 def _one(job):
@@ -162,7 +178,7 @@ def main() -> None:
     args = ap.parse_args()
     robot = Robot.default()
     families = args.families.split(",")
-    scenes = {f: generate_scenes(robot, f, args.count, rng=args.seed) for f in families}
+    scenes = {f: generate_scenes(robot, f, args.count, rng=[args.seed, k]) for k, f in enumerate(families)}
     labels = list(METHODS) if args.methods == "all" else args.methods.split(",")
     unknown = [m for m in labels if m not in METHODS]
     if unknown:

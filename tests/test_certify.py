@@ -130,13 +130,24 @@ def test_run_refuses_a_plan_that_is_not_certified(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_the_paper_preset_plan_that_passes_between_samples_is_refused():
-    """case3 seed 0, Table 1: the 31-sample check saw >= 2 mm; the continuous motion comes within ~1 mm."""
-    from tdcr_planner.planning.planner import plan
+def test_the_paper_preset_plan_that_passes_between_samples_is_refused_and_not_repaired():
+    """case3 seed 0, Table 1: the 31-sample check saw >= 2 mm; the continuous motion comes within ~0.5 mm.
+
+    The paper preset writes its 31-sample plan as searched (not collision-free); the default preset's
+    repair (denser spline samples) would keep a denser sequence only if that one were certified.
+    """
+    from tdcr_planner.planning import planner
 
     scene = load_scene("case3")
-    p = plan(ROBOT, scene, "code", rng=0, preset="paper")
-    first = p.info["attempts"][0]
-    assert first["repair"]["samples_tried"] == [31, 61, 121] and not first["ok"]
+    p = planner.plan(ROBOT, scene, "code", rng=0, preset="paper")
+    assert p.info["repair"]["samples_tried"] == [31] and p.configurations.shape == (31, 5)
+    assert scene.clearance_of(ROBOT, p.configurations, 16).minimum.min() >= scene.clearance  # old check
     assert not p.metrics["collision_free"] and p.metrics["min_clearance_mm"] < scene.clearance
     assert p.certificate["points_per_segment"] >= 16
+    q0, q_goal = scene.endpoint_configurations(ROBOT)
+    problem = planner.PlanningProblem(ROBOT, scene, q0, scene.goal, goal_configuration=q_goal)
+    x = np.concatenate([p.key_frames[1:-1].ravel(), p.key_frames[-1, [0, 1, 4]]])
+    trajectory, cert, record = planner._certified(problem, x, repair=True)
+    assert record["samples_tried"] == [31, 61, 121] and not cert.collision_free
+    assert record["samples"] == 31 and not record["repaired"]  # no denser sequence was certified
+    np.testing.assert_allclose(trajectory.configurations, p.configurations, atol=1e-9)

@@ -28,7 +28,8 @@ def register(sub) -> None:
     p.add_argument("--seed", type=int, default=None,
                    help="random seed (default: drawn from the OS and stored in the plan)")
     p.add_argument("--preset", default=None, metavar="NAME",
-                   help="settings of code/de: default (robust: warm starts, graded penalty, restarts "
+                   help="settings of code/de (default: default): default (robust: warm starts, graded "
+                   "penalty, restarts "
                    "within the time budget) or paper (Table 1 exactly, one search); the flags below "
                    "override single settings")
     p.add_argument("--iterations", type=int, default=None, metavar="G",
@@ -40,11 +41,12 @@ def register(sub) -> None:
                    "(with F dithered in [0.5, 1] unless --mutation is given)")
     p.add_argument("--mutation", default=None, metavar="F|LO,HI",
                    help="F of code/de, or a range it is drawn from every generation "
-                   "(default: Table 1, 1; 0.5 plans much shorter paths, see the README)")
+                   "(default preset 0.5; paper preset: Table 1, 1)")
     p.add_argument("--recombination", type=float, default=None, metavar="CR",
                    help="crossover probability of code/de (default: Table 1, 0.8)")
     p.add_argument("--key-frames", type=int, default=None, metavar="N",
-                   help="key frames of code/de, start and goal included (default: 6)")
+                   help="key frames of code/de, start and goal included, for every search (default "
+                   "preset: 4, restarts 6, 5, 8; paper preset: 6)")
     p.add_argument("--time-budget", type=float, default=None, metavar="S",
                    help="wall time of the search, s (code/de default preset: 5, restarts stop when it "
                    "runs out; paper preset: none; the OMPL methods, rrtstar, bitstar, ...: 10)")
@@ -143,7 +145,7 @@ def run(args) -> int:
         return EXIT_NOT_COLLISION_FREE
     if not m["collision_free"]:
         print(f"tdcr-planner: no collision-free plan found (certified min clearance "
-              f"{m['min_clearance_mm']:.2f} mm over the whole motion, required {scene.clearance:g} mm); "
+              f"{m['min_clearance_mm']:.3f} mm over the whole motion, required {scene.clearance:g} mm); "
               "the plan was written anyway", file=sys.stderr)
         return EXIT_NOT_COLLISION_FREE
     return 0

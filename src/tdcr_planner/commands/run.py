@@ -3,8 +3,9 @@
 Before it moves, the plan's continuous motion is certified anew against the
 scene it will run in (:meth:`Plan.certify <tdcr_planner.planning.plan.Plan.certify>`:
 a plan file's own claim is not trusted, and ``--scene`` may differ from the
-plan's); a plan that is not certified collision-free is refused with exit 3
-unless ``--force`` is given.
+plan's), and so is the motion the controller is told to track (the plan
+resampled at the control period, straight between cycles); a plan that is
+not certified collision-free is refused with exit 3 unless ``--force`` is given.
 
 Exit codes: 0 the run finished and the true body never entered an obstacle
 (or the link gives no ground truth); 3 the plan is not certified
@@ -80,6 +81,7 @@ def make_link(spec: str, plan, seed: int):
 def run(args) -> int:
     from ..control import CONTROLLERS, Reference, make_controller
     from ..control.loop import run_closed_loop
+    from ..planning.certify import certify
     from ..planning.plan import Plan
     from ..scene import load_scene
 
@@ -98,20 +100,17 @@ def run(args) -> int:
     plan = Plan.load(args.plan)
     scene = plan.scene if args.scene is None else load_scene(args.scene)
     certificate = plan.certify(scene)  # before anything moves, and before the link is opened
-    if not certificate.collision_free:
-        why = (f"certified clearance {certificate.min_clearance_mm:.2f} mm, required {scene.clearance:g} mm"
-               if certificate.within_limits else "a configuration is outside the robot's limits")
-        if not args.force:
-            raise CliError(f"the plan {args.plan} is not certified collision-free in {scene.name} ({why}, "
-                           f"step {certificate.interval}); nothing moved (--force runs it anyway)",
-                           EXIT_NOT_CERTIFIED)
-        print(f"tdcr-planner: warning: running a plan that is not certified collision-free ({why})",
-              file=sys.stderr)
+    _refuse_uncertified(certificate, f"the plan {args.plan}", scene, args.force)
     link = make_link(args.link, plan, args.seed)
     settings = {} if args.k_obs is None else {"k_obs": args.k_obs}
     controller = make_controller(args.refiner, plan.robot, scene, link.period, **settings)
     reference = Reference.from_plan(plan, link.period, speed=args.speed, tip_speed=args.tip_speed,
                                     hold_s=args.hold)
+    # What the controller is told to track: the plan resampled at the control period, straight between
+    # cycles, which cuts the plan's corners a little; certified too, so the corners are covered.
+    commanded = certify(plan.robot, scene, plan.robot.to_configuration(reference.actuation))
+    if certificate.collision_free:
+        _refuse_uncertified(commanded, "the plan timed at the control period", scene, args.force)
     from ..link.base import LinkError
 
     try:
@@ -120,6 +119,7 @@ def run(args) -> int:
         raise CliError(f"run stopped: {exc} (log of the completed cycles: {args.log})", EXIT_LINK) from None
     summary = result.summary()
     summary["plan_certified_clearance_mm"] = certificate.min_clearance_mm
+    summary["reference_certified_clearance_mm"] = commanded.min_clearance_mm
     if link.realtime:
         summary["link_counters"] = {k: v for k, v in link.counters().items() if v}
     if args.plot is not None:
@@ -137,6 +137,21 @@ def run(args) -> int:
     if result.interrupted:
         return EXIT_INTERRUPTED
     return EXIT_COLLIDED if result.collided else 0
+
+
+def _refuse_uncertified(cert, what: str, scene, force: bool) -> None:
+    """CliError (exit 3) when ``cert`` is not collision-free, unless ``force`` (then a warning)."""
+    if cert.collision_free:
+        return
+    why = "a configuration is outside the robot's limits"
+    if cert.within_limits:
+        why = (f"certified clearance {cert.min_clearance_mm:.3f} mm at step {cert.interval}, required "
+               f"{scene.clearance:g} mm")
+    if not force:
+        raise CliError(f"{what} is not certified collision-free in {scene.name} ({why}); nothing moved "
+                       "(--force runs it anyway)", EXIT_NOT_CERTIFIED)
+    print(f"tdcr-planner: warning: running {what}, which is not certified collision-free ({why})",
+          file=sys.stderr)
 
 
 def _text(s: dict, scene, args) -> str:

@@ -33,6 +33,7 @@ import numpy as np
 from ..io import atomic_write_text, write_json
 from ..planning.metrics import DEFAULT_SPACING_MM
 from ..planning.plan import Plan
+from ..planning.planner import GOAL_TOLERANCE_MM
 from ..robot import Robot
 from ..scene import load_scene
 
@@ -50,7 +51,6 @@ QUICK_RUNS = 2
 RRT_BUDGET_S = 20.0
 QUICK_RRT_BUDGET_S = 4.0
 QUICK_CODE_ITERATIONS = 20
-GOAL_TOLERANCE_MM = 1.0
 #: The paper's Table 3: tip path length (mm), gamma (1/mm), time (s), kappa.
 PAPER = {
     "case1": {"rrtstar": (210.8, 2.5e-2, 11.2, 4.23), "code": (201.9, 2e-3, 18.4, 2.69)},

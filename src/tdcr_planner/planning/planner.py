@@ -29,10 +29,13 @@ presets (:data:`PRESETS`) set every option:
   for 7 s.)
 
 Whatever the preset, the written plan is certified
-(:mod:`~tdcr_planner.planning.certify`): a best vector whose continuous
-motion fails the certificate is repaired by sampling its key-frame splines
-more densely (M -> 2M - 1 -> 4M - 3), and a plan that still fails is written
-with ``collision_free`` false, never claimed collision-free.
+(:mod:`~tdcr_planner.planning.certify`). With the default preset a chosen
+vector whose continuous motion fails the certificate is repaired by
+sampling its key-frame splines more densely (M -> 2M - 1 -> 4M - 3, kept
+only when certified) and otherwise rejected for the next search; the paper
+preset writes the searched M = 31 sequence as it is, so that it stays the
+paper's. A plan that fails is written with ``collision_free`` false, never
+claimed collision-free.
 """
 
 from __future__ import annotations
@@ -70,14 +73,14 @@ PRESETS: dict[str, dict[str, Any]] = {
               "penalty_per": "obstacle", "strategy": "rand1bin",
               "weights": CostWeights(TABLE1["eta"], TABLE1["angle"], TABLE1["penalty"]),
               "margin_mm": 0.0, "warm_starts": 0, "time_budget_s": None, "restart_key_frames": (),
-              "patience": None},
+              "patience": None, "repair": False},
     "default": {"popsize": None, "mutation": 0.5, "recombination": TABLE1["recombination"],
                 "maxiter": TABLE1["maxiter"], "key_frames": 4, "samples": DEFAULT_SAMPLES,
                 "penalty_per": "obstacle", "strategy": "rand1bin",
                 "weights": CostWeights(TABLE1["eta"], TABLE1["angle"], TABLE1["penalty"], depth=20.0,
                                        curvature=2000.0),
                 "margin_mm": 1.0, "warm_starts": 8, "time_budget_s": 5.0, "restart_key_frames": (6, 5, 8),
-                "patience": 40},
+                "patience": 40, "repair": True},
 }
 
 METHODS: dict[str, str] = {
@@ -149,36 +152,38 @@ class _Candidate:
 
     @property
     def rank(self) -> tuple:
-        """Sort key: certified plans first (by cost), then by how far the certificate fails."""
+        """Sort key: certified plans first (by cost); then within the limits, on the goal, and clearest."""
         if self.ok:
             return (0, self.fitness)
-        return (1, -self.certificate.min_clearance_mm + self.goal_error)
+        c = self.certificate
+        return (1, not c.within_limits, self.goal_error > GOAL_TOLERANCE_MM, -min(c.min_clearance_mm, 1e9),
+                self.fitness)
 
 
-def _certified(problem: PlanningProblem, x: np.ndarray) -> tuple[Trajectory, Certificate, dict[str, Any]]:
-    """The trajectory of x and its certificate; densified (M -> 2M - 1 -> 4M - 3) while it fails.
+def _certified(problem: PlanningProblem, x: np.ndarray, repair: bool) -> tuple[Trajectory, Certificate,
+                                                                            dict[str, Any]]:
+    """The trajectory of x and its certificate; with ``repair`` densified (M -> 2M - 1 -> 4M - 3) if it fails.
 
     A denser sampling of the same key-frame splines follows them more
     closely between the samples, where the certificate found the motion too
-    close (the straight actuation motion cuts the splines' corners).
+    close (the straight actuation motion cuts the splines' corners). A
+    denser sequence replaces the original only when it is certified.
     """
     samples = problem.samples
     trajectory = problem.trajectory(x)
     cert = certify(problem.robot, problem.scene, trajectory.configurations)
     tried, spent = [samples], cert.time_s
-    for _ in range(2):
-        if cert.collision_free:
-            break
+    while repair and not cert.collision_free and len(tried) < 3:
         samples = 2 * samples - 1
         tried.append(samples)
         dense = problem.trajectory(x, samples=samples)
         dense_cert = certify(problem.robot, problem.scene, dense.configurations)
         spent += dense_cert.time_s
-        if dense_cert.min_clearance_mm > cert.min_clearance_mm:
+        if dense_cert.collision_free:
             trajectory, cert = dense, dense_cert
-    repair = {"samples_tried": tried, "samples": int(trajectory.configurations.shape[-2]),
+    record = {"samples_tried": tried, "samples": int(trajectory.configurations.shape[-2]),
               "repaired": len(tried) > 1 and cert.collision_free, "certify_s": spent}
-    return trajectory, cert, repair
+    return trajectory, cert, record
 
 
 def _warm_starts(problem: PlanningProblem, count: int) -> np.ndarray:
@@ -188,10 +193,11 @@ def _warm_starts(problem: PlanningProblem, count: int) -> np.ndarray:
     key frames are spaced evenly along the straight line in (u1, v1, u2, v2,
     z_T) from the start (the motion the controller would execute between two
     samples), the goal genes are its segment-1 bend and z_T. The ``count``
-    cheapest by the problem's own cost are returned, shape (<= count, D).
+    cheapest by the problem's own cost are returned, shape (<= count, D),
+    with the number of vectors evaluated to choose them.
     """
     if count <= 0:
-        return np.zeros((0, problem.dim))
+        return np.zeros((0, problem.dim)), 0
     goals = problem.goal_frames.configurations  # (G, 5)
     w0 = kin.configuration_to_uv(problem.start)
     wg = kin.configuration_to_uv(goals)
@@ -201,7 +207,7 @@ def _warm_starts(problem: PlanningProblem, count: int) -> np.ndarray:
     x = np.concatenate([keys.reshape(len(goals), -1), goals[:, [0, 1, 4]]], axis=1)
     x = np.clip(x, problem.bounds[:, 0], problem.bounds[:, 1])
     cost = problem(x)
-    return x[np.argsort(cost)[:count]]
+    return x[np.argsort(cost)[:count]], len(x)
 
 
 def _search(problem: PlanningProblem, method: str, settings: dict[str, Any], rng, x0, deadline, callback):
@@ -219,16 +225,26 @@ def _search(problem: PlanningProblem, method: str, settings: dict[str, Any], rng
     return solve_de(problem, problem.bounds, popsize=settings["popsize"], **common)
 
 
-def _candidate(problem: PlanningProblem, res: EvolutionResult) -> _Candidate:
-    """The search's best vector, or its best collision-free one when the best collides; certified."""
-    x, selected = res.x, "best"
-    terms = problem.terms(x)
-    if terms.collision > 0 and problem.best_feasible is not None:
-        # A valid plan beats a cheaper colliding one.
-        x, selected = problem.best_feasible[1], "best collision-free"
-    trajectory, cert, repair = _certified(problem, x)
-    fitness = float(problem.terms_of(trajectory).total)
-    return _Candidate(problem, x, trajectory, cert, fitness, selected, res, repair)
+def _candidate(problem: PlanningProblem, res: EvolutionResult, repair: bool) -> _Candidate:
+    """The better certified of the search's best vector and its best collision-free one.
+
+    The best vector may carry a penalty (the cost's margin or a collision)
+    and still be certified, or not: a certified plan beats a cheaper
+    uncertified one, so both are certified when they differ.
+    """
+    pool = [(res.x, "best")]
+    if problem.terms(res.x).collision > 0 and problem.best_feasible is not None:
+        pool.append((problem.best_feasible[1], "best collision-free"))
+    out, spent = None, 0.0
+    for x, selected in pool:
+        trajectory, cert, record = _certified(problem, x, repair)
+        spent += record["certify_s"]
+        fitness = float(problem.terms_of(trajectory).total)
+        cand = _Candidate(problem, x, trajectory, cert, fitness, selected, res, record)
+        if out is None or cand.rank < out.rank:
+            out = cand
+    out.repair["certify_s"] = spent  # every certification this search's choice took
+    return out
 
 
 def plan_evolutionary(robot, scene, method: str = "code", *, preset: str = "default", rng=None, progress=None,
@@ -281,9 +297,15 @@ def plan_evolutionary(robot, scene, method: str = "code", *, preset: str = "defa
         raise ValueError(f"unknown preset {preset!r} (valid: {', '.join(PRESETS)})")
     unknown = sorted(set(options) - set(PRESETS[preset]))
     if unknown:
-        valid = ", ".join([*sorted(PRESETS[preset]), "preset", "time_budget_s", "callback"])
+        valid = ", ".join(sorted({*PRESETS[preset], "preset", "callback"}))
         raise TypeError(f"unknown option {unknown[0]!r} of {method} (valid: {valid})")
-    settings = {**PRESETS[preset], **options}
+    given = {k: v for k, v in options.items() if v is not None or k == "popsize"}
+    settings = {**PRESETS[preset], **given}
+    if "key_frames" in given and "restart_key_frames" not in given:
+        # A key-frame count asked for holds for every search, restarts included.
+        settings["restart_key_frames"] = (int(given["key_frames"]),) if settings["restart_key_frames"] else ()
+    if settings["patience"] is not None and int(settings["patience"]) < 1:
+        raise ValueError(f"patience must be >= 1 generation or None, got {settings['patience']}")
     if settings["popsize"] is None:
         settings["popsize"] = TABLE1["popsize"] * (1 if method == "code" else 2)
     if time_budget_s is None:
@@ -304,7 +326,7 @@ def plan_evolutionary(robot, scene, method: str = "code", *, preset: str = "defa
         problem = PlanningProblem(robot, scene, q0, scene.goal, goal_configuration=q_goal, key_frames=n_key,
                                   samples=settings["samples"], weights=settings["weights"],
                                   penalty_per=settings["penalty_per"], margin_mm=settings["margin_mm"])
-        x0 = _warm_starts(problem, int(settings["warm_starts"]))
+        x0, n_warm = _warm_starts(problem, int(settings["warm_starts"]))
         done = len(attempts)
         stopped: list[bool] = []
 
@@ -319,8 +341,8 @@ def plan_evolutionary(robot, scene, method: str = "code", *, preset: str = "defa
             return bool(stopped) or _converged(res.history, settings["patience"])
 
         res = _search(problem, method, settings, rng, x0 if len(x0) else None, deadline, report)
-        evaluations += res.nfev + len(x0)
-        cand = _candidate(problem, res)
+        evaluations += res.nfev + n_warm
+        cand = _candidate(problem, res, settings["repair"])
         attempts.append({"key_frames": n_key, "warm_starts": int(len(x0)), "nit": res.nit, "nfev": res.nfev,
                          "fitness": cand.fitness, "certified_clearance_mm": cand.certificate.min_clearance_mm,
                          "ok": cand.ok, "selected": cand.selected, "repair": cand.repair})

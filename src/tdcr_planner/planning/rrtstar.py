@@ -206,6 +206,8 @@ def workspace_bounds(robot: Robot, points, margin_mm: float) -> tuple[np.ndarray
     ph = np.linspace(-np.pi, np.pi, 12, endpoint=False)
     grid = np.stack(np.meshgrid(th, ph, th, ph, [robot.z_min, robot.z_max], indexing="ij"), -1)
     tips = robot.tip_position(grid.reshape(-1, 5))
+    if not margin_mm >= 0:  # one check for every OMPL method: they all build their box here
+        raise ValueError(f"margin_mm must be >= 0, got {margin_mm}")
     points = np.asarray(points, dtype=float).reshape(-1, 3)
     lo = np.maximum(points.min(axis=0) - margin_mm, tips.min(axis=0))
     hi = np.minimum(points.max(axis=0) + margin_mm, tips.max(axis=0))
