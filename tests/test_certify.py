@@ -6,6 +6,8 @@ import json
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from tdcr_planner import Robot
 from tdcr_planner import kinematics as kin
@@ -74,6 +76,23 @@ def test_certified_bound_is_never_above_the_dense_brute_force_minimum(robot):
         slack.append(brute - cert.min_clearance_mm)
     # Close, too: the brute force itself sits a little above the true minimum.
     assert np.median(slack) < 0.06 and np.max(slack) < 0.5
+
+
+_ANGLE = st.floats(-np.pi, np.pi)
+_BEND = st.floats(0.0, float(ROBOT.bend_max))
+_CONFIG = st.tuples(_BEND, _ANGLE, _BEND, _ANGLE, st.floats(ROBOT.z_min, ROBOT.z_max))
+
+
+@settings(max_examples=120, deadline=None)
+@given(a=_CONFIG, b=_CONFIG, where=st.tuples(st.floats(0, 1), st.floats(0, 1)),
+       offset=st.tuples(*[st.floats(-20, 20)] * 3), radius=st.floats(1.0, 20.0))
+def test_property_certified_bound_below_brute_force(a, b, where, offset, radius):
+    """Hypothesis' intervals and spheres (shrunk to the simplest failing one, should one fail)."""
+    q = np.array([a, b])
+    w = kin.configuration_to_uv(q)
+    p = kin.body_points(ROBOT.geometry, w[0] + where[0] * (w[1] - w[0]), [where[1] * ROBOT.total_length])[0]
+    scene = Scene(centers=p + np.array(offset), radii=[radius], clearance=1.0)
+    assert certify(ROBOT, scene, q).min_clearance_mm <= _brute_force(ROBOT, scene, q, 160, 200) + 1e-9
 
 
 def test_straight_robot_at_the_origin_of_bending_space():
