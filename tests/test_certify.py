@@ -170,3 +170,16 @@ def test_the_paper_preset_plan_that_passes_between_samples_is_refused_and_not_re
     assert record["samples_tried"] == [31, 61, 121] and not cert.collision_free
     assert record["samples"] == 31 and not record["repaired"]  # no denser sequence was certified
     np.testing.assert_allclose(trajectory.configurations, p.configurations, atol=1e-9)
+
+
+def test_batched_refinement_gives_the_same_certificate(monkeypatch):
+    """Sub-intervals a few at a time (a memory bound) certify what one batch does, to the tolerance."""
+    from tdcr_planner.planning import certify as module
+
+    plan = Plan.load("tests/data/case3_plan_seed1.json")
+    whole = certify(plan.robot, plan.scene, plan.configurations)
+    monkeypatch.setattr(module, "_BATCH_ENTRIES", 1)  # 16 items a batch
+    small = certify(plan.robot, plan.scene, plan.configurations)
+    assert small.min_clearance_mm <= small.upper_bound_mm
+    assert abs(small.min_clearance_mm - whole.min_clearance_mm) <= whole.tolerance_mm
+    assert small.upper_bound_mm - small.min_clearance_mm <= small.tolerance_mm + 1e-9

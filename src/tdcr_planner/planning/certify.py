@@ -67,6 +67,8 @@ DEFAULT_TOLERANCE_MM = 0.05
 #: Sub-intervals are not split below this width (a motion whose clearance is still not settled
 #: there has a bound that cannot be refined by time, and keeps it).
 _MIN_WIDTH = 2.0**-24
+#: Numbers per array in one batch of sub-intervals (about 16 MB of float64).
+_BATCH_ENTRIES = 2_000_000
 _METHOD = "lipschitz-subdivision"
 _INTERPOLATION = "linear in actuation (bending vectors u, v and z_T) between consecutive configurations"
 
@@ -91,7 +93,7 @@ class Certificate:
     within_limits : bool
     interval : int
         Index i of the step q_i -> q_{i+1} holding the certified minimum (-1
-        without obstacles or steps).
+        without obstacles; 0 for a single, motionless configuration).
     t : float
         Fraction of that step at the centre of the sub-interval holding it.
     obstacle : int
@@ -129,7 +131,8 @@ class Certificate:
 def points_per_segment_for(robot, tolerance_mm: float) -> int:
     """Backbone samples per segment whose worst chord error (sagitta) is 1/8 of ``tolerance_mm``.
 
-    ``sag = kappa l^2 / 8`` with ``kappa = bend_max / L`` and ``l = L / (n - 1)``.
+    ``sag = kappa l^2 / 8`` with ``kappa = bend_max / L`` and ``l = L / (n - 1)``;
+    kept in [4, 400] (at 400 the sagitta may exceed it: the bound stays valid, only looser).
     """
     longest = max(robot.segment1_length, robot.segment2_length)
     n = 1 + math.ceil(math.sqrt(robot.bend_max * longest / tolerance_mm))
@@ -207,7 +210,11 @@ def certify(robot, scene, configurations, *, tolerance_mm: float = DEFAULT_TOLER
     best_ub, evaluations = math.inf, 0
     done_lb: list[np.ndarray] = []
     done_where: list[np.ndarray] = []  # (idx, t, obstacle) of each finished item
+    # Items are evaluated a batch at a time so that the (items, chords, obstacles) arrays stay near
+    # _BATCH_ENTRIES numbers whatever the plan, the scene and the tolerance.
+    batch = max(16, _BATCH_ENTRIES // ((len(s) - 1) * len(radii)))
     while len(idx):
+        (idx, t0, h), rest = ((a[:batch] for a in (idx, t0, h)), [a[batch:] for a in (idx, t0, h)])
         tm = t0 + 0.5 * h
         wm = w[idx] + tm[:, None] * dw[idx]
         pts = kin.body_points(geom, wm, s)  # (n_items, P, 3)
@@ -231,7 +238,8 @@ def certify(robot, scene, configurations, *, tolerance_mm: float = DEFAULT_TOLER
                                                (k_best % len(radii))[settled]]))
         keep = ~settled
         idx, t0, h = idx[keep], t0[keep], 0.5 * h[keep]
-        idx, t0, h = np.repeat(idx, 2), np.stack([t0, t0 + h], axis=1).ravel(), np.repeat(h, 2)
+        children = (np.repeat(idx, 2), np.stack([t0, t0 + h], axis=1).ravel(), np.repeat(h, 2))
+        idx, t0, h = (np.concatenate([r, c]) for r, c in zip(rest, children, strict=True))
     lbs = np.concatenate(done_lb)
     where = np.concatenate(done_where)
     k = int(np.argmin(lbs))
