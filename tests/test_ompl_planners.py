@@ -208,3 +208,18 @@ def test_plan_ompl_names_the_method_and_records_the_resolved_settings():
     assert s["planner"] == "BITstar" and s["samples_per_batch"] == 100 and s["max_iterations"] == 30
     assert p.info["iterations"] == 30
     _consistent(p, one_sphere_scene())
+
+
+def test_a_path_that_does_not_leave_from_the_start_is_invalid():
+    """OMPL 2.0.1's AORRTC returns goal-tree paths from the goal: refused, whatever OMPL calls them."""
+    from tdcr_planner.planning.rrtstar import RRTStarResult, plan_from_result, track_tip_path
+
+    scene = free_scene()
+    q_goal = ROBOT.inverse(PAPER_GOAL[None]).q[0]
+    near = track_tip_path(ROBOT, q_goal, np.array([PAPER_GOAL, PAPER_GOAL + [0.0, 0.0, 5.0]]), step_mm=1.0)
+    x = np.array([PAPER_GOAL, PAPER_GOAL + [0.0, 0.0, 5.0], PAPER_GOAL])
+    configurations = np.stack([q_goal, near.q[-1], q_goal])
+    result = RRTStarResult(x, configurations, 10.0, True, True, "Exact solution", "exact solution", nodes=3,
+                           nit=1, nfev=1, time_s=0.1, settings={"tol_mm": 0.1})
+    p = plan_from_result(ROBOT, scene, result, 0, method="aorrtc", restart_at_waypoints=True)
+    assert not p.valid and p.invalid_reason.startswith("the path does not start at the start configuration")

@@ -689,7 +689,8 @@ def plan_from_result(robot: Robot, scene: Scene, result: RRTStarResult, seed=Non
     target and how far from the waypoints' configurations it arrived
     (``max_deviation_from_tree``), the settings the search resolved
     (``settings``), and ``valid`` (all checks passed) with the reason
-    otherwise: ``"goal not reached (X.X mm)"`` (X the distance of the plan's
+    otherwise: ``"the path does not start at the start configuration"``
+    (a goal-tree fragment), ``"goal not reached (X.X mm)"`` (X the distance of the plan's
     end tip to the scene's goal) when OMPL found an approximate path only,
     ``"IK continuation missed the path"``, ``"certified clearance X.XX mm
     below the required Y mm"``, joined by ``"; "``.
@@ -726,6 +727,14 @@ def plan_from_result(robot: Robot, scene: Scene, result: RRTStarResult, seed=Non
                       time_s=result.time_s + check_s, evaluations=result.nfev, info=info)
     m, cert = plan.metrics, plan.certificate or {}
     reasons = []
+    # A bidirectional planner may return a path of its goal tree alone (AORRTC's single goal state,
+    # flagged exact): a plan that does not leave from the robot's start is no plan.
+    q_start = scene.resolved_start(robot)
+    off = 0.0 if q_start is None else float(np.max(np.abs(
+        kin.configuration_to_uv(track.q[0]) - kin.configuration_to_uv(q_start)) / UV_WEIGHTS))
+    if off > s.get("rewire_tolerance", DEFAULTS["rewire_tolerance"]):
+        reasons.append(f"the path does not start at the start configuration ({len(result.x)} waypoints, "
+                       f"off by {off:.3g})")
     if not result.exact:
         reasons.append(f"goal not reached ({m['goal_error_mm']:.1f} mm)")
     if not track.success:
