@@ -43,9 +43,9 @@ def plot_plan(plan, path: str | Path, poses: int = 6, title: str | None = None) 
     try:
         draw_plan(ax, plan, poses)
         m = plan.metrics
-        state = "collision-free" if m["collision_free"] else "COLLIDES"
+        state = "certified collision-free" if m["collision_free"] else "NOT certified collision-free"
         ax.set_title(title or (f"{plan.method} on {plan.scene.name}: tip path {m['tip_path_length_mm']:.1f} "
-                               f"mm, min gap {m['min_clearance_mm']:.1f} mm, {state}"), fontsize=9)
+                               f"mm, certified min gap {m['min_clearance_mm']:.1f} mm, {state}"), fontsize=9)
         ax.legend(loc="upper left", fontsize=7)
     except BaseException:
         plt.close(fig)
