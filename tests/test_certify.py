@@ -9,6 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from helpers import dense_min_gap
 from tdcr_planner import Robot
 from tdcr_planner import kinematics as kin
 from tdcr_planner.cli import main
@@ -22,20 +23,6 @@ ROBOT = Robot.default()
 OTHER = Robot.from_dict({**ROBOT.to_dict(), "geometry": {
     **ROBOT.to_dict()["geometry"], "segment1_length": 110.0, "segment2_length": 60.0, "link_length": 4.0,
     "tip_length": 12.0, "outer_diameter": 7.0}})
-
-
-def _brute_force(robot, scene, q, steps=240, points=240) -> float:
-    """Smallest gap over a dense grid of instants and body points: an upper bound of the true minimum.
-
-    Written without the certificate's pieces: the motion is linear in bending vectors, the body is the
-    set of balls around backbone points, each gap a point-to-sphere distance.
-    """
-    w = kin.configuration_to_uv(q)
-    t = np.linspace(0.0, 1.0, steps)[:, None, None]
-    wt = (w[:-1] + t * (w[1:] - w[:-1])).reshape(-1, 5)
-    pts = kin.body_points(robot.geometry, wt, np.linspace(0.0, robot.total_length, points))
-    d = np.linalg.norm(pts[:, :, None, :] - scene.centers, axis=-1).min(axis=(0, 1))
-    return float(np.min(d - 0.5 * robot.outer_diameter - scene.radii))
 
 
 def _random_interval(robot, rng, kind: str) -> np.ndarray:
@@ -70,7 +57,7 @@ def test_certified_bound_is_never_above_the_dense_brute_force_minimum(robot):
         q = _random_interval(robot, rng, kinds[i % 4])
         scene = _sphere_near(robot, q, rng)
         cert = certify(robot, scene, q)
-        brute = _brute_force(robot, scene, q)
+        brute = dense_min_gap(robot, scene, q)
         assert cert.min_clearance_mm <= brute + 1e-9, (kinds[i % 4], q.tolist(), scene.centers.tolist())
         assert cert.min_clearance_mm <= cert.upper_bound_mm
         slack.append(brute - cert.min_clearance_mm)
@@ -86,13 +73,13 @@ _CONFIG = st.tuples(_BEND, _ANGLE, _BEND, _ANGLE, st.floats(ROBOT.z_min, ROBOT.z
 @settings(max_examples=120, deadline=None)
 @given(a=_CONFIG, b=_CONFIG, where=st.tuples(st.floats(0, 1), st.floats(0, 1)),
        offset=st.tuples(*[st.floats(-20, 20)] * 3), radius=st.floats(1.0, 20.0))
-def test_property_certified_bound_below_brute_force(a, b, where, offset, radius):
+def test_property_certified_bound_belowdense_min_gap(a, b, where, offset, radius):
     """Hypothesis' intervals and spheres (shrunk to the simplest failing one, should one fail)."""
     q = np.array([a, b])
     w = kin.configuration_to_uv(q)
     p = kin.body_points(ROBOT.geometry, w[0] + where[0] * (w[1] - w[0]), [where[1] * ROBOT.total_length])[0]
     scene = Scene(centers=p + np.array(offset), radii=[radius], clearance=1.0)
-    assert certify(ROBOT, scene, q).min_clearance_mm <= _brute_force(ROBOT, scene, q, 160, 200) + 1e-9
+    assert certify(ROBOT, scene, q).min_clearance_mm <= dense_min_gap(ROBOT, scene, q, 160, 200) + 1e-9
 
 
 def test_straight_robot_at_the_origin_of_bending_space():
