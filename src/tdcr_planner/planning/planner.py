@@ -210,16 +210,11 @@ def _warm_starts(problem: PlanningProblem, count: int) -> np.ndarray:
     return x[np.argsort(cost)[:count]], len(x)
 
 
-def _search(problem: PlanningProblem, method: str, settings: dict[str, Any], rng, x0, deadline, callback):
-    """One CoDE/DE run on ``problem``; stops at ``deadline`` (perf_counter s) or by ``callback``."""
-    def on_generation(res: EvolutionResult) -> bool:
-        if deadline is not None and time.perf_counter() >= deadline:
-            return True
-        return bool(callback(res)) if callback is not None else False
-
+def _search(problem: PlanningProblem, method: str, settings: dict[str, Any], rng, x0, callback):
+    """One CoDE/DE run on ``problem``; ``callback(result) -> bool`` after every generation stops it."""
     common = {"mutation": settings["mutation"], "recombination": settings["recombination"],
               "maxiter": settings["maxiter"], "periodic": problem.periodic, "rng": rng,
-              "callback": on_generation, "strategy": settings["strategy"], "x0": x0}
+              "callback": callback, "strategy": settings["strategy"], "x0": x0}
     if method == "code":
         return solve_code(problem, problem.bounds, problem.groups, popsize=settings["popsize"], **common)
     return solve_de(problem, problem.bounds, popsize=settings["popsize"], **common)
@@ -299,7 +294,7 @@ def plan_evolutionary(robot, scene, method: str = "code", *, preset: str = "defa
     if unknown:
         valid = ", ".join(sorted({*PRESETS[preset], "preset", "callback"}))
         raise TypeError(f"unknown option {unknown[0]!r} of {method} (valid: {valid})")
-    given = {k: v for k, v in options.items() if v is not None or k == "popsize"}
+    given = {k: v for k, v in options.items() if v is not None}  # None: the preset's value
     settings = {**PRESETS[preset], **given}
     if "key_frames" in given and "restart_key_frames" not in given:
         # A key-frame count asked for holds for every search, restarts included.
@@ -338,9 +333,10 @@ def plan_evolutionary(robot, scene, method: str = "code", *, preset: str = "defa
                 progress(min(frac, 1.0), f"search {done + 1}, generation {res.nit}, best {res.fun:.1f}")
             if callback is not None and callback(res):
                 stopped.append(True)
-            return bool(stopped) or _converged(res.history, settings["patience"])
+            out_of_time = deadline is not None and time.perf_counter() >= deadline
+            return bool(stopped) or out_of_time or _converged(res.history, settings["patience"])
 
-        res = _search(problem, method, settings, rng, x0 if len(x0) else None, deadline, report)
+        res = _search(problem, method, settings, rng, x0 if len(x0) else None, report)
         evaluations += res.nfev + n_warm
         cand = _candidate(problem, res, settings["repair"])
         attempts.append({"key_frames": n_key, "warm_starts": int(len(x0)), "nit": res.nit, "nfev": res.nfev,
