@@ -2,8 +2,10 @@
 
 Each sub-command lives in its own module under :mod:`tdcr_planner.commands`
 with a ``register(subparsers)`` function that adds its parser and sets
-``func(args) -> int``. Errors in user input are reported in one line with a
-non-zero exit; no traceback reaches the user.
+``func(args) -> int``. Errors in user input (:class:`~tdcr_planner.errors.InputError`
+and its subclasses, a file that cannot be read or written) are reported in
+one line with exit 2 (or the command's own code); any other exception is a
+bug in tdcr-planner: its traceback is printed with a line saying so, exit 1.
 """
 
 from __future__ import annotations
@@ -12,12 +14,13 @@ import argparse
 import importlib
 import re
 import sys
+import traceback
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
-from .errors import ConfigError
+from .errors import InputError
 
 __all__ = ["main", "parse_vector", "load_robot", "add_robot_option", "CliError"]
 
@@ -26,6 +29,7 @@ COMMANDS = ("fk", "ik", "plan", "scenes", "run", "demo", "reproduce", "sim_serve
             "animate")
 
 EXIT_USAGE = 2
+EXIT_BUG = 1
 
 
 class CliError(Exception):
@@ -95,12 +99,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     except CliError as exc:
         print(f"tdcr-planner: error: {exc}", file=sys.stderr)
         return exc.code
-    except (ConfigError, ValueError, OSError) as exc:  # OSError: an output that cannot be written
+    except (InputError, OSError) as exc:  # OSError: a file that cannot be read or written
         print(f"tdcr-planner: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
         print("tdcr-planner: interrupted", file=sys.stderr)
         return 130
+    except Exception:  # noqa: BLE001 - anything else is our bug: keep its traceback for the report
+        traceback.print_exc()
+        print(f"tdcr-planner: internal error (this is a bug in tdcr-planner {_version()}, not in your input; "
+              "please report it with the traceback above)", file=sys.stderr)
+        return EXIT_BUG
+
+
+def _version() -> str:
+    from . import __version__
+
+    return __version__
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -1,16 +1,42 @@
-"""Exceptions of tdcr-planner; they subclass the built-ins callers already catch."""
+"""Exceptions of tdcr-planner; they subclass the built-ins callers already catch.
+
+The command line reports an :class:`InputError` (or a subclass) as the
+user's mistake, one line and exit 2; any other exception is a bug in
+tdcr-planner and is shown with its traceback (exit 1).
+"""
 
 from __future__ import annotations
 
-__all__ = ["ConfigError", "UnreachableError"]
+__all__ = ["InputError", "ConfigError", "UnreachableError", "NotCertifiedError"]
 
 
-class ConfigError(ValueError):
+class InputError(ValueError):
+    """A value given to tdcr-planner is invalid: a function argument, an option, a measurement.
+
+    The message names the value and what was wrong with it.
+    """
+
+
+class ConfigError(InputError):
     """A robot, scene, plan or log file (or a CLI value) is invalid.
 
     The message names the file, the field and what was wrong with it.
     """
 
 
-class UnreachableError(ValueError):
+class UnreachableError(InputError):
     """A requested start or goal cannot be reached by the robot."""
+
+
+class NotCertifiedError(InputError):
+    """A plan's continuous motion is not certified collision-free in the scene it is to run in.
+
+    Attributes
+    ----------
+    certificate : Certificate
+        The failed certificate (:class:`tdcr_planner.planning.certify.Certificate`).
+    """
+
+    def __init__(self, message: str, certificate: object) -> None:
+        super().__init__(message)
+        self.certificate = certificate

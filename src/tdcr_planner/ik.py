@@ -32,6 +32,7 @@ from functools import lru_cache
 import numpy as np
 
 from . import kinematics as kin
+from .errors import InputError
 
 __all__ = ["IKResult", "inverse", "segment1_from_mid", "GaussianSurfaceFit", "STATUS", "Z_WEIGHT_MM",
            "UV_WEIGHTS", "dls_step"]
@@ -251,7 +252,7 @@ def segment1_from_mid(robot, mid, method: str = "exact"):
         z_T = pz - _gaussian_fit(geom, robot.bend_max)(Rc)
         theta1 = 2 * np.arctan2(Rc, pz - geom.L0 - z_T + 0.5 * geom.Lmid)
     else:
-        raise ValueError(f"unknown segment-1 method {method!r} (valid: 'exact', 'gaussian')")
+        raise InputError(f"unknown segment-1 method {method!r} (valid: 'exact', 'gaussian')")
     tol = 1e-9
     status = np.where((status == 0) & ((z_T < robot.z_min - tol) | (z_T > robot.z_max + tol)),
                       3, status)
@@ -464,21 +465,21 @@ def inverse(
 def _inverse(robot, tip, mid, q0, rule, segment1, tol, max_iter) -> IKResult:
     tip = np.asarray(tip, dtype=float)
     if tip.shape[-1:] != (3,):
-        raise ValueError(f"tip must have shape (..., 3), got {tip.shape}")
+        raise InputError(f"tip must have shape (..., 3), got {tip.shape}")
     finite = np.all(np.isfinite(tip), axis=-1)
     if mid is not None:
         mid = np.asarray(mid, dtype=float)
         if mid.shape[-1:] != (3,):
-            raise ValueError(f"mid must have shape (..., 3), got {mid.shape}")
+            raise InputError(f"mid must have shape (..., 3), got {mid.shape}")
         tip, mid = np.broadcast_arrays(tip, mid)
         finite &= np.all(np.isfinite(mid), axis=-1)
         res = _inverse_mid_tip(robot, np.where(finite[..., None], tip, 0.0),
                                np.where(finite[..., None], mid, 0.0), segment1, tol, max_iter)
     else:
         if rule not in ("least_bending", "nearest"):
-            raise ValueError(f"unknown rule {rule!r} (valid: 'least_bending', 'nearest')")
+            raise InputError(f"unknown rule {rule!r} (valid: 'least_bending', 'nearest')")
         if rule == "nearest" and q0 is None:
-            raise ValueError("rule='nearest' needs q0")
+            raise InputError("rule='nearest' needs q0")
         res = _inverse_tip(robot, np.where(finite[..., None], tip, 0.0), q0, rule, tol, max_iter)
     res.status = np.where(finite, res.status, 6)
     res.success = res.status == 0

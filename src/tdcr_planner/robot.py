@@ -23,7 +23,7 @@ import numpy as np
 
 from . import kinematics as kin
 from ._toml import check_header, check_no_unknown, load_toml, take_number, toml_value
-from .errors import ConfigError
+from .errors import ConfigError, InputError
 
 __all__ = ["Robot", "PAPER_START", "PAPER_GOAL"]
 
@@ -166,7 +166,7 @@ class Robot:
         """
         n = int(points_per_segment)
         if n < 2:
-            raise ValueError(f"points_per_segment must be >= 2, got {points_per_segment}")
+            raise InputError(f"points_per_segment must be >= 2, got {points_per_segment}")
         g = self.geometry
         return np.concatenate([
             np.linspace(0.0, g.L1, n),

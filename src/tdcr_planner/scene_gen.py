@@ -55,6 +55,7 @@ from typing import Any
 import numpy as np
 
 from . import kinematics as kin
+from .errors import InputError
 from .io import atomic_write_text
 from .planning.certify import DEFAULT_TOLERANCE_MM, certify
 from .scene import Scene, capsule_clearance, capsule_gaps
@@ -147,7 +148,7 @@ def generate_scenes(robot, family: str, count: int, *, rng=None, **options: Any)
     (``obstacles``, ``clearance``, ``feasibility_margin_mm``).
     """
     if isinstance(count, bool) or not isinstance(count, int | np.integer) or count < 1:
-        raise ValueError(f"count must be an integer >= 1, got {count!r}")
+        raise InputError(f"count must be an integer >= 1, got {count!r}")
     unknown = sorted(set(options) - {"obstacles", "clearance", "feasibility_margin_mm"})
     if unknown:
         raise TypeError(f"generate_scenes() got an unexpected keyword argument {unknown[0]!r}")
@@ -173,14 +174,14 @@ def write_scene_toml(scene: Scene, path: str | Path) -> Path:
 def _check_options(family, obstacles, clearance, margin) -> int:
     """The number of spheres to place; ValueError naming a bad option."""
     if family not in FAMILIES:
-        raise ValueError(f"unknown scene family {family!r} (valid: {', '.join(FAMILIES)})")
+        raise InputError(f"unknown scene family {family!r} (valid: {', '.join(FAMILIES)})")
     if obstacles is None:
         obstacles = FAMILIES[family]
     if isinstance(obstacles, bool) or not isinstance(obstacles, int | np.integer) or obstacles < 0:
-        raise ValueError(f"obstacles must be an integer >= 0, got {obstacles!r}")
+        raise InputError(f"obstacles must be an integer >= 0, got {obstacles!r}")
     for key, value in (("clearance", clearance), ("feasibility_margin_mm", margin)):
         if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
-            raise ValueError(f"{key} must be a finite number >= 0 mm, got {value!r}")
+            raise InputError(f"{key} must be a finite number >= 0 mm, got {value!r}")
     return int(obstacles)
 
 

@@ -1,5 +1,6 @@
 """Online control: the timed reference, the MPC/SQP refiner, the NSP baseline and the 25 Hz loop."""
 
+from ..errors import InputError
 from .base import Controller, OpenLoop, RefinerResult
 from .nsp import NSPController, NSPSettings
 from .reference import Reference, ReferenceWindow
@@ -20,6 +21,6 @@ def make_controller(name: str, robot, scene, period: float = 0.04, **settings) -
         return NSPController(robot, scene, NSPSettings(**settings), period)
     if name == "none":
         if settings:
-            raise ValueError(f"the open loop takes no settings, got {sorted(settings)}")
+            raise InputError(f"the open loop takes no settings, got {sorted(settings)}")
         return OpenLoop(robot, period)
-    raise ValueError(f"unknown refiner {name!r} (valid: {', '.join(CONTROLLERS)})")
+    raise InputError(f"unknown refiner {name!r} (valid: {', '.join(CONTROLLERS)})")

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..errors import InputError
 from ..rate_limit import limit_step
 from .reference import ReferenceWindow
 
@@ -93,7 +94,7 @@ class Controller(abc.ABC):
 
     def __init__(self, robot, period: float = 0.04, points_per_segment: int = 10):
         if not period > 0:
-            raise ValueError(f"period must be > 0, got {period!r}")
+            raise InputError(f"period must be > 0, got {period!r}")
         self.robot = robot
         self.period = float(period)
         self.points_per_segment = int(points_per_segment)

@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from .._toml import check_header
-from ..errors import ConfigError
+from ..errors import ConfigError, InputError
 from ..estimation.ukf import ShapeEstimator, tip_measurement
 from ..io import read_json, write_json
 from ..scene import capsule_gaps
@@ -206,7 +206,7 @@ def run_closed_loop(plan, link, controller: Controller, estimator: ShapeEstimato
     robot = plan.robot
     scene = plan.scene if scene is None else scene
     if abs(controller.period - link.period) > 1e-12:
-        raise ValueError(f"controller period {controller.period} s differs from the link's {link.period} s")
+        raise InputError(f"controller period {controller.period} s differs from the link's {link.period} s")
     reference = Reference.from_plan(plan, link.period) if reference is None else reference
     estimator = ShapeEstimator(robot) if estimator is None else estimator
     controller.reset()

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import InputError
 from .base import Controller, RefinerResult
 from .reference import ReferenceWindow
 
@@ -59,10 +60,10 @@ class NSPSettings:
     def __post_init__(self) -> None:
         for name in ("k_r", "gamma", "d_l", "damping", "min_distance"):
             if not getattr(self, name) > 0:
-                raise ValueError(f"NSPSettings.{name} must be > 0, got {getattr(self, name)!r}")
+                raise InputError(f"NSPSettings.{name} must be > 0, got {getattr(self, name)!r}")
         for name in ("tip_gain", "null_gain"):
             if getattr(self, name) < 0:
-                raise ValueError(f"NSPSettings.{name} must be >= 0, got {getattr(self, name)!r}")
+                raise InputError(f"NSPSettings.{name} must be >= 0, got {getattr(self, name)!r}")
 
 
 def repulsive_potential(d, k_r: float = 200.0, gamma: float = 2.0, d_l: float = 30.0):

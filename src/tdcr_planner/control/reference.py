@@ -15,6 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import InputError
+
 __all__ = ["Reference", "ReferenceWindow"]
 
 
@@ -88,13 +90,13 @@ class Reference:
             Time the final configuration is held after the motion, s.
         """
         if not 0 < speed <= 1:
-            raise ValueError(f"speed must be in (0, 1], got {speed!r}")
+            raise InputError(f"speed must be in (0, 1], got {speed!r}")
         if not period > 0:
-            raise ValueError(f"period must be > 0, got {period!r}")
+            raise InputError(f"period must be > 0, got {period!r}")
         if not tip_speed > 0:
-            raise ValueError(f"tip_speed must be > 0, got {tip_speed!r}")
+            raise InputError(f"tip_speed must be > 0, got {tip_speed!r}")
         if hold_s < 0:
-            raise ValueError(f"hold_s must be >= 0, got {hold_s!r}")
+            raise InputError(f"hold_s must be >= 0, got {hold_s!r}")
         robot = plan.robot
         a = plan.actuations
         steps = np.max(np.abs(np.diff(a, axis=0)) / (speed * robot.actuation_rate_max), axis=-1)

@@ -73,6 +73,7 @@ import numpy as np
 import osqp
 from scipy import sparse
 
+from ..errors import InputError
 from .base import Controller, RefinerResult, rate_limited
 from .reference import ReferenceWindow
 
@@ -123,17 +124,17 @@ class MPCSettings:
 
     def __post_init__(self) -> None:
         if int(self.horizon) != self.horizon or self.horizon < 1:
-            raise ValueError(f"horizon must be a positive integer, got {self.horizon!r}")
+            raise InputError(f"horizon must be a positive integer, got {self.horizon!r}")
         if int(self.control_horizon) != self.control_horizon or self.control_horizon < 1:
-            raise ValueError(f"control_horizon must be a positive integer, got {self.control_horizon!r}")
+            raise InputError(f"control_horizon must be a positive integer, got {self.control_horizon!r}")
         if len(self.q_weights) != 6 or min(self.q_weights) < 0:
-            raise ValueError(f"q_weights must be 6 numbers >= 0, got {self.q_weights!r}")
+            raise InputError(f"q_weights must be 6 numbers >= 0, got {self.q_weights!r}")
         if len(self.r_weights) != 5 or min(self.r_weights) <= 0:
-            raise ValueError(f"r_weights must be 5 numbers > 0, got {self.r_weights!r}")
+            raise InputError(f"r_weights must be 5 numbers > 0, got {self.r_weights!r}")
         if self.k_obs < 0 or self.epsilon <= 0:
-            raise ValueError(f"need k_obs >= 0 and epsilon > 0, got {self.k_obs!r}, {self.epsilon!r}")
+            raise InputError(f"need k_obs >= 0 and epsilon > 0, got {self.k_obs!r}, {self.epsilon!r}")
         if self.max_iterations < 1:
-            raise ValueError(f"max_iterations must be >= 1, got {self.max_iterations!r}")
+            raise InputError(f"max_iterations must be >= 1, got {self.max_iterations!r}")
 
 
 def barrier(rho, epsilon: float):
@@ -323,7 +324,7 @@ class MPCRefiner(Controller):
         t0 = time.perf_counter()
         s, T, N, Nc = self.settings, self.period, self.horizon, self.control_horizon
         if window.horizon != N:
-            raise ValueError(f"reference window has {window.horizon} steps, the refiner needs {N}")
+            raise InputError(f"reference window has {window.horizon} steps, the refiner needs {N}")
         q_a = np.asarray(q_a, dtype=float)
         prob = self.linearise(q_a, points, window)
         lo, hi, Ax = self._bounds(q_a, prob)

@@ -33,7 +33,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ..errors import ConfigError
+from ..errors import ConfigError, InputError
 from .ukf import ShapeEstimator, tip_measurement
 
 if TYPE_CHECKING:
@@ -184,7 +184,7 @@ def write_experiment_log(path: str | Path, t: ArrayLike, encoders: ArrayLike, ti
 def observation_arc_lengths(robot: Robot, n_points: int) -> np.ndarray:
     """Arc lengths ``i L / n`` (i = 1..n) of the output points, (n,), mm."""
     if int(n_points) < 1:
-        raise ValueError(f"number of points must be >= 1, got {n_points}")
+        raise InputError(f"number of points must be >= 1, got {n_points}")
     return np.arange(1, int(n_points) + 1) * robot.total_length / int(n_points)
 
 

@@ -33,6 +33,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .. import kinematics as kin
+from ..errors import InputError
 from ..kinematics import arc
 
 if TYPE_CHECKING:
@@ -89,12 +90,12 @@ def shape_frames(robot: Robot, q_a: ArrayLike, psi: ArrayLike, s: ArrayLike
     """
     psi = np.asarray(psi, dtype=float)
     if psi.shape[-1:] != (4,) or psi.ndim > 2:
-        raise ValueError(f"psi must have shape (4,) or (n, 4), got {psi.shape}")
+        raise InputError(f"psi must have shape (4,) or (n, 4), got {psi.shape}")
     single = psi.ndim == 1
     psi = np.atleast_2d(psi)
     q_a = np.asarray(q_a, dtype=float)
     if q_a.shape != (5,):
-        raise ValueError(f"q_a must have shape (5,), got {q_a.shape}")
+        raise InputError(f"q_a must have shape (5,), got {q_a.shape}")
     th1, ph1, th2, ph2, z = robot.to_configuration(q_a)
     g = robot.geometry
     s1, sl, s2, st = kin._split_arc_lengths(g, np.atleast_1d(np.asarray(s, dtype=float)))

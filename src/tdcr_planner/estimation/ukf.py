@@ -35,6 +35,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.stats import chi2
 
+from ..errors import InputError
 from .shape_model import shape_points, shape_tip_pose
 
 if TYPE_CHECKING:
@@ -99,9 +100,9 @@ def _matrix(value, n: int, name: str) -> np.ndarray:
     if M.ndim == 1 and M.shape == (n,):
         M = np.diag(M)
     if M.shape != (n, n) or not np.all(np.isfinite(M)):
-        raise ValueError(f"{name} must be a finite ({n}, {n}) matrix or ({n},) diagonal, got shape {M.shape}")
+        raise InputError(f"{name} must be a finite ({n}, {n}) matrix or ({n},) diagonal, got shape {M.shape}")
     if not np.allclose(M, M.T) or np.any(np.linalg.eigvalsh(0.5 * (M + M.T)) <= 0):
-        raise ValueError(f"{name} must be symmetric positive definite")
+        raise InputError(f"{name} must be symmetric positive definite")
     return 0.5 * (M + M.T)
 
 
@@ -153,15 +154,15 @@ class ShapeEstimator:
         self.Q = _matrix(PAPER_Q if Q is None else Q, 4, "Q")
         self.R = _matrix(PAPER_R if R is None else R, 6, "R")
         if not alpha > 0:
-            raise ValueError(f"alpha must be > 0, got {alpha!r}")
+            raise InputError(f"alpha must be > 0, got {alpha!r}")
         self.alpha, self.beta, self.kappa = float(alpha), float(beta), float(kappa)
         self._lam, self.Wm, self.Wc = merwe_weights(4, self.alpha, self.beta, self.kappa)
         if self._lam + 4 <= 0:
-            raise ValueError(f"alpha^2 (n + kappa) must be > 0, got alpha={alpha}, kappa={kappa}")
+            raise InputError(f"alpha^2 (n + kappa) must be > 0, got alpha={alpha}, kappa={kappa}")
         self.x = np.zeros(4) if x0 is None else np.array(x0, dtype=float).reshape(4)
         self.P = _matrix(0.1 * np.eye(4) if P0 is None else P0, 4, "P0")
         if gate is not None and not 0.0 < gate < 1.0:
-            raise ValueError(f"gate must be a probability in (0, 1) or None, got {gate!r}")
+            raise InputError(f"gate must be a probability in (0, 1) or None, got {gate!r}")
         self.gate = gate
         self.gate_threshold = None if gate is None else float(chi2.ppf(gate, self.dim_z))
         self.gate_margin = _matrix(np.array([2.0, 2.0, 2.0, 2e-4, 2e-4, 2e-4])
@@ -203,7 +204,7 @@ class ShapeEstimator:
         """
         enc = np.array(encoders, dtype=float).reshape(5)
         if not np.all(np.isfinite(enc)):
-            raise ValueError(f"encoders must be 5 finite numbers, got {encoders!r}")
+            raise InputError(f"encoders must be 5 finite numbers, got {encoders!r}")
         self.encoders = enc
         if z is None:
             self.x_post, self.P_post = self.x.copy(), self.P.copy()
@@ -211,7 +212,7 @@ class ShapeEstimator:
             return
         z = np.array(z, dtype=float).reshape(6)
         if not np.all(np.isfinite(z)):
-            raise ValueError(f"measurement must be 6 finite numbers, got {z!r}")
+            raise InputError(f"measurement must be 6 finite numbers, got {z!r}")
         pos, direction = shape_tip_pose(self.robot, enc, self.sigmas_f)
         sigmas_h = np.concatenate([pos, direction], axis=1)
         zp, S = self._transform(sigmas_h, self.R)

@@ -22,6 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import InputError
+
 __all__ = [
     "MAGIC", "VERSION", "KIND_COMMAND", "KIND_FEEDBACK", "KIND_HELLO", "KIND_BYE",
     "HEADER_SIZE", "COMMAND_SIZE", "FEEDBACK_SIZE", "HELLO_SIZE", "BYE_SIZE", "SEQ_MOD",
@@ -114,13 +116,13 @@ def frame(kind: int, seq: int, body: bytes = b"", flags: int = 0) -> bytes:
 def _finite(name: str, values, n: int) -> list[float]:
     out = np.asarray(values, dtype=float).reshape(-1).tolist()
     if len(out) != n or not all(map(math.isfinite, out)):
-        raise ValueError(f"{name} must be {n} finite numbers, got {values!r}")
+        raise InputError(f"{name} must be {n} finite numbers, got {values!r}")
     return out
 
 
 def _u32(name: str, value: int) -> int:
     if not 0 <= int(value) < SEQ_MOD:
-        raise ValueError(f"{name} must be in [0, 2^32), got {value}")
+        raise InputError(f"{name} must be in [0, 2^32), got {value}")
     return int(value)
 
 

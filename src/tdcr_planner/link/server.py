@@ -39,6 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import InputError
 from ..rate_limit import limit_step
 from . import protocol as p
 from .base import STATUS_ESTOP, STATUS_LIMIT, STATUS_REJECTED, TrueState
@@ -117,7 +118,7 @@ class SimServer:
                                 ("latency_ms", latency_ms, latency_ms >= 0),
                                 ("jitter_ms", jitter_ms, jitter_ms >= 0)):
             if not (math.isfinite(value) and ok):
-                raise ValueError(f"{name} = {value!r} is out of range")
+                raise InputError(f"{name} = {value!r} is out of range")
         self.robot, self.plant, self.sensors = robot, plant, sensors
         self.period = 1.0 / rate
         self.watchdog_s = float(watchdog_s)

@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import ArrayLike
 
+from ..errors import InputError
 from ..sim.plant import FrictionPlant
 from ..sim.sensors import Sensors
 from .base import Feedback, LinkError, RobotLink, TrueState
@@ -41,7 +42,7 @@ class SimLink(RobotLink):
     def __init__(self, robot: Robot, plant: FrictionPlant | None = None, sensors: Sensors | None = None,
                  period: float = 0.04, rng=None, q_a0: ArrayLike | None = None):
         if not period > 0:
-            raise ValueError(f"period must be > 0, got {period!r}")
+            raise InputError(f"period must be > 0, got {period!r}")
         plant_rng, sensor_rng = np.random.default_rng(rng).spawn(2)
         self.robot = robot
         self.plant = FrictionPlant(robot, rng=plant_rng, q_a0=q_a0) if plant is None else plant
@@ -65,7 +66,7 @@ class SimLink(RobotLink):
             raise LinkError("send() before open()")
         q_a = np.asarray(q_a, dtype=float)
         if q_a.shape != (5,) or not np.all(np.isfinite(q_a)):
-            raise ValueError(f"actuation target must be 5 finite numbers, got {q_a!r}")
+            raise InputError(f"actuation target must be 5 finite numbers, got {q_a!r}")
         self._target = q_a.copy()
         self._seq += 1
 

@@ -27,6 +27,7 @@ from urllib.parse import urlsplit
 
 import numpy as np
 
+from ..errors import InputError
 from ..rate_limit import limit_step
 from . import protocol as p
 from .base import STATUS_ESTOP, Feedback, LinkError, RobotLink, TrueState
@@ -105,9 +106,9 @@ class UdpLink(RobotLink):
                  max_missing: int = 10, start=None, start_tolerance: float = START_TOLERANCE_MM,
                  truth=None):
         if not (math.isfinite(period) and period > 0):
-            raise ValueError(f"period = {period!r} s must be positive")
+            raise InputError(f"period = {period!r} s must be positive")
         if int(max_missing) < 1:
-            raise ValueError(f"max_missing = {max_missing!r} must be >= 1")
+            raise InputError(f"max_missing = {max_missing!r} must be >= 1")
         self.robot = robot
         self.peer = (socket.gethostbyname(host), int(port))
         self.period = float(period)
@@ -193,7 +194,7 @@ class UdpLink(RobotLink):
         sock = self._require()
         q = np.asarray(q_a, dtype=float).reshape(-1)
         if q.size != 5 or not np.all(np.isfinite(q)):
-            raise ValueError(f"q_a must be 5 finite numbers, got {q_a!r}")
+            raise InputError(f"q_a must be 5 finite numbers, got {q_a!r}")
         # straight: the step stays on the line to the clipped target, inside the convex limit set
         target, _ = limit_step(self.robot, self._last_sent, self.robot.clip_actuation(q), self.period,
                                straight=True)
@@ -355,11 +356,11 @@ def link_from_url(url: str, robot, period: float = 0.04, **options) -> UdpLink:
     except ValueError:
         port = None
     if parts.scheme != "udp" or not parts.hostname or port is None or parts.path not in ("", "/"):
-        raise ValueError(f"--link must be udp://HOST:PORT, got {url!r}")
+        raise InputError(f"--link must be udp://HOST:PORT, got {url!r}")
     try:
         return UdpLink(robot, parts.hostname, port, period=period, **options)
     except OSError as exc:
-        raise ValueError(f"--link {url!r}: cannot resolve host {parts.hostname!r} ({exc})") from None
+        raise InputError(f"--link {url!r}: cannot resolve host {parts.hostname!r} ({exc})") from None
 
 
 def check_start(encoders, q_a_start, tol: float = START_TOLERANCE_MM) -> None:

@@ -58,6 +58,7 @@ from typing import Any
 import numpy as np
 
 from .. import kinematics as kin
+from ..errors import InputError
 from ..scene import _segment_distances
 
 __all__ = ["Certificate", "certify", "DEFAULT_TOLERANCE_MM", "points_per_segment_for"]
@@ -175,10 +176,10 @@ def certify(robot, scene, configurations, *, tolerance_mm: float = DEFAULT_TOLER
     """
     t_start = time.perf_counter()
     if not tolerance_mm > 0:
-        raise ValueError(f"tolerance_mm must be > 0, got {tolerance_mm}")
+        raise InputError(f"tolerance_mm must be > 0, got {tolerance_mm}")
     q = np.asarray(configurations, dtype=float).reshape(-1, 5)
     if len(q) == 0:
-        raise ValueError("certify needs at least one configuration")
+        raise InputError("certify needs at least one configuration")
     limits = bool(np.all(robot.within_limits(q)))
     n = points_per_segment_for(robot, tolerance_mm) if points_per_segment is None else int(points_per_segment)
     required = float(scene.clearance)

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..errors import InputError
 from .de import EvolutionResult, EvolutionSolver
 
 __all__ = ["CoDESolver", "solve_code"]
@@ -51,9 +52,9 @@ class CoDESolver(EvolutionSolver):
         flat = np.sort(np.concatenate(self.groups)) if self.groups else np.zeros(0, int)
         if len(self.groups) < 2 or any(len(g) == 0 for g in self.groups) or \
                 not np.array_equal(flat, np.arange(d)):
-            raise ValueError("groups must split range(D) into at least 2 non-empty disjoint index sets")
+            raise InputError("groups must split range(D) into at least 2 non-empty disjoint index sets")
         if popsize < 4:
-            raise ValueError(f"popsize must be >= 4, got {popsize}")
+            raise InputError(f"popsize must be >= 4, got {popsize}")
         self.popsize = int(popsize)
         super().__init__(func, bounds, **options)
 

@@ -35,6 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import InputError
 from ..scene import capsule_gaps
 from .metrics import discrete_curvature
 from .trajectory import DEFAULT_KEY_FRAMES, DEFAULT_SAMPLES, GoalFrames, MidTipTable, Trajectory, continuise
@@ -129,7 +130,7 @@ def collision_penalty(gaps, clearance: float, penalty: float, per: str = "obstac
     elif per == "configuration":
         out = penalty * hit.sum(axis=(-2, -1))
     else:
-        raise ValueError(f"unknown penalty mode {per!r} (valid: 'obstacle', 'configuration')")
+        raise InputError(f"unknown penalty mode {per!r} (valid: 'obstacle', 'configuration')")
     if depth:
         out = out + depth * np.maximum(clearance - gaps.min(axis=-2), 0.0).sum(axis=-1)
     return out
@@ -191,18 +192,18 @@ class PlanningProblem:
                  samples: int = DEFAULT_SAMPLES, weights: CostWeights = CostWeights(),
                  penalty_per: str = "obstacle", points_per_segment: int = 5, margin_mm: float = 0.0):
         if key_frames < 3:
-            raise ValueError(f"key_frames must be >= 3 (start, goal and one free frame), got {key_frames}")
+            raise InputError(f"key_frames must be >= 3 (start, goal and one free frame), got {key_frames}")
         if samples < key_frames:
-            raise ValueError(f"samples must be >= key_frames ({key_frames}), got {samples}")
+            raise InputError(f"samples must be >= key_frames ({key_frames}), got {samples}")
         if penalty_per not in ("obstacle", "configuration"):
-            raise ValueError(f"unknown penalty mode {penalty_per!r} (valid: 'obstacle', 'configuration')")
+            raise InputError(f"unknown penalty mode {penalty_per!r} (valid: 'obstacle', 'configuration')")
         self.robot, self.scene = robot, scene
         self.start = np.asarray(start_configuration, float).reshape(5)
         self.goal = np.asarray(goal, float).reshape(3)
         self.n_key, self.samples, self.weights = int(key_frames), int(samples), weights
         self.penalty_per = penalty_per
         if not margin_mm >= 0:
-            raise ValueError(f"margin_mm must be >= 0, got {margin_mm}")
+            raise InputError(f"margin_mm must be >= 0, got {margin_mm}")
         #: Gap the cost demands at the samples: the scene's clearance plus the search margin, mm.
         self.search_clearance = float(scene.clearance) + float(margin_mm)
         #: (cost, x) of the best evaluated vector without collision penalty, or None (see __call__).
@@ -239,7 +240,7 @@ class PlanningProblem:
         """Key frames (..., N, 5) of decision vectors (..., D)."""
         x = np.asarray(x, float)
         if x.shape[-1] != self.dim:
-            raise ValueError(f"decision vectors must have {self.dim} entries, got shape {x.shape}")
+            raise InputError(f"decision vectors must have {self.dim} entries, got shape {x.shape}")
         batch = x.shape[:-1]
         free = self.n_key - 2
         keys = np.empty(batch + (self.n_key, 5))

@@ -21,6 +21,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..errors import InputError
+
 __all__ = ["EvolutionResult", "EvolutionSolver", "DESolver", "solve_de", "rand1bin", "trials", "STRATEGIES"]
 
 #: Mutation strategies: the paper's DE/rand/1/bin and scipy's default DE/best/1/bin.
@@ -86,7 +88,7 @@ def trials(pop: np.ndarray, energies, strategy: str, mutation: float, recombinat
     """
     n, d = pop.shape
     if n < 4:
-        raise ValueError(f"{strategy} needs a population of at least 4, got {n}")
+        raise InputError(f"{strategy} needs a population of at least 4, got {n}")
     keys = rng.random((n, n))
     keys[np.arange(n), np.arange(n)] = np.inf  # never pick the target itself
     r = np.argsort(keys, axis=1)[:, :3]
@@ -95,7 +97,7 @@ def trials(pop: np.ndarray, energies, strategy: str, mutation: float, recombinat
     elif strategy == "best1bin":
         mutant = pop[int(np.argmin(energies))] + mutation * (pop[r[:, 0]] - pop[r[:, 1]])
     else:
-        raise ValueError(f"unknown strategy {strategy!r} (valid: {', '.join(STRATEGIES)})")
+        raise InputError(f"unknown strategy {strategy!r} (valid: {', '.join(STRATEGIES)})")
     cross = rng.random((n, d)) < recombination
     cross[np.arange(n), rng.integers(0, d, n)] = True
     return np.where(cross, mutant, pop)
@@ -113,28 +115,28 @@ class EvolutionSolver:
                  callback: Callable | None = None, strategy: str = "rand1bin", x0=None):
         b = np.asarray(bounds, dtype=float)
         if b.ndim != 2 or b.shape[1] != 2 or len(b) == 0:
-            raise ValueError(f"bounds must have shape (D, 2), got {b.shape}")
+            raise InputError(f"bounds must have shape (D, 2), got {b.shape}")
         if not np.all(np.isfinite(b)) or np.any(b[:, 1] < b[:, 0]):
-            raise ValueError("bounds must be finite with lower <= upper in every row")
+            raise InputError("bounds must be finite with lower <= upper in every row")
         if not 0.0 <= recombination <= 1.0:
-            raise ValueError(f"recombination must be in [0, 1], got {recombination}")
+            raise InputError(f"recombination must be in [0, 1], got {recombination}")
         m = np.atleast_1d(np.asarray(mutation, dtype=float))
         if m.size not in (1, 2) or not np.all(m > 0.0) or (m.size == 2 and m[1] < m[0]):
-            raise ValueError(f"mutation must be > 0 or a (low, high) dithering range, got {mutation}")
+            raise InputError(f"mutation must be > 0 or a (low, high) dithering range, got {mutation}")
         if strategy not in STRATEGIES:
-            raise ValueError(f"unknown strategy {strategy!r} (valid: {', '.join(STRATEGIES)})")
+            raise InputError(f"unknown strategy {strategy!r} (valid: {', '.join(STRATEGIES)})")
         if maxiter < 0:
-            raise ValueError(f"maxiter must be >= 0, got {maxiter}")
+            raise InputError(f"maxiter must be >= 0, got {maxiter}")
         self.func, self.lower, self.upper = func, b[:, 0].copy(), b[:, 1].copy()
         self.periodic = np.zeros(len(b), bool) if periodic is None else np.asarray(periodic, bool)
         if self.periodic.shape != (len(b),):
-            raise ValueError(f"periodic must have {len(b)} entries, got shape {self.periodic.shape}")
+            raise InputError(f"periodic must have {len(b)} entries, got shape {self.periodic.shape}")
         self._mutation = m
         self.strategy, self.recombination, self.maxiter = strategy, float(recombination), int(maxiter)
         self.rng = np.random.default_rng(rng)
         x0 = np.zeros((0, len(b))) if x0 is None else np.atleast_2d(np.asarray(x0, dtype=float))
         if x0.ndim != 2 or x0.shape[1] != len(b) or not np.all(np.isfinite(x0)):
-            raise ValueError(f"x0 must be finite vectors of {len(b)} entries, got shape {x0.shape}")
+            raise InputError(f"x0 must be finite vectors of {len(b)} entries, got shape {x0.shape}")
         #: Warm-start vectors (n0, D), brought into the bounds; they replace the first random members.
         self.x0 = self.project(x0) if len(x0) else x0
         self.callback = callback
@@ -233,7 +235,7 @@ class DESolver(EvolutionSolver):
 
     def __init__(self, func, bounds, *, popsize: int = 40, **options):
         if popsize < 4:
-            raise ValueError(f"popsize must be >= 4, got {popsize}")
+            raise InputError(f"popsize must be >= 4, got {popsize}")
         self.popsize = int(popsize)
         super().__init__(func, bounds, **options)
 

@@ -18,6 +18,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.interpolate import CubicSpline
 
+from ..errors import InputError
+
 __all__ = ["DEFAULT_SPACING_MM", "path_length", "resample_path", "discrete_curvature", "curvature_std",
            "kappa"]
 
@@ -50,9 +52,9 @@ def resample_path(points, spacing: float = DEFAULT_SPACING_MM, kind: str = "line
     ``spacing`` gives its two ends.
     """
     if spacing <= 0:
-        raise ValueError(f"spacing must be > 0, got {spacing}")
+        raise InputError(f"spacing must be > 0, got {spacing}")
     if kind not in ("linear", "spline"):
-        raise ValueError(f"unknown kind {kind!r} (valid: 'linear', 'spline')")
+        raise InputError(f"unknown kind {kind!r} (valid: 'linear', 'spline')")
     points = _distinct(points)
     if len(points) < 2:
         return points

@@ -88,6 +88,7 @@ import numpy as np
 from ompl import geometric as og
 
 from .. import kinematics as kin
+from ..errors import InputError
 from ..ik import UV_WEIGHTS
 from ..robot import Robot
 from ..scene import Scene
@@ -283,7 +284,7 @@ def _resolve_options(robot: Robot, planner: str, given: dict[str, Any]) -> dict[
             takes = sorted(n for n, s in PLANNERS.items() if name in s.options)
             if not takes:
                 raise TypeError(f"solve_ompl() got an unexpected keyword argument {name!r}")
-            raise ValueError(f"{name} applies to {', '.join(takes)} only, not {planner}")
+            raise InputError(f"{name} applies to {', '.join(takes)} only, not {planner}")
     scale = robot.total_length / REFERENCE_LENGTH_MM
     out = {}
     for name, default in spec.options.items():
@@ -291,15 +292,15 @@ def _resolve_options(robot: Robot, planner: str, given: dict[str, Any]) -> dict[
         if name in _COUNTS:
             whole = isinstance(value, int | float) and not isinstance(value, bool) and value == int(value)
             if not whole or value < 1:
-                raise ValueError(f"{name} must be a whole number >= 1, got {value!r}")
+                raise InputError(f"{name} must be a whole number >= 1, got {value!r}")
             value = int(value)
         elif name == "goal_bias":
             if not 0.0 <= value <= 1.0:
-                raise ValueError(f"goal_bias must be in [0, 1], got {value}")
+                raise InputError(f"goal_bias must be in [0, 1], got {value}")
             value = float(value)
         else:
             if not value > 0:
-                raise ValueError(f"{name} must be > 0, got {value}")
+                raise InputError(f"{name} must be > 0, got {value}")
             value = float(value)
         out[name] = value
     return out
@@ -365,12 +366,12 @@ def solve_ompl(robot: Robot, scene: Scene, planner: str, *, rng=None, time_budge
     """
     t_call = time.perf_counter()
     if planner not in PLANNERS:
-        raise ValueError(f"unknown OMPL planner {planner!r} (valid: {', '.join(sorted(PLANNERS))})")
+        raise InputError(f"unknown OMPL planner {planner!r} (valid: {', '.join(sorted(PLANNERS))})")
     spec = PLANNERS[planner]
     own = _resolve_options(robot, planner, planner_options)
     if max_iterations is not None and not spec.counts_iterations:
         counting = sorted(n for n, s in PLANNERS.items() if s.counts_iterations)
-        raise ValueError(f"max_iterations applies to {', '.join(counting)} only ({planner} counts no "
+        raise InputError(f"max_iterations applies to {', '.join(counting)} only ({planner} counts no "
                          "iterations)")
     d = scaled_defaults(robot)
     step_mm = d["step_mm"] if step_mm is None else step_mm
@@ -379,7 +380,7 @@ def solve_ompl(robot: Robot, scene: Scene, planner: str, *, rng=None, time_budge
                                          "goal_threshold_mm": goal_threshold_mm}, max_iterations)
     stops = sorted(t for t in checkpoints if 0 < t < time_budget_s)
     if stops and not spec.resumable:
-        raise ValueError(f"checkpoints need a planner that resumes its search ({planner} does not)")
+        raise InputError(f"checkpoints need a planner that resumes its search ({planner} does not)")
     q_start, goal = scene.endpoints(robot)
     seed = _ompl_seed(rng)
     opts = {"step_mm": float(step_mm), "tol_mm": float(tol_mm), "points_per_segment": points_per_segment,

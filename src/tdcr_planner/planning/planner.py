@@ -49,6 +49,7 @@ import numpy as np
 
 from .. import kinematics as kin
 from .._registry import resolve
+from ..errors import InputError
 from .certify import Certificate, certify
 from .code import solve_code
 from .cost import CostWeights, PlanningProblem
@@ -287,9 +288,9 @@ def plan_evolutionary(robot, scene, method: str = "code", *, preset: str = "defa
         ``settings`` (the preset and every value used).
     """
     if method not in ("code", "de"):
-        raise ValueError(f"unknown evolutionary method {method!r} (valid: 'code', 'de')")
+        raise InputError(f"unknown evolutionary method {method!r} (valid: 'code', 'de')")
     if preset not in PRESETS:
-        raise ValueError(f"unknown preset {preset!r} (valid: {', '.join(PRESETS)})")
+        raise InputError(f"unknown preset {preset!r} (valid: {', '.join(PRESETS)})")
     unknown = sorted(set(options) - set(PRESETS[preset]))
     if unknown:
         valid = ", ".join(sorted({*PRESETS[preset], "preset", "callback"}))
@@ -300,13 +301,13 @@ def plan_evolutionary(robot, scene, method: str = "code", *, preset: str = "defa
         # A key-frame count asked for holds for every search, restarts included.
         settings["restart_key_frames"] = (int(given["key_frames"]),) if settings["restart_key_frames"] else ()
     if settings["patience"] is not None and int(settings["patience"]) < 1:
-        raise ValueError(f"patience must be >= 1 generation or None, got {settings['patience']}")
+        raise InputError(f"patience must be >= 1 generation or None, got {settings['patience']}")
     if settings["popsize"] is None:
         settings["popsize"] = TABLE1["popsize"] * (1 if method == "code" else 2)
     if time_budget_s is None:
         time_budget_s = settings["time_budget_s"]
     if time_budget_s is not None and not 0 < time_budget_s < float("inf"):
-        raise ValueError(f"time_budget_s must be a finite number > 0, got {time_budget_s}")
+        raise InputError(f"time_budget_s must be a finite number > 0, got {time_budget_s}")
     t0 = time.perf_counter()
     deadline = None if time_budget_s is None else t0 + float(time_budget_s)
     seed = rng if isinstance(rng, int) and not isinstance(rng, bool) else None

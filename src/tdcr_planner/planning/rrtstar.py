@@ -60,6 +60,7 @@ from ompl import geometric as og
 from ompl import util as ou
 
 from .. import kinematics as kin
+from ..errors import InputError
 from ..ik import UV_WEIGHTS, dls_step
 from ..robot import Robot
 from ..scene import Scene
@@ -166,7 +167,7 @@ def track_tip_path(robot: Robot, q0, waypoints, *, step_mm: float = 1.0, tol_mm:
     geom = robot.geometry
     waypoints = np.asarray(waypoints, dtype=float).reshape(-1, 3)
     if len(waypoints) == 0 or not step_mm > 0 or not tol_mm > 0:
-        raise ValueError(f"track_tip_path needs waypoints, step_mm > 0 and tol_mm > 0 (got "
+        raise InputError(f"track_tip_path needs waypoints, step_mm > 0 and tol_mm > 0 (got "
                          f"{len(waypoints)} waypoints, step_mm={step_mm}, tol_mm={tol_mm})")
     accept_mm = tol_mm if accept_mm is None else max(accept_mm, tol_mm)
     targets, index = _densify(waypoints, step_mm)
@@ -207,7 +208,7 @@ def workspace_bounds(robot: Robot, points, margin_mm: float) -> tuple[np.ndarray
     grid = np.stack(np.meshgrid(th, ph, th, ph, [robot.z_min, robot.z_max], indexing="ij"), -1)
     tips = robot.tip_position(grid.reshape(-1, 5))
     if not margin_mm >= 0:  # one check for every OMPL method: they all build their box here
-        raise ValueError(f"margin_mm must be >= 0, got {margin_mm}")
+        raise InputError(f"margin_mm must be >= 0, got {margin_mm}")
     points = np.asarray(points, dtype=float).reshape(-1, 3)
     lo = np.maximum(points.min(axis=0) - margin_mm, tips.min(axis=0))
     hi = np.minimum(points.max(axis=0) + margin_mm, tips.max(axis=0))
@@ -361,12 +362,12 @@ def _ompl_seed(rng) -> int:
 def check_common_options(time_budget_s: float, lengths: dict[str, float], max_iterations: int | None) -> None:
     """ValueError naming the option for a budget, length or iteration cap out of range."""
     if not 0 < time_budget_s < math.inf:  # inf: an anytime planner keeps improving and never returns
-        raise ValueError(f"time_budget_s must be a finite number > 0, got {time_budget_s}")
+        raise InputError(f"time_budget_s must be a finite number > 0, got {time_budget_s}")
     for name, value in lengths.items():
         if not value > 0:
-            raise ValueError(f"{name} must be > 0, got {value}")
+            raise InputError(f"{name} must be > 0, got {value}")
     if max_iterations is not None and max_iterations < 1:
-        raise ValueError(f"max_iterations must be >= 1, got {max_iterations}")
+        raise InputError(f"max_iterations must be >= 1, got {max_iterations}")
 
 
 def solve_rrtstar(robot: Robot, scene: Scene, *, rng=None, time_budget_s: float = DEFAULTS["time_budget_s"],
@@ -435,7 +436,7 @@ def solve_rrtstar(robot: Robot, scene: Scene, *, rng=None, time_budget_s: float 
     check_common_options(time_budget_s, {"range_mm": range_mm, "step_mm": step_mm, "tol_mm": tol_mm,
                                          "goal_threshold_mm": goal_threshold_mm}, max_iterations)
     if not 0.0 <= goal_bias <= 1.0:
-        raise ValueError(f"goal_bias must be in [0, 1], got {goal_bias}")
+        raise InputError(f"goal_bias must be in [0, 1], got {goal_bias}")
     q_start, goal = scene.endpoints(robot)
     seed = _ompl_seed(rng)
     opts = {"step_mm": step_mm, "tol_mm": tol_mm, "rewire_tolerance": rewire_tolerance,

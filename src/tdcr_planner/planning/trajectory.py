@@ -32,6 +32,7 @@ from functools import cached_property, lru_cache
 import numpy as np
 
 from .. import kinematics as kin
+from ..errors import InputError
 from ..ik import (
     Z_WEIGHT_MM,
     _monotone_prefix,
@@ -79,9 +80,9 @@ def spline_matrix(n_key: int, n_dense: int) -> np.ndarray:
     pick the first and last key frame. Read-only (cached).
     """
     if n_key < 2:
-        raise ValueError(f"need at least 2 key frames, got {n_key}")
+        raise InputError(f"need at least 2 key frames, got {n_key}")
     if n_dense < 2:
-        raise ValueError(f"need at least 2 dense samples, got {n_dense}")
+        raise InputError(f"need at least 2 dense samples, got {n_dense}")
     return _spline_matrix(int(n_key), int(n_dense))
 
 
@@ -242,7 +243,7 @@ class GoalFrames:
             found.append(np.asarray(fallback, float).reshape(1, 5))
         q = np.unique(np.round(np.concatenate(found), 9), axis=0)
         if len(q) == 0:
-            raise ValueError(f"no configuration of the robot reaches the goal {self.goal.tolist()}")
+            raise InputError(f"no configuration of the robot reaches the goal {self.goal.tolist()}")
         #: Sampled goal configurations, shape (n, 5).
         self.configurations = q
         self._keys = self._key(q[:, 0], q[:, 1], q[:, 4])  # (n, 3); a few hundred: brute force is quick
@@ -323,7 +324,7 @@ def continuise(robot, key_frames, samples: int = DEFAULT_SAMPLES, *, exact: bool
     """
     key = np.asarray(key_frames, dtype=float)
     if key.ndim < 2 or key.shape[-1] != 5:
-        raise ValueError(f"key_frames must have shape (..., N, 5), got {key.shape}")
+        raise InputError(f"key_frames must have shape (..., N, 5), got {key.shape}")
     W = spline_matrix(key.shape[-2], samples)
     ends = robot.body_points(key, [robot.mid_arc_length, robot.total_length])  # (..., N, 2, 3)
     key_mid, key_tip = ends[..., 0, :], ends[..., 1, :]

@@ -50,7 +50,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .._toml import check_no_unknown, take_number
-from ..errors import ConfigError
+from ..errors import ConfigError, InputError
 from ..kinematics import arc
 from ..rate_limit import limit_step
 
@@ -178,7 +178,7 @@ class FrictionPlant:
         self.limit_hit = False
         q0 = np.array([0.0, 0.0, 0.0, 0.0, robot.z_min]) if q_a0 is None else np.asarray(q_a0, float)
         if q0.shape != (5,) or not np.all(np.isfinite(q0)):
-            raise ValueError(f"q_a0 must be 5 finite numbers, got {q_a0!r}")
+            raise InputError(f"q_a0 must be 5 finite numbers, got {q_a0!r}")
         self.q_a = robot.clip_actuation(q0)
         self.joint_bending = np.zeros((2, n, 2))
         self._solve()
@@ -192,9 +192,9 @@ class FrictionPlant:
         """
         cmd = np.asarray(q_a_command, dtype=float)
         if cmd.shape != (5,) or not np.all(np.isfinite(cmd)):
-            raise ValueError(f"actuation command must be 5 finite numbers, got {q_a_command!r}")
+            raise InputError(f"actuation command must be 5 finite numbers, got {q_a_command!r}")
         if not dt > 0:
-            raise ValueError(f"dt must be > 0, got {dt!r}")
+            raise InputError(f"dt must be > 0, got {dt!r}")
         clipped = self.robot.clip_actuation(cmd)
         self.limit_hit = bool(np.any(np.abs(clipped - cmd) > 1e-9))
         old = self.q_a

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import InputError
 from ..link.base import STATUS_LIMIT, STATUS_SENSOR_INVALID, Feedback
 from .plant import FrictionPlant
 
@@ -44,11 +45,11 @@ class SensorParams:
         for name in ("mocap_sigma_mm", "direction_sigma", "encoder_resolution_mm", "outlier_mm"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0):
-                raise ValueError(f"SensorParams.{name} must be a finite number >= 0, got {value!r}")
+                raise InputError(f"SensorParams.{name} must be a finite number >= 0, got {value!r}")
         for name in ("dropout_prob", "outlier_prob"):
             value = getattr(self, name)
             if not (0.0 <= value <= 1.0):
-                raise ValueError(f"SensorParams.{name} must be in [0, 1], got {value!r}")
+                raise InputError(f"SensorParams.{name} must be in [0, 1], got {value!r}")
 
 
 class Sensors:

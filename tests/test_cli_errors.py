@@ -1,0 +1,48 @@
+"""The CLI's error split: the user's mistakes are one line and exit 2, our bugs keep their traceback."""
+
+from __future__ import annotations
+
+import pytest
+
+from tdcr_planner import cli
+from tdcr_planner.errors import ConfigError, InputError
+
+
+def _fk_raising(monkeypatch, exc: BaseException) -> None:
+    """Make ``tdcr-planner fk`` raise ``exc``, as a command's body would."""
+    from tdcr_planner.commands import fk
+
+    def broken(args):
+        raise exc
+
+    monkeypatch.setattr(fk, "run", broken)
+
+
+@pytest.mark.parametrize("exc", [ConfigError("robot.toml: [geometry] l1 must be > 0"),
+                                 InputError("popsize must be >= 4, got 2"),
+                                 FileNotFoundError(2, "No such file or directory", "scene.toml")])
+def test_user_errors_are_one_line_exit_2(monkeypatch, capsys, exc):
+    _fk_raising(monkeypatch, exc)
+    code = cli.main(["fk", "--q", "0,0,0,0,0"])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.startswith("tdcr-planner: error: ") and err.count("\n") == 1
+    assert "Traceback" not in err
+
+
+@pytest.mark.parametrize("exc", [ValueError("operands could not be broadcast"), KeyError("q11"),
+                                 ZeroDivisionError("division by zero")])
+def test_internal_errors_keep_their_traceback_exit_1(monkeypatch, capsys, exc):
+    _fk_raising(monkeypatch, exc)
+    code = cli.main(["fk", "--q", "0,0,0,0,0"])
+    err = capsys.readouterr().err
+    assert code == 1
+    assert "Traceback (most recent call last)" in err and type(exc).__name__ in err
+    assert "this is a bug in tdcr-planner" in err
+
+
+def test_a_bad_value_from_the_library_is_an_input_error(capsys):
+    # A library function's argument check (here the DE population) reaches the user as exit 2.
+    code = cli.main(["plan", "--scene", "case1", "--popsize", "1", "--out", "/dev/null"])
+    err = capsys.readouterr().err
+    assert code == 2 and "Traceback" not in err and "popsize" in err
