@@ -35,8 +35,8 @@ def one_sphere_scene() -> Scene:
 
 def test_every_planner_is_a_registered_method():
     for name in PLANNERS:
-        assert METHODS[name] == f"tdcr_planner.planning.ompl_planners:plan_{name}"
         method = get_method(name)
+        assert method.__module__ == "tdcr_planner.planning.ompl_planners" and METHODS[name] is method
         assert method.__name__ == f"plan_{name}" and PLANNERS[name].ompl_class in method.__doc__
 
 

@@ -85,7 +85,7 @@ def test_plan_command_passes_the_search_settings(tmp_path, capsys):
 def test_method_registry():
     assert {"code", "de"} <= set(METHODS)
     assert get_method("code").__name__ == "plan_code"
-    valid = ", ".join(sorted(METHODS))
+    valid = ", ".join(METHODS)  # registration order: the paper's methods first
     with pytest.raises(ValueError, match=r"unknown planning method 'pso' \(valid: " + valid):
         get_method("pso")
 

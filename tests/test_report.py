@@ -8,6 +8,7 @@ import pytest
 
 from tdcr_planner import experiments
 from tdcr_planner.cli import main
+from tdcr_planner.registry import Registry
 
 
 def good_table(out_dir, runs, quick, progress):
@@ -26,8 +27,10 @@ def bad_table(out_dir, runs, quick, progress):
 
 @pytest.fixture
 def fake_tables(monkeypatch):
-    monkeypatch.setattr(experiments, "TABLES", {"table_a": "test_report:good_table",
-                                                "table_b": "test_report:bad_table"})
+    tables = Registry("table")
+    tables.add("table_a", good_table)
+    tables.add("table_b", bad_table)
+    monkeypatch.setattr(experiments, "TABLES", tables)
 
 
 def test_reproduce_all_writes_report_and_keeps_going_after_a_failure(fake_tables, tmp_path, capsys):

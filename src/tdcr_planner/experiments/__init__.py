@@ -1,29 +1,28 @@
 """Reproductions of the paper's tables and figures, one module per table.
 
-``TABLES`` maps a name to ``"module:function"``; the function has the signature
-``run(out_dir: Path, runs: int | None, quick: bool, progress) -> dict``: it
-writes its Markdown, JSON and figures into ``out_dir`` and returns a summary
+``TABLES`` (a :class:`~tdcr_planner.registry.Registry`) maps a name to the
+table's ``run`` function, imported only when the table is run. It has the
+signature ``run(out_dir: Path, runs: int | None, quick: bool, progress) -> dict``:
+it writes its Markdown, JSON and figures into ``out_dir`` and returns a summary
 with the paper's numbers beside ours and a one-sentence ``"verdict"``.
 ``progress(fraction: float, text: str)`` reports progress (may be a no-op).
-Modules are imported only when their table is run.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
-from .._registry import resolve
+from ..registry import Registry
 
 __all__ = ["TABLES", "get_table"]
 
-TABLES: dict[str, str] = {
-    "table2": "tdcr_planner.experiments.table2:run",
-    "table3": "tdcr_planner.experiments.table3:run",
-    "table4": "tdcr_planner.experiments.table4:run",
-    "table5": "tdcr_planner.experiments.table5:run",
-}
+#: The reproduced tables by name (``reproduce TABLE``).
+TABLES: Registry[Callable[..., dict[str, Any]]] = Registry("table")
+for _name in ("table2", "table3", "table4", "table5"):
+    TABLES.add(_name, f"tdcr_planner.experiments.{_name}:run")
 
 
-def get_table(name: str) -> Callable:
-    """The ``run`` function of a table; ValueError listing the valid names otherwise."""
-    return resolve(TABLES, name, "table")
+def get_table(name: str) -> Callable[..., dict[str, Any]]:
+    """The ``run`` function of a table; InputError listing the valid names otherwise."""
+    return TABLES[name]

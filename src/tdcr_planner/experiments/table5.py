@@ -39,10 +39,10 @@ from ..link.sim import SimLink
 from ..robot import Robot
 from ..scene import BUILTIN_SCENES, load_scene
 
-__all__ = ["run", "METHODS", "PAPER"]
+__all__ = ["run", "PIPELINES", "PAPER"]
 
-#: Method -> (plan, controller) of the protocol.
-METHODS = {"rrtstar_open_loop": ("rrtstar", "none"), "code_open_loop": ("code", "none"),
+#: The compared pipelines: label -> (planning method, controller name) of the protocol.
+PIPELINES = {"rrtstar_open_loop": ("rrtstar", "none"), "code_open_loop": ("code", "none"),
            "hybrid": ("code", "mpc"), "nsp": ("code", "nsp")}
 LABELS = {"rrtstar_open_loop": "W-Space RRT* (open loop)", "code_open_loop": "CoDE without refinement",
           "hybrid": "Hybrid: CoDE + UKF + MPC/SQP", "nsp": "NSP (CoDE tip path)"}
@@ -101,7 +101,7 @@ def run(out_dir: Path, runs: int | None, quick: bool, progress) -> dict:
     for seed in seeds:
         plans = _plans(robot, scene, seed, quick)
         tick(f"seed {seed}: plans")
-        for method, (planner, controller) in METHODS.items():
+        for method, (planner, controller) in PIPELINES.items():
             s = _run_one(plans[planner], controller, seed, out_dir / f"case3_seed{seed}_{method}.csv")
             per_run.append({"scene": "case3", "seed": seed, "method": method, **s})
             tick(f"seed {seed}: {method}")
@@ -111,12 +111,13 @@ def run(out_dir: Path, runs: int | None, quick: bool, progress) -> dict:
         code = _plans(robot, sc, seeds[0], quick, methods=("code",))["code"]
         tick(f"{name}: plan")
         for method in ("code_open_loop", "hybrid", "nsp"):
-            s = _run_one(code, METHODS[method][1], seeds[0], out_dir / f"{name}_seed{seeds[0]}_{method}.csv")
+            log = out_dir / f"{name}_seed{seeds[0]}_{method}.csv"
+            s = _run_one(code, PIPELINES[method][1], seeds[0], log)
             scenes_rows.append({"scene": name, "seed": seeds[0], "method": method, **s})
             tick(f"{name}: {method}")
 
     methods = {}
-    for method in METHODS:
+    for method in PIPELINES:
         rows = [r for r in per_run if r["method"] == method]
         methods[method] = {
             "label": LABELS[method], "runs": len(rows),
@@ -141,7 +142,7 @@ def run(out_dir: Path, runs: int | None, quick: bool, progress) -> dict:
                + (f"{', '.join(intruding)} intruded" if len(intruding) == 3 else
                   f"intruding baselines: {', '.join(intruding) or 'none'} (the paper: all three)")
                + " (collided runs: " + ", ".join(f"{LABELS[m]} {methods[m]['collided_runs']}/{len(seeds)}"
-                                                 for m in METHODS) + ").")
+                                                 for m in PIPELINES) + ").")
     summary = {
         "format": "tdcr-table5", "version": 1, "scene": "case3", "seeds": seeds, "quick": quick,
         "paper": PAPER, "methods": methods, "scenes": _scene_table(scenes_rows),
@@ -169,7 +170,7 @@ def _scene_table(rows: list[dict]) -> dict:
 def _figures(out_dir: Path, scene, seed: int) -> None:
     from ..viz.run_plots import figure11, figure13, figure14
 
-    logs = {m: read_run_log(out_dir / f"case3_seed{seed}_{m}.csv") for m in METHODS}
+    logs = {m: read_run_log(out_dir / f"case3_seed{seed}_{m}.csv") for m in PIPELINES}
     figure11(logs["hybrid"], out_dir / "fig11.png")
     figure13(logs["hybrid"], scene, out_dir / "fig13.png")
     figure14({LABELS[m]: lg for m, lg in logs.items()}, scene, out_dir / "fig14.png")

@@ -1,10 +1,11 @@
 """``plan(robot, scene, method=...)``: one entry point over every planning method.
 
-``METHODS`` maps a method name to ``"module:function"`` (imported only when
-used, so the OMPL-based baselines cost nothing until asked for). Every
-function has the signature ``func(robot, scene, rng=None, progress=None,
-**options) -> Plan``; ``progress(fraction, text)`` reports progress and may
-be None. Register another method by adding it to ``METHODS``.
+``METHODS`` (a :class:`~tdcr_planner.registry.Registry`) maps a method name to
+its function (the OMPL-based baselines are imported only when used, so they
+cost nothing until asked for). Every function has the signature
+``func(robot, scene, rng=None, progress=None, **options) -> Plan``;
+``progress(fraction, text)`` reports progress and may be None. Register
+another method with ``METHODS.add(name, func)``.
 
 The evolutionary methods (``"code"``, ``"de"``) plan from the scene's start
 (configuration, or least-bending IK of the start tip) to its goal. Two
@@ -48,8 +49,8 @@ from typing import Any
 import numpy as np
 
 from .. import kinematics as kin
-from .._registry import resolve
 from ..errors import InputError
+from ..registry import Registry
 from .certify import Certificate, certify
 from .code import solve_code
 from .cost import CostWeights, PlanningProblem
@@ -84,23 +85,9 @@ PRESETS: dict[str, dict[str, Any]] = {
                 "patience": 40, "repair": True},
 }
 
-METHODS: dict[str, str] = {
-    "code": "tdcr_planner.planning.planner:plan_code",
-    "de": "tdcr_planner.planning.planner:plan_de",
-    "rrtstar": "tdcr_planner.planning.rrtstar:plan_rrtstar",
-    "informedrrtstar": "tdcr_planner.planning.ompl_planners:plan_informedrrtstar",
-    "sorrtstar": "tdcr_planner.planning.ompl_planners:plan_sorrtstar",
-    "bitstar": "tdcr_planner.planning.ompl_planners:plan_bitstar",
-    "prmstar": "tdcr_planner.planning.ompl_planners:plan_prmstar",
-    "fmt": "tdcr_planner.planning.ompl_planners:plan_fmt",
-    "bfmt": "tdcr_planner.planning.ompl_planners:plan_bfmt",
-    "aorrtc": "tdcr_planner.planning.ompl_planners:plan_aorrtc",
-}
-
-
-def get_method(name: str) -> Callable:
-    """The planning function registered as ``name``; ValueError listing the valid names otherwise."""
-    return resolve(METHODS, name, "planning method")
+def get_method(name: str) -> Callable[..., Plan]:
+    """The planning function registered as ``name``; InputError listing the valid names otherwise."""
+    return METHODS[name]
 
 
 def plan(robot, scene, method: str = "code", *, rng=None, progress=None, **options) -> Plan:
@@ -398,3 +385,12 @@ def plan_code(robot, scene, rng=None, progress=None, **options) -> Plan:
 def plan_de(robot, scene, rng=None, progress=None, **options) -> Plan:
     """Standard DE planning (the paper's baseline); options of :func:`plan_evolutionary`."""
     return plan_evolutionary(robot, scene, "de", rng=rng, progress=progress, **options)
+
+
+#: Planning methods by name (``plan --method``): the paper's two, then the OMPL baselines (lazy).
+METHODS: Registry[Callable[..., Plan]] = Registry("planning method")
+METHODS.add("code", plan_code)
+METHODS.add("de", plan_de)
+METHODS.add("rrtstar", "tdcr_planner.planning.rrtstar:plan_rrtstar")
+for _name in ("informedrrtstar", "sorrtstar", "bitstar", "prmstar", "fmt", "bfmt", "aorrtc"):
+    METHODS.add(_name, f"tdcr_planner.planning.ompl_planners:plan_{_name}")
