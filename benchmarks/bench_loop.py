@@ -16,28 +16,21 @@ import json
 
 import numpy as np
 
-from tdcr_planner.control import make_controller
-from tdcr_planner.control.loop import run_closed_loop
-from tdcr_planner.link.sim import SimLink
-from tdcr_planner.planning.planner import plan
-from tdcr_planner.robot import Robot
-from tdcr_planner.scene import load_scene
+import tdcr_planner as tp
 
 GOAL_MEAN, GOAL_P99 = 0.10, 0.20
 
 
 def main() -> None:
-    robot = Robot.default()
-    p = plan(robot, load_scene("case3"), "code", rng=0)
-    out = {"bench": "loop", "scene": "case3", "plan_collision_free": bool(p.metrics["collision_free"])}
+    p = tp.plan(tp.load_robot(), tp.load_scene("case3"), "code", rng=0)
+    out = {"bench": "loop", "scene": "case3", "plan_collision_free": p.metrics.collision_free}
     for name in ("mpc", "nsp", "none"):
-        link = SimLink(robot, rng=0, q_a0=p.actuations[0])
-        res = run_closed_loop(p, link, make_controller(name, robot, p.scene, link.period))
+        res = tp.simulate(p, refiner=name, seed=0)
         total = res.estimator_ms + res.refiner_ms
-        period_ms = 1e3 * link.period
+        period_ms = 1e3 / 25.0
         key = {"mpc": "hybrid", "nsp": "nsp", "none": "open_loop"}[name]
         out[key] = {
-            "cycles": res.cycles, "result": res.summary()["result"],
+            "cycles": res.cycles, "result": res.summary().result,
             "estimator_ms_mean": round(float(np.mean(res.estimator_ms)), 3),
             "controller_ms_mean": round(float(np.mean(res.refiner_ms)), 3),
             "controller_ms_p99": round(float(np.percentile(res.refiner_ms, 99)), 3),

@@ -3,9 +3,9 @@
 Scenes come from :func:`tdcr_planner.scene_gen.generate_scenes` (feasible by
 construction: each stores a motion certified to keep 5 mm more than the
 clearance). Every method plans every scene from the same seed; a run
-*succeeds* when its plan is certified collision-free (``metrics.collision_free``)
-and ends within 0.5 mm of the goal (and, for the OMPL methods, the method's own
-verdict ``plan.valid`` holds). A *false claim* is a plan that says it is
+*succeeds* when its plan is ``ok``: certified collision-free
+(``metrics.collision_free``), ending within 0.5 mm of the goal, and (for the
+OMPL methods) not rejected by the method's own verdict. A *false claim* is a plan that says it is
 collision-free but that an independent dense check finds closer than the
 clearance: its own constant-curvature kinematics (scipy rotations, not the
 package's series), the actuation-linear motion between samples cut into steps
@@ -38,7 +38,7 @@ import numpy as np  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
 from tdcr_planner import Robot  # noqa: E402
-from tdcr_planner.planning.planner import GOAL_TOLERANCE_MM, plan  # noqa: E402
+from tdcr_planner.planning.planner import plan  # noqa: E402
 from tdcr_planner.scene_gen import generate_scenes  # noqa: E402
 
 #: label -> (method, options); the OMPL planners get the default planner's time budget.
@@ -142,7 +142,7 @@ def _one(job):
     p = plan(robot, scene, method, rng=seed, **opts)
     wall = time.perf_counter() - t0
     m = p.metrics
-    ok = bool(m["collision_free"]) and m["goal_error_mm"] <= GOAL_TOLERANCE_MM and p.valid
+    ok = p.ok
     dense = dense_check(robot, scene, p.configurations)
     return {"label": label, "scene": scene.name, "ok": ok, "claimed": bool(m["collision_free"]),
             "false_claim": bool(m["collision_free"] and dense < scene.clearance), "dense_min_mm": dense,

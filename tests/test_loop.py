@@ -11,9 +11,9 @@ from control_plans import CASE1_TIGHT_VIA, via_plan
 from tdcr_planner import Robot
 from tdcr_planner.control import MPCRefiner, OpenLoop
 from tdcr_planner.control.loop import run_closed_loop
-from tdcr_planner.control.runlog import read_run_log
 from tdcr_planner.link.base import RobotLink
 from tdcr_planner.link.sim import SimLink
+from tdcr_planner.runlog import read_run_log
 
 REQUIRED = ("t", "est_min_clearance_mm", "true_min_clearance_mm", "estimator_ms", "refiner_ms", "status")
 
@@ -58,10 +58,10 @@ def test_closed_loop_on_case1_stays_safe_where_the_open_loop_collides(case1_plan
     robot = case1_plan.robot
     assert case1_plan.metrics["collision_free"]  # safe for the constant-curvature model ...
     open_loop = run_closed_loop(case1_plan, sim(case1_plan), OpenLoop(robot))
-    assert open_loop.collided and open_loop.intruded == [0]  # ... but not for the friction robot
+    assert open_loop.collided and open_loop.intruded == (0,)  # ... but not for the friction robot
     hybrid = run_closed_loop(case1_plan, sim(case1_plan), MPCRefiner(robot, case1_plan.scene),
                              log_path=tmp_path / "run.csv")
-    assert hybrid.collided is False and hybrid.intruded == []
+    assert hybrid.collided is False and hybrid.intruded == ()
     assert hybrid.min_true_clearance_mm > case1_plan.scene.clearance
     assert hybrid.final_tip_error_mm < 2.0
     assert hybrid.status_counts.get("fallback", 0) == 0
@@ -150,6 +150,6 @@ def test_a_scene_without_obstacles_is_safe_with_infinite_clearance(case1_plan, t
     empty = Scene(name="empty")
     res = run_closed_loop(case1_plan, sim(case1_plan), MPCRefiner(case1_plan.robot, empty), scene=empty,
                           log_path=tmp_path / "run.csv", max_cycles=5)
-    assert res.collided is False and res.intruded == []
+    assert res.collided is False and res.intruded == ()
     assert res.min_true_clearance_mm == np.inf and res.min_est_clearance_mm == np.inf
     assert np.all(np.isnan(read_run_log(tmp_path / "run.csv")["true_min_clearance_mm"]))

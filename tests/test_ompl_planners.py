@@ -44,15 +44,15 @@ def _consistent(p: Plan, scene: Scene) -> None:
     """The plan's verdict agrees with its own certified metrics and search result."""
     m, info = p.metrics, p.info
     assert p.certificate is not None and m["collision_free"] == p.certificate["collision_free"]
-    reasons = p.invalid_reason.split("; ") if not p.valid else []
+    reasons = p.failure_reason.split("; ") if not p.ok else []
     assert (not info["exact"]) == any(r.startswith("goal not reached (") for r in reasons)
     assert (not m["collision_free"]) == any(r.startswith("certified clearance ") for r in reasons)
     assert (not info["ik_continuation"]["ok"]) == ("IK continuation missed the path" in reasons)
-    if p.valid:
+    if p.ok:
         assert m["collision_free"] and m["min_clearance_mm"] >= scene.clearance
         assert m["goal_error_mm"] <= info["settings"]["goal_threshold_mm"] + info["settings"]["tol_mm"]
     else:
-        assert info["invalid_reason"] == p.invalid_reason != ""
+        assert info["invalid_reason"] == p.failure_reason != ""
     if not info["exact"]:
         assert reasons[0] == f"goal not reached ({m['goal_error_mm']:.1f} mm)"
 
@@ -179,10 +179,10 @@ def test_cli_plans_with_an_ompl_method_and_its_exit_code_follows_the_verdict(tmp
     err = capsys.readouterr().err
     p = Plan.load(out)
     assert p.method == "fmt" and p.seed == 3 and p.info["time_budget_s"] == 1.5
-    if p.valid:
+    if p.ok:
         assert rc == 0 and err == ""
     else:
-        assert rc == 3 and err == (f"tdcr-planner: the fmt plan is not valid ({p.invalid_reason}); "
+        assert rc == 3 and err == (f"tdcr-planner: the fmt plan is not valid ({p.failure_reason}); "
                                    "the plan was written anyway\n")
 
 
@@ -194,7 +194,7 @@ def test_no_leak_warnings_at_interpreter_exit():
             "from tdcr_planner.planning.ompl_planners import PLANNERS, plan_ompl\n"
             "for name in PLANNERS:\n"
             "    p = plan_ompl(Robot.default(), load_scene('case1'), name, rng=1, time_budget_s=0.4)\n"
-            "    print(name, p.valid)\n")
+            "    print(name, p.ok)\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert len(out.stdout.splitlines()) == len(PLANNERS)
@@ -222,4 +222,4 @@ def test_a_path_that_does_not_leave_from_the_start_is_invalid():
     result = RRTStarResult(x, configurations, 10.0, True, True, "Exact solution", "exact solution", nodes=3,
                            nit=1, nfev=1, time_s=0.1, settings={"tol_mm": 0.1})
     p = plan_from_result(ROBOT, scene, result, 0, method="aorrtc", restart_at_waypoints=True)
-    assert not p.valid and p.invalid_reason.startswith("the path does not start at the start configuration")
+    assert not p.ok and p.failure_reason.startswith("the path does not start at the start configuration")

@@ -43,14 +43,15 @@ def test_case1_plan_is_collision_free_by_an_independent_dense_check(case1_plan):
     assert p.metrics["evaluations"] == p.info["solver"]["nfev"]
     assert p.info["selected"] == "best"
     assert p.metrics["fitness"] == pytest.approx(p.info["solver"]["optimiser_fitness"], rel=1e-12)
-    assert p.valid and p.invalid_reason is None  # CoDE gives no verdict of its own
+    assert p.ok and p.failure_reason is None  # CoDE gives no verdict of its own
 
 
-def test_plans_without_a_verdict_load_as_valid():
-    """A plan file written before Plan.valid existed (a CoDE plan: no info["valid"])."""
+def test_a_plan_file_from_before_certification_loads_but_is_not_ok():
+    """A plan file written before certificates and verdicts existed (a CoDE plan: no info["valid"])."""
     p = Plan.load(Path(__file__).parent / "data" / "case3_plan_seed1.json")
-    assert "valid" not in p.info
-    assert p.valid and p.invalid_reason is None
+    assert "valid" not in p.info and p.certificate is None
+    assert not p.ok and p.failure_reason.startswith("not certified")
+    assert p.certify().collision_free  # ... which certifying it anew settles
 
 
 def test_same_seed_same_plan(robot):
@@ -135,7 +136,7 @@ def test_plan_command_exit_3_for_a_plan_its_method_marked_invalid(case1_plan, tm
     assert invalid.metrics["collision_free"] and code == 3
     assert "the rrtstar plan is not valid (no exact solution); the plan was written anyway" in captured.err
     back = Plan.load(out)
-    assert back.info["valid"] is False and back.invalid_reason == "no exact solution"
+    assert back.info["valid"] is False and back.failure_reason == "no exact solution"
 
 
 @pytest.mark.parametrize("args, message", [

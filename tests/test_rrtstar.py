@@ -68,7 +68,7 @@ def test_finds_collision_free_exact_path_around_one_obstacle(solved):
     assert np.max(np.linalg.norm(ROBOT.tip_position(result.configurations) - result.x, axis=1)) <= 0.1
     m = plan.metrics
     assert plan.info["valid"], plan.info["invalid_reason"]
-    assert plan.valid and plan.invalid_reason is None and plan.info["invalid_reason"] == ""
+    assert plan.ok and plan.failure_reason is None and plan.info["invalid_reason"] == ""
     assert m["collision_free"] and m["min_clearance_mm"] >= scene.clearance
     assert m["goal_error_mm"] <= 0.5
     assert m["tip_path_length_mm"] == pytest.approx(result.fun, abs=0.05)
@@ -89,7 +89,7 @@ def test_plan_file_round_trip(solved, tmp_path):
     assert back.method == "rrtstar" and back.seed == 3
     assert np.allclose(back.configurations, plan.configurations)
     assert back.info["exact"] is True and back.info["valid"] is True
-    assert back.valid and back.invalid_reason is None
+    assert back.ok and back.failure_reason is None
 
 
 def test_same_seed_same_path_and_different_seed_differs():
@@ -121,9 +121,9 @@ def test_colliding_path_is_reported_not_hidden():
     reason = f"certified clearance {plan.metrics['min_clearance_mm']:.3f} mm below the required 2 mm"
     assert plan.metrics["min_clearance_mm"] < 0 and plan.certificate["collision_free"] is False
     assert plan.info["invalid_reason"] == reason
-    assert not plan.valid and plan.invalid_reason == reason
+    assert not plan.ok and plan.failure_reason == reason
     back = Plan.from_dict(json.loads(json.dumps(to_jsonable(plan.to_dict()))))
-    assert not back.valid and back.invalid_reason == plan.invalid_reason
+    assert not back.ok and back.failure_reason == plan.failure_reason
 
 
 def test_unreachable_waypoint_is_reported_by_the_continuation():
@@ -235,8 +235,8 @@ def test_cli_plan_rrtstar_without_exact_path_exits_3_and_says_why(tmp_path, caps
     assert plan.info["exact"] is False and plan.info["valid"] is False
     gap = float(np.linalg.norm(plan.tip_path[-1] - PAPER_GOAL))
     assert gap > 0.5 and plan.metrics["goal_error_mm"] == pytest.approx(gap)
-    assert plan.invalid_reason.startswith(f"goal not reached ({gap:.1f} mm)")
-    assert err == (f"tdcr-planner: the rrtstar plan is not valid ({plan.invalid_reason}); "
+    assert plan.failure_reason.startswith(f"goal not reached ({gap:.1f} mm)")
+    assert err == (f"tdcr-planner: the rrtstar plan is not valid ({plan.failure_reason}); "
                    "the plan was written anyway\n")
 
 
@@ -247,9 +247,9 @@ def test_goal_not_reached_within_the_iterations_is_invalid_with_its_distance():
     plan = plan_from_result(ROBOT, scene, result, seed=3)
     gap = float(np.linalg.norm(plan.tip_path[-1] - scene.goal))
     assert gap > 10.0  # ten 10 mm steps cannot cover the 80 mm to the goal around the sphere
-    assert not plan.valid and plan.info["valid"] is False
-    assert re.fullmatch(r"goal not reached \(\d+\.\d mm\)", plan.invalid_reason), plan.invalid_reason
-    assert plan.invalid_reason == f"goal not reached ({gap:.1f} mm)"  # collision-free and followed
+    assert not plan.ok and plan.info["valid"] is False
+    assert re.fullmatch(r"goal not reached \(\d+\.\d mm\)", plan.failure_reason), plan.failure_reason
+    assert plan.failure_reason == f"goal not reached ({gap:.1f} mm)"  # collision-free and followed
 
 
 def test_reference_length_is_the_default_robots():

@@ -9,7 +9,7 @@ import pytest
 from control_plans import CASE1_TIGHT_VIA, via_plan
 from tdcr_planner import Robot
 from tdcr_planner.cli import main
-from tdcr_planner.control.runlog import read_run_log
+from tdcr_planner.runlog import read_run_log
 
 
 @pytest.fixture(scope="module")

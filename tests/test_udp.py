@@ -593,7 +593,7 @@ def test_hybrid_loop_stays_safe_with_loss_and_jitter(case3_plan):
 def test_network_outage_stops_the_run_and_keeps_the_log(case3_plan, tmp_path):
     from tdcr_planner.control.loop import run_closed_loop
     from tdcr_planner.control.refiner import MPCRefiner
-    from tdcr_planner.control.runlog import read_run_log
+    from tdcr_planner.runlog import read_run_log
 
     q0 = case3_plan.actuations[0]
     server, plant = make_friction_server(q_a0=q0, seed=5, rate=25.0, watchdog_s=0.5)
@@ -636,7 +636,7 @@ def test_run_command_over_udp_against_sim_server(tmp_path, capfd):
     import json
 
     from tdcr_planner.cli import main
-    from tdcr_planner.control.runlog import read_run_log
+    from tdcr_planner.runlog import read_run_log
 
     plan = Path(__file__).parent / "data" / "case3_plan_seed1.json"
     proc, url = _start_sim_server("--scene", "case3", "--seed", "2")

@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from tdcr_planner import Robot
+from tdcr_planner import Robot, load_robot
 from tdcr_planner.cli import main
 from tdcr_planner.errors import ConfigError
 from tdcr_planner.planning.plan import Plan
@@ -170,11 +170,12 @@ def test_a_binary_robot_file_is_refused_naming_it(tmp_path, capsys):
                                         ("vertebrae_per_segment = 0", "vertebrae_per_segment")])
 def test_a_bad_plant_table_is_refused_when_the_robot_is_loaded(tmp_path, capsys, plant, key):
     """[plant] was only checked when a simulation built the plant: a typo passed fk and plan
-    silently (the default used instead) and was copied into the plan file."""
+    silently (the default used instead) and was copied into the plan file. The robot model does not
+    read [plant] (it belongs to the simulator); load_robot checks it with the file."""
     path = tmp_path / "robot.toml"
     path.write_text(_robot_toml(ROBOTS["short"], f"[plant]\n{plant}\n"))
     with pytest.raises(ConfigError, match=key):
-        Robot.from_toml(path)
+        load_robot(path)
     code, _, err = _run(capsys, "fk", "--robot", path, "--q", "0.3,0,0.3,0,10")
     assert code == 2
     _one_line_error(err, "robot.toml", "[plant]", key)

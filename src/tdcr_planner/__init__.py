@@ -1,7 +1,77 @@
-"""tdcr-planner: plan and execute collision-free motion of two-segment tendon-driven continuum robots."""
+"""tdcr-planner: plan and execute collision-free motion of two-segment tendon-driven continuum robots.
 
-from .errors import ConfigError, UnreachableError
+The public API, in the shape of scipy and filterpy: plain functions over a
+few data classes.
+
+>>> import tdcr_planner as tp
+>>> robot = tp.load_robot()                      # or tp.load_robot("robot.toml")
+>>> scene = tp.load_scene("case3")               # or a scene file
+>>> p = tp.plan(robot, scene, rng=0)             # doctest: +SKIP
+>>> p.ok, p.metrics.min_clearance_mm             # doctest: +SKIP
+(True, 2.08...)
+>>> run = tp.simulate(p, refiner="mpc", seed=0)  # doctest: +SKIP
+>>> run.summary().result                         # doctest: +SKIP
+'safe'
+
+=====================  =====================================================
+``Robot``, ``load_robot``  the robot model and its file (``[plant]`` checked)
+``Scene``, ``load_scene``  obstacles, clearance, start and goal
+``plan``               plan a motion (``method="code"``, the paper's CoDE)
+``Plan``, ``PlanMetrics``  a plan file and its certified metrics
+``certify``, ``Certificate``  lower bound on a motion's continuous clearance
+``simulate``, ``RunResult``, ``RunSummary``  the closed loop on a simulated or real robot
+``ShapeEstimator``     the UKF shape estimate from tip pose and encoders
+``METHODS``, ``CONTROLLERS``, ``PRESETS``  what ``method=``, ``refiner=``, ``preset=`` accept
+=====================  =====================================================
+
+Names are imported on first use, so ``import tdcr_planner`` stays cheap.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+from .errors import ConfigError, InputError, NotCertifiedError, UnreachableError
 from .robot import PAPER_GOAL, PAPER_START, Robot
 
-__all__ = ["Robot", "PAPER_START", "PAPER_GOAL", "ConfigError", "UnreachableError"]
+if TYPE_CHECKING:
+    from .control import CONTROLLERS
+    from .control.loop import RunResult, RunSummary
+    from .estimation.ukf import ShapeEstimator
+    from .pipeline import load_robot, simulate
+    from .planning.certify import Certificate, certify
+    from .planning.plan import Plan, PlanMetrics
+    from .planning.planner import METHODS, PRESETS, plan
+    from .scene import Scene, load_scene
+
 __version__ = "0.1.0"
+
+#: Public name -> module that defines it (imported by :func:`__getattr__` on first use).
+_LAZY = {
+    "Scene": "scene", "load_scene": "scene",
+    "plan": "planning.planner", "METHODS": "planning.planner", "PRESETS": "planning.planner",
+    "Plan": "planning.plan", "PlanMetrics": "planning.plan",
+    "certify": "planning.certify", "Certificate": "planning.certify",
+    "simulate": "pipeline", "load_robot": "pipeline",
+    "RunResult": "control.loop", "RunSummary": "control.loop",
+    "CONTROLLERS": "control",
+    "ShapeEstimator": "estimation.ukf",
+}
+
+__all__ = ["Robot", "load_robot", "Scene", "load_scene", "plan", "Plan", "PlanMetrics", "certify",
+           "Certificate", "simulate", "RunResult", "RunSummary", "ShapeEstimator", "METHODS", "PRESETS",
+           "CONTROLLERS", "PAPER_START", "PAPER_GOAL", "ConfigError", "InputError", "NotCertifiedError",
+           "UnreachableError"]
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        value = getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

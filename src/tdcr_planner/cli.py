@@ -15,12 +15,17 @@ import importlib
 import re
 import sys
 import traceback
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .errors import InputError
+
+if TYPE_CHECKING:
+    from .robot import Robot
 
 __all__ = ["main", "parse_vector", "load_robot", "add_robot_option", "CliError"]
 
@@ -70,11 +75,11 @@ def add_robot_option(parser: argparse.ArgumentParser) -> None:
                         help="robot TOML file (default: the paper-like built-in robot)")
 
 
-def load_robot(path: Path | None):
-    """The robot named by ``--robot`` (built-in default when None)."""
-    from .robot import Robot
+def load_robot(path: Path | None) -> Robot:
+    """The robot named by ``--robot`` (built-in default when None), ``[plant]`` table included."""
+    from .pipeline import load_robot as load
 
-    return Robot.default() if path is None else Robot.from_toml(path)
+    return load(path)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -91,11 +96,26 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """Our own warnings as one ``tdcr-planner: warning:`` line; others as Python shows them."""
+    from .pipeline import UncertifiedMotionWarning
+
+    if issubclass(category, UncertifiedMotionWarning):
+        print(f"tdcr-planner: warning: {message}", file=sys.stderr if file is None else file)
+    else:
+        _python_show_warning(message, category, filename, lineno, file, line)
+
+
+_python_show_warning = warnings.showwarning
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the exit code."""
     try:
-        args = build_parser().parse_args(argv)
-        return int(args.func(args) or 0)
+        with warnings.catch_warnings():
+            warnings.showwarning = _show_warning
+            args = build_parser().parse_args(argv)
+            return int(args.func(args) or 0)
     except CliError as exc:
         print(f"tdcr-planner: error: {exc}", file=sys.stderr)
         return exc.code

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -63,7 +64,7 @@ def atomic_write_text(path: str | Path, text: str) -> Path:
 
 def to_jsonable(obj: Any) -> Any:
     """Convert numpy arrays and scalars (recursively) to plain Python for JSON."""
-    if isinstance(obj, dict):
+    if isinstance(obj, Mapping):  # dicts, and typed results that read as mappings (PlanMetrics)
         return {str(k): to_jsonable(v) for k, v in obj.items()}
     if isinstance(obj, list | tuple):
         return [to_jsonable(v) for v in obj]

@@ -6,7 +6,9 @@ File format (``format = "tdcr-robot"``, ``version = 1``), every length in mm::
                 tip_length, outer_diameter, tendon_radius
     [limits]    bend_max (rad), z_min, z_max, tendon_rate_max (mm/s),
                 translation_rate_max (mm/s)
-    [plant]     optional; parameters of the simulated friction robot (tdcr_planner.sim)
+    [plant]     optional; parameters of the simulated friction robot, kept as given
+                for the simulator (:mod:`tdcr_planner.sim`, which checks them;
+                :func:`tdcr_planner.load_robot` checks them with the file)
 
 The default robot is inferred from the paper (``../shared/paper/DIGEST.md``) and
 reaches both of its test points.
@@ -110,11 +112,8 @@ class Robot:
         plant = data.get("plant", {})
         if not isinstance(plant, dict):
             raise ConfigError(f"{where}: [plant] must be a table")
-        # Checked here, with the rest of the file, not first when a simulation builds the plant: a
-        # typo in [plant] would otherwise pass fk and plan, and be copied into every plan file.
-        from .sim.plant import PlantParams
-
-        PlantParams.from_dict(plant, where=f"{where} [plant]")
+        # The robot model does not read [plant]: it belongs to the simulator, which checks it
+        # (tdcr_planner.load_robot checks it with the rest of the file).
         return cls(**values, plant=dict(plant), source=where)
 
     def to_dict(self) -> dict[str, Any]:

@@ -68,21 +68,19 @@ def _run_case3(out: Path, plan_code: int) -> int:
     Writes the run log, the run figure, the planned-vs-actual figure and
     ``SUMMARY.md``; exit 4 when the true body collided, else the planner's code.
     """
-    from ..control import make_controller
-    from ..control.loop import EXIT_COLLIDED, run_closed_loop
-    from ..control.runlog import read_run_log
+    from ..control.loop import EXIT_COLLIDED
     from ..io import atomic_write_text
-    from ..link.sim import SimLink
+    from ..pipeline import simulate
     from ..planning.plan import Plan
+    from ..runlog import read_run_log
     from ..viz.interactive import write_html
     from ..viz.run_plots import figure13, plot_run
     from ..viz.views import view_data
 
     plan = Plan.load(out / "plan_case3.json")
-    link = SimLink(plan.robot, rng=0, q_a0=plan.actuations[0])
-    res = run_closed_loop(plan, link, make_controller("mpc", plan.robot, plan.scene, link.period),
-                          log_path=out / "run_case3.csv")
-    s = res.summary()
+    # Forced: a plan that is not certified is still shown running, with its warning and its exit code.
+    res = simulate(plan, refiner="mpc", seed=0, log=out / "run_case3.csv", force=True)
+    s = res.summary().to_dict()
     log = read_run_log(out / "run_case3.csv")
     plot_run(log, plan.scene, out / "run_case3.png", title=f"hybrid loop on case3 ({s['result']})")
     figure13(log, plan.scene, out / "run_case3_paths.png", title="case3: planned (dashed) vs actual paths")

@@ -137,15 +137,15 @@ def run(args) -> int:
     m = result.metrics
     print(json.dumps(to_jsonable({"wrote": written, "method": result.method, "seed": seed,
                                   "scene": scene.name, **m})))
-    if not result.valid:
+    if result.ok:
+        return 0
+    if m.collision_free or not result.info.get("valid", True):
         # The OMPL methods' own verdict comes first: it names every failure (goal not reached, IK
         # continuation missed, certified clearance), where the clearance alone would hide a missed goal.
-        print(f"tdcr-planner: the {result.method} plan is not valid ({result.invalid_reason}); "
+        print(f"tdcr-planner: the {result.method} plan is not valid ({result.failure_reason}); "
               "the plan was written anyway", file=sys.stderr)
-        return EXIT_NOT_COLLISION_FREE
-    if not m["collision_free"]:
+    else:
         print(f"tdcr-planner: no collision-free plan found (certified min clearance "
-              f"{m['min_clearance_mm']:.3f} mm over the whole motion, required {scene.clearance:g} mm); "
+              f"{m.min_clearance_mm:.3f} mm over the whole motion, required {scene.clearance:g} mm); "
               "the plan was written anyway", file=sys.stderr)
-        return EXIT_NOT_COLLISION_FREE
-    return 0
+    return EXIT_NOT_COLLISION_FREE

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 from pathlib import Path
 
 from ..cli import CliError
@@ -30,7 +29,6 @@ from ..control.loop import EXIT_COLLIDED
 EXIT_INTERRUPTED = 130
 EXIT_LINK = 5
 EXIT_NOT_CERTIFIED = 3
-LINKS = ("sim", "udp://HOST:PORT")
 
 
 def register(sub) -> None:
@@ -65,28 +63,18 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def make_link(spec: str, plan, seed: int):
-    """The robot link named by ``--link``, started at the plan's first actuation."""
-    from ..link.sim import SimLink
-
-    if spec == "sim":
-        return SimLink(plan.robot, rng=seed, q_a0=plan.actuations[0])
-    if spec.startswith("udp:"):
-        from ..link.udp import link_from_url
-
-        return link_from_url(spec, plan.robot, start=plan.actuations[0])
-    raise CliError(f"unknown --link {spec!r} (valid: {', '.join(LINKS)})")
-
-
 def run(args) -> int:
-    from ..control import CONTROLLERS, Reference, make_controller
-    from ..control.loop import run_closed_loop
-    from ..planning.certify import certify
+    from ..control import CONTROLLERS
+    from ..errors import NotCertifiedError
+    from ..link.base import LinkError
+    from ..pipeline import LINKS, simulate
     from ..planning.plan import Plan
     from ..scene import load_scene
 
     if args.refiner not in CONTROLLERS:
         raise CliError(f"unknown --refiner {args.refiner!r} (valid: {', '.join(CONTROLLERS)})")
+    if args.link != "sim" and not args.link.startswith("udp:"):
+        raise CliError(f"unknown --link {args.link!r} (valid: {', '.join(LINKS)})")
     if args.k_obs is not None and args.refiner != "mpc":
         raise CliError(f"--k-obs applies to the mpc refiner only, not {args.refiner}")
     for name in ("speed", "tip_speed", "hold", "k_obs"):
@@ -99,39 +87,27 @@ def run(args) -> int:
         raise CliError(f"--tip-speed must be > 0, got {args.tip_speed}")
     plan = Plan.load(args.plan)
     scene = plan.scene if args.scene is None else load_scene(args.scene)
-    certificate = plan.certify(scene)  # before anything moves, and before the link is opened
-    _refuse_uncertified(certificate, f"the plan {args.plan}", scene, args.force)
-    link = make_link(args.link, plan, args.seed)
-    settings = {} if args.k_obs is None else {"k_obs": args.k_obs}
-    controller = make_controller(args.refiner, plan.robot, scene, link.period, **settings)
-    reference = Reference.from_plan(plan, link.period, speed=args.speed, tip_speed=args.tip_speed,
-                                    hold_s=args.hold)
-    # What the controller is told to track: the plan resampled at the control period, straight between
-    # cycles, which cuts the plan's corners a little; certified too, so the corners are covered.
-    commanded = certify(plan.robot, scene, plan.robot.to_configuration(reference.actuation))
-    if certificate.collision_free:
-        _refuse_uncertified(commanded, "the plan timed at the control period", scene, args.force)
-    from ..link.base import LinkError
-
+    options = {} if args.k_obs is None else {"k_obs": args.k_obs}
     try:
-        result = run_closed_loop(plan, link, controller, log_path=args.log, reference=reference, scene=scene)
+        result = simulate(plan, scene, refiner=args.refiner, link=args.link, seed=args.seed, log=args.log,
+                          speed=args.speed, tip_speed=args.tip_speed, hold_s=args.hold,
+                          refiner_options=options, force=args.force)
+    except NotCertifiedError as exc:
+        raise CliError(f"{str(exc).replace('the plan', f'the plan {args.plan}', 1)} (--force runs it anyway)",
+                       EXIT_NOT_CERTIFIED) from None
     except LinkError as exc:
         raise CliError(f"run stopped: {exc} (log of the completed cycles: {args.log})", EXIT_LINK) from None
     summary = result.summary()
-    summary["plan_certified_clearance_mm"] = certificate.min_clearance_mm
-    summary["reference_certified_clearance_mm"] = commanded.min_clearance_mm
-    if link.realtime:
-        summary["link_counters"] = {k: v for k, v in link.counters().items() if v}
     if args.plot is not None:
-        from ..control.runlog import read_run_log
+        from ..runlog import read_run_log
         from ..viz.run_plots import plot_run
 
         plot_run(read_run_log(args.log), scene, args.plot,
-                 title=f"{args.plan.name}: {controller.name} on {scene.name} ({summary['result']})")
+                 title=f"{args.plan.name}: {result.controller} on {scene.name} ({summary.result})")
     if args.json:
         from ..io import to_jsonable
 
-        print(json.dumps(to_jsonable(summary)))
+        print(json.dumps(to_jsonable(summary.to_dict())))
     else:
         print(_text(summary, scene, args))
     if result.interrupted:
@@ -139,22 +115,8 @@ def run(args) -> int:
     return EXIT_COLLIDED if result.collided else 0
 
 
-def _refuse_uncertified(cert, what: str, scene, force: bool) -> None:
-    """CliError (exit 3) when ``cert`` is not collision-free, unless ``force`` (then a warning)."""
-    if cert.collision_free:
-        return
-    why = "a configuration is outside the robot's limits"
-    if cert.within_limits:
-        why = (f"certified clearance {cert.min_clearance_mm:.3f} mm at step {cert.interval}, required "
-               f"{scene.clearance:g} mm")
-    if not force:
-        raise CliError(f"{what} is not certified collision-free in {scene.name} ({why}); nothing moved "
-                       "(--force runs it anyway)", EXIT_NOT_CERTIFIED)
-    print(f"tdcr-planner: warning: running {what}, which is not certified collision-free ({why})",
-          file=sys.stderr)
-
-
-def _text(s: dict, scene, args) -> str:
+def _text(summary, scene, args) -> str:
+    s = summary.to_dict()
     intruded = ", ".join(str(j) for j in s["intruded_obstacles"]) or "none"
     lines = [
         f"{s['result'].upper()}: refiner {s['controller']}, {s['cycles']} cycles"

@@ -10,7 +10,7 @@ not know which one it has):
 2. UKF ``predict`` and ``update(z or None, encoders)``, then the estimated
    body at the controller's arc lengths (``estimator_ms``);
 3. the controller's command from the reference window (``refiner_ms``);
-4. ``link.send(command)``; one log row, flushed (:mod:`.runlog`);
+4. ``link.send(command)``; one log row, flushed (:mod:`tdcr_planner.runlog`);
 5. on a ``realtime`` link, sleep to the period's deadline (a cycle that ends
    after it counts as a missed deadline); then ``link.receive()``.
 
@@ -24,81 +24,109 @@ from __future__ import annotations
 
 import time
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .._toml import check_header
-from ..errors import ConfigError, InputError
+from ..errors import InputError
 from ..estimation.ukf import ShapeEstimator, tip_measurement
-from ..io import read_json, write_json
+from ..runlog import BODY_POINTS, CycleRecord, RunLog, log_columns, log_row, write_meta
 from ..scene import capsule_gaps
 from .base import Controller
 from .reference import Reference
-from .runlog import ACTUATION_COLUMNS, RunLog
 
-__all__ = ["RunResult", "run_closed_loop", "log_columns", "meta_path", "read_meta", "EXIT_COLLIDED",
-           "BODY_POINTS"]
+if TYPE_CHECKING:
+    from ..link.base import RobotLink
+    from ..planning.certify import Certificate
+    from ..planning.plan import Plan
+    from ..robot import Robot
+    from ..scene import Scene
+
+__all__ = ["RunResult", "RunSummary", "run_closed_loop", "EXIT_COLLIDED"]
 
 #: Exit code of ``tdcr-planner run`` when the (true) body intersected an obstacle.
 EXIT_COLLIDED = 4
 
-_ACT = ACTUATION_COLUMNS
-_XYZ = ("x", "y", "z")
-#: Body points logged per cycle for the estimated and the true shape (evenly along the body).
-BODY_POINTS = 11
+
+def _mean(a: np.ndarray) -> float:
+    return float(np.mean(a)) if a.size else float("nan")
 
 
-def log_columns(n_obstacles: int) -> list[str]:
-    """Header of the run log for a scene with ``n_obstacles`` obstacles."""
-    cols = ["cycle", "t", "status", "message", "measured", "link_status", "ukf_status",
-            "est_min_clearance_mm", "true_min_clearance_mm", "estimator_ms", "refiner_ms", "sqp_iterations"]
-    # Measured encoders under their bare names: the run-log contract `tdcr-planner estimate` reads.
-    cols += list(_ACT) + [f"cmd_{a}" for a in _ACT] + [f"ref_{a}" for a in _ACT]
-    cols += [f"tip_{c}" for c in _XYZ] + [f"dir_{c}" for c in _XYZ]
-    cols += ["psi_eta1", "psi_sigma1", "psi_eta2", "psi_sigma2"]
-    for name in ("est_tip", "est_mid", "ref_tip", "ref_mid", "true_tip"):
-        cols += [f"{name}_{c}" for c in _XYZ]
-    cols += [f"est_gap_{j}" for j in range(n_obstacles)] + [f"true_gap_{j}" for j in range(n_obstacles)]
-    for name in ("est_body", "true_body"):
-        cols += [f"{name}_{i}_{c}" for i in range(BODY_POINTS) for c in _XYZ]
-    return cols
+@dataclass(frozen=True)
+class RunSummary:
+    """The plain numbers of a run, as ``run --json`` prints them (:meth:`to_dict`).
+
+    Attributes
+    ----------
+    controller : str
+    cycles : int
+    result : str
+        ``"safe"``, ``"collided"`` (the true body entered an obstacle) or
+        ``"unknown"`` (no ground truth: a real robot).
+    intruded_obstacles, margin_violated_obstacles : tuple of int
+        Obstacles the true body entered; obstacles whose true gap fell below the scene's clearance.
+    min_true_clearance_mm, min_est_clearance_mm : float
+        Smallest true and estimated gap over the run (NaN when unknown), mm.
+    final_tip_error_mm : float
+    compute_ms_mean, compute_ms_p99, estimator_ms_mean, refiner_ms_mean : float
+        Compute per cycle (estimator + controller), ms.
+    status_counts : Mapping of str to int
+        Controller status -> cycles.
+    missing_feedback, missed_deadlines : int
+    achieved_rate_hz : float
+    interrupted : bool
+    log : str or None
+        Path of the run log.
+    plan_certified_clearance_mm, reference_certified_clearance_mm : float or None
+        Certified clearance of the plan's motion and of the motion timed at the
+        control period, in the run's scene (None when the run was not certified
+        first, e.g. :func:`run_closed_loop` called directly).
+    link_counters : Mapping of str to int or None
+        Non-zero drop counters of a real-time link (None for the simulation).
+    """
+
+    controller: str
+    cycles: int
+    result: str
+    intruded_obstacles: tuple[int, ...]
+    margin_violated_obstacles: tuple[int, ...]
+    min_true_clearance_mm: float
+    min_est_clearance_mm: float
+    final_tip_error_mm: float
+    compute_ms_mean: float
+    compute_ms_p99: float
+    estimator_ms_mean: float
+    refiner_ms_mean: float
+    status_counts: Mapping[str, int]
+    missing_feedback: int
+    missed_deadlines: int
+    achieved_rate_hz: float
+    interrupted: bool
+    log: str | None
+    plan_certified_clearance_mm: float | None = None
+    reference_certified_clearance_mm: float | None = None
+    link_counters: Mapping[str, int] | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        """The summary as JSON fields; the optional ones only when known."""
+        out: dict[str, Any] = {}
+        for name in self.__dataclass_fields__:
+            value = getattr(self, name)
+            if value is None and name in ("plan_certified_clearance_mm", "reference_certified_clearance_mm",
+                                          "link_counters"):
+                continue
+            if isinstance(value, tuple):
+                value = list(value)
+            elif isinstance(value, Mapping):
+                value = dict(value)
+            out[name] = value
+        return out
 
 
-def meta_path(log_path: str | Path) -> Path:
-    """The run's description beside its log: ``run.csv`` -> ``run.meta.json``."""
-    return Path(log_path).with_suffix(".meta.json")
-
-
-def _write_meta(log_path, plan, scene, controller, link) -> None:
-    """Robot, scene and settings of a run, so a log can be viewed and replayed on its own."""
-    write_json(meta_path(log_path), {
-        "format": "tdcr-run", "version": 1, "log": Path(log_path).name, "controller": controller.name,
-        "period_s": link.period, "realtime_link": link.realtime, "plan_method": plan.method,
-        "plan_seed": plan.seed, "plan_metrics": plan.metrics, "robot": plan.robot.to_dict(),
-        "scene": scene.to_dict(), "body_points": BODY_POINTS,
-    })
-
-
-def read_meta(path: str | Path) -> dict:
-    """The ``run.meta.json`` written beside a run log, checked; ConfigError naming what is wrong."""
-    path = Path(path)
-    meta = read_json(path, "JSON run description")
-    check_header(meta, "tdcr-run", 1, str(path))
-    for key in ("robot", "scene"):
-        if key not in meta:
-            raise ConfigError(f"{path}: missing field {key!r}")
-    return meta
-
-
-def _even(points: np.ndarray) -> np.ndarray:
-    """BODY_POINTS rows evenly spread over a (m, 3) polyline's points."""
-    return points[np.linspace(0, len(points) - 1, BODY_POINTS).round().astype(int)]
-
-
-@dataclass
+@dataclass(frozen=True)
 class RunResult:
     """Outcome of one closed-loop run.
 
@@ -110,16 +138,16 @@ class RunResult:
     collided : bool or None
         Whether the true body intersected an obstacle (gap < 0) in any cycle;
         None without ground truth (a real robot).
-    intruded : list of int
+    intruded : tuple of int
         Obstacles the true body intersected.
-    margin_violated : list of int
+    margin_violated : tuple of int
         Obstacles whose true gap fell below the scene's clearance.
     min_true_clearance_mm, min_est_clearance_mm : float
         Smallest gap over the run (NaN when unknown).
     final_tip_error_mm : float
         Distance of the final tip (true, else measured) to the plan's final tip.
     estimator_ms, refiner_ms : ndarray, shape (cycles,)
-    status_counts : dict
+    status_counts : Mapping of str to int
         Controller status -> cycles.
     missing_feedback : int
         Cycles without feedback or without a tip pose.
@@ -129,59 +157,77 @@ class RunResult:
         Cycles per wall-clock second (realtime links), else the nominal rate.
     interrupted : bool
     log_path : Path or None
+    true_gaps : ndarray, shape (cycles + 1, K)
+        True gap to every obstacle per cycle (empty without ground truth).
+    link_counters : Mapping of str to int or None
+        Non-zero drop counters of a real-time link.
+    plan_certificate, reference_certificate : Certificate or None
+        The certificates :func:`tdcr_planner.simulate` checked before moving.
     """
 
     cycles: int
     controller: str
     collided: bool | None
-    intruded: list
-    margin_violated: list
+    intruded: tuple[int, ...]
+    margin_violated: tuple[int, ...]
     min_true_clearance_mm: float
     min_est_clearance_mm: float
     final_tip_error_mm: float
     estimator_ms: np.ndarray
     refiner_ms: np.ndarray
-    status_counts: dict
+    status_counts: Mapping[str, int]
     missing_feedback: int
     missed_deadlines: int
     achieved_rate_hz: float
     interrupted: bool
     log_path: Path | None = None
     true_gaps: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)), repr=False)
+    link_counters: Mapping[str, int] | None = None
+    plan_certificate: Certificate | None = field(default=None, repr=False)
+    reference_certificate: Certificate | None = field(default=None, repr=False)
 
-    def summary(self) -> dict:
-        """Plain numbers for printing and JSON."""
+    @property
+    def safe(self) -> bool:
+        """The run finished and the true body never entered an obstacle (False when unknown)."""
+        return self.collided is False and not self.interrupted
+
+    def summary(self) -> RunSummary:
+        """The run's plain numbers (:meth:`RunSummary.to_dict` for JSON)."""
         total = self.estimator_ms + self.refiner_ms
-        return {
-            "controller": self.controller, "cycles": self.cycles,
-            "result": "unknown" if self.collided is None else ("collided" if self.collided else "safe"),
-            "intruded_obstacles": self.intruded, "margin_violated_obstacles": self.margin_violated,
-            "min_true_clearance_mm": self.min_true_clearance_mm,
-            "min_est_clearance_mm": self.min_est_clearance_mm,
-            "final_tip_error_mm": self.final_tip_error_mm,
-            "compute_ms_mean": float(np.mean(total)) if total.size else float("nan"),
-            "compute_ms_p99": float(np.percentile(total, 99)) if total.size else float("nan"),
-            "estimator_ms_mean": float(np.mean(self.estimator_ms)) if total.size else float("nan"),
-            "refiner_ms_mean": float(np.mean(self.refiner_ms)) if total.size else float("nan"),
-            "status_counts": dict(self.status_counts), "missing_feedback": self.missing_feedback,
-            "missed_deadlines": self.missed_deadlines, "achieved_rate_hz": self.achieved_rate_hz,
-            "interrupted": self.interrupted,
-            "log": None if self.log_path is None else str(self.log_path),
-        }
+        certs = self.plan_certificate, self.reference_certificate
+        return RunSummary(
+            controller=self.controller, cycles=self.cycles,
+            result="unknown" if self.collided is None else ("collided" if self.collided else "safe"),
+            intruded_obstacles=tuple(self.intruded), margin_violated_obstacles=tuple(self.margin_violated),
+            min_true_clearance_mm=self.min_true_clearance_mm, min_est_clearance_mm=self.min_est_clearance_mm,
+            final_tip_error_mm=self.final_tip_error_mm, compute_ms_mean=_mean(total),
+            compute_ms_p99=float(np.percentile(total, 99)) if total.size else float("nan"),
+            estimator_ms_mean=_mean(self.estimator_ms), refiner_ms_mean=_mean(self.refiner_ms),
+            status_counts=dict(self.status_counts), missing_feedback=self.missing_feedback,
+            missed_deadlines=self.missed_deadlines, achieved_rate_hz=self.achieved_rate_hz,
+            interrupted=self.interrupted, log=None if self.log_path is None else str(self.log_path),
+            plan_certified_clearance_mm=None if certs[0] is None else certs[0].min_clearance_mm,
+            reference_certified_clearance_mm=None if certs[1] is None else certs[1].min_clearance_mm,
+            link_counters=self.link_counters)
 
 
-def _true_gaps(scene, robot, truth):
+def _true_gaps(scene: Scene, robot: Robot, truth) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """True gaps (K,) and true backbone (m, 3) of a link's ground truth; (None, None) without it."""
     if truth is None:
         return None, None
     pts = np.asarray(truth.backbone, dtype=float)
-    return capsule_gaps(pts, scene.centers, scene.radii, 0.5 * robot.outer_diameter), pts[-1]
+    return capsule_gaps(pts, scene.centers, scene.radii, 0.5 * robot.outer_diameter), pts
 
 
-def run_closed_loop(plan, link, controller: Controller, estimator: ShapeEstimator | None = None, *,
-                    log_path: str | Path | None = None, reference: Reference | None = None,
-                    scene=None, callback: Callable[[int, dict], None] | None = None,
+def run_closed_loop(plan: Plan, link: RobotLink, controller: Controller,
+                    estimator: ShapeEstimator | None = None, *, log_path: str | Path | None = None,
+                    reference: Reference | None = None, scene: Scene | None = None,
+                    callback: Callable[[int, dict[str, Any]], None] | None = None,
                     max_cycles: int | None = None) -> RunResult:
     """Run the plan on ``link`` with ``controller``; see the module docstring.
+
+    This is the loop alone: :func:`tdcr_planner.simulate` certifies the plan,
+    builds the link, controller and reference and calls it.
 
     Parameters
     ----------
@@ -193,7 +239,7 @@ def run_closed_loop(plan, link, controller: Controller, estimator: ShapeEstimato
     estimator : ShapeEstimator, optional
         Default: the paper's UKF for ``plan.robot``.
     log_path : path, optional
-        CSV run log (:func:`log_columns`), one flushed row per cycle.
+        CSV run log (:func:`tdcr_planner.runlog.log_columns`), one flushed row per cycle.
     reference : Reference, optional
         Default: ``Reference.from_plan(plan, link.period)``.
     scene : Scene, optional
@@ -221,7 +267,10 @@ def run_closed_loop(plan, link, controller: Controller, estimator: ShapeEstimato
     interrupted = False
     log = RunLog(log_path, log_columns(K)) if log_path is not None else None
     if log_path is not None:
-        _write_meta(log_path, plan, scene, controller, link)
+        write_meta(log_path, {"controller": controller.name, "period_s": link.period,
+                              "realtime_link": link.realtime, "plan_method": plan.method,
+                              "plan_seed": plan.seed, "plan_metrics": plan.metrics.to_dict(),
+                              "robot": robot.to_dict(), "scene": scene.to_dict(), "body_points": BODY_POINTS})
     t_start = time.monotonic()
     last_truth_tip = last_meas_tip = None
     k = 0
@@ -256,14 +305,23 @@ def run_closed_loop(plan, link, controller: Controller, estimator: ShapeEstimato
             statuses[res.status] += 1
             est_gap = capsule_gaps(points, scene.centers, scene.radii, body_r)
             truth = link.truth()
-            true_gap, true_tip = _true_gaps(scene, robot, truth)
+            true_gap, true_body = _true_gaps(scene, robot, truth)
             if true_gap is not None:
                 true_gap_rows.append(true_gap)
-                last_truth_tip = true_tip
+                last_truth_tip = true_body[-1]
             min_est = min(min_est, float(est_gap.min()) if K else np.inf)
             if log is not None or callback is not None:
-                row = _row(k, fb, res, encoders, estimator, controller, points, window, reference,
-                           est_gap, true_gap, true_tip, 1e3 * (t1 - t0), 1e3 * (t2 - t1), truth)
+                x_est = controller.shape_state(points)
+                kk = min(k, reference.cycles - 1)
+                row = log_row(CycleRecord(
+                    cycle=k, t=k * reference.period, feedback=fb, status=res.status,
+                    message=None if res.success else res.message, sqp_iterations=res.nit,
+                    encoders=encoders, command=res.command, reference=window.actuation[0],
+                    ukf_status=estimator.last_update_status, psi=estimator.x, est_body=points,
+                    est_tip=x_est[:3], est_mid=x_est[3:], ref_tip=reference.tip[kk],
+                    ref_mid=reference.mid[kk],
+                    est_gaps=est_gap, true_body=true_body, true_gaps=true_gap,
+                    estimator_ms=1e3 * (t1 - t0), refiner_ms=1e3 * (t2 - t1)))
                 if log is not None:
                     log.write(row)
                 if callback is not None:
@@ -276,10 +334,10 @@ def run_closed_loop(plan, link, controller: Controller, estimator: ShapeEstimato
                     time.sleep(deadline - now)
             fb = link.receive()
         k = n_cycles
-        true_gap, true_tip = _true_gaps(scene, robot, link.truth())
+        true_gap, true_body = _true_gaps(scene, robot, link.truth())
         if true_gap is not None:
             true_gap_rows.append(true_gap)
-            last_truth_tip = true_tip
+            last_truth_tip = true_body[-1]
         if fb is not None and fb.tip_position is not None:
             last_meas_tip = np.asarray(fb.tip_position, float)
     except KeyboardInterrupt:
@@ -292,50 +350,21 @@ def run_closed_loop(plan, link, controller: Controller, estimator: ShapeEstimato
     cycles = len(est_ms)
     gaps = np.array(true_gap_rows, dtype=float).reshape(len(true_gap_rows), K)
     if true_gap_rows:
-        intruded = [int(j) for j in np.nonzero(np.any(gaps < 0, axis=0))[0]]
-        margin = [int(j) for j in np.nonzero(np.any(gaps < scene.clearance, axis=0))[0]]
+        intruded = tuple(int(j) for j in np.nonzero(np.any(gaps < 0, axis=0))[0])
+        margin = tuple(int(j) for j in np.nonzero(np.any(gaps < scene.clearance, axis=0))[0])
         collided: bool | None = bool(intruded)
         min_true = float(gaps.min()) if gaps.size else float("inf")
     else:
-        intruded, margin, collided, min_true = [], [], None, float("nan")
+        intruded, margin, collided, min_true = (), (), None, float("nan")
     tip = last_truth_tip if last_truth_tip is not None else last_meas_tip
     final_err = float(np.linalg.norm(tip - plan.tip_path[-1])) if tip is not None else float("nan")
     rate = cycles / elapsed if link.realtime and elapsed > 0 else 1.0 / link.period
-    return RunResult(cycles, controller.name, collided, intruded, margin, min_true,
-                     float(min_est) if K else float("inf"), final_err, np.array(est_ms), np.array(ref_ms),
-                     dict(statuses), missing, missed, float(rate), interrupted,
-                     None if log_path is None else Path(log_path), gaps)
-
-
-def _row(k, fb, res, encoders, estimator, controller, points, window, reference, est_gap, true_gap,
-         true_tip, est_ms, ref_ms, truth) -> dict:
-    row = {"cycle": k, "t": k * reference.period, "status": res.status,
-           "message": None if res.success else res.message, "measured": fb is not None,
-           "link_status": None if fb is None else int(fb.status), "ukf_status": estimator.last_update_status,
-           "est_min_clearance_mm": float(est_gap.min()) if est_gap.size else None,
-           "true_min_clearance_mm": None if true_gap is None or not true_gap.size else float(true_gap.min()),
-           "estimator_ms": est_ms, "refiner_ms": ref_ms, "sqp_iterations": res.nit}
-    row.update({a: float(v) for a, v in zip(_ACT, encoders, strict=True)})
-    for name, values in (("cmd", res.command), ("ref", window.actuation[0])):
-        row.update({f"{name}_{a}": float(v) for a, v in zip(_ACT, values, strict=True)})
-    tip = None if fb is None else fb.tip_position
-    direction = None if fb is None else fb.tip_direction
-    for name, values in (("tip", tip), ("dir", direction)):
-        if values is not None:
-            row.update({f"{name}_{c}": float(v) for c, v in zip(_XYZ, values, strict=True)})
-    row.update(dict(zip(("psi_eta1", "psi_sigma1", "psi_eta2", "psi_sigma2"), map(float, estimator.x),
-                        strict=True)))
-    x_est = controller.shape_state(points)
-    kk = min(k, reference.cycles - 1)
-    for name, values in (("est_tip", x_est[:3]), ("est_mid", x_est[3:]), ("ref_tip", reference.tip[kk]),
-                         ("ref_mid", reference.mid[kk]), ("true_tip", true_tip)):
-        if values is not None:
-            row.update({f"{name}_{c}": float(v) for c, v in zip(_XYZ, values, strict=True)})
-    row.update({f"est_gap_{j}": float(g) for j, g in enumerate(est_gap)})
-    if true_gap is not None:
-        row.update({f"true_gap_{j}": float(g) for j, g in enumerate(true_gap)})
-    bodies = [("est_body", points)] + ([] if truth is None else [("true_body", np.asarray(truth.backbone))])
-    for name, pts in bodies:
-        row.update({f"{name}_{i}_{c}": float(v) for i, p in enumerate(_even(pts))
-                    for c, v in zip(_XYZ, p, strict=True)})
-    return row
+    counters = {k: v for k, v in link.counters().items() if v} if link.realtime else None
+    return RunResult(
+        cycles=cycles, controller=controller.name, collided=collided, intruded=intruded,
+        margin_violated=margin,
+        min_true_clearance_mm=min_true, min_est_clearance_mm=float(min_est) if K else float("inf"),
+        final_tip_error_mm=final_err, estimator_ms=np.array(est_ms), refiner_ms=np.array(ref_ms),
+        status_counts=dict(statuses), missing_feedback=missing, missed_deadlines=missed,
+        achieved_rate_hz=float(rate), interrupted=interrupted,
+        log_path=None if log_path is None else Path(log_path), true_gaps=gaps, link_counters=counters)

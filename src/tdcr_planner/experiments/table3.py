@@ -33,7 +33,6 @@ import numpy as np
 from ..io import atomic_write_text, write_json
 from ..planning.metrics import DEFAULT_SPACING_MM
 from ..planning.plan import Plan
-from ..planning.planner import GOAL_TOLERANCE_MM
 from ..robot import Robot
 from ..scene import load_scene
 
@@ -59,12 +58,6 @@ PAPER = {
 }
 _METRICS = (("length", "tip_path_length_mm"), ("gamma", "curvature_std"), ("time", "time_s"),
             ("kappa", "kappa"))
-
-
-def _valid(plan: Plan) -> bool:
-    m = plan.metrics
-    ok = bool(m["collision_free"]) and m["goal_error_mm"] <= GOAL_TOLERANCE_MM
-    return ok and plan.valid
 
 
 def _run_code(robot: Robot, scene, seed: int, quick: bool, preset: str) -> Plan:
@@ -94,7 +87,7 @@ def _stats(values: list[float]) -> dict[str, float] | None:
 
 
 def _summarise(plans: list[Plan]) -> dict[str, Any]:
-    valid = [p for p in plans if _valid(p)]
+    valid = [p for p in plans if p.ok]
     out: dict[str, Any] = {"runs": len(plans), "valid": len(valid)}
     for name, key in _METRICS:
         out[name] = _stats([float(p.metrics[key]) for p in valid])
@@ -112,7 +105,7 @@ def _fmt(stats: dict | None, digits: str) -> str:
 
 def _median_plan(plans: list[Plan]) -> Plan:
     """The valid plan of median length (the first plan when none is valid), for the figures."""
-    pool = [p for p in plans if _valid(p)] or plans[:1]
+    pool = [p for p in plans if p.ok] or plans[:1]
     lengths = [p.metrics["tip_path_length_mm"] for p in pool]
     return pool[int(np.argsort(lengths)[(len(pool) - 1) // 2])]
 
@@ -230,12 +223,12 @@ def run(out_dir: Path, runs: int | None = None, quick: bool = False, progress=No
             title = (f"Figure 8: {label}, {case}, seed {p.seed} (median length of the valid runs)\n"
                      f"tip path {m['tip_path_length_mm']:.1f} mm, gamma {m['curvature_std']:.2e} /mm, "
                      f"{m['time_s']:.1f} s, min gap {m['min_clearance_mm']:.1f} mm"
-                     + ("" if _valid(p) else ", NOT VALID"))
+                     + ("" if p.ok else ", NOT VALID"))
             figures.append(plot_plan(p, out_dir / f"fig8_{case}_{method}.png", title=title).name)
     targets = {key: _targets(summary, key) for key in CODE_ROWS}
     verdict = {key: _verdict(t) for key, t in targets.items()}
-    per_run = {c: {m: [{"seed": p.seed, "valid": _valid(p), **p.metrics,
-                        **({"exact": p.info.get("exact"), "invalid_reason": p.invalid_reason or ""}
+    per_run = {c: {m: [{"seed": p.seed, "valid": p.ok, **p.metrics,
+                        **({"exact": p.info.get("exact"), "invalid_reason": p.failure_reason or ""}
                            if "exact" in p.info else {})}
                        for p in plans[c][m]] for m in METHODS} for c in CASES}
     paper = {c: {m: dict(zip([n for n, _ in _METRICS], v, strict=True)) for m, v in PAPER[c].items()}

@@ -27,23 +27,23 @@ run, ``fig11.png`` (compute time per cycle of the hybrid), ``fig13.png``
 from __future__ import annotations
 
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
 
-from ..control import make_controller
-from ..control.loop import run_closed_loop
-from ..control.runlog import read_run_log
 from ..io import atomic_write_text, write_json
-from ..link.sim import SimLink
+from ..pipeline import UncertifiedMotionWarning, simulate
+from ..planning.plan import Plan
 from ..robot import Robot
+from ..runlog import read_run_log
 from ..scene import BUILTIN_SCENES, load_scene
 
 __all__ = ["run", "PIPELINES", "PAPER"]
 
 #: The compared pipelines: label -> (planning method, controller name) of the protocol.
 PIPELINES = {"rrtstar_open_loop": ("rrtstar", "none"), "code_open_loop": ("code", "none"),
-           "hybrid": ("code", "mpc"), "nsp": ("code", "nsp")}
+             "hybrid": ("code", "mpc"), "nsp": ("code", "nsp")}
 LABELS = {"rrtstar_open_loop": "W-Space RRT* (open loop)", "code_open_loop": "CoDE without refinement",
           "hybrid": "Hybrid: CoDE + UKF + MPC/SQP", "nsp": "NSP (CoDE tip path)"}
 #: Paper Table 5 (and Fig. 14 for NSP, which collided; its zone count is not given).
@@ -65,17 +65,19 @@ def _plans(robot, scene, seed: int, quick: bool, methods=("code", "rrtstar")) ->
     return out
 
 
-def _run_one(plan, controller: str, seed: int, log_path: Path) -> dict:
-    link = SimLink(plan.robot, rng=seed, q_a0=plan.actuations[0])
-    ctl = make_controller(controller, plan.robot, plan.scene, link.period)
-    res = run_closed_loop(plan, link, ctl, log_path=log_path)
-    s = res.summary()
+def _run_one(plan: Plan, controller: str, seed: int, log_path: Path) -> dict:
+    # The paper's experiment runs plans that are not collision-free on purpose (the open-loop
+    # baselines collide): forced, and their warning is this table's subject, not noise.
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UncertifiedMotionWarning)
+        res = simulate(plan, refiner=controller, seed=seed, log=log_path, force=True)
+    s = {k: v for k, v in res.summary().to_dict().items()
+         if k not in ("plan_certified_clearance_mm", "reference_certified_clearance_mm")}
     s["intruded_count"] = len(res.intruded)
-    s["plan_min_clearance_mm"] = float(plan.metrics["min_clearance_mm"])
-    s["plan_collision_free"] = bool(plan.metrics["collision_free"])
-    # The method's own verdict where it gives one (RRT*'s counts collisions too), and the shared check.
-    s["plan_valid"] = plan.valid and bool(plan.metrics["collision_free"])
-    s["plan_note"] = plan.invalid_reason or ""
+    s["plan_min_clearance_mm"] = float(plan.metrics.min_clearance_mm)
+    s["plan_collision_free"] = bool(plan.metrics.collision_free)
+    s["plan_valid"] = plan.ok
+    s["plan_note"] = plan.failure_reason or ""
     s["log"] = log_path.name
     return s
 

@@ -19,17 +19,23 @@ dense configurations), certified by :func:`~tdcr_planner.planning.certify.certif
 the clearance is a lower bound of the true one at every instant, not only at
 the samples.
 
-A method that checks its own result records the verdict in ``info``:
-``info["valid"]`` (false when the method rejects the plan) and
+In Python the metrics are a :class:`PlanMetrics` (typed, frozen; also read
+as a mapping, ``plan.metrics["min_clearance_mm"]``), written back field for
+field.
+
+A plan is usable (:attr:`Plan.ok`) when its motion is certified
+collision-free, it ends within :data:`GOAL_TOLERANCE_MM` of the goal, and
+the method that made it did not reject it; :attr:`Plan.failure_reason` says
+why not. A method that checks its own result records its verdict in
+``info``: ``info["valid"]`` (false when the method rejects the plan) and
 ``info["invalid_reason"]`` (the OMPL methods: "goal not reached (X mm)", IK
-continuation failed, certified clearance below the required one). Read them through :attr:`Plan.valid` and
-:attr:`Plan.invalid_reason`; plans without them (every other method, older
-files) are valid.
+continuation failed, certified clearance below the required one).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -43,7 +49,10 @@ from ..scene import Scene
 from . import metrics as pm
 from .certify import Certificate, certify
 
-__all__ = ["Plan", "plan_metrics"]
+__all__ = ["Plan", "PlanMetrics", "plan_metrics", "GOAL_TOLERANCE_MM"]
+
+#: Largest tip distance from the goal at which a plan counts as reaching it, mm.
+GOAL_TOLERANCE_MM = 0.5
 
 _REQUIRED = ("method", "seed", "robot", "scene", "key_frames", "configurations", "actuations",
              "tip_path", "mid_path", "history", "metrics")
@@ -51,8 +60,89 @@ _METRICS = ("fitness", "tip_path_length_mm", "curvature_std", "min_clearance_mm"
             "goal_error_mm", "time_s", "evaluations")
 
 
+@dataclass(frozen=True)
+class PlanMetrics(Mapping[str, Any]):
+    """The metrics every plan carries (the plan file's ``metrics`` object), lengths in mm.
+
+    Also a read-only mapping of the JSON fields (``m["tip_path_length_mm"]``).
+
+    Attributes
+    ----------
+    fitness : float
+        The method's own cost of the plan (NaN or 0 for methods without one).
+    tip_path_length_mm : float
+        Length of the dense tip path.
+    curvature_std : float
+        Standard deviation gamma of the dense tip path's discrete curvature, 1/mm.
+    min_clearance_mm : float
+        Certified lower bound of the continuous motion's clearance (+inf without obstacles).
+    collision_free : bool
+        Certified: the clearance stays at or above the scene's and every configuration within limits.
+    goal_error_mm : float
+        Distance of the final tip to the scene's goal (NaN without a goal).
+    time_s : float
+        Planning time.
+    evaluations : int
+        Cost or validity evaluations the method made.
+    kappa : float or None
+        Path length times planning time (the paper's comprehensive index); None when the file has none.
+    extra : Mapping
+        Other fields of the file's ``metrics``, kept and written back unchanged.
+    """
+
+    fitness: float
+    tip_path_length_mm: float
+    curvature_std: float
+    min_clearance_mm: float
+    collision_free: bool
+    goal_error_mm: float
+    time_s: float
+    evaluations: int
+    kappa: float | None = None
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON object of the plan file (``kappa`` only when known, then the extra fields)."""
+        out = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in ("kappa", "extra")}
+        if self.kappa is not None:
+            out["kappa"] = self.kappa
+        out.update(self.extra)
+        return out
+
+    @classmethod
+    def from_dict(cls, raw: Mapping[str, Any], where: str = "<metrics>") -> PlanMetrics:
+        """Read a plan file's ``metrics`` (JSON nulls back as the inf/NaN they were written from).
+
+        ConfigError naming the field when one is missing or has the wrong type.
+        """
+        missing = [k for k in _METRICS if k not in raw]
+        if missing:
+            raise ConfigError(f"{where}: metrics is missing {missing[0]!r}")
+        values = _read_metrics(dict(raw), where)
+        evaluations = values["evaluations"]
+        if isinstance(evaluations, bool) or not isinstance(evaluations, int):
+            raise ConfigError(f"{where}: metrics.evaluations must be an integer, got {evaluations!r}")
+        known = {f.name for f in fields(cls)} - {"extra"}
+        return cls(**{k: v for k, v in values.items() if k in known},
+                   extra={k: v for k, v in values.items() if k not in known})
+
+    def __getitem__(self, key: str) -> Any:
+        if key in ("extra",) or key not in self._keys():
+            raise KeyError(key)
+        return getattr(self, key) if key in self.__dataclass_fields__ else self.extra[key]
+
+    def _keys(self) -> list[str]:
+        return list(self.to_dict())
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._keys())
+
+    def __len__(self) -> int:
+        return len(self._keys())
+
+
 def plan_metrics(robot: Robot, scene: Scene, configurations, *, fitness: float, time_s: float,
-                 evaluations: int, goal=None, certificate: Certificate | None = None) -> dict[str, Any]:
+                 evaluations: int, goal=None, certificate: Certificate | None = None) -> PlanMetrics:
     """The metrics every plan carries, computed the same way for every method.
 
     ``collision_free`` and ``min_clearance_mm`` are those of ``certificate``
@@ -64,17 +154,11 @@ def plan_metrics(robot: Robot, scene: Scene, configurations, *, fitness: float, 
     cert = certify(robot, scene, q) if certificate is None else certificate
     goal = scene.goal if goal is None else np.asarray(goal, float)
     length = pm.path_length(tip)
-    return {
-        "fitness": float(fitness),
-        "tip_path_length_mm": length,
-        "curvature_std": pm.curvature_std(tip),
-        "min_clearance_mm": float(cert.min_clearance_mm),
-        "collision_free": bool(cert.collision_free),
-        "goal_error_mm": float(np.linalg.norm(tip[-1] - goal)) if goal is not None else float("nan"),
-        "time_s": float(time_s),
-        "evaluations": int(evaluations),
-        "kappa": pm.kappa(length, time_s),
-    }
+    return PlanMetrics(
+        fitness=float(fitness), tip_path_length_mm=length, curvature_std=pm.curvature_std(tip),
+        min_clearance_mm=float(cert.min_clearance_mm), collision_free=bool(cert.collision_free),
+        goal_error_mm=float(np.linalg.norm(tip[-1] - goal)) if goal is not None else float("nan"),
+        time_s=float(time_s), evaluations=int(evaluations), kappa=pm.kappa(length, time_s))
 
 
 @dataclass
@@ -89,11 +173,11 @@ class Plan:
     scene : Scene
     key_frames : ndarray, shape (N, 5)
     configurations : ndarray, shape (M, 5)
+    metrics : PlanMetrics
     history : ndarray, shape (G,)
         Best fitness per generation (empty for methods without generations).
-    metrics : dict
     info : dict
-        Method-specific details (the method's own verdict: :attr:`valid`).
+        Method-specific details (the method's own verdict: ``info["valid"]``, :attr:`failure_reason`).
     certificate : dict or None
         How the metrics' clearance was certified (``Certificate.to_dict()``);
         None for a file written before certification (:meth:`certify` makes one).
@@ -105,8 +189,8 @@ class Plan:
     scene: Scene
     key_frames: np.ndarray
     configurations: np.ndarray
+    metrics: PlanMetrics
     history: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    metrics: dict[str, Any] = field(default_factory=dict)
     info: dict[str, Any] = field(default_factory=dict)
     certificate: dict[str, Any] | None = None
 
@@ -117,11 +201,12 @@ class Plan:
         """A plan with its metrics computed by :func:`plan_metrics` (certified unless given)."""
         q = np.asarray(configurations, dtype=float)
         cert = certify(robot, scene, q) if certificate is None else certificate
-        return cls(method, seed, robot, scene, np.asarray(key_frames, float), q,
-                   np.asarray(history, float),
-                   plan_metrics(robot, scene, q, fitness=fitness, time_s=time_s, evaluations=evaluations,
-                                certificate=cert),
-                   dict(info or {}), cert.to_dict())
+        metrics = plan_metrics(robot, scene, q, fitness=fitness, time_s=time_s, evaluations=evaluations,
+                               certificate=cert)
+        return cls(method=method, seed=seed, robot=robot, scene=scene,
+                   key_frames=np.asarray(key_frames, float),
+                   configurations=q, history=np.asarray(history, float), metrics=metrics,
+                   info=dict(info or {}), certificate=cert.to_dict())
 
     def certify(self, scene: Scene | None = None, **options) -> Certificate:
         """Certify this plan's continuous motion against ``scene`` (default: its own), anew.
@@ -132,20 +217,35 @@ class Plan:
         return certify(self.robot, self.scene if scene is None else scene, self.configurations, **options)
 
     @property
-    def valid(self) -> bool:
-        """False only when the planning method marked the plan invalid (``info["valid"]`` false).
+    def ok(self) -> bool:
+        """Certified collision-free, ends at the goal, and not rejected by its method.
 
-        Not the shared collision check every plan gets (``metrics["collision_free"]``),
-        though RRT*'s verdict includes it.
+        The one test of a usable plan (:attr:`failure_reason` says why not).
         """
-        return bool(self.info.get("valid", True))
+        return self.failure_reason is None
 
     @property
-    def invalid_reason(self) -> str | None:
-        """Why the method marked the plan invalid (``info["invalid_reason"]``); None for a valid plan."""
-        if self.valid:
-            return None
-        return str(self.info.get("invalid_reason") or "marked invalid by the planning method")
+    def failure_reason(self) -> str | None:
+        """Why the plan is not :attr:`ok`; None when it is.
+
+        The planning method's own reason when it rejected the plan (it checked
+        everything it names); otherwise what the shared checks found.
+        """
+        if not self.info.get("valid", True):
+            return str(self.info.get("invalid_reason") or "rejected by the planning method")
+        m = self.metrics
+        reasons = []
+        if self.certificate is None:
+            reasons.append("not certified (a plan file written before certification: use Plan.certify())")
+        elif not m.collision_free:
+            within = bool(self.certificate.get("within_limits", True))
+            reasons.append("a configuration is outside the robot's limits" if not within else
+                           f"certified clearance {m.min_clearance_mm:.3f} mm is below the required "
+                           f"{self.scene.clearance:g} mm")
+        if not m.goal_error_mm <= GOAL_TOLERANCE_MM:  # NaN (no goal) is not reaching it either
+            reasons.append(f"goal not reached ({m.goal_error_mm:.2f} mm from the goal, tolerance "
+                           f"{GOAL_TOLERANCE_MM:g} mm)")
+        return "; ".join(reasons) or None
 
     @property
     def actuations(self) -> np.ndarray:
@@ -169,7 +269,7 @@ class Plan:
             "robot": self.robot.to_dict(), "scene": self.scene.to_dict(),
             "key_frames": self.key_frames, "configurations": self.configurations,
             "actuations": self.actuations, "tip_path": self.tip_path, "mid_path": self.mid_path,
-            "history": self.history, "metrics": self.metrics, "info": self.info,
+            "history": self.history, "metrics": self.metrics.to_dict(), "info": self.info,
             **({} if self.certificate is None else {"certificate": self.certificate}),
         }
 
@@ -218,10 +318,7 @@ class Plan:
                                   "(recompute it from the configurations)")
         if not isinstance(data["metrics"], dict):
             raise ConfigError(f"{where}: metrics must be an object")
-        missing = [k for k in _METRICS if k not in data["metrics"]]
-        if missing:
-            raise ConfigError(f"{where}: metrics is missing {missing[0]!r}")
-        metrics = _read_metrics(data["metrics"], where)
+        metrics = PlanMetrics.from_dict(data["metrics"], where)
         if not isinstance(data["method"], str) or not data["method"]:
             raise ConfigError(f"{where}: method must be a non-empty string, got {data['method']!r}")
         info = data.get("info", {})
@@ -241,8 +338,9 @@ class Plan:
         certificate = data.get("certificate")
         if certificate is not None and not isinstance(certificate, dict):
             raise ConfigError(f"{where}: certificate must be an object, got {type(certificate).__name__}")
-        return cls(str(data["method"]), seed, robot, scene, arrays["key_frames"], q,
-                   history, metrics, dict(info), None if certificate is None else dict(certificate))
+        return cls(method=str(data["method"]), seed=seed, robot=robot, scene=scene,
+                   key_frames=arrays["key_frames"], configurations=q, history=history, metrics=metrics,
+                   info=dict(info), certificate=None if certificate is None else dict(certificate))
 
 
 #: Values a metric written as JSON null (JSON has no inf or NaN) stands for: the minimum clearance

@@ -55,7 +55,7 @@ from .certify import Certificate, certify
 from .code import solve_code
 from .cost import CostWeights, PlanningProblem
 from .de import EvolutionResult, solve_de
-from .plan import Plan
+from .plan import GOAL_TOLERANCE_MM, Plan
 from .trajectory import DEFAULT_SAMPLES, Trajectory
 
 __all__ = ["METHODS", "PRESETS", "get_method", "plan", "plan_evolutionary", "plan_code", "plan_de", "TABLE1",
@@ -64,9 +64,6 @@ __all__ = ["METHODS", "PRESETS", "get_method", "plan", "plan_evolutionary", "pla
 #: The paper's Table 1 (CoDE; DE uses twice the population).
 TABLE1 = {"popsize": 20, "mutation": 1.0, "recombination": 0.8, "maxiter": 150,
           "eta": 10.0, "angle": 5.0, "penalty": 50.0}
-
-#: Largest tip distance from the goal at which a plan counts as reaching it, mm.
-GOAL_TOLERANCE_MM = 0.5
 
 #: Every option of the evolutionary methods, per preset (``popsize`` None: N_p for CoDE, 2 N_p for DE).
 PRESETS: dict[str, dict[str, Any]] = {

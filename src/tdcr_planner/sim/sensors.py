@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import InputError
-from ..link.base import STATUS_LIMIT, STATUS_SENSOR_INVALID, Feedback
+from ..feedback import STATUS_LIMIT, STATUS_SENSOR_INVALID, Feedback
 from .plant import FrictionPlant
 
 __all__ = ["SensorParams", "Sensors"]

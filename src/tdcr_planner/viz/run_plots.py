@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..control.runlog import ACTUATION_COLUMNS
+from ..runlog import ACTUATION_COLUMNS
 from .figures import save_figure
 from .robot3d import draw_spheres, plt, set_equal_aspect
 

@@ -33,16 +33,13 @@ def plan_view(plan) -> ViewData:
         centers=plan.scene.centers, radii=plan.scene.radii, base=base)
 
 
-def _columns(log: dict, prefix: str, n: int | None = None) -> np.ndarray | None:
-    """Stack ``prefix_x, _y, _z`` (or ``prefix_i_x`` for i < n) columns; None when absent or empty."""
-    names = ([f"{prefix}_{c}" for c in "xyz"] if n is None
-             else [f"{prefix}_{i}_{c}" for i in range(n) for c in "xyz"])
+def _columns(log: dict, prefix: str) -> np.ndarray | None:
+    """Stack the ``prefix_x, _y, _z`` columns, (cycles, 3); None when absent or empty."""
+    names = [f"{prefix}_{c}" for c in "xyz"]
     if not all(c in log for c in names):
         return None
     a = np.column_stack([log[c] for c in names])
-    if np.all(np.isnan(a)):
-        return None
-    return a if n is None else a.reshape(len(a), n, 3)
+    return None if np.all(np.isnan(a)) else a
 
 
 def run_view(path: Path) -> ViewData:
@@ -51,10 +48,9 @@ def run_view(path: Path) -> ViewData:
     Robot and scene come from the run's ``.meta.json`` beside the log (written
     by ``tdcr-planner run``); without it, the default robot and no obstacles.
     """
-    from ..control.loop import meta_path, read_meta
-    from ..control.runlog import ACTUATION_COLUMNS as _ACT
-    from ..control.runlog import read_run_log
     from ..robot import Robot
+    from ..runlog import ACTUATION_COLUMNS as _ACT
+    from ..runlog import logged_points, meta_path, read_meta, read_run_log
     from ..scene import Scene
 
     log = read_run_log(path)
@@ -81,7 +77,7 @@ def run_view(path: Path) -> ViewData:
                         dash="dot"))
     for prefix, name, color in (("est_body", "estimated body (UKF)", "#ff7f0e"),
                                 ("true_body", "true body (simulation)", "#2ca02c")):
-        pts = _columns(log, prefix, 11)
+        pts = logged_points(log, prefix)
         if pts is not None:
             shapes.append(Shape(name, np.nan_to_num(pts), color))
     base = np.zeros((len(q_meas), 2, 3))

@@ -1,0 +1,195 @@
+"""The hybrid pipeline as library calls: load a robot, and execute a plan in closed loop.
+
+:func:`simulate` is what ``tdcr-planner run``, ``demo`` and ``reproduce
+table5`` call: it certifies the plan's continuous motion in the scene it is
+to run in (and the same motion timed at the control period, which cuts the
+plan's corners a little), builds the link, the controller and the timed
+reference, and runs :func:`~tdcr_planner.control.loop.run_closed_loop`.
+
+>>> import tdcr_planner as tp
+>>> robot, scene = tp.Robot.default(), tp.load_scene("case1")
+>>> plan = tp.plan(robot, scene, rng=0)                          # doctest: +SKIP
+>>> result = tp.simulate(plan, refiner="mpc", seed=0)            # doctest: +SKIP
+>>> result.summary().result                                      # doctest: +SKIP
+'safe'
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import warnings
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from .control import CONTROLLERS, Controller, Reference
+from .control.loop import RunResult, run_closed_loop
+from .errors import InputError, NotCertifiedError
+from .planning.certify import Certificate, certify
+from .robot import Robot
+
+if TYPE_CHECKING:
+    from .estimation.ukf import ShapeEstimator
+    from .link.base import RobotLink
+    from .planning.plan import Plan
+    from .scene import Scene
+
+__all__ = ["simulate", "load_robot", "open_link", "DEFAULT_RATE_HZ", "UncertifiedMotionWarning"]
+
+#: The paper's control rate, Hz.
+DEFAULT_RATE_HZ = 25.0
+#: Link names of :func:`open_link` (and ``run --link``).
+LINKS = ("sim", "udp://HOST:PORT")
+
+
+class UncertifiedMotionWarning(UserWarning):
+    """A motion that is not certified collision-free is being run because it was forced."""
+
+
+def load_robot(path: str | Path | None = None) -> Robot:
+    """The robot file at ``path`` (the paper-like built-in robot when None), fully checked.
+
+    Besides what :meth:`Robot.from_toml` checks, the optional ``[plant]`` table
+    (the simulated robot's parameters, :class:`tdcr_planner.sim.PlantParams`)
+    is checked here, with the rest of the file: a typo in it would otherwise
+    pass ``fk`` and ``plan`` and be copied into every plan file.
+    """
+    from .sim.plant import PlantParams
+
+    robot = Robot.default() if path is None else Robot.from_toml(path)
+    PlantParams.from_robot(robot)
+    return robot
+
+
+def open_link(spec: str, plan: Plan, *, seed: int = 0, period: float = 1.0 / DEFAULT_RATE_HZ,
+              **options: Any) -> RobotLink:
+    """The robot link named ``spec``, placed (simulation) or checked (UDP) at the plan's start.
+
+    Parameters
+    ----------
+    spec : str
+        ``"sim"`` (the in-process friction robot) or ``"udp://HOST:PORT"`` (a
+        robot or ``tdcr-planner sim-server`` speaking PROTOCOL.md).
+    plan : Plan
+    seed : int
+        Seed of the simulated robot and its sensors.
+    period : float
+        Control period, s.
+    **options
+        Passed to the link's constructor (e.g. the UDP link's timeouts).
+    """
+    from .link.sim import SimLink
+
+    if spec == "sim":
+        return SimLink(plan.robot, rng=seed, q_a0=plan.actuations[0], period=period, **options)
+    if spec.startswith("udp:"):
+        from .link.udp import link_from_url
+
+        return link_from_url(spec, plan.robot, period=period, start=plan.actuations[0], **options)
+    raise InputError(f"unknown link {spec!r} (valid: {', '.join(LINKS)})")
+
+
+def _check(cert: Certificate, what: str, scene: Scene, force: bool) -> None:
+    """NotCertifiedError when ``cert`` is not collision-free, unless ``force`` (then a warning)."""
+    if cert.collision_free:
+        return
+    why = "a configuration is outside the robot's limits"
+    if cert.within_limits:
+        why = (f"certified clearance {cert.min_clearance_mm:.3f} mm at step {cert.interval}, required "
+               f"{scene.clearance:g} mm")
+    if not force:
+        raise NotCertifiedError(f"{what} is not certified collision-free in {scene.name} ({why}); nothing "
+                                "moved", cert)
+    warnings.warn(f"running {what}, which is not certified collision-free ({why})", UncertifiedMotionWarning,
+                  stacklevel=3)
+
+
+def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller = "mpc",
+             link: RobotLink | str | None = None, rate: float | None = None, seed: int = 0, *,
+             log: str | Path | None = None, speed: float = 0.5, tip_speed: float = 25.0, hold_s: float = 1.0,
+             refiner_options: Mapping[str, Any] | None = None, estimator: ShapeEstimator | None = None,
+             force: bool = False, callback: Callable[[int, dict[str, Any]], None] | None = None,
+             max_cycles: int | None = None) -> RunResult:
+    """Execute ``plan`` in closed loop (UKF shape estimate + refiner) on a simulated or real robot.
+
+    Parameters
+    ----------
+    plan : Plan
+    scene : Scene, optional
+        Obstacles to run against (default: the plan's scene).
+    refiner : str or Controller
+        A name of :data:`tdcr_planner.control.CONTROLLERS` (``"mpc"``, the
+        paper's MPC/SQP refiner; ``"nsp"``, the null-space baseline;
+        ``"none"``, open loop) or a controller instance.
+    link : RobotLink or str, optional
+        The robot: a link instance, or a spec for :func:`open_link`. Default:
+        the in-process simulated friction robot seeded with ``seed``, at the
+        plan's start.
+    rate : float, optional
+        Control rate, Hz (default 25, the paper's; with a link instance, its
+        period rules and a different ``rate`` is an error).
+    seed : int
+        Seed of the default simulated robot and sensors.
+    log : path, optional
+        CSV run log (:mod:`tdcr_planner.runlog`) with its ``.meta.json``.
+    speed, tip_speed, hold_s : float
+        Timing of the reference (:meth:`Reference.from_plan`): fraction of the
+        actuation rate limits, largest tip speed (mm/s), hold at the goal (s).
+    refiner_options : mapping, optional
+        Settings of a named refiner (e.g. ``{"k_obs": 1e3}`` for ``"mpc"``).
+    estimator : ShapeEstimator, optional
+        Default: the paper's UKF for ``plan.robot``.
+    force : bool
+        Run a plan whose motion is not certified collision-free in ``scene``
+        (with an :class:`UncertifiedMotionWarning`) instead of raising
+        :class:`~tdcr_planner.errors.NotCertifiedError`.
+    callback : callable(k, row), optional
+        Called after each cycle with its run-log row.
+    max_cycles : int, optional
+        Stop after this many cycles.
+
+    Returns
+    -------
+    RunResult
+        With the two certificates checked before moving;
+        ``result.summary()`` is what ``run --json`` prints.
+
+    Raises
+    ------
+    NotCertifiedError
+        The motion is not certified collision-free (nothing moved, no link opened).
+    LinkError
+        The robot link failed (the log keeps the completed cycles).
+    """
+    scene = plan.scene if scene is None else scene
+    make_controller = CONTROLLERS[refiner] if isinstance(refiner, str) else None  # a bad name fails first
+    if rate is not None and not (math.isfinite(rate) and rate > 0):
+        raise InputError(f"rate must be a finite number of Hz > 0, got {rate!r}")
+    if link is not None and not isinstance(link, str):
+        period = link.period
+        if rate is not None and abs(rate * period - 1.0) > 1e-9:
+            raise InputError(f"rate {rate:g} Hz differs from the link's period {period:g} s")
+    else:
+        period = 1.0 / (DEFAULT_RATE_HZ if rate is None else rate)
+    # Certified before anything moves and before the link is opened: a plan file's own claim is not
+    # trusted, and the scene may differ from the plan's.
+    plan_cert = plan.certify(scene)
+    _check(plan_cert, "the plan", scene, force)
+    reference = Reference.from_plan(plan, period, speed=speed, tip_speed=tip_speed, hold_s=hold_s)
+    # What the controller is told to track: the plan resampled at the control period, straight between
+    # cycles, which cuts the plan's corners a little; certified too, so the corners are covered.
+    ref_cert = certify(plan.robot, scene, plan.robot.to_configuration(reference.actuation))
+    if plan_cert.collision_free:
+        _check(ref_cert, "the plan timed at the control period", scene, force)
+    if make_controller is not None:
+        controller = make_controller(plan.robot, scene, period, **dict(refiner_options or {}))
+    else:
+        if refiner_options:
+            raise InputError("refiner_options apply to a named refiner, not to a controller instance")
+        controller = refiner  # type: ignore[assignment]  # not a str, so the Controller given
+    if link is None or isinstance(link, str):
+        link = open_link("sim" if link is None else link, plan, seed=seed, period=period)
+    result = run_closed_loop(plan, link, controller, estimator, log_path=log, reference=reference,
+                             scene=scene, callback=callback, max_cycles=max_cycles)
+    return dataclasses.replace(result, plan_certificate=plan_cert, reference_certificate=ref_cert)
