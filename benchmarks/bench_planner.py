@@ -26,6 +26,7 @@ import time
 import numpy as np
 from scipy.optimize import differential_evolution
 
+from tdcr_planner.endpoints import endpoint_configurations
 from tdcr_planner.planning.code import solve_code
 from tdcr_planner.planning.cost import PlanningProblem
 from tdcr_planner.planning.de import solve_de
@@ -74,7 +75,7 @@ def _summary(rows) -> dict:
 
 def main() -> None:
     robot, scene = Robot.default(), load_scene(SCENE)
-    q0, q_goal = scene.endpoint_configurations(robot)
+    q0, q_goal = endpoint_configurations(robot, scene)
     problem = PlanningProblem(robot, scene, q0, scene.goal, goal_configuration=q_goal)
     out = {"bench": "planner", "scene": SCENE, "seeds": len(SEEDS)}
     for name, ops in SETTINGS.items():

@@ -17,6 +17,7 @@ import time
 import numpy as np
 
 from tdcr_planner import Robot
+from tdcr_planner.endpoints import endpoints
 from tdcr_planner.planning.rrtstar import solve_rrtstar, track_tip_path
 from tdcr_planner.scene import load_scene
 
@@ -45,7 +46,7 @@ def edge_costs(robot: Robot, q0: np.ndarray, n_edges: int = 20, seed: int = 0) -
 def main(budget_s: float = 5.0) -> dict:
     robot = Robot.default()
     scene = load_scene("case1")
-    q0, _ = scene.endpoints(robot)
+    q0, _ = endpoints(robot, scene)
     out: dict = {"benchmark": "rrtstar", **edge_costs(robot, q0)}
     for case in ("case1", "case2", "case3"):
         r = solve_rrtstar(robot, load_scene(case), rng=0, time_budget_s=budget_s)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from tdcr_planner import kinematics as kin
+from tdcr_planner.endpoints import endpoints
 from tdcr_planner.planning.plan import Plan
 from tdcr_planner.scene import Scene, load_scene
 
@@ -21,7 +22,7 @@ def via_plan(robot, scene: Scene | str, via, q_start=None, q_goal=None, n: int =
     """Plan start -> via -> goal, linear in bending vectors, 2 n - 1 dense configurations."""
     scene = load_scene(scene) if isinstance(scene, str) else scene
     if q_start is None or q_goal is None:
-        q0, goal = scene.endpoints(robot)
+        q0, goal = endpoints(robot, scene)
         q_start = q0 if q_start is None else q_start
         q_goal = robot.inverse(goal).q if q_goal is None else q_goal
     w0, wv, w1 = (kin.configuration_to_uv(np.asarray(q, float)) for q in (q_start, via, q_goal))

@@ -13,6 +13,7 @@ from helpers import dense_min_gap
 from tdcr_planner import Robot
 from tdcr_planner import kinematics as kin
 from tdcr_planner.cli import main
+from tdcr_planner.endpoints import endpoint_configurations
 from tdcr_planner.io import to_jsonable
 from tdcr_planner.planning.certify import certify, points_per_segment_for
 from tdcr_planner.planning.plan import Plan
@@ -150,7 +151,7 @@ def test_the_paper_preset_plan_that_passes_between_samples_is_refused_and_not_re
     assert scene.clearance_of(ROBOT, p.configurations, 16).minimum.min() >= scene.clearance  # old check
     assert not p.metrics["collision_free"] and p.metrics["min_clearance_mm"] < scene.clearance
     assert p.certificate["points_per_segment"] >= 16
-    q0, q_goal = scene.endpoint_configurations(ROBOT)
+    q0, q_goal = endpoint_configurations(ROBOT, scene)
     problem = planner.PlanningProblem(ROBOT, scene, q0, scene.goal, goal_configuration=q_goal)
     x = np.concatenate([p.key_frames[1:-1].ravel(), p.key_frames[-1, [0, 1, 4]]])
     trajectory, cert, record = planner._certified(problem, x, repair=True)

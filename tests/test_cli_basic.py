@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from tdcr_planner.cli import main
+from tdcr_planner.endpoints import endpoints
 from tdcr_planner.io import to_jsonable
 
 
@@ -76,7 +77,7 @@ def test_malformed_plan_and_run_metadata_are_refused_by_field(capsys, tmp_path, 
     from tdcr_planner.scene import load_scene
 
     scene = load_scene("case1")
-    q0, goal = scene.endpoints(robot)
+    q0, goal = endpoints(robot, scene)
     q = np.linspace(q0, robot.inverse(goal).q, 5)
     good = Plan.build("linear", 0, robot, scene, q[[0, -1]], q, fitness=0, time_s=0, evaluations=0)
     data = json.loads(json.dumps(to_jsonable(good.to_dict())))

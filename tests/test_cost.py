@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from helpers import random_configurations
+from tdcr_planner.endpoints import endpoint_configurations
 from tdcr_planner.planning.cost import (
     CostWeights,
     PlanningProblem,
@@ -62,7 +63,7 @@ def problem():
 
     robot = Robot.default()
     scene = load_scene("case1")
-    q0, qg = scene.endpoint_configurations(robot)
+    q0, qg = endpoint_configurations(robot, scene)
     return PlanningProblem(robot, scene, q0, scene.goal, goal_configuration=qg)
 
 
@@ -106,7 +107,7 @@ def test_total_is_the_weighted_sum_of_terms(problem):
 
 def test_best_feasible_is_the_cheapest_collision_free_vector_seen(robot):
     scene = load_scene("case1")
-    q0, qg = scene.endpoint_configurations(robot)
+    q0, qg = endpoint_configurations(robot, scene)
     pb = PlanningProblem(robot, scene, q0, scene.goal, goal_configuration=qg)
     assert pb.best_feasible is None
     rng = np.random.default_rng(8)

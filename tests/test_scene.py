@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from helpers import random_configurations
-from tdcr_planner.errors import ConfigError, UnreachableError
+from tdcr_planner.errors import ConfigError
 from tdcr_planner.robot import PAPER_GOAL, PAPER_START, Robot
 from tdcr_planner.scene import BUILTIN_SCENES, Scene, capsule_clearance, capsule_gaps, load_scene
 
@@ -96,50 +96,6 @@ def test_builtin_scenes_match_examples_and_block_the_straight_line(robot, line_i
     assert s.collision_free(robot, line_ik[0]) and s.collision_free(robot, line_ik[-1])
     # The straight tip line, tracked by the least-bending IK, hits an obstacle.
     assert not s.collision_free(robot, line_ik).all()
-
-
-def test_unreachable_and_obstructed_endpoints_are_refused(robot, line_ik):
-    s = load_scene("case1")
-    with pytest.raises(UnreachableError, match=r"case1: start \[400\.0, 0\.0, 200\.0\] is not reachable"):
-        s.with_endpoints(start=[400.0, 0.0, 200.0]).endpoints(robot)
-    s.start, s.start_configuration = None, line_ik[0]  # skip the start IK in the goal checks below
-    with raises(UnreachableError, "case1: goal [0.0, 0.0, 500.0] is not reachable by the robot"):
-        s.with_endpoints(goal=[0.0, 0.0, 500.0]).endpoints(robot)
-    inside = s.centers[0] + [0.0, 0.0, 3.0]
-    with raises(UnreachableError, "lies inside obstacle 0 (the tip's surface would be 15.00 mm inside it)"):
-        s.with_endpoints(goal=inside).endpoints(robot)
-    with raises(UnreachableError, "start_configuration [0.0, 0.0, 0.0, 0.0, 99.0] is outside the robot's"):
-        Scene(start_configuration=[0, 0, 0, 0, 99.0], goal=s.goal, source="s").endpoints(robot)
-    # A start configuration whose body passes through the obstacle.
-    q_hit = robot.inverse(s.centers[0]).q
-    blocked = Scene(centers=s.centers, radii=s.radii, clearance=2.0, start_configuration=q_hit, goal=s.goal,
-                    source="blocked")
-    with pytest.raises(UnreachableError, match=r"blocked: the start configuration intersects obstacle 0"):
-        blocked.endpoints(robot)
-    with pytest.raises(ConfigError, match="no goal given"):
-        Scene(source="empty", start=PAPER_START).endpoints(robot)
-    with pytest.raises(ConfigError, match="no start given"):
-        Scene(source="empty", goal=PAPER_GOAL).endpoints(robot)
-
-
-def test_endpoint_configurations_reach_start_and_goal(robot):
-    s = load_scene("case2")
-    q0, qg = s.endpoint_configurations(robot)
-    assert np.linalg.norm(robot.tip_position(q0) - s.start) < 1e-6
-    assert np.linalg.norm(robot.tip_position(qg) - s.goal) < 1e-6
-    np.testing.assert_array_equal(s.endpoints(robot)[0], q0)
-
-
-def test_resolved_start_is_the_endpoints_start_and_needs_no_goal(robot):
-    s = load_scene("case2")
-    np.testing.assert_allclose(s.resolved_start(robot), s.endpoints(robot)[0], atol=1e-9)
-    q = np.array([0.4, 1.0, 0.3, -2.0, 12.0])
-    np.testing.assert_array_equal(Scene(start_configuration=q, source="s").resolved_start(robot), q)
-    assert Scene(source="s", goal=PAPER_GOAL).resolved_start(robot) is None
-    with raises(UnreachableError, "s: start [400.0, 0.0, 200.0] is not reachable by the robot"):
-        Scene(start=[400.0, 0.0, 200.0], source="s").resolved_start(robot)
-    with raises(UnreachableError, "s: start_configuration [0.0, 0.0, 0.0, 0.0, 99.0] is outside the robot's"):
-        Scene(start_configuration=[0, 0, 0, 0, 99.0], source="s").resolved_start(robot)
 
 
 def _brute_force_gap(robot, q, centers, radii, n=4000):

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from tdcr_planner.cli import main
+from tdcr_planner.endpoints import endpoint_configurations
 from tdcr_planner.errors import ConfigError
 from tdcr_planner.planning.certify import certify
 from tdcr_planner.robot import Robot
@@ -70,7 +71,7 @@ def test_generated_scenes_are_feasible_by_their_certificate(generated, tmp_path,
         cert = certify(robot, again, motion)
         assert cert.collision_free and cert.min_clearance_mm >= CLEARANCE + MARGIN, cert
         assert robot.within_limits(again.start_configuration)
-        q0, q_goal = again.endpoint_configurations(robot)  # start and goal usable as they are
+        q0, q_goal = endpoint_configurations(robot, again)  # start and goal usable as they are
         np.testing.assert_array_equal(q0, again.start_configuration)
         assert np.linalg.norm(robot.tip_position(q_goal) - again.goal) < 1e-6
         assert family in scene.description and "seed 11" in scene.description

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tdcr_planner.endpoints import endpoints
 from tdcr_planner.link import protocol as p
 from tdcr_planner.link.base import STATUS_ESTOP, STATUS_LIMIT, STATUS_REJECTED, Feedback, LinkError
 from tdcr_planner.link.server import DROP_REASONS, SimServer
@@ -482,7 +483,7 @@ def test_sim_server_starts_where_the_planner_starts(tmp_path):
     from tdcr_planner.commands.sim_server import start_actuation
     from tdcr_planner.scene import load_scene
 
-    q0_plan, _ = load_scene("case3").endpoints(ROBOT)
+    q0_plan, _ = endpoints(ROBOT, load_scene("case3"))
     np.testing.assert_allclose(start_actuation(ROBOT, "case3"), ROBOT.to_actuation(q0_plan), atol=1e-9)
     scene = tmp_path / "s.toml"
     scene.write_text('format = "tdcr-scene"\nversion = 1\nclearance = 2.0\n'

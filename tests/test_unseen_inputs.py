@@ -11,6 +11,7 @@ import pytest
 
 from tdcr_planner import Robot, load_robot
 from tdcr_planner.cli import main
+from tdcr_planner.endpoints import endpoint_configurations
 from tdcr_planner.errors import ConfigError
 from tdcr_planner.planning.plan import Plan
 from tdcr_planner.planning.planner import plan
@@ -142,7 +143,7 @@ def test_scene_start_at_the_workspace_boundary_is_accepted():
     robot = Robot(**ROBOTS["tight"])
     start = robot.tip_position(np.array([0.2997, 0.0, 0.2997, 0.0, robot.z_max]))
     goal = robot.tip_position(np.array([0.2997, 2.5, 0.297, -1.0, robot.z_min]))
-    q0, q_goal = Scene(start=start, goal=goal).endpoint_configurations(robot)
+    q0, q_goal = endpoint_configurations(robot, Scene(start=start, goal=goal))
     assert np.linalg.norm(robot.tip_position(q0) - start) < 1e-6
     assert np.linalg.norm(robot.tip_position(q_goal) - goal) < 1e-6
 

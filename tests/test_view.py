@@ -12,6 +12,7 @@ import pytest
 from PIL import Image
 
 from tdcr_planner.cli import main
+from tdcr_planner.endpoints import endpoints
 from tdcr_planner.planning.plan import Plan
 from tdcr_planner.scene import load_scene
 
@@ -44,7 +45,7 @@ def plan_file(tmp_path_factory):
     from tdcr_planner import Robot
 
     robot, scene = Robot.default(), load_scene("case2")
-    q0, goal = scene.endpoints(robot)
+    q0, goal = endpoints(robot, scene)
     q = np.linspace(q0, robot.inverse(goal).q, 30)
     path = tmp_path_factory.mktemp("view") / "plan.json"
     Plan.build("linear", 0, robot, scene, q[[0, -1]], q, fitness=0.0, time_s=0.0, evaluations=0).save(path)

@@ -33,6 +33,12 @@ import numpy as np
 
 from . import kinematics as kin
 from .errors import InputError
+from .reach import (
+    segment1_radius,
+    segment2_direction,
+    segment2_tip,
+    theta1_monotone_limit,
+)
 
 __all__ = ["IKResult", "inverse", "segment1_from_mid", "GaussianSurfaceFit", "STATUS", "Z_WEIGHT_MM",
            "UV_WEIGHTS", "dls_step"]
@@ -96,71 +102,6 @@ class IKResult:
         return self.q
 
 
-def _segment1_radius(geom: kin.Geometry, theta):
-    """Radial distance R(theta1) of the mid position and its z at z_T = 0."""
-    g, f = kin.even_functions(np.square(theta))
-    R = geom.L1 * theta * g + 0.5 * geom.Lmid * np.sin(theta)
-    z = geom.L0 + geom.L1 * f + 0.5 * geom.Lmid * np.cos(theta)
-    return R, z
-
-
-def _monotone_prefix(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The leading part of a sampled curve y(x), shapes (n,), where y increases strictly.
-
-    What bisection and ``np.interp`` need to invert the curve.
-    """
-    stop = np.flatnonzero(np.diff(y) <= 0)
-    n = stop[0] + 1 if stop.size else len(y)
-    return x[:n], y[:n]
-
-
-@lru_cache(maxsize=32)
-def _theta1_monotone_limit(geom: kin.Geometry, bend_max: float) -> float:
-    """Largest theta1 <= bend_max up to which R(theta1) increases (bisection bracket)."""
-    th = np.linspace(0.0, bend_max, 4001)
-    th, _ = _monotone_prefix(th, _segment1_radius(geom, th)[0])
-    return float(th[-1])
-
-
-def _segment2_tip(geom: kin.Geometry, theta):
-    """Tip of segment 2 (rigid tip included) in its bending plane for bends theta (...), rad.
-
-    Returns the distance from segment 2's base axis and the height along it,
-    both shape (...), mm; their polar angle grows with theta.
-    """
-    g, f = kin.even_functions(np.square(theta))
-    return geom.L2 * theta * g + geom.Ltip * np.sin(theta), geom.L2 * f + geom.Ltip * np.cos(theta)
-
-
-def _segment2_base(geom: kin.Geometry, u1, v1, z_T):
-    """Segment 2's base (end of the rigid link) for segment 1 (u1, v1), rad, and z_T, mm, shapes (...).
-
-    Returns its position (..., 3), mm, and segment 1's rotation (..., 3, 3),
-    the orientation of segment 2's base frame.
-    """
-    p1, R1 = kin.arc(u1, v1, geom.L1)
-    base = p1 + geom.Lmid * R1[..., :, 2]
-    base[..., 2] += geom.L0 + z_T
-    return base, R1
-
-
-def _polar_angle(d):
-    """Angle between vectors d (..., 3) and the z axis, shape (...), rad."""
-    return np.arctan2(np.hypot(d[..., 0], d[..., 1]), d[..., 2])
-
-
-def _segment2_direction(geom: kin.Geometry, u1, v1, z_T, tip):
-    """Tip targets (..., 3), mm, seen from segment 2's base in its frame (segment 1 and z_T as in
-    :func:`_segment2_base`).
-
-    Returns the azimuth phi2 of the bending plane that holds the target and
-    the target's polar angle, shapes (...), rad.
-    """
-    base, R1 = _segment2_base(geom, u1, v1, z_T)
-    d = np.einsum("...ji,...j->...i", R1, tip - base)  # R1^T (tip - base)
-    return np.arctan2(d[..., 1], d[..., 0]), _polar_angle(d)
-
-
 class GaussianSurfaceFit:
     """The paper's eq. (14): p_z = sum_i a_i exp(-((R - b_i) / c_i)**2) on z_T = 0.
 
@@ -178,8 +119,8 @@ class GaussianSurfaceFit:
     def __init__(self, geom: kin.Geometry, bend_max: float, samples: int = 200):
         from scipy.optimize import least_squares
 
-        theta = np.linspace(0.0, _theta1_monotone_limit(geom, bend_max), samples)
-        R, z = _segment1_radius(geom, theta)
+        theta = np.linspace(0.0, theta1_monotone_limit(geom, bend_max), samples)
+        R, z = segment1_radius(geom, theta)
         centres = np.linspace(R.min(), R.max(), 5)
         width = np.full(5, max(R.max() - R.min(), 1e-6) / 8)
         # Amplitudes are linear given centres and widths: start from their least-squares values.
@@ -197,7 +138,7 @@ class GaussianSurfaceFit:
                                xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=5000).x
         self.params = params.reshape(5, 3)
         check_t = np.linspace(theta[0], theta[-1], 5 * samples)
-        Rc, zc = _segment1_radius(geom, check_t)
+        Rc, zc = segment1_radius(geom, check_t)
         self.max_error_mm = float(np.max(np.abs(self(Rc) - zc)))
 
     @staticmethod
@@ -236,18 +177,18 @@ def segment1_from_mid(robot, mid, method: str = "exact"):
     px, py, pz = mid[..., 0], mid[..., 1], mid[..., 2]
     phi1 = np.arctan2(py, px)
     R = np.hypot(px, py)
-    hi = _theta1_monotone_limit(geom, robot.bend_max)
-    R_hi, _ = _segment1_radius(geom, hi)
+    hi = theta1_monotone_limit(geom, robot.bend_max)
+    R_hi, _ = segment1_radius(geom, hi)
     status = np.where(R > R_hi * (1 + 1e-12) + 1e-12, 2, 0)
     Rc = np.minimum(R, R_hi)
     if method == "exact":
         lo_t, hi_t = np.zeros_like(Rc), np.full_like(Rc, hi)
         for _ in range(60):  # bisection: R(theta) is monotone on [0, hi]
             m = 0.5 * (lo_t + hi_t)
-            below = _segment1_radius(geom, m)[0] < Rc
+            below = segment1_radius(geom, m)[0] < Rc
             lo_t, hi_t = np.where(below, m, lo_t), np.where(below, hi_t, m)
         theta1 = 0.5 * (lo_t + hi_t)
-        z_T = pz - _segment1_radius(geom, theta1)[1]
+        z_T = pz - segment1_radius(geom, theta1)[1]
     elif method == "gaussian":
         z_T = pz - _gaussian_fit(geom, robot.bend_max)(Rc)
         theta1 = 2 * np.arctan2(Rc, pz - geom.L0 - z_T + 0.5 * geom.Lmid)
@@ -264,11 +205,11 @@ def segment1_from_mid(robot, mid, method: str = "exact"):
 def _segment2_start(robot, w, tip):
     """In-plane initial guess for (u2, v2) given segment 1 in w, shape (..., 2)."""
     geom = robot.geometry
-    phi2, target_angle = _segment2_direction(geom, w[..., 0], w[..., 1], w[..., 4], tip)
+    phi2, target_angle = segment2_direction(geom, w[..., 0], w[..., 1], w[..., 4], tip)
     lo, hi = np.zeros(phi2.shape), np.full(phi2.shape, robot.bend_max)
     for _ in range(40):  # the tip's polar angle in the bending plane grows with theta2
         m = 0.5 * (lo + hi)
-        below = np.arctan2(*_segment2_tip(geom, m)) < target_angle
+        below = np.arctan2(*segment2_tip(geom, m)) < target_angle
         lo, hi = np.where(below, m, lo), np.where(below, hi, m)
     theta2 = 0.5 * (lo + hi)
     return np.stack([theta2 * np.cos(phi2), theta2 * np.sin(phi2)], axis=-1)

@@ -39,9 +39,10 @@ from typing import Any
 import numpy as np
 
 from ._toml import check_header, check_no_unknown, load_toml, take_number, take_vector, toml_value
-from .errors import ConfigError, UnreachableError
+from .errors import ConfigError
 
-__all__ = ["Scene", "Clearance", "load_scene", "capsule_clearance", "capsule_gaps", "BUILTIN_SCENES"]
+__all__ = ["Scene", "Clearance", "load_scene", "capsule_clearance", "capsule_gaps", "segment_distances",
+           "BUILTIN_SCENES"]
 
 BUILTIN_SCENES = ("case1", "case2", "case3")
 _TOP_KEYS = {"format", "version", "name", "description", "clearance", "start",
@@ -80,7 +81,7 @@ class Clearance:
         return np.argmin(self.per_obstacle, axis=-1)
 
 
-def _segment_distances(points, centers, n_obstacles: int):
+def segment_distances(points, centers, n_obstacles: int):
     """Squared distance of every obstacle centre to every polyline segment, and its parameter t.
 
     Every term of ``|c - a - t ab|^2`` is a dot product with c, so one matrix
@@ -109,7 +110,7 @@ def capsule_gaps(points, centers, radii, body_radius: float) -> np.ndarray:
     points = np.asarray(points, dtype=float)
     centers = np.asarray(centers, dtype=float).reshape(-1, 3)
     radii = np.asarray(radii, dtype=float).reshape(-1)
-    dist2 = _segment_distances(points, centers, len(radii))[3]
+    dist2 = segment_distances(points, centers, len(radii))[3]
     return np.sqrt(dist2.min(axis=-2)) - body_radius - radii
 
 
@@ -135,7 +136,7 @@ def capsule_clearance(points, arc_lengths, centers, radii, body_radius: float) -
     centers = np.asarray(centers, dtype=float).reshape(-1, 3)
     radii = np.asarray(radii, dtype=float).reshape(-1)
     arc = np.asarray(arc_lengths, dtype=float)
-    a, ab, t, dist2 = _segment_distances(points, centers, len(radii))
+    a, ab, t, dist2 = segment_distances(points, centers, len(radii))
     j = np.argmin(dist2, axis=-2)  # (..., K)
     d_min = np.sqrt(np.take_along_axis(dist2, j[..., None, :], axis=-2)[..., 0, :])
     t_min = np.take_along_axis(t, j[..., None, :], axis=-2)[..., 0, :]
@@ -340,78 +341,6 @@ class Scene:
     def collision_free(self, robot, q, points_per_segment: int = 12) -> np.ndarray:
         """Whether each configuration keeps at least ``clearance`` to every obstacle, shape (...)."""
         return self.clearance_of(robot, q, points_per_segment).minimum >= self.clearance
-
-    def endpoints(self, robot) -> tuple[np.ndarray, np.ndarray]:
-        """Start configuration (5,) and goal tip (3,), checked against robot and obstacles.
-
-        The start configuration is ``start_configuration`` or the least-bending
-        IK of ``start``. Raises UnreachableError for an unreachable or
-        obstructed start or goal, ConfigError when either is missing.
-        """
-        q0, _ = self.endpoint_configurations(robot)
-        return q0, self.goal
-
-    def resolved_start(self, robot) -> np.ndarray | None:
-        """The start configuration (5,), resolved as :meth:`endpoints` does; None without a start.
-
-        Only the robot's limits and reach are checked (no goal needed, obstacles
-        not consulted): what a robot placed at the start needs.
-        """
-        if self.start_configuration is None and self.start is None:
-            return None
-        ik = None if self.start_configuration is not None else robot.inverse(self.start[None])
-        return self._checked_start(robot, ik)
-
-    def _checked_start(self, robot, res) -> np.ndarray:
-        """``start_configuration`` within the limits, or the IK of ``start`` from row 0 of ``res``."""
-        from .ik import STATUS
-
-        if self.start_configuration is not None:
-            q0 = self.start_configuration
-            if not robot.within_limits(q0):
-                raise UnreachableError(f"{self.source}: start_configuration {q0.tolist()} is outside the "
-                                       "robot's joint limits")
-            return q0
-        if not res.success[0]:
-            raise UnreachableError(f"{self.source}: start {self.start.tolist()} is not reachable by the "
-                                   f"robot ({STATUS[int(res.status[0])]}; residual "
-                                   f"{float(res.residual_mm[0]):.2f} mm)")
-        return res.q[0]
-
-    def endpoint_configurations(self, robot) -> tuple[np.ndarray, np.ndarray]:
-        """Start configuration (5,) and the least-bending IK configuration of the goal (5,).
-
-        Same checks and errors as :meth:`endpoints` (which it serves).
-        """
-        from .ik import STATUS
-
-        if self.goal is None:
-            raise ConfigError(f"{self.source}: no goal given (scene key 'goal' or --goal)")
-        if self.start_configuration is None and self.start is None:
-            raise ConfigError(f"{self.source}: no start given (scene key 'start' or 'start_configuration',"
-                              " or --start)")
-        # Start and goal in one batch: the least-bending IK costs the same for two targets as for one.
-        targets = [self.goal] if self.start_configuration is not None else [self.start, self.goal]
-        res = robot.inverse(np.stack(targets))
-        q0 = self._checked_start(robot, res)
-        if not res.success[-1]:
-            raise UnreachableError(f"{self.source}: goal {self.goal.tolist()} is not reachable by the robot "
-                                   f"({STATUS[int(res.status[-1])]}; residual "
-                                   f"{float(res.residual_mm[-1]):.2f} mm)")
-        goal_q = res.q[-1]
-        if self.n_obstacles:
-            c0 = self.clearance_of(robot, q0)
-            if c0.minimum < 0:
-                k = int(c0.nearest_obstacle)
-                raise UnreachableError(f"{self.source}: the start configuration intersects obstacle {k} "
-                                       f"(gap {float(c0.minimum):.2f} mm)")
-            tip_gap = np.linalg.norm(self.centers - self.goal, axis=-1) - self.radii \
-                - 0.5 * robot.outer_diameter
-            if np.any(tip_gap < 0):
-                k = int(np.argmin(tip_gap))
-                raise UnreachableError(f"{self.source}: the goal {self.goal.tolist()} lies inside obstacle "
-                                       f"{k} (the tip's surface would be {-tip_gap[k]:.2f} mm inside it)")
-        return q0, goal_q
 
 
 def _take_motion(data: dict, key: str, where: str) -> np.ndarray:

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from ..cli import CliError, add_robot_option, load_robot
+from ..endpoints import resolved_start
 
 
 def register(sub) -> None:
@@ -44,7 +45,7 @@ def start_actuation(robot, scene_name: str | Path | None) -> np.ndarray:
     """
     from ..scene import load_scene
 
-    q0 = None if scene_name is None else load_scene(scene_name).resolved_start(robot)
+    q0 = None if scene_name is None else resolved_start(robot, load_scene(scene_name))
     if q0 is None:
         q0 = np.array([0.0, 0.0, 0.0, 0.0, robot.z_min])
     return robot.to_actuation(q0)

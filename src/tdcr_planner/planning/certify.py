@@ -59,7 +59,7 @@ import numpy as np
 
 from .. import kinematics as kin
 from ..errors import InputError
-from ..scene import _segment_distances
+from ..scene import segment_distances
 
 __all__ = ["Certificate", "certify", "DEFAULT_TOLERANCE_MM", "points_per_segment_for"]
 
@@ -220,7 +220,7 @@ def certify(robot, scene, configurations, *, tolerance_mm: float = DEFAULT_TOLER
         wm = w[idx] + tm[:, None] * dw[idx]
         pts = kin.body_points(geom, wm, s)  # (n_items, P, 3)
         evaluations += len(idx)
-        d = np.sqrt(_segment_distances(pts, centers, len(radii))[3])  # (n_items, P-1, K)
+        d = np.sqrt(segment_distances(pts, centers, len(radii))[3])  # (n_items, P-1, K)
         theta = np.stack([np.hypot(wm[:, 0], wm[:, 1]), np.hypot(wm[:, 2], wm[:, 3])], axis=-1)
         kappa = np.where(part >= 0, theta[:, np.maximum(part, 0)] / length, 0.0)  # (n_items, P-1)
         sag = kappa * ds**2 / 8.0

@@ -88,6 +88,7 @@ import numpy as np
 from ompl import geometric as og
 
 from .. import kinematics as kin
+from ..endpoints import endpoints
 from ..errors import InputError
 from ..ik import UV_WEIGHTS
 from ..robot import Robot
@@ -381,7 +382,7 @@ def solve_ompl(robot: Robot, scene: Scene, planner: str, *, rng=None, time_budge
     stops = sorted(t for t in checkpoints if 0 < t < time_budget_s)
     if stops and not spec.resumable:
         raise InputError(f"checkpoints need a planner that resumes its search ({planner} does not)")
-    q_start, goal = scene.endpoints(robot)
+    q_start, goal = endpoints(robot, scene)
     seed = _ompl_seed(rng)
     opts = {"step_mm": float(step_mm), "tol_mm": float(tol_mm), "points_per_segment": points_per_segment,
             **{k: own[k] for k in ("rewire_tolerance", "map_step_mm", "match_tolerance") if k in own}}

@@ -49,6 +49,7 @@ from typing import Any
 import numpy as np
 
 from .. import kinematics as kin
+from ..endpoints import endpoint_configurations
 from ..errors import InputError
 from ..registry import Registry
 from .certify import Certificate, certify
@@ -296,7 +297,7 @@ def plan_evolutionary(robot, scene, method: str = "code", *, preset: str = "defa
     deadline = None if time_budget_s is None else t0 + float(time_budget_s)
     seed = rng if isinstance(rng, int) and not isinstance(rng, bool) else None
     rng = np.random.default_rng(rng)
-    q0, q_goal = scene.endpoint_configurations(robot)
+    q0, q_goal = endpoint_configurations(robot, scene)
     schedule = [int(settings["key_frames"]), *(int(n) for n in settings["restart_key_frames"])]
     attempts: list[dict[str, Any]] = []
     best: _Candidate | None = None

@@ -60,6 +60,7 @@ from ompl import geometric as og
 from ompl import util as ou
 
 from .. import kinematics as kin
+from ..endpoints import endpoints, resolved_start
 from ..errors import InputError
 from ..ik import UV_WEIGHTS, dls_step
 from ..robot import Robot
@@ -437,7 +438,7 @@ def solve_rrtstar(robot: Robot, scene: Scene, *, rng=None, time_budget_s: float 
                                          "goal_threshold_mm": goal_threshold_mm}, max_iterations)
     if not 0.0 <= goal_bias <= 1.0:
         raise InputError(f"goal_bias must be in [0, 1], got {goal_bias}")
-    q_start, goal = scene.endpoints(robot)
+    q_start, goal = endpoints(robot, scene)
     seed = _ompl_seed(rng)
     opts = {"step_mm": step_mm, "tol_mm": tol_mm, "rewire_tolerance": rewire_tolerance,
             "points_per_segment": points_per_segment}
@@ -730,7 +731,7 @@ def plan_from_result(robot: Robot, scene: Scene, result: RRTStarResult, seed=Non
     reasons = []
     # A bidirectional planner may return a path of its goal tree alone (AORRTC's single goal state,
     # flagged exact): a plan that does not leave from the robot's start is no plan.
-    q_start = scene.resolved_start(robot)
+    q_start = resolved_start(robot, scene)
     off = 0.0 if q_start is None else float(np.max(np.abs(
         kin.configuration_to_uv(track.q[0]) - kin.configuration_to_uv(q_start)) / UV_WEIGHTS))
     if off > s.get("rewire_tolerance", DEFAULTS["rewire_tolerance"]):

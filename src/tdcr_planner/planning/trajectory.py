@@ -33,15 +33,15 @@ import numpy as np
 
 from .. import kinematics as kin
 from ..errors import InputError
-from ..ik import (
-    Z_WEIGHT_MM,
-    _monotone_prefix,
-    _polar_angle,
-    _segment1_radius,
-    _segment2_base,
-    _segment2_direction,
-    _segment2_tip,
-    _theta1_monotone_limit,
+from ..ik import Z_WEIGHT_MM
+from ..reach import (
+    monotone_prefix,
+    polar_angle,
+    segment1_radius,
+    segment2_base,
+    segment2_direction,
+    segment2_tip,
+    theta1_monotone_limit,
 )
 
 __all__ = ["DEFAULT_SAMPLES", "DEFAULT_KEY_FRAMES", "spline_matrix", "MidTipTable", "GoalFrames",
@@ -112,14 +112,14 @@ class MidTipTable:
     def __init__(self, robot, size: int = 2049):
         g = robot.geometry
         self.robot = robot
-        th1 = np.linspace(0.0, _theta1_monotone_limit(g, robot.bend_max), size)
+        th1 = np.linspace(0.0, theta1_monotone_limit(g, robot.bend_max), size)
         # That limit was found on another grid: the prefix keeps np.interp's table increasing.
-        self._th1, self._r1 = _monotone_prefix(th1, _segment1_radius(g, th1)[0])
+        self._th1, self._r1 = monotone_prefix(th1, segment1_radius(g, th1)[0])
         th = np.linspace(0.0, robot.bend_max, size)
-        rho, height = _segment2_tip(g, th)
-        self._th2, self._a2 = _monotone_prefix(th, np.arctan2(rho, height))
+        rho, height = segment2_tip(g, th)
+        self._th2, self._a2 = monotone_prefix(th, np.arctan2(rho, height))
         # Distance from segment 2's base to the tip shrinks monotonically as it bends.
-        th_r, neg_r = _monotone_prefix(th, -np.hypot(rho, height))
+        th_r, neg_r = monotone_prefix(th, -np.hypot(rho, height))
         self._th_r, self._r2 = th_r[::-1], -neg_r[::-1]  # increasing distance for np.interp
 
     def __call__(self, tip, mid) -> np.ndarray:
@@ -128,8 +128,8 @@ class MidTipTable:
         tip, mid = np.broadcast_arrays(np.asarray(tip, float), np.asarray(mid, float))
         phi1 = np.arctan2(mid[..., 1], mid[..., 0])
         th1 = np.interp(np.hypot(mid[..., 0], mid[..., 1]), self._r1, self._th1)
-        z = np.clip(mid[..., 2] - _segment1_radius(g, th1)[1], robot.z_min, robot.z_max)
-        phi2, polar = _segment2_direction(g, th1 * np.cos(phi1), th1 * np.sin(phi1), z, tip)
+        z = np.clip(mid[..., 2] - segment1_radius(g, th1)[1], robot.z_min, robot.z_max)
+        phi2, polar = segment2_direction(g, th1 * np.cos(phi1), th1 * np.sin(phi1), z, tip)
         return np.stack([th1, kin._wrap(phi1), self._theta2(polar), kin._wrap(phi2), z], axis=-1)
 
     def _theta2(self, polar):
@@ -156,7 +156,7 @@ class MidTipTable:
         theta1, phi1, z_hint = np.broadcast_arrays(*(np.asarray(a, float) for a in (theta1, phi1, z_hint)))
         tip = np.broadcast_to(np.asarray(tip, float), theta1.shape + (3,))
         u1, v1 = theta1 * np.cos(phi1), theta1 * np.sin(phi1)
-        base0, R1 = _segment2_base(robot.geometry, u1, v1, np.zeros_like(u1))
+        base0, R1 = segment2_base(robot.geometry, u1, v1, np.zeros_like(u1))
         d0 = np.einsum("...ji,...j->...i", R1, tip - base0)  # local base-to-tip at z_T = 0
         e = R1[..., 2, :]  # R1^T z: what 1 mm of z_T subtracts from the local vector
 
@@ -164,7 +164,7 @@ class MidTipTable:
             d = d0[..., None, :] - z[..., None] * e[..., None, :] if z.ndim > theta1.ndim \
                 else d0 - z[..., None] * e
             r = np.linalg.norm(d, axis=-1)
-            polar = _polar_angle(d)
+            polar = polar_angle(d)
             th2 = np.interp(r, self._r2, self._th_r)
             valid = (r >= self._r2[0]) & (r <= self._r2[-1])
             return polar - np.interp(th2, self._th2, self._a2), valid
@@ -200,7 +200,7 @@ class MidTipTable:
             if np.all((np.abs(f) <= _ROOT_TOL_RAD) | (hi - lo <= _ROOT_TOL_MM) | ~found):
                 break
         z = np.where(found, z, np.clip(z_hint, robot.z_min, robot.z_max))
-        phi2, polar = _segment2_direction(robot.geometry, u1, v1, z, tip)
+        phi2, polar = segment2_direction(robot.geometry, u1, v1, z, tip)
         q = np.stack([theta1, kin._wrap(phi1), self._theta2(polar), kin._wrap(phi2), z], axis=-1)
         return q, np.linalg.norm(robot.tip_position(q) - tip, axis=-1)
 
