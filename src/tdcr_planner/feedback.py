@@ -1,4 +1,4 @@
-"""What a robot reports each period: the feedback record and its status bits (PROTOCOL.md).
+"""What a robot reports each period: the feedback record and its status bits (docs/PROTOCOL.md).
 
 Shared by whatever produces feedback (the simulated sensors, :mod:`tdcr_planner.sim`)
 and whatever carries or reads it (the links, :mod:`tdcr_planner.link`, and the
@@ -14,7 +14,7 @@ import numpy as np
 __all__ = ["Feedback", "TrueState", "STATUS_ESTOP", "STATUS_LIMIT", "STATUS_REJECTED",
            "STATUS_SENSOR_INVALID"]
 
-# Feedback status bits (PROTOCOL.md).
+# Feedback status bits (docs/PROTOCOL.md).
 STATUS_ESTOP = 1 << 0
 STATUS_LIMIT = 1 << 1
 STATUS_REJECTED = 1 << 2

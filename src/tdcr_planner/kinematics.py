@@ -1,7 +1,7 @@
 """Batched constant-curvature kinematics of a two-segment TDCR.
 
 Every function takes configurations ``q`` of shape ``(..., 5)`` ordered
-``(theta1, phi1, theta2, phi2, z_T)`` in rad, rad, rad, rad, mm (DESIGN.md).
+``(theta1, phi1, theta2, phi2, z_T)`` in rad, rad, rad, rad, mm (``docs/method.md``, section 1).
 
 Internally each segment's bending is carried as the *bending vector*
 ``(u, v) = (theta cos phi, theta sin phi)``. Position, rotation and their

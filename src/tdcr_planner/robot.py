@@ -10,7 +10,7 @@ File format (``format = "tdcr-robot"``, ``version = 1``), every length in mm::
                 for the simulator (:mod:`tdcr_planner.sim`, which checks them;
                 :func:`tdcr_planner.load_robot` checks them with the file)
 
-The default robot is inferred from the paper (``../shared/paper/DIGEST.md``) and
+The default robot is inferred from the paper (``docs/method.md``, section 1) and
 reaches both of its test points.
 """
 
@@ -85,7 +85,7 @@ class Robot:
     # ------------------------------------------------------------------ files
     @classmethod
     def default(cls) -> Robot:
-        """The paper-like default robot (DIGEST section 1)."""
+        """The paper-like default robot (``docs/method.md``, section 1)."""
         return cls()
 
     @classmethod

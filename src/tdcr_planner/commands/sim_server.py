@@ -1,4 +1,4 @@
-"""``tdcr-planner sim-server``: the simulated friction robot behind the UDP protocol (PROTOCOL.md)."""
+"""``tdcr-planner sim-server``: the simulated friction robot behind the UDP protocol (docs/PROTOCOL.md)."""
 
 from __future__ import annotations
 

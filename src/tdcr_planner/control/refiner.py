@@ -1,6 +1,6 @@
 """Online configuration refiner: condensed MPC with an obstacle penalty, solved by SQP on OSQP.
 
-Paper section 5 (DIGEST section 6). State x = (p_tip, p_mid) in R^6, input
+Paper section 5 (``docs/method.md``, section 6). State x = (p_tip, p_mid) in R^6, input
 u = actuation rate in R^5 (mm/s). Linearised, forward-Euler model (eq. 33-36)
 around the measured actuation q_A(k):
 
@@ -27,7 +27,7 @@ i.e. the predicted estimated body = constant-curvature body + the current
 estimated deformation offset: ``P_j(k+i) = P_j + J_j T sum_{l<i} u(k+l)``.
 rho_j is the gap between the body's surface and the obstacle's surface,
 ``|P_j - c_j| - R_j - d/2`` (the scene's clearance), so that one k_obs serves
-every obstacle size; the digest's gradient ``-2 rho v / (rho^2 + eps)^2``,
+every obstacle size; the paper's gradient ``-2 rho v / (rho^2 + eps)^2``,
 v the unit vector from the obstacle centre to P_j, holds as written. Below
 ``rho_f = sqrt(eps / 3)`` (where |phi'| peaks) phi is continued linearly so
 that the push never fades inside an obstacle.

@@ -1,4 +1,4 @@
-"""Variable-curvature backbone of the shape estimator (paper eq. 24-29, DIGEST section 5).
+"""Variable-curvature backbone of the shape estimator (paper eq. 24-29, ``docs/method.md`` section 5).
 
 Segment k bends with a linearly varying curvature and a linearly drifting
 azimuth around the constant-curvature values ``(theta_bar_k, phi_bar_k)`` that

@@ -44,7 +44,7 @@ if TYPE_CHECKING:
 __all__ = ["ShapeEstimator", "PAPER_Q", "PAPER_R", "merwe_weights", "tip_measurement",
            "DIRECTION_TOLERANCE"]
 
-#: The paper's process and measurement noise covariances (DIGEST section 5).
+#: The paper's process and measurement noise covariances (``docs/method.md``, section 5).
 PAPER_Q = 1e-3 * np.eye(4)
 PAPER_R = 1e-3 * np.diag([27.0, 27.0, 27.0, 0.025, 0.025, 0.025])
 #: A measured tip direction may have length 1 +- this (rounded logs, single-precision trackers);
