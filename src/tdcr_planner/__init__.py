@@ -13,16 +13,15 @@ few data classes.
 >>> run.summary().result                         # doctest: +SKIP
 'safe'
 
-=====================  =====================================================
-``Robot``, ``load_robot``  the robot model and its file (``[plant]`` checked)
-``Scene``, ``load_scene``  obstacles, clearance, start and goal
-``plan``               plan a motion (``method="code"``, the paper's CoDE)
-``Plan``, ``PlanMetrics``  a plan file and its certified metrics
-``certify``, ``Certificate``  lower bound on a motion's continuous clearance
-``simulate``, ``RunResult``, ``RunSummary``  the closed loop on a simulated or real robot
-``ShapeEstimator``     the UKF shape estimate from tip pose and encoders
-``METHODS``, ``CONTROLLERS``, ``PRESETS``  what ``method=``, ``refiner=``, ``preset=`` accept
-=====================  =====================================================
+- ``Robot``, ``load_robot``: the robot model and its file (``[plant]`` checked too).
+- ``Scene``, ``load_scene``: obstacles, clearance, start and goal.
+- ``plan``: plan a motion (``method="code"``, the paper's CoDE, ``preset="default"``).
+- ``Plan``, ``PlanMetrics``: a plan file and its certified metrics (``plan.ok``).
+- ``certify``, ``Certificate``: a lower bound on a motion's continuous clearance.
+- ``simulate``, ``RunResult``, ``RunSummary``: the closed loop on a simulated or real robot.
+- ``view``: the interactive 3D page (HTML) of a plan or a run.
+- ``ShapeEstimator``: the UKF shape estimate from tip pose and encoders.
+- ``METHODS``, ``CONTROLLERS``, ``PRESETS``: what ``method=``, ``refiner=``, ``preset=`` accept.
 
 Names are imported on first use, so ``import tdcr_planner`` stays cheap.
 """
@@ -39,7 +38,7 @@ if TYPE_CHECKING:
     from .control import CONTROLLERS
     from .control.loop import RunResult, RunSummary
     from .estimation.ukf import ShapeEstimator
-    from .pipeline import load_robot, simulate
+    from .pipeline import load_robot, simulate, view
     from .planning.certify import Certificate, certify
     from .planning.plan import Plan, PlanMetrics
     from .planning.planner import METHODS, PRESETS, plan
@@ -53,16 +52,16 @@ _LAZY = {
     "plan": "planning.planner", "METHODS": "planning.planner", "PRESETS": "planning.planner",
     "Plan": "planning.plan", "PlanMetrics": "planning.plan",
     "certify": "planning.certify", "Certificate": "planning.certify",
-    "simulate": "pipeline", "load_robot": "pipeline",
+    "simulate": "pipeline", "load_robot": "pipeline", "view": "pipeline",
     "RunResult": "control.loop", "RunSummary": "control.loop",
     "CONTROLLERS": "control",
     "ShapeEstimator": "estimation.ukf",
 }
 
 __all__ = ["Robot", "load_robot", "Scene", "load_scene", "plan", "Plan", "PlanMetrics", "certify",
-           "Certificate", "simulate", "RunResult", "RunSummary", "ShapeEstimator", "METHODS", "PRESETS",
-           "CONTROLLERS", "PAPER_START", "PAPER_GOAL", "ConfigError", "InputError", "NotCertifiedError",
-           "UnreachableError"]
+           "Certificate", "simulate", "view", "RunResult", "RunSummary", "ShapeEstimator", "METHODS",
+           "PRESETS", "CONTROLLERS", "PAPER_START", "PAPER_GOAL", "ConfigError", "InputError",
+           "NotCertifiedError", "UnreachableError"]
 
 
 def __getattr__(name: str) -> Any:

@@ -27,15 +27,15 @@ from .control import CONTROLLERS, Controller, Reference
 from .control.loop import RunResult, run_closed_loop
 from .errors import InputError, NotCertifiedError
 from .planning.certify import Certificate, certify
+from .planning.plan import Plan
 from .robot import Robot
 
 if TYPE_CHECKING:
     from .estimation.ukf import ShapeEstimator
     from .link.base import RobotLink
-    from .planning.plan import Plan
     from .scene import Scene
 
-__all__ = ["simulate", "load_robot", "open_link", "DEFAULT_RATE_HZ", "UncertifiedMotionWarning"]
+__all__ = ["simulate", "load_robot", "open_link", "view", "DEFAULT_RATE_HZ", "UncertifiedMotionWarning"]
 
 #: The paper's control rate, Hz.
 DEFAULT_RATE_HZ = 25.0
@@ -193,3 +193,40 @@ def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller =
     result = run_closed_loop(plan, link, controller, estimator, log_path=log, reference=reference,
                              scene=scene, callback=callback, max_cycles=max_cycles)
     return dataclasses.replace(result, plan_certificate=plan_cert, reference_certificate=ref_cert)
+
+
+def view(source: Plan | RunResult | str | Path, out: str | Path, max_frames: int = 200) -> Path:
+    """Write the interactive 3D page (self-contained HTML, works offline) of a plan or a run.
+
+    Parameters
+    ----------
+    source : Plan, RunResult or path
+        A plan, a plan file (``.json``), a run's result (its log is shown, so it
+        must have been run with ``log=``) or a run log (``.csv``).
+    out : path
+        HTML file to write.
+    max_frames : int
+        Animation frames at most (>= 2).
+
+    Returns
+    -------
+    Path
+        ``out``.
+    """
+    from .viz.interactive import write_html
+    from .viz.views import plan_view, view_data
+
+    if max_frames < 2:
+        raise InputError(f"max_frames must be >= 2, got {max_frames}")
+    if isinstance(source, Plan):
+        data = plan_view(source)
+    elif isinstance(source, RunResult):
+        if source.log_path is None:
+            raise InputError("this run kept no log (simulate(..., log=PATH) writes one): nothing to view")
+        data = view_data(source.log_path)
+    else:
+        if not Path(source).exists():
+            raise InputError(f"{source}: file not found")
+        data = view_data(Path(source))
+    write_html(data, out, max_frames)
+    return Path(out)

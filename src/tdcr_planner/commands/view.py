@@ -16,13 +16,12 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from ..viz.interactive import write_html
-    from ..viz.views import view_data
+    from ..pipeline import view
 
     if args.max_frames < 2:
         raise CliError(f"--max-frames must be >= 2, got {args.max_frames}")
     if not args.input.exists():
         raise CliError(f"{args.input}: file not found")
-    write_html(view_data(args.input), args.out, args.max_frames)
+    view(args.input, args.out, args.max_frames)
     print(f"wrote {args.out}")
     return 0
