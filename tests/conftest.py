@@ -6,11 +6,17 @@ import matplotlib
 
 matplotlib.use("Agg")
 
+
 import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np
 import pytest  # noqa: E402
 from hypothesis import settings  # noqa: E402
 
-from tdcr_planner import Robot  # noqa: E402
+from tdcr_planner import (
+    Robot,  # noqa: E402
+    )
+from tdcr_planner.planning.planner import plan
+from tdcr_planner.scene import Scene
 
 # Deterministic property tests: CI must not find a new counterexample on each run.
 settings.register_profile("ci", derandomize=True, deadline=None, max_examples=60)
@@ -26,3 +32,13 @@ def robot() -> Robot:
 def _close_figures():
     yield
     plt.close("all")
+
+
+@pytest.fixture(scope="module")
+def plan_dict():
+    from tdcr_planner.io import to_jsonable
+
+    robot = Robot.default()
+    scene = Scene(start_configuration=np.array([0.3, 0.0, 0.3, 0.0, 10.0]),
+                  goal=robot.tip_position(np.array([0.5, 1.0, 0.4, 0.0, 20.0])))
+    return to_jsonable(plan(robot, scene, "code", rng=0, maxiter=1, popsize=4).to_dict())

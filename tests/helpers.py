@@ -6,6 +6,7 @@ import numpy as np
 
 from tdcr_planner import Robot
 from tdcr_planner import kinematics as kin
+from tdcr_planner.cli import main
 
 
 def random_configurations(robot: Robot, n: int, rng) -> np.ndarray:
@@ -31,3 +32,56 @@ def dense_min_gap(robot: Robot, scene, q, steps: int = 240, points: int = 240) -
     pts = kin.body_points(robot.geometry, wt, np.linspace(0.0, robot.total_length, points))
     d = np.linalg.norm(pts[:, :, None, :] - scene.centers, axis=-1).min(axis=(0, 1))
     return float(np.min(d - 0.5 * robot.outer_diameter - scene.radii))
+
+
+#: The smallest `plan` budget that still plans: for tests of the command, not of the planner.
+QUICK_PLAN = ["--iterations", "3", "--popsize", "4", "--seed", "0"]
+
+#: Robots unlike the default: short and thin, long with a bend limit past 90 degrees and a negative
+#: z_T range, a tight bend limit.
+UNUSUAL_ROBOTS = {
+    "short": dict(base_length=50.0, segment1_length=40.0, link_length=5.0, segment2_length=40.0,
+                  tip_length=2.0, outer_diameter=6.0, tendon_radius=2.5, bend_max=1.2, z_min=0.0,
+                  z_max=20.0, tendon_rate_max=5.0, translation_rate_max=5.0),
+    "long": dict(base_length=300.0, segment1_length=200.0, link_length=20.0, segment2_length=200.0,
+                 tip_length=15.0, outer_diameter=20.0, tendon_radius=8.0, bend_max=2.5, z_min=-50.0,
+                 z_max=100.0, tendon_rate_max=50.0, translation_rate_max=50.0),
+    "tight": dict(base_length=140.0, segment1_length=75.0, link_length=10.0, segment2_length=75.0,
+                  tip_length=5.0, outer_diameter=12.0, tendon_radius=5.0, bend_max=0.3, z_min=10.0,
+                  z_max=30.0, tendon_rate_max=20.0, translation_rate_max=20.0),
+}
+
+
+def robot_toml(values: dict, extra: str = "") -> str:
+    geo = ("base_length", "segment1_length", "link_length", "segment2_length", "tip_length",
+           "outer_diameter", "tendon_radius")
+    lines = ['format = "tdcr-robot"', "version = 1", "[geometry]"]
+    lines += [f"{k} = {values[k]!r}" for k in geo]
+    lines.append("[limits]")
+    lines += [f"{k} = {v!r}" for k, v in values.items() if k not in geo]
+    return "\n".join(lines) + "\n" + extra
+
+
+def scene_toml(clearance=2.0, start=None, goal=None, start_configuration=None, obstacles=()) -> str:
+    lines = ['format = "tdcr-scene"', "version = 1", f"clearance = {clearance!r}"]
+    for key, v in (("start", start), ("goal", goal), ("start_configuration", start_configuration)):
+        if v is not None:
+            lines.append(f"{key} = {[float(x) for x in v]}")
+    for c, r in obstacles:
+        lines += ["[[obstacle]]", 'type = "sphere"', f"center = {[float(x) for x in c]}", f"radius = {r!r}"]
+    return "\n".join(lines) + "\n"
+
+
+def run_cli(capsys, *argv) -> tuple[int, str, str]:
+    code = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def one_line_error(err: str, *names: str) -> None:
+    """A user error: one line on stderr, naming each of ``names``, no traceback."""
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert "Traceback" not in err
+    for name in names:
+        assert name in lines[0], (name, lines[0])

@@ -10,9 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from helpers import QUICK_PLAN, run_cli
 from tdcr_planner.cli import main
 from tdcr_planner.endpoints import endpoints
 from tdcr_planner.io import to_jsonable
+from tdcr_planner.planning.plan import Plan
 
 
 def run(capsys, *argv):
@@ -91,3 +93,18 @@ def test_malformed_plan_and_run_metadata_are_refused_by_field(capsys, tmp_path, 
     (tmp_path / "run.meta.json").write_text(json.dumps({"format": "tdcr-run", "version": 1}))
     code, _, err = run(capsys, "view", str(log), "--out", str(tmp_path / "v.html"))
     assert code == 2 and "run.meta.json: missing field 'robot'" in err
+
+
+def test_vectors_with_a_negative_first_value_are_values_not_options(tmp_path, capsys):
+    """argparse took "-48.5,65,292.8" for an unknown option: `ik --tip -48.5,...` failed with
+    'expected one argument'. A negative x is an ordinary tip position."""
+    code, out, err = run_cli(capsys, "ik", "--tip", "-48.5,65,292.8")
+    assert code == 0, err
+    assert np.allclose(json.loads(out)["tip_position_mm"], [-48.5, 65, 292.8], atol=1e-6)
+    code, out, err = run_cli(capsys, "fk", "--q", "-0.3,0,0.3,0,10")
+    assert code == 0, err
+    assert json.loads(out)["within_limits"] is False
+    code, out, err = run_cli(capsys, "plan", "--scene", "case1", "--start", "-10,20,290",
+                          "--goal", "-5.5,-60,280", *QUICK_PLAN, "--out", tmp_path / "neg.json")
+    assert code in (0, 3), err
+    assert np.allclose(Plan.load(tmp_path / "neg.json").scene.goal, [-5.5, -60, 280])

@@ -7,6 +7,8 @@ import re
 import numpy as np
 import pytest
 
+from helpers import UNUSUAL_ROBOTS
+from tdcr_planner import Robot
 from tdcr_planner.endpoints import endpoint_configurations, endpoints, resolved_start
 from tdcr_planner.errors import ConfigError, UnreachableError
 from tdcr_planner.robot import PAPER_GOAL, PAPER_START
@@ -60,3 +62,12 @@ def test_resolved_start_is_the_endpoints_start_and_needs_no_goal(robot):
         resolved_start(robot, Scene(start=[400.0, 0.0, 200.0], source="s"))
     with raises(UnreachableError, "s: start_configuration [0.0, 0.0, 0.0, 0.0, 99.0] is outside the robot's"):
         resolved_start(robot, Scene(start_configuration=[0, 0, 0, 0, 99.0], source="s"))
+
+
+def test_scene_start_at_the_workspace_boundary_is_accepted():
+    robot = Robot(**UNUSUAL_ROBOTS["tight"])
+    start = robot.tip_position(np.array([0.2997, 0.0, 0.2997, 0.0, robot.z_max]))
+    goal = robot.tip_position(np.array([0.2997, 2.5, 0.297, -1.0, robot.z_min]))
+    q0, q_goal = endpoint_configurations(robot, Scene(start=start, goal=goal))
+    assert np.linalg.norm(robot.tip_position(q0) - start) < 1e-6
+    assert np.linalg.norm(robot.tip_position(q_goal) - goal) < 1e-6

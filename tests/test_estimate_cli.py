@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tdcr_planner import Robot
 from tdcr_planner.cli import main
 from tdcr_planner.errors import ConfigError
 from tdcr_planner.estimation.csvlog import (
@@ -16,7 +17,6 @@ from tdcr_planner.estimation.csvlog import (
     shapes_header,
     write_experiment_log,
 )
-from tdcr_planner.robot import Robot
 from tdcr_planner.sim.plant import FrictionPlant
 from tdcr_planner.sim.sensors import SensorParams, Sensors
 
@@ -146,3 +146,83 @@ def test_simulated_experiment_log_round_trip_and_estimate(tmp_path, capsys):
     shapes = _read(out)
     assert [int(r["line"]) for r in shapes] == [row.line for row in rows]
     assert [r["status"] == "missing" for r in shapes] == dropped.tolist()
+
+
+_HEADER = "t,q11,q12,q21,q22,z_T,tip_x,tip_y,tip_z,dir_x,dir_y,dir_z"
+
+
+def _example_rows(n):
+    from pathlib import Path
+
+    lines = (Path(__file__).parents[1] / "examples" / "recorded_run.csv").read_text().splitlines()
+    return [r for r in lines[1:] if "" not in r.split(",")][:n]
+
+
+def _estimate(tmp_path, data: bytes, capsys):
+    import csv
+
+    from tdcr_planner.cli import main
+
+    log, out = tmp_path / "log.csv", tmp_path / "shapes.csv"
+    log.write_bytes(data)
+    code = main(["estimate", "--log", str(log), "--out", str(out), "--points", "2"])
+    err = capsys.readouterr().err
+    rows = list(csv.DictReader(out.open(newline=""))) if out.exists() else None
+    return code, err, rows
+
+
+def test_estimate_reads_a_log_with_a_utf8_bom_or_in_utf16(tmp_path, capsys):
+    # Spreadsheet exports start with a BOM: the first column was read as "\ufefft" and the file
+    # refused for a missing column t.
+    text = "\r\n".join([_HEADER] + _example_rows(3)) + "\r\n"
+    for data in (b"\xef\xbb\xbf" + text.encode(), text.encode("utf-16")):
+        code, err, rows = _estimate(tmp_path, data, capsys)
+        assert code == 0, err
+        assert [r["line"] for r in rows] == ["2", "3", "4"]
+
+
+def test_estimate_ignores_undecodable_bytes_in_columns_it_does_not_read(tmp_path, capsys):
+    # A latin-1 name of an extra column refused the whole file ("not a CSV file: 'utf-8' codec").
+    lines = [_HEADER + ",temp\xe9rature"] + [r + ",\xe9" for r in _example_rows(2)]
+    code, err, rows = _estimate(tmp_path, "\n".join(lines).encode("latin-1"), capsys)
+    assert code == 0, err
+    assert len(rows) == 2
+
+
+def test_estimate_accepts_a_trailing_delimiter_and_rows_without_unread_trailing_cells(tmp_path, capsys):
+    # Every row ending in "," (13 cells for 12 header names) was skipped; so was a row that left
+    # out the empty cell of an extra column after the read ones.
+    rows = _example_rows(3)
+    lines = [_HEADER + ",note", rows[0] + ",", rows[1] + ",,", rows[2]]
+    code, err, out = _estimate(tmp_path, "\n".join(lines).encode(), capsys)
+    assert code == 0, err
+    assert [r["line"] for r in out] == ["2", "3", "4"]
+    # a cell with a value beyond the header, or a read cell missing, is still a bad row
+    lines = [_HEADER, rows[0] + ",7", rows[1].rsplit(",", 1)[0], rows[2]]
+    code, err, out = _estimate(tmp_path, "\n".join(lines).encode(), capsys)
+    assert code == 1
+    assert "line 2: 13 cells, the header has 12 (row skipped)" in err
+    assert "line 3: 11 cells, the header has 12 (row skipped)" in err
+    assert [r["line"] for r in out] == ["4"]
+
+
+def test_estimate_reports_the_line_a_row_starts_on_and_goes_on_after_a_csv_error(tmp_path, capsys):
+    # A quoted cell spanning lines was reported at its last line; a row the csv module cannot
+    # parse (a cell over its field limit) ended the whole run with nothing written.
+    rows = _example_rows(4)
+    first, *rest = rows[1].split(",")
+    split_t = '"' + first + '\n7"'  # a quoted t over lines 3-4: not a number
+    huge = "9" * 200_000 + ",1,2,3,4,5,,,,,,"  # line 5: a cell over the csv module's field limit
+    lines = [_HEADER, rows[0], split_t + "," + ",".join(rest), huge, rows[2], rows[3]]
+    code, err, out = _estimate(tmp_path, "\n".join(lines).encode(), capsys)
+    assert code == 1
+    assert "line 3: t = " in err and "line 5: not valid CSV" in err
+    assert [r["line"] for r in out] == ["2", "6", "7"]
+
+
+def test_estimate_writes_times_to_full_precision(tmp_path, capsys):
+    # t was written with 6 significant digits: clock times like 1.7e9 s all came out as 1.7e+09.
+    rows = [",".join([repr(1.7e9 + 0.04 * i)] + r.split(",")[1:]) for i, r in enumerate(_example_rows(2))]
+    code, err, out = _estimate(tmp_path, "\n".join([_HEADER] + rows).encode(), capsys)
+    assert code == 0, err
+    assert [float(r["t"]) for r in out] == [1.7e9, 1.7e9 + 0.04]

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from helpers import random_configurations
+from helpers import UNUSUAL_ROBOTS, random_configurations
 from tdcr_planner import PAPER_GOAL, PAPER_START, Robot
 from tdcr_planner.ik import STATUS, GaussianSurfaceFit, segment1_from_mid
 
@@ -123,3 +123,28 @@ def test_bad_arguments_raise(robot):
         robot.inverse([0, 0, 300.0], rule="shortest")
     with pytest.raises(ValueError, match="unknown segment-1 method 'fit'"):
         robot.inverse([0, 0, 300.0], [0, 0, 220.0], segment1="fit")
+
+
+@pytest.mark.parametrize("name", ["default", "short", "long", "tight"])
+def test_tip_ik_reaches_targets_that_need_a_segment_at_its_bend_limit(name):
+    """FK of configurations with both bends near bend_max (and z_T at a bound) is reachable by
+    construction; the least-bending IK used to stall on the limit short of such targets and the
+    planner then refused a reachable start or goal."""
+    robot = Robot.default() if name == "default" else Robot(**UNUSUAL_ROBOTS[name])
+    rng = np.random.default_rng(0)
+    n = 120
+    q = np.column_stack([robot.bend_max * rng.uniform(0.9, 1.0, n), rng.uniform(-np.pi, np.pi, n),
+                         robot.bend_max * rng.uniform(0.9, 1.0, n), rng.uniform(-np.pi, np.pi, n),
+                         np.where(rng.uniform(size=n) < 0.5, robot.z_min, robot.z_max)])
+    tip = robot.tip_position(q)
+    res = robot.inverse(tip)
+    assert res.success.all(), res.residual_mm.max()
+    assert np.all(robot.within_limits(res.q))
+    assert np.max(np.linalg.norm(robot.tip_position(res.q) - tip, axis=-1)) < 1e-6
+
+
+def test_unreachable_tip_still_fails_cleanly():
+    robot = Robot(**UNUSUAL_ROBOTS["long"])
+    res = robot.inverse(np.array([[5000.0, 0.0, 0.0], [0.0, 0.0, -2000.0]]))
+    assert not res.success.any()
+    assert np.all(np.isfinite(res.q)) and np.all(robot.within_limits(res.q))

@@ -14,6 +14,7 @@ from tdcr_planner.control.loop import run_closed_loop
 from tdcr_planner.link.base import RobotLink
 from tdcr_planner.link.sim import SimLink
 from tdcr_planner.runlog import read_run_log
+from tdcr_planner.scene import Scene
 
 REQUIRED = ("t", "est_min_clearance_mm", "true_min_clearance_mm", "estimator_ms", "refiner_ms", "status")
 
@@ -145,7 +146,6 @@ def test_a_failed_qp_is_logged_with_its_reason(case1_plan, tmp_path):
 
 
 def test_a_scene_without_obstacles_is_safe_with_infinite_clearance(case1_plan, tmp_path):
-    from tdcr_planner.scene import Scene
 
     empty = Scene(name="empty")
     res = run_closed_loop(case1_plan, sim(case1_plan), MPCRefiner(case1_plan.robot, empty), scene=empty,
@@ -153,3 +153,51 @@ def test_a_scene_without_obstacles_is_safe_with_infinite_clearance(case1_plan, t
     assert res.collided is False and res.intruded == ()
     assert res.min_true_clearance_mm == np.inf and res.min_est_clearance_mm == np.inf
     assert np.all(np.isnan(read_run_log(tmp_path / "run.csv")["true_min_clearance_mm"]))
+
+
+class _ScaledDirection:
+    """A simulated robot whose tracker reports tip directions that are not unit vectors."""
+
+    def __init__(self, inner, scale):
+        self.inner, self.scale = inner, scale
+        self.period, self.realtime = inner.period, False
+
+    def _scaled(self, fb):
+        import dataclasses
+
+        return dataclasses.replace(fb, tip_direction=self.scale * np.asarray(fb.tip_direction))
+
+    def open(self):
+        return self._scaled(self.inner.open())
+
+    def send(self, q_a):
+        self.inner.send(q_a)
+
+    def receive(self):
+        return self._scaled(self.inner.receive())
+
+    def close(self):
+        self.inner.close()
+
+    def truth(self):
+        return self.inner.truth()
+
+
+def test_loop_takes_no_tip_direction_far_from_unit_length_and_normalises_near_ones(tmp_path):
+    # The UKF fitted a direction of length 2 (or 0) as it came: gated 5 times, then accepted, and
+    # the estimate bent to match it (an 8.8 mm final tip error against such a robot over UDP).
+    from control_plans import CASE1_TIGHT_VIA, via_plan
+    from tdcr_planner.control import OpenLoop
+    from tdcr_planner.control.loop import run_closed_loop
+    from tdcr_planner.link.sim import SimLink
+    from tdcr_planner.runlog import read_run_log
+
+    plan = via_plan(Robot.default(), "case1", CASE1_TIGHT_VIA)
+    for scale, status in ((2.0, "missing"), (0.0, "missing"), (1.02, "ok")):
+        link = _ScaledDirection(SimLink(plan.robot, rng=1, q_a0=plan.actuations[0]), scale)
+        res = run_closed_loop(plan, link, OpenLoop(plan.robot), log_path=tmp_path / "run.csv",
+                              max_cycles=10)
+        log = read_run_log(tmp_path / "run.csv")
+        assert res.cycles == 10
+        assert set(log["ukf_status"]) == {status}, scale
+        assert res.missing_feedback == (10 if status == "missing" else 0)

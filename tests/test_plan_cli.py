@@ -10,7 +10,10 @@ import numpy as np
 import pytest
 
 import tdcr_planner
+from helpers import QUICK_PLAN, one_line_error, run_cli
+from tdcr_planner import Robot
 from tdcr_planner.cli import main
+from tdcr_planner.errors import ConfigError
 from tdcr_planner.kinematics import configuration_to_uv, uv_to_configuration
 from tdcr_planner.planning.plan import Plan
 from tdcr_planner.planning.planner import METHODS, get_method, plan
@@ -21,7 +24,6 @@ QUICK = ["--iterations", "25", "--popsize", "10"]
 
 @pytest.fixture(scope="module")
 def case1_plan():
-    from tdcr_planner import Robot
 
     return plan(Robot.default(), load_scene("case1"), "code", rng=3, maxiter=40, popsize=12, preset="paper")
 
@@ -219,7 +221,6 @@ def test_default_preset_records_every_setting_and_honours_the_time_budget(tmp_pa
 
 
 def test_presets_are_reproducible_by_seed():
-    from tdcr_planner import Robot
 
     robot, scene = Robot.default(), load_scene("case2")
     for preset in ("paper", "default"):
@@ -230,7 +231,6 @@ def test_presets_are_reproducible_by_seed():
 
 
 def test_unknown_preset_and_options_are_refused(tmp_path, capsys):
-    from tdcr_planner import Robot
 
     with pytest.raises(ValueError, match=r"unknown preset 'fast' \(valid: paper, default\)"):
         plan(Robot.default(), load_scene("case1"), "code", preset="fast")
@@ -240,3 +240,41 @@ def test_unknown_preset_and_options_are_refused(tmp_path, capsys):
     assert "unknown --preset 'fast' (valid: paper, default)" in capsys.readouterr().err
     assert main(["plan", "--scene", "case1", "--iterations", "0", "--out", str(tmp_path / "p.json")]) == 2
     assert "--iterations must be >= 1, got 0" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("option", ["--out", "--plot"])
+def test_plan_refuses_an_output_folder_before_planning(tmp_path, capsys, monkeypatch, option):
+    """A folder (or a path under a file) as --out/--plot was found only when the plan was saved,
+    after the whole search: the plan was lost. Now nothing is planned."""
+    import tdcr_planner.planning.planner as planner
+
+    def no_planning(*args, **kwargs):
+        raise AssertionError("planned before checking the outputs")
+
+    monkeypatch.setattr(planner, "plan", no_planning)
+    (tmp_path / "folder").mkdir()
+    (tmp_path / "afile").write_text("")
+    for bad, says in ((tmp_path / "folder", "is a folder"), (tmp_path / "afile" / "p.json", "is a file")):
+        outs = {"--out": tmp_path / "p.json", "--plot": None, option: bad}
+        argv = ["plan", "--scene", "case1", *QUICK_PLAN, "--out", outs["--out"]]
+        if outs["--plot"] is not None:
+            argv += ["--plot", outs["--plot"]]
+        code, _, err = run_cli(capsys, *argv)
+        assert code == 2
+        one_line_error(err, str(bad), says)
+    assert not (tmp_path / "p.json").exists()
+
+
+def test_plan_refuses_a_figure_format_it_cannot_write_before_planning(tmp_path, capsys, monkeypatch):
+    """--plot plan.xyz failed after the search with matplotlib's message, which named no file."""
+    import tdcr_planner.planning.planner as planner
+    from tdcr_planner.viz.figures import plt, save_figure
+
+    monkeypatch.setattr(planner, "plan", lambda *a, **k: pytest.fail("planned before checking --plot"))
+    code, _, err = run_cli(capsys, "plan", "--scene", "case1", *QUICK_PLAN, "--out", tmp_path / "p.json",
+                        "--plot", tmp_path / "p.xyz")
+    assert code == 2
+    one_line_error(err, "p.xyz", "'xyz'")
+    with pytest.raises(ConfigError, match="p.xyz"):
+        save_figure(plt.figure(), tmp_path / "p.xyz")
+    assert save_figure(plt.figure(), tmp_path / "p.svg").stat().st_size > 0

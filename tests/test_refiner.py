@@ -211,3 +211,26 @@ def test_predicted_actuation_respects_the_position_limit(robot, case1_plan):
     z = a[4] + ctl.period * (ctl._C @ res.x)[:, 4]  # C counts the steps each move is applied
     assert z.max() <= robot.z_max + 1e-4
     assert z.max() > robot.z_max - 0.01  # it does go as far as it may
+
+
+def _reference(robot, act, period=0.04):
+    q = robot.to_configuration(act)
+    return Reference(period, act, robot.tip_position(q), robot.mid_position(q), len(act) - 1)
+
+
+def test_refiner_solves_a_full_speed_reference_that_reverses_within_its_horizon():
+    # `run --speed 1` times the plan at the full rate limits; a reversal of z_T inside the held
+    # move's steps left that move lo = hi = 0 up to round-off, and lo > hi made every such cycle
+    # a "QP data invalid" fallback.
+    robot, T = Robot.default(), 0.04
+    ctl = MPCRefiner(robot, Scene(name="empty"), period=T)
+    step = robot.actuation_rate_max[4] * T
+    z = 20.0 + np.concatenate([np.arange(6) * step, 5 * step - np.arange(1, 10) * step])
+    act = np.tile([-1.0, -1.5, -0.5, -0.7, 0.0], (len(z), 1))
+    act[:, 4] = z
+    ref = _reference(robot, act, T)
+    for k in range(4):
+        points = robot.body_points(robot.to_configuration(act[k]), ctl.arc_lengths)
+        res = ctl.step(act[k], points, ref.window(k, ctl.horizon))
+        assert res.success and res.status != "fallback", res.message
+        np.testing.assert_allclose(res.command, act[k + 1], atol=1e-6)

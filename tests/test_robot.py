@@ -9,7 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tdcr_planner import ConfigError, Robot
+from helpers import UNUSUAL_ROBOTS, one_line_error, robot_toml, run_cli
+from tdcr_planner import ConfigError, Robot, load_robot
 
 EXAMPLE = Path(__file__).parent.parent / "examples" / "robot.toml"
 
@@ -100,3 +101,40 @@ def test_plant_table_is_kept_for_the_simulator(tmp_path):
     r = Robot.from_toml(write(tmp_path, GOOD + "[plant]\nfriction_coefficient = 0.1\n"))
     assert r.plant == {"friction_coefficient": 0.1}
     assert r.to_dict()["plant"] == {"friction_coefficient": 0.1}
+
+
+def test_a_binary_robot_file_is_refused_naming_it(tmp_path, capsys):
+    path = tmp_path / "robot.toml"
+    path.write_bytes(b"\x00\xff\xfe format")
+    with pytest.raises(ConfigError, match="robot.toml: not valid TOML"):
+        Robot.from_toml(path)
+    code, _, err = run_cli(capsys, "fk", "--robot", path, "--q", "0.3,0,0.3,0,10")
+    assert code == 2
+    one_line_error(err, "robot.toml")
+
+
+@pytest.mark.parametrize("plant, key", [("fricton_coefficient = 0.5", "fricton_coefficient"),
+                                        ('friction_coefficient = "a"', "friction_coefficient"),
+                                        ("vertebrae_per_segment = 0", "vertebrae_per_segment")])
+def test_a_bad_plant_table_is_refused_when_the_robot_is_loaded(tmp_path, capsys, plant, key):
+    """[plant] was only checked when a simulation built the plant: a typo passed fk and plan
+    silently (the default used instead) and was copied into the plan file. The robot model does not
+    read [plant] (it belongs to the simulator); load_robot checks it with the file."""
+    path = tmp_path / "robot.toml"
+    path.write_text(robot_toml(UNUSUAL_ROBOTS["short"], f"[plant]\n{plant}\n"))
+    with pytest.raises(ConfigError, match=key):
+        load_robot(path)
+    code, _, err = run_cli(capsys, "fk", "--robot", path, "--q", "0.3,0,0.3,0,10")
+    assert code == 2
+    one_line_error(err, "robot.toml", "[plant]", key)
+
+
+def test_a_valid_plant_table_loads_and_round_trips(tmp_path):
+    path = tmp_path / "robot.toml"
+    path.write_text(robot_toml(UNUSUAL_ROBOTS["long"], "[plant]\nvertebrae_per_segment = 10\n"
+                                "friction_coefficient = 0.1\n"))
+    robot = Robot.from_toml(path)
+    assert robot.plant == {"vertebrae_per_segment": 10, "friction_coefficient": 0.1}
+    again = tmp_path / "again.toml"
+    again.write_text(robot.to_toml())
+    assert Robot.from_toml(again) == robot and Robot.from_toml(again).plant == robot.plant

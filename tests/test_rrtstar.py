@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import re
 import subprocess
 import sys
@@ -10,7 +11,9 @@ import sys
 import numpy as np
 import pytest
 
+from helpers import one_line_error, run_cli
 from tdcr_planner import PAPER_GOAL, PAPER_START, Robot
+from tdcr_planner.cli import main
 from tdcr_planner.io import to_jsonable
 from tdcr_planner.planning.plan import Plan
 from tdcr_planner.planning.rrtstar import (
@@ -204,7 +207,6 @@ def _scene_file(tmp_path, obstacles: str = "") -> str:
 
 
 def test_cli_plan_rrtstar_writes_a_checked_plan_file(tmp_path, capsys):
-    from tdcr_planner.cli import main
 
     out = tmp_path / "plan.json"
     rc = main(["plan", "--scene", _scene_file(tmp_path), "--method", "rrtstar", "--seed", "7",
@@ -221,7 +223,6 @@ def test_cli_plan_rrtstar_writes_a_checked_plan_file(tmp_path, capsys):
 
 
 def test_cli_plan_rrtstar_without_exact_path_exits_3_and_says_why(tmp_path, capsys):
-    from tdcr_planner.cli import main
 
     # Six spheres caging the goal: gaps of 5.5 mm between them, narrower than the 12 mm body.
     centres = PAPER_GOAL + 18.0 * np.vstack([np.eye(3), -np.eye(3)])
@@ -290,8 +291,21 @@ def test_defaults_scale_with_the_robot_and_explicit_options_override():
     (["--method", "rrtstar", "--time-budget", "0"], "--time-budget must be a finite number > 0 s, got 0.0"),
 ])
 def test_cli_time_budget_errors(tmp_path, capsys, argv, message):
-    from tdcr_planner.cli import main
 
     rc = main(["plan", "--scene", "case1", "--out", str(tmp_path / "p.json"), *argv])
     assert rc == 2
     assert capsys.readouterr().err == f"tdcr-planner: error: {message}\n"
+
+
+def test_an_infinite_rrtstar_budget_is_refused_not_run_forever(capsys):
+    from tdcr_planner.planning.rrtstar import solve_rrtstar
+
+    robot = Robot.default()
+    scene = Scene(start_configuration=np.array([0.3, 0.0, 0.3, 0.0, 10.0]),
+                  goal=robot.tip_position(np.array([0.5, 1.0, 0.4, 0.0, 20.0])))
+    with pytest.raises(ValueError, match="finite"):
+        solve_rrtstar(robot, scene, time_budget_s=math.inf)
+    code, _, err = run_cli(capsys, "plan", "--scene", "case1", "--method", "rrtstar", "--time-budget", "inf",
+                        "--out", "never.json")
+    assert code == 2
+    one_line_error(err, "--time-budget", "finite")

@@ -15,12 +15,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tdcr_planner import Robot
 from tdcr_planner.endpoints import endpoints
 from tdcr_planner.link import protocol as p
 from tdcr_planner.link.base import STATUS_ESTOP, STATUS_LIMIT, STATUS_REJECTED, Feedback, LinkError
 from tdcr_planner.link.server import DROP_REASONS, SimServer
 from tdcr_planner.link.udp import UdpLink, check_start, link_from_url
-from tdcr_planner.robot import Robot
 from tdcr_planner.sim.plant import FrictionPlant
 from tdcr_planner.sim.sensors import Sensors
 
@@ -696,3 +696,173 @@ def test_sim_server_cli_reports_a_bind_failure(capsys):
 def test_server_refuses_bad_settings(option, value):
     with pytest.raises(ValueError, match=rf"^{option} = {value!r} is out of range$"):
         SimServer(ROBOT, IdealPlant(Q0), IdealSensors(), **{option: value})
+
+
+def _raw_feedback(status, encoders, tip, direction, seq=1):
+    import struct
+    import zlib
+
+    head = struct.pack("<4sBBHI", b"TDCR", 1, 2, 0, seq)
+    body = struct.pack("<QII5d3d3dQ", 123, 0, status, *encoders, *tip, *direction, 123)
+    return head + body + struct.pack("<I", zlib.crc32(head + body))
+
+
+def test_sensor_invalid_feedback_may_hold_nan_in_its_tip_fields():
+    # A robot that marks a missing tracker sample with status bit 3 may fill the unused tip
+    # fields with NaN: its encoders are still good. Decoding dropped the whole datagram as
+    # "nonfinite", so a run against such a robot could not even start (no answer to hello).
+    from tdcr_planner.link import protocol as p
+
+    nan3 = (float("nan"),) * 3
+    out = p.decode(_raw_feedback(8, [1.0, 2.0, 3.0, 4.0, 5.0], nan3, nan3))
+    assert isinstance(out, p.FeedbackMessage)
+    assert out.tip_position is None and out.tip_direction is None
+    assert out.encoders.tolist() == [1.0, 2.0, 3.0, 4.0, 5.0]
+    # Values in use must still be finite: NaN tips without bit 3, or NaN encoders, are dropped.
+    assert p.decode(_raw_feedback(0, [0.0] * 5, nan3, nan3)) == p.Rejected("nonfinite")
+    assert p.decode(_raw_feedback(8, [0.0, float("inf"), 0, 0, 0], nan3, nan3)) == p.Rejected("nonfinite")
+
+
+class RawRobot:
+    """A robot written from PROTOCOL.md alone (struct and socket, no project codec), in a thread.
+
+    ``answer(n_hello, hello_seq) -> status`` decides the status of the feedback that answers the
+    n-th hello (None: do not answer); it then streams at ``rate`` Hz with that status.
+    """
+
+    def __init__(self, q_a0, *, answer=lambda n, seq: 0, rate=50.0, host="127.0.0.1"):
+        import socket
+        import threading
+
+        self.q = [float(v) for v in q_a0]
+        self.answer, self.rate, self.stream_status = answer, rate, 0
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind((host, 0))
+        self.sock.settimeout(0.002)
+        self.address = self.sock.getsockname()
+        self.commands, self.hellos, self.seq = 0, 0, 0
+        self.peer, self._next = None, None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._serve, daemon=True)
+
+    def __enter__(self):
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._thread.join(2.0)
+        self.sock.close()
+
+    def _feedback(self, status):
+        self.sock.sendto(_raw_feedback(status, self.q, (0.0, 0.0, 300.0), (0.0, 0.0, 1.0), self.seq),
+                         self.peer)
+        self.seq += 1
+
+    def _serve(self):
+        import struct
+        import time
+
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if self._next is not None and now >= self._next:
+                self._feedback(self.stream_status)
+                self._next += 1.0 / self.rate
+            try:
+                data, addr = self.sock.recvfrom(2048)
+            except OSError:  # timeout included
+                continue
+            kind, seq = data[5], struct.unpack_from("<I", data, 8)[0]
+            if kind == 3:
+                self.hellos += 1
+                status = self.answer(self.hellos, seq)
+                if status is not None:
+                    self.peer, self.stream_status = addr, status
+                    self._feedback(status)
+                    self._next = time.monotonic() + 1.0 / self.rate
+            elif kind == 1 and addr == self.peer:
+                self.commands += 1
+                self.q = list(struct.unpack_from("<5d", data, 20))
+            elif kind == 4:
+                self._next = None
+
+
+def test_link_never_starts_a_robot_that_reports_estop_and_waits_for_it_to_rearm():
+    # The answer to hello was taken as it came: a robot in estop started a run that was then
+    # stopped after one command. Now open() waits (re-sending hello) for feedback without estop;
+    # a robot whose first answer still flags estop (hello re-arms it) starts normally.
+    import pytest
+
+    from tdcr_planner.link.base import STATUS_ESTOP, LinkError
+    from tdcr_planner.link.udp import UdpLink
+
+    robot = Robot.default()
+    q0 = [0.0, 0.0, 0.0, 0.0, 10.0]
+    with RawRobot(q0, answer=lambda n, seq: STATUS_ESTOP) as raw:
+        link = UdpLink(robot, *raw.address, period=0.02, open_timeout=0.3)
+        with pytest.raises(LinkError, match="reports estop"):
+            link.open()
+        assert raw.commands == 0 and link._sock is None
+    with RawRobot(q0, answer=lambda n, seq: STATUS_ESTOP if n == 1 else 0) as raw:
+        with UdpLink(robot, *raw.address, period=0.02, open_timeout=2.0) as link:
+            first = link.open()
+            assert not first.status & STATUS_ESTOP and raw.hellos >= 2
+
+
+def test_link_says_why_a_robot_that_answers_was_not_heard():
+    # A robot answering from another port (or with another version, a wrong CRC...) got "no
+    # answer ... is the robot running there?", although it was; the message now names the drops.
+    import socket
+    import threading
+
+    import pytest
+
+    from tdcr_planner.link.base import LinkError
+    from tdcr_planner.link.udp import UdpLink
+
+    rx, tx = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
+    rx.bind(("127.0.0.1", 0))
+    tx.bind(("127.0.0.1", 0))
+    rx.settimeout(2.0)
+    done = threading.Event()
+
+    def serve():  # answers every hello, from its second socket
+        while not done.is_set():
+            try:
+                _, addr = rx.recvfrom(64)
+            except OSError:
+                return
+            tx.sendto(_raw_feedback(0, [0.0] * 5, (0.0, 0.0, 300.0), (0.0, 0.0, 1.0)), addr)
+
+    thread = threading.Thread(target=serve, daemon=True)
+    thread.start()
+    try:
+        link = UdpLink(Robot.default(), *rx.getsockname(), period=0.02, open_timeout=0.2)
+        with pytest.raises(LinkError, match=r"every datagram received was dropped \(\d+ foreign_peer\)"):
+            link.open()
+    finally:
+        done.set()
+        rx.close()
+        tx.close()
+        thread.join(2.0)
+
+
+def test_link_can_send_to_a_robot_that_is_not_on_the_loopback():
+    # The client always bound 127.0.0.1, from where no datagram can leave the machine: against a
+    # robot at a network address every send failed ("cannot send ...: Invalid argument", exit 5).
+    import pytest
+
+    from tdcr_planner.link.base import LinkError
+    from tdcr_planner.link.udp import UdpLink, local_address_for
+
+    assert local_address_for(("127.0.0.1", 47600)) == "127.0.0.1"
+    remote = ("203.0.113.1", 47600)  # TEST-NET-3: routable, never answers
+    if local_address_for(remote) == "0.0.0.0":
+        pytest.skip("no route off this machine")
+    link = UdpLink(Robot.default(), *remote, period=0.02, open_timeout=0.1)
+    assert not link.bind_host.startswith("127.")
+    with pytest.raises(LinkError, match="no answer from") as info:
+        link.open()  # the hellos went out; nobody answers
+    assert "cannot send" not in str(info.value)
+    for host in ("localhost", "127.0.0.1"):
+        assert UdpLink(Robot.default(), host, 47600).bind_host == "127.0.0.1"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import shutil
@@ -11,6 +12,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from helpers import one_line_error, run_cli
+from tdcr_planner import Robot
 from tdcr_planner.cli import main
 from tdcr_planner.endpoints import endpoints
 from tdcr_planner.planning.plan import Plan
@@ -42,7 +45,6 @@ def chromium():
 
 @pytest.fixture(scope="module")
 def plan_file(tmp_path_factory):
-    from tdcr_planner import Robot
 
     robot, scene = Robot.default(), load_scene("case2")
     q0, goal = endpoints(robot, scene)
@@ -141,3 +143,14 @@ def test_animate_run_writes_a_gif(run_file, tmp_path, capsys):
     assert main(["animate", str(run_file), "--out", str(out), "--max-frames", "5"]) == 0
     with Image.open(out) as im:
         assert im.n_frames == 5
+
+
+def test_view_and_animate_refuse_an_output_folder_in_one_line(tmp_path, capsys, plan_dict):
+    path = tmp_path / "p.json"
+    path.write_text(json.dumps(plan_dict))
+    (tmp_path / "folder").mkdir()
+    for cmd in ("view", "animate"):
+        code, _, err = run_cli(capsys, cmd, path, "--out", tmp_path / "folder")
+        assert code == 2
+        one_line_error(err, "folder", "is a folder")
+        assert ".tmp" not in err and ".gif" not in err  # no temporary file names
