@@ -136,5 +136,6 @@ class OpenLoop(Controller):
         t0 = time.perf_counter()
         cmd = rate_limited(self.robot, q_a, window.actuation[1], self.period)
         rate = (cmd - np.asarray(q_a, float)) / self.period
-        return RefinerResult(rate[None, :], 0.0, 0, "open_loop", True, "plan command",
-                             time.perf_counter() - t0, cmd, rate)
+        return RefinerResult(x=rate[None, :], fun=0.0, nit=0, status="open_loop", success=True,
+                             message="plan command", solve_time=time.perf_counter() - t0, command=cmd,
+                             rate=rate)

@@ -107,9 +107,10 @@ class NSPController(Controller):
         u, scaled = _saturate(pinv @ v, null, robot.actuation_rate_max)
         cmd = robot.clip_actuation(q_a + T * u)
         rate = (cmd - q_a) / T
-        return RefinerResult(u[None, :], float(value.sum()), 1, "nsp", True,
-                             "rate scaled to the limits" if scaled else "ok",
-                             time.perf_counter() - t0, cmd, rate, {"potential": float(value.sum())})
+        return RefinerResult(x=u[None, :], fun=float(value.sum()), nit=1, status="nsp", success=True,
+                             message="rate scaled to the limits" if scaled else "ok",
+                             solve_time=time.perf_counter() - t0, command=cmd, rate=rate,
+                             info={"potential": float(value.sum())})
 
 
 def _saturate(task, null, rmax):

@@ -315,9 +315,10 @@ class MPCRefiner(Controller):
         T, Nc = self.period, self.control_horizon
         self._previous = np.zeros((Nc, 5))
         cmd = rate_limited(self.robot, q_a, window.actuation[1], T)
-        return RefinerResult(np.zeros((Nc, 5)), float("nan"), nit, "fallback", False,
-                             f"{reason}; sent the plan's command", time.perf_counter() - t0, cmd,
-                             (cmd - q_a) / T, {"qp_iterations": qp_iter})
+        return RefinerResult(x=np.zeros((Nc, 5)), fun=float("nan"), nit=nit, status="fallback",
+                             success=False, message=f"{reason}; sent the plan's command",
+                             solve_time=time.perf_counter() - t0, command=cmd, rate=(cmd - q_a) / T,
+                             info={"qp_iterations": qp_iter})
 
     def step(self, q_a, points, window: ReferenceWindow) -> RefinerResult:
         """One refiner cycle; see the module docstring."""
@@ -383,8 +384,9 @@ class MPCRefiner(Controller):
         self._previous = dU
         # OSQP meets the bounds to its tolerance only: limit so that the command never exceeds them.
         cmd = rate_limited(self.robot, q_a, q_a + T * (prob["U_ref"][0] + dU[0]), T)
-        return RefinerResult(dU, fun, nit, status, True, message, time.perf_counter() - t0, cmd,
-                             (cmd - q_a) / T, {"qp_iterations": qp_iter})
+        return RefinerResult(x=dU, fun=fun, nit=nit, status=status, success=True, message=message,
+                             solve_time=time.perf_counter() - t0, command=cmd, rate=(cmd - q_a) / T,
+                             info={"qp_iterations": qp_iter})
 
 
 def _invalid_qp_data(lo, hi, Ax, prob) -> str:

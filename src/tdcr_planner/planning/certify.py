@@ -184,8 +184,10 @@ def certify(robot, scene, configurations, *, tolerance_mm: float = DEFAULT_TOLER
     n = points_per_segment_for(robot, tolerance_mm) if points_per_segment is None else int(points_per_segment)
     required = float(scene.clearance)
     if scene.n_obstacles == 0:
-        return Certificate(math.inf, math.inf, required, limits, limits, -1, 0.0, -1, float(tolerance_mm),
-                           n, 0, time.perf_counter() - t_start)
+        return Certificate(min_clearance_mm=math.inf, upper_bound_mm=math.inf, required_mm=required,
+                           collision_free=limits, within_limits=limits, interval=-1, t=0.0, obstacle=-1,
+                           tolerance_mm=float(tolerance_mm), points_per_segment=n, evaluations=0,
+                           time_s=time.perf_counter() - t_start)
     geom = robot.geometry
     s = robot.backbone_arc_lengths(n)
     ds = np.diff(s)  # (P-1,) arc length of each chord

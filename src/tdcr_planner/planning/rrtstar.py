@@ -633,8 +633,9 @@ def _snapshot(configs, ss, si, planner, goal, status, elapsed, timings, settings
               "timings": timings, "counters": counters, "settings": dict(settings)}
     if not ss.haveSolutionPath():
         q0 = configs.configuration(configs.start_key)
-        return RRTStarResult(np.array([configs.start_key]), q0[None], 0.0, False, False, status,
-                             "no path found (the tree did not grow)", **common)
+        return RRTStarResult(x=np.array([configs.start_key]), configurations=q0[None], fun=0.0, success=False,
+                             exact=False, status=status, message="no path found (the tree did not grow)",
+                             **common)
     path = ss.getSolutionPath()
     x = np.array([[path.getState(i)[j] for j in range(3)] for i in range(path.getStateCount())])
     configurations = np.array([configs.configuration(tuple(float(v) for v in p)) for p in x])
@@ -642,7 +643,8 @@ def _snapshot(configs, ss, si, planner, goal, status, elapsed, timings, settings
     length = float(np.sum(np.linalg.norm(np.diff(x, axis=0), axis=-1)))
     message = (f"exact solution, {len(x)} waypoints, {length:.1f} mm" if exact else
                f"approximate solution only: ends {np.linalg.norm(x[-1] - goal):.1f} mm from the goal")
-    return RRTStarResult(x, configurations, length, exact, exact, status, message, **common)
+    return RRTStarResult(x=x, configurations=configurations, fun=length, success=exact, exact=exact,
+                         status=status, message=message, **common)
 
 
 def _track_edges(robot: Robot, configurations: np.ndarray, x: np.ndarray,
