@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import pytest
 
 from tdcr_planner import cli
@@ -46,3 +49,15 @@ def test_a_bad_value_from_the_library_is_an_input_error(capsys):
     code = cli.main(["plan", "--scene", "case1", "--popsize", "1", "--out", "/dev/null"])
     err = capsys.readouterr().err
     assert code == 2 and "Traceback" not in err and "popsize" in err
+
+
+def test_a_reader_that_stops_early_ends_the_command_quietly():
+    # `tdcr-planner ... | head`: the closed pipe is no error to report (exit 141, as SIGPIPE gives).
+    code = ("import sys\nfrom tdcr_planner.cli import main\n"
+            "sys.exit(main(['fk', '--q', '0,0,0,0,0']))")
+    pipes = {"stdout": subprocess.PIPE, "stderr": subprocess.PIPE}
+    with subprocess.Popen([sys.executable, "-c", code], **pipes) as proc:
+        proc.stdout.close()  # the reader is gone before the command prints
+        err = proc.stderr.read().decode()
+        assert proc.wait(timeout=60) == 141
+    assert err == ""

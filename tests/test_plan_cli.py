@@ -145,7 +145,7 @@ def test_plan_command_exit_3_for_a_plan_its_method_marked_invalid(case1_plan, tm
     (["--method", "pso"], "unknown method 'pso' (valid: "),
     (["--goal", "1,2"], "--goal must be 3 comma-separated finite numbers, got '1,2'"),
     (["--goal", "0,0,500"], "case1: goal [0.0, 0.0, 500.0] is not reachable by the robot"),
-    (["--scene", "case7"], "case7: file not found"),
+    (["--scene", "case7"], "case7: no such scene file (and not a built-in scene: case1, case2, case3)"),
     (["--iterations", "-1"], "--iterations must be >= 1, got -1"),
     (["--popsize", "2"], "--popsize must be >= 4, got 2"),
     (["--strategy", "best2exp"], "argument --strategy: invalid choice: 'best2exp'"),

@@ -68,8 +68,10 @@ def test_bad_files_name_the_field(tmp_path, edit, message):
 
 
 def test_missing_and_malformed_files(tmp_path):
-    with pytest.raises(ConfigError, match="file not found"):
+    with raises(ConfigError, "nope.toml: no such scene file (and not a built-in scene: case1, case2, case3)"):
         load_scene(tmp_path / "nope.toml")
+    with raises(ConfigError, "case7: no such scene file (and not a built-in scene: case1, case2, case3)"):
+        load_scene("case7")
     with pytest.raises(ConfigError, match="not valid TOML"):
         Scene.from_toml(write(tmp_path, "clearance = = 2"))
     with raises(ConfigError, "unknown built-in scene 'case9' (valid: case1, case2, case3)"):

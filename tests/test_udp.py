@@ -499,7 +499,8 @@ def test_sim_server_starts_where_the_planner_starts(tmp_path):
     (["--jitter-ms", "-2"], "--jitter-ms = -2 is out of range"),
     (["--port", "70000"], "--port must be in 0..65535, got 70000"),
     (["--max-seconds", "0"], "--max-seconds must be positive, got 0"),
-    (["--scene", "nowhere.toml"], "nowhere.toml: file not found"),
+    (["--scene", "nowhere.toml"],
+     "nowhere.toml: no such scene file (and not a built-in scene: case1, case2, case3)"),
 ])
 def test_sim_server_cli_errors(argv, message, capsys):
     from tdcr_planner.cli import main

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import re
 import sys
 import traceback
@@ -35,6 +36,8 @@ COMMANDS = ("fk", "ik", "plan", "scenes", "run", "demo", "reproduce", "sim_serve
 
 EXIT_USAGE = 2
 EXIT_BUG = 1
+#: What a command killed by SIGPIPE exits with in a shell, so `set -o pipefail` sees the same.
+EXIT_BROKEN_PIPE = 128 + 13
 
 
 class CliError(Exception):
@@ -116,6 +119,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             warnings.showwarning = _show_warning
             args = build_parser().parse_args(argv)
             return int(args.func(args) or 0)
+    except BrokenPipeError:
+        # The reader went away (`tdcr-planner ... | head`): not an error to report. Python would
+        # complain again flushing stdout at exit, so stdout goes to devnull first.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_BROKEN_PIPE
     except CliError as exc:
         print(f"tdcr-planner: error: {exc}", file=sys.stderr)
         return exc.code

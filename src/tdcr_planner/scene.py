@@ -358,4 +358,8 @@ def load_scene(name_or_path: str | Path) -> Scene:
     """A built-in scene by name (``case1``...) or a scene file by path."""
     if str(name_or_path) in BUILTIN_SCENES:
         return Scene.builtin(str(name_or_path))
-    return Scene.from_toml(name_or_path)
+    path = Path(name_or_path)
+    if not path.exists():
+        raise ConfigError(f"{path}: no such scene file (and not a built-in scene: "
+                          f"{', '.join(BUILTIN_SCENES)})")
+    return Scene.from_toml(path)

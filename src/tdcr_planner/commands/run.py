@@ -117,13 +117,12 @@ def run(args) -> int:
 
 def _text(summary, scene, args) -> str:
     s = summary.to_dict()
-    intruded = ", ".join(str(j) for j in s["intruded_obstacles"]) or "none"
+    intruded = _which(s["intruded_obstacles"])
     lines = [
         f"{s['result'].upper()}: refiner {s['controller']}, {s['cycles']} cycles"
         f"{' (interrupted)' if s['interrupted'] else ''} on {scene.name}",
         f"  obstacles intruded: {intruded} of {scene.n_obstacles}"
-        f"; below the {scene.clearance:g} mm clearance: "
-        f"{', '.join(str(j) for j in s['margin_violated_obstacles']) or 'none'}",
+        f"; below the {scene.clearance:g} mm clearance: {_which(s['margin_violated_obstacles'])}",
         f"  minimum true clearance {s['min_true_clearance_mm']:.2f} mm, "
         f"estimated {s['min_est_clearance_mm']:.2f} mm; the plan's certified clearance "
         f"{s['plan_certified_clearance_mm']:.2f} mm",
@@ -137,3 +136,10 @@ def _text(summary, scene, args) -> str:
         lines.insert(-1, f"  real time: achieved {s['achieved_rate_hz']:.2f} Hz, missed deadlines "
                          f"{s['missed_deadlines']}; link {s['link_counters']}")
     return "\n".join(lines)
+
+
+def _which(obstacles: list[int]) -> str:
+    """``"none"``, or the count and the obstacles' numbers: ``"2 (#0, #3)"``."""
+    if not obstacles:
+        return "none"
+    return f"{len(obstacles)} ({', '.join(f'#{j}' for j in obstacles)})"
