@@ -108,3 +108,22 @@ def test_vectors_with_a_negative_first_value_are_values_not_options(tmp_path, ca
                           "--goal", "-5.5,-60,280", *QUICK_PLAN, "--out", tmp_path / "neg.json")
     assert code in (0, 3), err
     assert np.allclose(Plan.load(tmp_path / "neg.json").scene.goal, [-5.5, -60, 280])
+
+
+def test_two_point_ik_of_rounded_measured_points_succeeds_within_its_tolerance(capsys, robot):
+    """A tip and a mid printed to 0.01 mm are not exactly consistent (six equations, five unknowns):
+    the least-squares solution is within micrometres, which the default 0.1 mm tolerance accepts."""
+    q = np.array([0.6, 0.9, 0.3, -0.4, 20.0])
+    tip = ",".join(f"{v:.2f}" for v in robot.tip_position(q))
+    mid = ",".join(f"{v:.2f}" for v in robot.mid_position(q))
+    code, out, _ = run(capsys, "ik", "--tip", tip, "--mid", mid)
+    data = json.loads(out)
+    assert code == 0 and data["success"] and data["tol_mm"] == 0.1
+    assert 0 < data["tip_residual_mm"] < 0.01 and 0 < data["mid_residual_mm"] < 0.01
+    assert np.allclose(data["q"], q, atol=1e-3)
+    # The residual is the same whatever the tolerance; beyond it the answer is "unreachable", exit 3.
+    code, out, _ = run(capsys, "ik", "--tip", tip, "--mid", mid, "--tol-mm", "1e-6")
+    strict = json.loads(out)
+    assert code == 3 and not strict["success"] and strict["tip_residual_mm"] == data["tip_residual_mm"]
+    code, _, err = run(capsys, "ik", "--tip", tip, "--tol-mm", "0")
+    assert code == 2 and "--tol-mm must be a finite number > 0" in err

@@ -435,12 +435,39 @@ def _inverse_mid_tip(robot, tip, mid, segment1, tol, max_iter) -> IKResult:
     w[..., 0], w[..., 1], w[..., 4] = th1 * np.cos(ph1), th1 * np.sin(ph1), z
     w[..., 2:4] = _segment2_start(robot, w, tip)
     w, err, iters = _gauss_newton(robot, w, tip, [2, 3], max_iter, tol * 1e-3)
-    mid_err = np.linalg.norm(kin.body_points(geom, w, [geom.mid_arc_length])[..., 0, :] - mid,
-                             axis=-1)
+    # Five unknowns, six equations: measured points (rounded, noisy) are never exactly consistent.
+    # Segment 1 matched the mid exactly and left the whole misfit to the tip; a joint least-squares
+    # polish spreads it over both points, and the residuals are what success is judged by.
+    w = _joint_least_squares(robot, w, tip, mid, _JOINT_LSQ_ITERATIONS)
+    arcs = [geom.mid_arc_length, geom.total_length]
+    pts = kin.body_points(geom, w, arcs)
+    mid_err = np.linalg.norm(pts[..., 0, :] - mid, axis=-1)
+    err = np.linalg.norm(pts[..., 1, :] - tip, axis=-1)
     status = np.where((status == 0) & (err > tol), 4, status)
     status = np.where((status == 0) & (mid_err > tol), 1, status)
     q = kin.uv_to_configuration(w)
     return IKResult(q, err, mid_err, iters, status == 0, status)
+
+
+#: Gauss-Newton steps of the joint tip-and-mid polish (quadratic convergence from a start that is
+#: already within micrometres: two would do, the rest is margin).
+_JOINT_LSQ_ITERATIONS = 4
+
+
+def _joint_least_squares(robot, w, tip, mid, iterations: int) -> np.ndarray:
+    """Gauss-Newton on |tip(w) - tip|^2 + |mid(w) - mid|^2 over all of w (..., 5), within the limits."""
+    geom = robot.geometry
+    arcs = [geom.mid_arc_length, geom.total_length]
+    target = np.stack([mid, tip], axis=-2)  # (..., 2, 3)
+    damping = 1e-9 * np.eye(5)
+    for _ in range(iterations):
+        pts, J = kin.body_jacobian_uv(geom, w, arcs)  # (..., 2, 3), (..., 2, 3, 5)
+        r = (pts - target).reshape(pts.shape[:-2] + (6,))
+        J = J.reshape(J.shape[:-3] + (6, 5))
+        JT = np.swapaxes(J, -1, -2)
+        step = np.linalg.solve(JT @ J + damping, (JT @ r[..., None]))[..., 0]
+        w = robot.clip_uv(w - step)
+    return w
 
 
 #: Bends (theta1, theta2) of the retry starts, as fractions of bend_max (each towards and away from

@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import json
+import math
 
-from ..cli import add_robot_option, load_robot, parse_vector
+from ..cli import CliError, add_robot_option, load_robot, parse_vector
 from ..io import to_jsonable
 
 EXIT_UNREACHABLE = 3
+#: Default --tol-mm: far below a tracker's noise (0.5 mm), far above the rounding of printed points.
+DEFAULT_TOL_MM = 0.1
 
 
 def register(sub) -> None:
@@ -16,6 +19,10 @@ def register(sub) -> None:
     p.add_argument("--mid", metavar="x,y,z", help="mid position, mm (the paper's two-point IK)")
     p.add_argument("--segment1", choices=("exact", "gaussian"), default="exact",
                    help="segment-1 solution from the mid position (default: exact)")
+    p.add_argument("--tol-mm", type=float, default=DEFAULT_TOL_MM,
+                   help="largest tip (and mid) residual that counts as reached, mm (default "
+                        f"{DEFAULT_TOL_MM:g}: measured points are rounded and noisy, and a tip and a mid "
+                        "are six equations for five unknowns, solved in the least-squares sense)")
     add_robot_option(p)
     p.set_defaults(func=run)
 
@@ -24,13 +31,16 @@ def run(args) -> int:
     robot = load_robot(args.robot)
     tip = parse_vector(args.tip, 3, "--tip")
     mid = None if args.mid is None else parse_vector(args.mid, 3, "--mid")
-    res = robot.inverse(tip, mid, segment1=args.segment1)
+    if not (math.isfinite(args.tol_mm) and args.tol_mm > 0):
+        raise CliError(f"--tol-mm must be a finite number > 0, got {args.tol_mm}")
+    res = robot.inverse(tip, mid, segment1=args.segment1, tol=args.tol_mm)
     out = {
         "success": bool(res.success),
         "message": res.message,
         "q": res.q,
         "tip_residual_mm": res.residual_mm,
         "iterations": res.iterations,
+        "tol_mm": args.tol_mm,
         "tip_position_mm": robot.tip_position(res.q),
         "mid_position_mm": robot.mid_position(res.q),
     }
