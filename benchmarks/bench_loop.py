@@ -1,4 +1,6 @@
-"""Per-cycle compute time of the closed loop: UKF estimator + refiner, against the 40 ms period.
+"""Per-cycle compute time of the closed loop: UKF estimator + refiner, against the control period.
+
+    python benchmarks/bench_loop.py [--rate HZ]     (default 25 Hz, the paper's; 40 ms)
 
 The hybrid loop (UKF + MPC/SQP refiner) runs the CoDE plan of the built-in
 ``case3`` scene (seed 0, the default preset) on the simulated friction robot
@@ -6,28 +8,36 @@ The hybrid loop (UKF + MPC/SQP refiner) runs the CoDE plan of the built-in
 by side. Per cycle the loop times the estimator (predict, update, estimated
 body) and the controller (everything from the estimated body to the command);
 the simulated robot, the log and the ground-truth check are not counted.
-Goal: mean <= 10 % (4 ms) and p99 <= 20 % (8 ms) of the period for the
-hybrid (the paper: 25.8 ms mean). Prints one JSON line.
+Goal at 25 Hz: mean <= 10 % (4 ms) and p99 <= 20 % (8 ms) of the period for
+the hybrid (the paper: 25.8 ms mean); at a faster rate: p99 <= 50 % of the
+period (100 Hz: 5 ms), and the run must stay safe. Prints one JSON line.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 
 import numpy as np
 
 import tdcr_planner as tp
 
+#: Goals as fractions of the period: (mean, p99) at the paper's 25 Hz, and p99 at a faster rate.
 GOAL_MEAN, GOAL_P99 = 0.10, 0.20
+GOAL_P99_FAST = 0.50
 
 
 def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rate", type=float, default=25.0, help="control rate, Hz (default 25)")
+    rate = ap.parse_args().rate
     p = tp.plan(tp.load_robot(), tp.load_scene("case3"), "code", rng=0)
-    out = {"bench": "loop", "scene": "case3", "plan_collision_free": p.metrics.collision_free}
+    out = {"bench": "loop", "scene": "case3", "rate_hz": rate,
+           "plan_collision_free": p.metrics.collision_free}
+    period_ms = 1e3 / rate
     for name in ("mpc", "nsp", "none"):
-        res = tp.simulate(p, refiner=name, seed=0)
+        res = tp.simulate(p, refiner=name, seed=0, rate=rate)
         total = res.estimator_ms + res.refiner_ms
-        period_ms = 1e3 / 25.0
         key = {"mpc": "hybrid", "nsp": "nsp", "none": "open_loop"}[name]
         out[key] = {
             "cycles": res.cycles, "result": res.summary().result,
@@ -40,8 +50,12 @@ def main() -> None:
             "p99_fraction_of_period": round(float(np.percentile(total, 99)) / period_ms, 4),
         }
     h = out["hybrid"]
-    met = h["mean_fraction_of_period"] <= GOAL_MEAN and h["p99_fraction_of_period"] <= GOAL_P99
-    out["goal"] = {"mean_fraction": GOAL_MEAN, "p99_fraction": GOAL_P99, "met": met}
+    if rate <= 25.0:
+        met = h["mean_fraction_of_period"] <= GOAL_MEAN and h["p99_fraction_of_period"] <= GOAL_P99
+        out["goal"] = {"mean_fraction": GOAL_MEAN, "p99_fraction": GOAL_P99, "met": met}
+    else:
+        met = h["p99_fraction_of_period"] <= GOAL_P99_FAST and h["result"] == "safe"
+        out["goal"] = {"p99_fraction": GOAL_P99_FAST, "safe": True, "met": met}
     out["paper_mean_ms"] = 25.8
     print(json.dumps(out))
 

@@ -51,6 +51,8 @@ def test_open_loop_collides_with_exit_code_4(plan_file, tmp_path, capsys):
     (["--link", "serial"], "unknown --link 'serial' (valid: sim, udp://HOST:PORT)"),
     (["--speed", "1.5"], "--speed must be in (0, 1], got 1.5"),
     (["--refiner", "nsp", "--k-obs", "10"], "--k-obs applies to the mpc refiner only, not nsp"),
+    (["--rate", "0"], "--rate must be in (0, 1000] Hz, got 0.0"),
+    (["--rate", "inf"], "--rate must be in (0, 1000] Hz, got inf"),
 ])
 def test_bad_options_are_reported_in_one_line(plan_file, tmp_path, capsys, argv, message):
     code = main(["run", "--plan", str(plan_file), "--log", str(tmp_path / "x.csv"), *argv])
@@ -94,3 +96,17 @@ def test_table5_quick_writes_table_figures_and_logs(tmp_path):
                  "case3_seed0_hybrid.csv", "case2_seed0_nsp.csv"):
         assert (tmp_path / name).stat().st_size > 0, name
     assert "| Hybrid: CoDE + UKF + MPC/SQP | safe | 0 | 0 / 1 |" in (tmp_path / "table5.md").read_text()
+
+
+def test_run_at_another_rate_keeps_the_motion_and_doubles_the_cycles(plan_file, tmp_path, capsys):
+    runs = {}
+    for rate in ("25", "50"):
+        code = main(["run", "--plan", str(plan_file), "--log", str(tmp_path / f"r{rate}.csv"), "--rate", rate,
+                     "--refiner", "none", "--seed", "1", "--json"])
+        runs[rate] = json.loads(capsys.readouterr().out)
+        assert code in (0, 4)
+    assert runs["50"]["achieved_rate_hz"] == 50.0 and runs["25"]["achieved_rate_hz"] == 25.0
+    # The reference is timed in seconds, so twice the rate is about twice the cycles (each rounded up).
+    assert abs(runs["50"]["cycles"] - 2 * runs["25"]["cycles"]) <= 2
+    meta = json.loads((tmp_path / "r50.meta.json").read_text())
+    assert meta["period_s"] == 0.02

@@ -29,6 +29,8 @@ from ..control.loop import EXIT_COLLIDED
 EXIT_INTERRUPTED = 130
 EXIT_LINK = 5
 EXIT_NOT_CERTIFIED = 3
+#: Highest --rate: beyond 1 kHz a period is shorter than one estimator and refiner step.
+MAX_RATE_HZ = 1000.0
 
 
 def register(sub) -> None:
@@ -50,6 +52,9 @@ def register(sub) -> None:
     p.add_argument("--log", type=Path, required=True, help="per-cycle CSV log to write")
     p.add_argument("--plot", type=Path, default=None, help="also write the run figure (PNG)")
     p.add_argument("--seed", type=int, default=0, help="seed of the simulated robot and sensors (default 0)")
+    p.add_argument("--rate", type=float, default=None,
+                   help="control rate, Hz: the loop, the timed reference and the refiner's steps follow it "
+                        f"(default 25, the paper's; {MAX_RATE_HZ:g} at most)")
     p.add_argument("--speed", type=float, default=0.5,
                    help="fraction of the actuation rate limits the plan is timed at (default 0.5)")
     p.add_argument("--tip-speed", type=float, default=25.0,
@@ -85,12 +90,14 @@ def run(args) -> int:
         raise CliError(f"--speed must be in (0, 1], got {args.speed}")
     if not args.tip_speed > 0:
         raise CliError(f"--tip-speed must be > 0, got {args.tip_speed}")
+    if args.rate is not None and not (math.isfinite(args.rate) and 0 < args.rate <= MAX_RATE_HZ):
+        raise CliError(f"--rate must be in (0, {MAX_RATE_HZ:g}] Hz, got {args.rate}")
     plan = Plan.load(args.plan)
     scene = plan.scene if args.scene is None else load_scene(args.scene)
     options = {} if args.k_obs is None else {"k_obs": args.k_obs}
     try:
-        result = simulate(plan, scene, refiner=args.refiner, link=args.link, seed=args.seed, log=args.log,
-                          speed=args.speed, tip_speed=args.tip_speed, hold_s=args.hold,
+        result = simulate(plan, scene, refiner=args.refiner, link=args.link, rate=args.rate, seed=args.seed,
+                          log=args.log, speed=args.speed, tip_speed=args.tip_speed, hold_s=args.hold,
                           refiner_options=options, force=args.force)
     except NotCertifiedError as exc:
         raise CliError(f"{str(exc).replace('the plan', f'the plan {args.plan}', 1)} (--force runs it anyway)",
