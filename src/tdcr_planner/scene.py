@@ -1,4 +1,4 @@
-"""Scenes: sphere obstacles, required clearance, start and goal; whole-body clearance queries.
+"""Scenes: obstacles of any shape, required clearance, start and goal; whole-body clearance queries.
 
 File format (``format = "tdcr-scene"``, ``version = 1``), lengths in mm::
 
@@ -7,17 +7,19 @@ File format (``format = "tdcr-scene"``, ``version = 1``), lengths in mm::
     goal = [x, y, z]                # optional tip goal
     certificate_motion = [[5 values], [5 values], ...]   # optional: a certified start-to-goal motion
     [[obstacle]]
-    type = "sphere"
+    type = "sphere"                 # or "box", "cylinder", "capsule", "mesh"
     center = [x, y, z]
     radius = r
 
-The body is a chain of capsules of radius ``outer_diameter / 2`` around the
-backbone polyline (from the start of segment 1 to the tip; the rigid stem
-below segment 1 is taken as part of the base and not checked). Clearance of a
-configuration to an obstacle is ``|c - closest backbone point| - d/2 - R``:
-the free gap between body surface and obstacle surface; it is below the
-scene's ``clearance`` when the configuration violates the margin and negative
-when the body intersects the obstacle.
+Shapes, poses and their fields: :mod:`tdcr_planner.obstacles` (mesh ``file``
+paths are relative to the scene file). The body is a chain of capsules of
+radius ``outer_diameter / 2`` around the backbone polyline (from the start of
+segment 1 to the tip; the rigid stem below segment 1 is taken as part of the
+base and not checked). Clearance of a configuration to an obstacle is the
+free gap between body surface and obstacle surface
+(:mod:`tdcr_planner.clearance`); it is below the scene's ``clearance`` when
+the configuration violates the margin and negative when the body intersects
+the obstacle.
 
 ``certificate_motion`` (optional, at least 2 rows of theta1, phi1, theta2,
 phi2, z_T in rad, rad, rad, rad, mm) is written by the scene generator
@@ -39,7 +41,15 @@ from typing import Any
 import numpy as np
 
 from ._toml import check_header, check_no_unknown, load_toml, take_number, take_vector, toml_value
+from .clearance import (  # noqa: F401 (the sphere functions are re-exported)
+    Clearance,
+    ObstacleSet,
+    capsule_clearance,
+    capsule_gaps,
+    segment_distances,
+)
 from .errors import ConfigError
+from .obstacles import Obstacle, Sphere, obstacle_from_dict
 
 __all__ = ["Scene", "Clearance", "load_scene", "capsule_clearance", "capsule_gaps", "segment_distances",
            "BUILTIN_SCENES"]
@@ -50,111 +60,14 @@ _TOP_KEYS = {"format", "version", "name", "description", "clearance", "start",
 
 
 @dataclass
-class Clearance:
-    """Whole-body clearance of a batch of backbones to every obstacle.
-
-    Attributes
-    ----------
-    per_obstacle : ndarray, shape (..., K)
-        Gap between body surface and each obstacle's surface, mm.
-    closest_point : ndarray, shape (..., K, 3)
-        Closest backbone (centreline) point to each obstacle centre, mm.
-    closest_arc_length : ndarray, shape (..., K)
-        Arc length of that point from the start of segment 1, mm (use it with
-        ``robot.body_jacobian`` to move the point).
-    """
-
-    per_obstacle: np.ndarray
-    closest_point: np.ndarray
-    closest_arc_length: np.ndarray
-
-    @property
-    def minimum(self) -> np.ndarray:
-        """Smallest gap over obstacles, shape (...); +inf with no obstacle."""
-        if self.per_obstacle.shape[-1] == 0:
-            return np.full(self.per_obstacle.shape[:-1], np.inf)
-        return self.per_obstacle.min(axis=-1)
-
-    @property
-    def nearest_obstacle(self) -> np.ndarray:
-        """Index of the nearest obstacle, shape (...)."""
-        return np.argmin(self.per_obstacle, axis=-1)
-
-
-def segment_distances(points, centers, n_obstacles: int):
-    """Squared distance of every obstacle centre to every polyline segment, and its parameter t.
-
-    Every term of ``|c - a - t ab|^2`` is a dot product with c, so one matrix
-    product per term gives all obstacle-segment pairs at once (BLAS) instead
-    of (..., K, n-1, 3) temporaries. Returns a, ab (..., n-1, 3) and t, dist2
-    (..., n-1, K).
-    """
-    a, b = points[..., :-1, :], points[..., 1:, :]  # (..., n-1, 3)
-    ab = b - a
-    lead = a.shape[:-1]
-
-    def dot_centers(v):  # v . c for every obstacle centre c, (..., n-1, K), as one 2-D product
-        return (v.reshape(-1, 3) @ centers.T).reshape(lead + (n_obstacles,))
-
-    ab2 = np.einsum("...i,...i->...", ab, ab)[..., None]  # (..., n-1, 1)
-    rel_ab = dot_centers(ab) - np.einsum("...i,...i->...", a, ab)[..., None]  # (c - a).ab
-    rel2 = (np.einsum("...i,...i->...", a, a)[..., None] - 2.0 * dot_centers(a)
-            + np.einsum("ki,ki->k", centers, centers))  # |c - a|^2
-    t = np.clip(np.divide(rel_ab, ab2, out=np.zeros_like(rel_ab), where=ab2 > 0), 0.0, 1.0)
-    dist2 = np.maximum(rel2 - 2.0 * t * rel_ab + t * t * ab2, 0.0)
-    return a, ab, t, dist2
-
-
-def capsule_gaps(points, centers, radii, body_radius: float) -> np.ndarray:
-    """Only the gaps of :func:`capsule_clearance`, shape (..., K), mm (no closest points: faster)."""
-    points = np.asarray(points, dtype=float)
-    centers = np.asarray(centers, dtype=float).reshape(-1, 3)
-    radii = np.asarray(radii, dtype=float).reshape(-1)
-    dist2 = segment_distances(points, centers, len(radii))[3]
-    return np.sqrt(dist2.min(axis=-2)) - body_radius - radii
-
-
-def capsule_clearance(points, arc_lengths, centers, radii, body_radius: float) -> Clearance:
-    """Clearance of capsule chains to spheres, vectorised.
-
-    Parameters
-    ----------
-    points : array_like, shape (..., n, 3)
-        Backbone polylines, mm.
-    arc_lengths : array_like, shape (n,)
-        Arc length of each polyline point, mm.
-    centers : array_like, shape (K, 3)
-    radii : array_like, shape (K,)
-    body_radius : float
-        Capsule radius (half the outer diameter), mm.
-
-    Returns
-    -------
-    Clearance
-    """
-    points = np.asarray(points, dtype=float)
-    centers = np.asarray(centers, dtype=float).reshape(-1, 3)
-    radii = np.asarray(radii, dtype=float).reshape(-1)
-    arc = np.asarray(arc_lengths, dtype=float)
-    a, ab, t, dist2 = segment_distances(points, centers, len(radii))
-    j = np.argmin(dist2, axis=-2)  # (..., K)
-    d_min = np.sqrt(np.take_along_axis(dist2, j[..., None, :], axis=-2)[..., 0, :])
-    t_min = np.take_along_axis(t, j[..., None, :], axis=-2)[..., 0, :]
-    a_j = np.take_along_axis(a, j[..., None], axis=-2)  # (..., K, 3)
-    ab_j = np.take_along_axis(ab, j[..., None], axis=-2)
-    point = a_j + t_min[..., None] * ab_j
-    s = arc[j] + t_min * (arc[j + 1] - arc[j])
-    return Clearance(d_min - body_radius - radii, point, s)
-
-
-@dataclass
 class Scene:
-    """Obstacles (spheres), the required clearance and optional start/goal.
+    """Obstacles, the required clearance and optional start/goal.
 
     Attributes
     ----------
-    centers : ndarray, shape (K, 3), mm
-    radii : ndarray, shape (K,), mm
+    centers : ndarray, shape (S, 3), mm
+    radii : ndarray, shape (S,), mm
+        The spheres among the obstacles (give them here, or every shape in ``obstacles``).
     clearance : float
         Required gap epsilon between body and obstacle surfaces, mm.
     start, goal : ndarray (3,) or None
@@ -167,6 +80,10 @@ class Scene:
         was generated (:func:`tdcr_planner.planning.certify.certify`, actuation
         linear between rows). For verifying that the scene is feasible only:
         planners must not read it.
+    obstacles : list of Obstacle
+        Every obstacle, in file order (K of them); obstacle indices refer to it.
+    geometry : ObstacleSet
+        The clearance queries of these obstacles.
     """
 
     centers: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
@@ -179,14 +96,23 @@ class Scene:
     name: str = "scene"
     description: str = ""
     source: str = "<scene>"
+    obstacles: list[Obstacle] = field(default_factory=list)
 
     def __post_init__(self) -> None:
-        self.centers = np.asarray(self.centers, dtype=float).reshape(-1, 3)
-        self.radii = np.asarray(self.radii, dtype=float).reshape(-1)
-        if len(self.centers) != len(self.radii):
-            raise ConfigError(f"{self.source}: {len(self.centers)} centers but {len(self.radii)} radii")
-        if np.any(self.radii <= 0) or not np.all(np.isfinite(self.centers)):
+        centers = np.asarray(self.centers, dtype=float).reshape(-1, 3)
+        radii = np.asarray(self.radii, dtype=float).reshape(-1)
+        if len(centers) != len(radii):
+            raise ConfigError(f"{self.source}: {len(centers)} centers but {len(radii)} radii")
+        if np.any(radii <= 0) or not np.all(np.isfinite(centers)):
             raise ConfigError(f"{self.source}: obstacle radii must be > 0 and centers finite")
+        if len(radii) and self.obstacles:
+            raise ConfigError(f"{self.source}: give the obstacles as centers and radii or as obstacles, "
+                              "not both")
+        if len(radii):
+            self.obstacles = [Sphere(c, radius=float(r)) for c, r in zip(centers, radii, strict=True)]
+        self.obstacles = list(self.obstacles)
+        self.geometry = ObstacleSet(self.obstacles)
+        self.centers, self.radii = self.geometry.centers, self.geometry.radii
         for name in ("start", "goal"):
             v = getattr(self, name)
             if v is not None:
@@ -203,18 +129,22 @@ class Scene:
     @property
     def n_obstacles(self) -> int:
         """Number of obstacles K."""
-        return len(self.radii)
+        return len(self.obstacles)
 
     # ------------------------------------------------------------------ files
     @classmethod
     def from_toml(cls, path: str | Path) -> Scene:
         """Load a ``tdcr-scene`` TOML file; invalid content raises ConfigError naming the field."""
         path = Path(path)
-        return cls.from_dict(load_toml(path), where=str(path), name=path.stem)
+        return cls.from_dict(load_toml(path), where=str(path), name=path.stem, base_dir=path.parent)
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any], where: str = "<scene>", name: str = "scene") -> Scene:
-        """Build a scene from the parsed TOML structure (same checks as :meth:`from_toml`)."""
+    def from_dict(cls, data: dict[str, Any], where: str = "<scene>", name: str = "scene",
+                  base_dir: Path | None = None) -> Scene:
+        """Build a scene from the parsed TOML structure (same checks as :meth:`from_toml`).
+
+        Relative mesh files are looked up in ``base_dir`` (default: the working directory).
+        """
         check_header(data, "tdcr-scene", 1, where)
         check_no_unknown(data, _TOP_KEYS, where)
         clearance = take_number(data, "clearance", where, minimum=0.0)
@@ -227,23 +157,12 @@ class Scene:
         obstacles = data.get("obstacle", [])
         if not isinstance(obstacles, list):
             raise ConfigError(f"{where}: obstacle must be an array of tables ([[obstacle]])")
-        centers, radii = [], []
-        for i, ob in enumerate(obstacles):
-            at = f"{where} obstacle[{i}]"
-            if not isinstance(ob, dict):
-                raise ConfigError(f"{at}: must be a table")
-            check_no_unknown(ob, {"type", "center", "radius"}, at)
-            if ob.get("type") != "sphere":
-                raise ConfigError(f"{at}: type must be 'sphere', got {ob.get('type')!r}")
-            if "center" not in ob:
-                raise ConfigError(f"{at}: missing key 'center'")
-            centers.append(take_vector(ob, "center", at, 3))
-            radii.append(take_number(ob, "radius", at, minimum=0.0, strict=True))
+        shapes = [obstacle_from_dict(ob, f"{where} obstacle[{i}]", base_dir) for i, ob in enumerate(obstacles)]
         for key in ("name", "description"):
             if key in data and not isinstance(data[key], str):
                 raise ConfigError(f"{where}: {key} must be a string")
         return cls(
-            centers=np.array(centers).reshape(-1, 3), radii=np.array(radii), clearance=clearance,
+            obstacles=shapes, clearance=clearance,
             start=vectors["start"], goal=vectors["goal"],
             start_configuration=vectors["start_configuration"], certificate_motion=motion,
             name=data.get("name", name), description=data.get("description", ""), source=where,
@@ -272,10 +191,7 @@ class Scene:
                 out[key] = [float(x) for x in v]
         if self.certificate_motion is not None:
             out["certificate_motion"] = [[float(x) for x in row] for row in self.certificate_motion]
-        out["obstacle"] = [
-            {"type": "sphere", "center": [float(x) for x in c], "radius": float(r)}
-            for c, r in zip(self.centers, self.radii, strict=True)
-        ]
+        out["obstacle"] = [ob.to_dict() for ob in self.obstacles]
         return out
 
     def to_toml(self) -> str:
@@ -326,7 +242,7 @@ class Scene:
     # -------------------------------------------------------------- queries
     def clearance_of_points(self, points, arc_lengths, body_radius: float) -> Clearance:
         """Clearance of backbone polylines (..., n, 3) at ``arc_lengths`` (n,)."""
-        return capsule_clearance(points, arc_lengths, self.centers, self.radii, body_radius)
+        return self.geometry.clearance(points, arc_lengths, body_radius)
 
     def clearance_of(self, robot, q, points_per_segment: int = 12) -> Clearance:
         """Whole-body clearance of configurations q (..., 5) to every obstacle.

@@ -58,8 +58,8 @@ from typing import Any
 import numpy as np
 
 from .. import kinematics as kin
+from ..clearance import segment_distances
 from ..errors import InputError
-from ..scene import segment_distances
 
 __all__ = ["Certificate", "certify", "DEFAULT_TOLERANCE_MM", "points_per_segment_for"]
 

@@ -1,0 +1,267 @@
+"""Whole-body clearance of capsule chains to obstacles of any shape.
+
+The body is a chain of capsules of radius ``outer_diameter / 2`` around the
+backbone polyline. Its gap to an obstacle is the smallest gap of its
+capsules (:mod:`tdcr_planner.obstacles` defines it for every shape: the exact
+distance when apart, negative inside). Spheres take a vectorised closed form
+(:func:`capsule_gaps`, :func:`capsule_clearance`); the other shapes are
+measured exactly by coal (:meth:`ObstacleSet.clearance`, ``exact=True``) or,
+for the planner's search, read from a signed-distance grid built once
+(:class:`~tdcr_planner.sdf_grid.SDFGrid`, ``exact=False``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+
+from .obstacles import Obstacle, Sphere
+from .sdf_grid import DEFAULT_RESOLUTION_MM, SDFGrid
+
+__all__ = ["Clearance", "ObstacleSet", "capsule_clearance", "capsule_gaps", "segment_distances", "FLAT_RADIUS_MM"]
+
+#: Radius of the sphere the refiner puts tangent to a non-spherical obstacle at its nearest point
+#: (a locally flat obstacle over the horizon's motions of a few mm), mm.
+FLAT_RADIUS_MM = 1000.0
+
+
+@dataclass
+class Clearance:
+    """Whole-body clearance of a batch of backbones to every obstacle.
+
+    Attributes
+    ----------
+    per_obstacle : ndarray, shape (..., K)
+        Gap between body surface and each obstacle's surface, mm.
+    closest_point : ndarray, shape (..., K, 3)
+        Backbone (centreline) point nearest each obstacle (for a sphere: nearest its centre), mm.
+    closest_arc_length : ndarray, shape (..., K)
+        Arc length of that point from the start of segment 1, mm (use it with
+        ``robot.body_jacobian`` to move the point).
+    normal : ndarray, shape (..., K, 3)
+        Unit direction in which moving that point increases the gap fastest
+        (away from the obstacle; the gap's gradient in the point).
+    """
+
+    per_obstacle: np.ndarray
+    closest_point: np.ndarray
+    closest_arc_length: np.ndarray
+    normal: np.ndarray
+
+    @property
+    def minimum(self) -> np.ndarray:
+        """Smallest gap over obstacles, shape (...); +inf with no obstacle."""
+        if self.per_obstacle.shape[-1] == 0:
+            return np.full(self.per_obstacle.shape[:-1], np.inf)
+        return self.per_obstacle.min(axis=-1)
+
+    @property
+    def nearest_obstacle(self) -> np.ndarray:
+        """Index of the nearest obstacle, shape (...)."""
+        return np.argmin(self.per_obstacle, axis=-1)
+
+
+def segment_distances(points, centers, n_obstacles: int):
+    """Squared distance of every obstacle centre to every polyline segment, and its parameter t.
+
+    Every term of ``|c - a - t ab|^2`` is a dot product with c, so one matrix
+    product per term gives all obstacle-segment pairs at once (BLAS) instead
+    of (..., K, n-1, 3) temporaries. Returns a, ab (..., n-1, 3) and t, dist2
+    (..., n-1, K).
+    """
+    a, b = points[..., :-1, :], points[..., 1:, :]  # (..., n-1, 3)
+    ab = b - a
+    lead = a.shape[:-1]
+
+    def dot_centers(v):  # v . c for every obstacle centre c, (..., n-1, K), as one 2-D product
+        return (v.reshape(-1, 3) @ centers.T).reshape(lead + (n_obstacles,))
+
+    ab2 = np.einsum("...i,...i->...", ab, ab)[..., None]  # (..., n-1, 1)
+    rel_ab = dot_centers(ab) - np.einsum("...i,...i->...", a, ab)[..., None]  # (c - a).ab
+    rel2 = (np.einsum("...i,...i->...", a, a)[..., None] - 2.0 * dot_centers(a)
+            + np.einsum("ki,ki->k", centers, centers))  # |c - a|^2
+    t = np.clip(np.divide(rel_ab, ab2, out=np.zeros_like(rel_ab), where=ab2 > 0), 0.0, 1.0)
+    dist2 = np.maximum(rel2 - 2.0 * t * rel_ab + t * t * ab2, 0.0)
+    return a, ab, t, dist2
+
+
+def capsule_gaps(points, centers, radii, body_radius: float) -> np.ndarray:
+    """Only the gaps of :func:`capsule_clearance`, shape (..., K), mm (no closest points: faster)."""
+    points = np.asarray(points, dtype=float)
+    centers = np.asarray(centers, dtype=float).reshape(-1, 3)
+    radii = np.asarray(radii, dtype=float).reshape(-1)
+    dist2 = segment_distances(points, centers, len(radii))[3]
+    return np.sqrt(dist2.min(axis=-2)) - body_radius - radii
+
+
+def capsule_clearance(points, arc_lengths, centers, radii, body_radius: float) -> Clearance:
+    """Clearance of capsule chains to spheres, vectorised (the sphere fast path).
+
+    Parameters
+    ----------
+    points : array_like, shape (..., n, 3)
+        Backbone polylines, mm.
+    arc_lengths : array_like, shape (n,)
+        Arc length of each polyline point, mm.
+    centers : array_like, shape (K, 3)
+    radii : array_like, shape (K,)
+    body_radius : float
+        Capsule radius (half the outer diameter), mm.
+
+    Returns
+    -------
+    Clearance
+    """
+    points = np.asarray(points, dtype=float)
+    centers = np.asarray(centers, dtype=float).reshape(-1, 3)
+    radii = np.asarray(radii, dtype=float).reshape(-1)
+    arc = np.asarray(arc_lengths, dtype=float)
+    a, ab, t, dist2 = segment_distances(points, centers, len(radii))
+    j = np.argmin(dist2, axis=-2)  # (..., K)
+    d_min = np.sqrt(np.take_along_axis(dist2, j[..., None, :], axis=-2)[..., 0, :])
+    t_min = np.take_along_axis(t, j[..., None, :], axis=-2)[..., 0, :]
+    a_j = np.take_along_axis(a, j[..., None], axis=-2)  # (..., K, 3)
+    ab_j = np.take_along_axis(ab, j[..., None], axis=-2)
+    point = a_j + t_min[..., None] * ab_j
+    s = arc[j] + t_min * (arc[j + 1] - arc[j])
+    away = point - centers
+    normal = away / np.maximum(np.linalg.norm(away, axis=-1, keepdims=True), 1e-12)
+    return Clearance(d_min - body_radius - radii, point, s, normal)
+
+
+class ObstacleSet:
+    """The obstacles of a scene, in order, with the fast and the exact clearance queries.
+
+    Parameters
+    ----------
+    obstacles : sequence of Obstacle
+    resolution_mm : float
+        Spacing of the signed-distance grid of the non-spherical obstacles.
+    """
+
+    def __init__(self, obstacles: Sequence[Obstacle], resolution_mm: float = DEFAULT_RESOLUTION_MM):
+        self.obstacles = list(obstacles)
+        self.resolution_mm = float(resolution_mm)
+        is_sphere = np.array([isinstance(o, Sphere) for o in self.obstacles], dtype=bool)
+        self.sphere_index = np.flatnonzero(is_sphere)
+        self.other_index = np.flatnonzero(~is_sphere)
+        spheres = [self.obstacles[i] for i in self.sphere_index]
+        self.centers = np.array([o.position for o in spheres]).reshape(-1, 3)
+        self.radii = np.array([o.radius for o in spheres], dtype=float)
+
+    def __len__(self) -> int:
+        return len(self.obstacles)
+
+    @property
+    def all_spheres(self) -> bool:
+        """Whether every obstacle is a sphere (then everything takes the closed form)."""
+        return len(self.other_index) == 0
+
+    @cached_property
+    def grid(self) -> SDFGrid | None:
+        """The signed-distance grid of the non-spherical obstacles (built on first use), or None."""
+        if self.all_spheres:
+            return None
+        return SDFGrid([self.obstacles[i] for i in self.other_index], self.resolution_mm)
+
+    @property
+    def local_radii(self) -> np.ndarray:
+        """Per obstacle (K,): its radius for a sphere, :data:`FLAT_RADIUS_MM` otherwise, mm."""
+        out = np.full(len(self), FLAT_RADIUS_MM)
+        out[self.sphere_index] = self.radii
+        return out
+
+    def point_gaps(self, points: np.ndarray) -> np.ndarray:
+        """Exact signed distance of points (..., 3) to every obstacle, shape (..., K), mm."""
+        p = np.asarray(points, float)
+        return np.stack([o.sdf(p) for o in self.obstacles], axis=-1) if self.obstacles \
+            else np.zeros(p.shape[:-1] + (0,))
+
+    def gaps(self, points: np.ndarray, body_radius: float, exact: bool = True) -> np.ndarray:
+        """Gap of capsule chains around polylines (..., n, 3) to every obstacle, shape (..., K), mm.
+
+        ``exact=False`` reads the non-spherical obstacles from :attr:`grid`,
+        sampled along each chord at most two grid spacings apart: within
+        the grid's error bound at the samples (and Lipschitz between them),
+        for the search only.
+        """
+        points = np.asarray(points, float)
+        out = np.empty(points.shape[:-2] + (len(self),))
+        if len(self.sphere_index):
+            out[..., self.sphere_index] = capsule_gaps(points, self.centers, self.radii, body_radius)
+        if self.all_spheres:
+            return out
+        if exact:
+            out[..., self.other_index] = self.clearance_of_others(points, None, body_radius)[0]
+            return out
+        grid = self.grid
+        a, b = points[..., :-1, :], points[..., 1:, :]
+        longest = float(np.sqrt(np.max(np.einsum("...i,...i->...", b - a, b - a)))) if a.size else 0.0
+        m = max(1, int(np.ceil(longest / (2.0 * grid.h))))
+        frac = np.arange(m) / m
+        sub = (a[..., None, :] + frac[:, None] * (b - a)[..., None, :]).reshape(points.shape[:-2] + (-1, 3))
+        sub = np.concatenate([sub, points[..., -1:, :]], axis=-2)
+        value, label = grid.query(sub)
+        for j, k in enumerate(self.other_index):
+            out[..., k] = np.where(label == j, value, np.inf).min(axis=-1) - body_radius
+        return out
+
+    def clearance_of_others(self, points: np.ndarray, arc_lengths: np.ndarray | None,
+                            body_radius: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Exact (coal) gaps, nearest backbone points, their arc lengths and normals, non-spheres only.
+
+        Shapes (..., K'), (..., K', 3), (..., K') (NaN without ``arc_lengths``), (..., K', 3).
+        """
+        points = np.asarray(points, float)
+        lead = points.shape[:-2]
+        a = points[..., :-1, :].reshape(-1, 3)
+        b = points[..., 1:, :].reshape(-1, 3)
+        n_chords = points.shape[-2] - 1
+        k_other = len(self.other_index)
+        gap = np.empty(lead + (k_other,))
+        point = np.empty(lead + (k_other, 3))
+        arc = np.full(lead + (k_other,), np.nan)
+        normal = np.empty(lead + (k_other, 3))
+        for j, k in enumerate(self.other_index):
+            sd, on_axis, nrm = self.obstacles[k].axis_distances(a, b)
+            sd = sd.reshape(lead + (n_chords,))
+            c = np.argmin(sd, axis=-1)
+            gap[..., j] = np.take_along_axis(sd, c[..., None], axis=-1)[..., 0] - body_radius
+            on_axis = on_axis.reshape(lead + (n_chords, 3))
+            point[..., j, :] = np.take_along_axis(on_axis, c[..., None, None], axis=-2)[..., 0, :]
+            normal[..., j, :] = np.take_along_axis(nrm.reshape(lead + (n_chords, 3)), c[..., None, None],
+                                                   axis=-2)[..., 0, :]
+            if arc_lengths is not None:
+                s = np.asarray(arc_lengths, float)
+                pa = np.take_along_axis(points[..., :-1, :], c[..., None, None], axis=-2)[..., 0, :]
+                ds = s[c + 1] - s[c]
+                chord = np.take_along_axis(np.linalg.norm(np.diff(points, axis=-2), axis=-1), c[..., None],
+                                           axis=-1)[..., 0]
+                frac = np.linalg.norm(point[..., j, :] - pa, axis=-1) / np.maximum(chord, 1e-12)
+                arc[..., j] = s[c] + np.clip(frac, 0.0, 1.0) * ds
+        return gap, point, arc, normal
+
+    def clearance(self, points: np.ndarray, arc_lengths: np.ndarray, body_radius: float) -> Clearance:
+        """Exact clearance of backbone polylines (..., n, 3) at ``arc_lengths`` (n,) to every obstacle."""
+        points = np.asarray(points, float)
+        lead = points.shape[:-2]
+        if self.all_spheres:
+            return capsule_clearance(points, arc_lengths, self.centers, self.radii, body_radius)
+        K = len(self)
+        out = Clearance(np.empty(lead + (K,)), np.empty(lead + (K, 3)), np.empty(lead + (K,)),
+                        np.empty(lead + (K, 3)))
+        if len(self.sphere_index):
+            c, si = capsule_clearance(points, arc_lengths, self.centers, self.radii, body_radius), self.sphere_index
+            out.per_obstacle[..., si] = c.per_obstacle
+            out.closest_point[..., si, :] = c.closest_point
+            out.closest_arc_length[..., si] = c.closest_arc_length
+            out.normal[..., si, :] = c.normal
+        gap, point, arc, normal = self.clearance_of_others(points, arc_lengths, body_radius)
+        out.per_obstacle[..., self.other_index] = gap
+        out.closest_point[..., self.other_index, :] = point
+        out.closest_arc_length[..., self.other_index] = arc
+        out.normal[..., self.other_index, :] = normal
+        return out

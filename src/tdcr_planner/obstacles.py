@@ -1,0 +1,454 @@
+"""Obstacle shapes (sphere, box, cylinder, capsule, triangle mesh): file fields, poses, exact distances.
+
+Every shape has a pose: ``position`` (mm) and a rotation matrix ``R`` taking
+the shape's local frame to the scene frame (a point ``x_local`` is at
+``position + R @ x_local``). Boxes are centred at the position with full edge
+lengths ``size``; cylinders and capsules lie along their local z axis,
+centred at the position (``length`` is a cylinder's full length and the
+distance between a capsule's hemisphere centres); mesh vertices are given in
+the local frame (times ``scale``).
+
+The gap of one body capsule (axis segment a-b, radius r) to an obstacle O is
+``sd(axis, O) - r``: the signed distance of the axis segment to O minus the
+body radius. It is the exact capsule-to-obstacle distance when they are
+apart and negative exactly when they intersect:
+
+* for the convex primitives, ``sd`` is coal's signed distance (GJK/EPA):
+  inside, minus the penetration depth of the segment (the shortest
+  translation that separates it from O); for a sphere this is
+  ``|c - p| - R`` with p the axis point nearest the centre, so the
+  vectorised sphere formula of :mod:`tdcr_planner.scene` is the same number;
+* for a (closed, watertight) mesh, ``sd`` is coal's distance from the axis to
+  the triangles, negated when the axis lies inside the solid (generalised
+  winding number) and 0 while it crosses the surface.
+
+Both are 1-Lipschitz in the body: moving every axis point by at most delta
+changes the gap by at most delta (the certificate's bound rests on it).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+from typing import Any
+
+import coal
+import numpy as np
+import trimesh
+from scipy.spatial.transform import Rotation
+
+from ._toml import check_no_unknown, take_number, take_vector
+from .errors import ConfigError
+
+__all__ = ["Obstacle", "Sphere", "Box", "Cylinder", "Capsule", "Mesh", "SHAPE_TYPES", "obstacle_from_dict",
+           "winding_number", "PoseError"]
+
+#: The ``type`` values of ``[[obstacle]]`` tables.
+SHAPE_TYPES = ("sphere", "box", "cylinder", "capsule", "mesh")
+_POSE_KEYS = {"type", "position", "rotation", "rpy_deg"}
+_MESH_SUFFIXES = (".stl", ".obj", ".ply")
+
+
+class PoseError(ConfigError):
+    """An obstacle's pose fields are invalid."""
+
+
+@dataclass(frozen=True, eq=False)
+class Obstacle:
+    """Base of the shapes: a pose, a coal geometry and the queries every shape answers.
+
+    Attributes
+    ----------
+    position : ndarray (3,)
+        Origin of the shape's local frame in the scene frame, mm.
+    rotation : ndarray (3, 3)
+        Rotation matrix from the local frame to the scene frame.
+    """
+
+    position: np.ndarray
+    rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
+
+    kind = "obstacle"
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "position", np.asarray(self.position, float).reshape(3))
+        object.__setattr__(self, "rotation", np.asarray(self.rotation, float).reshape(3, 3))
+
+    # ---- what each shape provides
+    def _geometry(self) -> coal.CollisionGeometry:
+        raise NotImplementedError
+
+    def local_sdf(self, p: np.ndarray) -> np.ndarray:
+        """Exact signed distance of local-frame points (..., 3) to the shape, mm (negative inside)."""
+        raise NotImplementedError
+
+    def _fields(self) -> dict[str, Any]:
+        raise NotImplementedError
+
+    def local_surface(self) -> trimesh.Trimesh:
+        """A triangle mesh of the surface in the local frame (for pictures)."""
+        raise NotImplementedError
+
+    # ---- shared
+    @cached_property
+    def geometry(self) -> coal.CollisionGeometry:
+        """The coal collision geometry (local frame)."""
+        return self._geometry()
+
+    @cached_property
+    def transform(self) -> coal.Transform3s:
+        """The pose as a coal transform."""
+        return coal.Transform3s(self.rotation, self.position)
+
+    def sdf(self, points: np.ndarray) -> np.ndarray:
+        """Signed distance of scene-frame points (..., 3) to the shape, mm (negative inside)."""
+        return self.local_sdf((np.asarray(points, float) - self.position) @ self.rotation)
+
+    def surface(self) -> trimesh.Trimesh:
+        """The surface mesh in the scene frame."""
+        mesh = self.local_surface().copy()
+        mesh.vertices = mesh.vertices @ self.rotation.T + self.position
+        return mesh
+
+    @cached_property
+    def bounds(self) -> np.ndarray:
+        """Axis-aligned bounding box in the scene frame, shape (2, 3) (min, max), mm."""
+        v = self.surface().vertices
+        lo, hi = v.min(axis=0), v.max(axis=0)
+        # The tessellation of curved shapes lies inside them: pad by its worst chord error.
+        pad = self._tessellation_pad()
+        return np.stack([lo - pad, hi + pad])
+
+    def _tessellation_pad(self) -> float:
+        return 0.0
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``[[obstacle]]`` table of this shape (what scene and plan files store)."""
+        out: dict[str, Any] = {"type": self.kind, "position": [float(x) for x in self.position]}
+        if not np.allclose(self.rotation, np.eye(3), rtol=0.0, atol=0.0):
+            w, x, y, z = _quaternion_wxyz(self.rotation)
+            out["rotation"] = [w, x, y, z]
+        out.update(self._fields())
+        return out
+
+    def axis_distances(self, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Exact signed distance of axis segments a-b (m, 3) to the shape, through coal.
+
+        Returns ``sd`` (m,) mm, the nearest axis points (m, 3) and the unit
+        normals (m, 3) along which moving the axis point increases ``sd``.
+        """
+        a = np.asarray(a, float).reshape(-1, 3)
+        b = np.asarray(b, float).reshape(-1, 3)
+        sd = np.empty(len(a))
+        on_axis = np.empty((len(a), 3))
+        normal = np.empty((len(a), 3))
+        req = coal.DistanceRequest()
+        req.enable_signed_distance = True
+        geom, tf = self.geometry, self.transform
+        for i in range(len(a)):
+            seg, seg_tf = _axis_segment(a[i], b[i])
+            res = coal.DistanceResult()
+            sd[i] = coal.distance(geom, tf, seg, seg_tf, req, res)
+            on_axis[i] = res.getNearestPoint2()
+            normal[i] = res.normal  # from the obstacle towards the axis
+        self._sign_fix(a, sd, normal)
+        return sd, on_axis, normal
+
+    def _sign_fix(self, a: np.ndarray, sd: np.ndarray, normal: np.ndarray) -> None:
+        """Convex primitives: coal's signed distance is already the one we define."""
+
+
+def _axis_segment(a: np.ndarray, b: np.ndarray) -> tuple[coal.Capsule, coal.Transform3s]:
+    """A radius-0 coal capsule from a to b (coal's capsules lie along their local z, centred)."""
+    ab = b - a
+    length = float(np.linalg.norm(ab))
+    rot = np.eye(3)
+    if length > 0:
+        z = ab / length
+        rot = _frame_with_z(z)
+    return coal.Capsule(0.0, length), coal.Transform3s(rot, 0.5 * (a + b))
+
+
+def _frame_with_z(z: np.ndarray) -> np.ndarray:
+    """A rotation matrix whose third column is the unit vector z."""
+    helper = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = np.cross(helper, z)
+    x /= np.linalg.norm(x)
+    return np.column_stack([x, np.cross(z, x), z])
+
+
+def _quaternion_wxyz(rotation: np.ndarray) -> list[float]:
+    x, y, z, w = Rotation.from_matrix(rotation).as_quat()
+    return [float(w), float(x), float(y), float(z)]
+
+
+@dataclass(frozen=True, eq=False)
+class Sphere(Obstacle):
+    """A ball of ``radius`` mm centred at ``position``."""
+
+    radius: float = 1.0
+    kind = "sphere"
+
+    def _geometry(self) -> coal.CollisionGeometry:
+        return coal.Sphere(self.radius)
+
+    def local_sdf(self, p: np.ndarray) -> np.ndarray:
+        return np.linalg.norm(p, axis=-1) - self.radius
+
+    def _fields(self) -> dict[str, Any]:
+        return {"radius": float(self.radius)}
+
+    def to_dict(self) -> dict[str, Any]:
+        # Version-1 spelling: a sphere has a centre, no rotation.
+        return {"type": "sphere", "center": [float(x) for x in self.position], "radius": float(self.radius)}
+
+    def local_surface(self) -> trimesh.Trimesh:
+        return trimesh.creation.icosphere(subdivisions=3, radius=self.radius)
+
+    def _tessellation_pad(self) -> float:
+        return 0.02 * self.radius
+
+
+@dataclass(frozen=True, eq=False)
+class Box(Obstacle):
+    """A box with full edge lengths ``size`` (3,) mm along its local axes, centred at ``position``."""
+
+    size: np.ndarray = field(default_factory=lambda: np.ones(3))
+    kind = "box"
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        object.__setattr__(self, "size", np.asarray(self.size, float).reshape(3))
+
+    def _geometry(self) -> coal.CollisionGeometry:
+        return coal.Box(*self.size)
+
+    def local_sdf(self, p: np.ndarray) -> np.ndarray:
+        q = np.abs(p) - 0.5 * self.size
+        return np.linalg.norm(np.maximum(q, 0.0), axis=-1) + np.minimum(q.max(axis=-1), 0.0)
+
+    def _fields(self) -> dict[str, Any]:
+        return {"size": [float(x) for x in self.size]}
+
+    def local_surface(self) -> trimesh.Trimesh:
+        return trimesh.creation.box(extents=self.size)
+
+
+@dataclass(frozen=True, eq=False)
+class Cylinder(Obstacle):
+    """A solid cylinder of ``radius`` and full ``length`` mm along its local z, centred at ``position``."""
+
+    radius: float = 1.0
+    length: float = 1.0
+    kind = "cylinder"
+
+    def _geometry(self) -> coal.CollisionGeometry:
+        return coal.Cylinder(self.radius, self.length)
+
+    def local_sdf(self, p: np.ndarray) -> np.ndarray:
+        d = np.stack([np.hypot(p[..., 0], p[..., 1]) - self.radius, np.abs(p[..., 2]) - 0.5 * self.length], -1)
+        return np.linalg.norm(np.maximum(d, 0.0), axis=-1) + np.minimum(d.max(axis=-1), 0.0)
+
+    def _fields(self) -> dict[str, Any]:
+        return {"radius": float(self.radius), "length": float(self.length)}
+
+    def local_surface(self) -> trimesh.Trimesh:
+        return trimesh.creation.cylinder(radius=self.radius, height=self.length, sections=48)
+
+    def _tessellation_pad(self) -> float:
+        return self.radius * (1.0 - math.cos(math.pi / 48))
+
+
+@dataclass(frozen=True, eq=False)
+class Capsule(Obstacle):
+    """A capsule: hemisphere centres ``length`` mm apart on the local z axis, ``radius`` mm, centred."""
+
+    radius: float = 1.0
+    length: float = 0.0
+    kind = "capsule"
+
+    def _geometry(self) -> coal.CollisionGeometry:
+        return coal.Capsule(self.radius, self.length)
+
+    def local_sdf(self, p: np.ndarray) -> np.ndarray:
+        h = 0.5 * self.length
+        axis = np.zeros_like(p)
+        axis[..., 2] = np.clip(p[..., 2], -h, h)
+        return np.linalg.norm(p - axis, axis=-1) - self.radius
+
+    def _fields(self) -> dict[str, Any]:
+        return {"radius": float(self.radius), "length": float(self.length)}
+
+    def local_surface(self) -> trimesh.Trimesh:
+        return trimesh.creation.capsule(height=self.length, radius=self.radius, count=[32, 32])
+
+    def _tessellation_pad(self) -> float:
+        return self.radius * (1.0 - math.cos(math.pi / 32))
+
+
+@dataclass(frozen=True, eq=False)
+class Mesh(Obstacle):
+    """A closed triangle mesh (the solid it bounds), vertices (V, 3) in the local frame, mm.
+
+    ``file`` and ``scale`` are what the scene file said (kept to write it back).
+    """
+
+    vertices: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    faces: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), dtype=np.int64))
+    file: str = ""
+    scale: float = 1.0
+    kind = "mesh"
+
+    def _geometry(self) -> coal.CollisionGeometry:
+        bvh = coal.BVHModelOBBRSS()
+        bvh.beginModel(len(self.faces), len(self.vertices))
+        bvh.addVertices(np.asarray(self.vertices, float))
+        bvh.addTriangles(np.asarray(self.faces, np.int64))
+        bvh.endModel()
+        return bvh
+
+    def local_surface(self) -> trimesh.Trimesh:
+        return trimesh.Trimesh(self.vertices, self.faces, process=False)
+
+    @cached_property
+    def _local_triangles(self) -> np.ndarray:
+        return np.asarray(self.vertices, float)[np.asarray(self.faces)]
+
+    def local_sdf(self, p: np.ndarray) -> np.ndarray:
+        """Exact signed distance through coal (one query a point: use :mod:`.sdf_grid` for many)."""
+        p = np.asarray(p, float)
+        flat = p.reshape(-1, 3)
+        req = coal.DistanceRequest()
+        point, geom = coal.Sphere(0.0), self.geometry
+        identity = coal.Transform3s()
+        d = np.array([coal.distance(geom, identity, point, coal.Transform3s(np.eye(3), x), req,
+                                    coal.DistanceResult()) for x in flat])
+        d = np.maximum(d, 0.0)
+        inside = winding_number(flat, self._local_triangles) > 0.5
+        return np.where(inside, -d, d).reshape(p.shape[:-1])
+
+    def _sign_fix(self, a: np.ndarray, sd: np.ndarray, normal: np.ndarray) -> None:
+        # Coal measures to the triangles: an axis inside the solid is away from every triangle
+        # and would read as outside. The axis start decides, when the axis touches no triangle.
+        np.maximum(sd, 0.0, out=sd)
+        apart = sd > 0
+        if apart.any():
+            local = (a[apart] - self.position) @ self.rotation
+            inside = winding_number(local, self._local_triangles) > 0.5
+            idx = np.flatnonzero(apart)[inside]
+            sd[idx] *= -1.0
+            normal[idx] *= -1.0
+
+    def _fields(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"file": self.file}
+        if self.scale != 1.0:
+            out["scale"] = float(self.scale)
+        return out
+
+
+def winding_number(points: np.ndarray, triangles: np.ndarray, chunk: int = 250_000) -> np.ndarray:
+    """Generalised winding number of points (m, 3) in a closed triangle mesh (F, 3, 3), shape (m,).
+
+    About +-1 inside (the sign is the faces' orientation), 0 outside
+    (Jacobson et al. 2013: the solid angles of the triangles, summed, over 4 pi).
+    """
+    points = np.asarray(points, float).reshape(-1, 3)
+    out = np.empty(len(points))
+    step = max(1, chunk // max(len(triangles), 1))
+    for lo in range(0, len(points), step):
+        rel = triangles[None, :, :, :] - points[lo:lo + step, None, None, :]  # (m, F, 3, 3)
+        a, b, c = rel[..., 0, :], rel[..., 1, :], rel[..., 2, :]
+        la, lb, lc = (np.linalg.norm(v, axis=-1) for v in (a, b, c))
+        det = np.einsum("...i,...i->...", a, np.cross(b, c))
+        den = (la * lb * lc + np.einsum("...i,...i->...", a, b) * lc
+               + np.einsum("...i,...i->...", b, c) * la + np.einsum("...i,...i->...", c, a) * lb)
+        out[lo:lo + step] = np.abs(np.arctan2(det, den).sum(axis=-1) / (2.0 * np.pi))
+    return out
+
+
+# ------------------------------------------------------------------------------------------- files
+def _take_pose(ob: dict[str, Any], at: str) -> tuple[np.ndarray, np.ndarray]:
+    position = np.array(take_vector(ob, "position", at, 3)) if "position" in ob else np.zeros(3)
+    if "rotation" in ob and "rpy_deg" in ob:
+        raise PoseError(f"{at}: give rotation or rpy_deg, not both")
+    if "rotation" in ob:
+        w, x, y, z = take_vector(ob, "rotation", at, 4)
+        norm = math.sqrt(w * w + x * x + y * y + z * z)
+        if abs(norm - 1.0) > 1e-6:
+            raise PoseError(f"{at}: rotation must be a unit quaternion [w, x, y, z], got norm {norm:.6g}")
+        return position, Rotation.from_quat([x, y, z, w]).as_matrix()
+    if "rpy_deg" in ob:
+        # Roll about x, then pitch about y, then yaw about z, all about the scene's fixed axes (URDF).
+        return position, Rotation.from_euler("xyz", take_vector(ob, "rpy_deg", at, 3), degrees=True).as_matrix()
+    return position, np.eye(3)
+
+
+def obstacle_from_dict(ob: Any, at: str, base_dir: Path | None = None) -> Obstacle:
+    """One ``[[obstacle]]`` table as a shape; ConfigError naming ``at`` and the field when it is invalid.
+
+    ``base_dir`` is where relative mesh ``file`` paths start (the scene file's folder).
+    """
+    if not isinstance(ob, dict):
+        raise ConfigError(f"{at}: must be a table")
+    kind = ob.get("type")
+    if kind not in SHAPE_TYPES:
+        raise ConfigError(f"{at}: type must be one of {', '.join(map(repr, SHAPE_TYPES))}, got {kind!r}")
+    if kind == "sphere":
+        check_no_unknown(ob, {"type", "center", "position", "radius"}, at)
+        if "center" in ob and "position" in ob:
+            raise ConfigError(f"{at}: give center or position, not both")
+        if "center" not in ob and "position" not in ob:
+            raise ConfigError(f"{at}: missing key 'center'")
+        key = "center" if "center" in ob else "position"
+        return Sphere(np.array(take_vector(ob, key, at, 3)), radius=take_number(ob, "radius", at, minimum=0.0,
+                                                                                  strict=True))
+    if kind == "box":
+        check_no_unknown(ob, _POSE_KEYS | {"size"}, at)
+        position, rotation = _take_pose(ob, at)
+        if "size" not in ob:
+            raise ConfigError(f"{at}: missing key 'size'")
+        size = np.array(take_vector(ob, "size", at, 3))
+        if np.any(size <= 0):
+            raise ConfigError(f"{at}: size = {size.tolist()} is out of range (every edge must be > 0)")
+        return Box(position, rotation, size=size)
+    if kind in ("cylinder", "capsule"):
+        check_no_unknown(ob, _POSE_KEYS | {"radius", "length"}, at)
+        position, rotation = _take_pose(ob, at)
+        radius = take_number(ob, "radius", at, minimum=0.0, strict=True)
+        length = take_number(ob, "length", at, minimum=0.0, strict=(kind == "cylinder"))
+        cls = Cylinder if kind == "cylinder" else Capsule
+        return cls(position, rotation, radius=radius, length=length)
+    check_no_unknown(ob, _POSE_KEYS | {"file", "scale"}, at)
+    position, rotation = _take_pose(ob, at)
+    return _load_mesh(ob, at, base_dir, position, rotation)
+
+
+def _load_mesh(ob: dict[str, Any], at: str, base_dir: Path | None, position: np.ndarray,
+               rotation: np.ndarray) -> Mesh:
+    if not isinstance(ob.get("file"), str) or not ob["file"]:
+        raise ConfigError(f"{at}: file must be the path of an STL, OBJ or PLY mesh, got {ob.get('file')!r}")
+    scale = take_number(ob, "scale", at, minimum=0.0, strict=True, default=1.0)
+    path = Path(ob["file"])
+    if not path.is_absolute() and base_dir is not None:
+        path = base_dir / path
+    where = f"{at} file {str(path)!r}"
+    if path.suffix.lower() not in _MESH_SUFFIXES:
+        raise ConfigError(f"{where}: must be .stl, .obj or .ply, got {path.suffix or 'no suffix'!r}")
+    if not path.is_file():
+        raise ConfigError(f"{where}: file not found")
+    try:
+        mesh = trimesh.load_mesh(path, force="mesh")
+    except Exception as exc:  # trimesh raises many kinds for a broken file; each is a bad input here
+        raise ConfigError(f"{where}: cannot be read as a mesh ({type(exc).__name__}: {exc})") from None
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+        raise ConfigError(f"{where}: the mesh is empty (no triangles)")
+    if not np.all(np.isfinite(mesh.vertices)):
+        raise ConfigError(f"{where}: the mesh has non-finite vertices")
+    mesh.merge_vertices()
+    if not mesh.is_watertight or not mesh.is_winding_consistent:
+        raise ConfigError(f"{where}: the mesh is not a closed manifold surface (watertight with consistent "
+                          "winding); obstacles are solids, so their surface must close")
+    return Mesh(position, rotation, vertices=np.asarray(mesh.vertices, float) * scale,
+                faces=np.asarray(mesh.faces, np.int64), file=str(path.resolve()), scale=scale)
