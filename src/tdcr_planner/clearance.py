@@ -184,9 +184,10 @@ class ObstacleSet:
         """Gap of capsule chains around polylines (..., n, 3) to every obstacle, shape (..., K), mm.
 
         ``exact=False`` reads the non-spherical obstacles from :attr:`grid`,
-        sampled along each chord at most two grid spacings apart: within
-        the grid's error bound at the samples (and Lipschitz between them),
-        for the search only.
+        sampled along each chord at most two grid spacings apart, as the
+        grid's value minus its error bound: at most the true gap at the
+        samples and within twice the bound of it (between samples it may be
+        more by half their spacing), for the search only.
         """
         points = np.asarray(points, float)
         out = np.empty(points.shape[:-2] + (len(self),))
@@ -205,9 +206,34 @@ class ObstacleSet:
         sub = (a[..., None, :] + frac[:, None] * (b - a)[..., None, :]).reshape(points.shape[:-2] + (-1, 3))
         sub = np.concatenate([sub, points[..., -1:, :]], axis=-2)
         value, label = grid.query(sub)
+        # The grid's lower bound at the samples: a search that keeps it clear keeps the truth clear
+        # there, so that its plans pass the exact certificate as often as on spheres.
+        value = value - grid.error_bound_mm
         for j, k in enumerate(self.other_index):
             out[..., k] = np.where(label == j, value, np.inf).min(axis=-1) - body_radius
         return out
+
+    def grid_chord_bounds(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Grid bounds of the non-spheres' axis signed distance to each chord of polylines (..., n, 3).
+
+        Returns ``lower`` (..., n-1), a proven lower bound of ``min_k sd(chord, O_k)``
+        *where it is >= 0* (every chord point is within half the chord of an end and the grid's
+        signed distance is 1-Lipschitz; a negative value proves nothing about coal's penetration
+        depth), the grid's nearest obstacle (..., n-1) as an index into :attr:`obstacles`, and an
+        estimate (..., n-1) of that distance (the smaller end value).
+        """
+        grid = self.grid
+        value, label = grid.query(points)
+        lb = grid.lower_bound(points)
+        half = 0.5 * np.linalg.norm(np.diff(points, axis=-2), axis=-1)
+        lower = np.minimum(lb[..., :-1], lb[..., 1:]) - half
+        first = value[..., :-1] <= value[..., 1:]
+        nearest = self.other_index[np.where(first, label[..., :-1], label[..., 1:])]
+        return lower, nearest, np.minimum(value[..., :-1], value[..., 1:])
+
+    def exact_axis_distances(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Coal's signed distance of axis segments a-b (m, 3) to each non-sphere, shape (m, K'), mm."""
+        return np.stack([self.obstacles[k].axis_distances(a, b)[0] for k in self.other_index], axis=-1)
 
     def clearance_of_others(self, points: np.ndarray, arc_lengths: np.ndarray | None,
                             body_radius: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

@@ -49,6 +49,8 @@ __all__ = ["Obstacle", "Sphere", "Box", "Cylinder", "Capsule", "Mesh", "SHAPE_TY
 SHAPE_TYPES = ("sphere", "box", "cylinder", "capsule", "mesh")
 _POSE_KEYS = {"type", "position", "rotation", "rpy_deg"}
 _MESH_SUFFIXES = (".stl", ".obj", ".ply")
+#: Spacing of the grid a mesh decides inside/outside with away from its surface, mm.
+_SIGN_GRID_MM = 2.0
 
 
 class PoseError(ConfigError):
@@ -147,8 +149,10 @@ class Obstacle:
         req = coal.DistanceRequest()
         req.enable_signed_distance = True
         geom, tf = self.geometry, self.transform
+        length, frame = _segment_frames(a, b)
+        centre = 0.5 * (a + b)
         for i in range(len(a)):
-            seg, seg_tf = _axis_segment(a[i], b[i])
+            seg, seg_tf = coal.Capsule(0.0, length[i]), coal.Transform3s(frame[i], centre[i])
             res = coal.DistanceResult()
             sd[i] = coal.distance(geom, tf, seg, seg_tf, req, res)
             on_axis[i] = res.getNearestPoint2()
@@ -160,23 +164,16 @@ class Obstacle:
         """Convex primitives: coal's signed distance is already the one we define."""
 
 
-def _axis_segment(a: np.ndarray, b: np.ndarray) -> tuple[coal.Capsule, coal.Transform3s]:
-    """A radius-0 coal capsule from a to b (coal's capsules lie along their local z, centred)."""
+def _segment_frames(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Lengths (m,) and rotations (m, 3, 3) whose z axis runs from a to b (m, 3), for coal's capsules
+    (which lie along their local z, centred); a zero-length segment gets any frame."""
     ab = b - a
-    length = float(np.linalg.norm(ab))
-    rot = np.eye(3)
-    if length > 0:
-        z = ab / length
-        rot = _frame_with_z(z)
-    return coal.Capsule(0.0, length), coal.Transform3s(rot, 0.5 * (a + b))
-
-
-def _frame_with_z(z: np.ndarray) -> np.ndarray:
-    """A rotation matrix whose third column is the unit vector z."""
-    helper = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    length = np.linalg.norm(ab, axis=-1)
+    z = np.where(length[:, None] > 0, ab / np.maximum(length, 1e-300)[:, None], [0.0, 0.0, 1.0])
+    helper = np.where(np.abs(z[:, :1]) < 0.9, [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
     x = np.cross(helper, z)
-    x /= np.linalg.norm(x)
-    return np.column_stack([x, np.cross(z, x), z])
+    x /= np.linalg.norm(x, axis=-1, keepdims=True)
+    return length, np.stack([x, np.cross(z, x), z], axis=-1)
 
 
 def _quaternion_wxyz(rotation: np.ndarray) -> list[float]:
@@ -326,18 +323,38 @@ class Mesh(Obstacle):
         d = np.array([coal.distance(geom, identity, point, coal.Transform3s(np.eye(3), x), req,
                                     coal.DistanceResult()) for x in flat])
         d = np.maximum(d, 0.0)
-        inside = winding_number(flat, self._local_triangles) > 0.5
+        inside = self.inside(flat @ self.rotation.T + self.position)
         return np.where(inside, -d, d).reshape(p.shape[:-1])
+
+    @cached_property
+    def _sign_grid(self):  # noqa: ANN202 (an SDFGrid; sdf_grid imports this module)
+        from .sdf_grid import SDFGrid
+
+        return SDFGrid([self], resolution_mm=_SIGN_GRID_MM, band_mm=2 * _SIGN_GRID_MM)
+
+    def inside(self, points: np.ndarray) -> np.ndarray:
+        """Whether scene-frame points (m, 3) lie inside the solid, shape (m,).
+
+        The mesh's own signed-distance grid decides where its value is farther from 0 than its
+        error bound; the winding number decides the rest (near the surface).
+        """
+        points = np.asarray(points, float).reshape(-1, 3)
+        grid = self._sign_grid
+        value, _ = grid.query(points)
+        out = value < 0
+        unsure = np.abs(value) <= grid.error_bound_mm
+        if unsure.any():
+            local = (points[unsure] - self.position) @ self.rotation
+            out[unsure] = winding_number(local, self._local_triangles) > 0.5
+        return out
 
     def _sign_fix(self, a: np.ndarray, sd: np.ndarray, normal: np.ndarray) -> None:
         # Coal measures to the triangles: an axis inside the solid is away from every triangle
         # and would read as outside. The axis start decides, when the axis touches no triangle.
         np.maximum(sd, 0.0, out=sd)
-        apart = sd > 0
-        if apart.any():
-            local = (a[apart] - self.position) @ self.rotation
-            inside = winding_number(local, self._local_triangles) > 0.5
-            idx = np.flatnonzero(apart)[inside]
+        apart = np.flatnonzero(sd > 0)
+        if len(apart):
+            idx = apart[self.inside(a[apart])]
             sd[idx] *= -1.0
             normal[idx] *= -1.0
 
@@ -348,23 +365,29 @@ class Mesh(Obstacle):
         return out
 
 
-def winding_number(points: np.ndarray, triangles: np.ndarray, chunk: int = 250_000) -> np.ndarray:
+def winding_number(points: np.ndarray, triangles: np.ndarray, chunk: int = 4_000_000) -> np.ndarray:
     """Generalised winding number of points (m, 3) in a closed triangle mesh (F, 3, 3), shape (m,).
 
-    About +-1 inside (the sign is the faces' orientation), 0 outside
-    (Jacobson et al. 2013: the solid angles of the triangles, summed, over 4 pi).
+    About 1 inside, 0 outside, whichever way the faces are oriented (Jacobson et al. 2013: the
+    triangles' solid angles, summed, over 4 pi, by Van Oosterom and Strackee's formula). Every term
+    of it is affine or quadratic in the point, so each is one matrix product over all triangles.
     """
     points = np.asarray(points, float).reshape(-1, 3)
+    A, B, C = triangles[:, 0], triangles[:, 1], triangles[:, 2]
+    normal2 = np.cross(B, C) + np.cross(C, A) + np.cross(A, B)  # det(A-p, B-p, C-p) = D0 - p.normal2
+    d0 = np.einsum("fi,fi->f", A, np.cross(B, C))
     out = np.empty(len(points))
     step = max(1, chunk // max(len(triangles), 1))
     for lo in range(0, len(points), step):
-        rel = triangles[None, :, :, :] - points[lo:lo + step, None, None, :]  # (m, F, 3, 3)
-        a, b, c = rel[..., 0, :], rel[..., 1, :], rel[..., 2, :]
-        la, lb, lc = (np.linalg.norm(v, axis=-1) for v in (a, b, c))
-        det = np.einsum("...i,...i->...", a, np.cross(b, c))
-        den = (la * lb * lc + np.einsum("...i,...i->...", a, b) * lc
-               + np.einsum("...i,...i->...", b, c) * la + np.einsum("...i,...i->...", c, a) * lb)
-        out[lo:lo + step] = np.abs(np.arctan2(det, den).sum(axis=-1) / (2.0 * np.pi))
+        p = points[lo:lo + step]
+        pp = np.einsum("mi,mi->m", p, p)[:, None]
+
+        def dot(u, v, p=p, pp=pp):  # (u - p).(v - p) for every point and triangle, (m, F)
+            return np.einsum("fi,fi->f", u, v) - p @ (u + v).T + pp
+
+        la, lb, lc = (np.sqrt(np.maximum(dot(v, v), 0.0)) for v in (A, B, C))
+        den = la * lb * lc + dot(A, B) * lc + dot(B, C) * la + dot(C, A) * lb
+        out[lo:lo + step] = np.abs(np.arctan2(d0 - p @ normal2.T, den).sum(axis=-1) / (2.0 * np.pi))
     return out
 
 

@@ -18,11 +18,13 @@ node values: 0 for the primitives (their closed-form signed distances) and,
 for meshes, the diameter ``h / 4`` of the surface samples the unsigned
 distance is taken from (every surface point lies in a sample triangle of at
 most that diameter, each sample on the surface: the nearest sample is at
-most that much farther than the surface); mesh signs are exact (generalised
-winding number near the surface, connectivity farther away: two neighbouring
-nodes both farther than h/2 from the surface cannot have it between them).
-Outside the widened box f is at least ``band`` (the box contains every point
-within ``band`` of the obstacles), which is all the planner needs there.
+most that much farther than the surface); mesh signs are exact (ray parity
+along the lattice's x lines) but for nodes within 1e-6 h of the surface.
+The grid holds ``min(f, band)`` (also 1-Lipschitz, so the bound holds for
+it): nothing farther than ``band`` matters to the planner, and outside the
+widened box f is at least ``band`` (the box contains every point within
+``band`` of the obstacles). A value below ``band - error_bound_mm`` is
+within the bound of f itself.
 """
 
 from __future__ import annotations
@@ -31,17 +33,16 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
-from scipy import ndimage
 from scipy.spatial import cKDTree
 
-from .obstacles import Mesh, Obstacle, winding_number
+from .obstacles import Mesh, Obstacle
 
 __all__ = ["SDFGrid", "DEFAULT_RESOLUTION_MM", "DEFAULT_BAND_MM"]
 
 #: Default lattice spacing h, mm (error bound (sqrt 3 / 2) h = 1.73 mm for primitives).
 DEFAULT_RESOLUTION_MM = 2.0
 #: Default widening of the obstacles' bounding box, mm.
-DEFAULT_BAND_MM = 20.0
+DEFAULT_BAND_MM = 12.0
 
 
 class SDFGrid:
@@ -71,21 +72,27 @@ class SDFGrid:
         hi = np.max([o.bounds[1] for o in obstacles], axis=0) + self.band
         self.shape = tuple(int(n) for n in np.ceil((hi - lo) / h).astype(int) + 1)
         self.origin = lo
-        axes = [lo[d] + h * np.arange(self.shape[d]) for d in range(3)]
-        nodes = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-        values = np.full(len(nodes), np.inf)
-        label = np.zeros(len(nodes), dtype=np.int32)
+        values = np.full(self.shape, self.band)
+        label = np.zeros(self.shape, dtype=np.int32)
         node_error = 0.0
         for j, ob in enumerate(obstacles):
+            # Only the nodes within band of the obstacle's box can be nearer than band to it.
+            i0 = np.maximum(np.floor((ob.bounds[0] - self.band - lo) / h).astype(int), 0)
+            i1 = np.minimum(np.ceil((ob.bounds[1] + self.band - lo) / h).astype(int) + 1, self.shape)
+            block = tuple(slice(a, b) for a, b in zip(i0, i1, strict=True))
+            sub_shape = tuple(int(n) for n in i1 - i0)
+            axes = [lo[d] + h * np.arange(i0[d], i1[d]) for d in range(3)]
+            nodes = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
             if isinstance(ob, Mesh):
-                d = _mesh_node_sdf(ob, nodes, self.shape, h)
-                node_error = max(node_error, 0.25 * h)
+                d = _mesh_node_sdf(ob, nodes, sub_shape, h, self.band)
+                node_error = max(node_error, (0.25 + 2e-6) * h)
             else:
-                d = ob.sdf(nodes)
-            better = d < values
-            values[better], label[better] = d[better], j
-        self.values = values.reshape(self.shape)
-        self.label = label.reshape(self.shape)
+                d = np.minimum(ob.sdf(nodes), self.band)
+            d = d.reshape(sub_shape)
+            better = d < values[block]
+            values[block] = np.where(better, d, values[block])
+            label[block] = np.where(better, j, label[block])
+        self.values, self.label = values, label
         self.error_bound_mm = 0.5 * math.sqrt(3.0) * h + node_error
 
     def query(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -121,35 +128,59 @@ class SDFGrid:
         """A proven lower bound of the signed distance f at points (..., 3), mm."""
         value, _ = self.query(points)
         p = np.asarray(points, float)
-        inside = np.all((p >= self.origin) & (p <= self.origin + self.h * (np.array(self.shape) - 1)), axis=-1)
+        top = self.origin + self.h * (np.array(self.shape) - 1)
+        inside = np.all((p >= self.origin) & (p <= top), axis=-1)
         return np.where(inside, value - self.error_bound_mm, self.band)
 
 
-def _mesh_node_sdf(mesh: Mesh, nodes: np.ndarray, shape: tuple[int, ...], h: float) -> np.ndarray:
-    """Signed distance of grid nodes (n, 3) to a mesh: unsigned from surface samples, sign exact."""
+def _mesh_node_sdf(mesh: Mesh, nodes: np.ndarray, shape: tuple[int, ...], h: float,
+                   cap: float) -> np.ndarray:
+    """``min(sd, cap)`` of grid nodes (n, 3) to a mesh: unsigned from surface samples, sign exact."""
     tri = mesh.surface().triangles  # (F, 3, 3), scene frame
-    samples = _surface_samples(tri, 0.25 * h)
-    dist, _ = cKDTree(samples).query(nodes)
-    local_tri = mesh._local_triangles
-    # Within h/2 of the surface (true distance >= sample distance - h/4) the sign comes from the
-    # winding number; farther out, connected far nodes share a side, read from one node each.
-    near = dist <= 0.75 * h
-    sign = np.ones(len(nodes))
-    if near.any():
-        local = (nodes[near] - mesh.position) @ mesh.rotation
-        sign[near] = np.where(winding_number(local, local_tri) > 0.5, -1.0, 1.0)
-    comp, n_comp = ndimage.label(~near.reshape(shape))
-    comp = comp.ravel()
-    first = np.full(n_comp + 1, -1, dtype=np.int64)
-    order = np.flatnonzero(comp)
-    first[comp[order[::-1]]] = order[::-1]  # the first node of each component
-    reps = first[1:]
-    if len(reps):
-        local = (nodes[reps] - mesh.position) @ mesh.rotation
-        comp_sign = np.where(winding_number(local, local_tri) > 0.5, -1.0, 1.0)
-        far = comp > 0
-        sign[far] = comp_sign[comp[far] - 1]
-    return sign * dist
+    # Sliding-midpoint splits: several times faster on points that lie on a surface.
+    tree = cKDTree(_surface_samples(tri, 0.25 * h), balanced_tree=False, compact_nodes=False)
+    dist, _ = tree.query(nodes, distance_upper_bound=cap)
+    inside = _scanline_inside(tri, nodes[0], h, shape).ravel()
+    return np.minimum(np.where(inside, -1.0, 1.0) * np.minimum(dist, cap), cap)
+
+
+def _scanline_inside(triangles: np.ndarray, origin: np.ndarray, h: float, shape: tuple[int, ...]) -> np.ndarray:
+    """Which lattice nodes (shape) lie inside a closed mesh (F, 3, 3): ray parity along x lines.
+
+    Each line of nodes along x is crossed by the triangles whose (y, z) shadow contains it; a node
+    is inside when an odd number of crossings lie below it. The lines are shifted by 1e-6 h in y
+    and z so that none passes exactly through an edge or a vertex (only a node within that of the
+    surface may take the wrong sign).
+    """
+    nx, ny, nz = shape
+    shift = 1e-6 * h * np.array([0.6180339887, 0.4142135624])
+    yz = (triangles[:, :, 1:] - origin[1:] - shift) / h  # (F, 3, 2) in line units
+    lo = np.clip(np.ceil(yz.min(axis=1)).astype(np.int64), 0, [ny - 1, nz - 1])
+    hi = np.clip(np.floor(yz.max(axis=1)).astype(np.int64), -1, [ny - 1, nz - 1])
+    cnt = np.maximum(hi - lo + 1, 0)  # (F, 2) lines per triangle along y and z
+    per = cnt[:, 0] * cnt[:, 1]
+    f = np.repeat(np.arange(len(triangles)), per)
+    r = np.arange(per.sum()) - np.repeat(np.cumsum(per) - per, per)
+    j = lo[f, 0] + r // np.maximum(cnt[f, 1], 1)
+    k = lo[f, 1] + r % np.maximum(cnt[f, 1], 1)
+    q = np.stack([j, k], axis=-1).astype(float)
+    a, b, c = yz[f, 0], yz[f, 1], yz[f, 2]
+
+    def cross(u, v):
+        return u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]
+
+    area = cross(b - a, c - a)
+    area = np.where(area == 0, np.nan, area)  # a triangle edge-on to the lines crosses none
+    with np.errstate(invalid="ignore"):
+        u = cross(b - q, c - q) / area
+        v = cross(c - q, a - q) / area
+        w = 1.0 - u - v
+        hit = (u >= 0) & (v >= 0) & (w >= 0)
+    x = (u * triangles[f, 0, 0] + v * triangles[f, 1, 0] + w * triangles[f, 2, 0])[hit]
+    first_above = np.clip(np.ceil((x - origin[0]) / h).astype(np.int64), 0, nx)
+    counts = np.zeros((nx + 1, ny, nz), dtype=np.int64)
+    np.add.at(counts, (first_above, j[hit], k[hit]), 1)
+    return (np.cumsum(counts, axis=0)[:nx] % 2).astype(bool)
 
 
 def _surface_samples(triangles: np.ndarray, spacing: float) -> np.ndarray:

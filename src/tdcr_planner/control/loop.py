@@ -34,7 +34,6 @@ import numpy as np
 from ..errors import InputError
 from ..estimation.ukf import ShapeEstimator, tip_measurement
 from ..runlog import BODY_POINTS, CycleRecord, RunLog, log_columns, log_row, write_meta
-from ..scene import capsule_gaps
 from .base import Controller
 from .reference import Reference
 
@@ -216,7 +215,7 @@ def _true_gaps(scene: Scene, robot: Robot, truth) -> tuple[np.ndarray | None, np
     if truth is None:
         return None, None
     pts = np.asarray(truth.backbone, dtype=float)
-    return capsule_gaps(pts, scene.centers, scene.radii, 0.5 * robot.outer_diameter), pts
+    return scene.geometry.gaps(pts, 0.5 * robot.outer_diameter), pts
 
 
 def run_closed_loop(plan: Plan, link: RobotLink, controller: Controller,
@@ -303,7 +302,7 @@ def run_closed_loop(plan: Plan, link: RobotLink, controller: Controller,
             est_ms.append(1e3 * (t1 - t0))
             ref_ms.append(1e3 * (t2 - t1))
             statuses[res.status] += 1
-            est_gap = capsule_gaps(points, scene.centers, scene.radii, body_r)
+            est_gap = scene.geometry.gaps(points, body_r)
             truth = link.truth()
             true_gap, true_body = _true_gaps(scene, robot, truth)
             if true_gap is not None:

@@ -100,9 +100,7 @@ class NSPController(Controller):
         v = (window.state[0, :3] - window.current[:3]) / T + s.tip_gain * (window.current[:3] - tip)
         d = np.maximum(clr.per_obstacle, s.min_distance)
         value, slope = repulsive_potential(d, s.k_r, s.gamma, s.d_l)
-        normal = clr.closest_point - self.scene.centers
-        normal /= np.maximum(np.linalg.norm(normal, axis=-1, keepdims=True), 1e-12)
-        grad = np.einsum("k,kc,kcm->m", slope, normal, J[1:])
+        grad = np.einsum("k,kc,kcm->m", slope, clr.normal, J[1:])
         null = -s.null_gain * (np.eye(5) - pinv @ Jt) @ grad
         u, scaled = _saturate(pinv @ v, null, robot.actuation_rate_max)
         cmd = robot.clip_actuation(q_a + T * u)

@@ -184,7 +184,10 @@ class MPCRefiner(Controller):
         self._Q = np.asarray(s.q_weights, float)
         self._R = np.asarray(s.r_weights, float)
         self._jac_s = np.array([robot.total_length, robot.mid_arc_length])
-        self._gap_offset = scene.radii + 0.5 * robot.outer_diameter
+        # Each obstacle is a sphere tangent to it at its nearest point (exact for spheres, a flat
+        # face for the other shapes: see tdcr_planner.clearance.FLAT_RADIUS_MM).
+        self._local_radius = scene.geometry.local_radii
+        self._gap_offset = self._local_radius + 0.5 * robot.outer_diameter
         # Move blocking: step i uses free move min(i, Nc - 1); C[i, j] counts the steps l <= i
         # using move j, so the actuation after step i is a0 + T (cumsum(U_ref)_i + sum_j C[i, j] du_j).
         block = np.minimum(np.arange(N), Nc - 1)
@@ -241,6 +244,7 @@ class MPCRefiner(Controller):
         f = (self._C.T @ (E * self._Q) @ B).reshape(-1)
         return {"H": H, "f": f, "const": float(np.sum(E * E * self._Q)), "B": B, "x0": x0,
                 "U_ref": U_ref, "ref_sum": np.cumsum(U_ref, axis=0), "closest": clr.closest_point,
+                "centre": clr.closest_point - (clr.per_obstacle + self._gap_offset)[:, None] * clr.normal,
                 "Jc": T * J[2:]}
 
     def penalty(self, prob: dict, dU, derivatives: bool = False):
@@ -252,7 +256,7 @@ class MPCRefiner(Controller):
         s, scene, C = self.settings, self.scene, self._C
         dU = np.asarray(dU, float).reshape(-1, 5)
         moved = np.einsum("kcm,im->ikc", prob["Jc"], prob["ref_sum"] + C @ dU)
-        d = prob["closest"] + moved - scene.centers  # (N, K, 3)
+        d = prob["closest"] + moved - prob["centre"]  # (N, K, 3)
         dist = np.sqrt(np.einsum("ikc,ikc->ik", d, d))
         rho = dist - self._gap_offset
         phi, dphi, d2phi = barrier(rho, s.epsilon)

@@ -203,7 +203,11 @@ def certify(robot, scene, configurations, *, tolerance_mm: float = DEFAULT_TOLER
     dw = np.diff(w, axis=0)  # (I, 5)
     speed = (np.abs(dw[:, 4:5]) + a1 * np.hypot(dw[:, 0], dw[:, 1])[:, None]
              + a2 * np.hypot(dw[:, 2], dw[:, 3])[:, None])  # (I, P-1): V per chord, mm per unit t
-    centers, radii = scene.centers, scene.radii
+    geometry = scene.geometry
+    centers, radii = geometry.centers, geometry.radii
+    # Columns of the bound arrays: the spheres, then one for all the other shapes together.
+    column_obstacle = np.concatenate([geometry.sphere_index, [-1] if not geometry.all_spheres else []])
+    n_columns = len(column_obstacle)
     body_r = 0.5 * robot.outer_diameter
 
     # Work items: step index, sub-interval start and width.
@@ -215,30 +219,41 @@ def certify(robot, scene, configurations, *, tolerance_mm: float = DEFAULT_TOLER
     done_where: list[np.ndarray] = []  # (idx, t, obstacle) of each finished item
     # Items are evaluated a batch at a time so that the (items, chords, obstacles) arrays stay near
     # _BATCH_ENTRIES numbers whatever the plan, the scene and the tolerance.
-    batch = max(16, _BATCH_ENTRIES // ((len(s) - 1) * len(radii)))
+    batch = max(16, _BATCH_ENTRIES // ((len(s) - 1) * n_columns))
     while len(idx):
         (idx, t0, h), rest = ((a[:batch] for a in (idx, t0, h)), [a[batch:] for a in (idx, t0, h)])
         tm = t0 + 0.5 * h
         wm = w[idx] + tm[:, None] * dw[idx]
         pts = kin.body_points(geom, wm, s)  # (n_items, P, 3)
         evaluations += len(idx)
-        d = np.sqrt(segment_distances(pts, centers, len(radii))[3])  # (n_items, P-1, K)
         theta = np.stack([np.hypot(wm[:, 0], wm[:, 1]), np.hypot(wm[:, 2], wm[:, 3])], axis=-1)
         kappa = np.where(part >= 0, theta[:, np.maximum(part, 0)] / length, 0.0)  # (n_items, P-1)
         sag = kappa * ds**2 / 8.0
         motion = 0.5 * h[:, None] * speed[idx]  # (n_items, P-1)
-        lower = d - (sag + motion)[..., None] - radii  # (n_items, P-1, K)
-        upper = d + sag[..., None] - radii
+        lower = np.empty((len(idx), len(s) - 1, n_columns))  # axis signed distances, before body_r
+        upper = np.full_like(lower, np.inf)
+        if len(radii):
+            d = np.sqrt(segment_distances(pts, centers, len(radii))[3]) - radii  # (n_items, P-1, K_s)
+            lower[..., :len(radii)] = d - (sag + motion)[..., None]
+            upper[..., :len(radii)] = d + sag[..., None]
+        other = None
+        if not geometry.all_spheres:
+            other = _other_shapes_bounds(geometry, pts, sag, motion, min(best_ub + body_r, upper.min()))
+            lower[..., -1], upper[..., -1] = other[0], other[1]
         flat = lower.reshape(len(idx), -1)
         k_best = np.argmin(flat, axis=1)
         lb = flat[np.arange(len(idx)), k_best] - body_r
         best_ub = min(best_ub, float(upper.min()) - body_r)
+        column = k_best % n_columns
+        obstacle = column_obstacle[column].astype(np.int64)
+        if other is not None:  # the "other shapes" column: which of them
+            chord = k_best // n_columns
+            obstacle = np.where(column == n_columns - 1, other[2][np.arange(len(idx)), chord], obstacle)
         settled = ((lb >= best_ub - tolerance_mm) | (motion.max(axis=1) <= 0.25 * tolerance_mm)
                    | (h <= _MIN_WIDTH) | (evaluations >= max_evaluations))
         if settled.any():
             done_lb.append(lb[settled])
-            done_where.append(np.column_stack([idx[settled], tm[settled],
-                                               (k_best % len(radii))[settled]]))
+            done_where.append(np.column_stack([idx[settled], tm[settled], obstacle[settled]]))
         keep = ~settled
         idx, t0, h = idx[keep], t0[keep], 0.5 * h[keep]
         children = (np.repeat(idx, 2), np.stack([t0, t0 + h], axis=1).ravel(), np.repeat(h, 2))
@@ -253,3 +268,30 @@ def certify(robot, scene, configurations, *, tolerance_mm: float = DEFAULT_TOLER
         interval=int(where[k, 0]) if len(q) > 1 else 0, t=float(where[k, 1]), obstacle=int(where[k, 2]),
         tolerance_mm=float(tolerance_mm), points_per_segment=n, evaluations=int(evaluations),
         time_s=time.perf_counter() - t_start)
+
+
+def _other_shapes_bounds(geometry, pts: np.ndarray, sag: np.ndarray, motion: np.ndarray,
+                         threshold: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Lower and upper bounds (n_items, P-1) of the non-spheres' axis distance to each chord, and
+    the obstacle (index into the scene's obstacles) they belong to.
+
+    The grid's proven lower bound stands where it is at least 0 and cannot be the minimum (its
+    bound minus sag and motion is above ``threshold``, the best upper bound known, or the batch's
+    grid estimate); every other chord is measured exactly by coal, per shape (the certified
+    minimum is then coal's, within sag and motion). A chord only the grid bounds has no upper
+    bound (+inf).
+    """
+    g_lower, nearest, estimate = geometry.grid_chord_bounds(pts)
+    lower = g_lower - sag - motion
+    threshold = min(threshold, float((estimate + sag).min()))
+    exact = (lower < threshold) | (g_lower < 0)
+    upper = np.full_like(lower, np.inf)
+    if exact.any():
+        item, chord = np.nonzero(exact)
+        sd = geometry.exact_axis_distances(pts[item, chord], pts[item, chord + 1])  # (m, K')
+        j = np.argmin(sd, axis=1)
+        d = sd[np.arange(len(j)), j]
+        lower[item, chord] = d - sag[item, chord] - motion[item, chord]
+        upper[item, chord] = d + sag[item, chord]
+        nearest[item, chord] = geometry.other_index[j]
+    return lower, upper, nearest

@@ -36,7 +36,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import InputError
-from ..scene import capsule_gaps
 from .metrics import discrete_curvature
 from .trajectory import DEFAULT_KEY_FRAMES, DEFAULT_SAMPLES, GoalFrames, MidTipTable, Trajectory, continuise
 
@@ -265,7 +264,9 @@ class PlanningProblem:
         unif = uniformity_term(trajectory.key_mid, trajectory.key_tip)
         turn = turning_term(trajectory.key_mid)
         if self.scene.n_obstacles:
-            gaps = capsule_gaps(body, self.scene.centers, self.scene.radii, self._body_radius)
+            # The search reads non-spherical obstacles from the scene's signed-distance grid (fast,
+            # within its stated error); the certificate measures the plan exactly.
+            gaps = self.scene.geometry.gaps(body, self._body_radius, exact=False)
             coll = collision_penalty(gaps, self.search_clearance, w.penalty, self.penalty_per, w.depth)
             min_gap = gaps.min(axis=(-2, -1))
         else:

@@ -299,7 +299,7 @@ class _TreeConfigurations:
         """Whether a tip at p keeps the clearance (a necessary condition, cheap)."""
         if not self.scene.n_obstacles:
             return True
-        gap = np.linalg.norm(self.scene.centers - p, axis=-1) - self.scene.radii - self.body_radius
+        gap = self.scene.geometry.point_gaps(p) - self.body_radius
         return bool(np.min(gap) >= self.scene.clearance)
 
     def state_valid(self, state) -> bool:
