@@ -231,9 +231,30 @@ class ObstacleSet:
         nearest = self.other_index[np.where(first, label[..., :-1], label[..., 1:])]
         return lower, nearest, np.minimum(value[..., :-1], value[..., 1:])
 
-    def exact_axis_distances(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """Coal's signed distance of axis segments a-b (m, 3) to each non-sphere, shape (m, K'), mm."""
-        return np.stack([self.obstacles[k].axis_distances(a, b)[0] for k in self.other_index], axis=-1)
+    def exact_axis_distances(self, a: np.ndarray, b: np.ndarray,
+                             below: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Signed distance of axis segments a-b (m, 3) to each non-sphere, shape (m, K'), mm.
+
+        Coal measures it exactly, except (with ``below`` (m,)) for a segment whose distance to a
+        shape's bounding box is already at least ``below``: that lower bound is returned instead.
+        The second array (m, K') says which entries are exact.
+        """
+        a, b = np.asarray(a, float).reshape(-1, 3), np.asarray(b, float).reshape(-1, 3)
+        half = 0.5 * np.linalg.norm(b - a, axis=-1)
+        out = np.empty((len(a), len(self.other_index)))
+        exact = np.ones(out.shape, dtype=bool)
+        for j, k in enumerate(self.other_index):
+            ob = self.obstacles[k]
+            if below is None:
+                out[:, j] = ob.axis_distances(a, b)[0]
+                continue
+            lo, hi = ob.bounds
+            box = np.minimum(_box_distance(a, lo, hi), _box_distance(b, lo, hi)) - half
+            far = box >= below
+            out[far, j], exact[far, j] = box[far], False
+            if not far.all():
+                out[~far, j] = ob.axis_distances(a[~far], b[~far])[0]
+        return out, exact
 
     def clearance_of_others(self, points: np.ndarray, arc_lengths: np.ndarray | None,
                             body_radius: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -291,3 +312,8 @@ class ObstacleSet:
         out.closest_arc_length[..., self.other_index] = arc
         out.normal[..., self.other_index, :] = normal
         return out
+
+
+def _box_distance(p: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Distance of points (m, 3) to the axis-aligned box [lo, hi] (0 inside), shape (m,)."""
+    return np.linalg.norm(np.maximum(np.maximum(lo - p, p - hi), 0.0), axis=-1)

@@ -275,23 +275,49 @@ def _other_shapes_bounds(geometry, pts: np.ndarray, sag: np.ndarray, motion: np.
     """Lower and upper bounds (n_items, P-1) of the non-spheres' axis distance to each chord, and
     the obstacle (index into the scene's obstacles) they belong to.
 
-    The grid's proven lower bound stands where it is at least 0 and cannot be the minimum (its
-    bound minus sag and motion is above ``threshold``, the best upper bound known, or the batch's
-    grid estimate); every other chord is measured exactly by coal, per shape (the certified
-    minimum is then coal's, within sag and motion). A chord only the grid bounds has no upper
-    bound (+inf).
+    The grid's proven lower bound (minus sag and motion) stands for a chord where it is at least 0
+    unless that chord holds its item's minimum while the minimum may matter (below ``threshold``,
+    the best upper bound known or the batch's grid upper bound) and the sub-interval is short enough
+    for its motion term to be within the grid's error (before that, halving the interval tightens
+    the bound more than exactness would). Such chords are measured exactly by coal, per shape,
+    lazily: one chord an item a round, until every item's minimum is exact or needs nothing, so
+    the certified minimum is coal's, within sag and motion. Chords only the grid bounds have no
+    upper bound (+inf).
     """
     g_lower, nearest, estimate = geometry.grid_chord_bounds(pts)
     lower = g_lower - sag - motion
-    threshold = min(threshold, float((estimate + sag).min()))
-    exact = (lower < threshold) | (g_lower < 0)
+    err = geometry.grid.error_bound_mm
+    # The grid's value plus its error bounds the distance at a chord's end from above, hence the
+    # chord's: no bound below the smallest of them can be the minimum.
+    threshold = min(threshold, float((estimate + err + sag).min()))
+    fine = motion <= err
     upper = np.full_like(lower, np.inf)
-    if exact.any():
-        item, chord = np.nonzero(exact)
-        sd = geometry.exact_axis_distances(pts[item, chord], pts[item, chord + 1])  # (m, K')
+    done = np.zeros(lower.shape, dtype=bool)
+    rows = np.arange(len(lower))
+
+    def measure(item: np.ndarray, chord: np.ndarray, below: np.ndarray) -> None:
+        sd, exact = geometry.exact_axis_distances(pts[item, chord], pts[item, chord + 1], below)
         j = np.argmin(sd, axis=1)
         d = sd[np.arange(len(j)), j]
         lower[item, chord] = d - sag[item, chord] - motion[item, chord]
-        upper[item, chord] = d + sag[item, chord]
+        upper[item, chord] = np.where(exact, sd, np.inf).min(axis=1) + sag[item, chord]
         nearest[item, chord] = geometry.other_index[j]
-    return lower, upper, nearest
+        done[item, chord] = True
+
+    if (g_lower < 0).any():  # a negative grid bound proves nothing: measure every such chord
+        item, chord = np.nonzero(g_lower < 0)
+        measure(item, chord, np.full(len(item), np.inf))
+    while True:
+        c = np.argmin(lower, axis=1)
+        need = ~done[rows, c] & (lower[rows, c] < threshold) & fine[rows, c]
+        if not need.any():
+            return lower, upper, nearest
+        # An item with an exact chord already: measure at once every chord that may be below it.
+        known = np.where(done, lower, np.inf).min(axis=1)
+        below = np.minimum(known, threshold)
+        pick = need[:, None] & ~done & fine & (lower < below[:, None])
+        first = need & ~np.isfinite(known)  # none exact yet: its smallest bound first
+        pick[first] = False
+        pick[rows[first], c[first]] = True
+        item, chord = np.nonzero(pick)
+        measure(item, chord, below[item] + sag[item, chord] + motion[item, chord])
