@@ -22,16 +22,15 @@ def random_configurations(robot: Robot, n: int, rng) -> np.ndarray:
 def dense_min_gap(robot: Robot, scene, q, steps: int = 240, points: int = 240) -> float:
     """Smallest gap (mm) over a grid of instants and body points of the motion through q (M, 5).
 
-    An upper bound of the true minimum, written without the certificate's pieces: the motion is linear
-    in bending vectors (actuation) between rows, the body the set of balls around backbone points,
-    each gap a point-to-sphere distance.
+    An upper bound of the true minimum (while the body is outside the obstacles), written without the
+    certificate's pieces: the motion is linear in bending vectors (actuation) between rows, the body
+    the set of balls around backbone points, each gap a point's signed distance to the shape.
     """
     w = kin.configuration_to_uv(q)
     t = np.linspace(0.0, 1.0, steps)[:, None, None]
     wt = (w[:-1] + t * (w[1:] - w[:-1])).reshape(-1, 5)
     pts = kin.body_points(robot.geometry, wt, np.linspace(0.0, robot.total_length, points))
-    d = np.linalg.norm(pts[:, :, None, :] - scene.centers, axis=-1).min(axis=(0, 1))
-    return float(np.min(d - 0.5 * robot.outer_diameter - scene.radii))
+    return float(np.min(scene.geometry.point_gaps(pts)) - 0.5 * robot.outer_diameter)
 
 
 #: The smallest `plan` budget that still plans: for tests of the command, not of the planner.

@@ -185,9 +185,11 @@ class ObstacleSet:
 
         ``exact=False`` reads the non-spherical obstacles from :attr:`grid`,
         sampled along each chord at most two grid spacings apart, as the
-        grid's value minus its error bound: at most the true gap at the
-        samples and within twice the bound of it (between samples it may be
-        more by half their spacing), for the search only.
+        grid's value minus its error bound, each sample counted for the
+        obstacle nearest it: the smallest over obstacles is at most the true
+        smallest gap at the samples and within twice the bound of it (between
+        samples it may be more by half their spacing); an obstacle nearest to
+        no sample reads as the grid's band. For the search only.
         """
         points = np.asarray(points, float)
         out = np.empty(points.shape[:-2] + (len(self),))
@@ -210,7 +212,7 @@ class ObstacleSet:
         # there, so that its plans pass the exact certificate as often as on spheres.
         value = value - grid.error_bound_mm
         for j, k in enumerate(self.other_index):
-            out[..., k] = np.where(label == j, value, np.inf).min(axis=-1) - body_radius
+            out[..., k] = np.where(label == j, value, grid.band).min(axis=-1) - body_radius
         return out
 
     def grid_chord_bounds(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -301,7 +303,8 @@ class ObstacleSet:
         out = Clearance(np.empty(lead + (K,)), np.empty(lead + (K, 3)), np.empty(lead + (K,)),
                         np.empty(lead + (K, 3)))
         if len(self.sphere_index):
-            c, si = capsule_clearance(points, arc_lengths, self.centers, self.radii, body_radius), self.sphere_index
+            si = self.sphere_index
+            c = capsule_clearance(points, arc_lengths, self.centers, self.radii, body_radius)
             out.per_obstacle[..., si] = c.per_obstacle
             out.closest_point[..., si, :] = c.closest_point
             out.closest_arc_length[..., si] = c.closest_arc_length

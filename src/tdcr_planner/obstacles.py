@@ -148,6 +148,9 @@ class Obstacle:
         normal = np.empty((len(a), 3))
         req = coal.DistanceRequest()
         req.enable_signed_distance = True
+        # GJK's and EPA's defaults (1e-6 relative) leave ~1e-5 mm on curved shapes; 1e-10 is exact
+        # to float noise at a few more iterations.
+        req.gjk_tolerance = req.epa_tolerance = 1e-10
         geom, tf = self.geometry, self.transform
         length, frame = _segment_frames(a, b)
         centre = 0.5 * (a + b)
@@ -245,7 +248,8 @@ class Cylinder(Obstacle):
         return coal.Cylinder(self.radius, self.length)
 
     def local_sdf(self, p: np.ndarray) -> np.ndarray:
-        d = np.stack([np.hypot(p[..., 0], p[..., 1]) - self.radius, np.abs(p[..., 2]) - 0.5 * self.length], -1)
+        d = np.stack([np.hypot(p[..., 0], p[..., 1]) - self.radius, np.abs(p[..., 2]) - 0.5 * self.length],
+                     axis=-1)
         return np.linalg.norm(np.maximum(d, 0.0), axis=-1) + np.minimum(d.max(axis=-1), 0.0)
 
     def _fields(self) -> dict[str, Any]:
@@ -404,7 +408,8 @@ def _take_pose(ob: dict[str, Any], at: str) -> tuple[np.ndarray, np.ndarray]:
         return position, Rotation.from_quat([x, y, z, w]).as_matrix()
     if "rpy_deg" in ob:
         # Roll about x, then pitch about y, then yaw about z, all about the scene's fixed axes (URDF).
-        return position, Rotation.from_euler("xyz", take_vector(ob, "rpy_deg", at, 3), degrees=True).as_matrix()
+        rpy = take_vector(ob, "rpy_deg", at, 3)
+        return position, Rotation.from_euler("xyz", rpy, degrees=True).as_matrix()
     return position, np.eye(3)
 
 

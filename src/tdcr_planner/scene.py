@@ -157,7 +157,8 @@ class Scene:
         obstacles = data.get("obstacle", [])
         if not isinstance(obstacles, list):
             raise ConfigError(f"{where}: obstacle must be an array of tables ([[obstacle]])")
-        shapes = [obstacle_from_dict(ob, f"{where} obstacle[{i}]", base_dir) for i, ob in enumerate(obstacles)]
+        shapes = [obstacle_from_dict(ob, f"{where} obstacle[{i}]", base_dir)
+                  for i, ob in enumerate(obstacles)]
         for key in ("name", "description"):
             if key in data and not isinstance(data[key], str):
                 raise ConfigError(f"{where}: {key} must be a string")

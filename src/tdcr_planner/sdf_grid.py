@@ -144,7 +144,8 @@ def _mesh_node_sdf(mesh: Mesh, nodes: np.ndarray, shape: tuple[int, ...], h: flo
     return np.minimum(np.where(inside, -1.0, 1.0) * np.minimum(dist, cap), cap)
 
 
-def _scanline_inside(triangles: np.ndarray, origin: np.ndarray, h: float, shape: tuple[int, ...]) -> np.ndarray:
+def _scanline_inside(triangles: np.ndarray, origin: np.ndarray, h: float,
+                     shape: tuple[int, ...]) -> np.ndarray:
     """Which lattice nodes (shape) lie inside a closed mesh (F, 3, 3): ray parity along x lines.
 
     Each line of nodes along x is crossed by the triangles whose (y, z) shadow contains it; a node

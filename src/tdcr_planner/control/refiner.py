@@ -28,7 +28,11 @@ estimated deformation offset: ``P_j(k+i) = P_j + J_j T sum_{l<i} u(k+l)``.
 rho_j is the gap between the body's surface and the obstacle's surface,
 ``|P_j - c_j| - R_j - d/2`` (the scene's clearance), so that one k_obs serves
 every obstacle size; the paper's gradient ``-2 rho v / (rho^2 + eps)^2``,
-v the unit vector from the obstacle centre to P_j, holds as written. Below
+v the unit vector from the obstacle centre to P_j, holds as written. An
+obstacle of another shape is replaced, each cycle, by the sphere of radius
+``FLAT_RADIUS_MM`` tangent to it at its point nearest the body (exact gap and
+normal from coal, :mod:`tdcr_planner.clearance`): the same formulas, with
+the shape's own gap and normal at the current shape. Below
 ``rho_f = sqrt(eps / 3)`` (where |phi'| peaks) phi is continued linearly so
 that the push never fades inside an obstacle.
 
@@ -253,7 +257,7 @@ class MPCRefiner(Controller):
         Returns the value and rho (N, K); with ``derivatives`` also the
         gradient (5 Nc,) and the Gauss-Newton Hessian (5 Nc, 5 Nc).
         """
-        s, scene, C = self.settings, self.scene, self._C
+        s, C = self.settings, self._C
         dU = np.asarray(dU, float).reshape(-1, 5)
         moved = np.einsum("kcm,im->ikc", prob["Jc"], prob["ref_sum"] + C @ dU)
         d = prob["closest"] + moved - prob["centre"]  # (N, K, 3)

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from .interactive import ViewData, frame_indices
-from .robot3d import draw_spheres, new_axes, plt, set_equal_aspect
+from .robot3d import draw_obstacles, new_axes, obstacle_extent, plt, set_equal_aspect
 
 __all__ = ["write_gif"]
 
@@ -27,8 +27,7 @@ def write_gif(data: ViewData, path: str | Path, max_frames: int = 120, fps: int 
     path = check_output_path(path)
     steps = frame_indices(len(data.times), max_frames)
     fig, ax = new_axes(figsize=(6, 6))
-    if len(data.radii):
-        draw_spheres(ax, data.centers, data.radii)
+    draw_obstacles(ax, data.obstacles)
     for name, (pts, color) in data.paths.items():
         pts = np.asarray(pts)
         ax.plot(*pts.T, color=color, lw=1, label=name)
@@ -36,8 +35,7 @@ def write_gif(data: ViewData, path: str | Path, max_frames: int = 120, fps: int 
                      label=sh.name)[0] for sh in data.shapes]
     stem = ax.plot([], [], [], color="0.4", lw=3)[0] if data.base is not None else None
     extent = [np.asarray(sh.points).reshape(-1, 3) for sh in data.shapes]
-    if len(data.radii):
-        extent += [data.centers + data.radii[:, None], data.centers - data.radii[:, None]]
+    extent.append(obstacle_extent(data.obstacles))
     set_equal_aspect(ax, np.concatenate(extent))
     ax.legend(loc="upper left", fontsize=7)
     title = ax.set_title("")

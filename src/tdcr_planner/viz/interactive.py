@@ -37,24 +37,16 @@ class ViewData:
         Bodies that move (planned, measured, estimated, true...).
     paths : dict of name -> (ndarray (P, 3), colour)
         Static polylines (tip and mid paths, planned and actual).
-    centers, radii : obstacle spheres (K, 3), (K,)
+    obstacles : list of Obstacle
+        Drawn as their surface triangles (plotly Mesh3d), any shape.
     """
 
     title: str
     times: np.ndarray
     shapes: list[Shape]
     paths: dict[str, tuple[np.ndarray, str]] = field(default_factory=dict)
-    centers: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
-    radii: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    obstacles: list = field(default_factory=list)
     base: np.ndarray | None = None  # (T, 2, 3) rigid stem per frame, optional
-
-
-def _sphere_mesh(center, radius, n: int = 16):
-    u, v = np.meshgrid(np.linspace(0, 2 * np.pi, n), np.linspace(0, np.pi, n // 2))
-    x = center[0] + radius * np.cos(u) * np.sin(v)
-    y = center[1] + radius * np.sin(u) * np.sin(v)
-    z = center[2] + radius * np.cos(v)
-    return x, y, z
 
 
 def frame_indices(n: int, max_frames: int) -> np.ndarray:
@@ -68,10 +60,12 @@ def figure(data: ViewData, max_frames: int = 200):
 
     steps = frame_indices(len(data.times), max_frames)
     static = []
-    for c, r in zip(data.centers, data.radii, strict=True):
-        x, y, z = _sphere_mesh(c, r)
-        static.append(go.Surface(x=x, y=y, z=z, showscale=False, opacity=0.45, hoverinfo="skip",
-                                 colorscale=[[0, "#888"], [1, "#888"]], name="obstacle"))
+    for k, ob in enumerate(data.obstacles):
+        mesh = ob.surface()
+        v, f = mesh.vertices, mesh.faces
+        static.append(go.Mesh3d(x=v[:, 0], y=v[:, 1], z=v[:, 2], i=f[:, 0], j=f[:, 1], k=f[:, 2],
+                                color="#888", opacity=0.45, hoverinfo="name", flatshading=True,
+                                name=f"obstacle {k} ({ob.kind})"))
     for name, (pts, color) in data.paths.items():
         pts = np.asarray(pts)
         static.append(go.Scatter3d(x=pts[:, 0], y=pts[:, 1], z=pts[:, 2], mode="lines", name=name,
@@ -95,8 +89,7 @@ def figure(data: ViewData, max_frames: int = 200):
     frames = [go.Frame(name=str(k), data=moving(i), traces=moving_idx) for k, i in enumerate(steps)]
     extent = [np.asarray(sh.points).reshape(-1, 3) for sh in data.shapes]
     extent += [np.asarray(p).reshape(-1, 3) for p, _ in data.paths.values()]
-    if len(data.radii):
-        extent += [data.centers + data.radii[:, None], data.centers - data.radii[:, None]]
+    extent += [ob.bounds for ob in data.obstacles]
     everything = np.concatenate(extent)
     lo, hi = everything.min(axis=0), everything.max(axis=0)
     half = max(np.max(hi - lo) / 2, 1.0) * 1.05

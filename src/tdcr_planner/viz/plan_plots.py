@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from .figures import save_figure
-from .robot3d import draw_robot, draw_spheres, new_axes, plt, set_equal_aspect
+from .robot3d import draw_obstacles, draw_robot, new_axes, obstacle_extent, plt, set_equal_aspect
 
 __all__ = ["draw_plan", "plot_plan", "plot_convergence"]
 
@@ -17,7 +17,7 @@ def draw_plan(ax, plan, poses: int = 6) -> None:
     """Draw obstacles, ``poses`` configurations evenly along the plan, and its tip and mid paths."""
     robot, scene, q = plan.robot, plan.scene, plan.configurations
     if scene.n_obstacles:
-        draw_spheres(ax, scene.centers, scene.radii, color="tab:red", alpha=0.3)
+        draw_obstacles(ax, scene.obstacles, color="tab:red", alpha=0.3)
     idx = np.unique(np.linspace(0, len(q) - 1, max(poses, 2)).round().astype(int))
     cmap = plt.get_cmap("viridis")
     for j, i in enumerate(idx):
@@ -33,7 +33,7 @@ def draw_plan(ax, plan, poses: int = 6) -> None:
         ax.scatter(*scene.goal, color="tab:green", marker="*", s=120, label="goal")
     pts = [robot.backbone(q[idx]).reshape(-1, 3), tip, [[0.0, 0.0, robot.base_length]]]
     if scene.n_obstacles:
-        pts += [scene.centers + scene.radii[:, None], scene.centers - scene.radii[:, None]]
+        pts.append(obstacle_extent(scene.obstacles))
     set_equal_aspect(ax, np.concatenate([np.asarray(p, float).reshape(-1, 3) for p in pts]))
 
 

@@ -9,7 +9,8 @@ import numpy as np
 from .. import kinematics as kin
 from .figures import plt
 
-__all__ = ["new_axes", "draw_robot", "draw_frames", "set_equal_aspect", "draw_spheres", "plt"]
+__all__ = ["new_axes", "draw_robot", "draw_frames", "set_equal_aspect", "draw_obstacles", "obstacle_extent",
+           "plt"]
 
 
 def new_axes(figsize=(7, 7)):
@@ -49,12 +50,18 @@ def draw_frames(ax, robot, q, scale=15.0):
             ax.quiver(*origin, *(scale * R[:, k]), color=c, lw=1)
 
 
-def draw_spheres(ax, centres: Sequence, radii: Sequence, color="0.5", alpha=0.35):
-    """Draw sphere obstacles as surfaces."""
-    uu, vv = np.mgrid[0 : 2 * np.pi : 24j, 0 : np.pi : 12j]
-    for c, r in zip(centres, radii, strict=True):
-        ax.plot_surface(c[0] + r * np.cos(uu) * np.sin(vv), c[1] + r * np.sin(uu) * np.sin(vv),
-                        c[2] + r * np.cos(vv), color=color, alpha=alpha, linewidth=0)
+def draw_obstacles(ax, obstacles: Sequence, color="0.5", alpha=0.35) -> None:
+    """Draw obstacles of any shape as their surface triangles."""
+    for ob in obstacles:
+        mesh = ob.surface()
+        v = mesh.vertices
+        ax.plot_trisurf(v[:, 0], v[:, 1], v[:, 2], triangles=mesh.faces, color=color, alpha=alpha,
+                        linewidth=0)
+
+
+def obstacle_extent(obstacles: Sequence) -> np.ndarray:
+    """The corners of every obstacle's bounding box, shape (2 K, 3), mm (to frame a view)."""
+    return np.concatenate([ob.bounds for ob in obstacles]) if len(obstacles) else np.zeros((0, 3))
 
 
 def set_equal_aspect(ax, points: np.ndarray) -> None:

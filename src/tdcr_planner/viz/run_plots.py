@@ -15,7 +15,7 @@ import numpy as np
 
 from ..runlog import ACTUATION_COLUMNS
 from .figures import save_figure
-from .robot3d import draw_spheres, plt, set_equal_aspect
+from .robot3d import draw_obstacles, obstacle_extent, plt, set_equal_aspect
 
 __all__ = ["plot_run", "figure11", "figure13", "figure14"]
 
@@ -84,7 +84,7 @@ def figure13(log: Mapping, scene, path: str | Path, title: str | None = None) ->
     fig = plt.figure(figsize=(13, 6))
     ax = fig.add_subplot(1, 2, 1, projection="3d")
     if scene.n_obstacles:
-        draw_spheres(ax, scene.centers, scene.radii, color="tab:red", alpha=0.25)
+        draw_obstacles(ax, scene.obstacles, color="tab:red", alpha=0.25)
     tip = _xyz(log, "true_tip") if np.any(np.isfinite(log["true_tip_x"])) else _xyz(log, "tip")
     ref_tip, ref_mid, mid = _xyz(log, "ref_tip"), _xyz(log, "ref_mid"), _xyz(log, "est_mid")
     ax.plot(*ref_tip.T, color="tab:red", ls="--", label="planned tip")
@@ -93,7 +93,7 @@ def figure13(log: Mapping, scene, path: str | Path, title: str | None = None) ->
     ax.plot(*mid.T, color="tab:green", label="mid (estimated)")
     pts = [ref_tip, ref_mid, tip[np.all(np.isfinite(tip), axis=1)]]
     if scene.n_obstacles:
-        pts += [scene.centers + scene.radii[:, None], scene.centers - scene.radii[:, None]]
+        pts.append(obstacle_extent(scene.obstacles))
     set_equal_aspect(ax, np.concatenate(pts))
     ax.legend(loc="upper left", fontsize=8)
     ax2 = fig.add_subplot(1, 2, 2)

@@ -30,7 +30,7 @@ def plan_view(plan) -> ViewData:
         title=title, times=np.arange(len(q), dtype=float), shapes=[Shape("planned body", body, "#1f77b4")],
         paths={"planned tip path": (plan.tip_path, "#d62728"),
                "planned mid path": (plan.mid_path, "#2ca02c")},
-        centers=plan.scene.centers, radii=plan.scene.radii, base=base)
+        obstacles=plan.scene.obstacles, base=base)
 
 
 def _columns(log: dict, prefix: str) -> np.ndarray | None:
@@ -94,8 +94,8 @@ def run_view(path: Path) -> ViewData:
     title = f"run {Path(path).name}{note}"
     if "true_min_clearance_mm" in log and not np.all(np.isnan(log["true_min_clearance_mm"])):
         title += f": min true clearance {np.nanmin(log['true_min_clearance_mm']):.2f} mm"
-    return ViewData(title=title, times=log["t"], shapes=shapes, paths=paths, centers=scene.centers,
-                    radii=scene.radii, base=base)
+    return ViewData(title=title, times=log["t"], shapes=shapes, paths=paths, obstacles=scene.obstacles,
+                    base=base)
 
 
 def view_data(path: Path) -> ViewData:
