@@ -14,7 +14,7 @@ from helpers import dense_min_gap
 from tdcr_planner import Robot
 from tdcr_planner.clearance import capsule_gaps
 from tdcr_planner.errors import ConfigError
-from tdcr_planner.obstacles import Box, Capsule, Cylinder, Mesh, Sphere, obstacle_from_dict
+from tdcr_planner.obstacles import Box, Mesh, Sphere, obstacle_from_dict
 from tdcr_planner.planning.certify import certify
 from tdcr_planner.scene import Scene, load_scene
 from tdcr_planner.sdf_grid import SDFGrid
@@ -173,13 +173,15 @@ def _scene_file(tmp_path: Path, obstacle: str) -> Path:
     ('type = "box"\nsize = [1.0, 0.0, 2.0]', "obstacle[0]: size = [1.0, 0.0, 2.0] is out of range"),
     ('type = "box"', "obstacle[0]: missing key 'size'"),
     ('type = "box"\nsize = [1.0, 1.0, 1.0]\nradius = 2.0', "obstacle[0]: unknown key 'radius'"),
-    ('type = "cylinder"\nradius = 2.0\nlength = 0.0', "obstacle[0]: length = 0 is out of range (must be > 0)"),
+    ('type = "cylinder"\nradius = 2.0\nlength = 0.0',
+     "obstacle[0]: length = 0 is out of range (must be > 0)"),
     ('type = "capsule"\nradius = -1.0\nlength = 2.0', "obstacle[0]: radius = -1 is out of range"),
     ('type = "box"\nsize = [1.0, 1.0, 1.0]\nrotation = [1.0, 1.0, 0.0, 0.0]',
      "obstacle[0]: rotation must be a unit quaternion [w, x, y, z], got norm 1.41421"),
     ('type = "box"\nsize = [1.0, 1.0, 1.0]\nrotation = [1.0, 0.0, 0.0, 0.0]\nrpy_deg = [0.0, 0.0, 0.0]',
      "obstacle[0]: give rotation or rpy_deg, not both"),
-    ('type = "box"\nsize = [1.0, 1.0, 1.0]\nposition = [1.0, 2.0]', "obstacle[0]: position must be a list of 3"),
+    ('type = "box"\nsize = [1.0, 1.0, 1.0]\nposition = [1.0, 2.0]',
+     "obstacle[0]: position must be a list of 3"),
     ('type = "mesh"', "obstacle[0]: file must be the path of an STL, OBJ or PLY mesh, got None"),
     ('type = "mesh"\nfile = "nothere.stl"', "nothere.stl': file not found"),
     ('type = "mesh"\nfile = "m.dae"', "m.dae': must be .stl, .obj or .ply, got '.dae'"),
@@ -191,7 +193,8 @@ def _scene_file(tmp_path: Path, obstacle: str) -> Path:
 ])
 def test_bad_obstacle_fields_are_refused_naming_file_and_field(tmp_path, obstacle, message):
     (tmp_path / "m.dae").write_text("x")
-    (tmp_path / "broken.ply").write_text("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nend_header\n1\n")
+    (tmp_path / "broken.ply").write_text("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\n"
+                                         "end_header\n1\n")
     (tmp_path / "truncated.stl").write_bytes(b"solid x\nfacet normal 0 0 1\nouter loop\nvertex 0 0\n")
     box = trimesh.creation.box()
     box.export(tmp_path / "m.stl")
@@ -209,7 +212,8 @@ def test_mixed_scene_round_trips_and_version_1_spheres_still_read(tmp_path):
     (tmp_path / "again.toml").write_text(scene.to_toml())
     again = load_scene(tmp_path / "again.toml")  # the mesh file is stored as an absolute path
     q = np.array([[0.6, 0.9, 0.3, -0.4, 20.0]])
-    np.testing.assert_allclose(again.clearance_of(ROBOT, q).per_obstacle, scene.clearance_of(ROBOT, q).per_obstacle)
+    np.testing.assert_allclose(again.clearance_of(ROBOT, q).per_obstacle,
+                               scene.clearance_of(ROBOT, q).per_obstacle)
     case3 = load_scene("case3")
     assert all(o.kind == "sphere" for o in case3.obstacles) and case3.to_dict()["obstacle"][0] == {
         "type": "sphere", "center": [73.5, 73.0, 262.0], "radius": 10.0}
