@@ -266,16 +266,18 @@ class ObstacleSet:
         """
         points = np.asarray(points, float)
         lead = points.shape[:-2]
-        a = points[..., :-1, :].reshape(-1, 3)
-        b = points[..., 1:, :].reshape(-1, 3)
+        a, b = points[..., :-1, :], points[..., 1:, :]
         n_chords = points.shape[-2] - 1
         k_other = len(self.other_index)
         gap = np.empty(lead + (k_other,))
         point = np.empty(lead + (k_other, 3))
         arc = np.full(lead + (k_other,), np.nan)
         normal = np.empty(lead + (k_other, 3))
+        a, b = a.reshape(-1, n_chords, 3), b.reshape(-1, n_chords, 3)
+        rows = np.arange(len(a))
+        half = 0.5 * np.linalg.norm(b - a, axis=-1)
         for j, k in enumerate(self.other_index):
-            sd, on_axis, nrm = self.obstacles[k].axis_distances(a, b)
+            sd, on_axis, nrm = self._nearest_chords(self.obstacles[k], a, b, half, rows)
             sd = sd.reshape(lead + (n_chords,))
             c = np.argmin(sd, axis=-1)
             gap[..., j] = np.take_along_axis(sd, c[..., None], axis=-1)[..., 0] - body_radius
@@ -292,6 +294,29 @@ class ObstacleSet:
                 frac = np.linalg.norm(point[..., j, :] - pa, axis=-1) / np.maximum(chord, 1e-12)
                 arc[..., j] = s[c] + np.clip(frac, 0.0, 1.0) * ds
         return gap, point, arc, normal
+
+    @staticmethod
+    def _nearest_chords(ob: Obstacle, a: np.ndarray, b: np.ndarray, half: np.ndarray,
+                        rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Coal's distance, nearest axis point and normal for the chords a-b (B, C, 3) that can hold
+        each chain's minimum; +inf for the others (farther from the shape's bounding box than the
+        distance of the chord nearest that box, which coal measures first)."""
+        lo, hi = ob.bounds
+        bound = np.minimum(_box_distance(a, lo, hi), _box_distance(b, lo, hi)) - half  # (B, C)
+        sd = np.full(bound.shape, np.inf)
+        on_axis = np.zeros(bound.shape + (3,))
+        normal = np.zeros(bound.shape + (3,))
+
+        def measure(i: np.ndarray, c: np.ndarray) -> None:
+            sd[i, c], on_axis[i, c], normal[i, c] = ob.axis_distances(a[i, c], b[i, c])
+
+        first = np.argmin(bound, axis=1)
+        measure(rows, first)
+        rest = bound < sd[rows, first][:, None]
+        rest[rows, first] = False
+        if rest.any():
+            measure(*np.nonzero(rest))
+        return sd, on_axis, normal
 
     def clearance(self, points: np.ndarray, arc_lengths: np.ndarray, body_radius: float) -> Clearance:
         """Exact clearance of backbone polylines (..., n, 3) at ``arc_lengths`` (n,) to every obstacle."""
@@ -318,5 +343,5 @@ class ObstacleSet:
 
 
 def _box_distance(p: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """Distance of points (m, 3) to the axis-aligned box [lo, hi] (0 inside), shape (m,)."""
+    """Distance of points (..., 3) to the axis-aligned box [lo, hi] (0 inside), shape (...)."""
     return np.linalg.norm(np.maximum(np.maximum(lo - p, p - hi), 0.0), axis=-1)
