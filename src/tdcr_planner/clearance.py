@@ -148,7 +148,7 @@ class ObstacleSet:
         is_sphere = np.array([isinstance(o, Sphere) for o in self.obstacles], dtype=bool)
         self.sphere_index = np.flatnonzero(is_sphere)
         self.other_index = np.flatnonzero(~is_sphere)
-        spheres = [self.obstacles[i] for i in self.sphere_index]
+        spheres = [o for o in self.obstacles if isinstance(o, Sphere)]  # in sphere_index order
         self.centers = np.array([o.position for o in spheres]).reshape(-1, 3)
         self.radii = np.array([o.radius for o in spheres], dtype=float)
 
@@ -166,6 +166,12 @@ class ObstacleSet:
         if self.all_spheres:
             return None
         return SDFGrid([self.obstacles[i] for i in self.other_index], self.resolution_mm)
+
+    def _other_grid(self) -> SDFGrid:
+        grid = self.grid
+        if grid is None:
+            raise ValueError("the grid queries need a non-spherical obstacle")
+        return grid
 
     @property
     def local_radii(self) -> np.ndarray:
@@ -200,7 +206,7 @@ class ObstacleSet:
         if exact:
             out[..., self.other_index] = self.clearance_of_others(points, None, body_radius)[0]
             return out
-        grid = self.grid
+        grid = self._other_grid()
         a, b = points[..., :-1, :], points[..., 1:, :]
         longest = float(np.sqrt(np.max(np.einsum("...i,...i->...", b - a, b - a)))) if a.size else 0.0
         m = max(1, int(np.ceil(longest / (2.0 * grid.h))))
@@ -224,7 +230,7 @@ class ObstacleSet:
         depth), the grid's nearest obstacle (..., n-1) as an index into :attr:`obstacles`, and an
         estimate (..., n-1) of that distance (the smaller end value).
         """
-        grid = self.grid
+        grid = self._other_grid()
         value, label = grid.query(points)
         lb = grid.lower_bound(points)
         half = 0.5 * np.linalg.norm(np.diff(points, axis=-2), axis=-1)

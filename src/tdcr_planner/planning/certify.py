@@ -13,7 +13,10 @@ hold along it when they hold at its ends (theta = |(u, v)| is convex along a
 line, z_T is linear). The body is the set of balls of radius d/2 centred on
 the continuous constant-curvature backbone p(s, t), s from the start of
 segment 1 to the tip end; the clearance to a sphere (c, R) is
-``min_s |c - p(s, t)| - d/2 - R``.
+``min_s |c - p(s, t)| - d/2 - R``, to any other shape the signed distance of
+the backbone to it minus d/2 (:mod:`tdcr_planner.obstacles`). Both are
+1-Lipschitz in the backbone: moving every point by at most delta changes the
+gap by at most delta, which is all the bound below uses of the shape.
 
 The bound. Two errors separate a finite evaluation from that minimum:
 
@@ -40,7 +43,11 @@ Together, for every t in the sub-interval and every obstacle j,
 - d/2 - R_j`` with ``s_k+`` the upper end of chord k (V grows along the
 body): a lower bound of the true clearance, never above it. The chord
 distance plus the sagitta at t_m is an upper bound of the true clearance at
-t_m. A branch and bound over sub-intervals (all intervals of a plan in one
+t_m. Spheres take the chord distance in closed form; the other shapes first
+take the scene's signed-distance grid's proven lower bound of it (where that
+is >= 0) and coal's exact chord distance where the minimum may lie
+(:func:`_other_shapes_bounds`), so the bound stays a true lower bound and
+ends within the tolerance of coal's exact minimum. A branch and bound over sub-intervals (all intervals of a plan in one
 vectorised batch) halves every sub-interval whose lower bound is below the
 best upper bound minus ``tolerance_mm`` and whose time error can still
 shrink, so the certified minimum ends within about the tolerance of the true
