@@ -254,3 +254,20 @@ def test_a_plan_on_each_example_scene_is_certified_by_exact_distances(name):
     gaps = scene.geometry.gaps(ROBOT.body_points(qd, s), 0.5 * ROBOT.outer_diameter)
     assert gaps.min() >= p.certificate["min_clearance_mm"] - 1e-9
     assert gaps.min() >= scene.clearance
+
+
+def test_generated_shape_scenes_stay_feasible_by_their_motion(tmp_path):
+    from tdcr_planner.scene_gen import generate_scenes
+
+    spheres = generate_scenes(ROBOT, "sparse", 1, rng=4)
+    shapes = generate_scenes(ROBOT, "sparse", 1, rng=4, shapes=True)
+    for plain, mixed in zip(spheres, shapes, strict=True):
+        assert {o.kind for o in mixed.obstacles} <= {"box", "cylinder", "capsule"}
+        # Each shape inside its sphere: the same motion is certified at least as far from them.
+        cert_plain = certify(ROBOT, plain, plain.certificate_motion)
+        cert_mixed = certify(ROBOT, mixed, mixed.certificate_motion)
+        assert cert_mixed.collision_free and cert_mixed.min_clearance_mm >= cert_plain.min_clearance_mm - 0.05
+        path = tmp_path / f"{mixed.name}.toml"
+        path.write_text(mixed.to_toml())
+        again = load_scene(path)
+        np.testing.assert_allclose(again.obstacles[0].rotation, mixed.obstacles[0].rotation, atol=1e-12)

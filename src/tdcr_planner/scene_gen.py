@@ -57,6 +57,7 @@ import numpy as np
 from . import kinematics as kin
 from .errors import InputError
 from .io import atomic_write_text
+from .obstacles import Box, Capsule, Cylinder, Obstacle
 from .planning.certify import DEFAULT_TOLERANCE_MM, certify
 from .scene import Scene, capsule_clearance, capsule_gaps
 
@@ -145,11 +146,12 @@ def generate_scenes(robot, family: str, count: int, *, rng=None, **options: Any)
     ``rng`` (None, int or Generator) is turned into one Generator that every
     scene draws from in turn, so scene i differs from scene j and the same
     seed gives the same list. ``options`` are those of :func:`generate_scene`
-    (``obstacles``, ``clearance``, ``feasibility_margin_mm``).
+    (``obstacles``, ``clearance``, ``feasibility_margin_mm``) and ``shapes`` (bool: each sphere
+    replaced by a box, cylinder or capsule inscribed in it, :func:`_with_shapes`).
     """
     if isinstance(count, bool) or not isinstance(count, int | np.integer) or count < 1:
         raise InputError(f"count must be an integer >= 1, got {count!r}")
-    unknown = sorted(set(options) - {"obstacles", "clearance", "feasibility_margin_mm"})
+    unknown = sorted(set(options) - {"obstacles", "clearance", "feasibility_margin_mm", "shapes"})
     if unknown:
         raise TypeError(f"generate_scenes() got an unexpected keyword argument {unknown[0]!r}")
     obstacles = options.get("obstacles")
@@ -161,8 +163,35 @@ def generate_scenes(robot, family: str, count: int, *, rng=None, **options: Any)
     # One stream of start/goal draws for the whole set: the goal IK is solved 4 pairs at a time, and a
     # scene needs one pair, usually; the next scenes take the rest.
     pairs = _pairs(robot, gen, naive=family != "narrow" and k > 0)
-    return [_generate(robot, family, gen, k, clearance, margin, f"{family}-{i:03d}", seed, i, pairs)
-            for i in range(int(count))]
+    scenes = [_generate(robot, family, gen, k, clearance, margin, f"{family}-{i:03d}", seed, i, pairs)
+              for i in range(int(count))]
+    return [_with_shapes(s, gen) for s in scenes] if options.get("shapes") else scenes
+
+
+def _with_shapes(scene: Scene, gen: np.random.Generator) -> Scene:
+    """The scene with each sphere replaced by a box, cylinder or capsule inscribed in it.
+
+    Kind and orientation are random; each shape lies inside its sphere, so every gap only grows
+    and the scene's ``certificate_motion`` stays certified.
+    """
+    from scipy.spatial.transform import Rotation
+
+    shapes: list[Obstacle] = []
+    for c, r in zip(scene.centers, scene.radii, strict=True):
+        rot = Rotation.random(random_state=gen).as_matrix()
+        kind = int(gen.integers(3))
+        if kind == 0:  # half extents on the sphere: |e| = r
+            e = gen.uniform(0.5, 1.0, 3)
+            shapes.append(Box(c, rot, size=2.0 * r * e / np.linalg.norm(e)))
+        elif kind == 1:  # radius^2 + (length / 2)^2 = r^2
+            shapes.append(Cylinder(c, rot, radius=0.8 * r, length=1.2 * r))
+        else:  # radius + length / 2 = r
+            shapes.append(Capsule(c, rot, radius=0.6 * r, length=0.8 * r))
+    description = scene.description.replace("spheres;", "spheres, each replaced by a box, cylinder or "
+                                            "capsule inscribed in it;")
+    return Scene(obstacles=shapes, clearance=scene.clearance, start_configuration=scene.start_configuration,
+                 goal=scene.goal, certificate_motion=scene.certificate_motion, name=scene.name,
+                 description=description)
 
 
 def write_scene_toml(scene: Scene, path: str | Path) -> Path:

@@ -27,6 +27,9 @@ def register(sub) -> None:
                    help="spheres per scene (default: the family's)")
     p.add_argument("--clearance", type=float, default=2.0, metavar="MM",
                    help="the scenes' required clearance, mm (default 2)")
+    p.add_argument("--shapes", action="store_true",
+                   help="mix shapes: replace each sphere by a box, cylinder or capsule inscribed in it "
+                        "(random kind and orientation; the scene stays feasible by the same motion)")
     p.add_argument("--out", type=Path, required=True, metavar="DIR",
                    help="folder to write <name>.toml into (created if missing)")
     p.set_defaults(func=run)
@@ -48,7 +51,7 @@ def run(args) -> int:
     robot = load_robot(args.robot)  # before the work: a bad robot file is refused at once
     try:
         scenes = generate_scenes(robot, args.family, args.count, rng=args.seed, obstacles=args.obstacles,
-                                 clearance=args.clearance)
+                                 clearance=args.clearance, shapes=args.shapes)
     except RuntimeError as exc:
         raise CliError(str(exc), code=EXIT_NOT_GENERATED) from None
     # Written only once every scene exists: a failed set leaves no partial folder behind.

@@ -47,11 +47,12 @@ t_m. Spheres take the chord distance in closed form; the other shapes first
 take the scene's signed-distance grid's proven lower bound of it (where that
 is >= 0) and coal's exact chord distance where the minimum may lie
 (:func:`_other_shapes_bounds`), so the bound stays a true lower bound and
-ends within the tolerance of coal's exact minimum. A branch and bound over sub-intervals (all intervals of a plan in one
-vectorised batch) halves every sub-interval whose lower bound is below the
-best upper bound minus ``tolerance_mm`` and whose time error can still
-shrink, so the certified minimum ends within about the tolerance of the true
-minimum. The backbone sampling is chosen from the tolerance so that twice
+ends within the tolerance of coal's exact minimum. A branch and bound over
+sub-intervals (all intervals of a plan in one vectorised batch) halves every
+sub-interval whose lower bound is below the best upper bound minus
+``tolerance_mm`` and whose time error can still shrink, so the certified
+minimum ends within about the tolerance of the true minimum. The backbone
+sampling is chosen from the tolerance so that twice
 the largest sagitta is below a quarter of it.
 """
 
