@@ -21,7 +21,8 @@ import numpy as np
 from .obstacles import Obstacle, Sphere
 from .sdf_grid import DEFAULT_RESOLUTION_MM, SDFGrid
 
-__all__ = ["Clearance", "ObstacleSet", "capsule_clearance", "capsule_gaps", "segment_distances", "FLAT_RADIUS_MM"]
+__all__ = ["Clearance", "ObstacleSet", "capsule_clearance", "capsule_gaps", "segment_distances",
+           "FLAT_RADIUS_MM"]
 
 #: Radius of the sphere the refiner puts tangent to a non-spherical obstacle at its nearest point
 #: (a locally flat obstacle over the horizon's motions of a few mm), mm.

@@ -87,7 +87,7 @@ def endpoint_configurations(robot: Robot, scene: Scene) -> tuple[np.ndarray, np.
             k = int(c0.nearest_obstacle)
             raise UnreachableError(f"{scene.source}: the start configuration intersects obstacle {k} "
                                    f"(gap {float(c0.minimum):.2f} mm)")
-        tip_gap = np.linalg.norm(scene.centers - goal, axis=-1) - scene.radii - 0.5 * robot.outer_diameter
+        tip_gap = scene.geometry.point_gaps(goal) - 0.5 * robot.outer_diameter
         if np.any(tip_gap < 0):
             k = int(np.argmin(tip_gap))
             raise UnreachableError(f"{scene.source}: the goal {goal.tolist()} lies inside obstacle "

@@ -31,13 +31,25 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any, Protocol
 
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .obstacles import Mesh, Obstacle
-
 __all__ = ["SDFGrid", "DEFAULT_RESOLUTION_MM", "DEFAULT_BAND_MM"]
+
+class GridShape(Protocol):
+    """What the grid needs of a shape (:class:`tdcr_planner.obstacles.Obstacle` has it)."""
+
+    kind: str
+
+    @property
+    def bounds(self) -> np.ndarray: ...  # (2, 3) axis-aligned box, mm
+
+    def sdf(self, points: np.ndarray) -> np.ndarray: ...  # exact signed distance, (...,)
+
+    def surface(self) -> Any: ...  # trimesh.Trimesh in the scene frame
+
 
 #: Default lattice spacing h, mm (error bound (sqrt 3 / 2) h = 1.73 mm for primitives).
 DEFAULT_RESOLUTION_MM = 2.0
@@ -50,7 +62,7 @@ class SDFGrid:
 
     Parameters
     ----------
-    obstacles : sequence of Obstacle
+    obstacles : sequence of Obstacle (any :class:`GridShape`)
     resolution_mm : float
         Lattice spacing h, mm.
     band_mm : float
@@ -62,7 +74,7 @@ class SDFGrid:
         Proven bound of ``|query(x) - f(x)|`` inside the box, mm.
     """
 
-    def __init__(self, obstacles: Sequence[Obstacle], resolution_mm: float = DEFAULT_RESOLUTION_MM,
+    def __init__(self, obstacles: Sequence[GridShape], resolution_mm: float = DEFAULT_RESOLUTION_MM,
                  band_mm: float = DEFAULT_BAND_MM):
         if not obstacles:
             raise ValueError("an SDF grid needs at least one obstacle")
@@ -83,7 +95,7 @@ class SDFGrid:
             sub_shape = tuple(int(n) for n in i1 - i0)
             axes = [lo[d] + h * np.arange(i0[d], i1[d]) for d in range(3)]
             nodes = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-            if isinstance(ob, Mesh):
+            if ob.kind == "mesh":  # a mesh's exact distance is one coal call a point: too slow here
                 d = _mesh_node_sdf(ob, nodes, sub_shape, h, self.band)
                 node_error = max(node_error, (0.25 + 2e-6) * h)
             else:
@@ -133,7 +145,7 @@ class SDFGrid:
         return np.where(inside, value - self.error_bound_mm, self.band)
 
 
-def _mesh_node_sdf(mesh: Mesh, nodes: np.ndarray, shape: tuple[int, ...], h: float,
+def _mesh_node_sdf(mesh: GridShape, nodes: np.ndarray, shape: tuple[int, ...], h: float,
                    cap: float) -> np.ndarray:
     """``min(sd, cap)`` of grid nodes (n, 3) to a mesh: unsigned from surface samples, sign exact."""
     tri = mesh.surface().triangles  # (F, 3, 3), scene frame
