@@ -271,3 +271,14 @@ def test_generated_shape_scenes_stay_feasible_by_their_motion(tmp_path):
         path.write_text(mixed.to_toml())
         again = load_scene(path)
         np.testing.assert_allclose(again.obstacles[0].rotation, mixed.obstacles[0].rotation, atol=1e-12)
+
+
+def test_collision_free_agrees_with_the_exact_clearance():
+    scene = load_scene(EXAMPLES / "shelf.toml")
+    rng = np.random.default_rng(2)
+    q = np.column_stack([rng.uniform(0, 1.5, 300), rng.uniform(-np.pi, np.pi, 300), rng.uniform(0, 1.5, 300),
+                         rng.uniform(-np.pi, np.pi, 300), rng.uniform(0, 60, 300)])
+    free = scene.collision_free(ROBOT, q)
+    exact = scene.clearance_of(ROBOT, q).minimum >= scene.clearance
+    np.testing.assert_array_equal(free, exact)
+    assert free.any() and not free.all()

@@ -222,6 +222,24 @@ class ObstacleSet:
             out[..., k] = np.where(label == j, value, grid.band).min(axis=-1) - body_radius
         return out
 
+    def keeps(self, points: np.ndarray, body_radius: float, clearance: float) -> np.ndarray:
+        """Whether each capsule chain (..., n, 3) keeps at least ``clearance`` to every obstacle, (...).
+
+        Exact; a chain the grid's proven lower bound already clears skips coal.
+        """
+        points = np.asarray(points, float)
+        lead = points.shape[:-2]
+        ok = np.ones(lead, dtype=bool)
+        if len(self.sphere_index):
+            ok &= capsule_gaps(points, self.centers, self.radii, body_radius).min(axis=-1) >= clearance
+        if not self.all_spheres:
+            lower = self.grid_chord_bounds(points)[0].min(axis=-1) - body_radius
+            unsure = ok & (lower < clearance)
+            if unsure.any():
+                exact = self.clearance_of_others(points[unsure], None, body_radius)[0]
+                ok[unsure] = exact.min(axis=-1) >= clearance
+        return ok
+
     def grid_chord_bounds(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Grid bounds of the non-spheres' axis signed distance to each chord of polylines (..., n, 3).
 

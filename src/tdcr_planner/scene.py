@@ -257,7 +257,8 @@ class Scene:
 
     def collision_free(self, robot, q, points_per_segment: int = 12) -> np.ndarray:
         """Whether each configuration keeps at least ``clearance`` to every obstacle, shape (...)."""
-        return self.clearance_of(robot, q, points_per_segment).minimum >= self.clearance
+        s = robot.backbone_arc_lengths(points_per_segment)
+        return self.geometry.keeps(robot.body_points(q, s), 0.5 * robot.outer_diameter, self.clearance)
 
 
 def _take_motion(data: dict, key: str, where: str) -> np.ndarray:
