@@ -244,7 +244,8 @@ def test_a_plan_on_each_example_scene_is_certified_by_exact_distances(name):
     from tdcr_planner.planning.planner import plan
 
     scene = load_scene(EXAMPLES / f"{name}.toml")
-    p = plan(ROBOT, scene, "code", rng=1)
+    # A budget the search does not reach on a loaded machine: the same seed then gives the same plan.
+    p = plan(ROBOT, scene, "code", rng=1, time_budget_s=120.0)
     assert p.certificate["collision_free"], p.certificate
     # Exact coal distances at dense instants agree: nothing below the certified bound.
     q = p.configurations

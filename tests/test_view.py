@@ -130,9 +130,9 @@ def test_run_view_without_meta_uses_the_default_robot(run_file, tmp_path, capsys
     from tdcr_planner.viz.views import view_data
 
     data = view_data(lone)
-    assert "no .meta.json" in data.title and len(data.radii) == 0
+    assert "no .meta.json" in data.title and len(data.obstacles) == 0
     with_meta = view_data(run_file)
-    assert len(with_meta.radii) == 5 and len(with_meta.shapes) == 4
+    assert len(with_meta.obstacles) == 5 and len(with_meta.shapes) == 4
     # The logged true body and the estimate agree to a few mm on a safe run.
     est, true = with_meta.shapes[2].points, with_meta.shapes[3].points
     assert np.nanmax(np.linalg.norm(est - true, axis=-1)) < 10.0
