@@ -32,15 +32,17 @@ import math
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import coal
 import numpy as np
-import trimesh
 from scipy.spatial.transform import Rotation
 
 from ._toml import check_no_unknown, take_number, take_vector
 from .errors import ConfigError
+
+if TYPE_CHECKING:
+    import trimesh
 
 __all__ = ["Obstacle", "Sphere", "Box", "Cylinder", "Capsule", "Mesh", "SHAPE_TYPES", "obstacle_from_dict",
            "winding_number", "PoseError"]
@@ -51,6 +53,14 @@ _POSE_KEYS = {"type", "position", "rotation", "rpy_deg"}
 _MESH_SUFFIXES = (".stl", ".obj", ".ply")
 #: Spacing of the grid a mesh decides inside/outside with away from its surface, mm.
 _SIGN_GRID_MM = 2.0
+
+
+def _trimesh() -> Any:
+    """The trimesh module, imported on first use: it takes about a second, and scenes of spheres
+    (every command's default) never need it."""
+    import trimesh
+
+    return trimesh
 
 
 class PoseError(ConfigError):
@@ -205,7 +215,7 @@ class Sphere(Obstacle):
         return {"type": "sphere", "center": [float(x) for x in self.position], "radius": float(self.radius)}
 
     def local_surface(self) -> trimesh.Trimesh:
-        return trimesh.creation.icosphere(subdivisions=3, radius=self.radius)
+        return _trimesh().creation.icosphere(subdivisions=3, radius=self.radius)
 
     def _tessellation_pad(self) -> float:
         return 0.02 * self.radius
@@ -233,7 +243,7 @@ class Box(Obstacle):
         return {"size": [float(x) for x in self.size]}
 
     def local_surface(self) -> trimesh.Trimesh:
-        return trimesh.creation.box(extents=self.size)
+        return _trimesh().creation.box(extents=self.size)
 
 
 @dataclass(frozen=True, eq=False)
@@ -256,7 +266,7 @@ class Cylinder(Obstacle):
         return {"radius": float(self.radius), "length": float(self.length)}
 
     def local_surface(self) -> trimesh.Trimesh:
-        return trimesh.creation.cylinder(radius=self.radius, height=self.length, sections=48)
+        return _trimesh().creation.cylinder(radius=self.radius, height=self.length, sections=48)
 
     def _tessellation_pad(self) -> float:
         return self.radius * (1.0 - math.cos(math.pi / 48))
@@ -283,7 +293,7 @@ class Capsule(Obstacle):
         return {"radius": float(self.radius), "length": float(self.length)}
 
     def local_surface(self) -> trimesh.Trimesh:
-        return trimesh.creation.capsule(height=self.length, radius=self.radius, count=[32, 32])
+        return _trimesh().creation.capsule(height=self.length, radius=self.radius, count=[32, 32])
 
     def _tessellation_pad(self) -> float:
         return self.radius * (1.0 - math.cos(math.pi / 32))
@@ -311,7 +321,7 @@ class Mesh(Obstacle):
         return bvh
 
     def local_surface(self) -> trimesh.Trimesh:
-        return trimesh.Trimesh(self.vertices, self.faces, process=False)
+        return _trimesh().Trimesh(self.vertices, self.faces, process=False)
 
     @cached_property
     def _local_triangles(self) -> np.ndarray:
@@ -467,10 +477,10 @@ def _load_mesh(ob: dict[str, Any], at: str, base_dir: Path | None, position: np.
     if not path.is_file():
         raise ConfigError(f"{where}: file not found")
     try:
-        mesh = trimesh.load_mesh(path, force="mesh")
+        mesh = _trimesh().load_mesh(path, force="mesh")
     except Exception as exc:  # trimesh raises many kinds for a broken file; each is a bad input here
         raise ConfigError(f"{where}: cannot be read as a mesh ({type(exc).__name__}: {exc})") from None
-    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+    if not isinstance(mesh, _trimesh().Trimesh) or len(mesh.faces) == 0:
         raise ConfigError(f"{where}: the mesh is empty (no triangles)")
     if not np.all(np.isfinite(mesh.vertices)):
         raise ConfigError(f"{where}: the mesh has non-finite vertices")
