@@ -15,10 +15,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from link_helpers import IdealPlant, IdealSensors, run_cycles, wait_for
 from tdcr_planner import Robot
 from tdcr_planner.endpoints import endpoints
 from tdcr_planner.link import protocol as p
-from tdcr_planner.link.base import STATUS_ESTOP, STATUS_LIMIT, STATUS_REJECTED, Feedback, LinkError
+from tdcr_planner.link.base import STATUS_ESTOP, STATUS_LIMIT, STATUS_REJECTED, LinkError
 from tdcr_planner.link.server import DROP_REASONS, SimServer
 from tdcr_planner.link.udp import UdpLink, check_start, link_from_url
 from tdcr_planner.sim.plant import FrictionPlant
@@ -26,28 +27,6 @@ from tdcr_planner.sim.sensors import Sensors
 
 ROBOT = Robot.default()
 Q0 = ROBOT.to_actuation(np.array([0.3, 0.5, 0.2, -1.0, 10.0]))
-
-
-class IdealPlant:
-    """Test-only plant: follows its set point exactly (server mechanics, not physics)."""
-
-    limit_hit = False
-
-    def __init__(self, q_a0):
-        self.q_a = np.array(q_a0, dtype=float)
-        self.steps = []
-
-    def step(self, q_a, dt):
-        self.steps.append(np.array(q_a))
-        self.q_a = np.array(q_a, dtype=float)
-
-
-class IdealSensors:
-    """Test-only sensors: exact encoders and constant-curvature tip pose."""
-
-    def measure(self, plant, t):
-        q = ROBOT.to_configuration(plant.q_a)
-        return Feedback(t, plant.q_a.copy(), ROBOT.tip_position(q), ROBOT.tip_direction(q), 0)
 
 
 class RecordingPlant(FrictionPlant):
@@ -74,25 +53,6 @@ def make_server(q_a0=Q0, **options):
     options = {"rate": 50.0, "watchdog_s": 0.3, **options}
     plant = IdealPlant(q_a0)
     return SimServer(ROBOT, plant, IdealSensors(), **options), plant
-
-
-def wait_for(predicate, timeout=3.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if predicate():
-            return True
-        time.sleep(0.005)
-    return False
-
-
-def run_cycles(link, n, target_fn):
-    """Drive the link like the loop does: send, sleep one period, receive."""
-    fbs = []
-    for k in range(n):
-        link.send(target_fn(k))
-        time.sleep(link.period)
-        fbs.append(link.receive())
-    return fbs
 
 
 def within(q_a):
@@ -447,7 +407,7 @@ def test_ten_thousand_hostile_datagrams_do_not_disturb_the_controller():
     for reason in ("length", "crc", "nonfinite", "stale", "foreign_peer"):
         assert c[reason] > 0, reason
     assert set(k for k in DROP_REASONS if c[k]) <= {"length", "magic", "version", "kind", "crc",
-                                                     "nonfinite", "stale", "foreign_peer"}
+                                                     "nonfinite", "stale", "foreign_peer", "hello_rate"}
     # the real controller kept being served: every command applied, feedback most periods
     assert c["commands"] == link.counters()["sent"] - 2  # all but hello and bye
     assert sum(f is not None for f in fbs) >= 0.7 * len(fbs)
@@ -641,9 +601,12 @@ def test_run_command_over_udp_against_sim_server(tmp_path, capfd):
     from tdcr_planner.runlog import read_run_log
 
     plan = Path(__file__).parent / "data" / "case3_plan_seed1.json"
-    proc, url = _start_sim_server("--scene", "case3", "--seed", "2")
+    key = tmp_path / "robot.key"  # both ends speak protocol version 2
+    key.write_text("00112233445566778899aabbccddeeff00112233445566778899aabbccddeeff\n")
+    proc, url = _start_sim_server("--scene", "case3", "--seed", "2", "--key-file", str(key))
     try:
-        code = main(["run", "--plan", str(plan), "--link", url, "--log", str(tmp_path / "run.csv"),
+        code = main(["run", "--plan", str(plan), "--link", url, "--key-file", str(key),
+                     "--log", str(tmp_path / "run.csv"),
                      "--speed", "1", "--tip-speed", "80", "--hold", "0.2", "--json"])
         out = capfd.readouterr().out  # capfd: also what C libraries (OSQP) print on fd 1
         proc.send_signal(signal.SIGINT)

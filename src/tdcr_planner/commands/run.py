@@ -49,6 +49,9 @@ def register(sub) -> None:
                    help="robot link: sim (in-process friction robot, default) or udp://HOST:PORT (a robot "
                         "or `tdcr-planner sim-server` speaking PROTOCOL.md, in real time; it must be at the "
                         "plan's start within 0.5 mm per actuation)")
+    p.add_argument("--key-file", type=Path, default=None, metavar="FILE",
+                   help="pre-shared key (hex) of a udp:// robot: speak protocol version 2 (authenticated); "
+                        "default: version 1")
     p.add_argument("--log", type=Path, required=True, help="per-cycle CSV log to write")
     p.add_argument("--plot", type=Path, default=None, help="also write the run figure (PNG)")
     p.add_argument("--seed", type=int, default=0, help="seed of the simulated robot and sensors (default 0)")
@@ -95,8 +98,17 @@ def run(args) -> int:
     plan = Plan.load(args.plan)
     scene = plan.scene if args.scene is None else load_scene(args.scene)
     options = {} if args.k_obs is None else {"k_obs": args.k_obs}
+    link = args.link
+    if args.key_file is not None:
+        if args.link == "sim":
+            raise CliError("--key-file applies to a udp:// link only, not --link sim")
+        from ..link.keys import read_key_file
+        from ..pipeline import DEFAULT_RATE_HZ, open_link
+
+        period = 1.0 / (DEFAULT_RATE_HZ if args.rate is None else args.rate)
+        link = open_link(args.link, plan, seed=args.seed, period=period, key=read_key_file(args.key_file))
     try:
-        result = simulate(plan, scene, refiner=args.refiner, link=args.link, rate=args.rate, seed=args.seed,
+        result = simulate(plan, scene, refiner=args.refiner, link=link, rate=args.rate, seed=args.seed,
                           log=args.log, speed=args.speed, tip_speed=args.tip_speed, hold_s=args.hold,
                           refiner_options=options, force=args.force)
     except NotCertifiedError as exc:

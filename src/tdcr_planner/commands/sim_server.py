@@ -32,6 +32,9 @@ def register(sub) -> None:
                    help="extra one-way delay drawn uniformly from [0, J], ms")
     p.add_argument("--seed", type=int, default=None, metavar="N",
                    help="seed of plant, sensors and network faults")
+    p.add_argument("--key-file", type=Path, default=None, metavar="FILE",
+                   help="pre-shared key (hex): speak protocol version 2 (authenticated) only; "
+                        "default: version 1")
     p.add_argument("--max-seconds", type=float, default=None, metavar="T",
                    help="stop after T seconds (default: until Ctrl-C / SIGTERM)")
     p.set_defaults(func=run)
@@ -52,6 +55,7 @@ def start_actuation(robot, scene_name: str | Path | None) -> np.ndarray:
 
 
 def run(args) -> int:
+    from ..link.keys import read_key_file
     from ..link.server import SimServer
     from ..link.udp import DEFAULT_PORT
     from ..sim.plant import FrictionPlant
@@ -69,6 +73,7 @@ def run(args) -> int:
             raise CliError(f"{name} = {value:g} is out of range")
     if args.max_seconds is not None and not args.max_seconds > 0:
         raise CliError(f"--max-seconds must be positive, got {args.max_seconds:g}")
+    key = None if args.key_file is None else read_key_file(args.key_file)
     q_a0 = start_actuation(robot, args.scene)
     plant_rng, sensor_rng, net_rng = np.random.SeedSequence(args.seed).spawn(3)
     plant = FrictionPlant(robot, rng=np.random.default_rng(plant_rng), q_a0=q_a0)
@@ -76,7 +81,7 @@ def run(args) -> int:
     try:
         server = SimServer(robot, plant, sensors, host=args.host, port=port, rate=args.rate,
                            watchdog_s=args.watchdog_s, loss=args.loss, latency_ms=args.latency_ms,
-                           jitter_ms=args.jitter_ms, rng=np.random.default_rng(net_rng))
+                           jitter_ms=args.jitter_ms, rng=np.random.default_rng(net_rng), key=key)
     except OSError as exc:
         raise CliError(str(exc), 1) from None
 
@@ -84,7 +89,8 @@ def run(args) -> int:
         server.request_stop()
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    print(f"sim-server listening on {server.url} (rate {args.rate:g} Hz, watchdog {args.watchdog_s:g} s, "
+    print(f"sim-server listening on {server.url} (protocol version {1 if key is None else 2}, "
+          f"rate {args.rate:g} Hz, watchdog {args.watchdog_s:g} s, "
           f"start q_A {np.round(q_a0, 3).tolist()} mm)", flush=True)
     try:
         server.serve(args.max_seconds)

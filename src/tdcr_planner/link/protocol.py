@@ -1,9 +1,12 @@
-"""Codec of the robot link protocol, version 1 (``PROTOCOL.md``): bytes <-> typed datagrams.
+"""Codec of the robot link protocol (``docs/PROTOCOL.md``): bytes <-> typed datagrams.
 
-Every datagram is a 12-byte little-endian header (magic ``TDCR``, version,
-kind, flags, seq), a kind-specific body and a zlib CRC-32 of every byte before
-it. :func:`decode` never raises: a datagram that breaks a rule comes back as
-:class:`Rejected` with the reason a receiver counts it under.
+Version 1: a 12-byte little-endian header (magic ``TDCR``, version, kind,
+flags, seq), a kind-specific body and a zlib CRC-32 of every byte before it.
+Version 2 (with a pre-shared ``key``): the same header, then the session's two
+nonces (controller's, robot's; 16 bytes each), the same body and a 16-byte
+truncated HMAC-SHA256 tag instead of the CRC. :func:`decode` never raises: a
+datagram that breaks a rule comes back as :class:`Rejected` with the reason a
+receiver counts it under.
 
 >>> data = encode(Command(seq=7, t_ns=1000, q_a=np.array([1.0, 2.0, 3.0, 4.0, 5.0])))
 >>> len(data), decode(data).q_a.tolist()
@@ -14,6 +17,8 @@ it. :func:`decode` never raises: a datagram that breaks a rule comes back as
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import math
 import struct
 import zlib
@@ -28,7 +33,8 @@ __all__ = [
     "MAGIC", "VERSION", "KIND_COMMAND", "KIND_FEEDBACK", "KIND_HELLO", "KIND_BYE",
     "HEADER_SIZE", "COMMAND_SIZE", "FEEDBACK_SIZE", "HELLO_SIZE", "BYE_SIZE", "SEQ_MOD",
     "REASONS", "Command", "FeedbackMessage", "Hello", "Bye", "Rejected", "Message",
-    "frame", "encode", "decode", "seq_after", "next_seq",
+    "frame", "encode", "decode", "seq_after", "next_seq", "AUTH_VERSION", "NONCE_SIZE", "TAG_SIZE",
+    "KEY_MIN_BYTES", "FLAG_FROM_ROBOT", "NO_NONCE", "auth_size", "tag", "check_key",
 ]
 
 MAGIC = b"TDCR"
@@ -50,7 +56,30 @@ _SIZES = {KIND_COMMAND: COMMAND_SIZE, KIND_FEEDBACK: FEEDBACK_SIZE, KIND_HELLO: 
 
 #: Reasons a receiver drops a datagram (counter names). ``length`` ... ``nonfinite`` come from
 #: :func:`decode`; the others from the session logic of the receiver.
-REASONS = ("length", "magic", "version", "kind", "crc", "nonfinite", "foreign_peer", "stale")
+REASONS = ("length", "magic", "version", "kind", "crc", "tag", "direction", "nonfinite", "foreign_peer",
+           "session", "stale")
+
+#: Version 2: authenticated datagrams (pre-shared key, session nonces, HMAC-SHA256 tag).
+AUTH_VERSION = 2
+NONCE_SIZE = 16
+TAG_SIZE = 16
+#: Shortest pre-shared key, bytes (128 bits: the tag's strength).
+KEY_MIN_BYTES = 16
+#: Version 2 flags bit 0: the datagram goes robot -> controller (authenticated, so a datagram
+#: cannot be reflected back to its sender).
+FLAG_FROM_ROBOT = 1
+#: The robot's nonce in a hello, which comes before the robot has chosen one.
+NO_NONCE = bytes(NONCE_SIZE)
+_NONCES = 2 * NONCE_SIZE
+# Version 2 adds the nonces and trades the 4-byte CRC for the 16-byte tag.
+_AUTH_EXTRA = _NONCES + TAG_SIZE - _CRC.size
+_AUTH_SIZES = {kind: size + _AUTH_EXTRA for kind, size in _SIZES.items()}
+
+
+def auth_size(kind: int) -> int:
+    """Length of a version 2 datagram of ``kind``, bytes (hello and bye 60, command 108, feedback 172)."""
+    return _AUTH_SIZES[kind]
+
 
 _STATUS_SENSOR_INVALID = 1 << 3  # tdcr_planner.link.base.STATUS_SENSOR_INVALID
 
@@ -62,6 +91,7 @@ class Command:
     seq: int
     t_ns: int
     q_a: np.ndarray
+    nonces: bytes = b""
 
 
 @dataclass(frozen=True)
@@ -81,20 +111,27 @@ class FeedbackMessage:
     tip_position: np.ndarray | None
     tip_direction: np.ndarray | None
     mocap_t_ns: int
+    nonces: bytes = b""
 
 
 @dataclass(frozen=True)
 class Hello:
-    """Controller -> robot: start a session (the robot answers with feedback)."""
+    """Controller -> robot: start a session (the robot answers with feedback).
+
+    In version 2, ``nonces`` is the controller's fresh random nonce followed by :data:`NO_NONCE`.
+    """
 
     seq: int
+    nonces: bytes = b""
 
 
 @dataclass(frozen=True)
 class Bye:
-    """Either way: stop streaming, end the session."""
+    """Either way: stop streaming, end the session (``from_robot``: its direction, version 2)."""
 
     seq: int
+    nonces: bytes = b""
+    from_robot: bool = False
 
 
 @dataclass(frozen=True)
@@ -106,11 +143,34 @@ class Rejected:
 
 Message = Command | FeedbackMessage | Hello | Bye
 
+# Every message carries ``nonces``: empty in version 1, the session's 32 bytes (controller's nonce,
+# robot's nonce) in version 2, where they are the authenticated part of the datagram after the header.
 
-def frame(kind: int, seq: int, body: bytes = b"", flags: int = 0) -> bytes:
-    """Header + ``body`` + CRC-32, without checking the body (for encoders and test tools)."""
-    data = _HEADER.pack(MAGIC, VERSION, kind, flags, seq) + body
-    return data + _CRC.pack(zlib.crc32(data))
+
+def check_key(key: bytes) -> bytes:
+    """``key`` as bytes; ValueError when it is shorter than :data:`KEY_MIN_BYTES`."""
+    key = bytes(key)
+    if len(key) < KEY_MIN_BYTES:
+        raise ValueError(f"the link key must be at least {KEY_MIN_BYTES} bytes, got {len(key)}")
+    return key
+
+
+def tag(key: bytes, data: bytes) -> bytes:
+    """The version 2 tag of ``data`` (every byte before the tag): HMAC-SHA256 truncated to 16 bytes."""
+    return hmac.new(key, data, hashlib.sha256).digest()[:TAG_SIZE]
+
+
+def frame(kind: int, seq: int, body: bytes = b"", flags: int = 0, *, key: bytes | None = None,
+          nonces: bytes = b"") -> bytes:
+    """Header + ``body`` + CRC-32 (version 1), or with ``key`` header + ``nonces`` + ``body`` + tag
+    (version 2), without checking the body (for encoders and test tools)."""
+    if key is None:
+        data = _HEADER.pack(MAGIC, VERSION, kind, flags, seq) + body
+        return data + _CRC.pack(zlib.crc32(data))
+    if len(nonces) != _NONCES:
+        raise ValueError(f"a version 2 datagram needs {_NONCES} bytes of nonces, got {len(nonces)}")
+    data = _HEADER.pack(MAGIC, AUTH_VERSION, kind, flags, seq) + bytes(nonces) + body
+    return data + tag(key, data)
 
 
 def _finite(name: str, values, n: int) -> list[float]:
@@ -126,12 +186,23 @@ def _u32(name: str, value: int) -> int:
     return int(value)
 
 
-def encode(message: Message) -> bytes:
-    """The datagram of a message; ValueError for out-of-range integers or non-finite values."""
+def encode(message: Message, key: bytes | None = None) -> bytes:
+    """The datagram of a message; ValueError for out-of-range integers or non-finite values.
+
+    Without ``key``: version 1 (``message.nonces`` must be empty). With ``key``: version 2,
+    authenticated with it (``message.nonces`` must be 32 bytes).
+    """
     seq = _u32("seq", message.seq)
+    if key is None and message.nonces:
+        raise ValueError("nonces travel in version 2 only: give the key")
+
+    def framed(kind: int, body: bytes = b"", from_robot: bool = False) -> bytes:
+        flags = FLAG_FROM_ROBOT if key is not None and from_robot else 0
+        return frame(kind, seq, body, flags, key=key, nonces=message.nonces)
+
     if isinstance(message, Command):
         body = _COMMAND.pack(int(message.t_ns), *_finite("q_a", message.q_a, 5))
-        return frame(KIND_COMMAND, seq, body)
+        return framed(KIND_COMMAND, body)
     if isinstance(message, FeedbackMessage):
         status = _u32("status", message.status)
         if message.tip_position is None or message.tip_direction is None:
@@ -143,15 +214,16 @@ def encode(message: Message) -> bytes:
         body = _FEEDBACK.pack(int(message.t_ns), _u32("ack_seq", message.ack_seq), status,
                               *_finite("encoders", message.encoders, 5), *tip, *direction,
                               int(message.mocap_t_ns))
-        return frame(KIND_FEEDBACK, seq, body)
+        return framed(KIND_FEEDBACK, body, from_robot=True)
     if isinstance(message, Hello):
-        return frame(KIND_HELLO, seq)
+        return framed(KIND_HELLO)
     if isinstance(message, Bye):
-        return frame(KIND_BYE, seq)
+        return framed(KIND_BYE, from_robot=message.from_robot)
     raise TypeError(f"cannot encode {type(message).__name__}")
 
 
-def decode(data: bytes, accept: Iterable[int] | None = None) -> Message | Rejected:
+def decode(data: bytes, accept: Iterable[int] | None = None, key: bytes | None = None,
+           from_robot: bool | None = None) -> Message | Rejected:
     """Parse one datagram; never raises.
 
     Parameters
@@ -161,38 +233,60 @@ def decode(data: bytes, accept: Iterable[int] | None = None) -> Message | Reject
     accept : iterable of int, optional
         Kinds this receiver takes (the robot takes command, hello, bye; the
         controller feedback, bye); others are rejected as ``kind``. Default: all.
+    key : bytes, optional
+        The pre-shared key: version 2 datagrams only (version 1 is rejected as
+        ``version``, so a keyed receiver cannot be downgraded). Without it,
+        version 1 only.
+    from_robot : bool, optional
+        Version 2: the direction the receiver takes (True at the controller,
+        False at the robot); the other is rejected as ``direction``. Default: both.
 
     Returns
     -------
     Command, FeedbackMessage, Hello, Bye or Rejected
-        Checks in order: ``length`` (shorter than a header + CRC), ``magic``,
-        ``version``, ``kind``, ``length`` (wrong for the kind), ``crc``,
-        ``nonfinite``.
+        Checks in order: ``length`` (shorter than the shortest datagram), ``magic``,
+        ``version``, ``kind``, ``length`` (wrong for the kind), ``crc`` (version 1)
+        or ``tag`` (version 2), ``direction`` (version 2), ``nonfinite``.
     """
     data = bytes(data)
-    if len(data) < HELLO_SIZE:
+    version, sizes = (VERSION, _SIZES) if key is None else (AUTH_VERSION, _AUTH_SIZES)
+    # version 2 reads the header as soon as there is one, so a version 1 datagram is told as such
+    if len(data) < (sizes[KIND_HELLO] if key is None else HEADER_SIZE):
         return Rejected("length")
-    magic, version, kind, _flags, seq = _HEADER.unpack_from(data)
+    magic, got_version, kind, flags, seq = _HEADER.unpack_from(data)
     if magic != MAGIC:
         return Rejected("magic")
-    if version != VERSION:
+    if got_version != version:
         return Rejected("version")
-    if kind not in _SIZES or (accept is not None and kind not in set(accept)):
+    if kind not in sizes or (accept is not None and kind not in set(accept)):
         return Rejected("kind")
-    if len(data) != _SIZES[kind]:
+    if len(data) != sizes[kind]:
         return Rejected("length")
-    if _CRC.unpack_from(data, len(data) - _CRC.size)[0] != zlib.crc32(data[:-_CRC.size]):
-        return Rejected("crc")
+    offset, nonces = HEADER_SIZE, b""
+    if key is None:
+        if _CRC.unpack_from(data, len(data) - _CRC.size)[0] != zlib.crc32(data[:-_CRC.size]):
+            return Rejected("crc")
+    else:
+        # compare_digest: the time taken must not tell a forger how many tag bytes were right
+        if not hmac.compare_digest(data[-TAG_SIZE:], tag(key, data[:-TAG_SIZE])):
+            return Rejected("tag")
+        sent_by_robot = bool(flags & FLAG_FROM_ROBOT)
+        if (from_robot is not None and sent_by_robot != from_robot) or \
+                (kind == KIND_FEEDBACK and not sent_by_robot) or (kind in (KIND_COMMAND, KIND_HELLO)
+                                                                   and sent_by_robot):
+            return Rejected("direction")
+        nonces = data[HEADER_SIZE:HEADER_SIZE + _NONCES]
+        offset += _NONCES
     if kind == KIND_HELLO:
-        return Hello(seq)
+        return Hello(seq, nonces)
     if kind == KIND_BYE:
-        return Bye(seq)
+        return Bye(seq, nonces, bool(key is not None and flags & FLAG_FROM_ROBOT))
     if kind == KIND_COMMAND:
-        t_ns, *q_a = _COMMAND.unpack_from(data, HEADER_SIZE)
+        t_ns, *q_a = _COMMAND.unpack_from(data, offset)
         if not all(map(math.isfinite, q_a)):
             return Rejected("nonfinite")
-        return Command(seq, t_ns, np.array(q_a))
-    t_ns, ack_seq, status, *values, mocap_t_ns = _FEEDBACK.unpack_from(data, HEADER_SIZE)
+        return Command(seq, t_ns, np.array(q_a), nonces)
+    t_ns, ack_seq, status, *values, mocap_t_ns = _FEEDBACK.unpack_from(data, offset)
     valid = not status & _STATUS_SENSOR_INVALID
     # With status bit 3 (sensor invalid) the tip fields carry no value: a robot may fill them with
     # NaN rather than zeros, and its encoders are still good, so only the fields in use must be finite.
@@ -201,7 +295,7 @@ def decode(data: bytes, accept: Iterable[int] | None = None) -> Message | Reject
     values = np.array(values)
     return FeedbackMessage(seq, t_ns, ack_seq, status, values[:5],
                            values[5:8] if valid else None, values[8:11] if valid else None,
-                           mocap_t_ns)
+                           mocap_t_ns, nonces)
 
 
 def seq_after(seq: int, last: int) -> bool:

@@ -21,6 +21,14 @@ side of the protocol:
   its position and sets estop; only a new hello re-arms it.
 - **network faults**: independent loss (probability ``loss``) and one-way delay
   ``latency_ms + U(0, jitter_ms)`` in both directions, drawn from ``rng``.
+- **authentication** (with a ``key``: protocol version 2, PROTOCOL.md): a hello
+  tagged with the key gets one answer carrying the hello's nonce and a fresh
+  robot nonce; the session (peer lock, streaming, re-arming) starts only with the
+  first command tagged for those two nonces, so a replayed or forged hello cannot
+  take the robot, and nothing from an earlier session is valid in a new one.
+- **flood resistance**: datagrams from an address that cannot start or hold a
+  session are dropped before they are parsed, hellos are rate-limited, and the
+  work per wake-up is bounded so the ticks keep their deadlines.
 
 Use it as a library object (``start()`` / ``stop()`` run it in a background
 thread) or in the foreground with :meth:`serve` (``tdcr-planner sim-server``).
@@ -31,6 +39,7 @@ from __future__ import annotations
 import heapq
 import itertools
 import math
+import secrets
 import select
 import socket
 import threading
@@ -47,9 +56,20 @@ from .base import STATUS_ESTOP, STATUS_LIMIT, STATUS_REJECTED, TrueState
 __all__ = ["SimServer", "ServerState", "DROP_REASONS"]
 
 #: Counter names of datagrams the server drops without acting on them.
-DROP_REASONS = p.REASONS + ("no_session", "estop")
+DROP_REASONS = p.REASONS + ("no_session", "estop", "hello_rate")
 _MAX_BATCH = 256  # datagrams drained before the loop checks its clocks again
 _EPS = 1e-9
+#: Hellos a server handles at once before its hello rate limit applies.
+HELLO_BURST = 5
+
+
+@dataclass(frozen=True)
+class _Pending:
+    """Version 2: a hello the robot answered; its session starts with the first command for ``nonces``."""
+
+    addr: tuple[str, int]
+    nonces: bytes
+    hello_seq: int
 
 
 @dataclass(frozen=True)
@@ -107,16 +127,23 @@ class SimServer:
         One-way delay ``latency_ms + U(0, jitter_ms)``, ms.
     rng : None, int or Generator
         Randomness of loss and delay.
+    key : bytes, optional
+        Pre-shared key: speak protocol version 2 only. Default: version 1.
+    hello_rate : float
+        Hellos handled per second at most (a burst of ``HELLO_BURST`` first); more are
+        dropped (``hello_rate``).
     """
 
     def __init__(self, robot, plant, sensors, *, host: str = "127.0.0.1", port: int = 0,
                  rate: float = 25.0, watchdog_s: float = 0.5, reject_s: float | None = None,
-                 loss: float = 0.0, latency_ms: float = 0.0, jitter_ms: float = 0.0, rng=None):
+                 loss: float = 0.0, latency_ms: float = 0.0, jitter_ms: float = 0.0, rng=None,
+                 key: bytes | None = None, hello_rate: float = 50.0):
         reject_s = watchdog_s if reject_s is None else reject_s
         for name, value, ok in (("rate", rate, rate > 0), ("watchdog_s", watchdog_s, watchdog_s > 0),
                                 ("reject_s", reject_s, reject_s > 0), ("loss", loss, 0 <= loss < 1),
                                 ("latency_ms", latency_ms, latency_ms >= 0),
-                                ("jitter_ms", jitter_ms, jitter_ms >= 0)):
+                                ("jitter_ms", jitter_ms, jitter_ms >= 0),
+                                ("hello_rate", hello_rate, hello_rate > 0)):
             if not (math.isfinite(value) and ok):
                 raise InputError(f"{name} = {value!r} is out of range")
         self.robot, self.plant, self.sensors = robot, plant, sensors
@@ -125,6 +152,9 @@ class SimServer:
         self._reject_step = robot.actuation_rate_max * reject_s
         self.loss, self._latency, self._jitter = float(loss), latency_ms / 1e3, jitter_ms / 1e3
         self._rng = np.random.default_rng(rng)
+        self.key = None if key is None else p.check_key(key)
+        self._hello_rate = float(hello_rate)
+        self._hello_tokens, self._hello_refill = float(HELLO_BURST), time.monotonic()
 
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
@@ -149,6 +179,8 @@ class SimServer:
         self._setpoint = robot.clip_actuation(q0)
         self._target = self._setpoint.copy()
         self._peer: tuple[str, int] | None = None
+        self._nonces = b""  # version 2: the session's nonces (controller's + robot's)
+        self._pending: _Pending | None = None  # version 2: a hello answered, its session not started
         self._streaming = False
         self._estop = False
         self._last_seq = 0
@@ -283,46 +315,110 @@ class SimServer:
 
     # ------------------------------------------------------------- protocol
     def _handle(self, data: bytes, addr, now: float) -> None:
-        msg = p.decode(data, accept=(p.KIND_COMMAND, p.KIND_HELLO, p.KIND_BYE))
+        # By address first, before any parsing: while a session is live only its peer (and the
+        # address of an answered hello) can be heard, so a flood from elsewhere costs a comparison.
+        if self._peer is not None and not self._estop and addr != self._peer and \
+                (self._pending is None or addr != self._pending.addr):
+            self._count("foreign_peer")
+            return
+        if len(data) > 5 and data[5] == p.KIND_HELLO and not self._hello_allowed(now):
+            self._count("hello_rate")
+            return
+        msg = p.decode(data, accept=(p.KIND_COMMAND, p.KIND_HELLO, p.KIND_BYE), key=self.key,
+                       from_robot=False)
         if isinstance(msg, p.Rejected):
             self._count(msg.reason)
-            return
-        if self._peer is not None and addr != self._peer:
-            if isinstance(msg, p.Hello) and self._estop:
-                self._hello(msg, addr, now)  # safe state: a new controller may take over
+        elif self.key is not None:
+            self._handle_v2(msg, addr, now)
+        elif self._peer is not None and addr != self._peer:
+            if isinstance(msg, p.Hello):  # safe state (see above): a new controller may take over
+                self._hello(msg, addr, now)
             else:
                 self._count("foreign_peer")
-            return
-        if isinstance(msg, p.Hello):
+        elif isinstance(msg, p.Hello):
             if self._peer is not None and not self._estop and not p.seq_after(msg.seq, self._last_seq):
                 self._count("stale")  # a replayed hello must not rewind the session's seq
             else:
                 self._hello(msg, addr, now)
         elif isinstance(msg, p.Bye):
-            if self._peer is None:
-                self._count("no_session")
-                return
-            with self._lock:
-                self._count_locked("byes")
-                self._peer, self._streaming = None, False
-                self._target = self._setpoint.copy()
+            self._bye()
         elif self._peer is None:
             self._count("no_session")
-        elif not p.seq_after(msg.seq, self._last_seq):
+        else:
+            self._session_command(msg, now)
+
+    def _handle_v2(self, msg: p.Message, addr, now: float) -> None:
+        """Version 2: every message here has a valid tag; its nonces say which session it is for."""
+        in_session = self._peer is not None and addr == self._peer and msg.nonces == self._nonces
+        pending = self._pending
+        for_pending = pending is not None and addr == pending.addr and msg.nonces == pending.nonces
+        if isinstance(msg, p.Hello):
+            nonce_c = msg.nonces[:p.NONCE_SIZE]
+            if msg.nonces[p.NONCE_SIZE:] != p.NO_NONCE:
+                self._count("session")
+            elif self._peer is not None and nonce_c == self._nonces[:p.NONCE_SIZE]:
+                self._count("stale")  # the live session's own hello again: a replay or a late copy
+            elif pending is not None and addr == pending.addr and nonce_c == pending.nonces[:p.NONCE_SIZE]:
+                self._send_feedback(now, pending)  # the controller re-sent its hello: same answer
+            else:
+                self._pending = _Pending(addr, nonce_c + secrets.token_bytes(p.NONCE_SIZE), msg.seq)
+                self._send_feedback(now, self._pending)
+        elif isinstance(msg, p.Bye):
+            if in_session:
+                self._bye()
+            elif for_pending:
+                self._pending = None
+                self._count("byes")
+            else:
+                self._count("session")
+        elif in_session:
+            self._session_command(msg, now)
+        elif for_pending and p.seq_after(msg.seq, pending.hello_seq):
+            # the first command for the answered hello: only the key's holder can have made it
+            self._hello(p.Hello(pending.hello_seq), pending.addr, now, pending.nonces, answer=False)
+            self._command(msg, now)
+        elif for_pending:
+            self._count("stale")
+        else:
+            self._count("session")
+
+    def _hello_allowed(self, now: float) -> bool:
+        """Token bucket: ``hello_rate`` per second, bursts of :data:`HELLO_BURST`."""
+        self._hello_tokens = min(float(HELLO_BURST),
+                                 self._hello_tokens + (now - self._hello_refill) * self._hello_rate)
+        self._hello_refill = now
+        if self._hello_tokens < 1.0:
+            return False
+        self._hello_tokens -= 1.0
+        return True
+
+    def _bye(self) -> None:
+        if self._peer is None:
+            self._count("no_session")
+            return
+        with self._lock:
+            self._count_locked("byes")
+            self._peer, self._streaming, self._nonces = None, False, b""
+            self._target = self._setpoint.copy()
+
+    def _session_command(self, msg: p.Command, now: float) -> None:
+        if not p.seq_after(msg.seq, self._last_seq):
             self._count("stale")
         elif self._estop:
             self._count("estop")
         else:
             self._command(msg, now)
 
-    def _hello(self, msg: p.Hello, addr, now: float) -> None:
+    def _hello(self, msg: p.Hello, addr, now: float, nonces: bytes = b"", answer: bool = True) -> None:
         with self._lock:
             self._count_locked("hellos")
             self._peer, self._streaming, self._estop = addr, True, False
+            self._nonces, self._pending = nonces, None
             self._last_seq, self._last_valid = msg.seq, now
             self._target = self._setpoint.copy()
             self._clamped = self._rejected = False
-        self._send_feedback(now)
+        if answer:
+            self._send_feedback(now)
 
     def _command(self, msg: p.Command, now: float) -> None:
         target = self.robot.clip_actuation(msg.q_a)
@@ -362,34 +458,38 @@ class SimServer:
         if self._streaming:
             self._send_feedback(now)
 
-    def _send_feedback(self, now: float) -> None:
+    def _send_feedback(self, now: float, pending: _Pending | None = None) -> None:
+        """Feedback to the peer, or (version 2) the answer to the ``pending`` hello."""
         t = now - self._t0
         with self._lock:
             fb = self.sensors.measure(self.plant, t)
             status = int(fb.status)
-            if self._estop:
+            # the answer to a hello describes the session it offers, which starts re-armed
+            if self._estop and pending is None:
                 status |= STATUS_ESTOP
             if self._clamped or self._limit_now:
                 status |= STATUS_LIMIT
             if self._rejected:
                 status |= STATUS_REJECTED
             t_ns = int(round(t * 1e9))
-            msg = p.FeedbackMessage(self._seq, t_ns, self._last_seq, status, np.asarray(fb.encoders),
-                                    fb.tip_position, fb.tip_direction, t_ns)
+            ack, nonces, peer = ((self._last_seq, self._nonces, self._peer) if pending is None
+                                 else (pending.hello_seq, pending.nonces, pending.addr))
+            msg = p.FeedbackMessage(self._seq, t_ns, ack, status, np.asarray(fb.encoders),
+                                    fb.tip_position, fb.tip_direction, t_ns, nonces)
             self._seq = p.next_seq(self._seq)
-            peer = self._peer
         if peer is not None:
-            self._network("out", p.encode(msg), peer, now)
+            self._network("out", p.encode(msg, self.key), peer, now)
 
     def _goodbye(self) -> None:
         with self._lock:
             peer, self._peer, self._streaming = self._peer, None, False
-            bye = p.encode(p.Bye(self._seq))
-        if peer is not None:
-            try:
-                self._sock.sendto(bye, peer)
-            except OSError:
-                pass
+            if peer is None:
+                return
+            bye = p.encode(p.Bye(self._seq, self._nonces, from_robot=True), self.key)
+        try:
+            self._sock.sendto(bye, peer)
+        except OSError:
+            pass
 
     def _count(self, key: str) -> None:
         with self._lock:

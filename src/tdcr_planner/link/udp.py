@@ -13,12 +13,19 @@ waits on the network. Safety on this side:
   controller's); a period without a new one returns None (prediction only);
 - after ``max_missing`` periods without feedback, or when the robot reports its
   safe state (estop) or says bye, the link re-sends the last target (hold) and
-  raises :class:`LinkError` so the loop stops the motion.
+  raises :class:`LinkError` so the loop stops the motion;
+- the socket is connected to the robot's address, so the kernel drops datagrams
+  from anyone else before they take room in its buffer (a flood from another
+  local process cannot crowd the robot's feedback out);
+- with a ``key`` it speaks protocol version 2 (authenticated, PROTOCOL.md): a
+  fresh random nonce in each hello, and only feedback tagged with the key and
+  the session's two nonces counts.
 """
 
 from __future__ import annotations
 
 import math
+import secrets
 import select
 import socket
 import time
@@ -97,6 +104,9 @@ class UdpLink(RobotLink):
     truth : callable, optional
         Returns a :class:`TrueState`; only for a simulated robot running in the same
         process (tests, benchmarks), since ground truth does not travel over the protocol.
+    key : bytes, optional
+        Pre-shared key (:func:`tdcr_planner.link.keys.read_key_file`): speak protocol
+        version 2. Default: version 1 (no authentication).
     """
 
     realtime = True
@@ -104,7 +114,7 @@ class UdpLink(RobotLink):
     def __init__(self, robot, host: str = "127.0.0.1", port: int = DEFAULT_PORT, *,
                  period: float = 0.04, bind_host: str | None = None, open_timeout: float = 2.0,
                  max_missing: int = 10, start=None, start_tolerance: float = START_TOLERANCE_MM,
-                 truth=None):
+                 truth=None, key: bytes | None = None):
         if not (math.isfinite(period) and period > 0):
             raise InputError(f"period = {period!r} s must be positive")
         if int(max_missing) < 1:
@@ -118,6 +128,10 @@ class UdpLink(RobotLink):
         self.start = None if start is None else np.asarray(start, dtype=float).reshape(5)
         self.start_tolerance = float(start_tolerance)
         self._truth = truth
+        self.key = None if key is None else p.check_key(key)
+        # version 2: this session's nonces (controller's + robot's), set by the hand-shake
+        self._nonce_c = p.NO_NONCE
+        self._nonces: bytes | None = None if key is not None else b""
         self._sock: socket.socket | None = None
         self._seq = 0
         self._hello_seq = 0
@@ -146,6 +160,11 @@ class UdpLink(RobotLink):
         except OSError as exc:
             sock.close()
             raise LinkError(f"cannot bind {self.bind_host}: {exc.strerror or exc}") from None
+        try:
+            sock.connect(self.peer)
+        except OSError as exc:
+            sock.close()
+            raise LinkError(f"cannot reach {self.url}: {exc.strerror or exc}") from None
         sock.setblocking(False)
         self._sock = sock
         try:
@@ -164,9 +183,12 @@ class UdpLink(RobotLink):
     def _handshake(self) -> Feedback:
         sock, deadline = self._sock, time.monotonic() + self.open_timeout
         estop = False
+        if self.key is not None:  # a fresh session: nothing from an earlier one can be replayed into it
+            self._nonce_c, self._nonces = secrets.token_bytes(p.NONCE_SIZE), None
         while True:
             self._hello_seq = self._seq
-            self._send(p.encode(p.Hello(self._next())))
+            hello = p.Hello(self._next(), b"" if self.key is None else self._nonce_c + p.NO_NONCE)
+            self._send(p.encode(hello, self.key))
             resend = min(time.monotonic() + self.period, deadline)
             while (now := time.monotonic()) < resend:
                 select.select([sock], [], [], resend - now)
@@ -184,10 +206,12 @@ class UdpLink(RobotLink):
                                     f"{self.open_timeout:g} s: release its e-stop (nothing was moved)")
                 dropped = self._dropped()
                 if dropped:
+                    hint = "" if self.key is None else "; does the robot speak version 2 with the same key?"
                     raise LinkError(f"no valid answer from {self.url} within {self.open_timeout:g} s: "
-                                    f"every datagram received was dropped ({dropped})")
+                                    f"every datagram received was dropped ({dropped}{hint})")
+                hint = "" if self.key is None else ", with the same key file?"
                 raise LinkError(f"no answer from {self.url} within {self.open_timeout:g} s "
-                                "(is the robot or `tdcr-planner sim-server` running there?)")
+                                f"(is the robot or `tdcr-planner sim-server` running there{hint})")
 
     def send(self, q_a: np.ndarray) -> None:
         """Send target q_A (5,) mm, clipped to the limits and rate-limited from the last target."""
@@ -202,7 +226,7 @@ class UdpLink(RobotLink):
             self._counters["clamped_commands"] += 1
         self._last_sent = target
         self._send_times.append(time.monotonic())
-        self._send(p.encode(p.Command(self._next(), time.monotonic_ns(), target)), sock)
+        self._send(self._command(target), sock)
 
     def receive(self) -> Feedback | None:
         """The newest feedback that arrived since the last call, or None.
@@ -234,7 +258,8 @@ class UdpLink(RobotLink):
         """Say bye and close the socket (idempotent)."""
         if self._sock is not None:
             try:
-                self._send(p.encode(p.Bye(self._next())))
+                if self._nonces is not None:  # version 2 before the robot answered: no session to end
+                    self._send(p.encode(p.Bye(self._next(), self._nonces), self.key))
             except (LinkError, OSError):
                 pass  # the bye is a courtesy: a dead link must not hide why the run ended
             finally:
@@ -271,9 +296,20 @@ class UdpLink(RobotLink):
         seq, self._seq = self._seq, p.next_seq(self._seq)
         return seq
 
+    def _command(self, q_a: np.ndarray) -> bytes:
+        return p.encode(p.Command(self._next(), time.monotonic_ns(), q_a, self._nonces or b""), self.key)
+
     def _send(self, data: bytes, sock: socket.socket | None = None) -> None:
+        sock = sock or self._sock
         try:
-            (sock or self._sock).sendto(data, self.peer)
+            try:
+                sock.send(data)
+            except ConnectionRefusedError:
+                # A connected socket reports an earlier datagram's ICMP port-unreachable on the next
+                # call (the robot was not up yet): that error is now cleared, so send this one again.
+                sock.send(data)
+        except ConnectionRefusedError:
+            return  # nobody listens there yet: as lost as a datagram on the network
         except OSError as exc:
             raise LinkError(f"cannot send to {self.url}: {exc.strerror or exc}") from None
         self._counters["sent"] += 1
@@ -287,7 +323,7 @@ class UdpLink(RobotLink):
         if self._last_sent is None:  # no feedback yet: nothing was commanded
             return
         try:
-            self._send(p.encode(p.Command(self._next(), time.monotonic_ns(), self._last_sent)))
+            self._send(self._command(self._last_sent))
         except LinkError:
             pass  # the robot's watchdog holds it anyway
 
@@ -305,9 +341,11 @@ class UdpLink(RobotLink):
             if addr[:2] != self.peer:
                 self._counters["foreign_peer"] += 1
                 continue
-            msg = p.decode(data, accept=(p.KIND_FEEDBACK, p.KIND_BYE))
+            msg = p.decode(data, accept=(p.KIND_FEEDBACK, p.KIND_BYE), key=self.key, from_robot=True)
             if isinstance(msg, p.Rejected):
                 self._counters[msg.reason] += 1
+            elif not self._in_session(msg):
+                self._counters["session"] += 1
             elif isinstance(msg, p.Bye):
                 self._hold()
                 raise LinkError(f"robot at {self.url} ended the session (bye)")
@@ -320,6 +358,16 @@ class UdpLink(RobotLink):
         if newest is not None:
             self._last_arrival = time.monotonic()
         return newest
+
+    def _in_session(self, msg: p.FeedbackMessage | p.Bye) -> bool:
+        """Version 2: whether ``msg`` belongs to this session (the first answer to the hello sets it)."""
+        if self._nonces is not None:
+            return msg.nonces == self._nonces
+        if isinstance(msg, p.FeedbackMessage) and msg.nonces[:p.NONCE_SIZE] == self._nonce_c \
+                and msg.nonces[p.NONCE_SIZE:] != p.NO_NONCE:
+            self._nonces = msg.nonces
+            return True
+        return False
 
     def _feedback(self, msg: p.FeedbackMessage) -> Feedback:
         ack = -1 if msg.ack_seq == self._hello_seq else msg.ack_seq
