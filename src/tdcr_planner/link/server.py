@@ -26,9 +26,13 @@ side of the protocol:
   robot nonce; the session (peer lock, streaming, re-arming) starts only with the
   first command tagged for those two nonces, so a replayed or forged hello cannot
   take the robot, and nothing from an earlier session is valid in a new one.
-- **flood resistance**: datagrams from an address that cannot start or hold a
-  session are dropped before they are parsed, hellos are rate-limited, and the
-  work per wake-up is bounded so the ticks keep their deadlines.
+- **flood resistance**: while a session is live, a second socket on the same port,
+  connected to the peer (``SO_REUSEPORT``), receives the peer's datagrams, which
+  the kernel sorts out by address: a flood from anyone else lands in the listening
+  socket, which is then read only once per tick, at most ``_MAX_BATCH`` datagrams,
+  so the flood neither crowds the peer's commands out of a buffer nor delays a tick.
+  Datagrams from an address that cannot start or hold a session are dropped before
+  they are parsed, and hellos are rate-limited.
 
 Use it as a library object (``start()`` / ``stop()`` run it in a background
 thread) or in the foreground with :meth:`serve` (``tdcr-planner sim-server``).
@@ -157,6 +161,8 @@ class SimServer:
         self._hello_tokens, self._hello_refill = float(HELLO_BURST), time.monotonic()
 
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        if hasattr(socket, "SO_REUSEPORT"):  # for the session socket (see the module docstring)
+            self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
         try:
             self._sock.bind((host, port))
         except OSError as exc:
@@ -164,6 +170,7 @@ class SimServer:
             raise OSError(f"cannot bind udp://{host}:{port}: {exc.strerror or exc}") from None
         self._sock.setblocking(False)
         self.address: tuple[str, int] = self._sock.getsockname()[:2]
+        self._session_sock: socket.socket | None = None  # connected to the peer while a session is live
 
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -206,6 +213,7 @@ class SimServer:
         self._stop.set()
         if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join()
+        self._close_session_socket()
         self._sock.close()
 
     def request_stop(self) -> None:
@@ -253,7 +261,7 @@ class SimServer:
     def serve(self, max_seconds: float | None = None) -> None:
         """Run the robot until :meth:`request_stop`/:meth:`stop` or ``max_seconds`` (s)."""
         start = time.monotonic()
-        next_tick = start
+        next_tick = next_listen = start
         try:
             while not self._stop.is_set():
                 now = time.monotonic()
@@ -270,16 +278,26 @@ class SimServer:
                     continue
                 wake = min(next_tick, self._queue[0][0] if self._queue else math.inf,
                            self._watchdog_deadline())
-                ready, _, _ = select.select([self._sock], [], [], max(0.0, min(wake - now, 0.05)))
-                if ready:
-                    self._drain(time.monotonic())
+                session = self._session_sock
+                sockets = [] if session is None else [session]
+                # With the peer's datagrams on their own socket, the listening one (where a flood
+                # lands) is read once per tick while the session is live: bounded work per period.
+                if session is None or self._estop or now >= next_listen:
+                    sockets.append(self._sock)
+                else:
+                    wake = min(wake, next_listen)
+                ready, _, _ = select.select(sockets, [], [], max(0.0, min(wake - now, 0.05)))
+                for sock in ready:
+                    self._drain(sock, time.monotonic())
+                    if sock is self._sock:
+                        next_listen = time.monotonic() + self.period
         finally:
             self._goodbye()
 
-    def _drain(self, now: float) -> None:
+    def _drain(self, sock: socket.socket, now: float) -> None:
         for _ in range(_MAX_BATCH):
             try:
-                data, addr = self._sock.recvfrom(65536)
+                data, addr = sock.recvfrom(65536)
             except (BlockingIOError, InterruptedError):
                 return
             except OSError:  # e.g. ICMP port unreachable reported on a later recv: not ours to act on
@@ -306,12 +324,40 @@ class SimServer:
     def _deliver(self, direction: str, data: bytes, addr, now: float) -> None:
         if direction == "out":
             try:
-                self._sock.sendto(data, addr)
+                self._send_to(data, addr)
             except OSError:
                 return
             self._count("feedback_sent")
         else:
             self._handle(data, addr, now)
+
+    def _send_to(self, data: bytes, addr) -> None:
+        session = self._session_sock
+        if session is not None and addr == self._peer:
+            session.send(data)  # same source port as the listening socket: the controller cannot tell
+        else:
+            self._sock.sendto(data, addr)
+
+    def _connect_session_socket(self, addr) -> None:
+        """A socket on the server's port connected to ``addr`` (none where the system cannot)."""
+        self._close_session_socket()
+        if not hasattr(socket, "SO_REUSEPORT"):
+            return
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+            sock.bind(self.address)
+            sock.connect(addr)
+        except OSError:
+            sock.close()  # the listening socket serves the peer too, only without the flood shelter
+            return
+        sock.setblocking(False)
+        self._session_sock = sock
+
+    def _close_session_socket(self) -> None:
+        if self._session_sock is not None:
+            self._session_sock.close()
+            self._session_sock = None
 
     # ------------------------------------------------------------- protocol
     def _handle(self, data: bytes, addr, now: float) -> None:
@@ -321,13 +367,13 @@ class SimServer:
                 (self._pending is None or addr != self._pending.addr):
             self._count("foreign_peer")
             return
-        if len(data) > 5 and data[5] == p.KIND_HELLO and not self._hello_allowed(now):
-            self._count("hello_rate")
-            return
         msg = p.decode(data, accept=(p.KIND_COMMAND, p.KIND_HELLO, p.KIND_BYE), key=self.key,
                        from_robot=False)
         if isinstance(msg, p.Rejected):
             self._count(msg.reason)
+        elif isinstance(msg, p.Hello) and not self._hello_allowed(now):
+            # after the checks: forged hellos (version 2: a wrong tag) must not use up the allowance
+            self._count("hello_rate")
         elif self.key is not None:
             self._handle_v2(msg, addr, now)
         elif self._peer is not None and addr != self._peer:
@@ -400,6 +446,7 @@ class SimServer:
             self._count_locked("byes")
             self._peer, self._streaming, self._nonces = None, False, b""
             self._target = self._setpoint.copy()
+        self._close_session_socket()
 
     def _session_command(self, msg: p.Command, now: float) -> None:
         if not p.seq_after(msg.seq, self._last_seq):
@@ -417,6 +464,7 @@ class SimServer:
             self._last_seq, self._last_valid = msg.seq, now
             self._target = self._setpoint.copy()
             self._clamped = self._rejected = False
+        self._connect_session_socket(addr)
         if answer:
             self._send_feedback(now)
 
@@ -490,6 +538,7 @@ class SimServer:
             self._sock.sendto(bye, peer)
         except OSError:
             pass
+        self._close_session_socket()
 
     def _count(self, key: str) -> None:
         with self._lock:
