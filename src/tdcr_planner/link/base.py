@@ -68,6 +68,20 @@ class RobotLink(abc.ABC):
         """Ground truth of a simulated robot; None for a real one."""
         return None
 
+    def limit(self, q_a: np.ndarray) -> np.ndarray:
+        """The target (5,) mm that :meth:`send` would put on the wire for ``q_a`` now (after any
+        clamping and rate limiting the link does); :meth:`send` of ``q_a`` then sends exactly it."""
+        return np.asarray(q_a, dtype=float).reshape(5).copy()
+
+    @property
+    def sent_seq(self) -> int | None:
+        """Sequence number of the last command sent, as :attr:`Feedback.ack_seq` counts (-1: none
+        yet); None when the link cannot tell."""
+        return None
+
+    def hold(self) -> None:  # noqa: B027 - a link whose robot holds by itself needs nothing here
+        """Ask the robot to stay where it is going (re-send the last target), before stopping a run."""
+
     def counters(self) -> dict[str, int]:
         """Counts of dropped or missing datagrams by reason (empty when not applicable)."""
         return {}

@@ -148,10 +148,10 @@ Message = Command | FeedbackMessage | Hello | Bye
 
 
 def check_key(key: bytes) -> bytes:
-    """``key`` as bytes; ValueError when it is shorter than :data:`KEY_MIN_BYTES`."""
+    """``key`` as bytes; InputError when it is shorter than :data:`KEY_MIN_BYTES`."""
     key = bytes(key)
     if len(key) < KEY_MIN_BYTES:
-        raise ValueError(f"the link key must be at least {KEY_MIN_BYTES} bytes, got {len(key)}")
+        raise InputError(f"the link key must be at least {KEY_MIN_BYTES} bytes, got {len(key)}")
     return key
 
 
@@ -168,7 +168,7 @@ def frame(kind: int, seq: int, body: bytes = b"", flags: int = 0, *, key: bytes 
         data = _HEADER.pack(MAGIC, VERSION, kind, flags, seq) + body
         return data + _CRC.pack(zlib.crc32(data))
     if len(nonces) != _NONCES:
-        raise ValueError(f"a version 2 datagram needs {_NONCES} bytes of nonces, got {len(nonces)}")
+        raise InputError(f"a version 2 datagram needs {_NONCES} bytes of nonces, got {len(nonces)}")
     data = _HEADER.pack(MAGIC, AUTH_VERSION, kind, flags, seq) + bytes(nonces) + body
     return data + tag(key, data)
 
@@ -187,14 +187,14 @@ def _u32(name: str, value: int) -> int:
 
 
 def encode(message: Message, key: bytes | None = None) -> bytes:
-    """The datagram of a message; ValueError for out-of-range integers or non-finite values.
+    """The datagram of a message; InputError for out-of-range integers or non-finite values.
 
     Without ``key``: version 1 (``message.nonces`` must be empty). With ``key``: version 2,
     authenticated with it (``message.nonces`` must be 32 bytes).
     """
     seq = _u32("seq", message.seq)
     if key is None and message.nonces:
-        raise ValueError("nonces travel in version 2 only: give the key")
+        raise InputError("nonces travel in version 2 only: give the key")
 
     def framed(kind: int, body: bytes = b"", from_robot: bool = False) -> bytes:
         flags = FLAG_FROM_ROBOT if key is not None and from_robot else 0

@@ -194,7 +194,7 @@ class SimServer:
         self._last_valid = 0.0
         self._clamped = False
         self._rejected = False
-        self._limit_now = False  # rate limiting active or the plant at a limit, this tick
+        self._limit_now = False  # the plant at a limit, this tick
         self._trip_s: float | None = None
         self._seq = 0
         self._t0 = time.monotonic()
@@ -498,11 +498,13 @@ class SimServer:
     def _tick(self, now: float) -> None:
         with self._lock:
             # straight: the set point moves on the line to the target, never leaving the limit set
-            self._setpoint, rate_limited = limit_step(self.robot, self._setpoint, self._target,
-                                                      self.period, straight=True)
+            self._setpoint, _ = limit_step(self.robot, self._setpoint, self._target, self.period,
+                                           straight=True)
             self.plant.step(self._setpoint.copy(), self.period)
             self._count_locked("ticks")
-            self._limit_now = rate_limited or bool(getattr(self.plant, "limit_hit", False))
+            # Rate limiting alone is not reported: commands that keep to the rate limits still meet it
+            # whenever two arrive within one tick, and the controller stops the run on status bit 1.
+            self._limit_now = bool(getattr(self.plant, "limit_hit", False))
         if self._streaming:
             self._send_feedback(now)
 

@@ -70,6 +70,10 @@ class SimLink(RobotLink):
         self._target = q_a.copy()
         self._seq += 1
 
+    @property
+    def sent_seq(self) -> int:
+        return self._seq
+
     def receive(self) -> Feedback:
         """Advance the plant one period toward the last target and measure it."""
         if not self._open:

@@ -138,6 +138,7 @@ class UdpLink(RobotLink):
         self._fb_seq: int | None = None
         self._last_arrival = 0.0
         self._last_sent: np.ndarray | None = None
+        self._cmd_seq = -1
         self._send_times: list[float] = []
         self._counters = dict.fromkeys(p.REASONS + ("received", "feedback", "sent", "clamped_commands",
                                                     "missing_periods"), 0)
@@ -217,16 +218,30 @@ class UdpLink(RobotLink):
         """Send target q_A (5,) mm, clipped to the limits and rate-limited from the last target."""
         sock = self._require()
         q = np.asarray(q_a, dtype=float).reshape(-1)
-        if q.size != 5 or not np.all(np.isfinite(q)):
-            raise InputError(f"q_a must be 5 finite numbers, got {q_a!r}")
-        # straight: the step stays on the line to the clipped target, inside the convex limit set
-        target, _ = limit_step(self.robot, self._last_sent, self.robot.clip_actuation(q), self.period,
-                               straight=True)
+        target = self.limit(q)
         if np.any(np.abs(target - q) > _CLAMP_COUNT_MM):
             self._counters["clamped_commands"] += 1
         self._last_sent = target
         self._send_times.append(time.monotonic())
         self._send(self._command(target), sock)
+
+    def limit(self, q_a: np.ndarray) -> np.ndarray:
+        """``q_a`` (5,) mm clipped to the limits and rate-limited from the last target sent."""
+        q = np.asarray(q_a, dtype=float).reshape(-1)
+        if q.size != 5 or not np.all(np.isfinite(q)):
+            raise InputError(f"q_a must be 5 finite numbers, got {q_a!r}")
+        if self._last_sent is None:
+            raise LinkError(f"link to {self.url} is not open")
+        # straight: the step stays on the line to the clipped target, inside the convex limit set
+        target, _ = limit_step(self.robot, self._last_sent, self.robot.clip_actuation(q), self.period,
+                               straight=True)
+        return target
+
+    @property
+    def sent_seq(self) -> int | None:
+        """Seq of the last command sent (-1 before the first), as the feedback's ``ack_seq`` counts."""
+        return self._cmd_seq
+
 
     def receive(self) -> Feedback | None:
         """The newest feedback that arrived since the last call, or None.
@@ -242,14 +257,14 @@ class UdpLink(RobotLink):
             self._counters["missing_periods"] += 1
             silent = now - self._last_arrival
             if silent > self.max_missing * self.period:
-                self._hold()
+                self.hold()
                 dropped = self._dropped()
                 raise LinkError(f"no valid feedback from {self.url} for {silent:.2f} s (more than "
                                 f"{self.max_missing} control periods): motion stopped, holding position"
                                 + (f"; dropped so far: {dropped}" if dropped else ""))
             return None
         if msg.status & STATUS_ESTOP:
-            self._hold()
+            self.hold()
             raise LinkError(f"robot at {self.url} is in its safe state (estop, status bit 0: its e-stop or "
                             "its watchdog tripped); motion stopped")
         return self._feedback(msg)
@@ -297,6 +312,7 @@ class UdpLink(RobotLink):
         return seq
 
     def _command(self, q_a: np.ndarray) -> bytes:
+        self._cmd_seq = self._seq
         return p.encode(p.Command(self._next(), time.monotonic_ns(), q_a, self._nonces or b""), self.key)
 
     def _send(self, data: bytes, sock: socket.socket | None = None) -> None:
@@ -318,9 +334,9 @@ class UdpLink(RobotLink):
         self._sock.close()
         self._sock = None
 
-    def _hold(self) -> None:
+    def hold(self) -> None:
         """Re-send the last target so the robot stops there rather than waiting for its watchdog."""
-        if self._last_sent is None:  # no feedback yet: nothing was commanded
+        if self._sock is None or self._last_sent is None:  # not open, or no feedback yet: nothing commanded
             return
         try:
             self._send(self._command(self._last_sent))
@@ -347,7 +363,7 @@ class UdpLink(RobotLink):
             elif not self._in_session(msg):
                 self._counters["session"] += 1
             elif isinstance(msg, p.Bye):
-                self._hold()
+                self.hold()
                 raise LinkError(f"robot at {self.url} ended the session (bye)")
             elif self._fb_seq is not None and not p.seq_after(msg.seq, self._fb_seq):
                 self._counters["stale"] += 1

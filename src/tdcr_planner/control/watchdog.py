@@ -1,0 +1,258 @@
+"""The controller's checks of the robot: each feedback is checked before the estimator sees it.
+
+A robot (or its link) that reports something impossible, or stops doing what it is told, must
+stop the run, not steer it. :class:`RobotChecks` looks at every feedback of a run and raises
+:class:`RobotFault` (a :class:`~tdcr_planner.link.base.LinkError`, so ``tdcr-planner run``
+holds, says bye and exits 5) naming the fault and the cycle when:
+
+- ``encoder_limits``: a finite encoder reading is outside the robot file's actuation limits by
+  more than ``limit_tol_mm``;
+- ``tracking``: the encoders differ from the command the robot acknowledges by more than
+  ``tracking_tol_mm`` on ``tracking_periods`` fresh feedbacks in a row;
+- ``robot_clock``: the robot's timestamp goes backwards or does not advance between two fresh
+  feedbacks (frozen), or falls more than ``stale_s`` behind the controller's clock (stale: old
+  measurements sent anew; measured against the smallest lag of the last ``_LAG_WINDOW`` feedbacks,
+  so a robot clock that runs at a slightly different rate is not a fault);
+- ``ack_seq``: the acknowledged command was never sent (ahead of the last one sent), goes
+  backwards, or stays the same for ``ack_stall_periods`` fresh feedbacks while newer commands went out;
+- ``status``: the robot reports estop (bit 0), a limit hit (bit 1) or a rejected command (bit 2);
+- ``nonphysical``: ``invalid_periods`` feedbacks in a row whose encoders are not finite or whose
+  tip position is not finite or farther from the base than the robot can reach. Such a value never
+  reaches the estimator: the feedback (encoders) or the tip pose alone is treated as missing.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from ..errors import InputError
+from ..link.base import STATUS_ESTOP, STATUS_LIMIT, STATUS_REJECTED, Feedback, LinkError
+from ..link.protocol import SEQ_MOD, seq_after
+
+__all__ = ["RobotChecks", "CheckSettings", "RobotFault", "FAULTS"]
+
+#: Fault names, as :attr:`RobotFault.fault` gives them.
+FAULTS = ("encoder_limits", "tracking", "robot_clock", "ack_seq", "status", "nonphysical")
+_NAMES = ("q11", "q12", "q21", "q22", "z_T")
+_STATUS_BITS = ((STATUS_ESTOP, "estop (bit 0)"), (STATUS_LIMIT, "limit hit (bit 1)"),
+                (STATUS_REJECTED, "command rejected (bit 2)"))
+_LAG_WINDOW = 250  # fresh feedbacks (10 s at 25 Hz) over which the robot clock's lag is anchored
+_SENT_KEPT = 64  # commands remembered for matching acknowledgements
+_ABSURD_MM = 1e6  # an actuation reading beyond this is outside any robot's limits
+
+
+def _fmt(values: np.ndarray) -> str:
+    """Numbers for a message, absurd ones included (rounding 1e308 would overflow)."""
+    return "[" + ", ".join(f"{float(v):.6g}" for v in values) + "]"
+
+
+class RobotFault(LinkError):
+    """The robot did something a working robot does not; the run must stop.
+
+    Attributes
+    ----------
+    fault : str
+        One of :data:`FAULTS`.
+    cycle : int
+        Control cycle at which it was detected.
+    """
+
+    def __init__(self, fault: str, cycle: int, detail: str):
+        super().__init__(f"robot fault at cycle {cycle}: {fault}: {detail}")
+        self.fault = fault
+        self.cycle = cycle
+
+
+@dataclass(frozen=True)
+class CheckSettings:
+    """Tolerances of :class:`RobotChecks` (the defaults suit the paper's robot at 25 Hz).
+
+    Attributes
+    ----------
+    limit_tol_mm : float
+        How far an encoder may read outside the actuation limits (noise), mm.
+    tracking_tol_mm : float
+        Largest difference between an encoder and the acknowledged command, mm.
+    tracking_periods : int
+        Fresh feedbacks in a row beyond ``tracking_tol_mm`` that make a fault.
+    stale_s : float
+        How far the robot's clock may fall behind the controller's, s.
+    ack_stall_periods : int
+        Fresh feedbacks in a row acknowledging the same command, while newer ones were sent.
+    invalid_periods : int
+        Feedbacks in a row with non-finite or unreachable values that make a fault.
+    reach_margin_mm : float
+        Margin beyond the robot's longest reach before a tip position is unreachable, mm.
+    """
+
+    limit_tol_mm: float = 0.5
+    tracking_tol_mm: float = 2.0
+    tracking_periods: int = 3
+    stale_s: float = 0.2
+    ack_stall_periods: int = 5
+    invalid_periods: int = 3
+    reach_margin_mm: float = 50.0
+
+    def __post_init__(self) -> None:
+        for name in ("limit_tol_mm", "tracking_tol_mm", "stale_s", "reach_margin_mm"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise InputError(f"{name} = {value!r} must be a positive number")
+        for name in ("tracking_periods", "ack_stall_periods", "invalid_periods"):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and 1 <= value <= 1000):
+                raise InputError(f"{name} = {value!r} must be an integer in 1..1000")
+
+
+class RobotChecks:
+    """Check each feedback of one run against the robot's limits and the commands sent.
+
+    Parameters
+    ----------
+    robot : Robot
+        Actuation limits and lengths.
+    settings : CheckSettings, optional
+    """
+
+    def __init__(self, robot, settings: CheckSettings | None = None):
+        self.robot = robot
+        self.settings = CheckSettings() if settings is None else settings
+        # the farthest a tip can be from the base origin: base, largest translation, the body
+        self._reach = robot.base_length + max(abs(robot.z_min), abs(robot.z_max)) + robot.total_length \
+            + self.settings.reach_margin_mm
+        self._sent: dict[int, np.ndarray] = {}
+        self._sent_order: deque[int] = deque()
+        self._last_sent_seq: int | None = None
+        self._start: np.ndarray | None = None
+        self._last_t: float | None = None
+        self._lags: deque[float] = deque(maxlen=_LAG_WINDOW)
+        self._last_ack: int | None = None
+        self._ack_same = self._off_track = self._invalid = 0
+
+    # ------------------------------------------------------------------ inputs
+    def start(self, first: Feedback, t_ctrl: float) -> Feedback:
+        """Check the first feedback (the robot's initial state, before any command)."""
+        fb = self.check(0, first, t_ctrl)
+        if fb is not None:
+            self._start = np.asarray(fb.encoders, dtype=float).copy()
+        return fb
+
+    def sent(self, seq: int, q_a: np.ndarray) -> None:
+        """Record the command ``q_a`` (5,) mm sent on the wire as ``seq`` (the link's numbering)."""
+        seq = int(seq) % SEQ_MOD
+        self._sent[seq] = np.asarray(q_a, dtype=float).copy()
+        self._sent_order.append(seq)
+        if len(self._sent_order) > _SENT_KEPT:
+            self._sent.pop(self._sent_order.popleft(), None)
+        self._last_sent_seq = seq
+
+    def check(self, cycle: int, fb: Feedback | None, t_ctrl: float) -> Feedback | None:
+        """The feedback the estimator may use (None: missing), or RobotFault.
+
+        Parameters
+        ----------
+        cycle : int
+            Control cycle (for the fault message).
+        fb : Feedback or None
+            The link's fresh feedback of this period (None: none arrived).
+        t_ctrl : float
+            Controller clock at the receipt, s (wall clock for a real-time link, ``cycle * period``
+            for a simulated one).
+        """
+        if fb is None:
+            return None
+        encoders = np.asarray(fb.encoders, dtype=float)
+        if not np.all(np.isfinite(encoders)):
+            self._count_invalid(cycle, "encoders not finite")
+            return None
+        self._check_limits(cycle, encoders)
+        self._check_status(cycle, fb.status)
+        self._check_clock(cycle, float(fb.t), t_ctrl)
+        self._check_ack(cycle, fb.ack_seq)
+        self._check_tracking(cycle, encoders, fb.ack_seq)
+        tip = fb.tip_position
+        if tip is not None:
+            tip = np.asarray(tip, dtype=float)
+            # the box test first: the norm of an absurd value (1e308) would overflow
+            if not (np.all(np.abs(tip) <= self._reach) and float(np.linalg.norm(tip)) <= self._reach):
+                self._count_invalid(cycle, f"tip position {_fmt(tip)} mm is not finite or "
+                                           f"beyond the robot's reach ({self._reach:.0f} mm)")
+                return replace(fb, tip_position=None, tip_direction=None)
+            if fb.tip_direction is not None and not np.all(np.isfinite(fb.tip_direction)):
+                self._count_invalid(cycle, "tip direction not finite")
+                return replace(fb, tip_position=None, tip_direction=None)
+        self._invalid = 0
+        return fb
+
+    # ------------------------------------------------------------------ checks
+    def _count_invalid(self, cycle: int, what: str) -> None:
+        self._invalid += 1
+        if self._invalid >= self.settings.invalid_periods:
+            raise RobotFault("nonphysical", cycle, f"{what} ({self._invalid} feedbacks in a row)")
+
+    def _check_limits(self, cycle: int, encoders: np.ndarray) -> None:
+        if np.any(np.abs(encoders) > _ABSURD_MM):  # no need to project it (which would overflow)
+            off = np.abs(encoders)
+        else:
+            off = np.abs(self.robot.clip_actuation(encoders) - encoders)
+        k = int(np.argmax(off))
+        if off[k] > self.settings.limit_tol_mm:
+            raise RobotFault("encoder_limits", cycle,
+                             f"encoders {_fmt(encoders)} mm are {off[k]:.3g} mm outside the "
+                             f"robot's actuation limits on {_NAMES[k]} (tolerance "
+                             f"{self.settings.limit_tol_mm:g} mm)")
+
+    def _check_status(self, cycle: int, status: int) -> None:
+        bits = [name for bit, name in _STATUS_BITS if int(status) & bit]
+        if bits:
+            raise RobotFault("status", cycle, f"the robot reports {', '.join(bits)} (status {int(status)})")
+
+    def _check_clock(self, cycle: int, t: float, t_ctrl: float) -> None:
+        if self._last_t is not None and t <= self._last_t:
+            how = "went backwards" if t < self._last_t else "did not advance (frozen)"
+            raise RobotFault("robot_clock", cycle, f"the robot's timestamp {how}: {t:.6f} s after "
+                                                   f"{self._last_t:.6f} s")
+        self._last_t = t
+        self._lags.append(t_ctrl - t)
+        behind = self._lags[-1] - min(self._lags)
+        if behind > self.settings.stale_s:
+            raise RobotFault("robot_clock", cycle, f"the robot's timestamps fell {behind:.3f} s behind the "
+                                                   f"controller's clock (stale measurements; tolerance "
+                                                   f"{self.settings.stale_s:g} s)")
+
+    def _check_ack(self, cycle: int, ack: int) -> None:
+        if ack < 0:  # nothing acknowledged yet (the answer to the hello)
+            if self._last_ack is not None:
+                raise RobotFault("ack_seq", cycle, f"ack_seq went back to none after {self._last_ack}")
+            return
+        ack %= SEQ_MOD
+        last_sent = self._last_sent_seq
+        if last_sent is None or (ack != last_sent and seq_after(ack, last_sent)):
+            raise RobotFault("ack_seq", cycle, f"the robot acknowledges command {ack}, which was never sent "
+                                               f"(last sent: {'none' if last_sent is None else last_sent})")
+        if self._last_ack is not None and ack != self._last_ack and not seq_after(ack, self._last_ack):
+            raise RobotFault("ack_seq", cycle, f"ack_seq went backwards: {ack} after {self._last_ack}")
+        stalled = ack == self._last_ack and ack != last_sent
+        self._ack_same = self._ack_same + 1 if stalled else 0
+        self._last_ack = ack
+        if self._ack_same >= self.settings.ack_stall_periods:
+            raise RobotFault("ack_seq", cycle, f"the robot has acknowledged command {ack} for "
+                                               f"{self._ack_same} feedbacks while commands up to {last_sent} "
+                                               "were sent")
+
+    def _check_tracking(self, cycle: int, encoders: np.ndarray, ack: int) -> None:
+        expected = self._start if ack < 0 else self._sent.get(ack % SEQ_MOD)
+        if expected is None:
+            return
+        err = np.abs(encoders - expected)
+        k = int(np.argmax(err))
+        self._off_track = self._off_track + 1 if err[k] > self.settings.tracking_tol_mm else 0
+        if self._off_track >= self.settings.tracking_periods:
+            raise RobotFault("tracking", cycle,
+                             f"the encoders do not follow the commands: {err[k]:.3g} mm off on {_NAMES[k]} "
+                             f"(tolerance {self.settings.tracking_tol_mm:g} mm) for {self._off_track} "
+                             "feedbacks in a row")
