@@ -87,7 +87,34 @@ def test_missing_columns_and_files(tmp_path, capsys):
     with pytest.raises(ConfigError, match="empty file"):
         read_experiment_log(empty)
     assert main(["estimate", "--log", str(EXAMPLE), "--out", str(tmp_path / "o.csv"), "--points", "0"]) == 2
-    assert "--points must be >= 1, got 0" in capsys.readouterr().err
+    assert "--points must be in 1..1000, got 0" in capsys.readouterr().err
+    assert main(["estimate", "--log", str(log), "--out", str(log)]) == 2
+    assert "is the input log: give another file" in capsys.readouterr().err
+
+
+def test_absurd_cells_are_bad_cells_and_the_estimate_stays_finite(tmp_path, capsys):
+    rows = _read(EXAMPLE)[:30]
+    rows[5]["q11"] = "1e308"  # absurd: skipped
+    rows[8]["z_T"] = "500"  # finite, but far outside the robot's translation limits: skipped
+    rows[11]["tip_x"] = "1e308"  # absurd tip: a missing measurement
+    rows[14]["tip_z"] = "5000"  # beyond the robot's reach: a missing measurement
+    log = tmp_path / "absurd.csv"
+    with open(log, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    out = tmp_path / "shapes.csv"
+    assert main(["estimate", "--log", str(log), "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert "line 7: q11 = '1e308' is absurd (beyond 1e+06 mm) (row skipped)" in err
+    assert "line 10: z_T = 500 is 440 mm outside the robot's actuation limits (row skipped)" in err
+    assert "line 13: tip_x = '1e308' is absurd (beyond 1e+06 mm) (used as a missing measurement)" in err
+    assert "line 16: tip position" in err
+    assert "beyond the robot's reach (used as a missing measurement)" in err
+    assert "28 rows estimated, 2 skipped, 2 used as missing measurements" in err
+    shapes = _read(out)
+    assert len(shapes) == 28
+    assert all(np.isfinite(float(v)) for r in shapes for k, v in r.items() if k != "status")
 
 
 def test_columns_in_any_order_and_extra_columns(tmp_path):

@@ -5,14 +5,15 @@ from __future__ import annotations
 import json
 import os
 import tempfile
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import numpy as np
 
-__all__ = ["check_output_path", "atomic_write_text", "atomic_write_bytes", "write_json", "read_json",
-           "to_jsonable"]
+__all__ = ["check_output_path", "atomic_write_text", "atomic_write_bytes", "atomic_writer", "write_json",
+           "read_json", "to_jsonable"]
 
 _UMASK = os.umask(0)
 os.umask(_UMASK)
@@ -35,26 +36,34 @@ def check_output_path(path: str | Path) -> Path:
     return path
 
 
-def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
-    """Write ``data`` to ``path`` through a temporary file and a rename.
+@contextmanager
+def atomic_writer(path: str | Path, mode: str = "wb", **open_options: Any) -> Iterator[IO]:
+    """A file to write ``path`` through, in pieces: a temporary file renamed onto ``path`` at the end.
 
-    A reader never sees a half-written file, and a failure leaves any older
-    file in place.
+    A reader never sees a half-written file, and a failure (an exception in the ``with`` block)
+    leaves any older file in place. ``mode`` is ``"wb"`` or ``"w"`` (then ``open_options`` such as
+    ``encoding`` apply).
     """
     path = check_output_path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; a written file gets the usual mode
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
+        with os.fdopen(fd, mode, **open_options) as fh:
+            yield fh
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
-    return path
+
+
+def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
+    """Write ``data`` to ``path`` through a temporary file and a rename (:func:`atomic_writer`)."""
+    with atomic_writer(path) as fh:
+        fh.write(data)
+    return Path(path)
 
 
 def atomic_write_text(path: str | Path, text: str) -> Path:

@@ -1,9 +1,11 @@
 """``tdcr-planner estimate``: offline UKF shape estimation over an experiment log (CSV in, CSV out).
 
 Input and output columns: :mod:`tdcr_planner.estimation.csvlog`. Rows with
-bad values are reported on stderr with their line number and skipped (bad
-time or encoders) or used as missing measurements (bad tip pose); the output
-is still written, and the exit code is then 1.
+bad values (absurd ones and encoders outside the robot's limits included) are
+reported on stderr with their line number and skipped (bad time or encoders)
+or used as missing measurements (bad tip pose); the output is still written,
+and the exit code is then 1. The log is streamed (memory does not grow with
+its size), with a progress bar on a terminal.
 """
 
 from __future__ import annotations
@@ -11,8 +13,13 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from tqdm import tqdm
+
 from ..cli import CliError, add_robot_option, load_robot
-from ..io import atomic_write_text
+from ..io import atomic_writer
+
+#: Most backbone points per output row (each is three columns).
+MAX_POINTS = 1000
 
 
 def register(sub) -> None:
@@ -28,21 +35,46 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from ..estimation.csvlog import estimate_rows, read_experiment_log, shapes_header
+    from ..errors import ConfigError
+    from ..estimation.csvlog import LogProblem, estimate_rows, iter_experiment_log, shapes_header
 
-    if args.points < 1:
-        raise CliError(f"--points must be >= 1, got {args.points}")
+    if not 1 <= args.points <= MAX_POINTS:
+        raise CliError(f"--points must be in 1..{MAX_POINTS}, got {args.points}")
     robot = load_robot(args.robot)
-    rows, problems = read_experiment_log(args.log)
-    for problem in problems:
-        print(f"tdcr-planner: warning: {args.log}: {problem}", file=sys.stderr)
-    lines = [",".join(shapes_header(args.points))]
-    for out in estimate_rows(robot, rows, args.points):
-        line, t, status, *numbers = out
-        # t as read, to full precision: 6 significant digits turned clock times (1.7e9 s) into one value
-        lines.append(",".join([str(line), repr(float(t)), status] + [f"{v:.6f}" for v in numbers]))
-    atomic_write_text(args.out, "\n".join(lines) + "\n")
-    skipped = sum(p.skipped for p in problems)
-    print(f"estimate: {len(rows)} rows estimated, {skipped} skipped, "
-          f"{len(problems) - skipped} used as missing measurements -> {args.out}", file=sys.stderr)
-    return 1 if problems else 0
+    if args.out.resolve() == args.log.resolve():
+        raise CliError(f"--out {args.out} is the input log: give another file")
+    try:
+        raw = args.log.open("rb")
+    except FileNotFoundError:
+        raise ConfigError(f"{args.log}: file not found") from None
+    counts = {"rows": 0, "problems": 0, "skipped": 0}
+
+    def rows(stream, progress):
+        """The usable rows, reporting each problem on stderr as it is met."""
+        for k, item in enumerate(stream):
+            if k % 1000 == 0:
+                progress.update(raw.tell() - progress.n)
+            if isinstance(item, LogProblem):
+                counts["problems"] += 1
+                counts["skipped"] += item.skipped
+                progress.write(f"tdcr-planner: warning: {args.log}: {item}", file=sys.stderr)
+            else:
+                counts["rows"] += 1
+                yield item
+
+    # Streamed in both directions, so memory does not grow with the log: rows are read, estimated and
+    # written one at a time; the output appears (renamed from a temporary file) only when complete.
+    with raw, tqdm(total=args.log.stat().st_size, unit="B", unit_scale=True, desc="estimate",
+                   disable=None, file=sys.stderr) as progress, \
+            atomic_writer(args.out, "w", encoding="utf-8", newline="") as out:
+        out.write(",".join(shapes_header(args.points)) + "\n")
+        for line, t, status, *numbers in estimate_rows(robot, rows(iter_experiment_log(raw, str(args.log),
+                                                                                        robot), progress),
+                                                       args.points):
+            # t as read, to full precision: 6 significant digits turned clock times (1.7e9 s) into one value
+            out.write(",".join([str(line), repr(float(t)), status] + [f"{v:.6f}" for v in numbers]) + "\n")
+        progress.update(progress.total - progress.n)
+    print(f"estimate: {counts['rows']} rows estimated, {counts['skipped']} skipped, "
+          f"{counts['problems'] - counts['skipped']} used as missing measurements -> {args.out}",
+          file=sys.stderr)
+    return 1 if counts["problems"] else 0

@@ -32,6 +32,7 @@ import numpy as np
 from ..errors import InputError
 from ..link.base import STATUS_ESTOP, STATUS_LIMIT, STATUS_REJECTED, Feedback, LinkError
 from ..link.protocol import SEQ_MOD, seq_after
+from ..plausibility import ACTUATION_TOL_MM, REACH_MARGIN_MM, actuation_excess, reach_mm, reachable
 
 __all__ = ["RobotChecks", "CheckSettings", "RobotFault", "FAULTS"]
 
@@ -42,7 +43,6 @@ _STATUS_BITS = ((STATUS_ESTOP, "estop (bit 0)"), (STATUS_LIMIT, "limit hit (bit 
                 (STATUS_REJECTED, "command rejected (bit 2)"))
 _LAG_WINDOW = 250  # fresh feedbacks (10 s at 25 Hz) over which the robot clock's lag is anchored
 _SENT_KEPT = 64  # commands remembered for matching acknowledgements
-_ABSURD_MM = 1e6  # an actuation reading beyond this is outside any robot's limits
 
 
 def _fmt(values: np.ndarray) -> str:
@@ -89,13 +89,13 @@ class CheckSettings:
         Margin beyond the robot's longest reach before a tip position is unreachable, mm.
     """
 
-    limit_tol_mm: float = 0.5
+    limit_tol_mm: float = ACTUATION_TOL_MM
     tracking_tol_mm: float = 2.0
     tracking_periods: int = 3
     stale_s: float = 0.2
     ack_stall_periods: int = 5
     invalid_periods: int = 3
-    reach_margin_mm: float = 50.0
+    reach_margin_mm: float = REACH_MARGIN_MM
 
     def __post_init__(self) -> None:
         for name in ("limit_tol_mm", "tracking_tol_mm", "stale_s", "reach_margin_mm"):
@@ -121,9 +121,7 @@ class RobotChecks:
     def __init__(self, robot, settings: CheckSettings | None = None):
         self.robot = robot
         self.settings = CheckSettings() if settings is None else settings
-        # the farthest a tip can be from the base origin: base, largest translation, the body
-        self._reach = robot.base_length + max(abs(robot.z_min), abs(robot.z_max)) + robot.total_length \
-            + self.settings.reach_margin_mm
+        self._reach = reach_mm(robot, self.settings.reach_margin_mm)
         self._sent: dict[int, np.ndarray] = {}
         self._sent_order: deque[int] = deque()
         self._last_sent_seq: int | None = None
@@ -177,8 +175,7 @@ class RobotChecks:
         tip = fb.tip_position
         if tip is not None:
             tip = np.asarray(tip, dtype=float)
-            # the box test first: the norm of an absurd value (1e308) would overflow
-            if not (np.all(np.abs(tip) <= self._reach) and float(np.linalg.norm(tip)) <= self._reach):
+            if not reachable(self.robot, tip, self.settings.reach_margin_mm):
                 self._count_invalid(cycle, f"tip position {_fmt(tip)} mm is not finite or "
                                            f"beyond the robot's reach ({self._reach:.0f} mm)")
                 return replace(fb, tip_position=None, tip_direction=None)
@@ -195,10 +192,7 @@ class RobotChecks:
             raise RobotFault("nonphysical", cycle, f"{what} ({self._invalid} feedbacks in a row)")
 
     def _check_limits(self, cycle: int, encoders: np.ndarray) -> None:
-        if np.any(np.abs(encoders) > _ABSURD_MM):  # no need to project it (which would overflow)
-            off = np.abs(encoders)
-        else:
-            off = np.abs(self.robot.clip_actuation(encoders) - encoders)
+        off = actuation_excess(self.robot, encoders)
         k = int(np.argmax(off))
         if off[k] > self.settings.limit_tol_mm:
             raise RobotFault("encoder_limits", cycle,

@@ -8,10 +8,14 @@ Input contract: a header row naming at least the columns of :data:`LOG_COLUMNS`
 mm; ``dir_x dir_y dir_z`` unit tip direction), in any order; other columns
 are ignored. Six empty tip cells mean the tracker had no sample (a missing
 measurement). UTF-8 with or without a BOM (or UTF-16 with one), any line
-endings. A row with a bad time or encoder value is skipped; a row with
-a bad tip pose (some cells empty, not a number, or a direction far from unit
-length) is used as a missing measurement. Either way the problem is reported
-with the row's line number and the run goes on.
+endings. A row with a bad time or encoder value (not a finite number, beyond
+:data:`~tdcr_planner.plausibility.ABSURD_MM`, or, given the robot, outside its
+actuation limits by more than :data:`~tdcr_planner.plausibility.ACTUATION_TOL_MM`)
+is skipped; a row with a bad tip pose (some cells empty, not a number, beyond
+the robot's reach, or a direction far from unit length) is used as a missing
+measurement. Either way the problem is reported with the row's line number and
+the run goes on. The file is read as a stream (:func:`iter_experiment_log`), so
+its size does not matter.
 
 Output (:func:`shapes_header`): per used row its input line, ``t``, the
 filter's update status, ``psi`` and the estimated backbone at ``N`` arc
@@ -28,19 +32,20 @@ import math
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import IO, TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from ..errors import ConfigError, InputError
+from ..plausibility import ABSURD_MM, ACTUATION_TOL_MM, actuation_excess, reachable
 from .ukf import ShapeEstimator, tip_measurement
 
 if TYPE_CHECKING:
     from ..robot import Robot
 
-__all__ = ["LOG_COLUMNS", "LogRow", "LogProblem", "read_experiment_log", "write_experiment_log",
-           "estimate_rows", "shapes_header", "observation_arc_lengths"]
+__all__ = ["LOG_COLUMNS", "LogRow", "LogProblem", "read_experiment_log", "iter_experiment_log",
+           "write_experiment_log", "estimate_rows", "shapes_header", "observation_arc_lengths"]
 
 LOG_COLUMNS = ("t", "q11", "q12", "q21", "q22", "z_T", "tip_x", "tip_y", "tip_z", "dir_x", "dir_y", "dir_z")
 
@@ -68,44 +73,68 @@ class LogProblem:
         return f"line {self.line}: {self.message} ({what})"
 
 
-def _number(text: str) -> float | None:
+def _number(name: str, text: str) -> tuple[float | None, str]:
+    """The cell's value, or None and why not (a length beyond ABSURD_MM is no robot's; a clock
+    time ``t`` may be large, 1.7e9 s)."""
     try:
         value = float(text)
     except ValueError:
-        return None
-    return value if math.isfinite(value) else None
+        value = math.nan
+    if not math.isfinite(value):
+        return None, f"{name} = {text!r} is not a finite number"
+    if name != "t" and abs(value) > ABSURD_MM:
+        return None, f"{name} = {text!r} is absurd (beyond {ABSURD_MM:g} mm)"
+    return value, ""
 
 
-def _log_text(path: Path) -> str:
-    """The file's text: UTF-8 with or without a BOM (or UTF-16 with one).
+def _log_text(raw: IO[bytes]) -> io.TextIOWrapper:
+    """The file's text, as a stream: UTF-8 with or without a BOM (or UTF-16 with one).
 
     Undecodable bytes become U+FFFD instead of refusing the file: the columns
     read are numbers, so such bytes only matter in a cell read, which is then
     reported with its line like any other bad value (a non-UTF-8 name of an
     ignored extra column costs nothing).
     """
+    buffered = raw if hasattr(raw, "peek") else io.BufferedReader(raw)  # type: ignore[arg-type]
+    utf16 = buffered.peek(2)[:2] in (b"\xff\xfe", b"\xfe\xff")
+    return io.TextIOWrapper(buffered, encoding="utf-16" if utf16 else "utf-8-sig", errors="replace",
+                            newline="")
+
+
+def read_experiment_log(path: str | Path,
+                        robot: Robot | None = None) -> tuple[list[LogRow], list[LogProblem]]:
+    """Read a whole experiment log: the usable rows and the problems found, in line order.
+
+    See :func:`iter_experiment_log` (which this collects).
+    """
+    path = Path(path)
     try:
-        data = path.read_bytes()
+        fh = path.open("rb")
     except FileNotFoundError:
         raise ConfigError(f"{path}: file not found") from None
     except OSError as exc:
         raise ConfigError(f"{path}: cannot be read: {exc}") from None
-    if data.startswith((b"\xff\xfe", b"\xfe\xff")):
-        return data.decode("utf-16", errors="replace")
-    return data.decode("utf-8-sig", errors="replace")
+    rows: list[LogRow] = []
+    problems: list[LogProblem] = []
+    with fh:
+        for item in iter_experiment_log(fh, str(path), robot):
+            (problems if isinstance(item, LogProblem) else rows).append(item)
+    return rows, problems
 
 
-def read_experiment_log(path: str | Path) -> tuple[list[LogRow], list[LogProblem]]:
-    """Read an experiment log; ConfigError (naming the file) when it cannot be used at all.
+def iter_experiment_log(raw: IO[bytes], name: str = "<log>",
+                        robot: Robot | None = None) -> Iterator[LogRow | LogProblem]:
+    """Read an experiment log from the binary stream ``raw``, one row (or problem) at a time.
 
-    Returns the usable rows and the problems found, in line order. A row's line
-    is the file line it starts on (a quoted cell may span lines). Rows may
-    carry empty cells beyond the header (a trailing delimiter) and may lack
-    cells of columns that are not read; a row that cannot be parsed as CSV
-    is reported and skipped like any other bad row.
+    ConfigError (naming the file ``name``) when it cannot be used at all: empty, or without
+    the columns read. A row's line is the file line it starts on (a quoted cell may span
+    lines). Rows may carry empty cells beyond the header (a trailing delimiter) and may lack
+    cells of columns that are not read; a row that cannot be parsed as CSV is reported and
+    skipped like any other bad row. With ``robot``, encoders outside its actuation limits
+    and tips beyond its reach are bad values too.
     """
-    path = Path(path)
-    reader = csv.reader(io.StringIO(_log_text(path), newline=""))
+    path = name
+    reader = csv.reader(_log_text(raw))
     try:
         header = [h.strip() for h in next(reader)]
     except StopIteration:
@@ -117,52 +146,58 @@ def read_experiment_log(path: str | Path) -> tuple[list[LogRow], list[LogProblem
         raise ConfigError(f"{path}: missing column(s) {', '.join(missing)} "
                           f"(required: {', '.join(LOG_COLUMNS)})")
     index = [header.index(c) for c in LOG_COLUMNS]
-    rows: list[LogRow] = []
-    problems: list[LogProblem] = []
     while True:
         line = reader.line_num + 1  # where the next record starts
         try:
             cells = next(reader)
         except StopIteration:
-            break
+            return
         except csv.Error as exc:
-            problems.append(LogProblem(line, f"not valid CSV: {exc}", True))
+            yield LogProblem(line, f"not valid CSV: {exc}", True)
             continue
         if not cells or all(not c.strip() for c in cells):
             continue
-        row, problem = _parse_row(cells, index, len(header), line)
+        row, problem = _parse_row(cells, index, len(header), line, robot)
         if problem is not None:
-            problems.append(problem)
+            yield problem
         if row is not None:
-            rows.append(row)
-    return rows, problems
+            yield row
 
 
-def _parse_row(cells, index, width, line):
+def _parse_row(cells, index, width, line, robot):
     # Extra cells may be empty (a trailing delimiter); missing ones only beyond the columns read.
     if (len(cells) > width and any(c.strip() for c in cells[width:])) or len(cells) <= max(index):
         return None, LogProblem(line, f"{len(cells)} cells, the header has {width}", True)
     values = [cells[i].strip() for i in index]
     head = []
     for name, text in zip(LOG_COLUMNS[:6], values[:6], strict=True):
-        value = _number(text)
+        value, why = _number(name, text)
         if value is None:
-            return None, LogProblem(line, f"{name} = {text!r} is not a finite number", True)
+            return None, LogProblem(line, why, True)
         head.append(value)
+    encoders = np.array(head[1:])
+    if robot is not None:
+        off = actuation_excess(robot, encoders)
+        k = int(np.argmax(off))
+        if off[k] > ACTUATION_TOL_MM:
+            return None, LogProblem(line, f"{LOG_COLUMNS[k + 1]} = {encoders[k]:g} is {off[k]:.3g} mm "
+                                          "outside the robot's actuation limits", True)
     tip = values[6:]
     if all(not c for c in tip):
-        return LogRow(line, head[0], np.array(head[1:]), None), None
+        return LogRow(line, head[0], encoders, None), None
     z = []
     for name, text in zip(LOG_COLUMNS[6:], tip, strict=True):
-        value = _number(text)
+        value, why = _number(name, text)
         if value is None:
-            row = LogRow(line, head[0], np.array(head[1:]), None)
-            return row, LogProblem(line, f"{name} = {text!r} is not a finite number", False)
+            return LogRow(line, head[0], encoders, None), LogProblem(line, why, False)
         z.append(value)
+    if robot is not None and not reachable(robot, z[:3]):
+        return LogRow(line, head[0], encoders, None), LogProblem(
+            line, f"tip position {z[:3]} mm is beyond the robot's reach", False)
     z, why = tip_measurement(z[:3], z[3:])
     if z is None:
-        return LogRow(line, head[0], np.array(head[1:]), None), LogProblem(line, why, False)
-    return LogRow(line, head[0], np.array(head[1:]), z), None
+        return LogRow(line, head[0], encoders, None), LogProblem(line, why, False)
+    return LogRow(line, head[0], encoders, z), None
 
 
 def write_experiment_log(path: str | Path, t: ArrayLike, encoders: ArrayLike, tips: ArrayLike) -> Path:
