@@ -3,13 +3,23 @@
 from __future__ import annotations
 
 import math
+import reprlib
 import tomllib
 from pathlib import Path
 from typing import Any
 
 from .errors import ConfigError
 
-__all__ = ["load_toml", "check_header", "take_number", "check_no_unknown", "take_vector", "toml_value"]
+__all__ = ["load_toml", "check_header", "take_number", "check_no_unknown", "take_vector", "toml_value",
+           "short_repr"]
+
+_SHORT = reprlib.Repr()  # Python 3.11's Repr takes no arguments
+_SHORT.maxlevel, _SHORT.maxlist, _SHORT.maxdict, _SHORT.maxstring, _SHORT.maxother = 3, 6, 6, 60, 60
+
+
+def short_repr(value: Any) -> str:
+    """``repr(value)`` cut to a readable length (a huge array in a file must not fill the terminal)."""
+    return _SHORT.repr(value)
 
 
 def load_toml(path: str | Path) -> dict[str, Any]:
@@ -22,6 +32,9 @@ def load_toml(path: str | Path) -> dict[str, Any]:
         raise ConfigError(f"{path}: file not found") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    except RecursionError:
+        raise ConfigError(f"{path}: not valid TOML for tdcr-planner: arrays or tables nested too deeply") \
+            from None
     except UnicodeDecodeError as exc:  # TOML is UTF-8; a binary or Latin-1 file lands here
         raise ConfigError(f"{path}: not valid TOML (not UTF-8 text: {exc.reason} at byte {exc.start})") \
             from None
@@ -34,29 +47,33 @@ def check_header(data: dict, fmt: str, version: int, where: str) -> None:
     if not isinstance(data, dict):
         raise ConfigError(f"{where}: must be a table / JSON object, got {type(data).__name__}")
     if data.get("format") != fmt:
-        raise ConfigError(f"{where}: format must be {fmt!r}, got {data.get('format')!r}")
+        raise ConfigError(f"{where}: format must be {fmt!r}, got {short_repr(data.get('format'))}")
     if data.get("version") != version:
         raise ConfigError(
-            f"{where}: version {data.get('version')!r} is not supported (this reader knows {version})"
+            f"{where}: version {short_repr(data.get('version'))} is not supported "
+            f"(this reader knows {version})"
         )
 
 
 def take_number(
     table: dict, key: str, where: str, *, minimum: float | None = None,
-    strict: bool = False, default: float | None = None,
+    strict: bool = False, default: float | None = None, maximum: float | None = None,
 ) -> float:
-    """A finite number from ``table[key]``; ``minimum`` with ``strict`` means > minimum."""
+    """A finite number from ``table[key]``; ``minimum`` with ``strict`` means > minimum; ``maximum``
+    is inclusive."""
     if key not in table:
         if default is not None:
             return float(default)
         raise ConfigError(f"{where}: missing key {key!r}")
     value = table[key]
     if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise ConfigError(f"{where}: {key} must be a finite number, got {value!r}")
+        raise ConfigError(f"{where}: {key} must be a finite number, got {short_repr(value)}")
     value = float(value)
     if minimum is not None and (value <= minimum if strict else value < minimum):
         bound = f"> {minimum:g}" if strict else f">= {minimum:g}"
         raise ConfigError(f"{where}: {key} = {value:g} is out of range (must be {bound})")
+    if maximum is not None and value > maximum:
+        raise ConfigError(f"{where}: {key} = {value:g} is out of range (must be <= {maximum:g})")
     return value
 
 
@@ -69,7 +86,8 @@ def take_vector(table: dict, key: str, where: str, length: int) -> list[float]:
         or not all(isinstance(x, int | float) and not isinstance(x, bool) for x in value)
         or not all(math.isfinite(x) for x in value)
     ):
-        raise ConfigError(f"{where}: {key} must be a list of {length} finite numbers, got {value!r}")
+        raise ConfigError(f"{where}: {key} must be a list of {length} finite numbers, "
+                          f"got {short_repr(value)}")
     return [float(x) for x in value]
 
 

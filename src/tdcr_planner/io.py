@@ -109,3 +109,5 @@ def read_json(path: str | Path, what: str = "JSON") -> Any:
         raise ConfigError(f"{path}: file not found") from None
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise ConfigError(f"{path}: not a readable {what}: {exc}") from None
+    except RecursionError:
+        raise ConfigError(f"{path}: not a readable {what}: arrays or objects nested too deeply") from None

@@ -14,9 +14,9 @@ waits on the network. Safety on this side:
 - after ``max_missing`` periods without feedback, or when the robot reports its
   safe state (estop) or says bye, the link re-sends the last target (hold) and
   raises :class:`LinkError` so the loop stops the motion;
-- the socket is connected to the robot's address, so the kernel drops datagrams
-  from anyone else before they take room in its buffer (a flood from another
-  local process cannot crowd the robot's feedback out);
+- once the robot has answered, the socket is connected to its address, so the
+  kernel drops datagrams from anyone else before they take room in its buffer
+  (a flood from another local process cannot crowd the robot's feedback out);
 - with a ``key`` it speaks protocol version 2 (authenticated, PROTOCOL.md): a
   fresh random nonce in each hello, and only feedback tagged with the key and
   the session's two nonces counts.
@@ -161,18 +161,19 @@ class UdpLink(RobotLink):
         except OSError as exc:
             sock.close()
             raise LinkError(f"cannot bind {self.bind_host}: {exc.strerror or exc}") from None
-        try:
-            sock.connect(self.peer)
-        except OSError as exc:
-            sock.close()
-            raise LinkError(f"cannot reach {self.url}: {exc.strerror or exc}") from None
         sock.setblocking(False)
         self._sock = sock
         try:
             first = self._handshake()
+            # Connected only now: during the hand-shake an answer from the wrong address is still
+            # read, so that the error can say so; from now on the kernel drops everyone else's.
+            sock.connect(self.peer)
         except LinkError:
             self._shut()
             raise
+        except OSError as exc:
+            self._shut()
+            raise LinkError(f"cannot reach {self.url}: {exc.strerror or exc}") from None
         if self.start is not None:
             try:
                 check_start(first.encoders, self.start, self.start_tolerance)
@@ -319,11 +320,11 @@ class UdpLink(RobotLink):
         sock = sock or self._sock
         try:
             try:
-                sock.send(data)
+                sock.sendto(data, self.peer)
             except ConnectionRefusedError:
                 # A connected socket reports an earlier datagram's ICMP port-unreachable on the next
-                # call (the robot was not up yet): that error is now cleared, so send this one again.
-                sock.send(data)
+                # call (the robot was not there): that error is now cleared, so send this one again.
+                sock.sendto(data, self.peer)
         except ConnectionRefusedError:
             return  # nobody listens there yet: as lost as a datagram on the network
         except OSError as exc:

@@ -60,6 +60,11 @@ if TYPE_CHECKING:
 __all__ = ["PlantParams", "FrictionPlant"]
 
 _G = 9.81e-3  # N per gram
+# Largest physical value of each [plant] key: beyond them the simulation is not of a robot (1e308
+# masses overflow to NaN, 1e9 vertebrae or iterations never finish).
+_PLANT_MAXIMA = {"vertebrae_per_segment": 500, "joint_stiffness": 1e6, "stiffness_spread": 0.5,
+                 "friction_coefficient": 2.0, "wrap_per_vertebra": 1.0, "friction_travel_mm": 100.0,
+                 "tendon_stiffness": 1e9, "twist": 3.2, "vertebra_mass_g": 1e4, "iterations": 100}
 
 
 @dataclass(frozen=True)
@@ -117,7 +122,8 @@ class PlantParams:
             default = getattr(defaults, name)
             strict = name in {"vertebrae_per_segment", "joint_stiffness", "friction_travel_mm",
                               "tendon_stiffness", "iterations"}
-            value = take_number(table, name, where, minimum=0.0, strict=strict, default=default)
+            value = take_number(table, name, where, minimum=0.0, strict=strict, default=default,
+                                maximum=_PLANT_MAXIMA[name])
             if isinstance(default, int):
                 if value != int(value):
                     raise ConfigError(f"{where}: {name} must be an integer, got {table[name]!r}")
