@@ -85,7 +85,7 @@ def test_a_healthy_robot_with_noise_jitter_and_dropouts_passes():
     ("backwards clock", at(6, t=0.1),
      7, r"robot_clock: the robot's timestamp went backwards: 0\.100000 s after 0\.240000 s"),
     ("frozen clock", since(4, t=0.2),
-     6, r"robot_clock: the robot's timestamp did not advance \(frozen\)"),
+     7, r"robot_clock: the robot's timestamp did not advance \(frozen at 0\.200000 s for 3 feedbacks\)"),
     ("stale clock", lambda k, fb: dataclasses.replace(fb, t=0.04 + (fb.t - 0.04) * 0.5),
      # the robot's clock advances half as fast: 0.02 s behind per cycle, > 0.2 s after 11 cycles
      12, r"robot_clock: the robot's timestamps fell 0\.2\d+ s behind the controller's clock"),

@@ -110,7 +110,7 @@ def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller =
              log: str | Path | None = None, speed: float = 0.5, tip_speed: float = 25.0, hold_s: float = 1.0,
              refiner_options: Mapping[str, Any] | None = None, estimator: ShapeEstimator | None = None,
              force: bool = False, callback: Callable[[int, dict[str, Any]], None] | None = None,
-             max_cycles: int | None = None) -> RunResult:
+             max_cycles: int | None = None, overwrite: bool = True) -> RunResult:
     """Execute ``plan`` in closed loop (UKF shape estimate + refiner) on a simulated or real robot.
 
     Parameters
@@ -148,6 +148,8 @@ def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller =
         Called after each cycle with its run-log row.
     max_cycles : int, optional
         Stop after this many cycles.
+    overwrite : bool
+        Replace an existing ``log`` (else InputError before anything moves).
 
     Returns
     -------
@@ -191,7 +193,7 @@ def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller =
     if link is None or isinstance(link, str):
         link = open_link("sim" if link is None else link, plan, seed=seed, period=period)
     result = run_closed_loop(plan, link, controller, estimator, log_path=log, reference=reference,
-                             scene=scene, callback=callback, max_cycles=max_cycles)
+                             scene=scene, callback=callback, max_cycles=max_cycles, overwrite=overwrite)
     return dataclasses.replace(result, plan_certificate=plan_cert, reference_certificate=ref_cert)
 
 

@@ -34,8 +34,8 @@ from .io import read_json, write_json
 if TYPE_CHECKING:
     from .feedback import Feedback
 
-__all__ = ["RunLog", "read_run_log", "ACTUATION_COLUMNS", "BODY_POINTS", "CycleRecord", "log_columns",
-           "log_row", "logged_points", "meta_path", "write_meta", "read_meta"]
+__all__ = ["RunLog", "read_run_log", "check_new_log", "ACTUATION_COLUMNS", "BODY_POINTS", "CycleRecord",
+           "log_columns", "log_row", "logged_points", "meta_path", "write_meta", "read_meta"]
 
 #: Names of the actuation (encoder) columns, in q_A order: the contract ``estimate`` reads.
 ACTUATION_COLUMNS = ("q11", "q12", "q21", "q22", "z_T")
@@ -55,7 +55,7 @@ def log_columns(n_obstacles: int) -> list[str]:
             "est_min_clearance_mm", "true_min_clearance_mm", "estimator_ms", "refiner_ms", "sqp_iterations"]
     # Measured encoders under their bare names: the run-log contract `tdcr-planner estimate` reads.
     act = ACTUATION_COLUMNS
-    cols += list(act) + [f"cmd_{a}" for a in act] + [f"ref_{a}" for a in act]
+    cols += list(act) + [f"cmd_{a}" for a in act] + [f"ref_{a}" for a in act] + [f"sent_{a}" for a in act]
     cols += [f"tip_{c}" for c in _XYZ] + [f"dir_{c}" for c in _XYZ]
     cols += list(PSI_COLUMNS)
     for name in ("est_tip", "est_mid", "ref_tip", "ref_mid", "true_tip"):
@@ -83,7 +83,7 @@ class CycleRecord:
     encoders : ndarray, shape (5,)
         Measured actuation used this cycle (the last one when feedback was missing).
     command, reference : ndarray, shape (5,)
-        Actuation sent, and the reference actuation of this cycle.
+        Actuation the controller asked for, and the reference actuation of this cycle.
     ukf_status : str
     psi : ndarray, shape (4,)
         UKF state (eta1, sigma1, eta2, sigma2).
@@ -120,6 +120,7 @@ class CycleRecord:
     true_gaps: np.ndarray | None
     estimator_ms: float
     refiner_ms: float
+    sent: np.ndarray | None = None  # (5,): the command as it goes on the wire (after the link's limits)
 
 
 def _even(points: np.ndarray) -> np.ndarray:
@@ -148,6 +149,7 @@ def log_row(rec: CycleRecord) -> dict[str, Any]:
     row.update({a: float(v) for a, v in zip(ACTUATION_COLUMNS, rec.encoders, strict=True)})
     row.update(_named("cmd", ACTUATION_COLUMNS, rec.command))
     row.update(_named("ref", ACTUATION_COLUMNS, rec.reference))
+    row.update(_named("sent", ACTUATION_COLUMNS, rec.sent))
     row.update(_named("tip", _XYZ, None if fb is None else fb.tip_position))
     row.update(_named("dir", _XYZ, None if fb is None else fb.tip_direction))
     row.update({c: float(v) for c, v in zip(PSI_COLUMNS, rec.psi, strict=True)})
@@ -218,6 +220,16 @@ def _field(value) -> str:
     return "" if math.isnan(value) else repr(round(value, 6)) if math.isfinite(value) else str(value)
 
 
+def check_new_log(path: str | Path) -> None:
+    """InputError when the log at ``path`` or its ``.meta.json`` already exists (a run must not
+    silently replace an earlier one; ``run --overwrite`` does)."""
+    from .errors import InputError
+
+    for p in (Path(path), meta_path(path)):
+        if p.exists():
+            raise InputError(f"{p} already exists: give another --log, or --overwrite to replace it")
+
+
 class RunLog:
     """Writes the log; use as a context manager.
 
@@ -226,13 +238,15 @@ class RunLog:
     path : str or Path
     columns : sequence of str
         Header; every :meth:`write` gives a value (or None) for each.
+    overwrite : bool
+        Replace an existing file (else FileExistsError).
     """
 
-    def __init__(self, path: str | Path, columns):
+    def __init__(self, path: str | Path, columns, overwrite: bool = True):
         self.path = Path(path)
         self.columns = list(columns)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._fh = open(self.path, "w", newline="")  # noqa: SIM115 - closed by close()
+        self._fh = open(self.path, "w" if overwrite else "x", newline="")  # noqa: SIM115 - closed by close()
         self._writer = csv.writer(self._fh)
         self._writer.writerow(self.columns)
         self._fh.flush()

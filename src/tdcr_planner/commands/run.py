@@ -11,22 +11,32 @@ Exit codes: 0 the run finished and the true body never entered an obstacle
 (or the link gives no ground truth); 3 the plan is not certified
 collision-free in the scene (nothing moved); ``EXIT_COLLIDED`` = 4 the simulated robot's
 true body intersected an obstacle; 2 bad input; ``EXIT_LINK`` = 5 the robot
-link failed (no answer, robot not at the plan's start, feedback lost for too
-many periods, robot in its safe state; the log of the completed cycles is
-kept); 130 interrupted (the log and the summary of the completed cycles are
-still written).
+link failed or the robot did not do what it was told (no answer, robot not at
+the plan's start, feedback lost for too many periods, robot in its safe state,
+or a fault found by :mod:`tdcr_planner.control.watchdog`: the message names it
+and the cycle; the robot was told to hold and bye was sent; the log of the
+completed cycles is kept); 130 interrupted by SIGINT (Ctrl-C), 143 by SIGTERM
+(either way the robot is told to hold, bye is sent, and the log and the
+summary of the completed cycles are still written).
+
+The log is opened only once the robot answered; an existing log (or its
+``.meta.json``) is refused unless ``--overwrite``, and so is a log that would
+replace an input file.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import signal
+from contextlib import contextmanager
 from pathlib import Path
 
 from ..cli import CliError
 from ..control.loop import EXIT_COLLIDED
 
-EXIT_INTERRUPTED = 130
+EXIT_INTERRUPTED = 130  # 128 + SIGINT
+EXIT_TERMINATED = 143  # 128 + SIGTERM
 EXIT_LINK = 5
 EXIT_NOT_CERTIFIED = 3
 #: Highest --rate: beyond 1 kHz a period is shorter than one estimator and refiner step.
@@ -39,8 +49,9 @@ def register(sub) -> None:
     p = sub.add_parser("run", help="run a plan in closed loop on the simulated robot and log each cycle",
                        epilog=f"exit codes: 0 safe, {EXIT_NOT_CERTIFIED} plan not certified collision-free "
                               f"(nothing moved; --force runs it), {EXIT_COLLIDED} collided (true body inside "
-                              f"an obstacle), 2 bad input, {EXIT_LINK} robot link failed, "
-                              f"{EXIT_INTERRUPTED} interrupted")
+                              f"an obstacle), 2 bad input, {EXIT_LINK} robot link failed or robot fault, "
+                              f"{EXIT_INTERRUPTED} interrupted (SIGINT), {EXIT_TERMINATED} terminated "
+                              "(SIGTERM)")
     p.add_argument("--plan", type=Path, required=True, help="plan file (JSON) from `tdcr-planner plan`")
     p.add_argument("--scene", default=None, metavar="FILE|case1|case2|case3",
                    help="obstacles to run against (default: the plan's scene)")
@@ -52,7 +63,9 @@ def register(sub) -> None:
     p.add_argument("--key-file", type=Path, default=None, metavar="FILE",
                    help="pre-shared key (hex) of a udp:// robot: speak protocol version 2 (authenticated); "
                         "default: version 1")
-    p.add_argument("--log", type=Path, required=True, help="per-cycle CSV log to write")
+    p.add_argument("--log", type=Path, required=True,
+                   help="per-cycle CSV log to write (a new file unless --overwrite)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --log and its .meta.json")
     p.add_argument("--plot", type=Path, default=None, help="also write the run figure (PNG)")
     p.add_argument("--seed", type=int, default=0, help="seed of the simulated robot and sensors (default 0)")
     p.add_argument("--rate", type=float, default=None,
@@ -95,6 +108,7 @@ def run(args) -> int:
         raise CliError(f"--tip-speed must be > 0, got {args.tip_speed}")
     if args.rate is not None and not (math.isfinite(args.rate) and 0 < args.rate <= MAX_RATE_HZ):
         raise CliError(f"--rate must be in (0, {MAX_RATE_HZ:g}] Hz, got {args.rate}")
+    _refuse_input_as_log(args)
     plan = Plan.load(args.plan)
     scene = plan.scene if args.scene is None else load_scene(args.scene)
     options = {} if args.k_obs is None else {"k_obs": args.k_obs}
@@ -108,9 +122,10 @@ def run(args) -> int:
         period = 1.0 / (DEFAULT_RATE_HZ if args.rate is None else args.rate)
         link = open_link(args.link, plan, seed=args.seed, period=period, key=read_key_file(args.key_file))
     try:
-        result = simulate(plan, scene, refiner=args.refiner, link=link, rate=args.rate, seed=args.seed,
-                          log=args.log, speed=args.speed, tip_speed=args.tip_speed, hold_s=args.hold,
-                          refiner_options=options, force=args.force)
+        with _signals_interrupt() as received:
+            result = simulate(plan, scene, refiner=args.refiner, link=link, rate=args.rate, seed=args.seed,
+                              log=args.log, speed=args.speed, tip_speed=args.tip_speed, hold_s=args.hold,
+                              refiner_options=options, force=args.force, overwrite=args.overwrite)
     except NotCertifiedError as exc:
         raise CliError(f"{str(exc).replace('the plan', f'the plan {args.plan}', 1)} (--force runs it anyway)",
                        EXIT_NOT_CERTIFIED) from None
@@ -130,8 +145,37 @@ def run(args) -> int:
     else:
         print(_text(summary, scene, args))
     if result.interrupted:
-        return EXIT_INTERRUPTED
+        return EXIT_TERMINATED if received == [signal.SIGTERM] else EXIT_INTERRUPTED
     return EXIT_COLLIDED if result.collided else 0
+
+
+def _refuse_input_as_log(args) -> None:
+    """CliError when the log or its .meta.json would replace an input file (``--log plan.json``)."""
+    from ..runlog import meta_path
+
+    inputs = [args.plan] + [Path(p) for p in (args.scene, args.key_file) if p is not None]
+    for out in (args.log, meta_path(args.log)):
+        for path in inputs:
+            if path.exists() and out.exists() and out.resolve() == path.resolve():
+                raise CliError(f"--log {args.log} would overwrite the input file {path}: give another --log")
+
+
+@contextmanager
+def _signals_interrupt():
+    """SIGTERM, like SIGINT, ends the run as an interruption (hold, bye, summary); yields the signals
+    received."""
+    received: list[int] = []
+
+    def interrupt(signum, frame):
+        received.append(signum)
+        raise KeyboardInterrupt
+
+    previous = {s: signal.signal(s, interrupt) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield received
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
 
 
 def _text(summary, scene, args) -> str:

@@ -3,21 +3,27 @@
 One cycle k, on any :class:`~tdcr_planner.link.base.RobotLink` (the loop does
 not know which one it has):
 
-1. the feedback of this period (encoders and tip pose; None when the link
-   has nothing: the last encoders are kept and the UKF only predicts; a tip
-   pose without a unit direction, :func:`~tdcr_planner.estimation.ukf.tip_measurement`,
-   is a missing measurement too);
+1. the feedback of this period, checked by :class:`~tdcr_planner.control.watchdog.RobotChecks`
+   (a fault stops the run: :class:`~tdcr_planner.control.watchdog.RobotFault`; absurd values
+   become missing ones) (encoders and tip pose; None when the link has nothing: the last
+   encoders are kept and the UKF only predicts; a tip pose without a unit direction,
+   :func:`~tdcr_planner.estimation.ukf.tip_measurement`, is a missing measurement too);
 2. UKF ``predict`` and ``update(z or None, encoders)``, then the estimated
    body at the controller's arc lengths (``estimator_ms``);
 3. the controller's command from the reference window (``refiner_ms``);
-4. ``link.send(command)``; one log row, flushed (:mod:`tdcr_planner.runlog`);
+4. one log row, flushed (:mod:`tdcr_planner.runlog`), with the command as it will go on the
+   wire (``link.limit``) beside the controller's; then ``link.send(command)``, so a run killed
+   at any point has logged every command that left;
 5. on a ``realtime`` link, sleep to the period's deadline (a cycle that ends
    after it counts as a missed deadline); then ``link.receive()``.
 
 Ground truth (``link.truth()``, simulation only) is used for the log and the
-summary, never for control. A KeyboardInterrupt ends the run early with
-``interrupted = True`` (the log keeps every completed cycle); any other
-exception closes the log and the link and propagates.
+summary, never for control; a true body that is not finite (a simulation gone
+wrong) stops the run as a fault. The log is opened only once the link is up. A
+KeyboardInterrupt ends the run early with ``interrupted = True`` (the log keeps
+every completed cycle); any other exception closes the log and the link and
+propagates. Either way the link is asked to hold (``link.hold()``) before it
+says bye.
 """
 
 from __future__ import annotations
@@ -26,6 +32,7 @@ import time
 from collections import Counter
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -33,12 +40,13 @@ import numpy as np
 
 from ..errors import InputError
 from ..estimation.ukf import ShapeEstimator, tip_measurement
-from ..runlog import BODY_POINTS, CycleRecord, RunLog, log_columns, log_row, write_meta
+from ..link.base import RobotLink
+from ..runlog import BODY_POINTS, CycleRecord, RunLog, check_new_log, log_columns, log_row, write_meta
 from .base import Controller
 from .reference import Reference
+from .watchdog import RobotChecks, RobotFault
 
 if TYPE_CHECKING:
-    from ..link.base import RobotLink
     from ..planning.certify import Certificate
     from ..planning.plan import Plan
     from ..robot import Robot
@@ -210,11 +218,19 @@ class RunResult:
             link_counters=self.link_counters)
 
 
-def _true_gaps(scene: Scene, robot: Robot, truth) -> tuple[np.ndarray | None, np.ndarray | None]:
-    """True gaps (K,) and true backbone (m, 3) of a link's ground truth; (None, None) without it."""
+def _true_gaps(scene: Scene, robot: Robot, truth,
+               cycle: int) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """True gaps (K,) and true backbone (m, 3) of a link's ground truth; (None, None) without it.
+
+    RobotFault when the true body is not finite: its gaps would compare false with everything,
+    and the run would be called safe.
+    """
     if truth is None:
         return None, None
     pts = np.asarray(truth.backbone, dtype=float)
+    if not np.all(np.isfinite(pts)):
+        raise RobotFault("nonphysical", cycle, "the simulated robot's true body is not finite (its "
+                                               "parameters or state are out of any physical range)")
     return scene.geometry.gaps(pts, 0.5 * robot.outer_diameter), pts
 
 
@@ -222,7 +238,8 @@ def run_closed_loop(plan: Plan, link: RobotLink, controller: Controller,
                     estimator: ShapeEstimator | None = None, *, log_path: str | Path | None = None,
                     reference: Reference | None = None, scene: Scene | None = None,
                     callback: Callable[[int, dict[str, Any]], None] | None = None,
-                    max_cycles: int | None = None) -> RunResult:
+                    max_cycles: int | None = None, checks: RobotChecks | None = None,
+                    overwrite: bool = True) -> RunResult:
     """Run the plan on ``link`` with ``controller``; see the module docstring.
 
     This is the loop alone: :func:`tdcr_planner.simulate` certifies the plan,
@@ -247,6 +264,10 @@ def run_closed_loop(plan: Plan, link: RobotLink, controller: Controller,
         Called after each logged cycle; an exception it raises ends the run.
     max_cycles : int, optional
         Stop after this many cycles.
+    checks : RobotChecks, optional
+        The checks of each feedback (default: :class:`RobotChecks` with its default tolerances).
+    overwrite : bool
+        Replace an existing log (else InputError before the link is opened).
     """
     robot = plan.robot
     scene = plan.scene if scene is None else scene
@@ -264,20 +285,35 @@ def run_closed_loop(plan: Plan, link: RobotLink, controller: Controller,
     missing = missed = 0
     min_est = np.inf
     interrupted = False
-    log = RunLog(log_path, log_columns(K)) if log_path is not None else None
-    if log_path is not None:
-        write_meta(log_path, {"controller": controller.name, "period_s": link.period,
-                              "realtime_link": link.realtime, "plan_method": plan.method,
-                              "plan_seed": plan.seed, "plan_metrics": plan.metrics.to_dict(),
-                              "robot": robot.to_dict(), "scene": scene.to_dict(), "body_points": BODY_POINTS})
+    if log_path is not None and not overwrite:
+        check_new_log(log_path)  # before anything moves
+    checks = RobotChecks(robot) if checks is None else checks
+    # A link written before limit, sent_seq and hold (not subclassing RobotLink) gets their defaults.
+    limit = link.limit if hasattr(link, "limit") else partial(RobotLink.limit, link)
+    hold = link.hold if hasattr(link, "hold") else partial(RobotLink.hold, link)
+    log = None
     t_start = time.monotonic()
     last_truth_tip = last_meas_tip = None
     k = 0
+
+    def robot_clock(cycle: int) -> float:
+        """The controller's clock at the feedback of ``cycle``, for the robot-clock checks, s."""
+        return time.monotonic() if link.realtime else cycle * link.period
+
     try:
         fb = link.open()
         # Deadlines count from the first feedback: the hand-shake (hello resent each period on a
         # lossy link) must not make the first cycles late and fire them in a burst.
         t_start = time.monotonic()
+        fb = checks.start(fb, robot_clock(0), acks=getattr(link, "sent_seq", None) is not None)
+        # Opened only now: a link that fails to start must not have cost an earlier log its content.
+        if log_path is not None:
+            log = RunLog(log_path, log_columns(K), overwrite=overwrite)
+            write_meta(log_path, {"controller": controller.name, "period_s": link.period,
+                                  "realtime_link": link.realtime, "plan_method": plan.method,
+                                  "plan_seed": plan.seed, "plan_metrics": plan.metrics.to_dict(),
+                                  "robot": robot.to_dict(), "scene": scene.to_dict(),
+                                  "body_points": BODY_POINTS})
         for k in range(n_cycles):
             deadline = t_start + (k + 1) * link.period
             z = None
@@ -298,24 +334,24 @@ def run_closed_loop(plan: Plan, link: RobotLink, controller: Controller,
             window = reference.window(k, controller.horizon)
             res = controller.step(encoders, points, window)
             t2 = time.perf_counter()
-            link.send(res.command)
+            wire = limit(res.command)
             est_ms.append(1e3 * (t1 - t0))
             ref_ms.append(1e3 * (t2 - t1))
             statuses[res.status] += 1
             est_gap = scene.geometry.gaps(points, body_r)
-            truth = link.truth()
-            true_gap, true_body = _true_gaps(scene, robot, truth)
+            true_gap, true_body = _true_gaps(scene, robot, link.truth(), k)
             if true_gap is not None:
                 true_gap_rows.append(true_gap)
                 last_truth_tip = true_body[-1]
             min_est = min(min_est, float(est_gap.min()) if K else np.inf)
+            row = None
             if log is not None or callback is not None:
                 x_est = controller.shape_state(points)
                 kk = min(k, reference.cycles - 1)
                 row = log_row(CycleRecord(
                     cycle=k, t=k * reference.period, feedback=fb, status=res.status,
                     message=None if res.success else res.message, sqp_iterations=res.nit,
-                    encoders=encoders, command=res.command, reference=window.actuation[0],
+                    encoders=encoders, command=res.command, sent=wire, reference=window.actuation[0],
                     ukf_status=estimator.last_update_status, psi=estimator.x, est_body=points,
                     est_tip=x_est[:3], est_mid=x_est[3:], ref_tip=reference.tip[kk],
                     ref_mid=reference.mid[kk],
@@ -323,17 +359,21 @@ def run_closed_loop(plan: Plan, link: RobotLink, controller: Controller,
                     estimator_ms=1e3 * (t1 - t0), refiner_ms=1e3 * (t2 - t1)))
                 if log is not None:
                     log.write(row)
-                if callback is not None:
-                    callback(k, row)
+            link.send(res.command)
+            seq = getattr(link, "sent_seq", None)
+            if seq is not None:
+                checks.sent(seq, wire)
+            if callback is not None:
+                callback(k, row)
             if link.realtime:
                 now = time.monotonic()
                 if now > deadline:
                     missed += 1
                 else:
                     time.sleep(deadline - now)
-            fb = link.receive()
+            fb = checks.check(k + 1, link.receive(), robot_clock(k + 1))
         k = n_cycles
-        true_gap, true_body = _true_gaps(scene, robot, link.truth())
+        true_gap, true_body = _true_gaps(scene, robot, link.truth(), k)
         if true_gap is not None:
             true_gap_rows.append(true_gap)
             last_truth_tip = true_body[-1]
@@ -341,6 +381,10 @@ def run_closed_loop(plan: Plan, link: RobotLink, controller: Controller,
             last_meas_tip = np.asarray(fb.tip_position, float)
     except KeyboardInterrupt:
         interrupted = True
+        hold()
+    except BaseException:
+        hold()
+        raise
     finally:
         elapsed = time.monotonic() - t_start
         if log is not None:

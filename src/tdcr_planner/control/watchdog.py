@@ -9,8 +9,10 @@ holds, says bye and exits 5) naming the fault and the cycle when:
   more than ``limit_tol_mm``;
 - ``tracking``: the encoders differ from the command the robot acknowledges by more than
   ``tracking_tol_mm`` on ``tracking_periods`` fresh feedbacks in a row;
-- ``robot_clock``: the robot's timestamp goes backwards or does not advance between two fresh
-  feedbacks (frozen), or falls more than ``stale_s`` behind the controller's clock (stale: old
+- ``robot_clock``: the robot's timestamp goes backwards, or does not advance over
+  ``frozen_periods`` fresh feedbacks in a row (frozen; a robot may send two feedbacks of one
+  measurement time, e.g. its answer to the hello and its first tick's), or falls more than
+  ``stale_s`` behind the controller's clock (stale: old
   measurements sent anew; measured against the smallest lag of the last ``_LAG_WINDOW`` feedbacks,
   so a robot clock that runs at a slightly different rate is not a fault);
 - ``ack_seq``: the acknowledged command was never sent (ahead of the last one sent), goes
@@ -81,6 +83,8 @@ class CheckSettings:
         Fresh feedbacks in a row beyond ``tracking_tol_mm`` that make a fault.
     stale_s : float
         How far the robot's clock may fall behind the controller's, s.
+    frozen_periods : int
+        Fresh feedbacks in a row with the timestamp of the one before that make a fault.
     ack_stall_periods : int
         Fresh feedbacks in a row acknowledging the same command, while newer ones were sent.
     invalid_periods : int
@@ -93,6 +97,7 @@ class CheckSettings:
     tracking_tol_mm: float = 2.0
     tracking_periods: int = 3
     stale_s: float = 0.2
+    frozen_periods: int = 2
     ack_stall_periods: int = 5
     invalid_periods: int = 3
     reach_margin_mm: float = REACH_MARGIN_MM
@@ -102,7 +107,7 @@ class CheckSettings:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise InputError(f"{name} = {value!r} must be a positive number")
-        for name in ("tracking_periods", "ack_stall_periods", "invalid_periods"):
+        for name in ("tracking_periods", "ack_stall_periods", "invalid_periods", "frozen_periods"):
             value = getattr(self, name)
             if not (isinstance(value, int) and 1 <= value <= 1000):
                 raise InputError(f"{name} = {value!r} must be an integer in 1..1000")
@@ -129,14 +134,22 @@ class RobotChecks:
         self._last_t: float | None = None
         self._lags: deque[float] = deque(maxlen=_LAG_WINDOW)
         self._last_ack: int | None = None
-        self._ack_same = self._off_track = self._invalid = 0
+        self._ack_same = self._off_track = self._invalid = self._frozen = 0
+        self._acks = True
 
     # ------------------------------------------------------------------ inputs
-    def start(self, first: Feedback, t_ctrl: float) -> Feedback:
-        """Check the first feedback (the robot's initial state, before any command)."""
+    def start(self, first: Feedback, t_ctrl: float, acks: bool = True) -> Feedback:
+        """Check the first feedback (the robot's initial state, before any command).
+
+        ``acks``: whether the link numbers its commands as the feedback acknowledges them
+        (:attr:`RobotLink.sent_seq <tdcr_planner.link.base.RobotLink.sent_seq>`); without, the
+        ``ack_seq`` and tracking checks are off.
+        """
+        self._acks = bool(acks)
         fb = self.check(0, first, t_ctrl)
-        if fb is not None:
-            self._start = np.asarray(fb.encoders, dtype=float).copy()
+        if fb is None:  # the loop needs a start state
+            raise RobotFault("nonphysical", 0, "the robot's first feedback has no finite encoders")
+        self._start = np.asarray(fb.encoders, dtype=float).copy()
         return fb
 
     def sent(self, seq: int, q_a: np.ndarray) -> None:
@@ -170,8 +183,9 @@ class RobotChecks:
         self._check_limits(cycle, encoders)
         self._check_status(cycle, fb.status)
         self._check_clock(cycle, float(fb.t), t_ctrl)
-        self._check_ack(cycle, fb.ack_seq)
-        self._check_tracking(cycle, encoders, fb.ack_seq)
+        if self._acks:
+            self._check_ack(cycle, fb.ack_seq)
+            self._check_tracking(cycle, encoders, fb.ack_seq)
         tip = fb.tip_position
         if tip is not None:
             tip = np.asarray(tip, dtype=float)
@@ -206,10 +220,13 @@ class RobotChecks:
             raise RobotFault("status", cycle, f"the robot reports {', '.join(bits)} (status {int(status)})")
 
     def _check_clock(self, cycle: int, t: float, t_ctrl: float) -> None:
-        if self._last_t is not None and t <= self._last_t:
-            how = "went backwards" if t < self._last_t else "did not advance (frozen)"
-            raise RobotFault("robot_clock", cycle, f"the robot's timestamp {how}: {t:.6f} s after "
+        if self._last_t is not None and t < self._last_t:
+            raise RobotFault("robot_clock", cycle, f"the robot's timestamp went backwards: {t:.6f} s after "
                                                    f"{self._last_t:.6f} s")
+        self._frozen = self._frozen + 1 if t == self._last_t else 0
+        if self._frozen >= self.settings.frozen_periods:
+            raise RobotFault("robot_clock", cycle, f"the robot's timestamp did not advance (frozen at "
+                                                   f"{t:.6f} s for {self._frozen + 1} feedbacks)")
         self._last_t = t
         self._lags.append(t_ctrl - t)
         behind = self._lags[-1] - min(self._lags)
