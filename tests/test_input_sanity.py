@@ -51,3 +51,17 @@ def test_deeply_nested_files_and_huge_arrays_get_one_short_line(tmp_path, capsys
     err = capsys.readouterr().err
     assert "start_configuration must be a list of 5 finite numbers, got [0, 1, 2, 3, 4, 5, ...]" in err
     assert len(err) < 400 and err.count("\n") == 1
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["sim-server", "--rate", "1e9"], "--rate = 1e+09 is out of range"),
+    (["sim-server", "--watchdog-s", "1e9"], "--watchdog-s = 1e+09 is out of range"),
+    (["sim-server", "--latency-ms", "1e12"], "--latency-ms = 1e+12 is out of range"),
+    (["run", "--plan", "p.json", "--log", "r.csv", "--hold", "1e9"],
+     "--hold must be at most 3600 s, got 1e+09"),
+    (["estimate", "--log", "l.csv", "--out", "o.csv", "--points", "1000000000"],
+     "--points must be in 1..1000, got 1000000000"),
+])
+def test_numeric_flags_have_ranges(argv, message, capsys):
+    assert main(argv) == 2
+    assert capsys.readouterr().err.strip() == f"tdcr-planner: error: {message}"

@@ -101,50 +101,44 @@ def test_the_log_has_the_command_as_sent_beside_the_request(plan, tmp_path):
     np.testing.assert_allclose(applied[15:], sent[-1:].repeat(len(applied) - 15, axis=0), atol=1e-6)
 
 
-def _run_cli(server, log, *extra):
-    return subprocess.Popen([sys.executable, "-m", "tdcr_planner.cli", "run", "--plan", str(PLAN), "--link",
-                             server.url, "--log", str(log), "--refiner", "none", "--hold", "20", *extra],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+def _stopped_run(plan, tmp_path, stop):
+    """``run`` over UDP in a child process, stopped by ``stop(proc)`` after 20 applied commands.
+
+    Returns the exit code, stdout, stderr, the targets the robot applied and the log's sent commands.
+    """
+    server = RecordingRobot(plan)
+    log = tmp_path / "run.csv"
+    with server:
+        argv = ["run", "--plan", str(PLAN), "--link", server.url, "--log", str(log), "--refiner", "none",
+                "--hold", "20"]
+        proc = subprocess.Popen([sys.executable, "-m", "tdcr_planner.cli", *argv],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        try:
+            assert wait_for(lambda: len(server.applied) >= 20, timeout=30)
+            stop(proc)
+            out, err = proc.communicate(timeout=20)
+        finally:
+            proc.kill()
+        assert wait_for(lambda: server.state().peer is None or proc.returncode < 0)  # bye, unless killed
+        time.sleep(0.1)  # any datagram still in flight
+        applied = np.array(server.applied)
+    return proc.returncode, out, err, applied, _sent(read_run_log(log))
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize(("sig", "code"), [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
 def test_sigterm_and_sigint_hold_say_bye_and_print_the_summary(plan, tmp_path, sig, code):
-    server = RecordingRobot(plan)
-    log = tmp_path / "run.csv"
-    with server:
-        proc = _run_cli(server, log)
-        try:
-            assert wait_for(lambda: len(server.applied) >= 20, timeout=30)
-            proc.send_signal(sig)
-            out, err = proc.communicate(timeout=20)
-        finally:
-            proc.kill()
-        assert wait_for(lambda: server.state().peer is None)  # bye
-    assert proc.returncode == code, err
+    returncode, out, err, applied, sent = _stopped_run(plan, tmp_path, lambda proc: proc.send_signal(sig))
+    assert returncode == code, err
     assert "(interrupted)" in out and "final tip error" in out
-    rows = read_run_log(log)
-    sent = _sent(rows)
-    applied = np.array(server.applied)
     np.testing.assert_allclose(applied[:len(sent)], sent, atol=1e-6)  # the log keeps 6 decimals
     np.testing.assert_allclose(applied[-1], sent[-1], atol=1e-6)  # held at the last command sent
 
 
 @pytest.mark.slow
 def test_sigkill_leaves_every_command_that_left_in_the_log(plan, tmp_path):
-    server = RecordingRobot(plan)
-    log = tmp_path / "run.csv"
-    with server:
-        proc = _run_cli(server, log)
-        try:
-            assert wait_for(lambda: len(server.applied) >= 20, timeout=30)
-            proc.kill()
-            proc.wait(timeout=10)
-        finally:
-            proc.kill()
-        time.sleep(0.1)  # any datagram still in flight
-        applied = np.array(server.applied)
-    sent = _sent(read_run_log(log))
+    returncode, _, _, applied, sent = _stopped_run(plan, tmp_path, lambda proc: proc.kill())
+    assert returncode == -signal.SIGKILL
     assert len(sent) >= len(applied)  # written before it left: every applied command has its row
     np.testing.assert_allclose(applied, sent[:len(applied)], atol=1e-6)  # the log keeps 6 decimals

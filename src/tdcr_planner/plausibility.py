@@ -7,8 +7,13 @@ such as 1e308 never reaches the shape estimator.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 from numpy.typing import ArrayLike
+
+if TYPE_CHECKING:
+    from .robot import Robot
 
 __all__ = ["ABSURD_MM", "ACTUATION_TOL_MM", "REACH_MARGIN_MM", "actuation_excess", "reach_mm", "reachable"]
 
@@ -20,7 +25,7 @@ ACTUATION_TOL_MM = 0.5
 REACH_MARGIN_MM = 50.0
 
 
-def actuation_excess(robot, q_a: ArrayLike) -> np.ndarray:
+def actuation_excess(robot: Robot, q_a: ArrayLike) -> np.ndarray:
     """How far each of the 5 actuations ``q_a`` (mm) lies outside the robot's limits, (5,) mm.
 
     An absurd value (beyond :data:`ABSURD_MM`) comes back as its magnitude, unprojected.
@@ -31,12 +36,12 @@ def actuation_excess(robot, q_a: ArrayLike) -> np.ndarray:
     return np.abs(robot.clip_actuation(q_a) - q_a)
 
 
-def reach_mm(robot, margin: float = REACH_MARGIN_MM) -> float:
+def reach_mm(robot: Robot, margin: float = REACH_MARGIN_MM) -> float:
     """The farthest a body point can be from the base origin (base, translation, body) + ``margin``, mm."""
     return float(robot.base_length + max(abs(robot.z_min), abs(robot.z_max)) + robot.total_length + margin)
 
 
-def reachable(robot, position: ArrayLike, margin: float = REACH_MARGIN_MM) -> bool:
+def reachable(robot: Robot, position: ArrayLike, margin: float = REACH_MARGIN_MM) -> bool:
     """Whether ``position`` (3,) mm is finite and within :func:`reach_mm` of the base origin."""
     p = np.asarray(position, dtype=float).reshape(3)
     limit = reach_mm(robot, margin)

@@ -41,6 +41,8 @@ EXIT_LINK = 5
 EXIT_NOT_CERTIFIED = 3
 #: Highest --rate: beyond 1 kHz a period is shorter than one estimator and refiner step.
 MAX_RATE_HZ = 1000.0
+#: Longest --hold, s (an hour).
+MAX_HOLD_S = 3600.0
 
 
 def register(sub) -> None:
@@ -108,6 +110,8 @@ def run(args) -> int:
         raise CliError(f"--tip-speed must be > 0, got {args.tip_speed}")
     if args.rate is not None and not (math.isfinite(args.rate) and 0 < args.rate <= MAX_RATE_HZ):
         raise CliError(f"--rate must be in (0, {MAX_RATE_HZ:g}] Hz, got {args.rate}")
+    if args.hold > MAX_HOLD_S:  # the reference holds a row per cycle: 1e9 s would not fit in memory
+        raise CliError(f"--hold must be at most {MAX_HOLD_S:g} s, got {args.hold:g}")
     _refuse_input_as_log(args)
     plan = Plan.load(args.plan)
     scene = plan.scene if args.scene is None else load_scene(args.scene)

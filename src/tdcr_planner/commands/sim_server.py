@@ -65,10 +65,12 @@ def run(args) -> int:
     port = DEFAULT_PORT if args.port is None else args.port
     if not 0 <= port <= 65535:
         raise CliError(f"--port must be in 0..65535, got {port}")
-    for name, value, ok in (("--rate", args.rate, args.rate > 0), ("--watchdog-s", args.watchdog_s,
-                            args.watchdog_s > 0), ("--loss", args.loss, 0 <= args.loss < 1),
-                            ("--latency-ms", args.latency_ms, args.latency_ms >= 0),
-                            ("--jitter-ms", args.jitter_ms, args.jitter_ms >= 0)):
+    # Upper bounds too: a 1e9 Hz robot is a busy loop, a 1e9 s watchdog or delay is none at all.
+    for name, value, ok in (("--rate", args.rate, 0 < args.rate <= 1000),
+                            ("--watchdog-s", args.watchdog_s, 0 < args.watchdog_s <= 60),
+                            ("--loss", args.loss, 0 <= args.loss < 1),
+                            ("--latency-ms", args.latency_ms, 0 <= args.latency_ms <= 10_000),
+                            ("--jitter-ms", args.jitter_ms, 0 <= args.jitter_ms <= 10_000)):
         if not (np.isfinite(value) and ok):
             raise CliError(f"{name} = {value:g} is out of range")
     if args.max_seconds is not None and not args.max_seconds > 0:

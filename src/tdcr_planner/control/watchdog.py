@@ -28,6 +28,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -35,6 +36,9 @@ from ..errors import InputError
 from ..link.base import STATUS_ESTOP, STATUS_LIMIT, STATUS_REJECTED, Feedback, LinkError
 from ..link.protocol import SEQ_MOD, seq_after
 from ..plausibility import ACTUATION_TOL_MM, REACH_MARGIN_MM, actuation_excess, reach_mm, reachable
+
+if TYPE_CHECKING:
+    from ..robot import Robot
 
 __all__ = ["RobotChecks", "CheckSettings", "RobotFault", "FAULTS"]
 
@@ -63,7 +67,7 @@ class RobotFault(LinkError):
         Control cycle at which it was detected.
     """
 
-    def __init__(self, fault: str, cycle: int, detail: str):
+    def __init__(self, fault: str, cycle: int, detail: str) -> None:
         super().__init__(f"robot fault at cycle {cycle}: {fault}: {detail}")
         self.fault = fault
         self.cycle = cycle
@@ -123,7 +127,7 @@ class RobotChecks:
     settings : CheckSettings, optional
     """
 
-    def __init__(self, robot, settings: CheckSettings | None = None):
+    def __init__(self, robot: Robot, settings: CheckSettings | None = None) -> None:
         self.robot = robot
         self.settings = CheckSettings() if settings is None else settings
         self._reach = reach_mm(robot, self.settings.reach_margin_mm)
