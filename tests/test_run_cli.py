@@ -42,7 +42,7 @@ def test_open_loop_collides_with_exit_code_4(plan_file, tmp_path, capsys):
     assert summary["min_true_clearance_mm"] < 0
     # The text summary counts the intruded obstacles and then names them.
     code = main(["run", "--plan", str(plan_file), "--log", str(tmp_path / "run.csv"), "--refiner", "none",
-                 "--seed", "1"])
+                 "--seed", "1", "--overwrite"])  # the same log again
     assert code == 4 and "obstacles intruded: 1 (#0) of 1;" in capsys.readouterr().out
 
 
