@@ -111,12 +111,15 @@ def session(robot, key_file: Path | None) -> dict:
     commands = timing.cycles
     controller_drops = {k: v for k, v in link.counters().items() if k in p.REASONS and v}
     dropped_by_kernel = kernel_drops(address[1])
-    stop.set()  # before the bye: a robot without a session is anyone's in version 1
+    stop.set()
     flooder.join()
     flood_s = time.monotonic() - t_flood
-    link.close()
+    # The robot stops before the controller's bye: after a bye, the flood's version 1 hellos still
+    # queued in its buffer would start sessions (a robot without a session is anyone's in version 1),
+    # and its counters must tell about the measured session only.
     proc.send_signal(signal.SIGINT)
     out, _ = proc.communicate(timeout=20)
+    link.close()
     server = json.loads(out.strip().splitlines()[-1].removeprefix("sim-server stopped: "))
     return {"flood_rate_per_s": round(counter.value / flood_s), "flooded": counter.value,
             "commands_sent": commands, "commands_applied": server.get("commands", 0),
