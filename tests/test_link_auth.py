@@ -324,3 +324,15 @@ def test_cli_key_file_errors(tmp_path, capsys):
     assert "--key-file applies to a udp:// link only" in capsys.readouterr().err
     assert main(["sim-server", "--key-file", str(tmp_path / "none.key")]) == 2
     assert capsys.readouterr().err.strip().endswith("none.key: key file not found")
+
+
+def test_the_answer_to_an_earlier_hello_of_the_hand_shake_acknowledges_no_command():
+    # On a slow network the controller re-sends its hello before the first answer arrives; the robot
+    # answers a re-sent hello as the first (same offer, its hello's seq): still "no command yet".
+    server, _ = make_server(latency_ms=30.0)  # answers arrive after the hello is re-sent (period 20 ms)
+    with server, UdpLink(ROBOT, *server.address, period=0.02, key=KEY) as link:
+        first = link.open()
+        assert first.ack_seq == -1 and len(link._hello_seqs) >= 2
+        fbs = run_cycles(link, 10, lambda k: Q0)
+        assert all(fb is None or fb.ack_seq != -1 or k < 3 for k, fb in enumerate(fbs))
+        assert server.counters()["commands"] >= 7

@@ -134,7 +134,7 @@ class UdpLink(RobotLink):
         self._nonces: bytes | None = None if key is not None else b""
         self._sock: socket.socket | None = None
         self._seq = 0
-        self._hello_seq = 0
+        self._hello_seqs: set[int] = set()  # of this hand-shake: an answer acknowledges any of them
         self._fb_seq: int | None = None
         self._last_arrival = 0.0
         self._last_sent: np.ndarray | None = None
@@ -187,8 +187,9 @@ class UdpLink(RobotLink):
         estop = False
         if self.key is not None:  # a fresh session: nothing from an earlier one can be replayed into it
             self._nonce_c, self._nonces = secrets.token_bytes(p.NONCE_SIZE), None
+        self._hello_seqs = set()
         while True:
-            self._hello_seq = self._seq
+            self._hello_seqs.add(self._seq)
             hello = p.Hello(self._next(), b"" if self.key is None else self._nonce_c + p.NO_NONCE)
             self._send(p.encode(hello, self.key))
             resend = min(time.monotonic() + self.period, deadline)
@@ -387,7 +388,9 @@ class UdpLink(RobotLink):
         return False
 
     def _feedback(self, msg: p.FeedbackMessage) -> Feedback:
-        ack = -1 if msg.ack_seq == self._hello_seq else msg.ack_seq
+        # The answer to a re-sent hello may acknowledge an earlier one of the hand-shake (version 2
+        # answers a re-sent hello as the first): "no command yet" either way.
+        ack = -1 if msg.ack_seq in self._hello_seqs else msg.ack_seq
         return Feedback(t=msg.t_ns * 1e-9, encoders=msg.encoders, tip_position=msg.tip_position,
                         tip_direction=msg.tip_direction, status=msg.status, ack_seq=ack)
 
