@@ -87,8 +87,9 @@ def test_a_healthy_robot_with_noise_jitter_and_dropouts_passes():
     ("frozen clock", since(4, t=0.2),
      7, r"robot_clock: the robot's timestamp did not advance \(frozen at 0\.200000 s for 3 feedbacks\)"),
     ("stale clock", lambda k, fb: dataclasses.replace(fb, t=0.04 + (fb.t - 0.04) * 0.5),
-     # the robot's clock advances half as fast: 0.02 s behind per cycle, > 0.2 s after 11 cycles
-     12, r"robot_clock: the robot's timestamps fell 0\.2\d+ s behind the controller's clock"),
+     # the robot's clock advances half as fast: 0.02 s behind per cycle, > 0.2 s after 11 cycles; the
+     # first two stale ones count as missing
+     14, r"robot_clock: the robot's timestamps fell 0\.2\d+ s behind the controller's clock for 3 "),
     ("ack ahead", at(3, ack_seq=8),
      4, r"ack_seq: the robot acknowledges command 8, which was never sent \(last sent: 3\)"),
     ("ack backwards", at(6, ack_seq=1),

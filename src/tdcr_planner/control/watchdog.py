@@ -12,7 +12,7 @@ holds, says bye and exits 5) naming the fault and the cycle when:
 - ``robot_clock``: the robot's timestamp goes backwards, or does not advance over
   ``frozen_periods`` fresh feedbacks in a row (frozen; a robot may send two feedbacks of one
   measurement time, e.g. its answer to the hello and its first tick's), or falls more than
-  ``stale_s`` behind the controller's clock (stale: old
+  ``stale_s`` behind the controller's clock on ``stale_periods`` feedbacks in a row (stale: old
   measurements sent anew; measured against the smallest lag of the last ``_LAG_WINDOW`` feedbacks,
   so a robot clock that runs at a slightly different rate is not a fault);
 - ``ack_seq``: the acknowledged command was never sent (ahead of the last one sent), goes
@@ -89,6 +89,9 @@ class CheckSettings:
         How far the robot's clock may fall behind the controller's, s.
     frozen_periods : int
         Fresh feedbacks in a row with the timestamp of the one before that make a fault.
+    stale_periods : int
+        Stale feedbacks in a row that make a fault; fewer are treated as missing (PROTOCOL.md:
+        feedback too old is missing), so that one delayed datagram does not stop a run.
     ack_stall_periods : int
         Fresh feedbacks in a row acknowledging the same command, while newer ones were sent.
     invalid_periods : int
@@ -102,6 +105,7 @@ class CheckSettings:
     tracking_periods: int = 3
     stale_s: float = 0.2
     frozen_periods: int = 2
+    stale_periods: int = 3
     ack_stall_periods: int = 5
     invalid_periods: int = 3
     reach_margin_mm: float = REACH_MARGIN_MM
@@ -111,7 +115,8 @@ class CheckSettings:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise InputError(f"{name} = {value!r} must be a positive number")
-        for name in ("tracking_periods", "ack_stall_periods", "invalid_periods", "frozen_periods"):
+        for name in ("tracking_periods", "ack_stall_periods", "invalid_periods", "frozen_periods",
+                     "stale_periods"):
             value = getattr(self, name)
             if not (isinstance(value, int) and 1 <= value <= 1000):
                 raise InputError(f"{name} = {value!r} must be an integer in 1..1000")
@@ -138,7 +143,7 @@ class RobotChecks:
         self._last_t: float | None = None
         self._lags: deque[float] = deque(maxlen=_LAG_WINDOW)
         self._last_ack: int | None = None
-        self._ack_same = self._off_track = self._invalid = self._frozen = 0
+        self._ack_same = self._off_track = self._invalid = self._frozen = self._stale = 0
         self._acks = True
 
     # ------------------------------------------------------------------ inputs
@@ -186,7 +191,8 @@ class RobotChecks:
             return None
         self._check_limits(cycle, encoders)
         self._check_status(cycle, fb.status)
-        self._check_clock(cycle, float(fb.t), t_ctrl)
+        if self._check_clock(cycle, float(fb.t), t_ctrl):
+            return None  # stale: as missing
         if self._acks:
             self._check_ack(cycle, fb.ack_seq)
             self._check_tracking(cycle, encoders, fb.ack_seq)
@@ -223,7 +229,8 @@ class RobotChecks:
         if bits:
             raise RobotFault("status", cycle, f"the robot reports {', '.join(bits)} (status {int(status)})")
 
-    def _check_clock(self, cycle: int, t: float, t_ctrl: float) -> None:
+    def _check_clock(self, cycle: int, t: float, t_ctrl: float) -> bool:
+        """Whether the feedback is stale (RobotFault for a clock fault)."""
         if self._last_t is not None and t < self._last_t:
             raise RobotFault("robot_clock", cycle, f"the robot's timestamp went backwards: {t:.6f} s after "
                                                    f"{self._last_t:.6f} s")
@@ -234,10 +241,13 @@ class RobotChecks:
         self._last_t = t
         self._lags.append(t_ctrl - t)
         behind = self._lags[-1] - min(self._lags)
-        if behind > self.settings.stale_s:
+        self._stale = self._stale + 1 if behind > self.settings.stale_s else 0
+        if self._stale >= self.settings.stale_periods:
             raise RobotFault("robot_clock", cycle, f"the robot's timestamps fell {behind:.3f} s behind the "
-                                                   f"controller's clock (stale measurements; tolerance "
+                                                   f"controller's clock for {self._stale} feedbacks in a row "
+                                                   "(stale measurements; tolerance "
                                                    f"{self.settings.stale_s:g} s)")
+        return self._stale > 0
 
     def _check_ack(self, cycle: int, ack: int) -> None:
         if ack < 0:  # nothing acknowledged yet (the answer to the hello)
