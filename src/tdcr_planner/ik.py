@@ -26,10 +26,13 @@ Failures are reported, never raised: an unreachable target gives
 from __future__ import annotations
 
 import itertools
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
+from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from . import kinematics as kin
 from .errors import InputError
@@ -39,6 +42,9 @@ from .reach import (
     segment2_tip,
     theta1_monotone_limit,
 )
+
+if TYPE_CHECKING:
+    from .robot import Robot
 
 __all__ = ["IKResult", "inverse", "segment1_from_mid", "GaussianSurfaceFit", "STATUS", "Z_WEIGHT_MM",
            "UV_WEIGHTS", "dls_step"]
@@ -128,13 +134,16 @@ class GaussianSurfaceFit:
         amps = np.linalg.lstsq(basis, z, rcond=None)[0]
         p0 = np.column_stack([amps, centres, width]).ravel()
 
-        def jac(p):
+        def jac(p: np.ndarray) -> np.ndarray:
             a, b, c = p.reshape(5, 3).T
             d = (R[:, None] - b) / c
             E = np.exp(-d * d)
             return np.stack([E, a * E * 2 * d / c, a * E * 2 * d * d / c], axis=-1).reshape(len(R), 15)
 
-        params = least_squares(lambda p: self._model(R, *p) - z, p0, jac=jac, method="lm", x_scale="jac",
+        def residual(p: np.ndarray) -> np.ndarray:
+            return self._model(R, *p) - z
+
+        params = least_squares(residual, p0, jac=jac, method="lm", x_scale="jac",
                                xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=5000).x
         self.params = params.reshape(5, 3)
         check_t = np.linspace(theta[0], theta[-1], 5 * samples)
@@ -142,12 +151,12 @@ class GaussianSurfaceFit:
         self.max_error_mm = float(np.max(np.abs(self(Rc) - zc)))
 
     @staticmethod
-    def _model(R, *p):
-        p = np.asarray(p).reshape(5, 3)
-        R = np.asarray(R)[..., None]
-        return np.sum(p[:, 0] * np.exp(-(((R - p[:, 1]) / p[:, 2]) ** 2)), axis=-1)
+    def _model(R: ArrayLike, *params: float) -> np.ndarray:
+        p = np.asarray(params).reshape(5, 3)
+        Rc = np.asarray(R)[..., None]
+        return np.sum(p[:, 0] * np.exp(-(((Rc - p[:, 1]) / p[:, 2]) ** 2)), axis=-1)
 
-    def __call__(self, R) -> np.ndarray:
+    def __call__(self, R: ArrayLike) -> np.ndarray:
         """f_z(R), mm."""
         return self._model(R, *self.params.ravel())
 
@@ -157,7 +166,9 @@ def _gaussian_fit(geom: kin.Geometry, bend_max: float) -> GaussianSurfaceFit:
     return GaussianSurfaceFit(geom, bend_max)
 
 
-def segment1_from_mid(robot, mid, method: str = "exact"):
+def segment1_from_mid(
+    robot: Robot, mid: ArrayLike, method: str = "exact"
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Segment 1 and z_T from mid positions (eq. 10-15).
 
     Parameters
@@ -215,7 +226,17 @@ def _segment2_start(robot, w, tip):
     return np.stack([theta2 * np.cos(phi2), theta2 * np.sin(phi2)], axis=-1)
 
 
-def dls_step(robot, w, J, e, cols=(0, 1, 2, 3, 4), weight=None, *, grad=None, step=0.5):
+def dls_step(
+    robot: Robot,
+    w: np.ndarray,
+    J: np.ndarray,
+    e: np.ndarray,
+    cols: Sequence[int] = (0, 1, 2, 3, 4),
+    weight: ArrayLike | None = None,
+    *,
+    grad: np.ndarray | None = None,
+    step: float = 0.5,
+) -> np.ndarray:
     """One damped least-squares (Gauss-Newton) step towards a tip target, batched over (...).
 
     The columns ``cols`` of w move (k of them). Their Jacobian columns are
@@ -304,7 +325,8 @@ def dls_step(robot, w, J, e, cols=(0, 1, 2, 3, 4), weight=None, *, grad=None, st
                 P = np.broadcast_to(np.eye(k), (len(wf), k, k)).copy() if P is None else P
                 t = np.stack([-v[out], u[out]], axis=-1) / n[out, None]  # the turning direction
                 rows = np.flatnonzero(out)
-                P[np.ix_(rows, [iu, iv], [iu, iv])] = t[:, :, None] * t[:, None, :]
+                uv = np.array([iu, iv])
+                P[np.ix_(rows, uv, uv)] = t[:, :, None] * t[:, None, :]
                 changed = True
         if not changed:
             break
@@ -354,11 +376,11 @@ def _gauss_newton(robot, w, tip, cols, max_iter, tol, weight=None, ref=None, ste
 
 
 def inverse(
-    robot,
-    tip,
-    mid=None,
+    robot: Robot,
+    tip: ArrayLike,
+    mid: ArrayLike | None = None,
     *,
-    q0=None,
+    q0: ArrayLike | None = None,
     rule: str = "least_bending",
     segment1: str = "exact",
     tol: float | None = None,

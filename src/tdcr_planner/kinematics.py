@@ -31,6 +31,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 __all__ = [
     "Geometry",
@@ -95,7 +96,7 @@ _GP_COEF = -_SIGN * 2 * (_K + 1) / _FACT[2 * _K + 4]  # g'(t)/t
 _FP_COEF = -_SIGN * 2 * (_K + 1) / _FACT[2 * _K + 3]  # f'(t)/t
 
 
-def even_functions(t2, derivatives: bool = False):
+def even_functions(t2: ArrayLike, derivatives: bool = False) -> tuple[np.ndarray, ...]:
     """Smooth even functions of theta, given theta**2 (any shape).
 
     Returns ``g = (1 - cos t)/t**2`` and ``f = sin(t)/t``, and with
@@ -121,7 +122,9 @@ def even_functions(t2, derivatives: bool = False):
     return tuple(out)
 
 
-def arc(u, v, length, derivatives: bool = False):
+def arc(
+    u: ArrayLike, v: ArrayLike, length: ArrayLike, derivatives: bool = False
+) -> tuple[np.ndarray, ...]:
     """Tip position and rotation of a constant-curvature arc.
 
     Parameters
@@ -197,7 +200,7 @@ def arc(u, v, length, derivatives: bool = False):
     return p, R, dp, dR
 
 
-def configuration_to_uv(q) -> np.ndarray:
+def configuration_to_uv(q: ArrayLike) -> np.ndarray:
     """Map ``(theta1, phi1, theta2, phi2, z_T)`` to ``(u1, v1, u2, v2, z_T)``, shape (..., 5)."""
     q = np.asarray(q, dtype=float)
     th1, ph1, th2, ph2, z = np.moveaxis(q, -1, 0)
@@ -206,7 +209,7 @@ def configuration_to_uv(q) -> np.ndarray:
     )
 
 
-def uv_to_configuration(w) -> np.ndarray:
+def uv_to_configuration(w: ArrayLike) -> np.ndarray:
     """Inverse of :func:`configuration_to_uv`; phi in [-pi, pi), and phi = 0 where theta = 0."""
     w = np.asarray(w, dtype=float)
     u1, v1, u2, v2, z = np.moveaxis(w, -1, 0)
@@ -217,12 +220,12 @@ def uv_to_configuration(w) -> np.ndarray:
     return np.stack([th1, ph1, th2, ph2, z], axis=-1)
 
 
-def _wrap(phi):
+def _wrap(phi: ArrayLike) -> np.ndarray:
     """Wrap angles to [-pi, pi)."""
     return (np.asarray(phi) + np.pi) % (2 * np.pi) - np.pi
 
 
-def uv_jacobian_of_configuration(q) -> np.ndarray:
+def uv_jacobian_of_configuration(q: ArrayLike) -> np.ndarray:
     """``d(u1, v1, u2, v2, z_T) / d(theta1, phi1, theta2, phi2, z_T)``, shape (..., 5, 5)."""
     q = np.asarray(q, dtype=float)
     D = np.zeros(q.shape[:-1] + (5, 5))
@@ -260,7 +263,7 @@ def _chain(geom: Geometry, w, s, derivatives: bool):
     return pts, (c1, c2, st, R1, inner, arc1, arc2)
 
 
-def body_points(geom: Geometry, w, s) -> np.ndarray:
+def body_points(geom: Geometry, w: ArrayLike, s: ArrayLike) -> np.ndarray:
     """Backbone points at arc lengths ``s``.
 
     Parameters
@@ -279,7 +282,7 @@ def body_points(geom: Geometry, w, s) -> np.ndarray:
     return _chain(geom, w, s, False)[0]
 
 
-def body_jacobian_uv(geom: Geometry, w, s):
+def body_jacobian_uv(geom: Geometry, w: ArrayLike, s: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     """Body points and their Jacobian with respect to ``(u1, v1, u2, v2, z_T)``.
 
     Parameters
@@ -307,7 +310,7 @@ def body_jacobian_uv(geom: Geometry, w, s):
     return pts, J
 
 
-def body_jacobian(geom: Geometry, q, s):
+def body_jacobian(geom: Geometry, q: ArrayLike, s: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     """Body points and their Jacobian with respect to the configuration q.
 
     Parameters
@@ -328,7 +331,7 @@ def body_jacobian(geom: Geometry, q, s):
     return pts, Juv @ D
 
 
-def tip_rotation(w) -> np.ndarray:
+def tip_rotation(w: ArrayLike) -> np.ndarray:
     """Tip frame orientation ``R1 R2`` for bending vectors w, shape (..., 3, 3)."""
     w = np.asarray(w, dtype=float)
     _, R1 = arc(w[..., 0], w[..., 1], 1.0)
@@ -336,6 +339,6 @@ def tip_rotation(w) -> np.ndarray:
     return R1 @ R2
 
 
-def tip_direction(w) -> np.ndarray:
+def tip_direction(w: ArrayLike) -> np.ndarray:
     """Unit tip direction ``R1 R2 z`` (eq. 6) for bending vectors w, shape (..., 3)."""
     return tip_rotation(w)[..., :, 2]

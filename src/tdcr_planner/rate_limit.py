@@ -3,13 +3,18 @@ robot server and the simulated plant (each imports it without pulling in the oth
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 from numpy.typing import ArrayLike
+
+if TYPE_CHECKING:
+    from .robot import Robot
 
 __all__ = ["limit_step"]
 
 
-def limit_step(robot, start: ArrayLike, target: ArrayLike, period: float, *,
+def limit_step(robot: Robot, start: ArrayLike, target: ArrayLike, period: float, *,
                straight: bool = False) -> tuple[np.ndarray, bool]:
     """Move from ``start`` toward ``target`` no further than ``robot.actuation_rate_max * period``.
 

@@ -19,7 +19,7 @@ __all__ = ["segment1_radius", "monotone_prefix", "theta1_monotone_limit", "segme
            "polar_angle", "segment2_direction"]
 
 
-def segment1_radius(geom: kin.Geometry, theta):
+def segment1_radius(geom: kin.Geometry, theta: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
     """Radial distance R(theta1) of the mid position and its z at z_T = 0."""
     g, f = kin.even_functions(np.square(theta))
     R = geom.L1 * theta * g + 0.5 * geom.Lmid * np.sin(theta)
@@ -45,7 +45,7 @@ def theta1_monotone_limit(geom: kin.Geometry, bend_max: float) -> float:
     return float(th[-1])
 
 
-def segment2_tip(geom: kin.Geometry, theta):
+def segment2_tip(geom: kin.Geometry, theta: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
     """Tip of segment 2 (rigid tip included) in its bending plane for bends theta (...), rad.
 
     Returns the distance from segment 2's base axis and the height along it,
@@ -55,7 +55,9 @@ def segment2_tip(geom: kin.Geometry, theta):
     return geom.L2 * theta * g + geom.Ltip * np.sin(theta), geom.L2 * f + geom.Ltip * np.cos(theta)
 
 
-def segment2_base(geom: kin.Geometry, u1, v1, z_T):
+def segment2_base(
+    geom: kin.Geometry, u1: np.ndarray | float, v1: np.ndarray | float, z_T: np.ndarray | float
+) -> tuple[np.ndarray, np.ndarray]:
     """Segment 2's base (end of the rigid link) for segment 1 (u1, v1), rad, and z_T, mm, shapes (...).
 
     Returns its position (..., 3), mm, and segment 1's rotation (..., 3, 3),
@@ -67,12 +69,18 @@ def segment2_base(geom: kin.Geometry, u1, v1, z_T):
     return base, R1
 
 
-def polar_angle(d):
+def polar_angle(d: np.ndarray) -> np.ndarray:
     """Angle between vectors d (..., 3) and the z axis, shape (...), rad."""
     return np.arctan2(np.hypot(d[..., 0], d[..., 1]), d[..., 2])
 
 
-def segment2_direction(geom: kin.Geometry, u1, v1, z_T, tip):
+def segment2_direction(
+    geom: kin.Geometry,
+    u1: np.ndarray | float,
+    v1: np.ndarray | float,
+    z_T: np.ndarray | float,
+    tip: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
     """Tip targets (..., 3), mm, seen from segment 2's base in its frame (segment 1 and z_T as in
     :func:`segment2_base`).
 

@@ -19,13 +19,17 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from . import kinematics as kin
 from ._toml import check_header, check_no_unknown, load_toml, take_number, toml_value
 from .errors import ConfigError, InputError
+
+if TYPE_CHECKING:
+    from .ik import IKResult
 
 __all__ = ["Robot", "PAPER_START", "PAPER_GOAL"]
 
@@ -174,47 +178,47 @@ class Robot:
         ])
 
     # ------------------------------------------------------------ kinematics
-    def body_points(self, q, s) -> np.ndarray:
+    def body_points(self, q: ArrayLike, s: ArrayLike) -> np.ndarray:
         """Backbone points at arc lengths ``s`` (m,), mm; q (..., 5) -> (..., m, 3)."""
         return kin.body_points(self.geometry, kin.configuration_to_uv(q), s)
 
-    def body_jacobian(self, q, s):
+    def body_jacobian(self, q: ArrayLike, s: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Points (..., m, 3) and ``d points / d q`` (..., m, 3, 5) at arc lengths s (m,)."""
         return kin.body_jacobian(self.geometry, q, s)
 
-    def backbone(self, q, points_per_segment: int = 20) -> np.ndarray:
+    def backbone(self, q: ArrayLike, points_per_segment: int = 20) -> np.ndarray:
         """Centreline from the start of segment 1 to the tip, (..., 2 n + 1, 3), mm.
 
         See :meth:`backbone_arc_lengths` for where the points lie.
         """
         return self.body_points(q, self.backbone_arc_lengths(points_per_segment))
 
-    def tip_position(self, q) -> np.ndarray:
+    def tip_position(self, q: ArrayLike) -> np.ndarray:
         """Tip position f_wc(q) (eq. 2), (..., 5) -> (..., 3), mm."""
         return self.body_points(q, [self.total_length])[..., 0, :]
 
-    def mid_position(self, q) -> np.ndarray:
+    def mid_position(self, q: ArrayLike) -> np.ndarray:
         """Mid position (eq. 5): centre of the rigid link, (..., 5) -> (..., 3), mm."""
         return self.body_points(q, [self.mid_arc_length])[..., 0, :]
 
-    def tip_direction(self, q) -> np.ndarray:
+    def tip_direction(self, q: ArrayLike) -> np.ndarray:
         """Unit tip direction R1 R2 z (eq. 6), (..., 5) -> (..., 3)."""
         return kin.tip_direction(kin.configuration_to_uv(q))
 
-    def tip_rotation(self, q) -> np.ndarray:
+    def tip_rotation(self, q: ArrayLike) -> np.ndarray:
         """Tip frame orientation R1 R2, (..., 5) -> (..., 3, 3)."""
         return kin.tip_rotation(kin.configuration_to_uv(q))
 
-    def tip_jacobian(self, q) -> np.ndarray:
+    def tip_jacobian(self, q: ArrayLike) -> np.ndarray:
         """``d tip / d q``, (..., 5) -> (..., 3, 5); mm/rad and 1 for z_T."""
         return self.body_jacobian(q, [self.total_length])[1][..., 0, :, :]
 
-    def mid_jacobian(self, q) -> np.ndarray:
+    def mid_jacobian(self, q: ArrayLike) -> np.ndarray:
         """``d mid / d q``, (..., 5) -> (..., 3, 5)."""
         return self.body_jacobian(q, [self.mid_arc_length])[1][..., 0, :, :]
 
     # ------------------------------------------------------------- actuation
-    def to_actuation(self, q, coupled: bool = False) -> np.ndarray:
+    def to_actuation(self, q: ArrayLike, coupled: bool = False) -> np.ndarray:
         """Configuration to tendon displacements (eq. 7), (..., 5) -> (..., 5), mm.
 
         ``q_k,i = -r theta_k cos(phi_k - beta_i)`` with ``beta = (0, pi/2)``:
@@ -232,23 +236,25 @@ class Robot:
             qa[..., 2:4] += qa[..., 0:2]
         return qa
 
-    def _uv_to_actuation(self, w) -> np.ndarray:
+    def _uv_to_actuation(self, w: ArrayLike) -> np.ndarray:
         """Bending vectors and z_T (..., 5) to decoupled actuation: q_k = -r (u_k, v_k)."""
         w = np.asarray(w, dtype=float)
         return np.concatenate([-self.tendon_radius * w[..., :4], w[..., 4:]], axis=-1)
 
-    def _actuation_to_uv(self, q_a, coupled: bool = False) -> np.ndarray:
+    def _actuation_to_uv(self, q_a: ArrayLike, coupled: bool = False) -> np.ndarray:
         """Inverse of :meth:`_uv_to_actuation` (after removing segment 1's term when coupled)."""
         q_a = np.array(q_a, dtype=float)
         if coupled:
             q_a[..., 2:4] -= q_a[..., 0:2]
         return np.concatenate([-q_a[..., :4] / self.tendon_radius, q_a[..., 4:]], axis=-1)
 
-    def to_configuration(self, q_a, coupled: bool = False) -> np.ndarray:
+    def to_configuration(self, q_a: ArrayLike, coupled: bool = False) -> np.ndarray:
         """Inverse of :meth:`to_actuation` (eq. 8-9); phi in [-pi, pi), phi = 0 when straight."""
         return kin.uv_to_configuration(self._actuation_to_uv(q_a, coupled))
 
-    def actuation_jacobian(self, q_a, s, coupled: bool = False):
+    def actuation_jacobian(
+        self, q_a: ArrayLike, s: ArrayLike, coupled: bool = False
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Body points and ``d points / d q_A`` at arc lengths s (m,), for q_A (..., 5).
 
         Smooth through the straight configuration (no division by theta).
@@ -264,11 +270,11 @@ class Robot:
             J[..., 0:2] -= J[..., 2:4]
         return pts, J
 
-    def tip_jacobian_actuation(self, q_a, coupled: bool = False) -> np.ndarray:
+    def tip_jacobian_actuation(self, q_a: ArrayLike, coupled: bool = False) -> np.ndarray:
         """``d tip / d q_A``, (..., 5) -> (..., 3, 5)."""
         return self.actuation_jacobian(q_a, [self.total_length], coupled)[1][..., 0, :, :]
 
-    def mid_jacobian_actuation(self, q_a, coupled: bool = False) -> np.ndarray:
+    def mid_jacobian_actuation(self, q_a: ArrayLike, coupled: bool = False) -> np.ndarray:
         """``d mid / d q_A``, (..., 5) -> (..., 3, 5)."""
         return self.actuation_jacobian(q_a, [self.mid_arc_length], coupled)[1][..., 0, :, :]
 
@@ -278,7 +284,7 @@ class Robot:
         """Largest per-segment tendon displacement magnitude ``r * bend_max``, mm."""
         return self.tendon_radius * self.bend_max
 
-    def within_limits(self, q, tol: float = 1e-9) -> np.ndarray:
+    def within_limits(self, q: ArrayLike, tol: float = 1e-9) -> np.ndarray:
         """Whether configurations respect theta in [0, bend_max] and z_T in [z_min, z_max]."""
         q = np.asarray(q, dtype=float)
         th = q[..., [0, 2]]
@@ -288,12 +294,12 @@ class Robot:
             & (q[..., 4] <= self.z_max + tol)
         )
 
-    def clip_configuration(self, q) -> np.ndarray:
+    def clip_configuration(self, q: ArrayLike) -> np.ndarray:
         """Project configurations onto the limits (negative theta flips phi), phi wrapped."""
         w = kin.configuration_to_uv(q)
         return kin.uv_to_configuration(self.clip_uv(w))
 
-    def clip_uv(self, w) -> np.ndarray:
+    def clip_uv(self, w: ArrayLike) -> np.ndarray:
         """Project bending vectors (..., 5) onto the limits: |(u, v)| <= bend_max, z in range."""
         w = np.array(w, dtype=float)
         for k in (0, 2):
@@ -304,7 +310,7 @@ class Robot:
         w[..., 4] = np.clip(w[..., 4], self.z_min, self.z_max)
         return w
 
-    def clip_actuation(self, q_a) -> np.ndarray:
+    def clip_actuation(self, q_a: ArrayLike) -> np.ndarray:
         """Project decoupled actuations (..., 5) onto the actuation limits, mm."""
         return self._uv_to_actuation(self.clip_uv(self._actuation_to_uv(q_a)))
 
@@ -315,7 +321,7 @@ class Robot:
         return np.array([t, t, t, t, z])
 
     # -------------------------------------------------------------- inverse
-    def inverse(self, tip, mid=None, **options):
+    def inverse(self, tip: ArrayLike, mid: ArrayLike | None = None, **options: Any) -> IKResult:
         """Inverse kinematics; see :func:`tdcr_planner.ik.inverse` (batched over (..., 3))."""
         from .ik import inverse
 

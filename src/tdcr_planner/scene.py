@@ -36,9 +36,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ._toml import check_header, check_no_unknown, load_toml, take_number, take_vector, toml_value
 from .clearance import (  # noqa: F401 (the sphere functions are re-exported)
@@ -50,6 +51,9 @@ from .clearance import (  # noqa: F401 (the sphere functions are re-exported)
 )
 from .errors import ConfigError
 from .obstacles import Obstacle, Sphere, obstacle_from_dict
+
+if TYPE_CHECKING:
+    from .robot import Robot
 
 __all__ = ["Scene", "Clearance", "load_scene", "capsule_clearance", "capsule_gaps", "segment_distances",
            "BUILTIN_SCENES"]
@@ -216,7 +220,7 @@ class Scene:
             lines.extend(f"{k} = {toml_value(v)}" for k, v in ob.items())
         return "\n".join(lines) + "\n"
 
-    def with_endpoints(self, start=None, goal=None) -> Scene:
+    def with_endpoints(self, start: ArrayLike | None = None, goal: ArrayLike | None = None) -> Scene:
         """A copy with the tip start and/or goal replaced (None keeps the scene's).
 
         ``certificate_motion`` is kept only when the endpoints stay what they
@@ -241,11 +245,11 @@ class Scene:
         return out
 
     # -------------------------------------------------------------- queries
-    def clearance_of_points(self, points, arc_lengths, body_radius: float) -> Clearance:
+    def clearance_of_points(self, points: ArrayLike, arc_lengths: ArrayLike, body_radius: float) -> Clearance:
         """Clearance of backbone polylines (..., n, 3) at ``arc_lengths`` (n,)."""
         return self.geometry.clearance(points, arc_lengths, body_radius)
 
-    def clearance_of(self, robot, q, points_per_segment: int = 12) -> Clearance:
+    def clearance_of(self, robot: Robot, q: ArrayLike, points_per_segment: int = 12) -> Clearance:
         """Whole-body clearance of configurations q (..., 5) to every obstacle.
 
         The backbone is sampled with ``points_per_segment`` points per bent
@@ -255,7 +259,7 @@ class Scene:
         s = robot.backbone_arc_lengths(points_per_segment)
         return self.clearance_of_points(robot.body_points(q, s), s, 0.5 * robot.outer_diameter)
 
-    def collision_free(self, robot, q, points_per_segment: int = 12) -> np.ndarray:
+    def collision_free(self, robot: Robot, q: ArrayLike, points_per_segment: int = 12) -> np.ndarray:
         """Whether each configuration keeps at least ``clearance`` to every obstacle, shape (...)."""
         s = robot.backbone_arc_lengths(points_per_segment)
         return self.geometry.keeps(robot.body_points(q, s), 0.5 * robot.outer_diameter, self.clearance)
