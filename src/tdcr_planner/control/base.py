@@ -11,12 +11,17 @@ from __future__ import annotations
 import abc
 import time
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..errors import InputError
 from ..rate_limit import limit_step
 from .reference import ReferenceWindow
+
+if TYPE_CHECKING:
+    from ..robot import Robot
 
 __all__ = ["RefinerResult", "Controller", "OpenLoop", "rate_limited"]
 
@@ -59,10 +64,10 @@ class RefinerResult:
     solve_time: float
     command: np.ndarray
     rate: np.ndarray
-    info: dict = field(default_factory=dict)
+    info: dict[str, Any] = field(default_factory=dict)
 
 
-def rate_limited(robot, q_a, target, period: float) -> np.ndarray:
+def rate_limited(robot: Robot, q_a: ArrayLike, target: ArrayLike, period: float) -> np.ndarray:
     """The command (5,) mm toward ``target`` (5,) mm from ``q_a`` (5,) mm for one period (s).
 
     Each axis moves at most its rate limit times ``period`` (the box the MPC
@@ -92,7 +97,7 @@ class Controller(abc.ABC):
     name: str = "controller"
     horizon: int = 1
 
-    def __init__(self, robot, period: float = 0.04, points_per_segment: int = 10):
+    def __init__(self, robot: Robot, period: float = 0.04, points_per_segment: int = 10) -> None:
         if not period > 0:
             raise InputError(f"period must be > 0, got {period!r}")
         self.robot = robot
@@ -100,7 +105,7 @@ class Controller(abc.ABC):
         self.points_per_segment = int(points_per_segment)
         self.arc_lengths = robot.backbone_arc_lengths(points_per_segment)
 
-    def shape_state(self, points) -> np.ndarray:
+    def shape_state(self, points: np.ndarray) -> np.ndarray:
         """State x = (tip, mid) (6,) of body points at :attr:`arc_lengths`.
 
         The mid position is the centre of the rigid (straight) link, so it is
@@ -110,7 +115,7 @@ class Controller(abc.ABC):
         return np.concatenate([points[-1], 0.5 * (points[n - 1] + points[n])])
 
     @abc.abstractmethod
-    def step(self, q_a, points, window: ReferenceWindow) -> RefinerResult:
+    def step(self, q_a: ArrayLike, points: ArrayLike, window: ReferenceWindow) -> RefinerResult:
         """One cycle.
 
         Parameters
@@ -132,7 +137,7 @@ class OpenLoop(Controller):
 
     name = "none"
 
-    def step(self, q_a, points, window: ReferenceWindow) -> RefinerResult:
+    def step(self, q_a: ArrayLike, points: ArrayLike, window: ReferenceWindow) -> RefinerResult:
         t0 = time.perf_counter()
         cmd = rate_limited(self.robot, q_a, window.actuation[1], self.period)
         rate = (cmd - np.asarray(q_a, float)) / self.period

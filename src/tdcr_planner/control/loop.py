@@ -38,6 +38,7 @@ from .base import Controller
 from .reference import Reference
 
 if TYPE_CHECKING:
+    from ..feedback import Feedback, TrueState
     from ..link.base import RobotLink
     from ..planning.certify import Certificate
     from ..planning.plan import Plan
@@ -210,7 +211,9 @@ class RunResult:
             link_counters=self.link_counters)
 
 
-def _true_gaps(scene: Scene, robot: Robot, truth) -> tuple[np.ndarray | None, np.ndarray | None]:
+def _true_gaps(
+    scene: Scene, robot: Robot, truth: TrueState | None
+) -> tuple[np.ndarray | None, np.ndarray | None]:
     """True gaps (K,) and true backbone (m, 3) of a link's ground truth; (None, None) without it."""
     if truth is None:
         return None, None
@@ -274,7 +277,7 @@ def run_closed_loop(plan: Plan, link: RobotLink, controller: Controller,
     last_truth_tip = last_meas_tip = None
     k = 0
     try:
-        fb = link.open()
+        fb: Feedback | None = link.open()
         # Deadlines count from the first feedback: the hand-shake (hello resent each period on a
         # lossy link) must not make the first cycles late and fire them in a burst.
         t_start = time.monotonic()
@@ -305,7 +308,7 @@ def run_closed_loop(plan: Plan, link: RobotLink, controller: Controller,
             est_gap = scene.geometry.gaps(points, body_r)
             truth = link.truth()
             true_gap, true_body = _true_gaps(scene, robot, truth)
-            if true_gap is not None:
+            if true_gap is not None and true_body is not None:  # both or neither
                 true_gap_rows.append(true_gap)
                 last_truth_tip = true_body[-1]
             min_est = min(min_est, float(est_gap.min()) if K else np.inf)
@@ -334,7 +337,7 @@ def run_closed_loop(plan: Plan, link: RobotLink, controller: Controller,
             fb = link.receive()
         k = n_cycles
         true_gap, true_body = _true_gaps(scene, robot, link.truth())
-        if true_gap is not None:
+        if true_gap is not None and true_body is not None:
             true_gap_rows.append(true_gap)
             last_truth_tip = true_body[-1]
         if fb is not None and fb.tip_position is not None:

@@ -21,12 +21,18 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..errors import InputError
 from .base import Controller, RefinerResult
 from .reference import ReferenceWindow
+
+if TYPE_CHECKING:
+    from ..robot import Robot
+    from ..scene import Scene
 
 __all__ = ["NSPSettings", "NSPController", "repulsive_potential"]
 
@@ -66,7 +72,9 @@ class NSPSettings:
                 raise InputError(f"NSPSettings.{name} must be >= 0, got {getattr(self, name)!r}")
 
 
-def repulsive_potential(d, k_r: float = 200.0, gamma: float = 2.0, d_l: float = 30.0):
+def repulsive_potential(
+    d: ArrayLike, k_r: float = 200.0, gamma: float = 2.0, d_l: float = 30.0
+) -> tuple[np.ndarray, np.ndarray]:
     """U(d) of eq. 45 and dU/dd, elementwise over gaps d (mm, > 0)."""
     d = np.asarray(d, dtype=float)
     inside = d <= d_l
@@ -81,13 +89,13 @@ class NSPController(Controller):
 
     name = "nsp"
 
-    def __init__(self, robot, scene, settings: NSPSettings | None = None, period: float = 0.04,
-                 points_per_segment: int = 10):
+    def __init__(self, robot: Robot, scene: Scene, settings: NSPSettings | None = None, period: float = 0.04,
+                 points_per_segment: int = 10) -> None:
         super().__init__(robot, period, points_per_segment)
         self.scene = scene
         self.settings = settings or NSPSettings()
 
-    def step(self, q_a, points, window: ReferenceWindow) -> RefinerResult:
+    def step(self, q_a: ArrayLike, points: ArrayLike, window: ReferenceWindow) -> RefinerResult:
         t0 = time.perf_counter()
         s, robot, T = self.settings, self.robot, self.period
         q_a = np.asarray(q_a, dtype=float)
@@ -111,7 +119,7 @@ class NSPController(Controller):
                              info={"potential": float(value.sum())})
 
 
-def _saturate(task, null, rmax):
+def _saturate(task: np.ndarray, null: np.ndarray, rmax: np.ndarray) -> tuple[np.ndarray, bool]:
     """task + beta null within |u| <= rmax with the largest beta in [0, 1] (the task has priority);
     when the task alone exceeds the limits it is scaled down uniformly and the null motion dropped."""
     scale = float(np.max(np.abs(task) / rmax))

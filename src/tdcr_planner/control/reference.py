@@ -12,10 +12,14 @@ controllers then read fixed-length windows from any cycle index.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..errors import InputError
+
+if TYPE_CHECKING:
+    from ..planning.plan import Plan
 
 __all__ = ["Reference", "ReferenceWindow"]
 
@@ -70,7 +74,7 @@ class Reference:
     motion_cycles: int
 
     @classmethod
-    def from_plan(cls, plan, period: float = 0.04, speed: float = 0.5, tip_speed: float = 25.0,
+    def from_plan(cls, plan: Plan, period: float = 0.04, speed: float = 0.5, tip_speed: float = 25.0,
                   hold_s: float = 1.0) -> Reference:
         """Time the plan's dense actuation (see the module docstring).
 

@@ -72,14 +72,20 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Literal, overload
 
 import numpy as np
 import osqp
+from numpy.typing import ArrayLike
 from scipy import sparse
 
 from ..errors import InputError
 from .base import Controller, RefinerResult, rate_limited
 from .reference import ReferenceWindow
+
+if TYPE_CHECKING:
+    from ..robot import Robot
+    from ..scene import Scene
 
 __all__ = ["MPCSettings", "MPCRefiner", "barrier"]
 
@@ -141,7 +147,7 @@ class MPCSettings:
             raise InputError(f"max_iterations must be >= 1, got {self.max_iterations!r}")
 
 
-def barrier(rho, epsilon: float):
+def barrier(rho: ArrayLike, epsilon: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """phi(rho) = 1 / (rho^2 + eps), continued linearly below sqrt(eps / 3).
 
     Returns
@@ -178,8 +184,8 @@ class MPCRefiner(Controller):
 
     name = "mpc"
 
-    def __init__(self, robot, scene, settings: MPCSettings | None = None, period: float = 0.04,
-                 points_per_segment: int = 10):
+    def __init__(self, robot: Robot, scene: Scene, settings: MPCSettings | None = None, period: float = 0.04,
+                 points_per_segment: int = 10) -> None:
         super().__init__(robot, period, points_per_segment)
         self.scene = scene
         self.settings = s = settings or MPCSettings()
@@ -219,13 +225,13 @@ class MPCRefiner(Controller):
         self._solver.setup(P0, np.zeros(n), A0, -np.ones(mask.shape[0]), np.ones(mask.shape[0]),
                            warm_starting=True, verbose=False, eps_abs=s.osqp_eps, eps_rel=s.osqp_eps,
                            max_iter=s.osqp_max_iter, polishing=False)
-        self._previous = np.zeros((Nc, 5))
+        self._previous: np.ndarray = np.zeros((Nc, 5))
 
     def reset(self) -> None:
         self._previous = np.zeros((self.control_horizon, 5))
 
     # --------------------------------------------------------------- problem
-    def linearise(self, q_a, points, window: ReferenceWindow) -> dict:
+    def linearise(self, q_a: ArrayLike, points: ArrayLike, window: ReferenceWindow) -> dict[str, Any]:
         """The cycle's condensed problem in the moves dU (Nc, 5), mm/s.
 
         Returns a dict with ``H`` (5 Nc, 5 Nc), ``f`` (5 Nc,) and ``const`` of
@@ -251,7 +257,17 @@ class MPCRefiner(Controller):
                 "centre": clr.closest_point - (clr.per_obstacle + self._gap_offset)[:, None] * clr.normal,
                 "Jc": T * J[2:]}
 
-    def penalty(self, prob: dict, dU, derivatives: bool = False):
+    @overload
+    def penalty(self, prob: dict[str, Any], dU: ArrayLike,
+                derivatives: Literal[False] = False) -> tuple[float, np.ndarray]: ...
+
+    @overload
+    def penalty(self, prob: dict[str, Any], dU: ArrayLike,
+                derivatives: Literal[True]) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]: ...
+
+    def penalty(
+        self, prob: dict[str, Any], dU: ArrayLike, derivatives: bool = False
+    ) -> tuple[float, np.ndarray] | tuple[float, np.ndarray, np.ndarray, np.ndarray]:
         """k_obs sum_ij phi(rho_ij) at moves dU (Nc, 5).
 
         Returns the value and rho (N, K); with ``derivatives`` also the
@@ -274,17 +290,17 @@ class MPCRefiner(Controller):
         hess = np.einsum("ij,il,imn->jmln", C, C, S).reshape(n, n)
         return value, rho, grad, hess
 
-    def _evaluate(self, prob: dict, x):
+    def _evaluate(self, prob: dict[str, Any], x: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
         """Objective, penalty gradient and penalty Gauss-Newton Hessian at x (5 Nc,)."""
         value, _, grad, hess = self.penalty(prob, x, derivatives=True)
         return float(x @ prob["H"] @ x + 2.0 * prob["f"] @ x + prob["const"]) + value, grad, hess
 
-    def objective(self, prob: dict, dU) -> float:
+    def objective(self, prob: dict[str, Any], dU: ArrayLike) -> float:
         """Full SQP objective J(dU) (tracking + input + obstacle penalty)."""
         x = np.asarray(dU, float).reshape(-1)
         return float(x @ prob["H"] @ x + 2.0 * prob["f"] @ x + prob["const"]) + self.penalty(prob, x)[0]
 
-    def _bounds(self, q_a, prob):
+    def _bounds(self, q_a: np.ndarray, prob: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """l, u of A dU (move rate rows, then per step z and tendon half-space rows) and A's values."""
         robot, T, n = self.robot, self.period, self._n_var
         rmax = robot.actuation_rate_max
@@ -318,7 +334,8 @@ class MPCRefiner(Controller):
                 np.concatenate([hi.reshape(-1), pos_hi.reshape(-1)]), self._A[self._a_rows, self._a_cols])
 
     # ------------------------------------------------------------------ solve
-    def _fallback(self, q_a, window, nit, qp_iter, reason, t0) -> RefinerResult:
+    def _fallback(self, q_a: np.ndarray, window: ReferenceWindow, nit: int, qp_iter: int, reason: str,
+                  t0: float) -> RefinerResult:
         """The plan's next command, rate-limited and clamped, reported as a failed refinement."""
         T, Nc = self.period, self.control_horizon
         self._previous = np.zeros((Nc, 5))
@@ -328,7 +345,7 @@ class MPCRefiner(Controller):
                              solve_time=time.perf_counter() - t0, command=cmd, rate=(cmd - q_a) / T,
                              info={"qp_iterations": qp_iter})
 
-    def step(self, q_a, points, window: ReferenceWindow) -> RefinerResult:
+    def step(self, q_a: ArrayLike, points: ArrayLike, window: ReferenceWindow) -> RefinerResult:
         """One refiner cycle; see the module docstring."""
         t0 = time.perf_counter()
         s, T, N, Nc = self.settings, self.period, self.horizon, self.control_horizon
@@ -345,7 +362,7 @@ class MPCRefiner(Controller):
         solver = self._solver
         solver.update(l=lo, u=hi, Ax=Ax)
         n = self._n_var
-        dU = np.concatenate([self._previous[1:], self._previous[-1:]]).reshape(-1)
+        dU: np.ndarray = np.concatenate([self._previous[1:], self._previous[-1:]]).reshape(-1)
         dU = np.clip(dU, lo[:n], hi[:n])
         H2 = 2.0 * prob["H"]
         fun = np.inf
@@ -397,7 +414,7 @@ class MPCRefiner(Controller):
                              info={"qp_iterations": qp_iter})
 
 
-def _invalid_qp_data(lo, hi, Ax, prob) -> str:
+def _invalid_qp_data(lo: np.ndarray, hi: np.ndarray, Ax: np.ndarray, prob: dict[str, Any]) -> str:
     """Why OSQP would refuse this cycle's data ('' when it is valid)."""
     if np.any(np.isnan(lo)) or np.any(np.isnan(hi)) or not np.all(np.isfinite(Ax)):
         return "non-finite bounds or constraint matrix"
