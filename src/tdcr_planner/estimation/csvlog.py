@@ -138,7 +138,9 @@ def read_experiment_log(path: str | Path) -> tuple[list[LogRow], list[LogProblem
     return rows, problems
 
 
-def _parse_row(cells, index, width, line):
+def _parse_row(
+    cells: list[str], index: list[int], width: int, line: int
+) -> tuple[LogRow | None, LogProblem | None]:
     # Extra cells may be empty (a trailing delimiter); missing ones only beyond the columns read.
     if (len(cells) > width and any(c.strip() for c in cells[width:])) or len(cells) <= max(index):
         return None, LogProblem(line, f"{len(cells)} cells, the header has {width}", True)
@@ -159,10 +161,10 @@ def _parse_row(cells, index, width, line):
             row = LogRow(line, head[0], np.array(head[1:]), None)
             return row, LogProblem(line, f"{name} = {text!r} is not a finite number", False)
         z.append(value)
-    z, why = tip_measurement(z[:3], z[3:])
-    if z is None:
+    pose, why = tip_measurement(z[:3], z[3:])
+    if pose is None:
         return LogRow(line, head[0], np.array(head[1:]), None), LogProblem(line, why, False)
-    return LogRow(line, head[0], np.array(head[1:]), z), None
+    return LogRow(line, head[0], np.array(head[1:]), pose), None
 
 
 def write_experiment_log(path: str | Path, t: ArrayLike, encoders: ArrayLike, tips: ArrayLike) -> Path:
@@ -175,7 +177,8 @@ def write_experiment_log(path: str | Path, t: ArrayLike, encoders: ArrayLike, ti
     from ..io import atomic_write_text
 
     lines = [",".join(LOG_COLUMNS)]
-    for ti, enc, z in zip(t, encoders, tips, strict=True):
+    arrays = (np.asarray(t, dtype=float), np.asarray(encoders, dtype=float), np.asarray(tips, dtype=float))
+    for ti, enc, z in zip(*arrays, strict=True):
         tip_cells = [""] * 6 if not np.all(np.isfinite(z)) else [f"{v:.6f}" for v in z]
         lines.append(",".join([f"{ti:.4f}"] + [f"{v:.6f}" for v in enc] + tip_cells))
     return atomic_write_text(path, "\n".join(lines) + "\n")
@@ -197,7 +200,7 @@ def shapes_header(n_points: int) -> list[str]:
 
 
 def estimate_rows(robot: Robot, rows: Iterable[LogRow], n_points: int = 6,
-                  estimator: ShapeEstimator | None = None) -> Iterator[list]:
+                  estimator: ShapeEstimator | None = None) -> Iterator[list[int | float | str]]:
     """Run the shape UKF over log rows (one predict + update each) and yield output rows.
 
     Each yielded row follows :func:`shapes_header` (numbers as floats).

@@ -47,7 +47,8 @@ _X01 = 0.5 * (_X + 1.0)  # nodes on [0, 1]
 _W01 = 0.5 * _W
 
 
-def _segments(theta_bar, phi_bar, eta, sigma, t, length):
+def _segments(theta_bar: np.ndarray, phi_bar: np.ndarray, eta: np.ndarray, sigma: np.ndarray, t: np.ndarray,
+              length: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Both segments at once.
 
     theta_bar, phi_bar, length : (2,); eta, sigma : (2, n); t : (2, m) normalised arc lengths.

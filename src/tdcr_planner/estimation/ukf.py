@@ -95,7 +95,7 @@ def merwe_weights(n: int, alpha: float, beta: float, kappa: float) -> tuple[floa
     return lam, Wm, Wc
 
 
-def _matrix(value, n: int, name: str) -> np.ndarray:
+def _matrix(value: ArrayLike, n: int, name: str) -> np.ndarray:
     M = np.array(value, dtype=float)
     if M.ndim == 1 and M.shape == (n,):
         M = np.diag(M)
@@ -147,9 +147,10 @@ class ShapeEstimator:
     dim_x = 4
     dim_z = 6
 
-    def __init__(self, robot: Robot, Q=None, R=None, alpha: float = 0.01, beta: float = 2.0,
-                 kappa: float = 0.0, x0=None, P0=None, gate: float | None = 1 - 1e-6,
-                 gate_margin=None, max_gated: int = 5):
+    def __init__(self, robot: Robot, Q: ArrayLike | None = None, R: ArrayLike | None = None,
+                 alpha: float = 0.01, beta: float = 2.0, kappa: float = 0.0, x0: ArrayLike | None = None,
+                 P0: ArrayLike | None = None, gate: float | None = 1 - 1e-6,
+                 gate_margin: ArrayLike | None = None, max_gated: int = 5) -> None:
         self.robot = robot
         self.Q = _matrix(PAPER_Q if Q is None else Q, 4, "Q")
         self.R = _matrix(PAPER_R if R is None else R, 6, "R")
@@ -173,7 +174,9 @@ class ShapeEstimator:
         self.x_prior, self.P_prior = self.x.copy(), self.P.copy()
         self.x_post, self.P_post = self.x.copy(), self.P.copy()
         self.sigmas_f = self.sigma_points(self.x, self.P)
-        self.y = self.S = self.K = None
+        self.y: np.ndarray | None = None
+        self.S: np.ndarray | None = None
+        self.K: np.ndarray | None = None
         self.mahalanobis: float | None = None
         self.last_update_status = "none"
 
@@ -182,7 +185,7 @@ class ShapeEstimator:
         U = np.linalg.cholesky((self._lam + 4) * P).T  # upper factor, as scipy.linalg.cholesky
         return np.concatenate([x[None], x + U, x - U])
 
-    def _transform(self, sigmas, noise):
+    def _transform(self, sigmas: np.ndarray, noise: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         mean = self.Wm @ sigmas
         d = sigmas - mean
         return mean, d.T @ (self.Wc[:, None] * d) + noise
@@ -230,14 +233,14 @@ class ShapeEstimator:
                 return
             status = "accepted-after-gating"
         self._gated_in_row = 0
-        self.K = Pxz @ SI
-        self.x = self.x + self.K @ y
-        P = self.P - self.K @ (S @ self.K.T)
+        self.K = K = Pxz @ SI
+        self.x = self.x + K @ y
+        P = self.P - K @ (S @ K.T)
         self.P = self._keep_positive(0.5 * (P + P.T))
         self.x_post, self.P_post = self.x.copy(), self.P.copy()
         self.last_update_status = status
 
-    def _keep_positive(self, P):
+    def _keep_positive(self, P: np.ndarray) -> np.ndarray:
         """Guard against round-off making P indefinite: lift the smallest eigenvalues to 1e-12."""
         try:
             np.linalg.cholesky(P)

@@ -8,6 +8,7 @@ so the loop does not know which one it has.
 from __future__ import annotations
 
 import abc
+from typing import Literal, Self
 
 import numpy as np
 
@@ -72,9 +73,9 @@ class RobotLink(abc.ABC):
         """Counts of dropped or missing datagrams by reason (empty when not applicable)."""
         return {}
 
-    def __enter__(self):
+    def __enter__(self) -> Self:
         return self
 
-    def __exit__(self, *exc):
+    def __exit__(self, *exc: object) -> Literal[False]:
         self.close()
         return False

@@ -21,6 +21,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..errors import InputError
 
@@ -113,7 +114,7 @@ def frame(kind: int, seq: int, body: bytes = b"", flags: int = 0) -> bytes:
     return data + _CRC.pack(zlib.crc32(data))
 
 
-def _finite(name: str, values, n: int) -> list[float]:
+def _finite(name: str, values: ArrayLike, n: int) -> list[float]:
     out = np.asarray(values, dtype=float).reshape(-1).tolist()
     if len(out) != n or not all(map(math.isfinite, out)):
         raise InputError(f"{name} must be {n} finite numbers, got {values!r}")
@@ -136,7 +137,7 @@ def encode(message: Message) -> bytes:
         status = _u32("status", message.status)
         if message.tip_position is None or message.tip_direction is None:
             status |= _STATUS_SENSOR_INVALID
-            tip = direction = (0.0, 0.0, 0.0)
+            tip = direction = [0.0, 0.0, 0.0]
         else:
             tip = _finite("tip_position", message.tip_position, 3)
             direction = _finite("tip_direction", message.tip_direction, 3)
@@ -198,10 +199,9 @@ def decode(data: bytes, accept: Iterable[int] | None = None) -> Message | Reject
     # NaN rather than zeros, and its encoders are still good, so only the fields in use must be finite.
     if not all(map(math.isfinite, values if valid else values[:5])):
         return Rejected("nonfinite")
-    values = np.array(values)
-    return FeedbackMessage(seq, t_ns, ack_seq, status, values[:5],
-                           values[5:8] if valid else None, values[8:11] if valid else None,
-                           mocap_t_ns)
+    v = np.array(values)
+    return FeedbackMessage(seq, t_ns, ack_seq, status, v[:5], v[5:8] if valid else None,
+                           v[8:11] if valid else None, mocap_t_ns)
 
 
 def seq_after(seq: int, last: int) -> bool:

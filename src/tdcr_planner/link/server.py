@@ -36,6 +36,7 @@ import socket
 import threading
 import time
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
@@ -43,6 +44,11 @@ from ..errors import InputError
 from ..rate_limit import limit_step
 from . import protocol as p
 from .base import STATUS_ESTOP, STATUS_LIMIT, STATUS_REJECTED, TrueState
+
+if TYPE_CHECKING:
+    from ..robot import Robot
+    from ..sim.plant import FrictionPlant
+    from ..sim.sensors import Sensors
 
 __all__ = ["SimServer", "ServerState", "DROP_REASONS"]
 
@@ -109,9 +115,10 @@ class SimServer:
         Randomness of loss and delay.
     """
 
-    def __init__(self, robot, plant, sensors, *, host: str = "127.0.0.1", port: int = 0,
-                 rate: float = 25.0, watchdog_s: float = 0.5, reject_s: float | None = None,
-                 loss: float = 0.0, latency_ms: float = 0.0, jitter_ms: float = 0.0, rng=None):
+    def __init__(self, robot: Robot, plant: FrictionPlant, sensors: Sensors, *, host: str = "127.0.0.1",
+                 port: int = 0, rate: float = 25.0, watchdog_s: float = 0.5, reject_s: float | None = None,
+                 loss: float = 0.0, latency_ms: float = 0.0, jitter_ms: float = 0.0,
+                 rng: int | np.random.Generator | None = None) -> None:
         reject_s = watchdog_s if reject_s is None else reject_s
         for name, value, ok in (("rate", rate, rate > 0), ("watchdog_s", watchdog_s, watchdog_s > 0),
                                 ("reject_s", reject_s, reject_s > 0), ("loss", loss, 0 <= loss < 1),
@@ -183,7 +190,7 @@ class SimServer:
     def __enter__(self) -> SimServer:
         return self.start() if self._thread is None else self
 
-    def __exit__(self, *exc) -> bool:
+    def __exit__(self, *exc: object) -> Literal[False]:
         self.stop()
         return False
 
@@ -313,6 +320,7 @@ class SimServer:
         elif self._estop:
             self._count("estop")
         else:
+            assert isinstance(msg, p.Command)  # accept= let only command, hello and bye through
             self._command(msg, now)
 
     def _hello(self, msg: p.Hello, addr, now: float) -> None:

@@ -40,7 +40,8 @@ class SimLink(RobotLink):
     realtime = False
 
     def __init__(self, robot: Robot, plant: FrictionPlant | None = None, sensors: Sensors | None = None,
-                 period: float = 0.04, rng=None, q_a0: ArrayLike | None = None):
+                 period: float = 0.04, rng: int | np.random.Generator | None = None,
+                 q_a0: ArrayLike | None = None) -> None:
         if not period > 0:
             raise InputError(f"period must be > 0, got {period!r}")
         plant_rng, sensor_rng = np.random.default_rng(rng).spawn(2)

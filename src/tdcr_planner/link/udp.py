@@ -22,15 +22,21 @@ import math
 import select
 import socket
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 from urllib.parse import urlsplit
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..errors import InputError
 from ..rate_limit import limit_step
 from . import protocol as p
 from .base import STATUS_ESTOP, Feedback, LinkError, RobotLink, TrueState
+
+if TYPE_CHECKING:
+    from ..robot import Robot
 
 __all__ = ["UdpLink", "LinkTiming", "link_from_url", "check_start", "local_address_for", "DEFAULT_PORT",
            "START_TOLERANCE_MM"]
@@ -101,10 +107,11 @@ class UdpLink(RobotLink):
 
     realtime = True
 
-    def __init__(self, robot, host: str = "127.0.0.1", port: int = DEFAULT_PORT, *,
+    def __init__(self, robot: Robot, host: str = "127.0.0.1", port: int = DEFAULT_PORT, *,
                  period: float = 0.04, bind_host: str | None = None, open_timeout: float = 2.0,
-                 max_missing: int = 10, start=None, start_tolerance: float = START_TOLERANCE_MM,
-                 truth=None):
+                 max_missing: int = 10, start: ArrayLike | None = None,
+                 start_tolerance: float = START_TOLERANCE_MM,
+                 truth: Callable[[], TrueState] | None = None) -> None:
         if not (math.isfinite(period) and period > 0):
             raise InputError(f"period = {period!r} s must be positive")
         if int(max_missing) < 1:
@@ -195,6 +202,7 @@ class UdpLink(RobotLink):
         q = np.asarray(q_a, dtype=float).reshape(-1)
         if q.size != 5 or not np.all(np.isfinite(q)):
             raise InputError(f"q_a must be 5 finite numbers, got {q_a!r}")
+        assert self._last_sent is not None  # the handshake set it (open() succeeded: _require passed)
         # straight: the step stays on the line to the clipped target, inside the convex limit set
         target, _ = limit_step(self.robot, self._last_sent, self.robot.clip_actuation(q), self.period,
                                straight=True)
@@ -273,13 +281,14 @@ class UdpLink(RobotLink):
 
     def _send(self, data: bytes, sock: socket.socket | None = None) -> None:
         try:
-            (sock or self._sock).sendto(data, self.peer)
+            (sock or self._require()).sendto(data, self.peer)
         except OSError as exc:
             raise LinkError(f"cannot send to {self.url}: {exc.strerror or exc}") from None
         self._counters["sent"] += 1
 
     def _shut(self) -> None:
-        self._sock.close()
+        if self._sock is not None:
+            self._sock.close()
         self._sock = None
 
     def _hold(self) -> None:
@@ -293,10 +302,11 @@ class UdpLink(RobotLink):
 
     def _drain(self) -> p.FeedbackMessage | None:
         """Read every waiting datagram; the newest valid feedback, or None. LinkError on bye."""
+        sock = self._require()
         newest = None
         while True:
             try:
-                data, addr = self._sock.recvfrom(65536)
+                data, addr = sock.recvfrom(65536)
             except (BlockingIOError, InterruptedError):
                 break
             except OSError:  # ICMP port unreachable: the robot is not (yet) there
@@ -314,6 +324,7 @@ class UdpLink(RobotLink):
             elif self._fb_seq is not None and not p.seq_after(msg.seq, self._fb_seq):
                 self._counters["stale"] += 1
             else:
+                assert isinstance(msg, p.FeedbackMessage)  # accept= let only feedback and bye through
                 self._fb_seq = msg.seq
                 self._counters["feedback"] += 1
                 newest = msg
@@ -348,7 +359,7 @@ def local_address_for(peer: tuple[str, int]) -> str:
         probe.close()
 
 
-def link_from_url(url: str, robot, period: float = 0.04, **options) -> UdpLink:
+def link_from_url(url: str, robot: Robot, period: float = 0.04, **options: Any) -> UdpLink:
     """A :class:`UdpLink` for ``udp://HOST:PORT`` (ValueError naming the URL otherwise)."""
     parts = urlsplit(str(url))
     try:
@@ -363,16 +374,17 @@ def link_from_url(url: str, robot, period: float = 0.04, **options) -> UdpLink:
         raise InputError(f"--link {url!r}: cannot resolve host {parts.hostname!r} ({exc})") from None
 
 
-def check_start(encoders, q_a_start, tol: float = START_TOLERANCE_MM) -> None:
+def check_start(encoders: ArrayLike, q_a_start: ArrayLike, tol: float = START_TOLERANCE_MM) -> None:
     """Refuse to move when the robot is not at the plan's start.
 
     Raises LinkError naming the worst actuation when any of the five encoder
     readings (mm) differs from ``q_a_start`` (5,) by more than ``tol`` mm.
     """
-    diff = np.abs(np.asarray(encoders, dtype=float) - np.asarray(q_a_start, dtype=float))
+    enc, start = np.asarray(encoders, dtype=float), np.asarray(q_a_start, dtype=float)
+    diff = np.abs(enc - start)
     k = int(np.argmax(diff))
     if diff[k] > tol:
         raise LinkError(f"robot encoders differ from the plan's start by {diff[k]:.2f} mm on {_NAMES[k]} "
-                        f"(encoders {np.round(encoders, 3).tolist()}, plan start "
-                        f"{np.round(q_a_start, 3).tolist()}, tolerance {tol:g} mm): move the robot to the "
+                        f"(encoders {np.round(enc, 3).tolist()}, plan start "
+                        f"{np.round(start, 3).tolist()}, tolerance {tol:g} mm): move the robot to the "
                         "plan's start configuration first")

@@ -44,7 +44,7 @@ elastic stretch; the friction mostly redistributes the curvature.
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -107,11 +107,11 @@ class PlantParams:
         return cls.from_dict(robot.plant, where=f"{robot.source} [plant]")
 
     @classmethod
-    def from_dict(cls, table: dict, where: str = "[plant]") -> PlantParams:
+    def from_dict(cls, table: dict[str, Any], where: str = "[plant]") -> PlantParams:
         """Parameters from a ``[plant]`` table (missing keys take the defaults)."""
         names = {f.name for f in fields(cls)}
         check_no_unknown(table, names, where)
-        values = {}
+        values: dict[str, Any] = {}
         defaults = cls()
         for name in names:
             default = getattr(defaults, name)
@@ -152,14 +152,14 @@ class FrictionPlant:
         Bending vector (u, v) of every joint, rad.
     """
 
-    def __init__(self, robot: Robot, params: PlantParams | None = None, rng=None,
-                 q_a0: ArrayLike | None = None):
+    def __init__(self, robot: Robot, params: PlantParams | None = None,
+                 rng: int | np.random.Generator | None = None, q_a0: ArrayLike | None = None) -> None:
         self.robot = robot
         self.params = PlantParams.from_robot(robot) if params is None else params
-        rng = np.random.default_rng(rng)
+        gen = np.random.default_rng(rng)
         p, g = self.params, robot.geometry
         n = p.vertebrae_per_segment
-        scatter = np.clip(1.0 + p.stiffness_spread * rng.standard_normal((2, n)), 0.5, 1.5)
+        scatter = np.clip(1.0 + p.stiffness_spread * gen.standard_normal((2, n)), 0.5, 1.5)
         self._k = p.joint_stiffness * scatter  # (2, n)
         self._h = np.array([g.L1, g.L2]) / n
         frac = (np.arange(n) + 0.5) / n
@@ -226,7 +226,7 @@ class FrictionPlant:
         self.joint_bending = b
         self._nodes, self._R_tip = self._chain(b)
 
-    def _frames(self, b):
+    def _frames(self, b: np.ndarray) -> np.ndarray:
         """Cumulative rotations C_j = M_0 ... M_j of the 2 n joints in body order, (2 n, 3, 3)."""
         C = _rotations(b).reshape(-1, 3, 3)
         d = 1
@@ -235,7 +235,7 @@ class FrictionPlant:
             d *= 2
         return C
 
-    def _chain(self, b):
+    def _chain(self, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Node positions (2 n + 5, 3) and tip rotation of joint bendings b (2, n, 2)."""
         g = self.robot.geometry
         n = b.shape[1]
@@ -252,7 +252,7 @@ class FrictionPlant:
         nodes[1:] = nodes[0] + np.cumsum(dirs * lengths[:, None], axis=0)
         return nodes, C[-1]
 
-    def _gravity_bending(self, b):
+    def _gravity_bending(self, b: np.ndarray) -> np.ndarray:
         """Joint bending by the weight of the distal vertebrae, tendon frame (2, n, 2)."""
         n = b.shape[1]
         C = self._frames(b)
@@ -294,6 +294,6 @@ class FrictionPlant:
         return self._nodes[-1].copy(), self._R_tip[:, 2].copy()
 
 
-def _rotations(b):
+def _rotations(b: np.ndarray) -> np.ndarray:
     """Rotation matrices of bending vectors b (..., 2): about (-v, u, 0) by |b|."""
     return arc(b[..., 0], b[..., 1], 1.0)[1]

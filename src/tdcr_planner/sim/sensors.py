@@ -62,7 +62,8 @@ class Sensors:
         Noise source; same seed, same measurements.
     """
 
-    def __init__(self, params: SensorParams | None = None, rng=None):
+    def __init__(self, params: SensorParams | None = None,
+                 rng: int | np.random.Generator | None = None) -> None:
         self.params = SensorParams() if params is None else params
         self._rng = np.random.default_rng(rng)
 
