@@ -30,6 +30,7 @@ def endpoints(robot: Robot, scene: Scene) -> tuple[np.ndarray, np.ndarray]:
     unreachable or obstructed start or goal, ConfigError when either is missing.
     """
     q0, _ = endpoint_configurations(robot, scene)
+    assert scene.goal is not None  # endpoint_configurations raised ConfigError otherwise
     return q0, scene.goal
 
 
@@ -41,7 +42,8 @@ def resolved_start(robot: Robot, scene: Scene) -> np.ndarray | None:
     """
     if scene.start_configuration is None and scene.start is None:
         return None
-    ik = None if scene.start_configuration is not None else robot.inverse(scene.start[None])
+    start = scene.start  # not None when start_configuration is (checked above)
+    ik = None if scene.start_configuration is not None or start is None else robot.inverse(start[None])
     return _checked_start(robot, scene, ik)
 
 

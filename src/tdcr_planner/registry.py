@@ -51,7 +51,7 @@ class Registry(Generic[T]):
             module, attribute = entry.split(":")
             entry = getattr(importlib.import_module(module), attribute)
             self._entries[name] = entry
-        return entry  # type: ignore[return-value]  # a resolved lazy entry is a T by registration
+        return entry  # a resolved lazy entry is a T by registration (getattr gives Any)
 
     def names(self) -> tuple[str, ...]:
         """Registered names, in registration order."""

@@ -21,7 +21,11 @@ returned ``x`` is the best combined vector ever evaluated.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
+from typing import Any
+
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..errors import InputError
 from .de import EvolutionResult, EvolutionSolver
@@ -46,7 +50,8 @@ class CoDESolver(EvolutionSolver):
         ``callback``, ``strategy`` as for :class:`~tdcr_planner.planning.de.DESolver`.
     """
 
-    def __init__(self, func, bounds, groups, *, popsize: int = 20, **options):
+    def __init__(self, func: Callable[[np.ndarray], np.ndarray], bounds: ArrayLike,
+                 groups: Sequence[ArrayLike], *, popsize: int = 20, **options: Any) -> None:
         d = np.asarray(bounds).shape[0] if np.ndim(bounds) == 2 else -1
         self.groups = [np.asarray(g, dtype=int).ravel() for g in groups]
         flat = np.sort(np.concatenate(self.groups)) if self.groups else np.zeros(0, int)
@@ -108,14 +113,17 @@ class CoDESolver(EvolutionSolver):
             self.subpops[k][better], self.energies[k][better] = trials[k][better], f[k][better]
         self._replace_elites()
 
-    def _population(self):
+    def _population(self) -> tuple[np.ndarray, np.ndarray]:
         X = np.concatenate([self._combine(k, p) for k, p in enumerate(self.subpops)])
         return X, np.concatenate(self.energies)
 
 
-def solve_code(func, bounds, groups, *, popsize: int = 20, mutation=1.0,
-               recombination: float = 0.8, maxiter: int = 150, periodic=None, rng=None,
-               callback=None, strategy: str = "rand1bin", x0=None) -> EvolutionResult:
+def solve_code(func: Callable[[np.ndarray], np.ndarray], bounds: ArrayLike, groups: Sequence[ArrayLike], *,
+               popsize: int = 20, mutation: float | tuple[float, float] = 1.0, recombination: float = 0.8,
+               maxiter: int = 150, periodic: ArrayLike | None = None,
+               rng: int | np.random.Generator | None = None,
+               callback: Callable[[EvolutionResult], bool | None] | None = None, strategy: str = "rand1bin",
+               x0: ArrayLike | None = None) -> EvolutionResult:
     """Minimise a vectorised ``func(X (n, D)) -> (n,)`` by co-evolutionary DE.
 
     Parameters

@@ -32,12 +32,18 @@ Joint limits are hard bounds of the search box, not penalties.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..errors import InputError
 from .metrics import discrete_curvature
 from .trajectory import DEFAULT_KEY_FRAMES, DEFAULT_SAMPLES, GoalFrames, MidTipTable, Trajectory, continuise
+
+if TYPE_CHECKING:
+    from ..robot import Robot
+    from ..scene import Scene
 
 __all__ = ["CostWeights", "CostTerms", "PlanningProblem", "path_length_term", "uniformity_term",
            "turning_term", "collision_penalty", "tip_curvature_spread"]
@@ -58,19 +64,19 @@ class CostWeights:
     curvature: float = 0.0
 
 
-def path_length_term(tip_path) -> np.ndarray:
+def path_length_term(tip_path: ArrayLike) -> np.ndarray:
     """f_L (eq. 17): polyline length of tip paths (..., M, 3) -> (...), mm."""
     return np.linalg.norm(np.diff(np.asarray(tip_path, float), axis=-2), axis=-1).sum(axis=-1)
 
 
-def _spread(points) -> np.ndarray:
+def _spread(points: np.ndarray) -> np.ndarray:
     d = np.linalg.norm(np.diff(points, axis=-2), axis=-1)  # (..., N-1)
     mu = d.mean(axis=-1)
     sigma = d.std(axis=-1)  # population std: eq. (19) divides by N - 1 distances
     return np.divide(sigma, mu, out=np.zeros_like(mu), where=mu > 0)
 
 
-def uniformity_term(mid_keys, tip_keys) -> np.ndarray:
+def uniformity_term(mid_keys: ArrayLike, tip_keys: ArrayLike) -> np.ndarray:
     """f_eta (eq. 18-19): ``sigma_1/mu_1 + sigma_2/mu_2`` of key-frame spacing, (..., N, 3) -> (...).
 
     Key frames that all coincide (mu = 0) contribute 0.
@@ -78,7 +84,7 @@ def uniformity_term(mid_keys, tip_keys) -> np.ndarray:
     return _spread(np.asarray(mid_keys, float)) + _spread(np.asarray(tip_keys, float))
 
 
-def turning_term(mid_keys) -> np.ndarray:
+def turning_term(mid_keys: ArrayLike) -> np.ndarray:
     """Sum of g_a (eq. 20): turning angles (rad) of the key frames' mid polyline, (..., N, 3) -> (...).
 
     The angle at key frame i+1 is between ``m_{i+1} - m_i`` and ``m_{i+2} - m_{i+1}``;
@@ -91,7 +97,7 @@ def turning_term(mid_keys) -> np.ndarray:
     return np.arctan2(cross, dot).sum(axis=-1)  # atan2 is exact near 0 and pi, unlike arccos
 
 
-def tip_curvature_spread(tip_path) -> np.ndarray:
+def tip_curvature_spread(tip_path: ArrayLike) -> np.ndarray:
     """Std of the Menger curvature of consecutive dense tip positions, (..., M, 3) -> (...), 1/mm.
 
     The cheap in-search counterpart of the gamma metric (eq. 44), which
@@ -100,7 +106,7 @@ def tip_curvature_spread(tip_path) -> np.ndarray:
     return discrete_curvature(tip_path).std(axis=-1)
 
 
-def collision_penalty(gaps, clearance: float, penalty: float, per: str = "obstacle",
+def collision_penalty(gaps: ArrayLike, clearance: float, penalty: float, per: str = "obstacle",
                       depth: float = 0.0) -> np.ndarray:
     """Sum of P_i (eq. 21) over a dense sequence, optionally graded by depth.
 
@@ -186,10 +192,11 @@ class PlanningProblem:
         the paper).
     """
 
-    def __init__(self, robot, scene, start_configuration, goal, *, goal_configuration=None,
+    def __init__(self, robot: Robot, scene: Scene, start_configuration: ArrayLike, goal: ArrayLike, *,
+                 goal_configuration: ArrayLike | None = None,
                  key_frames: int = DEFAULT_KEY_FRAMES,
                  samples: int = DEFAULT_SAMPLES, weights: CostWeights = CostWeights(),
-                 penalty_per: str = "obstacle", points_per_segment: int = 5, margin_mm: float = 0.0):
+                 penalty_per: str = "obstacle", points_per_segment: int = 5, margin_mm: float = 0.0) -> None:
         if key_frames < 3:
             raise InputError(f"key_frames must be >= 3 (start, goal and one free frame), got {key_frames}")
         if samples < key_frames:
@@ -235,7 +242,7 @@ class PlanningProblem:
         """D, the number of decision variables."""
         return 5 * (self.n_key - 2) + 3
 
-    def decode(self, x) -> np.ndarray:
+    def decode(self, x: ArrayLike) -> np.ndarray:
         """Key frames (..., N, 5) of decision vectors (..., D)."""
         x = np.asarray(x, float)
         if x.shape[-1] != self.dim:
@@ -250,7 +257,7 @@ class PlanningProblem:
         keys[..., -1, :] = self.goal_frames(g[:, 0], g[:, 1], g[:, 2])[inverse.ravel()].reshape(batch + (5,))
         return keys
 
-    def trajectory(self, x, exact: bool = False, samples: int | None = None) -> Trajectory:
+    def trajectory(self, x: ArrayLike, exact: bool = False, samples: int | None = None) -> Trajectory:
         """Dense sequence of decision vectors (..., D); ``exact`` uses ``robot.inverse``."""
         return continuise(self.robot, self.decode(x), samples or self.samples, exact=exact, table=self.table)
 
@@ -276,11 +283,11 @@ class PlanningProblem:
             total = total + w.curvature * tip_curvature_spread(body[..., -1, :])
         return CostTerms(length, unif, turn, coll, total, min_gap)
 
-    def terms(self, x, exact: bool = False, samples: int | None = None) -> CostTerms:
+    def terms(self, x: ArrayLike, exact: bool = False, samples: int | None = None) -> CostTerms:
         """Every cost term of decision vectors (..., D) (``samples`` overrides M)."""
         return self.terms_of(self.trajectory(x, exact, samples))
 
-    def __call__(self, x) -> np.ndarray:
+    def __call__(self, x: ArrayLike) -> np.ndarray:
         """Cost g (eq. 20) of decision vectors (..., D) -> (...): the optimisers' vectorised objective.
 
         Also keeps :attr:`best_feasible`, the lowest-cost vector evaluated so

@@ -18,8 +18,10 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any, Self
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..errors import InputError
 
@@ -64,7 +66,7 @@ class EvolutionResult:
     population: np.ndarray
     population_energies: np.ndarray
     history: np.ndarray
-    timings: dict = field(default_factory=dict)
+    timings: dict[str, float] = field(default_factory=dict)
 
 
 def rand1bin(pop: np.ndarray, mutation: float, recombination: float, rng: np.random.Generator) -> np.ndarray:
@@ -76,7 +78,7 @@ def rand1bin(pop: np.ndarray, mutation: float, recombination: float, rng: np.ran
     return trials(pop, None, "rand1bin", mutation, recombination, rng)
 
 
-def trials(pop: np.ndarray, energies, strategy: str, mutation: float, recombination: float,
+def trials(pop: np.ndarray, energies: np.ndarray | None, strategy: str, mutation: float, recombination: float,
            rng: np.random.Generator) -> np.ndarray:
     """Trial vectors of ``strategy`` for a population (n, D), n >= 4.
 
@@ -95,6 +97,8 @@ def trials(pop: np.ndarray, energies, strategy: str, mutation: float, recombinat
     if strategy == "rand1bin":
         mutant = pop[r[:, 0]] + mutation * (pop[r[:, 1]] - pop[r[:, 2]])
     elif strategy == "best1bin":
+        if energies is None:
+            raise InputError("best1bin needs the population's energies")
         mutant = pop[int(np.argmin(energies))] + mutation * (pop[r[:, 0]] - pop[r[:, 1]])
     else:
         raise InputError(f"unknown strategy {strategy!r} (valid: {', '.join(STRATEGIES)})")
@@ -110,9 +114,11 @@ class EvolutionSolver:
     which evaluate through :meth:`_evaluate` and keep ``best_x``/``best_f``.
     """
 
-    def __init__(self, func: Callable[[np.ndarray], np.ndarray], bounds, *, mutation=1.0,
-                 recombination: float = 0.8, maxiter: int = 150, periodic=None, rng=None,
-                 callback: Callable | None = None, strategy: str = "rand1bin", x0=None):
+    def __init__(self, func: Callable[[np.ndarray], np.ndarray], bounds: ArrayLike, *,
+                 mutation: float | tuple[float, float] = 1.0, recombination: float = 0.8, maxiter: int = 150,
+                 periodic: ArrayLike | None = None, rng: int | np.random.Generator | None = None,
+                 callback: Callable[[EvolutionResult], bool | None] | None = None, strategy: str = "rand1bin",
+                 x0: ArrayLike | None = None) -> None:
         b = np.asarray(bounds, dtype=float)
         if b.ndim != 2 or b.shape[1] != 2 or len(b) == 0:
             raise InputError(f"bounds must have shape (D, 2), got {b.shape}")
@@ -153,7 +159,7 @@ class EvolutionSolver:
         """D, the number of decision variables."""
         return len(self.lower)
 
-    def random_vectors(self, n: int, cols=None) -> np.ndarray:
+    def random_vectors(self, n: int, cols: np.ndarray | None = None) -> np.ndarray:
         """n uniform random vectors in the bounds (eq. 22), restricted to ``cols`` if given."""
         lo, hi = (self.lower, self.upper) if cols is None else (self.lower[cols], self.upper[cols])
         return lo + self.rng.random((n, len(lo))) * (hi - lo)
@@ -166,7 +172,7 @@ class EvolutionSolver:
     def _trials(self, pop: np.ndarray, energies: np.ndarray, F: float) -> np.ndarray:
         return trials(pop, energies, self.strategy, F, self.recombination, self.rng)
 
-    def project(self, x: np.ndarray, cols=None) -> np.ndarray:
+    def project(self, x: np.ndarray, cols: np.ndarray | None = None) -> np.ndarray:
         """Bring vectors (..., k) into the bounds of ``cols``: reflect, or wrap periodic ones."""
         sl = slice(None) if cols is None else cols
         lo, hi, per = self.lower[sl], self.upper[sl], self.periodic[sl]
@@ -195,7 +201,7 @@ class EvolutionSolver:
     def _population(self) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover - abstract
         raise NotImplementedError
 
-    def __iter__(self):
+    def __iter__(self) -> Self:
         return self
 
     def __next__(self) -> tuple[np.ndarray, float]:
@@ -233,7 +239,8 @@ class EvolutionSolver:
 class DESolver(EvolutionSolver):
     """DE/rand/1/bin over one population of ``popsize`` vectors (paper baseline: 2 N_p = 40)."""
 
-    def __init__(self, func, bounds, *, popsize: int = 40, **options):
+    def __init__(self, func: Callable[[np.ndarray], np.ndarray], bounds: ArrayLike, *, popsize: int = 40,
+                 **options: Any) -> None:
         if popsize < 4:
             raise InputError(f"popsize must be >= 4, got {popsize}")
         self.popsize = int(popsize)
@@ -251,13 +258,15 @@ class DESolver(EvolutionSolver):
         better = f <= self.energies  # eq. (25): ties go to the trial
         self.pop[better], self.energies[better] = trial[better], f[better]
 
-    def _population(self):
+    def _population(self) -> tuple[np.ndarray, np.ndarray]:
         return self.pop.copy(), self.energies.copy()
 
 
-def solve_de(func, bounds, *, popsize: int = 40, mutation=1.0, recombination: float = 0.8,
-             maxiter: int = 150, periodic=None, rng=None, callback=None,
-             strategy: str = "rand1bin", x0=None) -> EvolutionResult:
+def solve_de(func: Callable[[np.ndarray], np.ndarray], bounds: ArrayLike, *, popsize: int = 40,
+             mutation: float | tuple[float, float] = 1.0, recombination: float = 0.8, maxiter: int = 150,
+             periodic: ArrayLike | None = None, rng: int | np.random.Generator | None = None,
+             callback: Callable[[EvolutionResult], bool | None] | None = None, strategy: str = "rand1bin",
+             x0: ArrayLike | None = None) -> EvolutionResult:
     """Minimise a vectorised ``func(X (n, D)) -> (n,)`` over a box by DE/rand/1/bin.
 
     Parameters

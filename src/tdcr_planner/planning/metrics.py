@@ -16,6 +16,7 @@ given (a corner of angle a shows as about a / spacing).
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.interpolate import CubicSpline
 
 from ..errors import InputError
@@ -27,13 +28,13 @@ __all__ = ["DEFAULT_SPACING_MM", "path_length", "resample_path", "discrete_curva
 DEFAULT_SPACING_MM = 2.0
 
 
-def path_length(points) -> float:
+def path_length(points: ArrayLike) -> float:
     """Polyline length of ``points`` (M, 3), mm (eq. 17)."""
     points = np.asarray(points, dtype=float)
     return float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=-1)))
 
 
-def _distinct(points) -> np.ndarray:
+def _distinct(points: ArrayLike) -> np.ndarray:
     """``points`` (M, 3) without consecutive duplicates."""
     p = np.asarray(points, dtype=float).reshape(-1, 3)
     if len(p) < 2:
@@ -41,7 +42,7 @@ def _distinct(points) -> np.ndarray:
     return p[np.concatenate([[True], np.linalg.norm(np.diff(p, axis=0), axis=-1) > 1e-9])]
 
 
-def resample_path(points, spacing: float = DEFAULT_SPACING_MM, kind: str = "linear") -> np.ndarray:
+def resample_path(points: ArrayLike, spacing: float = DEFAULT_SPACING_MM, kind: str = "linear") -> np.ndarray:
     """Points evenly spaced by chord length along ``points`` (M, 3).
 
     ``kind="linear"`` follows the polyline; ``"spline"`` the interpolating
@@ -66,7 +67,7 @@ def resample_path(points, spacing: float = DEFAULT_SPACING_MM, kind: str = "line
     return np.column_stack([np.interp(t, s, points[:, k]) for k in range(3)])
 
 
-def discrete_curvature(points) -> np.ndarray:
+def discrete_curvature(points: ArrayLike) -> np.ndarray:
     """Menger curvature ``4 area / (|a| |b| |c|)`` of consecutive triples, (..., M, 3) -> (..., M - 2), 1/mm.
 
     Coincident points count as straight (0).
@@ -79,7 +80,7 @@ def discrete_curvature(points) -> np.ndarray:
     return np.where(denom > 0, 2.0 * cross / np.where(denom > 0, denom, 1.0), 0.0)
 
 
-def curvature_std(points, spacing: float = DEFAULT_SPACING_MM) -> float:
+def curvature_std(points: ArrayLike, spacing: float = DEFAULT_SPACING_MM) -> float:
     """Gamma (eq. 44): population std of the tip path's curvature, 1/mm.
 
     Menger curvature of ``resample_path(points, spacing, kind="spline")``.

@@ -28,8 +28,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property, lru_cache
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .. import kinematics as kin
 from ..errors import InputError
@@ -43,6 +45,9 @@ from ..reach import (
     segment2_tip,
     theta1_monotone_limit,
 )
+
+if TYPE_CHECKING:
+    from ..robot import Robot
 
 __all__ = ["DEFAULT_SAMPLES", "DEFAULT_KEY_FRAMES", "spline_matrix", "MidTipTable", "GoalFrames",
            "Trajectory", "continuise"]
@@ -65,7 +70,7 @@ def _spline_matrix(n_key: int, n_dense: int) -> np.ndarray:
     knots = np.linspace(0.0, 1.0, n_key)
     t = np.linspace(0.0, 1.0, n_dense)
     # Splining the identity gives each key frame's weight at every dense sample.
-    bc = "not-a-knot" if n_key >= 4 else "natural"
+    bc: Literal["not-a-knot", "natural"] = "not-a-knot" if n_key >= 4 else "natural"
     W = CubicSpline(knots, np.eye(n_key), axis=0, bc_type=bc)(t)
     W[0], W[-1] = np.eye(n_key)[0], np.eye(n_key)[-1]
     W.setflags(write=False)
@@ -109,7 +114,7 @@ class MidTipTable:
         1e-4 mm for the default robot.
     """
 
-    def __init__(self, robot, size: int = 2049):
+    def __init__(self, robot: Robot, size: int = 2049) -> None:
         g = robot.geometry
         self.robot = robot
         th1 = np.linspace(0.0, theta1_monotone_limit(g, robot.bend_max), size)
@@ -122,7 +127,7 @@ class MidTipTable:
         th_r, neg_r = monotone_prefix(th, -np.hypot(rho, height))
         self._th_r, self._r2 = th_r[::-1], -neg_r[::-1]  # increasing distance for np.interp
 
-    def __call__(self, tip, mid) -> np.ndarray:
+    def __call__(self, tip: ArrayLike, mid: ArrayLike) -> np.ndarray:
         """Configurations (..., 5) for tip and mid targets (..., 3), mm."""
         robot, g = self.robot, self.robot.geometry
         tip, mid = np.broadcast_arrays(np.asarray(tip, float), np.asarray(mid, float))
@@ -132,11 +137,12 @@ class MidTipTable:
         phi2, polar = segment2_direction(g, th1 * np.cos(phi1), th1 * np.sin(phi1), z, tip)
         return np.stack([th1, kin._wrap(phi1), self._theta2(polar), kin._wrap(phi2), z], axis=-1)
 
-    def _theta2(self, polar):
+    def _theta2(self, polar: np.ndarray) -> np.ndarray:
         """Bend theta2 (...) that puts the tip at polar angles ``polar`` (...) from segment 2's base, rad."""
         return np.interp(polar, self._a2, self._th2)
 
-    def reach_with_segment1(self, theta1, phi1, z_hint, tip, grid: int = 25, refine: int = 16):
+    def reach_with_segment1(self, theta1: ArrayLike, phi1: ArrayLike, z_hint: ArrayLike, tip: ArrayLike,
+                            grid: int = 25, refine: int = 16) -> tuple[np.ndarray, np.ndarray]:
         """Segment 2 and z_T that put the tip on ``tip`` with segment 1 fixed at (theta1, phi1).
 
         z_T moves segment 2's base along the robot axis; the tip is reachable
@@ -160,7 +166,7 @@ class MidTipTable:
         d0 = np.einsum("...ji,...j->...i", R1, tip - base0)  # local base-to-tip at z_T = 0
         e = R1[..., 2, :]  # R1^T z: what 1 mm of z_T subtracts from the local vector
 
-        def mismatch(z):
+        def mismatch(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             d = d0[..., None, :] - z[..., None] * e[..., None, :] if z.ndim > theta1.ndim \
                 else d0 - z[..., None] * e
             r = np.linalg.norm(d, axis=-1)
@@ -229,8 +235,9 @@ class GoalFrames:
         theta1 and phi1 grid sizes.
     """
 
-    def __init__(self, table: MidTipTable, goal, fallback=None, tol: float = 1e-3,
-                 grid: tuple[int, int] = (31, 72)):
+    def __init__(self, table: MidTipTable, goal: ArrayLike, fallback: ArrayLike | None = None,
+                 tol: float = 1e-3,
+                 grid: tuple[int, int] = (31, 72)) -> None:
         robot = table.robot
         self.table, self.goal, self.tol = table, np.asarray(goal, float).reshape(3), float(tol)
         th, ph = np.meshgrid(np.linspace(0.0, robot.bend_max, grid[0]),
@@ -249,11 +256,11 @@ class GoalFrames:
         self._keys = self._key(q[:, 0], q[:, 1], q[:, 4])  # (n, 3); a few hundred: brute force is quick
 
     @staticmethod
-    def _key(theta1, phi1, z):
+    def _key(theta1: np.ndarray, phi1: np.ndarray, z: np.ndarray) -> np.ndarray:
         # z_T scaled like the IK steps weigh it, so translation and bending share one distance.
         return np.stack([theta1 * np.cos(phi1), theta1 * np.sin(phi1), z / Z_WEIGHT_MM], axis=-1)
 
-    def __call__(self, theta1, phi1, z_hint) -> np.ndarray:
+    def __call__(self, theta1: ArrayLike, phi1: ArrayLike, z_hint: ArrayLike) -> np.ndarray:
         """Goal configurations (..., 5) for segment-1 genes (...) (rad, rad, mm)."""
         q, err = self.table.reach_with_segment1(theta1, phi1, z_hint, self.goal)
         miss = err > self.tol
@@ -278,7 +285,7 @@ class Trajectory:
         Tip and mid positions of the key frames, mm.
     """
 
-    robot: object
+    robot: Robot
     configurations: np.ndarray
     tip_spline: np.ndarray
     mid_spline: np.ndarray
@@ -303,7 +310,7 @@ class Trajectory:
         return e.max(axis=-1)
 
 
-def continuise(robot, key_frames, samples: int = DEFAULT_SAMPLES, *, exact: bool = True,
+def continuise(robot: Robot, key_frames: ArrayLike, samples: int = DEFAULT_SAMPLES, *, exact: bool = True,
                table: MidTipTable | None = None) -> Trajectory:
     """Dense configurations along the tip and mid splines of key frames.
 
