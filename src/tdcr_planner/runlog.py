@@ -228,7 +228,7 @@ class RunLog:
         Header; every :meth:`write` gives a value (or None) for each.
     """
 
-    def __init__(self, path: str | Path, columns):
+    def __init__(self, path: str | Path, columns: Iterable[str]) -> None:
         self.path = Path(path)
         self.columns = list(columns)
         self.path.parent.mkdir(parents=True, exist_ok=True)

@@ -50,7 +50,7 @@ import math
 from collections.abc import Mapping
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -60,6 +60,9 @@ from .io import atomic_write_text
 from .obstacles import Box, Capsule, Cylinder, Obstacle
 from .planning.certify import DEFAULT_TOLERANCE_MM, certify
 from .scene import Scene, capsule_clearance, capsule_gaps
+
+if TYPE_CHECKING:
+    from .robot import Robot
 
 __all__ = ["FAMILIES", "generate_scene", "generate_scenes", "write_scene_toml"]
 
@@ -94,7 +97,8 @@ _PAIR_ATTEMPTS, _SPHERE_ROUNDS, _BATCH = 40, 6, 48
 
 
 def generate_scene(
-    robot, family: str, *, rng=None, obstacles: int | None = None, clearance: float = 2.0,
+    robot: Robot, family: str, *, rng: int | np.random.Generator | None = None, obstacles: int | None = None,
+    clearance: float = 2.0,
     feasibility_margin_mm: float = 5.0, name: str | None = None, index: int = 0,
 ) -> Scene:
     """One random scene of ``family``, feasible by its stored ``certificate_motion``.
@@ -140,7 +144,8 @@ def generate_scene(
                      name or f"{family}-{index:03d}", seed, index, pairs)
 
 
-def generate_scenes(robot, family: str, count: int, *, rng=None, **options: Any) -> list[Scene]:
+def generate_scenes(robot: Robot, family: str, count: int, *, rng: int | np.random.Generator | None = None,
+                    **options: Any) -> list[Scene]:
     """``count`` scenes of ``family``, named ``f"{family}-{i:03d}"``, drawn from one Generator.
 
     ``rng`` (None, int or Generator) is turned into one Generator that every

@@ -61,13 +61,18 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .. import kinematics as kin
 from ..clearance import segment_distances
 from ..errors import InputError
+
+if TYPE_CHECKING:
+    from ..robot import Robot
+    from ..scene import Scene
 
 __all__ = ["Certificate", "certify", "DEFAULT_TOLERANCE_MM", "points_per_segment_for"]
 
@@ -137,7 +142,7 @@ class Certificate:
         return asdict(self)
 
 
-def points_per_segment_for(robot, tolerance_mm: float) -> int:
+def points_per_segment_for(robot: Robot, tolerance_mm: float) -> int:
     """Backbone samples per segment whose worst chord error (sagitta) is 1/8 of ``tolerance_mm``.
 
     ``sag = kappa l^2 / 8`` with ``kappa = bend_max / L`` and ``l = L / (n - 1)``;
@@ -150,15 +155,16 @@ def points_per_segment_for(robot, tolerance_mm: float) -> int:
 
 def _lever_arms(geom: kin.Geometry, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``A1(s), A2(s)``: integral over [0, s] of the bent fraction of segment 1 and 2, mm."""
-    def integral(start, length):
+    def integral(start: float, length: float) -> np.ndarray:
         inside = np.clip(s - start, 0.0, length)
         return inside**2 / (2.0 * length) + np.maximum(s - start - length, 0.0)
 
     return integral(0.0, geom.L1), integral(geom.L1 + geom.Lmid, geom.L2)
 
 
-def certify(robot, scene, configurations, *, tolerance_mm: float = DEFAULT_TOLERANCE_MM,
-            points_per_segment: int | None = None, max_evaluations: int = 2_000_000) -> Certificate:
+def certify(robot: Robot, scene: Scene, configurations: ArrayLike, *,
+            tolerance_mm: float = DEFAULT_TOLERANCE_MM, points_per_segment: int | None = None,
+            max_evaluations: int = 2_000_000) -> Certificate:
     """Certified minimum clearance of the motion through ``configurations``.
 
     Parameters
@@ -219,9 +225,9 @@ def certify(robot, scene, configurations, *, tolerance_mm: float = DEFAULT_TOLER
     body_r = 0.5 * robot.outer_diameter
 
     # Work items: step index, sub-interval start and width.
-    idx = np.arange(len(dw))
-    t0 = np.zeros(len(dw))
-    h = np.ones(len(dw))
+    idx: np.ndarray = np.arange(len(dw))
+    t0: np.ndarray = np.zeros(len(dw))
+    h: np.ndarray = np.ones(len(dw))
     best_ub, evaluations = math.inf, 0
     done_lb: list[np.ndarray] = []
     done_where: list[np.ndarray] = []  # (idx, t, obstacle) of each finished item

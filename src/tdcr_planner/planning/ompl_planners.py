@@ -98,6 +98,7 @@ from .rrtstar import (
     REFERENCE_LENGTH_MM,
     RRTStarResult,
     _ompl_seed,
+    _StateChecks,
     _TreeConfigurations,
     check_common_options,
     plan_from_result,
@@ -171,7 +172,7 @@ _SETTERS = {"range_mm": "setRange", "goal_bias": "setGoalBias", "samples_per_bat
 _COUNTS = ("samples_per_batch", "num_samples")
 
 
-class _StateMap:
+class _StateMap(_StateChecks):
     """The configuration of every tip state (a function of the state alone) and the edge checks on it."""
 
     def __init__(self, robot: Robot, scene: Scene, q_start: np.ndarray, opts: dict[str, Any]):
@@ -181,7 +182,7 @@ class _StateMap:
         # key -> (configuration, usable); the start is usable whatever its clearance: it must be left.
         self._map: dict[tuple, tuple[np.ndarray, bool]] = {self.start_key: (self.q_start, True)}
         self._edges: dict[tuple[tuple, tuple], bool] = {}
-        self.counters: Counter = Counter()
+        self.counters: Counter[str] = Counter()
         self.check_s = 0.0
         self.body_radius = 0.5 * robot.outer_diameter
         #: ``time.perf_counter()`` after which a motion not yet checked is refused unchecked.
@@ -205,15 +206,13 @@ class _StateMap:
         """``q(s)`` of the state with coordinates ``key`` (the continuation's end even where it missed)."""
         return self._entry(key)[0]
 
-    tip_free = _TreeConfigurations.tip_free  # the same cheap necessary condition (reads scene, body_radius)
-
-    def state_valid(self, state) -> bool:
+    def state_valid(self, state: Any) -> bool:
         # Only the tip: q(s) costs an IK continuation, paid when an edge needs it (samplers of the
         # batch planners check many more states than they connect).
         self.counters["state_checks"] += 1
         return self.tip_free(np.array([state[0], state[1], state[2]]))
 
-    def check_motion(self, s1, s2) -> bool:
+    def check_motion(self, s1: Any, s2: Any) -> bool:
         t0 = time.perf_counter()
         try:
             k1, k2 = (s1[0], s1[1], s1[2]), (s2[0], s2[1], s2[2])
@@ -265,7 +264,7 @@ def _iteration_counter(spec: PlannerSpec) -> Callable[[Any], int | None]:
 
 
 def _planner_factory(spec: PlannerSpec) -> Callable[[Any, dict[str, Any]], Any]:
-    def make(si, settings: dict[str, Any]):
+    def make(si: Any, settings: dict[str, Any]) -> Any:
         planner = getattr(og, spec.ompl_class)(si)
         for name in spec.options:
             if name in _SETTERS:
@@ -307,12 +306,13 @@ def _resolve_options(robot: Robot, planner: str, given: dict[str, Any]) -> dict[
     return out
 
 
-def solve_ompl(robot: Robot, scene: Scene, planner: str, *, rng=None, time_budget_s: float = 10.0,
+def solve_ompl(robot: Robot, scene: Scene, planner: str, *, rng: int | np.random.Generator | None = None,
+               time_budget_s: float = 10.0,
                goal_threshold_mm: float = 0.5, step_mm: float | None = None, tol_mm: float = 0.1,
                margin_mm: float | None = None, points_per_segment: int = 12,
                max_iterations: int | None = None, checkpoints: Sequence[float] = (),
                progress: Callable[[float, str], None] | None = None, verbose: bool = False,
-               **planner_options) -> RRTStarResult:
+               **planner_options: Any) -> RRTStarResult:
     """Plan the tip path from the scene's start to its goal with one of :data:`PLANNERS`.
 
     Parameters
@@ -386,12 +386,13 @@ def solve_ompl(robot: Robot, scene: Scene, planner: str, *, rng=None, time_budge
     seed = _ompl_seed(rng)
     opts = {"step_mm": float(step_mm), "tol_mm": float(tol_mm), "points_per_segment": points_per_segment,
             **{k: own[k] for k in ("rewire_tolerance", "map_step_mm", "match_tolerance") if k in own}}
+    configs: _StateChecks
     if spec.tree:
         configs = _TreeConfigurations(robot, scene, q_start, opts)
     else:
-        configs = _StateMap(robot, scene, q_start, opts)
-        configs.deadline = t_call + time_budget_s
-    lo, hi = workspace_bounds(robot, [configs.start_key, goal], margin_mm)
+        configs = state_map = _StateMap(robot, scene, q_start, opts)
+        state_map.deadline = t_call + time_budget_s
+    lo, hi = workspace_bounds(robot, np.array([configs.start_key, goal]), margin_mm)
     settings = {"planner": spec.ompl_class, "method": planner, "ompl_seed": seed,
                 "validator": "tree" if spec.tree else "state map", "time_budget_s": float(time_budget_s),
                 "goal_threshold_mm": float(goal_threshold_mm), "margin_mm": float(margin_mm),
@@ -402,7 +403,8 @@ def solve_ompl(robot: Robot, scene: Scene, planner: str, *, rng=None, time_budge
                       _iteration_counter(spec), spec.resumable, spec.threaded, spec.planner_data)
 
 
-def plan_ompl(robot: Robot, scene: Scene, planner: str, rng=None, progress=None, **options) -> Plan:
+def plan_ompl(robot: Robot, scene: Scene, planner: str, rng: int | np.random.Generator | None = None,
+              progress: Callable[[float, str], None] | None = None, **options: Any) -> Plan:
     """Plan with one of :data:`PLANNERS` (options of :func:`solve_ompl`) and return the checked :class:`Plan`.
 
     The plan's method is the planner's name; its verdict (``info["valid"]``,
@@ -418,7 +420,8 @@ def plan_ompl(robot: Robot, scene: Scene, planner: str, rng=None, progress=None,
 
 
 def _method(planner: str) -> Callable[..., Plan]:
-    def method(robot: Robot, scene: Scene, rng=None, progress=None, **options) -> Plan:
+    def method(robot: Robot, scene: Scene, rng: int | np.random.Generator | None = None,
+               progress: Callable[[float, str], None] | None = None, **options: Any) -> Plan:
         return plan_ompl(robot, scene, planner, rng=rng, progress=progress, **options)
 
     method.__name__ = method.__qualname__ = f"plan_{planner}"

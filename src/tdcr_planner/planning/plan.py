@@ -40,6 +40,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .._toml import check_header
 from ..errors import ConfigError
@@ -141,8 +142,9 @@ class PlanMetrics(Mapping[str, Any]):
         return len(self._keys())
 
 
-def plan_metrics(robot: Robot, scene: Scene, configurations, *, fitness: float, time_s: float,
-                 evaluations: int, goal=None, certificate: Certificate | None = None) -> PlanMetrics:
+def plan_metrics(robot: Robot, scene: Scene, configurations: ArrayLike, *, fitness: float, time_s: float,
+                 evaluations: int, goal: ArrayLike | None = None,
+                 certificate: Certificate | None = None) -> PlanMetrics:
     """The metrics every plan carries, computed the same way for every method.
 
     ``collision_free`` and ``min_clearance_mm`` are those of ``certificate``
@@ -152,12 +154,12 @@ def plan_metrics(robot: Robot, scene: Scene, configurations, *, fitness: float, 
     q = np.asarray(configurations, dtype=float)
     tip = robot.tip_position(q)
     cert = certify(robot, scene, q) if certificate is None else certificate
-    goal = scene.goal if goal is None else np.asarray(goal, float)
+    goal_tip = scene.goal if goal is None else np.asarray(goal, float)
     length = pm.path_length(tip)
     return PlanMetrics(
         fitness=float(fitness), tip_path_length_mm=length, curvature_std=pm.curvature_std(tip),
         min_clearance_mm=float(cert.min_clearance_mm), collision_free=bool(cert.collision_free),
-        goal_error_mm=float(np.linalg.norm(tip[-1] - goal)) if goal is not None else float("nan"),
+        goal_error_mm=float(np.linalg.norm(tip[-1] - goal_tip)) if goal_tip is not None else float("nan"),
         time_s=float(time_s), evaluations=int(evaluations), kappa=pm.kappa(length, time_s))
 
 
@@ -195,8 +197,9 @@ class Plan:
     certificate: dict[str, Any] | None = None
 
     @classmethod
-    def build(cls, method: str, seed, robot: Robot, scene: Scene, key_frames, configurations, *,
-              fitness: float, time_s: float, evaluations: int, history=(), info=None,
+    def build(cls, method: str, seed: int | None, robot: Robot, scene: Scene, key_frames: ArrayLike,
+              configurations: ArrayLike, *, fitness: float, time_s: float, evaluations: int,
+              history: ArrayLike = (), info: Mapping[str, Any] | None = None,
               certificate: Certificate | None = None) -> Plan:
         """A plan with its metrics computed by :func:`plan_metrics` (certified unless given)."""
         q = np.asarray(configurations, dtype=float)
@@ -208,7 +211,7 @@ class Plan:
                    configurations=q, history=np.asarray(history, float), metrics=metrics,
                    info=dict(info or {}), certificate=cert.to_dict())
 
-    def certify(self, scene: Scene | None = None, **options) -> Certificate:
+    def certify(self, scene: Scene | None = None, **options: Any) -> Certificate:
         """Certify this plan's continuous motion against ``scene`` (default: its own), anew.
 
         Options of :func:`~tdcr_planner.planning.certify.certify`. What ``run``

@@ -44,7 +44,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -58,6 +58,10 @@ from .cost import CostWeights, PlanningProblem
 from .de import EvolutionResult, solve_de
 from .plan import GOAL_TOLERANCE_MM, Plan
 from .trajectory import DEFAULT_SAMPLES, Trajectory
+
+if TYPE_CHECKING:
+    from ..robot import Robot
+    from ..scene import Scene
 
 __all__ = ["METHODS", "PRESETS", "get_method", "plan", "plan_evolutionary", "plan_code", "plan_de", "TABLE1",
            "GOAL_TOLERANCE_MM"]
@@ -88,7 +92,8 @@ def get_method(name: str) -> Callable[..., Plan]:
     return METHODS[name]
 
 
-def plan(robot, scene, method: str = "code", *, rng=None, progress=None, **options) -> Plan:
+def plan(robot: Robot, scene: Scene, method: str = "code", *, rng: int | np.random.Generator | None = None,
+         progress: Callable[[float, str], None] | None = None, **options: Any) -> Plan:
     """Plan a motion of ``robot`` through ``scene`` from its start to its goal.
 
     Parameters
@@ -137,7 +142,7 @@ class _Candidate:
         return self.certificate.collision_free and self.goal_error <= GOAL_TOLERANCE_MM
 
     @property
-    def rank(self) -> tuple:
+    def rank(self) -> tuple[Any, ...]:
         """Sort key: certified plans first (by cost); then within the limits, on the goal, and clearest."""
         if self.ok:
             return (0, self.fitness)
@@ -172,7 +177,7 @@ def _certified(problem: PlanningProblem, x: np.ndarray, repair: bool) -> tuple[T
     return trajectory, cert, record
 
 
-def _warm_starts(problem: PlanningProblem, count: int) -> np.ndarray:
+def _warm_starts(problem: PlanningProblem, count: int) -> tuple[np.ndarray, int]:
     """Decision vectors of straight bending-vector motions from the start to goal configurations.
 
     Every goal configuration of the problem's goal table is a candidate: its
@@ -196,7 +201,8 @@ def _warm_starts(problem: PlanningProblem, count: int) -> np.ndarray:
     return x[np.argsort(cost)[:count]], len(x)
 
 
-def _search(problem: PlanningProblem, method: str, settings: dict[str, Any], rng, x0, callback):
+def _search(problem: PlanningProblem, method: str, settings: dict[str, Any], rng: np.random.Generator,
+            x0: np.ndarray | None, callback: Callable[[EvolutionResult], bool]) -> EvolutionResult:
     """One CoDE/DE run on ``problem``; ``callback(result) -> bool`` after every generation stops it."""
     common = {"mutation": settings["mutation"], "recombination": settings["recombination"],
               "maxiter": settings["maxiter"], "periodic": problem.periodic, "rng": rng,
@@ -224,12 +230,17 @@ def _candidate(problem: PlanningProblem, res: EvolutionResult, repair: bool) -> 
         cand = _Candidate(problem, x, trajectory, cert, fitness, selected, res, record)
         if out is None or cand.rank < out.rank:
             out = cand
+    assert out is not None  # the pool holds at least the best vector
     out.repair["certify_s"] = spent  # every certification this search's choice took
     return out
 
 
-def plan_evolutionary(robot, scene, method: str = "code", *, preset: str = "default", rng=None, progress=None,
-                      time_budget_s: float | None = None, callback=None, **options) -> Plan:
+def plan_evolutionary(robot: Robot, scene: Scene, method: str = "code", *, preset: str = "default",
+                      rng: int | np.random.Generator | None = None,
+                      progress: Callable[[float, str], None] | None = None,
+                      time_budget_s: float | None = None,
+                      callback: Callable[[EvolutionResult], bool | None] | None = None,
+                      **options: Any) -> Plan:
     """Plan with CoDE (``method="code"``) or DE (``"de"``) on the eq. (20) cost.
 
     Parameters
@@ -298,6 +309,7 @@ def plan_evolutionary(robot, scene, method: str = "code", *, preset: str = "defa
     seed = rng if isinstance(rng, int) and not isinstance(rng, bool) else None
     rng = np.random.default_rng(rng)
     q0, q_goal = endpoint_configurations(robot, scene)
+    assert scene.goal is not None  # endpoint_configurations raised ConfigError otherwise
     schedule = [int(settings["key_frames"]), *(int(n) for n in settings["restart_key_frames"])]
     attempts: list[dict[str, Any]] = []
     best: _Candidate | None = None
@@ -311,7 +323,7 @@ def plan_evolutionary(robot, scene, method: str = "code", *, preset: str = "defa
         done = len(attempts)
         stopped: list[bool] = []
 
-        def report(res: EvolutionResult, done=done, stopped=stopped) -> bool:
+        def report(res: EvolutionResult, done: int = done, stopped: list[bool] = stopped) -> bool:
             if progress is not None:
                 frac = res.nit / max(settings["maxiter"], 1)
                 if deadline is not None:
@@ -364,7 +376,8 @@ def _converged(history: np.ndarray, patience: int | None, rel_tol: float = 1e-3)
     return bool(np.isfinite(old) and old - new <= rel_tol * abs(old))
 
 
-def _settings_record(preset: str, settings: dict[str, Any], time_budget_s, key_frames: int) -> dict[str, Any]:
+def _settings_record(preset: str, settings: dict[str, Any], time_budget_s: float | None,
+                     key_frames: int) -> dict[str, Any]:
     """Every setting a plan was made with, as plan files record it (``info.settings``)."""
     w = settings["weights"]
     out = {k: v for k, v in settings.items() if k not in ("weights", "time_budget_s")}
@@ -375,12 +388,16 @@ def _settings_record(preset: str, settings: dict[str, Any], time_budget_s, key_f
     return out
 
 
-def plan_code(robot, scene, rng=None, progress=None, **options) -> Plan:
+def plan_code(robot: Robot, scene: Scene, rng: int | np.random.Generator | None = None,
+              progress: Callable[[float, str], None] | None = None,
+              **options: Any) -> Plan:
     """CoDE planning (the paper's method); options of :func:`plan_evolutionary`."""
     return plan_evolutionary(robot, scene, "code", rng=rng, progress=progress, **options)
 
 
-def plan_de(robot, scene, rng=None, progress=None, **options) -> Plan:
+def plan_de(robot: Robot, scene: Scene, rng: int | np.random.Generator | None = None,
+            progress: Callable[[float, str], None] | None = None,
+            **options: Any) -> Plan:
     """Standard DE planning (the paper's baseline); options of :func:`plan_evolutionary`."""
     return plan_evolutionary(robot, scene, "de", rng=rng, progress=progress, **options)
 

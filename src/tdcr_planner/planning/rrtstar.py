@@ -55,6 +55,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 from ompl import base as ob
 from ompl import geometric as og
 from ompl import util as ou
@@ -133,8 +134,8 @@ def _densify(waypoints: np.ndarray, step_mm: float) -> tuple[np.ndarray, np.ndar
     return np.concatenate(out), np.array(index)
 
 
-def track_tip_path(robot: Robot, q0, waypoints, *, step_mm: float = 1.0, tol_mm: float = 0.01,
-                   accept_mm: float | None = None, max_iter: int = 6,
+def track_tip_path(robot: Robot, q0: ArrayLike, waypoints: ArrayLike, *, step_mm: float = 1.0,
+                   tol_mm: float = 0.01, accept_mm: float | None = None, max_iter: int = 6,
                    stop_on_failure: bool = False) -> TipTrack:
     """Jacobian IK continuation of ``q0`` along a tip polyline.
 
@@ -197,7 +198,7 @@ def track_tip_path(robot: Robot, q0, waypoints, *, step_mm: float = 1.0, tol_mm:
     return TipTrack(kin.uv_to_configuration(ws), targets, res, index, ok, message)
 
 
-def workspace_bounds(robot: Robot, points, margin_mm: float) -> tuple[np.ndarray, np.ndarray]:
+def workspace_bounds(robot: Robot, points: ArrayLike, margin_mm: float) -> tuple[np.ndarray, np.ndarray]:
     """Sampling box: the box around ``points`` (n, 3) grown by ``margin_mm``, clipped to the reachable box.
 
     The reachable box is the bounding box of the tips of a grid of
@@ -276,7 +277,33 @@ class RRTStarResult:
     snapshots: list[RRTStarResult] = field(default_factory=list)
 
 
-class _TreeConfigurations:
+class _StateChecks:
+    """What :func:`run_search` needs of the states' configurations and checks (two kinds of them)."""
+
+    scene: Scene
+    body_radius: float
+    start_key: tuple[float, ...]
+    counters: Counter[str]
+    check_s: float
+
+    def configuration(self, key: tuple) -> np.ndarray:
+        raise NotImplementedError
+
+    def tip_free(self, p: np.ndarray) -> bool:
+        """Whether a tip at p keeps the clearance (a necessary condition, cheap)."""
+        if not self.scene.n_obstacles:
+            return True
+        gap = self.scene.geometry.point_gaps(p) - self.body_radius
+        return bool(np.min(gap) >= self.scene.clearance)
+
+    def state_valid(self, state: Any) -> bool:
+        raise NotImplementedError
+
+    def check_motion(self, s1: Any, s2: Any) -> bool:
+        raise NotImplementedError
+
+
+class _TreeConfigurations(_StateChecks):
     """Configurations carried by the tree nodes and the edge checks that fill them."""
 
     def __init__(self, robot: Robot, scene: Scene, q_start: np.ndarray, opts: dict[str, Any]):
@@ -285,7 +312,7 @@ class _TreeConfigurations:
         self.parent: dict[tuple, tuple] = {}
         self.children: Counter = Counter()
         self.newest: tuple | None = None
-        self.counters: Counter = Counter()
+        self.counters: Counter[str] = Counter()
         self.check_s = 0.0
         self.body_radius = 0.5 * robot.outer_diameter
         self.start_key = tuple(float(v) for v in robot.tip_position(q_start))
@@ -295,14 +322,7 @@ class _TreeConfigurations:
         """The configuration node ``key`` carries (every solution waypoint is a tree node)."""
         return self.q[key]
 
-    def tip_free(self, p: np.ndarray) -> bool:
-        """Whether a tip at p keeps the clearance (a necessary condition, cheap)."""
-        if not self.scene.n_obstacles:
-            return True
-        gap = self.scene.geometry.point_gaps(p) - self.body_radius
-        return bool(np.min(gap) >= self.scene.clearance)
-
-    def state_valid(self, state) -> bool:
+    def state_valid(self, state: Any) -> bool:
         self.counters["state_checks"] += 1
         return self.tip_free(np.array([state[0], state[1], state[2]]))
 
@@ -314,7 +334,7 @@ class _TreeConfigurations:
         self.children[k1] += 1
         self.q[k2] = q2
 
-    def check_motion(self, s1, s2) -> bool:
+    def check_motion(self, s1: Any, s2: Any) -> bool:
         t0 = time.perf_counter()
         try:
             return self._check_motion((s1[0], s1[1], s1[2]), (s2[0], s2[1], s2[2]))
@@ -355,7 +375,7 @@ class _TreeConfigurations:
         return True
 
 
-def _ompl_seed(rng) -> int:
+def _ompl_seed(rng: int | np.random.Generator | None) -> int:
     """A positive 31-bit seed for OMPL from None, an int or a Generator (OMPL rejects 0)."""
     return int(np.random.default_rng(rng).integers(1, 2**31 - 1))
 
@@ -371,7 +391,8 @@ def check_common_options(time_budget_s: float, lengths: dict[str, float], max_it
         raise InputError(f"max_iterations must be >= 1, got {max_iterations}")
 
 
-def solve_rrtstar(robot: Robot, scene: Scene, *, rng=None, time_budget_s: float = DEFAULTS["time_budget_s"],
+def solve_rrtstar(robot: Robot, scene: Scene, *, rng: int | np.random.Generator | None = None,
+                  time_budget_s: float = DEFAULTS["time_budget_s"],
                   range_mm: float | None = None, goal_bias: float = DEFAULTS["goal_bias"],
                   goal_threshold_mm: float = DEFAULTS["goal_threshold_mm"],
                   step_mm: float | None = None, tol_mm: float = DEFAULTS["tol_mm"],
@@ -443,7 +464,7 @@ def solve_rrtstar(robot: Robot, scene: Scene, *, rng=None, time_budget_s: float 
     opts = {"step_mm": step_mm, "tol_mm": tol_mm, "rewire_tolerance": rewire_tolerance,
             "points_per_segment": points_per_segment}
     tree = _TreeConfigurations(robot, scene, q_start, opts)
-    lo, hi = workspace_bounds(robot, [tree.start_key, goal], margin_mm)
+    lo, hi = workspace_bounds(robot, np.array([tree.start_key, goal]), margin_mm)
     settings = {"planner": "RRTstar", "ompl_seed": seed, "time_budget_s": float(time_budget_s),
                 "range_mm": float(range_mm), "goal_bias": float(goal_bias),
                 "goal_threshold_mm": float(goal_threshold_mm), "margin_mm": float(margin_mm),
@@ -461,7 +482,7 @@ def set_log_level(verbose: bool) -> None:
     ou.setLogLevel(ou.LogLevel.LOG_INFO if verbose else ou.LogLevel.LOG_NONE)
 
 
-def _make_rrtstar(si, settings: dict[str, Any]):
+def _make_rrtstar(si: Any, settings: dict[str, Any]) -> Any:
     planner = og.RRTstar(si)
     planner.setRange(settings["range_mm"])
     planner.setGoalBias(settings["goal_bias"])
@@ -469,11 +490,14 @@ def _make_rrtstar(si, settings: dict[str, Any]):
     return planner
 
 
-def _num_iterations(planner) -> int | None:
+def _num_iterations(planner: Any) -> int | None:
     return int(planner.numIterations())
 
 
-def run_search(configs, goal, lo, hi, seed, settings, checkpoints, progress, t0: float, make_planner,
+def run_search(configs: _StateChecks, goal: np.ndarray, lo: np.ndarray, hi: np.ndarray, seed: int,
+               settings: dict[str, Any], checkpoints: Sequence[float],
+               progress: Callable[[float, str], None] | None,
+               t0: float, make_planner: Callable[[Any, dict[str, Any]], Any],
                iterations: Callable[[Any], int | None] = _num_iterations,
                resumable: bool = True, timed_termination: bool = False,
                count_nodes: bool = True) -> RRTStarResult:
@@ -669,7 +693,8 @@ def _track_edges(robot: Robot, configurations: np.ndarray, x: np.ndarray,
     return joined, arrived
 
 
-def plan_from_result(robot: Robot, scene: Scene, result: RRTStarResult, seed=None, *, method: str = "rrtstar",
+def plan_from_result(robot: Robot, scene: Scene, result: RRTStarResult, seed: int | None = None, *,
+                     method: str = "rrtstar",
                      dense_step_mm: float = 1.0, tol_mm: float = 1e-4,
                      restart_at_waypoints: bool = False) -> Plan:
     """The plan of an OMPL result (RRT* or another planner's), its configurations recomputed along the path.
@@ -752,7 +777,8 @@ def plan_from_result(robot: Robot, scene: Scene, result: RRTStarResult, seed=Non
     return plan
 
 
-def plan_rrtstar(robot: Robot, scene: Scene, rng=None, progress=None, **options) -> Plan:
+def plan_rrtstar(robot: Robot, scene: Scene, rng: int | np.random.Generator | None = None,
+                 progress: Callable[[float, str], None] | None = None, **options: Any) -> Plan:
     """Plan with W-Space RRT* (options of :func:`solve_rrtstar`) and return the checked :class:`Plan`.
 
     The ``"rrtstar"`` method of :func:`tdcr_planner.planning.planner.plan`.
