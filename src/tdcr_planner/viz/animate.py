@@ -45,7 +45,7 @@ def write_gif(data: ViewData, path: str | Path, max_frames: int = 120, fps: int 
         for line, sh in zip(lines, data.shapes, strict=True):
             p = sh.points[i]
             line.set_data_3d(p[:, 0], p[:, 1], p[:, 2])
-        if stem is not None:
+        if stem is not None and data.base is not None:  # a stem is drawn only with a base
             b = data.base[i]
             stem.set_data_3d(b[:, 0], b[:, 1], b[:, 2])
         title.set_text(f"{data.title[:70]}\nt = {data.times[i]:.2f}")

@@ -4,11 +4,15 @@ from __future__ import annotations
 
 import io
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import matplotlib
 
 matplotlib.use("Agg")  # files only: the CLI runs on machines with no display
 import matplotlib.pyplot as plt  # noqa: E402
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 __all__ = ["plt", "save_figure", "check_figure_path"]
 
@@ -39,7 +43,7 @@ def check_figure_path(path: str | Path) -> Path:
     return path
 
 
-def save_figure(fig, path: str | Path, dpi: int = 110, tight: bool = True) -> Path:
+def save_figure(fig: Figure, path: str | Path, dpi: int = 110, tight: bool = True) -> Path:
     """Save ``fig`` to ``path`` atomically and close it.
 
     The format is the file's suffix (PNG without one); the bytes go through

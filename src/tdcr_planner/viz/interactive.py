@@ -7,8 +7,13 @@ the motion is a frame; the slider and the play button move through them.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    import plotly.graph_objects as go
 
 __all__ = ["Shape", "ViewData", "figure", "write_html", "frame_indices"]
 
@@ -54,7 +59,7 @@ def frame_indices(n: int, max_frames: int) -> np.ndarray:
     return np.unique(np.linspace(0, n - 1, min(n, max_frames)).round().astype(int))
 
 
-def figure(data: ViewData, max_frames: int = 200):
+def figure(data: ViewData, max_frames: int = 200) -> go.Figure:
     """The plotly figure of ``data`` with at most ``max_frames`` animation frames."""
     import plotly.graph_objects as go
 
@@ -115,7 +120,7 @@ def figure(data: ViewData, max_frames: int = 200):
     return fig
 
 
-def write_html(data: ViewData, path, max_frames: int = 200) -> None:
+def write_html(data: ViewData, path: str | Path, max_frames: int = 200) -> None:
     """Write the self-contained page (plotly.js embedded) atomically."""
     from ..io import atomic_write_text
 

@@ -4,16 +4,22 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .figures import save_figure
 from .robot3d import draw_obstacles, draw_robot, new_axes, obstacle_extent, plt, set_equal_aspect
 
+if TYPE_CHECKING:
+    from mpl_toolkits.mplot3d import Axes3D
+
+    from ..planning.plan import Plan
+
 __all__ = ["draw_plan", "plot_plan", "plot_convergence"]
 
 
-def draw_plan(ax, plan, poses: int = 6) -> None:
+def draw_plan(ax: Axes3D, plan: Plan, poses: int = 6) -> None:
     """Draw obstacles, ``poses`` configurations evenly along the plan, and its tip and mid paths."""
     robot, scene, q = plan.robot, plan.scene, plan.configurations
     if scene.n_obstacles:
@@ -37,7 +43,7 @@ def draw_plan(ax, plan, poses: int = 6) -> None:
     set_equal_aspect(ax, np.concatenate([np.asarray(p, float).reshape(-1, 3) for p in pts]))
 
 
-def plot_plan(plan, path: str | Path, poses: int = 6, title: str | None = None) -> Path:
+def plot_plan(plan: Plan, path: str | Path, poses: int = 6, title: str | None = None) -> Path:
     """Write the 3D figure of a plan (PNG or any matplotlib format) and return its path."""
     fig, ax = new_axes((8, 7))
     try:
@@ -63,12 +69,12 @@ def plot_convergence(histories: Mapping[str, Sequence[Sequence[float]]], path: s
     try:
         for k, (name, runs) in enumerate(histories.items()):
             color = f"C{k}"
-            runs = [np.asarray(r, float) for r in runs]
-            for r in runs:
+            arrays = [np.asarray(r, float) for r in runs]
+            for r in arrays:
                 ax.plot(np.arange(len(r)), r, color=color, lw=0.7, alpha=0.4)
-            n = min(len(r) for r in runs)
-            ax.plot(np.arange(n), np.mean([r[:n] for r in runs], axis=0), color=color, lw=2,
-                    label=f"{name} (mean of {len(runs)})")
+            n = min(len(r) for r in arrays)
+            ax.plot(np.arange(n), np.mean([r[:n] for r in arrays], axis=0), color=color, lw=2,
+                    label=f"{name} (mean of {len(arrays)})")
         ax.set_xlabel("generation")
         ax.set_ylabel("best fitness g")
         ax.set_title(title)

@@ -3,17 +3,26 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .. import kinematics as kin
 from .figures import plt
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+    from mpl_toolkits.mplot3d import Axes3D
+
+    from ..obstacles import Obstacle
+    from ..robot import Robot
 
 __all__ = ["new_axes", "draw_robot", "draw_frames", "set_equal_aspect", "draw_obstacles", "obstacle_extent",
            "plt"]
 
 
-def new_axes(figsize=(7, 7)):
+def new_axes(figsize: tuple[float, float] = (7, 7)) -> tuple[Figure, Axes3D]:
     """A figure with one 3D axes, mm labels."""
     fig = plt.figure(figsize=figsize)
     ax = fig.add_subplot(projection="3d")
@@ -23,7 +32,8 @@ def new_axes(figsize=(7, 7)):
     return fig, ax
 
 
-def draw_robot(ax, robot, q, color="C0", label=None, alpha=1.0, points_per_segment=25):
+def draw_robot(ax: Axes3D, robot: Robot, q: ArrayLike, color: str | tuple[float, ...] = "C0",
+               label: str | None = None, alpha: float = 1.0, points_per_segment: int = 25) -> None:
     """Draw the stem, both segments, link and tip of configuration q (5,)."""
     q = np.asarray(q, dtype=float)
     s = np.linspace(0.0, robot.total_length, 4 * points_per_segment)
@@ -35,7 +45,7 @@ def draw_robot(ax, robot, q, color="C0", label=None, alpha=1.0, points_per_segme
     ax.scatter(*ends.T, color=color, s=12, alpha=alpha)
 
 
-def draw_frames(ax, robot, q, scale=15.0):
+def draw_frames(ax: Axes3D, robot: Robot, q: ArrayLike, scale: float = 15.0) -> None:
     """Draw the base, segment-1 end and tip frames of q (5,) as RGB axes."""
     q = np.asarray(q, dtype=float)
     w = kin.configuration_to_uv(q)
@@ -50,7 +60,8 @@ def draw_frames(ax, robot, q, scale=15.0):
             ax.quiver(*origin, *(scale * R[:, k]), color=c, lw=1)
 
 
-def draw_obstacles(ax, obstacles: Sequence, color="0.5", alpha=0.35) -> None:
+def draw_obstacles(ax: Axes3D, obstacles: Sequence[Obstacle], color: str = "0.5",
+                   alpha: float = 0.35) -> None:
     """Draw obstacles of any shape as their surface triangles."""
     for ob in obstacles:
         mesh = ob.surface()
@@ -59,12 +70,12 @@ def draw_obstacles(ax, obstacles: Sequence, color="0.5", alpha=0.35) -> None:
                         linewidth=0)
 
 
-def obstacle_extent(obstacles: Sequence) -> np.ndarray:
+def obstacle_extent(obstacles: Sequence[Obstacle]) -> np.ndarray:
     """The corners of every obstacle's bounding box, shape (2 K, 3), mm (to frame a view)."""
     return np.concatenate([ob.bounds for ob in obstacles]) if len(obstacles) else np.zeros((0, 3))
 
 
-def set_equal_aspect(ax, points: np.ndarray) -> None:
+def set_equal_aspect(ax: Axes3D, points: ArrayLike) -> None:
     """Equal mm per unit on all axes around ``points`` (n, 3)."""
     points = np.asarray(points).reshape(-1, 3)
     lo, hi = points.min(axis=0), points.max(axis=0)

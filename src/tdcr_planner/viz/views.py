@@ -3,16 +3,20 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..errors import ConfigError
 from .interactive import Shape, ViewData
 
+if TYPE_CHECKING:
+    from ..planning.plan import Plan
+
 __all__ = ["view_data", "plan_view", "run_view"]
 
 
-def plan_view(plan) -> ViewData:
+def plan_view(plan: Plan) -> ViewData:
     """Planned body at every dense step, tip and mid paths, obstacles."""
     robot, q = plan.robot, plan.configurations
     body = robot.backbone(q, 16)
