@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
 
 from ..cli import CliError
 
 
-def register(sub) -> None:
+def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("animate", help="animated GIF of a run log (or a plan)")
     p.add_argument("input", type=Path, help="run.csv or plan.json")
     p.add_argument("--out", type=Path, required=True, help="GIF file to write")
@@ -16,7 +17,7 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     from ..viz.animate import write_gif
     from ..viz.views import view_data
 

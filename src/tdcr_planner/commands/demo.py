@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
 
 import numpy as np
@@ -10,14 +11,14 @@ from ..cli import CliError, add_robot_option, load_robot
 from ..io import write_json
 
 
-def register(sub) -> None:
+def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="solve the paper's test points, plan case3 with CoDE, draw both")
     p.add_argument("--out", type=Path, default=Path("demo-out"), help="output folder")
     add_robot_option(p)
     p.set_defaults(func=run)
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     from ..robot import PAPER_GOAL, PAPER_START
     from ..viz.figures import save_figure
     from ..viz.robot3d import draw_frames, draw_robot, new_axes, set_equal_aspect

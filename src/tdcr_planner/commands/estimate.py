@@ -8,6 +8,7 @@ is still written, and the exit code is then 1.
 
 from __future__ import annotations
 
+import argparse
 import sys
 from pathlib import Path
 
@@ -15,7 +16,7 @@ from ..cli import CliError, add_robot_option, load_robot
 from ..io import atomic_write_text
 
 
-def register(sub) -> None:
+def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("estimate", help="estimate the backbone shape over a recorded run (CSV)")
     add_robot_option(p)
     p.add_argument("--log", type=Path, required=True, metavar="FILE.csv",
@@ -27,7 +28,7 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     from ..estimation.csvlog import estimate_rows, read_experiment_log, shapes_header
 
     if args.points < 1:
@@ -40,7 +41,7 @@ def run(args) -> int:
     for out in estimate_rows(robot, rows, args.points):
         line, t, status, *numbers = out
         # t as read, to full precision: 6 significant digits turned clock times (1.7e9 s) into one value
-        lines.append(",".join([str(line), repr(float(t)), status] + [f"{v:.6f}" for v in numbers]))
+        lines.append(",".join([str(line), repr(float(t)), str(status)] + [f"{v:.6f}" for v in numbers]))
     atomic_write_text(args.out, "\n".join(lines) + "\n")
     skipped = sum(p.skipped for p in problems)
     print(f"estimate: {len(rows)} rows estimated, {skipped} skipped, "

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 
 from ..cli import add_robot_option, load_robot, parse_vector
 from ..io import to_jsonable
 
 
-def register(sub) -> None:
+def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("fk", help="forward kinematics of a configuration (JSON out)")
     p.add_argument("--q", required=True, metavar="θ1,φ1,θ2,φ2,z_T",
                    help="configuration: rad, rad, rad, rad, mm")
@@ -18,7 +19,7 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     robot = load_robot(args.robot)
     q = parse_vector(args.q, 5, "--q")
     out = {

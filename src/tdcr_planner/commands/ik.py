@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 
@@ -13,7 +14,7 @@ EXIT_UNREACHABLE = 3
 DEFAULT_TOL_MM = 0.1
 
 
-def register(sub) -> None:
+def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("ik", help="inverse kinematics of a tip (and mid) position (JSON out)")
     p.add_argument("--tip", required=True, metavar="x,y,z", help="tip position, mm")
     p.add_argument("--mid", metavar="x,y,z", help="mid position, mm (the paper's two-point IK)")
@@ -27,7 +28,7 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     robot = load_robot(args.robot)
     tip = parse_vector(args.tip, 3, "--tip")
     mid = None if args.mid is None else parse_vector(args.mid, 3, "--mid")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 from pathlib import Path
@@ -16,7 +17,7 @@ from ..planning.trajectory import DEFAULT_SAMPLES
 EXIT_NOT_COLLISION_FREE = 3
 
 
-def register(sub) -> None:
+def register(sub: argparse._SubParsersAction) -> None:
     from ..planning.planner import METHODS
 
     p = sub.add_parser("plan", help="plan a collision-free motion (CoDE, DE, ...) and write plan.json")
@@ -102,7 +103,7 @@ def _evolution_options(args) -> dict:
     return options
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     from ..planning.planner import METHODS, plan
     from ..scene import load_scene
     from .reproduce import progress_printer
@@ -124,7 +125,12 @@ def run(args) -> int:
     start = None if args.start is None else parse_vector(args.start, 3, "--start")
     goal = None if args.goal is None else parse_vector(args.goal, 3, "--goal")
     scene = scene.with_endpoints(start, goal)
-    seed = args.seed if args.seed is not None else int(np.random.SeedSequence().entropy % 2**32)
+    if args.seed is not None:
+        seed = args.seed
+    else:
+        entropy = np.random.SeedSequence().entropy
+        assert isinstance(entropy, int)  # drawn from the OS: an int when none is given
+        seed = entropy % 2**32
     result = plan(robot, scene, args.method, rng=seed, progress=progress_printer(f"plan {args.method}"),
                   **options)
     result.save(args.out)

@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 from ..cli import CliError
 from ..io import to_jsonable
 
 
-def register(sub) -> None:
+def register(sub: argparse._SubParsersAction) -> None:
     from ..experiments import TABLES
 
     p = sub.add_parser("reproduce", help="reproduce a table of the paper (Markdown, JSON, figures)")
@@ -21,7 +23,7 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def progress_printer(prefix: str):
+def progress_printer(prefix: str) -> Callable[[float, str], None]:
     """A progress callback drawing a one-line bar on a terminal (silent otherwise)."""
     tty = sys.stderr.isatty()
 
@@ -37,7 +39,7 @@ def progress_printer(prefix: str):
     return progress
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     from ..experiments import TABLES, get_table
 
     if args.runs is not None and args.runs < 1:

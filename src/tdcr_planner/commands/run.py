@@ -19,6 +19,7 @@ still written).
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 from pathlib import Path
@@ -33,7 +34,7 @@ EXIT_NOT_CERTIFIED = 3
 MAX_RATE_HZ = 1000.0
 
 
-def register(sub) -> None:
+def register(sub: argparse._SubParsersAction) -> None:
     from ..control import CONTROLLERS
 
     p = sub.add_parser("run", help="run a plan in closed loop on the simulated robot and log each cycle",
@@ -68,7 +69,7 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     from ..control import CONTROLLERS
     from ..errors import NotCertifiedError
     from ..link.base import LinkError

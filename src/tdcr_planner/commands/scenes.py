@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 from pathlib import Path
@@ -12,7 +13,7 @@ from ..cli import CliError, add_robot_option, load_robot
 EXIT_NOT_GENERATED = 3
 
 
-def register(sub) -> None:
+def register(sub: argparse._SubParsersAction) -> None:
     from ..scene_gen import FAMILIES
 
     p = sub.add_parser("scenes", help="generate random scenes feasible by construction (TOML files)")
@@ -35,7 +36,7 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     from ..scene_gen import FAMILIES, generate_scenes, write_scene_toml
 
     if args.family not in FAMILIES:

@@ -2,18 +2,23 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import signal
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..cli import CliError, add_robot_option, load_robot
 from ..endpoints import resolved_start
 
+if TYPE_CHECKING:
+    from ..robot import Robot
 
-def register(sub) -> None:
+
+def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("sim-server", help="serve the simulated robot over UDP (stands in for hardware)")
     add_robot_option(p)
     p.add_argument("--scene", default=None, metavar="S",
@@ -37,7 +42,7 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def start_actuation(robot, scene_name: str | Path | None) -> np.ndarray:
+def start_actuation(robot: Robot, scene_name: str | Path | None) -> np.ndarray:
     """The robot's initial actuation (5,) mm: the scene's start, or straight at z_min.
 
     The start is resolved by the scene as the planner resolves it, so a run of a
@@ -51,7 +56,7 @@ def start_actuation(robot, scene_name: str | Path | None) -> np.ndarray:
     return robot.to_actuation(q0)
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     from ..link.server import SimServer
     from ..link.udp import DEFAULT_PORT
     from ..sim.plant import FrictionPlant

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
 
 from ..cli import CliError
 
 
-def register(sub) -> None:
+def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("view", help="interactive 3D page (HTML, works offline) of a plan or a run")
     p.add_argument("input", type=Path, help="plan.json or run.csv")
     p.add_argument("--out", type=Path, required=True, help="HTML file to write")
@@ -15,7 +16,7 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     from ..pipeline import view
 
     if args.max_frames < 2:

@@ -11,6 +11,7 @@ import platform
 import re
 import time
 import traceback
+from collections.abc import Callable
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -74,7 +75,8 @@ def render_report(out_dir: Path, results: dict, quick: bool, runs: int | None) -
     return "\n".join(lines) + "\n"
 
 
-def reproduce_all(out_dir: Path, runs: int | None, quick: bool, progress) -> dict:
+def reproduce_all(out_dir: Path, runs: int | None, quick: bool,
+                  progress: Callable[[float, str], None]) -> dict:
     """Run every registered table into ``out_dir/<table>`` and write REPORT.md and summary.json."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -15,6 +15,7 @@ fitness per generation of every run.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -41,7 +42,7 @@ def _stats(values) -> dict:
             "rms": float(np.sqrt(np.mean(v**2)))}
 
 
-def run(out_dir: Path, runs: int | None, quick: bool, progress) -> dict:
+def run(out_dir: Path, runs: int | None, quick: bool, progress: Callable[[float, str], None]) -> dict:
     """Reproduce Table 2 into out_dir (table2.md, table2.json, fig7.png)."""
     from ..planning.planner import plan
     from ..viz.plan_plots import plot_convergence

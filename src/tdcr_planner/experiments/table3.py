@@ -25,6 +25,7 @@ averaged in.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -63,7 +64,7 @@ _METRICS = (("length", "tip_path_length_mm"), ("gamma", "curvature_std"), ("time
 def _run_code(robot: Robot, scene, seed: int, quick: bool, preset: str) -> Plan:
     from ..planning.planner import plan
 
-    options = {"maxiter": QUICK_CODE_ITERATIONS} if quick else {}
+    options: dict[str, Any] = {"maxiter": QUICK_CODE_ITERATIONS} if quick else {}
     return plan(robot, scene, method="code", rng=seed, preset=preset, **options)
 
 
@@ -188,14 +189,19 @@ def _verdict(targets: dict) -> str:
     return f"{head} ({'; '.join(parts)})."
 
 
-def run(out_dir: Path, runs: int | None = None, quick: bool = False, progress=None) -> dict:
+def _quiet(fraction: float, text: str = "") -> None:
+    """The progress report of a caller that wants none."""
+
+
+def run(out_dir: Path, runs: int | None = None, quick: bool = False,
+        progress: Callable[[float, str], None] | None = None) -> dict:
     """Run the comparison and write ``table3.md``, ``table3.json``, plans and Figure 8 panels."""
     from ..viz.plan_plots import plot_plan
 
     out_dir = Path(out_dir)
     runs = runs or (QUICK_RUNS if quick else RUNS)
     budget = QUICK_RRT_BUDGET_S if quick else RRT_BUDGET_S
-    progress = progress or (lambda fraction, text="": None)
+    progress = progress or _quiet
     robot = Robot.default()
     plans: dict[str, dict[str, list[Plan]]] = {c: {m: [] for m in METHODS} for c in CASES}
     t_start = time.perf_counter()

@@ -20,7 +20,9 @@ RMSE/length in percent of the manipulator length.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -46,7 +48,8 @@ def _random_configuration(robot, rng) -> np.ndarray:
     return np.array([th[0], ph[0], th[1], ph[1], rng.uniform(robot.z_min, robot.z_max)])
 
 
-def measure(robot: Robot, n_configurations: int, seed: int, progress=None, **estimator) -> dict:
+def measure(robot: Robot, n_configurations: int, seed: int,
+            progress: Callable[[float, str], None] | None = None, **estimator: Any) -> dict:
     """Run the protocol once; arrays of point errors and the shapes at each hold's end.
 
     ``estimator`` keywords go to :class:`ShapeEstimator` (default: the paper's Q, R).
@@ -105,7 +108,7 @@ def measure(robot: Robot, n_configurations: int, seed: int, progress=None, **est
         friction.append(link.plant.friction_state)
         if progress is not None:
             progress((i + 1) / n_configurations, f"configuration {i + 1}/{n_configurations}")
-    result = {k: np.array(v) for k, v in out.items()}
+    result: dict[str, Any] = {k: np.array(v) for k, v in out.items()}
     result.update(configurations=np.array(configs), friction_state=np.array(friction),
                   ukf_step_ms=1e3 * ukf_time / cycles, cycles=cycles)
     return result
@@ -119,7 +122,7 @@ def _metrics(errors: np.ndarray, length: float) -> dict:
             "MAE_percent": 100 * float(errors.mean()) / length}
 
 
-def run(out_dir: Path, runs: int | None, quick: bool, progress) -> dict:
+def run(out_dir: Path, runs: int | None, quick: bool, progress: Callable[[float, str], None]) -> dict:
     """Reproduce Table 4 into out_dir (table4.md, table4.json, fig9.png, fig10.png).
 
     ``runs`` is the number of independent seeds (robot scatter, noise and

@@ -28,7 +28,9 @@ from __future__ import annotations
 
 import time
 import warnings
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -58,7 +60,7 @@ def _plans(robot, scene, seed: int, quick: bool, methods=("code", "rrtstar")) ->
 
     out = {}
     if "code" in methods:
-        quick_options = {"maxiter": 60} if quick else {}
+        quick_options: dict[str, Any] = {"maxiter": 60} if quick else {}
         out["code"] = plan(robot, scene, "code", rng=seed, preset="paper", **quick_options)
     if "rrtstar" in methods:
         out["rrtstar"] = plan(robot, scene, "rrtstar", rng=seed, time_budget_s=3.0 if quick else 10.0)
@@ -82,7 +84,7 @@ def _run_one(plan: Plan, controller: str, seed: int, log_path: Path) -> dict:
     return s
 
 
-def run(out_dir: Path, runs: int | None, quick: bool, progress) -> dict:
+def run(out_dir: Path, runs: int | None, quick: bool, progress: Callable[[float, str], None]) -> dict:
     """Reproduce Table 5 into out_dir; ``runs`` seeds (default 1), pooled per method."""
     t0 = time.perf_counter()
     out_dir = Path(out_dir)
@@ -212,8 +214,8 @@ def _markdown(s: dict) -> str:
         cells = []
         for m in ("code_open_loop", "hybrid", "nsp"):
             r = row[m]
-            zones = len(r["intruded_obstacles"])
-            cells.append(f"{r['result']} ({zones} zones, min {r['min_true_clearance_mm']:.1f})")
+            entered = len(r["intruded_obstacles"])
+            cells.append(f"{r['result']} ({entered} zones, min {r['min_true_clearance_mm']:.1f})")
         plan_gap = row["hybrid"]["plan_min_clearance_mm"]
         lines.append(f"| {name} | {plan_gap:.2f} | " + " | ".join(cells) + " |")
     lines += ["", s["verdict"], "",
