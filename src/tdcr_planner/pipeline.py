@@ -182,12 +182,13 @@ def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller =
     ref_cert = certify(plan.robot, scene, plan.robot.to_configuration(reference.actuation))
     if plan_cert.collision_free:
         _check(ref_cert, "the plan timed at the control period", scene, force)
-    if make_controller is not None:
+    if isinstance(refiner, str):
+        assert make_controller is not None  # looked up above
         controller = make_controller(plan.robot, scene, period, **dict(refiner_options or {}))
     else:
         if refiner_options:
             raise InputError("refiner_options apply to a named refiner, not to a controller instance")
-        controller = refiner  # type: ignore[assignment]  # not a str, so the Controller given
+        controller = refiner
     if link is None or isinstance(link, str):
         link = open_link("sim" if link is None else link, plan, seed=seed, period=period)
     result = run_closed_loop(plan, link, controller, estimator, log_path=log, reference=reference,
