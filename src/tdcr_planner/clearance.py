@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .obstacles import Obstacle, Sphere
 from .sdf_grid import DEFAULT_RESOLUTION_MM, SDFGrid
@@ -65,7 +66,9 @@ class Clearance:
         return np.argmin(self.per_obstacle, axis=-1)
 
 
-def segment_distances(points, centers, n_obstacles: int):
+def segment_distances(
+    points: np.ndarray, centers: np.ndarray, n_obstacles: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Squared distance of every obstacle centre to every polyline segment, and its parameter t.
 
     Every term of ``|c - a - t ab|^2`` is a dot product with c, so one matrix
@@ -77,7 +80,8 @@ def segment_distances(points, centers, n_obstacles: int):
     ab = b - a
     lead = a.shape[:-1]
 
-    def dot_centers(v):  # v . c for every obstacle centre c, (..., n-1, K), as one 2-D product
+    # v . c for every obstacle centre c, (..., n-1, K), as one 2-D product
+    def dot_centers(v: np.ndarray) -> np.ndarray:
         return (v.reshape(-1, 3) @ centers.T).reshape(lead + (n_obstacles,))
 
     ab2 = np.einsum("...i,...i->...", ab, ab)[..., None]  # (..., n-1, 1)
@@ -89,7 +93,7 @@ def segment_distances(points, centers, n_obstacles: int):
     return a, ab, t, dist2
 
 
-def capsule_gaps(points, centers, radii, body_radius: float) -> np.ndarray:
+def capsule_gaps(points: ArrayLike, centers: ArrayLike, radii: ArrayLike, body_radius: float) -> np.ndarray:
     """Only the gaps of :func:`capsule_clearance`, shape (..., K), mm (no closest points: faster)."""
     points = np.asarray(points, dtype=float)
     centers = np.asarray(centers, dtype=float).reshape(-1, 3)
@@ -98,7 +102,9 @@ def capsule_gaps(points, centers, radii, body_radius: float) -> np.ndarray:
     return np.sqrt(dist2.min(axis=-2)) - body_radius - radii
 
 
-def capsule_clearance(points, arc_lengths, centers, radii, body_radius: float) -> Clearance:
+def capsule_clearance(
+    points: ArrayLike, arc_lengths: ArrayLike, centers: ArrayLike, radii: ArrayLike, body_radius: float
+) -> Clearance:
     """Clearance of capsule chains to spheres, vectorised (the sphere fast path).
 
     Parameters

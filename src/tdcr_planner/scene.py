@@ -247,7 +247,7 @@ class Scene:
     # -------------------------------------------------------------- queries
     def clearance_of_points(self, points: ArrayLike, arc_lengths: ArrayLike, body_radius: float) -> Clearance:
         """Clearance of backbone polylines (..., n, 3) at ``arc_lengths`` (n,)."""
-        return self.geometry.clearance(points, arc_lengths, body_radius)
+        return self.geometry.clearance(np.asarray(points, float), np.asarray(arc_lengths, float), body_radius)
 
     def clearance_of(self, robot: Robot, q: ArrayLike, points_per_segment: int = 12) -> Clearance:
         """Whole-body clearance of configurations q (..., 5) to every obstacle.
