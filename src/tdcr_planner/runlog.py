@@ -242,7 +242,7 @@ class RunLog:
         Replace an existing file (else FileExistsError).
     """
 
-    def __init__(self, path: str | Path, columns, overwrite: bool = True):
+    def __init__(self, path: str | Path, columns: Iterable[str], overwrite: bool = True) -> None:
         self.path = Path(path)
         self.columns = list(columns)
         self.path.parent.mkdir(parents=True, exist_ok=True)

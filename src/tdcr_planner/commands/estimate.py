@@ -10,10 +10,11 @@ its size), with a progress bar on a terminal.
 
 from __future__ import annotations
 
+import argparse
 import sys
 from pathlib import Path
 
-from tqdm import tqdm
+from tqdm import tqdm  # type: ignore[import-untyped]  # no stubs installed
 
 from ..cli import CliError, add_robot_option, load_robot
 from ..io import atomic_writer
@@ -22,7 +23,7 @@ from ..io import atomic_writer
 MAX_POINTS = 1000
 
 
-def register(sub) -> None:
+def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("estimate", help="estimate the backbone shape over a recorded run (CSV)")
     add_robot_option(p)
     p.add_argument("--log", type=Path, required=True, metavar="FILE.csv",
@@ -34,7 +35,7 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     from ..errors import ConfigError
     from ..estimation.csvlog import LogProblem, estimate_rows, iter_experiment_log, shapes_header
 
@@ -72,7 +73,8 @@ def run(args) -> int:
                                                                                         robot), progress),
                                                        args.points):
             # t as read, to full precision: 6 significant digits turned clock times (1.7e9 s) into one value
-            out.write(",".join([str(line), repr(float(t)), status] + [f"{v:.6f}" for v in numbers]) + "\n")
+            cells = [str(line), repr(float(t)), str(status)] + [f"{v:.6f}" for v in numbers]
+            out.write(",".join(cells) + "\n")
         progress.update(progress.total - progress.n)
     print(f"estimate: {counts['rows']} rows estimated, {counts['skipped']} skipped, "
           f"{counts['problems'] - counts['skipped']} used as missing measurements -> {args.out}",

@@ -26,6 +26,7 @@ replace an input file.
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import signal
@@ -45,7 +46,7 @@ MAX_RATE_HZ = 1000.0
 MAX_HOLD_S = 3600.0
 
 
-def register(sub) -> None:
+def register(sub: argparse._SubParsersAction) -> None:
     from ..control import CONTROLLERS
 
     p = sub.add_parser("run", help="run a plan in closed loop on the simulated robot and log each cycle",
@@ -86,7 +87,7 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     from ..control import CONTROLLERS
     from ..errors import NotCertifiedError
     from ..link.base import LinkError

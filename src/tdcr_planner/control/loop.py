@@ -47,6 +47,7 @@ from .reference import Reference
 from .watchdog import RobotChecks, RobotFault
 
 if TYPE_CHECKING:
+    from ..feedback import Feedback, TrueState
     from ..planning.certify import Certificate
     from ..planning.plan import Plan
     from ..robot import Robot
@@ -218,8 +219,9 @@ class RunResult:
             link_counters=self.link_counters)
 
 
-def _true_gaps(scene: Scene, robot: Robot, truth,
-               cycle: int) -> tuple[np.ndarray | None, np.ndarray | None]:
+def _true_gaps(
+    scene: Scene, robot: Robot, truth: TrueState | None, cycle: int
+) -> tuple[np.ndarray | None, np.ndarray | None]:
     """True gaps (K,) and true backbone (m, 3) of a link's ground truth; (None, None) without it.
 
     RobotFault when the true body is not finite: its gaps would compare false with everything,
@@ -301,7 +303,7 @@ def run_closed_loop(plan: Plan, link: RobotLink, controller: Controller,
         return time.monotonic() if link.realtime else cycle * link.period
 
     try:
-        fb = link.open()
+        fb: Feedback | None = link.open()
         # Deadlines count from the first feedback: the hand-shake (hello resent each period on a
         # lossy link) must not make the first cycles late and fire them in a burst.
         t_start = time.monotonic()
@@ -340,7 +342,7 @@ def run_closed_loop(plan: Plan, link: RobotLink, controller: Controller,
             statuses[res.status] += 1
             est_gap = scene.geometry.gaps(points, body_r)
             true_gap, true_body = _true_gaps(scene, robot, link.truth(), k)
-            if true_gap is not None:
+            if true_gap is not None and true_body is not None:  # both or neither
                 true_gap_rows.append(true_gap)
                 last_truth_tip = true_body[-1]
             min_est = min(min_est, float(est_gap.min()) if K else np.inf)
@@ -363,7 +365,7 @@ def run_closed_loop(plan: Plan, link: RobotLink, controller: Controller,
             seq = getattr(link, "sent_seq", None)
             if seq is not None:
                 checks.sent(seq, wire)
-            if callback is not None:
+            if callback is not None and row is not None:  # a row is made whenever there is a callback
                 callback(k, row)
             if link.realtime:
                 now = time.monotonic()
@@ -374,7 +376,7 @@ def run_closed_loop(plan: Plan, link: RobotLink, controller: Controller,
             fb = checks.check(k + 1, link.receive(), robot_clock(k + 1))
         k = n_cycles
         true_gap, true_body = _true_gaps(scene, robot, link.truth(), k)
-        if true_gap is not None:
+        if true_gap is not None and true_body is not None:
             true_gap_rows.append(true_gap)
             last_truth_tip = true_body[-1]
         if fb is not None and fb.tip_position is not None:

@@ -147,7 +147,7 @@ class RobotChecks:
         self._acks = True
 
     # ------------------------------------------------------------------ inputs
-    def start(self, first: Feedback, t_ctrl: float, acks: bool = True) -> Feedback:
+    def start(self, first: Feedback | None, t_ctrl: float, acks: bool = True) -> Feedback:
         """Check the first feedback (the robot's initial state, before any command).
 
         ``acks``: whether the link numbers its commands as the feedback acknowledges them

@@ -95,7 +95,7 @@ def _log_text(raw: IO[bytes]) -> io.TextIOWrapper:
     reported with its line like any other bad value (a non-UTF-8 name of an
     ignored extra column costs nothing).
     """
-    buffered = raw if hasattr(raw, "peek") else io.BufferedReader(raw)  # type: ignore[arg-type]
+    buffered = raw if hasattr(raw, "peek") else io.BufferedReader(raw)  # type: ignore[type-var]
     utf16 = buffered.peek(2)[:2] in (b"\xff\xfe", b"\xfe\xff")
     return io.TextIOWrapper(buffered, encoding="utf-16" if utf16 else "utf-8-sig", errors="replace",
                             newline="")
@@ -118,7 +118,10 @@ def read_experiment_log(path: str | Path,
     problems: list[LogProblem] = []
     with fh:
         for item in iter_experiment_log(fh, str(path), robot):
-            (problems if isinstance(item, LogProblem) else rows).append(item)
+            if isinstance(item, LogProblem):
+                problems.append(item)
+            else:
+                rows.append(item)
     return rows, problems
 
 
@@ -164,7 +167,9 @@ def iter_experiment_log(raw: IO[bytes], name: str = "<log>",
             yield row
 
 
-def _parse_row(cells, index, width, line, robot):
+def _parse_row(
+    cells: list[str], index: list[int], width: int, line: int, robot: Robot | None
+) -> tuple[LogRow | None, LogProblem | None]:
     # Extra cells may be empty (a trailing delimiter); missing ones only beyond the columns read.
     if (len(cells) > width and any(c.strip() for c in cells[width:])) or len(cells) <= max(index):
         return None, LogProblem(line, f"{len(cells)} cells, the header has {width}", True)
@@ -194,10 +199,10 @@ def _parse_row(cells, index, width, line, robot):
     if robot is not None and not reachable(robot, z[:3]):
         return LogRow(line, head[0], encoders, None), LogProblem(
             line, f"tip position {z[:3]} mm is beyond the robot's reach", False)
-    z, why = tip_measurement(z[:3], z[3:])
-    if z is None:
+    pose, why = tip_measurement(z[:3], z[3:])
+    if pose is None:
         return LogRow(line, head[0], encoders, None), LogProblem(line, why, False)
-    return LogRow(line, head[0], encoders, z), None
+    return LogRow(line, head[0], encoders, pose), None
 
 
 def write_experiment_log(path: str | Path, t: ArrayLike, encoders: ArrayLike, tips: ArrayLike) -> Path:
@@ -210,7 +215,8 @@ def write_experiment_log(path: str | Path, t: ArrayLike, encoders: ArrayLike, ti
     from ..io import atomic_write_text
 
     lines = [",".join(LOG_COLUMNS)]
-    for ti, enc, z in zip(t, encoders, tips, strict=True):
+    arrays = (np.asarray(t, dtype=float), np.asarray(encoders, dtype=float), np.asarray(tips, dtype=float))
+    for ti, enc, z in zip(*arrays, strict=True):
         tip_cells = [""] * 6 if not np.all(np.isfinite(z)) else [f"{v:.6f}" for v in z]
         lines.append(",".join([f"{ti:.4f}"] + [f"{v:.6f}" for v in enc] + tip_cells))
     return atomic_write_text(path, "\n".join(lines) + "\n")
@@ -232,7 +238,7 @@ def shapes_header(n_points: int) -> list[str]:
 
 
 def estimate_rows(robot: Robot, rows: Iterable[LogRow], n_points: int = 6,
-                  estimator: ShapeEstimator | None = None) -> Iterator[list]:
+                  estimator: ShapeEstimator | None = None) -> Iterator[list[int | float | str]]:
     """Run the shape UKF over log rows (one predict + update each) and yield output rows.
 
     Each yielded row follows :func:`shapes_header` (numbers as floats).

@@ -49,6 +49,7 @@ import socket
 import threading
 import time
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Literal, cast
 
 import numpy as np
 
@@ -56,6 +57,11 @@ from ..errors import InputError
 from ..rate_limit import limit_step
 from . import protocol as p
 from .base import STATUS_ESTOP, STATUS_LIMIT, STATUS_REJECTED, TrueState
+
+if TYPE_CHECKING:
+    from ..robot import Robot
+    from ..sim.plant import FrictionPlant
+    from ..sim.sensors import Sensors
 
 __all__ = ["SimServer", "ServerState", "DROP_REASONS"]
 
@@ -138,10 +144,11 @@ class SimServer:
         dropped (``hello_rate``).
     """
 
-    def __init__(self, robot, plant, sensors, *, host: str = "127.0.0.1", port: int = 0,
-                 rate: float = 25.0, watchdog_s: float = 0.5, reject_s: float | None = None,
-                 loss: float = 0.0, latency_ms: float = 0.0, jitter_ms: float = 0.0, rng=None,
-                 key: bytes | None = None, hello_rate: float = 50.0):
+    def __init__(self, robot: Robot, plant: FrictionPlant, sensors: Sensors, *, host: str = "127.0.0.1",
+                 port: int = 0, rate: float = 25.0, watchdog_s: float = 0.5, reject_s: float | None = None,
+                 loss: float = 0.0, latency_ms: float = 0.0, jitter_ms: float = 0.0,
+                 rng: int | np.random.Generator | None = None, key: bytes | None = None,
+                 hello_rate: float = 50.0) -> None:
         reject_s = watchdog_s if reject_s is None else reject_s
         for name, value, ok in (("rate", rate, rate > 0), ("watchdog_s", watchdog_s, watchdog_s > 0),
                                 ("reject_s", reject_s, reject_s > 0), ("loss", loss, 0 <= loss < 1),
@@ -223,7 +230,7 @@ class SimServer:
     def __enter__(self) -> SimServer:
         return self.start() if self._thread is None else self
 
-    def __exit__(self, *exc) -> bool:
+    def __exit__(self, *exc: object) -> Literal[False]:
         self.stop()
         return False
 
@@ -391,7 +398,7 @@ class SimServer:
         elif self._peer is None:
             self._count("no_session")
         else:
-            self._session_command(msg, now)
+            self._session_command(cast(p.Command, msg), now)
 
     def _handle_v2(self, msg: p.Message, addr, now: float) -> None:
         """Version 2: every message here has a valid tag; its nonces say which session it is for."""
@@ -418,11 +425,12 @@ class SimServer:
             else:
                 self._count("session")
         elif in_session:
-            self._session_command(msg, now)
-        elif for_pending and p.seq_after(msg.seq, pending.hello_seq):
+            self._session_command(cast(p.Command, msg), now)
+        elif for_pending and p.seq_after(msg.seq, cast(_Pending, pending).hello_seq):
             # the first command for the answered hello: only the key's holder can have made it
-            self._hello(p.Hello(pending.hello_seq), pending.addr, now, pending.nonces, answer=False)
-            self._command(msg, now)
+            offer = cast(_Pending, pending)
+            self._hello(p.Hello(offer.hello_seq), offer.addr, now, offer.nonces, answer=False)
+            self._command(cast(p.Command, msg), now)
         elif for_pending:
             self._count("stale")
         else:
@@ -454,6 +462,7 @@ class SimServer:
         elif self._estop:
             self._count("estop")
         else:
+            assert isinstance(msg, p.Command)  # accept= let only command, hello and bye through
             self._command(msg, now)
 
     def _hello(self, msg: p.Hello, addr, now: float, nonces: bytes = b"", answer: bool = True) -> None:
