@@ -1,0 +1,257 @@
+"""The execution engine of campaigns and ``reproduce``: in-process, or on a ``dask.distributed`` cluster.
+
+:class:`Engine` runs one function over many items and hands the results back
+to the client as they finish (:meth:`Engine.run`) or in order
+(:meth:`Engine.map`). ``Engine()`` (one worker) runs in this process, one item
+after the other; ``Engine(workers=N)`` starts a LocalCluster of N worker
+processes with one thread each; ``Engine(scheduler="tcp://host:8786")``
+uses a running cluster. The function and its items are pickled to the
+workers, so they must be importable there (``tdcr_planner`` installed) and
+carry their data by value.
+
+On a cluster, an item whose worker dies, or that runs longer than
+``timeout_s``, is reported as a failed attempt and run once more; the
+worker of a timed-out item is restarted (a thread cannot be stopped). The
+LocalCluster is set up so that a worker holds only the item it is running
+and a single worker death fails the item at once (Dask's own retries are
+off: the engine's one retry is the one the caller sees). In process there is
+no timeout and no retry: a planner's own time budget is the only limit.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+import uuid
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
+from typing import Any
+
+from ..errors import ConfigError
+
+__all__ = ["Engine", "TaskResult", "TaskFailed"]
+
+_START_TOPIC = "tdcr-planner-task-start"
+
+
+@dataclass
+class TaskResult:
+    """One finished attempt of an item.
+
+    Attributes
+    ----------
+    index : int
+        Position of the item in the input.
+    value : Any
+        The function's return value (None for a failed attempt).
+    failure : str
+        "" on success, "timeout" or "crash" (the worker died) otherwise.
+    message : str
+        What happened, for a failure.
+    attempt : int
+        1 for the first run of the item, 2 for its retry.
+    final : bool
+        False for a failed first attempt that is being retried.
+    """
+
+    index: int
+    value: Any = None
+    failure: str = ""
+    message: str = ""
+    attempt: int = 1
+    final: bool = True
+
+
+class TaskFailed(RuntimeError):
+    """An item failed (worker death or timeout) on its retry too."""
+
+
+def _run_task(func: Callable[[Any], Any], item: Any, token: str) -> Any:
+    """On a worker: announce the start (the client times the item from it), then run it."""
+    from distributed import get_worker
+
+    worker = get_worker()
+    worker.log_event(_START_TOPIC, {"token": token, "worker": worker.address})
+    return func(item)
+
+
+async def _end_worker() -> None:
+    """On a worker's event loop: end its process now (a coroutine, so that the client need not wait)."""
+    os._exit(1)
+
+
+class Engine:
+    """Runs ``func(item)`` for many items, in process or on a Dask cluster.
+
+    Parameters
+    ----------
+    workers : int, optional
+        Worker processes of an embedded LocalCluster (default: this machine's
+        cores). 1 runs in this process.
+    scheduler : str, optional
+        Address of a running Dask scheduler (``tcp://HOST:PORT``); then
+        ``workers`` must not be given.
+    timeout_s : float, optional
+        Longest run of one item on a cluster, s (None: no limit).
+
+    Use it as a context manager: the cluster stops at the end of the block.
+    """
+
+    def __init__(self, workers: int | None = None, scheduler: str | None = None,
+                 timeout_s: float | None = None) -> None:
+        if scheduler is not None and workers is not None:
+            raise ConfigError("give --workers or --scheduler, not both")
+        if workers is not None and workers < 1:
+            raise ConfigError(f"--workers must be >= 1, got {workers}")
+        if timeout_s is not None and not 0 < timeout_s < float("inf"):
+            raise ConfigError(f"the run timeout must be a finite number > 0 s, got {timeout_s}")
+        self.scheduler = scheduler
+        self.workers = workers if workers is not None else (None if scheduler else os.cpu_count() or 1)
+        self.timeout_s = timeout_s
+        self._client: Any = None
+        self._cluster: Any = None
+        self._starts: dict[str, tuple[float, str]] = {}
+
+    @property
+    def in_process(self) -> bool:
+        """Whether items run in this process (one worker, no scheduler)."""
+        return self.scheduler is None and self.workers == 1
+
+    def describe(self) -> str:
+        """One phrase: where the items run."""
+        if self.in_process:
+            return "in process"
+        if self.scheduler is not None:
+            return f"Dask cluster at {self.scheduler}"
+        return f"local Dask cluster of {self.workers} worker processes"
+
+    def __enter__(self) -> Engine:
+        if self.in_process:
+            return self
+        import dask
+        from distributed import Client, LocalCluster
+
+        if self.scheduler is not None:
+            try:
+                self._client = Client(self.scheduler, timeout="10s")
+            except OSError as exc:
+                raise ConfigError(f"--scheduler {self.scheduler}: cannot connect ({exc})") from None
+        else:
+            # allowed-failures 0: one worker death fails the item (the engine retries it once, visibly);
+            # worker-saturation 1.0: a worker holds only its running item, so restarting it for a
+            # timeout touches no other.
+            with dask.config.set({"distributed.scheduler.allowed-failures": 0,
+                                  "distributed.scheduler.worker-saturation": 1.0}):
+                self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
+                                             dashboard_address=None, silence_logs=logging.ERROR)
+            self._client = Client(self._cluster)
+        self._client.subscribe_topic(_START_TOPIC, self._on_start)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._client is not None:
+            self._client.close()
+        if self._cluster is not None:
+            self._cluster.close()
+        self._client = self._cluster = None
+
+    def _on_start(self, event: tuple[float, dict[str, str]]) -> None:
+        # Runs on the client's event-loop thread; the dict update is atomic.
+        msg = event[1]
+        self._starts[msg["token"]] = (time.monotonic(), msg["worker"])
+
+    def run(self, func: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[TaskResult]:
+        """``func(item)`` for every item, yielded as they finish (failed attempts included).
+
+        An exception raised by ``func`` is raised here, as it would be in a
+        loop. ``func`` must be a module-level function (it is pickled by name).
+        """
+        items = list(items)
+        if self.in_process:
+            for i, item in enumerate(items):
+                yield TaskResult(i, func(item))
+            return
+        if self._client is None:
+            raise RuntimeError("use the Engine in a with block")
+        yield from self._run_dask(func, items)
+
+    def _submit(self, func: Callable[[Any], Any], item: Any, index: int, attempt: int) -> Any:
+        token = f"tdcr-{index}-{attempt}-{uuid.uuid4().hex}"
+        return self._client.submit(_run_task, func, item, token, key=token, pure=False)
+
+    def _run_dask(self, func: Callable[[Any], Any], items: list[Any]) -> Iterator[TaskResult]:
+        from distributed import KilledWorker, wait
+
+        pending = {self._submit(func, item, i, 1): (i, 1) for i, item in enumerate(items)}
+        poll = 1.0 if self.timeout_s is None else min(1.0, self.timeout_s / 10)
+        try:
+            while pending:
+                try:
+                    done = wait(list(pending), timeout=poll, return_when="FIRST_COMPLETED").done
+                except TimeoutError:
+                    done = set()
+                failed: list[tuple[int, int, str, str]] = []
+                for fut in done:
+                    if fut.status not in ("finished", "error"):
+                        continue  # "lost": its worker died before the result was fetched; Dask reruns it
+                    index, attempt = pending.pop(fut)
+                    self._starts.pop(fut.key, None)
+                    if fut.status == "finished":
+                        yield TaskResult(index, fut.result(), attempt=attempt)
+                        continue
+                    exc = fut.exception()
+                    if not isinstance(exc, KilledWorker):
+                        raise exc
+                    failed.append((index, attempt, "crash",
+                                   f"the worker running it died ({exc.last_worker.address})"))
+                for fut in self._timed_out(pending):
+                    index, attempt = pending.pop(fut)
+                    self._starts.pop(fut.key, None)
+                    failed.append((index, attempt, "timeout",
+                                   f"stopped after the run timeout of {self.timeout_s:g} s"))
+                for index, attempt, failure, message in failed:
+                    final = attempt >= 2
+                    yield TaskResult(index, None, failure, message, attempt, final)
+                    if not final:
+                        pending[self._submit(func, items[index], index, attempt + 1)] = (index, attempt + 1)
+        finally:
+            for fut in pending:  # an abandoned campaign leaves nothing running
+                fut.cancel()
+
+    def _timed_out(self, pending: dict[Any, tuple[int, int]]) -> list[Any]:
+        """Futures running longer than the timeout: cancelled, and their workers restarted."""
+        if self.timeout_s is None:
+            return []
+        now, out, workers = time.monotonic(), [], set()
+        for fut in pending:
+            started = self._starts.get(fut.key)
+            if started is not None and now - started[0] > self.timeout_s and fut.status == "pending":
+                out.append(fut)
+                workers.add(started[1])
+        for fut in out:
+            fut.cancel()
+        if workers:
+            # Ended at once, from its event loop (the running thread cannot be stopped); its nanny starts
+            # a fresh one. Client.restart_workers would first wait for the running item to finish.
+            self._client.run(_end_worker, workers=sorted(workers), wait=False)
+        return out
+
+    def map(self, func: Callable[[Any], Any], items: Iterable[Any],
+            progress: Callable[[float, str], None] | None = None) -> list[Any]:
+        """``[func(item) for item in items]``, on the engine; ``progress(fraction, text)`` per finished item.
+
+        Raises TaskFailed when an item's retry fails too.
+        """
+        items = list(items)
+        out: list[Any] = [None] * len(items)
+        done = 0
+        for res in self.run(func, items):
+            if res.failure and res.final:
+                raise TaskFailed(f"item {res.index} failed twice: {res.message}")
+            if not res.failure:
+                out[res.index] = res.value
+                done += 1
+                if progress is not None:
+                    progress(done / max(len(items), 1), f"{done}/{len(items)} done")
+        return out

@@ -1,0 +1,94 @@
+"""Per-method statistics of a campaign, with bootstrap 95 % intervals, and their Markdown table.
+
+Success rate over every run; median tip path length and gamma over the
+successful runs (a failed plan's length says nothing about the method's
+paths); median wall time over the runs that returned. Intervals are
+percentile bootstrap intervals (:func:`scipy.stats.bootstrap`, 2000
+resamples, a fixed seed, so the same database gives the same table); a
+statistic of fewer than two values has none.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from scipy.stats import bootstrap
+
+from .worker import PlannerStatus
+
+__all__ = ["summarise", "markdown_summary", "CONFIDENCE"]
+
+CONFIDENCE = 0.95
+_RESAMPLES = 2000
+
+
+def _estimate(values: list[float], statistic: Any) -> dict[str, float | None] | None:
+    """``{"value", "low", "high"}`` of ``statistic`` (np.mean or np.median) of values; None without values."""
+    x = np.asarray([v for v in values if v is not None], float)
+    if x.size == 0:
+        return None
+    value = float(statistic(x))
+    if x.size < 2:
+        return {"value": value, "low": None, "high": None}
+    ci = bootstrap((x,), statistic, confidence_level=CONFIDENCE, n_resamples=_RESAMPLES, method="percentile",
+                   rng=np.random.default_rng(0), vectorized=True).confidence_interval
+    return {"value": value, "low": float(ci.low), "high": float(ci.high)}
+
+
+def summarise(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Statistics per planner configuration, in the order the rows first name them.
+
+    Parameters
+    ----------
+    rows : list of dict
+        Runs as :meth:`ResultsDB.rows <tdcr_planner.campaign.database.ResultsDB.rows>` gives them.
+
+    Returns
+    -------
+    dict
+        planner name -> ``runs``, ``successes``, ``crashes``, ``timeouts``,
+        ``scenes`` and the estimates ``success_rate``, ``median_length_mm``,
+        ``median_gamma_per_mm``, ``median_time_s`` (each ``{"value", "low",
+        "high"}`` or None).
+    """
+    out: dict[str, dict[str, Any]] = {}
+    for name in dict.fromkeys(r["planner"] for r in rows):
+        mine = [r for r in rows if r["planner"] == name]
+        ok = [r for r in mine if r["solved"]]
+        out[name] = {
+            "runs": len(mine), "successes": len(ok), "scenes": len({r["scene"] for r in mine}),
+            "crashes": sum(r["status"] == PlannerStatus.CRASH for r in mine),
+            "timeouts": sum(r["status"] == PlannerStatus.TIMEOUT for r in mine),
+            "success_rate": _estimate([float(bool(r["solved"])) for r in mine], np.mean),
+            "median_length_mm": _estimate([r["solution_length"] for r in ok], np.median),
+            "median_gamma_per_mm": _estimate([r["gamma"] for r in ok], np.median),
+            "median_time_s": _estimate([r["time"] for r in mine], np.median),
+        }
+    return out
+
+
+def _cell(est: dict[str, float | None] | None, fmt: str, scale: float = 1.0) -> str:
+    if est is None:
+        return "–"
+    text = f"{est['value'] * scale:{fmt}}"
+    if est["low"] is not None:
+        text += f" [{est['low'] * scale:{fmt}}, {est['high'] * scale:{fmt}}]"
+    return text
+
+
+def markdown_summary(summary: dict[str, dict[str, Any]], title: str = "Campaign summary") -> str:
+    """The summary as a Markdown table, one row per planner configuration."""
+    lines = [f"# {title}", "",
+             "Success: certified collision-free over the whole continuous motion, goal within 0.5 mm, valid by "
+             "the method's own verdict. Medians of tip path length and gamma (curvature std of the tip path) over "
+             "the successful runs, of wall time over every run that returned. "
+             f"Brackets: bootstrap {CONFIDENCE:.0%} intervals (percentile, {_RESAMPLES} resamples).", "",
+             "| method | scenes | runs | success rate (%) | median tip path (mm) | median gamma (1/mm) "
+             "| median time (s) | crashed | timed out |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for name, s in summary.items():
+        lines.append(f"| `{name}` | {s['scenes']} | {s['runs']} | {_cell(s['success_rate'], '.0f', 100.0)} "
+                     f"| {_cell(s['median_length_mm'], '.1f')} | {_cell(s['median_gamma_per_mm'], '.2e')} "
+                     f"| {_cell(s['median_time_s'], '.2f')} | {s['crashes']} | {s['timeouts']} |")
+    return "\n".join(lines) + "\n"

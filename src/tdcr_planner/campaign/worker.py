@@ -1,0 +1,127 @@
+"""One campaign run, as a worker executes it: rebuild robot and scene from their values, plan, judge.
+
+:func:`execute_run` never raises for a failing run: an exception of the
+planner (an unreachable goal, a bad option) becomes a recorded outcome with
+the OMPL status ``CRASH`` and the error's text, so one bad scene costs one
+row, not the campaign.
+"""
+
+from __future__ import annotations
+
+import socket
+import time
+from dataclasses import dataclass, field
+from enum import IntEnum
+from typing import Any
+
+from ..planning.plan import Plan
+from .spec import RunSpec
+
+__all__ = ["PlannerStatus", "RunOutcome", "execute_run", "succeeded"]
+
+#: Methods that take a per-generation ``callback`` (their progress is recorded).
+_WITH_GENERATIONS = ("code", "de")
+
+
+class PlannerStatus(IntEnum):
+    """OMPL's ``ompl::base::PlannerStatus::StatusType`` (the ``status`` enum of its benchmark database)."""
+
+    UNKNOWN = 0
+    INVALID_START = 1
+    INVALID_GOAL = 2
+    UNRECOGNIZED_GOAL_TYPE = 3
+    TIMEOUT = 4
+    APPROXIMATE_SOLUTION = 5
+    EXACT_SOLUTION = 6
+    CRASH = 7
+    ABORT = 8
+    INFEASIBLE = 9
+
+
+@dataclass
+class RunOutcome:
+    """What a run produced.
+
+    Attributes
+    ----------
+    key : str
+        The run's :attr:`RunSpec.key`.
+    status : PlannerStatus
+        ``EXACT_SOLUTION`` for a success, ``APPROXIMATE_SOLUTION`` for a plan
+        that is not one, ``CRASH`` for an exception or a dead worker,
+        ``TIMEOUT`` for a run stopped by the campaign's run timeout.
+    solved : bool
+        Certified collision-free, within the goal tolerance, and valid by the
+        method's own verdict (:func:`succeeded`).
+    time_s : float
+        Wall time of the ``plan()`` call, s (0 when it never returned).
+    plan : Plan or None
+    error : str
+        The exception (type and message) or why the run was stopped; empty otherwise.
+    host : str
+        Host name of the machine that ran it.
+    progress : list of (float, int, float)
+        CoDE/DE: per generation, (time since the run's start s, generation of
+        the current search, its best cost); empty for the other methods.
+    """
+
+    key: str
+    status: PlannerStatus
+    solved: bool
+    time_s: float
+    plan: Plan | None = None
+    error: str = ""
+    host: str = ""
+    progress: list[tuple[float, int, float]] = field(default_factory=list)
+
+    @property
+    def metrics(self) -> dict[str, Any]:
+        return {} if self.plan is None else self.plan.metrics
+
+
+def succeeded(plan: Plan) -> bool:
+    """A success: certified collision-free, ending within the goal tolerance, valid by the method's verdict."""
+    from ..planning.planner import GOAL_TOLERANCE_MM
+
+    m = plan.metrics
+    return bool(m["collision_free"]) and m["goal_error_mm"] <= GOAL_TOLERANCE_MM and plan.valid
+
+
+def execute_run(spec: RunSpec) -> RunOutcome:
+    """Run ``spec``'s plan and judge it; exceptions of the planner become a ``CRASH`` outcome."""
+    from ..planning.planner import plan
+    from ..robot import Robot
+    from ..scene import Scene
+
+    host = socket.gethostname()
+    progress: list[tuple[float, int, float]] = []
+    options = dict(spec.options)
+    t0 = time.perf_counter()
+    if spec.method.method in _WITH_GENERATIONS:
+        def callback(res: Any) -> bool:  # OMPL's progress properties: time, iterations, best cost
+            progress.append((time.perf_counter() - t0, int(res.nit), float(res.fun)))
+            return False
+
+        options["callback"] = callback
+    try:
+        robot = Robot.from_dict(spec.robot, where="<campaign robot>")
+        scene = Scene.from_dict(spec.scene, where=f"scene {spec.scene.get('name', '?')}",
+                                name=spec.scene.get("name", "scene"))
+        result = plan(robot, scene, spec.method.method, rng=spec.seed, **options)
+    except Exception as exc:  # a failing run is data: recorded, never fatal to the campaign
+        return RunOutcome(spec.key, PlannerStatus.CRASH, False, time.perf_counter() - t0,
+                          error=f"{type(exc).__name__}: {exc}", host=host)
+    wall = time.perf_counter() - t0
+    ok = succeeded(result)
+    status = PlannerStatus.EXACT_SOLUTION if ok else PlannerStatus.APPROXIMATE_SOLUTION
+    return RunOutcome(spec.key, status, ok, wall, result, "" if ok else _why_not(result), host, progress)
+
+
+def _why_not(plan: Plan) -> str:
+    """Why a plan is not a success, in one line."""
+    m = plan.metrics
+    if not plan.valid:
+        return str(plan.invalid_reason)
+    if not m["collision_free"]:
+        return f"not certified collision-free (certified min clearance {m['min_clearance_mm']:.3f} mm)"
+    return f"goal not reached ({m['goal_error_mm']:.2f} mm)"
