@@ -11,7 +11,7 @@ from tdcr_planner.cli import main
 from tdcr_planner.registry import Registry
 
 
-def good_table(out_dir, runs, quick, progress):
+def good_table(out_dir, runs, quick, progress, engine=None):
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "good.md").write_text("# Good table\n\n| ours | paper |\n|---|---|\n| 1 | 2 |\n\n"
                                      "![figure](fig1.png)\n")
@@ -21,7 +21,7 @@ def good_table(out_dir, runs, quick, progress):
     return {"verdict": "The effect holds.", "seeds": [0, 1] if not quick else [0]}
 
 
-def bad_table(out_dir, runs, quick, progress):
+def bad_table(out_dir, runs, quick, progress, engine=None):
     raise RuntimeError("solver exploded")
 
 

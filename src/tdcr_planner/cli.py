@@ -31,8 +31,8 @@ if TYPE_CHECKING:
 __all__ = ["main", "parse_vector", "load_robot", "add_robot_option", "CliError"]
 
 #: Sub-command modules, in the order ``--help`` lists them.
-COMMANDS = ("fk", "ik", "plan", "scenes", "run", "demo", "reproduce", "sim_server", "estimate", "view",
-            "animate")
+COMMANDS = ("fk", "ik", "plan", "scenes", "run", "demo", "reproduce", "benchmark", "sim_server", "estimate",
+            "view", "animate")
 
 EXIT_USAGE = 2
 EXIT_BUG = 1

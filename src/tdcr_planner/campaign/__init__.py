@@ -18,5 +18,6 @@ from .summary import markdown_summary, summarise
 from .worker import PlannerStatus, RunOutcome, execute_run
 
 __all__ = ["run_campaign", "CampaignResult", "DEFAULT_RUN_TIMEOUT_S", "Engine", "TaskFailed", "TaskResult",
-           "ResultsDB", "write_report", "MethodConfig", "RunSpec", "build_runs", "parse_methods", "parse_scenes",
+           "ResultsDB", "write_report", "MethodConfig", "RunSpec", "build_runs", "parse_methods",
+           "parse_scenes",
            "markdown_summary", "summarise", "PlannerStatus", "RunOutcome", "execute_run"]

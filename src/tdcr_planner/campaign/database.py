@@ -188,8 +188,8 @@ class ResultsDB:
     def experiment_id(self, spec: RunSpec, runcount: int) -> int:
         """The experiments row of ``spec``'s scene and robot, created when missing."""
         scene_hash, robot_hash = spec.scene_hash, spec.robot_hash
-        row = self.conn.execute("SELECT id, runcount FROM experiments WHERE scene_hash = ? AND robot_hash = ?",
-                                (scene_hash, robot_hash)).fetchone()
+        row = self.conn.execute("SELECT id, runcount FROM experiments WHERE scene_hash = ? "
+                                "AND robot_hash = ?", (scene_hash, robot_hash)).fetchone()
         with self.conn:
             if row is not None:
                 if runcount > (row[1] or 0):
@@ -199,33 +199,34 @@ class ResultsDB:
             from ..robot import Robot
             from ..scene import Scene
 
-            setup = (f"# scene\n{Scene.from_dict(spec.scene, name=spec.scene.get('name', 'scene')).to_toml()}\n"
-                     f"# robot\n{Robot.from_dict(spec.robot).to_toml()}")
+            scene = Scene.from_dict(spec.scene, name=spec.scene.get("name", "scene"))
+            setup = f"# scene\n{scene.to_toml()}\n# robot\n{Robot.from_dict(spec.robot).to_toml()}"
             cur = self.conn.execute(
-                "INSERT INTO experiments (name, totaltime, timelimit, memorylimit, runcount, version, hostname, "
-                "cpuinfo, date, seed, setup, scene_hash, robot_hash) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?)",
-                (spec.scene.get("name", "scene"), 0.0, spec.time_budget_s, 0.0, runcount,
-                 f"tdcr-planner {__version__}", socket.gethostname(), _cpuinfo(), _now(), str(spec.seed), setup,
-                 scene_hash, robot_hash))
+                "INSERT INTO experiments (name, totaltime, timelimit, memorylimit, runcount, version, "
+                "hostname, cpuinfo, date, seed, setup, scene_hash, robot_hash) "
+                "VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?)",
+                (scene.name, 0.0, spec.time_budget_s, 0.0, runcount, f"tdcr-planner {__version__}",
+                 socket.gethostname(), _cpuinfo(), _now(), str(spec.seed), setup, scene_hash, robot_hash))
             return int(cur.lastrowid)
 
     def planner_id(self, spec: RunSpec) -> int:
-        """The plannerConfigs row of ``spec``'s method configuration (looked up by name and settings, as OMPL)."""
+        """The plannerConfigs row of ``spec``'s method configuration (found by name and settings, as OMPL)."""
         name, settings = spec.method.name, json.dumps(spec.options, sort_keys=True)
         row = self.conn.execute("SELECT id FROM plannerConfigs WHERE name = ? AND settings = ?",
                                 (name, settings)).fetchone()
         if row is not None:
             return int(row[0])
         with self.conn:
-            cur = self.conn.execute("INSERT INTO plannerConfigs (name, settings) VALUES (?, ?)", (name, settings))
+            cur = self.conn.execute("INSERT INTO plannerConfigs (name, settings) VALUES (?, ?)",
+                                    (name, settings))
         return int(cur.lastrowid)
 
     def record_failed_attempt(self, spec: RunSpec, experiment: int, planner: int, attempt: int,
                               status: PlannerStatus, error: str) -> None:
         """A retried attempt (worker death, timeout)."""
         with self.conn:
-            self.conn.execute("INSERT INTO failed_attempts (run_key, experimentid, plannerid, attempt, status, "
-                              "error, date) VALUES (?,?,?,?,?,?,?)",
+            self.conn.execute("INSERT INTO failed_attempts (run_key, experimentid, plannerid, attempt, "
+                              "status, error, date) VALUES (?,?,?,?,?,?,?)",
                               (spec.key, experiment, planner, attempt, int(status), error, _now()))
 
     def record(self, spec: RunSpec, outcome: RunOutcome, experiment: int, planner: int, attempts: int,
@@ -256,7 +257,8 @@ class ResultsDB:
                                     list(values.values()))
             run_id = int(cur.lastrowid)
             self.conn.executemany("INSERT OR IGNORE INTO progress (runid, time, iterations, best_cost) "
-                                  "VALUES (?,?,?,?)", [(run_id, t, n, _finite(c)) for t, n, c in outcome.progress])
+                                  "VALUES (?,?,?,?)",
+                                  [(run_id, t, n, _finite(c)) for t, n, c in outcome.progress])
             self.conn.execute("UPDATE experiments SET totaltime = totaltime + ? WHERE id = ?",
                               (outcome.time_s, experiment))
         return run_id

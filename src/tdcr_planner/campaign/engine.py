@@ -95,7 +95,7 @@ class Engine:
     timeout_s : float, optional
         Longest run of one item on a cluster, s (None: no limit).
 
-    Use it as a context manager: the cluster stops at the end of the block.
+    Use it as a context manager (re-entrant): the cluster stops at the end of the outermost block.
     """
 
     def __init__(self, workers: int | None = None, scheduler: str | None = None,
@@ -112,6 +112,7 @@ class Engine:
         self._client: Any = None
         self._cluster: Any = None
         self._starts: dict[str, tuple[float, str]] = {}
+        self._depth = 0
 
     @property
     def in_process(self) -> bool:
@@ -127,14 +128,19 @@ class Engine:
         return f"local Dask cluster of {self.workers} worker processes"
 
     def __enter__(self) -> Engine:
-        if self.in_process:
-            return self
+        # Re-entrant: a caller may hold the cluster open across several campaigns or tables.
+        if not self.in_process and self._client is None:
+            self._start()
+        self._depth += 1
+        return self
+
+    def _start(self) -> None:
         import dask
         from distributed import Client, LocalCluster
 
         if self.scheduler is not None:
             try:
-                self._client = Client(self.scheduler, timeout="10s")
+                self._client = Client(self.scheduler, timeout="5s")
             except OSError as exc:
                 raise ConfigError(f"--scheduler {self.scheduler}: cannot connect ({exc})") from None
         else:
@@ -144,12 +150,14 @@ class Engine:
             with dask.config.set({"distributed.scheduler.allowed-failures": 0,
                                   "distributed.scheduler.worker-saturation": 1.0}):
                 self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
-                                             dashboard_address=None, silence_logs=logging.ERROR)
+                                             dashboard_address=None, silence_logs=logging.CRITICAL)
             self._client = Client(self._cluster)
         self._client.subscribe_topic(_START_TOPIC, self._on_start)
-        return self
 
     def __exit__(self, *exc: object) -> None:
+        self._depth -= 1
+        if self._depth > 0:
+            return
         if self._client is not None:
             self._client.close()
         if self._cluster is not None:

@@ -36,11 +36,13 @@ def write_report(db: str | Path, out_dir: str | Path) -> dict[str, Any]:
     if not rows:
         raise ConfigError(f"--report {db}: the database holds no run")
     summary = summarise(rows)
-    files = [atomic_write_text(out_dir / "summary.md", markdown_summary(summary, f"Campaign summary: {db.name}")),
+    title = f"Campaign summary: {db.name}"
+    files = [atomic_write_text(out_dir / "summary.md", markdown_summary(summary, title)),
              write_json(out_dir / "summary.json", summary)]
     for stem, (column, label, log) in FIGURES.items():
         values = {name: [r[column] for r in rows if r["planner"] == name and r[column] is not None
                          and (column == "time" or r["solved"])] for name in summary}
-        files.append(plot_boxes(values, out_dir / f"{stem}.png", label, f"{stem} per method ({db.name})", log))
+        files.append(plot_boxes(values, out_dir / f"{stem}.png", label, f"{stem} per method ({db.name})",
+                                log))
     files.append(plot_success(summary, out_dir / "success.png", f"success per method ({db.name})"))
     return {"summary": summary, "files": [str(f) for f in files]}

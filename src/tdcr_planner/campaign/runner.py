@@ -1,4 +1,4 @@
-"""``run_campaign``: every (scene, method, seed) run on the engine, each written to the database as it finishes."""
+"""``run_campaign``: every (scene, method, seed) run on the engine, written to the database as it finishes."""
 
 from __future__ import annotations
 
@@ -62,8 +62,8 @@ def _stopped(spec: RunSpec, res: TaskResult) -> RunOutcome:
 
 
 def run_campaign(robot: Robot, scenes: Sequence[Scene], methods: Sequence[MethodConfig], db: str | Path, *,
-                 runs: int = 1, time_budget_s: float | None = None, seed: int = 0, engine: Engine | None = None,
-                 resume: bool = False, plans_dir: str | Path | None = None,
+                 runs: int = 1, time_budget_s: float | None = None, seed: int = 0,
+                 engine: Engine | None = None, resume: bool = False, plans_dir: str | Path | None = None,
                  on_start: Callable[[int, int], None] | None = None,
                  on_run: Callable[[RunSpec, RunOutcome], None] | None = None) -> CampaignResult:
     """Plan every scene with every method configuration for seeds ``seed .. seed + runs - 1``.

@@ -93,7 +93,8 @@ def _check_options(method: str, options: dict[str, Any], item: str) -> None:
     valid = sorted((set(PRESETS[preset]) | {"preset"}) - {"weights"})
     for key in options:
         if key not in valid:
-            raise ConfigError(f"--methods {item!r}: {method} has no option {key!r} (valid: {', '.join(valid)})")
+            raise ConfigError(f"--methods {item!r}: {method} has no option {key!r} "
+                              f"(valid: {', '.join(valid)})")
 
 
 def parse_methods(text: str) -> list[MethodConfig]:
@@ -113,7 +114,7 @@ def parse_methods(text: str) -> list[MethodConfig]:
             raise ConfigError(f"--methods {text!r}: empty method name")
         name, *pairs = item.split(":")
         if name not in METHODS:
-            raise ConfigError(f"--methods: unknown method {name!r} (valid: {', '.join(sorted(METHODS))})")
+            raise ConfigError(f"--methods: unknown method {name!r} (valid: {', '.join(METHODS.names())})")
         options: dict[str, Any] = {}
         for pair in pairs:
             key, sep, value = pair.partition("=")

@@ -80,9 +80,9 @@ def _cell(est: dict[str, float | None] | None, fmt: str, scale: float = 1.0) -> 
 def markdown_summary(summary: dict[str, dict[str, Any]], title: str = "Campaign summary") -> str:
     """The summary as a Markdown table, one row per planner configuration."""
     lines = [f"# {title}", "",
-             "Success: certified collision-free over the whole continuous motion, goal within 0.5 mm, valid by "
-             "the method's own verdict. Medians of tip path length and gamma (curvature std of the tip path) over "
-             "the successful runs, of wall time over every run that returned. "
+             "Success: certified collision-free over the whole continuous motion, goal within 0.5 mm, "
+             "valid by the method's own verdict. Medians of tip path length and gamma (curvature std of "
+             "the tip path) over the successful runs, of wall time over every run that returned. "
              f"Brackets: bootstrap {CONFIDENCE:.0%} intervals (percentile, {_RESAMPLES} resamples).", "",
              "| method | scenes | runs | success rate (%) | median tip path (mm) | median gamma (1/mm) "
              "| median time (s) | crashed | timed out |",

@@ -80,7 +80,7 @@ class RunOutcome:
 
 
 def succeeded(plan: Plan) -> bool:
-    """A success: certified collision-free, ending within the goal tolerance, valid by the method's verdict."""
+    """A success: certified collision-free, ending within the goal tolerance, valid by its method."""
     from ..planning.planner import GOAL_TOLERANCE_MM
 
     m = plan.metrics

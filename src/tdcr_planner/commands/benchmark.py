@@ -23,13 +23,14 @@ def register(sub) -> None:
                    help="every method's time budget, s (default: each method's own)")
     p.add_argument("--db", type=Path, default=Path("results.db"),
                    help="SQLite results database (default: results.db)")
-    p.add_argument("--resume", action="store_true", help="continue the campaign in --db, skipping finished runs")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the campaign in --db, skipping its finished runs")
     p.add_argument("--plans", type=Path, default=None, metavar="DIR",
                    help="folder of the plan files (default: <db stem>_plans beside the database)")
     where = p.add_mutually_exclusive_group()
     where.add_argument("--workers", type=int, default=None, metavar="N",
-                       help="worker processes of an embedded Dask LocalCluster (default: this machine's cores; "
-                       "1: in this process, one run after another)")
+                       help="worker processes of an embedded Dask LocalCluster (default: this machine's "
+                       "cores; 1: in this process, one run after another)")
     where.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
                        help="use a running Dask cluster")
     p.add_argument("--run-timeout", type=float, default=None, metavar="S",
@@ -44,8 +45,17 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from ..campaign import (DEFAULT_RUN_TIMEOUT_S, Engine, ResultsDB, markdown_summary, parse_methods,
-                            parse_scenes, run_campaign, summarise, write_report)
+    from ..campaign import (
+        DEFAULT_RUN_TIMEOUT_S,
+        Engine,
+        ResultsDB,
+        markdown_summary,
+        parse_methods,
+        parse_scenes,
+        run_campaign,
+        summarise,
+        write_report,
+    )
 
     if args.report is not None:
         if args.out is None:

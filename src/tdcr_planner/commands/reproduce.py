@@ -18,6 +18,12 @@ def register(sub) -> None:
     p.add_argument("--out", type=Path, required=True, help="output folder")
     p.add_argument("--runs", type=int, default=None, help="seeds per method (default: the table's own)")
     p.add_argument("--quick", action="store_true", help="fewer seeds and iterations, for a first look")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, default=None, metavar="N",
+                       help="run the tables' runs on an embedded Dask LocalCluster of N worker processes "
+                       "(default: one after another in this process; the same results either way)")
+    where.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
+                       help="run the tables' runs on a running Dask cluster")
     p.set_defaults(func=run)
 
 
@@ -38,19 +44,23 @@ def progress_printer(prefix: str):
 
 
 def run(args) -> int:
+    from ..campaign.engine import Engine
     from ..experiments import TABLES, get_table
 
     if args.runs is not None and args.runs < 1:
         raise CliError(f"--runs must be >= 1, got {args.runs}")
-    if args.table == "all":
-        from ..experiments.report import reproduce_all
-
-        summary = reproduce_all(args.out, args.runs, args.quick, progress_printer("all"))
-        print(json.dumps(to_jsonable({"table": "all", "out": str(args.out), **summary}), indent=1))
-        # A failed table is in REPORT.md with its error; the exit code says so too.
-        return 4 if summary["failed"] else 0
-    if args.table not in TABLES:
+    if args.table != "all" and args.table not in TABLES:
         raise CliError(f"unknown table {args.table!r} (valid: {', '.join(sorted(TABLES))}, all)")
-    summary = get_table(args.table)(args.out, args.runs, args.quick, progress_printer(args.table))
+    workers = 1 if args.workers is None and args.scheduler is None else args.workers
+    with Engine(workers=workers, scheduler=args.scheduler) as engine:
+        if args.table == "all":
+            from ..experiments.report import reproduce_all
+
+            summary = reproduce_all(args.out, args.runs, args.quick, progress_printer("all"), engine=engine)
+            print(json.dumps(to_jsonable({"table": "all", "out": str(args.out), **summary}), indent=1))
+            # A failed table is in REPORT.md with its error; the exit code says so too.
+            return 4 if summary["failed"] else 0
+        summary = get_table(args.table)(args.out, args.runs, args.quick, progress_printer(args.table),
+                                        engine=engine)
     print(json.dumps(to_jsonable({"table": args.table, "out": str(args.out), **summary}), indent=1))
     return 0

@@ -2,10 +2,12 @@
 
 ``TABLES`` (a :class:`~tdcr_planner.registry.Registry`) maps a name to the
 table's ``run`` function, imported only when the table is run. It has the
-signature ``run(out_dir: Path, runs: int | None, quick: bool, progress) -> dict``:
+signature ``run(out_dir: Path, runs: int | None, quick: bool, progress, engine=None) -> dict``:
 it writes its Markdown, JSON and figures into ``out_dir`` and returns a summary
 with the paper's numbers beside ours and a one-sentence ``"verdict"``.
-``progress(fraction: float, text: str)`` reports progress (may be a no-op).
+``progress(fraction: float, text: str)`` reports progress (may be a no-op);
+``engine`` (a :class:`~tdcr_planner.campaign.engine.Engine`, default in
+process) is where its runs execute (``reproduce --workers``, ``--scheduler``).
 """
 
 from __future__ import annotations

@@ -15,6 +15,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 from .. import experiments
+from ..campaign.engine import Engine
 from ..io import atomic_write_text, write_json
 
 __all__ = ["reproduce_all", "render_report"]
@@ -74,8 +75,12 @@ def render_report(out_dir: Path, results: dict, quick: bool, runs: int | None) -
     return "\n".join(lines) + "\n"
 
 
-def reproduce_all(out_dir: Path, runs: int | None, quick: bool, progress) -> dict:
-    """Run every registered table into ``out_dir/<table>`` and write REPORT.md and summary.json."""
+def reproduce_all(out_dir: Path, runs: int | None, quick: bool, progress,
+                  engine: Engine | None = None) -> dict:
+    """Run every registered table into ``out_dir/<table>`` and write REPORT.md and summary.json.
+
+    Each table runs its runs on ``engine`` (default: in this process).
+    """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     names = sorted(experiments.TABLES)
@@ -86,7 +91,7 @@ def reproduce_all(out_dir: Path, runs: int | None, quick: bool, progress) -> dic
 
         t0 = time.perf_counter()
         try:
-            summary = dict(experiments.get_table(name)(out_dir / name, runs, quick, sub))
+            summary = dict(experiments.get_table(name)(out_dir / name, runs, quick, sub, engine=engine))
         except Exception as exc:  # one table's failure must not lose the others
             summary = {"error": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc()}
         summary["wall_time_s"] = time.perf_counter() - t0

@@ -16,10 +16,13 @@ fitness per generation of every run.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from ..campaign.engine import Engine
 from ..io import atomic_write_text, write_json
+from ..planning.plan import Plan
 from ..robot import Robot
 from ..scene import load_scene
 
@@ -41,33 +44,34 @@ def _stats(values) -> dict:
             "rms": float(np.sqrt(np.mean(v**2)))}
 
 
-def run(out_dir: Path, runs: int | None, quick: bool, progress) -> dict:
-    """Reproduce Table 2 into out_dir (table2.md, table2.json, fig7.png)."""
+def _plan_run(job: tuple[str, int, dict[str, Any]]) -> Plan:
+    """One (method, seed, options) plan of the protocol; a module-level function, so an engine can ship it."""
     from ..planning.planner import plan
+
+    method, seed, options = job
+    return plan(Robot.default(), load_scene(SCENE), method, rng=seed, **options)
+
+
+def run(out_dir: Path, runs: int | None, quick: bool, progress, engine: Engine | None = None) -> dict:
+    """Reproduce Table 2 into out_dir (table2.md, table2.json, fig7.png); the plans run on ``engine``
+    (default: in this process), with the same results wherever they run."""
     from ..viz.plan_plots import plot_convergence
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    robot, scene = Robot.default(), load_scene(SCENE)
     n_runs = runs or (QUICK["runs"] if quick else RUNS)
     options = {"preset": "paper", **({"maxiter": QUICK["maxiter"]} if quick else {})}
     results: dict[str, list] = {"de": [], "code": []}
     settings = {}  # each method's search settings, as its plans record them
-    total = 2 * n_runs
-    for seed in range(n_runs):
-        for method in ("de", "code"):
-            done = len(results["de"]) + len(results["code"])
-
-            def sub(f, text, done=done, method=method, seed=seed):
-                progress((done + f) / total, f"{method} seed {seed}: {text}")
-
-            p = plan(robot, scene, method, rng=seed, progress=sub, **options)
-            settings[method] = p.info["settings"]
-            results[method].append({"seed": seed, "fitness": p.metrics["fitness"],
-                                    "collision_free": p.metrics["collision_free"],
-                                    "tip_path_length_mm": p.metrics["tip_path_length_mm"],
-                                    "time_s": p.metrics["time_s"], "evaluations": p.metrics["evaluations"],
-                                    "history": p.history})
+    jobs = [(method, seed, options) for seed in range(n_runs) for method in ("de", "code")]
+    plans = (engine or Engine(workers=1)).map(_plan_run, jobs, progress)
+    for (method, seed, _), p in zip(jobs, plans, strict=True):
+        settings[method] = p.info["settings"]
+        results[method].append({"seed": seed, "fitness": p.metrics["fitness"],
+                                "collision_free": p.metrics["collision_free"],
+                                "tip_path_length_mm": p.metrics["tip_path_length_mm"],
+                                "time_s": p.metrics["time_s"], "evaluations": p.metrics["evaluations"],
+                                "history": p.history})
     ours = {}
     for method, rows in results.items():
         ours[method] = {**_stats([r["fitness"] for r in rows]),

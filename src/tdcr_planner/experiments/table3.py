@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from ..campaign.engine import Engine
 from ..io import atomic_write_text, write_json
 from ..planning.metrics import DEFAULT_SPACING_MM
 from ..planning.plan import Plan
@@ -188,30 +189,41 @@ def _verdict(targets: dict) -> str:
     return f"{head} ({'; '.join(parts)})."
 
 
-def run(out_dir: Path, runs: int | None = None, quick: bool = False, progress=None) -> dict:
-    """Run the comparison and write ``table3.md``, ``table3.json``, plans and Figure 8 panels."""
+def _case_seed(job: tuple[str, int, bool, float]) -> tuple[Plan, Plan, Plan, Plan]:
+    """The plans of one (case, seed): CoDE paper and default preset, RRT* fixed and at the default's time.
+
+    A module-level function of values, so that an engine can run it on any worker.
+    """
+    case, seed, quick, budget = job
+    robot, scene = Robot.default(), load_scene(case)
+    code = _run_code(robot, scene, seed, quick, "paper")
+    default = _run_code(robot, scene, seed, quick, "default")
+    fixed, same = _run_rrtstar(robot, scene, seed, budget, float(default.metrics["time_s"]))
+    return code, default, fixed, same
+
+
+def run(out_dir: Path, runs: int | None = None, quick: bool = False, progress=None,
+        engine: Engine | None = None) -> dict:
+    """Run the comparison and write ``table3.md``, ``table3.json``, plans and Figure 8 panels.
+
+    The (case, seed) runs go to ``engine`` (default: in this process); the
+    CoDE plans are the same wherever they run, RRT*'s depend on the machine's
+    speed (a wall-clock budget) there as here.
+    """
     from ..viz.plan_plots import plot_plan
 
     out_dir = Path(out_dir)
     runs = runs or (QUICK_RUNS if quick else RUNS)
     budget = QUICK_RRT_BUDGET_S if quick else RRT_BUDGET_S
     progress = progress or (lambda fraction, text="": None)
-    robot = Robot.default()
     plans: dict[str, dict[str, list[Plan]]] = {c: {m: [] for m in METHODS} for c in CASES}
     t_start = time.perf_counter()
-    total = len(CASES) * runs
-    for ci, case in enumerate(CASES):
-        scene = load_scene(case)
-        for seed in range(runs):
-            progress((ci * runs + seed) / total, f"{case} seed {seed} CoDE")
-            code = _run_code(robot, scene, seed, quick, "paper")
-            default = _run_code(robot, scene, seed, quick, "default")
-            progress((ci * runs + seed + 0.5) / total, f"{case} seed {seed} RRT*")
-            fixed, same = _run_rrtstar(robot, scene, seed, budget, float(default.metrics["time_s"]))
-            for method, p in (("code", code), ("code_default", default), ("rrtstar", fixed),
-                              ("rrtstar_same_time", same)):
-                plans[case][method].append(p)
-                p.save(out_dir / "plans" / f"{case}_{method}_seed{seed}.json")
+    jobs = [(case, seed, quick, budget) for case in CASES for seed in range(runs)]
+    for (case, seed, _, _), four in zip(jobs, (engine or Engine(workers=1)).map(_case_seed, jobs, progress),
+                                        strict=True):
+        for method, p in zip(("code", "code_default", "rrtstar", "rrtstar_same_time"), four, strict=True):
+            plans[case][method].append(p)
+            p.save(out_dir / "plans" / f"{case}_{method}_seed{seed}.json")
     progress(1.0, "figures")
     summary = {c: {m: _summarise(plans[c][m]) for m in METHODS} for c in CASES}
     figures = []

@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..campaign.engine import Engine
 from ..estimation.csvlog import observation_arc_lengths
 from ..estimation.ukf import ShapeEstimator
 from ..io import atomic_write_text, write_json
@@ -119,23 +120,25 @@ def _metrics(errors: np.ndarray, length: float) -> dict:
             "MAE_percent": 100 * float(errors.mean()) / length}
 
 
-def run(out_dir: Path, runs: int | None, quick: bool, progress) -> dict:
+def _measure_seed(job: tuple[int, int]) -> dict:
+    """:func:`measure` of (configurations, seed) on the default robot, for an engine to run anywhere."""
+    n, seed = job
+    return measure(Robot.default(), n, seed)
+
+
+def run(out_dir: Path, runs: int | None, quick: bool, progress, engine: Engine | None = None) -> dict:
     """Reproduce Table 4 into out_dir (table4.md, table4.json, fig9.png, fig10.png).
 
     ``runs`` is the number of independent seeds (robot scatter, noise and
-    configurations), pooled; default 1.
+    configurations), pooled; default 1. The seeds run on ``engine`` (default:
+    in this process), with the same estimates wherever they run.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     robot = Robot.default()
     n = QUICK_CONFIGURATIONS if quick else CONFIGURATIONS
     seeds = list(range(runs or 1))
-    parts = []
-    for k, seed in enumerate(seeds):
-        def sub_progress(f, text, k=k):
-            progress((k + f) / len(seeds), text)
-
-        parts.append(measure(robot, n, seed, sub_progress))
+    parts = (engine or Engine(workers=1)).map(_measure_seed, [(n, seed) for seed in seeds], progress)
     data = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]
             if isinstance(parts[0][key], np.ndarray)}
     L = robot.total_length

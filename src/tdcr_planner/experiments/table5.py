@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..campaign.engine import Engine
 from ..io import atomic_write_text, write_json
 from ..pipeline import UncertifiedMotionWarning, simulate
 from ..planning.plan import Plan
@@ -53,9 +54,12 @@ PAPER = {"rrtstar_open_loop": {"collided": True, "intruded": 2},
          "nsp": {"collided": True, "intruded": None}}
 
 
-def _plans(robot, scene, seed: int, quick: bool, methods=("code", "rrtstar")) -> dict:
+def _plans(job: tuple[str, int, bool, tuple[str, ...]]) -> dict:
+    """The plans of one (scene name, seed, quick, methods) job, default robot; an engine runs it anywhere."""
     from ..planning.planner import plan
 
+    name, seed, quick, methods = job
+    robot, scene = Robot.default(), load_scene(name)
     out = {}
     if "code" in methods:
         quick_options = {"maxiter": 60} if quick else {}
@@ -82,12 +86,16 @@ def _run_one(plan: Plan, controller: str, seed: int, log_path: Path) -> dict:
     return s
 
 
-def run(out_dir: Path, runs: int | None, quick: bool, progress) -> dict:
-    """Reproduce Table 5 into out_dir; ``runs`` seeds (default 1), pooled per method."""
+def run(out_dir: Path, runs: int | None, quick: bool, progress, engine: Engine | None = None) -> dict:
+    """Reproduce Table 5 into out_dir; ``runs`` seeds (default 1), pooled per method.
+
+    The plans are made on ``engine`` (default: in this process), the same
+    wherever they are made but RRT*'s (a wall-clock budget); the closed loops
+    run here, where their logs are written.
+    """
     t0 = time.perf_counter()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    robot = Robot.default()
     scene = load_scene("case3")
     seeds = list(range(runs or 1))
     other_scenes = [s for s in BUILTIN_SCENES if s != "case3"]
@@ -99,18 +107,19 @@ def run(out_dir: Path, runs: int | None, quick: bool, progress) -> dict:
         done += 1
         progress(min(done / steps, 0.99), text)
 
+    jobs = [("case3", seed, quick, ("code", "rrtstar")) for seed in seeds]
+    jobs += [(name, seeds[0], quick, ("code",)) for name in other_scenes]
+    made = (engine or Engine(workers=1)).map(_plans, jobs)
     per_run: list[dict] = []
-    for seed in seeds:
-        plans = _plans(robot, scene, seed, quick)
+    for seed, plans in zip(seeds, made[:len(seeds)], strict=True):
         tick(f"seed {seed}: plans")
         for method, (planner, controller) in PIPELINES.items():
             s = _run_one(plans[planner], controller, seed, out_dir / f"case3_seed{seed}_{method}.csv")
             per_run.append({"scene": "case3", "seed": seed, "method": method, **s})
             tick(f"seed {seed}: {method}")
     scenes_rows = [r for r in per_run if r["seed"] == seeds[0] and r["method"] != "rrtstar_open_loop"]
-    for name in other_scenes:
-        sc = load_scene(name)
-        code = _plans(robot, sc, seeds[0], quick, methods=("code",))["code"]
+    for name, plans in zip(other_scenes, made[len(seeds):], strict=True):
+        code = plans["code"]
         tick(f"{name}: plan")
         for method in ("code_open_loop", "hybrid", "nsp"):
             log = out_dir / f"{name}_seed{seeds[0]}_{method}.csv"

@@ -13,7 +13,7 @@ __all__ = ["plot_boxes", "plot_success"]
 
 def plot_boxes(values: Mapping[str, Sequence[float]], path: str | Path, ylabel: str, title: str,
                log: bool = False) -> Path:
-    """One box (median, quartiles, 1.5 IQR whiskers, outliers) per method; a method without values is named empty.
+    """One box (median, quartiles, 1.5 IQR whiskers, outliers) per method; one without values says so.
 
     ``values`` maps a method's name to its values (any unit, ``ylabel`` says
     which); ``log`` puts the axis on a log scale (gamma spans decades).
