@@ -11,10 +11,11 @@ carry their data by value.
 
 On a cluster, an item whose worker dies, or that runs longer than
 ``timeout_s``, is reported as a failed attempt and run once more; the
-worker of a timed-out item is restarted (a thread cannot be stopped). The
-LocalCluster is set up so that a worker holds only the item it is running
-and a single worker death fails the item at once (Dask's own retries are
-off: the engine's one retry is the one the caller sees). In process there is
+worker process of a timed-out item is ended (a thread cannot be stopped)
+and its nanny starts a fresh one. The LocalCluster is set up so that a
+worker holds only the item it is running and a single worker death fails
+the item at once (Dask's own retries are off: the engine's one retry is the
+one the caller sees). In process there is
 no timeout and no retry: a planner's own time budget is the only limit.
 """
 
@@ -145,8 +146,8 @@ class Engine:
                 raise ConfigError(f"--scheduler {self.scheduler}: cannot connect ({exc})") from None
         else:
             # allowed-failures 0: one worker death fails the item (the engine retries it once, visibly);
-            # worker-saturation 1.0: a worker holds only its running item, so restarting it for a
-            # timeout touches no other.
+            # worker-saturation 1.0: a worker holds only its running item, so ending it for a timeout
+            # touches no other.
             with dask.config.set({"distributed.scheduler.allowed-failures": 0,
                                   "distributed.scheduler.worker-saturation": 1.0}):
                 self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
@@ -228,7 +229,7 @@ class Engine:
                 fut.cancel()
 
     def _timed_out(self, pending: dict[Any, tuple[int, int]]) -> list[Any]:
-        """Futures running longer than the timeout: cancelled, and their workers restarted."""
+        """Futures running longer than the timeout: cancelled, and their worker processes ended."""
         if self.timeout_s is None:
             return []
         now, out, workers = time.monotonic(), [], set()

@@ -1,0 +1,99 @@
+"""Campaign benchmark: the same campaign in process and on a LocalCluster, speed-up, overhead, identity.
+
+40 generated scenes (``generated:sparse:40:0``) x 2 method configurations x
+1 seed, first in this process (``--workers 1``: one run after the other),
+then on an embedded Dask LocalCluster of 2 worker processes, each into its
+own results database. The methods are the paper presets of CoDE and DE:
+they have no time budget, so a run's result cannot depend on the machine's
+load, and the two databases must hold identical results per run key (status,
+success, tip path length, gamma, certified clearance, goal error, fitness).
+
+Reported: both wall times (the cluster's includes starting it), the speed-up
+(goal >= 1.7x on 2 cores), the engine's overhead per run (scheduler,
+serialisation, database and plan files: workers x wall minus the summed
+plan() times, over the runs; it includes the cluster's start and the idle
+tail; goal <= 5 % of a 2 s plan), the same for the in-process run, and the
+1-minute load average before and after each part (other processes on the
+machine slow both parts and depress the speed-up).
+
+    python benchmarks/bench_campaign.py [--count 40] [--workers 2]
+        [--methods code:preset=paper,de:preset=paper] [--family sparse]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sqlite3
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")  # one thread per process, as Dask's workers have
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+from tdcr_planner import Robot  # noqa: E402
+from tdcr_planner.campaign import Engine, parse_methods, parse_scenes, run_campaign  # noqa: E402
+
+_COMPARED = "status, solved, solution_length, gamma, certified_clearance, goal_error, fitness, error"
+
+
+def _results(db: Path) -> tuple[dict[str, tuple], list[float]]:
+    """run_key -> the compared columns, and every run's plan() time."""
+    with sqlite3.connect(db) as conn:
+        rows = conn.execute(f"SELECT run_key, time, {_COMPARED} FROM runs").fetchall()
+    return {r[0]: r[2:] for r in rows}, [r[1] for r in rows if r[1] is not None]
+
+
+def _phase(robot, scenes, methods, db: Path, workers: int) -> dict:
+    load = os.getloadavg()[0]
+    t0 = time.perf_counter()
+    run_campaign(robot, scenes, methods, db, engine=Engine(workers=workers))
+    wall = time.perf_counter() - t0
+    results, times = _results(db)
+    overhead = (workers * wall - sum(times)) / len(times)
+    return {"wall_s": wall, "results": results, "median_run_s": float(np.median(times)),
+            "overhead_per_run_s": overhead, "load_1min_before": load, "load_1min_after": os.getloadavg()[0]}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--count", type=int, default=40)
+    ap.add_argument("--family", default="sparse")
+    ap.add_argument("--methods", default="code:preset=paper,de:preset=paper")
+    ap.add_argument("--workers", type=int, default=2)
+    args = ap.parse_args()
+    robot = Robot.default()
+    scenes = parse_scenes([f"generated:{args.family}:{args.count}:0"], robot)
+    methods = parse_methods(args.methods)
+    with tempfile.TemporaryDirectory() as tmp:
+        serial = _phase(robot, scenes, methods, Path(tmp) / "serial.db", 1)
+        parallel = _phase(robot, scenes, methods, Path(tmp) / "parallel.db", args.workers)
+    differing = sorted(k for k in serial["results"] if serial["results"][k] != parallel["results"].get(k))
+    speedup = serial["wall_s"] / parallel["wall_s"]
+    line = {
+        "benchmark": "campaign", "scenes": len(scenes), "family": args.family,
+        "methods": [m.name for m in methods], "runs": len(serial["results"]), "workers": args.workers,
+        "cores": os.cpu_count(), "serial_wall_s": round(serial["wall_s"], 2),
+        "parallel_wall_s": round(parallel["wall_s"], 2), "speedup": round(speedup, 3), "speedup_goal": 1.7,
+        "speedup_met": speedup >= 1.7,
+        "identical_results": not differing and serial["results"].keys() == parallel["results"].keys(),
+        "differing_run_keys": len(differing),
+        "median_run_s": {"serial": round(serial["median_run_s"], 3),
+                         "parallel": round(parallel["median_run_s"], 3)},
+        "overhead_per_run_s": round(parallel["overhead_per_run_s"], 4),
+        "overhead_share_of_2s_plan": round(parallel["overhead_per_run_s"] / 2.0, 4),
+        "overhead_goal_share": 0.05, "overhead_met": parallel["overhead_per_run_s"] / 2.0 <= 0.05,
+        "serial_overhead_per_run_s": round(serial["overhead_per_run_s"], 4),
+        "load_1min": {"serial_before": serial["load_1min_before"], "serial_after": serial["load_1min_after"],
+                      "parallel_before": parallel["load_1min_before"],
+                      "parallel_after": parallel["load_1min_after"]},
+    }
+    print(json.dumps(line))
+
+
+if __name__ == "__main__":
+    main()
