@@ -14,8 +14,18 @@ from pathlib import Path
 import pytest
 
 from tdcr_planner import Robot
-from tdcr_planner.campaign import (Engine, MethodConfig, PlannerStatus, ResultsDB, build_runs, parse_methods,
-                                   parse_scenes, run_campaign, summarise, write_report)
+from tdcr_planner.campaign import (
+    Engine,
+    MethodConfig,
+    PlannerStatus,
+    ResultsDB,
+    build_runs,
+    parse_methods,
+    parse_scenes,
+    run_campaign,
+    summarise,
+    write_report,
+)
 from tdcr_planner.campaign.database import OMPL_RUN_COLUMNS
 from tdcr_planner.cli import main
 from tdcr_planner.errors import ConfigError
@@ -50,7 +60,8 @@ def test_parse_methods_options_and_errors():
     assert [c.name for c in m] == ["code", "de:preset=paper", "code:key_frames=5:maxiter=50:preset=paper"]
     assert m[2].options == {"preset": "paper", "maxiter": 50, "key_frames": 5}
     for text, message in (("nope", "unknown method 'nope'"), ("code:preset", "options are KEY=VALUE"),
-                          ("code:preset=fast", "unknown preset 'fast'"), ("de:speed=3", "de has no option 'speed'"),
+                          ("code:preset=fast", "unknown preset 'fast'"),
+                          ("de:speed=3", "de has no option 'speed'"),
                           ("code,code", "given twice"), ("code,,de", "empty method name")):
         with pytest.raises(ConfigError, match=message):
             parse_methods(text)
@@ -62,8 +73,10 @@ def test_parse_scenes_and_run_keys(tmp_path):
     (tmp_path / "b.toml").write_text(load_scene("case1").to_toml())
     scenes = parse_scenes([str(tmp_path), "case3", "generated:sparse:2:5"], robot)
     assert [s.name for s in scenes] == ["case2", "case1", "case3", "sparse-000", "sparse-001"]  # files sorted
-    for bad, message in (("generated:sparse", "generated:FAMILY:COUNT"), ("generated:round:2", "unknown family"),
-                         ("generated:sparse:0", "COUNT must be >= 1"), (str(tmp_path / "none"), "no such file")):
+    for bad, message in (("generated:sparse", "generated:FAMILY:COUNT"),
+                         ("generated:round:2", "unknown family"),
+                         ("generated:sparse:0", "COUNT must be >= 1"),
+                         (str(tmp_path / "none"), "no such file")):
         with pytest.raises(ConfigError, match=message):
             parse_scenes([bad], robot)
     runs = build_runs(robot, scenes[:2], parse_methods("code,de"), 2, time_budget_s=3.0, seed=7)
@@ -78,8 +91,8 @@ def test_parse_scenes_and_run_keys(tmp_path):
 
 def test_database_has_ompl_schema_and_a_failing_run_is_recorded(tmp_path):
     db = tmp_path / "results.db"
-    result = run_campaign(Robot.default(), [load_scene("case1"), unreachable_scene()], parse_methods(FAST), db,
-                          runs=2, engine=Engine(workers=1))
+    result = run_campaign(Robot.default(), [load_scene("case1"), unreachable_scene()], parse_methods(FAST),
+                          db, runs=2, engine=Engine(workers=1))
     assert (result.total, result.ran, result.failed) == (4, 4, 2)
     conn = sqlite3.connect(db)  # plain sqlite3, as OMPL's tools and Planner Arena open it
     tables = {r[0] for r in conn.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
@@ -101,7 +114,8 @@ def test_database_has_ompl_schema_and_a_failing_run_is_recorded(tmp_path):
                and (tmp_path / r[4]).is_file() for r in good)
     assert all(r[1] == PlannerStatus.CRASH and r[2] == 0 and "UnreachableError" in r[3] and r[4] is None
                for r in bad) and len(bad) == 2
-    progress = conn.execute("SELECT iterations, time, best_cost FROM progress ORDER BY runid, time").fetchall()
+    progress = conn.execute("SELECT iterations, time, best_cost FROM progress "
+                            "ORDER BY runid, time").fetchall()
     assert [p[0] for p in progress] == [1, 2, 3, 4] * 2  # one row per generation of each planned run
     assert all(a[2] >= b[2] and a[1] < b[1] for a, b in zip(progress[:3], progress[1:4], strict=True))
     conn.close()
@@ -111,7 +125,8 @@ def test_database_has_ompl_schema_and_a_failing_run_is_recorded(tmp_path):
     with sqlite3.connect(db) as conn:
         assert conn.execute("SELECT COUNT(*) FROM bestPlannerConfigs").fetchone()[0] == 1
     with pytest.raises(ConfigError, match="pass --resume"):
-        run_campaign(Robot.default(), [load_scene("case1")], parse_methods(FAST), db, engine=Engine(workers=1))
+        run_campaign(Robot.default(), [load_scene("case1")], parse_methods(FAST), db,
+                     engine=Engine(workers=1))
 
 
 def _crash_or_hang(item: int) -> int:
@@ -135,7 +150,8 @@ def test_local_cluster_of_two_matches_serial_and_retries_dead_workers_and_timeou
     assert key_results(tmp_path / "serial.db") == key_results(tmp_path / "dask.db")
     final = {r.index: r for r in got if r.final}
     assert final[0].value == 0 and final[3].value == 30
-    assert (final[1].failure, final[1].attempt, final[2].failure, final[2].attempt) == ("crash", 2, "timeout", 2)
+    assert (final[1].failure, final[1].attempt) == ("crash", 2)
+    assert (final[2].failure, final[2].attempt) == ("timeout", 2)
     assert sorted((r.index, r.failure) for r in got if not r.final) == [(1, "crash"), (2, "timeout")]
 
 
@@ -147,8 +163,10 @@ def test_timed_out_runs_are_recorded_and_retried_once(tmp_path):
                            engine=engine)
     assert (res.ran, res.retried, res.failed) == (1, 1, 1)
     with sqlite3.connect(db) as conn:
-        assert conn.execute("SELECT status, attempts, time FROM runs").fetchone() == (PlannerStatus.TIMEOUT, 2, None)
-        assert conn.execute("SELECT attempt, status FROM failed_attempts").fetchall() == [(1, PlannerStatus.TIMEOUT)]
+        assert conn.execute("SELECT status, attempts, time FROM runs").fetchone() == \
+            (PlannerStatus.TIMEOUT, 2, None)
+        assert conn.execute("SELECT attempt, status FROM failed_attempts").fetchall() == \
+            [(1, PlannerStatus.TIMEOUT)]
 
 
 @pytest.mark.slow
@@ -181,13 +199,14 @@ def test_resume_after_a_killed_campaign_completes_without_duplicates(tmp_path):
         keys = [r[0] for r in conn.execute("SELECT run_key FROM runs")]
         after = dict(conn.execute("SELECT run_key, id FROM runs").fetchall())
     assert len(keys) == len(set(keys)) == 12
-    assert all(after[k] == i for k, i in before.items())  # the runs done before the kill are kept as they were
+    assert all(after[k] == i for k, i in before.items())  # the runs done before the kill are kept as were
 
 
 def test_report_rebuilds_summary_and_figures(tmp_path, capsys):
     db = tmp_path / "rep.db"
     run_campaign(Robot.default(), [load_scene("case1"), unreachable_scene()],
-                 [MethodConfig("code", {"preset": "paper", "maxiter": 4})], db, runs=2, engine=Engine(workers=1))
+                 [MethodConfig("code", {"preset": "paper", "maxiter": 4})], db, runs=2,
+                 engine=Engine(workers=1))
     with ResultsDB(db) as results:
         summary = summarise(results.rows())
     s = summary["code:maxiter=4:preset=paper"]

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import socket
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from enum import IntEnum
 from typing import Any
@@ -17,7 +18,7 @@ from typing import Any
 from ..planning.plan import Plan
 from .spec import RunSpec
 
-__all__ = ["PlannerStatus", "RunOutcome", "execute_run", "succeeded"]
+__all__ = ["PlannerStatus", "RunOutcome", "execute_run"]
 
 #: Methods that take a per-generation ``callback`` (their progress is recorded).
 _WITH_GENERATIONS = ("code", "de")
@@ -51,8 +52,8 @@ class RunOutcome:
         that is not one, ``CRASH`` for an exception or a dead worker,
         ``TIMEOUT`` for a run stopped by the campaign's run timeout.
     solved : bool
-        Certified collision-free, within the goal tolerance, and valid by the
-        method's own verdict (:func:`succeeded`).
+        :attr:`Plan.ok <tdcr_planner.planning.plan.Plan.ok>`: certified
+        collision-free, within the goal tolerance, not rejected by its method.
     time_s : float
         Wall time of the ``plan()`` call, s (0 when it never returned).
     plan : Plan or None
@@ -75,16 +76,9 @@ class RunOutcome:
     progress: list[tuple[float, int, float]] = field(default_factory=list)
 
     @property
-    def metrics(self) -> dict[str, Any]:
+    def metrics(self) -> Mapping[str, Any]:
+        """The plan's metrics (:class:`~tdcr_planner.planning.plan.PlanMetrics`); empty without a plan."""
         return {} if self.plan is None else self.plan.metrics
-
-
-def succeeded(plan: Plan) -> bool:
-    """A success: certified collision-free, ending within the goal tolerance, valid by its method."""
-    from ..planning.planner import GOAL_TOLERANCE_MM
-
-    m = plan.metrics
-    return bool(m["collision_free"]) and m["goal_error_mm"] <= GOAL_TOLERANCE_MM and plan.valid
 
 
 def execute_run(spec: RunSpec) -> RunOutcome:
@@ -112,16 +106,6 @@ def execute_run(spec: RunSpec) -> RunOutcome:
         return RunOutcome(spec.key, PlannerStatus.CRASH, False, time.perf_counter() - t0,
                           error=f"{type(exc).__name__}: {exc}", host=host)
     wall = time.perf_counter() - t0
-    ok = succeeded(result)
-    status = PlannerStatus.EXACT_SOLUTION if ok else PlannerStatus.APPROXIMATE_SOLUTION
-    return RunOutcome(spec.key, status, ok, wall, result, "" if ok else _why_not(result), host, progress)
+    status = PlannerStatus.EXACT_SOLUTION if result.ok else PlannerStatus.APPROXIMATE_SOLUTION
+    return RunOutcome(spec.key, status, result.ok, wall, result, result.failure_reason or "", host, progress)
 
-
-def _why_not(plan: Plan) -> str:
-    """Why a plan is not a success, in one line."""
-    m = plan.metrics
-    if not plan.valid:
-        return str(plan.invalid_reason)
-    if not m["collision_free"]:
-        return f"not certified collision-free (certified min clearance {m['min_clearance_mm']:.3f} mm)"
-    return f"goal not reached ({m['goal_error_mm']:.2f} mm)"
