@@ -28,7 +28,7 @@ from .errors import InputError
 if TYPE_CHECKING:
     from .robot import Robot
 
-__all__ = ["main", "parse_vector", "load_robot", "add_robot_option", "CliError"]
+__all__ = ["main", "parse_vector", "load_robot", "add_robot_option", "add_engine_options", "CliError"]
 
 #: Sub-command modules, in the order ``--help`` lists them.
 COMMANDS = ("fk", "ik", "plan", "scenes", "run", "demo", "reproduce", "benchmark", "sim_server", "estimate",
@@ -76,6 +76,18 @@ def add_robot_option(parser: argparse.ArgumentParser) -> None:
     """The ``--robot FILE`` option every robot-using command has."""
     parser.add_argument("--robot", metavar="FILE", type=Path, default=None,
                         help="robot TOML file (default: the paper-like built-in robot)")
+
+
+def add_engine_options(parser: argparse.ArgumentParser, default: str) -> None:
+    """``--workers N`` or ``--scheduler ADDRESS``: where a command's runs execute (its ``Engine``).
+
+    ``default`` says what happens with neither.
+    """
+    where = parser.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, default=None, metavar="N",
+                       help=f"worker processes of an embedded Dask LocalCluster (default: {default})")
+    where.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
+                       help="use a running Dask cluster")
 
 
 def load_robot(path: Path | None) -> Robot:

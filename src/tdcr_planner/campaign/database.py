@@ -207,7 +207,7 @@ class ResultsDB:
                 "VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?)",
                 (scene.name, 0.0, spec.time_budget_s, 0.0, runcount, f"tdcr-planner {__version__}",
                  socket.gethostname(), _cpuinfo(), _now(), str(spec.seed), setup, scene_hash, robot_hash))
-            return int(cur.lastrowid)
+            return _rowid(cur)
 
     def planner_id(self, spec: RunSpec) -> int:
         """The plannerConfigs row of ``spec``'s method configuration (found by name and settings, as OMPL)."""
@@ -219,7 +219,7 @@ class ResultsDB:
         with self.conn:
             cur = self.conn.execute("INSERT INTO plannerConfigs (name, settings) VALUES (?, ?)",
                                     (name, settings))
-        return int(cur.lastrowid)
+        return _rowid(cur)
 
     def record_failed_attempt(self, spec: RunSpec, experiment: int, planner: int, attempt: int,
                               status: PlannerStatus, error: str) -> None:
@@ -235,16 +235,19 @@ class ResultsDB:
         m = outcome.metrics
         plan = outcome.plan
         has_plan = plan is not None
+        segments = nodes = None
+        if plan is not None:
+            segments, nodes = len(plan.configurations) - 1, plan.info.get("nodes")
         values = {
             "experimentid": experiment, "plannerid": planner, "time": outcome.time_s,
             "status": int(outcome.status), "solved": int(outcome.solved),
             "approximate_solution": int(not outcome.solved) if has_plan else None,
             "solution_difference": m.get("goal_error_mm"), "solution_length": m.get("tip_path_length_mm"),
             "solution_clearance": m.get("min_clearance_mm"),
-            "solution_segments": len(plan.configurations) - 1 if has_plan else None,
+            "solution_segments": segments,
             "correct_solution": int(m["collision_free"]) if has_plan else None,
             "correct_solution_strict": int(m["collision_free"]) if has_plan else None,
-            "graph_states": plan.info.get("nodes") if has_plan else None,
+            "graph_states": nodes,
             "certified_clearance": m.get("min_clearance_mm"), "gamma": m.get("curvature_std"),
             "goal_error": m.get("goal_error_mm"), "plan_path": plan_path, "fitness": m.get("fitness"),
             "seed": spec.seed, "run_key": spec.key, "attempts": attempts, "error": outcome.error,
@@ -255,13 +258,20 @@ class ResultsDB:
         with self.conn:
             cur = self.conn.execute(f"INSERT INTO runs ({cols}) VALUES ({', '.join('?' * len(values))})",
                                     list(values.values()))
-            run_id = int(cur.lastrowid)
+            run_id = _rowid(cur)
             self.conn.executemany("INSERT OR IGNORE INTO progress (runid, time, iterations, best_cost) "
                                   "VALUES (?,?,?,?)",
                                   [(run_id, t, n, _finite(c)) for t, n, c in outcome.progress])
             self.conn.execute("UPDATE experiments SET totaltime = totaltime + ? WHERE id = ?",
                               (outcome.time_s, experiment))
         return run_id
+
+
+def _rowid(cur: sqlite3.Cursor) -> int:
+    """The id of the row the cursor just inserted."""
+    if cur.lastrowid is None:  # pragma: no cover - sqlite3 sets it after every INSERT
+        raise RuntimeError("sqlite3 gave no row id for an INSERT")
+    return int(cur.lastrowid)
 
 
 def _finite(value: Any) -> Any:

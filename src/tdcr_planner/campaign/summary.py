@@ -23,7 +23,7 @@ CONFIDENCE = 0.95
 _RESAMPLES = 2000
 
 
-def _estimate(values: list[float], statistic: Any) -> dict[str, float | None] | None:
+def _estimate(values: list[float], statistic: Any) -> dict[str, Any] | None:
     """``{"value", "low", "high"}`` of ``statistic`` (np.mean or np.median) of values; None without values."""
     x = np.asarray([v for v in values if v is not None], float)
     if x.size == 0:
@@ -68,7 +68,7 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
     return out
 
 
-def _cell(est: dict[str, float | None] | None, fmt: str, scale: float = 1.0) -> str:
+def _cell(est: dict[str, Any] | None, fmt: str, scale: float = 1.0) -> str:
     if est is None:
         return "–"
     text = f"{est['value'] * scale:{fmt}}"

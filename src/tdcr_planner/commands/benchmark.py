@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from ..cli import CliError, add_robot_option, load_robot
+from ..cli import CliError, add_engine_options, add_robot_option, load_robot
 
 
 def register(sub) -> None:
@@ -27,12 +27,7 @@ def register(sub) -> None:
                    help="continue the campaign in --db, skipping its finished runs")
     p.add_argument("--plans", type=Path, default=None, metavar="DIR",
                    help="folder of the plan files (default: <db stem>_plans beside the database)")
-    where = p.add_mutually_exclusive_group()
-    where.add_argument("--workers", type=int, default=None, metavar="N",
-                       help="worker processes of an embedded Dask LocalCluster (default: this machine's "
-                       "cores; 1: in this process, one run after another)")
-    where.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
-                       help="use a running Dask cluster")
+    add_engine_options(p, "this machine's cores; 1: in this process, one run after another")
     p.add_argument("--run-timeout", type=float, default=None, metavar="S",
                    help="stop a run on a cluster after S s, record it and retry it once (default 300)")
     p.add_argument("--report", type=Path, default=None, metavar="DB",

@@ -6,7 +6,7 @@ import json
 import sys
 from pathlib import Path
 
-from ..cli import CliError
+from ..cli import CliError, add_engine_options
 from ..io import to_jsonable
 
 
@@ -18,12 +18,7 @@ def register(sub) -> None:
     p.add_argument("--out", type=Path, required=True, help="output folder")
     p.add_argument("--runs", type=int, default=None, help="seeds per method (default: the table's own)")
     p.add_argument("--quick", action="store_true", help="fewer seeds and iterations, for a first look")
-    where = p.add_mutually_exclusive_group()
-    where.add_argument("--workers", type=int, default=None, metavar="N",
-                       help="run the tables' runs on an embedded Dask LocalCluster of N worker processes "
-                       "(default: one after another in this process; the same results either way)")
-    where.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
-                       help="run the tables' runs on a running Dask cluster")
+    add_engine_options(p, "the tables' runs one after another in this process; the same results either way")
     p.set_defaults(func=run)
 
 

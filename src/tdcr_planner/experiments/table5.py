@@ -107,7 +107,8 @@ def run(out_dir: Path, runs: int | None, quick: bool, progress, engine: Engine |
         done += 1
         progress(min(done / steps, 0.99), text)
 
-    jobs = [("case3", seed, quick, ("code", "rrtstar")) for seed in seeds]
+    jobs: list[tuple[str, int, bool, tuple[str, ...]]] = [("case3", seed, quick, ("code", "rrtstar"))
+                                                         for seed in seeds]
     jobs += [(name, seeds[0], quick, ("code",)) for name in other_scenes]
     made = (engine or Engine(workers=1)).map(_plans, jobs)
     per_run: list[dict] = []
