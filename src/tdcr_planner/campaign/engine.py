@@ -147,9 +147,11 @@ class Engine:
         else:
             # allowed-failures 0: one worker death fails the item (the engine retries it once, visibly);
             # worker-saturation 1.0: a worker holds only its running item, so ending it for a timeout
-            # touches no other.
+            # touches no other. The workers' statistical profiler (a stack sample every 10 ms, for the
+            # dashboard we do not start) is off: it takes the GIL from the planner.
             with dask.config.set({"distributed.scheduler.allowed-failures": 0,
-                                  "distributed.scheduler.worker-saturation": 1.0}):
+                                  "distributed.scheduler.worker-saturation": 1.0,
+                                  "distributed.worker.profile.enabled": False}):
                 self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
                                              dashboard_address=None, silence_logs=logging.CRITICAL)
             self._client = Client(self._cluster)
