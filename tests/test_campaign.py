@@ -143,9 +143,10 @@ def test_local_cluster_of_two_matches_serial_and_retries_dead_workers_and_timeou
     scenes = [load_scene("case1"), load_scene("case2"), unreachable_scene()]
     methods = parse_methods(f"{FAST},de:preset=paper:maxiter=4")
     run_campaign(robot, scenes, methods, tmp_path / "serial.db", engine=Engine(workers=1))
-    with Engine(workers=2, timeout_s=2.0) as engine:
+    with Engine(workers=2) as engine:
         par = run_campaign(robot, scenes, methods, tmp_path / "dask.db", engine=engine)
         assert par.engine == "local Dask cluster of 2 worker processes" and par.ran == 6
+        engine.timeout_s = 2.0  # for the item that hangs; the plans above may take longer on a busy machine
         got = list(engine.run(_crash_or_hang, [0, 1, 2, 3]))
     assert key_results(tmp_path / "serial.db") == key_results(tmp_path / "dask.db")
     final = {r.index: r for r in got if r.final}

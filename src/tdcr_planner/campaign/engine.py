@@ -25,6 +25,7 @@ import logging
 import os
 import time
 import uuid
+from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from typing import Any
@@ -146,14 +147,14 @@ class Engine:
                 raise ConfigError(f"--scheduler {self.scheduler}: cannot connect ({exc})") from None
         else:
             # allowed-failures 0: one worker death fails the item (the engine retries it once, visibly);
-            # worker-saturation 1.0: a worker holds only its running item, so ending it for a timeout
-            # touches no other. The workers' statistical profiler (a stack sample every 10 ms, for the
+            # worker-saturation 1.0: what the scheduler holds waits there, not on the workers. The
+            # workers' statistical profiler (a stack sample every 10 ms, for the
             # dashboard we do not start) is off: it takes the GIL from the planner.
             with dask.config.set({"distributed.scheduler.allowed-failures": 0,
                                   "distributed.scheduler.worker-saturation": 1.0,
                                   "distributed.worker.profile.enabled": False}):
                 self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
-                                             dashboard_address=None, silence_logs=logging.CRITICAL)
+                                             dashboard_address=":0", silence_logs=logging.CRITICAL)
             self._client = Client(self._cluster)
         self._client.subscribe_topic(_START_TOPIC, self._on_start)
 
@@ -194,10 +195,22 @@ class Engine:
     def _run_dask(self, func: Callable[[Any], Any], items: list[Any]) -> Iterator[TaskResult]:
         from distributed import KilledWorker, wait
 
-        pending = {self._submit(func, item, i, 1): (i, 1) for i, item in enumerate(items)}
+        # Items are handed to the scheduler only as workers are free (no more in flight than live
+        # worker threads): a worker then never holds an item behind the one it runs, which would die
+        # with it when it crashes or is ended for a timeout, and a campaign of any size costs the
+        # scheduler only what runs.
+        waiting = deque((i, 1) for i in range(len(items)))
+        pending: dict[Any, tuple[int, int]] = {}
         poll = 1.0 if self.timeout_s is None else min(1.0, self.timeout_s / 10)
         try:
-            while pending:
+            while waiting or pending:
+                free = sum(self._client.nthreads().values()) - len(pending)
+                for _ in range(min(free, len(waiting))):
+                    index, attempt = waiting.popleft()
+                    pending[self._submit(func, items[index], index, attempt)] = (index, attempt)
+                if not pending:
+                    time.sleep(poll)  # no worker yet (one is starting, or the cluster has none)
+                    continue
                 try:
                     done = wait(list(pending), timeout=poll, return_when="FIRST_COMPLETED").done
                 except TimeoutError:
@@ -209,9 +222,12 @@ class Engine:
                     index, attempt = pending.pop(fut)
                     self._starts.pop(fut.key, None)
                     if fut.status == "finished":
-                        yield TaskResult(index, fut.result(), attempt=attempt)
+                        value = fut.result()
+                        fut.release()  # the worker forgets it: a worker lost later has nothing to recompute
+                        yield TaskResult(index, value, attempt=attempt)
                         continue
                     exc = fut.exception()
+                    fut.release()
                     if not isinstance(exc, KilledWorker):
                         raise exc
                     failed.append((index, attempt, "crash",
@@ -225,7 +241,7 @@ class Engine:
                     final = attempt >= 2
                     yield TaskResult(index, None, failure, message, attempt, final)
                     if not final:
-                        pending[self._submit(func, items[index], index, attempt + 1)] = (index, attempt + 1)
+                        waiting.appendleft((index, attempt + 1))
         finally:
             for fut in pending:  # an abandoned campaign leaves nothing running
                 fut.cancel()
@@ -240,12 +256,17 @@ class Engine:
             if started is not None and now - started[0] > self.timeout_s and fut.status == "pending":
                 out.append(fut)
                 workers.add(started[1])
-        for fut in out:
-            fut.cancel()
         if workers:
             # Ended at once, from its event loop (the running thread cannot be stopped); its nanny starts
             # a fresh one. Client.restart_workers would first wait for the running item to finish.
             self._client.run(_end_worker, workers=sorted(workers), wait=False)
+            # Cancelled only once the worker is gone: cancelled while it still ran, the item would free
+            # it in the scheduler's eyes, and the next item sent there would die with it.
+            deadline = time.monotonic() + 30.0
+            while workers & set(self._client.nthreads()) and time.monotonic() < deadline:
+                time.sleep(0.05)
+        for fut in out:
+            fut.cancel()
         return out
 
     def map(self, func: Callable[[Any], Any], items: Iterable[Any],

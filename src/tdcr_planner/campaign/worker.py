@@ -15,7 +15,12 @@ from dataclasses import dataclass, field
 from enum import IntEnum
 from typing import Any
 
+# At the top, not in execute_run: a worker pays for these imports when it unpickles the task, before
+# the run's timeout starts.
 from ..planning.plan import Plan
+from ..planning.planner import plan
+from ..robot import Robot
+from ..scene import Scene
 from .spec import RunSpec
 
 __all__ = ["PlannerStatus", "RunOutcome", "execute_run"]
@@ -83,10 +88,6 @@ class RunOutcome:
 
 def execute_run(spec: RunSpec) -> RunOutcome:
     """Run ``spec``'s plan and judge it; exceptions of the planner become a ``CRASH`` outcome."""
-    from ..planning.planner import plan
-    from ..robot import Robot
-    from ..scene import Scene
-
     host = socket.gethostname()
     progress: list[tuple[float, int, float]] = []
     options = dict(spec.options)
