@@ -204,10 +204,7 @@ class Engine:
         poll = 1.0 if self.timeout_s is None else min(1.0, self.timeout_s / 10)
         try:
             while waiting or pending:
-                free = sum(self._client.nthreads().values()) - len(pending)
-                for _ in range(min(free, len(waiting))):
-                    index, attempt = waiting.popleft()
-                    pending[self._submit(func, items[index], index, attempt)] = (index, attempt)
+                self._fill(func, items, waiting, pending)
                 if not pending:
                     time.sleep(poll)  # no worker yet (one is starting, or the cluster has none)
                     continue
@@ -215,6 +212,7 @@ class Engine:
                     done = wait(list(pending), timeout=poll, return_when="FIRST_COMPLETED").done
                 except TimeoutError:
                     done = set()
+                out: list[TaskResult] = []
                 failed: list[tuple[int, int, str, str]] = []
                 for fut in done:
                     if fut.status not in ("finished", "error"):
@@ -222,9 +220,8 @@ class Engine:
                     index, attempt = pending.pop(fut)
                     self._starts.pop(fut.key, None)
                     if fut.status == "finished":
-                        value = fut.result()
+                        out.append(TaskResult(index, fut.result(), attempt=attempt))
                         fut.release()  # the worker forgets it: a worker lost later has nothing to recompute
-                        yield TaskResult(index, value, attempt=attempt)
                         continue
                     exc = fut.exception()
                     fut.release()
@@ -238,13 +235,24 @@ class Engine:
                     failed.append((index, attempt, "timeout",
                                    f"stopped after the run timeout of {self.timeout_s:g} s"))
                 for index, attempt, failure, message in failed:
-                    final = attempt >= 2
-                    yield TaskResult(index, None, failure, message, attempt, final)
-                    if not final:
+                    out.append(TaskResult(index, None, failure, message, attempt, attempt >= 2))
+                    if attempt < 2:
                         waiting.appendleft((index, attempt + 1))
+                # The freed workers get their next items before the caller handles these results (writes
+                # a database row, a plan file): they need not wait for it.
+                self._fill(func, items, waiting, pending)
+                yield from out
         finally:
             for fut in pending:  # an abandoned campaign leaves nothing running
                 fut.cancel()
+
+    def _fill(self, func: Callable[[Any], Any], items: list[Any], waiting: deque[tuple[int, int]],
+              pending: dict[Any, tuple[int, int]]) -> None:
+        """Submit waiting (index, attempt) items while live worker threads outnumber the items in flight."""
+        free = sum(self._client.nthreads().values()) - len(pending)
+        for _ in range(min(free, len(waiting))):
+            index, attempt = waiting.popleft()
+            pending[self._submit(func, items[index], index, attempt)] = (index, attempt)
 
     def _timed_out(self, pending: dict[Any, tuple[int, int]]) -> list[Any]:
         """Futures running longer than the timeout: cancelled, and their worker processes ended."""
