@@ -14,10 +14,9 @@ import argparse
 import sys
 from pathlib import Path
 
-from tqdm import tqdm  # type: ignore[import-untyped]  # no stubs installed
-
 from ..cli import CliError, add_robot_option, load_robot
 from ..io import atomic_writer
+from ..progress import progress_bar
 
 #: Most backbone points per output row (each is three columns).
 MAX_POINTS = 1000
@@ -65,8 +64,8 @@ def run(args: argparse.Namespace) -> int:
 
     # Streamed in both directions, so memory does not grow with the log: rows are read, estimated and
     # written one at a time; the output appears (renamed from a temporary file) only when complete.
-    with raw, tqdm(total=args.log.stat().st_size, unit="B", unit_scale=True, desc="estimate",
-                   disable=None, file=sys.stderr) as progress, \
+    size = args.log.stat().st_size
+    with raw, progress_bar(size, "estimate", unit="B") as progress, \
             atomic_writer(args.out, "w", encoding="utf-8", newline="") as out:
         out.write(",".join(shapes_header(args.points)) + "\n")
         for line, t, status, *numbers in estimate_rows(robot, rows(iter_experiment_log(raw, str(args.log),
@@ -75,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
             # t as read, to full precision: 6 significant digits turned clock times (1.7e9 s) into one value
             cells = [str(line), repr(float(t)), str(status)] + [f"{v:.6f}" for v in numbers]
             out.write(",".join(cells) + "\n")
-        progress.update(progress.total - progress.n)
+        progress.update(size - progress.n)
     print(f"estimate: {counts['rows']} rows estimated, {counts['skipped']} skipped, "
           f"{counts['problems'] - counts['skipped']} used as missing measurements -> {args.out}",
           file=sys.stderr)

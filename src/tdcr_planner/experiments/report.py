@@ -16,6 +16,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 from .. import experiments
+from ..campaign.engine import Engine
 from ..io import atomic_write_text, write_json
 
 __all__ = ["reproduce_all", "render_report"]
@@ -76,8 +77,11 @@ def render_report(out_dir: Path, results: dict, quick: bool, runs: int | None) -
 
 
 def reproduce_all(out_dir: Path, runs: int | None, quick: bool,
-                  progress: Callable[[float, str], None]) -> dict:
-    """Run every registered table into ``out_dir/<table>`` and write REPORT.md and summary.json."""
+                  progress: Callable[[float, str], None], engine: Engine | None = None) -> dict:
+    """Run every registered table into ``out_dir/<table>`` and write REPORT.md and summary.json.
+
+    Each table runs its runs on ``engine`` (default: in this process).
+    """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     names = sorted(experiments.TABLES)
@@ -88,7 +92,7 @@ def reproduce_all(out_dir: Path, runs: int | None, quick: bool,
 
         t0 = time.perf_counter()
         try:
-            summary = dict(experiments.get_table(name)(out_dir / name, runs, quick, sub))
+            summary = dict(experiments.get_table(name)(out_dir / name, runs, quick, sub, engine=engine))
         except Exception as exc:  # one table's failure must not lose the others
             summary = {"error": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc()}
         summary["wall_time_s"] = time.perf_counter() - t0
