@@ -53,6 +53,7 @@ from .._toml import check_no_unknown, take_number
 from ..errors import ConfigError, InputError
 from ..kinematics import arc
 from ..rate_limit import limit_step
+from .factory import plant_table
 
 if TYPE_CHECKING:
     from ..robot import Robot
@@ -108,8 +109,8 @@ class PlantParams:
 
     @classmethod
     def from_robot(cls, robot: Robot) -> PlantParams:
-        """Parameters from ``robot.plant``; ConfigError naming the key when invalid."""
-        return cls.from_dict(robot.plant, where=f"{robot.source} [plant]")
+        """Parameters from ``robot.plant`` (defaults when it names another model); ConfigError naming a bad key."""
+        return cls.from_dict(plant_table(robot, "friction"), where=f"{robot.source} [plant]")
 
     @classmethod
     def from_dict(cls, table: dict[str, Any], where: str = "[plant]") -> PlantParams:
