@@ -38,7 +38,7 @@ def _targets(robot: Robot, n: int, rng: np.random.Generator) -> list[np.ndarray]
 
 def frictionless_agreement(robot: Robot, rng: np.random.Generator, n: int = 5,
                            tolerance: float = 1e-10) -> float:
-    """Max distance (mm) between the frictionless stiff-tendon rod and constant curvature, n configurations."""
+    """Max distance (mm) of the frictionless stiff-tendon rod from constant curvature, n configurations."""
     params = CosseratParams(friction_coefficient=0.0, routing_wrap_per_mm=0.0, tendon_stiffness=1e12,
                             tolerance=tolerance)
     s = np.linspace(0.0, robot.total_length, 60)

@@ -94,7 +94,7 @@ def test_the_walk_sees_the_imports_it_must():
     # Guards the checks below against reading nothing: known edges of each kind are found.
     pipeline = _imports("tdcr_planner.pipeline")
     assert ("tdcr_planner.planning.certify", "certify") in pipeline
-    assert ("tdcr_planner.sim.plant", "PlantParams") in pipeline  # inside load_robot
+    assert ("tdcr_planner.sim.factory", "check_plant") in pipeline  # inside load_robot
     assert ("tdcr_planner.errors", "InputError") in _imports("tdcr_planner.registry")
     assert ("tdcr_planner.kinematics", None) in _imports("tdcr_planner.reach")  # from . import kinematics
 

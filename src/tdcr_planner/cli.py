@@ -90,6 +90,15 @@ def add_engine_options(parser: argparse.ArgumentParser, default: str) -> None:
                        help="use a running Dask cluster")
 
 
+def add_plant_option(parser: argparse.ArgumentParser) -> None:
+    """The ``--plant friction|cosserat`` option of the commands that simulate the robot."""
+    from .sim.models import PLANT_MODELS
+
+    parser.add_argument("--plant", choices=PLANT_MODELS, default=None,
+                        help="simulated robot: friction (the 42-vertebra chain) or cosserat (the Cosserat "
+                             "rod); default: the robot file's [plant] model, else friction")
+
+
 def load_robot(path: Path | None) -> Robot:
     """The robot named by ``--robot`` (built-in default when None), ``[plant]`` table included."""
     from .pipeline import load_robot as load

@@ -51,19 +51,19 @@ def load_robot(path: str | Path | None = None) -> Robot:
     """The robot file at ``path`` (the paper-like built-in robot when None), fully checked.
 
     Besides what :meth:`Robot.from_toml` checks, the optional ``[plant]`` table
-    (the simulated robot's parameters, :class:`tdcr_planner.sim.PlantParams`)
+    (the simulated robot's model and parameters, :func:`tdcr_planner.sim.make_plant`)
     is checked here, with the rest of the file: a typo in it would otherwise
     pass ``fk`` and ``plan`` and be copied into every plan file.
     """
-    from .sim.plant import PlantParams
+    from .sim.factory import check_plant
 
     robot = Robot.default() if path is None else Robot.from_toml(path)
-    PlantParams.from_robot(robot)
+    check_plant(robot)
     return robot
 
 
 def open_link(spec: str, plan: Plan, *, seed: int = 0, period: float = 1.0 / DEFAULT_RATE_HZ,
-              **options: Any) -> RobotLink:
+              plant: str | None = None, **options: Any) -> RobotLink:
     """The robot link named ``spec``, placed (simulation) or checked (UDP) at the plan's start.
 
     Parameters
@@ -76,13 +76,18 @@ def open_link(spec: str, plan: Plan, *, seed: int = 0, period: float = 1.0 / DEF
         Seed of the simulated robot and its sensors.
     period : float
         Control period, s.
+    plant : {"friction", "cosserat"}, optional
+        The simulated robot's model (default: the robot file's ``[plant] model``, else the
+        friction robot); only with ``"sim"``.
     **options
         Passed to the link's constructor (e.g. the UDP link's timeouts).
     """
     from .link.sim import SimLink
 
     if spec == "sim":
-        return SimLink(plan.robot, rng=seed, q_a0=plan.actuations[0], period=period, **options)
+        return SimLink(plan.robot, rng=seed, q_a0=plan.actuations[0], period=period, model=plant, **options)
+    if plant is not None:
+        raise InputError(f"plant = {plant!r} applies to the simulated link, not to {spec!r}")
     if spec.startswith("udp:"):
         from .link.udp import link_from_url
 
@@ -110,7 +115,7 @@ def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller =
              log: str | Path | None = None, speed: float = 0.5, tip_speed: float = 25.0, hold_s: float = 1.0,
              refiner_options: Mapping[str, Any] | None = None, estimator: ShapeEstimator | None = None,
              force: bool = False, callback: Callable[[int, dict[str, Any]], None] | None = None,
-             max_cycles: int | None = None, overwrite: bool = True) -> RunResult:
+             max_cycles: int | None = None, overwrite: bool = True, plant: str | None = None) -> RunResult:
     """Execute ``plan`` in closed loop (UKF shape estimate + refiner) on a simulated or real robot.
 
     Parameters
@@ -150,6 +155,8 @@ def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller =
         Stop after this many cycles.
     overwrite : bool
         Replace an existing ``log`` (else InputError before anything moves).
+    plant : {"friction", "cosserat"}, optional
+        Model of the default simulated robot (:func:`open_link`).
 
     Returns
     -------
@@ -166,6 +173,10 @@ def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller =
     """
     scene = plan.scene if scene is None else scene
     make_controller = CONTROLLERS[refiner] if isinstance(refiner, str) else None  # a bad name fails first
+    if plant is not None:
+        from .sim.models import plant_model
+
+        plant_model(plan.robot, plant)  # an unknown name fails before anything is certified or opened
     if rate is not None and not (math.isfinite(rate) and rate > 0):
         raise InputError(f"rate must be a finite number of Hz > 0, got {rate!r}")
     if link is not None and not isinstance(link, str):
@@ -192,7 +203,9 @@ def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller =
             raise InputError("refiner_options apply to a named refiner, not to a controller instance")
         controller = refiner
     if link is None or isinstance(link, str):
-        link = open_link("sim" if link is None else link, plan, seed=seed, period=period)
+        link = open_link("sim" if link is None else link, plan, seed=seed, period=period, plant=plant)
+    elif plant is not None:
+        raise InputError("plant applies to a link simulate opens, not to a link instance")
     result = run_closed_loop(plan, link, controller, estimator, log_path=log, reference=reference,
                              scene=scene, callback=callback, max_cycles=max_cycles, overwrite=overwrite)
     return dataclasses.replace(result, plan_certificate=plan_cert, reference_certificate=ref_cert)

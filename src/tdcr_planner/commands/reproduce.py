@@ -8,8 +8,11 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from ..cli import CliError, add_engine_options
+from ..cli import CliError, add_engine_options, add_plant_option
 from ..io import to_jsonable
+
+#: The tables that simulate the robot, and so take ``--plant``.
+PLANT_TABLES = ("table4", "table5")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -21,6 +24,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--runs", type=int, default=None, help="seeds per method (default: the table's own)")
     p.add_argument("--quick", action="store_true", help="fewer seeds and iterations, for a first look")
     add_engine_options(p, "the tables' runs one after another in this process; the same results either way")
+    add_plant_option(p)  # table4 and table5 only
     p.set_defaults(func=run)
 
 
@@ -46,9 +50,12 @@ def run(args: argparse.Namespace) -> int:
 
     if args.runs is not None and args.runs < 1:
         raise CliError(f"--runs must be >= 1, got {args.runs}")
+    if args.plant is not None and args.table not in PLANT_TABLES:
+        raise CliError(f"--plant applies to {' and '.join(PLANT_TABLES)}, not {args.table}")
     if args.table != "all" and args.table not in TABLES:
         raise CliError(f"unknown table {args.table!r} (valid: {', '.join(sorted(TABLES))}, all)")
     workers = 1 if args.workers is None and args.scheduler is None else args.workers
+    options = {} if args.plant is None else {"plant": args.plant}
     with Engine(workers=workers, scheduler=args.scheduler) as engine:
         if args.table == "all":
             from ..experiments.report import reproduce_all
@@ -58,6 +65,6 @@ def run(args: argparse.Namespace) -> int:
             # A failed table is in REPORT.md with its error; the exit code says so too.
             return 4 if summary["failed"] else 0
         summary = get_table(args.table)(args.out, args.runs, args.quick, progress_printer(args.table),
-                                        engine=engine)
+                                        engine=engine, **options)
     print(json.dumps(to_jsonable({"table": args.table, "out": str(args.out), **summary}), indent=1))
     return 0

@@ -33,7 +33,7 @@ import signal
 from contextlib import contextmanager
 from pathlib import Path
 
-from ..cli import CliError
+from ..cli import CliError, add_plant_option
 from ..control.loop import EXIT_COLLIDED
 
 EXIT_INTERRUPTED = 130  # 128 + SIGINT
@@ -66,6 +66,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--key-file", type=Path, default=None, metavar="FILE",
                    help="pre-shared key (hex) of a udp:// robot: speak protocol version 2 (authenticated); "
                         "default: version 1")
+    add_plant_option(p)
     p.add_argument("--log", type=Path, required=True,
                    help="per-cycle CSV log to write (a new file unless --overwrite)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --log and its .meta.json")
@@ -99,6 +100,8 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"unknown --refiner {args.refiner!r} (valid: {', '.join(CONTROLLERS)})")
     if args.link != "sim" and not args.link.startswith("udp:"):
         raise CliError(f"unknown --link {args.link!r} (valid: {', '.join(LINKS)})")
+    if args.plant is not None and args.link != "sim":
+        raise CliError(f"--plant applies to --link sim, not {args.link}")
     if args.k_obs is not None and args.refiner != "mpc":
         raise CliError(f"--k-obs applies to the mpc refiner only, not {args.refiner}")
     for name in ("speed", "tip_speed", "hold", "k_obs"):
@@ -130,7 +133,8 @@ def run(args: argparse.Namespace) -> int:
         with _signals_interrupt() as received:
             result = simulate(plan, scene, refiner=args.refiner, link=link, rate=args.rate, seed=args.seed,
                               log=args.log, speed=args.speed, tip_speed=args.tip_speed, hold_s=args.hold,
-                              refiner_options=options, force=args.force, overwrite=args.overwrite)
+                              refiner_options=options, force=args.force, overwrite=args.overwrite,
+                              plant=args.plant)
     except NotCertifiedError as exc:
         raise CliError(f"{str(exc).replace('the plan', f'the plan {args.plan}', 1)} (--force runs it anyway)",
                        EXIT_NOT_CERTIFIED) from None

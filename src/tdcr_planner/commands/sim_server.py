@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..cli import CliError, add_robot_option, load_robot
+from ..cli import CliError, add_plant_option, add_robot_option, load_robot
 from ..endpoints import resolved_start
 
 if TYPE_CHECKING:
@@ -21,6 +21,7 @@ if TYPE_CHECKING:
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("sim-server", help="serve the simulated robot over UDP (stands in for hardware)")
     add_robot_option(p)
+    add_plant_option(p)
     p.add_argument("--scene", default=None, metavar="S",
                    help="built-in scene name or scene file: the robot starts at its start "
                         "(default: straight, z_T at its lower limit)")
@@ -63,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
     from ..link.keys import read_key_file
     from ..link.server import SimServer
     from ..link.udp import DEFAULT_PORT
-    from ..sim.plant import FrictionPlant
+    from ..sim.factory import make_plant
     from ..sim.sensors import Sensors
 
     robot = load_robot(args.robot)
@@ -83,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
     key = None if args.key_file is None else read_key_file(args.key_file)
     q_a0 = start_actuation(robot, args.scene)
     plant_rng, sensor_rng, net_rng = np.random.SeedSequence(args.seed).spawn(3)
-    plant = FrictionPlant(robot, rng=np.random.default_rng(plant_rng), q_a0=q_a0)
+    plant = make_plant(robot, args.plant, rng=np.random.default_rng(plant_rng), q_a0=q_a0)
     sensors = Sensors(rng=np.random.default_rng(sensor_rng))
     try:
         server = SimServer(robot, plant, sensors, host=args.host, port=port, rate=args.rate,

@@ -50,10 +50,13 @@ def _random_configuration(robot, rng) -> np.ndarray:
 
 
 def measure(robot: Robot, n_configurations: int, seed: int,
-            progress: Callable[[float, str], None] | None = None, **estimator: Any) -> dict:
+            progress: Callable[[float, str], None] | None = None, plant: str | None = None,
+            **estimator: Any) -> dict:
     """Run the protocol once; arrays of point errors and the shapes at each hold's end.
 
-    ``estimator`` keywords go to :class:`ShapeEstimator` (default: the paper's Q, R).
+    ``plant`` names the simulated robot (:func:`tdcr_planner.sim.make_plant`; default: the
+    robot's, else the friction robot). ``estimator`` keywords go to :class:`ShapeEstimator`
+    (default: the paper's Q, R).
 
     Returns
     -------
@@ -64,7 +67,7 @@ def measure(robot: Robot, n_configurations: int, seed: int,
     ``ukf_step_ms`` mean time of one predict + update; ``cycles``.
     """
     rng = np.random.default_rng(seed)
-    link = SimLink(robot, rng=rng.spawn(1)[0])
+    link = SimLink(robot, rng=rng.spawn(1)[0], model=plant)
     est = ShapeEstimator(robot, **estimator)
     fb = link.open()
     s_obs = observation_arc_lengths(robot, OBSERVATION_POINTS)
@@ -123,26 +126,27 @@ def _metrics(errors: np.ndarray, length: float) -> dict:
             "MAE_percent": 100 * float(errors.mean()) / length}
 
 
-def _measure_seed(job: tuple[int, int]) -> dict:
-    """:func:`measure` of (configurations, seed) on the default robot, for an engine to run anywhere."""
-    n, seed = job
-    return measure(Robot.default(), n, seed)
+def _measure_seed(job: tuple[int, int, str | None]) -> dict:
+    """:func:`measure` of (configurations, seed, plant) on the default robot, for an engine to run it."""
+    n, seed, plant = job
+    return measure(Robot.default(), n, seed, plant=plant)
 
 
 def run(out_dir: Path, runs: int | None, quick: bool, progress: Callable[[float, str], None],
-        engine: Engine | None = None) -> dict:
+        engine: Engine | None = None, plant: str | None = None) -> dict:
     """Reproduce Table 4 into out_dir (table4.md, table4.json, fig9.png, fig10.png).
 
     ``runs`` is the number of independent seeds (robot scatter, noise and
     configurations), pooled; default 1. The seeds run on ``engine`` (default:
-    in this process), with the same estimates wherever they run.
+    in this process), with the same estimates wherever they run. ``plant``
+    names the simulated robot (default friction).
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     robot = Robot.default()
     n = QUICK_CONFIGURATIONS if quick else CONFIGURATIONS
     seeds = list(range(runs or 1))
-    parts = (engine or Engine(workers=1)).map(_measure_seed, [(n, seed) for seed in seeds], progress)
+    parts = (engine or Engine(workers=1)).map(_measure_seed, [(n, seed, plant) for seed in seeds], progress)
     data = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]
             if isinstance(parts[0][key], np.ndarray)}
     L = robot.total_length

@@ -71,12 +71,12 @@ def _plans(job: tuple[str, int, bool, tuple[str, ...]]) -> dict:
     return out
 
 
-def _run_one(plan: Plan, controller: str, seed: int, log_path: Path) -> dict:
+def _run_one(plan: Plan, controller: str, seed: int, log_path: Path, plant: str | None = None) -> dict:
     # The paper's experiment runs plans that are not collision-free on purpose (the open-loop
     # baselines collide): forced, and their warning is this table's subject, not noise.
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UncertifiedMotionWarning)
-        res = simulate(plan, refiner=controller, seed=seed, log=log_path, force=True)
+        res = simulate(plan, refiner=controller, seed=seed, log=log_path, force=True, plant=plant)
     s = {k: v for k, v in res.summary().to_dict().items()
          if k not in ("plan_certified_clearance_mm", "reference_certified_clearance_mm")}
     s["intruded_count"] = len(res.intruded)
@@ -89,12 +89,13 @@ def _run_one(plan: Plan, controller: str, seed: int, log_path: Path) -> dict:
 
 
 def run(out_dir: Path, runs: int | None, quick: bool, progress: Callable[[float, str], None],
-        engine: Engine | None = None) -> dict:
+        engine: Engine | None = None, plant: str | None = None) -> dict:
     """Reproduce Table 5 into out_dir; ``runs`` seeds (default 1), pooled per method.
 
     The plans are made on ``engine`` (default: in this process), the same
     wherever they are made but RRT*'s (a wall-clock budget); the closed loops
-    run here, where their logs are written.
+    run here, where their logs are written. ``plant`` names the simulated robot
+    (:func:`tdcr_planner.sim.make_plant`; default friction).
     """
     t0 = time.perf_counter()
     out_dir = Path(out_dir)
@@ -118,7 +119,8 @@ def run(out_dir: Path, runs: int | None, quick: bool, progress: Callable[[float,
     for seed, plans in zip(seeds, made[:len(seeds)], strict=True):
         tick(f"seed {seed}: plans")
         for method, (planner, controller) in PIPELINES.items():
-            s = _run_one(plans[planner], controller, seed, out_dir / f"case3_seed{seed}_{method}.csv")
+            s = _run_one(plans[planner], controller, seed, out_dir / f"case3_seed{seed}_{method}.csv",
+                         plant)
             per_run.append({"scene": "case3", "seed": seed, "method": method, **s})
             tick(f"seed {seed}: {method}")
     scenes_rows = [r for r in per_run if r["seed"] == seeds[0] and r["method"] != "rrtstar_open_loop"]
@@ -127,7 +129,7 @@ def run(out_dir: Path, runs: int | None, quick: bool, progress: Callable[[float,
         tick(f"{name}: plan")
         for method in ("code_open_loop", "hybrid", "nsp"):
             log = out_dir / f"{name}_seed{seeds[0]}_{method}.csv"
-            s = _run_one(code, PIPELINES[method][1], seeds[0], log)
+            s = _run_one(code, PIPELINES[method][1], seeds[0], log, plant)
             scenes_rows.append({"scene": name, "seed": seeds[0], "method": method, **s})
             tick(f"{name}: {method}")
 

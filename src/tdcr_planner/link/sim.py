@@ -9,23 +9,26 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ..errors import InputError
-from ..sim.plant import FrictionPlant
+from ..sim.factory import make_plant
 from ..sim.sensors import Sensors
 from .base import Feedback, LinkError, RobotLink, TrueState
 
 if TYPE_CHECKING:
     from ..robot import Robot
+    from ..sim.factory import Plant
 
 __all__ = ["SimLink"]
 
 
 class SimLink(RobotLink):
-    """A :class:`FrictionPlant` measured by :class:`Sensors`, one period per :meth:`receive`.
+    """A simulated robot (:func:`~tdcr_planner.sim.make_plant`) measured by :class:`Sensors`.
+
+    One period of the plant per :meth:`receive`.
 
     Parameters
     ----------
     robot : Robot
-    plant : FrictionPlant, optional
+    plant : FrictionPlant or CosseratPlant, optional
         Default: a plant of ``robot`` with its ``[plant]`` parameters.
     sensors : Sensors, optional
         Default: :class:`Sensors` with the default noise.
@@ -35,18 +38,20 @@ class SimLink(RobotLink):
         Seeds the default plant and sensors (independent streams).
     q_a0 : array_like, shape (5,), optional
         Initial actuation of the default plant, mm.
+    model : {"friction", "cosserat"}, optional
+        The default plant's model (:func:`tdcr_planner.sim.make_plant`; default: the robot file's).
     """
 
     realtime = False
 
-    def __init__(self, robot: Robot, plant: FrictionPlant | None = None, sensors: Sensors | None = None,
+    def __init__(self, robot: Robot, plant: Plant | None = None, sensors: Sensors | None = None,
                  period: float = 0.04, rng: int | np.random.Generator | None = None,
-                 q_a0: ArrayLike | None = None) -> None:
+                 q_a0: ArrayLike | None = None, model: str | None = None) -> None:
         if not period > 0:
             raise InputError(f"period must be > 0, got {period!r}")
         plant_rng, sensor_rng = np.random.default_rng(rng).spawn(2)
         self.robot = robot
-        self.plant = FrictionPlant(robot, rng=plant_rng, q_a0=q_a0) if plant is None else plant
+        self.plant = make_plant(robot, model, rng=plant_rng, q_a0=q_a0) if plant is None else plant
         self.sensors = Sensors(rng=sensor_rng) if sensors is None else sensors
         self.period = float(period)
         self.t = 0.0

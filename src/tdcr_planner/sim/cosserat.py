@@ -49,7 +49,7 @@ from scipy.integrate import solve_ivp
 from .._toml import check_no_unknown, take_number
 from ..errors import InputError
 from ..rate_limit import limit_step
-from .factory import plant_table
+from .models import plant_table
 
 if TYPE_CHECKING:
     from ..robot import Robot
@@ -241,9 +241,10 @@ class CosseratRod:
         (_, _, _, r00, r01, r02, r10, r11, r12, r20, r21, r22, m0, m1, m2, *rest) = y.tolist()
         alpha = rest[0:8]
         T = [t0 * math.exp(d * a) if on else 0.0
-             for t0, d, a, on in zip(self._T0_list(T0), self._decay.tolist(), alpha, active.tolist())]
+             for t0, d, a, on in zip(self._T0_list(T0), self._decay.tolist(), alpha, active.tolist(),
+                                         strict=True)]
         sx = sy = st = 0.0
-        for Ti, (rx, ry) in zip(T, self._r_list):
+        for Ti, (rx, ry) in zip(T, self._r_list, strict=True):
             sx += Ti * rx
             sy += Ti * ry
             st += Ti
@@ -257,7 +258,7 @@ class CosseratRod:
         wrap = math.sqrt(u0 * u0 + u1 * u1 + _EPS2) - _EPS + p.routing_wrap_per_mm
         twist2 = (u2 * u2) * self._r2
         dl, ds = [], []
-        for Ti, (rx, ry), on in zip(T, self._r_list, active.tolist()):
+        for Ti, (rx, ry), on in zip(T, self._r_list, active.tolist(), strict=True):
             if on:
                 along = 1.0 + u0 * ry - u1 * rx
                 rate = math.sqrt(along * along + twist2)
@@ -290,7 +291,8 @@ class CosseratRod:
         y[:, _S] = T0 * self.g.L0 / self.params.tendon_stiffness  # the straight stem
         return y
 
-    def _rigid(self, y: np.ndarray, s0: float, length: float, T0: np.ndarray, active: np.ndarray) -> np.ndarray:
+    def _rigid(self, y: np.ndarray, s0: float, length: float, T0: np.ndarray,
+               active: np.ndarray) -> np.ndarray:
         """State after a rigid straight piece of ``length`` mm starting at arc length s0, (B, 39)."""
         y = y.copy()
         t = y[:, _R].reshape(-1, 3, 3)[:, :, 2]
@@ -347,6 +349,15 @@ class CosseratRod:
         return ((F[1:] - F[0]) / h[:, None]).T, F[0]
 
     # ------------------------------------------------------------ the root
+    def initial_guess(self) -> np.ndarray:
+        """Cold start (n,): every tendon at the pretension and, with loads, the base moment of the
+        loads on the straight rod."""
+        x = np.full(self.n_unknowns, self.params.pretension)
+        if self.loaded:
+            L, e3 = self.g.total_length, np.array([0.0, 0.0, 1.0])
+            x[_NT:] = np.cross(L * e3, self.tip_force + 0.5 * L * self.weight) + self.tip_moment
+        return x
+
     def solve(self, x0: np.ndarray, J: np.ndarray | None) -> tuple[RodSolution, np.ndarray]:
         """Root of the residual from x0: Newton with Broyden updates of J (computed when None or stalled).
 
@@ -366,8 +377,12 @@ class CosseratRod:
                     F, pieces, y_link, y_tip = self._one(x)
                 return RodSolution(x, F, pieces, y_link, y_tip, it), J
             dx = -np.linalg.solve(J, F)
-            # A step of more than _MAX_STEP N (or N mm) leaves where the linearisation holds.
-            dx *= min(1.0, _MAX_STEP / max(np.max(np.abs(dx)), 1e-300))
+            # A step of more than _MAX_STEP N (or N mm) leaves where the linearisation holds; the
+            # virtual compression of a tendon that stays slack is linear, so it is not limited.
+            bent = np.ones(len(x), bool)
+            bent[:_NT] = np.maximum(x[:_NT], x[:_NT] + dx[:_NT]) > 0
+            if bent.any():
+                dx *= min(1.0, _MAX_STEP / max(np.max(np.abs(dx[bent])), 1e-300))
             x_new = x + dx
             try:
                 F_new, pieces_new, y_link_new, y_tip_new = self._one(x_new)
@@ -437,8 +452,7 @@ class CosseratPlant:
         if q0.shape != (5,) or not np.all(np.isfinite(q0)):
             raise InputError(f"q_a0 must be 5 finite numbers, got {q_a0!r}")
         self.q_a = robot.clip_actuation(q0)
-        x0 = np.full(self.rod.n_unknowns, self.params.pretension)
-        x0[_NT:] = 0.0
+        x0 = self.rod.initial_guess()
         self._J: np.ndarray | None = None
         self._J_lam = self.rod.lam.copy()  # the friction state the Jacobians were taken at
         self.solution = self._settle(x0)

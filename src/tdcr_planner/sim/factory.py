@@ -1,4 +1,4 @@
-"""Which simulated robot: the ``[plant] model`` key, the ``--plant`` option, and :func:`make_plant`."""
+"""Building the simulated robot a robot file or ``--plant`` names: :func:`make_plant`, :func:`check_plant`."""
 
 from __future__ import annotations
 
@@ -6,45 +6,20 @@ from typing import TYPE_CHECKING, Any
 
 from numpy.typing import ArrayLike
 
-from ..errors import ConfigError, InputError
+from .models import PLANT_MODELS, plant_model
 
 if TYPE_CHECKING:
+    from typing import TypeAlias
+
     from ..robot import Robot
     from .cosserat import CosseratPlant
     from .plant import FrictionPlant
 
-__all__ = ["PLANT_MODELS", "DEFAULT_PLANT", "plant_model", "plant_table", "make_plant", "check_plant"]
+    #: A simulated robot: ``step(q_a, dt)``, ``encoders()``, ``tip_pose()``, ``backbone(s)``,
+    #: ``q_a``, ``limit_hit``, ``friction_state``.
+    Plant: TypeAlias = FrictionPlant | CosseratPlant
 
-#: Simulated robots by name: the 42-vertebra friction chain and the Cosserat rod.
-PLANT_MODELS = ("friction", "cosserat")
-DEFAULT_PLANT = "friction"
-
-
-def plant_model(robot: Robot, model: str | None = None) -> str:
-    """The plant model to simulate: ``model`` if given, else the robot file's ``[plant] model``.
-
-    Raises InputError for an unknown ``model`` and ConfigError for an unknown ``[plant] model``.
-    """
-    if model is not None:
-        if model not in PLANT_MODELS:
-            raise InputError(f"unknown plant model {model!r} (valid: {', '.join(PLANT_MODELS)})")
-        return model
-    name = robot.plant.get("model", DEFAULT_PLANT)
-    if name not in PLANT_MODELS:
-        raise ConfigError(f"{robot.source} [plant]: model = {name!r} is not a plant model "
-                          f"(valid: {', '.join(PLANT_MODELS)})")
-    return str(name)
-
-
-def plant_table(robot: Robot, model: str) -> dict[str, Any]:
-    """The robot's ``[plant]`` parameters for ``model``, without the ``model`` key.
-
-    The table describes the model it names (the friction plant when it names none); another
-    model gets its defaults, so ``--plant cosserat`` runs a robot file written for the friction plant.
-    """
-    if plant_model(robot) != model:
-        return {}
-    return {k: v for k, v in robot.plant.items() if k != "model"}
+__all__ = ["PLANT_MODELS", "make_plant", "check_plant"]
 
 
 def check_plant(robot: Robot) -> None:
@@ -56,7 +31,7 @@ def check_plant(robot: Robot) -> None:
 
 
 def make_plant(robot: Robot, model: str | None = None, rng: Any = None,
-               q_a0: ArrayLike | None = None) -> FrictionPlant | CosseratPlant:
+               q_a0: ArrayLike | None = None) -> Plant:
     """The simulated robot ``model`` (default: the robot file's ``[plant] model``, else friction).
 
     Parameters

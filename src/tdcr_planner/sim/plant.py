@@ -53,7 +53,7 @@ from .._toml import check_no_unknown, take_number
 from ..errors import ConfigError, InputError
 from ..kinematics import arc
 from ..rate_limit import limit_step
-from .factory import plant_table
+from .models import plant_table
 
 if TYPE_CHECKING:
     from ..robot import Robot
@@ -109,7 +109,7 @@ class PlantParams:
 
     @classmethod
     def from_robot(cls, robot: Robot) -> PlantParams:
-        """Parameters from ``robot.plant`` (defaults when it names another model); ConfigError naming a bad key."""
+        """Parameters from ``robot.plant`` (defaults if it names another model); ConfigError on a bad key."""
         return cls.from_dict(plant_table(robot, "friction"), where=f"{robot.source} [plant]")
 
     @classmethod
