@@ -2,8 +2,10 @@
 
 Reports (one JSON line): the mean, median and max time of one ``step`` (one
 warm-started solve) of :class:`CosseratPlant` with its default parameters
-along the trajectory ``table 4`` drives (random configurations reached at the
-rate limits, 25 Hz), the root-finder iterations, how far the frictionless,
+along a 25 Hz trajectory like table 4's (a random configuration every second,
+reached at the rate limits, then held), the same over the steps in which the
+tendons moved (a step that moves none, or only z_T, solves nothing), the
+root-finder iterations of those, how far the frictionless,
 equal-tension rod is from the constant-curvature model (max over the body, mm)
 and the constant-curvature model's tip error on the plant with friction (mean
 and max, mm and % of the length). The machine's load average is in the line:
@@ -57,15 +59,18 @@ def main() -> None:
     load_before = os.getloadavg()[0]
     targets = _targets(robot, STEPS, rng)
     plant = CosseratPlant(robot)
-    times, iterations, tip_errors = [], [], []
+    times, iterations, tip_errors, moving = [], [], [], []
     for target in targets:
+        before = plant.q_a[:4].copy()
         t0 = time.perf_counter()
         plant.step(target, PERIOD)
         times.append(time.perf_counter() - t0)
-        iterations.append(plant.solution.iterations)
+        moving.append(bool(np.any(plant.q_a[:4] != before)))
+        if moving[-1]:
+            iterations.append(plant.solution.iterations)
         tip = plant.tip_pose()[0]
         tip_errors.append(np.linalg.norm(tip - robot.tip_position(robot.to_configuration(plant.q_a))))
-    times_ms = 1e3 * np.array(times)
+    times_ms, moving = 1e3 * np.array(times), np.array(moving)
     tip_errors = np.array(tip_errors)
     print(json.dumps({
         "benchmark": "cosserat",
@@ -73,6 +78,9 @@ def main() -> None:
         "step_ms_mean": round(float(times_ms.mean()), 2),
         "step_ms_median": round(float(np.median(times_ms)), 2),
         "step_ms_max": round(float(times_ms.max()), 2),
+        "moving_steps": int(np.sum(moving)),
+        "moving_step_ms_mean": round(float(times_ms[moving].mean()), 2),
+        "moving_step_ms_median": round(float(np.median(times_ms[moving])), 2),
         "iterations_mean": round(float(np.mean(iterations)), 2),
         "target_step_ms": 20.0,
         "frictionless_cc_max_mm": float(f"{frictionless_agreement(robot, rng):.3g}"),

@@ -47,12 +47,11 @@ def test_frictionless_tensions_give_the_pure_moment_arc():
     params = CosseratParams(**FRICTIONLESS)
     rod = CosseratRod(ROBOT, params)
     T = np.array([0.9, 0.5, 0.5, 0.5, 0.7, 0.5, 0.5, 0.5])
-    rod.z = 5.0
     _, pieces, _, y_tip = rod.integrate(T)
     r, EI = ROBOT.tendon_radius, params.bending_stiffness
     theta1 = r * (T[0] - T[2] + T[4] - T[6]) * ROBOT.segment1_length / EI
     theta2 = r * (T[4] - T[6]) * ROBOT.segment2_length / EI
-    q = [theta1, 0.0, theta2, 0.0, 5.0]
+    q = [theta1, 0.0, theta2, 0.0, 0.0]
     np.testing.assert_allclose(y_tip[0, :3], ROBOT.tip_position(q), atol=1e-6)
     s1 = np.linspace(0, ROBOT.segment1_length, 7)
     points = np.array([pieces[0](s)[:3] for s in s1])
@@ -119,7 +118,8 @@ def test_warm_start_converges_to_the_cold_start():
         plant.step(target, 0.04)
     cold, _ = plant.rod.solve(plant.rod.initial_guess(), None)
     np.testing.assert_allclose(cold.x, plant.solution.x, atol=1e-6)
-    np.testing.assert_allclose(cold.tip_state[:3], plant.tip_pose()[0], atol=1e-4)  # the stop: 1e-5 mm
+    np.testing.assert_allclose(cold.tip_state[:3] + [0, 0, plant.q_a[4]], plant.tip_pose()[0],
+                               atol=1e-4)  # the root finder stops at 1e-5 mm of tendon length
 
 
 def test_gravity_sags_a_bent_robot():

@@ -155,13 +155,14 @@ def run(out_dir: Path, runs: int | None, quick: bool, progress: Callable[[float,
     step_ms = float(np.mean([p["ukf_step_ms"] for p in parts]))
     cc_tip = data["cc_errors"][:, -1]
     meets = ukf["MAE_percent"] <= 1.2 and ratio >= 3.0
-    verdict = (f"On the simulated friction robot the UKF estimate has MAE {ukf['MAE_mm']:.2f} mm "
+    name = plant or "friction"
+    verdict = (f"On the simulated {name} robot the UKF estimate has MAE {ukf['MAE_mm']:.2f} mm "
                f"({ukf['MAE_percent']:.2f} % of the {L:g} mm length; paper 1.90 mm on hardware), "
                f"{ratio:.1f}x lower than the constant-curvature model's {cc['MAE_mm']:.2f} mm: "
                + ("both targets (<= 1.2 %, >= 3x) are met." if meets else "the targets (<= 1.2 %, >= 3x) "
                   "are not both met."))
     summary = {
-        "format": "tdcr-table4", "version": 1,
+        "format": "tdcr-table4", "version": 1, "plant": name,
         "configurations": int(data["ukf_errors"].shape[0]), "seeds": seeds, "quick": quick,
         "observation_arc_lengths_mm": observation_arc_lengths(robot, OBSERVATION_POINTS),
         "paper": PAPER, "ukf": ukf, "constant_curvature": cc, "mae_ratio_cc_over_ukf": ratio,
@@ -179,7 +180,7 @@ def run(out_dir: Path, runs: int | None, quick: bool, progress: Callable[[float,
     _figure9(out_dir / "fig9.png", data)
     _figure10(out_dir / "fig10.png", robot, data)
     progress(1.0, "done")
-    return {k: summary[k] for k in ("configurations", "paper", "ukf", "constant_curvature",
+    return {k: summary[k] for k in ("plant", "configurations", "paper", "ukf", "constant_curvature",
                                     "mae_ratio_cc_over_ukf", "ukf_step_ms", "verdict")}
 
 
@@ -189,7 +190,7 @@ def _markdown(s: dict) -> str:
     lines = [
         "# Table 4: shape estimation accuracy",
         "",
-        f"{s['configurations']} configurations of the simulated friction robot (seeds {s['seeds']}), "
+        f"{s['configurations']} configurations of the simulated {s['plant']} robot (seeds {s['seeds']}), "
         "6 observation points at i L / 6, i = 1..6. The paper measured a real robot; ours is simulated.",
         "",
         "| metric | paper (UKF, hardware) | ours: UKF | ours: constant curvature |",

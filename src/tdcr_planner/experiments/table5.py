@@ -153,7 +153,8 @@ def run(out_dir: Path, runs: int | None, quick: bool, progress: Callable[[float,
         r["result"] == "safe" for r in scenes_rows if r["method"] == "hybrid")
     intruding = [LABELS[m] for m in ("rrtstar_open_loop", "code_open_loop", "nsp")
                  if methods[m]["collided_runs"]]
-    verdict = (f"Case 3 on the simulated friction robot, {len(seeds)} seed(s): the hybrid framework "
+    name = plant or "friction"
+    verdict = (f"Case 3 on the simulated {name} robot, {len(seeds)} seed(s): the hybrid framework "
                + ("never collided" if hybrid_collided == 0 else f"collided in {hybrid_collided} run(s)")
                + (" and was safe on every built-in scene; " if hybrid_safe_everywhere else "; ")
                + (f"{', '.join(intruding)} intruded" if len(intruding) == 3 else
@@ -161,7 +162,8 @@ def run(out_dir: Path, runs: int | None, quick: bool, progress: Callable[[float,
                + " (collided runs: " + ", ".join(f"{LABELS[m]} {methods[m]['collided_runs']}/{len(seeds)}"
                                                  for m in PIPELINES) + ").")
     summary = {
-        "format": "tdcr-table5", "version": 1, "scene": "case3", "seeds": seeds, "quick": quick,
+        "format": "tdcr-table5", "version": 1, "plant": name, "scene": "case3", "seeds": seeds,
+        "quick": quick,
         "paper": PAPER, "methods": methods, "scenes": _scene_table(scenes_rows),
         "hybrid_safe_on_every_scene": hybrid_safe_everywhere, "verdict": verdict,
         "wall_time_s": time.perf_counter() - t0,
@@ -171,7 +173,7 @@ def run(out_dir: Path, runs: int | None, quick: bool, progress: Callable[[float,
     atomic_write_text(out_dir / "table5.md", _markdown(summary))
     _figures(out_dir, scene, seeds[0])
     progress(1.0, "done")
-    return {k: summary[k] for k in ("scene", "seeds", "paper", "methods", "scenes",
+    return {k: summary[k] for k in ("plant", "scene", "seeds", "paper", "methods", "scenes",
                                     "hybrid_safe_on_every_scene", "verdict")}
 
 
@@ -198,9 +200,9 @@ def _markdown(s: dict) -> str:
         return "collided" if b else "safe"
 
     lines = [
-        "# Table 5: collision avoidance on case 3 (friction robot)",
+        f"# Table 5: collision avoidance on case 3 ({s['plant']} robot)",
         "",
-        f"Simulated friction robot, scene case3 (5 spheres), seeds {s['seeds']}"
+        f"Simulated {s['plant']} robot, scene case3 (5 spheres), seeds {s['seeds']}"
         f"{' (quick: CoDE 60 generations, RRT* 3 s)' if s['quick'] else ''}. The paper ran hardware; "
         "a run *collided* when the true body entered an obstacle; zones = distinct obstacles entered.",
         "",

@@ -189,9 +189,8 @@ class CosseratRod:
         # Whole tendon length (stem included), what its stretch is taken over, mm.
         self.tendon_length = g.L0 + self.path_straight
         self.pre_stretch = params.pretension * self.tendon_length / params.tendon_stiffness
-        #: Mobilised friction of each tendon (+1 pulled in), paid-out tendon lengths (mm), z_T (mm).
+        #: Paid-out length of each tendon, mm.
         self.displacement = np.zeros(_NT)
-        self.z = 0.0
 
     @property
     def lam(self) -> np.ndarray:
@@ -284,7 +283,7 @@ class CosseratRod:
         """Base states (B, 39) for unknowns X (B, n)."""
         T0 = np.maximum(X[:, :_NT], 0.0)
         y = np.zeros((len(X), _NY))
-        y[:, 2] = self.g.L0 + self.z
+        y[:, 2] = self.g.L0  # at z_T = 0: the translation stage moves the whole robot, tendons and all
         y[:, _R] = np.eye(3).reshape(-1)
         if self.loaded:
             y[:, _M] = X[:, _NT:]
@@ -467,7 +466,6 @@ class CosseratPlant:
 
     def _settle(self, x0: np.ndarray) -> RodSolution:
         self.rod.displacement = self._tendon_displacements(self.q_a)
-        self.rod.z = float(self.q_a[4])
         if self._J is None:
             self._J_lam = self.rod.lam.copy()
         sol, self._J = self.rod.solve(x0, self._J)
@@ -498,10 +496,12 @@ class CosseratPlant:
         # (at the new displacements and friction, so Newton starts from the previous root) when the
         # friction has moved far from where it was taken or the last solve needed several iterations;
         # otherwise the root is moved by its prediction for the new displacements.
+        if not np.any(travel):  # the tendons did not move (z_T may have: it moves the whole rod)
+            return
         x = self.solution.x
         if np.max(np.abs(self.rod.lam - self._J_lam)) > self.REFRESH_FRICTION or self.solution.iterations > 2:
             self._J = None
-        elif np.any(travel):
+        else:
             dF = np.zeros_like(x)
             dF[:_NT] = -travel
             x = x - np.linalg.solve(self._J, dF)
@@ -524,25 +524,24 @@ class CosseratPlant:
         return self.q_a.copy()
 
     def _states(self, s: np.ndarray) -> np.ndarray:
-        """Rod states (m, 39) at arc lengths s (m,), clipped to the body."""
-        g = self.robot.geometry
-        sol = self.solution
+        """Rod states (m, 39) at arc lengths s (m,), clipped to the body; positions at the true z_T."""
+        g, sol = self.robot.geometry, self.solution
         s = np.clip(s, 0.0, g.total_length)
-        out = np.empty((len(s), _NY))
         s2 = g.L1 + g.Lmid
-        for i, si in enumerate(s):
-            if si <= g.L1:
-                out[i] = sol.pieces[0](si)
-            elif si < s2:
-                end = sol.pieces[0](g.L1)
-                t = end[_R].reshape(3, 3)[:, 2]
-                out[i] = end
-                out[i, _P] = end[_P] + (si - g.L1) * t
-            elif si <= s2 + g.L2:
-                out[i] = sol.pieces[1](si)
-            else:
-                out[i] = sol.tip_state
-                out[i, _P] = sol.tip_state[_P] - (g.total_length - si) * sol.tip_state[_R].reshape(3, 3)[:, 2]
+        end1 = sol.pieces[0](g.L1)
+        # Segment 1, the link (straight on from segment 1's end), segment 2, the tip (back from its end).
+        parts = [(s <= g.L1, lambda si: sol.pieces[0](si).T, None, None),
+                 ((s > g.L1) & (s < s2), lambda si: np.tile(end1, (len(si), 1)), end1, g.L1),
+                 ((s >= s2) & (s <= s2 + g.L2), lambda si: sol.pieces[1](si).T, None, None),
+                 (s > s2 + g.L2, lambda si: np.tile(sol.tip_state, (len(si), 1)), sol.tip_state,
+                  g.total_length)]
+        out = np.empty((len(s), _NY))
+        for mask, states, anchor, s_anchor in parts:
+            if mask.any():
+                out[mask] = states(s[mask])
+                if anchor is not None:  # rigid: along the anchor's tangent
+                    out[mask, _P] = anchor[_P] + (s[mask] - s_anchor)[:, None] * anchor[_R][2::3]
+        out[:, 2] += self.q_a[4]
         return out
 
     def backbone(self, s: ArrayLike) -> np.ndarray:
@@ -556,4 +555,4 @@ class CosseratPlant:
     def tip_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """True tip position (3,) mm and unit tip direction (3,)."""
         y = self.solution.tip_state
-        return y[_P].copy(), y[_R].reshape(3, 3)[:, 2].copy()
+        return y[_P] + [0.0, 0.0, self.q_a[4]], y[_R][2::3].copy()
