@@ -47,8 +47,7 @@ from numpy.typing import ArrayLike
 from scipy.integrate import solve_ivp
 
 from .._toml import check_no_unknown, take_number
-from ..errors import InputError
-from ..rate_limit import limit_step
+from .actuators import initial_actuation, move_actuators
 from .models import plant_table
 
 if TYPE_CHECKING:
@@ -447,10 +446,7 @@ class CosseratPlant:
         self.params = CosseratParams.from_robot(robot) if params is None else params
         self.rod = CosseratRod(robot, self.params)
         self.limit_hit = False
-        q0 = np.array([0.0, 0.0, 0.0, 0.0, robot.z_min]) if q_a0 is None else np.asarray(q_a0, float)
-        if q0.shape != (5,) or not np.all(np.isfinite(q0)):
-            raise InputError(f"q_a0 must be 5 finite numbers, got {q_a0!r}")
-        self.q_a = robot.clip_actuation(q0)
+        self.q_a = initial_actuation(robot, q_a0)
         x0 = self.rod.initial_guess()
         self._J: np.ndarray | None = None
         self._J_lam = self.rod.lam.copy()  # the friction state the Jacobians were taken at
@@ -477,15 +473,8 @@ class CosseratPlant:
         The command is clamped to the actuation limits (``limit_hit`` tells) and the
         motion to ``robot.actuation_rate_max``.
         """
-        cmd = np.asarray(q_a_command, dtype=float)
-        if cmd.shape != (5,) or not np.all(np.isfinite(cmd)):
-            raise InputError(f"actuation command must be 5 finite numbers, got {q_a_command!r}")
-        if not dt > 0:
-            raise InputError(f"dt must be > 0, got {dt!r}")
-        clipped = self.robot.clip_actuation(cmd)
-        self.limit_hit = bool(np.any(np.abs(clipped - cmd) > 1e-9))
         old = self._tendon_displacements(self.q_a)
-        self.q_a, _ = limit_step(self.robot, self.q_a, clipped, dt)
+        self.q_a, self.limit_hit = move_actuators(self.robot, self.q_a, q_a_command, dt)
         new = self._tendon_displacements(self.q_a)
         # Mobilised friction follows each tendon's travel: paying out (+) reverses it (Dahl-type law).
         travel = new - old

@@ -50,9 +50,9 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .._toml import check_no_unknown, take_number
-from ..errors import ConfigError, InputError
+from ..errors import ConfigError
 from ..kinematics import arc
-from ..rate_limit import limit_step
+from .actuators import initial_actuation, move_actuators
 from .models import plant_table
 
 if TYPE_CHECKING:
@@ -183,10 +183,7 @@ class FrictionPlant:
                                        [g.total_length]])
         self._lambda = np.ones(2)
         self.limit_hit = False
-        q0 = np.array([0.0, 0.0, 0.0, 0.0, robot.z_min]) if q_a0 is None else np.asarray(q_a0, float)
-        if q0.shape != (5,) or not np.all(np.isfinite(q0)):
-            raise InputError(f"q_a0 must be 5 finite numbers, got {q_a0!r}")
-        self.q_a = robot.clip_actuation(q0)
+        self.q_a = initial_actuation(robot, q_a0)
         self.joint_bending = np.zeros((2, n, 2))
         self._solve()
 
@@ -197,15 +194,8 @@ class FrictionPlant:
         The command is clamped to the actuation limits (``limit_hit`` tells)
         and the motion to ``robot.actuation_rate_max``.
         """
-        cmd = np.asarray(q_a_command, dtype=float)
-        if cmd.shape != (5,) or not np.all(np.isfinite(cmd)):
-            raise InputError(f"actuation command must be 5 finite numbers, got {q_a_command!r}")
-        if not dt > 0:
-            raise InputError(f"dt must be > 0, got {dt!r}")
-        clipped = self.robot.clip_actuation(cmd)
-        self.limit_hit = bool(np.any(np.abs(clipped - cmd) > 1e-9))
         old = self.q_a
-        self.q_a, _ = limit_step(self.robot, old, clipped, dt)  # each drive at its own rate limit
+        self.q_a, self.limit_hit = move_actuators(self.robot, old, q_a_command, dt)
         # Mobilised friction follows the travel of the pulled tendon (Dahl-type law).
         travel = np.hypot(self.q_a[0:4:2], self.q_a[1:4:2]) - np.hypot(old[0:4:2], old[1:4:2])
         direction = np.sign(travel)
