@@ -28,14 +28,13 @@ PERIOD = 0.04
 
 
 def _targets(robot: Robot, n: int, rng: np.random.Generator) -> list[np.ndarray]:
-    out, target = [], None
-    for k in range(n):
-        if k % 25 == 0:
-            q = [rng.uniform(0.1, 1.4), rng.uniform(-np.pi, np.pi), rng.uniform(0.1, 1.4),
-                 rng.uniform(-np.pi, np.pi), rng.uniform(0, 50)]
-            target = robot.to_actuation(q)
-        out.append(target)
-    return out
+    """A new random actuation target every second (25 steps), each repeated until the next, (5,) mm."""
+    out: list[np.ndarray] = []
+    for _ in range(0, n, 25):
+        q = [rng.uniform(0.1, 1.4), rng.uniform(-np.pi, np.pi), rng.uniform(0.1, 1.4),
+             rng.uniform(-np.pi, np.pi), rng.uniform(0, 50)]
+        out.extend([robot.to_actuation(q)] * 25)
+    return out[:n]
 
 
 def frictionless_agreement(robot: Robot, rng: np.random.Generator, n: int = 5,
@@ -59,19 +58,21 @@ def main() -> None:
     load_before = os.getloadavg()[0]
     targets = _targets(robot, STEPS, rng)
     plant = CosseratPlant(robot)
-    times, iterations, tip_errors, moving = [], [], [], []
+    times: list[float] = []
+    iterations: list[int] = []
+    tip: list[float] = []
+    moved: list[bool] = []
     for target in targets:
         before = plant.q_a[:4].copy()
         t0 = time.perf_counter()
         plant.step(target, PERIOD)
         times.append(time.perf_counter() - t0)
-        moving.append(bool(np.any(plant.q_a[:4] != before)))
-        if moving[-1]:
+        moved.append(bool(np.any(plant.q_a[:4] != before)))
+        if moved[-1]:
             iterations.append(plant.solution.iterations)
-        tip = plant.tip_pose()[0]
-        tip_errors.append(np.linalg.norm(tip - robot.tip_position(robot.to_configuration(plant.q_a))))
-    times_ms, moving = 1e3 * np.array(times), np.array(moving)
-    tip_errors = np.array(tip_errors)
+        cc_tip = robot.tip_position(robot.to_configuration(plant.q_a))
+        tip.append(float(np.linalg.norm(plant.tip_pose()[0] - cc_tip)))
+    times_ms, moving, tip_errors = 1e3 * np.array(times), np.array(moved), np.array(tip)
     print(json.dumps({
         "benchmark": "cosserat",
         "steps": STEPS,

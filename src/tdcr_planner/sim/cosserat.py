@@ -488,7 +488,8 @@ class CosseratPlant:
         if not np.any(travel):  # the tendons did not move (z_T may have: it moves the whole rod)
             return
         x = self.solution.x
-        if np.max(np.abs(self.rod.lam - self._J_lam)) > self.REFRESH_FRICTION or self.solution.iterations > 2:
+        stale = np.max(np.abs(self.rod.lam - self._J_lam)) > self.REFRESH_FRICTION
+        if self._J is None or stale or self.solution.iterations > 2:
             self._J = None
         else:
             dF = np.zeros_like(x)

@@ -27,7 +27,10 @@ def check_plant(robot: Robot) -> None:
     from .cosserat import CosseratParams
     from .plant import PlantParams
 
-    {"friction": PlantParams, "cosserat": CosseratParams}[plant_model(robot)].from_robot(robot)
+    if plant_model(robot) == "cosserat":
+        CosseratParams.from_robot(robot)
+    else:
+        PlantParams.from_robot(robot)
 
 
 def make_plant(robot: Robot, model: str | None = None, rng: Any = None,

@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..errors import InputError
 from ..feedback import STATUS_LIMIT, STATUS_SENSOR_INVALID, Feedback
-from .plant import FrictionPlant
+
+if TYPE_CHECKING:
+    from .factory import Plant
 
 __all__ = ["SensorParams", "Sensors"]
 
@@ -53,7 +56,7 @@ class SensorParams:
 
 
 class Sensors:
-    """Measures a :class:`~tdcr_planner.sim.plant.FrictionPlant`.
+    """Measures a simulated robot (:func:`~tdcr_planner.sim.make_plant`).
 
     Parameters
     ----------
@@ -67,7 +70,7 @@ class Sensors:
         self.params = SensorParams() if params is None else params
         self._rng = np.random.default_rng(rng)
 
-    def measure(self, plant: FrictionPlant, t: float) -> Feedback:
+    def measure(self, plant: Plant, t: float) -> Feedback:
         """One sample of the plant at time t (s).
 
         The tip pose is None (status ``STATUS_SENSOR_INVALID``) on a dropout;
