@@ -117,9 +117,9 @@ def test_warm_start_converges_to_the_cold_start():
             target = ROBOT.to_actuation([0.5, 2.0, 1.3, 1.0, 30.0]) + 0.1 * rng.standard_normal(5)
         plant.step(target, 0.04)
     cold, _ = plant.rod.solve(plant.rod.initial_guess(), None)
-    np.testing.assert_allclose(cold.x, plant.solution.x, atol=1e-6)
-    np.testing.assert_allclose(cold.tip_state[:3] + [0, 0, plant.q_a[4]], plant.tip_pose()[0],
-                               atol=1e-4)  # the root finder stops at 1e-5 mm of tendon length
+    # Both within the root finder's stop (1e-4 mm of tendon length) of the same root.
+    np.testing.assert_allclose(cold.x, plant.solution.x, atol=1e-5)  # N
+    np.testing.assert_allclose(cold.tip_state[:3] + [0, 0, plant.q_a[4]], plant.tip_pose()[0], atol=1e-3)
 
 
 def test_gravity_sags_a_bent_robot():

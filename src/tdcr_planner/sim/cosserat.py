@@ -105,7 +105,7 @@ class CosseratParams:
     routing_wrap_per_mm: float = 0.003
     friction_travel_mm: float = 0.5
     mass_per_length_g: float = 0.0
-    tolerance: float = 1e-7
+    tolerance: float = 1e-6
 
     @classmethod
     def from_robot(cls, robot: Robot) -> CosseratParams:
@@ -302,10 +302,15 @@ class CosseratRod:
         y[:, _S] += T * length / self.params.tendon_stiffness
         return y
 
-    def integrate(self, X: ArrayLike, dense: bool = True) -> tuple[np.ndarray, list, np.ndarray, np.ndarray]:
-        """Integrate the rod for unknowns X (B, n): residuals (B, n), pieces, link and tip states."""
+    def integrate(self, X: ArrayLike, dense: bool = True,
+                  tolerance: float | None = None) -> tuple[np.ndarray, list, np.ndarray, np.ndarray]:
+        """Integrate the rod for unknowns X (B, n): residuals (B, n), pieces, link and tip states.
+
+        ``tolerance`` of the integration, default ``params.tolerance``.
+        """
         X = np.atleast_2d(np.asarray(X, float))
-        g, tol = self.g, self.params.tolerance
+        g = self.g
+        tol = self.params.tolerance if tolerance is None else tolerance
         T0 = np.maximum(X[:, :_NT], 0.0)
         both, second = np.ones(_NT), np.repeat([0.0, 1.0], 4)
         y = self._initial(X)
@@ -342,8 +347,11 @@ class CosseratRod:
 
         One batched integration of the rod and its n perturbed copies.
         """
-        h = 1e-5 * np.maximum(1.0, np.abs(x))
-        F = self.integrate(np.vstack([x, x + np.diag(h)]), dense=False)[0]
+        # Differences of 1e-4 N (N mm) over an integration 10 times finer than the solves': the
+        # Jacobian's noise and its truncation error are both about 1e-3 of it, Newton stays quadratic.
+        h = 1e-4 * np.maximum(1.0, np.abs(x))
+        X = np.vstack([x, x + np.diag(h)])
+        F = self.integrate(X, dense=False, tolerance=0.1 * self.params.tolerance)[0]
         return ((F[1:] - F[0]) / h[:, None]).T, F[0]
 
     # ------------------------------------------------------------ the root
@@ -483,13 +491,13 @@ class CosseratPlant:
         self.rod.lam = np.where(direction != 0, direction + (self.rod.lam - direction) * decay, self.rod.lam)
         # Warm start from the previous root. Its Jacobian depends on the friction state: it is recomputed
         # (at the new displacements and friction, so Newton starts from the previous root) when the
-        # friction has moved far from where it was taken or the last solve needed several iterations;
-        # otherwise the root is moved by its prediction for the new displacements.
+        # friction has moved far from where it was taken or the last solve needed more than three
+        # iterations; otherwise the root is moved by its prediction for the new displacements.
         if not np.any(travel):  # the tendons did not move (z_T may have: it moves the whole rod)
             return
         x = self.solution.x
         stale = np.max(np.abs(self.rod.lam - self._J_lam)) > self.REFRESH_FRICTION
-        if self._J is None or stale or self.solution.iterations > 2:
+        if self._J is None or stale or self.solution.iterations > 3:
             self._J = None
         else:
             dF = np.zeros_like(x)
