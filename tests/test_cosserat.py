@@ -177,3 +177,17 @@ def test_plant_option_of_the_commands():
                  ["reproduce", "table4", "--out", "o"]):
         assert parser.parse_args(argv + ["--plant", "cosserat"]).plant == "cosserat"
         assert parser.parse_args(argv).plant is None
+
+
+def test_simulate_runs_the_cosserat_plant_and_checks_the_name():
+    import tdcr_planner as tp
+    from control_plans import CASE1_TIGHT_VIA, via_plan
+
+    plan = via_plan(ROBOT, "case1", CASE1_TIGHT_VIA, n=10)
+    with pytest.raises(InputError, match="unknown plant model 'rubber'"):
+        tp.simulate(plan, refiner="none", plant="rubber", force=True)
+    with pytest.raises(InputError, match="plant applies to a link simulate opens"):
+        tp.simulate(plan, refiner="none", link=SimLink(ROBOT, q_a0=plan.actuations[0]), plant="cosserat",
+                    force=True)
+    run = tp.simulate(plan, refiner="none", plant="cosserat", max_cycles=3, force=True)
+    assert run.cycles == 3
