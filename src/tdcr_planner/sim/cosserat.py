@@ -237,10 +237,10 @@ class CosseratRod:
         of the cost, and this is the integration the plant runs at every step."""
         p = self.params
         (_, _, _, r00, r01, r02, r10, r11, r12, r20, r21, r22, m0, m1, m2, *rest) = y.tolist()
-        alpha = rest[0:8]
+        alpha, on_list = rest[0:8], active.tolist()
         T = [t0 * math.exp(d * a) if on else 0.0
-             for t0, d, a, on in zip(self._T0_list(T0), self._decay.tolist(), alpha, active.tolist(),
-                                         strict=True)]
+             for t0, d, a, on in zip(T0.reshape(-1).tolist(), self._decay.tolist(), alpha, on_list,
+                                     strict=True)]
         sx = sy = st = 0.0
         for Ti, (rx, ry) in zip(T, self._r_list, strict=True):
             sx += Ti * rx
@@ -256,7 +256,7 @@ class CosseratRod:
         wrap = math.sqrt(u0 * u0 + u1 * u1 + _EPS2) - _EPS + p.routing_wrap_per_mm
         twist2 = (u2 * u2) * self._r2
         dl, ds = [], []
-        for Ti, (rx, ry), on in zip(T, self._r_list, active.tolist(), strict=True):
+        for Ti, (rx, ry), on in zip(T, self._r_list, on_list, strict=True):
             if on:
                 along = 1.0 + u0 * ry - u1 * rx
                 rate = math.sqrt(along * along + twist2)
@@ -265,7 +265,7 @@ class CosseratRod:
             else:
                 dl.append(0.0)
                 ds.append(0.0)
-        da = [wrap if on else 0.0 for on in active.tolist()]
+        da = [wrap if on else 0.0 for on in on_list]
         return np.array([
             r02, r12, r22,
             r01 * u2 - r02 * u1, r02 * u0 - r00 * u2, r00 * u1 - r01 * u0,
@@ -273,10 +273,6 @@ class CosseratRod:
             r21 * u2 - r22 * u1, r22 * u0 - r20 * u2, r20 * u1 - r21 * u0,
             n1 * r22 - n2 * r12, n2 * r02 - n0 * r22, n0 * r12 - n1 * r02,
             *da, *dl, *ds])
-
-    @staticmethod
-    def _T0_list(T0: np.ndarray) -> list[float]:
-        return T0.reshape(-1).tolist()
 
     def _initial(self, X: np.ndarray) -> np.ndarray:
         """Base states (B, 39) for unknowns X (B, n)."""
