@@ -169,7 +169,8 @@ def test_plant_model_from_the_robot_file_and_its_errors(tmp_path: Path):
         make_plant(ROBOT, "rubber")
 
 
-def test_plant_option_of_the_commands():
+def test_plant_option_of_the_commands(capsys, tmp_path):
+    from helpers import one_line_error, run_cli
     from tdcr_planner.cli import build_parser
 
     parser = build_parser()
@@ -177,6 +178,9 @@ def test_plant_option_of_the_commands():
                  ["reproduce", "table4", "--out", "o"]):
         assert parser.parse_args(argv + ["--plant", "cosserat"]).plant == "cosserat"
         assert parser.parse_args(argv).plant is None
+    code, _, err = run_cli(capsys, "reproduce", "table2", "--plant", "cosserat", "--out", tmp_path)
+    assert code == 2
+    one_line_error(err, "--plant applies to table4 and table5, not table2")
 
 
 def test_simulate_runs_the_cosserat_plant_and_checks_the_name():
