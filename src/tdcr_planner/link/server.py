@@ -2,7 +2,7 @@
 
 :class:`SimServer` wraps a plant (anything with ``step(q_a, dt)``, ``q_a`` and
 optionally ``limit_hit`` and ``backbone(s)``, normally
-:class:`tdcr_planner.sim.plant.FrictionPlant`) and a sensor model (``measure(plant, t) ->
+one of :func:`tdcr_planner.sim.make_plant`) and a sensor model (``measure(plant, t) ->
 Feedback``, normally :class:`tdcr_planner.sim.sensors.Sensors`). It runs the robot
 side of the protocol:
 
@@ -60,7 +60,7 @@ from .base import STATUS_ESTOP, STATUS_LIMIT, STATUS_REJECTED, TrueState
 
 if TYPE_CHECKING:
     from ..robot import Robot
-    from ..sim.plant import FrictionPlant
+    from ..sim.factory import Plant
     from ..sim.sensors import Sensors
 
 __all__ = ["SimServer", "ServerState", "DROP_REASONS"]
@@ -144,7 +144,7 @@ class SimServer:
         dropped (``hello_rate``).
     """
 
-    def __init__(self, robot: Robot, plant: FrictionPlant, sensors: Sensors, *, host: str = "127.0.0.1",
+    def __init__(self, robot: Robot, plant: Plant, sensors: Sensors, *, host: str = "127.0.0.1",
                  port: int = 0, rate: float = 25.0, watchdog_s: float = 0.5, reject_s: float | None = None,
                  loss: float = 0.0, latency_ms: float = 0.0, jitter_ms: float = 0.0,
                  rng: int | np.random.Generator | None = None, key: bytes | None = None,
