@@ -128,18 +128,13 @@ class PlanMetrics(Mapping[str, Any]):
                    extra={k: v for k, v in values.items() if k not in known})
 
     def __getitem__(self, key: str) -> Any:
-        if key in ("extra",) or key not in self._keys():
-            raise KeyError(key)
-        return getattr(self, key) if key in self.__dataclass_fields__ else self.extra[key]
-
-    def _keys(self) -> list[str]:
-        return list(self.to_dict())
+        return self.to_dict()[key]
 
     def __iter__(self) -> Iterator[str]:
-        return iter(self._keys())
+        return iter(self.to_dict())
 
     def __len__(self) -> int:
-        return len(self._keys())
+        return len(self.to_dict())
 
 
 def plan_metrics(robot: Robot, scene: Scene, configurations: ArrayLike, *, fitness: float, time_s: float,
