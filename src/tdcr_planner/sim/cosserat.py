@@ -190,6 +190,7 @@ class CosseratRod:
         self.pre_stretch = params.pretension * self.tendon_length / params.tendon_stiffness
         #: Paid-out length of each tendon, mm.
         self.displacement = np.zeros(_NT)
+        self._first_step: dict[tuple[int, float], float] = {}  # per segment and tolerance, mm
 
     @property
     def lam(self) -> np.ndarray:
@@ -316,10 +317,14 @@ class CosseratRod:
         for k, (s0, active) in enumerate(starts):
             L = (g.L1, g.L2)[k]
             rhs = self._rhs_one if len(X) == 1 else self._rhs
+            # The rod is smooth at the scale of a segment: DOP853 meets the tolerance in 2-4 steps, but
+            # its own first-step estimate starts far smaller and spends steps growing. The previous
+            # integration's longest step is the warm start (the error control still rejects a step too big).
             sol = solve_ivp(rhs, (s0, s0 + L), y.reshape(-1), method="DOP853", rtol=tol, atol=tol,
-                            args=(T0, active), dense_output=dense)
+                            args=(T0, active), dense_output=dense, first_step=self._first_step.get((k, tol)))
             if not sol.success:
                 raise RuntimeError(f"Cosserat integration failed: {sol.message}")
+            self._first_step[k, tol] = float(np.max(np.diff(sol.t)))
             pieces.append(sol.sol)
             y = sol.y[:, -1].reshape(-1, _NY)
             if k == 0:  # the rigid link carries segment 2's tendons only
@@ -343,11 +348,12 @@ class CosseratRod:
 
         One batched integration of the rod and its n perturbed copies.
         """
-        # Differences of 1e-4 N (N mm) over an integration 10 times finer than the solves': the
-        # Jacobian's noise and its truncation error are both about 1e-3 of it, Newton stays quadratic.
+        # Differences of 1e-4 N (N mm): the batch shares its steps, so the integration error is common to
+        # the rod and its copies and cancels in the differences (measured: 1e-5 relative error of the
+        # Jacobian at the solves' tolerance, as at 100 times finer).
         h = 1e-4 * np.maximum(1.0, np.abs(x))
         X = np.vstack([x, x + np.diag(h)])
-        F = self.integrate(X, dense=False, tolerance=0.1 * self.params.tolerance)[0]
+        F = self.integrate(X, dense=False)[0]
         return ((F[1:] - F[0]) / h[:, None]).T, F[0]
 
     # ------------------------------------------------------------ the root
@@ -372,11 +378,12 @@ class CosseratRod:
         if J is None:
             J, F = self.jacobian(x)
         else:
-            F, pieces, y_link, y_tip = self._one(x)
+            F, pieces, y_link, y_tip = self._one(x, dense=False)
         for it in range(_MAX_ITERATIONS):
             if np.max(np.abs(F)) < stop:
-                if pieces is None:
-                    F, pieces, y_link, y_tip = self._one(x)
+                if pieces is None:  # the root is a trial integrated without its dense solution
+                    F_all, pieces_all, y_links, y_tips = self.integrate(x)
+                    return RodSolution(x, F_all[0], pieces_all, y_links[0], y_tips[0], it), J
                 return RodSolution(x, F, pieces, y_link, y_tip, it), J
             dx = -np.linalg.solve(J, F)
             # A step of more than _MAX_STEP N (or N mm) leaves where the linearisation holds; the
@@ -387,7 +394,9 @@ class CosseratRod:
                 dx *= min(1.0, _MAX_STEP / max(np.max(np.abs(dx[bent])), 1e-300))
             x_new = x + dx
             try:
-                F_new, pieces_new, y_link_new, y_tip_new = self._one(x_new)
+                # The dense solution (a fifth of an integration's cost) is kept only from the root: a trial
+                # has it when Newton's usual contraction (1/30 or better) would bring it below the stop.
+                F_new, pieces_new, y_link_new, y_tip_new = self._one(x_new, np.max(np.abs(F)) < 30 * stop)
             except RuntimeError:  # an absurd trial point (the integration diverged): halve the step
                 F_new, dx = np.full_like(F, np.inf), 0.5 * dx
             if np.linalg.norm(F_new) < np.linalg.norm(F):
@@ -402,10 +411,10 @@ class CosseratRod:
         raise RuntimeError(f"Cosserat rod did not converge in {_MAX_ITERATIONS} iterations "
                            f"(residual {np.max(np.abs(F)):.3g})")
 
-    def _one(self, x: np.ndarray) -> tuple[np.ndarray, list, np.ndarray, np.ndarray]:
-        """Residual (n,), dense pieces, link and tip states (39,) of one rod."""
-        F, pieces, y_link, y_tip = self.integrate(x)
-        return F[0], pieces, y_link[0], y_tip[0]
+    def _one(self, x: np.ndarray, dense: bool) -> tuple[np.ndarray, list | None, np.ndarray, np.ndarray]:
+        """Residual (n,), dense pieces (None unless ``dense``), link and tip states (39,) of one rod."""
+        F, pieces, y_link, y_tip = self.integrate(x, dense=dense)
+        return F[0], pieces if dense else None, y_link[0], y_tip[0]
 
 
 def _hat(u: np.ndarray) -> np.ndarray:
