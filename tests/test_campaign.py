@@ -146,6 +146,8 @@ def test_local_cluster_of_two_matches_serial_and_retries_dead_workers_and_timeou
     with Engine(workers=2) as engine:
         par = run_campaign(robot, scenes, methods, tmp_path / "dask.db", engine=engine)
         assert par.engine == "local Dask cluster of 2 worker processes" and par.ran == 6
+        # Dask's default for its workers, which slowed the planners by 1.4-1.7x (engine._start)
+        assert set(engine._client.run(os.environ.get, "MALLOC_TRIM_THRESHOLD_").values()) == {None}
         engine.timeout_s = 2.0  # for the item that hangs; the plans above may take longer on a busy machine
         got = list(engine.run(_crash_or_hang, [0, 1, 2, 3]))
     assert key_results(tmp_path / "serial.db") == key_results(tmp_path / "dask.db")

@@ -149,10 +149,14 @@ class Engine:
             # allowed-failures 0: one worker death fails the item (the engine retries it once, visibly);
             # worker-saturation 1.0: what the scheduler holds waits there, not on the workers. The
             # workers' statistical profiler (a stack sample every 10 ms, for the
-            # dashboard we do not start) is off: it takes the GIL from the planner.
+            # dashboard we do not start) is off: it takes the GIL from the planner. Dask's default
+            # MALLOC_TRIM_THRESHOLD_=65536 for workers (to hand freed memory back to the OS) is unset:
+            # the planners allocate many small arrays, and glibc trimming at every free made plan()
+            # 1.4-1.7x slower on a worker than in process (measured; README, "Campaigns on a cluster").
             with dask.config.set({"distributed.scheduler.allowed-failures": 0,
                                   "distributed.scheduler.worker-saturation": 1.0,
-                                  "distributed.worker.profile.enabled": False}):
+                                  "distributed.worker.profile.enabled": False,
+                                  "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
                 self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
                                              dashboard_address=":0", silence_logs=logging.CRITICAL)
             self._client = Client(self._cluster)
