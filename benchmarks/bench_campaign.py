@@ -9,12 +9,15 @@ load, and the two databases must hold identical results per run key (status,
 success, tip path length, gamma, certified clearance, goal error, fitness).
 
 Reported: both wall times (the cluster's includes starting it), the speed-up
-(goal >= 1.7x on 2 cores), the engine's overhead per run (scheduler,
-serialisation, database and plan files: workers x wall minus the summed
-plan() times, over the runs; it includes the cluster's start and the idle
-tail; goal <= 5 % of a 2 s plan), the same for the in-process run, and the
-1-minute load average before and after each part (other processes on the
-machine slow both parts and depress the speed-up).
+(goal >= 1.7x on 2 cores; on the whole walls, and on the walls after the
+cluster's start), the cluster's start (a one-time cost per campaign: worker
+processes and their imports), the engine's overhead per run (scheduler,
+serialisation, database and plan files: workers x the campaign's wall after
+the start minus the summed plan() times, over the runs; it includes the idle
+tail; goal <= 5 % of a 2 s plan), the same with the start spread over the
+runs, the in-process overhead, and the 1-minute load average before and after
+each part (other processes on the machine slow both parts and depress the
+speed-up).
 
     python benchmarks/bench_campaign.py [--count 40] [--workers 2]
         [--methods code:preset=paper,de:preset=paper] [--family sparse]
@@ -51,12 +54,17 @@ def _results(db: Path) -> tuple[dict[str, tuple], list[float]]:
 def _phase(robot, scenes, methods, db: Path, workers: int) -> dict:
     load = os.getloadavg()[0]
     t0 = time.perf_counter()
-    run_campaign(robot, scenes, methods, db, engine=Engine(workers=workers))
+    with Engine(workers=workers) as engine:
+        t1 = time.perf_counter()
+        run_campaign(robot, scenes, methods, db, engine=engine)
+        t2 = time.perf_counter()
     wall = time.perf_counter() - t0
     results, times = _results(db)
-    overhead = (workers * wall - sum(times)) / len(times)
-    return {"wall_s": wall, "results": results, "median_run_s": float(np.median(times)),
-            "overhead_per_run_s": overhead, "load_1min_before": load, "load_1min_after": os.getloadavg()[0]}
+    return {"wall_s": wall, "start_s": t1 - t0, "campaign_wall_s": t2 - t1, "results": results,
+            "median_run_s": float(np.median(times)),
+            "overhead_per_run_s": (workers * (t2 - t1) - sum(times)) / len(times),
+            "overhead_with_start_per_run_s": (workers * wall - sum(times)) / len(times),
+            "load_1min_before": load, "load_1min_after": os.getloadavg()[0]}
 
 
 def main() -> None:
@@ -84,9 +92,12 @@ def main() -> None:
         "differing_run_keys": len(differing),
         "median_run_s": {"serial": round(serial["median_run_s"], 3),
                          "parallel": round(parallel["median_run_s"], 3)},
+        "cluster_start_s": round(parallel["start_s"], 2),
+        "speedup_after_start": round(serial["campaign_wall_s"] / parallel["campaign_wall_s"], 3),
         "overhead_per_run_s": round(parallel["overhead_per_run_s"], 4),
         "overhead_share_of_2s_plan": round(parallel["overhead_per_run_s"] / 2.0, 4),
         "overhead_goal_share": 0.05, "overhead_met": parallel["overhead_per_run_s"] / 2.0 <= 0.05,
+        "overhead_with_start_per_run_s": round(parallel["overhead_with_start_per_run_s"], 4),
         "serial_overhead_per_run_s": round(serial["overhead_per_run_s"], 4),
         "load_1min": {"serial_before": serial["load_1min_before"], "serial_after": serial["load_1min_after"],
                       "parallel_before": parallel["load_1min_before"],

@@ -78,6 +78,11 @@ def _run_task(func: Callable[[Any], Any], item: Any, token: str) -> Any:
     return func(item)
 
 
+def _preload() -> None:
+    """On a worker: import the planners (seconds of imports the first item would otherwise pay)."""
+    from . import worker  # noqa: F401
+
+
 async def _end_worker() -> None:
     """On a worker's event loop: end its process now (a coroutine, so that the client need not wait)."""
     os._exit(1)
@@ -161,6 +166,7 @@ class Engine:
                                              dashboard_address=":0", silence_logs=logging.CRITICAL)
             self._client = Client(self._cluster)
         self._client.subscribe_topic(_START_TOPIC, self._on_start)
+        self._client.run(_preload)
 
     def __exit__(self, *exc: object) -> None:
         self._depth -= 1
