@@ -30,7 +30,7 @@ RANGES = {
                  "tendon_stiffness": (150.0, 300.0), "stiffness_spread": (0.0, 0.2)},
     "cosserat": {"friction_coefficient": (0.05, 0.15), "bending_stiffness": (110.0, 180.0),
                  "tendon_stiffness": (150.0, 300.0), "pretension": (0.3, 0.8),
-                 "routing_wrap_per_mm": (0.001, 0.005)},
+                 "routing_wrap_per_mm": (0.001, 0.005), "routing_helix_per_mm": (0.0, 0.003)},
 }
 
 

@@ -58,6 +58,27 @@ def test_frictionless_tensions_give_the_pure_moment_arc():
     np.testing.assert_allclose(points, ROBOT.body_points(q, s1), atol=1e-6)
 
 
+def test_helical_tendons_under_equal_tension_twist_a_straight_rod():
+    # Closed form: tendons wound at tau rad/mm under tension T twist the rod by the moment sum T r^2 tau
+    # against GJ stiffened by sum T r^2; by symmetry the rod stays straight. Segment 1 carries all
+    # eight tendons, segment 2 its own four; the link does not twist.
+    tau = 0.004
+    plant = CosseratPlant(ROBOT, CosseratParams(routing_helix_per_mm=tau, **FRICTIONLESS), q_a0=[0] * 5)
+    T, r2, GJ = plant.tensions, ROBOT.tendon_radius**2, plant.params.torsional_stiffness
+    rate = [-tau * r2 * t / (GJ + r2 * t) for t in (T.sum(), T[4:].sum())]
+    angle = rate[0] * ROBOT.segment1_length + rate[1] * ROBOT.segment2_length
+    frames = plant.rotations([ROBOT.segment1_length, ROBOT.total_length])
+    np.testing.assert_allclose(frames[:, :, 2], [[0, 0, 1]] * 2, atol=1e-9)  # straight
+    twist = np.arctan2(frames[:, 1, 0], frames[:, 0, 0])
+    np.testing.assert_allclose(twist, [rate[0] * ROBOT.segment1_length, angle], atol=1e-8)
+    assert abs(angle) > 0.01  # rad: the case is not trivially zero
+    # Bent, the helix turns the bending plane along the rod (the shape leaves the plane of q's phi).
+    q = [1.0, 0.0, 1.0, 0.0, 0.0]
+    bent = CosseratPlant(ROBOT, CosseratParams(routing_helix_per_mm=tau, **FRICTIONLESS),
+                         q_a0=ROBOT.to_actuation(q))
+    assert np.abs(bent.backbone(S)[:, 1]).max() > 1.0  # mm out of the x-z plane
+
+
 def test_tip_moment_on_slack_tendons_bends_a_circle():
     params = CosseratParams(pretension=0.0, **FRICTIONLESS)
     rod = CosseratRod(ROD, params, tip_moment=[0.0, 2.0, 0.0])  # N mm about +y: bends toward +x

@@ -2,7 +2,7 @@
 
 The model (``docs/cosserat.md`` has the equations, units and validation) is the
 tendon-driven Cosserat rod of Rucker and Webster (IEEE T-RO 27(6), 2011) for
-straight tendon routing, inextensible and unshearable, written in its
+straight or helical tendon routing, inextensible and unshearable, written in its
 load-resultant form: cutting the robot at arc length ``s``, the distal part
 with its pieces of tendon is loaded by the tendons' tensions at the cut, by
 gravity and by any tip load, and the friction between tendon and backbone is
@@ -32,7 +32,7 @@ solution and Jacobian.
 
 ``[plant]`` keys when ``model = "cosserat"`` (defaults in :class:`CosseratParams`):
 ``bending_stiffness``, ``torsional_stiffness``, ``tendon_stiffness``,
-``pretension``, ``friction_coefficient``, ``routing_wrap_per_mm``,
+``pretension``, ``friction_coefficient``, ``routing_wrap_per_mm``, ``routing_helix_per_mm``,
 ``friction_travel_mm``, ``mass_per_length_g``, ``tolerance``.
 """
 
@@ -88,6 +88,10 @@ class CosseratParams:
         Capstan friction coefficient mu between tendon and backbone.
     routing_wrap_per_mm : float
         Wrap angle of the tendon in its guides per mm of straight backbone, rad/mm.
+    routing_helix_per_mm : float
+        Helical routing: the tendons' angle about the backbone advances by this much per mm of the
+        segments (straight through the rigid link), rad/mm; 0 is straight routing. Tension in helical
+        tendons twists the rod (sign: right-handed about the backbone for > 0).
     friction_travel_mm : float
         Tendon travel over which the friction reverses after a change of direction, mm.
     mass_per_length_g : float
@@ -103,6 +107,7 @@ class CosseratParams:
     pretension: float = 0.5
     friction_coefficient: float = 0.1
     routing_wrap_per_mm: float = 0.003
+    routing_helix_per_mm: float = 0.0
     friction_travel_mm: float = 0.5
     mass_per_length_g: float = 0.0
     tolerance: float = 1e-6
@@ -119,9 +124,11 @@ class CosseratParams:
         check_no_unknown(table, set(names), where)
         strict = {"bending_stiffness", "torsional_stiffness", "tendon_stiffness", "friction_travel_mm",
                   "tolerance"}
+        signed = {"routing_helix_per_mm"}  # either handedness
         defaults = cls()
-        return cls(**{name: take_number(table, name, where, minimum=0.0, strict=name in strict,
-                                        default=getattr(defaults, name)) for name in names})
+        return cls(**{name: take_number(table, name, where, minimum=None if name in signed else 0.0,
+                                        strict=name in strict, default=getattr(defaults, name))
+                      for name in names})
 
 
 @dataclass(frozen=True)
@@ -183,8 +190,11 @@ class CosseratRod:
         self.weight = np.array([0.0, 0.0, -params.mass_per_length_g * _G])  # N per mm
         self.loaded = bool(np.any(self.tip_force) or np.any(self.tip_moment) or np.any(self.weight))
         self.n_unknowns = _NT + (3 if self.loaded else 0)
-        # Straight path length of each tendon from the base of segment 1 to its termination, mm.
-        self.path_straight = np.repeat([g.L1, g.L1 + g.Lmid + g.L2], 4)
+        self._tau = params.routing_helix_per_mm
+        # Path length of each tendon from the base of segment 1 to its termination with the rod straight
+        # (a helix of pitch rate tau over the segments, straight through the link), mm.
+        helix = math.sqrt(1.0 + (self._tau * r) ** 2)
+        self.path_straight = np.repeat([g.L1 * helix, (g.L1 + g.L2) * helix + g.Lmid], 4)
         # Whole tendon length (stem included), what its stretch is taken over, mm.
         self.tendon_length = g.L0 + self.path_straight
         self.pre_stretch = params.pretension * self.tendon_length / params.tendon_stiffness
@@ -211,13 +221,18 @@ class CosseratRod:
         R = y[:, _R].reshape(-1, 3, 3)
         T = T0 * np.exp(self._decay * y[:, _A]) * active  # (B, 8)
         mb = (y[:, None, _M] @ R)[:, 0]  # R^T M, (B, 3)
-        # Body-frame curvature: bending from M and the tendons' moment -T r x e3; the tendons' tangent
-        # to first order in the twist adds sum T r^2 to the torsional stiffness.
-        Tr = T @ self.r_xy  # (B, 2): sum T r_x, sum T r_y
+        c, sn = self._helix(s)
+        # Body-frame curvature: bending from M and the tendons' moment -T r x e3 (the tendons at their
+        # helical angle: all rotated by the same angle from TENDON_ANGLES); the tendons' tangent to
+        # first order in the twist adds sum T r^2 to the torsional stiffness, and the helix's tangent
+        # the twisting moment -sum T r^2 tau.
+        Tr0 = T @ self.r_xy  # (B, 2): sum T r_x, sum T r_y at the routing's base angles
+        Tr = np.stack([c * Tr0[:, 0] - sn * Tr0[:, 1], sn * Tr0[:, 0] + c * Tr0[:, 1]], axis=1)
+        T_sum = T.sum(axis=1)
         u = np.empty((len(y), 3))
         u[:, 0] = (mb[:, 0] - Tr[:, 1]) / p.bending_stiffness
         u[:, 1] = (mb[:, 1] + Tr[:, 0]) / p.bending_stiffness
-        u[:, 2] = mb[:, 2] / (p.torsional_stiffness + T.sum(axis=1) * self._r2)
+        u[:, 2] = (mb[:, 2] - self._tau * self._r2 * T_sum) / (p.torsional_stiffness + T_sum * self._r2)
         dy = np.empty_like(y)
         tangent = y[:, 5:12:3]
         dy[:, _P] = tangent
@@ -226,12 +241,22 @@ class CosseratRod:
         dy[:, _M] = N[[1, 2, 0]] * tangent[:, [2, 0, 1]] - N[[2, 0, 1]] * tangent[:, [1, 2, 0]]  # N x t
         bend = np.sqrt(u[:, 0] ** 2 + u[:, 1] ** 2 + _EPS2) - _EPS
         dy[:, _A] = (bend[:, None] + p.routing_wrap_per_mm) * active
-        # Tendon path-length rate |u x r_i + e3| (to first order in the twist, as above).
-        along = 1.0 + u[:, :2] @ self._r_perp
-        rate = np.sqrt(along * along + (u[:, 2:3] * self._r2) * u[:, 2:3]) * active
+        # Tendon path-length rate |u x r_i + r_i' + e3| (to first order in the twist, as above), with
+        # u_perp rotated back to the routing's base angles.
+        u_base = np.stack([c * u[:, 0] + sn * u[:, 1], c * u[:, 1] - sn * u[:, 0]], axis=1)
+        along = 1.0 + u_base @ self._r_perp
+        spin = u[:, 2:3] + self._tau
+        rate = np.sqrt(along * along + (spin * self._r2) * spin) * active
         dy[:, _L] = rate
         dy[:, _S] = T * rate / p.tendon_stiffness
         return dy.reshape(-1)
+
+    def _helix(self, s: float) -> tuple[float, float]:
+        """cos and sin of the tendons' helical angle at arc length s (on a segment), rad."""
+        if self._tau == 0.0:
+            return 1.0, 0.0
+        flexible = s if s <= self.g.L1 else s - self.g.Lmid  # the helix does not advance in the link
+        return math.cos(self._tau * flexible), math.sin(self._tau * flexible)
 
     def _rhs_one(self, s: float, y: np.ndarray, T0: np.ndarray, active: np.ndarray) -> np.ndarray:
         """:meth:`_rhs` of one rod (39,), in Python floats: for one state numpy's call overhead is most
@@ -242,24 +267,27 @@ class CosseratRod:
         T = [t0 * math.exp(d * a) if on else 0.0
              for t0, d, a, on in zip(T0.reshape(-1).tolist(), self._decay.tolist(), alpha, on_list,
                                      strict=True)]
-        sx = sy = st = 0.0
+        sx0 = sy0 = st = 0.0
         for Ti, (rx, ry) in zip(T, self._r_list, strict=True):
-            sx += Ti * rx
-            sy += Ti * ry
+            sx0 += Ti * rx
+            sy0 += Ti * ry
             st += Ti
+        c, sn = self._helix(s)
+        sx, sy = c * sx0 - sn * sy0, sn * sx0 + c * sy0
         b0 = r00 * m0 + r10 * m1 + r20 * m2
         b1 = r01 * m0 + r11 * m1 + r21 * m2
         b2 = r02 * m0 + r12 * m1 + r22 * m2
         u0 = (b0 - sy) / p.bending_stiffness
         u1 = (b1 + sx) / p.bending_stiffness
-        u2 = b2 / (p.torsional_stiffness + st * self._r2)
+        u2 = (b2 - self._tau * self._r2 * st) / (p.torsional_stiffness + st * self._r2)
         n0, n1, n2 = (self.tip_force + self.weight * (self.g.total_length - s)).tolist()
         wrap = math.sqrt(u0 * u0 + u1 * u1 + _EPS2) - _EPS + p.routing_wrap_per_mm
-        twist2 = (u2 * u2) * self._r2
+        twist2 = ((u2 + self._tau) ** 2) * self._r2
+        ub0, ub1 = c * u0 + sn * u1, c * u1 - sn * u0
         dl, ds = [], []
         for Ti, (rx, ry), on in zip(T, self._r_list, on_list, strict=True):
             if on:
-                along = 1.0 + u0 * ry - u1 * rx
+                along = 1.0 + ub0 * ry - ub1 * rx
                 rate = math.sqrt(along * along + twist2)
                 dl.append(rate)
                 ds.append(Ti * rate / p.tendon_stiffness)
