@@ -19,6 +19,7 @@ few data classes.
 - ``Plan``, ``PlanMetrics``: a plan file and its certified metrics (``plan.ok``).
 - ``certify``, ``Certificate``: a lower bound on a motion's continuous clearance.
 - ``simulate``, ``RunResult``, ``RunSummary``: the closed loop on a simulated or real robot.
+- ``move``, ``MoveResult``: bring a robot to a plan's start along a certified, rate-limited motion.
 - ``view``: the interactive 3D page (HTML) of a plan or a run.
 - ``ShapeEstimator``: the UKF shape estimate from tip pose and encoders.
 - ``METHODS``, ``CONTROLLERS``, ``PRESETS``: what ``method=``, ``refiner=``, ``preset=`` accept.
@@ -42,6 +43,7 @@ if TYPE_CHECKING:
     from .planning.certify import Certificate, certify
     from .planning.plan import Plan, PlanMetrics
     from .planning.planner import METHODS, PRESETS, plan
+    from .reposition import MoveResult, move
     from .scene import Scene, load_scene
 
 __version__ = "0.1.0"
@@ -54,14 +56,15 @@ _LAZY = {
     "certify": "planning.certify", "Certificate": "planning.certify",
     "simulate": "pipeline", "load_robot": "pipeline", "view": "pipeline",
     "RunResult": "control.loop", "RunSummary": "control.loop",
+    "move": "reposition", "MoveResult": "reposition",
     "CONTROLLERS": "control",
     "ShapeEstimator": "estimation.ukf",
 }
 
 __all__ = ["Robot", "load_robot", "Scene", "load_scene", "plan", "Plan", "PlanMetrics", "certify",
-           "Certificate", "simulate", "view", "RunResult", "RunSummary", "ShapeEstimator", "METHODS",
-           "PRESETS", "CONTROLLERS", "PAPER_START", "PAPER_GOAL", "ConfigError", "InputError",
-           "NotCertifiedError", "UnreachableError"]
+           "Certificate", "simulate", "move", "MoveResult", "view", "RunResult", "RunSummary",
+           "ShapeEstimator", "METHODS", "PRESETS", "CONTROLLERS", "PAPER_START", "PAPER_GOAL",
+           "ConfigError", "InputError", "NotCertifiedError", "UnreachableError"]
 
 
 def __getattr__(name: str) -> Any:

@@ -28,11 +28,12 @@ from .errors import InputError
 if TYPE_CHECKING:
     from .robot import Robot
 
-__all__ = ["main", "parse_vector", "load_robot", "add_robot_option", "add_engine_options", "CliError"]
+__all__ = ["main", "parse_vector", "load_robot", "add_robot_option", "add_engine_options", "CliError",
+           "make_output_folder", "which_obstacles"]
 
 #: Sub-command modules, in the order ``--help`` lists them.
-COMMANDS = ("fk", "ik", "plan", "scenes", "run", "demo", "reproduce", "benchmark", "sim_server", "estimate",
-            "view", "animate")
+COMMANDS = ("fk", "ik", "plan", "scenes", "run", "demo", "reproduce", "benchmark", "sim_server", "move",
+            "estimate", "view", "animate")
 
 EXIT_USAGE = 2
 EXIT_BUG = 1
@@ -97,6 +98,28 @@ def add_plant_option(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--plant", choices=PLANT_MODELS, default=None,
                         help="simulated robot: friction (the 42-vertebra chain) or cosserat (the Cosserat "
                              "rod); default: the robot file's [plant] model, else friction")
+
+
+def make_output_folder(path: Path, folder: bool = False) -> Path:
+    """Create the missing folder an output option names, saying so on stderr; returns ``path``.
+
+    The one rule of every command's output options (``--out``, ``--log``, ``--plot``,
+    ``--report``, ...): a missing folder is created and ``tdcr-planner: created folder X`` is
+    printed. ``folder``: ``path`` is itself a folder (``--out DIR``), else its parent is. Each
+    command calls this once its inputs are checked, just before its first write.
+    """
+    where = path if folder else path.parent
+    if not where.exists():
+        where.mkdir(parents=True, exist_ok=True)
+        print(f"tdcr-planner: created folder {where}", file=sys.stderr)
+    return path
+
+
+def which_obstacles(obstacles: Sequence[int]) -> str:
+    """``"none"``, or the count and the obstacles' numbers: ``"2 (#0, #3)"``."""
+    if not obstacles:
+        return "none"
+    return f"{len(obstacles)} ({', '.join(f'#{j}' for j in obstacles)})"
 
 
 def load_robot(path: Path | None) -> Robot:

@@ -35,7 +35,8 @@ if TYPE_CHECKING:
     from .link.base import RobotLink
     from .scene import Scene
 
-__all__ = ["simulate", "load_robot", "open_link", "view", "DEFAULT_RATE_HZ", "UncertifiedMotionWarning"]
+__all__ = ["simulate", "load_robot", "open_link", "view", "check_certificate", "DEFAULT_RATE_HZ",
+           "UncertifiedMotionWarning"]
 
 #: The paper's control rate, Hz.
 DEFAULT_RATE_HZ = 25.0
@@ -95,8 +96,11 @@ def open_link(spec: str, plan: Plan, *, seed: int = 0, period: float = 1.0 / DEF
     raise InputError(f"unknown link {spec!r} (valid: {', '.join(LINKS)})")
 
 
-def _check(cert: Certificate, what: str, scene: Scene, force: bool) -> None:
-    """NotCertifiedError when ``cert`` is not collision-free, unless ``force`` (then a warning)."""
+def check_certificate(cert: Certificate, what: str, scene: Scene, force: bool = False) -> None:
+    """NotCertifiedError when ``cert`` is not collision-free, unless ``force`` (then a warning).
+
+    ``what`` names the motion in the message ("the plan", ...); the message says nothing moved.
+    """
     if cert.collision_free:
         return
     why = "a configuration is outside the robot's limits"
@@ -188,13 +192,13 @@ def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller =
     # Certified before anything moves and before the link is opened: a plan file's own claim is not
     # trusted, and the scene may differ from the plan's.
     plan_cert = plan.certify(scene)
-    _check(plan_cert, "the plan", scene, force)
+    check_certificate(plan_cert, "the plan", scene, force)
     reference = Reference.from_plan(plan, period, speed=speed, tip_speed=tip_speed, hold_s=hold_s)
     # What the controller is told to track: the plan resampled at the control period, straight between
     # cycles, which cuts the plan's corners a little; certified too, so the corners are covered.
     ref_cert = certify(plan.robot, scene, plan.robot.to_configuration(reference.actuation))
     if plan_cert.collision_free:
-        _check(ref_cert, "the plan timed at the control period", scene, force)
+        check_certificate(ref_cert, "the plan timed at the control period", scene, force)
     if isinstance(refiner, str):
         assert make_controller is not None  # looked up above
         controller = make_controller(plan.robot, scene, period, **dict(refiner_options or {}))

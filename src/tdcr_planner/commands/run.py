@@ -33,7 +33,7 @@ import signal
 from contextlib import contextmanager
 from pathlib import Path
 
-from ..cli import CliError, add_plant_option
+from ..cli import CliError, add_plant_option, which_obstacles
 from ..control.loop import EXIT_COLLIDED
 
 EXIT_INTERRUPTED = 130  # 128 + SIGINT
@@ -189,15 +189,19 @@ def _signals_interrupt():
 
 def _text(summary, scene, args) -> str:
     s = summary.to_dict()
-    intruded = _which(s["intruded_obstacles"])
+    estimated = (f"estimated {s['min_est_clearance_mm']:.2f} mm; the plan's certified clearance "
+                 f"{s['plan_certified_clearance_mm']:.2f} mm")
+    if s["result"] == "unknown":  # no ground truth over the link: nothing to say about the true body
+        truth = [f"  true clearance: unknown (real robot); {estimated}"]
+    else:
+        below = which_obstacles(s["margin_violated_obstacles"])
+        truth = [f"  obstacles intruded: {which_obstacles(s['intruded_obstacles'])} of {scene.n_obstacles}; "
+                 f"below the {scene.clearance:g} mm clearance: {below}",
+                 f"  minimum true clearance {s['min_true_clearance_mm']:.2f} mm, {estimated}"]
     lines = [
         f"{s['result'].upper()}: refiner {s['controller']}, {s['cycles']} cycles"
         f"{' (interrupted)' if s['interrupted'] else ''} on {scene.name}",
-        f"  obstacles intruded: {intruded} of {scene.n_obstacles}"
-        f"; below the {scene.clearance:g} mm clearance: {_which(s['margin_violated_obstacles'])}",
-        f"  minimum true clearance {s['min_true_clearance_mm']:.2f} mm, "
-        f"estimated {s['min_est_clearance_mm']:.2f} mm; the plan's certified clearance "
-        f"{s['plan_certified_clearance_mm']:.2f} mm",
+        *truth,
         f"  final tip error {s['final_tip_error_mm']:.2f} mm",
         f"  compute per cycle: mean {s['compute_ms_mean']:.2f} ms, p99 {s['compute_ms_p99']:.2f} ms "
         f"(estimator {s['estimator_ms_mean']:.2f}, refiner {s['refiner_ms_mean']:.2f}); "
@@ -210,8 +214,3 @@ def _text(summary, scene, args) -> str:
     return "\n".join(lines)
 
 
-def _which(obstacles: list[int]) -> str:
-    """``"none"``, or the count and the obstacles' numbers: ``"2 (#0, #3)"``."""
-    if not obstacles:
-        return "none"
-    return f"{len(obstacles)} ({', '.join(f'#{j}' for j in obstacles)})"

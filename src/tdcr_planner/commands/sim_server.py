@@ -1,4 +1,11 @@
-"""``tdcr-planner sim-server``: the simulated friction robot behind the UDP protocol (docs/PROTOCOL.md)."""
+"""``tdcr-planner sim-server``: the simulated friction robot behind the UDP protocol (docs/PROTOCOL.md).
+
+With ``--scene``, the true (simulated) body's clearance to the scene's obstacles is recorded every
+tick (:meth:`SimServer.report <tdcr_planner.link.server.SimServer.report>`): one line per session
+when it ends (bye), the whole serve's when the server stops (``--max-seconds``, Ctrl-C, SIGTERM),
+and with ``--report FILE`` the JSON report, rewritten at every session's end and at the stop, so a
+run over UDP can be judged by its true body as a run on the in-process link is.
+"""
 
 from __future__ import annotations
 
@@ -11,11 +18,19 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..cli import CliError, add_plant_option, add_robot_option, load_robot
+from ..cli import (
+    CliError,
+    add_plant_option,
+    add_robot_option,
+    load_robot,
+    make_output_folder,
+    which_obstacles,
+)
 from ..endpoints import resolved_start
 
 if TYPE_CHECKING:
     from ..robot import Robot
+    from ..scene import Scene
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -43,27 +58,35 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "default: version 1")
     p.add_argument("--max-seconds", type=float, default=None, metavar="T",
                    help="stop after T seconds (default: until Ctrl-C / SIGTERM)")
+    p.add_argument("--report", type=Path, default=None, metavar="FILE",
+                   help="write the JSON report here (true clearance per obstacle, intrusions, cycles, "
+                        "commands applied, drops; per session too) at every session's end and at the stop")
     p.set_defaults(func=run)
 
 
-def start_actuation(robot: Robot, scene_name: str | Path | None) -> np.ndarray:
-    """The robot's initial actuation (5,) mm: the scene's start, or straight at z_min.
+def start_actuation(robot: Robot, scene: Scene | str | Path | None) -> np.ndarray:
+    """The robot's initial actuation (5,) mm: the scene's (a Scene, a file or a built-in name) start,
+    or straight at z_min.
 
     The start is resolved by the scene as the planner resolves it, so a run of a
     plan of that scene starts where the robot is.
     """
-    from ..scene import load_scene
+    from ..scene import Scene, load_scene
 
-    q0 = None if scene_name is None else resolved_start(robot, load_scene(scene_name))
+    if scene is not None and not isinstance(scene, Scene):
+        scene = load_scene(scene)
+    q0 = None if scene is None else resolved_start(robot, scene)
     if q0 is None:
         q0 = np.array([0.0, 0.0, 0.0, 0.0, robot.z_min])
     return robot.to_actuation(q0)
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..io import check_output_path, write_json
     from ..link.keys import read_key_file
     from ..link.server import SimServer
     from ..link.udp import DEFAULT_PORT
+    from ..scene import load_scene
     from ..sim.factory import make_plant
     from ..sim.sensors import Sensors
 
@@ -82,14 +105,27 @@ def run(args: argparse.Namespace) -> int:
     if args.max_seconds is not None and not args.max_seconds > 0:
         raise CliError(f"--max-seconds must be positive, got {args.max_seconds:g}")
     key = None if args.key_file is None else read_key_file(args.key_file)
-    q_a0 = start_actuation(robot, args.scene)
+    scene = None if args.scene is None else load_scene(args.scene)
+    if args.report is not None:
+        check_output_path(make_output_folder(args.report))
+    q_a0 = start_actuation(robot, scene)
     plant_rng, sensor_rng, net_rng = np.random.SeedSequence(args.seed).spawn(3)
     plant = make_plant(robot, args.plant, rng=np.random.default_rng(plant_rng), q_a0=q_a0)
     sensors = Sensors(rng=np.random.default_rng(sensor_rng))
+    server: SimServer | None = None
+
+    def session_ended(entry: dict) -> None:
+        print(f"session {entry['session']} ({entry['peer']}) ended ({entry['ended']}): {entry['cycles']} "
+              f"cycles, {entry['commands_applied']} commands applied; {_clearance_text(entry, scene)}",
+              flush=True)
+        if args.report is not None and server is not None:
+            write_json(args.report, server.report())
+
     try:
         server = SimServer(robot, plant, sensors, host=args.host, port=port, rate=args.rate,
                            watchdog_s=args.watchdog_s, loss=args.loss, latency_ms=args.latency_ms,
-                           jitter_ms=args.jitter_ms, rng=np.random.default_rng(net_rng), key=key)
+                           jitter_ms=args.jitter_ms, rng=np.random.default_rng(net_rng), key=key,
+                           scene=scene, on_session_end=session_ended)
     except OSError as exc:
         raise CliError(str(exc), 1) from None
 
@@ -107,6 +143,23 @@ def run(args: argparse.Namespace) -> int:
             signal.signal(s, handler)
         server.stop()
     counts = {k: v for k, v in server.counters().items() if v}
+    report = server.report()
     print(f"sim-server stopped: {json.dumps(counts)}", flush=True)
+    print(f"over the whole serve, {report['cycles']} cycles, {report['commands_applied']} commands applied, "
+          f"{report['dropped']} datagrams dropped: {_clearance_text(report, scene)}", flush=True)
+    if args.report is not None:
+        write_json(args.report, report)
+        print(f"report: {args.report}", flush=True)
     sys.stdout.flush()
     return 0
+
+
+def _clearance_text(record: dict, scene: Scene | None) -> str:
+    """One session's or the whole serve's true clearance (the clearance fields of ``SimServer.report``)."""
+    if scene is None:
+        return "true clearance not measured (no --scene)"
+    if not record["cycles_measured"]:
+        return "true clearance not measured (no cycle)"
+    return (f"minimum true clearance {record['min_true_clearance_mm']:.2f} mm; obstacles intruded: "
+            f"{which_obstacles(record['intruded_obstacles'])} of {scene.n_obstacles}; below the "
+            f"{scene.clearance:g} mm clearance: {which_obstacles(record['margin_violated_obstacles'])}")

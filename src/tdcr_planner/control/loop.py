@@ -42,6 +42,7 @@ from ..errors import InputError
 from ..estimation.ukf import ShapeEstimator, tip_measurement
 from ..link.base import RobotLink
 from ..runlog import BODY_POINTS, CycleRecord, RunLog, check_new_log, log_columns, log_row, write_meta
+from ..truth import GapRecord, true_gaps
 from .base import Controller
 from .reference import Reference
 from .watchdog import RobotChecks, RobotFault
@@ -233,7 +234,7 @@ def _true_gaps(
     if not np.all(np.isfinite(pts)):
         raise RobotFault("nonphysical", cycle, "the simulated robot's true body is not finite (its "
                                                "parameters or state are out of any physical range)")
-    return scene.geometry.gaps(pts, 0.5 * robot.outer_diameter), pts
+    return true_gaps(scene, robot, pts), pts
 
 
 def run_closed_loop(plan: Plan, link: RobotLink, controller: Controller,
@@ -283,6 +284,7 @@ def run_closed_loop(plan: Plan, link: RobotLink, controller: Controller,
     body_r = 0.5 * robot.outer_diameter
     arc = controller.arc_lengths
     est_ms, ref_ms, true_gap_rows = [], [], []
+    record = GapRecord(K, scene.clearance)
     statuses: Counter = Counter()
     missing = missed = 0
     min_est = np.inf
@@ -344,6 +346,7 @@ def run_closed_loop(plan: Plan, link: RobotLink, controller: Controller,
             true_gap, true_body = _true_gaps(scene, robot, link.truth(), k)
             if true_gap is not None and true_body is not None:  # both or neither
                 true_gap_rows.append(true_gap)
+                record.add(true_gap)
                 last_truth_tip = true_body[-1]
             min_est = min(min_est, float(est_gap.min()) if K else np.inf)
             row = None
@@ -378,6 +381,7 @@ def run_closed_loop(plan: Plan, link: RobotLink, controller: Controller,
         true_gap, true_body = _true_gaps(scene, robot, link.truth(), k)
         if true_gap is not None and true_body is not None:
             true_gap_rows.append(true_gap)
+            record.add(true_gap)
             last_truth_tip = true_body[-1]
         if fb is not None and fb.tip_position is not None:
             last_meas_tip = np.asarray(fb.tip_position, float)
@@ -394,21 +398,16 @@ def run_closed_loop(plan: Plan, link: RobotLink, controller: Controller,
         link.close()
     cycles = len(est_ms)
     gaps = np.array(true_gap_rows, dtype=float).reshape(len(true_gap_rows), K)
-    if true_gap_rows:
-        intruded = tuple(int(j) for j in np.nonzero(np.any(gaps < 0, axis=0))[0])
-        margin = tuple(int(j) for j in np.nonzero(np.any(gaps < scene.clearance, axis=0))[0])
-        collided: bool | None = bool(intruded)
-        min_true = float(gaps.min()) if gaps.size else float("inf")
-    else:
-        intruded, margin, collided, min_true = (), (), None, float("nan")
+    intruded, margin = record.intruded, record.margin_violated
+    collided = bool(intruded) if record.cycles else None
     tip = last_truth_tip if last_truth_tip is not None else last_meas_tip
     final_err = float(np.linalg.norm(tip - plan.tip_path[-1])) if tip is not None else float("nan")
     rate = cycles / elapsed if link.realtime and elapsed > 0 else 1.0 / link.period
     counters = {k: v for k, v in link.counters().items() if v} if link.realtime else None
     return RunResult(
         cycles=cycles, controller=controller.name, collided=collided, intruded=intruded,
-        margin_violated=margin,
-        min_true_clearance_mm=min_true, min_est_clearance_mm=float(min_est) if K else float("inf"),
+        margin_violated=margin, min_true_clearance_mm=record.min_clearance_mm,
+        min_est_clearance_mm=float(min_est) if K else float("inf"),
         final_tip_error_mm=final_err, estimator_ms=np.array(est_ms), refiner_ms=np.array(ref_ms),
         status_counts=dict(statuses), missing_feedback=missing, missed_deadlines=missed,
         achieved_rate_hz=float(rate), interrupted=interrupted,

@@ -19,6 +19,10 @@ side of the protocol:
   along a straight line, so it never leaves the (convex) limit set.
 - **watchdog**: after ``watchdog_s`` without a valid command the robot holds
   its position and sets estop; only a new hello re-arms it.
+- **ground truth** (with a ``scene``): after every tick the true body's gap to each obstacle
+  (:mod:`tdcr_planner.truth`, as the in-process link's runs are judged) goes into a record of
+  the whole serve and one of the current session; :meth:`report` gives both, and
+  ``on_session_end`` receives each session's when it ends (bye, takeover or stop).
 - **network faults**: independent loss (probability ``loss``) and one-way delay
   ``latency_ms + U(0, jitter_ms)`` in both directions, drawn from ``rng``.
 - **authentication** (with a ``key``: protocol version 2, PROTOCOL.md): a hello
@@ -48,22 +52,28 @@ import select
 import socket
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Literal, cast
+from typing import TYPE_CHECKING, Any, Literal, cast
 
 import numpy as np
 
 from ..errors import InputError
 from ..rate_limit import limit_step
+from ..truth import GapRecord, true_gaps
 from . import protocol as p
 from .base import STATUS_ESTOP, STATUS_LIMIT, STATUS_REJECTED, TrueState
 
 if TYPE_CHECKING:
     from ..robot import Robot
+    from ..scene import Scene
     from ..sim.factory import Plant
     from ..sim.sensors import Sensors
 
-__all__ = ["SimServer", "ServerState", "DROP_REASONS"]
+__all__ = ["SimServer", "ServerState", "DROP_REASONS", "REPORT_FORMAT"]
+
+#: ``format`` of :meth:`SimServer.report` (``sim-server --report FILE``).
+REPORT_FORMAT = "tdcr-sim-server-report"
 
 #: Counter names of datagrams the server drops without acting on them.
 DROP_REASONS = p.REASONS + ("no_session", "estop", "hello_rate")
@@ -142,13 +152,18 @@ class SimServer:
     hello_rate : float
         Hellos handled per second at most (a burst of ``HELLO_BURST`` first); more are
         dropped (``hello_rate``).
+    scene : Scene, optional
+        Obstacles the true body's clearance is recorded against (:meth:`report`); none without.
+    on_session_end : callable(dict), optional
+        Called (in the serving thread) with the ended session's entry of :meth:`report`.
     """
 
     def __init__(self, robot: Robot, plant: Plant, sensors: Sensors, *, host: str = "127.0.0.1",
                  port: int = 0, rate: float = 25.0, watchdog_s: float = 0.5, reject_s: float | None = None,
                  loss: float = 0.0, latency_ms: float = 0.0, jitter_ms: float = 0.0,
                  rng: int | np.random.Generator | None = None, key: bytes | None = None,
-                 hello_rate: float = 50.0) -> None:
+                 hello_rate: float = 50.0, scene: Scene | None = None,
+                 on_session_end: Callable[[dict[str, Any]], None] | None = None) -> None:
         reject_s = watchdog_s if reject_s is None else reject_s
         for name, value, ok in (("rate", rate, rate > 0), ("watchdog_s", watchdog_s, watchdog_s > 0),
                                 ("reject_s", reject_s, reject_s > 0), ("loss", loss, 0 <= loss < 1),
@@ -206,6 +221,13 @@ class SimServer:
         self._seq = 0
         self._t0 = time.monotonic()
 
+        self.scene = scene
+        self._arc = robot.backbone_arc_lengths(20)  # as SimLink.truth
+        self._record = self._new_record()  # the whole serve
+        self._session: tuple[GapRecord, dict[str, Any]] | None = None  # the live session's, and its start
+        self._sessions: list[dict[str, Any]] = []
+        self._on_session_end = on_session_end
+
     # ------------------------------------------------------------ lifecycle
     def start(self) -> SimServer:
         """Serve in a background thread until :meth:`stop`."""
@@ -260,9 +282,44 @@ class SimServer:
         """The plant's true backbone at ``robot.backbone_arc_lengths(20)``, when it has one."""
         if not hasattr(self.plant, "backbone"):
             return None
-        s = self.robot.backbone_arc_lengths(20)  # as SimLink.truth
         with self._lock:
-            return TrueState(np.asarray(self.plant.backbone(s), dtype=float))
+            return TrueState(np.asarray(self.plant.backbone(self._arc), dtype=float))
+
+    def report(self) -> dict[str, Any]:
+        """What the simulated robot did, judged by its true body: the ``sim-server --report`` JSON.
+
+        Returns
+        -------
+        dict
+            ``format`` (:data:`REPORT_FORMAT`), ``version`` 1, ``scene`` (name or None),
+            ``clearance_mm`` (required), ``obstacles`` (K), ``cycles`` (simulation ticks),
+            ``commands_applied``, ``dropped`` (datagrams dropped for a rule) with ``drops``
+            (the non-zero counts by reason, :data:`DROP_REASONS`), ``lost`` (injected losses),
+            ``watchdog_trips``, the whole serve's true clearance
+            (:meth:`tdcr_planner.truth.GapRecord.to_dict`: ``cycles_measured``,
+            ``min_true_clearance_mm``, ``min_true_clearance_per_obstacle_mm``,
+            ``intruded_obstacles``, ``intrusion_cycles_per_obstacle``,
+            ``margin_violated_obstacles``; mm, NaN when nothing was measured), and
+            ``sessions``: one entry per session (ended ones, then the live one) with
+            ``session`` (1, 2, ...), ``peer`` (``HOST:PORT``), ``ended`` (``"bye"``,
+            ``"takeover"``, ``"server stopped"`` or None while live), ``cycles``,
+            ``commands_applied`` and the same clearance fields over that session.
+        """
+        with self._lock:
+            c = dict(self._counters)
+            sessions = list(self._sessions)
+            if self._session is not None:
+                sessions.append(self._session_entry(None))
+            record = self._record.to_dict()
+        return {"format": REPORT_FORMAT, "version": 1,
+                "scene": None if self.scene is None else self.scene.name,
+                "clearance_mm": None if self.scene is None else float(self.scene.clearance),
+                "obstacles": 0 if self.scene is None else self.scene.n_obstacles,
+                "cycles": c["ticks"], "commands_applied": c["commands"],
+                "dropped": sum(c[k] for k in DROP_REASONS),
+                "drops": {k: c[k] for k in DROP_REASONS if c[k]},
+                "lost": c["lost_in"] + c["lost_out"], "watchdog_trips": c["watchdog_trips"],
+                **record, "sessions": sessions}
 
     # ------------------------------------------------------------ main loop
     def serve(self, max_seconds: float | None = None) -> None:
@@ -454,7 +511,9 @@ class SimServer:
             self._count_locked("byes")
             self._peer, self._streaming, self._nonces = None, False, b""
             self._target = self._setpoint.copy()
+            entry = self._end_session("bye")
         self._close_session_socket()
+        self._session_ended(entry)
 
     def _session_command(self, msg: p.Command, now: float) -> None:
         if not p.seq_after(msg.seq, self._last_seq):
@@ -468,12 +527,19 @@ class SimServer:
     def _hello(self, msg: p.Hello, addr, now: float, nonces: bytes = b"", answer: bool = True) -> None:
         with self._lock:
             self._count_locked("hellos")
+            entry = None
+            if addr != self._peer:  # the peer's hello again (re-sent, re-arming) continues its session
+                entry = self._end_session("takeover")
+                self._session = (self._new_record(), {
+                    "session": len(self._sessions) + 1, "peer": f"{addr[0]}:{addr[1]}",
+                    "cycles": self._counters["ticks"], "commands_applied": self._counters["commands"]})
             self._peer, self._streaming, self._estop = addr, True, False
             self._nonces, self._pending = nonces, None
             self._last_seq, self._last_valid = msg.seq, now
             self._target = self._setpoint.copy()
             self._clamped = self._rejected = False
         self._connect_session_socket(addr)
+        self._session_ended(entry)
         if answer:
             self._send_feedback(now)
 
@@ -511,11 +577,50 @@ class SimServer:
                                            straight=True)
             self.plant.step(self._setpoint.copy(), self.period)
             self._count_locked("ticks")
+            self._record_truth()
             # Rate limiting alone is not reported: commands that keep to the rate limits still meet it
             # whenever two arrive within one tick, and the controller stops the run on status bit 1.
             self._limit_now = bool(getattr(self.plant, "limit_hit", False))
         if self._streaming:
             self._send_feedback(now)
+
+    def _new_record(self) -> GapRecord:
+        if self.scene is None:
+            return GapRecord(0, 0.0)
+        return GapRecord(self.scene.n_obstacles, self.scene.clearance)
+
+    def _record_truth(self) -> None:
+        """The true body's gaps of this tick into the serve's and the session's records (lock held)."""
+        if self.scene is None or not hasattr(self.plant, "backbone"):
+            return
+        body = np.asarray(self.plant.backbone(self._arc), dtype=float)
+        if not np.all(np.isfinite(body)):  # a simulation gone wrong measures nothing
+            return
+        gaps = true_gaps(self.scene, self.robot, body)
+        self._record.add(gaps)
+        if self._session is not None:
+            self._session[0].add(gaps)
+
+    def _session_entry(self, ended: str | None) -> dict[str, Any]:
+        """The live session's entry of :meth:`report` (lock held)."""
+        assert self._session is not None
+        record, start = self._session
+        return {**start, "ended": ended, "cycles": self._counters["ticks"] - start["cycles"],
+                "commands_applied": self._counters["commands"] - start["commands_applied"],
+                **record.to_dict()}
+
+    def _end_session(self, ended: str) -> dict[str, Any] | None:
+        """Close the live session's record (lock held); its entry, or None without one."""
+        if self._session is None:
+            return None
+        entry = self._session_entry(ended)
+        self._sessions.append(entry)
+        self._session = None
+        return entry
+
+    def _session_ended(self, entry: dict[str, Any] | None) -> None:
+        if entry is not None and self._on_session_end is not None:
+            self._on_session_end(entry)
 
     def _send_feedback(self, now: float, pending: _Pending | None = None) -> None:
         """Feedback to the peer, or (version 2) the answer to the ``pending`` hello."""
@@ -542,8 +647,11 @@ class SimServer:
     def _goodbye(self) -> None:
         with self._lock:
             peer, self._peer, self._streaming = self._peer, None, False
-            if peer is None:
-                return
+            entry = self._end_session("server stopped")
+        self._session_ended(entry)
+        if peer is None:
+            return
+        with self._lock:
             bye = p.encode(p.Bye(self._seq, self._nonces, from_robot=True), self.key)
         try:
             self._sock.sendto(bye, peer)

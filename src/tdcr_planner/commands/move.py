@@ -1,0 +1,119 @@
+"""``tdcr-planner move``: bring a robot to a plan's start along a certified, rate-limited motion.
+
+The logic is :func:`tdcr_planner.move` (:mod:`tdcr_planner.reposition`: read it for what is
+certified and how the motion is streamed); this module parses the options and prints the outcome.
+
+Exit codes: 0 at the target (or, with ``--dry-run``, the motion is certified); 3 the motion is
+not certified collision-free in the scene (no command was sent); 2 bad input; 5 the robot link
+failed, the robot faulted or did not reach the target (it was told to hold, bye was sent);
+130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ..cli import CliError, add_robot_option, load_robot, parse_vector
+from .run import EXIT_LINK, EXIT_NOT_CERTIFIED, MAX_RATE_HZ
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("move", help="bring a robot over UDP to a plan's start (or an actuation) along a "
+                                    "certified, rate-limited straight motion",
+                       epilog=f"exit codes: 0 at the target (--dry-run: certified), {EXIT_NOT_CERTIFIED} the "
+                              "motion is not certified collision-free (nothing moved), 2 bad input, "
+                              f"{EXIT_LINK} robot link failed or robot fault, 130 interrupted")
+    p.add_argument("--link", required=True, metavar="udp://HOST:PORT",
+                   help="the robot or `tdcr-planner sim-server` (PROTOCOL.md)")
+    p.add_argument("--to", required=True, metavar="PLAN.json|Q11,Q12,Q21,Q22,Z_T",
+                   help="a plan file (move to its start) or an actuation q11,q12,q21,q22,z_T in mm (the "
+                        "protocol's order, what the encoders read)")
+    p.add_argument("--scene", default=None, metavar="FILE|case1|case2|case3",
+                   help="obstacles the motion is certified against (default: the plan's; required with an "
+                        "actuation)")
+    add_robot_option(p)
+    p.add_argument("--key-file", type=Path, default=None, metavar="FILE",
+                   help="pre-shared key (hex): speak protocol version 2 (authenticated); default: version 1")
+    p.add_argument("--rate", type=float, default=None,
+                   help=f"control rate, Hz: one set point per period (default 25; {MAX_RATE_HZ:g} at most)")
+    p.add_argument("--max-speed", type=float, default=None, metavar="MM_S",
+                   help="largest tendon and translation speed, mm/s (default: half the robot file's rate "
+                        "limits, as `run --speed 0.5`; never above them)")
+    p.add_argument("--dry-run", action="store_true",
+                   help="read where the robot is, certify the motion and print it; send no command")
+    p.add_argument("--json", action="store_true", help="print the outcome as one JSON object")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..errors import NotCertifiedError
+    from ..io import to_jsonable
+    from ..link.base import LinkError
+    from ..planning.plan import Plan
+    from ..progress import progress_bar
+    from ..reposition import move
+    from ..scene import load_scene
+
+    if not args.link.startswith("udp:"):
+        raise CliError(f"--link must be udp://HOST:PORT, got {args.link!r}")
+    if args.rate is not None and not (np.isfinite(args.rate) and 0 < args.rate <= MAX_RATE_HZ):
+        raise CliError(f"--rate must be in (0, {MAX_RATE_HZ:g}] Hz, got {args.rate}")
+    if args.max_speed is not None and not (np.isfinite(args.max_speed) and args.max_speed > 0):
+        raise CliError(f"--max-speed must be a finite number of mm/s > 0, got {args.max_speed}")
+    target: Plan | np.ndarray
+    if "," in args.to:
+        target = parse_vector(args.to, 5, "--to")
+        if args.scene is None:
+            raise CliError("--to an actuation needs --scene: the motion is certified against its obstacles")
+        robot = load_robot(args.robot)
+        what = f"q_A {np.round(target, 3).tolist()} mm"
+    else:
+        if args.robot is not None:
+            raise CliError("--robot applies to --to an actuation; a plan carries its robot")
+        target = Plan.load(Path(args.to))
+        robot = target.robot
+        what = f"the start of {args.to}"
+    scene = target.scene if isinstance(target, Plan) and args.scene is None else load_scene(args.scene)
+    key = None
+    if args.key_file is not None:
+        from ..link.keys import read_key_file
+
+        key = read_key_file(args.key_file)
+    with progress_bar(None, "move", quiet=args.quiet, unit="cycle") as bar:
+        def advance(k: int, n: int) -> None:
+            bar.total = n
+            bar.update(k - bar.n)
+
+        try:
+            result = move(target, args.link, robot=robot, scene=scene, rate=args.rate,
+                          max_speed=args.max_speed, key=key, dry_run=args.dry_run, callback=advance)
+        except NotCertifiedError as exc:
+            raise CliError(f"move to {what} refused: {exc}", EXIT_NOT_CERTIFIED) from None
+        except LinkError as exc:
+            raise CliError(f"move stopped: {exc}", EXIT_LINK) from None
+    a, cert = result.approach, result.approach.certificate
+    if args.json:
+        print(json.dumps(to_jsonable({
+            "dry_run": args.dry_run, "moved": result.moved, "start": a.start, "target": a.target,
+            "duration_s": a.duration_s, "commands": result.commands,
+            "final_encoders": result.final_encoders,
+            "final_error_mm": result.final_error_mm, "scene": scene.name,
+            "certificate": cert.to_dict()})))
+        return 0
+    motion = (f"the straight motion from q_A {np.round(a.start, 3).tolist()} to "
+              f"{np.round(a.target, 3).tolist()} mm ({a.duration_s:.2f} s, at most "
+              f"{np.round(a.speed, 2).tolist()} mm/s) is certified collision-free in {scene.name}: clearance "
+              f">= {cert.min_clearance_mm:.2f} mm (required {cert.required_mm:g} mm)")
+    if args.dry_run:
+        print(f"DRY RUN, nothing moved: {motion}")
+    elif not result.moved:
+        print(f"ALREADY THERE: the robot is at {what} (within {result.final_error_mm:.3f} mm); nothing moved")
+    else:
+        print(f"MOVED to {what}: {motion}; {result.commands} commands, final encoders within "
+              f"{result.final_error_mm:.3f} mm of the target; the robot holds there")
+    return 0

@@ -1,0 +1,279 @@
+"""Bring a robot to a plan's start (or any actuation) along a certified, rate-limited straight motion.
+
+``run`` starts only where the plan starts (:data:`tdcr_planner.link.udp.START_TOLERANCE_MM`);
+:func:`move` gets the robot there. It reads where the robot is from its first feedback, builds
+the straight line in actuation from there to the target (straight in bending-vector space too,
+which is what :func:`tdcr_planner.certify` certifies between two configurations: the whole
+continuous motion, not samples of it), timed so that no tendon or translation moves faster
+than ``max_speed`` (default half the robot file's rate limits, as ``run --speed 0.5`` times a
+plan), and certifies it in the scene. A motion that is not certified collision-free is refused
+(:class:`~tdcr_planner.errors.NotCertifiedError`) before any command is sent. Otherwise the
+motion is streamed one set point per control period, each feedback checked as a run checks it
+(:class:`~tdcr_planner.control.watchdog.RobotChecks`), then the target is held until the
+encoders are within the start tolerance of it, and the session ends with bye: the robot holds
+where it is (PROTOCOL.md), and the next ``run`` (a new session) starts there.
+
+>>> import tdcr_planner as tp
+>>> plan = tp.Plan.load("plan.json")                          # doctest: +SKIP
+>>> tp.move(plan, "udp://127.0.0.1:47600").final_error_mm     # doctest: +SKIP
+0.04...
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from .control.watchdog import RobotChecks
+from .errors import InputError
+from .link.base import LinkError, RobotLink
+from .link.udp import START_TOLERANCE_MM, link_from_url
+from .pipeline import DEFAULT_RATE_HZ, check_certificate
+from .planning.certify import Certificate, certify
+from .planning.plan import Plan
+from .robot import Robot
+
+if TYPE_CHECKING:
+    from .scene import Scene
+
+__all__ = ["Approach", "MoveResult", "plan_approach", "move", "DEFAULT_SPEED_FRACTION"]
+
+#: Fraction of the robot file's rate limits a move runs at unless told (as ``run --speed``'s default).
+DEFAULT_SPEED_FRACTION = 0.5
+_NAMES = ("q11", "q12", "q21", "q22", "z_T")
+
+
+@dataclass(frozen=True)
+class Approach:
+    """A straight motion in actuation, timed at the control period, and its certificate.
+
+    Attributes
+    ----------
+    start, target : ndarray, shape (5,)
+        Actuations q_A at the ends, mm.
+    actuations : ndarray, shape (n + 1, 5)
+        The set points, one per control period, ``start`` first and ``target`` last, mm
+        (just ``start`` when there is nothing to move).
+    period : float
+        Control period, s.
+    speed : ndarray, shape (5,)
+        Largest speed of each actuation it keeps to, mm/s.
+    certificate : Certificate
+        Of the continuous motion from ``start`` to ``target`` in the scene.
+    """
+
+    start: np.ndarray
+    target: np.ndarray
+    actuations: np.ndarray
+    period: float
+    speed: np.ndarray
+    certificate: Certificate
+
+    @property
+    def duration_s(self) -> float:
+        """Time the motion takes, s."""
+        return (len(self.actuations) - 1) * self.period
+
+
+@dataclass(frozen=True)
+class MoveResult:
+    """Outcome of :func:`move`.
+
+    Attributes
+    ----------
+    approach : Approach
+        The certified motion (from the robot's configuration when the session started).
+    moved : bool
+        Whether commands were sent (False for a dry run or when already at the target).
+    commands : int
+        Commands sent, the hold at the target included.
+    final_encoders : ndarray, shape (5,)
+        The robot's encoders in its last feedback, mm.
+    final_error_mm : float
+        Largest difference between those encoders and the target, mm.
+    time_s : float
+        Wall-clock time from the first feedback to the end, s.
+    """
+
+    approach: Approach
+    moved: bool
+    commands: int
+    final_encoders: np.ndarray
+    final_error_mm: float
+    time_s: float
+
+
+def plan_approach(robot: Robot, scene: Scene, start: ArrayLike, target: ArrayLike, *,
+             period: float = 1.0 / DEFAULT_RATE_HZ, max_speed: float | None = None) -> Approach:
+    """The straight motion in actuation from ``start`` to ``target`` (5,) mm, timed and certified.
+
+    Parameters
+    ----------
+    robot : Robot
+    scene : Scene
+        Obstacles and the required clearance the motion is certified against.
+    start, target : array_like, shape (5,)
+        Actuations q_A = (q11, q12, q21, q22, z_T), mm.
+    period : float
+        Control period, s: one set point per period.
+    max_speed : float, optional
+        Largest speed of any tendon or of the translation, mm/s; never above the robot file's
+        rate limits. Default: :data:`DEFAULT_SPEED_FRACTION` of them.
+
+    Returns
+    -------
+    Approach
+        Its certificate says whether the motion is collision-free; nothing here refuses it.
+    """
+    q0, q1 = (np.asarray(v, dtype=float).reshape(-1) for v in (start, target))
+    for name, q in (("start", q0), ("target", q1)):
+        if q.shape != (5,) or not np.all(np.isfinite(q)):
+            raise InputError(f"{name} must be 5 finite actuations q11, q12, q21, q22, z_T (mm), "
+                             f"got {q.tolist()}")
+    if not (math.isfinite(period) and period > 0):
+        raise InputError(f"period must be a finite number of seconds > 0, got {period!r}")
+    if max_speed is None:
+        speed = DEFAULT_SPEED_FRACTION * robot.actuation_rate_max
+    elif math.isfinite(max_speed) and max_speed > 0:
+        speed = np.minimum(float(max_speed), robot.actuation_rate_max)
+    else:
+        raise InputError(f"max_speed must be a finite number of mm/s > 0, got {max_speed!r}")
+    delta = q1 - q0
+    steps = int(math.ceil(float(np.max(np.abs(delta) / speed)) / period - 1e-9))
+    frac = np.linspace(0.0, 1.0, steps + 1) if steps > 0 else np.zeros(1)
+    set_points = q0 + frac[:, None] * delta
+    if steps > 0:
+        set_points[-1] = q1
+    # Two configurations: certify takes the actuation linear between them, as the set points are.
+    ends = robot.to_configuration(np.stack([q0, q1]))
+    return Approach(start=q0, target=q1, actuations=set_points, period=float(period), speed=speed,
+                    certificate=certify(robot, scene, ends))
+
+
+def move(target: Plan | ArrayLike, link: RobotLink | str, *, robot: Robot | None = None,
+         scene: Scene | None = None, rate: float | None = None, max_speed: float | None = None,
+         key: bytes | None = None, dry_run: bool = False, settle_s: float = 2.0,
+         tolerance_mm: float = START_TOLERANCE_MM,
+         callback: Callable[[int, int], None] | None = None) -> MoveResult:
+    """Bring the robot on ``link`` to ``target`` along a certified straight motion (module docstring).
+
+    Parameters
+    ----------
+    target : Plan or array_like, shape (5,)
+        A plan (its start, ``plan.actuations[0]``) or an actuation q_A (q11, q12, q21, q22, z_T), mm.
+    link : RobotLink or str
+        The robot: ``"udp://HOST:PORT"`` or a link instance (opened and closed here).
+    robot : Robot, optional
+        Limits and kinematics. Default: the plan's robot, else the built-in robot.
+    scene : Scene, optional
+        Obstacles the motion is certified against. Default: the plan's scene; required with an
+        actuation target.
+    rate : float, optional
+        Control rate, Hz (default 25; a link instance's own period rules).
+    max_speed : float, optional
+        Largest tendon and translation speed, mm/s (:func:`plan_approach`).
+    key : bytes, optional
+        Pre-shared key of a ``udp://`` robot: protocol version 2.
+    dry_run : bool
+        Read where the robot is and certify the motion, then end the session without a command.
+    settle_s : float
+        Time the target is held, at most, for the encoders to come within ``tolerance_mm`` of it, s.
+    tolerance_mm : float
+        Largest difference per actuation between the final encoders and the target, mm (by default
+        the one ``run`` accepts at a plan's start).
+    callback : callable(k, n), optional
+        Called after each set point k of the n of the motion is sent.
+
+    Returns
+    -------
+    MoveResult
+
+    Raises
+    ------
+    NotCertifiedError
+        The motion is not certified collision-free (no command was sent; the session was ended).
+    LinkError
+        The robot did not answer, faulted (as ``run`` checks it), or did not reach the target
+        within ``settle_s``; it was told to hold where it was going.
+    """
+    if isinstance(target, Plan):
+        robot = target.robot if robot is None else robot
+        scene = target.scene if scene is None else scene
+        goal = target.actuations[0]
+    else:
+        robot = Robot.default() if robot is None else robot
+        goal = np.asarray(target, dtype=float)
+        if scene is None:
+            raise InputError("move needs a scene to certify the motion against (scene=...)")
+    for name, value in (("settle_s", settle_s), ("tolerance_mm", tolerance_mm)):
+        if not (math.isfinite(value) and value > 0):
+            raise InputError(f"{name} must be a finite number > 0, got {value!r}")
+    if isinstance(link, str):
+        period = 1.0 / (DEFAULT_RATE_HZ if rate is None else rate)
+        if not (math.isfinite(period) and period > 0):
+            raise InputError(f"rate must be a finite number of Hz > 0, got {rate!r}")
+        link = link_from_url(link, robot, period=period, key=key)
+    elif rate is not None and abs(rate * link.period - 1.0) > 1e-9:
+        raise InputError(f"rate {rate:g} Hz differs from the link's period {link.period:g} s")
+    checks = RobotChecks(robot)
+    with link:
+        fb = checks.start(link.open(), _clock(link, 0), acks=link.sent_seq is not None)
+        t_start = time.monotonic()
+        motion = plan_approach(robot, scene, fb.encoders, goal, period=link.period, max_speed=max_speed)
+        check_certificate(motion.certificate, "the motion from the robot's configuration to the target",
+                          scene)
+        sent, encoders = 0, np.asarray(fb.encoders, dtype=float)
+        if not dry_run and len(motion.actuations) > 1:
+            try:
+                sent, encoders = _stream(link, checks, motion, settle_s, tolerance_mm, callback)
+            except BaseException:
+                link.hold()  # then bye (the with block): the robot stops where it was going
+                raise
+    return MoveResult(approach=motion, moved=sent > 0, commands=sent, final_encoders=encoders,
+                      final_error_mm=_error(encoders, motion.target), time_s=time.monotonic() - t_start)
+
+
+def _clock(link: RobotLink, cycle: int) -> float:
+    """The controller's clock at the feedback of ``cycle``, s, as the closed loop's."""
+    return time.monotonic() if link.realtime else cycle * link.period
+
+
+def _stream(link: RobotLink, checks: RobotChecks, motion: Approach, settle_s: float, tolerance_mm: float,
+            callback: Callable[[int, int], None] | None) -> tuple[int, np.ndarray]:
+    """Send the set points one per period, then hold the target until the encoders are within
+    ``tolerance_mm`` of it; (commands sent, last encoders). LinkError when they never are."""
+    commands = list(motion.actuations[1:])
+    n = len(commands)
+    settle_cycles = int(math.ceil(settle_s / link.period))
+    encoders = motion.start
+    t0 = time.monotonic()  # deadlines count from here: certifying took a moment
+    for k in range(n + settle_cycles):
+        q = commands[k] if k < n else motion.target
+        wire = link.limit(q)
+        link.send(q)
+        if link.sent_seq is not None:
+            checks.sent(link.sent_seq, wire)
+        if callback is not None and k < n:
+            callback(k + 1, n)
+        if link.realtime:
+            time.sleep(max(0.0, t0 + (k + 1) * link.period - time.monotonic()))
+        fb = checks.check(k + 1, link.receive(), _clock(link, k + 1))
+        if fb is not None:
+            encoders = np.asarray(fb.encoders, dtype=float)
+            if k >= n - 1 and _error(encoders, motion.target) <= tolerance_mm:
+                return k + 1, encoders
+    diff = np.abs(encoders - motion.target)
+    j = int(np.argmax(diff))
+    raise LinkError(f"the robot did not reach the target within {settle_s:g} s of holding it: its encoders "
+                    f"differ by {diff[j]:.2f} mm on {_NAMES[j]} (tolerance {tolerance_mm:g} mm; encoders "
+                    f"{np.round(encoders, 3).tolist()})")
+
+
+def _error(encoders: np.ndarray, target: np.ndarray) -> float:
+    return float(np.max(np.abs(encoders - target)))
