@@ -5,7 +5,9 @@ scene it will run in (:meth:`Plan.certify <tdcr_planner.planning.plan.Plan.certi
 a plan file's own claim is not trusted, and ``--scene`` may differ from the
 plan's), and so is the motion the controller is told to track (the plan
 resampled at the control period, straight between cycles); a plan that is
-not certified collision-free is refused with exit 3 unless ``--force`` is given.
+not certified collision-free is refused with exit 3 unless ``--force`` is given: on a terminal
+the user is asked first (yes runs it, as ``--force`` would), elsewhere the message asks for
+``--force``. On a terminal a progress bar counts the cycles (stderr; none with ``--quiet``).
 
 Exit codes: 0 the run finished and the true body never entered an obstacle
 (or the link gives no ground truth); 3 the plan is not certified
@@ -30,11 +32,12 @@ import argparse
 import json
 import math
 import signal
+import sys
 from contextlib import contextmanager
 from pathlib import Path
 
-from ..cli import CliError, add_plant_option, which_obstacles
-from ..control.loop import EXIT_COLLIDED
+from ..cli import CliError, add_plant_option, make_output_folder, which_obstacles
+from ..control.loop import EXIT_COLLIDED, RunResult
 
 EXIT_INTERRUPTED = 130  # 128 + SIGINT
 EXIT_TERMINATED = 143  # 128 + SIGTERM
@@ -83,17 +86,21 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--k-obs", type=float, default=None,
                    help="obstacle weight of the mpc refiner (default 1e3)")
     p.add_argument("--force", action="store_true",
-                   help="run a plan whose motion is not certified collision-free in the scene")
+                   help="run a plan whose motion is not certified collision-free in the scene (without it, "
+                        "such a plan is refused, after asking on a terminal)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from ..control import CONTROLLERS
+    from ..control.reference import Reference
     from ..errors import NotCertifiedError
     from ..link.base import LinkError
-    from ..pipeline import LINKS, simulate
+    from ..pipeline import DEFAULT_RATE_HZ, LINKS, open_link, simulate
     from ..planning.plan import Plan
+    from ..progress import progress_bar
     from ..scene import load_scene
 
     if args.refiner not in CONTROLLERS:
@@ -120,24 +127,37 @@ def run(args: argparse.Namespace) -> int:
     plan = Plan.load(args.plan)
     scene = plan.scene if args.scene is None else load_scene(args.scene)
     options = {} if args.k_obs is None else {"k_obs": args.k_obs}
+    period = 1.0 / (DEFAULT_RATE_HZ if args.rate is None else args.rate)
     link = args.link
     if args.key_file is not None:
         if args.link == "sim":
             raise CliError("--key-file applies to a udp:// link only, not --link sim")
         from ..link.keys import read_key_file
-        from ..pipeline import DEFAULT_RATE_HZ, open_link
 
-        period = 1.0 / (DEFAULT_RATE_HZ if args.rate is None else args.rate)
         link = open_link(args.link, plan, seed=args.seed, period=period, key=read_key_file(args.key_file))
+    for out in (args.log, args.plot):
+        if out is not None:
+            make_output_folder(out)
+    # The bar's total: the cycles of the reference simulate times the plan into, with the same settings.
+    reference = Reference.from_plan(plan, period, speed=args.speed, tip_speed=args.tip_speed,
+                                    hold_s=args.hold)
+
+    def attempt(force: bool) -> RunResult:
+        with progress_bar(reference.cycles, "run", quiet=args.quiet, unit="cycle") as bar:
+            def advance(k: int, row: dict) -> None:
+                bar.update(1)
+
+            return simulate(plan, scene, refiner=args.refiner, link=link, rate=args.rate, seed=args.seed,
+                            log=args.log, speed=args.speed, tip_speed=args.tip_speed, hold_s=args.hold,
+                            refiner_options=options, force=force, overwrite=args.overwrite, plant=args.plant,
+                            callback=advance)
+
     try:
         with _signals_interrupt() as received:
-            result = simulate(plan, scene, refiner=args.refiner, link=link, rate=args.rate, seed=args.seed,
-                              log=args.log, speed=args.speed, tip_speed=args.tip_speed, hold_s=args.hold,
-                              refiner_options=options, force=args.force, overwrite=args.overwrite,
-                              plant=args.plant)
-    except NotCertifiedError as exc:
-        raise CliError(f"{str(exc).replace('the plan', f'the plan {args.plan}', 1)} (--force runs it anyway)",
-                       EXIT_NOT_CERTIFIED) from None
+            try:
+                result = attempt(args.force)
+            except NotCertifiedError as exc:
+                result = attempt(_forced(str(exc).replace("the plan", f"the plan {args.plan}", 1)))
     except LinkError as exc:
         raise CliError(f"run stopped: {exc} (log of the completed cycles: {args.log})", EXIT_LINK) from None
     summary = result.summary()
@@ -156,6 +176,18 @@ def run(args: argparse.Namespace) -> int:
     if result.interrupted:
         return EXIT_TERMINATED if received == [signal.SIGTERM] else EXIT_INTERRUPTED
     return EXIT_COLLIDED if result.collided else 0
+
+
+def _forced(refusal: str) -> bool:
+    """True when the user, asked on a terminal, wants a plan run that ``refusal`` says is not certified;
+    CliError (exit 3) otherwise, and always when stdin is not a terminal: a script must say ``--force``."""
+    if not sys.stdin.isatty():
+        raise CliError(f"{refusal}: give --force to run it anyway (stdin is not a terminal to ask on)",
+                       EXIT_NOT_CERTIFIED)
+    print(f"tdcr-planner: warning: {refusal}. Run it anyway? [y/N] ", end="", file=sys.stderr, flush=True)
+    if sys.stdin.readline().strip().lower() not in ("y", "yes"):
+        raise CliError(f"{refusal} (answered no; --force runs it without asking)", EXIT_NOT_CERTIFIED)
+    return True
 
 
 def _refuse_input_as_log(args) -> None:
