@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ..cli import CliError
+from ..cli import CliError, make_output_folder
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -25,6 +25,6 @@ def run(args: argparse.Namespace) -> int:
         raise CliError("--max-frames must be >= 2 and --fps >= 1")
     if not args.input.exists():
         raise CliError(f"{args.input}: file not found")
-    write_gif(view_data(args.input), args.out, args.max_frames, args.fps)
+    write_gif(view_data(args.input), make_output_folder(args.out), args.max_frames, args.fps)
     print(f"wrote {args.out}")
     return 0

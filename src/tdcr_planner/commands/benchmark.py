@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from ..cli import CliError, add_engine_options, add_robot_option, load_robot
+from ..cli import CliError, add_engine_options, add_robot_option, load_robot, make_output_folder
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -56,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
     if args.report is not None:
         if args.out is None:
             raise CliError("--report needs --out DIR")
-        report = write_report(args.report, args.out)
+        report = write_report(args.report, make_output_folder(args.out, folder=True))
         print(json.dumps({"report": str(args.report), "wrote": report["files"]}))
         return 0
     if not args.scenes:
@@ -65,6 +65,9 @@ def run(args: argparse.Namespace) -> int:
     methods = parse_methods(args.methods)
     scenes = parse_scenes(args.scenes, robot)
     timeout = args.run_timeout if args.run_timeout is not None else DEFAULT_RUN_TIMEOUT_S
+    for out, folder in ((args.db, False), (args.plans, True), (args.out, True)):
+        if out is not None:
+            make_output_folder(out, folder)
     engine = Engine(workers=args.workers, scheduler=args.scheduler, timeout_s=timeout)
     bar = _bar(args.quiet)
     failed = 0

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..cli import CliError, add_robot_option, load_robot
+from ..cli import CliError, add_robot_option, load_robot, make_output_folder
 from ..io import write_json
 
 
@@ -28,7 +28,7 @@ def run(args: argparse.Namespace) -> int:
     res = robot.inverse(targets)
     if not res.success.all():
         raise CliError(f"demo: the paper's test points are not reachable: {res.message}", 3)
-    args.out.mkdir(parents=True, exist_ok=True)
+    make_output_folder(args.out, folder=True)
     fig, ax = new_axes()
     for q, name, c in zip(res.q, ("P_ST", "P_ED"), ("C0", "C1"), strict=True):
         draw_robot(ax, robot, q, color=c, label=f"{name} {np.round(robot.tip_position(q), 1)}")

@@ -14,7 +14,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from ..cli import CliError, add_robot_option, load_robot
+from ..cli import CliError, add_robot_option, load_robot, make_output_folder
 from ..io import atomic_writer
 from ..progress import progress_bar
 
@@ -65,6 +65,7 @@ def run(args: argparse.Namespace) -> int:
     # Streamed in both directions, so memory does not grow with the log: rows are read, estimated and
     # written one at a time; the output appears (renamed from a temporary file) only when complete.
     size = args.log.stat().st_size
+    make_output_folder(args.out)
     with raw, progress_bar(size, "estimate", unit="B") as progress, \
             atomic_writer(args.out, "w", encoding="utf-8", newline="") as out:
         out.write(",".join(shapes_header(args.points)) + "\n")

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..cli import CliError, add_robot_option, load_robot, parse_vector
+from ..cli import CliError, add_robot_option, load_robot, make_output_folder, parse_vector
 from ..io import check_output_path, to_jsonable
 from ..planning.trajectory import DEFAULT_SAMPLES
 
@@ -115,11 +115,11 @@ def run(args: argparse.Namespace) -> int:
         if not 0 < args.time_budget < float("inf"):
             raise CliError(f"--time-budget must be a finite number > 0 s, got {args.time_budget}")
         options["time_budget_s"] = args.time_budget
-    check_output_path(args.out)  # before planning: a bad output must not cost the plan
+    check_output_path(make_output_folder(args.out))  # before planning: a bad output must not cost the plan
     if args.plot is not None:
         from ..viz.figures import check_figure_path
 
-        check_figure_path(args.plot)
+        check_figure_path(make_output_folder(args.plot))
     robot = load_robot(args.robot)
     scene = load_scene(args.scene)
     start = None if args.start is None else parse_vector(args.start, 3, "--start")

@@ -8,7 +8,7 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from ..cli import CliError, add_engine_options, add_plant_option
+from ..cli import CliError, add_engine_options, add_plant_option, make_output_folder
 from ..io import to_jsonable
 
 #: The tables that simulate the robot, and so take ``--plant``.
@@ -56,6 +56,7 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"unknown table {args.table!r} (valid: {', '.join(sorted(TABLES))}, all)")
     workers = 1 if args.workers is None and args.scheduler is None else args.workers
     options = {} if args.plant is None else {"plant": args.plant}
+    make_output_folder(args.out, folder=True)
     with Engine(workers=workers, scheduler=args.scheduler) as engine:
         if args.table == "all":
             from ..experiments.report import reproduce_all

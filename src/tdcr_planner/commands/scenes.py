@@ -7,7 +7,7 @@ import json
 import math
 from pathlib import Path
 
-from ..cli import CliError, add_robot_option, load_robot
+from ..cli import CliError, add_robot_option, load_robot, make_output_folder
 
 #: Exit code when the family cannot be generated for the robot (too small for the clearance asked).
 EXIT_NOT_GENERATED = 3
@@ -57,6 +57,7 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(str(exc), code=EXIT_NOT_GENERATED) from None
     # Written only once every scene exists: a failed set leaves no partial folder behind.
     created = not args.out.exists()
+    make_output_folder(args.out, folder=True)
     files = [str(write_scene_toml(scene, args.out / f"{scene.name}.toml")) for scene in scenes]
     print(json.dumps({"family": args.family, "seed": args.seed, "count": len(files),
                       "obstacles": scenes[0].n_obstacles, "clearance_mm": args.clearance,

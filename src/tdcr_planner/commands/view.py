@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ..cli import CliError
+from ..cli import CliError, make_output_folder
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -23,6 +23,6 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"--max-frames must be >= 2, got {args.max_frames}")
     if not args.input.exists():
         raise CliError(f"{args.input}: file not found")
-    view(args.input, args.out, args.max_frames)
+    view(args.input, make_output_folder(args.out), args.max_frames)
     print(f"wrote {args.out}")
     return 0
