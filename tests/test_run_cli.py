@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+import io
 import json
+import sys
 
 import pytest
 
 from control_plans import CASE1_TIGHT_VIA, via_plan
-from tdcr_planner import Robot
+from tdcr_planner import Robot, Scene
 from tdcr_planner.cli import main
+from tdcr_planner.control.reference import Reference
+from tdcr_planner.planning.plan import Plan
 from tdcr_planner.runlog import read_run_log
 
 
@@ -110,3 +114,76 @@ def test_run_at_another_rate_keeps_the_motion_and_doubles_the_cycles(plan_file, 
     assert abs(runs["50"]["cycles"] - 2 * runs["25"]["cycles"]) <= 2
     meta = json.loads((tmp_path / "r50.meta.json").read_text())
     assert meta["period_s"] == 0.02
+
+
+class _Terminal(io.StringIO):
+    """A stdin or stderr that says it is a terminal (with what the user types, for stdin)."""
+
+    def isatty(self):
+        return True
+
+
+@pytest.fixture(scope="module")
+def blocked_scene(plan_file, tmp_path_factory):
+    """An obstacle on the plan's tip path halfway: the plan is not collision-free in it."""
+    plan = Plan.load(plan_file)
+    path = tmp_path_factory.mktemp("scenes") / "blocked.toml"
+    path.write_text(Scene(centers=[plan.tip_path[len(plan.tip_path) // 2]], radii=[4.0], clearance=2.0,
+                          name="blocked").to_toml())
+    return path
+
+
+SHORT = ["--refiner", "none", "--speed", "1", "--tip-speed", "80", "--hold", "0"]
+
+
+def test_an_uncertified_plan_asks_for_force_when_stdin_is_not_a_terminal(plan_file, blocked_scene, tmp_path,
+                                                                      capsys, monkeypatch):
+    monkeypatch.setattr(sys, "stdin", io.StringIO("y\n"))  # a pipe: never read
+    log = tmp_path / "run.csv"
+    code = main(["run", "--plan", str(plan_file), "--scene", str(blocked_scene), "--log", str(log), *SHORT])
+    err = capsys.readouterr().err
+    assert code == 3 and not log.exists()
+    assert err.startswith(f"tdcr-planner: error: the plan {plan_file} is not certified collision-free in "
+                          "blocked (certified clearance -")
+    assert err.rstrip().endswith("; nothing moved: give --force to run it anyway (stdin is not a terminal to "
+                                 "ask on)")
+    # --force runs it, with a warning first.
+    code = main(["run", "--plan", str(plan_file), "--scene", str(blocked_scene), "--log", str(log), "--force",
+                 *SHORT])
+    err = capsys.readouterr().err
+    assert code in (0, 4) and log.exists()
+    assert "tdcr-planner: warning: running the plan, which is not certified collision-free (" in err
+
+
+@pytest.mark.parametrize(("answer", "code"), [("n\n", 3), ("", 3), ("yes\n", None)])
+def test_an_uncertified_plan_is_asked_about_on_a_terminal(plan_file, blocked_scene, tmp_path, capsys,
+                                                         monkeypatch, answer, code):
+    monkeypatch.setattr(sys, "stdin", _Terminal(answer))
+    log = tmp_path / "run.csv"
+    result = main(["run", "--plan", str(plan_file), "--scene", str(blocked_scene), "--log", str(log), *SHORT])
+    err = capsys.readouterr().err
+    assert err.startswith(f"tdcr-planner: warning: the plan {plan_file} is not certified collision-free in "
+                          "blocked (certified clearance -")
+    assert "; nothing moved. Run it anyway? [y/N] " in err
+    if code == 3:
+        assert result == 3 and not log.exists()
+        assert err.rstrip().endswith("; nothing moved (answered no; --force runs it without asking)")
+    else:  # yes: run as --force would
+        assert result in (0, 4) and log.exists()
+        assert "tdcr-planner: warning: running the plan, which is not certified collision-free (" in err
+
+
+def test_run_draws_its_progress_only_on_a_terminal_and_not_with_quiet(plan_file, tmp_path, capsys,
+                                                                      monkeypatch):
+    argv = ["run", "--plan", str(plan_file), "--log", str(tmp_path / "run.csv"), "--overwrite", *SHORT]
+    assert main(argv) in (0, 4)
+    assert capsys.readouterr().err == ""  # stderr is not a terminal here
+    terminal = _Terminal()
+    monkeypatch.setattr(sys, "stderr", terminal)
+    assert main(argv) in (0, 4)
+    drawn = terminal.getvalue()
+    cycles = Reference.from_plan(Plan.load(plan_file), 0.04, speed=1.0, tip_speed=80.0, hold_s=0.0).cycles
+    assert "run: 100%" in drawn and f"{cycles}/{cycles} " in drawn and "cycle/s" in drawn
+    terminal.truncate(0)
+    assert main([*argv, "--quiet"]) in (0, 4)
+    assert terminal.getvalue() == ""
