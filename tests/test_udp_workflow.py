@@ -101,7 +101,8 @@ def test_move_brings_the_robot_to_the_plan_start_and_a_run_follows_on_the_same_s
     with server:
         assert main(["move", "--link", server.url, "--to", str(PLAN)]) == 0
         out = capsys.readouterr().out
-        assert out.startswith(f"MOVED to the start of {PLAN}: the straight motion from q_A [")
+        assert out.startswith(f"MOVED to the start of {PLAN}: the motion from q_A [")
+        assert " mm, straight (" in out
         assert "is certified collision-free in case3: clearance >= " in out and "the robot holds there" in out
         assert wait_for(lambda: server.report()["sessions"][-1]["ended"] == "bye")
         np.testing.assert_allclose(server.state().setpoint, plan.actuations[0], atol=1e-9)
@@ -111,6 +112,12 @@ def test_move_brings_the_robot_to_the_plan_start_and_a_run_follows_on_the_same_s
         summary = json.loads(capsys.readouterr().out)
         assert wait_for(lambda: [e["ended"] for e in server.report()["sessions"]] == ["bye", "bye"])
         report = server.report()
+        # Back from the goal: the straight way crosses an obstacle, the plan's own way back does not.
+        assert main(["move", "--link", server.url, "--to", str(PLAN), "--max-speed", "20"]) == 0
+        out = capsys.readouterr().out
+        assert " mm, back along the plan from its configuration " in out and "the robot holds there" in out
+        assert wait_for(lambda: server.report()["sessions"][-1]["ended"] == "bye")
+        np.testing.assert_allclose(server.state().setpoint, plan.actuations[0], atol=1e-9)
     assert code == 0 and summary["result"] == "unknown"
     assert summary["min_true_clearance_mm"] is None  # JSON null, not NaN, without ground truth
     second = report["sessions"][1]
@@ -153,15 +160,16 @@ def test_move_dry_run_certifies_and_sends_nothing(tmp_path, capsys):
         data = json.loads(capsys.readouterr().out)
         assert wait_for(lambda: server.counters()["byes"] == 2)
         commands = server.counters()["commands"]
-    assert out.startswith("DRY RUN, nothing moved: the straight motion from q_A "
-                          f"{np.round(Q_FROM, 3).tolist()} to {np.round(Q_TO, 3).tolist()} mm (")
+    assert out.startswith("DRY RUN, nothing moved: the motion from q_A "
+                          f"{np.round(Q_FROM, 3).tolist()} to {np.round(Q_TO, 3).tolist()} mm, straight (")
     assert "is certified collision-free in case1: clearance >= " in out
     assert commands == 0 and np.array_equal(plant.q_a, Q_FROM)
     assert data["dry_run"] is True and data["moved"] is False
     assert data["certificate"]["collision_free"] is True
     # At 5 mm/s the largest actuation change sets the duration.
     assert data["duration_s"] == pytest.approx(np.max(np.abs(Q_TO - Q_FROM)) / 5.0, abs=0.04)
-    np.testing.assert_allclose(data["start"], Q_FROM, atol=1e-9)
+    np.testing.assert_allclose(data["waypoints"], [Q_FROM, Q_TO], atol=1e-6)  # --to has 6 decimals
+    assert data["route"] == "straight"
 
 
 def test_move_to_an_actuation_streams_a_rate_limited_straight_motion():

@@ -1,12 +1,16 @@
 """Bring a robot to a plan's start (or any actuation) along a certified, rate-limited straight motion.
 
 ``run`` starts only where the plan starts (:data:`tdcr_planner.link.udp.START_TOLERANCE_MM`);
-:func:`move` gets the robot there. It reads where the robot is from its first feedback, builds
-the straight line in actuation from there to the target (straight in bending-vector space too,
-which is what :func:`tdcr_planner.certify` certifies between two configurations: the whole
-continuous motion, not samples of it), timed so that no tendon or translation moves faster
-than ``max_speed`` (default half the robot file's rate limits, as ``run --speed 0.5`` times a
-plan), and certifies it in the scene. A motion that is not certified collision-free is refused
+:func:`move` gets the robot there. It reads where the robot is from its first feedback and
+takes the straight line in actuation from there to the target (straight in bending-vector space
+too, which is what :func:`tdcr_planner.certify` certifies between configurations: the whole
+continuous motion, not samples of it). When that is not certified collision-free and the target
+is a plan's start, it takes the way back along the plan instead: straight to the plan's dense
+configuration nearest the robot (after a run, its goal, a tracking error away), then the plan's
+configurations in reverse, whose motion the plan was certified for. The route is timed so that
+no tendon or translation moves faster than ``max_speed`` (default half the robot file's rate
+limits, as ``run --speed 0.5`` times a plan), one set point per control period on it, and
+certified in the scene. When no route is certified collision-free, the move is refused
 (:class:`~tdcr_planner.errors.NotCertifiedError`) before any command is sent. Otherwise the
 motion is streamed one set point per control period, each feedback checked as a run checks it
 (:class:`~tdcr_planner.control.watchdog.RobotChecks`), then the target is held until the
@@ -51,15 +55,19 @@ _NAMES = ("q11", "q12", "q21", "q22", "z_T")
 
 @dataclass(frozen=True)
 class Approach:
-    """A straight motion in actuation, timed at the control period, and its certificate.
+    """A motion in actuation, straight between way points, timed at the control period, and its
+    certificate.
 
     Attributes
     ----------
-    start, target : ndarray, shape (5,)
-        Actuations q_A at the ends, mm.
+    route : str
+        How the way points were chosen (``"straight"``, ``"back along the plan from its
+        configuration i"``).
+    waypoints : ndarray, shape (m, 5)
+        The corners of the motion, the robot's actuation first and the target last, mm.
     actuations : ndarray, shape (n + 1, 5)
-        The set points, one per control period, ``start`` first and ``target`` last, mm
-        (just ``start`` when there is nothing to move).
+        The set points, one per control period, on the segments between the way points
+        (every way point among them), mm; just the start when there is nothing to move.
     period : float
         Control period, s.
     speed : ndarray, shape (5,)
@@ -68,12 +76,22 @@ class Approach:
         Of the continuous motion from ``start`` to ``target`` in the scene.
     """
 
-    start: np.ndarray
-    target: np.ndarray
+    route: str
+    waypoints: np.ndarray
     actuations: np.ndarray
     period: float
     speed: np.ndarray
     certificate: Certificate
+
+    @property
+    def start(self) -> np.ndarray:
+        """The robot's actuation when the motion begins, (5,) mm."""
+        return self.waypoints[0]
+
+    @property
+    def target(self) -> np.ndarray:
+        """Where the motion ends, (5,) mm."""
+        return self.waypoints[-1]
 
     @property
     def duration_s(self) -> float:
@@ -109,33 +127,34 @@ class MoveResult:
     time_s: float
 
 
-def plan_approach(robot: Robot, scene: Scene, start: ArrayLike, target: ArrayLike, *,
-             period: float = 1.0 / DEFAULT_RATE_HZ, max_speed: float | None = None) -> Approach:
-    """The straight motion in actuation from ``start`` to ``target`` (5,) mm, timed and certified.
+def plan_approach(robot: Robot, scene: Scene, waypoints: ArrayLike, *, period: float = 1.0 / DEFAULT_RATE_HZ,
+                  max_speed: float | None = None, route: str = "straight") -> Approach:
+    """The motion straight in actuation between ``waypoints`` (m, 5) mm, timed and certified.
 
     Parameters
     ----------
     robot : Robot
     scene : Scene
         Obstacles and the required clearance the motion is certified against.
-    start, target : array_like, shape (5,)
-        Actuations q_A = (q11, q12, q21, q22, z_T), mm.
+    waypoints : array_like, shape (m, 5)
+        Actuations q_A = (q11, q12, q21, q22, z_T), mm: where the robot is first, the target last.
     period : float
         Control period, s: one set point per period.
     max_speed : float, optional
         Largest speed of any tendon or of the translation, mm/s; never above the robot file's
         rate limits. Default: :data:`DEFAULT_SPEED_FRACTION` of them.
+    route : str
+        Its name, for messages.
 
     Returns
     -------
     Approach
         Its certificate says whether the motion is collision-free; nothing here refuses it.
     """
-    q0, q1 = (np.asarray(v, dtype=float).reshape(-1) for v in (start, target))
-    for name, q in (("start", q0), ("target", q1)):
-        if q.shape != (5,) or not np.all(np.isfinite(q)):
-            raise InputError(f"{name} must be 5 finite actuations q11, q12, q21, q22, z_T (mm), "
-                             f"got {q.tolist()}")
+    corners = np.asarray(waypoints, dtype=float)
+    if corners.ndim != 2 or corners.shape[1] != 5 or len(corners) < 2 or not np.all(np.isfinite(corners)):
+        raise InputError(f"waypoints must be at least 2 rows of 5 finite actuations q11, q12, q21, q22, z_T "
+                         f"(mm), got {corners.tolist()}")
     if not (math.isfinite(period) and period > 0):
         raise InputError(f"period must be a finite number of seconds > 0, got {period!r}")
     if max_speed is None:
@@ -144,16 +163,18 @@ def plan_approach(robot: Robot, scene: Scene, start: ArrayLike, target: ArrayLik
         speed = np.minimum(float(max_speed), robot.actuation_rate_max)
     else:
         raise InputError(f"max_speed must be a finite number of mm/s > 0, got {max_speed!r}")
-    delta = q1 - q0
-    steps = int(math.ceil(float(np.max(np.abs(delta) / speed)) / period - 1e-9))
-    frac = np.linspace(0.0, 1.0, steps + 1) if steps > 0 else np.zeros(1)
-    set_points = q0 + frac[:, None] * delta
-    if steps > 0:
-        set_points[-1] = q1
-    # Two configurations: certify takes the actuation linear between them, as the set points are.
-    ends = robot.to_configuration(np.stack([q0, q1]))
-    return Approach(start=q0, target=q1, actuations=set_points, period=float(period), speed=speed,
-                    certificate=certify(robot, scene, ends))
+    # Each segment in whole periods at the speed limit; its end is a set point, so consecutive set
+    # points always share a segment and the motion between them is the segment itself.
+    set_points = [corners[:1]]
+    for a, b in zip(corners[:-1], corners[1:], strict=True):
+        steps = int(math.ceil(float(np.max(np.abs(b - a) / speed)) / period - 1e-9))
+        if steps > 0:
+            frac = np.arange(1, steps + 1)[:, None] / steps
+            set_points.append(a + frac * (b - a))
+    # The configurations of the corners: certify takes the actuation linear between them, as it is.
+    return Approach(route=route, waypoints=corners, actuations=np.concatenate(set_points),
+                    period=float(period), speed=speed,
+                    certificate=certify(robot, scene, robot.to_configuration(corners)))
 
 
 def move(target: Plan | ArrayLike, link: RobotLink | str, *, robot: Robot | None = None,
@@ -225,9 +246,19 @@ def move(target: Plan | ArrayLike, link: RobotLink | str, *, robot: Robot | None
     with link:
         fb = checks.start(link.open(), _clock(link, 0), acks=link.sent_seq is not None)
         t_start = time.monotonic()
-        motion = plan_approach(robot, scene, fb.encoders, goal, period=link.period, max_speed=max_speed)
-        check_certificate(motion.certificate, "the motion from the robot's configuration to the target",
-                          scene)
+        here = np.asarray(fb.encoders, dtype=float)
+        motion = plan_approach(robot, scene, np.stack([here, goal]), period=link.period, max_speed=max_speed)
+        what = "the motion from the robot's configuration to the target"
+        if not motion.certificate.collision_free and isinstance(target, Plan):
+            i = int(np.argmin(np.max(np.abs(target.actuations - here), axis=1)))
+            back = plan_approach(robot, scene, np.concatenate([here[None], target.actuations[i::-1]]),
+                                 period=link.period, max_speed=max_speed,
+                                 route=f"back along the plan from its configuration {i}")
+            what += f" (straight, or {back.route}: the better of the two)"
+            if back.certificate.min_clearance_mm > motion.certificate.min_clearance_mm or \
+                    back.certificate.collision_free:
+                motion = back
+        check_certificate(motion.certificate, what, scene)
         sent, encoders = 0, np.asarray(fb.encoders, dtype=float)
         if not dry_run and len(motion.actuations) > 1:
             try:

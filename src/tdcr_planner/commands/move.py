@@ -99,16 +99,16 @@ def run(args: argparse.Namespace) -> int:
     a, cert = result.approach, result.approach.certificate
     if args.json:
         print(json.dumps(to_jsonable({
-            "dry_run": args.dry_run, "moved": result.moved, "start": a.start, "target": a.target,
+            "dry_run": args.dry_run, "moved": result.moved, "route": a.route, "waypoints": a.waypoints,
             "duration_s": a.duration_s, "commands": result.commands,
             "final_encoders": result.final_encoders,
             "final_error_mm": result.final_error_mm, "scene": scene.name,
             "certificate": cert.to_dict()})))
         return 0
-    motion = (f"the straight motion from q_A {np.round(a.start, 3).tolist()} to "
-              f"{np.round(a.target, 3).tolist()} mm ({a.duration_s:.2f} s, at most "
-              f"{np.round(a.speed, 2).tolist()} mm/s) is certified collision-free in {scene.name}: clearance "
-              f">= {cert.min_clearance_mm:.2f} mm (required {cert.required_mm:g} mm)")
+    motion = (f"the motion from q_A {np.round(a.start, 3).tolist()} to {np.round(a.target, 3).tolist()} mm, "
+              f"{a.route} ({a.duration_s:.2f} s, at most {np.round(a.speed, 2).tolist()} mm/s), is certified "
+              f"collision-free in {scene.name}: clearance >= {cert.min_clearance_mm:.2f} mm (required "
+              f"{cert.required_mm:g} mm)")
     if args.dry_run:
         print(f"DRY RUN, nothing moved: {motion}")
     elif not result.moved:
