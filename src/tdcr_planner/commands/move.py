@@ -114,6 +114,6 @@ def run(args: argparse.Namespace) -> int:
     elif not result.moved:
         print(f"ALREADY THERE: the robot is at {what} (within {result.final_error_mm:.3f} mm); nothing moved")
     else:
-        print(f"MOVED to {what}: {motion}; {result.commands} commands, final encoders within "
-              f"{result.final_error_mm:.3f} mm of the target; the robot holds there")
+        print(f"MOVED to {what}: {motion}; {result.commands} command{'' if result.commands == 1 else 's'}, "
+              f"final encoders within {result.final_error_mm:.3f} mm of the target; the robot holds there")
     return 0
