@@ -230,7 +230,7 @@ def test_cli_writes_one_file_per_scene_and_a_json_line(capsys, tmp_path, robot):
     out_dir = tmp_path / "new" / "scenes"
     code, out, err = run(capsys, "scenes", "--family", "narrow", "--count", "2", "--seed", "4",
                          "--obstacles", "2", "--out", str(out_dir))
-    assert code == 0 and err == "" and out.count("\n") == 1
+    assert code == 0 and err == f"tdcr-planner: created folder {out_dir}\n" and out.count("\n") == 1
     summary = json.loads(out)
     assert summary["family"] == "narrow" and summary["seed"] == 4 and summary["count"] == 2
     assert summary["created_out"] is True

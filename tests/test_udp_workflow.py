@@ -20,7 +20,8 @@ from test_udp import _start_sim_server
 
 ROBOT = Robot.default()
 PLAN = Path(__file__).parent / "data" / "case3_plan_seed1.json"
-FAST = ["--speed", "1", "--tip-speed", "80", "--hold", "0.2"]  # short real-time runs
+FAST = ["--speed", "0.5", "--tip-speed", "80", "--hold", "0.2"]  # short real-time runs, kept to what
+# a loaded machine still tracks (at full speed a late tick puts the encoders 2 mm behind: a fault)
 Q_FROM = ROBOT.to_actuation(np.array([0.3, 0.5, 0.2, -1.0, 10.0]))
 Q_TO = ROBOT.to_actuation(np.array([0.9, 2.0, 0.8, 1.0, 20.0]))
 
@@ -46,13 +47,13 @@ def test_sim_server_reports_the_true_clearance_of_a_udp_run(tmp_path, capfd):
     proc, url = _start_sim_server("--scene", "case3", "--seed", "2", "--report", str(report))
     try:
         code = main(["run", "--plan", str(PLAN), "--link", url, "--log", str(tmp_path / "run.csv"), *FAST])
-        out = capfd.readouterr().out
+        out, err = capfd.readouterr()
         assert wait_for(report.exists, timeout=5.0)  # written at the session's end (bye)
         proc.send_signal(signal.SIGINT)
         server_out, server_err = proc.communicate(timeout=10)
     finally:
         proc.kill()
-    assert code == 0, out
+    assert code == 0, out + err
     # No ground truth travels over the protocol: the run says so instead of printing nan.
     assert "  true clearance: unknown (real robot); estimated " in out and "nan" not in out
     assert out.startswith("UNKNOWN: refiner mpc, ")
