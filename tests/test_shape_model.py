@@ -70,6 +70,18 @@ def test_batched_over_psi_matches_single():
     np.testing.assert_allclose(pos, batch[:, -1], atol=1e-12)
 
 
+def test_batched_over_encoders_and_psi_matches_single():
+    rng = np.random.default_rng(1)
+    psi = rng.normal(0.0, 0.3, (5, 4))
+    qa = ROBOT.to_actuation(np.array([1.2, 0.5, 0.9, -2.0, 20.0]) + rng.normal(0.0, 0.2, (5, 5)))
+    pts, R = shape_frames(ROBOT, qa, psi, S)
+    assert pts.shape == (5, 17, 3) and R.shape == (5, 3, 3)
+    for k in range(5):
+        one, R_one = shape_frames(ROBOT, qa[k], psi[k], S)
+        np.testing.assert_allclose(pts[k], one, atol=1e-12)
+        np.testing.assert_allclose(R[k], R_one, atol=1e-14)
+
+
 def test_eta_reduces_end_bending():
     # Negative eta: the segment's end angle is theta_bar + eta / 2 (normalised arc length).
     qa = ROBOT.to_actuation([1.0, 0.0, 0.0, 0.0, 0.0])
@@ -80,8 +92,11 @@ def test_eta_reduces_end_bending():
 def test_bad_shapes():
     with pytest.raises(ValueError, match=r"psi must have shape \(4,\) or \(n, 4\), got \(3,\)"):
         shape_points(ROBOT, QA, [0, 0, 0], S)
-    with pytest.raises(ValueError, match=r"q_a must have shape \(5,\), got \(4,\)"):
+    msg = r"q_a must have shape \(5,\) or, for psi \(n, 4\), \(n, 5\), got \(4,\)"
+    with pytest.raises(ValueError, match=msg):
         shape_points(ROBOT, QA[:4], np.zeros(4), S)
+    with pytest.raises(ValueError, match=r"got \(3, 5\)"):  # one encoder row per psi row
+        shape_points(ROBOT, np.tile(QA, (3, 1)), np.zeros((2, 4)), S)
 
 
 @given(th1=st.floats(0, 1.5), ph1=st.floats(-3.1, 3.1), th2=st.floats(0, 1.5), ph2=st.floats(-3.1, 3.1),

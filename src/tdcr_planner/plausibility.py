@@ -15,7 +15,8 @@ from numpy.typing import ArrayLike
 if TYPE_CHECKING:
     from .robot import Robot
 
-__all__ = ["ABSURD_MM", "ACTUATION_TOL_MM", "REACH_MARGIN_MM", "actuation_excess", "reach_mm", "reachable"]
+__all__ = ["ABSURD_MM", "ACTUATION_TOL_MM", "REACH_MARGIN_MM", "actuation_excess", "reach_mm", "reachable",
+           "reachable_mask"]
 
 #: A length beyond this (1 km) is no robot's: refused without further arithmetic (which could overflow).
 ABSURD_MM = 1e6
@@ -26,14 +27,14 @@ REACH_MARGIN_MM = 50.0
 
 
 def actuation_excess(robot: Robot, q_a: ArrayLike) -> np.ndarray:
-    """How far each of the 5 actuations ``q_a`` (mm) lies outside the robot's limits, (5,) mm.
+    """How far each of the actuations ``q_a`` (..., 5) mm lies outside the robot's limits, (..., 5) mm.
 
-    An absurd value (beyond :data:`ABSURD_MM`) comes back as its magnitude, unprojected.
+    An actuation with an absurd value (beyond :data:`ABSURD_MM`) comes back as its magnitudes,
+    unprojected.
     """
-    q_a = np.asarray(q_a, dtype=float).reshape(5)
-    if np.any(np.abs(q_a) > ABSURD_MM):
-        return np.abs(q_a)
-    return np.abs(robot.clip_actuation(q_a) - q_a)
+    q_a = np.asarray(q_a, dtype=float)
+    absurd = np.any(np.abs(q_a) > ABSURD_MM, axis=-1, keepdims=True)
+    return np.where(absurd, np.abs(q_a), np.abs(robot.clip_actuation(np.where(absurd, 0.0, q_a)) - q_a))
 
 
 def reach_mm(robot: Robot, margin: float = REACH_MARGIN_MM) -> float:
@@ -43,7 +44,13 @@ def reach_mm(robot: Robot, margin: float = REACH_MARGIN_MM) -> float:
 
 def reachable(robot: Robot, position: ArrayLike, margin: float = REACH_MARGIN_MM) -> bool:
     """Whether ``position`` (3,) mm is finite and within :func:`reach_mm` of the base origin."""
-    p = np.asarray(position, dtype=float).reshape(3)
+    return bool(reachable_mask(robot, np.asarray(position, dtype=float).reshape(1, 3), margin)[0])
+
+
+def reachable_mask(robot: Robot, positions: ArrayLike, margin: float = REACH_MARGIN_MM) -> np.ndarray:
+    """:func:`reachable` of each of the positions (n, 3) mm, (n,) bool."""
+    p = np.asarray(positions, dtype=float)
     limit = reach_mm(robot, margin)
     # the box test first: the norm of an absurd value (1e308) would overflow
-    return bool(np.all(np.abs(p) <= limit) and np.linalg.norm(p) <= limit)
+    box = np.all(np.abs(p) <= limit, axis=1)
+    return box & (np.linalg.norm(np.where(box[:, None], p, 0.0), axis=1) <= limit)

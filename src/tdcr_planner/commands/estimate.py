@@ -36,7 +36,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ..errors import ConfigError
-    from ..estimation.csvlog import LogProblem, estimate_rows, iter_experiment_log, shapes_header
+    from ..estimation.csvlog import format_shape_rows, iter_log_chunks, observation_arc_lengths, shapes_header
+    from ..estimation.offline import estimate_chunks
 
     if not 1 <= args.points <= MAX_POINTS:
         raise CliError(f"--points must be in 1..{MAX_POINTS}, got {args.points}")
@@ -49,32 +50,27 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"{args.log}: file not found") from None
     counts = {"rows": 0, "problems": 0, "skipped": 0}
 
-    def rows(stream, progress):
-        """The usable rows, reporting each problem on stderr as it is met."""
-        for k, item in enumerate(stream):
-            if k % 1000 == 0:
-                progress.update(raw.tell() - progress.n)
-            if isinstance(item, LogProblem):
+    def chunks(progress):
+        """The log in chunks, reporting each chunk's problems on stderr as it is read."""
+        for chunk in iter_log_chunks(raw, str(args.log), robot):
+            progress.update(raw.tell() - progress.n)
+            counts["rows"] += len(chunk.line)
+            for problem in chunk.problems:
                 counts["problems"] += 1
-                counts["skipped"] += item.skipped
-                progress.write(f"tdcr-planner: warning: {args.log}: {item}", file=sys.stderr)
-            else:
-                counts["rows"] += 1
-                yield item
+                counts["skipped"] += problem.skipped
+                progress.write(f"tdcr-planner: warning: {args.log}: {problem}", file=sys.stderr)
+            yield chunk
 
-    # Streamed in both directions, so memory does not grow with the log: rows are read, estimated and
-    # written one at a time; the output appears (renamed from a temporary file) only when complete.
+    # Streamed in both directions, so memory does not grow with the log: chunks of rows are read,
+    # estimated and written in turn; the output appears (renamed from a temporary file) only when complete.
     size = args.log.stat().st_size
     make_output_folder(args.out)
+    s = observation_arc_lengths(robot, args.points)
     with raw, progress_bar(size, "estimate", unit="B") as progress, \
             atomic_writer(args.out, "w", encoding="utf-8", newline="") as out:
         out.write(",".join(shapes_header(args.points)) + "\n")
-        for line, t, status, *numbers in estimate_rows(robot, rows(iter_experiment_log(raw, str(args.log),
-                                                                                        robot), progress),
-                                                       args.points):
-            # t as read, to full precision: 6 significant digits turned clock times (1.7e9 s) into one value
-            cells = [str(line), repr(float(t)), str(status)] + [f"{v:.6f}" for v in numbers]
-            out.write(",".join(cells) + "\n")
+        for block in estimate_chunks(robot, chunks(progress), s):
+            out.write(format_shape_rows(block.line, block.t, block.status, block.numbers))
         progress.update(size - progress.n)
     print(f"estimate: {counts['rows']} rows estimated, {counts['skipped']} skipped, "
           f"{counts['problems'] - counts['skipped']} used as missing measurements -> {args.out}",

@@ -1,4 +1,4 @@
-"""Experiment logs in CSV, and offline shape estimation over them (``tdcr-planner estimate``).
+"""Experiment logs in CSV and the shape estimates written from them (``tdcr-planner estimate``).
 
 An experiment log holds what a robot measured (encoders and tracked tip pose);
 it is not the closed-loop run log of :mod:`tdcr_planner.control.runlog`.
@@ -14,22 +14,25 @@ actuation limits by more than :data:`~tdcr_planner.plausibility.ACTUATION_TOL_MM
 is skipped; a row with a bad tip pose (some cells empty, not a number, beyond
 the robot's reach, or a direction far from unit length) is used as a missing
 measurement. Either way the problem is reported with the row's line number and
-the run goes on. The file is read as a stream (:func:`iter_experiment_log`), so
-its size does not matter.
+the run goes on. The file is read as a stream (:func:`iter_log_chunks`, rows as
+numpy arrays; :func:`iter_experiment_log`, one row at a time), so its size does
+not matter. The estimation itself is :mod:`tdcr_planner.estimation.offline`.
 
 Output (:func:`shapes_header`): per used row its input line, ``t``, the
 filter's update status, ``psi`` and the estimated backbone at ``N`` arc
 lengths ``s_i = i L / N`` (i = 1..N, L the manipulator length: the last is
 the tip), ``p1_x .. pN_z``, then the constant-curvature backbone of the
-encoders at the same arc lengths, ``cc1_x .. ccN_z`` (mm).
+encoders at the same arc lengths, ``cc1_x .. ccN_z`` (mm); written by
+:func:`format_shape_rows`.
 """
 
 from __future__ import annotations
 
 import csv
+import functools
 import io
 import math
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, TYPE_CHECKING
@@ -38,16 +41,19 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ..errors import ConfigError, InputError
-from ..plausibility import ABSURD_MM, ACTUATION_TOL_MM, actuation_excess, reachable
-from .ukf import ShapeEstimator, tip_measurement
+from ..plausibility import ABSURD_MM, ACTUATION_TOL_MM, actuation_excess, reachable_mask
+from .ukf import tip_measurements
 
 if TYPE_CHECKING:
     from ..robot import Robot
 
-__all__ = ["LOG_COLUMNS", "LogRow", "LogProblem", "read_experiment_log", "iter_experiment_log",
-           "write_experiment_log", "estimate_rows", "shapes_header", "observation_arc_lengths"]
+__all__ = ["LOG_COLUMNS", "LogRow", "LogProblem", "LogChunk", "read_experiment_log", "iter_experiment_log",
+           "iter_log_chunks", "write_experiment_log", "shapes_header", "format_shape_rows",
+           "observation_arc_lengths"]
 
 LOG_COLUMNS = ("t", "q11", "q12", "q21", "q22", "z_T", "tip_x", "tip_y", "tip_z", "dir_x", "dir_y", "dir_z")
+#: Rows per :class:`LogChunk` (about 7 MB of a typical log).
+CHUNK_ROWS = 1 << 16
 
 
 @dataclass(frozen=True)
@@ -71,6 +77,36 @@ class LogProblem:
     def __str__(self) -> str:
         what = "row skipped" if self.skipped else "used as a missing measurement"
         return f"line {self.line}: {self.message} ({what})"
+
+
+@dataclass(frozen=True)
+class LogChunk:
+    """Consecutive usable rows of a log as arrays, and the problems met among them.
+
+    ``line`` (n,) 1-based line numbers, ``t`` (n,) s, ``encoders`` (n, 5) mm, ``z``
+    (n, 6) tip position mm and unit direction, a NaN row for a missing measurement;
+    ``problems`` in line order.
+    """
+
+    line: np.ndarray
+    t: np.ndarray
+    encoders: np.ndarray
+    z: np.ndarray
+    problems: list[LogProblem]
+
+    def items(self) -> Iterator[LogRow | LogProblem]:
+        """The rows and problems one at a time, in line order (a row's problem before the row)."""
+        problems = iter(self.problems)
+        nxt = next(problems, None)
+        for k, line in enumerate(self.line.tolist()):
+            while nxt is not None and nxt.line <= line:
+                yield nxt
+                nxt = next(problems, None)
+            z = None if np.isnan(self.z[k, 0]) else self.z[k].copy()
+            yield LogRow(line, float(self.t[k]), self.encoders[k].copy(), z)
+        if nxt is not None:
+            yield nxt
+        yield from problems
 
 
 def _number(name: str, text: str) -> tuple[float | None, str]:
@@ -129,6 +165,16 @@ def iter_experiment_log(raw: IO[bytes], name: str = "<log>",
                         robot: Robot | None = None) -> Iterator[LogRow | LogProblem]:
     """Read an experiment log from the binary stream ``raw``, one row (or problem) at a time.
 
+    See :func:`iter_log_chunks` (which this takes apart).
+    """
+    for chunk in iter_log_chunks(raw, name, robot):
+        yield from chunk.items()
+
+
+def iter_log_chunks(raw: IO[bytes], name: str = "<log>", robot: Robot | None = None,
+                    rows: int = CHUNK_ROWS) -> Iterator[LogChunk]:
+    """Read an experiment log from the binary stream ``raw``, ``rows`` rows at a time.
+
     ConfigError (naming the file ``name``) when it cannot be used at all: empty, or without
     the columns read. A row's line is the file line it starts on (a quoted cell may span
     lines). Rows may carry empty cells beyond the header (a trailing delimiter) and may lack
@@ -149,60 +195,92 @@ def iter_experiment_log(raw: IO[bytes], name: str = "<log>",
         raise ConfigError(f"{path}: missing column(s) {', '.join(missing)} "
                           f"(required: {', '.join(LOG_COLUMNS)})")
     index = [header.index(c) for c in LOG_COLUMNS]
+    lines: list[int] = []
+    values = np.empty((rows, 12))  # a list of rows would hold 12 float objects a row, 5 times the memory
+    problems: list[LogProblem] = []
     while True:
         line = reader.line_num + 1  # where the next record starts
         try:
             cells = next(reader)
         except StopIteration:
-            return
+            break
         except csv.Error as exc:
-            yield LogProblem(line, f"not valid CSV: {exc}", True)
+            problems.append(LogProblem(line, f"not valid CSV: {exc}", True))
             continue
         if not cells or all(not c.strip() for c in cells):
             continue
-        row, problem = _parse_row(cells, index, len(header), line, robot)
+        row, problem = _parse_row(cells, index, len(header), line)
         if problem is not None:
-            yield problem
+            problems.append(problem)
         if row is not None:
-            yield row
+            values[len(lines)] = row
+            lines.append(line)
+            if len(lines) == rows:
+                yield _chunk(lines, values, problems, robot)
+                lines, values, problems = [], np.empty((rows, 12)), []
+    if lines or problems:
+        yield _chunk(lines, values[:len(lines)], problems, robot)
 
 
-def _parse_row(
-    cells: list[str], index: list[int], width: int, line: int, robot: Robot | None
-) -> tuple[LogRow | None, LogProblem | None]:
+def _parse_row(cells: list[str], index: list[int], width: int, line: int
+               ) -> tuple[list[float] | None, LogProblem | None]:
+    """The 12 values read (the tip NaN where it is missing or bad), or None for a skipped row,
+    and the row's problem if any; the robot's limits are checked later, chunk by chunk."""
     # Extra cells may be empty (a trailing delimiter); missing ones only beyond the columns read.
     if (len(cells) > width and any(c.strip() for c in cells[width:])) or len(cells) <= max(index):
         return None, LogProblem(line, f"{len(cells)} cells, the header has {width}", True)
-    values = [cells[i].strip() for i in index]
+    try:  # the common row: twelve ordinary numbers (a NaN or inf makes the sum non-finite)
+        row = [float(cells[i]) for i in index]
+        if math.isfinite(sum(row)) and -ABSURD_MM <= min(row[1:]) and max(row[1:]) <= ABSURD_MM:
+            return row, None
+    except ValueError:
+        pass
+    texts = [cells[i].strip() for i in index]
     head = []
-    for name, text in zip(LOG_COLUMNS[:6], values[:6], strict=True):
+    for name, text in zip(LOG_COLUMNS[:6], texts[:6], strict=True):
         value, why = _number(name, text)
         if value is None:
             return None, LogProblem(line, why, True)
         head.append(value)
-    encoders = np.array(head[1:])
-    if robot is not None:
-        off = actuation_excess(robot, encoders)
-        k = int(np.argmax(off))
-        if off[k] > ACTUATION_TOL_MM:
-            return None, LogProblem(line, f"{LOG_COLUMNS[k + 1]} = {encoders[k]:g} is {off[k]:.3g} mm "
-                                          "outside the robot's actuation limits", True)
-    tip = values[6:]
-    if all(not c for c in tip):
-        return LogRow(line, head[0], encoders, None), None
-    z = []
-    for name, text in zip(LOG_COLUMNS[6:], tip, strict=True):
+    no_tip = [math.nan] * 6
+    if all(not c for c in texts[6:]):
+        return head + no_tip, None
+    tip = []
+    for name, text in zip(LOG_COLUMNS[6:], texts[6:], strict=True):
         value, why = _number(name, text)
         if value is None:
-            return LogRow(line, head[0], encoders, None), LogProblem(line, why, False)
-        z.append(value)
-    if robot is not None and not reachable(robot, z[:3]):
-        return LogRow(line, head[0], encoders, None), LogProblem(
-            line, f"tip position {z[:3]} mm is beyond the robot's reach", False)
-    pose, why = tip_measurement(z[:3], z[3:])
-    if pose is None:
-        return LogRow(line, head[0], encoders, None), LogProblem(line, why, False)
-    return LogRow(line, head[0], encoders, pose), None
+            return head + no_tip, LogProblem(line, why, False)
+        tip.append(value)
+    return head + tip, None
+
+
+def _chunk(lines: list[int], v: np.ndarray, problems: list[LogProblem], robot: Robot | None) -> LogChunk:
+    """The chunk of parsed rows (n, 12), after the checks against the robot (vectorised over the rows)."""
+    line = np.array(lines, dtype=int)
+    keep = np.ones(len(v), dtype=bool)
+    by_line = {p.line: p for p in problems}
+    if robot is not None:
+        off = actuation_excess(robot, v[:, 1:6])
+        worst = np.argmax(off, axis=1)
+        for i in np.flatnonzero(off[np.arange(len(v)), worst] > ACTUATION_TOL_MM):
+            k = worst[i]
+            keep[i] = False
+            by_line[line[i]] = LogProblem(int(line[i]), f"{LOG_COLUMNS[k + 1]} = {v[i, k + 1]:g} is "
+                                          f"{off[i, k]:.3g} mm outside the robot's actuation limits", True)
+    tip = keep & ~np.isnan(v[:, 6])
+    if robot is not None:
+        far = tip & ~reachable_mask(robot, np.where(tip[:, None], v[:, 6:9], 0.0))
+        for i in np.flatnonzero(far):
+            by_line[line[i]] = LogProblem(int(line[i]), f"tip position {v[i, 6:9].tolist()} mm is beyond "
+                                          "the robot's reach", False)
+        tip &= ~far
+    z = np.full((len(v), 6), np.nan)
+    z[tip], why = tip_measurements(v[tip, 6:9], v[tip, 9:12])
+    for i, w in zip(np.flatnonzero(tip), why, strict=True):
+        if w:
+            by_line[line[i]] = LogProblem(int(line[i]), w, False)
+    problems = sorted(by_line.values(), key=lambda p: p.line)
+    return LogChunk(line[keep], v[keep, 0], v[keep, 1:6], z[keep], problems)
 
 
 def write_experiment_log(path: str | Path, t: ArrayLike, encoders: ArrayLike, tips: ArrayLike) -> Path:
@@ -237,17 +315,60 @@ def shapes_header(n_points: int) -> list[str]:
     return cols
 
 
-def estimate_rows(robot: Robot, rows: Iterable[LogRow], n_points: int = 6,
-                  estimator: ShapeEstimator | None = None) -> Iterator[list[int | float | str]]:
-    """Run the shape UKF over log rows (one predict + update each) and yield output rows.
+@functools.cache
+def _digit_tables() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For k in 0..999999, as 8 bytes viewed as one uint64: ``"-dddddd."`` (the integer part k),
+    which of those bytes to keep (no leading zeros), and ``"dddddd,"`` + a pad byte (the decimals)."""
+    k = np.arange(1_000_000, dtype=np.int32)
+    integer = np.empty((len(k), 8), dtype=np.uint8)
+    decimals = np.empty((len(k), 8), dtype=np.uint8)
+    keep = np.ones((len(k), 8), dtype=bool)
+    integer[:, 0], integer[:, 7], decimals[:, 6], decimals[:, 7] = ord("-"), ord("."), ord(","), 0
+    for j in range(6):  # digit j from the left, a column at a time (the tables are 24 MB; no more)
+        integer[:, 1 + j] = decimals[:, j] = k // 10 ** (5 - j) % 10 + ord("0")
+        if j < 5:  # no leading zeros: the units digit always stays
+            keep[:, 1 + j] = k >= 10 ** (5 - j)
+    return integer.view(np.uint64)[:, 0], keep.view(np.uint64)[:, 0], decimals.view(np.uint64)[:, 0]
 
-    Each yielded row follows :func:`shapes_header` (numbers as floats).
+
+def format_shape_rows(line: np.ndarray, t: np.ndarray, status: list[str], numbers: np.ndarray) -> str:
+    """CSV text of output rows (:func:`shapes_header`), one line each with a final newline.
+
+    ``line`` (n,); ``t`` (n,) s as read, to full precision (6 significant digits turned clock
+    times, 1.7e9 s, into one value); ``status`` (n,); ``numbers`` (n, k) to 6 decimals, exactly
+    as ``f"{v:.6f}"`` writes them. Formatting 40 numbers a row one by one took longer than
+    estimating the row, so the digits are looked up in numpy; a row with a value that way could
+    get wrong (beyond 1e6, not finite, or within round-off of a rounding tie) is written by
+    Python's formatting.
     """
-    est = ShapeEstimator(robot) if estimator is None else estimator
-    s = observation_arc_lengths(robot, n_points)
-    for row in rows:
-        est.predict()
-        est.update(row.z, row.encoders)
-        shape = est.backbone(s)
-        cc = robot.body_points(robot.to_configuration(row.encoders), s)
-        yield [row.line, row.t, est.last_update_status, *est.x, *shape.ravel(), *cc.ravel()]
+    prefix = [f"{a},{b!r},{c}," for a, b, c in zip(line.tolist(), t.tolist(), status, strict=True)]
+    fmt = ",".join(["%.6f"] * numbers.shape[1]) + "\n"
+    scaled = np.abs(numbers) * 1e6
+    # rint(scaled) is the correctly rounded decimal unless the product's round-off (below
+    # 1.2e-16 scaled) could cross a half: then Python decides
+    with np.errstate(invalid="ignore"):
+        fast = np.all((scaled < 1e12) & (np.abs(scaled - np.floor(scaled) - 0.5) > 4e-16 * scaled), axis=1)
+    if not fast.any():
+        return "".join(p + fmt % tuple(r) for p, r in zip(prefix, numbers.tolist(), strict=True))
+    integer, keep_integer, decimals = _digit_tables()
+    whole, frac = np.divmod(np.rint(scaled[fast]).astype(np.int64), 1_000_000)
+    n, k = whole.shape
+    cells = np.empty((n, k, 2), dtype=np.uint64)  # 16 bytes a number: "-dddddd." "dddddd," pad
+    cells[..., 0], cells[..., 1] = integer[whole], decimals[frac]
+    keep = np.empty((n, k, 2), dtype=np.uint64)
+    keep[..., 0] = keep_integer[whole]
+    keep[..., 1] = np.array([True] * 7 + [False]).view(np.uint64)[0]
+    cell_bytes = cells.view(np.uint8).reshape(n, k, 16)
+    cell_bytes[:, -1, 14] = ord("\n")
+    keep_bytes = keep.view(bool).reshape(n, k, 16)
+    keep_bytes[..., 0] = np.signbit(numbers[fast])  # as Python: "-0.000000" for a negative that rounds to 0
+    head = np.array([p for p, f in zip(prefix, fast.tolist(), strict=True) if f], dtype="S")
+    head_bytes = np.frombuffer(head.tobytes(), dtype=np.uint8).reshape(n, head.itemsize)
+    mask = np.concatenate([head_bytes != 0, keep_bytes.reshape(n, -1)], axis=1)
+    text = np.concatenate([head_bytes, cell_bytes.reshape(n, -1)], axis=1)[mask].tobytes().decode("ascii")
+    if fast.all():
+        return text
+    ends = np.cumsum(mask.sum(axis=1)).tolist()
+    fast_rows = iter([text[a:b] for a, b in zip([0, *ends[:-1]], ends, strict=True)])
+    return "".join(next(fast_rows) if f else p + fmt % tuple(r)
+                   for p, f, r in zip(prefix, fast.tolist(), numbers.tolist(), strict=True))

@@ -51,19 +51,21 @@ def _segments(theta_bar: np.ndarray, phi_bar: np.ndarray, eta: np.ndarray, sigma
               length: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Both segments at once.
 
-    theta_bar, phi_bar, length : (2,); eta, sigma : (2, n); t : (2, m) normalised arc lengths.
-    Returns local positions (2, n, m, 3) and end rotations (2, n, 3, 3).
+    theta_bar, phi_bar : (2, 1) or (2, n); eta, sigma : (2, n); length : (2,); t : (2, m)
+    normalised arc lengths. Returns local positions (2, n, m, 3) and end rotations (2, n, 3, 3).
     """
-    tau = t[..., None] * _X01  # (2, m, G) quadrature nodes on [0, t]
-    th = theta_bar[:, None, None, None] * tau[:, None] + 0.5 * eta[..., None, None] * tau[:, None] ** 2
-    ph = phi_bar[:, None, None, None] - sigma[..., None, None] * tau[:, None]
+    tau = (t[..., None] * _X01)[:, None]  # (2, 1, m, G) quadrature nodes on [0, t]
+    th = tau * (theta_bar[..., None, None] + 0.5 * eta[..., None, None] * tau)
+    ph = phi_bar[..., None, None] - sigma[..., None, None] * tau
     sin_th = np.sin(th)
-    tangent = np.stack([sin_th * np.cos(ph), sin_th * np.sin(ph), np.cos(th)], axis=-1)
     weights = (length[:, None] * t)[..., None] * _W01  # (2, m, G): dt' = t dx, times L_k
-    pos = np.einsum("kmg,knmgi->knmi", weights, tangent)
+    # one weighted sum per component: cheaper than stacking the tangents first (this is the
+    # estimator's inner loop)
+    pos = np.stack([np.einsum("knmg,kmg->knm", f, weights)
+                    for f in (sin_th * np.cos(ph), sin_th * np.sin(ph), np.cos(th))], axis=-1)
     # End frame Rot_z(phi) Rot_y(theta) Rot_z(-phi) at the end values (the foundation's arc rotation).
-    th_e = theta_bar[:, None] + 0.5 * eta
-    ph_e = phi_bar[:, None] - sigma
+    th_e = theta_bar + 0.5 * eta
+    ph_e = phi_bar - sigma
     _, R = arc(th_e * np.cos(ph_e), th_e * np.sin(ph_e), 1.0)
     return pos, R
 
@@ -75,8 +77,9 @@ def shape_frames(robot: Robot, q_a: ArrayLike, psi: ArrayLike, s: ArrayLike
     Parameters
     ----------
     robot : Robot
-    q_a : array_like, shape (5,)
-        Encoder actuation ``(q11, q12, q21, q22, z_T)``, mm (decoupled convention).
+    q_a : array_like, shape (5,) or (n, 5)
+        Encoder actuation ``(q11, q12, q21, q22, z_T)``, mm (decoupled convention): one for
+        every psi, or row k for psi row k.
     psi : array_like, shape (4,) or (n, 4)
         ``(eta1, sigma1, eta2, sigma2)``, rad.
     s : array_like, shape (m,)
@@ -92,16 +95,16 @@ def shape_frames(robot: Robot, q_a: ArrayLike, psi: ArrayLike, s: ArrayLike
     psi = np.asarray(psi, dtype=float)
     if psi.shape[-1:] != (4,) or psi.ndim > 2:
         raise InputError(f"psi must have shape (4,) or (n, 4), got {psi.shape}")
+    q_a = np.asarray(q_a, dtype=float)
+    if q_a.shape != (5,) and not (q_a.ndim == 2 and psi.ndim == 2 and q_a.shape == (len(psi), 5)):
+        raise InputError(f"q_a must have shape (5,) or, for psi (n, 4), (n, 5), got {q_a.shape}")
     single = psi.ndim == 1
     psi = np.atleast_2d(psi)
-    q_a = np.asarray(q_a, dtype=float)
-    if q_a.shape != (5,):
-        raise InputError(f"q_a must have shape (5,), got {q_a.shape}")
-    th1, ph1, th2, ph2, z = robot.to_configuration(q_a)
+    th1, ph1, th2, ph2, z = np.atleast_2d(robot.to_configuration(q_a)).T  # each (1,) or (n,)
     g = robot.geometry
     s1, sl, s2, st = kin._split_arc_lengths(g, np.atleast_1d(np.asarray(s, dtype=float)))
     lengths = np.array([g.L1, g.L2])
-    p, R = _segments(np.array([th1, th2]), np.array([ph1, ph2]), psi[:, 0::2].T, psi[:, 1::2].T,
+    p, R = _segments(np.stack([th1, th2]), np.stack([ph1, ph2]), psi[:, 0::2].T, psi[:, 1::2].T,
                      np.stack([s1, s2]) / lengths[:, None], lengths)
     p1, p2, R1, R2 = p[0], p[1], R[0], R[1]
     # Points before the end of segment 1 have s2 = st = sl = 0: the R1 term is then 0,
@@ -109,7 +112,7 @@ def shape_frames(robot: Robot, q_a: ArrayLike, psi: ArrayLike, s: ArrayLike
     inner = p2 + R2[:, None, :, 2] * st[:, None]
     inner[..., 2] += sl
     pts = p1 + np.einsum("nij,nmj->nmi", R1, inner)
-    pts[..., 2] += g.L0 + z
+    pts[..., 2] += (g.L0 + z)[:, None]
     R_tip = R1 @ R2
     if single:
         return pts[0], R_tip[0]

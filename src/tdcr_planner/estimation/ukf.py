@@ -12,6 +12,11 @@ the prediction is the closed form ``P + Q`` (x unchanged), which is what the
 unscented transform through the identity returns, to round-off, without its
 Cholesky factorisation.
 
+Lanes: the update is written over a stack of k independent filters
+(:class:`LaneState`, :meth:`ShapeEstimator.step_lanes`), so that many
+stretches of a long log can be filtered side by side at the cost of one
+(:mod:`tdcr_planner.estimation.offline`); the single filter is the stack of one.
+
 Outlier gate: a measurement whose innovation ``y`` has a squared Mahalanobis
 distance ``y^T (S + M)^-1 y`` above the chi-square quantile of 6 degrees of
 freedom at probability ``gate`` is not used (``last_update_status =
@@ -29,7 +34,8 @@ rejections.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -41,8 +47,8 @@ from .shape_model import shape_points, shape_tip_pose
 if TYPE_CHECKING:
     from ..robot import Robot
 
-__all__ = ["ShapeEstimator", "PAPER_Q", "PAPER_R", "merwe_weights", "tip_measurement",
-           "DIRECTION_TOLERANCE"]
+__all__ = ["ShapeEstimator", "LaneState", "STATUSES", "PAPER_Q", "PAPER_R", "merwe_weights",
+           "tip_measurement", "tip_measurements", "DIRECTION_TOLERANCE"]
 
 #: The paper's process and measurement noise covariances (``docs/method.md``, section 5).
 PAPER_Q = 1e-3 * np.eye(4)
@@ -71,10 +77,25 @@ def tip_measurement(position: ArrayLike, direction: ArrayLike,
     d = np.asarray(direction, dtype=float).reshape(-1)
     if pos.size != 3 or d.size != 3 or not (np.all(np.isfinite(pos)) and np.all(np.isfinite(d))):
         return None, "tip pose must be 6 finite numbers"
-    norm = float(np.linalg.norm(d))
-    if not abs(norm - 1.0) <= tolerance:
-        return None, f"tip direction has length {norm:.3g}, not 1"
-    return np.concatenate([pos, d / norm]), ""
+    z, why = tip_measurements(pos[None], d[None], tolerance)
+    return (None, why[0]) if why[0] else (z[0], "")
+
+
+def tip_measurements(positions: np.ndarray, directions: np.ndarray,
+                     tolerance: float = DIRECTION_TOLERANCE) -> tuple[np.ndarray, list[str]]:
+    """:func:`tip_measurement` of n finite tip poses at once.
+
+    ``positions``, ``directions`` (n, 3). Returns z (n, 6), a NaN row where
+    the direction cannot be one, and per row why not (``""`` where it can).
+    """
+    norm = np.linalg.norm(directions, axis=1)
+    bad = ~(np.abs(norm - 1.0) <= tolerance)
+    z = np.concatenate([positions, directions / np.where(bad, 1.0, norm)[:, None]], axis=1)
+    z[bad] = np.nan
+    why = [""] * len(z)
+    for i in np.flatnonzero(bad):
+        why[i] = f"tip direction has length {norm[i]:.3g}, not 1"
+    return z, why
 
 
 def merwe_weights(n: int, alpha: float, beta: float, kappa: float) -> tuple[float, np.ndarray, np.ndarray]:
@@ -93,6 +114,44 @@ def merwe_weights(n: int, alpha: float, beta: float, kappa: float) -> tuple[floa
     Wm[0] = lam / (n + lam)
     Wc[0] = lam / (n + lam) + (1.0 - alpha**2 + beta)
     return lam, Wm, Wc
+
+
+#: ``last_update_status`` by the status codes of :meth:`ShapeEstimator.step_lanes`.
+STATUSES = ("ok", "missing", "outlier-gated", "accepted-after-gating")
+_OK, _MISSING, _GATED, _ACCEPTED = range(4)
+
+
+@dataclass(frozen=True)
+class LaneState:
+    """The state of k independent filters ("lanes") of one :class:`ShapeEstimator`.
+
+    ``x`` (k, n) and ``P`` (k, n, n) estimate and covariance; ``gated`` (k,)
+    consecutive outlier-gated measurements (the gate's memory).
+    """
+
+    x: np.ndarray
+    P: np.ndarray
+    gated: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.x)
+
+    def lane(self, k: int) -> LaneState:
+        """Lane k alone (a state of one lane)."""
+        return LaneState(self.x[k:k + 1], self.P[k:k + 1], self.gated[k:k + 1])
+
+
+class _Correction(NamedTuple):
+    """The measurement update of k lanes (see :meth:`ShapeEstimator._correct`)."""
+
+    x: np.ndarray
+    P: np.ndarray
+    gated: np.ndarray
+    status: np.ndarray
+    y: np.ndarray
+    S: np.ndarray
+    K: np.ndarray
+    d2: np.ndarray
 
 
 def _matrix(value: ArrayLike, n: int, name: str) -> np.ndarray:
@@ -158,7 +217,7 @@ class ShapeEstimator:
             raise InputError(f"alpha must be > 0, got {alpha!r}")
         self.alpha, self.beta, self.kappa = float(alpha), float(beta), float(kappa)
         self._lam, self.Wm, self.Wc = merwe_weights(4, self.alpha, self.beta, self.kappa)
-        if self._lam + 4 <= 0:
+        if self._lam + self.dim_x <= 0:
             raise InputError(f"alpha^2 (n + kappa) must be > 0, got alpha={alpha}, kappa={kappa}")
         self.x = np.zeros(4) if x0 is None else np.array(x0, dtype=float).reshape(4)
         self.P = _matrix(0.1 * np.eye(4) if P0 is None else P0, 4, "P0")
@@ -182,13 +241,18 @@ class ShapeEstimator:
 
     def sigma_points(self, x: np.ndarray, P: np.ndarray) -> np.ndarray:
         """Scaled sigma points (9, 4): x, then x plus and minus the rows of chol((lam + n) P)."""
-        U = np.linalg.cholesky((self._lam + 4) * P).T  # upper factor, as scipy.linalg.cholesky
-        return np.concatenate([x[None], x + U, x - U])
+        return self._sigma_stack(x[None], P[None])[0]
+
+    def _sigma_stack(self, x: np.ndarray, P: np.ndarray) -> np.ndarray:
+        """:meth:`sigma_points` of k lanes: x (k, n), P (k, n, n) -> (k, 2 n + 1, n)."""
+        U = np.swapaxes(np.linalg.cholesky((self._lam + self.dim_x) * P), 1, 2)  # upper factor, as scipy's
+        return np.concatenate([x[:, None], x[:, None] + U, x[:, None] - U], axis=1)
 
     def _transform(self, sigmas: np.ndarray, noise: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Unscented transform of k lanes: sigmas (k, 2 n + 1, d) -> mean (k, d), covariance (k, d, d)."""
         mean = self.Wm @ sigmas
-        d = sigmas - mean
-        return mean, d.T @ (self.Wc[:, None] * d) + noise
+        d = sigmas - mean[:, None]
+        return mean, np.swapaxes(d, 1, 2) @ (self.Wc[:, None] * d) + noise
 
     def predict(self) -> None:
         """Random-walk prediction: ``psi_{k+1} = psi_k + w``, ``w ~ N(0, Q)``.
@@ -216,38 +280,69 @@ class ShapeEstimator:
         z = np.array(z, dtype=float).reshape(6)
         if not np.all(np.isfinite(z)):
             raise InputError(f"measurement must be 6 finite numbers, got {z!r}")
-        pos, direction = shape_tip_pose(self.robot, enc, self.sigmas_f)
-        sigmas_h = np.concatenate([pos, direction], axis=1)
+        c = self._correct(self.x[None], self.P[None], self.sigmas_f[None], z[None], enc[None],
+                          np.array([self._gated_in_row]))
+        self.y, self.S = c.y[0], c.S[0]
+        self.mahalanobis = float(np.sqrt(max(float(c.d2[0]), 0.0)))
+        self._gated_in_row = int(c.gated[0])
+        status = int(c.status[0])
+        if status != _GATED:
+            self.K = c.K[0]
+        self.x, self.P = c.x[0], c.P[0]
+        self.x_post, self.P_post = self.x.copy(), self.P.copy()
+        self.last_update_status = STATUSES[status]
+
+    def _correct(self, x: np.ndarray, P: np.ndarray, sigmas: np.ndarray, z: np.ndarray, encoders: np.ndarray,
+                 gated: np.ndarray) -> _Correction:
+        """Measurement update with the outlier gate of k lanes that each have a measurement.
+
+        x (k, n), P (k, n, n), sigmas (k, 2 n + 1, n) the prior's, z (k, 6), encoders
+        (k, 5), gated (k,). A gated lane keeps its prior x and P.
+        """
+        k, m = sigmas.shape[:2]
+        sigmas_h = self.measure(np.repeat(encoders, m, axis=0), sigmas.reshape(k * m, -1)).reshape(k, m, -1)
         zp, S = self._transform(sigmas_h, self.R)
         SI = np.linalg.inv(S)
-        Pxz = (self.sigmas_f - self.x).T @ (self.Wc[:, None] * (sigmas_h - zp))
+        Pxz = np.swapaxes(sigmas - x[:, None], 1, 2) @ (self.Wc[:, None] * (sigmas_h - zp[:, None]))
         y = z - zp
-        d2 = float(y @ np.linalg.solve(S + self.gate_margin, y))
-        self.y, self.S, self.mahalanobis = y, S, float(np.sqrt(max(d2, 0.0)))
-        status = "ok"
-        if self.gate_threshold is not None and d2 > self.gate_threshold:
-            if self._gated_in_row < self.max_gated:
-                self._gated_in_row += 1
-                self.x_post, self.P_post = self.x.copy(), self.P.copy()
-                self.last_update_status = "outlier-gated"
-                return
-            status = "accepted-after-gating"
-        self._gated_in_row = 0
-        self.K = K = Pxz @ SI
-        self.x = self.x + K @ y
-        P = self.P - K @ (S @ K.T)
-        self.P = self._keep_positive(0.5 * (P + P.T))
-        self.x_post, self.P_post = self.x.copy(), self.P.copy()
-        self.last_update_status = status
+        d2 = np.einsum("ki,ki->k", y, np.linalg.solve(S + self.gate_margin, y[..., None])[..., 0])
+        over = np.zeros(k, bool) if self.gate_threshold is None else d2 > self.gate_threshold
+        gate = over & (gated < self.max_gated)
+        # that a persistent change cannot lock the filter out: taken after max_gated rejections
+        status = np.where(gate, _GATED, np.where(over, _ACCEPTED, _OK))
+        K = Pxz @ SI
+        x_new = x + (K @ y[..., None])[..., 0]
+        P_new = P - K @ (S @ np.swapaxes(K, 1, 2))
+        P_new = _keep_positive(0.5 * (P_new + np.swapaxes(P_new, 1, 2)))
+        return _Correction(np.where(gate[:, None], x, x_new), np.where(gate[:, None, None], P, P_new),
+                           np.where(gate, gated + 1, 0), status, y, S, K, d2)
+
+    def lanes(self, k: int) -> LaneState:
+        """k lanes, each a copy of the current state."""
+        return LaneState(np.repeat(self.x[None], k, axis=0), np.repeat(self.P[None], k, axis=0),
+                         np.full(k, self._gated_in_row))
+
+    def step_lanes(self, state: LaneState, z: np.ndarray, encoders: np.ndarray,
+                   active: np.ndarray) -> tuple[LaneState, np.ndarray]:
+        """One :meth:`step` of each active lane; the others keep their state.
+
+        ``z`` (k, 6), a NaN row for no measurement; ``encoders`` (k, 5), finite
+        where active; ``active`` (k,) bool. Returns the new state and each
+        lane's status code (index into :data:`STATUSES`; inactive lanes: missing).
+        """
+        P = np.where(active[:, None, None], state.P + self.Q, state.P)
+        x, gated = state.x.copy(), state.gated.copy()
+        status = np.full(len(x), _MISSING)
+        idx = np.flatnonzero(active & ~np.isnan(z[:, 0]))
+        if len(idx):
+            sigmas = self._sigma_stack(x[idx], P[idx])
+            c = self._correct(x[idx], P[idx], sigmas, z[idx], encoders[idx], gated[idx])
+            x[idx], P[idx], gated[idx], status[idx] = c.x, c.P, c.gated, c.status
+        return LaneState(x, P, gated), status
 
     def _keep_positive(self, P: np.ndarray) -> np.ndarray:
-        """Guard against round-off making P indefinite: lift the smallest eigenvalues to 1e-12."""
-        try:
-            np.linalg.cholesky(P)
-            return P
-        except np.linalg.LinAlgError:
-            vals, vecs = np.linalg.eigh(P)
-            return (vecs * np.maximum(vals, 1e-12)) @ vecs.T
+        """Guard against round-off making P (n, n) indefinite: lift the smallest eigenvalues to 1e-12."""
+        return _keep_positive(P[None])[0]
 
     def step(self, z: ArrayLike | None, encoders: ArrayLike) -> np.ndarray:
         """One filter cycle, :meth:`predict` then :meth:`update`; returns the new psi (4,)."""
@@ -258,8 +353,35 @@ class ShapeEstimator:
     def backbone(self, s: ArrayLike, encoders: ArrayLike | None = None) -> np.ndarray:
         """Estimated body points (m, 3) mm at arc lengths s (m,), for the latest (or given) encoders."""
         enc = self.encoders if encoders is None else encoders
-        return shape_points(self.robot, enc, self.x, s)
+        return self.body_points(enc, self.x[None], s)[0]
 
     def tip_pose(self, encoders: ArrayLike | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Estimated tip position (3,) and direction (3,) for the latest (or given) encoders."""
         return shape_tip_pose(self.robot, self.encoders if encoders is None else encoders, self.x)
+
+    def measure(self, encoders: np.ndarray, states: np.ndarray) -> np.ndarray:
+        """The measurement model h: tip position and direction (k, 6) of the states (k, 4) at the
+        encoders (5,) or, row by row, (k, 5)."""
+        pos, direction = shape_tip_pose(self.robot, encoders, states)
+        return np.concatenate([pos, direction], axis=1)
+
+    def body_points(self, encoders: ArrayLike, states: np.ndarray, s: ArrayLike) -> np.ndarray:
+        """Body points (k, m, 3) mm of the states (k, 4) at arc lengths s (m,), at the encoders
+        (5,) or, row by row, (k, 5)."""
+        return shape_points(self.robot, encoders, states, s)
+
+
+def _keep_positive(P: np.ndarray) -> np.ndarray:
+    """:meth:`ShapeEstimator._keep_positive` of a stack (k, n, n), lifting only the matrices that need it."""
+    try:
+        np.linalg.cholesky(P)
+        return P
+    except np.linalg.LinAlgError:
+        P = P.copy()
+        for i, Pi in enumerate(P):
+            try:
+                np.linalg.cholesky(Pi)
+            except np.linalg.LinAlgError:
+                vals, vecs = np.linalg.eigh(Pi)
+                P[i] = (vecs * np.maximum(vals, 1e-12)) @ vecs.T
+        return P
