@@ -230,8 +230,9 @@ def test_report_rebuilds_summary_and_figures(tmp_path, capsys):
 
 def test_benchmark_cli_errors(tmp_path, capsys):
     for args, message in ((["--methods", "code"], "needs --scenes"),
-                          (["--scenes", "case1", "--workers", "0"], "--workers must be >= 1"),
-                          (["--scenes", "case1", "--runs", "0", "--workers", "1"], "--runs must be >= 1"),
+                          (["--scenes", "case1", "--workers", "0"], "argument --workers: 0 is out of range"),
+                          (["--scenes", "case1", "--runs", "0", "--workers", "1"], "argument --runs: 0"
+                              " is out of range"),
                           (["--scenes", "nowhere.toml"], "no such file or folder"),
                           (["--scenes", "case1", "--methods", "code:bogus=1"], "no option 'bogus'")):
         assert main(["benchmark", "--db", str(tmp_path / "x.db"), *args]) == 2

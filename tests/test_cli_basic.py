@@ -126,4 +126,4 @@ def test_two_point_ik_of_rounded_measured_points_succeeds_within_its_tolerance(c
     strict = json.loads(out)
     assert code == 3 and not strict["success"] and strict["tip_residual_mm"] == data["tip_residual_mm"]
     code, _, err = run(capsys, "ik", "--tip", tip, "--tol-mm", "0")
-    assert code == 2 and "--tol-mm must be a finite number > 0" in err
+    assert code == 2 and "argument --tol-mm: 0 is out of range (allowed: (0, 1000] mm)" in err

@@ -87,7 +87,8 @@ def test_missing_columns_and_files(tmp_path, capsys):
     with pytest.raises(ConfigError, match="empty file"):
         read_experiment_log(empty)
     assert main(["estimate", "--log", str(EXAMPLE), "--out", str(tmp_path / "o.csv"), "--points", "0"]) == 2
-    assert "--points must be in 1..1000, got 0" in capsys.readouterr().err
+    assert "argument --points: 0 is out of range (allowed: an integer in [1, 1000])" \
+        in capsys.readouterr().err
     assert main(["estimate", "--log", str(log), "--out", str(log)]) == 2
     assert "is the input log: give another file" in capsys.readouterr().err
 

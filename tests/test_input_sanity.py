@@ -13,12 +13,14 @@ from tdcr_planner.sim.plant import PlantParams
 
 
 @pytest.mark.parametrize(("key", "value", "message"), [
-    ("vertebra_mass_g", 1e308, "vertebra_mass_g = 1e+308 is out of range (must be <= 10000)"),
-    ("vertebrae_per_segment", 1e9, "vertebrae_per_segment = 1e+09 is out of range (must be <= 500)"),
-    ("iterations", 1e9, "iterations = 1e+09 is out of range (must be <= 100)"),
-    ("joint_stiffness", 1e308, "joint_stiffness = 1e+308 is out of range (must be <= 1e+06)"),
-    ("friction_coefficient", 50.0, "friction_coefficient = 50 is out of range (must be <= 2)"),
-    ("tendon_stiffness", float("inf"), "tendon_stiffness must be a finite number, got inf"),
+    ("vertebra_mass_g", 1e308, "vertebra_mass_g = 1e+308 is out of range (allowed: [0, 10000] g)"),
+    ("vertebrae_per_segment", 1e9,
+     "vertebrae_per_segment = 1e+09 is out of range (allowed: an integer in (0, 500])"),
+    ("iterations", 1e9, "iterations = 1e+09 is out of range (allowed: an integer in (0, 100])"),
+    ("joint_stiffness", 1e308, "joint_stiffness = 1e+308 is out of range (allowed: (0, 1e+06] N mm/rad)"),
+    ("friction_coefficient", 50.0, "friction_coefficient = 50 is out of range (allowed: [0, 2])"),
+    ("tendon_stiffness", float("inf"),
+     "tendon_stiffness = inf is not a finite number (allowed: (0, 1e+09] N)"),
 ])
 def test_plant_parameters_have_physical_ranges(key, value, message):
     with pytest.raises(ConfigError) as info:
@@ -30,7 +32,7 @@ def test_a_robot_file_with_an_absurd_plant_is_refused(tmp_path, capsys):
     robot = tmp_path / "robot.toml"
     robot.write_text(Robot.default().to_toml() + "\n[plant]\nvertebra_mass_g = 1e308\n")
     assert main(["fk", "--robot", str(robot), "--q", "0,0,0,0,0"]) == 2
-    assert "vertebra_mass_g = 1e+308 is out of range (must be <= 10000)" in capsys.readouterr().err
+    assert "vertebra_mass_g = 1e+308 is out of range (allowed: [0, 10000] g)" in capsys.readouterr().err
 
 
 def test_deeply_nested_files_and_huge_arrays_get_one_short_line(tmp_path, capsys):
@@ -49,18 +51,22 @@ def test_deeply_nested_files_and_huge_arrays_get_one_short_line(tmp_path, capsys
                      + json.dumps(list(range(100_000))) + "\n")
     assert main(["plan", "--scene", str(scene), "--out", str(tmp_path / "p.json")]) == 2
     err = capsys.readouterr().err
-    assert "start_configuration must be a list of 5 finite numbers, got [0, 1, 2, 3, 4, 5, ...]" in err
+    assert "start_configuration must be a list of 5 numbers, got [0, 1, 2, 3, 4, 5, ...]" in err
     assert len(err) < 400 and err.count("\n") == 1
 
 
 @pytest.mark.parametrize(("argv", "message"), [
-    (["sim-server", "--rate", "1e9"], "--rate = 1e+09 is out of range"),
-    (["sim-server", "--watchdog-s", "1e9"], "--watchdog-s = 1e+09 is out of range"),
-    (["sim-server", "--latency-ms", "1e12"], "--latency-ms = 1e+12 is out of range"),
+    (["sim-server", "--rate", "1e9"], "tdcr-planner sim-server: argument --rate: 1e9 is out of range"
+        " (allowed: (0, 1000] Hz)"),
+    (["sim-server", "--watchdog-s", "1e9"], "tdcr-planner sim-server: argument --watchdog-s: 1e9"
+        " is out of range (allowed: (0, 60] s)"),
+    (["sim-server", "--latency-ms", "1e12"], "tdcr-planner sim-server: argument --latency-ms: 1e12"
+        " is out of range (allowed: [0, 10000] ms)"),
     (["run", "--plan", "p.json", "--log", "r.csv", "--hold", "1e9"],
-     "--hold must be at most 3600 s, got 1e+09"),
+     "tdcr-planner run: argument --hold: 1e9 is out of range (allowed: [0, 3600] s)"),
     (["estimate", "--log", "l.csv", "--out", "o.csv", "--points", "1000000000"],
-     "--points must be in 1..1000, got 1000000000"),
+     "tdcr-planner estimate: argument --points: 1000000000 is out of range"
+         " (allowed: an integer in [1, 1000])"),
 ])
 def test_numeric_flags_have_ranges(argv, message, capsys):
     assert main(argv) == 2

@@ -170,11 +170,12 @@ def _scene_file(tmp_path: Path, obstacle: str) -> Path:
 
 
 @pytest.mark.parametrize("obstacle, message", [
-    ('type = "box"\nsize = [1.0, 0.0, 2.0]', "obstacle[0]: size = [1.0, 0.0, 2.0] is out of range"),
+    ('type = "box"\nsize = [1.0, 0.0, 2.0]',
+     "obstacle[0]: size[1] = 0 is out of range (allowed: (0, 200000] mm)"),
     ('type = "box"', "obstacle[0]: missing key 'size'"),
     ('type = "box"\nsize = [1.0, 1.0, 1.0]\nradius = 2.0', "obstacle[0]: unknown key 'radius'"),
     ('type = "cylinder"\nradius = 2.0\nlength = 0.0',
-     "obstacle[0]: length = 0 is out of range (must be > 0)"),
+     "obstacle[0]: length = 0 is out of range (allowed: (0, 200000] mm)"),
     ('type = "capsule"\nradius = -1.0\nlength = 2.0', "obstacle[0]: radius = -1 is out of range"),
     ('type = "box"\nsize = [1.0, 1.0, 1.0]\nrotation = [1.0, 1.0, 0.0, 0.0]',
      "obstacle[0]: rotation must be a unit quaternion [w, x, y, z], got norm 1.41421"),
@@ -189,7 +190,8 @@ def _scene_file(tmp_path: Path, obstacle: str) -> Path:
     ('type = "mesh"\nfile = "truncated.stl"', "truncated.stl': the mesh is empty (no triangles)"),
     ('type = "mesh"\nfile = "open.stl"', "open.stl': the mesh is not a closed manifold surface"),
     ('type = "mesh"\nfile = "empty.obj"', "empty.obj': the mesh is empty (no triangles)"),
-    ('type = "mesh"\nfile = "m.stl"\nscale = 0.0', "obstacle[0]: scale = 0 is out of range (must be > 0)"),
+    ('type = "mesh"\nfile = "m.stl"\nscale = 0.0',
+     "obstacle[0]: scale = 0 is out of range (allowed: (0, 10000])"),
 ])
 def test_bad_obstacle_fields_are_refused_naming_file_and_field(tmp_path, obstacle, message):
     (tmp_path / "m.dae").write_text("x")

@@ -146,15 +146,15 @@ def test_plan_command_exit_3_for_a_plan_its_method_marked_invalid(case1_plan, tm
     (["--goal", "1,2"], "--goal must be 3 comma-separated finite numbers, got '1,2'"),
     (["--goal", "0,0,500"], "case1: goal [0.0, 0.0, 500.0] is not reachable by the robot"),
     (["--scene", "case7"], "case7: no such scene file (and not a built-in scene: case1, case2, case3)"),
-    (["--iterations", "-1"], "--iterations must be >= 1, got -1"),
-    (["--popsize", "2"], "--popsize must be >= 4, got 2"),
+    (["--iterations", "-1"], "argument --iterations: -1 is out of range (allowed: an integer in [1, 1e+06])"),
+    (["--popsize", "2"], "argument --popsize: 2 is out of range (allowed: an integer in [4, 100000])"),
     (["--strategy", "best2exp"], "argument --strategy: invalid choice: 'best2exp'"),
     (["--mutation", "0"], "--mutation must be F > 0 or LO,HI with 0 < LO <= HI, got '0'"),
     (["--mutation", "1,0.5"], "--mutation must be F > 0 or LO,HI with 0 < LO <= HI, got '1,0.5'"),
     (["--mutation", "big"], "--mutation must be F > 0 or LO,HI with 0 < LO <= HI, got 'big'"),
     (["--mutation", "nan"], "--mutation must be F > 0 or LO,HI with 0 < LO <= HI, got 'nan'"),
-    (["--recombination", "1.5"], "--recombination must be in [0, 1], got 1.5"),
-    (["--key-frames", "2"], "--key-frames must be >= 3, got 2"),
+    (["--recombination", "1.5"], "argument --recombination: 1.5 is out of range (allowed: [0, 1])"),
+    (["--key-frames", "2"], "argument --key-frames: 2 is out of range (allowed: an integer in [3, 1000])"),
     (["--key-frames", "32"], "--key-frames must be <= 31 (the dense samples), got 32"),
     (["--method", "rrtstar", "--mutation", "0.5"], "--mutation applies to code and de only, not rrtstar"),
 ])
@@ -239,7 +239,7 @@ def test_unknown_preset_and_options_are_refused(tmp_path, capsys):
     assert main(["plan", "--scene", "case1", "--preset", "fast", "--out", str(tmp_path / "p.json")]) == 2
     assert "unknown --preset 'fast' (valid: paper, default)" in capsys.readouterr().err
     assert main(["plan", "--scene", "case1", "--iterations", "0", "--out", str(tmp_path / "p.json")]) == 2
-    assert "--iterations must be >= 1, got 0" in capsys.readouterr().err
+    assert "argument --iterations: 0 is out of range" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("option", ["--out", "--plot"])

@@ -111,11 +111,11 @@ def test_params_from_robot_table():
     assert params.twist == PlantParams().twist
     with pytest.raises(ConfigError, match=r"<default> \[plant\]: unknown key 'mu'"):
         PlantParams.from_robot(Robot(plant={"mu": 0.2}))
-    with pytest.raises(ConfigError, match=r"friction_coefficient = -0.1 is out of range \(must be >= 0\)"):
+    with pytest.raises(ConfigError, match=r"friction_coefficient = -0.1 is out of range \(allowed: \[0, 2\]"):
         PlantParams.from_dict({"friction_coefficient": -0.1})
-    with pytest.raises(ConfigError, match=r"vertebrae_per_segment must be an integer, got 2.5"):
+    with pytest.raises(ConfigError, match=r"vertebrae_per_segment = 2.5 is not an integer"):
         PlantParams.from_dict({"vertebrae_per_segment": 2.5})
-    with pytest.raises(ConfigError, match=r"tendon_stiffness must be a finite number, got 'x'"):
+    with pytest.raises(ConfigError, match=r"tendon_stiffness must be a number in \(0, 1e\+09\] N, got 'x'"):
         PlantParams.from_dict({"tendon_stiffness": "x"})
 
 
@@ -135,6 +135,6 @@ def test_plant_table_from_a_robot_file(tmp_path):
     assert plant.params.friction_coefficient == 0.1 and plant.params.twist == 0.0
     bad = tmp_path / "bad.toml"
     bad.write_text(text + "\n[plant]\njoint_stiffness = 0\n")
-    msg = rf"{bad} \[plant\]: joint_stiffness = 0 is out of range \(must be > 0\)"
+    msg = rf"{bad} \[plant\]: joint_stiffness = 0 is out of range \(allowed: \(0, 1e\+06\] N mm/rad\)"
     with pytest.raises(ConfigError, match=msg):
         FrictionPlant(Robot.from_toml(bad))

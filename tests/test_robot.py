@@ -62,11 +62,12 @@ def test_zero_base_link_tip_lengths_are_valid(tmp_path):
 
 @pytest.mark.parametrize("old, new, message", [
     ("segment1_length = 75.0", "segment1_length = 0.0",
-     r"\[geometry\]: segment1_length = 0 is out of range \(must be > 0\)"),
+     r"\[geometry\]: segment1_length = 0 is out of range \(allowed: \(0, 10000\] mm\)"),
     ("segment2_length = 75.0", "segment2_length = -1.0", r"segment2_length = -1 is out of range"),
     ("outer_diameter = 12.0", "outer_diameter = 0.0", r"outer_diameter = 0 is out of range"),
     ("tendon_radius = 5.0", "tendon_radius = -5.0", r"tendon_radius = -5 is out of range"),
-    ("base_length = 140.0", "base_length = -1.0", r"base_length = -1 is out of range \(must be >= 0\)"),
+    ("base_length = 140.0", "base_length = -1.0",
+     r"base_length = -1 is out of range \(allowed: \[0, 10000\] mm\)"),
     ("link_length = 10.0", "link_length = -0.5", r"link_length = -0.5 is out of range"),
     ("tip_length = 5.0", "tip_length = -2.0", r"tip_length = -2 is out of range"),
     ("tip_length = 5.0\n", "", r"\[geometry\]: missing key 'tip_length'"),
@@ -75,8 +76,10 @@ def test_zero_base_link_tip_lengths_are_valid(tmp_path):
     ("[limits]", "colour = 'red'\n[limits]", r"unknown key 'colour'"),
     ('format = "tdcr-robot"', 'format = "tdcr-scene"', r"format must be 'tdcr-robot', got 'tdcr-scene'"),
     ("version = 1", "version = 2", r"version 2 is not supported"),
-    ("tendon_radius = 5.0", 'tendon_radius = "5"', r"tendon_radius must be a finite number, got '5'"),
-    ("bend_max = 1.5707963267948966", "bend_max = 4.0", r"bend_max = 4 rad is out of range"),
+    ("tendon_radius = 5.0", 'tendon_radius = "5"',
+     r"tendon_radius must be a number in \(0, 500\] mm, got '5'"),
+    ("bend_max = 1.5707963267948966", "bend_max = 4.0",
+     r"bend_max = 4 is out of range \(allowed: \(0, 3.14159\] rad\)"),
     ("z_min = 0.0", "z_min = 70.0", r"z_max = 60 is below z_min = 70"),
     ("tendon_rate_max = 20.0", "tendon_rate_max = 0.0", r"tendon_rate_max = 0 is out of range"),
 ])

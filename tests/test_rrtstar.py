@@ -287,8 +287,10 @@ def test_defaults_scale_with_the_robot_and_explicit_options_override():
 
 
 @pytest.mark.parametrize(("argv", "message"), [
-    (["--method", "code", "--time-budget", "inf"], "--time-budget must be a finite number > 0 s, got inf"),
-    (["--method", "rrtstar", "--time-budget", "0"], "--time-budget must be a finite number > 0 s, got 0.0"),
+    (["--method", "code", "--time-budget", "inf"], "tdcr-planner plan"
+        ": argument --time-budget: inf is not a finite number (allowed: (0, 86400] s)"),
+    (["--method", "rrtstar", "--time-budget", "0"], "tdcr-planner plan: argument --time-budget: 0"
+        " is out of range (allowed: (0, 86400] s)"),
 ])
 def test_cli_time_budget_errors(tmp_path, capsys, argv, message):
 

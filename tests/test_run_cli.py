@@ -53,10 +53,11 @@ def test_open_loop_collides_with_exit_code_4(plan_file, tmp_path, capsys):
 @pytest.mark.parametrize("argv, message", [
     (["--refiner", "pid"], "unknown --refiner 'pid' (valid: mpc, nsp, none)"),
     (["--link", "serial"], "unknown --link 'serial' (valid: sim, udp://HOST:PORT)"),
-    (["--speed", "1.5"], "--speed must be in (0, 1], got 1.5"),
+    (["--speed", "1.5"], "tdcr-planner run: argument --speed: 1.5 is out of range (allowed: (0, 1])"),
     (["--refiner", "nsp", "--k-obs", "10"], "--k-obs applies to the mpc refiner only, not nsp"),
-    (["--rate", "0"], "--rate must be in (0, 1000] Hz, got 0.0"),
-    (["--rate", "inf"], "--rate must be in (0, 1000] Hz, got inf"),
+    (["--rate", "0"], "tdcr-planner run: argument --rate: 0 is out of range (allowed: (0, 1000] Hz)"),
+    (["--rate", "inf"], "tdcr-planner run: argument --rate: inf is not a finite number"
+        " (allowed: (0, 1000] Hz)"),
 ])
 def test_bad_options_are_reported_in_one_line(plan_file, tmp_path, capsys, argv, message):
     code = main(["run", "--plan", str(plan_file), "--log", str(tmp_path / "x.csv"), *argv])

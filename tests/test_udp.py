@@ -455,11 +455,14 @@ def test_sim_server_starts_where_the_planner_starts(tmp_path):
 
 
 @pytest.mark.parametrize(("argv", "message"), [
-    (["--loss", "1"], "--loss = 1 is out of range"),
-    (["--rate", "0"], "--rate = 0 is out of range"),
-    (["--jitter-ms", "-2"], "--jitter-ms = -2 is out of range"),
-    (["--port", "70000"], "--port must be in 0..65535, got 70000"),
-    (["--max-seconds", "0"], "--max-seconds must be positive, got 0"),
+    (["--loss", "1"], "tdcr-planner sim-server: argument --loss: 1 is out of range (allowed: [0, 1))"),
+    (["--rate", "0"], "tdcr-planner sim-server: argument --rate: 0 is out of range (allowed: (0, 1000] Hz)"),
+    (["--jitter-ms", "-2"], "tdcr-planner sim-server: argument --jitter-ms: -2 is out of range"
+        " (allowed: [0, 10000] ms)"),
+    (["--port", "70000"], "tdcr-planner sim-server: argument --port: 70000 is out of range"
+        " (allowed: an integer in [0, 65535])"),
+    (["--max-seconds", "0"], "tdcr-planner sim-server: argument --max-seconds: 0 is out of range"
+        " (allowed: (0, 1e+07] s)"),
     (["--scene", "nowhere.toml"],
      "nowhere.toml: no such scene file (and not a built-in scene: case1, case2, case3)"),
 ])

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import math
 import reprlib
 import tomllib
 from pathlib import Path
 from typing import Any
 
 from .errors import ConfigError
+from .ranges import Range
 
 __all__ = ["load_toml", "check_header", "take_number", "check_no_unknown", "take_vector", "toml_value",
            "short_repr"]
@@ -55,40 +55,46 @@ def check_header(data: dict, fmt: str, version: int, where: str) -> None:
         )
 
 
-def take_number(
-    table: dict, key: str, where: str, *, minimum: float | None = None,
-    strict: bool = False, default: float | None = None, maximum: float | None = None,
-) -> float:
-    """A finite number from ``table[key]``; ``minimum`` with ``strict`` means > minimum; ``maximum``
-    is inclusive."""
+def take_number(table: dict, key: str, where: str, allowed: Range, *, default: float | None = None) -> float:
+    """``table[key]``, a number in ``allowed`` (:mod:`tdcr_planner.ranges`), or ``default`` when
+    missing; ConfigError naming ``where``, the key and the range otherwise."""
     if key not in table:
         if default is not None:
             return float(default)
         raise ConfigError(f"{where}: missing key {key!r}")
     value = table[key]
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise ConfigError(f"{where}: {key} must be a finite number, got {short_repr(value)}")
-    value = float(value)
-    if minimum is not None and (value <= minimum if strict else value < minimum):
-        bound = f"> {minimum:g}" if strict else f">= {minimum:g}"
-        raise ConfigError(f"{where}: {key} = {value:g} is out of range (must be {bound})")
-    if maximum is not None and value > maximum:
-        raise ConfigError(f"{where}: {key} = {value:g} is out of range (must be <= {maximum:g})")
-    return value
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ConfigError(f"{where}: {key} must be a number in {allowed}, got {short_repr(value)}")
+    why = allowed.problem(value)
+    if why is not None:
+        raise ConfigError(f"{where}: {key} = {_number_text(value)} {why} (allowed: {allowed})")
+    return float(value)
 
 
-def take_vector(table: dict, key: str, where: str, length: int) -> list[float]:
-    """A list of ``length`` finite numbers from ``table[key]``."""
+def take_vector(table: dict, key: str, where: str, length: int,
+                allowed: Range | tuple[Range, ...]) -> list[float]:
+    """``table[key]``, a list of ``length`` numbers, each in ``allowed`` (one range, or one per element)."""
     value = table[key]
     if (
         not isinstance(value, list)
         or len(value) != length
         or not all(isinstance(x, int | float) and not isinstance(x, bool) for x in value)
-        or not all(math.isfinite(x) for x in value)
     ):
-        raise ConfigError(f"{where}: {key} must be a list of {length} finite numbers, "
-                          f"got {short_repr(value)}")
+        raise ConfigError(f"{where}: {key} must be a list of {length} numbers, got {short_repr(value)}")
+    ranges = allowed if isinstance(allowed, tuple) else (allowed,) * length
+    for i, (x, r) in enumerate(zip(value, ranges, strict=True)):
+        why = r.problem(x)
+        if why is not None:
+            raise ConfigError(f"{where}: {key}[{i}] = {_number_text(x)} {why} (allowed: {r})")
     return [float(x) for x in value]
+
+
+def _number_text(value: float) -> str:
+    """A number as an error shows it: ``:g``, so that 10**400 (an int TOML allows) stays short."""
+    try:
+        return f"{float(value):g}"
+    except OverflowError:
+        return short_repr(value)
 
 
 def check_no_unknown(table: dict, allowed: set[str], where: str) -> None:

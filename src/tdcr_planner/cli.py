@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .errors import InputError
+from .ranges import flag
 
 if TYPE_CHECKING:
     from .robot import Robot
@@ -85,7 +86,7 @@ def add_engine_options(parser: argparse.ArgumentParser, default: str) -> None:
     ``default`` says what happens with neither.
     """
     where = parser.add_mutually_exclusive_group()
-    where.add_argument("--workers", type=int, default=None, metavar="N",
+    where.add_argument("--workers", type=flag("--workers"), default=None, metavar="N",
                        help=f"worker processes of an embedded Dask LocalCluster (default: {default})")
     where.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
                        help="use a running Dask cluster")

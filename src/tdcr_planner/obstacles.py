@@ -40,6 +40,7 @@ from scipy.spatial.transform import Rotation
 
 from ._toml import check_no_unknown, take_number, take_vector
 from .errors import ConfigError
+from .ranges import CYLINDER_LENGTH, scalars
 
 if TYPE_CHECKING:
     import trimesh
@@ -406,19 +407,24 @@ def winding_number(points: np.ndarray, triangles: np.ndarray, chunk: int = 4_000
 
 
 # ------------------------------------------------------------------------------------------- files
+_RANGES = scalars("scene [[obstacle]]")
+
+
 def _take_pose(ob: dict[str, Any], at: str) -> tuple[np.ndarray, np.ndarray]:
-    position = np.array(take_vector(ob, "position", at, 3)) if "position" in ob else np.zeros(3)
+    position = np.zeros(3)
+    if "position" in ob:
+        position = np.array(take_vector(ob, "position", at, 3, _RANGES["position"]))
     if "rotation" in ob and "rpy_deg" in ob:
         raise PoseError(f"{at}: give rotation or rpy_deg, not both")
     if "rotation" in ob:
-        w, x, y, z = take_vector(ob, "rotation", at, 4)
+        w, x, y, z = take_vector(ob, "rotation", at, 4, _RANGES["rotation"])
         norm = math.sqrt(w * w + x * x + y * y + z * z)
         if abs(norm - 1.0) > 1e-6:
             raise PoseError(f"{at}: rotation must be a unit quaternion [w, x, y, z], got norm {norm:.6g}")
         return position, Rotation.from_quat([x, y, z, w]).as_matrix()
     if "rpy_deg" in ob:
         # Roll about x, then pitch about y, then yaw about z, all about the scene's fixed axes (URDF).
-        rpy = take_vector(ob, "rpy_deg", at, 3)
+        rpy = take_vector(ob, "rpy_deg", at, 3, _RANGES["rpy_deg"])
         return position, Rotation.from_euler("xyz", rpy, degrees=True).as_matrix()
     return position, np.eye(3)
 
@@ -440,22 +446,20 @@ def obstacle_from_dict(ob: Any, at: str, base_dir: Path | None = None) -> Obstac
         if "center" not in ob and "position" not in ob:
             raise ConfigError(f"{at}: missing key 'center'")
         key = "center" if "center" in ob else "position"
-        return Sphere(np.array(take_vector(ob, key, at, 3)), radius=take_number(ob, "radius", at, minimum=0.0,
-                                                                                  strict=True))
+        center = np.array(take_vector(ob, key, at, 3, _RANGES[key]))
+        return Sphere(center, radius=take_number(ob, "radius", at, _RANGES["radius"]))
     if kind == "box":
         check_no_unknown(ob, _POSE_KEYS | {"size"}, at)
         position, rotation = _take_pose(ob, at)
         if "size" not in ob:
             raise ConfigError(f"{at}: missing key 'size'")
-        size = np.array(take_vector(ob, "size", at, 3))
-        if np.any(size <= 0):
-            raise ConfigError(f"{at}: size = {size.tolist()} is out of range (every edge must be > 0)")
+        size = np.array(take_vector(ob, "size", at, 3, _RANGES["size"]))
         return Box(position, rotation, size=size)
     if kind in ("cylinder", "capsule"):
         check_no_unknown(ob, _POSE_KEYS | {"radius", "length"}, at)
         position, rotation = _take_pose(ob, at)
-        radius = take_number(ob, "radius", at, minimum=0.0, strict=True)
-        length = take_number(ob, "length", at, minimum=0.0, strict=(kind == "cylinder"))
+        radius = take_number(ob, "radius", at, _RANGES["radius"])
+        length = take_number(ob, "length", at, CYLINDER_LENGTH if kind == "cylinder" else _RANGES["length"])
         cls = Cylinder if kind == "cylinder" else Capsule
         return cls(position, rotation, radius=radius, length=length)
     check_no_unknown(ob, _POSE_KEYS | {"file", "scale"}, at)
@@ -467,7 +471,7 @@ def _load_mesh(ob: dict[str, Any], at: str, base_dir: Path | None, position: np.
                rotation: np.ndarray) -> Mesh:
     if not isinstance(ob.get("file"), str) or not ob["file"]:
         raise ConfigError(f"{at}: file must be the path of an STL, OBJ or PLY mesh, got {ob.get('file')!r}")
-    scale = take_number(ob, "scale", at, minimum=0.0, strict=True, default=1.0)
+    scale = take_number(ob, "scale", at, _RANGES["scale"], default=1.0)
     path = Path(ob["file"])
     if not path.is_absolute() and base_dir is not None:
         path = base_dir / path

@@ -27,6 +27,7 @@ from numpy.typing import ArrayLike
 from . import kinematics as kin
 from ._toml import check_header, check_no_unknown, load_toml, take_number, toml_value
 from .errors import ConfigError, InputError
+from .ranges import scalars
 
 if TYPE_CHECKING:
     from .ik import IKResult
@@ -37,16 +38,10 @@ __all__ = ["Robot", "PAPER_START", "PAPER_GOAL"]
 PAPER_START = np.array([48.5, 65.0, 292.8])
 PAPER_GOAL = np.array([98.5, 81.2, 232.0])
 
-_GEOMETRY_KEYS = {
-    "base_length": ("L0", 0.0, False),
-    "segment1_length": ("L1", 0.0, True),
-    "link_length": ("Lmid", 0.0, False),
-    "segment2_length": ("L2", 0.0, True),
-    "tip_length": ("Ltip", 0.0, False),
-    "outer_diameter": ("d", 0.0, True),
-    "tendon_radius": ("r", 0.0, True),
-}
-_LIMIT_KEYS = ("bend_max", "z_min", "z_max", "tendon_rate_max", "translation_rate_max")
+_GEOMETRY = scalars("robot [geometry]")
+_LIMITS = scalars("robot [limits]")
+_GEOMETRY_KEYS = tuple(_GEOMETRY)
+_LIMIT_KEYS = tuple(_LIMITS)
 
 
 @dataclass(frozen=True)
@@ -73,18 +68,12 @@ class Robot:
     source: str = field(default="<default>", compare=False)
 
     def __post_init__(self) -> None:
-        where = self.source
-        for key, (_, lo, strict) in _GEOMETRY_KEYS.items():
-            take_number({key: getattr(self, key)}, key, where, minimum=lo, strict=strict)
-        take_number({"bend_max": self.bend_max}, "bend_max", where, minimum=0.0, strict=True)
-        if self.bend_max > math.pi:
-            raise ConfigError(f"{where}: bend_max = {self.bend_max:g} rad is out of range (<= pi)")
-        for key in ("z_min", "z_max"):
-            take_number({key: getattr(self, key)}, key, where)
+        for section, table in (("[geometry]", _GEOMETRY), ("[limits]", _LIMITS)):
+            for key, allowed in table.items():
+                take_number({key: getattr(self, key)}, key, f"{self.source} {section}", allowed)
         if self.z_max < self.z_min:
-            raise ConfigError(f"{where}: z_max = {self.z_max:g} is below z_min = {self.z_min:g}")
-        for key in ("tendon_rate_max", "translation_rate_max"):
-            take_number({key: getattr(self, key)}, key, where, minimum=0.0, strict=True)
+            raise ConfigError(f"{self.source} [limits]: z_max = {self.z_max:g} is below "
+                              f"z_min = {self.z_min:g}")
 
     # ------------------------------------------------------------------ files
     @classmethod
@@ -109,10 +98,9 @@ class Robot:
         check_no_unknown(geo, set(_GEOMETRY_KEYS), f"{where} [geometry]")
         check_no_unknown(lim, set(_LIMIT_KEYS), f"{where} [limits]")
         values: dict[str, Any] = {}
-        for key, (_, lo, strict) in _GEOMETRY_KEYS.items():
-            values[key] = take_number(geo, key, f"{where} [geometry]", minimum=lo, strict=strict)
-        for key in _LIMIT_KEYS:
-            values[key] = take_number(lim, key, f"{where} [limits]")
+        for section, given, ranges in (("[geometry]", geo, _GEOMETRY), ("[limits]", lim, _LIMITS)):
+            for key, allowed in ranges.items():
+                values[key] = take_number(given, key, f"{where} {section}", allowed)
         plant = data.get("plant", {})
         if not isinstance(plant, dict):
             raise ConfigError(f"{where}: [plant] must be a table")

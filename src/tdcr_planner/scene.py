@@ -51,6 +51,7 @@ from .clearance import (  # noqa: F401 (the sphere functions are re-exported)
 )
 from .errors import ConfigError
 from .obstacles import Obstacle, Sphere, obstacle_from_dict
+from .ranges import CONFIGURATION, FILE_RANGES, element
 
 if TYPE_CHECKING:
     from .robot import Robot
@@ -151,10 +152,11 @@ class Scene:
         """
         check_header(data, "tdcr-scene", 1, where)
         check_no_unknown(data, _TOP_KEYS, where)
-        clearance = take_number(data, "clearance", where, minimum=0.0)
+        clearance = take_number(data, "clearance", where, element("scene", "clearance"))
         vectors = {}
         for key, n in (("start", 3), ("goal", 3), ("start_configuration", 5)):
-            vectors[key] = None if key not in data else np.array(take_vector(data, key, where, n))
+            vectors[key] = None if key not in data else np.array(take_vector(data, key, where, n,
+                                                                             FILE_RANGES["scene"][key]))
         if vectors["start"] is not None and vectors["start_configuration"] is not None:
             raise ConfigError(f"{where}: give start or start_configuration, not both")
         motion = _take_motion(data, "certificate_motion", where) if "certificate_motion" in data else None
@@ -272,7 +274,7 @@ def _take_motion(data: dict, key: str, where: str) -> np.ndarray:
         got = f"{len(rows)} row(s)" if isinstance(rows, list) else repr(rows)
         raise ConfigError(f"{where}: {key} must be a list of at least 2 configurations [theta1, phi1, "
                           f"theta2, phi2, z_T], got {got}")
-    return np.array([take_vector({f"{key}[{i}]": row}, f"{key}[{i}]", where, 5)
+    return np.array([take_vector({f"{key}[{i}]": row}, f"{key}[{i}]", where, 5, CONFIGURATION)
                      for i, row in enumerate(rows)])
 
 

@@ -6,14 +6,16 @@ import argparse
 from pathlib import Path
 
 from ..cli import CliError, make_output_folder
+from ..ranges import flag
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("animate", help="animated GIF of a run log (or a plan)")
     p.add_argument("input", type=Path, help="run.csv or plan.json")
     p.add_argument("--out", type=Path, required=True, help="GIF file to write")
-    p.add_argument("--max-frames", type=int, default=120, help="frames at most (default 120)")
-    p.add_argument("--fps", type=int, default=15, help="frames per second (default 15)")
+    p.add_argument("--max-frames", type=flag("--max-frames"),
+                   default=120, help="frames at most (default 120)")
+    p.add_argument("--fps", type=flag("--fps"), default=15, help="frames per second (default 15)")
     p.set_defaults(func=run)
 
 
@@ -21,8 +23,6 @@ def run(args: argparse.Namespace) -> int:
     from ..viz.animate import write_gif
     from ..viz.views import view_data
 
-    if args.max_frames < 2 or args.fps < 1:
-        raise CliError("--max-frames must be >= 2 and --fps >= 1")
     if not args.input.exists():
         raise CliError(f"{args.input}: file not found")
     write_gif(view_data(args.input), make_output_folder(args.out), args.max_frames, args.fps)

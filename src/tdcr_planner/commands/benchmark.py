@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 from ..cli import CliError, add_engine_options, add_robot_option, load_robot, make_output_folder
+from ..ranges import flag
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -18,9 +19,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--methods", default="code", metavar="METHOD[:KEY=VALUE...],...",
                    help="planner configurations, e.g. code,code:preset=paper,de:preset=paper,rrtstar "
                    "(default: code)")
-    p.add_argument("--runs", type=int, default=1, metavar="K", help="seeds per scene and method (default 1)")
-    p.add_argument("--seed", type=int, default=0, help="first seed; runs use SEED .. SEED+K-1 (default 0)")
-    p.add_argument("--time-budget", type=float, default=None, metavar="S",
+    p.add_argument("--runs", type=flag("--runs"),
+                   default=1, metavar="K", help="seeds per scene and method (default 1)")
+    p.add_argument("--seed", type=flag("--seed"),
+                   default=0, help="first seed; runs use SEED .. SEED+K-1 (default 0)")
+    p.add_argument("--time-budget", type=flag("--time-budget"), default=None, metavar="S",
                    help="every method's time budget, s (default: each method's own)")
     p.add_argument("--db", type=Path, default=Path("results.db"),
                    help="SQLite results database (default: results.db)")
@@ -29,7 +32,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--plans", type=Path, default=None, metavar="DIR",
                    help="folder of the plan files (default: <db stem>_plans beside the database)")
     add_engine_options(p, "this machine's cores; 1: in this process, one run after another")
-    p.add_argument("--run-timeout", type=float, default=None, metavar="S",
+    p.add_argument("--run-timeout", type=flag("--run-timeout"), default=None, metavar="S",
                    help="stop a run on a cluster after S s, record it and retry it once (default 300)")
     p.add_argument("--report", type=Path, default=None, metavar="DB",
                    help="only rebuild the summary and figures of this database into --out")

@@ -17,9 +17,7 @@ from pathlib import Path
 from ..cli import CliError, add_robot_option, load_robot, make_output_folder
 from ..io import atomic_writer
 from ..progress import progress_bar
-
-#: Most backbone points per output row (each is three columns).
-MAX_POINTS = 1000
+from ..ranges import flag
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -29,7 +27,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="experiment log: t, q11, q12, q21, q22, z_T, tip_x, tip_y, tip_z, "
                         "dir_x, dir_y, dir_z")
     p.add_argument("--out", type=Path, required=True, metavar="shapes.csv", help="output CSV")
-    p.add_argument("--points", type=int, default=6, metavar="N",
+    p.add_argument("--points", type=flag("--points", "estimate"), default=6, metavar="N",
                    help="backbone points per row, at arc lengths i L / N, i = 1..N (default 6)")
     p.set_defaults(func=run)
 
@@ -39,8 +37,6 @@ def run(args: argparse.Namespace) -> int:
     from ..estimation.csvlog import format_shape_rows, iter_log_chunks, observation_arc_lengths, shapes_header
     from ..estimation.offline import estimate_chunks
 
-    if not 1 <= args.points <= MAX_POINTS:
-        raise CliError(f"--points must be in 1..{MAX_POINTS}, got {args.points}")
     robot = load_robot(args.robot)
     if args.out.resolve() == args.log.resolve():
         raise CliError(f"--out {args.out} is the input log: give another file")

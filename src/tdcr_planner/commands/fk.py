@@ -7,6 +7,7 @@ import json
 
 from ..cli import add_robot_option, load_robot, parse_vector
 from ..io import to_jsonable
+from ..ranges import flag
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -14,7 +15,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--q", required=True, metavar="θ1,φ1,θ2,φ2,z_T",
                    help="configuration: rad, rad, rad, rad, mm")
     add_robot_option(p)
-    p.add_argument("--points", type=int, default=0, metavar="N",
+    p.add_argument("--points", type=flag("--points", "fk"), default=0, metavar="N",
                    help="also print the backbone with N points per segment")
     p.set_defaults(func=run)
 

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 
-from ..cli import CliError, add_robot_option, load_robot, parse_vector
+from ..cli import add_robot_option, load_robot, parse_vector
 from ..io import to_jsonable
+from ..ranges import flag
 
 EXIT_UNREACHABLE = 3
 #: Default --tol-mm: far below a tracker's noise (0.5 mm), far above the rounding of printed points.
@@ -20,7 +20,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--mid", metavar="x,y,z", help="mid position, mm (the paper's two-point IK)")
     p.add_argument("--segment1", choices=("exact", "gaussian"), default="exact",
                    help="segment-1 solution from the mid position (default: exact)")
-    p.add_argument("--tol-mm", type=float, default=DEFAULT_TOL_MM,
+    p.add_argument("--tol-mm", type=flag("--tol-mm"), default=DEFAULT_TOL_MM,
                    help="largest tip (and mid) residual that counts as reached, mm (default "
                         f"{DEFAULT_TOL_MM:g}: measured points are rounded and noisy, and a tip and a mid "
                         "are six equations for five unknowns, solved in the least-squares sense)")
@@ -32,8 +32,6 @@ def run(args: argparse.Namespace) -> int:
     robot = load_robot(args.robot)
     tip = parse_vector(args.tip, 3, "--tip")
     mid = None if args.mid is None else parse_vector(args.mid, 3, "--mid")
-    if not (math.isfinite(args.tol_mm) and args.tol_mm > 0):
-        raise CliError(f"--tol-mm must be a finite number > 0, got {args.tol_mm}")
     res = robot.inverse(tip, mid, segment1=args.segment1, tol=args.tol_mm)
     out = {
         "success": bool(res.success),

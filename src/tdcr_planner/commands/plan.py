@@ -12,6 +12,7 @@ import numpy as np
 from ..cli import CliError, add_robot_option, load_robot, make_output_folder, parse_vector
 from ..io import check_output_path, to_jsonable
 from ..planning.trajectory import DEFAULT_SAMPLES
+from ..ranges import flag
 
 #: Exit code when the plan was written but is not collision-free.
 EXIT_NOT_COLLISION_FREE = 3
@@ -26,16 +27,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--start", metavar="x,y,z", help="tip start, mm (overrides the scene's)")
     p.add_argument("--goal", metavar="x,y,z", help="tip goal, mm (overrides the scene's)")
     p.add_argument("--method", default="code", help=f"one of: {', '.join(sorted(METHODS))} (default: code)")
-    p.add_argument("--seed", type=int, default=None,
+    p.add_argument("--seed", type=flag("--seed"), default=None,
                    help="random seed (default: drawn from the OS and stored in the plan)")
     p.add_argument("--preset", default=None, metavar="NAME",
                    help="settings of code/de (default: default): default (robust: warm starts, graded "
                    "penalty, restarts "
                    "within the time budget) or paper (Table 1 exactly, one search); the flags below "
                    "override single settings")
-    p.add_argument("--iterations", type=int, default=None, metavar="G",
+    p.add_argument("--iterations", type=flag("--iterations"), default=None, metavar="G",
                    help="generations of code/de per search (default: Table 1, 150)")
-    p.add_argument("--popsize", type=int, default=None, metavar="N",
+    p.add_argument("--popsize", type=flag("--popsize"), default=None, metavar="N",
                    help="population of code (per sub-population, default 20) or de (default 40)")
     p.add_argument("--strategy", choices=("rand1bin", "best1bin"), default=None,
                    help="DE mutation of code/de: the paper's rand1bin (default), or best1bin "
@@ -43,12 +44,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--mutation", default=None, metavar="F|LO,HI",
                    help="F of code/de, or a range it is drawn from every generation "
                    "(default preset 0.5; paper preset: Table 1, 1)")
-    p.add_argument("--recombination", type=float, default=None, metavar="CR",
+    p.add_argument("--recombination", type=flag("--recombination"), default=None, metavar="CR",
                    help="crossover probability of code/de (default: Table 1, 0.8)")
-    p.add_argument("--key-frames", type=int, default=None, metavar="N",
+    p.add_argument("--key-frames", type=flag("--key-frames"), default=None, metavar="N",
                    help="key frames of code/de, start and goal included, for every search (default "
                    "preset: 4, restarts 6, 5, 8; paper preset: 6)")
-    p.add_argument("--time-budget", type=float, default=None, metavar="S",
+    p.add_argument("--time-budget", type=flag("--time-budget"), default=None, metavar="S",
                    help="wall time of the search, s (code/de default preset: 5, restarts stop when it "
                    "runs out; paper preset: none; the OMPL methods, rrtstar, bitstar, ...: 10)")
     p.add_argument("--out", type=Path, required=True, help="plan file to write (JSON)")
@@ -57,11 +58,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-#: Options of the evolutionary methods: flag attribute -> (plan() keyword, smallest valid value).
-_EVOLUTION_FLAGS = {"preset": ("preset", None), "iterations": ("maxiter", 1), "popsize": ("popsize", 4),
-                    "key_frames": ("key_frames", 3),
-                    "strategy": ("strategy", None), "mutation": ("mutation", None),
-                    "recombination": ("recombination", None)}
+#: Options of the evolutionary methods: flag attribute -> plan() keyword (ranges: tdcr_planner.ranges).
+_EVOLUTION_FLAGS = {"preset": "preset", "iterations": "maxiter", "popsize": "popsize",
+                    "key_frames": "key_frames", "strategy": "strategy", "mutation": "mutation",
+                    "recombination": "recombination"}
 
 
 def _mutation(text: str):
@@ -82,19 +82,15 @@ def _evolution_options(args) -> dict:
     from ..planning.planner import PRESETS
 
     options = {}
-    for name, (key, least) in _EVOLUTION_FLAGS.items():
+    for name, key in _EVOLUTION_FLAGS.items():
         value = getattr(args, name)
         if value is None:
             continue
         flag = "--" + name.replace("_", "-")
         if args.method not in ("code", "de"):
             raise CliError(f"{flag} applies to code and de only, not {args.method}")
-        if least is not None and value < least:
-            raise CliError(f"{flag} must be >= {least}, got {value}")
         if name == "preset" and value not in PRESETS:
             raise CliError(f"unknown --preset {value!r} (valid: {', '.join(PRESETS)})")
-        if name == "recombination" and not 0.0 <= value <= 1.0:
-            raise CliError(f"--recombination must be in [0, 1], got {value}")
         if name == "key_frames" and value > DEFAULT_SAMPLES:
             raise CliError(f"--key-frames must be <= {DEFAULT_SAMPLES} (the dense samples), got {value}")
         options[key] = _mutation(value) if name == "mutation" else value
@@ -112,8 +108,6 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"unknown method {args.method!r} (valid: {', '.join(sorted(METHODS))})")
     options = _evolution_options(args)
     if args.time_budget is not None:  # every registered method takes one
-        if not 0 < args.time_budget < float("inf"):
-            raise CliError(f"--time-budget must be a finite number > 0 s, got {args.time_budget}")
         options["time_budget_s"] = args.time_budget
     check_output_path(make_output_folder(args.out))  # before planning: a bad output must not cost the plan
     if args.plot is not None:

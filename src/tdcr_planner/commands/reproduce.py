@@ -10,6 +10,7 @@ from pathlib import Path
 
 from ..cli import CliError, add_engine_options, add_plant_option, make_output_folder
 from ..io import to_jsonable
+from ..ranges import flag
 
 #: The tables that simulate the robot, and so take ``--plant``.
 PLANT_TABLES = ("table4", "table5")
@@ -21,7 +22,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("reproduce", help="reproduce a table of the paper (Markdown, JSON, figures)")
     p.add_argument("table", help=f"one of: {', '.join(sorted(TABLES))}, all")
     p.add_argument("--out", type=Path, required=True, help="output folder")
-    p.add_argument("--runs", type=int, default=None, help="seeds per method (default: the table's own)")
+    p.add_argument("--runs", type=flag("--runs"),
+                   default=None, help="seeds per method (default: the table's own)")
     p.add_argument("--quick", action="store_true", help="fewer seeds and iterations, for a first look")
     add_engine_options(p, "the tables' runs one after another in this process; the same results either way")
     add_plant_option(p)  # table4 and table5 only
@@ -48,8 +50,6 @@ def run(args: argparse.Namespace) -> int:
     from ..campaign.engine import Engine
     from ..experiments import TABLES, get_table
 
-    if args.runs is not None and args.runs < 1:
-        raise CliError(f"--runs must be >= 1, got {args.runs}")
     if args.plant is not None and args.table not in PLANT_TABLES:
         raise CliError(f"--plant applies to {' and '.join(PLANT_TABLES)}, not {args.table}")
     if args.table != "all" and args.table not in TABLES:

@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import signal
 import sys
 from contextlib import contextmanager
@@ -38,15 +37,12 @@ from pathlib import Path
 
 from ..cli import CliError, add_plant_option, make_output_folder, which_obstacles
 from ..control.loop import EXIT_COLLIDED, RunResult
+from ..ranges import FLAG_RANGES, flag
 
 EXIT_INTERRUPTED = 130  # 128 + SIGINT
 EXIT_TERMINATED = 143  # 128 + SIGTERM
 EXIT_LINK = 5
 EXIT_NOT_CERTIFIED = 3
-#: Highest --rate: beyond 1 kHz a period is shorter than one estimator and refiner step.
-MAX_RATE_HZ = 1000.0
-#: Longest --hold, s (an hour).
-MAX_HOLD_S = 3600.0
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -74,16 +70,18 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="per-cycle CSV log to write (a new file unless --overwrite)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --log and its .meta.json")
     p.add_argument("--plot", type=Path, default=None, help="also write the run figure (PNG)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the simulated robot and sensors (default 0)")
-    p.add_argument("--rate", type=float, default=None,
+    p.add_argument("--seed", type=flag("--seed"),
+                   default=0, help="seed of the simulated robot and sensors (default 0)")
+    p.add_argument("--rate", type=flag("--rate"), default=None,
                    help="control rate, Hz: the loop, the timed reference and the refiner's steps follow it "
-                        f"(default 25, the paper's; {MAX_RATE_HZ:g} at most)")
-    p.add_argument("--speed", type=float, default=0.5,
+                        f"(default 25, the paper's; {FLAG_RANGES['--rate'].hi:g} at most)")
+    p.add_argument("--speed", type=flag("--speed"), default=0.5,
                    help="fraction of the actuation rate limits the plan is timed at (default 0.5)")
-    p.add_argument("--tip-speed", type=float, default=25.0,
+    p.add_argument("--tip-speed", type=flag("--tip-speed"), default=25.0,
                    help="largest tip and mid speed, mm/s (default 25)")
-    p.add_argument("--hold", type=float, default=1.0, help="time the goal is held after the motion, s")
-    p.add_argument("--k-obs", type=float, default=None,
+    p.add_argument("--hold", type=flag("--hold"),
+                   default=1.0, help="time the goal is held after the motion, s")
+    p.add_argument("--k-obs", type=flag("--k-obs"), default=None,
                    help="obstacle weight of the mpc refiner (default 1e3)")
     p.add_argument("--force", action="store_true",
                    help="run a plan whose motion is not certified collision-free in the scene (without it, "
@@ -111,18 +109,6 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"--plant applies to --link sim, not {args.link}")
     if args.k_obs is not None and args.refiner != "mpc":
         raise CliError(f"--k-obs applies to the mpc refiner only, not {args.refiner}")
-    for name in ("speed", "tip_speed", "hold", "k_obs"):
-        value = getattr(args, name)
-        if value is not None and not (math.isfinite(value) and value >= 0):
-            raise CliError(f"--{name.replace('_', '-')} must be a finite number >= 0, got {value}")
-    if not 0 < args.speed <= 1:
-        raise CliError(f"--speed must be in (0, 1], got {args.speed}")
-    if not args.tip_speed > 0:
-        raise CliError(f"--tip-speed must be > 0, got {args.tip_speed}")
-    if args.rate is not None and not (math.isfinite(args.rate) and 0 < args.rate <= MAX_RATE_HZ):
-        raise CliError(f"--rate must be in (0, {MAX_RATE_HZ:g}] Hz, got {args.rate}")
-    if args.hold > MAX_HOLD_S:  # the reference holds a row per cycle: 1e9 s would not fit in memory
-        raise CliError(f"--hold must be at most {MAX_HOLD_S:g} s, got {args.hold:g}")
     _refuse_input_as_log(args)
     plan = Plan.load(args.plan)
     scene = plan.scene if args.scene is None else load_scene(args.scene)

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 from pathlib import Path
 
 from ..cli import CliError, add_robot_option, load_robot, make_output_folder
+from ..ranges import flag
 
 #: Exit code when the family cannot be generated for the robot (too small for the clearance asked).
 EXIT_NOT_GENERATED = 3
@@ -20,13 +20,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--family", required=True, metavar="|".join(FAMILIES),
                    help="how the spheres are placed: "
                         + ", ".join(f"{name} ({k} spheres)" for name, k in FAMILIES.items()))
-    p.add_argument("--count", type=int, required=True, metavar="N", help="number of scenes (>= 1)")
-    p.add_argument("--seed", type=int, required=True, metavar="S",
+    p.add_argument("--count", type=flag("--count"),
+                   required=True, metavar="N", help="number of scenes (>= 1)")
+    p.add_argument("--seed", type=flag("--seed"), required=True, metavar="S",
                    help="seed (the same seed gives the same scenes)")
     add_robot_option(p)
-    p.add_argument("--obstacles", type=int, default=None, metavar="K",
+    p.add_argument("--obstacles", type=flag("--obstacles"), default=None, metavar="K",
                    help="spheres per scene (default: the family's)")
-    p.add_argument("--clearance", type=float, default=2.0, metavar="MM",
+    p.add_argument("--clearance", type=flag("--clearance"), default=2.0, metavar="MM",
                    help="the scenes' required clearance, mm (default 2)")
     p.add_argument("--shapes", action="store_true",
                    help="mix shapes: replace each sphere by a box, cylinder or capsule inscribed in it "
@@ -41,12 +42,6 @@ def run(args: argparse.Namespace) -> int:
 
     if args.family not in FAMILIES:
         raise CliError(f"--family must be one of {', '.join(FAMILIES)}, got {args.family!r}")
-    if args.count < 1:
-        raise CliError(f"--count must be >= 1, got {args.count}")
-    if args.obstacles is not None and args.obstacles < 0:
-        raise CliError(f"--obstacles must be >= 0, got {args.obstacles}")
-    if not (math.isfinite(args.clearance) and args.clearance >= 0):
-        raise CliError(f"--clearance must be a finite number >= 0 mm, got {args.clearance:g}")
     if args.out.exists() and not args.out.is_dir():
         raise CliError(f"--out {args.out} is a file, not a folder")
     robot = load_robot(args.robot)  # before the work: a bad robot file is refused at once

@@ -27,6 +27,7 @@ from ..cli import (
     which_obstacles,
 )
 from ..endpoints import resolved_start
+from ..ranges import flag
 
 if TYPE_CHECKING:
     from ..robot import Robot
@@ -41,22 +42,23 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="built-in scene name or scene file: the robot starts at its start "
                         "(default: straight, z_T at its lower limit)")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
-    p.add_argument("--port", type=int, default=None, metavar="P",
+    p.add_argument("--port", type=flag("--port"), default=None, metavar="P",
                    help="UDP port (default 47600; 0: any free port, printed)")
-    p.add_argument("--rate", type=float, default=25.0, help="feedback and simulation rate, Hz")
-    p.add_argument("--watchdog-s", type=float, default=0.5, metavar="S",
+    p.add_argument("--rate", type=flag("--rate"), default=25.0, help="feedback and simulation rate, Hz")
+    p.add_argument("--watchdog-s", type=flag("--watchdog-s"), default=0.5, metavar="S",
                    help="time without a valid command before the safe state, s")
-    p.add_argument("--loss", type=float, default=0.0, metavar="P",
+    p.add_argument("--loss", type=flag("--loss"), default=0.0, metavar="P",
                    help="probability a datagram is lost, each direction, in [0, 1)")
-    p.add_argument("--latency-ms", type=float, default=0.0, metavar="M", help="one-way delay, ms")
-    p.add_argument("--jitter-ms", type=float, default=0.0, metavar="J",
+    p.add_argument("--latency-ms", type=flag("--latency-ms"),
+                   default=0.0, metavar="M", help="one-way delay, ms")
+    p.add_argument("--jitter-ms", type=flag("--jitter-ms"), default=0.0, metavar="J",
                    help="extra one-way delay drawn uniformly from [0, J], ms")
-    p.add_argument("--seed", type=int, default=None, metavar="N",
+    p.add_argument("--seed", type=flag("--seed"), default=None, metavar="N",
                    help="seed of plant, sensors and network faults")
     p.add_argument("--key-file", type=Path, default=None, metavar="FILE",
                    help="pre-shared key (hex): speak protocol version 2 (authenticated) only; "
                         "default: version 1")
-    p.add_argument("--max-seconds", type=float, default=None, metavar="T",
+    p.add_argument("--max-seconds", type=flag("--max-seconds"), default=None, metavar="T",
                    help="stop after T seconds (default: until Ctrl-C / SIGTERM)")
     p.add_argument("--report", type=Path, default=None, metavar="FILE",
                    help="write the JSON report here (true clearance per obstacle, intrusions, cycles, "
@@ -92,18 +94,6 @@ def run(args: argparse.Namespace) -> int:
 
     robot = load_robot(args.robot)
     port = DEFAULT_PORT if args.port is None else args.port
-    if not 0 <= port <= 65535:
-        raise CliError(f"--port must be in 0..65535, got {port}")
-    # Upper bounds too: a 1e9 Hz robot is a busy loop, a 1e9 s watchdog or delay is none at all.
-    for name, value, ok in (("--rate", args.rate, 0 < args.rate <= 1000),
-                            ("--watchdog-s", args.watchdog_s, 0 < args.watchdog_s <= 60),
-                            ("--loss", args.loss, 0 <= args.loss < 1),
-                            ("--latency-ms", args.latency_ms, 0 <= args.latency_ms <= 10_000),
-                            ("--jitter-ms", args.jitter_ms, 0 <= args.jitter_ms <= 10_000)):
-        if not (np.isfinite(value) and ok):
-            raise CliError(f"{name} = {value:g} is out of range")
-    if args.max_seconds is not None and not args.max_seconds > 0:
-        raise CliError(f"--max-seconds must be positive, got {args.max_seconds:g}")
     key = None if args.key_file is None else read_key_file(args.key_file)
     scene = None if args.scene is None else load_scene(args.scene)
     if args.report is not None:

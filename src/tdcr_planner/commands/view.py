@@ -6,13 +6,15 @@ import argparse
 from pathlib import Path
 
 from ..cli import CliError, make_output_folder
+from ..ranges import flag
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("view", help="interactive 3D page (HTML, works offline) of a plan or a run")
     p.add_argument("input", type=Path, help="plan.json or run.csv")
     p.add_argument("--out", type=Path, required=True, help="HTML file to write")
-    p.add_argument("--max-frames", type=int, default=200, help="animation frames at most (default 200)")
+    p.add_argument("--max-frames", type=flag("--max-frames"),
+                   default=200, help="animation frames at most (default 200)")
     p.set_defaults(func=run)
 
 

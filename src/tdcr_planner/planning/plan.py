@@ -42,9 +42,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .._toml import check_header
+from .._toml import check_header, take_number
 from ..errors import ConfigError
 from ..io import read_json, write_json
+from ..ranges import FILE_RANGES, Range, element, scalars
 from ..robot import Robot
 from ..scene import Scene
 from . import metrics as pm
@@ -123,6 +124,7 @@ class PlanMetrics(Mapping[str, Any]):
         evaluations = values["evaluations"]
         if isinstance(evaluations, bool) or not isinstance(evaluations, int):
             raise ConfigError(f"{where}: metrics.evaluations must be an integer, got {evaluations!r}")
+        take_number(values, "evaluations", f"{where} metrics", _METRIC_RANGES["evaluations"])
         known = {f.name for f in fields(cls)} - {"extra"}
         return cls(**{k: v for k, v in values.items() if k in known},
                    extra={k: v for k, v in values.items() if k not in known})
@@ -299,9 +301,10 @@ class Plan:
                 a = np.asarray(data[key], dtype=float)
             except (TypeError, ValueError):
                 raise ConfigError(f"{where}: {key} must be a list of rows of numbers") from None
-            if a.ndim != 2 or a.shape[1] != width or len(a) == 0 or not np.all(np.isfinite(a)):
-                raise ConfigError(f"{where}: {key} must be a non-empty N x {width} array of finite "
-                                  f"numbers, got shape {a.shape}")
+            if a.ndim != 2 or a.shape[1] != width or len(a) == 0:
+                raise ConfigError(f"{where}: {key} must be a non-empty N x {width} array of numbers, "
+                                  f"got shape {a.shape}")
+            _check_array(a, key, where, FILE_RANGES["plan"][key])
             arrays[key] = a
         m = len(arrays["configurations"])
         for key in ("actuations", "tip_path", "mid_path"):
@@ -330,9 +333,12 @@ class Plan:
             history = None
         if history is None or history.ndim != 1:
             raise ConfigError(f"{where}: history must be a list of numbers (best fitness per generation)")
+        _check_array(history, "history", where, FILE_RANGES["plan"]["history"])
         seed = data["seed"]
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
             raise ConfigError(f"{where}: seed must be an integer or null, got {seed!r}")
+        if seed is not None:
+            take_number(data, "seed", where, element("plan", "seed"))
         certificate = data.get("certificate")
         if certificate is not None and not isinstance(certificate, dict):
             raise ConfigError(f"{where}: certificate must be an object, got {type(certificate).__name__}")
@@ -349,6 +355,22 @@ _NUMBER_METRICS = ("fitness", "tip_path_length_mm", "curvature_std", "min_cleara
                    "time_s", "kappa")
 
 
+_METRIC_RANGES = scalars("plan metrics")
+
+
+def _check_array(a: np.ndarray, key: str, where: str, allowed: Range | tuple[Range, ...]) -> None:
+    """ConfigError naming the first element of ``a`` (n,) or (n, k) outside ``allowed`` (one range,
+    or one per column)."""
+    rows = a if a.ndim == 2 else a[:, None]
+    ranges = allowed if isinstance(allowed, tuple) else (allowed,) * rows.shape[1]
+    for j, r in enumerate(ranges):
+        bad = r.outside(rows[:, j])
+        if bad.any():
+            i = int(np.argmax(bad))
+            at = f"{key}[{i}][{j}]" if a.ndim == 2 else f"{key}[{i}]"
+            raise ConfigError(f"{where}: {at} = {rows[i, j]:g} {r.problem(rows[i, j])} (allowed: {r})")
+
+
 def _read_metrics(raw: dict, where: str) -> dict[str, Any]:
     """The metrics of a plan file with JSON nulls back as the inf/NaN they were written from."""
     metrics = dict(raw)
@@ -361,7 +383,7 @@ def _read_metrics(raw: dict, where: str) -> dict[str, Any]:
         elif isinstance(value, bool) or not isinstance(value, int | float):
             raise ConfigError(f"{where}: metrics.{key} must be a number or null, got {value!r}")
         else:
-            metrics[key] = float(value)
+            metrics[key] = take_number(metrics, key, f"{where} metrics", _METRIC_RANGES[key])
     if not isinstance(metrics["collision_free"], bool):
         raise ConfigError(f"{where}: metrics.collision_free must be true or false, "
                           f"got {metrics['collision_free']!r}")

@@ -39,7 +39,7 @@ solution and Jacobian.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -47,6 +47,7 @@ from numpy.typing import ArrayLike
 from scipy.integrate import solve_ivp
 
 from .._toml import check_no_unknown, take_number
+from ..ranges import scalars
 from .actuators import initial_actuation, move_actuators
 from .models import plant_table
 
@@ -120,15 +121,11 @@ class CosseratParams:
     @classmethod
     def from_dict(cls, table: dict[str, Any], where: str = "[plant]") -> CosseratParams:
         """Parameters from a ``[plant]`` table without ``model``; ConfigError naming a bad key."""
-        names = [f.name for f in fields(cls)]
-        check_no_unknown(table, set(names), where)
-        strict = {"bending_stiffness", "torsional_stiffness", "tendon_stiffness", "friction_travel_mm",
-                  "tolerance"}
-        signed = {"routing_helix_per_mm"}  # either handedness
+        ranges = scalars("robot [plant] (cosserat)")
+        check_no_unknown(table, set(ranges), where)
         defaults = cls()
-        return cls(**{name: take_number(table, name, where, minimum=None if name in signed else 0.0,
-                                        strict=name in strict, default=getattr(defaults, name))
-                      for name in names})
+        return cls(**{name: take_number(table, name, where, allowed, default=getattr(defaults, name))
+                      for name, allowed in ranges.items()})
 
 
 @dataclass(frozen=True)

@@ -43,15 +43,15 @@ elastic stretch; the friction mostly redistributes the curvature.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from .._toml import check_no_unknown, take_number
-from ..errors import ConfigError
 from ..kinematics import arc
+from ..ranges import scalars
 from .actuators import initial_actuation, move_actuators
 from .models import plant_table
 
@@ -61,13 +61,6 @@ if TYPE_CHECKING:
 __all__ = ["PlantParams", "FrictionPlant"]
 
 _G = 9.81e-3  # N per gram
-# Largest physical value of each [plant] key: beyond them the simulation is not of a robot (1e308
-# masses overflow to NaN, 1e9 vertebrae or iterations never finish).
-_PLANT_MAXIMA = {"vertebrae_per_segment": 500, "joint_stiffness": 1e6, "stiffness_spread": 0.5,
-                 "friction_coefficient": 2.0, "wrap_per_vertebra": 1.0, "friction_travel_mm": 100.0,
-                 "tendon_stiffness": 1e9, "twist": 3.2, "vertebra_mass_g": 1e4, "iterations": 100}
-
-
 @dataclass(frozen=True)
 class PlantParams:
     """Parameters of :class:`FrictionPlant` (the robot TOML's ``[plant]`` table).
@@ -115,24 +108,13 @@ class PlantParams:
     @classmethod
     def from_dict(cls, table: dict[str, Any], where: str = "[plant]") -> PlantParams:
         """Parameters from a ``[plant]`` table (missing keys take the defaults)."""
-        names = {f.name for f in fields(cls)}
-        check_no_unknown(table, names, where)
-        values: dict[str, Any] = {}
+        ranges = scalars("robot [plant] (friction)")  # beyond them the simulation is of no robot
+        check_no_unknown(table, set(ranges), where)
         defaults = cls()
-        for name in names:
-            default = getattr(defaults, name)
-            strict = name in {"vertebrae_per_segment", "joint_stiffness", "friction_travel_mm",
-                              "tendon_stiffness", "iterations"}
-            value = take_number(table, name, where, minimum=0.0, strict=strict, default=default,
-                                maximum=_PLANT_MAXIMA[name])
-            if isinstance(default, int):
-                if value != int(value):
-                    raise ConfigError(f"{where}: {name} must be an integer, got {table[name]!r}")
-                value = int(value)
-            values[name] = value
-        if values["stiffness_spread"] >= 0.5:
-            raise ConfigError(f"{where}: stiffness_spread = {values['stiffness_spread']:g} "
-                              "is out of range (must be < 0.5)")
+        values: dict[str, Any] = {}
+        for name, allowed in ranges.items():
+            value = take_number(table, name, where, allowed, default=getattr(defaults, name))
+            values[name] = int(value) if allowed.integer else value
         return cls(**values)
 
 
