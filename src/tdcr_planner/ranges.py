@@ -17,7 +17,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-__all__ = ["Range", "FILE_RANGES", "FLAG_RANGES", "CONFIGURATION", "CYLINDER_LENGTH", "scalars", "element",
+__all__ = ["Range", "FILE_RANGES", "FLAG_RANGES", "CONFIGURATION", "CYLINDER_LENGTH", "describe", "scalars", "element",
            "flag", "markdown"]
 
 
@@ -156,6 +156,11 @@ FLAG_RANGES: dict[str, Range] = {
 }
 
 
+def describe(allowed: Range | tuple[Range, ...]) -> str:
+    """A range, or a vector's ranges column by column, as text."""
+    return ", ".join(map(str, allowed)) if isinstance(allowed, tuple) else str(allowed)
+
+
 def scalars(section: str) -> dict[str, Range]:
     """The ranges of the single numbers of a file section (its vectors left out)."""
     return {k: v for k, v in FILE_RANGES[section].items() if isinstance(v, Range)}
@@ -201,8 +206,7 @@ def markdown() -> str:
     for section, table in FILE_RANGES.items():
         lines += [f"## {section}", "", "| key | allowed |", "|---|---|"]
         for key, allowed in table.items():
-            text = ", ".join(map(str, allowed)) if isinstance(allowed, tuple) else str(allowed)
-            lines.append(f"| `{key}` | {text} |")
+            lines.append(f"| `{key}` | {describe(allowed)} |")
         lines.append("")
     lines += ["A cylinder's `length` is in " + str(CYLINDER_LENGTH) + " (a capsule's may be 0).", "",
               "## Command-line flags", "", "| flag | allowed |", "|---|---|"]

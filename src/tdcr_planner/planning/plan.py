@@ -42,10 +42,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .._toml import check_header, take_number
+from .._toml import check_header, short_repr, take_number
 from ..errors import ConfigError
 from ..io import read_json, write_json
-from ..ranges import FILE_RANGES, Range, element, scalars
+from ..ranges import FILE_RANGES, Range, describe, element, scalars
 from ..robot import Robot
 from ..scene import Scene
 from . import metrics as pm
@@ -123,7 +123,8 @@ class PlanMetrics(Mapping[str, Any]):
         values = _read_metrics(dict(raw), where)
         evaluations = values["evaluations"]
         if isinstance(evaluations, bool) or not isinstance(evaluations, int):
-            raise ConfigError(f"{where}: metrics.evaluations must be an integer, got {evaluations!r}")
+            raise ConfigError(f"{where}: metrics.evaluations must be an integer in "
+                              f"{_METRIC_RANGES['evaluations']}, got {short_repr(evaluations)}")
         take_number(values, "evaluations", f"{where} metrics", _METRIC_RANGES["evaluations"])
         known = {f.name for f in fields(cls)} - {"extra"}
         return cls(**{k: v for k, v in values.items() if k in known},
@@ -301,6 +302,9 @@ class Plan:
                 a = np.asarray(data[key], dtype=float)
             except (TypeError, ValueError):
                 raise ConfigError(f"{where}: {key} must be a list of rows of numbers") from None
+            except OverflowError:  # JSON integers have no bound
+                raise ConfigError(f"{where}: {key} holds a number beyond any float "
+                                  f"(allowed: {describe(FILE_RANGES['plan'][key])})") from None
             if a.ndim != 2 or a.shape[1] != width or len(a) == 0:
                 raise ConfigError(f"{where}: {key} must be a non-empty N x {width} array of numbers, "
                                   f"got shape {a.shape}")
@@ -331,12 +335,16 @@ class Plan:
             history = np.asarray(data["history"] or [], float)
         except (TypeError, ValueError):
             history = None
+        except OverflowError:
+            raise ConfigError(f"{where}: history holds a number beyond any float "
+                              f"(allowed: {element('plan', 'history')})") from None
         if history is None or history.ndim != 1:
             raise ConfigError(f"{where}: history must be a list of numbers (best fitness per generation)")
         _check_array(history, "history", where, FILE_RANGES["plan"]["history"])
         seed = data["seed"]
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
-            raise ConfigError(f"{where}: seed must be an integer or null, got {seed!r}")
+            raise ConfigError(f"{where}: seed must be an integer in {element('plan', 'seed')} or null, "
+                              f"got {short_repr(seed)}")
         if seed is not None:
             take_number(data, "seed", where, element("plan", "seed"))
         certificate = data.get("certificate")
@@ -381,7 +389,8 @@ def _read_metrics(raw: dict, where: str) -> dict[str, Any]:
         if value is None:
             metrics[key] = _NULL_METRIC.get(key, float("nan"))
         elif isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(f"{where}: metrics.{key} must be a number or null, got {value!r}")
+            raise ConfigError(f"{where}: metrics.{key} must be a number in {_METRIC_RANGES[key]} or null, "
+                              f"got {short_repr(value)}")
         else:
             metrics[key] = take_number(metrics, key, f"{where} metrics", _METRIC_RANGES[key])
     if not isinstance(metrics["collision_free"], bool):
