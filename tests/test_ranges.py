@@ -186,13 +186,12 @@ def test_every_numeric_flag_has_a_range():
     # A plain int or float type would accept 1e308 or NaN: every number goes through ranges.flag.
     plain = [(c, a.option_strings[0]) for c, a in _numeric_flags() if a.type in (int, float)]
     assert plain == []
-    ranged = {(c, a.option_strings[0]) for c, a in _numeric_flags() if a.type.__name__ == "convert"}
-    names = {n for _, n in ranged}
-    assert names == {k.split()[-1] for k in FLAG_RANGES}
-    for command, name in sorted(ranged):
+    ranged = [a for _, a in _numeric_flags() if a.type.__name__ == "convert"]
+    assert {a.option_strings[0] for a in ranged} == {k.split()[-1] for k in FLAG_RANGES}
+    for action in ranged:
         for value in ("1e308", "nan", "inf", "-1e308"):
             with pytest.raises(argparse.ArgumentTypeError, match=r"\(allowed: "):
-                next(a for c, a in _numeric_flags() if c == command and a.option_strings[0] == name).type(value)
+                action.type(value)
 
 
 @pytest.mark.parametrize("argv", [

@@ -17,8 +17,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-__all__ = ["Range", "FILE_RANGES", "FLAG_RANGES", "CONFIGURATION", "CYLINDER_LENGTH", "describe", "scalars", "element",
-           "flag", "markdown"]
+__all__ = ["Range", "FILE_RANGES", "FLAG_RANGES", "CONFIGURATION", "CYLINDER_LENGTH", "describe", "scalars",
+           "element", "flag", "markdown"]
 
 
 @dataclass(frozen=True)
