@@ -9,19 +9,13 @@ import numpy as np
 import pytest
 
 from tdcr_planner import Robot
-from tdcr_planner.estimation.csvlog import (
-    format_shape_rows,
-    iter_experiment_log,
-    iter_log_chunks,
-    observation_arc_lengths,
-    read_experiment_log,
-)
+from tdcr_planner.estimation import csvlog
 from tdcr_planner.estimation.offline import estimate_chunks
 from tdcr_planner.estimation.ukf import ShapeEstimator
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "recorded_run.csv"
 ROBOT = Robot.default()
-S = observation_arc_lengths(ROBOT, 6)
+S = csvlog.observation_arc_lengths(ROBOT, 6)
 
 
 def _tiled(copies: int, drop: slice | None = None) -> bytes:
@@ -42,7 +36,7 @@ def _serial(data: bytes) -> tuple[np.ndarray, list[str], np.ndarray]:
     """psi, status and estimated points of the serial filter, one row at a time."""
     est = ShapeEstimator(ROBOT)
     xs, statuses, points = [], [], []
-    for item in iter_experiment_log(io.BytesIO(data), "log", ROBOT):
+    for item in csvlog.iter_experiment_log(io.BytesIO(data), "log", ROBOT):
         est.step(item.z, item.encoders)
         xs.append(est.x.copy())
         statuses.append(est.last_update_status)
@@ -51,7 +45,7 @@ def _serial(data: bytes) -> tuple[np.ndarray, list[str], np.ndarray]:
 
 
 def _lanes(data: bytes, lane_rows: int, burn_in: int, chunk_rows: int):
-    chunks = iter_log_chunks(io.BytesIO(data), "log", ROBOT, rows=chunk_rows)
+    chunks = csvlog.iter_log_chunks(io.BytesIO(data), "log", ROBOT, rows=chunk_rows)
     blocks = list(estimate_chunks(ROBOT, chunks, S, lane_rows=lane_rows, burn_in=burn_in))
     numbers = np.concatenate([b.numbers for b in blocks])
     return (numbers[:, :4], [s for b in blocks for s in b.status], numbers[:, 4:4 + 3 * len(S)],
@@ -98,8 +92,8 @@ def test_one_lane_is_the_serial_filter_exactly():
 
 def test_chunks_read_the_same_rows_and_problems_as_one_chunk():
     data = _tiled(2).replace(b"\n0.2000,", b"\n0.2000,abc,", 1)  # one bad row
-    whole = list(iter_log_chunks(io.BytesIO(data), "log", ROBOT))
-    small = list(iter_log_chunks(io.BytesIO(data), "log", ROBOT, rows=7))
+    whole = list(csvlog.iter_log_chunks(io.BytesIO(data), "log", ROBOT))
+    small = list(csvlog.iter_log_chunks(io.BytesIO(data), "log", ROBOT, rows=7))
     assert len(whole) == 1 and len(small) == 29
     for field in ("line", "t", "encoders", "z"):
         np.testing.assert_array_equal(np.concatenate([getattr(c, field) for c in small]),
@@ -114,7 +108,7 @@ def test_read_experiment_log_gives_rows_and_problems_in_line_order(tmp_path):
     lines[2] = lines[2].replace(lines[2].split(",")[6], "x", 1)  # line 3: bad tip_x, still a row
     lines[4] = lines[4] + ",9"  # line 5: skipped
     log.write_text("\n".join(lines) + "\n")
-    rows, problems = read_experiment_log(log, ROBOT)
+    rows, problems = csvlog.read_experiment_log(log, ROBOT)
     assert [r.line for r in rows] == [2, 3, 4, 6]
     assert rows[1].z is None
     assert [(p.line, p.skipped) for p in problems] == [(3, False), (5, True)]
@@ -133,6 +127,6 @@ def test_format_shape_rows_writes_what_python_formatting_writes(seed):
     status = ["ok", "missing"] * 200
     expected = "".join(",".join([str(a), repr(float(b)), c] + [f"{v:.6f}" for v in r]) + "\n"
                        for a, b, c, r in zip(line, t, status, numbers.tolist(), strict=True))
-    assert format_shape_rows(line, t, status, numbers) == expected
-    assert format_shape_rows(line[4:], t[4:], status[4:], numbers[4:]) == expected.split("\n", 4)[4]
-    assert format_shape_rows(line[:0], t[:0], [], numbers[:0]) == ""
+    assert csvlog.format_shape_rows(line, t, status, numbers) == expected
+    assert csvlog.format_shape_rows(line[4:], t[4:], status[4:], numbers[4:]) == expected.split("\n", 4)[4]
+    assert csvlog.format_shape_rows(line[:0], t[:0], [], numbers[:0]) == ""
