@@ -206,5 +206,16 @@ def test_an_absurd_flag_is_one_line_naming_the_flag_and_range(argv, capsys):
     assert err.count("\n") == 1 and f"argument {argv[-2]}: {argv[-1]} " in err and "(allowed: " in err
 
 
+@pytest.mark.parametrize(("argv", "message"), [
+    (["fk", "--q", "0,0,0,0,1e308"], "--q[4] = 1e+308 is out of range (allowed: [-10000, 10000] mm)"),
+    (["ik", "--tip", "1e9,0,300"], "--tip[0] = 1e+09 is out of range (allowed: [-100000, 100000] mm)"),
+    (["plan", "--scene", "case1", "--out", "p.json", "--mutation", "1e308"],
+     "--mutation must be F or LO,HI with LO <= HI, each in (0, 2], got '1e308'"),
+])
+def test_vector_flags_have_ranges_too(argv, message, capsys):
+    assert main(argv) == 2
+    assert capsys.readouterr().err == f"tdcr-planner: error: {message}\n"
+
+
 def test_the_ranges_document_is_the_table():
     assert (ROOT / "docs" / "RANGES.md").read_text() == markdown()

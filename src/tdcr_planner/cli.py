@@ -63,7 +63,10 @@ class _Parser(argparse.ArgumentParser):
 
 
 def parse_vector(text: str, n: int, name: str) -> np.ndarray:
-    """Parse ``"a,b,c"`` into n finite floats; CliError naming the option otherwise."""
+    """Parse ``"a,b,c"`` into n finite floats, each in the flag's range
+    (:data:`~tdcr_planner.ranges.VECTOR_FLAG_RANGES`); CliError naming the option otherwise."""
+    from .ranges import VECTOR_FLAG_RANGES
+
     parts = [p.strip() for p in str(text).split(",")]
     try:
         values = np.array([float(p) for p in parts])
@@ -71,6 +74,11 @@ def parse_vector(text: str, n: int, name: str) -> np.ndarray:
         raise CliError(f"{name} must be {n} comma-separated numbers, got {text!r}") from None
     if values.size != n or not np.all(np.isfinite(values)):
         raise CliError(f"{name} must be {n} comma-separated finite numbers, got {text!r}")
+    allowed = VECTOR_FLAG_RANGES[name]
+    for i, (v, r) in enumerate(zip(values, allowed if isinstance(allowed, tuple) else (allowed,) * n,
+                                   strict=True)):
+        if r.outside(v):
+            raise CliError(f"{name}[{i}] = {v:g} is out of range (allowed: {r})")
     return values
 
 

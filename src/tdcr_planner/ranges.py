@@ -16,8 +16,10 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
+from numpy.typing import ArrayLike
 
-__all__ = ["Range", "FILE_RANGES", "FLAG_RANGES", "CONFIGURATION", "CYLINDER_LENGTH", "describe", "scalars",
+__all__ = ["Range", "FILE_RANGES", "FLAG_RANGES", "CONFIGURATION", "CYLINDER_LENGTH", "POSITION", "MUTATION",
+           "VECTOR_FLAG_RANGES", "describe", "scalars",
            "element", "flag", "markdown"]
 
 
@@ -38,7 +40,7 @@ class Range:
             text = f"an integer in {text}"
         return f"{text} {self.unit}".rstrip()
 
-    def outside(self, values: np.ndarray) -> np.ndarray:
+    def outside(self, values: ArrayLike) -> np.ndarray:
         """Which of ``values`` (any shape) are not in the range (NaN and infinities never are)."""
         v = np.asarray(values, dtype=float)
         with np.errstate(invalid="ignore"):
@@ -65,7 +67,8 @@ class Range:
 _WORLD = 1e5  # mm: positions anywhere within 100 m of the base
 _LENGTH = 1e4  # mm: a robot part up to 10 m
 _TURN = 2 * math.pi
-_POSITION = Range(-_WORLD, _WORLD, "mm")
+POSITION = Range(-_WORLD, _WORLD, "mm")
+_POSITION = POSITION
 _ACTUATION = Range(-_LENGTH, _LENGTH, "mm")
 #: The configuration (theta1, phi1, theta2, phi2, z_T), column by column.
 CONFIGURATION = (Range(-_TURN, _TURN, "rad"), Range(-_TURN, _TURN, "rad"), Range(-_TURN, _TURN, "rad"),
@@ -174,6 +177,15 @@ def element(section: str, key: str) -> Range:
     return allowed
 
 
+#: The differential weight F of DE (scipy's bound).
+MUTATION = Range(0, 2, lo_open=True)
+#: Ranges of the flags that take comma-separated numbers (each element; a configuration's by column).
+VECTOR_FLAG_RANGES: dict[str, Range | tuple[Range, ...]] = {
+    "--q": CONFIGURATION, "--tip": POSITION, "--mid": POSITION, "--start": POSITION, "--goal": POSITION,
+    "--mutation": MUTATION,
+}
+
+
 def flag(name: str, command: str | None = None) -> Callable[[str], float]:
     """The argparse ``type`` of the numeric flag ``name`` (of ``command`` where its range differs):
     the number (an int for a count; ``1e9`` is read as one) or an error naming the range."""
@@ -211,4 +223,6 @@ def markdown() -> str:
     lines += ["A cylinder's `length` is in " + str(CYLINDER_LENGTH) + " (a capsule's may be 0).", "",
               "## Command-line flags", "", "| flag | allowed |", "|---|---|"]
     lines += [f"| `{name}` | {allowed} |" for name, allowed in FLAG_RANGES.items()]
+    lines += [f"| `{name}` (each number) | {describe(allowed)} |"
+              for name, allowed in VECTOR_FLAG_RANGES.items()]
     return "\n".join(lines) + "\n"

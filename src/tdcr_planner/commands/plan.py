@@ -12,7 +12,7 @@ import numpy as np
 from ..cli import CliError, add_robot_option, load_robot, make_output_folder, parse_vector
 from ..io import check_output_path, to_jsonable
 from ..planning.trajectory import DEFAULT_SAMPLES
-from ..ranges import flag
+from ..ranges import MUTATION, flag
 
 #: Exit code when the plan was written but is not collision-free.
 EXIT_NOT_COLLISION_FREE = 3
@@ -65,15 +65,16 @@ _EVOLUTION_FLAGS = {"preset": "preset", "iterations": "maxiter", "popsize": "pop
 
 
 def _mutation(text: str):
-    """--mutation: ``F`` or ``LO,HI``, every value > 0 and LO <= HI."""
+    """--mutation: ``F`` or ``LO,HI``, every value in its range and LO <= HI."""
+    allowed = MUTATION
     parts = text.split(",")
     try:
         values = [float(v) for v in parts]
     except ValueError:
         values = []
     if len(parts) not in (1, 2) or len(values) != len(parts) \
-            or not all(np.isfinite(v) and v > 0 for v in values) or values != sorted(values):
-        raise CliError(f"--mutation must be F > 0 or LO,HI with 0 < LO <= HI, got {text!r}")
+            or any(allowed.outside(v) for v in values) or values != sorted(values):
+        raise CliError(f"--mutation must be F or LO,HI with LO <= HI, each in {allowed}, got {text!r}")
     return values[0] if len(values) == 1 else tuple(values)
 
 
