@@ -179,11 +179,11 @@ def test_certificate_motion_is_read_kept_and_written(tmp_path):
      "got 1 row(s)"),
     ("certificate_motion = 3", "certificate_motion must be a list of at least 2 configurations"),
     ("certificate_motion = [[0.3, 0.0, 0.3, 0.0, 10.0], [0.5, 1.0, 0.2, -1.0]]",
-     "certificate_motion[1] must be a list of 5 finite numbers, got [0.5, 1.0, 0.2, -1.0]"),
+     "certificate_motion[1] must be a list of 5 numbers, got [0.5, 1.0, 0.2, -1.0]"),
     ("certificate_motion = [[0.3, 0.0, nan, 0.0, 10.0], [0.5, 1.0, 0.2, -1.0, 20.0]]",
-     "certificate_motion[0] must be a list of 5 finite numbers"),
+     "certificate_motion[0][2] = nan is not a finite number"),
     ('certificate_motion = [[0.3, 0.0, 0.3, 0.0, "a"], [0.5, 1.0, 0.2, -1.0, 20.0]]',
-     "certificate_motion[0] must be a list of 5 finite numbers"),
+     "certificate_motion[0] must be a list of 5 numbers"),
 ])
 def test_bad_certificate_motion_names_the_field_and_file(tmp_path, replacement, message):
     path = tmp_path / "s.toml"
@@ -255,11 +255,11 @@ def test_cli_uses_the_robot_file(capsys, tmp_path):
 
 @pytest.mark.parametrize("args, message", [
     (["--family", "wide"], "--family must be one of sparse, dense, narrow, got 'wide'"),
-    (["--count", "0"], "--count must be >= 1, got 0"),
-    (["--obstacles", "-1"], "--obstacles must be >= 0, got -1"),
-    (["--clearance", "-2"], "--clearance must be a finite number >= 0 mm, got -2"),
-    (["--clearance", "inf"], "--clearance must be a finite number >= 0 mm, got inf"),
-    (["--count", "two"], "argument --count: invalid int value: 'two'"),
+    (["--count", "0"], "argument --count: 0 is out of range"),
+    (["--obstacles", "-1"], "argument --obstacles: -1 is out of range"),
+    (["--clearance", "-2"], "argument --clearance: -2 is out of range (allowed: [0, 1000] mm)"),
+    (["--clearance", "inf"], "argument --clearance: inf is not a finite number"),
+    (["--count", "two"], "argument --count: 'two' is not a number"),
     (["--out", "FILE"], "is a file, not a folder"),
 ])
 def test_cli_bad_arguments_exit_2_with_one_line(capsys, tmp_path, args, message):
