@@ -19,6 +19,6 @@ def test_numpy_inf_and_nan_become_json_null(tmp_path, capsys):
         {"a": None, "b": None, "c": 2.5}
     path = write_json(tmp_path / "x.json", {"m": np.float64("-inf")})
     assert json.loads(path.read_text()) == {"m": None}
-    code, out, err = run_cli(capsys, "ik", "--tip", "0,0,1e300")
+    code, out, err = run_cli(capsys, "ik", "--tip", "0,0,1e5")  # unreachable, yet within range
     assert code == 3 and err == ""
     assert json.loads(out, parse_constant=lambda c: pytest.fail(f"not JSON: {c}"))["success"] is False

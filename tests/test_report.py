@@ -54,4 +54,4 @@ def test_reproduce_rejects_unknown_tables_and_bad_runs(fake_tables, tmp_path, ca
     assert main(["reproduce", "table9", "--out", str(tmp_path)]) == 2
     assert "unknown table 'table9' (valid: table_a, table_b, all)" in capsys.readouterr().err
     assert main(["reproduce", "table_a", "--out", str(tmp_path), "--runs", "0"]) == 2
-    assert "--runs must be >= 1, got 0" in capsys.readouterr().err
+    assert "argument --runs: 0 is out of range (allowed: an integer in [1, 1e+06])" in capsys.readouterr().err
