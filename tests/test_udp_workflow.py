@@ -197,7 +197,8 @@ def test_move_to_an_actuation_streams_a_rate_limited_straight_motion():
      "--to an actuation needs --scene: the motion is certified against its obstacles"),
     (["--to", str(PLAN), "--robot", "r.toml"],
      "--robot applies to --to an actuation; a plan carries its robot"),
-    (["--to", str(PLAN), "--max-speed", "0"], "--max-speed must be a finite number of mm/s > 0, got 0.0"),
+    (["--to", str(PLAN), "--max-speed", "0"],
+     "tdcr-planner move: argument --max-speed: 0 is out of range (allowed: (0, 10000] mm/s)"),
     (["--to", "missing.json"], "missing.json: file not found"),
 ])
 def test_move_input_errors(argv, message, capsys):

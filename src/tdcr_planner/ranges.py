@@ -149,7 +149,8 @@ FLAG_RANGES: dict[str, Range] = {
     "--iterations": Range(1, 1e6, integer=True), "--popsize": Range(4, 1e5, integer=True),
     "--recombination": Range(0, 1), "--key-frames": Range(3, 1e3, integer=True),
     "--rate": Range(0, 1000, "Hz", lo_open=True), "--speed": Range(0, 1, lo_open=True),
-    "--tip-speed": Range(0, 1e4, "mm/s", lo_open=True), "--hold": Range(0, 3600, "s"),
+    "--tip-speed": Range(0, 1e4, "mm/s", lo_open=True), "--max-speed": Range(0, 1e4, "mm/s", lo_open=True),
+    "--hold": Range(0, 3600, "s"),
     "--k-obs": Range(0, 1e6), "--port": Range(0, 65535, integer=True),
     "--watchdog-s": Range(0, 60, "s", lo_open=True), "--loss": Range(0, 1, hi_open=True),
     "--latency-ms": Range(0, 1e4, "ms"), "--jitter-ms": Range(0, 1e4, "ms"),
@@ -181,7 +182,8 @@ def element(section: str, key: str) -> Range:
 MUTATION = Range(0, 2, lo_open=True)
 #: Ranges of the flags that take comma-separated numbers (each element; a configuration's by column).
 VECTOR_FLAG_RANGES: dict[str, Range | tuple[Range, ...]] = {
-    "--q": CONFIGURATION, "--tip": POSITION, "--mid": POSITION, "--start": POSITION, "--goal": POSITION,
+    "--q": CONFIGURATION, "--to": _ACTUATION, "--tip": POSITION, "--mid": POSITION, "--start": POSITION,
+    "--goal": POSITION,
     "--mutation": MUTATION,
 }
 

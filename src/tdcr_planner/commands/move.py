@@ -18,7 +18,8 @@ from pathlib import Path
 import numpy as np
 
 from ..cli import CliError, add_robot_option, load_robot, parse_vector
-from .run import EXIT_LINK, EXIT_NOT_CERTIFIED, MAX_RATE_HZ
+from ..ranges import FLAG_RANGES, flag
+from .run import EXIT_LINK, EXIT_NOT_CERTIFIED
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -38,9 +39,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_robot_option(p)
     p.add_argument("--key-file", type=Path, default=None, metavar="FILE",
                    help="pre-shared key (hex): speak protocol version 2 (authenticated); default: version 1")
-    p.add_argument("--rate", type=float, default=None,
-                   help=f"control rate, Hz: one set point per period (default 25; {MAX_RATE_HZ:g} at most)")
-    p.add_argument("--max-speed", type=float, default=None, metavar="MM_S",
+    p.add_argument("--rate", type=flag("--rate"), default=None,
+                   help="control rate, Hz: one set point per period "
+                        f"(default 25; {FLAG_RANGES['--rate'].hi:g} at most)")
+    p.add_argument("--max-speed", type=flag("--max-speed"), default=None, metavar="MM_S",
                    help="largest tendon and translation speed, mm/s (default: half the robot file's rate "
                         "limits, as `run --speed 0.5`; never above them)")
     p.add_argument("--dry-run", action="store_true",
@@ -61,10 +63,6 @@ def run(args: argparse.Namespace) -> int:
 
     if not args.link.startswith("udp:"):
         raise CliError(f"--link must be udp://HOST:PORT, got {args.link!r}")
-    if args.rate is not None and not (np.isfinite(args.rate) and 0 < args.rate <= MAX_RATE_HZ):
-        raise CliError(f"--rate must be in (0, {MAX_RATE_HZ:g}] Hz, got {args.rate}")
-    if args.max_speed is not None and not (np.isfinite(args.max_speed) and args.max_speed > 0):
-        raise CliError(f"--max-speed must be a finite number of mm/s > 0, got {args.max_speed}")
     target: Plan | np.ndarray
     if "," in args.to:
         target = parse_vector(args.to, 5, "--to")
