@@ -187,6 +187,9 @@ def test_table2_quick_writes_table_json_and_figure(tmp_path):
     assert set(summary["ours"]) == {"de", "code"} and calls[-1] == 1.0
     md = (tmp_path / "table2.md").read_text()
     assert "| CoDE |" in md and "183.6" in md and "245.9" in md
+    assert "1 run per method (seed 0)" in md and "over 1 run on case1" in summary["verdict"]
+    assert "quick mode (`--quick`): 1 run per method (full: 5), 30 generations (Table 1: 150)" in md
+    assert md.count(summary["verdict"]) == 1 and summary["outcome"].startswith("CoDE / DE ")
     data = json.loads((tmp_path / "table2.json").read_text())
     assert data["format"] == "tdcr-table2" and len(data["runs_detail"]["code"][0]["history"]) == 31
     # The settings are the plans' own: Table 1 but for the quick run's generations.

@@ -14,11 +14,18 @@ from tdcr_planner.registry import Registry
 def good_table(out_dir, runs, quick, progress, engine=None):
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "good.md").write_text("# Good table\n\n| ours | paper |\n|---|---|\n| 1 | 2 |\n\n"
-                                     "![figure](fig1.png)\n")
+                                     "![figure](fig1.png)\n\n**Verdict.** The effect holds.\n")
     (out_dir / "fig1.png").write_bytes(b"\x89PNG\r\n\x1a\n")
     (out_dir / "fig2.png").write_bytes(b"\x89PNG\r\n\x1a\n")
     progress(1.0, "done")
-    return {"verdict": "The effect holds.", "seeds": [0, 1] if not quick else [0]}
+    return {"verdict": "The effect holds.", "outcome": "holds", "seeds": [0, 1] if not quick else [0],
+            "quick": quick, **({"quick_settings": "1 seed (full: 2)"} if quick else {})}
+
+
+def terse_table(out_dir, runs, quick, progress, engine=None):
+    """A table that writes no Markdown and gives no outcome: its verdict is in the report once."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    return {"verdict": "Terse but fine.", "runs": 1}
 
 
 def bad_table(out_dir, runs, quick, progress, engine=None):
@@ -30,6 +37,7 @@ def fake_tables(monkeypatch):
     tables = Registry("table")
     tables.add("table_a", good_table)
     tables.add("table_b", bad_table)
+    tables.add("table_c", terse_table)
     monkeypatch.setattr(experiments, "TABLES", tables)
 
 
@@ -39,19 +47,76 @@ def test_reproduce_all_writes_report_and_keeps_going_after_a_failure(fake_tables
     summary = json.loads(capsys.readouterr().out)
     assert summary["failed"] == ["table_b"]
     report = (tmp_path / "REPORT.md").read_text()
-    assert "| [table_a](#table_a) | The effect holds. |" in report
-    assert "FAILED: RuntimeError: solver exploded" in report
-    assert "## Good table" in report  # the table's own Markdown, one heading level down
+    assert "| [table_a](#table_a) | holds |" in report  # the overview gives the outcome...
+    assert report.count("The effect holds.") == 1  # ...and the verdict is said once, in the section
+    assert "| [table_b](#table_b) | FAILED |" in report
+    assert "This table failed: `RuntimeError: solver exploded`" in report
+    assert '<a id="table_a"></a>\n\n## Good table' in report  # its own heading, one level down...
+    assert "## table_a" not in report  # ...not doubled by the table's name
+    assert "## table_b" in report and "## table_c" in report  # no Markdown of their own: a heading
+    assert report.count("Terse but fine.") == 2  # overview (no outcome) and its section's verdict line
     assert "![figure](table_a/fig1.png)" in report  # its links point into its folder
     assert "![fig2](table_a/fig2.png)" in report  # figures it did not link are shown too
     assert report.count("table_a/fig1.png") == 1
-    assert "quick mode" in report and "Settings and seeds: seeds = [0]." in report
+    assert "quick mode (`--quick`)" in report and "- table_a: 1 seed (full: 2)" in report
+    assert "Settings and seeds: seeds = 0." in report and "Settings and seeds: runs = 1." in report
+    assert "True" not in report and "False" not in report
     stored = json.loads((tmp_path / "summary.json").read_text())
     assert stored["table_a"]["verdict"] == "The effect holds." and "error" in stored["table_b"]
 
 
 def test_reproduce_rejects_unknown_tables_and_bad_runs(fake_tables, tmp_path, capsys):
     assert main(["reproduce", "table9", "--out", str(tmp_path)]) == 2
-    assert "unknown table 'table9' (valid: table_a, table_b, all)" in capsys.readouterr().err
+    assert "unknown table 'table9' (valid: table_a, table_b, table_c, all)" in capsys.readouterr().err
     assert main(["reproduce", "table_a", "--out", str(tmp_path), "--runs", "0"]) == 2
     assert "--runs must be >= 1, got 0" in capsys.readouterr().err
+
+
+def test_full_mode_states_no_quick_settings(fake_tables, tmp_path, capsys):
+    assert main(["reproduce", "all", "--out", str(tmp_path), "--runs", "1"]) == 4
+    report = (tmp_path / "REPORT.md").read_text()
+    assert "full settings, 1 run per method (`--runs`)" in report
+    assert "Quick mode runs" not in report and "quick_settings" not in report
+
+
+@pytest.mark.parametrize(("count", "noun", "text"), [(0, "run", "0 runs"), (1, "run", "1 run"),
+                                                      (2, "zone", "2 zones"), (1, "zone", "1 zone"),
+                                                      (3, "analysis", "3 analyses")])
+def test_plural(count, noun, text):
+    from tdcr_planner.wording import plural
+
+    assert plural(count, noun, "analyses" if noun == "analysis" else None) == text
+
+
+def _table5_summary(hybrid_gap: float, violated: list[int]) -> dict:
+    """A minimal Table 5 summary: one seed, the hybrid safe at ``hybrid_gap`` mm, the others collided."""
+    from tdcr_planner.experiments.table5 import LABELS, PAPER
+
+    def method(label, collided, gap):
+        return {"label": label, "runs": 1, "collided_runs": int(collided),
+                "intruded_obstacles_per_run": [[0] if collided else []], "min_true_clearance_mm": gap,
+                "final_tip_error_mm_mean": 1.0, "compute_ms_mean": 3.0, "compute_ms_p99": 4.0,
+                "plans_collision_free": 1}
+
+    def row(result, gap, margin):
+        return {"result": result, "intruded_obstacles": [0] if result == "collided" else [],
+                "margin_violated_obstacles": margin, "min_true_clearance_mm": gap,
+                "final_tip_error_mm": 1.0, "plan_min_clearance_mm": 5.0}
+
+    methods = {m: method(LABELS[m], m != "hybrid", hybrid_gap if m == "hybrid" else -1.0) for m in LABELS}
+    scenes = {"case3": {"code_open_loop": row("collided", -1.0, [0]),
+                        "hybrid": row("safe", hybrid_gap, violated), "nsp": row("collided", -2.0, [0, 1])}}
+    return {"plant": "friction", "seeds": [0], "quick": True, "quick_settings": "CoDE 60 generations",
+            "clearance_mm": 2.0, "paper": PAPER, "methods": methods, "scenes": scenes, "verdict": "V."}
+
+
+def test_table5_flags_a_safe_run_below_the_required_clearance():
+    from tdcr_planner.experiments.table5 import _markdown
+
+    close = _markdown(_table5_summary(1.4, [2]))
+    assert "safe, but below the 2 mm clearance (0 zones, min 1.4 mm)" in close
+    assert "| 1.40 (below the 2 mm clearance) |" in close
+    assert "collided (1 zone, min -1.0 mm)" in close and "1 zones" not in close
+    assert "1 seed (0) (quick mode, `--quick`: CoDE 60 generations)" in close
+    clear = _markdown(_table5_summary(6.0, []))
+    assert "below the" not in clear and "safe (0 zones, min 6.0 mm)" in clear

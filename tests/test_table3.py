@@ -104,7 +104,11 @@ def test_run_writes_markdown_json_plans_and_figure8(tmp_path, monkeypatch):
     assert out["ours"]["case1"]["code"]["time"]["mean"] == 4.0
     assert md and "[170.4]" in md and "[5.0e-04]" in md
     assert "| case2 | W-Space RRT* (default's time) | 2/2 |" in md
-    assert "- default preset, case2: tip path CoDE " in md and "(>= 10: True)" in md
+    assert "- default preset, case2: tip path CoDE " in md and "(CoDE shorter)" in md
+    assert "(at least 10x smoother)" in md
+    assert "True" not in md and "False" not in md  # words, not Python's booleans
+    assert md.count(out["verdict"]) == 1 and "Quick mode** (`--quick`): 2 seeds per case" in md
+    assert out["outcome"] == "paper preset: agrees; default preset: agrees"
     names = [f"fig8_{c}_{m}.png" for c in table3.CASES for m in ("code", "code_default", "rrtstar")]
     assert sorted(out["figures"]) == sorted(names)
     assert all((tmp_path / f).stat().st_size > 10_000 for f in out["figures"])

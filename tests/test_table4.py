@@ -22,7 +22,11 @@ def test_quick_run_writes_table_json_and_figures(tmp_path):
     assert summary["ukf"]["MAE_mm"] == data["ukf"]["MAE_mm"]
     assert "constant-curvature" in summary["verdict"]
     assert calls[-1] == 1.0 and calls == sorted(calls)
-    assert "| MAE (mm) | 1.90 |" in (tmp_path / "table4.md").read_text()
+    md = (tmp_path / "table4.md").read_text()
+    assert "| MAE (mm) | 1.90 |" in md
+    assert "12 configurations of the simulated friction robot (1 seed: 0)" in md
+    assert "Quick mode (`--quick`): 12 configurations per seed (full: 43), 1 seed." in md
+    assert md.count(summary["verdict"]) == 1
 
 
 def test_protocol_is_deterministic_and_observes_six_points():

@@ -18,12 +18,13 @@ from pathlib import Path
 from .. import experiments
 from ..campaign.engine import Engine
 from ..io import atomic_write_text, write_json
+from ..wording import plural
 
 __all__ = ["reproduce_all", "render_report"]
 
 #: Summary keys that describe how a table was run (shown under it in the report).
 _SETTINGS = ("settings", "runs", "seeds", "scene", "scenes", "configurations", "rrt_budget_s",
-             "spacing_mm", "quick")
+             "spacing_mm")
 _LINK = re.compile(r"(!?\[[^\]]*\]\()(?!https?:|/|#)([^)]+)\)")
 
 
@@ -33,44 +34,74 @@ def _inline(markdown: str, folder: str) -> str:
     return re.sub(r"^(#+) ", lambda m: "#" + m.group(1) + " ", markdown, flags=re.M)
 
 
+def _setting(value) -> str:
+    """A setting as a reader writes it: yes/no, not True/False; a list without its brackets."""
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, list | tuple):
+        return ", ".join(map(str, value))
+    return str(value)
+
+
 def render_report(out_dir: Path, results: dict, quick: bool, runs: int | None) -> str:
-    """The text of REPORT.md for the tables in ``results`` (name -> summary or error)."""
+    """The text of REPORT.md for the tables in ``results`` (name -> summary or error).
+
+    Each table's verdict is said once, in its own section (its Markdown, or
+    a verdict line when its Markdown does not hold it); the overview at the
+    top gives each table's short ``outcome``. With ``quick``, the settings each
+    table ran with (its ``quick_settings``) are listed at the top.
+    """
     from .. import __version__
 
+    mode = "quick mode (`--quick`)" if quick else "full settings"
+    if runs:
+        mode += f", {plural(runs, 'run')} per method (`--runs`)"
     lines = [
         "# tdcr-planner: reproduction of Yuan et al., Sensors 2026, 26(4), 1129",
         "",
         f"Generated {datetime.now(UTC):%Y-%m-%d %H:%M UTC} by tdcr-planner {__version__} "
-        f"(Python {platform.python_version()}, {platform.machine()}), "
-        f"{'quick mode (fewer seeds and configurations)' if quick else 'full settings'}"
-        f"{f', {runs} runs per method' if runs else ''}.",
+        f"(Python {platform.python_version()}, {platform.machine()}), {mode}.",
         "",
+    ]
+    if quick:
+        lines += ["Quick mode runs fewer seeds and shorter searches than the paper's protocol, for a first "
+                  "look; its numbers are noisier than a full run's:", ""]
+        lines += [f"- {name}: {res['quick_settings']}" for name, res in results.items()
+                  if "quick_settings" in res]
+        lines.append("")
+    lines += [
         "Every number below was measured in this run; the paper's numbers stand beside ours. "
         "The paper's experiments ran on hardware; ours run on the simulated friction robot of "
         "`tdcr_planner.sim` and on our built-in scenes (the paper gives neither the obstacle positions "
         "nor the robot's full dimensions), so the comparison is of effects, not of exact values.",
         "",
-        "| table | verdict | time (s) |",
+        "| table | outcome | time (s) |",
         "|---|---|---|",
     ]
     for name, res in results.items():
-        verdict = res.get("verdict", "") if "error" not in res else f"FAILED: {res['error']}"
-        lines.append(f"| [{name}](#{name}) | {verdict} | {res.get('wall_time_s', float('nan')):.0f} |")
+        outcome = res.get("outcome", res.get("verdict", "")) if "error" not in res else "FAILED"
+        lines.append(f"| [{name}](#{name}) | {outcome} | {res.get('wall_time_s', float('nan')):.0f} |")
     for name, res in results.items():
-        lines += ["", f"## {name}", ""]
+        lines += ["", f'<a id="{name}"></a>', ""]
+        folder = out_dir / name
+        md_files = sorted(folder.glob("*.md"))
+        if "error" in res or not md_files:
+            lines += [f"## {name}", ""]
         if "error" in res:
             lines += [f"This table failed: `{res['error']}`", "", "```", res.get("traceback", ""), "```"]
             continue
-        lines += [f"**Verdict.** {res.get('verdict', '')}", ""]
-        folder = out_dir / name
-        md_files = sorted(folder.glob("*.md"))
-        for md in md_files:
-            lines += [_inline(md.read_text(), name), ""]
+        texts = [md.read_text() for md in md_files]
+        for text in texts:
+            lines += [_inline(text, name), ""]
+        verdict = res.get("verdict", "")
+        if verdict and not any(verdict in text for text in texts):
+            lines += [f"**Verdict.** {verdict}", ""]
         shown = "\n".join(lines)
         for png in sorted(folder.glob("*.png")):
             if f"{name}/{png.name}" not in shown:
                 lines += [f"![{png.stem}]({name}/{png.name})", ""]
-        settings = [f"{k} = {res[k]}" for k in _SETTINGS if k in res and not isinstance(res[k], dict)]
+        settings = [f"{k} = {_setting(res[k])}" for k in _SETTINGS
+                    if k in res and not isinstance(res[k], dict)]
         if settings:
             lines += ["Settings and seeds: " + "; ".join(settings) + ".", ""]
     return "\n".join(lines) + "\n"

@@ -26,6 +26,7 @@ from ..io import atomic_write_text, write_json
 from ..planning.plan import Plan
 from ..robot import Robot
 from ..scene import load_scene
+from ..wording import plural
 
 __all__ = ["run", "PAPER", "SCENE", "TARGET_RATIO"]
 
@@ -84,10 +85,13 @@ def run(out_dir: Path, runs: int | None, quick: bool, progress: Callable[[float,
     paper_ratio = PAPER["code"]["mean"] / PAPER["de"]["mean"]
     met = ratio <= TARGET_RATIO
     verdict = (f"CoDE's mean fitness {ours['code']['mean']:.1f} is {ratio:.2f} x DE's "
-               f"{ours['de']['mean']:.1f} over {n_runs} runs on {SCENE} (paper: {paper_ratio:.2f}); "
+               f"{ours['de']['mean']:.1f} over {plural(n_runs, 'run')} on {SCENE} "
+               f"(paper: {paper_ratio:.2f}); "
                f"the target <= {TARGET_RATIO} is "
                + ("met." if met else "not met."))
     summary = {"format": "tdcr-table2", "version": 1, "scene": SCENE, "runs": n_runs, "quick": quick,
+               "outcome": f"CoDE / DE {ratio:.2f}: target {'met' if met else 'not met'}",
+               **({"quick_settings": quick_settings(n_runs)} if quick else {}),
                "settings": settings,
                "paper": PAPER, "ours": ours, "code_over_de": ratio, "paper_code_over_de": paper_ratio,
                "target": {"code_over_de_max": TARGET_RATIO, "met": met}, "verdict": verdict}
@@ -97,17 +101,25 @@ def run(out_dir: Path, runs: int | None, quick: bool, progress: Callable[[float,
                       "CoDE": [r["history"] for r in results["code"]]}, out_dir / "fig7.png",
                      title=f"Figure 7: best fitness per generation ({n_runs} runs each, {SCENE})")
     progress(1.0, "done")
-    return {k: summary[k] for k in ("scene", "runs", "paper", "ours", "code_over_de", "verdict")}
+    return {k: summary[k] for k in ("scene", "runs", "paper", "ours", "code_over_de", "verdict", "outcome",
+                                    "quick_settings") if k in summary}
+
+
+def quick_settings(runs: int) -> str:
+    """What ``--quick`` changes, in words."""
+    return (f"{plural(runs, 'run')} per method (full: {RUNS}), {QUICK['maxiter']} generations "
+            "(Table 1: 150)")
 
 
 def _markdown(s: dict) -> str:
+    seeds = "seed 0" if s["runs"] == 1 else f"seeds 0..{s['runs'] - 1}"
     lines = [
         "# Table 2: performance of DE and CoDE over repeated runs",
         "",
-        f"{s['runs']} runs per method (seeds 0..{s['runs'] - 1}) from P_ST to P_ED on scene `{s['scene']}` "
+        f"{plural(s['runs'], 'run')} per method ({seeds}) from P_ST to P_ED on scene `{s['scene']}` "
         "(the paper does not give Table 2's obstacles; ours are the built-in case1). Fitness is eq. (20) of "
-        "the written plan; Table 1 settings" + (" except fewer generations (--quick)" if s["quick"] else "")
-        + ".",
+        "the written plan; Table 1 settings"
+        + (f" except for quick mode (`--quick`): {s['quick_settings']}" if s["quick"] else "") + ".",
         "",
         "| Method | Best | Worst | Average | RMS | paper Best | paper Worst | paper Average | paper RMS "
         "| collision-free | mean time (s) |",
@@ -119,6 +131,6 @@ def _markdown(s: dict) -> str:
                      f"{p['best']} | {p['worst']} | {p['mean']} | {p['rms']} | "
                      f"{o['collision_free']}/{o['runs']} | {o['mean_time_s']:.2f} |")
     lines += ["", f"CoDE / DE mean fitness: {s['code_over_de']:.3f} (paper {s['paper_code_over_de']:.3f}, "
-              f"target <= {s['target']['code_over_de_max']}).", "", s["verdict"], "",
+              f"target <= {s['target']['code_over_de_max']}).", "", f"**Verdict.** {s['verdict']}", "",
               "Figure 7: `fig7.png`.", ""]
     return "\n".join(lines)

@@ -37,6 +37,7 @@ from ..planning.metrics import DEFAULT_SPACING_MM
 from ..planning.plan import Plan
 from ..robot import Robot
 from ..scene import load_scene
+from ..wording import plural
 
 __all__ = ["run", "PAPER", "CASES", "METHODS", "RRT_BUDGET_S"]
 
@@ -115,12 +116,12 @@ def _median_plan(plans: list[Plan]) -> Plan:
 def _markdown(summary: dict, runs: int, budget: float, quick: bool, verdict: dict, targets: dict) -> str:
     lines = [
         "# Table 3: configuration planning, CoDE vs W-Space RRT*", "",
-        f"{runs} seeds per case; mean ± standard deviation over the valid runs (certified collision-free "
-        "over the whole continuous motion, goal reached); paper value in brackets. "
+        f"{plural(runs, 'seed')} per case; mean ± standard deviation over the valid runs (certified "
+        "collision-free over the whole continuous motion, goal reached); paper value in brackets. "
         f"RRT* budget {budget:g} s; the last row of each case is RRT* stopped at the same wall time as "
         "the default preset's run with the same seed. RRT* times include the set-up (start and goal IK, "
         "as CoDE's do) and the final recomputation of its configuration sequence (a fraction of a second)."
-        + (" **Quick mode** (fewer seeds, shorter runs)." if quick else ""),
+        + (f" **Quick mode** (`--quick`): {quick_settings(runs)}." if quick else ""),
         "gamma: std of the discrete (Menger) curvature of the tip path resampled every "
         f"{DEFAULT_SPACING_MM:g} mm along the cubic spline through the plan's tip positions (1/mm); "
         "kappa = 1e4 / (length × time). Times are wall-clock on this machine.", "",
@@ -144,11 +145,13 @@ def _markdown(summary: dict, runs: int, budget: float, quick: bool, verdict: dic
             if t["gamma_ratio"] is None:
                 lines.append(f"- {preset} preset, {case}: not comparable (a method has no valid run)")
                 continue
+            shorter = "CoDE shorter" if t["code_shorter"] else "CoDE not shorter"
+            smoother = "at least 10x smoother" if t["ten_times_smoother"] else "less than 10x smoother"
             lines.append(f"- {preset} preset, {case}: tip path CoDE {t['code_length_mm']:.1f} mm vs RRT* "
-                         f"{t['rrtstar_length_mm']:.1f} mm (CoDE shorter: {t['code_shorter']}); gamma CoDE "
+                         f"{t['rrtstar_length_mm']:.1f} mm ({shorter}); gamma CoDE "
                          f"{t['code_gamma']:.2e} vs RRT* {t['rrtstar_gamma']:.2e} /mm, "
-                         f"ratio {t['gamma_ratio']:.1f} (>= 10: {t['ten_times_smoother']})")
-    lines += [""] + [f"**Verdict, {CODE_ROWS[k]} preset:** {v}" for k, v in verdict.items()] + ["",
+                         f"ratio {t['gamma_ratio']:.1f} ({smoother})")
+    lines += ["", "**Verdict.** " + _combined(verdict), "",
               "The paper does not give its obstacles; the scenes are ours (see `tdcr-planner` built-in "
               "scenes case1-case3), so absolute numbers are not comparable, only the trends.", ""]
     return "\n".join(lines)
@@ -171,23 +174,43 @@ def _targets(summary: dict, code_row: str = "code") -> dict:
     return out
 
 
+def _outcome(targets: dict) -> str:
+    """One of "agrees", "disagrees", "disagrees in part", "not comparable" (with the paper's claim)."""
+    if any(t["code_shorter"] is None for t in targets.values()):
+        return "not comparable"
+    held = [bool(t["code_shorter"]) + bool(t["ten_times_smoother"]) for t in targets.values()]
+    if sum(held) == 2 * len(targets):
+        return "agrees"
+    return "disagrees" if sum(held) == 0 else "disagrees in part"
+
+
 def _verdict(targets: dict) -> str:
-    met = [c for c, t in targets.items() if t["code_shorter"] and t["ten_times_smoother"]]
-    missing = [c for c, t in targets.items() if t["code_shorter"] is None]
-    if missing:
+    outcome = _outcome(targets)
+    if outcome == "not comparable":
+        missing = [c for c, t in targets.items() if t["code_shorter"] is None]
         return (f"Not comparable in {', '.join(missing)}: a method had no valid run there, so the paper's "
                 "claim could not be checked.")
-    if len(met) == len(targets):
+    if outcome == "agrees":
         return ("Agrees with the paper: in cases 2 and 3 CoDE's tip path is shorter and at least 10x "
                 "smoother (gamma) than W-Space RRT*'s.")
     parts = []
     for c, t in targets.items():
         parts.append(f"{c}: CoDE {'shorter' if t['code_shorter'] else 'NOT shorter'}, gamma ratio "
                      f"RRT*/CoDE {t['gamma_ratio']:.1f}")
-    held = sum(bool(t["code_shorter"]) + bool(t["ten_times_smoother"]) for t in targets.values())
     head = ("Disagrees with the paper: CoDE is neither shorter nor 10x smoother than W-Space RRT* in case 2 "
-            "or 3" if held == 0 else "Disagrees with the paper in part")
+            "or 3" if outcome == "disagrees" else "Disagrees with the paper in part")
     return f"{head} ({'; '.join(parts)})."
+
+
+def _combined(verdicts: dict[str, str]) -> str:
+    """Both presets' verdicts as one paragraph."""
+    return " ".join(f"{CODE_ROWS[k].capitalize()} preset: {v}" for k, v in verdicts.items())
+
+
+def quick_settings(runs: int) -> str:
+    """What ``--quick`` changes, in words."""
+    return (f"{plural(runs, 'seed')} per case (full: {RUNS}), CoDE {QUICK_CODE_ITERATIONS} generations "
+            f"(full: the preset's), RRT* budget {QUICK_RRT_BUDGET_S:g} s (full: {RRT_BUDGET_S:g} s)")
 
 
 def _case_seed(job: tuple[str, int, bool, float]) -> tuple[Plan, Plan, Plan, Plan]:
@@ -250,8 +273,10 @@ def run(out_dir: Path, runs: int | None = None, quick: bool = False,
                        for p in plans[c][m]] for m in METHODS} for c in CASES}
     paper = {c: {m: dict(zip([n for n, _ in _METRICS], v, strict=True)) for m, v in PAPER[c].items()}
              for c in CASES}
-    combined = " ".join(f"{CODE_ROWS[k].capitalize()} preset: {v}" for k, v in verdict.items())
-    result = {"verdict": combined, "verdicts": verdict, "targets": targets, "paper": paper, "ours": summary,
+    outcome = "; ".join(f"{CODE_ROWS[k]} preset: {_outcome(t)}" for k, t in targets.items())
+    result = {"verdict": _combined(verdict), "verdicts": verdict, "outcome": outcome,
+              **({"quick_settings": quick_settings(runs)} if quick else {}),
+              "targets": targets, "paper": paper, "ours": summary,
               "runs": runs, "quick": quick, "rrt_budget_s": budget, "spacing_mm": DEFAULT_SPACING_MM,
               "wall_time_s": time.perf_counter() - t_start, "figures": figures}
     write_json(out_dir / "table3.json", {**result, "per_run": per_run})

@@ -32,6 +32,7 @@ from ..estimation.ukf import ShapeEstimator
 from ..io import atomic_write_text, write_json
 from ..link.sim import SimLink
 from ..robot import Robot
+from ..wording import plural
 
 __all__ = ["run", "measure"]
 
@@ -171,7 +172,8 @@ def run(out_dir: Path, runs: int | None, quick: bool, progress: Callable[[float,
         "cc_tip_error_percent": {"mean": 100 * float(cc_tip.mean()) / L,
                                  "max": 100 * float(cc_tip.max()) / L},
         "targets": {"MAE_percent_max": 1.2, "ratio_min": 3.0, "met": meets},
-        "verdict": verdict,
+        "verdict": verdict, "outcome": "targets met" if meets else "targets not both met",
+        **({"quick_settings": quick_settings(len(seeds))} if quick else {}),
     }
     write_json(out_dir / "table4.json", {**summary, "ukf_errors_mm": data["ukf_errors"],
                                          "cc_errors_mm": data["cc_errors"],
@@ -181,7 +183,14 @@ def run(out_dir: Path, runs: int | None, quick: bool, progress: Callable[[float,
     _figure10(out_dir / "fig10.png", robot, data)
     progress(1.0, "done")
     return {k: summary[k] for k in ("plant", "configurations", "paper", "ukf", "constant_curvature",
-                                    "mae_ratio_cc_over_ukf", "ukf_step_ms", "verdict")}
+                                    "mae_ratio_cc_over_ukf", "ukf_step_ms", "verdict", "outcome",
+                                    "quick_settings") if k in summary}
+
+
+def quick_settings(seeds: int) -> str:
+    """What ``--quick`` changes, in words."""
+    return (f"{plural(QUICK_CONFIGURATIONS, 'configuration')} per seed (full: {CONFIGURATIONS}), "
+            f"{plural(seeds, 'seed')}")
 
 
 def _markdown(s: dict) -> str:
@@ -190,8 +199,10 @@ def _markdown(s: dict) -> str:
     lines = [
         "# Table 4: shape estimation accuracy",
         "",
-        f"{s['configurations']} configurations of the simulated {s['plant']} robot (seeds {s['seeds']}), "
-        "6 observation points at i L / 6, i = 1..6. The paper measured a real robot; ours is simulated.",
+        f"{plural(s['configurations'], 'configuration')} of the simulated {s['plant']} robot "
+        f"({plural(len(s['seeds']), 'seed')}: {', '.join(map(str, s['seeds']))}), "
+        "6 observation points at i L / 6, i = 1..6. The paper measured a real robot; ours is simulated."
+        + (f" Quick mode (`--quick`): {s['quick_settings']}." if s["quick"] else ""),
         "",
         "| metric | paper (UKF, hardware) | ours: UKF | ours: constant curvature |",
         "|---|---|---|---|",
@@ -208,7 +219,7 @@ def _markdown(s: dict) -> str:
         f"{100 * s['arrivals_loading_fraction']:.0f} % of the segment arrivals were loading "
         "(the rest unloading), so both friction branches are measured.",
         "",
-        s["verdict"],
+        f"**Verdict.** {s['verdict']}",
         "",
         "Figures: `fig9.png` (error per observation point and per configuration), "
         "`fig10.png` (true vs estimated shapes).",

@@ -41,6 +41,7 @@ from ..planning.plan import Plan
 from ..robot import Robot
 from ..runlog import read_run_log
 from ..scene import BUILTIN_SCENES, load_scene
+from ..wording import plural
 
 __all__ = ["run", "PIPELINES", "PAPER"]
 
@@ -54,6 +55,10 @@ PAPER = {"rrtstar_open_loop": {"collided": True, "intruded": 2},
          "code_open_loop": {"collided": True, "intruded": 1},
          "hybrid": {"collided": False, "intruded": 0},
          "nsp": {"collided": True, "intruded": None}}
+#: RRT*'s time budget, s, and the quick mode's settings.
+RRT_BUDGET_S = 10.0
+QUICK_RRT_BUDGET_S = 3.0
+QUICK_CODE_ITERATIONS = 60
 
 
 def _plans(job: tuple[str, int, bool, tuple[str, ...]]) -> dict:
@@ -64,10 +69,11 @@ def _plans(job: tuple[str, int, bool, tuple[str, ...]]) -> dict:
     robot, scene = Robot.default(), load_scene(name)
     out = {}
     if "code" in methods:
-        quick_options: dict[str, Any] = {"maxiter": 60} if quick else {}
+        quick_options: dict[str, Any] = {"maxiter": QUICK_CODE_ITERATIONS} if quick else {}
         out["code"] = plan(robot, scene, "code", rng=seed, preset="paper", **quick_options)
     if "rrtstar" in methods:
-        out["rrtstar"] = plan(robot, scene, "rrtstar", rng=seed, time_budget_s=3.0 if quick else 10.0)
+        budget = QUICK_RRT_BUDGET_S if quick else RRT_BUDGET_S
+        out["rrtstar"] = plan(robot, scene, "rrtstar", rng=seed, time_budget_s=budget)
     return out
 
 
@@ -149,21 +155,32 @@ def run(out_dir: Path, runs: int | None, quick: bool, progress: Callable[[float,
             "fallback_cycles": sum(r["status_counts"].get("fallback", 0) for r in rows),
         }
     hybrid_collided = methods["hybrid"]["collided_runs"]
-    hybrid_safe_everywhere = hybrid_collided == 0 and all(
-        r["result"] == "safe" for r in scenes_rows if r["method"] == "hybrid")
+    hybrid_rows = [r for r in per_run + scenes_rows if r["method"] == "hybrid"]
+    hybrid_safe_everywhere = hybrid_collided == 0 and all(r["result"] == "safe" for r in hybrid_rows)
+    # "Safe" is only "did not touch": a run closer than the scene's required clearance is flagged.
+    too_close = sorted({r["scene"] for r in hybrid_rows
+                        if r["result"] == "safe" and r["margin_violated_obstacles"]})
     intruding = [LABELS[m] for m in ("rrtstar_open_loop", "code_open_loop", "nsp")
                  if methods[m]["collided_runs"]]
     name = plant or "friction"
-    verdict = (f"Case 3 on the simulated {name} robot, {len(seeds)} seed(s): the hybrid framework "
-               + ("never collided" if hybrid_collided == 0 else f"collided in {hybrid_collided} run(s)")
-               + (" and was safe on every built-in scene; " if hybrid_safe_everywhere else "; ")
+    verdict = (f"Case 3 on the simulated {name} robot, {plural(len(seeds), 'seed')}: the hybrid framework "
+               + ("never collided" if hybrid_collided == 0 else
+                  f"collided in {plural(hybrid_collided, 'run')}")
+               + (" and was safe on every built-in scene" if hybrid_safe_everywhere else "")
+               + (f", but came closer than the required clearance on {', '.join(too_close)}; " if too_close
+                  else "; ")
                + (f"{', '.join(intruding)} intruded" if len(intruding) == 3 else
                   f"intruding baselines: {', '.join(intruding) or 'none'} (the paper: all three)")
                + " (collided runs: " + ", ".join(f"{LABELS[m]} {methods[m]['collided_runs']}/{len(seeds)}"
                                                  for m in PIPELINES) + ").")
+    outcome = ("hybrid " + ("safe" if hybrid_collided == 0 else "collided")
+               + (" (closer than the clearance on " + ", ".join(too_close) + ")" if too_close else "")
+               + f"; {len(intruding)} of 3 baselines collided")
     summary = {
         "format": "tdcr-table5", "version": 1, "plant": name, "scene": "case3", "seeds": seeds,
-        "quick": quick,
+        "quick": quick, "clearance_mm": scene.clearance, "outcome": outcome,
+        "hybrid_below_clearance_on": too_close,
+        **({"quick_settings": quick_settings(len(seeds))} if quick else {}),
         "paper": PAPER, "methods": methods, "scenes": _scene_table(scenes_rows),
         "hybrid_safe_on_every_scene": hybrid_safe_everywhere, "verdict": verdict,
         "wall_time_s": time.perf_counter() - t0,
@@ -174,14 +191,28 @@ def run(out_dir: Path, runs: int | None, quick: bool, progress: Callable[[float,
     _figures(out_dir, scene, seeds[0])
     progress(1.0, "done")
     return {k: summary[k] for k in ("plant", "scene", "seeds", "paper", "methods", "scenes",
-                                    "hybrid_safe_on_every_scene", "verdict")}
+                                    "hybrid_safe_on_every_scene", "hybrid_below_clearance_on", "verdict",
+                                    "outcome", "quick_settings") if k in summary}
+
+
+def quick_settings(seeds: int) -> str:
+    """What ``--quick`` changes, in words."""
+    return (f"CoDE {QUICK_CODE_ITERATIONS} generations (full: Table 1's 150), RRT* {QUICK_RRT_BUDGET_S:g} s "
+            f"(full: {RRT_BUDGET_S:g} s), {plural(seeds, 'seed')}")
+
+
+def _judged(run: dict, clearance: float) -> str:
+    """A run's result as the table shows it: "collided", or "safe", flagged when closer than the clearance."""
+    if run["result"] == "safe" and run["margin_violated_obstacles"]:
+        return f"safe, but below the {clearance:g} mm clearance"
+    return str(run["result"])
 
 
 def _scene_table(rows: list[dict]) -> dict:
     table: dict = {}
     for r in rows:
-        keys = ("result", "intruded_obstacles", "min_true_clearance_mm", "final_tip_error_mm",
-                "plan_min_clearance_mm")
+        keys = ("result", "intruded_obstacles", "margin_violated_obstacles", "min_true_clearance_mm",
+                "final_tip_error_mm", "plan_min_clearance_mm")
         table.setdefault(r["scene"], {})[r["method"]] = {k: r[k] for k in keys}
     return table
 
@@ -202,9 +233,12 @@ def _markdown(s: dict) -> str:
     lines = [
         f"# Table 5: collision avoidance on case 3 ({s['plant']} robot)",
         "",
-        f"Simulated {s['plant']} robot, scene case3 (5 spheres), seeds {s['seeds']}"
-        f"{' (quick: CoDE 60 generations, RRT* 3 s)' if s['quick'] else ''}. The paper ran hardware; "
-        "a run *collided* when the true body entered an obstacle; zones = distinct obstacles entered.",
+        f"Simulated {s['plant']} robot, scene case3 (5 spheres), "
+        f"{plural(len(s['seeds']), 'seed')} ({', '.join(map(str, s['seeds']))})"
+        f"{' (quick mode, `--quick`: ' + s['quick_settings'] + ')' if s['quick'] else ''}. The paper ran "
+        "hardware; a run *collided* when the true body entered an obstacle; zones = distinct obstacles "
+        f"entered; a *safe* run closer than the scene's required clearance ({s['clearance_mm']:g} mm) is "
+        "flagged.",
         "",
         "| method | paper | paper zones | ours: collided runs | ours: zones (per run) | min true gap (mm) "
         "| final tip error (mm) | compute mean / p99 (ms) |",
@@ -214,8 +248,11 @@ def _markdown(s: dict) -> str:
         p = s["paper"][m]
         zones = "; ".join(str(len(z)) for z in r["intruded_obstacles_per_run"])
         paper_zones = "-" if p["intruded"] is None else p["intruded"]
+        gap = f"{r['min_true_clearance_mm']:.2f}"
+        if r["min_true_clearance_mm"] >= 0 and r["min_true_clearance_mm"] < s["clearance_mm"]:
+            gap += f" (below the {s['clearance_mm']:g} mm clearance)"
         lines.append(f"| {r['label']} | {yes(p['collided'])} | {paper_zones} "
-                     f"| {r['collided_runs']} / {r['runs']} | {zones} | {r['min_true_clearance_mm']:.2f} "
+                     f"| {r['collided_runs']} / {r['runs']} | {zones} | {gap} "
                      f"| {r['final_tip_error_mm_mean']:.2f} "
                      f"| {r['compute_ms_mean']:.2f} / {r['compute_ms_p99']:.2f} |")
     notes = [f"{r['label']}: {r['plans_collision_free']} of {r['runs']} plans collision-free for the "
@@ -229,11 +266,12 @@ def _markdown(s: dict) -> str:
         cells = []
         for m in ("code_open_loop", "hybrid", "nsp"):
             r = row[m]
-            entered = len(r["intruded_obstacles"])
-            cells.append(f"{r['result']} ({entered} zones, min {r['min_true_clearance_mm']:.1f})")
+            zones = plural(len(r["intruded_obstacles"]), "zone")
+            gap = f"min {r['min_true_clearance_mm']:.1f} mm"
+            cells.append(f"{_judged(r, s['clearance_mm'])} ({zones}, {gap})")
         plan_gap = row["hybrid"]["plan_min_clearance_mm"]
         lines.append(f"| {name} | {plan_gap:.2f} | " + " | ".join(cells) + " |")
-    lines += ["", s["verdict"], "",
+    lines += ["", f"**Verdict.** {s['verdict']}", "",
               "Figures: `fig11.png` (compute time per cycle, hybrid), "
               "`fig13.png` (planned vs actual tip and mid paths and actuation, hybrid), "
               "`fig14.png` (minimum true gap per method)."]
