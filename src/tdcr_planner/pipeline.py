@@ -215,7 +215,8 @@ def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller =
     return dataclasses.replace(result, plan_certificate=plan_cert, reference_certificate=ref_cert)
 
 
-def view(source: Plan | RunResult | str | Path, out: str | Path, max_frames: int = 200) -> Path:
+def view(source: Plan | RunResult | str | Path, out: str | Path, max_frames: int = 200,
+         progress: Callable[[float, str], None] | None = None) -> Path:
     """Write the interactive 3D page (self-contained HTML, works offline) of a plan or a run.
 
     Parameters
@@ -227,6 +228,8 @@ def view(source: Plan | RunResult | str | Path, out: str | Path, max_frames: int
         HTML file to write.
     max_frames : int
         Animation frames at most (>= 2).
+    progress : callable, optional
+        ``progress(fraction, text)`` as the page's frames are built.
 
     Returns
     -------
@@ -248,5 +251,5 @@ def view(source: Plan | RunResult | str | Path, out: str | Path, max_frames: int
         if not Path(source).exists():
             raise InputError(f"{source}: file not found")
         data = view_data(Path(source))
-    write_html(data, out, max_frames)
+    write_html(data, out, max_frames, progress)
     return Path(out)

@@ -47,7 +47,7 @@ one Generator, so the same seed gives the same scenes.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from types import MappingProxyType
 from typing import TYPE_CHECKING, Any
@@ -145,12 +145,13 @@ def generate_scene(
 
 
 def generate_scenes(robot: Robot, family: str, count: int, *, rng: int | np.random.Generator | None = None,
-                    **options: Any) -> list[Scene]:
+                    progress: Callable[[float, str], None] | None = None, **options: Any) -> list[Scene]:
     """``count`` scenes of ``family``, named ``f"{family}-{i:03d}"``, drawn from one Generator.
 
     ``rng`` (None, int or Generator) is turned into one Generator that every
     scene draws from in turn, so scene i differs from scene j and the same
-    seed gives the same list. ``options`` are those of :func:`generate_scene`
+    seed gives the same list. ``progress(fraction, text)`` is called after
+    each scene. ``options`` are those of :func:`generate_scene`
     (``obstacles``, ``clearance``, ``feasibility_margin_mm``) and ``shapes`` (bool: each sphere
     replaced by a box, cylinder or capsule inscribed in it, :func:`_with_shapes`).
     """
@@ -168,8 +169,12 @@ def generate_scenes(robot: Robot, family: str, count: int, *, rng: int | np.rand
     # One stream of start/goal draws for the whole set: the goal IK is solved 4 pairs at a time, and a
     # scene needs one pair, usually; the next scenes take the rest.
     pairs = _pairs(robot, gen, naive=family != "narrow" and k > 0)
-    scenes = [_generate(robot, family, gen, k, clearance, margin, f"{family}-{i:03d}", seed, i, pairs)
-              for i in range(int(count))]
+    scenes = []
+    for i in range(int(count)):
+        name = f"{family}-{i:03d}"
+        scenes.append(_generate(robot, family, gen, k, clearance, margin, name, seed, i, pairs))
+        if progress is not None:
+            progress((i + 1) / count, f"scene {i + 1}/{count}")
     return [_with_shapes(s, gen) for s in scenes] if options.get("shapes") else scenes
 
 

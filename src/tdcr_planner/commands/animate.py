@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from ..cli import CliError, make_output_folder
+from ..progress import add_quiet_option, fraction_progress
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -14,6 +15,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, required=True, help="GIF file to write")
     p.add_argument("--max-frames", type=int, default=120, help="frames at most (default 120)")
     p.add_argument("--fps", type=int, default=15, help="frames per second (default 15)")
+    add_quiet_option(p)
     p.set_defaults(func=run)
 
 
@@ -25,6 +27,8 @@ def run(args: argparse.Namespace) -> int:
         raise CliError("--max-frames must be >= 2 and --fps >= 1")
     if not args.input.exists():
         raise CliError(f"{args.input}: file not found")
-    write_gif(view_data(args.input), make_output_folder(args.out), args.max_frames, args.fps)
+    data = view_data(args.input)
+    with fraction_progress("animate", quiet=args.quiet) as progress:
+        write_gif(data, make_output_folder(args.out), args.max_frames, args.fps, progress)
     print(f"wrote {args.out}")
     return 0

@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 from ..cli import CliError, add_engine_options, add_robot_option, load_robot, make_output_folder
+from ..progress import add_quiet_option, progress_bar
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -35,7 +36,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="only rebuild the summary and figures of this database into --out")
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="write summary.md, summary.json and the figures here")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_quiet_option(p)
     add_robot_option(p)
     p.set_defaults(func=run)
 
@@ -69,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
         if out is not None:
             make_output_folder(out, folder)
     engine = Engine(workers=args.workers, scheduler=args.scheduler, timeout_s=timeout)
-    bar = _bar(args.quiet)
+    bar = progress_bar(None, "benchmark", quiet=args.quiet, unit="run")
     failed = 0
 
     def on_start(todo: int, skipped: int) -> None:
@@ -95,9 +96,3 @@ def run(args: argparse.Namespace) -> int:
                       "failed": result.failed, "retried": result.retried, "wall_s": round(result.wall_s, 2),
                       "engine": result.engine}))
     return 0
-
-
-def _bar(quiet: bool):
-    from ..progress import progress_bar
-
-    return progress_bar(None, "benchmark", quiet=quiet, unit="run")

@@ -9,12 +9,14 @@ import numpy as np
 
 from ..cli import CliError, add_robot_option, load_robot, make_output_folder
 from ..io import write_json
+from ..progress import add_quiet_option, fraction_progress, progress_bar
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="solve the paper's test points, plan case3 with CoDE, draw both")
     p.add_argument("--out", type=Path, default=Path("demo-out"), help="output folder")
     add_robot_option(p)
+    add_quiet_option(p)
     p.set_defaults(func=run)
 
 
@@ -41,18 +43,18 @@ def run(args: argparse.Namespace) -> int:
     write_json(args.out / "ik_test_points.json",
                {"targets_mm": targets, "q": res.q, "residual_mm": res.residual_mm})
     print(f"wrote {png} and {args.out / 'ik_test_points.json'}")
-    code = _plan_case3(robot, args.out)
-    return _run_case3(args.out, code)
+    code = _plan_case3(robot, args.out, args.quiet)
+    return _run_case3(args.out, code, args.quiet)
 
 
-def _plan_case3(robot, out: Path) -> int:
+def _plan_case3(robot, out: Path, quiet: bool) -> int:
     """Plan the cluttered built-in scene with CoDE (Table 1 settings, seed 0); plan file and figure."""
     from ..planning.planner import plan
     from ..scene import load_scene
     from ..viz.plan_plots import plot_plan
-    from .reproduce import progress_printer
 
-    result = plan(robot, load_scene("case3"), "code", rng=0, progress=progress_printer("demo: CoDE case3"))
+    with fraction_progress("demo: CoDE case3", quiet=quiet) as progress:
+        result = plan(robot, load_scene("case3"), "code", rng=0, progress=progress)
     result.save(out / "plan_case3.json")
     plot_plan(result, out / "plan_case3.png")
     m = result.metrics
@@ -63,7 +65,7 @@ def _plan_case3(robot, out: Path) -> int:
     return 0 if m["collision_free"] else 3
 
 
-def _run_case3(out: Path, plan_code: int) -> int:
+def _run_case3(out: Path, plan_code: int, quiet: bool) -> int:
     """Run the case-3 plan in the hybrid loop (UKF + MPC) on the simulated friction robot.
 
     Writes the run log, the run figure, the planned-vs-actual figure and
@@ -80,7 +82,12 @@ def _run_case3(out: Path, plan_code: int) -> int:
 
     plan = Plan.load(out / "plan_case3.json")
     # Forced: a plan that is not certified is still shown running, with its warning and its exit code.
-    res = simulate(plan, refiner="mpc", seed=0, log=out / "run_case3.csv", force=True)
+    with progress_bar(None, "demo: hybrid loop", quiet=quiet, unit="cycle") as bar:
+        def cycle_done(k: int, row: dict) -> None:
+            bar.update(1)
+
+        res = simulate(plan, refiner="mpc", seed=0, log=out / "run_case3.csv", force=True,
+                       callback=cycle_done)
     s = res.summary().to_dict()
     log = read_run_log(out / "run_case3.csv")
     plot_run(log, plan.scene, out / "run_case3.png", title=f"hybrid loop on case3 ({s['result']})")

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from ..cli import CliError, add_robot_option, load_robot, make_output_folder
 from ..io import atomic_writer
-from ..progress import progress_bar
+from ..progress import add_quiet_option, progress_bar
 
 #: Most backbone points per output row (each is three columns).
 MAX_POINTS = 1000
@@ -31,6 +31,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, required=True, metavar="shapes.csv", help="output CSV")
     p.add_argument("--points", type=int, default=6, metavar="N",
                    help="backbone points per row, at arc lengths i L / N, i = 1..N (default 6)")
+    add_quiet_option(p)
     p.set_defaults(func=run)
 
 
@@ -66,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
     # written one at a time; the output appears (renamed from a temporary file) only when complete.
     size = args.log.stat().st_size
     make_output_folder(args.out)
-    with raw, progress_bar(size, "estimate", unit="B") as progress, \
+    with raw, progress_bar(size, "estimate", quiet=args.quiet, unit="B") as progress, \
             atomic_writer(args.out, "w", encoding="utf-8", newline="") as out:
         out.write(",".join(shapes_header(args.points)) + "\n")
         for line, t, status, *numbers in estimate_rows(robot, rows(iter_experiment_log(raw, str(args.log),

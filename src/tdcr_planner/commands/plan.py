@@ -12,6 +12,7 @@ import numpy as np
 from ..cli import CliError, add_robot_option, load_robot, make_output_folder, parse_vector
 from ..io import check_output_path, to_jsonable
 from ..planning.trajectory import DEFAULT_SAMPLES
+from ..progress import add_quiet_option, fraction_progress
 
 #: Exit code when the plan was written but is not collision-free.
 EXIT_NOT_COLLISION_FREE = 3
@@ -54,6 +55,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, required=True, help="plan file to write (JSON)")
     p.add_argument("--plot", type=Path, default=None, help="also write the plan figure (PNG)")
     add_robot_option(p)
+    add_quiet_option(p)
     p.set_defaults(func=run)
 
 
@@ -106,7 +108,6 @@ def _evolution_options(args) -> dict:
 def run(args: argparse.Namespace) -> int:
     from ..planning.planner import METHODS, plan
     from ..scene import load_scene
-    from .reproduce import progress_printer
 
     if args.method not in METHODS:
         raise CliError(f"unknown method {args.method!r} (valid: {', '.join(sorted(METHODS))})")
@@ -131,8 +132,8 @@ def run(args: argparse.Namespace) -> int:
         entropy = np.random.SeedSequence().entropy
         assert isinstance(entropy, int)  # drawn from the OS: an int when none is given
         seed = entropy % 2**32
-    result = plan(robot, scene, args.method, rng=seed, progress=progress_printer(f"plan {args.method}"),
-                  **options)
+    with fraction_progress(f"plan {args.method}", quiet=args.quiet) as progress:
+        result = plan(robot, scene, args.method, rng=seed, progress=progress, **options)
     result.save(args.out)
     written = [str(args.out)]
     if args.plot is not None:

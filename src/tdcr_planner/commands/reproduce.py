@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
-from collections.abc import Callable
 from pathlib import Path
 
 from ..cli import CliError, add_engine_options, add_plant_option, make_output_folder
 from ..io import to_jsonable
+from ..progress import add_quiet_option, fraction_progress
 
 #: The tables that simulate the robot, and so take ``--plant``.
 PLANT_TABLES = ("table4", "table5")
@@ -25,23 +24,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--quick", action="store_true", help="fewer seeds and iterations, for a first look")
     add_engine_options(p, "the tables' runs one after another in this process; the same results either way")
     add_plant_option(p)  # table4 and table5 only
+    add_quiet_option(p)
     p.set_defaults(func=run)
-
-
-def progress_printer(prefix: str) -> Callable[[float, str], None]:
-    """A progress callback drawing a one-line bar on a terminal (silent otherwise)."""
-    tty = sys.stderr.isatty()
-
-    def progress(fraction: float, text: str = "") -> None:
-        if not tty:
-            return
-        n = int(30 * min(max(fraction, 0.0), 1.0))
-        sys.stderr.write(f"\r{prefix} [{'#' * n}{'.' * (30 - n)}] {fraction:4.0%} {text[:40]:<40}")
-        if fraction >= 1.0:
-            sys.stderr.write("\n")
-        sys.stderr.flush()
-
-    return progress
 
 
 def run(args: argparse.Namespace) -> int:
@@ -57,15 +41,15 @@ def run(args: argparse.Namespace) -> int:
     workers = 1 if args.workers is None and args.scheduler is None else args.workers
     options = {} if args.plant is None else {"plant": args.plant}
     make_output_folder(args.out, folder=True)
-    with Engine(workers=workers, scheduler=args.scheduler) as engine:
+    with Engine(workers=workers, scheduler=args.scheduler) as engine, \
+            fraction_progress(f"reproduce {args.table}", quiet=args.quiet) as progress:
         if args.table == "all":
             from ..experiments.report import reproduce_all
 
-            summary = reproduce_all(args.out, args.runs, args.quick, progress_printer("all"), engine=engine)
-            print(json.dumps(to_jsonable({"table": "all", "out": str(args.out), **summary}), indent=1))
-            # A failed table is in REPORT.md with its error; the exit code says so too.
-            return 4 if summary["failed"] else 0
-        summary = get_table(args.table)(args.out, args.runs, args.quick, progress_printer(args.table),
-                                        engine=engine, **options)
+            summary = reproduce_all(args.out, args.runs, args.quick, progress, engine=engine)
+        else:
+            summary = get_table(args.table)(args.out, args.runs, args.quick, progress, engine=engine,
+                                            **options)
     print(json.dumps(to_jsonable({"table": args.table, "out": str(args.out), **summary}), indent=1))
-    return 0
+    # A failed table of `all` is in REPORT.md with its error; the exit code says so too.
+    return 4 if args.table == "all" and summary["failed"] else 0

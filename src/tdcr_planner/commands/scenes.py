@@ -8,6 +8,7 @@ import math
 from pathlib import Path
 
 from ..cli import CliError, add_robot_option, load_robot, make_output_folder
+from ..progress import add_quiet_option, fraction_progress
 
 #: Exit code when the family cannot be generated for the robot (too small for the clearance asked).
 EXIT_NOT_GENERATED = 3
@@ -33,6 +34,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "(random kind and orientation; the scene stays feasible by the same motion)")
     p.add_argument("--out", type=Path, required=True, metavar="DIR",
                    help="folder to write <name>.toml into (created if missing)")
+    add_quiet_option(p)
     p.set_defaults(func=run)
 
 
@@ -51,8 +53,9 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"--out {args.out} is a file, not a folder")
     robot = load_robot(args.robot)  # before the work: a bad robot file is refused at once
     try:
-        scenes = generate_scenes(robot, args.family, args.count, rng=args.seed, obstacles=args.obstacles,
-                                 clearance=args.clearance, shapes=args.shapes)
+        with fraction_progress(f"scenes {args.family}", quiet=args.quiet) as progress:
+            scenes = generate_scenes(robot, args.family, args.count, rng=args.seed, obstacles=args.obstacles,
+                                     clearance=args.clearance, shapes=args.shapes, progress=progress)
     except RuntimeError as exc:
         raise CliError(str(exc), code=EXIT_NOT_GENERATED) from None
     # Written only once every scene exists: a failed set leaves no partial folder behind.

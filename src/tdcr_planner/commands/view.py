@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from ..cli import CliError, make_output_folder
+from ..progress import add_quiet_option, fraction_progress
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -13,6 +14,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("input", type=Path, help="plan.json or run.csv")
     p.add_argument("--out", type=Path, required=True, help="HTML file to write")
     p.add_argument("--max-frames", type=int, default=200, help="animation frames at most (default 200)")
+    add_quiet_option(p)
     p.set_defaults(func=run)
 
 
@@ -23,6 +25,7 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"--max-frames must be >= 2, got {args.max_frames}")
     if not args.input.exists():
         raise CliError(f"{args.input}: file not found")
-    view(args.input, make_output_folder(args.out), args.max_frames)
+    with fraction_progress("view", quiet=args.quiet) as progress:
+        view(args.input, make_output_folder(args.out), args.max_frames, progress)
     print(f"wrote {args.out}")
     return 0

@@ -21,7 +21,26 @@ from ..errors import InputError
 if TYPE_CHECKING:
     from ..planning.plan import Plan
 
-__all__ = ["Reference", "ReferenceWindow"]
+__all__ = ["Reference", "ReferenceWindow", "sample_times"]
+
+#: Defaults of the timing: fraction of the actuation rate limits, and tip and mid speed, mm/s.
+DEFAULT_SPEED = 0.5
+DEFAULT_TIP_SPEED = 25.0
+
+
+def sample_times(plan: Plan, speed: float = DEFAULT_SPEED,
+                 tip_speed: float = DEFAULT_TIP_SPEED) -> np.ndarray:
+    """When the timed reference reaches each of the plan's dense samples, s: shape (M,), from 0.
+
+    Each step takes as long as its most demanding actuator (at ``speed`` times
+    its rate limit) or its tip or mid displacement (at ``tip_speed`` mm/s)
+    needs; :meth:`Reference.from_plan` checks the arguments.
+    """
+    a = plan.actuations
+    steps = np.max(np.abs(np.diff(a, axis=0)) / (speed * plan.robot.actuation_rate_max), axis=-1)
+    for path in (plan.tip_path, plan.mid_path):
+        steps = np.maximum(steps, np.linalg.norm(np.diff(path, axis=0), axis=-1) / tip_speed)
+    return np.concatenate([[0.0], np.cumsum(steps)])
 
 
 @dataclass(frozen=True)
@@ -74,8 +93,8 @@ class Reference:
     motion_cycles: int
 
     @classmethod
-    def from_plan(cls, plan: Plan, period: float = 0.04, speed: float = 0.5, tip_speed: float = 25.0,
-                  hold_s: float = 1.0) -> Reference:
+    def from_plan(cls, plan: Plan, period: float = 0.04, speed: float = DEFAULT_SPEED,
+                  tip_speed: float = DEFAULT_TIP_SPEED, hold_s: float = 1.0) -> Reference:
         """Time the plan's dense actuation (see the module docstring).
 
         Parameters
@@ -103,10 +122,7 @@ class Reference:
             raise InputError(f"hold_s must be >= 0, got {hold_s!r}")
         robot = plan.robot
         a = plan.actuations
-        steps = np.max(np.abs(np.diff(a, axis=0)) / (speed * robot.actuation_rate_max), axis=-1)
-        for path in (plan.tip_path, plan.mid_path):
-            steps = np.maximum(steps, np.linalg.norm(np.diff(path, axis=0), axis=-1) / tip_speed)
-        t_plan = np.concatenate([[0.0], np.cumsum(steps)])
+        t_plan = sample_times(plan, speed, tip_speed)
         motion = int(np.ceil(t_plan[-1] / period - 1e-9))
         t = np.arange(motion + 1 + int(round(hold_s / period))) * period
         if t_plan[-1] > 0:

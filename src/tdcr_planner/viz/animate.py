@@ -4,21 +4,28 @@ from __future__ import annotations
 
 import os
 import tempfile
+import textwrap
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
 from .interactive import ViewData, frame_indices
-from .robot3d import draw_obstacles, new_axes, obstacle_extent, plt, set_equal_aspect
+from .robot3d import draw_obstacles, draw_stem, new_axes, obstacle_extent, plt, set_equal_aspect, stem_points
 
 __all__ = ["write_gif"]
 
+#: Characters per title line at the GIF's 6-inch width and 9-point font (longer titles wrap).
+TITLE_WIDTH = 70
 
-def write_gif(data: ViewData, path: str | Path, max_frames: int = 120, fps: int = 15) -> Path:
+
+def write_gif(data: ViewData, path: str | Path, max_frames: int = 120, fps: int = 15,
+              progress: Callable[[float, str], None] | None = None) -> Path:
     """Write an animated GIF of ``data`` with at most ``max_frames`` frames.
 
-    The file is written under a unique temporary name next to its destination
-    and renamed, so a failed run leaves no partial GIF.
+    ``progress(fraction, text)`` is called after each frame is rendered. The
+    file is written under a unique temporary name next to its destination and
+    renamed, so a failed run leaves no partial GIF.
     """
     from matplotlib.animation import FuncAnimation, PillowWriter
 
@@ -33,30 +40,38 @@ def write_gif(data: ViewData, path: str | Path, max_frames: int = 120, fps: int 
         ax.plot(*pts.T, color=color, lw=1, label=name)
     lines = [ax.plot([], [], [], color=sh.color, lw=3, ls="--" if sh.dash != "solid" else "-",
                      label=sh.name)[0] for sh in data.shapes]
-    stem = ax.plot([], [], [], color="0.4", lw=3)[0] if data.base is not None else None
+    stem = None if data.stem_top is None else draw_stem(ax, float(data.stem_top[steps[0]]))
     extent = [np.asarray(sh.points).reshape(-1, 3) for sh in data.shapes]
     extent.append(obstacle_extent(data.obstacles))
     set_equal_aspect(ax, np.concatenate(extent))
     ax.legend(loc="upper left", fontsize=7)
-    title = ax.set_title("")
+    # The whole title, wrapped, in the figure's top margin (an axes title of a 3D panel is cut off at the
+    # figure's edge once it has two lines); the time goes on a line of its own.
+    heading = "\n".join(textwrap.wrap(data.title, TITLE_WIDTH))
+    fig.subplots_adjust(top=0.86)
+    title = fig.suptitle("", fontsize=9)
 
     def update(k):
         i = steps[k]
         for line, sh in zip(lines, data.shapes, strict=True):
             p = sh.points[i]
             line.set_data_3d(p[:, 0], p[:, 1], p[:, 2])
-        if stem is not None and data.base is not None:  # a stem is drawn only with a base
-            b = data.base[i]
-            stem.set_data_3d(b[:, 0], b[:, 1], b[:, 2])
-        title.set_text(f"{data.title[:70]}\nt = {data.times[i]:.2f}")
+        if stem is not None and data.stem_top is not None:
+            s = stem_points(data.stem_top[i])
+            stem.set_data_3d(s[:, 0], s[:, 1], s[:, 2])
+        title.set_text(f"{heading}\nt = {data.times[i]:.2f} s")
         return lines
+
+    def rendered(k: int, total: int) -> None:
+        if progress is not None:
+            progress((k + 1) / total, f"frame {k + 1}/{total}")
 
     anim = FuncAnimation(fig, update, frames=len(steps), blit=False)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".gif", dir=path.parent)
     os.close(fd)
     try:
-        anim.save(tmp, writer=PillowWriter(fps=fps))
+        anim.save(tmp, writer=PillowWriter(fps=fps), progress_callback=rendered)
         os.chmod(tmp, 0o644)
         os.replace(tmp, path)
     finally:

@@ -6,11 +6,14 @@ the motion is a frame; the slider and the play button move through them.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
+
+from . import palette
 
 if TYPE_CHECKING:
     import plotly.graph_objects as go
@@ -37,7 +40,7 @@ class ViewData:
     ----------
     title : str
     times : ndarray, shape (T,)
-        Time (s) or step index of each frame.
+        Time of each frame, s (a plan's: the timed reference a run would follow).
     shapes : list of Shape
         Bodies that move (planned, measured, estimated, true...).
     paths : dict of name -> (ndarray (P, 3), colour)
@@ -51,7 +54,7 @@ class ViewData:
     shapes: list[Shape]
     paths: dict[str, tuple[np.ndarray, str]] = field(default_factory=dict)
     obstacles: list = field(default_factory=list)
-    base: np.ndarray | None = None  # (T, 2, 3) rigid stem per frame, optional
+    stem_top: np.ndarray | None = None  # (T,) height of the rigid stem's top per frame, mm; optional
 
 
 def frame_indices(n: int, max_frames: int) -> np.ndarray:
@@ -59,8 +62,12 @@ def frame_indices(n: int, max_frames: int) -> np.ndarray:
     return np.unique(np.linspace(0, n - 1, min(n, max_frames)).round().astype(int))
 
 
-def figure(data: ViewData, max_frames: int = 200) -> go.Figure:
-    """The plotly figure of ``data`` with at most ``max_frames`` animation frames."""
+def figure(data: ViewData, max_frames: int = 200,
+           progress: Callable[[float, str], None] | None = None) -> go.Figure:
+    """The plotly figure of ``data`` with at most ``max_frames`` animation frames.
+
+    ``progress(fraction, text)`` is called as the frames are built.
+    """
     import plotly.graph_objects as go
 
     steps = frame_indices(len(data.times), max_frames)
@@ -69,8 +76,8 @@ def figure(data: ViewData, max_frames: int = 200) -> go.Figure:
         mesh = ob.surface()
         v, f = mesh.vertices, mesh.faces
         static.append(go.Mesh3d(x=v[:, 0], y=v[:, 1], z=v[:, 2], i=f[:, 0], j=f[:, 1], k=f[:, 2],
-                                color="#888", opacity=0.45, hoverinfo="name", flatshading=True,
-                                name=f"obstacle {k} ({ob.kind})"))
+                                color=palette.OBSTACLE, opacity=palette.OBSTACLE_OPACITY, hoverinfo="name",
+                                flatshading=True, name=f"obstacle {k} ({ob.kind})"))
     for name, (pts, color) in data.paths.items():
         pts = np.asarray(pts)
         static.append(go.Scatter3d(x=pts[:, 0], y=pts[:, 1], z=pts[:, 2], mode="lines", name=name,
@@ -78,10 +85,10 @@ def figure(data: ViewData, max_frames: int = 200) -> go.Figure:
 
     def moving(i: int):
         traces = []
-        if data.base is not None:
-            b = data.base[i]
-            traces.append(go.Scatter3d(x=b[:, 0], y=b[:, 1], z=b[:, 2], mode="lines", name="stem",
-                                       line={"color": "#555", "width": 10}, showlegend=False))
+        if data.stem_top is not None:
+            top = float(data.stem_top[i])
+            traces.append(go.Scatter3d(x=[0.0, 0.0], y=[0.0, 0.0], z=[0.0, top], mode="lines", name="stem",
+                                       line={"color": palette.STEM, "width": 10}, showlegend=False))
         for sh in data.shapes:
             p = sh.points[i]
             traces.append(go.Scatter3d(x=p[:, 0], y=p[:, 1], z=p[:, 2], mode="lines", name=sh.name,
@@ -91,7 +98,11 @@ def figure(data: ViewData, max_frames: int = 200) -> go.Figure:
     n_static = len(static)
     first = moving(steps[0])
     moving_idx = list(range(n_static, n_static + len(first)))
-    frames = [go.Frame(name=str(k), data=moving(i), traces=moving_idx) for k, i in enumerate(steps)]
+    frames = []
+    for k, i in enumerate(steps):
+        frames.append(go.Frame(name=str(k), data=moving(i), traces=moving_idx))
+        if progress is not None:
+            progress((k + 1) / len(steps), f"frame {k + 1}/{len(steps)}")
     extent = [np.asarray(sh.points).reshape(-1, 3) for sh in data.shapes]
     extent += [np.asarray(p).reshape(-1, 3) for p, _ in data.paths.values()]
     extent += [ob.bounds for ob in data.obstacles]
@@ -101,30 +112,43 @@ def figure(data: ViewData, max_frames: int = 200) -> go.Figure:
     mid = (lo + hi) / 2
     axis = {k: {"range": [mid[j] - half, mid[j] + half], "title": f"{k[0]} (mm)"}
             for j, k in enumerate(("xaxis", "yaxis", "zaxis"))}
+    # The controls sit in one row under the scene (buttons left of the slider, as in plotly's own
+    # animation examples), in a bottom margin of their own, so that neither covers the other or the scene.
     slider = {
-        "active": 0, "pad": {"t": 40}, "currentvalue": {"prefix": "t = "},
+        "active": 0, "x": 0.14, "len": 0.86, "xanchor": "left", "y": 0.0, "yanchor": "top",
+        "pad": {"t": 30, "b": 10},
+        "currentvalue": {"prefix": "t = ", "suffix": " s", "xanchor": "left", "font": {"color": "#222"}},
+        # One label per frame is unreadable at 200 frames: the ticks stay, their labels are hidden
+        # and the current time is shown above the slider.
+        "font": {"color": "rgba(0, 0, 0, 0)"}, "ticklen": 4, "minorticklen": 2,
         "steps": [{"label": f"{data.times[i]:.2f}", "method": "animate",
                    "args": [[str(k)], {"mode": "immediate", "frame": {"duration": 0, "redraw": True},
                                        "transition": {"duration": 0}}]}
                   for k, i in enumerate(steps)],
     }
-    play = {"type": "buttons", "showactive": False, "x": 0.0, "y": 0.0,
+    play = {"type": "buttons", "showactive": False, "direction": "left", "x": 0.13, "xanchor": "right",
+            "y": 0.0, "yanchor": "top", "pad": {"t": 45, "r": 10},
             "buttons": [{"label": "Play", "method": "animate",
                          "args": [None, {"frame": {"duration": 60, "redraw": True}, "fromcurrent": True,
                                          "transition": {"duration": 0}}]},
                         {"label": "Pause", "method": "animate",
                          "args": [[None], {"mode": "immediate", "frame": {"duration": 0, "redraw": False}}]}]}
     fig = go.Figure(data=static + first, frames=frames)
-    fig.update_layout(title=data.title, scene={**axis, "aspectmode": "cube"}, sliders=[slider],
-                      updatemenus=[play], legend={"x": 0.0, "y": 1.0}, margin={"l": 0, "r": 0, "t": 40})
+    # The camera a little farther than plotly's default (1.25, 1.25, 1.25): the cube's corners then stay
+    # inside the scene's area instead of being cut off at its bottom.
+    camera = {"eye": {"x": 1.45, "y": 1.45, "z": 1.1}}
+    fig.update_layout(title=data.title, scene={**axis, "aspectmode": "cube", "camera": camera},
+                      sliders=[slider], updatemenus=[play], legend={"x": 0.0, "y": 1.0},
+                      margin={"l": 0, "r": 0, "t": 40, "b": 110})
     return fig
 
 
-def write_html(data: ViewData, path: str | Path, max_frames: int = 200) -> None:
-    """Write the self-contained page (plotly.js embedded) atomically."""
+def write_html(data: ViewData, path: str | Path, max_frames: int = 200,
+               progress: Callable[[float, str], None] | None = None) -> None:
+    """Write the self-contained page (plotly.js embedded) atomically; ``progress`` as :func:`figure`'s."""
     from ..io import atomic_write_text
 
-    html = figure(data, max_frames).to_html(include_plotlyjs=True, full_html=True, auto_play=False,
-                                             div_id="tdcr-view")
+    html = figure(data, max_frames, progress).to_html(include_plotlyjs=True, full_html=True,
+                                                       auto_play=False, div_id="tdcr-view")
     atomic_write_text(path, html)
 

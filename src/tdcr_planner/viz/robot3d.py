@@ -9,6 +9,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .. import kinematics as kin
+from . import palette
 from .figures import plt
 
 if TYPE_CHECKING:
@@ -18,18 +19,46 @@ if TYPE_CHECKING:
     from ..obstacles import Obstacle
     from ..robot import Robot
 
-__all__ = ["new_axes", "draw_robot", "draw_frames", "set_equal_aspect", "draw_obstacles", "obstacle_extent",
-           "plt"]
+__all__ = ["new_axes", "label_axes_mm", "draw_robot", "draw_stem", "draw_frames", "set_equal_aspect",
+           "draw_obstacles", "obstacle_extent", "stem_points", "plt"]
+
+#: Points along a drawn stem: the part outside the axes box is hidden point by point (axlim_clip).
+STEM_POINTS = 60
 
 
 def new_axes(figsize: tuple[float, float] = (7, 7)) -> tuple[Figure, Axes3D]:
     """A figure with one 3D axes, mm labels."""
     fig = plt.figure(figsize=figsize)
     ax = fig.add_subplot(projection="3d")
+    label_axes_mm(ax)
+    return fig, ax
+
+
+def label_axes_mm(ax: Axes3D) -> None:
+    """Label the three axes of a 3D panel in mm."""
     ax.set_xlabel("x (mm)")
     ax.set_ylabel("y (mm)")
     ax.set_zlabel("z (mm)")
-    return fig, ax
+
+
+def stem_points(top_z: ArrayLike, n: int = STEM_POINTS) -> np.ndarray:
+    """Points along the stem from the base frame's origin up to height ``top_z`` (...,) mm: (..., n, 3)."""
+    top = np.asarray(top_z, dtype=float)[..., None]
+    pts = np.zeros(top.shape[:-1] + (n, 3))
+    pts[..., 2] = top * np.linspace(0.0, 1.0, n)
+    return pts
+
+
+def draw_stem(ax: Axes3D, top_z: float, alpha: float = 1.0):
+    """Draw the rigid stem up to ``top_z`` mm, clipped to the axes box; returns its line.
+
+    A 3D line is not clipped to the box, and the stem starts at z = 0, far
+    below a view framed on the robot: it would run through the axis labels.
+    ``axlim_clip`` hides the points outside the box, so the stem is drawn as
+    many points.
+    """
+    pts = stem_points(top_z)
+    return ax.plot(*pts.T, color=palette.STEM, lw=3, alpha=alpha, axlim_clip=True)[0]
 
 
 def draw_robot(ax: Axes3D, robot: Robot, q: ArrayLike, color: str | tuple[float, ...] = "C0",
@@ -38,8 +67,7 @@ def draw_robot(ax: Axes3D, robot: Robot, q: ArrayLike, color: str | tuple[float,
     q = np.asarray(q, dtype=float)
     s = np.linspace(0.0, robot.total_length, 4 * points_per_segment)
     pts = robot.body_points(q, s)
-    base = np.array([[0, 0, 0], [0, 0, robot.base_length + q[4]]])
-    ax.plot(*base.T, color="0.4", lw=3, alpha=alpha)
+    draw_stem(ax, robot.base_length + q[4], alpha)
     ax.plot(*pts.T, color=color, lw=max(2.0, robot.outer_diameter / 3), alpha=alpha, label=label)
     ends = robot.body_points(q, [robot.segment1_length, robot.mid_arc_length, robot.total_length])
     ax.scatter(*ends.T, color=color, s=12, alpha=alpha)
@@ -60,8 +88,8 @@ def draw_frames(ax: Axes3D, robot: Robot, q: ArrayLike, scale: float = 15.0) -> 
             ax.quiver(*origin, *(scale * R[:, k]), color=c, lw=1)
 
 
-def draw_obstacles(ax: Axes3D, obstacles: Sequence[Obstacle], color: str = "0.5",
-                   alpha: float = 0.35) -> None:
+def draw_obstacles(ax: Axes3D, obstacles: Sequence[Obstacle], color: str = palette.OBSTACLE,
+                   alpha: float = palette.OBSTACLE_OPACITY) -> None:
     """Draw obstacles of any shape as their surface triangles."""
     for ob in obstacles:
         mesh = ob.surface()

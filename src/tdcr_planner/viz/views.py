@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..errors import ConfigError
+from . import palette
 from .interactive import Shape, ViewData
 
 if TYPE_CHECKING:
@@ -17,11 +18,15 @@ __all__ = ["view_data", "plan_view", "run_view"]
 
 
 def plan_view(plan: Plan) -> ViewData:
-    """Planned body at every dense step, tip and mid paths, obstacles."""
+    """Planned body at every dense step, tip and mid paths, obstacles.
+
+    A frame's time is when a run's timed reference (default speeds,
+    :func:`~tdcr_planner.control.reference.sample_times`) reaches that step.
+    """
+    from ..control.reference import sample_times
+
     robot, q = plan.robot, plan.configurations
     body = robot.backbone(q, 16)
-    base = np.zeros((len(q), 2, 3))
-    base[:, 1, 2] = robot.base_length + q[:, 4]
     m = plan.metrics
     # The clearance shown is certified for the continuous motion: a file written before plans carried
     # a certificate (its min_clearance_mm judged the samples only) is certified here.
@@ -31,10 +36,10 @@ def plan_view(plan: Plan) -> ViewData:
     title = (f"{plan.method} plan on {plan.scene.name}: tip path {m['tip_path_length_mm']:.1f} mm, "
              f"certified min clearance {clear:.2f} mm, {'collision-free' if free else 'COLLIDES'}")
     return ViewData(
-        title=title, times=np.arange(len(q), dtype=float), shapes=[Shape("planned body", body, "#1f77b4")],
-        paths={"planned tip path": (plan.tip_path, "#d62728"),
-               "planned mid path": (plan.mid_path, "#2ca02c")},
-        obstacles=plan.scene.obstacles, base=base)
+        title=title, times=sample_times(plan), shapes=[Shape("planned body", body, palette.PLANNED)],
+        paths={"planned tip path": (plan.tip_path, palette.PLANNED),
+               "planned mid path": (plan.mid_path, palette.PLANNED_MID)},
+        obstacles=plan.scene.obstacles, stem_top=robot.base_length + q[:, 4])
 
 
 def _columns(log: dict, prefix: str) -> np.ndarray | None:
@@ -75,23 +80,21 @@ def run_view(path: Path) -> ViewData:
     shapes = []
     ref = np.column_stack([log[f"ref_{c}"] for c in _ACT]) if f"ref_{_ACT[0]}" in log else None
     if ref is not None:
-        shapes.append(Shape("planned body", robot.backbone(robot.to_configuration(ref), 8), "#1f77b4",
+        shapes.append(Shape("planned body", robot.backbone(robot.to_configuration(ref), 8), palette.PLANNED,
                             width=5, dash="dash"))
-    shapes.append(Shape("constant curvature of encoders", robot.backbone(q_meas, 8), "#7f7f7f", width=4,
-                        dash="dot"))
-    for prefix, name, color in (("est_body", "estimated body (UKF)", "#ff7f0e"),
-                                ("true_body", "true body (simulation)", "#2ca02c")):
+    shapes.append(Shape("constant curvature of encoders", robot.backbone(q_meas, 8),
+                        palette.CONSTANT_CURVATURE, width=4, dash="dot"))
+    for prefix, name, color in (("est_body", "estimated body (UKF)", palette.ESTIMATED),
+                                ("true_body", "true body (simulation)", palette.TRUE)):
         pts = logged_points(log, prefix)
         if pts is not None:
             shapes.append(Shape(name, np.nan_to_num(pts), color))
-    base = np.zeros((len(q_meas), 2, 3))
-    base[:, 1, 2] = robot.base_length + q_meas[:, 4]
     paths = {}
-    for prefix, name, color in (("ref_tip", "planned tip path", "#1f77b4"),
-                                ("ref_mid", "planned mid path", "#17becf"),
-                                ("true_tip", "true tip path", "#2ca02c"),
-                                ("tip", "measured tip", "#d62728"),
-                                ("est_tip", "estimated tip path", "#ff7f0e")):
+    for prefix, name, color in (("ref_tip", "planned tip path", palette.PLANNED),
+                                ("ref_mid", "planned mid path", palette.PLANNED_MID),
+                                ("true_tip", "true tip path", palette.TRUE),
+                                ("tip", "measured tip", palette.MEASURED),
+                                ("est_tip", "estimated tip path", palette.ESTIMATED)):
         pts = _columns(log, prefix)
         if pts is not None:
             paths[name] = (pts[~np.any(np.isnan(pts), axis=1)], color)
@@ -99,7 +102,7 @@ def run_view(path: Path) -> ViewData:
     if "true_min_clearance_mm" in log and not np.all(np.isnan(log["true_min_clearance_mm"])):
         title += f": min true clearance {np.nanmin(log['true_min_clearance_mm']):.2f} mm"
     return ViewData(title=title, times=log["t"], shapes=shapes, paths=paths, obstacles=scene.obstacles,
-                    base=base)
+                    stem_top=robot.base_length + q_meas[:, 4])
 
 
 def view_data(path: Path) -> ViewData:
