@@ -33,6 +33,25 @@ window.addEventListener('load', () => setTimeout(() => {
 </script>"""
 
 
+# Writes the boxes (left, top, right, bottom; px) of the page's controls into the DOM, for --dump-dom.
+LAYOUT = """<script>
+window.addEventListener('load', () => setTimeout(() => {
+  const box = el => { const r = el.getBoundingClientRect(); return [r.left, r.top, r.right, r.bottom]; };
+  const out = {viewport: [0, 0, window.innerWidth, window.innerHeight]};
+  document.querySelectorAll('g.updatemenu-button')
+    .forEach(el => { out['button ' + el.textContent] = box(el); });
+  for (const [name, sel] of [['time label', 'g.slider-group > text.slider-label'],
+                             ['slider', 'rect.slider-rail-rect'], ['legend', 'g.legend'],
+                             ['title', 'g.g-gtitle'], ['scene', 'div.gl-container > div']]) {
+    const el = document.querySelector(sel);
+    if (el) out[name] = box(el);
+  }
+  const d = document.createElement('pre'); d.id = '__layout';
+  d.textContent = JSON.stringify(out); document.body.appendChild(d);
+}, 1500));
+</script>"""
+
+
 @pytest.fixture(scope="module")
 def chromium():
     exe = shutil.which("chromium") or shutil.which("chromium-browser")
@@ -54,15 +73,15 @@ def plan_file(tmp_path_factory):
     return path
 
 
-def render(chromium, html_path, tmp_path) -> str:
+def render(chromium, html_path, tmp_path, script: str = TRAP, size: tuple[int, int] = (1280, 900)) -> str:
     page = html_path.read_text()
     trapped = tmp_path / "trapped.html"
-    trapped.write_text(page.replace("<head>", "<head>" + TRAP, 1))
+    trapped.write_text(page.replace("<head>", "<head>" + script, 1))
     proc = subprocess.run(
         [chromium, "--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader",
          "--disable-quic", "--no-first-run", "--disable-background-networking",
          "--disable-component-update", "--disable-sync", f"--user-data-dir={tmp_path / 'profile'}",
-         "--virtual-time-budget=8000", "--dump-dom", trapped.as_uri()],
+         f"--window-size={size[0]},{size[1]}", "--virtual-time-budget=8000", "--dump-dom", trapped.as_uri()],
         capture_output=True, text=True, timeout=120, check=False)
     assert proc.returncode == 0, proc.stderr[-2000:]
     return proc.stdout
@@ -154,3 +173,28 @@ def test_view_and_animate_refuse_an_output_folder_in_one_line(tmp_path, capsys, 
         assert code == 2
         one_line_error(err, "folder", "is a folder")
         assert ".tmp" not in err and ".gif" not in err  # no temporary file names
+
+
+def _overlap(a, b) -> bool:
+    """Whether two boxes (left, top, right, bottom) overlap (touching edges do not)."""
+    return min(a[2], b[2]) - max(a[0], b[0]) > 0 and min(a[3], b[3]) - max(a[1], b[1]) > 0
+
+
+@pytest.mark.parametrize("size", [(1280, 900), (800, 600)])
+def test_the_viewer_controls_do_not_overlap(chromium, run_file, tmp_path, capsys, size):
+    out = tmp_path / "run.html"
+    assert main(["view", str(run_file), "--out", str(out), "--max-frames", "15"]) == 0
+    found = re.search(r'<pre id="__layout">(.*?)</pre>', render(chromium, out, tmp_path, LAYOUT, size), re.S)
+    assert found is not None, "the page never finished loading"
+    boxes = json.loads(found.group(1))
+    viewport, scene = boxes.pop("viewport"), boxes.pop("scene")
+    assert {"button Play", "button Pause", "time label", "slider", "legend", "title"} <= set(boxes)
+    names = sorted(boxes)
+    for i, a in enumerate(names):
+        box = boxes[a]
+        assert box[0] >= viewport[0] and box[2] <= viewport[2] and box[3] <= viewport[3], f"{a} is cut off"
+        for b in names[i + 1:]:
+            assert not _overlap(box, boxes[b]), f"{a} {box} overlaps {b} {boxes[b]}"
+        if a != "legend":  # the legend sits in the scene's corner, by design; the controls sit below it
+            assert not _overlap(box, scene), f"{a} {box} overlaps the 3D scene {scene}"
+    assert '"suffix":" s"' in out.read_text()  # the slider says what it moves through: seconds

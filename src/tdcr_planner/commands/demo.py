@@ -33,7 +33,8 @@ def run(args: argparse.Namespace) -> int:
     make_output_folder(args.out, folder=True)
     fig, ax = new_axes()
     for q, name, c in zip(res.q, ("P_ST", "P_ED"), ("C0", "C1"), strict=True):
-        draw_robot(ax, robot, q, color=c, label=f"{name} {np.round(robot.tip_position(q), 1)}")
+        tip = ", ".join(f"{v:.1f}" for v in robot.tip_position(q))
+        draw_robot(ax, robot, q, color=c, label=f"{name} ({tip}) mm")
         draw_frames(ax, robot, q)
     set_equal_aspect(ax, np.concatenate([robot.backbone(res.q).reshape(-1, 3), [[0, 0, 0]]]))
     ax.legend(loc="upper left")

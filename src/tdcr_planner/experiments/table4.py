@@ -236,15 +236,17 @@ def _figure9(path: Path, data: dict) -> None:
     a.bar(idx + 0.2, data["cc_errors"].mean(axis=0), 0.4, label="constant curvature")
     a.set_xlabel("observation point (base to tip)")
     a.set_ylabel("mean error (mm)")
-    a.set_title("Fig. 9b: error per observation point")
+    a.set_title("per observation point")
     a.legend()
     cfg = np.arange(1, data["ukf_errors"].shape[0] + 1)
     b.plot(cfg, data["ukf_errors"].mean(axis=1), "o-", ms=3, label="UKF")
     b.plot(cfg, data["cc_errors"].mean(axis=1), "s-", ms=3, label="constant curvature")
     b.set_xlabel("configuration")
     b.set_ylabel("mean error over the 6 points (mm)")
-    b.set_title("Fig. 9c: error per configuration")
+    b.set_title("per configuration")
     b.legend()
+    # The paper's Figure 9 has a third panel (9a, its measurement set-up): ours are its panels b and c.
+    fig.suptitle("Figure 9 (the paper's panels b and c): shape-estimation error")
     save_figure(fig, path)
 
 
@@ -261,9 +263,11 @@ def _figure10(path: Path, robot: Robot, data: dict) -> None:
                 label="true" if j == 0 else None)
         ax.plot(*data["dense_ukf"][i].T, color=c, lw=1.2, label="UKF estimate" if j == 0 else None)
         ax.plot(*data["dense_cc"][i].T, color=c, lw=1, ls=":", label="constant curvature" if j == 0 else None)
-        ax.scatter(*data["true"][i].T, color="k", s=10)
+        ax.scatter(*data["true"][i].T, color="k", s=10, label="observation points (true)" if j == 0 else None)
     shown = data["dense_true"][picks].reshape(-1, 3)
     set_equal_aspect(ax, np.concatenate([shown, [[0, 0, robot.base_length]]]))
-    ax.set_title("Fig. 10: true (thick), UKF (solid), constant curvature (dotted)")
+    ax.set_title(f"Figure 10: true vs estimated shapes, {len(picks)} configurations (one colour each,\n"
+                 "best to worst UKF error): true (thick), UKF (solid), constant curvature (dotted)",
+                 fontsize=10)
     ax.legend(loc="upper left")
     save_figure(fig, path, tight=False)

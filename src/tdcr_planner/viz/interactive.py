@@ -136,7 +136,7 @@ def figure(data: ViewData, max_frames: int = 200,
     fig = go.Figure(data=static + first, frames=frames)
     # The camera a little farther than plotly's default (1.25, 1.25, 1.25): the cube's corners then stay
     # inside the scene's area instead of being cut off at its bottom.
-    camera = {"eye": {"x": 1.45, "y": 1.45, "z": 1.1}}
+    camera = {"eye": {"x": 1.7, "y": 1.7, "z": 1.15}}
     fig.update_layout(title=data.title, scene={**axis, "aspectmode": "cube", "camera": camera},
                       sliders=[slider], updatemenus=[play], legend={"x": 0.0, "y": 1.0},
                       margin={"l": 0, "r": 0, "t": 40, "b": 110})

@@ -7,8 +7,8 @@ hex strings, which both matplotlib and plotly read.
 
 from __future__ import annotations
 
-__all__ = ["OBSTACLE", "OBSTACLE_OPACITY", "STEM", "PLANNED", "PLANNED_MID", "ESTIMATED", "TRUE",
-           "MEASURED", "CONSTANT_CURVATURE", "GOAL"]
+__all__ = ["OBSTACLE", "OBSTACLE_OPACITY", "STEM", "PLANNED", "PLANNED_TIP", "PLANNED_MID", "ESTIMATED",
+           "TRUE", "MEASURED", "CONSTANT_CURVATURE", "GOAL"]
 
 #: Obstacles: red, as in the paper's figures (the colour of danger in the clearance plots too).
 OBSTACLE = "#d62728"
@@ -16,8 +16,9 @@ OBSTACLE = "#d62728"
 OBSTACLE_OPACITY = 0.35
 #: The rigid stem below segment 1.
 STEM = "#666666"
-#: The plan: planned body and tip path, and its mid path.
+#: The plan: its body, its tip path (dark: it must stand out from the body drawn along it), its mid path.
 PLANNED = "#1f77b4"
+PLANNED_TIP = "#222222"
 PLANNED_MID = "#17becf"
 #: The UKF's estimate.
 ESTIMATED = "#ff7f0e"

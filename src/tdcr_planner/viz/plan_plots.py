@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from . import palette
 from .figures import save_figure
 from .robot3d import draw_obstacles, draw_robot, new_axes, obstacle_extent, plt, set_equal_aspect
 
@@ -23,20 +24,22 @@ def draw_plan(ax: Axes3D, plan: Plan, poses: int = 6) -> None:
     """Draw obstacles, ``poses`` configurations evenly along the plan, and its tip and mid paths."""
     robot, scene, q = plan.robot, plan.scene, plan.configurations
     if scene.n_obstacles:
-        draw_obstacles(ax, scene.obstacles, color="tab:red", alpha=0.3)
+        draw_obstacles(ax, scene.obstacles)
     idx = np.unique(np.linspace(0, len(q) - 1, max(poses, 2)).round().astype(int))
     cmap = plt.get_cmap("viridis")
     for j, i in enumerate(idx):
-        label = "start" if i == 0 else "goal" if i == len(q) - 1 else None
+        label = "start pose" if i == 0 else "final pose" if i == len(q) - 1 else None
         draw_robot(ax, robot, q[i], color=cmap(j / max(len(idx) - 1, 1)), label=label,
                    alpha=0.9 if i in (0, len(q) - 1) else 0.45)
     tip, mid = plan.tip_path, plan.mid_path
-    ax.plot(*tip.T, color="k", lw=1.5, label="tip path")
-    ax.plot(*mid.T, color="tab:blue", lw=1.2, ls="--", label="mid path")
+    ax.plot(*tip.T, color=palette.PLANNED_TIP, lw=1.5, label="tip path")
+    ax.plot(*mid.T, color=palette.PLANNED_MID, lw=1.2, ls="--", label="mid path")
     keys = robot.tip_position(plan.key_frames)
-    ax.scatter(*keys.T, color="k", marker="s", s=18, label="key frames (tip)")
+    # The OMPL planners' key frames are the tree's waypoints, not the optimised key frames of CoDE/DE.
+    what = "waypoints" if "ompl_planner" in plan.info else "key frames"
+    ax.scatter(*keys.T, color="k", marker="s", s=18, label=f"{what} (tip)")
     if scene.goal is not None:
-        ax.scatter(*scene.goal, color="tab:green", marker="*", s=120, label="goal")
+        ax.scatter(*scene.goal, color=palette.GOAL, marker="*", s=120, label="goal")
     pts = [robot.backbone(q[idx]).reshape(-1, 3), tip, [[0.0, 0.0, robot.base_length]]]
     if scene.n_obstacles:
         pts.append(obstacle_extent(scene.obstacles))

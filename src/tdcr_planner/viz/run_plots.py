@@ -15,8 +15,9 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..runlog import ACTUATION_COLUMNS
+from . import palette
 from .figures import save_figure
-from .robot3d import draw_obstacles, obstacle_extent, plt, set_equal_aspect
+from .robot3d import draw_obstacles, label_axes_mm, obstacle_extent, plt, set_equal_aspect
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -90,14 +91,17 @@ def figure13(log: Mapping[str, Any], scene: Scene, path: str | Path, title: str 
     """Planned vs actual tip and mid paths in 3D, and the actuation over time (paper Fig. 13)."""
     fig = plt.figure(figsize=(13, 6))
     ax = fig.add_subplot(1, 2, 1, projection="3d")
+    label_axes_mm(ax)
     if scene.n_obstacles:
-        draw_obstacles(ax, scene.obstacles, color="tab:red", alpha=0.25)
-    tip = _xyz(log, "true_tip") if np.any(np.isfinite(log["true_tip_x"])) else _xyz(log, "tip")
+        draw_obstacles(ax, scene.obstacles)
+    truth = np.any(np.isfinite(log["true_tip_x"]))
+    tip = _xyz(log, "true_tip") if truth else _xyz(log, "tip")
     ref_tip, ref_mid, mid = _xyz(log, "ref_tip"), _xyz(log, "ref_mid"), _xyz(log, "est_mid")
-    ax.plot(*ref_tip.T, color="tab:red", ls="--", label="planned tip")
-    ax.plot(*ref_mid.T, color="tab:cyan", ls="--", label="planned mid")
-    ax.plot(*tip.T, color="tab:blue", label="actual tip")
-    ax.plot(*mid.T, color="tab:green", label="mid (estimated)")
+    ax.plot(*ref_tip.T, color=palette.PLANNED_TIP, ls="--", label="planned tip")
+    ax.plot(*ref_mid.T, color=palette.PLANNED_MID, ls="--", label="planned mid")
+    ax.plot(*tip.T, color=palette.TRUE if truth else palette.MEASURED,
+            label="actual tip (true)" if truth else "actual tip (measured)")
+    ax.plot(*mid.T, color=palette.ESTIMATED, label="mid (estimated)")
     pts = [ref_tip, ref_mid, tip[np.all(np.isfinite(tip), axis=1)]]
     if scene.n_obstacles:
         pts.append(obstacle_extent(scene.obstacles))

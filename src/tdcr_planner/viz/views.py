@@ -37,7 +37,7 @@ def plan_view(plan: Plan) -> ViewData:
              f"certified min clearance {clear:.2f} mm, {'collision-free' if free else 'COLLIDES'}")
     return ViewData(
         title=title, times=sample_times(plan), shapes=[Shape("planned body", body, palette.PLANNED)],
-        paths={"planned tip path": (plan.tip_path, palette.PLANNED),
+        paths={"planned tip path": (plan.tip_path, palette.PLANNED_TIP),
                "planned mid path": (plan.mid_path, palette.PLANNED_MID)},
         obstacles=plan.scene.obstacles, stem_top=robot.base_length + q[:, 4])
 
@@ -90,7 +90,7 @@ def run_view(path: Path) -> ViewData:
         if pts is not None:
             shapes.append(Shape(name, np.nan_to_num(pts), color))
     paths = {}
-    for prefix, name, color in (("ref_tip", "planned tip path", palette.PLANNED),
+    for prefix, name, color in (("ref_tip", "planned tip path", palette.PLANNED_TIP),
                                 ("ref_mid", "planned mid path", palette.PLANNED_MID),
                                 ("true_tip", "true tip path", palette.TRUE),
                                 ("tip", "measured tip", palette.MEASURED),

@@ -1,0 +1,141 @@
+"""What the PNG figures say: one legend entry per thing, labelled axes and markers, plain numbers, titles."""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+import pytest
+
+from tdcr_planner import Robot
+from tdcr_planner.endpoints import endpoints
+from tdcr_planner.experiments import table4
+from tdcr_planner.planning.plan import Plan
+from tdcr_planner.scene import load_scene
+from tdcr_planner.viz import palette, plan_plots, run_plots
+from tdcr_planner.viz.interactive import figure
+from tdcr_planner.viz.views import plan_view
+
+#: numpy's formatting where a reader expects a number: np.float64(...), array brackets, long decimals.
+NUMPY_TEXT = re.compile(r"np\.|float64|array\(|\[ *-?\d|\d\.\d{5,}")
+
+
+@pytest.fixture
+def saved(monkeypatch):
+    """The figures the plotting functions save, kept open instead (module -> list of figures)."""
+    figures = []
+
+    def keep(fig, path, dpi=110, tight=True):
+        figures.append(fig)
+        return path
+
+    for module in (plan_plots, run_plots):
+        monkeypatch.setattr(module, "save_figure", keep)
+    import tdcr_planner.viz.figures as figs
+
+    monkeypatch.setattr(figs, "save_figure", keep)
+    return figures
+
+
+def _plan(method: str = "code", info: dict | None = None) -> Plan:
+    robot, scene = Robot.default(), load_scene("case3")
+    q0, goal = endpoints(robot, scene)
+    q = np.linspace(q0, robot.inverse(goal).q, 20)
+    plan = Plan.build(method, 0, robot, scene, q[[0, 10, -1]], q, fitness=0.0, time_s=0.0, evaluations=0)
+    plan.info.update(info or {})
+    return plan
+
+
+def _legend_texts(ax) -> list[str]:
+    return [t.get_text() for t in ax.get_legend().get_texts()]
+
+
+@pytest.mark.parametrize(("method", "info", "markers"), [("code", {}, "key frames (tip)"),
+                                                         ("rrtstar", {"ompl_planner": "RRTstar"},
+                                                          "waypoints (tip)")])
+def test_plan_figure_names_each_thing_once(saved, tmp_path, method, info, markers):
+    plan_plots.plot_plan(_plan(method, info), tmp_path / "p.png")
+    ax = saved[0].axes[0]
+    labels = _legend_texts(ax)
+    assert len(labels) == len(set(labels)), labels  # one "goal", not the goal pose and the marker
+    assert {"start pose", "final pose", "goal", markers} <= set(labels)
+    assert (ax.get_xlabel(), ax.get_ylabel(), ax.get_zlabel()) == ("x (mm)", "y (mm)", "z (mm)")
+    assert not any(NUMPY_TEXT.search(t) for t in labels + [ax.get_title()])
+
+
+def test_the_stem_is_clipped_to_the_axes_box(saved, tmp_path):
+    plan_plots.plot_plan(_plan(), tmp_path / "p.png")
+    ax = saved[0].axes[0]
+    stems = [ln for ln in ax.get_lines() if ln.get_color() == palette.STEM]
+    assert stems and all(ln._axlim_clip for ln in stems)
+    z = stems[0].get_data_3d()[2]
+    assert z.min() == 0.0 and len(z) > 10  # from the base frame's origin, in points that can be hidden
+    assert ax.get_zlim()[0] > 0.0  # ...which lies below the box: the points there are not drawn
+
+
+def test_obstacles_have_one_colour_in_pngs_and_pages(saved, tmp_path):
+    from matplotlib.colors import rgb_to_hsv, to_rgb
+
+    plan = _plan()
+    plan_plots.plot_plan(plan, tmp_path / "p.png")
+    # Shading darkens a surface's faces, it keeps their hue: each obstacle is the palette's red.
+    hue = rgb_to_hsv(to_rgb(palette.OBSTACLE))[0]
+    faces = [c.get_facecolor()[:, :3] for c in saved[0].axes[0].collections if len(c.get_facecolor()) > 20]
+    assert len(faces) == 5
+    for f in faces:
+        gap = np.abs(rgb_to_hsv(f)[:, 0] - hue)
+        assert np.all(np.minimum(gap, 1 - gap) < 0.02)
+    meshes = [t for t in figure(plan_view(plan), max_frames=3).data if t.type == "mesh3d"]
+    assert len(meshes) == 5 and {m.color for m in meshes} == {palette.OBSTACLE}
+
+
+def test_plan_page_slider_is_in_seconds_of_the_timed_reference():
+    from tdcr_planner.control.reference import Reference
+
+    plan = _plan()
+    data = plan_view(plan)
+    ref = Reference.from_plan(plan, hold_s=0.0)
+    assert data.times[0] == 0.0 and data.times[-1] == pytest.approx(ref.duration, abs=ref.period)
+    slider = figure(data, max_frames=5).layout.sliders[0]
+    assert slider.currentvalue.prefix == "t = " and slider.currentvalue.suffix == " s"
+
+
+def test_run_figure13_labels_its_3d_axes(saved, tmp_path):
+    from pathlib import Path
+
+    from tdcr_planner.pipeline import simulate
+    from tdcr_planner.runlog import read_run_log
+
+    plan = Plan.load(Path(__file__).parent / "data" / "case3_plan_seed1.json")
+    simulate(plan, seed=0, log=tmp_path / "run.csv", max_cycles=15)
+    run_plots.figure13(read_run_log(tmp_path / "run.csv"), plan.scene, tmp_path / "f.png")
+    ax = saved[0].axes[0]
+    assert (ax.get_xlabel(), ax.get_ylabel(), ax.get_zlabel()) == ("x (mm)", "y (mm)", "z (mm)")
+    labels = _legend_texts(ax)
+    assert len(labels) == len(set(labels)) and "actual tip (true)" in labels
+
+
+def test_figures_9_and_10_say_which_panels_and_markers_they_show(saved, tmp_path):
+    data = table4.measure(Robot.default(), 3, seed=0)
+    table4._figure9(tmp_path / "f9.png", data)
+    table4._figure10(tmp_path / "f10.png", Robot.default(), data)
+    fig9, fig10 = saved
+    assert fig9.get_suptitle().startswith("Figure 9 (the paper's panels b and c)")
+    assert not any("9b" in ax.get_title() or "9c" in ax.get_title() for ax in fig9.axes)
+    labels = _legend_texts(fig10.axes[0])
+    assert "observation points (true)" in labels and len(labels) == len(set(labels))
+    assert (fig10.axes[0].get_xlabel(), fig10.axes[0].get_zlabel()) == ("x (mm)", "z (mm)")
+
+
+def test_gif_title_is_whole_and_its_time_has_a_unit(monkeypatch, tmp_path):
+    from tdcr_planner.viz import animate
+
+    kept = []
+    monkeypatch.setattr(animate.plt, "close", kept.append)
+    data = plan_view(_plan())
+    data.title += ", and a long tail that must wrap onto a second line instead of being cut off"
+    animate.write_gif(data, tmp_path / "a.gif", max_frames=3)
+    title = kept[0].get_suptitle()
+    assert title.replace("\n", " ").startswith(data.title)
+    assert re.search(r"\nt = \d+\.\d\d s$", title)
+    assert all(len(line) <= animate.TITLE_WIDTH for line in title.splitlines())
