@@ -15,6 +15,7 @@ from .figures import plt
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
     from mpl_toolkits.mplot3d import Axes3D
+    from mpl_toolkits.mplot3d.art3d import Line3D
 
     from ..obstacles import Obstacle
     from ..robot import Robot
@@ -49,7 +50,7 @@ def stem_points(top_z: ArrayLike, n: int = STEM_POINTS) -> np.ndarray:
     return pts
 
 
-def draw_stem(ax: Axes3D, top_z: float, alpha: float = 1.0):
+def draw_stem(ax: Axes3D, top_z: float, alpha: float = 1.0) -> Line3D:
     """Draw the rigid stem up to ``top_z`` mm, clipped to the axes box; returns its line.
 
     A 3D line is not clipped to the box, and the stem starts at z = 0, far
