@@ -28,8 +28,8 @@ def _stub_heavy_work(monkeypatch):
 
     monkeypatch.setattr(tdcr_planner.campaign, "write_report", lambda db, out: {"files": []})
     monkeypatch.setattr(tdcr_planner.experiments, "get_table", lambda name: lambda out, *a, **k: {})
-    monkeypatch.setattr(demo, "_plan_case3", lambda robot, out: 0)
-    monkeypatch.setattr(demo, "_run_case3", lambda out, code: 0)
+    monkeypatch.setattr(demo, "_plan_case3", lambda robot, out, quiet: 0)
+    monkeypatch.setattr(demo, "_run_case3", lambda out, code, quiet: 0)
 
 
 # (argv with {new} and {plan} placeholders, the folders it must create)
