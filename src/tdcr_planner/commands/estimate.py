@@ -16,7 +16,7 @@ from pathlib import Path
 
 from ..cli import CliError, add_robot_option, load_robot, make_output_folder
 from ..io import atomic_writer
-from ..progress import progress_bar
+from ..progress import add_quiet_option, progress_bar
 from ..ranges import flag
 
 
@@ -29,6 +29,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, required=True, metavar="shapes.csv", help="output CSV")
     p.add_argument("--points", type=flag("--points", "estimate"), default=6, metavar="N",
                    help="backbone points per row, at arc lengths i L / N, i = 1..N (default 6)")
+    add_quiet_option(p)
     p.set_defaults(func=run)
 
 
@@ -62,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
     size = args.log.stat().st_size
     make_output_folder(args.out)
     s = observation_arc_lengths(robot, args.points)
-    with raw, progress_bar(size, "estimate", unit="B") as progress, \
+    with raw, progress_bar(size, "estimate", quiet=args.quiet, unit="B") as progress, \
             atomic_writer(args.out, "w", encoding="utf-8", newline="") as out:
         out.write(",".join(shapes_header(args.points)) + "\n")
         for block in estimate_chunks(robot, chunks(progress), s):

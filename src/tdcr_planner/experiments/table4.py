@@ -32,6 +32,7 @@ from ..estimation.ukf import ShapeEstimator
 from ..io import atomic_write_text, write_json
 from ..link.sim import SimLink
 from ..robot import Robot
+from ..wording import plural
 
 __all__ = ["run", "measure"]
 
@@ -171,7 +172,8 @@ def run(out_dir: Path, runs: int | None, quick: bool, progress: Callable[[float,
         "cc_tip_error_percent": {"mean": 100 * float(cc_tip.mean()) / L,
                                  "max": 100 * float(cc_tip.max()) / L},
         "targets": {"MAE_percent_max": 1.2, "ratio_min": 3.0, "met": meets},
-        "verdict": verdict,
+        "verdict": verdict, "outcome": "targets met" if meets else "targets not both met",
+        **({"quick_settings": quick_settings(len(seeds))} if quick else {}),
     }
     write_json(out_dir / "table4.json", {**summary, "ukf_errors_mm": data["ukf_errors"],
                                          "cc_errors_mm": data["cc_errors"],
@@ -181,7 +183,14 @@ def run(out_dir: Path, runs: int | None, quick: bool, progress: Callable[[float,
     _figure10(out_dir / "fig10.png", robot, data)
     progress(1.0, "done")
     return {k: summary[k] for k in ("plant", "configurations", "paper", "ukf", "constant_curvature",
-                                    "mae_ratio_cc_over_ukf", "ukf_step_ms", "verdict")}
+                                    "mae_ratio_cc_over_ukf", "ukf_step_ms", "verdict", "outcome",
+                                    "quick_settings") if k in summary}
+
+
+def quick_settings(seeds: int) -> str:
+    """What ``--quick`` changes, in words."""
+    return (f"{plural(QUICK_CONFIGURATIONS, 'configuration')} per seed (full: {CONFIGURATIONS}), "
+            f"{plural(seeds, 'seed')}")
 
 
 def _markdown(s: dict) -> str:
@@ -190,8 +199,10 @@ def _markdown(s: dict) -> str:
     lines = [
         "# Table 4: shape estimation accuracy",
         "",
-        f"{s['configurations']} configurations of the simulated {s['plant']} robot (seeds {s['seeds']}), "
-        "6 observation points at i L / 6, i = 1..6. The paper measured a real robot; ours is simulated.",
+        f"{plural(s['configurations'], 'configuration')} of the simulated {s['plant']} robot "
+        f"({plural(len(s['seeds']), 'seed')}: {', '.join(map(str, s['seeds']))}), "
+        "6 observation points at i L / 6, i = 1..6. The paper measured a real robot; ours is simulated."
+        + (f" Quick mode (`--quick`): {s['quick_settings']}." if s["quick"] else ""),
         "",
         "| metric | paper (UKF, hardware) | ours: UKF | ours: constant curvature |",
         "|---|---|---|---|",
@@ -208,7 +219,7 @@ def _markdown(s: dict) -> str:
         f"{100 * s['arrivals_loading_fraction']:.0f} % of the segment arrivals were loading "
         "(the rest unloading), so both friction branches are measured.",
         "",
-        s["verdict"],
+        f"**Verdict.** {s['verdict']}",
         "",
         "Figures: `fig9.png` (error per observation point and per configuration), "
         "`fig10.png` (true vs estimated shapes).",
@@ -225,15 +236,17 @@ def _figure9(path: Path, data: dict) -> None:
     a.bar(idx + 0.2, data["cc_errors"].mean(axis=0), 0.4, label="constant curvature")
     a.set_xlabel("observation point (base to tip)")
     a.set_ylabel("mean error (mm)")
-    a.set_title("Fig. 9b: error per observation point")
+    a.set_title("per observation point")
     a.legend()
     cfg = np.arange(1, data["ukf_errors"].shape[0] + 1)
     b.plot(cfg, data["ukf_errors"].mean(axis=1), "o-", ms=3, label="UKF")
     b.plot(cfg, data["cc_errors"].mean(axis=1), "s-", ms=3, label="constant curvature")
     b.set_xlabel("configuration")
     b.set_ylabel("mean error over the 6 points (mm)")
-    b.set_title("Fig. 9c: error per configuration")
+    b.set_title("per configuration")
     b.legend()
+    # The paper's Figure 9 has a third panel (9a, its measurement set-up): ours are its panels b and c.
+    fig.suptitle("Figure 9 (the paper's panels b and c): shape-estimation error")
     save_figure(fig, path)
 
 
@@ -250,9 +263,11 @@ def _figure10(path: Path, robot: Robot, data: dict) -> None:
                 label="true" if j == 0 else None)
         ax.plot(*data["dense_ukf"][i].T, color=c, lw=1.2, label="UKF estimate" if j == 0 else None)
         ax.plot(*data["dense_cc"][i].T, color=c, lw=1, ls=":", label="constant curvature" if j == 0 else None)
-        ax.scatter(*data["true"][i].T, color="k", s=10)
+        ax.scatter(*data["true"][i].T, color="k", s=10, label="observation points (true)" if j == 0 else None)
     shown = data["dense_true"][picks].reshape(-1, 3)
     set_equal_aspect(ax, np.concatenate([shown, [[0, 0, robot.base_length]]]))
-    ax.set_title("Fig. 10: true (thick), UKF (solid), constant curvature (dotted)")
+    ax.set_title(f"Figure 10: true vs estimated shapes, {len(picks)} configurations (one colour each,\n"
+                 "best to worst UKF error): true (thick), UKF (solid), constant curvature (dotted)",
+                 fontsize=10)
     ax.legend(loc="upper left")
     save_figure(fig, path, tight=False)
