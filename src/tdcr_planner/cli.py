@@ -33,7 +33,7 @@ __all__ = ["main", "parse_vector", "load_robot", "add_robot_option", "add_engine
 
 #: Sub-command modules, in the order ``--help`` lists them.
 COMMANDS = ("fk", "ik", "plan", "scenes", "run", "demo", "reproduce", "benchmark", "sim_server", "move",
-            "estimate", "view", "animate")
+            "estimate", "calibrate", "view", "animate")
 
 EXIT_USAGE = 2
 EXIT_BUG = 1
@@ -120,6 +120,13 @@ def which_obstacles(obstacles: Sequence[int]) -> str:
     if not obstacles:
         return "none"
     return f"{len(obstacles)} ({', '.join(f'#{j}' for j in obstacles)})"
+
+
+def add_shape_model_option(parser: argparse.ArgumentParser) -> None:
+    """The ``--shape-model paper|model.toml`` option of the commands that estimate the shape."""
+    parser.add_argument("--shape-model", default="paper", metavar="paper|model.toml",
+                        help="shape model of the UKF: paper (the paper's linear-curvature model, default) or "
+                             "a model.toml written by `tdcr-planner calibrate`")
 
 
 def load_robot(path: Path | None) -> Robot:

@@ -85,8 +85,9 @@ class CycleRecord:
     command, reference : ndarray, shape (5,)
         Actuation the controller asked for, and the reference actuation of this cycle.
     ukf_status : str
-    psi : ndarray, shape (4,)
-        UKF state (eta1, sigma1, eta2, sigma2).
+    psi : ndarray, shape (4,) or (12,)
+        UKF state (eta1, sigma1, eta2, sigma2) of the paper's model (logged); a calibrated
+        model's residual (12,) leaves the ``psi_*`` columns empty.
     est_body : ndarray, shape (m, 3)
         Estimated backbone points (the controller's arc lengths).
     est_tip, est_mid, ref_tip, ref_mid : ndarray, shape (3,)
@@ -152,7 +153,8 @@ def log_row(rec: CycleRecord) -> dict[str, Any]:
     row.update(_named("sent", ACTUATION_COLUMNS, rec.sent))
     row.update(_named("tip", _XYZ, None if fb is None else fb.tip_position))
     row.update(_named("dir", _XYZ, None if fb is None else fb.tip_direction))
-    row.update({c: float(v) for c, v in zip(PSI_COLUMNS, rec.psi, strict=True)})
+    if len(rec.psi) == len(PSI_COLUMNS):  # the paper's psi; another shape model's state is not logged
+        row.update({c: float(v) for c, v in zip(PSI_COLUMNS, rec.psi, strict=True)})
     true_tip = None if rec.true_body is None else rec.true_body[-1]
     for name, values in (("est_tip", rec.est_tip), ("est_mid", rec.est_mid), ("ref_tip", rec.ref_tip),
                          ("ref_mid", rec.ref_mid), ("true_tip", true_tip)):

@@ -14,7 +14,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from ..cli import CliError, add_robot_option, load_robot, make_output_folder
+from ..cli import CliError, add_robot_option, add_shape_model_option, load_robot, make_output_folder
 from ..io import atomic_writer
 from ..progress import progress_bar
 
@@ -29,6 +29,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="experiment log: t, q11, q12, q21, q22, z_T, tip_x, tip_y, tip_z, "
                         "dir_x, dir_y, dir_z")
     p.add_argument("--out", type=Path, required=True, metavar="shapes.csv", help="output CSV")
+    add_shape_model_option(p)
     p.add_argument("--points", type=int, default=6, metavar="N",
                    help="backbone points per row, at arc lengths i L / N, i = 1..N (default 6)")
     p.set_defaults(func=run)
@@ -36,11 +37,13 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ..errors import ConfigError
+    from ..estimation.calibrated import make_estimator
     from ..estimation.csvlog import LogProblem, estimate_rows, iter_experiment_log, shapes_header
 
     if not 1 <= args.points <= MAX_POINTS:
         raise CliError(f"--points must be in 1..{MAX_POINTS}, got {args.points}")
     robot = load_robot(args.robot)
+    estimator = make_estimator(robot, args.shape_model)
     if args.out.resolve() == args.log.resolve():
         raise CliError(f"--out {args.out} is the input log: give another file")
     try:
@@ -68,10 +71,10 @@ def run(args: argparse.Namespace) -> int:
     make_output_folder(args.out)
     with raw, progress_bar(size, "estimate", unit="B") as progress, \
             atomic_writer(args.out, "w", encoding="utf-8", newline="") as out:
-        out.write(",".join(shapes_header(args.points)) + "\n")
+        out.write(",".join(shapes_header(args.points, estimator.state_names)) + "\n")
         for line, t, status, *numbers in estimate_rows(robot, rows(iter_experiment_log(raw, str(args.log),
                                                                                         robot), progress),
-                                                       args.points):
+                                                       args.points, estimator):
             # t as read, to full precision: 6 significant digits turned clock times (1.7e9 s) into one value
             cells = [str(line), repr(float(t)), str(status)] + [f"{v:.6f}" for v in numbers]
             out.write(",".join(cells) + "\n")

@@ -36,7 +36,7 @@ import sys
 from contextlib import contextmanager
 from pathlib import Path
 
-from ..cli import CliError, add_plant_option, make_output_folder, which_obstacles
+from ..cli import CliError, add_plant_option, add_shape_model_option, make_output_folder, which_obstacles
 from ..control.loop import EXIT_COLLIDED, RunResult
 
 EXIT_INTERRUPTED = 130  # 128 + SIGINT
@@ -70,6 +70,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="pre-shared key (hex) of a udp:// robot: speak protocol version 2 (authenticated); "
                         "default: version 1")
     add_plant_option(p)
+    add_shape_model_option(p)
     p.add_argument("--log", type=Path, required=True,
                    help="per-cycle CSV log to write (a new file unless --overwrite)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --log and its .meta.json")
@@ -125,6 +126,9 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"--hold must be at most {MAX_HOLD_S:g} s, got {args.hold:g}")
     _refuse_input_as_log(args)
     plan = Plan.load(args.plan)
+    from ..estimation.calibrated import load_shape_model, make_estimator
+
+    shape_model = load_shape_model(args.shape_model)
     scene = plan.scene if args.scene is None else load_scene(args.scene)
     options = {} if args.k_obs is None else {"k_obs": args.k_obs}
     period = 1.0 / (DEFAULT_RATE_HZ if args.rate is None else args.rate)
@@ -150,7 +154,7 @@ def run(args: argparse.Namespace) -> int:
             return simulate(plan, scene, refiner=args.refiner, link=link, rate=args.rate, seed=args.seed,
                             log=args.log, speed=args.speed, tip_speed=args.tip_speed, hold_s=args.hold,
                             refiner_options=options, force=force, overwrite=args.overwrite, plant=args.plant,
-                            callback=advance)
+                            callback=advance, estimator=make_estimator(plan.robot, shape_model))
 
     try:
         with _signals_interrupt() as received:

@@ -18,7 +18,9 @@ the run goes on. The file is read as a stream (:func:`iter_experiment_log`), so
 its size does not matter.
 
 Output (:func:`shapes_header`): per used row its input line, ``t``, the
-filter's update status, ``psi`` and the estimated backbone at ``N`` arc
+filter's update status, the shape parameters (``psi`` = ``eta1 sigma1 eta2
+sigma2`` of the paper's model; the twelve ``beta`` of a calibrated model,
+:mod:`.cubic_model`) and the estimated backbone at ``N`` arc
 lengths ``s_i = i L / N`` (i = 1..N, L the manipulator length: the last is
 the tip), ``p1_x .. pN_z``, then the constant-curvature backbone of the
 encoders at the same arc lengths, ``cc1_x .. ccN_z`` (mm).
@@ -45,7 +47,8 @@ if TYPE_CHECKING:
     from ..robot import Robot
 
 __all__ = ["LOG_COLUMNS", "LogRow", "LogProblem", "read_experiment_log", "iter_experiment_log",
-           "write_experiment_log", "estimate_rows", "shapes_header", "observation_arc_lengths"]
+           "write_experiment_log", "estimate_rows", "shapes_header", "observation_arc_lengths",
+           "marker_columns"]
 
 LOG_COLUMNS = ("t", "q11", "q12", "q21", "q22", "z_T", "tip_x", "tip_y", "tip_z", "dir_x", "dir_y", "dir_z")
 
@@ -205,21 +208,40 @@ def _parse_row(
     return LogRow(line, head[0], encoders, pose), None
 
 
-def write_experiment_log(path: str | Path, t: ArrayLike, encoders: ArrayLike, tips: ArrayLike) -> Path:
+def write_experiment_log(path: str | Path, t: ArrayLike, encoders: ArrayLike, tips: ArrayLike,
+                         markers: ArrayLike | None = None) -> Path:
     """Write an experiment log in the input contract.
 
     ``t`` (n,) s, ``encoders`` (n, 5) mm, ``tips`` (n, 6) tip position mm and
     unit direction, a row with a NaN for a missing sample (written as six
-    empty cells). Times are printed to 4 decimals, the rest to 6.
+    empty cells). ``markers`` (n, K, 3) mm adds the calibration log's marker
+    columns ``m1_x .. mK_z`` (:mod:`.calibration`; NaN: not seen, three empty
+    cells). Times are printed to 4 decimals, the rest to 6.
     """
     from ..io import atomic_write_text
 
-    lines = [",".join(LOG_COLUMNS)]
-    arrays = (np.asarray(t, dtype=float), np.asarray(encoders, dtype=float), np.asarray(tips, dtype=float))
-    for ti, enc, z in zip(*arrays, strict=True):
-        tip_cells = [""] * 6 if not np.all(np.isfinite(z)) else [f"{v:.6f}" for v in z]
-        lines.append(",".join([f"{ti:.4f}"] + [f"{v:.6f}" for v in enc] + tip_cells))
+    tip_array = np.asarray(tips, dtype=float)
+    # Cell groups that are empty together when one of them is NaN: the tip pose, then each marker.
+    groups: list[list[np.ndarray]] = [[tip] for tip in tip_array]
+    header = list(LOG_COLUMNS)
+    if markers is not None:
+        m = np.asarray(markers, dtype=float)
+        header += marker_columns(m.shape[1])
+        for g, row_markers in zip(groups, m, strict=True):
+            g.extend(row_markers)
+    lines = [",".join(header)]
+    times, enc_array = np.asarray(t, dtype=float), np.asarray(encoders, dtype=float)
+    for ti, enc, row in zip(times, enc_array, groups, strict=True):
+        cells = [f"{ti:.4f}"] + [f"{v:.6f}" for v in enc]
+        for part in row:
+            cells += [""] * len(part) if not np.all(np.isfinite(part)) else [f"{v:.6f}" for v in part]
+        lines.append(",".join(cells))
     return atomic_write_text(path, "\n".join(lines) + "\n")
+
+
+def marker_columns(k: int) -> list[str]:
+    """The calibration log's marker columns ``m1_x, m1_y, m1_z, ..., mk_z``."""
+    return [f"m{i}_{a}" for i in range(1, k + 1) for a in "xyz"]
 
 
 def observation_arc_lengths(robot: Robot, n_points: int) -> np.ndarray:
@@ -229,9 +251,9 @@ def observation_arc_lengths(robot: Robot, n_points: int) -> np.ndarray:
     return np.arange(1, int(n_points) + 1) * robot.total_length / int(n_points)
 
 
-def shapes_header(n_points: int) -> list[str]:
-    """Column names of the estimate output for n points."""
-    cols = ["line", "t", "status", "eta1", "sigma1", "eta2", "sigma2"]
+def shapes_header(n_points: int, state_names: Iterable[str] = ShapeEstimator.state_names) -> list[str]:
+    """Column names of the estimate output for n points and the estimator's shape parameters."""
+    cols = ["line", "t", "status", *state_names]
     for prefix in ("p", "cc"):
         cols += [f"{prefix}{i}_{a}" for i in range(1, n_points + 1) for a in "xyz"]
     return cols
@@ -250,4 +272,4 @@ def estimate_rows(robot: Robot, rows: Iterable[LogRow], n_points: int = 6,
         est.update(row.z, row.encoders)
         shape = est.backbone(s)
         cc = robot.body_points(robot.to_configuration(row.encoders), s)
-        yield [row.line, row.t, est.last_update_status, *est.x, *shape.ravel(), *cc.ravel()]
+        yield [row.line, row.t, est.last_update_status, *est.shape_parameters, *shape.ravel(), *cc.ravel()]

@@ -146,22 +146,25 @@ class ShapeEstimator:
 
     dim_x = 4
     dim_z = 6
+    #: Names of :attr:`shape_parameters`, as ``estimate`` writes them.
+    state_names: tuple[str, ...] = ("eta1", "sigma1", "eta2", "sigma2")
 
     def __init__(self, robot: Robot, Q: ArrayLike | None = None, R: ArrayLike | None = None,
                  alpha: float = 0.01, beta: float = 2.0, kappa: float = 0.0, x0: ArrayLike | None = None,
                  P0: ArrayLike | None = None, gate: float | None = 1 - 1e-6,
                  gate_margin: ArrayLike | None = None, max_gated: int = 5) -> None:
         self.robot = robot
-        self.Q = _matrix(PAPER_Q if Q is None else Q, 4, "Q")
+        n = self.dim_x
+        self.Q = _matrix(PAPER_Q if Q is None else Q, n, "Q")
         self.R = _matrix(PAPER_R if R is None else R, 6, "R")
         if not alpha > 0:
             raise InputError(f"alpha must be > 0, got {alpha!r}")
         self.alpha, self.beta, self.kappa = float(alpha), float(beta), float(kappa)
-        self._lam, self.Wm, self.Wc = merwe_weights(4, self.alpha, self.beta, self.kappa)
-        if self._lam + 4 <= 0:
+        self._lam, self.Wm, self.Wc = merwe_weights(n, self.alpha, self.beta, self.kappa)
+        if self._lam + n <= 0:
             raise InputError(f"alpha^2 (n + kappa) must be > 0, got alpha={alpha}, kappa={kappa}")
-        self.x = np.zeros(4) if x0 is None else np.array(x0, dtype=float).reshape(4)
-        self.P = _matrix(0.1 * np.eye(4) if P0 is None else P0, 4, "P0")
+        self.x = np.zeros(n) if x0 is None else np.array(x0, dtype=float).reshape(n)
+        self.P = _matrix(0.1 * np.eye(n) if P0 is None else P0, n, "P0")
         if gate is not None and not 0.0 < gate < 1.0:
             raise InputError(f"gate must be a probability in (0, 1) or None, got {gate!r}")
         self.gate = gate
@@ -181,8 +184,8 @@ class ShapeEstimator:
         self.last_update_status = "none"
 
     def sigma_points(self, x: np.ndarray, P: np.ndarray) -> np.ndarray:
-        """Scaled sigma points (9, 4): x, then x plus and minus the rows of chol((lam + n) P)."""
-        U = np.linalg.cholesky((self._lam + 4) * P).T  # upper factor, as scipy.linalg.cholesky
+        """Scaled sigma points (2 n + 1, n): x, then x plus and minus the rows of chol((lam + n) P)."""
+        U = np.linalg.cholesky((self._lam + self.dim_x) * P).T  # upper factor, as scipy.linalg.cholesky
         return np.concatenate([x[None], x + U, x - U])
 
     def _transform(self, sigmas: np.ndarray, noise: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -216,8 +219,7 @@ class ShapeEstimator:
         z = np.array(z, dtype=float).reshape(6)
         if not np.all(np.isfinite(z)):
             raise InputError(f"measurement must be 6 finite numbers, got {z!r}")
-        pos, direction = shape_tip_pose(self.robot, enc, self.sigmas_f)
-        sigmas_h = np.concatenate([pos, direction], axis=1)
+        sigmas_h = self.measure(enc, self.sigmas_f)
         zp, S = self._transform(sigmas_h, self.R)
         SI = np.linalg.inv(S)
         Pxz = (self.sigmas_f - self.x).T @ (self.Wc[:, None] * (sigmas_h - zp))
@@ -240,6 +242,11 @@ class ShapeEstimator:
         self.x_post, self.P_post = self.x.copy(), self.P.copy()
         self.last_update_status = status
 
+    def measure(self, encoders: np.ndarray, states: np.ndarray) -> np.ndarray:
+        """The measurement model h: tip position and direction (k, 6) of states (k, 4) at encoders (5,)."""
+        pos, direction = shape_tip_pose(self.robot, encoders, states)
+        return np.concatenate([pos, direction], axis=1)
+
     def _keep_positive(self, P: np.ndarray) -> np.ndarray:
         """Guard against round-off making P indefinite: lift the smallest eigenvalues to 1e-12."""
         try:
@@ -253,6 +260,11 @@ class ShapeEstimator:
         """One filter cycle, :meth:`predict` then :meth:`update`; returns the new psi (4,)."""
         self.predict()
         self.update(z, encoders)
+        return self.x.copy()
+
+    @property
+    def shape_parameters(self) -> np.ndarray:
+        """The estimated shape parameters (:attr:`state_names`): psi itself."""
         return self.x.copy()
 
     def backbone(self, s: ArrayLike, encoders: ArrayLike | None = None) -> np.ndarray:

@@ -25,15 +25,18 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..campaign.engine import Engine
-from ..estimation.csvlog import observation_arc_lengths
+from ..errors import InputError
+from ..estimation.calibrated import CalibratedEstimator, ShapeModel
+from ..estimation.csvlog import observation_arc_lengths, write_experiment_log
 from ..estimation.ukf import ShapeEstimator
 from ..io import atomic_write_text, write_json
 from ..link.sim import SimLink
 from ..robot import Robot
 
-__all__ = ["run", "measure"]
+__all__ = ["run", "measure", "run_id", "record_calibration_log"]
 
 PAPER = {"MinE_mm": 1.20, "MaxE_mm": 2.64, "MAE_mm": 1.90, "RMSE_mm": 1.94, "RMSE_percent": 1.18,
          "ukf_step_ms": 3.7}
@@ -41,6 +44,11 @@ CONFIGURATIONS = 43
 QUICK_CONFIGURATIONS = 12
 HOLD_CYCLES = 10
 OBSERVATION_POINTS = 6
+#: The calibration run of the calibrated estimator: its seed (no evaluated seed is this one) and length.
+CALIBRATION_SEED = 1000
+CALIBRATION_CONFIGURATIONS = 30
+#: Body markers of the calibration run, mm from the start of segment 1 (the last near the tip).
+MARKER_ARC_LENGTHS = (25.0, 50.0, 75.0, 110.0, 135.0, 160.0)
 
 
 def _random_configuration(robot, rng) -> np.ndarray:
@@ -49,42 +57,75 @@ def _random_configuration(robot, rng) -> np.ndarray:
     return np.array([th[0], ph[0], th[1], ph[1], rng.uniform(robot.z_min, robot.z_max)])
 
 
+def run_id(robot: Robot, seed: int, plant: str | None = None) -> str:
+    """The id of one protocol run: plant model, its parameters and the seed (what a calibration records)."""
+    from ..sim.models import plant_model
+
+    params = ",".join(f"{k}={v}" for k, v in sorted(robot.plant.items()) if k != "model")
+    return f"{plant_model(robot, plant)}[{params}]/seed={seed}"
+
+
 def measure(robot: Robot, n_configurations: int, seed: int,
             progress: Callable[[float, str], None] | None = None, plant: str | None = None,
+            shape_model: ShapeModel | None = None, markers: ArrayLike | None = None,
             **estimator: Any) -> dict:
     """Run the protocol once; arrays of point errors and the shapes at each hold's end.
 
     ``plant`` names the simulated robot (:func:`tdcr_planner.sim.make_plant`; default: the
     robot's, else the friction robot). ``estimator`` keywords go to :class:`ShapeEstimator`
-    (default: the paper's Q, R).
+    (default: the paper's Q, R). With ``shape_model`` a calibrated estimator runs beside the
+    paper's on the same measurements; a model calibrated on this very run (its
+    :func:`run_id` among ``shape_model.calibration_runs``) is refused, so an evaluation is
+    held out by construction. With ``markers`` (arc lengths, mm) every cycle is also recorded
+    as a calibration log, the markers measured with the tracker's noise.
 
     Returns
     -------
-    dict with ``ukf_errors``, ``cc_errors`` (n, 6) mm; ``true``, ``ukf``, ``cc``
-    (n, 6, 3) mm; ``dense_true``, ``dense_ukf``, ``dense_cc`` (n, 40, 3) mm;
+    dict with ``ukf_errors``, ``cc_errors`` (and ``cal_errors``) (n, 6) mm; ``true``, ``ukf``,
+    ``cc`` (``cal``) (n, 6, 3) mm; ``dense_true``, ``dense_ukf``, ``dense_cc`` (n, 40, 3) mm;
     ``configurations`` (n, 5); ``friction_state`` (n, 2) the plant's mobilised
     friction per segment at the measurement (+1 loading, -1 unloading);
-    ``ukf_step_ms`` mean time of one predict + update; ``cycles``.
+    ``ukf_step_ms`` (``cal_step_ms``) mean time of one predict + update; ``cycles``; ``run_id``;
+    with ``markers``, ``log``: ``t`` (c,), ``encoders`` (c, 5), ``tips`` (c, 6, NaN when
+    missing), ``markers`` (c, K, 3) mm.
     """
+    rid = run_id(robot, seed, plant)
+    if shape_model is not None and rid in shape_model.calibration_runs:
+        raise InputError(f"run {rid} is one the shape model was calibrated on: evaluate on another run")
     rng = np.random.default_rng(seed)
     link = SimLink(robot, rng=rng.spawn(1)[0], model=plant)
-    est = ShapeEstimator(robot, **estimator)
+    estimators: dict[str, ShapeEstimator] = {"ukf": ShapeEstimator(robot, **estimator)}
+    if shape_model is not None:
+        estimators["cal"] = CalibratedEstimator(robot, shape_model, **estimator)
     fb = link.open()
     s_obs = observation_arc_lengths(robot, OBSERVATION_POINTS)
     s_dense = np.linspace(0.0, robot.total_length, 40)
-    keys = ("ukf_errors", "cc_errors", "true", "ukf", "cc", "dense_true", "dense_ukf", "dense_cc")
-    out: dict[str, list] = {k: [] for k in keys}
-    configs, friction, ukf_time, cycles = [], [], 0.0, 0
+    s_markers = None if markers is None else np.asarray(markers, dtype=float)
+    marker_rng = rng.spawn(1)[0]
+    sigma = link.sensors.params.mocap_sigma_mm
+    out: dict[str, list] = {k: [] for k in ("cc_errors", "true", "cc", "dense_true", "dense_cc")}
+    for name in estimators:
+        out.update({f"{name}_errors": [], name: [], f"dense_{name}": []})
+    record: dict[str, list] = {"t": [], "encoders": [], "tips": [], "markers": []}
+    configs, friction, cycles = [], [], 0
+    times = dict.fromkeys(estimators, 0.0)
 
     def cycle(target):
-        nonlocal fb, ukf_time, cycles
+        nonlocal fb, cycles
         link.send(target)
         fb = link.receive()
         z = None if fb.tip_position is None else np.concatenate([fb.tip_position, fb.tip_direction])
-        t0 = time.perf_counter()
-        est.predict()
-        est.update(z, fb.encoders)
-        ukf_time += time.perf_counter() - t0
+        for name, est in estimators.items():
+            t0 = time.perf_counter()
+            est.predict()
+            est.update(z, fb.encoders)
+            times[name] += time.perf_counter() - t0
+        if s_markers is not None:
+            record["t"].append(cycles * link.period)
+            record["encoders"].append(fb.encoders)
+            record["tips"].append(np.full(6, np.nan) if z is None else z)
+            true = link.plant.backbone(s_markers)
+            record["markers"].append(true + sigma * marker_rng.standard_normal(true.shape))
         cycles += 1
 
     def go_to(q_a):
@@ -102,20 +143,35 @@ def measure(robot: Robot, n_configurations: int, seed: int,
             cycle(target)
         q_cc = robot.to_configuration(fb.encoders)
         for s, suffix in ((s_obs, ""), (s_dense, "dense_")):
-            true = link.plant.backbone(s)
-            out[suffix + "true"].append(true)
-            out[suffix + "ukf"].append(est.backbone(s))
+            out[suffix + "true"].append(link.plant.backbone(s))
             out[suffix + "cc"].append(robot.body_points(q_cc, s))
-        out["ukf_errors"].append(np.linalg.norm(out["ukf"][-1] - out["true"][-1], axis=1))
-        out["cc_errors"].append(np.linalg.norm(out["cc"][-1] - out["true"][-1], axis=1))
+            for name, est in estimators.items():
+                out[suffix + name].append(est.backbone(s))
+        for name in ("cc", *estimators):
+            out[f"{name}_errors"].append(np.linalg.norm(out[name][-1] - out["true"][-1], axis=1))
         configs.append(q)
         friction.append(link.plant.friction_state)
         if progress is not None:
             progress((i + 1) / n_configurations, f"configuration {i + 1}/{n_configurations}")
-    result: dict[str, Any] = {k: np.array(v) for k, v in out.items()}
-    result.update(configurations=np.array(configs), friction_state=np.array(friction),
-                  ukf_step_ms=1e3 * ukf_time / cycles, cycles=cycles)
+    result: dict[str, Any] = {k: np.array(v) for k, v in out.items() if v}
+    result.update(configurations=np.array(configs), friction_state=np.array(friction), cycles=cycles,
+                  run_id=rid, **{f"{name}_step_ms": 1e3 * times[name] / cycles for name in estimators})
+    if s_markers is not None:
+        result["log"] = {k: np.array(v) for k, v in record.items()}
     return result
+
+
+def record_calibration_log(robot: Robot, path: str | Path, arc_lengths: ArrayLike, n_configurations: int,
+                           seed: int, plant: str | None = None) -> tuple[Path, str]:
+    """Run the protocol with body markers and write it as a calibration log; (path, the run's id).
+
+    What a motion-capture session on a real robot records, from the simulated one: the
+    experiment log (encoders, tracked tip) plus markers at ``arc_lengths`` (mm), measured with
+    the tracker's noise (:func:`measure`).
+    """
+    log = measure(robot, n_configurations, seed, plant=plant, markers=arc_lengths)
+    rec = log["log"]
+    return write_experiment_log(path, rec["t"], rec["encoders"], rec["tips"], rec["markers"]), log["run_id"]
 
 
 def _metrics(errors: np.ndarray, length: float) -> dict:
@@ -126,10 +182,22 @@ def _metrics(errors: np.ndarray, length: float) -> dict:
             "MAE_percent": 100 * float(errors.mean()) / length}
 
 
-def _measure_seed(job: tuple[int, int, str | None]) -> dict:
-    """:func:`measure` of (configurations, seed, plant) on the default robot, for an engine to run it."""
-    n, seed, plant = job
-    return measure(Robot.default(), n, seed, plant=plant)
+def _measure_seed(job: tuple[int, int, str | None, ShapeModel | None]) -> dict:
+    """:func:`measure` of (configurations, seed, plant, shape model) on the default robot, for an engine."""
+    n, seed, plant, model = job
+    return measure(Robot.default(), n, seed, plant=plant, shape_model=model)
+
+
+def calibrate_on_run(robot: Robot, n_configurations: int, seed: int, plant: str | None = None,
+                     arc_lengths: ArrayLike = MARKER_ARC_LENGTHS) -> ShapeModel:
+    """The calibrated shape model of one protocol run with markers (its :func:`run_id` recorded)."""
+    from ..estimation.calibration import CalibrationLog, fit_shape_model
+
+    data = measure(robot, n_configurations, seed, plant=plant, markers=arc_lengths)
+    rec = data["log"]
+    log = CalibrationLog(np.arange(len(rec["t"])), rec["t"], rec["encoders"], rec["tips"], rec["markers"],
+                         np.asarray(arc_lengths, dtype=float), [])
+    return fit_shape_model(robot, log, runs=[data["run_id"]])
 
 
 def run(out_dir: Path, runs: int | None, quick: bool, progress: Callable[[float, str], None],
@@ -139,20 +207,28 @@ def run(out_dir: Path, runs: int | None, quick: bool, progress: Callable[[float,
     ``runs`` is the number of independent seeds (robot scatter, noise and
     configurations), pooled; default 1. The seeds run on ``engine`` (default:
     in this process), with the same estimates wherever they run. ``plant``
-    names the simulated robot (default friction).
+    names the simulated robot (default friction). The calibrated estimator is
+    calibrated on its own run first (seed :data:`CALIBRATION_SEED`, another
+    trajectory, robot scatter and noise than every evaluated seed).
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     robot = Robot.default()
     n = QUICK_CONFIGURATIONS if quick else CONFIGURATIONS
     seeds = list(range(runs or 1))
-    parts = (engine or Engine(workers=1)).map(_measure_seed, [(n, seed, plant) for seed in seeds], progress)
+    progress(0.0, "calibration run")
+    model = calibrate_on_run(robot, QUICK_CONFIGURATIONS if quick else CALIBRATION_CONFIGURATIONS,
+                             CALIBRATION_SEED, plant)
+    parts = (engine or Engine(workers=1)).map(_measure_seed, [(n, seed, plant, model) for seed in seeds],
+                                              progress)
     data = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]
             if isinstance(parts[0][key], np.ndarray)}
     L = robot.total_length
     ukf, cc = _metrics(data["ukf_errors"], L), _metrics(data["cc_errors"], L)
+    cal = _metrics(data["cal_errors"], L)
     ratio = cc["MAE_mm"] / ukf["MAE_mm"]
     step_ms = float(np.mean([p["ukf_step_ms"] for p in parts]))
+    cal_step_ms = float(np.mean([p["cal_step_ms"] for p in parts]))
     cc_tip = data["cc_errors"][:, -1]
     meets = ukf["MAE_percent"] <= 1.2 and ratio >= 3.0
     name = plant or "friction"
@@ -166,7 +242,15 @@ def run(out_dir: Path, runs: int | None, quick: bool, progress: Callable[[float,
         "configurations": int(data["ukf_errors"].shape[0]), "seeds": seeds, "quick": quick,
         "observation_arc_lengths_mm": observation_arc_lengths(robot, OBSERVATION_POINTS),
         "paper": PAPER, "ukf": ukf, "constant_curvature": cc, "mae_ratio_cc_over_ukf": ratio,
-        "ukf_step_ms": step_ms,
+        "ukf_step_ms": step_ms, "calibrated": cal, "calibrated_step_ms": cal_step_ms,
+        "mae_ratio_ukf_over_calibrated": ukf["MAE_mm"] / cal["MAE_mm"],
+        "calibration": {"run": model.calibration_runs, "configurations": model.calibration["rows"],
+                        "marker_arc_lengths_mm": model.calibration["marker_arc_lengths_mm"],
+                        "prior_degree": model.degree,
+                        "prior_cv_rmse_mm": model.calibration["prior_cv_rmse_mm"]},
+        "per_point_MAE_mm": {"constant_curvature": data["cc_errors"].mean(axis=0),
+                             "ukf": data["ukf_errors"].mean(axis=0),
+                             "calibrated": data["cal_errors"].mean(axis=0)},
         "arrivals_loading_fraction": float(np.mean(data["friction_state"] > 0)),
         "cc_tip_error_percent": {"mean": 100 * float(cc_tip.mean()) / L,
                                  "max": 100 * float(cc_tip.max()) / L},
@@ -175,13 +259,15 @@ def run(out_dir: Path, runs: int | None, quick: bool, progress: Callable[[float,
     }
     write_json(out_dir / "table4.json", {**summary, "ukf_errors_mm": data["ukf_errors"],
                                          "cc_errors_mm": data["cc_errors"],
+                                         "cal_errors_mm": data["cal_errors"],
                                          "configurations_q": data["configurations"]})
     atomic_write_text(out_dir / "table4.md", _markdown(summary))
     _figure9(out_dir / "fig9.png", data)
     _figure10(out_dir / "fig10.png", robot, data)
     progress(1.0, "done")
     return {k: summary[k] for k in ("plant", "configurations", "paper", "ukf", "constant_curvature",
-                                    "mae_ratio_cc_over_ukf", "ukf_step_ms", "verdict")}
+                                    "mae_ratio_cc_over_ukf", "ukf_step_ms", "calibrated",
+                                    "calibrated_step_ms", "mae_ratio_ukf_over_calibrated", "verdict")}
 
 
 def _markdown(s: dict) -> str:
@@ -193,14 +279,15 @@ def _markdown(s: dict) -> str:
         f"{s['configurations']} configurations of the simulated {s['plant']} robot (seeds {s['seeds']}), "
         "6 observation points at i L / 6, i = 1..6. The paper measured a real robot; ours is simulated.",
         "",
-        "| metric | paper (UKF, hardware) | ours: UKF | ours: constant curvature |",
-        "|---|---|---|---|",
+        "| metric | paper (UKF, hardware) | ours: UKF | ours: constant curvature | ours: calibrated |",
+        "|---|---|---|---|---|",
     ]
     for label, key in rows:
-        ours, cc = s["ukf"][key], s["constant_curvature"][key]
-        lines.append(f"| {label} | {s['paper'][key]:.2f} | {ours:.2f} | {cc:.2f} |")
+        ours, cc, cal = s["ukf"][key], s["constant_curvature"][key], s["calibrated"][key]
+        lines.append(f"| {label} | {s['paper'][key]:.2f} | {ours:.2f} | {cc:.2f} | {cal:.2f} |")
     lines += [
-        f"| UKF step (ms) | {PAPER['ukf_step_ms']:.1f} | {s['ukf_step_ms']:.2f} | - |",
+        f"| UKF step (ms) | {PAPER['ukf_step_ms']:.1f} | {s['ukf_step_ms']:.2f} | - "
+        f"| {s['calibrated_step_ms']:.2f} |",
         "",
         f"MAE ratio constant curvature / UKF: {s['mae_ratio_cc_over_ukf']:.2f} (target >= 3). "
         f"Constant-curvature tip error: mean {s['cc_tip_error_percent']['mean']:.2f} %, "
@@ -209,6 +296,12 @@ def _markdown(s: dict) -> str:
         "(the rest unloading), so both friction branches are measured.",
         "",
         s["verdict"],
+        "",
+        f"Calibrated estimator (`tdcr-planner calibrate`, cubic-bending model): calibrated on run "
+        f"{', '.join(s['calibration']['run'])} ({s['calibration']['configurations']} rows, markers at "
+        f"{s['calibration']['marker_arc_lengths_mm']} mm), which no evaluated seed is; MAE "
+        f"{s['calibrated']['MAE_mm']:.2f} mm ({s['calibrated']['MAE_percent']:.2f} %), "
+        f"{s['mae_ratio_ukf_over_calibrated']:.2f}x lower than the paper's UKF.",
         "",
         "Figures: `fig9.png` (error per observation point and per configuration), "
         "`fig10.png` (true vs estimated shapes).",
@@ -221,15 +314,16 @@ def _figure9(path: Path, data: dict) -> None:
 
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
     idx = np.arange(1, data["ukf_errors"].shape[1] + 1)
-    a.bar(idx - 0.2, data["ukf_errors"].mean(axis=0), 0.4, label="UKF")
-    a.bar(idx + 0.2, data["cc_errors"].mean(axis=0), 0.4, label="constant curvature")
+    methods = (("ukf", "UKF"), ("cc", "constant curvature"), ("cal", "calibrated"))
+    for j, (key, label) in enumerate(methods):
+        a.bar(idx + 0.27 * (j - 1), data[f"{key}_errors"].mean(axis=0), 0.27, label=label)
     a.set_xlabel("observation point (base to tip)")
     a.set_ylabel("mean error (mm)")
     a.set_title("Fig. 9b: error per observation point")
     a.legend()
     cfg = np.arange(1, data["ukf_errors"].shape[0] + 1)
-    b.plot(cfg, data["ukf_errors"].mean(axis=1), "o-", ms=3, label="UKF")
-    b.plot(cfg, data["cc_errors"].mean(axis=1), "s-", ms=3, label="constant curvature")
+    for (key, label), marker in zip(methods, "os^", strict=True):
+        b.plot(cfg, data[f"{key}_errors"].mean(axis=1), f"{marker}-", ms=3, label=label)
     b.set_xlabel("configuration")
     b.set_ylabel("mean error over the 6 points (mm)")
     b.set_title("Fig. 9c: error per configuration")

@@ -1,0 +1,261 @@
+"""A calibrated shape model (``model.toml``) and the UKF that estimates the body with it.
+
+The model (written by ``tdcr-planner calibrate``, :mod:`.calibration`) is the
+cubic-bending backbone of :mod:`.cubic_model` with a *prior*: its twelve
+parameters ``beta`` as a function of the encoders, a ridge regression on
+polynomial features of the actuation (:func:`actuation_features`). The UKF
+(:class:`CalibratedEstimator`) estimates the residual ``delta = beta -
+prior(q_a)`` from the tip pose: a first-order autoregressive process
+``delta_{k+1} = a delta_k + w``, ``w ~ N(0, Q)``, with ``Q = (1 - a^2) C`` so
+that a direction the tip pose does not observe stays at the calibration's
+spread ``C`` of the residual instead of drifting (a random walk would let it
+grow without bound). Twelve parameters and a six-number measurement: the
+prior's covariance is what makes the richer model observable.
+
+``model.toml`` fields (``format = "tdcr-shape-model"``, ``version = 1``)::
+
+    model = "cubic-bending"            the shape model (.cubic_model)
+    parameters = [...]                  PARAMETER_NAMES, the order of every 12-vector
+    [prior]
+    kind = "ridge-polynomial"
+    degree = 3                          monomials of the features up to this degree
+    ridge = 0.01                        ridge weight on the standardised features
+    feature_mean, feature_scale = [...] standardisation of the P monomials
+    intercept = [12 numbers]            rad
+    coefficients = [[12 numbers] x P]   rad per standardised monomial
+    [ukf]
+    decay = a                           per-step autoregression coefficient of the residual
+    P0 = [[12 x 12]]                    residual covariance C, rad^2 (the start and the stationary spread)
+    Q = [[12 x 12]]                     (1 - a^2) C, rad^2 per step
+    R = [6 numbers]                     tip position mm^2 x 3, tip direction x 3 (diagonal)
+    [calibration]                       what it was fitted on and how well (informative)
+    log, robot, rows, marker_arc_lengths_mm, runs, marker_fit_rmse_mm,
+    prior_cv_rmse_mm, cv_degree, cv_ridge, cv_rmse_mm
+
+The process step is one row of the calibration log: a model calibrated at
+the control rate (25 Hz) is meant for that rate.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from .._toml import check_header, load_toml, toml_value
+from ..errors import ConfigError
+from .cubic_model import N_PARAMETERS, PARAMETER_NAMES, cubic_frames, cubic_points
+from .ukf import ShapeEstimator
+
+if TYPE_CHECKING:
+    from ..robot import Robot
+
+__all__ = ["FORMAT", "ShapeModel", "CalibratedEstimator", "actuation_features", "polynomial_features",
+           "load_shape_model", "make_estimator", "PAPER_MODEL"]
+
+FORMAT = "tdcr-shape-model"
+VERSION = 1
+#: ``--shape-model paper``: the paper's UKF (:class:`~tdcr_planner.estimation.ukf.ShapeEstimator`).
+PAPER_MODEL = "paper"
+
+
+def actuation_features(robot: Robot, q_a: ArrayLike) -> np.ndarray:
+    """The regression's variables of the encoders (..., 5) -> (..., 6).
+
+    ``(theta1, theta2, theta1 cos d, theta1 sin d, theta2 cos d, theta2 sin d)``
+    with ``d = phi2 - phi1``: the bending angles and each segment's bending in
+    the other's plane frame, where the parameters live. They are invariant to
+    a rotation of the whole robot about its axis (no gravity term: a plant
+    with gravity leaves that to the UKF) and vanish on the straight robot,
+    where the plane frames are arbitrary.
+    """
+    c = robot.to_configuration(np.asarray(q_a, dtype=float))
+    th1, th2, d = c[..., 0], c[..., 2], c[..., 3] - c[..., 1]
+    cd, sd = np.cos(d), np.sin(d)
+    return np.stack([th1, th2, th1 * cd, th1 * sd, th2 * cd, th2 * sd], axis=-1)
+
+
+@lru_cache(maxsize=8)
+def _monomials(n_vars: int, degree: int) -> np.ndarray:
+    """Index rows (P, degree) of the monomials of degree 1..degree; index n_vars stands for a factor 1."""
+    rows = [c + (n_vars,) * (degree - d) for d in range(1, degree + 1)
+            for c in itertools.combinations_with_replacement(range(n_vars), d)]
+    return np.array(rows, dtype=int)
+
+
+def polynomial_features(x: np.ndarray, degree: int) -> np.ndarray:
+    """All monomials of the variables x (..., V) of degree 1..degree, (..., P) (no constant)."""
+    ones = np.ones(x.shape[:-1] + (1,))
+    return np.prod(np.concatenate([x, ones], axis=-1)[..., _monomials(x.shape[-1], degree)], axis=-1)
+
+
+@dataclass(frozen=True)
+class ShapeModel:
+    """A calibrated shape prior and UKF noise (the content of ``model.toml``, module docstring).
+
+    Arrays: ``feature_mean``, ``feature_scale`` (P,); ``intercept`` (12,);
+    ``coefficients`` (P, 12); ``P0``, ``Q`` (12, 12); ``R`` (6,).
+    """
+
+    degree: int
+    ridge: float
+    feature_mean: np.ndarray
+    feature_scale: np.ndarray
+    intercept: np.ndarray
+    coefficients: np.ndarray
+    decay: float
+    P0: np.ndarray
+    Q: np.ndarray
+    R: np.ndarray
+    calibration: dict[str, Any] = field(default_factory=dict)
+
+    def prior(self, robot: Robot, q_a: ArrayLike) -> np.ndarray:
+        """Prior shape parameters ``beta`` (..., 12) rad at encoders (..., 5) mm."""
+        f = polynomial_features(actuation_features(robot, q_a), self.degree)
+        return self.intercept + ((f - self.feature_mean) / self.feature_scale) @ self.coefficients
+
+    @property
+    def calibration_runs(self) -> tuple[str, ...]:
+        """Ids of the runs the model was calibrated on (the held-out evaluation refuses them)."""
+        return tuple(str(r) for r in self.calibration.get("runs", []))
+
+    def to_toml(self) -> str:
+        """The ``model.toml`` text (floats written exactly, see :func:`toml_value`)."""
+        def val(a: Any) -> str:
+            return toml_value(np.asarray(a).tolist() if isinstance(a, np.ndarray) else a)
+
+        lines = [f'format = "{FORMAT}"', f"version = {VERSION}", 'model = "cubic-bending"',
+                 f"parameters = {val(list(PARAMETER_NAMES))}", "", "[prior]", 'kind = "ridge-polynomial"',
+                 f"degree = {self.degree}", f"ridge = {val(float(self.ridge))}",
+                 f"feature_mean = {val(self.feature_mean)}", f"feature_scale = {val(self.feature_scale)}",
+                 f"intercept = {val(self.intercept)}", f"coefficients = {val(self.coefficients)}", "",
+                 "[ukf]",
+                 f"decay = {val(float(self.decay))}", f"P0 = {val(self.P0)}", f"Q = {val(self.Q)}",
+                 f"R = {val(self.R)}", "", "[calibration]"]
+        lines += [f"{k} = {val(v)}" for k, v in self.calibration.items()]
+        return "\n".join(lines) + "\n"
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> ShapeModel:
+        """Read and check a ``model.toml``; ConfigError naming the file and the key."""
+        where = str(path)
+        data = load_toml(path)
+        check_header(data, FORMAT, VERSION, where)
+        if data.get("model") != "cubic-bending":
+            raise ConfigError(f"{where}: model must be 'cubic-bending', got {data.get('model')!r}")
+        if list(data.get("parameters", [])) != list(PARAMETER_NAMES):
+            raise ConfigError(f"{where}: parameters must be {list(PARAMETER_NAMES)}")
+        prior, ukf = _table(data, "prior", where), _table(data, "ukf", where)
+        degree = prior.get("degree")
+        if isinstance(degree, bool) or not isinstance(degree, int) or not 1 <= degree <= 4:
+            raise ConfigError(f"{where} [prior]: degree must be an integer in 1..4, got {degree!r}")
+        n_features = len(_monomials(6, degree))
+        mean = _array(prior, "feature_mean", (n_features,), f"{where} [prior]")
+        scale = _array(prior, "feature_scale", (n_features,), f"{where} [prior]")
+        if np.any(scale <= 0):
+            raise ConfigError(f"{where} [prior]: feature_scale must be > 0")
+        P0 = _array(ukf, "P0", (N_PARAMETERS, N_PARAMETERS), f"{where} [ukf]")
+        Q = _array(ukf, "Q", (N_PARAMETERS, N_PARAMETERS), f"{where} [ukf]")
+        R = _array(ukf, "R", (6,), f"{where} [ukf]")
+        decay = float(_array(ukf, "decay", (), f"{where} [ukf]"))
+        if not 0.0 <= decay <= 1.0:
+            raise ConfigError(f"{where} [ukf]: decay = {decay:g} is out of range (must be in [0, 1])")
+        for name, M in (("P0", P0), ("Q", Q)):
+            if not np.allclose(M, M.T) or np.any(np.linalg.eigvalsh(0.5 * (M + M.T)) <= 0):
+                raise ConfigError(f"{where} [ukf]: {name} must be symmetric positive definite")
+        if np.any(R <= 0):
+            raise ConfigError(f"{where} [ukf]: R must be > 0")
+        return cls(degree=degree, ridge=float(_array(prior, "ridge", (), f"{where} [prior]")),
+                   feature_mean=mean, feature_scale=scale,
+                   intercept=_array(prior, "intercept", (N_PARAMETERS,), f"{where} [prior]"),
+                   coefficients=_array(prior, "coefficients", (n_features, N_PARAMETERS), f"{where} [prior]"),
+                   decay=decay, P0=P0, Q=Q, R=R, calibration=dict(data.get("calibration", {})))
+
+
+def _table(data: dict, key: str, where: str) -> dict:
+    table = data.get(key)
+    if not isinstance(table, dict):
+        raise ConfigError(f"{where}: missing table [{key}]")
+    return table
+
+
+def _array(table: dict, key: str, shape: tuple[int, ...], where: str) -> np.ndarray:
+    if key not in table:
+        raise ConfigError(f"{where}: missing key {key!r}")
+    try:
+        a = np.array(table[key], dtype=float)
+    except (TypeError, ValueError):
+        a = np.array(np.nan)
+    if a.shape != shape or not np.all(np.isfinite(a)):
+        raise ConfigError(f"{where}: {key} must be finite numbers of shape {shape}, got shape {a.shape}")
+    return a
+
+
+class CalibratedEstimator(ShapeEstimator):
+    """UKF over the residual ``delta`` (12,) of the cubic-bending parameters from a calibrated prior.
+
+    Same interface as :class:`ShapeEstimator` (``predict``, ``update(z, encoders)``,
+    ``backbone``, ``tip_pose``); ``x`` is ``delta`` and :attr:`shape_parameters`
+    the full ``beta = prior(encoders) + delta``. ``estimator`` keywords
+    (``alpha``, ``gate``, ...) go to :class:`ShapeEstimator`.
+    """
+
+    dim_x = N_PARAMETERS
+    state_names = PARAMETER_NAMES
+
+    def __init__(self, robot: Robot, model: ShapeModel, **estimator: Any) -> None:
+        self.model = model
+        super().__init__(robot, Q=model.Q, R=model.R, P0=model.P0, **estimator)
+
+    def predict(self) -> None:
+        """``delta_{k+1} = a delta_k + w``: ``x <- a x``, ``P <- a^2 P + Q``."""
+        a = self.model.decay
+        self.x = a * self.x
+        self.P = a * a * self.P + self.Q
+        self.sigmas_f = self.sigma_points(self.x, self.P)
+        self.x_prior, self.P_prior = self.x.copy(), self.P.copy()
+
+    def measure(self, encoders: np.ndarray, states: np.ndarray) -> np.ndarray:
+        pts, R = cubic_frames(self.robot, encoders, self.model.prior(self.robot, encoders) + states,
+                              [self.robot.total_length])
+        return np.concatenate([pts[:, 0], R[:, :, 2]], axis=1)
+
+    def parameters_at(self, encoders: ArrayLike) -> np.ndarray:
+        """``beta`` (12,) of the current residual at encoders (5,)."""
+        return self.model.prior(self.robot, encoders) + self.x
+
+    @property
+    def shape_parameters(self) -> np.ndarray:
+        return self.parameters_at(self.encoders)
+
+    def backbone(self, s: ArrayLike, encoders: ArrayLike | None = None) -> np.ndarray:
+        enc = self.encoders if encoders is None else np.asarray(encoders, dtype=float)
+        return cubic_points(self.robot, enc, self.parameters_at(enc), s)[0]
+
+    def tip_pose(self, encoders: ArrayLike | None = None) -> tuple[np.ndarray, np.ndarray]:
+        enc = self.encoders if encoders is None else np.asarray(encoders, dtype=float)
+        z = self.measure(enc, self.x[None])[0]
+        return z[:3], z[3:]
+
+
+def load_shape_model(spec: str | Path | ShapeModel | None) -> ShapeModel | None:
+    """``--shape-model``: None or ``"paper"`` for the paper's model, else a model.toml path (or a model)."""
+    if spec is None or isinstance(spec, ShapeModel):
+        return spec
+    if str(spec) == PAPER_MODEL:
+        return None
+    return ShapeModel.from_toml(spec)
+
+
+def make_estimator(robot: Robot, shape_model: str | Path | ShapeModel | None = None,
+                   **estimator: Any) -> ShapeEstimator:
+    """The shape UKF for ``--shape-model``: the paper's (default) or a calibrated one."""
+    model = load_shape_model(shape_model)
+    if model is None:
+        return ShapeEstimator(robot, **estimator)
+    return CalibratedEstimator(robot, model, **estimator)

@@ -1,0 +1,114 @@
+"""Cubic-bending backbone: the calibrated estimator's shape model, richer than the paper's (eq. 24-25).
+
+Each segment k bends along its normalised arc length ``t = s / L_k`` with a
+cumulative bending vector ``w_k(t)`` (the tangent is ``arc(w)``'s z axis: the
+angle ``|w|`` from the segment's base tangent in the azimuth of ``w``), written
+in the frame of the encoders' bending plane ``phi_bar_k``::
+
+    w_k(t) = Rot_z(phi_bar_k) [theta_bar_k t + a1 t + a2 t^2 + a3 t^3,      (in the plane)
+                               b1 t + b2 t^2 + b3 t^3]                      (out of it)
+
+Constant curvature is ``a = b = 0``. The in-plane cubic holds the friction
+profile (curvature decaying or growing along the segment) and the shortfall
+of the total bending (tendon stretch); the out-of-plane cubic holds a bending
+plane that turns along the segment (twist, the coupling of segment 2's
+tendons through segment 1). The paper's model is the special case
+``a2 = eta / 2``, ``b`` = ``-sigma theta_bar t^2`` to first order: the paper
+writes the drift as an azimuth, which is undefined on a straight segment; a
+bending vector is linear in the parameters and defined everywhere, so a prior
+fitted by linear regression stays smooth through the straight robot.
+
+Parameters ``beta = (a1, a2, a3, b1, b2, b3)`` of segment 1 then of segment 2,
+rad: :data:`PARAMETER_NAMES`. Positions by Gauss-Legendre quadrature of the
+tangent (``GAUSS_NODES`` points on ``[0, t]``, as :mod:`.shape_model`), the end
+frame ``arc(w_k(1))``; the chain (rigid link, segment 2, rigid tip) is that of
+:mod:`tdcr_planner.kinematics`, so ``beta = 0`` is the constant-curvature body.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from .. import kinematics as kin
+from ..kinematics import arc
+from .shape_model import GAUSS_NODES
+
+if TYPE_CHECKING:
+    from ..robot import Robot
+
+__all__ = ["PARAMETER_NAMES", "N_PARAMETERS", "cubic_frames", "cubic_points"]
+
+PARAMETER_NAMES = tuple(f"{c}{i}_{k}" for k in (1, 2) for c in "ab" for i in (1, 2, 3))
+N_PARAMETERS = len(PARAMETER_NAMES)
+_X, _W = np.polynomial.legendre.leggauss(GAUSS_NODES)
+_X01 = 0.5 * (_X + 1.0)
+_W01 = 0.5 * _W
+
+
+def _segment(theta_bar: np.ndarray, phi_bar: np.ndarray, coef: np.ndarray, t: np.ndarray,
+             length: float) -> tuple[np.ndarray, np.ndarray]:
+    """One segment for n bodies: local positions (n, m, 3) at normalised t (m,), end rotations (n, 3, 3).
+
+    theta_bar, phi_bar (n,); coef (n, 6) = (a1, a2, a3, b1, b2, b3).
+    """
+    c, s = np.cos(phi_bar), np.sin(phi_bar)
+    a, b = coef[:, :3], coef[:, 3:]
+    # The polynomial's vector coefficients in the segment's frame: Rot_z(phi_bar) (a_i, b_i), (n, 3, 2);
+    # the constant-curvature term joins the linear one.
+    vec = np.stack([c[:, None] * a - s[:, None] * b, s[:, None] * a + c[:, None] * b], axis=-1)
+    vec[:, 0, 0] += theta_bar * c
+    vec[:, 0, 1] += theta_bar * s
+    tau = t[:, None] * _X01  # (m, G) nodes on [0, t]
+    w = np.einsum("mgj,njk->nmgk", np.stack([tau, tau * tau, tau**3], axis=-1), vec)  # (n, m, G, 2)
+    mag = np.hypot(w[..., 0], w[..., 1])
+    sinc = np.sinc(mag / np.pi)  # sin|w| / |w| through the straight body without a division by zero
+    weights = length * t[:, None] * _W01
+    pos = np.concatenate([np.einsum("mg,nmg,nmgk->nmk", weights, sinc, w),
+                          np.einsum("mg,nmg->nm", weights, np.cos(mag))[..., None]], axis=-1)
+    w_end = vec.sum(axis=1)
+    return pos, arc(w_end[:, 0], w_end[:, 1], 1.0)[1]
+
+
+def cubic_frames(robot: Robot, q_a: ArrayLike, beta: ArrayLike,
+                 s: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+    """Body points at arc lengths s and the tip rotation of the cubic-bending model.
+
+    Parameters
+    ----------
+    robot : Robot
+    q_a : array_like, shape (5,) or (n, 5)
+        Encoder actuation, mm (decoupled convention); one row per body, or one for all.
+    beta : array_like, shape (12,) or (n, 12)
+        :data:`PARAMETER_NAMES`, rad.
+    s : array_like, shape (m,)
+        Arc lengths from the start of segment 1, mm (clipped to the body).
+
+    Returns
+    -------
+    points : ndarray, shape (n, m, 3)
+        Base frame, mm (n = 1 for a single q_a and beta).
+    R_tip : ndarray, shape (n, 3, 3)
+    """
+    beta = np.atleast_2d(np.asarray(beta, dtype=float))
+    q = np.atleast_2d(np.asarray(q_a, dtype=float))
+    n = max(len(beta), len(q))
+    beta = np.broadcast_to(beta, (n, N_PARAMETERS))
+    config = np.broadcast_to(robot.to_configuration(q), (n, 5))
+    g = robot.geometry
+    s1, sl, s2, st = kin._split_arc_lengths(g, np.atleast_1d(np.asarray(s, dtype=float)))
+    p1, R1 = _segment(config[:, 0], config[:, 1], beta[:, :6], s1 / g.L1, g.L1)
+    p2, R2 = _segment(config[:, 2], config[:, 3], beta[:, 6:], s2 / g.L2, g.L2)
+    # As in shape_model: before the end of segment 1, s2 = st = sl = 0 and the R1 term vanishes.
+    inner = p2 + R2[:, None, :, 2] * st[:, None]
+    inner[..., 2] += sl
+    pts = p1 + np.einsum("nij,nmj->nmi", R1, inner)
+    pts[..., 2] += (g.L0 + config[:, 4])[:, None]
+    return pts, R1 @ R2
+
+
+def cubic_points(robot: Robot, q_a: ArrayLike, beta: ArrayLike, s: ArrayLike) -> np.ndarray:
+    """Body points (n, m, 3) mm of the cubic-bending model; see :func:`cubic_frames`."""
+    return cubic_frames(robot, q_a, beta, s)[0]
