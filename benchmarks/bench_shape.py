@@ -1,15 +1,23 @@
 """Shape estimation on plants the estimator was not tuned on: both simulated robots, random parameters.
 
-For each plant model (the 42-vertebra friction chain and the Cosserat rod) and
-each of ``SETS`` parameter sets drawn at random from the ranges below, table 4's
+For each plant model (the 42-vertebra friction chain and the Cosserat rod),
+``SETS + 1`` parameter sets are drawn at random from the ranges below. The
+calibrated estimator is calibrated on one run of the first set (seed
+``CALIBRATION_SEED``, markers at :data:`~tdcr_planner.experiments.table4.MARKER_ARC_LENGTHS`);
+every other set is evaluated, on its own seed and trajectory, with table 4's
 protocol (:func:`tdcr_planner.experiments.table4.measure`: random
-configurations approached through a random intermediate one, held, 6 points at
-i L / 6 compared with the true backbone) is run for the constant-curvature
-model of the encoders and the paper's UKF. Prints one JSON line: per plant and
-method the MAE, RMSE and max point error (mm and % of the length) pooled over
-the sets, the per-point MAE (6 points, base to tip), and the parameter sets.
+configurations approached through a random intermediate one, held, 6 points
+at i L / 6 compared with the true backbone) for the constant-curvature model
+of the encoders, the paper's UKF and the calibrated estimator, all three on
+the same measurements. Held out by construction: ``measure`` refuses a run
+the model was calibrated on, and the evaluated parameter sets are checked to
+differ from the calibration's. Prints one JSON line: per plant and method the
+MAE, RMSE and max point error (mm and % of the length) pooled over the
+evaluated sets, the per-point MAE (6 points, base to tip), the mean
+estimator step (predict + update, ``time.perf_counter`` around the two calls
+in every cycle of the evaluation runs), the targets and the parameter sets.
 
-``python benchmarks/bench_shape.py [--sets N] [--configurations N]``
+``python benchmarks/bench_shape.py [--sets N] [--configurations N] [--calibration-configurations N]``
 """
 
 from __future__ import annotations
@@ -21,7 +29,7 @@ import time
 
 import numpy as np
 
-from tdcr_planner.experiments.table4 import measure
+from tdcr_planner.experiments.table4 import CALIBRATION_SEED, calibrate_on_run, measure
 from tdcr_planner.robot import Robot
 
 #: Ranges the parameter sets are drawn from (uniform), per plant model.
@@ -44,26 +52,48 @@ def _metrics(errors: np.ndarray, length: float) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--sets", type=int, default=3, help="parameter sets per plant (default 3)")
+    parser.add_argument("--sets", type=int, default=3, help="evaluated parameter sets per plant (default 3)")
     parser.add_argument("--configurations", type=int, default=10, help="configurations per set (default 10)")
+    parser.add_argument("--calibration-configurations", type=int, default=20,
+                        help="configurations of the calibration run (default 20)")
     args = parser.parse_args()
     rng = np.random.default_rng(18)
     load_before = os.getloadavg()[0]
     t0 = time.perf_counter()
-    out: dict = {"benchmark": "shape", "sets": args.sets, "configurations_per_set": args.configurations}
+    out: dict = {"benchmark": "shape", "sets": args.sets, "configurations_per_set": args.configurations,
+                 "calibration_configurations": args.calibration_configurations}
+    length = Robot().total_length
     for model, ranges in RANGES.items():
-        errors: dict[str, list] = {"ukf": [], "cc": []}
-        sets = []
-        for k in range(args.sets):
-            params = {key: round(float(rng.uniform(lo, hi)), 4) for key, (lo, hi) in ranges.items()}
+        draws = [{key: round(float(rng.uniform(lo, hi)), 4) for key, (lo, hi) in ranges.items()}
+                 for _ in range(args.sets + 1)]
+        calibration_set, sets = draws[0], draws[1:]
+        assert calibration_set not in sets  # evaluated on robots it was not calibrated on
+        robot = Robot(plant={"model": model, **calibration_set}, source=f"<{model} calibration set>")
+        shape_model = calibrate_on_run(robot, args.calibration_configurations, CALIBRATION_SEED)
+        errors: dict[str, list] = {"ukf": [], "cc": [], "cal": []}
+        steps: dict[str, list] = {"ukf": [], "cal": []}
+        for k, params in enumerate(sets):
             robot = Robot(plant={"model": model, **params}, source=f"<{model} set {k}>")
-            data = measure(robot, args.configurations, seed=100 + k)
-            errors["ukf"].append(data["ukf_errors"])
-            errors["cc"].append(data["cc_errors"])
-            sets.append(params)
-        length = Robot().total_length
-        out[model] = {"constant_curvature": _metrics(np.concatenate(errors["cc"]), length),
-                      "ukf": _metrics(np.concatenate(errors["ukf"]), length), "parameter_sets": sets}
+            data = measure(robot, args.configurations, seed=100 + k, shape_model=shape_model)
+            for name in errors:
+                errors[name].append(data[f"{name}_errors"])
+            for name in steps:
+                steps[name].append(data[f"{name}_step_ms"])
+        result = {name: _metrics(np.concatenate(errors[key]), length)
+                  for name, key in (("constant_curvature", "cc"), ("ukf", "ukf"), ("calibrated", "cal"))}
+        cal, ukf = result["calibrated"], result["ukf"]
+        ratio = ukf["MAE_mm"] / cal["MAE_mm"]
+        step = float(np.mean(steps["cal"]))
+        out[model] = {**result, "ratio_ukf_over_calibrated": round(ratio, 3),
+                      "step_ms": {"ukf": round(float(np.mean(steps["ukf"])), 3),
+                                  "calibrated": round(step, 3)},
+                      "targets": {"calibrated_MAE_percent_max": 0.6, "ratio_min": 2.0, "step_ms_max": 1.0,
+                                  "met": cal["MAE_percent"] <= 0.6 and ratio >= 2.0 and step <= 1.0},
+                      "calibration": {"run": shape_model.calibration_runs, "parameters": calibration_set,
+                                      "prior_degree": shape_model.degree,
+                                      "prior_cv_rmse_mm": round(float(shape_model.calibration[
+                                          "prior_cv_rmse_mm"]), 3)},
+                      "parameter_sets": sets}
     out.update(wall_s=round(time.perf_counter() - t0, 1),
                load_average_1min=[round(load_before, 2), round(os.getloadavg()[0], 2)], cpus=os.cpu_count())
     print(json.dumps(out))

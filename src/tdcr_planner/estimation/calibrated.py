@@ -28,6 +28,9 @@ prior's covariance is what makes the richer model observable.
     P0 = [[12 x 12]]                    residual covariance C, rad^2 (the start and the stationary spread)
     Q = [[12 x 12]]                     (1 - a^2) C, rad^2 per step
     R = [6 numbers]                     tip position mm^2 x 3, tip direction x 3 (diagonal)
+    gain_P0, gain_Q                     variance of the per-segment bending gains at the start and
+                                        their random walk per step (CalibratedEstimator; one
+                                        calibration cannot measure them: stated defaults 0.15^2, 0.002^2)
     [calibration]                       what it was fitted on and how well (informative)
     log, robot, rows, marker_arc_lengths_mm, runs, marker_fit_rmse_mm,
     prior_cv_rmse_mm, cv_degree, cv_ridge, cv_rmse_mm
@@ -112,6 +115,8 @@ class ShapeModel:
     P0: np.ndarray
     Q: np.ndarray
     R: np.ndarray
+    gain_P0: float = 0.15**2
+    gain_Q: float = 0.002**2
     calibration: dict[str, Any] = field(default_factory=dict)
 
     def prior(self, robot: Robot, q_a: ArrayLike) -> np.ndarray:
@@ -136,7 +141,8 @@ class ShapeModel:
                  f"intercept = {val(self.intercept)}", f"coefficients = {val(self.coefficients)}", "",
                  "[ukf]",
                  f"decay = {val(float(self.decay))}", f"P0 = {val(self.P0)}", f"Q = {val(self.Q)}",
-                 f"R = {val(self.R)}", "", "[calibration]"]
+                 f"R = {val(self.R)}", f"gain_P0 = {val(float(self.gain_P0))}",
+                 f"gain_Q = {val(float(self.gain_Q))}", "", "[calibration]"]
         lines += [f"{k} = {val(v)}" for k, v in self.calibration.items()]
         return "\n".join(lines) + "\n"
 
@@ -168,13 +174,15 @@ class ShapeModel:
         for name, M in (("P0", P0), ("Q", Q)):
             if not np.allclose(M, M.T) or np.any(np.linalg.eigvalsh(0.5 * (M + M.T)) <= 0):
                 raise ConfigError(f"{where} [ukf]: {name} must be symmetric positive definite")
-        if np.any(R <= 0):
-            raise ConfigError(f"{where} [ukf]: R must be > 0")
+        gains = [float(_array(ukf, k, (), f"{where} [ukf]")) for k in ("gain_P0", "gain_Q")]
+        if np.any(R <= 0) or min(gains) <= 0:
+            raise ConfigError(f"{where} [ukf]: R, gain_P0 and gain_Q must be > 0")
         return cls(degree=degree, ridge=float(_array(prior, "ridge", (), f"{where} [prior]")),
                    feature_mean=mean, feature_scale=scale,
                    intercept=_array(prior, "intercept", (N_PARAMETERS,), f"{where} [prior]"),
                    coefficients=_array(prior, "coefficients", (n_features, N_PARAMETERS), f"{where} [prior]"),
-                   decay=decay, P0=P0, Q=Q, R=R, calibration=dict(data.get("calibration", {})))
+                   decay=decay, P0=P0, Q=Q, R=R, gain_P0=gains[0], gain_Q=gains[1],
+                   calibration=dict(data.get("calibration", {})))
 
 
 def _table(data: dict, key: str, where: str) -> dict:
@@ -197,37 +205,62 @@ def _array(table: dict, key: str, shape: tuple[int, ...], where: str) -> np.ndar
 
 
 class CalibratedEstimator(ShapeEstimator):
-    """UKF over the residual ``delta`` (12,) of the cubic-bending parameters from a calibrated prior.
+    """UKF over the residual ``delta`` (12,) of the cubic-bending parameters from a calibrated prior,
+    and a bending gain per segment.
 
-    Same interface as :class:`ShapeEstimator` (``predict``, ``update(z, encoders)``,
-    ``backbone``, ``tip_pose``); ``x`` is ``delta`` and :attr:`shape_parameters`
-    the full ``beta = prior(encoders) + delta``. ``estimator`` keywords
-    (``alpha``, ``gate``, ...) go to :class:`ShapeEstimator`.
+    State ``x = (delta, g1, g2)`` (14,). ``delta`` is the autoregressive
+    residual of the module docstring. The gains ``g_k`` scale segment k's
+    in-plane bending (prior plus residual) by ``1 + g_k``: a random walk
+    (``model.gain_P0`` at the start, ``model.gain_Q`` per step) for what one
+    calibration cannot know, how much this robot's bending differs from the
+    calibrated one's (tendons that stretch more, a stiffer backbone); the
+    autoregressive residual would pull such a lasting offset back to the prior.
+    Same interface as :class:`ShapeEstimator` (``predict``, ``update(z,
+    encoders)``, ``backbone``, ``tip_pose``); :attr:`shape_parameters` is the
+    full ``beta`` (12,). ``estimator`` keywords (``alpha``, ``gate``, ...) go to
+    :class:`ShapeEstimator`.
     """
 
-    dim_x = N_PARAMETERS
+    dim_x = N_PARAMETERS + 2
     state_names = PARAMETER_NAMES
 
     def __init__(self, robot: Robot, model: ShapeModel, **estimator: Any) -> None:
         self.model = model
-        super().__init__(robot, Q=model.Q, R=model.R, P0=model.P0, **estimator)
+        n = N_PARAMETERS
+        Q, P0 = np.zeros((n + 2, n + 2)), np.zeros((n + 2, n + 2))
+        Q[:n, :n], P0[:n, :n] = model.Q, model.P0
+        Q[n:, n:], P0[n:, n:] = model.gain_Q * np.eye(2), model.gain_P0 * np.eye(2)
+        # The process's transition: the residual decays, the gains persist.
+        self._F = np.append(np.full(n, model.decay), [1.0, 1.0])
+        super().__init__(robot, Q=Q, R=model.R, P0=P0, **estimator)
 
     def predict(self) -> None:
-        """``delta_{k+1} = a delta_k + w``: ``x <- a x``, ``P <- a^2 P + Q``."""
-        a = self.model.decay
-        self.x = a * self.x
-        self.P = a * a * self.P + self.Q
+        """``x <- F x``, ``P <- F P F + Q`` with ``F = diag(a, ..., a, 1, 1)``."""
+        F = self._F
+        self.x = F * self.x
+        self.P = F[:, None] * self.P * F + self.Q
         self.sigmas_f = self.sigma_points(self.x, self.P)
         self.x_prior, self.P_prior = self.x.copy(), self.P.copy()
 
+    def _parameters(self, encoders: np.ndarray, states: np.ndarray) -> np.ndarray:
+        """``beta`` (k, 12) of states (k, 14) at encoders (5,)."""
+        beta = self.model.prior(self.robot, encoders) + states[:, :N_PARAMETERS]
+        config = self.robot.to_configuration(encoders)
+        for k, (first, theta_bar) in enumerate(((0, config[0]), (6, config[2]))):
+            g = states[:, N_PARAMETERS + k]
+            # In-plane bending (theta_bar + a1) t + a2 t^2 + a3 t^3, scaled by 1 + g.
+            beta[:, first] += g * theta_bar
+            beta[:, first:first + 3] *= (1.0 + g)[:, None]
+        return beta
+
     def measure(self, encoders: np.ndarray, states: np.ndarray) -> np.ndarray:
-        pts, R = cubic_frames(self.robot, encoders, self.model.prior(self.robot, encoders) + states,
+        pts, R = cubic_frames(self.robot, encoders, self._parameters(encoders, states),
                               [self.robot.total_length])
         return np.concatenate([pts[:, 0], R[:, :, 2]], axis=1)
 
     def parameters_at(self, encoders: ArrayLike) -> np.ndarray:
-        """``beta`` (12,) of the current residual at encoders (5,)."""
-        return self.model.prior(self.robot, encoders) + self.x
+        """``beta`` (12,) of the current state at encoders (5,)."""
+        return self._parameters(np.asarray(encoders, dtype=float), self.x[None])[0]
 
     @property
     def shape_parameters(self) -> np.ndarray:

@@ -21,9 +21,9 @@ Fitting, in three steps:
    scored by the held-out marker error of the prior alone. The scores are
    written to ``model.toml`` (``cv_*``).
 3. The UKF noise: the residual ``delta = beta - prior`` gives its covariance
-   ``C`` (``P0``), its lag-one autoregression ``a`` over consecutive rows and
-   ``Q = (1 - a^2) C``; the tip pose's residual against the fitted body gives
-   ``R`` (per axis group, position and direction).
+   ``C`` (``P0``), the slow decay ``a`` per row of the prior's error at the
+   markers (:func:`_autoregression`) and ``Q = (1 - a^2) C``; the tip pose
+   gives ``R`` (:func:`_tip_noise`).
 """
 
 from __future__ import annotations
@@ -199,18 +199,23 @@ def _markers(path: Path, line: int, cells: list[str], index: list[int], names: l
 
 
 def _fit_residuals(robot: Robot, encoders: np.ndarray, beta: np.ndarray, markers: np.ndarray,
-                   s: np.ndarray, tips: np.ndarray) -> np.ndarray:
+                   s: np.ndarray, tips: np.ndarray, ridge: float) -> np.ndarray:
     """Weighted residuals (n, 3 K + 6 + 12) of the per-row fit; unseen markers and missing tips give 0."""
     pts, R = cubic_frames(robot, encoders, beta, np.append(s, robot.total_length))
     r_m = np.nan_to_num(pts[:, :-1] - markers).reshape(len(beta), -1)
     r_tip = np.nan_to_num(np.concatenate([pts[:, -1] - tips[:, :3],
                                           DIRECTION_WEIGHT_MM * (R[:, :, 2] - tips[:, 3:])], axis=1))
-    return np.concatenate([r_m, r_tip, math.sqrt(FIT_RIDGE) * beta], axis=1)
+    return np.concatenate([r_m, r_tip, math.sqrt(ridge) * beta], axis=1)
 
 
 def fit_shape_parameters(robot: Robot, encoders: np.ndarray, markers: np.ndarray, s: np.ndarray,
-                         tips: np.ndarray, iterations: int = 12) -> np.ndarray:
+                         tips: np.ndarray, iterations: int = 30, ridge: float = FIT_RIDGE) -> np.ndarray:
     """Per-row cubic-bending parameters (n, 12) fitted to markers (n, K, 3) at s (K,) and tips (n, 6).
+
+    ``ridge`` (mm^2 per rad^2) holds the combinations the markers barely see near 0: it biases
+    them (on a synthetic body, 4 markers and ridge 1 leave the parameters 0.3 rad off, the
+    body 0.4 mm) but keeps the markers' noise out of them, which measured better on both plants
+    (friction plant, held-out run: MAE 0.33 mm with ridge 1, 0.37 mm with 0.01).
 
     Levenberg-Marquardt on all rows at once, forward-difference Jacobian; a row's step is kept only
     when it lowers that row's cost (its damping grows otherwise).
@@ -218,11 +223,11 @@ def fit_shape_parameters(robot: Robot, encoders: np.ndarray, markers: np.ndarray
     n = len(encoders)
     beta = np.zeros((n, N_PARAMETERS))
     damping = np.full(n, 1e-3)
-    r = _fit_residuals(robot, encoders, beta, markers, s, tips)
+    r = _fit_residuals(robot, encoders, beta, markers, s, tips, ridge)
     cost = np.einsum("ni,ni->n", r, r)
     h = 1e-6
     for _ in range(iterations):
-        J = np.stack([(_fit_residuals(robot, encoders, beta + h * e, markers, s, tips) - r) / h
+        J = np.stack([(_fit_residuals(robot, encoders, beta + h * e, markers, s, tips, ridge) - r) / h
                       for e in np.eye(N_PARAMETERS)], axis=2)  # (n, m, 12)
         JtJ = np.einsum("nmi,nmj->nij", J, J)
         g = np.einsum("nmi,nm->ni", J, r)
@@ -230,13 +235,15 @@ def fit_shape_parameters(robot: Robot, encoders: np.ndarray, markers: np.ndarray
         A = JtJ + (damping[:, None] * (diag + 1e-9))[:, :, None] * np.eye(N_PARAMETERS)
         step = -np.linalg.solve(A, g[..., None])[..., 0]
         trial = beta + step
-        r_new = _fit_residuals(robot, encoders, trial, markers, s, tips)
+        r_new = _fit_residuals(robot, encoders, trial, markers, s, tips, ridge)
         cost_new = np.einsum("ni,ni->n", r_new, r_new)
         better = cost_new < cost
         beta = np.where(better[:, None], trial, beta)
         r = np.where(better[:, None], r_new, r)
         cost = np.where(better, cost_new, cost)
         damping = np.where(better, damping * 0.3, damping * 10.0)
+        if np.all(damping > 1e6):  # no row can improve any more
+            break
     return beta
 
 
@@ -259,27 +266,33 @@ def _ridge(F: np.ndarray, Y: np.ndarray, lam: float) -> tuple[np.ndarray, np.nda
     return mean, scale, y0, W
 
 
-def _autoregression(delta: np.ndarray, rows: np.ndarray) -> tuple[float, np.ndarray]:
-    """Decay a and stationary covariance C (12, 12) of the residual delta (r, 12) of rows r.
+#: Lags (rows) of the autocovariances the residual's decay is read from: beyond the fast part.
+DECAY_LAG = 4
 
-    The fitted residual is the persistent residual (an AR(1) process) plus the per-row fit's
-    white noise, which hides in the lag-0 covariance: lag-1 and lag-2 autocovariances,
-    ``a C`` and ``a^2 C``, give a and C free of it.
+
+def _autoregression(body: np.ndarray, delta: np.ndarray, rows: np.ndarray) -> tuple[float, np.ndarray]:
+    """Decay a per row and stationary covariance C (12, 12) of the residual.
+
+    The decay is read from the body, not from the parameters: the prior's error at the
+    markers ``body`` (r, 3 K) mm of rows r. Its autocovariance ``gamma(k)`` falls fast over the
+    first rows (the per-row fit's noise, the prior's misfit along a motion) and then slowly
+    (friction states and shape errors that last through holds and motions): the slow part is
+    what the filter can carry from one step to the next, so ``a = (gamma(2 L) / gamma(L))^(1/L)``
+    with ``L =`` :data:`DECAY_LAG`. The parameters themselves are dominated by combinations the
+    markers barely see (the per-row fit's noise), so their lagged covariances say nothing;
+    ``C`` is their whole covariance (the start and the stationary spread of the filter).
     """
-    d = delta - delta.mean(axis=0)
-    lag1 = np.nonzero(np.diff(rows) == 1)[0]
-    lag2 = np.nonzero(rows[2:] - rows[:-2] == 2)[0]
-    if len(lag2) < 2:
-        return 0.0, np.cov(d.T) + 1e-8 * np.eye(N_PARAMETERS)
-    G1 = d[lag1].T @ d[lag1 + 1] / len(lag1)
-    G2 = d[lag2].T @ d[lag2 + 2] / len(lag2)
-    a = float(np.clip(np.trace(G2) / max(np.trace(G1), 1e-300), 0.0, 0.999))
-    C0 = np.cov(d.T)
-    if a <= 0.0:
-        return 0.0, C0 + 1e-8 * np.eye(N_PARAMETERS)
-    vals, vecs = np.linalg.eigh(0.5 * (G1 + G1.T) / a)
-    C = (vecs * np.clip(vals, 1e-8, None)) @ vecs.T
-    return a, C
+    C = np.cov(delta.T) + 1e-8 * np.eye(N_PARAMETERS)
+    r = body - body.mean(axis=0)
+
+    def gamma(k: int) -> float:
+        pairs = np.nonzero(rows[k:] - rows[:-k] == k)[0]
+        return float(np.mean(np.sum(r[pairs] * r[pairs + k], axis=1))) if len(pairs) > 1 else 0.0
+
+    g1, g2 = gamma(DECAY_LAG), gamma(2 * DECAY_LAG)
+    if g1 <= 0.0 or g2 <= 0.0:
+        return 0.0, C
+    return float(np.clip((g2 / g1) ** (1.0 / DECAY_LAG), 0.0, 0.999)), C
 
 
 def _tip_noise(robot: Robot, encoders: np.ndarray, beta: np.ndarray, tips: np.ndarray) -> np.ndarray:
@@ -302,10 +315,15 @@ def _tip_noise(robot: Robot, encoders: np.ndarray, beta: np.ndarray, tips: np.nd
     return np.array([max(float(var[:3].mean()), 1e-4)] * 3 + [max(float(var[3:].mean()), 1e-8)] * 3)
 
 
-def fit_shape_model(robot: Robot, log: CalibrationLog, runs: list[str] | None = None) -> ShapeModel:
-    """The calibrated model of a calibration log (module docstring's three steps)."""
+def fit_shape_model(robot: Robot, log: CalibrationLog, runs: list[str] | None = None,
+                    fit_ridge: float = FIT_RIDGE) -> ShapeModel:
+    """The calibrated model of a calibration log (module docstring's three steps).
+
+    ``runs`` are the ids of the runs the log holds (:attr:`ShapeModel.calibration_runs`);
+    ``fit_ridge`` goes to :func:`fit_shape_parameters`.
+    """
     enc, s, markers, tips = log.encoders, log.arc_lengths, log.markers, log.tips
-    beta = fit_shape_parameters(robot, enc, markers, s, tips)
+    beta = fit_shape_parameters(robot, enc, markers, s, tips, ridge=fit_ridge)
     x = actuation_features(robot, enc)
     fit_rmse = _marker_rmse(robot, enc, beta, markers, s)
     use = np.isfinite(markers[..., 0]).any(axis=1)
@@ -325,7 +343,9 @@ def fit_shape_model(robot: Robot, log: CalibrationLog, runs: list[str] | None = 
     F = polynomial_features(x, degree)
     mean, scale, y0, W = _ridge(F[rows], beta[rows], lam)
     prior = y0 + ((F - mean) / scale) @ W
-    decay, C = _autoregression((beta - prior)[rows], rows)
+    body = (cubic_frames(robot, enc[rows], beta[rows], s)[0]
+            - cubic_frames(robot, enc[rows], prior[rows], s)[0]).reshape(len(rows), -1)
+    decay, C = _autoregression(body, (beta - prior)[rows], rows)
     Q = (1.0 - decay**2) * C + 1e-10 * np.eye(N_PARAMETERS)
     R = _tip_noise(robot, enc, beta, tips)
     calibration = {
