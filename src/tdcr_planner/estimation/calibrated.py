@@ -52,7 +52,7 @@ from numpy.typing import ArrayLike
 
 from .._toml import check_header, load_toml, toml_value
 from ..errors import ConfigError
-from .cubic_model import N_PARAMETERS, PARAMETER_NAMES, cubic_frames, cubic_points
+from .cubic_model import N_PARAMETERS, PARAMETER_NAMES, frames_of_configuration
 from .ukf import ShapeEstimator
 
 if TYPE_CHECKING:
@@ -77,7 +77,11 @@ def actuation_features(robot: Robot, q_a: ArrayLike) -> np.ndarray:
     with gravity leaves that to the UKF) and vanish on the straight robot,
     where the plane frames are arbitrary.
     """
-    c = robot.to_configuration(np.asarray(q_a, dtype=float))
+    return configuration_features(robot.to_configuration(np.asarray(q_a, dtype=float)))
+
+
+def configuration_features(c: np.ndarray) -> np.ndarray:
+    """:func:`actuation_features` from the encoders' constant-curvature configuration (..., 5)."""
     th1, th2, d = c[..., 0], c[..., 2], c[..., 3] - c[..., 1]
     cd, sd = np.cos(d), np.sin(d)
     return np.stack([th1, th2, th1 * cd, th1 * sd, th2 * cd, th2 * sd], axis=-1)
@@ -121,7 +125,11 @@ class ShapeModel:
 
     def prior(self, robot: Robot, q_a: ArrayLike) -> np.ndarray:
         """Prior shape parameters ``beta`` (..., 12) rad at encoders (..., 5) mm."""
-        f = polynomial_features(actuation_features(robot, q_a), self.degree)
+        return self.prior_of_configuration(robot.to_configuration(np.asarray(q_a, dtype=float)))
+
+    def prior_of_configuration(self, config: np.ndarray) -> np.ndarray:
+        """:meth:`prior` from the encoders' constant-curvature configuration (..., 5)."""
+        f = polynomial_features(configuration_features(config), self.degree)
         return self.intercept + ((f - self.feature_mean) / self.feature_scale) @ self.coefficients
 
     @property
@@ -232,6 +240,7 @@ class CalibratedEstimator(ShapeEstimator):
         Q[n:, n:], P0[n:, n:] = model.gain_Q * np.eye(2), model.gain_P0 * np.eye(2)
         # The process's transition: the residual decays, the gains persist.
         self._F = np.append(np.full(n, model.decay), [1.0, 1.0])
+        self._cached: tuple[bytes, np.ndarray, np.ndarray] | None = None
         super().__init__(robot, Q=Q, R=model.R, P0=P0, **estimator)
 
     def predict(self) -> None:
@@ -242,10 +251,18 @@ class CalibratedEstimator(ShapeEstimator):
         self.sigmas_f = self.sigma_points(self.x, self.P)
         self.x_prior, self.P_prior = self.x.copy(), self.P.copy()
 
-    def _parameters(self, encoders: np.ndarray, states: np.ndarray) -> np.ndarray:
-        """``beta`` (k, 12) of states (k, 14) at encoders (5,)."""
-        beta = self.model.prior(self.robot, encoders) + states[:, :N_PARAMETERS]
-        config = self.robot.to_configuration(encoders)
+    def _at(self, encoders: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The configuration (5,) and the prior (12,) at encoders (5,); kept for the next call, as an
+        update and the backbone after it ask for the same encoders."""
+        key = np.asarray(encoders, dtype=float).tobytes()
+        if self._cached is None or self._cached[0] != key:
+            config = self.robot.to_configuration(np.asarray(encoders, dtype=float))
+            self._cached = (key, config, self.model.prior_of_configuration(config))
+        return self._cached[1], self._cached[2]
+
+    def _parameters(self, config: np.ndarray, prior: np.ndarray, states: np.ndarray) -> np.ndarray:
+        """``beta`` (k, 12) of states (k, 14) at a configuration (5,) and its prior (12,)."""
+        beta = prior + states[:, :N_PARAMETERS]
         for k, (first, theta_bar) in enumerate(((0, config[0]), (6, config[2]))):
             g = states[:, N_PARAMETERS + k]
             # In-plane bending (theta_bar + a1) t + a2 t^2 + a3 t^3, scaled by 1 + g.
@@ -254,13 +271,15 @@ class CalibratedEstimator(ShapeEstimator):
         return beta
 
     def measure(self, encoders: np.ndarray, states: np.ndarray) -> np.ndarray:
-        pts, R = cubic_frames(self.robot, encoders, self._parameters(encoders, states),
-                              [self.robot.total_length])
+        config, prior = self._at(encoders)
+        pts, R = frames_of_configuration(self.robot, config[None], self._parameters(config, prior, states),
+                                         [self.robot.total_length])
         return np.concatenate([pts[:, 0], R[:, :, 2]], axis=1)
 
     def parameters_at(self, encoders: ArrayLike) -> np.ndarray:
         """``beta`` (12,) of the current state at encoders (5,)."""
-        return self._parameters(np.asarray(encoders, dtype=float), self.x[None])[0]
+        config, prior = self._at(np.asarray(encoders, dtype=float))
+        return self._parameters(config, prior, self.x[None])[0]
 
     @property
     def shape_parameters(self) -> np.ndarray:
@@ -268,7 +287,8 @@ class CalibratedEstimator(ShapeEstimator):
 
     def backbone(self, s: ArrayLike, encoders: ArrayLike | None = None) -> np.ndarray:
         enc = self.encoders if encoders is None else np.asarray(encoders, dtype=float)
-        return cubic_points(self.robot, enc, self.parameters_at(enc), s)[0]
+        config, _ = self._at(enc)
+        return frames_of_configuration(self.robot, config[None], self.parameters_at(enc), s)[0][0]
 
     def tip_pose(self, encoders: ArrayLike | None = None) -> tuple[np.ndarray, np.ndarray]:
         enc = self.encoders if encoders is None else np.asarray(encoders, dtype=float)

@@ -39,7 +39,7 @@ from .shape_model import GAUSS_NODES
 if TYPE_CHECKING:
     from ..robot import Robot
 
-__all__ = ["PARAMETER_NAMES", "N_PARAMETERS", "cubic_frames", "cubic_points"]
+__all__ = ["PARAMETER_NAMES", "N_PARAMETERS", "cubic_frames", "frames_of_configuration"]
 
 PARAMETER_NAMES = tuple(f"{c}{i}_{k}" for k in (1, 2) for c in "ab" for i in (1, 2, 3))
 N_PARAMETERS = len(PARAMETER_NAMES)
@@ -92,11 +92,17 @@ def cubic_frames(robot: Robot, q_a: ArrayLike, beta: ArrayLike,
         Base frame, mm (n = 1 for a single q_a and beta).
     R_tip : ndarray, shape (n, 3, 3)
     """
+    return frames_of_configuration(robot, robot.to_configuration(np.atleast_2d(np.asarray(q_a, dtype=float))),
+                                   beta, s)
+
+
+def frames_of_configuration(robot: Robot, config: np.ndarray, beta: ArrayLike,
+                            s: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`cubic_frames` from the encoders' constant-curvature configuration (n or 1, 5) instead."""
     beta = np.atleast_2d(np.asarray(beta, dtype=float))
-    q = np.atleast_2d(np.asarray(q_a, dtype=float))
-    n = max(len(beta), len(q))
+    n = max(len(beta), len(config))
     beta = np.broadcast_to(beta, (n, N_PARAMETERS))
-    config = np.broadcast_to(robot.to_configuration(q), (n, 5))
+    config = np.broadcast_to(config, (n, 5))
     g = robot.geometry
     s1, sl, s2, st = kin._split_arc_lengths(g, np.atleast_1d(np.asarray(s, dtype=float)))
     p1, R1 = _segment(config[:, 0], config[:, 1], beta[:, :6], s1 / g.L1, g.L1)
@@ -107,8 +113,3 @@ def cubic_frames(robot: Robot, q_a: ArrayLike, beta: ArrayLike,
     pts = p1 + np.einsum("nij,nmj->nmi", R1, inner)
     pts[..., 2] += (g.L0 + config[:, 4])[:, None]
     return pts, R1 @ R2
-
-
-def cubic_points(robot: Robot, q_a: ArrayLike, beta: ArrayLike, s: ArrayLike) -> np.ndarray:
-    """Body points (n, m, 3) mm of the cubic-bending model; see :func:`cubic_frames`."""
-    return cubic_frames(robot, q_a, beta, s)[0]
