@@ -5,11 +5,14 @@
 The hybrid loop (UKF + MPC/SQP refiner) runs the CoDE plan of the built-in
 ``case3`` scene (seed 0, the default preset) on the simulated friction robot
 (seed 0); the NSP baseline and the open loop run the same plan and robot side
-by side. Per cycle the loop times the estimator (predict, update, estimated
-body) and the controller (everything from the estimated body to the command);
+by side, and the hybrid once more with the calibrated estimator
+(``hybrid_calibrated``: calibrated on table 4's calibration run of the same
+robot model, :func:`tdcr_planner.experiments.table4.calibrate_on_run`). Per
+cycle the loop times the estimator (predict, update, estimated body) and the
+controller (everything from the estimated body to the command);
 the simulated robot, the log and the ground-truth check are not counted.
 Goal at 25 Hz: mean <= 10 % (4 ms) and p99 <= 20 % (8 ms) of the period for
-the hybrid (the paper: 25.8 ms mean); at a faster rate: p99 <= 50 % of the
+the hybrid, with either estimator (the paper: 25.8 ms mean); at a faster rate: p99 <= 50 % of the
 period (100 Hz: 5 ms), and the run must stay safe. Prints one JSON line.
 """
 
@@ -21,6 +24,8 @@ import json
 import numpy as np
 
 import tdcr_planner as tp
+from tdcr_planner.estimation.calibrated import CalibratedEstimator
+from tdcr_planner.experiments.table4 import CALIBRATION_SEED, calibrate_on_run
 
 #: Goals as fractions of the period: (mean, p99) at the paper's 25 Hz, and p99 at a faster rate.
 GOAL_MEAN, GOAL_P99 = 0.10, 0.20
@@ -35,10 +40,11 @@ def main() -> None:
     out = {"bench": "loop", "scene": "case3", "rate_hz": rate,
            "plan_collision_free": p.metrics.collision_free}
     period_ms = 1e3 / rate
-    for name in ("mpc", "nsp", "none"):
-        res = tp.simulate(p, refiner=name, seed=0, rate=rate)
+    model = calibrate_on_run(p.robot, 20, CALIBRATION_SEED)
+    for key, name in (("hybrid", "mpc"), ("hybrid_calibrated", "mpc"), ("nsp", "nsp"), ("open_loop", "none")):
+        estimator = CalibratedEstimator(p.robot, model) if key == "hybrid_calibrated" else None
+        res = tp.simulate(p, refiner=name, seed=0, rate=rate, estimator=estimator)
         total = res.estimator_ms + res.refiner_ms
-        key = {"mpc": "hybrid", "nsp": "nsp", "none": "open_loop"}[name]
         out[key] = {
             "cycles": res.cycles, "result": res.summary().result,
             "estimator_ms_mean": round(float(np.mean(res.estimator_ms)), 3),
@@ -49,12 +55,13 @@ def main() -> None:
             "mean_fraction_of_period": round(float(np.mean(total)) / period_ms, 4),
             "p99_fraction_of_period": round(float(np.percentile(total, 99)) / period_ms, 4),
         }
-    h = out["hybrid"]
+    hybrids = (out["hybrid"], out["hybrid_calibrated"])
     if rate <= 25.0:
-        met = h["mean_fraction_of_period"] <= GOAL_MEAN and h["p99_fraction_of_period"] <= GOAL_P99
+        met = all(h["mean_fraction_of_period"] <= GOAL_MEAN and h["p99_fraction_of_period"] <= GOAL_P99
+                  for h in hybrids)
         out["goal"] = {"mean_fraction": GOAL_MEAN, "p99_fraction": GOAL_P99, "met": met}
     else:
-        met = h["p99_fraction_of_period"] <= GOAL_P99_FAST and h["result"] == "safe"
+        met = all(h["p99_fraction_of_period"] <= GOAL_P99_FAST and h["result"] == "safe" for h in hybrids)
         out["goal"] = {"p99_fraction": GOAL_P99_FAST, "safe": True, "met": met}
     out["paper_mean_ms"] = 25.8
     print(json.dumps(out))
