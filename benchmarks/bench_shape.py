@@ -91,6 +91,7 @@ def main() -> None:
                                   "met": cal["MAE_percent"] <= 0.6 and ratio >= 2.0 and step <= 1.0},
                       "calibration": {"run": shape_model.calibration_runs, "parameters": calibration_set,
                                       "prior_degree": shape_model.degree,
+                                      "decay": round(shape_model.decay, 4),
                                       "prior_cv_rmse_mm": round(float(shape_model.calibration[
                                           "prior_cv_rmse_mm"]), 3)},
                       "parameter_sets": sets}
