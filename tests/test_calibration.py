@@ -222,6 +222,8 @@ def test_held_out_evaluation_refuses_the_calibration_run(robot):
         measure(robot, 1, seed=7, shape_model=model)
     data = measure(robot, 1, seed=8, shape_model=model)  # another run: evaluated
     assert data["cal_errors"].shape == (1, 6)
+    # The paper's UKF beside it sees the same run as without it: its results are today's.
+    np.testing.assert_array_equal(data["ukf_errors"], measure(robot, 1, seed=8)["ukf_errors"])
     # Another parameter set with the calibration's seed is another run too.
     other = Robot(plant={"model": "friction", "joint_stiffness": 35.0}, source="<other>")
     assert run_id(other, 7) != run_id(robot, 7)
