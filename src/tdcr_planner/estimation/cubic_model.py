@@ -48,28 +48,30 @@ _X01 = 0.5 * (_X + 1.0)
 _W01 = 0.5 * _W
 
 
-def _segment(theta_bar: np.ndarray, phi_bar: np.ndarray, coef: np.ndarray, t: np.ndarray,
-             length: float) -> tuple[np.ndarray, np.ndarray]:
-    """One segment for n bodies: local positions (n, m, 3) at normalised t (m,), end rotations (n, 3, 3).
+def _segments(theta_bar: np.ndarray, phi_bar: np.ndarray, coef: np.ndarray, t: np.ndarray,
+              length: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Both segments of n bodies at once (one pass of array operations: the UKF calls it per step).
 
-    theta_bar, phi_bar (n,); coef (n, 6) = (a1, a2, a3, b1, b2, b3).
+    theta_bar, phi_bar (n, 2); coef (n, 2, 6) = (a1, a2, a3, b1, b2, b3) per segment; t (2, m)
+    normalised arc lengths; length (2,) mm. Returns local positions (n, 2, m, 3) and end rotations
+    (n, 2, 3, 3).
     """
-    c, s = np.cos(phi_bar), np.sin(phi_bar)
-    a, b = coef[:, :3], coef[:, 3:]
-    # The polynomial's vector coefficients in the segment's frame: Rot_z(phi_bar) (a_i, b_i), (n, 3, 2);
+    c, s = np.cos(phi_bar)[..., None], np.sin(phi_bar)[..., None]
+    a, b = coef[..., :3], coef[..., 3:]
+    # The polynomial's vector coefficients in the segment's frame: Rot_z(phi_bar) (a_i, b_i), (n, 2, 3, 2);
     # the constant-curvature term joins the linear one.
-    vec = np.stack([c[:, None] * a - s[:, None] * b, s[:, None] * a + c[:, None] * b], axis=-1)
-    vec[:, 0, 0] += theta_bar * c
-    vec[:, 0, 1] += theta_bar * s
-    tau = t[:, None] * _X01  # (m, G) nodes on [0, t]
-    w = np.einsum("mgj,njk->nmgk", np.stack([tau, tau * tau, tau**3], axis=-1), vec)  # (n, m, G, 2)
+    vec = np.stack([c * a - s * b, s * a + c * b], axis=-1)
+    vec[..., 0, 0] += theta_bar * c[..., 0]
+    vec[..., 0, 1] += theta_bar * s[..., 0]
+    tau = t[..., None] * _X01  # (2, m, G) nodes on [0, t]
+    w = np.einsum("kmgj,nkjd->nkmgd", np.stack([tau, tau * tau, tau**3], axis=-1), vec)  # (n, 2, m, G, 2)
     mag = np.hypot(w[..., 0], w[..., 1])
     sinc = np.sinc(mag / np.pi)  # sin|w| / |w| through the straight body without a division by zero
-    weights = length * t[:, None] * _W01
-    pos = np.concatenate([np.einsum("mg,nmg,nmgk->nmk", weights, sinc, w),
-                          np.einsum("mg,nmg->nm", weights, np.cos(mag))[..., None]], axis=-1)
-    w_end = vec.sum(axis=1)
-    return pos, arc(w_end[:, 0], w_end[:, 1], 1.0)[1]
+    weights = (length[:, None] * t)[..., None] * _W01  # (2, m, G)
+    pos = np.concatenate([np.einsum("kmg,nkmg,nkmgd->nkmd", weights, sinc, w),
+                          np.einsum("kmg,nkmg->nkm", weights, np.cos(mag))[..., None]], axis=-1)
+    w_end = vec.sum(axis=2)
+    return pos, arc(w_end[..., 0], w_end[..., 1], 1.0)[1]
 
 
 def cubic_frames(robot: Robot, q_a: ArrayLike, beta: ArrayLike,
@@ -105,8 +107,10 @@ def frames_of_configuration(robot: Robot, config: np.ndarray, beta: ArrayLike,
     config = np.broadcast_to(config, (n, 5))
     g = robot.geometry
     s1, sl, s2, st = kin._split_arc_lengths(g, np.atleast_1d(np.asarray(s, dtype=float)))
-    p1, R1 = _segment(config[:, 0], config[:, 1], beta[:, :6], s1 / g.L1, g.L1)
-    p2, R2 = _segment(config[:, 2], config[:, 3], beta[:, 6:], s2 / g.L2, g.L2)
+    lengths = np.array([g.L1, g.L2])
+    p, R = _segments(config[:, 0:4:2], config[:, 1:4:2], beta.reshape(n, 2, 6),
+                     np.stack([s1, s2]) / lengths[:, None], lengths)
+    p1, p2, R1, R2 = p[:, 0], p[:, 1], R[:, 0], R[:, 1]
     # As in shape_model: before the end of segment 1, s2 = st = sl = 0 and the R1 term vanishes.
     inner = p2 + R2[:, None, :, 2] * st[:, None]
     inner[..., 2] += sl
