@@ -14,7 +14,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from ..cli import CliError, add_robot_option, load_robot
+from ..cli import CliError, add_robot_option, load_robot, make_output_folder
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -39,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
     model, log = calibrate(robot, args.log, args.marker_arc_lengths)
     for problem in log.problems:
         print(f"tdcr-planner: warning: {args.log}: {problem}", file=sys.stderr)
-    atomic_write_text(args.out, model.to_toml())
+    atomic_write_text(make_output_folder(args.out), model.to_toml())
     c = model.calibration
     print(f"calibrate: {c['rows']} rows with markers, {len(log.arc_lengths)} markers; body fit "
           f"{c['marker_fit_rmse_mm']:.3f} mm RMS, prior alone {c['prior_cv_rmse_mm']:.3f} mm RMS "
