@@ -14,7 +14,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from ..cli import CliError, add_robot_option, load_robot, make_output_folder
+from ..cli import CliError, add_robot_option, add_shape_model_option, load_robot, make_output_folder
 from ..io import atomic_writer
 from ..progress import add_quiet_option, progress_bar
 from ..ranges import flag
@@ -27,6 +27,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="experiment log: t, q11, q12, q21, q22, z_T, tip_x, tip_y, tip_z, "
                         "dir_x, dir_y, dir_z")
     p.add_argument("--out", type=Path, required=True, metavar="shapes.csv", help="output CSV")
+    add_shape_model_option(p)
     p.add_argument("--points", type=flag("--points", "estimate"), default=6, metavar="N",
                    help="backbone points per row, at arc lengths i L / N, i = 1..N (default 6)")
     add_quiet_option(p)
@@ -35,10 +36,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ..errors import ConfigError
+    from ..estimation.calibrated import make_estimator
     from ..estimation.csvlog import format_shape_rows, iter_log_chunks, observation_arc_lengths, shapes_header
     from ..estimation.offline import estimate_chunks
 
     robot = load_robot(args.robot)
+    estimator = make_estimator(robot, args.shape_model)
     if args.out.resolve() == args.log.resolve():
         raise CliError(f"--out {args.out} is the input log: give another file")
     try:
@@ -65,8 +68,8 @@ def run(args: argparse.Namespace) -> int:
     s = observation_arc_lengths(robot, args.points)
     with raw, progress_bar(size, "estimate", quiet=args.quiet, unit="B") as progress, \
             atomic_writer(args.out, "w", encoding="utf-8", newline="") as out:
-        out.write(",".join(shapes_header(args.points)) + "\n")
-        for block in estimate_chunks(robot, chunks(progress), s):
+        out.write(",".join(shapes_header(args.points, estimator.state_names)) + "\n")
+        for block in estimate_chunks(robot, chunks(progress), s, estimator):
             out.write(format_shape_rows(block.line, block.t, block.status, block.numbers))
         progress.update(size - progress.n)
     print(f"estimate: {counts['rows']} rows estimated, {counts['skipped']} skipped, "

@@ -119,7 +119,8 @@ def filter_rows(est: ShapeEstimator, state: LaneState, fresh: LaneState, z: np.n
 @dataclass(frozen=True)
 class ShapeBlock:
     """Output rows of :func:`estimate_chunks`: input ``line`` (n,), ``t`` (n,) s, ``status`` (n,)
-    names, ``numbers`` (n, 4 + 6 m) psi then the estimated and constant-curvature points (mm);
+    names, ``numbers`` (n, p + 6 m) the shape parameters (p: the estimator's ``state_names``),
+    then the estimated and constant-curvature points (mm);
     ``refiltered`` how many of the rows were filtered again at a seam (module docstring)."""
 
     line: np.ndarray
@@ -149,6 +150,7 @@ def estimate_chunks(robot: Robot, chunks: Iterable[LogChunk], s: np.ndarray,
             enc = chunk.encoders[sl]
             shape = est.body_points(enc, f.x[sl], s)
             cc = robot.body_points(robot.to_configuration(enc), s)
-            numbers = np.concatenate([f.x[sl], shape.reshape(len(enc), -1), cc.reshape(len(enc), -1)], axis=1)
+            numbers = np.concatenate([est.parameters(enc, f.x[sl]), shape.reshape(len(enc), -1),
+                                      cc.reshape(len(enc), -1)], axis=1)
             yield ShapeBlock(chunk.line[sl], chunk.t[sl], [STATUSES[c] for c in f.status[sl]], numbers,
                              int(f.refiltered[sl].sum()))

@@ -205,22 +205,25 @@ class ShapeEstimator:
 
     dim_x = 4
     dim_z = 6
+    #: Names of :attr:`shape_parameters`, as ``estimate`` writes them.
+    state_names: tuple[str, ...] = ("eta1", "sigma1", "eta2", "sigma2")
 
     def __init__(self, robot: Robot, Q: ArrayLike | None = None, R: ArrayLike | None = None,
                  alpha: float = 0.01, beta: float = 2.0, kappa: float = 0.0, x0: ArrayLike | None = None,
                  P0: ArrayLike | None = None, gate: float | None = 1 - 1e-6,
                  gate_margin: ArrayLike | None = None, max_gated: int = 5) -> None:
         self.robot = robot
-        self.Q = _matrix(PAPER_Q if Q is None else Q, 4, "Q")
+        n = self.dim_x
+        self.Q = _matrix(PAPER_Q if Q is None else Q, n, "Q")
         self.R = _matrix(PAPER_R if R is None else R, 6, "R")
         if not alpha > 0:
             raise InputError(f"alpha must be > 0, got {alpha!r}")
         self.alpha, self.beta, self.kappa = float(alpha), float(beta), float(kappa)
-        self._lam, self.Wm, self.Wc = merwe_weights(4, self.alpha, self.beta, self.kappa)
-        if self._lam + self.dim_x <= 0:
+        self._lam, self.Wm, self.Wc = merwe_weights(n, self.alpha, self.beta, self.kappa)
+        if self._lam + n <= 0:
             raise InputError(f"alpha^2 (n + kappa) must be > 0, got alpha={alpha}, kappa={kappa}")
-        self.x = np.zeros(4) if x0 is None else np.array(x0, dtype=float).reshape(4)
-        self.P = _matrix(0.1 * np.eye(4) if P0 is None else P0, 4, "P0")
+        self.x = np.zeros(n) if x0 is None else np.array(x0, dtype=float).reshape(n)
+        self.P = _matrix(0.1 * np.eye(n) if P0 is None else P0, n, "P0")
         if gate is not None and not 0.0 < gate < 1.0:
             raise InputError(f"gate must be a probability in (0, 1) or None, got {gate!r}")
         self.gate = gate
@@ -260,9 +263,16 @@ class ShapeEstimator:
         The sigma points of an identity process model carry the prior's mean and
         covariance through unchanged, so only ``Q`` is added (see the module docstring).
         """
-        self.P = self.P + self.Q
+        x, P = self.transition(self.x[None], self.P[None])
+        self.x, self.P = x[0], P[0]
         self.sigmas_f = self.sigma_points(self.x, self.P)
         self.x_prior, self.P_prior = self.x.copy(), self.P.copy()
+
+    def transition(self, x: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The process model of k lanes: x (k, n), P (k, n, n) -> predicted x and P (random walk:
+        x unchanged, P + Q). A richer estimator overrides it; :meth:`predict` and
+        :meth:`step_lanes` both go through it."""
+        return x, P + self.Q
 
     def update(self, z: ArrayLike | None, encoders: ArrayLike) -> None:
         """Correct with a measured tip pose z (6,) at encoders (5,); None: no measurement.
@@ -330,8 +340,9 @@ class ShapeEstimator:
         where active; ``active`` (k,) bool. Returns the new state and each
         lane's status code (index into :data:`STATUSES`; inactive lanes: missing).
         """
-        P = np.where(active[:, None, None], state.P + self.Q, state.P)
-        x, gated = state.x.copy(), state.gated.copy()
+        x_pred, P_pred = self.transition(state.x, state.P)
+        P = np.where(active[:, None, None], P_pred, state.P)
+        x, gated = np.where(active[:, None], x_pred, state.x), state.gated.copy()
         status = np.full(len(x), _MISSING)
         idx = np.flatnonzero(active & ~np.isnan(z[:, 0]))
         if len(idx):
@@ -349,6 +360,16 @@ class ShapeEstimator:
         self.predict()
         self.update(z, encoders)
         return self.x.copy()
+
+    @property
+    def shape_parameters(self) -> np.ndarray:
+        """The estimated shape parameters (:attr:`state_names`) at the latest encoders."""
+        return self.parameters(self.encoders[None], self.x[None])[0]
+
+    def parameters(self, encoders: np.ndarray, states: np.ndarray) -> np.ndarray:
+        """The shape parameters (k, len(state_names)) of states (k, n) at encoders (k, 5), row by row:
+        psi itself for the paper's model."""
+        return np.array(states[:, :len(self.state_names)], dtype=float)
 
     def backbone(self, s: ArrayLike, encoders: ArrayLike | None = None) -> np.ndarray:
         """Estimated body points (m, 3) mm at arc lengths s (m,), for the latest (or given) encoders."""
