@@ -283,7 +283,8 @@ def test_offline_lanes_give_the_calibrated_filter_row_by_row(robot, tmp_path):
     s = observation_arc_lengths(robot, 6)
     with evaluation.open("rb") as fh:
         chunks = list(iter_log_chunks(fh, "eval", robot))
-    blocks = list(estimate_chunks(robot, chunks, s, CalibratedEstimator(robot, model), lane_rows=16, burn_in=8))
+    blocks = list(estimate_chunks(robot, chunks, s, CalibratedEstimator(robot, model), lane_rows=16,
+                                  burn_in=8))
     lanes = np.concatenate([b.numbers for b in blocks])
     serial = CalibratedEstimator(robot, model)
     rows = []
