@@ -325,15 +325,19 @@ def _figure9(path: Path, data: dict) -> None:
 
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
     idx = np.arange(1, data["ukf_errors"].shape[1] + 1)
-    methods = (("ukf", "UKF"), ("cc", "constant curvature"), ("cal", "calibrated"))
+    # The calibrated estimator's bars only where measure() ran one (a model was given).
+    named = (("ukf", "UKF"), ("cc", "constant curvature"), ("cal", "calibrated"))
+    methods = [(key, label) for key, label in named if f"{key}_errors" in data]
+    width = 0.8 / len(methods)
     for j, (key, label) in enumerate(methods):
-        a.bar(idx + 0.27 * (j - 1), data[f"{key}_errors"].mean(axis=0), 0.27, label=label)
+        offset = width * (j - (len(methods) - 1) / 2)
+        a.bar(idx + offset, data[f"{key}_errors"].mean(axis=0), width, label=label)
     a.set_xlabel("observation point (base to tip)")
     a.set_ylabel("mean error (mm)")
     a.set_title("per observation point")
     a.legend()
     cfg = np.arange(1, data["ukf_errors"].shape[0] + 1)
-    for (key, label), marker in zip(methods, "os^", strict=True):
+    for (key, label), marker in zip(methods, "os^"[:len(methods)], strict=True):
         b.plot(cfg, data[f"{key}_errors"].mean(axis=1), f"{marker}-", ms=3, label=label)
     b.set_xlabel("configuration")
     b.set_ylabel("mean error over the 6 points (mm)")
