@@ -120,7 +120,9 @@ def session(robot, key_file: Path | None) -> dict:
     proc.send_signal(signal.SIGINT)
     out, _ = proc.communicate(timeout=20)
     link.close()
-    server = json.loads(out.strip().splitlines()[-1].removeprefix("sim-server stopped: "))
+    # The counters' line (the whole-serve clearance line and the report follow it)
+    stopped = next(line for line in out.splitlines() if line.startswith("sim-server stopped: "))
+    server = json.loads(stopped.removeprefix("sim-server stopped: "))
     return {"flood_rate_per_s": round(counter.value / flood_s), "flooded": counter.value,
             "commands_sent": commands, "commands_applied": server.get("commands", 0),
             "applied_fraction": round(server.get("commands", 0) / max(commands, 1), 4),
