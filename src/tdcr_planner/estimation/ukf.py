@@ -258,7 +258,8 @@ class ShapeEstimator:
         return mean, np.swapaxes(d, 1, 2) @ (self.Wc[:, None] * d) + noise
 
     def predict(self) -> None:
-        """Random-walk prediction: ``psi_{k+1} = psi_k + w``, ``w ~ N(0, Q)``.
+        """The prediction of :meth:`transition`: here the random walk ``psi_{k+1} = psi_k + w``,
+        ``w ~ N(0, Q)``.
 
         The sigma points of an identity process model carry the prior's mean and
         covariance through unchanged, so only ``Q`` is added (see the module docstring).
@@ -310,7 +311,10 @@ class ShapeEstimator:
         (k, 5), gated (k,). A gated lane keeps its prior x and P.
         """
         k, m = sigmas.shape[:2]
-        sigmas_h = self.measure(np.repeat(encoders, m, axis=0), sigmas.reshape(k * m, -1)).reshape(k, m, -1)
+        # One lane (the online filter) measures all its sigma points at one set of encoders: given once,
+        # the model converts them to a configuration once, not once per sigma point.
+        at = encoders[0] if k == 1 else np.repeat(encoders, m, axis=0)
+        sigmas_h = self.measure(at, sigmas.reshape(k * m, -1)).reshape(k, m, -1)
         zp, S = self._transform(sigmas_h, self.R)
         SI = np.linalg.inv(S)
         Pxz = np.swapaxes(sigmas - x[:, None], 1, 2) @ (self.Wc[:, None] * (sigmas_h - zp[:, None]))
