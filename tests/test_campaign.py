@@ -26,6 +26,7 @@ from tdcr_planner.campaign import (
     summarise,
     write_report,
 )
+from tdcr_planner.campaign import engine as engine_module
 from tdcr_planner.campaign.database import OMPL_RUN_COLUMNS
 from tdcr_planner.cli import main
 from tdcr_planner.errors import ConfigError
@@ -137,6 +138,11 @@ def _crash_or_hang(item: int) -> int:
     return item * 10
 
 
+def _profiling(dask_worker) -> bool:
+    return any(dask_worker.periodic_callbacks[name].is_running()
+               for name in ("profile", "profile-cycle") if name in dask_worker.periodic_callbacks)
+
+
 @pytest.mark.slow
 def test_local_cluster_of_two_matches_serial_and_retries_dead_workers_and_timeouts(tmp_path):
     robot = Robot.default()
@@ -146,8 +152,10 @@ def test_local_cluster_of_two_matches_serial_and_retries_dead_workers_and_timeou
     with Engine(workers=2) as engine:
         par = run_campaign(robot, scenes, methods, tmp_path / "dask.db", engine=engine)
         assert par.engine == "local Dask cluster of 2 worker processes" and par.ran == 6
-        # Dask's default for its workers, which slowed the planners by 1.4-1.7x (engine._start)
-        assert set(engine._client.run(os.environ.get, "MALLOC_TRIM_THRESHOLD_").values()) == {None}
+        # every worker's heap is tuned (engine._tune_heap: the planners ran 1.2-1.4x slower without)
+        # and its profiler stopped
+        assert set(engine._client.run(engine_module._preload).values()) == {True}
+        assert set(engine._client.run(_profiling).values()) == {False}
         engine.timeout_s = 2.0  # for the item that hangs; the plans above may take longer on a busy machine
         got = list(engine.run(_crash_or_hang, [0, 1, 2, 3]))
     assert key_results(tmp_path / "serial.db") == key_results(tmp_path / "dask.db")

@@ -21,6 +21,7 @@ no timeout and no retry: a planner's own time budget is the only limit.
 
 from __future__ import annotations
 
+import ctypes
 import logging
 import os
 import time
@@ -78,9 +79,49 @@ def _run_task(func: Callable[[Any], Any], item: Any, token: str) -> Any:
     return func(item)
 
 
-def _preload() -> None:
-    """On a worker: import the planners (seconds of imports the first item would otherwise pay)."""
+#: glibc's mallopt parameters (malloc.h) as a worker sets them. M_MMAP_THRESHOLD (-3): blocks from
+#: this size up are mapped and unmapped one by one (glibc starts at 128 KiB and raises it as mapped
+#: blocks are freed, unless any of these options is set, as Dask's MALLOC_TRIM_THRESHOLD_ does).
+#: M_TRIM_THRESHOLD (-1): free memory at a heap's top above which it is handed back (Dask: 64 KiB).
+#: M_TOP_PAD (-2): the slack the main heap grows by (glibc: 128 KiB).
+_HEAP_OPTIONS = {-3: 4 << 20, -1: 32 << 20, -2: 16 << 20}
+
+
+def _tune_heap() -> bool:
+    """Make glibc reuse its heaps for the planners' arrays (``_HEAP_OPTIONS``); False if not glibc.
+
+    On a Dask worker plan() ran 1.2-1.4x slower than in the client process
+    on the same runs (measured: 2.55-2.9 s against 2.05 s): its mmap
+    threshold is frozen at 128 KiB (Dask sets a trim threshold), so every
+    array of 128 KiB or more was a fresh mapping, zeroed page by page, and
+    the heaps were trimmed and regrown at every free. With these options a
+    worker plans at the client's speed alone, and 5-10 % slower with a second
+    worker beside it on 2 cores.
+    """
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):  # not glibc (macOS, musl): nothing to tune
+        return False
+    return all([bool(mallopt(option, value)) for option, value in _HEAP_OPTIONS.items()])
+
+
+def _preload(dask_worker: Any) -> bool:
+    """On a worker's event loop: set the process up for planning (Client.run passes ``dask_worker``).
+
+    The worker's statistical profiler is stopped (a stack sample every 10 ms,
+    for a dashboard nobody reads here, taking the interpreter from the
+    planner), glibc is told to reuse its heaps, and the planners are imported (seconds the
+    first item would otherwise pay). Done here rather than in the
+    LocalCluster's configuration so that the workers of a cluster the
+    campaign did not start get the same. Returns whether the heap was tuned
+    (:func:`_tune_heap`).
+    """
     from . import worker  # noqa: F401
+
+    for name in ("profile", "profile-cycle"):
+        if name in dask_worker.periodic_callbacks:
+            dask_worker.periodic_callbacks[name].stop()
+    return _tune_heap()
 
 
 async def _end_worker() -> None:
@@ -153,15 +194,9 @@ class Engine:
         else:
             # allowed-failures 0: one worker death fails the item (the engine retries it once, visibly);
             # worker-saturation 1.0: what the scheduler holds waits there, not on the workers. The
-            # workers' statistical profiler (a stack sample every 10 ms, for the
-            # dashboard we do not start) is off: it takes the GIL from the planner. Dask's default
-            # MALLOC_TRIM_THRESHOLD_=65536 for workers (to hand freed memory back to the OS) is unset:
-            # the planners allocate many small arrays, and glibc trimming at every free made plan()
-            # 1.4-1.7x slower on a worker than in process (measured; README, "Campaigns on a cluster").
+            # workers themselves are set up by _preload.
             with dask.config.set({"distributed.scheduler.allowed-failures": 0,
-                                  "distributed.scheduler.worker-saturation": 1.0,
-                                  "distributed.worker.profile.enabled": False,
-                                  "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
+                                  "distributed.scheduler.worker-saturation": 1.0}):
                 self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
                                              dashboard_address=":0", silence_logs=logging.CRITICAL)
             self._client = Client(self._cluster)
