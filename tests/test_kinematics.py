@@ -99,6 +99,16 @@ def _fd(fun, x, h=1e-6):
     return np.stack(cols, axis=-1)
 
 
+def test_bending_rotations_are_the_arc_rotation_for_either_sign_of_theta():
+    rng = np.random.default_rng(3)
+    theta = np.concatenate([rng.uniform(-3.0, 3.0, 200), [0.0, 1e-9, -1e-9, 0.19, 0.21]])
+    phi = rng.uniform(-np.pi, np.pi, theta.shape)
+    u, v = theta * np.cos(phi), theta * np.sin(phi)
+    _, R = kin.arc(u, v, 1.0)
+    np.testing.assert_allclose(kin.bending_rotation(theta, phi), R, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(kin.bending_rotation_uv(u, v), R, rtol=0, atol=1e-14)
+
+
 def test_configuration_jacobians_match_finite_differences(robot):
     q = random_configurations(robot, 50, 5)
     assert np.abs(robot.tip_jacobian(q) - _fd(robot.tip_position, q)).max() < 1e-6

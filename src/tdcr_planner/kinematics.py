@@ -37,6 +37,8 @@ __all__ = [
     "Geometry",
     "even_functions",
     "arc",
+    "bending_rotation",
+    "bending_rotation_uv",
     "body_points",
     "body_jacobian_uv",
     "body_jacobian",
@@ -80,10 +82,14 @@ class Geometry:
 
 
 def _series(coef: np.ndarray, t2: np.ndarray) -> np.ndarray:
-    """Evaluate sum_k coef[k] t2**k by Horner's rule."""
-    out = np.zeros_like(t2)
-    for c in coef[::-1]:
-        out = out * t2 + c
+    """Evaluate sum_k coef[j, k] t2**k for every row j by Horner's rule: coef (r, K), t2 (n,) -> (r, n).
+
+    All rows in one pass (8 array operations rather than 8 per function: the
+    refiner's Jacobian meets the series at every body point near the base).
+    """
+    out = np.zeros((len(coef), len(t2)))
+    for c in coef.T[::-1]:
+        out = out * t2 + c[:, None]
     return out
 
 
@@ -94,6 +100,7 @@ _G_COEF = _SIGN / _FACT[2 * _K + 2]  # (1 - cos t)/t^2
 _F_COEF = _SIGN / _FACT[2 * _K + 1]  # sin t / t
 _GP_COEF = -_SIGN * 2 * (_K + 1) / _FACT[2 * _K + 4]  # g'(t)/t
 _FP_COEF = -_SIGN * 2 * (_K + 1) / _FACT[2 * _K + 3]  # f'(t)/t
+_COEFS = np.stack([_G_COEF, _F_COEF, _GP_COEF, _FP_COEF])  # in the order even_functions returns them
 
 
 def even_functions(t2: ArrayLike, derivatives: bool = False) -> tuple[np.ndarray, ...]:
@@ -115,10 +122,8 @@ def even_functions(t2: ArrayLike, derivatives: bool = False) -> tuple[np.ndarray
         out += [(t * s - 2.0 * one_c) / (ts * ts), (t * c - s) / (ts * t)]
     out = [np.asarray(v) for v in out]  # 0-d inputs give numpy scalars, which cannot be assigned into
     if any_small:
-        x = t2[small]
-        coefs = (_G_COEF, _F_COEF, _GP_COEF, _FP_COEF)
-        for values, coef in zip(out, coefs, strict=False):
-            values[small] = _series(coef, x)
+        for values, series in zip(out, _series(_COEFS[:len(out)], t2[small]), strict=True):
+            values[small] = series
     return tuple(out)
 
 
@@ -151,7 +156,10 @@ def arc(
     t2 = u * u + v * v
     g, f, *more = even_functions(t2, derivatives)
     cos_t = 1 - t2 * g
-    p = np.stack([length * u * g, length * v * g, length * f], axis=-1)
+    p = np.empty(u.shape + (3,))
+    p[..., 0] = length * u * g
+    p[..., 1] = length * v * g
+    p[..., 2] = length * f
     R = np.empty(u.shape + (3, 3))
     uvg = -u * v * g
     R[..., 0, 0] = 1 - u * u * g
@@ -173,13 +181,10 @@ def arc(
         dg = gp * a
         df = fp * a
         # Position: (a g, b g, f) with a the differentiated component.
-        pa = length * (g + a * dg)
-        pb = length * b * dg
-        pz = length * df
-        if k == 0:
-            dp[..., 0, :] = np.stack([pa, pb, pz], axis=-1)
-        else:
-            dp[..., 1, :] = np.stack([pb, pa, pz], axis=-1)
+        # written in place, not stacked: this runs for every body point of every refiner cycle
+        dp[..., k, k] = length * (g + a * dg)
+        dp[..., k, 1 - k] = length * b * dg
+        dp[..., k, 2] = length * df
         d_aa = -(2 * a * g + a * a * dg)
         d_bb = -(b * b * dg)
         d_ab = -(b * g + a * b * dg)
@@ -198,6 +203,44 @@ def arc(
         M[..., 0, 1] = M[..., 1, 0] = d_ab
         M[..., 2, 2] = d_zz
     return p, R, dp, dR
+
+
+def bending_rotation(theta: np.ndarray, phi: np.ndarray) -> np.ndarray:
+    """``Rot_z(phi) Rot_y(theta) Rot_z(-phi)`` from the angles, shape (..., 3, 3); theta, phi (...) rad.
+
+    :func:`arc`'s rotation for ``(u, v) = theta (cos phi, sin phi)``, without
+    its series near theta = 0 (the angles are given, so nothing divides by
+    theta): the shape estimators' end frames, computed every filter step.
+    """
+    return _rotation(np.cos(theta), np.sin(theta), np.cos(phi), np.sin(phi))
+
+
+def bending_rotation_uv(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """:func:`arc`'s rotation for bending vectors ``(u, v)`` (...) rad, shape (..., 3, 3), without its series.
+
+    The azimuth's cosine and sine are ``(u, v) / theta`` (any unit vector
+    where theta = 0, which the rotation does not depend on there); every
+    entry is then exact to round-off, ``1 - cos theta`` included.
+    """
+    theta = np.hypot(u, v)
+    bent = theta > 0.0
+    safe = np.where(bent, theta, 1.0)
+    return _rotation(np.cos(theta), np.sin(theta), np.where(bent, u / safe, 1.0), v / safe)
+
+
+def _rotation(ct: np.ndarray, st: np.ndarray, c: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """``Rot_z(phi) Rot_y(theta) Rot_z(-phi)`` from cos, sin of theta (ct, st) and of phi (c, s)."""
+    one_c = 1.0 - ct
+    R = np.empty(np.shape(ct) + (3, 3))
+    R[..., 0, 0] = 1.0 - c * c * one_c
+    R[..., 0, 1] = R[..., 1, 0] = -c * s * one_c
+    R[..., 0, 2] = c * st
+    R[..., 1, 1] = 1.0 - s * s * one_c
+    R[..., 1, 2] = s * st
+    R[..., 2, 0] = -c * st
+    R[..., 2, 1] = -s * st
+    R[..., 2, 2] = ct
+    return R
 
 
 def configuration_to_uv(q: ArrayLike) -> np.ndarray:
@@ -239,11 +282,13 @@ def uv_jacobian_of_configuration(q: ArrayLike) -> np.ndarray:
 
 
 def _split_arc_lengths(geom: Geometry, s):
+    # minimum(maximum()) rather than np.clip: the same values at a third of the cost on the few
+    # points the estimator and the refiner pass each cycle
     s = np.asarray(s, dtype=float)
-    s1 = np.clip(s, 0, geom.L1)
-    sl = np.clip(s - geom.L1, 0, geom.Lmid)
-    s2 = np.clip(s - geom.L1 - geom.Lmid, 0, geom.L2)
-    st = np.clip(s - geom.L1 - geom.Lmid - geom.L2, 0, geom.Ltip)
+    s1 = np.minimum(np.maximum(s, 0.0), geom.L1)
+    sl = np.minimum(np.maximum(s - geom.L1, 0.0), geom.Lmid)
+    s2 = np.minimum(np.maximum(s - geom.L1 - geom.Lmid, 0.0), geom.L2)
+    st = np.minimum(np.maximum(s - geom.L1 - geom.Lmid - geom.L2, 0.0), geom.Ltip)
     return s1, sl, s2, st
 
 
@@ -252,8 +297,12 @@ def _chain(geom: Geometry, w, s, derivatives: bool):
     w = np.asarray(w, dtype=float)[..., None, :]  # (..., 1, 5) against s (m,)
     s1, sl, s2, st = _split_arc_lengths(geom, s)
     c1, c2 = s1 / geom.L1, s2 / geom.L2
-    arc1 = arc(w[..., 0] * c1, w[..., 1] * c1, s1, derivatives)
-    arc2 = arc(w[..., 2] * c2, w[..., 3] * c2, s2, derivatives)
+    # Both segments in one call of arc (a leading axis of 2): half the array operations, the same values.
+    u = np.stack([w[..., 0] * c1, w[..., 2] * c2])  # (2, ..., m)
+    v = np.stack([w[..., 1] * c1, w[..., 3] * c2])
+    lengths = np.stack([s1, s2]).reshape((2,) + (1,) * (u.ndim - 2) + s1.shape)  # broadcast by arc
+    both = arc(u, v, lengths, derivatives)
+    arc1, arc2 = tuple(a[0] for a in both), tuple(a[1] for a in both)
     p1, R1 = arc1[:2]
     p2, R2 = arc2[:2]
     inner = p2 + R2[..., :, 2] * st[..., None]

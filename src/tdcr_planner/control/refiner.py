@@ -204,6 +204,8 @@ class MPCRefiner(Controller):
         self._block_of_step = block
         self._C = np.cumsum(np.eye(Nc)[block], axis=0)  # (N, Nc)
         self._CtC = self._C.T @ self._C
+        # The input weight's part of H, the same every cycle: kron(I, diag(T^2 R)).
+        self._H_input = np.kron(np.eye(Nc), np.diag(self.period * self.period * self._R))
         n = 5 * Nc
         self._n_var = n
         # Fixed sparsity patterns. P: the dense upper triangle, column by column (CSC order).
@@ -240,13 +242,16 @@ class MPCRefiner(Controller):
         the estimated shape ``closest`` (K, 3) with its Jacobian times T
         ``Jc`` (K, 3, 5). Exposed for tests and diagnostics.
         """
-        robot, scene, T, Nc = self.robot, self.scene, self.period, self.control_horizon
+        robot, scene, T = self.robot, self.scene, self.period
         points = np.asarray(points, dtype=float)
         x0 = self.shape_state(points)
         clr = scene.clearance_of_points(points, self.arc_lengths, 0.5 * robot.outer_diameter)
         _, J = robot.actuation_jacobian(q_a, np.concatenate([self._jac_s, clr.closest_arc_length]))
         B = T * np.concatenate([J[0], J[1]], axis=0)  # (6, 5)
-        H = np.kron(self._CtC, B.T @ (self._Q[:, None] * B)) + np.kron(np.eye(Nc), np.diag(T * T * self._R))
+        # kron(CtC, B' Q B) as one broadcast product (np.kron costs more than the rest of this line)
+        n = self._n_var
+        H = (self._CtC[:, None, :, None] * (B.T @ (self._Q[:, None] * B))[None, :, None, :]).reshape(n, n) \
+            + self._H_input
         U_ref = window.rate
         # Errors with dU = 0: the reference's own motion moves the state as the plan says (exact on the
         # plan, where B's constant linearisation would drift over the horizon), the corrections by B.
@@ -329,7 +334,7 @@ class MPCRefiner(Controller):
             normal = v / nv if nv > 1e-9 else np.array([1.0, 0.0])
             G[1 + j, k:k + 2] = T * normal
             pos_hi[:, 1 + j] = robot.tendon_max - a_ref[:, k:k + 2] @ normal
-        self._A[n:] = np.kron(self._C, G)
+        self._A[n:] = (self._C[:, None, :, None] * G[None, :, None, :]).reshape(-1, n)  # kron(C, G)
         return (np.concatenate([lo.reshape(-1), pos_lo.reshape(-1)]),
                 np.concatenate([hi.reshape(-1), pos_hi.reshape(-1)]), self._A[self._a_rows, self._a_cols])
 

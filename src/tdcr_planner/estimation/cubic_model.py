@@ -33,7 +33,6 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .. import kinematics as kin
-from ..kinematics import arc
 from .shape_model import GAUSS_NODES
 
 if TYPE_CHECKING:
@@ -71,7 +70,7 @@ def _segments(theta_bar: np.ndarray, phi_bar: np.ndarray, coef: np.ndarray, t: n
     pos = np.concatenate([np.einsum("kmg,nkmg,nkmgd->nkmd", weights, sinc, w),
                           np.einsum("kmg,nkmg->nkm", weights, np.cos(mag))[..., None]], axis=-1)
     w_end = vec.sum(axis=2)
-    return pos, arc(w_end[..., 0], w_end[..., 1], 1.0)[1]
+    return pos, kin.bending_rotation_uv(w_end[..., 0], w_end[..., 1])
 
 
 def cubic_frames(robot: Robot, q_a: ArrayLike, beta: ArrayLike,
