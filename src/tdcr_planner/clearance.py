@@ -12,6 +12,7 @@ for the planner's search, read from a signed-distance grid built once
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
@@ -127,12 +128,17 @@ def capsule_clearance(
     radii = np.asarray(radii, dtype=float).reshape(-1)
     arc = np.asarray(arc_lengths, dtype=float)
     a, ab, t, dist2 = segment_distances(points, centers, len(radii))
-    j = np.argmin(dist2, axis=-2)  # (..., K)
-    d_min = np.sqrt(np.take_along_axis(dist2, j[..., None, :], axis=-2)[..., 0, :])
-    t_min = np.take_along_axis(t, j[..., None, :], axis=-2)[..., 0, :]
-    a_j = np.take_along_axis(a, j[..., None], axis=-2)  # (..., K, 3)
-    ab_j = np.take_along_axis(ab, j[..., None], axis=-2)
-    point = a_j + t_min[..., None] * ab_j
+    lead, (n_seg, K) = dist2.shape[:-2], dist2.shape[-2:]
+    # Nearest segment j per chain and obstacle, picked by flat indices over the chains (B = prod(lead)):
+    # take_along_axis costs more than the distances themselves on the loop's single chain.
+    B = math.prod(lead)  # not -1 in the reshapes: K may be 0
+    dist2, t = dist2.reshape(B, n_seg, K), t.reshape(B, n_seg, K)
+    chain, k = np.arange(B)[:, None], np.arange(K)
+    j = np.argmin(dist2, axis=1)  # (B, K)
+    t_j = t[chain, j, k]  # (B, K)
+    point = a.reshape(B, n_seg, 3)[chain, j] + t_j[..., None] * ab.reshape(B, n_seg, 3)[chain, j]
+    d_min = np.sqrt(dist2[chain, j, k]).reshape(lead + (K,))
+    t_min, j, point = t_j.reshape(lead + (K,)), j.reshape(lead + (K,)), point.reshape(lead + (K, 3))
     s = arc[j] + t_min * (arc[j + 1] - arc[j])
     away = point - centers
     normal = away / np.maximum(np.linalg.norm(away, axis=-1, keepdims=True), 1e-12)

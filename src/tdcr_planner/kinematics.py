@@ -300,7 +300,8 @@ def _chain(geom: Geometry, w, s, derivatives: bool):
     # Both segments in one call of arc (a leading axis of 2): half the array operations, the same values.
     u = np.stack([w[..., 0] * c1, w[..., 2] * c2])  # (2, ..., m)
     v = np.stack([w[..., 1] * c1, w[..., 3] * c2])
-    lengths = np.stack([s1, s2]).reshape((2,) + (1,) * (u.ndim - 2) + s1.shape)  # broadcast by arc
+    # (2, *s.shape) aligned on the right of u's (2, *broadcast(w, s)); arc broadcasts it
+    lengths = np.stack([s1, s2]).reshape((2,) + (1,) * (u.ndim - 1 - s1.ndim) + s1.shape)
     both = arc(u, v, lengths, derivatives)
     arc1, arc2 = tuple(a[0] for a in both), tuple(a[1] for a in both)
     p1, R1 = arc1[:2]
