@@ -255,12 +255,14 @@ def configuration_to_uv(q: ArrayLike) -> np.ndarray:
 def uv_to_configuration(w: ArrayLike) -> np.ndarray:
     """Inverse of :func:`configuration_to_uv`; phi in [-pi, pi), and phi = 0 where theta = 0."""
     w = np.asarray(w, dtype=float)
-    u1, v1, u2, v2, z = np.moveaxis(w, -1, 0)
-    th1, th2 = np.hypot(u1, v1), np.hypot(u2, v2)
-    # Straight segments get phi = 0 (arctan2 of signed zeros would give -pi).
-    ph1 = np.where(th1 > 0, _wrap(np.arctan2(v1, u1)), 0.0)
-    ph2 = np.where(th2 > 0, _wrap(np.arctan2(v2, u2)), 0.0)
-    return np.stack([th1, ph1, th2, ph2, z], axis=-1)
+    q = np.empty(w.shape)  # filled column by column: the estimators convert their encoders every step
+    for k in (0, 2):
+        u, v = w[..., k], w[..., k + 1]
+        q[..., k] = th = np.hypot(u, v)
+        # Straight segments get phi = 0 (arctan2 of signed zeros would give -pi).
+        q[..., k + 1] = np.where(th > 0, _wrap(np.arctan2(v, u)), 0.0)
+    q[..., 4] = w[..., 4]
+    return q
 
 
 def _wrap(phi: ArrayLike) -> np.ndarray:
