@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING, Any
 
 from .control import CONTROLLERS, Controller, Reference
 from .control.loop import RunResult, run_closed_loop
+from .control.reference import DEFAULT_SPEED, DEFAULT_TIP_SPEED
 from .errors import InputError, NotCertifiedError
 from .planning.certify import Certificate, certify
 from .planning.plan import Plan
@@ -116,7 +117,8 @@ def check_certificate(cert: Certificate, what: str, scene: Scene, force: bool = 
 
 def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller = "mpc",
              link: RobotLink | str | None = None, rate: float | None = None, seed: int = 0, *,
-             log: str | Path | None = None, speed: float = 0.5, tip_speed: float = 25.0, hold_s: float = 1.0,
+             log: str | Path | None = None, speed: float = DEFAULT_SPEED,
+             tip_speed: float = DEFAULT_TIP_SPEED, hold_s: float = 1.0,
              refiner_options: Mapping[str, Any] | None = None, estimator: ShapeEstimator | None = None,
              force: bool = False, callback: Callable[[int, dict[str, Any]], None] | None = None,
              max_cycles: int | None = None, overwrite: bool = True, plant: str | None = None) -> RunResult:

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from ..cli import CliError, add_robot_option, load_robot, parse_vector
+from ..progress import add_quiet_option
 from ..ranges import FLAG_RANGES, flag
 from .run import EXIT_LINK, EXIT_NOT_CERTIFIED
 
@@ -48,7 +49,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--dry-run", action="store_true",
                    help="read where the robot is, certify the motion and print it; send no command")
     p.add_argument("--json", action="store_true", help="print the outcome as one JSON object")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_quiet_option(p)
     p.set_defaults(func=run)
 
 

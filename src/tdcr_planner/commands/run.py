@@ -37,6 +37,8 @@ from pathlib import Path
 
 from ..cli import CliError, add_plant_option, add_shape_model_option, make_output_folder, which_obstacles
 from ..control.loop import EXIT_COLLIDED, RunResult
+from ..control.reference import DEFAULT_SPEED, DEFAULT_TIP_SPEED
+from ..progress import add_quiet_option
 from ..ranges import FLAG_RANGES, flag
 
 EXIT_INTERRUPTED = 130  # 128 + SIGINT
@@ -76,10 +78,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--rate", type=flag("--rate"), default=None,
                    help="control rate, Hz: the loop, the timed reference and the refiner's steps follow it "
                         f"(default 25, the paper's; {FLAG_RANGES['--rate'].hi:g} at most)")
-    p.add_argument("--speed", type=flag("--speed"), default=0.5,
-                   help="fraction of the actuation rate limits the plan is timed at (default 0.5)")
-    p.add_argument("--tip-speed", type=flag("--tip-speed"), default=25.0,
-                   help="largest tip and mid speed, mm/s (default 25)")
+    p.add_argument("--speed", type=flag("--speed"), default=DEFAULT_SPEED,
+                   help="fraction of the actuation rate limits the plan is timed at "
+                        f"(default {DEFAULT_SPEED:g})")
+    p.add_argument("--tip-speed", type=flag("--tip-speed"), default=DEFAULT_TIP_SPEED,
+                   help=f"largest tip and mid speed, mm/s (default {DEFAULT_TIP_SPEED:g})")
     p.add_argument("--hold", type=flag("--hold"),
                    default=1.0, help="time the goal is held after the motion, s")
     p.add_argument("--k-obs", type=flag("--k-obs"), default=None,
@@ -88,7 +91,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="run a plan whose motion is not certified collision-free in the scene (without it, "
                         "such a plan is refused, after asking on a terminal)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_quiet_option(p)
     p.set_defaults(func=run)
 
 
