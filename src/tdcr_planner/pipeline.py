@@ -32,6 +32,8 @@ from .planning.plan import Plan
 from .robot import Robot
 
 if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
+
     from .estimation.ukf import ShapeEstimator
     from .link.base import RobotLink
     from .scene import Scene
@@ -121,7 +123,8 @@ def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller =
              tip_speed: float = DEFAULT_TIP_SPEED, hold_s: float = 1.0,
              refiner_options: Mapping[str, Any] | None = None, estimator: ShapeEstimator | None = None,
              force: bool = False, callback: Callable[[int, dict[str, Any]], None] | None = None,
-             max_cycles: int | None = None, overwrite: bool = True, plant: str | None = None) -> RunResult:
+             max_cycles: int | None = None, overwrite: bool = True, plant: str | None = None,
+             markers: ArrayLike | None = None) -> RunResult:
     """Execute ``plan`` in closed loop (UKF shape estimate + refiner) on a simulated or real robot.
 
     Parameters
@@ -163,6 +166,12 @@ def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller =
         Replace an existing ``log`` (else InputError before anything moves).
     plant : {"friction", "cosserat"}, optional
         Model of the default simulated robot (:func:`open_link`).
+    markers : array_like, shape (K,), optional
+        Arc lengths of body markers, mm from the start of segment 1 (distinct, in
+        ``(0, robot.total_length]``): each cycle's row (``log``, ``callback``) also holds the
+        simulated robot's true body there, columns ``m1_x .. mK_z``, which makes ``log`` a
+        calibration log for :func:`tdcr_planner.estimation.calibration.calibrate`. InputError
+        for a real robot (its markers come from a motion-capture system, merged into the log).
 
     Returns
     -------
@@ -185,6 +194,13 @@ def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller =
         plant_model(plan.robot, plant)  # an unknown name fails before anything is certified or opened
     if rate is not None and not (math.isfinite(rate) and rate > 0):
         raise InputError(f"rate must be a finite number of Hz > 0, got {rate!r}")
+    if markers is not None:
+        from .estimation.calibration import parse_arc_lengths
+        from .link.base import REAL_ROBOT_MARKERS
+
+        markers = parse_arc_lengths(markers, plan.robot, "markers")
+        if isinstance(link, str) and link != "sim":
+            raise InputError(f"markers need a simulated robot, not link {link!r}: {REAL_ROBOT_MARKERS}")
     if link is not None and not isinstance(link, str):
         period = link.period
         if rate is not None and abs(rate * period - 1.0) > 1e-9:
@@ -213,7 +229,8 @@ def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller =
     elif plant is not None:
         raise InputError("plant applies to a link simulate opens, not to a link instance")
     result = run_closed_loop(plan, link, controller, estimator, log_path=log, reference=reference,
-                             scene=scene, callback=callback, max_cycles=max_cycles, overwrite=overwrite)
+                             scene=scene, callback=callback, max_cycles=max_cycles, overwrite=overwrite,
+                             markers=markers)
     return dataclasses.replace(result, plan_certificate=plan_cert, reference_certificate=ref_cert)
 
 

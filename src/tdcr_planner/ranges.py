@@ -19,6 +19,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 __all__ = ["Range", "FILE_RANGES", "FLAG_RANGES", "CONFIGURATION", "CYLINDER_LENGTH", "POSITION", "MUTATION",
+           "MARKER_ARC_LENGTH",
            "VECTOR_FLAG_RANGES", "describe", "scalars",
            "element", "flag", "markdown"]
 
@@ -180,11 +181,15 @@ def element(section: str, key: str) -> Range:
 
 #: The differential weight F of DE (scipy's bound).
 MUTATION = Range(0, 2, lo_open=True)
+#: A body marker's arc length from the start of segment 1; at most the robot's total length too
+#: (checked against the robot, :func:`tdcr_planner.estimation.calibration.parse_arc_lengths`).
+MARKER_ARC_LENGTH = Range(0, _LENGTH, "mm", lo_open=True)
 #: Ranges of the flags that take comma-separated numbers (each element; a configuration's by column).
 VECTOR_FLAG_RANGES: dict[str, Range | tuple[Range, ...]] = {
     "--q": CONFIGURATION, "--to": _ACTUATION, "--tip": POSITION, "--mid": POSITION, "--start": POSITION,
     "--goal": POSITION,
     "--mutation": MUTATION,
+    "--markers": MARKER_ARC_LENGTH, "--marker-arc-lengths": MARKER_ARC_LENGTH,
 }
 
 

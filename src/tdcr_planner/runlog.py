@@ -3,7 +3,9 @@
 ``run.csv``: a header row, then one row per control cycle (the header is the
 format, :func:`log_columns`: the columns ``t, q11, q12, q21, q22, z_T,
 tip_x .. dir_z`` are the run-log contract that ``tdcr-planner estimate``
-reads, see README). Empty fields are missing values (e.g. the measured tip in
+reads, see README; with body markers, ``run --markers``, the columns ``m1_x ..
+mK_z`` of the true body at the markers' arc lengths follow, the calibration
+log that ``tdcr-planner calibrate`` reads). Empty fields are missing values (e.g. the measured tip in
 a cycle without a tracker sample). Every row is flushed to the operating
 system as soon as it is written, so a run that is killed keeps every
 completed cycle; :func:`read_run_log` ignores a last line cut off mid-write.
@@ -49,8 +51,13 @@ _XYZ = ("x", "y", "z")
 TEXT_COLUMNS = ("status", "message", "ukf_status")
 
 
-def log_columns(n_obstacles: int) -> list[str]:
-    """Header of the run log for a scene with ``n_obstacles`` obstacles."""
+def log_columns(n_obstacles: int, n_markers: int = 0) -> list[str]:
+    """Header of the run log for a scene with ``n_obstacles`` obstacles and ``n_markers`` body markers.
+
+    The markers' columns ``m1_x .. mK_z`` (the true body at the marker arc lengths, mm: what
+    ``tdcr-planner calibrate`` reads, :func:`~tdcr_planner.estimation.csvlog.marker_columns`) come
+    last, after the columns every run log has, so that readers of those see the same header.
+    """
     cols = ["cycle", "t", "status", "message", "measured", "link_status", "ukf_status",
             "est_min_clearance_mm", "true_min_clearance_mm", "estimator_ms", "refiner_ms", "sqp_iterations"]
     # Measured encoders under their bare names: the run-log contract `tdcr-planner estimate` reads.
@@ -63,6 +70,10 @@ def log_columns(n_obstacles: int) -> list[str]:
     cols += [f"est_gap_{j}" for j in range(n_obstacles)] + [f"true_gap_{j}" for j in range(n_obstacles)]
     for name in ("est_body", "true_body"):
         cols += [f"{name}_{i}_{c}" for i in range(BODY_POINTS) for c in _XYZ]
+    if n_markers:
+        from .estimation.csvlog import marker_columns
+
+        cols += marker_columns(n_markers)
     return cols
 
 
@@ -122,6 +133,7 @@ class CycleRecord:
     estimator_ms: float
     refiner_ms: float
     sent: np.ndarray | None = None  # (5,): the command as it goes on the wire (after the link's limits)
+    markers: np.ndarray | None = None  # (K, 3) mm: the true body at the logged markers' arc lengths
 
 
 def _even(points: np.ndarray) -> np.ndarray:
@@ -166,6 +178,11 @@ def log_row(rec: CycleRecord) -> dict[str, Any]:
         if pts is not None:
             row.update({f"{name}_{i}_{c}": float(v) for i, p in enumerate(_even(np.asarray(pts)))
                         for c, v in zip(_XYZ, p, strict=True)})
+    if rec.markers is not None:
+        from .estimation.csvlog import marker_columns
+
+        values = np.asarray(rec.markers, dtype=float).ravel().tolist()
+        row.update(zip(marker_columns(len(rec.markers)), values, strict=True))
     return row
 
 
@@ -193,7 +210,8 @@ def write_meta(log_path: str | Path, meta: dict[str, Any]) -> None:
 
     ``meta`` holds at least ``robot`` and ``scene`` (their file structures);
     the loop adds ``controller``, ``period_s``, ``realtime_link``,
-    ``plan_method``, ``plan_seed``, ``plan_metrics`` and ``body_points``.
+    ``plan_method``, ``plan_seed``, ``plan_metrics`` and ``body_points`` (and, with body
+    markers, ``marker_arc_lengths_mm``).
     """
     write_json(meta_path(log_path), {"format": "tdcr-run", "version": 1, "log": Path(log_path).name, **meta})
 

@@ -21,6 +21,10 @@ completed cycles is kept); 130 interrupted by SIGINT (Ctrl-C), 143 by SIGTERM
 (either way the robot is told to hold, bye is sent, and the log and the
 summary of the completed cycles are still written).
 
+With ``--markers s1,...,sK`` (simulated robot only) the log also holds the true body at
+those arc lengths each cycle, ``m1_x .. mK_z`` after the usual columns: a calibration
+log for ``tdcr-planner calibrate`` (docs/calibration.md).
+
 The log is opened only once the robot answered; an existing log (or its
 ``.meta.json``) is refused unless ``--overwrite``, and so is a log that would
 replace an input file.
@@ -38,6 +42,7 @@ from pathlib import Path
 from ..cli import CliError, add_plant_option, add_shape_model_option, make_output_folder, which_obstacles
 from ..control.loop import EXIT_COLLIDED, RunResult
 from ..control.reference import DEFAULT_SPEED, DEFAULT_TIP_SPEED
+from ..link.base import REAL_ROBOT_MARKERS
 from ..progress import add_quiet_option
 from ..ranges import FLAG_RANGES, flag
 
@@ -72,6 +77,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--log", type=Path, required=True,
                    help="per-cycle CSV log to write (a new file unless --overwrite)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --log and its .meta.json")
+    p.add_argument("--markers", default=None, metavar="s1,...,sK",
+                   help="also log the simulated robot's true body at these arc lengths, mm from the start of "
+                        "segment 1 (distinct, each in (0, total length]), as columns m1_x, m1_y, m1_z, ..., "
+                        "mK_z: the log is then a calibration log for `tdcr-planner calibrate "
+                        "--marker-arc-lengths s1,...,sK` (--link sim only)")
     p.add_argument("--plot", type=Path, default=None, help="also write the run figure (PNG)")
     p.add_argument("--seed", type=flag("--seed"),
                    default=0, help="seed of the simulated robot and sensors (default 0)")
@@ -111,11 +121,16 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"unknown --link {args.link!r} (valid: {', '.join(LINKS)})")
     if args.plant is not None and args.link != "sim":
         raise CliError(f"--plant applies to --link sim, not {args.link}")
+    if args.markers is not None and args.link != "sim":
+        raise CliError(f"--markers applies to --link sim, not {args.link}: {REAL_ROBOT_MARKERS}")
     if args.k_obs is not None and args.refiner != "mpc":
         raise CliError(f"--k-obs applies to the mpc refiner only, not {args.refiner}")
     _refuse_input_as_log(args)
     plan = Plan.load(args.plan)
     from ..estimation.calibrated import load_shape_model, make_estimator
+    from ..estimation.calibration import parse_arc_lengths
+
+    markers = None if args.markers is None else parse_arc_lengths(args.markers, plan.robot, "--markers")
 
     shape_model = load_shape_model(args.shape_model)
     scene = plan.scene if args.scene is None else load_scene(args.scene)
@@ -143,7 +158,8 @@ def run(args: argparse.Namespace) -> int:
             return simulate(plan, scene, refiner=args.refiner, link=link, rate=args.rate, seed=args.seed,
                             log=args.log, speed=args.speed, tip_speed=args.tip_speed, hold_s=args.hold,
                             refiner_options=options, force=force, overwrite=args.overwrite, plant=args.plant,
-                            callback=advance, estimator=make_estimator(plan.robot, shape_model))
+                            callback=advance, estimator=make_estimator(plan.robot, shape_model),
+                            markers=markers)
 
     try:
         with _signals_interrupt() as received:

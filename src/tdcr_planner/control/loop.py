@@ -18,7 +18,8 @@ not know which one it has):
    after it counts as a missed deadline); then ``link.receive()``.
 
 Ground truth (``link.truth()``, simulation only) is used for the log and the
-summary, never for control; a true body that is not finite (a simulation gone
+summary, never for control (and so are the body markers, ``link.true_body`` at
+their arc lengths, logged for a calibration); a true body that is not finite (a simulation gone
 wrong) stops the run as a fault. The log is opened only once the link is up. A
 KeyboardInterrupt ends the run early with ``interrupted = True`` (the log keeps
 every completed cycle); any other exception closes the log and the link and
@@ -37,10 +38,11 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..errors import InputError
 from ..estimation.ukf import ShapeEstimator, tip_measurement
-from ..link.base import RobotLink
+from ..link.base import REAL_ROBOT_MARKERS, RobotLink
 from ..runlog import BODY_POINTS, CycleRecord, RunLog, check_new_log, log_columns, log_row, write_meta
 from ..truth import GapRecord, true_gaps
 from .base import Controller
@@ -242,7 +244,7 @@ def run_closed_loop(plan: Plan, link: RobotLink, controller: Controller,
                     reference: Reference | None = None, scene: Scene | None = None,
                     callback: Callable[[int, dict[str, Any]], None] | None = None,
                     max_cycles: int | None = None, checks: RobotChecks | None = None,
-                    overwrite: bool = True) -> RunResult:
+                    overwrite: bool = True, markers: ArrayLike | None = None) -> RunResult:
     """Run the plan on ``link`` with ``controller``; see the module docstring.
 
     This is the loop alone: :func:`tdcr_planner.simulate` certifies the plan,
@@ -271,6 +273,11 @@ def run_closed_loop(plan: Plan, link: RobotLink, controller: Controller,
         The checks of each feedback (default: :class:`RobotChecks` with its default tolerances).
     overwrite : bool
         Replace an existing log (else InputError before the link is opened).
+    markers : array_like, shape (K,), optional
+        Arc lengths of body markers, mm from the start of segment 1 (trusted: checked by
+        :func:`tdcr_planner.simulate`): each cycle's log row also holds the link's true body
+        there (:meth:`RobotLink.true_body`, columns ``m1_x .. mK_z``). InputError, once the link
+        is open and before the log is, when the link has no true body (a real robot).
     """
     robot = plan.robot
     scene = plan.scene if scene is None else scene
@@ -295,6 +302,8 @@ def run_closed_loop(plan: Plan, link: RobotLink, controller: Controller,
     # A link written before limit, sent_seq and hold (not subclassing RobotLink) gets their defaults.
     limit = link.limit if hasattr(link, "limit") else partial(RobotLink.limit, link)
     hold = link.hold if hasattr(link, "hold") else partial(RobotLink.hold, link)
+    body_at = link.true_body if hasattr(link, "true_body") else partial(RobotLink.true_body, link)
+    marker_s = None if markers is None else np.asarray(markers, dtype=float).reshape(-1)
     log = None
     t_start = time.monotonic()
     last_truth_tip = last_meas_tip = None
@@ -310,14 +319,18 @@ def run_closed_loop(plan: Plan, link: RobotLink, controller: Controller,
         # lossy link) must not make the first cycles late and fire them in a burst.
         t_start = time.monotonic()
         fb = checks.start(fb, robot_clock(0), acks=getattr(link, "sent_seq", None) is not None)
+        if marker_s is not None and body_at(marker_s) is None:
+            raise InputError(f"markers: the robot link gives no true body; {REAL_ROBOT_MARKERS}")
         # Opened only now: a link that fails to start must not have cost an earlier log its content.
         if log_path is not None:
-            log = RunLog(log_path, log_columns(K), overwrite=overwrite)
+            log = RunLog(log_path, log_columns(K, 0 if marker_s is None else len(marker_s)),
+                         overwrite=overwrite)
+            marked = {} if marker_s is None else {"marker_arc_lengths_mm": marker_s.tolist()}
             write_meta(log_path, {"controller": controller.name, "period_s": link.period,
                                   "realtime_link": link.realtime, "plan_method": plan.method,
                                   "plan_seed": plan.seed, "plan_metrics": plan.metrics.to_dict(),
                                   "robot": robot.to_dict(), "scene": scene.to_dict(),
-                                  "body_points": BODY_POINTS})
+                                  "body_points": BODY_POINTS, **marked})
         for k in range(n_cycles):
             deadline = t_start + (k + 1) * link.period
             z = None
@@ -361,7 +374,8 @@ def run_closed_loop(plan: Plan, link: RobotLink, controller: Controller,
                     est_tip=x_est[:3], est_mid=x_est[3:], ref_tip=reference.tip[kk],
                     ref_mid=reference.mid[kk],
                     est_gaps=est_gap, true_body=true_body, true_gaps=true_gap,
-                    estimator_ms=1e3 * (t1 - t0), refiner_ms=1e3 * (t2 - t1)))
+                    estimator_ms=1e3 * (t1 - t0), refiner_ms=1e3 * (t2 - t1),
+                    markers=None if marker_s is None else body_at(marker_s)))
                 if log is not None:
                     log.write(row)
             link.send(res.command)

@@ -31,7 +31,7 @@ from __future__ import annotations
 import csv
 import math
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -39,6 +39,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ..errors import ConfigError, InputError
+from ..ranges import MARKER_ARC_LENGTH
 from .calibrated import ShapeModel, actuation_features, polynomial_features
 from .csvlog import LOG_COLUMNS, LogProblem, _log_text, iter_experiment_log, marker_columns
 from .cubic_model import N_PARAMETERS, cubic_frames
@@ -62,7 +63,12 @@ _MARKER = re.compile(r"^m(\d+)_([xyz])$")
 
 
 def parse_arc_lengths(text: str | ArrayLike, robot: Robot, flag: str = "--marker-arc-lengths") -> np.ndarray:
-    """Marker arc lengths (K,) mm from ``"s1,...,sK"`` (or numbers); InputError naming ``flag``."""
+    """Marker arc lengths (K,) mm from ``"s1,...,sK"`` (or numbers); InputError naming ``flag``.
+
+    Each in :data:`~tdcr_planner.ranges.MARKER_ARC_LENGTH` and on the body, ``(0, L]`` with
+    ``L = robot.total_length``; distinct, in any order (marker k is the k-th given: two markers
+    at one arc length would be one marker seen twice).
+    """
     if isinstance(text, str):
         items = [c.strip() for c in text.split(",")]
         values = []
@@ -75,10 +81,13 @@ def parse_arc_lengths(text: str | ArrayLike, robot: Robot, flag: str = "--marker
         values = [float(v) for v in np.atleast_1d(np.asarray(text, dtype=float))]
     if not values:
         raise InputError(f"{flag}: give at least one arc length")
-    L = robot.total_length
+    on_body = replace(MARKER_ARC_LENGTH, hi=min(MARKER_ARC_LENGTH.hi, robot.total_length))
     for v in values:
-        if not (math.isfinite(v) and 0.0 < v <= L):
-            raise InputError(f"{flag}: arc length {v:g} mm is outside the robot (0, {L:g}] mm")
+        if on_body.outside(v):
+            raise InputError(f"{flag}: arc length {v:g} mm is outside the robot {on_body}")
+    twice = sorted({v for v in values if values.count(v) > 1})
+    if twice:
+        raise InputError(f"{flag}: arc length {twice[0]:g} mm is given twice (each marker has its own)")
     return np.array(values)
 
 

@@ -11,6 +11,7 @@ import abc
 from typing import Literal, Self
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..feedback import (
     STATUS_ESTOP,
@@ -23,7 +24,12 @@ from ..feedback import (
 
 # The feedback record is re-exported: links are where users meet it.
 __all__ = ["Feedback", "TrueState", "RobotLink", "LinkError", "STATUS_ESTOP", "STATUS_LIMIT",
-           "STATUS_REJECTED", "STATUS_SENSOR_INVALID"]
+           "STATUS_REJECTED", "STATUS_SENSOR_INVALID", "REAL_ROBOT_MARKERS"]
+
+
+#: Why body markers are not recorded over a real robot's link (the end of an error message).
+REAL_ROBOT_MARKERS = ("a real robot has no true body to record: its markers come from a motion-capture "
+                      "system, merged into the log as columns m1_x, m1_y, m1_z, ... (docs/calibration.md)")
 
 
 class LinkError(RuntimeError):
@@ -67,6 +73,11 @@ class RobotLink(abc.ABC):
 
     def truth(self) -> TrueState | None:
         """Ground truth of a simulated robot; None for a real one."""
+        return None
+
+    def true_body(self, arc_lengths: ArrayLike) -> np.ndarray | None:
+        """A simulated robot's true body points (K, 3) mm at ``arc_lengths`` (K,) mm from the start
+        of segment 1 (what body markers on it would show); None for a real one."""
         return None
 
     def limit(self, q_a: np.ndarray) -> np.ndarray:

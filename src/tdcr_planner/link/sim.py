@@ -97,4 +97,8 @@ class SimLink(RobotLink):
 
     def truth(self) -> TrueState:
         """The plant's true backbone at ``robot.backbone_arc_lengths(20)``."""
-        return TrueState(backbone=self.plant.backbone(self.robot.backbone_arc_lengths(20)))
+        return TrueState(backbone=self.true_body(self.robot.backbone_arc_lengths(20)))
+
+    def true_body(self, arc_lengths: ArrayLike) -> np.ndarray:
+        """The plant's true body points (K, 3) mm at ``arc_lengths`` (K,) mm (its ``backbone``)."""
+        return self.plant.backbone(arc_lengths)
