@@ -22,6 +22,10 @@ few data classes.
 - ``move``, ``MoveResult``: bring a robot to a plan's start along a certified, rate-limited motion.
 - ``view``: the interactive 3D page (HTML) of a plan or a run.
 - ``ShapeEstimator``: the UKF shape estimate from tip pose and encoders.
+- ``CalibratedEstimator``, ``ShapeModel``, ``load_shape_model``: the UKF over a calibrated shape
+  model, the model (``model.toml`` from ``tdcr-planner calibrate``) and its reader (what
+  ``--shape-model`` takes: ``"paper"`` or a path).
+- ``run_campaign``: plan many scenes with many methods and seeds into OMPL's results database.
 - ``METHODS``, ``CONTROLLERS``, ``PRESETS``: what ``method=``, ``refiner=``, ``preset=`` accept.
 
 Names are imported on first use, so ``import tdcr_planner`` stays cheap.
@@ -36,8 +40,10 @@ from .errors import ConfigError, InputError, NotCertifiedError, UnreachableError
 from .robot import PAPER_GOAL, PAPER_START, Robot
 
 if TYPE_CHECKING:
+    from .campaign import run_campaign
     from .control import CONTROLLERS
     from .control.loop import RunResult, RunSummary
+    from .estimation.calibrated import CalibratedEstimator, ShapeModel, load_shape_model
     from .estimation.ukf import ShapeEstimator
     from .pipeline import load_robot, simulate, view
     from .planning.certify import Certificate, certify
@@ -59,11 +65,15 @@ _LAZY = {
     "move": "reposition", "MoveResult": "reposition",
     "CONTROLLERS": "control",
     "ShapeEstimator": "estimation.ukf",
+    "CalibratedEstimator": "estimation.calibrated", "ShapeModel": "estimation.calibrated",
+    "load_shape_model": "estimation.calibrated",
+    "run_campaign": "campaign",
 }
 
 __all__ = ["Robot", "load_robot", "Scene", "load_scene", "plan", "Plan", "PlanMetrics", "certify",
            "Certificate", "simulate", "move", "MoveResult", "view", "RunResult", "RunSummary",
-           "ShapeEstimator", "METHODS", "PRESETS", "CONTROLLERS", "PAPER_START", "PAPER_GOAL",
+           "ShapeEstimator", "CalibratedEstimator", "ShapeModel", "load_shape_model", "run_campaign",
+           "METHODS", "PRESETS", "CONTROLLERS", "PAPER_START", "PAPER_GOAL",
            "ConfigError", "InputError", "NotCertifiedError", "UnreachableError"]
 
 
