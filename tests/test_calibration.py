@@ -186,6 +186,7 @@ def test_bad_calibration_logs_are_refused_naming_the_column(robot, tmp_path, cap
     ("30,abc", "--marker-arc-lengths: 'abc' is not a number"),
     ("30,200", "--marker-arc-lengths: arc length 200 mm is outside the robot (0, 165] mm"),
     ("0,30", "--marker-arc-lengths: arc length 0 mm is outside the robot"),
+    ("30,75,30", "--marker-arc-lengths: arc length 30 mm is given twice"),
 ])
 def test_arc_lengths_outside_the_robot_are_refused(robot, arcs, message):
     with pytest.raises(InputError, match=message.replace("(", r"\(").replace("]", r"\]")):

@@ -211,6 +211,10 @@ def test_an_absurd_flag_is_one_line_naming_the_flag_and_range(argv, capsys):
     (["ik", "--tip", "1e9,0,300"], "--tip[0] = 1e+09 is out of range (allowed: [-100000, 100000] mm)"),
     (["plan", "--scene", "case1", "--out", "p.json", "--mutation", "1e308"],
      "--mutation must be F or LO,HI with LO <= HI, each in (0, 2], got '1e308'"),
+    (["run", "--plan", str(PLAN), "--log", "r.csv", "--markers", "30,1e308"],
+     "--markers: arc length 1e+308 mm is outside the robot (0, 165] mm"),
+    (["calibrate", "--log", "r.csv", "--marker-arc-lengths", "-1e308", "--out", "m.toml"],
+     "--marker-arc-lengths: arc length -1e+308 mm is outside the robot (0, 165] mm"),
 ])
 def test_vector_flags_have_ranges_too(argv, message, capsys):
     assert main(argv) == 2
