@@ -83,8 +83,10 @@ def _run_task(func: Callable[[Any], Any], item: Any, token: str) -> Any:
 #: this size up are mapped and unmapped one by one (glibc starts at 128 KiB and raises it as mapped
 #: blocks are freed, unless any of these options is set, as Dask's MALLOC_TRIM_THRESHOLD_ does).
 #: M_TRIM_THRESHOLD (-1): free memory at a heap's top above which it is handed back (Dask: 64 KiB).
-#: M_TOP_PAD (-2): the slack the main heap grows by (glibc: 128 KiB).
-_HEAP_OPTIONS = {-3: 4 << 20, -1: 32 << 20, -2: 16 << 20}
+#: M_TOP_PAD (-2): the slack the main heap grows by (glibc: 128 KiB). The values are where glibc's own
+#: dynamic thresholds end (mmap at most 32 MiB, trim twice that): a 4 MiB mmap threshold left a
+#: worker 10-20 % slower again once the planners' batched arrays passed 4 MiB (measured).
+_HEAP_OPTIONS = {-3: 32 << 20, -1: 64 << 20, -2: 16 << 20}
 
 
 def _tune_heap() -> bool:
