@@ -601,16 +601,22 @@ def _start_sim_server(*argv):
 
 
 @pytest.mark.slow
-def test_run_command_over_udp_against_sim_server(tmp_path, capfd):
+def test_run_command_over_udp_against_sim_server(tmp_path, capfd, monkeypatch):
     import json
 
     from tdcr_planner.cli import main
+    from tdcr_planner.link import udp
     from tdcr_planner.runlog import read_run_log
+
+    # The command's workflow is under test, not the link's timing (the tests above): both ends
+    # tolerate the stalls of a loaded machine (2 s without feedback, 2 s without commands).
+    monkeypatch.setattr(udp, "MAX_MISSING_PERIODS", 50)
 
     plan = Path(__file__).parent / "data" / "case3_plan_seed1.json"
     key = tmp_path / "robot.key"  # both ends speak protocol version 2
     key.write_text("00112233445566778899aabbccddeeff00112233445566778899aabbccddeeff\n")
-    proc, url = _start_sim_server("--scene", "case3", "--seed", "2", "--key-file", str(key))
+    proc, url = _start_sim_server("--scene", "case3", "--seed", "2", "--key-file", str(key),
+                                  "--watchdog-s", "2")
     try:
         code = main(["run", "--plan", str(plan), "--link", url, "--key-file", str(key),
                      "--log", str(tmp_path / "run.csv"),

@@ -12,6 +12,7 @@ import pytest
 from link_helpers import IdealPlant, IdealSensors, wait_for
 from tdcr_planner import Robot, Scene
 from tdcr_planner.cli import main
+from tdcr_planner.link import udp
 from tdcr_planner.link.server import REPORT_FORMAT, SimServer
 from tdcr_planner.planning.plan import Plan
 from tdcr_planner.sim.plant import FrictionPlant
@@ -26,15 +27,25 @@ Q_FROM = ROBOT.to_actuation(np.array([0.3, 0.5, 0.2, -1.0, 10.0]))
 Q_TO = ROBOT.to_actuation(np.array([0.9, 2.0, 0.8, 1.0, 20.0]))
 
 
+#: These tests are about the workflow, not the link's timing (test_udp's): both ends tolerate the
+#: stalls of a loaded 2-core machine running the suite two workers wide (a 0.4 s one failed a run).
+WATCHDOG_S = 2.0
+
+
+@pytest.fixture(autouse=True)
+def _tolerant_client(monkeypatch):
+    monkeypatch.setattr(udp, "MAX_MISSING_PERIODS", 50)
+
+
 def _friction_server(q_a0, scene, seed=0):
     plant_rng, sensor_rng = np.random.default_rng(seed).spawn(2)
     plant = FrictionPlant(ROBOT, rng=plant_rng, q_a0=q_a0)
-    return SimServer(ROBOT, plant, Sensors(rng=sensor_rng), scene=scene)
+    return SimServer(ROBOT, plant, Sensors(rng=sensor_rng), scene=scene, watchdog_s=WATCHDOG_S)
 
 
 def _ideal_server(q_a0, scene=None):
     plant = IdealPlant(q_a0)
-    return SimServer(ROBOT, plant, IdealSensors(), rate=50.0, scene=scene), plant
+    return SimServer(ROBOT, plant, IdealSensors(), rate=50.0, scene=scene, watchdog_s=WATCHDOG_S), plant
 
 
 def _vector(q):
@@ -44,7 +55,8 @@ def _vector(q):
 @pytest.mark.slow
 def test_sim_server_reports_the_true_clearance_of_a_udp_run(tmp_path, capfd):
     report = tmp_path / "reports" / "server.json"  # a missing folder: created, as every output's
-    proc, url = _start_sim_server("--scene", "case3", "--seed", "2", "--report", str(report))
+    proc, url = _start_sim_server("--scene", "case3", "--seed", "2", "--report", str(report),
+                                  "--watchdog-s", str(WATCHDOG_S))
     try:
         code = main(["run", "--plan", str(PLAN), "--link", url, "--log", str(tmp_path / "run.csv"), *FAST])
         out, err = capfd.readouterr()

@@ -46,13 +46,15 @@ if TYPE_CHECKING:
     from ..robot import Robot
 
 __all__ = ["UdpLink", "LinkTiming", "link_from_url", "check_start", "local_address_for", "DEFAULT_PORT",
-           "START_TOLERANCE_MM"]
+           "START_TOLERANCE_MM", "MAX_MISSING_PERIODS"]
 
 #: Port ``tdcr-planner sim-server`` listens on unless told otherwise.
 DEFAULT_PORT = 47600
 #: Largest difference per actuation (tendon or translation) between the robot's encoders and the
 #: plan's start before a run refuses to move, mm.
 START_TOLERANCE_MM = 0.5
+#: Control periods without feedback after which a run stops the motion (0.4 s at 25 Hz).
+MAX_MISSING_PERIODS = 10
 _NAMES = ("q11", "q12", "q21", "q22", "z_T")
 # QP solvers overshoot a rate bound by micrometres (their tolerance); such a command is still
 # clamped, but counted as clamped only when the change is larger than this, mm.
@@ -99,8 +101,9 @@ class UdpLink(RobotLink):
         robot on the network: every send failed with "Invalid argument").
     open_timeout : float
         Time :meth:`open` waits for the first feedback, s (the hello is re-sent every period).
-    max_missing : int
-        Control periods without feedback after which the motion is stopped.
+    max_missing : int, optional
+        Control periods without feedback after which the motion is stopped
+        (default :data:`MAX_MISSING_PERIODS`).
     start : array_like, shape (5,), optional
         The actuation the robot must be at (the plan's start, mm): :meth:`open` refuses
         (LinkError, see :func:`check_start`) when the first feedback's encoders differ by
@@ -119,11 +122,12 @@ class UdpLink(RobotLink):
 
     def __init__(self, robot: Robot, host: str = "127.0.0.1", port: int = DEFAULT_PORT, *,
                  period: float = 0.04, bind_host: str | None = None, open_timeout: float = 2.0,
-                 max_missing: int = 10, start: ArrayLike | None = None,
+                 max_missing: int | None = None, start: ArrayLike | None = None,
                  start_tolerance: float = START_TOLERANCE_MM,
                  truth: Callable[[], TrueState] | None = None, key: bytes | None = None) -> None:
         if not (math.isfinite(period) and period > 0):
             raise InputError(f"period = {period!r} s must be positive")
+        max_missing = MAX_MISSING_PERIODS if max_missing is None else max_missing
         if int(max_missing) < 1:
             raise InputError(f"max_missing = {max_missing!r} must be >= 1")
         self.robot = robot
