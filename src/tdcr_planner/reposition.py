@@ -10,7 +10,9 @@ configuration nearest the robot (after a run, its goal, a tracking error away), 
 configurations in reverse, whose motion the plan was certified for. The route is timed so that
 no tendon or translation moves faster than ``max_speed`` (default half the robot file's rate
 limits, as ``run --speed 0.5`` times a plan), one set point per control period on it, and
-certified in the scene. When no route is certified collision-free, the move is refused
+certified in the scene (for the robot model: the move is open loop, so a robot whose body strays
+from the model, as friction makes it, can come closer than the certificate says). When no route
+is certified collision-free, the move is refused
 (:class:`~tdcr_planner.errors.NotCertifiedError`) before any command is sent. Otherwise the
 motion is streamed one set point per control period, each feedback checked as a run checks it
 (:class:`~tdcr_planner.control.watchdog.RobotChecks`), then the target is held until the

@@ -107,7 +107,8 @@ def run(args: argparse.Namespace) -> int:
     motion = (f"the motion from q_A {np.round(a.start, 3).tolist()} to {np.round(a.target, 3).tolist()} mm, "
               f"{a.route} ({a.duration_s:.2f} s, at most {np.round(a.speed, 2).tolist()} mm/s), is certified "
               f"collision-free in {scene.name}: clearance >= {cert.min_clearance_mm:.2f} mm (required "
-              f"{cert.required_mm:g} mm)")
+              f"{cert.required_mm:g} mm) for the robot model; the move is open loop, a real body can stray "
+              "from the model by more than that")
     if args.dry_run:
         print(f"DRY RUN, nothing moved: {motion}")
     elif not result.moved:

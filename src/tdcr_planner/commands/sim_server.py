@@ -28,6 +28,7 @@ from ..cli import (
 )
 from ..endpoints import resolved_start
 from ..ranges import flag
+from ..wording import plural
 
 if TYPE_CHECKING:
     from ..robot import Robot
@@ -105,9 +106,9 @@ def run(args: argparse.Namespace) -> int:
     server: SimServer | None = None
 
     def session_ended(entry: dict) -> None:
-        print(f"session {entry['session']} ({entry['peer']}) ended ({entry['ended']}): {entry['cycles']} "
-              f"cycles, {entry['commands_applied']} commands applied; {_clearance_text(entry, scene)}",
-              flush=True)
+        print(f"session {entry['session']} ({entry['peer']}) ended ({entry['ended']}): "
+              f"{plural(entry['cycles'], 'cycle')}, {plural(entry['commands_applied'], 'command')} applied; "
+              f"{_clearance_text(entry, scene)}", flush=True)
         if args.report is not None and server is not None:
             write_json(args.report, server.report())
 
@@ -135,8 +136,9 @@ def run(args: argparse.Namespace) -> int:
     counts = {k: v for k, v in server.counters().items() if v}
     report = server.report()
     print(f"sim-server stopped: {json.dumps(counts)}", flush=True)
-    print(f"over the whole serve, {report['cycles']} cycles, {report['commands_applied']} commands applied, "
-          f"{report['dropped']} datagrams dropped: {_clearance_text(report, scene)}", flush=True)
+    print(f"over the whole serve, {plural(report['cycles'], 'cycle')}, "
+          f"{plural(report['commands_applied'], 'command')} applied, "
+          f"{plural(report['dropped'], 'datagram')} dropped: {_clearance_text(report, scene)}", flush=True)
     if args.report is not None:
         write_json(args.report, report)
         print(f"report: {args.report}", flush=True)
