@@ -211,7 +211,9 @@ def bending_rotation(theta: np.ndarray, phi: np.ndarray) -> np.ndarray:
     :func:`arc`'s rotation for ``(u, v) = theta (cos phi, sin phi)``, without
     its series near theta = 0 (the angles are given, so nothing divides by
     theta): the shape estimators' end frames, computed every filter step.
+    theta and phi broadcast against each other.
     """
+    theta, phi = np.broadcast_arrays(theta, phi)
     return _rotation(np.cos(theta), np.sin(theta), np.cos(phi), np.sin(phi))
 
 

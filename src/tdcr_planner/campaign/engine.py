@@ -97,8 +97,9 @@ def _tune_heap() -> bool:
     threshold is frozen at 128 KiB (Dask sets a trim threshold), so every
     array of 128 KiB or more was a fresh mapping, zeroed page by page, and
     the heaps were trimmed and regrown at every free. With these options a
-    worker plans at the client's speed alone, and 5-10 % slower with a second
-    worker beside it on 2 cores.
+    worker alone plans at the client's speed; two side by side on 2 cores were
+    6 % slower in a short test and about 20 % inside a whole campaign (not
+    explained; README, bench_campaign).
     """
     try:
         mallopt = ctypes.CDLL(None).mallopt

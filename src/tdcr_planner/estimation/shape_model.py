@@ -63,7 +63,7 @@ def _segments(theta_bar: np.ndarray, phi_bar: np.ndarray, eta: np.ndarray, sigma
     pos = np.stack([np.einsum("knmg,kmg->knm", f, weights)
                     for f in (sin_th * np.cos(ph), sin_th * np.sin(ph), np.cos(th))], axis=-1)
     # End frame Rot_z(phi) Rot_y(theta) Rot_z(-phi) at the end values (the foundation's arc rotation).
-    return pos, kin.bending_rotation(np.broadcast_to(theta_bar + 0.5 * eta, eta.shape), phi_bar - sigma)
+    return pos, kin.bending_rotation(theta_bar + 0.5 * eta, phi_bar - sigma)
 
 
 def shape_frames(robot: Robot, q_a: ArrayLike, psi: ArrayLike, s: ArrayLike
