@@ -143,6 +143,16 @@ def _profiling(dask_worker) -> bool:
                for name in ("profile", "profile-cycle") if name in dask_worker.periodic_callbacks)
 
 
+def _timers(dask_worker=None, dask_scheduler=None) -> dict:
+    server = dask_worker if dask_worker is not None else dask_scheduler
+    callbacks = server.periodic_callbacks
+    return {name: callbacks[name].callback_time for name in engine_module._TIMERS_MS if name in callbacks}
+
+
+def _stealing(dask_scheduler) -> bool:
+    return "stealing" in dask_scheduler.extensions
+
+
 @pytest.mark.slow
 def test_local_cluster_of_two_matches_serial_and_retries_dead_workers_and_timeouts(tmp_path):
     robot = Robot.default()
@@ -156,6 +166,12 @@ def test_local_cluster_of_two_matches_serial_and_retries_dead_workers_and_timeou
         # and its profiler stopped
         assert set(engine._client.run(engine_module._preload).values()) == {True}
         assert set(engine._client.run(_profiling).values()) == {False}
+        # the housekeeping timers of the workers, the nannies and the scheduler slowed, no work stealing
+        quiet = {name: float(ms) for name, ms in engine_module._TIMERS_MS.items()}
+        servers = [*engine._client.run(_timers).values(), *engine._client.run(_timers, nanny=True).values()]
+        assert servers == [quiet] * 4
+        assert engine._client.run_on_scheduler(_timers) == {k: quiet[k] for k in ("tick", "monitor")}
+        assert not engine._client.run_on_scheduler(_stealing)
         engine.timeout_s = 2.0  # for the item that hangs; the plans above may take longer on a busy machine
         got = list(engine.run(_crash_or_hang, [0, 1, 2, 3]))
     assert key_results(tmp_path / "serial.db") == key_results(tmp_path / "dask.db")

@@ -97,9 +97,8 @@ def _tune_heap() -> bool:
     threshold is frozen at 128 KiB (Dask sets a trim threshold), so every
     array of 128 KiB or more was a fresh mapping, zeroed page by page, and
     the heaps were trimmed and regrown at every free. With these options a
-    worker alone plans at the client's speed; two side by side on 2 cores were
-    6 % slower in a short test and about 20 % inside a whole campaign (not
-    explained; README, bench_campaign).
+    worker alone plans at the client's speed (two side by side: see
+    :data:`_TIMERS_MS`).
     """
     try:
         mallopt = ctypes.CDLL(None).mallopt
@@ -108,13 +107,28 @@ def _tune_heap() -> bool:
     return all([bool(mallopt(option, value)) for option, value in _HEAP_OPTIONS.items()])
 
 
+#: Periods (ms) of the Dask servers' housekeeping timers during a campaign: the event loop's health
+#: tick (Dask: 20 ms), the system monitor (500 ms) and the memory monitor (100 ms). At Dask's
+#: periods the scheduler, the nannies and the workers of a 2-worker LocalCluster woke about 300
+#: times a second; idle, they took 0.9 s of CPU per 10 s, and each wake-up on a full machine
+#: preempts a planner. Two workers side by side then planned 10-12 % slower than two plain
+#: processes (median 2.24 s against 2.0 s, measured); at these periods 3-5 %. The
+#: dashboard's figures get coarser; the memory limit is still checked every second.
+_TIMERS_MS = {"tick": 1000, "monitor": 5000, "memory_monitor": 1000}
+#: The same as Dask configuration, for the servers of a LocalCluster the engine starts.
+_TIMER_CONFIG = {"distributed.admin.tick.interval": f"{_TIMERS_MS['tick']}ms",
+                 "distributed.admin.system-monitor.interval": f"{_TIMERS_MS['monitor']}ms",
+                 "distributed.worker.memory.monitor-interval": f"{_TIMERS_MS['memory_monitor']}ms"}
+
+
 def _preload(dask_worker: Any) -> bool:
     """On a worker's event loop: set the process up for planning (Client.run passes ``dask_worker``).
 
     The worker's statistical profiler is stopped (a stack sample every 10 ms,
     for a dashboard nobody reads here, taking the interpreter from the
-    planner), glibc is told to reuse its heaps, and the planners are imported (seconds the
-    first item would otherwise pay). Done here rather than in the
+    planner), its housekeeping timers slowed to :data:`_TIMERS_MS`, glibc is told
+    to reuse its heaps, and the planners are imported (seconds the first item would
+    otherwise pay). Done here rather than in the
     LocalCluster's configuration so that the workers of a cluster the
     campaign did not start get the same. Returns whether the heap was tuned
     (:func:`_tune_heap`).
@@ -124,6 +138,9 @@ def _preload(dask_worker: Any) -> bool:
     for name in ("profile", "profile-cycle"):
         if name in dask_worker.periodic_callbacks:
             dask_worker.periodic_callbacks[name].stop()
+    for name, period in _TIMERS_MS.items():
+        if name in dask_worker.periodic_callbacks:  # tornado reads the period at every rescheduling
+            dask_worker.periodic_callbacks[name].callback_time = period
     return _tune_heap()
 
 
@@ -196,10 +213,13 @@ class Engine:
                 raise ConfigError(f"--scheduler {self.scheduler}: cannot connect ({exc})") from None
         else:
             # allowed-failures 0: one worker death fails the item (the engine retries it once, visibly);
-            # worker-saturation 1.0: what the scheduler holds waits there, not on the workers. The
-            # workers themselves are set up by _preload.
+            # worker-saturation 1.0: what the scheduler holds waits there, not on the workers; no work
+            # stealing (a worker never holds a second item to steal, see _run_dask); the servers' timers
+            # slowed (_TIMERS_MS: the scheduler and the nannies run in this process, on the cores the
+            # workers plan on). The workers themselves are set up by _preload.
             with dask.config.set({"distributed.scheduler.allowed-failures": 0,
-                                  "distributed.scheduler.worker-saturation": 1.0}):
+                                  "distributed.scheduler.worker-saturation": 1.0,
+                                  "distributed.scheduler.work-stealing": False, **_TIMER_CONFIG}):
                 self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
                                              dashboard_address=":0", silence_logs=logging.CRITICAL)
             self._client = Client(self._cluster)
