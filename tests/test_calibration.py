@@ -12,6 +12,7 @@ from tdcr_planner import Robot
 from tdcr_planner.cli import main
 from tdcr_planner.errors import ConfigError, InputError
 from tdcr_planner.estimation.calibrated import (
+    ROBOT_STATES,
     CalibratedEstimator,
     ShapeModel,
     actuation_features,
@@ -235,6 +236,34 @@ def test_paper_shape_model_is_the_paper_estimator(robot):
     assert type(make_estimator(robot)) is ShapeEstimator
 
 
+def test_calibrated_estimators_robot_states_are_the_stated_shape_changes(robot):
+    log, _ = _synthetic_log(robot, 40, seed=6, noise=0.05)
+    est = CalibratedEstimator(robot, fit_shape_model(robot, log))
+    config = np.array([0.8, 0.3, 0.5, -1.2, 20.0])
+    prior = est.model.prior_of_configuration(config)
+    h = np.zeros((len(ROBOT_STATES), est.dim_x))
+    h[:, 12:] = 0.2 * np.eye(len(ROBOT_STATES))  # one robot state at a time
+    delta = est._parameters(config, prior, h) - prior
+    in1, out1, in2, out2 = (delta[:, k:k + 3] for k in (0, 3, 6, 9))
+    gain1, gain2, profile1, twist1, twist2 = range(len(ROBOT_STATES))
+    # a gain scales its segment's in-plane bending (constant curvature plus the prior's) and nothing else
+    np.testing.assert_allclose(in1[gain1], 0.2 * (prior[0:3] + [0.8, 0, 0]))
+    np.testing.assert_allclose(in2[gain2], 0.2 * (prior[6:9] + [0.5, 0, 0]))
+    # the profile moves segment 1's curvature, theta (t^2 - t): its total bending is the same
+    np.testing.assert_allclose(in1[profile1], [-0.16, 0.16, 0.0])
+    # a twist turns its segment's bending plane along it: theta t^2 out of the plane
+    np.testing.assert_allclose(out1[twist1], [0.0, 0.16, 0.0])
+    np.testing.assert_allclose(out2[twist2], [0.0, 0.1, 0.0])
+    touched = {gain1: [0], gain2: [6], profile1: [0], twist1: [3], twist2: [9]}
+    for state, blocks in touched.items():
+        others = np.delete(delta[state], [b + i for b in blocks for i in range(3)])
+        assert np.all(others == 0.0), ROBOT_STATES[state]
+    # on the straight robot the profile and the twists change nothing (they are not observable there)
+    straight = np.array([0.0, 0.3, 0.0, -1.2, 20.0])
+    prior0 = est.model.prior_of_configuration(straight)
+    np.testing.assert_array_equal(est._parameters(straight, prior0, h[2:]), np.tile(prior0, (3, 1)))
+
+
 def test_calibrated_estimator_predict_keeps_the_stationary_spread(robot):
     log, _ = _synthetic_log(robot, 80, seed=6, noise=0.05)
     fitted = fit_shape_model(robot, log)
@@ -244,9 +273,9 @@ def test_calibrated_estimator_predict_keeps_the_stationary_spread(robot):
     for _ in range(200):
         est.predict()
     # Without measurements the residual's covariance tends to C, not to infinity (a random walk would),
-    # and the residual to the prior; the gains keep their value and their spread grows.
+    # and the residual to the prior; the robot's states keep their value and their spread grows.
     np.testing.assert_allclose(est.P[:12, :12], model.P0, rtol=1e-6, atol=1e-9)
-    np.testing.assert_allclose(est.x, [0.0] * 12 + [0.1, 0.1], atol=1e-9)
+    np.testing.assert_allclose(est.x, [0.0] * 12 + [0.1] * len(ROBOT_STATES), atol=1e-9)
     np.testing.assert_allclose(np.diag(est.P)[12:], model.gain_P0 + 200 * model.gain_Q)
 
 

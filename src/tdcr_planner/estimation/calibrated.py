@@ -28,9 +28,10 @@ prior's covariance is what makes the richer model observable.
     P0 = [[12 x 12]]                    residual covariance C, rad^2 (the start and the stationary spread)
     Q = [[12 x 12]]                     (1 - a^2) C, rad^2 per step
     R = [6 numbers]                     tip position mm^2 x 3, tip direction x 3 (diagonal)
-    gain_P0, gain_Q                     variance of the per-segment bending gains at the start and
-                                        their random walk per step (CalibratedEstimator; one
-                                        calibration cannot measure them: stated defaults 0.15^2, 0.002^2)
+    gain_P0, gain_Q                     variance of the robot's persistent states (bending gains,
+                                        profile, twists: CalibratedEstimator) at the start and of
+                                        their random walk per step (one calibration cannot measure
+                                        them: stated defaults 0.15^2, 0.002^2)
     [calibration]                       what it was fitted on and how well (informative)
     log, robot, rows, marker_arc_lengths_mm, runs, marker_fit_rmse_mm,
     prior_cv_rmse_mm, cv_degree, cv_ridge, cv_rmse_mm
@@ -60,12 +61,14 @@ if TYPE_CHECKING:
     from ..robot import Robot
 
 __all__ = ["FORMAT", "ShapeModel", "CalibratedEstimator", "actuation_features", "polynomial_features",
-           "load_shape_model", "make_estimator", "PAPER_MODEL"]
+           "load_shape_model", "make_estimator", "PAPER_MODEL", "ROBOT_STATES"]
 
 FORMAT = "tdcr-shape-model"
 VERSION = 1
 #: ``--shape-model paper``: the paper's UKF (:class:`~tdcr_planner.estimation.ukf.ShapeEstimator`).
 PAPER_MODEL = "paper"
+#: The persistent states of :class:`CalibratedEstimator` after the residual, in state order.
+ROBOT_STATES = ("gain1", "gain2", "profile1", "twist1", "twist2")
 
 
 def actuation_features(robot: Robot, q_a: ArrayLike) -> np.ndarray:
@@ -215,37 +218,53 @@ def _array(table: dict, key: str, shape: tuple[int, ...], where: str) -> np.ndar
 
 class CalibratedEstimator(ShapeEstimator):
     """UKF over the residual ``delta`` (12,) of the cubic-bending parameters from a calibrated prior,
-    and a bending gain per segment.
+    and five persistent states of the robot (:data:`ROBOT_STATES`).
 
-    State ``x = (delta, g1, g2)`` (14,). ``delta`` is the autoregressive
-    residual of the module docstring. The gains ``g_k`` scale segment k's
-    in-plane bending (prior plus residual) by ``1 + g_k``: a random walk
-    (``model.gain_P0`` at the start, ``model.gain_Q`` per step) for what one
-    calibration cannot know, how much this robot's bending differs from the
-    calibrated one's (tendons that stretch more, a stiffer backbone); the
-    autoregressive residual would pull such a lasting offset back to the prior.
-    Same interface as :class:`ShapeEstimator` (``predict``, ``update(z,
-    encoders)``, ``backbone``, ``tip_pose``); :attr:`shape_parameters` is the
-    full ``beta`` (12,). ``estimator`` keywords (``alpha``, ``gate``, ...) go to
+    State ``x = (delta, h)`` (17,). ``delta`` is the autoregressive residual
+    of the module docstring. ``h`` holds what one calibration cannot know:
+    how this robot's body differs from the calibrated one's for as long as it
+    lasts, which the autoregressive residual would pull back to the prior.
+    Each is a random walk (``model.gain_P0`` at the start, ``model.gain_Q``
+    per step), scaled by the encoders' bending ``theta_bar_k`` so that a
+    straight segment leaves it unobserved and untouched:
+
+    - ``gain1``, ``gain2``: segment k's in-plane bending (prior plus residual)
+      scaled by ``1 + g_k`` (tendons that stretch more, a stiffer backbone);
+    - ``profile1``: segment 1's in-plane bending plus ``p theta_bar_1 (t^2 - t)``,
+      curvature moved between its base and its end at the same total bending
+      (other friction along the tendons);
+    - ``twist1``, ``twist2``: segment k's out-of-plane bending plus ``r_k
+      theta_bar_k t^2``, a bending plane that turns along the segment (twist,
+      other routing).
+
+    Chosen by measurement (``docs/calibration.md``): on five independent
+    draws of ``bench_shape.py``'s calibration and evaluation parameter sets
+    (chosen on three, confirmed on two more), the gains alone were 1.3-2.6x
+    better than the paper's UKF, these five 2.2-3.6x on both plants; a
+    profile state for segment 2 too, or turned planes (``r t``) instead of the
+    twists, measured worse. Same interface as
+    :class:`ShapeEstimator` (``predict``, ``update(z, encoders)``,
+    ``backbone``, ``tip_pose``); :attr:`shape_parameters` is the full ``beta``
+    (12,). ``estimator`` keywords (``alpha``, ``gate``, ...) go to
     :class:`ShapeEstimator`.
     """
 
-    dim_x = N_PARAMETERS + 2
+    dim_x = N_PARAMETERS + len(ROBOT_STATES)
     state_names = PARAMETER_NAMES
 
     def __init__(self, robot: Robot, model: ShapeModel, **estimator: Any) -> None:
         self.model = model
-        n = N_PARAMETERS
-        Q, P0 = np.zeros((n + 2, n + 2)), np.zeros((n + 2, n + 2))
+        n, m = N_PARAMETERS, self.dim_x
+        Q, P0 = np.zeros((m, m)), np.zeros((m, m))
         Q[:n, :n], P0[:n, :n] = model.Q, model.P0
-        Q[n:, n:], P0[n:, n:] = model.gain_Q * np.eye(2), model.gain_P0 * np.eye(2)
-        # The process's transition: the residual decays, the gains persist.
-        self._F = np.append(np.full(n, model.decay), [1.0, 1.0])
+        Q[n:, n:], P0[n:, n:] = model.gain_Q * np.eye(m - n), model.gain_P0 * np.eye(m - n)
+        # The process's transition: the residual decays, the robot's states persist.
+        self._F = np.append(np.full(n, model.decay), np.ones(m - n))
         self._cached: tuple[bytes, np.ndarray, np.ndarray] | None = None
         super().__init__(robot, Q=Q, R=model.R, P0=P0, **estimator)
 
     def transition(self, x: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``x <- F x``, ``P <- F P F + Q`` with ``F = diag(a, ..., a, 1, 1)``, for k lanes (k, 14)."""
+        """``x <- F x``, ``P <- F P F + Q`` with ``F = diag(a, ..., a, 1, ..., 1)``, for k lanes (k, 17)."""
         F = self._F
         return F * x, F[:, None] * P * F + self.Q
 
@@ -259,13 +278,19 @@ class CalibratedEstimator(ShapeEstimator):
         return self._cached[1], self._cached[2]
 
     def _parameters(self, config: np.ndarray, prior: np.ndarray, states: np.ndarray) -> np.ndarray:
-        """``beta`` (k, 12) of states (k, 14) at a configuration (5,) and its prior (12,)."""
+        """``beta`` (k, 12) of states (k, 17) at a configuration (5,) and its prior (12,)."""
         beta = prior + states[:, :N_PARAMETERS]
-        for k, (first, theta_bar) in enumerate(((0, config[0]), (6, config[2]))):
-            g = states[:, N_PARAMETERS + k]
-            # In-plane bending (theta_bar + a1) t + a2 t^2 + a3 t^3, scaled by 1 + g.
-            beta[:, first] += g * theta_bar
+        gain1, gain2, profile1, twist1, twist2 = states[:, N_PARAMETERS:].T
+        th1, th2 = config[0], config[2]
+        for first, theta_bar, g in ((0, th1, gain1), (6, th2, gain2)):
+            # In-plane bending (theta_bar + a1) t + a2 t^2 + a3 t^3, scaled by 1 + g (beta holds a1,
+            # the part beyond theta_bar).
             beta[:, first:first + 3] *= (1.0 + g)[:, None]
+            beta[:, first] += g * theta_bar
+        beta[:, 0] -= profile1 * th1  # a1, a2 of segment 1: theta_bar_1 (t^2 - t)
+        beta[:, 1] += profile1 * th1
+        beta[:, 4] += twist1 * th1  # b2 of each segment: theta_bar_k t^2
+        beta[:, 10] += twist2 * th2
         return beta
 
     def _by_encoders(self, encoders: ArrayLike, states: np.ndarray,

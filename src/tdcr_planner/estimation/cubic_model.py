@@ -27,6 +27,7 @@ frame ``arc(w_k(1))``; the chain (rigid link, segment 2, rigid tip) is that of
 
 from __future__ import annotations
 
+from functools import lru_cache
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -47,31 +48,49 @@ _X01 = 0.5 * (_X + 1.0)
 _W01 = 0.5 * _W
 
 
-def _segments(theta_bar: np.ndarray, phi_bar: np.ndarray, coef: np.ndarray, t: np.ndarray,
-              length: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+@lru_cache(maxsize=32)
+def _quadrature(g: kin.Geometry, s: tuple[float, ...]) -> tuple[np.ndarray, ...]:
+    """What the arc lengths s (m,) fix, kept for the next call (the UKF asks for the tip every step).
+
+    Returns the split ``s1, sl, s2, st`` (m,) of :func:`kin._split_arc_lengths`, the monomials
+    ``(tau, tau^2, tau^3)`` (2, m, G, 3) of the quadrature nodes ``tau`` on ``[0, t]`` of both
+    segments (``t = s_k / L_k``) and the quadrature weights times ``L_k t`` (2, m, G), mm.
+    """
+    s1, sl, s2, st = kin._split_arc_lengths(g, np.array(s))
+    lengths = np.array([g.L1, g.L2])
+    t = np.stack([s1, s2]) / lengths[:, None]
+    tau = t[..., None] * _X01
+    powers = np.stack([tau, tau * tau, tau**3], axis=-1)
+    weights = (lengths[:, None] * t)[..., None] * _W01
+    out = (s1, sl, s2, st, powers, weights)
+    for a in out:  # shared by every later call with these arc lengths
+        a.flags.writeable = False
+    return out
+
+
+def _segments(theta_bar: np.ndarray, phi_bar: np.ndarray, coef: np.ndarray, powers: np.ndarray,
+              weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Both segments of n bodies at once (one pass of array operations: the UKF calls it per step).
 
-    theta_bar, phi_bar (n, 2); coef (n, 2, 6) = (a1, a2, a3, b1, b2, b3) per segment; t (2, m)
-    normalised arc lengths; length (2,) mm. Returns local positions (n, 2, m, 3) and end rotations
+    theta_bar, phi_bar (n, 2); coef (n, 2, 6) = (a1, a2, a3, b1, b2, b3) per segment; powers,
+    weights of :func:`_quadrature`. Returns local positions (n, 2, m, 3) and end rotations
     (n, 2, 3, 3).
     """
-    c, s = np.cos(phi_bar)[..., None], np.sin(phi_bar)[..., None]
-    a, b = coef[..., :3], coef[..., 3:]
-    # The polynomial's vector coefficients in the segment's frame: Rot_z(phi_bar) (a_i, b_i), (n, 2, 3, 2);
-    # the constant-curvature term joins the linear one.
-    vec = np.stack([c * a - s * b, s * a + c * b], axis=-1)
-    vec[..., 0, 0] += theta_bar * c[..., 0]
-    vec[..., 0, 1] += theta_bar * s[..., 0]
-    tau = t[..., None] * _X01  # (2, m, G) nodes on [0, t]
-    # (2, m, G, 3) @ (n, 2, 1, 3, 2) -> (n, 2, m, G, 2): a matmul, 3.5x faster here than the einsum
-    w = np.stack([tau, tau * tau, tau**3], axis=-1) @ vec[:, :, None]
+    # The polynomial's coefficients in the bending plane's frame, (n, 2, 3, 2): (a_i, b_i), the
+    # constant-curvature term joining the linear one. The positions are integrated in that frame and
+    # turned by Rot_z(phi_bar) at the end: fewer operations than turning the coefficients first.
+    vec = coef.reshape(-1, 2, 2, 3).swapaxes(-1, -2).copy()
+    vec[..., 0, 0] += theta_bar
+    # (2, m, G, 3) @ (n, 2, 1, 3, 2) -> (n, 2, m, G, 2)
+    w = powers @ vec[:, :, None]
     mag = np.hypot(w[..., 0], w[..., 1])
     sinc = np.sinc(mag / np.pi)  # sin|w| / |w| through the straight body without a division by zero
-    weights = (length[:, None] * t)[..., None] * _W01  # (2, m, G)
-    pos = np.concatenate([np.einsum("nkmg,nkmgd->nkmd", weights * sinc, w),
-                          np.einsum("kmg,nkmg->nkm", weights, np.cos(mag))[..., None]], axis=-1)
-    w_end = vec.sum(axis=2)
-    return pos, kin.bending_rotation_uv(w_end[..., 0], w_end[..., 1])
+    plane = np.einsum("nkmg,nkmgd->nkmd", weights * sinc, w)  # (n, 2, m, 2)
+    c, s = np.cos(phi_bar)[..., None], np.sin(phi_bar)[..., None]
+    pos = np.stack([c * plane[..., 0] - s * plane[..., 1], s * plane[..., 0] + c * plane[..., 1],
+                    np.einsum("kmg,nkmg->nkm", weights, np.cos(mag))], axis=-1)
+    u, v = vec.sum(axis=2).transpose(2, 0, 1)  # the end's bending vector in the plane frame
+    return pos, kin.bending_rotation_uv(c[..., 0] * u - s[..., 0] * v, s[..., 0] * u + c[..., 0] * v)
 
 
 def cubic_frames(robot: Robot, q_a: ArrayLike, beta: ArrayLike,
@@ -106,10 +125,9 @@ def frames_of_configuration(robot: Robot, config: np.ndarray, beta: ArrayLike,
     beta = np.broadcast_to(beta, (n, N_PARAMETERS))
     config = np.broadcast_to(config, (n, 5))
     g = robot.geometry
-    s1, sl, s2, st = kin._split_arc_lengths(g, np.atleast_1d(np.asarray(s, dtype=float)))
-    lengths = np.array([g.L1, g.L2])
-    p, R = _segments(config[:, 0:4:2], config[:, 1:4:2], beta.reshape(n, 2, 6),
-                     np.stack([s1, s2]) / lengths[:, None], lengths)
+    s_key = tuple(np.atleast_1d(np.asarray(s, dtype=float)).tolist())
+    s1, sl, s2, st, powers, weights = _quadrature(g, s_key)
+    p, R = _segments(config[:, 0:4:2], config[:, 1:4:2], beta.reshape(n, 2, 6), powers, weights)
     p1, p2, R1, R2 = p[:, 0], p[:, 1], R[:, 0], R[:, 1]
     # As in shape_model: before the end of segment 1, s2 = st = sl = 0 and the R1 term vanishes.
     inner = p2 + R2[:, None, :, 2] * st[:, None]
