@@ -4,7 +4,8 @@
 1 seed, in this process (``--workers 1``: one run after the other) and on an
 embedded Dask LocalCluster of 2 worker processes, each into its own results
 databases. The two are interleaved in ``--blocks`` blocks of consecutive
-scenes (serial block, then the same block on a fresh cluster): this
+scenes (each block in process and on a fresh cluster, the order alternating
+from block to block): this
 machine's speed drifts by 10-20 % over minutes (the same serial runs took
 1.6-2.0 s median a quarter of an hour apart, measured), so two whole phases
 run one after the other compared two machines. The cluster's wall is its
@@ -92,6 +93,8 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--blocks", type=int, default=4, help="interleaved blocks of scenes (default 4)")
     args = ap.parse_args()
+    if args.workers < 2 or not 1 <= args.blocks <= args.count:
+        ap.error("--workers must be >= 2 and --blocks between 1 and --count")
     robot = Robot.default()
     scenes = parse_scenes([f"generated:{args.family}:{args.count}:0"], robot)
     methods = parse_methods(args.methods)
@@ -99,7 +102,8 @@ def main() -> None:
     loads: dict[int, list[float]] = {1: [], args.workers: []}
     with tempfile.TemporaryDirectory() as tmp:
         for b, block in enumerate(np.array_split(np.arange(len(scenes)), args.blocks)):
-            for workers in parts:
+            # serial first in even blocks, the cluster first in odd ones: a steady drift favours neither
+            for workers in (1, args.workers)[::1 if b % 2 == 0 else -1]:
                 loads[workers].append(os.getloadavg()[0])
                 parts[workers].append(_block(robot, [scenes[i] for i in block], methods,
                                              Path(tmp) / f"w{workers}_b{b}.db", workers))

@@ -17,7 +17,8 @@ evaluated sets, the per-point MAE (6 points, base to tip), the mean
 estimator step (predict + update, ``time.perf_counter`` around the two calls
 in every cycle of the evaluation runs), the targets and the parameter sets.
 
-``python benchmarks/bench_shape.py [--sets N] [--configurations N] [--calibration-configurations N]``
+``python benchmarks/bench_shape.py [--sets N] [--configurations N] [--calibration-configurations N]
+[--seed S]``
 """
 
 from __future__ import annotations
@@ -56,11 +57,14 @@ def main() -> None:
     parser.add_argument("--configurations", type=int, default=10, help="configurations per set (default 10)")
     parser.add_argument("--calibration-configurations", type=int, default=20,
                         help="configurations of the calibration run (default 20)")
+    parser.add_argument("--seed", type=int, default=18,
+                        help="seed of the parameter-set draws (default 18; docs/calibration.md: 18-22)")
     args = parser.parse_args()
-    rng = np.random.default_rng(18)
+    rng = np.random.default_rng(args.seed)
     load_before = os.getloadavg()[0]
     t0 = time.perf_counter()
-    out: dict = {"benchmark": "shape", "sets": args.sets, "configurations_per_set": args.configurations,
+    out: dict = {"benchmark": "shape", "seed": args.seed, "sets": args.sets,
+                 "configurations_per_set": args.configurations,
                  "calibration_configurations": args.calibration_configurations}
     length = Robot().total_length
     for model, ranges in RANGES.items():

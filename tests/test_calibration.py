@@ -26,7 +26,7 @@ from tdcr_planner.estimation.calibration import (
     read_calibration_log,
 )
 from tdcr_planner.estimation.csvlog import LOG_COLUMNS, write_experiment_log
-from tdcr_planner.estimation.cubic_model import cubic_frames
+from tdcr_planner.estimation.cubic_model import N_PARAMETERS, cubic_frames
 from tdcr_planner.estimation.shape_model import shape_frames
 from tdcr_planner.estimation.ukf import ShapeEstimator
 from tdcr_planner.experiments.table4 import (
@@ -242,7 +242,7 @@ def test_calibrated_estimators_robot_states_are_the_stated_shape_changes(robot):
     config = np.array([0.8, 0.3, 0.5, -1.2, 20.0])
     prior = est.model.prior_of_configuration(config)
     h = np.zeros((len(ROBOT_STATES), est.dim_x))
-    h[:, 12:] = 0.2 * np.eye(len(ROBOT_STATES))  # one robot state at a time
+    h[:, N_PARAMETERS:] = 0.2 * np.eye(len(ROBOT_STATES))  # one robot state at a time
     delta = est._parameters(config, prior, h) - prior
     in1, out1, in2, out2 = (delta[:, k:k + 3] for k in (0, 3, 6, 9))
     gain1, gain2, profile1, twist1, twist2 = range(len(ROBOT_STATES))

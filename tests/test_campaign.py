@@ -164,7 +164,7 @@ def test_local_cluster_of_two_matches_serial_and_retries_dead_workers_and_timeou
         assert par.engine == "local Dask cluster of 2 worker processes" and par.ran == 6
         # every worker's heap is tuned (engine._tune_heap: the planners ran 1.2-1.4x slower without)
         # and its profiler stopped
-        assert set(engine._client.run(engine_module._preload).values()) == {True}
+        assert set(engine._client.run(engine_module._setup_worker).values()) == {True}
         assert set(engine._client.run(_profiling).values()) == {False}
         # the housekeeping timers of the workers, the nannies and the scheduler slowed, no work stealing
         quiet = {name: float(ms) for name, ms in engine_module._TIMERS_MS.items()}

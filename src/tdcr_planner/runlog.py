@@ -96,9 +96,9 @@ class CycleRecord:
     command, reference : ndarray, shape (5,)
         Actuation the controller asked for, and the reference actuation of this cycle.
     ukf_status : str
-    psi : ndarray, shape (4,) or (12,)
+    psi : ndarray, shape (4,) or (17,)
         UKF state (eta1, sigma1, eta2, sigma2) of the paper's model (logged); a calibrated
-        model's residual (12,) leaves the ``psi_*`` columns empty.
+        estimator's state (its ``dim_x``: residual and robot states) leaves the ``psi_*`` columns empty.
     est_body : ndarray, shape (m, 3)
         Estimated backbone points (the controller's arc lengths).
     est_tip, est_mid, ref_tip, ref_mid : ndarray, shape (3,)

@@ -112,29 +112,36 @@ def _tune_heap() -> bool:
 #: periods the scheduler, the nannies and the workers of a 2-worker LocalCluster woke about 300
 #: times a second; idle, they took 0.9 s of CPU per 10 s, and each wake-up on a full machine
 #: preempts a planner. Two workers side by side then planned 10-12 % slower than two plain
-#: processes (median 2.24 s against 2.0 s, measured); at these periods 3-5 %. The
-#: dashboard's figures get coarser; the memory limit is still checked every second.
+#: processes (median 2.24 s against 2.0 s, measured); at these periods 3 % (2.07 s). In whole
+#: campaigns (bench_campaign, serial and cluster blocks interleaved) a worker's median plan
+#: stays 1-10 % above the serial one's. The dashboard's figures get coarser; the memory limit
+#: is still checked every second.
 _TIMERS_MS = {"tick": 1000, "monitor": 5000, "memory_monitor": 1000}
-#: The same as Dask configuration, for the servers of a LocalCluster the engine starts.
+#: The same as Dask configuration, for the servers of a LocalCluster the engine starts (its nannies
+#: hand it to the worker processes they start again after a crash or a timeout too), with the
+#: workers' profiler off.
 _TIMER_CONFIG = {"distributed.admin.tick.interval": f"{_TIMERS_MS['tick']}ms",
                  "distributed.admin.system-monitor.interval": f"{_TIMERS_MS['monitor']}ms",
-                 "distributed.worker.memory.monitor-interval": f"{_TIMERS_MS['memory_monitor']}ms"}
+                 "distributed.worker.memory.monitor-interval": f"{_TIMERS_MS['memory_monitor']}ms",
+                 "distributed.worker.profile.enabled": False}
 
 
-def _preload(dask_worker: Any) -> bool:
-    """On a worker's event loop: set the process up for planning (Client.run passes ``dask_worker``).
+def _setup_worker(dask_worker: Any) -> bool:
+    """On a worker's event loop: set the process up for planning (``Client.run`` passes ``dask_worker``).
 
     The worker's statistical profiler is stopped (a stack sample every 10 ms,
     for a dashboard nobody reads here, taking the interpreter from the
-    planner), its housekeeping timers slowed to :data:`_TIMERS_MS`, glibc is told
-    to reuse its heaps, and the planners are imported (seconds the first item would
-    otherwise pay). Done here rather than in the
-    LocalCluster's configuration so that the workers of a cluster the
-    campaign did not start get the same. Returns whether the heap was tuned
-    (:func:`_tune_heap`).
+    planner), its housekeeping timers slowed to :data:`_TIMERS_MS`, and glibc
+    is told to reuse its heaps. Done here rather than in the LocalCluster's
+    configuration so that the workers of a cluster the campaign did not start
+    get the same. It reaches the workers of the moment only: a worker that a
+    nanny starts again after a crash or a timeout has the LocalCluster's
+    configuration (:data:`_TIMER_CONFIG`) but glibc's default heap, and on a
+    cluster the campaign did not start, Dask's defaults throughout (a
+    WorkerPlugin would reach it, but registering one made the engine's retry
+    test fail under load: an item died with a restarted worker).
+    Returns whether the heap was tuned (:func:`_tune_heap`).
     """
-    from . import worker  # noqa: F401
-
     for name in ("profile", "profile-cycle"):
         if name in dask_worker.periodic_callbacks:
             dask_worker.periodic_callbacks[name].stop()
@@ -142,6 +149,11 @@ def _preload(dask_worker: Any) -> bool:
         if name in dask_worker.periodic_callbacks:  # tornado reads the period at every rescheduling
             dask_worker.periodic_callbacks[name].callback_time = period
     return _tune_heap()
+
+
+def _import_planners() -> None:
+    """On the workers of the moment: import the planners (seconds the first item would otherwise pay)."""
+    from . import worker  # noqa: F401
 
 
 async def _end_worker() -> None:
@@ -216,7 +228,7 @@ class Engine:
             # worker-saturation 1.0: what the scheduler holds waits there, not on the workers; no work
             # stealing (a worker never holds a second item to steal, see _run_dask); the servers' timers
             # slowed (_TIMERS_MS: the scheduler and the nannies run in this process, on the cores the
-            # workers plan on). The workers themselves are set up by _preload.
+            # workers plan on). The workers themselves are set up by _setup_worker.
             with dask.config.set({"distributed.scheduler.allowed-failures": 0,
                                   "distributed.scheduler.worker-saturation": 1.0,
                                   "distributed.scheduler.work-stealing": False, **_TIMER_CONFIG}):
@@ -224,7 +236,8 @@ class Engine:
                                              dashboard_address=":0", silence_logs=logging.CRITICAL)
             self._client = Client(self._cluster)
         self._client.subscribe_topic(_START_TOPIC, self._on_start)
-        self._client.run(_preload)
+        self._client.run(_setup_worker)
+        self._client.run(_import_planners)
 
     def __exit__(self, *exc: object) -> None:
         self._depth -= 1

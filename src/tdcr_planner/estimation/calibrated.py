@@ -225,8 +225,9 @@ class CalibratedEstimator(ShapeEstimator):
     how this robot's body differs from the calibrated one's for as long as it
     lasts, which the autoregressive residual would pull back to the prior.
     Each is a random walk (``model.gain_P0`` at the start, ``model.gain_Q``
-    per step), scaled by the encoders' bending ``theta_bar_k`` so that a
-    straight segment leaves it unobserved and untouched:
+    per step) acting through the encoders' bending ``theta_bar_k`` (a gain
+    also through the prior's in-plane bending), so that on a straight segment
+    the profile and the twists change nothing:
 
     - ``gain1``, ``gain2``: segment k's in-plane bending (prior plus residual)
       scaled by ``1 + g_k`` (tendons that stretch more, a stiffer backbone);
@@ -295,7 +296,7 @@ class CalibratedEstimator(ShapeEstimator):
 
     def _by_encoders(self, encoders: ArrayLike, states: np.ndarray,
                      at: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]) -> np.ndarray:
-        """``at(config, prior, states)`` for states (k, 14) at encoders (5,) or, row by row, (k, 5):
+        """``at(config, prior, states)`` for states (k, 17) at encoders (5,) or, row by row, (k, 5):
         once per distinct encoders (the sigma points of a lane share theirs)."""
         enc = np.asarray(encoders, dtype=float)
         if enc.ndim == 1:
@@ -319,7 +320,7 @@ class CalibratedEstimator(ShapeEstimator):
         return self._by_encoders(encoders, states, at)
 
     def parameters(self, encoders: np.ndarray, states: np.ndarray) -> np.ndarray:
-        """``beta`` (k, 12) of states (k, 14) at encoders (k, 5), row by row."""
+        """``beta`` (k, 12) of states (k, 17) at encoders (k, 5), row by row."""
         return self._by_encoders(encoders, states, self._parameters)
 
     def parameters_at(self, encoders: ArrayLike) -> np.ndarray:
