@@ -301,7 +301,7 @@ def test_run_takes_a_shape_model(robot, tmp_path, capsys):
 
 def test_offline_lanes_give_the_calibrated_filter_row_by_row(robot, tmp_path):
     # estimate runs stretches of a log side by side (estimation.offline); with the calibrated model's
-    # own process (a decaying residual, persisting gains) it must still be the serial filter's output.
+    # own process (a decaying residual, persisting robot states) it must still be the serial filter's output.
     from tdcr_planner.estimation.calibrated import CalibratedEstimator
     from tdcr_planner.estimation.calibration import calibrate
     from tdcr_planner.estimation.csvlog import iter_log_chunks, observation_arc_lengths
@@ -325,3 +325,5 @@ def test_offline_lanes_give_the_calibrated_filter_row_by_row(robot, tmp_path):
     serial_rows = np.array(rows)
     assert len(lanes) == len(serial_rows) > 32  # more than two lanes
     np.testing.assert_allclose(lanes[:, :serial_rows.shape[1]], serial_rows, atol=1e-6)
+    # it does not forget its start within a burn-in, so it runs as one lane: nothing filtered twice
+    assert sum(b.refiltered for b in blocks) == 0

@@ -252,6 +252,10 @@ class CalibratedEstimator(ShapeEstimator):
 
     dim_x = N_PARAMETERS + len(ROBOT_STATES)
     state_names = PARAMETER_NAMES
+    # The robot's states are random walks of a small Q: a filter started afresh is far from the running
+    # one's covariance for thousands of rows (a 2,610-row log in lanes of 512: 2,098 rows refiltered at
+    # the seams, 2-3x the serial filter's time), so estimate runs this filter serially.
+    forgets_start = False
 
     def __init__(self, robot: Robot, model: ShapeModel, **estimator: Any) -> None:
         self.model = model

@@ -75,9 +75,12 @@ def filter_rows(est: ShapeEstimator, state: LaneState, fresh: LaneState, z: np.n
     """Filter n consecutive rows in lanes (module docstring), one predict + update each.
 
     ``state`` the state before the first row and ``fresh`` the one burn-in lanes start from (one
-    lane each); ``z`` (n, 6) measurements, a NaN row where missing; ``encoders`` (n, 5) mm.
+    lane each); ``z`` (n, 6) measurements, a NaN row where missing; ``encoders`` (n, 5) mm. An
+    estimator that does not forget its start (``est.forgets_start``) runs as one lane: serially.
     """
     n = len(z)
+    if not est.forgets_start:
+        lane_rows = max(n, 1)
     lanes = max(1, -(-n // lane_rows))
     first = np.arange(lanes) * lane_rows  # each lane's first written row
     lead = burn_in if lanes > 1 else 0

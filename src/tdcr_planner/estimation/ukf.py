@@ -207,6 +207,9 @@ class ShapeEstimator:
     dim_z = 6
     #: Names of :attr:`shape_parameters`, as ``estimate`` writes them.
     state_names: tuple[str, ...] = ("eta1", "sigma1", "eta2", "sigma2")
+    #: Whether a filter started afresh reaches the running filter's state within a short burn-in,
+    #: so that ``estimate`` may filter stretches of a log side by side (:mod:`.offline`).
+    forgets_start: bool = True
 
     def __init__(self, robot: Robot, Q: ArrayLike | None = None, R: ArrayLike | None = None,
                  alpha: float = 0.01, beta: float = 2.0, kappa: float = 0.0, x0: ArrayLike | None = None,
