@@ -112,7 +112,8 @@ def test_absurd_cells_are_bad_cells_and_the_estimate_stays_finite(tmp_path, caps
     assert "line 13: tip_x = '1e308' is absurd (beyond 1e+06 mm) (used as a missing measurement)" in err
     assert "line 16: tip position" in err
     assert "beyond the robot's reach (used as a missing measurement)" in err
-    assert "28 rows estimated, 2 skipped, 2 used as missing measurements" in err
+    # without a tip pose: the two bad ones and the example's own empty row 29 (its row 5 is skipped)
+    assert "28 rows estimated, 2 skipped, 2 used as missing measurements; 3 rows without a tip pose" in err
     shapes = _read(out)
     assert len(shapes) == 28
     assert all(np.isfinite(float(v)) for r in shapes for k, v in r.items() if k != "status")
@@ -170,7 +171,11 @@ def test_simulated_experiment_log_round_trip_and_estimate(tmp_path, capsys):
 
     out = tmp_path / "shapes.csv"
     assert main(["estimate", "--log", str(log), "--out", str(out)]) == 0
-    assert f"{len(t)} rows estimated, 0 skipped, 0 used as missing measurements" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    # the rows without a tracker sample are counted apart from the bad tip poses (none here)
+    assert f"{len(t)} rows estimated, 0 skipped, 0 used as missing measurements; " \
+        f"{int(dropped.sum())} rows without a tip pose" in err
+    assert dropped.sum() > 1
     shapes = _read(out)
     assert [int(r["line"]) for r in shapes] == [row.line for row in rows]
     assert [r["status"] == "missing" for r in shapes] == dropped.tolist()

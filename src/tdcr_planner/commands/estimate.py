@@ -18,6 +18,7 @@ from ..cli import CliError, add_robot_option, add_shape_model_option, load_robot
 from ..io import atomic_writer
 from ..progress import add_quiet_option, progress_bar
 from ..ranges import flag
+from ..wording import plural
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -35,6 +36,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import numpy as np
+
     from ..errors import ConfigError
     from ..estimation.calibrated import make_estimator
     from ..estimation.csvlog import format_shape_rows, iter_log_chunks, observation_arc_lengths, shapes_header
@@ -48,13 +51,14 @@ def run(args: argparse.Namespace) -> int:
         raw = args.log.open("rb")
     except FileNotFoundError:
         raise ConfigError(f"{args.log}: file not found") from None
-    counts = {"rows": 0, "problems": 0, "skipped": 0}
+    counts = {"rows": 0, "problems": 0, "skipped": 0, "no_tip": 0}
 
     def chunks(progress):
         """The log in chunks, reporting each chunk's problems on stderr as it is read."""
         for chunk in iter_log_chunks(raw, str(args.log), robot):
             progress.update(raw.tell() - progress.n)
             counts["rows"] += len(chunk.line)
+            counts["no_tip"] += int(np.isnan(chunk.z[:, 0]).sum())  # empty tip cells or a bad tip pose
             for problem in chunk.problems:
                 counts["problems"] += 1
                 counts["skipped"] += problem.skipped
@@ -73,6 +77,7 @@ def run(args: argparse.Namespace) -> int:
             out.write(format_shape_rows(block.line, block.t, block.status, block.numbers))
         progress.update(size - progress.n)
     print(f"estimate: {counts['rows']} rows estimated, {counts['skipped']} skipped, "
-          f"{counts['problems'] - counts['skipped']} used as missing measurements -> {args.out}",
+          f"{counts['problems'] - counts['skipped']} used as missing measurements; "
+          f"{plural(counts['no_tip'], 'row')} without a tip pose -> {args.out}",
           file=sys.stderr)
     return 1 if counts["problems"] else 0
