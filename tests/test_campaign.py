@@ -252,6 +252,16 @@ def test_report_rebuilds_summary_and_figures(tmp_path, capsys):
     assert "no such database file" in capsys.readouterr().err
 
 
+def test_summary_lists_methods_in_the_campaigns_order_whatever_order_they_finished_in(tmp_path):
+    db = tmp_path / "order.db"
+    methods = parse_methods(f"{FAST},de:preset=paper:maxiter=4")
+    run_campaign(Robot.default(), [load_scene("case1")], methods, db, engine=Engine(workers=1))
+    with sqlite3.connect(db) as conn:  # CoDE's run finishing last, as on a cluster it may
+        conn.execute("UPDATE runs SET id = id + 1000 WHERE plannerid = (SELECT MIN(id) FROM plannerConfigs)")
+    with ResultsDB(db) as results:
+        assert list(summarise(results.rows())) == [m.name for m in methods]
+
+
 def test_benchmark_cli_errors(tmp_path, capsys):
     for args, message in ((["--methods", "code"], "needs --scenes"),
                           (["--scenes", "case1", "--workers", "0"], "argument --workers: 0 is out of range"),

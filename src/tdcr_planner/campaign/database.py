@@ -173,10 +173,11 @@ class ResultsDB:
         return int(self.conn.execute("SELECT COUNT(*) FROM runs").fetchone()[0])
 
     def rows(self) -> list[dict[str, Any]]:
-        """Every run with its planner configuration's name (``planner``) and scene (``scene``)."""
+        """Every run with its planner configuration's name (``planner``) and scene (``scene``), method by
+        method in the order the campaign named them (``--methods``), then in the order they finished."""
         cur = self.conn.execute("""SELECT plannerConfigs.name AS planner, experiments.name AS scene, runs.*
             FROM runs JOIN plannerConfigs ON plannerConfigs.id = runs.plannerid
-            JOIN experiments ON experiments.id = runs.experimentid ORDER BY runs.id""")
+            JOIN experiments ON experiments.id = runs.experimentid ORDER BY plannerConfigs.id, runs.id""")
         names = [d[0] for d in cur.description]
         return [dict(zip(names, row, strict=True)) for row in cur]
 
