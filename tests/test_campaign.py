@@ -94,7 +94,7 @@ def test_database_has_ompl_schema_and_a_failing_run_is_recorded(tmp_path):
     db = tmp_path / "results.db"
     result = run_campaign(Robot.default(), [load_scene("case1"), unreachable_scene()], parse_methods(FAST),
                           db, runs=2, engine=Engine(workers=1))
-    assert (result.total, result.ran, result.failed) == (4, 4, 2)
+    assert (result.total, result.ran, result.failed, result.crashed) == (4, 4, 2, 2)
     conn = sqlite3.connect(db)  # plain sqlite3, as OMPL's tools and Planner Arena open it
     tables = {r[0] for r in conn.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
     assert set(OMPL_TABLES) <= tables
@@ -188,7 +188,7 @@ def test_timed_out_runs_are_recorded_and_retried_once(tmp_path):
     with Engine(workers=2, timeout_s=0.5) as engine:
         res = run_campaign(Robot.default(), [load_scene("case3")], parse_methods("code:preset=paper"), db,
                            engine=engine)
-    assert (res.ran, res.retried, res.failed) == (1, 1, 1)
+    assert (res.ran, res.retried, res.failed, res.crashed) == (1, 1, 1, 1)
     with sqlite3.connect(db) as conn:
         assert conn.execute("SELECT status, attempts, time FROM runs").fetchone() == \
             (PlannerStatus.TIMEOUT, 2, None)

@@ -37,6 +37,9 @@ class CampaignResult:
         Runs done now.
     failed : int
         Runs done now that are not a success (crashes and timeouts included).
+    crashed : int
+        Of those, the runs that produced no plan: an exception, a dead worker or the run timeout
+        (status ``CRASH`` or ``TIMEOUT``), after their retry.
     retried : int
         Attempts that a worker death or a timeout ended and that were run again.
     wall_s : float
@@ -53,6 +56,7 @@ class CampaignResult:
     retried: int
     wall_s: float
     engine: str
+    crashed: int = 0
 
 
 def _stopped(spec: RunSpec, res: TaskResult) -> RunOutcome:
@@ -115,7 +119,7 @@ def run_campaign(robot: Robot, scenes: Sequence[Scene], methods: Sequence[Method
                               "continue that campaign or give another --db")
         todo = [s for s in unique if s.key not in done]
         ids = [(results.experiment_id(s, runs), results.planner_id(s)) for s in todo]
-        ran = failed = retried = 0
+        ran = failed = retried = crashed = 0
         if on_start is not None:
             on_start(len(todo), len(unique) - len(todo))
         with engine:
@@ -134,7 +138,8 @@ def run_campaign(robot: Robot, scenes: Sequence[Scene], methods: Sequence[Method
                 results.record(spec, outcome, experiment, planner, res.attempt, path)
                 ran += 1
                 failed += not outcome.solved
+                crashed += outcome.status in (PlannerStatus.CRASH, PlannerStatus.TIMEOUT)
                 if on_run is not None:
                     on_run(spec, outcome)
     return CampaignResult(db, len(unique), len(unique) - len(todo), ran, failed, retried,
-                          time.perf_counter() - t0, engine.describe())
+                          time.perf_counter() - t0, engine.describe(), crashed)

@@ -96,6 +96,7 @@ def run(args: argparse.Namespace) -> int:
     with ResultsDB(args.db) as db:
         print(markdown_summary(summarise(db.rows()), f"Campaign summary: {args.db.name}"))
     print(json.dumps({"db": str(args.db), "runs": result.total, "ran": result.ran, "skipped": result.skipped,
-                      "failed": result.failed, "retried": result.retried, "wall_s": round(result.wall_s, 2),
+                      "failed": result.failed, "crashed": result.crashed, "retried": result.retried,
+                      "wall_s": round(result.wall_s, 2),
                       "engine": result.engine}))
     return 0
