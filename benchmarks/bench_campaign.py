@@ -71,8 +71,9 @@ def _block(robot, scenes, methods, db: Path, workers: int) -> dict:
     return {"start_s": t1 - t0, "campaign_wall_s": t2 - t1, "results": results, "times": times}
 
 
-def _phase(blocks: list[dict], workers: int, load: tuple[float, float]) -> dict:
-    """A phase's figures from its blocks: one start (the first), the blocks' campaign walls."""
+def _phase(blocks: list[dict], workers: int, loads: list[float]) -> dict:
+    """A phase's figures from its blocks (one start, the first; the blocks' campaign walls) and the
+    1-minute loads read around them."""
     start = blocks[0]["start_s"]
     campaign = sum(b["campaign_wall_s"] for b in blocks)
     times = [t for b in blocks for t in b["times"]]
@@ -82,7 +83,7 @@ def _phase(blocks: list[dict], workers: int, load: tuple[float, float]) -> dict:
             "block_campaign_walls_s": [round(b["campaign_wall_s"], 2) for b in blocks],
             "overhead_per_run_s": (workers * campaign - sum(times)) / len(times),
             "overhead_with_start_per_run_s": (workers * (start + campaign) - sum(times)) / len(times),
-            "load_1min_first": load[0], "load_1min_max": load[1]}
+            "load_1min_first": loads[0], "load_1min_max": max(loads)}
 
 
 def main() -> None:
@@ -108,8 +109,8 @@ def main() -> None:
                 parts[workers].append(_block(robot, [scenes[i] for i in block], methods,
                                              Path(tmp) / f"w{workers}_b{b}.db", workers))
                 loads[workers].append(os.getloadavg()[0])
-    serial = _phase(parts[1], 1, (loads[1][0], max(loads[1])))
-    parallel = _phase(parts[args.workers], args.workers, (loads[args.workers][0], max(loads[args.workers])))
+    serial = _phase(parts[1], 1, loads[1])
+    parallel = _phase(parts[args.workers], args.workers, loads[args.workers])
     differing = sorted(k for k in serial["results"] if serial["results"][k] != parallel["results"].get(k))
     speedup = serial["wall_s"] / parallel["wall_s"]
     line = {

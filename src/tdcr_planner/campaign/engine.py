@@ -120,7 +120,7 @@ _TIMERS_MS = {"tick": 1000, "monitor": 5000, "memory_monitor": 1000}
 #: The same as Dask configuration, for the servers of a LocalCluster the engine starts (its nannies
 #: hand it to the worker processes they start again after a crash or a timeout too), with the
 #: workers' profiler off.
-_TIMER_CONFIG = {"distributed.admin.tick.interval": f"{_TIMERS_MS['tick']}ms",
+_CLUSTER_CONFIG = {"distributed.admin.tick.interval": f"{_TIMERS_MS['tick']}ms",
                  "distributed.admin.system-monitor.interval": f"{_TIMERS_MS['monitor']}ms",
                  "distributed.worker.memory.monitor-interval": f"{_TIMERS_MS['memory_monitor']}ms",
                  "distributed.worker.profile.enabled": False}
@@ -131,17 +131,20 @@ def _setup_worker(dask_worker: Any) -> bool:
 
     The worker's statistical profiler is stopped (a stack sample every 10 ms,
     for a dashboard nobody reads here, taking the interpreter from the
-    planner), its housekeeping timers slowed to :data:`_TIMERS_MS`, and glibc
-    is told to reuse its heaps. Done here rather than in the LocalCluster's
+    planner), its housekeeping timers slowed to :data:`_TIMERS_MS`, glibc is
+    told to reuse its heaps, and the planners are imported (seconds the first
+    item would otherwise pay). Done here rather than in the LocalCluster's
     configuration so that the workers of a cluster the campaign did not start
     get the same. It reaches the workers of the moment only: a worker that a
     nanny starts again after a crash or a timeout has the LocalCluster's
-    configuration (:data:`_TIMER_CONFIG`) but glibc's default heap, and on a
+    configuration (:data:`_CLUSTER_CONFIG`) but glibc's default heap, and on a
     cluster the campaign did not start, Dask's defaults throughout (a
     WorkerPlugin would reach it, but registering one made the engine's retry
     test fail under load: an item died with a restarted worker).
     Returns whether the heap was tuned (:func:`_tune_heap`).
     """
+    from . import worker  # noqa: F401
+
     for name in ("profile", "profile-cycle"):
         if name in dask_worker.periodic_callbacks:
             dask_worker.periodic_callbacks[name].stop()
@@ -149,11 +152,6 @@ def _setup_worker(dask_worker: Any) -> bool:
         if name in dask_worker.periodic_callbacks:  # tornado reads the period at every rescheduling
             dask_worker.periodic_callbacks[name].callback_time = period
     return _tune_heap()
-
-
-def _import_planners() -> None:
-    """On the workers of the moment: import the planners (seconds the first item would otherwise pay)."""
-    from . import worker  # noqa: F401
 
 
 async def _end_worker() -> None:
@@ -231,13 +229,12 @@ class Engine:
             # workers plan on). The workers themselves are set up by _setup_worker.
             with dask.config.set({"distributed.scheduler.allowed-failures": 0,
                                   "distributed.scheduler.worker-saturation": 1.0,
-                                  "distributed.scheduler.work-stealing": False, **_TIMER_CONFIG}):
+                                  "distributed.scheduler.work-stealing": False, **_CLUSTER_CONFIG}):
                 self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
                                              dashboard_address=":0", silence_logs=logging.CRITICAL)
             self._client = Client(self._cluster)
         self._client.subscribe_topic(_START_TOPIC, self._on_start)
         self._client.run(_setup_worker)
-        self._client.run(_import_planners)
 
     def __exit__(self, *exc: object) -> None:
         self._depth -= 1
