@@ -17,6 +17,7 @@ def good_table(out_dir, runs, quick, progress, engine=None):
                                      "![figure](fig1.png)\n\n**Verdict.** The effect holds.\n")
     (out_dir / "fig1.png").write_bytes(b"\x89PNG\r\n\x1a\n")
     (out_dir / "fig2.png").write_bytes(b"\x89PNG\r\n\x1a\n")
+    (out_dir / "fig10.png").write_bytes(b"\x89PNG\r\n\x1a\n")
     progress(1.0, "done")
     return {"verdict": "The effect holds.", "outcome": "holds", "seeds": [0, 1] if not quick else [0],
             "quick": quick, **({"quick_settings": "1 seed (full: 2)"} if quick else {})}
@@ -58,6 +59,7 @@ def test_reproduce_all_writes_report_and_keeps_going_after_a_failure(fake_tables
     assert "![figure](table_a/fig1.png)" in report  # its links point into its folder
     assert "![fig2](table_a/fig2.png)" in report  # figures it did not link are shown too
     assert report.count("table_a/fig1.png") == 1
+    assert report.index("table_a/fig2.png") < report.index("table_a/fig10.png")  # in number order
     assert "quick mode (`--quick`)" in report and "- table_a: 1 seed (full: 2)" in report
     assert "Settings and seeds: seeds = 0." in report and "Settings and seeds: runs = 1." in report
     assert "True" not in report and "False" not in report

@@ -34,6 +34,11 @@ def _inline(markdown: str, folder: str) -> str:
     return re.sub(r"^(#+) ", lambda m: "#" + m.group(1) + " ", markdown, flags=re.M)
 
 
+def _natural_key(path: Path) -> list:
+    """A file name's sort key with its digit runs as numbers, so fig9 comes before fig10."""
+    return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", path.name)]
+
+
 def _setting(value) -> str:
     """A setting as a reader writes it: yes/no, not True/False; a list without its brackets."""
     if isinstance(value, bool):
@@ -97,7 +102,7 @@ def render_report(out_dir: Path, results: dict, quick: bool, runs: int | None) -
         if verdict and not any(verdict in text for text in texts):
             lines += [f"**Verdict.** {verdict}", ""]
         shown = "\n".join(lines)
-        for png in sorted(folder.glob("*.png")):
+        for png in sorted(folder.glob("*.png"), key=_natural_key):
             if f"{name}/{png.name}" not in shown:
                 lines += [f"![{png.stem}]({name}/{png.name})", ""]
         settings = [f"{k} = {_setting(res[k])}" for k in _SETTINGS
