@@ -24,6 +24,7 @@ CODEC_REPEATS = 20_000
 RTT_SAMPLES = 200
 EXCHANGE_S = 4.0
 PERIOD = 0.04
+HELLO_RATE = 50.0  # the server's default hello rate limit, per s
 
 
 def _server(robot, q_a0, **faults):
@@ -53,18 +54,26 @@ def codec_us() -> dict:
 
 
 def hello_rtt_ms(robot, q_a0) -> dict:
-    """Hello -> first feedback, a fresh session each time (the server answers at once)."""
+    """Hello -> first feedback, a fresh session each time (the server answers at once).
+
+    The sessions are paced at half the server's hello rate limit: back to back, the limit drops
+    every other hello after its burst and the client's re-send a period later is what gets
+    timed (about 40 ms; measured). ``hello_rate_drops`` says that none was dropped.
+    """
     samples = []
-    with _server(robot, q_a0) as server:
+    with _server(robot, q_a0, hello_rate=HELLO_RATE) as server:
+        gap = 2.0 / HELLO_RATE
         for _ in range(RTT_SAMPLES):
             link = UdpLink(robot, *server.address, period=PERIOD)
             t = time.perf_counter()
             link.open()
             samples.append(time.perf_counter() - t)
             link.close()
+            time.sleep(gap)
+        drops = server.counters()["hello_rate"]
     s = np.array(samples) * 1e3
     return {"hello_rtt_ms_p50": round(float(np.median(s)), 3),
-            "hello_rtt_ms_p99": round(float(np.percentile(s, 99)), 3)}
+            "hello_rtt_ms_p99": round(float(np.percentile(s, 99)), 3), "hello_rate_drops": drops}
 
 
 def exchange(robot, q_a0, **faults) -> dict:
