@@ -60,10 +60,11 @@ class SimLink(RobotLink):
         self._open = False
 
     def open(self) -> Feedback:
-        """Start the session: feedback of the initial state at t = 0."""
+        """Start the session: feedback of the initial state at t = 0, acknowledging no command."""
         self._open = True
         self.t = 0.0
         self._target = self.plant.encoders()
+        self._seq = -1  # a new session numbers its commands afresh, as a robot on UDP answers a hello
         return self._measure()
 
     def send(self, q_a: ArrayLike) -> None:
