@@ -115,26 +115,31 @@ def test_move_brings_the_robot_to_the_plan_start_and_a_run_follows_on_the_same_s
         assert main(["move", "--link", server.url, "--to", str(PLAN)]) == 0
         out = capsys.readouterr().out
         assert out.startswith(f"MOVED to the start of {PLAN}: the motion from q_A [")
-        assert " mm, straight (" in out
-        assert "is certified collision-free in case3: clearance >= " in out and "the robot holds there" in out
+        assert " mm, straight, is certified collision-free in case3: clearance >= " in out
+        assert "run in closed loop (mpc refiner on the estimated shape)" in out
+        assert "; estimated clearance >= " in out and "the robot holds there" in out
+        # Three sessions: where the robot is, the closed-loop run, the settling onto the start.
+        assert wait_for(lambda: [e["ended"] for e in server.report()["sessions"]] == ["bye"] * 3)
         assert wait_for(lambda: server.report()["sessions"][-1]["ended"] == "bye")
         np.testing.assert_allclose(server.state().setpoint, plan.actuations[0], atol=1e-9)
         # The same server, no restart: the run finds the robot at its start.
         code = main(["run", "--plan", str(PLAN), "--link", server.url, "--log", str(tmp_path / "run.csv"),
                      "--json", *FAST])
         summary = json.loads(capsys.readouterr().out)
-        assert wait_for(lambda: [e["ended"] for e in server.report()["sessions"]] == ["bye", "bye"])
+        assert wait_for(lambda: [e["ended"] for e in server.report()["sessions"]] == ["bye"] * 4)
         report = server.report()
         # Back from the goal: the straight way crosses an obstacle, the plan's own way back does not.
-        assert main(["move", "--link", server.url, "--to", str(PLAN), "--max-speed", "20"]) == 0
+        assert main(["move", "--link", server.url, "--to", str(PLAN), "--max-speed", "20",
+                     "--refiner", "none"]) == 0
         out = capsys.readouterr().out
-        assert " mm, back along the plan from its configuration " in out and "the robot holds there" in out
+        assert " mm, back along the plan from its configuration " in out and "streamed open loop" in out
+        assert "the robot holds there" in out
         assert wait_for(lambda: server.report()["sessions"][-1]["ended"] == "bye")
         np.testing.assert_allclose(server.state().setpoint, plan.actuations[0], atol=1e-9)
     assert code == 0 and summary["result"] == "unknown"
     assert summary["min_true_clearance_mm"] is None  # JSON null, not NaN, without ground truth
-    second = report["sessions"][1]
-    assert second["commands_applied"] == summary["cycles"]
+    run_session = report["sessions"][3]
+    assert run_session["commands_applied"] == summary["cycles"]
     assert report["intruded_obstacles"] == [] and report["min_true_clearance_mm"] > 0
 
 
@@ -167,7 +172,7 @@ def test_move_dry_run_certifies_and_sends_nothing(tmp_path, capsys):
     server, plant = _ideal_server(Q_FROM)
     with server:
         argv = ["move", "--link", server.url, "--to", _vector(Q_TO), "--scene", "case1", "--dry-run"]
-        assert main(argv) == 0
+        assert main([*argv, "--refiner", "none"]) == 0
         out = capsys.readouterr().out
         assert main([*argv, "--json", "--max-speed", "5"]) == 0
         data = json.loads(capsys.readouterr().out)
@@ -182,7 +187,7 @@ def test_move_dry_run_certifies_and_sends_nothing(tmp_path, capsys):
     # At 5 mm/s the largest actuation change sets the duration.
     assert data["duration_s"] == pytest.approx(np.max(np.abs(Q_TO - Q_FROM)) / 5.0, abs=0.04)
     np.testing.assert_allclose(data["waypoints"], [Q_FROM, Q_TO], atol=1e-6)  # --to has 6 decimals
-    assert data["route"] == "straight"
+    assert data["route"] == "straight" and data["refiner"] == "mpc" and data["run"] is None
 
 
 def test_move_to_an_actuation_streams_a_rate_limited_straight_motion():
@@ -190,8 +195,9 @@ def test_move_to_an_actuation_streams_a_rate_limited_straight_motion():
 
     server, plant = _ideal_server(Q_FROM)
     with server:
-        result = tp.move(Q_TO, server.url, scene=tp.load_scene("case1"), rate=50.0, max_speed=10.0)
-    assert result.moved and result.final_error_mm <= 0.5
+        result = tp.move(Q_TO, server.url, scene=tp.load_scene("case1"), rate=50.0, max_speed=10.0,
+                         refiner="none")
+    assert result.moved and result.final_error_mm <= 0.5 and result.refiner == "none" and result.run is None
     steps = np.array(plant.steps)
     np.testing.assert_allclose(steps[-1], Q_TO, atol=1e-9)
     # Straight from where it was: every set point the robot took on the segment; the commands one
@@ -212,6 +218,9 @@ def test_move_to_an_actuation_streams_a_rate_limited_straight_motion():
     (["--to", str(PLAN), "--max-speed", "0"],
      "tdcr-planner move: argument --max-speed: 0 is out of range (allowed: (0, 10000] mm/s)"),
     (["--to", "missing.json"], "missing.json: file not found"),
+    (["--to", str(PLAN), "--refiner", "pid"], "unknown --refiner 'pid' (valid: mpc, nsp, none)"),
+    (["--to", str(PLAN), "--refiner", "none", "--shape-model", "model.toml"],
+     "--shape-model applies to a closed-loop move, not --refiner none"),
 ])
 def test_move_input_errors(argv, message, capsys):
     assert main(["move", "--link", "udp://127.0.0.1:9", *argv]) == 2

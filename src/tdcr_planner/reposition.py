@@ -9,13 +9,26 @@ is a plan's start, it takes the way back along the plan instead: straight to the
 configuration nearest the robot (after a run, its goal, a tracking error away), then the plan's
 configurations in reverse, whose motion the plan was certified for. The route is timed so that
 no tendon or translation moves faster than ``max_speed`` (default half the robot file's rate
-limits, as ``run --speed 0.5`` times a plan), one set point per control period on it, and
-certified in the scene (for the robot model: the move is open loop, so a robot whose body strays
-from the model, as friction makes it, can come closer than the certificate says). When no route
-is certified collision-free, the move is refused
-(:class:`~tdcr_planner.errors.NotCertifiedError`) before any command is sent. Otherwise the
-motion is streamed one set point per control period, each feedback checked as a run checks it
-(:class:`~tdcr_planner.control.watchdog.RobotChecks`), then the target is held until the
+limits, as ``run --speed 0.5`` times a plan) and certified in the scene, for the robot model.
+When no route is certified collision-free, the move is refused
+(:class:`~tdcr_planner.errors.NotCertifiedError`) before any command is sent.
+
+By default (``refiner="mpc"``) the route is then run as ``run`` runs a plan: it becomes a plan
+of its own (method ``"move"``), timed as :meth:`~tdcr_planner.control.Reference.from_plan`
+times one (that timing certified too) and executed by :func:`tdcr_planner.simulate` in a new
+session, the shape estimated from the tip pose each cycle and the refiner keeping the estimated
+body clear. A real body strays from the model (friction, twist): moved back from the goals of
+three plans on three friction and three Cosserat parameter sets, routes certified 3.8 mm clear,
+the true body entered an obstacle on 9 of the 18 open-loop moves (as deep as 6.4 mm) and on
+none of the closed-loop ones (4.7 mm clear at least), which take about twice as long, 5.8 s
+against 2.9 s, as their timing also limits the tip's speed (``benchmarks/bench_move.py``).
+A third session then brings the encoders onto the target open loop (a short certified straight
+motion), as below. A motion that stays within ``tolerance_mm`` of where the robot is always
+goes open loop.
+
+With ``refiner="none"`` the route is streamed open loop in the first session, one set point
+per control period, each feedback checked as a run checks it
+(:class:`~tdcr_planner.control.watchdog.RobotChecks`). Either way the target is held until the
 encoders are within the start tolerance of it, and the session ends with bye: the robot holds
 where it is (PROTOCOL.md), and the next ``run`` (a new session) starts there.
 
@@ -36,16 +49,19 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import ArrayLike
 
+from .control.base import Controller
 from .control.watchdog import RobotChecks
 from .errors import InputError
 from .link.base import LinkError, RobotLink
 from .link.udp import START_TOLERANCE_MM, link_from_url
-from .pipeline import DEFAULT_RATE_HZ, check_certificate
+from .pipeline import DEFAULT_RATE_HZ, check_certificate, open_link, simulate
 from .planning.certify import Certificate, certify
 from .planning.plan import Plan
 from .robot import Robot
 
 if TYPE_CHECKING:
+    from .control.loop import RunResult
+    from .estimation.ukf import ShapeEstimator
     from .scene import Scene
 
 __all__ = ["Approach", "MoveResult", "plan_approach", "move", "DEFAULT_SPEED_FRACTION"]
@@ -119,6 +135,12 @@ class MoveResult:
         Largest difference between those encoders and the target, mm.
     time_s : float
         Wall-clock time from the first feedback to the end, s.
+    refiner : str
+        How the route was run (with ``dry_run``, would be): a refiner's name (closed loop) or
+        ``"none"`` (open loop; also a motion that stays within ``tolerance_mm`` of where the robot is).
+    run : RunResult or None
+        The closed-loop run of the route (its ``summary()`` gives the estimated clearance, and
+        the true one on a simulated robot); None open loop or when nothing moved.
     """
 
     approach: Approach
@@ -127,6 +149,8 @@ class MoveResult:
     final_encoders: np.ndarray
     final_error_mm: float
     time_s: float
+    refiner: str = "none"
+    run: RunResult | None = None
 
 
 def plan_approach(robot: Robot, scene: Scene, waypoints: ArrayLike, *, period: float = 1.0 / DEFAULT_RATE_HZ,
@@ -182,7 +206,8 @@ def plan_approach(robot: Robot, scene: Scene, waypoints: ArrayLike, *, period: f
 def move(target: Plan | ArrayLike, link: RobotLink | str, *, robot: Robot | None = None,
          scene: Scene | None = None, rate: float | None = None, max_speed: float | None = None,
          key: bytes | None = None, dry_run: bool = False, settle_s: float = 2.0,
-         tolerance_mm: float = START_TOLERANCE_MM,
+         tolerance_mm: float = START_TOLERANCE_MM, refiner: str | Controller = "mpc",
+         estimator: ShapeEstimator | None = None,
          callback: Callable[[int, int], None] | None = None) -> MoveResult:
     """Bring the robot on ``link`` to ``target`` along a certified straight motion (module docstring).
 
@@ -191,7 +216,8 @@ def move(target: Plan | ArrayLike, link: RobotLink | str, *, robot: Robot | None
     target : Plan or array_like, shape (5,)
         A plan (its start, ``plan.actuations[0]``) or an actuation q_A (q11, q12, q21, q22, z_T), mm.
     link : RobotLink or str
-        The robot: ``"udp://HOST:PORT"`` or a link instance (opened and closed here).
+        The robot: ``"udp://HOST:PORT"`` or a link instance (opened and closed here, once per
+        session).
     robot : Robot, optional
         Limits and kinematics. Default: the plan's robot, else the built-in robot.
     scene : Scene, optional
@@ -200,7 +226,10 @@ def move(target: Plan | ArrayLike, link: RobotLink | str, *, robot: Robot | None
     rate : float, optional
         Control rate, Hz (default 25; a link instance's own period rules).
     max_speed : float, optional
-        Largest tendon and translation speed, mm/s (:func:`plan_approach`).
+        Largest tendon and translation speed, mm/s (:func:`plan_approach`). Closed loop, every
+        actuation's reference speed is the same fraction of its rate limit, the largest that keeps
+        them all at or below ``max_speed`` (default :data:`DEFAULT_SPEED_FRACTION`), and the tip
+        at most :data:`~tdcr_planner.control.reference.DEFAULT_TIP_SPEED`, as ``run`` times a plan.
     key : bytes, optional
         Pre-shared key of a ``udp://`` robot: protocol version 2.
     dry_run : bool
@@ -210,8 +239,14 @@ def move(target: Plan | ArrayLike, link: RobotLink | str, *, robot: Robot | None
     tolerance_mm : float
         Largest difference per actuation between the final encoders and the target, mm (by default
         the one ``run`` accepts at a plan's start).
+    refiner : str or Controller
+        ``"mpc"`` (closed loop, the default), another name of
+        :data:`tdcr_planner.control.CONTROLLERS` or a controller instance (its period the link's);
+        ``"none"`` streams the route open loop.
+    estimator : ShapeEstimator, optional
+        Closed loop: the shape estimator (default: the paper's UKF for ``robot``).
     callback : callable(k, n), optional
-        Called after each set point k of the n of the motion is sent.
+        Called after each cycle k of the n of the motion (open loop: set points sent).
 
     Returns
     -------
@@ -225,6 +260,8 @@ def move(target: Plan | ArrayLike, link: RobotLink | str, *, robot: Robot | None
         The robot did not answer, faulted (as ``run`` checks it), or did not reach the target
         within ``settle_s``; it was told to hold where it was going.
     """
+    from .control import CONTROLLERS
+
     if isinstance(target, Plan):
         robot = target.robot if robot is None else robot
         scene = target.scene if scene is None else scene
@@ -237,6 +274,12 @@ def move(target: Plan | ArrayLike, link: RobotLink | str, *, robot: Robot | None
     for name, value in (("settle_s", settle_s), ("tolerance_mm", tolerance_mm)):
         if not (math.isfinite(value) and value > 0):
             raise InputError(f"{name} must be a finite number > 0, got {value!r}")
+    if isinstance(refiner, str):
+        CONTROLLERS[refiner]  # an unknown name fails before the robot is contacted
+    closed = refiner != "none"
+    if not closed and estimator is not None:
+        raise InputError("estimator applies to a closed-loop move, not to refiner='none'")
+    url = link if isinstance(link, str) else None
     if isinstance(link, str):
         period = 1.0 / (DEFAULT_RATE_HZ if rate is None else rate)
         if not (math.isfinite(period) and period > 0):
@@ -261,15 +304,55 @@ def move(target: Plan | ArrayLike, link: RobotLink | str, *, robot: Robot | None
                     back.certificate.collision_free:
                 motion = back
         check_certificate(motion.certificate, what, scene)
+        # A motion that stays within the start tolerance of where the robot is (already there, but
+        # for encoder noise) is streamed: a body cannot stray over it by anything a refiner corrects.
+        closed = closed and _error(motion.actuations, here) > tolerance_mm
         sent, encoders = 0, np.asarray(fb.encoders, dtype=float)
-        if not dry_run and len(motion.actuations) > 1:
+        if not dry_run and len(motion.actuations) > 1 and not closed:
             try:
                 sent, encoders = _stream(link, checks, motion, settle_s, tolerance_mm, callback)
             except BaseException:
                 link.hold()  # then bye (the with block): the robot stops where it was going
                 raise
-    return MoveResult(approach=motion, moved=sent > 0, commands=sent, final_encoders=encoders,
-                      final_error_mm=_error(encoders, motion.target), time_s=time.monotonic() - t_start)
+    name = "none" if not closed else refiner if isinstance(refiner, str) else refiner.name
+    if dry_run or len(motion.actuations) <= 1 or not closed:
+        return MoveResult(approach=motion, moved=sent > 0, commands=sent, final_encoders=encoders,
+                          final_error_mm=_error(encoders, motion.target), time_s=time.monotonic() - t_start,
+                          refiner=name)
+    run = _run_closed(motion, robot, scene, link, url, key, refiner, estimator, max_speed, callback)
+    if run.interrupted:  # the loop told the robot to hold and said bye: it stays there
+        raise KeyboardInterrupt
+    # The encoders onto the target: the refiner's corrections and its tracking lag leave them a
+    # little off it, and a plan's run needs them within the start tolerance.
+    settle = move(goal, link, robot=robot, scene=scene, max_speed=max_speed, settle_s=settle_s,
+                  tolerance_mm=tolerance_mm, refiner="none")
+    return MoveResult(approach=motion, moved=True, commands=run.cycles + settle.commands,
+                      final_encoders=settle.final_encoders, final_error_mm=settle.final_error_mm,
+                      time_s=time.monotonic() - t_start,
+                      refiner=name, run=run)
+
+
+def _run_closed(motion: Approach, robot: Robot, scene: Scene, link: RobotLink, url: str | None,
+                key: bytes | None, refiner: str | Controller, estimator: ShapeEstimator | None,
+                max_speed: float | None, callback: Callable[[int, int], None] | None) -> RunResult:
+    """Run ``motion`` as a plan of its own in a new session, through :func:`tdcr_planner.simulate`."""
+    from .control.reference import Reference
+
+    route = Plan.build("move", None, robot, scene, robot.to_configuration(motion.waypoints),
+                       robot.to_configuration(motion.actuations), fitness=float("nan"), time_s=0.0,
+                       evaluations=0, info={"route": motion.route}, certificate=motion.certificate)
+    speed = DEFAULT_SPEED_FRACTION if max_speed is None else \
+        min(1.0, float(max_speed) / float(np.max(robot.actuation_rate_max)))
+    if url is not None:  # the new session checks that the robot is still where the route starts
+        link = open_link(url, route, period=link.period, key=key)
+    progress = None
+    if callback is not None:
+        n = Reference.from_plan(route, link.period, speed=speed).cycles
+
+        def progress(k: int, row: dict) -> None:
+            callback(k + 1, n)
+
+    return simulate(route, scene, refiner, link, speed=speed, estimator=estimator, callback=progress)
 
 
 def _clock(link: RobotLink, cycle: int) -> float:

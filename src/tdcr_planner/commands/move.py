@@ -1,7 +1,8 @@
 """``tdcr-planner move``: bring a robot to a plan's start along a certified, rate-limited motion.
 
 The logic is :func:`tdcr_planner.move` (:mod:`tdcr_planner.reposition`: read it for what is
-certified and how the motion is streamed); this module parses the options and prints the outcome.
+certified and how the motion is run: closed loop by default, as ``run`` runs a plan, or open loop
+with ``--refiner none``); this module parses the options and prints the outcome.
 
 Exit codes: 0 at the target (or, with ``--dry-run``, the motion is certified); 3 the motion is
 not certified collision-free in the scene (no command was sent); 2 bad input; 5 the robot link
@@ -17,13 +18,15 @@ from pathlib import Path
 
 import numpy as np
 
-from ..cli import CliError, add_robot_option, load_robot, parse_vector
+from ..cli import CliError, add_robot_option, add_shape_model_option, load_robot, parse_vector
 from ..progress import add_quiet_option
 from ..ranges import FLAG_RANGES, flag
 from .run import EXIT_LINK, EXIT_NOT_CERTIFIED
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    from ..control import CONTROLLERS
+
     p = sub.add_parser("move", help="bring a robot over UDP to a plan's start (or an actuation) along a "
                                     "certified, rate-limited straight motion",
                        epilog=f"exit codes: 0 at the target (--dry-run: certified), {EXIT_NOT_CERTIFIED} the "
@@ -46,6 +49,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-speed", type=flag("--max-speed"), default=None, metavar="MM_S",
                    help="largest tendon and translation speed, mm/s (default: half the robot file's rate "
                         "limits, as `run --speed 0.5`; never above them)")
+    p.add_argument("--refiner", default="mpc",
+                   help=f"one of: {', '.join(CONTROLLERS)} (default: mpc, closed loop as `run`; none streams "
+                        "the motion open loop)")
+    add_shape_model_option(p)
     p.add_argument("--dry-run", action="store_true",
                    help="read where the robot is, certify the motion and print it; send no command")
     p.add_argument("--json", action="store_true", help="print the outcome as one JSON object")
@@ -54,6 +61,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..control import CONTROLLERS
     from ..errors import NotCertifiedError
     from ..io import to_jsonable
     from ..link.base import LinkError
@@ -64,6 +72,10 @@ def run(args: argparse.Namespace) -> int:
 
     if not args.link.startswith("udp:"):
         raise CliError(f"--link must be udp://HOST:PORT, got {args.link!r}")
+    if args.refiner not in CONTROLLERS:
+        raise CliError(f"unknown --refiner {args.refiner!r} (valid: {', '.join(CONTROLLERS)})")
+    if args.refiner == "none" and args.shape_model != "paper":
+        raise CliError("--shape-model applies to a closed-loop move, not --refiner none")
     target: Plan | np.ndarray
     if "," in args.to:
         target = parse_vector(args.to, 5, "--to")
@@ -78,6 +90,11 @@ def run(args: argparse.Namespace) -> int:
         robot = target.robot
         what = f"the start of {args.to}"
     scene = target.scene if isinstance(target, Plan) and args.scene is None else load_scene(args.scene)
+    estimator = None
+    if args.refiner != "none":
+        from ..estimation.calibrated import make_estimator
+
+        estimator = make_estimator(robot, args.shape_model)
     key = None
     if args.key_file is not None:
         from ..link.keys import read_key_file
@@ -90,25 +107,37 @@ def run(args: argparse.Namespace) -> int:
 
         try:
             result = move(target, args.link, robot=robot, scene=scene, rate=args.rate,
-                          max_speed=args.max_speed, key=key, dry_run=args.dry_run, callback=advance)
+                          max_speed=args.max_speed, key=key, dry_run=args.dry_run, refiner=args.refiner,
+                          estimator=estimator, callback=advance)
         except NotCertifiedError as exc:
             raise CliError(f"move to {what} refused: {exc}", EXIT_NOT_CERTIFIED) from None
         except LinkError as exc:
             raise CliError(f"move stopped: {exc}", EXIT_LINK) from None
     a, cert = result.approach, result.approach.certificate
+    run_summary = None if result.run is None else result.run.summary()
     if args.json:
         print(json.dumps(to_jsonable({
-            "dry_run": args.dry_run, "moved": result.moved, "route": a.route, "waypoints": a.waypoints,
-            "duration_s": a.duration_s, "commands": result.commands,
+            "dry_run": args.dry_run, "moved": result.moved, "refiner": result.refiner, "route": a.route,
+            "waypoints": a.waypoints, "duration_s": a.duration_s, "commands": result.commands,
             "final_encoders": result.final_encoders,
             "final_error_mm": result.final_error_mm, "scene": scene.name,
-            "certificate": cert.to_dict()})))
+            "certificate": cert.to_dict(),
+            "run": None if run_summary is None else run_summary.to_dict()})))
         return 0
+    if result.refiner == "none":
+        timing = f" ({a.duration_s:.2f} s, at most {np.round(a.speed, 2).tolist()} mm/s)"
+        how = "streamed open loop: a real body can stray from the model by more than that"
+    else:  # timed as `run` times a plan
+        timing = ""
+        how = (f"run in closed loop ({result.refiner} refiner on the estimated shape) to keep a real body, "
+               "which strays from the model, clear")
     motion = (f"the motion from q_A {np.round(a.start, 3).tolist()} to {np.round(a.target, 3).tolist()} mm, "
-              f"{a.route} ({a.duration_s:.2f} s, at most {np.round(a.speed, 2).tolist()} mm/s), is certified "
-              f"collision-free in {scene.name}: clearance >= {cert.min_clearance_mm:.2f} mm (required "
-              f"{cert.required_mm:g} mm) for the robot model; the move is open loop, a real body can stray "
-              "from the model by more than that")
+              f"{a.route}{timing}, is certified collision-free in {scene.name}: clearance >= "
+              f"{cert.min_clearance_mm:.2f} mm (required {cert.required_mm:g} mm) for the robot model; {how}")
+    if run_summary is not None:
+        true = "" if run_summary.result == "unknown" else \
+            f", true {run_summary.min_true_clearance_mm:.2f} mm ({run_summary.result})"
+        motion += f"; estimated clearance >= {run_summary.min_est_clearance_mm:.2f} mm{true}"
     if args.dry_run:
         print(f"DRY RUN, nothing moved: {motion}")
     elif not result.moved:

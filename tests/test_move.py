@@ -1,0 +1,95 @@
+"""``move`` in closed loop (the default) on the in-process simulated robot: the route run as a plan."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import tdcr_planner as tp
+from tdcr_planner.errors import InputError
+from tdcr_planner.link.sim import SimLink
+from tdcr_planner.link.udp import START_TOLERANCE_MM
+from tdcr_planner.planning.plan import Plan
+
+PLAN = Path(__file__).parent / "data" / "case3_plan_seed1.json"
+
+
+class CountingLink(SimLink):
+    """A simulated robot that counts its sessions and the commands of each."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.sessions: list[int] = []
+
+    def open(self):
+        self.sessions.append(0)
+        return super().open()
+
+    def send(self, q_a) -> None:
+        self.sessions[-1] += 1
+        super().send(q_a)
+
+
+@pytest.fixture(scope="module")
+def plan():
+    return Plan.load(PLAN)
+
+
+def test_closed_loop_move_back_from_the_goal_runs_the_route_and_ends_at_the_start(plan):
+    link = CountingLink(plan.robot, rng=0, q_a0=plan.actuations[-1])
+    seen = []
+    result = tp.move(plan, link, callback=lambda k, n: seen.append((k, n)))
+    assert result.refiner == "mpc" and result.moved
+    assert result.approach.route.startswith("back along the plan")  # the straight way is blocked
+    run = result.run
+    assert run is not None and run.controller == "mpc" and run.cycles > len(result.approach.actuations) // 2
+    summary = run.summary()
+    assert summary.result == "safe" and summary.min_true_clearance_mm > 0
+    # Where the robot is, the closed-loop run, the settling onto the target (open loop).
+    assert len(link.sessions) == 3 and link.sessions[0] == 0 and link.sessions[1] == run.cycles
+    assert result.commands == run.cycles + link.sessions[2]
+    assert result.final_error_mm <= START_TOLERANCE_MM
+    np.testing.assert_allclose(link.plant.encoders(), result.final_encoders, atol=0.01)  # measured
+    assert np.max(np.abs(link.plant.encoders() - plan.actuations[0])) <= START_TOLERANCE_MM
+    assert seen[0] == (1, seen[-1][1]) and seen[-1][0] == seen[-1][1] == run.cycles
+
+
+def test_closed_loop_move_keeps_to_max_speed(plan):
+    start = plan.actuations[0]
+    to = start + np.array([1.5, -1.0, 0.5, 0.5, 4.0])
+    link = SimLink(plan.robot, rng=1, q_a0=start)
+    result = tp.move(to, link, scene=plan.scene, max_speed=2.0)
+    # Every actuation's reference speed is one fraction of its rate limit, the largest <= 2 mm/s:
+    # the 4 mm of z_T alone take 2 s at least.
+    assert result.run is not None and result.run.cycles * link.period >= 4.0 / 2.0
+    assert result.final_error_mm <= START_TOLERANCE_MM
+
+
+def test_already_at_the_target_no_closed_loop_runs(plan):
+    # The encoders read the start a noise away: what little motion there is goes open loop.
+    link = CountingLink(plan.robot, rng=2, q_a0=plan.actuations[0])
+    result = tp.move(plan, link)
+    assert result.run is None and result.refiner == "none" and len(link.sessions) == 1
+    assert result.final_error_mm <= START_TOLERANCE_MM
+
+
+def test_move_option_errors_come_before_the_robot_is_contacted(plan):
+    link = CountingLink(plan.robot, rng=3, q_a0=plan.actuations[-1])
+    with pytest.raises(InputError, match="unknown refiner 'pid'"):
+        tp.move(plan, link, refiner="pid")
+    with pytest.raises(InputError, match="estimator applies to a closed-loop move"):
+        tp.move(plan, link, refiner="none", estimator=tp.ShapeEstimator(plan.robot))
+    assert link.sessions == []
+
+
+def test_a_new_session_on_the_simulated_robot_acknowledges_no_command(plan):
+    # As a robot on UDP answers a hello: the checks of the next session expect no old ack.
+    link = SimLink(plan.robot, rng=4, q_a0=plan.actuations[0])
+    with link:
+        link.open()
+        link.send(plan.actuations[1])
+        assert link.receive().ack_seq == 0
+    with link:
+        assert link.open().ack_seq == -1 and link.sent_seq == -1
