@@ -93,3 +93,25 @@ def test_a_new_session_on_the_simulated_robot_acknowledges_no_command(plan):
         assert link.receive().ack_seq == 0
     with link:
         assert link.open().ack_seq == -1 and link.sent_seq == -1
+
+
+@pytest.mark.parametrize("dry_run", [True, False])
+def test_the_closed_loop_timing_is_certified_before_any_command(plan, monkeypatch, dry_run):
+    import dataclasses
+
+    from tdcr_planner import reposition
+
+    real = reposition.certify
+
+    def timed_not_clear(robot, scene, configurations, **kw):
+        cert = real(robot, scene, configurations, **kw)
+        if len(configurations) > 2:  # the straight route's two corners pass, its timing not
+            cert = dataclasses.replace(cert, collision_free=False, min_clearance_mm=-0.1)
+        return cert
+
+    monkeypatch.setattr(reposition, "certify", timed_not_clear)
+    start = plan.actuations[0]
+    link = CountingLink(plan.robot, rng=5, q_a0=start)
+    with pytest.raises(tp.NotCertifiedError, match="timed at the control period for the closed loop"):
+        tp.move(start + np.array([1.0, 0.0, 0.0, 0.0, 3.0]), link, scene=plan.scene, dry_run=dry_run)
+    assert link.sessions == [0]

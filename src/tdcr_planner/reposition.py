@@ -50,6 +50,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .control.base import Controller
+from .control.reference import Reference
 from .control.watchdog import RobotChecks
 from .errors import InputError
 from .link.base import LinkError, RobotLink
@@ -307,6 +308,10 @@ def move(target: Plan | ArrayLike, link: RobotLink | str, *, robot: Robot | None
         # A motion that stays within the start tolerance of where the robot is (already there, but
         # for encoder noise) is streamed: a body cannot stray over it by anything a refiner corrects.
         closed = closed and _error(motion.actuations, here) > tolerance_mm
+        if closed:  # refused now, as the run would refuse it, so that a dry run says what will happen
+            route, speed, reference = _closed_route(motion, robot, scene, link.period, max_speed)
+            check_certificate(certify(robot, scene, robot.to_configuration(reference.actuation)),
+                              f"{what}, timed at the control period for the closed loop,", scene)
         sent, encoders = 0, np.asarray(fb.encoders, dtype=float)
         if not dry_run and len(motion.actuations) > 1 and not closed:
             try:
@@ -319,7 +324,7 @@ def move(target: Plan | ArrayLike, link: RobotLink | str, *, robot: Robot | None
         return MoveResult(approach=motion, moved=sent > 0, commands=sent, final_encoders=encoders,
                           final_error_mm=_error(encoders, motion.target), time_s=time.monotonic() - t_start,
                           refiner=name)
-    run = _run_closed(motion, robot, scene, link, url, key, refiner, estimator, max_speed, callback)
+    run = _run_closed(route, speed, reference.cycles, scene, link, url, key, refiner, estimator, callback)
     if run.interrupted:  # the loop told the robot to hold and said bye: it stays there
         raise KeyboardInterrupt
     # The encoders onto the target: the refiner's corrections and its tracking lag leave them a
@@ -332,25 +337,27 @@ def move(target: Plan | ArrayLike, link: RobotLink | str, *, robot: Robot | None
                       refiner=name, run=run)
 
 
-def _run_closed(motion: Approach, robot: Robot, scene: Scene, link: RobotLink, url: str | None,
-                key: bytes | None, refiner: str | Controller, estimator: ShapeEstimator | None,
-                max_speed: float | None, callback: Callable[[int, int], None] | None) -> RunResult:
-    """Run ``motion`` as a plan of its own in a new session, through :func:`tdcr_planner.simulate`."""
-    from .control.reference import Reference
-
+def _closed_route(motion: Approach, robot: Robot, scene: Scene, period: float,
+                  max_speed: float | None) -> tuple[Plan, float, Reference]:
+    """``motion`` as a plan of its own, its speed fraction and its reference as ``simulate`` times it."""
     route = Plan.build("move", None, robot, scene, robot.to_configuration(motion.waypoints),
                        robot.to_configuration(motion.actuations), fitness=float("nan"), time_s=0.0,
                        evaluations=0, info={"route": motion.route}, certificate=motion.certificate)
     speed = DEFAULT_SPEED_FRACTION if max_speed is None else \
         min(1.0, float(max_speed) / float(np.max(robot.actuation_rate_max)))
+    return route, speed, Reference.from_plan(route, period, speed=speed)
+
+
+def _run_closed(route: Plan, speed: float, cycles: int, scene: Scene, link: RobotLink, url: str | None,
+                key: bytes | None, refiner: str | Controller, estimator: ShapeEstimator | None,
+                callback: Callable[[int, int], None] | None) -> RunResult:
+    """Run ``route`` (``cycles`` long) in a new session, through :func:`tdcr_planner.simulate`."""
     if url is not None:  # the new session checks that the robot is still where the route starts
         link = open_link(url, route, period=link.period, key=key)
     progress = None
     if callback is not None:
-        n = Reference.from_plan(route, link.period, speed=speed).cycles
-
         def progress(k: int, row: dict) -> None:
-            callback(k + 1, n)
+            callback(k + 1, cycles)
 
     return simulate(route, scene, refiner, link, speed=speed, estimator=estimator, callback=progress)
 
