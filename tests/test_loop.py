@@ -135,6 +135,17 @@ def test_controller_and_link_periods_must_agree(case1_plan):
         run_closed_loop(case1_plan, sim(case1_plan), OpenLoop(case1_plan.robot, period=0.05))
 
 
+def test_a_link_whose_robot_is_not_at_the_plans_start_is_refused_before_any_command(case1_plan, tmp_path):
+    from tdcr_planner.link.base import LinkError
+
+    off = case1_plan.actuations[0] + np.array([0.0, 0.8, 0.0, 0.0, 0.0])
+    link = SimLink(case1_plan.robot, rng=1, q_a0=off)
+    with pytest.raises(LinkError, match=r"differ from the plan's start by 0.8\d mm on q12"):
+        run_closed_loop(case1_plan, link, OpenLoop(case1_plan.robot, period=link.period),
+                        log_path=tmp_path / "run.csv")
+    assert link.sent_seq == -1
+
+
 def test_a_failed_qp_is_logged_with_its_reason(case1_plan, tmp_path):
     from tdcr_planner.control import MPCSettings
 

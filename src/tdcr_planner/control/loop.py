@@ -43,6 +43,7 @@ from numpy.typing import ArrayLike
 from ..errors import InputError
 from ..estimation.ukf import ShapeEstimator, tip_measurement
 from ..link.base import REAL_ROBOT_MARKERS, RobotLink
+from ..link.udp import check_start
 from ..runlog import BODY_POINTS, CycleRecord, RunLog, check_new_log, log_columns, log_row, write_meta
 from ..truth import GapRecord, true_gaps
 from .base import Controller
@@ -254,7 +255,9 @@ def run_closed_loop(plan: Plan, link: RobotLink, controller: Controller,
     ----------
     plan : Plan
     link : RobotLink
-        Opened and closed by this function.
+        Opened and closed by this function. Its first encoders must be within
+        :data:`~tdcr_planner.link.udp.START_TOLERANCE_MM` of the plan's start, else LinkError
+        before any command (:func:`~tdcr_planner.link.udp.check_start`).
     controller : Controller
         Its period should equal ``link.period``.
     estimator : ShapeEstimator, optional
@@ -319,6 +322,7 @@ def run_closed_loop(plan: Plan, link: RobotLink, controller: Controller,
         # lossy link) must not make the first cycles late and fire them in a burst.
         t_start = time.monotonic()
         fb = checks.start(fb, robot_clock(0), acks=getattr(link, "sent_seq", None) is not None)
+        check_start(fb.encoders, plan.actuations[0])  # any link's robot, not only one a URL names
         if marker_s is not None and body_at(marker_s) is None:
             raise InputError(f"markers: the robot link gives no true body; {REAL_ROBOT_MARKERS}")
         # Opened only now: a link that fails to start must not have cost an earlier log its content.
