@@ -9,6 +9,7 @@ import pytest
 
 import tdcr_planner as tp
 from tdcr_planner.errors import InputError
+from tdcr_planner.link.base import LinkError
 from tdcr_planner.link.sim import SimLink
 from tdcr_planner.link.udp import START_TOLERANCE_MM
 from tdcr_planner.planning.plan import Plan
@@ -81,6 +82,8 @@ def test_move_option_errors_come_before_the_robot_is_contacted(plan):
         tp.move(plan, link, refiner="pid")
     with pytest.raises(InputError, match="estimator applies to a closed-loop move"):
         tp.move(plan, link, refiner="none", estimator=tp.ShapeEstimator(plan.robot))
+    with pytest.raises(InputError, match="refiner period 0.01 s differs from the link's 0.04 s"):
+        tp.move(plan, link, refiner=tp.CONTROLLERS["mpc"](plan.robot, plan.scene, 0.01))
     assert link.sessions == []
 
 
@@ -115,3 +118,24 @@ def test_the_closed_loop_timing_is_certified_before_any_command(plan, monkeypatc
     with pytest.raises(tp.NotCertifiedError, match="timed at the control period for the closed loop"):
         tp.move(start + np.array([1.0, 0.0, 0.0, 0.0, 3.0]), link, scene=plan.scene, dry_run=dry_run)
     assert link.sessions == [0]
+
+
+def test_a_closed_loop_that_ends_within_the_tolerance_where_the_model_is_not_clear_stays(plan):
+    # The refiner held the robot 0.46 mm off this target (2.3 mm from an obstacle for the model) to
+    # keep the estimated body clear: the settle's motion is not certified, and not needed.
+    target = np.array([-2.589, -2.4, -2.597, -5.676, 39.639])
+    link = CountingLink(plan.robot, rng=405, q_a0=plan.actuations[0])
+    result = tp.move(target, link, scene=plan.scene)
+    assert len(link.sessions) == 3 and link.sessions[2] == 0 and result.commands == link.sessions[1]
+    assert 0.3 < result.final_error_mm <= START_TOLERANCE_MM and result.moved
+    assert result.approach.certificate.collision_free  # the route's; the settle's is not
+
+
+def test_a_closed_loop_that_ends_short_of_the_target_moved_and_says_so(plan):
+    # As above, but further than the start tolerance: no settle, and an error that says why.
+    target = np.array([-3.373, -0.564, -1.188, -5.087, 32.798])
+    link = CountingLink(plan.robot, rng=3822, q_a0=plan.actuations[0])
+    with pytest.raises(LinkError, match="ended the route short of the target.*robot holds where it is"):
+        tp.move(target, link, scene=plan.scene)
+    assert len(link.sessions) == 3 and link.sessions[1] > 0 and link.sessions[2] == 0
+    assert np.max(np.abs(link.plant.encoders() - target)) > START_TOLERANCE_MM

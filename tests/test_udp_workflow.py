@@ -115,7 +115,8 @@ def test_move_brings_the_robot_to_the_plan_start_and_a_run_follows_on_the_same_s
         assert main(["move", "--link", server.url, "--to", str(PLAN)]) == 0
         out = capsys.readouterr().out
         assert out.startswith(f"MOVED to the start of {PLAN}: the motion from q_A [")
-        assert " mm, straight, is certified collision-free in case3: clearance >= " in out
+        assert " mm, straight (" in out
+        assert " s, the hold at the target included), is certified collision-free in case3: clearance" in out
         assert "run in closed loop (mpc refiner on the estimated shape)" in out
         assert "; estimated clearance >= " in out and "the robot holds there" in out
         # Three sessions: where the robot is, the closed-loop run, the settling onto the start.
@@ -168,6 +169,26 @@ def test_move_refuses_a_colliding_approach_and_the_robot_does_not_move(tmp_path,
     np.testing.assert_array_equal(plant.q_a, Q_FROM)
 
 
+def test_move_within_the_tolerance_of_its_target_stays_where_the_model_is_not_clear(tmp_path, capsys):
+    # The model's tip is inside the sphere where the robot stands (a real body strays from it, a
+    # refiner may have held it there): a target within the start tolerance is reached already.
+    tip = ROBOT.tip_position(ROBOT.to_configuration(Q_FROM))
+    scene = tmp_path / "inside.toml"
+    scene.write_text(Scene(centers=[tip], radii=[3.0], clearance=2.0, name="inside").to_toml())
+    to = Q_FROM + np.array([0.0, 0.0, 0.0, 0.0, 0.3])
+    server, plant = _ideal_server(Q_FROM)
+    with server:
+        code = main(["move", "--link", server.url, "--to", _vector(to), "--scene", str(scene)])
+        assert wait_for(lambda: server.counters()["byes"] == 1)
+        commands = server.counters()["commands"]
+    out = capsys.readouterr().out
+    assert code == 0 and commands == 0
+    assert out.startswith(f"ALREADY THERE: the robot is at q_A {np.round(to, 3).tolist()} mm (within 0.300 "
+                          "mm); the motion onto it is not certified collision-free for the robot model "
+                          "(clearance >= -")
+    assert out.rstrip().endswith("so nothing moved")
+
+
 def test_move_dry_run_certifies_and_sends_nothing(tmp_path, capsys):
     server, plant = _ideal_server(Q_FROM)
     with server:
@@ -184,8 +205,9 @@ def test_move_dry_run_certifies_and_sends_nothing(tmp_path, capsys):
     assert commands == 0 and np.array_equal(plant.q_a, Q_FROM)
     assert data["dry_run"] is True and data["moved"] is False
     assert data["certificate"]["collision_free"] is True
-    # At 5 mm/s the largest actuation change sets the duration.
-    assert data["duration_s"] == pytest.approx(np.max(np.abs(Q_TO - Q_FROM)) / 5.0, abs=0.04)
+    # Timed as `run` times a plan, every actuation at most 5 mm/s and the target held 1 s: no
+    # quicker than the largest actuation change at 5 mm/s.
+    assert data["duration_s"] >= np.max(np.abs(Q_TO - Q_FROM)) / 5.0 + 1.0 - 0.04
     np.testing.assert_allclose(data["waypoints"], [Q_FROM, Q_TO], atol=1e-6)  # --to has 6 decimals
     assert data["route"] == "straight" and data["refiner"] == "mpc" and data["run"] is None
 

@@ -52,7 +52,7 @@ from numpy.typing import ArrayLike
 from .control.base import Controller
 from .control.reference import Reference
 from .control.watchdog import RobotChecks
-from .errors import InputError
+from .errors import InputError, NotCertifiedError
 from .link.base import LinkError, RobotLink
 from .link.udp import START_TOLERANCE_MM, link_from_url
 from .pipeline import DEFAULT_RATE_HZ, check_certificate, open_link, simulate
@@ -142,6 +142,10 @@ class MoveResult:
     run : RunResult or None
         The closed-loop run of the route (its ``summary()`` gives the estimated clearance, and
         the true one on a simulated robot); None open loop or when nothing moved.
+    duration_s : float
+        The motion's duration as it runs (with ``dry_run``, would run), s: open loop
+        ``approach.duration_s``; closed loop its reference's, timed as ``run`` times a plan, the
+        hold at the target included (the settling after it not). NaN when nothing was to move.
     """
 
     approach: Approach
@@ -152,6 +156,7 @@ class MoveResult:
     time_s: float
     refiner: str = "none"
     run: RunResult | None = None
+    duration_s: float = float("nan")
 
 
 def plan_approach(robot: Robot, scene: Scene, waypoints: ArrayLike, *, period: float = 1.0 / DEFAULT_RATE_HZ,
@@ -257,9 +262,12 @@ def move(target: Plan | ArrayLike, link: RobotLink | str, *, robot: Robot | None
     ------
     NotCertifiedError
         The motion is not certified collision-free (no command was sent; the session was ended).
+        A robot already within ``tolerance_mm`` of the target stays instead (``moved`` False,
+        ``approach.certificate`` the failed one).
     LinkError
-        The robot did not answer, faulted (as ``run`` checks it), or did not reach the target
-        within ``settle_s``; it was told to hold where it was going.
+        The robot did not answer, faulted (as ``run`` checks it), did not reach the target
+        within ``settle_s``, or the closed loop held it short of the target where the motion onto
+        it is not certified for the model; it was told to hold where it was going.
     """
     from .control import CONTROLLERS
 
@@ -288,6 +296,8 @@ def move(target: Plan | ArrayLike, link: RobotLink | str, *, robot: Robot | None
         link = link_from_url(link, robot, period=period, key=key)
     elif rate is not None and abs(rate * link.period - 1.0) > 1e-9:
         raise InputError(f"rate {rate:g} Hz differs from the link's period {link.period:g} s")
+    if isinstance(refiner, Controller) and abs(refiner.period - link.period) > 1e-12:
+        raise InputError(f"refiner period {refiner.period:g} s differs from the link's {link.period:g} s")
     checks = RobotChecks(robot)
     with link:
         fb = checks.start(link.open(), _clock(link, 0), acks=link.sent_seq is not None)
@@ -304,37 +314,54 @@ def move(target: Plan | ArrayLike, link: RobotLink | str, *, robot: Robot | None
             if back.certificate.min_clearance_mm > motion.certificate.min_clearance_mm or \
                     back.certificate.collision_free:
                 motion = back
-        check_certificate(motion.certificate, what, scene)
+        # At the target as `run` accepts a plan's start, where the model's body is not certified clear
+        # (a real body strays from the model; a refiner may have held it there): it stays.
+        stay = not motion.certificate.collision_free and _error(here, goal) <= tolerance_mm
+        if not stay:
+            check_certificate(motion.certificate, what, scene)
         # A motion that stays within the start tolerance of where the robot is (already there, but
         # for encoder noise) is streamed: a body cannot stray over it by anything a refiner corrects.
-        closed = closed and _error(motion.actuations, here) > tolerance_mm
+        closed = closed and not stay and _error(motion.actuations, here) > tolerance_mm
         if closed:  # refused now, as the run would refuse it, so that a dry run says what will happen
             route, speed, reference = _closed_route(motion, robot, scene, link.period, max_speed)
             check_certificate(certify(robot, scene, robot.to_configuration(reference.actuation)),
                               f"{what}, timed at the control period for the closed loop,", scene)
         sent, encoders = 0, np.asarray(fb.encoders, dtype=float)
-        if not dry_run and len(motion.actuations) > 1 and not closed:
+        if not (dry_run or stay or closed) and len(motion.actuations) > 1:
             try:
                 sent, encoders = _stream(link, checks, motion, settle_s, tolerance_mm, callback)
             except BaseException:
                 link.hold()  # then bye (the with block): the robot stops where it was going
                 raise
     name = "none" if not closed else refiner if isinstance(refiner, str) else refiner.name
+    duration = float("nan") if stay else reference.cycles * link.period if closed else motion.duration_s
     if dry_run or len(motion.actuations) <= 1 or not closed:
         return MoveResult(approach=motion, moved=sent > 0, commands=sent, final_encoders=encoders,
                           final_error_mm=_error(encoders, motion.target), time_s=time.monotonic() - t_start,
-                          refiner=name)
+                          refiner=name, duration_s=duration)
     run = _run_closed(route, speed, reference.cycles, scene, link, url, key, refiner, estimator, callback)
     if run.interrupted:  # the loop told the robot to hold and said bye: it stays there
         raise KeyboardInterrupt
     # The encoders onto the target: the refiner's corrections and its tracking lag leave them a
     # little off it, and a plan's run needs them within the start tolerance.
-    settle = move(goal, link, robot=robot, scene=scene, max_speed=max_speed, settle_s=settle_s,
-                  tolerance_mm=tolerance_mm, refiner="none")
+    try:
+        settle = move(goal, link, robot=robot, scene=scene, max_speed=max_speed, settle_s=settle_s,
+                      tolerance_mm=tolerance_mm, refiner="none")
+    except NotCertifiedError as exc:
+        # Where the refiner held the robot off the target to keep the estimated body clear, the
+        # model's body can be in an obstacle: moved (not refused), but not at the target.
+        cert = exc.certificate
+        assert isinstance(cert, Certificate)
+        raise LinkError(
+            f"the closed-loop run ended the route short of the target, the refiner keeping the estimated "
+            f"body at least {run.summary().min_est_clearance_mm:.2f} mm clear; the straight motion onto the "
+            f"target from there is not certified for the robot model (clearance "
+            f"{cert.min_clearance_mm:.3f} mm, required {scene.clearance:g} mm), so the robot holds where "
+            "it is") from None
     return MoveResult(approach=motion, moved=True, commands=run.cycles + settle.commands,
                       final_encoders=settle.final_encoders, final_error_mm=settle.final_error_mm,
                       time_s=time.monotonic() - t_start,
-                      refiner=name, run=run)
+                      refiner=name, run=run, duration_s=duration)
 
 
 def _closed_route(motion: Approach, robot: Robot, scene: Scene, period: float,

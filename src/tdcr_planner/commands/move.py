@@ -118,7 +118,7 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(to_jsonable({
             "dry_run": args.dry_run, "moved": result.moved, "refiner": result.refiner, "route": a.route,
-            "waypoints": a.waypoints, "duration_s": a.duration_s, "commands": result.commands,
+            "waypoints": a.waypoints, "duration_s": result.duration_s, "commands": result.commands,
             "final_encoders": result.final_encoders,
             "final_error_mm": result.final_error_mm, "scene": scene.name,
             "certificate": cert.to_dict(),
@@ -128,7 +128,7 @@ def run(args: argparse.Namespace) -> int:
         timing = f" ({a.duration_s:.2f} s, at most {np.round(a.speed, 2).tolist()} mm/s)"
         how = "streamed open loop: a real body can stray from the model by more than that"
     else:  # timed as `run` times a plan
-        timing = ""
+        timing = f" ({result.duration_s:.2f} s, the hold at the target included)"
         how = (f"run in closed loop ({result.refiner} refiner on the estimated shape) to keep a real body, "
                "which strays from the model, clear")
     motion = (f"the motion from q_A {np.round(a.start, 3).tolist()} to {np.round(a.target, 3).tolist()} mm, "
@@ -138,7 +138,11 @@ def run(args: argparse.Namespace) -> int:
         true = "" if run_summary.result == "unknown" else \
             f", true {run_summary.min_true_clearance_mm:.2f} mm ({run_summary.result})"
         motion += f"; estimated clearance >= {run_summary.min_est_clearance_mm:.2f} mm{true}"
-    if args.dry_run:
+    if not cert.collision_free:  # within the start tolerance already, so it stayed
+        print(f"ALREADY THERE: the robot is at {what} (within {result.final_error_mm:.3f} mm); the motion "
+              f"onto it is not certified collision-free for the robot model (clearance >= "
+              f"{cert.min_clearance_mm:.2f} mm, required {cert.required_mm:g} mm), so nothing moved")
+    elif args.dry_run:
         print(f"DRY RUN, nothing moved: {motion}")
     elif not result.moved:
         print(f"ALREADY THERE: the robot is at {what} (within {result.final_error_mm:.3f} mm); nothing moved")
