@@ -17,11 +17,12 @@ By default (``refiner="mpc"``) the route is then run as ``run`` runs a plan: it 
 of its own (method ``"move"``), timed as :meth:`~tdcr_planner.control.Reference.from_plan`
 times one (that timing certified too) and executed by :func:`tdcr_planner.simulate` in a new
 session, the shape estimated from the tip pose each cycle and the refiner keeping the estimated
-body clear. A real body strays from the model (friction, twist): moved back from the goals of
-three plans on three friction and three Cosserat parameter sets, routes certified 3.8 mm clear,
-the true body entered an obstacle on 9 of the 18 open-loop moves (as deep as 6.4 mm) and on
-none of the closed-loop ones (4.7 mm clear at least), which take about twice as long, 5.8 s
-against 2.9 s, as their timing also limits the tip's speed (``benchmarks/bench_move.py``).
+body clear. A real body strays from the model (friction, twist): moved back to the start of
+three plans, from their goals and after closed-loop runs of them, on random friction and
+Cosserat robots, routes certified 3.8 mm clear, the true body entered an obstacle on 28 of 72
+open-loop moves (as deep as 6.5 mm) and on none of the 72 closed-loop ones (4.6 mm clear at
+least), which take about twice as long, 5.8-6.4 s against 2.9 s, as their timing also limits
+the tip's speed (``benchmarks/bench_move.py``, two seeds).
 A third session then brings the encoders onto the target open loop (a short certified straight
 motion), as below. A motion that stays within ``tolerance_mm`` of where the robot is always
 goes open loop.
