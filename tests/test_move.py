@@ -139,3 +139,24 @@ def test_a_closed_loop_that_ends_short_of_the_target_moved_and_says_so(plan):
         tp.move(target, link, scene=plan.scene)
     assert len(link.sessions) == 3 and link.sessions[1] > 0 and link.sessions[2] == 0
     assert np.max(np.abs(link.plant.encoders() - target)) > START_TOLERANCE_MM
+
+
+def test_move_from_encoders_a_quantum_past_the_bend_limit_starts_at_the_limit(plan):
+    # A refiner held segment 1 at its bend limit and the encoders read a little past it: the
+    # model cannot be certified there, the reading's projection onto the limits can.
+    import dataclasses
+
+    robot = plan.robot
+    at_limit = robot.to_actuation(np.array([robot.bend_max, 0.5, 0.2, -1.0, 10.0]))
+    past = at_limit * np.array([1.0001, 1.0001, 1.0, 1.0, 1.0])
+    assert not robot.within_limits(robot.to_configuration(past))
+
+    class PastLimitLink(SimLink):
+        def open(self):
+            return dataclasses.replace(super().open(), encoders=past.copy())
+
+    far = tp.Scene(centers=[[500.0, 500.0, 500.0]], radii=[1.0], clearance=2.0, name="far")
+    link = PastLimitLink(robot, rng=6, q_a0=at_limit)
+    result = tp.move(at_limit * np.array([0.8, 0.8, 1.0, 1.0, 1.5]), link, scene=far, refiner="none")
+    np.testing.assert_allclose(result.approach.start, at_limit, atol=1e-9)
+    assert result.approach.certificate.collision_free and result.final_error_mm <= START_TOLERANCE_MM

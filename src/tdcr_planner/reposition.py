@@ -304,6 +304,10 @@ def move(target: Plan | ArrayLike, link: RobotLink | str, *, robot: Robot | None
         fb = checks.start(link.open(), _clock(link, 0), acks=link.sent_seq is not None)
         t_start = time.monotonic()
         here = np.asarray(fb.encoders, dtype=float)
+        # Encoders can read a little outside the limits, as the checks allow (ACTUATION_TOL_MM): a
+        # robot that a refiner held at its bend limit reads past it by their quantisation. The
+        # route starts at their projection onto the limits, where the model can be certified.
+        here = robot.clip_actuation(here)
         motion = plan_approach(robot, scene, np.stack([here, goal]), period=link.period, max_speed=max_speed)
         what = "the motion from the robot's configuration to the target"
         if not motion.certificate.collision_free and isinstance(target, Plan):
