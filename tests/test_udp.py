@@ -648,7 +648,8 @@ def test_run_command_refuses_a_robot_away_from_the_plan_start(tmp_path, capsys):
     err = capsys.readouterr().err
     assert code == 5
     assert err.startswith("tdcr-planner: error: run stopped: robot encoders differ from the plan's start by ")
-    assert "tolerance 0.5 mm): move the robot to the plan's start configuration first" in err
+    assert "tolerance 0.5 mm): move the robot to the plan's start configuration first (no cycle ran)" in err
+    assert not (tmp_path / "run.csv").exists()  # so the message names no log
     assert server.counters()["commands"] == 0 and np.all(plant.q_a == 0.0)
 
 

@@ -150,9 +150,12 @@ def run(args: argparse.Namespace) -> int:
     reference = Reference.from_plan(plan, period, speed=args.speed, tip_speed=args.tip_speed,
                                     hold_s=args.hold)
 
+    cycles_logged = [0]
+
     def attempt(force: bool) -> RunResult:
         with progress_bar(reference.cycles, "run", quiet=args.quiet, unit="cycle") as bar:
             def advance(k: int, row: dict) -> None:
+                cycles_logged[0] += 1
                 bar.update(1)
 
             return simulate(plan, scene, refiner=args.refiner, link=link, rate=args.rate, seed=args.seed,
@@ -168,7 +171,9 @@ def run(args: argparse.Namespace) -> int:
             except NotCertifiedError as exc:
                 result = attempt(_forced(str(exc).replace("the plan", f"the plan {args.plan}", 1)))
     except LinkError as exc:
-        raise CliError(f"run stopped: {exc} (log of the completed cycles: {args.log})", EXIT_LINK) from None
+        # Before the first cycle (the robot not at the start, no answer) no log was written.
+        kept = f" (log of the completed cycles: {args.log})" if cycles_logged[0] else " (no cycle ran)"
+        raise CliError(f"run stopped: {exc}{kept}", EXIT_LINK) from None
     summary = result.summary()
     if args.plot is not None:
         from ..runlog import read_run_log
