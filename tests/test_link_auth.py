@@ -196,10 +196,12 @@ def test_version_2_session_moves_the_robot_and_version_1_cannot():
             np.testing.assert_allclose(plant.q_a, goal, atol=1e-12)
         assert wait_for(lambda: server.counters()["byes"] == 1)
         assert server.counters()["commands"] == 10 and server.dropped() == 0
-        for key, reason in ((None, "version"), (bytes(32), "tag")):
+        for key, reason, hint in ((None, "version", "need its key: --key-file?"),
+                                  (bytes(32), "tag", "with the same key file?")):
             other = UdpLink(ROBOT, *server.address, period=0.02, key=key, open_timeout=0.15)
-            with pytest.raises(LinkError, match=r"no answer from .* within 0\.15 s"):
+            with pytest.raises(LinkError, match=r"no answer from .* within 0\.15 s") as info:
                 other.open()
+            assert str(info.value).endswith(f"{hint})")
             assert server.counters()[reason] >= 1
     assert server.counters()["hellos"] == 1 and server.state().peer is None
 

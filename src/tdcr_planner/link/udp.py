@@ -223,7 +223,9 @@ class UdpLink(RobotLink):
                     hint = "" if self.key is None else "; does the robot speak version 2 with the same key?"
                     raise LinkError(f"no valid answer from {self.url} within {self.open_timeout:g} s: "
                                     f"every datagram received was dropped ({dropped}{hint})")
-                hint = "" if self.key is None else ", with the same key file?"
+                # A version-2 robot drops a version-1 hello without a word: it cannot answer it.
+                hint = ", with the same key file?" if self.key is not None else \
+                    ", or does it speak protocol version 2 and need its key: --key-file?"
                 raise LinkError(f"no answer from {self.url} within {self.open_timeout:g} s "
                                 f"(is the robot or `tdcr-planner sim-server` running there{hint})")
 
