@@ -13,8 +13,8 @@ from scipy.spatial import cKDTree
 from helpers import dense_min_gap
 from tdcr_planner import Robot
 from tdcr_planner.clearance import capsule_gaps
-from tdcr_planner.errors import ConfigError
-from tdcr_planner.obstacles import Box, Mesh, Sphere, obstacle_from_dict
+from tdcr_planner.errors import ConfigError, InputError
+from tdcr_planner.obstacles import Box, Capsule, Cylinder, Mesh, Sphere, obstacle_from_dict
 from tdcr_planner.planning.certify import certify
 from tdcr_planner.scene import Scene, load_scene
 from tdcr_planner.sdf_grid import SDFGrid
@@ -285,3 +285,21 @@ def test_collision_free_agrees_with_the_exact_clearance():
     exact = scene.clearance_of(ROBOT, q).minimum >= scene.clearance
     np.testing.assert_array_equal(free, exact)
     assert free.any() and not free.all()
+
+
+@pytest.mark.parametrize(("make", "message"), [
+    (lambda: Sphere([0, 0, 0], 5.0),
+     r"sphere rotation must be 3x3 finite numbers, got 5.0 \(give the shape's dimensions by keyword"),
+    (lambda: Sphere([0, 0], radius=1.0), r"sphere position must be 3 finite numbers, got \[0, 0\]"),
+    (lambda: Sphere([0, 0, float("nan")], radius=1.0), r"sphere position must be 3 finite numbers"),
+    (lambda: Sphere([0, 0, 0], radius=-1.0), r"sphere radius must be finite and > 0 mm, got -1.0"),
+    (lambda: Box([0, 0, 0], size=[1, 2]), r"box size must be 3 finite numbers"),
+    (lambda: Box([0, 0, 0], size=[1, 0, 1]), r"box size must be finite and > 0 mm"),
+    (lambda: Cylinder([0, 0, 0], radius=1.0, length=float("inf")), r"cylinder length must be finite and > 0"),
+    (lambda: Capsule([0, 0, 0], radius=1.0, length=-2.0), r"capsule length must be finite and >= 0 mm"),
+    (lambda: Box([0, 0, 0], np.diag([1.0, 1.0, 2.0])), r"box rotation must be a rotation matrix"),
+    (lambda: Box([0, 0, 0], np.diag([1.0, 1.0, -1.0])), r"box rotation must be a rotation matrix"),
+])
+def test_shapes_made_in_code_name_a_bad_argument(make, message):
+    with pytest.raises(InputError, match=message):
+        make()

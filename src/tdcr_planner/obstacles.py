@@ -32,14 +32,14 @@ import math
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import coal
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from ._toml import check_no_unknown, take_number, take_vector
-from .errors import ConfigError
+from .errors import ConfigError, InputError
 from .ranges import CYLINDER_LENGTH, scalars
 
 if TYPE_CHECKING:
@@ -68,6 +68,18 @@ class PoseError(ConfigError):
     """An obstacle's pose fields are invalid."""
 
 
+def _finite(value: Any, shape: tuple[int, ...], what: str, hint: str = "") -> np.ndarray:
+    """``value`` as a float array of ``shape``, or InputError naming ``what``."""
+    try:
+        a = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        a = None
+    if a is None or a.size != math.prod(shape) or not np.all(np.isfinite(a)):
+        dims = "x".join(map(str, shape))
+        raise InputError(f"{what} must be {dims} finite numbers, got {value!r}{hint}")
+    return a.reshape(shape)
+
+
 @dataclass(frozen=True, eq=False)
 class Obstacle:
     """Base of the shapes: a pose, a coal geometry and the queries every shape answers.
@@ -84,10 +96,27 @@ class Obstacle:
     rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
 
     kind = "obstacle"
+    #: Dimensions (mm) that must be finite and > 0; ``_non_negative`` those that may also be 0.
+    _positive: ClassVar[tuple[str, ...]] = ()
+    _non_negative: ClassVar[tuple[str, ...]] = ()
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "position", np.asarray(self.position, float).reshape(3))
-        object.__setattr__(self, "rotation", np.asarray(self.rotation, float).reshape(3, 3))
+        object.__setattr__(self, "position", _finite(self.position, (3,), f"{self.kind} position"))
+        # The second positional argument is the rotation: a size there (Sphere(c, 5.0)) is a slip.
+        rotation = _finite(self.rotation, (3, 3), f"{self.kind} rotation",
+                           " (give the shape's dimensions by keyword, e.g. radius=...)")
+        if not (np.allclose(rotation @ rotation.T, np.eye(3), rtol=0.0, atol=1e-6)
+                and np.linalg.det(rotation) > 0):
+            raise InputError(f"{self.kind} rotation must be a rotation matrix (orthonormal, determinant +1), "
+                             f"got {rotation.tolist()}")
+        object.__setattr__(self, "rotation", rotation)
+        for name in self._positive + self._non_negative:
+            value = np.asarray(getattr(self, name), dtype=float)
+            low_ok = value > 0 if name in self._positive else value >= 0
+            if not (np.all(np.isfinite(value)) and np.all(low_ok)):
+                bound = "> 0" if name in self._positive else ">= 0"
+                raise InputError(f"{self.kind} {name} must be finite and {bound} mm, "
+                                 f"got {getattr(self, name)!r}")
 
     # ---- what each shape provides
     def _geometry(self) -> coal.CollisionGeometry:
@@ -201,6 +230,7 @@ class Sphere(Obstacle):
 
     radius: float = 1.0
     kind = "sphere"
+    _positive = ("radius",)
 
     def _geometry(self) -> coal.CollisionGeometry:
         return coal.Sphere(self.radius)
@@ -228,10 +258,11 @@ class Box(Obstacle):
 
     size: np.ndarray = field(default_factory=lambda: np.ones(3))
     kind = "box"
+    _positive = ("size",)
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "size", _finite(self.size, (3,), "box size"))
         super().__post_init__()
-        object.__setattr__(self, "size", np.asarray(self.size, float).reshape(3))
 
     def _geometry(self) -> coal.CollisionGeometry:
         return coal.Box(*self.size)
@@ -254,6 +285,7 @@ class Cylinder(Obstacle):
     radius: float = 1.0
     length: float = 1.0
     kind = "cylinder"
+    _positive = ("radius", "length")
 
     def _geometry(self) -> coal.CollisionGeometry:
         return coal.Cylinder(self.radius, self.length)
@@ -280,6 +312,8 @@ class Capsule(Obstacle):
     radius: float = 1.0
     length: float = 0.0
     kind = "capsule"
+    _positive = ("radius",)
+    _non_negative = ("length",)
 
     def _geometry(self) -> coal.CollisionGeometry:
         return coal.Capsule(self.radius, self.length)
