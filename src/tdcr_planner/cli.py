@@ -138,6 +138,22 @@ def add_shape_model_option(parser: argparse.ArgumentParser) -> None:
                              "a model.toml written by `tdcr-planner calibrate`")
 
 
+def add_refiner_option(parser: argparse.ArgumentParser, more: str = "") -> None:
+    """The ``--refiner NAME`` option (a name of ``tdcr_planner.control.CONTROLLERS``, default mpc)."""
+    from .control import CONTROLLERS
+
+    parser.add_argument("--refiner", default="mpc",
+                        help=f"one of: {', '.join(CONTROLLERS)} (default: mpc{more})")
+
+
+def check_refiner(name: str) -> None:
+    """CliError (exit 2) unless ``name`` is one of ``CONTROLLERS``: before anything is loaded or contacted."""
+    from .control import CONTROLLERS
+
+    if name not in CONTROLLERS:
+        raise CliError(f"unknown --refiner {name!r} (valid: {', '.join(CONTROLLERS)})")
+
+
 def load_robot(path: Path | None) -> Robot:
     """The robot named by ``--robot`` (built-in default when None), ``[plant]`` table included."""
     from .pipeline import load_robot as load

@@ -18,15 +18,21 @@ from pathlib import Path
 
 import numpy as np
 
-from ..cli import CliError, add_robot_option, add_shape_model_option, load_robot, parse_vector
+from ..cli import (
+    CliError,
+    add_refiner_option,
+    add_robot_option,
+    add_shape_model_option,
+    check_refiner,
+    load_robot,
+    parse_vector,
+)
 from ..progress import add_quiet_option
 from ..ranges import FLAG_RANGES, flag
 from .run import EXIT_LINK, EXIT_NOT_CERTIFIED
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from ..control import CONTROLLERS
-
     p = sub.add_parser("move", help="bring a robot over UDP to a plan's start (or an actuation) along a "
                                     "certified, rate-limited straight motion",
                        epilog=f"exit codes: 0 at the target (--dry-run: certified), {EXIT_NOT_CERTIFIED} the "
@@ -49,9 +55,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-speed", type=flag("--max-speed"), default=None, metavar="MM_S",
                    help="largest tendon and translation speed, mm/s (default: half the robot file's rate "
                         "limits, as `run --speed 0.5`; never above them)")
-    p.add_argument("--refiner", default="mpc",
-                   help=f"one of: {', '.join(CONTROLLERS)} (default: mpc, closed loop as `run`; none streams "
-                        "the motion open loop)")
+    add_refiner_option(p, ", closed loop as `run`; none streams the motion open loop")
     add_shape_model_option(p)
     p.add_argument("--dry-run", action="store_true",
                    help="read where the robot is, certify the motion and print it; send no command")
@@ -61,7 +65,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..control import CONTROLLERS
     from ..errors import NotCertifiedError
     from ..io import to_jsonable
     from ..link.base import LinkError
@@ -72,8 +75,7 @@ def run(args: argparse.Namespace) -> int:
 
     if not args.link.startswith("udp:"):
         raise CliError(f"--link must be udp://HOST:PORT, got {args.link!r}")
-    if args.refiner not in CONTROLLERS:
-        raise CliError(f"unknown --refiner {args.refiner!r} (valid: {', '.join(CONTROLLERS)})")
+    check_refiner(args.refiner)
     if args.refiner == "none" and args.shape_model != "paper":
         raise CliError("--shape-model applies to a closed-loop move, not --refiner none")
     target: Plan | np.ndarray

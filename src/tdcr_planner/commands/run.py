@@ -39,7 +39,15 @@ import sys
 from contextlib import contextmanager
 from pathlib import Path
 
-from ..cli import CliError, add_plant_option, add_shape_model_option, make_output_folder, which_obstacles
+from ..cli import (
+    CliError,
+    add_plant_option,
+    add_refiner_option,
+    add_shape_model_option,
+    check_refiner,
+    make_output_folder,
+    which_obstacles,
+)
 from ..control.loop import EXIT_COLLIDED, RunResult
 from ..control.reference import DEFAULT_SPEED, DEFAULT_TIP_SPEED
 from ..link.base import REAL_ROBOT_MARKERS
@@ -53,8 +61,6 @@ EXIT_NOT_CERTIFIED = 3
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from ..control import CONTROLLERS
-
     p = sub.add_parser("run", help="run a plan in closed loop on the simulated robot and log each cycle",
                        epilog=f"exit codes: 0 safe, {EXIT_NOT_CERTIFIED} plan not certified collision-free "
                               f"(nothing moved; --force runs it), {EXIT_COLLIDED} collided (true body inside "
@@ -64,7 +70,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--plan", type=Path, required=True, help="plan file (JSON) from `tdcr-planner plan`")
     p.add_argument("--scene", default=None, metavar="FILE|case1|case2|case3",
                    help="obstacles to run against (default: the plan's scene)")
-    p.add_argument("--refiner", default="mpc", help=f"one of: {', '.join(CONTROLLERS)} (default: mpc)")
+    add_refiner_option(p)
     p.add_argument("--link", default="sim",
                    help="robot link: sim (in-process friction robot, default) or udp://HOST:PORT (a robot "
                         "or `tdcr-planner sim-server` speaking PROTOCOL.md, in real time; it must be at the "
@@ -106,7 +112,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..control import CONTROLLERS
     from ..control.reference import Reference
     from ..errors import NotCertifiedError
     from ..link.base import LinkError
@@ -115,8 +120,7 @@ def run(args: argparse.Namespace) -> int:
     from ..progress import progress_bar
     from ..scene import load_scene
 
-    if args.refiner not in CONTROLLERS:
-        raise CliError(f"unknown --refiner {args.refiner!r} (valid: {', '.join(CONTROLLERS)})")
+    check_refiner(args.refiner)
     if args.link != "sim" and not args.link.startswith("udp:"):
         raise CliError(f"unknown --link {args.link!r} (valid: {', '.join(LINKS)})")
     if args.plant is not None and args.link != "sim":
