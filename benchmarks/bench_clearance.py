@@ -28,9 +28,9 @@ from pathlib import Path
 import coal
 import numpy as np
 
-from tdcr_planner.obstacles import Box, Capsule, Cylinder
-from tdcr_planner.robot import Robot
-from tdcr_planner.scene import Scene, load_scene
+from tdcr_planner.model.robot import Robot
+from tdcr_planner.world.obstacles import Box, Capsule, Cylinder
+from tdcr_planner.world.scene import Scene, load_scene
 
 N = 10_000
 DIRECT = 300

@@ -20,7 +20,7 @@ import time
 
 import numpy as np
 
-from tdcr_planner.robot import Robot
+from tdcr_planner.model.robot import Robot
 from tdcr_planner.sim.cosserat import CosseratParams, CosseratPlant
 
 STEPS = 200

@@ -29,7 +29,7 @@ import numpy as np
 from tdcr_planner.link import protocol as p
 from tdcr_planner.link.base import LinkError
 from tdcr_planner.link.udp import UdpLink
-from tdcr_planner.robot import Robot
+from tdcr_planner.model.robot import Robot
 
 FLOOD_S = 10.0
 PERIOD = 0.04

@@ -18,8 +18,8 @@ from scipy.optimize import least_squares
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from helpers import random_configurations  # noqa: E402
 from tdcr_planner import Robot  # noqa: E402
-from tdcr_planner import kinematics as kin  # noqa: E402
-from tdcr_planner.ik import _segment2_start, segment1_from_mid  # noqa: E402
+from tdcr_planner.model import kinematics as kin  # noqa: E402
+from tdcr_planner.model.ik import _segment2_start, segment1_from_mid  # noqa: E402
 
 
 def main(n: int = 10_000, n_scipy: int = 300, seed: int = 0) -> dict:

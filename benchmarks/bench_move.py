@@ -30,7 +30,7 @@ import tdcr_planner as tp
 from bench_shape import RANGES
 from tdcr_planner.link.base import LinkError
 from tdcr_planner.link.sim import SimLink
-from tdcr_planner.robot import Robot
+from tdcr_planner.model.robot import Robot
 
 CASES = ("case1", "case2", "case3")
 STARTS = ("from_goal", "after_run")

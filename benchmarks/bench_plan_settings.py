@@ -16,9 +16,9 @@ import json
 
 import numpy as np
 
+from tdcr_planner.model.robot import Robot
 from tdcr_planner.planning.planner import plan
-from tdcr_planner.robot import Robot
-from tdcr_planner.scene import load_scene
+from tdcr_planner.world.scene import load_scene
 
 SCENES = ("case1", "case2", "case3")
 SEEDS = range(3)

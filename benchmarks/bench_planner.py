@@ -26,13 +26,13 @@ import time
 import numpy as np
 from scipy.optimize import differential_evolution
 
-from tdcr_planner.endpoints import endpoint_configurations
+from tdcr_planner.model.endpoints import endpoint_configurations
+from tdcr_planner.model.robot import Robot
 from tdcr_planner.planning.code import solve_code
 from tdcr_planner.planning.cost import PlanningProblem
 from tdcr_planner.planning.de import solve_de
 from tdcr_planner.planning.planner import plan
-from tdcr_planner.robot import Robot
-from tdcr_planner.scene import load_scene
+from tdcr_planner.world.scene import load_scene
 
 SEEDS = range(5)
 SCENE = "case1"

@@ -17,9 +17,9 @@ import time
 import numpy as np
 
 from tdcr_planner import Robot
-from tdcr_planner.endpoints import endpoints
+from tdcr_planner.model.endpoints import endpoints
 from tdcr_planner.planning.rrtstar import solve_rrtstar, track_tip_path
-from tdcr_planner.scene import load_scene
+from tdcr_planner.world.scene import load_scene
 
 
 def edge_costs(robot: Robot, q0: np.ndarray, n_edges: int = 20, seed: int = 0) -> dict:

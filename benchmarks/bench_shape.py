@@ -31,7 +31,7 @@ import time
 import numpy as np
 
 from tdcr_planner.experiments.table4 import CALIBRATION_SEED, calibrate_on_run, measure
-from tdcr_planner.robot import Robot
+from tdcr_planner.model.robot import Robot
 
 #: Ranges the parameter sets are drawn from (uniform), per plant model.
 RANGES = {

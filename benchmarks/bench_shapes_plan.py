@@ -16,10 +16,10 @@ import statistics
 import time
 from pathlib import Path
 
-from tdcr_planner.obstacles import Sphere
+from tdcr_planner.model.robot import Robot
 from tdcr_planner.planning.planner import plan
-from tdcr_planner.robot import Robot
-from tdcr_planner.scene import Scene, load_scene
+from tdcr_planner.world.obstacles import Sphere
+from tdcr_planner.world.scene import Scene, load_scene
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "scenes"
 SEEDS = (0, 1, 2)

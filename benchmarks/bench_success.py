@@ -1,6 +1,6 @@
 """Success benchmark: every planning method on generated scene families, judged independently.
 
-Scenes come from :func:`tdcr_planner.scene_gen.generate_scenes` (feasible by
+Scenes come from :func:`tdcr_planner.campaign.generator.generate_scenes` (feasible by
 construction: each stores a motion certified to keep 5 mm more than the
 clearance). Every method plans every scene from the same seed; a run
 *succeeds* when its plan is ``ok``: certified collision-free
@@ -38,8 +38,8 @@ import numpy as np  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
 from tdcr_planner import Robot  # noqa: E402
+from tdcr_planner.campaign.generator import generate_scenes  # noqa: E402
 from tdcr_planner.planning.planner import plan  # noqa: E402
-from tdcr_planner.scene_gen import generate_scenes  # noqa: E402
 
 #: label -> (method, options); the OMPL planners get the default planner's time budget.
 METHODS = {

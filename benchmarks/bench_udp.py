@@ -16,7 +16,7 @@ import numpy as np
 from tdcr_planner.link import protocol as p
 from tdcr_planner.link.server import SimServer
 from tdcr_planner.link.udp import UdpLink
-from tdcr_planner.robot import Robot
+from tdcr_planner.model.robot import Robot
 from tdcr_planner.sim.plant import FrictionPlant
 from tdcr_planner.sim.sensors import Sensors
 

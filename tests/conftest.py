@@ -16,7 +16,7 @@ from tdcr_planner import (
     Robot,  # noqa: E402
     )
 from tdcr_planner.planning.planner import plan
-from tdcr_planner.scene import Scene
+from tdcr_planner.world.scene import Scene
 
 # Deterministic property tests: CI must not find a new counterexample on each run.
 settings.register_profile("ci", derandomize=True, deadline=None, max_examples=60)
@@ -36,7 +36,7 @@ def _close_figures():
 
 @pytest.fixture(scope="module")
 def plan_dict():
-    from tdcr_planner.io import to_jsonable
+    from tdcr_planner.io.files import to_jsonable
 
     robot = Robot.default()
     scene = Scene(start_configuration=np.array([0.3, 0.0, 0.3, 0.0, 10.0]),

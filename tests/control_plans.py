@@ -9,10 +9,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from tdcr_planner import kinematics as kin
-from tdcr_planner.endpoints import endpoints
+from tdcr_planner.model import kinematics as kin
+from tdcr_planner.model.endpoints import endpoints
 from tdcr_planner.planning.plan import Plan
-from tdcr_planner.scene import Scene, load_scene
+from tdcr_planner.world.scene import Scene, load_scene
 
 #: Via configuration of a tight case-1 plan (collision-free with 2.9 mm clearance for the model).
 CASE1_TIGHT_VIA = (0.9465, -1.8651, 1.4431, -1.3249, 18.3612)

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from tdcr_planner import Robot
-from tdcr_planner import kinematics as kin
 from tdcr_planner.cli import main
+from tdcr_planner.model import kinematics as kin
 
 
 def random_configurations(robot: Robot, n: int, rng) -> np.ndarray:

@@ -7,7 +7,7 @@ import time
 import numpy as np
 
 from tdcr_planner.link.base import Feedback
-from tdcr_planner.robot import Robot
+from tdcr_planner.model.robot import Robot
 
 ROBOT = Robot.default()
 

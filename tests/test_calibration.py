@@ -36,7 +36,7 @@ from tdcr_planner.experiments.table4 import (
     record_calibration_log,
     run_id,
 )
-from tdcr_planner.runlog import read_run_log
+from tdcr_planner.io.runlog import read_run_log
 
 S_MARKERS = np.array([30.0, 75.0, 120.0, 160.0])
 

@@ -30,7 +30,7 @@ from tdcr_planner.campaign import engine as engine_module
 from tdcr_planner.campaign.database import OMPL_RUN_COLUMNS
 from tdcr_planner.cli import main
 from tdcr_planner.errors import ConfigError
-from tdcr_planner.scene import load_scene
+from tdcr_planner.world.scene import load_scene
 
 #: Short, repeatable runs: the paper preset has no time budget; few generations.
 FAST = "code:preset=paper:maxiter=4"

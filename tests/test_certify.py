@@ -11,13 +11,13 @@ from hypothesis import strategies as st
 
 from helpers import dense_min_gap
 from tdcr_planner import Robot
-from tdcr_planner import kinematics as kin
 from tdcr_planner.cli import main
-from tdcr_planner.endpoints import endpoint_configurations
-from tdcr_planner.io import to_jsonable
+from tdcr_planner.io.files import to_jsonable
+from tdcr_planner.model import kinematics as kin
+from tdcr_planner.model.endpoints import endpoint_configurations
 from tdcr_planner.planning.certify import certify, points_per_segment_for
 from tdcr_planner.planning.plan import Plan
-from tdcr_planner.scene import Scene, load_scene
+from tdcr_planner.world.scene import Scene, load_scene
 
 ROBOT = Robot.default()
 #: Another geometry: long thin segments, short link, wide bend range.

@@ -12,8 +12,8 @@ import pytest
 
 from helpers import QUICK_PLAN, run_cli
 from tdcr_planner.cli import main
-from tdcr_planner.endpoints import endpoints
-from tdcr_planner.io import to_jsonable
+from tdcr_planner.io.files import to_jsonable
+from tdcr_planner.model.endpoints import endpoints
 from tdcr_planner.planning.plan import Plan
 
 
@@ -76,7 +76,7 @@ def test_an_output_that_cannot_be_written_is_one_line_not_a_traceback(capsys, tm
 
 def test_malformed_plan_and_run_metadata_are_refused_by_field(capsys, tmp_path, robot):
     from tdcr_planner.planning.plan import Plan
-    from tdcr_planner.scene import load_scene
+    from tdcr_planner.world.scene import load_scene
 
     scene = load_scene("case1")
     q0, goal = endpoints(robot, scene)

@@ -13,7 +13,7 @@ from tdcr_planner.errors import ConfigError, InputError
 
 def _fk_raising(monkeypatch, exc: BaseException) -> None:
     """Make ``tdcr-planner fk`` raise ``exc``, as a command's body would."""
-    from tdcr_planner.commands import fk
+    from tdcr_planner.cli.commands import fk
 
     def broken(args):
         raise exc

@@ -8,8 +8,8 @@ from scipy.integrate import solve_bvp
 
 from tdcr_planner.errors import ConfigError, InputError
 from tdcr_planner.link.sim import SimLink
+from tdcr_planner.model.robot import Robot
 from tdcr_planner.pipeline import load_robot
-from tdcr_planner.robot import Robot
 from tdcr_planner.sim import CosseratParams, CosseratPlant, FrictionPlant, make_plant
 from tdcr_planner.sim.cosserat import CosseratRod
 

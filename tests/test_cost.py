@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from helpers import random_configurations
-from tdcr_planner.endpoints import endpoint_configurations
+from tdcr_planner.model.endpoints import endpoint_configurations
 from tdcr_planner.planning.cost import (
     CostWeights,
     PlanningProblem,
@@ -15,7 +15,7 @@ from tdcr_planner.planning.cost import (
     turning_term,
     uniformity_term,
 )
-from tdcr_planner.scene import Scene, load_scene
+from tdcr_planner.world.scene import Scene, load_scene
 
 
 def test_path_length_term():

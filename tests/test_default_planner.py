@@ -6,8 +6,8 @@ import pytest
 
 from helpers import dense_min_gap
 from tdcr_planner import Robot
+from tdcr_planner.campaign.generator import generate_scenes
 from tdcr_planner.planning.planner import GOAL_TOLERANCE_MM, plan
-from tdcr_planner.scene_gen import generate_scenes
 
 ROBOT = Robot.default()
 

@@ -9,10 +9,10 @@ import pytest
 
 from helpers import UNUSUAL_ROBOTS
 from tdcr_planner import Robot
-from tdcr_planner.endpoints import endpoint_configurations, endpoints, resolved_start
 from tdcr_planner.errors import ConfigError, UnreachableError
-from tdcr_planner.robot import PAPER_GOAL, PAPER_START
-from tdcr_planner.scene import Scene, load_scene
+from tdcr_planner.model.endpoints import endpoint_configurations, endpoints, resolved_start
+from tdcr_planner.model.robot import PAPER_GOAL, PAPER_START
+from tdcr_planner.world.scene import Scene, load_scene
 
 
 def raises(exc, text: str):

@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 
 from tdcr_planner import Robot
-from tdcr_planner.endpoints import endpoints
 from tdcr_planner.experiments import table4
+from tdcr_planner.model.endpoints import endpoints
 from tdcr_planner.planning.plan import Plan
-from tdcr_planner.scene import load_scene
 from tdcr_planner.viz import palette, plan_plots, run_plots
 from tdcr_planner.viz.interactive import figure
 from tdcr_planner.viz.views import plan_view
+from tdcr_planner.world.scene import load_scene
 
 #: numpy's formatting where a reader expects a number: np.float64(...), array brackets, long decimals.
 NUMPY_TEXT = re.compile(r"np\.|float64|array\(|\[ *-?\d|\d\.\d{5,}")
@@ -103,8 +103,8 @@ def test_plan_page_slider_is_in_seconds_of_the_timed_reference():
 def test_run_figure13_labels_its_3d_axes(saved, tmp_path):
     from pathlib import Path
 
+    from tdcr_planner.io.runlog import read_run_log
     from tdcr_planner.pipeline import simulate
-    from tdcr_planner.runlog import read_run_log
 
     plan = Plan.load(Path(__file__).parent / "data" / "case3_plan_seed1.json")
     simulate(plan, seed=0, log=tmp_path / "run.csv", max_cycles=15)

@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 
 from helpers import UNUSUAL_ROBOTS, random_configurations
 from tdcr_planner import PAPER_GOAL, PAPER_START, Robot
-from tdcr_planner.ik import STATUS, GaussianSurfaceFit, segment1_from_mid
+from tdcr_planner.model.ik import STATUS, GaussianSurfaceFit, segment1_from_mid
 
 ROBOT = Robot.default()
 

@@ -96,7 +96,8 @@ def test_the_walk_sees_the_imports_it_must():
     assert ("tdcr_planner.planning.certify", "certify") in pipeline
     assert ("tdcr_planner.sim.factory", "check_plant") in pipeline  # inside load_robot
     assert ("tdcr_planner.errors", "InputError") in _imports("tdcr_planner.registry")
-    assert ("tdcr_planner.kinematics", None) in _imports("tdcr_planner.reach")  # from . import kinematics
+    # from . import kinematics
+    assert ("tdcr_planner.model.kinematics", None) in _imports("tdcr_planner.model.reach")
 
     assert _a_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
     assert _a_cycle({"a": {"b"}, "b": set()}) is None

@@ -8,7 +8,7 @@ import pytest
 
 from tdcr_planner.cli import main
 from tdcr_planner.errors import ConfigError
-from tdcr_planner.robot import Robot
+from tdcr_planner.model.robot import Robot
 from tdcr_planner.sim.plant import PlantParams
 
 

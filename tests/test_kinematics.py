@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from helpers import random_configurations
-from tdcr_planner import kinematics as kin
+from tdcr_planner.model import kinematics as kin
 
 Q90 = np.pi / 2
 ARC90 = 2 * 75.0 / np.pi  # chord components of a 75 mm quarter circle

@@ -19,7 +19,7 @@ from tdcr_planner.link.base import LinkError
 from tdcr_planner.link.keys import read_key_file
 from tdcr_planner.link.server import SimServer
 from tdcr_planner.link.udp import UdpLink
-from tdcr_planner.robot import Robot
+from tdcr_planner.model.robot import Robot
 
 ROBOT = Robot.default()
 Q0 = ROBOT.to_actuation(np.array([0.3, 0.5, 0.2, -1.0, 10.0]))

@@ -11,10 +11,10 @@ from control_plans import CASE1_TIGHT_VIA, via_plan
 from tdcr_planner import Robot
 from tdcr_planner.control import MPCRefiner, OpenLoop
 from tdcr_planner.control.loop import run_closed_loop
+from tdcr_planner.io.runlog import read_run_log
 from tdcr_planner.link.base import RobotLink
 from tdcr_planner.link.sim import SimLink
-from tdcr_planner.runlog import read_run_log
-from tdcr_planner.scene import Scene
+from tdcr_planner.world.scene import Scene
 
 REQUIRED = ("t", "est_min_clearance_mm", "true_min_clearance_mm", "estimator_ms", "refiner_ms", "status")
 
@@ -200,8 +200,8 @@ def test_loop_takes_no_tip_direction_far_from_unit_length_and_normalises_near_on
     from control_plans import CASE1_TIGHT_VIA, via_plan
     from tdcr_planner.control import OpenLoop
     from tdcr_planner.control.loop import run_closed_loop
+    from tdcr_planner.io.runlog import read_run_log
     from tdcr_planner.link.sim import SimLink
-    from tdcr_planner.runlog import read_run_log
 
     plan = via_plan(Robot.default(), "case1", CASE1_TIGHT_VIA)
     for scale, status in ((2.0, "missing"), (0.0, "missing"), (1.02, "ok")):

@@ -8,7 +8,7 @@ import pytest
 from tdcr_planner import Robot
 from tdcr_planner.planning import metrics as pm
 from tdcr_planner.planning.plan import Plan, plan_metrics
-from tdcr_planner.scene import Scene
+from tdcr_planner.world.scene import Scene
 
 ROBOT = Robot.default()
 

@@ -12,12 +12,12 @@ from scipy.spatial import cKDTree
 
 from helpers import dense_min_gap
 from tdcr_planner import Robot
-from tdcr_planner.clearance import capsule_gaps
 from tdcr_planner.errors import ConfigError, InputError
-from tdcr_planner.obstacles import Box, Capsule, Cylinder, Mesh, Sphere, obstacle_from_dict
 from tdcr_planner.planning.certify import certify
-from tdcr_planner.scene import Scene, load_scene
-from tdcr_planner.sdf_grid import SDFGrid
+from tdcr_planner.world.clearance import capsule_gaps
+from tdcr_planner.world.obstacles import Box, Capsule, Cylinder, Mesh, Sphere, obstacle_from_dict
+from tdcr_planner.world.scene import Scene, load_scene
+from tdcr_planner.world.sdf_grid import SDFGrid
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "scenes"
 ROBOT = Robot.default()
@@ -260,7 +260,7 @@ def test_a_plan_on_each_example_scene_is_certified_by_exact_distances(name):
 
 
 def test_generated_shape_scenes_stay_feasible_by_their_motion(tmp_path):
-    from tdcr_planner.scene_gen import generate_scenes
+    from tdcr_planner.campaign.generator import generate_scenes
 
     spheres = generate_scenes(ROBOT, "sparse", 1, rng=4)
     shapes = generate_scenes(ROBOT, "sparse", 1, rng=4, shapes=True)

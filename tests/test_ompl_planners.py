@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 
 from tdcr_planner import PAPER_GOAL, Robot
-from tdcr_planner import kinematics as kin
-from tdcr_planner.ik import UV_WEIGHTS
+from tdcr_planner.model import kinematics as kin
+from tdcr_planner.model.ik import UV_WEIGHTS
 from tdcr_planner.planning.ompl_planners import PLANNERS, _StateMap, plan_ompl, solve_ompl
 from tdcr_planner.planning.plan import Plan
 from tdcr_planner.planning.planner import METHODS, get_method, plan
-from tdcr_planner.scene import Scene, load_scene
+from tdcr_planner.world.scene import Scene, load_scene
 
 ROBOT = Robot.default()
 # Least-bending IK of the paper's start point (as in test_rrtstar).
@@ -190,7 +190,7 @@ def test_cli_plans_with_an_ompl_method_and_its_exit_code_follows_the_verdict(tmp
 def test_no_leak_warnings_at_interpreter_exit():
     # AORRTC keeps its termination condition and BIT*'s planner data its space information: either
     # would make nanobind report leaked objects on stderr when the interpreter exits.
-    code = ("from tdcr_planner import Robot\nfrom tdcr_planner.scene import load_scene\n"
+    code = ("from tdcr_planner import Robot\nfrom tdcr_planner.world.scene import load_scene\n"
             "from tdcr_planner.planning.ompl_planners import PLANNERS, plan_ompl\n"
             "for name in PLANNERS:\n"
             "    p = plan_ompl(Robot.default(), load_scene('case1'), name, rng=1, time_budget_s=0.4)\n"

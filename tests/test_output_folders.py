@@ -24,7 +24,7 @@ def _stub_heavy_work(monkeypatch):
     """reproduce, demo, benchmark --report: only their folder handling is under test here."""
     import tdcr_planner.campaign
     import tdcr_planner.experiments
-    from tdcr_planner.commands import demo
+    from tdcr_planner.cli.commands import demo
 
     monkeypatch.setattr(tdcr_planner.campaign, "write_report", lambda db, out: {"files": []})
     monkeypatch.setattr(tdcr_planner.experiments, "get_table", lambda name: lambda out, *a, **k: {})

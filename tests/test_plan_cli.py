@@ -14,10 +14,10 @@ from helpers import QUICK_PLAN, one_line_error, run_cli
 from tdcr_planner import Robot
 from tdcr_planner.cli import main
 from tdcr_planner.errors import ConfigError
-from tdcr_planner.kinematics import configuration_to_uv, uv_to_configuration
+from tdcr_planner.model.kinematics import configuration_to_uv, uv_to_configuration
 from tdcr_planner.planning.plan import Plan
 from tdcr_planner.planning.planner import METHODS, get_method, plan
-from tdcr_planner.scene import load_scene
+from tdcr_planner.world.scene import load_scene
 
 QUICK = ["--iterations", "25", "--popsize", "10"]
 

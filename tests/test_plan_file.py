@@ -13,7 +13,7 @@ from tdcr_planner import Robot
 from tdcr_planner.errors import ConfigError
 from tdcr_planner.planning.plan import Plan
 from tdcr_planner.planning.planner import plan
-from tdcr_planner.scene import Scene
+from tdcr_planner.world.scene import Scene
 
 
 def test_a_plan_of_a_scene_without_obstacles_loads_and_views(tmp_path, capsys):
@@ -40,7 +40,7 @@ def test_plan_metrics_of_the_wrong_type_are_refused_naming_the_field(tmp_path):
     scene = Scene(start_configuration=np.array([0.3, 0.0, 0.3, 0.0, 10.0]),
                   goal=robot.tip_position(np.array([0.5, 1.0, 0.4, 0.0, 20.0])))
     data = plan(robot, scene, "code", rng=0, maxiter=1, popsize=4).to_dict()
-    from tdcr_planner.io import to_jsonable
+    from tdcr_planner.io.files import to_jsonable
 
     data = to_jsonable(data)
     bad = dict(data, metrics=dict(data["metrics"], collision_free="yes"))

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from tdcr_planner.errors import ConfigError
-from tdcr_planner.robot import Robot
+from tdcr_planner.model.robot import Robot
 from tdcr_planner.sim.plant import FrictionPlant, PlantParams
 
 ROBOT = Robot.default()

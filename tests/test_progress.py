@@ -16,7 +16,7 @@ import pytest
 
 from helpers import QUICK_PLAN
 from tdcr_planner.cli import main
-from tdcr_planner.progress import fraction_progress, progress_bar
+from tdcr_planner.cli.progress import fraction_progress, progress_bar
 
 #: What a percentage bar of fraction_progress shows (tqdm's "  50%|" in front of the bar).
 BAR = "%|"
@@ -137,7 +137,7 @@ def test_a_real_terminal_gets_the_bar_and_quiet_silences_it(tmp_path):
 
 def test_a_terminal_that_reports_no_width_still_gets_a_bar():
     # A pseudo-terminal nobody sized says 0 columns: tqdm alone would draw an empty line there.
-    script = ("from tdcr_planner.progress import fraction_progress\n"
+    script = ("from tdcr_planner.cli.progress import fraction_progress\n"
               "with fraction_progress('work') as progress:\n    progress(1.0, 'done')\n")
     code, err = _run_on_a_terminal("-c", script, columns=0)
     assert code == 0 and "work: 100%|" in err and "done" in err

@@ -1,7 +1,7 @@
 """Every numeric field of the robot, scene and plan files and every numeric flag has a physical range.
 
 The walks below change each numeric field of real files to an absurd value: a field added later
-without a range in ``tdcr_planner.ranges`` fails them.
+without a range in ``tdcr_planner.io.ranges`` fails them.
 """
 
 from __future__ import annotations
@@ -18,12 +18,12 @@ import pytest
 
 from tdcr_planner.cli import build_parser, main
 from tdcr_planner.errors import ConfigError
+from tdcr_planner.io.ranges import FILE_RANGES, FLAG_RANGES, markdown
+from tdcr_planner.model.robot import Robot
 from tdcr_planner.planning.plan import Plan
-from tdcr_planner.ranges import FILE_RANGES, FLAG_RANGES, markdown
-from tdcr_planner.robot import Robot
-from tdcr_planner.scene import Scene
 from tdcr_planner.sim.cosserat import CosseratParams
 from tdcr_planner.sim.plant import PlantParams
+from tdcr_planner.world.scene import Scene
 
 ROOT = Path(__file__).resolve().parents[1]
 PLAN = ROOT / "tests" / "data" / "case3_plan_seed1.json"

@@ -11,8 +11,8 @@ from tdcr_planner import Robot
 from tdcr_planner.control import MPCRefiner, MPCSettings, Reference
 from tdcr_planner.control.base import rate_limited
 from tdcr_planner.control.refiner import barrier
-from tdcr_planner.rate_limit import limit_step
-from tdcr_planner.scene import Scene
+from tdcr_planner.model.rate_limit import limit_step
+from tdcr_planner.world.scene import Scene
 
 
 def cc_points(robot, ctl, q_a):

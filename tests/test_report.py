@@ -85,7 +85,7 @@ def test_full_mode_states_no_quick_settings(fake_tables, tmp_path, capsys):
                                                       (2, "zone", "2 zones"), (1, "zone", "1 zone"),
                                                       (3, "analysis", "3 analyses")])
 def test_plural(count, noun, text):
-    from tdcr_planner.wording import plural
+    from tdcr_planner.io.wording import plural
 
     assert plural(count, noun, "analyses" if noun == "analysis" else None) == text
 

@@ -15,12 +15,12 @@ from tdcr_planner.control import OpenLoop
 from tdcr_planner.control.loop import run_closed_loop
 from tdcr_planner.control.reference import Reference
 from tdcr_planner.control.watchdog import RobotFault
+from tdcr_planner.io.runlog import read_run_log
 from tdcr_planner.link import protocol as p
 from tdcr_planner.link.base import STATUS_ESTOP, STATUS_LIMIT, STATUS_REJECTED, LinkError
 from tdcr_planner.link.server import SimServer
 from tdcr_planner.link.udp import UdpLink
 from tdcr_planner.planning.plan import Plan
-from tdcr_planner.runlog import read_run_log
 
 PLAN = Path(__file__).parent / "data" / "case3_plan_seed1.json"
 FROM = 10  # feedback is corrupted from the FROM-th on (the answer to the hello is the 0-th)

@@ -14,7 +14,7 @@ import pytest
 from helpers import one_line_error, run_cli
 from tdcr_planner import PAPER_GOAL, PAPER_START, Robot
 from tdcr_planner.cli import main
-from tdcr_planner.io import to_jsonable
+from tdcr_planner.io.files import to_jsonable
 from tdcr_planner.planning.plan import Plan
 from tdcr_planner.planning.rrtstar import (
     DEFAULTS,
@@ -26,7 +26,7 @@ from tdcr_planner.planning.rrtstar import (
     track_tip_path,
     workspace_bounds,
 )
-from tdcr_planner.scene import Scene
+from tdcr_planner.world.scene import Scene
 
 ROBOT = Robot.default()
 # Least-bending IK of the paper's start point (fixed here so the tests skip that solve).
@@ -188,7 +188,7 @@ def test_bad_options_raise_with_the_option_named(option, value, message):
 
 
 def test_no_leak_warnings_at_interpreter_exit():
-    code = ("from tdcr_planner import Robot, PAPER_GOAL\nfrom tdcr_planner.scene import Scene\n"
+    code = ("from tdcr_planner import Robot, PAPER_GOAL\nfrom tdcr_planner.world.scene import Scene\n"
             "from tdcr_planner.planning.rrtstar import solve_rrtstar\nimport numpy as np\n"
             f"q = np.array({Q_START.tolist()})\n"
             "r = solve_rrtstar(Robot.default(), Scene(start_configuration=q, goal=PAPER_GOAL), rng=1,"

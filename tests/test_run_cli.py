@@ -12,8 +12,8 @@ from control_plans import CASE1_TIGHT_VIA, via_plan
 from tdcr_planner import Robot, Scene
 from tdcr_planner.cli import main
 from tdcr_planner.control.reference import Reference
+from tdcr_planner.io.runlog import read_run_log
 from tdcr_planner.planning.plan import Plan
-from tdcr_planner.runlog import read_run_log
 
 
 @pytest.fixture(scope="module")

@@ -11,9 +11,9 @@ import tdcr_planner as tp
 from tdcr_planner.cli import main
 from tdcr_planner.errors import InputError
 from tdcr_planner.estimation.csvlog import marker_columns
+from tdcr_planner.io.runlog import log_columns, read_run_log
 from tdcr_planner.link.sim import SimLink
 from tdcr_planner.pipeline import open_link
-from tdcr_planner.runlog import log_columns, read_run_log
 
 PLAN = Path(__file__).parent / "data" / "case3_plan_seed1.json"
 S_MARKERS = np.array([25.0, 50.0, 75.0, 110.0, 135.0, 160.0])

@@ -18,10 +18,10 @@ from link_helpers import IdealPlant, IdealSensors, wait_for
 from tdcr_planner.cli import main
 from tdcr_planner.control import OpenLoop
 from tdcr_planner.control.loop import run_closed_loop
+from tdcr_planner.io.runlog import ACTUATION_COLUMNS, meta_path, read_run_log
 from tdcr_planner.link.server import SimServer
 from tdcr_planner.link.udp import UdpLink
 from tdcr_planner.planning.plan import Plan
-from tdcr_planner.runlog import ACTUATION_COLUMNS, meta_path, read_run_log
 
 PLAN = Path(__file__).parent / "data" / "case3_plan_seed1.json"
 

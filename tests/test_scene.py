@@ -10,8 +10,8 @@ import pytest
 
 from helpers import random_configurations
 from tdcr_planner.errors import ConfigError
-from tdcr_planner.robot import PAPER_GOAL, PAPER_START, Robot
-from tdcr_planner.scene import BUILTIN_SCENES, Scene, capsule_clearance, capsule_gaps, load_scene
+from tdcr_planner.model.robot import PAPER_GOAL, PAPER_START, Robot
+from tdcr_planner.world.scene import BUILTIN_SCENES, Scene, capsule_clearance, capsule_gaps, load_scene
 
 GOOD = """format = "tdcr-scene"
 version = 1

@@ -10,13 +10,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tdcr_planner.campaign.generator import FAMILIES, generate_scene, generate_scenes, write_scene_toml
 from tdcr_planner.cli import main
-from tdcr_planner.endpoints import endpoint_configurations
 from tdcr_planner.errors import ConfigError
+from tdcr_planner.model.endpoints import endpoint_configurations
+from tdcr_planner.model.robot import Robot
 from tdcr_planner.planning.certify import certify
-from tdcr_planner.robot import Robot
-from tdcr_planner.scene import Scene
-from tdcr_planner.scene_gen import FAMILIES, generate_scene, generate_scenes, write_scene_toml
+from tdcr_planner.world.scene import Scene
 
 CLEARANCE, MARGIN = 2.0, 5.0
 COUNT = 3

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from tdcr_planner.link.base import STATUS_LIMIT, STATUS_SENSOR_INVALID
-from tdcr_planner.robot import Robot
+from tdcr_planner.model.robot import Robot
 from tdcr_planner.sim.plant import FrictionPlant
 from tdcr_planner.sim.sensors import SensorParams, Sensors
 

@@ -6,7 +6,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from tdcr_planner.estimation.shape_model import shape_frames, shape_points, shape_tip_pose
-from tdcr_planner.robot import Robot
+from tdcr_planner.model.robot import Robot
 
 ROBOT = Robot.default()
 Q = np.array([1.1, 0.7, 0.9, -2.3, 25.0])

@@ -10,7 +10,7 @@ import pytest
 from tdcr_planner import Robot
 from tdcr_planner.experiments import get_table, table3
 from tdcr_planner.planning.plan import Plan
-from tdcr_planner.scene import Scene
+from tdcr_planner.world.scene import Scene
 
 ROBOT = Robot.default()
 Q_A = np.array([0.6, 0.93, 0.19, 0.93, 14.4])

@@ -6,7 +6,7 @@ import numpy as np
 
 from tdcr_planner.experiments import get_table
 from tdcr_planner.experiments.table4 import _metrics, measure
-from tdcr_planner.robot import Robot
+from tdcr_planner.model.robot import Robot
 
 
 def test_quick_run_writes_table_json_and_figures(tmp_path):

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from helpers import random_configurations
+from tdcr_planner.model.robot import PAPER_GOAL
 from tdcr_planner.planning.trajectory import (
     DEFAULT_SAMPLES,
     GoalFrames,
@@ -13,7 +14,6 @@ from tdcr_planner.planning.trajectory import (
     continuise,
     spline_matrix,
 )
-from tdcr_planner.robot import PAPER_GOAL
 
 
 def test_spline_matrix_interpolates_and_reproduces_cubics():
@@ -38,7 +38,7 @@ def test_table_ik_matches_robot_inverse_on_reachable_pairs(robot):
     assert np.max(np.linalg.norm(robot.mid_position(fast) - mid, axis=-1)) < 1e-3
     exact = robot.inverse(tip, mid).q
     # Same configuration as the foundation's IK (phi is meaningless at theta = 0, compare bending vectors).
-    from tdcr_planner.kinematics import configuration_to_uv
+    from tdcr_planner.model.kinematics import configuration_to_uv
 
     np.testing.assert_allclose(configuration_to_uv(fast), configuration_to_uv(exact), atol=1e-4)
     assert np.all(robot.within_limits(fast))

@@ -17,11 +17,11 @@ import pytest
 
 from link_helpers import IdealPlant, IdealSensors, run_cycles, wait_for
 from tdcr_planner import Robot
-from tdcr_planner.endpoints import endpoints
 from tdcr_planner.link import protocol as p
 from tdcr_planner.link.base import STATUS_ESTOP, STATUS_LIMIT, STATUS_REJECTED, LinkError
 from tdcr_planner.link.server import DROP_REASONS, SimServer
 from tdcr_planner.link.udp import UdpLink, check_start, link_from_url
+from tdcr_planner.model.endpoints import endpoints
 from tdcr_planner.sim.plant import FrictionPlant
 from tdcr_planner.sim.sensors import Sensors
 
@@ -441,8 +441,8 @@ def test_sim_server_cli_shuts_down_cleanly(sig, tmp_path):
 
 
 def test_sim_server_starts_where_the_planner_starts(tmp_path):
-    from tdcr_planner.commands.sim_server import start_actuation
-    from tdcr_planner.scene import load_scene
+    from tdcr_planner.cli.commands.sim_server import start_actuation
+    from tdcr_planner.world.scene import load_scene
 
     q0_plan, _ = endpoints(ROBOT, load_scene("case3"))
     np.testing.assert_allclose(start_actuation(ROBOT, "case3"), ROBOT.to_actuation(q0_plan), atol=1e-9)
@@ -562,7 +562,7 @@ def test_hybrid_loop_stays_safe_with_loss_and_jitter(case3_plan):
 def test_network_outage_stops_the_run_and_keeps_the_log(case3_plan, tmp_path):
     from tdcr_planner.control.loop import run_closed_loop
     from tdcr_planner.control.refiner import MPCRefiner
-    from tdcr_planner.runlog import read_run_log
+    from tdcr_planner.io.runlog import read_run_log
 
     q0 = case3_plan.actuations[0]
     server, plant = make_friction_server(q_a0=q0, seed=5, rate=25.0, watchdog_s=0.5)
@@ -605,8 +605,8 @@ def test_run_command_over_udp_against_sim_server(tmp_path, capfd, monkeypatch):
     import json
 
     from tdcr_planner.cli import main
+    from tdcr_planner.io.runlog import read_run_log
     from tdcr_planner.link import udp
-    from tdcr_planner.runlog import read_run_log
 
     # The command's workflow is under test, not the link's timing (the tests above): both ends
     # tolerate the stalls of a loaded machine (2 s without feedback, 2 s without commands).

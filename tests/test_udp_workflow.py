@@ -90,9 +90,9 @@ def test_sim_server_reports_the_true_clearance_of_a_udp_run(tmp_path, capfd):
 
 
 def test_the_server_record_is_the_loops_gap_record():
-    """One tick of the server measures the body as the closed loop does (tdcr_planner.truth)."""
-    from tdcr_planner.scene import load_scene
-    from tdcr_planner.truth import true_gaps
+    """One tick of the server measures the body as the closed loop does (tdcr_planner.sim.truth)."""
+    from tdcr_planner.sim.truth import true_gaps
+    from tdcr_planner.world.scene import load_scene
 
     scene = load_scene("case3")
     server = _friction_server(Q_FROM, scene)

@@ -7,7 +7,7 @@ from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 from tdcr_planner.estimation.shape_model import shape_tip_pose
 from tdcr_planner.estimation.ukf import PAPER_Q, PAPER_R, ShapeEstimator
 from tdcr_planner.link.sim import SimLink
-from tdcr_planner.robot import Robot
+from tdcr_planner.model.robot import Robot
 from tdcr_planner.sim.sensors import SensorParams, Sensors
 
 ROBOT = Robot.default()

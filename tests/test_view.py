@@ -15,9 +15,9 @@ from PIL import Image
 from helpers import one_line_error, run_cli
 from tdcr_planner import Robot
 from tdcr_planner.cli import main
-from tdcr_planner.endpoints import endpoints
+from tdcr_planner.model.endpoints import endpoints
 from tdcr_planner.planning.plan import Plan
-from tdcr_planner.scene import load_scene
+from tdcr_planner.world.scene import load_scene
 
 # Records every console error and uncaught exception of the page into the DOM, so that
 # --dump-dom shows them; inserted first in <head> of a copy of the page under test.

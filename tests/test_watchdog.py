@@ -16,7 +16,7 @@ from tdcr_planner.link.base import (
     STATUS_SENSOR_INVALID,
     Feedback,
 )
-from tdcr_planner.robot import Robot
+from tdcr_planner.model.robot import Robot
 
 ROBOT = Robot.default()
 Q0 = ROBOT.to_actuation(np.array([0.3, 0.5, 0.2, -1.0, 10.0]))

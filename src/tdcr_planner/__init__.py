@@ -37,7 +37,7 @@ import importlib
 from typing import TYPE_CHECKING, Any
 
 from .errors import ConfigError, InputError, NotCertifiedError, UnreachableError
-from .robot import PAPER_GOAL, PAPER_START, Robot
+from .model.robot import PAPER_GOAL, PAPER_START, Robot
 
 if TYPE_CHECKING:
     from .campaign import run_campaign
@@ -50,13 +50,13 @@ if TYPE_CHECKING:
     from .planning.plan import Plan, PlanMetrics
     from .planning.planner import METHODS, PRESETS, plan
     from .reposition import MoveResult, move
-    from .scene import Scene, load_scene
+    from .world.scene import Scene, load_scene
 
 __version__ = "0.1.0"
 
 #: Public name -> module that defines it (imported by :func:`__getattr__` on first use).
 _LAZY = {
-    "Scene": "scene", "load_scene": "scene",
+    "Scene": "world.scene", "load_scene": "world.scene",
     "plan": "planning.planner", "METHODS": "planning.planner", "PRESETS": "planning.planner",
     "Plan": "planning.plan", "PlanMetrics": "planning.plan",
     "certify": "planning.certify", "Certificate": "planning.certify",

@@ -27,16 +27,16 @@ from .control import CONTROLLERS, Controller, Reference
 from .control.loop import RunResult, run_closed_loop
 from .control.reference import DEFAULT_SPEED, DEFAULT_TIP_SPEED
 from .errors import InputError, NotCertifiedError
+from .model.robot import Robot
 from .planning.certify import Certificate, certify
 from .planning.plan import Plan
-from .robot import Robot
 
 if TYPE_CHECKING:
     from numpy.typing import ArrayLike
 
     from .estimation.ukf import ShapeEstimator
     from .link.base import RobotLink
-    from .scene import Scene
+    from .world.scene import Scene
 
 __all__ = ["simulate", "load_robot", "open_link", "view", "check_certificate", "DEFAULT_RATE_HZ",
            "UncertifiedMotionWarning"]
@@ -146,7 +146,7 @@ def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller =
     seed : int
         Seed of the default simulated robot and sensors.
     log : path, optional
-        CSV run log (:mod:`tdcr_planner.runlog`) with its ``.meta.json``.
+        CSV run log (:mod:`tdcr_planner.io.runlog`) with its ``.meta.json``.
     speed, tip_speed, hold_s : float
         Timing of the reference (:meth:`Reference.from_plan`): fraction of the
         actuation rate limits, largest tip speed (mm/s), hold at the goal (s).

@@ -56,15 +56,15 @@ from .control.watchdog import RobotChecks
 from .errors import InputError, NotCertifiedError
 from .link.base import LinkError, RobotLink
 from .link.udp import START_TOLERANCE_MM, link_from_url
+from .model.robot import Robot
 from .pipeline import DEFAULT_RATE_HZ, check_certificate, open_link, simulate
 from .planning.certify import Certificate, certify
 from .planning.plan import Plan
-from .robot import Robot
 
 if TYPE_CHECKING:
     from .control.loop import RunResult
     from .estimation.ukf import ShapeEstimator
-    from .scene import Scene
+    from .world.scene import Scene
 
 __all__ = ["Approach", "MoveResult", "plan_approach", "move", "DEFAULT_SPEED_FRACTION"]
 

@@ -1,5 +1,6 @@
 """Planning campaigns: many scenes x methods x seeds on a Dask cluster, results in OMPL's benchmark database.
 
+* :mod:`.generator`: random scene families, feasible by construction;
 * :mod:`.spec`: what runs (``--scenes``, ``--methods``, run keys);
 * :mod:`.engine`: where (in process, a LocalCluster, or a running cluster);
 * :mod:`.worker`: one run on a worker; :mod:`.runner`: the campaign loop;

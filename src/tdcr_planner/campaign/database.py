@@ -197,8 +197,8 @@ class ResultsDB:
                     self.conn.execute("UPDATE experiments SET runcount = ? WHERE id = ?", (runcount, row[0]))
                 return int(row[0])
             from .. import __version__
-            from ..robot import Robot
-            from ..scene import Scene
+            from ..model.robot import Robot
+            from ..world.scene import Scene
 
             scene = Scene.from_dict(spec.scene, name=spec.scene.get("name", "scene"))
             setup = f"# scene\n{scene.to_toml()}\n# robot\n{Robot.from_dict(spec.robot).to_toml()}"

@@ -6,7 +6,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import ConfigError
-from ..io import atomic_write_text, write_json
+from ..io.files import atomic_write_text, write_json
 from .database import ResultsDB
 from .summary import markdown_summary, summarise
 

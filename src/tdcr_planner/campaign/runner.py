@@ -9,8 +9,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import ConfigError
-from ..robot import Robot
-from ..scene import Scene
+from ..model.robot import Robot
+from ..world.scene import Scene
 from .database import ResultsDB
 from .engine import Engine, TaskResult
 from .spec import MethodConfig, RunSpec, build_runs

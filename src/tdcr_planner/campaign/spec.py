@@ -17,8 +17,8 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import ConfigError
-from ..robot import Robot
-from ..scene import BUILTIN_SCENES, Scene, load_scene
+from ..model.robot import Robot
+from ..world.scene import BUILTIN_SCENES, Scene, load_scene
 
 __all__ = ["MethodConfig", "RunSpec", "parse_methods", "parse_scenes", "content_hash", "build_runs"]
 
@@ -131,7 +131,7 @@ def parse_methods(text: str) -> list[MethodConfig]:
 
 def parse_scenes(items: list[str], robot: Robot) -> list[Scene]:
     """``--scenes`` values -> scenes, in order: folders (every ``*.toml``, sorted), files, built-in names
-    (``case1``..), and ``generated:FAMILY:COUNT[:SEED]`` (:func:`tdcr_planner.scene_gen.generate_scenes`
+    (``case1``..), and ``generated:FAMILY:COUNT[:SEED]`` (:func:`.generator.generate_scenes`
     for ``robot``; SEED default 0).
 
     ConfigError for a missing path, an empty folder, a bad generated spec or a
@@ -159,7 +159,7 @@ def parse_scenes(items: list[str], robot: Robot) -> list[Scene]:
 
 
 def _generated(item: str, robot: Robot) -> list[Scene]:
-    from ..scene_gen import FAMILIES, generate_scenes
+    from .generator import FAMILIES, generate_scenes
 
     parts = item.split(":")[1:]
     try:

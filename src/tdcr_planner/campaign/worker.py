@@ -15,12 +15,13 @@ from dataclasses import dataclass, field
 from enum import IntEnum
 from typing import Any
 
+from ..model.robot import Robot
+
 # At the top, not in execute_run: a worker pays for these imports when it unpickles the task, before
 # the run's timeout starts.
 from ..planning.plan import Plan
 from ..planning.planner import plan
-from ..robot import Robot
-from ..scene import Scene
+from ..world.scene import Scene
 from .spec import RunSpec
 
 __all__ = ["PlannerStatus", "RunOutcome", "execute_run"]

@@ -13,8 +13,8 @@ from .reference import Reference, ReferenceWindow
 from .refiner import MPCRefiner, MPCSettings
 
 if TYPE_CHECKING:
-    from ..robot import Robot
-    from ..scene import Scene
+    from ..model.robot import Robot
+    from ..world.scene import Scene
 
 __all__ = ["Controller", "OpenLoop", "RefinerResult", "NSPController", "NSPSettings", "MPCRefiner",
            "MPCSettings", "Reference", "ReferenceWindow", "CONTROLLERS", "make_controller"]

@@ -17,11 +17,11 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ..errors import InputError
-from ..rate_limit import limit_step
+from ..model.rate_limit import limit_step
 from .reference import ReferenceWindow
 
 if TYPE_CHECKING:
-    from ..robot import Robot
+    from ..model.robot import Robot
 
 __all__ = ["RefinerResult", "Controller", "OpenLoop", "rate_limited"]
 

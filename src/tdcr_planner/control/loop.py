@@ -11,7 +11,7 @@ not know which one it has):
 2. UKF ``predict`` and ``update(z or None, encoders)``, then the estimated
    body at the controller's arc lengths (``estimator_ms``);
 3. the controller's command from the reference window (``refiner_ms``);
-4. one log row, flushed (:mod:`tdcr_planner.runlog`), with the command as it will go on the
+4. one log row, flushed (:mod:`tdcr_planner.io.runlog`), with the command as it will go on the
    wire (``link.limit``) beside the controller's; then ``link.send(command)``, so a run killed
    at any point has logged every command that left;
 5. on a ``realtime`` link, sleep to the period's deadline (a cycle that ends
@@ -42,20 +42,20 @@ from numpy.typing import ArrayLike
 
 from ..errors import InputError
 from ..estimation.ukf import ShapeEstimator, tip_measurement
+from ..io.runlog import BODY_POINTS, CycleRecord, RunLog, check_new_log, log_columns, log_row, write_meta
 from ..link.base import REAL_ROBOT_MARKERS, RobotLink
 from ..link.udp import check_start
-from ..runlog import BODY_POINTS, CycleRecord, RunLog, check_new_log, log_columns, log_row, write_meta
-from ..truth import GapRecord, true_gaps
+from ..sim.truth import GapRecord, true_gaps
 from .base import Controller
 from .reference import Reference
 from .watchdog import RobotChecks, RobotFault
 
 if TYPE_CHECKING:
-    from ..feedback import Feedback, TrueState
+    from ..io.feedback import Feedback, TrueState
+    from ..model.robot import Robot
     from ..planning.certify import Certificate
     from ..planning.plan import Plan
-    from ..robot import Robot
-    from ..scene import Scene
+    from ..world.scene import Scene
 
 __all__ = ["RunResult", "RunSummary", "run_closed_loop", "EXIT_COLLIDED"]
 
@@ -263,7 +263,7 @@ def run_closed_loop(plan: Plan, link: RobotLink, controller: Controller,
     estimator : ShapeEstimator, optional
         Default: the paper's UKF for ``plan.robot``.
     log_path : path, optional
-        CSV run log (:func:`tdcr_planner.runlog.log_columns`), one flushed row per cycle.
+        CSV run log (:func:`tdcr_planner.io.runlog.log_columns`), one flushed row per cycle.
     reference : Reference, optional
         Default: ``Reference.from_plan(plan, link.period)``.
     scene : Scene, optional

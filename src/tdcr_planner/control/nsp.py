@@ -31,8 +31,8 @@ from .base import Controller, RefinerResult
 from .reference import ReferenceWindow
 
 if TYPE_CHECKING:
-    from ..robot import Robot
-    from ..scene import Scene
+    from ..model.robot import Robot
+    from ..world.scene import Scene
 
 __all__ = ["NSPSettings", "NSPController", "repulsive_potential"]
 

@@ -31,7 +31,7 @@ every obstacle size; the paper's gradient ``-2 rho v / (rho^2 + eps)^2``,
 v the unit vector from the obstacle centre to P_j, holds as written. An
 obstacle of another shape is replaced, each cycle, by the sphere of radius
 ``FLAT_RADIUS_MM`` tangent to it at its point nearest the body (exact gap and
-normal from coal, :mod:`tdcr_planner.clearance`): the same formulas, with
+normal from coal, :mod:`tdcr_planner.world.clearance`): the same formulas, with
 the shape's own gap and normal at the current shape. Below
 ``rho_f = sqrt(eps / 3)`` (where |phi'| peaks) phi is continued linearly so
 that the push never fades inside an obstacle.
@@ -84,8 +84,8 @@ from .base import Controller, RefinerResult, rate_limited
 from .reference import ReferenceWindow
 
 if TYPE_CHECKING:
-    from ..robot import Robot
-    from ..scene import Scene
+    from ..model.robot import Robot
+    from ..world.scene import Scene
 
 __all__ = ["MPCSettings", "MPCRefiner", "barrier"]
 
@@ -195,7 +195,7 @@ class MPCRefiner(Controller):
         self._R = np.asarray(s.r_weights, float)
         self._jac_s = np.array([robot.total_length, robot.mid_arc_length])
         # Each obstacle is a sphere tangent to it at its nearest point (exact for spheres, a flat
-        # face for the other shapes: see tdcr_planner.clearance.FLAT_RADIUS_MM).
+        # face for the other shapes: see tdcr_planner.world.clearance.FLAT_RADIUS_MM).
         self._local_radius = scene.geometry.local_radii
         self._gap_offset = self._local_radius + 0.5 * robot.outer_diameter
         # Move blocking: step i uses free move min(i, Nc - 1); C[i, j] counts the steps l <= i

@@ -35,10 +35,10 @@ import numpy as np
 from ..errors import InputError
 from ..link.base import STATUS_ESTOP, STATUS_LIMIT, STATUS_REJECTED, Feedback, LinkError
 from ..link.protocol import SEQ_MOD, seq_after
-from ..plausibility import ACTUATION_TOL_MM, REACH_MARGIN_MM, actuation_excess, reach_mm, reachable
+from ..model.plausibility import ACTUATION_TOL_MM, REACH_MARGIN_MM, actuation_excess, reach_mm, reachable
 
 if TYPE_CHECKING:
-    from ..robot import Robot
+    from ..model.robot import Robot
 
 __all__ = ["RobotChecks", "CheckSettings", "RobotFault", "FAULTS"]
 

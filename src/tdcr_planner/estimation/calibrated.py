@@ -52,13 +52,13 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .._toml import check_header, load_toml, toml_value
 from ..errors import ConfigError
+from ..io.toml import check_header, load_toml, toml_value
 from .cubic_model import N_PARAMETERS, PARAMETER_NAMES, frames_of_configuration
 from .ukf import ShapeEstimator
 
 if TYPE_CHECKING:
-    from ..robot import Robot
+    from ..model.robot import Robot
 
 __all__ = ["FORMAT", "ShapeModel", "CalibratedEstimator", "actuation_features", "polynomial_features",
            "load_shape_model", "make_estimator", "PAPER_MODEL", "ROBOT_STATES"]

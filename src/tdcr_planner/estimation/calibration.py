@@ -39,13 +39,13 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ..errors import ConfigError, InputError
-from ..ranges import MARKER_ARC_LENGTH
+from ..io.ranges import MARKER_ARC_LENGTH
 from .calibrated import ShapeModel, actuation_features, polynomial_features
 from .csvlog import LOG_COLUMNS, LogProblem, _log_text, iter_experiment_log, marker_columns
 from .cubic_model import N_PARAMETERS, cubic_frames
 
 if TYPE_CHECKING:
-    from ..robot import Robot
+    from ..model.robot import Robot
 
 __all__ = ["CalibrationLog", "parse_arc_lengths", "read_calibration_log",
            "fit_shape_parameters", "fit_shape_model", "calibrate", "DIRECTION_WEIGHT_MM", "FIT_RIDGE"]
@@ -65,7 +65,7 @@ _MARKER = re.compile(r"^m(\d+)_([xyz])$")
 def parse_arc_lengths(text: str | ArrayLike, robot: Robot, flag: str = "--marker-arc-lengths") -> np.ndarray:
     """Marker arc lengths (K,) mm from ``"s1,...,sK"`` (or numbers); InputError naming ``flag``.
 
-    Each in :data:`~tdcr_planner.ranges.MARKER_ARC_LENGTH` and on the body, ``(0, L]`` with
+    Each in :data:`~tdcr_planner.io.ranges.MARKER_ARC_LENGTH` and on the body, ``(0, L]`` with
     ``L = robot.total_length``; distinct, in any order (marker k is the k-th given: two markers
     at one arc length would be one marker seen twice).
     """

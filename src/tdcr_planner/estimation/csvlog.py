@@ -9,8 +9,8 @@ mm; ``dir_x dir_y dir_z`` unit tip direction), in any order; other columns
 are ignored. Six empty tip cells mean the tracker had no sample (a missing
 measurement). UTF-8 with or without a BOM (or UTF-16 with one), any line
 endings. A row with a bad time or encoder value (not a finite number, beyond
-:data:`~tdcr_planner.plausibility.ABSURD_MM`, or, given the robot, outside its
-actuation limits by more than :data:`~tdcr_planner.plausibility.ACTUATION_TOL_MM`)
+:data:`~tdcr_planner.model.plausibility.ABSURD_MM`, or, given the robot, outside its
+actuation limits by more than :data:`~tdcr_planner.model.plausibility.ACTUATION_TOL_MM`)
 is skipped; a row with a bad tip pose (some cells empty, not a number, beyond
 the robot's reach, or a direction far from unit length) is used as a missing
 measurement. Either way the problem is reported with the row's line number and
@@ -43,11 +43,12 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ..errors import ConfigError, InputError
-from ..plausibility import ABSURD_MM, ACTUATION_TOL_MM, actuation_excess, reachable_mask
+from ..io.runlog import marker_columns
+from ..model.plausibility import ABSURD_MM, ACTUATION_TOL_MM, actuation_excess, reachable_mask
 from .ukf import ShapeEstimator, tip_measurements
 
 if TYPE_CHECKING:
-    from ..robot import Robot
+    from ..model.robot import Robot
 
 __all__ = ["LOG_COLUMNS", "LogRow", "LogProblem", "LogChunk", "read_experiment_log", "iter_experiment_log",
            "iter_log_chunks", "write_experiment_log", "shapes_header", "format_shape_rows",
@@ -295,7 +296,7 @@ def write_experiment_log(path: str | Path, t: ArrayLike, encoders: ArrayLike, ti
     columns ``m1_x .. mK_z`` (:mod:`.calibration`; NaN: not seen, three empty
     cells). Times are printed to 4 decimals, the rest to 6.
     """
-    from ..io import atomic_write_text
+    from ..io.files import atomic_write_text
 
     tip_array = np.asarray(tips, dtype=float)
     # Cell groups that are empty together when one of them is NaN: the tip pose, then each marker.
@@ -314,11 +315,6 @@ def write_experiment_log(path: str | Path, t: ArrayLike, encoders: ArrayLike, ti
             cells += [""] * len(part) if not np.all(np.isfinite(part)) else [f"{v:.6f}" for v in part]
         lines.append(",".join(cells))
     return atomic_write_text(path, "\n".join(lines) + "\n")
-
-
-def marker_columns(k: int) -> list[str]:
-    """The calibration log's marker columns ``m1_x, m1_y, m1_z, ..., mk_z``."""
-    return [f"m{i}_{a}" for i in range(1, k + 1) for a in "xyz"]
 
 
 def observation_arc_lengths(robot: Robot, n_points: int) -> np.ndarray:

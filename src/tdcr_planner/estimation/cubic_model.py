@@ -22,7 +22,7 @@ Parameters ``beta = (a1, a2, a3, b1, b2, b3)`` of segment 1 then of segment 2,
 rad: :data:`PARAMETER_NAMES`. Positions by Gauss-Legendre quadrature of the
 tangent (``GAUSS_NODES`` points on ``[0, t]``, as :mod:`.shape_model`), the end
 frame ``arc(w_k(1))``; the chain (rigid link, segment 2, rigid tip) is that of
-:mod:`tdcr_planner.kinematics`, so ``beta = 0`` is the constant-curvature body.
+:mod:`tdcr_planner.model.kinematics`, so ``beta = 0`` is the constant-curvature body.
 """
 
 from __future__ import annotations
@@ -33,11 +33,11 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .. import kinematics as kin
+from ..model import kinematics as kin
 from .shape_model import GAUSS_NODES
 
 if TYPE_CHECKING:
-    from ..robot import Robot
+    from ..model.robot import Robot
 
 __all__ = ["PARAMETER_NAMES", "N_PARAMETERS", "cubic_frames", "frames_of_configuration"]
 

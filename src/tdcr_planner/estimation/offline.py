@@ -35,7 +35,7 @@ import numpy as np
 from .ukf import STATUSES, LaneState, ShapeEstimator
 
 if TYPE_CHECKING:
-    from ..robot import Robot
+    from ..model.robot import Robot
     from .csvlog import LogChunk
 
 __all__ = ["LANE_ROWS", "BURN_IN_ROWS", "SEAM_TOL_X", "SEAM_TOL_P", "Filtered", "filter_rows",

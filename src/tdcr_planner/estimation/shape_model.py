@@ -15,7 +15,7 @@ project reads ``s`` as normalised: ``eta_k`` and ``sigma_k`` are in rad (the
 change of the segment's end bending angle is ``eta_k / 2``, of its end azimuth
 ``-sigma_k``). The segment's end frame is ``Rot_z(phi) Rot_y(theta) Rot_z(-phi)``
 at the end values (eq. 27), so the z axis is the backbone tangent and the
-chain is the constant-curvature one of :mod:`tdcr_planner.kinematics` exactly
+chain is the constant-curvature one of :mod:`tdcr_planner.model.kinematics` exactly
 when ``psi = 0``.
 
 Integration: eq. 26 is evaluated at each requested arc length with
@@ -32,11 +32,11 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .. import kinematics as kin
 from ..errors import InputError
+from ..model import kinematics as kin
 
 if TYPE_CHECKING:
-    from ..robot import Robot
+    from ..model.robot import Robot
 
 __all__ = ["GAUSS_NODES", "shape_points", "shape_tip_pose", "shape_frames"]
 

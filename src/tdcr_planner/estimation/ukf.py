@@ -45,7 +45,7 @@ from ..errors import InputError
 from .shape_model import shape_points, shape_tip_pose
 
 if TYPE_CHECKING:
-    from ..robot import Robot
+    from ..model.robot import Robot
 
 __all__ = ["ShapeEstimator", "LaneState", "STATUSES", "PAPER_Q", "PAPER_R", "merwe_weights",
            "tip_measurement", "tip_measurements", "DIRECTION_TOLERANCE"]

@@ -17,8 +17,8 @@ from pathlib import Path
 
 from .. import experiments
 from ..campaign.engine import Engine
-from ..io import atomic_write_text, write_json
-from ..wording import plural
+from ..io.files import atomic_write_text, write_json
+from ..io.wording import plural
 
 __all__ = ["reproduce_all", "render_report"]
 

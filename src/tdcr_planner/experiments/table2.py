@@ -22,11 +22,11 @@ from typing import Any
 import numpy as np
 
 from ..campaign.engine import Engine
-from ..io import atomic_write_text, write_json
+from ..io.files import atomic_write_text, write_json
+from ..io.wording import plural
+from ..model.robot import Robot
 from ..planning.plan import Plan
-from ..robot import Robot
-from ..scene import load_scene
-from ..wording import plural
+from ..world.scene import load_scene
 
 __all__ = ["run", "PAPER", "SCENE", "TARGET_RATIO"]
 

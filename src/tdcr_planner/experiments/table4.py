@@ -32,10 +32,10 @@ from ..errors import InputError
 from ..estimation.calibrated import CalibratedEstimator, ShapeModel
 from ..estimation.csvlog import observation_arc_lengths, write_experiment_log
 from ..estimation.ukf import ShapeEstimator
-from ..io import atomic_write_text, write_json
+from ..io.files import atomic_write_text, write_json
+from ..io.wording import plural
 from ..link.sim import SimLink
-from ..robot import Robot
-from ..wording import plural
+from ..model.robot import Robot
 
 __all__ = ["run", "measure", "run_id", "record_calibration_log"]
 

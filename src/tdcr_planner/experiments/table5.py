@@ -35,13 +35,13 @@ from typing import Any
 import numpy as np
 
 from ..campaign.engine import Engine
-from ..io import atomic_write_text, write_json
+from ..io.files import atomic_write_text, write_json
+from ..io.runlog import read_run_log
+from ..io.wording import plural
+from ..model.robot import Robot
 from ..pipeline import UncertifiedMotionWarning, simulate
 from ..planning.plan import Plan
-from ..robot import Robot
-from ..runlog import read_run_log
-from ..scene import BUILTIN_SCENES, load_scene
-from ..wording import plural
+from ..world.scene import BUILTIN_SCENES, load_scene
 
 __all__ = ["run", "PIPELINES", "PAPER"]
 

@@ -13,7 +13,7 @@ from typing import Literal, Self
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ..feedback import (
+from ..io.feedback import (
     STATUS_ESTOP,
     STATUS_LIMIT,
     STATUS_REJECTED,

@@ -20,7 +20,7 @@ side of the protocol:
 - **watchdog**: after ``watchdog_s`` without a valid command the robot holds
   its position and sets estop; only a new hello re-arms it.
 - **ground truth** (with a ``scene``): after every tick the true body's gap to each obstacle
-  (:mod:`tdcr_planner.truth`, as the in-process link's runs are judged) goes into a record of
+  (:mod:`tdcr_planner.sim.truth`, as the in-process link's runs are judged) goes into a record of
   the whole serve and one of the current session; :meth:`report` gives both, and
   ``on_session_end`` receives each session's when it ends (bye, takeover or stop).
 - **network faults**: independent loss (probability ``loss``) and one-way delay
@@ -59,16 +59,16 @@ from typing import TYPE_CHECKING, Any, Literal, cast
 import numpy as np
 
 from ..errors import InputError
-from ..rate_limit import limit_step
-from ..truth import GapRecord, true_gaps
+from ..model.rate_limit import limit_step
+from ..sim.truth import GapRecord, true_gaps
 from . import protocol as p
 from .base import STATUS_ESTOP, STATUS_LIMIT, STATUS_REJECTED, TrueState
 
 if TYPE_CHECKING:
-    from ..robot import Robot
-    from ..scene import Scene
+    from ..model.robot import Robot
     from ..sim.factory import Plant
     from ..sim.sensors import Sensors
+    from ..world.scene import Scene
 
 __all__ = ["SimServer", "ServerState", "DROP_REASONS", "REPORT_FORMAT"]
 
@@ -296,7 +296,7 @@ class SimServer:
             ``commands_applied``, ``dropped`` (datagrams dropped for a rule) with ``drops``
             (the non-zero counts by reason, :data:`DROP_REASONS`), ``lost`` (injected losses),
             ``watchdog_trips``, the whole serve's true clearance
-            (:meth:`tdcr_planner.truth.GapRecord.to_dict`: ``cycles_measured``,
+            (:meth:`tdcr_planner.sim.truth.GapRecord.to_dict`: ``cycles_measured``,
             ``min_true_clearance_mm``, ``min_true_clearance_per_obstacle_mm``,
             ``intruded_obstacles``, ``intrusion_cycles_per_obstacle``,
             ``margin_violated_obstacles``; mm, NaN when nothing was measured), and

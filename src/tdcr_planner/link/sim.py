@@ -14,7 +14,7 @@ from ..sim.sensors import Sensors
 from .base import Feedback, LinkError, RobotLink, TrueState
 
 if TYPE_CHECKING:
-    from ..robot import Robot
+    from ..model.robot import Robot
     from ..sim.factory import Plant
 
 __all__ = ["SimLink"]

@@ -38,12 +38,12 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ..errors import InputError
-from ..rate_limit import limit_step
+from ..model.rate_limit import limit_step
 from . import protocol as p
 from .base import STATUS_ESTOP, Feedback, LinkError, RobotLink, TrueState
 
 if TYPE_CHECKING:
-    from ..robot import Robot
+    from ..model.robot import Robot
 
 __all__ = ["UdpLink", "LinkTiming", "link_from_url", "check_start", "local_address_for", "DEFAULT_PORT",
            "START_TOLERANCE_MM", "MAX_MISSING_PERIODS"]

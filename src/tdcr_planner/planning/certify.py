@@ -14,7 +14,7 @@ line, z_T is linear). The body is the set of balls of radius d/2 centred on
 the continuous constant-curvature backbone p(s, t), s from the start of
 segment 1 to the tip end; the clearance to a sphere (c, R) is
 ``min_s |c - p(s, t)| - d/2 - R``, to any other shape the signed distance of
-the backbone to it minus d/2 (:mod:`tdcr_planner.obstacles`). Both are
+the backbone to it minus d/2 (:mod:`tdcr_planner.world.obstacles`). Both are
 1-Lipschitz in the backbone: moving every point by at most delta changes the
 gap by at most delta, which is all the bound below uses of the shape.
 
@@ -66,13 +66,13 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .. import kinematics as kin
-from ..clearance import segment_distances
 from ..errors import InputError
+from ..model import kinematics as kin
+from ..world.clearance import segment_distances
 
 if TYPE_CHECKING:
-    from ..robot import Robot
-    from ..scene import Scene
+    from ..model.robot import Robot
+    from ..world.scene import Scene
 
 __all__ = ["Certificate", "certify", "DEFAULT_TOLERANCE_MM", "points_per_segment_for"]
 

@@ -42,8 +42,8 @@ from .metrics import discrete_curvature
 from .trajectory import DEFAULT_KEY_FRAMES, DEFAULT_SAMPLES, GoalFrames, MidTipTable, Trajectory, continuise
 
 if TYPE_CHECKING:
-    from ..robot import Robot
-    from ..scene import Scene
+    from ..model.robot import Robot
+    from ..world.scene import Scene
 
 __all__ = ["CostWeights", "CostTerms", "PlanningProblem", "path_length_term", "uniformity_term",
            "turning_term", "collision_penalty", "tip_curvature_spread"]

@@ -87,12 +87,12 @@ from typing import Any
 import numpy as np
 from ompl import geometric as og
 
-from .. import kinematics as kin
-from ..endpoints import endpoints
 from ..errors import InputError
-from ..ik import UV_WEIGHTS
-from ..robot import Robot
-from ..scene import Scene
+from ..model import kinematics as kin
+from ..model.endpoints import endpoints
+from ..model.ik import UV_WEIGHTS
+from ..model.robot import Robot
+from ..world.scene import Scene
 from .plan import Plan
 from .rrtstar import (
     REFERENCE_LENGTH_MM,

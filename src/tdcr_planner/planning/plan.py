@@ -42,12 +42,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .._toml import check_header, short_repr, take_number
 from ..errors import ConfigError
-from ..io import read_json, write_json
-from ..ranges import FILE_RANGES, Range, describe, element, scalars
-from ..robot import Robot
-from ..scene import Scene
+from ..io.files import read_json, write_json
+from ..io.ranges import FILE_RANGES, Range, describe, element, scalars
+from ..io.toml import check_header, short_repr, take_number
+from ..model.robot import Robot
+from ..world.scene import Scene
 from . import metrics as pm
 from .certify import Certificate, certify
 

@@ -48,9 +48,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .. import kinematics as kin
-from ..endpoints import endpoint_configurations
 from ..errors import InputError
+from ..model import kinematics as kin
+from ..model.endpoints import endpoint_configurations
 from ..registry import Registry
 from .certify import Certificate, certify
 from .code import solve_code
@@ -60,8 +60,8 @@ from .plan import GOAL_TOLERANCE_MM, Plan
 from .trajectory import DEFAULT_SAMPLES, Trajectory
 
 if TYPE_CHECKING:
-    from ..robot import Robot
-    from ..scene import Scene
+    from ..model.robot import Robot
+    from ..world.scene import Scene
 
 __all__ = ["METHODS", "PRESETS", "get_method", "plan", "plan_evolutionary", "plan_code", "plan_de", "TABLE1",
            "GOAL_TOLERANCE_MM"]

@@ -60,12 +60,12 @@ from ompl import base as ob
 from ompl import geometric as og
 from ompl import util as ou
 
-from .. import kinematics as kin
-from ..endpoints import endpoints, resolved_start
 from ..errors import InputError
-from ..ik import UV_WEIGHTS, dls_step
-from ..robot import Robot
-from ..scene import Scene
+from ..model import kinematics as kin
+from ..model.endpoints import endpoints, resolved_start
+from ..model.ik import UV_WEIGHTS, dls_step
+from ..model.robot import Robot
+from ..world.scene import Scene
 from .plan import Plan
 
 __all__ = ["RRTStarResult", "TipTrack", "solve_rrtstar", "plan_rrtstar", "plan_from_result",
@@ -140,7 +140,7 @@ def track_tip_path(robot: Robot, q0: ArrayLike, waypoints: ArrayLike, *, step_mm
     """Jacobian IK continuation of ``q0`` along a tip polyline.
 
     The polyline is cut into targets at most ``step_mm`` apart; each is reached
-    by damped least-squares steps (:func:`tdcr_planner.ik.dls_step`, columns
+    by damped least-squares steps (:func:`tdcr_planner.model.ik.dls_step`, columns
     weighted by ``UV_WEIGHTS``) in the bending vectors from the previous
     configuration (the minimum-norm, i.e. nearest, solution of the redundant
     robot), clipped to the joint limits (z_T frozen at an active bound).

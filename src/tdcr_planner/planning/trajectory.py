@@ -33,10 +33,10 @@ from typing import TYPE_CHECKING, Literal
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .. import kinematics as kin
 from ..errors import InputError
-from ..ik import Z_WEIGHT_MM
-from ..reach import (
+from ..model import kinematics as kin
+from ..model.ik import Z_WEIGHT_MM
+from ..model.reach import (
     monotone_prefix,
     polar_angle,
     segment1_radius,
@@ -47,7 +47,7 @@ from ..reach import (
 )
 
 if TYPE_CHECKING:
-    from ..robot import Robot
+    from ..model.robot import Robot
 
 __all__ = ["DEFAULT_SAMPLES", "DEFAULT_KEY_FRAMES", "spline_matrix", "MidTipTable", "GoalFrames",
            "Trajectory", "continuise"]
@@ -94,7 +94,7 @@ def spline_matrix(n_key: int, n_dense: int) -> np.ndarray:
 class MidTipTable:
     """Fast mid + tip inverse kinematics by table inversion of the closed forms.
 
-    The closed forms are :mod:`tdcr_planner.ik`'s; only their inversion
+    The closed forms are :mod:`tdcr_planner.model.ik`'s; only their inversion
     differs (tables and ``np.interp`` here, bisection there). Segment 1:
     ``phi1 = atan2(y, x)`` of the mid position and ``theta1`` from the
     monotone radial distance ``R(theta1)`` (eq. 11-13) by interpolation in a

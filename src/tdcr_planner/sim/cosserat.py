@@ -46,13 +46,13 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.integrate import solve_ivp
 
-from .._toml import check_no_unknown, take_number
-from ..ranges import scalars
+from ..io.ranges import scalars
+from ..io.toml import check_no_unknown, take_number
 from .actuators import initial_actuation, move_actuators
 from .models import plant_table
 
 if TYPE_CHECKING:
-    from ..robot import Robot
+    from ..model.robot import Robot
 
 __all__ = ["CosseratParams", "CosseratPlant", "RodSolution", "TENDON_ANGLES"]
 

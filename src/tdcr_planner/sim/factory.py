@@ -11,7 +11,7 @@ from .models import PLANT_MODELS, plant_model
 if TYPE_CHECKING:
     from typing import TypeAlias
 
-    from ..robot import Robot
+    from ..model.robot import Robot
     from .cosserat import CosseratPlant
     from .plant import FrictionPlant
 

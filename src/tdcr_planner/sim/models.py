@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING, Any
 from ..errors import ConfigError, InputError
 
 if TYPE_CHECKING:
-    from ..robot import Robot
+    from ..model.robot import Robot
 
 __all__ = ["PLANT_MODELS", "DEFAULT_PLANT", "plant_model", "plant_table"]
 

@@ -49,14 +49,14 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .._toml import check_no_unknown, take_number
-from ..kinematics import arc
-from ..ranges import scalars
+from ..io.ranges import scalars
+from ..io.toml import check_no_unknown, take_number
+from ..model.kinematics import arc
 from .actuators import initial_actuation, move_actuators
 from .models import plant_table
 
 if TYPE_CHECKING:
-    from ..robot import Robot
+    from ..model.robot import Robot
 
 __all__ = ["PlantParams", "FrictionPlant"]
 

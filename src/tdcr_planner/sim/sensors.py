@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..errors import InputError
-from ..feedback import STATUS_LIMIT, STATUS_SENSOR_INVALID, Feedback
+from ..io.feedback import STATUS_LIMIT, STATUS_SENSOR_INVALID, Feedback
 
 if TYPE_CHECKING:
     from .factory import Plant

@@ -29,7 +29,7 @@ def write_gif(data: ViewData, path: str | Path, max_frames: int = 120, fps: int 
     """
     from matplotlib.animation import FuncAnimation, PillowWriter
 
-    from ..io import check_output_path
+    from ..io.files import check_output_path
 
     path = check_output_path(path)
     steps = frame_indices(len(data.times), max_frames)

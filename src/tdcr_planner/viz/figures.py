@@ -26,13 +26,13 @@ def check_figure_path(path: str | Path) -> Path:
     """``path`` as a Path if a figure can be written there in the format its suffix names.
 
     ConfigError naming the file for a format matplotlib cannot write (PNG when
-    there is no suffix); the checks of :func:`tdcr_planner.io.check_output_path`
+    there is no suffix); the checks of :func:`tdcr_planner.io.files.check_output_path`
     too. Cheap: call it before the work whose figure it is.
     """
     from matplotlib.backend_bases import FigureCanvasBase
 
     from ..errors import ConfigError
-    from ..io import check_output_path
+    from ..io.files import check_output_path
 
     path = check_output_path(path)
     fmt = _figure_format(path)
@@ -47,9 +47,9 @@ def save_figure(fig: Figure, path: str | Path, dpi: int = 110, tight: bool = Tru
     """Save ``fig`` to ``path`` atomically and close it.
 
     The format is the file's suffix (PNG without one); the bytes go through
-    :func:`tdcr_planner.io.atomic_write_bytes`, so a reader never sees half a figure.
+    :func:`tdcr_planner.io.files.atomic_write_bytes`, so a reader never sees half a figure.
     """
-    from ..io import atomic_write_bytes
+    from ..io.files import atomic_write_bytes
 
     buf = io.BytesIO()
     try:  # the figure is closed whatever fails, the path check included

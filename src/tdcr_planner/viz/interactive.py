@@ -146,7 +146,7 @@ def figure(data: ViewData, max_frames: int = 200,
 def write_html(data: ViewData, path: str | Path, max_frames: int = 200,
                progress: Callable[[float, str], None] | None = None) -> None:
     """Write the self-contained page (plotly.js embedded) atomically; ``progress`` as :func:`figure`'s."""
-    from ..io import atomic_write_text
+    from ..io.files import atomic_write_text
 
     html = figure(data, max_frames, progress).to_html(include_plotlyjs=True, full_html=True,
                                                        auto_play=False, div_id="tdcr-view")

@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .. import kinematics as kin
+from ..model import kinematics as kin
 from . import palette
 from .figures import plt
 
@@ -17,8 +17,8 @@ if TYPE_CHECKING:
     from mpl_toolkits.mplot3d import Axes3D
     from mpl_toolkits.mplot3d.art3d import Line3D
 
-    from ..obstacles import Obstacle
-    from ..robot import Robot
+    from ..model.robot import Robot
+    from ..world.obstacles import Obstacle
 
 __all__ = ["new_axes", "label_axes_mm", "draw_robot", "draw_stem", "draw_frames", "set_equal_aspect",
            "draw_obstacles", "obstacle_extent", "stem_points", "plt"]

@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..runlog import ACTUATION_COLUMNS
+from ..io.runlog import ACTUATION_COLUMNS
 from . import palette
 from .figures import save_figure
 from .robot3d import draw_obstacles, label_axes_mm, obstacle_extent, plt, set_equal_aspect
@@ -22,7 +22,7 @@ from .robot3d import draw_obstacles, label_axes_mm, obstacle_extent, plt, set_eq
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
 
-    from ..scene import Scene
+    from ..world.scene import Scene
 
 __all__ = ["plot_run", "figure11", "figure13", "figure14"]
 

@@ -57,10 +57,10 @@ def run_view(path: Path) -> ViewData:
     Robot and scene come from the run's ``.meta.json`` beside the log (written
     by ``tdcr-planner run``); without it, the default robot and no obstacles.
     """
-    from ..robot import Robot
-    from ..runlog import ACTUATION_COLUMNS as _ACT
-    from ..runlog import logged_points, meta_path, read_meta, read_run_log
-    from ..scene import Scene
+    from ..io.runlog import ACTUATION_COLUMNS as _ACT
+    from ..io.runlog import logged_points, meta_path, read_meta, read_run_log
+    from ..model.robot import Robot
+    from ..world.scene import Scene
 
     log = read_run_log(path)
     if not len(log["t"]):

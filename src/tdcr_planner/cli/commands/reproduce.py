@@ -1,0 +1,55 @@
+"""``tdcr-planner reproduce``: rerun one of the paper's tables (or all) into a folder."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from ...io.files import to_jsonable
+from ...io.ranges import flag
+from .. import CliError, add_engine_options, add_plant_option, make_output_folder
+from ..progress import add_quiet_option, fraction_progress
+
+#: The tables that simulate the robot, and so take ``--plant``.
+PLANT_TABLES = ("table4", "table5")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    from ...experiments import TABLES
+
+    p = sub.add_parser("reproduce", help="reproduce a table of the paper (Markdown, JSON, figures)")
+    p.add_argument("table", help=f"one of: {', '.join(sorted(TABLES))}, all")
+    p.add_argument("--out", type=Path, required=True, help="output folder")
+    p.add_argument("--runs", type=flag("--runs"),
+                   default=None, help="seeds per method (default: the table's own)")
+    p.add_argument("--quick", action="store_true", help="fewer seeds and iterations, for a first look")
+    add_engine_options(p, "the tables' runs one after another in this process; the same results either way")
+    add_plant_option(p)  # table4 and table5 only
+    add_quiet_option(p)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ...campaign.engine import Engine
+    from ...experiments import TABLES, get_table
+
+    if args.plant is not None and args.table not in PLANT_TABLES:
+        raise CliError(f"--plant applies to {' and '.join(PLANT_TABLES)}, not {args.table}")
+    if args.table != "all" and args.table not in TABLES:
+        raise CliError(f"unknown table {args.table!r} (valid: {', '.join(sorted(TABLES))}, all)")
+    workers = 1 if args.workers is None and args.scheduler is None else args.workers
+    options = {} if args.plant is None else {"plant": args.plant}
+    make_output_folder(args.out, folder=True)
+    with Engine(workers=workers, scheduler=args.scheduler) as engine, \
+            fraction_progress(f"reproduce {args.table}", quiet=args.quiet) as progress:
+        if args.table == "all":
+            from ...experiments.report import reproduce_all
+
+            summary = reproduce_all(args.out, args.runs, args.quick, progress, engine=engine)
+        else:
+            summary = get_table(args.table)(args.out, args.runs, args.quick, progress, engine=engine,
+                                            **options)
+    print(json.dumps(to_jsonable({"table": args.table, "out": str(args.out), **summary}), indent=1))
+    # A failed table of `all` is in REPORT.md with its error; the exit code says so too.
+    return 4 if args.table == "all" and summary["failed"] else 0

@@ -1,0 +1,266 @@
+"""``tdcr-planner run``: execute a plan in closed loop (UKF + refiner) and log every cycle.
+
+Before it moves, the plan's continuous motion is certified anew against the
+scene it will run in (:meth:`Plan.certify <tdcr_planner.planning.plan.Plan.certify>`:
+a plan file's own claim is not trusted, and ``--scene`` may differ from the
+plan's), and so is the motion the controller is told to track (the plan
+resampled at the control period, straight between cycles); a plan that is
+not certified collision-free is refused with exit 3 unless ``--force`` is given: on a terminal
+the user is asked first (yes runs it, as ``--force`` would), elsewhere the message asks for
+``--force``. On a terminal a progress bar counts the cycles (stderr; none with ``--quiet``).
+
+Exit codes: 0 the run finished and the true body never entered an obstacle
+(or the link gives no ground truth); 3 the plan is not certified
+collision-free in the scene (nothing moved); ``EXIT_COLLIDED`` = 4 the simulated robot's
+true body intersected an obstacle; 2 bad input; ``EXIT_LINK`` = 5 the robot
+link failed or the robot did not do what it was told (no answer, robot not at
+the plan's start, feedback lost for too many periods, robot in its safe state,
+or a fault found by :mod:`tdcr_planner.control.watchdog`: the message names it
+and the cycle; the robot was told to hold and bye was sent; the log of the
+completed cycles is kept); 130 interrupted by SIGINT (Ctrl-C), 143 by SIGTERM
+(either way the robot is told to hold, bye is sent, and the log and the
+summary of the completed cycles are still written).
+
+With ``--markers s1,...,sK`` (simulated robot only) the log also holds the true body at
+those arc lengths each cycle, ``m1_x .. mK_z`` after the usual columns: a calibration
+log for ``tdcr-planner calibrate`` (docs/calibration.md).
+
+The log is opened only once the robot answered; an existing log (or its
+``.meta.json``) is refused unless ``--overwrite``, and so is a log that would
+replace an input file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+from contextlib import contextmanager
+from pathlib import Path
+
+from ...control.loop import EXIT_COLLIDED, RunResult
+from ...control.reference import DEFAULT_SPEED, DEFAULT_TIP_SPEED
+from ...io.ranges import FLAG_RANGES, flag
+from ...link.base import REAL_ROBOT_MARKERS
+from .. import (
+    CliError,
+    add_plant_option,
+    add_refiner_option,
+    add_shape_model_option,
+    check_refiner,
+    make_output_folder,
+    which_obstacles,
+)
+from ..progress import add_quiet_option
+
+EXIT_INTERRUPTED = 130  # 128 + SIGINT
+EXIT_TERMINATED = 143  # 128 + SIGTERM
+EXIT_LINK = 5
+EXIT_NOT_CERTIFIED = 3
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("run", help="run a plan in closed loop on the simulated robot and log each cycle",
+                       epilog=f"exit codes: 0 safe, {EXIT_NOT_CERTIFIED} plan not certified collision-free "
+                              f"(nothing moved; --force runs it), {EXIT_COLLIDED} collided (true body inside "
+                              f"an obstacle), 2 bad input, {EXIT_LINK} robot link failed or robot fault, "
+                              f"{EXIT_INTERRUPTED} interrupted (SIGINT), {EXIT_TERMINATED} terminated "
+                              "(SIGTERM)")
+    p.add_argument("--plan", type=Path, required=True, help="plan file (JSON) from `tdcr-planner plan`")
+    p.add_argument("--scene", default=None, metavar="FILE|case1|case2|case3",
+                   help="obstacles to run against (default: the plan's scene)")
+    add_refiner_option(p)
+    p.add_argument("--link", default="sim",
+                   help="robot link: sim (in-process friction robot, default) or udp://HOST:PORT (a robot "
+                        "or `tdcr-planner sim-server` speaking PROTOCOL.md, in real time; it must be at the "
+                        "plan's start within 0.5 mm per actuation)")
+    p.add_argument("--key-file", type=Path, default=None, metavar="FILE",
+                   help="pre-shared key (hex) of a udp:// robot: speak protocol version 2 (authenticated); "
+                        "default: version 1")
+    add_plant_option(p)
+    add_shape_model_option(p)
+    p.add_argument("--log", type=Path, required=True,
+                   help="per-cycle CSV log to write (a new file unless --overwrite)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --log and its .meta.json")
+    p.add_argument("--markers", default=None, metavar="s1,...,sK",
+                   help="also log the simulated robot's true body at these arc lengths, mm from the start of "
+                        "segment 1 (distinct, each in (0, total length]), as columns m1_x, m1_y, m1_z, ..., "
+                        "mK_z: the log is then a calibration log for `tdcr-planner calibrate "
+                        "--marker-arc-lengths s1,...,sK` (--link sim only)")
+    p.add_argument("--plot", type=Path, default=None, help="also write the run figure (PNG)")
+    p.add_argument("--seed", type=flag("--seed"),
+                   default=0, help="seed of the simulated robot and sensors (default 0)")
+    p.add_argument("--rate", type=flag("--rate"), default=None,
+                   help="control rate, Hz: the loop, the timed reference and the refiner's steps follow it "
+                        f"(default 25, the paper's; {FLAG_RANGES['--rate'].hi:g} at most)")
+    p.add_argument("--speed", type=flag("--speed"), default=DEFAULT_SPEED,
+                   help="fraction of the actuation rate limits the plan is timed at "
+                        f"(default {DEFAULT_SPEED:g})")
+    p.add_argument("--tip-speed", type=flag("--tip-speed"), default=DEFAULT_TIP_SPEED,
+                   help=f"largest tip and mid speed, mm/s (default {DEFAULT_TIP_SPEED:g})")
+    p.add_argument("--hold", type=flag("--hold"),
+                   default=1.0, help="time the goal is held after the motion, s")
+    p.add_argument("--k-obs", type=flag("--k-obs"), default=None,
+                   help="obstacle weight of the mpc refiner (default 1e3)")
+    p.add_argument("--force", action="store_true",
+                   help="run a plan whose motion is not certified collision-free in the scene (without it, "
+                        "such a plan is refused, after asking on a terminal)")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    add_quiet_option(p)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ...control.reference import Reference
+    from ...errors import NotCertifiedError
+    from ...link.base import LinkError
+    from ...pipeline import DEFAULT_RATE_HZ, LINKS, open_link, simulate
+    from ...planning.plan import Plan
+    from ...world.scene import load_scene
+    from ..progress import progress_bar
+
+    check_refiner(args.refiner)
+    if args.link != "sim" and not args.link.startswith("udp:"):
+        raise CliError(f"unknown --link {args.link!r} (valid: {', '.join(LINKS)})")
+    if args.plant is not None and args.link != "sim":
+        raise CliError(f"--plant applies to --link sim, not {args.link}")
+    if args.markers is not None and args.link != "sim":
+        raise CliError(f"--markers applies to --link sim, not {args.link}: {REAL_ROBOT_MARKERS}")
+    if args.k_obs is not None and args.refiner != "mpc":
+        raise CliError(f"--k-obs applies to the mpc refiner only, not {args.refiner}")
+    _refuse_input_as_log(args)
+    plan = Plan.load(args.plan)
+    from ...estimation.calibrated import load_shape_model, make_estimator
+    from ...estimation.calibration import parse_arc_lengths
+
+    markers = None if args.markers is None else parse_arc_lengths(args.markers, plan.robot, "--markers")
+
+    shape_model = load_shape_model(args.shape_model)
+    scene = plan.scene if args.scene is None else load_scene(args.scene)
+    options = {} if args.k_obs is None else {"k_obs": args.k_obs}
+    period = 1.0 / (DEFAULT_RATE_HZ if args.rate is None else args.rate)
+    link = args.link
+    if args.key_file is not None:
+        if args.link == "sim":
+            raise CliError("--key-file applies to a udp:// link only, not --link sim")
+        from ...link.keys import read_key_file
+
+        link = open_link(args.link, plan, seed=args.seed, period=period, key=read_key_file(args.key_file))
+    for out in (args.log, args.plot):
+        if out is not None:
+            make_output_folder(out)
+    # The bar's total: the cycles of the reference simulate times the plan into, with the same settings.
+    reference = Reference.from_plan(plan, period, speed=args.speed, tip_speed=args.tip_speed,
+                                    hold_s=args.hold)
+
+    cycles_logged = [0]
+
+    def attempt(force: bool) -> RunResult:
+        with progress_bar(reference.cycles, "run", quiet=args.quiet, unit="cycle") as bar:
+            def advance(k: int, row: dict) -> None:
+                cycles_logged[0] += 1
+                bar.update(1)
+
+            return simulate(plan, scene, refiner=args.refiner, link=link, rate=args.rate, seed=args.seed,
+                            log=args.log, speed=args.speed, tip_speed=args.tip_speed, hold_s=args.hold,
+                            refiner_options=options, force=force, overwrite=args.overwrite, plant=args.plant,
+                            callback=advance, estimator=make_estimator(plan.robot, shape_model),
+                            markers=markers)
+
+    try:
+        with _signals_interrupt() as received:
+            try:
+                result = attempt(args.force)
+            except NotCertifiedError as exc:
+                result = attempt(_forced(str(exc).replace("the plan", f"the plan {args.plan}", 1)))
+    except LinkError as exc:
+        # Before the first cycle (the robot not at the start, no answer) no log was written.
+        kept = f" (log of the completed cycles: {args.log})" if cycles_logged[0] else " (no cycle ran)"
+        raise CliError(f"run stopped: {exc}{kept}", EXIT_LINK) from None
+    summary = result.summary()
+    if args.plot is not None:
+        from ...io.runlog import read_run_log
+        from ...viz.run_plots import plot_run
+
+        plot_run(read_run_log(args.log), scene, args.plot,
+                 title=f"{args.plan.name}: {result.controller} on {scene.name} ({summary.result})")
+    if args.json:
+        from ...io.files import to_jsonable
+
+        print(json.dumps(to_jsonable(summary.to_dict())))
+    else:
+        print(_text(summary, scene, args))
+    if result.interrupted:
+        return EXIT_TERMINATED if received == [signal.SIGTERM] else EXIT_INTERRUPTED
+    return EXIT_COLLIDED if result.collided else 0
+
+
+def _forced(refusal: str) -> bool:
+    """True when the user, asked on a terminal, wants a plan run that ``refusal`` says is not certified;
+    CliError (exit 3) otherwise, and always when stdin is not a terminal: a script must say ``--force``."""
+    if not sys.stdin.isatty():
+        raise CliError(f"{refusal}: give --force to run it anyway (stdin is not a terminal to ask on)",
+                       EXIT_NOT_CERTIFIED)
+    print(f"tdcr-planner: warning: {refusal}. Run it anyway? [y/N] ", end="", file=sys.stderr, flush=True)
+    if sys.stdin.readline().strip().lower() not in ("y", "yes"):
+        raise CliError(f"{refusal} (answered no; --force runs it without asking)", EXIT_NOT_CERTIFIED)
+    return True
+
+
+def _refuse_input_as_log(args) -> None:
+    """CliError when the log or its .meta.json would replace an input file (``--log plan.json``)."""
+    from ...io.runlog import meta_path
+
+    inputs = [args.plan] + [Path(p) for p in (args.scene, args.key_file) if p is not None]
+    for out in (args.log, meta_path(args.log)):
+        for path in inputs:
+            if path.exists() and out.exists() and out.resolve() == path.resolve():
+                raise CliError(f"--log {args.log} would overwrite the input file {path}: give another --log")
+
+
+@contextmanager
+def _signals_interrupt():
+    """SIGTERM, like SIGINT, ends the run as an interruption (hold, bye, summary); yields the signals
+    received."""
+    received: list[int] = []
+
+    def interrupt(signum, frame):
+        received.append(signum)
+        raise KeyboardInterrupt
+
+    previous = {s: signal.signal(s, interrupt) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield received
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+
+
+def _text(summary, scene, args) -> str:
+    s = summary.to_dict()
+    estimated = (f"estimated {s['min_est_clearance_mm']:.2f} mm; the plan's certified clearance "
+                 f"{s['plan_certified_clearance_mm']:.2f} mm")
+    if s["result"] == "unknown":  # no ground truth over the link: nothing to say about the true body
+        truth = [f"  true clearance: unknown (real robot); {estimated}"]
+    else:
+        below = which_obstacles(s["margin_violated_obstacles"])
+        truth = [f"  obstacles intruded: {which_obstacles(s['intruded_obstacles'])} of {scene.n_obstacles}; "
+                 f"below the {scene.clearance:g} mm clearance: {below}",
+                 f"  minimum true clearance {s['min_true_clearance_mm']:.2f} mm, {estimated}"]
+    lines = [
+        f"{s['result'].upper()}: refiner {s['controller']}, {s['cycles']} cycles"
+        f"{' (interrupted)' if s['interrupted'] else ''} on {scene.name}",
+        *truth,
+        f"  final tip error {s['final_tip_error_mm']:.2f} mm",
+        f"  compute per cycle: mean {s['compute_ms_mean']:.2f} ms, p99 {s['compute_ms_p99']:.2f} ms "
+        f"(estimator {s['estimator_ms_mean']:.2f}, refiner {s['refiner_ms_mean']:.2f}); "
+        f"statuses {s['status_counts']}; missing feedback {s['missing_feedback']}",
+        f"  log: {args.log}" + (f", plot: {args.plot}" if args.plot else ""),
+    ]
+    if "link_counters" in s:  # a real-time link
+        lines.insert(-1, f"  real time: achieved {s['achieved_rate_hz']:.2f} Hz, missed deadlines "
+                         f"{s['missed_deadlines']}; link {s['link_counters']}")
+    return "\n".join(lines)
+
+

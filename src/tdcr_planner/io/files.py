@@ -1,0 +1,113 @@
+"""File helpers shared by every writer: atomic writes and JSON with numpy values."""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+
+__all__ = ["check_output_path", "atomic_write_text", "atomic_write_bytes", "atomic_writer", "write_json",
+           "read_json", "to_jsonable"]
+
+_UMASK = os.umask(0)
+os.umask(_UMASK)
+
+
+def check_output_path(path: str | Path) -> Path:
+    """``path`` as a Path if a file can be written there; IsADirectoryError / NotADirectoryError otherwise.
+
+    Cheap enough to call before a long computation whose result goes there,
+    so that a bad ``--out`` fails first instead of losing the result.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise IsADirectoryError(f"{path}: is a folder; give a file name to write")
+    for parent in path.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise NotADirectoryError(f"{path}: cannot be written, {parent} is a file, not a folder")
+            break
+    return path
+
+
+@contextmanager
+def atomic_writer(path: str | Path, mode: str = "wb", **open_options: Any) -> Iterator[IO]:
+    """A file to write ``path`` through, in pieces: a temporary file renamed onto ``path`` at the end.
+
+    A reader never sees a half-written file, and a failure (an exception in the ``with`` block)
+    leaves any older file in place. ``mode`` is ``"wb"`` or ``"w"`` (then ``open_options`` such as
+    ``encoding`` apply).
+    """
+    path = check_output_path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; a written file gets the usual mode
+        with os.fdopen(fd, mode, **open_options) as fh:
+            yield fh
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
+    """Write ``data`` to ``path`` through a temporary file and a rename (:func:`atomic_writer`)."""
+    with atomic_writer(path) as fh:
+        fh.write(data)
+    return Path(path)
+
+
+def atomic_write_text(path: str | Path, text: str) -> Path:
+    """Atomically write UTF-8 text (see :func:`atomic_write_bytes`)."""
+    return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def to_jsonable(obj: Any) -> Any:
+    """Convert numpy arrays and scalars (recursively) to plain Python for JSON."""
+    if isinstance(obj, Mapping):  # dicts, and typed results that read as mappings (PlanMetrics)
+        return {str(k): to_jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [to_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return to_jsonable(obj.tolist())
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.floating):
+        obj = float(obj)  # then as a float: inf and NaN too become null
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return None  # JSON has no NaN/inf; null is what other tools can read
+    return obj
+
+
+def write_json(path: str | Path, obj: Any, indent: int | None = 1) -> Path:
+    """Atomically write ``obj`` as JSON (numpy values converted)."""
+    return atomic_write_text(path, json.dumps(to_jsonable(obj), indent=indent, allow_nan=False) + "\n")
+
+
+def read_json(path: str | Path, what: str = "JSON") -> Any:
+    """Parse a JSON file; a missing or unreadable file raises ConfigError naming it.
+
+    ``what`` names the kind of file in the message ("plan file", "run description").
+    """
+    from ..errors import ConfigError
+
+    path = Path(path)
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: file not found") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ConfigError(f"{path}: not a readable {what}: {exc}") from None
+    except RecursionError:
+        raise ConfigError(f"{path}: not a readable {what}: arrays or objects nested too deeply") from None

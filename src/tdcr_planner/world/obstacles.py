@@ -1,0 +1,530 @@
+"""Obstacle shapes (sphere, box, cylinder, capsule, triangle mesh): file fields, poses, exact distances.
+
+Every shape has a pose: ``position`` (mm) and a rotation matrix ``R`` taking
+the shape's local frame to the scene frame (a point ``x_local`` is at
+``position + R @ x_local``). Boxes are centred at the position with full edge
+lengths ``size``; cylinders and capsules lie along their local z axis,
+centred at the position (``length`` is a cylinder's full length and the
+distance between a capsule's hemisphere centres); mesh vertices are given in
+the local frame (times ``scale``).
+
+The gap of one body capsule (axis segment a-b, radius r) to an obstacle O is
+``sd(axis, O) - r``: the signed distance of the axis segment to O minus the
+body radius. It is the exact capsule-to-obstacle distance when they are
+apart and negative exactly when they intersect:
+
+* for the convex primitives, ``sd`` is coal's signed distance (GJK/EPA):
+  inside, minus the penetration depth of the segment (the shortest
+  translation that separates it from O); for a sphere this is
+  ``|c - p| - R`` with p the axis point nearest the centre, so the
+  vectorised sphere formula of :mod:`tdcr_planner.world.scene` is the same number;
+* for a (closed, watertight) mesh, ``sd`` is coal's distance from the axis to
+  the triangles, negated when the axis lies inside the solid (generalised
+  winding number) and 0 while it crosses the surface.
+
+Both are 1-Lipschitz in the body: moving every axis point by at most delta
+changes the gap by at most delta (the certificate's bound rests on it).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, ClassVar
+
+import coal
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from ..errors import ConfigError, InputError
+from ..io.ranges import CYLINDER_LENGTH, scalars
+from ..io.toml import check_no_unknown, take_number, take_vector
+
+if TYPE_CHECKING:
+    import trimesh
+
+__all__ = ["Obstacle", "Sphere", "Box", "Cylinder", "Capsule", "Mesh", "SHAPE_TYPES", "obstacle_from_dict",
+           "winding_number", "PoseError"]
+
+#: The ``type`` values of ``[[obstacle]]`` tables.
+SHAPE_TYPES = ("sphere", "box", "cylinder", "capsule", "mesh")
+_POSE_KEYS = {"type", "position", "rotation", "rpy_deg"}
+_MESH_SUFFIXES = (".stl", ".obj", ".ply")
+#: Spacing of the grid a mesh decides inside/outside with away from its surface, mm.
+_SIGN_GRID_MM = 2.0
+
+
+def _trimesh() -> Any:
+    """The trimesh module, imported on first use: it takes about a second, and scenes of spheres
+    (every command's default) never need it."""
+    import trimesh
+
+    return trimesh
+
+
+class PoseError(ConfigError):
+    """An obstacle's pose fields are invalid."""
+
+
+def _finite(value: Any, shape: tuple[int, ...], what: str, hint: str = "") -> np.ndarray:
+    """``value`` as a float array of ``shape``, or InputError naming ``what``."""
+    try:
+        a = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        a = None
+    if a is None or a.size != math.prod(shape) or not np.all(np.isfinite(a)):
+        dims = "x".join(map(str, shape))
+        raise InputError(f"{what} must be {dims} finite numbers, got {value!r}{hint}")
+    return a.reshape(shape)
+
+
+@dataclass(frozen=True, eq=False)
+class Obstacle:
+    """Base of the shapes: a pose, a coal geometry and the queries every shape answers.
+
+    Attributes
+    ----------
+    position : ndarray (3,)
+        Origin of the shape's local frame in the scene frame, mm.
+    rotation : ndarray (3, 3)
+        Rotation matrix from the local frame to the scene frame.
+    """
+
+    position: np.ndarray
+    rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
+
+    kind = "obstacle"
+    #: Dimensions (mm) that must be finite and > 0; ``_non_negative`` those that may also be 0.
+    _positive: ClassVar[tuple[str, ...]] = ()
+    _non_negative: ClassVar[tuple[str, ...]] = ()
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "position", _finite(self.position, (3,), f"{self.kind} position"))
+        # The second positional argument is the rotation: a size there (Sphere(c, 5.0)) is a slip.
+        rotation = _finite(self.rotation, (3, 3), f"{self.kind} rotation",
+                           " (give the shape's dimensions by keyword, e.g. radius=...)")
+        if not (np.allclose(rotation @ rotation.T, np.eye(3), rtol=0.0, atol=1e-6)
+                and np.linalg.det(rotation) > 0):
+            raise InputError(f"{self.kind} rotation must be a rotation matrix (orthonormal, determinant +1), "
+                             f"got {rotation.tolist()}")
+        object.__setattr__(self, "rotation", rotation)
+        for name in self._positive + self._non_negative:
+            value = np.asarray(getattr(self, name), dtype=float)
+            low_ok = value > 0 if name in self._positive else value >= 0
+            if not (np.all(np.isfinite(value)) and np.all(low_ok)):
+                bound = "> 0" if name in self._positive else ">= 0"
+                raise InputError(f"{self.kind} {name} must be finite and {bound} mm, "
+                                 f"got {getattr(self, name)!r}")
+
+    # ---- what each shape provides
+    def _geometry(self) -> coal.CollisionGeometry:
+        raise NotImplementedError
+
+    def local_sdf(self, p: np.ndarray) -> np.ndarray:
+        """Exact signed distance of local-frame points (..., 3) to the shape, mm (negative inside)."""
+        raise NotImplementedError
+
+    def _fields(self) -> dict[str, Any]:
+        raise NotImplementedError
+
+    def local_surface(self) -> trimesh.Trimesh:
+        """A triangle mesh of the surface in the local frame (for pictures)."""
+        raise NotImplementedError
+
+    # ---- shared
+    @cached_property
+    def geometry(self) -> coal.CollisionGeometry:
+        """The coal collision geometry (local frame)."""
+        return self._geometry()
+
+    @cached_property
+    def transform(self) -> coal.Transform3s:
+        """The pose as a coal transform."""
+        return coal.Transform3s(self.rotation, self.position)
+
+    def sdf(self, points: np.ndarray) -> np.ndarray:
+        """Signed distance of scene-frame points (..., 3) to the shape, mm (negative inside)."""
+        return self.local_sdf((np.asarray(points, float) - self.position) @ self.rotation)
+
+    def surface(self) -> trimesh.Trimesh:
+        """The surface mesh in the scene frame."""
+        mesh = self.local_surface().copy()
+        mesh.vertices = mesh.vertices @ self.rotation.T + self.position
+        return mesh
+
+    @cached_property
+    def bounds(self) -> np.ndarray:
+        """Axis-aligned bounding box in the scene frame, shape (2, 3) (min, max), mm."""
+        v = self.surface().vertices
+        lo, hi = v.min(axis=0), v.max(axis=0)
+        # The tessellation of curved shapes lies inside them: pad by its worst chord error.
+        pad = self._tessellation_pad()
+        return np.stack([lo - pad, hi + pad])
+
+    def _tessellation_pad(self) -> float:
+        return 0.0
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``[[obstacle]]`` table of this shape (what scene and plan files store)."""
+        out: dict[str, Any] = {"type": self.kind, "position": [float(x) for x in self.position]}
+        if not np.allclose(self.rotation, np.eye(3), rtol=0.0, atol=0.0):
+            w, x, y, z = _quaternion_wxyz(self.rotation)
+            out["rotation"] = [w, x, y, z]
+        out.update(self._fields())
+        return out
+
+    def axis_distances(self, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Exact signed distance of axis segments a-b (m, 3) to the shape, through coal.
+
+        Returns ``sd`` (m,) mm, the nearest axis points (m, 3) and the unit
+        normals (m, 3) along which moving the axis point increases ``sd``.
+        """
+        a = np.asarray(a, float).reshape(-1, 3)
+        b = np.asarray(b, float).reshape(-1, 3)
+        sd = np.empty(len(a))
+        on_axis = np.empty((len(a), 3))
+        normal = np.empty((len(a), 3))
+        req = coal.DistanceRequest()
+        req.enable_signed_distance = True
+        # GJK's and EPA's defaults (1e-6 relative) leave ~1e-5 mm on curved shapes; 1e-10 is exact
+        # to float noise at a few more iterations.
+        req.gjk_tolerance = req.epa_tolerance = 1e-10
+        geom, tf = self.geometry, self.transform
+        length, frame = _segment_frames(a, b)
+        centre = 0.5 * (a + b)
+        for i in range(len(a)):
+            seg, seg_tf = coal.Capsule(0.0, length[i]), coal.Transform3s(frame[i], centre[i])
+            res = coal.DistanceResult()
+            sd[i] = coal.distance(geom, tf, seg, seg_tf, req, res)
+            on_axis[i] = res.getNearestPoint2()
+            normal[i] = res.normal  # from the obstacle towards the axis
+        self._sign_fix(a, sd, normal)
+        return sd, on_axis, normal
+
+    def _sign_fix(self, a: np.ndarray, sd: np.ndarray, normal: np.ndarray) -> None:
+        """Convex primitives: coal's signed distance is already the one we define."""
+
+
+def _segment_frames(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Lengths (m,) and rotations (m, 3, 3) whose z axis runs from a to b (m, 3), for coal's capsules
+    (which lie along their local z, centred); a zero-length segment gets any frame."""
+    ab = b - a
+    length = np.linalg.norm(ab, axis=-1)
+    z = np.where(length[:, None] > 0, ab / np.maximum(length, 1e-300)[:, None], [0.0, 0.0, 1.0])
+    helper = np.where(np.abs(z[:, :1]) < 0.9, [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+    x = np.cross(helper, z)
+    x /= np.linalg.norm(x, axis=-1, keepdims=True)
+    return length, np.stack([x, np.cross(z, x), z], axis=-1)
+
+
+def _quaternion_wxyz(rotation: np.ndarray) -> list[float]:
+    x, y, z, w = Rotation.from_matrix(rotation).as_quat()
+    return [float(w), float(x), float(y), float(z)]
+
+
+@dataclass(frozen=True, eq=False)
+class Sphere(Obstacle):
+    """A ball of ``radius`` mm centred at ``position``."""
+
+    radius: float = 1.0
+    kind = "sphere"
+    _positive = ("radius",)
+
+    def _geometry(self) -> coal.CollisionGeometry:
+        return coal.Sphere(self.radius)
+
+    def local_sdf(self, p: np.ndarray) -> np.ndarray:
+        return np.linalg.norm(p, axis=-1) - self.radius
+
+    def _fields(self) -> dict[str, Any]:
+        return {"radius": float(self.radius)}
+
+    def to_dict(self) -> dict[str, Any]:
+        # Version-1 spelling: a sphere has a centre, no rotation.
+        return {"type": "sphere", "center": [float(x) for x in self.position], "radius": float(self.radius)}
+
+    def local_surface(self) -> trimesh.Trimesh:
+        return _trimesh().creation.icosphere(subdivisions=3, radius=self.radius)
+
+    def _tessellation_pad(self) -> float:
+        return 0.02 * self.radius
+
+
+@dataclass(frozen=True, eq=False)
+class Box(Obstacle):
+    """A box with full edge lengths ``size`` (3,) mm along its local axes, centred at ``position``."""
+
+    size: np.ndarray = field(default_factory=lambda: np.ones(3))
+    kind = "box"
+    _positive = ("size",)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "size", _finite(self.size, (3,), "box size"))
+        super().__post_init__()
+
+    def _geometry(self) -> coal.CollisionGeometry:
+        return coal.Box(*self.size)
+
+    def local_sdf(self, p: np.ndarray) -> np.ndarray:
+        q = np.abs(p) - 0.5 * self.size
+        return np.linalg.norm(np.maximum(q, 0.0), axis=-1) + np.minimum(q.max(axis=-1), 0.0)
+
+    def _fields(self) -> dict[str, Any]:
+        return {"size": [float(x) for x in self.size]}
+
+    def local_surface(self) -> trimesh.Trimesh:
+        return _trimesh().creation.box(extents=self.size)
+
+
+@dataclass(frozen=True, eq=False)
+class Cylinder(Obstacle):
+    """A solid cylinder of ``radius`` and full ``length`` mm along its local z, centred at ``position``."""
+
+    radius: float = 1.0
+    length: float = 1.0
+    kind = "cylinder"
+    _positive = ("radius", "length")
+
+    def _geometry(self) -> coal.CollisionGeometry:
+        return coal.Cylinder(self.radius, self.length)
+
+    def local_sdf(self, p: np.ndarray) -> np.ndarray:
+        d = np.stack([np.hypot(p[..., 0], p[..., 1]) - self.radius, np.abs(p[..., 2]) - 0.5 * self.length],
+                     axis=-1)
+        return np.linalg.norm(np.maximum(d, 0.0), axis=-1) + np.minimum(d.max(axis=-1), 0.0)
+
+    def _fields(self) -> dict[str, Any]:
+        return {"radius": float(self.radius), "length": float(self.length)}
+
+    def local_surface(self) -> trimesh.Trimesh:
+        return _trimesh().creation.cylinder(radius=self.radius, height=self.length, sections=48)
+
+    def _tessellation_pad(self) -> float:
+        return self.radius * (1.0 - math.cos(math.pi / 48))
+
+
+@dataclass(frozen=True, eq=False)
+class Capsule(Obstacle):
+    """A capsule: hemisphere centres ``length`` mm apart on the local z axis, ``radius`` mm, centred."""
+
+    radius: float = 1.0
+    length: float = 0.0
+    kind = "capsule"
+    _positive = ("radius",)
+    _non_negative = ("length",)
+
+    def _geometry(self) -> coal.CollisionGeometry:
+        return coal.Capsule(self.radius, self.length)
+
+    def local_sdf(self, p: np.ndarray) -> np.ndarray:
+        h = 0.5 * self.length
+        axis = np.zeros_like(p)
+        axis[..., 2] = np.clip(p[..., 2], -h, h)
+        return np.linalg.norm(p - axis, axis=-1) - self.radius
+
+    def _fields(self) -> dict[str, Any]:
+        return {"radius": float(self.radius), "length": float(self.length)}
+
+    def local_surface(self) -> trimesh.Trimesh:
+        return _trimesh().creation.capsule(height=self.length, radius=self.radius, count=[32, 32])
+
+    def _tessellation_pad(self) -> float:
+        return self.radius * (1.0 - math.cos(math.pi / 32))
+
+
+@dataclass(frozen=True, eq=False)
+class Mesh(Obstacle):
+    """A closed triangle mesh (the solid it bounds), vertices (V, 3) in the local frame, mm.
+
+    ``file`` and ``scale`` are what the scene file said (kept to write it back).
+    """
+
+    vertices: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    faces: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), dtype=np.int64))
+    file: str = ""
+    scale: float = 1.0
+    kind = "mesh"
+
+    def _geometry(self) -> coal.CollisionGeometry:
+        bvh = coal.BVHModelOBBRSS()
+        bvh.beginModel(len(self.faces), len(self.vertices))
+        bvh.addVertices(np.asarray(self.vertices, float))
+        bvh.addTriangles(np.asarray(self.faces, np.int64))
+        bvh.endModel()
+        return bvh
+
+    def local_surface(self) -> trimesh.Trimesh:
+        return _trimesh().Trimesh(self.vertices, self.faces, process=False)
+
+    @cached_property
+    def _local_triangles(self) -> np.ndarray:
+        return np.asarray(self.vertices, float)[np.asarray(self.faces)]
+
+    def local_sdf(self, p: np.ndarray) -> np.ndarray:
+        """Exact signed distance through coal (one query a point: use :mod:`.sdf_grid` for many)."""
+        p = np.asarray(p, float)
+        flat = p.reshape(-1, 3)
+        req = coal.DistanceRequest()
+        point, geom = coal.Sphere(0.0), self.geometry
+        identity = coal.Transform3s()
+        d = np.array([coal.distance(geom, identity, point, coal.Transform3s(np.eye(3), x), req,
+                                    coal.DistanceResult()) for x in flat])
+        d = np.maximum(d, 0.0)
+        inside = self.inside(flat @ self.rotation.T + self.position)
+        return np.where(inside, -d, d).reshape(p.shape[:-1])
+
+    @cached_property
+    def _sign_grid(self):  # noqa: ANN202 (an SDFGrid; sdf_grid imports this module)
+        from .sdf_grid import SDFGrid
+
+        return SDFGrid([self], resolution_mm=_SIGN_GRID_MM, band_mm=2 * _SIGN_GRID_MM)
+
+    def inside(self, points: np.ndarray) -> np.ndarray:
+        """Whether scene-frame points (m, 3) lie inside the solid, shape (m,).
+
+        The mesh's own signed-distance grid decides where its value is farther from 0 than its
+        error bound; the winding number decides the rest (near the surface).
+        """
+        points = np.asarray(points, float).reshape(-1, 3)
+        grid = self._sign_grid
+        value, _ = grid.query(points)
+        out = value < 0
+        unsure = np.abs(value) <= grid.error_bound_mm
+        if unsure.any():
+            local = (points[unsure] - self.position) @ self.rotation
+            out[unsure] = winding_number(local, self._local_triangles) > 0.5
+        return out
+
+    def _sign_fix(self, a: np.ndarray, sd: np.ndarray, normal: np.ndarray) -> None:
+        # Coal measures to the triangles: an axis inside the solid is away from every triangle
+        # and would read as outside. The axis start decides, when the axis touches no triangle.
+        np.maximum(sd, 0.0, out=sd)
+        apart = np.flatnonzero(sd > 0)
+        if len(apart):
+            idx = apart[self.inside(a[apart])]
+            sd[idx] *= -1.0
+            normal[idx] *= -1.0
+
+    def _fields(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"file": self.file}
+        if self.scale != 1.0:
+            out["scale"] = float(self.scale)
+        return out
+
+
+def winding_number(points: np.ndarray, triangles: np.ndarray, chunk: int = 4_000_000) -> np.ndarray:
+    """Generalised winding number of points (m, 3) in a closed triangle mesh (F, 3, 3), shape (m,).
+
+    About 1 inside, 0 outside, whichever way the faces are oriented (Jacobson et al. 2013: the
+    triangles' solid angles, summed, over 4 pi, by Van Oosterom and Strackee's formula). Every term
+    of it is affine or quadratic in the point, so each is one matrix product over all triangles.
+    """
+    points = np.asarray(points, float).reshape(-1, 3)
+    A, B, C = triangles[:, 0], triangles[:, 1], triangles[:, 2]
+    normal2 = np.cross(B, C) + np.cross(C, A) + np.cross(A, B)  # det(A-p, B-p, C-p) = D0 - p.normal2
+    d0 = np.einsum("fi,fi->f", A, np.cross(B, C))
+    out = np.empty(len(points))
+    step = max(1, chunk // max(len(triangles), 1))
+    for lo in range(0, len(points), step):
+        p = points[lo:lo + step]
+        pp = np.einsum("mi,mi->m", p, p)[:, None]
+
+        def dot(u, v, p=p, pp=pp):  # (u - p).(v - p) for every point and triangle, (m, F)
+            return np.einsum("fi,fi->f", u, v) - p @ (u + v).T + pp
+
+        la, lb, lc = (np.sqrt(np.maximum(dot(v, v), 0.0)) for v in (A, B, C))
+        den = la * lb * lc + dot(A, B) * lc + dot(B, C) * la + dot(C, A) * lb
+        out[lo:lo + step] = np.abs(np.arctan2(d0 - p @ normal2.T, den).sum(axis=-1) / (2.0 * np.pi))
+    return out
+
+
+# ------------------------------------------------------------------------------------------- files
+_RANGES = scalars("scene [[obstacle]]")
+
+
+def _take_pose(ob: dict[str, Any], at: str) -> tuple[np.ndarray, np.ndarray]:
+    position = np.zeros(3)
+    if "position" in ob:
+        position = np.array(take_vector(ob, "position", at, 3, _RANGES["position"]))
+    if "rotation" in ob and "rpy_deg" in ob:
+        raise PoseError(f"{at}: give rotation or rpy_deg, not both")
+    if "rotation" in ob:
+        w, x, y, z = take_vector(ob, "rotation", at, 4, _RANGES["rotation"])
+        norm = math.sqrt(w * w + x * x + y * y + z * z)
+        if abs(norm - 1.0) > 1e-6:
+            raise PoseError(f"{at}: rotation must be a unit quaternion [w, x, y, z], got norm {norm:.6g}")
+        return position, Rotation.from_quat([x, y, z, w]).as_matrix()
+    if "rpy_deg" in ob:
+        # Roll about x, then pitch about y, then yaw about z, all about the scene's fixed axes (URDF).
+        rpy = take_vector(ob, "rpy_deg", at, 3, _RANGES["rpy_deg"])
+        return position, Rotation.from_euler("xyz", rpy, degrees=True).as_matrix()
+    return position, np.eye(3)
+
+
+def obstacle_from_dict(ob: Any, at: str, base_dir: Path | None = None) -> Obstacle:
+    """One ``[[obstacle]]`` table as a shape; ConfigError naming ``at`` and the field when it is invalid.
+
+    ``base_dir`` is where relative mesh ``file`` paths start (the scene file's folder).
+    """
+    if not isinstance(ob, dict):
+        raise ConfigError(f"{at}: must be a table")
+    kind = ob.get("type")
+    if kind not in SHAPE_TYPES:
+        raise ConfigError(f"{at}: type must be one of {', '.join(map(repr, SHAPE_TYPES))}, got {kind!r}")
+    if kind == "sphere":
+        check_no_unknown(ob, {"type", "center", "position", "radius"}, at)
+        if "center" in ob and "position" in ob:
+            raise ConfigError(f"{at}: give center or position, not both")
+        if "center" not in ob and "position" not in ob:
+            raise ConfigError(f"{at}: missing key 'center'")
+        key = "center" if "center" in ob else "position"
+        center = np.array(take_vector(ob, key, at, 3, _RANGES[key]))
+        return Sphere(center, radius=take_number(ob, "radius", at, _RANGES["radius"]))
+    if kind == "box":
+        check_no_unknown(ob, _POSE_KEYS | {"size"}, at)
+        position, rotation = _take_pose(ob, at)
+        if "size" not in ob:
+            raise ConfigError(f"{at}: missing key 'size'")
+        size = np.array(take_vector(ob, "size", at, 3, _RANGES["size"]))
+        return Box(position, rotation, size=size)
+    if kind in ("cylinder", "capsule"):
+        check_no_unknown(ob, _POSE_KEYS | {"radius", "length"}, at)
+        position, rotation = _take_pose(ob, at)
+        radius = take_number(ob, "radius", at, _RANGES["radius"])
+        length = take_number(ob, "length", at, CYLINDER_LENGTH if kind == "cylinder" else _RANGES["length"])
+        cls = Cylinder if kind == "cylinder" else Capsule
+        return cls(position, rotation, radius=radius, length=length)
+    check_no_unknown(ob, _POSE_KEYS | {"file", "scale"}, at)
+    position, rotation = _take_pose(ob, at)
+    return _load_mesh(ob, at, base_dir, position, rotation)
+
+
+def _load_mesh(ob: dict[str, Any], at: str, base_dir: Path | None, position: np.ndarray,
+               rotation: np.ndarray) -> Mesh:
+    if not isinstance(ob.get("file"), str) or not ob["file"]:
+        raise ConfigError(f"{at}: file must be the path of an STL, OBJ or PLY mesh, got {ob.get('file')!r}")
+    scale = take_number(ob, "scale", at, _RANGES["scale"], default=1.0)
+    path = Path(ob["file"])
+    if not path.is_absolute() and base_dir is not None:
+        path = base_dir / path
+    where = f"{at} file {str(path)!r}"
+    if path.suffix.lower() not in _MESH_SUFFIXES:
+        raise ConfigError(f"{where}: must be .stl, .obj or .ply, got {path.suffix or 'no suffix'!r}")
+    if not path.is_file():
+        raise ConfigError(f"{where}: file not found")
+    try:
+        mesh = _trimesh().load_mesh(path, force="mesh")
+    except Exception as exc:  # trimesh raises many kinds for a broken file; each is a bad input here
+        raise ConfigError(f"{where}: cannot be read as a mesh ({type(exc).__name__}: {exc})") from None
+    if not isinstance(mesh, _trimesh().Trimesh) or len(mesh.faces) == 0:
+        raise ConfigError(f"{where}: the mesh is empty (no triangles)")
+    if not np.all(np.isfinite(mesh.vertices)):
+        raise ConfigError(f"{where}: the mesh has non-finite vertices")
+    mesh.merge_vertices()
+    if not mesh.is_watertight or not mesh.is_winding_consistent:
+        raise ConfigError(f"{where}: the mesh is not a closed manifold surface (watertight with consistent "
+                          "winding); obstacles are solids, so their surface must close")
+    return Mesh(position, rotation, vertices=np.asarray(mesh.vertices, float) * scale,
+                faces=np.asarray(mesh.faces, np.int64), file=str(path.resolve()), scale=scale)
