@@ -24,7 +24,7 @@ import json
 import numpy as np
 
 import tdcr_planner as tp
-from tdcr_planner.estimation.calibrated import CalibratedEstimator
+from tdcr_planner.estimation.calibrated_model import CalibratedEstimator
 from tdcr_planner.experiments.table4 import CALIBRATION_SEED, calibrate_on_run
 
 #: Goals as fractions of the period: (mean, p99) at the paper's 25 Hz, and p99 at a faster rate.

@@ -42,10 +42,11 @@ def test_every_public_name_resolves_at_the_package_top():
 
 def test_the_calibration_and_campaign_names_are_their_modules_objects():
     from tdcr_planner.campaign import runner
-    from tdcr_planner.estimation import calibrated
+    from tdcr_planner.estimation import calibrated_model
 
-    assert tp.CalibratedEstimator is calibrated.CalibratedEstimator
-    assert tp.ShapeModel is calibrated.ShapeModel and tp.load_shape_model is calibrated.load_shape_model
+    assert tp.CalibratedEstimator is calibrated_model.CalibratedEstimator
+    assert tp.ShapeModel is calibrated_model.ShapeModel
+    assert tp.load_shape_model is calibrated_model.load_shape_model
     assert tp.run_campaign is runner.run_campaign
     assert {"CalibratedEstimator", "ShapeModel", "load_shape_model", "run_campaign"} <= set(tp.__all__)
 
@@ -54,7 +55,8 @@ def test_importing_the_package_stays_light():
     # The names are imported on first use: `import tdcr_planner` must not pull in Dask (nor the
     # campaign and calibration modules), even once run_campaign is looked up.
     code = ("import sys, tdcr_planner as tp; heavy = lambda: sorted(m for m in sys.modules if m == 'dask' "
-            "or m.startswith(('dask.', 'tdcr_planner.campaign', 'tdcr_planner.estimation.calibrated'))); "
+            "or m.startswith(('dask.', 'tdcr_planner.campaign', "
+            "'tdcr_planner.estimation.calibrated_model'))); "
             "before = heavy(); tp.run_campaign; print(before, 'dask' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[] False"

@@ -11,7 +11,7 @@ from control_plans import CASE1_TIGHT_VIA, via_plan
 from tdcr_planner import Robot
 from tdcr_planner.cli import main
 from tdcr_planner.errors import ConfigError, InputError
-from tdcr_planner.estimation.calibrated import (
+from tdcr_planner.estimation.calibrated_model import (
     ROBOT_STATES,
     CalibratedEstimator,
     ShapeModel,
@@ -302,7 +302,7 @@ def test_run_takes_a_shape_model(robot, tmp_path, capsys):
 def test_offline_lanes_give_the_calibrated_filter_row_by_row(robot, tmp_path):
     # estimate runs stretches of a log side by side (estimation.offline); with the calibrated model's
     # own process (a decaying residual, persisting robot states) it must still be the serial filter's output.
-    from tdcr_planner.estimation.calibrated import CalibratedEstimator
+    from tdcr_planner.estimation.calibrated_model import CalibratedEstimator
     from tdcr_planner.estimation.calibration import calibrate
     from tdcr_planner.estimation.csvlog import iter_log_chunks, observation_arc_lengths
     from tdcr_planner.estimation.offline import estimate_chunks

@@ -43,7 +43,7 @@ if TYPE_CHECKING:
     from .campaign import run_campaign
     from .control import CONTROLLERS
     from .control.loop import RunResult, RunSummary
-    from .estimation.calibrated import CalibratedEstimator, ShapeModel, load_shape_model
+    from .estimation.calibrated_model import CalibratedEstimator, ShapeModel, load_shape_model
     from .estimation.ukf import ShapeEstimator
     from .pipeline import load_robot, simulate, view
     from .planning.certify import Certificate, certify
@@ -65,8 +65,8 @@ _LAZY = {
     "move": "reposition", "MoveResult": "reposition",
     "CONTROLLERS": "control",
     "ShapeEstimator": "estimation.ukf",
-    "CalibratedEstimator": "estimation.calibrated", "ShapeModel": "estimation.calibrated",
-    "load_shape_model": "estimation.calibrated",
+    "CalibratedEstimator": "estimation.calibrated_model", "ShapeModel": "estimation.calibrated_model",
+    "load_shape_model": "estimation.calibrated_model",
     "run_campaign": "campaign",
 }
 

@@ -1,7 +1,7 @@
 """``tdcr-planner calibrate``: fit the shape model (model.toml) to a run recorded with body markers.
 
 Input and method: :mod:`tdcr_planner.estimation.calibration`; output fields:
-:mod:`tdcr_planner.estimation.calibrated`. Rows with bad time, encoder or tip
+:mod:`tdcr_planner.estimation.calibrated_model`. Rows with bad time, encoder or tip
 cells are reported on stderr with their line number (exit code 1, the model
 is still written); a log that cannot calibrate (a marker column missing or
 extra, a marker never seen, a marker cell that is not a number) is refused

@@ -39,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from ..errors import ConfigError
-    from ..estimation.calibrated import make_estimator
+    from ..estimation.calibrated_model import make_estimator
     from ..estimation.csvlog import format_shape_rows, iter_log_chunks, observation_arc_lengths, shapes_header
     from ..estimation.offline import estimate_chunks
 

@@ -94,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
     scene = target.scene if isinstance(target, Plan) and args.scene is None else load_scene(args.scene)
     estimator = None
     if args.refiner != "none":
-        from ..estimation.calibrated import make_estimator
+        from ..estimation.calibrated_model import make_estimator
 
         estimator = make_estimator(robot, args.shape_model)
     key = None

@@ -131,7 +131,7 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"--k-obs applies to the mpc refiner only, not {args.refiner}")
     _refuse_input_as_log(args)
     plan = Plan.load(args.plan)
-    from ..estimation.calibrated import load_shape_model, make_estimator
+    from ..estimation.calibrated_model import load_shape_model, make_estimator
     from ..estimation.calibration import parse_arc_lengths
 
     markers = None if args.markers is None else parse_arc_lengths(args.markers, plan.robot, "--markers")

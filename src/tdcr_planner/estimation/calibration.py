@@ -15,7 +15,7 @@ Fitting, in three steps:
    :data:`DIRECTION_WEIGHT_MM`, a tiny ridge :data:`FIT_RIDGE` keeping the
    parameters of a straight segment, which no marker observes, at 0).
 2. The prior ``beta(q_a)``: ridge regression on the monomials of
-   :func:`~.calibrated.actuation_features`, degree (1..3) and ridge weight
+   :func:`~.calibrated_model.actuation_features`, degree (1..3) and ridge weight
    chosen by 5-fold cross-validation over contiguous blocks of rows (blocks,
    not random rows: neighbouring rows of a run are nearly the same sample),
    scored by the held-out marker error of the prior alone. The scores are
@@ -40,7 +40,7 @@ from numpy.typing import ArrayLike
 
 from ..errors import ConfigError, InputError
 from ..ranges import MARKER_ARC_LENGTH
-from .calibrated import ShapeModel, actuation_features, polynomial_features
+from .calibrated_model import ShapeModel, actuation_features, polynomial_features
 from .csvlog import LOG_COLUMNS, LogProblem, _log_text, iter_experiment_log, marker_columns
 from .cubic_model import N_PARAMETERS, cubic_frames
 

@@ -29,7 +29,7 @@ from numpy.typing import ArrayLike
 
 from ..campaign.engine import Engine
 from ..errors import InputError
-from ..estimation.calibrated import CalibratedEstimator, ShapeModel
+from ..estimation.calibrated_model import CalibratedEstimator, ShapeModel
 from ..estimation.csvlog import observation_arc_lengths, write_experiment_log
 from ..estimation.ukf import ShapeEstimator
 from ..io import atomic_write_text, write_json
