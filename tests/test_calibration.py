@@ -240,10 +240,10 @@ def test_calibrated_estimators_robot_states_are_the_stated_shape_changes(robot):
     log, _ = _synthetic_log(robot, 40, seed=6, noise=0.05)
     est = CalibratedEstimator(robot, fit_shape_model(robot, log))
     config = np.array([0.8, 0.3, 0.5, -1.2, 20.0])
-    prior = est.model.prior_of_configuration(config)
+    prior = est.model.shape_model.prior_of_configuration(config)
     h = np.zeros((len(ROBOT_STATES), est.dim_x))
     h[:, N_PARAMETERS:] = 0.2 * np.eye(len(ROBOT_STATES))  # one robot state at a time
-    delta = est._parameters(config, prior, h) - prior
+    delta = est.model._parameters(config, prior, h) - prior
     in1, out1, in2, out2 = (delta[:, k:k + 3] for k in (0, 3, 6, 9))
     gain1, gain2, profile1, twist1, twist2 = range(len(ROBOT_STATES))
     # a gain scales its segment's in-plane bending (constant curvature plus the prior's) and nothing else
@@ -260,8 +260,8 @@ def test_calibrated_estimators_robot_states_are_the_stated_shape_changes(robot):
         assert np.all(others == 0.0), ROBOT_STATES[state]
     # on the straight robot the profile and the twists change nothing (they are not observable there)
     straight = np.array([0.0, 0.3, 0.0, -1.2, 20.0])
-    prior0 = est.model.prior_of_configuration(straight)
-    np.testing.assert_array_equal(est._parameters(straight, prior0, h[2:]), np.tile(prior0, (3, 1)))
+    prior0 = est.model.shape_model.prior_of_configuration(straight)
+    np.testing.assert_array_equal(est.model._parameters(straight, prior0, h[2:]), np.tile(prior0, (3, 1)))
 
 
 def test_calibrated_estimator_predict_keeps_the_stationary_spread(robot):

@@ -21,7 +21,8 @@ few data classes.
 - ``simulate``, ``RunResult``, ``RunSummary``: the closed loop on a simulated or real robot.
 - ``move``, ``MoveResult``: bring a robot to a plan's start along a certified, rate-limited motion.
 - ``view``: the interactive 3D page (HTML) of a plan or a run.
-- ``ShapeEstimator``: the UKF shape estimate from tip pose and encoders.
+- ``ShapeEstimator``: the UKF shape estimate from tip pose and encoders; it takes its model, an
+  ``EstimatorModel`` (default the paper's ``VariableCurvatureModel``; ``CalibratedModel``).
 - ``CalibratedEstimator``, ``ShapeModel``, ``load_shape_model``: the UKF over a calibrated shape
   model, the model (``model.toml`` from ``tdcr-planner calibrate``) and its reader (what
   ``--shape-model`` takes: ``"paper"`` or a path).
@@ -43,7 +44,13 @@ if TYPE_CHECKING:
     from .campaign import run_campaign
     from .control import CONTROLLERS
     from .control.loop import RunResult, RunSummary
-    from .estimation.calibrated_model import CalibratedEstimator, ShapeModel, load_shape_model
+    from .estimation.calibrated_model import (
+        CalibratedEstimator,
+        CalibratedModel,
+        ShapeModel,
+        load_shape_model,
+    )
+    from .estimation.shape_model import EstimatorModel, VariableCurvatureModel
     from .estimation.ukf import ShapeEstimator
     from .pipeline import load_robot, simulate, view
     from .planning.certify import Certificate, certify
@@ -65,14 +72,16 @@ _LAZY = {
     "move": "reposition", "MoveResult": "reposition",
     "CONTROLLERS": "control",
     "ShapeEstimator": "estimation.ukf",
+    "EstimatorModel": "estimation.shape_model", "VariableCurvatureModel": "estimation.shape_model",
     "CalibratedEstimator": "estimation.calibrated_model", "ShapeModel": "estimation.calibrated_model",
-    "load_shape_model": "estimation.calibrated_model",
+    "load_shape_model": "estimation.calibrated_model", "CalibratedModel": "estimation.calibrated_model",
     "run_campaign": "campaign",
 }
 
 __all__ = ["Robot", "load_robot", "Scene", "load_scene", "plan", "Plan", "PlanMetrics", "certify",
            "Certificate", "simulate", "move", "MoveResult", "view", "RunResult", "RunSummary",
-           "ShapeEstimator", "CalibratedEstimator", "ShapeModel", "load_shape_model", "run_campaign",
+           "ShapeEstimator", "EstimatorModel", "VariableCurvatureModel", "CalibratedModel",
+           "CalibratedEstimator", "ShapeModel", "load_shape_model", "run_campaign",
            "METHODS", "PRESETS", "CONTROLLERS", "PAPER_START", "PAPER_GOAL",
            "ConfigError", "InputError", "NotCertifiedError", "UnreachableError"]
 

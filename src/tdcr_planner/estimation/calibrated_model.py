@@ -216,9 +216,16 @@ def _array(table: dict, key: str, shape: tuple[int, ...], where: str) -> np.ndar
     return a
 
 
-class CalibratedEstimator(ShapeEstimator):
-    """UKF over the residual ``delta`` (12,) of the cubic-bending parameters from a calibrated prior,
-    and five persistent states of the robot (:data:`ROBOT_STATES`).
+class CalibratedModel:
+    """The UKF's model of a calibrated robot (an :class:`~.shape_model.EstimatorModel`): the residual
+    ``delta`` (12,) of the cubic-bending parameters from a calibrated prior, and five persistent
+    states of the robot (:data:`ROBOT_STATES`).
+
+    Parameters
+    ----------
+    robot : Robot
+    shape_model : ShapeModel
+        The calibration (``model.toml``): the prior and the noise.
 
     State ``x = (delta, h)`` (17,). ``delta`` is the autoregressive residual
     of the module docstring. ``h`` holds what one calibration cannot know:
@@ -243,35 +250,33 @@ class CalibratedEstimator(ShapeEstimator):
     (chosen on three, confirmed on two more), the gains alone were 1.3-2.6x
     better than the paper's UKF, these five 2.2-3.6x on both plants; a
     profile state for segment 2 too, or turned planes (``r t``) instead of the
-    twists, measured worse. Same interface as
-    :class:`ShapeEstimator` (``predict``, ``update(z, encoders)``,
-    ``backbone``, ``tip_pose``); :attr:`shape_parameters` is the full ``beta``
-    (12,). ``estimator`` keywords (``alpha``, ``gate``, ...) go to
-    :class:`ShapeEstimator`.
+    twists, measured worse. The shape parameters (:meth:`parameters`) are the
+    full ``beta`` (12,).
     """
 
     dim_x = N_PARAMETERS + len(ROBOT_STATES)
-    state_names = PARAMETER_NAMES
+    state_names: tuple[str, ...] = PARAMETER_NAMES
     # The robot's states are random walks of a small Q: a filter started afresh is far from the running
     # one's covariance for thousands of rows (a 2,610-row log in lanes of 512: 2,098 rows refiltered at
     # the seams, 2-3x the serial filter's time), so estimate runs this filter serially.
     forgets_start = False
 
-    def __init__(self, robot: Robot, model: ShapeModel, **estimator: Any) -> None:
-        self.model = model
+    def __init__(self, robot: Robot, shape_model: ShapeModel) -> None:
+        self.robot, self.shape_model = robot, shape_model
         n, m = N_PARAMETERS, self.dim_x
-        Q, P0 = np.zeros((m, m)), np.zeros((m, m))
-        Q[:n, :n], P0[:n, :n] = model.Q, model.P0
-        Q[n:, n:], P0[n:, n:] = model.gain_Q * np.eye(m - n), model.gain_P0 * np.eye(m - n)
+        self.Q, self.P0 = np.zeros((m, m)), np.zeros((m, m))
+        self.Q[:n, :n], self.P0[:n, :n] = shape_model.Q, shape_model.P0
+        self.Q[n:, n:] = shape_model.gain_Q * np.eye(m - n)
+        self.P0[n:, n:] = shape_model.gain_P0 * np.eye(m - n)
+        self.x0, self.R = np.zeros(m), shape_model.R
         # The process's transition: the residual decays, the robot's states persist.
-        self._F = np.append(np.full(n, model.decay), np.ones(m - n))
+        self._F = np.append(np.full(n, shape_model.decay), np.ones(m - n))
         self._cached: tuple[bytes, np.ndarray, np.ndarray] | None = None
-        super().__init__(robot, Q=Q, R=model.R, P0=P0, **estimator)
 
-    def transition(self, x: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def transition(self, x: np.ndarray, P: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``x <- F x``, ``P <- F P F + Q`` with ``F = diag(a, ..., a, 1, ..., 1)``, for k lanes (k, 17)."""
         F = self._F
-        return F * x, F[:, None] * P * F + self.Q
+        return F * x, F[:, None] * P * F + Q
 
     def _at(self, encoders: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The configuration (5,) and the prior (12,) at encoders (5,); kept for the next call, as an
@@ -279,7 +284,7 @@ class CalibratedEstimator(ShapeEstimator):
         key = np.asarray(encoders, dtype=float).tobytes()
         if self._cached is None or self._cached[0] != key:
             config = self.robot.to_configuration(np.asarray(encoders, dtype=float))
-            self._cached = (key, config, self.model.prior_of_configuration(config))
+            self._cached = (key, config, self.shape_model.prior_of_configuration(config))
         return self._cached[1], self._cached[2]
 
     def _parameters(self, config: np.ndarray, prior: np.ndarray, states: np.ndarray) -> np.ndarray:
@@ -316,6 +321,7 @@ class CalibratedEstimator(ShapeEstimator):
         return out
 
     def measure(self, encoders: np.ndarray, states: np.ndarray) -> np.ndarray:
+        """Tip position mm and unit direction (k, 6) of states (k, 17) at encoders (5,) or (k, 5)."""
         def at(config: np.ndarray, prior: np.ndarray, x: np.ndarray) -> np.ndarray:
             pts, R = frames_of_configuration(self.robot, config[None], self._parameters(config, prior, x),
                                              [self.robot.total_length])
@@ -327,23 +333,25 @@ class CalibratedEstimator(ShapeEstimator):
         """``beta`` (k, 12) of states (k, 17) at encoders (k, 5), row by row."""
         return self._by_encoders(encoders, states, self._parameters)
 
-    def parameters_at(self, encoders: ArrayLike) -> np.ndarray:
-        """``beta`` (12,) of the current state at encoders (5,)."""
-        return self._by_encoders(encoders, self.x[None], self._parameters)[0]
-
     def body_points(self, encoders: ArrayLike, states: np.ndarray, s: ArrayLike) -> np.ndarray:
+        """Body points (k, m, 3) mm of states (k, 17) at arc lengths s (m,), at encoders (5,) or (k, 5)."""
         def at(config: np.ndarray, prior: np.ndarray, x: np.ndarray) -> np.ndarray:
             return frames_of_configuration(self.robot, config[None], self._parameters(config, prior, x), s)[0]
 
         return self._by_encoders(encoders, states, at)
 
-    def backbone(self, s: ArrayLike, encoders: ArrayLike | None = None) -> np.ndarray:
-        return self.body_points(self.encoders if encoders is None else encoders, self.x[None], s)[0]
 
-    def tip_pose(self, encoders: ArrayLike | None = None) -> tuple[np.ndarray, np.ndarray]:
-        enc = self.encoders if encoders is None else np.asarray(encoders, dtype=float)
-        z = self.measure(enc, self.x[None])[0]
-        return z[:3], z[3:]
+class CalibratedEstimator(ShapeEstimator):
+    """The shape UKF over a calibrated model: ``ShapeEstimator(robot, model=CalibratedModel(robot,
+    model), **estimator)``, its filter and interface (:attr:`shape_parameters` is ``beta`` (12,)).
+
+    ``estimator`` keywords (``alpha``, ``gate``, ``Q``, ...) go to :class:`ShapeEstimator`.
+    """
+
+    # A class, not a function returning a ShapeEstimator, so that isinstance and annotations that
+    # name it keep working.
+    def __init__(self, robot: Robot, model: ShapeModel, **estimator: Any) -> None:
+        super().__init__(robot, model=CalibratedModel(robot, model), **estimator)
 
 
 def load_shape_model(spec: str | Path | ShapeModel | None) -> ShapeModel | None:

@@ -44,7 +44,8 @@ from numpy.typing import ArrayLike
 
 from ..errors import ConfigError, InputError
 from ..plausibility import ABSURD_MM, ACTUATION_TOL_MM, actuation_excess, reachable_mask
-from .ukf import ShapeEstimator, tip_measurements
+from .shape_model import VariableCurvatureModel
+from .ukf import tip_measurements
 
 if TYPE_CHECKING:
     from ..robot import Robot
@@ -328,8 +329,10 @@ def observation_arc_lengths(robot: Robot, n_points: int) -> np.ndarray:
     return np.arange(1, int(n_points) + 1) * robot.total_length / int(n_points)
 
 
-def shapes_header(n_points: int, state_names: Iterable[str] = ShapeEstimator.state_names) -> list[str]:
-    """Column names of the estimate output for n points and the estimator's shape parameters."""
+def shapes_header(n_points: int,
+                  state_names: Iterable[str] = VariableCurvatureModel.state_names) -> list[str]:
+    """Column names of the estimate output for n points and the estimator's shape parameters (default
+    the paper's)."""
     cols = ["line", "t", "status", *state_names]
     for prefix in ("p", "cc"):
         cols += [f"{prefix}{i}_{a}" for i in range(1, n_points + 1) for a in "xyz"]

@@ -54,7 +54,7 @@ _POINTS_PER_BLOCK = 1 << 13
 
 @dataclass(frozen=True)
 class Filtered:
-    """The filter over a block of n rows: per row psi ``x`` (n, 4), ``status`` (n,) codes into
+    """The filter over a block of n rows: per row the state ``x`` (n, dim_x), ``status`` (n,) codes into
     :data:`~tdcr_planner.estimation.ukf.STATUSES`, ``refiltered`` (n,) whether the row was
     filtered again serially at a seam that did not agree; ``state`` after the last row (one lane)."""
 
@@ -151,9 +151,9 @@ def estimate_chunks(robot: Robot, chunks: Iterable[LogChunk], s: np.ndarray,
         for a in range(0, len(chunk.line), block):
             sl = slice(a, a + block)
             enc = chunk.encoders[sl]
-            shape = est.body_points(enc, f.x[sl], s)
+            shape = est.model.body_points(enc, f.x[sl], s)
             cc = robot.body_points(robot.to_configuration(enc), s)
-            numbers = np.concatenate([est.parameters(enc, f.x[sl]), shape.reshape(len(enc), -1),
+            numbers = np.concatenate([est.model.parameters(enc, f.x[sl]), shape.reshape(len(enc), -1),
                                       cc.reshape(len(enc), -1)], axis=1)
             yield ShapeBlock(chunk.line[sl], chunk.t[sl], [STATUSES[c] for c in f.status[sl]], numbers,
                              int(f.refiltered[sl].sum()))

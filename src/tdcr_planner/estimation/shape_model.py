@@ -1,4 +1,12 @@
-"""Variable-curvature backbone of the shape estimator (paper eq. 24-29, ``docs/method.md`` section 5).
+"""The shape estimator's models: what the UKF needs from one, and the paper's (eq. 24-29).
+
+:class:`EstimatorModel` is the protocol :class:`~tdcr_planner.estimation.ukf.ShapeEstimator`
+takes its model by (filterpy's UKF takes ``fx`` and ``hx``; ours takes one object that holds
+them with the state they act on, its noise and the body a state stands for).
+:class:`VariableCurvatureModel` is the paper's, the filter's default; the calibrated model is
+:class:`~tdcr_planner.estimation.calibrated_model.CalibratedModel`.
+
+The paper's variable-curvature backbone (``docs/method.md`` section 5):
 
 Segment k bends with a linearly varying curvature and a linearly drifting
 azimuth around the constant-curvature values ``(theta_bar_k, phi_bar_k)`` that
@@ -27,7 +35,7 @@ reference), far inside the 0.01 mm required.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -38,7 +46,12 @@ from ..errors import InputError
 if TYPE_CHECKING:
     from ..robot import Robot
 
-__all__ = ["GAUSS_NODES", "shape_points", "shape_tip_pose", "shape_frames"]
+__all__ = ["EstimatorModel", "VariableCurvatureModel", "PAPER_Q", "PAPER_R", "GAUSS_NODES", "shape_points",
+           "shape_tip_pose", "shape_frames"]
+
+#: The paper's process and measurement noise covariances (``docs/method.md``, section 5).
+PAPER_Q = 1e-3 * np.eye(4)
+PAPER_R = 1e-3 * np.diag([27.0, 27.0, 27.0, 0.025, 0.025, 0.025])
 
 GAUSS_NODES = 10
 _X, _W = np.polynomial.legendre.leggauss(GAUSS_NODES)
@@ -124,3 +137,98 @@ def shape_tip_pose(robot: Robot, q_a: ArrayLike, psi: ArrayLike) -> tuple[np.nda
     """Tip position (mm) and unit tip direction, each (3,) or (n, 3) for psi (4,) or (n, 4)."""
     pts, R = shape_frames(robot, q_a, psi, [robot.total_length])
     return pts[..., 0, :], R[..., :, 2]
+
+
+@runtime_checkable
+class EstimatorModel(Protocol):
+    """What :class:`~tdcr_planner.estimation.ukf.ShapeEstimator` needs from a shape model.
+
+    The state ``x`` (n,) is the model's; the measurement is the tip pose
+    ``z = (position mm, unit direction)`` (6,). The functions take a stack of
+    k states at once (the sigma points of every lane in one call: the filter's
+    inner loop), at one set of encoders (5,) for all or, row by row, (k, 5)
+    (decoupled actuation, mm). A model is built for one robot, the filter's.
+
+    Attributes
+    ----------
+    dim_x : int
+        n, the size of the state.
+    state_names : tuple of str
+        Names of the shape parameters :meth:`parameters` gives (``estimate``'s columns).
+    forgets_start : bool
+        Whether a filter started afresh reaches the running filter's state within a short
+        burn-in, so that ``estimate`` may filter stretches of a log side by side
+        (:mod:`~tdcr_planner.estimation.offline`); False: it filters the log serially.
+    x0 : ndarray, shape (n,)
+        Initial state.
+    P0, Q : ndarray, shape (n, n) or (n,) diagonal
+        Initial covariance and process noise per step.
+    R : ndarray, shape (6, 6) or (6,) diagonal
+        Measurement noise, mm^2 and unit-vector^2.
+
+    ``x0``, ``P0``, ``Q`` and ``R`` are the filter's defaults: its own arguments replace them.
+    """
+
+    dim_x: int
+    state_names: tuple[str, ...]
+    forgets_start: bool
+    x0: np.ndarray
+    P0: np.ndarray
+    Q: np.ndarray
+    R: np.ndarray
+
+    def transition(self, x: np.ndarray, P: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The prediction of k states: mean x (k, n), covariance P (k, n, n) and the process
+        noise Q (n, n) -> predicted x (k, n) and P (k, n, n).
+
+        For a linear process ``x <- F x + w`` that is ``F x`` and ``F P F^T + Q``, exactly what
+        the unscented transform returns, without its sigma points."""
+
+    def measure(self, encoders: np.ndarray, states: np.ndarray) -> np.ndarray:
+        """The measurement model h: tip position mm and unit direction (k, 6) of states (k, n)."""
+
+    def body_points(self, encoders: ArrayLike, states: np.ndarray, s: ArrayLike) -> np.ndarray:
+        """Body points (k, m, 3) mm of states (k, n) at arc lengths s (m,) mm from the start of
+        segment 1."""
+
+    def parameters(self, encoders: np.ndarray, states: np.ndarray) -> np.ndarray:
+        """The shape parameters (k, len(state_names)) of states (k, n) at encoders (k, 5)."""
+
+
+class VariableCurvatureModel:
+    """The paper's model for the UKF: state ``psi = (eta1, sigma1, eta2, sigma2)`` rad (module
+    docstring), a random walk ``psi_{k+1} = psi_k + w``, ``w ~ N(0, Q)``, measured through
+    :func:`shape_tip_pose`. An :class:`EstimatorModel`.
+
+    Defaults: ``x0 = 0`` (constant curvature), ``P0 = 0.1 I`` (about 0.3 rad of uncertainty),
+    the paper's :data:`PAPER_Q` and :data:`PAPER_R`.
+    """
+
+    dim_x = 4
+    state_names: tuple[str, ...] = ("eta1", "sigma1", "eta2", "sigma2")
+    # A random walk observed at every row: the start is forgotten within the burn-in, which
+    # estimation.offline checks seam by seam.
+    forgets_start = True
+
+    def __init__(self, robot: Robot) -> None:
+        self.robot = robot
+        self.x0 = np.zeros(4)
+        self.P0 = 0.1 * np.eye(4)
+        self.Q, self.R = PAPER_Q, PAPER_R
+
+    def transition(self, x: np.ndarray, P: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The random walk of k states: x unchanged, ``P + Q``."""
+        return x, P + Q
+
+    def measure(self, encoders: np.ndarray, states: np.ndarray) -> np.ndarray:
+        """Tip position and direction (k, 6) of states (k, 4) (see :class:`EstimatorModel`)."""
+        pos, direction = shape_tip_pose(self.robot, encoders, states)
+        return np.concatenate([pos, direction], axis=1)
+
+    def body_points(self, encoders: ArrayLike, states: np.ndarray, s: ArrayLike) -> np.ndarray:
+        """Body points (k, m, 3) mm of states (k, 4) at arc lengths s (m,) (:func:`shape_points`)."""
+        return shape_points(self.robot, encoders, states, s)
+
+    def parameters(self, encoders: np.ndarray, states: np.ndarray) -> np.ndarray:
+        """The shape parameters (k, 4): psi itself."""
+        return np.array(states[:, :len(self.state_names)], dtype=float)

@@ -1,16 +1,18 @@
-"""Unscented Kalman filter over the shape parameters psi (paper section 4, eq. 29-31).
+"""Unscented Kalman filter over a shape model's state (paper section 4, eq. 29-31).
 
-State ``psi = (eta1, sigma1, eta2, sigma2)`` (rad, see
-:mod:`tdcr_planner.estimation.shape_model`), random-walk prediction,
+The filter takes its model (:class:`~tdcr_planner.estimation.shape_model.EstimatorModel`):
+the state, its process and measurement models, the body it stands for. The
+default is the paper's (:class:`~tdcr_planner.estimation.shape_model.VariableCurvatureModel`):
+state ``psi = (eta1, sigma1, eta2, sigma2)`` rad, random-walk prediction,
 measurement ``z = (tip position mm, unit tip direction)`` in R^6 through the
 variable-curvature model at the current encoders. Sigma points and weights are
-Van der Merwe's scaled set, and the filter equals filterpy's
+Van der Merwe's scaled set, and with the paper's model the filter equals filterpy's
 ``UnscentedKalmanFilter`` with ``MerweScaledSigmaPoints`` (the tests check
 equality to 1e-9): the update follows it operation for operation, but the
 2 n + 1 sigma points go through the measurement model in one vectorised call;
-the prediction is the closed form ``P + Q`` (x unchanged), which is what the
-unscented transform through the identity returns, to round-off, without its
-Cholesky factorisation.
+the prediction is the model's closed form (the paper's ``P + Q``, x unchanged),
+which is what the unscented transform through a linear process returns, to
+round-off, without its Cholesky factorisation.
 
 Lanes: the update is written over a stack of k independent filters
 (:class:`LaneState`, :meth:`ShapeEstimator.step_lanes`), so that many
@@ -42,7 +44,9 @@ from numpy.typing import ArrayLike
 from scipy.stats import chi2
 
 from ..errors import InputError
-from .shape_model import shape_points, shape_tip_pose
+
+# PAPER_Q, PAPER_R: the paper model's noise, importable from here as before the model had its own
+from .shape_model import PAPER_Q, PAPER_R, EstimatorModel, VariableCurvatureModel
 
 if TYPE_CHECKING:
     from ..robot import Robot
@@ -50,9 +54,6 @@ if TYPE_CHECKING:
 __all__ = ["ShapeEstimator", "LaneState", "STATUSES", "PAPER_Q", "PAPER_R", "merwe_weights",
            "tip_measurement", "tip_measurements", "DIRECTION_TOLERANCE"]
 
-#: The paper's process and measurement noise covariances (``docs/method.md``, section 5).
-PAPER_Q = 1e-3 * np.eye(4)
-PAPER_R = 1e-3 * np.diag([27.0, 27.0, 27.0, 0.025, 0.025, 0.025])
 #: A measured tip direction may have length 1 +- this (rounded logs, single-precision trackers);
 #: it is then normalised. Farther from unit length it is not a direction: no measurement.
 DIRECTION_TOLERANCE = 0.05
@@ -166,32 +167,39 @@ def _matrix(value: ArrayLike, n: int, name: str) -> np.ndarray:
 
 
 class ShapeEstimator:
-    """UKF estimate of the robot's shape parameters from tip pose and encoders.
+    """UKF estimate of the robot's shape from tip pose and encoders, over the state of its model.
 
     Parameters
     ----------
     robot : Robot
-    Q : array_like, shape (4, 4) or (4,), optional
-        Process noise covariance per step (default the paper's ``1e-3 I``).
+    Q : array_like, shape (n, n) or (n,), optional
+        Process noise covariance per step (default the model's; the paper's ``1e-3 I``).
     R : array_like, shape (6, 6) or (6,), optional
-        Measurement noise covariance (default the paper's
-        ``1e-3 diag(27, 27, 27, 0.025, 0.025, 0.025)``; mm^2 and unit-vector^2).
+        Measurement noise covariance, mm^2 and unit-vector^2 (default the model's; the paper's
+        ``1e-3 diag(27, 27, 27, 0.025, 0.025, 0.025)``).
     alpha, beta, kappa : float
         Sigma-point spread and prior parameters (paper: 0.01, 2; kappa 0).
-    x0 : array_like, shape (4,), optional
-        Initial psi (default 0: constant curvature).
-    P0 : array_like, shape (4, 4) or (4,), optional
-        Initial covariance (default ``0.1 I``: about 0.3 rad of uncertainty).
+    x0 : array_like, shape (n,), optional
+        Initial state (default the model's; the paper's 0, constant curvature).
+    P0 : array_like, shape (n, n) or (n,), optional
+        Initial covariance (default the model's; the paper's ``0.1 I``).
     gate : float or None
         Chi-square probability of the outlier gate (None: no gating).
     gate_margin : array_like, shape (6, 6) or (6,), optional
         Covariance added to S for the gate only (see the module docstring).
     max_gated : int
         Consecutive gated measurements after which the next one is accepted.
+    model : EstimatorModel, optional
+        The shape model of ``robot`` (default the paper's,
+        :class:`~tdcr_planner.estimation.shape_model.VariableCurvatureModel`); TypeError
+        naming what it lacks when it is not an ``EstimatorModel``.
 
     Attributes
     ----------
-    x, P : ndarray, shapes (4,), (4, 4)
+    model : EstimatorModel
+    dim_x, state_names, forgets_start
+        The model's (:class:`~tdcr_planner.estimation.shape_model.EstimatorModel`).
+    x, P : ndarray, shapes (n,), (n, n)
         Current estimate and covariance.
     x_prior, P_prior, x_post, P_post : ndarray
         After the last :meth:`predict` and :meth:`update`.
@@ -203,30 +211,31 @@ class ShapeEstimator:
         ``"ok"``, ``"missing"``, ``"outlier-gated"`` or ``"accepted-after-gating"``.
     """
 
-    dim_x = 4
     dim_z = 6
-    #: Names of :attr:`shape_parameters`, as ``estimate`` writes them.
-    state_names: tuple[str, ...] = ("eta1", "sigma1", "eta2", "sigma2")
-    #: Whether a filter started afresh reaches the running filter's state within a short burn-in,
-    #: so that ``estimate`` may filter stretches of a log side by side (:mod:`.offline`).
-    forgets_start: bool = True
 
     def __init__(self, robot: Robot, Q: ArrayLike | None = None, R: ArrayLike | None = None,
                  alpha: float = 0.01, beta: float = 2.0, kappa: float = 0.0, x0: ArrayLike | None = None,
                  P0: ArrayLike | None = None, gate: float | None = 1 - 1e-6,
-                 gate_margin: ArrayLike | None = None, max_gated: int = 5) -> None:
+                 gate_margin: ArrayLike | None = None, max_gated: int = 5, *,
+                 model: EstimatorModel | None = None) -> None:
         self.robot = robot
+        self.model = VariableCurvatureModel(robot) if model is None else _checked(model)
+        self.dim_x, self.state_names = self.model.dim_x, tuple(self.model.state_names)
+        self.forgets_start = bool(self.model.forgets_start)
         n = self.dim_x
-        self.Q = _matrix(PAPER_Q if Q is None else Q, n, "Q")
-        self.R = _matrix(PAPER_R if R is None else R, 6, "R")
+        self.Q = _matrix(self.model.Q if Q is None else Q, n, "Q")
+        self.R = _matrix(self.model.R if R is None else R, 6, "R")
         if not alpha > 0:
             raise InputError(f"alpha must be > 0, got {alpha!r}")
         self.alpha, self.beta, self.kappa = float(alpha), float(beta), float(kappa)
         self._lam, self.Wm, self.Wc = merwe_weights(n, self.alpha, self.beta, self.kappa)
         if self._lam + n <= 0:
             raise InputError(f"alpha^2 (n + kappa) must be > 0, got alpha={alpha}, kappa={kappa}")
-        self.x = np.zeros(n) if x0 is None else np.array(x0, dtype=float).reshape(n)
-        self.P = _matrix(0.1 * np.eye(n) if P0 is None else P0, n, "P0")
+        x = np.array(self.model.x0 if x0 is None else x0, dtype=float)
+        if x.size != n:
+            raise InputError(f"x0 must have the model's dim_x = {n} numbers, got shape {x.shape}")
+        self.x = x.reshape(n)
+        self.P = _matrix(self.model.P0 if P0 is None else P0, n, "P0")
         if gate is not None and not 0.0 < gate < 1.0:
             raise InputError(f"gate must be a probability in (0, 1) or None, got {gate!r}")
         self.gate = gate
@@ -261,22 +270,13 @@ class ShapeEstimator:
         return mean, np.swapaxes(d, 1, 2) @ (self.Wc[:, None] * d) + noise
 
     def predict(self) -> None:
-        """The prediction of :meth:`transition`: here the random walk ``psi_{k+1} = psi_k + w``,
-        ``w ~ N(0, Q)``.
-
-        The sigma points of an identity process model carry the prior's mean and
-        covariance through unchanged, so only ``Q`` is added (see the module docstring).
+        """The prediction of the model's ``transition`` (the paper's: the random walk
+        ``psi_{k+1} = psi_k + w``, ``w ~ N(0, Q)``, which only adds ``Q``: see the module docstring).
         """
-        x, P = self.transition(self.x[None], self.P[None])
+        x, P = self.model.transition(self.x[None], self.P[None], self.Q)
         self.x, self.P = x[0], P[0]
         self.sigmas_f = self.sigma_points(self.x, self.P)
         self.x_prior, self.P_prior = self.x.copy(), self.P.copy()
-
-    def transition(self, x: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The process model of k lanes: x (k, n), P (k, n, n) -> predicted x and P (random walk:
-        x unchanged, P + Q). A richer estimator overrides it; :meth:`predict` and
-        :meth:`step_lanes` both go through it."""
-        return x, P + self.Q
 
     def update(self, z: ArrayLike | None, encoders: ArrayLike) -> None:
         """Correct with a measured tip pose z (6,) at encoders (5,); None: no measurement.
@@ -317,7 +317,7 @@ class ShapeEstimator:
         # One lane (the online filter) measures all its sigma points at one set of encoders: given once,
         # the model converts them to a configuration once, not once per sigma point.
         at = encoders[0] if k == 1 else np.repeat(encoders, m, axis=0)
-        sigmas_h = self.measure(at, sigmas.reshape(k * m, -1)).reshape(k, m, -1)
+        sigmas_h = self.model.measure(at, sigmas.reshape(k * m, -1)).reshape(k, m, -1)
         zp, S = self._transform(sigmas_h, self.R)
         SI = np.linalg.inv(S)
         Pxz = np.swapaxes(sigmas - x[:, None], 1, 2) @ (self.Wc[:, None] * (sigmas_h - zp[:, None]))
@@ -347,7 +347,7 @@ class ShapeEstimator:
         where active; ``active`` (k,) bool. Returns the new state and each
         lane's status code (index into :data:`STATUSES`; inactive lanes: missing).
         """
-        x_pred, P_pred = self.transition(state.x, state.P)
+        x_pred, P_pred = self.model.transition(state.x, state.P, self.Q)
         P = np.where(active[:, None, None], P_pred, state.P)
         x, gated = np.where(active[:, None], x_pred, state.x), state.gated.copy()
         status = np.full(len(x), _MISSING)
@@ -363,7 +363,7 @@ class ShapeEstimator:
         return _keep_positive(P[None])[0]
 
     def step(self, z: ArrayLike | None, encoders: ArrayLike) -> np.ndarray:
-        """One filter cycle, :meth:`predict` then :meth:`update`; returns the new psi (4,)."""
+        """One filter cycle, :meth:`predict` then :meth:`update`; returns the new state (n,)."""
         self.predict()
         self.update(z, encoders)
         return self.x.copy()
@@ -371,32 +371,35 @@ class ShapeEstimator:
     @property
     def shape_parameters(self) -> np.ndarray:
         """The estimated shape parameters (:attr:`state_names`) at the latest encoders."""
-        return self.parameters(self.encoders[None], self.x[None])[0]
-
-    def parameters(self, encoders: np.ndarray, states: np.ndarray) -> np.ndarray:
-        """The shape parameters (k, len(state_names)) of states (k, n) at encoders (k, 5), row by row:
-        psi itself for the paper's model."""
-        return np.array(states[:, :len(self.state_names)], dtype=float)
+        return self.model.parameters(self.encoders[None], self.x[None])[0]
 
     def backbone(self, s: ArrayLike, encoders: ArrayLike | None = None) -> np.ndarray:
         """Estimated body points (m, 3) mm at arc lengths s (m,), for the latest (or given) encoders."""
         enc = self.encoders if encoders is None else encoders
-        return self.body_points(enc, self.x[None], s)[0]
+        return self.model.body_points(enc, self.x[None], s)[0]
 
     def tip_pose(self, encoders: ArrayLike | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Estimated tip position (3,) and direction (3,) for the latest (or given) encoders."""
-        return shape_tip_pose(self.robot, self.encoders if encoders is None else encoders, self.x)
+        enc = self.encoders if encoders is None else np.asarray(encoders, dtype=float)
+        z = self.model.measure(enc, self.x[None])[0]
+        return z[:3], z[3:]
 
-    def measure(self, encoders: np.ndarray, states: np.ndarray) -> np.ndarray:
-        """The measurement model h: tip position and direction (k, 6) of the states (k, 4) at the
-        encoders (5,) or, row by row, (k, 5)."""
-        pos, direction = shape_tip_pose(self.robot, encoders, states)
-        return np.concatenate([pos, direction], axis=1)
 
-    def body_points(self, encoders: ArrayLike, states: np.ndarray, s: ArrayLike) -> np.ndarray:
-        """Body points (k, m, 3) mm of the states (k, 4) at arc lengths s (m,), at the encoders
-        (5,) or, row by row, (k, 5)."""
-        return shape_points(self.robot, encoders, states, s)
+#: What a model must have to be an EstimatorModel: the protocol's attributes and methods.
+_MODEL_MEMBERS = tuple(EstimatorModel.__annotations__) + tuple(
+    name for name, member in vars(EstimatorModel).items() if callable(member) and not name.startswith("_"))
+
+
+def _checked(model: EstimatorModel) -> EstimatorModel:
+    """The model, if it has every member of an :class:`EstimatorModel` and a positive integer dim_x."""
+    missing = [name for name in _MODEL_MEMBERS if not hasattr(model, name)]
+    if missing:
+        raise TypeError(f"model {type(model).__name__} is not an EstimatorModel: it lacks "
+                        f"{', '.join(missing)} (an EstimatorModel has {', '.join(_MODEL_MEMBERS)})")
+    dim = model.dim_x
+    if isinstance(dim, bool) or not isinstance(dim, (int, np.integer)) or dim < 1:
+        raise InputError(f"model {type(model).__name__}: dim_x must be a positive integer, got {dim!r}")
+    return model
 
 
 def _keep_positive(P: np.ndarray) -> np.ndarray:
