@@ -6,11 +6,10 @@ them with the state they act on, its noise and the body a state stands for).
 :class:`VariableCurvatureModel` is the paper's, the filter's default; the calibrated model is
 :class:`~tdcr_planner.estimation.calibrated_model.CalibratedModel`.
 
-The paper's variable-curvature backbone (``docs/method.md`` section 5):
-
-Segment k bends with a linearly varying curvature and a linearly drifting
-azimuth around the constant-curvature values ``(theta_bar_k, phi_bar_k)`` that
-the encoders give::
+The paper's variable-curvature backbone (``docs/method.md`` section 5): segment
+k bends with a linearly varying curvature and a linearly drifting azimuth
+around the constant-curvature values ``(theta_bar_k, phi_bar_k)`` that the
+encoders give::
 
     theta_k(t) = theta_bar_k t + eta_k t**2 / 2        (eq. 24)
     phi_k(t)   = phi_bar_k - sigma_k t                  (eq. 25)

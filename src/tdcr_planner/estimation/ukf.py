@@ -219,8 +219,8 @@ class ShapeEstimator:
                  gate_margin: ArrayLike | None = None, max_gated: int = 5, *,
                  model: EstimatorModel | None = None) -> None:
         self.robot = robot
-        self.model = VariableCurvatureModel(robot) if model is None else _checked(model)
-        self.dim_x, self.state_names = self.model.dim_x, tuple(self.model.state_names)
+        self.model: EstimatorModel = VariableCurvatureModel(robot) if model is None else _checked(model)
+        self.dim_x, self.state_names = int(self.model.dim_x), tuple(self.model.state_names)
         self.forgets_start = bool(self.model.forgets_start)
         n = self.dim_x
         self.Q = _matrix(self.model.Q if Q is None else Q, n, "Q")
@@ -255,7 +255,7 @@ class ShapeEstimator:
         self.last_update_status = "none"
 
     def sigma_points(self, x: np.ndarray, P: np.ndarray) -> np.ndarray:
-        """Scaled sigma points (9, 4): x, then x plus and minus the rows of chol((lam + n) P)."""
+        """Scaled sigma points (2 n + 1, n): x, then x plus and minus the rows of chol((lam + n) P)."""
         return self._sigma_stack(x[None], P[None])[0]
 
     def _sigma_stack(self, x: np.ndarray, P: np.ndarray) -> np.ndarray:
