@@ -1,10 +1,11 @@
-"""A calibrated shape model (``model.toml``) and the UKF that estimates the body with it.
+"""A calibrated shape model (``model.toml``) and the UKF's model of a robot calibrated with it.
 
 The model (written by ``tdcr-planner calibrate``, :mod:`.calibration`) is the
 cubic-bending backbone of :mod:`.cubic_model` with a *prior*: its twelve
 parameters ``beta`` as a function of the encoders, a ridge regression on
 polynomial features of the actuation (:func:`actuation_features`). The UKF
-(:class:`CalibratedEstimator`) estimates the residual ``delta = beta -
+over :class:`CalibratedModel` (:class:`CalibratedEstimator`, the shape UKF of
+:mod:`.ukf` with this model) estimates the residual ``delta = beta -
 prior(q_a)`` from the tip pose: a first-order autoregressive process
 ``delta_{k+1} = a delta_k + w``, ``w ~ N(0, Q)``, with ``Q = (1 - a^2) C`` so
 that a direction the tip pose does not observe stays at the calibration's
@@ -29,7 +30,7 @@ prior's covariance is what makes the richer model observable.
     Q = [[12 x 12]]                     (1 - a^2) C, rad^2 per step
     R = [6 numbers]                     tip position mm^2 x 3, tip direction x 3 (diagonal)
     gain_P0, gain_Q                     variance of the robot's persistent states (bending gains,
-                                        profile, twists: CalibratedEstimator) at the start and of
+                                        profile, twists: CalibratedModel) at the start and of
                                         their random walk per step (one calibration cannot measure
                                         them: stated defaults 0.15^2, 0.002^2)
     [calibration]                       what it was fitted on and how well (informative)
@@ -60,14 +61,14 @@ from .ukf import ShapeEstimator
 if TYPE_CHECKING:
     from ..robot import Robot
 
-__all__ = ["FORMAT", "ShapeModel", "CalibratedEstimator", "actuation_features", "polynomial_features",
-           "load_shape_model", "make_estimator", "PAPER_MODEL", "ROBOT_STATES"]
+__all__ = ["FORMAT", "ShapeModel", "CalibratedModel", "CalibratedEstimator", "actuation_features",
+           "polynomial_features", "load_shape_model", "make_estimator", "PAPER_MODEL", "ROBOT_STATES"]
 
 FORMAT = "tdcr-shape-model"
 VERSION = 1
 #: ``--shape-model paper``: the paper's UKF (:class:`~tdcr_planner.estimation.ukf.ShapeEstimator`).
 PAPER_MODEL = "paper"
-#: The persistent states of :class:`CalibratedEstimator` after the residual, in state order.
+#: The persistent states of :class:`CalibratedModel` after the residual, in state order.
 ROBOT_STATES = ("gain1", "gain2", "profile1", "twist1", "twist2")
 
 
