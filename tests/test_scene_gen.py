@@ -10,9 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tdcr_planner import scene_gen
+from tdcr_planner.campaign.spec import parse_scenes
 from tdcr_planner.cli import main
 from tdcr_planner.endpoints import endpoint_configurations
-from tdcr_planner.errors import ConfigError
+from tdcr_planner.errors import ConfigError, GenerationError
 from tdcr_planner.planning.certify import certify
 from tdcr_planner.robot import Robot
 from tdcr_planner.scene import Scene
@@ -138,8 +140,9 @@ def test_bad_options_are_refused(robot, call, message):
 def test_a_robot_that_cannot_take_the_family_raises():
     data = Robot.default().to_dict()
     data["limits"].update(bend_max=0.05, z_min=0.0, z_max=0.0)  # start and goal tips never 41 mm apart
-    with pytest.raises(RuntimeError, match="could not generate a 'sparse' scene with 4 spheres"):
+    with pytest.raises(RuntimeError, match="could not generate a 'sparse' scene with 4 spheres") as caught:
         generate_scene(Robot.from_dict(data), "sparse", rng=0)
+    assert caught.type is GenerationError  # its own class, so that callers can tell it from a bug
 
 
 # ------------------------------------------------------------------ file format
@@ -283,3 +286,17 @@ def test_cli_exit_3_when_the_robot_cannot_take_the_family(capsys, tmp_path):
                          "--robot", str(robot_file), "--out", str(tmp_path / "out"))
     assert code == 3 and out == "" and err.count("\n") == 1
     assert "could not generate a 'sparse' scene" in err and not (tmp_path / "out").exists()
+
+
+def _a_bug(*args, **kwargs):
+    raise RuntimeError("a bug inside the generator")
+
+
+def test_a_bug_in_the_generator_is_not_a_family_the_robot_cannot_take(capsys, tmp_path, monkeypatch, robot):
+    monkeypatch.setattr(scene_gen, "_generate", _a_bug)
+    code, out, err = run(capsys, "scenes", "--family", "sparse", "--count", "1", "--seed", "0",
+                         "--out", str(tmp_path / "out"))
+    assert code == 1 and out == ""  # the CLI's exit code for a bug, with its traceback
+    assert "RuntimeError: a bug inside the generator" in err and "internal error" in err
+    with pytest.raises(RuntimeError, match="a bug inside the generator"):  # not a ConfigError
+        parse_scenes(["generated:sparse:1"], robot)

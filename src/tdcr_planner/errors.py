@@ -1,5 +1,12 @@
 """Exceptions of tdcr-planner; they subclass the built-ins callers already catch.
 
+Two families, by what the caller should do about them:
+
+* :class:`InputError` (a ``ValueError``): a value given was wrong; fix it.
+* :class:`GenerationError` (a ``RuntimeError``): a bounded search (the scene
+  generator) found nothing for valid input, so that a caller can tell it apart
+  from any other ``RuntimeError``, a bug included.
+
 The command line reports an :class:`InputError` (or a subclass) as the
 user's mistake, one line and exit 2; any other exception is a bug in
 tdcr-planner and is shown with its traceback (exit 1).
@@ -7,7 +14,8 @@ tdcr-planner and is shown with its traceback (exit 1).
 
 from __future__ import annotations
 
-__all__ = ["InputError", "ConfigError", "UnreachableError", "NotCertifiedError"]
+__all__ = ["InputError", "ConfigError", "UnreachableError", "NotCertifiedError",
+           "GenerationError"]
 
 
 class InputError(ValueError):
@@ -40,3 +48,11 @@ class NotCertifiedError(InputError):
     def __init__(self, message: str, certificate: object) -> None:
         super().__init__(message)
         self.certificate = certificate
+
+
+class GenerationError(RuntimeError):
+    """A bounded random search found no result for valid options (a scene family this robot cannot take).
+
+    The message says what was asked and what may work instead (fewer obstacles, a
+    smaller clearance).
+    """

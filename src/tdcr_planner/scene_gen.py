@@ -40,7 +40,7 @@ certify's default tolerance, as anyone checking the file will.
 Lengths scale with the robot: sphere radii are 0.04-0.12 of
 ``robot.total_length``, distances fractions of it; the clearance and margin
 are in mm as given, so a robot too small or too stiff for them (one that
-bends at most 0.3 rad, with the 7 mm default) raises RuntimeError. Everything is drawn from
+bends at most 0.3 rad, with the 7 mm default) raises GenerationError. Everything is drawn from
 one Generator, so the same seed gives the same scenes.
 """
 
@@ -55,7 +55,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from . import kinematics as kin
-from .errors import InputError
+from .errors import GenerationError, InputError
 from .io import atomic_write_text
 from .obstacles import Box, Capsule, Cylinder, Obstacle
 from .planning.certify import DEFAULT_TOLERANCE_MM, certify
@@ -132,7 +132,7 @@ def generate_scene(
     ------
     ValueError
         For an unknown family or a bad count, clearance or margin.
-    RuntimeError
+    GenerationError
         When the family cannot be generated for this robot within the bounded
         number of attempts (fewer obstacles or a smaller clearance may work).
     """
@@ -498,7 +498,7 @@ def _pushed_out(builder: _Builder, centers, radii, normals, slack):
 
 def _generate(robot, family: str, gen: np.random.Generator, k: int, clearance: float, margin: float,
               name: str, seed, index: int, pairs) -> Scene:
-    """The scene; RuntimeError after ``_PAIR_ATTEMPTS`` start/goal draws that could not take k spheres.
+    """The scene; GenerationError after ``_PAIR_ATTEMPTS`` start/goal draws that could not take k spheres.
 
     ``pairs`` is a :func:`_pairs` stream drawing from ``gen``.
     """
@@ -526,7 +526,7 @@ def _generate(robot, family: str, gen: np.random.Generator, k: int, clearance: f
         return Scene(centers=builder.centers, radii=builder.radii, clearance=clearance,
                      start_configuration=q_start, goal=builder.goal_tip, certificate_motion=builder.motion,
                      name=name, description=description)
-    raise RuntimeError(
+    raise GenerationError(
         f"could not generate a {family!r} scene with {k} spheres for robot {robot.source} "
         f"(clearance {clearance:g} mm + feasibility margin {margin:g} mm) in {_PAIR_ATTEMPTS} start/goal "
         "draws; fewer obstacles or a smaller clearance or margin may work")

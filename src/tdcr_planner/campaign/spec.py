@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ..errors import ConfigError
+from ..errors import ConfigError, GenerationError
 from ..robot import Robot
 from ..scene import BUILTIN_SCENES, Scene, load_scene
 
@@ -175,7 +175,7 @@ def _generated(item: str, robot: Robot) -> list[Scene]:
         raise ConfigError(f"--scenes {item!r}: COUNT must be >= 1, got {count}")
     try:
         return generate_scenes(robot, family, count, rng=seed)
-    except RuntimeError as exc:  # this robot cannot take the family
+    except GenerationError as exc:  # this robot cannot take the family
         raise ConfigError(f"--scenes {item!r}: {exc}") from None
 
 

@@ -40,6 +40,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..errors import GenerationError
     from ..scene_gen import FAMILIES, generate_scenes, write_scene_toml
 
     if args.family not in FAMILIES:
@@ -51,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
         with fraction_progress(f"scenes {args.family}", quiet=args.quiet) as progress:
             scenes = generate_scenes(robot, args.family, args.count, rng=args.seed, obstacles=args.obstacles,
                                      clearance=args.clearance, shapes=args.shapes, progress=progress)
-    except RuntimeError as exc:
+    except GenerationError as exc:  # only this: any other RuntimeError is a bug, reported as one
         raise CliError(str(exc), code=EXIT_NOT_GENERATED) from None
     # Written only once every scene exists: a failed set leaves no partial folder behind.
     created = not args.out.exists()
