@@ -122,6 +122,13 @@ def test_plan_ok_has_one_meaning_with_its_reason(case1_plan):
     assert not uncertified.ok and uncertified.failure_reason.startswith("not certified")
 
 
+def test_a_safety_refusal_is_no_value_error():
+    assert not issubclass(tp.NotCertifiedError, ValueError)
+    assert issubclass(tp.NotCertifiedError, tp.SafetyError) and issubclass(tp.SafetyError, RuntimeError)
+    assert "SafetyError" in tp.__all__ and "GenerationError" in tp.__all__
+    assert not issubclass(tp.GenerationError, ValueError)
+
+
 def test_simulate_refuses_an_uncertified_motion_before_moving_and_warns_when_forced(case1_plan, tmp_path):
     robot = case1_plan.robot
     # The plan's own motion, run among an obstacle placed on its tip path halfway.
@@ -132,6 +139,11 @@ def test_simulate_refuses_an_uncertified_motion_before_moving_and_warns_when_for
             as info:
         tp.simulate(case1_plan, blocked, log=log)
     assert not info.value.certificate.collision_free and not log.exists()
+    with pytest.raises(tp.SafetyError):
+        try:  # a user's bad-value handler must not swallow the refusal
+            tp.simulate(case1_plan, blocked, log=log)
+        except ValueError:
+            pytest.fail("except ValueError caught a safety refusal")
     with pytest.warns(UncertifiedMotionWarning, match="not certified collision-free"):
         run = tp.simulate(case1_plan, blocked, refiner=OpenLoop(robot), max_cycles=3, force=True)
     assert run.cycles == 3 and run.plan_certificate is not None and not run.plan_certificate.collision_free

@@ -8,7 +8,7 @@ import sys
 import pytest
 
 from tdcr_planner import cli
-from tdcr_planner.errors import ConfigError, InputError
+from tdcr_planner.errors import ConfigError, InputError, NotCertifiedError
 
 
 def _fk_raising(monkeypatch, exc: BaseException) -> None:
@@ -23,6 +23,9 @@ def _fk_raising(monkeypatch, exc: BaseException) -> None:
 
 @pytest.mark.parametrize("exc", [ConfigError("robot.toml: [geometry] l1 must be > 0"),
                                  InputError("popsize must be >= 4, got 2"),
+                                 # a refusal no command gave its own code: exit 2, as before it
+                                 # stopped being an InputError
+                                 NotCertifiedError("the plan is not certified collision-free", None),
                                  FileNotFoundError(2, "No such file or directory", "scene.toml")])
 def test_user_errors_are_one_line_exit_2(monkeypatch, capsys, exc):
     _fk_raising(monkeypatch, exc)

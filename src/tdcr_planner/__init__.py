@@ -36,7 +36,7 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
-from .errors import ConfigError, GenerationError, InputError, NotCertifiedError, UnreachableError
+from .errors import ConfigError, GenerationError, InputError, NotCertifiedError, SafetyError, UnreachableError
 from .robot import PAPER_GOAL, PAPER_START, Robot
 
 if TYPE_CHECKING:
@@ -74,7 +74,8 @@ __all__ = ["Robot", "load_robot", "Scene", "load_scene", "plan", "Plan", "PlanMe
            "Certificate", "simulate", "move", "MoveResult", "view", "RunResult", "RunSummary",
            "ShapeEstimator", "CalibratedEstimator", "ShapeModel", "load_shape_model", "run_campaign",
            "METHODS", "PRESETS", "CONTROLLERS", "PAPER_START", "PAPER_GOAL",
-           "ConfigError", "GenerationError", "InputError", "NotCertifiedError", "UnreachableError"]
+           "ConfigError", "GenerationError", "InputError", "NotCertifiedError", "SafetyError",
+           "UnreachableError"]
 
 
 def __getattr__(name: str) -> Any:

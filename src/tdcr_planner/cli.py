@@ -3,9 +3,10 @@
 Each sub-command lives in its own module under :mod:`tdcr_planner.commands`
 with a ``register(subparsers)`` function that adds its parser and sets
 ``func(args) -> int``. Errors in user input (:class:`~tdcr_planner.errors.InputError`
-and its subclasses, a file that cannot be read or written) are reported in
-one line with exit 2 (or the command's own code); any other exception is a
-bug in tdcr-planner: its traceback is printed with a line saying so, exit 1.
+and its subclasses, a file that cannot be read or written) and refusals to move
+(:class:`~tdcr_planner.errors.SafetyError`) are reported in one line with exit 2
+(or the command's own code); any other exception is a bug in tdcr-planner: its
+traceback is printed with a line saying so, exit 1.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .errors import InputError
+from .errors import InputError, SafetyError
 from .ranges import flag
 
 if TYPE_CHECKING:
@@ -203,7 +204,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except CliError as exc:
         print(f"tdcr-planner: error: {exc}", file=sys.stderr)
         return exc.code
-    except (InputError, OSError) as exc:  # OSError: a file that cannot be read or written
+    # OSError: a file that cannot be read or written. SafetyError: a refusal no command gave its own
+    # code is the user's to act on, like bad input (exit 2).
+    except (InputError, SafetyError, OSError) as exc:
         print(f"tdcr-planner: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:

@@ -1,20 +1,23 @@
 """Exceptions of tdcr-planner; they subclass the built-ins callers already catch.
 
-Two families, by what the caller should do about them:
+Three families, by what the caller should do about them:
 
 * :class:`InputError` (a ``ValueError``): a value given was wrong; fix it.
+* :class:`SafetyError` (a ``RuntimeError``, deliberately not a ``ValueError``):
+  tdcr-planner refused to move the robot, so that a caller's ``except ValueError``
+  around a bad-input check can never swallow the refusal.
 * :class:`GenerationError` (a ``RuntimeError``): a bounded search (the scene
   generator) found nothing for valid input, so that a caller can tell it apart
   from any other ``RuntimeError``, a bug included.
 
-The command line reports an :class:`InputError` (or a subclass) as the
-user's mistake, one line and exit 2; any other exception is a bug in
-tdcr-planner and is shown with its traceback (exit 1).
+The command line reports an :class:`InputError` or :class:`SafetyError` that
+no command turned into its own exit code as one line, exit 2; any other
+exception is a bug in tdcr-planner and is shown with its traceback (exit 1).
 """
 
 from __future__ import annotations
 
-__all__ = ["InputError", "ConfigError", "UnreachableError", "NotCertifiedError",
+__all__ = ["InputError", "ConfigError", "UnreachableError", "SafetyError", "NotCertifiedError",
            "GenerationError"]
 
 
@@ -36,7 +39,15 @@ class UnreachableError(InputError):
     """A requested start or goal cannot be reached by the robot."""
 
 
-class NotCertifiedError(InputError):
+class SafetyError(RuntimeError):
+    """tdcr-planner refused to move a robot because the motion could not be shown to be safe.
+
+    Not a ``ValueError``: the input may be well formed, and the refusal must not
+    be caught by code that handles bad values.
+    """
+
+
+class NotCertifiedError(SafetyError):
     """A plan's continuous motion is not certified collision-free in the scene it is to run in.
 
     Attributes
