@@ -210,7 +210,7 @@ def segment1_from_mid(
                       3, status)
     z_T = np.clip(z_T, robot.z_min, robot.z_max)
     phi1 = np.where(R > 0, phi1, 0.0)
-    return theta1, kin._wrap(phi1), z_T, status
+    return theta1, kin.wrap_angles(phi1), z_T, status
 
 
 def _segment2_start(robot, w, tip):

@@ -47,6 +47,8 @@ __all__ = [
     "uv_to_configuration",
     "configuration_to_uv",
     "uv_jacobian_of_configuration",
+    "wrap_angles",
+    "split_arc_lengths",
 ]
 
 _SERIES_CUTOFF = 0.2  # below this |theta| the 8-term series are exact to double precision,
@@ -262,13 +264,13 @@ def uv_to_configuration(w: ArrayLike) -> np.ndarray:
         u, v = w[..., k], w[..., k + 1]
         q[..., k] = th = np.hypot(u, v)
         # Straight segments get phi = 0 (arctan2 of signed zeros would give -pi).
-        q[..., k + 1] = np.where(th > 0, _wrap(np.arctan2(v, u)), 0.0)
+        q[..., k + 1] = np.where(th > 0, wrap_angles(np.arctan2(v, u)), 0.0)
     q[..., 4] = w[..., 4]
     return q
 
 
-def _wrap(phi: ArrayLike) -> np.ndarray:
-    """Wrap angles to [-pi, pi)."""
+def wrap_angles(phi: ArrayLike) -> np.ndarray:
+    """Angles ``phi`` (any shape), rad, wrapped to [-pi, pi)."""
     return (np.asarray(phi) + np.pi) % (2 * np.pi) - np.pi
 
 
@@ -285,7 +287,13 @@ def uv_jacobian_of_configuration(q: ArrayLike) -> np.ndarray:
     return D
 
 
-def _split_arc_lengths(geom: Geometry, s):
+def split_arc_lengths(geom: Geometry, s: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Arc lengths ``s`` (any shape), mm, split over the chain's four parts.
+
+    Returns ``(s1, sl, s2, st)``, each of the shape of ``s``: how much of
+    segment 1, the rigid link, segment 2 and the rigid tip lies below each
+    arc length (each clipped to the part's length).
+    """
     # minimum(maximum()) rather than np.clip: the same values at a third of the cost on the few
     # points the estimator and the refiner pass each cycle
     s = np.asarray(s, dtype=float)
@@ -299,7 +307,7 @@ def _split_arc_lengths(geom: Geometry, s):
 def _chain(geom: Geometry, w, s, derivatives: bool):
     """Body points at arc lengths s (module docstring's formula) and the pieces the Jacobian needs."""
     w = np.asarray(w, dtype=float)[..., None, :]  # (..., 1, 5) against s (m,)
-    s1, sl, s2, st = _split_arc_lengths(geom, s)
+    s1, sl, s2, st = split_arc_lengths(geom, s)
     c1, c2 = s1 / geom.L1, s2 / geom.L2
     # Both segments in one call of arc (a leading axis of 2): half the array operations, the same values.
     u = np.stack([w[..., 0] * c1, w[..., 2] * c2])  # (2, ..., m)

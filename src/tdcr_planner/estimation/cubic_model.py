@@ -52,11 +52,12 @@ _W01 = 0.5 * _W
 def _quadrature(g: kin.Geometry, s: tuple[float, ...]) -> tuple[np.ndarray, ...]:
     """What the arc lengths s (m,) fix, kept for the next call (the UKF asks for the tip every step).
 
-    Returns the split ``s1, sl, s2, st`` (m,) of :func:`kin._split_arc_lengths`, the monomials
-    ``(tau, tau^2, tau^3)`` (2, m, G, 3) of the quadrature nodes ``tau`` on ``[0, t]`` of both
-    segments (``t = s_k / L_k``) and the quadrature weights times ``L_k t`` (2, m, G), mm.
+    Returns the split ``s1, sl, s2, st`` (m,) of
+    :func:`~tdcr_planner.kinematics.split_arc_lengths`, the monomials ``(tau, tau^2, tau^3)``
+    (2, m, G, 3) of the quadrature nodes ``tau`` on ``[0, t]`` of both segments (``t = s_k / L_k``)
+    and the quadrature weights times ``L_k t`` (2, m, G), mm.
     """
-    s1, sl, s2, st = kin._split_arc_lengths(g, np.array(s))
+    s1, sl, s2, st = kin.split_arc_lengths(g, np.array(s))
     lengths = np.array([g.L1, g.L2])
     t = np.stack([s1, s2]) / lengths[:, None]
     tau = t[..., None] * _X01

@@ -98,7 +98,7 @@ def shape_frames(robot: Robot, q_a: ArrayLike, psi: ArrayLike, s: ArrayLike
     psi = np.atleast_2d(psi)
     th1, ph1, th2, ph2, z = np.atleast_2d(robot.to_configuration(q_a)).T  # each (1,) or (n,)
     g = robot.geometry
-    s1, sl, s2, st = kin._split_arc_lengths(g, np.atleast_1d(np.asarray(s, dtype=float)))
+    s1, sl, s2, st = kin.split_arc_lengths(g, np.atleast_1d(np.asarray(s, dtype=float)))
     lengths = np.array([g.L1, g.L2])
     p, R = _segments(np.stack([th1, th2]), np.stack([ph1, ph2]), psi[:, 0::2].T, psi[:, 1::2].T,
                      np.stack([s1, s2]) / lengths[:, None], lengths)

@@ -135,7 +135,7 @@ class MidTipTable:
         th1 = np.interp(np.hypot(mid[..., 0], mid[..., 1]), self._r1, self._th1)
         z = np.clip(mid[..., 2] - segment1_radius(g, th1)[1], robot.z_min, robot.z_max)
         phi2, polar = segment2_direction(g, th1 * np.cos(phi1), th1 * np.sin(phi1), z, tip)
-        return np.stack([th1, kin._wrap(phi1), self._theta2(polar), kin._wrap(phi2), z], axis=-1)
+        return np.stack([th1, kin.wrap_angles(phi1), self._theta2(polar), kin.wrap_angles(phi2), z], axis=-1)
 
     def _theta2(self, polar: np.ndarray) -> np.ndarray:
         """Bend theta2 (...) that puts the tip at polar angles ``polar`` (...) from segment 2's base, rad."""
@@ -207,7 +207,7 @@ class MidTipTable:
                 break
         z = np.where(found, z, np.clip(z_hint, robot.z_min, robot.z_max))
         phi2, polar = segment2_direction(robot.geometry, u1, v1, z, tip)
-        q = np.stack([theta1, kin._wrap(phi1), self._theta2(polar), kin._wrap(phi2), z], axis=-1)
+        q = np.stack([theta1, kin.wrap_angles(phi1), self._theta2(polar), kin.wrap_angles(phi2), z], axis=-1)
         return q, np.linalg.norm(robot.tip_position(q) - tip, axis=-1)
 
 
