@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..errors import ConfigError
+from ..planning.timing import sample_times
 from . import palette
 from .interactive import Shape, ViewData
 
@@ -21,10 +22,8 @@ def plan_view(plan: Plan) -> ViewData:
     """Planned body at every dense step, tip and mid paths, obstacles.
 
     A frame's time is when a run's timed reference (default speeds,
-    :func:`~tdcr_planner.control.reference.sample_times`) reaches that step.
+    :func:`~tdcr_planner.planning.timing.sample_times`) reaches that step.
     """
-    from ..control.reference import sample_times
-
     robot, q = plan.robot, plan.configurations
     body = robot.backbone(q, 16)
     m = plan.metrics
