@@ -29,7 +29,7 @@ import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -43,11 +43,8 @@ from .reach import (
     theta1_monotone_limit,
 )
 
-if TYPE_CHECKING:
-    from .robot import Robot
-
-__all__ = ["IKResult", "inverse", "segment1_from_mid", "GaussianSurfaceFit", "STATUS", "Z_WEIGHT_MM",
-           "UV_WEIGHTS", "dls_step"]
+__all__ = ["IKRobot", "IKResult", "inverse", "segment1_from_mid", "GaussianSurfaceFit", "STATUS",
+           "Z_WEIGHT_MM", "UV_WEIGHTS", "dls_step"]
 
 #: mm of z_T that count like 1 rad of bending wherever the two are weighed together: the
 #: column scaling of the Jacobian steps (:func:`dls_step`) and distances between configurations.
@@ -71,6 +68,29 @@ STATUS = {
     5: "tip out of reach within the joint limits",
     6: "target is not finite",
 }
+
+
+class IKRobot(Protocol):
+    """What the IK reads of a robot; :class:`~tdcr_planner.robot.Robot` is one.
+
+    A protocol rather than the class, so that this module does not depend on
+    robot.py, whose ``Robot.inverse`` calls :func:`inverse`.
+    """
+
+    @property
+    def geometry(self) -> kin.Geometry: ...
+
+    @property
+    def bend_max(self) -> float: ...
+
+    @property
+    def z_min(self) -> float: ...
+
+    @property
+    def z_max(self) -> float: ...
+
+    def clip_uv(self, w: ArrayLike) -> np.ndarray:
+        """``w`` (..., 5) projected onto the bending and translation limits."""
 
 
 @dataclass
@@ -167,13 +187,13 @@ def _gaussian_fit(geom: kin.Geometry, bend_max: float) -> GaussianSurfaceFit:
 
 
 def segment1_from_mid(
-    robot: Robot, mid: ArrayLike, method: str = "exact"
+    robot: IKRobot, mid: ArrayLike, method: str = "exact"
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Segment 1 and z_T from mid positions (eq. 10-15).
 
     Parameters
     ----------
-    robot : Robot
+    robot : Robot or IKRobot
     mid : array_like, shape (..., 3), mm
     method : {"exact", "gaussian"}
 
@@ -227,7 +247,7 @@ def _segment2_start(robot, w, tip):
 
 
 def dls_step(
-    robot: Robot,
+    robot: IKRobot,
     w: np.ndarray,
     J: np.ndarray,
     e: np.ndarray,
@@ -253,7 +273,7 @@ def dls_step(
 
     Parameters
     ----------
-    robot : Robot
+    robot : Robot or IKRobot
         Its z_T bounds, mm, and bend limit, rad.
     w : ndarray, shape (..., 5)
         Bending vectors and translation (u1, v1, u2, v2, z_T), rad and mm.
@@ -376,7 +396,7 @@ def _gauss_newton(robot, w, tip, cols, max_iter, tol, weight=None, ref=None, ste
 
 
 def inverse(
-    robot: Robot,
+    robot: IKRobot,
     tip: ArrayLike,
     mid: ArrayLike | None = None,
     *,
@@ -390,7 +410,7 @@ def inverse(
 
     Parameters
     ----------
-    robot : Robot
+    robot : Robot or IKRobot
     tip : array_like, shape (..., 3)
         Tip targets, mm.
     mid : array_like, shape (..., 3), optional

@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -27,10 +27,8 @@ from numpy.typing import ArrayLike
 from . import kinematics as kin
 from ._toml import check_header, check_no_unknown, load_toml, take_number, toml_value
 from .errors import ConfigError, InputError
+from .ik import IKResult, inverse
 from .ranges import scalars
-
-if TYPE_CHECKING:
-    from .ik import IKResult
 
 __all__ = ["Robot", "PAPER_START", "PAPER_GOAL"]
 
@@ -311,7 +309,5 @@ class Robot:
     # -------------------------------------------------------------- inverse
     def inverse(self, tip: ArrayLike, mid: ArrayLike | None = None, **options: Any) -> IKResult:
         """Inverse kinematics; see :func:`tdcr_planner.ik.inverse` (batched over (..., 3))."""
-        from .ik import inverse
-
         return inverse(self, tip, mid, **options)
 
