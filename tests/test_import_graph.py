@@ -1,7 +1,12 @@
 """The package's import graph: no cycles between modules or packages, no private names across packages.
 
-Read from the source with :mod:`ast` (every runtime import, those inside
-functions included; ``if TYPE_CHECKING:`` blocks are type-only and skipped).
+Read from the source with :mod:`ast`. Every import counts, those inside
+functions and those in ``if TYPE_CHECKING:`` blocks included: a function-level
+import only defers a cycle to the first call, and a type-only import is still
+a dependency (the module is written against the other's classes), so a circle
+through either is a circle of the design. A private name counts whether it is
+imported (``from .kinematics import _x``) or reached through an imported module
+(``kin._x``).
 """
 
 from __future__ import annotations
@@ -28,30 +33,70 @@ def _package_of(module: str) -> str:
     return module if MODULES[module].name == "__init__.py" else module.rpartition(".")[0]
 
 
+def _target(module: str, node: ast.ImportFrom) -> str:
+    """The absolute module an ``import from`` of ``module`` reads from."""
+    if not node.level:
+        return node.module or ""
+    base = _package_of(module).split(".")
+    base = base[:len(base) - (node.level - 1)]
+    return ".".join(base + ([node.module] if node.module else []))
+
+
 def _imports(module: str) -> list[tuple[str, str | None]]:
-    """(imported tdcr_planner module, imported name or None) for every runtime import of ``module``."""
-    tree = ast.parse(MODULES[module].read_text())
-    type_only = {id(n) for node in ast.walk(tree)
-                 if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test)
-                 for n in ast.walk(node)}
+    """(imported tdcr_planner module, imported name or None) for every import of ``module``."""
     out = []
-    for node in ast.walk(tree):
-        if id(node) in type_only:
-            continue
+    for node in ast.walk(ast.parse(MODULES[module].read_text())):
         if isinstance(node, ast.Import):
             out += [(a.name, None) for a in node.names if a.name.split(".")[0] == PACKAGE]
         elif isinstance(node, ast.ImportFrom):
-            if node.level:
-                base = _package_of(module).split(".")
-                base = base[:len(base) - (node.level - 1)]
-                target = ".".join(base + ([node.module] if node.module else []))
-            else:
-                target = node.module or ""
+            target = _target(module, node)
             if target.split(".")[0] != PACKAGE:
                 continue
             for alias in node.names:
                 sub = f"{target}.{alias.name}"
                 out.append((sub, None) if sub in MODULES else (target, alias.name))
+    return out
+
+
+def _attribute_uses(module: str, source: str | None = None) -> list[tuple[str, str]]:
+    """(tdcr_planner module, attribute) for every ``alias.attribute``, ``alias`` an imported module.
+
+    ``source`` stands in for the module's text (the test of the walk itself).
+    The aliases are collected from the whole module (a module imported in one
+    function and used in another is rare, and counting it errs on the side of
+    reporting).
+    """
+    tree = ast.parse(MODULES[module].read_text() if source is None else source)
+    aliases: dict[str, str] = {}
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for a in node.names:
+                if a.name.split(".")[0] == PACKAGE:
+                    # `import tdcr_planner.x as y` binds y to x; without `as`, the name is the package.
+                    aliases[a.asname or PACKAGE] = a.name if a.asname else PACKAGE
+        elif isinstance(node, ast.ImportFrom):
+            target = _target(module, node)
+            for a in node.names:
+                if f"{target}.{a.name}" in MODULES:
+                    aliases[a.asname or a.name] = f"{target}.{a.name}"
+    out = []
+    for node in ast.walk(tree):
+        if not isinstance(node, ast.Attribute):
+            continue
+        chain, value = [node.attr], node.value
+        while isinstance(value, ast.Attribute):
+            chain.insert(0, value.attr)
+            value = value.value
+        if not isinstance(value, ast.Name) or value.id not in aliases:
+            continue
+        # `tdcr_planner.kinematics._x`: the longest dotted prefix that is a module owns the attribute.
+        owner = aliases[value.id]
+        for part in chain[:-1]:
+            if f"{owner}.{part}" not in MODULES:
+                break
+            owner = f"{owner}.{part}"
+        else:
+            out.append((owner, node.attr))
     return out
 
 
@@ -97,6 +142,14 @@ def test_the_walk_sees_the_imports_it_must():
     assert ("tdcr_planner.sim.factory", "check_plant") in pipeline  # inside load_robot
     assert ("tdcr_planner.errors", "InputError") in _imports("tdcr_planner.registry")
     assert ("tdcr_planner.kinematics", None) in _imports("tdcr_planner.reach")  # from . import kinematics
+    assert ("tdcr_planner.robot", "Robot") in _imports("tdcr_planner.scene")  # under TYPE_CHECKING
+    uses = _attribute_uses("tdcr_planner.estimation.ukf", source=(
+        "from .. import kinematics as kin\nimport tdcr_planner.planning.certify\n"
+        "import tdcr_planner.ik as ik\n"
+        "def f(g):\n    kin._a(g); tdcr_planner.planning.certify._b; ik.Result._c; g.kin._d\n"))
+    assert sorted(uses) == [("tdcr_planner", "planning"), ("tdcr_planner.ik", "Result"),
+                            ("tdcr_planner.kinematics", "_a"), ("tdcr_planner.planning", "certify"),
+                            ("tdcr_planner.planning.certify", "_b")]
 
     assert _a_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
     assert _a_cycle({"a": {"b"}, "b": set()}) is None
@@ -111,16 +164,46 @@ def test_no_import_cycles(level):
     assert cycle is None, f"import cycle between {level}s: {' -> '.join(cycle)}"
 
 
-def test_no_private_names_imported_from_another_package():
+def _same_package(module: str, target: str) -> bool:
+    return target.rpartition(".")[0] == _package_of(module) or target == _package_of(module)
+
+
+def test_no_private_names_used_from_another_package():
     offenders = []
     for module in MODULES:
         for target, name in _imports(module):
             private_module = any(part.startswith("_") for part in target.split(".")[1:])
             private_name = name is not None and name.startswith("_") and name != "__version__"
-            same_package = target.rpartition(".")[0] == _package_of(module) or target == _package_of(module)
             # A private module of the package root (_toml) is the whole package's shared helper.
-            if private_name and not same_package:
+            if private_name and not _same_package(module, target):
                 offenders.append(f"{module} imports {target}.{name}")
-            elif private_module and target.count(".") > 1 and not same_package:
+            elif private_module and target.count(".") > 1 and not _same_package(module, target):
                 offenders.append(f"{module} imports {target}")
-    assert not offenders, "; ".join(offenders)
+        for target, name in _attribute_uses(module):
+            if name.startswith("_") and not name.startswith("__") and not _same_package(module, target):
+                offenders.append(f"{module} uses {target}.{name}")
+    assert not offenders, "; ".join(sorted(set(offenders)))
+
+
+#: The packages that run the robot or search for a plan: viz only draws their results.
+RUNNING = ("control", "estimation", "sim", "link", "planning.planner", "planning.code", "planning.de",
+           "planning.rrtstar", "planning.ompl_planners", "campaign", "experiments", "commands", "pipeline",
+           "reposition", "cli")
+
+
+def _in(module: str, names: tuple[str, ...]) -> bool:
+    return any(module == f"{PACKAGE}.{n}" or module.startswith(f"{PACKAGE}.{n}.") for n in names)
+
+
+def test_viz_and_the_running_system_keep_apart():
+    # The data path runs one way: plans, runs and logs are drawn by viz, which reads their data
+    # (plan and scene files, run logs) and none of the machinery that made them; the solvers and
+    # the loop never import viz (its package docstring).
+    offenders = []
+    for module in MODULES:
+        for target, _ in _imports(module):
+            if _in(module, ("viz",)) and _in(target, RUNNING):
+                offenders.append(f"{module} imports {target}")
+            if _in(module, ("control", "estimation", "sim", "link", "planning")) and _in(target, ("viz",)):
+                offenders.append(f"{module} imports {target}")
+    assert not offenders, "; ".join(sorted(set(offenders)))
