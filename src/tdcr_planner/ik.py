@@ -316,43 +316,68 @@ def dls_step(
     # checks of RRT* take one step at a time, where every array operation saved counts.
     P = None
     for _pass in range(1 + (z_col is not None) + len(pairs)):
-        Js = Jw if P is None else Jw @ P
-        JT = np.swapaxes(Js, -1, -2)
-        A = Js @ JT + _DLS_DAMPING
-        dx = (JT @ np.linalg.solve(A, ef[..., None]))[..., 0]
-        if gf is not None:
-            g = gf if P is None else np.einsum("bij,bj->bi", P, gf)
-            Jpinv_J = JT @ np.linalg.solve(A, Js)
-            dx = dx - step * (g - np.einsum("bij,bj->bi", Jpinv_J, g))
-        changed = False
-        if z_col is not None:
-            z = wf[:, 4]
-            out = ((z <= robot.z_min) & (dx[:, z_col] < 0)) | ((z >= robot.z_max) & (dx[:, z_col] > 0))
-            if P is not None:
-                out &= P[:, z_col, z_col] != 0
-            if out.any():
-                P = np.broadcast_to(np.eye(k), (len(wf), k, k)).copy() if P is None else P
-                P[out, z_col, :] = 0.0
-                P[out, :, z_col] = 0.0
-                changed = True
-        for iu, iv in pairs:
-            u, v = wf[:, cols[iu]], wf[:, cols[iv]]
-            n = np.hypot(u, v)
-            out = (n >= robot.bend_max * (1 - 1e-9)) & (u * dx[:, iu] + v * dx[:, iv] > 0)
-            if P is not None:
-                out &= P[:, iu, iu] == 1.0
-            if out.any():
-                P = np.broadcast_to(np.eye(k), (len(wf), k, k)).copy() if P is None else P
-                t = np.stack([-v[out], u[out]], axis=-1) / n[out, None]  # the turning direction
-                rows = np.flatnonzero(out)
-                uv = np.array([iu, iv])
-                P[np.ix_(rows, uv, uv)] = t[:, :, None] * t[:, None, :]
-                changed = True
+        dx = _restricted_step(Jw, ef, gf, P, step)
+        P, changed = _activate_limits(robot, wf, dx, P, cols, z_col, pairs)
         if not changed:
             break
     dx = dx.reshape(lead + (k,))
     n = np.sqrt(np.sum(dx * dx, axis=-1, keepdims=True))
     return dx * np.minimum(1.0, _DLS_MAX_STEP / np.maximum(n, 1e-300))
+
+
+def _restricted_step(Jw: np.ndarray, ef: np.ndarray, gf: np.ndarray | None, P: np.ndarray | None,
+                     step: float) -> np.ndarray:
+    """The least-squares step (B, k) of the restricted Jacobian ``Jw P`` (B, 3, k) towards ``ef`` (B, 3).
+
+    ``P`` None is the identity. With ``gf`` (B, k), ``step * P gf`` is
+    descended in the null space of ``Jw P``.
+    """
+    Js = Jw if P is None else Jw @ P
+    JT = np.swapaxes(Js, -1, -2)
+    A = Js @ JT + _DLS_DAMPING
+    dx = (JT @ np.linalg.solve(A, ef[..., None]))[..., 0]
+    if gf is not None:
+        g = gf if P is None else np.einsum("bij,bj->bi", P, gf)
+        Jpinv_J = JT @ np.linalg.solve(A, Js)
+        dx = dx - step * (g - np.einsum("bij,bj->bi", Jpinv_J, g))
+    return dx
+
+
+def _activate_limits(robot: IKRobot, wf: np.ndarray, dx: np.ndarray, P: np.ndarray | None, cols: list[int],
+                     z_col: int | None, pairs: list[tuple[int, int]]) -> tuple[np.ndarray | None, bool]:
+    """``(P, changed)``: ``P`` (B, k, k) with the limits that ``dx`` (B, k) would leave made active.
+
+    The rules of :func:`dls_step`: z_T (column ``z_col``) frozen at a bound it
+    would leave; a bending vector (index pair in ``pairs``) at its bend limit
+    with an outward step turned only. ``P`` None (the identity) stays None when
+    no limit is active; otherwise it is created or updated in place.
+    """
+    k = len(cols)
+    changed = False
+    if z_col is not None:
+        z = wf[:, 4]
+        out = ((z <= robot.z_min) & (dx[:, z_col] < 0)) | ((z >= robot.z_max) & (dx[:, z_col] > 0))
+        if P is not None:
+            out &= P[:, z_col, z_col] != 0
+        if out.any():
+            P = np.broadcast_to(np.eye(k), (len(wf), k, k)).copy() if P is None else P
+            P[out, z_col, :] = 0.0
+            P[out, :, z_col] = 0.0
+            changed = True
+    for iu, iv in pairs:
+        u, v = wf[:, cols[iu]], wf[:, cols[iv]]
+        n = np.hypot(u, v)
+        out = (n >= robot.bend_max * (1 - 1e-9)) & (u * dx[:, iu] + v * dx[:, iv] > 0)
+        if P is not None:
+            out &= P[:, iu, iu] == 1.0
+        if out.any():
+            P = np.broadcast_to(np.eye(k), (len(wf), k, k)).copy() if P is None else P
+            t = np.stack([-v[out], u[out]], axis=-1) / n[out, None]  # the turning direction
+            rows = np.flatnonzero(out)
+            uv = np.array([iu, iv])
+            P[np.ix_(rows, uv, uv)] = t[:, :, None] * t[:, None, :]
+            changed = True
+    return P, changed
 
 
 def _gauss_newton(robot, w, tip, cols, max_iter, tol, weight=None, ref=None, step=0.5,
