@@ -32,6 +32,7 @@ from ..errors import InputError
 from ..estimation.calibrated import CalibratedEstimator, ShapeModel
 from ..estimation.csvlog import observation_arc_lengths, write_experiment_log
 from ..estimation.ukf import ShapeEstimator
+from ..feedback import Feedback
 from ..io import atomic_write_text, write_json
 from ..link.sim import SimLink
 from ..robot import Robot
@@ -102,47 +103,20 @@ def measure(robot: Robot, n_configurations: int, seed: int,
     s_obs = observation_arc_lengths(robot, OBSERVATION_POINTS)
     s_dense = np.linspace(0.0, robot.total_length, 40)
     s_markers = None if markers is None else np.asarray(markers, dtype=float)
-    marker_rng = rng.spawn(1)[0]
-    sigma = link.sensors.params.mocap_sigma_mm
+    run = _Cycles(link, fb, estimators, s_markers, rng.spawn(1)[0])
     out: dict[str, list] = {k: [] for k in ("cc_errors", "true", "cc", "dense_true", "dense_cc")}
     for name in estimators:
         out.update({f"{name}_errors": [], name: [], f"dense_{name}": []})
-    record: dict[str, list] = {"t": [], "encoders": [], "tips": [], "markers": []}
-    configs, friction, cycles = [], [], 0
-    times = dict.fromkeys(estimators, 0.0)
-
-    def cycle(target):
-        nonlocal fb, cycles
-        link.send(target)
-        fb = link.receive()
-        z = None if fb.tip_position is None else np.concatenate([fb.tip_position, fb.tip_direction])
-        for name, est in estimators.items():
-            t0 = time.perf_counter()
-            est.predict()
-            est.update(z, fb.encoders)
-            times[name] += time.perf_counter() - t0
-        if s_markers is not None:
-            record["t"].append(cycles * link.period)
-            record["encoders"].append(fb.encoders)
-            record["tips"].append(np.full(6, np.nan) if z is None else z)
-            true = link.plant.backbone(s_markers)
-            record["markers"].append(true + sigma * marker_rng.standard_normal(true.shape))
-        cycles += 1
-
-    def go_to(q_a):
-        for _ in range(1000):  # reach the target (rate limited), bounded in case of limits
-            cycle(q_a)
-            if np.allclose(link.plant.q_a, q_a, atol=1e-9):
-                break
+    configs, friction = [], []
 
     for i in range(n_configurations):
         q = _random_configuration(robot, rng)
         target = robot.clip_actuation(robot.to_actuation(q))
-        go_to(robot.clip_actuation(robot.to_actuation(_random_configuration(robot, rng))))
-        go_to(target)
+        run.go_to(robot.clip_actuation(robot.to_actuation(_random_configuration(robot, rng))))
+        run.go_to(target)
         for _ in range(HOLD_CYCLES):
-            cycle(target)
-        q_cc = robot.to_configuration(fb.encoders)
+            run.cycle(target)
+        q_cc = robot.to_configuration(run.fb.encoders)
         for s, suffix in ((s_obs, ""), (s_dense, "dense_")):
             out[suffix + "true"].append(link.plant.backbone(s))
             out[suffix + "cc"].append(robot.body_points(q_cc, s))
@@ -155,11 +129,51 @@ def measure(robot: Robot, n_configurations: int, seed: int,
         if progress is not None:
             progress((i + 1) / n_configurations, f"configuration {i + 1}/{n_configurations}")
     result: dict[str, Any] = {k: np.array(v) for k, v in out.items() if v}
-    result.update(configurations=np.array(configs), friction_state=np.array(friction), cycles=cycles,
-                  run_id=rid, **{f"{name}_step_ms": 1e3 * times[name] / cycles for name in estimators})
+    result.update(configurations=np.array(configs), friction_state=np.array(friction), cycles=run.cycles,
+                  run_id=rid)
+    result.update({f"{name}_step_ms": 1e3 * run.times[name] / run.cycles for name in estimators})
     if s_markers is not None:
-        result["log"] = {k: np.array(v) for k, v in record.items()}
+        result["log"] = {k: np.array(v) for k, v in run.record.items()}
     return result
+
+
+class _Cycles:
+    """One :func:`measure` run's control cycles: the simulated robot, the estimators, the marker record."""
+
+    def __init__(self, link: SimLink, fb: Feedback, estimators: dict[str, ShapeEstimator],
+                 s_markers: np.ndarray | None, marker_rng: np.random.Generator) -> None:
+        self.link, self.fb, self.estimators = link, fb, estimators
+        self.s_markers, self.marker_rng = s_markers, marker_rng
+        self.sigma = link.sensors.params.mocap_sigma_mm
+        self.record: dict[str, list] = {"t": [], "encoders": [], "tips": [], "markers": []}
+        self.times = dict.fromkeys(estimators, 0.0)
+        self.cycles = 0
+
+    def cycle(self, target: np.ndarray) -> None:
+        """Send ``target`` (5,) mm, read the feedback, step every estimator (timed), record the markers."""
+        link = self.link
+        link.send(target)
+        self.fb = fb = link.receive()
+        z = None if fb.tip_position is None else np.concatenate([fb.tip_position, fb.tip_direction])
+        for name, est in self.estimators.items():
+            t0 = time.perf_counter()
+            est.predict()
+            est.update(z, fb.encoders)
+            self.times[name] += time.perf_counter() - t0
+        if self.s_markers is not None:
+            self.record["t"].append(self.cycles * link.period)
+            self.record["encoders"].append(fb.encoders)
+            self.record["tips"].append(np.full(6, np.nan) if z is None else z)
+            true = link.plant.backbone(self.s_markers)
+            self.record["markers"].append(true + self.sigma * self.marker_rng.standard_normal(true.shape))
+        self.cycles += 1
+
+    def go_to(self, q_a: np.ndarray) -> None:
+        """Cycle towards ``q_a`` (5,) mm until the robot is there (rate limited)."""
+        for _ in range(1000):  # reach the target (rate limited), bounded in case of limits
+            self.cycle(q_a)
+            if np.allclose(self.link.plant.q_a, q_a, atol=1e-9):
+                break
 
 
 def record_calibration_log(robot: Robot, path: str | Path, arc_lengths: ArrayLike, n_configurations: int,
