@@ -84,16 +84,16 @@ def _run_task(func: Callable[[Any], Any], item: Any, token: str) -> Any:
 #: blocks are freed, unless any of these options is set, as Dask's MALLOC_TRIM_THRESHOLD_ does).
 #: M_TRIM_THRESHOLD (-1): free memory at a heap's top above which it is handed back (Dask: 64 KiB).
 #: M_TOP_PAD (-2): the slack the main heap grows by (glibc: 128 KiB). The values are where glibc's own
-#: dynamic thresholds end (mmap at most 32 MiB, trim twice that): a 4 MiB mmap threshold left a
-#: worker 10-20 % slower again once the planners' batched arrays passed 4 MiB (measured).
+#: dynamic thresholds end (mmap at most 32 MiB, trim twice that): a lower mmap threshold brings the
+#: fresh mappings back once the planners' batched arrays outgrow it.
 _HEAP_OPTIONS = {-3: 32 << 20, -1: 64 << 20, -2: 16 << 20}
 
 
 def _tune_heap() -> bool:
     """Make glibc reuse its heaps for the planners' arrays (``_HEAP_OPTIONS``); False if not glibc.
 
-    On a Dask worker plan() ran 1.2-1.4x slower than in the client process
-    on the same runs (measured: 2.55-2.9 s against 2.05 s): its mmap
+    On a Dask worker plan() ran slower than in the client process on the
+    same runs (``benchmarks/README.md``, measurement history): its mmap
     threshold is frozen at 128 KiB (Dask sets a trim threshold), so every
     array of 128 KiB or more was a fresh mapping, zeroed page by page, and
     the heaps were trimmed and regrown at every free. With these options a
@@ -110,12 +110,10 @@ def _tune_heap() -> bool:
 #: Periods (ms) of the Dask servers' housekeeping timers during a campaign: the event loop's health
 #: tick (Dask: 20 ms), the system monitor (500 ms) and the memory monitor (100 ms). At Dask's
 #: periods the scheduler, the nannies and the workers of a 2-worker LocalCluster woke about 300
-#: times a second; idle, they took 0.9 s of CPU per 10 s, and each wake-up on a full machine
-#: preempts a planner. Two workers side by side then planned 10-12 % slower than two plain
-#: processes (median 2.24 s against 2.0 s, measured); at these periods 3 % (2.07 s). In whole
-#: campaigns (bench_campaign, serial and cluster blocks interleaved) a worker's median plan
-#: stays 1-10 % above the serial one's. The dashboard's figures get coarser; the memory limit
-#: is still checked every second.
+#: times a second, and each wake-up on a full machine preempts a planner, so two workers side by
+#: side planned slower than two plain processes; these periods take most of that back
+#: (``benchmarks/README.md``, measurement history). The dashboard's figures get coarser; the
+#: memory limit is still checked every second.
 _TIMERS_MS = {"tick": 1000, "monitor": 5000, "memory_monitor": 1000}
 #: The same as Dask configuration, for the servers of a LocalCluster the engine starts (its nannies
 #: hand it to the worker processes they start again after a crash or a timeout too), with the
@@ -139,8 +137,8 @@ def _setup_worker(dask_worker: Any) -> bool:
     nanny starts again after a crash or a timeout has the LocalCluster's
     configuration (:data:`_CLUSTER_CONFIG`) but glibc's default heap, and on a
     cluster the campaign did not start, Dask's defaults throughout (a
-    WorkerPlugin would reach it, but registering one made the engine's retry
-    test fail under load: an item died with a restarted worker).
+    WorkerPlugin would reach it, but with one registered an item of the
+    engine's retry test died with its restarted worker).
     Returns whether the heap was tuned (:func:`_tune_heap`).
     """
     from . import worker  # noqa: F401

@@ -238,12 +238,10 @@ class CalibratedEstimator(ShapeEstimator):
       theta_bar_k t^2``, a bending plane that turns along the segment (twist,
       other routing).
 
-    Chosen by measurement (``docs/calibration.md``): on five independent
-    draws of ``bench_shape.py``'s calibration and evaluation parameter sets
-    (chosen on three, confirmed on two more), the gains alone were 1.3-2.6x
-    better than the paper's UKF, these five 2.2-3.6x on both plants; a
-    profile state for segment 2 too, or turned planes (``r t``) instead of the
-    twists, measured worse. Same interface as
+    Chosen on held-out draws of ``bench_shape.py``'s calibration and
+    evaluation parameter sets (``docs/calibration.md``): these five beat the
+    gains alone on both plants, and a profile state for segment 2 too, or
+    turned planes (``r t``) instead of the twists, did worse. Same interface as
     :class:`ShapeEstimator` (``predict``, ``update(z, encoders)``,
     ``backbone``, ``tip_pose``); :attr:`shape_parameters` is the full ``beta``
     (12,). ``estimator`` keywords (``alpha``, ``gate``, ...) go to
@@ -253,8 +251,8 @@ class CalibratedEstimator(ShapeEstimator):
     dim_x = N_PARAMETERS + len(ROBOT_STATES)
     state_names = PARAMETER_NAMES
     # The robot's states are random walks of a small Q: a filter started afresh is far from the running
-    # one's covariance for thousands of rows (a 2,610-row log in lanes of 512: 2,098 rows refiltered at
-    # the seams, 2-3x the serial filter's time), so estimate runs this filter serially.
+    # one's covariance for thousands of rows, so lanes would refilter most of a log at their seams and
+    # estimate runs this filter serially.
     forgets_start = False
 
     def __init__(self, robot: Robot, model: ShapeModel, **estimator: Any) -> None:

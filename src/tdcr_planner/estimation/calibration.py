@@ -224,8 +224,8 @@ def fit_shape_parameters(robot: Robot, encoders: np.ndarray, markers: np.ndarray
 
     ``ridge`` (mm^2 per rad^2) holds the combinations the markers barely see near 0: it biases
     them (on a synthetic body, 4 markers and ridge 1 leave the parameters 0.3 rad off, the
-    body 0.4 mm) but keeps the markers' noise out of them, which measured better on both plants
-    (friction plant, held-out run: MAE 0.33 mm with ridge 1, 0.37 mm with 0.01).
+    body 0.4 mm) but keeps the markers' noise out of them, which does better on held-out runs of
+    both plants (``benchmarks/README.md``, measurement history).
 
     Levenberg-Marquardt on all rows at once, forward-difference Jacobian; a row's step is kept only
     when it lowers that row's cost (its damping grows otherwise).

@@ -32,9 +32,9 @@ coordinates), so an edge check needs the body at its first state.
   robot's reach), or whose body at ``q(s)`` violates the clearance, has no
   usable configuration: every edge to or from it is invalid. (The
   least-bending IK, ``robot.inverse``, would be order-free too, but costs
-  about 0.15 s per state against some 15 ms, and agrees less with the
-  continuation along short edges: a median weighted mismatch of 0.02 against
-  0.009 over 10 mm edges.)
+  an order of magnitude more per state and agrees less with the
+  continuation along short edges; ``benchmarks/README.md``, measurement
+  history.)
 
   An edge ``s1 -> s2`` is then valid when the tip at ``s2`` keeps the
   clearance, both ends have a usable configuration, the continuation from
@@ -53,9 +53,8 @@ coordinates), so an edge check needs the body at its first state.
 The final plan. For the tree planners it is recomputed as ``rrtstar``'s
 is: continuation along the whole path from the start configuration. On the
 state map that continuation drifts from the waypoints' configurations, the
-edges' tolerances adding up (measured on case1-3 with 5 s budgets: up to 0.1
-weighted rad, enough to bring AORRTC's body from the 2 mm its edge checks
-kept to 0.2 mm from an obstacle), so each edge is rebuilt from its first
+edges' tolerances adding up (enough to bring a body its edge checks kept
+clear to within a fraction of a millimetre of an obstacle), so each edge is rebuilt from its first
 waypoint's ``q(s)`` instead, the very motion its check validated, at the
 plan's finer step (:func:`~tdcr_planner.planning.rrtstar.plan_from_result`
 with ``restart_at_waypoints``): where one edge arrived and the next starts

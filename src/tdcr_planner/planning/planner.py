@@ -16,18 +16,17 @@ presets (:data:`PRESETS`) set every option:
   w_eta = 10, w_a = 5, binary penalty P = 50, random initialisation, N = 6
   key frames, M = 31 dense samples; one search. ``reproduce`` uses it.
 * ``"default"``: what the success benchmark (``benchmarks/bench_success.py``)
-  measured to work: N = 4 key frames (then 6, 5 and 8 on restarts), F = 0.5,
+  found to work: N = 4 key frames (then 6, 5 and 8 on restarts), F = 0.5,
   a graded penalty (P plus 20 per mm of each obstacle's deepest violation),
   a smoothness term (2000 mm times the std of the dense tip path's curvature:
-  case 3's gamma 0.020 -> 0.005 /mm for 8 % more length),
+  much smoother plans for a little more length),
   a 1 mm search margin above the clearance at the samples, warm starts
   (straight bending-vector motions from the start to the scene's goal IK
   solutions, the cheapest of them seed the initial population), restarts
   until a certified plan is found or the time budget (5 s) runs out, each
-  search stopped once its best cost gains under 0.1 % in 40 generations. (A
-  final local polish was measured and left out: scipy's Powell made plans
-  worse on this discontinuous cost, Nelder-Mead shortened them by under 1 %
-  for 7 s.)
+  search stopped once its best cost gains under 0.1 % in 40 generations. (No
+  final local polish: on this discontinuous cost scipy's local methods made
+  plans worse or bought little for seconds; ``benchmarks/README.md``.)
 
 Whatever the preset, the written plan is certified
 (:mod:`~tdcr_planner.planning.certify`). With the default preset a chosen

@@ -374,8 +374,7 @@ class CosseratRod:
         One batched integration of the rod and its n perturbed copies.
         """
         # Differences of 1e-4 N (N mm): the batch shares its steps, so the integration error is common to
-        # the rod and its copies and cancels in the differences (measured: 1e-5 relative error of the
-        # Jacobian at the solves' tolerance, as at 100 times finer).
+        # the rod and its copies and cancels in the differences; a finer tolerance does not improve them.
         h = 1e-4 * np.maximum(1.0, np.abs(x))
         X = np.vstack([x, x + np.diag(h)])
         F = self.integrate(X, dense=False)[0]
