@@ -26,11 +26,11 @@ import time
 import numpy as np
 from scipy.optimize import differential_evolution
 
-from tdcr_planner.model.endpoints import endpoint_configurations
 from tdcr_planner.model.robot import Robot
 from tdcr_planner.planning.code import solve_code
 from tdcr_planner.planning.cost import PlanningProblem
 from tdcr_planner.planning.de import solve_de
+from tdcr_planner.planning.endpoints import endpoint_configurations
 from tdcr_planner.planning.planner import plan
 from tdcr_planner.world.scene import load_scene
 

@@ -17,7 +17,7 @@ import time
 import numpy as np
 
 from tdcr_planner import Robot
-from tdcr_planner.model.endpoints import endpoints
+from tdcr_planner.planning.endpoints import endpoints
 from tdcr_planner.planning.rrtstar import solve_rrtstar, track_tip_path
 from tdcr_planner.world.scene import load_scene
 

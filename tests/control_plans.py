@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from tdcr_planner.model import kinematics as kin
-from tdcr_planner.model.endpoints import endpoints
+from tdcr_planner.planning.endpoints import endpoints
 from tdcr_planner.planning.plan import Plan
 from tdcr_planner.world.scene import Scene, load_scene
 

@@ -14,8 +14,8 @@ from tdcr_planner import Robot
 from tdcr_planner.cli import main
 from tdcr_planner.io.files import to_jsonable
 from tdcr_planner.model import kinematics as kin
-from tdcr_planner.model.endpoints import endpoint_configurations
 from tdcr_planner.planning.certify import certify, points_per_segment_for
+from tdcr_planner.planning.endpoints import endpoint_configurations
 from tdcr_planner.planning.plan import Plan
 from tdcr_planner.world.scene import Scene, load_scene
 

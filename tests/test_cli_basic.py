@@ -13,7 +13,7 @@ import pytest
 from helpers import QUICK_PLAN, run_cli
 from tdcr_planner.cli import main
 from tdcr_planner.io.files import to_jsonable
-from tdcr_planner.model.endpoints import endpoints
+from tdcr_planner.planning.endpoints import endpoints
 from tdcr_planner.planning.plan import Plan
 
 

@@ -9,7 +9,7 @@ import pytest
 
 from tdcr_planner import Robot
 from tdcr_planner.experiments import table4
-from tdcr_planner.model.endpoints import endpoints
+from tdcr_planner.planning.endpoints import endpoints
 from tdcr_planner.planning.plan import Plan
 from tdcr_planner.viz import palette, plan_plots, run_plots
 from tdcr_planner.viz.interactive import figure

@@ -21,7 +21,7 @@ from tdcr_planner.link import protocol as p
 from tdcr_planner.link.base import STATUS_ESTOP, STATUS_LIMIT, STATUS_REJECTED, LinkError
 from tdcr_planner.link.server import DROP_REASONS, SimServer
 from tdcr_planner.link.udp import UdpLink, check_start, link_from_url
-from tdcr_planner.model.endpoints import endpoints
+from tdcr_planner.planning.endpoints import endpoints
 from tdcr_planner.sim.plant import FrictionPlant
 from tdcr_planner.sim.sensors import Sensors
 

@@ -15,7 +15,7 @@ from PIL import Image
 from helpers import one_line_error, run_cli
 from tdcr_planner import Robot
 from tdcr_planner.cli import main
-from tdcr_planner.model.endpoints import endpoints
+from tdcr_planner.planning.endpoints import endpoints
 from tdcr_planner.planning.plan import Plan
 from tdcr_planner.world.scene import load_scene
 

@@ -37,7 +37,7 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
-from .errors import ConfigError, InputError, NotCertifiedError, UnreachableError
+from .errors import ConfigError, GenerationError, InputError, NotCertifiedError, SafetyError, UnreachableError
 from .model.robot import PAPER_GOAL, PAPER_START, Robot
 
 if TYPE_CHECKING:
@@ -83,7 +83,8 @@ __all__ = ["Robot", "load_robot", "Scene", "load_scene", "plan", "Plan", "PlanMe
            "ShapeEstimator", "EstimatorModel", "VariableCurvatureModel", "CalibratedModel",
            "CalibratedEstimator", "ShapeModel", "load_shape_model", "run_campaign",
            "METHODS", "PRESETS", "CONTROLLERS", "PAPER_START", "PAPER_GOAL",
-           "ConfigError", "InputError", "NotCertifiedError", "UnreachableError"]
+           "ConfigError", "GenerationError", "InputError", "NotCertifiedError", "SafetyError",
+           "UnreachableError"]
 
 
 def __getattr__(name: str) -> Any:

@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -28,9 +28,7 @@ from ..errors import ConfigError, InputError
 from ..io.ranges import scalars
 from ..io.toml import check_header, check_no_unknown, load_toml, take_number, toml_value
 from . import kinematics as kin
-
-if TYPE_CHECKING:
-    from .ik import IKResult
+from .ik import IKResult, inverse
 
 __all__ = ["Robot", "PAPER_START", "PAPER_GOAL"]
 
@@ -311,7 +309,5 @@ class Robot:
     # -------------------------------------------------------------- inverse
     def inverse(self, tip: ArrayLike, mid: ArrayLike | None = None, **options: Any) -> IKResult:
         """Inverse kinematics; see :func:`tdcr_planner.model.ik.inverse` (batched over (..., 3))."""
-        from .ik import inverse
-
         return inverse(self, tip, mid, **options)
 

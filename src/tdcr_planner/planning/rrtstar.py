@@ -62,10 +62,10 @@ from ompl import util as ou
 
 from ..errors import InputError
 from ..model import kinematics as kin
-from ..model.endpoints import endpoints, resolved_start
 from ..model.ik import UV_WEIGHTS, dls_step
 from ..model.robot import Robot
 from ..world.scene import Scene
+from .endpoints import endpoints, resolved_start
 from .plan import Plan
 
 __all__ = ["RRTStarResult", "TipTrack", "solve_rrtstar", "plan_rrtstar", "plan_from_result",

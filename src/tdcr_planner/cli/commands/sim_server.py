@@ -20,7 +20,7 @@ import numpy as np
 
 from ...io.ranges import flag
 from ...io.wording import plural
-from ...model.endpoints import resolved_start
+from ...planning.endpoints import resolved_start
 from .. import (
     CliError,
     add_plant_option,

@@ -13,11 +13,11 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..errors import ConfigError, UnreachableError
-from .ik import STATUS, IKResult
+from ..model.ik import STATUS, IKResult
 
 if TYPE_CHECKING:
+    from ..model.robot import Robot
     from ..world.scene import Scene
-    from .robot import Robot
 
 __all__ = ["endpoints", "endpoint_configurations", "resolved_start"]
 
