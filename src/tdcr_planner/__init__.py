@@ -27,6 +27,8 @@ few data classes.
   ``--shape-model`` takes: ``"paper"`` or a path).
 - ``run_campaign``: plan many scenes with many methods and seeds into OMPL's results database.
 - ``METHODS``, ``CONTROLLERS``, ``PRESETS``: what ``method=``, ``refiner=``, ``preset=`` accept.
+- ``SHAPES``, ``PLANTS``: obstacle shapes by scene-file ``type``, simulated plants by ``[plant] model``
+  (``SHAPES.add(name, cls)`` and ``PLANTS.add(name, factory)`` register your own).
 
 Names are imported on first use, so ``import tdcr_planner`` stays cheap.
 """
@@ -45,12 +47,14 @@ if TYPE_CHECKING:
     from .control.loop import RunResult, RunSummary
     from .estimation.calibrated import CalibratedEstimator, ShapeModel, load_shape_model
     from .estimation.ukf import ShapeEstimator
+    from .obstacles import SHAPES
     from .pipeline import load_robot, simulate, view
     from .planning.certify import Certificate, certify
     from .planning.plan import Plan, PlanMetrics
     from .planning.planner import METHODS, PRESETS, plan
     from .reposition import MoveResult, move
     from .scene import Scene, load_scene
+    from .sim.models import PLANTS
 
 __version__ = "0.1.0"
 
@@ -68,12 +72,13 @@ _LAZY = {
     "CalibratedEstimator": "estimation.calibrated", "ShapeModel": "estimation.calibrated",
     "load_shape_model": "estimation.calibrated",
     "run_campaign": "campaign",
+    "SHAPES": "obstacles", "PLANTS": "sim.models",
 }
 
 __all__ = ["Robot", "load_robot", "Scene", "load_scene", "plan", "Plan", "PlanMetrics", "certify",
            "Certificate", "simulate", "move", "MoveResult", "view", "RunResult", "RunSummary",
            "ShapeEstimator", "CalibratedEstimator", "ShapeModel", "load_shape_model", "run_campaign",
-           "METHODS", "PRESETS", "CONTROLLERS", "PAPER_START", "PAPER_GOAL",
+           "METHODS", "PRESETS", "CONTROLLERS", "SHAPES", "PLANTS", "PAPER_START", "PAPER_GOAL",
            "ConfigError", "InputError", "NotCertifiedError", "UnreachableError"]
 
 

@@ -24,15 +24,20 @@ apart and negative exactly when they intersect:
 
 Both are 1-Lipschitz in the body: moving every axis point by at most delta
 changes the gap by at most delta (the certificate's bound rests on it).
+
+:data:`SHAPES` maps each scene-file ``type`` to its class; a user adds a shape
+by subclassing :class:`Obstacle` (its docstring says what to implement) and
+registering the class under its ``kind``.
 """
 
 from __future__ import annotations
 
+import abc
 import math
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar, Self
 
 import coal
 import numpy as np
@@ -40,16 +45,15 @@ from scipy.spatial.transform import Rotation
 
 from ._toml import check_no_unknown, take_number, take_vector
 from .errors import ConfigError, InputError
-from .ranges import CYLINDER_LENGTH, scalars
+from .ranges import CYLINDER_LENGTH, Range, scalars
+from .registry import Registry
 
 if TYPE_CHECKING:
     import trimesh
 
-__all__ = ["Obstacle", "Sphere", "Box", "Cylinder", "Capsule", "Mesh", "SHAPE_TYPES", "obstacle_from_dict",
-           "winding_number", "PoseError"]
+__all__ = ["Obstacle", "Sphere", "Box", "Cylinder", "Capsule", "Mesh", "SHAPES", "SHAPE_TYPES",
+           "obstacle_from_dict", "winding_number", "PoseError"]
 
-#: The ``type`` values of ``[[obstacle]]`` tables.
-SHAPE_TYPES = ("sphere", "box", "cylinder", "capsule", "mesh")
 _POSE_KEYS = {"type", "position", "rotation", "rpy_deg"}
 _MESH_SUFFIXES = (".stl", ".obj", ".ply")
 #: Spacing of the grid a mesh decides inside/outside with away from its surface, mm.
@@ -81,8 +85,26 @@ def _finite(value: Any, shape: tuple[int, ...], what: str, hint: str = "") -> np
 
 
 @dataclass(frozen=True, eq=False)
-class Obstacle:
+class Obstacle(abc.ABC):
     """Base of the shapes: a pose, a coal geometry and the queries every shape answers.
+
+    A new shape is a frozen dataclass subclass (``@dataclass(frozen=True, eq=False)``) with its
+    dimensions as fields after the pose, registered in :data:`SHAPES` under its ``kind``. It sets
+
+    - ``kind``, its scene-file ``type`` (the name it is registered under);
+    - ``positive_fields`` / ``non_negative_fields``, the dimensions (mm) the constructor checks;
+
+    and implements, all in the shape's local frame:
+
+    - :meth:`from_table`, the shape from its ``[[obstacle]]`` table (:meth:`read_pose` reads the
+      pose and refuses unknown keys);
+    - :meth:`table_fields`, the table's own fields, to write it back (:meth:`to_dict`);
+    - :meth:`collision_geometry`, a *convex* coal geometry: coal's signed distance to it is the
+      ``sd`` of the module docstring, which the certificate and the refiner measure;
+    - :meth:`local_sdf`, the *exact* signed distance of points (negative inside), which the
+      search's and the certificate's signed-distance grid sample (their error bound assumes it);
+    - :meth:`local_surface`, a triangle mesh of the surface; with :meth:`surface_pad_mm` its
+      vertices bound the shape (:attr:`bounds`, which prunes the exact queries), and it is drawn.
 
     Attributes
     ----------
@@ -96,9 +118,9 @@ class Obstacle:
     rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
 
     kind = "obstacle"
-    #: Dimensions (mm) that must be finite and > 0; ``_non_negative`` those that may also be 0.
-    _positive: ClassVar[tuple[str, ...]] = ()
-    _non_negative: ClassVar[tuple[str, ...]] = ()
+    #: Dimensions (mm) that must be finite and > 0; ``non_negative_fields`` those that may also be 0.
+    positive_fields: ClassVar[tuple[str, ...]] = ()
+    non_negative_fields: ClassVar[tuple[str, ...]] = ()
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "position", _finite(self.position, (3,), f"{self.kind} position"))
@@ -110,34 +132,59 @@ class Obstacle:
             raise InputError(f"{self.kind} rotation must be a rotation matrix (orthonormal, determinant +1), "
                              f"got {rotation.tolist()}")
         object.__setattr__(self, "rotation", rotation)
-        for name in self._positive + self._non_negative:
-            value = np.asarray(getattr(self, name), dtype=float)
-            low_ok = value > 0 if name in self._positive else value >= 0
+        for name in self.positive_fields + self.non_negative_fields:
+            try:
+                value = np.asarray(getattr(self, name), dtype=float)
+            except (TypeError, ValueError):
+                value = np.array(np.nan)
+            low_ok = value > 0 if name in self.positive_fields else value >= 0
             if not (np.all(np.isfinite(value)) and np.all(low_ok)):
-                bound = "> 0" if name in self._positive else ">= 0"
+                bound = "> 0" if name in self.positive_fields else ">= 0"
                 raise InputError(f"{self.kind} {name} must be finite and {bound} mm, "
                                  f"got {getattr(self, name)!r}")
 
     # ---- what each shape provides
-    def _geometry(self) -> coal.CollisionGeometry:
-        raise NotImplementedError
+    @classmethod
+    @abc.abstractmethod
+    def from_table(cls, table: dict[str, Any], where: str, base_dir: Path | None = None) -> Self:
+        """The shape from its ``[[obstacle]]`` table; ConfigError naming ``where`` and the field.
 
+        ``base_dir`` is where relative file paths start (the scene file's folder).
+        """
+
+    @abc.abstractmethod
+    def table_fields(self) -> dict[str, Any]:
+        """The table's fields beyond ``type`` and the pose (plain floats, lists and strings)."""
+
+    @abc.abstractmethod
+    def collision_geometry(self) -> coal.CollisionGeometry:
+        """The convex coal geometry of the shape, local frame (built once: :attr:`geometry`)."""
+
+    @abc.abstractmethod
     def local_sdf(self, p: np.ndarray) -> np.ndarray:
         """Exact signed distance of local-frame points (..., 3) to the shape, mm (negative inside)."""
-        raise NotImplementedError
 
-    def _fields(self) -> dict[str, Any]:
-        raise NotImplementedError
-
+    @abc.abstractmethod
     def local_surface(self) -> trimesh.Trimesh:
-        """A triangle mesh of the surface in the local frame (for pictures)."""
-        raise NotImplementedError
+        """A triangle mesh of the surface in the local frame (for pictures and :attr:`bounds`)."""
+
+    def surface_pad_mm(self) -> float:
+        """How far the shape may reach beyond :meth:`local_surface`'s vertices, mm (0: not at all;
+        a tessellated curved surface lies inside the shape by its chord error)."""
+        return 0.0
+
+    @staticmethod
+    def read_pose(table: dict[str, Any], where: str, fields: set[str]) -> tuple[np.ndarray, np.ndarray]:
+        """``position`` (3,) and rotation matrix (3, 3) of a table whose other keys are ``type`` and
+        ``fields``; ConfigError naming ``where`` for an unknown key or a bad pose."""
+        check_no_unknown(table, _POSE_KEYS | fields, where)
+        return _take_pose(table, where)
 
     # ---- shared
     @cached_property
     def geometry(self) -> coal.CollisionGeometry:
         """The coal collision geometry (local frame)."""
-        return self._geometry()
+        return self.collision_geometry()
 
     @cached_property
     def transform(self) -> coal.Transform3s:
@@ -160,11 +207,8 @@ class Obstacle:
         v = self.surface().vertices
         lo, hi = v.min(axis=0), v.max(axis=0)
         # The tessellation of curved shapes lies inside them: pad by its worst chord error.
-        pad = self._tessellation_pad()
+        pad = self.surface_pad_mm()
         return np.stack([lo - pad, hi + pad])
-
-    def _tessellation_pad(self) -> float:
-        return 0.0
 
     def to_dict(self) -> dict[str, Any]:
         """The ``[[obstacle]]`` table of this shape (what scene and plan files store)."""
@@ -172,7 +216,7 @@ class Obstacle:
         if not np.allclose(self.rotation, np.eye(3), rtol=0.0, atol=0.0):
             w, x, y, z = _quaternion_wxyz(self.rotation)
             out["rotation"] = [w, x, y, z]
-        out.update(self._fields())
+        out.update(self.table_fields())
         return out
 
     def axis_distances(self, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -200,11 +244,7 @@ class Obstacle:
             sd[i] = coal.distance(geom, tf, seg, seg_tf, req, res)
             on_axis[i] = res.getNearestPoint2()
             normal[i] = res.normal  # from the obstacle towards the axis
-        self._sign_fix(a, sd, normal)
         return sd, on_axis, normal
-
-    def _sign_fix(self, a: np.ndarray, sd: np.ndarray, normal: np.ndarray) -> None:
-        """Convex primitives: coal's signed distance is already the one we define."""
 
 
 def _segment_frames(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -230,15 +270,26 @@ class Sphere(Obstacle):
 
     radius: float = 1.0
     kind = "sphere"
-    _positive = ("radius",)
+    positive_fields = ("radius",)
 
-    def _geometry(self) -> coal.CollisionGeometry:
+    @classmethod
+    def from_table(cls, table: dict[str, Any], where: str, base_dir: Path | None = None) -> Self:
+        check_no_unknown(table, {"type", "center", "position", "radius"}, where)
+        if "center" in table and "position" in table:
+            raise ConfigError(f"{where}: give center or position, not both")
+        if "center" not in table and "position" not in table:
+            raise ConfigError(f"{where}: missing key 'center'")
+        key = "center" if "center" in table else "position"
+        center = np.array(take_vector(table, key, where, 3, _RANGES[key]))
+        return cls(center, radius=take_number(table, "radius", where, _RANGES["radius"]))
+
+    def collision_geometry(self) -> coal.CollisionGeometry:
         return coal.Sphere(self.radius)
 
     def local_sdf(self, p: np.ndarray) -> np.ndarray:
         return np.linalg.norm(p, axis=-1) - self.radius
 
-    def _fields(self) -> dict[str, Any]:
+    def table_fields(self) -> dict[str, Any]:
         return {"radius": float(self.radius)}
 
     def to_dict(self) -> dict[str, Any]:
@@ -248,7 +299,7 @@ class Sphere(Obstacle):
     def local_surface(self) -> trimesh.Trimesh:
         return _trimesh().creation.icosphere(subdivisions=3, radius=self.radius)
 
-    def _tessellation_pad(self) -> float:
+    def surface_pad_mm(self) -> float:
         return 0.02 * self.radius
 
 
@@ -258,20 +309,27 @@ class Box(Obstacle):
 
     size: np.ndarray = field(default_factory=lambda: np.ones(3))
     kind = "box"
-    _positive = ("size",)
+    positive_fields = ("size",)
+
+    @classmethod
+    def from_table(cls, table: dict[str, Any], where: str, base_dir: Path | None = None) -> Self:
+        position, rotation = cls.read_pose(table, where, {"size"})
+        if "size" not in table:
+            raise ConfigError(f"{where}: missing key 'size'")
+        return cls(position, rotation, size=np.array(take_vector(table, "size", where, 3, _RANGES["size"])))
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "size", _finite(self.size, (3,), "box size"))
         super().__post_init__()
 
-    def _geometry(self) -> coal.CollisionGeometry:
+    def collision_geometry(self) -> coal.CollisionGeometry:
         return coal.Box(*self.size)
 
     def local_sdf(self, p: np.ndarray) -> np.ndarray:
         q = np.abs(p) - 0.5 * self.size
         return np.linalg.norm(np.maximum(q, 0.0), axis=-1) + np.minimum(q.max(axis=-1), 0.0)
 
-    def _fields(self) -> dict[str, Any]:
+    def table_fields(self) -> dict[str, Any]:
         return {"size": [float(x) for x in self.size]}
 
     def local_surface(self) -> trimesh.Trimesh:
@@ -285,9 +343,13 @@ class Cylinder(Obstacle):
     radius: float = 1.0
     length: float = 1.0
     kind = "cylinder"
-    _positive = ("radius", "length")
+    positive_fields = ("radius", "length")
 
-    def _geometry(self) -> coal.CollisionGeometry:
+    @classmethod
+    def from_table(cls, table: dict[str, Any], where: str, base_dir: Path | None = None) -> Self:
+        return cls(*_axial_table(cls, table, where, CYLINDER_LENGTH))
+
+    def collision_geometry(self) -> coal.CollisionGeometry:
         return coal.Cylinder(self.radius, self.length)
 
     def local_sdf(self, p: np.ndarray) -> np.ndarray:
@@ -295,13 +357,13 @@ class Cylinder(Obstacle):
                      axis=-1)
         return np.linalg.norm(np.maximum(d, 0.0), axis=-1) + np.minimum(d.max(axis=-1), 0.0)
 
-    def _fields(self) -> dict[str, Any]:
+    def table_fields(self) -> dict[str, Any]:
         return {"radius": float(self.radius), "length": float(self.length)}
 
     def local_surface(self) -> trimesh.Trimesh:
         return _trimesh().creation.cylinder(radius=self.radius, height=self.length, sections=48)
 
-    def _tessellation_pad(self) -> float:
+    def surface_pad_mm(self) -> float:
         return self.radius * (1.0 - math.cos(math.pi / 48))
 
 
@@ -312,10 +374,14 @@ class Capsule(Obstacle):
     radius: float = 1.0
     length: float = 0.0
     kind = "capsule"
-    _positive = ("radius",)
-    _non_negative = ("length",)
+    positive_fields = ("radius",)
+    non_negative_fields = ("length",)
 
-    def _geometry(self) -> coal.CollisionGeometry:
+    @classmethod
+    def from_table(cls, table: dict[str, Any], where: str, base_dir: Path | None = None) -> Self:
+        return cls(*_axial_table(cls, table, where, _RANGES["length"]))
+
+    def collision_geometry(self) -> coal.CollisionGeometry:
         return coal.Capsule(self.radius, self.length)
 
     def local_sdf(self, p: np.ndarray) -> np.ndarray:
@@ -324,13 +390,13 @@ class Capsule(Obstacle):
         axis[..., 2] = np.clip(p[..., 2], -h, h)
         return np.linalg.norm(p - axis, axis=-1) - self.radius
 
-    def _fields(self) -> dict[str, Any]:
+    def table_fields(self) -> dict[str, Any]:
         return {"radius": float(self.radius), "length": float(self.length)}
 
     def local_surface(self) -> trimesh.Trimesh:
         return _trimesh().creation.capsule(height=self.length, radius=self.radius, count=[32, 32])
 
-    def _tessellation_pad(self) -> float:
+    def surface_pad_mm(self) -> float:
         return self.radius * (1.0 - math.cos(math.pi / 32))
 
 
@@ -347,7 +413,21 @@ class Mesh(Obstacle):
     scale: float = 1.0
     kind = "mesh"
 
-    def _geometry(self) -> coal.CollisionGeometry:
+    @classmethod
+    def from_table(cls, table: dict[str, Any], where: str, base_dir: Path | None = None) -> Self:
+        position, rotation = cls.read_pose(table, where, {"file", "scale"})
+        if not isinstance(table.get("file"), str) or not table["file"]:
+            raise ConfigError(f"{where}: file must be the path of an STL, OBJ or PLY mesh, "
+                              f"got {table.get('file')!r}")
+        scale = take_number(table, "scale", where, _RANGES["scale"], default=1.0)
+        path = Path(table["file"])
+        if not path.is_absolute() and base_dir is not None:
+            path = base_dir / path
+        mesh = _read_mesh(path, f"{where} file {str(path)!r}")
+        return cls(position, rotation, vertices=np.asarray(mesh.vertices, float) * scale,
+                   faces=np.asarray(mesh.faces, np.int64), file=str(path.resolve()), scale=scale)
+
+    def collision_geometry(self) -> coal.CollisionGeometry:
         bvh = coal.BVHModelOBBRSS()
         bvh.beginModel(len(self.faces), len(self.vertices))
         bvh.addVertices(np.asarray(self.vertices, float))
@@ -397,17 +477,19 @@ class Mesh(Obstacle):
             out[unsure] = winding_number(local, self._local_triangles) > 0.5
         return out
 
-    def _sign_fix(self, a: np.ndarray, sd: np.ndarray, normal: np.ndarray) -> None:
+    def axis_distances(self, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        sd, on_axis, normal = super().axis_distances(a, b)
         # Coal measures to the triangles: an axis inside the solid is away from every triangle
         # and would read as outside. The axis start decides, when the axis touches no triangle.
         np.maximum(sd, 0.0, out=sd)
         apart = np.flatnonzero(sd > 0)
         if len(apart):
-            idx = apart[self.inside(a[apart])]
+            idx = apart[self.inside(np.asarray(a, float).reshape(-1, 3)[apart])]
             sd[idx] *= -1.0
             normal[idx] *= -1.0
+        return sd, on_axis, normal
 
-    def _fields(self) -> dict[str, Any]:
+    def table_fields(self) -> dict[str, Any]:
         out: dict[str, Any] = {"file": self.file}
         if self.scale != 1.0:
             out["scale"] = float(self.scale)
@@ -463,53 +545,16 @@ def _take_pose(ob: dict[str, Any], at: str) -> tuple[np.ndarray, np.ndarray]:
     return position, np.eye(3)
 
 
-def obstacle_from_dict(ob: Any, at: str, base_dir: Path | None = None) -> Obstacle:
-    """One ``[[obstacle]]`` table as a shape; ConfigError naming ``at`` and the field when it is invalid.
-
-    ``base_dir`` is where relative mesh ``file`` paths start (the scene file's folder).
-    """
-    if not isinstance(ob, dict):
-        raise ConfigError(f"{at}: must be a table")
-    kind = ob.get("type")
-    if kind not in SHAPE_TYPES:
-        raise ConfigError(f"{at}: type must be one of {', '.join(map(repr, SHAPE_TYPES))}, got {kind!r}")
-    if kind == "sphere":
-        check_no_unknown(ob, {"type", "center", "position", "radius"}, at)
-        if "center" in ob and "position" in ob:
-            raise ConfigError(f"{at}: give center or position, not both")
-        if "center" not in ob and "position" not in ob:
-            raise ConfigError(f"{at}: missing key 'center'")
-        key = "center" if "center" in ob else "position"
-        center = np.array(take_vector(ob, key, at, 3, _RANGES[key]))
-        return Sphere(center, radius=take_number(ob, "radius", at, _RANGES["radius"]))
-    if kind == "box":
-        check_no_unknown(ob, _POSE_KEYS | {"size"}, at)
-        position, rotation = _take_pose(ob, at)
-        if "size" not in ob:
-            raise ConfigError(f"{at}: missing key 'size'")
-        size = np.array(take_vector(ob, "size", at, 3, _RANGES["size"]))
-        return Box(position, rotation, size=size)
-    if kind in ("cylinder", "capsule"):
-        check_no_unknown(ob, _POSE_KEYS | {"radius", "length"}, at)
-        position, rotation = _take_pose(ob, at)
-        radius = take_number(ob, "radius", at, _RANGES["radius"])
-        length = take_number(ob, "length", at, CYLINDER_LENGTH if kind == "cylinder" else _RANGES["length"])
-        cls = Cylinder if kind == "cylinder" else Capsule
-        return cls(position, rotation, radius=radius, length=length)
-    check_no_unknown(ob, _POSE_KEYS | {"file", "scale"}, at)
-    position, rotation = _take_pose(ob, at)
-    return _load_mesh(ob, at, base_dir, position, rotation)
+def _axial_table(cls: type[Obstacle], table: dict[str, Any], where: str,
+                 length_range: Range) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """Position, rotation, ``radius`` and ``length`` of a cylinder's or a capsule's table."""
+    position, rotation = cls.read_pose(table, where, {"radius", "length"})
+    radius = take_number(table, "radius", where, _RANGES["radius"])
+    return position, rotation, radius, take_number(table, "length", where, length_range)
 
 
-def _load_mesh(ob: dict[str, Any], at: str, base_dir: Path | None, position: np.ndarray,
-               rotation: np.ndarray) -> Mesh:
-    if not isinstance(ob.get("file"), str) or not ob["file"]:
-        raise ConfigError(f"{at}: file must be the path of an STL, OBJ or PLY mesh, got {ob.get('file')!r}")
-    scale = take_number(ob, "scale", at, _RANGES["scale"], default=1.0)
-    path = Path(ob["file"])
-    if not path.is_absolute() and base_dir is not None:
-        path = base_dir / path
-    where = f"{at} file {str(path)!r}"
+def _read_mesh(path: Path, where: str) -> trimesh.Trimesh:
+    """The closed triangle mesh in ``path``; ConfigError naming ``where`` otherwise."""
     if path.suffix.lower() not in _MESH_SUFFIXES:
         raise ConfigError(f"{where}: must be .stl, .obj or .ply, got {path.suffix or 'no suffix'!r}")
     if not path.is_file():
@@ -526,5 +571,34 @@ def _load_mesh(ob: dict[str, Any], at: str, base_dir: Path | None, position: np.
     if not mesh.is_watertight or not mesh.is_winding_consistent:
         raise ConfigError(f"{where}: the mesh is not a closed manifold surface (watertight with consistent "
                           "winding); obstacles are solids, so their surface must close")
-    return Mesh(position, rotation, vertices=np.asarray(mesh.vertices, float) * scale,
-                faces=np.asarray(mesh.faces, np.int64), file=str(path.resolve()), scale=scale)
+    return mesh
+
+
+#: Obstacle shapes by their scene-file ``type`` (each entry's ``kind``): ``SHAPES.add("cone", Cone)``
+#: makes ``type = "cone"`` tables load (:class:`Obstacle` says what a shape implements).
+SHAPES: Registry[type[Obstacle]] = Registry("obstacle shape")
+for _shape in (Sphere, Box, Cylinder, Capsule, Mesh):
+    SHAPES.add(_shape.kind, _shape)
+del _shape
+
+#: The built-in ``type`` values of ``[[obstacle]]`` tables (:data:`SHAPES` holds every registered one).
+SHAPE_TYPES = SHAPES.names()
+
+
+def obstacle_from_dict(ob: Any, at: str, base_dir: Path | None = None) -> Obstacle:
+    """One ``[[obstacle]]`` table as a shape; ConfigError naming ``at`` and the field when it is invalid.
+
+    The table's ``type`` picks the class in :data:`SHAPES`; ``base_dir`` is where relative
+    file paths start (the scene file's folder).
+    """
+    if not isinstance(ob, dict):
+        raise ConfigError(f"{at}: must be a table")
+    kind = ob.get("type")
+    if not isinstance(kind, str) or kind not in SHAPES:
+        raise ConfigError(f"{at}: type must be one of {', '.join(map(repr, SHAPES))}, got {kind!r}")
+    try:
+        return SHAPES[kind].from_table(ob, at, base_dir)
+    except ConfigError:
+        raise
+    except InputError as exc:  # a shape's constructor refusing a dimension its table reader let through
+        raise ConfigError(f"{at}: {exc}") from None

@@ -4,7 +4,8 @@ Neither is the estimator's model; :func:`make_plant` builds the one a robot file
 """
 
 from .cosserat import CosseratParams, CosseratPlant
-from .factory import PLANT_MODELS, make_plant
+from .factory import PLANT_MODELS, PLANTS, make_plant
 from .plant import FrictionPlant, PlantParams
 
-__all__ = ["FrictionPlant", "PlantParams", "CosseratPlant", "CosseratParams", "make_plant", "PLANT_MODELS"]
+__all__ = ["FrictionPlant", "PlantParams", "CosseratPlant", "CosseratParams", "make_plant", "PLANT_MODELS",
+           "PLANTS"]

@@ -505,6 +505,11 @@ class CosseratPlant:
         sol, self._J = self.rod.solve(x0, self._J)
         return sol
 
+    @classmethod
+    def check(cls, robot: Robot) -> None:
+        """ConfigError naming the key when ``robot``'s ``[plant]`` table is wrong for this plant."""
+        CosseratParams.from_robot(robot)
+
     def step(self, q_a_command: ArrayLike, dt: float) -> None:
         """Move the actuators toward ``q_a_command`` (5,) mm for ``dt`` s and settle the rod.
 

@@ -169,6 +169,11 @@ class FrictionPlant:
         self.joint_bending = np.zeros((2, n, 2))
         self._solve()
 
+    @classmethod
+    def check(cls, robot: Robot) -> None:
+        """ConfigError naming the key when ``robot``'s ``[plant]`` table is wrong for this plant."""
+        PlantParams.from_robot(robot)
+
     # ---------------------------------------------------------------- motion
     def step(self, q_a_command: ArrayLike, dt: float) -> None:
         """Move the actuators toward ``q_a_command`` (5,) mm for ``dt`` s and settle the body.
