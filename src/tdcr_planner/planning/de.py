@@ -15,6 +15,7 @@ into it (clipped if it overshoots the other side); coordinates flagged
 
 from __future__ import annotations
 
+import abc
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -107,11 +108,12 @@ def trials(pop: np.ndarray, energies: np.ndarray | None, strategy: str, mutation
     return np.where(cross, mutant, pop)
 
 
-class EvolutionSolver:
+class EvolutionSolver(abc.ABC):
     """Machinery shared by DE and CoDE: bounds, rng, budget, history, callback, result.
 
     Subclasses implement ``_initialise()`` and ``_generation()``, both of
-    which evaluate through :meth:`_evaluate` and keep ``best_x``/``best_f``.
+    which evaluate through :meth:`_evaluate` and keep ``best_x``/``best_f``,
+    and ``_population()``.
     """
 
     def __init__(self, func: Callable[[np.ndarray], np.ndarray], bounds: ArrayLike, *,
@@ -192,14 +194,17 @@ class EvolutionSolver:
             self.best_f, self.best_x = float(f[k]), X[k].copy()
         return f
 
-    def _initialise(self) -> None:  # pragma: no cover - abstract
-        raise NotImplementedError
+    @abc.abstractmethod
+    def _initialise(self) -> None:
+        """Make and evaluate the first population."""
 
-    def _generation(self) -> None:  # pragma: no cover - abstract
-        raise NotImplementedError
+    @abc.abstractmethod
+    def _generation(self) -> None:
+        """Evolve the population by one generation."""
 
-    def _population(self) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover - abstract
-        raise NotImplementedError
+    @abc.abstractmethod
+    def _population(self) -> tuple[np.ndarray, np.ndarray]:
+        """The current population (n, D) and its costs (n,)."""
 
     def __iter__(self) -> Self:
         return self
