@@ -3,11 +3,11 @@
 Methods ``informedrrtstar``, ``sorrtstar``, ``bitstar``, ``prmstar``,
 ``fmt``, ``bfmt`` and ``aorrtc`` (:data:`PLANNERS`): the same tip-position
 state space, sampling box, path-length objective, OMPL seed from ``rng``,
-search driver (:func:`~tdcr_planner.planning.rrtstar.run_search`) and final
+search driver (:func:`~tdcr_planner.planning.ompl_driver.run_search`) and final
 plan (:func:`~tdcr_planner.planning.rrtstar.plan_from_result`) as
 ``rrtstar``; the planner and, for most, the motion validator differ. With
-:mod:`.rrtstar` the adapter modules that import :mod:`ompl`; OMPL's camelCase
-stays inside them.
+:mod:`.ompl_driver` and :mod:`.rrtstar` the modules that import :mod:`ompl`;
+OMPL's camelCase stays inside them.
 
 Which configuration a tip state has. The robot is redundant (5 joints, 3 tip
 coordinates), so an edge check needs the body at its first state.
@@ -93,18 +93,22 @@ from ..errors import InputError
 from ..ik import UV_WEIGHTS
 from ..robot import Robot
 from ..scene import Scene
+from .ompl_driver import (
+    OMPLPlanner,
+    RRTStarResult,
+    StateChecks,
+    check_common_options,
+    num_iterations,
+    ompl_seed,
+    run_search,
+    set_log_level,
+)
 from .plan import Plan
 from .rrtstar import (
     REFERENCE_LENGTH_MM,
-    RRTStarResult,
-    _ompl_seed,
-    _StateChecks,
     _TreeConfigurations,
-    check_common_options,
+    default_lengths,
     plan_from_result,
-    run_search,
-    scaled_defaults,
-    set_log_level,
     track_tip_path,
     workspace_bounds,
 )
@@ -147,6 +151,22 @@ class PlannerSpec:
     threaded: bool = False
     planner_data: bool = True
 
+    def driver(self) -> OMPLPlanner:
+        """How the search driver (:func:`~tdcr_planner.planning.ompl_driver.run_search`) makes and runs it."""
+        def make(si: Any, settings: dict[str, Any]) -> Any:
+            planner = getattr(og, self.ompl_class)(si)
+            for name in self.options:
+                if name in _SETTERS:
+                    getattr(planner, _SETTERS[name])(settings[name])
+            if self.tree:
+                planner.setDelayCC(True)  # RRT*'s validator needs the first valid cheaper parent kept
+            return planner
+
+        if self.counts_iterations:
+            return OMPLPlanner(make, num_iterations, self.resumable, self.threaded, self.planner_data)
+        return OMPLPlanner(make, resumable=self.resumable, timed_termination=self.threaded,
+                           count_nodes=self.planner_data)
+
 
 #: Options whose defaults are lengths proportional to the robot (as in ``rrtstar``).
 SCALED_OPTIONS = ("range_mm", "map_step_mm")
@@ -172,7 +192,7 @@ _SETTERS = {"range_mm": "setRange", "goal_bias": "setGoalBias", "samples_per_bat
 _COUNTS = ("samples_per_batch", "num_samples")
 
 
-class _StateMap(_StateChecks):
+class _StateMap(StateChecks):
     """The configuration of every tip state (a function of the state alone) and the edge checks on it."""
 
     def __init__(self, robot: Robot, scene: Scene, q_start: np.ndarray, opts: dict[str, Any]):
@@ -257,23 +277,30 @@ class _StateMap(_StateChecks):
         return True
 
 
-def _iteration_counter(spec: PlannerSpec) -> Callable[[Any], int | None]:
-    if spec.counts_iterations:
-        return lambda planner: int(planner.numIterations())
-    return lambda planner: None
+def _checked_planner(robot: Robot, planner: str, options: dict[str, Any],
+                     max_iterations: int | None) -> tuple[PlannerSpec, dict[str, Any]]:
+    """The spec of ``planner`` and its own ``options`` resolved (:func:`_resolve_options`); InputError
+    for an unknown planner or ``max_iterations`` on one that counts no iterations."""
+    if planner not in PLANNERS:
+        raise InputError(f"unknown OMPL planner {planner!r} (valid: {', '.join(sorted(PLANNERS))})")
+    spec = PLANNERS[planner]
+    own = _resolve_options(robot, planner, options)
+    if max_iterations is not None and not spec.counts_iterations:
+        counting = sorted(n for n, s in PLANNERS.items() if s.counts_iterations)
+        raise InputError(f"max_iterations applies to {', '.join(counting)} only ({planner} counts no "
+                         "iterations)")
+    return spec, own
 
 
-def _planner_factory(spec: PlannerSpec) -> Callable[[Any, dict[str, Any]], Any]:
-    def make(si: Any, settings: dict[str, Any]) -> Any:
-        planner = getattr(og, spec.ompl_class)(si)
-        for name in spec.options:
-            if name in _SETTERS:
-                getattr(planner, _SETTERS[name])(settings[name])
-        if spec.tree:
-            planner.setDelayCC(True)  # RRT*'s validator relies on the first valid cheaper parent being kept
-        return planner
-
-    return make
+def _state_checks(spec: PlannerSpec, robot: Robot, scene: Scene, q_start: np.ndarray, opts: dict[str, Any],
+                  deadline: float) -> StateChecks:
+    """RRT*'s tree validator for a tree planner, else the state map (refusing new motions after
+    ``deadline``, a ``time.perf_counter()``)."""
+    if spec.tree:
+        return _TreeConfigurations(robot, scene, q_start, opts)
+    state_map = _StateMap(robot, scene, q_start, opts)
+    state_map.deadline = deadline
+    return state_map
 
 
 def _resolve_options(robot: Robot, planner: str, given: dict[str, Any]) -> dict[str, Any]:
@@ -366,32 +393,17 @@ def solve_ompl(robot: Robot, scene: Scene, planner: str, *, rng: int | np.random
         is ``success=False``, not an exception.
     """
     t_call = time.perf_counter()
-    if planner not in PLANNERS:
-        raise InputError(f"unknown OMPL planner {planner!r} (valid: {', '.join(sorted(PLANNERS))})")
-    spec = PLANNERS[planner]
-    own = _resolve_options(robot, planner, planner_options)
-    if max_iterations is not None and not spec.counts_iterations:
-        counting = sorted(n for n, s in PLANNERS.items() if s.counts_iterations)
-        raise InputError(f"max_iterations applies to {', '.join(counting)} only ({planner} counts no "
-                         "iterations)")
-    d = scaled_defaults(robot)
-    step_mm = d["step_mm"] if step_mm is None else step_mm
-    margin_mm = d["margin_mm"] if margin_mm is None else margin_mm
+    spec, own = _checked_planner(robot, planner, planner_options, max_iterations)
+    step_mm, margin_mm = default_lengths(robot, step_mm=step_mm, margin_mm=margin_mm)
     check_common_options(time_budget_s, {"step_mm": step_mm, "tol_mm": tol_mm,
                                          "goal_threshold_mm": goal_threshold_mm}, max_iterations)
-    stops = sorted(t for t in checkpoints if 0 < t < time_budget_s)
-    if stops and not spec.resumable:
+    if not spec.resumable and any(0 < t < time_budget_s for t in checkpoints):
         raise InputError(f"checkpoints need a planner that resumes its search ({planner} does not)")
     q_start, goal = endpoints(robot, scene)
-    seed = _ompl_seed(rng)
+    seed = ompl_seed(rng)
     opts = {"step_mm": float(step_mm), "tol_mm": float(tol_mm), "points_per_segment": points_per_segment,
             **{k: own[k] for k in ("rewire_tolerance", "map_step_mm", "match_tolerance") if k in own}}
-    configs: _StateChecks
-    if spec.tree:
-        configs = _TreeConfigurations(robot, scene, q_start, opts)
-    else:
-        configs = state_map = _StateMap(robot, scene, q_start, opts)
-        state_map.deadline = t_call + time_budget_s
+    configs = _state_checks(spec, robot, scene, q_start, opts, t_call + time_budget_s)
     lo, hi = workspace_bounds(robot, np.array([configs.start_key, goal]), margin_mm)
     settings = {"planner": spec.ompl_class, "method": planner, "ompl_seed": seed,
                 "validator": "tree" if spec.tree else "state map", "time_budget_s": float(time_budget_s),
@@ -399,8 +411,7 @@ def solve_ompl(robot: Robot, scene: Scene, planner: str, *, rng: int | np.random
                 "length_scale": robot.total_length / REFERENCE_LENGTH_MM, "max_iterations": max_iterations,
                 "bounds_low": lo, "bounds_high": hi, **opts, **own}
     set_log_level(verbose)
-    return run_search(configs, goal, lo, hi, seed, settings, stops, progress, t_call, _planner_factory(spec),
-                      _iteration_counter(spec), spec.resumable, spec.threaded, spec.planner_data)
+    return run_search(configs, goal, lo, hi, seed, settings, checkpoints, progress, t_call, spec.driver())
 
 
 def plan_ompl(robot: Robot, scene: Scene, planner: str, rng: int | np.random.Generator | None = None,

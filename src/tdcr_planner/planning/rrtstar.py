@@ -1,9 +1,9 @@
 """W-Space RRT* baseline (Meng et al., the paper's ref. [10]) on OMPL's ``RRTstar``.
 
-One of the two adapter modules that import :mod:`ompl` (the other,
-:mod:`~tdcr_planner.planning.ompl_planners`, puts OMPL's other asymptotically
-optimal planners on the same workspace problem and reuses this module's search
-driver); OMPL's camelCase stays inside them.
+An adapter of the OMPL search driver (:mod:`~tdcr_planner.planning.ompl_driver`,
+which :mod:`~tdcr_planner.planning.ompl_planners` shares to put OMPL's other
+asymptotically optimal planners on the same workspace problem, with this
+module's tip continuation and final plan); OMPL's camelCase stays inside them.
 
 Design. OMPL plans over tip positions (a ``RealVectorStateSpace(3)`` box
 around start and goal, clipped to the robot's reachable box) with the cost
@@ -47,18 +47,15 @@ never hidden.
 
 from __future__ import annotations
 
-import math
 import time
 from collections import Counter
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
-from ompl import base as ob
 from ompl import geometric as og
-from ompl import util as ou
 
 from .. import kinematics as kin
 from ..endpoints import endpoints, resolved_start
@@ -66,11 +63,21 @@ from ..errors import InputError
 from ..ik import UV_WEIGHTS, dls_step
 from ..robot import Robot
 from ..scene import Scene
+from .ompl_driver import (
+    OMPLPlanner,
+    RRTStarResult,
+    StateChecks,
+    check_common_options,
+    num_iterations,
+    ompl_seed,
+    run_search,
+    set_log_level,
+)
 from .plan import Plan
 
 __all__ = ["RRTStarResult", "TipTrack", "solve_rrtstar", "plan_rrtstar", "plan_from_result",
-           "track_tip_path", "workspace_bounds", "scaled_defaults", "DEFAULTS", "SCALED_DEFAULTS",
-           "REFERENCE_LENGTH_MM"]
+           "track_tip_path", "workspace_bounds", "scaled_defaults", "default_lengths", "DEFAULTS",
+           "SCALED_DEFAULTS", "REFERENCE_LENGTH_MM"]
 
 #: Default settings of :func:`solve_rrtstar` for the default robot (mm, s); the lengths of
 #: :data:`SCALED_DEFAULTS` scale with the robot (:func:`scaled_defaults`).
@@ -94,6 +101,12 @@ def scaled_defaults(robot: Robot) -> dict[str, Any]:
     """
     scale = robot.total_length / REFERENCE_LENGTH_MM
     return {k: v * scale if k in SCALED_DEFAULTS else v for k, v in DEFAULTS.items()}
+
+
+def default_lengths(robot: Robot, **given: float | None) -> list[float]:
+    """The given lengths (names of :data:`SCALED_DEFAULTS`), a None replaced by its scaled default, mm."""
+    d = scaled_defaults(robot)
+    return [d[name] if value is None else value for name, value in given.items()]
 
 
 @dataclass
@@ -217,93 +230,7 @@ def workspace_bounds(robot: Robot, points: ArrayLike, margin_mm: float) -> tuple
     return lo, hi
 
 
-@dataclass
-class RRTStarResult:
-    """Result of :func:`solve_rrtstar` (or one of its checkpoints), or of another OMPL planner.
-
-    :func:`~tdcr_planner.planning.ompl_planners.solve_ompl` returns the same
-    structure (``configurations`` then come from its state map).
-
-    Attributes
-    ----------
-    x : ndarray, shape (K, 3)
-        Tip waypoints of the best path, start to end, mm.
-    configurations : ndarray, shape (K, 5)
-        The configuration each waypoint's tree node carries.
-    fun : float
-        Tip path length of ``x`` (the RRT* cost), mm.
-    success, exact : bool
-        Whether the path reaches the goal within ``goal_threshold_mm``
-        (OMPL's exact solution); an approximate path ends at the node nearest
-        to the goal.
-    status, message : str
-        OMPL's planner status and a one-line summary.
-    nodes : int or None
-        Vertices of the planner's tree or graph (None where not read).
-    nit : int or None
-        Planner iterations (None for a planner that counts none).
-    nfev : int
-        Validity-checker calls (state and motion checks).
-    time_s : float
-        Wall time of the call up to this result (set-up and search), s.
-    timings : dict
-        ``setup_s`` (start and goal IK, sampling box), ``solve_s`` (in OMPL),
-        ``motion_check_s`` (in our validator, part of ``solve_s``),
-        ``first_exact_s`` (time from the call of the first exact solution,
-        checked between half-second solve chunks, or None).
-    counters : dict
-        Motion checks by kind and outcome, configurations checked.
-    settings : dict
-        The options used, the OMPL seed and the sampling box (a snapshot's
-        ``time_budget_s`` is its checkpoint).
-    snapshots : list of RRTStarResult
-        The best path at each requested checkpoint time (see ``checkpoints``).
-    """
-
-    x: np.ndarray
-    configurations: np.ndarray
-    fun: float
-    success: bool
-    exact: bool
-    status: str
-    message: str
-    nodes: int | None
-    nit: int | None
-    nfev: int
-    time_s: float
-    timings: dict[str, Any] = field(default_factory=dict)
-    counters: dict[str, int] = field(default_factory=dict)
-    settings: dict[str, Any] = field(default_factory=dict)
-    snapshots: list[RRTStarResult] = field(default_factory=list)
-
-
-class _StateChecks:
-    """What :func:`run_search` needs of the states' configurations and checks (two kinds of them)."""
-
-    scene: Scene
-    body_radius: float
-    start_key: tuple[float, ...]
-    counters: Counter[str]
-    check_s: float
-
-    def configuration(self, key: tuple) -> np.ndarray:
-        raise NotImplementedError
-
-    def tip_free(self, p: np.ndarray) -> bool:
-        """Whether a tip at p keeps the clearance (a necessary condition, cheap)."""
-        if not self.scene.n_obstacles:
-            return True
-        gap = self.scene.geometry.point_gaps(p) - self.body_radius
-        return bool(np.min(gap) >= self.scene.clearance)
-
-    def state_valid(self, state: Any) -> bool:
-        raise NotImplementedError
-
-    def check_motion(self, s1: Any, s2: Any) -> bool:
-        raise NotImplementedError
-
-
-class _TreeConfigurations(_StateChecks):
+class _TreeConfigurations(StateChecks):
     """Configurations carried by the tree nodes and the edge checks that fill them."""
 
     def __init__(self, robot: Robot, scene: Scene, q_start: np.ndarray, opts: dict[str, Any]):
@@ -375,22 +302,6 @@ class _TreeConfigurations(_StateChecks):
         return True
 
 
-def _ompl_seed(rng: int | np.random.Generator | None) -> int:
-    """A positive 31-bit seed for OMPL from None, an int or a Generator (OMPL rejects 0)."""
-    return int(np.random.default_rng(rng).integers(1, 2**31 - 1))
-
-
-def check_common_options(time_budget_s: float, lengths: dict[str, float], max_iterations: int | None) -> None:
-    """ValueError naming the option for a budget, length or iteration cap out of range."""
-    if not 0 < time_budget_s < math.inf:  # inf: an anytime planner keeps improving and never returns
-        raise InputError(f"time_budget_s must be a finite number > 0, got {time_budget_s}")
-    for name, value in lengths.items():
-        if not value > 0:
-            raise InputError(f"{name} must be > 0, got {value}")
-    if max_iterations is not None and max_iterations < 1:
-        raise InputError(f"max_iterations must be >= 1, got {max_iterations}")
-
-
 def solve_rrtstar(robot: Robot, scene: Scene, *, rng: int | np.random.Generator | None = None,
                   time_budget_s: float = DEFAULTS["time_budget_s"],
                   range_mm: float | None = None, goal_bias: float = DEFAULTS["goal_bias"],
@@ -451,16 +362,14 @@ def solve_rrtstar(robot: Robot, scene: Scene, *, rng: int | np.random.Generator 
         ``settings`` holds the resolved lengths.
     """
     t_call = time.perf_counter()
-    d = scaled_defaults(robot)
-    range_mm = d["range_mm"] if range_mm is None else range_mm
-    step_mm = d["step_mm"] if step_mm is None else step_mm
-    margin_mm = d["margin_mm"] if margin_mm is None else margin_mm
+    range_mm, step_mm, margin_mm = default_lengths(robot, range_mm=range_mm, step_mm=step_mm,
+                                                   margin_mm=margin_mm)
     check_common_options(time_budget_s, {"range_mm": range_mm, "step_mm": step_mm, "tol_mm": tol_mm,
                                          "goal_threshold_mm": goal_threshold_mm}, max_iterations)
     if not 0.0 <= goal_bias <= 1.0:
         raise InputError(f"goal_bias must be in [0, 1], got {goal_bias}")
     q_start, goal = endpoints(robot, scene)
-    seed = _ompl_seed(rng)
+    seed = ompl_seed(rng)
     opts = {"step_mm": step_mm, "tol_mm": tol_mm, "rewire_tolerance": rewire_tolerance,
             "points_per_segment": points_per_segment}
     tree = _TreeConfigurations(robot, scene, q_start, opts)
@@ -471,15 +380,7 @@ def solve_rrtstar(robot: Robot, scene: Scene, *, rng: int | np.random.Generator 
                 "length_scale": robot.total_length / REFERENCE_LENGTH_MM,
                 "max_iterations": max_iterations, "bounds_low": lo, "bounds_high": hi, **opts}
     set_log_level(verbose)
-    # Every OMPL object lives in this call only: nanobind then frees them before interpreter
-    # exit instead of reporting them as leaked.
-    stops = sorted(t for t in checkpoints if 0 < t < time_budget_s)
-    return run_search(tree, goal, lo, hi, seed, settings, stops, progress, t_call, _make_rrtstar)
-
-
-def set_log_level(verbose: bool) -> None:
-    """OMPL's console log: informative when ``verbose``, silent otherwise."""
-    ou.setLogLevel(ou.LogLevel.LOG_INFO if verbose else ou.LogLevel.LOG_NONE)
+    return run_search(tree, goal, lo, hi, seed, settings, checkpoints, progress, t_call, _RRTSTAR)
 
 
 def _make_rrtstar(si: Any, settings: dict[str, Any]) -> Any:
@@ -490,185 +391,7 @@ def _make_rrtstar(si: Any, settings: dict[str, Any]) -> Any:
     return planner
 
 
-def _num_iterations(planner: Any) -> int | None:
-    return int(planner.numIterations())
-
-
-def run_search(configs: _StateChecks, goal: np.ndarray, lo: np.ndarray, hi: np.ndarray, seed: int,
-               settings: dict[str, Any], checkpoints: Sequence[float],
-               progress: Callable[[float, str], None] | None,
-               t0: float, make_planner: Callable[[Any, dict[str, Any]], Any],
-               iterations: Callable[[Any], int | None] = _num_iterations,
-               resumable: bool = True, timed_termination: bool = False,
-               count_nodes: bool = True) -> RRTStarResult:
-    """Run one OMPL planner on the workspace problem: the search driver every OMPL method shares.
-
-    Parameters
-    ----------
-    configs
-        The state configurations and their checks: ``state_valid(state)``,
-        ``check_motion(s1, s2)``, ``configuration(key)``, ``start_key``,
-        ``counters``, ``check_s`` (:class:`_TreeConfigurations` or the
-        deterministic map of :mod:`~tdcr_planner.planning.ompl_planners`).
-    goal : ndarray, shape (3,)
-        Goal tip, mm.
-    lo, hi : ndarray, shape (3,)
-        Sampling box, mm.
-    seed : int
-        OMPL's seed, set before any planner object exists.
-    settings : dict
-        ``time_budget_s``, ``goal_threshold_mm``, ``max_iterations`` and what
-        ``make_planner`` reads; stored in the result.
-    checkpoints : sequence of float
-        Sorted times below the budget with a snapshot each (resumable planners only).
-    progress : callable or None
-    t0 : float
-        ``time.perf_counter()`` at the call the budget counts from.
-    make_planner : callable
-        ``make_planner(space_information, settings)``: the configured planner.
-    iterations : callable
-        ``iterations(planner)``: iterations so far, or None for a planner that counts none.
-    resumable : bool
-        Whether ``solve`` continues the same search when called again: the
-        search then runs in half-second chunks (progress, checkpoints, the time
-        of the first exact path); otherwise in one call (progress from the
-        termination condition).
-    timed_termination : bool
-        End each chunk with OMPL's own timed termination condition instead of
-        a Python one: for a planner whose ``solve`` checks it from a second
-        thread (PRM*), which would wait for the interpreter lock the planning
-        thread holds, for ever. Progress and iteration caps are then per chunk.
-    count_nodes : bool
-        Read the planner's vertex count from its planner data (``nodes``;
-        None otherwise: BIT*'s planner data keeps its space information alive,
-        which nanobind then reports leaked at interpreter exit).
-
-    Returns
-    -------
-    RRTStarResult
-    """
-    ou.RNG.setSeed(seed)  # before the planner and its samplers create their generators
-    space = ob.RealVectorStateSpace(3)
-    bounds = ob.RealVectorBounds(3)
-    for i in range(3):
-        bounds.setLow(i, float(lo[i]))
-        bounds.setHigh(i, float(hi[i]))
-    space.setBounds(bounds)
-    ss = og.SimpleSetup(space)
-    ss.setStateValidityChecker(configs.state_valid)
-    si = ss.getSpaceInformation()
-
-    class _Validator(ob.MotionValidator):
-        def checkMotion(self, s1, s2):  # noqa: N802 (OMPL's name)
-            return configs.check_motion(s1, s2)
-
-    validator = _Validator(si)
-    si.setMotionValidator(validator)
-    start, target = space.allocState(), space.allocState()
-    for i in range(3):
-        start[i], target[i] = configs.start_key[i], float(goal[i])
-    ss.setStartAndGoalStates(start, target, settings["goal_threshold_mm"])
-    planner = make_planner(si, settings)
-    ss.setPlanner(planner)
-    ss.setOptimizationObjective(ob.PathLengthOptimizationObjective(si))
-
-    budget, max_it = settings["time_budget_s"], settings["max_iterations"]
-    # The termination conditions reach the planner only through this dict, emptied after the
-    # search: a planner that keeps its condition (AORRTC does) would otherwise hold itself through
-    # it, and nanobind would report it leaked at interpreter exit.
-    live = {"planner": planner}
-
-    def count() -> int | None:
-        return iterations(live["planner"]) if live else None
-
-    def hit_max() -> bool:
-        n = count()
-        return max_it is not None and n is not None and n >= max_it
-
-    def report(elapsed: float) -> None:
-        if progress is not None:
-            n = count()
-            progress(min(elapsed / budget, 1.0), f"{n} iterations" if n is not None
-                     else f"{configs.counters['motion_checks']} motion checks")
-
-    setup_s = time.perf_counter() - t0
-    solve_s, first_exact, status = 0.0, None, None
-    snapshots: list[RRTStarResult] = []
-    if not resumable:
-        last = [time.perf_counter()]
-
-        def done_once() -> bool:
-            now = time.perf_counter()
-            if now - last[0] >= 0.5:
-                last[0] = now
-                report(now - t0)
-            return now - t0 >= budget or hit_max()
-
-        ts = time.perf_counter()
-        status = ss.solve(ob.PlannerTerminationCondition(done_once))
-        solve_s = time.perf_counter() - ts
-        elapsed = time.perf_counter() - t0
-        first_exact = elapsed if ss.haveExactSolutionPath() else None
-        report(elapsed)
-        checkpoints = []
-    stops = [*checkpoints, budget] if resumable else [budget]
-    for stop in stops:
-        while resumable:
-            elapsed = time.perf_counter() - t0
-            chunk_end = min(stop, elapsed + 0.5)
-
-            def done(end=chunk_end) -> bool:
-                return time.perf_counter() - t0 >= end or hit_max()
-
-            ts = time.perf_counter()
-            ptc = (ob.timedPlannerTerminationCondition(max(chunk_end - (ts - t0), 0.0)) if timed_termination
-                   else ob.PlannerTerminationCondition(done))
-            status = ss.solve(ptc)
-            solve_s += time.perf_counter() - ts
-            elapsed = time.perf_counter() - t0
-            if first_exact is None and ss.haveExactSolutionPath():
-                first_exact = elapsed
-            report(elapsed)
-            if elapsed >= stop or hit_max():
-                break
-        timings = {"setup_s": setup_s, "solve_s": solve_s, "motion_check_s": configs.check_s,
-                   "first_exact_s": first_exact}
-        snapshots.append(_snapshot(configs, ss, si, planner, goal, str(status), elapsed, timings,
-                                   {**settings, "time_budget_s": float(stop)}, iterations, count_nodes))
-        if hit_max():
-            break
-    final = snapshots.pop()
-    final.snapshots = snapshots
-    live.clear()
-    ss.clear()
-    return final
-
-
-def _snapshot(configs, ss, si, planner, goal, status, elapsed, timings, settings, iterations,
-              count_nodes) -> RRTStarResult:
-    nodes = None
-    if count_nodes:
-        data = ob.PlannerData(si)
-        planner.getPlannerData(data)
-        nodes = int(data.numVertices())
-    counters = dict(configs.counters)
-    nfev = counters.get("state_checks", 0) + counters.get("motion_checks", 0)
-    common = {"nodes": nodes, "nit": iterations(planner), "nfev": nfev, "time_s": elapsed,
-              "timings": timings, "counters": counters, "settings": dict(settings)}
-    if not ss.haveSolutionPath():
-        q0 = configs.configuration(configs.start_key)
-        return RRTStarResult(x=np.array([configs.start_key]), configurations=q0[None], fun=0.0, success=False,
-                             exact=False, status=status, message="no path found (the tree did not grow)",
-                             **common)
-    path = ss.getSolutionPath()
-    x = np.array([[path.getState(i)[j] for j in range(3)] for i in range(path.getStateCount())])
-    configurations = np.array([configs.configuration(tuple(float(v) for v in p)) for p in x])
-    exact = bool(ss.haveExactSolutionPath())
-    length = float(np.sum(np.linalg.norm(np.diff(x, axis=0), axis=-1)))
-    message = (f"exact solution, {len(x)} waypoints, {length:.1f} mm" if exact else
-               f"approximate solution only: ends {np.linalg.norm(x[-1] - goal):.1f} mm from the goal")
-    return RRTStarResult(x=x, configurations=configurations, fun=length, success=exact, exact=exact,
-                         status=status, message=message, **common)
+_RRTSTAR = OMPLPlanner(_make_rrtstar, num_iterations)
 
 
 def _track_edges(robot: Robot, configurations: np.ndarray, x: np.ndarray,
@@ -691,6 +414,28 @@ def _track_edges(robot: Robot, configurations: np.ndarray, x: np.ndarray,
                       np.concatenate([t.residual_mm for t in parts]), np.append(starts, arrived[-1]),
                       not missed, message)
     return joined, arrived
+
+
+def _search_info(result: RRTStarResult, track: TipTrack, arrived: np.ndarray, check_s: float,
+                 continuation: dict[str, Any]) -> dict[str, Any]:
+    """The ``info`` of :func:`plan_from_result`'s plan: the search's, and the continuation ``track``
+    along its path (its settings ``continuation``; ``arrived``, the row reaching each waypoint)."""
+    s = result.settings
+    tree_dev = (kin.configuration_to_uv(track.q[arrived])
+                - kin.configuration_to_uv(result.configurations)) / UV_WEIGHTS
+    return {
+        "exact": result.exact, "ompl_planner": s.get("planner", "RRTstar"), "ompl_status": result.status,
+        "ompl_seed": s.get("ompl_seed"), "time_budget_s": s.get("time_budget_s"),
+        "range_mm": s.get("range_mm"), "goal_bias": s.get("goal_bias"), "step_mm": s.get("step_mm"),
+        "nodes": result.nodes, "iterations": result.nit, "message": result.message,
+        "timings": {**result.timings, "continuation_check_s": check_s}, "counters": result.counters,
+        "settings": dict(s),
+        "ik_continuation": {
+            "ok": track.success, "message": track.message, **continuation,
+            "max_tip_error_mm": float(np.max(track.residual_mm)),
+            "max_deviation_from_tree": float(np.max(np.abs(tree_dev))),
+        },
+    }
 
 
 def plan_from_result(robot: Robot, scene: Scene, result: RRTStarResult, seed: int | None = None, *,
@@ -736,22 +481,9 @@ def plan_from_result(robot: Robot, scene: Scene, result: RRTStarResult, seed: in
         arrived = track.waypoint_index
     check_s = time.perf_counter() - t0
     key_frames = track.q[track.waypoint_index]
-    tree_dev = (kin.configuration_to_uv(track.q[arrived])
-                - kin.configuration_to_uv(result.configurations)) / UV_WEIGHTS
-    info: dict[str, Any] = {
-        "exact": result.exact, "ompl_planner": s.get("planner", "RRTstar"), "ompl_status": result.status,
-        "ompl_seed": s.get("ompl_seed"), "time_budget_s": s.get("time_budget_s"),
-        "range_mm": s.get("range_mm"), "goal_bias": s.get("goal_bias"), "step_mm": s.get("step_mm"),
-        "nodes": result.nodes, "iterations": result.nit, "message": result.message,
-        "timings": {**result.timings, "continuation_check_s": check_s}, "counters": result.counters,
-        "settings": dict(s),
-        "ik_continuation": {
-            "ok": track.success, "message": track.message, "step_mm": dense_step_mm, "tol_mm": tol_mm,
-            "accept_mm": accept_mm, "restart_at_waypoints": restart_at_waypoints,
-            "max_tip_error_mm": float(np.max(track.residual_mm)),
-            "max_deviation_from_tree": float(np.max(np.abs(tree_dev))),
-        },
-    }
+    info = _search_info(result, track, arrived, check_s, {"step_mm": dense_step_mm, "tol_mm": tol_mm,
+                                                          "accept_mm": accept_mm,
+                                                          "restart_at_waypoints": restart_at_waypoints})
     plan = Plan.build(method, seed, robot, scene, key_frames, track.q, fitness=result.fun,
                       time_s=result.time_s + check_s, evaluations=result.nfev, info=info)
     m, cert = plan.metrics, plan.certificate or {}

@@ -1,0 +1,393 @@
+"""The search driver every OMPL planner shares: the workspace problem in OMPL, its solve loop, its result.
+
+:func:`run_search` puts a tip-position problem into OMPL's ``SimpleSetup``
+(a ``RealVectorStateSpace(3)`` box, the path-length objective, a state
+validity checker and a ``MotionValidator`` that ask a :class:`StateChecks`),
+runs the planner an :class:`OMPLPlanner` makes under the budget (in
+half-second chunks for a planner that resumes its search, else in one call)
+and converts OMPL's path back into an :class:`RRTStarResult`. With the
+adapters :mod:`.rrtstar` (RRT*) and :mod:`.ompl_planners` (OMPL's other
+asymptotically optimal planners), the modules that import :mod:`ompl`; OMPL's
+camelCase stays inside them.
+"""
+
+from __future__ import annotations
+
+import abc
+import math
+import time
+from collections import Counter
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from ompl import base as ob
+from ompl import geometric as og
+from ompl import util as ou
+
+from ..errors import InputError
+from ..scene import Scene
+
+__all__ = ["RRTStarResult", "StateChecks", "OMPLPlanner", "run_search", "num_iterations", "ompl_seed",
+           "set_log_level", "check_common_options"]
+
+
+@dataclass
+class RRTStarResult:
+    """Result of :func:`~tdcr_planner.planning.rrtstar.solve_rrtstar` (or one of its checkpoints),
+    or of another OMPL planner.
+
+    :func:`~tdcr_planner.planning.ompl_planners.solve_ompl` returns the same
+    structure (``configurations`` then come from its state map).
+
+    Attributes
+    ----------
+    x : ndarray, shape (K, 3)
+        Tip waypoints of the best path, start to end, mm.
+    configurations : ndarray, shape (K, 5)
+        The configuration each waypoint's tree node carries.
+    fun : float
+        Tip path length of ``x`` (the RRT* cost), mm.
+    success, exact : bool
+        Whether the path reaches the goal within ``goal_threshold_mm``
+        (OMPL's exact solution); an approximate path ends at the node nearest
+        to the goal.
+    status, message : str
+        OMPL's planner status and a one-line summary.
+    nodes : int or None
+        Vertices of the planner's tree or graph (None where not read).
+    nit : int or None
+        Planner iterations (None for a planner that counts none).
+    nfev : int
+        Validity-checker calls (state and motion checks).
+    time_s : float
+        Wall time of the call up to this result (set-up and search), s.
+    timings : dict
+        ``setup_s`` (start and goal IK, sampling box), ``solve_s`` (in OMPL),
+        ``motion_check_s`` (in our validator, part of ``solve_s``),
+        ``first_exact_s`` (time from the call of the first exact solution,
+        checked between half-second solve chunks, or None).
+    counters : dict
+        Motion checks by kind and outcome, configurations checked.
+    settings : dict
+        The options used, the OMPL seed and the sampling box (a snapshot's
+        ``time_budget_s`` is its checkpoint).
+    snapshots : list of RRTStarResult
+        The best path at each requested checkpoint time (see ``checkpoints``).
+    """
+
+    x: np.ndarray
+    configurations: np.ndarray
+    fun: float
+    success: bool
+    exact: bool
+    status: str
+    message: str
+    nodes: int | None
+    nit: int | None
+    nfev: int
+    time_s: float
+    timings: dict[str, Any] = field(default_factory=dict)
+    counters: dict[str, int] = field(default_factory=dict)
+    settings: dict[str, Any] = field(default_factory=dict)
+    snapshots: list[RRTStarResult] = field(default_factory=list)
+
+
+class StateChecks(abc.ABC):
+    """What :func:`run_search` needs of the states' configurations and checks.
+
+    Two kinds: the tree configurations of :mod:`.rrtstar` and the state map of
+    :mod:`.ompl_planners`. States are OMPL's (indexable tip coordinates, mm).
+    """
+
+    scene: Scene
+    body_radius: float
+    #: Coordinates of the start tip, mm (the start state).
+    start_key: tuple[float, ...]
+    #: Checks by kind and outcome (``state_checks`` and ``motion_checks`` count the calls).
+    counters: Counter[str]
+    #: Time spent in :meth:`check_motion`, s.
+    check_s: float
+
+    @abc.abstractmethod
+    def configuration(self, key: tuple) -> np.ndarray:
+        """The configuration (5,) of the state with coordinates ``key``."""
+
+    def tip_free(self, p: np.ndarray) -> bool:
+        """Whether a tip at p keeps the clearance (a necessary condition, cheap)."""
+        if not self.scene.n_obstacles:
+            return True
+        gap = self.scene.geometry.point_gaps(p) - self.body_radius
+        return bool(np.min(gap) >= self.scene.clearance)
+
+    @abc.abstractmethod
+    def state_valid(self, state: Any) -> bool:
+        """OMPL's state validity check."""
+
+    @abc.abstractmethod
+    def check_motion(self, s1: Any, s2: Any) -> bool:
+        """OMPL's motion check of the edge s1 -> s2."""
+
+
+def _no_iterations(planner: Any) -> int | None:
+    return None
+
+
+def num_iterations(planner: Any) -> int | None:
+    """The iterations so far of a planner that counts them (OMPL's ``numIterations``)."""
+    return int(planner.numIterations())
+
+
+@dataclass(frozen=True)
+class OMPLPlanner:
+    """How :func:`run_search` makes and runs one OMPL planner.
+
+    Attributes
+    ----------
+    make : callable
+        ``make(space_information, settings)``: the configured planner.
+    iterations : callable
+        ``iterations(planner)``: iterations so far, or None for a planner that counts none.
+    resumable : bool
+        Whether ``solve`` continues the same search when called again: the
+        search then runs in half-second chunks (progress, checkpoints, the time
+        of the first exact path); otherwise in one call (progress from the
+        termination condition).
+    timed_termination : bool
+        End each chunk with OMPL's own timed termination condition instead of
+        a Python one: for a planner whose ``solve`` checks it from a second
+        thread (PRM*), which would wait for the interpreter lock the planning
+        thread holds, for ever. Progress and iteration caps are then per chunk.
+    count_nodes : bool
+        Read the planner's vertex count from its planner data (``nodes``;
+        None otherwise: BIT*'s planner data keeps its space information alive,
+        which nanobind then reports leaked at interpreter exit).
+    """
+
+    make: Callable[[Any, dict[str, Any]], Any]
+    iterations: Callable[[Any], int | None] = _no_iterations
+    resumable: bool = True
+    timed_termination: bool = False
+    count_nodes: bool = True
+
+
+def ompl_seed(rng: int | np.random.Generator | None) -> int:
+    """A positive 31-bit seed for OMPL from None, an int or a Generator (OMPL rejects 0)."""
+    return int(np.random.default_rng(rng).integers(1, 2**31 - 1))
+
+
+def set_log_level(verbose: bool) -> None:
+    """OMPL's console log: informative when ``verbose``, silent otherwise."""
+    ou.setLogLevel(ou.LogLevel.LOG_INFO if verbose else ou.LogLevel.LOG_NONE)
+
+
+def check_common_options(time_budget_s: float, lengths: dict[str, float], max_iterations: int | None) -> None:
+    """ValueError naming the option for a budget, length or iteration cap out of range."""
+    if not 0 < time_budget_s < math.inf:  # inf: an anytime planner keeps improving and never returns
+        raise InputError(f"time_budget_s must be a finite number > 0, got {time_budget_s}")
+    for name, value in lengths.items():
+        if not value > 0:
+            raise InputError(f"{name} must be > 0, got {value}")
+    if max_iterations is not None and max_iterations < 1:
+        raise InputError(f"max_iterations must be >= 1, got {max_iterations}")
+
+
+def _simple_setup(configs: StateChecks, goal: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[Any, ...]:
+    """OMPL's ``SimpleSetup`` of the workspace problem, its space information and what must outlive
+    the search with it (the motion validator and the start and goal states)."""
+    space = ob.RealVectorStateSpace(3)
+    bounds = ob.RealVectorBounds(3)
+    for i in range(3):
+        bounds.setLow(i, float(lo[i]))
+        bounds.setHigh(i, float(hi[i]))
+    space.setBounds(bounds)
+    ss = og.SimpleSetup(space)
+    ss.setStateValidityChecker(configs.state_valid)
+    si = ss.getSpaceInformation()
+
+    class _Validator(ob.MotionValidator):
+        def checkMotion(self, s1, s2):  # noqa: N802 (OMPL's name)
+            return configs.check_motion(s1, s2)
+
+    validator = _Validator(si)
+    si.setMotionValidator(validator)
+    start, target = space.allocState(), space.allocState()
+    for i in range(3):
+        start[i], target[i] = configs.start_key[i], float(goal[i])
+    return ss, si, (validator, start, target)
+
+
+class _Clock:
+    """The budget, the iteration cap and the progress reports the termination conditions read.
+
+    It reaches the planner only through ``live``, emptied after the search: a planner that keeps
+    its termination condition (AORRTC does) would otherwise hold itself through it, and nanobind
+    would report it leaked at interpreter exit.
+    """
+
+    def __init__(self, live: dict[str, Any], planner: OMPLPlanner, settings: dict[str, Any], t0: float,
+                 progress: Callable[[float, str], None] | None, counters: Counter[str]):
+        self.live, self.iterations, self.t0 = live, planner.iterations, t0
+        self.budget, self.max_it = settings["time_budget_s"], settings["max_iterations"]
+        self.progress, self.counters = progress, counters
+
+    def elapsed(self) -> float:
+        return time.perf_counter() - self.t0
+
+    def count(self) -> int | None:
+        return self.iterations(self.live["planner"]) if self.live else None
+
+    def hit_max(self) -> bool:
+        n = self.count()
+        return self.max_it is not None and n is not None and n >= self.max_it
+
+    def report(self, elapsed: float) -> None:
+        if self.progress is not None:
+            n = self.count()
+            self.progress(min(elapsed / self.budget, 1.0), f"{n} iterations" if n is not None
+                          else f"{self.counters['motion_checks']} motion checks")
+
+
+def _solve_once(ss: Any, clock: _Clock) -> tuple[Any, float, float, float | None]:
+    """A planner that cannot resume: one ``solve`` to the end of the budget, reporting every half second.
+
+    Returns OMPL's status, the time in ``solve``, the time since the call and that of the first
+    exact path (or None), s.
+    """
+    last = [time.perf_counter()]
+
+    def done_once() -> bool:
+        now = time.perf_counter()
+        if now - last[0] >= 0.5:
+            last[0] = now
+            clock.report(now - clock.t0)
+        return now - clock.t0 >= clock.budget or clock.hit_max()
+
+    ts = time.perf_counter()
+    status = ss.solve(ob.PlannerTerminationCondition(done_once))
+    solve_s = time.perf_counter() - ts
+    elapsed = clock.elapsed()
+    clock.report(elapsed)
+    return status, solve_s, elapsed, elapsed if ss.haveExactSolutionPath() else None
+
+
+def _solve_until(ss: Any, clock: _Clock, stop: float, timed: bool,
+                 first_exact: float | None) -> tuple[Any, float, float, float | None]:
+    """A resumable planner: half-second ``solve`` chunks until ``stop`` s from the call or the iteration
+    cap; returns what :func:`_solve_once` does (``first_exact`` carried over from earlier chunks)."""
+    solve_s = 0.0
+    while True:
+        chunk_end = min(stop, clock.elapsed() + 0.5)
+
+        def done(end: float = chunk_end) -> bool:
+            return time.perf_counter() - clock.t0 >= end or clock.hit_max()
+
+        ts = time.perf_counter()
+        ptc = (ob.timedPlannerTerminationCondition(max(chunk_end - (ts - clock.t0), 0.0)) if timed
+               else ob.PlannerTerminationCondition(done))
+        status = ss.solve(ptc)
+        solve_s += time.perf_counter() - ts
+        elapsed = clock.elapsed()
+        if first_exact is None and ss.haveExactSolutionPath():
+            first_exact = elapsed
+        clock.report(elapsed)
+        if elapsed >= stop or clock.hit_max():
+            return status, solve_s, elapsed, first_exact
+
+
+def run_search(configs: StateChecks, goal: np.ndarray, lo: np.ndarray, hi: np.ndarray, seed: int,
+               settings: dict[str, Any], checkpoints: Sequence[float],
+               progress: Callable[[float, str], None] | None, t0: float,
+               planner: OMPLPlanner) -> RRTStarResult:
+    """Run one OMPL planner on the workspace problem: the search driver every OMPL method shares.
+
+    Parameters
+    ----------
+    configs : StateChecks
+        The state configurations and their checks.
+    goal : ndarray, shape (3,)
+        Goal tip, mm.
+    lo, hi : ndarray, shape (3,)
+        Sampling box, mm.
+    seed : int
+        OMPL's seed, set before any planner object exists.
+    settings : dict
+        ``time_budget_s``, ``goal_threshold_mm``, ``max_iterations`` and what
+        ``planner.make`` reads; stored in the result.
+    checkpoints : sequence of float
+        Times (s from the call) with a snapshot each; those below the budget count, for
+        resumable planners only.
+    progress : callable or None
+        ``progress(fraction, text)``.
+    t0 : float
+        ``time.perf_counter()`` at the call the budget counts from.
+    planner : OMPLPlanner
+
+    Returns
+    -------
+    RRTStarResult
+    """
+    ou.RNG.setSeed(seed)  # before the planner and its samplers create their generators
+    # Every OMPL object lives in this call only: nanobind then frees them before interpreter exit
+    # instead of reporting them as leaked.
+    ss, si, keep = _simple_setup(configs, goal, lo, hi)
+    ss.setStartAndGoalStates(keep[1], keep[2], settings["goal_threshold_mm"])
+    ompl_planner = planner.make(si, settings)
+    ss.setPlanner(ompl_planner)
+    ss.setOptimizationObjective(ob.PathLengthOptimizationObjective(si))
+    live = {"planner": ompl_planner}
+    clock = _Clock(live, planner, settings, t0, progress, configs.counters)
+    budget = settings["time_budget_s"]
+    stops = [*sorted(t for t in checkpoints if 0 < t < budget), budget] if planner.resumable else [budget]
+    setup_s = time.perf_counter() - t0
+    solve_s, first_exact = 0.0, None
+    snapshots: list[RRTStarResult] = []
+    for stop in stops:
+        if planner.resumable:
+            status, chunk_s, elapsed, first_exact = _solve_until(ss, clock, stop, planner.timed_termination,
+                                                                 first_exact)
+        else:
+            status, chunk_s, elapsed, first_exact = _solve_once(ss, clock)
+        solve_s += chunk_s
+        timings = {"setup_s": setup_s, "solve_s": solve_s, "motion_check_s": configs.check_s,
+                   "first_exact_s": first_exact}
+        snapshots.append(_snapshot(configs, ss, si, ompl_planner, planner, goal, str(status), elapsed,
+                                   timings, {**settings, "time_budget_s": float(stop)}))
+        if clock.hit_max():
+            break
+    final = snapshots.pop()
+    final.snapshots = snapshots
+    live.clear()
+    ss.clear()
+    return final
+
+
+def _snapshot(configs: StateChecks, ss: Any, si: Any, ompl_planner: Any, planner: OMPLPlanner,
+              goal: np.ndarray, status: str, elapsed: float, timings: dict[str, Any],
+              settings: dict[str, Any]) -> RRTStarResult:
+    """The best path so far as a result: OMPL's path and planner data converted at the boundary."""
+    nodes = None
+    if planner.count_nodes:
+        data = ob.PlannerData(si)
+        ompl_planner.getPlannerData(data)
+        nodes = int(data.numVertices())
+    counters = dict(configs.counters)
+    nfev = counters.get("state_checks", 0) + counters.get("motion_checks", 0)
+    common: dict[str, Any] = {"nodes": nodes, "nit": planner.iterations(ompl_planner), "nfev": nfev,
+                              "time_s": elapsed, "timings": timings, "counters": counters,
+                              "settings": dict(settings)}
+    if not ss.haveSolutionPath():
+        q0 = configs.configuration(configs.start_key)
+        return RRTStarResult(x=np.array([configs.start_key]), configurations=q0[None], fun=0.0, success=False,
+                             exact=False, status=status, message="no path found (the tree did not grow)",
+                             **common)
+    path = ss.getSolutionPath()
+    x = np.array([[path.getState(i)[j] for j in range(3)] for i in range(path.getStateCount())])
+    configurations = np.array([configs.configuration(tuple(float(v) for v in p)) for p in x])
+    exact = bool(ss.haveExactSolutionPath())
+    length = float(np.sum(np.linalg.norm(np.diff(x, axis=0), axis=-1)))
+    message = (f"exact solution, {len(x)} waypoints, {length:.1f} mm" if exact else
+               f"approximate solution only: ends {np.linalg.norm(x[-1] - goal):.1f} mm from the goal")
+    return RRTStarResult(x=x, configurations=configurations, fun=length, success=exact, exact=exact,
+                         status=status, message=message, **common)
