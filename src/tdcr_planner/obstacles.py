@@ -100,7 +100,8 @@ class Obstacle(abc.ABC):
       pose and refuses unknown keys);
     - :meth:`table_fields`, the table's own fields, to write it back (:meth:`to_dict`);
     - :meth:`collision_geometry`, a *convex* coal geometry: coal's signed distance to it is the
-      ``sd`` of the module docstring, which the certificate and the refiner measure;
+      ``sd`` of the module docstring, which the certificate and the refiner measure (a non-convex
+      shape also overrides :meth:`axis_distances`, as :class:`Mesh` does for the sign inside);
     - :meth:`local_sdf`, the *exact* signed distance of points (negative inside), which the
       search's and the certificate's signed-distance grid sample (their error bound assumes it);
     - :meth:`local_surface`, a triangle mesh of the surface; with :meth:`surface_pad_mm` its
