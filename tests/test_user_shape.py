@@ -10,6 +10,7 @@ import pytest
 
 import tdcr_planner as tp
 from helpers import dense_min_gap
+from tdcr_planner.endpoints import endpoint_configurations
 from tdcr_planner.errors import ConfigError
 
 README = Path(__file__).resolve().parents[1] / "README.md"
@@ -84,3 +85,20 @@ def test_an_unknown_type_lists_the_registered_shapes(cone, tmp_path):
             "obstacle[0]: type must be one of 'sphere', 'box', 'cylinder', 'capsule', 'mesh', 'cone', "
             "got 'torus'")):
         tp.load_scene(path)
+
+
+def test_certify_sees_a_cone_given_as_a_table(cone):
+    table = {"format": "tdcr-scene", "version": 1, "clearance": 2.0, "start": [48.5, 65.0, 292.8],
+             "goal": [98.5, 81.2, 232.0],
+             "obstacle": [{"type": "cone", "position": [73.5, 73.0, 262.0], "radius": 12.0, "height": 30.0}]}
+    scene = tp.Scene.from_dict(table)
+    robot = tp.load_robot()
+    straight = np.linspace(*endpoint_configurations(robot, scene), 31)
+    # The straight motion's body passes within the clearance of the cone (its own distance, sampled
+    # densely): the certificate measures the cone, below that sample and refusing the motion.
+    sampled = dense_min_gap(robot, scene, straight, steps=40, points=120)
+    assert sampled < scene.clearance
+    cert = tp.certify(robot, scene, straight)
+    assert not cert.collision_free and cert.min_clearance_mm <= sampled
+    free = tp.certify(robot, tp.Scene.from_dict({**table, "obstacle": []}), straight)
+    assert free.collision_free
