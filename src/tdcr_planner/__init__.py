@@ -28,6 +28,8 @@ few data classes.
   ``--shape-model`` takes: ``"paper"`` or a path).
 - ``run_campaign``: plan many scenes with many methods and seeds into OMPL's results database.
 - ``METHODS``, ``CONTROLLERS``, ``PRESETS``: what ``method=``, ``refiner=``, ``preset=`` accept.
+- ``SHAPES``, ``PLANTS``: obstacle shapes by scene-file ``type``, simulated plants by ``[plant] model``
+  (``SHAPES.add(name, cls)`` and ``PLANTS.add(name, factory)`` register your own).
 
 Names are imported on first use, so ``import tdcr_planner`` stays cheap.
 """
@@ -57,6 +59,8 @@ if TYPE_CHECKING:
     from .planning.plan import Plan, PlanMetrics
     from .planning.planner import METHODS, PRESETS, plan
     from .reposition import MoveResult, move
+    from .sim.models import PLANTS
+    from .world.obstacles import SHAPES
     from .world.scene import Scene, load_scene
 
 __version__ = "0.1.0"
@@ -76,13 +80,15 @@ _LAZY = {
     "CalibratedEstimator": "estimation.calibrated_model", "ShapeModel": "estimation.calibrated_model",
     "load_shape_model": "estimation.calibrated_model", "CalibratedModel": "estimation.calibrated_model",
     "run_campaign": "campaign",
+    "SHAPES": "world.obstacles", "PLANTS": "sim.models",
 }
 
 __all__ = ["Robot", "load_robot", "Scene", "load_scene", "plan", "Plan", "PlanMetrics", "certify",
            "Certificate", "simulate", "move", "MoveResult", "view", "RunResult", "RunSummary",
            "ShapeEstimator", "EstimatorModel", "VariableCurvatureModel", "CalibratedModel",
            "CalibratedEstimator", "ShapeModel", "load_shape_model", "run_campaign",
-           "METHODS", "PRESETS", "CONTROLLERS", "PAPER_START", "PAPER_GOAL",
+           "METHODS", "PRESETS", "CONTROLLERS", "SHAPES", "PLANTS",
+           "PAPER_START", "PAPER_GOAL",
            "ConfigError", "GenerationError", "InputError", "NotCertifiedError", "SafetyError",
            "UnreachableError"]
 
