@@ -133,7 +133,8 @@ def test_simulate_refuses_an_uncertified_motion_before_moving_and_warns_when_for
         tp.simulate(case1_plan, blocked, log=log)
     assert not info.value.certificate.collision_free and not log.exists()
     with pytest.warns(UncertifiedMotionWarning, match="not certified collision-free"):
-        run = tp.simulate(case1_plan, blocked, refiner=OpenLoop(robot), max_cycles=3, force=True)
+        run = tp.simulate(case1_plan, blocked, refiner=OpenLoop(robot), force=True,
+                          settings=tp.SimulationSettings(max_cycles=3))
     assert run.cycles == 3 and run.plan_certificate is not None and not run.plan_certificate.collision_free
 
 
@@ -150,13 +151,14 @@ def test_simulate_checks_its_arguments(case1_plan):
     with pytest.raises(tp.InputError, match="rate 100 Hz differs from the link's period 0.04 s"):
         tp.simulate(case1_plan, link=link, rate=100.0)
     with pytest.raises(tp.InputError, match="refiner_options apply to a named refiner"):
-        tp.simulate(case1_plan, refiner=OpenLoop(case1_plan.robot), refiner_options={"k_obs": 1.0})
+        tp.simulate(case1_plan, refiner=OpenLoop(case1_plan.robot),
+                    settings=tp.SimulationSettings(refiner_options={"k_obs": 1.0}))
 
 
 def test_simulate_at_another_rate_times_the_loop_at_it(case1_plan):
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # a certified plan runs without a warning
-        run = tp.simulate(case1_plan, refiner="none", rate=50.0, max_cycles=5)
+        run = tp.simulate(case1_plan, refiner="none", rate=50.0, settings=tp.SimulationSettings(max_cycles=5))
     assert run.cycles == 5 and run.achieved_rate_hz == pytest.approx(50.0)
 
 

@@ -210,9 +210,11 @@ def test_simulate_runs_the_cosserat_plant_and_checks_the_name():
 
     plan = via_plan(ROBOT, "case1", CASE1_TIGHT_VIA, n=10)
     with pytest.raises(InputError, match="unknown plant model 'rubber'"):
-        tp.simulate(plan, refiner="none", plant="rubber", force=True)
+        tp.simulate(plan, refiner="none", force=True, settings=tp.SimulationSettings(plant="rubber"))
     with pytest.raises(InputError, match="plant applies to a link simulate opens"):
-        tp.simulate(plan, refiner="none", link=SimLink(ROBOT, q_a0=plan.actuations[0]), plant="cosserat",
+        tp.simulate(plan, refiner="none", link=SimLink(ROBOT, q_a0=plan.actuations[0]),
+                    settings=tp.SimulationSettings(plant="cosserat"),
                     force=True)
-    run = tp.simulate(plan, refiner="none", plant="cosserat", max_cycles=3, force=True)
+    run = tp.simulate(plan, refiner="none", force=True,
+                      settings=tp.SimulationSettings(plant="cosserat", max_cycles=3))
     assert run.cycles == 3

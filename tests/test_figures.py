@@ -103,11 +103,11 @@ def test_plan_page_slider_is_in_seconds_of_the_timed_reference():
 def test_run_figure13_labels_its_3d_axes(saved, tmp_path):
     from pathlib import Path
 
-    from tdcr_planner.pipeline import simulate
+    from tdcr_planner.pipeline import SimulationSettings, simulate
     from tdcr_planner.runlog import read_run_log
 
     plan = Plan.load(Path(__file__).parent / "data" / "case3_plan_seed1.json")
-    simulate(plan, seed=0, log=tmp_path / "run.csv", max_cycles=15)
+    simulate(plan, seed=0, log=tmp_path / "run.csv", settings=SimulationSettings(max_cycles=15))
     run_plots.figure13(read_run_log(tmp_path / "run.csv"), plan.scene, tmp_path / "f.png")
     ax = saved[0].axes[0]
     assert (ax.get_xlabel(), ax.get_ylabel(), ax.get_zlabel()) == ("x (mm)", "y (mm)", "z (mm)")

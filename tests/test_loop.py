@@ -166,7 +166,7 @@ def test_a_scene_without_obstacles_is_safe_with_infinite_clearance(case1_plan, t
     assert np.all(np.isnan(read_run_log(tmp_path / "run.csv")["true_min_clearance_mm"]))
 
 
-class _ScaledDirection:
+class _ScaledDirection(RobotLink):
     """A simulated robot whose tracker reports tip directions that are not unit vectors."""
 
     def __init__(self, inner, scale):

@@ -52,7 +52,7 @@ def test_open_loop_collides_with_exit_code_4(plan_file, tmp_path, capsys):
 
 @pytest.mark.parametrize("argv, message", [
     (["--refiner", "pid"], "unknown --refiner 'pid' (valid: mpc, nsp, none)"),
-    (["--link", "serial"], "unknown --link 'serial' (valid: sim, udp://HOST:PORT)"),
+    (["--link", "serial"], "unknown link 'serial' (valid: sim, udp)"),
     (["--speed", "1.5"], "tdcr-planner run: argument --speed: 1.5 is out of range (allowed: (0, 1])"),
     (["--refiner", "nsp", "--k-obs", "10"], "--k-obs applies to the mpc refiner only, not nsp"),
     (["--rate", "0"], "tdcr-planner run: argument --rate: 0 is out of range (allowed: (0, 1000] Hz)"),

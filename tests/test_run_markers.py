@@ -33,7 +33,8 @@ def test_marker_columns_hold_the_plants_true_body(plant, tmp_path):
         seen.append(m)
 
     log = tmp_path / "calib.csv"
-    tp.simulate(plan, refiner="none", link=link, log=log, markers=S_MARKERS, callback=check, max_cycles=12)
+    tp.simulate(plan, refiner="none", link=link, log=log, callback=check,
+                settings=tp.SimulationSettings(markers=S_MARKERS, max_cycles=12))
     header = log.read_text().splitlines()[0].split(",")
     K = plan.scene.n_obstacles
     # The run log's columns as before, in their order, then the markers.
@@ -50,7 +51,7 @@ def test_marker_columns_hold_the_plants_true_body(plant, tmp_path):
 def test_without_markers_the_run_log_is_unchanged(tmp_path):
     plan = tp.Plan.load(PLAN)
     log = tmp_path / "run.csv"
-    tp.simulate(plan, refiner="none", log=log, max_cycles=2)
+    tp.simulate(plan, refiner="none", log=log, settings=tp.SimulationSettings(max_cycles=2))
     assert log.read_text().splitlines()[0].split(",") == log_columns(plan.scene.n_obstacles)
 
 
@@ -104,8 +105,10 @@ class _RealRobot(SimLink):
 def test_simulate_refuses_markers_from_a_link_without_a_true_body(tmp_path):
     plan = tp.Plan.load(PLAN)
     with pytest.raises(InputError, match="markers need a simulated robot, not link 'udp://127.0.0.1:9'"):
-        tp.simulate(plan, link="udp://127.0.0.1:9", markers=S_MARKERS, log=tmp_path / "a.csv")
+        tp.simulate(plan, link="udp://127.0.0.1:9", log=tmp_path / "a.csv",
+                    settings=tp.SimulationSettings(markers=S_MARKERS))
     link = _RealRobot(plan.robot, q_a0=plan.actuations[0])
     with pytest.raises(InputError, match="no true body; a real robot .* motion-capture system"):
-        tp.simulate(plan, refiner="none", link=link, markers=S_MARKERS, log=tmp_path / "b.csv")
+        tp.simulate(plan, refiner="none", link=link, log=tmp_path / "b.csv",
+                    settings=tp.SimulationSettings(markers=S_MARKERS))
     assert not (tmp_path / "b.csv").exists()

@@ -249,6 +249,6 @@ def test_move_input_errors(argv, message, capsys):
     assert capsys.readouterr().err.strip() == f"tdcr-planner: error: {message}"
 
 
-def test_move_link_must_be_udp(capsys):
-    assert main(["move", "--link", "sim", "--to", str(PLAN)]) == 2
-    assert "--link must be udp://HOST:PORT, got 'sim'" in capsys.readouterr().err
+def test_move_link_is_looked_up_by_scheme(capsys):
+    assert main(["move", "--link", "serial://dev/tty0", "--to", str(PLAN)]) == 2
+    assert "unknown link 'serial' (valid: sim, udp)" in capsys.readouterr().err

@@ -18,7 +18,10 @@ few data classes.
 - ``plan``: plan a motion (``method="code"``, the paper's CoDE, ``preset="default"``).
 - ``Plan``, ``PlanMetrics``: a plan file and its certified metrics (``plan.ok``).
 - ``certify``, ``Certificate``: a lower bound on a motion's continuous clearance.
-- ``simulate``, ``RunResult``, ``RunSummary``: the closed loop on a simulated or real robot.
+- ``simulate``, ``SimulationSettings``, ``RunResult``, ``RunSummary``: the closed loop on a
+  simulated or real robot.
+- ``ClosedLoop``, ``LoopSettings``, ``RunRecorder``: the closed loop stepped by hand
+  (``start()``, ``step()``, ``finish()``) and what records it.
 - ``move``, ``MoveResult``: bring a robot to a plan's start along a certified, rate-limited motion.
 - ``view``: the interactive 3D page (HTML) of a plan or a run.
 - ``ShapeEstimator``: the UKF shape estimate from tip pose and encoders.
@@ -26,7 +29,8 @@ few data classes.
   model, the model (``model.toml`` from ``tdcr-planner calibrate``) and its reader (what
   ``--shape-model`` takes: ``"paper"`` or a path).
 - ``run_campaign``: plan many scenes with many methods and seeds into OMPL's results database.
-- ``METHODS``, ``CONTROLLERS``, ``PRESETS``: what ``method=``, ``refiner=``, ``preset=`` accept.
+- ``METHODS``, ``CONTROLLERS``, ``PRESETS``, ``LINKS``: what ``method=``, ``refiner=``, ``preset=``,
+  ``link=`` accept (``LINKS``: robot links by URL scheme, ``sim`` and ``udp``; add your own).
 
 Names are imported on first use, so ``import tdcr_planner`` stays cheap.
 """
@@ -42,10 +46,11 @@ from .robot import PAPER_GOAL, PAPER_START, Robot
 if TYPE_CHECKING:
     from .campaign import run_campaign
     from .control import CONTROLLERS
-    from .control.loop import RunResult, RunSummary
+    from .control.loop import ClosedLoop, LoopSettings, RunRecorder, RunResult, RunSummary
     from .estimation.calibrated import CalibratedEstimator, ShapeModel, load_shape_model
     from .estimation.ukf import ShapeEstimator
-    from .pipeline import load_robot, simulate, view
+    from .link import LINKS
+    from .pipeline import SimulationSettings, load_robot, simulate, view
     from .planning.certify import Certificate, certify
     from .planning.plan import Plan, PlanMetrics
     from .planning.planner import METHODS, PRESETS, plan
@@ -60,8 +65,10 @@ _LAZY = {
     "plan": "planning.planner", "METHODS": "planning.planner", "PRESETS": "planning.planner",
     "Plan": "planning.plan", "PlanMetrics": "planning.plan",
     "certify": "planning.certify", "Certificate": "planning.certify",
-    "simulate": "pipeline", "load_robot": "pipeline", "view": "pipeline",
-    "RunResult": "control.loop", "RunSummary": "control.loop",
+    "simulate": "pipeline", "load_robot": "pipeline", "view": "pipeline", "SimulationSettings": "pipeline",
+    "RunResult": "control.loop", "RunSummary": "control.loop", "ClosedLoop": "control.loop",
+    "LoopSettings": "control.loop", "RunRecorder": "control.loop",
+    "LINKS": "link",
     "move": "reposition", "MoveResult": "reposition",
     "CONTROLLERS": "control",
     "ShapeEstimator": "estimation.ukf",
@@ -71,9 +78,10 @@ _LAZY = {
 }
 
 __all__ = ["Robot", "load_robot", "Scene", "load_scene", "plan", "Plan", "PlanMetrics", "certify",
-           "Certificate", "simulate", "move", "MoveResult", "view", "RunResult", "RunSummary",
+           "Certificate", "simulate", "SimulationSettings", "ClosedLoop", "LoopSettings", "RunRecorder",
+           "move", "MoveResult", "view", "RunResult", "RunSummary",
            "ShapeEstimator", "CalibratedEstimator", "ShapeModel", "load_shape_model", "run_campaign",
-           "METHODS", "PRESETS", "CONTROLLERS", "PAPER_START", "PAPER_GOAL",
+           "METHODS", "PRESETS", "CONTROLLERS", "LINKS", "PAPER_START", "PAPER_GOAL",
            "ConfigError", "InputError", "NotCertifiedError", "UnreachableError"]
 
 

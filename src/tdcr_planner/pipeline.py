@@ -4,7 +4,7 @@
 table5`` call: it certifies the plan's continuous motion in the scene it is
 to run in (and the same motion timed at the control period, which cuts the
 plan's corners a little), builds the link, the controller and the timed
-reference, and runs :func:`~tdcr_planner.control.loop.run_closed_loop`.
+reference, and runs a :class:`~tdcr_planner.control.loop.ClosedLoop` session.
 
 >>> import tdcr_planner as tp
 >>> robot, scene = tp.Robot.default(), tp.load_scene("case1")
@@ -20,35 +20,69 @@ import dataclasses
 import math
 import warnings
 from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from .control import CONTROLLERS, Controller, Reference
-from .control.loop import RunResult, run_closed_loop
+from .control.loop import ClosedLoop, LoopSettings, RunRecorder, RunResult
 from .control.reference import DEFAULT_SPEED, DEFAULT_TIP_SPEED
 from .errors import InputError, NotCertifiedError
+from .estimation.calibration import parse_arc_lengths
+from .link import LINKS, link_scheme, open_robot_link
+from .link.base import REAL_ROBOT_MARKERS
 from .planning.certify import Certificate, certify
 from .planning.plan import Plan
 from .robot import Robot
 
 if TYPE_CHECKING:
-    from numpy.typing import ArrayLike
+    import numpy as np
 
     from .estimation.ukf import ShapeEstimator
     from .link.base import RobotLink
     from .scene import Scene
 
-__all__ = ["simulate", "load_robot", "open_link", "view", "check_certificate", "DEFAULT_RATE_HZ",
-           "UncertifiedMotionWarning"]
+__all__ = ["simulate", "SimulationSettings", "load_robot", "open_link", "view", "check_certificate",
+           "check_rate", "DEFAULT_RATE_HZ", "UncertifiedMotionWarning"]
 
 #: The paper's control rate, Hz.
 DEFAULT_RATE_HZ = 25.0
-#: Link names of :func:`open_link` (and ``run --link``).
-LINKS = ("sim", "udp://HOST:PORT")
 
 
 class UncertifiedMotionWarning(UserWarning):
     """A motion that is not certified collision-free is being run because it was forced."""
+
+
+@dataclass(frozen=True)
+class SimulationSettings(LoopSettings):
+    """How :func:`simulate` times, refines, records and simulates a run (besides :class:`LoopSettings`).
+
+    Attributes
+    ----------
+    speed, tip_speed, hold_s : float
+        Timing of the reference (:meth:`Reference.from_plan`): fraction of the actuation rate
+        limits, largest tip speed (mm/s), hold at the goal (s).
+    refiner_options : Mapping of str to float
+        Settings of a named refiner (e.g. ``{"k_obs": 1e3}`` for ``"mpc"``).
+    overwrite : bool
+        Replace an existing ``log`` (else InputError before anything moves).
+    plant : {"friction", "cosserat"}, optional
+        Model of the simulated robot a ``"sim"`` link opens (:func:`open_link`).
+    markers : tuple of float, optional
+        Arc lengths of body markers, mm from the start of segment 1 (distinct, in
+        ``(0, robot.total_length]``): each cycle's row (``log``, ``callback``) also holds the
+        simulated robot's true body there, columns ``m1_x .. mK_z``, which makes ``log`` a
+        calibration log for :func:`tdcr_planner.estimation.calibration.calibrate`. InputError
+        for a real robot (its markers come from a motion-capture system, merged into the log).
+    """
+
+    speed: float = DEFAULT_SPEED
+    tip_speed: float = DEFAULT_TIP_SPEED
+    hold_s: float = 1.0
+    refiner_options: Mapping[str, float] = field(default_factory=dict)
+    overwrite: bool = True
+    plant: str | None = None
+    markers: tuple[float, ...] | None = None
 
 
 def load_robot(path: str | Path | None = None) -> Robot:
@@ -66,15 +100,22 @@ def load_robot(path: str | Path | None = None) -> Robot:
     return robot
 
 
+def check_rate(rate: float | None) -> None:
+    """InputError naming ``rate`` unless it is None or a finite number of Hz > 0."""
+    if rate is not None and not (isinstance(rate, int | float) and math.isfinite(rate) and rate > 0):
+        raise InputError(f"rate must be a finite number of Hz > 0, got {rate!r}")
+
+
 def open_link(spec: str, plan: Plan, *, seed: int = 0, period: float = 1.0 / DEFAULT_RATE_HZ,
               plant: str | None = None, **options: Any) -> RobotLink:
-    """The robot link named ``spec``, placed (simulation) or checked (UDP) at the plan's start.
+    """The robot link ``spec`` by its URL scheme (:data:`tdcr_planner.LINKS`), at the plan's start.
 
     Parameters
     ----------
     spec : str
-        ``"sim"`` (the in-process friction robot) or ``"udp://HOST:PORT"`` (a
-        robot or ``tdcr-planner sim-server`` speaking PROTOCOL.md).
+        ``"sim"`` (the in-process simulated robot, placed at the start), ``"udp://HOST:PORT"``
+        (a robot or ``tdcr-planner sim-server`` speaking PROTOCOL.md, checked to be at the
+        start when the link opens) or a URL of a scheme you registered.
     plan : Plan
     seed : int
         Seed of the simulated robot and its sensors.
@@ -82,21 +123,13 @@ def open_link(spec: str, plan: Plan, *, seed: int = 0, period: float = 1.0 / DEF
         Control period, s.
     plant : {"friction", "cosserat"}, optional
         The simulated robot's model (default: the robot file's ``[plant] model``, else the
-        friction robot); only with ``"sim"``.
+        friction robot); an option of ``"sim"``.
     **options
-        Passed to the link's constructor (e.g. the UDP link's timeouts).
+        The link's own (e.g. ``key`` of a UDP link).
     """
-    from .link.sim import SimLink
-
-    if spec == "sim":
-        return SimLink(plan.robot, rng=seed, q_a0=plan.actuations[0], period=period, model=plant, **options)
     if plant is not None:
-        raise InputError(f"plant = {plant!r} applies to the simulated link, not to {spec!r}")
-    if spec.startswith("udp:"):
-        from .link.udp import link_from_url
-
-        return link_from_url(spec, plan.robot, period=period, start=plan.actuations[0], **options)
-    raise InputError(f"unknown link {spec!r} (valid: {', '.join(LINKS)})")
+        options["plant"] = plant
+    return open_robot_link(spec, plan.robot, period=period, start=plan.actuations[0], seed=seed, **options)
 
 
 def check_certificate(cert: Certificate, what: str, scene: Scene, force: bool = False) -> None:
@@ -119,13 +152,13 @@ def check_certificate(cert: Certificate, what: str, scene: Scene, force: bool = 
 
 def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller = "mpc",
              link: RobotLink | str | None = None, rate: float | None = None, seed: int = 0, *,
-             log: str | Path | None = None, speed: float = DEFAULT_SPEED,
-             tip_speed: float = DEFAULT_TIP_SPEED, hold_s: float = 1.0,
-             refiner_options: Mapping[str, Any] | None = None, estimator: ShapeEstimator | None = None,
+             log: str | Path | RunRecorder | None = None, estimator: ShapeEstimator | None = None,
              force: bool = False, callback: Callable[[int, dict[str, Any]], None] | None = None,
-             max_cycles: int | None = None, overwrite: bool = True, plant: str | None = None,
-             markers: ArrayLike | None = None) -> RunResult:
+             settings: SimulationSettings | None = None) -> RunResult:
     """Execute ``plan`` in closed loop (UKF shape estimate + refiner) on a simulated or real robot.
+
+    Certifies the plan's motion in ``scene`` and the same motion timed at the control period,
+    then runs a :class:`~tdcr_planner.control.loop.ClosedLoop` session.
 
     Parameters
     ----------
@@ -137,21 +170,17 @@ def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller =
         paper's MPC/SQP refiner; ``"nsp"``, the null-space baseline;
         ``"none"``, open loop) or a controller instance.
     link : RobotLink or str, optional
-        The robot: a link instance, or a spec for :func:`open_link`. Default:
-        the in-process simulated friction robot seeded with ``seed``, at the
-        plan's start.
+        The robot: a link instance, or a URL for :func:`open_link` (``"sim"``,
+        ``"udp://HOST:PORT"``, a scheme of :data:`tdcr_planner.LINKS`). Default: the in-process
+        simulated friction robot seeded with ``seed``, at the plan's start.
     rate : float, optional
         Control rate, Hz (default 25, the paper's; with a link instance, its
         period rules and a different ``rate`` is an error).
     seed : int
-        Seed of the default simulated robot and sensors.
-    log : path, optional
-        CSV run log (:mod:`tdcr_planner.runlog`) with its ``.meta.json``.
-    speed, tip_speed, hold_s : float
-        Timing of the reference (:meth:`Reference.from_plan`): fraction of the
-        actuation rate limits, largest tip speed (mm/s), hold at the goal (s).
-    refiner_options : mapping, optional
-        Settings of a named refiner (e.g. ``{"k_obs": 1e3}`` for ``"mpc"``).
+        Seed of the simulated robot and sensors a URL opens.
+    log : path or RunRecorder, optional
+        CSV run log (:mod:`tdcr_planner.runlog`) with its ``.meta.json``; or a recorder of
+        your own (then ``callback``, ``settings.markers`` and ``settings.overwrite`` are its).
     estimator : ShapeEstimator, optional
         Default: the paper's UKF for ``plan.robot``.
     force : bool
@@ -160,18 +189,8 @@ def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller =
         :class:`~tdcr_planner.errors.NotCertifiedError`.
     callback : callable(k, row), optional
         Called after each cycle with its run-log row.
-    max_cycles : int, optional
-        Stop after this many cycles.
-    overwrite : bool
-        Replace an existing ``log`` (else InputError before anything moves).
-    plant : {"friction", "cosserat"}, optional
-        Model of the default simulated robot (:func:`open_link`).
-    markers : array_like, shape (K,), optional
-        Arc lengths of body markers, mm from the start of segment 1 (distinct, in
-        ``(0, robot.total_length]``): each cycle's row (``log``, ``callback``) also holds the
-        simulated robot's true body there, columns ``m1_x .. mK_z``, which makes ``log`` a
-        calibration log for :func:`tdcr_planner.estimation.calibration.calibrate`. InputError
-        for a real robot (its markers come from a motion-capture system, merged into the log).
+    settings : SimulationSettings, optional
+        Reference timing, refiner options, the number of cycles, the simulated plant, markers.
 
     Returns
     -------
@@ -186,52 +205,67 @@ def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller =
     LinkError
         The robot link failed (the log keeps the completed cycles).
     """
+    settings = SimulationSettings() if settings is None else settings
     scene = plan.scene if scene is None else scene
-    make_controller = CONTROLLERS[refiner] if isinstance(refiner, str) else None  # a bad name fails first
-    if plant is not None:
-        from .sim.models import plant_model
-
-        plant_model(plan.robot, plant)  # an unknown name fails before anything is certified or opened
-    if rate is not None and not (math.isfinite(rate) and rate > 0):
-        raise InputError(f"rate must be a finite number of Hz > 0, got {rate!r}")
-    if markers is not None:
-        from .estimation.calibration import parse_arc_lengths
-        from .link.base import REAL_ROBOT_MARKERS
-
-        markers = parse_arc_lengths(markers, plan.robot, "markers")
-        if isinstance(link, str) and link != "sim":
-            raise InputError(f"markers need a simulated robot, not link {link!r}: {REAL_ROBOT_MARKERS}")
-    if link is not None and not isinstance(link, str):
-        period = link.period
-        if rate is not None and abs(rate * period - 1.0) > 1e-9:
-            raise InputError(f"rate {rate:g} Hz differs from the link's period {period:g} s")
-    else:
-        period = 1.0 / (DEFAULT_RATE_HZ if rate is None else rate)
+    period = _check_inputs(plan, refiner, link, rate, log, callback, settings)
+    markers = None if settings.markers is None else parse_arc_lengths(settings.markers, plan.robot, "markers")
     # Certified before anything moves and before the link is opened: a plan file's own claim is not
     # trusted, and the scene may differ from the plan's.
     plan_cert = plan.certify(scene)
     check_certificate(plan_cert, "the plan", scene, force)
-    reference = Reference.from_plan(plan, period, speed=speed, tip_speed=tip_speed, hold_s=hold_s)
+    reference = Reference.from_plan(plan, period, speed=settings.speed, tip_speed=settings.tip_speed,
+                                    hold_s=settings.hold_s)
     # What the controller is told to track: the plan resampled at the control period, straight between
     # cycles, which cuts the plan's corners a little; certified too, so the corners are covered.
     ref_cert = certify(plan.robot, scene, plan.robot.to_configuration(reference.actuation))
     if plan_cert.collision_free:
         check_certificate(ref_cert, "the plan timed at the control period", scene, force)
-    if isinstance(refiner, str):
-        assert make_controller is not None  # looked up above
-        controller = make_controller(plan.robot, scene, period, **dict(refiner_options or {}))
-    else:
-        if refiner_options:
-            raise InputError("refiner_options apply to a named refiner, not to a controller instance")
-        controller = refiner
+    controller = CONTROLLERS[refiner](plan.robot, scene, period, **dict(settings.refiner_options)) \
+        if isinstance(refiner, str) else refiner
+    recorder = log if isinstance(log, RunRecorder) else \
+        RunRecorder(log, overwrite=settings.overwrite, markers=markers, callback=callback)
     if link is None or isinstance(link, str):
-        link = open_link("sim" if link is None else link, plan, seed=seed, period=period, plant=plant)
-    elif plant is not None:
-        raise InputError("plant applies to a link simulate opens, not to a link instance")
-    result = run_closed_loop(plan, link, controller, estimator, log_path=log, reference=reference,
-                             scene=scene, callback=callback, max_cycles=max_cycles, overwrite=overwrite,
-                             markers=markers)
+        link = _open(link or "sim", plan, seed, period, settings.plant, markers)
+    result = ClosedLoop(plan, link, controller, estimator, reference=reference, scene=scene,
+                        settings=settings, recorder=recorder).run()
     return dataclasses.replace(result, plan_certificate=plan_cert, reference_certificate=ref_cert)
+
+
+def _open(url: str, plan: Plan, seed: int, period: float, plant: str | None,
+          markers: np.ndarray | None) -> RobotLink:
+    """:func:`open_link` of ``url``; InputError when ``markers`` are asked of a robot without a true body."""
+    link = open_link(url, plan, seed=seed, period=period, plant=plant)
+    if markers is not None and link.true_body(markers) is None:
+        raise InputError(f"markers need a simulated robot, not link {url!r}: {REAL_ROBOT_MARKERS}")
+    return link
+
+
+def _check_inputs(plan: Plan, refiner: str | Controller, link: RobotLink | str | None, rate: float | None,
+                  log: str | Path | RunRecorder | None, callback: Callable[..., None] | None,
+                  settings: SimulationSettings) -> float:
+    """:func:`simulate`'s checks before anything is certified or opened; the control period, s."""
+    if isinstance(refiner, str):
+        CONTROLLERS[refiner]  # an unknown name fails first
+    elif settings.refiner_options:
+        raise InputError("refiner_options apply to a named refiner, not to a controller instance")
+    if isinstance(link, str):
+        LINKS[link_scheme(link)]  # so does an unknown link
+    if settings.plant is not None:
+        from .sim.models import plant_model
+
+        plant_model(plan.robot, settings.plant)
+        if link is not None and not isinstance(link, str):
+            raise InputError("plant applies to a link simulate opens, not to a link instance")
+    check_rate(rate)
+    if isinstance(log, RunRecorder) and (callback is not None or settings.markers is not None
+                                         or not settings.overwrite):
+        raise InputError("callback, markers and overwrite apply to the log simulate records, not to a "
+                         "recorder instance: give them to the recorder")
+    if link is None or isinstance(link, str):
+        return 1.0 / (DEFAULT_RATE_HZ if rate is None else rate)
+    if rate is not None and abs(rate * link.period - 1.0) > 1e-9:
+        raise InputError(f"rate {rate:g} Hz differs from the link's period {link.period:g} s")
+    return link.period
 
 
 def view(source: Plan | RunResult | str | Path, out: str | Path, max_frames: int = 200,

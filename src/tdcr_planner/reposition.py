@@ -54,9 +54,10 @@ from .control.base import Controller
 from .control.reference import Reference
 from .control.watchdog import RobotChecks
 from .errors import InputError, NotCertifiedError
+from .link import open_robot_link
 from .link.base import LinkError, RobotLink
-from .link.udp import START_TOLERANCE_MM, link_from_url
-from .pipeline import DEFAULT_RATE_HZ, check_certificate, open_link, simulate
+from .link.udp import START_TOLERANCE_MM
+from .pipeline import DEFAULT_RATE_HZ, SimulationSettings, check_certificate, check_rate, simulate
 from .planning.certify import Certificate, certify
 from .planning.plan import Plan
 from .robot import Robot
@@ -66,7 +67,7 @@ if TYPE_CHECKING:
     from .estimation.ukf import ShapeEstimator
     from .scene import Scene
 
-__all__ = ["Approach", "MoveResult", "plan_approach", "move", "DEFAULT_SPEED_FRACTION"]
+__all__ = ["Approach", "MoveResult", "plan_approach", "choose_route", "move", "DEFAULT_SPEED_FRACTION"]
 
 #: Fraction of the robot file's rate limits a move runs at unless told (as ``run --speed``'s default).
 DEFAULT_SPEED_FRACTION = 0.5
@@ -223,8 +224,8 @@ def move(target: Plan | ArrayLike, link: RobotLink | str, *, robot: Robot | None
     target : Plan or array_like, shape (5,)
         A plan (its start, ``plan.actuations[0]``) or an actuation q_A (q11, q12, q21, q22, z_T), mm.
     link : RobotLink or str
-        The robot: ``"udp://HOST:PORT"`` or a link instance (opened and closed here, once per
-        session).
+        The robot: a URL of :data:`tdcr_planner.LINKS` (``"udp://HOST:PORT"``; ``"sim"``, a new
+        simulated robot at rest) or a link instance (opened and closed here, once per session).
     robot : Robot, optional
         Limits and kinematics. Default: the plan's robot, else the built-in robot.
     scene : Scene, optional
@@ -247,17 +248,12 @@ def move(target: Plan | ArrayLike, link: RobotLink | str, *, robot: Robot | None
         Largest difference per actuation between the final encoders and the target, mm (by default
         the one ``run`` accepts at a plan's start).
     refiner : str or Controller
-        ``"mpc"`` (closed loop, the default), another name of
-        :data:`tdcr_planner.control.CONTROLLERS` or a controller instance (its period the link's);
-        ``"none"`` streams the route open loop.
+        ``"mpc"`` (closed loop, the default), another name of :data:`tdcr_planner.control.CONTROLLERS`
+        or a controller instance (its period the link's); ``"none"`` streams the route open loop.
     estimator : ShapeEstimator, optional
         Closed loop: the shape estimator (default: the paper's UKF for ``robot``).
     callback : callable(k, n), optional
         Called after each cycle k of the n of the motion (open loop: set points sent).
-
-    Returns
-    -------
-    MoveResult
 
     Raises
     ------
@@ -270,55 +266,119 @@ def move(target: Plan | ArrayLike, link: RobotLink | str, *, robot: Robot | None
         within ``settle_s``, or the closed loop held it short of the target where the motion onto
         it is not certified for the model; it was told to hold where it was going.
     """
+    robot, scene, goal = _target(target, robot, scene)
+    _check_options(settle_s, tolerance_mm, rate, refiner, estimator)
+    link = _robot_link(link, robot, rate, key)
+    if isinstance(refiner, Controller) and abs(refiner.period - link.period) > 1e-12:
+        raise InputError(f"refiner period {refiner.period:g} s differs from the link's {link.period:g} s")
+    first = _session(link, robot, scene, goal, target if isinstance(target, Plan) else None,
+                     max_speed=max_speed, settle_s=settle_s, tolerance_mm=tolerance_mm,
+                     closed=refiner != "none", dry_run=dry_run, callback=callback)
+    name = "none" if first.route is None else refiner if isinstance(refiner, str) else refiner.name
+    if dry_run or first.route is None:
+        return MoveResult(approach=first.motion, moved=first.sent > 0, commands=first.sent,
+                          final_encoders=first.encoders,
+                          final_error_mm=_error(first.encoders, first.motion.target),
+                          time_s=time.monotonic() - first.t_start, refiner=name, duration_s=first.duration_s)
+    run = _run_closed(first, scene, link, refiner, estimator, callback)
+    if run.interrupted:  # the loop told the robot to hold and said bye: it stays there
+        raise KeyboardInterrupt
+    settle = _settle(goal, link, robot, scene, run, max_speed=max_speed, settle_s=settle_s,
+                     tolerance_mm=tolerance_mm)
+    return MoveResult(approach=first.motion, moved=True, commands=run.cycles + settle.sent,
+                      final_encoders=settle.encoders, final_error_mm=_error(settle.encoders, goal),
+                      time_s=time.monotonic() - first.t_start, refiner=name, run=run,
+                      duration_s=first.duration_s)
+
+
+@dataclass(frozen=True)
+class _Session:
+    """What the first session of a move found and did (open loop, it also streamed the route)."""
+
+    motion: Approach
+    sent: int
+    encoders: np.ndarray
+    t_start: float
+    duration_s: float
+    route: Plan | None = None  # closed loop: the route as a plan, run next as `run` runs one
+    speed: float = DEFAULT_SPEED_FRACTION  # its reference's speed fraction
+    cycles: int = 0  # its reference's cycles
+
+
+def _target(target: Plan | ArrayLike, robot: Robot | None,
+            scene: Scene | None) -> tuple[Robot, Scene, np.ndarray]:
+    """(robot, scene, goal actuation (5,) mm) of a move to ``target``."""
+    if isinstance(target, Plan):
+        return (target.robot if robot is None else robot), (target.scene if scene is None else scene), \
+            target.actuations[0]
+    if scene is None:
+        raise InputError("move needs a scene to certify the motion against (scene=...)")
+    return (Robot.default() if robot is None else robot), scene, np.asarray(target, dtype=float)
+
+
+def _check_options(settle_s: float, tolerance_mm: float, rate: float | None, refiner: str | Controller,
+                   estimator: ShapeEstimator | None) -> None:
+    """InputError for a bad option, before the robot is contacted."""
     from .control import CONTROLLERS
 
-    if isinstance(target, Plan):
-        robot = target.robot if robot is None else robot
-        scene = target.scene if scene is None else scene
-        goal = target.actuations[0]
-    else:
-        robot = Robot.default() if robot is None else robot
-        goal = np.asarray(target, dtype=float)
-        if scene is None:
-            raise InputError("move needs a scene to certify the motion against (scene=...)")
     for name, value in (("settle_s", settle_s), ("tolerance_mm", tolerance_mm)):
         if not (math.isfinite(value) and value > 0):
             raise InputError(f"{name} must be a finite number > 0, got {value!r}")
+    check_rate(rate)
     if isinstance(refiner, str):
         CONTROLLERS[refiner]  # an unknown name fails before the robot is contacted
-    closed = refiner != "none"
-    if not closed and estimator is not None:
+    if refiner == "none" and estimator is not None:
         raise InputError("estimator applies to a closed-loop move, not to refiner='none'")
-    url = link if isinstance(link, str) else None
+
+
+def _robot_link(link: RobotLink | str, robot: Robot, rate: float | None, key: bytes | None) -> RobotLink:
+    """``link`` itself, or the link of a URL by its scheme (:data:`tdcr_planner.LINKS`), not yet open."""
     if isinstance(link, str):
+        options = {} if key is None else {"key": key}
         period = 1.0 / (DEFAULT_RATE_HZ if rate is None else rate)
-        if not (math.isfinite(period) and period > 0):
-            raise InputError(f"rate must be a finite number of Hz > 0, got {rate!r}")
-        link = link_from_url(link, robot, period=period, key=key)
-    elif rate is not None and abs(rate * link.period - 1.0) > 1e-9:
+        return open_robot_link(link, robot, period=period, **options)
+    if rate is not None and abs(rate * link.period - 1.0) > 1e-9:
         raise InputError(f"rate {rate:g} Hz differs from the link's period {link.period:g} s")
-    if isinstance(refiner, Controller) and abs(refiner.period - link.period) > 1e-12:
-        raise InputError(f"refiner period {refiner.period:g} s differs from the link's {link.period:g} s")
+    return link
+
+
+def choose_route(robot: Robot, scene: Scene, here: np.ndarray, goal: np.ndarray, plan: Plan | None = None,
+                 *, period: float = 1.0 / DEFAULT_RATE_HZ,
+                 max_speed: float | None = None) -> tuple[Approach, str]:
+    """The route from ``here`` to ``goal`` (5,) mm and how a refusal names it.
+
+    Straight in actuation; when that is not certified collision-free and ``goal`` is ``plan``'s
+    start, the way back along the plan instead (straight to its configuration nearest ``here``,
+    then its configurations in reverse) if its certified clearance is larger or it is
+    collision-free. Nothing is refused here: the returned approach's certificate says.
+    """
+    motion = plan_approach(robot, scene, np.stack([here, goal]), period=period, max_speed=max_speed)
+    what = "the motion from the robot's configuration to the target"
+    if motion.certificate.collision_free or plan is None:
+        return motion, what
+    i = int(np.argmin(np.max(np.abs(plan.actuations - here), axis=1)))
+    back = plan_approach(robot, scene, np.concatenate([here[None], plan.actuations[i::-1]]), period=period,
+                         max_speed=max_speed, route=f"back along the plan from its configuration {i}")
+    what += f" (straight, or {back.route}: the better of the two)"
+    better = back.certificate.min_clearance_mm > motion.certificate.min_clearance_mm
+    return (back if better or back.certificate.collision_free else motion), what
+
+
+def _session(link: RobotLink, robot: Robot, scene: Scene, goal: np.ndarray, plan: Plan | None, *,
+             max_speed: float | None, settle_s: float, tolerance_mm: float, closed: bool, dry_run: bool,
+             callback: Callable[[int, int], None] | None) -> _Session:
+    """One session on ``link``: read where the robot is, choose and certify the route
+    (:func:`choose_route`), and stream it open loop unless it is to run closed loop, it is a dry run
+    or the robot stays; bye at the end."""
     checks = RobotChecks(robot)
     with link:
         fb = checks.start(link.open(), _clock(link, 0), acks=link.sent_seq is not None)
         t_start = time.monotonic()
-        here = np.asarray(fb.encoders, dtype=float)
         # Encoders can read a little outside the limits, as the checks allow (ACTUATION_TOL_MM): a
         # robot that a refiner held at its bend limit reads past it by their quantisation. The
         # route starts at their projection onto the limits, where the model can be certified.
-        here = robot.clip_actuation(here)
-        motion = plan_approach(robot, scene, np.stack([here, goal]), period=link.period, max_speed=max_speed)
-        what = "the motion from the robot's configuration to the target"
-        if not motion.certificate.collision_free and isinstance(target, Plan):
-            i = int(np.argmin(np.max(np.abs(target.actuations - here), axis=1)))
-            back = plan_approach(robot, scene, np.concatenate([here[None], target.actuations[i::-1]]),
-                                 period=link.period, max_speed=max_speed,
-                                 route=f"back along the plan from its configuration {i}")
-            what += f" (straight, or {back.route}: the better of the two)"
-            if back.certificate.min_clearance_mm > motion.certificate.min_clearance_mm or \
-                    back.certificate.collision_free:
-                motion = back
+        here = robot.clip_actuation(np.asarray(fb.encoders, dtype=float))
+        motion, what = choose_route(robot, scene, here, goal, plan, period=link.period, max_speed=max_speed)
         # At the target as `run` accepts a plan's start, where the model's body is not certified clear
         # (a real body strays from the model; a refiner may have held it there): it stays.
         stay = not motion.certificate.collision_free and _error(here, goal) <= tolerance_mm
@@ -326,47 +386,21 @@ def move(target: Plan | ArrayLike, link: RobotLink | str, *, robot: Robot | None
             check_certificate(motion.certificate, what, scene)
         # A motion that stays within the start tolerance of where the robot is (already there, but
         # for encoder noise) is streamed: a body cannot stray over it by anything a refiner corrects.
-        closed = closed and not stay and _error(motion.actuations, here) > tolerance_mm
-        if closed:  # refused now, as the run would refuse it, so that a dry run says what will happen
+        if closed and not stay and _error(motion.actuations, here) > tolerance_mm:
+            # refused now, as the run would refuse it, so that a dry run says what will happen
             route, speed, reference = _closed_route(motion, robot, scene, link.period, max_speed)
             check_certificate(certify(robot, scene, robot.to_configuration(reference.actuation)),
                               f"{what}, timed at the control period for the closed loop,", scene)
+            return _Session(motion, 0, np.asarray(fb.encoders, dtype=float), t_start,
+                            reference.cycles * link.period, route, speed, reference.cycles)
         sent, encoders = 0, np.asarray(fb.encoders, dtype=float)
-        if not (dry_run or stay or closed) and len(motion.actuations) > 1:
+        if not (dry_run or stay) and len(motion.actuations) > 1:
             try:
                 sent, encoders = _stream(link, checks, motion, settle_s, tolerance_mm, callback)
             except BaseException:
                 link.hold()  # then bye (the with block): the robot stops where it was going
                 raise
-    name = "none" if not closed else refiner if isinstance(refiner, str) else refiner.name
-    duration = float("nan") if stay else reference.cycles * link.period if closed else motion.duration_s
-    if dry_run or len(motion.actuations) <= 1 or not closed:
-        return MoveResult(approach=motion, moved=sent > 0, commands=sent, final_encoders=encoders,
-                          final_error_mm=_error(encoders, motion.target), time_s=time.monotonic() - t_start,
-                          refiner=name, duration_s=duration)
-    run = _run_closed(route, speed, reference.cycles, scene, link, url, key, refiner, estimator, callback)
-    if run.interrupted:  # the loop told the robot to hold and said bye: it stays there
-        raise KeyboardInterrupt
-    # The encoders onto the target: the refiner's corrections and its tracking lag leave them a
-    # little off it, and a plan's run needs them within the start tolerance.
-    try:
-        settle = move(goal, link, robot=robot, scene=scene, max_speed=max_speed, settle_s=settle_s,
-                      tolerance_mm=tolerance_mm, refiner="none")
-    except NotCertifiedError as exc:
-        # Where the refiner held the robot off the target to keep the estimated body clear, the
-        # model's body can be in an obstacle: moved (not refused), but not at the target.
-        cert = exc.certificate
-        assert isinstance(cert, Certificate)
-        raise LinkError(
-            f"the closed-loop run ended the route short of the target, the refiner keeping the estimated "
-            f"body at least {run.summary().min_est_clearance_mm:.2f} mm clear; the straight motion onto the "
-            f"target from there is not certified for the robot model (clearance "
-            f"{cert.min_clearance_mm:.3f} mm, required {scene.clearance:g} mm), so the robot holds where "
-            "it is") from None
-    return MoveResult(approach=motion, moved=True, commands=run.cycles + settle.commands,
-                      final_encoders=settle.final_encoders, final_error_mm=settle.final_error_mm,
-                      time_s=time.monotonic() - t_start,
-                      refiner=name, run=run, duration_s=duration)
+    return _Session(motion, sent, encoders, t_start, float("nan") if stay else motion.duration_s)
 
 
 def _closed_route(motion: Approach, robot: Robot, scene: Scene, period: float,
@@ -380,18 +414,39 @@ def _closed_route(motion: Approach, robot: Robot, scene: Scene, period: float,
     return route, speed, Reference.from_plan(route, period, speed=speed)
 
 
-def _run_closed(route: Plan, speed: float, cycles: int, scene: Scene, link: RobotLink, url: str | None,
-                key: bytes | None, refiner: str | Controller, estimator: ShapeEstimator | None,
-                callback: Callable[[int, int], None] | None) -> RunResult:
-    """Run ``route`` (``cycles`` long) in a new session, through :func:`tdcr_planner.simulate`."""
-    if url is not None:  # the new session checks that the robot is still where the route starts
-        link = open_link(url, route, period=link.period, key=key)
+def _run_closed(first: _Session, scene: Scene, link: RobotLink, refiner: str | Controller,
+                estimator: ShapeEstimator | None, callback: Callable[[int, int], None] | None) -> RunResult:
+    """Run the route of ``first`` in a new session on ``link``, through :func:`tdcr_planner.simulate`
+    (whose loop checks that the robot is still where the route starts)."""
+    assert first.route is not None  # a closed-loop session
     progress = None
     if callback is not None:
         def progress(k: int, row: dict) -> None:
-            callback(k + 1, cycles)
+            callback(k + 1, first.cycles)
 
-    return simulate(route, scene, refiner, link, speed=speed, estimator=estimator, callback=progress)
+    return simulate(first.route, scene, refiner, link, estimator=estimator, callback=progress,
+                    settings=SimulationSettings(speed=first.speed))
+
+
+def _settle(goal: np.ndarray, link: RobotLink, robot: Robot, scene: Scene, run: RunResult, *,
+            max_speed: float | None, settle_s: float, tolerance_mm: float) -> _Session:
+    """The encoders onto the target after a closed-loop run, in a session of their own, open loop: the
+    refiner's corrections and its tracking lag leave them a little off it, and a plan's run needs them
+    within the start tolerance."""
+    try:
+        return _session(link, robot, scene, goal, None, max_speed=max_speed, settle_s=settle_s,
+                        tolerance_mm=tolerance_mm, closed=False, dry_run=False, callback=None)
+    except NotCertifiedError as exc:
+        # Where the refiner held the robot off the target to keep the estimated body clear, the
+        # model's body can be in an obstacle: moved (not refused), but not at the target.
+        cert = exc.certificate
+        assert isinstance(cert, Certificate)
+        raise LinkError(
+            f"the closed-loop run ended the route short of the target, the refiner keeping the estimated "
+            f"body at least {run.summary().min_est_clearance_mm:.2f} mm clear; the straight motion onto the "
+            f"target from there is not certified for the robot model (clearance "
+            f"{cert.min_clearance_mm:.3f} mm, required {scene.clearance:g} mm), so the robot holds where "
+            "it is") from None
 
 
 def _clock(link: RobotLink, cycle: int) -> float:

@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -31,6 +32,10 @@ from ..progress import add_quiet_option
 from ..ranges import FLAG_RANGES, flag
 from .run import EXIT_LINK, EXIT_NOT_CERTIFIED
 
+if TYPE_CHECKING:
+    from ..reposition import MoveResult
+    from ..scene import Scene
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("move", help="bring a robot over UDP to a plan's start (or an actuation) along a "
@@ -39,7 +44,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                               "motion is not certified collision-free (nothing moved), 2 bad input, "
                               f"{EXIT_LINK} robot link failed or robot fault, 130 interrupted")
     p.add_argument("--link", required=True, metavar="udp://HOST:PORT",
-                   help="the robot or `tdcr-planner sim-server` (PROTOCOL.md)")
+                   help="the robot or `tdcr-planner sim-server` (PROTOCOL.md); or sim (a new simulated "
+                        "robot at rest), or a scheme added to tdcr_planner.LINKS")
     p.add_argument("--to", required=True, metavar="PLAN.json|Q11,Q12,Q21,Q22,Z_T",
                    help="a plan file (move to its start) or an actuation q11,q12,q21,q22,z_T in mm (the "
                         "protocol's order, what the encoders read)")
@@ -66,15 +72,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ..errors import NotCertifiedError
-    from ..io import to_jsonable
     from ..link.base import LinkError
     from ..planning.plan import Plan
     from ..progress import progress_bar
     from ..reposition import move
     from ..scene import load_scene
 
-    if not args.link.startswith("udp:"):
-        raise CliError(f"--link must be udp://HOST:PORT, got {args.link!r}")
     check_refiner(args.refiner)
     if args.refiner == "none" and args.shape_model != "paper":
         raise CliError("--shape-model applies to a closed-loop move, not --refiner none")
@@ -115,6 +118,14 @@ def run(args: argparse.Namespace) -> int:
             raise CliError(f"move to {what} refused: {exc}", EXIT_NOT_CERTIFIED) from None
         except LinkError as exc:
             raise CliError(f"move stopped: {exc}", EXIT_LINK) from None
+    _report(result, scene, what, args)
+    return 0
+
+
+def _report(result: MoveResult, scene: Scene, what: str, args: argparse.Namespace) -> None:
+    """Print the outcome: one JSON object (``--json``) or a sentence."""
+    from ..io import to_jsonable
+
     a, cert = result.approach, result.approach.certificate
     run_summary = None if result.run is None else result.run.summary()
     if args.json:
@@ -125,7 +136,7 @@ def run(args: argparse.Namespace) -> int:
             "final_error_mm": result.final_error_mm, "scene": scene.name,
             "certificate": cert.to_dict(),
             "run": None if run_summary is None else run_summary.to_dict()})))
-        return 0
+        return
     if result.refiner == "none":
         timing = f" ({a.duration_s:.2f} s, at most {np.round(a.speed, 2).tolist()} mm/s)"
         how = "streamed open loop: a real body can stray from the model by more than that"
@@ -151,4 +162,3 @@ def run(args: argparse.Namespace) -> int:
     else:
         print(f"MOVED to {what}: {motion}; {result.commands} command{'' if result.commands == 1 else 's'}, "
               f"final encoders within {result.final_error_mm:.3f} mm of the target; the robot holds there")
-    return 0

@@ -49,8 +49,9 @@ from ..cli import (
     which_obstacles,
 )
 from ..control.loop import EXIT_COLLIDED, RunResult
-from ..control.reference import DEFAULT_SPEED, DEFAULT_TIP_SPEED
-from ..link.base import REAL_ROBOT_MARKERS
+from ..control.reference import DEFAULT_SPEED, DEFAULT_TIP_SPEED, Reference
+from ..errors import NotCertifiedError
+from ..link.base import REAL_ROBOT_MARKERS, RobotLink
 from ..progress import add_quiet_option
 from ..ranges import FLAG_RANGES, flag
 
@@ -74,7 +75,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--link", default="sim",
                    help="robot link: sim (in-process friction robot, default) or udp://HOST:PORT (a robot "
                         "or `tdcr-planner sim-server` speaking PROTOCOL.md, in real time; it must be at the "
-                        "plan's start within 0.5 mm per actuation)")
+                        "plan's start within 0.5 mm per actuation), or a scheme added to tdcr_planner.LINKS")
     p.add_argument("--key-file", type=Path, default=None, metavar="FILE",
                    help="pre-shared key (hex) of a udp:// robot: speak protocol version 2 (authenticated); "
                         "default: version 1")
@@ -112,48 +113,33 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..control.reference import Reference
-    from ..errors import NotCertifiedError
     from ..link.base import LinkError
-    from ..pipeline import DEFAULT_RATE_HZ, LINKS, open_link, simulate
+    from ..pipeline import DEFAULT_RATE_HZ, SimulationSettings, simulate
     from ..planning.plan import Plan
     from ..progress import progress_bar
     from ..scene import load_scene
 
     check_refiner(args.refiner)
-    if args.link != "sim" and not args.link.startswith("udp:"):
-        raise CliError(f"unknown --link {args.link!r} (valid: {', '.join(LINKS)})")
-    if args.plant is not None and args.link != "sim":
-        raise CliError(f"--plant applies to --link sim, not {args.link}")
-    if args.markers is not None and args.link != "sim":
-        raise CliError(f"--markers applies to --link sim, not {args.link}: {REAL_ROBOT_MARKERS}")
-    if args.k_obs is not None and args.refiner != "mpc":
-        raise CliError(f"--k-obs applies to the mpc refiner only, not {args.refiner}")
+    _check_link_options(args)
     _refuse_input_as_log(args)
     plan = Plan.load(args.plan)
     from ..estimation.calibrated import load_shape_model, make_estimator
     from ..estimation.calibration import parse_arc_lengths
 
     markers = None if args.markers is None else parse_arc_lengths(args.markers, plan.robot, "--markers")
-
     shape_model = load_shape_model(args.shape_model)
     scene = plan.scene if args.scene is None else load_scene(args.scene)
-    options = {} if args.k_obs is None else {"k_obs": args.k_obs}
-    period = 1.0 / (DEFAULT_RATE_HZ if args.rate is None else args.rate)
-    link = args.link
-    if args.key_file is not None:
-        if args.link == "sim":
-            raise CliError("--key-file applies to a udp:// link only, not --link sim")
-        from ..link.keys import read_key_file
-
-        link = open_link(args.link, plan, seed=args.seed, period=period, key=read_key_file(args.key_file))
+    settings = SimulationSettings(speed=args.speed, tip_speed=args.tip_speed, hold_s=args.hold,
+                                  refiner_options={} if args.k_obs is None else {"k_obs": args.k_obs},
+                                  overwrite=args.overwrite, plant=args.plant,
+                                  markers=None if markers is None else tuple(markers))
+    link = _link(args, plan)
     for out in (args.log, args.plot):
         if out is not None:
             make_output_folder(out)
     # The bar's total: the cycles of the reference simulate times the plan into, with the same settings.
-    reference = Reference.from_plan(plan, period, speed=args.speed, tip_speed=args.tip_speed,
-                                    hold_s=args.hold)
-
+    reference = Reference.from_plan(plan, 1.0 / (DEFAULT_RATE_HZ if args.rate is None else args.rate),
+                                    speed=args.speed, tip_speed=args.tip_speed, hold_s=args.hold)
     cycles_logged = [0]
 
     def attempt(force: bool) -> RunResult:
@@ -162,11 +148,9 @@ def run(args: argparse.Namespace) -> int:
                 cycles_logged[0] += 1
                 bar.update(1)
 
-            return simulate(plan, scene, refiner=args.refiner, link=link, rate=args.rate, seed=args.seed,
-                            log=args.log, speed=args.speed, tip_speed=args.tip_speed, hold_s=args.hold,
-                            refiner_options=options, force=force, overwrite=args.overwrite, plant=args.plant,
-                            callback=advance, estimator=make_estimator(plan.robot, shape_model),
-                            markers=markers)
+            return simulate(plan, scene, args.refiner, link, args.rate, args.seed, log=args.log,
+                            estimator=make_estimator(plan.robot, shape_model), force=force, callback=advance,
+                            settings=settings)
 
     try:
         with _signals_interrupt() as received:
@@ -178,6 +162,39 @@ def run(args: argparse.Namespace) -> int:
         # Before the first cycle (the robot not at the start, no answer) no log was written.
         kept = f" (log of the completed cycles: {args.log})" if cycles_logged[0] else " (no cycle ran)"
         raise CliError(f"run stopped: {exc}{kept}", EXIT_LINK) from None
+    _report(result, scene, args)
+    if result.interrupted:
+        return EXIT_TERMINATED if received == [signal.SIGTERM] else EXIT_INTERRUPTED
+    return EXIT_COLLIDED if result.collided else 0
+
+
+def _check_link_options(args: argparse.Namespace) -> None:
+    """CliError for options the chosen link does not take (the simulated robot's, a UDP robot's)."""
+    if args.plant is not None and args.link != "sim":
+        raise CliError(f"--plant applies to --link sim, not {args.link}")
+    if args.markers is not None and args.link != "sim":
+        raise CliError(f"--markers applies to --link sim, not {args.link}: {REAL_ROBOT_MARKERS}")
+    if args.key_file is not None and args.link == "sim":
+        raise CliError("--key-file applies to a udp:// link only, not --link sim")
+    if args.k_obs is not None and args.refiner != "mpc":
+        raise CliError(f"--k-obs applies to the mpc refiner only, not {args.refiner}")
+
+
+def _link(args: argparse.Namespace, plan) -> RobotLink:
+    """The robot link of ``--link`` by its scheme (:data:`tdcr_planner.LINKS`), not yet open."""
+    from ..pipeline import DEFAULT_RATE_HZ, open_link
+
+    options = {}
+    if args.key_file is not None:
+        from ..link.keys import read_key_file
+
+        options["key"] = read_key_file(args.key_file)
+    period = 1.0 / (DEFAULT_RATE_HZ if args.rate is None else args.rate)
+    return open_link(args.link, plan, seed=args.seed, period=period, plant=args.plant, **options)
+
+
+def _report(result: RunResult, scene, args: argparse.Namespace) -> None:
+    """Print the summary (text or ``--json``) and write the ``--plot``."""
     summary = result.summary()
     if args.plot is not None:
         from ..runlog import read_run_log
@@ -190,10 +207,7 @@ def run(args: argparse.Namespace) -> int:
 
         print(json.dumps(to_jsonable(summary.to_dict())))
     else:
-        print(_text(summary, scene, args))
-    if result.interrupted:
-        return EXIT_TERMINATED if received == [signal.SIGTERM] else EXIT_INTERRUPTED
-    return EXIT_COLLIDED if result.collided else 0
+        print(_text(summary, scene, args, truth=result.collided is not None))
 
 
 def _forced(refusal: str) -> bool:
@@ -237,11 +251,11 @@ def _signals_interrupt():
             signal.signal(s, handler)
 
 
-def _text(summary, scene, args) -> str:
+def _text(summary, scene, args, truth: bool) -> str:
     s = summary.to_dict()
     estimated = (f"estimated {s['min_est_clearance_mm']:.2f} mm; the plan's certified clearance "
                  f"{s['plan_certified_clearance_mm']:.2f} mm")
-    if s["result"] == "unknown":  # no ground truth over the link: nothing to say about the true body
+    if not truth:  # no ground truth over the link: nothing to say about the true body
         truth = [f"  true clearance: unknown (real robot); {estimated}"]
     else:
         below = which_obstacles(s["margin_violated_obstacles"])
@@ -250,7 +264,7 @@ def _text(summary, scene, args) -> str:
                  f"  minimum true clearance {s['min_true_clearance_mm']:.2f} mm, {estimated}"]
     lines = [
         f"{s['result'].upper()}: refiner {s['controller']}, {s['cycles']} cycles"
-        f"{' (interrupted)' if s['interrupted'] else ''} on {scene.name}",
+        f"{' (interrupted)' if s['interrupted'] and s['result'] != 'interrupted' else ''} on {scene.name}",
         *truth,
         f"  final tip error {s['final_tip_error_mm']:.2f} mm",
         f"  compute per cycle: mean {s['compute_ms_mean']:.2f} ms, p99 {s['compute_ms_p99']:.2f} ms "

@@ -1,6 +1,12 @@
 """The closed loop: each period read the robot, estimate the shape, refine, send.
 
-One cycle k, on any :class:`~tdcr_planner.link.base.RobotLink` (the loop does
+:class:`ClosedLoop` is one session on a robot link, in the shape of scipy's
+``DifferentialEvolutionSolver``: :meth:`~ClosedLoop.start`, one :meth:`~ClosedLoop.step` per
+control cycle, :meth:`~ClosedLoop.finish` (or :meth:`~ClosedLoop.run` for all three); a
+:class:`~tdcr_planner.control.recorder.RunRecorder` records each cycle.
+:func:`tdcr_planner.simulate` certifies a plan and runs it through one.
+
+One cycle k (:meth:`ClosedLoop.step`), on any :class:`~tdcr_planner.link.base.RobotLink` (the loop does
 not know which one it has):
 
 1. the feedback of this period, checked by :class:`~tdcr_planner.control.watchdog.RobotChecks`
@@ -11,9 +17,9 @@ not know which one it has):
 2. UKF ``predict`` and ``update(z or None, encoders)``, then the estimated
    body at the controller's arc lengths (``estimator_ms``);
 3. the controller's command from the reference window (``refiner_ms``);
-4. one log row, flushed (:mod:`tdcr_planner.runlog`), with the command as it will go on the
-   wire (``link.limit``) beside the controller's; then ``link.send(command)``, so a run killed
-   at any point has logged every command that left;
+4. the recorder's record of the cycle (the log row, flushed, :mod:`tdcr_planner.runlog`), with
+   the command as it will go on the wire (``link.limit``) beside the controller's; then
+   ``link.send(command)``, so a run killed at any point has logged every command that left;
 5. on a ``realtime`` link, sleep to the period's deadline (a cycle that ends
    after it counts as a missed deadline); then ``link.receive()``.
 
@@ -25,30 +31,35 @@ KeyboardInterrupt ends the run early with ``interrupted = True`` (the log keeps
 every completed cycle); any other exception closes the log and the link and
 propagates. Either way the link is asked to hold (``link.hold()``) before it
 says bye.
+
+The cycle counter and the reference's progress are apart (:attr:`ClosedLoop.cycle`,
+:attr:`ClosedLoop.progress`; they advance together today): a settling window before the first
+motion, holding progress while clearance is restored, an obstacle tracker consulted each cycle
+and a replanned remainder spliced into :attr:`ClosedLoop.reference` act on the session between
+:meth:`~ClosedLoop.start` and :meth:`~ClosedLoop.finish`, and :class:`LoopSettings` is where
+their settings belong.
 """
 
 from __future__ import annotations
 
 import time
-from collections import Counter
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from functools import partial
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Literal, Self
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from ..errors import InputError
 from ..estimation.ukf import ShapeEstimator, tip_measurement
-from ..link.base import REAL_ROBOT_MARKERS, RobotLink
+from ..link.base import RobotLink
 from ..link.udp import check_start
-from ..runlog import BODY_POINTS, CycleRecord, RunLog, check_new_log, log_columns, log_row, write_meta
-from ..truth import GapRecord, true_gaps
-from .base import Controller
-from .reference import Reference
-from .watchdog import RobotChecks, RobotFault
+from ..truth import true_gaps
+from .base import Controller, RefinerResult
+from .recorder import RunRecorder
+from .reference import Reference, ReferenceWindow
+from .watchdog import CheckSettings, RobotChecks, RobotFault
 
 if TYPE_CHECKING:
     from ..feedback import Feedback, TrueState
@@ -57,7 +68,8 @@ if TYPE_CHECKING:
     from ..robot import Robot
     from ..scene import Scene
 
-__all__ = ["RunResult", "RunSummary", "run_closed_loop", "EXIT_COLLIDED"]
+__all__ = ["ClosedLoop", "Cycle", "LoopSettings", "RunRecorder", "RunResult", "RunSummary", "run_closed_loop",
+           "EXIT_COLLIDED"]
 
 #: Exit code of ``tdcr-planner run`` when the (true) body intersected an obstacle.
 EXIT_COLLIDED = 4
@@ -76,8 +88,10 @@ class RunSummary:
     controller : str
     cycles : int
     result : str
-        ``"safe"``, ``"collided"`` (the true body entered an obstacle) or
-        ``"unknown"`` (no ground truth: a real robot).
+        ``"collided"`` (the true body entered an obstacle), ``"interrupted"`` (the run stopped
+        early, Ctrl-C or SIGTERM, without that), ``"safe"`` (it finished and the true body
+        never entered an obstacle) or ``"unknown"`` (it finished without ground truth: a real
+        robot); :attr:`RunResult.verdict`.
     intruded_obstacles, margin_violated_obstacles : tuple of int
         Obstacles the true body entered; obstacles whose true gap fell below the scene's clearance.
     min_true_clearance_mm, min_est_clearance_mm : float
@@ -199,6 +213,15 @@ class RunResult:
     reference_certificate: Certificate | None = field(default=None, repr=False)
 
     @property
+    def verdict(self) -> str:
+        """``"collided"``, else ``"interrupted"``, else ``"safe"`` or ``"unknown"`` (no ground truth)."""
+        if self.collided:
+            return "collided"
+        if self.interrupted:
+            return "interrupted"
+        return "unknown" if self.collided is None else "safe"
+
+    @property
     def safe(self) -> bool:
         """The run finished and the true body never entered an obstacle (False when unknown)."""
         return self.collided is False and not self.interrupted
@@ -209,7 +232,7 @@ class RunResult:
         certs = self.plan_certificate, self.reference_certificate
         return RunSummary(
             controller=self.controller, cycles=self.cycles,
-            result="unknown" if self.collided is None else ("collided" if self.collided else "safe"),
+            result=self.verdict,
             intruded_obstacles=tuple(self.intruded), margin_violated_obstacles=tuple(self.margin_violated),
             min_true_clearance_mm=self.min_true_clearance_mm, min_est_clearance_mm=self.min_est_clearance_mm,
             final_tip_error_mm=self.final_tip_error_mm, compute_ms_mean=_mean(total),
@@ -240,193 +263,334 @@ def _true_gaps(
     return true_gaps(scene, robot, pts), pts
 
 
-def run_closed_loop(plan: Plan, link: RobotLink, controller: Controller,
-                    estimator: ShapeEstimator | None = None, *, log_path: str | Path | None = None,
-                    reference: Reference | None = None, scene: Scene | None = None,
-                    callback: Callable[[int, dict[str, Any]], None] | None = None,
-                    max_cycles: int | None = None, checks: RobotChecks | None = None,
-                    overwrite: bool = True, markers: ArrayLike | None = None) -> RunResult:
-    """Run the plan on ``link`` with ``controller``; see the module docstring.
 
-    This is the loop alone: :func:`tdcr_planner.simulate` certifies the plan,
-    builds the link, controller and reference and calls it.
+@dataclass(frozen=True)
+class LoopSettings:
+    """How a closed-loop session runs, apart from its robot, plan and algorithms.
+
+    Attributes
+    ----------
+    max_cycles : int, optional
+        Stop after this many cycles (None: when the reference ends).
+    checks : CheckSettings
+        Tolerances of the checks of each feedback (:class:`RobotChecks`).
+    """
+
+    max_cycles: int | None = None
+    checks: CheckSettings = field(default_factory=CheckSettings)
+
+    def __post_init__(self) -> None:
+        if self.max_cycles is not None and not (isinstance(self.max_cycles, int | np.integer)
+                                                and self.max_cycles >= 0):
+            raise InputError(f"max_cycles must be a whole number >= 0, got {self.max_cycles!r}")
+
+
+@dataclass(frozen=True)
+class Cycle:
+    """One control cycle of a :class:`ClosedLoop`, as :meth:`ClosedLoop.step` returns it.
+
+    Attributes
+    ----------
+    index : int
+        Cycle k, from 0.
+    progress : int
+        The reference cycle it tracked (its window starts there).
+    feedback : Feedback or None
+        The checked feedback it used (None: none arrived).
+    measurement : ndarray, shape (6,) or None
+        The UKF's tip measurement (position mm, unit direction); None: prediction only.
+    encoders : ndarray, shape (5,)
+        Measured actuation it used (the last one when feedback was missing), mm.
+    est_body : ndarray, shape (m, 3)
+        Estimated body points at the controller's arc lengths, mm.
+    window : ReferenceWindow
+    result : RefinerResult
+        The controller's solve; ``result.command`` is what was asked for.
+    sent : ndarray, shape (5,)
+        The command as it went on the wire (``link.limit``), mm.
+    est_gaps : ndarray, shape (K,)
+        Estimated gap to each obstacle, mm.
+    true_body : ndarray, shape (m', 3) or None
+        Ground-truth backbone (simulation only), mm.
+    true_gaps : ndarray, shape (K,) or None
+    estimator_ms, refiner_ms : float
+        Compute time of the estimator and of the controller, ms.
+    """
+
+    index: int
+    progress: int
+    feedback: Feedback | None
+    measurement: np.ndarray | None
+    encoders: np.ndarray
+    est_body: np.ndarray
+    window: ReferenceWindow
+    result: RefinerResult
+    sent: np.ndarray
+    est_gaps: np.ndarray
+    true_body: np.ndarray | None
+    true_gaps: np.ndarray | None
+    estimator_ms: float
+    refiner_ms: float
+
+
+class ClosedLoop:
+    """One session of the closed loop on a robot link, one control cycle per :meth:`step`.
+
+    :meth:`start` opens the link and checks the robot (its first feedback, at the plan's start),
+    :meth:`step` runs one cycle (module docstring) and returns its :class:`Cycle`, :meth:`finish`
+    ends the session (bye; a hold first when it ends early) and returns the :class:`RunResult`.
+    As a context manager it ends the session on any exception, Ctrl-C included: the robot is told
+    to hold, the log is closed and bye is sent. :meth:`run` does all of it.
+
+    >>> with tp.ClosedLoop(plan, link, controller) as loop:   # doctest: +SKIP
+    ...     loop.start()
+    ...     while not loop.done:
+    ...         cycle = loop.step()
+    ...     result = loop.finish()
 
     Parameters
     ----------
     plan : Plan
     link : RobotLink
-        Opened and closed by this function. Its first encoders must be within
-        :data:`~tdcr_planner.link.udp.START_TOLERANCE_MM` of the plan's start, else LinkError
-        before any command (:func:`~tdcr_planner.link.udp.check_start`).
+        Opened by :meth:`start`, closed by :meth:`finish` (or on an exception). Its first encoders
+        must be within :data:`~tdcr_planner.link.udp.START_TOLERANCE_MM` of the plan's start,
+        else LinkError before any command (:func:`~tdcr_planner.link.udp.check_start`).
     controller : Controller
-        Its period should equal ``link.period``.
+        Its period must equal ``link.period``.
     estimator : ShapeEstimator, optional
         Default: the paper's UKF for ``plan.robot``.
-    log_path : path, optional
-        CSV run log (:func:`tdcr_planner.runlog.log_columns`), one flushed row per cycle.
     reference : Reference, optional
         Default: ``Reference.from_plan(plan, link.period)``.
     scene : Scene, optional
         Obstacles to check against (default: the plan's scene).
-    callback : callable(k, row), optional
-        Called after each logged cycle; an exception it raises ends the run.
-    max_cycles : int, optional
-        Stop after this many cycles.
-    checks : RobotChecks, optional
-        The checks of each feedback (default: :class:`RobotChecks` with its default tolerances).
-    overwrite : bool
-        Replace an existing log (else InputError before the link is opened).
-    markers : array_like, shape (K,), optional
-        Arc lengths of body markers, mm from the start of segment 1 (trusted: checked by
-        :func:`tdcr_planner.simulate`): each cycle's log row also holds the link's true body
-        there (:meth:`RobotLink.true_body`, columns ``m1_x .. mK_z``). InputError, once the link
-        is open and before the log is, when the link has no true body (a real robot).
+    settings : LoopSettings, optional
+    recorder : RunRecorder, optional
+        Records each cycle (default: a :class:`RunRecorder` without a log).
+
+    Attributes
+    ----------
+    cycle : int
+        Cycles run so far (the index of the next).
+    progress : int
+        The reference cycle the next cycle tracks.
+    feedback : Feedback or None
+        The checked feedback the next cycle uses.
+    encoders : ndarray, shape (5,)
+        The last measured actuation, mm.
+    interrupted : bool
+        The session ended before the reference did (Ctrl-C, or :meth:`finish` called early).
+    missed_deadlines : int
+        Realtime cycles that ended after their deadline.
     """
-    robot = plan.robot
-    scene = plan.scene if scene is None else scene
-    if abs(controller.period - link.period) > 1e-12:
-        raise InputError(f"controller period {controller.period} s differs from the link's {link.period} s")
-    reference = Reference.from_plan(plan, link.period) if reference is None else reference
-    estimator = ShapeEstimator(robot) if estimator is None else estimator
-    controller.reset()
-    n_cycles = reference.cycles if max_cycles is None else min(reference.cycles, int(max_cycles))
-    K = scene.n_obstacles
-    body_r = 0.5 * robot.outer_diameter
-    arc = controller.arc_lengths
-    est_ms, ref_ms, true_gap_rows = [], [], []
-    record = GapRecord(K, scene.clearance)
-    statuses: Counter = Counter()
-    missing = missed = 0
-    min_est = np.inf
-    interrupted = False
-    if log_path is not None and not overwrite:
-        check_new_log(log_path)  # before anything moves
-    checks = RobotChecks(robot) if checks is None else checks
-    # A link written before limit, sent_seq and hold (not subclassing RobotLink) gets their defaults.
-    limit = link.limit if hasattr(link, "limit") else partial(RobotLink.limit, link)
-    hold = link.hold if hasattr(link, "hold") else partial(RobotLink.hold, link)
-    body_at = link.true_body if hasattr(link, "true_body") else partial(RobotLink.true_body, link)
-    marker_s = None if markers is None else np.asarray(markers, dtype=float).reshape(-1)
-    log = None
-    t_start = time.monotonic()
-    last_truth_tip = last_meas_tip = None
-    k = 0
 
-    def robot_clock(cycle: int) -> float:
-        """The controller's clock at the feedback of ``cycle``, for the robot-clock checks, s."""
-        return time.monotonic() if link.realtime else cycle * link.period
+    def __init__(self, plan: Plan, link: RobotLink, controller: Controller,
+                 estimator: ShapeEstimator | None = None, *, reference: Reference | None = None,
+                 scene: Scene | None = None, settings: LoopSettings | None = None,
+                 recorder: RunRecorder | None = None) -> None:
+        if abs(controller.period - link.period) > 1e-12:
+            raise InputError(f"controller period {controller.period} s differs from the link's "
+                             f"{link.period} s")
+        self.plan, self.link, self.controller = plan, link, controller
+        self.robot = plan.robot
+        self.scene = plan.scene if scene is None else scene
+        self.reference = Reference.from_plan(plan, link.period) if reference is None else reference
+        self.estimator = ShapeEstimator(self.robot) if estimator is None else estimator
+        self.settings = LoopSettings() if settings is None else settings
+        self.recorder = RunRecorder() if recorder is None else recorder
+        self.checks = RobotChecks(self.robot, self.settings.checks)
+        self.cycle = self.progress = self.missed_deadlines = 0
+        self.feedback: Feedback | None = None
+        self.encoders = np.asarray(plan.actuations[0], dtype=float)
+        self.interrupted = False
+        self._state = "new"  # -> "running" (start) -> "closed" (finish, or an exception)
+        self._t_start = time.monotonic()
+        self._elapsed = 0.0
+        self._result: RunResult | None = None
 
-    try:
-        fb: Feedback | None = link.open()
-        # Deadlines count from the first feedback: the hand-shake (hello resent each period on a
-        # lossy link) must not make the first cycles late and fire them in a burst.
-        t_start = time.monotonic()
-        fb = checks.start(fb, robot_clock(0), acks=getattr(link, "sent_seq", None) is not None)
-        check_start(fb.encoders, plan.actuations[0])  # any link's robot, not only one a URL names
-        if marker_s is not None and body_at(marker_s) is None:
-            raise InputError(f"markers: the robot link gives no true body; {REAL_ROBOT_MARKERS}")
-        # Opened only now: a link that fails to start must not have cost an earlier log its content.
-        if log_path is not None:
-            log = RunLog(log_path, log_columns(K, 0 if marker_s is None else len(marker_s)),
-                         overwrite=overwrite)
-            marked = {} if marker_s is None else {"marker_arc_lengths_mm": marker_s.tolist()}
-            write_meta(log_path, {"controller": controller.name, "period_s": link.period,
-                                  "realtime_link": link.realtime, "plan_method": plan.method,
-                                  "plan_seed": plan.seed, "plan_metrics": plan.metrics.to_dict(),
-                                  "robot": robot.to_dict(), "scene": scene.to_dict(),
-                                  "body_points": BODY_POINTS, **marked})
-        for k in range(n_cycles):
-            deadline = t_start + (k + 1) * link.period
-            z = None
-            if fb is not None:
-                encoders = np.asarray(fb.encoders, dtype=float)
-                if fb.tip_position is not None and fb.tip_direction is not None:
-                    # a direction far from unit length is no measurement (prediction only)
-                    z, _ = tip_measurement(fb.tip_position, fb.tip_direction)
-                    if z is not None:
-                        last_meas_tip = z[:3]
-            if z is None:
-                missing += 1
-            t0 = time.perf_counter()
-            estimator.predict()
-            estimator.update(z, encoders)
-            points = estimator.backbone(arc, encoders)
-            t1 = time.perf_counter()
-            window = reference.window(k, controller.horizon)
-            res = controller.step(encoders, points, window)
-            t2 = time.perf_counter()
-            wire = limit(res.command)
-            est_ms.append(1e3 * (t1 - t0))
-            ref_ms.append(1e3 * (t2 - t1))
-            statuses[res.status] += 1
-            est_gap = scene.geometry.gaps(points, body_r)
-            true_gap, true_body = _true_gaps(scene, robot, link.truth(), k)
-            if true_gap is not None and true_body is not None:  # both or neither
-                true_gap_rows.append(true_gap)
-                record.add(true_gap)
-                last_truth_tip = true_body[-1]
-            min_est = min(min_est, float(est_gap.min()) if K else np.inf)
-            row = None
-            if log is not None or callback is not None:
-                x_est = controller.shape_state(points)
-                kk = min(k, reference.cycles - 1)
-                row = log_row(CycleRecord(
-                    cycle=k, t=k * reference.period, feedback=fb, status=res.status,
-                    message=None if res.success else res.message, sqp_iterations=res.nit,
-                    encoders=encoders, command=res.command, sent=wire, reference=window.actuation[0],
-                    ukf_status=estimator.last_update_status, psi=estimator.x, est_body=points,
-                    est_tip=x_est[:3], est_mid=x_est[3:], ref_tip=reference.tip[kk],
-                    ref_mid=reference.mid[kk],
-                    est_gaps=est_gap, true_body=true_body, true_gaps=true_gap,
-                    estimator_ms=1e3 * (t1 - t0), refiner_ms=1e3 * (t2 - t1),
-                    markers=None if marker_s is None else body_at(marker_s)))
-                if log is not None:
-                    log.write(row)
-            link.send(res.command)
-            seq = getattr(link, "sent_seq", None)
+    @property
+    def done(self) -> bool:
+        """Whether the session has run its cycles: the reference's end, or ``settings.max_cycles``."""
+        limit = self.settings.max_cycles
+        return self.progress >= self.reference.cycles or (limit is not None and self.cycle >= limit)
+
+    def start(self) -> Feedback:
+        """Open the link and check the robot; the first feedback (the robot at the plan's start)."""
+        if self._state != "new":
+            raise RuntimeError("a ClosedLoop starts once: make a new one for a new session")
+        self._state = "running"
+        self.controller.reset()
+        try:
+            fb = self.link.open()
+            # Deadlines count from the first feedback: the hand-shake (hello resent each period on a
+            # lossy link) must not make the first cycles late and fire them in a burst.
+            self._t_start = time.monotonic()
+            fb = self.checks.start(fb, self._clock(0), acks=self.link.sent_seq is not None)
+            check_start(fb.encoders, self.plan.actuations[0])  # any link's robot, not only one a URL names
+            self.feedback, self.encoders = fb, np.asarray(fb.encoders, dtype=float)
+            self.recorder.begin(self)
+        except BaseException:
+            self._close(hold=True)
+            raise
+        return fb
+
+    def step(self) -> Cycle:
+        """One control cycle: estimate, refine, record, command, then wait for the next feedback."""
+        if self._state != "running" or self.done:
+            raise RuntimeError("step() runs between start() and the end of the session (done)"
+                               if self._state == "running" else f"step() on a {self._state} ClosedLoop")
+        try:
+            cycle = self._cycle()
+            self.recorder.record(cycle)
+            self.link.send(cycle.result.command)
+            seq = self.link.sent_seq
             if seq is not None:
-                checks.sent(seq, wire)
-            if callback is not None and row is not None:  # a row is made whenever there is a callback
-                callback(k, row)
-            if link.realtime:
-                now = time.monotonic()
-                if now > deadline:
-                    missed += 1
-                else:
-                    time.sleep(deadline - now)
-            fb = checks.check(k + 1, link.receive(), robot_clock(k + 1))
-        k = n_cycles
-        true_gap, true_body = _true_gaps(scene, robot, link.truth(), k)
-        if true_gap is not None and true_body is not None:
-            true_gap_rows.append(true_gap)
-            record.add(true_gap)
-            last_truth_tip = true_body[-1]
-        if fb is not None and fb.tip_position is not None:
-            last_meas_tip = np.asarray(fb.tip_position, float)
-    except KeyboardInterrupt:
-        interrupted = True
-        hold()
-    except BaseException:
-        hold()
-        raise
-    finally:
-        elapsed = time.monotonic() - t_start
-        if log is not None:
-            log.close()
-        link.close()
-    cycles = len(est_ms)
-    gaps = np.array(true_gap_rows, dtype=float).reshape(len(true_gap_rows), K)
-    intruded, margin = record.intruded, record.margin_violated
-    collided = bool(intruded) if record.cycles else None
-    tip = last_truth_tip if last_truth_tip is not None else last_meas_tip
-    final_err = float(np.linalg.norm(tip - plan.tip_path[-1])) if tip is not None else float("nan")
-    rate = cycles / elapsed if link.realtime and elapsed > 0 else 1.0 / link.period
-    counters = {k: v for k, v in link.counters().items() if v} if link.realtime else None
-    return RunResult(
-        cycles=cycles, controller=controller.name, collided=collided, intruded=intruded,
-        margin_violated=margin, min_true_clearance_mm=record.min_clearance_mm,
-        min_est_clearance_mm=float(min_est) if K else float("inf"),
-        final_tip_error_mm=final_err, estimator_ms=np.array(est_ms), refiner_ms=np.array(ref_ms),
-        status_counts=dict(statuses), missing_feedback=missing, missed_deadlines=missed,
-        achieved_rate_hz=float(rate), interrupted=interrupted,
-        log_path=None if log_path is None else Path(log_path), true_gaps=gaps, link_counters=counters)
+                self.checks.sent(seq, cycle.sent)
+            self.recorder.sent(cycle)
+            self.cycle += 1
+            self.progress += 1
+            self._wait(self._t_start + self.cycle * self.link.period)
+            self.feedback = self.checks.check(self.cycle, self.link.receive(), self._clock(self.cycle))
+        except BaseException as exc:
+            self.interrupted = isinstance(exc, KeyboardInterrupt)
+            self._close(hold=True)
+            raise
+        return cycle
+
+    def finish(self) -> RunResult:
+        """End the session and return its result (the same one when called again).
+
+        Before the reference's end (:attr:`done` False), the robot is first told to hold and the
+        run counts as interrupted.
+        """
+        if self._state == "new":
+            raise RuntimeError("finish() after start()")
+        if self._state == "running":
+            if not self.done:
+                self.interrupted = True
+            if self.interrupted:
+                self._close(hold=True)
+            else:
+                try:
+                    true_gap, true_body = _true_gaps(self.scene, self.robot, self.link.truth(), self.cycle)
+                    self.recorder.final(self.feedback, true_gap, true_body)
+                except BaseException:
+                    self._close(hold=True)
+                    raise
+                self._close(hold=False)
+        elif not self.interrupted and self._result is None:
+            raise RuntimeError("the session ended with an error: it has no result")
+        if self._result is None:
+            self._result = self._summarise()
+        return self._result
+
+    def run(self) -> RunResult:
+        """:meth:`start`, :meth:`step` until :attr:`done`, :meth:`finish`; Ctrl-C ends it early
+        (``interrupted``, the log keeps every completed cycle)."""
+        with self:
+            self.start()
+            try:
+                while not self.done:
+                    self.step()
+            except KeyboardInterrupt:
+                self.interrupted = True
+            return self.finish()
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, *exc: object) -> Literal[False]:
+        if self._state == "running":  # an exception, or a session left without finish()
+            self.interrupted = self.interrupted or exc_type is KeyboardInterrupt
+            self._close(hold=True)
+        return False
+
+    def _cycle(self) -> Cycle:
+        """Estimate and refine from the current feedback; nothing is sent yet."""
+        z = None
+        fb = self.feedback
+        if fb is not None:
+            self.encoders = np.asarray(fb.encoders, dtype=float)
+            if fb.tip_position is not None and fb.tip_direction is not None:
+                # a direction far from unit length is no measurement (prediction only)
+                z, _ = tip_measurement(fb.tip_position, fb.tip_direction)
+        t0 = time.perf_counter()
+        self.estimator.predict()
+        self.estimator.update(z, self.encoders)
+        points = self.estimator.backbone(self.controller.arc_lengths, self.encoders)
+        t1 = time.perf_counter()
+        window = self.reference.window(self.progress, self.controller.horizon)
+        res = self.controller.step(self.encoders, points, window)
+        t2 = time.perf_counter()
+        true_gap, true_body = _true_gaps(self.scene, self.robot, self.link.truth(), self.cycle)
+        return Cycle(index=self.cycle, progress=self.progress, feedback=fb, measurement=z,
+                     encoders=self.encoders, est_body=points, window=window, result=res,
+                     sent=self.link.limit(res.command),
+                     est_gaps=self.scene.geometry.gaps(points, 0.5 * self.robot.outer_diameter),
+                     true_body=true_body, true_gaps=true_gap, estimator_ms=1e3 * (t1 - t0),
+                     refiner_ms=1e3 * (t2 - t1))
+
+    def _wait(self, deadline: float) -> None:
+        """On a realtime link, sleep to the period's deadline (a cycle ending after it is missed)."""
+        if not self.link.realtime:
+            return
+        now = time.monotonic()
+        if now > deadline:
+            self.missed_deadlines += 1
+        else:
+            time.sleep(deadline - now)
+
+    def _clock(self, cycle: int) -> float:
+        """The controller's clock at the feedback of ``cycle``, for the robot-clock checks, s."""
+        return time.monotonic() if self.link.realtime else cycle * self.link.period
+
+    def _close(self, hold: bool) -> None:
+        """End the session once: hold (when told), close the log, say bye."""
+        if self._state == "closed":
+            return
+        self._state = "closed"
+        try:
+            if hold:
+                self.link.hold()
+        finally:
+            self._elapsed = time.monotonic() - self._t_start
+            try:
+                self.recorder.close()
+            finally:
+                self.link.close()
+
+    def _summarise(self) -> RunResult:
+        rec, link = self.recorder, self.link
+        gaps = rec.gaps
+        assert gaps is not None  # the recorder began: the session started
+        K = self.scene.n_obstacles
+        cycles = len(rec.estimator_ms)
+        tip = rec.tip
+        rate = cycles / self._elapsed if link.realtime and self._elapsed > 0 else 1.0 / link.period
+        return RunResult(
+            cycles=cycles, controller=self.controller.name,
+            collided=bool(gaps.intruded) if gaps.cycles else None, intruded=gaps.intruded,
+            margin_violated=gaps.margin_violated, min_true_clearance_mm=gaps.min_clearance_mm,
+            min_est_clearance_mm=rec.min_est_clearance_mm,
+            final_tip_error_mm=float(np.linalg.norm(tip - self.plan.tip_path[-1])) if tip is not None
+            else float("nan"),
+            estimator_ms=np.array(rec.estimator_ms), refiner_ms=np.array(rec.refiner_ms),
+            status_counts=dict(rec.status_counts), missing_feedback=rec.missing_feedback,
+            missed_deadlines=self.missed_deadlines, achieved_rate_hz=float(rate),
+            interrupted=self.interrupted, log_path=rec.log_path,
+            true_gaps=np.array(rec.true_gap_rows, dtype=float).reshape(len(rec.true_gap_rows), K),
+            link_counters={k: v for k, v in link.counters().items() if v} if link.realtime else None)
+
+
+def run_closed_loop(plan: Plan, link: RobotLink, controller: Controller,
+                    estimator: ShapeEstimator | None = None, *, log_path: str | Path | None = None,
+                    reference: Reference | None = None, scene: Scene | None = None,
+                    callback: Callable[[int, dict[str, Any]], None] | None = None,
+                    max_cycles: int | None = None, overwrite: bool = True,
+                    markers: ArrayLike | None = None) -> RunResult:
+    """:meth:`ClosedLoop.run` of a session recorded by a :class:`RunRecorder` of ``log_path``,
+    ``overwrite``, ``markers`` and ``callback``, ``max_cycles`` at most (the loop alone:
+    :func:`tdcr_planner.simulate` certifies the plan and builds the link, controller and
+    reference first)."""
+    recorder = RunRecorder(log_path, overwrite=overwrite, markers=markers, callback=callback)
+    return ClosedLoop(plan, link, controller, estimator, reference=reference, scene=scene,
+                      settings=LoopSettings(max_cycles=max_cycles), recorder=recorder).run()

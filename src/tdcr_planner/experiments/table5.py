@@ -36,7 +36,7 @@ import numpy as np
 
 from ..campaign.engine import Engine
 from ..io import atomic_write_text, write_json
-from ..pipeline import UncertifiedMotionWarning, simulate
+from ..pipeline import SimulationSettings, UncertifiedMotionWarning, simulate
 from ..planning.plan import Plan
 from ..robot import Robot
 from ..runlog import read_run_log
@@ -82,7 +82,8 @@ def _run_one(plan: Plan, controller: str, seed: int, log_path: Path, plant: str 
     # baselines collide): forced, and their warning is this table's subject, not noise.
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UncertifiedMotionWarning)
-        res = simulate(plan, refiner=controller, seed=seed, log=log_path, force=True, plant=plant)
+        res = simulate(plan, refiner=controller, seed=seed, log=log_path, force=True,
+                       settings=SimulationSettings(plant=plant))
     s = {k: v for k, v in res.summary().to_dict().items()
          if k not in ("plan_certified_clearance_mm", "reference_certified_clearance_mm")}
     s["intruded_count"] = len(res.intruded)
@@ -139,21 +140,7 @@ def run(out_dir: Path, runs: int | None, quick: bool, progress: Callable[[float,
             scenes_rows.append({"scene": name, "seed": seeds[0], "method": method, **s})
             tick(f"{name}: {method}")
 
-    methods = {}
-    for method in PIPELINES:
-        rows = [r for r in per_run if r["method"] == method]
-        methods[method] = {
-            "label": LABELS[method], "runs": len(rows),
-            "collided_runs": sum(r["result"] == "collided" for r in rows),
-            "intruded_obstacles_per_run": [r["intruded_obstacles"] for r in rows],
-            "max_intruded": max(r["intruded_count"] for r in rows),
-            "min_true_clearance_mm": min(r["min_true_clearance_mm"] for r in rows),
-            "final_tip_error_mm_mean": float(np.mean([r["final_tip_error_mm"] for r in rows])),
-            "plans_collision_free": sum(r["plan_collision_free"] for r in rows),
-            "compute_ms_mean": float(np.mean([r["compute_ms_mean"] for r in rows])),
-            "compute_ms_p99": float(max(r["compute_ms_p99"] for r in rows)),
-            "fallback_cycles": sum(r["status_counts"].get("fallback", 0) for r in rows),
-        }
+    methods = _methods(per_run)
     hybrid_collided = methods["hybrid"]["collided_runs"]
     hybrid_rows = [r for r in per_run + scenes_rows if r["method"] == "hybrid"]
     hybrid_safe_everywhere = hybrid_collided == 0 and all(r["result"] == "safe" for r in hybrid_rows)
@@ -163,16 +150,7 @@ def run(out_dir: Path, runs: int | None, quick: bool, progress: Callable[[float,
     intruding = [LABELS[m] for m in ("rrtstar_open_loop", "code_open_loop", "nsp")
                  if methods[m]["collided_runs"]]
     name = plant or "friction"
-    verdict = (f"Case 3 on the simulated {name} robot, {plural(len(seeds), 'seed')}: the hybrid framework "
-               + ("never collided" if hybrid_collided == 0 else
-                  f"collided in {plural(hybrid_collided, 'run')}")
-               + (" and was safe on every built-in scene" if hybrid_safe_everywhere else "")
-               + (f", but came closer than the required clearance on {', '.join(too_close)}; " if too_close
-                  else "; ")
-               + (f"{', '.join(intruding)} intruded" if len(intruding) == 3 else
-                  f"intruding baselines: {', '.join(intruding) or 'none'} (the paper: all three)")
-               + " (collided runs: " + ", ".join(f"{LABELS[m]} {methods[m]['collided_runs']}/{len(seeds)}"
-                                                 for m in PIPELINES) + ").")
+    verdict = _verdict(methods, name, len(seeds), hybrid_safe_everywhere, too_close, intruding)
     outcome = ("hybrid " + ("safe" if hybrid_collided == 0 else "collided")
                + (" (closer than the clearance on " + ", ".join(too_close) + ")" if too_close else "")
                + f"; {len(intruding)} of 3 baselines collided")
@@ -193,6 +171,42 @@ def run(out_dir: Path, runs: int | None, quick: bool, progress: Callable[[float,
     return {k: summary[k] for k in ("plant", "scene", "seeds", "paper", "methods", "scenes",
                                     "hybrid_safe_on_every_scene", "hybrid_below_clearance_on", "verdict",
                                     "outcome", "quick_settings") if k in summary}
+
+
+def _methods(per_run: list[dict]) -> dict:
+    """Each method's runs on case3, pooled over the seeds."""
+    methods = {}
+    for method in PIPELINES:
+        rows = [r for r in per_run if r["method"] == method]
+        methods[method] = {
+            "label": LABELS[method], "runs": len(rows),
+            "collided_runs": sum(r["result"] == "collided" for r in rows),
+            "intruded_obstacles_per_run": [r["intruded_obstacles"] for r in rows],
+            "max_intruded": max(r["intruded_count"] for r in rows),
+            "min_true_clearance_mm": min(r["min_true_clearance_mm"] for r in rows),
+            "final_tip_error_mm_mean": float(np.mean([r["final_tip_error_mm"] for r in rows])),
+            "plans_collision_free": sum(r["plan_collision_free"] for r in rows),
+            "compute_ms_mean": float(np.mean([r["compute_ms_mean"] for r in rows])),
+            "compute_ms_p99": float(max(r["compute_ms_p99"] for r in rows)),
+            "fallback_cycles": sum(r["status_counts"].get("fallback", 0) for r in rows),
+        }
+    return methods
+
+
+def _verdict(methods: dict, plant: str, seeds: int, safe_everywhere: bool, too_close: list[str],
+             intruding: list[str]) -> str:
+    """The table's verdict in one sentence."""
+    hybrid_collided = methods["hybrid"]["collided_runs"]
+    return (f"Case 3 on the simulated {plant} robot, {plural(seeds, 'seed')}: the hybrid framework "
+            + ("never collided" if hybrid_collided == 0 else
+               f"collided in {plural(hybrid_collided, 'run')}")
+            + (" and was safe on every built-in scene" if safe_everywhere else "")
+            + (f", but came closer than the required clearance on {', '.join(too_close)}; " if too_close
+               else "; ")
+            + (f"{', '.join(intruding)} intruded" if len(intruding) == 3 else
+               f"intruding baselines: {', '.join(intruding) or 'none'} (the paper: all three)")
+            + " (collided runs: " + ", ".join(f"{LABELS[m]} {methods[m]['collided_runs']}/{seeds}"
+                                              for m in PIPELINES) + ").")
 
 
 def quick_settings(seeds: int) -> str:

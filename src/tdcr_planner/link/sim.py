@@ -17,7 +17,7 @@ if TYPE_CHECKING:
     from ..robot import Robot
     from ..sim.factory import Plant
 
-__all__ = ["SimLink"]
+__all__ = ["SimLink", "sim_link"]
 
 
 class SimLink(RobotLink):
@@ -103,3 +103,13 @@ class SimLink(RobotLink):
     def true_body(self, arc_lengths: ArrayLike) -> np.ndarray:
         """The plant's true body points (K, 3) mm at ``arc_lengths`` (K,) mm (its ``backbone``)."""
         return self.plant.backbone(arc_lengths)
+
+
+def sim_link(url: str, robot: Robot, *, period: float, start: ArrayLike | None = None, seed: int = 0,
+             plant: str | None = None) -> SimLink:
+    """The link ``sim`` of :data:`~tdcr_planner.link.LINKS`: a new simulated robot seeded with
+    ``seed``, standing at ``start`` (default: its plant's rest actuation), its model ``plant``
+    (default: the robot file's, :func:`~tdcr_planner.sim.make_plant`)."""
+    if url != "sim":
+        raise InputError(f"link {url!r}: the simulated robot's link is just 'sim'")
+    return SimLink(robot, rng=seed, q_a0=start, period=period, model=plant)

@@ -31,7 +31,7 @@ import socket
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 from urllib.parse import urlsplit
 
 import numpy as np
@@ -432,8 +432,15 @@ def local_address_for(peer: tuple[str, int]) -> str:
         probe.close()
 
 
-def link_from_url(url: str, robot: Robot, period: float = 0.04, **options: Any) -> UdpLink:
-    """A :class:`UdpLink` for ``udp://HOST:PORT`` (ValueError naming the URL otherwise)."""
+def link_from_url(url: str, robot: Robot, period: float = 0.04, *, start: ArrayLike | None = None,
+                  seed: int = 0, key: bytes | None = None, open_timeout: float = 2.0,
+                  max_missing: int | None = None) -> UdpLink:
+    """A :class:`UdpLink` for ``udp://HOST:PORT`` (InputError naming the URL otherwise).
+
+    The link ``udp`` of :data:`~tdcr_planner.link.LINKS`; ``seed`` is not used (a robot on UDP
+    has none; every link factory is called with one). ``start``, ``key``, ``open_timeout`` and
+    ``max_missing`` are :class:`UdpLink`'s.
+    """
     parts = urlsplit(str(url))
     try:
         port = parts.port
@@ -442,7 +449,8 @@ def link_from_url(url: str, robot: Robot, period: float = 0.04, **options: Any) 
     if parts.scheme != "udp" or not parts.hostname or port is None or parts.path not in ("", "/"):
         raise InputError(f"--link must be udp://HOST:PORT, got {url!r}")
     try:
-        return UdpLink(robot, parts.hostname, port, period=period, **options)
+        return UdpLink(robot, parts.hostname, port, period=period, start=start, key=key,
+                       open_timeout=open_timeout, max_missing=max_missing)
     except OSError as exc:
         raise InputError(f"--link {url!r}: cannot resolve host {parts.hostname!r} ({exc})") from None
 
