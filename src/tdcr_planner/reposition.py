@@ -45,7 +45,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -334,7 +334,7 @@ def _check_options(settle_s: float, tolerance_mm: float, rate: float | None, ref
 def _robot_link(link: RobotLink | str, robot: Robot, rate: float | None, key: bytes | None) -> RobotLink:
     """``link`` itself, or the link of a URL by its scheme (:data:`tdcr_planner.LINKS`), not yet open."""
     if isinstance(link, str):
-        options = {} if key is None else {"key": key}
+        options: dict[str, Any] = {} if key is None else {"key": key}
         period = 1.0 / (DEFAULT_RATE_HZ if rate is None else rate)
         return open_robot_link(link, robot, period=period, **options)
     if rate is not None and abs(rate * link.period - 1.0) > 1e-9:

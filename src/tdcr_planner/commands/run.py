@@ -207,7 +207,7 @@ def _report(result: RunResult, scene, args: argparse.Namespace) -> None:
 
         print(json.dumps(to_jsonable(summary.to_dict())))
     else:
-        print(_text(summary, scene, args, truth=result.collided is not None))
+        print(_text(summary, scene, args, known=result.collided is not None))
 
 
 def _forced(refusal: str) -> bool:
@@ -251,11 +251,11 @@ def _signals_interrupt():
             signal.signal(s, handler)
 
 
-def _text(summary, scene, args, truth: bool) -> str:
+def _text(summary, scene, args, known: bool) -> str:
     s = summary.to_dict()
     estimated = (f"estimated {s['min_est_clearance_mm']:.2f} mm; the plan's certified clearance "
                  f"{s['plan_certified_clearance_mm']:.2f} mm")
-    if not truth:  # no ground truth over the link: nothing to say about the true body
+    if not known:  # no ground truth over the link: nothing to say about the true body
         truth = [f"  true clearance: unknown (real robot); {estimated}"]
     else:
         below = which_obstacles(s["margin_violated_obstacles"])
