@@ -175,6 +175,24 @@ def test_a_user_registered_link_scheme_runs_through_move(plan, user_scheme, monk
     assert result.approach.certificate.collision_free
 
 
+def test_a_user_registered_link_scheme_runs_through_the_cli(plan, user_scheme, tmp_path, capsys):
+    from tdcr_planner.cli import main
+
+    code = main(["run", "--plan", str(PLAN), "--refiner", "none", "--link", "lab://bench/3",
+                 "--log", str(tmp_path / "run.csv"), "--json", "--quiet"])
+    summary = json.loads(capsys.readouterr().out)
+    assert code == 0 and _Recorded.urls[-1] == "lab://bench/3" and summary["result"] == "safe"
+    assert len(read_run_log(tmp_path / "run.csv")["cycle"]) == summary["cycles"]
+    _Recorded.rest = plan.actuations[-1]  # move reads where the robot is: at the plan's goal
+    try:
+        code = main(["move", "--link", "lab://bench/4", "--to", str(PLAN), "--refiner", "none", "--dry-run",
+                     "--json", "--quiet"])
+    finally:
+        _Recorded.rest = None
+    assert code == 0 and _Recorded.urls[-1] == "lab://bench/4"
+    assert json.loads(capsys.readouterr().out)["certificate"]["collision_free"]
+
+
 def test_move_refuses_a_rate_of_zero_naming_it(plan):
     link = SimLink(plan.robot, rng=0, q_a0=plan.actuations[-1])
     for rate in (0, 0.0, -5.0, float("inf")):

@@ -43,7 +43,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                        epilog=f"exit codes: 0 at the target (--dry-run: certified), {EXIT_NOT_CERTIFIED} the "
                               "motion is not certified collision-free (nothing moved), 2 bad input, "
                               f"{EXIT_LINK} robot link failed or robot fault, 130 interrupted")
-    p.add_argument("--link", required=True, metavar="udp://HOST:PORT",
+    p.add_argument("--link", required=True, metavar="udp://HOST:PORT|sim|URL",
                    help="the robot or `tdcr-planner sim-server` (PROTOCOL.md); or sim (a new simulated "
                         "robot at rest), or a scheme added to tdcr_planner.LINKS")
     p.add_argument("--to", required=True, metavar="PLAN.json|Q11,Q12,Q21,Q22,Z_T",
