@@ -13,23 +13,60 @@ controller (everything from the estimated body to the command);
 the simulated robot, the log and the ground-truth check are not counted.
 Goal at 25 Hz: mean <= 10 % (4 ms) and p99 <= 20 % (8 ms) of the period for
 the hybrid, with either estimator (the paper: 25.8 ms mean); at a faster rate: p99 <= 50 % of the
-period (100 Hz: 5 ms), and the run must stay safe. Prints one JSON line.
+period (100 Hz: 5 ms), and the run must stay safe. ``stepping``: the hybrid run once through
+:func:`tdcr_planner.simulate` and once as a :class:`tdcr_planner.ClosedLoop` stepped by hand
+(``start``, ``step`` until ``done``, ``finish``), wall time per cycle against the compute the loop
+times (the rest: the simulated robot, the ground truth, the recorder; simulate's also certifies the
+plan and its timed reference first), the cycles per wall-clock second either way (the simulated
+link does not wait for the period), and whether the two runs agree. Prints one JSON line.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import time
 
 import numpy as np
 
 import tdcr_planner as tp
+from tdcr_planner.control import CONTROLLERS, Reference
 from tdcr_planner.estimation.calibrated import CalibratedEstimator
 from tdcr_planner.experiments.table4 import CALIBRATION_SEED, calibrate_on_run
+from tdcr_planner.pipeline import open_link
 
 #: Goals as fractions of the period: (mean, p99) at the paper's 25 Hz, and p99 at a faster rate.
 GOAL_MEAN, GOAL_P99 = 0.10, 0.20
 GOAL_P99_FAST = 0.50
+
+
+def _per_cycle(res, wall_s: float) -> dict:
+    """Wall time per cycle, its part outside the timed compute, and cycles per second of a run."""
+    compute_s = float(np.sum(res.estimator_ms) + np.sum(res.refiner_ms)) / 1e3
+    return {"wall_s": round(wall_s, 3), "wall_ms_per_cycle": round(1e3 * wall_s / res.cycles, 3),
+            "outside_compute_ms_per_cycle": round(1e3 * (wall_s - compute_s) / res.cycles, 3),
+            "cycles_per_s": round(res.cycles / wall_s, 1)}
+
+
+def stepping(plan, rate: float) -> dict:
+    """The hybrid through simulate and stepped by hand: the same session, timed both ways."""
+    period = 1.0 / rate
+    t = time.perf_counter()
+    simulated = tp.simulate(plan, refiner="mpc", seed=0, rate=rate)
+    simulate_s = time.perf_counter() - t
+    link = open_link("sim", plan, seed=0, period=period)
+    controller = CONTROLLERS["mpc"](plan.robot, plan.scene, period)
+    t = time.perf_counter()
+    with tp.ClosedLoop(plan, link, controller, reference=Reference.from_plan(plan, period)) as loop:
+        loop.start()
+        while not loop.done:
+            loop.step()
+        stepped = loop.finish()
+    stepped_s = time.perf_counter() - t
+    same = (simulated.cycles == stepped.cycles and simulated.status_counts == stepped.status_counts
+            and np.array_equal(simulated.true_gaps, stepped.true_gaps))
+    return {"cycles": stepped.cycles, "simulate": _per_cycle(simulated, simulate_s),
+            "stepped": _per_cycle(stepped, stepped_s), "same_run": bool(same)}
 
 
 def main() -> None:
@@ -64,6 +101,7 @@ def main() -> None:
         met = all(h["p99_fraction_of_period"] <= GOAL_P99_FAST and h["result"] == "safe" for h in hybrids)
         out["goal"] = {"p99_fraction": GOAL_P99_FAST, "safe": True, "met": met}
     out["paper_mean_ms"] = 25.8
+    out["stepping"] = stepping(p, rate)
     print(json.dumps(out))
 
 
