@@ -224,3 +224,24 @@ def test_the_readmes_closed_loop_example_runs(plan, tmp_path, monkeypatch):
     result = namespace["result"]
     assert result.cycles == namespace["loop"].cycle > 0 and result.summary().result == "safe"
     assert len(read_run_log(tmp_path / "run.csv")["cycle"]) == result.cycles
+
+
+def test_run_plant_reaches_the_simulated_robot_and_udp_refuses_it(tmp_path, capsys, monkeypatch):
+    from tdcr_planner.cli import main
+    from tdcr_planner.link import sim
+
+    models = []
+    real = sim.SimLink.__init__
+
+    def watched(self, *args, model=None, **kwargs):
+        models.append(model)
+        real(self, *args, model=model, **kwargs)
+
+    monkeypatch.setattr(sim.SimLink, "__init__", watched)
+    code = main(["run", "--plan", str(PLAN), "--plant", "cosserat", "--refiner", "none",
+                 "--log", str(tmp_path / "run.csv"), "--json", "--quiet"])
+    assert code == 0 and models == ["cosserat"] and json.loads(capsys.readouterr().out)["cycles"] > 0
+    code = main(["run", "--plan", str(PLAN), "--plant", "cosserat", "--link", "udp://127.0.0.1:9",
+                 "--log", str(tmp_path / "udp.csv"), "--quiet"])
+    assert code == 2 and "plant does not apply to link 'udp://127.0.0.1:9'" in capsys.readouterr().err
+    assert not (tmp_path / "udp.csv").exists()

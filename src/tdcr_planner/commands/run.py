@@ -131,9 +131,11 @@ def run(args: argparse.Namespace) -> int:
     scene = plan.scene if args.scene is None else load_scene(args.scene)
     settings = SimulationSettings(speed=args.speed, tip_speed=args.tip_speed, hold_s=args.hold,
                                   refiner_options={} if args.k_obs is None else {"k_obs": args.k_obs},
-                                  overwrite=args.overwrite, plant=args.plant,
+                                  overwrite=args.overwrite,
                                   markers=None if markers is None else tuple(markers))
-    link = _link(args, plan)
+    link = _link(args, plan)  # opened here with its options (plant, key); simulate takes it as it is
+    if markers is not None and link.true_body(markers) is None:
+        raise CliError(f"--markers applies to --link sim, not {args.link}: {REAL_ROBOT_MARKERS}")
     for out in (args.log, args.plot):
         if out is not None:
             make_output_folder(out)
@@ -169,11 +171,11 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _check_link_options(args: argparse.Namespace) -> None:
-    """CliError for options the chosen link does not take (the simulated robot's, a UDP robot's)."""
-    if args.plant is not None and args.link != "sim":
-        raise CliError(f"--plant applies to --link sim, not {args.link}")
-    if args.markers is not None and args.link != "sim":
-        raise CliError(f"--markers applies to --link sim, not {args.link}: {REAL_ROBOT_MARKERS}")
+    """CliError for options that do not fit: a key for the simulated robot, ``--k-obs`` without mpc.
+
+    Whether the link takes ``--plant`` is its factory's to say (:data:`tdcr_planner.LINKS`), and
+    whether it can record ``--markers`` its ``true_body``'s (:func:`_link`): a scheme of the
+    user's can simulate a robot too."""
     if args.key_file is not None and args.link == "sim":
         raise CliError("--key-file applies to a udp:// link only, not --link sim")
     if args.k_obs is not None and args.refiner != "mpc":
