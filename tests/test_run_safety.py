@@ -131,7 +131,7 @@ def _stopped_run(plan, tmp_path, stop):
 def test_sigterm_and_sigint_hold_say_bye_and_print_the_summary(plan, tmp_path, sig, code):
     returncode, out, err, applied, sent = _stopped_run(plan, tmp_path, lambda proc: proc.send_signal(sig))
     assert returncode == code, err
-    assert "(interrupted)" in out and "final tip error" in out
+    assert out.startswith("INTERRUPTED: ") and "final tip error" in out  # not safe, not unknown
     np.testing.assert_allclose(applied[:len(sent)], sent, atol=1e-6)  # the log keeps 6 decimals
     np.testing.assert_allclose(applied[-1], sent[-1], atol=1e-6)  # held at the last command sent
 
