@@ -1,4 +1,4 @@
-"""A plant registered by a user runs through ``tp.simulate(..., plant=...)`` and robot files."""
+"""A plant registered by a user runs through ``tp.simulate`` (``SimulationSettings(plant=...)``) and robot files."""
 
 from __future__ import annotations
 
@@ -56,7 +56,7 @@ def ideal(monkeypatch):
 def test_a_registered_plant_is_the_robot_simulate_drives(ideal):
     robot = tp.load_robot()
     plan = via_plan(robot, "case1", CASE1_TIGHT_VIA)
-    run = tp.simulate(plan, refiner="none", seed=0, plant="ideal")
+    run = tp.simulate(plan, refiner="none", seed=0, settings=tp.SimulationSettings(plant="ideal"))
     assert len(ideal.made) == 1 and ideal.made[0].steps == run.summary().cycles
     # The model is the robot: open loop follows the plan exactly, so its certified clearance holds.
     assert run.summary().result == "safe"
@@ -76,4 +76,4 @@ def test_an_unknown_plant_lists_the_registered_ones(ideal):
     plan = via_plan(tp.load_robot(), "case1", CASE1_TIGHT_VIA)
     message = r"unknown plant model 'rigid' \(valid: friction, cosserat, ideal\)"
     with pytest.raises(tp.InputError, match=message):
-        tp.simulate(plan, plant="rigid")
+        tp.simulate(plan, settings=tp.SimulationSettings(plant="rigid"))

@@ -18,7 +18,10 @@ few data classes.
 - ``plan``: plan a motion (``method="code"``, the paper's CoDE, ``preset="default"``).
 - ``Plan``, ``PlanMetrics``: a plan file and its certified metrics (``plan.ok``).
 - ``certify``, ``Certificate``: a lower bound on a motion's continuous clearance.
-- ``simulate``, ``RunResult``, ``RunSummary``: the closed loop on a simulated or real robot.
+- ``simulate``, ``SimulationSettings``, ``RunResult``, ``RunSummary``: the closed loop on a
+  simulated or real robot.
+- ``ClosedLoop``, ``LoopSettings``, ``RunRecorder``: the closed loop stepped by hand
+  (``start()``, ``step()``, ``finish()``) and what records it.
 - ``move``, ``MoveResult``: bring a robot to a plan's start along a certified, rate-limited motion.
 - ``view``: the interactive 3D page (HTML) of a plan or a run.
 - ``ShapeEstimator``: the UKF shape estimate from tip pose and encoders; it takes its model, an
@@ -27,7 +30,8 @@ few data classes.
   model, the model (``model.toml`` from ``tdcr-planner calibrate``) and its reader (what
   ``--shape-model`` takes: ``"paper"`` or a path).
 - ``run_campaign``: plan many scenes with many methods and seeds into OMPL's results database.
-- ``METHODS``, ``CONTROLLERS``, ``PRESETS``: what ``method=``, ``refiner=``, ``preset=`` accept.
+- ``METHODS``, ``CONTROLLERS``, ``PRESETS``, ``LINKS``: what ``method=``, ``refiner=``, ``preset=``,
+  ``link=`` accept (``LINKS``: robot links by URL scheme, ``sim`` and ``udp``; add your own).
 - ``SHAPES``, ``PLANTS``: obstacle shapes by scene-file ``type``, simulated plants by ``[plant] model``
   (``SHAPES.add(name, cls)`` and ``PLANTS.add(name, factory)`` register your own).
 
@@ -45,7 +49,7 @@ from .model.robot import PAPER_GOAL, PAPER_START, Robot
 if TYPE_CHECKING:
     from .campaign import run_campaign
     from .control import CONTROLLERS
-    from .control.loop import RunResult, RunSummary
+    from .control.loop import ClosedLoop, LoopSettings, RunRecorder, RunResult, RunSummary
     from .estimation.calibrated_model import (
         CalibratedEstimator,
         CalibratedModel,
@@ -54,7 +58,8 @@ if TYPE_CHECKING:
     )
     from .estimation.shape_model import EstimatorModel, VariableCurvatureModel
     from .estimation.ukf import ShapeEstimator
-    from .pipeline import load_robot, simulate, view
+    from .link import LINKS
+    from .pipeline import SimulationSettings, load_robot, simulate, view
     from .planning.certify import Certificate, certify
     from .planning.plan import Plan, PlanMetrics
     from .planning.planner import METHODS, PRESETS, plan
@@ -71,8 +76,10 @@ _LAZY = {
     "plan": "planning.planner", "METHODS": "planning.planner", "PRESETS": "planning.planner",
     "Plan": "planning.plan", "PlanMetrics": "planning.plan",
     "certify": "planning.certify", "Certificate": "planning.certify",
-    "simulate": "pipeline", "load_robot": "pipeline", "view": "pipeline",
-    "RunResult": "control.loop", "RunSummary": "control.loop",
+    "simulate": "pipeline", "load_robot": "pipeline", "view": "pipeline", "SimulationSettings": "pipeline",
+    "RunResult": "control.loop", "RunSummary": "control.loop", "ClosedLoop": "control.loop",
+    "LoopSettings": "control.loop", "RunRecorder": "control.loop",
+    "LINKS": "link",
     "move": "reposition", "MoveResult": "reposition",
     "CONTROLLERS": "control",
     "ShapeEstimator": "estimation.ukf",
@@ -84,10 +91,11 @@ _LAZY = {
 }
 
 __all__ = ["Robot", "load_robot", "Scene", "load_scene", "plan", "Plan", "PlanMetrics", "certify",
-           "Certificate", "simulate", "move", "MoveResult", "view", "RunResult", "RunSummary",
+           "Certificate", "simulate", "SimulationSettings", "ClosedLoop", "LoopSettings", "RunRecorder",
+           "move", "MoveResult", "view", "RunResult", "RunSummary",
            "ShapeEstimator", "EstimatorModel", "VariableCurvatureModel", "CalibratedModel",
            "CalibratedEstimator", "ShapeModel", "load_shape_model", "run_campaign",
-           "METHODS", "PRESETS", "CONTROLLERS", "SHAPES", "PLANTS",
+           "METHODS", "PRESETS", "CONTROLLERS", "LINKS", "SHAPES", "PLANTS",
            "PAPER_START", "PAPER_GOAL",
            "ConfigError", "GenerationError", "InputError", "NotCertifiedError", "SafetyError",
            "UnreachableError"]
