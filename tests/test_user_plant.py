@@ -1,4 +1,4 @@
-"""A plant registered by a user runs through ``tp.simulate`` (``SimulationSettings(plant=...)``) and robot files."""
+"""A plant a user registers runs through ``tp.simulate`` (``SimulationSettings(plant=)``), robot files."""
 
 from __future__ import annotations
 
