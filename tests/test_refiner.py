@@ -70,12 +70,12 @@ def test_quadratic_part_equals_an_explicit_rollout(robot, case1_plan):
     moved, cost = np.zeros(6), 0.0
     Q, R, T = np.array(ctl.settings.q_weights), np.array(ctl.settings.r_weights), ctl.period
     for i in range(ctl.horizon):
-        moved = moved + prob["B"] @ dU[min(i, ctl.control_horizon - 1)]
-        x = prob["x0"] + (w.state[i] - w.current) + moved  # the plan's motion plus the corrections
+        moved = moved + prob.B @ dU[min(i, ctl.control_horizon - 1)]
+        x = prob.x0 + (w.state[i] - w.current) + moved  # the plan's motion plus the corrections
         cost += np.sum(Q * (x - w.state[i]) ** 2)
     cost += sum(np.sum(R * (T * du) ** 2) for du in dU)
     v = dU.reshape(-1)
-    assert v @ prob["H"] @ v + 2 * prob["f"] @ v + prob["const"] == pytest.approx(cost, rel=1e-10)
+    assert v @ prob.H @ v + 2 * prob.f @ v + prob.const == pytest.approx(cost, rel=1e-10)
 
 
 def test_penalty_gradient_matches_finite_differences(robot, case1_plan):
@@ -117,7 +117,7 @@ def test_sqp_solution_matches_an_independent_solver(robot, case1_plan):
     A = ctl._A.copy()
 
     def gradient(x):
-        return 2 * prob["H"] @ x + 2 * prob["f"] + ctl.penalty(prob, x, derivatives=True)[2]
+        return 2 * prob.H @ x + 2 * prob.f + ctl.penalty(prob, x, derivatives=True)[2]
 
     up, low = np.isfinite(hi), np.isfinite(lo)
     constraints = [{"type": "ineq", "fun": lambda x: hi[up] - A[up] @ x, "jac": lambda x: -A[up]},

@@ -72,7 +72,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Literal, overload
+from typing import TYPE_CHECKING, Literal, overload
 
 import numpy as np
 import osqp
@@ -87,7 +87,7 @@ if TYPE_CHECKING:
     from ..robot import Robot
     from ..scene import Scene
 
-__all__ = ["MPCSettings", "MPCRefiner", "barrier"]
+__all__ = ["MPCSettings", "MPCRefiner", "CondensedProblem", "barrier"]
 
 _OK = ("solved", "solved inaccurate")
 
@@ -145,6 +145,51 @@ class MPCSettings:
             raise InputError(f"need k_obs >= 0 and epsilon > 0, got {self.k_obs!r}, {self.epsilon!r}")
         if self.max_iterations < 1:
             raise InputError(f"max_iterations must be >= 1, got {self.max_iterations!r}")
+
+
+@dataclass(frozen=True)
+class CondensedProblem:
+    """One refiner cycle's condensed MPC problem in the moves dU (Nc, 5), mm/s (module docstring).
+
+    The tracking and input cost is ``dU' H dU + 2 f' dU + const`` (dU
+    flattened to (5 Nc,)); the obstacle penalty moves each obstacle's closest
+    body point by ``Jc`` (:meth:`MPCRefiner.penalty`). N is the prediction
+    horizon, Nc the free moves, K the obstacles.
+
+    Attributes
+    ----------
+    H : ndarray, shape (5 Nc, 5 Nc)
+        Quadratic term, cost per (mm/s)^2.
+    f : ndarray, shape (5 Nc,)
+        Linear term, cost per mm/s.
+    const : float
+        Tracking cost with dU = 0.
+    B : ndarray, shape (6, 5)
+        ``J_q T``: how one period's actuation rate moves the state (tip, mid), mm per mm/s.
+    x0 : ndarray, shape (6,)
+        The state: tip and mid of the estimated shape, mm.
+    U_ref : ndarray, shape (N, 5)
+        The plan's actuation rate over the horizon, mm/s.
+    ref_sum : ndarray, shape (N, 5)
+        Its running sum over the steps (times T: the plan's actuation since now), mm/s.
+    closest : ndarray, shape (K, 3)
+        Per obstacle, the closest point of the estimated shape, mm.
+    centre : ndarray, shape (K, 3)
+        Per obstacle, the centre of the sphere tangent to it at its point nearest the body, mm.
+    Jc : ndarray, shape (K, 3, 5)
+        Per obstacle, the actuation Jacobian of its closest body point times T, mm per mm/s.
+    """
+
+    H: np.ndarray
+    f: np.ndarray
+    const: float
+    B: np.ndarray
+    x0: np.ndarray
+    U_ref: np.ndarray
+    ref_sum: np.ndarray
+    closest: np.ndarray
+    centre: np.ndarray
+    Jc: np.ndarray
 
 
 def barrier(rho: ArrayLike, epsilon: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -233,15 +278,9 @@ class MPCRefiner(Controller):
         self._previous = np.zeros((self.control_horizon, 5))
 
     # --------------------------------------------------------------- problem
-    def linearise(self, q_a: ArrayLike, points: ArrayLike, window: ReferenceWindow) -> dict[str, Any]:
-        """The cycle's condensed problem in the moves dU (Nc, 5), mm/s.
-
-        Returns a dict with ``H`` (5 Nc, 5 Nc), ``f`` (5 Nc,) and ``const`` of
-        the quadratic part ``dU' H dU + 2 f' dU + const``, the state ``x0``,
-        ``B = J_q T``, ``U_ref`` (N, 5), and per obstacle the closest point of
-        the estimated shape ``closest`` (K, 3) with its Jacobian times T
-        ``Jc`` (K, 3, 5). Exposed for tests and diagnostics.
-        """
+    def linearise(self, q_a: ArrayLike, points: ArrayLike, window: ReferenceWindow) -> CondensedProblem:
+        """The cycle's condensed problem in the moves dU (Nc, 5), mm/s, at actuation ``q_a`` (5,) mm
+        and estimated body ``points`` (P, 3) mm. Exposed for tests and diagnostics."""
         robot, scene, T = self.robot, self.scene, self.period
         points = np.asarray(points, dtype=float)
         x0 = self.shape_state(points)
@@ -257,21 +296,22 @@ class MPCRefiner(Controller):
         # plan, where B's constant linearisation would drift over the horizon), the corrections by B.
         E = np.broadcast_to(x0 - window.current, window.state.shape)
         f = (self._C.T @ (E * self._Q) @ B).reshape(-1)
-        return {"H": H, "f": f, "const": float(np.sum(E * E * self._Q)), "B": B, "x0": x0,
-                "U_ref": U_ref, "ref_sum": np.cumsum(U_ref, axis=0), "closest": clr.closest_point,
-                "centre": clr.closest_point - (clr.per_obstacle + self._gap_offset)[:, None] * clr.normal,
-                "Jc": T * J[2:]}
+        return CondensedProblem(
+            H=H, f=f, const=float(np.sum(E * E * self._Q)), B=B, x0=x0, U_ref=U_ref,
+            ref_sum=np.cumsum(U_ref, axis=0), closest=clr.closest_point,
+            centre=clr.closest_point - (clr.per_obstacle + self._gap_offset)[:, None] * clr.normal,
+            Jc=T * J[2:])
 
     @overload
-    def penalty(self, prob: dict[str, Any], dU: ArrayLike,
+    def penalty(self, prob: CondensedProblem, dU: ArrayLike,
                 derivatives: Literal[False] = False) -> tuple[float, np.ndarray]: ...
 
     @overload
-    def penalty(self, prob: dict[str, Any], dU: ArrayLike,
+    def penalty(self, prob: CondensedProblem, dU: ArrayLike,
                 derivatives: Literal[True]) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]: ...
 
     def penalty(
-        self, prob: dict[str, Any], dU: ArrayLike, derivatives: bool = False
+        self, prob: CondensedProblem, dU: ArrayLike, derivatives: bool = False
     ) -> tuple[float, np.ndarray] | tuple[float, np.ndarray, np.ndarray, np.ndarray]:
         """k_obs sum_ij phi(rho_ij) at moves dU (Nc, 5).
 
@@ -280,36 +320,36 @@ class MPCRefiner(Controller):
         """
         s, C = self.settings, self._C
         dU = np.asarray(dU, float).reshape(-1, 5)
-        moved = np.einsum("kcm,im->ikc", prob["Jc"], prob["ref_sum"] + C @ dU)
-        d = prob["closest"] + moved - prob["centre"]  # (N, K, 3)
+        moved = np.einsum("kcm,im->ikc", prob.Jc, prob.ref_sum + C @ dU)
+        d = prob.closest + moved - prob.centre  # (N, K, 3)
         dist = np.sqrt(np.einsum("ikc,ikc->ik", d, d))
         rho = dist - self._gap_offset
         phi, dphi, d2phi = barrier(rho, s.epsilon)
         value = s.k_obs * float(phi.sum())
         if not derivatives:
             return value, rho
-        a = np.einsum("ikc,kcm->ikm", d / np.maximum(dist, 1e-12)[..., None], prob["Jc"])  # d rho/d u_i
+        a = np.einsum("ikc,kcm->ikm", d / np.maximum(dist, 1e-12)[..., None], prob.Jc)  # d rho/d u_i
         grad = (C.T @ np.einsum("ik,ikm->im", s.k_obs * dphi, a)).reshape(-1)
         S = np.einsum("ik,ikm,ikn->imn", s.k_obs * np.maximum(d2phi, 0.0), a, a)
         n = self._n_var
         hess = np.einsum("ij,il,imn->jmln", C, C, S).reshape(n, n)
         return value, rho, grad, hess
 
-    def _evaluate(self, prob: dict[str, Any], x: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    def _evaluate(self, prob: CondensedProblem, x: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
         """Objective, penalty gradient and penalty Gauss-Newton Hessian at x (5 Nc,)."""
         value, _, grad, hess = self.penalty(prob, x, derivatives=True)
-        return float(x @ prob["H"] @ x + 2.0 * prob["f"] @ x + prob["const"]) + value, grad, hess
+        return float(x @ prob.H @ x + 2.0 * prob.f @ x + prob.const) + value, grad, hess
 
-    def objective(self, prob: dict[str, Any], dU: ArrayLike) -> float:
+    def objective(self, prob: CondensedProblem, dU: ArrayLike) -> float:
         """Full SQP objective J(dU) (tracking + input + obstacle penalty)."""
         x = np.asarray(dU, float).reshape(-1)
-        return float(x @ prob["H"] @ x + 2.0 * prob["f"] @ x + prob["const"]) + self.penalty(prob, x)[0]
+        return float(x @ prob.H @ x + 2.0 * prob.f @ x + prob.const) + self.penalty(prob, x)[0]
 
-    def _bounds(self, q_a: np.ndarray, prob: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _bounds(self, q_a: np.ndarray, prob: CondensedProblem) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """l, u of A dU (move rate rows, then per step z and tendon half-space rows) and A's values."""
         robot, T, n = self.robot, self.period, self._n_var
         rmax = robot.actuation_rate_max
-        U_ref = prob["U_ref"]
+        U_ref = prob.U_ref
         # A move held over several steps must respect the rate limit at each of them.
         lo = np.full((self.control_horizon, 5), -np.inf)
         hi = np.full((self.control_horizon, 5), np.inf)
@@ -321,7 +361,7 @@ class MPCRefiner(Controller):
         # again), so where the held steps disagree the move takes the middle of the two bounds.
         crossed = lo > hi
         lo[crossed] = hi[crossed] = 0.5 * (lo[crossed] + hi[crossed])
-        a_ref = q_a + T * prob["ref_sum"]  # (N, 5) predicted actuation with dU = 0
+        a_ref = q_a + T * prob.ref_sum  # (N, 5) predicted actuation with dU = 0
         G = np.zeros((3, 5))
         G[0, 4] = T
         pos_lo = np.full((len(a_ref), 3), -np.inf)
@@ -369,14 +409,14 @@ class MPCRefiner(Controller):
         n = self._n_var
         dU: np.ndarray = np.concatenate([self._previous[1:], self._previous[-1:]]).reshape(-1)
         dU = np.clip(dU, lo[:n], hi[:n])
-        H2 = 2.0 * prob["H"]
+        H2 = 2.0 * prob.H
         fun = np.inf
         status, nit, qp_iter, message = "max_iterations", 0, 0, ""
         lin = self._evaluate(prob, dU)  # (objective, penalty gradient, penalty GN Hessian) at dU
         for it in range(s.max_iterations):
             _, grad, hess = lin
             P = H2 + hess
-            q = 2.0 * prob["f"] + grad - hess @ dU
+            q = 2.0 * prob.f + grad - hess @ dU
             if not (np.all(np.isfinite(P)) and np.all(np.isfinite(q))):
                 return self._fallback(q_a, window, nit, qp_iter, "QP data invalid (non-finite obstacle "
                                       "penalty: is the estimated shape finite?)", t0)
@@ -413,17 +453,17 @@ class MPCRefiner(Controller):
         dU = dU.reshape(Nc, 5)
         self._previous = dU
         # OSQP meets the bounds to its tolerance only: limit so that the command never exceeds them.
-        cmd = rate_limited(self.robot, q_a, q_a + T * (prob["U_ref"][0] + dU[0]), T)
+        cmd = rate_limited(self.robot, q_a, q_a + T * (prob.U_ref[0] + dU[0]), T)
         return RefinerResult(x=dU, fun=fun, nit=nit, status=status, success=True, message=message,
                              solve_time=time.perf_counter() - t0, command=cmd, rate=(cmd - q_a) / T,
                              info={"qp_iterations": qp_iter})
 
 
-def _invalid_qp_data(lo: np.ndarray, hi: np.ndarray, Ax: np.ndarray, prob: dict[str, Any]) -> str:
+def _invalid_qp_data(lo: np.ndarray, hi: np.ndarray, Ax: np.ndarray, prob: CondensedProblem) -> str:
     """Why OSQP would refuse this cycle's data ('' when it is valid)."""
     if np.any(np.isnan(lo)) or np.any(np.isnan(hi)) or not np.all(np.isfinite(Ax)):
         return "non-finite bounds or constraint matrix"
-    if not (np.all(np.isfinite(prob["H"])) and np.all(np.isfinite(prob["f"]))):
+    if not (np.all(np.isfinite(prob.H)) and np.all(np.isfinite(prob.f))):
         return "non-finite cost"
     if np.any(lo > hi):
         k = int(np.argmax(lo > hi))
