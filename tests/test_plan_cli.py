@@ -13,7 +13,7 @@ import tdcr_planner
 from helpers import QUICK_PLAN, one_line_error, run_cli
 from tdcr_planner import Robot
 from tdcr_planner.cli import main
-from tdcr_planner.errors import ConfigError
+from tdcr_planner.errors import ConfigError, InputError
 from tdcr_planner.kinematics import configuration_to_uv, uv_to_configuration
 from tdcr_planner.planning.plan import Plan
 from tdcr_planner.planning.planner import METHODS, get_method, plan
@@ -237,7 +237,9 @@ def test_unknown_preset_and_options_are_refused(tmp_path, capsys):
 
     with pytest.raises(ValueError, match=r"unknown preset 'fast' \(valid: paper, default\)"):
         plan(Robot.default(), load_scene("case1"), "code", preset="fast")
-    with pytest.raises(TypeError, match="unknown option 'generations' of code"):
+    # An unknown option is the user's bad value (an InputError), and the message lists the valid ones.
+    with pytest.raises(InputError, match=r"unknown option 'generations' of code \(valid: callback, "
+                                         r"key_frames, margin_mm, maxiter, mutation, patience, "):
         plan(Robot.default(), load_scene("case1"), "code", generations=3)
     assert main(["plan", "--scene", "case1", "--preset", "fast", "--out", str(tmp_path / "p.json")]) == 2
     assert "unknown --preset 'fast' (valid: paper, default)" in capsys.readouterr().err

@@ -85,12 +85,12 @@ def _check_options(method: str, options: dict[str, Any], item: str) -> None:
     """
     if method not in _EVOLUTION_METHODS:
         return
-    from ..planning.planner import PRESETS
+    from ..planning.planner import PRESETS, PlannerSettings
 
     preset = options.get("preset", "default")
     if preset not in PRESETS:
         raise ConfigError(f"--methods {item!r}: unknown preset {preset!r} (valid: {', '.join(PRESETS)})")
-    valid = sorted((set(PRESETS[preset]) | {"preset"}) - {"weights"})
+    valid = sorted((set(PlannerSettings.options()) | {"preset"}) - {"weights"})
     for key in options:
         if key not in valid:
             raise ConfigError(f"--methods {item!r}: {method} has no option {key!r} "

@@ -42,8 +42,9 @@ claimed collision-free.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, fields, replace
+from types import MappingProxyType
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -63,29 +64,111 @@ if TYPE_CHECKING:
     from ..robot import Robot
     from ..scene import Scene
 
-__all__ = ["METHODS", "PRESETS", "get_method", "plan", "plan_evolutionary", "plan_code", "plan_de", "TABLE1",
+__all__ = ["METHODS", "PRESETS", "PlannerSettings", "get_preset", "get_method",
+           "plan", "plan_evolutionary", "plan_code", "plan_de", "TABLE1",
            "GOAL_TOLERANCE_MM"]
 
 #: The paper's Table 1 (CoDE; DE uses twice the population).
 TABLE1 = {"popsize": 20, "mutation": 1.0, "recombination": 0.8, "maxiter": 150,
           "eta": 10.0, "angle": 5.0, "penalty": 50.0}
 
-#: Every option of the evolutionary methods, per preset (``popsize`` None: N_p for CoDE, 2 N_p for DE).
-PRESETS: dict[str, dict[str, Any]] = {
-    "paper": {"popsize": None, "mutation": TABLE1["mutation"], "recombination": TABLE1["recombination"],
-              "maxiter": TABLE1["maxiter"], "key_frames": 6, "samples": DEFAULT_SAMPLES,
-              "penalty_per": "obstacle", "strategy": "rand1bin",
-              "weights": CostWeights(TABLE1["eta"], TABLE1["angle"], TABLE1["penalty"]),
-              "margin_mm": 0.0, "warm_starts": 0, "time_budget_s": None, "restart_key_frames": (),
-              "patience": None, "repair": False},
-    "default": {"popsize": None, "mutation": 0.5, "recombination": TABLE1["recombination"],
-                "maxiter": TABLE1["maxiter"], "key_frames": 4, "samples": DEFAULT_SAMPLES,
-                "penalty_per": "obstacle", "strategy": "rand1bin",
-                "weights": CostWeights(TABLE1["eta"], TABLE1["angle"], TABLE1["penalty"], depth=20.0,
-                                       curvature=2000.0),
-                "margin_mm": 1.0, "warm_starts": 8, "time_budget_s": 5.0, "restart_key_frames": (6, 5, 8),
-                "patience": 40, "repair": True},
-}
+
+@dataclass(frozen=True)
+class PlannerSettings:
+    """Every option of the evolutionary methods: a preset (:data:`PRESETS`), or one with overrides.
+
+    The keywords of :func:`plan_evolutionary` (and of ``plan(..., method="code")``)
+    are these fields' names.
+
+    Attributes
+    ----------
+    popsize : int or None
+        Population per sub-population for CoDE (N_p), whole population for
+        DE; None: N_p = 20 for CoDE, 2 N_p = 40 for DE.
+    mutation : float or (float, float)
+        F, or a dithering range (LO, HI).
+    recombination : float
+        CR.
+    maxiter : int
+        Generations per search.
+    key_frames : int
+        Key frames N of the first search, start and goal included.
+    samples : int
+        Dense samples M.
+    penalty_per : {"obstacle", "configuration"}
+    strategy : {"rand1bin", "best1bin"}
+    weights : CostWeights
+    margin_mm : float
+        Search margin above the scene's clearance at the samples, mm.
+    warm_starts : int
+        How many straight-motion seeds join the initial population.
+    time_budget_s : float or None
+        Wall time for the searches, s; None: one search, to its end.
+    restart_key_frames : tuple of int
+        Key-frame counts of the restarts (empty: no restart).
+    patience : int or None
+        Stop a search whose best cost improved by under 0.1 % in that many
+        generations; None: never.
+    repair : bool
+        Densify a chosen vector whose continuous motion fails the certificate.
+    """
+
+    popsize: int | None
+    mutation: float | tuple[float, float]
+    recombination: float
+    maxiter: int
+    key_frames: int
+    samples: int
+    penalty_per: str
+    strategy: str
+    weights: CostWeights
+    margin_mm: float
+    warm_starts: int
+    time_budget_s: float | None
+    restart_key_frames: tuple[int, ...]
+    patience: int | None
+    repair: bool
+
+    @classmethod
+    def options(cls) -> tuple[str, ...]:
+        """The names of the options, in the order plan files record them."""
+        return tuple(f.name for f in fields(cls))
+
+    def with_options(self, options: Mapping[str, object], method: str) -> PlannerSettings:
+        """These settings with ``options`` replaced (a None value keeps the setting).
+
+        InputError naming the first unknown option (of ``method``) and listing the valid ones.
+        """
+        unknown = sorted(set(options) - set(self.options()))
+        if unknown:
+            valid = ", ".join(sorted({*self.options(), "preset", "callback"}))
+            raise InputError(f"unknown option {unknown[0]!r} of {method} (valid: {valid})")
+        changes: dict[str, Any] = {k: v for k, v in options.items() if v is not None}  # replace's keywords
+        return replace(self, **changes)
+
+
+#: Every option of the evolutionary methods, per preset (read-only).
+PRESETS: Mapping[str, PlannerSettings] = MappingProxyType({
+    "paper": PlannerSettings(
+        popsize=None, mutation=TABLE1["mutation"], recombination=TABLE1["recombination"],
+        maxiter=int(TABLE1["maxiter"]), key_frames=6, samples=DEFAULT_SAMPLES, penalty_per="obstacle",
+        strategy="rand1bin", weights=CostWeights(TABLE1["eta"], TABLE1["angle"], TABLE1["penalty"]),
+        margin_mm=0.0, warm_starts=0, time_budget_s=None, restart_key_frames=(), patience=None, repair=False),
+    "default": PlannerSettings(
+        popsize=None, mutation=0.5, recombination=TABLE1["recombination"], maxiter=int(TABLE1["maxiter"]),
+        key_frames=4, samples=DEFAULT_SAMPLES, penalty_per="obstacle", strategy="rand1bin",
+        weights=CostWeights(TABLE1["eta"], TABLE1["angle"], TABLE1["penalty"], depth=20.0, curvature=2000.0),
+        margin_mm=1.0, warm_starts=8, time_budget_s=5.0, restart_key_frames=(6, 5, 8), patience=40,
+        repair=True),
+})
+
+
+def get_preset(name: str) -> PlannerSettings:
+    """The settings of preset ``name``; InputError listing the valid names otherwise."""
+    if name not in PRESETS:
+        raise InputError(f"unknown preset {name!r} (valid: {', '.join(PRESETS)})")
+    return PRESETS[name]
+
 
 def get_method(name: str) -> Callable[..., Plan]:
     """The planning function registered as ``name``; InputError listing the valid names otherwise."""
@@ -201,15 +284,16 @@ def _warm_starts(problem: PlanningProblem, count: int) -> tuple[np.ndarray, int]
     return x[np.argsort(cost)[:count]], len(x)
 
 
-def _search(problem: PlanningProblem, method: str, settings: dict[str, Any], rng: np.random.Generator,
+def _search(problem: PlanningProblem, method: str, settings: PlannerSettings, rng: np.random.Generator,
             x0: np.ndarray | None, callback: Callable[[EvolutionResult], bool]) -> EvolutionResult:
     """One CoDE/DE run on ``problem``; ``callback(result) -> bool`` after every generation stops it."""
-    common = {"mutation": settings["mutation"], "recombination": settings["recombination"],
-              "maxiter": settings["maxiter"], "periodic": problem.periodic, "rng": rng,
-              "callback": callback, "strategy": settings["strategy"], "x0": x0}
+    assert settings.popsize is not None  # _resolve_settings chose it
+    common: dict[str, Any] = {"mutation": settings.mutation, "recombination": settings.recombination,
+                              "maxiter": settings.maxiter, "periodic": problem.periodic, "rng": rng,
+                              "callback": callback, "strategy": settings.strategy, "x0": x0}
     if method == "code":
-        return solve_code(problem, problem.bounds, problem.groups, popsize=settings["popsize"], **common)
-    return solve_de(problem, problem.bounds, popsize=settings["popsize"], **common)
+        return solve_code(problem, problem.bounds, problem.groups, popsize=settings.popsize, **common)
+    return solve_de(problem, problem.bounds, popsize=settings.popsize, **common)
 
 
 def _candidate(problem: PlanningProblem, res: EvolutionResult, repair: bool) -> _Candidate:
@@ -262,16 +346,9 @@ def plan_evolutionary(robot: Robot, scene: Scene, method: str = "code", *, prese
     callback : callable, optional
         ``callback(intermediate_result) -> bool`` of the solver; True stops early.
     **options
-        Override the preset: ``popsize`` (per sub-population for CoDE,
-        default N_p = 20; whole population for DE, default 2 N_p = 40),
-        ``mutation`` (F or a dithering range), ``recombination`` (CR),
-        ``maxiter`` (generations), ``weights`` (CostWeights), ``key_frames``
-        (N, start and goal included), ``samples`` (M), ``penalty_per``
-        ({"obstacle", "configuration"}), ``strategy`` ({"rand1bin",
-        "best1bin"}), ``margin_mm`` (search margin above the clearance),
-        ``warm_starts`` (how many straight-motion seeds), ``restart_key_frames``
-        (key-frame counts of the restarts), ``patience`` (stop a search whose
-        best cost improved by under 0.1 % in that many generations; None: never).
+        Override the preset: any field of :class:`PlannerSettings` (None
+        keeps the preset's value); a ``key_frames`` given holds for the
+        restarts too. InputError naming an unknown one.
 
     Returns
     -------
@@ -283,71 +360,105 @@ def plan_evolutionary(robot: Robot, scene: Scene, method: str = "code", *, prese
         the solver's numbers, every cost term, each attempt, the repair and
         ``settings`` (the preset and every value used).
     """
-    if method not in ("code", "de"):
-        raise InputError(f"unknown evolutionary method {method!r} (valid: 'code', 'de')")
-    if preset not in PRESETS:
-        raise InputError(f"unknown preset {preset!r} (valid: {', '.join(PRESETS)})")
-    unknown = sorted(set(options) - set(PRESETS[preset]))
-    if unknown:
-        valid = ", ".join(sorted({*PRESETS[preset], "preset", "callback"}))
-        raise TypeError(f"unknown option {unknown[0]!r} of {method} (valid: {valid})")
-    given = {k: v for k, v in options.items() if v is not None}  # None: the preset's value
-    settings = {**PRESETS[preset], **given}
-    if "key_frames" in given and "restart_key_frames" not in given:
-        # A key-frame count asked for holds for every search, restarts included.
-        settings["restart_key_frames"] = (int(given["key_frames"]),) if settings["restart_key_frames"] else ()
-    if settings["patience"] is not None and int(settings["patience"]) < 1:
-        raise InputError(f"patience must be >= 1 generation or None, got {settings['patience']}")
-    if settings["popsize"] is None:
-        settings["popsize"] = TABLE1["popsize"] * (1 if method == "code" else 2)
-    if time_budget_s is None:
-        time_budget_s = settings["time_budget_s"]
-    if time_budget_s is not None and not 0 < time_budget_s < float("inf"):
-        raise InputError(f"time_budget_s must be a finite number > 0, got {time_budget_s}")
+    settings, time_budget_s = _resolve_settings(method, preset, time_budget_s, options)
     t0 = time.perf_counter()
-    deadline = None if time_budget_s is None else t0 + float(time_budget_s)
     seed = rng if isinstance(rng, int) and not isinstance(rng, bool) else None
     rng = np.random.default_rng(rng)
     q0, q_goal = endpoint_configurations(robot, scene)
     assert scene.goal is not None  # endpoint_configurations raised ConfigError otherwise
-    schedule = [int(settings["key_frames"]), *(int(n) for n in settings["restart_key_frames"])]
+    schedule = [int(settings.key_frames), *(int(n) for n in settings.restart_key_frames)]
     attempts: list[dict[str, Any]] = []
     best: _Candidate | None = None
     evaluations = 0
+    clock = _Clock(t0, time_budget_s)
     while True:
         n_key = schedule[len(attempts) % len(schedule)]
         problem = PlanningProblem(robot, scene, q0, scene.goal, goal_configuration=q_goal, key_frames=n_key,
-                                  samples=settings["samples"], weights=settings["weights"],
-                                  penalty_per=settings["penalty_per"], margin_mm=settings["margin_mm"])
-        x0, n_warm = _warm_starts(problem, int(settings["warm_starts"]))
-        done = len(attempts)
+                                  samples=settings.samples, weights=settings.weights,
+                                  penalty_per=settings.penalty_per, margin_mm=settings.margin_mm)
+        x0, n_warm = _warm_starts(problem, int(settings.warm_starts))
         stopped: list[bool] = []
-
-        def report(res: EvolutionResult, done: int = done, stopped: list[bool] = stopped) -> bool:
-            if progress is not None:
-                frac = res.nit / max(settings["maxiter"], 1)
-                if deadline is not None:
-                    frac = max(frac, (time.perf_counter() - t0) / time_budget_s)
-                progress(min(frac, 1.0), f"search {done + 1}, generation {res.nit}, best {res.fun:.1f}")
-            if callback is not None and callback(res):
-                stopped.append(True)
-            out_of_time = deadline is not None and time.perf_counter() >= deadline
-            return bool(stopped) or out_of_time or _converged(res.history, settings["patience"])
-
+        report = _reporter(settings, clock, len(attempts), progress, callback, stopped)
         res = _search(problem, method, settings, rng, x0 if len(x0) else None, report)
         evaluations += res.nfev + n_warm
-        cand = _candidate(problem, res, settings["repair"])
+        cand = _candidate(problem, res, settings.repair)
         attempts.append({"key_frames": n_key, "warm_starts": int(len(x0)), "nit": res.nit, "nfev": res.nfev,
                          "fitness": cand.fitness, "certified_clearance_mm": cand.certificate.min_clearance_mm,
                          "ok": cand.ok, "selected": cand.selected, "repair": cand.repair})
         if best is None or cand.rank < best.rank:
             best = cand
         # One search without a budget (the paper preset); otherwise restart until a certified plan.
-        if best.ok or deadline is None or time.perf_counter() >= deadline or stopped \
-                or not settings["restart_key_frames"]:
+        if best.ok or clock.out_of_time(always=True) or stopped or not settings.restart_key_frames:
             break
+    return Plan.build(method, seed, robot, scene, best.problem.decode(best.x), best.trajectory.configurations,
+                      fitness=best.fitness, time_s=time.perf_counter() - t0, evaluations=evaluations,
+                      history=best.result.history, certificate=best.certificate,
+                      info=_plan_info(best, attempts, preset, settings, time_budget_s))
+
+
+def _resolve_settings(method: str, preset: str, time_budget_s: float | None,
+                      options: Mapping[str, object]) -> tuple[PlannerSettings, float | None]:
+    """The settings of a search (the preset with ``options``) and its time budget; InputError for a
+    bad method, preset or value, naming it."""
+    if method not in ("code", "de"):
+        raise InputError(f"unknown evolutionary method {method!r} (valid: 'code', 'de')")
+    settings = get_preset(preset).with_options(options, method)
+    key_frames = options.get("key_frames")
+    if key_frames is not None and options.get("restart_key_frames") is None:
+        # A key-frame count asked for holds for every search, restarts included.
+        restarts = (int(settings.key_frames),) if settings.restart_key_frames else ()
+        settings = replace(settings, restart_key_frames=restarts)
+    if settings.patience is not None and int(settings.patience) < 1:
+        raise InputError(f"patience must be >= 1 generation or None, got {settings.patience}")
+    if settings.popsize is None:
+        settings = replace(settings, popsize=int(TABLE1["popsize"]) * (1 if method == "code" else 2))
+    if time_budget_s is None:
+        time_budget_s = settings.time_budget_s
+    if time_budget_s is not None and not 0 < time_budget_s < float("inf"):
+        raise InputError(f"time_budget_s must be a finite number > 0, got {time_budget_s}")
+    return settings, time_budget_s
+
+
+@dataclass(frozen=True)
+class _Clock:
+    """The searches' start (``time.perf_counter``) and time budget, s (None: no budget)."""
+
+    t0: float
+    budget_s: float | None
+
+    def fraction(self) -> float:
+        """Share of the budget spent (0 without one)."""
+        return 0.0 if self.budget_s is None else (time.perf_counter() - self.t0) / self.budget_s
+
+    def out_of_time(self, always: bool = False) -> bool:
+        """Whether the budget is spent; without one, ``always`` (for the restarts: no budget, one search)."""
+        if self.budget_s is None:
+            return always
+        return time.perf_counter() >= self.t0 + float(self.budget_s)
+
+
+def _reporter(settings: PlannerSettings, clock: _Clock, done: int,
+              progress: Callable[[float, str], None] | None,
+              callback: Callable[[EvolutionResult], bool | None] | None,
+              stopped: list[bool]) -> Callable[[EvolutionResult], bool]:
+    """The solver's per-generation callback of search ``done + 1``: reports progress, and stops the
+    search when the user's callback asks (recorded in ``stopped``), time is out or it converged."""
+    def report(res: EvolutionResult) -> bool:
+        if progress is not None:
+            frac = max(res.nit / max(settings.maxiter, 1), clock.fraction())
+            progress(min(frac, 1.0), f"search {done + 1}, generation {res.nit}, best {res.fun:.1f}")
+        if callback is not None and callback(res):
+            stopped.append(True)
+        return bool(stopped) or clock.out_of_time() or _converged(res.history, settings.patience)
+
+    return report
+
+
+def _plan_info(best: _Candidate, attempts: list[dict[str, Any]], preset: str, settings: PlannerSettings,
+               time_budget_s: float | None) -> dict[str, Any]:
+    """The ``info`` of an evolutionary plan (the chosen search's numbers, every attempt, the settings)."""
     res, terms = best.result, best.problem.terms_of(best.trajectory)
-    info = {
+    return {
         "solver": {"nit": res.nit, "nfev": res.nfev, "success": res.success, "message": res.message,
                    "optimiser_fitness": res.fun, "timings": res.timings},
         "selected": best.selected,
@@ -359,9 +470,6 @@ def plan_evolutionary(robot: Robot, scene: Scene, method: str = "code", *, prese
         "certify_s": float(sum(a["repair"]["certify_s"] for a in attempts)),
         "settings": _settings_record(preset, settings, time_budget_s, best.problem.n_key),
     }
-    return Plan.build(method, seed, robot, scene, best.problem.decode(best.x), best.trajectory.configurations,
-                      fitness=best.fitness, time_s=time.perf_counter() - t0, evaluations=evaluations,
-                      history=res.history, info=info, certificate=best.certificate)
 
 
 def _converged(history: np.ndarray, patience: int | None, rel_tol: float = 1e-3) -> bool:
@@ -376,13 +484,13 @@ def _converged(history: np.ndarray, patience: int | None, rel_tol: float = 1e-3)
     return bool(np.isfinite(old) and old - new <= rel_tol * abs(old))
 
 
-def _settings_record(preset: str, settings: dict[str, Any], time_budget_s: float | None,
+def _settings_record(preset: str, settings: PlannerSettings, time_budget_s: float | None,
                      key_frames: int) -> dict[str, Any]:
     """Every setting a plan was made with, as plan files record it (``info.settings``)."""
-    w = settings["weights"]
-    out = {k: v for k, v in settings.items() if k not in ("weights", "time_budget_s")}
-    out.update({"preset": preset, "key_frames": key_frames, "initial_key_frames": settings["key_frames"],
-                "restart_key_frames": list(settings["restart_key_frames"]), "time_budget_s": time_budget_s,
+    w = settings.weights
+    out = {k: getattr(settings, k) for k in settings.options() if k not in ("weights", "time_budget_s")}
+    out.update({"preset": preset, "key_frames": key_frames, "initial_key_frames": settings.key_frames,
+                "restart_key_frames": list(settings.restart_key_frames), "time_budget_s": time_budget_s,
                 "weights": {"eta": w.eta, "angle": w.angle, "penalty": w.penalty, "depth": w.depth,
                             "curvature": w.curvature}})
     return out
