@@ -9,6 +9,7 @@ import sqlite3
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -43,9 +44,7 @@ OMPL_TABLES = {"experiments": ["id", "name", "totaltime", "timelimit", "memoryli
 
 def unreachable_scene():
     """case1 with a goal far out of the robot's reach: plan() raises UnreachableError."""
-    scene = load_scene("case1").with_endpoints(goal=[0.0, 0.0, 2000.0])
-    scene.name = "unreachable"
-    return scene
+    return replace(load_scene("case1").with_endpoints(goal=[0.0, 0.0, 2000.0]), name="unreachable")
 
 
 def key_results(db: Path) -> dict[str, tuple]:
@@ -83,8 +82,7 @@ def test_parse_scenes_and_run_keys(tmp_path):
     runs = build_runs(robot, scenes[:2], parse_methods("code,de"), 2, time_budget_s=3.0, seed=7)
     assert len(runs) == 8 and len({r.key for r in runs}) == 8 and [r.seed for r in runs[:2]] == [7, 8]
     # The key names the content: a scene's name does not change it, the budget and the seed do.
-    renamed = load_scene("case2")
-    renamed.name = "other"
+    renamed = replace(load_scene("case2"), name="other")
     again = build_runs(robot, [renamed], parse_methods("code"), 1, time_budget_s=3.0, seed=7)[0]
     assert again.key == runs[0].key
     assert build_runs(robot, [renamed], parse_methods("code"), 1, seed=7)[0].key != runs[0].key

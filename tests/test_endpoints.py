@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -24,7 +25,7 @@ def test_unreachable_and_obstructed_endpoints_are_refused(robot):
     with pytest.raises(UnreachableError, match=r"case1: start \[400\.0, 0\.0, 200\.0\] is not reachable"):
         endpoints(robot, s.with_endpoints(start=[400.0, 0.0, 200.0]))
     # Skip the start IK in the goal checks below.
-    s.start, s.start_configuration = None, robot.inverse(PAPER_START).q
+    s = replace(s, start=None, start_configuration=robot.inverse(PAPER_START).q)
     with raises(UnreachableError, "case1: goal [0.0, 0.0, 500.0] is not reachable by the robot"):
         endpoints(robot, s.with_endpoints(goal=[0.0, 0.0, 500.0]))
     inside = s.centers[0] + [0.0, 0.0, 3.0]

@@ -33,7 +33,8 @@ it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from collections.abc import Iterable
+from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -64,15 +65,26 @@ _TOP_KEYS = {"format", "version", "name", "description", "clearance", "start",
              "start_configuration", "goal", "certificate_motion", "obstacle"}
 
 
-@dataclass
+@dataclass(frozen=True, init=False, eq=False)
 class Scene:
-    """Obstacles, the required clearance and optional start/goal.
+    """Obstacles, the required clearance and optional start/goal; frozen.
+
+    Change a scene with :func:`dataclasses.replace` (or :meth:`with_endpoints`),
+    which builds a new one: its derived :attr:`geometry` is then that of its
+    own obstacles, so no clearance query or certificate can see obstacles
+    other than the ones the scene holds. The arrays are read-only.
+
+    Parameters
+    ----------
+    centers : array_like, shape (S, 3), mm, optional
+    radii : array_like, shape (S,), mm, optional
+        Spheres to make the obstacles of (give them here, or every shape in
+        ``obstacles``, not both).
+    clearance, start, goal, start_configuration, certificate_motion, name, description, source, obstacles
+        The attributes below.
 
     Attributes
     ----------
-    centers : ndarray, shape (S, 3), mm
-    radii : ndarray, shape (S,), mm
-        The spheres among the obstacles (give them here, or every shape in ``obstacles``).
     clearance : float
         Required gap epsilon between body and obstacle surfaces, mm.
     start, goal : ndarray (3,) or None
@@ -85,51 +97,61 @@ class Scene:
         was generated (:func:`tdcr_planner.planning.certify.certify`, actuation
         linear between rows). For verifying that the scene is feasible only:
         planners must not read it.
-    obstacles : list of Obstacle
+    obstacles : tuple of Obstacle
         Every obstacle, in file order (K of them); obstacle indices refer to it.
+    centers : ndarray, shape (S, 3), mm
+    radii : ndarray, shape (S,), mm
+        The spheres among the obstacles.
     geometry : ObstacleSet
         The clearance queries of these obstacles.
     """
 
-    centers: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
-    radii: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    clearance: float = 0.0
-    start: np.ndarray | None = None
-    goal: np.ndarray | None = None
-    start_configuration: np.ndarray | None = None
-    certificate_motion: np.ndarray | None = None
-    name: str = "scene"
-    description: str = ""
-    source: str = "<scene>"
-    obstacles: list[Obstacle] = field(default_factory=list)
+    clearance: float
+    start: np.ndarray | None
+    goal: np.ndarray | None
+    start_configuration: np.ndarray | None
+    certificate_motion: np.ndarray | None
+    name: str
+    description: str
+    source: str
+    obstacles: tuple[Obstacle, ...]
+    centers: np.ndarray = field(init=False)
+    radii: np.ndarray = field(init=False)
+    geometry: ObstacleSet = field(init=False, repr=False)
 
-    def __post_init__(self) -> None:
-        centers = np.asarray(self.centers, dtype=float).reshape(-1, 3)
-        radii = np.asarray(self.radii, dtype=float).reshape(-1)
-        if len(centers) != len(radii):
-            raise ConfigError(f"{self.source}: {len(centers)} centers but {len(radii)} radii")
-        if np.any(radii <= 0) or not np.all(np.isfinite(centers)):
-            raise ConfigError(f"{self.source}: obstacle radii must be > 0 and centers finite")
-        if len(radii) and self.obstacles:
-            raise ConfigError(f"{self.source}: give the obstacles as centers and radii or as obstacles, "
-                              "not both")
-        if len(radii):
-            self.obstacles = [Sphere(c, radius=float(r)) for c, r in zip(centers, radii, strict=True)]
-        self.obstacles = list(self.obstacles)
-        self.geometry = ObstacleSet(self.obstacles)
-        self.centers, self.radii = self.geometry.centers, self.geometry.radii
-        for name in ("start", "goal"):
-            v = getattr(self, name)
-            if v is not None:
-                setattr(self, name, np.asarray(v, dtype=float).reshape(3))
-        if self.start_configuration is not None:
-            self.start_configuration = np.asarray(self.start_configuration, dtype=float).reshape(5)
-        if self.certificate_motion is not None:
-            motion = np.asarray(self.certificate_motion, dtype=float)
-            if motion.ndim != 2 or motion.shape[1] != 5 or len(motion) < 2 or not np.all(np.isfinite(motion)):
-                raise ConfigError(f"{self.source}: certificate_motion must be at least 2 rows of 5 finite "
-                                  f"numbers (theta1, phi1, theta2, phi2, z_T), got shape {motion.shape}")
-            self.certificate_motion = motion
+    def __init__(self, centers: ArrayLike | None = None, radii: ArrayLike | None = None,
+                 clearance: float = 0.0, start: ArrayLike | None = None, goal: ArrayLike | None = None,
+                 start_configuration: ArrayLike | None = None, certificate_motion: ArrayLike | None = None,
+                 name: str = "scene", description: str = "", source: str = "<scene>",
+                 obstacles: Iterable[Obstacle] = ()) -> None:
+        # A hand-written __init__: the spheres may be given as centers and radii, which are then
+        # derived from the obstacles; dataclasses.replace passes only the obstacles, so a replaced
+        # scene's spheres are those of its new obstacles.
+        sphere_centers = np.asarray(() if centers is None else centers, dtype=float).reshape(-1, 3)
+        sphere_radii = np.asarray(() if radii is None else radii, dtype=float).reshape(-1)
+        if len(sphere_centers) != len(sphere_radii):
+            raise ConfigError(f"{source}: {len(sphere_centers)} centers but {len(sphere_radii)} radii")
+        if np.any(sphere_radii <= 0) or not np.all(np.isfinite(sphere_centers)):
+            raise ConfigError(f"{source}: obstacle radii must be > 0 and centers finite")
+        shapes = tuple(obstacles)
+        if len(sphere_radii) and shapes:
+            raise ConfigError(f"{source}: give the obstacles as centers and radii or as obstacles, not both")
+        if len(sphere_radii):
+            shapes = tuple(Sphere(c, radius=float(r))
+                           for c, r in zip(sphere_centers, sphere_radii, strict=True))
+        geometry = ObstacleSet(shapes)
+        motion = _frozen(certificate_motion)
+        if motion is not None and (motion.ndim != 2 or motion.shape[1] != 5 or len(motion) < 2
+                                   or not np.all(np.isfinite(motion))):
+            raise ConfigError(f"{source}: certificate_motion must be at least 2 rows of 5 finite "
+                              f"numbers (theta1, phi1, theta2, phi2, z_T), got shape {motion.shape}")
+        values = {"clearance": clearance, "start": _frozen(start, 3), "goal": _frozen(goal, 3),
+                  "start_configuration": _frozen(start_configuration, 5), "certificate_motion": motion,
+                  "name": name, "description": description, "source": source, "obstacles": shapes,
+                  "centers": _frozen(geometry.centers), "radii": _frozen(geometry.radii),
+                  "geometry": geometry}
+        for key, value in values.items():
+            object.__setattr__(self, key, value)
 
     @property
     def n_obstacles(self) -> int:
@@ -182,9 +204,7 @@ class Scene:
             raise ConfigError(f"unknown built-in scene {name!r} (valid: {', '.join(BUILTIN_SCENES)})")
         ref = resources.files("tdcr_planner") / "data" / "scenes" / f"{name}.toml"
         with resources.as_file(ref) as path:
-            scene = cls.from_toml(path)
-        scene.source = name
-        return scene
+            return replace(cls.from_toml(path), source=name)
 
     def to_dict(self) -> dict[str, Any]:
         """The scene as its TOML/JSON structure (what plan files store under ``scene``)."""
@@ -229,21 +249,22 @@ class Scene:
         were: a motion to the old goal, or from the old start, proves nothing
         about the new ones.
         """
-        import copy
-
-        out = copy.copy(self)
+        changes: dict[str, Any] = {}  # replace's keywords
         if start is not None:
             start = np.asarray(start, float).reshape(3)
             # A tip start replaces a start configuration even at the same tip: IK resolves it anew.
             same = self.start is not None and np.array_equal(start, self.start)
             if self.start_configuration is not None or not same:
-                out.certificate_motion = None
-            out.start, out.start_configuration = start, None
+                changes["certificate_motion"] = None
+            changes.update(start=start, start_configuration=None)
         if goal is not None:
             goal = np.asarray(goal, float).reshape(3)
             if self.goal is None or not np.array_equal(goal, self.goal):
-                out.certificate_motion = None
-            out.goal = goal
+                changes["certificate_motion"] = None
+            changes["goal"] = goal
+        out = replace(self, **changes)
+        # The same obstacles: share the geometry, and with it a signed-distance grid already built.
+        object.__setattr__(out, "geometry", self.geometry)
         return out
 
     # -------------------------------------------------------------- queries
@@ -265,6 +286,17 @@ class Scene:
         """Whether each configuration keeps at least ``clearance`` to every obstacle, shape (...)."""
         s = robot.backbone_arc_lengths(points_per_segment)
         return self.geometry.keeps(robot.body_points(q, s), 0.5 * robot.outer_diameter, self.clearance)
+
+
+def _frozen(value: ArrayLike | None, size: int | None = None) -> np.ndarray | None:
+    """``value`` as a read-only float array of its own (shape (size,) when given), or None."""
+    if value is None:
+        return None
+    out = np.array(value, dtype=float)
+    if size is not None:
+        out = out.reshape(size)
+    out.setflags(write=False)
+    return out
 
 
 def _take_motion(data: dict, key: str, where: str) -> np.ndarray:

@@ -6,7 +6,7 @@ the motion is a frame; the slider and the play button move through them.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -17,6 +17,8 @@ from . import palette
 
 if TYPE_CHECKING:
     import plotly.graph_objects as go
+
+    from ..obstacles import Obstacle
 
 __all__ = ["Shape", "ViewData", "figure", "write_html", "frame_indices"]
 
@@ -45,7 +47,7 @@ class ViewData:
         Bodies that move (planned, measured, estimated, true...).
     paths : dict of name -> (ndarray (P, 3), colour)
         Static polylines (tip and mid paths, planned and actual).
-    obstacles : list of Obstacle
+    obstacles : sequence of Obstacle
         Drawn as their surface triangles (plotly Mesh3d), any shape.
     """
 
@@ -53,7 +55,7 @@ class ViewData:
     times: np.ndarray
     shapes: list[Shape]
     paths: dict[str, tuple[np.ndarray, str]] = field(default_factory=dict)
-    obstacles: list = field(default_factory=list)
+    obstacles: Sequence[Obstacle] = ()
     stem_top: np.ndarray | None = None  # (T,) height of the rigid stem's top per frame, mm; optional
 
 
