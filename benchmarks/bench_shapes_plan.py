@@ -39,8 +39,8 @@ def _run(robot: Robot, make) -> dict[str, object]:
         t = time.perf_counter()
         p = plan(robot, scene, "code", rng=seed)
         times.append(time.perf_counter() - t)
-        certified += bool(p.certificate["collision_free"])
-        clearance.append(p.certificate["min_clearance_mm"])
+        certified += bool(p.certificate.collision_free)
+        clearance.append(p.certificate.min_clearance_mm)
     return {"wall_s_median": statistics.median(times), "wall_s": times,
             "certified": f"{certified}/{len(SEEDS)}", "min_certified_clearance_mm": min(clearance)}
 

@@ -149,7 +149,8 @@ def _one(job):
             "certified_mm": m["min_clearance_mm"], "length": m["tip_path_length_mm"],
             "gamma": m["curvature_std"], "wall_s": wall,
             # Every certification inside the planner (attempts, repairs), else the final one.
-            "certify_s": float(p.info.get("certify_s", (p.certificate or {}).get("time_s", 0.0)))}
+            "certify_s": float(p.info.get("certify_s",
+                                          0.0 if p.certificate is None else p.certificate.time_s))}
 
 
 def _summary(rows: list[dict]) -> dict:

@@ -14,6 +14,7 @@ import pytest
 import tdcr_planner as tp
 from tdcr_planner.control import OpenLoop
 from tdcr_planner.pipeline import UncertifiedMotionWarning
+from tdcr_planner.planning.plan import Verdict
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = Path(__file__).parent / "data"
@@ -116,7 +117,7 @@ def test_plan_ok_has_one_meaning_with_its_reason(case1_plan):
     missed = dataclasses.replace(case1_plan, metrics=dataclasses.replace(case1_plan.metrics,
                                                                          goal_error_mm=3.0))
     assert not missed.ok and missed.failure_reason.startswith("goal not reached (3.00 mm")
-    rejected = dataclasses.replace(case1_plan, info={"valid": False, "invalid_reason": "no exact solution"})
+    rejected = dataclasses.replace(case1_plan, verdict=Verdict(False, "no exact solution"))
     assert not rejected.ok and rejected.failure_reason == "no exact solution"
     uncertified = dataclasses.replace(case1_plan, certificate=None)
     assert not uncertified.ok and uncertified.failure_reason.startswith("not certified")

@@ -123,7 +123,7 @@ def test_a_plan_clear_at_its_samples_but_not_between_them_is_not_collision_free(
     p = _penetrating_between_samples()
     assert p.scene.clearance_of(ROBOT, p.configurations, 16).minimum.min() > 10.0  # the old check passed
     assert not p.metrics["collision_free"] and p.metrics["min_clearance_mm"] < -4.0
-    assert p.certificate["interval"] == 0 and 0.4 < p.certificate["t"] < 0.6
+    assert p.certificate is not None and p.certificate.interval == 0 and 0.4 < p.certificate.t < 0.6
     back = Plan.from_dict(json.loads(json.dumps(to_jsonable(p.to_dict()))))
     assert back.certificate == p.certificate
 
@@ -150,7 +150,7 @@ def test_the_paper_preset_plan_that_passes_between_samples_is_refused_and_not_re
     assert p.info["repair"]["samples_tried"] == [31] and p.configurations.shape == (31, 5)
     assert scene.clearance_of(ROBOT, p.configurations, 16).minimum.min() >= scene.clearance  # old check
     assert not p.metrics["collision_free"] and p.metrics["min_clearance_mm"] < scene.clearance
-    assert p.certificate["points_per_segment"] >= 16
+    assert p.certificate.points_per_segment >= 16
     q0, q_goal = endpoint_configurations(ROBOT, scene)
     problem = planner.PlanningProblem(ROBOT, scene, q0, scene.goal, goal_configuration=q_goal)
     x = np.concatenate([p.key_frames[1:-1].ravel(), p.key_frames[-1, [0, 1, 4]]])

@@ -41,9 +41,8 @@ def _plan(method: str = "code", info: dict | None = None) -> Plan:
     robot, scene = Robot.default(), load_scene("case3")
     q0, goal = endpoints(robot, scene)
     q = np.linspace(q0, robot.inverse(goal).q, 20)
-    plan = Plan.build(method, 0, robot, scene, q[[0, 10, -1]], q, fitness=0.0, time_s=0.0, evaluations=0)
-    plan.info.update(info or {})
-    return plan
+    return Plan.build(method, 0, robot, scene, q[[0, 10, -1]], q, fitness=0.0, time_s=0.0, evaluations=0,
+                      info=info)
 
 
 def _legend_texts(ax) -> list[str]:

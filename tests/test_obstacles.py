@@ -248,14 +248,14 @@ def test_a_plan_on_each_example_scene_is_certified_by_exact_distances(name):
     scene = load_scene(EXAMPLES / f"{name}.toml")
     # A budget the search does not reach on a loaded machine: the same seed then gives the same plan.
     p = plan(ROBOT, scene, "code", rng=1, time_budget_s=120.0)
-    assert p.certificate["collision_free"], p.certificate
+    assert p.certificate is not None and p.certificate.collision_free, p.certificate
     # Exact coal distances at dense instants agree: nothing below the certified bound.
     q = p.configurations
     w_dense = np.linspace(0, len(q) - 1, 4 * len(q))
     qd = np.array([q[int(i)] for i in w_dense])
     s = ROBOT.backbone_arc_lengths(20)
     gaps = scene.geometry.gaps(ROBOT.body_points(qd, s), 0.5 * ROBOT.outer_diameter)
-    assert gaps.min() >= p.certificate["min_clearance_mm"] - 1e-9
+    assert gaps.min() >= p.certificate.min_clearance_mm - 1e-9
     assert gaps.min() >= scene.clearance
 
 

@@ -43,7 +43,7 @@ def test_every_planner_is_a_registered_method():
 def _consistent(p: Plan, scene: Scene) -> None:
     """The plan's verdict agrees with its own certified metrics and search result."""
     m, info = p.metrics, p.info
-    assert p.certificate is not None and m["collision_free"] == p.certificate["collision_free"]
+    assert p.certificate is not None and m["collision_free"] == p.certificate.collision_free
     reasons = p.failure_reason.split("; ") if not p.ok else []
     assert (not info["exact"]) == any(r.startswith("goal not reached (") for r in reasons)
     assert (not m["collision_free"]) == any(r.startswith("certified clearance ") for r in reasons)
@@ -52,7 +52,7 @@ def _consistent(p: Plan, scene: Scene) -> None:
         assert m["collision_free"] and m["min_clearance_mm"] >= scene.clearance
         assert m["goal_error_mm"] <= info["settings"]["goal_threshold_mm"] + info["settings"]["tol_mm"]
     else:
-        assert info["invalid_reason"] == p.failure_reason != ""
+        assert p.verdict is not None and p.verdict.reason == p.failure_reason != ""
     if not info["exact"]:
         assert reasons[0] == f"goal not reached ({m['goal_error_mm']:.1f} mm)"
 

@@ -15,7 +15,7 @@ from tdcr_planner import Robot
 from tdcr_planner.cli import main
 from tdcr_planner.errors import ConfigError, InputError
 from tdcr_planner.kinematics import configuration_to_uv, uv_to_configuration
-from tdcr_planner.planning.plan import Plan
+from tdcr_planner.planning.plan import Plan, Verdict
 from tdcr_planner.planning.planner import METHODS, get_method, plan
 from tdcr_planner.scene import load_scene
 
@@ -51,7 +51,7 @@ def test_case1_plan_is_collision_free_by_an_independent_dense_check(case1_plan):
 def test_a_plan_file_from_before_certification_loads_but_is_not_ok():
     """A plan file written before certificates and verdicts existed (a CoDE plan: no info["valid"])."""
     p = Plan.load(Path(__file__).parent / "data" / "case3_plan_seed1.json")
-    assert "valid" not in p.info and p.certificate is None
+    assert "valid" not in p.info and p.verdict is None and p.certificate is None
     assert not p.ok and p.failure_reason.startswith("not certified")
     assert p.certify().collision_free  # ... which certifying it anew settles
 
@@ -129,8 +129,7 @@ def test_plan_command_exit_3_still_writes_the_plan(tmp_path, capsys):
 def test_plan_command_exit_3_for_a_plan_its_method_marked_invalid(case1_plan, tmp_path, capsys, monkeypatch):
     from tdcr_planner.planning import planner
 
-    invalid = dataclasses.replace(case1_plan, method="rrtstar", info={
-        **case1_plan.info, "valid": False, "invalid_reason": "no exact solution"})
+    invalid = dataclasses.replace(case1_plan, method="rrtstar", verdict=Verdict(False, "no exact solution"))
     monkeypatch.setattr(planner, "plan", lambda *args, **kwargs: invalid)
     out = tmp_path / "plan.json"
     code = main(["plan", "--scene", "case1", "--method", "rrtstar", "--seed", "0", "--out", str(out)])
@@ -138,7 +137,7 @@ def test_plan_command_exit_3_for_a_plan_its_method_marked_invalid(case1_plan, tm
     assert invalid.metrics["collision_free"] and code == 3
     assert "the rrtstar plan is not valid (no exact solution); the plan was written anyway" in captured.err
     back = Plan.load(out)
-    assert back.info["valid"] is False and back.failure_reason == "no exact solution"
+    assert back.verdict == Verdict(False, "no exact solution") and back.failure_reason == "no exact solution"
 
 
 @pytest.mark.parametrize("args, message", [
@@ -217,8 +216,8 @@ def test_default_preset_records_every_setting_and_honours_the_time_budget(tmp_pa
     s = p.info["settings"]
     assert s["preset"] == "default" and s["time_budget_s"] == 2.5 and s["key_frames"] in (4, 6, 5, 8)
     assert s["weights"]["depth"] > 0 and s["margin_mm"] > 0 and s["warm_starts"] > 0
-    assert p.metrics["collision_free"] and p.certificate["collision_free"]
-    assert p.metrics["min_clearance_mm"] == p.certificate["min_clearance_mm"] >= 2.0
+    assert p.metrics["collision_free"] and p.certificate.collision_free
+    assert p.metrics["min_clearance_mm"] == p.certificate.min_clearance_mm >= 2.0
     # The search stops at the end of the generation under way when the budget runs out.
     assert p.metrics["time_s"] < 2.5 + 1.0
 

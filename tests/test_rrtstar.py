@@ -15,7 +15,7 @@ from helpers import one_line_error, run_cli
 from tdcr_planner import PAPER_GOAL, PAPER_START, Robot
 from tdcr_planner.cli import main
 from tdcr_planner.io import to_jsonable
-from tdcr_planner.planning.plan import Plan
+from tdcr_planner.planning.plan import Plan, Verdict
 from tdcr_planner.planning.rrtstar import (
     DEFAULTS,
     REFERENCE_LENGTH_MM,
@@ -70,8 +70,8 @@ def test_finds_collision_free_exact_path_around_one_obstacle(solved):
     # Every waypoint's tree configuration puts the tip on the waypoint (within the edge tolerance).
     assert np.max(np.linalg.norm(ROBOT.tip_position(result.configurations) - result.x, axis=1)) <= 0.1
     m = plan.metrics
-    assert plan.info["valid"], plan.info["invalid_reason"]
-    assert plan.ok and plan.failure_reason is None and plan.info["invalid_reason"] == ""
+    assert plan.verdict == Verdict(True, ""), plan.verdict
+    assert plan.ok and plan.failure_reason is None and "valid" not in plan.info
     assert m["collision_free"] and m["min_clearance_mm"] >= scene.clearance
     assert m["goal_error_mm"] <= 0.5
     assert m["tip_path_length_mm"] == pytest.approx(result.fun, abs=0.05)
@@ -91,7 +91,8 @@ def test_plan_file_round_trip(solved, tmp_path):
     back = Plan.load(plan.save(tmp_path / "p.json"))
     assert back.method == "rrtstar" and back.seed == 3
     assert np.allclose(back.configurations, plan.configurations)
-    assert back.info["exact"] is True and back.info["valid"] is True
+    assert back.info["exact"] is True and back.verdict == Verdict(True, "")
+    assert list(back.to_dict()["info"]) == list(plan.to_dict()["info"])[:-2] + ["valid", "invalid_reason"]
     assert back.ok and back.failure_reason is None
 
 
@@ -120,10 +121,10 @@ def test_colliding_path_is_reported_not_hidden():
                          "Exact solution", "test", 2, 1, 1, 0.1)
     plan = plan_from_result(ROBOT, scene, fake)
     assert not plan.metrics["collision_free"]
-    assert plan.info["valid"] is False
+    assert plan.verdict is not None and plan.verdict.valid is False
     reason = f"certified clearance {plan.metrics['min_clearance_mm']:.3f} mm below the required 2 mm"
-    assert plan.metrics["min_clearance_mm"] < 0 and plan.certificate["collision_free"] is False
-    assert plan.info["invalid_reason"] == reason
+    assert plan.metrics["min_clearance_mm"] < 0 and plan.certificate.collision_free is False
+    assert plan.verdict.reason == reason
     assert not plan.ok and plan.failure_reason == reason
     back = Plan.from_dict(json.loads(json.dumps(to_jsonable(plan.to_dict()))))
     assert not back.ok and back.failure_reason == plan.failure_reason
@@ -216,7 +217,7 @@ def test_cli_plan_rrtstar_writes_a_checked_plan_file(tmp_path, capsys):
     assert captured.err == ""
     plan = Plan.load(out)
     assert plan.method == "rrtstar" and plan.seed == 7
-    assert plan.info["exact"] is True and plan.info["valid"] is True
+    assert plan.info["exact"] is True and plan.verdict == Verdict(True, "")
     assert plan.info["time_budget_s"] == 6.0
     assert plan.info["settings"]["range_mm"] == 10.0 and plan.info["settings"]["margin_mm"] == 50.0
     assert '"method": "rrtstar"' in captured.out
@@ -233,7 +234,7 @@ def test_cli_plan_rrtstar_without_exact_path_exits_3_and_says_why(tmp_path, caps
     err = capsys.readouterr().err
     assert rc == 3
     plan = Plan.load(out)  # written anyway
-    assert plan.info["exact"] is False and plan.info["valid"] is False
+    assert plan.info["exact"] is False and plan.verdict is not None and plan.verdict.valid is False
     gap = float(np.linalg.norm(plan.tip_path[-1] - PAPER_GOAL))
     assert gap > 0.5 and plan.metrics["goal_error_mm"] == pytest.approx(gap)
     assert plan.failure_reason.startswith(f"goal not reached ({gap:.1f} mm)")
@@ -248,7 +249,7 @@ def test_goal_not_reached_within_the_iterations_is_invalid_with_its_distance():
     plan = plan_from_result(ROBOT, scene, result, seed=3)
     gap = float(np.linalg.norm(plan.tip_path[-1] - scene.goal))
     assert gap > 10.0  # ten 10 mm steps cannot cover the 80 mm to the goal around the sphere
-    assert not plan.ok and plan.info["valid"] is False
+    assert not plan.ok and plan.verdict is not None and plan.verdict.valid is False
     assert re.fullmatch(r"goal not reached \(\d+\.\d mm\)", plan.failure_reason), plan.failure_reason
     assert plan.failure_reason == f"goal not reached ({gap:.1f} mm)"  # collision-free and followed
 

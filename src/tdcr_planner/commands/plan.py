@@ -141,7 +141,7 @@ def run(args: argparse.Namespace) -> int:
                                   "scene": scene.name, **m})))
     if result.ok:
         return 0
-    if m.collision_free or not result.info.get("valid", True):
+    if m.collision_free or (result.verdict is not None and not result.verdict.valid):
         # The OMPL methods' own verdict comes first: it names every failure (goal not reached, IK
         # continuation missed, certified clearance), where the clearance alone would hide a missed goal.
         print(f"tdcr-planner: the {result.method} plan is not valid ({result.failure_reason}); "

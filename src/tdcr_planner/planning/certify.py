@@ -60,15 +60,17 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict, dataclass
+from collections.abc import Mapping
+from dataclasses import MISSING, asdict, dataclass, fields
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from .. import kinematics as kin
+from .._toml import short_repr
 from ..clearance import segment_distances
-from ..errors import InputError
+from ..errors import ConfigError, InputError
 
 if TYPE_CHECKING:
     from ..robot import Robot
@@ -83,6 +85,9 @@ DEFAULT_TOLERANCE_MM = 0.05
 _MIN_WIDTH = 2.0**-24
 #: Numbers per array in one batch of sub-intervals (about 16 MB of float64).
 _BATCH_ENTRIES = 2_000_000
+#: What each type of a Certificate field is read from in JSON.
+_JSON_TYPES: dict[str, tuple[type, ...]] = {"float": (int, float), "int": (int,), "bool": (bool,),
+                                            "str": (str,)}
 _METHOD = "lipschitz-subdivision"
 _INTERPOLATION = "linear in actuation (bending vectors u, v and z_T) between consecutive configurations"
 
@@ -137,9 +142,33 @@ class Certificate:
     method: str = _METHOD
     interpolation: str = _INTERPOLATION
 
-    def to_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, float | int | bool | str]:
         """The JSON structure plan files store under ``certificate``."""
         return asdict(self)
+
+    @classmethod
+    def from_dict(cls, raw: Mapping[str, object], where: str = "<plan>") -> Certificate:
+        """Read a plan file's ``certificate`` (JSON null back as the +inf of a scene without obstacles).
+
+        ConfigError naming the field when one is missing or has the wrong
+        type; fields it does not know are ignored.
+        """
+        values: dict[str, Any] = {}
+        for f in fields(cls):
+            if f.name not in raw:
+                if f.default is MISSING:
+                    raise ConfigError(f"{where}: certificate is missing {f.name!r}")
+                continue
+            value: Any = raw[f.name]
+            if value is None and f.name in ("min_clearance_mm", "upper_bound_mm"):
+                value = math.inf  # JSON has no inf
+            kind = _JSON_TYPES[str(f.type)]
+            ok = isinstance(value, kind) and not (isinstance(value, bool) and bool not in kind)
+            if not ok:
+                raise ConfigError(f"{where}: certificate.{f.name} must be of type {f.type}, "
+                                  f"got {short_repr(value)}")
+            values[f.name] = float(value) if f.type == "float" else value
+        return cls(**values)
 
 
 def points_per_segment_for(robot: Robot, tolerance_mm: float) -> int:

@@ -407,8 +407,7 @@ def plan_ompl(robot: Robot, scene: Scene, planner: str, rng: int | np.random.Gen
               progress: Callable[[float, str], None] | None = None, **options: Any) -> Plan:
     """Plan with one of :data:`PLANNERS` (options of :func:`solve_ompl`) and return the checked :class:`Plan`.
 
-    The plan's method is the planner's name; its verdict (``info["valid"]``,
-    ``info["invalid_reason"]``) is that of
+    The plan's method is the planner's name; its :attr:`~tdcr_planner.planning.plan.Plan.verdict` is that of
     :func:`~tdcr_planner.planning.rrtstar.plan_from_result`.
     """
     seed = rng if isinstance(rng, int) and not isinstance(rng, bool) else None

@@ -26,10 +26,14 @@ field.
 A plan is usable (:attr:`Plan.ok`) when its motion is certified
 collision-free, it ends within :data:`GOAL_TOLERANCE_MM` of the goal, and
 the method that made it did not reject it; :attr:`Plan.failure_reason` says
-why not. A method that checks its own result records its verdict in
-``info``: ``info["valid"]`` (false when the method rejects the plan) and
-``info["invalid_reason"]`` (the OMPL methods: "goal not reached (X mm)", IK
-continuation failed, certified clearance below the required one).
+why not. A method that checks its own result gives its :class:`Verdict`
+(:attr:`Plan.verdict`), which the file keeps in ``info``: ``info["valid"]``
+(false when the method rejects the plan) and ``info["invalid_reason"]`` (the
+OMPL methods: "goal not reached (X mm)", IK continuation failed, certified
+clearance below the required one).
+
+A :class:`Plan` is frozen, its arrays read-only: change one with
+:func:`dataclasses.replace`.
 """
 
 from __future__ import annotations
@@ -43,7 +47,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .._toml import check_header, short_repr, take_number
-from ..errors import ConfigError
+from ..errors import ConfigError, InputError
 from ..io import read_json, write_json
 from ..ranges import FILE_RANGES, Range, describe, element, scalars
 from ..robot import Robot
@@ -51,13 +55,15 @@ from ..scene import Scene
 from . import metrics as pm
 from .certify import Certificate, certify
 
-__all__ = ["Plan", "PlanMetrics", "plan_metrics", "GOAL_TOLERANCE_MM"]
+__all__ = ["Plan", "PlanMetrics", "Verdict", "plan_metrics", "GOAL_TOLERANCE_MM"]
 
 #: Largest tip distance from the goal at which a plan counts as reaching it, mm.
 GOAL_TOLERANCE_MM = 0.5
 
 _REQUIRED = ("method", "seed", "robot", "scene", "key_frames", "configurations", "actuations",
              "tip_path", "mid_path", "history", "metrics")
+#: The keys of ``info`` that hold the method's verdict in a plan file.
+_VERDICT_KEYS = ("valid", "invalid_reason")
 _METRICS = ("fitness", "tip_path_length_mm", "curvature_std", "min_clearance_mm", "collision_free",
             "goal_error_mm", "time_s", "evaluations")
 
@@ -140,6 +146,22 @@ class PlanMetrics(Mapping[str, Any]):
         return len(self.to_dict())
 
 
+@dataclass(frozen=True)
+class Verdict:
+    """A planning method's own judgement of the plan it made (the OMPL methods give one).
+
+    Attributes
+    ----------
+    valid : bool
+        False when the method rejects its plan.
+    reason : str
+        Why it rejects it ("" when valid); plan files keep it as ``info["invalid_reason"]``.
+    """
+
+    valid: bool
+    reason: str = ""
+
+
 def plan_metrics(robot: Robot, scene: Scene, configurations: ArrayLike, *, fitness: float, time_s: float,
                  evaluations: int, goal: ArrayLike | None = None,
                  certificate: Certificate | None = None) -> PlanMetrics:
@@ -161,9 +183,9 @@ def plan_metrics(robot: Robot, scene: Scene, configurations: ArrayLike, *, fitne
         time_s=float(time_s), evaluations=int(evaluations), kappa=pm.kappa(length, time_s))
 
 
-@dataclass
+@dataclass(frozen=True, eq=False)
 class Plan:
-    """A planned motion, as stored in a plan file.
+    """A planned motion, as stored in a plan file; frozen, its arrays read-only.
 
     Attributes
     ----------
@@ -177,10 +199,14 @@ class Plan:
     history : ndarray, shape (G,)
         Best fitness per generation (empty for methods without generations).
     info : dict
-        Method-specific details (the method's own verdict: ``info["valid"]``, :attr:`failure_reason`).
-    certificate : dict or None
-        How the metrics' clearance was certified (``Certificate.to_dict()``);
-        None for a file written before certification (:meth:`certify` makes one).
+        Method-specific details, free-form (what the file's ``info`` holds
+        besides the verdict).
+    certificate : Certificate or None
+        How the metrics' clearance was certified; None for a file written
+        before certification (:meth:`certify` makes one).
+    verdict : Verdict or None
+        The method's own judgement of the plan; None when the method gives
+        none (CoDE and DE: the shared checks of :attr:`failure_reason` are theirs).
     """
 
     method: str
@@ -192,13 +218,25 @@ class Plan:
     metrics: PlanMetrics
     history: np.ndarray = field(default_factory=lambda: np.zeros(0))
     info: dict[str, Any] = field(default_factory=dict)
-    certificate: dict[str, Any] | None = None
+    certificate: Certificate | None = None
+    verdict: Verdict | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("key_frames", "configurations", "history"):
+            array = np.array(getattr(self, name), dtype=float)
+            array.setflags(write=False)
+            object.__setattr__(self, name, array)
+        object.__setattr__(self, "info", dict(self.info))
+        held = [key for key in _VERDICT_KEYS if key in self.info]
+        if held:  # one place for the verdict: two could disagree
+            raise InputError(f"info[{held[0]!r}] is the plan's verdict: give it as "
+                             "Plan(verdict=Verdict(...))")
 
     @classmethod
     def build(cls, method: str, seed: int | None, robot: Robot, scene: Scene, key_frames: ArrayLike,
               configurations: ArrayLike, *, fitness: float, time_s: float, evaluations: int,
               history: ArrayLike = (), info: Mapping[str, Any] | None = None,
-              certificate: Certificate | None = None) -> Plan:
+              certificate: Certificate | None = None, verdict: Verdict | None = None) -> Plan:
         """A plan with its metrics computed by :func:`plan_metrics` (certified unless given)."""
         q = np.asarray(configurations, dtype=float)
         cert = certify(robot, scene, q) if certificate is None else certificate
@@ -207,7 +245,7 @@ class Plan:
         return cls(method=method, seed=seed, robot=robot, scene=scene,
                    key_frames=np.asarray(key_frames, float),
                    configurations=q, history=np.asarray(history, float), metrics=metrics,
-                   info=dict(info or {}), certificate=cert.to_dict())
+                   info=dict(info or {}), certificate=cert, verdict=verdict)
 
     def certify(self, scene: Scene | None = None, **options: Any) -> Certificate:
         """Certify this plan's continuous motion against ``scene`` (default: its own), anew.
@@ -232,14 +270,14 @@ class Plan:
         The planning method's own reason when it rejected the plan (it checked
         everything it names); otherwise what the shared checks found.
         """
-        if not self.info.get("valid", True):
-            return str(self.info.get("invalid_reason") or "rejected by the planning method")
+        if self.verdict is not None and not self.verdict.valid:
+            return self.verdict.reason or "rejected by the planning method"
         m = self.metrics
         reasons = []
         if self.certificate is None:
             reasons.append("not certified (a plan file written before certification: use Plan.certify())")
         elif not m.collision_free:
-            within = bool(self.certificate.get("within_limits", True))
+            within = self.certificate.within_limits
             reasons.append("a configuration is outside the robot's limits" if not within else
                            f"certified clearance {m.min_clearance_mm:.3f} mm is below the required "
                            f"{self.scene.clearance:g} mm")
@@ -270,9 +308,15 @@ class Plan:
             "robot": self.robot.to_dict(), "scene": self.scene.to_dict(),
             "key_frames": self.key_frames, "configurations": self.configurations,
             "actuations": self.actuations, "tip_path": self.tip_path, "mid_path": self.mid_path,
-            "history": self.history, "metrics": self.metrics.to_dict(), "info": self.info,
-            **({} if self.certificate is None else {"certificate": self.certificate}),
+            "history": self.history, "metrics": self.metrics.to_dict(), "info": self._file_info(),
+            **({} if self.certificate is None else {"certificate": self.certificate.to_dict()}),
         }
+
+    def _file_info(self) -> dict[str, Any]:
+        """The file's ``info``: :attr:`info`, then the verdict (where the methods always wrote it)."""
+        if self.verdict is None:
+            return self.info
+        return {**self.info, "valid": self.verdict.valid, "invalid_reason": self.verdict.reason}
 
     def save(self, path: str | Path) -> Path:
         """Write the plan file atomically (temporary file and rename)."""
@@ -331,6 +375,7 @@ class Plan:
             info = {}
         if not isinstance(info, dict):
             raise ConfigError(f"{where}: info must be an object, got {type(info).__name__}")
+        info, verdict = _take_verdict(info, where)
         try:
             history = np.asarray(data["history"] or [], float)
         except (TypeError, ValueError):
@@ -352,7 +397,8 @@ class Plan:
             raise ConfigError(f"{where}: certificate must be an object, got {type(certificate).__name__}")
         return cls(method=str(data["method"]), seed=seed, robot=robot, scene=scene,
                    key_frames=arrays["key_frames"], configurations=q, history=history, metrics=metrics,
-                   info=dict(info), certificate=None if certificate is None else dict(certificate))
+                   info=info, verdict=verdict,
+                   certificate=None if certificate is None else Certificate.from_dict(certificate, where))
 
 
 #: Values a metric written as JSON null (JSON has no inf or NaN) stands for: the minimum clearance
@@ -364,6 +410,21 @@ _NUMBER_METRICS = ("fitness", "tip_path_length_mm", "curvature_std", "min_cleara
 
 
 _METRIC_RANGES = scalars("plan metrics")
+
+
+def _take_verdict(info: dict[str, Any], where: str) -> tuple[dict[str, Any], Verdict | None]:
+    """A plan file's ``info`` without the verdict, and the verdict (None when it holds none)."""
+    rest = {k: v for k, v in info.items() if k not in _VERDICT_KEYS}
+    if "valid" not in info:
+        if "invalid_reason" in info:
+            raise ConfigError(f"{where}: info.invalid_reason is given without info.valid")
+        return rest, None
+    valid, reason = info["valid"], info.get("invalid_reason", "")
+    if not isinstance(valid, bool):
+        raise ConfigError(f"{where}: info.valid must be true or false, got {short_repr(valid)}")
+    if not isinstance(reason, str):
+        raise ConfigError(f"{where}: info.invalid_reason must be a string, got {short_repr(reason)}")
+    return rest, Verdict(valid, reason)
 
 
 def _check_array(a: np.ndarray, key: str, where: str, allowed: Range | tuple[Range, ...]) -> None:

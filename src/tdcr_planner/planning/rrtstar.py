@@ -38,10 +38,9 @@ finer step and tighter tolerance, without stopping at a failure; the
 clearance of the continuous motion (:func:`~tdcr_planner.planning.certify.certify`).
 A plan that misses the goal (OMPL found an approximate path only: "goal not
 reached (X mm)"), whose continuation misses the path, or whose certified
-clearance is below the scene's is reported (``info["valid"]`` false with
-``info["invalid_reason"]``, read as
-:attr:`Plan.valid <tdcr_planner.planning.plan.Plan.valid>` and
-:attr:`Plan.invalid_reason <tdcr_planner.planning.plan.Plan.invalid_reason>`),
+clearance is below the scene's is reported (its
+:attr:`~tdcr_planner.planning.plan.Plan.verdict` not valid, with the reason,
+which plan files keep as ``info["valid"]`` and ``info["invalid_reason"]``),
 never hidden.
 """
 
@@ -51,7 +50,7 @@ import math
 import time
 from collections import Counter
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -66,7 +65,7 @@ from ..errors import InputError
 from ..ik import UV_WEIGHTS, dls_step
 from ..robot import Robot
 from ..scene import Scene
-from .plan import Plan
+from .plan import Plan, Verdict
 
 __all__ = ["RRTStarResult", "TipTrack", "solve_rrtstar", "plan_rrtstar", "plan_from_result",
            "track_tip_path", "workspace_bounds", "scaled_defaults", "DEFAULTS", "SCALED_DEFAULTS",
@@ -716,9 +715,10 @@ def plan_from_result(robot: Robot, scene: Scene, result: RRTStarResult, seed: in
     recomputation. ``method`` names the plan's method. The plan's ``info``
     says whether the path is exact, whether the continuation reached every
     target and how far from the waypoints' configurations it arrived
-    (``max_deviation_from_tree``), the settings the search resolved
-    (``settings``), and ``valid`` (all checks passed) with the reason
-    otherwise: ``"the path does not start at the start configuration"``
+    (``max_deviation_from_tree``) and the settings the search resolved
+    (``settings``); its :attr:`~tdcr_planner.planning.plan.Plan.verdict` is
+    valid when all checks passed, with the reason otherwise:
+    ``"the path does not start at the start configuration"``
     (a goal-tree fragment), ``"goal not reached (X.X mm)"`` (X the distance of the plan's
     end tip to the scene's goal) when OMPL found an approximate path only,
     ``"IK continuation missed the path"``, ``"certified clearance X.XX mm
@@ -754,7 +754,8 @@ def plan_from_result(robot: Robot, scene: Scene, result: RRTStarResult, seed: in
     }
     plan = Plan.build(method, seed, robot, scene, key_frames, track.q, fitness=result.fun,
                       time_s=result.time_s + check_s, evaluations=result.nfev, info=info)
-    m, cert = plan.metrics, plan.certificate or {}
+    m, cert = plan.metrics, plan.certificate
+    assert cert is not None  # Plan.build certified it
     reasons = []
     # A bidirectional planner may return a path of its goal tree alone (AORRTC's single goal state,
     # flagged exact): a plan that does not leave from the robot's start is no plan.
@@ -769,12 +770,10 @@ def plan_from_result(robot: Robot, scene: Scene, result: RRTStarResult, seed: in
     if not track.success:
         reasons.append("IK continuation missed the path")
     if not m["collision_free"]:
-        reasons.append("certified motion leaves the joint limits" if not cert.get("within_limits", True) else
+        reasons.append("certified motion leaves the joint limits" if not cert.within_limits else
                        f"certified clearance {m['min_clearance_mm']:.3f} mm below the required "
                        f"{scene.clearance:g} mm")
-    plan.info["valid"] = not reasons
-    plan.info["invalid_reason"] = "; ".join(reasons)
-    return plan
+    return replace(plan, verdict=Verdict(not reasons, "; ".join(reasons)))
 
 
 def plan_rrtstar(robot: Robot, scene: Scene, rng: int | np.random.Generator | None = None,
