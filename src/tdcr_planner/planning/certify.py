@@ -73,6 +73,7 @@ from ..clearance import segment_distances
 from ..errors import ConfigError, InputError
 
 if TYPE_CHECKING:
+    from ..clearance import ObstacleSet
     from ..robot import Robot
     from ..scene import Scene
 
@@ -231,78 +232,8 @@ def certify(robot: Robot, scene: Scene, configurations: ArrayLike, *,
                            collision_free=limits, within_limits=limits, interval=-1, t=0.0, obstacle=-1,
                            tolerance_mm=float(tolerance_mm), points_per_segment=n, evaluations=0,
                            time_s=time.perf_counter() - t_start)
-    geom = robot.geometry
-    s = robot.backbone_arc_lengths(n)
-    ds = np.diff(s)  # (P-1,) arc length of each chord
-    # Which constant-curvature part each chord lies in: 0 segment 1, 1 segment 2, -1 straight.
-    mid_s = 0.5 * (s[:-1] + s[1:])
-    part = np.where(mid_s < geom.L1, 0, np.where((mid_s > geom.L1 + geom.Lmid)
-                                                 & (mid_s < geom.L1 + geom.Lmid + geom.L2), 1, -1))
-    length = np.where(part == 0, geom.L1, geom.L2)
-    a1, a2 = _lever_arms(geom, s[1:])  # at each chord's upper end, (P-1,)
-    w = kin.configuration_to_uv(q)
-    if len(w) == 1:
-        w = np.repeat(w, 2, axis=0)  # a motionless step
-    dw = np.diff(w, axis=0)  # (I, 5)
-    speed = (np.abs(dw[:, 4:5]) + a1 * np.hypot(dw[:, 0], dw[:, 1])[:, None]
-             + a2 * np.hypot(dw[:, 2], dw[:, 3])[:, None])  # (I, P-1): V per chord, mm per unit t
-    geometry = scene.geometry
-    centers, radii = geometry.centers, geometry.radii
-    # Columns of the bound arrays: the spheres, then one for all the other shapes together.
-    column_obstacle = np.concatenate([geometry.sphere_index, [-1] if not geometry.all_spheres else []])
-    n_columns = len(column_obstacle)
-    body_r = 0.5 * robot.outer_diameter
-
-    # Work items: step index, sub-interval start and width.
-    idx: np.ndarray = np.arange(len(dw))
-    t0: np.ndarray = np.zeros(len(dw))
-    h: np.ndarray = np.ones(len(dw))
-    best_ub, evaluations = math.inf, 0
-    done_lb: list[np.ndarray] = []
-    done_where: list[np.ndarray] = []  # (idx, t, obstacle) of each finished item
-    # Items are evaluated a batch at a time so that the (items, chords, obstacles) arrays stay near
-    # _BATCH_ENTRIES numbers whatever the plan, the scene and the tolerance.
-    batch = max(16, _BATCH_ENTRIES // ((len(s) - 1) * n_columns))
-    while len(idx):
-        (idx, t0, h), rest = ((a[:batch] for a in (idx, t0, h)), [a[batch:] for a in (idx, t0, h)])
-        tm = t0 + 0.5 * h
-        wm = w[idx] + tm[:, None] * dw[idx]
-        pts = kin.body_points(geom, wm, s)  # (n_items, P, 3)
-        evaluations += len(idx)
-        theta = np.stack([np.hypot(wm[:, 0], wm[:, 1]), np.hypot(wm[:, 2], wm[:, 3])], axis=-1)
-        kappa = np.where(part >= 0, theta[:, np.maximum(part, 0)] / length, 0.0)  # (n_items, P-1)
-        sag = kappa * ds**2 / 8.0
-        motion = 0.5 * h[:, None] * speed[idx]  # (n_items, P-1)
-        lower = np.empty((len(idx), len(s) - 1, n_columns))  # axis signed distances, before body_r
-        upper = np.full_like(lower, np.inf)
-        if len(radii):
-            d = np.sqrt(segment_distances(pts, centers, len(radii))[3]) - radii  # (n_items, P-1, K_s)
-            lower[..., :len(radii)] = d - (sag + motion)[..., None]
-            upper[..., :len(radii)] = d + sag[..., None]
-        other = None
-        if not geometry.all_spheres:
-            other = _other_shapes_bounds(geometry, pts, sag, motion, min(best_ub + body_r, upper.min()))
-            lower[..., -1], upper[..., -1] = other[0], other[1]
-        flat = lower.reshape(len(idx), -1)
-        k_best = np.argmin(flat, axis=1)
-        lb = flat[np.arange(len(idx)), k_best] - body_r
-        best_ub = min(best_ub, float(upper.min()) - body_r)
-        column = k_best % n_columns
-        obstacle = column_obstacle[column].astype(np.int64)
-        if other is not None:  # the "other shapes" column: which of them
-            chord = k_best // n_columns
-            obstacle = np.where(column == n_columns - 1, other[2][np.arange(len(idx)), chord], obstacle)
-        settled = ((lb >= best_ub - tolerance_mm) | (motion.max(axis=1) <= 0.25 * tolerance_mm)
-                   | (h <= _MIN_WIDTH) | (evaluations >= max_evaluations))
-        if settled.any():
-            done_lb.append(lb[settled])
-            done_where.append(np.column_stack([idx[settled], tm[settled], obstacle[settled]]))
-        keep = ~settled
-        idx, t0, h = idx[keep], t0[keep], 0.5 * h[keep]
-        children = (np.repeat(idx, 2), np.stack([t0, t0 + h], axis=1).ravel(), np.repeat(h, 2))
-        idx, t0, h = (np.concatenate([r, c]) for r, c in zip(rest, children, strict=True))
-    lbs = np.concatenate(done_lb)
-    where = np.concatenate(done_where)
+    motion = _Motion.of(robot, scene, q, n)
+    lbs, where, best_ub, evaluations = _refine(motion, float(tolerance_mm), max_evaluations)
     k = int(np.argmin(lbs))
     lower_bound = float(min(lbs[k], best_ub))
     return Certificate(
@@ -311,6 +242,120 @@ def certify(robot: Robot, scene: Scene, configurations: ArrayLike, *,
         interval=int(where[k, 0]) if len(q) > 1 else 0, t=float(where[k, 1]), obstacle=int(where[k, 2]),
         tolerance_mm=float(tolerance_mm), points_per_segment=n, evaluations=int(evaluations),
         time_s=time.perf_counter() - t_start)
+
+
+@dataclass(frozen=True)
+class _Motion:
+    """What bounding the clearance of one motion needs, fixed over the refinement.
+
+    I is the number of steps, P the backbone samples, C the bound columns
+    (the spheres, then one for all the other shapes together).
+    """
+
+    geom: kin.Geometry
+    s: np.ndarray  # (P,) backbone arc lengths, mm
+    ds: np.ndarray  # (P-1,) arc length of each chord, mm
+    part: np.ndarray  # (P-1,) constant-curvature part of each chord: 0 segment 1, 1 segment 2, -1 straight
+    length: np.ndarray  # (P-1,) length of that part, mm
+    w: np.ndarray  # (I+1, 5) bending vectors u, v and z_T of the steps' ends
+    dw: np.ndarray  # (I, 5) their change over each step
+    speed: np.ndarray  # (I, P-1) V per chord, mm per unit t
+    geometry: ObstacleSet
+    column_obstacle: np.ndarray  # (C,) the obstacle of each column (-1: the other shapes)
+    body_r: float  # the body's radius, mm
+
+    @classmethod
+    def of(cls, robot: Robot, scene: Scene, q: np.ndarray, n: int) -> _Motion:
+        """The motion through ``q`` (M, 5) in ``scene``, ``n`` backbone samples per segment."""
+        geom = robot.geometry
+        s = robot.backbone_arc_lengths(n)
+        mid_s = 0.5 * (s[:-1] + s[1:])
+        part = np.where(mid_s < geom.L1, 0, np.where((mid_s > geom.L1 + geom.Lmid)
+                                                     & (mid_s < geom.L1 + geom.Lmid + geom.L2), 1, -1))
+        a1, a2 = _lever_arms(geom, s[1:])  # at each chord's upper end, (P-1,)
+        w = kin.configuration_to_uv(q)
+        if len(w) == 1:
+            w = np.repeat(w, 2, axis=0)  # a motionless step
+        dw = np.diff(w, axis=0)
+        speed = (np.abs(dw[:, 4:5]) + a1 * np.hypot(dw[:, 0], dw[:, 1])[:, None]
+                 + a2 * np.hypot(dw[:, 2], dw[:, 3])[:, None])
+        geometry = scene.geometry
+        column_obstacle = np.concatenate([geometry.sphere_index, [-1] if not geometry.all_spheres else []])
+        return cls(geom=geom, s=s, ds=np.diff(s), part=part, length=np.where(part == 0, geom.L1, geom.L2),
+                   w=w, dw=dw, speed=speed, geometry=geometry, column_obstacle=column_obstacle,
+                   body_r=0.5 * robot.outer_diameter)
+
+    def bounds(self, idx: np.ndarray, t0: np.ndarray, h: np.ndarray,
+               best_ub: float) -> tuple[np.ndarray, float, np.ndarray, np.ndarray]:
+        """Bounds over the sub-intervals [t0, t0 + h] (n,) of steps ``idx`` (n,).
+
+        Returns each one's clearance lower bound (n,) mm, the least upper
+        bound among them mm, the obstacle of each lower bound (n,) and each
+        one's largest chord motion (n,) mm. ``best_ub`` (mm) lets the other
+        shapes skip what cannot be nearest.
+        """
+        geometry, n_columns = self.geometry, len(self.column_obstacle)
+        radii = geometry.radii
+        tm = t0 + 0.5 * h
+        wm = self.w[idx] + tm[:, None] * self.dw[idx]
+        pts = kin.body_points(self.geom, wm, self.s)  # (n, P, 3)
+        theta = np.stack([np.hypot(wm[:, 0], wm[:, 1]), np.hypot(wm[:, 2], wm[:, 3])], axis=-1)
+        kappa = np.where(self.part >= 0, theta[:, np.maximum(self.part, 0)] / self.length, 0.0)
+        sag = kappa * self.ds**2 / 8.0  # (n, P-1)
+        motion = 0.5 * h[:, None] * self.speed[idx]  # (n, P-1)
+        lower = np.empty((len(idx), len(self.s) - 1, n_columns))  # axis signed distances, before body_r
+        upper = np.full_like(lower, np.inf)
+        if len(radii):
+            d = np.sqrt(segment_distances(pts, geometry.centers, len(radii))[3]) - radii  # (n, P-1, K_s)
+            lower[..., :len(radii)] = d - (sag + motion)[..., None]
+            upper[..., :len(radii)] = d + sag[..., None]
+        other = None
+        if not geometry.all_spheres:
+            other = _other_shapes_bounds(geometry, pts, sag, motion, min(best_ub + self.body_r, upper.min()))
+            lower[..., -1], upper[..., -1] = other[0], other[1]
+        flat = lower.reshape(len(idx), -1)
+        k_best = np.argmin(flat, axis=1)
+        lb = flat[np.arange(len(idx)), k_best] - self.body_r
+        column = k_best % n_columns
+        obstacle = self.column_obstacle[column].astype(np.int64)
+        if other is not None:  # the "other shapes" column: which of them
+            chord = k_best // n_columns
+            obstacle = np.where(column == n_columns - 1, other[2][np.arange(len(idx)), chord], obstacle)
+        return lb, float(upper.min()) - self.body_r, obstacle, motion.max(axis=1)
+
+
+def _refine(motion: _Motion, tolerance_mm: float,
+            max_evaluations: int) -> tuple[np.ndarray, np.ndarray, float, int]:
+    """Halve the steps' sub-intervals until each one's lower bound is settled (module docstring).
+
+    Returns the settled lower bounds (R,) mm with their (step, t, obstacle)
+    (R, 3), the least upper bound mm and the body evaluations.
+    """
+    # Work items: step index, sub-interval start and width.
+    idx: np.ndarray = np.arange(len(motion.dw))
+    t0: np.ndarray = np.zeros(len(motion.dw))
+    h: np.ndarray = np.ones(len(motion.dw))
+    best_ub, evaluations = math.inf, 0
+    done_lb: list[np.ndarray] = []
+    done_where: list[np.ndarray] = []  # (idx, t, obstacle) of each finished item
+    # Items are evaluated a batch at a time so that the (items, chords, obstacles) arrays stay near
+    # _BATCH_ENTRIES numbers whatever the plan, the scene and the tolerance.
+    batch = max(16, _BATCH_ENTRIES // ((len(motion.s) - 1) * len(motion.column_obstacle)))
+    while len(idx):
+        (idx, t0, h), rest = ((a[:batch] for a in (idx, t0, h)), [a[batch:] for a in (idx, t0, h)])
+        lb, ub, obstacle, largest_motion = motion.bounds(idx, t0, h, best_ub)
+        evaluations += len(idx)
+        best_ub = min(best_ub, ub)
+        settled = ((lb >= best_ub - tolerance_mm) | (largest_motion <= 0.25 * tolerance_mm)
+                   | (h <= _MIN_WIDTH) | (evaluations >= max_evaluations))
+        if settled.any():
+            done_lb.append(lb[settled])
+            done_where.append(np.column_stack([idx[settled], (t0 + 0.5 * h)[settled], obstacle[settled]]))
+        keep = ~settled
+        idx, t0, h = idx[keep], t0[keep], 0.5 * h[keep]
+        children = (np.repeat(idx, 2), np.stack([t0, t0 + h], axis=1).ravel(), np.repeat(h, 2))
+        idx, t0, h = (np.concatenate([r, c]) for r, c in zip(rest, children, strict=True))
+    return np.concatenate(done_lb), np.concatenate(done_where), best_ub, evaluations
 
 
 def _other_shapes_bounds(geometry, pts: np.ndarray, sag: np.ndarray, motion: np.ndarray,
