@@ -9,7 +9,7 @@ import pytest
 
 from tdcr_planner import Robot
 from tdcr_planner.experiments import get_table, table3
-from tdcr_planner.planning.plan import Plan
+from tdcr_planner.planning.plan import Plan, Verdict
 from tdcr_planner.scene import Scene
 
 ROBOT = Robot.default()
@@ -24,9 +24,10 @@ def fixed_plan(method: str, seed: int, wiggle: float, time_s: float, valid: bool
     q[:, 2] += wiggle * np.sin(12 * np.pi * t[:, 0])
     q[:, 2] = np.abs(q[:, 2])
     scene = Scene(clearance=1.0, goal=ROBOT.tip_position(q[-1]), name="fixed")
-    info = {"exact": valid, "valid": valid, "nodes": 10} if method == "rrtstar" else {}
+    info = {"exact": valid, "nodes": 10} if method == "rrtstar" else {}
+    verdict = Verdict(valid, "" if valid else "goal not reached (3.0 mm)") if method == "rrtstar" else None
     return Plan.build(method, seed, ROBOT, scene, q[[0, -1]], q, fitness=1.0, time_s=time_s, evaluations=1,
-                      info=info)
+                      info=info, verdict=verdict)
 
 
 def test_registered_as_table3():
