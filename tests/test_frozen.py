@@ -62,6 +62,20 @@ def test_a_replaced_scene_is_certified_with_its_new_obstacles():
         dataclasses.replace(scene, centers=[[0.0, 0.0, 0.0]])  # type: ignore[call-arg]
 
 
+def test_an_obstacle_of_a_scene_cannot_be_moved_in_place():
+    """The geometry a scene derived from its obstacles (coal objects, the SDF grid) cannot drift either."""
+    where = np.array([10.0, 0.0, 100.0])
+    box = Box(where, size=[6.0, 6.0, 6.0])
+    where[0] = 500.0  # the box holds a copy
+    assert box.position[0] == 10.0
+    for array in (box.position, box.rotation, box.size):
+        with pytest.raises(ValueError, match="read-only"):
+            array[0] = 1.0
+    scene = Scene(obstacles=[box])
+    with pytest.raises(ValueError, match="read-only"):
+        scene.obstacles[0].position[0] = 500.0
+
+
 def test_with_endpoints_keeps_the_scene_and_shares_its_geometry():
     scene = _scene()
     moved = scene.with_endpoints(goal=[1.0, 2.0, 300.0])

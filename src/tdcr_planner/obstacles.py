@@ -69,15 +69,21 @@ class PoseError(ConfigError):
 
 
 def _finite(value: Any, shape: tuple[int, ...], what: str, hint: str = "") -> np.ndarray:
-    """``value`` as a float array of ``shape``, or InputError naming ``what``."""
+    """``value`` as a read-only float array of ``shape`` of its own, or InputError naming ``what``.
+
+    A copy, read-only: a shape's pose or size changed in place would drift
+    from the geometry a scene derived from it (its coal object, the SDF grid).
+    """
     try:
-        a = np.asarray(value, dtype=float)
+        a = np.array(value, dtype=float)
     except (TypeError, ValueError):
         a = None
     if a is None or a.size != math.prod(shape) or not np.all(np.isfinite(a)):
         dims = "x".join(map(str, shape))
         raise InputError(f"{what} must be {dims} finite numbers, got {value!r}{hint}")
-    return a.reshape(shape)
+    a = a.reshape(shape)
+    a.setflags(write=False)
+    return a
 
 
 @dataclass(frozen=True, eq=False)
