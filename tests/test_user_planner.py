@@ -23,7 +23,7 @@ def test_a_registered_planner_plans_certified_plans_through_tp_plan(straight):
     case1 = tp.load_scene("case1")
     p = tp.plan(robot, case1, method="straight", rng=3)
     assert (p.method, p.seed) == ("straight", 3)
-    assert not p.certificate["collision_free"] and not p.ok  # the straight motion meets the sphere
+    assert not p.certificate.collision_free and not p.ok  # the straight motion meets the sphere
     empty = tp.Scene(obstacles=[], clearance=2.0, start=case1.start, goal=case1.goal)
     free = tp.plan(robot, empty, method="straight")
     assert free.ok and free.configurations.shape == (31, 5)

@@ -59,7 +59,7 @@ def test_a_cone_in_a_scene_file_loads_writes_back_and_plans_certified(cone, tmp_
     np.testing.assert_allclose(again.obstacles[0].rotation, scene.obstacles[0].rotation, atol=1e-12)
     robot = tp.load_robot()
     p = tp.plan(robot, scene, rng=0)
-    assert p.ok and p.certificate["collision_free"]
+    assert p.ok and p.certificate.collision_free
     assert p.metrics.min_clearance_mm >= scene.clearance
     # The cone's own distance at dense instants of the motion: nothing below the certified bound.
     assert dense_min_gap(robot, scene, p.configurations, steps=40, points=120) >= p.metrics.min_clearance_mm
