@@ -188,7 +188,7 @@ def test_no_private_names_used_from_another_package():
 
 #: The packages that run the robot or search for a plan: viz only draws their results.
 RUNNING = ("control", "estimation", "sim", "link", "planning.planner", "planning.code", "planning.de",
-           "planning.rrtstar", "planning.ompl_planners", "campaign", "experiments", "commands", "pipeline",
+           "planning.rrtstar", "planning.ompl_planners", "campaign", "experiments", "pipeline",
            "reposition", "cli")
 
 
@@ -208,3 +208,17 @@ def test_viz_and_the_running_system_keep_apart():
             if _in(module, ("control", "estimation", "sim", "link", "planning")) and _in(target, ("viz",)):
                 offenders.append(f"{module} imports {target}")
     assert not offenders, "; ".join(sorted(set(offenders)))
+
+
+#: The layers, lowest first, as the README's Development section lists them: a package imports
+#: only from the layers before it (and errors/registry from nothing of ours).
+LAYERS = ("errors", "registry", "io", "model", "world", "planning", "estimation", "sim", "link", "viz",
+          "control", "pipeline", "reposition", "campaign", "experiments", "cli")
+
+
+def test_packages_import_only_lower_layers():
+    top = _graph(lambda m: ".".join(m.split(".")[:2]))
+    rank = {f"{PACKAGE}.{name}": i for i, name in enumerate(LAYERS)}
+    assert set(top) <= set(rank), f"packages not in LAYERS: {sorted(set(top) - set(rank))}"
+    upward = [f"{a} -> {b}" for a, targets in top.items() for b in targets if rank[b] >= rank[a] and a != b]
+    assert not upward, "; ".join(sorted(upward))

@@ -39,6 +39,7 @@ if TYPE_CHECKING:
     import numpy as np
 
     from .estimation.ukf import ShapeEstimator
+    from .io.runlog import LogRow
     from .link.base import RobotLink
     from .world.scene import Scene
 
@@ -153,7 +154,7 @@ def check_certificate(cert: Certificate, what: str, scene: Scene, force: bool = 
 def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller = "mpc",
              link: RobotLink | str | None = None, rate: float | None = None, seed: int = 0, *,
              log: str | Path | RunRecorder | None = None, estimator: ShapeEstimator | None = None,
-             force: bool = False, callback: Callable[[int, dict[str, Any]], None] | None = None,
+             force: bool = False, callback: Callable[[int, LogRow], None] | None = None,
              settings: SimulationSettings | None = None) -> RunResult:
     """Execute ``plan`` in closed loop (UKF shape estimate + refiner) on a simulated or real robot.
 

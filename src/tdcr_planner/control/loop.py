@@ -64,6 +64,7 @@ from .watchdog import CheckSettings, RobotChecks, RobotFault
 
 if TYPE_CHECKING:
     from ..io.feedback import Feedback, TrueState
+    from ..io.runlog import LogRow
     from ..model.robot import Robot
     from ..planning.certify import Certificate
     from ..planning.plan import Plan
@@ -537,7 +538,7 @@ class ClosedLoop:
 def run_closed_loop(plan: Plan, link: RobotLink, controller: Controller,
                     estimator: ShapeEstimator | None = None, *, log_path: str | Path | None = None,
                     reference: Reference | None = None, scene: Scene | None = None,
-                    callback: Callable[[int, dict[str, Any]], None] | None = None,
+                    callback: Callable[[int, LogRow], None] | None = None,
                     max_cycles: int | None = None, overwrite: bool = True,
                     markers: ArrayLike | None = None) -> RunResult:
     """:meth:`ClosedLoop.run` of a session recorded by a :class:`RunRecorder` of ``log_path``,

@@ -24,6 +24,7 @@ from ..sim.truth import GapRecord
 
 if TYPE_CHECKING:
     from ..io.feedback import Feedback
+    from ..io.runlog import LogRow
     from .cycle import Cycle, LoopView
 
 __all__ = ["RunRecorder"]
@@ -68,7 +69,7 @@ class RunRecorder:
 
     def __init__(self, log_path: str | Path | None = None, *, overwrite: bool = True,
                  markers: ArrayLike | None = None,
-                 callback: Callable[[int, dict[str, Any]], None] | None = None) -> None:
+                 callback: Callable[[int, LogRow], None] | None = None) -> None:
         if log_path is not None and not overwrite:
             check_new_log(log_path)  # before anything moves
         self.log_path = None if log_path is None else Path(log_path)

@@ -36,8 +36,8 @@ from .toml import check_header
 if TYPE_CHECKING:
     from .feedback import Feedback
 
-__all__ = ["RunLog", "read_run_log", "check_new_log", "ACTUATION_COLUMNS", "BODY_POINTS", "CycleRecord",
-           "log_columns", "log_row", "logged_points", "meta_path", "write_meta", "read_meta"]
+__all__ = ["RunLog", "LogRow", "read_run_log", "check_new_log", "ACTUATION_COLUMNS", "BODY_POINTS",
+           "CycleRecord", "log_columns", "log_row", "logged_points", "meta_path", "write_meta", "read_meta"]
 
 #: Names of the actuation (encoder) columns, in q_A order: the contract ``estimate`` reads.
 ACTUATION_COLUMNS = ("q11", "q12", "q21", "q22", "z_T")
@@ -151,10 +151,15 @@ def _named(prefix: str, names: Iterable[str], values: Any) -> dict[str, float]:
     return {f"{prefix}_{n}": float(v) for n, v in zip(names, values, strict=True)}
 
 
-def log_row(rec: CycleRecord) -> dict[str, Any]:
+#: One run-log row as ``log_row`` makes it and a run's ``callback`` receives it: column -> value
+#: (numbers, the text columns of :data:`TEXT_COLUMNS`, ``measured`` a bool, None where unknown).
+LogRow = dict[str, float | str | bool | None]
+
+
+def log_row(rec: CycleRecord) -> LogRow:
     """The run-log row (column -> value, :func:`log_columns`) of one cycle."""
     fb = rec.feedback
-    row: dict[str, Any] = {
+    row: LogRow = {
         "cycle": rec.cycle, "t": rec.t, "status": rec.status, "message": rec.message,
         "measured": fb is not None, "link_status": None if fb is None else int(fb.status),
         "ukf_status": rec.ukf_status,

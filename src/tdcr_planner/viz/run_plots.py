@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -29,11 +29,11 @@ __all__ = ["plot_run", "figure11", "figure13", "figure14"]
 _ACT = ACTUATION_COLUMNS
 
 
-def _xyz(log: Mapping[str, Any], name: str) -> np.ndarray:
+def _xyz(log: Mapping[str, np.ndarray], name: str) -> np.ndarray:
     return np.column_stack([log[f"{name}_{c}"] for c in "xyz"])
 
 
-def _clearance_axes(ax: Axes, log: Mapping[str, Any], scene: Scene, label: str = "") -> None:
+def _clearance_axes(ax: Axes, log: Mapping[str, np.ndarray], scene: Scene, label: str = "") -> None:
     t = log["t"]
     if np.any(np.isfinite(log["true_min_clearance_mm"])):
         ax.plot(t, log["true_min_clearance_mm"], label=f"{label}true".strip())
@@ -44,7 +44,7 @@ def _clearance_axes(ax: Axes, log: Mapping[str, Any], scene: Scene, label: str =
     ax.set_ylabel("minimum body-obstacle gap (mm)")
 
 
-def plot_run(log: Mapping[str, Any], scene: Scene, path: str | Path, title: str | None = None) -> Path:
+def plot_run(log: Mapping[str, np.ndarray], scene: Scene, path: str | Path, title: str | None = None) -> Path:
     """Three panels of one run: gaps, tip and mid tracking errors, commanded vs measured actuation."""
     fig, axes = plt.subplots(3, 1, figsize=(8, 10), sharex=True)
     _clearance_axes(axes[0], log, scene)
@@ -67,7 +67,7 @@ def plot_run(log: Mapping[str, Any], scene: Scene, path: str | Path, title: str 
     return save_figure(fig, path)
 
 
-def figure11(log: Mapping[str, Any], path: str | Path, period_ms: float = 40.0,
+def figure11(log: Mapping[str, np.ndarray], path: str | Path, period_ms: float = 40.0,
              title: str | None = None) -> Path:
     """Compute time per control cycle, estimator and refiner stacked (paper Fig. 11)."""
     fig, ax = plt.subplots(figsize=(8, 4))
@@ -87,7 +87,7 @@ def figure11(log: Mapping[str, Any], path: str | Path, period_ms: float = 40.0,
     return save_figure(fig, path)
 
 
-def figure13(log: Mapping[str, Any], scene: Scene, path: str | Path, title: str | None = None) -> Path:
+def figure13(log: Mapping[str, np.ndarray], scene: Scene, path: str | Path, title: str | None = None) -> Path:
     """Planned vs actual tip and mid paths in 3D, and the actuation over time (paper Fig. 13)."""
     fig = plt.figure(figsize=(13, 6))
     ax = fig.add_subplot(1, 2, 1, projection="3d")
@@ -119,7 +119,7 @@ def figure13(log: Mapping[str, Any], scene: Scene, path: str | Path, title: str 
     return save_figure(fig, path)
 
 
-def figure14(logs: Mapping[str, Mapping[str, Any]], scene: Scene, path: str | Path,
+def figure14(logs: Mapping[str, Mapping[str, np.ndarray]], scene: Scene, path: str | Path,
              title: str | None = None) -> Path:
     """True minimum body-obstacle gap over time for each method (paper Fig. 14)."""
     fig, ax = plt.subplots(figsize=(8, 4.5))
