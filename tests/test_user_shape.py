@@ -67,6 +67,12 @@ def test_a_cone_in_a_scene_file_loads_writes_back_and_plans_certified(cone, tmp_
     start, goal = np.array([48.5, 65.0, 292.8]), np.array([98.5, 81.2, 232.0])
     line = start + np.linspace(0.0, 1.0, 50)[:, None] * (goal - start)
     assert scene.obstacles[0].sdf(line).min() < 0
+    # And the closed loop runs among it: the refiner's and the ground truth's gaps are the cone's.
+    run = tp.simulate(p, seed=0)
+    summary = run.summary()
+    assert summary.result == "safe" and run.cycles > 0
+    assert summary.min_true_clearance_mm >= scene.clearance - 0.5
+    assert np.isfinite(summary.min_est_clearance_mm)
 
 
 def test_a_bad_cone_dimension_names_the_file_and_obstacle(cone, tmp_path):
