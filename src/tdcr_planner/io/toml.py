@@ -4,14 +4,19 @@ from __future__ import annotations
 
 import reprlib
 import tomllib
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 from ..errors import ConfigError
 from .ranges import Range
 
-__all__ = ["load_toml", "check_header", "take_number", "check_no_unknown", "take_vector", "toml_value",
-           "short_repr"]
+__all__ = ["FileTable", "load_toml", "check_header", "as_table", "take_table", "take_number", "take_text",
+           "check_no_unknown", "take_vector", "toml_value", "short_repr"]
+
+#: A table of a robot, scene or plan file as parsed (TOML or JSON) and not yet checked: a reader
+#: takes each value through :func:`take_number`, :func:`take_vector`, :func:`take_text`, ...
+FileTable = Mapping[str, object]
 
 _SHORT = reprlib.Repr()  # Python 3.11's Repr takes no arguments
 _SHORT.maxlevel, _SHORT.maxlist, _SHORT.maxdict, _SHORT.maxstring, _SHORT.maxother = 3, 6, 6, 60, 60
@@ -42,7 +47,7 @@ def load_toml(path: str | Path) -> dict[str, Any]:
         raise ConfigError(f"{path}: cannot be read: {exc}") from None
 
 
-def check_header(data: dict, fmt: str, version: int, where: str) -> None:
+def check_header(data: object, fmt: str, version: int, where: str) -> None:
     """Check the ``format`` and ``version`` keys every project file carries."""
     if not isinstance(data, dict):
         raise ConfigError(f"{where}: must be a table / JSON object, got {type(data).__name__}")
@@ -55,7 +60,8 @@ def check_header(data: dict, fmt: str, version: int, where: str) -> None:
         )
 
 
-def take_number(table: dict, key: str, where: str, allowed: Range, *, default: float | None = None) -> float:
+def take_number(table: FileTable, key: str, where: str, allowed: Range, *,
+                default: float | None = None) -> float:
     """``table[key]``, a number in ``allowed`` (:mod:`tdcr_planner.io.ranges`), or ``default`` when
     missing; ConfigError naming ``where``, the key and the range otherwise."""
     if key not in table:
@@ -71,7 +77,7 @@ def take_number(table: dict, key: str, where: str, allowed: Range, *, default: f
     return float(value)
 
 
-def take_vector(table: dict, key: str, where: str, length: int,
+def take_vector(table: FileTable, key: str, where: str, length: int,
                 allowed: Range | tuple[Range, ...]) -> list[float]:
     """``table[key]``, a list of ``length`` numbers, each in ``allowed`` (one range, or one per element)."""
     value = table[key]
@@ -89,6 +95,33 @@ def take_vector(table: dict, key: str, where: str, length: int,
     return [float(x) for x in value]
 
 
+def as_table(value: object, where: str) -> FileTable:
+    """``value`` when it is a table (a TOML table, a JSON object); ConfigError naming ``where`` otherwise."""
+    if not isinstance(value, dict):
+        raise ConfigError(f"{where}: must be a table / JSON object, got {type(value).__name__}")
+    return value
+
+
+def take_table(table: FileTable, key: str, where: str, *, required: bool = True) -> FileTable:
+    """The sub-table ``table[key]`` (empty when missing and not ``required``); ConfigError naming
+    ``where`` and ``[key]`` when it is missing or not a table."""
+    if key not in table and not required:
+        return {}
+    value = table.get(key)
+    if not isinstance(value, dict):
+        raise ConfigError(f"{where}: missing table [{key}]" if value is None
+                          else f"{where}: [{key}] must be a table")
+    return value
+
+
+def take_text(table: FileTable, key: str, where: str, default: str = "") -> str:
+    """``table[key]``, a string, or ``default`` when missing; ConfigError naming ``where`` and the key."""
+    value = table.get(key, default)
+    if not isinstance(value, str):
+        raise ConfigError(f"{where}: {key} must be a string, got {short_repr(value)}")
+    return value
+
+
 def _number_text(value: float) -> str:
     """A number as an error shows it: ``:g``, so that 10**400 (an int TOML allows) stays short."""
     try:
@@ -97,7 +130,7 @@ def _number_text(value: float) -> str:
         return short_repr(value)
 
 
-def check_no_unknown(table: dict, allowed: set[str], where: str) -> None:
+def check_no_unknown(table: FileTable, allowed: set[str], where: str) -> None:
     """Refuse keys the format does not define, so typos do not pass silently."""
     unknown = sorted(set(table) - allowed)
     if unknown:

@@ -26,7 +26,15 @@ from numpy.typing import ArrayLike
 
 from ..errors import ConfigError, InputError
 from ..io.ranges import scalars
-from ..io.toml import check_header, check_no_unknown, load_toml, take_number, toml_value
+from ..io.toml import (
+    FileTable,
+    check_header,
+    check_no_unknown,
+    load_toml,
+    take_number,
+    take_table,
+    toml_value,
+)
 from . import kinematics as kin
 from .ik import IKResult, inverse
 
@@ -85,14 +93,11 @@ class Robot:
         return cls.from_dict(load_toml(path), where=str(path))
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any], where: str = "<robot>") -> Robot:
+    def from_dict(cls, data: FileTable, where: str = "<robot>") -> Robot:
         """Build a robot from the parsed TOML structure (same checks as :meth:`from_toml`)."""
         check_header(data, "tdcr-robot", 1, where)
         check_no_unknown(data, {"format", "version", "geometry", "limits", "plant"}, where)
-        for table in ("geometry", "limits"):
-            if not isinstance(data.get(table), dict):
-                raise ConfigError(f"{where}: missing table [{table}]")
-        geo, lim = data["geometry"], data["limits"]
+        geo, lim = take_table(data, "geometry", where), take_table(data, "limits", where)
         check_no_unknown(geo, set(_GEOMETRY_KEYS), f"{where} [geometry]")
         check_no_unknown(lim, set(_LIMIT_KEYS), f"{where} [limits]")
         values: dict[str, Any] = {}

@@ -49,7 +49,7 @@ from numpy.typing import ArrayLike
 from ..errors import ConfigError, InputError
 from ..io.files import read_json, write_json
 from ..io.ranges import FILE_RANGES, Range, describe, element, scalars
-from ..io.toml import check_header, short_repr, take_number
+from ..io.toml import FileTable, as_table, check_header, short_repr, take_number
 from ..model.robot import Robot
 from ..world.scene import Scene
 from . import metrics as pm
@@ -118,7 +118,7 @@ class PlanMetrics(Mapping[str, Any]):
         return out
 
     @classmethod
-    def from_dict(cls, raw: Mapping[str, Any], where: str = "<metrics>") -> PlanMetrics:
+    def from_dict(cls, raw: FileTable, where: str = "<metrics>") -> PlanMetrics:
         """Read a plan file's ``metrics`` (JSON nulls back as the inf/NaN they were written from).
 
         ConfigError naming the field when one is missing or has the wrong type.
@@ -331,14 +331,14 @@ class Plan:
         return cls.from_dict(data, where)
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any], where: str = "<plan>") -> Plan:
+    def from_dict(cls, data: FileTable, where: str = "<plan>") -> Plan:
         """Build a plan from its JSON structure (the dense arrays are checked, not recomputed)."""
         check_header(data, "tdcr-plan", 1, where)
         for key in _REQUIRED:
             if key not in data:
                 raise ConfigError(f"{where}: missing field {key!r}")
-        robot = Robot.from_dict(data["robot"], f"{where} robot")
-        scene = Scene.from_dict(data["scene"], f"{where} scene")
+        robot = Robot.from_dict(as_table(data["robot"], f"{where} robot"), f"{where} robot")
+        scene = Scene.from_dict(as_table(data["scene"], f"{where} scene"), f"{where} scene")
         arrays = {}
         for key, width in (("key_frames", 5), ("configurations", 5), ("actuations", 5),
                            ("tip_path", 3), ("mid_path", 3)):

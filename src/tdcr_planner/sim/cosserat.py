@@ -47,7 +47,7 @@ from numpy.typing import ArrayLike
 from scipy.integrate import solve_ivp
 
 from ..io.ranges import scalars
-from ..io.toml import check_no_unknown, take_number
+from ..io.toml import FileTable, check_no_unknown, take_number
 from .actuators import initial_actuation, move_actuators
 from .models import plant_table
 
@@ -119,7 +119,7 @@ class CosseratParams:
         return cls.from_dict(plant_table(robot, "cosserat"), where=f"{robot.source} [plant]")
 
     @classmethod
-    def from_dict(cls, table: dict[str, Any], where: str = "[plant]") -> CosseratParams:
+    def from_dict(cls, table: FileTable, where: str = "[plant]") -> CosseratParams:
         """Parameters from a ``[plant]`` table without ``model``; ConfigError naming a bad key."""
         ranges = scalars("robot [plant] (cosserat)")
         check_no_unknown(table, set(ranges), where)

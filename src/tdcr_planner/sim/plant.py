@@ -50,7 +50,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ..io.ranges import scalars
-from ..io.toml import check_no_unknown, take_number
+from ..io.toml import FileTable, check_no_unknown, take_number
 from ..model.kinematics import arc
 from .actuators import initial_actuation, move_actuators
 from .models import plant_table
@@ -106,7 +106,7 @@ class PlantParams:
         return cls.from_dict(plant_table(robot, "friction"), where=f"{robot.source} [plant]")
 
     @classmethod
-    def from_dict(cls, table: dict[str, Any], where: str = "[plant]") -> PlantParams:
+    def from_dict(cls, table: FileTable, where: str = "[plant]") -> PlantParams:
         """Parameters from a ``[plant]`` table (missing keys take the defaults)."""
         ranges = scalars("robot [plant] (friction)")  # beyond them the simulation is of no robot
         check_no_unknown(table, set(ranges), where)

@@ -45,7 +45,7 @@ from scipy.spatial.transform import Rotation
 
 from ..errors import ConfigError, InputError
 from ..io.ranges import CYLINDER_LENGTH, Range, scalars
-from ..io.toml import check_no_unknown, take_number, take_vector
+from ..io.toml import FileTable, check_no_unknown, take_number, take_vector
 from ..registry import Registry
 
 if TYPE_CHECKING:
@@ -153,7 +153,7 @@ class Obstacle(abc.ABC):
     # ---- what each shape provides
     @classmethod
     @abc.abstractmethod
-    def from_table(cls, table: dict[str, Any], where: str, base_dir: Path | None = None) -> Self:
+    def from_table(cls, table: FileTable, where: str, base_dir: Path | None = None) -> Self:
         """The shape from its ``[[obstacle]]`` table; ConfigError naming ``where`` and the field.
 
         ``base_dir`` is where relative file paths start (the scene file's folder).
@@ -181,7 +181,7 @@ class Obstacle(abc.ABC):
         return 0.0
 
     @staticmethod
-    def read_pose(table: dict[str, Any], where: str, fields: set[str]) -> tuple[np.ndarray, np.ndarray]:
+    def read_pose(table: FileTable, where: str, fields: set[str]) -> tuple[np.ndarray, np.ndarray]:
         """``position`` (3,) and rotation matrix (3, 3) of a table whose other keys are ``type`` and
         ``fields``; ConfigError naming ``where`` for an unknown key or a bad pose."""
         check_no_unknown(table, _POSE_KEYS | fields, where)
@@ -280,7 +280,7 @@ class Sphere(Obstacle):
     positive_fields = ("radius",)
 
     @classmethod
-    def from_table(cls, table: dict[str, Any], where: str, base_dir: Path | None = None) -> Self:
+    def from_table(cls, table: FileTable, where: str, base_dir: Path | None = None) -> Self:
         check_no_unknown(table, {"type", "center", "position", "radius"}, where)
         if "center" in table and "position" in table:
             raise ConfigError(f"{where}: give center or position, not both")
@@ -319,7 +319,7 @@ class Box(Obstacle):
     positive_fields = ("size",)
 
     @classmethod
-    def from_table(cls, table: dict[str, Any], where: str, base_dir: Path | None = None) -> Self:
+    def from_table(cls, table: FileTable, where: str, base_dir: Path | None = None) -> Self:
         position, rotation = cls.read_pose(table, where, {"size"})
         if "size" not in table:
             raise ConfigError(f"{where}: missing key 'size'")
@@ -353,7 +353,7 @@ class Cylinder(Obstacle):
     positive_fields = ("radius", "length")
 
     @classmethod
-    def from_table(cls, table: dict[str, Any], where: str, base_dir: Path | None = None) -> Self:
+    def from_table(cls, table: FileTable, where: str, base_dir: Path | None = None) -> Self:
         return cls(*_axial_table(cls, table, where, CYLINDER_LENGTH))
 
     def collision_geometry(self) -> coal.CollisionGeometry:
@@ -385,7 +385,7 @@ class Capsule(Obstacle):
     non_negative_fields = ("length",)
 
     @classmethod
-    def from_table(cls, table: dict[str, Any], where: str, base_dir: Path | None = None) -> Self:
+    def from_table(cls, table: FileTable, where: str, base_dir: Path | None = None) -> Self:
         return cls(*_axial_table(cls, table, where, _RANGES["length"]))
 
     def collision_geometry(self) -> coal.CollisionGeometry:
@@ -430,13 +430,13 @@ class Mesh(Obstacle):
             object.__setattr__(self, name, a)
 
     @classmethod
-    def from_table(cls, table: dict[str, Any], where: str, base_dir: Path | None = None) -> Self:
+    def from_table(cls, table: FileTable, where: str, base_dir: Path | None = None) -> Self:
         position, rotation = cls.read_pose(table, where, {"file", "scale"})
-        if not isinstance(table.get("file"), str) or not table["file"]:
-            raise ConfigError(f"{where}: file must be the path of an STL, OBJ or PLY mesh, "
-                              f"got {table.get('file')!r}")
+        file = table.get("file")
+        if not isinstance(file, str) or not file:
+            raise ConfigError(f"{where}: file must be the path of an STL, OBJ or PLY mesh, got {file!r}")
         scale = take_number(table, "scale", where, _RANGES["scale"], default=1.0)
-        path = Path(table["file"])
+        path = Path(file)
         if not path.is_absolute() and base_dir is not None:
             path = base_dir / path
         mesh = _read_mesh(path, f"{where} file {str(path)!r}")
@@ -542,7 +542,7 @@ def winding_number(points: np.ndarray, triangles: np.ndarray, chunk: int = 4_000
 _RANGES = scalars("scene [[obstacle]]")
 
 
-def _take_pose(ob: dict[str, Any], at: str) -> tuple[np.ndarray, np.ndarray]:
+def _take_pose(ob: FileTable, at: str) -> tuple[np.ndarray, np.ndarray]:
     position = np.zeros(3)
     if "position" in ob:
         position = np.array(take_vector(ob, "position", at, 3, _RANGES["position"]))
@@ -561,7 +561,7 @@ def _take_pose(ob: dict[str, Any], at: str) -> tuple[np.ndarray, np.ndarray]:
     return position, np.eye(3)
 
 
-def _axial_table(cls: type[Obstacle], table: dict[str, Any], where: str,
+def _axial_table(cls: type[Obstacle], table: FileTable, where: str,
                  length_range: Range) -> tuple[np.ndarray, np.ndarray, float, float]:
     """Position, rotation, ``radius`` and ``length`` of a cylinder's or a capsule's table."""
     position, rotation = cls.read_pose(table, where, {"radius", "length"})

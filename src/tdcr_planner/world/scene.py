@@ -44,7 +44,16 @@ from numpy.typing import ArrayLike
 
 from ..errors import ConfigError
 from ..io.ranges import CONFIGURATION, FILE_RANGES, element
-from ..io.toml import check_header, check_no_unknown, load_toml, take_number, take_vector, toml_value
+from ..io.toml import (
+    FileTable,
+    check_header,
+    check_no_unknown,
+    load_toml,
+    take_number,
+    take_text,
+    take_vector,
+    toml_value,
+)
 from .clearance import (  # noqa: F401 (the sphere functions are re-exported)
     Clearance,
     ObstacleSet,
@@ -166,7 +175,7 @@ class Scene:
         return cls.from_dict(load_toml(path), where=str(path), name=path.stem, base_dir=path.parent)
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any], where: str = "<scene>", name: str = "scene",
+    def from_dict(cls, data: FileTable, where: str = "<scene>", name: str = "scene",
                   base_dir: Path | None = None) -> Scene:
         """Build a scene from the parsed TOML structure (same checks as :meth:`from_toml`).
 
@@ -187,14 +196,12 @@ class Scene:
             raise ConfigError(f"{where}: obstacle must be an array of tables ([[obstacle]])")
         shapes = [obstacle_from_dict(ob, f"{where} obstacle[{i}]", base_dir)
                   for i, ob in enumerate(obstacles)]
-        for key in ("name", "description"):
-            if key in data and not isinstance(data[key], str):
-                raise ConfigError(f"{where}: {key} must be a string")
         return cls(
             obstacles=shapes, clearance=clearance,
             start=vectors["start"], goal=vectors["goal"],
             start_configuration=vectors["start_configuration"], certificate_motion=motion,
-            name=data.get("name", name), description=data.get("description", ""), source=where,
+            name=take_text(data, "name", where, default=name),
+            description=take_text(data, "description", where), source=where,
         )
 
     @classmethod
@@ -299,7 +306,7 @@ def _frozen(value: ArrayLike | None, size: int | None = None) -> np.ndarray | No
     return out
 
 
-def _take_motion(data: dict, key: str, where: str) -> np.ndarray:
+def _take_motion(data: FileTable, key: str, where: str) -> np.ndarray:
     """``data[key]`` as an (n, 5) array of finite numbers, n >= 2; ConfigError naming the key and row."""
     rows = data[key]
     if not isinstance(rows, list) or len(rows) < 2:
