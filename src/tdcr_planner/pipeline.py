@@ -154,7 +154,8 @@ def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller =
              link: RobotLink | str | None = None, rate: float | None = None, seed: int = 0, *,
              log: str | Path | RunRecorder | None = None, estimator: ShapeEstimator | None = None,
              force: bool = False, callback: Callable[[int, dict[str, Any]], None] | None = None,
-             settings: SimulationSettings | None = None) -> RunResult:
+             settings: SimulationSettings | None = None, mcap: str | Path | None = None,
+             live: str | None = None) -> RunResult:
     """Execute ``plan`` in closed loop (UKF shape estimate + refiner) on a simulated or real robot.
 
     Certifies the plan's motion in ``scene`` and the same motion timed at the control period,
@@ -191,6 +192,7 @@ def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller =
         Called after each cycle with its run-log row.
     settings : SimulationSettings, optional
         Reference timing, refiner options, the number of cycles, the simulated plant, markers.
+    mcap, live : path, ``[HOST:]PORT`` (optional): an MCAP recording, a live Foxglove view (StreamRecorder)
 
     Returns
     -------
@@ -222,13 +224,28 @@ def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller =
         check_certificate(ref_cert, "the plan timed at the control period", scene, force)
     controller = CONTROLLERS[refiner](plan.robot, scene, period, **dict(settings.refiner_options)) \
         if isinstance(refiner, str) else refiner
-    recorder = log if isinstance(log, RunRecorder) else \
-        RunRecorder(log, overwrite=settings.overwrite, markers=markers, callback=callback)
+    recorder = _recorder(log, settings.overwrite, markers, callback, mcap, live)
     if link is None or isinstance(link, str):
         link = _open(link or "sim", plan, seed, period, settings.plant, markers)
     result = ClosedLoop(plan, link, controller, estimator, reference=reference, scene=scene,
                         settings=settings, recorder=recorder).run()
     return dataclasses.replace(result, plan_certificate=plan_cert, reference_certificate=ref_cert)
+
+
+def _recorder(log: str | Path | RunRecorder | None, overwrite: bool, markers: np.ndarray | None,
+              callback: Callable[..., None] | None, mcap: str | Path | None, live: str | None) -> RunRecorder:
+    """:func:`simulate`'s recorder: ``log`` when it is one, else of the CSV log, MCAP file and live view."""
+    if isinstance(log, RunRecorder):
+        if mcap is not None or live is not None:
+            raise InputError("mcap and live apply to the log simulate records, not to a recorder instance: "
+                             "give them to a StreamRecorder")
+        return log
+    if mcap is None and live is None:
+        return RunRecorder(log, overwrite=overwrite, markers=markers, callback=callback)
+    # Imported here: the MCAP and Foxglove libraries load only for a run that records or serves.
+    from .control.streams import StreamRecorder
+
+    return StreamRecorder(log, mcap=mcap, live=live, overwrite=overwrite, markers=markers, callback=callback)
 
 
 def _open(url: str, plan: Plan, seed: int, period: float, plant: str | None,

@@ -1,0 +1,151 @@
+"""The recording and the live view of a running loop, in a process of their own.
+
+Turning a cycle's row into ROS 2 messages and encoding them takes milliseconds of Python, as
+long as a cycle's whole budget at 100 Hz; in a thread it would hold the interpreter lock the
+control loop needs. :class:`StreamWorker` runs that work, the MCAP file
+(:class:`~tdcr_planner.viz.mcap_log.McapLog`) and the Foxglove server
+(:class:`~tdcr_planner.viz.live.LiveServer`) in a child process: the loop only hands each row
+to a queue (a pickled dict of numbers). Every row queued reaches the file: :meth:`close` waits
+for the child to drain the queue.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from ..errors import InputError
+
+__all__ = ["DEFAULT_HOST", "StreamWorker", "parse_live"]
+
+# Forked, not spawned: a spawned child imports the caller's main module again, which a script
+# without an ``if __name__ == "__main__"`` guard does not survive. The worker is started before
+# the link opens (simulate, run), while the process runs no thread of its own.
+_CONTEXT = multiprocessing.get_context("fork")
+_STARTUP_TIMEOUT_S = 120.0
+_DRAIN_TIMEOUT_S = 600.0
+
+#: Where ``--live PORT`` binds: this machine only; a viewer elsewhere needs ``--live 0.0.0.0:PORT``.
+DEFAULT_HOST = "127.0.0.1"
+
+
+def parse_live(text: str) -> tuple[str, int]:
+    """``[HOST:]PORT`` -> (host, port), port 0 meaning any free one; InputError naming a bad value."""
+    host, sep, port = str(text).rpartition(":")
+    host = host.strip("[]") if sep else DEFAULT_HOST
+    try:
+        number = int(port)
+    except ValueError:
+        number = -1
+    if not host or not 0 <= number <= 65535:
+        raise InputError(f"--live: expected [HOST:]PORT with PORT in 0..65535, got {text!r}")
+    return host, number
+
+
+class StreamWorker:
+    """A child process writing the MCAP file and/or serving the live view of one run.
+
+    Parameters
+    ----------
+    mcap : path, optional
+        MCAP file to write.
+    live : (host, port), optional
+        Address of the Foxglove WebSocket server (port 0: a free one, see :attr:`live_port`).
+    overwrite : bool
+        Replace an existing ``mcap`` (else InputError here).
+
+    Raises
+    ------
+    InputError
+        The file exists (without ``overwrite``), or the address cannot be served; raised once the
+        child said so, before the run starts.
+    """
+
+    def __init__(self, mcap: str | Path | None = None, live: tuple[str, int] | None = None,
+                 overwrite: bool = False) -> None:
+        if mcap is not None and Path(mcap).exists() and not overwrite:
+            raise InputError(f"{mcap} already exists: give another MCAP file, or --overwrite to replace it")
+        self._queue = _CONTEXT.Queue()
+        parent, child = _CONTEXT.Pipe()
+        self._process = _CONTEXT.Process(target=_serve, args=(self._queue, child, mcap, live, overwrite),
+                                         name="tdcr-streams", daemon=True)
+        self._process.start()
+        child.close()
+        if not parent.poll(_STARTUP_TIMEOUT_S):
+            self._process.kill()
+            raise InputError("the recording process did not start")
+        status, value = parent.recv()
+        self._results = parent
+        if status == "error":
+            self._process.join()
+            raise InputError(value)
+        self.live_port: int | None = value
+
+    def start_run(self, robot: Mapping[str, Any], scene: Mapping[str, Any], period: float) -> None:
+        """The run's robot and scene (their file structures) and control period, s."""
+        self._queue.put(("run", dict(robot), dict(scene), float(period)))
+
+    def put(self, row: Mapping[str, Any]) -> None:
+        """One cycle's run-log row (returns at once; the child encodes and sends it)."""
+        self._queue.put(("row", dict(row)))
+
+    def close(self) -> None:
+        """Let the child write what is queued, finish the file and stop the server (idempotent)."""
+        if self._process.is_alive():
+            self._queue.put(("stop",))
+            self._process.join(_DRAIN_TIMEOUT_S)
+        if self._process.is_alive():
+            self._process.kill()
+            self._process.join()
+        if self._results.closed:
+            return
+        try:
+            report = self._results.recv() if self._results.poll() else None
+        except EOFError:  # the child ended without a word: it was killed
+            report = ("error", "the recording process ended early")
+        self._results.close()
+        if report is not None and report[0] == "error":
+            raise InputError(f"recording failed: {report[1]}")
+
+
+def _serve(queue: Any, results: Any, mcap: str | Path | None, live: tuple[str, int] | None,
+           overwrite: bool) -> None:
+    """The child: open the sinks, report, then turn each queued row into messages until "stop"."""
+    from ..io.ros_messages import encoder
+    from ..model.robot import Robot
+    from ..world.scene import Scene
+    from .live import LiveServer
+    from .mcap_log import McapLog
+    from .run_messages import CHANNELS, RunMessages
+
+    try:
+        log = None if mcap is None else McapLog(mcap, overwrite=overwrite)
+        server = None if live is None else LiveServer(*live)
+    except (InputError, OSError) as exc:
+        results.send(("error", str(exc)))
+        return
+    results.send(("ready", None if server is None else server.port))
+    builder = None
+    report: tuple[str, str | None] = ("done", None)
+    try:
+        while (item := queue.get())[0] != "stop":
+            if item[0] == "run":
+                builder = RunMessages(Robot.from_dict(item[1]), Scene.from_dict(item[2]), item[3])
+                continue
+            assert builder is not None  # start_run comes first
+            for m in builder.messages(item[1]):
+                data = encoder(CHANNELS[m.topic])(m.fields)
+                if log is not None:
+                    log.write_encoded(m.topic, m.log_time_ns, data)
+                if server is not None:
+                    server.publish(m.topic, m.log_time_ns, data)
+    except Exception as exc:  # reported to the parent at close; the control loop goes on
+        report = ("error", f"{type(exc).__name__}: {exc}")
+    finally:
+        if log is not None:
+            log.close()
+        if server is not None:
+            server.close()
+    results.send(report)
