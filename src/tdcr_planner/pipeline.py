@@ -243,7 +243,7 @@ def _recorder(log: str | Path | RunRecorder | None, overwrite: bool, markers: np
     if mcap is None and live is None:
         return RunRecorder(log, overwrite=overwrite, markers=markers, callback=callback)
     # Imported here: the MCAP and Foxglove libraries load only for a run that records or serves.
-    from .control.streams import StreamRecorder
+    from .recording.recorder import StreamRecorder
 
     return StreamRecorder(log, mcap=mcap, live=live, overwrite=overwrite, markers=markers, callback=callback)
 

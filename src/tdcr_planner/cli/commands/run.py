@@ -90,6 +90,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "mK_z: the log is then a calibration log for `tdcr-planner calibrate "
                         "--marker-arc-lengths s1,...,sK` (--link sim only)")
     p.add_argument("--plot", type=Path, default=None, help="also write the run figure (PNG)")
+    p.add_argument("--mcap", type=Path, default=None, metavar="FILE",
+                   help="also record the run as MCAP (ROS 2 messages in CDR: actuation, tip, 3D scene, "
+                        "clearance), for Foxglove or ros2 bag (a new file unless --overwrite)")
+    p.add_argument("--live", default=None, metavar="[HOST:]PORT",
+                   help="serve the same channels live over the Foxglove WebSocket protocol while the loop "
+                        "runs (default host 127.0.0.1; off by default)")
     p.add_argument("--seed", type=flag("--seed"),
                    default=0, help="seed of the simulated robot and sensors (default 0)")
     p.add_argument("--rate", type=flag("--rate"), default=None,
@@ -116,6 +122,7 @@ def run(args: argparse.Namespace) -> int:
     from ...link.base import LinkError
     from ...pipeline import DEFAULT_RATE_HZ, SimulationSettings, simulate
     from ...planning.plan import Plan
+    from ...recording.worker import parse_live
     from ...world.scene import load_scene
     from ..progress import progress_bar
 
@@ -136,9 +143,13 @@ def run(args: argparse.Namespace) -> int:
     link = _link(args, plan)  # opened here with its options (plant, key); simulate takes it as it is
     if markers is not None and link.true_body(markers) is None:
         raise CliError(f"--markers applies to --link sim, not {args.link}: {REAL_ROBOT_MARKERS}")
-    for out in (args.log, args.plot):
+    for out in (args.log, args.plot, args.mcap):
         if out is not None:
             make_output_folder(out)
+    if args.live is not None:
+        host, port = parse_live(args.live)  # a bad address fails before anything is certified
+        if not args.quiet:
+            print(f"live view: ws://{host}:{port} (Foxglove: open connection)", file=sys.stderr)
     # The bar's total: the cycles of the reference simulate times the plan into, with the same settings.
     reference = Reference.from_plan(plan, 1.0 / (DEFAULT_RATE_HZ if args.rate is None else args.rate),
                                     speed=args.speed, tip_speed=args.tip_speed, hold_s=args.hold)
@@ -152,7 +163,7 @@ def run(args: argparse.Namespace) -> int:
 
             return simulate(plan, scene, args.refiner, link, args.rate, args.seed, log=args.log,
                             estimator=make_estimator(plan.robot, shape_model), force=force, callback=advance,
-                            settings=settings)
+                            settings=settings, mcap=args.mcap, live=args.live)
 
     try:
         with _signals_interrupt() as received:
@@ -225,7 +236,7 @@ def _forced(refusal: str) -> bool:
 
 
 def _refuse_input_as_log(args) -> None:
-    """CliError when the log or its .meta.json would replace an input file (``--log plan.json``)."""
+    """CliError when the log, its .meta.json or the MCAP file would replace an input (``--log plan.json``)."""
     from ...io.runlog import meta_path
 
     inputs = [args.plan] + [Path(p) for p in (args.scene, args.key_file) if p is not None]
@@ -233,6 +244,9 @@ def _refuse_input_as_log(args) -> None:
         for path in inputs:
             if path.exists() and out.exists() and out.resolve() == path.resolve():
                 raise CliError(f"--log {args.log} would overwrite the input file {path}: give another --log")
+    for path in inputs + [args.log] if args.mcap is not None else []:
+        if path.exists() and args.mcap.exists() and args.mcap.resolve() == path.resolve():
+            raise CliError(f"--mcap {args.mcap} would overwrite the file {path}: give another --mcap")
 
 
 @contextmanager

@@ -1,6 +1,6 @@
 """The live view of a run: its channels served over the Foxglove WebSocket protocol (foxglove-sdk).
 
-:class:`LiveServer` advertises the channels of :data:`~tdcr_planner.viz.run_messages.CHANNELS`
+:class:`LiveServer` advertises the channels of :data:`~tdcr_planner.recording.run_messages.CHANNELS`
 with their ROS 2 schemas (``ros2msg``, messages in CDR: the bytes an MCAP recording holds), so
 the Foxglove app decodes them as it decodes a recording. The server runs on the SDK's own
 threads; a viewer that connects, lags or disconnects is the SDK's business, never the caller's.
@@ -11,7 +11,7 @@ from __future__ import annotations
 import foxglove
 
 from ..errors import InputError
-from ..io.ros_messages import definition
+from .ros_messages import definition
 from .run_messages import CHANNELS
 
 __all__ = ["LiveServer"]

@@ -1,6 +1,6 @@
 """MCAP recordings of runs: ROS 2 messages in CDR with their schemas (profile ``ros2``).
 
-:class:`McapLog` writes the messages of :class:`~tdcr_planner.viz.run_messages.RunMessages` with
+:class:`McapLog` writes the messages of :class:`~tdcr_planner.recording.run_messages.RunMessages` with
 the ``mcap`` library (zstd-compressed chunks, indexed), so that ``ros2 bag``, ``rosbags``, the
 ``mcap`` ROS 2 reader and Foxglove open the file. :func:`export_run_log` converts a CSV run log
 (its ``.meta.json`` gives robot, scene and period); :func:`read_mcap` reads a recording back,
@@ -21,17 +21,17 @@ from mcap.writer import CompressionType, Writer
 from mcap_ros2.decoder import DecoderFactory
 
 from ..errors import ConfigError, InputError
-from ..io.ros_messages import definition, encoder
 from ..io.runlog import meta_path, read_meta, read_run_log
 from ..model.robot import Robot
 from ..world.scene import Scene
+from .ros_messages import definition, encoder
 from .run_messages import CHANNELS, Message, RunMessages
 
 __all__ = ["McapLog", "export_run_log", "read_mcap"]
 
 
 class McapLog:
-    """An MCAP file of the channels :data:`~tdcr_planner.viz.run_messages.CHANNELS`; use as a context manager.
+    """An MCAP file of the channels :data:`~.run_messages.CHANNELS`; use as a context manager.
 
     Parameters
     ----------

@@ -19,11 +19,11 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ..io.ros_messages import CLEARANCE, JOINT_STATE, POSE_STAMPED, SCENE_UPDATE
 from ..io.runlog import ACTUATION_COLUMNS, BODY_POINTS
 from ..model.robot import Robot
 from ..world.obstacles import Box, Cylinder, Obstacle, Sphere
 from ..world.scene import Scene
+from .ros_messages import CLEARANCE, JOINT_STATE, POSE_STAMPED, SCENE_UPDATE
 
 __all__ = ["CHANNELS", "FRAME", "Message", "RunMessages"]
 

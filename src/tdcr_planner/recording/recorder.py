@@ -2,7 +2,7 @@
 
 :class:`StreamRecorder` is a :class:`~tdcr_planner.control.recorder.RunRecorder` (the CSV log,
 when given, is written as always) that hands each cycle's log row, once its command has left,
-to a :class:`~tdcr_planner.viz.streams.StreamWorker`: the messages are built, encoded, written
+to a :class:`~tdcr_planner.recording.worker.StreamWorker`: the messages are built, encoded, written
 and served in that worker's process, off the control path.
 """
 
@@ -14,11 +14,11 @@ from typing import TYPE_CHECKING, Any
 
 from numpy.typing import ArrayLike
 
-from ..viz.streams import StreamWorker, parse_live
-from .recorder import RunRecorder
+from ..control.recorder import RunRecorder
+from .worker import StreamWorker, parse_live
 
 if TYPE_CHECKING:
-    from .cycle import LoopView
+    from ..control.cycle import LoopView
 
 __all__ = ["StreamRecorder"]
 
@@ -31,7 +31,7 @@ class StreamRecorder(RunRecorder):
     log_path, overwrite, markers, callback
         As :class:`RunRecorder`'s; ``overwrite`` applies to ``mcap`` too.
     mcap : path, optional
-        MCAP file of the channels :data:`~tdcr_planner.viz.run_messages.CHANNELS`.
+        MCAP file of the channels :data:`~tdcr_planner.recording.run_messages.CHANNELS`.
     live : str, optional
         ``[HOST:]PORT`` of the Foxglove WebSocket server (default host 127.0.0.1; port 0: a free
         one, :attr:`live_port`). It listens from construction, so a viewer can connect before the

@@ -3,8 +3,8 @@
 Turning a cycle's row into ROS 2 messages and encoding them takes milliseconds of Python, as
 long as a cycle's whole budget at 100 Hz; in a thread it would hold the interpreter lock the
 control loop needs. :class:`StreamWorker` runs that work, the MCAP file
-(:class:`~tdcr_planner.viz.mcap_log.McapLog`) and the Foxglove server
-(:class:`~tdcr_planner.viz.live.LiveServer`) in a child process: the loop only hands each row
+(:class:`~tdcr_planner.recording.mcap_log.McapLog`) and the Foxglove server
+(:class:`~tdcr_planner.recording.live.LiveServer`) in a child process: the loop only hands each row
 to a queue (a pickled dict of numbers). Every row queued reaches the file: :meth:`close` waits
 for the child to drain the queue.
 """
@@ -113,11 +113,11 @@ class StreamWorker:
 def _serve(queue: Any, results: Any, mcap: str | Path | None, live: tuple[str, int] | None,
            overwrite: bool) -> None:
     """The child: open the sinks, report, then turn each queued row into messages until "stop"."""
-    from ..io.ros_messages import encoder
     from ..model.robot import Robot
     from ..world.scene import Scene
     from .live import LiveServer
     from .mcap_log import McapLog
+    from .ros_messages import encoder
     from .run_messages import CHANNELS, RunMessages
 
     try:
