@@ -35,7 +35,7 @@ __all__ = ["main", "parse_vector", "load_robot", "add_robot_option", "add_engine
 
 #: Sub-command modules, in the order ``--help`` lists them.
 COMMANDS = ("fk", "ik", "plan", "scenes", "run", "demo", "reproduce", "benchmark", "sim_server", "move",
-            "estimate", "calibrate", "view", "animate")
+            "estimate", "calibrate", "view", "animate", "export")
 
 EXIT_USAGE = 2
 EXIT_BUG = 1

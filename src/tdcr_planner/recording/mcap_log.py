@@ -10,7 +10,7 @@ refusing a truncated or damaged one with one line.
 from __future__ import annotations
 
 import struct
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import IO, Any
 
@@ -27,7 +27,7 @@ from ..world.scene import Scene
 from .ros_messages import definition, encoder
 from .run_messages import CHANNELS, Message, RunMessages
 
-__all__ = ["McapLog", "export_run_log", "read_mcap"]
+__all__ = ["McapLog", "export_run_log", "read_mcap", "write_rows"]
 
 
 class McapLog:
@@ -93,12 +93,20 @@ def export_run_log(log_path: str | Path, out: str | Path, overwrite: bool = Fals
     period = meta.get("period_s")
     if not isinstance(period, int | float) or not period > 0:
         raise ConfigError(f"{meta_path(log_path)}: period_s must be a positive number, got {period!r}")
-    builder = RunMessages(robot, scene, float(period))
     n = len(columns["t"])
-    with McapLog(out, overwrite=overwrite) as mcap:
-        for i in range(n):
-            mcap.write(builder.messages({c: v[i] for c, v in columns.items()}))
+    write_rows(out, robot, scene, float(period), ({c: v[i] for c, v in columns.items()} for i in range(n)),
+               overwrite)
     return n
+
+
+def write_rows(out: str | Path, robot: Robot, scene: Scene, period: float, rows: Iterable[Mapping[str, Any]],
+               overwrite: bool = False) -> None:
+    """Write the messages of run-log ``rows`` (column -> value; absent columns are missing values)
+    of a run of ``robot`` in ``scene`` at ``period`` s to the MCAP file ``out``."""
+    builder = RunMessages(robot, scene, period)
+    with McapLog(out, overwrite=overwrite) as mcap:
+        for row in rows:
+            mcap.write(builder.messages(row))
 
 
 def read_mcap(path: str | Path) -> list[tuple[str, int, Any]]:
@@ -116,8 +124,9 @@ def read_mcap(path: str | Path) -> list[tuple[str, int, Any]]:
             decoded = [(ch.topic, msg.log_time, m) for _, ch, msg, m in reader.iter_decoded_messages()]
     except FileNotFoundError:
         raise ConfigError(f"{path}: file not found") from None
-    except (McapError, struct.error, EOFError, ValueError, KeyError) as exc:
+    # A cut-off file fails in the reader as any of these (OSError: a seek before the file's start).
+    except (McapError, struct.error, EOFError, ValueError, KeyError, OSError) as exc:
         reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise ConfigError(f"{path}: not a complete MCAP file ({reason})") from None
+        raise ConfigError(f"{path}: not a complete MCAP file, cut off or damaged ({reason})") from None
     return decoded
 
