@@ -19,13 +19,25 @@ period (100 Hz: 5 ms), and the run must stay safe. ``stepping``: the hybrid run 
 times (the rest: the simulated robot, the ground truth, the recorder; simulate's also certifies the
 plan and its timed reference first), the cycles per wall-clock second either way (the simulated
 link does not wait for the period), and whether the two runs agree. Prints one JSON line.
+
+    python benchmarks/bench_loop.py --live [--rate HZ]
+
+instead runs the hybrid twice more: without a recorder of its own, and recording an MCAP file
+while serving the live view (``run --mcap --live``) to a connected Foxglove client subscribed to
+every channel. Goal: the p99 compute grows by at most 1 ms. Also the recording's size, and that
+of a 10-minute run at this rate projected from its bytes per cycle (goal: under 50 MB).
 """
 
 from __future__ import annotations
 
 import argparse
+import asyncio
 import json
+import multiprocessing
+import tempfile
 import time
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -69,11 +81,74 @@ def stepping(plan, rate: float) -> dict:
             "stepped": _per_cycle(stepped, stepped_s), "same_run": bool(same)}
 
 
+async def _subscribe_all(port: int, ready: Any, stop: Any, counts: Any) -> None:
+    """A Foxglove client subscribed to every channel, counting the messages until ``stop``."""
+    import websockets
+
+    url = f"ws://127.0.0.1:{port}"
+    async with websockets.connect(url, subprotocols=["foxglove.sdk.v1"], proxy=None) as ws:
+        channels: list[int] = []
+        while len(channels) < 7:
+            msg = json.loads(await ws.recv())
+            channels += [c["id"] for c in msg.get("channels", [])]
+        subscriptions = [{"id": i, "channelId": c} for i, c in enumerate(channels)]
+        await ws.send(json.dumps({"op": "subscribe", "subscriptions": subscriptions}))
+        ready.set()
+        while not stop.is_set():
+            try:
+                await asyncio.wait_for(ws.recv(), 0.2)
+                counts.value += 1
+            except TimeoutError:
+                pass
+            except websockets.ConnectionClosed:  # the run ended first
+                return
+
+
+def _client(port: int, ready: Any, stop: Any, counts: Any) -> None:
+    asyncio.run(_subscribe_all(port, ready, stop, counts))
+
+
+def _p99(res) -> float:
+    return float(np.percentile(res.estimator_ms + res.refiner_ms, 99))
+
+
+def live_overhead(plan, rate: float) -> dict:
+    """The hybrid's p99 compute without and with an MCAP recording and a live view with a client."""
+    from tdcr_planner.recording.recorder import StreamRecorder
+
+    off = tp.simulate(plan, refiner="mpc", seed=0, rate=rate)
+    with tempfile.TemporaryDirectory() as tmp:
+        mcap = Path(tmp) / "run.mcap"
+        recorder = StreamRecorder(mcap=mcap, live="127.0.0.1:0")
+        # The viewer is a process of its own, as the Foxglove app is.
+        ctx = multiprocessing.get_context("fork")
+        ready, stop, counts = ctx.Event(), ctx.Event(), ctx.Value("i", 0)
+        client = ctx.Process(target=_client, args=(recorder.live_port, ready, stop, counts))
+        client.start()
+        ready.wait(60)
+        on = tp.simulate(plan, refiner="mpc", seed=0, rate=rate, log=recorder)  # closes: the file is whole
+        stop.set()
+        client.join(10)
+        size = mcap.stat().st_size
+    ten_min_mb = size / on.cycles * 600.0 * rate / 1e6
+    grew = _p99(on) - _p99(off)
+    return {"cycles": on.cycles, "total_ms_p99_off": round(_p99(off), 3),
+            "total_ms_p99_live": round(_p99(on), 3),
+            "p99_growth_ms": round(grew, 3), "client_messages": counts.value, "mcap_bytes": size,
+            "mcap_mb_10_min": round(ten_min_mb, 1), "same_run": bool(off.cycles == on.cycles),
+            "goal": {"p99_growth_ms": 1.0, "mcap_mb_10_min": 50.0, "met": grew <= 1.0 and ten_min_mb < 50.0}}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rate", type=float, default=25.0, help="control rate, Hz (default 25)")
-    rate = ap.parse_args().rate
+    ap.add_argument("--live", action="store_true", help="the cost of run --mcap --live with a client instead")
+    args = ap.parse_args()
+    rate = args.rate
     p = tp.plan(tp.load_robot(), tp.load_scene("case3"), "code", rng=0)
+    if args.live:
+        print(json.dumps({"bench": "loop_live", "scene": "case3", "rate_hz": rate, **live_overhead(p, rate)}))
+        return
     out = {"bench": "loop", "scene": "case3", "rate_hz": rate,
            "plan_collision_free": p.metrics.collision_free}
     period_ms = 1e3 / rate

@@ -36,6 +36,7 @@ CHANNELS = {
 #: The frame every pose and entity is given in: the scene's (the robot's base frame).
 FRAME = "world"
 _M_PER_MM = 1e-3
+_PLANNED_POINTS_PER_SEGMENT = (BODY_POINTS - 1) // 2
 # Run-log column prefix of each actuation topic's values (measured: the bare encoder columns).
 _ACTUATION = {"/tdcr/actuation/command": "cmd_", "/tdcr/actuation/sent": "sent_",
               "/tdcr/actuation/measured": ""}
@@ -140,7 +141,9 @@ class RunMessages:
         ref = np.array([_value(row, "ref_" + a) for a in ACTUATION_COLUMNS])
         bodies = {"estimated": self._body(row, "est_body"), "true": self._body(row, "true_body")}
         if np.all(np.isfinite(ref)):
-            bodies["planned"] = self.robot.backbone(self.robot.to_configuration(ref)) * _M_PER_MM
+            # As many points as the logged bodies: the recording's size is mostly these lines.
+            q = self.robot.to_configuration(ref)
+            bodies["planned"] = self.robot.backbone(q, _PLANNED_POINTS_PER_SEGMENT) * _M_PER_MM
         width = self.robot.outer_diameter * _M_PER_MM
         entities = [_entity(f"body/{name}", stamp, lines=[{
             "type": 0, "pose": _pose(np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0])), "thickness": width,

@@ -12,6 +12,7 @@ for the child to drain the queue.
 from __future__ import annotations
 
 import multiprocessing
+import os
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -26,6 +27,7 @@ __all__ = ["DEFAULT_HOST", "StreamWorker", "parse_live"]
 _CONTEXT = multiprocessing.get_context("fork")
 _STARTUP_TIMEOUT_S = 120.0
 _DRAIN_TIMEOUT_S = 600.0
+_NICENESS = 10
 
 #: Where ``--live PORT`` binds: this machine only; a viewer elsewhere needs ``--live 0.0.0.0:PORT``.
 DEFAULT_HOST = "127.0.0.1"
@@ -120,6 +122,8 @@ def _serve(queue: Any, results: Any, mcap: str | Path | None, live: tuple[str, i
     from .ros_messages import encoder
     from .run_messages import CHANNELS, RunMessages
 
+    # Below the loop's priority: on a busy machine the control loop, not the viewer, gets the core.
+    os.nice(_NICENESS)
     try:
         log = None if mcap is None else McapLog(mcap, overwrite=overwrite)
         server = None if live is None else LiveServer(*live)
