@@ -238,3 +238,17 @@ def test_run_mcap_over_udp_against_sim_server(tmp_path, capfd, monkeypatch):
     # A real robot's link knows no true body: the true gaps are NaN, the true body is not drawn.
     assert all(math.isnan(g) for _, m in got["/tdcr/clearance"] for g in m.true_gaps_mm)
     assert not any(e.id == "body/true" for _, m in got["/tdcr/scene"] for e in m.entities)
+
+
+def test_the_example_layout_plots_fields_the_channels_have():
+    layout = json.loads((Path(__file__).parents[1] / "examples" / "foxglove_layout.json").read_text())
+    fields = {"/tdcr/clearance": {"estimated_min_mm", "true_min_mm", "required_mm", "estimated_gaps_mm",
+                                  "true_gaps_mm"}, "/tdcr/actuation/command": {"position"},
+              "/tdcr/actuation/measured": {"position"}}
+    paths = [p["value"] for k, c in layout["configById"].items() if k.startswith("Plot!") for p in c["paths"]]
+    assert paths
+    for path in paths:
+        topic, field = path.split(".", 1)
+        assert field.split("[")[0] in fields[topic], path
+    panel = layout["configById"]["3D!tdcr"]
+    assert set(panel["topics"]) <= set(CHANNELS) and panel["followTf"] == "world"
