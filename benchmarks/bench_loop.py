@@ -22,10 +22,11 @@ link does not wait for the period), and whether the two runs agree. Prints one J
 
     python benchmarks/bench_loop.py --live [--rate HZ]
 
-instead runs the hybrid twice more: without a recorder of its own, and recording an MCAP file
-while serving the live view (``run --mcap --live``) to a connected Foxglove client subscribed to
-every channel. Goal: the p99 compute grows by at most 1 ms. Also the recording's size, and that
-of a 10-minute run at this rate projected from its bytes per cycle (goal: under 50 MB).
+instead runs the hybrid twice, paced at the period as a robot paces it: without a recorder of
+its own, and recording an MCAP file while serving the live view (``run --mcap --live``) to a
+connected Foxglove client subscribed to every channel. Goal: the p99 compute grows by at most
+1 ms. Also the recording's size, and that of a 10-minute run at this rate projected from its
+bytes per cycle (goal: under 50 MB).
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ import numpy as np
 
 import tdcr_planner as tp
 from tdcr_planner.control import CONTROLLERS, Reference
+from tdcr_planner.control.watchdog import RobotFault
 from tdcr_planner.estimation.calibrated_model import CalibratedEstimator
 from tdcr_planner.experiments.table4 import CALIBRATION_SEED, calibrate_on_run
 from tdcr_planner.pipeline import open_link
@@ -116,7 +118,21 @@ def live_overhead(plan, rate: float) -> dict:
     """The hybrid's p99 compute without and with an MCAP recording and a live view with a client."""
     from tdcr_planner.recording.recorder import StreamRecorder
 
-    off = tp.simulate(plan, refiner="mpc", seed=0, rate=rate)
+    paced = [True]
+
+    def paced_link():
+        # Paced as a robot paces the loop (the simulated link does not wait for the period): the
+        # worker then has the time a real run leaves it, and missed deadlines count. A machine too
+        # slow for the rate trips the robot-clock check: then both runs go unpaced.
+        link = open_link("sim", plan, seed=0, period=1.0 / rate)
+        link.realtime = paced[0]
+        return link
+
+    try:
+        off = tp.simulate(plan, refiner="mpc", link=paced_link())
+    except RobotFault:
+        paced[0] = False
+        off = tp.simulate(plan, refiner="mpc", link=paced_link())
     with tempfile.TemporaryDirectory() as tmp:
         mcap = Path(tmp) / "run.mcap"
         recorder = StreamRecorder(mcap=mcap, live="127.0.0.1:0")
@@ -126,15 +142,16 @@ def live_overhead(plan, rate: float) -> dict:
         client = ctx.Process(target=_client, args=(recorder.live_port, ready, stop, counts))
         client.start()
         ready.wait(60)
-        on = tp.simulate(plan, refiner="mpc", seed=0, rate=rate, log=recorder)  # closes: the file is whole
+        on = tp.simulate(plan, refiner="mpc", link=paced_link(), log=recorder)  # closes: the file is whole
         stop.set()
         client.join(10)
         size = mcap.stat().st_size
     ten_min_mb = size / on.cycles * 600.0 * rate / 1e6
     grew = _p99(on) - _p99(off)
-    return {"cycles": on.cycles, "total_ms_p99_off": round(_p99(off), 3),
+    return {"paced": paced[0], "cycles": on.cycles, "total_ms_p99_off": round(_p99(off), 3),
             "total_ms_p99_live": round(_p99(on), 3),
             "p99_growth_ms": round(grew, 3), "client_messages": counts.value, "mcap_bytes": size,
+            "missed_deadlines_off": off.missed_deadlines, "missed_deadlines_live": on.missed_deadlines,
             "mcap_mb_10_min": round(ten_min_mb, 1), "same_run": bool(off.cycles == on.cycles),
             "goal": {"p99_growth_ms": 1.0, "mcap_mb_10_min": 50.0, "met": grew <= 1.0 and ten_min_mb < 50.0}}
 
