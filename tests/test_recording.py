@@ -252,3 +252,23 @@ def test_the_example_layout_plots_fields_the_channels_have():
         assert field.split("[")[0] in fields[topic], path
     panel = layout["configById"]["3D!tdcr"]
     assert set(panel["topics"]) <= set(CHANNELS) and panel["followTf"] == "world"
+
+
+def test_a_session_that_never_starts_leaves_an_earlier_recording_alone(tmp_path):
+    from tdcr_planner.recording.worker import StreamWorker
+
+    out = tmp_path / "run.mcap"
+    out.write_bytes(b"earlier")
+    worker = StreamWorker(out, overwrite=True)
+    worker.close()  # as the loop does when the link fails before the first cycle
+    worker.close()
+    assert out.read_bytes() == b"earlier"
+
+
+def test_a_port_in_use_is_refused_in_one_line(tmp_path):
+    first = StreamRecorder(live="127.0.0.1:0")
+    try:
+        with pytest.raises(InputError, match=f"--live 127.0.0.1:{first.live_port}: cannot serve there"):
+            StreamRecorder(live=f"127.0.0.1:{first.live_port}")
+    finally:
+        first.close()

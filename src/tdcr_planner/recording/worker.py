@@ -61,8 +61,9 @@ class StreamWorker:
     Raises
     ------
     InputError
-        The file exists (without ``overwrite``), or the address cannot be served; raised once the
-        child said so, before the run starts.
+        The file exists (without ``overwrite``), or the address cannot be served (the child's
+        word, awaited here); both before the run starts. The file itself is opened at
+        :meth:`start_run`.
     """
 
     def __init__(self, mcap: str | Path | None = None, live: tuple[str, int] | None = None,
@@ -114,7 +115,8 @@ class StreamWorker:
 
 def _serve(queue: Any, results: Any, mcap: str | Path | None, live: tuple[str, int] | None,
            overwrite: bool) -> None:
-    """The child: open the sinks, report, then turn each queued row into messages until "stop"."""
+    """The child: start the server, report, then open the file at the run's start and turn each
+    queued row into messages until "stop"."""
     from ..model.robot import Robot
     from ..world.scene import Scene
     from .live import LiveServer
@@ -125,18 +127,20 @@ def _serve(queue: Any, results: Any, mcap: str | Path | None, live: tuple[str, i
     # Below the loop's priority: on a busy machine the control loop, not the viewer, gets the core.
     os.nice(_NICENESS)
     try:
-        log = None if mcap is None else McapLog(mcap, overwrite=overwrite)
         server = None if live is None else LiveServer(*live)
-    except (InputError, OSError) as exc:
+    except InputError as exc:
         results.send(("error", str(exc)))
         return
     results.send(("ready", None if server is None else server.port))
-    builder = None
+    builder, log = None, None
     report: tuple[str, str | None] = ("done", None)
     try:
         while (item := queue.get())[0] != "stop":
             if item[0] == "run":
                 builder = RunMessages(Robot.from_dict(item[1]), Scene.from_dict(item[2]), item[3])
+                # Opened only now, as the CSV log is: a link that fails to start must not have
+                # cost an earlier recording its content.
+                log = None if mcap is None else McapLog(mcap, overwrite=overwrite)
                 continue
             assert builder is not None  # start_run comes first
             for m in builder.messages(item[1]):
