@@ -272,3 +272,18 @@ def test_a_port_in_use_is_refused_in_one_line(tmp_path):
             StreamRecorder(live=f"127.0.0.1:{first.live_port}")
     finally:
         first.close()
+
+
+def test_estimate_mcap_records_the_estimated_shapes(tmp_path, capsys):
+    log = Path(__file__).parents[1] / "examples" / "recorded_run.csv"
+    out, mcap = tmp_path / "shapes.csv", tmp_path / "shapes.mcap"
+    assert main(["estimate", "--log", str(log), "--out", str(out), "--mcap", str(mcap), "--points", "4"]) == 0
+    shapes = read_run_log(out)
+    got = _by_topic(mcap)
+    assert all(len(v) == len(shapes["t"]) for v in got.values())
+    for k in (0, len(shapes["t"]) - 1):
+        (body,) = [e for e in got["/tdcr/scene"][k][1].entities if e.id == "body/estimated"]
+        pts = [[p.x, p.y, p.z] for p in body.lines[0].points]
+        assert _close(pts, [[shapes[f"p{i}_{a}"][k] / 1000 for a in "xyz"] for i in range(1, 5)], 1e-9)
+        tip = got["/tdcr/tip/estimated"][k][1].pose.position
+        assert _close([tip.x, tip.y, tip.z], pts[-1], 1e-12)

@@ -134,8 +134,12 @@ class RunMessages:
         return out
 
     def _body(self, row: Mapping, prefix: str) -> np.ndarray:
-        """The logged body points ``prefix_i_x..z``, (BODY_POINTS, 3), m."""
-        return np.array([_xyz(row, f"{prefix}_{i}") for i in range(BODY_POINTS)]) * _M_PER_MM
+        """The body points ``prefix_i_x..z`` the row has (BODY_POINTS in a run log), (n, 3), m;
+        two NaN points when it has none."""
+        n = 0
+        while f"{prefix}_{n}_x" in row:
+            n += 1
+        return np.array([_xyz(row, f"{prefix}_{i}") for i in range(max(n, 2))]) * _M_PER_MM
 
     def _entities(self, row: Mapping, stamp: dict[str, int]) -> list[dict]:
         ref = np.array([_value(row, "ref_" + a) for a in ACTUATION_COLUMNS])

@@ -149,7 +149,8 @@ def run(args: argparse.Namespace) -> int:
     if args.live is not None:
         host, port = parse_live(args.live)  # a bad address fails before anything is certified
         if not args.quiet:
-            print(f"live view: ws://{host}:{port} (Foxglove: open connection)", file=sys.stderr)
+            where = f"ws://{host}:{port}" if port else f"a free port of {host} (--live PORT names one)"
+            print(f"live view: {where} (Foxglove: open connection)", file=sys.stderr)
     # The bar's total: the cycles of the reference simulate times the plan into, with the same settings.
     reference = Reference.from_plan(plan, 1.0 / (DEFAULT_RATE_HZ if args.rate is None else args.rate),
                                     speed=args.speed, tip_speed=args.tip_speed, hold_s=args.hold)
