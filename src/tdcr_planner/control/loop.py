@@ -138,7 +138,7 @@ class RunSummary:
     reference_certified_clearance_mm: float | None = None
     link_counters: Mapping[str, int] | None = None
 
-    def to_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, object]:
         """The summary as JSON fields; the optional ones only when known."""
         out: dict[str, Any] = {}
         for name in self.__dataclass_fields__:

@@ -54,7 +54,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ..errors import ConfigError
-from ..io.toml import check_header, load_toml, toml_value
+from ..io.toml import FileTable, check_header, load_toml, take_table, toml_value
 from .cubic_model import N_PARAMETERS, PARAMETER_NAMES, frames_of_configuration
 from .ukf import ShapeEstimator
 
@@ -167,9 +167,10 @@ class ShapeModel:
         check_header(data, FORMAT, VERSION, where)
         if data.get("model") != "cubic-bending":
             raise ConfigError(f"{where}: model must be 'cubic-bending', got {data.get('model')!r}")
-        if list(data.get("parameters", [])) != list(PARAMETER_NAMES):
+        parameters = data.get("parameters", [])
+        if not isinstance(parameters, list) or parameters != list(PARAMETER_NAMES):
             raise ConfigError(f"{where}: parameters must be {list(PARAMETER_NAMES)}")
-        prior, ukf = _table(data, "prior", where), _table(data, "ukf", where)
+        prior, ukf = take_table(data, "prior", where), take_table(data, "ukf", where)
         degree = prior.get("degree")
         if isinstance(degree, bool) or not isinstance(degree, int) or not 1 <= degree <= 4:
             raise ConfigError(f"{where} [prior]: degree must be an integer in 1..4, got {degree!r}")
@@ -195,17 +196,10 @@ class ShapeModel:
                    intercept=_array(prior, "intercept", (N_PARAMETERS,), f"{where} [prior]"),
                    coefficients=_array(prior, "coefficients", (n_features, N_PARAMETERS), f"{where} [prior]"),
                    decay=decay, P0=P0, Q=Q, R=R, gain_P0=gains[0], gain_Q=gains[1],
-                   calibration=dict(data.get("calibration", {})))
+                   calibration=dict(take_table(data, "calibration", where, required=False)))
 
 
-def _table(data: dict, key: str, where: str) -> dict:
-    table = data.get(key)
-    if not isinstance(table, dict):
-        raise ConfigError(f"{where}: missing table [{key}]")
-    return table
-
-
-def _array(table: dict, key: str, shape: tuple[int, ...], where: str) -> np.ndarray:
+def _array(table: FileTable, key: str, shape: tuple[int, ...], where: str) -> np.ndarray:
     if key not in table:
         raise ConfigError(f"{where}: missing key {key!r}")
     try:

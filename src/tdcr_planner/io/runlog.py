@@ -31,7 +31,7 @@ import numpy as np
 
 from ..errors import ConfigError
 from .files import read_json, write_json
-from .toml import check_header
+from .toml import FileTable, check_header
 
 if TYPE_CHECKING:
     from .feedback import Feedback
@@ -222,7 +222,7 @@ def write_meta(log_path: str | Path, meta: dict[str, Any]) -> None:
     write_json(meta_path(log_path), {"format": "tdcr-run", "version": 1, "log": Path(log_path).name, **meta})
 
 
-def read_meta(path: str | Path) -> dict[str, Any]:
+def read_meta(path: str | Path) -> FileTable:
     """The ``run.meta.json`` written beside a run log, checked; ConfigError naming what is wrong."""
     path = Path(path)
     meta = read_json(path, "JSON run description")

@@ -27,7 +27,7 @@ def short_repr(value: Any) -> str:
     return _SHORT.repr(value)
 
 
-def load_toml(path: str | Path) -> dict[str, Any]:
+def load_toml(path: str | Path) -> FileTable:
     """Parse a TOML file; a missing or malformed file raises ConfigError naming it."""
     path = Path(path)
     try:

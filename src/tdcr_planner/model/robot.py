@@ -111,7 +111,7 @@ class Robot:
         # (tdcr_planner.load_robot checks it with the rest of the file).
         return cls(**values, plant=dict(plant), source=where)
 
-    def to_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, object]:
         """The robot as the TOML structure (what plan files store under ``robot``)."""
         values = asdict(self)
         out: dict[str, Any] = {

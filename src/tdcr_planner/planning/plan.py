@@ -109,7 +109,7 @@ class PlanMetrics(Mapping[str, Any]):
     kappa: float | None = None
     extra: Mapping[str, Any] = field(default_factory=dict)
 
-    def to_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, object]:
         """The JSON object of the plan file (``kappa`` only when known, then the extra fields)."""
         out = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in ("kappa", "extra")}
         if self.kappa is not None:
@@ -301,7 +301,7 @@ class Plan:
         """Dense mid positions (M, 3), mm."""
         return self.robot.mid_position(self.configurations)
 
-    def to_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, object]:
         """The JSON structure of the plan file."""
         return {
             "format": "tdcr-plan", "version": 1, "method": self.method, "seed": self.seed,

@@ -22,6 +22,7 @@ from mcap_ros2.decoder import DecoderFactory
 
 from ..errors import ConfigError, InputError
 from ..io.runlog import meta_path, read_meta, read_run_log
+from ..io.toml import as_table
 from ..model.robot import Robot
 from ..world.scene import Scene
 from .ros_messages import definition, encoder
@@ -88,8 +89,9 @@ def export_run_log(log_path: str | Path, out: str | Path, overwrite: bool = Fals
     log_path = Path(log_path)
     columns = read_run_log(log_path)
     meta = read_meta(meta_path(log_path))
-    robot = Robot.from_dict(meta["robot"], f"{meta_path(log_path)} robot")
-    scene = Scene.from_dict(meta["scene"], f"{meta_path(log_path)} scene")
+    where = meta_path(log_path)
+    robot = Robot.from_dict(as_table(meta["robot"], f"{where} robot"), f"{where} robot")
+    scene = Scene.from_dict(as_table(meta["scene"], f"{where} scene"), f"{where} scene")
     period = meta.get("period_s")
     if not isinstance(period, int | float) or not period > 0:
         raise ConfigError(f"{meta_path(log_path)}: period_s must be a positive number, got {period!r}")

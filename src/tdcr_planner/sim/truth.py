@@ -10,7 +10,7 @@ backbone).
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -67,7 +67,7 @@ class GapRecord:
             return float("nan")
         return float(self.min_per_obstacle.min()) if self.min_per_obstacle.size else float("inf")
 
-    def to_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, object]:
         """The record as JSON fields (``sim-server --report``; NaN and inf are written as null)."""
         measured = self.cycles > 0
         return {

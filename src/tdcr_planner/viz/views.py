@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..errors import ConfigError
+from ..io.toml import as_table
 from ..planning.timing import sample_times
 from . import palette
 from .interactive import Shape, ViewData
@@ -71,8 +72,8 @@ def run_view(path: Path) -> ViewData:
     robot, scene, note = Robot.default(), Scene(), " (no .meta.json: default robot, no obstacles)"
     if meta_file.exists():
         meta = read_meta(meta_file)
-        robot = Robot.from_dict(meta["robot"], f"{meta_file} robot")
-        scene = Scene.from_dict(meta["scene"], f"{meta_file} scene")
+        robot = Robot.from_dict(as_table(meta["robot"], f"{meta_file} robot"), f"{meta_file} robot")
+        scene = Scene.from_dict(as_table(meta["scene"], f"{meta_file} scene"), f"{meta_file} scene")
         note = f" with {meta.get('controller', '?')}"
     measured = np.column_stack([log[c] for c in _ACT])
     q_meas = robot.to_configuration(np.nan_to_num(measured))

@@ -160,7 +160,7 @@ class Obstacle(abc.ABC):
         """
 
     @abc.abstractmethod
-    def table_fields(self) -> dict[str, Any]:
+    def table_fields(self) -> dict[str, object]:
         """The table's fields beyond ``type`` and the pose (plain floats, lists and strings)."""
 
     @abc.abstractmethod
@@ -217,7 +217,7 @@ class Obstacle(abc.ABC):
         pad = self.surface_pad_mm()
         return np.stack([lo - pad, hi + pad])
 
-    def to_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, object]:
         """The ``[[obstacle]]`` table of this shape (what scene and plan files store)."""
         out: dict[str, Any] = {"type": self.kind, "position": [float(x) for x in self.position]}
         if not np.allclose(self.rotation, np.eye(3), rtol=0.0, atol=0.0):
@@ -296,10 +296,10 @@ class Sphere(Obstacle):
     def local_sdf(self, p: np.ndarray) -> np.ndarray:
         return np.linalg.norm(p, axis=-1) - self.radius
 
-    def table_fields(self) -> dict[str, Any]:
+    def table_fields(self) -> dict[str, object]:
         return {"radius": float(self.radius)}
 
-    def to_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, object]:
         # Version-1 spelling: a sphere has a centre, no rotation.
         return {"type": "sphere", "center": [float(x) for x in self.position], "radius": float(self.radius)}
 
@@ -336,7 +336,7 @@ class Box(Obstacle):
         q = np.abs(p) - 0.5 * self.size
         return np.linalg.norm(np.maximum(q, 0.0), axis=-1) + np.minimum(q.max(axis=-1), 0.0)
 
-    def table_fields(self) -> dict[str, Any]:
+    def table_fields(self) -> dict[str, object]:
         return {"size": [float(x) for x in self.size]}
 
     def local_surface(self) -> trimesh.Trimesh:
@@ -364,7 +364,7 @@ class Cylinder(Obstacle):
                      axis=-1)
         return np.linalg.norm(np.maximum(d, 0.0), axis=-1) + np.minimum(d.max(axis=-1), 0.0)
 
-    def table_fields(self) -> dict[str, Any]:
+    def table_fields(self) -> dict[str, object]:
         return {"radius": float(self.radius), "length": float(self.length)}
 
     def local_surface(self) -> trimesh.Trimesh:
@@ -397,7 +397,7 @@ class Capsule(Obstacle):
         axis[..., 2] = np.clip(p[..., 2], -h, h)
         return np.linalg.norm(p - axis, axis=-1) - self.radius
 
-    def table_fields(self) -> dict[str, Any]:
+    def table_fields(self) -> dict[str, object]:
         return {"radius": float(self.radius), "length": float(self.length)}
 
     def local_surface(self) -> trimesh.Trimesh:
@@ -505,7 +505,7 @@ class Mesh(Obstacle):
             normal[idx] *= -1.0
         return sd, on_axis, normal
 
-    def table_fields(self) -> dict[str, Any]:
+    def table_fields(self) -> dict[str, object]:
         out: dict[str, Any] = {"file": self.file}
         if self.scale != 1.0:
             out["scale"] = float(self.scale)

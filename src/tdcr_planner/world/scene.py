@@ -213,7 +213,7 @@ class Scene:
         with resources.as_file(ref) as path:
             return replace(cls.from_toml(path), source=name)
 
-    def to_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, object]:
         """The scene as its TOML/JSON structure (what plan files store under ``scene``)."""
         out: dict[str, Any] = {"format": "tdcr-scene", "version": 1, "name": self.name}
         if self.description:
@@ -233,7 +233,7 @@ class Scene:
 
         Floats are written with ``repr``, so every number reads back exactly.
         """
-        data = self.to_dict()
+        data: dict[str, Any] = self.to_dict()
         lines = []
         for key, value in data.items():
             if key == "obstacle":

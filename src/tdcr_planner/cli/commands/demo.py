@@ -89,13 +89,13 @@ def _run_case3(out: Path, plan_code: int, quiet: bool) -> int:
 
         res = simulate(plan, refiner="mpc", seed=0, log=out / "run_case3.csv", force=True,
                        callback=cycle_done)
-    s = res.summary().to_dict()
+    s = res.summary()
     log = read_run_log(out / "run_case3.csv")
-    plot_run(log, plan.scene, out / "run_case3.png", title=f"hybrid loop on case3 ({s['result']})")
+    plot_run(log, plan.scene, out / "run_case3.png", title=f"hybrid loop on case3 ({s.result})")
     figure13(log, plan.scene, out / "run_case3_paths.png", title="case3: planned (dashed) vs actual paths")
     write_html(view_data(out / "run_case3.csv"), out / "run_case3.html")
     m = plan.metrics
-    intruded = ", ".join(map(str, s["intruded_obstacles"])) or "none"
+    intruded = ", ".join(map(str, s.intruded_obstacles)) or "none"
     atomic_write_text(out / "SUMMARY.md", "\n".join([
         "# tdcr-planner demo: the hybrid pipeline on case3",
         "",
@@ -104,11 +104,11 @@ def _run_case3(out: Path, plan_code: int, quiet: bool) -> int:
         f"{'collision-free' if m['collision_free'] else 'NOT collision-free'}, {m['time_s']:.1f} s "
         "(`plan_case3.json`, `plan_case3.png`).",
         f"2. **Closed loop** on the simulated friction robot at 25 Hz, UKF shape estimate + MPC/SQP refiner: "
-        f"**{s['result']}**, {s['cycles']} cycles, obstacles intruded: {intruded}; minimum true clearance "
-        f"{s['min_true_clearance_mm']:.2f} mm (estimated {s['min_est_clearance_mm']:.2f} mm); "
-        f"final tip error {s['final_tip_error_mm']:.2f} mm; "
-        f"compute per cycle {s['compute_ms_mean']:.2f} ms mean, "
-        f"{s['compute_ms_p99']:.2f} ms p99 of the 40 ms period (`run_case3.csv`, `run_case3.png`, "
+        f"**{s.result}**, {s.cycles} cycles, obstacles intruded: {intruded}; minimum true clearance "
+        f"{s.min_true_clearance_mm:.2f} mm (estimated {s.min_est_clearance_mm:.2f} mm); "
+        f"final tip error {s.final_tip_error_mm:.2f} mm; "
+        f"compute per cycle {s.compute_ms_mean:.2f} ms mean, "
+        f"{s.compute_ms_p99:.2f} ms p99 of the 40 ms period (`run_case3.csv`, `run_case3.png`, "
         "`run_case3_paths.png`).",
         "3. **Interactive view** of the run (planned, estimated and true body with a time slider; opens "
         "offline in a browser): `run_case3.html`.",
@@ -118,6 +118,6 @@ def _run_case3(out: Path, plan_code: int, quiet: bool) -> int:
         "",
     ]))
     print(f"wrote {out / 'run_case3.csv'}, {out / 'run_case3.png'}, {out / 'run_case3_paths.png'}, "
-          f"{out / 'run_case3.html'} and {out / 'SUMMARY.md'}: hybrid loop {s['result']}, min true clearance "
-          f"{s['min_true_clearance_mm']:.2f} mm, final tip error {s['final_tip_error_mm']:.2f} mm")
+          f"{out / 'run_case3.html'} and {out / 'SUMMARY.md'}: hybrid loop {s.result}, min true clearance "
+          f"{s.min_true_clearance_mm:.2f} mm, final tip error {s.final_tip_error_mm:.2f} mm")
     return EXIT_COLLIDED if res.collided else plan_code
