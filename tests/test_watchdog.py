@@ -79,9 +79,13 @@ def test_a_healthy_robot_with_noise_jitter_and_dropouts_passes():
      7, r"nonphysical: encoders not finite \(3 feedbacks in a row\)"),
     ("absurd tip", since(4, tip_position=np.array([0, 0, 1e308])),
      7, r"nonphysical: tip position \[0, 0, 1e\+308\] mm is not finite or beyond the robot's reach "),
-    ("tracking", since(1, encoders=Q0 + STEP),
-     # encoders stuck at command 0's target: more than 2 mm off (z_T 0.3 mm per cycle) from cycle 9 on
-     11, r"tracking: the encoders do not follow the commands: .* mm off on z_T \(tolerance 2 mm\) for 3 "),
+    ("tracking", lambda k, fb: dataclasses.replace(fb, encoders=fb.encoders + [0, 0, 0, 0, 3.0]) if k >= 1
+     else fb,  # following the commands, but 3 mm off them on z_T
+     4, r"tracking: the encoders do not follow the commands: 3 mm off on z_T \(tolerance 2 mm\) for 3 "),
+    ("stuck", since(1, encoders=Q0 + STEP),
+     # encoders stuck at command 0's target while z_T is commanded on at 0.3 mm per cycle
+     10, r"following: the robot does not follow the commands: z_T moved 0\.3 mm of the 11\.1 mm commanded "
+         r"over the last 10 feedbacks"),
     ("backwards clock", at(6, t=0.1),
      7, r"robot_clock: the robot's timestamp went backwards: 0\.100000 s after 0\.240000 s"),
     ("frozen clock", since(4, t=0.2),
@@ -96,6 +100,12 @@ def test_a_healthy_robot_with_noise_jitter_and_dropouts_passes():
      7, r"ack_seq: ack_seq went backwards: 1 after 5"),
     ("ack stalled", lambda k, fb: dataclasses.replace(fb, ack_seq=min(k, 3)),
      9, r"ack_seq: the robot has acknowledged command 3 for 5 feedbacks while commands up to 8 were sent"),
+    ("ack frozen at the hello", since(0, ack_seq=-1),
+     5, r"ack_seq: the robot has acknowledged no command \(only the hello\) for 5 feedbacks while commands "
+        r"up to 4 were sent"),
+    ("delay ramp", lambda k, fb: dataclasses.replace(fb, t=fb.t - 0.015 * fb.t),
+     # the feedback's delay grows by 0.015 s per s: 0.2 s plus the drift allowance after 14.3 s
+     360, r"robot_clock: the robot's timestamps fell 0\.2\d+ s behind the controller's clock for 3 "),
     ("estop bit", at(2, status=STATUS_ESTOP),
      3, r"status: the robot reports estop \(bit 0\) \(status 1\)"),
     ("limit bit", at(2, status=STATUS_LIMIT),
@@ -105,8 +115,36 @@ def test_a_healthy_robot_with_noise_jitter_and_dropouts_passes():
 ])
 def test_each_fault_stops_the_run_with_its_name_and_cycle(mode, fault, cycle, message):
     with pytest.raises(RobotFault, match=rf"^robot fault at cycle {cycle}: {message}") as info:
-        drive(RobotChecks(ROBOT), 40, fault)
+        drive(RobotChecks(ROBOT), 400, fault)
     assert info.value.cycle == cycle and info.value.fault == message.split(":")[0]
+
+
+def test_acknowledgements_lagging_ever_more_commands_are_a_fault():
+    # ack advances every other period, so it never stalls, but falls behind by one every two
+    lagging = lambda k, fb: dataclasses.replace(fb, ack_seq=k - min(k // 2, 4))  # noqa: E731
+    with pytest.raises(RobotFault, match=r"^robot fault at cycle 13: ack_seq: the robot's acknowledgements "
+                                         r"lag 4 commands behind the last one sent \(8 acknowledged, 12 sent; "
+                                         r"at most 3\) for 5 feedbacks"):
+        drive(RobotChecks(ROBOT, CheckSettings(ack_lag_max=3)), 40, lagging)
+
+
+def test_a_robot_that_stops_under_a_rate_limited_controller_is_a_following_fault():
+    """The controller commands at most one rate-limited step (0.8 mm) ahead of the measured encoders,
+    so the tracking check never sees more than 0.8 mm: the following check must."""
+    checks = RobotChecks(ROBOT)
+    enc = Q0.copy()
+    checks.start(Feedback(0.0, enc.copy(), None, None, 0, -1), 0.0)
+    goal = Q0 + np.array([0, 0, 0, 0, 40.0])
+    stop = 30
+    with pytest.raises(RobotFault) as info:
+        for k in range(200):
+            q = enc + np.clip(goal - enc, -0.8, 0.8)
+            checks.sent(k, q)
+            if k < stop:  # honest until then, then stands still
+                enc = q
+            checks.check(k + 1, Feedback((k + 1) * PERIOD, enc.copy(), None, None, 0, k), (k + 1) * PERIOD)
+    assert info.value.fault == "following"
+    assert (info.value.cycle - stop) * PERIOD <= 0.5
 
 
 def test_absurd_values_never_reach_the_estimator():

@@ -9,14 +9,23 @@ holds, says bye and exits 5) naming the fault and the cycle when:
   more than ``limit_tol_mm``;
 - ``tracking``: the encoders differ from the command the robot acknowledges by more than
   ``tracking_tol_mm`` on ``tracking_periods`` fresh feedbacks in a row;
+- ``following``: over the last ``following_periods`` fresh feedbacks, the commands asked an
+  actuation to move at least ``tracking_tol_mm`` in all (each command counted from the encoders it
+  was sent after) and the encoders moved less than ``following_fraction`` of that. Each controller
+  rate-limits its command from the measured encoders, so the command never leads a stuck robot by
+  much and ``tracking`` alone cannot see it; the sum of what was asked grows while it stands still;
 - ``robot_clock``: the robot's timestamp goes backwards, or does not advance over
   ``frozen_periods`` fresh feedbacks in a row (frozen; a robot may send two feedbacks of one
   measurement time, e.g. its answer to the hello and its first tick's), or falls more than
   ``stale_s`` behind the controller's clock on ``stale_periods`` feedbacks in a row (stale: old
-  measurements sent anew; measured against the smallest lag of the last ``_LAG_WINDOW`` feedbacks,
-  so a robot clock that runs at a slightly different rate is not a fault);
+  measurements sent anew). The clock offset is the smallest lag since the start (the least
+  delayed feedback), and a lag beyond it by more than ``stale_s`` plus ``clock_drift`` per second
+  of the run is stale: a robot clock that runs at a slightly different rate is not a fault, a
+  delay that keeps growing is;
 - ``ack_seq``: the acknowledged command was never sent (ahead of the last one sent), goes
-  backwards, or stays the same for ``ack_stall_periods`` fresh feedbacks while newer commands went out;
+  backwards, stays the same (the hello's included) for ``ack_stall_periods`` fresh feedbacks while
+  newer commands went out, or lags more than ``ack_lag_max`` commands behind the last one sent on
+  ``ack_stall_periods`` fresh feedbacks in a row;
 - ``status``: the robot reports estop (bit 0), a limit hit (bit 1) or a rejected command (bit 2);
 - ``nonphysical``: ``invalid_periods`` feedbacks in a row whose encoders are not finite or whose
   tip position is not finite or farther from the base than the robot can reach. Such a value never
@@ -43,11 +52,10 @@ if TYPE_CHECKING:
 __all__ = ["RobotChecks", "CheckSettings", "RobotFault", "FAULTS"]
 
 #: Fault names, as :attr:`RobotFault.fault` gives them.
-FAULTS = ("encoder_limits", "tracking", "robot_clock", "ack_seq", "status", "nonphysical")
+FAULTS = ("encoder_limits", "tracking", "robot_clock", "ack_seq", "status", "nonphysical", "following")
 _NAMES = ("q11", "q12", "q21", "q22", "z_T")
 _STATUS_BITS = ((STATUS_ESTOP, "estop (bit 0)"), (STATUS_LIMIT, "limit hit (bit 1)"),
                 (STATUS_REJECTED, "command rejected (bit 2)"))
-_LAG_WINDOW = 250  # fresh feedbacks (10 s at 25 Hz) over which the robot clock's lag is anchored
 _SENT_KEPT = 64  # commands remembered for matching acknowledgements
 
 
@@ -98,6 +106,14 @@ class CheckSettings:
         Feedbacks in a row with non-finite or unreachable values that make a fault.
     reach_margin_mm : float
         Margin beyond the robot's longest reach before a tip position is unreachable, mm.
+    following_periods : int
+        Fresh feedbacks over which the encoders' progress is compared with what was commanded.
+    following_fraction : float
+        Least part (0..1) of the commanded motion the encoders must make over that window.
+    clock_drift : float
+        Largest rate difference between the robot's clock and the controller's, s per s.
+    ack_lag_max : int
+        Most commands the acknowledged one may lag behind the last one sent.
     """
 
     limit_tol_mm: float = ACTUATION_TOL_MM
@@ -109,14 +125,20 @@ class CheckSettings:
     ack_stall_periods: int = 5
     invalid_periods: int = 3
     reach_margin_mm: float = REACH_MARGIN_MM
+    following_periods: int = 10
+    following_fraction: float = 0.25
+    clock_drift: float = 1e-3
+    ack_lag_max: int = 12
 
     def __post_init__(self) -> None:
-        for name in ("limit_tol_mm", "tracking_tol_mm", "stale_s", "reach_margin_mm"):
+        for name in ("limit_tol_mm", "tracking_tol_mm", "stale_s", "reach_margin_mm", "clock_drift"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise InputError(f"{name} = {value!r} must be a positive number")
+        if not (math.isfinite(self.following_fraction) and 0 < self.following_fraction < 1):
+            raise InputError(f"following_fraction = {self.following_fraction!r} must be in (0, 1)")
         for name in ("tracking_periods", "ack_stall_periods", "invalid_periods", "frozen_periods",
-                     "stale_periods"):
+                     "stale_periods", "following_periods", "ack_lag_max"):
             value = getattr(self, name)
             if not (isinstance(value, int) and 1 <= value <= 1000):
                 raise InputError(f"{name} = {value!r} must be an integer in 1..1000")
@@ -141,9 +163,14 @@ class RobotChecks:
         self._last_sent_seq: int | None = None
         self._start: np.ndarray | None = None
         self._last_t: float | None = None
-        self._lags: deque[float] = deque(maxlen=_LAG_WINDOW)
+        self._offset: float | None = None  # smallest lag t_ctrl - t since the start, s
+        self._t0_ctrl = 0.0
         self._last_ack: int | None = None
-        self._ack_same = self._off_track = self._invalid = self._frozen = self._stale = 0
+        self._ack_same = self._ack_late = self._off_track = self._invalid = self._frozen = self._stale = 0
+        self._last_cmd: np.ndarray | None = None
+        self._prev_enc: np.ndarray | None = None
+        # per fresh feedback: (commanded step since the previous one, encoders' step), mm (5,) each
+        self._steps: deque[tuple[np.ndarray, np.ndarray]] = deque()
         self._acks = True
 
     # ------------------------------------------------------------------ inputs
@@ -155,6 +182,7 @@ class RobotChecks:
         ``ack_seq`` and tracking checks are off.
         """
         self._acks = bool(acks)
+        self._t0_ctrl = float(t_ctrl)
         fb = self.check(0, first, t_ctrl)
         if fb is None:  # the loop needs a start state
             raise RobotFault("nonphysical", 0, "the robot's first feedback has no finite encoders")
@@ -169,6 +197,7 @@ class RobotChecks:
         if len(self._sent_order) > _SENT_KEPT:
             self._sent.pop(self._sent_order.popleft(), None)
         self._last_sent_seq = seq
+        self._last_cmd = self._sent[seq]
 
     def check(self, cycle: int, fb: Feedback | None, t_ctrl: float) -> Feedback | None:
         """The feedback the estimator may use (None: missing), or RobotFault.
@@ -196,6 +225,7 @@ class RobotChecks:
         if self._acks:
             self._check_ack(cycle, fb.ack_seq)
             self._check_tracking(cycle, encoders, fb.ack_seq)
+        self._check_following(cycle, encoders)
         tip = fb.tip_position
         if tip is not None:
             tip = np.asarray(tip, dtype=float)
@@ -239,8 +269,9 @@ class RobotChecks:
             raise RobotFault("robot_clock", cycle, f"the robot's timestamp did not advance (frozen at "
                                                    f"{t:.6f} s for {self._frozen + 1} feedbacks)")
         self._last_t = t
-        self._lags.append(t_ctrl - t)
-        behind = self._lags[-1] - min(self._lags)
+        lag = t_ctrl - t
+        self._offset = lag if self._offset is None else min(self._offset, lag)
+        behind = lag - self._offset - self.settings.clock_drift * max(0.0, t_ctrl - self._t0_ctrl)
         self._stale = self._stale + 1 if behind > self.settings.stale_s else 0
         if self._stale >= self.settings.stale_periods:
             raise RobotFault("robot_clock", cycle, f"the robot's timestamps fell {behind:.3f} s behind the "
@@ -250,12 +281,17 @@ class RobotChecks:
         return self._stale > 0
 
     def _check_ack(self, cycle: int, ack: int) -> None:
-        if ack < 0:  # nothing acknowledged yet (the answer to the hello)
+        last_sent = self._last_sent_seq
+        if ack < 0:  # nothing acknowledged yet (the hello's seq): a stall once commands went out
             if self._last_ack is not None:
                 raise RobotFault("ack_seq", cycle, f"ack_seq went back to none after {self._last_ack}")
+            self._ack_same = self._ack_same + 1 if last_sent is not None else 0
+            if self._ack_same >= self.settings.ack_stall_periods:
+                raise RobotFault("ack_seq", cycle, f"the robot has acknowledged no command (only the hello) "
+                                                   f"for {self._ack_same} feedbacks while commands up to "
+                                                   f"{last_sent} were sent")
             return
         ack %= SEQ_MOD
-        last_sent = self._last_sent_seq
         if last_sent is None or (ack != last_sent and seq_after(ack, last_sent)):
             raise RobotFault("ack_seq", cycle, f"the robot acknowledges command {ack}, which was never sent "
                                                f"(last sent: {'none' if last_sent is None else last_sent})")
@@ -268,6 +304,12 @@ class RobotChecks:
             raise RobotFault("ack_seq", cycle, f"the robot has acknowledged command {ack} for "
                                                f"{self._ack_same} feedbacks while commands up to {last_sent} "
                                                "were sent")
+        lag = (last_sent - ack) % SEQ_MOD
+        self._ack_late = self._ack_late + 1 if lag > self.settings.ack_lag_max else 0
+        if self._ack_late >= self.settings.ack_stall_periods:
+            raise RobotFault("ack_seq", cycle, f"the robot's acknowledgements lag {lag} commands behind the "
+                                               f"last one sent ({ack} acknowledged, {last_sent} sent; at most "
+                                               f"{self.settings.ack_lag_max}) for {self._ack_late} feedbacks")
 
     def _check_tracking(self, cycle: int, encoders: np.ndarray, ack: int) -> None:
         expected = self._start if ack < 0 else self._sent.get(ack % SEQ_MOD)
@@ -281,3 +323,26 @@ class RobotChecks:
                              f"the encoders do not follow the commands: {err[k]:.3g} mm off on {_NAMES[k]} "
                              f"(tolerance {self.settings.tracking_tol_mm:g} mm) for {self._off_track} "
                              "feedbacks in a row")
+
+    def _check_following(self, cycle: int, encoders: np.ndarray) -> None:
+        """Compare the encoders' progress with the sum of the commanded steps over the window."""
+        prev, self._prev_enc = self._prev_enc, encoders.copy()
+        if prev is None or self._last_cmd is None:
+            return
+        self._steps.append((self._last_cmd - prev, encoders - prev))
+        n = self.settings.following_periods
+        if len(self._steps) > n:
+            self._steps.popleft()
+        if len(self._steps) < n:
+            return
+        asked = np.sum([s[0] for s in self._steps], axis=0)
+        moved = np.sum([s[1] for s in self._steps], axis=0)
+        made = np.sign(asked) * moved  # progress in the direction asked, mm
+        short = (np.abs(asked) >= self.settings.tracking_tol_mm) & \
+            (made < self.settings.following_fraction * np.abs(asked))
+        if np.any(short):
+            k = int(np.argmax(np.where(short, np.abs(asked), -np.inf)))
+            raise RobotFault("following", cycle,
+                             f"the robot does not follow the commands: {_NAMES[k]} moved {made[k]:.3g} mm "
+                             f"of the {abs(asked[k]):.3g} mm commanded over the last {n} feedbacks "
+                             f"(at least {self.settings.following_fraction:g} of it expected)")
