@@ -42,12 +42,17 @@ def since(k0, **changes):
     return lambda k, fb: dataclasses.replace(fb, **changes) if k >= k0 else fb
 
 
+def target(k):
+    """Command ``k``'s target: back and forth, inside the limits."""
+    return Q0 + STEP * (10 - abs(k % 20 - 10))
+
+
 def drive(checks, n, fault=None, first=None, jitter=0.0, rng=None):
     """Run ``n`` cycles; ``fault(k, fb) -> fb`` corrupts the feedback. Returns the cleaned feedbacks."""
     checks.start(first or Feedback(0.0, Q0.copy(), None, None, 0, -1), 0.0)
     out = []
     for k in range(n):
-        q = Q0 + STEP * (10 - abs(k % 20 - 10))  # back and forth, inside the limits
+        q = target(k)
         checks.sent(k, q)
         fb = healthy(k, q, rng)
         if fault is not None:
@@ -121,10 +126,12 @@ def test_each_fault_stops_the_run_with_its_name_and_cycle(mode, fault, cycle, me
 
 def test_acknowledgements_lagging_ever_more_commands_are_a_fault():
     # ack advances every other period, so it never stalls, but falls behind by one every two
-    lagging = lambda k, fb: dataclasses.replace(fb, ack_seq=k - min(k // 2, 4))  # noqa: E731
+    def lagging(k, fb):
+        ack = k - min(k // 2, 4)
+        return dataclasses.replace(fb, ack_seq=ack, encoders=target(ack))  # where that command went
     with pytest.raises(RobotFault, match=r"^robot fault at cycle 13: ack_seq: the robot's acknowledgements "
-                                         r"lag 4 commands behind the last one sent \(8 acknowledged, 12 sent; "
-                                         r"at most 3\) for 5 feedbacks"):
+                                         r"lag 4 commands behind the last one sent \(8 acknowledged, 12 "
+                                         r"sent; at most 3\) for 5 feedbacks"):
         drive(RobotChecks(ROBOT, CheckSettings(ack_lag_max=3)), 40, lagging)
 
 

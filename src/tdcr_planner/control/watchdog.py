@@ -10,8 +10,9 @@ holds, says bye and exits 5) naming the fault and the cycle when:
 - ``tracking``: the encoders differ from the command the robot acknowledges by more than
   ``tracking_tol_mm`` on ``tracking_periods`` fresh feedbacks in a row;
 - ``following``: over the last ``following_periods`` fresh feedbacks, the commands asked an
-  actuation to move at least ``tracking_tol_mm`` in all (each command counted from the encoders it
-  was sent after) and the encoders moved less than ``following_fraction`` of that. Each controller
+  actuation to move at least ``tracking_tol_mm`` in all (per feedback, the acknowledged command
+  less the encoders of the feedback before) and the encoders moved less than
+  ``following_fraction`` of that. Each controller
   rate-limits its command from the measured encoders, so the command never leads a stuck robot by
   much and ``tracking`` alone cannot see it; the sum of what was asked grows while it stands still;
 - ``robot_clock``: the robot's timestamp goes backwards, or does not advance over
@@ -167,7 +168,6 @@ class RobotChecks:
         self._t0_ctrl = 0.0
         self._last_ack: int | None = None
         self._ack_same = self._ack_late = self._off_track = self._invalid = self._frozen = self._stale = 0
-        self._last_cmd: np.ndarray | None = None
         self._prev_enc: np.ndarray | None = None
         # per fresh feedback: (commanded step since the previous one, encoders' step), mm (5,) each
         self._steps: deque[tuple[np.ndarray, np.ndarray]] = deque()
@@ -197,7 +197,6 @@ class RobotChecks:
         if len(self._sent_order) > _SENT_KEPT:
             self._sent.pop(self._sent_order.popleft(), None)
         self._last_sent_seq = seq
-        self._last_cmd = self._sent[seq]
 
     def check(self, cycle: int, fb: Feedback | None, t_ctrl: float) -> Feedback | None:
         """The feedback the estimator may use (None: missing), or RobotFault.
@@ -225,7 +224,7 @@ class RobotChecks:
         if self._acks:
             self._check_ack(cycle, fb.ack_seq)
             self._check_tracking(cycle, encoders, fb.ack_seq)
-        self._check_following(cycle, encoders)
+            self._check_following(cycle, encoders, fb.ack_seq)
         tip = fb.tip_position
         if tip is not None:
             tip = np.asarray(tip, dtype=float)
@@ -308,8 +307,9 @@ class RobotChecks:
         self._ack_late = self._ack_late + 1 if lag > self.settings.ack_lag_max else 0
         if self._ack_late >= self.settings.ack_stall_periods:
             raise RobotFault("ack_seq", cycle, f"the robot's acknowledgements lag {lag} commands behind the "
-                                               f"last one sent ({ack} acknowledged, {last_sent} sent; at most "
-                                               f"{self.settings.ack_lag_max}) for {self._ack_late} feedbacks")
+                                               f"last one sent ({ack} acknowledged, {last_sent} sent; at "
+                                               f"most {self.settings.ack_lag_max}) for {self._ack_late} "
+                                               "feedbacks")
 
     def _check_tracking(self, cycle: int, encoders: np.ndarray, ack: int) -> None:
         expected = self._start if ack < 0 else self._sent.get(ack % SEQ_MOD)
@@ -324,12 +324,16 @@ class RobotChecks:
                              f"(tolerance {self.settings.tracking_tol_mm:g} mm) for {self._off_track} "
                              "feedbacks in a row")
 
-    def _check_following(self, cycle: int, encoders: np.ndarray) -> None:
-        """Compare the encoders' progress with the sum of the commanded steps over the window."""
+    def _check_following(self, cycle: int, encoders: np.ndarray, ack: int) -> None:
+        """Compare the encoders' progress with the sum of the commanded steps over the window.
+
+        Each step asked is the acknowledged command less the encoders of the feedback before: a
+        command lost or applied late is then asked for once, when the robot says it has it."""
         prev, self._prev_enc = self._prev_enc, encoders.copy()
-        if prev is None or self._last_cmd is None:
+        target = self._start if ack < 0 else self._sent.get(ack % SEQ_MOD)
+        if prev is None or target is None:
             return
-        self._steps.append((self._last_cmd - prev, encoders - prev))
+        self._steps.append((target - prev, encoders - prev))
         n = self.settings.following_periods
         if len(self._steps) > n:
             self._steps.popleft()
