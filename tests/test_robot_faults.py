@@ -124,10 +124,12 @@ def test_the_cli_exits_5_naming_the_fault_with_version_2(plan, tmp_path, capsys)
     server = FaultyRobot(plan.robot, plan.actuations[0], FAULTS["encoder_limits"], rate=25.0, key=key)
     log = tmp_path / "run.csv"
     with server:
-        code = main(["run", "--plan", str(PLAN), "--link", server.url, "--key-file", str(key_file),
+        code = main(["run", "--plan", str(PLAN), "--use-plan-scene",
+                     "--link", server.url, "--key-file", str(key_file),
                      "--log", str(log), "--refiner", "none", "--speed", "1", "--tip-speed", "80"])
         assert wait_for(lambda: server.state().peer is None)
-    err = capsys.readouterr().err
+    hashed, err = capsys.readouterr().err.split("\n", 1)  # the scene, then the error
+    assert hashed.startswith("tdcr-planner: scene ") and " SHA-256 " in hashed
     assert code == 5
     assert re.match(r"tdcr-planner: error: run stopped: robot fault at cycle 1[0-3]: ", err)
     assert "encoder_limits: encoders [30, 0, 0, 0, 100] mm are 40 mm outside the robot's actuation " in err

@@ -51,7 +51,8 @@ def test_a_link_failing_at_start_leaves_the_old_log_alone(tmp_path, capsys):
     old = tmp_path / "old.csv"
     old.write_text("cycle,t\n0,0.0\n1,0.04\n")
     meta_path(old).write_text("{}")
-    assert main(["run", "--plan", str(PLAN), "--link", "udp://127.0.0.1:9", "--log", str(old),
+    assert main(["run", "--plan", str(PLAN), "--scene", "case3",
+                 "--link", "udp://127.0.0.1:9", "--log", str(old),
                  "--overwrite"]) == 5
     assert "no answer from udp://127.0.0.1:9" in capsys.readouterr().err
     assert old.read_text() == "cycle,t\n0,0.0\n1,0.04\n" and meta_path(old).read_text() == "{}"
@@ -109,7 +110,8 @@ def _stopped_run(plan, tmp_path, stop):
     server = RecordingRobot(plan)
     log = tmp_path / "run.csv"
     with server:
-        argv = ["run", "--plan", str(PLAN), "--link", server.url, "--log", str(log), "--refiner", "none",
+        argv = ["run", "--plan", str(PLAN), "--use-plan-scene",
+                "--link", server.url, "--log", str(log), "--refiner", "none",
                 "--hold", "20"]
         proc = subprocess.Popen([sys.executable, "-m", "tdcr_planner.cli", *argv],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,

@@ -618,7 +618,7 @@ def test_run_command_over_udp_against_sim_server(tmp_path, capfd, monkeypatch):
     proc, url = _start_sim_server("--scene", "case3", "--seed", "2", "--key-file", str(key),
                                   "--watchdog-s", "2")
     try:
-        code = main(["run", "--plan", str(plan), "--link", url, "--key-file", str(key),
+        code = main(["run", "--plan", str(plan), "--use-plan-scene", "--link", url, "--key-file", str(key),
                      "--log", str(tmp_path / "run.csv"),
                      "--speed", "1", "--tip-speed", "80", "--hold", "0.2", "--json"])
         out = capfd.readouterr().out  # capfd: also what C libraries (OSQP) print on fd 1
@@ -644,8 +644,10 @@ def test_run_command_refuses_a_robot_away_from_the_plan_start(tmp_path, capsys):
     plan = Path(__file__).parent / "data" / "case3_plan_seed1.json"
     server, plant = make_server(q_a0=np.array([0.0, 0.0, 0.0, 0.0, 0.0]))  # straight, not the plan's start
     with server:
-        code = main(["run", "--plan", str(plan), "--link", server.url, "--log", str(tmp_path / "run.csv")])
-    err = capsys.readouterr().err
+        code = main(["run", "--plan", str(plan), "--use-plan-scene",
+                     "--link", server.url, "--log", str(tmp_path / "run.csv")])
+    hashed, err = capsys.readouterr().err.split("\n", 1)  # the scene, then the error
+    assert hashed.startswith("tdcr-planner: scene ") and " SHA-256 " in hashed
     assert code == 5
     assert err.startswith("tdcr-planner: error: run stopped: robot encoders differ from the plan's start by ")
     assert "tolerance 0.5 mm): move the robot to the plan's start configuration first (no cycle ran)" in err

@@ -58,7 +58,8 @@ def test_sim_server_reports_the_true_clearance_of_a_udp_run(tmp_path, capfd):
     proc, url = _start_sim_server("--scene", "case3", "--seed", "2", "--report", str(report),
                                   "--watchdog-s", str(WATCHDOG_S))
     try:
-        code = main(["run", "--plan", str(PLAN), "--link", url, "--log", str(tmp_path / "run.csv"), *FAST])
+        code = main(["run", "--plan", str(PLAN), "--use-plan-scene",
+                     "--link", url, "--log", str(tmp_path / "run.csv"), *FAST])
         out, err = capfd.readouterr()
         assert wait_for(report.exists, timeout=5.0)  # written at the session's end (bye)
         proc.send_signal(signal.SIGINT)
@@ -112,7 +113,7 @@ def test_move_brings_the_robot_to_the_plan_start_and_a_run_follows_on_the_same_s
     plan = Plan.load(PLAN)
     server = _friction_server(np.zeros(5), plan.scene, seed=3)  # straight: not where the plan starts
     with server:
-        assert main(["move", "--link", server.url, "--to", str(PLAN)]) == 0
+        assert main(["move", "--link", server.url, "--to", str(PLAN), "--use-plan-scene"]) == 0
         out = capsys.readouterr().out
         assert out.startswith(f"MOVED to the start of {PLAN}: the motion from q_A [")
         assert " mm, straight (" in out
@@ -124,13 +125,14 @@ def test_move_brings_the_robot_to_the_plan_start_and_a_run_follows_on_the_same_s
         assert wait_for(lambda: server.report()["sessions"][-1]["ended"] == "bye")
         np.testing.assert_allclose(server.state().setpoint, plan.actuations[0], atol=1e-9)
         # The same server, no restart: the run finds the robot at its start.
-        code = main(["run", "--plan", str(PLAN), "--link", server.url, "--log", str(tmp_path / "run.csv"),
+        code = main(["run", "--plan", str(PLAN), "--use-plan-scene",
+                     "--link", server.url, "--log", str(tmp_path / "run.csv"),
                      "--json", *FAST])
         summary = json.loads(capsys.readouterr().out)
         assert wait_for(lambda: [e["ended"] for e in server.report()["sessions"]] == ["bye"] * 4)
         report = server.report()
         # Back from the goal: the straight way crosses an obstacle, the plan's own way back does not.
-        assert main(["move", "--link", server.url, "--to", str(PLAN), "--max-speed", "20",
+        assert main(["move", "--link", server.url, "--to", str(PLAN), "--use-plan-scene", "--max-speed", "20",
                      "--refiner", "none"]) == 0
         out = capsys.readouterr().out
         assert " mm, back along the plan from its configuration " in out and "streamed open loop" in out
@@ -159,7 +161,8 @@ def test_move_refuses_a_colliding_approach_and_the_robot_does_not_move(tmp_path,
         code = main(["move", "--link", server.url, "--to", _vector(Q_TO), "--scene", str(scene)])
         assert wait_for(lambda: server.counters()["byes"] == 1)  # the session was ended
         counters = server.counters()
-    err = capsys.readouterr().err
+    hashed, err = capsys.readouterr().err.split("\n", 1)  # the scene, then the error
+    assert hashed.startswith("tdcr-planner: scene ") and " SHA-256 " in hashed
     assert code == 3
     assert err.startswith(f"tdcr-planner: error: move to q_A {np.round(Q_TO, 3).tolist()} mm refused: the "
                           "motion from the robot's configuration to the target is not certified "

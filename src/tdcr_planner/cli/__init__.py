@@ -29,9 +29,11 @@ from ..io.ranges import flag
 
 if TYPE_CHECKING:
     from ..model.robot import Robot
+    from ..world.scene import Scene
 
 __all__ = ["main", "parse_vector", "load_robot", "add_robot_option", "add_engine_options", "CliError",
-           "make_output_folder", "which_obstacles"]
+           "make_output_folder", "which_obstacles", "add_plan_scene_option", "check_plan_scene",
+           "print_scene_hash"]
 
 #: Sub-command modules, in the order ``--help`` lists them.
 COMMANDS = ("fk", "ik", "plan", "scenes", "run", "demo", "reproduce", "benchmark", "sim_server", "move",
@@ -153,6 +155,34 @@ def check_refiner(name: str) -> None:
 
     if name not in CONTROLLERS:
         raise CliError(f"unknown --refiner {name!r} (valid: {', '.join(CONTROLLERS)})")
+
+
+def add_plan_scene_option(parser: argparse.ArgumentParser) -> None:
+    """``--use-plan-scene``: on a udp:// link, take the plan file's own scene (:func:`check_plan_scene`)."""
+    parser.add_argument("--use-plan-scene", action="store_true",
+                        help="with --link udp://...: certify against the plan file's own scene (without "
+                             "it, a real robot's run needs --scene: the world the robot is really in)")
+
+
+def check_plan_scene(link: str, scene: str | None, use_plan_scene: bool) -> None:
+    """CliError unless the scene of a run on a real robot (``udp://``) is given or explicitly the plan's.
+
+    A plan file's scene can be edited after planning with nothing to tell (its hash is recomputed
+    by whoever edits it); the obstacles a real robot meets are the user's to name."""
+    if use_plan_scene and scene is not None:
+        raise CliError("--use-plan-scene and --scene exclude each other: give one")
+    if str(link).startswith("udp://") and scene is None and not use_plan_scene:
+        raise CliError(f"--link {link} needs --scene (the obstacles the robot is really among), or "
+                       "--use-plan-scene to certify against the plan file's own scene")
+
+
+def print_scene_hash(link: str, scene: Scene, quiet: bool) -> None:
+    """On a udp:// link, say on stderr which scene the motion is certified against (its SHA-256)."""
+    from ..io.files import content_sha256
+
+    if str(link).startswith("udp://") and not quiet:
+        print(f"tdcr-planner: scene {scene.name!r}, SHA-256 {content_sha256(scene.to_dict())}",
+              file=sys.stderr)
 
 
 def load_robot(path: Path | None) -> Robot:

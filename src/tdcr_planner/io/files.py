@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import tempfile
@@ -13,7 +14,7 @@ from typing import IO, Any
 import numpy as np
 
 __all__ = ["check_output_path", "atomic_write_text", "atomic_write_bytes", "atomic_writer", "write_json",
-           "read_json", "to_jsonable"]
+           "read_json", "to_jsonable", "content_sha256"]
 
 _UMASK = os.umask(0)
 os.umask(_UMASK)
@@ -88,6 +89,12 @@ def to_jsonable(obj: Any) -> Any:
     if isinstance(obj, float) and not np.isfinite(obj):
         return None  # JSON has no NaN/inf; null is what other tools can read
     return obj
+
+
+def content_sha256(obj: Any) -> str:
+    """SHA-256 (64 hex digits) of a JSON structure (numpy values converted), independent of key order."""
+    text = json.dumps(to_jsonable(obj), sort_keys=True, separators=(",", ":"), allow_nan=False)
+    return hashlib.sha256(text.encode()).hexdigest()
 
 
 def write_json(path: str | Path, obj: Any, indent: int | None = 1) -> Path:

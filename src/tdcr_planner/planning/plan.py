@@ -11,7 +11,10 @@ were certified: :meth:`Certificate.to_dict
 <tdcr_planner.planning.certify.Certificate.to_dict>`; optional on reading,
 files written before it have none) and ``info`` (method-specific details,
 e.g. RRT*'s exact or approximate solution). Configurations in rad/mm,
-actuations and paths in mm.
+actuations and paths in mm. ``hashes`` {``robot``, ``scene``}: the SHA-256
+(:func:`~tdcr_planner.io.files.content_sha256`) of the two structures as
+planned; a file whose robot or scene no longer matches is refused ("changed
+after planning"). Files written before it have none and are read as they are.
 
 ``min_clearance_mm`` and ``collision_free`` are properties of the continuous
 motion the controller executes (actuation interpolated linearly between the
@@ -47,7 +50,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ..errors import ConfigError, InputError
-from ..io.files import read_json, write_json
+from ..io.files import content_sha256, read_json, write_json
 from ..io.ranges import FILE_RANGES, Range, describe, element, scalars
 from ..io.toml import check_header, short_repr, take_number
 from ..model.robot import Robot
@@ -310,6 +313,8 @@ class Plan:
             "actuations": self.actuations, "tip_path": self.tip_path, "mid_path": self.mid_path,
             "history": self.history, "metrics": self.metrics.to_dict(), "info": self._file_info(),
             **({} if self.certificate is None else {"certificate": self.certificate.to_dict()}),
+            "hashes": {"robot": content_sha256(self.robot.to_dict()),
+                       "scene": content_sha256(self.scene.to_dict())},
         }
 
     def _file_info(self) -> dict[str, Any]:
@@ -339,9 +344,11 @@ class Plan:
                 raise ConfigError(f"{where}: missing field {key!r}")
         robot = Robot.from_dict(data["robot"], f"{where} robot")
         scene = Scene.from_dict(data["scene"], f"{where} scene")
+        _check_hashes(data.get("hashes"), robot, scene, where)
         arrays = {}
         for key, width in (("key_frames", 5), ("configurations", 5), ("actuations", 5),
                            ("tip_path", 3), ("mid_path", 3)):
+            _only_numbers(data[key], key, where)
             try:
                 a = np.asarray(data[key], dtype=float)
             except (TypeError, ValueError):
@@ -425,6 +432,29 @@ def _take_verdict(info: dict[str, Any], where: str) -> tuple[dict[str, Any], Ver
     if not isinstance(reason, str):
         raise ConfigError(f"{where}: info.invalid_reason must be a string, got {short_repr(reason)}")
     return rest, Verdict(valid, reason)
+
+
+def _check_hashes(hashes: object, robot: Robot, scene: Scene, where: str) -> None:
+    """ConfigError when the file's robot or scene is not the one it was planned with (its ``hashes``)."""
+    if hashes is None:
+        return  # written before plans recorded them
+    if not isinstance(hashes, dict) or set(hashes) != {"robot", "scene"}:
+        raise ConfigError(f"{where}: hashes must be an object with the keys robot and scene")
+    for key, now in (("robot", content_sha256(robot.to_dict())), ("scene", content_sha256(scene.to_dict()))):
+        if hashes[key] != now:
+            raise ConfigError(f"{where}: the plan's {key} changed after planning (its SHA-256 {now[:16]}... "
+                              f"is not hashes.{key}, {short_repr(hashes[key])}): plan again for it")
+
+
+def _only_numbers(value: object, key: str, where: str) -> None:
+    """ConfigError unless ``value`` is a list of lists of JSON numbers (numpy would parse strings)."""
+    if not isinstance(value, list):
+        raise ConfigError(f"{where}: {key} must be a list of rows of numbers, got {type(value).__name__}")
+    for i, row in enumerate(value):
+        items = row if isinstance(row, list) else [row]
+        for item in items:
+            if isinstance(item, bool) or not isinstance(item, int | float):
+                raise ConfigError(f"{where}: {key}[{i}] must hold numbers only, got {short_repr(item)}")
 
 
 def _check_array(a: np.ndarray, key: str, where: str, allowed: Range | tuple[Range, ...]) -> None:

@@ -22,12 +22,15 @@ import numpy as np
 from ...io.ranges import FLAG_RANGES, flag
 from .. import (
     CliError,
+    add_plan_scene_option,
     add_refiner_option,
     add_robot_option,
     add_shape_model_option,
+    check_plan_scene,
     check_refiner,
     load_robot,
     parse_vector,
+    print_scene_hash,
 )
 from ..progress import add_quiet_option
 from .run import EXIT_LINK, EXIT_NOT_CERTIFIED
@@ -52,6 +55,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scene", default=None, metavar="FILE|case1|case2|case3",
                    help="obstacles the motion is certified against (default: the plan's; required with an "
                         "actuation)")
+    add_plan_scene_option(p)
     add_robot_option(p)
     p.add_argument("--key-file", type=Path, default=None, metavar="FILE",
                    help="pre-shared key (hex): speak protocol version 2 (authenticated); default: version 1")
@@ -92,9 +96,11 @@ def run(args: argparse.Namespace) -> int:
         if args.robot is not None:
             raise CliError("--robot applies to --to an actuation; a plan carries its robot")
         target = Plan.load(Path(args.to))
+        check_plan_scene(args.link, args.scene, args.use_plan_scene)
         robot = target.robot
         what = f"the start of {args.to}"
     scene = target.scene if isinstance(target, Plan) and args.scene is None else load_scene(args.scene)
+    print_scene_hash(args.link, scene, args.quiet)
     estimator = None
     if args.refiner != "none":
         from ...estimation.calibrated_model import make_estimator

@@ -46,11 +46,14 @@ from ...io.ranges import FLAG_RANGES, flag
 from ...link.base import REAL_ROBOT_MARKERS, RobotLink
 from .. import (
     CliError,
+    add_plan_scene_option,
     add_plant_option,
     add_refiner_option,
     add_shape_model_option,
+    check_plan_scene,
     check_refiner,
     make_output_folder,
+    print_scene_hash,
     which_obstacles,
 )
 from ..progress import add_quiet_option
@@ -71,6 +74,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--plan", type=Path, required=True, help="plan file (JSON) from `tdcr-planner plan`")
     p.add_argument("--scene", default=None, metavar="FILE|case1|case2|case3",
                    help="obstacles to run against (default: the plan's scene)")
+    add_plan_scene_option(p)
     add_refiner_option(p)
     p.add_argument("--link", default="sim",
                    help="robot link: sim (in-process friction robot, default) or udp://HOST:PORT (a robot "
@@ -136,6 +140,8 @@ def run(args: argparse.Namespace) -> int:
     link = _link(args, plan)  # opened here with its options (plant, key); simulate takes it as it is
     if markers is not None and link.true_body(markers) is None:
         raise CliError(f"--markers applies to --link sim, not {args.link}: {REAL_ROBOT_MARKERS}")
+    check_plan_scene(args.link, args.scene, args.use_plan_scene)
+    print_scene_hash(args.link, scene, args.quiet)
     for out in (args.log, args.plot):
         if out is not None:
             make_output_folder(out)
