@@ -338,3 +338,57 @@ def test_the_answer_to_an_earlier_hello_of_the_hand_shake_acknowledges_no_comman
         fbs = run_cycles(link, 10, lambda k: Q0)
         assert all(fb is None or fb.ack_seq != -1 or k < 3 for k, fb in enumerate(fbs))
         assert server.counters()["commands"] >= 7
+
+
+def test_a_replayed_hello_neither_replaces_the_offer_nor_uses_up_the_allowance():
+    server, plant = make_server()
+    replayer = Raw(server)
+    with server:
+        link = UdpLink(ROBOT, *server.address, period=0.02, key=KEY)
+        sent = recording(link)
+        link.open()  # answered: the robot holds an offer until the first command
+        for _ in range(20):  # the captured hello, from another port, faster than any rate limit
+            replayer.send(sent[0])
+        assert wait_for(lambda: server.counters()["stale"] == 20)
+        assert server.counters()["hello_rate"] == 0 and not replayer.answers()
+        run_cycles(link, 5, lambda k: Q0 + 0.02 * k)
+        assert server.counters()["commands"] == 5 and server.state().peer == link._sock.getsockname()
+        link.close()
+        # a new session starts while the replayer keeps replaying the old hello
+        with UdpLink(ROBOT, *server.address, period=0.02, key=KEY) as again:
+            replayer.send(sent[0])
+            again.open()
+            replayer.send(sent[0])
+            run_cycles(again, 3, lambda k: Q0)
+        assert server.counters()["commands"] == 8
+    replayer.close()
+
+
+def test_hello_rate_limits_are_per_source():
+    server, _ = make_server()
+    greedy, other = Raw(server), Raw(server)
+    with server:
+        for i in range(20):
+            greedy.send(p.encode(p.Hello(i, bytes([i]) * 16 + p.NO_NONCE), KEY))
+        assert wait_for(lambda: server.counters()["received"] == 20)
+        assert server.counters()["hello_rate"] >= 14
+        other.send(p.encode(p.Hello(0, bytes([99]) * 16 + p.NO_NONCE), KEY))
+        assert len(other.answers()) == 1  # its own allowance is untouched
+    greedy.close()
+    other.close()
+
+
+def test_an_offer_taken_by_another_client_is_named_in_the_error():
+    server, _ = make_server()
+    other = Raw(server)
+    with server:
+        link = UdpLink(ROBOT, *server.address, period=0.02, key=KEY)
+        link.open()
+        other.send(p.encode(p.Hello(0, bytes([7]) * 16 + p.NO_NONCE), KEY))  # a new offer, to it
+        assert wait_for(lambda: len(other.answers()) == 1)
+        with pytest.raises(LinkError, match=r"no valid feedback from .*holding position; the hello was "
+                                            r"answered but no session feedback followed: is another "
+                                            r"client or a replayer on this robot\?"):
+            run_cycles(link, 40, lambda k: Q0)
+        link.close()
+    other.close()

@@ -52,6 +52,7 @@ import select
 import socket
 import threading
 import time
+from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Literal, cast
@@ -79,8 +80,50 @@ REPORT_FORMAT = "tdcr-sim-server-report"
 DROP_REASONS = p.REASONS + ("no_session", "estop", "hello_rate")
 _MAX_BATCH = 256  # datagrams drained before the loop checks its clocks again
 _EPS = 1e-9
-#: Hellos a server handles at once before its hello rate limit applies.
+#: Hellos a server handles at once from one source before its hello rate limit applies.
 HELLO_BURST = 5
+#: Sources whose hello allowance is remembered (the least recently heard are forgotten first).
+_HELLO_SOURCES = 256
+#: Version 2: controller nonces remembered, so that a replayed hello is known as one.
+_NONCES_KEPT = 4096
+
+
+class _HelloGate:
+    """Which hellos a robot handles: a token bucket per source address, and (version 2) no nonce twice.
+
+    A bucket per source, so that one sender (a replayer) uses up its own allowance only, and an
+    overall one of four sources' worth, so that many senders cannot make the server spend its
+    time answering hellos.
+    """
+
+    def __init__(self, rate: float) -> None:
+        self.rate = float(rate)
+        self._buckets: OrderedDict[object, tuple[float, float]] = OrderedDict()
+        self._seen: OrderedDict[bytes, object] = OrderedDict()  # nonce_c -> the address it came from
+
+    def allowed(self, addr: object, now: float) -> bool:
+        """Take one hello from ``addr`` at ``now`` (s) out of its bucket and the overall one."""
+        return self._take(addr, now, self.rate, HELLO_BURST) and self._take(None, now, 4 * self.rate,
+                                                                             4 * HELLO_BURST)
+
+    def _take(self, key: object, now: float, rate: float, burst: int) -> bool:
+        tokens, last = self._buckets.pop(key, (float(burst), now))
+        tokens = min(float(burst), tokens + (now - last) * rate)
+        ok = tokens >= 1.0
+        self._buckets[key] = (tokens - 1.0 if ok else tokens, now)
+        if len(self._buckets) > _HELLO_SOURCES:
+            self._buckets.popitem(last=False)
+        return ok
+
+    def replayed(self, nonce_c: bytes, addr: object) -> bool:
+        """Whether a hello with ``nonce_c`` came before from another address (the first is remembered).
+
+        A controller re-sends its hello from its own address; only a copy comes from elsewhere, and
+        the first to arrive is the controller's (a replayer must have seen it first)."""
+        first = self._seen.setdefault(nonce_c, addr)
+        if len(self._seen) > _NONCES_KEPT:
+            self._seen.popitem(last=False)
+        return first != addr
 
 
 @dataclass(frozen=True)
@@ -150,8 +193,9 @@ class SimServer:
     key : bytes, optional
         Pre-shared key: speak protocol version 2 only. Default: version 1.
     hello_rate : float
-        Hellos handled per second at most (a burst of ``HELLO_BURST`` first); more are
-        dropped (``hello_rate``).
+        Hellos handled per second at most from one source address (a burst of ``HELLO_BURST``
+        first), four times that from all; more are dropped (``hello_rate``). Version 2: a hello
+        whose controller nonce came first from another address is dropped before (``stale``).
     scene : Scene, optional
         Obstacles the true body's clearance is recorded against (:meth:`report`); none without.
     on_session_end : callable(dict), optional
@@ -179,8 +223,7 @@ class SimServer:
         self.loss, self._latency, self._jitter = float(loss), latency_ms / 1e3, jitter_ms / 1e3
         self._rng = np.random.default_rng(rng)
         self.key = None if key is None else p.check_key(key)
-        self._hello_rate = float(hello_rate)
-        self._hello_tokens, self._hello_refill = float(HELLO_BURST), time.monotonic()
+        self._hellos = _HelloGate(hello_rate)
 
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         if hasattr(socket, "SO_REUSEPORT"):  # for the session socket (see the module docstring)
@@ -435,7 +478,9 @@ class SimServer:
                        from_robot=False)
         if isinstance(msg, p.Rejected):
             self._count(msg.reason)
-        elif isinstance(msg, p.Hello) and not self._hello_allowed(now):
+        elif isinstance(msg, p.Hello) and self._replayed(msg, addr):
+            self._count("stale")  # before the rate limit: replays must not use up anyone's allowance
+        elif isinstance(msg, p.Hello) and not self._hellos.allowed(addr, now):
             # after the checks: forged hellos (version 2: a wrong tag) must not use up the allowance
             self._count("hello_rate")
         elif self.key is not None:
@@ -493,15 +538,12 @@ class SimServer:
         else:
             self._count("session")
 
-    def _hello_allowed(self, now: float) -> bool:
-        """Token bucket: ``hello_rate`` per second, bursts of :data:`HELLO_BURST`."""
-        self._hello_tokens = min(float(HELLO_BURST),
-                                 self._hello_tokens + (now - self._hello_refill) * self._hello_rate)
-        self._hello_refill = now
-        if self._hello_tokens < 1.0:
+    def _replayed(self, msg: p.Hello, addr) -> bool:
+        """Version 2: a copy of a hello sent first from another address (a replayer must neither
+        replace the offer nor use up anyone's allowance)."""
+        if self.key is None or msg.nonces[p.NONCE_SIZE:] != p.NO_NONCE:
             return False
-        self._hello_tokens -= 1.0
-        return True
+        return self._hellos.replayed(msg.nonces[:p.NONCE_SIZE], addr)
 
     def _bye(self) -> None:
         if self._peer is None:

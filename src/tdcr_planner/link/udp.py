@@ -147,6 +147,7 @@ class UdpLink(RobotLink):
         self._seq = 0
         self._hello_seqs: set[int] = set()  # of this hand-shake: an answer acknowledges any of them
         self._fb_seq: int | None = None
+        self._answers = 0  # feedbacks taken by the hand-shake: none after them is no session at all
         self._last_arrival = 0.0
         self._last_sent: np.ndarray | None = None
         self._cmd_seq = -1
@@ -176,6 +177,7 @@ class UdpLink(RobotLink):
         self._sock = sock
         try:
             first = self._handshake()
+            self._answers = self._counters["feedback"]
             # Connected only now: during the hand-shake an answer from the wrong address is still
             # read, so that the error can say so; from now on the kernel drops everyone else's.
             sock.connect(self.peer)
@@ -274,9 +276,13 @@ class UdpLink(RobotLink):
             if silent > self.max_missing * self.period:
                 self.hold()
                 dropped = self._dropped()
+                # The hello was answered and nothing came after: the offer (version 2) or the
+                # session (version 1) went to someone else between the answer and the first command.
+                lone = "; the hello was answered but no session feedback followed: is another client " \
+                       "or a replayer on this robot?" if self._counters["feedback"] == self._answers else ""
                 raise LinkError(f"no valid feedback from {self.url} for {silent:.2f} s (more than "
                                 f"{self.max_missing} control periods): motion stopped, holding position"
-                                + (f"; dropped so far: {dropped}" if dropped else ""))
+                                + lone + (f"; dropped so far: {dropped}" if dropped else ""))
             return None
         if msg.status & STATUS_ESTOP:
             self.hold()
