@@ -75,7 +75,8 @@ def test_parse_scenes_and_run_keys(tmp_path):
     assert [s.name for s in scenes] == ["case2", "case1", "case3", "sparse-000", "sparse-001"]  # files sorted
     for bad, message in (("generated:sparse", "generated:FAMILY:COUNT"),
                          ("generated:round:2", "unknown family"),
-                         ("generated:sparse:0", "COUNT must be >= 1"),
+                         ("generated:sparse:0", r"COUNT must be in 1\.\.100000, got 0"),
+                         ("generated:sparse:1000000000:0", r"COUNT must be in 1\.\.100000, got 1000000000"),
                          (str(tmp_path / "none"), "no such file")):
         with pytest.raises(ConfigError, match=message):
             parse_scenes([bad], robot)

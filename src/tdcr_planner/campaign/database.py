@@ -136,6 +136,10 @@ class ResultsDB:
             raise ConfigError(f"--db {self.path}: the folder {self.path.parent} does not exist")
         try:
             self.conn = sqlite3.connect(self.path)
+            # a damaged page may sit where only a later read or write meets it, mid-campaign
+            problem = self.conn.execute("PRAGMA quick_check(1)").fetchone()[0]
+            if problem != "ok":
+                raise sqlite3.DatabaseError("damaged: " + " ".join(str(problem).split()))
             self.conn.execute("PRAGMA foreign_keys = ON")
             self._create()
         except sqlite3.DatabaseError as exc:

@@ -158,6 +158,10 @@ def parse_scenes(items: list[str], robot: Robot) -> list[Scene]:
     return scenes
 
 
+#: Most scenes one ``generated:`` item makes (each is built, and planned, before the campaign ends).
+GENERATED_MAX = 100_000
+
+
 def _generated(item: str, robot: Robot) -> list[Scene]:
     from .generator import FAMILIES, generate_scenes
 
@@ -171,8 +175,8 @@ def _generated(item: str, robot: Robot) -> list[Scene]:
                           "(COUNT and SEED integers)") from None
     if family not in FAMILIES:
         raise ConfigError(f"--scenes {item!r}: unknown family {family!r} (valid: {', '.join(FAMILIES)})")
-    if count < 1:
-        raise ConfigError(f"--scenes {item!r}: COUNT must be >= 1, got {count}")
+    if not 1 <= count <= GENERATED_MAX:
+        raise ConfigError(f"--scenes {item!r}: COUNT must be in 1..{GENERATED_MAX}, got {count}")
     try:
         return generate_scenes(robot, family, count, rng=seed)
     except GenerationError as exc:  # this robot cannot take the family

@@ -15,6 +15,7 @@ import argparse
 import importlib
 import os
 import re
+import sqlite3
 import sys
 import traceback
 import warnings
@@ -242,6 +243,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("tdcr-planner: interrupted", file=sys.stderr)
         return 130
+    except sqlite3.DatabaseError as exc:  # a results database damaged after it was opened
+        print(f"tdcr-planner: error: the results database is damaged or not one ({exc})", file=sys.stderr)
+        return EXIT_USAGE
     except Exception:  # noqa: BLE001 - anything else is our bug: keep its traceback for the report
         traceback.print_exc()
         print(f"tdcr-planner: internal error (this is a bug in tdcr-planner {_version()}, not in your input; "

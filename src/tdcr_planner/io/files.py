@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import os
+import stat
+import sys
 import tempfile
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
@@ -14,7 +17,13 @@ from typing import IO, Any
 import numpy as np
 
 __all__ = ["check_output_path", "atomic_write_text", "atomic_write_bytes", "atomic_writer", "write_json",
-           "read_json", "to_jsonable", "content_sha256"]
+           "read_json", "to_jsonable", "content_sha256", "read_input", "check_input",
+           "TEXT_FILE_MAX", "MESH_FILE_MAX"]
+
+#: Largest TOML or JSON input file, bytes (docs/RANGES.md).
+TEXT_FILE_MAX = 16 << 20
+#: Largest mesh file, bytes (docs/RANGES.md).
+MESH_FILE_MAX = 256 << 20
 
 _UMASK = os.umask(0)
 os.umask(_UMASK)
@@ -102,6 +111,46 @@ def write_json(path: str | Path, obj: Any, indent: int | None = 1) -> Path:
     return atomic_write_text(path, json.dumps(to_jsonable(obj), indent=indent, allow_nan=False) + "\n")
 
 
+def check_input(path: str | Path, limit: int = TEXT_FILE_MAX) -> Path:
+    """``path`` if it is a regular file of at most ``limit`` bytes; ConfigError naming it otherwise.
+
+    Checked before opening: a FIFO would block the reader forever and /dev/zero never ends."""
+    from ..errors import ConfigError
+
+    path = Path(path)
+    try:
+        info = path.stat()
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: file not found") from None
+    except OSError as exc:
+        why = "a symbolic link loop" if exc.errno == errno.ELOOP else exc.strerror or str(exc)
+        raise ConfigError(f"{path}: cannot be read ({why})") from None
+    if stat.S_ISDIR(info.st_mode):
+        raise ConfigError(f"{path}: is a folder, not a file")
+    if not stat.S_ISREG(info.st_mode):
+        kind = "a FIFO" if stat.S_ISFIFO(info.st_mode) else "a device or socket"
+        raise ConfigError(f"{path}: is {kind}, not a regular file")
+    if info.st_size > limit:
+        raise ConfigError(f"{path}: is {info.st_size} bytes, more than the {limit >> 20} MiB an input "
+                          "file may have (docs/RANGES.md)")
+    return path
+
+
+def read_input(path: str | Path, limit: int = TEXT_FILE_MAX) -> bytes:
+    """The bytes of the regular file ``path`` (:func:`check_input`), never more than ``limit``."""
+    from ..errors import ConfigError
+
+    path = check_input(path, limit)
+    try:
+        with path.open("rb") as fh:
+            data = fh.read(limit + 1)
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    if len(data) > limit:  # it grew since the check
+        raise ConfigError(f"{path}: more than the {limit >> 20} MiB an input file may have (docs/RANGES.md)")
+    return data
+
+
 def read_json(path: str | Path, what: str = "JSON") -> Any:
     """Parse a JSON file; a missing or unreadable file raises ConfigError naming it.
 
@@ -110,11 +159,13 @@ def read_json(path: str | Path, what: str = "JSON") -> Any:
     from ..errors import ConfigError
 
     path = Path(path)
+    data = read_input(path)
     try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: file not found") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        return json.loads(data.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise ConfigError(f"{path}: not a readable {what}: {exc}") from None
+    except ValueError:  # an integer longer than Python converts (int_max_str_digits)
+        raise ConfigError(f"{path}: not a readable {what}: a number has more than "
+                          f"{sys.get_int_max_str_digits()} digits") from None
     except RecursionError:
         raise ConfigError(f"{path}: not a readable {what}: arrays or objects nested too deeply") from None

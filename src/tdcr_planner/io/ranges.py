@@ -12,11 +12,14 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import ArrayLike
+
+from .files import MESH_FILE_MAX, TEXT_FILE_MAX
 
 __all__ = ["Range", "FILE_RANGES", "FLAG_RANGES", "CONFIGURATION", "CYLINDER_LENGTH", "POSITION", "MUTATION",
            "MARKER_ARC_LENGTH",
@@ -214,6 +217,11 @@ def flag(name: str, command: str | None = None) -> Callable[[str], float]:
     return convert
 
 
+#: Largest input file read, bytes, by kind (``docs/RANGES.md`` states them).
+FILE_SIZE_MAX = {"TOML or JSON (robot, scene, plan, run description, shape model)": TEXT_FILE_MAX,
+                 "mesh (STL, OBJ, PLY)": MESH_FILE_MAX}
+
+
 def markdown() -> str:
     """``docs/RANGES.md``: every range, a table per file section, then the flags."""
     lines = ["# Physical ranges of file fields and command-line flags", "",
@@ -232,4 +240,10 @@ def markdown() -> str:
     lines += [f"| `{name}` | {allowed} |" for name, allowed in FLAG_RANGES.items()]
     lines += [f"| `{name}` (each number) | {describe(allowed)} |"
               for name, allowed in VECTOR_FLAG_RANGES.items()]
+    lines += ["", "## Input files", "",
+              "Every file read (robot, scene, plan, key, run description, mesh) must be a regular file "
+              "(not a folder, FIFO or device); a larger one is refused without being read, and a number "
+              f"written with more than {sys.get_int_max_str_digits()} digits is refused.", "",
+              "| file | largest |", "|---|---|"]
+    lines += [f"| {what} | {size >> 20} MiB |" for what, size in FILE_SIZE_MAX.items()]
     return "\n".join(lines) + "\n"

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import reprlib
+import sys
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -24,12 +25,12 @@ def short_repr(value: Any) -> str:
 
 def load_toml(path: str | Path) -> dict[str, Any]:
     """Parse a TOML file; a missing or malformed file raises ConfigError naming it."""
+    from .files import read_input
+
     path = Path(path)
+    data = read_input(path)
     try:
-        with path.open("rb") as fh:
-            return tomllib.load(fh)
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: file not found") from None
+        return tomllib.loads(data.decode("utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from None
     except RecursionError:
@@ -38,8 +39,9 @@ def load_toml(path: str | Path) -> dict[str, Any]:
     except UnicodeDecodeError as exc:  # TOML is UTF-8; a binary or Latin-1 file lands here
         raise ConfigError(f"{path}: not valid TOML (not UTF-8 text: {exc.reason} at byte {exc.start})") \
             from None
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot be read: {exc}") from None
+    except ValueError:  # an integer longer than Python converts (int_max_str_digits)
+        raise ConfigError(f"{path}: not valid TOML for tdcr-planner: a number has more than "
+                          f"{sys.get_int_max_str_digits()} digits") from None
 
 
 def check_header(data: dict, fmt: str, version: int, where: str) -> None:

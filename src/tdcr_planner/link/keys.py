@@ -12,6 +12,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..errors import ConfigError
+from ..io.files import read_input
 from .protocol import KEY_MIN_BYTES
 
 __all__ = ["read_key_file", "KEY_MAX_BYTES"]
@@ -23,12 +24,9 @@ KEY_MAX_BYTES = 64
 def read_key_file(path: str | Path) -> bytes:
     """The key (16 to 64 bytes) in the hex key file ``path``; ConfigError naming the file otherwise."""
     path = Path(path)
-    try:
-        raw = path.read_bytes()
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: key file not found") from None
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read the key file ({exc.strerror or exc})") from None
+    if not path.exists() and not path.is_symlink():
+        raise ConfigError(f"{path}: key file not found")
+    raw = read_input(path)  # a regular file: /dev/zero or a FIFO is refused
     if len(raw) > 4 * KEY_MAX_BYTES:  # before decoding: a wrong file may be huge or binary
         raise ConfigError(f"{path}: not a key file (more than {4 * KEY_MAX_BYTES} bytes)")
     text = raw.decode("ascii", errors="replace").strip()

@@ -44,6 +44,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from ..errors import ConfigError, InputError
+from ..io.files import MESH_FILE_MAX, check_input
 from ..io.ranges import CYLINDER_LENGTH, Range, scalars
 from ..io.toml import check_no_unknown, take_number, take_vector
 from ..registry import Registry
@@ -573,8 +574,10 @@ def _read_mesh(path: Path, where: str) -> trimesh.Trimesh:
     """The closed triangle mesh in ``path``; ConfigError naming ``where`` otherwise."""
     if path.suffix.lower() not in _MESH_SUFFIXES:
         raise ConfigError(f"{where}: must be .stl, .obj or .ply, got {path.suffix or 'no suffix'!r}")
-    if not path.is_file():
-        raise ConfigError(f"{where}: file not found")
+    try:
+        check_input(path, MESH_FILE_MAX)
+    except ConfigError as exc:  # say which obstacle's file, then what is wrong with it
+        raise ConfigError(f"{where}: {str(exc).split(': ', 1)[-1]}") from None
     try:
         mesh = _trimesh().load_mesh(path, force="mesh")
     except Exception as exc:  # trimesh raises many kinds for a broken file; each is a bad input here

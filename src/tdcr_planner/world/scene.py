@@ -315,7 +315,7 @@ def load_scene(name_or_path: str | Path) -> Scene:
     if str(name_or_path) in BUILTIN_SCENES:
         return Scene.builtin(str(name_or_path))
     path = Path(name_or_path)
-    if not path.exists():
+    if not path.exists() and not path.is_symlink():  # a symlink loop "exists" not: say it is one
         raise ConfigError(f"{path}: no such scene file (and not a built-in scene: "
                           f"{', '.join(BUILTIN_SCENES)})")
     return Scene.from_toml(path)

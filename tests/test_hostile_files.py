@@ -1,0 +1,92 @@
+"""Inputs that are not regular files, are too large or hold absurd integers: one-line errors, exit 2."""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+import pytest
+
+from tdcr_planner.cli import main
+from tdcr_planner.errors import ConfigError
+from tdcr_planner.io.files import TEXT_FILE_MAX
+from tdcr_planner.world.scene import Scene
+
+PLAN = Path(__file__).parent / "data" / "case3_plan_seed1.json"
+
+
+@pytest.fixture
+def odd(tmp_path):
+    """Paths that are no regular file: a FIFO, a folder, a symlink loop, a device, a too large file."""
+    fifo = tmp_path / "fifo"
+    os.mkfifo(fifo)
+    loop = tmp_path / "loop"
+    loop.symlink_to(loop)
+    big = tmp_path / "big.json"
+    with big.open("wb") as fh:  # sparse: nothing is written
+        fh.truncate(TEXT_FILE_MAX + 1)
+    return {"fifo": (fifo, "is a FIFO, not a regular file"),
+            "folder": (tmp_path, "is a folder, not a file"),
+            "loop": (loop, "cannot be read (a symbolic link loop)"),
+            "device": (Path("/dev/zero"), "is a device or socket, not a regular file"),
+            "big": (big, f"is {TEXT_FILE_MAX + 1} bytes, more than the 16 MiB an input file may have")}
+
+
+@pytest.mark.parametrize("kind", ["fifo", "folder", "loop", "device", "big"])
+@pytest.mark.parametrize("option", ["--robot", "--scene", "--plan", "--key-file"])
+def test_every_input_option_refuses_what_is_not_a_regular_file(odd, kind, option, tmp_path, capsys):
+    path, message = odd[kind]
+    argv = {"--robot": ["fk", "--robot", str(path), "--q", "0,0,0,0,10"],
+            "--scene": ["run", "--plan", str(PLAN), "--scene", str(path), "--log", str(tmp_path / "r.csv")],
+            "--plan": ["run", "--plan", str(path), "--log", str(tmp_path / "r.csv")],
+            "--key-file": ["run", "--plan", str(PLAN), "--link", "udp://127.0.0.1:9", "--scene", "case3",
+                           "--key-file", str(path), "--log", str(tmp_path / "r.csv")]}[option]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"tdcr-planner: error: {path}: {message}") and len(err.splitlines()) == 1 or \
+        (option == "--key-file" and kind == "big" and "not a key file" in err), err
+
+
+def test_integers_longer_than_python_converts_are_a_one_line_error(tmp_path, capsys):
+    digits = "1" * (sys.get_int_max_str_digits() + 1)
+    toml = tmp_path / "robot.toml"
+    toml.write_text(f'format = "tdcr-robot"\nversion = {digits}\n')
+    js = tmp_path / "plan.json"
+    js.write_text(f'{{"format": "tdcr-plan", "version": {digits}}}')
+    limit = f"a number has more than {sys.get_int_max_str_digits()} digits"
+    assert main(["fk", "--robot", str(toml), "--q", "0,0,0,0,10"]) == 2
+    assert main(["run", "--plan", str(js), "--log", str(tmp_path / "r.csv")]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 2 and all(line.endswith(limit) for line in err), err
+
+
+@pytest.mark.parametrize("kind", ["fifo", "folder", "loop"])
+def test_a_mesh_file_that_is_not_a_regular_file_is_named(odd, kind, tmp_path):
+    path, message = odd[kind]
+    mesh = tmp_path / f"{kind}.stl"
+    mesh.symlink_to(path if kind != "loop" else mesh)
+    scene = {"format": "tdcr-scene", "version": 1, "name": "m", "clearance": 2.0,
+             "start": [0, 0, 100], "goal": [0, 0, 200],
+             "obstacle": [{"type": "mesh", "file": str(mesh), "position": [0, 0, 100]}]}
+    with pytest.raises(ConfigError) as info:
+        Scene.from_dict(scene, "scene.toml")
+    text = str(info.value)
+    assert text.startswith("scene.toml") and "file not found" not in text
+    assert message.split(" (")[0] in text or "symbolic link loop" in text, text
+
+
+def test_a_damaged_results_database_is_a_one_line_error(tmp_path, capsys):
+    from tdcr_planner.campaign.database import ResultsDB
+
+    db = tmp_path / "results.db"
+    ResultsDB(db).close()
+    with db.open("r+b") as fh:  # 4 KiB of garbage over a page of its tables
+        fh.seek(8192)
+        fh.write(bytes(range(256)) * 16)
+    with pytest.raises(ConfigError, match=rf"^--db {db}: not a results database \(damaged: "):
+        ResultsDB(db)
+    assert main(["benchmark", "--db", str(db), "--resume", "--scenes", "case1", "--methods", "code",
+                 "--runs", "1"]) == 2
+    err = capsys.readouterr().err
+    assert len(err.splitlines()) == 1 and "not a results database (damaged: " in err, err
