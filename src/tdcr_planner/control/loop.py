@@ -469,6 +469,7 @@ class ClosedLoop:
         t0 = time.perf_counter()
         self.estimator.predict()
         self.estimator.update(z, self.encoders)
+        self.checks.innovation(self.cycle, None if z is None else self.estimator.mahalanobis)
         points = self.estimator.backbone(self.controller.arc_lengths, self.encoders)
         t1 = time.perf_counter()
         window = self.reference.window(self.progress, self.controller.horizon)

@@ -28,6 +28,11 @@ holds, says bye and exits 5) naming the fault and the cycle when:
   newer commands went out, or lags more than ``ack_lag_max`` commands behind the last one sent on
   ``ack_stall_periods`` fresh feedbacks in a row;
 - ``status``: the robot reports estop (bit 0), a limit hit (bit 1) or a rejected command (bit 2);
+- ``consistency``: the estimator's normalised innovation squared (6 degrees of freedom per tip
+  measurement), each capped at its own chi-square quantile so that one glitch weighs little,
+  averaged over the last ``consistency_window`` measurements, is above the chi-square bound of
+  that many at false-alarm probability ``consistency_p``: the tip pose and the encoders disagree
+  persistently (a biased tracker, a slipped marker, a moved base). See :meth:`RobotChecks.innovation`;
 - ``nonphysical``: ``invalid_periods`` feedbacks in a row whose encoders are not finite or whose
   tip position is not finite or farther from the base than the robot can reach. Such a value never
   reaches the estimator: the feedback (encoders) or the tip pose alone is treated as missing.
@@ -41,6 +46,7 @@ from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
+from scipy.stats import chi2
 
 from ..errors import InputError
 from ..link.base import STATUS_ESTOP, STATUS_LIMIT, STATUS_REJECTED, Feedback, LinkError
@@ -53,11 +59,13 @@ if TYPE_CHECKING:
 __all__ = ["RobotChecks", "CheckSettings", "RobotFault", "FAULTS"]
 
 #: Fault names, as :attr:`RobotFault.fault` gives them.
-FAULTS = ("encoder_limits", "tracking", "robot_clock", "ack_seq", "status", "nonphysical", "following")
+FAULTS = ("encoder_limits", "tracking", "robot_clock", "ack_seq", "status", "nonphysical", "following",
+          "consistency")
 _NAMES = ("q11", "q12", "q21", "q22", "z_T")
 _STATUS_BITS = ((STATUS_ESTOP, "estop (bit 0)"), (STATUS_LIMIT, "limit hit (bit 1)"),
                 (STATUS_REJECTED, "command rejected (bit 2)"))
 _SENT_KEPT = 64  # commands remembered for matching acknowledgements
+_TIP_DOF = 6  # a tip measurement: position (3) and direction (3)
 
 
 def _fmt(values: np.ndarray) -> str:
@@ -115,6 +123,10 @@ class CheckSettings:
         Largest rate difference between the robot's clock and the controller's, s per s.
     ack_lag_max : int
         Most commands the acknowledged one may lag behind the last one sent.
+    consistency_window : int
+        Tip measurements over which the normalised innovation squared is averaged.
+    consistency_p : float
+        False-alarm probability of one window of a consistent filter (0..1).
     """
 
     limit_tol_mm: float = ACTUATION_TOL_MM
@@ -130,16 +142,20 @@ class CheckSettings:
     following_fraction: float = 0.25
     clock_drift: float = 1e-3
     ack_lag_max: int = 12
+    consistency_window: int = 20
+    consistency_p: float = 1e-6
 
     def __post_init__(self) -> None:
         for name in ("limit_tol_mm", "tracking_tol_mm", "stale_s", "reach_margin_mm", "clock_drift"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise InputError(f"{name} = {value!r} must be a positive number")
-        if not (math.isfinite(self.following_fraction) and 0 < self.following_fraction < 1):
-            raise InputError(f"following_fraction = {self.following_fraction!r} must be in (0, 1)")
+        for name in ("following_fraction", "consistency_p"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and 0 < value < 1):
+                raise InputError(f"{name} = {value!r} must be in (0, 1)")
         for name in ("tracking_periods", "ack_stall_periods", "invalid_periods", "frozen_periods",
-                     "stale_periods", "following_periods", "ack_lag_max"):
+                     "stale_periods", "following_periods", "ack_lag_max", "consistency_window"):
             value = getattr(self, name)
             if not (isinstance(value, int) and 1 <= value <= 1000):
                 raise InputError(f"{name} = {value!r} must be an integer in 1..1000")
@@ -171,6 +187,10 @@ class RobotChecks:
         self._prev_enc: np.ndarray | None = None
         # per fresh feedback: (commanded step since the previous one, encoders' step), mm (5,) each
         self._steps: deque[tuple[np.ndarray, np.ndarray]] = deque()
+        n = self.settings.consistency_window
+        self._d2: deque[float] = deque(maxlen=n)
+        self._d2_cap = float(chi2.ppf(1 - self.settings.consistency_p, _TIP_DOF))
+        self._d2_bound = float(chi2.ppf(1 - self.settings.consistency_p, _TIP_DOF * n)) / n
         self._acks = True
 
     # ------------------------------------------------------------------ inputs
@@ -237,6 +257,22 @@ class RobotChecks:
                 return replace(fb, tip_position=None, tip_direction=None)
         self._invalid = 0
         return fb
+
+    def innovation(self, cycle: int, distance: float | None) -> None:
+        """Take the estimator's Mahalanobis distance of this cycle's tip measurement (None: no
+        measurement); RobotFault ``consistency`` when the window's mean of its square is beyond bound."""
+        if distance is None or not math.isfinite(distance):
+            return
+        self._d2.append(min(float(distance) ** 2, self._d2_cap))
+        if len(self._d2) < self.settings.consistency_window:
+            return
+        mean = sum(self._d2) / len(self._d2)
+        if mean > self._d2_bound:
+            raise RobotFault("consistency", cycle,
+                             f"tip pose inconsistent with the encoders for {len(self._d2)} cycles (mean "
+                             f"normalised innovation squared {mean:.3g} over the last {len(self._d2)} tip "
+                             f"measurements, bound {self._d2_bound:.3g}): a biased tracker, a slipped marker "
+                             "or a moved base?")
 
     # ------------------------------------------------------------------ checks
     def _count_invalid(self, cycle: int, what: str) -> None:

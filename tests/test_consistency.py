@@ -1,0 +1,67 @@
+"""A tip pose that disagrees with the encoders (a biased tracker) stops the run; honest runs do not."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tdcr_planner.control import OpenLoop
+from tdcr_planner.control.loop import run_closed_loop
+from tdcr_planner.control.reference import Reference
+from tdcr_planner.control.watchdog import CheckSettings, RobotChecks, RobotFault
+from tdcr_planner.errors import InputError
+from tdcr_planner.io.runlog import read_run_log
+from tdcr_planner.link.sim import SimLink
+from tdcr_planner.planning.plan import Plan
+
+PLAN = Path(__file__).parent / "data" / "case3_plan_seed1.json"
+ONSET = 20  # the bias is on from the 20th measurement
+
+
+@pytest.fixture(scope="module")
+def plan():
+    return Plan.load(PLAN)
+
+
+def _run(plan, bias_mm, seed, log_path=None):
+    link = SimLink(plan.robot, rng=seed, q_a0=plan.actuations[0])
+    measure, count = link.sensors.measure, [0]
+
+    def biased(plant, t):
+        fb = measure(plant, t)
+        count[0] += 1
+        if count[0] > ONSET and fb.tip_position is not None:
+            fb = dataclasses.replace(fb, tip_position=fb.tip_position + np.array([bias_mm, 0.0, 0.0]))
+        return fb
+
+    link.sensors.measure = biased
+    reference = Reference.from_plan(plan, 0.04, speed=1.0, tip_speed=80.0, hold_s=0.5)
+    return run_closed_loop(plan, link, OpenLoop(plan.robot), reference=reference, log_path=log_path)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_honest_runs_raise_no_consistency_fault(plan, seed):
+    assert not _run(plan, 0.0, seed).interrupted
+
+
+@pytest.mark.parametrize("bias_mm", [5.0, 10.0])
+def test_a_biased_tip_pose_is_a_fault_before_the_run_ends(plan, bias_mm, tmp_path):
+    # The filter first absorbs a bias into its shape estimate (its innovations shrink again), so
+    # the window's mean crosses the bound when the motion shows the disagreement, not at once.
+    with pytest.raises(RobotFault, match=r"consistency: tip pose inconsistent with the encoders for 20 "
+                                         r"cycles \(mean normalised innovation squared") as info:
+        _run(plan, bias_mm, 0, log_path=tmp_path / "run.csv")
+    assert (info.value.cycle - ONSET) * 0.04 <= 4.0
+    assert len(read_run_log(tmp_path / "run.csv")["cycle"]) == info.value.cycle  # nothing logged lost
+
+
+def test_one_glitch_weighs_little_and_missing_measurements_do_not_count():
+    checks = RobotChecks(plan_robot := Plan.load(PLAN).robot)
+    assert plan_robot is checks.robot
+    for k in range(100):
+        checks.innovation(k, 1e6 if k == 50 else (None if k % 3 else 1.0))
+    with pytest.raises(InputError, match=r"consistency_p = 0 must be in \(0, 1\)"):
+        CheckSettings(consistency_p=0)
