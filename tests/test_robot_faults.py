@@ -149,3 +149,18 @@ def test_a_simulated_body_gone_non_finite_stops_the_run_and_is_never_safe(plan):
     with pytest.raises(RobotFault, match=r"robot fault at cycle 6: nonphysical: the simulated robot's true "
                                          r"body is not finite"):
         run_closed_loop(plan, link, OpenLoop(plan.robot))
+
+
+def test_the_cli_names_the_cycle_of_an_estop(plan, tmp_path, capsys):
+    server = FaultyRobot(plan.robot, plan.actuations[0],
+                         lambda m: dataclasses.replace(m, status=m.status | STATUS_ESTOP), rate=25.0)
+    log = tmp_path / "run.csv"
+    with server:
+        code = main(["run", "--plan", str(PLAN), "--use-plan-scene", "--link", server.url, "--log", str(log),
+                     "--refiner", "none", "--speed", "1", "--tip-speed", "80"])
+        assert wait_for(lambda: server.state().peer is None)
+    err = capsys.readouterr().err.splitlines()[-1]
+    assert code == 5
+    cycle = int(re.match(r"tdcr-planner: error: run stopped at cycle (\d+): robot at .* is in its safe state "
+                         r"\(estop", err).group(1))
+    assert len(read_run_log(log)["cycle"]) == cycle

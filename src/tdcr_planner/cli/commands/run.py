@@ -169,7 +169,10 @@ def run(args: argparse.Namespace) -> int:
     except LinkError as exc:
         # Before the first cycle (the robot not at the start, no answer) no log was written.
         kept = f" (log of the completed cycles: {args.log})" if cycles_logged[0] else " (no cycle ran)"
-        raise CliError(f"run stopped: {exc}{kept}", EXIT_LINK) from None
+        # a robot fault names its cycle; a link error (estop, silence, bye) is named here
+        named = getattr(exc, "cycle", None) is not None
+        at = f" at cycle {cycles_logged[0]}" if cycles_logged[0] and not named else ""
+        raise CliError(f"run stopped{at}: {exc}{kept}", EXIT_LINK) from None
     _report(result, scene, args)
     if result.interrupted:
         return EXIT_TERMINATED if received == [signal.SIGTERM] else EXIT_INTERRUPTED
