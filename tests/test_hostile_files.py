@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from tdcr_planner.cli import main
-from tdcr_planner.errors import ConfigError
+from tdcr_planner.errors import ConfigError, InputError
 from tdcr_planner.io.files import TEXT_FILE_MAX
 from tdcr_planner.world.scene import Scene
 
@@ -90,3 +90,26 @@ def test_a_damaged_results_database_is_a_one_line_error(tmp_path, capsys):
                  "--runs", "1"]) == 2
     err = capsys.readouterr().err
     assert len(err.splitlines()) == 1 and "not a results database (damaged: " in err, err
+
+
+def test_obstacles_far_apart_are_refused_before_their_grid_is_allocated(capsys, tmp_path):
+    from tdcr_planner.world.clearance import ObstacleSet
+    from tdcr_planner.world.sdf_grid import GRID_NODES_MAX
+
+    boxes = [{"type": "box", "size": [1, 1, 1], "position": [x, x, x]} for x in (850, -850)]
+    scene = Scene.from_dict({"format": "tdcr-scene", "version": 1, "name": "far", "clearance": 2.0,
+                             "start": [0, 0, 100], "goal": [0, 0, 200], "obstacle": boxes}, "far.toml")
+    with pytest.raises(InputError, match=rf"span \[1701.0, 1701.0, 1701.0\] mm: .* than {GRID_NODES_MAX}"):
+        _ = ObstacleSet(scene.obstacles).grid
+
+
+def test_mesh_vertices_are_range_checked(tmp_path):
+    import trimesh
+
+    path = tmp_path / "huge.stl"
+    trimesh.creation.box(extents=[1e6, 1e6, 1e6]).export(path)  # a kilometre cube
+    scene = {"format": "tdcr-scene", "version": 1, "name": "m", "clearance": 2.0,
+             "start": [0, 0, 100], "goal": [0, 0, 200],
+             "obstacle": [{"type": "mesh", "file": str(path), "position": [0, 0, 100]}]}
+    with pytest.raises(ConfigError, match=r"a vertex lies 5e\+05 mm from the mesh's origin \(scaled; "):
+        Scene.from_dict(scene, "scene.toml")

@@ -35,9 +35,10 @@ def test_a_saved_plan_records_the_hashes_of_its_scene_and_robot_and_loads_back(s
     assert Plan.load(plan.save(path.with_name("again.json"))).scene.to_dict() == plan.scene.to_dict()
 
 
-def test_a_plan_file_without_hashes_still_loads():
-    assert "hashes" not in json.loads(PLAN.read_text())
-    Plan.load(PLAN)
+def test_a_plan_file_without_hashes_still_loads(saved):
+    path, data = saved
+    del data["hashes"]  # as plan files written before them
+    Plan.load(_write(path, data))
 
 
 @pytest.mark.parametrize("what", ["scene", "robot"])

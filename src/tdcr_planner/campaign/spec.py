@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import ConfigError, GenerationError
+from ..io.ranges import GENERATED_MAX
 from ..model.robot import Robot
 from ..world.scene import BUILTIN_SCENES, Scene, load_scene
 
@@ -156,10 +157,6 @@ def parse_scenes(items: list[str], robot: Robot) -> list[Scene]:
     if not scenes:
         raise ConfigError("--scenes: no scene given")
     return scenes
-
-
-#: Most scenes one ``generated:`` item makes (each is built, and planned, before the campaign ends).
-GENERATED_MAX = 100_000
 
 
 def _generated(item: str, robot: Robot) -> list[Scene]:

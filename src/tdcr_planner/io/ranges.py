@@ -217,6 +217,13 @@ def flag(name: str, command: str | None = None) -> Callable[[str], float]:
     return convert
 
 
+#: Most scenes one ``--scenes generated:FAMILY:COUNT`` item makes (each is built and planned).
+GENERATED_MAX = 100_000
+#: Most lattice nodes a signed-distance grid may have (12 bytes each, and 24 per node of the largest
+#: obstacle's block while it is built): obstacles spread far beyond any robot's reach are refused,
+#: not a MemoryError or gigabytes of swap.
+GRID_NODES_MAX = 2**25
+
 #: Largest input file read, bytes, by kind (``docs/RANGES.md`` states them).
 FILE_SIZE_MAX = {"TOML or JSON (robot, scene, plan, run description, shape model)": TEXT_FILE_MAX,
                  "mesh (STL, OBJ, PLY)": MESH_FILE_MAX}
@@ -246,4 +253,9 @@ def markdown() -> str:
               f"written with more than {sys.get_int_max_str_digits()} digits is refused.", "",
               "| file | largest |", "|---|---|"]
     lines += [f"| {what} | {size >> 20} MiB |" for what, size in FILE_SIZE_MAX.items()]
+    lines += ["", "## Sizes", "",
+              f"- `--scenes generated:FAMILY:COUNT[:SEED]`: COUNT at most {GENERATED_MAX}.",
+              f"- The signed-distance grid of a scene's non-spherical obstacles: at most {GRID_NODES_MAX} "
+              "nodes (their bounding box widened by 12 mm, at 2 mm spacing: about 640 mm a side); "
+              "obstacles spread wider are refused."]
     return "\n".join(lines) + "\n"

@@ -441,6 +441,10 @@ class Mesh(Obstacle):
         if not path.is_absolute() and base_dir is not None:
             path = base_dir / path
         mesh = _read_mesh(path, f"{where} file {str(path)!r}")
+        extent = float(np.max(np.abs(mesh.vertices))) * scale
+        if _RANGES["position"].outside(np.array([extent])).any():
+            raise ConfigError(f"{where} file {str(path)!r}: a vertex lies {extent:.3g} mm from the mesh's "
+                              f"origin (scaled; allowed: {_RANGES['position']})")
         return cls(position, rotation, vertices=np.asarray(mesh.vertices, float) * scale,
                    faces=np.asarray(mesh.faces, np.int64), file=str(path.resolve()), scale=scale)
 

@@ -36,7 +36,10 @@ from typing import Any, Protocol
 import numpy as np
 from scipy.spatial import cKDTree
 
-__all__ = ["SDFGrid", "DEFAULT_RESOLUTION_MM", "DEFAULT_BAND_MM"]
+from ..errors import InputError
+from ..io.ranges import GRID_NODES_MAX
+
+__all__ = ["SDFGrid", "DEFAULT_RESOLUTION_MM", "DEFAULT_BAND_MM", "GRID_NODES_MAX"]
 
 class GridShape(Protocol):
     """What the grid needs of a shape (:class:`tdcr_planner.world.obstacles.Obstacle` has it)."""
@@ -83,6 +86,12 @@ class SDFGrid:
         lo = np.min([o.bounds[0] for o in obstacles], axis=0) - self.band
         hi = np.max([o.bounds[1] for o in obstacles], axis=0) + self.band
         self.shape = tuple(int(n) for n in np.ceil((hi - lo) / h).astype(int) + 1)
+        if math.prod(self.shape) > GRID_NODES_MAX:
+            span = np.round(hi - lo - 2 * self.band).tolist()
+            raise InputError(f"the non-spherical obstacles span {span} mm: their signed-distance "
+                             f"grid (spacing {h:g} mm) would have {math.prod(self.shape):.3g} nodes, "
+                             f"more than {GRID_NODES_MAX} ({GRID_NODES_MAX * 12 >> 20} MiB): keep "
+                             "obstacles near the robot")
         self.origin = lo
         values = np.full(self.shape, self.band)
         label = np.zeros(self.shape, dtype=np.int32)
