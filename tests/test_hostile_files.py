@@ -113,3 +113,20 @@ def test_mesh_vertices_are_range_checked(tmp_path):
              "obstacle": [{"type": "mesh", "file": str(path), "position": [0, 0, 100]}]}
     with pytest.raises(ConfigError, match=r"a vertex lies 5e\+05 mm from the mesh's origin \(scaled; "):
         Scene.from_dict(scene, "scene.toml")
+
+
+def test_obstacle_and_triangle_counts_are_bounded(tmp_path):
+    import trimesh
+
+    from tdcr_planner.io.ranges import MESH_TRIANGLES_MAX, OBSTACLES_MAX
+
+    base = {"format": "tdcr-scene", "version": 1, "name": "m", "clearance": 2.0,
+            "start": [0, 0, 100], "goal": [0, 0, 200]}
+    spheres = [{"type": "sphere", "position": [0, 0, 300], "radius": 1.0}] * (OBSTACLES_MAX + 1)
+    with pytest.raises(ConfigError, match=rf"{OBSTACLES_MAX + 1} obstacles, more than the {OBSTACLES_MAX}"):
+        Scene.from_dict({**base, "obstacle": spheres}, "many.toml")
+    path = tmp_path / "fine.stl"
+    trimesh.creation.icosphere(subdivisions=7, radius=10.0).export(path)  # 327680 triangles
+    with pytest.raises(ConfigError, match=rf"327680 triangles, more than the {MESH_TRIANGLES_MAX} a mesh"):
+        Scene.from_dict({**base, "obstacle": [{"type": "mesh", "file": str(path), "position": [0, 0, 300]}]},
+                        "fine.toml")

@@ -28,8 +28,9 @@ from tdcr_planner.world.scene import Scene
 ROOT = Path(__file__).resolve().parents[1]
 PLAN = ROOT / "tests" / "data" / "case3_plan_seed1.json"
 ABSURD = (1e308, -1e308, math.nan, math.inf, 10**400)
-#: Plan-file records that nothing reads back (see docs/RANGES.md); the headers of every file.
-NOT_FIELDS = {"info", "certificate"}
+#: Plan-file records that nothing reads back, and its hashes (checked, no numbers): see
+#: docs/RANGES.md; the headers of every file.
+NOT_FIELDS = {"info", "certificate", "hashes"}
 HEADERS = {"format", "version"}
 
 SCENE = """format = "tdcr-scene"

@@ -224,6 +224,12 @@ GENERATED_MAX = 100_000
 #: not a MemoryError or gigabytes of swap.
 GRID_NODES_MAX = 2**25
 
+#: Most obstacles a scene may have (each is an exact-distance query per body point and a shape in
+#: the collision checker: far more than any robot's workspace holds would run for minutes).
+OBSTACLES_MAX = 10_000
+#: Most triangles one mesh obstacle may have (the clearance checks query every one).
+MESH_TRIANGLES_MAX = 200_000
+
 #: Largest input file read, bytes, by kind (``docs/RANGES.md`` states them).
 FILE_SIZE_MAX = {"TOML or JSON (robot, scene, plan, run description, shape model)": TEXT_FILE_MAX,
                  "mesh (STL, OBJ, PLY)": MESH_FILE_MAX}
@@ -236,7 +242,8 @@ def markdown() -> str:
              "its range, NaN or infinity is refused with an error naming the file, the key and the range "
              "(exit 2). A vector's range holds for each element; a configuration's for each column (theta1, "
              "phi1, theta2, phi2, z_T). Plan-file metrics may be `null` (undefined); the plan's `info` and "
-             "`certificate` are records of how it was made, read by nothing, and carry no ranges.", ""]
+             "`certificate` are records of how it was made, read by nothing, and carry no ranges; its "
+             "`hashes` are checked against its robot and scene.", ""]
     for section, table in FILE_RANGES.items():
         lines += [f"## {section}", "", "| key | allowed |", "|---|---|"]
         for key, allowed in table.items():
@@ -255,6 +262,8 @@ def markdown() -> str:
     lines += [f"| {what} | {size >> 20} MiB |" for what, size in FILE_SIZE_MAX.items()]
     lines += ["", "## Sizes", "",
               f"- `--scenes generated:FAMILY:COUNT[:SEED]`: COUNT at most {GENERATED_MAX}.",
+              f"- A scene: at most {OBSTACLES_MAX} obstacles; a mesh obstacle: at most "
+              f"{MESH_TRIANGLES_MAX} triangles.",
               f"- The signed-distance grid of a scene's non-spherical obstacles: at most {GRID_NODES_MAX} "
               "nodes (their bounding box widened by 12 mm, at 2 mm spacing: about 640 mm a side); "
               "obstacles spread wider are refused."]

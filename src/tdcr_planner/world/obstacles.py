@@ -45,7 +45,7 @@ from scipy.spatial.transform import Rotation
 
 from ..errors import ConfigError, InputError
 from ..io.files import MESH_FILE_MAX, check_input
-from ..io.ranges import CYLINDER_LENGTH, Range, scalars
+from ..io.ranges import CYLINDER_LENGTH, MESH_TRIANGLES_MAX, Range, scalars
 from ..io.toml import check_no_unknown, take_number, take_vector
 from ..registry import Registry
 
@@ -588,6 +588,9 @@ def _read_mesh(path: Path, where: str) -> trimesh.Trimesh:
         raise ConfigError(f"{where}: cannot be read as a mesh ({type(exc).__name__}: {exc})") from None
     if not isinstance(mesh, _trimesh().Trimesh) or len(mesh.faces) == 0:
         raise ConfigError(f"{where}: the mesh is empty (no triangles)")
+    if len(mesh.faces) > MESH_TRIANGLES_MAX:  # before the checks below, which visit every one
+        raise ConfigError(f"{where}: {len(mesh.faces)} triangles, more than the {MESH_TRIANGLES_MAX} a "
+                          "mesh obstacle may have (docs/RANGES.md): simplify it")
     if not np.all(np.isfinite(mesh.vertices)):
         raise ConfigError(f"{where}: the mesh has non-finite vertices")
     mesh.merge_vertices()

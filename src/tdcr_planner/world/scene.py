@@ -43,7 +43,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ..errors import ConfigError
-from ..io.ranges import CONFIGURATION, FILE_RANGES, element
+from ..io.ranges import CONFIGURATION, FILE_RANGES, OBSTACLES_MAX, element
 from ..io.toml import check_header, check_no_unknown, load_toml, take_number, take_vector, toml_value
 from .clearance import (  # noqa: F401 (the sphere functions are re-exported)
     Clearance,
@@ -185,6 +185,9 @@ class Scene:
         obstacles = data.get("obstacle", [])
         if not isinstance(obstacles, list):
             raise ConfigError(f"{where}: obstacle must be an array of tables ([[obstacle]])")
+        if len(obstacles) > OBSTACLES_MAX:  # before building any: each costs time
+            raise ConfigError(f"{where}: {len(obstacles)} obstacles, more than the {OBSTACLES_MAX} a scene "
+                              "may have (docs/RANGES.md)")
         shapes = [obstacle_from_dict(ob, f"{where} obstacle[{i}]", base_dir)
                   for i, ob in enumerate(obstacles)]
         for key in ("name", "description"):
