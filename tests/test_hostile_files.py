@@ -130,3 +130,18 @@ def test_obstacle_and_triangle_counts_are_bounded(tmp_path):
     with pytest.raises(ConfigError, match=rf"327680 triangles, more than the {MESH_TRIANGLES_MAX} a mesh"):
         Scene.from_dict({**base, "obstacle": [{"type": "mesh", "file": str(path), "position": [0, 0, 300]}]},
                         "fine.toml")
+
+
+def test_a_rate_limit_over_an_absurdly_long_period_warns_nothing():
+    import warnings
+
+    import numpy as np
+
+    from tdcr_planner.model.rate_limit import limit_step
+    from tdcr_planner.model.robot import Robot
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # `sim-server --rate 1e-300` printed a numpy overflow warning
+        q, limited = limit_step(Robot.default(), np.zeros(5), np.array([1.0, 0, 0, 0, 50.0]), 1e300,
+                                straight=True)
+    assert not limited and q.tolist() == [1.0, 0, 0, 0, 50.0]

@@ -44,6 +44,10 @@ def limit_step(robot: Robot, start: ArrayLike, target: ArrayLike, period: float,
     delta = np.asarray(target, dtype=float) - start
     max_step = robot.actuation_rate_max * period
     if straight:
-        scale = min(1.0, float(np.min(max_step / np.maximum(np.abs(delta), 1e-300))))
+        # an axis that does not move allows any scale: its ratio is +inf, not a step divided by 1e-300
+        # (which overflows for a long period and warns)
+        moving = np.abs(delta) > 0
+        ratio = np.divide(max_step, np.abs(delta), out=np.full(delta.shape, np.inf), where=moving)
+        scale = min(1.0, float(np.min(ratio)))
         return start + scale * delta, scale < 1.0
     return start + np.clip(delta, -max_step, max_step), bool(np.any(np.abs(delta) > max_step))
