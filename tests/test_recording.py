@@ -225,7 +225,7 @@ def test_run_mcap_over_udp_against_sim_server(tmp_path, capfd, monkeypatch):
     try:
         code = main(["run", "--plan", str(PLAN_FILE), "--link", url, "--log", str(tmp_path / "run.csv"),
                      "--mcap", str(tmp_path / "run.mcap"), "--speed", "0.5", "--tip-speed", "80",
-                     "--hold", "0.2"])
+                     "--hold", "0.2", "--scene", "case3"])
         out, err = capfd.readouterr()
         proc.send_signal(signal.SIGINT)
         proc.communicate(timeout=10)

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import ConfigError, GenerationError
+from ..io.ranges import GENERATED_MAX
 from ..model.robot import Robot
 from ..world.scene import BUILTIN_SCENES, Scene, load_scene
 
@@ -171,8 +172,8 @@ def _generated(item: str, robot: Robot) -> list[Scene]:
                           "(COUNT and SEED integers)") from None
     if family not in FAMILIES:
         raise ConfigError(f"--scenes {item!r}: unknown family {family!r} (valid: {', '.join(FAMILIES)})")
-    if count < 1:
-        raise ConfigError(f"--scenes {item!r}: COUNT must be >= 1, got {count}")
+    if not 1 <= count <= GENERATED_MAX:
+        raise ConfigError(f"--scenes {item!r}: COUNT must be in 1..{GENERATED_MAX}, got {count}")
     try:
         return generate_scenes(robot, family, count, rng=seed)
     except GenerationError as exc:  # this robot cannot take the family

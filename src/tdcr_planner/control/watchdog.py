@@ -9,15 +9,30 @@ holds, says bye and exits 5) naming the fault and the cycle when:
   more than ``limit_tol_mm``;
 - ``tracking``: the encoders differ from the command the robot acknowledges by more than
   ``tracking_tol_mm`` on ``tracking_periods`` fresh feedbacks in a row;
+- ``following``: over the last ``following_periods`` fresh feedbacks, the commands asked an
+  actuation to move at least ``tracking_tol_mm`` in all (per feedback, the acknowledged command
+  less the encoders of the feedback before) and the encoders moved less than
+  ``following_fraction`` of that. Each controller
+  rate-limits its command from the measured encoders, so the command never leads a stuck robot by
+  much and ``tracking`` alone cannot see it; the sum of what was asked grows while it stands still;
 - ``robot_clock``: the robot's timestamp goes backwards, or does not advance over
   ``frozen_periods`` fresh feedbacks in a row (frozen; a robot may send two feedbacks of one
   measurement time, e.g. its answer to the hello and its first tick's), or falls more than
   ``stale_s`` behind the controller's clock on ``stale_periods`` feedbacks in a row (stale: old
-  measurements sent anew; measured against the smallest lag of the last ``_LAG_WINDOW`` feedbacks,
-  so a robot clock that runs at a slightly different rate is not a fault);
+  measurements sent anew). The clock offset is the smallest lag since the start (the least
+  delayed feedback), and a lag beyond it by more than ``stale_s`` plus ``clock_drift`` per second
+  of the run is stale: a robot clock that runs at a slightly different rate is not a fault, a
+  delay that keeps growing is;
 - ``ack_seq``: the acknowledged command was never sent (ahead of the last one sent), goes
-  backwards, or stays the same for ``ack_stall_periods`` fresh feedbacks while newer commands went out;
+  backwards, stays the same (the hello's included) for ``ack_stall_periods`` fresh feedbacks while
+  newer commands went out, or lags more than ``ack_lag_max`` commands behind the last one sent on
+  ``ack_stall_periods`` fresh feedbacks in a row;
 - ``status``: the robot reports estop (bit 0), a limit hit (bit 1) or a rejected command (bit 2);
+- ``consistency``: the estimator's normalised innovation squared (6 degrees of freedom per tip
+  measurement), each capped at its own chi-square quantile so that one glitch weighs little,
+  averaged over the last ``consistency_window`` measurements, is above the chi-square bound of
+  that many at false-alarm probability ``consistency_p``: the tip pose and the encoders disagree
+  persistently (a biased tracker, a slipped marker, a moved base). See :meth:`RobotChecks.innovation`;
 - ``nonphysical``: ``invalid_periods`` feedbacks in a row whose encoders are not finite or whose
   tip position is not finite or farther from the base than the robot can reach. Such a value never
   reaches the estimator: the feedback (encoders) or the tip pose alone is treated as missing.
@@ -31,6 +46,7 @@ from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
+from scipy.stats import chi2
 
 from ..errors import InputError
 from ..link.base import STATUS_ESTOP, STATUS_LIMIT, STATUS_REJECTED, Feedback, LinkError
@@ -43,12 +59,13 @@ if TYPE_CHECKING:
 __all__ = ["RobotChecks", "CheckSettings", "RobotFault", "FAULTS"]
 
 #: Fault names, as :attr:`RobotFault.fault` gives them.
-FAULTS = ("encoder_limits", "tracking", "robot_clock", "ack_seq", "status", "nonphysical")
+FAULTS = ("encoder_limits", "tracking", "robot_clock", "ack_seq", "status", "nonphysical", "following",
+          "consistency")
 _NAMES = ("q11", "q12", "q21", "q22", "z_T")
 _STATUS_BITS = ((STATUS_ESTOP, "estop (bit 0)"), (STATUS_LIMIT, "limit hit (bit 1)"),
                 (STATUS_REJECTED, "command rejected (bit 2)"))
-_LAG_WINDOW = 250  # fresh feedbacks (10 s at 25 Hz) over which the robot clock's lag is anchored
 _SENT_KEPT = 64  # commands remembered for matching acknowledgements
+_TIP_DOF = 6  # a tip measurement: position (3) and direction (3)
 
 
 def _fmt(values: np.ndarray) -> str:
@@ -98,6 +115,18 @@ class CheckSettings:
         Feedbacks in a row with non-finite or unreachable values that make a fault.
     reach_margin_mm : float
         Margin beyond the robot's longest reach before a tip position is unreachable, mm.
+    following_periods : int
+        Fresh feedbacks over which the encoders' progress is compared with what was commanded.
+    following_fraction : float
+        Least part (0..1) of the commanded motion the encoders must make over that window.
+    clock_drift : float
+        Largest rate difference between the robot's clock and the controller's, s per s.
+    ack_lag_max : int
+        Most commands the acknowledged one may lag behind the last one sent.
+    consistency_window : int
+        Tip measurements over which the normalised innovation squared is averaged.
+    consistency_p : float
+        False-alarm probability of one window of a consistent filter (0..1).
     """
 
     limit_tol_mm: float = ACTUATION_TOL_MM
@@ -109,14 +138,24 @@ class CheckSettings:
     ack_stall_periods: int = 5
     invalid_periods: int = 3
     reach_margin_mm: float = REACH_MARGIN_MM
+    following_periods: int = 10
+    following_fraction: float = 0.25
+    clock_drift: float = 1e-3
+    ack_lag_max: int = 12
+    consistency_window: int = 20
+    consistency_p: float = 1e-6
 
     def __post_init__(self) -> None:
-        for name in ("limit_tol_mm", "tracking_tol_mm", "stale_s", "reach_margin_mm"):
+        for name in ("limit_tol_mm", "tracking_tol_mm", "stale_s", "reach_margin_mm", "clock_drift"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise InputError(f"{name} = {value!r} must be a positive number")
+        for name in ("following_fraction", "consistency_p"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and 0 < value < 1):
+                raise InputError(f"{name} = {value!r} must be in (0, 1)")
         for name in ("tracking_periods", "ack_stall_periods", "invalid_periods", "frozen_periods",
-                     "stale_periods"):
+                     "stale_periods", "following_periods", "ack_lag_max", "consistency_window"):
             value = getattr(self, name)
             if not (isinstance(value, int) and 1 <= value <= 1000):
                 raise InputError(f"{name} = {value!r} must be an integer in 1..1000")
@@ -141,9 +180,17 @@ class RobotChecks:
         self._last_sent_seq: int | None = None
         self._start: np.ndarray | None = None
         self._last_t: float | None = None
-        self._lags: deque[float] = deque(maxlen=_LAG_WINDOW)
+        self._offset: float | None = None  # smallest lag t_ctrl - t since the start, s
+        self._t0_ctrl = 0.0
         self._last_ack: int | None = None
-        self._ack_same = self._off_track = self._invalid = self._frozen = self._stale = 0
+        self._ack_same = self._ack_late = self._off_track = self._invalid = self._frozen = self._stale = 0
+        self._prev_enc: np.ndarray | None = None
+        # per fresh feedback: (commanded step since the previous one, encoders' step), mm (5,) each
+        self._steps: deque[tuple[np.ndarray, np.ndarray]] = deque()
+        n = self.settings.consistency_window
+        self._d2: deque[float] = deque(maxlen=n)
+        self._d2_cap = float(chi2.ppf(1 - self.settings.consistency_p, _TIP_DOF))
+        self._d2_bound = float(chi2.ppf(1 - self.settings.consistency_p, _TIP_DOF * n)) / n
         self._acks = True
 
     # ------------------------------------------------------------------ inputs
@@ -155,6 +202,7 @@ class RobotChecks:
         ``ack_seq`` and tracking checks are off.
         """
         self._acks = bool(acks)
+        self._t0_ctrl = float(t_ctrl)
         fb = self.check(0, first, t_ctrl)
         if fb is None:  # the loop needs a start state
             raise RobotFault("nonphysical", 0, "the robot's first feedback has no finite encoders")
@@ -196,6 +244,7 @@ class RobotChecks:
         if self._acks:
             self._check_ack(cycle, fb.ack_seq)
             self._check_tracking(cycle, encoders, fb.ack_seq)
+            self._check_following(cycle, encoders, fb.ack_seq)
         tip = fb.tip_position
         if tip is not None:
             tip = np.asarray(tip, dtype=float)
@@ -208,6 +257,22 @@ class RobotChecks:
                 return replace(fb, tip_position=None, tip_direction=None)
         self._invalid = 0
         return fb
+
+    def innovation(self, cycle: int, distance: float | None) -> None:
+        """Take the estimator's Mahalanobis distance of this cycle's tip measurement (None: no
+        measurement); RobotFault ``consistency`` when the window's mean of its square is beyond bound."""
+        if distance is None or not math.isfinite(distance):
+            return
+        self._d2.append(min(float(distance) ** 2, self._d2_cap))
+        if len(self._d2) < self.settings.consistency_window:
+            return
+        mean = sum(self._d2) / len(self._d2)
+        if mean > self._d2_bound:
+            raise RobotFault("consistency", cycle,
+                             f"tip pose inconsistent with the encoders for {len(self._d2)} cycles (mean "
+                             f"normalised innovation squared {mean:.3g} over the last {len(self._d2)} tip "
+                             f"measurements, bound {self._d2_bound:.3g}): a biased tracker, a slipped marker "
+                             "or a moved base?")
 
     # ------------------------------------------------------------------ checks
     def _count_invalid(self, cycle: int, what: str) -> None:
@@ -239,8 +304,9 @@ class RobotChecks:
             raise RobotFault("robot_clock", cycle, f"the robot's timestamp did not advance (frozen at "
                                                    f"{t:.6f} s for {self._frozen + 1} feedbacks)")
         self._last_t = t
-        self._lags.append(t_ctrl - t)
-        behind = self._lags[-1] - min(self._lags)
+        lag = t_ctrl - t
+        self._offset = lag if self._offset is None else min(self._offset, lag)
+        behind = lag - self._offset - self.settings.clock_drift * max(0.0, t_ctrl - self._t0_ctrl)
         self._stale = self._stale + 1 if behind > self.settings.stale_s else 0
         if self._stale >= self.settings.stale_periods:
             raise RobotFault("robot_clock", cycle, f"the robot's timestamps fell {behind:.3f} s behind the "
@@ -250,12 +316,17 @@ class RobotChecks:
         return self._stale > 0
 
     def _check_ack(self, cycle: int, ack: int) -> None:
-        if ack < 0:  # nothing acknowledged yet (the answer to the hello)
+        last_sent = self._last_sent_seq
+        if ack < 0:  # nothing acknowledged yet (the hello's seq): a stall once commands went out
             if self._last_ack is not None:
                 raise RobotFault("ack_seq", cycle, f"ack_seq went back to none after {self._last_ack}")
+            self._ack_same = self._ack_same + 1 if last_sent is not None else 0
+            if self._ack_same >= self.settings.ack_stall_periods:
+                raise RobotFault("ack_seq", cycle, f"the robot has acknowledged no command (only the hello) "
+                                                   f"for {self._ack_same} feedbacks while commands up to "
+                                                   f"{last_sent} were sent")
             return
         ack %= SEQ_MOD
-        last_sent = self._last_sent_seq
         if last_sent is None or (ack != last_sent and seq_after(ack, last_sent)):
             raise RobotFault("ack_seq", cycle, f"the robot acknowledges command {ack}, which was never sent "
                                                f"(last sent: {'none' if last_sent is None else last_sent})")
@@ -268,6 +339,13 @@ class RobotChecks:
             raise RobotFault("ack_seq", cycle, f"the robot has acknowledged command {ack} for "
                                                f"{self._ack_same} feedbacks while commands up to {last_sent} "
                                                "were sent")
+        lag = (last_sent - ack) % SEQ_MOD
+        self._ack_late = self._ack_late + 1 if lag > self.settings.ack_lag_max else 0
+        if self._ack_late >= self.settings.ack_stall_periods:
+            raise RobotFault("ack_seq", cycle, f"the robot's acknowledgements lag {lag} commands behind the "
+                                               f"last one sent ({ack} acknowledged, {last_sent} sent; at "
+                                               f"most {self.settings.ack_lag_max}) for {self._ack_late} "
+                                               "feedbacks")
 
     def _check_tracking(self, cycle: int, encoders: np.ndarray, ack: int) -> None:
         expected = self._start if ack < 0 else self._sent.get(ack % SEQ_MOD)
@@ -281,3 +359,30 @@ class RobotChecks:
                              f"the encoders do not follow the commands: {err[k]:.3g} mm off on {_NAMES[k]} "
                              f"(tolerance {self.settings.tracking_tol_mm:g} mm) for {self._off_track} "
                              "feedbacks in a row")
+
+    def _check_following(self, cycle: int, encoders: np.ndarray, ack: int) -> None:
+        """Compare the encoders' progress with the sum of the commanded steps over the window.
+
+        Each step asked is the acknowledged command less the encoders of the feedback before: a
+        command lost or applied late is then asked for once, when the robot says it has it."""
+        prev, self._prev_enc = self._prev_enc, encoders.copy()
+        target = self._start if ack < 0 else self._sent.get(ack % SEQ_MOD)
+        if prev is None or target is None:
+            return
+        self._steps.append((target - prev, encoders - prev))
+        n = self.settings.following_periods
+        if len(self._steps) > n:
+            self._steps.popleft()
+        if len(self._steps) < n:
+            return
+        asked = np.sum([s[0] for s in self._steps], axis=0)
+        moved = np.sum([s[1] for s in self._steps], axis=0)
+        made = np.sign(asked) * moved  # progress in the direction asked, mm
+        short = (np.abs(asked) >= self.settings.tracking_tol_mm) & \
+            (made < self.settings.following_fraction * np.abs(asked))
+        if np.any(short):
+            k = int(np.argmax(np.where(short, np.abs(asked), -np.inf)))
+            raise RobotFault("following", cycle,
+                             f"the robot does not follow the commands: {_NAMES[k]} moved {made[k]:.3g} mm "
+                             f"of the {abs(asked[k]):.3g} mm commanded over the last {n} feedbacks "
+                             f"(at least {self.settings.following_fraction:g} of it expected)")

@@ -12,11 +12,14 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import ArrayLike
+
+from .files import MESH_FILE_MAX, TEXT_FILE_MAX
 
 __all__ = ["Range", "FILE_RANGES", "FLAG_RANGES", "CONFIGURATION", "CYLINDER_LENGTH", "POSITION", "MUTATION",
            "MARKER_ARC_LENGTH",
@@ -214,6 +217,24 @@ def flag(name: str, command: str | None = None) -> Callable[[str], float]:
     return convert
 
 
+#: Most scenes one ``--scenes generated:FAMILY:COUNT`` item makes (each is built and planned).
+GENERATED_MAX = 100_000
+#: Most lattice nodes a signed-distance grid may have (12 bytes each, and 24 per node of the largest
+#: obstacle's block while it is built): obstacles spread far beyond any robot's reach are refused,
+#: not a MemoryError or gigabytes of swap.
+GRID_NODES_MAX = 2**25
+
+#: Most obstacles a scene may have (each is an exact-distance query per body point and a shape in
+#: the collision checker: far more than any robot's workspace holds would run for minutes).
+OBSTACLES_MAX = 10_000
+#: Most triangles one mesh obstacle may have (the clearance checks query every one).
+MESH_TRIANGLES_MAX = 200_000
+
+#: Largest input file read, bytes, by kind (``docs/RANGES.md`` states them).
+FILE_SIZE_MAX = {"TOML or JSON (robot, scene, plan, run description, shape model)": TEXT_FILE_MAX,
+                 "mesh (STL, OBJ, PLY)": MESH_FILE_MAX}
+
+
 def markdown() -> str:
     """``docs/RANGES.md``: every range, a table per file section, then the flags."""
     lines = ["# Physical ranges of file fields and command-line flags", "",
@@ -221,7 +242,8 @@ def markdown() -> str:
              "its range, NaN or infinity is refused with an error naming the file, the key and the range "
              "(exit 2). A vector's range holds for each element; a configuration's for each column (theta1, "
              "phi1, theta2, phi2, z_T). Plan-file metrics may be `null` (undefined); the plan's `info` and "
-             "`certificate` are records of how it was made, read by nothing, and carry no ranges.", ""]
+             "`certificate` are records of how it was made, read by nothing, and carry no ranges; its "
+             "`hashes` are checked against its robot and scene.", ""]
     for section, table in FILE_RANGES.items():
         lines += [f"## {section}", "", "| key | allowed |", "|---|---|"]
         for key, allowed in table.items():
@@ -232,4 +254,17 @@ def markdown() -> str:
     lines += [f"| `{name}` | {allowed} |" for name, allowed in FLAG_RANGES.items()]
     lines += [f"| `{name}` (each number) | {describe(allowed)} |"
               for name, allowed in VECTOR_FLAG_RANGES.items()]
+    lines += ["", "## Input files", "",
+              "Every file read (robot, scene, plan, key, run description, mesh) must be a regular file "
+              "(not a folder, FIFO or device); a larger one is refused without being read, and a number "
+              f"written with more than {sys.get_int_max_str_digits()} digits is refused.", "",
+              "| file | largest |", "|---|---|"]
+    lines += [f"| {what} | {size >> 20} MiB |" for what, size in FILE_SIZE_MAX.items()]
+    lines += ["", "## Sizes", "",
+              f"- `--scenes generated:FAMILY:COUNT[:SEED]`: COUNT at most {GENERATED_MAX}.",
+              f"- A scene: at most {OBSTACLES_MAX} obstacles; a mesh obstacle: at most "
+              f"{MESH_TRIANGLES_MAX} triangles.",
+              f"- The signed-distance grid of a scene's non-spherical obstacles: at most {GRID_NODES_MAX} "
+              "nodes (their bounding box widened by 12 mm, at 2 mm spacing: about 640 mm a side); "
+              "obstacles spread wider are refused."]
     return "\n".join(lines) + "\n"

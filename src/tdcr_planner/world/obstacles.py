@@ -44,7 +44,8 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from ..errors import ConfigError, InputError
-from ..io.ranges import CYLINDER_LENGTH, Range, scalars
+from ..io.files import MESH_FILE_MAX, check_input
+from ..io.ranges import CYLINDER_LENGTH, MESH_TRIANGLES_MAX, Range, scalars
 from ..io.toml import FileTable, check_no_unknown, take_number, take_vector
 from ..registry import Registry
 
@@ -440,6 +441,10 @@ class Mesh(Obstacle):
         if not path.is_absolute() and base_dir is not None:
             path = base_dir / path
         mesh = _read_mesh(path, f"{where} file {str(path)!r}")
+        extent = float(np.max(np.abs(mesh.vertices))) * scale
+        if _RANGES["position"].outside(np.array([extent])).any():
+            raise ConfigError(f"{where} file {str(path)!r}: a vertex lies {extent:.3g} mm from the mesh's "
+                              f"origin (scaled; allowed: {_RANGES['position']})")
         return cls(position, rotation, vertices=np.asarray(mesh.vertices, float) * scale,
                    faces=np.asarray(mesh.faces, np.int64), file=str(path.resolve()), scale=scale)
 
@@ -573,14 +578,19 @@ def _read_mesh(path: Path, where: str) -> trimesh.Trimesh:
     """The closed triangle mesh in ``path``; ConfigError naming ``where`` otherwise."""
     if path.suffix.lower() not in _MESH_SUFFIXES:
         raise ConfigError(f"{where}: must be .stl, .obj or .ply, got {path.suffix or 'no suffix'!r}")
-    if not path.is_file():
-        raise ConfigError(f"{where}: file not found")
+    try:
+        check_input(path, MESH_FILE_MAX)
+    except ConfigError as exc:  # say which obstacle's file, then what is wrong with it
+        raise ConfigError(f"{where}: {str(exc).split(': ', 1)[-1]}") from None
     try:
         mesh = _trimesh().load_mesh(path, force="mesh")
     except Exception as exc:  # trimesh raises many kinds for a broken file; each is a bad input here
         raise ConfigError(f"{where}: cannot be read as a mesh ({type(exc).__name__}: {exc})") from None
     if not isinstance(mesh, _trimesh().Trimesh) or len(mesh.faces) == 0:
         raise ConfigError(f"{where}: the mesh is empty (no triangles)")
+    if len(mesh.faces) > MESH_TRIANGLES_MAX:  # before the checks below, which visit every one
+        raise ConfigError(f"{where}: {len(mesh.faces)} triangles, more than the {MESH_TRIANGLES_MAX} a "
+                          "mesh obstacle may have (docs/RANGES.md): simplify it")
     if not np.all(np.isfinite(mesh.vertices)):
         raise ConfigError(f"{where}: the mesh has non-finite vertices")
     mesh.merge_vertices()

@@ -43,7 +43,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ..errors import ConfigError
-from ..io.ranges import CONFIGURATION, FILE_RANGES, element
+from ..io.ranges import CONFIGURATION, FILE_RANGES, OBSTACLES_MAX, element
 from ..io.toml import (
     FileTable,
     check_header,
@@ -194,6 +194,9 @@ class Scene:
         obstacles = data.get("obstacle", [])
         if not isinstance(obstacles, list):
             raise ConfigError(f"{where}: obstacle must be an array of tables ([[obstacle]])")
+        if len(obstacles) > OBSTACLES_MAX:  # before building any: each costs time
+            raise ConfigError(f"{where}: {len(obstacles)} obstacles, more than the {OBSTACLES_MAX} a scene "
+                              "may have (docs/RANGES.md)")
         shapes = [obstacle_from_dict(ob, f"{where} obstacle[{i}]", base_dir)
                   for i, ob in enumerate(obstacles)]
         return cls(
@@ -322,7 +325,7 @@ def load_scene(name_or_path: str | Path) -> Scene:
     if str(name_or_path) in BUILTIN_SCENES:
         return Scene.builtin(str(name_or_path))
     path = Path(name_or_path)
-    if not path.exists():
+    if not path.exists() and not path.is_symlink():  # a symlink loop "exists" not: say it is one
         raise ConfigError(f"{path}: no such scene file (and not a built-in scene: "
                           f"{', '.join(BUILTIN_SCENES)})")
     return Scene.from_toml(path)
