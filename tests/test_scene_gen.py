@@ -67,7 +67,7 @@ def test_generated_scenes_are_feasible_by_their_certificate(generated, tmp_path,
         assert scene.n_obstacles == FAMILIES[family]
         assert scene.clearance == CLEARANCE
         motion = again.certificate_motion
-        assert motion.shape == (2, 5)
+        assert motion.shape in (((3, 5), (4, 5)) if family == "bent" else ((2, 5),))
         np.testing.assert_array_equal(motion[0], again.start_configuration)
         np.testing.assert_allclose(robot.tip_position(motion[-1]), again.goal, atol=1e-9)
         cert = certify(robot, again, motion)
@@ -80,7 +80,7 @@ def test_generated_scenes_are_feasible_by_their_certificate(generated, tmp_path,
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("robot_name, family", [c for c in CASES if c[1] != "narrow"])
+@pytest.mark.parametrize("robot_name, family", [c for c in CASES if c[1] in ("sparse", "dense")])
 def test_sparse_and_dense_obstruct_the_naive_motion(generated, robot_name, family):
     """The straight bending-vector motion to the least-bending IK of the goal does not keep the clearance."""
     robot, scenes = generated(robot_name, family)
@@ -100,6 +100,45 @@ def test_narrow_spheres_leave_a_gap_just_above_the_requirement(generated, robot_
             alone = Scene(centers=[c], radii=[r], clearance=scene.clearance)
             gap = certify(robot, alone, scene.certificate_motion).min_clearance_mm
             assert required <= gap <= required + 2.0, (scene.name, gap)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("robot_name", list(ROBOTS))
+def test_bent_certifies_through_its_vias_and_blocks_the_direct_motion(generated, robot_name):
+    """Each straight leg keeps the clearance + margin; the straight start-to-goal motion does not keep it."""
+    robot, scenes = generated(robot_name, "bent")
+    for scene in scenes:
+        motion = scene.certificate_motion
+        for leg in zip(motion[:-1], motion[1:], strict=True):
+            cert = certify(robot, scene, np.stack(leg))
+            assert cert.collision_free and cert.min_clearance_mm >= CLEARANCE + MARGIN, (scene.name, cert)
+        direct = certify(robot, scene, motion[[0, -1]])
+        assert direct.min_clearance_mm < scene.clearance and not direct.collision_free, (scene.name, direct)
+        assert "via configuration" in scene.description
+
+
+def test_bent_scenes_are_reproducible_and_take_both_leg_counts(robot):
+    a = generate_scenes(robot, "bent", 6, rng=3)
+    assert [s.to_dict() for s in a] == [s.to_dict() for s in generate_scenes(robot, "bent", 6, rng=3)]
+    assert {len(s.certificate_motion) for s in a} == {3, 4}  # two and three legs
+    assert generate_scene(robot, "bent", rng=4, obstacles=1).n_obstacles == 1
+
+
+def test_a_robot_that_cannot_take_bent_raises():
+    data = Robot.default().to_dict()
+    data["limits"].update(bend_max=0.05, z_min=0.0, z_max=0.0)
+    with pytest.raises(GenerationError, match="could not generate a 'bent' scene with 4 spheres"):
+        generate_scene(Robot.from_dict(data), "bent", rng=0)
+
+
+@pytest.mark.slow
+def test_the_default_planner_finds_a_certified_plan_in_bent_scenes(robot):
+    import tdcr_planner as tp
+
+    for scene in generate_scenes(robot, "bent", 2, rng=11):
+        plan = tp.plan(robot, scene, rng=0)
+        cert = plan.certify(scene)
+        assert cert.collision_free and cert.min_clearance_mm >= scene.clearance, (scene.name, cert)
 
 
 def test_same_seed_same_scenes_other_seed_other_scenes(robot):
@@ -125,12 +164,14 @@ def test_obstacle_count_and_clearance_options(robot):
 
 
 @pytest.mark.parametrize("call, message", [
-    (lambda r: generate_scene(r, "wide"), "unknown scene family 'wide' (valid: sparse, dense, narrow)"),
+    (lambda r: generate_scene(r, "wide"), "unknown scene family 'wide' (valid: sparse, dense, narrow, bent)"),
     (lambda r: generate_scene(r, "sparse", obstacles=-1), "obstacles must be an integer >= 0, got -1"),
     (lambda r: generate_scene(r, "sparse", clearance=-1.0), "clearance must be a finite number >= 0 mm"),
     (lambda r: generate_scene(r, "sparse", feasibility_margin_mm=float("nan")),
      "feasibility_margin_mm must be a finite number >= 0 mm, got nan"),
     (lambda r: generate_scenes(r, "sparse", 0), "count must be an integer >= 1, got 0"),
+    (lambda r: generate_scene(r, "bent", obstacles=0),
+     "obstacles must be >= 1 for the bent family (a sphere blocks the direct motion), got 0"),
 ])
 def test_bad_options_are_refused(robot, call, message):
     with pytest.raises(ValueError, match=re.escape(message)):
@@ -243,6 +284,22 @@ def test_cli_writes_one_file_per_scene_and_a_json_line(capsys, tmp_path, robot):
         assert Scene.from_toml(file).to_dict() == scene.to_dict()
 
 
+def test_cli_writes_bent_scenes(capsys, tmp_path, robot):
+    code, out, _ = run(capsys, "scenes", "--family", "bent", "--count", "2", "--seed", "7",
+                       "--out", str(tmp_path / "bent"))
+    assert code == 0
+    summary = json.loads(out)
+    assert summary["family"] == "bent" and len(summary["files"]) == 2
+    for file, scene in zip(summary["files"], generate_scenes(robot, "bent", 2, rng=7), strict=True):
+        again = Scene.from_toml(file)
+        assert again.to_dict() == scene.to_dict() and len(again.certificate_motion) in (3, 4)
+
+
+def test_campaign_spec_generates_bent(robot):
+    scenes = parse_scenes(["generated:bent:2:5"], robot)
+    assert [s.name for s in scenes] == ["bent-000", "bent-001"]
+
+
 def test_cli_uses_the_robot_file(capsys, tmp_path):
     robot = other_robot()
     robot_file = tmp_path / "robot.toml"
@@ -257,7 +314,7 @@ def test_cli_uses_the_robot_file(capsys, tmp_path):
 
 
 @pytest.mark.parametrize("args, message", [
-    (["--family", "wide"], "--family must be one of sparse, dense, narrow, got 'wide'"),
+    (["--family", "wide"], "--family must be one of sparse, dense, narrow, bent, got 'wide'"),
     (["--count", "0"], "argument --count: 0 is out of range"),
     (["--obstacles", "-1"], "argument --obstacles: -1 is out of range"),
     (["--clearance", "-2"], "argument --clearance: -2 is out of range (allowed: [0, 1000] mm)"),

@@ -7,7 +7,7 @@ anywhere in range; tips between 0.25 and 0.9 robot lengths apart; for
 sparse and dense, half of the goals S-shaped, segment 2 bent back against
 segment 1), joined by the straight motion in bending-vector space (what
 executing ``[q_s, q_g]`` with linearly interpolated actuation does,
-:mod:`tdcr_planner.planning.certify`). A sphere is accepted only if
+:mod:`tdcr_planner.planning.certify`; bent: straight legs through vias). A sphere is accepted only if
 
 (a) the certified continuous clearance of that motion to the scene so far
     plus the sphere is at least ``clearance + feasibility_margin_mm``;
@@ -32,6 +32,15 @@ to spare. Where the spheres go depends on the family:
   swept body (along the normal of the surface the body sweeps), each with a
   certified gap at most about 1 mm above ``clearance +
   feasibility_margin_mm``: a narrow passage the motion threads.
+
+* ``bent`` (4): the certificate motion goes through one or two via
+  configurations (two or three straight bending-vector legs; each via tip at
+  least 0.3 robot lengths from the tip of the direct motion's halfway
+  configuration), and the spheres are placed as for sparse, obstructing the
+  *direct* straight motion from q_s to q_g instead of the least-bending IK's:
+  a scene is kept only when the direct motion's certified clearance is below
+  the clearance, so a planner must find a motion that is not straight. (With
+  ``shapes``, the inscribed shapes may leave the direct motion free again.)
 
 Acceptance certificates use a tolerance of 0.25 mm (their bound lies lower
 than the default's); the finished scene is certified once more with
@@ -67,7 +76,7 @@ if TYPE_CHECKING:
 __all__ = ["FAMILIES", "generate_scene", "generate_scenes", "write_scene_toml"]
 
 #: Scene families and their default number of spheres.
-FAMILIES: Mapping[str, int] = MappingProxyType({"sparse": 4, "dense": 8, "narrow": 6})
+FAMILIES: Mapping[str, int] = MappingProxyType({"sparse": 4, "dense": 8, "narrow": 6, "bent": 4})
 
 #: Sphere radii, as fractions of the robot's total length.
 _RADIUS_FRACTION = (0.04, 0.12)
@@ -92,6 +101,9 @@ _NARROW_SLACK = (0.2, 0.8)
 #: bound lies lower (further below the true minimum), so what it accepts the default accepts too,
 #: as a rule; the finished scene is certified once more with the default.
 _TOLERANCE_MM = 0.25
+#: bent: each via tip lies at least this many robot lengths from the tip of the direct motion halfway,
+#: so that the direct motion's body leaves the via legs' swept body, with room for a sphere between.
+_DETOUR = 0.3
 #: Bounded work: start/goal draws per scene, candidate rounds per sphere, candidates per round.
 _PAIR_ATTEMPTS, _SPHERE_ROUNDS, _BATCH = 40, 6, 48
 
@@ -106,7 +118,7 @@ def generate_scene(
     Parameters
     ----------
     robot : Robot
-    family : {"sparse", "dense", "narrow"}
+    family : {"sparse", "dense", "narrow", "bent"}
         How the spheres are placed (module docstring); :data:`FAMILIES`.
     rng : None, int or numpy.random.Generator
         Source of randomness; an int seeds a fresh Generator.
@@ -126,7 +138,7 @@ def generate_scene(
     -------
     Scene
         With ``start_configuration`` (the robot starts there), ``goal`` (a tip
-        position, mm) and ``certificate_motion`` (2 x 5).
+        position, mm) and ``certificate_motion`` (2 x 5; bent: 3 x 5 or 4 x 5, through its vias).
 
     Raises
     ------
@@ -139,7 +151,7 @@ def generate_scene(
     k = _check_options(family, obstacles, clearance, feasibility_margin_mm)
     seed = rng if isinstance(rng, int | np.integer) and not isinstance(rng, bool) else None
     gen = np.random.default_rng(rng)
-    pairs = _pairs(robot, gen, naive=family != "narrow" and k > 0)
+    pairs = _motions(robot, gen, family, k)
     return _generate(robot, family, gen, k, float(clearance), float(feasibility_margin_mm),
                      name or f"{family}-{index:03d}", seed, index, pairs)
 
@@ -168,7 +180,7 @@ def generate_scenes(robot: Robot, family: str, count: int, *, rng: int | np.rand
     gen = np.random.default_rng(rng)
     # One stream of start/goal draws for the whole set: the goal IK is solved 4 pairs at a time, and a
     # scene needs one pair, usually; the next scenes take the rest.
-    pairs = _pairs(robot, gen, naive=family != "narrow" and k > 0)
+    pairs = _motions(robot, gen, family, k)
     scenes = []
     for i in range(int(count)):
         name = f"{family}-{i:03d}"
@@ -218,6 +230,9 @@ def _check_options(family, obstacles, clearance, margin) -> int:
         obstacles = FAMILIES[family]
     if isinstance(obstacles, bool) or not isinstance(obstacles, int | np.integer) or obstacles < 0:
         raise InputError(f"obstacles must be an integer >= 0, got {obstacles!r}")
+    if family == "bent" and obstacles < 1:
+        raise InputError(f"obstacles must be >= 1 for the bent family (a sphere blocks the direct motion), "
+                         f"got {obstacles!r}")
     for key, value in (("clearance", clearance), ("feasibility_margin_mm", margin)):
         if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
             raise InputError(f"{key} must be a finite number >= 0 mm, got {value!r}")
@@ -226,19 +241,27 @@ def _check_options(family, obstacles, clearance, margin) -> int:
 
 # ---------------------------------------------------------------------- sweeps
 class _Sweep:
-    """Sampled body of the straight bending-vector motion from q0 to q1 (screening, not certifying)."""
+    """Sampled body of a motion of straight bending-vector legs through ``motion`` (n, 5) (screening only).
 
-    def __init__(self, robot, q0, q1, times: int = _SWEEP_TIMES):
+    Time t in [0, 1] runs through the n - 1 legs in turn, each taking an equal share of it.
+    """
+
+    def __init__(self, robot, motion):
+        legs = len(motion) - 1
         self.s = robot.backbone_arc_lengths(_SWEEP_POINTS)
-        self.t = np.linspace(0.0, 1.0, times)
-        self.w0, self.w1 = kin.configuration_to_uv(q0), kin.configuration_to_uv(q1)
+        self.t = np.linspace(0.0, 1.0, legs * (_SWEEP_TIMES - 1) + 1)
+        self.w = kin.configuration_to_uv(np.asarray(motion, dtype=float))  # (n, 5)
         self.geom = robot.geometry
         self.points = self.at(self.t)  # (T, P, 3)
 
     def at(self, t, s=None) -> np.ndarray:
         """Body points at times t (..., ) and arc lengths s (m,) (default the sweep's), (..., m, 3)."""
-        t = np.asarray(t, dtype=float)[..., None]
-        return kin.body_points(self.geom, self.w0 + t * (self.w1 - self.w0), self.s if s is None else s)
+        legs = len(self.w) - 1
+        u = np.asarray(t, dtype=float) * legs
+        i = np.clip(np.floor(u), 0, legs - 1).astype(int)
+        frac = (u - i)[..., None]
+        w0, w1 = self.w[i], self.w[i + 1]
+        return kin.body_points(self.geom, w0 + frac * (w1 - w0), self.s if s is None else s)
 
     def gaps(self, centers, radii, body_r: float) -> np.ndarray:
         """Smallest sampled gap of each sphere to the swept body over the motion, (K,), mm."""
@@ -259,13 +282,13 @@ class _Sweep:
 class _Builder:
     """The spheres of one scene, accepted one at a time by conditions (a) to (c)."""
 
-    def __init__(self, robot, q_start, q_goal, clearance: float, margin: float):
+    def __init__(self, robot, motion, clearance: float, margin: float):
         self.robot, self.clearance, self.required = robot, clearance, clearance + margin
-        self.motion = np.stack([q_start, q_goal])
+        self.motion = np.asarray(motion, dtype=float)  # (n, 5): start, vias, goal
         self.body_r = 0.5 * robot.outer_diameter
-        self.sweep = _Sweep(robot, q_start, q_goal)
+        self.sweep = _Sweep(robot, self.motion)
         self.start_body = self.sweep.points[0]
-        self.goal_tip = robot.tip_position(q_goal)
+        self.goal_tip = robot.tip_position(self.motion[-1])
         self.centers = np.zeros((0, 3))
         self.radii = np.zeros(0)
         self.certified = math.inf
@@ -337,8 +360,15 @@ def _draw_configurations(robot, gen, n: int) -> np.ndarray:
                             gen.uniform(robot.z_min, robot.z_max, n)])
 
 
+def _motions(robot, gen, family: str, k: int):
+    """The family's stream of (certificate motion (n, 5), naive goal configuration or None) draws."""
+    if family == "bent":
+        return _bent_motions(robot, gen)
+    return _pairs(robot, gen, naive=family != "narrow" and k > 0)
+
+
 def _pairs(robot, gen, naive: bool):
-    """Endless (q_start, q_goal, q_naive) draws; q_naive the least-bending IK of the goal tip (or None).
+    """Endless ([q_start, q_goal], q_naive) draws; q_naive the least-bending IK of the goal tip (or None).
 
     Pairs are drawn 16 at a time and their goals solved 4 at a time: one IK
     call costs about as much for 4 targets as for 1.
@@ -359,11 +389,37 @@ def _pairs(robot, gen, naive: bool):
             continue
         if not naive:
             for i in keep:
-                yield qs[i], qg[i], None
+                yield np.stack([qs[i], qg[i]]), None
             continue
         res = robot.inverse(robot.tip_position(qg[keep]))
         for j, i in enumerate(keep):
-            yield (qs[i], qg[i], res.q[j]) if res.success[j] else None
+            yield (np.stack([qs[i], qg[i]]), res.q[j]) if res.success[j] else None
+
+
+def _bent_motions(robot, gen):
+    """Endless ([q_start, vias..., q_goal], q_goal) draws of the bent family, one or two vias.
+
+    Start and goal are drawn as for the other families; each via tip lies at
+    least ``_DETOUR`` robot lengths from the tip of the direct motion's halfway
+    configuration (the bending-vector mean of start and goal), so the via legs
+    go round the region the direct motion sweeps. The goal is the naive
+    motion's goal: the spheres obstruct the direct motion.
+    """
+    L = robot.total_length
+    while True:
+        qs, qg = _draw_configurations(robot, gen, 16), _draw_configurations(robot, gen, 16)
+        vias = _draw_configurations(robot, gen, 32).reshape(16, 2, 5)
+        n_vias = gen.integers(1, 3, 16)
+        gap = np.linalg.norm(robot.tip_position(qs) - robot.tip_position(qg), axis=1)
+        halfway = kin.uv_to_configuration(0.5 * (kin.configuration_to_uv(qs) + kin.configuration_to_uv(qg)))
+        detour = np.linalg.norm(robot.tip_position(vias) - robot.tip_position(halfway)[:, None], axis=-1)
+        detour[n_vias == 1, 1] = np.inf  # the second via is not used
+        ok = (gap >= _TIP_SEPARATION[0] * L) & (gap <= _TIP_SEPARATION[1] * L)
+        keep = np.flatnonzero(ok & np.all(detour >= _DETOUR * L, axis=1))[:4]
+        if not len(keep):
+            yield None  # counts as an attempt, as in _pairs
+        for i in keep:
+            yield np.vstack([qs[i], vias[i, :n_vias[i]], qg[i]]), qg[i]
 
 
 def _radii(robot, gen, n: int) -> np.ndarray:
@@ -415,7 +471,7 @@ def _place_obstructing(robot, gen, builder: _Builder, q_start, q_naive, k: int) 
     if k == 0:
         return True
     L = robot.total_length
-    naive = _Sweep(robot, q_start, q_naive)
+    naive = _Sweep(robot, np.stack([q_start, q_naive]))
     # The naive body after its first moments (the start body is the certificate's too), every third
     # time sample (2 % of the motion apart), without the very tip end near the goal (which the goal
     # tip's margin keeps free).
@@ -500,18 +556,18 @@ def _generate(robot, family: str, gen: np.random.Generator, k: int, clearance: f
               name: str, seed, index: int, pairs) -> Scene:
     """The scene; GenerationError after ``_PAIR_ATTEMPTS`` start/goal draws that could not take k spheres.
 
-    ``pairs`` is a :func:`_pairs` stream drawing from ``gen``.
+    ``pairs`` is a :func:`_motions` stream drawing from ``gen``.
     """
     for _ in range(_PAIR_ATTEMPTS):
         pair = next(pairs)
         if pair is None:
             continue
-        q_start, q_goal, q_naive = pair
-        builder = _Builder(robot, q_start, q_goal, clearance, margin)
+        motion, q_naive = pair
+        builder = _Builder(robot, motion, clearance, margin)
         if family == "narrow":
             done = _place_narrow(robot, gen, builder, k)
         else:
-            done = _place_obstructing(robot, gen, builder, q_start, q_naive, k)
+            done = _place_obstructing(robot, gen, builder, motion[0], q_naive, k)
         if not done:
             continue
         if k:  # the whole scene, once more, as anyone checking the file will certify it
@@ -519,12 +575,20 @@ def _generate(robot, family: str, gen: np.random.Generator, k: int, clearance: f
                                                       tolerance_mm=DEFAULT_TOLERANCE_MM)
             if builder.certified < builder.required:
                 continue
+        how = ""
+        if family == "bent":
+            direct = certify(robot, builder.scene(), motion[[0, -1]]).min_clearance_mm
+            if direct >= clearance:
+                continue
+            vias = "1 via configuration" if len(motion) == 3 else f"{len(motion) - 2} via configurations"
+            how = (f" through {vias}; the direct motion from start to goal configuration is certified "
+                   f"only {direct:.2f} mm among the spheres")
         seed_text = f"seed {seed}" if seed is not None else "no seed (a Generator or fresh entropy)"
         description = (f"Generated {family} scene, {seed_text}, index {index}: {k} spheres; feasible by "
                        f"its certificate_motion (certified clearance {builder.certified:.2f} mm >= "
-                       f"{clearance:g} mm + margin {margin:g} mm).")
+                       f"{clearance:g} mm + margin {margin:g} mm){how}.")
         return Scene(centers=builder.centers, radii=builder.radii, clearance=clearance,
-                     start_configuration=q_start, goal=builder.goal_tip, certificate_motion=builder.motion,
+                     start_configuration=motion[0], goal=builder.goal_tip, certificate_motion=builder.motion,
                      name=name, description=description)
     raise GenerationError(
         f"could not generate a {family!r} scene with {k} spheres for robot {robot.source} "

@@ -16,7 +16,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                        "SQLite database; or --report one")
     p.add_argument("--scenes", nargs="+", metavar="DIR|FILE|generated:FAMILY:COUNT[:SEED]",
                    help="scene folders (every *.toml), scene files, built-in names (case1..), or generated "
-                   "families (sparse, dense, narrow; SEED default 0)")
+                   "families (sparse, dense, narrow, bent; SEED default 0)")
     p.add_argument("--methods", default="code", metavar="METHOD[:KEY=VALUE...],...",
                    help="planner configurations, e.g. code,code:preset=paper,de:preset=paper,rrtstar "
                    "(default: code)")
