@@ -1,0 +1,249 @@
+"""Does the real body keep its clearance? Default plans of unseen scenes, run on unseen simulated robots.
+
+    python benchmarks/bench_safety.py [--quick] [--scenes N] [--sets N] [--seed S] [--rate HZ]
+
+Scenes: ``N`` (default 3) generated scenes (``tdcr-planner scenes``, seed ``S``, 2 mm clearance)
+of each family sparse, dense, narrow and bent, each planned once by the default planner (``tp.plan``, rng 0)
+for the built-in robot model; a plan that is not certified collision-free is left out (counted).
+Robots: per plant model (the friction chain and the Cosserat rod), ``--sets`` parameter sets
+(default 3) drawn uniformly from :data:`RANGES`, which reach past the plants' defaults on both sides (friction
+coefficient up to 0.4, twist up to 0.3 rad, stiffness spread up to 0.25, ...); the estimator and
+the refiners keep the built-in model, so every robot is one they were not tuned on. Every plan
+runs on one parameter set of each plant (scene i of a family on set i mod ``--sets``: with as many
+scenes per family as sets, the default, each family meets every set) with each refiner (``mpc``:
+the hybrid, ``nsp``, ``none``: open loop) through ``tp.simulate`` (the simulated robot seeded per
+run), at 25 Hz unless ``--rate``.
+
+Per refiner it reports: runs started; the fraction of them whose true body kept the scene's
+clearance in every cycle, and the intrusions (true gap < 0); the runs the pre-flight check refused
+(a :class:`tdcr_planner.SafetyError` other than NotCertifiedError raised by ``simulate``) and how
+many of those, and of the started runs, had a truly unsafe start: the plant's true body at the
+plan's start, read from the link before ``simulate`` runs it, closer to an obstacle than the
+clearance; the coverage of the true gap by the log's ``est_gap_lo_K`` columns over every
+(row, obstacle) pair and over each row's nearest obstacle (null with a note when the log has no
+such columns); compute per cycle (estimator + controller, mean and p99, as a fraction of the
+period). ``--quick``: one scene per family and one parameter set per plant. Prints one JSON line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+import tdcr_planner as tp
+from tdcr_planner.campaign.generator import generate_scenes
+from tdcr_planner.link import open_robot_link
+from tdcr_planner.sim.truth import true_gaps
+
+#: Ranges the parameter sets are drawn from (uniform), per plant model; each contains the plant's
+#: default and reaches past it.
+RANGES = {
+    "friction": {"friction_coefficient": (0.1, 0.4), "joint_stiffness": (30.0, 50.0), "twist": (0.0, 0.3),
+                 "tendon_stiffness": (150.0, 300.0), "stiffness_spread": (0.0, 0.25)},
+    "cosserat": {"friction_coefficient": (0.05, 0.15), "bending_stiffness": (110.0, 180.0),
+                 "tendon_stiffness": (150.0, 300.0), "pretension": (0.3, 0.8),
+                 "routing_wrap_per_mm": (0.001, 0.005), "routing_helix_per_mm": (0.0, 0.003)},
+}
+FAMILIES = ("sparse", "dense", "narrow", "bent")
+REFINERS = ("mpc", "nsp", "none")
+#: Targets of the issue: hybrid runs keeping the clearance, pre-flight refusals of truly unsafe
+#: (at least) and of safe starts (at most), coverage of the true gap by the lower bound, and the
+#: hybrid's mean compute as a fraction of the 25 Hz period.
+TARGETS = {"hybrid_kept_min": 0.99, "hybrid_intrusions_max": 0, "refused_unsafe_min": 0.95,
+           "refused_safe_max": 0.05, "coverage_min": 0.99, "hybrid_mean_fraction_max_25hz": 0.12}
+
+
+@dataclass
+class Run:
+    """One run's outcome: ``outcome`` is "started", "refused" or "not_certified"."""
+
+    family: str
+    plant: str
+    parameter_set: int
+    refiner: str
+    outcome: str
+    clearance_mm: float
+    true_start_mm: float
+    min_true_mm: float = float("nan")
+    verdict: str = ""
+    message: str = ""
+    fractions: np.ndarray = field(default_factory=lambda: np.zeros(0))  # compute / period per cycle
+    lower: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))  # est_gap_lo per row, (n, K)
+    true: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))  # true_gap per row, (n, K)
+
+
+def draw_sets(rng: np.random.Generator, n: int) -> dict[str, list[dict[str, float]]]:
+    """``n`` parameter sets per plant model, drawn from :data:`RANGES`."""
+    return {model: [{key: round(float(rng.uniform(lo, hi)), 4) for key, (lo, hi) in ranges.items()}
+                    for _ in range(n)] for model, ranges in RANGES.items()}
+
+
+def planned_scenes(robot: tp.Robot, per_family: int,
+                   seed: int) -> tuple[list[tuple[str, int, tp.Plan]], int]:
+    """(family, index in the family, certified default plan) of ``per_family`` generated scenes per
+    family, and the count of plans left out because they were not certified collision-free."""
+    plans, left_out = [], 0
+    for family in FAMILIES:
+        for i, scene in enumerate(generate_scenes(robot, family, per_family, rng=seed)):
+            plan = tp.plan(robot, scene, rng=0)
+            if plan.certify(scene).collision_free:
+                plans.append((family, i, plan))
+            else:
+                left_out += 1
+    return plans, left_out
+
+
+def run_one(plan: tp.Plan, family: str, plant: str, index: int, params: dict[str, float], refiner: str,
+            seed: int, rate: float) -> Run:
+    """Run ``plan`` on the plant ``params`` with ``refiner``; the true start read from the link first."""
+    scene = plan.scene
+    robot = tp.Robot(plant={"model": plant, **params}, source=f"<{plant} set {index}>")
+    link = open_robot_link("sim", robot, period=1.0 / rate, start=plan.actuations[0], seed=seed)
+    start = float(true_gaps(scene, plan.robot, link.truth().backbone).min())
+    run = Run(family, plant, index, refiner, "started", scene.clearance, start)
+    lower: list[list[float]] = []
+    true: list[list[float]] = []
+    k = scene.n_obstacles
+
+    def record(_cycle: int, row: dict) -> None:
+        if f"est_gap_lo_{k - 1}" in row and f"true_gap_{k - 1}" in row:
+            lower.append([row[f"est_gap_lo_{j}"] for j in range(k)])
+            true.append([row[f"true_gap_{j}"] for j in range(k)])
+
+    try:
+        res = tp.simulate(plan, scene, refiner=refiner, link=link, callback=record)
+    except tp.NotCertifiedError as exc:  # the plan timed at the control period, not the plan
+        run.outcome, run.message = "not_certified", str(exc)
+        return run
+    except tp.SafetyError as exc:  # the pre-flight check: nothing moved
+        run.outcome, run.message = "refused", str(exc)
+        return run
+    finally:
+        link.close()
+    run.min_true_mm, run.verdict = res.min_true_clearance_mm, res.summary().result
+    run.fractions = (res.estimator_ms + res.refiner_ms) * rate / 1e3
+    run.lower, run.true = np.array(lower).reshape(-1, k), np.array(true).reshape(-1, k)
+    return run
+
+
+def _ratio(num: int, den: int) -> float | None:
+    return None if den == 0 else round(num / den, 4)
+
+
+def _coverage(runs: Sequence[Run]) -> dict:
+    """Coverage of the true gap by ``est_gap_lo`` over (row, obstacle) pairs and nearest obstacles."""
+    pairs = [(r.lower, r.true) for r in runs if r.lower.size]
+    if not pairs:
+        return {"all_pairs": None, "nearest": None, "rows": 0,
+                "note": "the run logs have no est_gap_lo_K columns"}
+    lo, tr = np.vstack([p[0] for p in pairs]), np.vstack([p[1] for p in pairs])
+    nearest = np.argmin(tr, axis=1)
+    rows = np.arange(len(tr))
+    return {"all_pairs": round(float(np.mean(tr >= lo)), 5),
+            "nearest": round(float(np.mean(tr[rows, nearest] >= lo[rows, nearest])), 5), "rows": len(tr)}
+
+
+def summarize(runs: Sequence[Run]) -> dict:
+    """The figures of one group of runs (docstring of the module)."""
+    started = [r for r in runs if r.outcome == "started"]
+    refused = [r for r in runs if r.outcome == "refused"]
+    kept = sum(r.min_true_mm >= r.clearance_mm for r in started)
+    fractions = np.concatenate([r.fractions for r in started]) if started else np.zeros(0)
+    unsafe_refused = sum(r.true_start_mm < r.clearance_mm for r in refused)
+    unsafe_started = sum(r.true_start_mm < r.clearance_mm for r in started)
+    return {
+        "runs": len(runs), "started": len(started), "kept_clearance_fraction": _ratio(kept, len(started)),
+        "intrusions": sum(r.min_true_mm < 0 for r in started),
+        "min_true_clearance_mm": round(min((r.min_true_mm for r in started), default=float("nan")), 3),
+        "refused": len(refused), "refused_truly_unsafe": unsafe_refused,
+        "started_truly_unsafe": unsafe_started,
+        "refused_fraction_of_unsafe": _ratio(unsafe_refused, unsafe_refused + unsafe_started),
+        "refused_fraction_of_safe": _ratio(len(refused) - unsafe_refused,
+                                           len(runs) - unsafe_refused - unsafe_started),
+        "not_certified": sum(r.outcome == "not_certified" for r in runs),
+        "coverage": _coverage(started),
+        "compute_fraction_of_period": None if not fractions.size else {
+            "mean": round(float(np.mean(fractions)), 4),
+            "p99": round(float(np.percentile(fractions, 99)), 4)},
+    }
+
+
+def _kept(runs: Sequence[Run]) -> float | None:
+    started = [r for r in runs if r.outcome == "started"]
+    return _ratio(sum(r.min_true_mm >= r.clearance_mm for r in started), len(started))
+
+
+def bench(per_family: int, n_sets: int, seed: int, rate: float = 25.0) -> dict:
+    """Every certified plan on one parameter set of each plant with each refiner (the module docstring).
+
+    Scene i of a family runs on set ``i mod n_sets``: with as many scenes per family as sets, each
+    family meets every set.
+    """
+    rng = np.random.default_rng(seed)
+    sets = draw_sets(rng, n_sets)
+    plans, left_out = planned_scenes(tp.Robot.default(), per_family, seed)
+    runs = [run_one(plan, family, plant, i % n_sets, draws[i % n_sets], refiner, 1000 * n + i, rate)
+            for n, (family, i, plan) in enumerate(plans)
+            for plant, draws in sets.items() for refiner in REFINERS]
+    out: dict = {"scenes_per_family": per_family, "plans": len(plans), "plans_not_certified": left_out,
+                 "runs": len(runs), "parameter_sets": sets}
+    for refiner in REFINERS:
+        mine = [r for r in runs if r.refiner == refiner]
+        per_plant = {p: summarize([r for r in mine if r.plant == p]) for p in sets}
+        out[refiner] = {**summarize(mine),
+                        "per_plant": {p: {key: v[key] for key in ("started", "kept_clearance_fraction",
+                                                                  "intrusions", "refused")}
+                                      for p, v in per_plant.items()},
+                        "kept_per_family": {f: _kept([r for r in mine if r.family == f]) for f in FAMILIES}}
+    out["refusals"] = [{"family": r.family, "plant": r.plant, "set": r.parameter_set, "refiner": r.refiner,
+                        "true_start_mm": round(r.true_start_mm, 3), "message": r.message}
+                       for r in runs if r.outcome == "refused"]
+    return out
+
+
+def _targets(out: dict, rate: float) -> dict:
+    """Each target of :data:`TARGETS` with whether it is met (None when nothing measured it)."""
+    hybrid, t = out["mpc"], TARGETS
+    cov = [out[r]["coverage"]["all_pairs"] for r in REFINERS]
+    compute = hybrid["compute_fraction_of_period"]
+    return {**t, "met": {
+        "hybrid_kept": None if hybrid["kept_clearance_fraction"] is None
+        else hybrid["kept_clearance_fraction"] >= t["hybrid_kept_min"],
+        "hybrid_intrusions": hybrid["intrusions"] <= t["hybrid_intrusions_max"],
+        "refused_unsafe": None if hybrid["refused_fraction_of_unsafe"] is None
+        else hybrid["refused_fraction_of_unsafe"] >= t["refused_unsafe_min"],
+        "refused_safe": None if hybrid["refused_fraction_of_safe"] is None
+        else hybrid["refused_fraction_of_safe"] <= t["refused_safe_max"],
+        "coverage": None if None in cov else min(cov) >= t["coverage_min"],
+        "hybrid_mean_compute": None if compute is None or rate != 25.0
+        else compute["mean"] <= t["hybrid_mean_fraction_max_25hz"]}}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="1 scene per family, 1 parameter set per plant")
+    ap.add_argument("--scenes", type=int, default=None, help="scenes per family (default 3; --quick 1)")
+    ap.add_argument("--sets", type=int, default=None, help="parameter sets per plant (default 3; --quick 1)")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the scenes and parameter sets (default 0)")
+    ap.add_argument("--rate", type=float, default=25.0, help="control rate, Hz (default 25)")
+    args = ap.parse_args()
+    per_family = args.scenes if args.scenes is not None else (1 if args.quick else 3)
+    n_sets = args.sets if args.sets is not None else (1 if args.quick else 3)
+    load_before = os.getloadavg()[0]
+    t0 = time.perf_counter()
+    out = {"bench": "safety", "quick": args.quick, "seed": args.seed, "rate_hz": args.rate,
+           **bench(per_family, n_sets, args.seed, args.rate)}
+    out["targets"] = _targets(out, args.rate)
+    out.update(wall_s=round(time.perf_counter() - t0, 1),
+               load_average_1min=[round(load_before, 2), round(os.getloadavg()[0], 2)], cpus=os.cpu_count())
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()

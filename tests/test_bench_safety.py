@@ -1,0 +1,79 @@
+"""benchmarks/bench_safety.py's core on one tiny case, so that the benchmark cannot rot (nothing timed)."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import tdcr_planner as tp
+from tdcr_planner.campaign.generator import generate_scene
+
+_PATH = Path(__file__).parent.parent / "benchmarks" / "bench_safety.py"
+_spec = importlib.util.spec_from_file_location("bench_safety", _PATH)
+assert _spec is not None and _spec.loader is not None
+bench = importlib.util.module_from_spec(_spec)
+sys.modules["bench_safety"] = bench  # its dataclass looks its module up there
+_spec.loader.exec_module(bench)
+
+
+@pytest.fixture(scope="module")
+def plan():
+    robot = tp.Robot.default()
+    scene = generate_scene(robot, "bent", rng=4, obstacles=1)
+    return tp.plan(robot, scene, rng=0)
+
+
+def test_one_run_is_started_and_summarized(plan):
+    params = bench.draw_sets(np.random.default_rng(0), 1)["friction"][0]
+    for key, (lo, hi) in bench.RANGES["friction"].items():
+        assert lo <= params[key] <= hi
+    run = bench.run_one(plan, "bent", "friction", 0, params, "none", seed=0, rate=25.0)
+    assert run.outcome == "started" and run.true_start_mm > run.clearance_mm
+    assert run.verdict and np.isfinite(run.min_true_mm) and run.fractions.size > 0
+    out = bench.summarize([run])
+    assert out["runs"] == out["started"] == 1 and out["refused"] == 0
+    assert out["kept_clearance_fraction"] == float(run.min_true_mm >= run.clearance_mm)
+    assert set(out["compute_fraction_of_period"]) == {"mean", "p99"}
+    if run.lower.size == 0:  # a log without est_gap_lo_K columns
+        assert out["coverage"]["all_pairs"] is None and "note" in out["coverage"]
+    json.dumps(out)  # one JSON line
+
+
+class _Refused(tp.SafetyError):
+    """What a pre-flight refusal looks like to the benchmark: a SafetyError, not NotCertifiedError."""
+
+
+def _refuse(*args, **kwargs):
+    raise _Refused("the robot's estimated body at the start is 0.7 mm from obstacle #0 (required 2 mm)")
+
+
+def _not_certified(*args, **kwargs):
+    raise tp.NotCertifiedError("the plan timed at the control period is not certified", None)
+
+
+def test_refusals_and_uncertified_references_are_counted_not_raised(plan, monkeypatch):
+    params = bench.draw_sets(np.random.default_rng(1), 1)["cosserat"][0]
+    monkeypatch.setattr(tp, "simulate", _refuse)
+    refused = bench.run_one(plan, "bent", "cosserat", 0, params, "mpc", seed=1, rate=25.0)
+    assert refused.outcome == "refused" and "obstacle #0" in refused.message
+    assert np.isfinite(refused.true_start_mm)  # read from the plant before simulate ran
+    monkeypatch.setattr(tp, "simulate", _not_certified)
+    skipped = bench.run_one(plan, "bent", "cosserat", 0, params, "mpc", seed=1, rate=25.0)
+    assert skipped.outcome == "not_certified"
+    out = bench.summarize([refused, skipped])
+    assert out["started"] == 0 and out["refused"] == 1 and out["not_certified"] == 1
+    safe_start = refused.true_start_mm >= refused.clearance_mm
+    assert out["refused_truly_unsafe"] == int(not safe_start)
+    assert out["kept_clearance_fraction"] is None and out["compute_fraction_of_period"] is None
+
+
+def test_coverage_counts_rows_where_the_lower_bound_is_below_the_true_gap():
+    run = bench.Run("sparse", "friction", 0, "mpc", "started", 2.0, 10.0, min_true_mm=3.0,
+                    lower=np.array([[1.0, 5.0], [2.0, 9.0]]), true=np.array([[1.5, 4.0], [3.0, 8.0]]))
+    cov = bench.summarize([run])["coverage"]
+    assert cov == {"all_pairs": 0.5, "nearest": 1.0, "rows": 2}
