@@ -22,7 +22,11 @@ plan's start, read from the link before ``simulate`` runs it, closer to an obsta
 clearance; the coverage of the true gap by the log's ``est_gap_lo_K`` columns over every
 (row, obstacle) pair and over each row's nearest obstacle (null with a note when the log has no
 such columns); compute per cycle (estimator + controller, mean and p99, as a fraction of the
-period). ``--quick``: one scene per family and one parameter set per plant. Prints one JSON line.
+period). ``near_start_mpc``: the hybrid once more on each plan and plant, its scene given one more
+sphere near the start where the plant's true body leaves the model's (:func:`near_start`), so
+that about half the starts are truly unsafe though the plan is certified: ``preflight_mpc``
+counts the refusals of truly unsafe and of safe starts over these and the hybrid's runs.
+``--quick``: one scene per family and one parameter set per plant. Prints one JSON line.
 """
 
 from __future__ import annotations
@@ -51,6 +55,8 @@ RANGES = {
                  "routing_wrap_per_mm": (0.001, 0.005), "routing_helix_per_mm": (0.0, 0.003)},
 }
 FAMILIES = ("sparse", "dense", "narrow", "bent")
+#: near_start: backbone points tried, and the gap added for the certificate's bound, mm.
+_NEAR_TRIES, _NEAR_TOLERANCE_MM = 6, 0.5
 REFINERS = ("mpc", "nsp", "none")
 #: Targets of the issue: hybrid runs keeping the clearance, pre-flight refusals of truly unsafe
 #: (at least) and of safe starts (at most), coverage of the true gap by the lower bound, and the
@@ -100,9 +106,10 @@ def planned_scenes(robot: tp.Robot, per_family: int,
 
 
 def run_one(plan: tp.Plan, family: str, plant: str, index: int, params: dict[str, float], refiner: str,
-            seed: int, rate: float) -> Run:
-    """Run ``plan`` on the plant ``params`` with ``refiner``; the true start read from the link first."""
-    scene = plan.scene
+            seed: int, rate: float, scene: tp.Scene | None = None) -> Run:
+    """Run ``plan`` in ``scene`` (default its own) on the plant ``params`` with ``refiner``; the true
+    start read from the link first."""
+    scene = plan.scene if scene is None else scene
     robot = tp.Robot(plant={"model": plant, **params}, source=f"<{plant} set {index}>")
     link = open_robot_link("sim", robot, period=1.0 / rate, start=plan.actuations[0], seed=seed)
     start = float(true_gaps(scene, plan.robot, link.truth().backbone).min())
@@ -130,6 +137,44 @@ def run_one(plan: tp.Plan, family: str, plant: str, index: int, params: dict[str
     run.fractions = (res.estimator_ms + res.refiner_ms) * rate / 1e3
     run.lower, run.true = np.array(lower).reshape(-1, k), np.array(true).reshape(-1, k)
     return run
+
+
+def near_start(plan: tp.Plan, plant: str, index: int, params: dict[str, float], seed: int, rate: float,
+               rng: np.random.Generator) -> tp.Scene | None:
+    """The plan's scene plus a sphere close to the start, where the plant's true body leaves the model's.
+
+    At the backbone point where the true start body is farthest from the model's (by d mm) and
+    the plan's first step moves the body away from the true body's side, a sphere is put on the
+    true body's side, its gap to the model body the clearance plus an offset drawn in [0, 2 d] mm
+    (plus the certificate's tolerance): the true body is closer than the clearance about half the
+    time. The next largest deviations are tried while the plan is not certified in that scene;
+    None when none of ``_NEAR_TRIES`` is. ``seed`` must be the run's: it draws the plant.
+    """
+    robot = tp.Robot(plant={"model": plant, **params}, source=f"<{plant} set {index}>")
+    s = plan.robot.backbone_arc_lengths(20)
+    link = open_robot_link("sim", robot, period=1.0 / rate, start=plan.actuations[0], seed=seed)
+    true = link.true_body(s)
+    link.close()
+    model, after = plan.robot.body_points(plan.robot.to_configuration(plan.actuations[:2]), s)
+    dev = true - model
+    size = np.linalg.norm(dev, axis=1)
+    # Only where the plan's first step moves the body away from the true body's side: elsewhere the
+    # sphere would block the plan itself.
+    size[np.einsum("ij,ij->i", dev, after - model) > 0] = 0.0
+    radius = 0.03 * plan.robot.total_length
+    scene = plan.scene
+    for k in np.argsort(-size)[:_NEAR_TRIES]:  # the largest deviations first
+        d = float(size[k])
+        if d < 1e-6:
+            break
+        gap = scene.clearance + _NEAR_TOLERANCE_MM + rng.uniform(0.0, 2.0 * d)
+        center = model[k] + dev[k] / d * (radius + 0.5 * plan.robot.outer_diameter + gap)
+        near = tp.Scene(centers=np.vstack([scene.centers, center]), radii=np.append(scene.radii, radius),
+                        clearance=scene.clearance, start_configuration=scene.start_configuration,
+                        goal=scene.goal, name=f"{scene.name}-near-start")
+        if plan.certify(near).collision_free:
+            return near
+    return None
 
 
 def _ratio(num: int, den: int) -> float | None:
@@ -191,8 +236,19 @@ def bench(per_family: int, n_sets: int, seed: int, rate: float = 25.0) -> dict:
     runs = [run_one(plan, family, plant, i % n_sets, draws[i % n_sets], refiner, 1000 * n + i, rate)
             for n, (family, i, plan) in enumerate(plans)
             for plant, draws in sets.items() for refiner in REFINERS]
+    near_runs, near_left_out = [], 0
+    near_rng = np.random.default_rng([seed, 1])
+    for n, (family, i, plan) in enumerate(plans):
+        for plant, draws in sets.items():
+            run_seed = 1000 * n + i
+            near = near_start(plan, plant, i % n_sets, draws[i % n_sets], run_seed, rate, near_rng)
+            if near is None:
+                near_left_out += 1
+                continue
+            near_runs.append(run_one(plan, family, plant, i % n_sets, draws[i % n_sets], "mpc", run_seed,
+                                     rate, scene=near))
     out: dict = {"scenes_per_family": per_family, "plans": len(plans), "plans_not_certified": left_out,
-                 "runs": len(runs), "parameter_sets": sets}
+                 "runs": len(runs) + len(near_runs), "parameter_sets": sets}
     for refiner in REFINERS:
         mine = [r for r in runs if r.refiner == refiner]
         per_plant = {p: summarize([r for r in mine if r.plant == p]) for p in sets}
@@ -201,25 +257,30 @@ def bench(per_family: int, n_sets: int, seed: int, rate: float = 25.0) -> dict:
                                                                   "intrusions", "refused")}
                                       for p, v in per_plant.items()},
                         "kept_per_family": {f: _kept([r for r in mine if r.family == f]) for f in FAMILIES}}
+    out["near_start_mpc"] = {**summarize(near_runs), "scenes_not_certified": near_left_out}
+    preflight = summarize([r for r in runs if r.refiner == "mpc"] + near_runs)
+    out["preflight_mpc"] = {key: preflight[key] for key in (
+        "runs", "refused", "refused_truly_unsafe", "started_truly_unsafe", "refused_fraction_of_unsafe",
+        "refused_fraction_of_safe")}
     out["refusals"] = [{"family": r.family, "plant": r.plant, "set": r.parameter_set, "refiner": r.refiner,
                         "true_start_mm": round(r.true_start_mm, 3), "message": r.message}
-                       for r in runs if r.outcome == "refused"]
+                       for r in runs + near_runs if r.outcome == "refused"]
     return out
 
 
 def _targets(out: dict, rate: float) -> dict:
     """Each target of :data:`TARGETS` with whether it is met (None when nothing measured it)."""
-    hybrid, t = out["mpc"], TARGETS
+    hybrid, preflight, t = out["mpc"], out["preflight_mpc"], TARGETS
     cov = [out[r]["coverage"]["all_pairs"] for r in REFINERS]
     compute = hybrid["compute_fraction_of_period"]
     return {**t, "met": {
         "hybrid_kept": None if hybrid["kept_clearance_fraction"] is None
         else hybrid["kept_clearance_fraction"] >= t["hybrid_kept_min"],
         "hybrid_intrusions": hybrid["intrusions"] <= t["hybrid_intrusions_max"],
-        "refused_unsafe": None if hybrid["refused_fraction_of_unsafe"] is None
-        else hybrid["refused_fraction_of_unsafe"] >= t["refused_unsafe_min"],
-        "refused_safe": None if hybrid["refused_fraction_of_safe"] is None
-        else hybrid["refused_fraction_of_safe"] <= t["refused_safe_max"],
+        "refused_unsafe": None if preflight["refused_fraction_of_unsafe"] is None
+        else preflight["refused_fraction_of_unsafe"] >= t["refused_unsafe_min"],
+        "refused_safe": None if preflight["refused_fraction_of_safe"] is None
+        else preflight["refused_fraction_of_safe"] <= t["refused_safe_max"],
         "coverage": None if None in cov else min(cov) >= t["coverage_min"],
         "hybrid_mean_compute": None if compute is None or rate != 25.0
         else compute["mean"] <= t["hybrid_mean_fraction_max_25hz"]}}

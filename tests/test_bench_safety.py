@@ -77,3 +77,15 @@ def test_coverage_counts_rows_where_the_lower_bound_is_below_the_true_gap():
                     lower=np.array([[1.0, 5.0], [2.0, 9.0]]), true=np.array([[1.5, 4.0], [3.0, 8.0]]))
     cov = bench.summarize([run])["coverage"]
     assert cov == {"all_pairs": 0.5, "nearest": 1.0, "rows": 2}
+
+
+def test_near_start_adds_one_sphere_the_plan_stays_certified_in(plan):
+    params = bench.draw_sets(np.random.default_rng(0), 1)["friction"][0]
+    near = bench.near_start(plan, "friction", 0, params, 0, 25.0, np.random.default_rng(0))
+    again = bench.near_start(plan, "friction", 0, params, 0, 25.0, np.random.default_rng(0))
+    assert near is not None and again is not None
+    assert near.n_obstacles == plan.scene.n_obstacles + 1 and plan.certify(near).collision_free
+    np.testing.assert_array_equal(near.centers, again.centers)
+    run = bench.run_one(plan, "bent", "friction", 0, params, "none", seed=0, rate=25.0, scene=near)
+    assert run.true.shape[1:] in ((0,), (near.n_obstacles,))  # the run was judged in the near scene
+    assert run.outcome in ("started", "refused")
