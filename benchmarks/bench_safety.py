@@ -143,12 +143,13 @@ def near_start(plan: tp.Plan, plant: str, index: int, params: dict[str, float], 
                rng: np.random.Generator) -> tp.Scene | None:
     """The plan's scene plus a sphere close to the start, where the plant's true body leaves the model's.
 
-    At the backbone point where the true start body is farthest from the model's (by d mm) and
-    the plan's first step moves the body away from the true body's side, a sphere is put on the
-    true body's side, its gap to the model body the clearance plus an offset drawn in [0, 2 d] mm
-    (plus the certificate's tolerance): the true body is closer than the clearance about half the
-    time. The next largest deviations are tried while the plan is not certified in that scene;
-    None when none of ``_NEAR_TRIES`` is. ``seed`` must be the run's: it draws the plant.
+    At the backbone point where the true start body is farthest from the model's across the
+    plan's first step (by d mm, the part of the deviation perpendicular to that point's motion),
+    a sphere is put on the true body's side, its gap to the model body the clearance plus an
+    offset drawn in [0, d] mm (plus the certificate's tolerance): the true body is closer than the
+    clearance about half the time. The next largest deviations are tried while the plan is not
+    certified in that scene; None when none of ``_NEAR_TRIES`` is. ``seed`` must be the run's: it
+    draws the plant.
     """
     robot = tp.Robot(plant={"model": plant, **params}, source=f"<{plant} set {index}>")
     s = plan.robot.backbone_arc_lengths(20)
@@ -156,18 +157,20 @@ def near_start(plan: tp.Plan, plant: str, index: int, params: dict[str, float], 
     true = link.true_body(s)
     link.close()
     model, after = plan.robot.body_points(plan.robot.to_configuration(plan.actuations[:2]), s)
+    # The deviation across the plan's first step, each point's part perpendicular to its motion: a
+    # sphere on that side is one the plan moves past, not into.
+    step = after - model
+    step /= np.maximum(np.linalg.norm(step, axis=1, keepdims=True), 1e-9)
     dev = true - model
+    dev -= np.einsum("ij,ij->i", dev, step)[:, None] * step
     size = np.linalg.norm(dev, axis=1)
-    # Only where the plan's first step moves the body away from the true body's side: elsewhere the
-    # sphere would block the plan itself.
-    size[np.einsum("ij,ij->i", dev, after - model) > 0] = 0.0
     radius = 0.03 * plan.robot.total_length
     scene = plan.scene
     for k in np.argsort(-size)[:_NEAR_TRIES]:  # the largest deviations first
         d = float(size[k])
         if d < 1e-6:
             break
-        gap = scene.clearance + _NEAR_TOLERANCE_MM + rng.uniform(0.0, 2.0 * d)
+        gap = scene.clearance + _NEAR_TOLERANCE_MM + rng.uniform(0.0, d)
         center = model[k] + dev[k] / d * (radius + 0.5 * plan.robot.outer_diameter + gap)
         near = tp.Scene(centers=np.vstack([scene.centers, center]), radii=np.append(scene.radii, radius),
                         clearance=scene.clearance, start_configuration=scene.start_configuration,

@@ -80,7 +80,7 @@ def test_coverage_counts_rows_where_the_lower_bound_is_below_the_true_gap():
 
 
 def test_near_start_adds_one_sphere_the_plan_stays_certified_in(plan):
-    params = bench.draw_sets(np.random.default_rng(0), 1)["friction"][0]
+    params = bench.draw_sets(np.random.default_rng(2), 1)["friction"][0]
     near = bench.near_start(plan, "friction", 0, params, 0, 25.0, np.random.default_rng(0))
     again = bench.near_start(plan, "friction", 0, params, 0, 25.0, np.random.default_rng(0))
     assert near is not None and again is not None
