@@ -109,6 +109,9 @@ class StateChecks(abc.ABC):
     counters: Counter[str]
     #: Time spent in :meth:`check_motion`, s.
     check_s: float
+    #: Unit and decimals of the path cost in messages.
+    cost_unit: str = "mm"
+    cost_digits: int = 1
 
     @abc.abstractmethod
     def configuration(self, key: tuple) -> np.ndarray:
@@ -128,6 +131,18 @@ class StateChecks(abc.ABC):
     @abc.abstractmethod
     def check_motion(self, s1: Any, s2: Any) -> bool:
         """OMPL's motion check of the edge s1 -> s2."""
+
+    def goal(self, si: Any, goal: np.ndarray) -> Any | None:
+        """OMPL's goal object of the problem, or None: the single goal state ``goal`` (coordinates)."""
+        return None
+
+    def waypoints(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        """Tip waypoints (K, 3), configurations (K, 5) and cost of a path's state coordinates (K, D).
+
+        Here the states are tip positions and the cost is the tip path length, mm.
+        """
+        configurations = np.array([self.configuration(tuple(float(v) for v in p)) for p in states])
+        return states, configurations, float(np.sum(np.linalg.norm(np.diff(states, axis=0), axis=-1)))
 
 
 def _no_iterations(planner: Any) -> int | None:
@@ -163,6 +178,12 @@ class OMPLPlanner:
         Read the planner's vertex count from its planner data (``nodes``;
         None otherwise: BIT*'s planner data keeps its space information alive,
         which nanobind then reports leaked at interpreter exit).
+    first_solution : bool
+        Stop at the first exact path (a planner that does not improve it, RRT-Connect).
+    simplify : bool
+        Shortcut and smooth the exact path with OMPL's path simplifier
+        (through the motion validator) in the last ``simplify_s`` of the budget
+        (``settings``), which the search leaves to it.
     """
 
     make: Callable[[Any, dict[str, Any]], Any]
@@ -170,6 +191,8 @@ class OMPLPlanner:
     resumable: bool = True
     timed_termination: bool = False
     count_nodes: bool = True
+    first_solution: bool = False
+    simplify: bool = False
 
 
 def ompl_seed(rng: int | np.random.Generator | None) -> int:
@@ -196,9 +219,10 @@ def check_common_options(time_budget_s: float, lengths: dict[str, float], max_it
 def _simple_setup(configs: StateChecks, goal: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[Any, ...]:
     """OMPL's ``SimpleSetup`` of the workspace problem, its space information and what must outlive
     the search with it (the motion validator and the start and goal states)."""
-    space = ob.RealVectorStateSpace(3)
-    bounds = ob.RealVectorBounds(3)
-    for i in range(3):
+    dim = len(lo)
+    space = ob.RealVectorStateSpace(dim)
+    bounds = ob.RealVectorBounds(dim)
+    for i in range(dim):
         bounds.setLow(i, float(lo[i]))
         bounds.setHigh(i, float(hi[i]))
     space.setBounds(bounds)
@@ -213,8 +237,10 @@ def _simple_setup(configs: StateChecks, goal: np.ndarray, lo: np.ndarray, hi: np
     validator = _Validator(si)
     si.setMotionValidator(validator)
     start, target = space.allocState(), space.allocState()
-    for i in range(3):
-        start[i], target[i] = configs.start_key[i], float(goal[i])
+    for i in range(dim):
+        start[i] = configs.start_key[i]
+    for i in range(len(goal)):
+        target[i] = float(goal[i])
     return ss, si, (validator, start, target)
 
 
@@ -272,10 +298,11 @@ def _solve_once(ss: Any, clock: _Clock) -> tuple[Any, float, float, float | None
     return status, solve_s, elapsed, elapsed if ss.haveExactSolutionPath() else None
 
 
-def _solve_until(ss: Any, clock: _Clock, stop: float, timed: bool,
-                 first_exact: float | None) -> tuple[Any, float, float, float | None]:
-    """A resumable planner: half-second ``solve`` chunks until ``stop`` s from the call or the iteration
-    cap; returns what :func:`_solve_once` does (``first_exact`` carried over from earlier chunks)."""
+def _solve_until(ss: Any, clock: _Clock, stop: float, timed: bool, first_exact: float | None,
+                 first_solution: bool = False) -> tuple[Any, float, float, float | None]:
+    """A resumable planner: half-second ``solve`` chunks until ``stop`` s from the call, the iteration
+    cap or (``first_solution``) the first exact path; returns what :func:`_solve_once` does
+    (``first_exact`` carried over from earlier chunks)."""
     solve_s = 0.0
     while True:
         chunk_end = min(stop, clock.elapsed() + 0.5)
@@ -292,7 +319,7 @@ def _solve_until(ss: Any, clock: _Clock, stop: float, timed: bool,
         if first_exact is None and ss.haveExactSolutionPath():
             first_exact = elapsed
         clock.report(elapsed)
-        if elapsed >= stop or clock.hit_max():
+        if elapsed >= stop or clock.hit_max() or (first_solution and first_exact is not None):
             return status, solve_s, elapsed, first_exact
 
 
@@ -332,35 +359,57 @@ def run_search(configs: StateChecks, goal: np.ndarray, lo: np.ndarray, hi: np.nd
     # Every OMPL object lives in this call only: nanobind then frees them before interpreter exit
     # instead of reporting them as leaked.
     ss, si, keep = _simple_setup(configs, goal, lo, hi)
-    ss.setStartAndGoalStates(keep[1], keep[2], settings["goal_threshold_mm"])
+    region = configs.goal(si, goal)
+    if region is None:
+        ss.setStartAndGoalStates(keep[1], keep[2], settings["goal_threshold_mm"])
+    else:
+        ss.setStartState(keep[1])
+        ss.setGoal(region)
     ompl_planner = planner.make(si, settings)
     ss.setPlanner(ompl_planner)
     ss.setOptimizationObjective(ob.PathLengthOptimizationObjective(si))
     live = {"planner": ompl_planner}
     clock = _Clock(live, planner, settings, t0, progress, configs.counters)
     budget = settings["time_budget_s"]
-    stops = [*sorted(t for t in checkpoints if 0 < t < budget), budget] if planner.resumable else [budget]
+    search_end = budget - settings.get("simplify_s", 0.0) if planner.simplify else budget
+    stops = ([*sorted(t for t in checkpoints if 0 < t < search_end), search_end] if planner.resumable
+             else [search_end])
     setup_s = time.perf_counter() - t0
-    solve_s, first_exact = 0.0, None
+    solve_s, first_exact, simplify_s = 0.0, None, 0.0
     snapshots: list[RRTStarResult] = []
     for stop in stops:
         if planner.resumable:
             status, chunk_s, elapsed, first_exact = _solve_until(ss, clock, stop, planner.timed_termination,
-                                                                 first_exact)
+                                                                 first_exact, planner.first_solution)
         else:
             status, chunk_s, elapsed, first_exact = _solve_once(ss, clock)
         solve_s += chunk_s
+        done = clock.hit_max() or (planner.first_solution and first_exact is not None) or stop == search_end
+        if done and planner.simplify:
+            simplify_s, elapsed = _simplify(ss, clock, budget)
         timings = {"setup_s": setup_s, "solve_s": solve_s, "motion_check_s": configs.check_s,
-                   "first_exact_s": first_exact}
+                   "first_exact_s": first_exact, "simplify_s": simplify_s}
         snapshots.append(_snapshot(configs, ss, si, ompl_planner, planner, goal, str(status), elapsed,
                                    timings, {**settings, "time_budget_s": float(stop)}))
-        if clock.hit_max():
+        if done:
             break
     final = snapshots.pop()
     final.snapshots = snapshots
+    final.settings["time_budget_s"] = float(budget)
     live.clear()
     ss.clear()
     return final
+
+
+def _simplify(ss: Any, clock: _Clock, budget: float) -> tuple[float, float]:
+    """OMPL's shortcutting and smoothing of an exact path until ``budget`` s from the call.
+
+    Returns the time it took and the time since the call, s.
+    """
+    ts = time.perf_counter()
+    if ss.haveExactSolutionPath():
+        ss.simplifySolution(ob.timedPlannerTerminationCondition(max(budget - clock.elapsed(), 0.0)))
+    return time.perf_counter() - ts, clock.elapsed()
 
 
 def _snapshot(configs: StateChecks, ss: Any, si: Any, ompl_planner: Any, planner: OMPLPlanner,
@@ -378,16 +427,17 @@ def _snapshot(configs: StateChecks, ss: Any, si: Any, ompl_planner: Any, planner
                               "time_s": elapsed, "timings": timings, "counters": counters,
                               "settings": dict(settings)}
     if not ss.haveSolutionPath():
-        q0 = configs.configuration(configs.start_key)
-        return RRTStarResult(x=np.array([configs.start_key]), configurations=q0[None], fun=0.0, success=False,
+        x0, q0, _ = configs.waypoints(np.array([configs.start_key]))
+        return RRTStarResult(x=x0, configurations=q0, fun=0.0, success=False,
                              exact=False, status=status, message="no path found (the tree did not grow)",
                              **common)
     path = ss.getSolutionPath()
-    x = np.array([[path.getState(i)[j] for j in range(3)] for i in range(path.getStateCount())])
-    configurations = np.array([configs.configuration(tuple(float(v) for v in p)) for p in x])
+    dim = len(configs.start_key)
+    states = np.array([[path.getState(i)[j] for j in range(dim)] for i in range(path.getStateCount())])
+    x, configurations, length = configs.waypoints(states)
     exact = bool(ss.haveExactSolutionPath())
-    length = float(np.sum(np.linalg.norm(np.diff(x, axis=0), axis=-1)))
-    message = (f"exact solution, {len(x)} waypoints, {length:.1f} mm" if exact else
+    message = (f"exact solution, {len(x)} waypoints, {length:.{configs.cost_digits}f} {configs.cost_unit}"
+               if exact else
                f"approximate solution only: ends {np.linalg.norm(x[-1] - goal):.1f} mm from the goal")
     return RRTStarResult(x=x, configurations=configurations, fun=length, success=exact, exact=exact,
                          status=status, message=message, **common)

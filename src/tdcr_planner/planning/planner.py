@@ -509,10 +509,13 @@ def plan_de(robot: Robot, scene: Scene, rng: int | np.random.Generator | None = 
     return plan_evolutionary(robot, scene, "de", rng=rng, progress=progress, **options)
 
 
-#: Planning methods by name (``plan --method``): the paper's two, then the OMPL baselines (lazy).
+#: Planning methods by name (``plan --method``): the paper's two, then the OMPL baselines (lazy): the
+#: paper's workspace RRT* and OMPL's other planners on its problem, then the configuration-space ones.
 METHODS: Registry[Callable[..., Plan]] = Registry("planning method")
 METHODS.add("code", plan_code)
 METHODS.add("de", plan_de)
 METHODS.add("rrtstar", "tdcr_planner.planning.rrtstar:plan_rrtstar")
 for _name in ("informedrrtstar", "sorrtstar", "bitstar", "prmstar", "fmt", "bfmt", "aorrtc"):
     METHODS.add(_name, f"tdcr_planner.planning.ompl_planners:plan_{_name}")
+for _name in ("cspace-rrtstar", "cspace-rrtconnect", "cspace-bitstar"):
+    METHODS.add(_name, f"tdcr_planner.planning.cspace:plan_{_name.replace('-', '_')}")
