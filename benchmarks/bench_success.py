@@ -54,6 +54,9 @@ METHODS = {
     "fmt": ("fmt", {"budget": True}),
     "bfmt": ("bfmt", {"budget": True}),
     "aorrtc": ("aorrtc", {"budget": True}),
+    "cspace-rrtstar": ("cspace-rrtstar", {"budget": True}),
+    "cspace-rrtconnect": ("cspace-rrtconnect", {"budget": True}),
+    "cspace-bitstar": ("cspace-bitstar", {"budget": True}),
 }
 STEP_MM = 0.5
 POINTS = 40

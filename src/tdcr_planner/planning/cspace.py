@@ -33,7 +33,8 @@ stays inside the modules that import :mod:`ompl`.
   on one of them.
 * **Plan.** The exact path is shortcut and smoothed by OMPL's path
   simplifier (``SimpleSetup.simplifySolution``, through the same motion
-  validator) in the last ``simplify_s`` of the budget; its waypoints are the
+  validator) in the last ``simplify_s`` of the budget (after the budget
+  every motion is refused, which leaves the path as it is); its waypoints are the
   plan's key frames and each straight edge is cut into steps of at most
   ``dense_step`` (weighted rad, collinear, so the same motion) for the dense
   configurations; :meth:`Plan.build <.plan.Plan.build>` certifies them like
@@ -140,6 +141,8 @@ class _CSpaceChecks(StateChecks):
         self.check_s = 0.0
         self.body_radius = 0.5 * robot.outer_diameter
         self._fractions = np.linspace(0.0, 1.0, int(opts["motion_samples"]) + 2)[1:-1]
+        #: ``time.perf_counter()`` after which every motion is refused unchecked.
+        self.deadline = math.inf
 
     def configuration(self, key: tuple) -> np.ndarray:
         return kin.uv_to_configuration(_to_uv(np.array(key)))
@@ -165,6 +168,11 @@ class _CSpaceChecks(StateChecks):
         try:
             c, o = self.counters, self.opts
             c["motion_checks"] += 1
+            if t0 > self.deadline:
+                # Out of budget: OMPL's path simplifier finishes a round its termination condition does
+                # not interrupt. Refusing is safe: it keeps a path as it was unless a change is valid.
+                c["refused_after_budget"] += 1
+                return False
             w1, w2 = (_to_uv(np.array([s[i] for i in range(5)])) for s in (s1, s2))
             if not self._free(w1 + self._fractions[:, None] * (w2 - w1)):
                 c["edge_blocked_sampled"] += 1
@@ -257,6 +265,7 @@ def solve_cspace(robot: Robot, scene: Scene, planner: str, *, rng: int | np.rand
     goals = goal_configurations(robot, scene, q_goal, points_per_segment)
     seed = ompl_seed(rng)
     checks = _CSpaceChecks(robot, scene, q_start, goals, {**opts, "points_per_segment": points_per_segment})
+    checks.deadline = t_call + time_budget_s
     lo = _to_state(np.array([-robot.bend_max] * 4 + [robot.z_min]))
     hi = _to_state(np.array([robot.bend_max] * 4 + [robot.z_max]))
     settings = {"planner": spec.ompl_class, "method": planner, "ompl_seed": seed,
