@@ -12,6 +12,7 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from tdcr_planner import Robot
@@ -241,13 +242,38 @@ def test_report_rebuilds_summary_and_figures(tmp_path, capsys):
     out = tmp_path / "report"
     assert main(["benchmark", "--report", str(db), "--out", str(out)]) == 0
     wrote = json.loads(capsys.readouterr().out)["wrote"]
-    assert sorted(Path(f).name for f in wrote) == ["gamma.png", "length.png", "success.png", "summary.json",
+    assert sorted(Path(f).name for f in wrote) == ["anytime.json", "cost_time.png", "gamma.png", "length.png",
+                                                   "success.png", "success_time.png", "summary.json",
                                                    "summary.md", "time.png"]
     text = (out / "summary.md").read_text()
     assert "`code:maxiter=4:preset=paper` | 2 | 4 |" in text and "bootstrap 95% intervals" in text
     assert write_report(db, out)["summary"] == json.loads((out / "summary.json").read_text())
     assert main(["benchmark", "--report", str(tmp_path / "missing.db"), "--out", str(out)]) == 2
     assert "no such database file" in capsys.readouterr().err
+
+
+def test_an_ompl_methods_progress_is_stored_and_drawn_by_the_report(tmp_path):
+    db = tmp_path / "anytime.db"
+    methods = [MethodConfig("cspace-rrtconnect", {"time_budget_s": 4.0, "simplify_s": 0.5}),
+               MethodConfig("code", {"preset": "paper", "maxiter": 4})]
+    run_campaign(Robot.default(), [load_scene("case1")], methods, db, engine=Engine(workers=1))
+    with ResultsDB(db) as results:
+        rows, progress = results.rows(), results.progress()
+    ompl = next(r for r in rows if r["planner"].startswith("cspace"))
+    assert ompl["solved"]
+    mine = progress[ompl["id"]]
+    costs = [c for _, _, c in mine if c is not None]
+    assert costs and all(np.diff(costs) <= 1e-9)  # simplification only shortens
+    assert [t for t, _, _ in mine] == sorted(t for t, _, _ in mine) and mine[-1][0] <= ompl["time"]
+    code = next(r for r in rows if r["planner"].startswith("code"))
+    assert len(progress[code["id"]]) == 4  # a generation each
+    out = tmp_path / "report"
+    write_report(db, out)
+    curves = json.loads((out / "anytime.json").read_text())
+    c = curves[ompl["planner"]]
+    assert c["success_rate"][0] == 0.0 and c["success_rate"][-1] == 1.0
+    assert c["median_best_cost"][-1] == pytest.approx(costs[-1])
+    assert (out / "success_time.png").is_file() and (out / "cost_time.png").is_file()
 
 
 def test_summary_lists_methods_in_the_campaigns_order_whatever_order_they_finished_in(tmp_path):

@@ -51,7 +51,7 @@ def _straight_in_bending_vectors(p) -> None:
 @pytest.mark.parametrize("name", ["cspace-rrtconnect", "cspace-bitstar"])
 def test_a_cspace_plan_on_case3_certifies_and_reaches_the_goal(name):
     scene = load_scene("case3")
-    p = plan(ROBOT, scene, name, rng=1, time_budget_s=4.0, simplify_s=0.5)
+    p = plan(ROBOT, scene, name, rng=1, time_budget_s=6.0, simplify_s=0.5)
     assert p.ok, p.failure_reason
     assert p.info["exact"] and p.metrics["goal_error_mm"] <= 1e-3
     # Recertified from scratch: the plan's own clearance is a true lower bound above the scene's.

@@ -35,7 +35,13 @@ Mapping (lengths mm, times s):
   ``plan_path`` (the plan file, relative to the database's folder),
   ``fitness``, ``seed``, ``run_key`` (unique), ``attempts``, ``error``, ``host``.
 * ``progress``: for CoDE/DE, per generation: ``time`` since the run's start,
-  ``iterations`` (generation of the current search) and ``best_cost``.
+  ``iterations`` (generation of the current search) and ``best_cost`` (its
+  best fitness); for the OMPL methods, about every half second of the search
+  (at its end for a planner that cannot resume): ``time``, ``iterations``
+  (NULL for a planner that counts none) and ``best_cost``, the cost of the
+  best exact path so far in the planner's own objective (tip path length mm
+  in workspace, weighted bending-vector length rad in configuration space;
+  NULL before the first). Neither is certified: the run's plan is.
 * ``failed_attempts`` (ours): a worker death or a timeout that was retried.
 """
 
@@ -180,6 +186,14 @@ class ResultsDB:
             JOIN experiments ON experiments.id = runs.experimentid ORDER BY plannerConfigs.id, runs.id""")
         names = [d[0] for d in cur.description]
         return [dict(zip(names, row, strict=True)) for row in cur]
+
+    def progress(self) -> dict[int, list[tuple[float, int | None, float | None]]]:
+        """The progress table by run: ``runs.id`` -> its rows (time s, iterations, best cost or None)."""
+        out: dict[int, list[tuple[float, int | None, float | None]]] = {}
+        for run_id, t, n, cost in self.conn.execute(
+                "SELECT runid, time, iterations, best_cost FROM progress ORDER BY runid, time"):
+            out.setdefault(int(run_id), []).append((float(t), n, cost))
+        return out
 
     def planner_names(self) -> list[str]:
         """Planner configurations in the order they were first used."""

@@ -8,7 +8,7 @@ from typing import Any
 from ..errors import ConfigError
 from ..io.files import atomic_write_text, write_json
 from .database import ResultsDB
-from .summary import markdown_summary, summarise
+from .summary import anytime_curves, markdown_summary, summarise
 
 __all__ = ["write_report", "FIGURES"]
 
@@ -23,16 +23,20 @@ def write_report(db: str | Path, out_dir: str | Path) -> dict[str, Any]:
 
     Figures: ``length.png``, ``gamma.png`` (successful runs) and ``time.png``
     (every run that returned), a box per method; ``success.png``, success
-    rates with their bootstrap 95 % intervals. Returns ``{"summary": ...,
+    rates with their bootstrap 95 % intervals; from the progress table
+    (:func:`~.summary.anytime_curves`, as Planner Arena draws them)
+    ``anytime.json``, ``success_time.png`` (success rate vs time) and
+    ``cost_time.png`` (median best cost vs time). Returns ``{"summary": ...,
     "files": [...]}``. ConfigError when ``db`` is missing or holds no run.
     """
-    from ..viz.campaign_plots import plot_boxes, plot_success
+    from ..viz.campaign_plots import plot_anytime, plot_boxes, plot_success
 
     db, out_dir = Path(db), Path(out_dir)
     if not db.is_file():
         raise ConfigError(f"--report {db}: no such database file")
     with ResultsDB(db) as results:
         rows = results.rows()
+        progress = results.progress()
     if not rows:
         raise ConfigError(f"--report {db}: the database holds no run")
     summary = summarise(rows)
@@ -45,4 +49,10 @@ def write_report(db: str | Path, out_dir: str | Path) -> dict[str, Any]:
         files.append(plot_boxes(values, out_dir / f"{stem}.png", label, f"{stem} per method ({db.name})",
                                 log))
     files.append(plot_success(summary, out_dir / "success.png", f"success per method ({db.name})"))
+    curves = anytime_curves(rows, progress)
+    files += [write_json(out_dir / "anytime.json", curves),
+              plot_anytime(curves, "success_rate", out_dir / "success_time.png", "success rate (%)",
+                           f"success vs time ({db.name})", scale=100.0),
+              plot_anytime(curves, "median_best_cost", out_dir / "cost_time.png",
+                           "median best cost (each method's own objective)", f"cost vs time ({db.name})")]
     return {"summary": summary, "files": [str(f) for f in files]}

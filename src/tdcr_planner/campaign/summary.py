@@ -17,9 +17,11 @@ from scipy.stats import bootstrap
 
 from .worker import PlannerStatus
 
-__all__ = ["summarise", "markdown_summary", "CONFIDENCE"]
+__all__ = ["summarise", "markdown_summary", "anytime_curves", "CONFIDENCE"]
 
 CONFIDENCE = 0.95
+#: One run's progress rows: (time s, iterations or None, best cost or None).
+ProgressRows = list[tuple[float, int | None, float | None]]
 _RESAMPLES = 2000
 
 
@@ -66,6 +68,61 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
             "median_time_s": _estimate([r["time"] for r in mine], np.median),
         }
     return out
+
+
+def _first_solution_s(run: dict[str, Any], rows: ProgressRows) -> float | None:
+    """When a successful run had its first solution (its first progress row with a cost, else its
+    wall time), s; None for a run that did not succeed."""
+    if not run["solved"]:
+        return None
+    costed = [t for t, _, cost in rows if cost is not None]
+    return costed[0] if costed else run["time"]
+
+
+def anytime_curves(rows: list[dict[str, Any]], progress: dict[int, ProgressRows],
+                   points: int = 60) -> dict[str, dict[str, list[Any]]]:
+    """Success rate and median best cost against time per planner configuration, as Planner Arena plots.
+
+    Parameters
+    ----------
+    rows : list of dict
+        Runs as :meth:`ResultsDB.rows <tdcr_planner.campaign.database.ResultsDB.rows>` gives them.
+    progress : dict
+        :meth:`ResultsDB.progress <tdcr_planner.campaign.database.ResultsDB.progress>`.
+    points : int
+        Times on the grid, from 0 to the longest run.
+
+    Returns
+    -------
+    dict
+        planner -> ``time_s`` (T,), ``success_rate`` (T,): the share of its
+        runs that succeeded with their first solution by then (a success's
+        final plan is certified; the time is that of the first solution the
+        search found), ``median_best_cost`` (T,): the median over the runs
+        with a solution by then of their best cost (None where none has one),
+        ``runs_with_cost`` (T,).
+    """
+    longest = max((r["time"] or 0.0 for r in rows), default=0.0)
+    grid = np.linspace(0.0, longest, points)
+    out: dict[str, dict[str, list[Any]]] = {}
+    for name in dict.fromkeys(r["planner"] for r in rows):
+        mine = [r for r in rows if r["planner"] == name]
+        first = [_first_solution_s(r, progress.get(r["id"], [])) for r in mine]
+        curves: dict[str, list[Any]] = {"time_s": grid.tolist(), "success_rate": [], "median_best_cost": [],
+                                        "runs_with_cost": []}
+        for t in grid:
+            curves["success_rate"].append(sum(f is not None and f <= t for f in first) / len(mine))
+            costs = [c for c in (_cost_at(progress.get(r["id"], []), t) for r in mine) if c is not None]
+            curves["median_best_cost"].append(float(np.median(costs)) if costs else None)
+            curves["runs_with_cost"].append(len(costs))
+        out[name] = curves
+    return out
+
+
+def _cost_at(rows: ProgressRows, t: float) -> float | None:
+    """The best cost of a run's progress rows up to time t, or None."""
+    costs = [c for s, _, c in rows if s <= t and c is not None]
+    return min(costs) if costs else None
 
 
 def _cell(est: dict[str, Any] | None, fmt: str, scale: float = 1.0) -> str:

@@ -67,9 +67,10 @@ class RunOutcome:
         The exception (type and message) or why the run was stopped; empty otherwise.
     host : str
         Host name of the machine that ran it.
-    progress : list of (float, int, float)
+    progress : list of (float, int or None, float or None)
         CoDE/DE: per generation, (time since the run's start s, generation of
-        the current search, its best cost); empty for the other methods.
+        the current search, its best cost); the OMPL methods: their plan's
+        ``info["progress"]`` (:attr:`~tdcr_planner.planning.ompl_driver.RRTStarResult.progress`).
     """
 
     key: str
@@ -79,7 +80,7 @@ class RunOutcome:
     plan: Plan | None = None
     error: str = ""
     host: str = ""
-    progress: list[tuple[float, int, float]] = field(default_factory=list)
+    progress: list[tuple[float, int | None, float | None]] = field(default_factory=list)
 
     @property
     def metrics(self) -> Mapping[str, Any]:
@@ -90,7 +91,7 @@ class RunOutcome:
 def execute_run(spec: RunSpec) -> RunOutcome:
     """Run ``spec``'s plan and judge it; exceptions of the planner become a ``CRASH`` outcome."""
     host = socket.gethostname()
-    progress: list[tuple[float, int, float]] = []
+    progress: list[tuple[float, int | None, float | None]] = []
     options = dict(spec.options)
     t0 = time.perf_counter()
     if spec.method.method in _WITH_GENERATIONS:
@@ -108,6 +109,8 @@ def execute_run(spec: RunSpec) -> RunOutcome:
         return RunOutcome(spec.key, PlannerStatus.CRASH, False, time.perf_counter() - t0,
                           error=f"{type(exc).__name__}: {exc}", host=host)
     wall = time.perf_counter() - t0
+    if not progress:  # an OMPL method records its search's progress in the plan
+        progress = [(float(t), n, c) for t, n, c in result.info.get("progress", [])]
     status = PlannerStatus.EXACT_SOLUTION if result.ok else PlannerStatus.APPROXIMATE_SOLUTION
     return RunOutcome(spec.key, status, result.ok, wall, result, result.failure_reason or "", host, progress)
 

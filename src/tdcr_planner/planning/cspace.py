@@ -32,9 +32,10 @@ stays inside the modules that import :mod:`ompl`.
   of it), which the planners sample as goals; a path is exact when it ends
   on one of them.
 * **Plan.** The exact path is shortcut and smoothed by OMPL's path
-  simplifier (``SimpleSetup.simplifySolution``, through the same motion
-  validator) in the last ``simplify_s`` of the budget (after the budget
-  every motion is refused, which leaves the path as it is); its waypoints are the
+  simplifier (vertex reduction, partial shortcuts, B-spline smoothing,
+  through the same motion validator) in the last ``simplify_s`` of the
+  budget (after the budget every motion is refused, which leaves the path
+  as it is); its waypoints are the
   plan's key frames and each straight edge is cut into steps of at most
   ``dense_step`` (weighted rad, collinear, so the same motion) for the dense
   configurations; :meth:`Plan.build <.plan.Plan.build>` certifies them like
@@ -169,8 +170,8 @@ class _CSpaceChecks(StateChecks):
             c, o = self.counters, self.opts
             c["motion_checks"] += 1
             if t0 > self.deadline:
-                # Out of budget: OMPL's path simplifier finishes a round its termination condition does
-                # not interrupt. Refusing is safe: it keeps a path as it was unless a change is valid.
+                # Out of budget: OMPL's simplifier steps take no termination condition. Refusing is
+                # safe: they keep a path as it was unless a change is valid.
                 c["refused_after_budget"] += 1
                 return False
             w1, w2 = (_to_uv(np.array([s[i] for i in range(5)])) for s in (s1, s2))
@@ -306,6 +307,7 @@ def plan_cspace(robot: Robot, scene: Scene, planner: str, rng: int | np.random.G
             "ompl_seed": s["ompl_seed"], "time_budget_s": s["time_budget_s"], "nodes": result.nodes,
             "iterations": result.nit, "message": result.message, "timings": result.timings,
             "counters": result.counters, "edges": "straight in bending vectors (u, v, z_T)",
+            "progress": [list(row) for row in result.progress],
             "settings": {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in s.items()}}
     plan = Plan.build(planner, seed, robot, scene, result.configurations, dense, fitness=result.fun,
                       time_s=result.time_s + time.perf_counter() - t0, evaluations=result.nfev, info=info)

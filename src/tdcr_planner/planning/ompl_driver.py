@@ -75,6 +75,13 @@ class RRTStarResult:
         ``time_budget_s`` is its checkpoint).
     snapshots : list of RRTStarResult
         The best path at each requested checkpoint time (see ``checkpoints``).
+    progress : list of (float, int or None, float or None)
+        OMPL's progress properties of the search (final result only): after
+        every half-second chunk (a planner that cannot resume: at its end)
+        and after simplification, the time from the call s, the iterations
+        (None for a planner that counts none) and the length of the best
+        exact path in the state space (the path-length objective; None
+        before the first).
     """
 
     x: np.ndarray
@@ -92,6 +99,7 @@ class RRTStarResult:
     counters: dict[str, int] = field(default_factory=dict)
     settings: dict[str, Any] = field(default_factory=dict)
     snapshots: list[RRTStarResult] = field(default_factory=list)
+    progress: list[tuple[float, int | None, float | None]] = field(default_factory=list)
 
 
 class StateChecks(abc.ABC):
@@ -182,8 +190,8 @@ class OMPLPlanner:
         Stop at the first exact path (a planner that does not improve it, RRT-Connect).
     simplify : bool
         Shortcut and smooth the exact path with OMPL's path simplifier
-        (through the motion validator) in the last ``simplify_s`` of the budget
-        (``settings``), which the search leaves to it.
+        (through the motion validator, :func:`_simplify`) in the last
+        ``simplify_s`` of the budget (``settings``), which the search leaves to it.
     """
 
     make: Callable[[Any, dict[str, Any]], Any]
@@ -257,6 +265,8 @@ class _Clock:
         self.live, self.iterations, self.t0 = live, planner.iterations, t0
         self.budget, self.max_it = settings["time_budget_s"], settings["max_iterations"]
         self.progress, self.counters = progress, counters
+        #: OMPL's progress properties: (time s, iterations or None, best exact cost or None).
+        self.curve: list[tuple[float, int | None, float | None]] = []
 
     def elapsed(self) -> float:
         return time.perf_counter() - self.t0
@@ -267,6 +277,11 @@ class _Clock:
     def hit_max(self) -> bool:
         n = self.count()
         return self.max_it is not None and n is not None and n >= self.max_it
+
+    def record(self, ss: Any, elapsed: float) -> None:
+        """Add a progress row: the best exact path's length (the path-length objective) so far."""
+        cost = float(ss.getSolutionPath().length()) if ss.haveExactSolutionPath() else None
+        self.curve.append((elapsed, self.count(), cost))
 
     def report(self, elapsed: float) -> None:
         if self.progress is not None:
@@ -295,6 +310,7 @@ def _solve_once(ss: Any, clock: _Clock) -> tuple[Any, float, float, float | None
     solve_s = time.perf_counter() - ts
     elapsed = clock.elapsed()
     clock.report(elapsed)
+    clock.record(ss, elapsed)
     return status, solve_s, elapsed, elapsed if ss.haveExactSolutionPath() else None
 
 
@@ -319,6 +335,7 @@ def _solve_until(ss: Any, clock: _Clock, stop: float, timed: bool, first_exact: 
         if first_exact is None and ss.haveExactSolutionPath():
             first_exact = elapsed
         clock.report(elapsed)
+        clock.record(ss, elapsed)
         if elapsed >= stop or clock.hit_max() or (first_solution and first_exact is not None):
             return status, solve_s, elapsed, first_exact
 
@@ -395,6 +412,7 @@ def run_search(configs: StateChecks, goal: np.ndarray, lo: np.ndarray, hi: np.nd
             break
     final = snapshots.pop()
     final.snapshots = snapshots
+    final.progress = list(clock.curve)
     final.settings["time_budget_s"] = float(budget)
     live.clear()
     ss.clear()
@@ -402,13 +420,25 @@ def run_search(configs: StateChecks, goal: np.ndarray, lo: np.ndarray, hi: np.nd
 
 
 def _simplify(ss: Any, clock: _Clock, budget: float) -> tuple[float, float]:
-    """OMPL's shortcutting and smoothing of an exact path until ``budget`` s from the call.
+    """OMPL's path simplifier on the exact path, in place, until ``budget`` s from the call.
 
-    Returns the time it took and the time since the call, s.
+    Rounds of vertex reduction and partial shortcutting while either
+    improves, then one B-spline smoothing, every change through the motion
+    validator (a refused motion leaves the path as it was). Not
+    ``SimpleSetup.simplifySolution``: it ends with ``checkAndRepair``, which
+    would replace a valid edge the validator refuses after the budget with
+    sampled states. Returns the time it took and the time since the call, s.
     """
     ts = time.perf_counter()
     if ss.haveExactSolutionPath():
-        ss.simplifySolution(ob.timedPlannerTerminationCondition(max(budget - clock.elapsed(), 0.0)))
+        path, simplifier = ss.getSolutionPath(), ss.getPathSimplifier()
+        while clock.elapsed() < budget:
+            reduced = simplifier.reduceVertices(path)
+            if not (simplifier.partialShortcutPath(path) or reduced):
+                break
+        if clock.elapsed() < budget:
+            simplifier.smoothBSpline(path)
+        clock.record(ss, clock.elapsed())
     return time.perf_counter() - ts, clock.elapsed()
 
 

@@ -428,7 +428,7 @@ def _search_info(result: RRTStarResult, track: TipTrack, arrived: np.ndarray, ch
         "range_mm": s.get("range_mm"), "goal_bias": s.get("goal_bias"), "step_mm": s.get("step_mm"),
         "nodes": result.nodes, "iterations": result.nit, "message": result.message,
         "timings": {**result.timings, "continuation_check_s": check_s}, "counters": result.counters,
-        "settings": dict(s),
+        "settings": dict(s), "progress": [list(row) for row in result.progress],
         "ik_continuation": {
             "ok": track.success, "message": track.message, **continuation,
             "max_tip_error_mm": float(np.max(track.residual_mm)),

@@ -8,7 +8,7 @@ from typing import Any
 
 from .figures import plt, save_figure
 
-__all__ = ["plot_boxes", "plot_success"]
+__all__ = ["plot_boxes", "plot_success", "plot_anytime"]
 
 
 def plot_boxes(values: Mapping[str, Sequence[float]], path: str | Path, ylabel: str, title: str,
@@ -60,4 +60,23 @@ def plot_success(summary: Mapping[str, Mapping[str, Any]], path: str | Path, tit
     ax.set_ylabel("success rate (%)")
     ax.set_title(title)
     ax.grid(axis="y", alpha=0.3)
+    return save_figure(fig, path)
+
+
+def plot_anytime(curves: Mapping[str, Mapping[str, Sequence[Any]]], key: str, path: str | Path, ylabel: str,
+                 title: str, scale: float = 1.0) -> Path:
+    """One line per method of ``curves[method][key]`` (times ``curves[method]["time_s"]``, s) times ``scale``.
+
+    ``curves`` is :func:`tdcr_planner.campaign.summary.anytime_curves`'s result; None values are gaps.
+    """
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for name, c in curves.items():
+        y = [float("nan") if v is None else scale * float(v) for v in c[key]]
+        ax.plot(c["time_s"], y, label=name)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    if curves:
+        ax.legend(fontsize="small")
     return save_figure(fig, path)
