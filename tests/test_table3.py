@@ -24,8 +24,9 @@ def fixed_plan(method: str, seed: int, wiggle: float, time_s: float, valid: bool
     q[:, 2] += wiggle * np.sin(12 * np.pi * t[:, 0])
     q[:, 2] = np.abs(q[:, 2])
     scene = Scene(clearance=1.0, goal=ROBOT.tip_position(q[-1]), name="fixed")
-    info = {"exact": valid, "nodes": 10} if method == "rrtstar" else {}
-    verdict = Verdict(valid, "" if valid else "goal not reached (3.0 mm)") if method == "rrtstar" else None
+    ompl = method in ("rrtstar", "cspace-rrtstar")
+    info = {"exact": valid, "nodes": 10} if ompl else {}
+    verdict = Verdict(valid, "" if valid else "goal not reached (3.0 mm)") if ompl else None
     return Plan.build(method, seed, ROBOT, scene, q[[0, -1]], q, fitness=1.0, time_s=time_s, evaluations=1,
                       info=info, verdict=verdict)
 
@@ -90,6 +91,8 @@ def test_run_writes_markdown_json_plans_and_figure8(tmp_path, monkeypatch):
 
     monkeypatch.setattr(table3, "_run_code", code)
     monkeypatch.setattr(table3, "_run_rrtstar", rrt)
+    monkeypatch.setattr(table3, "_run_cspace", lambda robot, scene, seed, budget:
+                        fixed_plan("cspace-rrtstar", seed, 0.02, budget))
     out = table3.run(tmp_path, runs=2, quick=True)
     assert calls == [(c, s, table3.QUICK_RRT_BUDGET_S, 3.0) for c in table3.CASES for s in range(2)]
     # The wiggly path is longer and rougher: both presets agree with the paper.
@@ -113,4 +116,5 @@ def test_run_writes_markdown_json_plans_and_figure8(tmp_path, monkeypatch):
     names = [f"fig8_{c}_{m}.png" for c in table3.CASES for m in ("code", "code_default", "rrtstar")]
     assert sorted(out["figures"]) == sorted(names)
     assert all((tmp_path / f).stat().st_size > 10_000 for f in out["figures"])
-    assert len(list((tmp_path / "plans").glob("*.json"))) == 3 * 4 * 2
+    assert len(list((tmp_path / "plans").glob("*.json"))) == 3 * 5 * 2
+    assert "| case3 | C-Space RRT* | 2/2 |" in md and out["ours"]["case3"]["cspace_rrtstar"]["exact"] == 2

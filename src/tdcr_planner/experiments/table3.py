@@ -7,7 +7,10 @@ and CoDE with the default preset, both through
 :func:`tdcr_planner.planning.planner.plan`; then one RRT* search with the same
 seed that runs for ``max(RRT_BUDGET_S, the default's time)`` and returns its
 best path at both times: "RRT*" is the fixed budget, "RRT* (default's time)"
-the same wall time as that seed's default-preset run. Every plan is judged by
+the same wall time as that seed's default-preset run; beside the paper's
+baseline, "C-Space RRT*" (``cspace-rrtstar``: OMPL's RRT* in the robot's
+bending-vector space, :mod:`tdcr_planner.planning.cspace`) with the same
+seed and the fixed budget. Every plan is judged by
 the shared certificate of :func:`~tdcr_planner.planning.plan.plan_metrics`
 (clearance of the whole continuous motion).
 
@@ -44,7 +47,7 @@ __all__ = ["run", "PAPER", "CASES", "METHODS", "RRT_BUDGET_S"]
 CASES = ("case1", "case2", "case3")
 #: Row keys and labels.
 METHODS = {"code": "CoDE (paper preset)", "code_default": "CoDE (default preset)", "rrtstar": "W-Space RRT*",
-           "rrtstar_same_time": "W-Space RRT* (default's time)"}
+           "rrtstar_same_time": "W-Space RRT* (default's time)", "cspace_rrtstar": "C-Space RRT*"}
 #: The CoDE rows, each compared with RRT*.
 CODE_ROWS = {"code": "paper", "code_default": "default"}
 RUNS = 5
@@ -81,6 +84,12 @@ def _run_rrtstar(robot: Robot, scene, seed: int, budget: float, code_time: float
     return (final, early) if budget >= code_time else (early, final)
 
 
+def _run_cspace(robot: Robot, scene, seed: int, budget: float) -> Plan:
+    from ..planning.planner import plan
+
+    return plan(robot, scene, method="cspace-rrtstar", rng=seed, time_budget_s=budget)
+
+
 def _stats(values: list[float]) -> dict[str, float] | None:
     if not values:
         return None
@@ -94,7 +103,7 @@ def _summarise(plans: list[Plan]) -> dict[str, Any]:
     out: dict[str, Any] = {"runs": len(plans), "valid": len(valid)}
     for name, key in _METRICS:
         out[name] = _stats([float(p.metrics[key]) for p in valid])
-    if plans and plans[0].method == "rrtstar":  # both RRT* rows
+    if plans and plans[0].method in ("rrtstar", "cspace-rrtstar"):  # the RRT* rows
         out["exact"] = sum(bool(p.info.get("exact")) for p in plans)
         out["nodes_mean"] = float(np.mean([p.info["nodes"] for p in plans]))
     return out
@@ -213,8 +222,9 @@ def quick_settings(runs: int) -> str:
             f"(full: the preset's), RRT* budget {QUICK_RRT_BUDGET_S:g} s (full: {RRT_BUDGET_S:g} s)")
 
 
-def _case_seed(job: tuple[str, int, bool, float]) -> tuple[Plan, Plan, Plan, Plan]:
-    """The plans of one (case, seed): CoDE paper and default preset, RRT* fixed and at the default's time.
+def _case_seed(job: tuple[str, int, bool, float]) -> tuple[Plan, Plan, Plan, Plan, Plan]:
+    """The plans of one (case, seed): CoDE paper and default preset, RRT* fixed and at the default's time,
+    C-Space RRT* (fixed budget).
 
     A module-level function of values, so that an engine can run it on any worker.
     """
@@ -223,7 +233,7 @@ def _case_seed(job: tuple[str, int, bool, float]) -> tuple[Plan, Plan, Plan, Pla
     code = _run_code(robot, scene, seed, quick, "paper")
     default = _run_code(robot, scene, seed, quick, "default")
     fixed, same = _run_rrtstar(robot, scene, seed, budget, float(default.metrics["time_s"]))
-    return code, default, fixed, same
+    return code, default, fixed, same, _run_cspace(robot, scene, seed, budget)
 
 
 def _quiet(fraction: float, text: str = "") -> None:
@@ -247,9 +257,9 @@ def run(out_dir: Path, runs: int | None = None, quick: bool = False,
     plans: dict[str, dict[str, list[Plan]]] = {c: {m: [] for m in METHODS} for c in CASES}
     t_start = time.perf_counter()
     jobs = [(case, seed, quick, budget) for case in CASES for seed in range(runs)]
-    for (case, seed, _, _), four in zip(jobs, (engine or Engine(workers=1)).map(_case_seed, jobs, progress),
+    for (case, seed, _, _), five in zip(jobs, (engine or Engine(workers=1)).map(_case_seed, jobs, progress),
                                         strict=True):
-        for method, p in zip(("code", "code_default", "rrtstar", "rrtstar_same_time"), four, strict=True):
+        for method, p in zip(METHODS, five, strict=True):
             plans[case][method].append(p)
             p.save(out_dir / "plans" / f"{case}_{method}_seed{seed}.json")
     progress(1.0, "figures")
