@@ -100,3 +100,15 @@ def test_same_seed_same_path_for_an_iteration_capped_search():
     a, b = (solve_cspace(ROBOT, scene, "cspace-rrtstar", rng=3, time_budget_s=60.0, max_iterations=30,
                          simplify_s=0.0) for _ in range(2))
     assert np.array_equal(a.x, b.x) and a.nit == b.nit == 30
+
+
+def test_the_plan_command_writes_a_cspace_plan_that_loads(tmp_path):
+    from tdcr_planner.cli import main
+    from tdcr_planner.planning.plan import Plan
+
+    out = tmp_path / "cs.json"
+    assert main(["plan", "--scene", "case1", "--method", "cspace-rrtconnect", "--seed", "1",
+                 "--time-budget", "4", "--out", str(out)]) == 0
+    p = Plan.load(out)
+    assert p.method == "cspace-rrtconnect" and p.ok and p.certify().collision_free
+    assert p.info["progress"] and p.info["progress"][-1][2] is not None
