@@ -312,3 +312,13 @@ def test_an_infinite_rrtstar_budget_is_refused_not_run_forever(capsys):
                         "--out", "never.json")
     assert code == 2
     one_line_error(err, "--time-budget", "finite")
+
+
+def test_a_search_that_stops_short_is_completed_by_a_final_connect_to_the_goal():
+    scene = Scene(clearance=2.0, start_configuration=Q_START, goal=PAPER_GOAL, name="free")
+    result = solve_rrtstar(ROBOT, scene, rng=1, time_budget_s=60.0, max_iterations=3, goal_bias=0.0)
+    assert result.exact and result.counters["goal_connect_valid"] >= 1, result.message
+    assert result.message.startswith("exact solution after a final connect to the goal")
+    assert np.array_equal(result.x[-1], PAPER_GOAL) and "goal_connect_s" in result.timings
+    plan = plan_from_result(ROBOT, scene, result, seed=1)
+    assert plan.ok, plan.failure_reason

@@ -106,6 +106,7 @@ from .plan import Plan
 from .rrtstar import (
     REFERENCE_LENGTH_MM,
     _TreeConfigurations,
+    connect_to_goal,
     default_lengths,
     plan_from_result,
     track_tip_path,
@@ -410,7 +411,11 @@ def solve_ompl(robot: Robot, scene: Scene, planner: str, *, rng: int | np.random
                 "length_scale": robot.total_length / REFERENCE_LENGTH_MM, "max_iterations": max_iterations,
                 "bounds_low": lo, "bounds_high": hi, **opts, **own}
     set_log_level(verbose)
-    return run_search(configs, goal, lo, hi, seed, settings, checkpoints, progress, t_call, spec.driver())
+    result = run_search(configs, goal, lo, hi, seed, settings, checkpoints, progress, t_call, spec.driver())
+    # The tree planners complete a search that stopped short as rrtstar does.
+    if isinstance(configs, _TreeConfigurations):
+        return connect_to_goal(configs, result, goal, t_call)
+    return result
 
 
 def plan_ompl(robot: Robot, scene: Scene, planner: str, rng: int | np.random.Generator | None = None,

@@ -31,6 +31,11 @@ and ``margin_mm`` (:data:`DEFAULTS`, for the default robot) are multiplied by
 ``robot.total_length / REFERENCE_LENGTH_MM`` (:func:`scaled_defaults`); the
 goal threshold and the IK tolerance are accuracies and stay in mm.
 
+A search that ends short of the goal gets one more chance: a straight tip
+edge to the goal from one of the tree nodes nearest to it, checked like any
+other edge (:func:`connect_to_goal`); a path that still stops short says by
+how much.
+
 The final path's configuration sequence is recomputed independently: the
 same continuation, from the start configuration, along the whole path at a
 finer step and tighter tolerance, without stopping at a failure; the
@@ -75,8 +80,8 @@ from .ompl_driver import (
 from .plan import Plan, Verdict
 
 __all__ = ["RRTStarResult", "TipTrack", "solve_rrtstar", "plan_rrtstar", "plan_from_result",
-           "track_tip_path", "workspace_bounds", "scaled_defaults", "default_lengths", "DEFAULTS",
-           "SCALED_DEFAULTS", "REFERENCE_LENGTH_MM"]
+           "connect_to_goal", "track_tip_path", "workspace_bounds", "scaled_defaults", "default_lengths",
+           "DEFAULTS", "SCALED_DEFAULTS", "REFERENCE_LENGTH_MM"]
 
 #: Default settings of :func:`solve_rrtstar` for the default robot (mm, s); the lengths of
 #: :data:`SCALED_DEFAULTS` scale with the robot (:func:`scaled_defaults`).
@@ -379,7 +384,75 @@ def solve_rrtstar(robot: Robot, scene: Scene, *, rng: int | np.random.Generator 
                 "length_scale": robot.total_length / REFERENCE_LENGTH_MM,
                 "max_iterations": max_iterations, "bounds_low": lo, "bounds_high": hi, **opts}
     set_log_level(verbose)
-    return run_search(tree, goal, lo, hi, seed, settings, checkpoints, progress, t_call, _RRTSTAR)
+    result = run_search(tree, goal, lo, hi, seed, settings, checkpoints, progress, t_call, _RRTSTAR)
+    return connect_to_goal(tree, result, goal, t_call)
+
+
+#: Tree nodes nearest to the goal that :func:`connect_to_goal` tries, and the share of the time
+#: budget after which it stops trying (an edge check of a long tip segment costs a second).
+GOAL_CONNECT_NODES = 20
+GOAL_CONNECT_SHARE = 0.1
+
+
+def _branch(tree: _TreeConfigurations, key: tuple) -> list[tuple]:
+    """The tree's nodes from the start to ``key``, by their parents (empty when a link is missing)."""
+    chain = [key]
+    while chain[-1] != tree.start_key:
+        parent = tree.parent.get(chain[-1])
+        if parent is None or len(chain) > len(tree.q):
+            return []
+        chain.append(parent)
+    return chain[::-1]
+
+
+def connect_to_goal(tree: _TreeConfigurations, result: RRTStarResult, goal: np.ndarray,
+                    t_call: float) -> RRTStarResult:
+    """A search that stopped short, completed by one straight tip edge to the goal when one is valid.
+
+    The :data:`GOAL_CONNECT_NODES` tree nodes nearest to the goal are tried,
+    nearest first, for at most :data:`GOAL_CONNECT_SHARE` of the time budget,
+    with the tree's own edge check (IK continuation from the node's
+    configuration along the straight tip segment, clearance at every step);
+    of the valid edges the one with the shortest tip path from the start
+    wins. An exact result, or one without a valid edge, is returned as it
+    was (``counters`` say what was tried). ``t_call`` is the call's
+    ``time.perf_counter()``, for ``time_s``.
+    """
+    if result.exact or not tree.tip_free(goal):
+        return result
+    t0, c, o = time.perf_counter(), tree.counters, tree.opts
+    keys = list(tree.q)
+    dist = np.linalg.norm(np.array(keys) - goal, axis=-1)
+    best: tuple[float, list[tuple], np.ndarray] | None = None
+    stop = t0 + GOAL_CONNECT_SHARE * result.settings["time_budget_s"]
+    for i in np.argsort(dist)[:GOAL_CONNECT_NODES]:
+        if time.perf_counter() > stop:
+            break
+        chain = _branch(tree, keys[i])
+        c["goal_connect_tried"] += 1
+        if not chain:
+            continue
+        track = track_tip_path(tree.robot, tree.q[keys[i]], np.array([keys[i], goal]), step_mm=o["step_mm"],
+                               tol_mm=o["tol_mm"], stop_on_failure=True)
+        if not (track.success and bool(np.all(tree.scene.collision_free(tree.robot, track.q[1:],
+                                                                        o["points_per_segment"])))):
+            continue
+        c["goal_connect_valid"] += 1
+        x = np.array([*chain, tuple(goal)])
+        length = float(np.sum(np.linalg.norm(np.diff(x, axis=0), axis=-1)))
+        if best is None or length < best[0]:
+            best = (length, chain, track.q[-1])
+    timings = {**result.timings, "goal_connect_s": time.perf_counter() - t0}
+    if best is None:
+        return replace(result, timings=timings, counters=dict(c), time_s=time.perf_counter() - t_call)
+    length, chain, q_goal = best
+    configurations = np.array([*(tree.q[k] for k in chain), q_goal])
+    return replace(result, x=np.array([*chain, tuple(goal)]), configurations=configurations, fun=length,
+                   success=True, exact=True, counters=dict(c), timings=timings,
+                   message=f"exact solution after a final connect to the goal from the tree node "
+                           f"{dist[keys.index(chain[-1])]:.1f} mm from it, {len(chain) + 1} waypoints, "
+                           f"{length:.1f} mm ({result.message})",
+                   time_s=time.perf_counter() - t_call)
 
 
 def _make_rrtstar(si: Any, settings: dict[str, Any]) -> Any:
