@@ -18,7 +18,11 @@ median gamma, median and p90 wall time, per family and over all scenes, and
 the share of the wall time spent certifying. Each family has its own seed.
 
     python benchmarks/bench_success.py [--count 50] [--families sparse,dense]
-        [--methods default,paper,de,rrtstar,...] [--budget 5] [--workers 2] [--seed 0]
+        [--methods default,paper,de,rrtstar,...] [--budget 5] [--budgets 5,10,20,40]
+        [--workers 2] [--seed 0]
+
+(``--budgets``: every OMPL method at each budget, one line per method and
+budget: its success vs time budget curve.)
 
 (``--methods all`` runs every entry of ``METHODS``.)
 """
@@ -177,6 +181,8 @@ def main() -> None:
     ap.add_argument("--families", default="sparse,dense")
     ap.add_argument("--methods", default="default,paper,de,rrtstar")
     ap.add_argument("--budget", type=float, default=5.0, help="wall time of the OMPL methods, s")
+    ap.add_argument("--budgets", default=None,
+                    help="comma-separated budgets, s: the OMPL methods run at each (overrides --budget)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
@@ -187,16 +193,19 @@ def main() -> None:
     unknown = [m for m in labels if m not in METHODS]
     if unknown:
         ap.error(f"unknown method {unknown[0]!r} (valid: {', '.join(METHODS)}, all)")
-    jobs = [(label, *METHODS[label], scene, k, args.budget)
-            for label in labels for f in families for k, scene in enumerate(scenes[f])]
+    budgets = [float(b) for b in args.budgets.split(",")] if args.budgets else [args.budget]
+    runs = [(label, budget if METHODS[label][1].get("budget") else None) for label in labels
+            for budget in (budgets if METHODS[label][1].get("budget") else budgets[:1])]
+    jobs = [(label, *METHODS[label], scene, k, budget)
+            for label, budget in runs for f in families for k, scene in enumerate(scenes[f])]
     with ProcessPoolExecutor(args.workers) as pool:
         rows = list(pool.map(_one, jobs))
-    for label in labels:
-        mine = [r for r in rows if r["label"] == label]
+    for (label, budget), start in zip(runs, range(0, len(rows), len(jobs) // len(runs)), strict=True):
+        mine = rows[start:start + len(jobs) // len(runs)]
         by_family = {f: _summary([r for r in mine if r["scene"].startswith(f)]) for f in families}
         line = {"benchmark": "success", "method": label, "scenes_per_family": args.count,
-                "seed": args.seed, "budget_s": args.budget if METHODS[label][1].get("budget") else None,
-                "workers": args.workers, "all": _summary(mine), **by_family}
+                "seed": args.seed, "budget_s": budget, "workers": args.workers, "all": _summary(mine),
+                **by_family}
         print(json.dumps(line))
 
 
