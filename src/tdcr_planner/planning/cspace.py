@@ -16,9 +16,11 @@ stays inside the modules that import :mod:`ompl`.
   straight line in bending vectors: the motion the controller executes
   between two configurations and the one :func:`~.certify.certify` bounds.
 * **States.** Valid when both bends are within ``bend_max`` (the box's
-  corners are not) and the body, sampled, keeps the scene's clearance.
+  corners are not) and the body, sampled, keeps the scene's clearance plus
+  ``margin_mm`` (the start: the clearance).
 * **Motions.** Valid when the body at ``motion_samples`` evenly spaced
-  points of the edge keeps the clearance (a cheap rejection) and the
+  points of the edge keeps the clearance plus ``margin_mm`` (a cheap
+  rejection of what the certificate would refuse) and the
   certifier's lower bound of the clearance over the whole continuous edge
   (tolerance ``certify_tolerance_mm``) is at least the scene's clearance
   plus ``margin_mm``. The margin exceeds the final certificate's tolerance,
@@ -82,7 +84,7 @@ __all__ = ["CSPACE_PLANNERS", "CSPACE_DEFAULTS", "solve_cspace", "plan_cspace", 
 
 #: The options of :func:`solve_cspace` with their defaults (lengths mm, angles weighted rad).
 CSPACE_DEFAULTS: dict[str, float] = {"range": 0.5, "goal_bias": 0.05, "samples_per_batch": 100,
-                                     "margin_mm": 0.1, "certify_tolerance_mm": 0.1, "motion_samples": 8,
+                                     "margin_mm": 0.1, "certify_tolerance_mm": 0.1, "motion_samples": 16,
                                      "simplify_s": 1.0, "dense_step": 0.01}
 
 
@@ -114,15 +116,18 @@ def _to_uv(x: np.ndarray) -> np.ndarray:
 
 
 def goal_configurations(robot: Robot, scene: Scene, goal_configuration: np.ndarray | None = None,
-                        points_per_segment: int = 12) -> np.ndarray:
+                        points_per_segment: int = 12, margin_mm: float = 0.0) -> np.ndarray:
     """The collision-free configurations (G, 5) of the goal's IK solution set the goal region holds.
 
     Each puts the tip within 1e-3 mm of ``scene.goal`` (:class:`~.trajectory.GoalFrames`,
-    ``goal_configuration`` added); UnreachableError when none keeps the clearance.
+    ``goal_configuration`` added) and its sampled body keeps the clearance plus ``margin_mm``;
+    UnreachableError when none does.
     """
     assert scene.goal is not None  # endpoint_configurations checked it
     q = GoalFrames(MidTipTable(robot), scene.goal, fallback=goal_configuration).configurations
-    q = q[robot.within_limits(q) & scene.collision_free(robot, q, points_per_segment)]
+    q = q[robot.within_limits(q)]
+    if scene.n_obstacles:
+        q = q[scene.clearance_of(robot, q, points_per_segment).minimum >= scene.clearance + margin_mm]
     if len(q) == 0:
         raise UnreachableError(f"{scene.source}: no configuration reaching the goal {scene.goal.tolist()} "
                                f"keeps the clearance of {scene.clearance:g} mm")
@@ -152,17 +157,25 @@ class _CSpaceChecks(StateChecks):
         q = kin.uv_to_configuration(_to_uv(states))
         return self.robot.tip_position(q), q, float(np.sum(np.linalg.norm(np.diff(states, axis=0), axis=-1)))
 
-    def _free(self, w: np.ndarray) -> bool:
-        """Whether the configurations of bending vectors w (n, 5) are within the bend limit and clear."""
+    def _free(self, w: np.ndarray, required_mm: float) -> bool:
+        """Whether the configurations of bending vectors w (n, 5) are within the bend limit and their
+        sampled bodies keep ``required_mm`` to every obstacle."""
         bend = np.hypot(w[:, [0, 2]], w[:, [1, 3]])
         if np.any(bend > self.robot.bend_max):
             return False
+        if not self.scene.n_obstacles:
+            return True
         q = kin.uv_to_configuration(w)
-        return bool(np.all(self.scene.collision_free(self.robot, q, self.opts["points_per_segment"])))
+        gaps = self.scene.clearance_of(self.robot, q, self.opts["points_per_segment"]).minimum
+        return bool(np.all(gaps >= required_mm))
 
     def state_valid(self, state: Any) -> bool:
         self.counters["state_checks"] += 1
-        return self._free(_to_uv(np.array([[state[i] for i in range(5)]])))
+        key = tuple(state[i] for i in range(5))
+        # A state closer than the edges' margin has no valid edge (each contains it); the start may be
+        # that close: it must be left.
+        margin = 0.0 if key == self.start_key else self.opts["margin_mm"]
+        return self._free(_to_uv(np.array([key])), self.scene.clearance + margin)
 
     def check_motion(self, s1: Any, s2: Any) -> bool:
         t0 = time.perf_counter()
@@ -175,12 +188,15 @@ class _CSpaceChecks(StateChecks):
                 c["refused_after_budget"] += 1
                 return False
             w1, w2 = (_to_uv(np.array([s[i] for i in range(5)])) for s in (s1, s2))
-            if not self._free(w1 + self._fractions[:, None] * (w2 - w1)):
+            # Points of the body are no closer than the whole body: a sample below the edges'
+            # requirement means the certificate would refuse the edge, after far more work.
+            required = self.scene.clearance + o["margin_mm"]
+            if not self._free(w1 + self._fractions[:, None] * (w2 - w1), required):
                 c["edge_blocked_sampled"] += 1
                 return False
             cert = certify(self.robot, self.scene, kin.uv_to_configuration(np.stack([w1, w2])),
                            tolerance_mm=o["certify_tolerance_mm"])
-            ok = cert.within_limits and cert.min_clearance_mm >= self.scene.clearance + o["margin_mm"]
+            ok = cert.within_limits and cert.min_clearance_mm >= required
             c["edge_certified" if ok else "edge_refused_by_certificate"] += 1
             return ok
         finally:
@@ -263,7 +279,7 @@ def solve_cspace(robot: Robot, scene: Scene, planner: str, *, rng: int | np.rand
         raise InputError(f"max_iterations does not apply to {planner} (it counts no iterations)")
     q_start, q_goal = endpoint_configurations(robot, scene)
     assert scene.goal is not None  # endpoint_configurations raised otherwise
-    goals = goal_configurations(robot, scene, q_goal, points_per_segment)
+    goals = goal_configurations(robot, scene, q_goal, points_per_segment, opts["margin_mm"])
     seed = ompl_seed(rng)
     checks = _CSpaceChecks(robot, scene, q_start, goals, {**opts, "points_per_segment": points_per_segment})
     checks.deadline = t_call + time_budget_s
