@@ -389,8 +389,7 @@ def solve_ompl(robot: Robot, scene: Scene, planner: str, *, rng: int | np.random
     Returns
     -------
     RRTStarResult
-        ``settings`` holds every resolved option; failure to reach the goal
-        is ``success=False``, not an exception.
+        ``settings`` holds every resolved option; failure to reach the goal is ``success=False``.
     """
     t_call = time.perf_counter()
     spec, own = _checked_planner(robot, planner, planner_options, max_iterations)
@@ -412,10 +411,7 @@ def solve_ompl(robot: Robot, scene: Scene, planner: str, *, rng: int | np.random
                 "bounds_low": lo, "bounds_high": hi, **opts, **own}
     set_log_level(verbose)
     result = run_search(configs, goal, lo, hi, seed, settings, checkpoints, progress, t_call, spec.driver())
-    # The tree planners complete a search that stopped short as rrtstar does.
-    if isinstance(configs, _TreeConfigurations):
-        return connect_to_goal(configs, result, goal, t_call)
-    return result
+    return connect_to_goal(configs, result, goal, t_call)  # the tree planners' final connect, as rrtstar's
 
 
 def plan_ompl(robot: Robot, scene: Scene, planner: str, rng: int | np.random.Generator | None = None,

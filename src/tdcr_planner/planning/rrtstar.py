@@ -405,7 +405,7 @@ def _branch(tree: _TreeConfigurations, key: tuple) -> list[tuple]:
     return chain[::-1]
 
 
-def connect_to_goal(tree: _TreeConfigurations, result: RRTStarResult, goal: np.ndarray,
+def connect_to_goal(tree: StateChecks, result: RRTStarResult, goal: np.ndarray,
                     t_call: float) -> RRTStarResult:
     """A search that stopped short, completed by one straight tip edge to the goal when one is valid.
 
@@ -415,10 +415,11 @@ def connect_to_goal(tree: _TreeConfigurations, result: RRTStarResult, goal: np.n
     configuration along the straight tip segment, clearance at every step);
     of the valid edges the one with the shortest tip path from the start
     wins. An exact result, or one without a valid edge, is returned as it
-    was (``counters`` say what was tried). ``t_call`` is the call's
-    ``time.perf_counter()``, for ``time_s``.
+    was (``counters`` say what was tried), as is the result of a planner
+    without a tree (the state map of :mod:`.ompl_planners`). ``t_call`` is
+    the call's ``time.perf_counter()``, for ``time_s``.
     """
-    if result.exact or not tree.tip_free(goal):
+    if result.exact or not isinstance(tree, _TreeConfigurations) or not tree.tip_free(goal):
         return result
     t0, c, o = time.perf_counter(), tree.counters, tree.opts
     keys = list(tree.q)
