@@ -188,8 +188,8 @@ def test_no_private_names_used_from_another_package():
 
 #: The packages that run the robot or search for a plan: viz only draws their results.
 RUNNING = ("control", "estimation", "sim", "link", "planning.planner", "planning.code", "planning.de",
-           "planning.rrtstar", "planning.ompl_planners", "campaign", "experiments", "commands", "pipeline",
-           "reposition", "cli")
+           "planning.rrtstar", "planning.ompl_planners", "planning.cspace", "campaign", "experiments",
+           "commands", "pipeline", "reposition", "cli")
 
 
 def _in(module: str, names: tuple[str, ...]) -> bool:
