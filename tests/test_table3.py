@@ -87,7 +87,9 @@ def test_run_writes_markdown_json_plans_and_figure8(tmp_path, monkeypatch):
 
     def rrt(robot, scene, seed, budget, code_time):
         calls.append((scene.name, seed, budget, code_time))
-        return fixed_plan("rrtstar", seed, 0.08, budget), fixed_plan("rrtstar", seed, 0.1, code_time)
+        fixed = fixed_plan("rrtstar", seed, 0.08, budget)
+        early = fixed_plan("rrtstar", seed, 0.09, 1.0, valid=seed == 0)  # at 1 s one seed of two is valid
+        return fixed, fixed_plan("rrtstar", seed, 0.1, code_time), {1.0: early, budget: fixed}
 
     monkeypatch.setattr(table3, "_run_code", code)
     monkeypatch.setattr(table3, "_run_rrtstar", rrt)
@@ -116,5 +118,9 @@ def test_run_writes_markdown_json_plans_and_figure8(tmp_path, monkeypatch):
     names = [f"fig8_{c}_{m}.png" for c in table3.CASES for m in ("code", "code_default", "rrtstar")]
     assert sorted(out["figures"]) == sorted(names)
     assert all((tmp_path / f).stat().st_size > 10_000 for f in out["figures"])
-    assert len(list((tmp_path / "plans").glob("*.json"))) == 3 * 5 * 2
+    assert len(list((tmp_path / "plans").glob("*.json"))) == 3 * 6 * 2
+    # Both default runs are valid: RRT* matches that at its budget, not at 1 s (one seed of two).
+    assert out["matched_budget_s"] == {c: table3.QUICK_RRT_BUDGET_S for c in table3.CASES}
+    assert out["ours"]["case1"]["rrtstar_matched"]["valid"] == 2
+    assert "case1 at 4 s" in md and "| case1 | W-Space RRT* (default's success) | 2/2 |" in md
     assert "| case3 | C-Space RRT* | 2/2 |" in md and out["ours"]["case3"]["cspace_rrtstar"]["exact"] == 2

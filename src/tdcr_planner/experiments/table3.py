@@ -10,7 +10,11 @@ best path at both times: "RRT*" is the fixed budget, "RRT* (default's time)"
 the same wall time as that seed's default-preset run; beside the paper's
 baseline, "C-Space RRT*" (``cspace-rrtstar``: OMPL's RRT* in the robot's
 bending-vector space, :mod:`tdcr_planner.planning.cspace`) with the same
-seed and the fixed budget. Every plan is judged by
+seed and the fixed budget; "RRT* (default's success)" the RRT* search's
+snapshots at the first time of :data:`LADDER_S` (or its budget) at which as
+many of its seeds are valid as of the default preset's (snapshots of the
+search, without its final connect to the goal; ``matched_budget_s`` says
+which time, None when even the budget falls short). Every plan is judged by
 the shared certificate of :func:`~tdcr_planner.planning.plan.plan_metrics`
 (clearance of the whole continuous motion).
 
@@ -47,7 +51,10 @@ __all__ = ["run", "PAPER", "CASES", "METHODS", "RRT_BUDGET_S"]
 CASES = ("case1", "case2", "case3")
 #: Row keys and labels.
 METHODS = {"code": "CoDE (paper preset)", "code_default": "CoDE (default preset)", "rrtstar": "W-Space RRT*",
-           "rrtstar_same_time": "W-Space RRT* (default's time)", "cspace_rrtstar": "C-Space RRT*"}
+           "rrtstar_same_time": "W-Space RRT* (default's time)", "cspace_rrtstar": "C-Space RRT*",
+           "rrtstar_matched": "W-Space RRT* (default's success)"}
+#: Times of the RRT* search's snapshots (s, below its budget) among which the matched row is chosen.
+LADDER_S = (1.0, 2.0, 5.0, 10.0, 15.0)
 #: The CoDE rows, each compared with RRT*.
 CODE_ROWS = {"code": "paper", "code_default": "default"}
 RUNS = 5
@@ -73,15 +80,30 @@ def _run_code(robot: Robot, scene, seed: int, quick: bool, preset: str) -> Plan:
     return plan(robot, scene, method="code", rng=seed, preset=preset, **options)
 
 
-def _run_rrtstar(robot: Robot, scene, seed: int, budget: float, code_time: float) -> tuple[Plan, Plan]:
+def _run_rrtstar(robot: Robot, scene, seed: int, budget: float,
+                 code_time: float) -> tuple[Plan, Plan, dict[float, Plan]]:
     from ..planning.rrtstar import plan_from_result, solve_rrtstar
 
     long, short = max(budget, code_time), min(budget, code_time)
-    result = solve_rrtstar(robot, scene, rng=seed, time_budget_s=long, checkpoints=[short])
-    at_short = result.snapshots[0] if result.snapshots else result
+    result = solve_rrtstar(robot, scene, rng=seed, time_budget_s=long,
+                           checkpoints=[short, *(t for t in LADDER_S if t < budget)])
+    at = {float(r.settings["time_budget_s"]): r for r in result.snapshots}
     final = plan_from_result(robot, scene, result, seed)
-    early = plan_from_result(robot, scene, at_short, seed) if at_short is not result else final
-    return (final, early) if budget >= code_time else (early, final)
+    early = plan_from_result(robot, scene, at[short], seed) if short in at else final
+    ladder = {t: plan_from_result(robot, scene, at[t], seed) for t in LADDER_S if t in at}
+    ladder[budget] = final if budget >= code_time else early
+    return ((final, early) if budget >= code_time else (early, final)) + (ladder,)
+
+
+def _matched(ladders: list[dict[float, Plan]], default: list[Plan]) -> tuple[float | None, list[Plan]]:
+    """The first ladder time at which as many RRT* seeds are valid as default-preset ones, and those plans
+    (the budget's plans, with None, when no time gets there)."""
+    times = sorted(ladders[0]) if ladders else []
+    want = sum(p.ok for p in default)
+    for t in times:
+        if all(t in lad for lad in ladders) and sum(lad[t].ok for lad in ladders) >= want:
+            return t, [lad[t] for lad in ladders]
+    return None, [lad[times[-1]] for lad in ladders] if times else []
 
 
 def _run_cspace(robot: Robot, scene, seed: int, budget: float) -> Plan:
@@ -122,7 +144,8 @@ def _median_plan(plans: list[Plan]) -> Plan:
     return pool[int(np.argsort(lengths)[(len(pool) - 1) // 2])]
 
 
-def _markdown(summary: dict, runs: int, budget: float, quick: bool, verdict: dict, targets: dict) -> str:
+def _markdown(summary: dict, runs: int, budget: float, quick: bool, verdict: dict, targets: dict,
+              matched: dict[str, float | None]) -> str:
     lines = [
         "# Table 3: configuration planning, CoDE vs W-Space RRT*", "",
         f"{plural(runs, 'seed')} per case; mean ± standard deviation over the valid runs (certified "
@@ -148,7 +171,12 @@ def _markdown(summary: dict, runs: int, budget: float, quick: bool, verdict: dic
                     cell += f" [{paper[[m for m, _ in _METRICS].index(name)]:{digits.replace('.2e', '.1e')}}]"
                 cells.append(cell)
             lines.append(f"| {case} | {label} | {s['valid']}/{s['runs']} | " + " | ".join(cells) + " |")
-    lines += ["", "## Targets (paper: in cases 2 and 3 CoDE is shorter and >= 10x smoother)", ""]
+    lines += ["", "W-Space RRT* (default's success): the RRT* search at the first of "
+              f"{', '.join(f'{t:g}' for t in LADDER_S)} s or its budget at which as many seeds are valid as "
+              "of the default preset: " + "; ".join(
+                  f"{c} at {t:g} s" if t is not None else f"{c} not even at the budget (the budget's plans)"
+                  for c, t in matched.items()) + ".",
+              "", "## Targets (paper: in cases 2 and 3 CoDE is shorter and >= 10x smoother)", ""]
     for key, preset in CODE_ROWS.items():
         for case, t in targets[key].items():
             if t["gamma_ratio"] is None:
@@ -222,9 +250,9 @@ def quick_settings(runs: int) -> str:
             f"(full: the preset's), RRT* budget {QUICK_RRT_BUDGET_S:g} s (full: {RRT_BUDGET_S:g} s)")
 
 
-def _case_seed(job: tuple[str, int, bool, float]) -> tuple[Plan, Plan, Plan, Plan, Plan]:
+def _case_seed(job: tuple[str, int, bool, float]) -> tuple[Plan, Plan, Plan, Plan, Plan, dict[float, Plan]]:
     """The plans of one (case, seed): CoDE paper and default preset, RRT* fixed and at the default's time,
-    C-Space RRT* (fixed budget).
+    C-Space RRT* (fixed budget), RRT*'s snapshots by time.
 
     A module-level function of values, so that an engine can run it on any worker.
     """
@@ -232,8 +260,8 @@ def _case_seed(job: tuple[str, int, bool, float]) -> tuple[Plan, Plan, Plan, Pla
     robot, scene = Robot.default(), load_scene(case)
     code = _run_code(robot, scene, seed, quick, "paper")
     default = _run_code(robot, scene, seed, quick, "default")
-    fixed, same = _run_rrtstar(robot, scene, seed, budget, float(default.metrics["time_s"]))
-    return code, default, fixed, same, _run_cspace(robot, scene, seed, budget)
+    fixed, same, ladder = _run_rrtstar(robot, scene, seed, budget, float(default.metrics["time_s"]))
+    return code, default, fixed, same, _run_cspace(robot, scene, seed, budget), ladder
 
 
 def _quiet(fraction: float, text: str = "") -> None:
@@ -257,11 +285,18 @@ def run(out_dir: Path, runs: int | None = None, quick: bool = False,
     plans: dict[str, dict[str, list[Plan]]] = {c: {m: [] for m in METHODS} for c in CASES}
     t_start = time.perf_counter()
     jobs = [(case, seed, quick, budget) for case in CASES for seed in range(runs)]
-    for (case, seed, _, _), five in zip(jobs, (engine or Engine(workers=1)).map(_case_seed, jobs, progress),
-                                        strict=True):
-        for method, p in zip(METHODS, five, strict=True):
+    ladders: dict[str, list[dict[float, Plan]]] = {c: [] for c in CASES}
+    done = (engine or Engine(workers=1)).map(_case_seed, jobs, progress)
+    for (case, _, _, _), (*five, ladder) in zip(jobs, done, strict=True):
+        ladders[case].append(ladder)
+        for method, p in zip(METHODS, five, strict=False):  # all rows but the matched one
             plans[case][method].append(p)
-            p.save(out_dir / "plans" / f"{case}_{method}_seed{seed}.json")
+    matched = {}
+    for case in CASES:
+        matched[case], plans[case]["rrtstar_matched"] = _matched(ladders[case], plans[case]["code_default"])
+        for method in METHODS:
+            for p in plans[case][method]:
+                p.save(out_dir / "plans" / f"{case}_{method}_seed{p.seed}.json")
     progress(1.0, "figures")
     summary = {c: {m: _summarise(plans[c][m]) for m in METHODS} for c in CASES}
     figures = []
@@ -286,9 +321,10 @@ def run(out_dir: Path, runs: int | None = None, quick: bool = False,
     outcome = "; ".join(f"{CODE_ROWS[k]} preset: {_outcome(t)}" for k, t in targets.items())
     result = {"verdict": _combined(verdict), "verdicts": verdict, "outcome": outcome,
               **({"quick_settings": quick_settings(runs)} if quick else {}),
-              "targets": targets, "paper": paper, "ours": summary,
+              "targets": targets, "paper": paper, "ours": summary, "matched_budget_s": matched,
               "runs": runs, "quick": quick, "rrt_budget_s": budget, "spacing_mm": DEFAULT_SPACING_MM,
               "wall_time_s": time.perf_counter() - t_start, "figures": figures}
     write_json(out_dir / "table3.json", {**result, "per_run": per_run})
-    atomic_write_text(out_dir / "table3.md", _markdown(summary, runs, budget, quick, verdict, targets))
+    atomic_write_text(out_dir / "table3.md",
+                      _markdown(summary, runs, budget, quick, verdict, targets, matched))
     return result
