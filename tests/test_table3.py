@@ -24,8 +24,9 @@ def fixed_plan(method: str, seed: int, wiggle: float, time_s: float, valid: bool
     q[:, 2] += wiggle * np.sin(12 * np.pi * t[:, 0])
     q[:, 2] = np.abs(q[:, 2])
     scene = Scene(clearance=1.0, goal=ROBOT.tip_position(q[-1]), name="fixed")
-    info = {"exact": valid, "nodes": 10} if method == "rrtstar" else {}
-    verdict = Verdict(valid, "" if valid else "goal not reached (3.0 mm)") if method == "rrtstar" else None
+    ompl = method in ("rrtstar", "cspace-rrtstar")
+    info = {"exact": valid, "nodes": 10} if ompl else {}
+    verdict = Verdict(valid, "" if valid else "goal not reached (3.0 mm)") if ompl else None
     return Plan.build(method, seed, ROBOT, scene, q[[0, -1]], q, fitness=1.0, time_s=time_s, evaluations=1,
                       info=info, verdict=verdict)
 
@@ -86,10 +87,14 @@ def test_run_writes_markdown_json_plans_and_figure8(tmp_path, monkeypatch):
 
     def rrt(robot, scene, seed, budget, code_time):
         calls.append((scene.name, seed, budget, code_time))
-        return fixed_plan("rrtstar", seed, 0.08, budget), fixed_plan("rrtstar", seed, 0.1, code_time)
+        fixed = fixed_plan("rrtstar", seed, 0.08, budget)
+        early = fixed_plan("rrtstar", seed, 0.09, 1.0, valid=seed == 0)  # at 1 s one seed of two is valid
+        return fixed, fixed_plan("rrtstar", seed, 0.1, code_time), {1.0: early, budget: fixed}
 
     monkeypatch.setattr(table3, "_run_code", code)
     monkeypatch.setattr(table3, "_run_rrtstar", rrt)
+    monkeypatch.setattr(table3, "_run_cspace", lambda robot, scene, seed, budget:
+                        fixed_plan("cspace-rrtstar", seed, 0.02, budget))
     out = table3.run(tmp_path, runs=2, quick=True)
     assert calls == [(c, s, table3.QUICK_RRT_BUDGET_S, 3.0) for c in table3.CASES for s in range(2)]
     # The wiggly path is longer and rougher: both presets agree with the paper.
@@ -113,4 +118,9 @@ def test_run_writes_markdown_json_plans_and_figure8(tmp_path, monkeypatch):
     names = [f"fig8_{c}_{m}.png" for c in table3.CASES for m in ("code", "code_default", "rrtstar")]
     assert sorted(out["figures"]) == sorted(names)
     assert all((tmp_path / f).stat().st_size > 10_000 for f in out["figures"])
-    assert len(list((tmp_path / "plans").glob("*.json"))) == 3 * 4 * 2
+    assert len(list((tmp_path / "plans").glob("*.json"))) == 3 * 6 * 2
+    # Both default runs are valid: RRT* matches that at its budget, not at 1 s (one seed of two).
+    assert out["matched_budget_s"] == {c: table3.QUICK_RRT_BUDGET_S for c in table3.CASES}
+    assert out["ours"]["case1"]["rrtstar_matched"]["valid"] == 2
+    assert "case1 at 4 s" in md and "| case1 | W-Space RRT* (default's success) | 2/2 |" in md
+    assert "| case3 | C-Space RRT* | 2/2 |" in md and out["ours"]["case3"]["cspace_rrtstar"]["exact"] == 2

@@ -106,6 +106,7 @@ from .plan import Plan
 from .rrtstar import (
     REFERENCE_LENGTH_MM,
     _TreeConfigurations,
+    connect_to_goal,
     default_lengths,
     plan_from_result,
     track_tip_path,
@@ -388,8 +389,7 @@ def solve_ompl(robot: Robot, scene: Scene, planner: str, *, rng: int | np.random
     Returns
     -------
     RRTStarResult
-        ``settings`` holds every resolved option; failure to reach the goal
-        is ``success=False``, not an exception.
+        ``settings`` holds every resolved option; failure to reach the goal is ``success=False``.
     """
     t_call = time.perf_counter()
     spec, own = _checked_planner(robot, planner, planner_options, max_iterations)
@@ -410,7 +410,8 @@ def solve_ompl(robot: Robot, scene: Scene, planner: str, *, rng: int | np.random
                 "length_scale": robot.total_length / REFERENCE_LENGTH_MM, "max_iterations": max_iterations,
                 "bounds_low": lo, "bounds_high": hi, **opts, **own}
     set_log_level(verbose)
-    return run_search(configs, goal, lo, hi, seed, settings, checkpoints, progress, t_call, spec.driver())
+    result = run_search(configs, goal, lo, hi, seed, settings, checkpoints, progress, t_call, spec.driver())
+    return connect_to_goal(configs, result, goal, t_call)  # the tree planners' final connect, as rrtstar's
 
 
 def plan_ompl(robot: Robot, scene: Scene, planner: str, rng: int | np.random.Generator | None = None,
