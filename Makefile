@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: test demo bench lint typecheck clean chromium
+.PHONY: test demo bench lint typecheck clean chromium docs
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -26,8 +26,13 @@ chromium:
 typecheck: $(STAMP)
 	$(BIN)/mypy
 
-test: lint typecheck chromium
+test: lint typecheck chromium docs
 	$(BIN)/python -m pytest -n 2
+
+# The site: user guide, API reference and the gallery, whose examples run at every build.
+# -W: a warning (a broken reference, a docstring numpydoc cannot read, a failing example) fails it.
+docs: $(STAMP)
+	$(BIN)/python -m sphinx -W --keep-going -q -b html docs docs/_build/html
 
 demo: $(STAMP)
 	$(BIN)/tdcr-planner demo --out demo-out
@@ -36,4 +41,4 @@ bench: $(STAMP)
 	@for b in benchmarks/bench_*.py; do $(BIN)/python $$b; done
 
 clean:
-	rm -rf $(VENV) demo-out .pytest_cache
+	rm -rf $(VENV) demo-out .pytest_cache docs/_build docs/auto_examples docs/api/generated docs/sg_execution_times.rst
