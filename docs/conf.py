@@ -38,6 +38,7 @@ exclude_patterns = ["_build", "auto_examples/*.ipynb", "auto_examples/*.py", "au
 
 # The API reference: one page per public name, generated from the numpydoc docstrings.
 autosummary_generate = True
+templates_path = ["_templates"]
 autodoc_typehints = "none"  # numpydoc's Parameters sections give the types (and units)
 autodoc_default_options = {"member-order": "bysource"}
 numpydoc_show_class_members = False  # members are listed by the class template, not numpydoc
@@ -71,3 +72,26 @@ html_theme = "pydata_sphinx_theme"
 html_title = "tdcr-planner"
 html_theme_options = {"navigation_with_keys": False, "show_toc_level": 2}
 html_static_path: list[str] = []
+
+
+def _reexported_data_doc(app, what, name, obj, options, lines):
+    """Document ``tp.METHODS``, ``tp.PAPER_START``, ... by the ``#:`` comment where they are defined.
+
+    autodoc looks for a data object's comment in the module named in the directive
+    (``tdcr_planner``), which only re-exports them; without this the page would show the
+    docstring of the object's type (``Registry``, ``ndarray``).
+    """
+    parts = name.split(".")
+    if what != "data" or len(parts) != 2 or parts[0] != "tdcr_planner":
+        return
+    from sphinx.pycode import ModuleAnalyzer
+
+    module = "tdcr_planner." + tdcr_planner._LAZY.get(parts[1], "model.robot")
+    comment = ModuleAnalyzer.for_module(module).find_attr_docs().get(("", parts[1]))
+    if comment:
+        lines[:] = list(comment)
+
+
+def setup(app):
+    # Before numpydoc (priority 500), so that it formats the comment found.
+    app.connect("autodoc-process-docstring", _reexported_data_doc, priority=400)

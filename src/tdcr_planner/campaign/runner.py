@@ -70,7 +70,7 @@ def run_campaign(robot: Robot, scenes: Sequence[Scene], methods: Sequence[Method
                  engine: Engine | None = None, resume: bool = False, plans_dir: str | Path | None = None,
                  on_start: Callable[[int, int], None] | None = None,
                  on_run: Callable[[RunSpec, RunOutcome], None] | None = None) -> CampaignResult:
-    """Plan every scene with every method configuration for seeds ``seed .. seed + runs - 1``.
+    """Plan every scene with every method configuration, for the seeds ``seed`` to ``seed + runs - 1``.
 
     Parameters
     ----------

@@ -32,8 +32,9 @@ from .ik import IKResult, inverse
 
 __all__ = ["Robot", "PAPER_START", "PAPER_GOAL"]
 
-#: The paper's tip test points P_ST and P_ED, mm.
+#: The paper's start tip test point P_ST, mm (shape (3,)).
 PAPER_START = np.array([48.5, 65.0, 292.8])
+#: The paper's goal tip test point P_ED, mm (shape (3,)).
 PAPER_GOAL = np.array([98.5, 81.2, 232.0])
 
 _GEOMETRY = scalars("robot [geometry]")
@@ -286,7 +287,7 @@ class Robot:
         return kin.uv_to_configuration(self.clip_uv(w))
 
     def clip_uv(self, w: ArrayLike) -> np.ndarray:
-        """Project bending vectors (..., 5) onto the limits: |(u, v)| <= bend_max, z in range."""
+        """Project bending vectors (..., 5) onto the limits: ``|(u, v)| <= bend_max``, z in range."""
         w = np.array(w, dtype=float)
         for k in (0, 2):
             n = np.hypot(w[..., k], w[..., k + 1])
