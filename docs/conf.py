@@ -10,8 +10,6 @@ import matplotlib
 matplotlib.use("Agg")
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "src"))
-# The gallery's scripts find the repository's example files from here.
-os.environ.setdefault("TDCR_EXAMPLES", str(ROOT / "examples"))
 
 import tdcr_planner  # noqa: E402
 
