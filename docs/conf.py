@@ -10,6 +10,7 @@ import matplotlib
 matplotlib.use("Agg")
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "src"))
+sys.path.insert(0, str(ROOT / "docs"))  # cli_parser, for the CLI reference
 
 import tdcr_planner  # noqa: E402
 
@@ -31,8 +32,7 @@ extensions = [
 
 source_suffix = {".rst": "restructuredtext", ".md": "markdown"}
 root_doc = "index"
-exclude_patterns = ["_build", "auto_examples/*.ipynb", "auto_examples/*.py", "auto_examples/*.zip",
-                    "auto_examples/*.md5", "auto_examples/*.codeobj.json"]
+exclude_patterns = ["_build"]
 
 # The API reference: one page per public name, generated from the numpydoc docstrings.
 autosummary_generate = True

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import re
 import shutil
 import subprocess
@@ -11,6 +12,7 @@ from pathlib import Path
 import pytest
 
 import tdcr_planner as tp
+from tdcr_planner.cli import build_parser
 
 ROOT = Path(__file__).resolve().parents[1]
 API = ROOT / "docs" / "api"
@@ -57,5 +59,11 @@ def test_the_docs_build_without_warnings(tmp_path):
                            "-D", "plot_gallery=0", str(tmp_path / "docs"), str(out)],
                           capture_output=True, text=True, cwd=tmp_path)
     assert done.returncode == 0, done.stderr[-4000:]
+    # docutils' messages from sphinx-argparse's help texts reach stderr without failing -W.
+    assert "WARNING" not in done.stderr, done.stderr[-4000:]
     assert (out / "api" / "generated" / "tdcr_planner.simulate.html").is_file()
     assert (out / "method.html").is_file() and (out / "PROTOCOL.html").is_file()
+    cli = (out / "guide" / "cli.html").read_text()
+    subcommands = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    missing = [name for name in subcommands.choices if f'id="tdcr-planner-{name}"' not in cli]
+    assert not missing, f"subcommands missing from the CLI reference: {missing}"
