@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import doctest
+import inspect
 import re
 import shutil
 import subprocess
@@ -67,3 +69,30 @@ def test_the_docs_build_without_warnings(tmp_path):
     subcommands = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
     missing = [name for name in subcommands.choices if f'id="tdcr-planner-{name}"' not in cli]
     assert not missing, f"subcommands missing from the CLI reference: {missing}"
+
+
+#: Public functions whose docstrings carry an Examples section (run below as doctests).
+WITH_EXAMPLES = ["load_scene", "plan", "certify"]
+
+
+@pytest.mark.parametrize("name", WITH_EXAMPLES)
+def test_public_examples_run(name):
+    obj = getattr(tp, name)
+    assert "Examples\n    --------" in (obj.__doc__ or ""), f"{name} has no Examples section"
+    finder, runner = doctest.DocTestFinder(recurse=False), doctest.DocTestRunner(optionflags=doctest.ELLIPSIS)
+    for test in finder.find(obj, name, globs={}):
+        runner.run(test)
+    assert runner.failures == 0 and runner.tries > 0, f"{name}: {runner.failures} of {runner.tries} failed"
+
+
+def test_every_docstring_example_of_the_public_names_runs():
+    """The examples already in the public names' docstrings (``# doctest: +SKIP`` ones aside)."""
+    finder, runner = doctest.DocTestFinder(recurse=False), doctest.DocTestRunner(optionflags=doctest.ELLIPSIS)
+    for test in finder.find(tp, "tdcr_planner", globs={}):
+        runner.run(test)
+    for name in tp.__all__:
+        obj = getattr(tp, name)
+        if name not in WITH_EXAMPLES and (inspect.isclass(obj) or inspect.isfunction(obj)):
+            for test in finder.find(obj, name, globs={}):
+                runner.run(test)
+    assert runner.failures == 0

@@ -217,6 +217,18 @@ def certify(robot: Robot, scene: Scene, configurations: ArrayLike, *,
     Returns
     -------
     Certificate
+
+    Examples
+    --------
+    A straight motion in configuration space, (M, 5) = (31, 5), through the built-in scene case1:
+
+    >>> import numpy as np
+    >>> import tdcr_planner as tp
+    >>> robot, scene = tp.load_robot(), tp.load_scene("case1")
+    >>> q = np.linspace([0.0, 0.0, 0.0, 0.0, 0.0], [0.5, 0.0, 0.5, 0.0, 20.0], 31)
+    >>> cert = tp.certify(robot, scene, q)
+    >>> cert.collision_free, cert.min_clearance_mm <= cert.upper_bound_mm
+    (True, True)
     """
     t_start = time.perf_counter()
     if not tolerance_mm > 0:

@@ -198,6 +198,14 @@ def plan(robot: Robot, scene: Scene, method: str = "code", *, rng: int | np.rand
     Plan
         Certified: ``plan.metrics["collision_free"]`` holds for the whole
         continuous motion (``plan.certificate`` says how it was judged).
+
+    Examples
+    --------
+    >>> import tdcr_planner as tp
+    >>> robot, scene = tp.load_robot(), tp.load_scene("case3")
+    >>> p = tp.plan(robot, scene, rng=0, time_budget_s=1.0)   # a short search
+    >>> p.ok, p.configurations.shape[1], p.metrics.min_clearance_mm >= scene.clearance
+    (True, 5, True)
     """
     return get_method(method)(robot, scene, rng=rng, progress=progress, **options)
 

@@ -311,7 +311,15 @@ def _take_motion(data: dict, key: str, where: str) -> np.ndarray:
 
 
 def load_scene(name_or_path: str | Path) -> Scene:
-    """A built-in scene by name (``case1``...) or a scene file by path."""
+    """A built-in scene by name (``case1``...) or a scene file by path.
+
+    Examples
+    --------
+    >>> import tdcr_planner as tp
+    >>> scene = tp.load_scene("case3")   # or tp.load_scene("my_scene.toml")
+    >>> scene.n_obstacles, scene.clearance, scene.goal.tolist()
+    (5, 2.0, [98.5, 81.2, 232.0])
+    """
     if str(name_or_path) in BUILTIN_SCENES:
         return Scene.builtin(str(name_or_path))
     path = Path(name_or_path)
