@@ -213,7 +213,7 @@ def test_viz_and_the_running_system_keep_apart():
 #: The layers, lowest first, as the README's Development section lists them: a package imports
 #: only from the layers before it (and errors/registry from nothing of ours).
 LAYERS = ("errors", "registry", "io", "model", "world", "planning", "estimation", "sim", "link", "viz",
-          "control", "pipeline", "reposition", "campaign", "experiments", "cli")
+          "control", "recording", "pipeline", "reposition", "campaign", "experiments", "cli")
 
 
 def test_packages_import_only_lower_layers():
