@@ -23,7 +23,8 @@ DATA = Path(__file__).parent / "data"
 METRIC_FIELDS = ["fitness", "tip_path_length_mm", "curvature_std", "min_clearance_mm", "collision_free",
                  "goal_error_mm", "time_s", "evaluations", "kappa"]
 SUMMARY_FIELDS = ["controller", "cycles", "result", "intruded_obstacles", "margin_violated_obstacles",
-                  "min_true_clearance_mm", "min_est_clearance_mm", "final_tip_error_mm", "compute_ms_mean",
+                  "min_true_clearance_mm", "min_est_clearance_mm", "min_est_clearance_lower_mm",
+                  "final_tip_error_mm", "compute_ms_mean",
                   "compute_ms_p99", "estimator_ms_mean", "refiner_ms_mean", "status_counts",
                   "missing_feedback", "missed_deadlines", "achieved_rate_hz", "interrupted", "log",
                   "plan_certified_clearance_mm", "reference_certified_clearance_mm"]

@@ -32,7 +32,8 @@ def test_a_closed_loop_stepped_by_hand_logs_what_simulate_logs(plan, tmp_path):
     controller = CONTROLLERS["mpc"](plan.robot, plan.scene, period)
     recorder = tp.RunRecorder(tmp_path / "by_hand.csv")
     with tp.ClosedLoop(plan, link, controller, reference=Reference.from_plan(plan, period),
-                       settings=tp.LoopSettings(max_cycles=25), recorder=recorder) as loop:
+                       settings=tp.LoopSettings(max_cycles=25, settle_s=settings.settle_s),
+                       recorder=recorder) as loop:
         first = loop.start()
         np.testing.assert_array_equal(first.encoders, loop.encoders)
         cycles = []
@@ -41,7 +42,9 @@ def test_a_closed_loop_stepped_by_hand_logs_what_simulate_logs(plan, tmp_path):
         by_hand = loop.finish()
     assert [c.index for c in cycles] == list(range(25)) and loop.finish() is by_hand
     a, b = read_run_log(tmp_path / "simulate.csv"), read_run_log(tmp_path / "by_hand.csv")
-    assert list(a) == list(b) and len(a["cycle"]) == 25
+    # the pre-flight's settling window first (negative cycles, the start held), then the run's cycles
+    assert list(a) == list(b) and list(a["cycle"]) == list(range(-12, 25))
+    assert set(a["status"][:12]) == {"settle"} and np.all(a["sent_z_T"][:12] == a["z_T"][0])
     for column in a:
         if column not in TIMING:
             np.testing.assert_array_equal(a[column], b[column], err_msg=column)
@@ -182,7 +185,7 @@ def test_a_user_registered_link_scheme_runs_through_the_cli(plan, user_scheme, t
                  "--log", str(tmp_path / "run.csv"), "--json", "--quiet"])
     summary = json.loads(capsys.readouterr().out)
     assert code == 0 and _Recorded.urls[-1] == "lab://bench/3" and summary["result"] == "safe"
-    assert len(read_run_log(tmp_path / "run.csv")["cycle"]) == summary["cycles"]
+    assert sum(read_run_log(tmp_path / "run.csv")["cycle"] >= 0) == summary["cycles"]
     _Recorded.rest = plan.actuations[-1]  # move reads where the robot is: at the plan's goal
     try:
         code = main(["move", "--link", "lab://bench/4", "--to", str(PLAN), "--refiner", "none", "--dry-run",
@@ -207,7 +210,7 @@ def test_simulate_checks_a_recorder_instance_against_the_log_options(plan, tmp_p
         tp.simulate(plan, log=tp.RunRecorder(tmp_path / "run.csv"), callback=lambda k, row: None)
     recorder = tp.RunRecorder(tmp_path / "run.csv")
     result = tp.simulate(plan, refiner="none", log=recorder, settings=tp.SimulationSettings(max_cycles=3))
-    assert result.log_path == tmp_path / "run.csv" and len(read_run_log(result.log_path)["cycle"]) == 3
+    assert result.log_path == tmp_path / "run.csv" and sum(read_run_log(result.log_path)["cycle"] >= 0) == 3
     assert recorder.estimator_ms and len(recorder.estimator_ms) == 3
 
 

@@ -41,8 +41,9 @@ def test_marker_columns_hold_the_plants_true_body(plant, tmp_path):
     assert header == log_columns(K) + marker_columns(len(S_MARKERS))
     data = read_run_log(log)
     logged = np.stack([np.column_stack([data[f"m{k}_{a}"] for a in "xyz"]) for k in range(1, 7)], axis=1)
-    assert logged.shape == (12, 6, 3)
-    np.testing.assert_allclose(logged, np.array(seen), rtol=0, atol=1e-6)
+    run = data["cycle"] >= 0  # the rows of the pre-flight's settling window come first
+    assert logged[run].shape == (12, 6, 3)
+    np.testing.assert_allclose(logged[run], np.array(seen), rtol=0, atol=1e-6)
     # The plant's body it is: the tip marker is where the true body ends (L = 165 mm, marker at 160).
     assert np.all(np.linalg.norm(logged[:, -1] - np.column_stack(
         [data[f"true_tip_{a}"] for a in "xyz"]), axis=1) < 5.0 + 1e-6)

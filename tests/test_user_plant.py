@@ -57,7 +57,8 @@ def test_a_registered_plant_is_the_robot_simulate_drives(ideal):
     robot = tp.load_robot()
     plan = via_plan(robot, "case1", CASE1_TIGHT_VIA)
     run = tp.simulate(plan, refiner="none", seed=0, settings=tp.SimulationSettings(plant="ideal"))
-    assert len(ideal.made) == 1 and ideal.made[0].steps == run.summary().cycles
+    held = round(tp.SimulationSettings().settle_s * 25)  # the pre-flight's periods at the start
+    assert len(ideal.made) == 1 and ideal.made[0].steps == held + run.summary().cycles
     # The model is the robot: open loop follows the plan exactly, so its certified clearance holds.
     assert run.summary().result == "safe"
     assert run.summary().min_true_clearance_mm >= plan.metrics.min_clearance_mm - 1e-6

@@ -43,7 +43,15 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
-from .errors import ConfigError, GenerationError, InputError, NotCertifiedError, SafetyError, UnreachableError
+from .errors import (
+    ConfigError,
+    GenerationError,
+    InputError,
+    NotCertifiedError,
+    SafetyError,
+    StartNotClearError,
+    UnreachableError,
+)
 from .model.robot import PAPER_GOAL, PAPER_START, Robot
 
 if TYPE_CHECKING:
@@ -98,7 +106,7 @@ __all__ = ["Robot", "load_robot", "Scene", "load_scene", "plan", "Plan", "PlanMe
            "METHODS", "PRESETS", "CONTROLLERS", "LINKS", "SHAPES", "PLANTS",
            "PAPER_START", "PAPER_GOAL",
            "ConfigError", "GenerationError", "InputError", "NotCertifiedError", "SafetyError",
-           "UnreachableError"]
+           "StartNotClearError", "UnreachableError"]
 
 
 def __getattr__(name: str) -> Any:

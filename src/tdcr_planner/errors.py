@@ -17,8 +17,13 @@ exception is a bug in tdcr-planner and is shown with its traceback (exit 1).
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import numpy as np
+
 __all__ = ["InputError", "ConfigError", "UnreachableError", "SafetyError", "NotCertifiedError",
-           "GenerationError"]
+           "StartNotClearError", "GenerationError"]
 
 
 class InputError(ValueError):
@@ -59,6 +64,32 @@ class NotCertifiedError(SafetyError):
     def __init__(self, message: str, certificate: object) -> None:
         super().__init__(message)
         self.certificate = certificate
+
+
+class StartNotClearError(SafetyError):
+    """The pre-flight check refused to move: the estimated body at the start is too close to an obstacle.
+
+    Raised by :meth:`ClosedLoop.start` (and so by :func:`tdcr_planner.simulate`) after the
+    settling window (:class:`~tdcr_planner.control.loop.LoopSettings`), before any motion
+    command; the robot was told to hold and bye was sent.
+
+    Attributes
+    ----------
+    obstacle : int
+        The obstacle (index in the scene) with the smallest gap lower bound.
+    gap_lower_mm : ndarray, shape (K,)
+        Each obstacle's estimated gap lower bound at the start, mm.
+    gap_mm, gap_sigma_mm : ndarray, shape (K,)
+        The estimated gaps and their standard deviations, mm.
+    required_mm : float
+        The scene's clearance.
+    """
+
+    def __init__(self, message: str, obstacle: int, gap_lower_mm: np.ndarray, gap_mm: np.ndarray,
+                 gap_sigma_mm: np.ndarray, required_mm: float) -> None:
+        super().__init__(message)
+        self.obstacle, self.required_mm = obstacle, required_mm
+        self.gap_lower_mm, self.gap_mm, self.gap_sigma_mm = gap_lower_mm, gap_mm, gap_sigma_mm
 
 
 class GenerationError(RuntimeError):

@@ -74,6 +74,8 @@ class SimulationSettings(LoopSettings):
         simulated robot's true body there, columns ``m1_x .. mK_z``, which makes ``log`` a
         calibration log for :func:`tdcr_planner.estimation.calibration.calibrate`. InputError
         for a real robot (its markers come from a motion-capture system, merged into the log).
+    settle_s : float
+        The pre-flight's settling window, s (:class:`LoopSettings`; here 0.5 by default).
     """
 
     speed: float = DEFAULT_SPEED
@@ -83,6 +85,7 @@ class SimulationSettings(LoopSettings):
     overwrite: bool = True
     plant: str | None = None
     markers: tuple[float, ...] | None = None
+    settle_s: float = 0.5
 
 
 def load_robot(path: str | Path | None = None) -> Robot:
@@ -227,7 +230,7 @@ def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller =
     if link is None or isinstance(link, str):
         link = _open(link or "sim", plan, seed, period, settings.plant, markers)
     result = ClosedLoop(plan, link, controller, estimator, reference=reference, scene=scene,
-                        settings=settings, recorder=recorder).run()
+                        settings=settings, recorder=recorder, force=force).run()
     return dataclasses.replace(result, plan_certificate=plan_cert, reference_certificate=ref_cert)
 
 

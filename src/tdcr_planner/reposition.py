@@ -131,7 +131,7 @@ class MoveResult:
     moved : bool
         Whether commands were sent (False for a dry run or when already at the target).
     commands : int
-        Commands sent, the hold at the target included.
+        Commands sent, the closed loop's pre-flight holds and the hold at the target included.
     final_encoders : ndarray, shape (5,)
         The robot's encoders in its last feedback, mm.
     final_error_mm : float
@@ -285,7 +285,8 @@ def move(target: Plan | ArrayLike, link: RobotLink | str, *, robot: Robot | None
         raise KeyboardInterrupt
     settle = _settle(goal, link, robot, scene, run, max_speed=max_speed, settle_s=settle_s,
                      tolerance_mm=tolerance_mm)
-    return MoveResult(approach=first.motion, moved=True, commands=run.cycles + settle.sent,
+    commands = run.settling_cycles + run.cycles + settle.sent
+    return MoveResult(approach=first.motion, moved=True, commands=commands,
                       final_encoders=settle.encoders, final_error_mm=_error(settle.encoders, goal),
                       time_s=time.monotonic() - first.t_start, refiner=name, run=run,
                       duration_s=first.duration_s)

@@ -92,10 +92,16 @@ class Controller(abc.ABC):
         ``robot.backbone_arc_lengths(points_per_segment)`` (the tip last, the
         rigid link between indices ``points_per_segment - 1`` and
         ``points_per_segment``).
+    gap_margin : ndarray, shape (K,) or None
+        Set by the loop before each :meth:`step`: per obstacle, how far the estimated gap's
+        lower bound lies below the gap of the estimated body (k sigma), mm. A controller that
+        keeps obstacles away subtracts it from its gaps, so that it keeps the lower bound away;
+        None (or one it ignores): the estimated body's own gaps.
     """
 
     name: str = "controller"
     horizon: int = 1
+    gap_margin: np.ndarray | None = None
 
     def __init__(self, robot: Robot, period: float = 0.04, points_per_segment: int = 10) -> None:
         if not period > 0:
@@ -130,6 +136,17 @@ class Controller(abc.ABC):
 
     def reset(self) -> None:  # noqa: B027 - stateless controllers have nothing to forget
         """Forget warm-start state (a new run begins)."""
+
+    def _margin(self, n_obstacles: int) -> np.ndarray:
+        """:attr:`gap_margin` as K = ``n_obstacles`` finite values >= 0, mm (zeros when unset)."""
+        m = self.gap_margin
+        if m is None:
+            return np.zeros(n_obstacles)
+        m = np.asarray(m, dtype=float).reshape(-1)
+        if m.shape != (n_obstacles,):
+            raise InputError(f"gap_margin must have one value per obstacle ({n_obstacles}), "
+                             f"got shape {m.shape}")
+        return np.where(np.isfinite(m), np.maximum(m, 0.0), 0.0)
 
 
 class OpenLoop(Controller):

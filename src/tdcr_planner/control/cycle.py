@@ -65,6 +65,10 @@ class Cycle:
     true_gaps : ndarray, shape (K,) or None
     estimator_ms, refiner_ms : float
         Compute time of the estimator and of the controller, ms.
+    est_gap_sigma, est_gap_lower : ndarray, shape (K,) or None
+        Standard deviation of each estimated gap (the estimator's covariance through the body)
+        and its lower bound ``est_gaps - k sigma`` (:class:`LoopSettings
+        <tdcr_planner.control.loop.LoopSettings>`), mm.
     """
 
     index: int
@@ -81,3 +85,5 @@ class Cycle:
     true_gaps: np.ndarray | None
     estimator_ms: float
     refiner_ms: float
+    est_gap_sigma: np.ndarray | None = None
+    est_gap_lower: np.ndarray | None = None

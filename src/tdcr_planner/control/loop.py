@@ -15,8 +15,10 @@ not know which one it has):
    encoders are kept and the UKF only predicts; a tip pose without a unit direction,
    :func:`~tdcr_planner.estimation.ukf.tip_measurement`, is a missing measurement too);
 2. UKF ``predict`` and ``update(z or None, encoders)``, then the estimated
-   body at the controller's arc lengths (``estimator_ms``);
-3. the controller's command from the reference window (``refiner_ms``);
+   body at the controller's arc lengths and the body of each sigma point, which give per obstacle
+   the gap, its sigma and its lower bound (:class:`LoopSettings`) (``estimator_ms``);
+3. the controller's command from the reference window, told the uncertainty margin
+   (:attr:`Controller.gap_margin`) (``refiner_ms``);
 4. the recorder's record of the cycle (the log row, flushed, :mod:`tdcr_planner.io.runlog`), with
    the command as it will go on the wire (``link.limit``) beside the controller's; then
    ``link.send(command)``, so a run killed at any point has logged every command that left;
@@ -32,9 +34,15 @@ every completed cycle); any other exception closes the log and the link and
 propagates. Either way the link is asked to hold (``link.hold()``) before it
 says bye.
 
+Pre-flight (:meth:`ClosedLoop.start`): before the first motion command the start is held for
+``settle_s`` with the estimator running (log rows of negative cycle index and time, status
+``"settle"``; they are not cycles of the run), then each obstacle's gap lower bound is compared
+with the scene's clearance: below it, :class:`~tdcr_planner.errors.StartNotClearError`, after a
+hold and bye, unless forced.
+
 The cycle counter and the reference's progress are apart (:attr:`ClosedLoop.cycle`,
-:attr:`ClosedLoop.progress`; they advance together today): a settling window before the first
-motion, holding progress while clearance is restored, an obstacle tracker consulted each cycle
+:attr:`ClosedLoop.progress`; they advance together today): holding progress while clearance
+is restored, an obstacle tracker consulted each cycle
 and a replanned remainder spliced into :attr:`ClosedLoop.reference` act on the session between
 :meth:`~ClosedLoop.start` and :meth:`~ClosedLoop.finish`, and :class:`LoopSettings` is where
 their settings belong.
@@ -43,20 +51,22 @@ their settings belong.
 from __future__ import annotations
 
 import time
+import warnings
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Literal, Self
+from typing import TYPE_CHECKING, Any, Literal, NamedTuple, Self
 
 import numpy as np
 from numpy.typing import ArrayLike
+from scipy.stats import norm
 
-from ..errors import InputError
+from ..errors import InputError, StartNotClearError
 from ..estimation.ukf import ShapeEstimator, tip_measurement
 from ..link.base import RobotLink
 from ..link.udp import check_start
 from ..sim.truth import true_gaps
-from .base import Controller
+from .base import Controller, RefinerResult
 from .cycle import Cycle
 from .recorder import RunRecorder
 from .reference import Reference
@@ -70,10 +80,14 @@ if TYPE_CHECKING:
     from ..world.scene import Scene
 
 __all__ = ["ClosedLoop", "Cycle", "LoopSettings", "RunRecorder", "RunResult", "RunSummary", "run_closed_loop",
-           "EXIT_COLLIDED"]
+           "EXIT_COLLIDED", "StartNotClearError", "StartNotClearWarning"]
 
 #: Exit code of ``tdcr-planner run`` when the (true) body intersected an obstacle.
 EXIT_COLLIDED = 4
+
+
+class StartNotClearWarning(UserWarning):
+    """A start the pre-flight check found too close to an obstacle is being left because it was forced."""
 
 
 def _mean(a: np.ndarray) -> float:
@@ -113,6 +127,9 @@ class RunSummary:
         first, e.g. :func:`run_closed_loop` called directly).
     link_counters : Mapping of str to int or None
         Non-zero drop counters of a real-time link (None for the simulation).
+    min_est_clearance_lower_mm : float
+        Smallest lower bound of an estimated gap over the run (``mean - k sigma``,
+        :class:`LoopSettings`), mm.
     """
 
     controller: str
@@ -136,11 +153,15 @@ class RunSummary:
     plan_certified_clearance_mm: float | None = None
     reference_certified_clearance_mm: float | None = None
     link_counters: Mapping[str, int] | None = None
+    min_est_clearance_lower_mm: float = float("nan")
 
     def to_dict(self) -> dict[str, Any]:
-        """The summary as JSON fields; the optional ones only when known."""
+        """The summary as JSON fields (the gaps' lower bound beside the estimated and the true minimum);
+        the optional ones only when known."""
         out: dict[str, Any] = {}
-        for name in self.__dataclass_fields__:
+        names = [n for n in self.__dataclass_fields__ if n != "min_est_clearance_lower_mm"]
+        names.insert(names.index("min_est_clearance_mm") + 1, "min_est_clearance_lower_mm")
+        for name in names:
             value = getattr(self, name)
             if value is None and name in ("plan_certified_clearance_mm", "reference_certified_clearance_mm",
                                           "link_counters"):
@@ -190,6 +211,10 @@ class RunResult:
         Non-zero drop counters of a real-time link.
     plan_certificate, reference_certificate : Certificate or None
         The certificates :func:`tdcr_planner.simulate` checked before moving.
+    min_est_clearance_lower_mm : float
+        Smallest lower bound of an estimated gap over the run, mm.
+    settling_cycles : int
+        Periods the pre-flight held the start before the first cycle (each sent a command).
     """
 
     cycles: int
@@ -212,6 +237,8 @@ class RunResult:
     link_counters: Mapping[str, int] | None = None
     plan_certificate: Certificate | None = field(default=None, repr=False)
     reference_certificate: Certificate | None = field(default=None, repr=False)
+    min_est_clearance_lower_mm: float = float("nan")
+    settling_cycles: int = 0
 
     @property
     def verdict(self) -> str:
@@ -244,7 +271,20 @@ class RunResult:
             interrupted=self.interrupted, log=None if self.log_path is None else str(self.log_path),
             plan_certified_clearance_mm=None if certs[0] is None else certs[0].min_clearance_mm,
             reference_certified_clearance_mm=None if certs[1] is None else certs[1].min_clearance_mm,
-            link_counters=self.link_counters)
+            link_counters=self.link_counters, min_est_clearance_lower_mm=self.min_est_clearance_lower_mm)
+
+
+class _Estimate(NamedTuple):
+    """One estimator cycle (:meth:`ClosedLoop._estimate`): the tip measurement (6,) or None, the
+    estimated body (m, 3) mm, per obstacle the gap, its sigma and its lower bound (K,) mm, and
+    the compute time, ms."""
+
+    z: np.ndarray | None
+    body: np.ndarray
+    gaps: np.ndarray
+    sigma: np.ndarray
+    lower: np.ndarray
+    ms: float
 
 
 def _true_gaps(
@@ -275,15 +315,49 @@ class LoopSettings:
         Stop after this many cycles (None: when the reference ends).
     checks : CheckSettings
         Tolerances of the checks of each feedback (:class:`RobotChecks`).
+    confidence : float
+        One-sided confidence of each gap's lower bound, in (0.5, 1): the lower bound is
+        ``mean - k sigma`` with ``k = Phi^-1(confidence)``, the standard normal quantile
+        (0.99: k = 2.326), the gap's sigma the estimator's covariance pushed through the body
+        (:meth:`ShapeEstimator.spread`) combined with ``model_sigma_mm``. The controller keeps
+        the lower bound, not the mean, away from the obstacles (:attr:`Controller.gap_margin`).
+    model_sigma_mm : float
+        The model-error floor: a standard deviation of each gap that the estimator's covariance
+        leaves out, because the estimator's model is not the robot's (friction, twist, a body
+        between the tip and the base that the tip pose does not see); the gap's sigma is
+        ``sqrt(sigma_P^2 + model_sigma_mm^2)``, mm. The default is set by the measured coverage
+        of the true gap by the lower bound on the simulated robots (README, "Uncertainty").
+    settle_s : float
+        The pre-flight: the start is held this long (whole periods, rounded) with the estimator
+        running before the first motion command, and then each obstacle's gap lower bound must
+        be at least the scene's clearance, else :class:`StartNotClearError` and nothing moves.
+        0 (the default of a session built by hand, which starts as its caller decides) skips the
+        settling and the check; :class:`~tdcr_planner.pipeline.SimulationSettings`, and so
+        :func:`tdcr_planner.simulate`, ``run`` and ``move``, settle 0.5 s.
     """
 
     max_cycles: int | None = None
     checks: CheckSettings = field(default_factory=CheckSettings)
+    confidence: float = 0.99
+    settle_s: float = 0.0
+    model_sigma_mm: float = 0.7
 
     def __post_init__(self) -> None:
         if self.max_cycles is not None and not (isinstance(self.max_cycles, int | np.integer)
                                                 and self.max_cycles >= 0):
             raise InputError(f"max_cycles must be a whole number >= 0, got {self.max_cycles!r}")
+        if not (isinstance(self.confidence, int | float) and 0.5 < self.confidence < 1.0):
+            raise InputError(f"confidence must be a probability in (0.5, 1), got {self.confidence!r}")
+        if not (isinstance(self.model_sigma_mm, int | float) and 0.0 <= self.model_sigma_mm <= 100.0):
+            raise InputError(f"model_sigma_mm must be a number of mm in [0, 100], "
+                             f"got {self.model_sigma_mm!r}")
+        if not (isinstance(self.settle_s, int | float) and 0.0 <= self.settle_s <= 60.0):
+            raise InputError(f"settle_s must be a number of seconds in [0, 60], got {self.settle_s!r}")
+
+    @property
+    def k_sigma(self) -> float:
+        """k of the gaps' lower bound ``mean - k sigma``: ``Phi^-1(confidence)``."""
+        return float(norm.ppf(self.confidence))
 
 
 class ClosedLoop:
@@ -319,6 +393,9 @@ class ClosedLoop:
     settings : LoopSettings, optional
     recorder : RunRecorder, optional
         Records each cycle (default: a :class:`RunRecorder` without a log).
+    force : bool
+        Move even when the pre-flight check (``settings.settle_s``) finds the start too close to
+        an obstacle, with a :class:`StartNotClearWarning`, instead of :class:`StartNotClearError`.
 
     Attributes
     ----------
@@ -339,7 +416,7 @@ class ClosedLoop:
     def __init__(self, plan: Plan, link: RobotLink, controller: Controller,
                  estimator: ShapeEstimator | None = None, *, reference: Reference | None = None,
                  scene: Scene | None = None, settings: LoopSettings | None = None,
-                 recorder: RunRecorder | None = None) -> None:
+                 recorder: RunRecorder | None = None, force: bool = False) -> None:
         if abs(controller.period - link.period) > 1e-12:
             raise InputError(f"controller period {controller.period} s differs from the link's "
                              f"{link.period} s")
@@ -351,12 +428,16 @@ class ClosedLoop:
         self.settings = LoopSettings() if settings is None else settings
         self.recorder = RunRecorder() if recorder is None else recorder
         self.checks = RobotChecks(self.robot, self.settings.checks)
+        self.force = bool(force)
+        self.k_sigma = self.settings.k_sigma
         self.cycle = self.progress = self.missed_deadlines = 0
+        self._ticks = 0  # periods since the first feedback: the settling window's, then the cycles'
+        self._settled = 0  # the settling window's periods
         self.feedback: Feedback | None = None
         self.encoders = np.asarray(plan.actuations[0], dtype=float)
         self.interrupted = False
         self._state = "new"  # -> "running" (start) -> "closed" (finish, or an exception)
-        self._t_start = time.monotonic()
+        self._t_start = self._t_motion = time.monotonic()
         self._elapsed = 0.0
         self._result: RunResult | None = None
 
@@ -381,6 +462,8 @@ class ClosedLoop:
             check_start(fb.encoders, self.plan.actuations[0])  # any link's robot, not only one a URL names
             self.feedback, self.encoders = fb, np.asarray(fb.encoders, dtype=float)
             self.recorder.begin(self)
+            self._preflight()
+            self._t_motion = time.monotonic()
         except BaseException:
             self._close(hold=True)
             raise
@@ -401,8 +484,7 @@ class ClosedLoop:
             self.recorder.sent(cycle)
             self.cycle += 1
             self.progress += 1
-            self._wait(self._t_start + self.cycle * self.link.period)
-            self.feedback = self.checks.check(self.cycle, self.link.receive(), self._clock(self.cycle))
+            self._next_feedback(self.cycle)
         except BaseException as exc:
             self.interrupted = isinstance(exc, KeyboardInterrupt)
             self._close(hold=True)
@@ -457,8 +539,9 @@ class ClosedLoop:
             self._close(hold=True)
         return False
 
-    def _cycle(self) -> Cycle:
-        """Estimate and refine from the current feedback; nothing is sent yet."""
+    def _estimate(self) -> _Estimate:
+        """The estimator's cycle on the current feedback: predict, update, and the estimated body
+        with each obstacle's gap, its sigma and its lower bound (:class:`LoopSettings`)."""
         z = None
         fb = self.feedback
         if fb is not None:
@@ -469,18 +552,76 @@ class ClosedLoop:
         t0 = time.perf_counter()
         self.estimator.predict()
         self.estimator.update(z, self.encoders)
-        points = self.estimator.backbone(self.controller.arc_lengths, self.encoders)
+        bodies = self.estimator.body_sigma_points(self.controller.arc_lengths, self.encoders)
+        radius = 0.5 * self.robot.outer_diameter
+        gaps, sigma_p = self.estimator.spread(self.scene.geometry.gaps(bodies, radius))
+        sigma = np.sqrt(sigma_p * sigma_p + self.settings.model_sigma_mm ** 2)
+        ms = 1e3 * (time.perf_counter() - t0)
+        return _Estimate(z, bodies[0], gaps, sigma, gaps - self.k_sigma * sigma, ms)
+
+    def _cycle(self) -> Cycle:
+        """Estimate and refine from the current feedback; nothing is sent yet."""
+        fb = self.feedback
+        est = self._estimate()
         t1 = time.perf_counter()
         window = self.reference.window(self.progress, self.controller.horizon)
-        res = self.controller.step(self.encoders, points, window)
+        self.controller.gap_margin = self.k_sigma * est.sigma
+        res = self.controller.step(self.encoders, est.body, window)
         t2 = time.perf_counter()
         true_gap, true_body = _true_gaps(self.scene, self.robot, self.link.truth(), self.cycle)
-        return Cycle(index=self.cycle, progress=self.progress, feedback=fb, measurement=z,
-                     encoders=self.encoders, est_body=points, window=window, result=res,
-                     sent=self.link.limit(res.command),
-                     est_gaps=self.scene.geometry.gaps(points, 0.5 * self.robot.outer_diameter),
-                     true_body=true_body, true_gaps=true_gap, estimator_ms=1e3 * (t1 - t0),
-                     refiner_ms=1e3 * (t2 - t1))
+        return Cycle(index=self.cycle, progress=self.progress, feedback=fb, measurement=est.z,
+                     encoders=self.encoders, est_body=est.body, window=window, result=res,
+                     sent=self.link.limit(res.command), est_gaps=est.gaps, true_body=true_body,
+                     true_gaps=true_gap, estimator_ms=est.ms, refiner_ms=1e3 * (t2 - t1),
+                     est_gap_sigma=est.sigma, est_gap_lower=est.lower)
+
+    def _preflight(self) -> None:
+        """Hold the start for ``settings.settle_s`` with the estimator running, then check each
+        obstacle's gap lower bound against the scene's clearance (:class:`StartNotClearError`)."""
+        n = round(self.settings.settle_s / self.link.period)
+        if n == 0:
+            return
+        hold = self.encoders.copy()  # where the robot stands: holding it moves nothing
+        for i in range(-n, 0):
+            est = self._settle(i, hold)
+            self._settled += 1
+        required = self.scene.clearance
+        if not est.lower.size or est.lower.min() >= required:
+            return
+        j = int(np.argmin(est.lower))
+        message = (f"the robot's estimated body at the start is {est.lower[j]:.2f} mm from obstacle #{j} "
+                   f"(required {required:g} mm; the estimated gap {est.gaps[j]:.2f} mm less "
+                   f"{self.k_sigma:.2f} sigma of {est.sigma[j]:.2f} mm, confidence "
+                   f"{self.settings.confidence:g})")
+        if not self.force:
+            raise StartNotClearError(f"{message}; nothing moved", j, est.lower, est.gaps, est.sigma, required)
+        warnings.warn(f"moving anyway: {message}", StartNotClearWarning, stacklevel=4)
+
+    def _settle(self, index: int, hold: np.ndarray) -> _Estimate:
+        """One cycle of the settling window (``index`` < 0): estimate, log, send ``hold`` (5,) mm."""
+        fb, est = self.feedback, self._estimate()
+        res = RefinerResult(x=np.zeros((1, 5)), fun=0.0, nit=0, status="settle", success=True,
+                            message="pre-flight: holding the start", solve_time=0.0, command=hold,
+                            rate=np.zeros(5))
+        true_gap, true_body = _true_gaps(self.scene, self.robot, self.link.truth(), index)
+        cycle = Cycle(index=index, progress=0, feedback=fb, measurement=est.z, encoders=self.encoders,
+                      est_body=est.body, window=self.reference.window(0, self.controller.horizon), result=res,
+                      sent=self.link.limit(hold), est_gaps=est.gaps, true_body=true_body, true_gaps=true_gap,
+                      estimator_ms=est.ms, refiner_ms=0.0, est_gap_sigma=est.sigma, est_gap_lower=est.lower)
+        self.recorder.settling(cycle)  # logged before it leaves, as every command
+        self.link.send(hold)
+        seq = self.link.sent_seq
+        if seq is not None:
+            self.checks.sent(seq, cycle.sent)
+        self._next_feedback(index + 1)
+        return est
+
+    def _next_feedback(self, cycle: int) -> None:
+        """Wait for the next period (on a realtime link) and take its checked feedback; ``cycle``
+        names it in a fault's message."""
+        self._ticks += 1
+        self._wait(self._t_start + self._ticks * self.link.period)
+        self.feedback = self.checks.check(cycle, self.link.receive(), self._clock(self._ticks))
 
     def _wait(self, deadline: float) -> None:
         """On a realtime link, sleep to the period's deadline (a cycle ending after it is missed)."""
@@ -492,9 +633,10 @@ class ClosedLoop:
         else:
             time.sleep(deadline - now)
 
-    def _clock(self, cycle: int) -> float:
-        """The controller's clock at the feedback of ``cycle``, for the robot-clock checks, s."""
-        return time.monotonic() if self.link.realtime else cycle * self.link.period
+    def _clock(self, ticks: int) -> float:
+        """The controller's clock at the feedback ``ticks`` periods after the first, for the
+        robot-clock checks, s."""
+        return time.monotonic() if self.link.realtime else ticks * self.link.period
 
     def _close(self, hold: bool) -> None:
         """End the session once: hold (when told), close the log, say bye."""
@@ -505,7 +647,7 @@ class ClosedLoop:
             if hold:
                 self.link.hold()
         finally:
-            self._elapsed = time.monotonic() - self._t_start
+            self._elapsed = time.monotonic() - self._t_motion
             try:
                 self.recorder.close()
             finally:
@@ -524,6 +666,7 @@ class ClosedLoop:
             collided=bool(gaps.intruded) if gaps.cycles else None, intruded=gaps.intruded,
             margin_violated=gaps.margin_violated, min_true_clearance_mm=gaps.min_clearance_mm,
             min_est_clearance_mm=rec.min_est_clearance_mm,
+            min_est_clearance_lower_mm=rec.min_est_clearance_lower_mm, settling_cycles=self._settled,
             final_tip_error_mm=float(np.linalg.norm(tip - self.plan.tip_path[-1])) if tip is not None
             else float("nan"),
             estimator_ms=np.array(rec.estimator_ms), refiner_ms=np.array(rec.refiner_ms),

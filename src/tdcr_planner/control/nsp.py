@@ -10,7 +10,9 @@ the repulsive potential in the Jacobian's null space::
 ``J+ = J' (J J' + lambda^2 I)^-1``; ``d_j`` the gap between the estimated
 body's surface and obstacle j's surface (the same whole-body closest-point
 query as the refiner, moved by that body point's own actuation Jacobian);
-``p_tip`` the estimated tip. At the rate limits the tip task keeps priority:
+``p_tip`` the estimated tip. With the loop's uncertainty margin
+(:attr:`~tdcr_planner.control.base.Controller.gap_margin`) ``d_j`` is the gap's lower bound.
+At the rate limits the tip task keeps priority:
 the null-space motion is shortened first, and only a task rate beyond the
 limits is scaled down (keeping its direction); the command is clamped to the
 actuation limits. Paper defaults k_r = 200, gamma = 2, d_l = 30 mm; the paper gives no
@@ -106,7 +108,7 @@ class NSPController(Controller):
         Jt = J[0]
         pinv = Jt.T @ np.linalg.inv(Jt @ Jt.T + s.damping**2 * np.eye(3))
         v = (window.state[0, :3] - window.current[:3]) / T + s.tip_gain * (window.current[:3] - tip)
-        d = np.maximum(clr.per_obstacle, s.min_distance)
+        d = np.maximum(clr.per_obstacle - self._margin(len(clr.per_obstacle)), s.min_distance)
         value, slope = repulsive_potential(d, s.k_r, s.gamma, s.d_l)
         grad = np.einsum("k,kc,kcm->m", slope, clr.normal, J[1:])
         null = -s.null_gain * (np.eye(5) - pinv @ Jt) @ grad

@@ -56,8 +56,9 @@ class RunRecorder:
         Controller status -> cycles.
     missing_feedback : int
         Cycles without a tip measurement.
-    min_est_clearance_mm : float
-        Smallest estimated gap so far (inf without obstacles or cycles).
+    min_est_clearance_mm, min_est_clearance_lower_mm : float
+        Smallest estimated gap, and smallest gap lower bound, so far (inf without obstacles or
+        cycles), mm.
     gaps : GapRecord or None
         The true gaps per obstacle (None before :meth:`begin`).
     true_gap_rows : list of ndarray, shape (K,)
@@ -79,7 +80,7 @@ class RunRecorder:
         self.refiner_ms: list[float] = []
         self.status_counts: Counter = Counter()
         self.missing_feedback = 0
-        self.min_est_clearance_mm = float("inf")
+        self.min_est_clearance_mm = self.min_est_clearance_lower_mm = float("inf")
         self.gaps: GapRecord | None = None
         self.true_gap_rows: list[np.ndarray] = []
         self.final_tip: np.ndarray | None = None
@@ -119,12 +120,21 @@ class RunRecorder:
             self.final_tip = cycle.measurement[:3]
         if cycle.est_gaps.size:
             self.min_est_clearance_mm = min(self.min_est_clearance_mm, float(cycle.est_gaps.min()))
+        if cycle.est_gap_lower is not None and cycle.est_gap_lower.size:
+            self.min_est_clearance_lower_mm = min(self.min_est_clearance_lower_mm,
+                                                  float(cycle.est_gap_lower.min()))
         self._truth(cycle.true_gaps, cycle.true_body)
         self._row = None
         if self._log is not None or self.callback is not None:
             self._row = log_row(self._cycle_record(cycle))
             if self._log is not None:
                 self._log.write(self._row)
+
+    def settling(self, cycle: Cycle) -> None:
+        """One cycle of the pre-flight's settling window (negative index; its command holds the
+        start): a log row, before its command leaves, but none of the run's numbers."""
+        if self._log is not None:
+            self._log.write(log_row(self._cycle_record(cycle)))
 
     def sent(self, cycle: Cycle) -> None:
         """The cycle's command has left: the callback sees its row."""
@@ -160,7 +170,7 @@ class RunRecorder:
         assert loop is not None  # begin() came first
         res, ref = cycle.result, loop.reference
         x_est = loop.controller.shape_state(cycle.est_body)
-        kk = min(cycle.progress, ref.cycles - 1)
+        kk = min(max(cycle.progress, 0), ref.cycles - 1)
         markers = None if self.markers is None else loop.link.true_body(self.markers)
         return CycleRecord(
             cycle=cycle.index, t=cycle.index * ref.period, feedback=cycle.feedback, status=res.status,
@@ -169,4 +179,5 @@ class RunRecorder:
             ukf_status=loop.estimator.last_update_status, psi=loop.estimator.x, est_body=cycle.est_body,
             est_tip=x_est[:3], est_mid=x_est[3:], ref_tip=ref.tip[kk], ref_mid=ref.mid[kk],
             est_gaps=cycle.est_gaps, true_body=cycle.true_body, true_gaps=cycle.true_gaps,
-            estimator_ms=cycle.estimator_ms, refiner_ms=cycle.refiner_ms, markers=markers)
+            estimator_ms=cycle.estimator_ms, refiner_ms=cycle.refiner_ms, markers=markers,
+            est_gap_sigma=cycle.est_gap_sigma, est_gap_lower=cycle.est_gap_lower)

@@ -178,6 +178,9 @@ class CondensedProblem:
         Per obstacle, the centre of the sphere tangent to it at its point nearest the body, mm.
     Jc : ndarray, shape (K, 3, 5)
         Per obstacle, the actuation Jacobian of its closest body point times T, mm per mm/s.
+    margin : ndarray, shape (K,)
+        Per obstacle, what the penalty's gap leaves out below the body's: the uncertainty
+        margin k sigma (:attr:`Controller.gap_margin`), so that rho is the gap's lower bound, mm.
     """
 
     H: np.ndarray
@@ -190,6 +193,7 @@ class CondensedProblem:
     closest: np.ndarray
     centre: np.ndarray
     Jc: np.ndarray
+    margin: np.ndarray | None = None
 
 
 def barrier(rho: ArrayLike, epsilon: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -300,7 +304,7 @@ class MPCRefiner(Controller):
             H=H, f=f, const=float(np.sum(E * E * self._Q)), B=B, x0=x0, U_ref=U_ref,
             ref_sum=np.cumsum(U_ref, axis=0), closest=clr.closest_point,
             centre=clr.closest_point - (clr.per_obstacle + self._gap_offset)[:, None] * clr.normal,
-            Jc=T * J[2:])
+            Jc=T * J[2:], margin=self._margin(len(clr.per_obstacle)))
 
     @overload
     def penalty(self, prob: CondensedProblem, dU: ArrayLike,
@@ -323,7 +327,7 @@ class MPCRefiner(Controller):
         moved = np.einsum("kcm,im->ikc", prob.Jc, prob.ref_sum + C @ dU)
         d = prob.closest + moved - prob.centre  # (N, K, 3)
         dist = np.sqrt(np.einsum("ikc,ikc->ik", d, d))
-        rho = dist - self._gap_offset
+        rho = dist - self._gap_offset - (0.0 if prob.margin is None else prob.margin)
         phi, dphi, d2phi = barrier(rho, s.epsilon)
         value = s.k_obs * float(phi.sum())
         if not derivatives:

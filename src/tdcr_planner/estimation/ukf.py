@@ -378,6 +378,30 @@ class ShapeEstimator:
         enc = self.encoders if encoders is None else encoders
         return self.model.body_points(enc, self.x[None], s)[0]
 
+    def body_sigma_points(self, s: ArrayLike, encoders: ArrayLike | None = None) -> np.ndarray:
+        """The body (2 n + 1, m, 3) mm of each sigma point of the current estimate at arc lengths s
+        (m,) mm, for the latest (or given) encoders; row 0 is :meth:`backbone` (the estimate itself).
+
+        What :meth:`spread` turns any function of the body (a gap per obstacle) into a mean and a
+        standard deviation of.
+        """
+        enc = self.encoders if encoders is None else encoders
+        return self.model.body_points(enc, self.sigma_points(self.x, self.P), s)
+
+    def spread(self, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Mean and standard deviation (d,) of a function of the state from its values (2 n + 1, d)
+        at :meth:`body_sigma_points`' sigma points.
+
+        The mean is the value at the estimate (row 0), and the variance the unscented one about
+        it, ``sum_{i >= 1} Wc_i (v_i - v_0)^2``: with the filter's small ``alpha`` that is the
+        linearised ``J P J^T``, never negative. The about-the-mean form would weigh row 0 by
+        ``Wc_0`` (about -1e4 at ``alpha = 0.01``), which turns the kink of a minimum over the
+        body's points (the nearest point changing) into a variance of any sign.
+        """
+        v = np.asarray(values, dtype=float)
+        d = v[1:] - v[:1]
+        return v[0].copy(), np.sqrt(self.Wc[1:] @ (d * d))
+
     def tip_pose(self, encoders: ArrayLike | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Estimated tip position (3,) and direction (3,) for the latest (or given) encoders."""
         enc = self.encoders if encoders is None else np.asarray(encoders, dtype=float)

@@ -54,7 +54,10 @@ TEXT_COLUMNS = ("status", "message", "ukf_status")
 def log_columns(n_obstacles: int, n_markers: int = 0) -> list[str]:
     """Header of the run log for a scene with ``n_obstacles`` obstacles and ``n_markers`` body markers.
 
-    The markers' columns ``m1_x .. mK_z`` (the true body at the marker arc lengths, mm: what
+    Per obstacle j, ``est_gap_sigma_j`` and ``est_gap_lo_j`` are the estimated gap's standard
+    deviation and its lower bound ``est_gap_j - k est_gap_sigma_j`` (mm, k of the run's
+    confidence: :class:`~tdcr_planner.control.loop.LoopSettings`). The markers' columns
+    ``m1_x .. mK_z`` (the true body at the marker arc lengths, mm: what
     ``tdcr-planner calibrate`` reads, :func:`marker_columns`) come
     last, after the columns every run log has, so that readers of those see the same header.
     """
@@ -70,6 +73,9 @@ def log_columns(n_obstacles: int, n_markers: int = 0) -> list[str]:
     cols += [f"est_gap_{j}" for j in range(n_obstacles)] + [f"true_gap_{j}" for j in range(n_obstacles)]
     for name in ("est_body", "true_body"):
         cols += [f"{name}_{i}_{c}" for i in range(BODY_POINTS) for c in _XYZ]
+    # after the columns of earlier versions, so that a reader of those finds them where it did
+    cols += [f"est_gap_sigma_{j}" for j in range(n_obstacles)]
+    cols += [f"est_gap_lo_{j}" for j in range(n_obstacles)]
     if n_markers:
         cols += marker_columns(n_markers)
     return cols
@@ -112,6 +118,8 @@ class CycleRecord:
     true_gaps : ndarray, shape (K,) or None
     estimator_ms, refiner_ms : float
         Compute time of the estimator and the controller.
+    est_gap_sigma, est_gap_lower : ndarray, shape (K,) or None
+        Standard deviation of each estimated gap and its lower bound.
     """
 
     cycle: int
@@ -137,6 +145,8 @@ class CycleRecord:
     refiner_ms: float
     sent: np.ndarray | None = None  # (5,): the command as it goes on the wire (after the link's limits)
     markers: np.ndarray | None = None  # (K, 3) mm: the true body at the logged markers' arc lengths
+    est_gap_sigma: np.ndarray | None = None
+    est_gap_lower: np.ndarray | None = None
 
 
 def _even(points: np.ndarray) -> np.ndarray:
@@ -177,6 +187,9 @@ def log_row(rec: CycleRecord) -> dict[str, Any]:
     row.update({f"est_gap_{j}": float(g) for j, g in enumerate(rec.est_gaps)})
     if rec.true_gaps is not None:
         row.update({f"true_gap_{j}": float(g) for j, g in enumerate(rec.true_gaps)})
+    for name, values in (("est_gap_sigma", rec.est_gap_sigma), ("est_gap_lo", rec.est_gap_lower)):
+        if values is not None:
+            row.update({f"{name}_{j}": float(g) for j, g in enumerate(values)})
     for name, pts in (("est_body", rec.est_body), ("true_body", rec.true_body)):
         if pts is not None:
             row.update({f"{name}_{i}_{c}": float(v) for i, p in enumerate(_even(np.asarray(pts)))

@@ -9,11 +9,17 @@ not certified collision-free is refused with exit 3 unless ``--force`` is given:
 the user is asked first (yes runs it, as ``--force`` would), elsewhere the message asks for
 ``--force``. On a terminal a progress bar counts the cycles (stderr; none with ``--quiet``).
 
+Pre-flight: before the first motion command the start is held for ``--settle-s`` (default
+0.5 s) with the estimator running; then, when an obstacle's estimated gap lower bound (mean - k
+sigma, k = Phi^-1(``--confidence``)) is below the scene's clearance, the run is refused with
+exit 3 ("the robot's estimated body at the start is X mm from obstacle #k (required E mm)";
+hold and bye sent, nothing moved) unless ``--force``.
+
 Exit codes: 0 the run finished and the true body never entered an obstacle
 (or the link gives no ground truth); 3 the plan is not certified
-collision-free in the scene (nothing moved); ``EXIT_COLLIDED`` = 4 the simulated robot's
-true body intersected an obstacle; 2 bad input; ``EXIT_LINK`` = 5 the robot
-link failed or the robot did not do what it was told (no answer, robot not at
+collision-free in the scene, or the pre-flight found the start too close (nothing moved);
+``EXIT_COLLIDED`` = 4 the simulated robot's true body intersected an obstacle; 2 bad input;
+``EXIT_LINK`` = 5 the robot link failed or the robot did not do what it was told (no answer, robot not at
 the plan's start, feedback lost for too many periods, robot in its safe state,
 or a fault found by :mod:`tdcr_planner.control.watchdog`: the message names it
 and the cycle; the robot was told to hold and bye was sent; the log of the
@@ -39,7 +45,7 @@ import sys
 from contextlib import contextmanager
 from pathlib import Path
 
-from ...control.loop import EXIT_COLLIDED, RunResult
+from ...control.loop import EXIT_COLLIDED, RunResult, StartNotClearError
 from ...control.reference import DEFAULT_SPEED, DEFAULT_TIP_SPEED, Reference
 from ...errors import NotCertifiedError
 from ...io.ranges import FLAG_RANGES, flag
@@ -64,8 +70,9 @@ EXIT_NOT_CERTIFIED = 3
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("run", help="run a plan in closed loop on the simulated robot and log each cycle",
                        epilog=f"exit codes: 0 safe, {EXIT_NOT_CERTIFIED} plan not certified collision-free "
-                              f"(nothing moved; --force runs it), {EXIT_COLLIDED} collided (true body inside "
-                              f"an obstacle), 2 bad input, {EXIT_LINK} robot link failed or robot fault, "
+                              "or start not clear (nothing moved; --force runs it), "
+                              f"{EXIT_COLLIDED} collided (true body inside an obstacle), 2 bad input, "
+                              f"{EXIT_LINK} robot link failed or robot fault, "
                               f"{EXIT_INTERRUPTED} interrupted (SIGINT), {EXIT_TERMINATED} terminated "
                               "(SIGTERM)")
     p.add_argument("--plan", type=Path, required=True, help="plan file (JSON) from `tdcr-planner plan`")
@@ -104,9 +111,18 @@ def register(sub: argparse._SubParsersAction) -> None:
                    default=1.0, help="time the goal is held after the motion, s")
     p.add_argument("--k-obs", type=flag("--k-obs"), default=None,
                    help="obstacle weight of the mpc refiner (default 1e3)")
+    p.add_argument("--confidence", type=flag("--confidence"), default=0.99,
+                   help="one-sided confidence of each estimated gap's lower bound, mean - k sigma with "
+                        "k = Phi^-1(confidence), the standard normal quantile (default 0.99: k = 2.33); "
+                        "the refiner keeps the lower bound clear, and the pre-flight checks it")
+    p.add_argument("--settle-s", type=flag("--settle-s"), default=0.5,
+                   help="pre-flight: hold the start this long with the estimator running, then refuse to "
+                        f"move (exit {EXIT_NOT_CERTIFIED}) when an obstacle's gap lower bound is below the "
+                        "scene's clearance (default 0.5 s; 0 skips the check)")
     p.add_argument("--force", action="store_true",
-                   help="run a plan whose motion is not certified collision-free in the scene (without it, "
-                        "such a plan is refused, after asking on a terminal)")
+                   help="run a plan whose motion is not certified collision-free in the scene, or from a "
+                        "start the pre-flight finds too close to an obstacle (without it, either is refused; "
+                        "an uncertified plan after asking on a terminal)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     add_quiet_option(p)
     p.set_defaults(func=run)
@@ -132,7 +148,8 @@ def run(args: argparse.Namespace) -> int:
     settings = SimulationSettings(speed=args.speed, tip_speed=args.tip_speed, hold_s=args.hold,
                                   refiner_options={} if args.k_obs is None else {"k_obs": args.k_obs},
                                   overwrite=args.overwrite,
-                                  markers=None if markers is None else tuple(markers))
+                                  markers=None if markers is None else tuple(markers),
+                                  confidence=args.confidence, settle_s=args.settle_s)
     link = _link(args, plan)  # opened here with its options (plant, key); simulate takes it as it is
     if markers is not None and link.true_body(markers) is None:
         raise CliError(f"--markers applies to --link sim, not {args.link}: {REAL_ROBOT_MARKERS}")
@@ -160,6 +177,9 @@ def run(args: argparse.Namespace) -> int:
                 result = attempt(args.force)
             except NotCertifiedError as exc:
                 result = attempt(_forced(str(exc).replace("the plan", f"the plan {args.plan}", 1)))
+    except StartNotClearError as exc:
+        raise CliError(f"run refused: {exc} (hold and bye sent; --force moves anyway)", EXIT_NOT_CERTIFIED) \
+            from None
     except LinkError as exc:
         # Before the first cycle (the robot not at the start, no answer) no log was written.
         kept = f" (log of the completed cycles: {args.log})" if cycles_logged[0] else " (no cycle ran)"
@@ -255,8 +275,9 @@ def _signals_interrupt():
 
 def _text(summary, scene, args, known: bool) -> str:
     s = summary.to_dict()
-    estimated = (f"estimated {s['min_est_clearance_mm']:.2f} mm; the plan's certified clearance "
-                 f"{s['plan_certified_clearance_mm']:.2f} mm")
+    estimated = (f"estimated {s['min_est_clearance_mm']:.2f} mm (lower bound "
+                 f"{s['min_est_clearance_lower_mm']:.2f} mm at confidence {args.confidence:g}); the plan's "
+                 f"certified clearance {s['plan_certified_clearance_mm']:.2f} mm")
     if not known:  # no ground truth over the link: nothing to say about the true body
         truth = [f"  true clearance: unknown (real robot); {estimated}"]
     else:

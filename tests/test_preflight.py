@@ -1,0 +1,126 @@
+"""The real body, not the model: gap lower bounds from the estimator's covariance, and the pre-flight."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import tdcr_planner as tp
+from helpers import one_line_error, run_cli
+from tdcr_planner.control.loop import StartNotClearWarning
+from tdcr_planner.io.runlog import read_run_log
+from tdcr_planner.link.sim import SimLink
+
+PLAN = Path(__file__).parent / "data" / "case3_plan_seed1.json"
+
+
+@pytest.fixture(scope="module")
+def plan():
+    return tp.Plan.load(PLAN)
+
+
+def _deformed_start_scene(plan: tp.Plan) -> tp.Scene:
+    """One sphere that the friction robot's true body at the plan's start enters by 0.3 mm (seed 0),
+    placed beyond it from the model's body, which it leaves certified clear (the whole motion)."""
+    robot = plan.robot
+    s = robot.backbone_arc_lengths(20)
+    link = SimLink(robot, rng=0, q_a0=plan.actuations[0])
+    link.open()
+    true = link.true_body(s)[31]
+    model = robot.body_points(robot.to_configuration(plan.actuations[0]), s)[31]
+    away = (true - model) / np.linalg.norm(true - model)
+    radius = 2.0
+    centre = true + away * (radius + 0.5 * robot.outer_diameter - 0.3)
+    return tp.Scene(centers=[centre], radii=[radius], clearance=2.0, name="deformed-start")
+
+
+def test_spread_of_a_linear_function_is_its_linearised_variance(plan):
+    est = tp.ShapeEstimator(plan.robot)
+    est.P = np.diag([0.01, 0.02, 0.03, 0.04])
+    A = np.array([[1.0, -2.0, 0.5, 3.0], [0.0, 1.0, 0.0, 0.0]])
+    values = est.sigma_points(est.x, est.P) @ A.T
+    mean, sigma = est.spread(values)
+    np.testing.assert_allclose(mean, A @ est.x)
+    np.testing.assert_allclose(sigma, np.sqrt(np.einsum("ij,jk,ik->i", A, est.P, A)), rtol=1e-9)
+    bodies = est.body_sigma_points(plan.robot.backbone_arc_lengths(10))
+    np.testing.assert_allclose(bodies[0], est.backbone(plan.robot.backbone_arc_lengths(10)))
+    assert bodies.shape == (9, 21, 3)
+
+
+def test_the_gaps_lower_bound_covers_the_true_gap_on_a_seeded_run(plan, tmp_path, capsys):
+    run = tp.simulate(plan, refiner="mpc", seed=0, log=tmp_path / "run.csv", force=True)
+    log = read_run_log(tmp_path / "run.csv")
+    K = plan.scene.n_obstacles
+    true, est, sigma, lower = (np.stack([log[f"{name}_{j}"] for j in range(K)], axis=1)
+                               for name in ("true_gap", "est_gap", "est_gap_sigma", "est_gap_lo"))
+    k = tp.LoopSettings().k_sigma
+    assert k == pytest.approx(2.3263, abs=1e-4)  # Phi^-1(0.99)
+    np.testing.assert_allclose(lower, est - k * sigma, atol=2e-6)
+    assert np.all(sigma >= tp.LoopSettings().model_sigma_mm - 1e-6)
+    coverage = float(np.mean(true >= lower))
+    worst = float(np.mean(true.min(axis=1) >= lower.min(axis=1)))
+    with capsys.disabled():
+        print(f"\ncoverage of the true gap by est_gap_lo: {coverage:.4f} of (row, obstacle) pairs, "
+              f"{worst:.4f} of rows' minima")
+    assert coverage >= 0.99 and worst >= 0.98
+    summary = run.summary()
+    assert summary.min_est_clearance_lower_mm == pytest.approx(np.nanmin(lower), abs=1e-5)
+    assert summary.min_est_clearance_lower_mm < summary.min_est_clearance_mm
+
+
+def test_a_start_inside_an_obstacle_by_the_plants_deformation_is_refused_before_any_command(plan):
+    scene = _deformed_start_scene(plan)
+    assert plan.certify(scene).collision_free  # the model's body is clear all along
+
+    class Counted(SimLink):
+        motion = 0
+        held = closed = False
+
+        def send(self, q_a):
+            if np.max(np.abs(np.asarray(q_a) - plan.actuations[0])) > 0.5:
+                self.motion += 1
+            super().send(q_a)
+
+        def hold(self):
+            self.held = True
+
+        def close(self):
+            self.closed = True
+            super().close()
+
+    link = Counted(plan.robot, rng=0, q_a0=plan.actuations[0])
+    with pytest.raises(tp.StartNotClearError, match=r"estimated body at the start is -?\d+\.\d+ mm from "
+                                                    r"obstacle #0 \(required 2 mm") as info:
+        try:
+            tp.simulate(plan, scene, link=link)
+        except ValueError:  # a user's bad-input handler must not swallow the refusal
+            pytest.fail("a safety refusal was caught as a ValueError")
+    assert not isinstance(info.value, ValueError) and isinstance(info.value, tp.SafetyError)
+    assert info.value.obstacle == 0 and info.value.gap_lower_mm[0] < 2.0 and info.value.required_mm == 2.0
+    assert link.motion == 0 and link.held and link.closed
+    true_gap = scene.geometry.gaps(link.truth().backbone, 0.5 * plan.robot.outer_diameter)
+    assert true_gap[0] < 0  # it was truly unsafe
+    with pytest.warns(StartNotClearWarning, match="moving anyway"):
+        forced = tp.simulate(plan, scene, seed=0, force=True, settings=tp.SimulationSettings(max_cycles=3))
+    assert forced.cycles == 3
+
+
+def test_run_refuses_a_start_not_clear_with_exit_3(plan, tmp_path, capsys):
+    scene_file = tmp_path / "scene.toml"
+    scene_file.write_text(_deformed_start_scene(plan).to_toml())
+    code, out, err = run_cli(capsys, "run", "--plan", PLAN, "--scene", scene_file,
+                             "--log", tmp_path / "run.csv", "--seed", 0)
+    assert code == 3, (out, err)
+    one_line_error(err, "the robot's estimated body at the start is", "from obstacle #0 (required 2 mm",
+                   "nothing moved")
+    log = read_run_log(tmp_path / "run.csv")  # the settling window's rows: every command that left
+    assert len(log["t"]) == 12 and set(log["status"]) == {"settle"} and np.all(log["t"] < 0)
+    np.testing.assert_allclose(log["sent_q11"], log["q11"][0], atol=1e-6)  # nothing moved
+
+
+def test_settle_and_confidence_are_checked(plan):
+    for bad in ({"confidence": 0.4}, {"confidence": 1.0}, {"settle_s": -1.0}, {"model_sigma_mm": -0.1}):
+        with pytest.raises(tp.InputError, match=next(iter(bad))):
+            tp.SimulationSettings(**bad)
