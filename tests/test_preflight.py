@@ -124,3 +124,28 @@ def test_settle_and_confidence_are_checked(plan):
     for bad in ({"confidence": 0.4}, {"confidence": 1.0}, {"settle_s": -1.0}, {"model_sigma_mm": -0.1}):
         with pytest.raises(tp.InputError, match=next(iter(bad))):
             tp.SimulationSettings(**bad)
+
+
+@pytest.mark.slow
+def test_over_udp_a_start_not_clear_is_refused_before_any_command(plan, monkeypatch):
+    from link_helpers import wait_for
+    from tdcr_planner.link import udp
+    from tdcr_planner.link.server import SimServer
+    from tdcr_planner.pipeline import open_link
+    from tdcr_planner.sim.plant import FrictionPlant
+    from tdcr_planner.sim.sensors import Sensors
+
+    monkeypatch.setattr(udp, "MAX_MISSING_PERIODS", 50)  # tolerant of a loaded machine's stalls
+    scene = _deformed_start_scene(plan)
+    plant_rng, sensor_rng = np.random.default_rng(0).spawn(2)  # the robot the scene was made for
+    plant = FrictionPlant(plan.robot, rng=plant_rng, q_a0=plan.actuations[0])
+    server = SimServer(plan.robot, plant, Sensors(rng=sensor_rng), scene=scene, watchdog_s=2.0)
+    with server:
+        link = open_link(server.url, plan)
+        with pytest.raises(tp.StartNotClearError, match="from obstacle #0"):
+            tp.simulate(plan, scene, link=link)
+        assert wait_for(lambda: server.report()["sessions"][-1]["ended"] == "bye")
+        report = server.report()
+        np.testing.assert_allclose(server.state().setpoint, plan.actuations[0], atol=0.5)  # nothing moved
+    assert report["sessions"][-1]["commands_applied"] == 12 + 1  # the settling window's holds, then hold
+    assert report["intruded_obstacles"] == [0]  # truly inside, as the pre-flight judged

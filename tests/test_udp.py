@@ -633,9 +633,10 @@ def test_run_command_over_udp_against_sim_server(tmp_path, capfd, monkeypatch):
     assert summary["final_tip_error_mm"] < 5.0
     # Paced, never faster than 25 Hz; the rate under load is bench_udp.py's to measure, not a test's.
     assert 0 < summary["achieved_rate_hz"] < 26.0  # paced; how close to 25 Hz: bench_udp.py
-    assert summary["link_counters"]["sent"] == summary["cycles"] + 2  # hello, commands, bye
-    assert len(read_run_log(tmp_path / "run.csv")["cycle"]) == summary["cycles"]
-    assert f'"commands": {summary["cycles"]}' in server_out and '"watchdog_trips"' not in server_out
+    held = 12  # the pre-flight's 0.5 s at the start: commands and log rows before the run's cycles
+    assert summary["link_counters"]["sent"] == held + summary["cycles"] + 2  # hello, commands, bye
+    assert len(read_run_log(tmp_path / "run.csv")["cycle"]) == held + summary["cycles"]
+    assert f'"commands": {held + summary["cycles"]}' in server_out and '"watchdog_trips"' not in server_out
 
 
 def test_run_command_refuses_a_robot_away_from_the_plan_start(tmp_path, capsys):

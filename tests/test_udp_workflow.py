@@ -76,7 +76,8 @@ def test_sim_server_reports_the_true_clearance_of_a_udp_run(tmp_path, capfd):
     (session,) = data["sessions"]
     assert session["ended"] == "bye" and session["session"] == 1
     cycles = int(out.split(" cycles")[0].rsplit(" ", 1)[1])
-    assert session["commands_applied"] == data["commands_applied"] == cycles
+    held = 12  # the pre-flight's 0.5 s at the start, at 25 Hz
+    assert session["commands_applied"] == data["commands_applied"] == held + cycles
     assert 0 < session["cycles"] <= data["cycles"] == data["cycles_measured"]
     per_obstacle = data["min_true_clearance_per_obstacle_mm"]
     assert len(per_obstacle) == 5 and data["min_true_clearance_mm"] == min(per_obstacle)
@@ -86,7 +87,7 @@ def test_sim_server_reports_the_true_clearance_of_a_udp_run(tmp_path, capfd):
     assert data["dropped"] == 0 and data["drops"] == {}
     assert "session 1 (127.0.0.1:" in server_out and "ended (bye): " in server_out
     assert "obstacles intruded: none of 5; below the 2 mm clearance: none" in server_out
-    assert f"over the whole serve, {data['cycles']} cycles, {cycles} commands applied" in server_out
+    assert f"over the whole serve, {data['cycles']} cycles, {held + cycles} commands applied" in server_out
 
 
 def test_the_server_record_is_the_loops_gap_record():
@@ -140,7 +141,7 @@ def test_move_brings_the_robot_to_the_plan_start_and_a_run_follows_on_the_same_s
     assert code == 0 and summary["result"] == "unknown"
     assert summary["min_true_clearance_mm"] is None  # JSON null, not NaN, without ground truth
     run_session = report["sessions"][3]
-    assert run_session["commands_applied"] == summary["cycles"]
+    assert run_session["commands_applied"] == 12 + summary["cycles"]  # after the pre-flight's 0.5 s
     assert report["intruded_obstacles"] == [] and report["min_true_clearance_mm"] > 0
 
 
