@@ -149,3 +149,43 @@ def test_over_udp_a_start_not_clear_is_refused_before_any_command(plan, monkeypa
         np.testing.assert_allclose(server.state().setpoint, plan.actuations[0], atol=0.5)  # nothing moved
     assert report["sessions"][-1]["commands_applied"] == 12 + 1  # the settling window's holds, then hold
     assert report["intruded_obstacles"] == [0]  # truly inside, as the pre-flight judged
+
+
+def test_the_reference_holds_while_a_lower_bound_is_short_and_resumes_once_restored(plan):
+    from tdcr_planner.control import CONTROLLERS, Reference
+    from tdcr_planner.pipeline import open_link
+
+    scene = _deformed_start_scene(plan)
+    link = open_link("sim", plan, seed=0)
+    reference = Reference.from_plan(plan, link.period)
+    settings = tp.LoopSettings(settle_s=0.5, recover_s=2.0)
+    with pytest.warns(StartNotClearWarning):
+        with tp.ClosedLoop(plan, link, CONTROLLERS["mpc"](plan.robot, scene, link.period), scene=scene,
+                           reference=reference, settings=settings, force=True) as loop:
+            loop.start()
+            cycles = []
+            while not loop.done:
+                cycles.append(loop.step())
+            result = loop.finish()
+    short = [c.est_gap_lower.min() < scene.clearance for c in cycles]
+    assert short[0]  # the start, forced: the refiner pushes away while the plan waits
+    for before, after, held in zip(cycles, cycles[1:], short, strict=False):
+        assert after.progress == before.progress + (0 if held else 1)
+        if held:
+            np.testing.assert_array_equal(before.window.rate, 0.0)  # a stationary reference
+    assert result.cycles == reference.cycles + sum(short) and not result.interrupted
+
+
+def test_run_stops_with_exit_6_when_the_clearance_is_not_restored_in_time(plan, tmp_path, capsys):
+    scene_file = tmp_path / "scene.toml"
+    scene_file.write_text(_deformed_start_scene(plan).to_toml())
+    code, out, err = run_cli(capsys, "run", "--plan", PLAN, "--scene", scene_file,
+                             "--log", tmp_path / "run.csv", "--seed", 0, "--force", "--recover-s", 0.01,
+                             "--quiet")
+    assert code == 6, (out, err)
+    assert "could not keep clearance: the estimated body's gap lower bound to obstacle #0" in err
+    with pytest.raises(tp.ClearanceLostError) as info:
+        with pytest.warns(StartNotClearWarning):
+            tp.simulate(plan, _deformed_start_scene(plan), seed=0, force=True,
+                        settings=tp.SimulationSettings(recover_s=0.01))
+    assert not isinstance(info.value, ValueError) and info.value.obstacle == 0 and info.value.cycle == 0

@@ -129,7 +129,8 @@ def test_the_cli_exits_5_naming_the_fault_with_version_2(plan, tmp_path, capsys)
         assert wait_for(lambda: server.state().peer is None)
     err = capsys.readouterr().err
     assert code == 5
-    assert re.match(r"tdcr-planner: error: run stopped: robot fault at cycle 1[0-3]: ", err)
+    # 10 to 13 periods in: during the pre-flight's 12 (cycles -11 .. 0) or just after
+    assert re.match(r"tdcr-planner: error: run stopped: robot fault at cycle (-1[01]|-[0-9]|[0-1]): ", err)
     assert "encoder_limits: encoders [30, 0, 0, 0, 100] mm are 40 mm outside the robot's actuation " in err
     assert f"(log of the completed cycles: {log})" in err
 

@@ -120,10 +120,11 @@ def test_move_brings_the_robot_to_the_plan_start_and_a_run_follows_on_the_same_s
         assert " s, the hold at the target included), is certified collision-free in case3: clearance" in out
         assert "run in closed loop (mpc refiner on the estimated shape)" in out
         assert "; estimated clearance >= " in out and "the robot holds there" in out
-        # Three sessions: where the robot is, the closed-loop run, the settling onto the start.
+        # Three sessions: where the robot is, the closed-loop run, the settling onto the start (none
+        # when the run ended within the start tolerance).
         assert wait_for(lambda: [e["ended"] for e in server.report()["sessions"]] == ["bye"] * 3)
         assert wait_for(lambda: server.report()["sessions"][-1]["ended"] == "bye")
-        np.testing.assert_allclose(server.state().setpoint, plan.actuations[0], atol=1e-9)
+        assert np.max(np.abs(server.state().setpoint - plan.actuations[0])) <= udp.START_TOLERANCE_MM
         # The same server, no restart: the run finds the robot at its start.
         code = main(["run", "--plan", str(PLAN), "--link", server.url, "--log", str(tmp_path / "run.csv"),
                      "--json", *FAST])

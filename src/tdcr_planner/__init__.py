@@ -44,6 +44,7 @@ import importlib
 from typing import TYPE_CHECKING, Any
 
 from .errors import (
+    ClearanceLostError,
     ConfigError,
     GenerationError,
     InputError,
@@ -106,7 +107,7 @@ __all__ = ["Robot", "load_robot", "Scene", "load_scene", "plan", "Plan", "PlanMe
            "METHODS", "PRESETS", "CONTROLLERS", "LINKS", "SHAPES", "PLANTS",
            "PAPER_START", "PAPER_GOAL",
            "ConfigError", "GenerationError", "InputError", "NotCertifiedError", "SafetyError",
-           "StartNotClearError", "UnreachableError"]
+           "StartNotClearError", "ClearanceLostError", "UnreachableError"]
 
 
 def __getattr__(name: str) -> Any:

@@ -23,7 +23,7 @@ if TYPE_CHECKING:
     import numpy as np
 
 __all__ = ["InputError", "ConfigError", "UnreachableError", "SafetyError", "NotCertifiedError",
-           "StartNotClearError", "GenerationError"]
+           "StartNotClearError", "ClearanceLostError", "GenerationError"]
 
 
 class InputError(ValueError):
@@ -90,6 +90,26 @@ class StartNotClearError(SafetyError):
         super().__init__(message)
         self.obstacle, self.required_mm = obstacle, required_mm
         self.gap_lower_mm, self.gap_mm, self.gap_sigma_mm = gap_lower_mm, gap_mm, gap_sigma_mm
+
+
+class ClearanceLostError(SafetyError):
+    """The closed loop could not keep the clearance: a gap's lower bound stayed below the scene's
+    clearance longer than ``recover_s`` (:class:`~tdcr_planner.control.loop.LoopSettings`) while
+    the reference was held; the robot was told to hold and bye was sent.
+
+    Attributes
+    ----------
+    obstacle : int
+    gap_lower_mm, required_mm : float
+        The obstacle's gap lower bound at the last cycle, and the scene's clearance, mm.
+    cycle : int
+    """
+
+    def __init__(self, message: str, obstacle: int, gap_lower_mm: float, required_mm: float,
+                 cycle: int) -> None:
+        super().__init__(message)
+        self.obstacle, self.gap_lower_mm, self.required_mm = obstacle, gap_lower_mm, required_mm
+        self.cycle = cycle
 
 
 class GenerationError(RuntimeError):

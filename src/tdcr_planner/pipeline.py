@@ -76,6 +76,9 @@ class SimulationSettings(LoopSettings):
         for a real robot (its markers come from a motion-capture system, merged into the log).
     settle_s : float
         The pre-flight's settling window, s (:class:`LoopSettings`; here 0.5 by default).
+    recover_s : float or None
+        How long a gap's lower bound may stay below the clearance while the reference is held
+        (:class:`LoopSettings`; here 2 s by default).
     """
 
     speed: float = DEFAULT_SPEED
@@ -86,6 +89,7 @@ class SimulationSettings(LoopSettings):
     plant: str | None = None
     markers: tuple[float, ...] | None = None
     settle_s: float = 0.5
+    recover_s: float | None = 2.0
 
 
 def load_robot(path: str | Path | None = None) -> Robot:

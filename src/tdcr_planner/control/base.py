@@ -102,6 +102,9 @@ class Controller(abc.ABC):
     name: str = "controller"
     horizon: int = 1
     gap_margin: np.ndarray | None = None
+    #: Whether it pushes the body away from obstacles on its own while the reference is held
+    #: (the loop then holds the reference while a gap's lower bound is below the clearance).
+    restores_clearance: bool = False
 
     def __init__(self, robot: Robot, period: float = 0.04, points_per_segment: int = 10) -> None:
         if not period > 0:

@@ -41,8 +41,10 @@ with the scene's clearance: below it, :class:`~tdcr_planner.errors.StartNotClear
 hold and bye, unless forced.
 
 The cycle counter and the reference's progress are apart (:attr:`ClosedLoop.cycle`,
-:attr:`ClosedLoop.progress`; they advance together today): holding progress while clearance
-is restored, an obstacle tracker consulted each cycle
+:attr:`ClosedLoop.progress`): with ``recover_s`` set and a controller that restores clearance,
+progress holds (a stationary reference window) while a gap's lower bound is below the scene's
+clearance, and :class:`~tdcr_planner.errors.ClearanceLostError` ends the run when it stays
+there longer. An obstacle tracker consulted each cycle
 and a replanned remainder spliced into :attr:`ClosedLoop.reference` act on the session between
 :meth:`~ClosedLoop.start` and :meth:`~ClosedLoop.finish`, and :class:`LoopSettings` is where
 their settings belong.
@@ -61,7 +63,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.stats import norm
 
-from ..errors import InputError, StartNotClearError
+from ..errors import ClearanceLostError, InputError, StartNotClearError
 from ..estimation.ukf import ShapeEstimator, tip_measurement
 from ..link.base import RobotLink
 from ..link.udp import check_start
@@ -334,12 +336,19 @@ class LoopSettings:
         0 (the default of a session built by hand, which starts as its caller decides) skips the
         settling and the check; :class:`~tdcr_planner.pipeline.SimulationSettings`, and so
         :func:`tdcr_planner.simulate`, ``run`` and ``move``, settle 0.5 s.
+    recover_s : float or None
+        With a controller that restores clearance (:attr:`Controller.restores_clearance`, the MPC):
+        while a gap's lower bound is below the scene's clearance the reference's progress is held
+        (the refiner pushes away) and resumes once it is restored; not restored within this many
+        seconds, :class:`~tdcr_planner.errors.ClearanceLostError` (hold, bye). None (a session
+        built by hand) never holds; ``simulate`` and ``run``: 2 s.
     """
 
     max_cycles: int | None = None
     checks: CheckSettings = field(default_factory=CheckSettings)
     confidence: float = 0.99
     settle_s: float = 0.0
+    recover_s: float | None = None
     model_sigma_mm: float = 0.7
 
     def __post_init__(self) -> None:
@@ -351,6 +360,10 @@ class LoopSettings:
         if not (isinstance(self.model_sigma_mm, int | float) and 0.0 <= self.model_sigma_mm <= 100.0):
             raise InputError(f"model_sigma_mm must be a number of mm in [0, 100], "
                              f"got {self.model_sigma_mm!r}")
+        if self.recover_s is not None and not (isinstance(self.recover_s, int | float)
+                                               and 0.0 < self.recover_s <= 600.0):
+            raise InputError(f"recover_s must be None or a number of seconds in (0, 600], "
+                             f"got {self.recover_s!r}")
         if not (isinstance(self.settle_s, int | float) and 0.0 <= self.settle_s <= 60.0):
             raise InputError(f"settle_s must be a number of seconds in [0, 60], got {self.settle_s!r}")
 
@@ -433,6 +446,7 @@ class ClosedLoop:
         self.cycle = self.progress = self.missed_deadlines = 0
         self._ticks = 0  # periods since the first feedback: the settling window's, then the cycles'
         self._settled = 0  # the settling window's periods
+        self._short = 0  # consecutive cycles whose gap lower bound was below the clearance
         self.feedback: Feedback | None = None
         self.encoders = np.asarray(plan.actuations[0], dtype=float)
         self.interrupted = False
@@ -483,7 +497,7 @@ class ClosedLoop:
                 self.checks.sent(seq, cycle.sent)
             self.recorder.sent(cycle)
             self.cycle += 1
-            self.progress += 1
+            self.progress += 0 if self._short else 1
             self._next_feedback(self.cycle)
         except BaseException as exc:
             self.interrupted = isinstance(exc, KeyboardInterrupt)
@@ -565,6 +579,8 @@ class ClosedLoop:
         est = self._estimate()
         t1 = time.perf_counter()
         window = self.reference.window(self.progress, self.controller.horizon)
+        if self._keep_clearance(est):
+            window = window.held()
         self.controller.gap_margin = self.k_sigma * est.sigma
         res = self.controller.step(self.encoders, est.body, window)
         t2 = time.perf_counter()
@@ -574,6 +590,23 @@ class ClosedLoop:
                      sent=self.link.limit(res.command), est_gaps=est.gaps, true_body=true_body,
                      true_gaps=true_gap, estimator_ms=est.ms, refiner_ms=1e3 * (t2 - t1),
                      est_gap_sigma=est.sigma, est_gap_lower=est.lower)
+
+    def _keep_clearance(self, est: _Estimate) -> bool:
+        """Whether this cycle holds the reference: a gap's lower bound below the clearance, with a
+        controller that restores it and ``recover_s`` set; ClearanceLostError past ``recover_s``."""
+        recover, required = self.settings.recover_s, self.scene.clearance
+        if recover is None or not self.controller.restores_clearance or not est.lower.size \
+                or est.lower.min() >= required:
+            self._short = 0
+            return False
+        self._short += 1
+        if self._short * self.link.period > recover + 1e-9:
+            j = int(np.argmin(est.lower))
+            raise ClearanceLostError(
+                f"could not keep clearance: the estimated body's gap lower bound to obstacle #{j} stayed "
+                f"below the required {required:g} mm for {recover:g} s ({est.lower[j]:.2f} mm at cycle "
+                f"{self.cycle}); the robot was told to hold", j, float(est.lower[j]), required, self.cycle)
+        return True
 
     def _preflight(self) -> None:
         """Hold the start for ``settings.settle_s`` with the estimator running, then check each

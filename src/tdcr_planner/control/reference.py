@@ -51,6 +51,12 @@ class ReferenceWindow:
         """Number of steps n."""
         return len(self.rate)
 
+    def held(self) -> ReferenceWindow:
+        """The window that stays at cycle k: the reference's progress held over the horizon."""
+        n = self.horizon
+        return ReferenceWindow(np.repeat(self.actuation[:1], n + 1, axis=0), np.zeros_like(self.rate),
+                               np.repeat(self.current[None], n, axis=0), self.current)
+
 
 @dataclass(frozen=True)
 class Reference:

@@ -232,6 +232,7 @@ class MPCRefiner(Controller):
     """
 
     name = "mpc"
+    restores_clearance = True
 
     def __init__(self, robot: Robot, scene: Scene, settings: MPCSettings | None = None, period: float = 0.04,
                  points_per_segment: int = 10) -> None:

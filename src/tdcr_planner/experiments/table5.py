@@ -79,11 +79,13 @@ def _plans(job: tuple[str, int, bool, tuple[str, ...]]) -> dict:
 
 def _run_one(plan: Plan, controller: str, seed: int, log_path: Path, plant: str | None = None) -> dict:
     # The paper's experiment runs plans that are not collision-free on purpose (the open-loop
-    # baselines collide): forced, and their warning is this table's subject, not noise.
+    # baselines collide): forced, and their warning is this table's subject, not noise. Each run
+    # goes to the plan's end as the paper's did (no stop when a clearance cannot be kept), so that
+    # every method's row counts the same runs.
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UncertifiedMotionWarning)
         res = simulate(plan, refiner=controller, seed=seed, log=log_path, force=True,
-                       settings=SimulationSettings(plant=plant))
+                       settings=SimulationSettings(plant=plant, recover_s=None))
     s = {k: v for k, v in res.summary().to_dict().items()
          if k not in ("plan_certified_clearance_mm", "reference_certified_clearance_mm")}
     s["intruded_count"] = len(res.intruded)

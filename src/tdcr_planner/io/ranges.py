@@ -158,7 +158,8 @@ FLAG_RANGES: dict[str, Range] = {
     "--max-seconds": Range(0, 1e7, "s", lo_open=True), "--count": Range(1, 1e6, integer=True),
     "--obstacles": Range(0, 1e4, integer=True), "--clearance": Range(0, 1000, "mm"),
     "--tol-mm": Range(0, 1e3, "mm", lo_open=True),
-    "--confidence": Range(0.5, 1, lo_open=True, hi_open=True), "--settle-s": Range(0, 60, "s")
+    "--confidence": Range(0.5, 1, lo_open=True, hi_open=True), "--settle-s": Range(0, 60, "s"),
+    "--recover-s": Range(0, 600, "s", lo_open=True),
 }
 
 

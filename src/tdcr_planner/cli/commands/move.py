@@ -30,7 +30,7 @@ from .. import (
     parse_vector,
 )
 from ..progress import add_quiet_option
-from .run import EXIT_LINK, EXIT_NOT_CERTIFIED
+from .run import EXIT_CLEARANCE, EXIT_LINK, EXIT_NOT_CERTIFIED
 
 if TYPE_CHECKING:
     from ...reposition import MoveResult
@@ -41,8 +41,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("move", help="bring a robot over UDP to a plan's start (or an actuation) along a "
                                     "certified, rate-limited straight motion",
                        epilog=f"exit codes: 0 at the target (--dry-run: certified), {EXIT_NOT_CERTIFIED} the "
-                              "motion is not certified collision-free (nothing moved), 2 bad input, "
-                              f"{EXIT_LINK} robot link failed or robot fault, 130 interrupted")
+                              "motion is not certified collision-free or the closed loop's pre-flight "
+                              "found the start too close (nothing moved), 2 bad input, "
+                              f"{EXIT_LINK} robot link failed or robot fault, {EXIT_CLEARANCE} the closed "
+                              "loop could not keep clearance, 130 interrupted")
     p.add_argument("--link", required=True, metavar="udp://HOST:PORT|sim|URL",
                    help="the robot or `tdcr-planner sim-server` (PROTOCOL.md); or sim (a new simulated "
                         "robot at rest), or a scheme added to tdcr_planner.LINKS")
@@ -71,7 +73,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ...errors import NotCertifiedError
+    from ...errors import ClearanceLostError, NotCertifiedError, StartNotClearError
     from ...link.base import LinkError
     from ...planning.plan import Plan
     from ...reposition import move
@@ -114,8 +116,10 @@ def run(args: argparse.Namespace) -> int:
             result = move(target, args.link, robot=robot, scene=scene, rate=args.rate,
                           max_speed=args.max_speed, key=key, dry_run=args.dry_run, refiner=args.refiner,
                           estimator=estimator, callback=advance)
-        except NotCertifiedError as exc:
+        except (NotCertifiedError, StartNotClearError) as exc:
             raise CliError(f"move to {what} refused: {exc}", EXIT_NOT_CERTIFIED) from None
+        except ClearanceLostError as exc:
+            raise CliError(f"move stopped: {exc}", EXIT_CLEARANCE) from None
         except LinkError as exc:
             raise CliError(f"move stopped: {exc}", EXIT_LINK) from None
     _report(result, scene, what, args)

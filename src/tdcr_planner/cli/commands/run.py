@@ -23,7 +23,10 @@ collision-free in the scene, or the pre-flight found the start too close (nothin
 the plan's start, feedback lost for too many periods, robot in its safe state,
 or a fault found by :mod:`tdcr_planner.control.watchdog`: the message names it
 and the cycle; the robot was told to hold and bye was sent; the log of the
-completed cycles is kept); 130 interrupted by SIGINT (Ctrl-C), 143 by SIGTERM
+completed cycles is kept); ``EXIT_CLEARANCE`` = 6 could not keep clearance: with the mpc refiner,
+an obstacle's gap lower bound stayed below the scene's clearance for ``--recover-s`` (default 2 s)
+while the plan's progress was held ("could not keep clearance: ..."; hold and bye sent, the log
+kept); 130 interrupted by SIGINT (Ctrl-C), 143 by SIGTERM
 (either way the robot is told to hold, bye is sent, and the log and the
 summary of the completed cycles are still written).
 
@@ -47,7 +50,7 @@ from pathlib import Path
 
 from ...control.loop import EXIT_COLLIDED, RunResult, StartNotClearError
 from ...control.reference import DEFAULT_SPEED, DEFAULT_TIP_SPEED, Reference
-from ...errors import NotCertifiedError
+from ...errors import ClearanceLostError, NotCertifiedError
 from ...io.ranges import FLAG_RANGES, flag
 from ...link.base import REAL_ROBOT_MARKERS, RobotLink
 from .. import (
@@ -65,6 +68,7 @@ EXIT_INTERRUPTED = 130  # 128 + SIGINT
 EXIT_TERMINATED = 143  # 128 + SIGTERM
 EXIT_LINK = 5
 EXIT_NOT_CERTIFIED = 3
+EXIT_CLEARANCE = 6
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -73,6 +77,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                               "or start not clear (nothing moved; --force runs it), "
                               f"{EXIT_COLLIDED} collided (true body inside an obstacle), 2 bad input, "
                               f"{EXIT_LINK} robot link failed or robot fault, "
+                              f"{EXIT_CLEARANCE} could not keep clearance (held, bye), "
                               f"{EXIT_INTERRUPTED} interrupted (SIGINT), {EXIT_TERMINATED} terminated "
                               "(SIGTERM)")
     p.add_argument("--plan", type=Path, required=True, help="plan file (JSON) from `tdcr-planner plan`")
@@ -119,6 +124,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="pre-flight: hold the start this long with the estimator running, then refuse to "
                         f"move (exit {EXIT_NOT_CERTIFIED}) when an obstacle's gap lower bound is below the "
                         "scene's clearance (default 0.5 s; 0 skips the check)")
+    p.add_argument("--recover-s", type=flag("--recover-s"), default=2.0,
+                   help="with --refiner mpc: while an obstacle's gap lower bound is below the clearance the "
+                        "plan's progress is held as the refiner pushes away; not restored within this long, "
+                        f"the robot holds and the run stops with exit {EXIT_CLEARANCE} (default 2 s)")
     p.add_argument("--force", action="store_true",
                    help="run a plan whose motion is not certified collision-free in the scene, or from a "
                         "start the pre-flight finds too close to an obstacle (without it, either is refused; "
@@ -149,7 +158,8 @@ def run(args: argparse.Namespace) -> int:
                                   refiner_options={} if args.k_obs is None else {"k_obs": args.k_obs},
                                   overwrite=args.overwrite,
                                   markers=None if markers is None else tuple(markers),
-                                  confidence=args.confidence, settle_s=args.settle_s)
+                                  confidence=args.confidence, settle_s=args.settle_s,
+                                  recover_s=args.recover_s)
     link = _link(args, plan)  # opened here with its options (plant, key); simulate takes it as it is
     if markers is not None and link.true_body(markers) is None:
         raise CliError(f"--markers applies to --link sim, not {args.link}: {REAL_ROBOT_MARKERS}")
@@ -159,12 +169,11 @@ def run(args: argparse.Namespace) -> int:
     # The bar's total: the cycles of the reference simulate times the plan into, with the same settings.
     reference = Reference.from_plan(plan, 1.0 / (DEFAULT_RATE_HZ if args.rate is None else args.rate),
                                     speed=args.speed, tip_speed=args.tip_speed, hold_s=args.hold)
-    cycles_logged = [0]
+    before = _stamp(args.log)
 
     def attempt(force: bool) -> RunResult:
         with progress_bar(reference.cycles, "run", quiet=args.quiet, unit="cycle") as bar:
             def advance(k: int, row: dict) -> None:
-                cycles_logged[0] += 1
                 bar.update(1)
 
             return simulate(plan, scene, args.refiner, link, args.rate, args.seed, log=args.log,
@@ -177,17 +186,27 @@ def run(args: argparse.Namespace) -> int:
                 result = attempt(args.force)
             except NotCertifiedError as exc:
                 result = attempt(_forced(str(exc).replace("the plan", f"the plan {args.plan}", 1)))
+    except ClearanceLostError as exc:
+        raise CliError(f"run stopped: {exc}; bye sent (log of the completed cycles: {args.log})",
+                       EXIT_CLEARANCE) from None
     except StartNotClearError as exc:
         raise CliError(f"run refused: {exc} (hold and bye sent; --force moves anyway)", EXIT_NOT_CERTIFIED) \
             from None
     except LinkError as exc:
-        # Before the first cycle (the robot not at the start, no answer) no log was written.
-        kept = f" (log of the completed cycles: {args.log})" if cycles_logged[0] else " (no cycle ran)"
+        # Before the robot answered at the start no log was written; from then on (the pre-flight's
+        # rows first) it keeps every command that left.
+        written = _stamp(args.log) not in (None, before)
+        kept = f" (log of the completed cycles: {args.log})" if written else " (no cycle ran)"
         raise CliError(f"run stopped: {exc}{kept}", EXIT_LINK) from None
     _report(result, scene, args)
     if result.interrupted:
         return EXIT_TERMINATED if received == [signal.SIGTERM] else EXIT_INTERRUPTED
     return EXIT_COLLIDED if result.collided else 0
+
+
+def _stamp(path: Path) -> int | None:
+    """The modification time of ``path``, ns (None when there is no such file): whether a run wrote it."""
+    return path.stat().st_mtime_ns if path.exists() else None
 
 
 def _check_link_options(args: argparse.Namespace) -> None:
