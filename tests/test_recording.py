@@ -40,7 +40,7 @@ def recorded(plan, tmp_path_factory):
     """A short simulated run recorded live to CSV and MCAP, and its CSV exported to MCAP."""
     d = tmp_path_factory.mktemp("rec")
     tp.simulate(plan, log=d / "run.csv", mcap=d / "live.mcap",
-                settings=tp.SimulationSettings(max_cycles=CYCLES))
+                settings=tp.SimulationSettings(max_cycles=CYCLES, settle_s=0.0))
     export_run_log(d / "run.csv", d / "export.mcap")
     return d
 
@@ -154,7 +154,8 @@ def test_a_websocket_client_gets_every_channel_and_leaving_changes_nothing(plan,
     client = threading.Thread(target=lambda: asyncio.run(_watch(recorder.live_port, ready, seen)))
     client.start()
     assert ready.wait(60)
-    result = tp.simulate(plan, log=recorder, settings=tp.SimulationSettings(max_cycles=4 * CYCLES))
+    settings = tp.SimulationSettings(max_cycles=4 * CYCLES, settle_s=0.0)
+    result = tp.simulate(plan, log=recorder, settings=settings)
     client.join(60)
     assert set(seen) == set(CHANNELS)
     # The client left during the run: the run, its log and its recording are whole.

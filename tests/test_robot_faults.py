@@ -131,7 +131,8 @@ def test_the_cli_exits_5_naming_the_fault_with_version_2(plan, tmp_path, capsys)
     hashed, err = capsys.readouterr().err.split("\n", 1)  # the scene, then the error
     assert hashed.startswith("tdcr-planner: scene ") and " SHA-256 " in hashed
     assert code == 5
-    assert re.match(r"tdcr-planner: error: run stopped: robot fault at cycle 1[0-3]: ", err)
+    # 10 to 13 periods in: during the pre-flight's 12 (cycles -11 .. 0) or just after
+    assert re.match(r"tdcr-planner: error: run stopped: robot fault at cycle (-1[01]|-[0-9]|[0-1]): ", err)
     assert "encoder_limits: encoders [30, 0, 0, 0, 100] mm are 40 mm outside the robot's actuation " in err
     assert f"(log of the completed cycles: {log})" in err
 
@@ -157,10 +158,24 @@ def test_the_cli_names_the_cycle_of_an_estop(plan, tmp_path, capsys):
     log = tmp_path / "run.csv"
     with server:
         code = main(["run", "--plan", str(PLAN), "--use-plan-scene", "--link", server.url, "--log", str(log),
-                     "--refiner", "none", "--speed", "1", "--tip-speed", "80"])
+                     "--refiner", "none", "--speed", "1", "--tip-speed", "80", "--settle-s", "0"])
         assert wait_for(lambda: server.state().peer is None)
     err = capsys.readouterr().err.splitlines()[-1]
     assert code == 5
     cycle = int(re.match(r"tdcr-planner: error: run stopped at cycle (\d+): robot at .* is in its safe state "
                          r"\(estop", err).group(1))
     assert len(read_run_log(log)["cycle"]) == cycle
+
+
+def test_the_cli_says_an_estop_came_in_the_pre_flight(plan, tmp_path, capsys):
+    # From the FROM-th feedback on, inside the pre-flight's settling window: no motion cycle ran yet.
+    server = FaultyRobot(plan.robot, plan.actuations[0],
+                         lambda m: dataclasses.replace(m, status=m.status | STATUS_ESTOP), rate=25.0)
+    with server:
+        code = main(["run", "--plan", str(PLAN), "--use-plan-scene", "--link", server.url,
+                     "--log", str(tmp_path / "run.csv"), "--refiner", "none"])
+        assert wait_for(lambda: server.state().peer is None)
+    err = capsys.readouterr().err.splitlines()[-1]
+    assert code == 5
+    assert re.match(r"tdcr-planner: error: run stopped in the pre-flight, holding at the start: robot at .* "
+                    r"is in its safe state \(estop", err), err

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 from numpy.typing import ArrayLike
 
@@ -18,7 +18,8 @@ from ..control.recorder import RunRecorder
 from .worker import StreamWorker, parse_live
 
 if TYPE_CHECKING:
-    from ..control.cycle import LoopView
+    from ..control.cycle import Cycle, LoopView
+    from ..io.runlog import LogRow
 
 __all__ = ["StreamRecorder"]
 
@@ -45,7 +46,7 @@ class StreamRecorder(RunRecorder):
 
     def __init__(self, log_path: str | Path | None = None, *, mcap: str | Path | None = None,
                  live: str | None = None, overwrite: bool = True, markers: ArrayLike | None = None,
-                 callback: Callable[[int, dict[str, Any]], None] | None = None) -> None:
+                 callback: Callable[[int, LogRow], None] | None = None) -> None:
         self._user_callback = callback
         # The parent's callback is how a row reaches a hook once its command has left.
         super().__init__(log_path, overwrite=overwrite, markers=markers, callback=self._forward)
@@ -68,7 +69,13 @@ class StreamRecorder(RunRecorder):
         finally:
             self._worker.close()
 
-    def _forward(self, k: int, row: dict[str, Any]) -> None:
+    def settling(self, cycle: Cycle) -> LogRow:
+        # The recording holds the pre-flight's rows as the CSV log does.
+        row = super().settling(cycle)
+        self._worker.put(row)
+        return row
+
+    def _forward(self, k: int, row: LogRow) -> None:
         self._worker.put(row)
         if self._user_callback is not None:
             self._user_callback(k, row)

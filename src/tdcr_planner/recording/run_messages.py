@@ -108,10 +108,15 @@ class RunMessages:
         self.scene = scene
         self.every = max(1, round(refresh_s / period))
         self._obstacles = [_obstacle_entity(j, o) for j, o in enumerate(scene.obstacles)]
+        # MCAP and ROS times cannot be negative, and a run's pre-flight rows are (t < 0 while it
+        # holds at the start): times count from the first row when it is before 0.
+        self._t0: float | None = None
 
     def messages(self, row: Mapping) -> list[Message]:
         """The messages of one cycle's row (column -> value: numbers, or strings as read from CSV)."""
-        t = _value(row, "t")
+        if self._t0 is None:
+            self._t0 = min(0.0, _value(row, "t"))
+        t = _value(row, "t") - self._t0
         ns, stamp = round(t * 1e9), _stamp(t)
         header = {"stamp": stamp, "frame_id": FRAME}
         out = [Message(topic, ns, {"header": header, "name": list(ACTUATION_COLUMNS),

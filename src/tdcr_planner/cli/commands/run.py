@@ -9,15 +9,24 @@ not certified collision-free is refused with exit 3 unless ``--force`` is given:
 the user is asked first (yes runs it, as ``--force`` would), elsewhere the message asks for
 ``--force``. On a terminal a progress bar counts the cycles (stderr; none with ``--quiet``).
 
+Pre-flight: before the first motion command the start is held for ``--settle-s`` (default
+0.5 s) with the estimator running; then, when an obstacle's estimated gap lower bound (mean - k
+sigma, k = Phi^-1(``--confidence``)) is below the scene's clearance, the run is refused with
+exit 3 ("the robot's estimated body at the start is X mm from obstacle #k (required E mm)";
+hold and bye sent, nothing moved) unless ``--force``.
+
 Exit codes: 0 the run finished and the true body never entered an obstacle
 (or the link gives no ground truth); 3 the plan is not certified
-collision-free in the scene (nothing moved); ``EXIT_COLLIDED`` = 4 the simulated robot's
-true body intersected an obstacle; 2 bad input; ``EXIT_LINK`` = 5 the robot
-link failed or the robot did not do what it was told (no answer, robot not at
+collision-free in the scene, or the pre-flight found the start too close (nothing moved);
+``EXIT_COLLIDED`` = 4 the simulated robot's true body intersected an obstacle; 2 bad input;
+``EXIT_LINK`` = 5 the robot link failed or the robot did not do what it was told (no answer, robot not at
 the plan's start, feedback lost for too many periods, robot in its safe state,
 or a fault found by :mod:`tdcr_planner.control.watchdog`: the message names it
 and the cycle; the robot was told to hold and bye was sent; the log of the
-completed cycles is kept); 130 interrupted by SIGINT (Ctrl-C), 143 by SIGTERM
+completed cycles is kept); ``EXIT_CLEARANCE`` = 6 could not keep clearance: with the mpc refiner,
+an obstacle's gap lower bound stayed below the scene's clearance for ``--recover-s`` (default 2 s)
+while the plan's progress was held ("could not keep clearance: ..."; hold and bye sent, the log
+kept); 130 interrupted by SIGINT (Ctrl-C), 143 by SIGTERM
 (either way the robot is told to hold, bye is sent, and the log and the
 summary of the completed cycles are still written).
 
@@ -39,9 +48,9 @@ import sys
 from contextlib import contextmanager
 from pathlib import Path
 
-from ...control.loop import EXIT_COLLIDED, RunResult
+from ...control.loop import EXIT_COLLIDED, RunResult, StartNotClearError
 from ...control.reference import DEFAULT_SPEED, DEFAULT_TIP_SPEED, Reference
-from ...errors import NotCertifiedError
+from ...errors import ClearanceLostError, NotCertifiedError
 from ...io.ranges import FLAG_RANGES, flag
 from ...link.base import REAL_ROBOT_MARKERS, RobotLink
 from .. import (
@@ -62,13 +71,16 @@ EXIT_INTERRUPTED = 130  # 128 + SIGINT
 EXIT_TERMINATED = 143  # 128 + SIGTERM
 EXIT_LINK = 5
 EXIT_NOT_CERTIFIED = 3
+EXIT_CLEARANCE = 6
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("run", help="run a plan in closed loop on the simulated robot and log each cycle",
                        epilog=f"exit codes: 0 safe, {EXIT_NOT_CERTIFIED} plan not certified collision-free "
-                              f"(nothing moved; --force runs it), {EXIT_COLLIDED} collided (true body inside "
-                              f"an obstacle), 2 bad input, {EXIT_LINK} robot link failed or robot fault, "
+                              "or start not clear (nothing moved; --force runs it), "
+                              f"{EXIT_COLLIDED} collided (true body inside an obstacle), 2 bad input, "
+                              f"{EXIT_LINK} robot link failed or robot fault, "
+                              f"{EXIT_CLEARANCE} could not keep clearance (held, bye), "
                               f"{EXIT_INTERRUPTED} interrupted (SIGINT), {EXIT_TERMINATED} terminated "
                               "(SIGTERM)")
     p.add_argument("--plan", type=Path, required=True, help="plan file (JSON) from `tdcr-planner plan`")
@@ -114,9 +126,22 @@ def register(sub: argparse._SubParsersAction) -> None:
                    default=1.0, help="time the goal is held after the motion, s")
     p.add_argument("--k-obs", type=flag("--k-obs"), default=None,
                    help="obstacle weight of the mpc refiner (default 1e3)")
+    p.add_argument("--confidence", type=flag("--confidence"), default=0.99,
+                   help="one-sided confidence of each estimated gap's lower bound, mean - k sigma with "
+                        "k = Phi^-1(confidence), the standard normal quantile (default 0.99: k = 2.33); "
+                        "the refiner keeps the lower bound clear, and the pre-flight checks it")
+    p.add_argument("--settle-s", type=flag("--settle-s"), default=0.5,
+                   help="pre-flight: hold the start this long with the estimator running, then refuse to "
+                        f"move (exit {EXIT_NOT_CERTIFIED}) when an obstacle's gap lower bound is below the "
+                        "scene's clearance (default 0.5 s; 0 skips the check)")
+    p.add_argument("--recover-s", type=flag("--recover-s"), default=2.0,
+                   help="with --refiner mpc: while an obstacle's gap lower bound is below the clearance the "
+                        "plan's progress is held as the refiner pushes away; not restored within this long, "
+                        f"the robot holds and the run stops with exit {EXIT_CLEARANCE} (default 2 s)")
     p.add_argument("--force", action="store_true",
-                   help="run a plan whose motion is not certified collision-free in the scene (without it, "
-                        "such a plan is refused, after asking on a terminal)")
+                   help="run a plan whose motion is not certified collision-free in the scene, or from a "
+                        "start the pre-flight finds too close to an obstacle (without it, either is refused; "
+                        "an uncertified plan after asking on a terminal)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     add_quiet_option(p)
     p.set_defaults(func=run)
@@ -143,7 +168,9 @@ def run(args: argparse.Namespace) -> int:
     settings = SimulationSettings(speed=args.speed, tip_speed=args.tip_speed, hold_s=args.hold,
                                   refiner_options={} if args.k_obs is None else {"k_obs": args.k_obs},
                                   overwrite=args.overwrite,
-                                  markers=None if markers is None else tuple(markers))
+                                  markers=None if markers is None else tuple(markers),
+                                  confidence=args.confidence, settle_s=args.settle_s,
+                                  recover_s=args.recover_s)
     link = _link(args, plan)  # opened here with its options (plant, key); simulate takes it as it is
     if markers is not None and link.true_body(markers) is None:
         raise CliError(f"--markers applies to --link sim, not {args.link}: {REAL_ROBOT_MARKERS}")
@@ -160,12 +187,13 @@ def run(args: argparse.Namespace) -> int:
     # The bar's total: the cycles of the reference simulate times the plan into, with the same settings.
     reference = Reference.from_plan(plan, 1.0 / (DEFAULT_RATE_HZ if args.rate is None else args.rate),
                                     speed=args.speed, tip_speed=args.tip_speed, hold_s=args.hold)
-    cycles_logged = [0]
+    before = _stamp(args.log)
+    cycles_run = [0]
 
     def attempt(force: bool) -> RunResult:
         with progress_bar(reference.cycles, "run", quiet=args.quiet, unit="cycle") as bar:
             def advance(k: int, row: dict) -> None:
-                cycles_logged[0] += 1
+                cycles_run[0] = max(cycles_run[0], k + 1)  # the pre-flight's settling rows have k < 0
                 bar.update(1)
 
             return simulate(plan, scene, args.refiner, link, args.rate, args.seed, log=args.log,
@@ -178,17 +206,31 @@ def run(args: argparse.Namespace) -> int:
                 result = attempt(args.force)
             except NotCertifiedError as exc:
                 result = attempt(_forced(str(exc).replace("the plan", f"the plan {args.plan}", 1)))
+    except ClearanceLostError as exc:
+        raise CliError(f"run stopped: {exc}; bye sent (log of the completed cycles: {args.log})",
+                       EXIT_CLEARANCE) from None
+    except StartNotClearError as exc:
+        raise CliError(f"run refused: {exc} (hold and bye sent; --force moves anyway)", EXIT_NOT_CERTIFIED) \
+            from None
     except LinkError as exc:
-        # Before the first cycle (the robot not at the start, no answer) no log was written.
-        kept = f" (log of the completed cycles: {args.log})" if cycles_logged[0] else " (no cycle ran)"
+        # Before the robot answered at the start no log was written; from then on (the pre-flight's
+        # rows first) it keeps every command that left.
+        written = _stamp(args.log) not in (None, before)
+        kept = f" (log of the completed cycles: {args.log})" if written else " (no cycle ran)"
         # a robot fault names its cycle; a link error (estop, silence, bye) is named here
         named = getattr(exc, "cycle", None) is not None
-        at = f" at cycle {cycles_logged[0]}" if cycles_logged[0] and not named else ""
+        at = "" if named else (f" at cycle {cycles_run[0]}" if cycles_run[0]
+                               else " in the pre-flight, holding at the start" if written else "")
         raise CliError(f"run stopped{at}: {exc}{kept}", EXIT_LINK) from None
     _report(result, scene, args)
     if result.interrupted:
         return EXIT_TERMINATED if received == [signal.SIGTERM] else EXIT_INTERRUPTED
     return EXIT_COLLIDED if result.collided else 0
+
+
+def _stamp(path: Path) -> int | None:
+    """The modification time of ``path``, ns (None when there is no such file): whether a run wrote it."""
+    return path.stat().st_mtime_ns if path.exists() else None
 
 
 def _check_link_options(args: argparse.Namespace) -> None:
@@ -279,8 +321,9 @@ def _signals_interrupt():
 
 def _text(summary, scene, args, known: bool) -> str:
     s = summary.to_dict()
-    estimated = (f"estimated {s['min_est_clearance_mm']:.2f} mm; the plan's certified clearance "
-                 f"{s['plan_certified_clearance_mm']:.2f} mm")
+    estimated = (f"estimated {s['min_est_clearance_mm']:.2f} mm (lower bound "
+                 f"{s['min_est_clearance_lower_mm']:.2f} mm at confidence {args.confidence:g}); the plan's "
+                 f"certified clearance {s['plan_certified_clearance_mm']:.2f} mm")
     if not known:  # no ground truth over the link: nothing to say about the true body
         truth = [f"  true clearance: unknown (real robot); {estimated}"]
     else:
