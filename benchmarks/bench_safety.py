@@ -184,17 +184,23 @@ def _ratio(num: int, den: int) -> float | None:
     return None if den == 0 else round(num / den, 4)
 
 
+def _nearest_covered(lo: np.ndarray, tr: np.ndarray) -> np.ndarray:
+    """Per row (rows, K): whether the nearest obstacle's true gap is at least its lower bound."""
+    rows, k = np.arange(len(tr)), np.argmin(tr, axis=1)
+    return tr[rows, k] >= lo[rows, k]
+
+
 def _coverage(runs: Sequence[Run]) -> dict:
     """Coverage of the true gap by ``est_gap_lo`` over (row, obstacle) pairs and nearest obstacles."""
     pairs = [(r.lower, r.true) for r in runs if r.lower.size]
     if not pairs:
         return {"all_pairs": None, "nearest": None, "rows": 0,
                 "note": "the run logs have no est_gap_lo_K columns"}
-    lo, tr = np.vstack([p[0] for p in pairs]), np.vstack([p[1] for p in pairs])
-    nearest = np.argmin(tr, axis=1)
-    rows = np.arange(len(tr))
-    return {"all_pairs": round(float(np.mean(tr >= lo)), 5),
-            "nearest": round(float(np.mean(tr[rows, nearest] >= lo[rows, nearest])), 5), "rows": len(tr)}
+    # Per run (scenes differ in their number of obstacles), then pooled over the runs' rows.
+    covered = np.concatenate([(tr >= lo).ravel() for lo, tr in pairs])
+    nearest = np.concatenate([_nearest_covered(lo, tr) for lo, tr in pairs])
+    return {"all_pairs": round(float(np.mean(covered)), 5), "nearest": round(float(np.mean(nearest)), 5),
+            "rows": len(nearest)}
 
 
 def summarize(runs: Sequence[Run]) -> dict:

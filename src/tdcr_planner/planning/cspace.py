@@ -73,6 +73,7 @@ from .ompl_driver import (
     check_common_options,
     num_iterations,
     ompl_seed,
+    planner_method,
     run_search,
     set_log_level,
 )
@@ -340,14 +341,8 @@ def plan_cspace(robot: Robot, scene: Scene, planner: str, rng: int | np.random.G
 
 
 def _method(planner: str) -> Callable[..., Plan]:
-    def method(robot: Robot, scene: Scene, rng: int | np.random.Generator | None = None,
-               progress: Callable[[float, str], None] | None = None, **options: Any) -> Plan:
-        return plan_cspace(robot, scene, planner, rng=rng, progress=progress, **options)
-
-    method.__name__ = method.__qualname__ = f"plan_{planner.replace('-', '_')}"
-    method.__doc__ = (f"The ``{planner!r}`` method (OMPL's ``{CSPACE_PLANNERS[planner].ompl_class}`` in "
-                      f"bending-vector space): :func:`plan_cspace` with ``planner={planner!r}``.")
-    return method
+    return planner_method(plan_cspace, planner, CSPACE_PLANNERS[planner].ompl_class,
+                          " in bending-vector space")
 
 
 plan_cspace_rrtstar = _method("cspace-rrtstar")

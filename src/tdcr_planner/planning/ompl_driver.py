@@ -19,7 +19,7 @@ import time
 from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from ompl import base as ob
@@ -29,8 +29,28 @@ from ompl import util as ou
 from ..errors import InputError
 from ..world.scene import Scene
 
+if TYPE_CHECKING:
+    from ..model.robot import Robot
+    from .plan import Plan
+
 __all__ = ["RRTStarResult", "StateChecks", "OMPLPlanner", "run_search", "num_iterations", "ompl_seed",
-           "set_log_level", "check_common_options"]
+           "set_log_level", "check_common_options", "planner_method"]
+
+
+def planner_method(solve: Callable[..., Plan], planner: str, ompl_class: str,
+                   where: str = "") -> Callable[..., Plan]:
+    """The :data:`~tdcr_planner.planning.planner.METHODS` entry of one OMPL planner: ``solve(robot,
+    scene, planner, rng=, progress=, **options)`` with ``planner`` bound, named ``plan_<planner>``
+    and documented (``where``: the space it searches, when not the workspace)."""
+    def method(robot: Robot, scene: Scene, rng: int | np.random.Generator | None = None,
+               progress: Callable[[float, str], None] | None = None, **options: Any) -> Plan:
+        return solve(robot, scene, planner, rng=rng, progress=progress, **options)
+
+    method.__name__ = method.__qualname__ = f"plan_{planner.replace('-', '_')}"
+    method.__module__ = solve.__module__
+    method.__doc__ = (f"The ``{planner!r}`` method (OMPL's ``{ompl_class}``{where}): "
+                      f":func:`{solve.__name__}` with ``planner={planner!r}``.")
+    return method
 
 
 @dataclass

@@ -99,6 +99,7 @@ from .ompl_driver import (
     check_common_options,
     num_iterations,
     ompl_seed,
+    planner_method,
     run_search,
     set_log_level,
 )
@@ -430,14 +431,7 @@ def plan_ompl(robot: Robot, scene: Scene, planner: str, rng: int | np.random.Gen
 
 
 def _method(planner: str) -> Callable[..., Plan]:
-    def method(robot: Robot, scene: Scene, rng: int | np.random.Generator | None = None,
-               progress: Callable[[float, str], None] | None = None, **options: Any) -> Plan:
-        return plan_ompl(robot, scene, planner, rng=rng, progress=progress, **options)
-
-    method.__name__ = method.__qualname__ = f"plan_{planner}"
-    method.__doc__ = (f"The ``{planner!r}`` method (OMPL's ``{PLANNERS[planner].ompl_class}``): "
-                      f":func:`plan_ompl` with ``planner={planner!r}``.")
-    return method
+    return planner_method(plan_ompl, planner, PLANNERS[planner].ompl_class)
 
 
 plan_informedrrtstar = _method("informedrrtstar")
