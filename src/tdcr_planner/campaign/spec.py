@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -27,7 +28,7 @@ __all__ = ["MethodConfig", "RunSpec", "parse_methods", "parse_scenes", "content_
 _EVOLUTION_METHODS = ("code", "de")
 
 
-def content_hash(data: dict[str, Any]) -> str:
+def content_hash(data: Mapping[str, object]) -> str:
     """SHA-256 (hex) of a TOML/JSON structure, independent of key order; its ``name`` is left out.
 
     Two scene files with the same obstacles, clearance and endpoints are the

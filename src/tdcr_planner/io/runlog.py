@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import csv
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -224,7 +224,7 @@ def meta_path(log_path: str | Path) -> Path:
     return Path(log_path).with_suffix(".meta.json")
 
 
-def write_meta(log_path: str | Path, meta: dict[str, Any]) -> None:
+def write_meta(log_path: str | Path, meta: Mapping[str, object]) -> None:
     """Write ``run.meta.json`` beside ``log_path``: the format header, the log's name and ``meta``.
 
     ``meta`` holds at least ``robot`` and ``scene`` (their file structures);

@@ -101,8 +101,8 @@ def export_run_log(log_path: str | Path, out: str | Path, overwrite: bool = Fals
     return n
 
 
-def write_rows(out: str | Path, robot: Robot, scene: Scene, period: float, rows: Iterable[Mapping[str, Any]],
-               overwrite: bool = False) -> None:
+def write_rows(out: str | Path, robot: Robot, scene: Scene, period: float,
+               rows: Iterable[Mapping[str, object]], overwrite: bool = False) -> None:
     """Write the messages of run-log ``rows`` (column -> value; absent columns are missing values)
     of a run of ``robot`` in ``scene`` at ``period`` s to the MCAP file ``out``."""
     builder = RunMessages(robot, scene, period)

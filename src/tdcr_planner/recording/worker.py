@@ -86,11 +86,11 @@ class StreamWorker:
             raise InputError(value)
         self.live_port: int | None = value
 
-    def start_run(self, robot: Mapping[str, Any], scene: Mapping[str, Any], period: float) -> None:
+    def start_run(self, robot: Mapping[str, object], scene: Mapping[str, object], period: float) -> None:
         """The run's robot and scene (their file structures) and control period, s."""
         self._queue.put(("run", dict(robot), dict(scene), float(period)))
 
-    def put(self, row: Mapping[str, Any]) -> None:
+    def put(self, row: Mapping[str, object]) -> None:
         """One cycle's run-log row (returns at once; the child encodes and sends it)."""
         self._queue.put(("row", dict(row)))
 

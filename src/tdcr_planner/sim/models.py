@@ -8,6 +8,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ..errors import ConfigError, InputError
+from ..io.toml import FileTable
 from ..registry import Registry
 
 if TYPE_CHECKING:
@@ -85,7 +86,7 @@ def plant_model(robot: Robot, model: str | None = None) -> str:
     return name
 
 
-def plant_table(robot: Robot, model: str) -> dict[str, Any]:
+def plant_table(robot: Robot, model: str) -> FileTable:
     """The robot's ``[plant]`` parameters for ``model``, without the ``model`` key.
 
     The table describes the model it names (the friction plant when it names none); another
