@@ -178,7 +178,8 @@ def _scene_file(tmp_path: Path, obstacle: str) -> Path:
      "obstacle[0]: length = 0 is out of range (allowed: (0, 200000] mm)"),
     ('type = "capsule"\nradius = -1.0\nlength = 2.0', "obstacle[0]: radius = -1 is out of range"),
     ('type = "box"\nsize = [1.0, 1.0, 1.0]\nrotation = [1.0, 1.0, 0.0, 0.0]',
-     "obstacle[0]: rotation must be a unit quaternion [w, x, y, z], got norm 1.41421"),
+     "obstacle[0]: rotation must be a unit quaternion [w, x, y, z] (norm within 0.01 of 1), "
+     "got norm 1.41421"),
     ('type = "box"\nsize = [1.0, 1.0, 1.0]\nrotation = [1.0, 0.0, 0.0, 0.0]\nrpy_deg = [0.0, 0.0, 0.0]',
      "obstacle[0]: give rotation or rpy_deg, not both"),
     ('type = "box"\nsize = [1.0, 1.0, 1.0]\nposition = [1.0, 2.0]',
@@ -303,3 +304,12 @@ def test_collision_free_agrees_with_the_exact_clearance():
 def test_shapes_made_in_code_name_a_bad_argument(make, message):
     with pytest.raises(InputError, match=message):
         make()
+
+
+def test_a_quaternion_written_to_three_decimals_is_normalised():
+    # The README's example: norm 1.00023, the rotation it rounds (45 degrees about x).
+    box = obstacle_from_dict({"type": "box", "size": [1.0, 1.0, 1.0], "rotation": [0.924, 0.383, 0.0, 0.0]},
+                             "obstacle[0]")
+    c, s = np.cos(np.pi / 4), np.sin(np.pi / 4)
+    np.testing.assert_allclose(box.rotation, [[1, 0, 0], [0, c, -s], [0, s, c]], atol=2e-3)
+    np.testing.assert_allclose(box.rotation @ box.rotation.T, np.eye(3), atol=1e-12)

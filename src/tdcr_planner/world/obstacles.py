@@ -59,6 +59,9 @@ _POSE_KEYS = {"type", "position", "rotation", "rpy_deg"}
 _MESH_SUFFIXES = (".stl", ".obj", ".ply")
 #: Spacing of the grid a mesh decides inside/outside with away from its surface, mm.
 _SIGN_GRID_MM = 2.0
+#: How far from 1 a scene file's quaternion norm may be: [0.924, 0.383, 0, 0] (three decimals)
+#: has norm 1.00023. Within it the quaternion is normalised; beyond it, refused.
+QUATERNION_NORM_TOLERANCE = 0.01
 
 
 def _trimesh() -> Any:
@@ -556,8 +559,10 @@ def _take_pose(ob: FileTable, at: str) -> tuple[np.ndarray, np.ndarray]:
     if "rotation" in ob:
         w, x, y, z = take_vector(ob, "rotation", at, 4, _RANGES["rotation"])
         norm = math.sqrt(w * w + x * x + y * y + z * z)
-        if abs(norm - 1.0) > 1e-6:
-            raise PoseError(f"{at}: rotation must be a unit quaternion [w, x, y, z], got norm {norm:.6g}")
+        if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
+            raise PoseError(f"{at}: rotation must be a unit quaternion [w, x, y, z] (norm within "
+                            f"{QUATERNION_NORM_TOLERANCE:g} of 1), got norm {norm:.6g}")
+        # from_quat normalises: a quaternion written to a few decimals is the rotation it rounds.
         return position, Rotation.from_quat([x, y, z, w]).as_matrix()
     if "rpy_deg" in ob:
         # Roll about x, then pitch about y, then yaw about z, all about the scene's fixed axes (URDF).
