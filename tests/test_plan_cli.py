@@ -175,6 +175,8 @@ def test_demo_plans_case3_and_keeps_the_ik_figure(tmp_path, capsys):
     p = Plan.load(tmp_path / "plan_case3.json")
     assert p.method == "code" and p.scene.name == "case3" and p.metrics["collision_free"]
     assert "CoDE on case3" in capsys.readouterr().out
+    # The summary names the preset the plan was made with, not the paper's Table 1 (issue 28).
+    assert "(CoDE, the default preset, seed 0)" in (tmp_path / "SUMMARY.md").read_text()
 
 
 def test_table2_quick_writes_table_json_and_figure(tmp_path):

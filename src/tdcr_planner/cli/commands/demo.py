@@ -95,11 +95,12 @@ def _run_case3(out: Path, plan_code: int, quiet: bool) -> int:
     figure13(log, plan.scene, out / "run_case3_paths.png", title="case3: planned (dashed) vs actual paths")
     write_html(view_data(out / "run_case3.csv"), out / "run_case3.html")
     m = plan.metrics
+    preset = _preset_words(plan.info.get("preset", "default"))
     intruded = ", ".join(map(str, s.intruded_obstacles)) or "none"
     atomic_write_text(out / "SUMMARY.md", "\n".join([
         "# tdcr-planner demo: the hybrid pipeline on case3",
         "",
-        f"1. **Offline plan** (CoDE, Table 1 settings, seed 0): tip path {m['tip_path_length_mm']:.1f} mm, "
+        f"1. **Offline plan** (CoDE, {preset}, seed 0): tip path {m['tip_path_length_mm']:.1f} mm, "
         f"minimum clearance {m['min_clearance_mm']:.2f} mm for the constant-curvature model, "
         f"{'collision-free' if m['collision_free'] else 'NOT collision-free'}, {m['time_s']:.1f} s "
         "(`plan_case3.json`, `plan_case3.png`).",
@@ -121,3 +122,8 @@ def _run_case3(out: Path, plan_code: int, quiet: bool) -> int:
           f"{out / 'run_case3.html'} and {out / 'SUMMARY.md'}: hybrid loop {s.result}, min true clearance "
           f"{s.min_true_clearance_mm:.2f} mm, final tip error {s.final_tip_error_mm:.2f} mm")
     return EXIT_COLLIDED if res.collided else plan_code
+
+
+def _preset_words(preset: object) -> str:
+    """How SUMMARY.md names the preset a plan was made with (the paper's Table 1 only for ``paper``)."""
+    return "the paper's Table 1 settings" if preset == "paper" else f"the {preset} preset"
