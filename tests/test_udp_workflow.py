@@ -140,7 +140,9 @@ def test_move_brings_the_robot_to_the_plan_start_and_a_run_follows_on_the_same_s
         assert " mm, back along the plan from its configuration " in out and "streamed open loop" in out
         assert "the robot holds there" in out
         assert wait_for(lambda: server.report()["sessions"][-1]["ended"] == "bye")
-        np.testing.assert_allclose(server.state().setpoint, plan.actuations[0], atol=1e-9)
+        # Within the start tolerance, as move promises (exact only when every streamed command arrives
+        # in its period, which a loaded 2-core machine does not guarantee: seen once under make test).
+        assert np.max(np.abs(server.state().setpoint - plan.actuations[0])) <= udp.START_TOLERANCE_MM
     assert code == 0 and summary["result"] == "unknown"
     assert summary["min_true_clearance_mm"] is None  # JSON null, not NaN, without ground truth
     run_session = report["sessions"][3]
