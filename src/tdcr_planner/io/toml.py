@@ -51,8 +51,7 @@ def load_toml(path: str | Path) -> FileTable:
 
 def check_header(data: object, fmt: str, version: int, where: str) -> None:
     """Check the ``format`` and ``version`` keys every project file carries."""
-    if not isinstance(data, dict):
-        raise ConfigError(f"{where}: must be a table / JSON object, got {type(data).__name__}")
+    data = as_table(data, where)
     if data.get("format") != fmt:
         raise ConfigError(f"{where}: format must be {fmt!r}, got {short_repr(data.get('format'))}")
     if data.get("version") != version:
@@ -107,12 +106,13 @@ def as_table(value: object, where: str) -> FileTable:
 def take_table(table: FileTable, key: str, where: str, *, required: bool = True) -> FileTable:
     """The sub-table ``table[key]`` (empty when missing and not ``required``); ConfigError naming
     ``where`` and ``[key]`` when it is missing or not a table."""
-    if key not in table and not required:
+    if key not in table:
+        if required:
+            raise ConfigError(f"{where}: missing table [{key}]")
         return {}
-    value = table.get(key)
+    value = table[key]
     if not isinstance(value, dict):
-        raise ConfigError(f"{where}: missing table [{key}]" if value is None
-                          else f"{where}: [{key}] must be a table")
+        raise ConfigError(f"{where}: [{key}] must be a table")
     return value
 
 

@@ -105,9 +105,7 @@ class Robot:
         for section, given, ranges in (("[geometry]", geo, _GEOMETRY), ("[limits]", lim, _LIMITS)):
             for key, allowed in ranges.items():
                 values[key] = take_number(given, key, f"{where} {section}", allowed)
-        plant = data.get("plant", {})
-        if not isinstance(plant, dict):
-            raise ConfigError(f"{where}: [plant] must be a table")
+        plant = take_table(data, "plant", where, required=False)
         # The robot model does not read [plant]: it belongs to the simulator, which checks it
         # (tdcr_planner.load_robot checks it with the rest of the file).
         return cls(**values, plant=dict(plant), source=where)

@@ -193,7 +193,7 @@ def run(args: argparse.Namespace) -> int:
     def attempt(force: bool) -> RunResult:
         with progress_bar(reference.cycles, "run", quiet=args.quiet, unit="cycle") as bar:
             def advance(k: int, row: dict) -> None:
-                cycles_run[0] = max(cycles_run[0], k + 1)  # the pre-flight's settling rows have k < 0
+                cycles_run[0] += 1  # motion cycles only: the pre-flight's rows reach no callback
                 bar.update(1)
 
             return simulate(plan, scene, args.refiner, link, args.rate, args.seed, log=args.log,
