@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import numpy as np
 
 from tdcr_planner import Robot
@@ -84,3 +87,19 @@ def one_line_error(err: str, *names: str) -> None:
     assert "Traceback" not in err
     for name in names:
         assert name in lines[0], (name, lines[0])
+
+
+def assert_each_planner_exits_quietly(module: str, registry: str, solve: str, options: str,
+                                      count: int) -> None:
+    """Run ``solve(robot, case1, name, rng=1, options)`` for each of the ``count`` names of
+    ``module.registry`` in a fresh interpreter: it must exit cleanly with nothing on stderr
+    (nanobind reports OMPL objects that outlive a search there, when the interpreter exits)."""
+    code = ("from tdcr_planner import Robot\nfrom tdcr_planner.world.scene import load_scene\n"
+            f"from {module} import {registry}, {solve}\n"
+            f"for name in {registry}:\n"
+            f"    p = {solve}(Robot.default(), load_scene('case1'), name, rng=1, {options})\n"
+            "    print(name, p.ok)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert len(out.stdout.splitlines()) == count
+    assert out.stderr == ""

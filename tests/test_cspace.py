@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from helpers import assert_each_planner_exits_quietly
 from tdcr_planner import Robot
 from tdcr_planner.errors import InputError
 from tdcr_planner.model import kinematics as kin
@@ -118,16 +119,5 @@ def test_the_plan_command_writes_a_cspace_plan_that_loads(tmp_path):
 def test_no_leak_warnings_at_interpreter_exit():
     # The goal region and the simplifier are OMPL objects too: nanobind reports any that outlive
     # the search on stderr when the interpreter exits.
-    import subprocess
-    import sys
-
-    code = ("from tdcr_planner import Robot\nfrom tdcr_planner.world.scene import load_scene\n"
-            "from tdcr_planner.planning.cspace import CSPACE_PLANNERS, plan_cspace\n"
-            "for name in CSPACE_PLANNERS:\n"
-            "    p = plan_cspace(Robot.default(), load_scene('case1'), name, rng=1, time_budget_s=2.0,"
-            " simplify_s=0.5)\n"
-            "    print(name, p.ok)\n")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert out.returncode == 0, out.stderr
-    assert len(out.stdout.splitlines()) == len(CSPACE_PLANNERS)
-    assert out.stderr == ""
+    assert_each_planner_exits_quietly("tdcr_planner.planning.cspace", "CSPACE_PLANNERS", "plan_cspace",
+                                      "time_budget_s=2.0, simplify_s=0.5", len(CSPACE_PLANNERS))

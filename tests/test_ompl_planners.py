@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
-
 import numpy as np
 import pytest
 
+from helpers import assert_each_planner_exits_quietly
 from tdcr_planner import PAPER_GOAL, Robot
 from tdcr_planner.model import kinematics as kin
 from tdcr_planner.model.ik import UV_WEIGHTS
@@ -190,15 +188,8 @@ def test_cli_plans_with_an_ompl_method_and_its_exit_code_follows_the_verdict(tmp
 def test_no_leak_warnings_at_interpreter_exit():
     # AORRTC keeps its termination condition and BIT*'s planner data its space information: either
     # would make nanobind report leaked objects on stderr when the interpreter exits.
-    code = ("from tdcr_planner import Robot\nfrom tdcr_planner.world.scene import load_scene\n"
-            "from tdcr_planner.planning.ompl_planners import PLANNERS, plan_ompl\n"
-            "for name in PLANNERS:\n"
-            "    p = plan_ompl(Robot.default(), load_scene('case1'), name, rng=1, time_budget_s=0.4)\n"
-            "    print(name, p.ok)\n")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert out.returncode == 0, out.stderr
-    assert len(out.stdout.splitlines()) == len(PLANNERS)
-    assert out.stderr == ""
+    assert_each_planner_exits_quietly("tdcr_planner.planning.ompl_planners", "PLANNERS", "plan_ompl",
+                                      "time_budget_s=0.4", len(PLANNERS))
 
 
 def test_plan_ompl_names_the_method_and_records_the_resolved_settings():
