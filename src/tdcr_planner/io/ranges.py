@@ -127,6 +127,12 @@ FILE_RANGES: dict[str, dict[str, Range | tuple[Range, ...]]] = {
         "rotation": Range(-1, 1), "rpy_deg": Range(-360, 360, "deg"),
         "scale": Range(0, 1e4, lo_open=True),
     },
+    "scene [[obstacle]] motion": {
+        "velocity": Range(-1e4, 1e4, "mm/s"), "start_s": Range(0, 1e6, "s"),
+        "stop_s": Range(0, 1e6, "s", lo_open=True), "times_s": Range(0, 1e6, "s"),
+        "offsets": Range(-_WORLD, _WORLD, "mm"), "amplitude": Range(-_WORLD, _WORLD, "mm"),
+        "period_s": Range(0, 1e6, "s", lo_open=True), "phase_deg": Range(-360, 360, "deg"),
+    },
     "plan": {
         "seed": Range(0, 2**63 - 1, integer=True), "key_frames": CONFIGURATION,
         "configurations": CONFIGURATION, "actuations": _ACTUATION, "tip_path": _POSITION,

@@ -148,7 +148,7 @@ _STRING_ESCAPES = {'"': '\\"', "\\": "\\\\", "\b": "\\b", "\t": "\\t", "\n": "\\
 
 
 def toml_value(v: Any) -> str:
-    """``v`` (bool, int, float, str or a list of them, nested) as a TOML value.
+    """``v`` (bool, int, float, str, or a list or table of them, nested) as a TOML value.
 
     Floats are written with ``repr`` so that reading the file back gives the
     same float exactly (``inf`` and ``nan`` are TOML too).
@@ -162,4 +162,6 @@ def toml_value(v: Any) -> str:
                                                   else ch) for ch in v) + '"'
     if isinstance(v, list | tuple):
         return "[" + ", ".join(toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):  # an inline table; keys are the formats' own bare names
+        return "{" + ", ".join(f"{k} = {toml_value(x)}" for k, x in v.items()) + "}"
     raise TypeError(f"cannot write {type(v).__name__} to TOML")

@@ -34,13 +34,14 @@ from __future__ import annotations
 
 import abc
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar, Self
 
 import coal
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.spatial.transform import Rotation
 
 from ..errors import ConfigError, InputError
@@ -48,6 +49,7 @@ from ..io.files import MESH_FILE_MAX, check_input
 from ..io.ranges import CYLINDER_LENGTH, MESH_TRIANGLES_MAX, Range, scalars
 from ..io.toml import FileTable, check_no_unknown, take_number, take_vector
 from ..registry import Registry
+from .motion import Motion, motion_from_dict
 
 if TYPE_CHECKING:
     import trimesh
@@ -59,6 +61,8 @@ _POSE_KEYS = {"type", "position", "rotation", "rpy_deg"}
 _MESH_SUFFIXES = (".stl", ".obj", ".ply")
 #: Spacing of the grid a mesh decides inside/outside with away from its surface, mm.
 _SIGN_GRID_MM = 2.0
+#: Cached properties of a shape that do not depend on its position (:meth:`Obstacle.placed` shares them).
+_LOCAL_CACHES = ("geometry", "_local_triangles", "_sign_grid")
 #: How far from 1 a scene file's quaternion norm may be: [0.924, 0.383, 0, 0] (three decimals)
 #: has norm 1.00023. Within it the quaternion is normalised; beyond it, refused.
 QUATERNION_NORM_TOLERANCE = 0.01
@@ -123,10 +127,15 @@ class Obstacle(abc.ABC):
         Origin of the shape's local frame in the scene frame, mm.
     rotation : ndarray (3, 3)
         Rotation matrix from the local frame to the scene frame.
+    motion : Motion or None
+        How the position moves over a run's time (:mod:`tdcr_planner.world.motion`); None: still.
+        ``position`` is where it is at t = 0 only when the motion's offset is 0 there
+        (:meth:`at` gives the obstacle at any time).
     """
 
     position: np.ndarray
     rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
+    motion: Motion | None = field(default=None, kw_only=True)
 
     kind = "obstacle"
     #: Dimensions (mm) that must be finite and > 0; ``non_negative_fields`` those that may also be 0.
@@ -228,6 +237,24 @@ class Obstacle(abc.ABC):
             w, x, y, z = _quaternion_wxyz(self.rotation)
             out["rotation"] = [w, x, y, z]
         out.update(self.table_fields())
+        if self.motion is not None:
+            out["motion"] = self.motion.to_dict()
+        return out
+
+    def at(self, t: float) -> Self:
+        """This obstacle, still, where its motion has it at time ``t`` (s); itself when it has none.
+
+        The local-frame geometry (coal's, a mesh's triangles and sign grid) is shared, not rebuilt.
+        """
+        return self if self.motion is None else self.placed(self.position + self.motion.offset(float(t)))
+
+    def placed(self, position: ArrayLike) -> Self:
+        """This obstacle, still, at ``position`` (3,) mm (a tracker's report of it), sharing its
+        local-frame geometry as :meth:`at` does."""
+        out = replace(self, position=np.asarray(position, dtype=float), motion=None)
+        for name in _LOCAL_CACHES:
+            if name in self.__dict__:
+                out.__dict__[name] = self.__dict__[name]
         return out
 
     def axis_distances(self, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -305,7 +332,11 @@ class Sphere(Obstacle):
 
     def to_dict(self) -> dict[str, object]:
         # Version-1 spelling: a sphere has a centre, no rotation.
-        return {"type": "sphere", "center": [float(x) for x in self.position], "radius": float(self.radius)}
+        out: dict[str, object] = {"type": "sphere", "center": [float(x) for x in self.position],
+                                  "radius": float(self.radius)}
+        if self.motion is not None:
+            out["motion"] = self.motion.to_dict()
+        return out
 
     def local_surface(self) -> trimesh.Trimesh:
         return _trimesh().creation.icosphere(subdivisions=3, radius=self.radius)
@@ -480,10 +511,10 @@ class Mesh(Obstacle):
         return np.where(inside, -d, d).reshape(p.shape[:-1])
 
     @cached_property
-    def _sign_grid(self):  # noqa: ANN202 (an SDFGrid; sdf_grid imports this module)
-        from .sdf_grid import SDFGrid
+    def _sign_grid(self):  # noqa: ANN202 (an SDFGrid and the position it was built at)
+        from .sdf_grid import SDFGrid  # sdf_grid imports this module
 
-        return SDFGrid([self], resolution_mm=_SIGN_GRID_MM, band_mm=2 * _SIGN_GRID_MM)
+        return SDFGrid([self], resolution_mm=_SIGN_GRID_MM, band_mm=2 * _SIGN_GRID_MM), self.position
 
     def inside(self, points: np.ndarray) -> np.ndarray:
         """Whether scene-frame points (m, 3) lie inside the solid, shape (m,).
@@ -492,8 +523,8 @@ class Mesh(Obstacle):
         error bound; the winding number decides the rest (near the surface).
         """
         points = np.asarray(points, float).reshape(-1, 3)
-        grid = self._sign_grid
-        value, _ = grid.query(points)
+        grid, built_at = self._sign_grid  # shared by the copies placed elsewhere (:meth:`placed`)
+        value, _ = grid.query(points - self.position + built_at)
         out = value < 0
         unsure = np.abs(value) <= grid.error_bound_mm
         if unsure.any():
@@ -627,9 +658,14 @@ def obstacle_from_dict(ob: Any, at: str, base_dir: Path | None = None) -> Obstac
     kind = ob.get("type")
     if not isinstance(kind, str) or kind not in SHAPES:
         raise ConfigError(f"{at}: type must be one of {', '.join(map(repr, SHAPES))}, got {kind!r}")
+    motion = None
+    if "motion" in ob:  # every shape may move: the shape's own reader does not see it
+        motion = motion_from_dict(ob["motion"], f"{at} motion")
+        ob = {k: v for k, v in ob.items() if k != "motion"}
     try:
-        return SHAPES[kind].from_table(ob, at, base_dir)
+        shape = SHAPES[kind].from_table(ob, at, base_dir)
     except ConfigError:
         raise
     except InputError as exc:  # a shape's constructor refusing a dimension its table reader let through
         raise ConfigError(f"{at}: {exc}") from None
+    return shape if motion is None else replace(shape, motion=motion)

@@ -10,6 +10,9 @@ File format (``format = "tdcr-scene"``, ``version = 1``), lengths in mm::
     type = "sphere"                 # or "box", "cylinder", "capsule", "mesh"
     center = [x, y, z]
     radius = r
+    [obstacle.motion]               # optional: how it moves over a run (t = 0 at its start)
+    type = "linear"                 # or "waypoints", "periodic" (:mod:`tdcr_planner.world.motion`)
+    velocity = [vx, vy, vz]         # mm/s, from start_s to stop_s
 
 Shapes, poses and their fields: :mod:`tdcr_planner.world.obstacles` (mesh ``file``
 paths are relative to the scene file). The body is a chain of capsules of
@@ -166,6 +169,26 @@ class Scene:
     def n_obstacles(self) -> int:
         """Number of obstacles K."""
         return len(self.obstacles)
+
+    @property
+    def moving(self) -> np.ndarray:
+        """Which obstacles have a motion, shape (K,) bool (:mod:`tdcr_planner.world.motion`)."""
+        return np.array([ob.motion is not None for ob in self.obstacles], dtype=bool)
+
+    def at(self, t: float) -> Scene:
+        """The scene at time ``t`` (s from the start of the run): every obstacle where its motion has
+        it, still; the scene itself when nothing moves."""
+        if not self.moving.any():
+            return self
+        return replace(self, obstacles=tuple(ob.at(t) for ob in self.obstacles))
+
+    def placed(self, positions: ArrayLike) -> Scene:
+        """The scene with its obstacles still at ``positions`` (K, 3) mm (an obstacle tracker's
+        report); a row of NaN keeps that obstacle where it is."""
+        positions = np.asarray(positions, dtype=float).reshape(self.n_obstacles, 3)
+        return replace(self, obstacles=tuple(
+            ob if not np.all(np.isfinite(p)) else ob.placed(p)
+            for ob, p in zip(self.obstacles, positions, strict=True)))
 
     # ------------------------------------------------------------------ files
     @classmethod
