@@ -58,7 +58,8 @@ def as_tracker(tracker: Tracker, n_obstacles: int) -> Callable[[float], Obstacle
     """
     call = getattr(tracker, "report", tracker)
     if not callable(call):
-        raise InputError(f"tracker must be a callable tracker(t) or have report(t), got {type(tracker).__name__}")
+        raise InputError("tracker must be a callable tracker(t) or have report(t), "
+                         f"got {type(tracker).__name__}")
 
     def report(t: float) -> ObstacleReport | None:
         out = call(t)
@@ -69,7 +70,7 @@ def as_tracker(tracker: Tracker, n_obstacles: int) -> Callable[[float], Obstacle
         positions = np.asarray(out.positions, dtype=float)
         if positions.shape != (n_obstacles, 3):
             raise InputError(f"the tracker reported positions of shape {positions.shape}, the scene has "
-                             f"{n_obstacles} obstacles: give (K, 3) = ({n_obstacles}, 3), NaN rows for unseen")
+                             f"{n_obstacles} obstacles: give ({n_obstacles}, 3), NaN rows for unseen")
         if np.isinf(positions).any() or not np.isfinite(out.stamp_s) or out.stamp_s > t + 1e-9:
             raise InputError(f"the tracker's report at t = {t:g} s is not finite or is stamped in the "
                              f"future ({out.stamp_s!r} s)")
