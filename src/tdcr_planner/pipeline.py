@@ -34,6 +34,7 @@ from .link.base import REAL_ROBOT_MARKERS
 from .model.robot import Robot
 from .planning.certify import Certificate, certify
 from .planning.plan import Plan
+from .world.tracking import SimulatedTracker, Tracker
 
 if TYPE_CHECKING:
     import numpy as np
@@ -80,6 +81,10 @@ class SimulationSettings(LoopSettings):
     recover_s : float or None
         How long a gap's lower bound may stay below the clearance while the reference is held
         (:class:`LoopSettings`; here 2 s by default).
+    tracker_latency_ms, tracker_noise_mm : float
+        The simulated obstacle tracker of a scene with moving obstacles on the simulated robot:
+        the age of its reports, ms, and each coordinate's noise, mm (``run --tracker-latency-ms``,
+        ``--tracker-noise-mm``).
     """
 
     speed: float = DEFAULT_SPEED
@@ -91,6 +96,8 @@ class SimulationSettings(LoopSettings):
     markers: tuple[float, ...] | None = None
     settle_s: float = 0.5
     recover_s: float | None = 2.0
+    tracker_latency_ms: float = 40.0
+    tracker_noise_mm: float = 0.5
 
 
 def load_robot(path: str | Path | None = None) -> Robot:
@@ -163,7 +170,7 @@ def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller =
              log: str | Path | RunRecorder | None = None, estimator: ShapeEstimator | None = None,
              force: bool = False, callback: Callable[[int, LogRow], None] | None = None,
              settings: SimulationSettings | None = None, mcap: str | Path | None = None,
-             live: str | None = None) -> RunResult:
+             live: str | None = None, tracker: Tracker | None = None) -> RunResult:
     """Execute ``plan`` in closed loop (UKF shape estimate + refiner) on a simulated or real robot.
 
     Certifies the plan's motion in ``scene`` and the same motion timed at the control period,
@@ -201,6 +208,10 @@ def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller =
     settings : SimulationSettings, optional
         Reference timing, refiner options, the number of cycles, the simulated plant, markers.
     mcap, live : path, ``[HOST:]PORT`` (optional): an MCAP recording, a live Foxglove view (StreamRecorder)
+    tracker : callable(t) or object with ``report(t)``, optional
+        Where the obstacles are at run time t (:mod:`tdcr_planner.world.tracking`). Default among
+        moving obstacles: a ``SimulatedTracker`` of the scene (``settings.tracker_*``) on the robot
+        simulate opens, else what the link reports.
 
     Returns
     -------
@@ -221,23 +232,36 @@ def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller =
     markers = None if settings.markers is None else parse_arc_lengths(settings.markers, plan.robot, "markers")
     # Certified before anything moves and before the link is opened: a plan file's own claim is not
     # trusted, and the scene may differ from the plan's.
-    plan_cert = plan.certify(scene)
-    check_certificate(plan_cert, "the plan", scene, force)
     reference = Reference.from_plan(plan, period, speed=settings.speed, tip_speed=settings.tip_speed,
                                     hold_s=settings.hold_s)
-    # What the controller is told to track: the plan resampled at the control period, straight between
-    # cycles, which cuts the plan's corners a little; certified too, so the corners are covered.
-    ref_cert = certify(plan.robot, scene, plan.robot.to_configuration(reference.actuation))
-    if plan_cert.collision_free:
-        check_certificate(ref_cert, "the plan timed at the control period", scene, force)
-    controller = CONTROLLERS[refiner](plan.robot, scene, period, **dict(settings.refiner_options)) \
+    still = scene.at(0.0)
+    plan_cert, ref_cert = _certify_both(plan, still, reference, force)
+    controller = CONTROLLERS[refiner](plan.robot, still, period, **dict(settings.refiner_options)) \
         if isinstance(refiner, str) else refiner
     recorder = _recorder(log, settings.overwrite, markers, callback, mcap, live)
     if link is None or isinstance(link, str):
         link = _open(link or "sim", plan, seed, period, settings.plant, markers)
+        if tracker is None and scene.moving.any() and link.truth() is not None:
+            ms, mm = settings.tracker_latency_ms, settings.tracker_noise_mm
+            tracker = SimulatedTracker(scene, 1e-3 * ms, mm, seed)
     result = ClosedLoop(plan, link, controller, estimator, reference=reference, scene=scene,
-                        settings=settings, recorder=recorder, force=force).run()
+                        settings=settings, recorder=recorder, force=force, tracker=tracker).run()
     return dataclasses.replace(result, plan_certificate=plan_cert, reference_certificate=ref_cert)
+
+
+def _certify_both(plan: Plan, still: Scene, reference: Reference,
+                  force: bool) -> tuple[Certificate, Certificate]:
+    """The certificates of the plan and of its reference in ``still`` (a moving world as it stands at
+    t = 0, which the plan was made for; the loop checks the remainder against the tracked motion as
+    it goes, :mod:`tdcr_planner.control.replan`); NotCertifiedError unless ``force``."""
+    plan_cert = plan.certify(still)
+    check_certificate(plan_cert, "the plan", still, force)
+    # What the controller is told to track: the plan resampled at the control period, straight between
+    # cycles, which cuts the plan's corners a little; certified too, so the corners are covered.
+    ref_cert = certify(plan.robot, still, plan.robot.to_configuration(reference.actuation))
+    if plan_cert.collision_free:
+        check_certificate(ref_cert, "the plan timed at the control period", still, force)
+    return plan_cert, ref_cert
 
 
 def _recorder(log: str | Path | RunRecorder | None, overwrite: bool, markers: np.ndarray | None,

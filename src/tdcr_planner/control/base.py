@@ -22,6 +22,7 @@ from .reference import ReferenceWindow
 
 if TYPE_CHECKING:
     from ..model.robot import Robot
+    from ..world.scene import Scene
 
 __all__ = ["RefinerResult", "Controller", "OpenLoop", "rate_limited"]
 
@@ -102,6 +103,11 @@ class Controller(abc.ABC):
     name: str = "controller"
     horizon: int = 1
     gap_margin: np.ndarray | None = None
+    #: The obstacles it keeps away from (those that read one); the loop replaces it each cycle when
+    #: the world moves, with the obstacles where they are predicted now.
+    scene: Scene | None = None
+    #: Set by the loop when the world moves: each obstacle's predicted velocity (K, 3), mm/s.
+    obstacle_velocity: np.ndarray | None = None
     #: Whether it pushes the body away from obstacles on its own while the reference is held
     #: (the loop then holds the reference while a gap's lower bound is below the clearance).
     restores_clearance: bool = False

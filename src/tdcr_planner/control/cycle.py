@@ -18,6 +18,7 @@ if TYPE_CHECKING:
     from ..planning.plan import Plan
     from ..world.scene import Scene
     from .base import Controller, RefinerResult
+    from .moving import MovingWorld
     from .reference import Reference, ReferenceWindow
 
 __all__ = ["Cycle", "LoopView"]
@@ -32,6 +33,7 @@ class LoopView(Protocol):
     controller: Controller
     reference: Reference
     estimator: ShapeEstimator
+    world: MovingWorld | None
 
 
 @dataclass(frozen=True)
@@ -69,6 +71,9 @@ class Cycle:
         Standard deviation of each estimated gap (the estimator's covariance through the body)
         and its lower bound ``est_gaps - k sigma`` (:class:`LoopSettings
         <tdcr_planner.control.loop.LoopSettings>`), mm.
+    obstacles : ndarray, shape (K, 3) or None
+        Where the loop had each obstacle this cycle (a moving world's tracked and predicted
+        positions), mm; None in a still world.
     """
 
     index: int
@@ -87,3 +92,4 @@ class Cycle:
     refiner_ms: float
     est_gap_sigma: np.ndarray | None = None
     est_gap_lower: np.ndarray | None = None
+    obstacles: np.ndarray | None = None

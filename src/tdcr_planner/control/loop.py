@@ -68,10 +68,13 @@ from ..estimation.ukf import ShapeEstimator, tip_measurement
 from ..link.base import RobotLink
 from ..link.udp import check_start
 from ..sim.truth import true_gaps
+from ..world.tracking import PredictionSettings, Tracker, as_tracker
 from .base import Controller, RefinerResult
 from .cycle import Cycle
+from .moving import MovingWorld, ReplanStats
 from .recorder import RunRecorder
 from .reference import Reference
+from .replan import ReplanSettings
 from .watchdog import CheckSettings, RobotChecks, RobotFault
 
 if TYPE_CHECKING:
@@ -133,6 +136,11 @@ class RunSummary:
     min_est_clearance_lower_mm : float
         Smallest lower bound of an estimated gap over the run (``mean - k sigma``,
         :class:`LoopSettings`), mm.
+    replan : Mapping or None
+        Among moving obstacles, what the replanning did (:meth:`ReplanStats.to_dict
+        <tdcr_planner.control.moving.ReplanStats.to_dict>`: ``replans``, ``replans_used``,
+        ``replan_ms_p50``, ``replan_ms_p99``, ...), reported at the top level of :meth:`to_dict`;
+        None in a still world.
     """
 
     controller: str
@@ -157,12 +165,13 @@ class RunSummary:
     reference_certified_clearance_mm: float | None = None
     link_counters: Mapping[str, int] | None = None
     min_est_clearance_lower_mm: float = float("nan")
+    replan: Mapping[str, object] | None = None
 
     def to_dict(self) -> dict[str, object]:
         """The summary as JSON fields (the gaps' lower bound beside the estimated and the true minimum);
         the optional ones only when known."""
         out: dict[str, Any] = {}
-        names = [n for n in self.__dataclass_fields__ if n != "min_est_clearance_lower_mm"]
+        names = [n for n in self.__dataclass_fields__ if n not in ("min_est_clearance_lower_mm", "replan")]
         names.insert(names.index("min_est_clearance_mm") + 1, "min_est_clearance_lower_mm")
         for name in names:
             value = getattr(self, name)
@@ -174,6 +183,8 @@ class RunSummary:
             elif isinstance(value, Mapping):
                 value = dict(value)
             out[name] = value
+        if self.replan is not None:
+            out.update(self.replan)
         return out
 
 
@@ -218,6 +229,8 @@ class RunResult:
         Smallest lower bound of an estimated gap over the run, mm.
     settling_cycles : int
         Periods the pre-flight held the start before the first cycle (each sent a command).
+    replan : ReplanStats or None
+        What the replanning did among moving obstacles (None in a still world).
     """
 
     cycles: int
@@ -242,6 +255,7 @@ class RunResult:
     reference_certificate: Certificate | None = field(default=None, repr=False)
     min_est_clearance_lower_mm: float = float("nan")
     settling_cycles: int = 0
+    replan: ReplanStats | None = None
 
     @property
     def verdict(self) -> str:
@@ -274,7 +288,8 @@ class RunResult:
             interrupted=self.interrupted, log=None if self.log_path is None else str(self.log_path),
             plan_certified_clearance_mm=None if certs[0] is None else certs[0].min_clearance_mm,
             reference_certified_clearance_mm=None if certs[1] is None else certs[1].min_clearance_mm,
-            link_counters=self.link_counters, min_est_clearance_lower_mm=self.min_est_clearance_lower_mm)
+            link_counters=self.link_counters, min_est_clearance_lower_mm=self.min_est_clearance_lower_mm,
+            replan=None if self.replan is None else self.replan.to_dict())
 
 
 class _Estimate(NamedTuple):
@@ -343,6 +358,11 @@ class LoopSettings:
         (the refiner pushes away) and resumes once it is restored; not restored within this many
         seconds, :class:`~tdcr_planner.errors.ClearanceLostError` (hold, bye). None (a session
         built by hand) never holds; ``simulate`` and ``run``: 2 s.
+    replan : ReplanSettings
+        Checking the reference's remainder among moving obstacles and replacing it
+        (:mod:`~tdcr_planner.control.replan`; only when the world moves).
+    prediction : PredictionSettings
+        How tracked obstacles are predicted (:class:`~tdcr_planner.world.tracking.ObstaclePredictor`).
     """
 
     max_cycles: int | None = None
@@ -351,6 +371,8 @@ class LoopSettings:
     settle_s: float = 0.0
     recover_s: float | None = None
     model_sigma_mm: float = 0.7
+    replan: ReplanSettings = field(default_factory=ReplanSettings)
+    prediction: PredictionSettings = field(default_factory=PredictionSettings)
 
     def __post_init__(self) -> None:
         if self.max_cycles is not None and not (isinstance(self.max_cycles, int | np.integer)
@@ -410,6 +432,11 @@ class ClosedLoop:
     force : bool
         Move even when the pre-flight check (``settings.settle_s``) finds the start too close to
         an obstacle, with a :class:`StartNotClearWarning`, instead of :class:`StartNotClearError`.
+    tracker : callable or object with ``report(t)``, optional
+        Where the obstacles are at run time t (:mod:`tdcr_planner.world.tracking`). Without one,
+        a scene with moving obstacles is tracked by what the link reports
+        (:meth:`RobotLink.obstacle_report <tdcr_planner.link.base.RobotLink.obstacle_report>`;
+        until a report comes, the moving obstacles are where the scene's motion has them).
 
     Attributes
     ----------
@@ -425,12 +452,17 @@ class ClosedLoop:
         The session ended before the reference did (Ctrl-C, or :meth:`finish` called early).
     missed_deadlines : int
         Realtime cycles that ended after their deadline.
+    world : MovingWorld or None
+        The tracked obstacles, their prediction and the replanner (None: a still world, no tracker).
+    known : Scene
+        The scene as the loop knows it this cycle (the tracked obstacles where predicted now).
     """
 
     def __init__(self, plan: Plan, link: RobotLink, controller: Controller,
                  estimator: ShapeEstimator | None = None, *, reference: Reference | None = None,
                  scene: Scene | None = None, settings: LoopSettings | None = None,
-                 recorder: RunRecorder | None = None, force: bool = False) -> None:
+                 recorder: RunRecorder | None = None, force: bool = False,
+                 tracker: Tracker | None = None) -> None:
         if abs(controller.period - link.period) > 1e-12:
             raise InputError(f"controller period {controller.period} s differs from the link's "
                              f"{link.period} s")
@@ -455,6 +487,13 @@ class ClosedLoop:
         self._t_start = self._t_motion = time.monotonic()
         self._elapsed = 0.0
         self._result: RunResult | None = None
+        self.known = self.scene
+        self._held = False  # this cycle held the reference's progress
+        self.world: MovingWorld | None = None
+        if tracker is not None or self.scene.moving.any():
+            track = None if tracker is None else as_tracker(tracker, self.scene.n_obstacles)
+            self.world = MovingWorld(self.scene, self.robot, link, track, self.settings.prediction,
+                                     self.settings.replan)
 
     @property
     def done(self) -> bool:
@@ -498,7 +537,7 @@ class ClosedLoop:
                 self.checks.sent(seq, cycle.sent)
             self.recorder.sent(cycle)
             self.cycle += 1
-            self.progress += 0 if self._short else 1
+            self.progress += 0 if self._held else 1
             self._next_feedback(self.cycle)
         except BaseException as exc:
             self.interrupted = isinstance(exc, KeyboardInterrupt)
@@ -521,7 +560,7 @@ class ClosedLoop:
                 self._close(hold=True)
             else:
                 try:
-                    true_gap, true_body = _true_gaps(self.scene, self.robot, self.link.truth(), self.cycle)
+                    true_gap, true_body = self._truth(self.cycle)
                     self.recorder.final(self.feedback, true_gap, true_body)
                 except BaseException:
                     self._close(hold=True)
@@ -570,7 +609,7 @@ class ClosedLoop:
         self.checks.innovation(self.cycle, None if z is None else self.estimator.mahalanobis)
         bodies = self.estimator.body_sigma_points(self.controller.arc_lengths, self.encoders)
         radius = 0.5 * self.robot.outer_diameter
-        gaps, sigma_p = self.estimator.spread(self.scene.geometry.gaps(bodies, radius))
+        gaps, sigma_p = self.estimator.spread(self.known.geometry.gaps(bodies, radius))
         sigma = np.sqrt(sigma_p * sigma_p + self.settings.model_sigma_mm ** 2)
         ms = 1e3 * (time.perf_counter() - t0)
         return _Estimate(z, bodies[0], gaps, sigma, gaps - self.k_sigma * sigma, ms)
@@ -578,20 +617,49 @@ class ClosedLoop:
     def _cycle(self) -> Cycle:
         """Estimate and refine from the current feedback; nothing is sent yet."""
         fb = self.feedback
+        self._observe(self.cycle)
         est = self._estimate()
+        if self.world is not None:  # before the timing: in simulation a due replan runs here
+            margin = float(self.k_sigma * est.sigma.max()) if est.sigma.size else 0.0
+            deformation = self._deformation(est)
+            spliced = self.world.replan(self.cycle, self.progress, self.reference, margin, deformation)
+            self.reference = self.reference if spliced is None else spliced
         t1 = time.perf_counter()
         window = self.reference.window(self.progress, self.controller.horizon)
-        if self._keep_clearance(est):
+        self._held = self._keep_clearance(est) or (self.world is not None and self.world.blocked)
+        if self._held:
             window = window.held()
         self.controller.gap_margin = self.k_sigma * est.sigma
         res = self.controller.step(self.encoders, est.body, window)
         t2 = time.perf_counter()
-        true_gap, true_body = _true_gaps(self.scene, self.robot, self.link.truth(), self.cycle)
+        true_gap, true_body = self._truth(self.cycle)
         return Cycle(index=self.cycle, progress=self.progress, feedback=fb, measurement=est.z,
                      encoders=self.encoders, est_body=est.body, window=window, result=res,
                      sent=self.link.limit(res.command), est_gaps=est.gaps, true_body=true_body,
                      true_gaps=true_gap, estimator_ms=est.ms, refiner_ms=1e3 * (t2 - t1),
-                     est_gap_sigma=est.sigma, est_gap_lower=est.lower)
+                     est_gap_sigma=est.sigma, est_gap_lower=est.lower,
+                     obstacles=None if self.world is None else self.world.positions.copy())
+
+    def _deformation(self, est: _Estimate) -> tuple[np.ndarray, np.ndarray]:
+        """The estimated body less the model body of the encoders: arc lengths (m,) and offsets
+        (m, 3), mm (what a replanned remainder's body is taken to keep, as the refiner does)."""
+        s = self.controller.arc_lengths
+        return s, est.body - self.robot.body_points(self.robot.to_configuration(self.encoders), s)
+
+    def _observe(self, index: int) -> None:
+        """The scene as known at cycle ``index`` (a moving world's tracked obstacles where they are
+        predicted now), for the estimator and the controller (with the obstacles' velocities)."""
+        if self.world is None:
+            return
+        self.known = self.world.observe(index * self.link.period)
+        self.controller.scene = self.known
+        self.controller.obstacle_velocity = self.world.velocities
+
+    def _truth(self, index: int) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """True gaps (K,) and backbone of cycle ``index`` (:func:`_true_gaps`), in the simulated world
+        then: the scene's obstacles where their motion has them."""
+        world = self.scene if self.world is None else self.scene.at(index * self.link.period)
+        return _true_gaps(world, self.robot, self.link.truth(), index)
 
     def _keep_clearance(self, est: _Estimate) -> bool:
         """Whether this cycle holds the reference: a gap's lower bound below the clearance, with a
@@ -634,15 +702,17 @@ class ClosedLoop:
 
     def _settle(self, index: int, hold: np.ndarray) -> _Estimate:
         """One cycle of the settling window (``index`` < 0): estimate, log, send ``hold`` (5,) mm."""
+        self._observe(index)
         fb, est = self.feedback, self._estimate()
         res = RefinerResult(x=np.zeros((1, 5)), fun=0.0, nit=0, status="settle", success=True,
                             message="pre-flight: holding the start", solve_time=0.0, command=hold,
                             rate=np.zeros(5))
-        true_gap, true_body = _true_gaps(self.scene, self.robot, self.link.truth(), index)
+        true_gap, true_body = self._truth(index)
         cycle = Cycle(index=index, progress=0, feedback=fb, measurement=est.z, encoders=self.encoders,
                       est_body=est.body, window=self.reference.window(0, self.controller.horizon), result=res,
                       sent=self.link.limit(hold), est_gaps=est.gaps, true_body=true_body, true_gaps=true_gap,
-                      estimator_ms=est.ms, refiner_ms=0.0, est_gap_sigma=est.sigma, est_gap_lower=est.lower)
+                      estimator_ms=est.ms, refiner_ms=0.0, est_gap_sigma=est.sigma, est_gap_lower=est.lower,
+                      obstacles=None if self.world is None else self.world.positions.copy())
         self.recorder.settling(cycle)  # logged before it leaves, as every command
         self.link.send(hold)
         seq = self.link.sent_seq
@@ -678,6 +748,8 @@ class ClosedLoop:
         if self._state == "closed":
             return
         self._state = "closed"
+        if self.world is not None:
+            self.world.close()
         try:
             if hold:
                 self.link.hold()
@@ -709,7 +781,8 @@ class ClosedLoop:
             missed_deadlines=self.missed_deadlines, achieved_rate_hz=float(rate),
             interrupted=self.interrupted, log_path=rec.log_path,
             true_gaps=np.array(rec.true_gap_rows, dtype=float).reshape(len(rec.true_gap_rows), K),
-            link_counters={k: v for k, v in link.counters().items() if v} if link.realtime else None)
+            link_counters={k: v for k, v in link.counters().items() if v} if link.realtime else None,
+            replan=None if self.world is None else self.world.stats)
 
 
 def run_closed_loop(plan: Plan, link: RobotLink, controller: Controller,

@@ -90,6 +90,7 @@ class NSPController(Controller):
     """Tip tracking plus null-space descent of the repulsive potential (the paper's NSP baseline)."""
 
     name = "nsp"
+    scene: Scene
 
     def __init__(self, robot: Robot, scene: Scene, settings: NSPSettings | None = None, period: float = 0.04,
                  points_per_segment: int = 10) -> None:

@@ -100,8 +100,8 @@ class RunRecorder:
         if self.log_path is None:
             return
         n_markers = 0 if self.markers is None else len(self.markers)
-        self._log = RunLog(self.log_path, log_columns(loop.scene.n_obstacles, n_markers),
-                           overwrite=self.overwrite)
+        columns = log_columns(loop.scene.n_obstacles, n_markers, tracked=loop.world is not None)
+        self._log = RunLog(self.log_path, columns, overwrite=self.overwrite)
         plan, link = loop.plan, loop.link
         marked = {} if self.markers is None else {"marker_arc_lengths_mm": self.markers.tolist()}
         write_meta(self.log_path, {"controller": loop.controller.name, "period_s": link.period,
@@ -184,4 +184,5 @@ class RunRecorder:
             est_tip=x_est[:3], est_mid=x_est[3:], ref_tip=ref.tip[kk], ref_mid=ref.mid[kk],
             est_gaps=cycle.est_gaps, true_body=cycle.true_body, true_gaps=cycle.true_gaps,
             estimator_ms=cycle.estimator_ms, refiner_ms=cycle.refiner_ms, markers=markers,
-            est_gap_sigma=cycle.est_gap_sigma, est_gap_lower=cycle.est_gap_lower)
+            est_gap_sigma=cycle.est_gap_sigma, est_gap_lower=cycle.est_gap_lower, obstacles=cycle.obstacles,
+            remainders=None if loop.world is None else loop.world.stats.used)

@@ -120,6 +120,14 @@ class Reference:
         q = robot.to_configuration(act)
         return cls(float(period), act, robot.tip_position(q), robot.mid_position(q), motion)
 
+    def spliced(self, progress: int, indices: np.ndarray, added_motion: int) -> Reference:
+        """This reference up to cycle ``progress`` (excluded), then its own cycles ``indices``
+        (the first one ``progress``, so the actuation goes on without a jump): a replanned
+        remainder (:mod:`.replan`). ``added_motion``: cycles the remainder adds to the motion."""
+        keep = np.concatenate([np.arange(progress), np.asarray(indices, dtype=np.int64)])
+        return Reference(self.period, self.actuation[keep], self.tip[keep], self.mid[keep],
+                         self.motion_cycles + int(added_motion))
+
     @property
     def cycles(self) -> int:
         """Number of cycles C (motion and hold)."""

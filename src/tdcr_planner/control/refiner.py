@@ -174,8 +174,9 @@ class CondensedProblem:
         Its running sum over the steps (times T: the plan's actuation since now), mm/s.
     closest : ndarray, shape (K, 3)
         Per obstacle, the closest point of the estimated shape, mm.
-    centre : ndarray, shape (K, 3)
-        Per obstacle, the centre of the sphere tangent to it at its point nearest the body, mm.
+    centre : ndarray, shape (K, 3) or (N, K, 3)
+        Per obstacle, the centre of the sphere tangent to it at its point nearest the body, mm;
+        per prediction step when the obstacles move (:attr:`Controller.obstacle_velocity`).
     Jc : ndarray, shape (K, 3, 5)
         Per obstacle, the actuation Jacobian of its closest body point times T, mm per mm/s.
     margin : ndarray, shape (K,)
@@ -233,6 +234,7 @@ class MPCRefiner(Controller):
 
     name = "mpc"
     restores_clearance = True
+    scene: Scene
 
     def __init__(self, robot: Robot, scene: Scene, settings: MPCSettings | None = None, period: float = 0.04,
                  points_per_segment: int = 10) -> None:
@@ -301,10 +303,13 @@ class MPCRefiner(Controller):
         # plan, where B's constant linearisation would drift over the horizon), the corrections by B.
         E = np.broadcast_to(x0 - window.current, window.state.shape)
         f = (self._C.T @ (E * self._Q) @ B).reshape(-1)
+        centre = clr.closest_point - (clr.per_obstacle + self._gap_offset)[:, None] * clr.normal
+        v = self.obstacle_velocity
+        if v is not None:  # moving obstacles: each step's centre where it will be (constant velocity)
+            centre = centre + (T * np.arange(1, self.horizon + 1))[:, None, None] * np.asarray(v, float)
         return CondensedProblem(
             H=H, f=f, const=float(np.sum(E * E * self._Q)), B=B, x0=x0, U_ref=U_ref,
-            ref_sum=np.cumsum(U_ref, axis=0), closest=clr.closest_point,
-            centre=clr.closest_point - (clr.per_obstacle + self._gap_offset)[:, None] * clr.normal,
+            ref_sum=np.cumsum(U_ref, axis=0), closest=clr.closest_point, centre=centre,
             Jc=T * J[2:], margin=self._margin(len(clr.per_obstacle)))
 
     @overload

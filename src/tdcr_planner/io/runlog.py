@@ -51,8 +51,12 @@ _XYZ = ("x", "y", "z")
 TEXT_COLUMNS = ("status", "message", "ukf_status")
 
 
-def log_columns(n_obstacles: int, n_markers: int = 0) -> list[str]:
+def log_columns(n_obstacles: int, n_markers: int = 0, tracked: bool = False) -> list[str]:
     """Header of the run log for a scene with ``n_obstacles`` obstacles and ``n_markers`` body markers.
+
+    With ``tracked`` (a run among moving obstacles, or with an obstacle tracker), per obstacle j
+    ``obs_j_x, obs_j_y, obs_j_z`` hold where the loop had it that cycle (tracked and predicted to
+    the cycle's time, mm), and ``remainders`` how many replanned remainders it had spliced in.
 
     Per obstacle j, ``est_gap_sigma_j`` and ``est_gap_lo_j`` are the estimated gap's standard
     deviation and its lower bound ``est_gap_j - k est_gap_sigma_j`` (mm, k of the run's
@@ -76,6 +80,8 @@ def log_columns(n_obstacles: int, n_markers: int = 0) -> list[str]:
     # after the columns of earlier versions, so that a reader of those finds them where it did
     cols += [f"est_gap_sigma_{j}" for j in range(n_obstacles)]
     cols += [f"est_gap_lo_{j}" for j in range(n_obstacles)]
+    if tracked:
+        cols += [f"obs_{j}_{c}" for j in range(n_obstacles) for c in _XYZ] + ["remainders"]
     if n_markers:
         cols += marker_columns(n_markers)
     return cols
@@ -147,6 +153,8 @@ class CycleRecord:
     markers: np.ndarray | None = None  # (K, 3) mm: the true body at the logged markers' arc lengths
     est_gap_sigma: np.ndarray | None = None
     est_gap_lower: np.ndarray | None = None
+    obstacles: np.ndarray | None = None  # (K, 3) mm: where the loop had each obstacle (a moving world)
+    remainders: int | None = None  # replanned remainders spliced in so far (a moving world)
 
 
 def _even(points: np.ndarray) -> np.ndarray:
@@ -199,6 +207,10 @@ def log_row(rec: CycleRecord) -> LogRow:
         if pts is not None:
             row.update({f"{name}_{i}_{c}": float(v) for i, p in enumerate(_even(np.asarray(pts)))
                         for c, v in zip(_XYZ, p, strict=True)})
+    if rec.obstacles is not None:
+        row.update({f"obs_{j}_{c}": float(v) for j, p in enumerate(np.asarray(rec.obstacles, dtype=float))
+                    for c, v in zip(_XYZ, p, strict=True)})
+        row["remainders"] = rec.remainders
     if rec.markers is not None:
         values = np.asarray(rec.markers, dtype=float).ravel().tolist()
         row.update(zip(marker_columns(len(rec.markers)), values, strict=True))

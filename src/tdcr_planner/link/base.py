@@ -8,7 +8,7 @@ so the loop does not know which one it has.
 from __future__ import annotations
 
 import abc
-from typing import Literal, Self
+from typing import TYPE_CHECKING, Literal, Self
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -21,6 +21,9 @@ from ..io.feedback import (
     Feedback,
     TrueState,
 )
+
+if TYPE_CHECKING:
+    from ..world.tracking import ObstacleReport
 
 # The feedback record is re-exported: links are where users meet it.
 __all__ = ["Feedback", "TrueState", "RobotLink", "LinkError", "STATUS_ESTOP", "STATUS_LIMIT",
@@ -73,6 +76,12 @@ class RobotLink(abc.ABC):
 
     def truth(self) -> TrueState | None:
         """Ground truth of a simulated robot; None for a real one."""
+        return None
+
+    def obstacle_report(self) -> ObstacleReport | None:
+        """The newest report of the obstacles' positions the robot side sent (``obstacles``
+        datagrams, ``docs/PROTOCOL.md``), stamped in the run's time; None: nothing new, or a link
+        without a tracker (:mod:`tdcr_planner.world.tracking`)."""
         return None
 
     def true_body(self, arc_lengths: ArrayLike) -> np.ndarray | None:

@@ -60,9 +60,9 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import MISSING, asdict, dataclass, fields
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -76,8 +76,10 @@ if TYPE_CHECKING:
     from ..model.robot import Robot
     from ..world.clearance import ObstacleSet
     from ..world.scene import Scene
+    from ..world.tracking import MovingBalls
 
-__all__ = ["Certificate", "certify", "DEFAULT_TOLERANCE_MM", "points_per_segment_for"]
+__all__ = ["Certificate", "certify", "certify_moving", "MovingClearance", "DEFAULT_TOLERANCE_MM",
+           "points_per_segment_for"]
 
 #: Default gap between the certified lower bound and the true minimum clearance it aims at, mm.
 DEFAULT_TOLERANCE_MM = 0.05
@@ -245,15 +247,96 @@ def certify(robot: Robot, scene: Scene, configurations: ArrayLike, *,
                            tolerance_mm=float(tolerance_mm), points_per_segment=n, evaluations=0,
                            time_s=time.perf_counter() - t_start)
     motion = _Motion.of(robot, scene, q, n)
-    lbs, where, best_ub, evaluations = _refine(motion, float(tolerance_mm), max_evaluations)
+    lbs, where, best_ubs, evaluations = _refine(motion, float(tolerance_mm), max_evaluations)
+    best_ub = float(best_ubs[0])
     k = int(np.argmin(lbs))
     lower_bound = float(min(lbs[k], best_ub))
     return Certificate(
-        min_clearance_mm=lower_bound, upper_bound_mm=float(best_ub), required_mm=required,
+        min_clearance_mm=lower_bound, upper_bound_mm=best_ub, required_mm=required,
         collision_free=bool(limits and lower_bound >= required), within_limits=limits,
         interval=int(where[k, 0]) if len(q) > 1 else 0, t=float(where[k, 1]), obstacle=int(where[k, 2]),
         tolerance_mm=float(tolerance_mm), points_per_segment=n, evaluations=int(evaluations),
         time_s=time.perf_counter() - t_start)
+
+
+class MovingClearance(NamedTuple):
+    """What :func:`certify_moving` proves of each of G motions.
+
+    Attributes
+    ----------
+    min_clearance_mm : ndarray, shape (G,)
+        Lower bound of the body's gap to the moving obstacles' balls over the whole motion, mm
+        (+inf without moving obstacles); at least the gap to the obstacles themselves.
+    obstacle : ndarray, shape (G,)
+        The obstacle (scene index) holding it (-1 without moving obstacles).
+    time_s : ndarray, shape (G,)
+        When, s (the centre of the sub-interval holding it).
+    """
+
+    min_clearance_mm: np.ndarray
+    obstacle: np.ndarray
+    time_s: np.ndarray
+
+
+def certify_moving(robot: Robot, balls: MovingBalls, motions: Sequence[tuple[ArrayLike, ArrayLike]], *,
+                   required_mm: float | None = None, tolerance_mm: float = DEFAULT_TOLERANCE_MM,
+                   points_per_segment: int | None = None,
+                   deformation: tuple[ArrayLike, ArrayLike] | None = None,
+                   max_evaluations: int = 2_000_000) -> MovingClearance:
+    """Certified clearance of timed motions to moving obstacles, all motions in one batch.
+
+    Each motion is ``(configurations (M, 5), times (M,) s)``, executed as :func:`certify`'s
+    (actuation linear between rows), row i reached at ``times[i]`` (increasing; a repeated
+    configuration is a wait). Over each sub-interval of time the moving obstacles lie in the
+    balls ``balls.balls(t0, t1)`` gives (:class:`~tdcr_planner.world.tracking.MovingBalls`: the
+    scene's own motion, or a tracker's prediction), and the bound is :func:`certify`'s with the
+    distance to each ball (the obstacle's bound is the ball's surface) in place of a still
+    shape's. Still obstacles are not checked here (a motion made of certified pieces keeps them).
+
+    ``deformation``: ``(arc_lengths (m,) mm, offsets (m, 3) mm)``, a displacement of the body from
+    the model's that persists over the motions (the estimated body less the model body at the
+    measured actuation, as the refiner assumes), interpolated linearly in arc length; the body
+    certified is the model's plus it (between samples the chord error stays the model arc's).
+
+    ``required_mm``: a sub-interval whose bound reaches it is not refined further, nor is a motion
+    that is proven to come closer (a decision needs no more); the bounds are then within
+    ``tolerance_mm`` of the true minimum only where it is between the two.
+    """
+    tolerance_mm = float(tolerance_mm)
+    if not tolerance_mm > 0:
+        raise InputError(f"tolerance_mm must be > 0, got {tolerance_mm}")
+    n = points_per_segment_for(robot, tolerance_mm) if points_per_segment is None else int(points_per_segment)
+    g = len(motions)
+    if not len(balls.obstacles) or not g:
+        return MovingClearance(np.full(g, math.inf), np.full(g, -1), np.zeros(g))
+    w0, dw, t0, dt, group = [], [], [], [], []
+    for i, (q, times) in enumerate(motions):
+        w = kin.configuration_to_uv(np.asarray(q, dtype=float).reshape(-1, 5))
+        t = np.asarray(times, dtype=float).reshape(-1)
+        if len(t) != len(w) or not np.all(np.isfinite(t)) or np.any(np.diff(t) < 0):
+            raise InputError(f"motion {i}: needs one finite, non-decreasing time per configuration, got "
+                             f"{len(t)} times for {len(w)} configurations")
+        if len(w) == 1:  # a configuration held for no time: one motionless step
+            w, t = np.repeat(w, 2, axis=0), np.repeat(t, 2)
+        w0.append(w[:-1])
+        dw.append(np.diff(w, axis=0))
+        t0.append(t[:-1])
+        dt.append(np.diff(t))
+        group.append(np.full(len(w) - 1, i))
+    motion = _Motion.of_steps(robot, np.concatenate(w0), np.concatenate(dw), n, geometry=None,
+                              column_obstacle=np.asarray(balls.obstacles, dtype=np.int64), balls=balls,
+                              step_t0=np.concatenate(t0), step_dt=np.concatenate(dt),
+                              offset=None if deformation is None else _offsets(robot, n, *deformation))
+    steps = np.concatenate(group)
+    target = math.inf if required_mm is None else float(required_mm) + tolerance_mm
+    lbs, where, _, _ = _refine(motion, tolerance_mm, max_evaluations, steps, target)
+    owner = steps[where[:, 0].astype(np.int64)]
+    best = np.full(g, math.inf)
+    np.minimum.at(best, owner, lbs)
+    k = np.array([np.flatnonzero((owner == i) & (lbs == best[i]))[0] for i in range(g)])
+    step = where[k, 0].astype(np.int64)
+    time_s = motion.step_t0[step] + where[k, 1] * motion.step_dt[step]  # type: ignore[index]
+    return MovingClearance(best, where[k, 2].astype(np.int64), time_s)
 
 
 @dataclass(frozen=True)
@@ -269,62 +352,78 @@ class _Motion:
     ds: np.ndarray  # (P-1,) arc length of each chord, mm
     part: np.ndarray  # (P-1,) constant-curvature part of each chord: 0 segment 1, 1 segment 2, -1 straight
     length: np.ndarray  # (P-1,) length of that part, mm
-    w: np.ndarray  # (I+1, 5) bending vectors u, v and z_T of the steps' ends
+    w: np.ndarray  # (I, 5) bending vectors u, v and z_T at each step's start
     dw: np.ndarray  # (I, 5) their change over each step
     speed: np.ndarray  # (I, P-1) V per chord, mm per unit t
-    geometry: ObstacleSet
+    geometry: ObstacleSet | None  # the still obstacles (None: only moving ones)
     column_obstacle: np.ndarray  # (C,) the obstacle of each column (-1: the other shapes)
     body_r: float  # the body's radius, mm
+    balls: MovingBalls | None = None  # the moving obstacles' balls over time (their columns last)
+    step_t0: np.ndarray | None = None  # (I,) time of each step's start, s
+    step_dt: np.ndarray | None = None  # (I,) each step's duration, s
+    offset: np.ndarray | None = None  # (P, 3) mm added to the backbone samples (a persistent deformation)
 
     @classmethod
     def of(cls, robot: Robot, scene: Scene, q: np.ndarray, n: int) -> _Motion:
         """The motion through ``q`` (M, 5) in ``scene``, ``n`` backbone samples per segment."""
+        w = kin.configuration_to_uv(q)
+        if len(w) == 1:
+            w = np.repeat(w, 2, axis=0)  # a motionless step
+        geometry = scene.geometry
+        column_obstacle = np.concatenate([geometry.sphere_index, [-1] if not geometry.all_spheres else []])
+        return cls.of_steps(robot, w[:-1], np.diff(w, axis=0), n, geometry=geometry,
+                            column_obstacle=column_obstacle)
+
+    @classmethod
+    def of_steps(cls, robot: Robot, w: np.ndarray, dw: np.ndarray, n: int, **obstacles: Any) -> _Motion:
+        """Steps from bending vectors ``w`` (I, 5) by ``dw`` (I, 5), ``n`` samples per segment;
+        ``obstacles``: the fields from ``geometry`` on."""
         geom = robot.geometry
         s = robot.backbone_arc_lengths(n)
         mid_s = 0.5 * (s[:-1] + s[1:])
         part = np.where(mid_s < geom.L1, 0, np.where((mid_s > geom.L1 + geom.Lmid)
                                                      & (mid_s < geom.L1 + geom.Lmid + geom.L2), 1, -1))
         a1, a2 = _lever_arms(geom, s[1:])  # at each chord's upper end, (P-1,)
-        w = kin.configuration_to_uv(q)
-        if len(w) == 1:
-            w = np.repeat(w, 2, axis=0)  # a motionless step
-        dw = np.diff(w, axis=0)
         speed = (np.abs(dw[:, 4:5]) + a1 * np.hypot(dw[:, 0], dw[:, 1])[:, None]
                  + a2 * np.hypot(dw[:, 2], dw[:, 3])[:, None])
-        geometry = scene.geometry
-        column_obstacle = np.concatenate([geometry.sphere_index, [-1] if not geometry.all_spheres else []])
         return cls(geom=geom, s=s, ds=np.diff(s), part=part, length=np.where(part == 0, geom.L1, geom.L2),
-                   w=w, dw=dw, speed=speed, geometry=geometry, column_obstacle=column_obstacle,
-                   body_r=0.5 * robot.outer_diameter)
+                   w=w, dw=dw, speed=speed, body_r=0.5 * robot.outer_diameter, **obstacles)
 
     def bounds(self, idx: np.ndarray, t0: np.ndarray, h: np.ndarray,
                best_ub: float) -> tuple[np.ndarray, float, np.ndarray, np.ndarray]:
         """Bounds over the sub-intervals [t0, t0 + h] (n,) of steps ``idx`` (n,).
 
-        Returns each one's clearance lower bound (n,) mm, the least upper
-        bound among them mm, the obstacle of each lower bound (n,) and each
-        one's largest chord motion (n,) mm. ``best_ub`` (mm) lets the other
+        Returns each one's clearance lower bound (n,) mm, its least upper
+        bound (n,) mm, the obstacle of each lower bound (n,) and each
+        one's largest chord motion (n,) mm (or of a moving obstacle's ball, which halving the
+        sub-interval shrinks). ``best_ub`` (mm) lets the other
         shapes skip what cannot be nearest.
         """
         geometry, n_columns = self.geometry, len(self.column_obstacle)
-        radii = geometry.radii
+        radii = geometry.radii if geometry is not None else np.zeros(0)
         tm = t0 + 0.5 * h
         wm = self.w[idx] + tm[:, None] * self.dw[idx]
         pts = kin.body_points(self.geom, wm, self.s)  # (n, P, 3)
+        if self.offset is not None:
+            pts = pts + self.offset
         theta = np.stack([np.hypot(wm[:, 0], wm[:, 1]), np.hypot(wm[:, 2], wm[:, 3])], axis=-1)
         kappa = np.where(self.part >= 0, theta[:, np.maximum(self.part, 0)] / self.length, 0.0)
         sag = kappa * self.ds**2 / 8.0  # (n, P-1)
         motion = 0.5 * h[:, None] * self.speed[idx]  # (n, P-1)
         lower = np.empty((len(idx), len(self.s) - 1, n_columns))  # axis signed distances, before body_r
         upper = np.full_like(lower, np.inf)
-        if len(radii):
+        if geometry is not None and len(radii):
             d = np.sqrt(segment_distances(pts, geometry.centers, len(radii))[3]) - radii  # (n, P-1, K_s)
             lower[..., :len(radii)] = d - (sag + motion)[..., None]
             upper[..., :len(radii)] = d + sag[..., None]
         other = None
-        if not geometry.all_spheres:
+        if geometry is not None and not geometry.all_spheres:
             other = _other_shapes_bounds(geometry, pts, sag, motion, min(best_ub + self.body_r, upper.min()))
-            lower[..., -1], upper[..., -1] = other[0], other[1]
+            lower[..., n_columns - 1], upper[..., n_columns - 1] = other[0], other[1]
+        largest = motion.max(axis=1)
+        if self.balls is not None:
+            # The balls shrink with the sub-interval too: it is settled only when they cannot much.
+            largest = np.maximum(largest, self._ball_bounds(idx, t0, h, pts, sag, motion, lower, upper))
         flat = lower.reshape(len(idx), -1)
         k_best = np.argmin(flat, axis=1)
         lb = flat[np.arange(len(idx)), k_best] - self.body_r
@@ -333,21 +432,65 @@ class _Motion:
         if other is not None:  # the "other shapes" column: which of them
             chord = k_best // n_columns
             obstacle = np.where(column == n_columns - 1, other[2][np.arange(len(idx)), chord], obstacle)
-        return lb, float(upper.min()) - self.body_r, obstacle, motion.max(axis=1)
+        return lb, upper.reshape(len(idx), -1).min(axis=1) - self.body_r, obstacle, largest
+
+    def _ball_bounds(self, idx: np.ndarray, t0: np.ndarray, h: np.ndarray, pts: np.ndarray, sag: np.ndarray,
+                     motion: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+        """Fill the moving obstacles' columns (the last Km) of ``lower`` and ``upper`` (n, P-1, C):
+        the chords' distances to the balls holding each obstacle over the sub-intervals' times,
+        less ``sag`` and ``motion`` (n, P-1) for the lower bound, plus ``sag`` for the upper, mm.
+        Both bound the gap to the balls (what a motion among moving obstacles certifies).
+        Returns how much the largest ball exceeds the ball of the sub-interval's middle instant,
+        (n,) mm: what halving it may still gain."""
+        assert self.balls is not None and self.step_t0 is not None and self.step_dt is not None
+        ta = self.step_t0[idx] + t0 * self.step_dt[idx]
+        tb = ta + h * self.step_dt[idx]
+        centres, radii = self.balls.balls(ta, tb)  # (n, Km, 3), (n, Km)
+        # At the middle instant the balls are the obstacles as far as they are known: the gap to
+        # them there is one the motion reaches, an upper bound of its minimum.
+        mid_centres, instant = self.balls.balls(0.5 * (ta + tb), 0.5 * (ta + tb))
+        km = radii.shape[-1]
+        lower[..., -km:] = _chord_ball_gaps(pts, centres, radii) - (sag + motion)[..., None]
+        upper[..., -km:] = _chord_ball_gaps(pts, mid_centres, instant) + sag[..., None]
+        return (radii - instant).max(axis=1)
 
 
-def _refine(motion: _Motion, tolerance_mm: float,
-            max_evaluations: int) -> tuple[np.ndarray, np.ndarray, float, int]:
+def _offsets(robot: Robot, n: int, arc_lengths: ArrayLike, offsets: ArrayLike) -> np.ndarray:
+    """``offsets`` (m, 3) at ``arc_lengths`` (m,) interpolated at the certificate's backbone samples
+    (``n`` per segment), (P, 3) mm."""
+    s, d = np.asarray(arc_lengths, dtype=float), np.asarray(offsets, dtype=float).reshape(-1, 3)
+    samples = robot.backbone_arc_lengths(n)
+    return np.column_stack([np.interp(samples, s, d[:, i]) for i in range(3)])
+
+
+def _chord_ball_gaps(pts: np.ndarray, centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    """Distance of each chord of backbones ``pts`` (n, P, 3) to each of its item's balls (centres
+    (n, K, 3), radii (n, K)), negative inside, shape (n, P-1, K), mm."""
+    a = pts[:, :-1, None, :]
+    ab = (pts[:, 1:] - pts[:, :-1])[:, :, None, :]
+    rel = centres[:, None, :, :] - a  # (n, P-1, K, 3)
+    ab2 = np.einsum("npki,npki->npk", ab, ab)
+    t = np.clip(np.einsum("npki,npki->npk", rel, ab) / np.maximum(ab2, 1e-300), 0.0, 1.0)
+    return np.linalg.norm(rel - t[..., None] * ab, axis=-1) - radii[:, None, :]
+
+
+def _refine(motion: _Motion, tolerance_mm: float, max_evaluations: int, group: np.ndarray | None = None,
+            target: float = math.inf) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """Halve the steps' sub-intervals until each one's lower bound is settled (module docstring).
 
+    ``group`` (I,) numbers the motion each step belongs to (default: one motion); each motion's
+    items settle against its own least upper bound, and any item whose lower bound reaches
+    ``target`` (mm), or whose motion reaches a gap below ``target - tolerance_mm``, settles at
+    once (a decision against a requirement needs no more).
     Returns the settled lower bounds (R,) mm with their (step, t, obstacle)
-    (R, 3), the least upper bound mm and the body evaluations.
+    (R, 3), the least upper bound of each group (G,) mm and the body evaluations.
     """
     # Work items: step index, sub-interval start and width.
     idx: np.ndarray = np.arange(len(motion.dw))
     t0: np.ndarray = np.zeros(len(motion.dw))
     h: np.ndarray = np.ones(len(motion.dw))
-    best_ub, evaluations = math.inf, 0
+    group = np.zeros(len(idx), dtype=np.int64) if group is None else group
+    best_ub, evaluations = np.full(int(group.max(initial=0)) + 1, math.inf), 0
     done_lb: list[np.ndarray] = []
     done_where: list[np.ndarray] = []  # (idx, t, obstacle) of each finished item
     # Items are evaluated a batch at a time so that the (items, chords, obstacles) arrays stay near
@@ -355,10 +498,13 @@ def _refine(motion: _Motion, tolerance_mm: float,
     batch = max(16, _BATCH_ENTRIES // ((len(motion.s) - 1) * len(motion.column_obstacle)))
     while len(idx):
         (idx, t0, h), rest = ((a[:batch] for a in (idx, t0, h)), [a[batch:] for a in (idx, t0, h)])
-        lb, ub, obstacle, largest_motion = motion.bounds(idx, t0, h, best_ub)
+        g = group[idx]
+        lb, ub, obstacle, largest_motion = motion.bounds(idx, t0, h, float(best_ub[g].min()))
         evaluations += len(idx)
-        best_ub = min(best_ub, ub)
-        settled = ((lb >= best_ub - tolerance_mm) | (largest_motion <= 0.25 * tolerance_mm)
+        np.minimum.at(best_ub, g, ub)
+        decided = (best_ub[g] < target - tolerance_mm) if math.isfinite(target) else False
+        settled = ((lb >= best_ub[g] - tolerance_mm) | (lb >= target) | decided
+                   | (largest_motion <= 0.25 * tolerance_mm)
                    | (h <= _MIN_WIDTH) | (evaluations >= max_evaluations))
         if settled.any():
             done_lb.append(lb[settled])

@@ -62,7 +62,7 @@ _MESH_SUFFIXES = (".stl", ".obj", ".ply")
 #: Spacing of the grid a mesh decides inside/outside with away from its surface, mm.
 _SIGN_GRID_MM = 2.0
 #: Cached properties of a shape that do not depend on its position (:meth:`Obstacle.placed` shares them).
-_LOCAL_CACHES = ("geometry", "_local_triangles", "_sign_grid")
+_LOCAL_CACHES = ("geometry", "_local_triangles", "_sign_grid", "bounding_radius")
 #: How far from 1 a scene file's quaternion norm may be: [0.924, 0.383, 0, 0] (three decimals)
 #: has norm 1.00023. Within it the quaternion is normalised; beyond it, refused.
 QUATERNION_NORM_TOLERANCE = 0.01
@@ -230,6 +230,12 @@ class Obstacle(abc.ABC):
         pad = self.surface_pad_mm()
         return np.stack([lo - pad, hi + pad])
 
+    @cached_property
+    def bounding_radius(self) -> float:
+        """Radius of a ball about :attr:`position` holding the whole shape, mm."""
+        v = self.local_surface().vertices
+        return float(np.linalg.norm(v, axis=1).max(initial=0.0)) + self.surface_pad_mm()
+
     def to_dict(self) -> dict[str, object]:
         """The ``[[obstacle]]`` table of this shape (what scene and plan files store)."""
         out: dict[str, Any] = {"type": self.kind, "position": [float(x) for x in self.position]}
@@ -343,6 +349,10 @@ class Sphere(Obstacle):
 
     def surface_pad_mm(self) -> float:
         return 0.02 * self.radius
+
+    @property
+    def bounding_radius(self) -> float:  # exact, not from the tessellation
+        return float(self.radius)
 
 
 @dataclass(frozen=True, eq=False)

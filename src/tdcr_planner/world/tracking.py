@@ -17,6 +17,7 @@ refiner's horizon and the certificate of the plan's remainder use.
 
 from __future__ import annotations
 
+import copy
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -31,7 +32,7 @@ if TYPE_CHECKING:
     from .scene import Scene
 
 __all__ = ["ObstacleReport", "SimulatedTracker", "ObstaclePredictor", "PredictionSettings", "as_tracker",
-           "Tracker"]
+           "Tracker", "MovingBalls", "ScheduledBalls", "PredictedBalls"]
 
 
 class ObstacleReport(NamedTuple):
@@ -118,8 +119,9 @@ class PredictionSettings:
     noise_mm : float
         Standard deviation of a reported coordinate the bound assumes, mm.
     k_sigma : float
-        The bound is the fit's position and velocity errors times this many of their standard
-        deviations (3: 99.7 % per coordinate of a Gaussian report noise).
+        The bound's radius is the fit's position and velocity errors times this many of their
+        (per-coordinate) standard deviations: 3.6 holds 99.5 % of a 3-D Gaussian error (the
+        chi distribution of 3 degrees of freedom).
     horizon_s : float
         The constant velocity is extrapolated this far past the last report (s); later the
         obstacle is predicted to stay there (a crossing obstacle does not cross forever).
@@ -127,7 +129,7 @@ class PredictionSettings:
 
     window_s: float = 0.5
     noise_mm: float = 0.5
-    k_sigma: float = 3.0
+    k_sigma: float = 3.6
     horizon_s: float = 2.0
 
     def __post_init__(self) -> None:
@@ -140,7 +142,9 @@ class PredictionSettings:
 class ObstaclePredictor:
     """Constant-velocity prediction of K obstacles from tracker reports, with a bounding ball.
 
-    Each report updates a least-squares line per obstacle over the last ``window_s`` s of reports;
+    Each report updates a least-squares line per obstacle over the last ``window_s`` s of reports
+    (an obstacle whose fitted speed is within ``k_sigma`` of its standard deviation is taken as
+    still, at the reports' mean);
     :meth:`balls` gives, over time intervals, the centre and radius of a ball holding the obstacle
     under the prediction's assumptions (:class:`PredictionSettings`), around its *local-frame
     origin*: with a shape's bounding radius added, the whole shape.
@@ -183,7 +187,20 @@ class ObstaclePredictor:
             coef = np.linalg.lstsq(A, p, rcond=None)[0]  # at the newest stamp, and per second
             self.position[k], self.velocity[k] = coef[0], coef[1]
             self.sigma[k] = s.noise_mm * np.sqrt(np.diag(np.linalg.inv(A.T @ A)))
+            if np.linalg.norm(coef[1]) <= s.k_sigma * self.sigma[k, 1]:
+                # No motion the noise could not explain: still, where the reports' mean has it (a
+                # still obstacle's prediction does not grow with the time ahead).
+                self.position[k], self.velocity[k] = p.mean(axis=0), 0.0
+                self.sigma[k] = s.noise_mm / np.sqrt(len(t)), 0.0
         self.stamp = report.stamp_s
+
+    def frozen(self) -> ObstaclePredictor:
+        """A copy that later reports do not change (for a replan in another thread)."""
+        out = copy.copy(self)
+        out._history = deque()
+        for name in ("position", "velocity", "seen", "sigma"):
+            setattr(out, name, getattr(self, name).copy())
+        return out
 
     def predict(self, t: ArrayLike) -> np.ndarray:
         """Predicted positions at times ``t`` (...,) s, shape (..., K, 3) mm."""
@@ -196,12 +213,65 @@ class ObstaclePredictor:
 
         The radius is half the predicted travel over the interval plus the prediction's error at
         its end, ``k_sigma`` times the fit's position sigma plus its velocity sigma times the time
-        from the last report (up to the horizon), per coordinate, times sqrt(3) for the 3-D ball.
+        from the last report (up to the horizon).
         """
         s = self.settings
         t0, t1 = np.asarray(t0, dtype=float), np.asarray(t1, dtype=float)
         a, b = self.predict(t0), self.predict(t1)
         tau = np.clip(t1 - self.stamp, 0.0, s.horizon_s)[..., None]  # (..., 1)
-        error = s.k_sigma * np.sqrt(3.0) * (self.sigma[:, 0] + tau * self.sigma[:, 1])  # (..., K)
+        error = s.k_sigma * (self.sigma[:, 0] + tau * self.sigma[:, 1])  # (..., K)
         radius = 0.5 * np.linalg.norm(b - a, axis=-1) + error
         return 0.5 * (a + b), radius
+
+
+class MovingBalls(Protocol):
+    """Where moving obstacles may be over time, as balls (what
+    :func:`~tdcr_planner.planning.certify.certify_moving` certifies against).
+
+    Attributes
+    ----------
+    obstacles : ndarray, shape (Km,)
+        The scene indices of the moving obstacles.
+    """
+
+    obstacles: np.ndarray
+
+    def balls(self, t0: np.ndarray, t1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Over each interval [t0, t1] (n,) s, balls holding each moving obstacle's whole shape:
+        centres (n, Km, 3) and radii (n, Km), mm."""
+        ...
+
+
+class ScheduledBalls:
+    """The balls of a scene's own motion (:mod:`tdcr_planner.world.motion`): exact, the box of the
+    offset over each interval (:meth:`Motion.box`) about the position, plus the shape's bounding
+    radius (a sphere's: its own)."""
+
+    def __init__(self, scene: Scene) -> None:
+        self.scene = scene
+        self.obstacles = np.flatnonzero(scene.moving)
+        self._radius = np.array([scene.obstacles[k].bounding_radius for k in self.obstacles])
+
+    def balls(self, t0: np.ndarray, t1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        centres, radii = [], []
+        for k in self.obstacles:
+            ob = self.scene.obstacles[k]
+            assert ob.motion is not None
+            lo, hi = ob.motion.box(t0, t1)
+            centres.append(ob.position + 0.5 * (lo + hi))
+            radii.append(0.5 * np.linalg.norm(hi - lo, axis=-1))
+        return np.stack(centres, axis=-2), np.stack(radii, axis=-1) + self._radius
+
+
+class PredictedBalls:
+    """The balls of a tracker's prediction (:meth:`ObstaclePredictor.balls`) for the obstacles
+    ``moving`` (K,) bool marks, plus each shape's bounding radius."""
+
+    def __init__(self, predictor: ObstaclePredictor, scene: Scene, moving: ArrayLike) -> None:
+        self.predictor = predictor
+        self.obstacles = np.flatnonzero(np.asarray(moving, dtype=bool))
+        self._radius = np.array([scene.obstacles[k].bounding_radius for k in self.obstacles])
+
+    def balls(self, t0: np.ndarray, t1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        centres, radii = self.predictor.balls(t0, t1)
+        return centres[..., self.obstacles, :], radii[..., self.obstacles] + self._radius
