@@ -99,6 +99,10 @@ class SimulationSettings(LoopSettings):
     tracker_latency_ms: float = 40.0
     tracker_noise_mm: float = 0.5
 
+    def simulated_tracker(self, scene: Scene, seed: int) -> SimulatedTracker:
+        """The tracker of ``scene``'s moving obstacles on the simulated robot, of these settings."""
+        return SimulatedTracker(scene, 1e-3 * self.tracker_latency_ms, self.tracker_noise_mm, seed)
+
 
 def load_robot(path: str | Path | None = None) -> Robot:
     """The robot file at ``path`` (the paper-like built-in robot when None), fully checked.
@@ -230,20 +234,17 @@ def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller =
     scene = plan.scene if scene is None else scene
     period = _check_inputs(plan, refiner, link, rate, log, callback, settings)
     markers = None if settings.markers is None else parse_arc_lengths(settings.markers, plan.robot, "markers")
-    # Certified before anything moves and before the link is opened: a plan file's own claim is not
-    # trusted, and the scene may differ from the plan's.
     reference = Reference.from_plan(plan, period, speed=settings.speed, tip_speed=settings.tip_speed,
                                     hold_s=settings.hold_s)
     still = scene.at(0.0)
-    plan_cert, ref_cert = _certify_both(plan, still, reference, force)
+    plan_cert, ref_cert = _certify_both(plan, still, reference, force)  # before anything moves
     controller = CONTROLLERS[refiner](plan.robot, still, period, **dict(settings.refiner_options)) \
         if isinstance(refiner, str) else refiner
     recorder = _recorder(log, settings.overwrite, markers, callback, mcap, live)
     if link is None or isinstance(link, str):
         link = _open(link or "sim", plan, seed, period, settings.plant, markers)
         if tracker is None and scene.moving.any() and link.truth() is not None:
-            ms, mm = settings.tracker_latency_ms, settings.tracker_noise_mm
-            tracker = SimulatedTracker(scene, 1e-3 * ms, mm, seed)
+            tracker = settings.simulated_tracker(scene, seed)
     result = ClosedLoop(plan, link, controller, estimator, reference=reference, scene=scene,
                         settings=settings, recorder=recorder, force=force, tracker=tracker).run()
     return dataclasses.replace(result, plan_certificate=plan_cert, reference_certificate=ref_cert)
@@ -253,7 +254,9 @@ def _certify_both(plan: Plan, still: Scene, reference: Reference,
                   force: bool) -> tuple[Certificate, Certificate]:
     """The certificates of the plan and of its reference in ``still`` (a moving world as it stands at
     t = 0, which the plan was made for; the loop checks the remainder against the tracked motion as
-    it goes, :mod:`tdcr_planner.control.replan`); NotCertifiedError unless ``force``."""
+    it goes, :mod:`tdcr_planner.control.replan`); NotCertifiedError unless ``force``. Certified
+    before anything moves and before the link is opened: a plan file's own claim is not trusted,
+    and the scene may differ from the plan's."""
     plan_cert = plan.certify(still)
     check_certificate(plan_cert, "the plan", still, force)
     # What the controller is told to track: the plan resampled at the control period, straight between
