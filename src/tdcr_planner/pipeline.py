@@ -214,8 +214,8 @@ def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller =
     mcap, live : path, ``[HOST:]PORT`` (optional): an MCAP recording, a live Foxglove view (StreamRecorder)
     tracker : callable(t) or object with ``report(t)``, optional
         Where the obstacles are at run time t (:mod:`tdcr_planner.world.tracking`). Default among
-        moving obstacles: a ``SimulatedTracker`` of the scene (``settings.tracker_*``) on the robot
-        simulate opens, else what the link reports.
+        moving obstacles: a ``SimulatedTracker`` of the scene (``settings.tracker_*``) on an
+        in-process simulated robot (a link that is not ``realtime``), else what the link reports.
 
     Returns
     -------
@@ -243,8 +243,8 @@ def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller =
     recorder = _recorder(log, settings.overwrite, markers, callback, mcap, live)
     if link is None or isinstance(link, str):
         link = _open(link or "sim", plan, seed, period, settings.plant, markers)
-        if tracker is None and scene.moving.any() and link.truth() is not None:
-            tracker = settings.simulated_tracker(scene, seed)
+    if tracker is None and scene.moving.any() and not link.realtime:  # an in-process simulated robot
+        tracker = settings.simulated_tracker(scene, seed)
     result = ClosedLoop(plan, link, controller, estimator, reference=reference, scene=scene,
                         settings=settings, recorder=recorder, force=force, tracker=tracker).run()
     return dataclasses.replace(result, plan_certificate=plan_cert, reference_certificate=ref_cert)

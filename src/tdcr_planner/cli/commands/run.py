@@ -45,11 +45,14 @@ import argparse
 import json
 import signal
 import sys
+from collections.abc import Iterable
 from contextlib import contextmanager
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ...control.loop import EXIT_COLLIDED, RunResult, StartNotClearError
 from ...control.reference import DEFAULT_SPEED, DEFAULT_TIP_SPEED, Reference
+from ...control.replan import ReplanSettings
 from ...errors import ClearanceLostError, NotCertifiedError
 from ...io.ranges import FLAG_RANGES, flag
 from ...link.base import REAL_ROBOT_MARKERS, RobotLink
@@ -72,6 +75,9 @@ EXIT_TERMINATED = 143  # 128 + SIGTERM
 EXIT_LINK = 5
 EXIT_NOT_CERTIFIED = 3
 EXIT_CLEARANCE = 6
+
+if TYPE_CHECKING:
+    from ...pipeline import SimulationSettings
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -138,6 +144,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="with --refiner mpc: while an obstacle's gap lower bound is below the clearance the "
                         "plan's progress is held as the refiner pushes away; not restored within this long, "
                         f"the robot holds and the run stops with exit {EXIT_CLEARANCE} (default 2 s)")
+    _add_moving_options(p)
     p.add_argument("--force", action="store_true",
                    help="run a plan whose motion is not certified collision-free in the scene, or from a "
                         "start the pre-flight finds too close to an obstacle (without it, either is refused; "
@@ -149,7 +156,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ...link.base import LinkError
-    from ...pipeline import DEFAULT_RATE_HZ, SimulationSettings, simulate
+    from ...pipeline import DEFAULT_RATE_HZ, simulate
     from ...planning.plan import Plan
     from ...recording.worker import parse_live
     from ...world.scene import load_scene
@@ -165,12 +172,7 @@ def run(args: argparse.Namespace) -> int:
     markers = None if args.markers is None else parse_arc_lengths(args.markers, plan.robot, "--markers")
     shape_model = load_shape_model(args.shape_model)
     scene = plan.scene if args.scene is None else load_scene(args.scene)
-    settings = SimulationSettings(speed=args.speed, tip_speed=args.tip_speed, hold_s=args.hold,
-                                  refiner_options={} if args.k_obs is None else {"k_obs": args.k_obs},
-                                  overwrite=args.overwrite,
-                                  markers=None if markers is None else tuple(markers),
-                                  confidence=args.confidence, settle_s=args.settle_s,
-                                  recover_s=args.recover_s)
+    settings = _settings(args, markers)
     link = _link(args, plan)  # opened here with its options (plant, key); simulate takes it as it is
     if markers is not None and link.true_body(markers) is None:
         raise CliError(f"--markers applies to --link sim, not {args.link}: {REAL_ROBOT_MARKERS}")
@@ -226,6 +228,37 @@ def run(args: argparse.Namespace) -> int:
     if result.interrupted:
         return EXIT_TERMINATED if received == [signal.SIGTERM] else EXIT_INTERRUPTED
     return EXIT_COLLIDED if result.collided else 0
+
+
+def _settings(args: argparse.Namespace, markers: Iterable[float] | None) -> SimulationSettings:
+    """The run's :class:`SimulationSettings` from its flags (``markers``: checked arc lengths or None)."""
+    from ...pipeline import SimulationSettings
+
+    replan = ReplanSettings(enabled=not args.no_replan, deadline_ms=args.replan_ms,
+                            timeout_s=args.replan_timeout_s)
+    return SimulationSettings(speed=args.speed, tip_speed=args.tip_speed, hold_s=args.hold,
+                              refiner_options={} if args.k_obs is None else {"k_obs": args.k_obs},
+                              overwrite=args.overwrite, markers=None if markers is None else tuple(markers),
+                              confidence=args.confidence, settle_s=args.settle_s, recover_s=args.recover_s,
+                              tracker_latency_ms=args.tracker_latency_ms,
+                              tracker_noise_mm=args.tracker_noise_mm, replan=replan)
+
+
+def _add_moving_options(p: argparse.ArgumentParser) -> None:
+    """The flags of a run among moving obstacles (a scene with ``motion`` tables)."""
+    p.add_argument("--tracker-latency-ms", type=flag("--tracker-latency-ms"), default=40.0,
+                   help="with --link sim and a moving scene: the simulated obstacle tracker's latency, ms "
+                        "(default 40)")
+    p.add_argument("--tracker-noise-mm", type=flag("--tracker-noise-mm"), default=0.5,
+                   help="... and the noise of each reported coordinate, mm (default 0.5)")
+    p.add_argument("--replan-ms", type=flag("--replan-ms"), default=150.0,
+                   help="among moving obstacles: the deadline of a replan of the plan's remainder, ms "
+                        "(default 150; the best certified remainder found by then is taken)")
+    p.add_argument("--replan-timeout-s", type=flag("--replan-timeout-s"), default=5.0,
+                   help="how long progress may hold without a certified remainder before the robot holds "
+                        f"and the run stops with exit {EXIT_CLEARANCE} (default 5 s)")
+    p.add_argument("--no-replan", action="store_true",
+                   help="never check nor replace the plan's remainder among moving obstacles")
 
 
 def _stamp(path: Path) -> int | None:
@@ -344,6 +377,11 @@ def _text(summary, scene, args, known: bool) -> str:
     if "link_counters" in s:  # a real-time link
         lines.insert(-1, f"  real time: achieved {s['achieved_rate_hz']:.2f} Hz, missed deadlines "
                          f"{s['missed_deadlines']}; link {s['link_counters']}")
+    if "replans" in s:  # among moving obstacles
+        kinds = ", ".join(s["replan_kinds"]) or "none"
+        lines.insert(-1, f"  replans: {s['replans']} (used {s['replans_used']}: {kinds}), latency p50 "
+                         f"{s['replan_ms_p50']:.1f} ms, p99 {s['replan_ms_p99']:.1f} ms; progress held "
+                         f"{s['replan_held_cycles']} cycles")
     return "\n".join(lines)
 
 
