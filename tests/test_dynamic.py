@@ -52,7 +52,8 @@ def test_certify_moving_bounds_the_gap_to_a_moving_sphere_from_below(robot):
     t = np.linspace(0.0, 4.0, 801)
     qq = np.column_stack([np.interp(t, times, q[:, i]) for i in range(5)])
     for g, shift in enumerate((0.0, 3.0)):
-        dense = min(float(scene.at(ti + shift).clearance_of(robot, qi).minimum) for ti, qi in zip(t, qq, strict=True))
+        dense = min(float(scene.at(ti + shift).clearance_of(robot, qi).minimum)
+                    for ti, qi in zip(t, qq, strict=True))
         assert res.min_clearance_mm[g] <= dense + 1e-9
         assert res.min_clearance_mm[g] >= dense - 0.5  # and close to it
     assert res.obstacle.tolist() == [0, 0]
