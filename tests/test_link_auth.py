@@ -55,12 +55,14 @@ EXPECTED = {
     "command": p.Command(1, 123_456_789, np.array([1.5, -1.5, 0.5, -0.5, 12.0]), SESSION),
     "bye from the controller": p.Bye(2, SESSION),
     "bye from the robot": p.Bye(1, SESSION, from_robot=True),
+    "obstacles": p.ObstaclesMessage(2, 1_040_000_000, 1_000_000_000, 2, 0,
+                                    np.array([[40.0, -30.0, 250.0], [np.nan] * 3]), SESSION),
 }
 
 
 def _same(a, b) -> bool:
     return type(a) is type(b) and all(
-        np.array_equal(x, getattr(b, k)) if isinstance(x, np.ndarray) else x == getattr(b, k)
+        np.array_equal(x, getattr(b, k), equal_nan=True) if isinstance(x, np.ndarray) else x == getattr(b, k)
         for k, x in vars(a).items())
 
 
@@ -74,7 +76,8 @@ def test_document_test_vectors(name):
     data = vectors[name]
     assert len(data) == vectors[name + " size"]
     assert p.encode(EXPECTED[name], KEY) == data
-    from_robot = isinstance(EXPECTED[name], p.FeedbackMessage) or getattr(EXPECTED[name], "from_robot", False)
+    from_robot = isinstance(EXPECTED[name], p.FeedbackMessage | p.ObstaclesMessage) or \
+        getattr(EXPECTED[name], "from_robot", False)
     assert _same(p.decode(data, key=KEY, from_robot=from_robot), EXPECTED[name])
     assert data[4] == 2 and data[12:28] == NONCE_C
     # the tag is the truncated HMAC-SHA256 of every byte before it, as the document says
@@ -104,6 +107,14 @@ def test_every_version_2_rule_has_its_reason():
     ]
     for data, reason in cases:
         assert p.decode(data, key=KEY, from_robot=False) == p.Rejected(reason), reason
+    obstacles = p.encode(EXPECTED["obstacles"], KEY)
+    unsigned = p.frame(p.KIND_OBSTACLES, 2, obstacles[44:-16], p.FLAG_FROM_ROBOT, key=bytes(32),
+                       nonces=SESSION)  # tagged with another key
+    toward_robot = p.frame(p.KIND_OBSTACLES, 2, obstacles[44:-16], 0, key=KEY, nonces=SESSION)
+    for data, reason in [(unsigned, "tag"), (obstacles[:-1] + bytes([obstacles[-1] ^ 1]), "tag"),
+                         (toward_robot, "direction"), (p.encode(p.ObstaclesMessage(
+                             2, 1, 0, 1, 0, np.zeros((1, 3)))), "version")]:
+        assert p.decode(data, key=KEY, from_robot=True) == p.Rejected(reason), reason
     assert p.decode(cmd) == p.Rejected("version")  # a version 1 receiver drops version 2
     assert p.decode(robot_bye, key=KEY, from_robot=True) == EXPECTED["bye from the robot"]
 
@@ -128,7 +139,11 @@ messages = st.one_of(
               tip_position=vec(3), tip_direction=vec(3), mocap_t_ns=st.integers(0, 2**64 - 1),
               nonces=nonces),
     st.builds(p.Hello, seq=st.integers(0, 2**32 - 1), nonces=nonces),
-    st.builds(p.Bye, seq=st.integers(0, 2**32 - 1), nonces=nonces, from_robot=st.booleans()))
+    st.builds(p.Bye, seq=st.integers(0, 2**32 - 1), nonces=nonces, from_robot=st.booleans()),
+    st.builds(p.ObstaclesMessage, seq=st.integers(0, 2**32 - 1), t_ns=st.integers(2**40, 2**64 - 1),
+              stamp_ns=st.integers(0, 2**40), total=st.integers(48, 10000), first=st.integers(0, 10000 - 48),
+              positions=st.integers(1, 48).flatmap(lambda n: st.lists(vec(3), min_size=n, max_size=n))
+              .map(np.array), nonces=nonces).filter(lambda m: m.first + len(m.positions) <= m.total))
 
 
 @settings(max_examples=200, deadline=None)

@@ -21,7 +21,22 @@ commands = st.builds(p.Command, seq=u32, t_ns=u64, q_a=vec(5))
 feedbacks = st.builds(
     p.FeedbackMessage, seq=u32, t_ns=u64, ack_seq=u32, status=st.integers(0, 7), encoders=vec(5),
     tip_position=vec(3), tip_direction=vec(3), mocap_t_ns=u64)
-messages = st.one_of(commands, feedbacks, st.builds(p.Hello, seq=u32), st.builds(p.Bye, seq=u32))
+
+@st.composite
+def obstacle_reports(draw):
+    """Obstacles datagrams: 1-48 positions within a total, some rows NaN (unseen)."""
+    n = draw(st.integers(1, p.OBSTACLES_PER_DATAGRAM))
+    total = draw(st.integers(n, p.OBSTACLES_MAX))
+    rows = np.array([[np.nan] * 3 if r is None else r for r in
+                     draw(st.lists(st.one_of(st.none(), st.lists(finite, min_size=3, max_size=3)),
+                                   min_size=n, max_size=n))], dtype=float)
+    t_ns = draw(u64)
+    return p.ObstaclesMessage(draw(u32), t_ns, draw(st.integers(0, t_ns)), total,
+                              draw(st.integers(0, total - n)), rows)
+
+
+messages = st.one_of(commands, feedbacks, st.builds(p.Hello, seq=u32), st.builds(p.Bye, seq=u32),
+                     obstacle_reports())
 
 
 def _same(a, b) -> bool:
@@ -30,7 +45,7 @@ def _same(a, b) -> bool:
     for name, x in vars(a).items():
         y = getattr(b, name)
         if isinstance(x, np.ndarray) or isinstance(y, np.ndarray):
-            if x is None or y is None or not np.array_equal(x, y):
+            if x is None or y is None or not np.array_equal(x, y, equal_nan=True):
                 return False
         elif x != y:
             return False
@@ -76,7 +91,7 @@ def test_missing_tip_travels_as_sensor_invalid():
     (b"TDCX" + bytes(60), "magic"),
     (b"TDCR" + bytes([2, 1]) + bytes(58), "version"),
     (b"TDCR" + bytes([1, 0]) + bytes(58), "kind"),
-    (b"TDCR" + bytes([1, 5]) + bytes(58), "kind"),
+    (b"TDCR" + bytes([1, 6]) + bytes(58), "kind"),
     (p.frame(p.KIND_COMMAND, 1, bytes(40)), "length"),
     (p.frame(p.KIND_HELLO, 1, bytes(48)), "length"),
     (p.encode(p.Hello(1)) + b"\0", "length"),
@@ -135,3 +150,72 @@ def test_any_single_corrupted_byte_is_rejected(msg, data):
 def test_random_bytes_never_raise(data):
     out = p.decode(data)
     assert isinstance(out, p.Rejected) or p.encode(out) == data
+
+
+def _obstacles(**kw):
+    fields = dict(seq=3, t_ns=2_000_000_000, stamp_ns=1_960_000_000, total=4, first=1,
+                  positions=np.array([[1.0, 2.0, 3.0], [np.nan] * 3, [4.0, 5.0, 6.0]]))
+    return p.ObstaclesMessage(**{**fields, **kw})
+
+
+def test_obstacles_layout_and_unseen_rows():
+    data = p.encode(_obstacles())
+    assert len(data) == p.obstacles_size(3) == 52 + 3 * 24 and data[5] == p.KIND_OBSTACLES
+    assert struct.unpack("<QQIIIQ", data[12:48]) == (2_000_000_000, 1_960_000_000, 4, 1, 3, 0b101)
+    # an unseen obstacle travels as zeros and a clear bit, and comes back as NaN
+    assert struct.unpack("<9d", data[48:120]) == (1, 2, 3, 0, 0, 0, 4, 5, 6)
+    out = p.decode(data)
+    assert _same(out, _obstacles()) and np.isnan(out.positions[1]).all()
+    assert p.obstacles_size(p.OBSTACLES_PER_DATAGRAM) == 1204
+    assert p.obstacles_size(p.OBSTACLES_PER_DATAGRAM, authenticated=True) == 1248
+
+
+def _obstacles_frame(t_ns=10, stamp_ns=5, total=4, first=0, count=2, seen=0b11, rows=None, n=None):
+    rows = np.ones((count if n is None else n, 3)) if rows is None else rows
+    body = struct.pack("<QQIIIQ", t_ns, stamp_ns, total, first, count, seen) + rows.astype("<f8").tobytes()
+    return p.frame(p.KIND_OBSTACLES, 1, body)
+
+
+@pytest.mark.parametrize(("data", "reason"), [
+    (_obstacles_frame(n=3), "length"),  # a count that is not the datagram's
+    (_obstacles_frame()[:40], "length"),  # too short to hold a count
+    (_obstacles_frame(count=0), "malformed"),
+    (_obstacles_frame(count=49, total=100), "malformed"),
+    (_obstacles_frame(total=0), "malformed"),
+    (_obstacles_frame(total=p.OBSTACLES_MAX + 1), "malformed"),
+    (_obstacles_frame(first=3), "malformed"),  # past the total
+    (_obstacles_frame(seen=0b111), "malformed"),  # a bit beyond the count
+    (_obstacles_frame(stamp_ns=11), "malformed"),  # measured after it was sent
+    (_obstacles_frame(rows=np.array([[1.0, np.nan, 2.0], [0.0, 0.0, 0.0]])), "nonfinite"),
+    (_obstacles_frame(rows=np.array([[1.0, 2.0, 3.0], [np.inf, 0.0, 0.0]])), "nonfinite"),
+])
+def test_every_obstacles_rule_has_its_reason(data, reason):
+    assert p.decode(data) == p.Rejected(reason)
+
+
+def test_an_unseen_row_may_hold_anything():
+    out = p.decode(_obstacles_frame(seen=0b01, rows=np.array([[1.0, 2.0, 3.0], [np.nan, np.inf, 0.0]])))
+    assert out.positions[0].tolist() == [1, 2, 3] and np.isnan(out.positions[1]).all()
+
+
+def test_a_receiver_that_does_not_take_obstacles_drops_them_as_kind():
+    # the robot's accept list, and every receiver before the kind existed: rejected before the
+    # length, whatever the length, so a peer that does not know the kind just counts it
+    data = p.encode(_obstacles())
+    assert p.decode(data, accept=(p.KIND_COMMAND, p.KIND_HELLO, p.KIND_BYE)) == p.Rejected("kind")
+    assert p.decode(data, accept=(p.KIND_FEEDBACK, p.KIND_BYE)) == p.Rejected("kind")
+
+
+@pytest.mark.parametrize(("kw", "message"), [
+    (dict(positions=np.zeros((0, 3))), r"positions must be \(n, 3\) with 1 <= n <= 48"),
+    (dict(positions=np.zeros((49, 3)), total=100), r"1 <= n <= 48, got shape \(49, 3\)"),
+    (dict(positions=np.zeros(3)), r"positions must be \(n, 3\)"),
+    (dict(first=2), r"first = 2 with 3 positions must lie in total = 4"),
+    (dict(total=10001, first=0), r"total = 10001 obstacles \(1 to 10000\)"),
+    (dict(stamp_ns=3_000_000_000), r"stamp_ns = 3000000000 must be in \[0, t_ns"),
+    (dict(positions=np.array([[1.0, np.nan, 3.0]])), r"3 finite numbers, or 3 NaN when not seen"),
+    (dict(positions=np.array([[1.0, np.inf, 3.0]])), r"3 finite numbers"),
+])
+def test_encode_refuses_bad_obstacles(kw, message):
+    with pytest.raises(ValueError, match=message):
+        p.encode(_obstacles(**kw))

@@ -4,7 +4,8 @@ Version 1: a 12-byte little-endian header (magic ``TDCR``, version, kind,
 flags, seq), a kind-specific body and a zlib CRC-32 of every byte before it.
 Version 2 (with a pre-shared ``key``): the same header, then the session's two
 nonces (controller's, robot's; 16 bytes each), the same body and a 16-byte
-truncated HMAC-SHA256 tag instead of the CRC. :func:`decode` never raises: a
+truncated HMAC-SHA256 tag instead of the CRC. Every kind has one length but
+``obstacles``, whose length follows its count of obstacles. :func:`decode` never raises: a
 datagram that breaks a rule comes back as :class:`Rejected` with the reason a
 receiver counts it under.
 
@@ -31,9 +32,10 @@ from numpy.typing import ArrayLike
 from ..errors import InputError
 
 __all__ = [
-    "MAGIC", "VERSION", "KIND_COMMAND", "KIND_FEEDBACK", "KIND_HELLO", "KIND_BYE",
+    "MAGIC", "VERSION", "KIND_COMMAND", "KIND_FEEDBACK", "KIND_HELLO", "KIND_BYE", "KIND_OBSTACLES",
     "HEADER_SIZE", "COMMAND_SIZE", "FEEDBACK_SIZE", "HELLO_SIZE", "BYE_SIZE", "SEQ_MOD",
-    "REASONS", "Command", "FeedbackMessage", "Hello", "Bye", "Rejected", "Message",
+    "OBSTACLES_PER_DATAGRAM", "OBSTACLES_MAX", "obstacles_size",
+    "REASONS", "Command", "FeedbackMessage", "Hello", "Bye", "ObstaclesMessage", "Rejected", "Message",
     "frame", "encode", "decode", "seq_after", "next_seq", "AUTH_VERSION", "NONCE_SIZE", "TAG_SIZE",
     "KEY_MIN_BYTES", "FLAG_FROM_ROBOT", "NO_NONCE", "auth_size", "tag", "check_key",
 ]
@@ -41,12 +43,21 @@ __all__ = [
 MAGIC = b"TDCR"
 VERSION = 1
 KIND_COMMAND, KIND_FEEDBACK, KIND_HELLO, KIND_BYE = 1, 2, 3, 4
+#: Robot -> controller: the obstacles' tracked positions (a body of variable length).
+KIND_OBSTACLES = 5
 SEQ_MOD = 1 << 32
 
 _HEADER = struct.Struct("<4sBBHI")
 _CRC = struct.Struct("<I")
 _COMMAND = struct.Struct("<Q5d")
 _FEEDBACK = struct.Struct("<QII5d3d3dQ")
+_OBSTACLES = struct.Struct("<QQIIIQ")  # t_ns, stamp_ns, total, first, count, seen; then count x 3 f64
+_POSITION_SIZE = 24
+#: Most obstacles one ``obstacles`` datagram carries; a report of more spans several datagrams. Its
+#: largest datagram (1204 bytes in version 1, 1248 in version 2) fits a 1500-byte MTU unfragmented.
+OBSTACLES_PER_DATAGRAM = 48
+#: Most obstacles a report may hold (as many as a scene may, docs/RANGES.md).
+OBSTACLES_MAX = 10000
 
 HEADER_SIZE = _HEADER.size  # 12
 COMMAND_SIZE = HEADER_SIZE + _COMMAND.size + _CRC.size  # 64
@@ -58,7 +69,7 @@ _SIZES = {KIND_COMMAND: COMMAND_SIZE, KIND_FEEDBACK: FEEDBACK_SIZE, KIND_HELLO: 
 #: Reasons a receiver drops a datagram (counter names). ``length`` ... ``nonfinite`` come from
 #: :func:`decode`; the others from the session logic of the receiver.
 REASONS = ("length", "magic", "version", "kind", "crc", "tag", "direction", "nonfinite", "foreign_peer",
-           "session", "stale")
+           "session", "stale", "malformed")
 
 #: Version 2: authenticated datagrams (pre-shared key, session nonces, HMAC-SHA256 tag).
 AUTH_VERSION = 2
@@ -80,6 +91,13 @@ _AUTH_SIZES = {kind: size + _AUTH_EXTRA for kind, size in _SIZES.items()}
 def auth_size(kind: int) -> int:
     """Length of a version 2 datagram of ``kind``, bytes (hello and bye 60, command 108, feedback 172)."""
     return _AUTH_SIZES[kind]
+
+
+def obstacles_size(count: int, authenticated: bool = False) -> int:
+    """Length of an ``obstacles`` datagram carrying ``count`` obstacles, bytes: 52 + 24 count in
+    version 1, 96 + 24 count in version 2 (``authenticated``)."""
+    size = HEADER_SIZE + _OBSTACLES.size + _POSITION_SIZE * int(count) + _CRC.size
+    return size + _AUTH_EXTRA if authenticated else size
 
 
 _STATUS_SENSOR_INVALID = 1 << 3  # tdcr_planner.link.base.STATUS_SENSOR_INVALID
@@ -136,13 +154,32 @@ class Bye:
 
 
 @dataclass(frozen=True)
+class ObstaclesMessage:
+    """Robot -> controller: tracked positions of obstacles ``first`` ... ``first + n - 1`` of the
+    robot's ``total``, measured at ``stamp_ns`` and sent at ``t_ns`` (both the robot's clock, as
+    feedback's ``mocap_t_ns`` and ``t_ns``).
+
+    ``positions`` (n, 3) mm, 1 <= n <= :data:`OBSTACLES_PER_DATAGRAM`; a row of NaN is an obstacle
+    not seen (it travels as a clear bit of ``seen`` and zeros).
+    """
+
+    seq: int
+    t_ns: int
+    stamp_ns: int
+    total: int
+    first: int
+    positions: np.ndarray
+    nonces: bytes = b""
+
+
+@dataclass(frozen=True)
 class Rejected:
     """A datagram that broke a rule; ``reason`` is one of :data:`REASONS`."""
 
     reason: str
 
 
-Message = Command | FeedbackMessage | Hello | Bye
+Message = Command | FeedbackMessage | Hello | Bye | ObstaclesMessage
 
 # Every message carries ``nonces``: empty in version 1, the session's 32 bytes (controller's nonce,
 # robot's nonce) in version 2, where they are the authenticated part of the datagram after the header.
@@ -187,6 +224,28 @@ def _u32(name: str, value: int) -> int:
     return int(value)
 
 
+def _obstacles_body(message: ObstaclesMessage) -> bytes:
+    """The body of an ``obstacles`` datagram; InputError naming the field that is out of range."""
+    rows = np.asarray(message.positions, dtype=float)
+    n = len(rows) if rows.ndim == 2 and rows.shape[1] == 3 else 0
+    if not 1 <= n <= OBSTACLES_PER_DATAGRAM:
+        raise InputError(f"positions must be (n, 3) with 1 <= n <= {OBSTACLES_PER_DATAGRAM}, "
+                         f"got shape {rows.shape}")
+    total, first = int(message.total), int(message.first)
+    if not (1 <= total <= OBSTACLES_MAX and 0 <= first and first + n <= total):
+        raise InputError(f"obstacles first = {first} with {n} positions must lie in total = {total} "
+                         f"obstacles (1 to {OBSTACLES_MAX})")
+    if not 0 <= int(message.stamp_ns) <= int(message.t_ns):
+        raise InputError(f"stamp_ns = {message.stamp_ns} must be in [0, t_ns = {message.t_ns}]: "
+                         "a measurement is sent after it is made")
+    seen = ~np.isnan(rows).all(axis=1)
+    if not np.isfinite(rows[seen]).all():
+        raise InputError("each obstacle's position must be 3 finite numbers, or 3 NaN when not seen")
+    mask = int(np.sum(seen.astype(np.uint64) << np.arange(n, dtype=np.uint64)))
+    return _OBSTACLES.pack(int(message.t_ns), int(message.stamp_ns), total, first, n, mask) + \
+        np.where(seen[:, None], rows, 0.0).astype("<f8").tobytes()
+
+
 def encode(message: Message, key: bytes | None = None) -> bytes:
     """The datagram of a message; InputError for out-of-range integers or non-finite values.
 
@@ -216,6 +275,8 @@ def encode(message: Message, key: bytes | None = None) -> bytes:
                               *_finite("encoders", message.encoders, 5), *tip, *direction,
                               int(message.mocap_t_ns))
         return framed(KIND_FEEDBACK, body, from_robot=True)
+    if isinstance(message, ObstaclesMessage):
+        return framed(KIND_OBSTACLES, _obstacles_body(message), from_robot=True)
     if isinstance(message, Hello):
         return framed(KIND_HELLO)
     if isinstance(message, Bye):
@@ -233,7 +294,8 @@ def decode(data: bytes, accept: Iterable[int] | None = None, key: bytes | None =
         The datagram as received.
     accept : iterable of int, optional
         Kinds this receiver takes (the robot takes command, hello, bye; the
-        controller feedback, bye); others are rejected as ``kind``. Default: all.
+        controller feedback, bye and obstacles); others are rejected as ``kind``,
+        as a receiver that does not know a kind rejects it. Default: all.
     key : bytes, optional
         The pre-shared key: version 2 datagrams only (version 1 is rejected as
         ``version``, so a keyed receiver cannot be downgraded). Without it,
@@ -244,10 +306,12 @@ def decode(data: bytes, accept: Iterable[int] | None = None, key: bytes | None =
 
     Returns
     -------
-    Command, FeedbackMessage, Hello, Bye or Rejected
+    Command, FeedbackMessage, Hello, Bye, ObstaclesMessage or Rejected
         Checks in order: ``length`` (shorter than the shortest datagram), ``magic``,
-        ``version``, ``kind``, ``length`` (wrong for the kind), ``crc`` (version 1)
-        or ``tag`` (version 2), ``direction`` (version 2), ``nonfinite``.
+        ``version``, ``kind``, ``length`` (wrong for the kind, or for an obstacles
+        datagram's count), ``crc`` (version 1) or ``tag`` (version 2), ``direction``
+        (version 2), ``malformed`` (an obstacles datagram's fields out of their ranges),
+        ``nonfinite``.
     """
     data = bytes(data)
     version, sizes = (VERSION, _SIZES) if key is None else (AUTH_VERSION, _AUTH_SIZES)
@@ -259,9 +323,9 @@ def decode(data: bytes, accept: Iterable[int] | None = None, key: bytes | None =
         return Rejected("magic")
     if got_version != version:
         return Rejected("version")
-    if kind not in sizes or (accept is not None and kind not in set(accept)):
+    if (kind not in sizes and kind != KIND_OBSTACLES) or (accept is not None and kind not in set(accept)):
         return Rejected("kind")
-    if len(data) != sizes[kind]:
+    if len(data) != _length(kind, data, key is not None):
         return Rejected("length")
     offset, nonces = HEADER_SIZE, b""
     if key is None:
@@ -273,7 +337,7 @@ def decode(data: bytes, accept: Iterable[int] | None = None, key: bytes | None =
             return Rejected("tag")
         sent_by_robot = bool(flags & FLAG_FROM_ROBOT)
         if (from_robot is not None and sent_by_robot != from_robot) or \
-                (kind == KIND_FEEDBACK and not sent_by_robot) or (kind in (KIND_COMMAND, KIND_HELLO)
+                (kind in _FROM_ROBOT and not sent_by_robot) or (kind in (KIND_COMMAND, KIND_HELLO)
                                                                    and sent_by_robot):
             return Rejected("direction")
         nonces = data[HEADER_SIZE:HEADER_SIZE + _NONCES]
@@ -282,6 +346,8 @@ def decode(data: bytes, accept: Iterable[int] | None = None, key: bytes | None =
         return Hello(seq, nonces)
     if kind == KIND_BYE:
         return Bye(seq, nonces, bool(key is not None and flags & FLAG_FROM_ROBOT))
+    if kind == KIND_OBSTACLES:
+        return _obstacles(data, offset, seq, nonces)
     if kind == KIND_COMMAND:
         t_ns, *q_a = _COMMAND.unpack_from(data, offset)
         if not all(map(math.isfinite, q_a)):
@@ -296,6 +362,34 @@ def decode(data: bytes, accept: Iterable[int] | None = None, key: bytes | None =
     v = np.array(values)
     return FeedbackMessage(seq, t_ns, ack_seq, status, v[:5], v[5:8] if valid else None,
                            v[8:11] if valid else None, mocap_t_ns, nonces)
+
+
+_FROM_ROBOT = (KIND_FEEDBACK, KIND_OBSTACLES)
+
+
+def _length(kind: int, data: bytes, authenticated: bool) -> int:
+    """The length a datagram of ``kind`` must have (-1: too short to say), bytes."""
+    if kind != KIND_OBSTACLES:
+        return (_AUTH_SIZES if authenticated else _SIZES)[kind]
+    at = HEADER_SIZE + (_NONCES if authenticated else 0) + 24  # count: after t_ns, stamp_ns, total, first
+    if len(data) < at + 4:
+        return -1
+    return obstacles_size(struct.unpack_from("<I", data, at)[0], authenticated)
+
+
+def _obstacles(data: bytes, offset: int, seq: int, nonces: bytes) -> ObstaclesMessage | Rejected:
+    """The body at ``offset`` of an authentic obstacles datagram of the right length, checked."""
+    t_ns, stamp_ns, total, first, count, seen = _OBSTACLES.unpack_from(data, offset)
+    if not (1 <= count <= OBSTACLES_PER_DATAGRAM and 1 <= total <= OBSTACLES_MAX
+            and first + count <= total and seen >> count == 0 and stamp_ns <= t_ns):
+        return Rejected("malformed")
+    rows = np.frombuffer(data, "<f8", 3 * count, offset + _OBSTACLES.size).reshape(count, 3)
+    mask = ((np.uint64(seen) >> np.arange(count, dtype=np.uint64)) & np.uint64(1)) == 1
+    if not np.isfinite(rows[mask]).all():
+        return Rejected("nonfinite")
+    # an unseen obstacle's fields carry no value (as the tip's under sensor invalid): NaN says so
+    return ObstaclesMessage(seq, t_ns, stamp_ns, total, first, np.where(mask[:, None], rows, np.nan),
+                            nonces)
 
 
 def seq_after(seq: int, last: int) -> bool:
