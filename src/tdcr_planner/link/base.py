@@ -8,7 +8,7 @@ so the loop does not know which one it has.
 from __future__ import annotations
 
 import abc
-from typing import Literal, Self
+from typing import TYPE_CHECKING, Literal, Self
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -21,6 +21,9 @@ from ..io.feedback import (
     Feedback,
     TrueState,
 )
+
+if TYPE_CHECKING:
+    from ..world.tracking import ObstacleReport
 
 # The feedback record is re-exported: links are where users meet it.
 __all__ = ["Feedback", "TrueState", "RobotLink", "LinkError", "STATUS_ESTOP", "STATUS_LIMIT",
@@ -97,6 +100,12 @@ class RobotLink(abc.ABC):
     def counters(self) -> dict[str, int]:
         """Counts of dropped or missing datagrams by reason (empty when not applicable)."""
         return {}
+
+    def obstacle_report(self) -> ObstacleReport | None:
+        """The newest obstacle positions the robot side reported (PROTOCOL.md, obstacles): K rows,
+        mm, NaN for an obstacle not seen, stamped in the run's time (s since the first motion
+        command; negative before it). None when the link carries no tracker or none came yet."""
+        return None
 
     def __enter__(self) -> Self:
         return self

@@ -16,6 +16,7 @@ from .base import Feedback, LinkError, RobotLink, TrueState
 if TYPE_CHECKING:
     from ..model.robot import Robot
     from ..sim.factory import Plant
+    from ..world.tracking import ObstacleReport
 
 __all__ = ["SimLink", "sim_link"]
 
@@ -103,6 +104,11 @@ class SimLink(RobotLink):
     def true_body(self, arc_lengths: ArrayLike) -> np.ndarray:
         """The plant's true body points (K, 3) mm at ``arc_lengths`` (K,) mm (its ``backbone``)."""
         return self.plant.backbone(arc_lengths)
+
+    def obstacle_report(self) -> ObstacleReport | None:
+        """None: the in-process world's obstacles are tracked beside the link, by
+        :class:`~tdcr_planner.world.tracking.SimulatedTracker` on the run's clock."""
+        return None
 
 
 def sim_link(url: str, robot: Robot, *, period: float, start: ArrayLike | None = None, seed: int = 0,

@@ -20,6 +20,10 @@ waits on the network. Safety on this side:
 - with a ``key`` it speaks protocol version 2 (authenticated, PROTOCOL.md): a
   fresh random nonce in each hello, and only feedback tagged with the key and
   the session's two nonces counts.
+
+Obstacle reports (``obstacles`` datagrams of a robot that tracks its obstacles, PROTOCOL.md) are
+read by the same drain: :meth:`UdpLink.obstacle_report` gives the newest, its stamp mapped from the
+robot's clock onto the run's (s since the first motion command this link sent).
 """
 
 from __future__ import annotations
@@ -39,6 +43,7 @@ from numpy.typing import ArrayLike
 
 from ..errors import InputError
 from ..model.rate_limit import limit_step
+from ..world.tracking import ObstacleReport
 from . import protocol as p
 from .base import STATUS_ESTOP, Feedback, LinkError, RobotLink, TrueState
 
@@ -59,6 +64,16 @@ _NAMES = ("q11", "q12", "q21", "q22", "z_T")
 # QP solvers overshoot a rate bound by micrometres (their tolerance); such a command is still
 # clamped, but counted as clamped only when the change is larger than this, mm.
 _CLAMP_COUNT_MM = 1e-4
+
+
+@dataclass
+class _Report:
+    """The obstacle report being kept: its robot-clock stamp, positions (K, 3) mm (NaN: not seen
+    or not arrived) and its stamp on the controller's monotonic clock, s."""
+
+    stamp_ns: int
+    positions: np.ndarray
+    at_s: float
 
 
 @dataclass(frozen=True)
@@ -119,6 +134,11 @@ class UdpLink(RobotLink):
     """
 
     realtime = True
+    # the session's clocks and obstacle report (:meth:`_clock_reset`)
+    _offset: float | None  # smallest lag (arrival less the robot's t_ns) this session, s
+    _motion_t0: float | None  # when the first motion command was sent (monotonic clock), s
+    _report: _Report | None
+    _obs_seq: int | None  # seq of the last obstacles datagram taken
 
     def __init__(self, robot: Robot, host: str = "127.0.0.1", port: int = DEFAULT_PORT, *,
                  period: float = 0.04, bind_host: str | None = None, open_timeout: float = 2.0,
@@ -152,8 +172,9 @@ class UdpLink(RobotLink):
         self._last_sent: np.ndarray | None = None
         self._cmd_seq = -1
         self._send_times: list[float] = []
-        self._counters = dict.fromkeys(p.REASONS + ("received", "feedback", "sent", "clamped_commands",
-                                                    "missing_periods"), 0)
+        self._counters = dict.fromkeys(p.REASONS + ("received", "feedback", "obstacles", "sent",
+                                                    "clamped_commands", "missing_periods"), 0)
+        self._clock_reset()
 
     @property
     def url(self) -> str:
@@ -175,6 +196,7 @@ class UdpLink(RobotLink):
             raise LinkError(f"cannot bind {self.bind_host}: {exc.strerror or exc}") from None
         sock.setblocking(False)
         self._sock = sock
+        self._clock_reset()
         try:
             first = self._handshake()
             self._answers = self._counters["feedback"]
@@ -238,8 +260,13 @@ class UdpLink(RobotLink):
         target = self.limit(q)
         if np.any(np.abs(target - q) > _CLAMP_COUNT_MM):
             self._counters["clamped_commands"] += 1
+        now = time.monotonic()
+        # The run's clock starts at the first motion command (PROTOCOL.md, Obstacles): the first
+        # target that differs from the one before, the pre-flight hold repeating the encoders.
+        if self._motion_t0 is None and np.any(target != self._last_sent):
+            self._motion_t0 = now
         self._last_sent = target
-        self._send_times.append(time.monotonic())
+        self._send_times.append(now)
         self._send(self._command(target), sock)
 
     def limit(self, q_a: np.ndarray) -> np.ndarray:
@@ -303,6 +330,19 @@ class UdpLink(RobotLink):
 
     def truth(self) -> TrueState | None:
         return self._truth() if self._truth is not None else None
+
+    def obstacle_report(self) -> ObstacleReport | None:
+        """The newest obstacle report :meth:`receive` has read (PROTOCOL.md, obstacles), or None.
+
+        Positions (K, 3) mm, NaN for an obstacle not seen (or whose datagram of the report did not
+        arrive); the stamp in the run's time, s since the first motion command was sent (before
+        it, since now: negative), with the robot's clock mapped by the smallest lag seen.
+        """
+        kept = self._report
+        if kept is None:
+            return None
+        origin = time.monotonic() if self._motion_t0 is None else self._motion_t0
+        return ObstacleReport(kept.positions.copy(), kept.at_s - origin)
 
     def counters(self) -> dict[str, int]:
         """Dropped datagrams by reason (:data:`protocol.REASONS`), plus traffic counts."""
@@ -380,7 +420,8 @@ class UdpLink(RobotLink):
             if addr[:2] != self.peer:
                 self._counters["foreign_peer"] += 1
                 continue
-            msg = p.decode(data, accept=(p.KIND_FEEDBACK, p.KIND_BYE), key=self.key, from_robot=True)
+            msg = p.decode(data, accept=(p.KIND_FEEDBACK, p.KIND_BYE, p.KIND_OBSTACLES), key=self.key,
+                           from_robot=True)
             if isinstance(msg, p.Rejected):
                 self._counters[msg.reason] += 1
             elif not self._in_session(msg):
@@ -388,16 +429,48 @@ class UdpLink(RobotLink):
             elif isinstance(msg, p.Bye):
                 self.hold()
                 raise LinkError(f"robot at {self.url} ended the session (bye)")
+            elif isinstance(msg, p.ObstaclesMessage):
+                self._take_obstacles(msg)
             elif self._fb_seq is not None and not p.seq_after(msg.seq, self._fb_seq):
                 self._counters["stale"] += 1
             else:
-                assert isinstance(msg, p.FeedbackMessage)  # accept= let only feedback and bye through
+                assert isinstance(msg, p.FeedbackMessage)  # accept= let only these kinds through
                 self._fb_seq = msg.seq
                 self._counters["feedback"] += 1
+                self._lag(msg.t_ns)
                 newest = msg
         if newest is not None:
             self._last_arrival = time.monotonic()
         return newest
+
+    def _clock_reset(self) -> None:
+        """A new session: no robot clock offset, no run clock, no obstacle report yet."""
+        self._offset = self._motion_t0 = self._report = self._obs_seq = None
+
+    def _lag(self, t_ns: int) -> float:
+        """Take a datagram sent at robot time ``t_ns`` arriving now: the clock offset, s (the smallest
+        lag, i.e. the least delayed datagram's: robot time + offset is never after an arrival)."""
+        lag = time.monotonic() - t_ns * 1e-9
+        self._offset = lag if self._offset is None else min(self._offset, lag)
+        return self._offset
+
+    def _take_obstacles(self, msg: p.ObstaclesMessage) -> None:
+        """Fill the kept report with ``msg``'s rows, or start a newer one (PROTOCOL.md, Obstacles)."""
+        kept = self._report
+        if (self._obs_seq is not None and not p.seq_after(msg.seq, self._obs_seq)) or \
+                (kept is not None and msg.stamp_ns < kept.stamp_ns):
+            self._counters["stale"] += 1
+            return
+        if kept is not None and msg.stamp_ns == kept.stamp_ns and msg.total != len(kept.positions):
+            self._counters["malformed"] += 1
+            return
+        offset = self._lag(msg.t_ns)
+        if kept is None or msg.stamp_ns > kept.stamp_ns:
+            kept = _Report(msg.stamp_ns, np.full((msg.total, 3), np.nan), msg.stamp_ns * 1e-9 + offset)
+            self._report = kept
+        kept.positions[msg.first:msg.first + len(msg.positions)] = msg.positions
+        self._obs_seq = msg.seq
+        self._counters["obstacles"] += 1
 
     def _in_session(self, msg: p.Message) -> bool:
         """Version 2: whether ``msg`` belongs to this session (the first answer to the hello sets it)."""
