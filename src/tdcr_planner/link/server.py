@@ -19,6 +19,11 @@ side of the protocol:
   along a straight line, so it never leaves the (convex) limit set.
 - **watchdog**: after ``watchdog_s`` without a valid command the robot holds
   its position and sets estop; only a new hello re-arms it.
+- **moving obstacles and their tracker** (with a ``scene`` whose obstacles move): the scene runs on
+  the session's run clock, t = 0 at its first motion command (PROTOCOL.md, Obstacles), and after
+  every feedback an ``obstacles`` report gives each obstacle as measured ``tracker_latency_ms``
+  earlier with Gaussian noise of ``tracker_noise_mm``
+  (:class:`~tdcr_planner.world.tracking.SimulatedTracker`).
 - **ground truth** (with a ``scene``): after every tick the true body's gap to each obstacle
   (:mod:`tdcr_planner.sim.truth`, as the in-process link's runs are judged) goes into a record of
   the whole serve and one of the current session; :meth:`report` gives both, and
@@ -62,6 +67,7 @@ import numpy as np
 from ..errors import InputError
 from ..model.rate_limit import limit_step
 from ..sim.truth import GapRecord, true_gaps
+from ..world.tracking import SimulatedTracker
 from . import protocol as p
 from .base import STATUS_ESTOP, STATUS_LIMIT, STATUS_REJECTED, TrueState
 
@@ -198,6 +204,9 @@ class SimServer:
         whose controller nonce came first from another address is dropped before (``stale``).
     scene : Scene, optional
         Obstacles the true body's clearance is recorded against (:meth:`report`); none without.
+        When some move, the server moves them and reports them in ``obstacles`` datagrams.
+    tracker_latency_ms, tracker_noise_mm : float
+        Age (ms) and per-coordinate noise standard deviation (mm) of those reports.
     on_session_end : callable(dict), optional
         Called (in the serving thread) with the ended session's entry of :meth:`report`.
     """
@@ -207,13 +216,16 @@ class SimServer:
                  loss: float = 0.0, latency_ms: float = 0.0, jitter_ms: float = 0.0,
                  rng: int | np.random.Generator | None = None, key: bytes | None = None,
                  hello_rate: float = 50.0, scene: Scene | None = None,
+                 tracker_latency_ms: float = 40.0, tracker_noise_mm: float = 0.5,
                  on_session_end: Callable[[dict[str, Any]], None] | None = None) -> None:
         reject_s = watchdog_s if reject_s is None else reject_s
         for name, value, ok in (("rate", rate, rate > 0), ("watchdog_s", watchdog_s, watchdog_s > 0),
                                 ("reject_s", reject_s, reject_s > 0), ("loss", loss, 0 <= loss < 1),
                                 ("latency_ms", latency_ms, latency_ms >= 0),
                                 ("jitter_ms", jitter_ms, jitter_ms >= 0),
-                                ("hello_rate", hello_rate, hello_rate > 0)):
+                                ("hello_rate", hello_rate, hello_rate > 0),
+                                ("tracker_latency_ms", tracker_latency_ms, 0 <= tracker_latency_ms <= 1e4),
+                                ("tracker_noise_mm", tracker_noise_mm, 0 <= tracker_noise_mm <= 1e3)):
             if not (math.isfinite(value) and ok):
                 raise InputError(f"{name} = {value!r} is out of range")
         self.robot, self.plant, self.sensors = robot, plant, sensors
@@ -244,8 +256,8 @@ class SimServer:
         self._order = itertools.count()
         self._counters = dict.fromkeys(
             DROP_REASONS + ("received", "commands", "hellos", "byes", "rejected", "clamped",
-                            "feedback_sent", "lost_in", "lost_out", "watchdog_trips", "ticks",
-                            "overruns"), 0)
+                            "feedback_sent", "obstacles_sent", "lost_in", "lost_out", "watchdog_trips",
+                            "ticks", "overruns"), 0)
 
         q0 = np.asarray(plant.q_a, dtype=float).reshape(5)
         self._setpoint = robot.clip_actuation(q0)
@@ -265,6 +277,13 @@ class SimServer:
         self._t0 = time.monotonic()
 
         self.scene = scene
+        self._tracker_latency = tracker_latency_ms / 1e3
+        # latency 0: the server stamps each report with its measurement time itself (on its clock)
+        self._tracker = None if scene is None or not scene.moving.any() else SimulatedTracker(
+            scene, 0.0, tracker_noise_mm, seed=int(self._rng.integers(2**63)))
+        self._motion_t0: float | None = None  # the session's first motion command (monotonic), s
+        self._previous: np.ndarray | None = None  # the session's last applied target, mm
+        self._reported = self._setpoint.copy()  # the encoders of the last feedback, mm
         self._arc = robot.backbone_arc_lengths(20)  # as SimLink.truth
         self._record = self._new_record()  # the whole serve
         self._session: tuple[GapRecord, dict[str, Any]] | None = None  # the live session's, and its start
@@ -412,29 +431,30 @@ class SimServer:
             self._count("received")
             self._network("in", data, addr[:2], now)
 
-    def _network(self, direction: str, data: bytes, addr, now: float) -> None:
-        """Apply injected loss and delay to one datagram, then deliver it (now or later)."""
+    def _network(self, direction: str, data: bytes, addr, now: float, sent: str = "feedback_sent") -> None:
+        """Apply injected loss and delay to one datagram, then deliver it (now or later); ``sent``
+        counts an outgoing one when it goes."""
         if self.loss and self._rng.random() < self.loss:
             self._count("lost_" + direction)
             return
         delay = self._latency + (self._rng.uniform(0.0, self._jitter) if self._jitter else 0.0)
         if delay > 0:
-            heapq.heappush(self._queue, (now + delay, next(self._order), direction, data, addr))
+            heapq.heappush(self._queue, (now + delay, next(self._order), direction, data, addr, sent))
         else:
-            self._deliver(direction, data, addr, now)
+            self._deliver(direction, data, addr, now, sent)
 
     def _release_due(self, now: float) -> None:
         while self._queue and self._queue[0][0] <= now:
-            _, _, direction, data, addr = heapq.heappop(self._queue)
-            self._deliver(direction, data, addr, now)
+            _, _, direction, data, addr, sent = heapq.heappop(self._queue)
+            self._deliver(direction, data, addr, now, sent)
 
-    def _deliver(self, direction: str, data: bytes, addr, now: float) -> None:
+    def _deliver(self, direction: str, data: bytes, addr, now: float, sent: str) -> None:
         if direction == "out":
             try:
                 self._send_to(data, addr)
             except OSError:
                 return
-            self._count("feedback_sent")
+            self._count(sent)
         else:
             self._handle(data, addr, now)
 
@@ -571,6 +591,7 @@ class SimServer:
             self._count_locked("hellos")
             entry = None
             if addr != self._peer:  # the peer's hello again (re-sent, re-arming) continues its session
+                self._motion_t0 = self._previous = None  # its scene starts afresh
                 entry = self._end_session("takeover")
                 self._session = (self._new_record(), {
                     "session": len(self._sessions) + 1, "peer": f"{addr[0]}:{addr[1]}",
@@ -598,6 +619,11 @@ class SimServer:
                 self._count_locked("clamped")
             self._target, self._clamped, self._rejected = target, clamped, False
             self._last_seq, self._last_valid = msg.seq, now
+            # the run clock starts at the first target that differs from the one before (PROTOCOL.md)
+            if self._motion_t0 is None and np.any(target != (self._reported if self._previous is None
+                                                              else self._previous)):
+                self._motion_t0 = now
+            self._previous = target
 
     def _watchdog_deadline(self) -> float:
         if self._peer is None or self._estop:
@@ -619,26 +645,51 @@ class SimServer:
                                            straight=True)
             self.plant.step(self._setpoint.copy(), self.period)
             self._count_locked("ticks")
-            self._record_truth()
+            self._record_truth(now)
             # Rate limiting alone is not reported: commands that keep to the rate limits still meet it
             # whenever two arrive within one tick, and the controller stops the run on status bit 1.
             self._limit_now = bool(getattr(self.plant, "limit_hit", False))
         if self._streaming:
             self._send_feedback(now)
+            if self._tracker is not None:
+                self._send_obstacles(now)
+
+    def _scene_time(self, now: float) -> float:
+        """The run time (s) of the monotonic time ``now``: 0 until the session's first motion command."""
+        return 0.0 if self._motion_t0 is None else max(0.0, now - self._motion_t0)
+
+    def _send_obstacles(self, now: float) -> None:
+        """A report of every obstacle, measured the tracker's latency ago, to the peer (PROTOCOL.md)."""
+        assert self._tracker is not None
+        t = now - self._t0
+        measured = max(0.0, t - self._tracker_latency)  # on the robot's clock, s
+        with self._lock:
+            positions = self._tracker.report(self._scene_time(self._t0 + measured)).positions
+            t_ns, stamp_ns = int(round(t * 1e9)), int(round(measured * 1e9))
+            peer, data = self._peer, []
+            for first in range(0, len(positions), p.OBSTACLES_PER_DATAGRAM):
+                rows = positions[first:first + p.OBSTACLES_PER_DATAGRAM]
+                msg = p.ObstaclesMessage(self._seq, t_ns, min(stamp_ns, t_ns), len(positions), first, rows,
+                                         self._nonces)
+                data.append(p.encode(msg, self.key))
+                self._seq = p.next_seq(self._seq)
+        for datagram in data if peer is not None else ():
+            self._network("out", datagram, peer, now, "obstacles_sent")
 
     def _new_record(self) -> GapRecord:
         if self.scene is None:
             return GapRecord(0, 0.0)
         return GapRecord(self.scene.n_obstacles, self.scene.clearance)
 
-    def _record_truth(self) -> None:
-        """The true body's gaps of this tick into the serve's and the session's records (lock held)."""
+    def _record_truth(self, now: float) -> None:
+        """The true body's gaps at ``now`` (s, monotonic) into the serve's and the session's records,
+        against the obstacles where they are then (lock held)."""
         if self.scene is None or not hasattr(self.plant, "backbone"):
             return
         body = np.asarray(self.plant.backbone(self._arc), dtype=float)
         if not np.all(np.isfinite(body)):  # a simulation gone wrong measures nothing
             return
-        gaps = true_gaps(self.scene, self.robot, body)
+        gaps = true_gaps(self.scene.at(self._scene_time(now)), self.robot, body)
         self._record.add(gaps)
         if self._session is not None:
             self._session[0].add(gaps)
@@ -680,6 +731,7 @@ class SimServer:
             t_ns = int(round(t * 1e9))
             ack, nonces, peer = ((self._last_seq, self._nonces, self._peer) if pending is None
                                  else (pending.hello_seq, pending.nonces, pending.addr))
+            self._reported = np.asarray(fb.encoders, dtype=float)
             msg = p.FeedbackMessage(self._seq, t_ns, ack, status, np.asarray(fb.encoders),
                                     fb.tip_position, fb.tip_direction, t_ns, nonces)
             self._seq = p.next_seq(self._seq)

@@ -5,6 +5,10 @@ tick (:meth:`SimServer.report <tdcr_planner.link.server.SimServer.report>`): one
 when it ends (bye), the whole serve's when the server stops (``--max-seconds``, Ctrl-C, SIGTERM),
 and with ``--report FILE`` the JSON report, rewritten at every session's end and at the stop, so a
 run over UDP can be judged by its true body as a run on the in-process link is.
+
+When the scene's obstacles move (``[obstacle.motion]``), the server moves them on each session's
+run clock (t = 0 at its first motion command) and reports their positions in ``obstacles``
+datagrams (docs/PROTOCOL.md), ``--tracker-latency-ms`` old and with ``--tracker-noise-mm`` of noise.
 """
 
 from __future__ import annotations
@@ -59,6 +63,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--key-file", type=Path, default=None, metavar="FILE",
                    help="pre-shared key (hex): speak protocol version 2 (authenticated) only; "
                         "default: version 1")
+    p.add_argument("--tracker-latency-ms", type=flag("--tracker-latency-ms"), default=40.0, metavar="MS",
+                   help="with a --scene whose obstacles move: age of each obstacle report sent, ms "
+                        "(default 40)")
+    p.add_argument("--tracker-noise-mm", type=flag("--tracker-noise-mm"), default=0.5, metavar="MM",
+                   help="standard deviation of each reported obstacle coordinate, mm (default 0.5)")
     p.add_argument("--max-seconds", type=flag("--max-seconds"), default=None, metavar="T",
                    help="stop after T seconds (default: until Ctrl-C / SIGTERM)")
     p.add_argument("--report", type=Path, default=None, metavar="FILE",
@@ -116,7 +125,8 @@ def run(args: argparse.Namespace) -> int:
         server = SimServer(robot, plant, sensors, host=args.host, port=port, rate=args.rate,
                            watchdog_s=args.watchdog_s, loss=args.loss, latency_ms=args.latency_ms,
                            jitter_ms=args.jitter_ms, rng=np.random.default_rng(net_rng), key=key,
-                           scene=scene, on_session_end=session_ended)
+                           scene=scene, tracker_latency_ms=args.tracker_latency_ms,
+                           tracker_noise_mm=args.tracker_noise_mm, on_session_end=session_ended)
     except OSError as exc:
         raise CliError(str(exc), 1) from None
 
@@ -127,6 +137,10 @@ def run(args: argparse.Namespace) -> int:
     print(f"sim-server listening on {server.url} (protocol version {1 if key is None else 2}, "
           f"rate {args.rate:g} Hz, watchdog {args.watchdog_s:g} s, "
           f"start q_A {np.round(q_a0, 3).tolist()} mm)", flush=True)
+    if scene is not None and scene.moving.any():
+        print(f"moving {plural(int(scene.moving.sum()), 'obstacle')} of {scene.n_obstacles} on each "
+              f"session's run clock; reporting all {scene.n_obstacles} (tracker latency "
+              f"{args.tracker_latency_ms:g} ms, noise {args.tracker_noise_mm:g} mm)", flush=True)
     try:
         server.serve(args.max_seconds)
     finally:
