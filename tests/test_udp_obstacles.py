@@ -251,3 +251,38 @@ def test_sim_server_cli_tracker_options(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "moving 1 obstacle of 1 on each session's run clock; reporting all 1 (tracker latency 25 ms, " \
            "noise 0.5 mm)" in out
+
+
+@pytest.mark.slow
+def test_the_closed_loop_and_sim_server_agree_on_when_the_run_starts():
+    # The rule both sides apply (the first target off the pre-flight hold) holds for the loop as it
+    # runs: friction plant, real sensors (quantised encoders), a pre-flight hold, then motion.
+    from dataclasses import replace
+    from pathlib import Path
+
+    from tdcr_planner.control.loop import ClosedLoop, LoopSettings
+    from tdcr_planner.control.reference import Reference
+    from tdcr_planner.control.refiner import MPCRefiner
+    from tdcr_planner.planning.plan import Plan
+    from tdcr_planner.sim.plant import FrictionPlant
+    from tdcr_planner.sim.sensors import Sensors
+    from tdcr_planner.world.motion import LinearMotion
+
+    plan = Plan.load(Path(__file__).parent / "data" / "case3_plan_seed1.json")
+    obstacles = list(plan.scene.obstacles)
+    obstacles[0] = replace(obstacles[0], motion=LinearMotion(np.array([0.0, 0.0, 5.0])))
+    scene = replace(plan.scene, obstacles=tuple(obstacles))
+    q0 = plan.actuations[0]
+    plant_rng, sensor_rng = np.random.default_rng(3).spawn(2)
+    server = SimServer(ROBOT, FrictionPlant(ROBOT, rng=plant_rng, q_a0=q0), Sensors(rng=sensor_rng),
+                       scene=scene, rng=11)
+    with server:
+        link = UdpLink(ROBOT, *server.address, period=0.04, start=q0)
+        reference = Reference.from_plan(plan, 0.04, speed=1.0, tip_speed=80.0, hold_s=0.4)
+        ClosedLoop(plan, link, MPCRefiner(ROBOT, plan.scene), reference=reference,
+                   settings=LoopSettings(settle_s=0.2, max_cycles=25)).run()
+        report = link.obstacle_report()
+    assert link._motion_t0 is not None and server._motion_t0 is not None
+    assert abs(link._motion_t0 - server._motion_t0) < 0.02  # the command's trip, not a period
+    assert report is not None and report.stamp_s > 0.0
+    np.testing.assert_allclose(report.positions, _positions(scene, report.stamp_s), atol=3.0)
