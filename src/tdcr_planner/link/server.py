@@ -431,30 +431,29 @@ class SimServer:
             self._count("received")
             self._network("in", data, addr[:2], now)
 
-    def _network(self, direction: str, data: bytes, addr, now: float, sent: str = "feedback_sent") -> None:
-        """Apply injected loss and delay to one datagram, then deliver it (now or later); ``sent``
-        counts an outgoing one when it goes."""
+    def _network(self, direction: str, data: bytes, addr, now: float) -> None:
+        """Apply injected loss and delay to one datagram, then deliver it (now or later)."""
         if self.loss and self._rng.random() < self.loss:
             self._count("lost_" + direction)
             return
         delay = self._latency + (self._rng.uniform(0.0, self._jitter) if self._jitter else 0.0)
         if delay > 0:
-            heapq.heappush(self._queue, (now + delay, next(self._order), direction, data, addr, sent))
+            heapq.heappush(self._queue, (now + delay, next(self._order), direction, data, addr))
         else:
-            self._deliver(direction, data, addr, now, sent)
+            self._deliver(direction, data, addr, now)
 
     def _release_due(self, now: float) -> None:
         while self._queue and self._queue[0][0] <= now:
-            _, _, direction, data, addr, sent = heapq.heappop(self._queue)
-            self._deliver(direction, data, addr, now, sent)
+            _, _, direction, data, addr = heapq.heappop(self._queue)
+            self._deliver(direction, data, addr, now)
 
-    def _deliver(self, direction: str, data: bytes, addr, now: float, sent: str) -> None:
+    def _deliver(self, direction: str, data: bytes, addr, now: float) -> None:
         if direction == "out":
             try:
                 self._send_to(data, addr)
             except OSError:
                 return
-            self._count(sent)
+            self._count("obstacles_sent" if data[5] == p.KIND_OBSTACLES else "feedback_sent")
         else:
             self._handle(data, addr, now)
 
@@ -674,7 +673,7 @@ class SimServer:
                 data.append(p.encode(msg, self.key))
                 self._seq = p.next_seq(self._seq)
         for datagram in data if peer is not None else ():
-            self._network("out", datagram, peer, now, "obstacles_sent")
+            self._network("out", datagram, peer, now)
 
     def _new_record(self) -> GapRecord:
         if self.scene is None:
