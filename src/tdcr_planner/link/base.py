@@ -78,12 +78,6 @@ class RobotLink(abc.ABC):
         """Ground truth of a simulated robot; None for a real one."""
         return None
 
-    def obstacle_report(self) -> ObstacleReport | None:
-        """The newest report of the obstacles' positions the robot side sent (``obstacles``
-        datagrams, ``docs/PROTOCOL.md``), stamped in the run's time; None: nothing new, or a link
-        without a tracker (:mod:`tdcr_planner.world.tracking`)."""
-        return None
-
     def true_body(self, arc_lengths: ArrayLike) -> np.ndarray | None:
         """A simulated robot's true body points (K, 3) mm at ``arc_lengths`` (K,) mm from the start
         of segment 1 (what body markers on it would show); None for a real one."""
@@ -106,6 +100,12 @@ class RobotLink(abc.ABC):
     def counters(self) -> dict[str, int]:
         """Counts of dropped or missing datagrams by reason (empty when not applicable)."""
         return {}
+
+    def obstacle_report(self) -> ObstacleReport | None:
+        """The newest obstacle positions the robot side reported (PROTOCOL.md, obstacles): K rows,
+        mm, NaN for an obstacle not seen, stamped in the run's time (s since the first motion
+        command; negative before it). None when the link carries no tracker or none came yet."""
+        return None
 
     def __enter__(self) -> Self:
         return self
