@@ -284,3 +284,40 @@ def test_plan_refuses_a_figure_format_it_cannot_write_before_planning(tmp_path, 
     with pytest.raises(ConfigError, match="p.xyz"):
         save_figure(plt.figure(), tmp_path / "p.xyz")
     assert save_figure(plt.figure(), tmp_path / "p.svg").stat().st_size > 0
+
+
+def _with_a_breathing_sphere(scene):
+    """``scene`` plus a sphere on its start tip whose periodic motion has it 60 mm away at t = 0."""
+    from tdcr_planner.world.motion import PeriodicMotion
+    from tdcr_planner.world.obstacles import Sphere
+
+    moving = Sphere(np.array(scene.start, dtype=float), radius=5.0,
+                    motion=PeriodicMotion(np.array([60.0, 0.0, 0.0]), period_s=4.0, phase_deg=90.0))
+    return dataclasses.replace(scene, obstacles=(*scene.obstacles, moving))
+
+
+def test_plan_of_a_moving_scene_is_for_t0_and_keeps_the_motion(robot, tmp_path, capsys):
+    from tdcr_planner.planning.certify import certify
+
+    scene = _with_a_breathing_sphere(load_scene("case1"))
+    p = plan(robot, scene, "code", rng=0, maxiter=3, popsize=4)
+    assert p.scene is scene and p.scene.moving.tolist() == [False] * (scene.n_obstacles - 1) + [True]
+    at0 = certify(robot, scene.at(0.0), p.configurations).min_clearance_mm
+    assert p.metrics.min_clearance_mm == pytest.approx(at0)
+    assert p.certify().min_clearance_mm == pytest.approx(at0)  # anew, against the same snapshot
+    # At its file position the sphere sits on the start tip: the plan was not made for that.
+    assert certify(robot, dataclasses.replace(scene, obstacles=tuple(
+        dataclasses.replace(o, motion=None) for o in scene.obstacles)), p.configurations).min_clearance_mm < 0
+
+    path = tmp_path / "moving.toml"
+    path.write_text(scene.to_toml())
+    code, out, err = run_cli(capsys, "plan", "--scene", path, *QUICK_PLAN, "--out", tmp_path / "p.json")
+    assert code in (0, 3)
+    notes = [line for line in err.splitlines() if "t = 0" in line]
+    assert len(notes) == 1 and "1 of the scene's" in notes[0]
+    assert Plan.load(tmp_path / "p.json").scene.moving.sum() == 1
+
+
+def test_plan_of_a_still_scene_says_nothing_of_motion(tmp_path, capsys):
+    code, _, err = run_cli(capsys, "plan", "--scene", "case1", *QUICK_PLAN, "--out", tmp_path / "p.json")
+    assert code in (0, 3) and "t = 0" not in err

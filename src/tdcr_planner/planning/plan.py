@@ -251,12 +251,15 @@ class Plan:
                    info=dict(info or {}), certificate=cert, verdict=verdict)
 
     def certify(self, scene: Scene | None = None, **options: Any) -> Certificate:
-        """Certify this plan's continuous motion against ``scene`` (default: its own), anew.
+        """Certify this plan's continuous motion against ``scene`` (default: its own at t = 0), anew.
 
         Options of :func:`~tdcr_planner.planning.certify.certify`. What ``run``
-        does before it moves: a plan file is not trusted for its own claim.
+        does before it moves: a plan file is not trusted for its own claim. A
+        scene whose obstacles move is taken where they are at t = 0
+        (:meth:`Scene.at`), what :func:`~tdcr_planner.planning.planner.plan` planned for.
         """
-        return certify(self.robot, self.scene if scene is None else scene, self.configurations, **options)
+        return certify(self.robot, self.scene.at(0.0) if scene is None else scene, self.configurations,
+                       **options)
 
     @property
     def ok(self) -> bool:

@@ -182,7 +182,9 @@ def plan(robot: Robot, scene: Scene, method: str = "code", *, rng: int | np.rand
     ----------
     robot : Robot
     scene : Scene
-        With start (or start configuration) and goal.
+        With start (or start configuration) and goal. A scene whose obstacles move
+        (:attr:`Scene.moving`) is planned for where they are at t = 0 (:meth:`Scene.at`); the plan
+        keeps the whole scene, motion included, so that a run can move its obstacles.
     method : str
         A key of :data:`METHODS`.
     rng : None, int or numpy.random.Generator
@@ -207,7 +209,10 @@ def plan(robot: Robot, scene: Scene, method: str = "code", *, rng: int | np.rand
     >>> p.ok, p.configurations.shape[1], p.metrics.min_clearance_mm >= scene.clearance
     (True, 5, True)
     """
-    return get_method(method)(robot, scene, rng=rng, progress=progress, **options)
+    if not scene.moving.any():
+        return get_method(method)(robot, scene, rng=rng, progress=progress, **options)
+    made = get_method(method)(robot, scene.at(0.0), rng=rng, progress=progress, **options)
+    return replace(made, scene=scene)
 
 
 @dataclass

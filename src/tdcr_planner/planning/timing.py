@@ -12,9 +12,12 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
+
+    from ..model.robot import Robot
     from .plan import Plan
 
-__all__ = ["DEFAULT_SPEED", "DEFAULT_TIP_SPEED", "sample_times"]
+__all__ = ["DEFAULT_SPEED", "DEFAULT_TIP_SPEED", "sample_times", "configuration_times"]
 
 #: Defaults of the timing: fraction of the actuation rate limits, and tip and mid speed, mm/s.
 DEFAULT_SPEED = 0.5
@@ -29,8 +32,19 @@ def sample_times(plan: Plan, speed: float = DEFAULT_SPEED,
     its rate limit) or its tip or mid displacement (at ``tip_speed`` mm/s)
     needs; :meth:`~tdcr_planner.control.reference.Reference.from_plan` checks the arguments.
     """
-    a = plan.actuations
-    steps = np.max(np.abs(np.diff(a, axis=0)) / (speed * plan.robot.actuation_rate_max), axis=-1)
-    for path in (plan.tip_path, plan.mid_path):
+    return configuration_times(plan.robot, plan.configurations, speed, tip_speed)
+
+
+def configuration_times(robot: Robot, configurations: ArrayLike, speed: float = DEFAULT_SPEED,
+                        tip_speed: float = DEFAULT_TIP_SPEED) -> np.ndarray:
+    """:func:`sample_times` of any dense configuration sequence (M, 5) of ``robot``: shape (M,), s from 0.
+
+    The timing a run would give a plan of these configurations (the scene generator times its
+    certificate motions with it).
+    """
+    q = np.asarray(configurations, dtype=float)
+    a = robot.to_actuation(q)
+    steps = np.max(np.abs(np.diff(a, axis=0)) / (speed * robot.actuation_rate_max), axis=-1)
+    for path in (robot.tip_position(q), robot.mid_position(q)):
         steps = np.maximum(steps, np.linalg.norm(np.diff(path, axis=0), axis=-1) / tip_speed)
     return np.concatenate([[0.0], np.cumsum(steps)])

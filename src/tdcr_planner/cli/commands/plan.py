@@ -121,6 +121,10 @@ def run(args: argparse.Namespace) -> int:
     start = None if args.start is None else parse_vector(args.start, 3, "--start")
     goal = None if args.goal is None else parse_vector(args.goal, 3, "--goal")
     scene = scene.with_endpoints(start, goal)
+    moving = int(scene.moving.sum())
+    if moving:  # plan() plans for the t = 0 snapshot; the plan file keeps the motion for runs
+        print(f"tdcr-planner: {moving} of the scene's {scene.n_obstacles} obstacles move: planning for "
+              "where they are at t = 0 (the plan keeps their motion)", file=sys.stderr)
     if args.seed is not None:
         seed = args.seed
     else:
