@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import re
@@ -198,3 +199,65 @@ def test_the_viewer_controls_do_not_overlap(chromium, run_file, tmp_path, capsys
         if a != "legend":  # the legend sits in the scene's corner, by design; the controls sit below it
             assert not _overlap(box, scene), f"{a} {box} overlaps the 3D scene {scene}"
     assert '"suffix":" s"' in out.read_text()  # the slider says what it moves through: seconds
+
+
+def _moving_meta(run_file, tmp_path):
+    """A copy of the run whose scene's first obstacle moves 10 mm/s along x from t = 0."""
+    import shutil as sh
+
+    from tdcr_planner.io.runlog import meta_path
+    from tdcr_planner.world.motion import LinearMotion
+    from tdcr_planner.world.scene import Scene
+
+    log = tmp_path / "moving.csv"
+    sh.copy(run_file, log)
+    meta = json.loads(meta_path(run_file).read_text())
+    scene = Scene.from_dict(meta["scene"])
+    moved = dataclasses.replace(scene.obstacles[0], motion=LinearMotion(np.array([10.0, 0.0, 0.0])))
+    meta["scene"] = dataclasses.replace(scene, obstacles=(moved, *scene.obstacles[1:])).to_dict()
+    meta_path(log).write_text(json.dumps(meta))
+    return log
+
+
+def test_a_run_view_moves_the_obstacles_on_the_runs_clock(run_file, tmp_path, capsys):
+    from tdcr_planner.viz.interactive import figure
+    from tdcr_planner.viz.views import view_data
+
+    data = view_data(_moving_meta(run_file, tmp_path))
+    assert data.obstacles[0].motion is not None and data.obstacles[1].motion is None
+    fig = figure(data, max_frames=4)
+    centre = data.obstacles[0].position
+    # 4 still obstacles drawn once; the moving one is a trace of every frame, 10 mm/s times the log's t
+    # (from 0: the settling rows before the first motion command have t < 0).
+    assert data.times[0] < 0
+    assert sum(1 for tr in fig.data if tr.type == "mesh3d") == 5
+    steps = np.unique(np.linspace(0, len(data.times) - 1, 4).round().astype(int))
+    for frame, i in zip(fig.frames, steps, strict=True):
+        meshes = [tr for tr in frame.data if tr.type == "mesh3d"]
+        assert len(meshes) == 1
+        x = np.asarray(meshes[0].x)
+        assert 0.5 * (x.min() + x.max()) == pytest.approx(centre[0] + 10.0 * max(data.times[i], 0.0), abs=0.2)
+
+
+def test_a_gif_of_a_run_moves_the_obstacles(run_file, tmp_path, capsys, monkeypatch):
+    import tdcr_planner.viz.animate as animate
+
+    seen = []
+    monkeypatch.setattr(animate, "move_obstacle", lambda drawn, ob, offset: seen.append(np.array(offset)))
+    log = _moving_meta(run_file, tmp_path)
+    out = tmp_path / "moving.gif"
+    assert main(["animate", str(log), "--out", str(out), "--max-frames", "4"]) == 0
+    assert len(seen) >= 4 and seen[-1][0] > seen[0][0] and np.allclose(np.array(seen)[:, 1:], 0.0)
+
+
+def test_a_plan_view_draws_moving_obstacles_at_t0(plan_file):
+    from tdcr_planner.viz.views import plan_view
+    from tdcr_planner.world.motion import PeriodicMotion
+
+    plan = Plan.load(plan_file)
+    ob = dataclasses.replace(plan.scene.obstacles[0],
+                             motion=PeriodicMotion(np.array([0.0, 0.0, 20.0]), 2.0, phase_deg=90.0))
+    moving = dataclasses.replace(plan, scene=dataclasses.replace(plan.scene, obstacles=(ob,)))
+    data = plan_view(moving)
+    assert data.obstacles[0].motion is None
+    np.testing.assert_allclose(data.obstacles[0].position, ob.position + [0.0, 0.0, 20.0])

@@ -10,8 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .interactive import ViewData, frame_indices
-from .robot3d import draw_obstacles, draw_stem, new_axes, obstacle_extent, plt, set_equal_aspect, stem_points
+from .interactive import ViewData, frame_indices, obstacle_offsets, obstacles_extent
+from .robot3d import draw_obstacles, draw_stem, move_obstacle, new_axes, plt, set_equal_aspect, stem_points
 
 __all__ = ["write_gif"]
 
@@ -34,7 +34,10 @@ def write_gif(data: ViewData, path: str | Path, max_frames: int = 120, fps: int 
     path = check_output_path(path)
     steps = frame_indices(len(data.times), max_frames)
     fig, ax = new_axes(figsize=(6, 6))
-    draw_obstacles(ax, data.obstacles)
+    drawn = draw_obstacles(ax, data.obstacles)
+    times = np.asarray(data.times, dtype=float)
+    offsets = obstacle_offsets(data.obstacles, times)  # moving obstacles follow the frames' clock
+    moving = [k for k, ob in enumerate(data.obstacles) if ob.motion is not None]
     for name, (pts, color) in data.paths.items():
         pts = np.asarray(pts)
         ax.plot(*pts.T, color=color, lw=1, label=name)
@@ -42,7 +45,7 @@ def write_gif(data: ViewData, path: str | Path, max_frames: int = 120, fps: int 
                      label=sh.name)[0] for sh in data.shapes]
     stem = None if data.stem_top is None else draw_stem(ax, float(data.stem_top[steps[0]]))
     extent = [np.asarray(sh.points).reshape(-1, 3) for sh in data.shapes]
-    extent.append(obstacle_extent(data.obstacles))
+    extent.append(obstacles_extent(data.obstacles, times))
     set_equal_aspect(ax, np.concatenate(extent))
     ax.legend(loc="upper left", fontsize=7)
     # The whole title, wrapped, in the figure's top margin (an axes title of a 3D panel is cut off at the
@@ -59,6 +62,8 @@ def write_gif(data: ViewData, path: str | Path, max_frames: int = 120, fps: int 
         if stem is not None and data.stem_top is not None:
             s = stem_points(data.stem_top[i])
             stem.set_data_3d(s[:, 0], s[:, 1], s[:, 2])
+        for j in moving:
+            move_obstacle(drawn[j], data.obstacles[j], offsets[i, j])
         title.set_text(f"{heading}\nt = {data.times[i]:.2f} s")
         return lines
 

@@ -20,7 +20,8 @@ if TYPE_CHECKING:
 
     from ..world.obstacles import Obstacle
 
-__all__ = ["Shape", "ViewData", "figure", "write_html", "frame_indices"]
+__all__ = ["Shape", "ViewData", "figure", "write_html", "frame_indices", "obstacle_offsets",
+           "obstacles_extent"]
 
 
 @dataclass
@@ -48,7 +49,8 @@ class ViewData:
     paths : dict of name -> (ndarray (P, 3), colour)
         Static polylines (tip and mid paths, planned and actual).
     obstacles : sequence of Obstacle
-        Drawn as their surface triangles (plotly Mesh3d), any shape.
+        Drawn as their surface triangles (plotly Mesh3d), any shape; one with a motion is drawn in
+        each frame where its motion has it at the frame's time (:func:`obstacle_offsets`).
     """
 
     title: str
@@ -64,6 +66,24 @@ def frame_indices(n: int, max_frames: int) -> np.ndarray:
     return np.unique(np.linspace(0, n - 1, min(n, max_frames)).round().astype(int))
 
 
+def obstacle_offsets(obstacles: Sequence[Obstacle], times: np.ndarray) -> np.ndarray:
+    """Offset of each obstacle from its position at each time (T,) s: shape (T, K, 3) mm (0: still)."""
+    out = np.zeros((len(times), len(obstacles), 3))
+    for k, ob in enumerate(obstacles):
+        if ob.motion is not None:
+            out[:, k] = ob.motion.offset(times)
+    return out
+
+
+def obstacles_extent(obstacles: Sequence[Obstacle], times: np.ndarray) -> np.ndarray:
+    """Corners of every obstacle's bounding box over the times (T,) s, moved with it: (2 K, 3) mm."""
+    if not len(obstacles):
+        return np.zeros((0, 3))
+    offsets = obstacle_offsets(obstacles, times)
+    lo, hi = offsets.min(axis=0), offsets.max(axis=0)
+    return np.concatenate([ob.bounds + np.stack([a, b]) for ob, a, b in zip(obstacles, lo, hi, strict=True)])
+
+
 def figure(data: ViewData, max_frames: int = 200,
            progress: Callable[[float, str], None] | None = None) -> go.Figure:
     """The plotly figure of ``data`` with at most ``max_frames`` animation frames.
@@ -73,13 +93,18 @@ def figure(data: ViewData, max_frames: int = 200,
     import plotly.graph_objects as go
 
     steps = frame_indices(len(data.times), max_frames)
-    static = []
-    for k, ob in enumerate(data.obstacles):
-        mesh = ob.surface()
-        v, f = mesh.vertices, mesh.faces
-        static.append(go.Mesh3d(x=v[:, 0], y=v[:, 1], z=v[:, 2], i=f[:, 0], j=f[:, 1], k=f[:, 2],
-                                color=palette.OBSTACLE, opacity=palette.OBSTACLE_OPACITY, hoverinfo="name",
-                                flatshading=True, name=f"obstacle {k} ({ob.kind})"))
+    offsets = obstacle_offsets(data.obstacles, np.asarray(data.times, dtype=float))
+    meshes = [ob.surface() for ob in data.obstacles]
+
+    def obstacle(k: int, shift: np.ndarray) -> go.Mesh3d:
+        v, f = meshes[k].vertices + shift, meshes[k].faces
+        return go.Mesh3d(x=v[:, 0], y=v[:, 1], z=v[:, 2], i=f[:, 0], j=f[:, 1], k=f[:, 2],
+                         color=palette.OBSTACLE, opacity=palette.OBSTACLE_OPACITY, hoverinfo="name",
+                         flatshading=True, name=f"obstacle {k} ({data.obstacles[k].kind})")
+
+    # Still obstacles are drawn once; moving ones are traces of every frame, at the frame's time.
+    moving_obstacles = [k for k, ob in enumerate(data.obstacles) if ob.motion is not None]
+    static = [obstacle(k, np.zeros(3)) for k, ob in enumerate(data.obstacles) if ob.motion is None]
     for name, (pts, color) in data.paths.items():
         pts = np.asarray(pts)
         static.append(go.Scatter3d(x=pts[:, 0], y=pts[:, 1], z=pts[:, 2], mode="lines", name=name,
@@ -95,6 +120,7 @@ def figure(data: ViewData, max_frames: int = 200,
             p = sh.points[i]
             traces.append(go.Scatter3d(x=p[:, 0], y=p[:, 1], z=p[:, 2], mode="lines", name=sh.name,
                                        line={"color": sh.color, "width": sh.width, "dash": sh.dash}))
+        traces += [obstacle(k, offsets[i, k]) for k in moving_obstacles]
         return traces
 
     n_static = len(static)
@@ -107,13 +133,27 @@ def figure(data: ViewData, max_frames: int = 200,
             progress((k + 1) / len(steps), f"frame {k + 1}/{len(steps)}")
     extent = [np.asarray(sh.points).reshape(-1, 3) for sh in data.shapes]
     extent += [np.asarray(p).reshape(-1, 3) for p, _ in data.paths.values()]
-    extent += [ob.bounds for ob in data.obstacles]
+    extent.append(obstacles_extent(data.obstacles, np.asarray(data.times, dtype=float)))
     everything = np.concatenate(extent)
     lo, hi = everything.min(axis=0), everything.max(axis=0)
     half = max(np.max(hi - lo) / 2, 1.0) * 1.05
     mid = (lo + hi) / 2
     axis = {k: {"range": [mid[j] - half, mid[j] + half], "title": f"{k[0]} (mm)"}
             for j, k in enumerate(("xaxis", "yaxis", "zaxis"))}
+    slider, play = _controls(data.times, steps)
+    fig = go.Figure(data=static + first, frames=frames)
+    # The camera a little farther than plotly's default (1.25, 1.25, 1.25): the cube's corners then stay
+    # inside the scene's area instead of being cut off at its bottom.
+    camera = {"eye": {"x": 1.7, "y": 1.7, "z": 1.15}}
+    fig.update_layout(title=data.title, scene={**axis, "aspectmode": "cube", "camera": camera},
+                      sliders=[slider], updatemenus=[play], legend={"x": 0.0, "y": 1.0},
+                      margin={"l": 0, "r": 0, "t": 40, "b": 110})
+    return fig
+
+
+def _controls(times: np.ndarray, steps: np.ndarray) -> tuple[dict[str, object], dict[str, object]]:
+    """The page's time slider over the frames ``steps`` (indices into ``times`` (T,) s) and its
+    play / pause buttons, as plotly layout dicts."""
     # The controls sit in one row under the scene (buttons left of the slider, as in plotly's own
     # animation examples), in a bottom margin of their own, so that neither covers the other or the scene.
     slider = {
@@ -123,7 +163,7 @@ def figure(data: ViewData, max_frames: int = 200,
         # One label per frame is unreadable at 200 frames: the ticks stay, their labels are hidden
         # and the current time is shown above the slider.
         "font": {"color": "rgba(0, 0, 0, 0)"}, "ticklen": 4, "minorticklen": 2,
-        "steps": [{"label": f"{data.times[i]:.2f}", "method": "animate",
+        "steps": [{"label": f"{times[i]:.2f}", "method": "animate",
                    "args": [[str(k)], {"mode": "immediate", "frame": {"duration": 0, "redraw": True},
                                        "transition": {"duration": 0}}]}
                   for k, i in enumerate(steps)],
@@ -135,14 +175,7 @@ def figure(data: ViewData, max_frames: int = 200,
                                          "transition": {"duration": 0}}]},
                         {"label": "Pause", "method": "animate",
                          "args": [[None], {"mode": "immediate", "frame": {"duration": 0, "redraw": False}}]}]}
-    fig = go.Figure(data=static + first, frames=frames)
-    # The camera a little farther than plotly's default (1.25, 1.25, 1.25): the cube's corners then stay
-    # inside the scene's area instead of being cut off at its bottom.
-    camera = {"eye": {"x": 1.7, "y": 1.7, "z": 1.15}}
-    fig.update_layout(title=data.title, scene={**axis, "aspectmode": "cube", "camera": camera},
-                      sliders=[slider], updatemenus=[play], legend={"x": 0.0, "y": 1.0},
-                      margin={"l": 0, "r": 0, "t": 40, "b": 110})
-    return fig
+    return slider, play
 
 
 def write_html(data: ViewData, path: str | Path, max_frames: int = 200,

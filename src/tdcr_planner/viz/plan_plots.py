@@ -21,8 +21,9 @@ __all__ = ["draw_plan", "plot_plan", "plot_convergence"]
 
 
 def draw_plan(ax: Axes3D, plan: Plan, poses: int = 6) -> None:
-    """Draw obstacles, ``poses`` configurations evenly along the plan, and its tip and mid paths."""
-    robot, scene, q = plan.robot, plan.scene, plan.configurations
+    """Draw obstacles (at t = 0, what the plan is for), ``poses`` configurations evenly along the plan,
+    and its tip and mid paths."""
+    robot, scene, q = plan.robot, plan.scene.at(0.0), plan.configurations
     if scene.n_obstacles:
         draw_obstacles(ax, scene.obstacles)
     idx = np.unique(np.linspace(0, len(q) - 1, max(poses, 2)).round().astype(int))

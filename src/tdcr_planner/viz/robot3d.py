@@ -15,13 +15,13 @@ from .figures import plt
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
     from mpl_toolkits.mplot3d import Axes3D
-    from mpl_toolkits.mplot3d.art3d import Line3D
+    from mpl_toolkits.mplot3d.art3d import Line3D, Poly3DCollection
 
     from ..model.robot import Robot
     from ..world.obstacles import Obstacle
 
 __all__ = ["new_axes", "label_axes_mm", "draw_robot", "draw_stem", "draw_frames", "set_equal_aspect",
-           "draw_obstacles", "obstacle_extent", "stem_points", "plt"]
+           "draw_obstacles", "move_obstacle", "obstacle_extent", "stem_points", "plt"]
 
 #: Points along a drawn stem: the part outside the axes box is hidden point by point (axlim_clip).
 STEM_POINTS = 60
@@ -90,13 +90,27 @@ def draw_frames(ax: Axes3D, robot: Robot, q: ArrayLike, scale: float = 15.0) -> 
 
 
 def draw_obstacles(ax: Axes3D, obstacles: Sequence[Obstacle], color: str = palette.OBSTACLE,
-                   alpha: float = palette.OBSTACLE_OPACITY) -> None:
-    """Draw obstacles of any shape as their surface triangles."""
+                   alpha: float = palette.OBSTACLE_OPACITY) -> list[Poly3DCollection]:
+    """Draw obstacles of any shape as their surface triangles, at their positions; one collection each.
+
+    An animation moves an obstacle by :func:`move_obstacle` on its collection.
+    """
+    out = []
     for ob in obstacles:
         mesh = ob.surface()
         v = mesh.vertices
-        ax.plot_trisurf(v[:, 0], v[:, 1], v[:, 2], triangles=mesh.faces, color=color, alpha=alpha,
-                        linewidth=0)
+        out.append(ax.plot_trisurf(v[:, 0], v[:, 1], v[:, 2], triangles=mesh.faces, color=color, alpha=alpha,
+                                   linewidth=0))
+    return out
+
+
+def move_obstacle(drawn: Poly3DCollection, obstacle: Obstacle, offset: ArrayLike) -> None:
+    """Move ``obstacle``'s drawing (from :func:`draw_obstacles`) by ``offset`` (3,) mm from its position.
+
+    Only the triangles move: a translation keeps their normals, so the shading stays right.
+    """
+    mesh = obstacle.surface()
+    drawn.set_verts(mesh.vertices[mesh.faces] + np.asarray(offset, dtype=float))
 
 
 def obstacle_extent(obstacles: Sequence[Obstacle]) -> np.ndarray:

@@ -92,6 +92,7 @@ def figure13(log: Mapping[str, np.ndarray], scene: Scene, path: str | Path, titl
     fig = plt.figure(figsize=(13, 6))
     ax = fig.add_subplot(1, 2, 1, projection="3d")
     label_axes_mm(ax)
+    scene = scene.at(0.0)  # one still picture: moving obstacles where the run started
     if scene.n_obstacles:
         draw_obstacles(ax, scene.obstacles)
     truth = np.any(np.isfinite(log["true_tip_x"]))

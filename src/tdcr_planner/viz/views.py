@@ -20,10 +20,11 @@ __all__ = ["view_data", "plan_view", "run_view"]
 
 
 def plan_view(plan: Plan) -> ViewData:
-    """Planned body at every dense step, tip and mid paths, obstacles.
+    """Planned body at every dense step, tip and mid paths, obstacles (where they are at t = 0).
 
     A frame's time is when a run's timed reference (default speeds,
-    :func:`~tdcr_planner.planning.timing.sample_times`) reaches that step.
+    :func:`~tdcr_planner.planning.timing.sample_times`) reaches that step. Obstacles that move are
+    drawn still, at t = 0: what the plan was planned for (a run's view moves them).
     """
     robot, q = plan.robot, plan.configurations
     body = robot.backbone(q, 16)
@@ -39,7 +40,7 @@ def plan_view(plan: Plan) -> ViewData:
         title=title, times=sample_times(plan), shapes=[Shape("planned body", body, palette.PLANNED)],
         paths={"planned tip path": (plan.tip_path, palette.PLANNED_TIP),
                "planned mid path": (plan.mid_path, palette.PLANNED_MID)},
-        obstacles=plan.scene.obstacles, stem_top=robot.base_length + q[:, 4])
+        obstacles=plan.scene.at(0.0).obstacles, stem_top=robot.base_length + q[:, 4])
 
 
 def _columns(log: dict, prefix: str) -> np.ndarray | None:
@@ -55,7 +56,8 @@ def run_view(path: Path) -> ViewData:
     """Planned, estimated and (in simulation) true body at every cycle; planned and actual paths.
 
     Robot and scene come from the run's ``.meta.json`` beside the log (written
-    by ``tdcr-planner run``); without it, the default robot and no obstacles.
+    by ``tdcr-planner run``); without it, the default robot and no obstacles. Obstacles that move
+    are drawn in each frame where their motion has them at the log's ``t`` (the run's clock).
     """
     from ..io.runlog import ACTUATION_COLUMNS as _ACT
     from ..io.runlog import logged_points, meta_path, read_meta, read_run_log
