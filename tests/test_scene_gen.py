@@ -64,7 +64,8 @@ def test_generated_scenes_are_feasible_by_their_certificate(generated, tmp_path,
         again = Scene.from_toml(path)
         assert again.to_dict() == scene.to_dict()
         np.testing.assert_array_equal(again.certificate_motion, scene.certificate_motion)
-        assert scene.n_obstacles == FAMILIES[family]
+        assert scene.n_obstacles - scene.moving.sum() == FAMILIES[family]
+        assert (family == "moving") == scene.moving.any()
         assert scene.clearance == CLEARANCE
         motion = again.certificate_motion
         assert motion.shape in (((3, 5), (4, 5)) if family == "bent" else ((2, 5),))
@@ -131,6 +132,103 @@ def test_a_robot_that_cannot_take_bent_raises():
         generate_scene(Robot.from_dict(data), "bent", rng=0)
 
 
+# ------------------------------------------------------------------ moving
+def _timed_body(robot, scene, times, delay=0.0):
+    """Backbone (T, P, 3) of the certificate motion at its nominal timing, ``delay`` s late, at ``times``."""
+    from tdcr_planner.model.kinematics import configuration_to_uv, uv_to_configuration
+
+    q, at = scene_gen.certificate_timing(robot, scene)
+    w = configuration_to_uv(q)
+    wt = np.stack([np.interp(np.asarray(times) - delay, at, w[:, i]) for i in range(5)], axis=-1)
+    return robot.backbone(uv_to_configuration(wt), 16)
+
+
+def _movers(scene):
+    return [ob for ob in scene.obstacles if ob.motion is not None]
+
+
+@pytest.fixture(scope="module")
+def moving_scenes():
+    return generate_scenes(Robot.default(), "moving", 3, rng=21)
+
+
+def test_moving_scenes_are_reproducible_by_seed(robot, moving_scenes):
+    files = [s.to_dict() for s in moving_scenes]
+    assert files == [s.to_dict() for s in generate_scenes(robot, "moving", 3, rng=21)]
+    assert files != [s.to_dict() for s in generate_scenes(robot, "moving", 3, rng=22)]
+    for scene in moving_scenes:
+        assert 1 <= len(_movers(scene)) <= 3 and scene.n_obstacles - len(_movers(scene)) == 4
+        assert "moving sphere" in scene.description and "nominal timing" in scene.description
+    dense = generate_scene(robot, "moving", rng=5, obstacles=8)
+    assert dense.n_obstacles - dense.moving.sum() == 8
+
+
+def test_moving_spheres_move_straight_at_5_to_30_mm_s_and_stop(moving_scenes):
+    from tdcr_planner.world.motion import LinearMotion
+
+    for scene in moving_scenes:
+        for ob in _movers(scene):
+            assert isinstance(ob.motion, LinearMotion) and ob.kind == "sphere"
+            assert 5.0 <= ob.motion.max_speed() <= 30.0
+            assert 0.0 <= ob.motion.start_s < ob.motion.stop_s < np.inf
+
+
+def test_moving_spheres_paths_cross_the_swept_body(robot, moving_scenes):
+    """Some point of each path is on the swept backbone: a robot there at that time would be hit."""
+    for scene in moving_scenes:
+        q, _ = scene_gen.certificate_timing(robot, scene)
+        swept = robot.backbone(q, 16).reshape(-1, 3)
+        for ob in _movers(scene):
+            path = ob.position + ob.motion.offset(np.linspace(ob.motion.start_s, ob.motion.stop_s, 4000))
+            nearest = np.linalg.norm(path[:, None] - swept[None], axis=-1).min()
+            assert nearest < 0.5 * ob.radius, (scene.name, nearest)
+
+
+def test_the_certificate_motion_is_clear_at_its_nominal_timing_only(robot, moving_scenes):
+    required = CLEARANCE + MARGIN
+    body_r = 0.5 * robot.outer_diameter
+    for scene in moving_scenes:
+        q, times = scene_gen.certificate_timing(robot, scene)
+        assert scene_gen.timed_clearance(robot, scene, q, times) >= required
+        # An independent dense check: body and spheres sampled every 5 ms until they have all stopped.
+        end = max(ob.motion.stop_s for ob in _movers(scene))
+        t = np.arange(0.0, end + 0.005, 0.005)
+        body = _timed_body(robot, scene, t)
+        for ob in _movers(scene):
+            centre = ob.position + ob.motion.offset(t)
+            gap = np.linalg.norm(body - centre[:, None], axis=-1).min() - ob.radius - body_r
+            assert gap >= required, (scene.name, gap)
+            # The same motion, late or early by some delay, runs into the sphere.
+            worst = min(np.linalg.norm(_timed_body(robot, scene, t, delay) - centre[:, None], axis=-1).min()
+                        for delay in np.arange(-10.0, 40.0, 0.1)) - ob.radius - body_r
+            assert worst < 0.0, (scene.name, worst)
+        # What plan sees at t = 0 keeps the certificate motion clear too.
+        assert certify(robot, scene.at(0.0), scene.certificate_motion).min_clearance_mm >= required
+
+
+def test_timed_clearance_bounds_a_sphere_that_crosses_the_motion(robot):
+    """A sphere through the middle body at the middle time: the timed bound is below 0; an hour later
+    (the robot holding at the goal meanwhile), above the clearance; never above the sampled gap."""
+    from tdcr_planner.world.motion import LinearMotion
+    from tdcr_planner.world.obstacles import Sphere
+
+    q = np.array([[0.3, 0.0, 0.3, 0.0, 10.0], [0.6, 1.5, 0.4, -1.0, 30.0]])
+    scene = Scene(certificate_motion=q, clearance=2.0)
+    dense, times = scene_gen.certificate_timing(robot, scene)
+    m = len(times) // 2
+    p = robot.backbone(dense[m], 16)[-5]
+    for shift, hits in ((0.0, True), (3600.0, False)):
+        crossing = times[m] + shift  # 100 mm/s along x, from 100 mm before p to 100 mm after it
+        ball = Sphere(p - [100.0, 0.0, 0.0], radius=3.0,
+                      motion=LinearMotion(np.array([100.0, 0.0, 0.0]), crossing - 1.0, crossing + 1.0))
+        bound = scene_gen.timed_clearance(robot, Scene(obstacles=[ball], clearance=2.0), dense, times)
+        t = np.linspace(0.0, crossing + 2.0, 20000)
+        centre = ball.position + ball.motion.offset(t)
+        sampled = np.linalg.norm(_timed_body(robot, scene, t) - centre[:, None], axis=-1).min() - 3.0 - 6.0
+        assert bound <= sampled + 1e-6
+        assert bound < 0.0 if hits else bound >= 2.0, (shift, bound, sampled)
+
+
 @pytest.mark.slow
 def test_the_default_planner_finds_a_certified_plan_in_bent_scenes(robot):
     import tdcr_planner as tp
@@ -164,7 +262,8 @@ def test_obstacle_count_and_clearance_options(robot):
 
 
 @pytest.mark.parametrize("call, message", [
-    (lambda r: generate_scene(r, "wide"), "unknown scene family 'wide' (valid: sparse, dense, narrow, bent)"),
+    (lambda r: generate_scene(r, "wide"),
+     "unknown scene family 'wide' (valid: sparse, dense, narrow, bent, moving)"),
     (lambda r: generate_scene(r, "sparse", obstacles=-1), "obstacles must be an integer >= 0, got -1"),
     (lambda r: generate_scene(r, "sparse", clearance=-1.0), "clearance must be a finite number >= 0 mm"),
     (lambda r: generate_scene(r, "sparse", feasibility_margin_mm=float("nan")),
@@ -314,7 +413,7 @@ def test_cli_uses_the_robot_file(capsys, tmp_path):
 
 
 @pytest.mark.parametrize("args, message", [
-    (["--family", "wide"], "--family must be one of sparse, dense, narrow, bent, got 'wide'"),
+    (["--family", "wide"], "--family must be one of sparse, dense, narrow, bent, moving, got 'wide'"),
     (["--count", "0"], "argument --count: 0 is out of range"),
     (["--obstacles", "-1"], "argument --obstacles: -1 is out of range"),
     (["--clearance", "-2"], "argument --clearance: -2 is out of range (allowed: [0, 1000] mm)"),

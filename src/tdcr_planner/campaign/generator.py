@@ -42,6 +42,35 @@ to spare. Where the spheres go depends on the family:
   the clearance, so a planner must find a motion that is not straight. (With
   ``shapes``, the inscribed shapes may leave the direct motion free again.)
 
+* ``moving`` (4 still spheres placed as for sparse, ``obstacles=8`` for the dense variant, plus 1-3
+  *moving* spheres, radii as above): each moving sphere has a linear motion (``start_s``,
+  ``stop_s``) at a speed drawn from :data:`MOVING_SPEED_MM_S` (5-30 mm/s) along a random direction.
+  Its straight path goes through a point p of the certificate motion's swept body (on the backbone,
+  past 0.3 robot lengths, at a drawn sample of the motion), so its path crosses the swept body. It
+  passes p at a time tau drawn from [0, 1.5 D] (D: the duration of the certificate motion at its
+  nominal timing), coming from a point of its path clear of the whole swept body (the first one back
+  from p, or up to 0.2 robot lengths further), where it waits until ``start_s`` (or from where it is
+  at t = 0, moving from t = 0, when it must to reach p by tau; a sphere too slow to come from a clear
+  point in time is not used, so slow spheres are rarer than the uniform draw). After p it goes on
+  until it is outside the workspace (more than a robot length plus its radius, the body radius and
+  the clearance from the segment of the stem's top positions, which holds every body point) and
+  stops there.
+
+  *Feasible by construction* means for it: the certificate motion executed at its *nominal timing*
+  (:func:`certificate_timing`: its legs sampled densely and timed as a run times a plan of them,
+  default speeds, from t = 0; then held at the goal for ever) keeps ``clearance +
+  feasibility_margin_mm`` from every sphere at every instant, the moving ones where their motion has
+  them: (a) to (c) for the still spheres, and for each moving one a certificate of the timed
+  motion (:func:`timed_clearance`: each interval between samples, and the hold, bounded with
+  :meth:`~tdcr_planner.world.motion.Motion.box`, the sphere's radius grown by the box's
+  half-diagonal, halved where that is not enough). The scene where it is at t = 0 (what ``plan``
+  plans for) also keeps the certificate motion clear (every moving sphere waits outside the swept
+  body). Nothing is claimed for any other timing: because each path crosses the swept body, a
+  robot that goes through p at the time the sphere does (late, as after waiting, or early) is hit,
+  and must detour or replan. In practice most spheres cross behind the robot (the swept body of a
+  continuum robot is compact: a sphere crossing ahead of it is rarely clear of the body meanwhile),
+  so a robot late by a fraction of D meets them.
+
 Acceptance certificates use a tolerance of 0.25 mm (their bound lies lower
 than the default's); the finished scene is certified once more with
 certify's default tolerance, as anyone checking the file will.
@@ -67,16 +96,21 @@ from ..errors import GenerationError, InputError
 from ..io.files import atomic_write_text
 from ..model import kinematics as kin
 from ..planning.certify import DEFAULT_TOLERANCE_MM, certify
-from ..world.obstacles import Box, Capsule, Cylinder, Obstacle
+from ..planning.timing import configuration_times
+from ..world.motion import LinearMotion, Motion, PeriodicMotion, WaypointMotion
+from ..world.obstacles import Box, Capsule, Cylinder, Obstacle, Sphere
 from ..world.scene import Scene, capsule_clearance, capsule_gaps
 
 if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
+
     from ..model.robot import Robot
 
-__all__ = ["FAMILIES", "generate_scene", "generate_scenes", "write_scene_toml"]
+__all__ = ["FAMILIES", "generate_scene", "generate_scenes", "write_scene_toml", "certificate_timing",
+           "timed_clearance", "MOVING_SPEED_MM_S"]
 
-#: Scene families and their default number of spheres.
-FAMILIES: Mapping[str, int] = MappingProxyType({"sparse": 4, "dense": 8, "narrow": 6, "bent": 4})
+#: Scene families and their default number of spheres (moving: of still ones; 1-3 moving ones come on top).
+FAMILIES: Mapping[str, int] = MappingProxyType({"sparse": 4, "dense": 8, "narrow": 6, "bent": 4, "moving": 4})
 
 #: Sphere radii, as fractions of the robot's total length.
 _RADIUS_FRACTION = (0.04, 0.12)
@@ -106,6 +140,16 @@ _TOLERANCE_MM = 0.25
 _DETOUR = 0.3
 #: Bounded work: start/goal draws per scene, candidate rounds per sphere, candidates per round.
 _PAIR_ATTEMPTS, _SPHERE_ROUNDS, _BATCH = 40, 6, 48
+#: moving: how many moving spheres (drawn, both ends included) and their speeds, mm/s.
+_MOVING_COUNT = (1, 3)
+MOVING_SPEED_MM_S = (5.0, 30.0)
+#: moving: samples per straight leg of the certificate motion's nominal timing (certificate_timing).
+_TIMED_SAMPLES = 33
+#: moving: paths cross the swept body at arc lengths past this fraction of the robot's length, and
+#: start up to this many robot lengths further back than the first point clear of it.
+_CROSS_FROM, _RUN_UP = 0.3, 0.2
+#: moving: candidate rounds for all the moving spheres of one certificate motion.
+_MOVING_ROUNDS = 12
 
 
 def generate_scene(
@@ -118,12 +162,13 @@ def generate_scene(
     Parameters
     ----------
     robot : Robot
-    family : {"sparse", "dense", "narrow", "bent"}
+    family : {"sparse", "dense", "narrow", "bent", "moving"}
         How the spheres are placed (module docstring); :data:`FAMILIES`.
     rng : None, int or numpy.random.Generator
         Source of randomness; an int seeds a fresh Generator.
     obstacles : int, optional
-        Number of spheres (>= 0); default the family's (:data:`FAMILIES`).
+        Number of spheres (>= 0); default the family's (:data:`FAMILIES`). moving: the still
+        spheres (the 1-3 moving ones come after them in the scene's obstacles).
     clearance : float
         The scene's required clearance epsilon, mm (>= 0).
     feasibility_margin_mm : float
@@ -199,16 +244,17 @@ def _with_shapes(scene: Scene, gen: np.random.Generator) -> Scene:
     from scipy.spatial.transform import Rotation
 
     shapes: list[Obstacle] = []
-    for c, r in zip(scene.centers, scene.radii, strict=True):
+    for c, r, ob in zip(scene.centers, scene.radii, scene.obstacles, strict=True):
         rot = Rotation.random(random_state=gen).as_matrix()
         kind = int(gen.integers(3))
+        motion = ob.motion  # a moving sphere's shape moves with it, so it stays inside it
         if kind == 0:  # half extents on the sphere: |e| = r
             e = gen.uniform(0.5, 1.0, 3)
-            shapes.append(Box(c, rot, size=2.0 * r * e / np.linalg.norm(e)))
+            shapes.append(Box(c, rot, size=2.0 * r * e / np.linalg.norm(e), motion=motion))
         elif kind == 1:  # radius^2 + (length / 2)^2 = r^2
-            shapes.append(Cylinder(c, rot, radius=0.8 * r, length=1.2 * r))
+            shapes.append(Cylinder(c, rot, radius=0.8 * r, length=1.2 * r, motion=motion))
         else:  # radius + length / 2 = r
-            shapes.append(Capsule(c, rot, radius=0.6 * r, length=0.8 * r))
+            shapes.append(Capsule(c, rot, radius=0.6 * r, length=0.8 * r, motion=motion))
     description = scene.description.replace("spheres;", "spheres, each replaced by a box, cylinder or "
                                             "capsule inscribed in it;")
     return Scene(obstacles=shapes, clearance=scene.clearance, start_configuration=scene.start_configuration,
@@ -552,6 +598,203 @@ def _pushed_out(builder: _Builder, centers, radii, normals, slack):
     return centers
 
 
+# ---------------------------------------------------------------- moving spheres
+def certificate_timing(robot: Robot, scene: Scene) -> tuple[np.ndarray, np.ndarray]:
+    """The nominal timing of a generated scene's ``certificate_motion``: configurations (M, 5), times (M,) s.
+
+    Each straight bending-vector leg sampled at ``_TIMED_SAMPLES`` configurations (the same continuous
+    motion: actuation is linear in the bending vectors), timed as a run times a plan of them
+    (:func:`~tdcr_planner.planning.timing.configuration_times`, default speeds), from t = 0.
+    """
+    if scene.certificate_motion is None:
+        raise InputError(f"scene {scene.name!r} has no certificate_motion to time")
+    w = kin.configuration_to_uv(scene.certificate_motion)
+    f = np.linspace(0.0, 1.0, _TIMED_SAMPLES)[:-1, None]
+    dense = np.vstack([w0 + f * (w1 - w0) for w0, w1 in zip(w[:-1], w[1:], strict=True)] + [w[-1:]])
+    q = kin.uv_to_configuration(dense)
+    return q, configuration_times(robot, q)
+
+
+def _hold_times(motion: Motion, end_s: float) -> np.ndarray:
+    """Times from ``end_s`` to one after which ``motion`` covers no offset it has not covered since
+    ``end_s``, with its knots between (where its velocity changes), increasing, s."""
+    if isinstance(motion, LinearMotion) and math.isfinite(motion.stop_s):
+        knots = np.array([motion.start_s, motion.stop_s])
+    elif isinstance(motion, WaypointMotion):
+        knots = np.asarray(motion.times)
+    elif isinstance(motion, PeriodicMotion):
+        knots = end_s + motion.period_s * np.linspace(0.25, 1.0, 4)
+    else:
+        raise InputError(f"timed_clearance cannot bound a {motion.kind!r} motion that never stops "
+                         "while the robot holds its last configuration")
+    return np.unique(np.concatenate([[end_s], knots[knots > end_s]]))
+
+
+def timed_clearance(robot: Robot, scene: Scene, configurations: ArrayLike, times: ArrayLike, *,
+                    target_mm: float | None = None, tolerance_mm: float = _TOLERANCE_MM,
+                    max_depth: int = 10) -> float:
+    """Certified lower bound of the clearance, mm, of a timed motion among moving obstacles.
+
+    The body goes through ``configurations`` (M, 5), reaching row i at ``times[i]`` (M,) s
+    (actuation linear between rows, as :func:`~tdcr_planner.planning.certify.certify` executes
+    them), then holds the last row for ever; each obstacle is where its motion has it at that time.
+    The still obstacles are certified over the whole motion at once. For a moving one, each time
+    interval [t_a, t_b] is bounded with its offset's box (:meth:`Motion.box`): the obstacle placed at
+    the box's centre, its gap lowered by the box's half-diagonal h (a sphere: radius + h, exact for
+    it); the hold lasts until the motion has covered all it will, in pieces between the motion's
+    knots (:func:`_hold_times`; a linear motion that never stops cannot be bounded). An interval
+    whose bound is below ``target_mm`` (default the scene's clearance) is halved in time and
+    configuration, up to ``max_depth`` times.
+    """
+    q, t = np.asarray(configurations, dtype=float), np.asarray(times, dtype=float)
+    if q.ndim != 2 or q.shape[1] != 5 or t.shape != (len(q),) or np.any(np.diff(t) < 0):
+        raise InputError(f"need configurations (M, 5) and non-decreasing times (M,), got {q.shape} and "
+                         f"{t.shape}")
+    target = scene.clearance if target_mm is None else float(target_mm)
+    still = [ob for ob in scene.obstacles if ob.motion is None]
+    out = math.inf
+    if still:
+        out = certify(robot, Scene(obstacles=still), q, tolerance_mm=tolerance_mm).min_clearance_mm
+    for ob in scene.obstacles:
+        if ob.motion is None:
+            continue
+        pieces = [(q[i], q[i + 1], t[i], t[i + 1]) for i in range(len(q) - 1)]
+        hold = _hold_times(ob.motion, float(t[-1]))
+        pieces += [(q[-1], q[-1], a, b) for a, b in zip(hold[:-1], hold[1:], strict=True)]
+        for qa, qb, ta, tb in pieces:
+            out = min(out, _interval_bound(robot, ob, qa, qb, ta, tb, target, tolerance_mm, max_depth))
+    return out
+
+
+def _interval_bound(robot, ob: Obstacle, qa, qb, ta: float, tb: float, target: float, tolerance_mm: float,
+                    depth: int) -> float:
+    """Certified gap, mm, of the straight motion qa -> qb over [ta, tb] s to ``ob`` moving meanwhile."""
+    assert ob.motion is not None
+    lo, hi = ob.motion.box(ta, tb)
+    half = 0.5 * float(np.linalg.norm(hi - lo))
+    centre = ob.position + 0.5 * (lo + hi)
+    placed = Sphere(centre, radius=ob.radius + half) if isinstance(ob, Sphere) else ob.placed(centre)
+    motion = np.stack([qa, qb])
+    gap = certify(robot, Scene(obstacles=[placed]), motion, tolerance_mm=tolerance_mm).min_clearance_mm
+    gap -= 0.0 if isinstance(ob, Sphere) else half
+    if gap >= target or depth <= 0 or half == 0.0:
+        return gap
+    qm = kin.uv_to_configuration(0.5 * (kin.configuration_to_uv(qa) + kin.configuration_to_uv(qb)))
+    tm = 0.5 * (ta + tb)
+    return min(_interval_bound(robot, ob, qa, qm, ta, tm, target, tolerance_mm, depth - 1),
+               _interval_bound(robot, ob, qm, qb, tm, tb, target, tolerance_mm, depth - 1))
+
+
+class _Crossings:
+    """Candidate moving spheres for one certificate motion: straight paths through its swept body."""
+
+    def __init__(self, robot, builder: _Builder):
+        self.robot, self.builder = robot, builder
+        q, self.times = certificate_timing(robot, Scene(certificate_motion=builder.motion))
+        self.body = robot.backbone(q, _SWEEP_POINTS)  # (M, P, 3)
+        self.q = q
+        from scipy.spatial import cKDTree
+
+        self.tree = cKDTree(self.body.reshape(-1, 3))
+        L = robot.total_length
+        self.reach = np.arange(0.0, 3.0 * L, 2.0)  # distances along a path, mm
+        # Every body point lies within L of the axis between the lowest and highest stem tops.
+        self.axis = np.array([[0.0, 0.0, robot.base_length + z] for z in (robot.z_min, robot.z_max)])
+        self.s = robot.backbone_arc_lengths(_SWEEP_POINTS)
+
+    def make(self, gen, n: int):
+        """n candidates: (start centre (n, 3), velocity (n, 3) mm/s, start_s (n,), stop_s (n,), radius (n,)),
+        those whose path could be laid out (a clear start and an exit from the workspace)."""
+        b, L = self.builder, self.robot.total_length
+        radii = _radii(self.robot, gen, n)
+        i = gen.integers(1, len(self.times) - 1, n)
+        j = gen.choice(np.flatnonzero(self.s >= _CROSS_FROM * L), n)
+        p = self.body[i, j]  # the crossing points (n, 3)
+        d = gen.normal(size=(n, 3))
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        speed = gen.uniform(*MOVING_SPEED_MM_S, n)
+        back = p[:, None] - self.reach[None, :, None] * d[:, None]  # (n, R, 3)
+        nearest = np.asarray(self.tree.query(back.reshape(-1, 3))[0])
+        gap = nearest.reshape(n, -1) - radii[:, None] - b.body_r
+        clear = gap >= b.required + _SCREEN_MM
+        ahead = p[:, None] + self.reach[None, :, None] * d[:, None]
+        out = _segment_distance(ahead.reshape(-1, 3), *self.axis).reshape(n, -1) - radii[:, None]
+        exits = out >= L + b.body_r + b.clearance
+        # It crosses at a time tau drawn over the nominal motion and as long again after it, coming from
+        # the first point clear of the swept body back along its path or beyond (a random run-up), where
+        # it waits until start_s; or from where it is at t = 0 if it has to move from the start to be
+        # there in time; too slow to reach p by tau from a clear point: no candidate.
+        first = self.reach[clear.argmax(axis=1)]
+        tau = gen.uniform(0.0, 1.5 * self.times[-1], n)
+        back_mm = np.minimum(first + gen.uniform(0.0, _RUN_UP * L, n), tau * speed)
+        ok = clear.any(axis=1) & exits.any(axis=1) & (back_mm >= first)
+        start_s = np.maximum(tau - back_mm / speed, 0.0)
+        stop_s = start_s + (back_mm + self.reach[exits.argmax(axis=1)]) / speed
+        k = np.flatnonzero(ok)
+        return p[k] - back_mm[k, None] * d[k], (speed[:, None] * d)[k], start_s[k], stop_s[k], radii[k]
+
+    def screen(self, start, velocity, start_s, stop_s, radii) -> np.ndarray:
+        """Which candidates keep the sampled gap at the samples' times and over the hold at the goal."""
+        b = self.builder
+        if not len(radii):
+            return np.zeros(0, dtype=bool)
+        run = np.clip(self.times[None] - start_s[:, None], 0.0, (stop_s - start_s)[:, None])  # (n, M)
+        centres = start[:, None] + run[..., None] * velocity[:, None]  # (n, M, 3)
+        d = np.linalg.norm(self.body[None] - centres[:, :, None], axis=-1).min(axis=(1, 2))
+        end = start + (stop_s - start_s)[:, None] * velocity
+        hold = np.array([_segment_distance(self.body[-1], c0, c1).min()
+                         for c0, c1 in zip(centres[:, -1], end, strict=True)])
+        # Where it waits until start_s (what plan sees at t = 0): clear of the whole swept body.
+        waiting = np.asarray(self.tree.query(start)[0])
+        return np.minimum(np.minimum(d, hold), waiting) - radii - b.body_r >= b.required + _SCREEN_MM
+
+
+def _segment_distance(points, a, b) -> np.ndarray:
+    """Distance of each point (N, 3) to the segment from a (3,) to b (3,), (N,) mm."""
+    ab = b - a
+    u = np.clip((points - a) @ ab / max(float(ab @ ab), 1e-12), 0.0, 1.0)
+    return np.linalg.norm(points - (a + u[:, None] * ab), axis=1)
+
+
+def _place_moving(robot, gen, builder: _Builder, n: int) -> tuple[list[Sphere], float] | None:
+    """moving: n spheres on straight paths through the certificate's swept body, clear at its timing,
+    and their certified clearance to the motion at that timing (mm); None when they could not be placed."""
+    crossings = _Crossings(robot, builder)
+    out: list[Sphere] = []
+    least = math.inf
+    for _ in range(_MOVING_ROUNDS):
+        start, velocity, start_s, stop_s, radii = crossings.make(gen, _BATCH)
+        for k in np.flatnonzero(crossings.screen(start, velocity, start_s, stop_s, radii)):
+            sphere = Sphere(start[k], radius=float(radii[k]),
+                            motion=LinearMotion(velocity[k], float(start_s[k]), float(stop_s[k])))
+            gap = timed_clearance(robot, Scene(obstacles=[sphere]), crossings.q, crossings.times,
+                                  target_mm=builder.required)
+            if gap >= builder.required:
+                out.append(sphere)
+                least = min(least, gap)
+                if len(out) == n:
+                    return out, least
+                break
+    return None
+
+
+def _at_t0(robot, builder: _Builder, movers: list[Sphere]) -> float:
+    """Certified clearance, mm, of the certificate motion to the whole scene where it is at t = 0."""
+    still = [Sphere(c, radius=float(r)) for c, r in zip(builder.centers, builder.radii, strict=True)]
+    scene = Scene(obstacles=[*still, *(m.at(0.0) for m in movers)])
+    return certify(robot, scene, builder.motion).min_clearance_mm
+
+
+def _moving_text(robot, builder: _Builder, movers: list[Sphere], gap: float) -> str:
+    """What the description says of the moving spheres: how many, their speeds, the certified ``gap``
+    (mm) at the certificate motion's nominal timing."""
+    _, times = certificate_timing(robot, Scene(certificate_motion=builder.motion))
+    speeds = ", ".join(f"{m.motion.max_speed():.1f}" for m in movers if m.motion is not None)
+    return (f", and {len(movers)} moving sphere{'s' * (len(movers) > 1)} (linear, {speeds} mm/s) whose paths "
+            f"cross its swept body; at its nominal timing (certificate_timing: {times[-1]:.2f} s, then held "
+            f"at the goal) it keeps a certified {gap:.2f} mm from the moving spheres")
+
+
 def _generate(robot, family: str, gen: np.random.Generator, k: int, clearance: float, margin: float,
               name: str, seed, index: int, pairs) -> Scene:
     """The scene; GenerationError after ``_PAIR_ATTEMPTS`` start/goal draws that could not take k spheres.
@@ -575,7 +818,13 @@ def _generate(robot, family: str, gen: np.random.Generator, k: int, clearance: f
                                                       tolerance_mm=DEFAULT_TOLERANCE_MM)
             if builder.certified < builder.required:
                 continue
-        how = ""
+        how, movers = "", []
+        if family == "moving":
+            found = _place_moving(robot, gen, builder, int(gen.integers(*_MOVING_COUNT, endpoint=True)))
+            if found is None or _at_t0(robot, builder, found[0]) < builder.required:
+                continue
+            movers = found[0]
+            how = _moving_text(robot, builder, *found)
         if family == "bent":
             direct = certify(robot, builder.scene(), motion[[0, -1]]).min_clearance_mm
             if direct >= clearance:
@@ -587,9 +836,10 @@ def _generate(robot, family: str, gen: np.random.Generator, k: int, clearance: f
         description = (f"Generated {family} scene, {seed_text}, index {index}: {k} spheres; feasible by "
                        f"its certificate_motion (certified clearance {builder.certified:.2f} mm >= "
                        f"{clearance:g} mm + margin {margin:g} mm){how}.")
-        return Scene(centers=builder.centers, radii=builder.radii, clearance=clearance,
-                     start_configuration=motion[0], goal=builder.goal_tip, certificate_motion=builder.motion,
-                     name=name, description=description)
+        still = [Sphere(c, radius=float(r)) for c, r in zip(builder.centers, builder.radii, strict=True)]
+        return Scene(obstacles=[*still, *movers], clearance=clearance, start_configuration=motion[0],
+                     goal=builder.goal_tip, certificate_motion=builder.motion, name=name,
+                     description=description)
     raise GenerationError(
         f"could not generate a {family!r} scene with {k} spheres for robot {robot.source} "
         f"(clearance {clearance:g} mm + feasibility margin {margin:g} mm) in {_PAIR_ATTEMPTS} start/goal "

@@ -20,14 +20,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("scenes", help="generate random scenes feasible by construction (TOML files)")
     p.add_argument("--family", required=True, metavar="|".join(FAMILIES),
                    help="how the spheres are placed: "
-                        + ", ".join(f"{name} ({k} spheres)" for name, k in FAMILIES.items()))
+                        + ", ".join(f"{name} ({k} spheres)" if name != "moving" else
+                                    f"{name} ({k} still spheres and 1-3 moving ones)"
+                                    for name, k in FAMILIES.items()))
     p.add_argument("--count", type=flag("--count"),
                    required=True, metavar="N", help="number of scenes (>= 1)")
     p.add_argument("--seed", type=flag("--seed"), required=True, metavar="S",
                    help="seed (the same seed gives the same scenes)")
     add_robot_option(p)
     p.add_argument("--obstacles", type=flag("--obstacles"), default=None, metavar="K",
-                   help="spheres per scene (default: the family's)")
+                   help="spheres per scene (default: the family's; moving: the still ones)")
     p.add_argument("--clearance", type=flag("--clearance"), default=2.0, metavar="MM",
                    help="the scenes' required clearance, mm (default 2)")
     p.add_argument("--shapes", action="store_true",
