@@ -161,6 +161,11 @@ def test_moving_scenes_are_reproducible_by_seed(robot, moving_scenes):
         assert "moving sphere" in scene.description and "nominal timing" in scene.description
     dense = generate_scene(robot, "moving", rng=5, obstacles=8)
     assert dense.n_obstacles - dense.moving.sum() == 8
+    # --shapes: each moving sphere's inscribed shape moves as it did.
+    shaped = generate_scenes(robot, "moving", 1, rng=21, shapes=True)[0]
+    assert "sphere" not in {ob.kind for ob in shaped.obstacles}
+    assert [ob.motion and ob.motion.to_dict() for ob in shaped.obstacles] == \
+        [ob.motion and ob.motion.to_dict() for ob in moving_scenes[0].obstacles]
 
 
 def test_moving_spheres_move_straight_at_5_to_30_mm_s_and_stop(moving_scenes):
@@ -189,7 +194,7 @@ def test_the_certificate_motion_is_clear_at_its_nominal_timing_only(robot, movin
     body_r = 0.5 * robot.outer_diameter
     for scene in moving_scenes:
         q, times = scene_gen.certificate_timing(robot, scene)
-        assert scene_gen.timed_clearance(robot, scene, q, times) >= required
+        assert scene_gen.timed_clearance(robot, scene, q, times, target_mm=required) >= required
         # An independent dense check: body and spheres sampled every 5 ms until they have all stopped.
         end = max(ob.motion.stop_s for ob in _movers(scene))
         t = np.arange(0.0, end + 0.005, 0.005)
