@@ -53,8 +53,8 @@ to spare. Where the spheres go depends on the family:
   at t = 0, moving from t = 0, when it must to reach p by tau; a sphere too slow to come from a clear
   point in time is not used, so slow spheres are rarer than the uniform draw). After p it goes on
   until it is outside the workspace (more than a robot length plus its radius, the body radius and
-  the clearance from the segment of the stem's top positions, which holds every body point) and
-  stops there.
+  the clearance from the segment of the stem's top positions: every point of the bending
+  segments lies within a robot length of it) and stops there.
 
   *Feasible by construction* means for it: the certificate motion executed at its *nominal timing*
   (:func:`certificate_timing`: its legs sampled densely and timed as a run times a plan of them,
@@ -698,7 +698,8 @@ class _Crossings:
         self.tree = cKDTree(self.body.reshape(-1, 3))
         L = robot.total_length
         self.reach = np.arange(0.0, 3.0 * L, 2.0)  # distances along a path, mm
-        # Every body point lies within L of the axis between the lowest and highest stem tops.
+        # Every point of the bending segments lies within L of the axis between the lowest and highest
+        # stem tops: a sphere farther than L plus the gaps from it is out of the robot's reach.
         self.axis = np.array([[0.0, 0.0, robot.base_length + z] for z in (robot.z_min, robot.z_max)])
         self.s = robot.backbone_arc_lengths(_SWEEP_POINTS)
 
