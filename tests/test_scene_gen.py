@@ -399,6 +399,16 @@ def test_cli_writes_bent_scenes(capsys, tmp_path, robot):
         assert again.to_dict() == scene.to_dict() and len(again.certificate_motion) in (3, 4)
 
 
+def test_cli_writes_moving_scenes_with_their_motion_tables(capsys, tmp_path, robot):
+    code, out, _ = run(capsys, "scenes", "--family", "moving", "--count", "1", "--seed", "7", "--quiet",
+                       "--out", str(tmp_path / "moving"))
+    assert code == 0
+    file = json.loads(out)["files"][0]
+    again = Scene.from_toml(file)
+    assert again.to_dict() == generate_scene(robot, "moving", rng=7).to_dict()
+    assert 1 <= again.moving.sum() <= 3 and "motion" in tomllib.loads(Path(file).read_text())["obstacle"][-1]
+
+
 def test_campaign_spec_generates_bent(robot):
     scenes = parse_scenes(["generated:bent:2:5"], robot)
     assert [s.name for s in scenes] == ["bent-000", "bent-001"]
