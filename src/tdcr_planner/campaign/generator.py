@@ -95,11 +95,12 @@ import numpy as np
 from ..errors import GenerationError, InputError
 from ..io.files import atomic_write_text
 from ..model import kinematics as kin
-from ..planning.certify import DEFAULT_TOLERANCE_MM, certify
+from ..planning.certify import DEFAULT_TOLERANCE_MM, certify, certify_moving
 from ..planning.timing import configuration_times
 from ..world.motion import LinearMotion, Motion, PeriodicMotion, WaypointMotion
 from ..world.obstacles import Box, Capsule, Cylinder, Obstacle, Sphere
 from ..world.scene import Scene, capsule_clearance, capsule_gaps
+from ..world.tracking import ScheduledBalls
 
 if TYPE_CHECKING:
     from numpy.typing import ArrayLike
@@ -631,20 +632,18 @@ def _hold_times(motion: Motion, end_s: float) -> np.ndarray:
 
 
 def timed_clearance(robot: Robot, scene: Scene, configurations: ArrayLike, times: ArrayLike, *,
-                    target_mm: float | None = None, tolerance_mm: float = _TOLERANCE_MM,
-                    max_depth: int = 10) -> float:
+                    target_mm: float | None = None, tolerance_mm: float = _TOLERANCE_MM) -> float:
     """Certified lower bound of the clearance, mm, of a timed motion among moving obstacles.
 
     The body goes through ``configurations`` (M, 5), reaching row i at ``times[i]`` (M,) s
     (actuation linear between rows, as :func:`~tdcr_planner.planning.certify.certify` executes
     them), then holds the last row for ever; each obstacle is where its motion has it at that time.
-    The still obstacles are certified over the whole motion at once. For a moving one, each time
-    interval [t_a, t_b] is bounded with its offset's box (:meth:`Motion.box`): the obstacle placed at
-    the box's centre, its gap lowered by the box's half-diagonal h (a sphere: radius + h, exact for
-    it); the hold lasts until the motion has covered all it will, in pieces between the motion's
-    knots (:func:`_hold_times`; a linear motion that never stops cannot be bounded). An interval
-    whose bound is below ``target_mm`` (default the scene's clearance) is halved in time and
-    configuration, up to ``max_depth`` times.
+    The still obstacles are certified over the whole motion at once (:func:`certify`), the moving
+    ones with :func:`~tdcr_planner.planning.certify.certify_moving` of the scene's own motion
+    (:class:`~tdcr_planner.world.tracking.ScheduledBalls`: each sub-interval's offset box, exact for
+    a sphere); the hold lasts until the motions have covered all they will (:func:`_hold_times`; a
+    linear motion that never stops cannot be bounded). ``target_mm`` (default the scene's
+    clearance): a bound that reaches it is not refined further.
     """
     q, t = np.asarray(configurations, dtype=float), np.asarray(times, dtype=float)
     if q.ndim != 2 or q.shape[1] != 5 or t.shape != (len(q),) or np.any(np.diff(t) < 0):
@@ -655,34 +654,14 @@ def timed_clearance(robot: Robot, scene: Scene, configurations: ArrayLike, times
     out = math.inf
     if still:
         out = certify(robot, Scene(obstacles=still), q, tolerance_mm=tolerance_mm).min_clearance_mm
-    for ob in scene.obstacles:
-        if ob.motion is None:
-            continue
-        pieces = [(q[i], q[i + 1], t[i], t[i + 1]) for i in range(len(q) - 1)]
-        hold = _hold_times(ob.motion, float(t[-1]))
-        pieces += [(q[-1], q[-1], a, b) for a, b in zip(hold[:-1], hold[1:], strict=True)]
-        for qa, qb, ta, tb in pieces:
-            out = min(out, _interval_bound(robot, ob, qa, qb, ta, tb, target, tolerance_mm, max_depth))
+    moving = [ob.motion for ob in scene.obstacles if ob.motion is not None]
+    if moving:
+        hold = np.unique(np.concatenate([_hold_times(m, float(t[-1])) for m in moving]))[1:]
+        q, t = np.concatenate([q, np.repeat(q[-1:], len(hold), axis=0)]), np.concatenate([t, hold])
+        bound = certify_moving(robot, ScheduledBalls(scene), [(q, t)], required_mm=target,
+                               tolerance_mm=tolerance_mm)
+        out = min(out, float(bound.min_clearance_mm[0]))
     return out
-
-
-def _interval_bound(robot, ob: Obstacle, qa, qb, ta: float, tb: float, target: float, tolerance_mm: float,
-                    depth: int) -> float:
-    """Certified gap, mm, of the straight motion qa -> qb over [ta, tb] s to ``ob`` moving meanwhile."""
-    assert ob.motion is not None
-    lo, hi = ob.motion.box(ta, tb)
-    half = 0.5 * float(np.linalg.norm(hi - lo))
-    centre = ob.position + 0.5 * (lo + hi)
-    placed = Sphere(centre, radius=ob.radius + half) if isinstance(ob, Sphere) else ob.placed(centre)
-    motion = np.stack([qa, qb])
-    gap = certify(robot, Scene(obstacles=[placed]), motion, tolerance_mm=tolerance_mm).min_clearance_mm
-    gap -= 0.0 if isinstance(ob, Sphere) else half
-    if gap >= target or depth <= 0 or half == 0.0:
-        return gap
-    qm = kin.uv_to_configuration(0.5 * (kin.configuration_to_uv(qa) + kin.configuration_to_uv(qb)))
-    tm = 0.5 * (ta + tb)
-    return min(_interval_bound(robot, ob, qa, qm, ta, tm, target, tolerance_mm, depth - 1),
-               _interval_bound(robot, ob, qm, qb, tm, tb, target, tolerance_mm, depth - 1))
 
 
 class _Crossings:
