@@ -122,3 +122,59 @@ def test_table5_flags_a_safe_run_below_the_required_clearance():
     assert "1 seed (0) (quick mode, `--quick`: CoDE 60 generations)" in close
     clear = _markdown(_table5_summary(6.0, []))
     assert "below the" not in clear and "safe (0 zones, min 6.0 mm)" in clear
+
+
+def _seeded_table(out_dir, runs, quick, progress, engine=None):
+    """A table that writes one plan file per seed, like Table 3's ``plans/``."""
+    (out_dir / "plans").mkdir(parents=True, exist_ok=True)
+    for seed in range(runs or 1):
+        (out_dir / "plans" / f"seed{seed}.json").write_text("{}")
+    (out_dir / "seeded.md").write_text(f"{runs} seeds\n")
+    return {"verdict": "fine"}
+
+
+@pytest.fixture
+def seeded_table(monkeypatch):
+    import sys
+    import types
+
+    module = types.ModuleType("seeded_table_module")
+    module.OUTPUTS = ("seeded.md", "plans/*.json")
+    monkeypatch.setitem(sys.modules, module.__name__, module)
+    _seeded_table.__module__ = module.__name__
+    tables = Registry("table")
+    tables.add("seeded", _seeded_table)
+    monkeypatch.setattr(experiments, "TABLES", tables)
+
+
+def test_reproduce_refuses_a_folder_with_an_earlier_runs_files(seeded_table, tmp_path, capsys):
+    assert main(["reproduce", "seeded", "--out", str(tmp_path), "--runs", "5", "--quiet"]) == 0
+    (tmp_path / "notes.txt").write_text("mine")
+    capsys.readouterr()
+    # A second run with fewer seeds would leave seeds 2..4 beside its own: refused, nothing touched.
+    assert main(["reproduce", "seeded", "--out", str(tmp_path), "--runs", "2", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert f"--out {tmp_path} holds the results of an earlier `reproduce seeded` (seeded.md, " \
+           "5 x plans/*.json)" in err and "--overwrite" in err
+    assert len(list((tmp_path / "plans").glob("*.json"))) == 5
+    # --overwrite removes the table's own files first and says which; other files stay.
+    assert main(["reproduce", "seeded", "--out", str(tmp_path), "--runs", "2", "--quiet", "--overwrite"]) == 0
+    err = capsys.readouterr().err
+    assert f"removed 6 files of an earlier `reproduce seeded` from {tmp_path} (seeded.md, 5 x plans/*.json)" \
+        in err
+    assert sorted(p.name for p in (tmp_path / "plans").glob("*.json")) == ["seed0.json", "seed1.json"]
+    assert (tmp_path / "notes.txt").read_text() == "mine"
+
+
+def test_earlier_results_of_the_built_in_tables_and_of_all(tmp_path):
+    (tmp_path / "plans").mkdir()
+    for name in ("table3.json", "plans/case1_code_seed0.json", "plans/case1_code_seed1.json", "notes.txt"):
+        (tmp_path / name).write_text("{}")
+    found = experiments.earlier_results("table3", tmp_path)
+    assert found == {"table3.json": [tmp_path / "table3.json"],
+                     "plans/*.json": [tmp_path / "plans" / f"case1_code_seed{s}.json" for s in (0, 1)]}
+    assert experiments.earlier_results("table5", tmp_path) == {}
+    (tmp_path / "table5").mkdir()
+    (tmp_path / "table5" / "case3_seed0_hybrid.csv").write_text("")
+    (tmp_path / "REPORT.md").write_text("")
+    assert list(experiments.earlier_results("all", tmp_path)) == ["REPORT.md", "table5/*_seed*_*.csv"]

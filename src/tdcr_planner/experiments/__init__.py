@@ -8,16 +8,22 @@ with the paper's numbers beside ours and a one-sentence ``"verdict"``.
 ``progress(fraction: float, text: str)`` reports progress (may be a no-op);
 ``engine`` (a :class:`~tdcr_planner.campaign.engine.Engine`, default in
 process) is where its runs execute (``reproduce --workers``, ``--scheduler``).
+
+A table module's ``OUTPUTS`` lists the files it writes (globs relative to
+``out_dir``); :func:`earlier_results` finds them, so that ``reproduce`` refuses a
+folder an earlier run wrote into instead of mixing that run's files with its own.
 """
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 from ..registry import Registry
 
-__all__ = ["TABLES", "get_table"]
+__all__ = ["TABLES", "get_table", "earlier_results", "REPORT_OUTPUTS"]
 
 #: The reproduced tables by name (``reproduce TABLE``).
 TABLES: Registry[Callable[..., dict[str, Any]]] = Registry("table")
@@ -28,3 +34,37 @@ for _name in ("table2", "table3", "table4", "table5"):
 def get_table(name: str) -> Callable[..., dict[str, Any]]:
     """The ``run`` function of a table; InputError listing the valid names otherwise."""
     return TABLES[name]
+
+
+#: What ``reproduce all`` writes beside the tables' folders.
+REPORT_OUTPUTS = ("REPORT.md", "summary.json")
+
+
+def earlier_results(name: str, out_dir: str | Path) -> dict[str, list[Path]]:
+    """The files of an earlier run of table ``name`` (or ``"all"``) in ``out_dir``, by glob.
+
+    Parameters
+    ----------
+    name : str
+        A key of :data:`TABLES`, or ``"all"`` (``REPORT.md``, ``summary.json`` and each table's
+        files in its sub-folder ``out_dir/<table>``).
+    out_dir : path
+        The folder the table would write into.
+
+    Returns
+    -------
+    dict
+        Glob relative to ``out_dir`` (``"plans/*.json"``, ``"table3/fig8_*.png"``) -> the
+        existing files it matches, sorted; only globs that match. A table module without
+        ``OUTPUTS`` is taken to write ``<name>.*``.
+    """
+    out_dir = Path(out_dir)
+    if name == "all":
+        found = {f: [out_dir / f] for f in REPORT_OUTPUTS if (out_dir / f).is_file()}
+        for table in sorted(TABLES):
+            found |= {f"{table}/{g}": files for g, files in earlier_results(table, out_dir / table).items()}
+        return found
+    module = sys.modules.get(get_table(name).__module__)
+    globs = getattr(module, "OUTPUTS", (f"{name}.*",))
+    matches = {g: sorted(p for p in out_dir.glob(g) if p.is_file()) for g in globs}
+    return {g: files for g, files in matches.items() if files}
