@@ -30,13 +30,14 @@ from ..world.scene import load_scene
 
 __all__ = ["run", "OUTPUTS", "PAPER", "SCENE", "TARGET_RATIO"]
 
+#: The files :func:`run` writes into its folder (globs; ``reproduce`` refuses a folder holding them).
+OUTPUTS = ("table2.md", "table2.json", "fig7.png")
+
 #: The paper's Table 2 (fitness).
 PAPER = {"de": {"best": 228.6, "worst": 251.6, "mean": 245.9, "rms": 246.2},
          "code": {"best": 179.3, "worst": 188.6, "mean": 183.6, "rms": 183.6}}
 SCENE = "case1"
 RUNS = 5
-#: The files :func:`run` writes into its folder (globs; ``reproduce`` refuses a folder holding them).
-OUTPUTS = ("table2.md", "table2.json", "fig7.png")
 #: Our target: CoDE's mean best fitness at most this fraction of DE's (paper: 0.75).
 TARGET_RATIO = 0.85
 QUICK = {"runs": 2, "maxiter": 30}

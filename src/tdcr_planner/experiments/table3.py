@@ -48,6 +48,9 @@ from ..world.scene import load_scene
 
 __all__ = ["run", "OUTPUTS", "PAPER", "CASES", "METHODS", "RRT_BUDGET_S"]
 
+#: The files :func:`run` writes into its folder (globs; ``reproduce`` refuses a folder holding them).
+OUTPUTS = ("table3.md", "table3.json", "fig8_*.png", "plans/*.json")
+
 CASES = ("case1", "case2", "case3")
 #: Row keys and labels.
 METHODS = {"code": "CoDE (paper preset)", "code_default": "CoDE (default preset)", "rrtstar": "W-Space RRT*",
@@ -58,8 +61,6 @@ LADDER_S = (1.0, 2.0, 5.0, 10.0, 15.0)
 #: The CoDE rows, each compared with RRT*.
 CODE_ROWS = {"code": "paper", "code_default": "default"}
 RUNS = 5
-#: The files :func:`run` writes into its folder (globs; ``reproduce`` refuses a folder holding them).
-OUTPUTS = ("table3.md", "table3.json", "fig8_*.png", "plans/*.json")
 QUICK_RUNS = 2
 #: Fixed time budget of the RRT* row, s (the paper's RRT* took 11-42 s).
 RRT_BUDGET_S = 20.0

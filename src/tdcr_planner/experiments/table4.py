@@ -40,12 +40,13 @@ from ..model.robot import Robot
 
 __all__ = ["run", "OUTPUTS", "measure", "run_id", "record_calibration_log"]
 
+#: The files :func:`run` writes into its folder (globs; ``reproduce`` refuses a folder holding them).
+OUTPUTS = ("table4.md", "table4.json", "fig9.png", "fig10.png")
+
 PAPER = {"MinE_mm": 1.20, "MaxE_mm": 2.64, "MAE_mm": 1.90, "RMSE_mm": 1.94, "RMSE_percent": 1.18,
          "ukf_step_ms": 3.7}
 CONFIGURATIONS = 43
 QUICK_CONFIGURATIONS = 12
-#: The files :func:`run` writes into its folder (globs; ``reproduce`` refuses a folder holding them).
-OUTPUTS = ("table4.md", "table4.json", "fig9.png", "fig10.png")
 HOLD_CYCLES = 10
 OBSERVATION_POINTS = 6
 #: The calibration run of the calibrated estimator: its seed (no evaluated seed is this one) and length.

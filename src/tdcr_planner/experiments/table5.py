@@ -45,6 +45,11 @@ from ..world.scene import BUILTIN_SCENES, load_scene
 
 __all__ = ["run", "OUTPUTS", "PIPELINES", "PAPER"]
 
+#: The files :func:`run` writes into its folder (globs; ``reproduce`` refuses a folder holding them):
+#: its Markdown, JSON, figures and one run log (CSV and ``.meta.json``) per scene, seed and method.
+OUTPUTS = ("table5.md", "table5.json", "fig11.png", "fig13.png", "fig14.png", "*_seed*_*.csv",
+           "*_seed*_*.meta.json")
+
 #: The compared pipelines: label -> (planning method, controller name) of the protocol.
 PIPELINES = {"rrtstar_open_loop": ("rrtstar", "none"), "code_open_loop": ("code", "none"),
              "hybrid": ("code", "mpc"), "nsp": ("code", "nsp")}
@@ -58,10 +63,6 @@ PAPER = {"rrtstar_open_loop": {"collided": True, "intruded": 2},
 #: RRT*'s time budget, s, and the quick mode's settings.
 RRT_BUDGET_S = 10.0
 QUICK_RRT_BUDGET_S = 3.0
-#: The files :func:`run` writes into its folder (globs; ``reproduce`` refuses a folder holding them):
-#: its Markdown, JSON, figures and one run log (CSV and ``.meta.json``) per scene, seed and method.
-OUTPUTS = ("table5.md", "table5.json", "fig11.png", "fig13.png", "fig14.png", "*_seed*_*.csv",
-           "*_seed*_*.meta.json")
 QUICK_CODE_ITERATIONS = 60
 
 
