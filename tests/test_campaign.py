@@ -90,6 +90,19 @@ def test_parse_scenes_and_run_keys(tmp_path):
     assert build_runs(robot, [renamed], parse_methods("code"), 1, seed=7)[0].key != runs[0].key
 
 
+def test_a_campaign_time_budget_does_not_cut_the_paper_presets_full_search():
+    from tdcr_planner.campaign import execute_run
+
+    robot, scene = Robot.default(), load_scene("case1")
+    methods = parse_methods("code,code:preset=paper:maxiter=3")
+    cut, paper = build_runs(robot, [scene], methods, 1, time_budget_s=1e-3)
+    assert cut.options == {"time_budget_s": 1e-3} and paper.options == {"preset": "paper", "maxiter": 3}
+    # Its run is the same run, and key, whatever the campaign's budget.
+    assert paper.key == build_runs(robot, [scene], methods[1:2], 1)[0].key
+    outcome = execute_run(paper)  # a 1 ms budget would have stopped it after one generation
+    assert [a["nit"] for a in outcome.plan.info["attempts"]] == [3]
+
+
 def test_database_has_ompl_schema_and_a_failing_run_is_recorded(tmp_path):
     db = tmp_path / "results.db"
     result = run_campaign(Robot.default(), [load_scene("case1"), unreachable_scene()], parse_methods(FAST),

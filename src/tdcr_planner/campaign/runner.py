@@ -84,7 +84,9 @@ def run_campaign(robot: Robot, scenes: Sequence[Scene], methods: Sequence[Method
     runs : int
         Seeds per scene and method.
     time_budget_s : float, optional
-        Every method's ``time_budget_s`` (None: each method's default).
+        Every method's ``time_budget_s`` (None: each method's default), but the paper preset's
+        (``code:preset=paper``, ``de:preset=paper``): that is the paper's one full search, uncut
+        (:attr:`MethodConfig.full_search <tdcr_planner.campaign.spec.MethodConfig.full_search>`).
     seed : int
         First seed.
     engine : Engine, optional

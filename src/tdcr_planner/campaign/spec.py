@@ -58,6 +58,16 @@ class MethodConfig:
         """The options as canonical JSON (``plannerConfigs.settings``)."""
         return json.dumps(self.options, sort_keys=True)
 
+    @property
+    def full_search(self) -> bool:
+        """Whether this is the paper's one full search (CoDE or DE, ``preset=paper``, no budget of its own).
+
+        A campaign's time budget does not cut it: the paper preset is there to
+        reproduce the paper's searches, all ``maxiter`` generations of them.
+        """
+        return (self.method in _EVOLUTION_METHODS and self.options.get("preset") == "paper"
+                and self.options.get("time_budget_s") is None)
+
 
 def _format_value(value: Any) -> str:
     return "none" if value is None else str(value).lower() if isinstance(value, bool) else str(value)
@@ -192,7 +202,9 @@ class RunSpec:
     method : MethodConfig
     seed : int
     time_budget_s : float or None
-        Passed to the method as ``time_budget_s`` (None: the method's default).
+        The campaign's time budget, s: passed to the method as ``time_budget_s``
+        (None: the method's default), but for the paper's full search
+        (:attr:`MethodConfig.full_search`), which it does not cut.
     """
 
     robot: dict[str, Any]
@@ -211,8 +223,10 @@ class RunSpec:
 
     @property
     def options(self) -> dict[str, Any]:
-        """The keywords of ``plan()``: the method's options and the campaign's time budget."""
-        budget = {} if self.time_budget_s is None else {"time_budget_s": self.time_budget_s}
+        """The keywords of ``plan()``: the method's options and the campaign's time budget (not for the
+        paper's full search, whose runs and keys are then the same whatever the budget)."""
+        cut = self.time_budget_s is not None and not self.method.full_search
+        budget = {"time_budget_s": self.time_budget_s} if cut else {}
         return {**self.method.options, **budget}
 
     @property

@@ -25,7 +25,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=flag("--seed"),
                    default=0, help="first seed; runs use SEED .. SEED+K-1 (default 0)")
     p.add_argument("--time-budget", type=flag("--time-budget"), default=None, metavar="S",
-                   help="every method's time budget, s (default: each method's own)")
+                   help="every method's time budget, s (default: each method's own); not the paper "
+                   "preset's (code:preset=paper, de:preset=paper): the paper's one full search")
     p.add_argument("--db", type=Path, default=Path("results.db"),
                    help="SQLite results database (default: results.db)")
     p.add_argument("--resume", action="store_true",
