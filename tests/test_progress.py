@@ -141,3 +141,46 @@ def test_a_terminal_that_reports_no_width_still_gets_a_bar():
               "with fraction_progress('work') as progress:\n    progress(1.0, 'done')\n")
     code, err = _run_on_a_terminal("-c", script, columns=0)
     assert code == 0 and "work: 100%|" in err and "done" in err
+
+
+def test_plan_and_run_campaign_draw_their_own_bar_on_a_terminal(tty_stderr, tmp_path):
+    import tdcr_planner as tp
+    from tdcr_planner.campaign import Engine, parse_methods
+
+    stream = tty_stderr()
+    robot, scene = tp.load_robot(), tp.load_scene("case1")
+    tp.plan(robot, scene, rng=0, maxiter=3, popsize=4)
+    assert "plan code: 100%|" in stream.getvalue() and stream.getvalue().endswith("\n")
+    before = stream.getvalue()
+    tp.plan(robot, scene, rng=0, maxiter=3, popsize=4, progress=False)
+    calls = []
+    tp.plan(robot, scene, rng=0, maxiter=3, popsize=4, progress=lambda f, text: calls.append(f))
+    assert stream.getvalue() == before and calls[-1] == 1.0  # a callable is called instead
+    # A campaign's bar counts its runs; its plans draw none of their own.
+    tp.run_campaign(robot, [scene], parse_methods("code:preset=paper:maxiter=2"), tmp_path / "r.db", runs=2,
+                    engine=Engine(workers=1))
+    text = stream.getvalue()[len(before):]
+    assert "campaign: 100%|" in text and "2/2 runs, 0 failed" in text and "plan code" not in text
+    # The commands pass their own bar (silenced by --quiet): the library draws none beside it.
+    before = stream.getvalue()
+    plan = ["plan", "--scene", "case1", *QUICK_PLAN, "--out", str(tmp_path / "p.json"), "--quiet"]
+    assert main(plan) in (0, 3)
+    assert main(["benchmark", "--scenes", "case1", "--methods", "code:preset=paper:maxiter=2",
+                 "--workers", "1", "--db", str(tmp_path / "b.db"), "--quiet"]) == 0
+    assert BAR not in stream.getvalue()[len(before):]
+
+
+def test_a_notebook_kernel_is_watched_and_a_pipe_is_not(monkeypatch):
+    import types
+
+    from tdcr_planner.io.progress import reporting, watched
+
+    monkeypatch.setattr(sys, "stderr", io.StringIO())
+    assert not watched()
+    with reporting(True, "x") as report:
+        assert report is None
+    kernel = types.SimpleNamespace(config={"IPKernelApp": {"connection_file": "k.json"}})
+    monkeypatch.setitem(sys.modules, "IPython", types.SimpleNamespace(get_ipython=lambda: kernel))
+    assert watched()
+    monkeypatch.setitem(sys.modules, "IPython", types.SimpleNamespace(get_ipython=lambda: None))
+    assert not watched()  # IPython imported in a plain script: no kernel

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import ConfigError
+from ..io.progress import ProgressOption, reporting
 from ..model.robot import Robot
 from ..world.scene import Scene
 from .database import ResultsDB
@@ -65,11 +66,30 @@ def _stopped(spec: RunSpec, res: TaskResult) -> RunOutcome:
     return RunOutcome(spec.key, status, False, float("nan"), error=res.message)
 
 
+def _record(results: ResultsDB, spec: RunSpec, res: TaskResult, ids: tuple[int, int],
+            plans_dir: Path) -> RunOutcome | None:
+    """Write one task's result into ``results`` (its plan file into ``plans_dir``); its outcome, or
+    None for an attempt a worker death or the timeout ended that is run again."""
+    experiment, planner = ids
+    if res.failure and not res.final:
+        status = PlannerStatus.TIMEOUT if res.failure == "timeout" else PlannerStatus.CRASH
+        results.record_failed_attempt(spec, experiment, planner, res.attempt, status, res.message)
+        return None
+    outcome = _stopped(spec, res) if res.failure else res.value
+    path = None
+    if outcome.plan is not None:
+        file = outcome.plan.save(plans_dir / f"{spec.key[:16]}.json")
+        path = os.path.relpath(file, results.path.parent)
+    results.record(spec, outcome, experiment, planner, res.attempt, path)
+    return outcome
+
+
 def run_campaign(robot: Robot, scenes: Sequence[Scene], methods: Sequence[MethodConfig], db: str | Path, *,
                  runs: int = 1, time_budget_s: float | None = None, seed: int = 0,
                  engine: Engine | None = None, resume: bool = False, plans_dir: str | Path | None = None,
                  on_start: Callable[[int, int], None] | None = None,
-                 on_run: Callable[[RunSpec, RunOutcome], None] | None = None) -> CampaignResult:
+                 on_run: Callable[[RunSpec, RunOutcome], None] | None = None,
+                 progress: ProgressOption = True) -> CampaignResult:
     """Plan every scene with every method configuration, for the seeds ``seed`` to ``seed + runs - 1``.
 
     Parameters
@@ -101,6 +121,10 @@ def run_campaign(robot: Robot, scenes: Sequence[Scene], methods: Sequence[Method
         ``on_start(to_run, skipped)`` once the runs to do are known.
     on_run : callable, optional
         ``on_run(spec, outcome)`` after each run is written (the CLI's progress bar).
+    progress : bool or callable
+        True: a progress bar of the runs in a terminal or a notebook (none in a log or a pipe);
+        False: none; a callable: ``progress(fraction, text)`` after each run instead
+        (:mod:`tdcr_planner.io.progress`).
 
     Returns
     -------
@@ -124,24 +148,19 @@ def run_campaign(robot: Robot, scenes: Sequence[Scene], methods: Sequence[Method
         ran = failed = retried = crashed = 0
         if on_start is not None:
             on_start(len(todo), len(unique) - len(todo))
-        with engine:
+        with engine, reporting(progress, "campaign") as report:
             for res in engine.run(execute_run, todo):
-                spec, (experiment, planner) = todo[res.index], ids[res.index]
-                if res.failure and not res.final:
-                    status = PlannerStatus.TIMEOUT if res.failure == "timeout" else PlannerStatus.CRASH
-                    results.record_failed_attempt(spec, experiment, planner, res.attempt, status, res.message)
+                spec = todo[res.index]
+                outcome = _record(results, spec, res, ids[res.index], plans_dir)
+                if outcome is None:
                     retried += 1
                     continue
-                outcome = _stopped(spec, res) if res.failure else res.value
-                path = None
-                if outcome.plan is not None:
-                    file = outcome.plan.save(plans_dir / f"{spec.key[:16]}.json")
-                    path = os.path.relpath(file, db.parent)
-                results.record(spec, outcome, experiment, planner, res.attempt, path)
                 ran += 1
                 failed += not outcome.solved
                 crashed += outcome.status in (PlannerStatus.CRASH, PlannerStatus.TIMEOUT)
                 if on_run is not None:
                     on_run(spec, outcome)
+                if report is not None:
+                    report(ran / max(len(todo), 1), f"{ran}/{len(todo)} runs, {failed} failed")
     return CampaignResult(db, len(unique), len(unique) - len(todo), ran, failed, retried,
                           time.perf_counter() - t0, engine.describe(), crashed)

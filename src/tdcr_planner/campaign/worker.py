@@ -104,7 +104,7 @@ def execute_run(spec: RunSpec) -> RunOutcome:
         robot = Robot.from_dict(spec.robot, where="<campaign robot>")
         scene = Scene.from_dict(spec.scene, where=f"scene {spec.scene.get('name', '?')}",
                                 name=spec.scene.get("name", "scene"))
-        result = plan(robot, scene, spec.method.method, rng=spec.seed, **options)
+        result = plan(robot, scene, spec.method.method, rng=spec.seed, progress=None, **options)
     except Exception as exc:  # a failing run is data: recorded, never fatal to the campaign
         return RunOutcome(spec.key, PlannerStatus.CRASH, False, time.perf_counter() - t0,
                           error=f"{type(exc).__name__}: {exc}", host=host)

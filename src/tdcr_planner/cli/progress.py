@@ -1,9 +1,11 @@
 """Progress bars for the command line: tqdm on a terminal's stderr, nothing otherwise.
 
-Library functions report progress through callbacks and never draw; the CLI
-layer turns those reports into a bar: :func:`progress_bar` for what it counts
-itself (runs, bytes, frames), :func:`fraction_progress` for the library's
-``progress(fraction, text)`` callbacks (planners, tables). The bar is drawn
+Library functions report progress through callbacks (the long public ones draw
+a ``tqdm.auto`` bar of their own unless given a callback or False:
+:mod:`tdcr_planner.io.progress`); the CLI layer turns those reports into a bar:
+:func:`progress_bar` for what it counts itself (runs, bytes, frames),
+:func:`fraction_progress` for the library's ``progress(fraction, text)``
+callbacks (planners, tables), a callback even with ``quiet``. The bar is drawn
 only when stderr is a terminal (a log file or a pipe gets no control
 characters) and never with ``quiet`` (the commands' ``--quiet``).
 """
@@ -20,14 +22,12 @@ from typing import Any, TextIO
 
 from tqdm import tqdm
 
+from ..io.progress import FRACTION_FORMAT, bar_report
+
 __all__ = ["progress_bar", "fraction_progress", "add_quiet_option"]
 
-#: A percentage, the bar, elapsed and remaining time, and the callback's text (no "37/100": not a count).
-_FRACTION_FORMAT = "{desc}: {percentage:3.0f}%|{bar}| {elapsed}<{remaining}{postfix}"
 #: Columns and rows of a terminal that reports no size.
 _FALLBACK_SIZE = (80, 24)
-#: Characters of a callback's text shown after the bar (a planner's text grows with its numbers).
-_TEXT_WIDTH = 48
 
 
 def add_quiet_option(parser: argparse.ArgumentParser) -> None:
@@ -87,11 +87,5 @@ def fraction_progress(desc: str, *, quiet: bool = False) -> Iterator[Callable[[f
     ``quiet`` is false. It is closed (its line ended) when the block ends, so
     what the command prints next starts on a line of its own.
     """
-    with progress_bar(100, desc, quiet=quiet, unit="%", bar_format=_FRACTION_FORMAT) as bar:
-
-        def report(fraction: float, text: str = "") -> None:
-            bar.set_postfix_str(text[:_TEXT_WIDTH], refresh=False)
-            # update() redraws at most every 0.1 s: a planner reports every generation
-            bar.update(round(100 * min(max(float(fraction), 0.0), 1.0)) - bar.n)
-
-        yield report
+    with progress_bar(100, desc, quiet=quiet, unit="%", bar_format=FRACTION_FORMAT) as bar:
+        yield bar_report(bar)

@@ -54,7 +54,7 @@ def _plan_run(job: tuple[str, int, dict[str, Any]]) -> Plan:
     from ..planning.planner import plan
 
     method, seed, options = job
-    return plan(Robot.default(), load_scene(SCENE), method, rng=seed, **options)
+    return plan(Robot.default(), load_scene(SCENE), method, rng=seed, progress=None, **options)
 
 
 def run(out_dir: Path, runs: int | None, quick: bool, progress: Callable[[float, str], None],

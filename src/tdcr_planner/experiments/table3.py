@@ -80,7 +80,7 @@ def _run_code(robot: Robot, scene, seed: int, quick: bool, preset: str) -> Plan:
     from ..planning.planner import plan
 
     options: dict[str, Any] = {"maxiter": QUICK_CODE_ITERATIONS} if quick else {}
-    return plan(robot, scene, method="code", rng=seed, preset=preset, **options)
+    return plan(robot, scene, method="code", rng=seed, preset=preset, progress=None, **options)
 
 
 def _run_rrtstar(robot: Robot, scene, seed: int, budget: float,
@@ -112,7 +112,7 @@ def _matched(ladders: list[dict[float, Plan]], default: list[Plan]) -> tuple[flo
 def _run_cspace(robot: Robot, scene, seed: int, budget: float) -> Plan:
     from ..planning.planner import plan
 
-    return plan(robot, scene, method="cspace-rrtstar", rng=seed, time_budget_s=budget)
+    return plan(robot, scene, method="cspace-rrtstar", rng=seed, time_budget_s=budget, progress=None)
 
 
 def _stats(values: list[float]) -> dict[str, float] | None:

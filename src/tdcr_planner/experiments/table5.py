@@ -75,10 +75,10 @@ def _plans(job: tuple[str, int, bool, tuple[str, ...]]) -> dict:
     out = {}
     if "code" in methods:
         quick_options: dict[str, Any] = {"maxiter": QUICK_CODE_ITERATIONS} if quick else {}
-        out["code"] = plan(robot, scene, "code", rng=seed, preset="paper", **quick_options)
+        out["code"] = plan(robot, scene, "code", rng=seed, preset="paper", progress=None, **quick_options)
     if "rrtstar" in methods:
         budget = QUICK_RRT_BUDGET_S if quick else RRT_BUDGET_S
-        out["rrtstar"] = plan(robot, scene, "rrtstar", rng=seed, time_budget_s=budget)
+        out["rrtstar"] = plan(robot, scene, "rrtstar", rng=seed, time_budget_s=budget, progress=None)
     return out
 
 

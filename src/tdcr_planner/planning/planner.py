@@ -49,6 +49,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..errors import InputError
+from ..io.progress import ProgressOption, reporting
 from ..model import kinematics as kin
 from ..registry import Registry
 from .certify import Certificate, certify
@@ -175,7 +176,7 @@ def get_method(name: str) -> Callable[..., Plan]:
 
 
 def plan(robot: Robot, scene: Scene, method: str = "code", *, rng: int | np.random.Generator | None = None,
-         progress: Callable[[float, str], None] | None = None, **options: Any) -> Plan:
+         progress: ProgressOption = True, **options: Any) -> Plan:
     """Plan a motion of ``robot`` through ``scene`` from its start to its goal.
 
     Parameters
@@ -187,8 +188,9 @@ def plan(robot: Robot, scene: Scene, method: str = "code", *, rng: int | np.rand
         A key of :data:`METHODS`.
     rng : None, int or numpy.random.Generator
         An int is stored in the plan as its seed.
-    progress : callable, optional
-        ``progress(fraction, text)``.
+    progress : bool or callable
+        True: a progress bar in a terminal or a notebook (none in a log or a pipe); False:
+        none; a callable: ``progress(fraction, text)`` instead (:mod:`tdcr_planner.io.progress`).
     **options
         Passed to the method (for ``"code"``/``"de"`` see :func:`plan_evolutionary`,
         e.g. ``preset="paper"``).
@@ -207,7 +209,9 @@ def plan(robot: Robot, scene: Scene, method: str = "code", *, rng: int | np.rand
     >>> p.ok, p.configurations.shape[1], p.metrics.min_clearance_mm >= scene.clearance
     (True, 5, True)
     """
-    return get_method(method)(robot, scene, rng=rng, progress=progress, **options)
+    func = get_method(method)
+    with reporting(progress, f"plan {method}") as report:
+        return func(robot, scene, rng=rng, progress=report, **options)
 
 
 @dataclass

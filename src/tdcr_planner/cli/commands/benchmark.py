@@ -91,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
     with bar:
         result = run_campaign(robot, scenes, methods, args.db, runs=args.runs, time_budget_s=args.time_budget,
                               seed=args.seed, engine=engine, resume=args.resume, plans_dir=args.plans,
-                              on_start=on_start, on_run=on_run)
+                              on_start=on_start, on_run=on_run, progress=False)  # the bar above
     if args.out is not None:
         write_report(args.db, args.out)
     with ResultsDB(args.db) as db:
