@@ -79,13 +79,104 @@ def test_obstacles_have_one_colour_in_pngs_and_pages(saved, tmp_path):
     plan_plots.plot_plan(plan, tmp_path / "p.png")
     # Shading darkens a surface's faces, it keeps their hue: each obstacle is the palette's red.
     hue = rgb_to_hsv(to_rgb(palette.OBSTACLE))[0]
-    faces = [c.get_facecolor()[:, :3] for c in saved[0].axes[0].collections if len(c.get_facecolor()) > 20]
+    faces = [c.get_facecolor()[:, :3] for c in saved[0].axes[0].collections if c.get_gid() == "obstacle"]
     assert len(faces) == 5
     for f in faces:
         gap = np.abs(rgb_to_hsv(f)[:, 0] - hue)
         assert np.all(np.minimum(gap, 1 - gap) < 0.02)
     meshes = [t for t in figure(plan_view(plan), max_frames=3).data if t.type == "mesh3d"]
     assert len(meshes) == 5 and {m.color for m in meshes} == {palette.OBSTACLE}
+
+
+def test_plan_figure_shows_projections_the_gap_along_the_path_and_a_time_bar(saved, tmp_path):
+    from matplotlib.collections import PatchCollection
+
+    from tdcr_planner.planning.timing import sample_times
+
+    plan = _plan()
+    plan_plots.plot_plan(plan, tmp_path / "p.png")
+    fig = saved[0]
+    bars = [ax for ax in fig.axes if ax.get_label() == "<colorbar>"]
+    assert len(bars) == 1 and bars[0].get_ylabel() == "planned time of the pose (s)"
+    assert bars[0].get_ylim()[1] == pytest.approx(sample_times(plan)[-1])
+    flat = [ax for ax in fig.axes if ax.name == "rectilinear" and ax not in bars]
+    projections = {ax.get_title(): ax for ax in flat if ax.get_title().endswith("projection")}
+    assert set(projections) == {"x-y projection", "x-z projection", "y-z projection"}
+    for ax in projections.values():
+        assert ax.get_aspect() == 1.0  # equal mm on both axes
+        bodies = [c for c in ax.collections if isinstance(c, PatchCollection)]
+        assert len(bodies) == len(plan_plots.pose_indices(plan))
+        # Each pose is discs of the body's radius along its backbone (in data units, mm).
+        widths = [np.ptp(path.vertices, axis=0) for path in bodies[0].get_paths()]
+        np.testing.assert_allclose(widths, plan.robot.outer_diameter, rtol=1e-6)
+    gap_ax = next(ax for ax in flat if ax.get_ylabel() == "body-obstacle gap (mm)")
+    assert gap_ax.get_xlabel() == "planned time (s)"
+    line = next(ln for ln in gap_ax.get_lines() if ln.get_label().startswith("gap to the nearest"))
+    gaps = plan.scene.clearance_of(plan.robot, plan.configurations).minimum
+    np.testing.assert_allclose(line.get_ydata(), gaps)
+    # The certified minimum bounds the continuous motion: no sample is closer.
+    assert np.min(line.get_ydata()) >= plan.metrics.min_clearance_mm - 1e-9
+    labels = _legend_texts(gap_ax)
+    assert any(t.startswith("certified minimum") for t in labels) and "required clearance 2 mm" in labels
+
+
+def test_the_body_is_drawn_at_its_diameter():
+    from tdcr_planner.viz.robot3d import tube_surface
+
+    s = np.linspace(0.0, np.pi, 40)
+    line = np.column_stack([50 * np.cos(s), 50 * np.sin(s), 3 * s])  # a bent, climbing centreline
+    surface = tube_surface(line, 4.0)
+    assert surface.shape == (3, 40, 13)
+    offsets = np.moveaxis(surface, 0, -1) - line[:, None, :]
+    np.testing.assert_allclose(np.linalg.norm(offsets, axis=-1), 4.0)
+    tangent = np.gradient(line, axis=0)
+    assert np.max(np.abs(np.einsum("nsk,nk->ns", offsets, tangent))) < 1e-6  # rings square to the line
+
+
+def test_run_figure_names_the_quantity_and_keys_its_series(saved, tmp_path):
+    log = _short_run(tmp_path)
+    run_plots.plot_run(log, load_scene("case3"), tmp_path / "r.png")
+    ax = saved[0].axes[2]
+    assert ax.get_ylabel() == "actuation (mm)"  # one quantity; what the lines are is in the legends
+    legends = [a for a in ax.get_children() if a.__class__.__name__ == "Legend"]
+    keys = {lg.get_title().get_text(): [t.get_text() for t in lg.get_texts()] for lg in legends}
+    assert keys == {"actuator": ["q11", "q12", "q21", "q22", "z_T"],
+                    "series": ["command", "measured", "plan"]}
+
+
+def test_figure11_legend_leaves_every_bar_visible(saved, tmp_path):
+    log = _short_run(tmp_path)
+    run_plots.figure11(log, tmp_path / "f.png")
+    fig = saved[0]
+    fig.canvas.draw()
+    ax = fig.axes[0]
+    legend = ax.get_legend().get_window_extent()
+    assert legend.x0 >= ax.get_window_extent().x1  # beside the axes: no spike can hide behind it
+
+
+@pytest.mark.parametrize("suffix", [".pdf", ".svg"])
+def test_figures_write_vector_files(tmp_path, suffix):
+    plan = _plan()
+    path = plan_plots.plot_plan(plan, tmp_path / f"p{suffix}")
+    head = path.read_bytes()[:200]
+    assert head.startswith(b"%PDF") if suffix == ".pdf" else b"<svg" in head or b"<?xml" in head
+    assert path.stat().st_size > 10_000
+    run = run_plots.plot_run(_short_run(tmp_path), plan.scene, tmp_path / f"r{suffix}")
+    assert run.stat().st_size > 10_000
+
+
+def _short_run(tmp_path):
+    """A 40-cycle closed-loop run of the stored case-3 plan, read back from its log."""
+    from pathlib import Path
+
+    from tdcr_planner.io.runlog import read_run_log
+    from tdcr_planner.pipeline import SimulationSettings, simulate
+
+    path = tmp_path / "short.csv"
+    if not path.exists():
+        plan = Plan.load(Path(__file__).parent / "data" / "case3_plan_seed1.json")
+        simulate(plan, seed=0, log=path, settings=SimulationSettings(max_cycles=40))
+    return read_run_log(path)
 
 
 def test_plan_page_slider_is_in_seconds_of_the_timed_reference():

@@ -20,11 +20,15 @@ if TYPE_CHECKING:
     from ..model.robot import Robot
     from ..world.obstacles import Obstacle
 
-__all__ = ["new_axes", "label_axes_mm", "draw_robot", "draw_stem", "draw_frames", "set_equal_aspect",
-           "draw_obstacles", "obstacle_extent", "stem_points", "plt"]
+__all__ = ["new_axes", "label_axes_mm", "draw_robot", "draw_body", "draw_stem", "draw_frames",
+           "set_equal_aspect", "draw_obstacles", "obstacle_extent", "stem_points", "tube_surface", "plt"]
 
 #: Points along a drawn stem: the part outside the axes box is hidden point by point (axlim_clip).
 STEM_POINTS = 60
+#: Sides of the polygon a tube's cross-section is drawn as.
+TUBE_SIDES = 12
+#: What :func:`draw_obstacles` tags its surfaces with (``Artist.get_gid``), to tell them from bodies.
+OBSTACLE_GID = "obstacle"
 
 
 def new_axes(figsize: tuple[float, float] = (7, 7)) -> tuple[Figure, Axes3D]:
@@ -74,6 +78,40 @@ def draw_robot(ax: Axes3D, robot: Robot, q: ArrayLike, color: str | tuple[float,
     ax.scatter(*ends.T, color=color, s=12, alpha=alpha)
 
 
+def tube_surface(points: ArrayLike, radius: float, sides: int = TUBE_SIDES) -> np.ndarray:
+    """The surface of a tube of ``radius`` mm around a polyline ``points`` (n, 3), n >= 2.
+
+    Returns the grid ``(3, n, sides + 1)`` (x, y, z; along the line, around it) that
+    ``plot_surface`` takes. The cross-sections turn with the line without twisting
+    (each normal is the previous one made perpendicular to the new tangent).
+    """
+    p = np.asarray(points, dtype=float)
+    tangent = np.gradient(p, axis=0)
+    tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-12)
+    seed = np.eye(3)[int(np.argmin(np.abs(tangent[0])))]  # the axis least along the first tangent
+    normal = np.empty_like(p)
+    normal[0] = np.cross(tangent[0], seed)
+    normal[0] /= np.linalg.norm(normal[0])
+    for i in range(1, len(p)):
+        v = normal[i - 1] - np.dot(normal[i - 1], tangent[i]) * tangent[i]
+        normal[i] = v / np.linalg.norm(v)
+    binormal = np.cross(tangent, normal)
+    phi = np.linspace(0.0, 2.0 * np.pi, sides + 1)
+    ring = np.cos(phi)[None, :, None] * normal[:, None, :] + np.sin(phi)[None, :, None] * binormal[:, None, :]
+    return np.moveaxis(p[:, None, :] + radius * ring, -1, 0)
+
+
+def draw_body(ax: Axes3D, robot: Robot, q: ArrayLike, color: str | tuple[float, ...] = "C0",
+              label: str | None = None, alpha: float = 1.0, points_per_segment: int = 25) -> None:
+    """Draw configuration q (5,) at the body's size: the stem, and both segments as a tube of
+    the robot's ``outer_diameter`` (so that a gap to an obstacle looks as large as it is)."""
+    q = np.asarray(q, dtype=float)
+    s = np.linspace(0.0, robot.total_length, 4 * points_per_segment)
+    x, y, z = tube_surface(robot.body_points(q, s), 0.5 * robot.outer_diameter)
+    draw_stem(ax, robot.base_length + q[4], alpha)
+    ax.plot_surface(x, y, z, color=color, alpha=alpha, linewidth=0, shade=True, label=label)
+
+
 def draw_frames(ax: Axes3D, robot: Robot, q: ArrayLike, scale: float = 15.0) -> None:
     """Draw the base, segment-1 end and tip frames of q (5,) as RGB axes."""
     q = np.asarray(q, dtype=float)
@@ -95,8 +133,9 @@ def draw_obstacles(ax: Axes3D, obstacles: Sequence[Obstacle], color: str = palet
     for ob in obstacles:
         mesh = ob.surface()
         v = mesh.vertices
-        ax.plot_trisurf(v[:, 0], v[:, 1], v[:, 2], triangles=mesh.faces, color=color, alpha=alpha,
-                        linewidth=0)
+        surface = ax.plot_trisurf(v[:, 0], v[:, 1], v[:, 2], triangles=mesh.faces, color=color,
+                                  alpha=alpha, linewidth=0)
+        surface.set_gid(OBSTACLE_GID)
 
 
 def obstacle_extent(obstacles: Sequence[Obstacle]) -> np.ndarray:

@@ -56,21 +56,41 @@ def plot_run(log: Mapping[str, np.ndarray], scene: Scene, path: str | Path, titl
                  label="mid (estimated)")
     axes[1].set_ylabel("distance to the plan (mm)")
     axes[1].legend(loc="best", fontsize=8)
-    for i, a in enumerate(_ACT):
-        axes[2].plot(t, log[f"cmd_{a}"], color=f"C{i}", label=f"{a} command")
-        axes[2].plot(t, log[a], color=f"C{i}", ls=":", lw=1)
-        axes[2].plot(t, log[f"ref_{a}"], color=f"C{i}", ls="--", lw=0.8, alpha=0.6)
-    axes[2].set_ylabel("actuation (mm): command, measured (:), plan (--)")
-    axes[2].set_xlabel("t (s)")
-    axes[2].legend(loc="best", fontsize=7, ncol=3)
+    _actuation_axes(axes[2], log)
     fig.suptitle(title or "closed-loop run")
     return save_figure(fig, path)
+
+
+#: How the actuation panel draws each series of an actuator (its colour is the actuator's).
+#: (log column, series name, line style, line width, opacity).
+_ACTUATION_STYLES = (("cmd_{}", "command", "-", 1.5, 1.0), ("{}", "measured", ":", 1.0, 1.0),
+                     ("ref_{}", "plan", "--", 0.8, 0.6))
+
+
+def _actuation_axes(ax: Axes, log: Mapping[str, np.ndarray]) -> None:
+    """Commanded, measured and planned actuation over time: colour = actuator, line style = series,
+    each said by its own legend (the y-label names the quantity only)."""
+    from matplotlib.lines import Line2D
+
+    t = log["t"]
+    for i, a in enumerate(_ACT):
+        for column, _, ls, lw, alpha in _ACTUATION_STYLES:
+            ax.plot(t, log[column.format(a)], color=f"C{i}", ls=ls, lw=lw, alpha=alpha)
+    ax.set_ylabel("actuation (mm)")
+    ax.set_xlabel("t (s)")
+    actuators = ax.legend([Line2D([], [], color=f"C{i}") for i in range(len(_ACT))], list(_ACT),
+                          title="actuator", loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7,
+                          title_fontsize=7)
+    ax.add_artist(actuators)
+    series = [Line2D([], [], color="k", ls=ls, lw=lw, alpha=alpha) for *_, ls, lw, alpha in _ACTUATION_STYLES]
+    ax.legend(series, [style[1] for style in _ACTUATION_STYLES], title="series", loc="lower left",
+              bbox_to_anchor=(1.01, 0.0), fontsize=7, title_fontsize=7)
 
 
 def figure11(log: Mapping[str, np.ndarray], path: str | Path, period_ms: float = 40.0,
              title: str | None = None) -> Path:
     """Compute time per control cycle, estimator and refiner stacked (paper Fig. 11)."""
-    fig, ax = plt.subplots(figsize=(8, 4))
+    fig, ax = plt.subplots(figsize=(11, 4))
     k = log["cycle"]
     est, ref = log["estimator_ms"], log["refiner_ms"]
     ax.bar(k, est, width=1.0, color="tab:blue", label=f"UKF estimator (mean {np.mean(est):.2f} ms)")
@@ -83,7 +103,8 @@ def figure11(log: Mapping[str, np.ndarray], path: str | Path, period_ms: float =
     ax.set_xlabel("control cycle")
     ax.set_ylabel("compute time (ms)")
     ax.set_title(title or f"Figure 11: compute time per cycle (period {period_ms:g} ms, paper mean 25.8 ms)")
-    ax.legend(loc="upper right", fontsize=8)
+    # Beside the bars, not over them: inside, it hid the tallest spike wherever that fell.
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
     return save_figure(fig, path)
 
 
