@@ -54,7 +54,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="wall time of the search, s (code/de default preset: 5, restarts stop when it "
                    "runs out; paper preset: none; the OMPL methods, rrtstar, bitstar, ...: 10)")
     p.add_argument("--out", type=Path, required=True, help="plan file to write (JSON)")
-    p.add_argument("--plot", type=Path, default=None, help="also write the plan figure (PNG)")
+    p.add_argument("--plot", type=Path, default=None,
+                   help="also write the plan figure: PNG, or vector output by its suffix (plan.pdf, .svg)")
     add_robot_option(p)
     add_quiet_option(p)
     p.set_defaults(func=run)

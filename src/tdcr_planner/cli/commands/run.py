@@ -105,7 +105,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "segment 1 (distinct, each in (0, total length]), as columns m1_x, m1_y, m1_z, ..., "
                         "mK_z: the log is then a calibration log for `tdcr-planner calibrate "
                         "--marker-arc-lengths s1,...,sK` (--link sim only)")
-    p.add_argument("--plot", type=Path, default=None, help="also write the run figure (PNG)")
+    p.add_argument("--plot", type=Path, default=None, help="also write the run figure: PNG, or vector output "
+                   "by the suffix (run.pdf, run.svg)")
     p.add_argument("--mcap", type=Path, default=None, metavar="FILE",
                    help="also record the run as MCAP (ROS 2 messages in CDR: actuation, tip, 3D scene, "
                         "clearance), for Foxglove or ros2 bag (a new file unless --overwrite)")
