@@ -184,3 +184,21 @@ def test_a_notebook_kernel_is_watched_and_a_pipe_is_not(monkeypatch):
     assert watched()
     monkeypatch.setitem(sys.modules, "IPython", types.SimpleNamespace(get_ipython=lambda: None))
     assert not watched()  # IPython imported in a plain script: no kernel
+
+
+def test_a_reproduced_table_draws_its_own_bar_on_a_terminal(tty_stderr, tmp_path):
+    from tdcr_planner.experiments import reports_progress
+
+    @reports_progress("table_x")
+    def run(out_dir, runs, quick, progress, engine=None):
+        progress(0.5, "half way")
+        progress(1.0, "done")
+        return {"out": out_dir, "runs": runs}
+
+    stream = tty_stderr()
+    assert run(str(tmp_path)) == {"out": tmp_path, "runs": None}
+    assert "table_x: 100%|" in stream.getvalue()
+    before, calls = stream.getvalue(), []
+    run(tmp_path, 2, False, False)
+    run(tmp_path, 2, False, lambda fraction, text: calls.append((fraction, text)))
+    assert stream.getvalue() == before and calls == [(0.5, "half way"), (1.0, "done")]

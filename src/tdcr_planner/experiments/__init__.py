@@ -5,7 +5,8 @@ table's ``run`` function, imported only when the table is run. It has the
 signature ``run(out_dir: Path, runs: int | None, quick: bool, progress, engine=None) -> dict``:
 it writes its Markdown, JSON and figures into ``out_dir`` and returns a summary
 with the paper's numbers beside ours and a one-sentence ``"verdict"``.
-``progress(fraction: float, text: str)`` reports progress (may be a no-op);
+``progress`` is True (the default: a progress bar in a terminal or a notebook,
+:mod:`tdcr_planner.io.progress`), False, or ``progress(fraction: float, text: str)``;
 ``engine`` (a :class:`~tdcr_planner.campaign.engine.Engine`, default in
 process) is where its runs execute (``reproduce --workers``, ``--scheduler``).
 
@@ -16,14 +17,16 @@ folder an earlier run wrote into instead of mixing that run's files with its own
 
 from __future__ import annotations
 
+import functools
 import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from ..io.progress import Progress, ProgressOption, reporting
 from ..registry import Registry
 
-__all__ = ["TABLES", "get_table", "earlier_results", "REPORT_OUTPUTS"]
+__all__ = ["TABLES", "get_table", "earlier_results", "REPORT_OUTPUTS", "reports_progress"]
 
 #: The reproduced tables by name (``reproduce TABLE``).
 TABLES: Registry[Callable[..., dict[str, Any]]] = Registry("table")
@@ -34,6 +37,28 @@ for _name in ("table2", "table3", "table4", "table5"):
 def get_table(name: str) -> Callable[..., dict[str, Any]]:
     """The ``run`` function of a table; InputError listing the valid names otherwise."""
     return TABLES[name]
+
+
+def _quiet(fraction: float, text: str = "") -> None:
+    """The progress report of a caller that wants none."""
+
+
+def reports_progress(desc: str) -> Callable[[Callable[..., dict[str, Any]]], Callable[..., dict[str, Any]]]:
+    """Decorate a table's ``run(out_dir, runs, quick, progress, engine, **options)`` whose body calls
+    ``progress(fraction, text)``: the decorated one takes a :data:`~tdcr_planner.io.progress.ProgressOption`
+    (default True: a bar in a terminal or a notebook) and hands the body a callback (a no-op for none)."""
+
+    def wrap(func: Callable[..., dict[str, Any]]) -> Callable[..., dict[str, Any]]:
+        @functools.wraps(func)
+        def run(out_dir: str | Path, runs: int | None = None, quick: bool = False,
+                progress: ProgressOption = True, engine: Any = None, **options: Any) -> dict[str, Any]:
+            with reporting(progress, desc) as report:
+                callback: Progress = report if report is not None else _quiet
+                return func(Path(out_dir), runs, quick, callback, engine, **options)
+
+        return run
+
+    return wrap
 
 
 #: What ``reproduce all`` writes beside the tables' folders.

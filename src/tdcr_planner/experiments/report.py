@@ -112,6 +112,7 @@ def render_report(out_dir: Path, results: dict, quick: bool, runs: int | None) -
     return "\n".join(lines) + "\n"
 
 
+@experiments.reports_progress("reproduce all")
 def reproduce_all(out_dir: Path, runs: int | None, quick: bool,
                   progress: Callable[[float, str], None], engine: Engine | None = None) -> dict:
     """Run every registered table into ``out_dir/<table>`` and write REPORT.md and summary.json.

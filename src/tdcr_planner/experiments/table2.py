@@ -27,6 +27,7 @@ from ..io.wording import plural
 from ..model.robot import Robot
 from ..planning.plan import Plan
 from ..world.scene import load_scene
+from . import reports_progress
 
 __all__ = ["run", "OUTPUTS", "PAPER", "SCENE", "TARGET_RATIO"]
 
@@ -57,6 +58,7 @@ def _plan_run(job: tuple[str, int, dict[str, Any]]) -> Plan:
     return plan(Robot.default(), load_scene(SCENE), method, rng=seed, progress=None, **options)
 
 
+@reports_progress("table2")
 def run(out_dir: Path, runs: int | None, quick: bool, progress: Callable[[float, str], None],
         engine: Engine | None = None) -> dict:
     """Reproduce Table 2 into out_dir (table2.md, table2.json, fig7.png); the plans run on ``engine``

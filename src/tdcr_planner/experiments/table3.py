@@ -45,6 +45,7 @@ from ..model.robot import Robot
 from ..planning.metrics import DEFAULT_SPACING_MM
 from ..planning.plan import Plan
 from ..world.scene import load_scene
+from . import reports_progress
 
 __all__ = ["run", "OUTPUTS", "PAPER", "CASES", "METHODS", "RRT_BUDGET_S"]
 
@@ -267,12 +268,9 @@ def _case_seed(job: tuple[str, int, bool, float]) -> tuple[Plan, Plan, Plan, Pla
     return code, default, fixed, same, _run_cspace(robot, scene, seed, budget), ladder
 
 
-def _quiet(fraction: float, text: str = "") -> None:
-    """The progress report of a caller that wants none."""
-
-
-def run(out_dir: Path, runs: int | None = None, quick: bool = False,
-        progress: Callable[[float, str], None] | None = None, engine: Engine | None = None) -> dict:
+@reports_progress("table3")
+def run(out_dir: Path, runs: int | None, quick: bool, progress: Callable[[float, str], None],
+        engine: Engine | None = None) -> dict:
     """Run the comparison and write ``table3.md``, ``table3.json``, plans and Figure 8 panels.
 
     The (case, seed) runs go to ``engine`` (default: in this process); the
@@ -284,7 +282,6 @@ def run(out_dir: Path, runs: int | None = None, quick: bool = False,
     out_dir = Path(out_dir)
     runs = runs or (QUICK_RUNS if quick else RUNS)
     budget = QUICK_RRT_BUDGET_S if quick else RRT_BUDGET_S
-    progress = progress or _quiet
     plans: dict[str, dict[str, list[Plan]]] = {c: {m: [] for m in METHODS} for c in CASES}
     t_start = time.perf_counter()
     jobs = [(case, seed, quick, budget) for case in CASES for seed in range(runs)]

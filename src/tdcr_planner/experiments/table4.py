@@ -37,6 +37,7 @@ from ..io.files import atomic_write_text, write_json
 from ..io.wording import plural
 from ..link.sim import SimLink
 from ..model.robot import Robot
+from . import reports_progress
 
 __all__ = ["run", "OUTPUTS", "measure", "run_id", "record_calibration_log"]
 
@@ -218,6 +219,7 @@ def calibrate_on_run(robot: Robot, n_configurations: int, seed: int, plant: str 
     return fit_shape_model(robot, log, runs=[data["run_id"]])
 
 
+@reports_progress("table4")
 def run(out_dir: Path, runs: int | None, quick: bool, progress: Callable[[float, str], None],
         engine: Engine | None = None, plant: str | None = None) -> dict:
     """Reproduce Table 4 into out_dir (table4.md, table4.json, fig9.png, fig10.png).

@@ -42,6 +42,7 @@ from ..model.robot import Robot
 from ..pipeline import SimulationSettings, UncertifiedMotionWarning, simulate
 from ..planning.plan import Plan
 from ..world.scene import BUILTIN_SCENES, load_scene
+from . import reports_progress
 
 __all__ = ["run", "OUTPUTS", "PIPELINES", "PAPER"]
 
@@ -102,6 +103,7 @@ def _run_one(plan: Plan, controller: str, seed: int, log_path: Path, plant: str 
     return s
 
 
+@reports_progress("table5")
 def run(out_dir: Path, runs: int | None, quick: bool, progress: Callable[[float, str], None],
         engine: Engine | None = None, plant: str | None = None) -> dict:
     """Reproduce Table 5 into out_dir; ``runs`` seeds (default 1), pooled per method.
