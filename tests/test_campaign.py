@@ -103,6 +103,14 @@ def test_a_campaign_time_budget_does_not_cut_the_paper_presets_full_search():
     assert [a["nit"] for a in outcome.plan.info["attempts"]] == [3]
 
 
+def test_benchmark_says_which_methods_its_time_budget_leaves_uncut(tmp_path, capsys):
+    argv = ["benchmark", "--scenes", "case1", "--methods", "code:preset=paper:maxiter=2", "--workers", "1",
+            "--time-budget", "5", "--db", str(tmp_path / "r.db")]
+    assert main(argv) == 0
+    assert ("--time-budget 5 s does not apply to code:maxiter=2:preset=paper: the paper preset is the "
+            "paper's one full search") in capsys.readouterr().err
+
+
 def test_database_has_ompl_schema_and_a_failing_run_is_recorded(tmp_path):
     db = tmp_path / "results.db"
     result = run_campaign(Robot.default(), [load_scene("case1"), unreachable_scene()], parse_methods(FAST),

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 from ...io.ranges import flag
@@ -70,6 +71,10 @@ def run(args: argparse.Namespace) -> int:
     methods = parse_methods(args.methods)
     scenes = parse_scenes(args.scenes, robot)
     timeout = args.run_timeout if args.run_timeout is not None else DEFAULT_RUN_TIMEOUT_S
+    uncut = [m.name for m in methods if m.full_search]
+    if args.time_budget is not None and uncut and not args.quiet:
+        print(f"tdcr-planner: --time-budget {args.time_budget:g} s does not apply to {', '.join(uncut)}: "
+              "the paper preset is the paper's one full search", file=sys.stderr)
     for out, folder in ((args.db, False), (args.plans, True), (args.out, True)):
         if out is not None:
             make_output_folder(out, folder)
