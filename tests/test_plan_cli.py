@@ -284,3 +284,13 @@ def test_plan_refuses_a_figure_format_it_cannot_write_before_planning(tmp_path, 
     with pytest.raises(ConfigError, match="p.xyz"):
         save_figure(plt.figure(), tmp_path / "p.xyz")
     assert save_figure(plt.figure(), tmp_path / "p.svg").stat().st_size > 0
+
+
+def test_plan_plot_writes_vector_output_by_its_suffix(tmp_path, capsys):
+    """What a paper prints: ``--plot plan.pdf`` is a PDF of the whole figure, drawn as vectors."""
+    pdf = tmp_path / "plan.pdf"
+    code, _, err = run_cli(capsys, "plan", "--scene", "case1", *QUICK_PLAN, "--out", tmp_path / "p.json",
+                           "--plot", pdf)
+    assert code in (0, 3), err  # 3: a 3-generation plan need not be certified
+    data = pdf.read_bytes()
+    assert data.startswith(b"%PDF") and data.count(b"/Type /Page") - data.count(b"/Type /Pages") == 1
