@@ -51,9 +51,10 @@ def draw_plan(ax: Axes3D, plan: Plan, poses: int = 6) -> ScalarMappable:
         draw_obstacles(ax, scene.obstacles)
     idx, colours, times = pose_indices(plan, poses), pose_colours(plan), sample_times(plan)
     for i in idx:
-        label = "start pose" if i == 0 else "final pose" if i == len(q) - 1 else None
-        draw_body(ax, robot, q[i], color=tuple(colours.to_rgba(times[i])), label=label,
-                  alpha=0.9 if i in (0, len(q) - 1) else 0.45)
+        colour = tuple(colours.to_rgba(times[i]))
+        draw_body(ax, robot, q[i], color=colour, alpha=0.9 if i in (0, len(q) - 1) else 0.45)
+        if i in (0, len(q) - 1):  # a line in the legend: a shaded surface's entry shows another colour
+            ax.plot([], [], [], color=colour, lw=5, label="start pose" if i == 0 else "final pose")
     tip, mid = plan.tip_path, plan.mid_path
     ax.plot(*tip.T, color=palette.PLANNED_TIP, lw=1.5, label="tip path")
     ax.plot(*mid.T, color=palette.PLANNED_MID, lw=1.2, ls="--", label="mid path")
