@@ -4,7 +4,7 @@ Their ``progress`` argument (:data:`ProgressOption`) is one of:
 
 * ``True`` (their default): a ``tqdm.auto`` bar while a person can watch it, that is when
   stderr is a terminal or the code runs in a Jupyter kernel (a widget there); nothing in a
-  log file, a pipe, a test or a worker process;
+  log file, a pipe or a test (the plans a campaign or a table makes draw none of their own);
 * ``False`` or ``None``: nothing;
 * a callable ``progress(fraction, text)``: called instead (``fraction`` 0 to 1), as the
   command line does with its own bar.
