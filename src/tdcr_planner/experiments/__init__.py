@@ -21,10 +21,13 @@ import functools
 import sys
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from ..io.progress import Progress, ProgressOption, reporting
 from ..registry import Registry
+
+if TYPE_CHECKING:
+    from ..campaign.engine import Engine
 
 __all__ = ["TABLES", "get_table", "earlier_results", "REPORT_OUTPUTS", "reports_progress"]
 
@@ -43,15 +46,20 @@ def _quiet(fraction: float, text: str = "") -> None:
     """The progress report of a caller that wants none."""
 
 
-def reports_progress(desc: str) -> Callable[[Callable[..., dict[str, Any]]], Callable[..., dict[str, Any]]]:
+#: What a table's ``run`` returns (its summary).
+_Summary = TypeVar("_Summary")
+
+
+def reports_progress(desc: str) -> Callable[[Callable[..., _Summary]], Callable[..., _Summary]]:
     """Decorate a table's ``run(out_dir, runs, quick, progress, engine, **options)`` whose body calls
     ``progress(fraction, text)``: the decorated one takes a :data:`~tdcr_planner.io.progress.ProgressOption`
     (default True: a bar in a terminal or a notebook) and hands the body a callback (a no-op for none)."""
 
-    def wrap(func: Callable[..., dict[str, Any]]) -> Callable[..., dict[str, Any]]:
+    def wrap(func: Callable[..., _Summary]) -> Callable[..., _Summary]:
         @functools.wraps(func)
         def run(out_dir: str | Path, runs: int | None = None, quick: bool = False,
-                progress: ProgressOption = True, engine: Any = None, **options: Any) -> dict[str, Any]:
+                progress: ProgressOption = True, engine: Engine | None = None,
+                **options: str | None) -> _Summary:
             with reporting(progress, desc) as report:
                 callback: Progress = report if report is not None else _quiet
                 return func(Path(out_dir), runs, quick, callback, engine, **options)
