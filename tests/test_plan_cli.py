@@ -321,3 +321,13 @@ def test_plan_of_a_moving_scene_is_for_t0_and_keeps_the_motion(robot, tmp_path, 
 def test_plan_of_a_still_scene_says_nothing_of_motion(tmp_path, capsys):
     code, _, err = run_cli(capsys, "plan", "--scene", "case1", *QUICK_PLAN, "--out", tmp_path / "p.json")
     assert code in (0, 3) and "t = 0" not in err
+
+
+def test_plan_plot_writes_vector_output_by_its_suffix(tmp_path, capsys):
+    """What a paper prints: ``--plot plan.pdf`` is a PDF of the whole figure, drawn as vectors."""
+    pdf = tmp_path / "plan.pdf"
+    code, _, err = run_cli(capsys, "plan", "--scene", "case1", *QUICK_PLAN, "--out", tmp_path / "p.json",
+                           "--plot", pdf)
+    assert code in (0, 3), err  # 3: a 3-generation plan need not be certified
+    data = pdf.read_bytes()
+    assert data.startswith(b"%PDF") and data.count(b"/Type /Page") - data.count(b"/Type /Pages") == 1

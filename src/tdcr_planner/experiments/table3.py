@@ -45,8 +45,12 @@ from ..model.robot import Robot
 from ..planning.metrics import DEFAULT_SPACING_MM
 from ..planning.plan import Plan
 from ..world.scene import load_scene
+from . import reports_progress
 
-__all__ = ["run", "PAPER", "CASES", "METHODS", "RRT_BUDGET_S"]
+__all__ = ["run", "OUTPUTS", "PAPER", "CASES", "METHODS", "RRT_BUDGET_S"]
+
+#: The files :func:`run` writes into its folder (globs; ``reproduce`` refuses a folder holding them).
+OUTPUTS = ("table3.md", "table3.json", "fig8_*.png", "plans/*.json")
 
 CASES = ("case1", "case2", "case3")
 #: Row keys and labels.
@@ -77,7 +81,7 @@ def _run_code(robot: Robot, scene, seed: int, quick: bool, preset: str) -> Plan:
     from ..planning.planner import plan
 
     options: dict[str, Any] = {"maxiter": QUICK_CODE_ITERATIONS} if quick else {}
-    return plan(robot, scene, method="code", rng=seed, preset=preset, **options)
+    return plan(robot, scene, method="code", rng=seed, preset=preset, progress=None, **options)
 
 
 def _run_rrtstar(robot: Robot, scene, seed: int, budget: float,
@@ -109,7 +113,7 @@ def _matched(ladders: list[dict[float, Plan]], default: list[Plan]) -> tuple[flo
 def _run_cspace(robot: Robot, scene, seed: int, budget: float) -> Plan:
     from ..planning.planner import plan
 
-    return plan(robot, scene, method="cspace-rrtstar", rng=seed, time_budget_s=budget)
+    return plan(robot, scene, method="cspace-rrtstar", rng=seed, time_budget_s=budget, progress=None)
 
 
 def _stats(values: list[float]) -> dict[str, float] | None:
@@ -264,12 +268,9 @@ def _case_seed(job: tuple[str, int, bool, float]) -> tuple[Plan, Plan, Plan, Pla
     return code, default, fixed, same, _run_cspace(robot, scene, seed, budget), ladder
 
 
-def _quiet(fraction: float, text: str = "") -> None:
-    """The progress report of a caller that wants none."""
-
-
-def run(out_dir: Path, runs: int | None = None, quick: bool = False,
-        progress: Callable[[float, str], None] | None = None, engine: Engine | None = None) -> dict:
+@reports_progress("table3")
+def run(out_dir: Path, runs: int | None, quick: bool, progress: Callable[[float, str], None],
+        engine: Engine | None = None) -> dict:
     """Run the comparison and write ``table3.md``, ``table3.json``, plans and Figure 8 panels.
 
     The (case, seed) runs go to ``engine`` (default: in this process); the
@@ -281,7 +282,6 @@ def run(out_dir: Path, runs: int | None = None, quick: bool = False,
     out_dir = Path(out_dir)
     runs = runs or (QUICK_RUNS if quick else RUNS)
     budget = QUICK_RRT_BUDGET_S if quick else RRT_BUDGET_S
-    progress = progress or _quiet
     plans: dict[str, dict[str, list[Plan]]] = {c: {m: [] for m in METHODS} for c in CASES}
     t_start = time.perf_counter()
     jobs = [(case, seed, quick, budget) for case in CASES for seed in range(runs)]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 from ...io.ranges import flag
@@ -25,7 +26,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=flag("--seed"),
                    default=0, help="first seed; runs use SEED .. SEED+K-1 (default 0)")
     p.add_argument("--time-budget", type=flag("--time-budget"), default=None, metavar="S",
-                   help="every method's time budget, s (default: each method's own)")
+                   help="every method's time budget, s (default: each method's own); not the paper "
+                   "preset's (code:preset=paper, de:preset=paper): the paper's one full search")
     p.add_argument("--db", type=Path, default=Path("results.db"),
                    help="SQLite results database (default: results.db)")
     p.add_argument("--resume", action="store_true",
@@ -69,6 +71,10 @@ def run(args: argparse.Namespace) -> int:
     methods = parse_methods(args.methods)
     scenes = parse_scenes(args.scenes, robot)
     timeout = args.run_timeout if args.run_timeout is not None else DEFAULT_RUN_TIMEOUT_S
+    uncut = [m.name for m in methods if m.full_search]
+    if args.time_budget is not None and uncut and not args.quiet:
+        print(f"tdcr-planner: --time-budget {args.time_budget:g} s does not apply to {', '.join(uncut)}: "
+              "the paper preset is the paper's one full search", file=sys.stderr)
     for out, folder in ((args.db, False), (args.plans, True), (args.out, True)):
         if out is not None:
             make_output_folder(out, folder)
@@ -90,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
     with bar:
         result = run_campaign(robot, scenes, methods, args.db, runs=args.runs, time_budget_s=args.time_budget,
                               seed=args.seed, engine=engine, resume=args.resume, plans_dir=args.plans,
-                              on_start=on_start, on_run=on_run)
+                              on_start=on_start, on_run=on_run, progress=False)  # the bar above
     if args.out is not None:
         write_report(args.db, args.out)
     with ResultsDB(args.db) as db:
