@@ -80,6 +80,12 @@ def run_cli(capsys, *argv) -> tuple[int, str, str]:
     return code, out, err
 
 
+def error_line(message: str) -> str:
+    """The stderr line of a refusal: a sub-command's bad argument as argparse's ``PROG: error: ...``
+    (``message`` given whole), anything else after ``tdcr-planner: error: ``."""
+    return message if message.startswith("tdcr-planner") else f"tdcr-planner: error: {message}"
+
+
 def one_line_error(err: str, *names: str) -> None:
     """A user error: one line on stderr, naming each of ``names``, no traceback."""
     lines = err.strip().splitlines()

@@ -58,6 +58,17 @@ def test_bad_arguments_give_one_line_and_exit_2(capsys, argv, message):
     assert message in err and err.count("\n") == 1 and "Traceback" not in err
 
 
+@pytest.mark.parametrize("argv, line", [
+    (["view", "run.csv"], "tdcr-planner view: error: the following arguments are required: --out\n"),
+    (["fk", "--q"], "tdcr-planner fk: error: argument --q: expected one argument\n"),
+    (["fk", "--q", "1,2"], "tdcr-planner: error: --q must be 5 comma-separated finite numbers, got '1,2'\n"),
+])
+def test_an_error_names_its_command_once(capsys, argv, line):
+    """A sub-command's bad arguments read as argparse's own ``PROG: error: ...``, the prefix once."""
+    code, _, err = run(capsys, *argv)
+    assert code == 2 and err == line
+
+
 def test_console_script_entry_point_runs():
     proc = subprocess.run([sys.executable, "-m", "tdcr_planner.cli", "fk", "--q", "0,0,0,0,0"],
                           capture_output=True, text=True, check=False)

@@ -6,6 +6,7 @@ import json
 
 import pytest
 
+from helpers import error_line
 from tdcr_planner.cli import main
 from tdcr_planner.errors import ConfigError
 from tdcr_planner.model.robot import Robot
@@ -56,18 +57,18 @@ def test_deeply_nested_files_and_huge_arrays_get_one_short_line(tmp_path, capsys
 
 
 @pytest.mark.parametrize(("argv", "message"), [
-    (["sim-server", "--rate", "1e9"], "tdcr-planner sim-server: argument --rate: 1e9 is out of range"
+    (["sim-server", "--rate", "1e9"], "tdcr-planner sim-server: error: argument --rate: 1e9 is out of range"
         " (allowed: (0, 1000] Hz)"),
-    (["sim-server", "--watchdog-s", "1e9"], "tdcr-planner sim-server: argument --watchdog-s: 1e9"
+    (["sim-server", "--watchdog-s", "1e9"], "tdcr-planner sim-server: error: argument --watchdog-s: 1e9"
         " is out of range (allowed: (0, 60] s)"),
-    (["sim-server", "--latency-ms", "1e12"], "tdcr-planner sim-server: argument --latency-ms: 1e12"
+    (["sim-server", "--latency-ms", "1e12"], "tdcr-planner sim-server: error: argument --latency-ms: 1e12"
         " is out of range (allowed: [0, 10000] ms)"),
     (["run", "--plan", "p.json", "--log", "r.csv", "--hold", "1e9"],
-     "tdcr-planner run: argument --hold: 1e9 is out of range (allowed: [0, 3600] s)"),
+     "tdcr-planner run: error: argument --hold: 1e9 is out of range (allowed: [0, 3600] s)"),
     (["estimate", "--log", "l.csv", "--out", "o.csv", "--points", "1000000000"],
-     "tdcr-planner estimate: argument --points: 1000000000 is out of range"
+     "tdcr-planner estimate: error: argument --points: 1000000000 is out of range"
          " (allowed: an integer in [1, 1000])"),
 ])
 def test_numeric_flags_have_ranges(argv, message, capsys):
     assert main(argv) == 2
-    assert capsys.readouterr().err.strip() == f"tdcr-planner: error: {message}"
+    assert capsys.readouterr().err.strip() == error_line(message)

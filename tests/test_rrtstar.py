@@ -11,7 +11,7 @@ import sys
 import numpy as np
 import pytest
 
-from helpers import one_line_error, run_cli
+from helpers import error_line, one_line_error, run_cli
 from tdcr_planner import PAPER_GOAL, PAPER_START, Robot
 from tdcr_planner.cli import main
 from tdcr_planner.io.files import to_jsonable
@@ -288,16 +288,16 @@ def test_defaults_scale_with_the_robot_and_explicit_options_override():
 
 
 @pytest.mark.parametrize(("argv", "message"), [
-    (["--method", "code", "--time-budget", "inf"], "tdcr-planner plan"
+    (["--method", "code", "--time-budget", "inf"], "tdcr-planner plan: error"
         ": argument --time-budget: inf is not a finite number (allowed: (0, 86400] s)"),
-    (["--method", "rrtstar", "--time-budget", "0"], "tdcr-planner plan: argument --time-budget: 0"
+    (["--method", "rrtstar", "--time-budget", "0"], "tdcr-planner plan: error: argument --time-budget: 0"
         " is out of range (allowed: (0, 86400] s)"),
 ])
 def test_cli_time_budget_errors(tmp_path, capsys, argv, message):
 
     rc = main(["plan", "--scene", "case1", "--out", str(tmp_path / "p.json"), *argv])
     assert rc == 2
-    assert capsys.readouterr().err == f"tdcr-planner: error: {message}\n"
+    assert capsys.readouterr().err == error_line(message) + "\n"
 
 
 def test_an_infinite_rrtstar_budget_is_refused_not_run_forever(capsys):

@@ -9,6 +9,7 @@ import sys
 import pytest
 
 from control_plans import CASE1_TIGHT_VIA, via_plan
+from helpers import error_line
 from tdcr_planner import Robot, Scene
 from tdcr_planner.cli import main
 from tdcr_planner.control.reference import Reference
@@ -47,22 +48,26 @@ def test_open_loop_collides_with_exit_code_4(plan_file, tmp_path, capsys):
     # The text summary counts the intruded obstacles and then names them.
     code = main(["run", "--plan", str(plan_file), "--log", str(tmp_path / "run.csv"), "--refiner", "none",
                  "--seed", "1", "--overwrite"])  # the same log again
-    assert code == 4 and "obstacles intruded: 1 (#0) of 1;" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert code == 4 and "obstacles intruded: 1 (#0) of 1;" in out
+    # ... and says how it numbers them: from 0, as the log's est_gap_K columns.
+    assert "(#K counts from 0 in the scene file's order, as the run log's est_gap_K)" in out
+    assert "est_gap_0" in read_run_log(tmp_path / "run.csv")
 
 
 @pytest.mark.parametrize("argv, message", [
     (["--refiner", "pid"], "unknown --refiner 'pid' (valid: mpc, nsp, none)"),
     (["--link", "serial"], "unknown link 'serial' (valid: sim, udp)"),
-    (["--speed", "1.5"], "tdcr-planner run: argument --speed: 1.5 is out of range (allowed: (0, 1])"),
+    (["--speed", "1.5"], "tdcr-planner run: error: argument --speed: 1.5 is out of range (allowed: (0, 1])"),
     (["--refiner", "nsp", "--k-obs", "10"], "--k-obs applies to the mpc refiner only, not nsp"),
-    (["--rate", "0"], "tdcr-planner run: argument --rate: 0 is out of range (allowed: (0, 1000] Hz)"),
-    (["--rate", "inf"], "tdcr-planner run: argument --rate: inf is not a finite number"
+    (["--rate", "0"], "tdcr-planner run: error: argument --rate: 0 is out of range (allowed: (0, 1000] Hz)"),
+    (["--rate", "inf"], "tdcr-planner run: error: argument --rate: inf is not a finite number"
         " (allowed: (0, 1000] Hz)"),
 ])
 def test_bad_options_are_reported_in_one_line(plan_file, tmp_path, capsys, argv, message):
     code = main(["run", "--plan", str(plan_file), "--log", str(tmp_path / "x.csv"), *argv])
     assert code == 2
-    assert capsys.readouterr().err.strip() == f"tdcr-planner: error: {message}"
+    assert capsys.readouterr().err.strip() == error_line(message)
     assert not (tmp_path / "x.csv").exists()
 
 

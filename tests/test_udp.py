@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from helpers import error_line
 from link_helpers import IdealPlant, IdealSensors, run_cycles, wait_for
 from tdcr_planner import Robot
 from tdcr_planner.link import protocol as p
@@ -455,13 +456,14 @@ def test_sim_server_starts_where_the_planner_starts(tmp_path):
 
 
 @pytest.mark.parametrize(("argv", "message"), [
-    (["--loss", "1"], "tdcr-planner sim-server: argument --loss: 1 is out of range (allowed: [0, 1))"),
-    (["--rate", "0"], "tdcr-planner sim-server: argument --rate: 0 is out of range (allowed: (0, 1000] Hz)"),
-    (["--jitter-ms", "-2"], "tdcr-planner sim-server: argument --jitter-ms: -2 is out of range"
+    (["--loss", "1"], "tdcr-planner sim-server: error: argument --loss: 1 is out of range (allowed: [0, 1))"),
+    (["--rate", "0"], "tdcr-planner sim-server: error: argument --rate: 0 is out of range"
+        " (allowed: (0, 1000] Hz)"),
+    (["--jitter-ms", "-2"], "tdcr-planner sim-server: error: argument --jitter-ms: -2 is out of range"
         " (allowed: [0, 10000] ms)"),
-    (["--port", "70000"], "tdcr-planner sim-server: argument --port: 70000 is out of range"
+    (["--port", "70000"], "tdcr-planner sim-server: error: argument --port: 70000 is out of range"
         " (allowed: an integer in [0, 65535])"),
-    (["--max-seconds", "0"], "tdcr-planner sim-server: argument --max-seconds: 0 is out of range"
+    (["--max-seconds", "0"], "tdcr-planner sim-server: error: argument --max-seconds: 0 is out of range"
         " (allowed: (0, 1e+07] s)"),
     (["--scene", "nowhere.toml"],
      "nowhere.toml: no such scene file (and not a built-in scene: case1, case2, case3)"),
@@ -470,7 +472,7 @@ def test_sim_server_cli_errors(argv, message, capsys):
     from tdcr_planner.cli import main
 
     assert main(["sim-server", *argv]) == 2
-    assert capsys.readouterr().err.strip() == f"tdcr-planner: error: {message}"
+    assert capsys.readouterr().err.strip() == error_line(message)
 
 
 def test_open_refuses_when_robot_is_not_at_the_plan_start():

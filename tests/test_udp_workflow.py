@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from helpers import error_line
 from link_helpers import IdealPlant, IdealSensors, wait_for
 from tdcr_planner import Robot, Scene
 from tdcr_planner.cli import main
@@ -245,7 +246,7 @@ def test_move_to_an_actuation_streams_a_rate_limited_straight_motion():
     (["--to", str(PLAN), "--robot", "r.toml"],
      "--robot applies to --to an actuation; a plan carries its robot"),
     (["--to", str(PLAN), "--max-speed", "0"],
-     "tdcr-planner move: argument --max-speed: 0 is out of range (allowed: (0, 10000] mm/s)"),
+     "tdcr-planner move: error: argument --max-speed: 0 is out of range (allowed: (0, 10000] mm/s)"),
     (["--to", "missing.json"], "missing.json: file not found"),
     (["--to", str(PLAN), "--refiner", "pid"], "unknown --refiner 'pid' (valid: mpc, nsp, none)"),
     (["--to", str(PLAN), "--refiner", "none", "--shape-model", "model.toml"],
@@ -253,7 +254,7 @@ def test_move_to_an_actuation_streams_a_rate_limited_straight_motion():
 ])
 def test_move_input_errors(argv, message, capsys):
     assert main(["move", "--link", "udp://127.0.0.1:9", *argv]) == 2
-    assert capsys.readouterr().err.strip() == f"tdcr-planner: error: {message}"
+    assert capsys.readouterr().err.strip() == error_line(message)
 
 
 def test_move_link_is_looked_up_by_scheme(capsys):

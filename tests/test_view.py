@@ -111,6 +111,16 @@ def test_animate_plan_writes_a_gif(plan_file, tmp_path, capsys):
         assert im.format == "GIF" and im.n_frames == 6
 
 
+@pytest.mark.parametrize("cmd, suffix, extra", [("view", "html", {}), ("animate", "gif", {"fps": 15})])
+def test_view_and_animate_json_say_what_they_wrote(plan_file, tmp_path, capsys, cmd, suffix, extra):
+    out = tmp_path / f"a.{suffix}"
+    code, text, _ = run_cli(capsys, cmd, plan_file, "--out", out, "--max-frames", "3")
+    assert code == 0 and text == f"wrote {out}\n"  # without --json: the line as before
+    code, text, _ = run_cli(capsys, cmd, plan_file, "--out", out, "--max-frames", "3", "--json")
+    assert code == 0 and json.loads(text) == {"wrote": [str(out)], "input": str(plan_file), "kind": "plan",
+                                              "max_frames": 3, **extra}
+
+
 def test_view_refuses_unknown_inputs(tmp_path, capsys):
     bad = tmp_path / "x.txt"
     bad.write_text("hi")

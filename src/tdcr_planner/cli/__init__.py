@@ -33,8 +33,9 @@ if TYPE_CHECKING:
     from ..world.scene import Scene
 
 __all__ = ["main", "parse_vector", "load_robot", "add_robot_option", "add_engine_options", "CliError",
-           "make_output_folder", "which_obstacles", "add_plan_scene_option", "check_plan_scene",
-           "print_scene_hash"]
+           "make_output_folder", "which_obstacles", "obstacles_touched", "OBSTACLE_NUMBERING",
+           "add_plan_scene_option", "check_plan_scene", "print_scene_hash", "add_json_option",
+           "print_written"]
 
 #: Sub-command modules, in the order ``--help`` lists them.
 COMMANDS = ("fk", "ik", "plan", "scenes", "run", "demo", "reproduce", "benchmark", "sim_server", "move",
@@ -47,11 +48,16 @@ EXIT_BROKEN_PIPE = 128 + 13
 
 
 class CliError(Exception):
-    """A user-facing error: printed as one line, exit code ``code``."""
+    """A user-facing error: printed as one line, ``PROG: error: message``, exit code ``code``.
 
-    def __init__(self, message: str, code: int = EXIT_USAGE):
+    ``prog`` is the command that refused (``"tdcr-planner view"`` for a sub-command's bad
+    arguments), so the line names it once.
+    """
+
+    def __init__(self, message: str, code: int = EXIT_USAGE, prog: str = "tdcr-planner"):
         super().__init__(message)
         self.code = code
+        self.prog = prog
 
 
 class _Parser(argparse.ArgumentParser):
@@ -63,7 +69,7 @@ class _Parser(argparse.ArgumentParser):
         self._negative_number_matcher = re.compile(r"^-\.?\d")
 
     def error(self, message: str):  # one line, not usage + traceback
-        raise CliError(f"{self.prog}: {message}")
+        raise CliError(message, prog=self.prog)
 
 
 def parse_vector(text: str, n: int, name: str) -> np.ndarray:
@@ -128,11 +134,46 @@ def make_output_folder(path: Path, folder: bool = False) -> Path:
     return path
 
 
+def add_json_option(parser: argparse.ArgumentParser, what: str) -> None:
+    """The ``--json`` flag: print ``what`` as one JSON object instead of a line of text."""
+    parser.add_argument("--json", action="store_true", help=f"print {what} as one JSON object")
+
+
+def print_written(args: argparse.Namespace, **details: object) -> None:
+    """Say what a file-writing command (``view``, ``animate``) wrote: ``wrote OUT``, or with ``--json``
+    one object ``{"wrote": [OUT], "input": INPUT, "kind": "plan"|"run", **details}``.
+
+    ``wrote`` is a list as in ``plan``'s output; ``kind`` follows the input's suffix, as the
+    commands read it (``.json`` a plan file, ``.csv`` a run log).
+    """
+    if not args.json:
+        print(f"wrote {args.out}")
+        return
+    import json
+
+    kind = "plan" if args.input.suffix.lower() == ".json" else "run"
+    print(json.dumps({"wrote": [str(args.out)], "input": str(args.input), "kind": kind, **details}))
+
+
 def which_obstacles(obstacles: Sequence[int]) -> str:
     """``"none"``, or the count and the obstacles' numbers: ``"2 (#0, #3)"``."""
     if not obstacles:
         return "none"
     return f"{len(obstacles)} ({', '.join(f'#{j}' for j in obstacles)})"
+
+
+#: How every message numbers obstacles: from 0, in the scene file's order, as the run log's
+#: per-obstacle columns (``est_gap_K``, ``true_gap_K``) and sim-server's report number them.
+OBSTACLE_NUMBERING = "#K counts from 0 in the scene file's order, as the run log's est_gap_K"
+
+
+def obstacles_touched(intruded: Sequence[int], below: Sequence[int], scene: Scene) -> str:
+    """``"obstacles intruded: 1 (#2) of 5; below the 2 mm clearance: 1 (#2)"``: the obstacles a true
+    body entered and those it came closer to than the scene's clearance, with
+    :data:`OBSTACLE_NUMBERING` after them when any is named."""
+    text = (f"obstacles intruded: {which_obstacles(intruded)} of {scene.n_obstacles}; "
+            f"below the {scene.clearance:g} mm clearance: {which_obstacles(below)}")
+    return f"{text} ({OBSTACLE_NUMBERING})" if len(intruded) or len(below) else text
 
 
 def add_shape_model_option(parser: argparse.ArgumentParser) -> None:
@@ -233,7 +274,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return EXIT_BROKEN_PIPE
     except CliError as exc:
-        print(f"tdcr-planner: error: {exc}", file=sys.stderr)
+        print(f"{exc.prog}: error: {exc}", file=sys.stderr)
         return exc.code
     # OSError: a file that cannot be read or written. SafetyError: a refusal no command gave its own
     # code is the user's to act on, like bad input (exit 2).

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from ...io.ranges import flag
-from .. import CliError, make_output_folder
+from .. import CliError, add_json_option, make_output_folder, print_written
 from ..progress import add_quiet_option, fraction_progress
 
 
@@ -17,6 +17,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-frames", type=flag("--max-frames"),
                    default=120, help="frames at most (default 120)")
     p.add_argument("--fps", type=flag("--fps"), default=15, help="frames per second (default 15)")
+    add_json_option(p, "what was written")
     add_quiet_option(p)
     p.set_defaults(func=run)
 
@@ -30,5 +31,5 @@ def run(args: argparse.Namespace) -> int:
     data = view_data(args.input)
     with fraction_progress("animate", quiet=args.quiet) as progress:
         write_gif(data, make_output_folder(args.out), args.max_frames, args.fps, progress)
-    print(f"wrote {args.out}")
+    print_written(args, max_frames=args.max_frames, fps=args.fps)
     return 0

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from ...io.files import write_json
-from .. import CliError, add_robot_option, load_robot, make_output_folder
+from .. import OBSTACLE_NUMBERING, CliError, add_robot_option, load_robot, make_output_folder, which_obstacles
 from ..progress import add_quiet_option, fraction_progress, progress_bar
 
 
@@ -96,7 +96,8 @@ def _run_case3(out: Path, plan_code: int, quiet: bool) -> int:
     write_html(view_data(out / "run_case3.csv"), out / "run_case3.html")
     m = plan.metrics
     preset = _preset_words(plan.info.get("preset", "default"))
-    intruded = ", ".join(map(str, s.intruded_obstacles)) or "none"
+    intruded = which_obstacles(s.intruded_obstacles)
+    intruded += f" ({OBSTACLE_NUMBERING})" if s.intruded_obstacles else ""
     atomic_write_text(out / "SUMMARY.md", "\n".join([
         "# tdcr-planner demo: the hybrid pipeline on case3",
         "",

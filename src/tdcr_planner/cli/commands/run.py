@@ -62,8 +62,8 @@ from .. import (
     check_plan_scene,
     check_refiner,
     make_output_folder,
+    obstacles_touched,
     print_scene_hash,
-    which_obstacles,
 )
 from ..progress import add_quiet_option
 
@@ -327,9 +327,7 @@ def _text(summary, scene, args, known: bool) -> str:
     if not known:  # no ground truth over the link: nothing to say about the true body
         truth = [f"  true clearance: unknown (real robot); {estimated}"]
     else:
-        below = which_obstacles(s["margin_violated_obstacles"])
-        truth = [f"  obstacles intruded: {which_obstacles(s['intruded_obstacles'])} of {scene.n_obstacles}; "
-                 f"below the {scene.clearance:g} mm clearance: {below}",
+        truth = [f"  {obstacles_touched(s['intruded_obstacles'], s['margin_violated_obstacles'], scene)}",
                  f"  minimum true clearance {s['min_true_clearance_mm']:.2f} mm, {estimated}"]
     lines = [
         f"{s['result'].upper()}: refiner {s['controller']}, {s['cycles']} cycles"

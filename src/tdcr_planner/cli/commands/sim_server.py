@@ -27,7 +27,7 @@ from .. import (
     add_robot_option,
     load_robot,
     make_output_folder,
-    which_obstacles,
+    obstacles_touched,
 )
 
 if TYPE_CHECKING:
@@ -152,6 +152,5 @@ def _clearance_text(record: dict, scene: Scene | None) -> str:
         return "true clearance not measured (no --scene)"
     if not record["cycles_measured"]:
         return "true clearance not measured (no cycle)"
-    return (f"minimum true clearance {record['min_true_clearance_mm']:.2f} mm; obstacles intruded: "
-            f"{which_obstacles(record['intruded_obstacles'])} of {scene.n_obstacles}; below the "
-            f"{scene.clearance:g} mm clearance: {which_obstacles(record['margin_violated_obstacles'])}")
+    return (f"minimum true clearance {record['min_true_clearance_mm']:.2f} mm; "
+            f"{obstacles_touched(record['intruded_obstacles'], record['margin_violated_obstacles'], scene)}")

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from ...io.ranges import flag
-from .. import CliError, make_output_folder
+from .. import CliError, add_json_option, make_output_folder, print_written
 from ..progress import add_quiet_option, fraction_progress
 
 
@@ -16,6 +16,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, required=True, help="HTML file to write")
     p.add_argument("--max-frames", type=flag("--max-frames"),
                    default=200, help="animation frames at most (default 200)")
+    add_json_option(p, "what was written")
     add_quiet_option(p)
     p.set_defaults(func=run)
 
@@ -29,5 +30,5 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"{args.input}: file not found")
     with fraction_progress("view", quiet=args.quiet) as progress:
         view(args.input, make_output_folder(args.out), args.max_frames, progress)
-    print(f"wrote {args.out}")
+    print_written(args, max_frames=args.max_frames)
     return 0
