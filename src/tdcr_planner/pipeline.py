@@ -100,6 +100,15 @@ def load_robot(path: str | Path | None = None) -> Robot:
     (the simulated robot's model and parameters, :func:`tdcr_planner.sim.make_plant`)
     is checked here, with the rest of the file: a typo in it would otherwise
     pass ``fk`` and ``plan`` and be copied into every plan file.
+
+    Examples
+    --------
+    >>> import tdcr_planner as tp
+    >>> robot = tp.load_robot()   # the built-in robot; tp.load_robot("my_robot.toml") reads a file
+    >>> robot.total_length        # mm, base to tip along the backbone
+    165.0
+    >>> robot.tip_position([0.0, 0.0, 0.0, 0.0, 0.0]).tolist()   # straight, stage at 0: on the axis
+    [0.0, 0.0, 305.0]
     """
     from .sim.factory import check_plant
 
@@ -140,10 +149,12 @@ def open_link(spec: str, plan: Plan, *, seed: int = 0, period: float = 1.0 / DEF
     return open_robot_link(spec, plan.robot, period=period, start=plan.actuations[0], seed=seed, **options)
 
 
-def check_certificate(cert: Certificate, what: str, scene: Scene, force: bool = False) -> None:
+def check_certificate(cert: Certificate, what: str, scene: Scene, force: bool = False,
+                      stacklevel: int = 3) -> None:
     """NotCertifiedError when ``cert`` is not collision-free, unless ``force`` (then a warning).
 
     ``what`` names the motion in the message ("the plan", ...); the message says nothing moved.
+    ``stacklevel``: the warning's, so that it points at the user's call (the caller's caller).
     """
     if cert.collision_free:
         return
@@ -155,7 +166,7 @@ def check_certificate(cert: Certificate, what: str, scene: Scene, force: bool = 
         raise NotCertifiedError(f"{what} is not certified collision-free in {scene.name} ({why}); nothing "
                                 "moved", cert)
     warnings.warn(f"running {what}, which is not certified collision-free ({why})", UncertifiedMotionWarning,
-                  stacklevel=3)
+                  stacklevel=stacklevel)
 
 
 def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller = "mpc",
@@ -214,22 +225,22 @@ def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller =
         The motion is not certified collision-free (nothing moved, no link opened).
     LinkError
         The robot link failed (the log keeps the completed cycles).
+
+    Examples
+    --------
+    The hybrid loop's first 10 cycles (0.4 s; without ``max_cycles``, to the plan's end):
+
+    >>> import tdcr_planner as tp
+    >>> plan = tp.plan(tp.load_robot(), tp.load_scene("case1"), rng=0, time_budget_s=1.0)
+    >>> run = tp.simulate(plan, refiner="mpc", seed=0, settings=tp.SimulationSettings(max_cycles=10))
+    >>> run.cycles, run.summary().result
+    (10, 'safe')
     """
     settings = SimulationSettings() if settings is None else settings
     scene = plan.scene if scene is None else scene
     period = _check_inputs(plan, refiner, link, rate, log, callback, settings)
     markers = None if settings.markers is None else parse_arc_lengths(settings.markers, plan.robot, "markers")
-    # Certified before anything moves and before the link is opened: a plan file's own claim is not
-    # trusted, and the scene may differ from the plan's.
-    plan_cert = plan.certify(scene)
-    check_certificate(plan_cert, "the plan", scene, force)
-    reference = Reference.from_plan(plan, period, speed=settings.speed, tip_speed=settings.tip_speed,
-                                    hold_s=settings.hold_s)
-    # What the controller is told to track: the plan resampled at the control period, straight between
-    # cycles, which cuts the plan's corners a little; certified too, so the corners are covered.
-    ref_cert = certify(plan.robot, scene, plan.robot.to_configuration(reference.actuation))
-    if plan_cert.collision_free:
-        check_certificate(ref_cert, "the plan timed at the control period", scene, force)
+    plan_cert, reference, ref_cert = _certified_reference(plan, scene, period, settings, force)
     controller = CONTROLLERS[refiner](plan.robot, scene, period, **dict(settings.refiner_options)) \
         if isinstance(refiner, str) else refiner
     recorder = _recorder(log, settings.overwrite, markers, callback, mcap, live)
@@ -238,6 +249,26 @@ def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller =
     result = ClosedLoop(plan, link, controller, estimator, reference=reference, scene=scene,
                         settings=settings, recorder=recorder, force=force).run()
     return dataclasses.replace(result, plan_certificate=plan_cert, reference_certificate=ref_cert)
+
+
+def _certified_reference(plan: Plan, scene: Scene, period: float, settings: SimulationSettings,
+                         force: bool) -> tuple[Certificate, Reference, Certificate]:
+    """:func:`simulate`'s checks of the motion: (the plan's certificate in ``scene``, the plan timed
+    at the control period ``period`` s as the reference to track, the reference's certificate).
+
+    Certified before anything moves and before the link is opened: a plan file's own claim is not
+    trusted, and the scene may differ from the plan's. NotCertifiedError unless ``force``.
+    """
+    plan_cert = plan.certify(scene)
+    check_certificate(plan_cert, "the plan", scene, force, stacklevel=4)
+    reference = Reference.from_plan(plan, period, speed=settings.speed, tip_speed=settings.tip_speed,
+                                    hold_s=settings.hold_s)
+    # What the controller is told to track: the plan resampled at the control period, straight between
+    # cycles, which cuts the plan's corners a little; certified too, so the corners are covered.
+    ref_cert = certify(plan.robot, scene, plan.robot.to_configuration(reference.actuation))
+    if plan_cert.collision_free:
+        check_certificate(ref_cert, "the plan timed at the control period", scene, force, stacklevel=4)
+    return plan_cert, reference, ref_cert
 
 
 def _recorder(log: str | Path | RunRecorder | None, overwrite: bool, markers: np.ndarray | None,
@@ -313,6 +344,16 @@ def view(source: Plan | RunResult | str | Path, out: str | Path, max_frames: int
     -------
     Path
         ``out``.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from pathlib import Path
+    >>> import tdcr_planner as tp
+    >>> plan = tp.plan(tp.load_robot(), tp.load_scene("case1"), rng=0, time_budget_s=1.0)
+    >>> page = tp.view(plan, Path(tempfile.mkdtemp()) / "plan.html")   # or a RunResult, a run.csv
+    >>> page.name, "plotly" in page.read_text()[:5000].lower()
+    ('plan.html', True)
     """
     from .viz.interactive import write_html
     from .viz.views import plan_view, view_data

@@ -44,7 +44,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -255,6 +255,10 @@ def move(target: Plan | ArrayLike, link: RobotLink | str, *, robot: Robot | None
     callback : callable(k, n), optional
         Called after each cycle k of the n of the motion (open loop: set points sent).
 
+    Returns
+    -------
+    MoveResult
+
     Raises
     ------
     NotCertifiedError
@@ -265,31 +269,28 @@ def move(target: Plan | ArrayLike, link: RobotLink | str, *, robot: Robot | None
         The robot did not answer, faulted (as ``run`` checks it), did not reach the target
         within ``settle_s``, or the closed loop held it short of the target where the motion onto
         it is not certified for the model; it was told to hold where it was going.
+
+    Examples
+    --------
+    >>> import tdcr_planner as tp
+    >>> m = tp.move([-2.0, 0.0, 0.0, 0.0, 10.0], "sim", scene=tp.load_scene("case1"))   # q_A, mm
+    >>> m.moved, m.final_error_mm < 0.5, m.refiner, m.run.summary().result
+    (True, True, 'mpc', 'safe')
     """
     robot, scene, goal = _target(target, robot, scene)
     _check_options(settle_s, tolerance_mm, rate, refiner, estimator)
-    link = _robot_link(link, robot, rate, key)
-    if isinstance(refiner, Controller) and abs(refiner.period - link.period) > 1e-12:
-        raise InputError(f"refiner period {refiner.period:g} s differs from the link's {link.period:g} s")
+    link = _robot_link(link, robot, rate, key, refiner)
     first = _session(link, robot, scene, goal, target if isinstance(target, Plan) else None,
                      max_speed=max_speed, settle_s=settle_s, tolerance_mm=tolerance_mm,
                      closed=refiner != "none", dry_run=dry_run, callback=callback)
-    name = "none" if first.route is None else refiner if isinstance(refiner, str) else refiner.name
     if dry_run or first.route is None:
-        return MoveResult(approach=first.motion, moved=first.sent > 0, commands=first.sent,
-                          final_encoders=first.encoders,
-                          final_error_mm=_error(first.encoders, first.motion.target),
-                          time_s=time.monotonic() - first.t_start, refiner=name, duration_s=first.duration_s)
+        return first.outcome(refiner)
     run = _run_closed(first, scene, link, refiner, estimator, callback)
-    if run.interrupted:  # the loop told the robot to hold and said bye: it stays there
-        raise KeyboardInterrupt
     settle = _settle(goal, link, robot, scene, run, max_speed=max_speed, settle_s=settle_s,
                      tolerance_mm=tolerance_mm)
-    commands = run.settling_cycles + run.cycles + settle.sent
-    return MoveResult(approach=first.motion, moved=True, commands=commands,
-                      final_encoders=settle.encoders, final_error_mm=_error(settle.encoders, goal),
-                      time_s=time.monotonic() - first.t_start, refiner=name, run=run,
-                      duration_s=first.duration_s)
+    return replace(first.outcome(refiner), moved=True, run=run,
+                   commands=run.settling_cycles + run.cycles + settle.sent,
+                   final_encoders=settle.encoders, final_error_mm=_error(settle.encoders, goal))
 
 
 @dataclass(frozen=True)
@@ -304,6 +305,14 @@ class _Session:
     route: Plan | None = None  # closed loop: the route as a plan, run next as `run` runs one
     speed: float = DEFAULT_SPEED_FRACTION  # its reference's speed fraction
     cycles: int = 0  # its reference's cycles
+
+    def outcome(self, refiner: str | Controller) -> MoveResult:
+        """The move's outcome as this session left it (all of it for a dry run or no closed loop)."""
+        name = "none" if self.route is None else refiner if isinstance(refiner, str) else refiner.name
+        return MoveResult(approach=self.motion, moved=self.sent > 0, commands=self.sent,
+                          final_encoders=self.encoders,
+                          final_error_mm=_error(self.encoders, self.motion.target),
+                          time_s=time.monotonic() - self.t_start, refiner=name, duration_s=self.duration_s)
 
 
 def _target(target: Plan | ArrayLike, robot: Robot | None,
@@ -332,14 +341,20 @@ def _check_options(settle_s: float, tolerance_mm: float, rate: float | None, ref
         raise InputError("estimator applies to a closed-loop move, not to refiner='none'")
 
 
-def _robot_link(link: RobotLink | str, robot: Robot, rate: float | None, key: bytes | None) -> RobotLink:
-    """``link`` itself, or the link of a URL by its scheme (:data:`tdcr_planner.LINKS`), not yet open."""
+def _robot_link(link: RobotLink | str, robot: Robot, rate: float | None, key: bytes | None,
+                refiner: str | Controller) -> RobotLink:
+    """``link`` itself, or the link of a URL by its scheme (:data:`tdcr_planner.LINKS`), not yet open.
+
+    InputError when ``rate`` or a ``refiner`` instance's period is not the link's.
+    """
     if isinstance(link, str):
         options: dict[str, Any] = {} if key is None else {"key": key}
         period = 1.0 / (DEFAULT_RATE_HZ if rate is None else rate)
-        return open_robot_link(link, robot, period=period, **options)
-    if rate is not None and abs(rate * link.period - 1.0) > 1e-9:
+        link = open_robot_link(link, robot, period=period, **options)
+    elif rate is not None and abs(rate * link.period - 1.0) > 1e-9:
         raise InputError(f"rate {rate:g} Hz differs from the link's period {link.period:g} s")
+    if isinstance(refiner, Controller) and abs(refiner.period - link.period) > 1e-12:
+        raise InputError(f"refiner period {refiner.period:g} s differs from the link's {link.period:g} s")
     return link
 
 
@@ -418,15 +433,19 @@ def _closed_route(motion: Approach, robot: Robot, scene: Scene, period: float,
 def _run_closed(first: _Session, scene: Scene, link: RobotLink, refiner: str | Controller,
                 estimator: ShapeEstimator | None, callback: Callable[[int, int], None] | None) -> RunResult:
     """Run the route of ``first`` in a new session on ``link``, through :func:`tdcr_planner.simulate`
-    (whose loop checks that the robot is still where the route starts)."""
+    (whose loop checks that the robot is still where the route starts); KeyboardInterrupt when the
+    run was interrupted."""
     assert first.route is not None  # a closed-loop session
     progress = None
     if callback is not None:
         def progress(k: int, row: dict) -> None:
             callback(k + 1, first.cycles)
 
-    return simulate(first.route, scene, refiner, link, estimator=estimator, callback=progress,
-                    settings=SimulationSettings(speed=first.speed))
+    run = simulate(first.route, scene, refiner, link, estimator=estimator, callback=progress,
+                   settings=SimulationSettings(speed=first.speed))
+    if run.interrupted:  # the loop told the robot to hold and said bye: it stays there
+        raise KeyboardInterrupt
+    return run
 
 
 def _settle(goal: np.ndarray, link: RobotLink, robot: Robot, scene: Scene, run: RunResult, *,

@@ -348,7 +348,37 @@ class CalibratedEstimator(ShapeEstimator):
 
 
 def load_shape_model(spec: str | Path | ShapeModel | None) -> ShapeModel | None:
-    """``--shape-model``: None or ``"paper"`` for the paper's model, else a model.toml path (or a model)."""
+    """The shape model ``--shape-model`` names: None for the paper's, else a calibrated one.
+
+    Parameters
+    ----------
+    spec : str, path, ShapeModel or None
+        ``"paper"`` or None (the paper's model), the path of a ``model.toml`` that
+        ``tdcr-planner calibrate`` wrote (module docstring), or a model (returned as it is).
+
+    Returns
+    -------
+    ShapeModel or None
+        None stands for the paper's model (:class:`~tdcr_planner.estimation.ukf.ShapeEstimator`'s
+        default); a model goes to :class:`CalibratedEstimator`.
+
+    Raises
+    ------
+    ConfigError
+        The file is missing, is not a ``tdcr-shape-model`` or holds a bad field (named).
+
+    Examples
+    --------
+    >>> import tdcr_planner as tp
+    >>> tp.load_shape_model("paper") is None   # the paper's model: nothing to read
+    True
+
+    A calibrated model needs a calibration run recorded with markers first (the gallery's
+    shape-estimation example records one), so these lines are not run here:
+
+    >>> model = tp.load_shape_model("model.toml")                    # doctest: +SKIP
+    >>> estimator = tp.CalibratedEstimator(tp.load_robot(), model)   # doctest: +SKIP
+    """
     if spec is None or isinstance(spec, ShapeModel):
         return spec
     if str(spec) == PAPER_MODEL:
