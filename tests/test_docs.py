@@ -72,7 +72,8 @@ def test_the_docs_build_without_warnings(tmp_path):
 
 
 #: Public functions whose docstrings carry an Examples section (run below as doctests).
-WITH_EXAMPLES = ["load_robot", "load_scene", "plan", "certify", "simulate", "move", "view", "load_shape_model"]
+WITH_EXAMPLES = ["load_robot", "load_scene", "plan", "certify", "simulate", "move", "view",
+                 "load_shape_model"]
 
 
 @pytest.mark.parametrize("name", WITH_EXAMPLES)
