@@ -214,16 +214,17 @@ def test_simulate_checks_a_recorder_instance_against_the_log_options(plan, tmp_p
     assert recorder.estimator_ms and len(recorder.estimator_ms) == 3
 
 
-def test_the_readmes_closed_loop_example_runs(plan, tmp_path, monkeypatch):
+def test_the_guides_closed_loop_example_runs(plan, tmp_path, monkeypatch):
     import re
     import textwrap
 
-    text = (Path(__file__).parents[1] / "README.md").read_text()
+    page = Path(__file__).parents[1] / "docs" / "guide" / "python.md"
+    text = page.read_text()
     start = text.index("is the loop `simulate` runs, to step by hand")
     code = re.search(r"```python\n(.*?)```", text[start:], re.S).group(1)
     monkeypatch.chdir(tmp_path)
     namespace = {"tp": tp, "plan": plan, "robot": plan.robot, "scene": plan.scene}
-    exec(compile(textwrap.dedent(code), "README.md", "exec"), namespace)
+    exec(compile(textwrap.dedent(code), str(page), "exec"), namespace)
     result = namespace["result"]
     assert result.cycles == namespace["loop"].cycle > 0 and result.summary().result == "safe"
     assert len(read_run_log(tmp_path / "run.csv")["cycle"]) == result.cycles

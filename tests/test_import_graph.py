@@ -210,7 +210,7 @@ def test_viz_and_the_running_system_keep_apart():
     assert not offenders, "; ".join(sorted(set(offenders)))
 
 
-#: The layers, lowest first, as the README's Development section lists them: a package imports
+#: The layers, lowest first, as the user guide's Development page lists them: a package imports
 #: only from the layers before it (and errors/registry from nothing of ours).
 LAYERS = ("errors", "registry", "io", "model", "world", "planning", "estimation", "sim", "link", "viz",
           "control", "recording", "pipeline", "reposition", "campaign", "experiments", "cli")

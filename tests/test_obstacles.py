@@ -307,7 +307,7 @@ def test_shapes_made_in_code_name_a_bad_argument(make, message):
 
 
 def test_a_quaternion_written_to_three_decimals_is_normalised():
-    # The README's example: norm 1.00023, the rotation it rounds (45 degrees about x).
+    # The file formats page's example: norm 1.00023, the rotation it rounds (45 degrees about x).
     box = obstacle_from_dict({"type": "box", "size": [1.0, 1.0, 1.0], "rotation": [0.924, 0.383, 0.0, 0.0]},
                              "obstacle[0]")
     c, s = np.cos(np.pi / 4), np.sin(np.pi / 4)

@@ -1,4 +1,4 @@
-"""One rule for every output option: a missing folder is created and said on stderr (README, CLI tour)."""
+"""One rule for every output option: a missing folder is created and said on stderr (command-line tour)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""A planning method registered by a user (the README's recipe) plans through ``tp.plan``."""
+"""A planning method registered by a user (the user guide's recipe) plans through ``tp.plan``."""
 
 from __future__ import annotations
 
@@ -6,14 +6,14 @@ import numpy as np
 import pytest
 
 import tdcr_planner as tp
-from test_user_shape import readme_recipe
+from test_user_shape import RECIPES, guide_recipe
 
 
 @pytest.fixture
 def straight(monkeypatch, capsys):
-    """The README's straight planner, registered for one test (the registry is restored after it)."""
+    """The recipe's straight planner, registered for one test (the registry is restored after it)."""
     monkeypatch.setattr(tp.METHODS, "_entries", dict(tp.METHODS._entries))
-    exec(compile(readme_recipe("How to add a planner"), "README.md", "exec"), {})
+    exec(compile(guide_recipe("How to add a planner"), str(RECIPES), "exec"), {})
     assert capsys.readouterr().out.startswith("False ")
     return tp.METHODS["straight"]
 

@@ -1,4 +1,4 @@
-"""A shape registered by a user (the README's cone recipe) loads from scene files and plans certified."""
+"""A shape registered by a user (the user guide's cone recipe) loads from scene files and plans certified."""
 
 from __future__ import annotations
 
@@ -13,22 +13,22 @@ from helpers import dense_min_gap
 from tdcr_planner.errors import ConfigError
 from tdcr_planner.planning.endpoints import endpoint_configurations
 
-README = Path(__file__).resolve().parents[1] / "README.md"
+RECIPES = Path(__file__).resolve().parents[1] / "docs" / "guide" / "recipes.md"
 
 
-def readme_recipe(title: str) -> str:
-    """The first ```python block after the README heading ``title``."""
-    text = README.read_text()
-    at = text.index(f"### {title}\n")
+def guide_recipe(title: str) -> str:
+    """The first ```python block after the heading ``title`` of the user guide's recipes page."""
+    text = RECIPES.read_text()
+    at = re.search(rf"^#+ {re.escape(title)}\n", text, re.M).start()
     return re.search(r"```python\n(.*?)```", text[at:], re.S).group(1)
 
 
 @pytest.fixture
 def cone(monkeypatch):
-    """The README's Cone, registered for one test (the registry is restored after it)."""
+    """The recipe's Cone, registered for one test (the registry is restored after it)."""
     monkeypatch.setattr(tp.SHAPES, "_entries", dict(tp.SHAPES._entries))
     namespace: dict = {}
-    exec(compile(readme_recipe("How to add an obstacle shape"), "README.md", "exec"), namespace)
+    exec(compile(guide_recipe("How to add an obstacle shape"), str(RECIPES), "exec"), namespace)
     assert "cone" in tp.SHAPES
     return namespace["Cone"]
 

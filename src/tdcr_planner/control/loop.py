@@ -329,7 +329,8 @@ class LoopSettings:
         leaves out, because the estimator's model is not the robot's (friction, twist, a body
         between the tip and the base that the tip pose does not see); the gap's sigma is
         ``sqrt(sigma_P^2 + model_sigma_mm^2)``, mm. The default is set by the measured coverage
-        of the true gap by the lower bound on the simulated robots (README, "Uncertainty").
+        of the true gap by the lower bound on the simulated robots (user guide, command-line tour,
+        "Uncertainty and the pre-flight").
     settle_s : float
         The pre-flight: the start is held this long (whole periods, rounded) with the estimator
         running before the first motion command, and then each obstacle's gap lower bound must

@@ -3,7 +3,7 @@
 ``run.csv``: a header row, then one row per control cycle (the header is the
 format, :func:`log_columns`: the columns ``t, q11, q12, q21, q22, z_T,
 tip_x .. dir_z`` are the run-log contract that ``tdcr-planner estimate``
-reads, see README; with body markers, ``run --markers``, the columns ``m1_x ..
+reads, see the user guide's File formats page; with body markers, ``run --markers``, the columns ``m1_x ..
 mK_z`` of the true body at the markers' arc lengths follow, the calibration
 log that ``tdcr-planner calibrate`` reads). Empty fields are missing values (e.g. the measured tip in
 a cycle without a tracker sample). Every row is flushed to the operating
