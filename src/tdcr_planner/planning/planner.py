@@ -211,16 +211,12 @@ def plan(robot: Robot, scene: Scene, method: str = "code", *, rng: int | np.rand
     >>> p.ok, p.configurations.shape[1], p.metrics.min_clearance_mm >= scene.clearance
     (True, 5, True)
     """
-<<<<<<< HEAD
-    if not scene.moving.any():
-        return get_method(method)(robot, scene, rng=rng, progress=progress, **options)
-    made = get_method(method)(robot, scene.at(0.0), rng=rng, progress=progress, **options)
-    return replace(made, scene=scene)
-=======
     func = get_method(method)
     with reporting(progress, f"plan {method}") as report:
-        return func(robot, scene, rng=rng, progress=report, **options)
->>>>>>> h28b
+        if not scene.moving.any():
+            return func(robot, scene, rng=rng, progress=report, **options)
+        made = func(robot, scene.at(0.0), rng=rng, progress=report, **options)
+        return replace(made, scene=scene)
 
 
 @dataclass

@@ -31,12 +31,6 @@ __all__ = ["draw_plan", "draw_projection", "draw_clearance", "plot_plan", "plot_
            "pose_indices", "pose_colours"]
 
 
-<<<<<<< HEAD
-def draw_plan(ax: Axes3D, plan: Plan, poses: int = 6) -> None:
-    """Draw obstacles (at t = 0, what the plan is for), ``poses`` configurations evenly along the plan,
-    and its tip and mid paths."""
-    robot, scene, q = plan.robot, plan.scene.at(0.0), plan.configurations
-=======
 def pose_indices(plan: Plan, poses: int = 6) -> np.ndarray:
     """The dense samples drawn as poses, shape (<= poses,): ``poses`` (at least 2) evenly along the
     plan, its start and end included."""
@@ -50,10 +44,10 @@ def pose_colours(plan: Plan) -> ScalarMappable:
 
 
 def draw_plan(ax: Axes3D, plan: Plan, poses: int = 6) -> ScalarMappable:
-    """Draw obstacles, ``poses`` configurations evenly along the plan at the body's diameter, and its
-    tip and mid paths; returns the poses' colours by planned time (for a colour bar)."""
-    robot, scene, q = plan.robot, plan.scene, plan.configurations
->>>>>>> h28b
+    """Draw obstacles (at t = 0, what the plan is for), ``poses`` configurations evenly along the plan
+    at the body's diameter, and its tip and mid paths; returns the poses' colours by planned time
+    (for a colour bar)."""
+    robot, scene, q = plan.robot, plan.scene.at(0.0), plan.configurations
     if scene.n_obstacles:
         draw_obstacles(ax, scene.obstacles)
     idx, colours, times = pose_indices(plan, poses), pose_colours(plan), sample_times(plan)

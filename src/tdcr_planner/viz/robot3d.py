@@ -20,13 +20,9 @@ if TYPE_CHECKING:
     from ..model.robot import Robot
     from ..world.obstacles import Obstacle
 
-<<<<<<< HEAD
-__all__ = ["new_axes", "label_axes_mm", "draw_robot", "draw_stem", "draw_frames", "set_equal_aspect",
-           "draw_obstacles", "move_obstacle", "obstacle_extent", "stem_points", "plt"]
-=======
 __all__ = ["new_axes", "label_axes_mm", "draw_robot", "draw_body", "draw_stem", "draw_frames",
-           "set_equal_aspect", "draw_obstacles", "obstacle_extent", "stem_points", "tube_surface", "plt"]
->>>>>>> h28b
+           "set_equal_aspect", "draw_obstacles", "move_obstacle", "obstacle_extent", "stem_points",
+           "tube_surface", "plt"]
 
 #: Points along a drawn stem: the part outside the axes box is hidden point by point (axlim_clip).
 STEM_POINTS = 60
@@ -142,9 +138,10 @@ def draw_obstacles(ax: Axes3D, obstacles: Sequence[Obstacle], color: str = palet
     for ob in obstacles:
         mesh = ob.surface()
         v = mesh.vertices
-<<<<<<< HEAD
-        out.append(ax.plot_trisurf(v[:, 0], v[:, 1], v[:, 2], triangles=mesh.faces, color=color, alpha=alpha,
-                                   linewidth=0))
+        surface = ax.plot_trisurf(v[:, 0], v[:, 1], v[:, 2], triangles=mesh.faces, color=color,
+                                  alpha=alpha, linewidth=0)
+        surface.set_gid(OBSTACLE_GID)
+        out.append(surface)
     return out
 
 
@@ -155,11 +152,6 @@ def move_obstacle(drawn: Poly3DCollection, obstacle: Obstacle, offset: ArrayLike
     """
     mesh = obstacle.surface()
     drawn.set_verts(mesh.vertices[mesh.faces] + np.asarray(offset, dtype=float))
-=======
-        surface = ax.plot_trisurf(v[:, 0], v[:, 1], v[:, 2], triangles=mesh.faces, color=color,
-                                  alpha=alpha, linewidth=0)
-        surface.set_gid(OBSTACLE_GID)
->>>>>>> h28b
 
 
 def obstacle_extent(obstacles: Sequence[Obstacle]) -> np.ndarray:
