@@ -242,7 +242,7 @@ def test_sim_server_cli_tracker_options(tmp_path, capsys):
 
     assert main(["sim-server", "--tracker-noise-mm", "-1"]) == 2
     assert capsys.readouterr().err.strip() == (
-        "tdcr-planner: error: tdcr-planner sim-server: argument --tracker-noise-mm: -1 is out of range "
+        "tdcr-planner sim-server: error: argument --tracker-noise-mm: -1 is out of range "
         "(allowed: [0, 1000] mm)")
     scene = tmp_path / "moving.toml"
     scene.write_text('format = "tdcr-scene"\nversion = 1\nclearance = 2.0\n' + MOVING)
