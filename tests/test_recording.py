@@ -266,6 +266,15 @@ def test_a_session_that_never_starts_leaves_an_earlier_recording_alone(tmp_path)
     assert out.read_bytes() == b"earlier"
 
 
+def test_the_loops_process_runs_no_thread_for_the_recording(plan, tmp_path):
+    # A queue's feeder thread would compete with the loop for the interpreter lock each cycle.
+    before, seen = threading.active_count(), set()
+    tp.simulate(plan, mcap=tmp_path / "run.mcap", callback=lambda k, row: seen.add(threading.active_count()),
+                settings=tp.SimulationSettings(max_cycles=CYCLES, settle_s=0.0))
+    assert seen == {before}
+    assert len(_by_topic(tmp_path / "run.mcap")["/tdcr/tip"]) == CYCLES
+
+
 def test_a_port_in_use_is_refused_in_one_line(tmp_path):
     first = StreamRecorder(live="127.0.0.1:0")
     try:

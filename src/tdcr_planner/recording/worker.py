@@ -4,16 +4,23 @@ Turning a cycle's row into ROS 2 messages and encoding them takes milliseconds o
 long as a cycle's whole budget at 100 Hz; in a thread it would hold the interpreter lock the
 control loop needs. :class:`StreamWorker` runs that work, the MCAP file
 (:class:`~tdcr_planner.recording.mcap_log.McapLog`) and the Foxglove server
-(:class:`~tdcr_planner.recording.live.LiveServer`) in a child process: the loop only hands each row
-to a queue (a pickled dict of numbers). Every row queued reaches the file: :meth:`close` waits
-for the child to drain the queue.
+(:class:`~tdcr_planner.recording.live.LiveServer`) in a child process: the loop only pickles each
+row (a dict of numbers) and writes it to a pipe. No thread of the loop's process takes part: a
+``multiprocessing.Queue`` pickles in a feeder thread of its own, which competes with the loop for
+the interpreter lock and, on a busy machine, may be descheduled while it holds it. The write never
+blocks: what the pipe cannot take yet waits in the parent's buffer for the next row. Every row
+put reaches the file: :meth:`close` sends the rest and waits for the child to read it all.
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import multiprocessing
 import os
-from collections.abc import Mapping
+import pickle
+import struct
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +35,10 @@ _CONTEXT = multiprocessing.get_context("fork")
 _STARTUP_TIMEOUT_S = 120.0
 _DRAIN_TIMEOUT_S = 600.0
 _NICENESS = 10
+#: Capacity asked of the pipe to the child, bytes (Linux's F_SETPIPE_SZ; its default is 64 KiB),
+#: so that a child busy for a moment leaves the rows in the kernel, not the parent's buffer.
+_PIPE_BYTES = 1 << 20
+_FRAME = struct.Struct("<Q")  # each pickled item is preceded by its length
 
 #: Where ``--live PORT`` binds: this machine only; a viewer elsewhere needs ``--live 0.0.0.0:PORT``.
 DEFAULT_HOST = "127.0.0.1"
@@ -70,11 +81,18 @@ class StreamWorker:
                  overwrite: bool = False) -> None:
         if mcap is not None and Path(mcap).exists() and not overwrite:
             raise InputError(f"{mcap} already exists: give another MCAP file, or --overwrite to replace it")
-        self._queue = _CONTEXT.Queue()
+        read, self._write = os.pipe()
+        resize = getattr(fcntl, "F_SETPIPE_SZ", None)  # Linux only
+        if resize is not None:
+            with contextlib.suppress(OSError):  # a smaller pipe only buffers more in this process
+                fcntl.fcntl(self._write, resize, _PIPE_BYTES)
+        os.set_blocking(self._write, False)
+        self._pending = bytearray()  # framed items the pipe has not taken yet
         parent, child = _CONTEXT.Pipe()
-        self._process = _CONTEXT.Process(target=_serve, args=(self._queue, child, mcap, live, overwrite),
-                                         name="tdcr-streams", daemon=True)
+        self._process = _CONTEXT.Process(target=_serve, name="tdcr-streams", daemon=True,
+                                         args=(read, self._write, child, mcap, live, overwrite))
         self._process.start()
+        os.close(read)
         child.close()
         if not parent.poll(_STARTUP_TIMEOUT_S):
             self._process.kill()
@@ -88,16 +106,38 @@ class StreamWorker:
 
     def start_run(self, robot: Mapping[str, object], scene: Mapping[str, object], period: float) -> None:
         """The run's robot and scene (their file structures) and control period, s."""
-        self._queue.put(("run", dict(robot), dict(scene), float(period)))
+        self._send(("run", dict(robot), dict(scene), float(period)))
 
     def put(self, row: Mapping[str, object]) -> None:
         """One cycle's run-log row (returns at once; the child encodes and sends it)."""
-        self._queue.put(("row", dict(row)))
+        self._send(("row", dict(row)))
+
+    def _send(self, item: tuple[object, ...]) -> None:
+        """Frame ``item`` and write what the pipe takes now, without blocking."""
+        if self._write < 0:
+            raise RuntimeError("the recording is closed")
+        data = pickle.dumps(item, pickle.HIGHEST_PROTOCOL)
+        self._pending += _FRAME.pack(len(data)) + data
+        try:
+            while self._pending:
+                del self._pending[:os.write(self._write, self._pending)]
+        except BlockingIOError:  # the pipe is full: the rest goes with the next item
+            pass
+        except BrokenPipeError:  # the child has ended; close() reports why
+            self._pending.clear()
 
     def close(self) -> None:
         """Let the child write what is queued, finish the file and stop the server (idempotent)."""
+        if self._write >= 0:
+            if self._process.is_alive():
+                self._send(("stop",))
+                os.set_blocking(self._write, True)
+                with contextlib.suppress(BrokenPipeError):
+                    while self._pending:
+                        del self._pending[:os.write(self._write, self._pending)]
+            os.close(self._write)
+            self._write = -1
         if self._process.is_alive():
-            self._queue.put(("stop",))
             self._process.join(_DRAIN_TIMEOUT_S)
         if self._process.is_alive():
             self._process.kill()
@@ -113,10 +153,17 @@ class StreamWorker:
             raise InputError(f"recording failed: {report[1]}")
 
 
-def _serve(queue: Any, results: Any, mcap: str | Path | None, live: tuple[str, int] | None,
+def _items(read: int) -> Iterator[tuple[Any, ...]]:
+    """The items the parent writes to the pipe ``read``, up to its end."""
+    with os.fdopen(read, "rb") as pipe:
+        while len(head := pipe.read(_FRAME.size)) == _FRAME.size:
+            yield pickle.loads(pipe.read(_FRAME.unpack(head)[0]))
+
+
+def _serve(read: int, write: int, results: Any, mcap: str | Path | None, live: tuple[str, int] | None,
            overwrite: bool) -> None:
     """The child: start the server, report, then open the file at the run's start and turn each
-    queued row into messages until "stop"."""
+    row read from the pipe into messages until "stop"."""
     from ..model.robot import Robot
     from ..world.scene import Scene
     from .live import LiveServer
@@ -124,6 +171,7 @@ def _serve(queue: Any, results: Any, mcap: str | Path | None, live: tuple[str, i
     from .ros_messages import encoder
     from .run_messages import CHANNELS, RunMessages
 
+    os.close(write)  # the parent's end: the pipe then ends when the parent closes it
     # Below the loop's priority: on a busy machine the control loop, not the viewer, gets the core.
     os.nice(_NICENESS)
     try:
@@ -135,7 +183,9 @@ def _serve(queue: Any, results: Any, mcap: str | Path | None, live: tuple[str, i
     builder, log = None, None
     report: tuple[str, str | None] = ("done", None)
     try:
-        while (item := queue.get())[0] != "stop":
+        for item in _items(read):
+            if item[0] == "stop":
+                break
             if item[0] == "run":
                 builder = RunMessages(Robot.from_dict(item[1]), Scene.from_dict(item[2]), item[3])
                 # Opened only now, as the CSV log is: a link that fails to start must not have
