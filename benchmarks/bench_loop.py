@@ -35,6 +35,7 @@ import argparse
 import asyncio
 import json
 import multiprocessing
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -128,31 +129,41 @@ def live_overhead(plan, rate: float) -> dict:
         link.realtime = paced[0]
         return link
 
-    try:
-        off = tp.simulate(plan, refiner="mpc", link=paced_link())
-    except RobotFault:
-        paced[0] = False
-        off = tp.simulate(plan, refiner="mpc", link=paced_link())
-    with tempfile.TemporaryDirectory() as tmp:
+    def live_run(tmp):
         mcap = Path(tmp) / "run.mcap"
-        recorder = StreamRecorder(mcap=mcap, live="127.0.0.1:0")
+        recorder = StreamRecorder(mcap=mcap, live="127.0.0.1:0", overwrite=True)
         # The viewer is a process of its own, as the Foxglove app is.
         ctx = multiprocessing.get_context("fork")
         ready, stop, counts = ctx.Event(), ctx.Event(), ctx.Value("i", 0)
         client = ctx.Process(target=_client, args=(recorder.live_port, ready, stop, counts))
         client.start()
         ready.wait(60)
-        on = tp.simulate(plan, refiner="mpc", link=paced_link(), log=recorder)  # closes: the file is whole
-        stop.set()
-        client.join(10)
-        size = mcap.stat().st_size
+        try:
+            # simulate closes the recorder: the file is whole
+            on = tp.simulate(plan, refiner="mpc", link=paced_link(), log=recorder)
+        finally:
+            stop.set()
+            client.join(10)
+        return on, counts.value, mcap.stat().st_size
+
+    load = [round(os.getloadavg()[0], 2)]
+    with tempfile.TemporaryDirectory() as tmp:
+        try:
+            off = tp.simulate(plan, refiner="mpc", link=paced_link())
+            on, messages, size = live_run(tmp)
+        except RobotFault:  # either paced run fell behind the period: both unpaced
+            paced[0] = False
+            off = tp.simulate(plan, refiner="mpc", link=paced_link())
+            on, messages, size = live_run(tmp)
+    load.append(round(os.getloadavg()[0], 2))
     ten_min_mb = size / on.cycles * 600.0 * rate / 1e6
     grew = _p99(on) - _p99(off)
     return {"paced": paced[0], "cycles": on.cycles, "total_ms_p99_off": round(_p99(off), 3),
             "total_ms_p99_live": round(_p99(on), 3),
-            "p99_growth_ms": round(grew, 3), "client_messages": counts.value, "mcap_bytes": size,
+            "p99_growth_ms": round(grew, 3), "client_messages": messages, "mcap_bytes": size,
             "missed_deadlines_off": off.missed_deadlines, "missed_deadlines_live": on.missed_deadlines,
             "mcap_mb_10_min": round(ten_min_mb, 1), "same_run": bool(off.cycles == on.cycles),
+            "load_average_1min": load, "cpus": os.cpu_count(),
             "goal": {"p99_growth_ms": 1.0, "mcap_mb_10_min": 50.0, "met": grew <= 1.0 and ten_min_mb < 50.0}}
 
 
