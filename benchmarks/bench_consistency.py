@@ -1,0 +1,167 @@
+"""How soon can a biased tip pose be told from an honest one? The consistency check's latency and why.
+
+    python benchmarks/bench_consistency.py [HONEST_RUNS]     (default 100)
+
+Runs the case-3 plan open loop on the in-process simulated robot with ``bench_faults``' reference
+(full speed, 80 mm/s at the tip): ``HONEST_RUNS`` honest runs (seeds 0..) and biased ones, seeds 0-2,
+each bias (5 mm along +x, -x, +y, -z; 10 mm along +x, -y) added to the tip position from the
+25th, 45th or 65th measurement on. The estimator's innovations are recorded with the consistency
+fault off, and the tests are replayed on them offline:
+
+- ``current``: :meth:`RobotChecks.innovation <tdcr_planner.control.watchdog.RobotChecks.innovation>`
+  with the default settings (the mean of the capped normalised innovation squared over 20
+  measurements against its chi-square bound);
+- ``window_at_honest_max`` and ``cusum_at_honest_max``: the same mean, and Page's CUSUM of the
+  capped normalised innovation squared less 3, each against 1.1 times its largest value over the
+  honest runs: the fastest either test can be with no false fault in these runs, its bound fitted
+  to them (a lower bound on the latency, not a design).
+
+Per test: honest false faults, and per bias size the latency from the onset (median, max, part
+within 1 s; a bias never caught counts as infinite, printed null). ``honest_drift_mm``: over the
+honest runs, the largest distance between the measured tip and the tip the estimate of 6
+measurements earlier gives at the current encoders, averaged over those 6: how far the tip pose
+and the encoders move apart within a quarter second in an honest run (the friction robot at the
+z_T reversal), the size of a bias the estimator's innovations cannot tell from honest motion.
+Goal (issue 31): each bias within 1 s, no false fault. Prints one JSON line.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy.stats import chi2
+
+from tdcr_planner.control import OpenLoop
+from tdcr_planner.control.loop import ClosedLoop, LoopSettings
+from tdcr_planner.control.reference import Reference
+from tdcr_planner.control.watchdog import CheckSettings, RobotChecks, RobotFault
+from tdcr_planner.estimation.ukf import ShapeEstimator
+from tdcr_planner.link.sim import SimLink
+from tdcr_planner.planning.plan import Plan
+
+PLAN = Path(__file__).resolve().parent.parent / "tests" / "data" / "case3_plan_seed1.json"
+HONEST_RUNS = int(sys.argv[1]) if len(sys.argv) > 1 else 100
+PERIOD = 0.04
+ONSETS = (25, 45, 65)
+BIASES = ((5, 0, 0), (-5, 0, 0), (0, 5, 0), (0, 0, -5), (10, 0, 0), (0, -10, 0))
+#: The consistency fault off while recording: its bound is then infinite.
+OFF = CheckSettings(consistency_p=1e-300)
+CAP = float(chi2.ppf(1 - CheckSettings().consistency_p, 6))
+LAG = 6  # measurements: the honest drift's window
+
+
+class RecordingEstimator(ShapeEstimator):
+    """The paper's UKF, keeping per measurement its prior state, encoders, tip and distance."""
+
+    def __init__(self, robot):
+        super().__init__(robot)
+        self.record = []  # (x_prior (4,), encoders (5,), tip (3,), Mahalanobis distance)
+
+    def update(self, z, encoders):
+        super().update(z, encoders)
+        if z is not None:
+            self.record.append((self.x_prior.copy(), self.encoders.copy(), np.asarray(z, float)[:3],
+                                self.mahalanobis))
+
+
+def _run(plan, seed, bias=None, onset=0):
+    link = SimLink(plan.robot, rng=seed, q_a0=plan.actuations[0])
+    if bias is not None:
+        measure, count = link.sensors.measure, [0]
+
+        def biased(plant, t):
+            fb = measure(plant, t)
+            count[0] += 1
+            if count[0] > onset and fb.tip_position is not None:
+                fb = dataclasses.replace(fb, tip_position=fb.tip_position + np.asarray(bias, float))
+            return fb
+
+        link.sensors.measure = biased
+    estimator = RecordingEstimator(plan.robot)
+    reference = Reference.from_plan(plan, PERIOD, speed=1.0, tip_speed=80.0, hold_s=0.5)
+    ClosedLoop(plan, link, OpenLoop(plan.robot), estimator, reference=reference,
+               settings=LoopSettings(checks=OFF)).run()
+    return estimator
+
+
+def _current(robot, distances):
+    """The measurement at which the default consistency check faults (None: never)."""
+    checks = RobotChecks(robot)
+    for k, d in enumerate(distances):
+        try:
+            checks.innovation(k, d)
+        except RobotFault:
+            return k
+    return None
+
+
+def _window(distances, n=20):
+    d2 = np.minimum(np.asarray(distances) ** 2, CAP)
+    out = np.convolve(d2, np.ones(n) / n)[:len(d2)]
+    out[:n - 1] = 0.0
+    return out
+
+
+def _cusum(distances, k=3.0):
+    g, out = 0.0, []
+    for d in distances:
+        g = max(0.0, g + min(d * d, CAP) - k)
+        out.append(g)
+    return np.array(out)
+
+
+def _drift(estimator):
+    """Largest mean distance, mm, between the measured tip and the lagged estimate's (LAG measurements)."""
+    rec, worst = estimator.record, 0.0
+    for n in range(10, len(rec) - LAG + 1):  # after the filter's first convergence
+        x0 = rec[n][0][None]
+        r = [tip - estimator.model.measure(enc, x0)[0][:3] for _, enc, tip, _ in rec[n:n + LAG]]
+        worst = max(worst, float(np.linalg.norm(np.mean(r, axis=0))))
+    return worst
+
+
+def _latencies(caught):
+    """{size: summary} of (bias size, seconds from the onset or inf)."""
+    out = {}
+    for size in sorted({s for s, _ in caught}):
+        lat = np.array([t for s, t in caught if s == size])
+        out[f"{size}mm"] = {"median_s": _finite(np.median(lat)), "max_s": _finite(lat.max()),
+                            "within_1s": round(float(np.mean(lat <= 1.0)), 3), "runs": len(lat)}
+    return out
+
+
+def _finite(x):
+    return round(float(x), 2) if np.isfinite(x) else None
+
+
+def main():
+    plan = Plan.load(PLAN)
+    t0 = time.perf_counter()
+    honest = [_run(plan, seed) for seed in range(HONEST_RUNS)]
+    biased = [(round(float(np.linalg.norm(b))), onset, _run(plan, seed, b, onset))
+              for seed in range(3) for onset in ONSETS for b in BIASES]
+    dist = lambda est: [d for *_, d in est.record]  # noqa: E731
+    tests = {"window_at_honest_max": _window, "cusum_at_honest_max": _cusum}
+    out = {"current": {"honest_false_faults": sum(_current(plan.robot, dist(e)) is not None for e in honest),
+                       "latency": _latencies([(s, np.inf if (k := _current(plan.robot, dist(e))) is None
+                                               else max(0, k - on) * PERIOD) for s, on, e in biased])}}
+    for name, stat in tests.items():
+        bound = 1.1 * max(stat(dist(e)).max() for e in honest)
+        caught = []
+        for size, onset, est in biased:
+            hit = np.flatnonzero(stat(dist(est))[onset:] > bound)
+            caught.append((size, hit[0] * PERIOD if hit.size else np.inf))
+        out[name] = {"bound": round(float(bound), 2), "latency": _latencies(caught)}
+    print(json.dumps({"bench": "consistency", "honest_runs": HONEST_RUNS, "tests": out,
+                      "honest_drift_mm": round(max(_drift(e) for e in honest), 2),
+                      "goal": {"latency_s": 1.0, "honest_false_faults": 0},
+                      "wall_s": round(time.perf_counter() - t0, 1)}))
+
+
+if __name__ == "__main__":
+    main()
