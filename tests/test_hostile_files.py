@@ -132,6 +132,39 @@ def test_obstacle_and_triangle_counts_are_bounded(tmp_path):
                         "fine.toml")
 
 
+@pytest.mark.parametrize("kind", ["binary stl", "ascii stl", "ply"])
+def test_a_mesh_file_that_declares_too_many_triangles_is_refused_unread(tmp_path, kind, monkeypatch):
+    import trimesh
+
+    from tdcr_planner.io.ranges import MESH_TRIANGLES_MAX
+
+    def unread(*args, **kwargs):
+        raise AssertionError("the mesh was loaded")
+
+    monkeypatch.setattr(trimesh, "load_mesh", unread)
+
+    n = MESH_TRIANGLES_MAX + 1
+    if kind == "binary stl":  # sparse: only the header (whose text says "solid") and the size
+        path = tmp_path / "big.stl"
+        with path.open("wb") as fh:
+            fh.write(b"solid looks like text" + b"\0" * 59 + n.to_bytes(4, "little"))
+            fh.truncate(84 + 50 * n)
+    elif kind == "ascii stl":
+        path = tmp_path / "big.stl"
+        facet = ("facet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\nvertex 0 1 0\nendloop\n"
+                 "endfacet\n")
+        path.write_text("solid big\n" + facet * n + "endsolid big\n")
+    else:
+        path = tmp_path / "big.ply"
+        path.write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty float x\n"
+                         + f"element face {n}\n".encode() + b"end_header\n")
+    scene = {"format": "tdcr-scene", "version": 1, "name": "m", "clearance": 2.0,
+             "start": [0, 0, 100], "goal": [0, 0, 200],
+             "obstacle": [{"type": "mesh", "file": str(path), "position": [0, 0, 300]}]}
+    with pytest.raises(ConfigError, match=rf"{n} triangles, more than the {MESH_TRIANGLES_MAX} a mesh"):
+        Scene.from_dict(scene, "big.toml")
+
+
 def test_a_rate_limit_over_an_absurdly_long_period_warns_nothing():
     import warnings
 

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import abc
 import math
+import re
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -587,15 +588,15 @@ def _read_mesh(path: Path, where: str) -> trimesh.Trimesh:
         check_input(path, MESH_FILE_MAX)
     except ConfigError as exc:  # say which obstacle's file, then what is wrong with it
         raise ConfigError(f"{where}: {str(exc).split(': ', 1)[-1]}") from None
+    # Loading costs memory and time per triangle: a file that says it has too many is refused unread.
+    _check_triangles(_declared_triangles(path), where)
     try:
         mesh = _trimesh().load_mesh(path, force="mesh")
     except Exception as exc:  # trimesh raises many kinds for a broken file; each is a bad input here
         raise ConfigError(f"{where}: cannot be read as a mesh ({type(exc).__name__}: {exc})") from None
     if not isinstance(mesh, _trimesh().Trimesh) or len(mesh.faces) == 0:
         raise ConfigError(f"{where}: the mesh is empty (no triangles)")
-    if len(mesh.faces) > MESH_TRIANGLES_MAX:  # before the checks below, which visit every one
-        raise ConfigError(f"{where}: {len(mesh.faces)} triangles, more than the {MESH_TRIANGLES_MAX} a "
-                          "mesh obstacle may have (docs/RANGES.md): simplify it")
+    _check_triangles(len(mesh.faces), where)  # before the checks below, which visit every one
     if not np.all(np.isfinite(mesh.vertices)):
         raise ConfigError(f"{where}: the mesh has non-finite vertices")
     mesh.merge_vertices()
@@ -603,6 +604,32 @@ def _read_mesh(path: Path, where: str) -> trimesh.Trimesh:
         raise ConfigError(f"{where}: the mesh is not a closed manifold surface (watertight with consistent "
                           "winding); obstacles are solids, so their surface must close")
     return mesh
+
+
+def _check_triangles(count: int | None, where: str) -> None:
+    """ConfigError naming ``where`` when ``count`` (None: not known) is beyond the stated limit."""
+    if count is not None and count > MESH_TRIANGLES_MAX:
+        raise ConfigError(f"{where}: {count} triangles, more than the {MESH_TRIANGLES_MAX} a "
+                          "mesh obstacle may have (docs/RANGES.md): simplify it")
+
+
+def _declared_triangles(path: Path) -> int | None:
+    """The triangles a mesh file has before it is parsed, or at least its faces: a binary STL's
+    header count (when the file's size matches it), an ASCII STL's facets, a PLY header's faces;
+    None for anything else (an OBJ: counted once loaded)."""
+    suffix = path.suffix.lower()
+    with path.open("rb") as fh:
+        head = fh.read(84)
+        if suffix == ".stl":
+            n = int.from_bytes(head[80:84], "little") if len(head) == 84 else -1
+            if path.stat().st_size == 84 + 50 * n:  # binary, whatever its header's text
+                return n
+            return (head + fh.read()).count(b"endfacet") if head.lstrip().startswith(b"solid") else None
+        if suffix == ".ply":
+            header = head + fh.read(4096)
+            found = re.search(rb"\belement\s+face\s+(\d{1,12})\b", header)
+            return int(found.group(1)) if found else None
+    return None
 
 
 #: Obstacle shapes by their scene-file ``type`` (each entry's ``kind``): ``SHAPES.add("cone", Cone)``
