@@ -20,12 +20,14 @@ times (the rest: the simulated robot, the ground truth, the recorder; simulate's
 plan and its timed reference first), the cycles per wall-clock second either way (the simulated
 link does not wait for the period), and whether the two runs agree. Prints one JSON line.
 
-    python benchmarks/bench_loop.py --live [--rate HZ]
+    python benchmarks/bench_loop.py --live [--rate HZ] [--pairs N]
 
-instead runs the hybrid twice, paced at the period as a robot paces it: without a recorder of
-its own, and recording an MCAP file while serving the live view (``run --mcap --live``) to a
-connected Foxglove client subscribed to every channel. Goal: the p99 compute grows by at most
-1 ms. Also the recording's size, and that of a 10-minute run at this rate projected from its
+instead runs the hybrid in ``N`` pairs (default 4), paced at the period as a robot paces it:
+without a recorder of its own, and recording an MCAP file while serving the live view (``run
+--mcap --live``) to a connected Foxglove client subscribed to every channel. The pairs alternate
+their order and the cycles of each kind are pooled: one run's p99 is its second largest cycle,
+which on a shared machine moves by milliseconds from run to run. Goal: the p99 compute grows by at
+most 1 ms. Also the recording's size, and that of a 10-minute run at this rate projected from its
 bytes per cycle (goal: under 50 MB).
 """
 
@@ -111,12 +113,17 @@ def _client(port: int, ready: Any, stop: Any, counts: Any) -> None:
     asyncio.run(_subscribe_all(port, ready, stop, counts))
 
 
+def _compute(res) -> np.ndarray:
+    return res.estimator_ms + res.refiner_ms
+
+
 def _p99(res) -> float:
-    return float(np.percentile(res.estimator_ms + res.refiner_ms, 99))
+    return float(np.percentile(_compute(res), 99))
 
 
-def live_overhead(plan, rate: float) -> dict:
-    """The hybrid's p99 compute without and with an MCAP recording and a live view with a client."""
+def live_overhead(plan, rate: float, pairs: int) -> dict:
+    """The hybrid's p99 compute without and with an MCAP recording and a live view with a client,
+    over ``pairs`` interleaved pairs of runs (pooled cycles; the order alternates within pairs)."""
     from tdcr_planner.recording.recorder import StreamRecorder
 
     paced = [True]
@@ -124,7 +131,7 @@ def live_overhead(plan, rate: float) -> dict:
     def paced_link():
         # Paced as a robot paces the loop (the simulated link does not wait for the period): the
         # worker then has the time a real run leaves it, and missed deadlines count. A machine too
-        # slow for the rate trips the robot-clock check: then both runs go unpaced.
+        # slow for the rate trips the robot-clock check: then the runs go unpaced from there on.
         link = open_link("sim", plan, seed=0, period=1.0 / rate)
         link.realtime = paced[0]
         return link
@@ -146,23 +153,36 @@ def live_overhead(plan, rate: float) -> dict:
             client.join(10)
         return on, counts.value, mcap.stat().st_size
 
+    def pair(tmp, live_first):
+        off = None if live_first else tp.simulate(plan, refiner="mpc", link=paced_link())
+        on, messages, size = live_run(tmp)
+        return (off or tp.simulate(plan, refiner="mpc", link=paced_link())), on, messages, size
+
     load = [round(os.getloadavg()[0], 2)]
+    runs = []
     with tempfile.TemporaryDirectory() as tmp:
-        try:
-            off = tp.simulate(plan, refiner="mpc", link=paced_link())
-            on, messages, size = live_run(tmp)
-        except RobotFault:  # either paced run fell behind the period: both unpaced
-            paced[0] = False
-            off = tp.simulate(plan, refiner="mpc", link=paced_link())
-            on, messages, size = live_run(tmp)
+        for k in range(pairs):
+            try:
+                runs.append(pair(tmp, k % 2 == 1))
+            except RobotFault:  # a paced run fell behind the period: this pair and the rest unpaced
+                paced[0] = False
+                runs.append(pair(tmp, k % 2 == 1))
     load.append(round(os.getloadavg()[0], 2))
+    off_ms = np.concatenate([_compute(r[0]) for r in runs])
+    on_ms = np.concatenate([_compute(r[1]) for r in runs])
+    on, size = runs[-1][1], runs[-1][3]
     ten_min_mb = size / on.cycles * 600.0 * rate / 1e6
-    grew = _p99(on) - _p99(off)
-    return {"paced": paced[0], "cycles": on.cycles, "total_ms_p99_off": round(_p99(off), 3),
-            "total_ms_p99_live": round(_p99(on), 3),
-            "p99_growth_ms": round(grew, 3), "client_messages": messages, "mcap_bytes": size,
-            "missed_deadlines_off": off.missed_deadlines, "missed_deadlines_live": on.missed_deadlines,
-            "mcap_mb_10_min": round(ten_min_mb, 1), "same_run": bool(off.cycles == on.cycles),
+    grew = float(np.percentile(on_ms, 99) - np.percentile(off_ms, 99))
+    return {"paced": paced[0], "pairs": pairs, "cycles_per_run": on.cycles,
+            "total_ms_p99_off": round(float(np.percentile(off_ms, 99)), 3),
+            "total_ms_p99_live": round(float(np.percentile(on_ms, 99)), 3), "p99_growth_ms": round(grew, 3),
+            "median_growth_ms": round(float(np.median(on_ms) - np.median(off_ms)), 3),
+            "p99_growth_ms_per_pair": [round(_p99(b) - _p99(a), 3) for a, b, *_ in runs],
+            "client_messages": [r[2] for r in runs], "mcap_bytes": size,
+            "missed_deadlines_off": sum(r[0].missed_deadlines for r in runs),
+            "missed_deadlines_live": sum(r[1].missed_deadlines for r in runs),
+            "mcap_mb_10_min": round(ten_min_mb, 1),
+            "same_run": all(a.cycles == b.cycles for a, b, *_ in runs),
             "load_average_1min": load, "cpus": os.cpu_count(),
             "goal": {"p99_growth_ms": 1.0, "mcap_mb_10_min": 50.0, "met": grew <= 1.0 and ten_min_mb < 50.0}}
 
@@ -171,11 +191,13 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rate", type=float, default=25.0, help="control rate, Hz (default 25)")
     ap.add_argument("--live", action="store_true", help="the cost of run --mcap --live with a client instead")
+    ap.add_argument("--pairs", type=int, default=4, help="--live: interleaved pairs of runs (default 4)")
     args = ap.parse_args()
     rate = args.rate
     p = tp.plan(tp.load_robot(), tp.load_scene("case3"), "code", rng=0)
     if args.live:
-        print(json.dumps({"bench": "loop_live", "scene": "case3", "rate_hz": rate, **live_overhead(p, rate)}))
+        live = live_overhead(p, rate, args.pairs)
+        print(json.dumps({"bench": "loop_live", "scene": "case3", "rate_hz": rate, **live}))
         return
     out = {"bench": "loop", "scene": "case3", "rate_hz": rate,
            "plan_collision_free": p.metrics.collision_free}
