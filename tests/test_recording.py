@@ -275,6 +275,29 @@ def test_the_loops_process_runs_no_thread_for_the_recording(plan, tmp_path):
     assert len(_by_topic(tmp_path / "run.mcap")["/tdcr/tip"]) == CYCLES
 
 
+def test_a_stalled_recording_process_never_blocks_the_loop_and_gets_every_row(plan, tmp_path):
+    import os
+
+    from tdcr_planner.recording.worker import StreamWorker
+
+    rows = []
+    tp.simulate(plan, callback=lambda k, row: rows.append(dict(row)),
+                settings=tp.SimulationSettings(max_cycles=CYCLES, settle_s=0.0))
+    worker = StreamWorker(tmp_path / "run.mcap")
+    worker.start_run(plan.robot.to_dict(), plan.scene.to_dict(), 0.04)
+    os.kill(worker._process.pid, signal.SIGSTOP)  # reads nothing until SIGCONT
+    try:
+        n = 0
+        while not worker._pending:  # until the pipe is full: each put returned at once
+            worker.put({**rows[n % CYCLES], "cycle": n, "t": 0.04 * n})
+            n += 1
+        worker.put({**rows[0], "cycle": n, "t": 0.04 * n})
+    finally:
+        os.kill(worker._process.pid, signal.SIGCONT)
+    worker.close()
+    assert len(_by_topic(tmp_path / "run.mcap")["/tdcr/tip"]) == n + 1
+
+
 def test_a_port_in_use_is_refused_in_one_line(tmp_path):
     first = StreamRecorder(live="127.0.0.1:0")
     try:

@@ -19,7 +19,9 @@ import fcntl
 import multiprocessing
 import os
 import pickle
+import select
 import struct
+import time
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
@@ -118,6 +120,10 @@ class StreamWorker:
             raise RuntimeError("the recording is closed")
         data = pickle.dumps(item, pickle.HIGHEST_PROTOCOL)
         self._pending += _FRAME.pack(len(data)) + data
+        self._send_pending()
+
+    def _send_pending(self) -> None:
+        """Write what the pipe takes of the pending bytes now."""
         try:
             while self._pending:
                 del self._pending[:os.write(self._write, self._pending)]
@@ -128,17 +134,18 @@ class StreamWorker:
 
     def close(self) -> None:
         """Let the child write what is queued, finish the file and stop the server (idempotent)."""
+        deadline = time.monotonic() + _DRAIN_TIMEOUT_S
         if self._write >= 0:
             if self._process.is_alive():
                 self._send(("stop",))
-                os.set_blocking(self._write, True)
-                with contextlib.suppress(BrokenPipeError):
-                    while self._pending:
-                        del self._pending[:os.write(self._write, self._pending)]
+            # the rest, as fast as the child reads it; a child that stops reading is killed below
+            while self._pending and self._process.is_alive() and time.monotonic() < deadline:
+                if select.select([], [self._write], [], 0.1)[1]:
+                    self._send_pending()
             os.close(self._write)
             self._write = -1
         if self._process.is_alive():
-            self._process.join(_DRAIN_TIMEOUT_S)
+            self._process.join(max(0.0, deadline - time.monotonic()))
         if self._process.is_alive():
             self._process.kill()
             self._process.join()
