@@ -15,7 +15,9 @@ Per method: runs; ``success`` the share that reached the goal within 1 mm with t
 inside an obstacle (a run stopped because it could not keep clearance is no success); ``kept`` the
 share whose true body kept the scene's clearance throughout; intrusions; stops (exit 6). For the
 replanning runs: replans per run, their latency p50/p99 over all replans, how many were used, and
-the loop's compute p99 as a fraction of the 40 ms period. Prints one JSON line.
+the loop's compute p99 as a fraction of the 40 ms period (the median over the runs, and the
+largest); per method the runs that did not succeed (plant, scene, result, goal error mm). Prints
+one JSON line.
 """
 
 from __future__ import annotations
@@ -92,11 +94,14 @@ def summarize(outcomes: list[Outcome]) -> dict:
                        "stopped": sum(o.result == "stopped" for o in runs)}
         if method == "replan" and n:
             lat = [x for o in runs for x in o.latencies]
+            p99s = [o.compute_p99_fraction for o in runs]
             entry.update(replans_per_run=round(sum(o.replans for o in runs) / n, 2),
                          used_per_run=round(sum(o.used for o in runs) / n, 2),
                          replan_ms_p50=round(float(np.percentile(lat, 50)), 1) if lat else None,
                          replan_ms_p99=round(float(np.percentile(lat, 99)), 1) if lat else None,
-                         loop_p99_fraction=round(float(np.nanmax([o.compute_p99_fraction for o in runs])), 3))
+                         loop_p99_fraction=round(float(np.nanmedian(p99s)), 3),
+                         loop_p99_fraction_max=round(float(np.nanmax(p99s)), 3))
+        entry["failures"] = [[o.plant, o.scene, o.result, round(o.goal_mm, 2)] for o in runs if not o.success]
         out[method] = entry
     return out
 
