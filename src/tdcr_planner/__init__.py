@@ -17,7 +17,11 @@ few data classes.
 - ``Scene``, ``load_scene``: obstacles, clearance, start and goal.
 - ``plan``: plan a motion (``method="code"``, the paper's CoDE, ``preset="default"``).
 - ``Plan``, ``PlanMetrics``: a plan file and its certified metrics (``plan.ok``).
-- ``certify``, ``Certificate``: a lower bound on a motion's continuous clearance.
+- ``certify``, ``Certificate``: a lower bound on a motion's continuous clearance;
+  ``certify_moving``: the same for timed motions among moving obstacles.
+- ``MOTIONS``, ``SimulatedTracker``, ``ObstacleReport``, ``PredictionSettings``, ``ReplanSettings``:
+  obstacles that move (a scene's ``[obstacle.motion]`` kinds), where a tracker reports them, how
+  the loop predicts them and how it replans among them.
 - ``simulate``, ``SimulationSettings``, ``RunResult``, ``RunSummary``: the closed loop on a
   simulated or real robot.
 - ``ClosedLoop``, ``LoopSettings``, ``RunRecorder``: the closed loop stepped by hand
@@ -59,6 +63,7 @@ if TYPE_CHECKING:
     from .campaign import run_campaign
     from .control import CONTROLLERS
     from .control.loop import ClosedLoop, LoopSettings, RunRecorder, RunResult, RunSummary
+    from .control.replan import ReplanSettings
     from .estimation.calibrated_model import (
         CalibratedEstimator,
         CalibratedModel,
@@ -69,13 +74,15 @@ if TYPE_CHECKING:
     from .estimation.ukf import ShapeEstimator
     from .link import LINKS
     from .pipeline import SimulationSettings, load_robot, simulate, view
-    from .planning.certify import Certificate, certify
+    from .planning.certify import Certificate, certify, certify_moving
     from .planning.plan import Plan, PlanMetrics
     from .planning.planner import METHODS, PRESETS, plan
     from .reposition import MoveResult, move
     from .sim.models import PLANTS
+    from .world.motion import MOTIONS
     from .world.obstacles import SHAPES
     from .world.scene import Scene, load_scene
+    from .world.tracking import ObstacleReport, PredictionSettings, SimulatedTracker
 
 __version__ = "0.1.0"
 
@@ -84,7 +91,9 @@ _LAZY = {
     "Scene": "world.scene", "load_scene": "world.scene",
     "plan": "planning.planner", "METHODS": "planning.planner", "PRESETS": "planning.planner",
     "Plan": "planning.plan", "PlanMetrics": "planning.plan",
-    "certify": "planning.certify", "Certificate": "planning.certify",
+    "certify": "planning.certify", "Certificate": "planning.certify", "certify_moving": "planning.certify",
+    "MOTIONS": "world.motion", "SimulatedTracker": "world.tracking", "ObstacleReport": "world.tracking",
+    "PredictionSettings": "world.tracking", "ReplanSettings": "control.replan",
     "simulate": "pipeline", "load_robot": "pipeline", "view": "pipeline", "SimulationSettings": "pipeline",
     "RunResult": "control.loop", "RunSummary": "control.loop", "ClosedLoop": "control.loop",
     "LoopSettings": "control.loop", "RunRecorder": "control.loop",
@@ -105,7 +114,8 @@ __all__ = ["Robot", "load_robot", "Scene", "load_scene", "plan", "Plan", "PlanMe
            "ShapeEstimator", "EstimatorModel", "VariableCurvatureModel", "CalibratedModel",
            "CalibratedEstimator", "ShapeModel", "load_shape_model", "run_campaign",
            "METHODS", "PRESETS", "CONTROLLERS", "LINKS", "SHAPES", "PLANTS",
-           "PAPER_START", "PAPER_GOAL",
+           "PAPER_START", "PAPER_GOAL", "certify_moving", "MOTIONS", "SimulatedTracker", "ObstacleReport",
+           "PredictionSettings", "ReplanSettings",
            "ConfigError", "GenerationError", "InputError", "NotCertifiedError", "SafetyError",
            "StartNotClearError", "ClearanceLostError", "UnreachableError"]
 
