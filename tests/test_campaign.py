@@ -21,6 +21,8 @@ from tdcr_planner.campaign import (
     MethodConfig,
     PlannerStatus,
     ResultsDB,
+    RunOutcome,
+    RunRow,
     build_runs,
     parse_methods,
     parse_scenes,
@@ -29,7 +31,7 @@ from tdcr_planner.campaign import (
     write_report,
 )
 from tdcr_planner.campaign import engine as engine_module
-from tdcr_planner.campaign.database import OMPL_RUN_COLUMNS
+from tdcr_planner.campaign.database import OMPL_RUN_COLUMNS, OUR_RUN_COLUMNS
 from tdcr_planner.cli import main
 from tdcr_planner.errors import ConfigError
 from tdcr_planner.world.scene import load_scene
@@ -285,6 +287,17 @@ def test_summary_lists_methods_in_the_campaigns_order_whatever_order_they_finish
         conn.execute("UPDATE runs SET id = id + 1000 WHERE plannerid = (SELECT MIN(id) FROM plannerConfigs)")
     with ResultsDB(db) as results:
         assert list(summarise(results.rows())) == [m.name for m in methods]
+
+
+def test_a_rows_keys_are_those_its_typed_dict_names(tmp_path):
+    spec = build_runs(Robot.default(), [load_scene("case1")], [MethodConfig("code")], 1)[0]
+    with ResultsDB(tmp_path / "keys.db") as db:
+        db.record(spec, RunOutcome(spec.key, PlannerStatus.CRASH, False, 0.0, error="E: x"),
+                  db.experiment_id(spec, 1), db.planner_id(spec), 1, None)
+        (row,) = db.rows()
+    columns = {"id", "experimentid", "plannerid", "planner", "scene", *OMPL_RUN_COLUMNS, *OUR_RUN_COLUMNS}
+    assert set(row) == set(RunRow.__required_keys__) == columns
+    assert (row["planner"], row["scene"], row["solved"], row["solution_length"]) == ("code", "case1", 0, None)
 
 
 def test_benchmark_cli_errors(tmp_path, capsys):

@@ -54,9 +54,10 @@ import platform
 import socket
 import sqlite3
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from ..errors import ConfigError
+from ..io.campaign_records import RunRow
 from .spec import RunSpec
 from .worker import PlannerStatus, RunOutcome
 
@@ -182,14 +183,15 @@ class ResultsDB:
     def count_runs(self) -> int:
         return int(self.conn.execute("SELECT COUNT(*) FROM runs").fetchone()[0])
 
-    def rows(self) -> list[dict[str, Any]]:
+    def rows(self) -> list[RunRow]:
         """Every run with its planner configuration's name (``planner``) and scene (``scene``), method by
-        method in the order the campaign named them (``--methods``), then in the order they finished."""
+        method in the order the campaign named them (``--methods``), then in the order they finished
+        (:class:`~tdcr_planner.io.campaign_records.RunRow`: every column, None where NULL)."""
         cur = self.conn.execute("""SELECT plannerConfigs.name AS planner, experiments.name AS scene, runs.*
             FROM runs JOIN plannerConfigs ON plannerConfigs.id = runs.plannerid
             JOIN experiments ON experiments.id = runs.experimentid ORDER BY plannerConfigs.id, runs.id""")
         names = [d[0] for d in cur.description]
-        return [dict(zip(names, row, strict=True)) for row in cur]
+        return [cast(RunRow, dict(zip(names, row, strict=True))) for row in cur]
 
     def progress(self) -> dict[int, list[tuple[float, int | None, float | None]]]:
         """The progress table by run: ``runs.id`` -> its rows (time s, iterations, best cost or None)."""
@@ -264,8 +266,8 @@ class ResultsDB:
             "solution_difference": m.get("goal_error_mm"), "solution_length": m.get("tip_path_length_mm"),
             "solution_clearance": m.get("min_clearance_mm"),
             "solution_segments": segments,
-            "correct_solution": int(m["collision_free"]) if has_plan else None,
-            "correct_solution_strict": int(m["collision_free"]) if has_plan else None,
+            "correct_solution": int(bool(m["collision_free"])) if has_plan else None,
+            "correct_solution_strict": int(bool(m["collision_free"])) if has_plan else None,
             "graph_states": nodes,
             "certified_clearance": m.get("min_clearance_mm"), "gamma": m.get("curvature_std"),
             "goal_error": m.get("goal_error_mm"), "plan_path": plan_path, "fitness": m.get("fitness"),

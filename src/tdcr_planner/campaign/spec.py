@@ -22,7 +22,11 @@ from ..io.ranges import GENERATED_MAX
 from ..model.robot import Robot
 from ..world.scene import BUILTIN_SCENES, Scene, load_scene
 
-__all__ = ["MethodConfig", "RunSpec", "parse_methods", "parse_scenes", "content_hash", "build_runs"]
+__all__ = ["MethodConfig", "RunSpec", "OptionValue", "parse_methods", "parse_scenes", "content_hash",
+           "build_runs"]
+
+#: A method option's value, as ``KEY=VALUE`` gives it: a number, a bool, None or text (JSON's scalars).
+OptionValue = str | int | float | bool | None
 
 #: The methods whose options are checked before a campaign starts (their presets list them all).
 _EVOLUTION_METHODS = ("code", "de")
@@ -47,7 +51,7 @@ class MethodConfig:
     """
 
     method: str
-    options: dict[str, Any] = field(default_factory=dict)
+    options: dict[str, OptionValue] = field(default_factory=dict)
 
     @property
     def name(self) -> str:
@@ -59,11 +63,11 @@ class MethodConfig:
         return json.dumps(self.options, sort_keys=True)
 
 
-def _format_value(value: Any) -> str:
+def _format_value(value: OptionValue) -> str:
     return "none" if value is None else str(value).lower() if isinstance(value, bool) else str(value)
 
 
-def _parse_value(text: str) -> Any:
+def _parse_value(text: str) -> OptionValue:
     """``KEY=VALUE``'s value: int, float, true/false, none, or the text itself."""
     low = text.lower()
     if low in ("none", "null"):
@@ -78,7 +82,7 @@ def _parse_value(text: str) -> Any:
     return text
 
 
-def _check_options(method: str, options: dict[str, Any], item: str) -> None:
+def _check_options(method: str, options: Mapping[str, OptionValue], item: str) -> None:
     """ConfigError for an option the evolutionary methods do not have, or an unknown preset.
 
     The OMPL methods' options are passed through as given: their planners
@@ -117,7 +121,7 @@ def parse_methods(text: str) -> list[MethodConfig]:
         name, *pairs = item.split(":")
         if name not in METHODS:
             raise ConfigError(f"--methods: unknown method {name!r} (valid: {', '.join(METHODS.names())})")
-        options: dict[str, Any] = {}
+        options: dict[str, OptionValue] = {}
         for pair in pairs:
             key, sep, value = pair.partition("=")
             if not sep or not key or not value:
@@ -210,8 +214,8 @@ class RunSpec:
         return content_hash(self.robot)
 
     @property
-    def options(self) -> dict[str, Any]:
-        """The keywords of ``plan()``: the method's options and the campaign's time budget."""
+    def options(self) -> dict[str, OptionValue]:
+        """The keywords of ``plan()``: the method's options and the campaign's time budget (s)."""
         budget = {} if self.time_budget_s is None else {"time_budget_s": self.time_budget_s}
         return {**self.method.options, **budget}
 

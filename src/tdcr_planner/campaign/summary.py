@@ -10,11 +10,12 @@ statistic of fewer than two values has none.
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Callable, Mapping
 
 import numpy as np
 from scipy.stats import bootstrap
 
+from ..io.campaign_records import AnytimeCurves, Estimate, MethodSummary, RunRow
 from .worker import PlannerStatus
 
 __all__ = ["summarise", "markdown_summary", "anytime_curves", "CONFIDENCE"]
@@ -25,7 +26,7 @@ ProgressRows = list[tuple[float, int | None, float | None]]
 _RESAMPLES = 2000
 
 
-def _estimate(values: list[float], statistic: Any) -> dict[str, Any] | None:
+def _estimate(values: list[float | None], statistic: Callable[..., np.ndarray]) -> Estimate | None:
     """``{"value", "low", "high"}`` of ``statistic`` (np.mean or np.median) of values; None without values."""
     x = np.asarray([v for v in values if v is not None], float)
     if x.size == 0:
@@ -38,23 +39,23 @@ def _estimate(values: list[float], statistic: Any) -> dict[str, Any] | None:
     return {"value": value, "low": float(ci.low), "high": float(ci.high)}
 
 
-def summarise(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+def summarise(rows: list[RunRow]) -> dict[str, MethodSummary]:
     """Statistics per planner configuration, in the order the rows first name them.
 
     Parameters
     ----------
-    rows : list of dict
+    rows : list of RunRow
         Runs as :meth:`ResultsDB.rows <tdcr_planner.campaign.database.ResultsDB.rows>` gives them.
 
     Returns
     -------
-    dict
+    dict of str to MethodSummary
         planner name -> ``runs``, ``successes``, ``crashes``, ``timeouts``,
         ``scenes`` and the estimates ``success_rate``, ``median_length_mm``,
         ``median_gamma_per_mm``, ``median_time_s`` (each ``{"value", "low",
         "high"}`` or None).
     """
-    out: dict[str, dict[str, Any]] = {}
+    out: dict[str, MethodSummary] = {}
     for name in dict.fromkeys(r["planner"] for r in rows):
         mine = [r for r in rows if r["planner"] == name]
         ok = [r for r in mine if r["solved"]]
@@ -70,7 +71,7 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
     return out
 
 
-def _first_solution_s(run: dict[str, Any], rows: ProgressRows) -> float | None:
+def _first_solution_s(run: RunRow, rows: ProgressRows) -> float | None:
     """When a successful run had its first solution (its first progress row with a cost, else its
     wall time), s; None for a run that did not succeed."""
     if not run["solved"]:
@@ -79,22 +80,22 @@ def _first_solution_s(run: dict[str, Any], rows: ProgressRows) -> float | None:
     return costed[0] if costed else run["time"]
 
 
-def anytime_curves(rows: list[dict[str, Any]], progress: dict[int, ProgressRows],
-                   points: int = 60) -> dict[str, dict[str, list[Any]]]:
+def anytime_curves(rows: list[RunRow], progress: Mapping[int, ProgressRows],
+                   points: int = 60) -> dict[str, AnytimeCurves]:
     """Success rate and median best cost against time per planner configuration, as Planner Arena plots.
 
     Parameters
     ----------
-    rows : list of dict
+    rows : list of RunRow
         Runs as :meth:`ResultsDB.rows <tdcr_planner.campaign.database.ResultsDB.rows>` gives them.
-    progress : dict
+    progress : Mapping
         :meth:`ResultsDB.progress <tdcr_planner.campaign.database.ResultsDB.progress>`.
     points : int
         Times on the grid, from 0 to the longest run.
 
     Returns
     -------
-    dict
+    dict of str to AnytimeCurves
         planner -> ``time_s`` (T,), ``success_rate`` (T,): the share of its
         runs that succeeded with their first solution by then (a success's
         final plan is certified; the time is that of the first solution the
@@ -104,12 +105,12 @@ def anytime_curves(rows: list[dict[str, Any]], progress: dict[int, ProgressRows]
     """
     longest = max((r["time"] or 0.0 for r in rows), default=0.0)
     grid = np.linspace(0.0, longest, points)
-    out: dict[str, dict[str, list[Any]]] = {}
+    out: dict[str, AnytimeCurves] = {}
     for name in dict.fromkeys(r["planner"] for r in rows):
         mine = [r for r in rows if r["planner"] == name]
         first = [_first_solution_s(r, progress.get(r["id"], [])) for r in mine]
-        curves: dict[str, list[Any]] = {"time_s": grid.tolist(), "success_rate": [], "median_best_cost": [],
-                                        "runs_with_cost": []}
+        curves: AnytimeCurves = {"time_s": grid.tolist(), "success_rate": [], "median_best_cost": [],
+                                 "runs_with_cost": []}
         for t in grid:
             curves["success_rate"].append(sum(f is not None and f <= t for f in first) / len(mine))
             costs = [c for c in (_cost_at(progress.get(r["id"], []), t) for r in mine) if c is not None]
@@ -125,17 +126,18 @@ def _cost_at(rows: ProgressRows, t: float) -> float | None:
     return min(costs) if costs else None
 
 
-def _cell(est: dict[str, Any] | None, fmt: str, scale: float = 1.0) -> str:
+def _cell(est: Estimate | None, fmt: str, scale: float = 1.0) -> str:
     if est is None:
         return "–"
     text = f"{est['value'] * scale:{fmt}}"
-    if est["low"] is not None:
-        text += f" [{est['low'] * scale:{fmt}}, {est['high'] * scale:{fmt}}]"
+    low, high = est["low"], est["high"]
+    if low is not None and high is not None:
+        text += f" [{low * scale:{fmt}}, {high * scale:{fmt}}]"
     return text
 
 
-def markdown_summary(summary: dict[str, dict[str, Any]], title: str = "Campaign summary") -> str:
-    """The summary as a Markdown table, one row per planner configuration."""
+def markdown_summary(summary: Mapping[str, MethodSummary], title: str = "Campaign summary") -> str:
+    """The summary (:func:`summarise`'s) as a Markdown table, one row per planner configuration."""
     lines = [f"# {title}", "",
              "Success: certified collision-free over the whole continuous motion, goal within 0.5 mm, "
              "valid by the method's own verdict. Medians of tip path length and gamma (curvature std of "

@@ -83,8 +83,9 @@ class RunOutcome:
     progress: list[tuple[float, int | None, float | None]] = field(default_factory=list)
 
     @property
-    def metrics(self) -> Mapping[str, Any]:
-        """The plan's metrics (:class:`~tdcr_planner.planning.plan.PlanMetrics`); empty without a plan."""
+    def metrics(self) -> Mapping[str, object]:
+        """The plan's metrics (:class:`~tdcr_planner.planning.plan.PlanMetrics`, lengths mm, times s);
+        empty without a plan."""
         return {} if self.plan is None else self.plan.metrics
 
 
@@ -92,7 +93,7 @@ def execute_run(spec: RunSpec) -> RunOutcome:
     """Run ``spec``'s plan and judge it; exceptions of the planner become a ``CRASH`` outcome."""
     host = socket.gethostname()
     progress: list[tuple[float, int | None, float | None]] = []
-    options = dict(spec.options)
+    options: dict[str, Any] = dict(spec.options)  # plus the callback
     t0 = time.perf_counter()
     if spec.method.method in _WITH_GENERATIONS:
         def callback(res: Any) -> bool:  # OMPL's progress properties: time, iterations, best cost

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Literal
 
+from ..io.campaign_records import AnytimeCurves, MethodSummary
 from .figures import plt, save_figure
 
 __all__ = ["plot_boxes", "plot_success", "plot_anytime"]
@@ -37,7 +38,7 @@ def plot_boxes(values: Mapping[str, Sequence[float]], path: str | Path, ylabel: 
     return save_figure(fig, path)
 
 
-def plot_success(summary: Mapping[str, Mapping[str, Any]], path: str | Path, title: str) -> Path:
+def plot_success(summary: Mapping[str, MethodSummary], path: str | Path, title: str) -> Path:
     """Success rate (%) per method as bars, with their bootstrap intervals as error bars.
 
     ``summary`` is :func:`tdcr_planner.campaign.summary.summarise`'s result.
@@ -63,8 +64,9 @@ def plot_success(summary: Mapping[str, Mapping[str, Any]], path: str | Path, tit
     return save_figure(fig, path)
 
 
-def plot_anytime(curves: Mapping[str, Mapping[str, Sequence[Any]]], key: str, path: str | Path, ylabel: str,
-                 title: str, scale: float = 1.0) -> Path:
+def plot_anytime(curves: Mapping[str, AnytimeCurves],
+                 key: Literal["success_rate", "median_best_cost", "runs_with_cost"], path: str | Path,
+                 ylabel: str, title: str, scale: float = 1.0) -> Path:
     """One line per method of ``curves[method][key]`` (times ``curves[method]["time_s"]``, s) times ``scale``.
 
     ``curves`` is :func:`tdcr_planner.campaign.summary.anytime_curves`'s result; None values are gaps.
