@@ -13,7 +13,7 @@ from link_helpers import IdealPlant, IdealSensors, wait_for
 from tdcr_planner import Robot, Scene
 from tdcr_planner.cli import main
 from tdcr_planner.link import udp
-from tdcr_planner.link.server import REPORT_FORMAT, SimServer
+from tdcr_planner.link.server import REPORT_FORMAT, ServerReport, SessionReport, SimServer
 from tdcr_planner.planning.plan import Plan
 from tdcr_planner.sim.plant import FrictionPlant
 from tdcr_planner.sim.sensors import Sensors
@@ -107,6 +107,18 @@ def test_the_server_record_is_the_loops_gap_record():
     gaps = true_gaps(scene, ROBOT, body)
     np.testing.assert_allclose(report["min_true_clearance_per_obstacle_mm"], gaps)
     assert report["cycles_measured"] == report["cycles"] == 1 and report["sessions"] == []
+    assert set(report) == ServerReport.__required_keys__  # the typed dict names every field
+
+
+def test_a_session_entry_has_the_fields_its_typed_dict_names():
+    ended = []
+    server = SimServer(ROBOT, IdealPlant(np.zeros(5)), IdealSensors(), on_session_end=ended.append)
+    with server:
+        link = udp.link_from_url(server.url, ROBOT, 0.04)
+        link.open()
+        link.close()
+        assert wait_for(lambda: len(ended) == 1)
+    assert set(ended[0]) == SessionReport.__required_keys__ and ended[0]["ended"] == "bye"
 
 
 @pytest.mark.slow

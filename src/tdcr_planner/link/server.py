@@ -55,13 +55,13 @@ import time
 from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Literal, cast
+from typing import TYPE_CHECKING, Literal, TypedDict, cast
 
 import numpy as np
 
 from ..errors import InputError
 from ..model.rate_limit import limit_step
-from ..sim.truth import GapRecord, true_gaps
+from ..sim.truth import GapFields, GapRecord, true_gaps
 from . import protocol as p
 from .base import STATUS_ESTOP, STATUS_LIMIT, STATUS_REJECTED, TrueState
 
@@ -71,7 +71,7 @@ if TYPE_CHECKING:
     from ..sim.sensors import Sensors
     from ..world.scene import Scene
 
-__all__ = ["SimServer", "ServerState", "DROP_REASONS", "REPORT_FORMAT"]
+__all__ = ["SimServer", "ServerState", "ServerReport", "SessionReport", "DROP_REASONS", "REPORT_FORMAT"]
 
 #: ``format`` of :meth:`SimServer.report` (``sim-server --report FILE``).
 REPORT_FORMAT = "tdcr-sim-server-report"
@@ -86,6 +86,54 @@ HELLO_BURST = 5
 _HELLO_SOURCES = 256
 #: Version 2: controller nonces remembered, so that a replayed hello is known as one.
 _NONCES_KEPT = 4096
+
+#: Why a session ended (:attr:`SessionReport.ended`).
+SessionEnd = Literal["bye", "takeover", "server stopped"]
+
+
+class _SessionStart(TypedDict):
+    """A session's number, peer and the server's counters when it began."""
+
+    session: int
+    peer: str
+    cycles: int
+    commands_applied: int
+
+
+class SessionReport(_SessionStart, GapFields):
+    """One session's entry of :meth:`SimServer.report` (and of ``on_session_end``).
+
+    ``session`` 1, 2, ...; ``peer`` ``HOST:PORT``; ``ended`` why it ended
+    (None while live); ``cycles`` simulation ticks and ``commands_applied``
+    during it; and the true clearance over it (:class:`~tdcr_planner.sim.truth.GapFields`, mm).
+    """
+
+    ended: SessionEnd | None
+
+
+class ServerReport(GapFields):
+    """:meth:`SimServer.report`, the ``sim-server --report`` JSON (clearance fields: the whole serve's, mm).
+
+    ``format`` :data:`REPORT_FORMAT`, ``version`` 1; ``scene`` its name and
+    ``clearance_mm`` the required clearance, mm (None without a scene);
+    ``obstacles`` K; ``cycles`` simulation ticks; ``commands_applied``;
+    ``dropped`` datagrams dropped for a rule, ``drops`` the non-zero counts by
+    reason (:data:`DROP_REASONS`); ``lost`` injected losses; ``watchdog_trips``;
+    ``sessions`` ended ones, then the live one.
+    """
+
+    format: str
+    version: int
+    scene: str | None
+    clearance_mm: float | None
+    obstacles: int
+    cycles: int
+    commands_applied: int
+    dropped: int
+    drops: dict[str, int]
+    lost: int
+    watchdog_trips: int
+    sessions: list[SessionReport]
 
 
 class _HelloGate:
@@ -198,7 +246,7 @@ class SimServer:
         whose controller nonce came first from another address is dropped before (``stale``).
     scene : Scene, optional
         Obstacles the true body's clearance is recorded against (:meth:`report`); none without.
-    on_session_end : callable(dict), optional
+    on_session_end : callable(SessionReport), optional
         Called (in the serving thread) with the ended session's entry of :meth:`report`.
     """
 
@@ -207,7 +255,7 @@ class SimServer:
                  loss: float = 0.0, latency_ms: float = 0.0, jitter_ms: float = 0.0,
                  rng: int | np.random.Generator | None = None, key: bytes | None = None,
                  hello_rate: float = 50.0, scene: Scene | None = None,
-                 on_session_end: Callable[[dict[str, Any]], None] | None = None) -> None:
+                 on_session_end: Callable[[SessionReport], None] | None = None) -> None:
         reject_s = watchdog_s if reject_s is None else reject_s
         for name, value, ok in (("rate", rate, rate > 0), ("watchdog_s", watchdog_s, watchdog_s > 0),
                                 ("reject_s", reject_s, reject_s > 0), ("loss", loss, 0 <= loss < 1),
@@ -267,8 +315,8 @@ class SimServer:
         self.scene = scene
         self._arc = robot.backbone_arc_lengths(20)  # as SimLink.truth
         self._record = self._new_record()  # the whole serve
-        self._session: tuple[GapRecord, dict[str, Any]] | None = None  # the live session's, and its start
-        self._sessions: list[dict[str, Any]] = []
+        self._session: tuple[GapRecord, _SessionStart] | None = None  # the live session's, and its start
+        self._sessions: list[SessionReport] = []
         self._on_session_end = on_session_end
 
     # ------------------------------------------------------------ lifecycle
@@ -328,12 +376,12 @@ class SimServer:
         with self._lock:
             return TrueState(np.asarray(self.plant.backbone(self._arc), dtype=float))
 
-    def report(self) -> dict[str, Any]:
+    def report(self) -> ServerReport:
         """What the simulated robot did, judged by its true body: the ``sim-server --report`` JSON.
 
         Returns
         -------
-        dict
+        ServerReport
             ``format`` (:data:`REPORT_FORMAT`), ``version`` 1, ``scene`` (name or None),
             ``clearance_mm`` (required), ``obstacles`` (K), ``cycles`` (simulation ticks),
             ``commands_applied``, ``dropped`` (datagrams dropped for a rule) with ``drops``
@@ -643,7 +691,7 @@ class SimServer:
         if self._session is not None:
             self._session[0].add(gaps)
 
-    def _session_entry(self, ended: str | None) -> dict[str, Any]:
+    def _session_entry(self, ended: SessionEnd | None) -> SessionReport:
         """The live session's entry of :meth:`report` (lock held)."""
         assert self._session is not None
         record, start = self._session
@@ -651,7 +699,7 @@ class SimServer:
                 "commands_applied": self._counters["commands"] - start["commands_applied"],
                 **record.to_dict()}
 
-    def _end_session(self, ended: str) -> dict[str, Any] | None:
+    def _end_session(self, ended: SessionEnd) -> SessionReport | None:
         """Close the live session's record (lock held); its entry, or None without one."""
         if self._session is None:
             return None
@@ -660,7 +708,7 @@ class SimServer:
         self._session = None
         return entry
 
-    def _session_ended(self, entry: dict[str, Any] | None) -> None:
+    def _session_ended(self, entry: SessionReport | None) -> None:
         if entry is not None and self._on_session_end is not None:
             self._on_session_end(entry)
 

@@ -10,7 +10,7 @@ backbone).
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, TypedDict
 
 import numpy as np
 
@@ -18,7 +18,25 @@ if TYPE_CHECKING:
     from ..model.robot import Robot
     from ..world.scene import Scene
 
-__all__ = ["true_gaps", "GapRecord"]
+__all__ = ["true_gaps", "GapRecord", "GapFields"]
+
+
+class GapFields(TypedDict):
+    """:meth:`GapRecord.to_dict`: a record's JSON fields, mm (K obstacles).
+
+    ``cycles_measured`` cycles added; ``min_true_clearance_mm`` the smallest
+    gap to any obstacle (NaN before a cycle, inf without obstacles);
+    ``min_true_clearance_per_obstacle_mm`` (K,) (empty before a cycle);
+    ``intruded_obstacles`` and ``margin_violated_obstacles`` obstacle indices
+    (gap below 0, below the clearance); ``intrusion_cycles_per_obstacle`` (K,).
+    """
+
+    cycles_measured: int
+    min_true_clearance_mm: float
+    min_true_clearance_per_obstacle_mm: list[float]
+    intruded_obstacles: list[int]
+    intrusion_cycles_per_obstacle: list[int]
+    margin_violated_obstacles: list[int]
 
 
 def true_gaps(scene: Scene, robot: Robot, backbone: np.ndarray) -> np.ndarray:
@@ -67,7 +85,7 @@ class GapRecord:
             return float("nan")
         return float(self.min_per_obstacle.min()) if self.min_per_obstacle.size else float("inf")
 
-    def to_dict(self) -> dict[str, object]:
+    def to_dict(self) -> GapFields:
         """The record as JSON fields (``sim-server --report``; NaN and inf are written as null)."""
         measured = self.cycles > 0
         return {

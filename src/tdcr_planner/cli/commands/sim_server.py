@@ -31,7 +31,9 @@ from .. import (
 )
 
 if TYPE_CHECKING:
+    from ...link.server import SessionReport
     from ...model.robot import Robot
+    from ...sim.truth import GapFields
     from ...world.scene import Scene
 
 
@@ -105,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
     sensors = Sensors(rng=np.random.default_rng(sensor_rng))
     server: SimServer | None = None
 
-    def session_ended(entry: dict) -> None:
+    def session_ended(entry: SessionReport) -> None:
         print(f"session {entry['session']} ({entry['peer']}) ended ({entry['ended']}): "
               f"{plural(entry['cycles'], 'cycle')}, {plural(entry['commands_applied'], 'command')} applied; "
               f"{_clearance_text(entry, scene)}", flush=True)
@@ -146,7 +148,7 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _clearance_text(record: dict, scene: Scene | None) -> str:
+def _clearance_text(record: GapFields, scene: Scene | None) -> str:
     """One session's or the whole serve's true clearance (the clearance fields of ``SimServer.report``)."""
     if scene is None:
         return "true clearance not measured (no --scene)"
