@@ -32,7 +32,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ...campaign.engine import Engine
-    from ...experiments import TABLES, get_table
+    from ...experiments import TABLES, TableSummary, get_table
 
     if args.plant is not None and args.table not in PLANT_TABLES:
         raise CliError(f"--plant applies to {' and '.join(PLANT_TABLES)}, not {args.table}")
@@ -41,6 +41,7 @@ def run(args: argparse.Namespace) -> int:
     workers = 1 if args.workers is None and args.scheduler is None else args.workers
     options = {} if args.plant is None else {"plant": args.plant}
     make_output_folder(args.out, folder=True)
+    summary: TableSummary
     with Engine(workers=workers, scheduler=args.scheduler) as engine, \
             fraction_progress(f"reproduce {args.table}", quiet=args.quiet) as progress:
         if args.table == "all":
