@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 import json
 import re
 import subprocess
@@ -169,6 +170,13 @@ def test_simulate_checks_its_arguments(case1_plan):
     with pytest.raises(tp.InputError, match="refiner_options apply to a named refiner"):
         tp.simulate(case1_plan, refiner=OpenLoop(case1_plan.robot),
                     settings=tp.SimulationSettings(refiner_options={"k_obs": 1.0}))
+
+
+def test_simulate_takes_at_most_ten_options_besides_the_plan_and_its_settings():
+    params = inspect.signature(tp.simulate).parameters
+    assert list(params)[:2] == ["plan", "scene"] and "settings" in params and "mcap" in params
+    assert len(params) - 2 <= 10 and "live" not in params  # the live view is settings.live
+    assert tp.SimulationSettings().live is None
 
 
 def test_simulate_at_another_rate_times_the_loop_at_it(case1_plan):

@@ -37,10 +37,11 @@ def plan():
 
 @pytest.fixture(scope="module")
 def recorded(plan, tmp_path_factory):
-    """A short simulated run recorded live to CSV and MCAP, and its CSV exported to MCAP."""
+    """A short simulated run recorded live to CSV and MCAP (a live view served too, on a free port),
+    and its CSV exported to MCAP."""
     d = tmp_path_factory.mktemp("rec")
     tp.simulate(plan, log=d / "run.csv", mcap=d / "live.mcap",
-                settings=tp.SimulationSettings(max_cycles=CYCLES, settle_s=0.0))
+                settings=tp.SimulationSettings(max_cycles=CYCLES, settle_s=0.0, live="127.0.0.1:0"))
     export_run_log(d / "run.csv", d / "export.mcap")
     return d
 
@@ -214,6 +215,8 @@ def test_an_existing_mcap_is_refused_before_anything_runs(plan, tmp_path):
     assert out.read_bytes() == b"keep"
     with pytest.raises(InputError, match="recorder instance"):
         tp.simulate(plan, log=tp.RunRecorder(), mcap=out)
+    with pytest.raises(InputError, match="settings.live apply to the log simulate records"):
+        tp.simulate(plan, log=tp.RunRecorder(), settings=tp.SimulationSettings(live="127.0.0.1:0"))
 
 
 @pytest.mark.slow

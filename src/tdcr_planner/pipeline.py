@@ -80,6 +80,10 @@ class SimulationSettings(LoopSettings):
     recover_s : float or None
         How long a gap's lower bound may stay below the clearance while the reference is held
         (:class:`LoopSettings`; here 2 s by default).
+    live : str, optional
+        ``[HOST:]PORT`` of a live Foxglove view of the run (``run --live``; port 0: a free one,
+        host 127.0.0.1 unless given), served by a
+        :class:`~tdcr_planner.recording.recorder.StreamRecorder`; None (default): no live view.
     """
 
     speed: float = DEFAULT_SPEED
@@ -91,6 +95,7 @@ class SimulationSettings(LoopSettings):
     markers: tuple[float, ...] | None = None
     settle_s: float = 0.5
     recover_s: float | None = 2.0
+    live: str | None = None
 
 
 def load_robot(path: str | Path | None = None) -> Robot:
@@ -162,8 +167,7 @@ def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller =
              link: RobotLink | str | None = None, rate: float | None = None, seed: int = 0, *,
              log: str | Path | RunRecorder | None = None, estimator: ShapeEstimator | None = None,
              force: bool = False, callback: Callable[[int, LogRow], None] | None = None,
-             settings: SimulationSettings | None = None, mcap: str | Path | None = None,
-             live: str | None = None) -> RunResult:
+             settings: SimulationSettings | None = None, mcap: str | Path | None = None) -> RunResult:
     """Execute ``plan`` in closed loop (UKF shape estimate + refiner) on a simulated or real robot.
 
     Certifies the plan's motion in ``scene`` and the same motion timed at the control period,
@@ -199,8 +203,10 @@ def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller =
     callback : callable(k, row), optional
         Called after each cycle with its run-log row.
     settings : SimulationSettings, optional
-        Reference timing, refiner options, the number of cycles, the simulated plant, markers.
-    mcap, live : path, ``[HOST:]PORT`` (optional): an MCAP recording, a live Foxglove view (StreamRecorder)
+        Reference timing, refiner options, the number of cycles, the simulated plant, markers,
+        the live Foxglove view (``settings.live``).
+    mcap : path, optional
+        An MCAP recording of the run (:class:`~tdcr_planner.recording.recorder.StreamRecorder`).
 
     Returns
     -------
@@ -232,7 +238,7 @@ def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller =
         check_certificate(ref_cert, "the plan timed at the control period", scene, force)
     controller = CONTROLLERS[refiner](plan.robot, scene, period, **dict(settings.refiner_options)) \
         if isinstance(refiner, str) else refiner
-    recorder = _recorder(log, settings.overwrite, markers, callback, mcap, live)
+    recorder = _recorder(log, settings.overwrite, markers, callback, mcap, settings.live)
     if link is None or isinstance(link, str):
         link = _open(link or "sim", plan, seed, period, settings.plant, markers)
     result = ClosedLoop(plan, link, controller, estimator, reference=reference, scene=scene,
@@ -245,8 +251,8 @@ def _recorder(log: str | Path | RunRecorder | None, overwrite: bool, markers: np
     """:func:`simulate`'s recorder: ``log`` when it is one, else of the CSV log, MCAP file and live view."""
     if isinstance(log, RunRecorder):
         if mcap is not None or live is not None:
-            raise InputError("mcap and live apply to the log simulate records, not to a recorder instance: "
-                             "give them to a StreamRecorder")
+            raise InputError("mcap and settings.live apply to the log simulate records, not to a recorder "
+                             "instance: give them to a StreamRecorder")
         return log
     if mcap is None and live is None:
         return RunRecorder(log, overwrite=overwrite, markers=markers, callback=callback)

@@ -170,7 +170,7 @@ def run(args: argparse.Namespace) -> int:
                                   overwrite=args.overwrite,
                                   markers=None if markers is None else tuple(markers),
                                   confidence=args.confidence, settle_s=args.settle_s,
-                                  recover_s=args.recover_s)
+                                  recover_s=args.recover_s, live=args.live)
     link = _link(args, plan)  # opened here with its options (plant, key); simulate takes it as it is
     if markers is not None and link.true_body(markers) is None:
         raise CliError(f"--markers applies to --link sim, not {args.link}: {REAL_ROBOT_MARKERS}")
@@ -198,7 +198,7 @@ def run(args: argparse.Namespace) -> int:
 
             return simulate(plan, scene, args.refiner, link, args.rate, args.seed, log=args.log,
                             estimator=make_estimator(plan.robot, shape_model), force=force, callback=advance,
-                            settings=settings, mcap=args.mcap, live=args.live)
+                            settings=settings, mcap=args.mcap)
 
     try:
         with _signals_interrupt() as received:
