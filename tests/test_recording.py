@@ -220,7 +220,7 @@ def test_an_existing_mcap_is_refused_before_anything_runs(plan, tmp_path):
 
 
 @pytest.mark.slow
-def test_run_mcap_over_udp_against_sim_server(tmp_path, capfd, monkeypatch):
+def test_run_mcap_and_live_over_udp_against_sim_server(tmp_path, capfd, monkeypatch):
     from tdcr_planner.link import udp
     from test_udp import _start_sim_server
 
@@ -228,14 +228,15 @@ def test_run_mcap_over_udp_against_sim_server(tmp_path, capfd, monkeypatch):
     proc, url = _start_sim_server("--scene", "case3", "--seed", "2", "--watchdog-s", "2.0")
     try:
         code = main(["run", "--plan", str(PLAN_FILE), "--link", url, "--log", str(tmp_path / "run.csv"),
-                     "--mcap", str(tmp_path / "run.mcap"), "--speed", "0.5", "--tip-speed", "80",
-                     "--hold", "0.2", "--scene", "case3"])
+                     "--mcap", str(tmp_path / "run.mcap"), "--live", "127.0.0.1:0", "--speed", "0.5",
+                     "--tip-speed", "80", "--hold", "0.2", "--scene", "case3"])
         out, err = capfd.readouterr()
         proc.send_signal(signal.SIGINT)
         proc.communicate(timeout=10)
     finally:
         proc.kill()
     assert code == 0, out + err
+    assert "live view: a free port of 127.0.0.1" in err  # run --live, served through settings.live
     log = read_run_log(tmp_path / "run.csv")
     got = _by_topic(tmp_path / "run.mcap")
     assert all(len(v) == len(log["t"]) for v in got.values()) and set(got) == set(CHANNELS)
