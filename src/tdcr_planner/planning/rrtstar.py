@@ -55,7 +55,7 @@ import time
 from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import Any, Literal, TypedDict
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -79,38 +79,65 @@ from .ompl_driver import (
 )
 from .plan import Plan, Verdict
 
-__all__ = ["RRTStarResult", "TipTrack", "solve_rrtstar", "plan_rrtstar", "plan_from_result",
-           "connect_to_goal", "track_tip_path", "workspace_bounds", "scaled_defaults", "default_lengths",
-           "DEFAULTS", "SCALED_DEFAULTS", "REFERENCE_LENGTH_MM"]
+__all__ = ["RRTStarResult", "RRTStarDefaults", "TipTrack", "solve_rrtstar", "plan_rrtstar",
+           "plan_from_result", "connect_to_goal", "track_tip_path", "workspace_bounds", "scaled_defaults",
+           "default_lengths", "DEFAULTS", "SCALED_DEFAULTS", "REFERENCE_LENGTH_MM"]
+
+
+class RRTStarDefaults(TypedDict):
+    """The defaults of :func:`solve_rrtstar`'s options (:data:`DEFAULTS`, :func:`scaled_defaults`).
+
+    ``time_budget_s`` s; ``range_mm`` (maximum edge length), ``goal_threshold_mm``,
+    ``step_mm`` (IK continuation step of the edge checks), ``tol_mm`` (their tip
+    tolerance) and ``margin_mm`` (growth of the sampling box), mm; ``goal_bias``
+    a probability; ``rewire_tolerance`` weighted configuration change (rad);
+    ``points_per_segment`` backbone samples of the edge collision checks.
+    """
+
+    time_budget_s: float
+    range_mm: float
+    goal_bias: float
+    goal_threshold_mm: float
+    step_mm: float
+    tol_mm: float
+    margin_mm: float
+    rewire_tolerance: float
+    points_per_segment: int
+
 
 #: Default settings of :func:`solve_rrtstar` for the default robot (mm, s); the lengths of
 #: :data:`SCALED_DEFAULTS` scale with the robot (:func:`scaled_defaults`).
-DEFAULTS: dict[str, Any] = {
+DEFAULTS: RRTStarDefaults = {
     "time_budget_s": 10.0, "range_mm": 10.0, "goal_bias": 0.05, "goal_threshold_mm": 0.5,
     "step_mm": 2.0, "tol_mm": 0.1, "margin_mm": 50.0, "rewire_tolerance": 0.05,
     "points_per_segment": 12,
 }
 #: The defaults that are proportional to the robot's size (edge length, IK step, box margin).
-SCALED_DEFAULTS = ("range_mm", "step_mm", "margin_mm")
+SCALED_DEFAULTS: tuple[Literal["range_mm", "step_mm", "margin_mm"], ...] = ("range_mm", "step_mm",
+                                                                           "margin_mm")
 #: ``total_length`` of the default robot (``Robot.default()``, segment 1 to the tip end), mm: the
 #: size :data:`DEFAULTS` were chosen for.
 REFERENCE_LENGTH_MM = 165.0
 
 
-def scaled_defaults(robot: Robot) -> dict[str, Any]:
+def scaled_defaults(robot: Robot) -> RRTStarDefaults:
     """:data:`DEFAULTS` with the :data:`SCALED_DEFAULTS` lengths scaled to ``robot.total_length``.
 
     The ratio is exactly 1 for the default robot, whose values are
     :data:`DEFAULTS` to the bit (earlier results do not move).
     """
     scale = robot.total_length / REFERENCE_LENGTH_MM
-    return {k: v * scale if k in SCALED_DEFAULTS else v for k, v in DEFAULTS.items()}
+    out = DEFAULTS.copy()
+    for name in SCALED_DEFAULTS:
+        out[name] = DEFAULTS[name] * scale
+    return out
 
 
 def default_lengths(robot: Robot, **given: float | None) -> list[float]:
     """The given lengths (names of :data:`SCALED_DEFAULTS`), a None replaced by its scaled default, mm."""
     d = scaled_defaults(robot)
-    return [d[name] if value is None else value for name, value in given.items()]
+    lengths: dict[str, float] = {name: d[name] for name in SCALED_DEFAULTS}
+    return [lengths[name] if value is None else value for name, value in given.items()]
 
 
 @dataclass
