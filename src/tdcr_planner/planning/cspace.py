@@ -53,7 +53,7 @@ import time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import Any, Literal, cast
 
 import numpy as np
 from ompl import base as ob
@@ -69,6 +69,7 @@ from .endpoints import endpoint_configurations
 from .ompl_driver import (
     OMPLPlanner,
     RRTStarResult,
+    SearchSettings,
     StateChecks,
     check_common_options,
     num_iterations,
@@ -103,7 +104,8 @@ CSPACE_PLANNERS: dict[str, _Spec] = {
     "cspace-rrtconnect": _Spec("RRTConnect", ("range",), first_solution=True),
     "cspace-bitstar": _Spec("BITstar", ("samples_per_batch",), counts_iterations=True),
 }
-_SETTERS = {"range": "setRange", "goal_bias": "setGoalBias", "samples_per_batch": "setSamplesPerBatch"}
+_SETTERS: dict[Literal["range", "goal_bias", "samples_per_batch"], str] = {
+    "range": "setRange", "goal_bias": "setGoalBias", "samples_per_batch": "setSamplesPerBatch"}
 _SHARED = ("margin_mm", "certify_tolerance_mm", "motion_samples", "simplify_s", "dense_step")
 
 
@@ -141,7 +143,7 @@ class _CSpaceChecks(StateChecks):
     cost_unit, cost_digits = "rad (weighted bending-vector length)", 3
 
     def __init__(self, robot: Robot, scene: Scene, q_start: np.ndarray, goals: np.ndarray,
-                 opts: dict[str, Any]):
+                 opts: SearchSettings):
         self.robot, self.scene, self.opts, self.goals = robot, scene, opts, goals
         self.start_key = tuple(float(v) for v in _to_state(kin.configuration_to_uv(q_start)))
         self.counters: Counter[str] = Counter()
@@ -216,10 +218,11 @@ class _CSpaceChecks(StateChecks):
 
 
 def _driver(spec: _Spec) -> OMPLPlanner:
-    def make(si: Any, settings: dict[str, Any]) -> Any:
+    def make(si: Any, settings: SearchSettings) -> Any:
         planner = getattr(og, spec.ompl_class)(si)
-        for name in spec.options:
-            getattr(planner, _SETTERS[name])(settings[name])
+        for name, setter in _SETTERS.items():
+            if name in spec.options:
+                getattr(planner, setter)(settings[name])
         return planner
 
     iterations = num_iterations if spec.counts_iterations else (lambda planner: None)
@@ -227,7 +230,7 @@ def _driver(spec: _Spec) -> OMPLPlanner:
                        first_solution=spec.first_solution, simplify=True)
 
 
-def _resolve(planner: str, options: dict[str, Any], time_budget_s: float) -> tuple[_Spec, dict[str, Any]]:
+def _resolve(planner: str, options: dict[str, Any], time_budget_s: float) -> tuple[_Spec, SearchSettings]:
     """The spec and every option of ``planner`` (defaults filled in, checked); InputError naming a bad one."""
     if planner not in CSPACE_PLANNERS:
         raise InputError(f"unknown configuration-space planner {planner!r} "
@@ -252,7 +255,7 @@ def _resolve(planner: str, options: dict[str, Any], time_budget_s: float) -> tup
                          f"got {out['margin_mm']}")
     if out["simplify_s"] >= time_budget_s:
         raise InputError(f"simplify_s ({out['simplify_s']}) must be below time_budget_s ({time_budget_s})")
-    return spec, out
+    return spec, cast(SearchSettings, out)  # keys: the spec's options and _SHARED, all SearchSettings
 
 
 def solve_cspace(robot: Robot, scene: Scene, planner: str, *, rng: int | np.random.Generator | None = None,
@@ -286,11 +289,11 @@ def solve_cspace(robot: Robot, scene: Scene, planner: str, *, rng: int | np.rand
     checks.deadline = t_call + time_budget_s
     lo = _to_state(np.array([-robot.bend_max] * 4 + [robot.z_min]))
     hi = _to_state(np.array([robot.bend_max] * 4 + [robot.z_max]))
-    settings = {"planner": spec.ompl_class, "method": planner, "ompl_seed": seed,
-                "validator": "certified straight bending-vector edges", "time_budget_s": float(time_budget_s),
-                "goal_threshold_mm": 1e-3, "goal_configurations": len(goals),
-                "max_iterations": max_iterations,
-                "points_per_segment": points_per_segment, "bounds_low": lo, "bounds_high": hi, **opts}
+    settings: SearchSettings = {
+        "planner": spec.ompl_class, "method": planner, "ompl_seed": seed,
+        "validator": "certified straight bending-vector edges", "time_budget_s": float(time_budget_s),
+        "goal_threshold_mm": 1e-3, "goal_configurations": len(goals), "max_iterations": max_iterations,
+        "points_per_segment": points_per_segment, "bounds_low": lo, "bounds_high": hi, **opts}
     set_log_level(verbose)
     return run_search(checks, scene.goal, lo, hi, seed, settings, checkpoints, progress, t_call,
                       _driver(spec))

@@ -19,7 +19,7 @@ import time
 from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypedDict
 
 import numpy as np
 from ompl import base as ob
@@ -33,8 +33,61 @@ if TYPE_CHECKING:
     from ..model.robot import Robot
     from .plan import Plan
 
-__all__ = ["RRTStarResult", "StateChecks", "OMPLPlanner", "run_search", "num_iterations", "ompl_seed",
-           "set_log_level", "check_common_options", "planner_method"]
+__all__ = ["RRTStarResult", "SearchSettings", "StateChecks", "OMPLPlanner", "run_search", "num_iterations",
+           "ompl_seed", "set_log_level", "check_common_options", "planner_method"]
+
+
+class SearchSettings(TypedDict, total=False):
+    """The resolved settings of one OMPL search: what :func:`run_search` and the planner read, kept
+    in :attr:`RRTStarResult.settings` (a plan's ``info["settings"]``, the arrays as lists).
+
+    Every method sets ``planner`` (the class in ``ompl.geometric``), ``ompl_seed``,
+    ``time_budget_s`` (s, from the call), ``goal_threshold_mm``, ``max_iterations`` (None: no
+    cap), ``points_per_segment`` and the sampling box ``bounds_low``, ``bounds_high`` (D,) in the
+    state space's coordinates; the others only the methods that take them. Lengths mm, in the
+    workspace (:mod:`.rrtstar`, :mod:`.ompl_planners`) as below; in bending-vector space
+    (:mod:`.cspace`) ``range`` and ``dense_step`` are weighted rad and ``margin_mm`` the edges'
+    certified clearance above the scene's.
+    """
+
+    #: OMPL's planner class (``RRTstar``) and the method's name (not set by ``rrtstar``).
+    planner: str
+    method: str
+    ompl_seed: int
+    #: How edges are checked (``tree``, ``state map``, certified straight bending-vector edges).
+    validator: str
+    time_budget_s: float
+    goal_threshold_mm: float
+    max_iterations: int | None
+    #: Growth of the sampling box around start and goal, mm (workspace).
+    margin_mm: float
+    #: ``robot.total_length`` over the default robot's: the factor of the scaled defaults.
+    length_scale: float
+    bounds_low: np.ndarray
+    bounds_high: np.ndarray
+    #: IK continuation step and tip tolerance of the edge checks, mm.
+    step_mm: float
+    tol_mm: float
+    points_per_segment: int
+    #: Largest weighted configuration change a rewire may make to a node with children (rad).
+    rewire_tolerance: float
+    #: Maximum edge length, mm, and probability of sampling the goal.
+    range_mm: float
+    goal_bias: float
+    #: The state map's continuation step, mm, and match tolerance (weighted rad).
+    map_step_mm: float
+    match_tolerance: float
+    samples_per_batch: int
+    num_samples: int
+    #: Configuration space: goal configurations, longest edge (weighted rad), edge certificate
+    #: tolerance (mm), sampled points per edge, the budget's end left to simplification (s), and
+    #: the step of the plan's dense configurations (weighted rad).
+    goal_configurations: int
+    range: float
+    certify_tolerance_mm: float
+    motion_samples: int
+    simplify_s: float
+    dense_step: float
 
 
 def planner_method(solve: Callable[..., Plan], planner: str, ompl_class: str,
@@ -90,7 +143,7 @@ class RRTStarResult:
         checked between half-second solve chunks, or None).
     counters : dict
         Motion checks by kind and outcome, configurations checked.
-    settings : dict
+    settings : SearchSettings
         The options used, the OMPL seed and the sampling box (a snapshot's
         ``time_budget_s`` is its checkpoint).
     snapshots : list of RRTStarResult
@@ -117,7 +170,7 @@ class RRTStarResult:
     time_s: float
     timings: dict[str, Any] = field(default_factory=dict)
     counters: dict[str, int] = field(default_factory=dict)
-    settings: dict[str, Any] = field(default_factory=dict)
+    settings: SearchSettings = field(default_factory=SearchSettings)
     snapshots: list[RRTStarResult] = field(default_factory=list)
     progress: list[tuple[float, int | None, float | None]] = field(default_factory=list)
 
@@ -189,7 +242,8 @@ class OMPLPlanner:
     Attributes
     ----------
     make : callable
-        ``make(space_information, settings)``: the configured planner.
+        ``make(space_information, settings)``: the configured planner (``settings`` a
+        :class:`SearchSettings`).
     iterations : callable
         ``iterations(planner)``: iterations so far, or None for a planner that counts none.
     resumable : bool
@@ -214,7 +268,7 @@ class OMPLPlanner:
         ``simplify_s`` of the budget (``settings``), which the search leaves to it.
     """
 
-    make: Callable[[Any, dict[str, Any]], Any]
+    make: Callable[[Any, SearchSettings], Any]
     iterations: Callable[[Any], int | None] = _no_iterations
     resumable: bool = True
     timed_termination: bool = False
@@ -280,7 +334,7 @@ class _Clock:
     would report it leaked at interpreter exit.
     """
 
-    def __init__(self, live: dict[str, Any], planner: OMPLPlanner, settings: dict[str, Any], t0: float,
+    def __init__(self, live: dict[str, Any], planner: OMPLPlanner, settings: SearchSettings, t0: float,
                  progress: Callable[[float, str], None] | None, counters: Counter[str]):
         self.live, self.iterations, self.t0 = live, planner.iterations, t0
         self.budget, self.max_it = settings["time_budget_s"], settings["max_iterations"]
@@ -361,7 +415,7 @@ def _solve_until(ss: Any, clock: _Clock, stop: float, timed: bool, first_exact: 
 
 
 def run_search(configs: StateChecks, goal: np.ndarray, lo: np.ndarray, hi: np.ndarray, seed: int,
-               settings: dict[str, Any], checkpoints: Sequence[float],
+               settings: SearchSettings, checkpoints: Sequence[float],
                progress: Callable[[float, str], None] | None, t0: float,
                planner: OMPLPlanner) -> RRTStarResult:
     """Run one OMPL planner on the workspace problem: the search driver every OMPL method shares.
@@ -376,9 +430,9 @@ def run_search(configs: StateChecks, goal: np.ndarray, lo: np.ndarray, hi: np.nd
         Sampling box, mm.
     seed : int
         OMPL's seed, set before any planner object exists.
-    settings : dict
-        ``time_budget_s``, ``goal_threshold_mm``, ``max_iterations`` and what
-        ``planner.make`` reads; stored in the result.
+    settings : SearchSettings
+        ``time_budget_s``, ``goal_threshold_mm``, ``max_iterations``, ``simplify_s`` (a planner
+        that simplifies) and what ``planner.make`` reads; stored in the result.
     checkpoints : sequence of float
         Times (s from the call) with a snapshot each; those below the budget count, for
         resumable planners only.
@@ -464,7 +518,7 @@ def _simplify(ss: Any, clock: _Clock, budget: float) -> tuple[float, float]:
 
 def _snapshot(configs: StateChecks, ss: Any, si: Any, ompl_planner: Any, planner: OMPLPlanner,
               goal: np.ndarray, status: str, elapsed: float, timings: dict[str, Any],
-              settings: dict[str, Any]) -> RRTStarResult:
+              settings: SearchSettings) -> RRTStarResult:
     """The best path so far as a result: OMPL's path and planner data converted at the boundary."""
     nodes = None
     if planner.count_nodes:
@@ -475,7 +529,7 @@ def _snapshot(configs: StateChecks, ss: Any, si: Any, ompl_planner: Any, planner
     nfev = counters.get("state_checks", 0) + counters.get("motion_checks", 0)
     common: dict[str, Any] = {"nodes": nodes, "nit": planner.iterations(ompl_planner), "nfev": nfev,
                               "time_s": elapsed, "timings": timings, "counters": counters,
-                              "settings": dict(settings)}
+                              "settings": settings.copy()}
     if not ss.haveSolutionPath():
         x0, q0, _ = configs.waypoints(np.array([configs.start_key]))
         return RRTStarResult(x=x0, configurations=q0, fun=0.0, success=False,

@@ -81,7 +81,7 @@ import time
 from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal, cast
 
 import numpy as np
 from ompl import geometric as og
@@ -95,6 +95,7 @@ from .endpoints import endpoints
 from .ompl_driver import (
     OMPLPlanner,
     RRTStarResult,
+    SearchSettings,
     StateChecks,
     check_common_options,
     num_iterations,
@@ -154,11 +155,11 @@ class PlannerSpec:
 
     def driver(self) -> OMPLPlanner:
         """How the search driver (:func:`~tdcr_planner.planning.ompl_driver.run_search`) makes and runs it."""
-        def make(si: Any, settings: dict[str, Any]) -> Any:
+        def make(si: Any, settings: SearchSettings) -> Any:
             planner = getattr(og, self.ompl_class)(si)
-            for name in self.options:
-                if name in _SETTERS:
-                    getattr(planner, _SETTERS[name])(settings[name])
+            for name, setter in _SETTERS.items():
+                if name in self.options:
+                    getattr(planner, setter)(settings[name])
             if self.tree:
                 planner.setDelayCC(True)  # RRT*'s validator needs the first valid cheaper parent kept
             return planner
@@ -188,15 +189,19 @@ PLANNERS: dict[str, PlannerSpec] = {
     "aorrtc": PlannerSpec("AORRTC", {"range_mm": 10.0, **_MAP}, resumable=False, planner_data=False),
 }
 # OMPL's setter of each planner option that OMPL itself reads.
-_SETTERS = {"range_mm": "setRange", "goal_bias": "setGoalBias", "samples_per_batch": "setSamplesPerBatch",
-            "num_samples": "setNumSamples"}
+_SETTERS: dict[Literal["range_mm", "goal_bias", "samples_per_batch", "num_samples"], str] = {
+    "range_mm": "setRange", "goal_bias": "setGoalBias", "samples_per_batch": "setSamplesPerBatch",
+    "num_samples": "setNumSamples"}
+# The planner options the edge checks read (the tree's or the state map's).
+_EDGE_OPTIONS: tuple[Literal["rewire_tolerance", "map_step_mm", "match_tolerance"], ...] = (
+    "rewire_tolerance", "map_step_mm", "match_tolerance")
 _COUNTS = ("samples_per_batch", "num_samples")
 
 
 class _StateMap(StateChecks):
     """The configuration of every tip state (a function of the state alone) and the edge checks on it."""
 
-    def __init__(self, robot: Robot, scene: Scene, q_start: np.ndarray, opts: dict[str, Any]):
+    def __init__(self, robot: Robot, scene: Scene, q_start: np.ndarray, opts: SearchSettings):
         self.robot, self.scene, self.opts = robot, scene, opts
         self.q_start = np.asarray(q_start, dtype=float)
         self.start_key = tuple(float(v) for v in robot.tip_position(self.q_start))
@@ -279,7 +284,7 @@ class _StateMap(StateChecks):
 
 
 def _checked_planner(robot: Robot, planner: str, options: dict[str, Any],
-                     max_iterations: int | None) -> tuple[PlannerSpec, dict[str, Any]]:
+                     max_iterations: int | None) -> tuple[PlannerSpec, SearchSettings]:
     """The spec of ``planner`` and its own ``options`` resolved (:func:`_resolve_options`); InputError
     for an unknown planner or ``max_iterations`` on one that counts no iterations."""
     if planner not in PLANNERS:
@@ -293,7 +298,7 @@ def _checked_planner(robot: Robot, planner: str, options: dict[str, Any],
     return spec, own
 
 
-def _state_checks(spec: PlannerSpec, robot: Robot, scene: Scene, q_start: np.ndarray, opts: dict[str, Any],
+def _state_checks(spec: PlannerSpec, robot: Robot, scene: Scene, q_start: np.ndarray, opts: SearchSettings,
                   deadline: float) -> StateChecks:
     """RRT*'s tree validator for a tree planner, else the state map (refusing new motions after
     ``deadline``, a ``time.perf_counter()``)."""
@@ -304,7 +309,7 @@ def _state_checks(spec: PlannerSpec, robot: Robot, scene: Scene, q_start: np.nda
     return state_map
 
 
-def _resolve_options(robot: Robot, planner: str, given: dict[str, Any]) -> dict[str, Any]:
+def _resolve_options(robot: Robot, planner: str, given: dict[str, Any]) -> SearchSettings:
     """The planner's own options, defaults filled in (scaled) and checked; ValueError naming the option."""
     spec = PLANNERS[planner]
     for name in given:
@@ -314,7 +319,7 @@ def _resolve_options(robot: Robot, planner: str, given: dict[str, Any]) -> dict[
                 raise TypeError(f"solve_ompl() got an unexpected keyword argument {name!r}")
             raise InputError(f"{name} applies to {', '.join(takes)} only, not {planner}")
     scale = robot.total_length / REFERENCE_LENGTH_MM
-    out = {}
+    out: dict[str, float] = {}
     for name, default in spec.options.items():
         value = given.get(name, default * scale if name in SCALED_OPTIONS else default)
         if name in _COUNTS:
@@ -331,7 +336,7 @@ def _resolve_options(robot: Robot, planner: str, given: dict[str, Any]) -> dict[
                 raise InputError(f"{name} must be > 0, got {value}")
             value = float(value)
         out[name] = value
-    return out
+    return cast(SearchSettings, out)  # keys: the spec's options, all SearchSettings
 
 
 def solve_ompl(robot: Robot, scene: Scene, planner: str, *, rng: int | np.random.Generator | None = None,
@@ -401,15 +406,19 @@ def solve_ompl(robot: Robot, scene: Scene, planner: str, *, rng: int | np.random
         raise InputError(f"checkpoints need a planner that resumes its search ({planner} does not)")
     q_start, goal = endpoints(robot, scene)
     seed = ompl_seed(rng)
-    opts = {"step_mm": float(step_mm), "tol_mm": float(tol_mm), "points_per_segment": points_per_segment,
-            **{k: own[k] for k in ("rewire_tolerance", "map_step_mm", "match_tolerance") if k in own}}
+    opts: SearchSettings = {"step_mm": float(step_mm), "tol_mm": float(tol_mm),
+                            "points_per_segment": points_per_segment}
+    for name in _EDGE_OPTIONS:
+        if name in own:
+            opts[name] = own[name]
     configs = _state_checks(spec, robot, scene, q_start, opts, t_call + time_budget_s)
     lo, hi = workspace_bounds(robot, np.array([configs.start_key, goal]), margin_mm)
-    settings = {"planner": spec.ompl_class, "method": planner, "ompl_seed": seed,
-                "validator": "tree" if spec.tree else "state map", "time_budget_s": float(time_budget_s),
-                "goal_threshold_mm": float(goal_threshold_mm), "margin_mm": float(margin_mm),
-                "length_scale": robot.total_length / REFERENCE_LENGTH_MM, "max_iterations": max_iterations,
-                "bounds_low": lo, "bounds_high": hi, **opts, **own}
+    settings: SearchSettings = {
+        "planner": spec.ompl_class, "method": planner, "ompl_seed": seed,
+        "validator": "tree" if spec.tree else "state map", "time_budget_s": float(time_budget_s),
+        "goal_threshold_mm": float(goal_threshold_mm), "margin_mm": float(margin_mm),
+        "length_scale": robot.total_length / REFERENCE_LENGTH_MM, "max_iterations": max_iterations,
+        "bounds_low": lo, "bounds_high": hi, **opts, **own}
     set_log_level(verbose)
     result = run_search(configs, goal, lo, hi, seed, settings, checkpoints, progress, t_call, spec.driver())
     return connect_to_goal(configs, result, goal, t_call)  # the tree planners' final connect, as rrtstar's

@@ -70,6 +70,7 @@ from .endpoints import endpoints, resolved_start
 from .ompl_driver import (
     OMPLPlanner,
     RRTStarResult,
+    SearchSettings,
     StateChecks,
     check_common_options,
     num_iterations,
@@ -264,7 +265,7 @@ def workspace_bounds(robot: Robot, points: ArrayLike, margin_mm: float) -> tuple
 class _TreeConfigurations(StateChecks):
     """Configurations carried by the tree nodes and the edge checks that fill them."""
 
-    def __init__(self, robot: Robot, scene: Scene, q_start: np.ndarray, opts: dict[str, Any]):
+    def __init__(self, robot: Robot, scene: Scene, q_start: np.ndarray, opts: SearchSettings):
         self.robot, self.scene, self.opts = robot, scene, opts
         self.q: dict[tuple, np.ndarray] = {}
         self.parent: dict[tuple, tuple] = {}
@@ -401,15 +402,16 @@ def solve_rrtstar(robot: Robot, scene: Scene, *, rng: int | np.random.Generator 
         raise InputError(f"goal_bias must be in [0, 1], got {goal_bias}")
     q_start, goal = endpoints(robot, scene)
     seed = ompl_seed(rng)
-    opts = {"step_mm": step_mm, "tol_mm": tol_mm, "rewire_tolerance": rewire_tolerance,
-            "points_per_segment": points_per_segment}
+    opts: SearchSettings = {"step_mm": step_mm, "tol_mm": tol_mm, "rewire_tolerance": rewire_tolerance,
+                            "points_per_segment": points_per_segment}
     tree = _TreeConfigurations(robot, scene, q_start, opts)
     lo, hi = workspace_bounds(robot, np.array([tree.start_key, goal]), margin_mm)
-    settings = {"planner": "RRTstar", "ompl_seed": seed, "time_budget_s": float(time_budget_s),
-                "range_mm": float(range_mm), "goal_bias": float(goal_bias),
-                "goal_threshold_mm": float(goal_threshold_mm), "margin_mm": float(margin_mm),
-                "length_scale": robot.total_length / REFERENCE_LENGTH_MM,
-                "max_iterations": max_iterations, "bounds_low": lo, "bounds_high": hi, **opts}
+    settings: SearchSettings = {
+        "planner": "RRTstar", "ompl_seed": seed, "time_budget_s": float(time_budget_s),
+        "range_mm": float(range_mm), "goal_bias": float(goal_bias),
+        "goal_threshold_mm": float(goal_threshold_mm), "margin_mm": float(margin_mm),
+        "length_scale": robot.total_length / REFERENCE_LENGTH_MM,
+        "max_iterations": max_iterations, "bounds_low": lo, "bounds_high": hi, **opts}
     set_log_level(verbose)
     result = run_search(tree, goal, lo, hi, seed, settings, checkpoints, progress, t_call, _RRTSTAR)
     return connect_to_goal(tree, result, goal, t_call)
@@ -483,7 +485,7 @@ def connect_to_goal(tree: StateChecks, result: RRTStarResult, goal: np.ndarray,
                    time_s=time.perf_counter() - t_call)
 
 
-def _make_rrtstar(si: Any, settings: dict[str, Any]) -> Any:
+def _make_rrtstar(si: Any, settings: SearchSettings) -> Any:
     planner = og.RRTstar(si)
     planner.setRange(settings["range_mm"])
     planner.setGoalBias(settings["goal_bias"])
@@ -573,7 +575,7 @@ def plan_from_result(robot: Robot, scene: Scene, result: RRTStarResult, seed: in
     t0 = time.perf_counter()
     s = result.settings
     accept_mm = s.get("tol_mm", DEFAULTS["tol_mm"])
-    opts = {"step_mm": dense_step_mm, "tol_mm": tol_mm, "accept_mm": accept_mm}
+    opts: dict[str, Any] = {"step_mm": dense_step_mm, "tol_mm": tol_mm, "accept_mm": accept_mm}
     if restart_at_waypoints:
         track, arrived = _track_edges(robot, result.configurations, result.x, **opts)
     else:
