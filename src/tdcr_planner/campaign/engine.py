@@ -29,11 +29,14 @@ import uuid
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeVar
 
 from ..errors import ConfigError
 
 __all__ = ["Engine", "TaskResult", "TaskFailed"]
+
+_T = TypeVar("_T")  # an item
+_R = TypeVar("_R")  # what the function returns for it
 
 _START_TOPIC = "tdcr-planner-task-start"
 
@@ -249,7 +252,7 @@ class Engine:
         msg = event[1]
         self._starts[msg["token"]] = (time.monotonic(), msg["worker"])
 
-    def run(self, func: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[TaskResult]:
+    def run(self, func: Callable[[_T], object], items: Iterable[_T]) -> Iterator[TaskResult]:
         """``func(item)`` for every item, yielded as they finish (failed attempts included).
 
         An exception raised by ``func`` is raised here, as it would be in a
@@ -353,8 +356,8 @@ class Engine:
             fut.cancel()
         return out
 
-    def map(self, func: Callable[[Any], Any], items: Iterable[Any],
-            progress: Callable[[float, str], None] | None = None) -> list[Any]:
+    def map(self, func: Callable[[_T], _R], items: Iterable[_T],
+            progress: Callable[[float, str], None] | None = None) -> list[_R]:
         """``[func(item) for item in items]``, on the engine; ``progress(fraction, text)`` per finished item.
 
         Raises TaskFailed when an item's retry fails too.

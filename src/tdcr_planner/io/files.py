@@ -81,7 +81,7 @@ def atomic_write_text(path: str | Path, text: str) -> Path:
     return atomic_write_bytes(path, text.encode("utf-8"))
 
 
-def to_jsonable(obj: Any) -> Any:
+def to_jsonable(obj: object) -> object:
     """Convert numpy arrays and scalars (recursively) to plain Python for JSON."""
     if isinstance(obj, Mapping):  # dicts, and typed results that read as mappings (PlanMetrics)
         return {str(k): to_jsonable(v) for k, v in obj.items()}
@@ -100,13 +100,13 @@ def to_jsonable(obj: Any) -> Any:
     return obj
 
 
-def content_sha256(obj: Any) -> str:
+def content_sha256(obj: object) -> str:
     """SHA-256 (64 hex digits) of a JSON structure (numpy values converted), independent of key order."""
     text = json.dumps(to_jsonable(obj), sort_keys=True, separators=(",", ":"), allow_nan=False)
     return hashlib.sha256(text.encode()).hexdigest()
 
 
-def write_json(path: str | Path, obj: Any, indent: int | None = 1) -> Path:
+def write_json(path: str | Path, obj: object, indent: int | None = 1) -> Path:
     """Atomically write ``obj`` as JSON (numpy values converted)."""
     return atomic_write_text(path, json.dumps(to_jsonable(obj), indent=indent, allow_nan=False) + "\n")
 

@@ -7,7 +7,6 @@ import sys
 import tomllib
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
 
 from ..errors import ConfigError
 from .ranges import Range
@@ -23,7 +22,7 @@ _SHORT = reprlib.Repr()  # Python 3.11's Repr takes no arguments
 _SHORT.maxlevel, _SHORT.maxlist, _SHORT.maxdict, _SHORT.maxstring, _SHORT.maxother = 3, 6, 6, 60, 60
 
 
-def short_repr(value: Any) -> str:
+def short_repr(value: object) -> str:
     """``repr(value)`` cut to a readable length (a huge array in a file must not fill the terminal)."""
     return _SHORT.repr(value)
 
@@ -147,7 +146,7 @@ _STRING_ESCAPES = {'"': '\\"', "\\": "\\\\", "\b": "\\b", "\t": "\\t", "\n": "\\
                    "\r": "\\r"}
 
 
-def toml_value(v: Any) -> str:
+def toml_value(v: object) -> str:
     """``v`` (bool, int, float, str, or a list or table of them, nested) as a TOML value.
 
     Floats are written with ``repr`` so that reading the file back gives the

@@ -647,7 +647,7 @@ del _shape
 SHAPE_TYPES = SHAPES.names()
 
 
-def obstacle_from_dict(ob: Any, at: str, base_dir: Path | None = None) -> Obstacle:
+def obstacle_from_dict(ob: object, at: str, base_dir: Path | None = None) -> Obstacle:
     """One ``[[obstacle]]`` table as a shape; ConfigError naming ``at`` and the field when it is invalid.
 
     The table's ``type`` picks the class in :data:`SHAPES`; ``base_dir`` is where relative
