@@ -59,7 +59,7 @@ import math
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from types import MappingProxyType
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -157,24 +157,21 @@ def generate_scene(
 
 
 def generate_scenes(robot: Robot, family: str, count: int, *, rng: int | np.random.Generator | None = None,
-                    progress: Callable[[float, str], None] | None = None, **options: Any) -> list[Scene]:
+                    progress: Callable[[float, str], None] | None = None, obstacles: int | None = None,
+                    clearance: float = 2.0, feasibility_margin_mm: float = 5.0,
+                    shapes: bool = False) -> list[Scene]:
     """``count`` scenes of ``family``, named ``f"{family}-{i:03d}"``, drawn from one Generator.
 
     ``rng`` (None, int or Generator) is turned into one Generator that every
     scene draws from in turn, so scene i differs from scene j and the same
     seed gives the same list. ``progress(fraction, text)`` is called after
-    each scene. ``options`` are those of :func:`generate_scene`
-    (``obstacles``, ``clearance``, ``feasibility_margin_mm``) and ``shapes`` (bool: each sphere
-    replaced by a box, cylinder or capsule inscribed in it, :func:`_with_shapes`).
+    each scene. ``obstacles``, ``clearance`` (mm) and ``feasibility_margin_mm`` are those of
+    :func:`generate_scene`; ``shapes``: each sphere replaced by a box, cylinder or capsule
+    inscribed in it (:func:`_with_shapes`).
     """
     if isinstance(count, bool) or not isinstance(count, int | np.integer) or count < 1:
         raise InputError(f"count must be an integer >= 1, got {count!r}")
-    unknown = sorted(set(options) - {"obstacles", "clearance", "feasibility_margin_mm", "shapes"})
-    if unknown:
-        raise TypeError(f"generate_scenes() got an unexpected keyword argument {unknown[0]!r}")
-    obstacles = options.get("obstacles")
-    clearance = float(options.get("clearance", 2.0))
-    margin = float(options.get("feasibility_margin_mm", 5.0))
+    clearance, margin = float(clearance), float(feasibility_margin_mm)
     k = _check_options(family, obstacles, clearance, margin)
     seed = rng if isinstance(rng, int | np.integer) and not isinstance(rng, bool) else None
     gen = np.random.default_rng(rng)
@@ -187,7 +184,7 @@ def generate_scenes(robot: Robot, family: str, count: int, *, rng: int | np.rand
         scenes.append(_generate(robot, family, gen, k, clearance, margin, name, seed, i, pairs))
         if progress is not None:
             progress((i + 1) / count, f"scene {i + 1}/{count}")
-    return [_with_shapes(s, gen) for s in scenes] if options.get("shapes") else scenes
+    return [_with_shapes(s, gen) for s in scenes] if shapes else scenes
 
 
 def _with_shapes(scene: Scene, gen: np.random.Generator) -> Scene:

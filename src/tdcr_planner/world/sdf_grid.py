@@ -31,13 +31,16 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from ..errors import InputError
 from ..io.ranges import GRID_NODES_MAX
+
+if TYPE_CHECKING:
+    import trimesh  # loaded only with a mesh shape
 
 __all__ = ["SDFGrid", "DEFAULT_RESOLUTION_MM", "DEFAULT_BAND_MM", "GRID_NODES_MAX"]
 
@@ -51,7 +54,7 @@ class GridShape(Protocol):
 
     def sdf(self, points: np.ndarray) -> np.ndarray: ...  # exact signed distance, (...,)
 
-    def surface(self) -> Any: ...  # trimesh.Trimesh in the scene frame
+    def surface(self) -> trimesh.Trimesh: ...  # in the scene frame
 
 
 #: Default lattice spacing h, mm (error bound (sqrt 3 / 2) h = 1.73 mm for primitives).
