@@ -203,8 +203,7 @@ def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller =
     callback : callable(k, row), optional
         Called after each cycle with its run-log row.
     settings : SimulationSettings, optional
-        Reference timing, refiner options, the number of cycles, the simulated plant, markers,
-        the live Foxglove view (``settings.live``).
+        Reference timing, refiner options, cycles, simulated plant, markers, live view (``live``).
     mcap : path, optional
         An MCAP recording of the run (:class:`~tdcr_planner.recording.recorder.StreamRecorder`).
 

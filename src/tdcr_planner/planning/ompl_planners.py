@@ -309,6 +309,14 @@ def _state_checks(spec: PlannerSpec, robot: Robot, scene: Scene, q_start: np.nda
     return state_map
 
 
+def _edge_options(own: SearchSettings, opts: SearchSettings) -> SearchSettings:
+    """``opts`` with the planner options the edge checks read (:data:`_EDGE_OPTIONS`) that ``own`` has."""
+    for name in _EDGE_OPTIONS:
+        if name in own:
+            opts[name] = own[name]
+    return opts
+
+
 def _resolve_options(robot: Robot, planner: str, given: dict[str, Any]) -> SearchSettings:
     """The planner's own options, defaults filled in (scaled) and checked; ValueError naming the option."""
     spec = PLANNERS[planner]
@@ -406,11 +414,8 @@ def solve_ompl(robot: Robot, scene: Scene, planner: str, *, rng: int | np.random
         raise InputError(f"checkpoints need a planner that resumes its search ({planner} does not)")
     q_start, goal = endpoints(robot, scene)
     seed = ompl_seed(rng)
-    opts: SearchSettings = {"step_mm": float(step_mm), "tol_mm": float(tol_mm),
-                            "points_per_segment": points_per_segment}
-    for name in _EDGE_OPTIONS:
-        if name in own:
-            opts[name] = own[name]
+    opts = _edge_options(own, {"step_mm": float(step_mm), "tol_mm": float(tol_mm),
+                               "points_per_segment": points_per_segment})
     configs = _state_checks(spec, robot, scene, q_start, opts, t_call + time_budget_s)
     lo, hi = workspace_bounds(robot, np.array([configs.start_key, goal]), margin_mm)
     settings: SearchSettings = {

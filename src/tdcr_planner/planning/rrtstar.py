@@ -406,12 +406,11 @@ def solve_rrtstar(robot: Robot, scene: Scene, *, rng: int | np.random.Generator 
                             "points_per_segment": points_per_segment}
     tree = _TreeConfigurations(robot, scene, q_start, opts)
     lo, hi = workspace_bounds(robot, np.array([tree.start_key, goal]), margin_mm)
-    settings: SearchSettings = {
-        "planner": "RRTstar", "ompl_seed": seed, "time_budget_s": float(time_budget_s),
-        "range_mm": float(range_mm), "goal_bias": float(goal_bias),
-        "goal_threshold_mm": float(goal_threshold_mm), "margin_mm": float(margin_mm),
-        "length_scale": robot.total_length / REFERENCE_LENGTH_MM,
-        "max_iterations": max_iterations, "bounds_low": lo, "bounds_high": hi, **opts}
+    settings = SearchSettings(planner="RRTstar", ompl_seed=seed, time_budget_s=float(time_budget_s),
+                              range_mm=float(range_mm), goal_bias=float(goal_bias),
+                              goal_threshold_mm=float(goal_threshold_mm), margin_mm=float(margin_mm),
+                              length_scale=robot.total_length / REFERENCE_LENGTH_MM,
+                              max_iterations=max_iterations, bounds_low=lo, bounds_high=hi, **opts)
     set_log_level(verbose)
     result = run_search(tree, goal, lo, hi, seed, settings, checkpoints, progress, t_call, _RRTSTAR)
     return connect_to_goal(tree, result, goal, t_call)
