@@ -71,7 +71,8 @@ if TYPE_CHECKING:
     from ..sim.sensors import Sensors
     from ..world.scene import Scene
 
-__all__ = ["SimServer", "ServerState", "ServerReport", "SessionReport", "DROP_REASONS", "REPORT_FORMAT"]
+__all__ = ["SimServer", "ServerState", "ServerReport", "SessionReport", "SessionEnd", "DROP_REASONS",
+           "REPORT_FORMAT"]
 
 #: ``format`` of :meth:`SimServer.report` (``sim-server --report FILE``).
 REPORT_FORMAT = "tdcr-sim-server-report"
