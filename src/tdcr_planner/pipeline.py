@@ -34,6 +34,7 @@ from .link.base import REAL_ROBOT_MARKERS
 from .model.robot import Robot
 from .planning.certify import Certificate, certify
 from .planning.plan import Plan
+from .world.tracking import SimulatedTracker, Tracker
 
 if TYPE_CHECKING:
     import numpy as np
@@ -80,6 +81,10 @@ class SimulationSettings(LoopSettings):
     recover_s : float or None
         How long a gap's lower bound may stay below the clearance while the reference is held
         (:class:`LoopSettings`; here 2 s by default).
+    tracker_latency_ms, tracker_noise_mm : float
+        The simulated obstacle tracker of a scene with moving obstacles on the simulated robot:
+        the age of its reports, ms, and each coordinate's noise, mm (``run --tracker-latency-ms``,
+        ``--tracker-noise-mm``).
     live : str, optional
         ``[HOST:]PORT`` of a live Foxglove view of the run (``run --live``; port 0: a free one,
         host 127.0.0.1 unless given), served by a
@@ -95,7 +100,13 @@ class SimulationSettings(LoopSettings):
     markers: tuple[float, ...] | None = None
     settle_s: float = 0.5
     recover_s: float | None = 2.0
+    tracker_latency_ms: float = 40.0
+    tracker_noise_mm: float = 0.5
     live: str | None = None
+
+    def simulated_tracker(self, scene: Scene, seed: int) -> SimulatedTracker:
+        """The tracker of ``scene``'s moving obstacles on the simulated robot, of these settings."""
+        return SimulatedTracker(scene, 1e-3 * self.tracker_latency_ms, self.tracker_noise_mm, seed)
 
 
 def load_robot(path: str | Path | None = None) -> Robot:
@@ -105,6 +116,15 @@ def load_robot(path: str | Path | None = None) -> Robot:
     (the simulated robot's model and parameters, :func:`tdcr_planner.sim.make_plant`)
     is checked here, with the rest of the file: a typo in it would otherwise
     pass ``fk`` and ``plan`` and be copied into every plan file.
+
+    Examples
+    --------
+    >>> import tdcr_planner as tp
+    >>> robot = tp.load_robot()   # the built-in robot; tp.load_robot("my_robot.toml") reads a file
+    >>> robot.total_length        # mm, base to tip along the backbone
+    165.0
+    >>> robot.tip_position([0.0, 0.0, 0.0, 0.0, 0.0]).tolist()   # straight, stage at 0: on the axis
+    [0.0, 0.0, 305.0]
     """
     from .sim.factory import check_plant
 
@@ -145,10 +165,12 @@ def open_link(spec: str, plan: Plan, *, seed: int = 0, period: float = 1.0 / DEF
     return open_robot_link(spec, plan.robot, period=period, start=plan.actuations[0], seed=seed, **options)
 
 
-def check_certificate(cert: Certificate, what: str, scene: Scene, force: bool = False) -> None:
+def check_certificate(cert: Certificate, what: str, scene: Scene, force: bool = False,
+                      stacklevel: int = 3) -> None:
     """NotCertifiedError when ``cert`` is not collision-free, unless ``force`` (then a warning).
 
     ``what`` names the motion in the message ("the plan", ...); the message says nothing moved.
+    ``stacklevel``: the warning's, so that it points at the user's call (the caller's caller).
     """
     if cert.collision_free:
         return
@@ -160,14 +182,15 @@ def check_certificate(cert: Certificate, what: str, scene: Scene, force: bool = 
         raise NotCertifiedError(f"{what} is not certified collision-free in {scene.name} ({why}); nothing "
                                 "moved", cert)
     warnings.warn(f"running {what}, which is not certified collision-free ({why})", UncertifiedMotionWarning,
-                  stacklevel=3)
+                  stacklevel=stacklevel)
 
 
 def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller = "mpc",
              link: RobotLink | str | None = None, rate: float | None = None, seed: int = 0, *,
              log: str | Path | RunRecorder | None = None, estimator: ShapeEstimator | None = None,
              force: bool = False, callback: Callable[[int, LogRow], None] | None = None,
-             settings: SimulationSettings | None = None, mcap: str | Path | None = None) -> RunResult:
+             settings: SimulationSettings | None = None, mcap: str | Path | None = None,
+             tracker: Tracker | None = None) -> RunResult:
     """Execute ``plan`` in closed loop (UKF shape estimate + refiner) on a simulated or real robot.
 
     Certifies the plan's motion in ``scene`` and the same motion timed at the control period,
@@ -179,9 +202,8 @@ def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller =
     scene : Scene, optional
         Obstacles to run against (default: the plan's scene).
     refiner : str or Controller
-        A name of :data:`tdcr_planner.control.CONTROLLERS` (``"mpc"``, the
-        paper's MPC/SQP refiner; ``"nsp"``, the null-space baseline;
-        ``"none"``, open loop) or a controller instance.
+        A name of :data:`tdcr_planner.control.CONTROLLERS` (``"mpc"``, the paper's MPC/SQP refiner;
+        ``"nsp"``, the null-space baseline; ``"none"``, open loop) or a controller instance.
     link : RobotLink or str, optional
         The robot: a link instance, or a URL for :func:`open_link` (``"sim"``,
         ``"udp://HOST:PORT"``, a scheme of :data:`tdcr_planner.LINKS`). Default: the in-process
@@ -197,15 +219,18 @@ def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller =
     estimator : ShapeEstimator, optional
         Default: the paper's UKF for ``plan.robot``.
     force : bool
-        Run a plan whose motion is not certified collision-free in ``scene``
-        (with an :class:`UncertifiedMotionWarning`) instead of raising
-        :class:`~tdcr_planner.errors.NotCertifiedError`.
+        Run a plan whose motion is not certified collision-free in ``scene`` (with an
+        :class:`UncertifiedMotionWarning`) instead of raising :class:`~tdcr_planner.errors.NotCertifiedError`.
     callback : callable(k, row), optional
         Called after each cycle with its run-log row.
     settings : SimulationSettings, optional
         Reference timing, refiner options, cycles, simulated plant, markers, live view (``live``).
     mcap : path, optional
         An MCAP recording of the run (:class:`~tdcr_planner.recording.recorder.StreamRecorder`).
+    tracker : callable(t) or object with ``report(t)``, optional
+        Where the obstacles are at run time t (:mod:`tdcr_planner.world.tracking`). Default among
+        moving obstacles: a ``SimulatedTracker`` of the scene (``settings.tracker_*``) on an
+        in-process simulated robot (a link that is not ``realtime``), else what the link reports.
 
     Returns
     -------
@@ -219,30 +244,55 @@ def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller =
         The motion is not certified collision-free (nothing moved, no link opened).
     LinkError
         The robot link failed (the log keeps the completed cycles).
+
+    Examples
+    --------
+    The hybrid loop's first 10 cycles (0.4 s; without ``max_cycles``, to the plan's end):
+
+    >>> import tdcr_planner as tp
+    >>> plan = tp.plan(tp.load_robot(), tp.load_scene("case1"), rng=0, time_budget_s=1.0)
+    >>> run = tp.simulate(plan, refiner="mpc", seed=0, settings=tp.SimulationSettings(max_cycles=10))
+    >>> run.cycles, run.summary().result
+    (10, 'safe')
     """
     settings = SimulationSettings() if settings is None else settings
     scene = plan.scene if scene is None else scene
     period = _check_inputs(plan, refiner, link, rate, log, callback, settings)
     markers = None if settings.markers is None else parse_arc_lengths(settings.markers, plan.robot, "markers")
-    # Certified before anything moves and before the link is opened: a plan file's own claim is not
-    # trusted, and the scene may differ from the plan's.
+    still = scene.at(0.0)  # a moving world as it stands at t = 0, which the plan was made for
+    plan_cert, reference, ref_cert = _certified_reference(plan, still, period, settings, force)
+    controller = CONTROLLERS[refiner](plan.robot, still, period, **dict(settings.refiner_options)) \
+        if isinstance(refiner, str) else refiner
+    recorder = _recorder(log, settings.overwrite, markers, callback, mcap, settings.live)
+    if link is None or isinstance(link, str):
+        link = _open(link or "sim", plan, seed, period, settings.plant, markers)
+    if tracker is None and scene.moving.any() and not link.realtime:  # an in-process simulated robot
+        tracker = settings.simulated_tracker(scene, seed)
+    result = ClosedLoop(plan, link, controller, estimator, reference=reference, scene=scene,
+                        settings=settings, recorder=recorder, force=force, tracker=tracker).run()
+    return dataclasses.replace(result, plan_certificate=plan_cert, reference_certificate=ref_cert)
+
+
+def _certified_reference(plan: Plan, scene: Scene, period: float, settings: SimulationSettings,
+                         force: bool) -> tuple[Certificate, Reference, Certificate]:
+    """:func:`simulate`'s checks of the motion: (the plan's certificate in ``scene``, the plan timed
+    at the control period ``period`` s as the reference to track, the reference's certificate).
+    Among moving obstacles ``scene`` is the world at t = 0; the loop checks the remainder against
+    the tracked motion as it goes (:mod:`tdcr_planner.control.replan`).
+
+    Certified before anything moves and before the link is opened: a plan file's own claim is not
+    trusted, and the scene may differ from the plan's. NotCertifiedError unless ``force``.
+    """
     plan_cert = plan.certify(scene)
-    check_certificate(plan_cert, "the plan", scene, force)
+    check_certificate(plan_cert, "the plan", scene, force, stacklevel=4)
     reference = Reference.from_plan(plan, period, speed=settings.speed, tip_speed=settings.tip_speed,
                                     hold_s=settings.hold_s)
     # What the controller is told to track: the plan resampled at the control period, straight between
     # cycles, which cuts the plan's corners a little; certified too, so the corners are covered.
     ref_cert = certify(plan.robot, scene, plan.robot.to_configuration(reference.actuation))
     if plan_cert.collision_free:
-        check_certificate(ref_cert, "the plan timed at the control period", scene, force)
-    controller = CONTROLLERS[refiner](plan.robot, scene, period, **dict(settings.refiner_options)) \
-        if isinstance(refiner, str) else refiner
-    recorder = _recorder(log, settings.overwrite, markers, callback, mcap, settings.live)
-    if link is None or isinstance(link, str):
-        link = _open(link or "sim", plan, seed, period, settings.plant, markers)
-    result = ClosedLoop(plan, link, controller, estimator, reference=reference, scene=scene,
-                        settings=settings, recorder=recorder, force=force).run()
-    return dataclasses.replace(result, plan_certificate=plan_cert, reference_certificate=ref_cert)
+        check_certificate(ref_cert, "the plan timed at the control period", scene, force, stacklevel=4)
+    return plan_cert, reference, ref_cert
 
 
 def _recorder(log: str | Path | RunRecorder | None, overwrite: bool, markers: np.ndarray | None,
@@ -318,6 +368,16 @@ def view(source: Plan | RunResult | str | Path, out: str | Path, max_frames: int
     -------
     Path
         ``out``.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from pathlib import Path
+    >>> import tdcr_planner as tp
+    >>> plan = tp.plan(tp.load_robot(), tp.load_scene("case1"), rng=0, time_budget_s=1.0)
+    >>> page = tp.view(plan, Path(tempfile.mkdtemp()) / "plan.html")   # or a RunResult, a run.csv
+    >>> page.name, "plotly" in page.read_text()[:5000].lower()
+    ('plan.html', True)
     """
     from .viz.interactive import write_html
     from .viz.views import plan_view, view_data

@@ -27,8 +27,12 @@ from ..io.wording import plural
 from ..model.robot import Robot
 from ..planning.plan import Plan
 from ..world.scene import load_scene
+from . import reports_progress
 
-__all__ = ["run", "PAPER", "SCENE", "TARGET_RATIO"]
+__all__ = ["run", "OUTPUTS", "PAPER", "SCENE", "TARGET_RATIO"]
+
+#: The files :func:`run` writes into its folder (globs; ``reproduce`` refuses a folder holding them).
+OUTPUTS = ("table2.md", "table2.json", "fig7.png")
 
 #: The paper's Table 2 (fitness).
 PAPER = {"de": {"best": 228.6, "worst": 251.6, "mean": 245.9, "rms": 246.2},
@@ -51,9 +55,10 @@ def _plan_run(job: tuple[str, int, dict[str, Any]]) -> Plan:
     from ..planning.planner import plan
 
     method, seed, options = job
-    return plan(Robot.default(), load_scene(SCENE), method, rng=seed, **options)
+    return plan(Robot.default(), load_scene(SCENE), method, rng=seed, progress=None, **options)
 
 
+@reports_progress("table2")
 def run(out_dir: Path, runs: int | None, quick: bool, progress: Callable[[float, str], None],
         engine: Engine | None = None) -> dict:
     """Reproduce Table 2 into out_dir (table2.md, table2.json, fig7.png); the plans run on ``engine``

@@ -42,8 +42,14 @@ from ..model.robot import Robot
 from ..pipeline import SimulationSettings, UncertifiedMotionWarning, simulate
 from ..planning.plan import Plan
 from ..world.scene import BUILTIN_SCENES, load_scene
+from . import reports_progress
 
-__all__ = ["run", "PIPELINES", "PAPER"]
+__all__ = ["run", "OUTPUTS", "PIPELINES", "PAPER"]
+
+#: The files :func:`run` writes into its folder (globs; ``reproduce`` refuses a folder holding them):
+#: its Markdown, JSON, figures and one run log (CSV and ``.meta.json``) per scene, seed and method.
+OUTPUTS = ("table5.md", "table5.json", "fig11.png", "fig13.png", "fig14.png", "*_seed*_*.csv",
+           "*_seed*_*.meta.json")
 
 #: The compared pipelines: label -> (planning method, controller name) of the protocol.
 PIPELINES = {"rrtstar_open_loop": ("rrtstar", "none"), "code_open_loop": ("code", "none"),
@@ -70,10 +76,10 @@ def _plans(job: tuple[str, int, bool, tuple[str, ...]]) -> dict:
     out = {}
     if "code" in methods:
         quick_options: dict[str, Any] = {"maxiter": QUICK_CODE_ITERATIONS} if quick else {}
-        out["code"] = plan(robot, scene, "code", rng=seed, preset="paper", **quick_options)
+        out["code"] = plan(robot, scene, "code", rng=seed, preset="paper", progress=None, **quick_options)
     if "rrtstar" in methods:
         budget = QUICK_RRT_BUDGET_S if quick else RRT_BUDGET_S
-        out["rrtstar"] = plan(robot, scene, "rrtstar", rng=seed, time_budget_s=budget)
+        out["rrtstar"] = plan(robot, scene, "rrtstar", rng=seed, time_budget_s=budget, progress=None)
     return out
 
 
@@ -97,6 +103,7 @@ def _run_one(plan: Plan, controller: str, seed: int, log_path: Path, plant: str 
     return s
 
 
+@reports_progress("table5")
 def run(out_dir: Path, runs: int | None, quick: bool, progress: Callable[[float, str], None],
         engine: Engine | None = None, plant: str | None = None) -> dict:
     """Reproduce Table 5 into out_dir; ``runs`` seeds (default 1), pooled per method.
