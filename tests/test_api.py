@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 import json
 import re
 import subprocess
@@ -169,6 +170,14 @@ def test_simulate_checks_its_arguments(case1_plan):
     with pytest.raises(tp.InputError, match="refiner_options apply to a named refiner"):
         tp.simulate(case1_plan, refiner=OpenLoop(case1_plan.robot),
                     settings=tp.SimulationSettings(refiner_options={"k_obs": 1.0}))
+
+
+def test_simulate_takes_ten_parameters_a_settings_object_and_its_two_named_contracts():
+    params = list(inspect.signature(tp.simulate).parameters)
+    assert params[:2] == ["plan", "scene"] and "live" not in params  # the live view is settings.live
+    rest = [p for p in params if p not in ("settings", "mcap", "tracker")]  # mcap: issue 30; tracker
+    assert len(rest) <= 10, rest
+    assert tp.SimulationSettings().live is None
 
 
 def test_simulate_at_another_rate_times_the_loop_at_it(case1_plan):

@@ -85,6 +85,10 @@ class SimulationSettings(LoopSettings):
         The simulated obstacle tracker of a scene with moving obstacles on the simulated robot:
         the age of its reports, ms, and each coordinate's noise, mm (``run --tracker-latency-ms``,
         ``--tracker-noise-mm``).
+    live : str, optional
+        ``[HOST:]PORT`` of a live Foxglove view of the run (``run --live``; port 0: a free one,
+        host 127.0.0.1 unless given), served by a
+        :class:`~tdcr_planner.recording.recorder.StreamRecorder`; None (default): no live view.
     """
 
     speed: float = DEFAULT_SPEED
@@ -98,6 +102,7 @@ class SimulationSettings(LoopSettings):
     recover_s: float | None = 2.0
     tracker_latency_ms: float = 40.0
     tracker_noise_mm: float = 0.5
+    live: str | None = None
 
     def simulated_tracker(self, scene: Scene, seed: int) -> SimulatedTracker:
         """The tracker of ``scene``'s moving obstacles on the simulated robot, of these settings."""
@@ -185,7 +190,7 @@ def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller =
              log: str | Path | RunRecorder | None = None, estimator: ShapeEstimator | None = None,
              force: bool = False, callback: Callable[[int, LogRow], None] | None = None,
              settings: SimulationSettings | None = None, mcap: str | Path | None = None,
-             live: str | None = None, tracker: Tracker | None = None) -> RunResult:
+             tracker: Tracker | None = None) -> RunResult:
     """Execute ``plan`` in closed loop (UKF shape estimate + refiner) on a simulated or real robot.
 
     Certifies the plan's motion in ``scene`` and the same motion timed at the control period,
@@ -197,9 +202,8 @@ def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller =
     scene : Scene, optional
         Obstacles to run against (default: the plan's scene).
     refiner : str or Controller
-        A name of :data:`tdcr_planner.control.CONTROLLERS` (``"mpc"``, the
-        paper's MPC/SQP refiner; ``"nsp"``, the null-space baseline;
-        ``"none"``, open loop) or a controller instance.
+        A name of :data:`tdcr_planner.control.CONTROLLERS` (``"mpc"``, the paper's MPC/SQP refiner;
+        ``"nsp"``, the null-space baseline; ``"none"``, open loop) or a controller instance.
     link : RobotLink or str, optional
         The robot: a link instance, or a URL for :func:`open_link` (``"sim"``,
         ``"udp://HOST:PORT"``, a scheme of :data:`tdcr_planner.LINKS`). Default: the in-process
@@ -215,14 +219,14 @@ def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller =
     estimator : ShapeEstimator, optional
         Default: the paper's UKF for ``plan.robot``.
     force : bool
-        Run a plan whose motion is not certified collision-free in ``scene``
-        (with an :class:`UncertifiedMotionWarning`) instead of raising
-        :class:`~tdcr_planner.errors.NotCertifiedError`.
+        Run a plan whose motion is not certified collision-free in ``scene`` (with an
+        :class:`UncertifiedMotionWarning`) instead of raising :class:`~tdcr_planner.errors.NotCertifiedError`.
     callback : callable(k, row), optional
         Called after each cycle with its run-log row.
     settings : SimulationSettings, optional
-        Reference timing, refiner options, the number of cycles, the simulated plant, markers.
-    mcap, live : path, ``[HOST:]PORT`` (optional): an MCAP recording, a live Foxglove view (StreamRecorder)
+        Reference timing, refiner options, cycles, simulated plant, markers, live view (``live``).
+    mcap : path, optional
+        An MCAP recording of the run (:class:`~tdcr_planner.recording.recorder.StreamRecorder`).
     tracker : callable(t) or object with ``report(t)``, optional
         Where the obstacles are at run time t (:mod:`tdcr_planner.world.tracking`). Default among
         moving obstacles: a ``SimulatedTracker`` of the scene (``settings.tracker_*``) on an
@@ -259,7 +263,7 @@ def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller =
     plan_cert, reference, ref_cert = _certified_reference(plan, still, period, settings, force)
     controller = CONTROLLERS[refiner](plan.robot, still, period, **dict(settings.refiner_options)) \
         if isinstance(refiner, str) else refiner
-    recorder = _recorder(log, settings.overwrite, markers, callback, mcap, live)
+    recorder = _recorder(log, settings.overwrite, markers, callback, mcap, settings.live)
     if link is None or isinstance(link, str):
         link = _open(link or "sim", plan, seed, period, settings.plant, markers)
     if tracker is None and scene.moving.any() and not link.realtime:  # an in-process simulated robot
@@ -296,8 +300,8 @@ def _recorder(log: str | Path | RunRecorder | None, overwrite: bool, markers: np
     """:func:`simulate`'s recorder: ``log`` when it is one, else of the CSV log, MCAP file and live view."""
     if isinstance(log, RunRecorder):
         if mcap is not None or live is not None:
-            raise InputError("mcap and live apply to the log simulate records, not to a recorder instance: "
-                             "give them to a StreamRecorder")
+            raise InputError("mcap and settings.live apply to the log simulate records, not to a recorder "
+                             "instance: give them to a StreamRecorder")
         return log
     if mcap is None and live is None:
         return RunRecorder(log, overwrite=overwrite, markers=markers, callback=callback)

@@ -4,7 +4,7 @@
 table's ``run`` function, imported only when the table is run. It has the
 signature ``run(out_dir: Path, runs: int | None, quick: bool, progress, engine=None) -> dict``:
 it writes its Markdown, JSON and figures into ``out_dir`` and returns a summary
-with the paper's numbers beside ours and a one-sentence ``"verdict"``.
+(:data:`TableSummary`) with the paper's numbers beside ours and a one-sentence ``"verdict"``.
 ``progress`` is True (the default: a progress bar in a terminal or a notebook,
 :mod:`tdcr_planner.io.progress`), False, or ``progress(fraction: float, text: str)``;
 ``engine`` (a :class:`~tdcr_planner.campaign.engine.Engine`, default in
@@ -19,9 +19,9 @@ from __future__ import annotations
 
 import functools
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, TypeVar
+from typing import TYPE_CHECKING, TypeVar
 
 from ..io.progress import Progress, ProgressOption, reporting
 from ..registry import Registry
@@ -29,15 +29,19 @@ from ..registry import Registry
 if TYPE_CHECKING:
     from ..campaign.engine import Engine
 
-__all__ = ["TABLES", "get_table", "earlier_results", "REPORT_OUTPUTS", "reports_progress"]
+__all__ = ["TABLES", "TableSummary", "get_table", "earlier_results", "REPORT_OUTPUTS", "reports_progress"]
+
+#: What a table's ``run`` returns: its own JSON fields (what ``reproduce`` prints and ``summary.json``
+#: keeps), different for every table; each has ``verdict`` and ``outcome``, the others are the table's.
+TableSummary = Mapping[str, object]
 
 #: The reproduced tables by name (``reproduce TABLE``).
-TABLES: Registry[Callable[..., dict[str, Any]]] = Registry("table")
+TABLES: Registry[Callable[..., TableSummary]] = Registry("table")
 for _name in ("table2", "table3", "table4", "table5"):
     TABLES.add(_name, f"tdcr_planner.experiments.{_name}:run")
 
 
-def get_table(name: str) -> Callable[..., dict[str, Any]]:
+def get_table(name: str) -> Callable[..., TableSummary]:
     """The ``run`` function of a table; InputError listing the valid names otherwise."""
     return TABLES[name]
 

@@ -201,7 +201,7 @@ def run(args: argparse.Namespace) -> int:
 
             return simulate(plan, scene, args.refiner, link, args.rate, args.seed, log=args.log,
                             estimator=make_estimator(plan.robot, shape_model), force=force, callback=advance,
-                            settings=settings, mcap=args.mcap, live=args.live)
+                            settings=settings, mcap=args.mcap)
 
     try:
         with _signals_interrupt() as received:
@@ -242,7 +242,7 @@ def _settings(args: argparse.Namespace, markers: Iterable[float] | None) -> Simu
                               overwrite=args.overwrite, markers=None if markers is None else tuple(markers),
                               confidence=args.confidence, settle_s=args.settle_s, recover_s=args.recover_s,
                               tracker_latency_ms=args.tracker_latency_ms,
-                              tracker_noise_mm=args.tracker_noise_mm, replan=replan)
+                              tracker_noise_mm=args.tracker_noise_mm, replan=replan, live=args.live)
 
 
 def _add_moving_options(p: argparse.ArgumentParser) -> None:
