@@ -13,6 +13,7 @@ from tdcr_planner.link.base import LinkError
 from tdcr_planner.link.sim import SimLink
 from tdcr_planner.link.udp import START_TOLERANCE_MM
 from tdcr_planner.planning.plan import Plan
+from tdcr_planner.reposition import choose_route
 
 PLAN = Path(__file__).parent / "data" / "case3_plan_seed1.json"
 
@@ -122,18 +123,19 @@ def test_the_closed_loop_timing_is_certified_before_any_command(plan, monkeypatc
     assert link.sessions == [0]
 
 
-@pytest.mark.xfail(strict=True, reason="the scenario was tuned to the refiner keeping the estimated gap "
-                   "clear; keeping its lower bound clear holds this robot beyond the start tolerance "
-                   "(needs a new target)")
 def test_a_closed_loop_that_ends_within_the_tolerance_where_the_model_is_not_clear_stays(plan):
-    # The refiner held the robot 0.46 mm off this target (2.3 mm from an obstacle for the model) to
-    # keep the estimated body clear: the settle's motion is not certified, and not needed.
-    target = np.array([-2.589, -2.4, -2.597, -5.676, 39.639])
-    link = CountingLink(plan.robot, rng=405, q_a0=plan.actuations[0])
+    # The refiner held the robot 0.38 mm off this target to keep the estimated body's gap lower
+    # bounds clear; the model's body there is inside obstacle 0: the settle's motion is not
+    # certified, and not needed.
+    target = np.array([-2.147, -2.403, -3.439, -5.254, 40.263])
+    link = CountingLink(plan.robot, rng=1743, q_a0=plan.actuations[0])
     result = tp.move(target, link, scene=plan.scene)
     assert len(link.sessions) == 3 and link.sessions[2] == 0 and result.commands == link.sessions[1]
     assert 0.3 < result.final_error_mm <= START_TOLERANCE_MM and result.moved
-    assert result.approach.certificate.collision_free  # the route's; the settle's is not
+    assert result.approach.certificate.collision_free  # the route's; the settle's is not:
+    here = plan.robot.clip_actuation(result.final_encoders)
+    settle, _ = choose_route(plan.robot, plan.scene, here, target, period=link.period)
+    assert not settle.certificate.collision_free and settle.certificate.min_clearance_mm < 0
 
 
 def test_a_closed_loop_that_ends_short_of_the_target_moved_and_says_so(plan):
