@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -9,7 +10,7 @@ import pytest
 
 import tdcr_planner as tp
 from helpers import one_line_error, run_cli
-from tdcr_planner.control.loop import StartNotClearWarning
+from tdcr_planner.control.loop import StartNotClearWarning, junction_weight
 from tdcr_planner.io.runlog import read_run_log
 from tdcr_planner.link.sim import SimLink
 
@@ -64,7 +65,7 @@ def test_the_gaps_lower_bound_covers_the_true_gap_on_a_seeded_run(plan, tmp_path
     with capsys.disabled():
         print(f"\ncoverage of the true gap by est_gap_lo: {coverage:.4f} of (row, obstacle) pairs, "
               f"{worst:.4f} of rows' minima")
-    assert coverage >= 0.99 and worst >= 0.98
+    assert coverage >= 0.99 and worst >= 0.99
     summary = run.summary()
     assert summary.min_est_clearance_lower_mm == pytest.approx(np.nanmin(lower), abs=1e-5)
     assert summary.min_est_clearance_lower_mm < summary.min_est_clearance_mm
@@ -118,10 +119,22 @@ def test_run_refuses_a_start_not_clear_with_exit_3(plan, tmp_path, capsys):
     log = read_run_log(tmp_path / "run.csv")  # the settling window's rows: every command that left
     assert len(log["t"]) == 12 and set(log["status"]) == {"settle"} and np.all(log["t"] < 0)
     np.testing.assert_allclose(log["sent_q11"], log["q11"][0], atol=1e-6)  # nothing moved
+    # judged on the window's mean estimate, not on its last one
+    judged = float(re.search(r"the estimated gap (-?\d+\.\d+) mm, its mean over the settling window", err)[1])
+    assert judged == pytest.approx(np.mean(log["est_gap_0"]), abs=0.006)
+
+
+def test_the_junction_between_the_segments_carries_the_model_error(plan):
+    g = plan.robot.geometry
+    two = g.L1 + g.Lmid  # where segment 2 starts
+    s = np.array([0.0, 0.5 * g.L1, g.L1, two, two + 0.25 * g.L2, two + 0.5 * g.L2, two + g.L2])
+    np.testing.assert_allclose(junction_weight(plan.robot, s), [0.0, 0.5, 1.0, 1.0, 0.5, 0.0, 0.0])
 
 
 def test_settle_and_confidence_are_checked(plan):
-    for bad in ({"confidence": 0.4}, {"confidence": 1.0}, {"settle_s": -1.0}, {"model_sigma_mm": -0.1}):
+    for bad in ({"confidence": 0.4}, {"confidence": 1.0}, {"settle_s": -1.0}, {"model_sigma_mm": -0.1},
+                {"junction_sigma_mm": float("nan")}, {"settled_sigma_mm": 200.0},
+                {"settled_junction_sigma_mm": "1"}):
         with pytest.raises(tp.InputError, match=next(iter(bad))):
             tp.SimulationSettings(**bad)
 

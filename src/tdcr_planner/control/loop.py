@@ -36,9 +36,10 @@ says bye.
 
 Pre-flight (:meth:`ClosedLoop.start`): before the first motion command the start is held for
 ``settle_s`` with the estimator running (log rows of negative cycle index and time, status
-``"settle"``; they are not cycles of the run), then each obstacle's gap lower bound is compared
-with the scene's clearance: below it, :class:`~tdcr_planner.errors.StartNotClearError`, after a
-hold and bye, unless forced.
+``"settle"``; they are not cycles of the run), then each obstacle's settled gap lower bound (the
+window's mean estimate, whose noise the window averages, less k of its sigma: :class:`LoopSettings`)
+is compared with the scene's clearance: below it, :class:`~tdcr_planner.errors.StartNotClearError`,
+after a hold and bye, unless forced.
 
 The cycle counter and the reference's progress are apart (:attr:`ClosedLoop.cycle`,
 :attr:`ClosedLoop.progress`): with ``recover_s`` set and a controller that restores clearance,
@@ -279,8 +280,9 @@ class RunResult:
 
 class _Estimate(NamedTuple):
     """One estimator cycle (:meth:`ClosedLoop._estimate`): the tip measurement (6,) or None, the
-    estimated body (m, 3) mm, per obstacle the gap, its sigma and its lower bound (K,) mm, and
-    the compute time, ms."""
+    estimated body (m, 3) mm, per obstacle the gap, its sigma and its lower bound (K,) mm, the
+    compute time, ms, and per obstacle the part of its sigma from the filter's covariance, mm, and
+    the junction's weight (:func:`junction_weight`) at its nearest body point (K,)."""
 
     z: np.ndarray | None
     body: np.ndarray
@@ -288,6 +290,16 @@ class _Estimate(NamedTuple):
     sigma: np.ndarray
     lower: np.ndarray
     ms: float
+    sigma_p: np.ndarray
+    junction: np.ndarray
+
+
+def junction_weight(robot: Robot, s: ArrayLike) -> np.ndarray:
+    """Weight (n,) of :attr:`LoopSettings.junction_sigma_mm` at arc lengths ``s`` (n,) mm: 1 over
+    the rigid link between the segments, linear to 0 at the base and at the middle of segment 2."""
+    g = robot.geometry
+    s = np.asarray(s, dtype=float)
+    return np.clip(np.minimum(s / g.L1, 1.0 - (s - g.L1 - g.Lmid) / (0.5 * g.L2)), 0.0, 1.0)
 
 
 def _true_gaps(
@@ -328,8 +340,24 @@ class LoopSettings:
         The model-error floor: a standard deviation of each gap that the estimator's covariance
         leaves out, because the estimator's model is not the robot's (friction, twist, a body
         between the tip and the base that the tip pose does not see); the gap's sigma is
-        ``sqrt(sigma_P^2 + model_sigma_mm^2)``, mm. The default is set by the measured coverage
-        of the true gap by the lower bound on the simulated robots (README, "Uncertainty").
+        ``sqrt(sigma_P^2 + model_sigma_mm^2 + (junction_sigma_mm w)^2)``, mm. The defaults are
+        set by the measured coverage of the true gap by the lower bound on simulated robots
+        other than the benchmark's (README, "Uncertainty").
+    junction_sigma_mm : float
+        The model error the motion builds up between the segments: friction and hysteresis bend
+        the body away from the model most at the junction, which is farthest from both what is
+        known (the clamped base) and what is measured (the tip's pose). For an obstacle whose
+        nearest point of the estimated body lies at arc length s, it adds ``junction_sigma_mm w(s)``
+        in quadrature, with ``w`` 1 over the rigid link between the segments, falling linearly to
+        0 at the base and at the middle of segment 2 (:func:`junction_weight`), mm. Not part of
+        the pre-flight's bound: a robot holding its start has not moved.
+    settled_sigma_mm, settled_junction_sigma_mm : float
+        The pre-flight's model error, mm: the robot holds still over the settling window, so the
+        window's mean estimated gap is judged, its sigma ``sqrt(sigma_P^2 + settled_sigma_mm^2 +
+        (settled_junction_sigma_mm w)^2 + s_w^2 / n)``, ``s_w`` the gap's standard deviation over
+        the window's n estimates (the cycle-to-cycle noise that ``model_sigma_mm`` covers in a
+        single estimate) and ``w`` the junction's weight as above. The two are the part of the
+        model error that does not average out at rest, before any motion built up hysteresis.
     settle_s : float
         The pre-flight: the start is held this long (whole periods, rounded) with the estimator
         running before the first motion command, and then each obstacle's gap lower bound must
@@ -351,6 +379,9 @@ class LoopSettings:
     settle_s: float = 0.0
     recover_s: float | None = None
     model_sigma_mm: float = 0.7
+    junction_sigma_mm: float = 1.6
+    settled_sigma_mm: float = 0.15
+    settled_junction_sigma_mm: float = 0.4
 
     def __post_init__(self) -> None:
         if self.max_cycles is not None and not (isinstance(self.max_cycles, int | np.integer)
@@ -358,9 +389,11 @@ class LoopSettings:
             raise InputError(f"max_cycles must be a whole number >= 0, got {self.max_cycles!r}")
         if not (isinstance(self.confidence, int | float) and 0.5 < self.confidence < 1.0):
             raise InputError(f"confidence must be a probability in (0.5, 1), got {self.confidence!r}")
-        if not (isinstance(self.model_sigma_mm, int | float) and 0.0 <= self.model_sigma_mm <= 100.0):
-            raise InputError(f"model_sigma_mm must be a number of mm in [0, 100], "
-                             f"got {self.model_sigma_mm!r}")
+        for name in ("model_sigma_mm", "junction_sigma_mm", "settled_sigma_mm",
+                     "settled_junction_sigma_mm"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and 0.0 <= value <= 100.0):
+                raise InputError(f"{name} must be a number of mm in [0, 100], got {value!r}")
         if self.recover_s is not None and not (isinstance(self.recover_s, int | float)
                                                and 0.0 < self.recover_s <= 600.0):
             raise InputError(f"recover_s must be None or a number of seconds in (0, 600], "
@@ -570,10 +603,15 @@ class ClosedLoop:
         self.checks.innovation(self.cycle, None if z is None else self.estimator.mahalanobis)
         bodies = self.estimator.body_sigma_points(self.controller.arc_lengths, self.encoders)
         radius = 0.5 * self.robot.outer_diameter
-        gaps, sigma_p = self.estimator.spread(self.scene.geometry.gaps(bodies, radius))
-        sigma = np.sqrt(sigma_p * sigma_p + self.settings.model_sigma_mm ** 2)
+        geometry = self.scene.geometry
+        gaps, sigma_p = self.estimator.spread(geometry.gaps(bodies, radius))
+        # the model error of each obstacle's gap is that of its nearest point of the estimated body
+        nearest = self.controller.arc_lengths[np.argmin(geometry.point_gaps(bodies[0]), axis=0)]
+        w = junction_weight(self.robot, nearest)
+        model = np.hypot(self.settings.model_sigma_mm, self.settings.junction_sigma_mm * w)
+        sigma = np.hypot(sigma_p, model)
         ms = 1e3 * (time.perf_counter() - t0)
-        return _Estimate(z, bodies[0], gaps, sigma, gaps - self.k_sigma * sigma, ms)
+        return _Estimate(z, bodies[0], gaps, sigma, gaps - self.k_sigma * sigma, ms, sigma_p, w)
 
     def _cycle(self) -> Cycle:
         """Estimate and refine from the current feedback; nothing is sent yet."""
@@ -612,25 +650,44 @@ class ClosedLoop:
 
     def _preflight(self) -> None:
         """Hold the start for ``settings.settle_s`` with the estimator running, then check each
-        obstacle's gap lower bound against the scene's clearance (:class:`StartNotClearError`)."""
+        obstacle's settled gap lower bound against the scene's clearance (:class:`StartNotClearError`)."""
         n = round(self.settings.settle_s / self.link.period)
         if n == 0:
             return
         hold = self.encoders.copy()  # where the robot stands: holding it moves nothing
+        window = []
         for i in range(-n, 0):
-            est = self._settle(i, hold)
+            window.append(self._settle(i, hold))
             self._settled += 1
-        required = self.scene.clearance
-        if not est.lower.size or est.lower.min() >= required:
+        gaps, sigma = self._settled_gaps(window)
+        lower, required = gaps - self.k_sigma * sigma, self.scene.clearance
+        if not lower.size or lower.min() >= required:
             return
-        j = int(np.argmin(est.lower))
-        message = (f"the robot's estimated body at the start is {est.lower[j]:.2f} mm from obstacle #{j} "
-                   f"(required {required:g} mm; the estimated gap {est.gaps[j]:.2f} mm less "
-                   f"{self.k_sigma:.2f} sigma of {est.sigma[j]:.2f} mm, confidence "
+        j = int(np.argmin(lower))
+        message = (f"the robot's estimated body at the start is {lower[j]:.2f} mm from obstacle #{j} "
+                   f"(required {required:g} mm; the estimated gap {gaps[j]:.2f} mm, its mean over the "
+                   f"settling window, less {self.k_sigma:.2f} sigma of {sigma[j]:.2f} mm, confidence "
                    f"{self.settings.confidence:g})")
         if not self.force:
-            raise StartNotClearError(f"{message}; nothing moved", j, est.lower, est.gaps, est.sigma, required)
+            raise StartNotClearError(f"{message}; nothing moved", j, lower, gaps, sigma, required)
         warnings.warn(f"moving anyway: {message}", StartNotClearWarning, stacklevel=4)
+
+    def _settled_gaps(self, window: list[_Estimate]) -> tuple[np.ndarray, np.ndarray]:
+        """Each obstacle's gap at the held start and its sigma (K,) mm, from the settling window.
+
+        The robot holds still, so its estimates differ by the estimate's noise alone: their mean,
+        with the settled sigma of :class:`LoopSettings` (the last estimate's covariance and
+        junction weight). One estimate measures no noise: its own gap and sigma.
+        """
+        last = window[-1]
+        if len(window) < 2:
+            return last.gaps, last.sigma
+        gaps = np.array([e.gaps for e in window])  # (n, K)
+        noise = gaps.var(axis=0, ddof=1) / len(window)
+        settings = self.settings
+        model = np.hypot(settings.settled_sigma_mm, settings.settled_junction_sigma_mm * last.junction)
+        sigma = np.sqrt(last.sigma_p ** 2 + model ** 2 + noise)
+        return gaps.mean(axis=0), sigma
 
     def _settle(self, index: int, hold: np.ndarray) -> _Estimate:
         """One cycle of the settling window (``index`` < 0): estimate, log, send ``hold`` (5,) mm."""
