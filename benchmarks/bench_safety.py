@@ -15,8 +15,9 @@ the hybrid, ``nsp``, ``none``: open loop) through ``tp.simulate`` (the simulated
 run), at 25 Hz unless ``--rate``.
 
 Per refiner it reports: runs started; the fraction of them whose true body kept the scene's
-clearance in every cycle, and the intrusions (true gap < 0); the runs the pre-flight check refused
-(a :class:`tdcr_planner.SafetyError` other than NotCertifiedError raised by ``simulate``) and how
+clearance in every cycle, and the intrusions (true gap < 0); those of them the loop stopped
+(``clearance_lost``: :class:`tdcr_planner.ClearanceLostError`, judged by their rows so far); the
+runs the pre-flight check refused (:class:`tdcr_planner.StartNotClearError`) and how
 many of those, and of the started runs, had a truly unsafe start: the plant's true body at the
 plan's start, read from the link before ``simulate`` runs it, closer to an obstacle than the
 clearance; the coverage of the true gap by the log's ``est_gap_lo_K`` columns over every
@@ -67,7 +68,8 @@ TARGETS = {"hybrid_kept_min": 0.99, "hybrid_intrusions_max": 0, "refused_unsafe_
 
 @dataclass
 class Run:
-    """One run's outcome: ``outcome`` is "started", "refused" or "not_certified"."""
+    """One run's outcome: ``outcome`` is "started", "lost" (started, then stopped by the loop:
+    clearance not restored in time), "refused" or "not_certified"."""
 
     family: str
     plant: str
@@ -128,14 +130,20 @@ def run_one(plan: tp.Plan, family: str, plant: str, index: int, params: dict[str
     except tp.NotCertifiedError as exc:  # the plan timed at the control period, not the plan
         run.outcome, run.message = "not_certified", str(exc)
         return run
-    except tp.SafetyError as exc:  # the pre-flight check: nothing moved
+    except tp.StartNotClearError as exc:  # the pre-flight check: nothing moved
         run.outcome, run.message = "refused", str(exc)
         return run
+    except tp.ClearanceLostError as exc:  # started, then held and stopped (exit 6): judged by its rows
+        run.outcome, run.message, run.verdict = "lost", str(exc), "clearance lost"
+        res = None
     finally:
         link.close()
+    run.lower, run.true = np.array(lower).reshape(-1, k), np.array(true).reshape(-1, k)
+    if res is None:
+        run.min_true_mm = float(run.true.min()) if run.true.size else float("nan")
+        return run
     run.min_true_mm, run.verdict = res.min_true_clearance_mm, res.summary().result
     run.fractions = (res.estimator_ms + res.refiner_ms) * rate / 1e3
-    run.lower, run.true = np.array(lower).reshape(-1, k), np.array(true).reshape(-1, k)
     return run
 
 
@@ -205,7 +213,7 @@ def _coverage(runs: Sequence[Run]) -> dict:
 
 def summarize(runs: Sequence[Run]) -> dict:
     """The figures of one group of runs (docstring of the module)."""
-    started = [r for r in runs if r.outcome == "started"]
+    started = [r for r in runs if r.outcome in ("started", "lost")]
     refused = [r for r in runs if r.outcome == "refused"]
     kept = sum(r.min_true_mm >= r.clearance_mm for r in started)
     fractions = np.concatenate([r.fractions for r in started]) if started else np.zeros(0)
@@ -213,6 +221,7 @@ def summarize(runs: Sequence[Run]) -> dict:
     unsafe_started = sum(r.true_start_mm < r.clearance_mm for r in started)
     return {
         "runs": len(runs), "started": len(started), "kept_clearance_fraction": _ratio(kept, len(started)),
+        "clearance_lost": sum(r.outcome == "lost" for r in runs),
         "intrusions": sum(r.min_true_mm < 0 for r in started),
         "min_true_clearance_mm": round(min((r.min_true_mm for r in started), default=float("nan")), 3),
         "refused": len(refused), "refused_truly_unsafe": unsafe_refused,
@@ -229,7 +238,7 @@ def summarize(runs: Sequence[Run]) -> dict:
 
 
 def _kept(runs: Sequence[Run]) -> float | None:
-    started = [r for r in runs if r.outcome == "started"]
+    started = [r for r in runs if r.outcome in ("started", "lost")]
     return _ratio(sum(r.min_true_mm >= r.clearance_mm for r in started), len(started))
 
 

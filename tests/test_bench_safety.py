@@ -44,12 +44,17 @@ def test_one_run_is_started_and_summarized(plan):
     json.dumps(out)  # one JSON line
 
 
-class _Refused(tp.SafetyError):
-    """What a pre-flight refusal looks like to the benchmark: a SafetyError, not NotCertifiedError."""
-
-
 def _refuse(*args, **kwargs):
-    raise _Refused("the robot's estimated body at the start is 0.7 mm from obstacle #0 (required 2 mm)")
+    # what a pre-flight refusal looks like to the benchmark
+    raise tp.StartNotClearError("the robot's estimated body at the start is 0.7 mm from obstacle #0 "
+                                "(required 2 mm)", 0, np.array([0.7]), np.array([1.9]), np.array([0.5]), 2.0)
+
+
+def _lose(*args, callback=None, **kwargs):
+    # a run the loop stopped after two cycles: held, then ClearanceLostError (exit 6)
+    for cycle in range(2):
+        callback(cycle, {"est_gap_lo_0": 1.5, "true_gap_0": 2.5 - cycle})
+    raise tp.ClearanceLostError("could not keep clearance: ...", 0, 1.5, 2.0, 1)
 
 
 def _not_certified(*args, **kwargs):
@@ -65,6 +70,10 @@ def test_refusals_and_uncertified_references_are_counted_not_raised(plan, monkey
     monkeypatch.setattr(tp, "simulate", _not_certified)
     skipped = bench.run_one(plan, "bent", "cosserat", 0, params, "mpc", seed=1, rate=25.0)
     assert skipped.outcome == "not_certified"
+    monkeypatch.setattr(tp, "simulate", _lose)
+    lost = bench.run_one(plan, "bent", "cosserat", 0, params, "mpc", seed=1, rate=25.0)
+    assert lost.outcome == "lost" and lost.min_true_mm == 1.5 and lost.lower.shape == (2, 1)
+    assert bench.summarize([lost])["started"] == bench.summarize([lost])["clearance_lost"] == 1
     out = bench.summarize([refused, skipped])
     assert out["started"] == 0 and out["refused"] == 1 and out["not_certified"] == 1
     safe_start = refused.true_start_mm >= refused.clearance_mm
