@@ -10,8 +10,9 @@ the user is asked first (yes runs it, as ``--force`` would), elsewhere the messa
 ``--force``. On a terminal a progress bar counts the cycles (stderr; none with ``--quiet``).
 
 Pre-flight: before the first motion command the start is held for ``--settle-s`` (default
-0.5 s) with the estimator running; then, when an obstacle's estimated gap lower bound (mean - k
-sigma, k = Phi^-1(``--confidence``)) is below the scene's clearance, the run is refused with
+0.5 s) with the estimator running; then, when an obstacle's settled gap lower bound (the
+window's mean estimated gap - k sigma, k = Phi^-1(``--confidence``)) is below the scene's
+clearance, the run is refused with
 exit 3 ("the robot's estimated body at the start is X mm from obstacle #k (required E mm)";
 hold and bye sent, nothing moved) unless ``--force``.
 
