@@ -196,8 +196,13 @@ class ObstacleSet:
     def point_gaps(self, points: np.ndarray) -> np.ndarray:
         """Exact signed distance of points (..., 3) to every obstacle, shape (..., K), mm."""
         p = np.asarray(points, float)
-        return np.stack([o.sdf(p) for o in self.obstacles], axis=-1) if self.obstacles \
-            else np.zeros(p.shape[:-1] + (0,))
+        out = np.empty(p.shape[:-1] + (len(self),))
+        # the spheres at once (the loop asks every cycle), each other shape by its own sdf
+        if len(self.sphere_index):
+            out[..., self.sphere_index] = np.linalg.norm(p[..., None, :] - self.centers, axis=-1) - self.radii
+        for k in self.other_index:
+            out[..., k] = self.obstacles[k].sdf(p)
+        return out
 
     def gaps(self, points: np.ndarray, body_radius: float, exact: bool = True) -> np.ndarray:
         """Gap of capsule chains around polylines (..., n, 3) to every obstacle, shape (..., K), mm.
