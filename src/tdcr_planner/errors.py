@@ -80,7 +80,8 @@ class StartNotClearError(SafetyError):
     gap_lower_mm : ndarray, shape (K,)
         Each obstacle's estimated gap lower bound at the start, mm.
     gap_mm, gap_sigma_mm : ndarray, shape (K,)
-        The estimated gaps and their standard deviations, mm.
+        The estimated gaps (their means over the settling window) and their standard
+        deviations, mm.
     required_mm : float
         The scene's clearance.
     """

@@ -360,8 +360,9 @@ class LoopSettings:
         model error that does not average out at rest, before any motion built up hysteresis.
     settle_s : float
         The pre-flight: the start is held this long (whole periods, rounded) with the estimator
-        running before the first motion command, and then each obstacle's gap lower bound must
-        be at least the scene's clearance, else :class:`StartNotClearError` and nothing moves.
+        running before the first motion command, and then each obstacle's settled gap lower
+        bound (above) must be at least the scene's clearance, else :class:`StartNotClearError`
+        and nothing moves.
         0 (the default of a session built by hand, which starts as its caller decides) skips the
         settling and the check; :class:`~tdcr_planner.pipeline.SimulationSettings`, and so
         :func:`tdcr_planner.simulate`, ``run`` and ``move``, settle 0.5 s.
