@@ -193,8 +193,8 @@ def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller =
              tracker: Tracker | None = None) -> RunResult:
     """Execute ``plan`` in closed loop (UKF shape estimate + refiner) on a simulated or real robot.
 
-    Certifies the plan's motion in ``scene`` and the same motion timed at the control period,
-    then runs a :class:`~tdcr_planner.control.loop.ClosedLoop` session.
+    Certifies the plan's motion in ``scene`` and timed at the control period, then runs a
+    :class:`~tdcr_planner.control.loop.ClosedLoop` session.
 
     Parameters
     ----------
@@ -209,10 +209,9 @@ def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller =
         ``"udp://HOST:PORT"``, a scheme of :data:`tdcr_planner.LINKS`). Default: the in-process
         simulated friction robot seeded with ``seed``, at the plan's start.
     rate : float, optional
-        Control rate, Hz (default 25, the paper's; with a link instance, its
-        period rules and a different ``rate`` is an error).
+        Control rate, Hz (default 25, the paper's; a link instance's period rules).
     seed : int
-        Seed of the simulated robot and sensors a URL opens.
+        Seed of the simulated robot, sensors and obstacle tracker.
     log : path or RunRecorder, optional
         CSV run log (:mod:`tdcr_planner.io.runlog`) with its ``.meta.json``; or a recorder of
         your own (then ``callback``, ``settings.markers`` and ``settings.overwrite`` are its).
@@ -228,15 +227,13 @@ def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller =
     mcap : path, optional
         An MCAP recording of the run (:class:`~tdcr_planner.recording.recorder.StreamRecorder`).
     tracker : callable(t) or object with ``report(t)``, optional
-        Where the obstacles are at run time t (:mod:`tdcr_planner.world.tracking`). Default among
-        moving obstacles: a ``SimulatedTracker`` of the scene (``settings.tracker_*``) on an
-        in-process simulated robot (a link that is not ``realtime``), else what the link reports.
+        Where the obstacles are at run time t (:mod:`tdcr_planner.world.tracking`); default: the
+        scene's ``SimulatedTracker`` on an in-process robot, else the link's reports.
 
     Returns
     -------
     RunResult
-        With the two certificates checked before moving;
-        ``result.summary()`` is what ``run --json`` prints.
+        With the two certificates checked before moving; ``result.summary()`` is ``run --json``.
 
     Raises
     ------
@@ -244,19 +241,18 @@ def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller =
         The motion is not certified collision-free (nothing moved, no link opened).
     LinkError
         The robot link failed (the log keeps the completed cycles).
+    SafetyError
+        The start is not clear, or the run could not keep clearance (the robot holds; bye sent).
 
     Examples
     --------
-    The hybrid loop's first 10 cycles (0.4 s; without ``max_cycles``, to the plan's end):
-
     >>> import tdcr_planner as tp
     >>> plan = tp.plan(tp.load_robot(), tp.load_scene("case1"), rng=0, time_budget_s=1.0)
-    >>> run = tp.simulate(plan, refiner="mpc", seed=0, settings=tp.SimulationSettings(max_cycles=10))
+    >>> run = tp.simulate(plan, refiner="mpc", seed=0, settings=tp.SimulationSettings(max_cycles=10))  # 0.4 s
     >>> run.cycles, run.summary().result
     (10, 'safe')
     """
-    settings = SimulationSettings() if settings is None else settings
-    scene = plan.scene if scene is None else scene
+    settings, scene = settings or SimulationSettings(), plan.scene if scene is None else scene
     period = _check_inputs(plan, refiner, link, rate, log, callback, settings)
     markers = None if settings.markers is None else parse_arc_lengths(settings.markers, plan.robot, "markers")
     still = scene.at(0.0)  # a moving world as it stands at t = 0, which the plan was made for
@@ -264,10 +260,7 @@ def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller =
     controller = CONTROLLERS[refiner](plan.robot, still, period, **dict(settings.refiner_options)) \
         if isinstance(refiner, str) else refiner
     recorder = _recorder(log, settings.overwrite, markers, callback, mcap, settings.live)
-    if link is None or isinstance(link, str):
-        link = _open(link or "sim", plan, seed, period, settings.plant, markers)
-    if tracker is None and scene.moving.any() and not link.realtime:  # an in-process simulated robot
-        tracker = settings.simulated_tracker(scene, seed)
+    link, tracker = _link_and_tracker(link, tracker, plan, scene, seed, period, settings, markers)
     result = ClosedLoop(plan, link, controller, estimator, reference=reference, scene=scene,
                         settings=settings, recorder=recorder, force=force, tracker=tracker).run()
     return dataclasses.replace(result, plan_certificate=plan_cert, reference_certificate=ref_cert)
@@ -293,6 +286,18 @@ def _certified_reference(plan: Plan, scene: Scene, period: float, settings: Simu
     if plan_cert.collision_free:
         check_certificate(ref_cert, "the plan timed at the control period", scene, force, stacklevel=4)
     return plan_cert, reference, ref_cert
+
+
+def _link_and_tracker(link: RobotLink | str | None, tracker: Tracker | None, plan: Plan, scene: Scene,
+                      seed: int, period: float, settings: SimulationSettings,
+                      markers: np.ndarray | None) -> tuple[RobotLink, Tracker | None]:
+    """:func:`simulate`'s link (``link`` opened when it is a URL or None) and tracker (``tracker``, or
+    among moving obstacles on an in-process, not real-time, robot the scene's simulated one)."""
+    if link is None or isinstance(link, str):
+        link = _open(link or "sim", plan, seed, period, settings.plant, markers)
+    if tracker is None and scene.moving.any() and not link.realtime:
+        tracker = settings.simulated_tracker(scene, seed)
+    return link, tracker
 
 
 def _recorder(log: str | Path | RunRecorder | None, overwrite: bool, markers: np.ndarray | None,
