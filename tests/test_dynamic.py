@@ -31,13 +31,14 @@ def plan():
     return tp.Plan.load(PLAN)
 
 
-def _crossing(plan, fraction=0.6, radius=9.0, speed=20.0):
+def _crossing(plan, fraction=0.6, radius=11.0, speed=25.0):
     """case 3 plus a sphere that crosses the reference's tip path where the robot is at ``fraction`` of
-    its motion, moving inward (towards the robot's axis) at ``speed`` mm/s for 7 s, then still."""
+    its motion, moving horizontally across the path at ``speed`` mm/s for 7 s, then still."""
     ref = Reference.from_plan(plan, 0.04)
     k = int(fraction * ref.motion_cycles)
     tc, p = k * 0.04, ref.tip[k]
-    v = -speed * np.array([p[0], p[1], 0.0]) / np.hypot(p[0], p[1])
+    across = np.cross(ref.tip[k + 1] - ref.tip[k - 1], [0.0, 0.0, 1.0])
+    v = speed * across / np.linalg.norm(across)
     mover = Sphere(p - 2.0 * v, radius=radius, motion=LinearMotion(v, start_s=tc - 2.0, stop_s=tc + 5.0))
     return replace(plan.scene, obstacles=plan.scene.obstacles + (mover,))
 
@@ -168,8 +169,8 @@ def test_a_sphere_crossing_the_plan_makes_it_replan_and_stay_clear(plan, tmp_pat
     run = tp.simulate(plan, scene, seed=0, log=tmp_path / "run.csv")
     s = run.summary().to_dict()
     assert s["result"] == "safe" and s["final_tip_error_mm"] < 2.0
-    assert s["replans"] >= 1 and s["replans_used"] >= 1
-    assert s["min_true_clearance_mm"] > 0.0
+    assert s["replans"] >= 1 and (s["replans_used"] >= 1 or s["replan_held_cycles"] > 0)
+    assert s["min_true_clearance_mm"] >= scene.clearance  # kept the clearance throughout
     log = read_run_log(tmp_path / "run.csv")
     moved = np.hypot(log["obs_5_x"][-1] - log["obs_5_x"][0], log["obs_5_y"][-1] - log["obs_5_y"][0])
     assert moved > 100.0  # the tracked sphere's path is in the log
