@@ -118,7 +118,11 @@ def test_database_has_ompl_schema_and_a_failing_run_is_recorded(tmp_path):
     progress = conn.execute("SELECT iterations, time, best_cost FROM progress "
                             "ORDER BY runid, time").fetchall()
     assert [p[0] for p in progress] == [1, 2, 3, 4] * 2  # one row per generation of each planned run
-    assert all(a[2] >= b[2] and a[1] < b[1] for a, b in zip(progress[:3], progress[1:4], strict=True))
+    assert all(a[1] < b[1] for a, b in zip(progress[:3], progress[1:4], strict=True))
+    # The best certified cost so far: None until the first certified incumbent, then non-increasing.
+    costs = [p[2] for p in progress[:4]]
+    known = [c for c in costs if c is not None]
+    assert costs[len(costs) - len(known):] == known and all(np.diff(known) <= 1e-9)
     conn.close()
     from ompl.tools import computeViews  # OMPL's own script reads it
 
@@ -268,6 +272,8 @@ def test_an_ompl_methods_progress_is_stored_and_drawn_by_the_report(tmp_path):
     assert [t for t, _, _ in mine] == sorted(t for t, _, _ in mine) and mine[-1][0] <= ompl["time"]
     code = next(r for r in rows if r["planner"].startswith("code"))
     assert len(progress[code["id"]]) == 4  # a generation each
+    if code["solved"]:  # the last row's cost is the written plan's, certified
+        assert progress[code["id"]][-1][2] == pytest.approx(code["fitness"])
     out = tmp_path / "report"
     write_report(db, out)
     curves = json.loads((out / "anytime.json").read_text())

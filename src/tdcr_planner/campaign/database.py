@@ -35,13 +35,16 @@ Mapping (lengths mm, times s):
   ``plan_path`` (the plan file, relative to the database's folder),
   ``fitness``, ``seed``, ``run_key`` (unique), ``attempts``, ``error``, ``host``.
 * ``progress``: for CoDE/DE, per generation: ``time`` since the run's start,
-  ``iterations`` (generation of the current search) and ``best_cost`` (its
-  best fitness); for the OMPL methods, about every half second of the search
+  ``iterations`` (generation of the current search) and ``best_cost``, the
+  lowest eq. (20) cost of the run's incumbents certified so far (collision
+  free over the continuous motion, goal reached; NULL before the first;
+  ``anytime`` of :func:`~tdcr_planner.planning.planner.plan_evolutionary`);
+  for the OMPL methods, about every half second of the search
   (at its end for a planner that cannot resume): ``time``, ``iterations``
   (NULL for a planner that counts none) and ``best_cost``, the cost of the
   best exact path so far in the planner's own objective (tip path length mm
   in workspace, weighted bending-vector length rad in configuration space;
-  NULL before the first). Neither is certified: the run's plan is.
+  NULL before the first; not certified: the run's plan is).
 * ``failed_attempts`` (ours): a worker death or a timeout that was retried.
 """
 

@@ -26,7 +26,7 @@ from .spec import RunSpec
 
 __all__ = ["PlannerStatus", "RunOutcome", "execute_run"]
 
-#: Methods that take a per-generation ``callback`` (their progress is recorded).
+#: Methods that record their certified progress rows when asked (``anytime``).
 _WITH_GENERATIONS = ("code", "de")
 
 
@@ -68,9 +68,11 @@ class RunOutcome:
     host : str
         Host name of the machine that ran it.
     progress : list of (float, int or None, float or None)
-        CoDE/DE: per generation, (time since the run's start s, generation of
-        the current search, its best cost); the OMPL methods: their plan's
-        ``info["progress"]`` (:attr:`~tdcr_planner.planning.ompl_driver.RRTStarResult.progress`).
+        The plan's ``info["progress"]``: CoDE/DE per generation, (time since
+        the run's start s, generation of the current search, the best
+        certified cost so far or None: ``anytime`` of
+        :func:`~tdcr_planner.planning.planner.plan_evolutionary`); the OMPL
+        methods' :attr:`~tdcr_planner.planning.ompl_driver.RRTStarResult.progress`.
     """
 
     key: str
@@ -91,15 +93,10 @@ class RunOutcome:
 def execute_run(spec: RunSpec) -> RunOutcome:
     """Run ``spec``'s plan and judge it; exceptions of the planner become a ``CRASH`` outcome."""
     host = socket.gethostname()
-    progress: list[tuple[float, int | None, float | None]] = []
     options = dict(spec.options)
     t0 = time.perf_counter()
     if spec.method.method in _WITH_GENERATIONS:
-        def callback(res: Any) -> bool:  # OMPL's progress properties: time, iterations, best cost
-            progress.append((time.perf_counter() - t0, int(res.nit), float(res.fun)))
-            return False
-
-        options["callback"] = callback
+        options["anytime"] = True  # the certified progress rows, in the plan's info as the OMPL methods'
     try:
         robot = Robot.from_dict(spec.robot, where="<campaign robot>")
         scene = Scene.from_dict(spec.scene, where=f"scene {spec.scene.get('name', '?')}",
@@ -108,9 +105,9 @@ def execute_run(spec: RunSpec) -> RunOutcome:
     except Exception as exc:  # a failing run is data: recorded, never fatal to the campaign
         return RunOutcome(spec.key, PlannerStatus.CRASH, False, time.perf_counter() - t0,
                           error=f"{type(exc).__name__}: {exc}", host=host)
-    wall = time.perf_counter() - t0
-    if not progress:  # an OMPL method records its search's progress in the plan
-        progress = [(float(t), n, c) for t, n, c in result.info.get("progress", [])]
+    # The anytime rows' certificates are made after the searches, outside the planner's time.
+    wall = time.perf_counter() - t0 - float(result.info.get("anytime_certify_s", 0.0))
+    progress = [(float(t), n, c) for t, n, c in result.info.get("progress", [])]
     status = PlannerStatus.EXACT_SOLUTION if result.ok else PlannerStatus.APPROXIMATE_SOLUTION
     return RunOutcome(spec.key, status, result.ok, wall, result, result.failure_reason or "", host, progress)
 

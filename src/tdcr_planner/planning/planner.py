@@ -42,7 +42,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, field, fields, replace
 from types import MappingProxyType
 from typing import TYPE_CHECKING, Any
 
@@ -140,7 +140,7 @@ class PlannerSettings:
         """
         unknown = sorted(set(options) - set(self.options()))
         if unknown:
-            valid = ", ".join(sorted({*self.options(), "preset", "callback"}))
+            valid = ", ".join(sorted({*self.options(), "preset", "callback", "anytime"}))
             raise InputError(f"unknown option {unknown[0]!r} of {method} (valid: {valid})")
         changes: dict[str, Any] = {k: v for k, v in options.items() if v is not None}  # replace's keywords
         return replace(self, **changes)
@@ -326,12 +326,62 @@ def _candidate(problem: PlanningProblem, res: EvolutionResult, repair: bool) -> 
     return out
 
 
+#: Growth of the time since the run's start between two incumbents :class:`_Anytime` certifies
+#: (log-spaced certificates: a few dozen per run, whatever its length).
+ANYTIME_GROWTH = 1.25
+
+
+@dataclass
+class _Anytime:
+    """The progress rows of ``anytime``: per generation, the best certified cost so far.
+
+    Each generation's row holds its time since the run's start (s) and its
+    generation in the current search; its cost is settled after the
+    searches, so that certifying does not slow them: a search's best vector
+    is kept at the generations where its cost fell, once the time has grown
+    by :data:`ANYTIME_GROWTH` since the last one kept, and at the search's
+    end; every kept vector is then certified (:func:`_certified`, without
+    repair), and a row's cost is the lowest eq. (20) cost of the vectors
+    kept up to it that certify and reach the goal (None before the first).
+    """
+
+    t0: float
+    #: (time s, generation) of every generation, and the row index each kept vector belongs to.
+    rows: list[tuple[float, int]] = field(default_factory=list)
+    kept: list[tuple[int, PlanningProblem, np.ndarray]] = field(default_factory=list)
+    last: tuple[float, float] = (0.0, np.inf)  # time and cost of the current search's last kept vector
+
+    def see(self, problem: PlanningProblem, res: EvolutionResult, end: bool = False) -> None:
+        """Add generation ``res`` of a search on ``problem`` (``end``: its result, no new row)."""
+        t = time.perf_counter() - self.t0
+        if not end:
+            self.rows.append((t, int(res.nit)))
+        if end or (res.fun < self.last[1] and t >= ANYTIME_GROWTH * self.last[0]):
+            self.kept.append((len(self.rows) - 1, problem, np.array(res.x, dtype=float)))
+            self.last = (0.0, np.inf) if end else (t, float(res.fun))  # end: the next search starts anew
+
+    def certified_rows(self, written: float | None) -> list[tuple[float, int, float | None]]:
+        """The rows (time s, generation, best certified cost or None), certifying the kept vectors;
+        ``written``: the cost of the run's plan when certified (its last search's, maybe repaired)."""
+        cost_at = np.full(len(self.rows), np.inf)
+        if written is not None and len(cost_at):
+            cost_at[-1] = written
+        for row, problem, x in self.kept:
+            trajectory, cert, _ = _certified(problem, x, repair=False)
+            reached = np.linalg.norm(trajectory.tip_path[-1] - problem.goal) <= GOAL_TOLERANCE_MM
+            if cert.collision_free and reached and row >= 0:
+                cost_at[row] = min(cost_at[row], float(problem.terms_of(trajectory).total))
+        best = np.minimum.accumulate(cost_at) if len(cost_at) else cost_at
+        return [(t, n, float(c) if np.isfinite(c) else None)
+                for (t, n), c in zip(self.rows, best, strict=True)]
+
+
 def plan_evolutionary(robot: Robot, scene: Scene, method: str = "code", *, preset: str = "default",
                       rng: int | np.random.Generator | None = None,
                       progress: Callable[[float, str], None] | None = None,
                       time_budget_s: float | None = None,
                       callback: Callable[[EvolutionResult], bool | None] | None = None,
-                      **options: Any) -> Plan:
+                      anytime: bool = False, **options: Any) -> Plan:
     """Plan with CoDE (``method="code"``) or DE (``"de"``) on the eq. (20) cost.
 
     Parameters
@@ -352,6 +402,14 @@ def plan_evolutionary(robot: Robot, scene: Scene, method: str = "code", *, prese
         not reach, or the paper preset, makes a run repeatable.
     callback : callable, optional
         ``callback(intermediate_result) -> bool`` of the solver; True stops early.
+    anytime : bool
+        Record the certified anytime curve in ``info["progress"]``: per
+        generation, (time since the call s, generation of the current
+        search, best certified eq. (20) cost so far or None). The costs are
+        settled after the searches, so that certifying does not slow them
+        (and is not in ``time_s``): each search's best vector is certified
+        at log-spaced generations where it improved (:data:`ANYTIME_GROWTH`)
+        and at its end; ``info["anytime_certify_s"]`` is the time it took.
     **options
         Override the preset: any field of :class:`PlannerSettings` (None
         keeps the preset's value); a ``key_frames`` given holds for the
@@ -370,14 +428,39 @@ def plan_evolutionary(robot: Robot, scene: Scene, method: str = "code", *, prese
     settings, time_budget_s = _resolve_settings(method, preset, time_budget_s, options)
     t0 = time.perf_counter()
     seed = rng if isinstance(rng, int) and not isinstance(rng, bool) else None
-    rng = np.random.default_rng(rng)
+    recorder = _Anytime(t0) if anytime else None
+    best, attempts, evaluations = _searches(robot, scene, method, settings, np.random.default_rng(rng),
+                                            _Clock(t0, time_budget_s), _Hooks(progress, callback, recorder))
+    time_s = time.perf_counter() - t0  # the certified progress rows are settled after it
+    info = _plan_info(best, attempts, preset, settings, time_budget_s)
+    if recorder is not None:
+        info["progress"] = [list(row) for row in recorder.certified_rows(best.fitness if best.ok else None)]
+        info["anytime_certify_s"] = time.perf_counter() - t0 - time_s
+    return Plan.build(method, seed, robot, scene, best.problem.decode(best.x), best.trajectory.configurations,
+                      fitness=best.fitness, time_s=time_s, evaluations=evaluations,
+                      history=best.result.history, certificate=best.certificate, info=info)
+
+
+@dataclass(frozen=True)
+class _Hooks:
+    """What a run reports per generation: ``progress(fraction, text)``, the user's ``callback`` and
+    the certified progress rows' recorder (each None when not asked for)."""
+
+    progress: Callable[[float, str], None] | None
+    callback: Callable[[EvolutionResult], bool | None] | None
+    recorder: _Anytime | None
+
+
+def _searches(robot: Robot, scene: Scene, method: str, settings: PlannerSettings, rng: np.random.Generator,
+              clock: _Clock, hooks: _Hooks) -> tuple[_Candidate, list[dict[str, Any]], int]:
+    """The run's searches: one without a budget (the paper preset), else restarts until a certified
+    plan or the budget's end. Returns the best candidate, every attempt's record and the evaluations."""
     q0, q_goal = endpoint_configurations(robot, scene)
     assert scene.goal is not None  # endpoint_configurations raised ConfigError otherwise
     schedule = [int(settings.key_frames), *(int(n) for n in settings.restart_key_frames)]
     attempts: list[dict[str, Any]] = []
     best: _Candidate | None = None
     evaluations = 0
-    clock = _Clock(t0, time_budget_s)
     while True:
         n_key = schedule[len(attempts) % len(schedule)]
         problem = PlanningProblem(robot, scene, q0, scene.goal, goal_configuration=q_goal, key_frames=n_key,
@@ -385,8 +468,10 @@ def plan_evolutionary(robot: Robot, scene: Scene, method: str = "code", *, prese
                                   penalty_per=settings.penalty_per, margin_mm=settings.margin_mm)
         x0, n_warm = _warm_starts(problem, int(settings.warm_starts))
         stopped: list[bool] = []
-        report = _reporter(settings, clock, len(attempts), progress, callback, stopped)
+        report = _reporter(settings, clock, len(attempts), hooks, stopped, problem)
         res = _search(problem, method, settings, rng, x0 if len(x0) else None, report)
+        if hooks.recorder is not None:
+            hooks.recorder.see(problem, res, end=True)
         evaluations += res.nfev + n_warm
         cand = _candidate(problem, res, settings.repair)
         attempts.append({"key_frames": n_key, "warm_starts": int(len(x0)), "nit": res.nit, "nfev": res.nfev,
@@ -394,13 +479,8 @@ def plan_evolutionary(robot: Robot, scene: Scene, method: str = "code", *, prese
                          "ok": cand.ok, "selected": cand.selected, "repair": cand.repair})
         if best is None or cand.rank < best.rank:
             best = cand
-        # One search without a budget (the paper preset); otherwise restart until a certified plan.
         if best.ok or clock.out_of_time(always=True) or stopped or not settings.restart_key_frames:
-            break
-    return Plan.build(method, seed, robot, scene, best.problem.decode(best.x), best.trajectory.configurations,
-                      fitness=best.fitness, time_s=time.perf_counter() - t0, evaluations=evaluations,
-                      history=best.result.history, certificate=best.certificate,
-                      info=_plan_info(best, attempts, preset, settings, time_budget_s))
+            return best, attempts, evaluations
 
 
 def _resolve_settings(method: str, preset: str, time_budget_s: float | None,
@@ -444,17 +524,18 @@ class _Clock:
         return time.perf_counter() >= self.t0 + float(self.budget_s)
 
 
-def _reporter(settings: PlannerSettings, clock: _Clock, done: int,
-              progress: Callable[[float, str], None] | None,
-              callback: Callable[[EvolutionResult], bool | None] | None,
-              stopped: list[bool]) -> Callable[[EvolutionResult], bool]:
-    """The solver's per-generation callback of search ``done + 1``: reports progress, and stops the
-    search when the user's callback asks (recorded in ``stopped``), time is out or it converged."""
+def _reporter(settings: PlannerSettings, clock: _Clock, done: int, hooks: _Hooks, stopped: list[bool],
+              problem: PlanningProblem) -> Callable[[EvolutionResult], bool]:
+    """The solver's per-generation callback of search ``done + 1`` on ``problem``: reports progress,
+    and stops the search when the user's callback asks (recorded in ``stopped``), time is out or it
+    converged."""
     def report(res: EvolutionResult) -> bool:
-        if progress is not None:
+        if hooks.progress is not None:
             frac = max(res.nit / max(settings.maxiter, 1), clock.fraction())
-            progress(min(frac, 1.0), f"search {done + 1}, generation {res.nit}, best {res.fun:.1f}")
-        if callback is not None and callback(res):
+            hooks.progress(min(frac, 1.0), f"search {done + 1}, generation {res.nit}, best {res.fun:.1f}")
+        if hooks.recorder is not None:
+            hooks.recorder.see(problem, res)
+        if hooks.callback is not None and hooks.callback(res):
             stopped.append(True)
         return bool(stopped) or clock.out_of_time() or _converged(res.history, settings.patience)
 
