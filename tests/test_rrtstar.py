@@ -322,3 +322,12 @@ def test_a_search_that_stops_short_is_completed_by_a_final_connect_to_the_goal()
     assert np.array_equal(result.x[-1], PAPER_GOAL) and "goal_connect_s" in result.timings
     plan = plan_from_result(ROBOT, scene, result, seed=1)
     assert plan.ok, plan.failure_reason
+
+
+def test_the_papers_rrtstar_has_no_final_connect_to_the_goal():
+    scene = Scene(clearance=2.0, start_configuration=Q_START, goal=PAPER_GOAL, name="free")
+    paper = solve_rrtstar(ROBOT, scene, rng=1, time_budget_s=60.0, max_iterations=3, goal_bias=0.0,
+                          goal_connect=False)
+    assert not paper.exact and paper.settings["goal_connect"] is False
+    assert "goal_connect_tried" not in paper.counters and "goal_connect_s" not in paper.timings
+    assert not plan_from_result(ROBOT, scene, paper, seed=1).ok

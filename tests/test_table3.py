@@ -124,3 +124,20 @@ def test_run_writes_markdown_json_plans_and_figure8(tmp_path, monkeypatch):
     assert out["ours"]["case1"]["rrtstar_matched"]["valid"] == 2
     assert "case1 at 4 s" in md and "| case1 | W-Space RRT* (default's success) | 2/2 |" in md
     assert "| case3 | C-Space RRT* | 2/2 |" in md and out["ours"]["case3"]["cspace_rrtstar"]["exact"] == 2
+
+
+def test_the_w_space_rrtstar_rows_are_the_papers_rrtstar(monkeypatch):
+    from tdcr_planner.planning import rrtstar
+
+    seen = {}
+
+    def solve(robot, scene, **options):
+        seen.update(options)
+        return type("Result", (), {"snapshots": []})()
+
+    monkeypatch.setattr(rrtstar, "solve_rrtstar", solve)
+    monkeypatch.setattr(rrtstar, "plan_from_result", lambda robot, scene, result, seed: "plan")
+    table3._run_rrtstar(ROBOT, Scene(name="s"), 0, 4.0, 4.0)
+    # No connect to the goal beyond the search's own samples, the paper's goal bias and range.
+    assert seen["goal_connect"] is False
+    assert all(seen[k] == v for k, v in table3.PAPER_RRTSTAR.items())

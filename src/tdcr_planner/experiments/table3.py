@@ -12,9 +12,12 @@ baseline, "C-Space RRT*" (``cspace-rrtstar``: OMPL's RRT* in the robot's
 bending-vector space, :mod:`tdcr_planner.planning.cspace`) with the same
 seed and the fixed budget; "RRT* (default's success)" the RRT* search's
 snapshots at the first time of :data:`LADDER_S` (or its budget) at which as
-many of its seeds are valid as of the default preset's (snapshots of the
-search, without its final connect to the goal; ``matched_budget_s`` says
-which time, None when even the budget falls short). Every plan is judged by
+many of its seeds are valid as of the default preset's (``matched_budget_s``
+says which time, None when even the budget falls short). Every W-Space RRT*
+row is the paper's RRT* (:data:`PAPER_RRTSTAR`): no connect to the goal
+beyond its own goal-biased samples, the goal bias and range it was
+reproduced with (``rrtstar``'s defaults, tuned on generated scenes, differ).
+Every plan is judged by
 the shared certificate of :func:`~tdcr_planner.planning.plan.plan_metrics`
 (clearance of the whole continuous motion).
 
@@ -34,7 +37,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, TypedDict
 
 import numpy as np
 
@@ -63,6 +66,15 @@ QUICK_RUNS = 2
 RRT_BUDGET_S = 20.0
 QUICK_RRT_BUDGET_S = 4.0
 QUICK_CODE_ITERATIONS = 20
+#: The paper's W-Space RRT* (``rrtstar``'s options, lengths for the default robot of the cases): the
+#: goal bias and range it was reproduced with, and no connect to the goal beyond its own samples.
+class _RRTStarOptions(TypedDict):
+    goal_bias: float
+    range_mm: float
+    goal_connect: bool
+
+
+PAPER_RRTSTAR: _RRTStarOptions = {"goal_bias": 0.05, "range_mm": 10.0, "goal_connect": False}
 #: The paper's Table 3: tip path length (mm), gamma (1/mm), time (s), kappa.
 PAPER = {
     "case1": {"rrtstar": (210.8, 2.5e-2, 11.2, 4.23), "code": (201.9, 2e-3, 18.4, 2.69)},
@@ -85,7 +97,7 @@ def _run_rrtstar(robot: Robot, scene, seed: int, budget: float,
     from ..planning.rrtstar import plan_from_result, solve_rrtstar
 
     long, short = max(budget, code_time), min(budget, code_time)
-    result = solve_rrtstar(robot, scene, rng=seed, time_budget_s=long,
+    result = solve_rrtstar(robot, scene, rng=seed, time_budget_s=long, **PAPER_RRTSTAR,
                            checkpoints=[short, *(t for t in LADDER_S if t < budget)])
     at = {float(r.settings["time_budget_s"]): r for r in result.snapshots}
     final = plan_from_result(robot, scene, result, seed)

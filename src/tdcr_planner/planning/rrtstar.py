@@ -31,10 +31,13 @@ and ``margin_mm`` (:data:`DEFAULTS`, for the default robot) are multiplied by
 ``robot.total_length / REFERENCE_LENGTH_MM`` (:func:`scaled_defaults`); the
 goal threshold and the IK tolerance are accuracies and stay in mm.
 
-A search that ends short of the goal gets one more chance: a straight tip
-edge to the goal from one of the tree nodes nearest to it, checked like any
-other edge (:func:`connect_to_goal`); a path that still stops short says by
-how much.
+A search that ends short of the goal gets one more chance (``goal_connect``,
+on by default): a straight tip edge to the goal from one of the tree nodes
+nearest to it, checked like any other edge (:func:`connect_to_goal`); OMPL's
+RRT* itself extends towards a goal sample from the nearest node only, which
+a body pressed against an obstacle may block for good. A path that still
+stops short says by how much. ``goal_connect=False`` is the paper's RRT*
+(``reproduce table3`` runs it).
 
 The final path's configuration sequence is recomputed independently: the
 same continuation, from the start configuration, along the whole path at a
@@ -88,7 +91,7 @@ __all__ = ["RRTStarResult", "TipTrack", "solve_rrtstar", "plan_rrtstar", "plan_f
 DEFAULTS: dict[str, Any] = {
     "time_budget_s": 10.0, "range_mm": 10.0, "goal_bias": 0.05, "goal_threshold_mm": 0.5,
     "step_mm": 2.0, "tol_mm": 0.1, "margin_mm": 50.0, "rewire_tolerance": 0.05,
-    "points_per_segment": 12,
+    "points_per_segment": 12, "goal_connect": True,
 }
 #: The defaults that are proportional to the robot's size (edge length, IK step, box margin).
 SCALED_DEFAULTS = ("range_mm", "step_mm", "margin_mm")
@@ -272,6 +275,18 @@ class _TreeConfigurations(StateChecks):
         finally:
             self.check_s += time.perf_counter() - t0
 
+    def edge(self, q1: np.ndarray, p1: ArrayLike, p2: ArrayLike) -> np.ndarray | None:
+        """The configurations (n, 5) along the straight tip edge ``p1 -> p2`` (mm), tracked from ``q1``,
+        or None when the continuation misses a step or a step's body breaks the clearance."""
+        o = self.opts
+        track = track_tip_path(self.robot, q1, np.array([p1, p2]), step_mm=o["step_mm"], tol_mm=o["tol_mm"],
+                               stop_on_failure=True)
+        q = track.q[1:]
+        self.counters["configurations_checked"] += len(q)
+        if track.success and bool(np.all(self.scene.collision_free(self.robot, q, o["points_per_segment"]))):
+            return q
+        return None
+
     def _check_motion(self, k1: tuple, k2: tuple) -> bool:
         c = self.counters
         c["motion_checks"] += 1
@@ -281,23 +296,14 @@ class _TreeConfigurations(StateChecks):
             return False
         kind = "extend" if k2 not in self.q else ("parent" if k2 == self.newest else "rewire")
         c[kind] += 1
-        p2 = np.array(k2)
-        if not self.tip_free(p2):
-            c[f"{kind}_invalid"] += 1
-            return False
-        o = self.opts
-        track = track_tip_path(self.robot, q1, np.array([k1, k2]), step_mm=o["step_mm"], tol_mm=o["tol_mm"],
-                               stop_on_failure=True)
-        q = track.q[1:]
-        c["configurations_checked"] += len(q)
-        ok = track.success and bool(np.all(
-            self.scene.collision_free(self.robot, q, o["points_per_segment"])))
-        if ok and kind == "rewire" and self.children[k2] > 0:
+        q = self.edge(q1, k1, k2) if self.tip_free(np.array(k2)) else None
+        ok = q is not None
+        if q is not None and kind == "rewire" and self.children[k2] > 0:
             d = (kin.configuration_to_uv(q[-1]) - kin.configuration_to_uv(self.q[k2])) / UV_WEIGHTS
-            ok = float(np.max(np.abs(d))) <= o["rewire_tolerance"]
+            ok = float(np.max(np.abs(d))) <= self.opts["rewire_tolerance"]
             if not ok:
                 c["rewire_inconsistent"] += 1
-        if not ok:
+        if q is None or not ok:
             c[f"{kind}_invalid"] += 1
             return False
         self._link(k1, k2, q[-1])
@@ -311,8 +317,8 @@ def solve_rrtstar(robot: Robot, scene: Scene, *, rng: int | np.random.Generator 
                   range_mm: float | None = None, goal_bias: float = DEFAULTS["goal_bias"],
                   goal_threshold_mm: float = DEFAULTS["goal_threshold_mm"],
                   step_mm: float | None = None, tol_mm: float = DEFAULTS["tol_mm"],
-                  margin_mm: float | None = None,
-                  rewire_tolerance: float = DEFAULTS["rewire_tolerance"],
+                  margin_mm: float | None = None, rewire_tolerance: float = DEFAULTS["rewire_tolerance"],
+                  goal_connect: bool = DEFAULTS["goal_connect"],
                   points_per_segment: int = DEFAULTS["points_per_segment"],
                   max_iterations: int | None = None, checkpoints: Sequence[float] = (),
                   progress: Callable[[float, str], None] | None = None,
@@ -327,43 +333,38 @@ def solve_rrtstar(robot: Robot, scene: Scene, *, rng: int | np.random.Generator 
     rng : None, int or numpy.random.Generator
         Source of OMPL's seed (same seed and ``max_iterations``, same result).
     time_budget_s : float
-        Wall time of this call, s, the start and goal IK of the set-up
-        included (so that it compares with other methods' total times); RRT*
-        keeps improving its path until it runs out.
+        Wall time of this call, s, the set-up's start and goal IK included (as other methods'
+        total times); RRT* keeps improving its path until it runs out.
     range_mm : float, optional
-        RRT*'s maximum edge length, mm (default 10 mm for the default robot,
-        scaled to the robot's ``total_length``: :func:`scaled_defaults`).
+        RRT*'s maximum edge length, mm (10 mm for the default robot, scaled: :func:`scaled_defaults`).
     goal_bias : float
         Probability of sampling the goal.
     goal_threshold_mm : float
         Distance to the goal at which a path counts as exact, mm (not scaled).
     step_mm : float, optional
-        IK continuation step of the edge checks, mm (default 2 mm, scaled).
-    tol_mm : float
-        Tip tolerance of the edge checks, mm (not scaled).
+        IK continuation step of the edge checks, mm (default 2 mm, scaled); ``tol_mm`` their tip
+        tolerance, mm (not scaled).
     margin_mm : float, optional
         Growth of the sampling box around start and goal, mm (default 50 mm, scaled).
     rewire_tolerance : float
-        Largest weighted configuration change a rewire may make to a node with
-        children.
+        Largest weighted configuration change a rewire may make to a node with children.
+    goal_connect : bool
+        Join the goal by a straight tip edge when the tree stops short
+        (:func:`connect_to_goal`); False: the paper's RRT* (``reproduce table3``).
     points_per_segment : int
         Backbone sampling of the edge collision checks.
     max_iterations : int, optional
         Also stop after this many RRT* iterations (repeatable runs).
     checkpoints : sequence of float
-        Times (s from the call, below the budget) at which the best path so
-        far is also returned, in ``snapshots`` (one search serves several
-        budgets).
+        Times (s from the call, below the budget) at which the best path so far is also
+        returned, in ``snapshots`` (one search serves several budgets).
     progress : callable, optional
-        ``progress(fraction, text)``, called about twice a second.
-    verbose : bool
-        Keep OMPL's console log (silenced by default).
+        ``progress(fraction, text)``, about twice a second (``verbose``: keep OMPL's console log).
 
     Returns
     -------
     RRTStarResult
-        Failure to find an exact path is ``success=False``, not an exception.
-        ``settings`` holds the resolved lengths.
+        No exact path is ``success=False``, not an exception; ``settings`` holds the resolved lengths.
     """
     t_call = time.perf_counter()
     range_mm, step_mm, margin_mm = default_lengths(robot, range_mm=range_mm, step_mm=step_mm,
@@ -375,7 +376,7 @@ def solve_rrtstar(robot: Robot, scene: Scene, *, rng: int | np.random.Generator 
     q_start, goal = endpoints(robot, scene)
     seed = ompl_seed(rng)
     opts = {"step_mm": step_mm, "tol_mm": tol_mm, "rewire_tolerance": rewire_tolerance,
-            "points_per_segment": points_per_segment}
+            "points_per_segment": points_per_segment, "goal_connect": bool(goal_connect)}
     tree = _TreeConfigurations(robot, scene, q_start, opts)
     lo, hi = workspace_bounds(robot, np.array([tree.start_key, goal]), margin_mm)
     settings = {"planner": "RRTstar", "ompl_seed": seed, "time_budget_s": float(time_budget_s),
@@ -405,44 +406,52 @@ def _branch(tree: _TreeConfigurations, key: tuple) -> list[tuple]:
     return chain[::-1]
 
 
+def _nearest_goal_edges(tree: _TreeConfigurations, goal: np.ndarray, stop: float) -> dict[tuple, np.ndarray]:
+    """The valid goal edges from the :data:`GOAL_CONNECT_NODES` nodes nearest to the goal, nearest
+    first, tried until ``stop`` (``time.perf_counter()``): node -> the goal's configuration."""
+    keys = list(tree.q)
+    dist = np.linalg.norm(np.array(keys) - goal, axis=-1)
+    out = {}
+    for i in np.argsort(dist)[:GOAL_CONNECT_NODES]:
+        if time.perf_counter() > stop:
+            break
+        tree.counters["goal_connect_tried"] += 1
+        q = tree.edge(tree.q[keys[i]], keys[i], goal)
+        if q is not None:
+            tree.counters["goal_connect_valid"] += 1
+            out[keys[i]] = q[-1]
+    return out
+
+
 def connect_to_goal(tree: StateChecks, result: RRTStarResult, goal: np.ndarray,
                     t_call: float) -> RRTStarResult:
     """A search that stopped short, completed by one straight tip edge to the goal when one is valid.
 
-    The :data:`GOAL_CONNECT_NODES` tree nodes nearest to the goal are tried,
-    nearest first, for at most :data:`GOAL_CONNECT_SHARE` of the time budget,
-    with the tree's own edge check (IK continuation from the node's
-    configuration along the straight tip segment, clearance at every step);
-    of the valid edges the one with the shortest tip path from the start
-    wins. An exact result, or one without a valid edge, is returned as it
-    was (``counters`` say what was tried), as is the result of a planner
-    without a tree (the state map of :mod:`.ompl_planners`). ``t_call`` is
-    the call's ``time.perf_counter()``, for ``time_s``.
+    The edges from the :data:`GOAL_CONNECT_NODES` tree nodes nearest to the
+    goal are tried, nearest first, for at most :data:`GOAL_CONNECT_SHARE` of
+    the time budget, each checked like the tree's own (IK continuation from the node's configuration along
+    the straight tip segment, clearance at every step). Of the valid edges
+    the one with the shortest tip path from the start wins. An exact
+    result, or one without a valid edge, is returned as it was
+    (``counters`` say what was tried), as is the result of a search with
+    ``goal_connect`` off (the paper's RRT*) or of a planner without a tree
+    (the state map of :mod:`.ompl_planners`). ``t_call`` is the call's
+    ``time.perf_counter()``, for ``time_s``.
     """
-    if result.exact or not isinstance(tree, _TreeConfigurations) or not tree.tip_free(goal):
+    if (result.exact or not isinstance(tree, _TreeConfigurations) or not tree.opts.get("goal_connect", True)
+            or not tree.tip_free(goal)):
         return result
-    t0, c, o = time.perf_counter(), tree.counters, tree.opts
-    keys = list(tree.q)
-    dist = np.linalg.norm(np.array(keys) - goal, axis=-1)
+    t0 = time.perf_counter()
+    edges = _nearest_goal_edges(tree, goal, t0 + GOAL_CONNECT_SHARE * result.settings["time_budget_s"])
     best: tuple[float, list[tuple], np.ndarray] | None = None
-    stop = t0 + GOAL_CONNECT_SHARE * result.settings["time_budget_s"]
-    for i in np.argsort(dist)[:GOAL_CONNECT_NODES]:
-        if time.perf_counter() > stop:
-            break
-        chain = _branch(tree, keys[i])
-        c["goal_connect_tried"] += 1
+    for key, q_goal in edges.items():
+        chain = _branch(tree, key)
         if not chain:
             continue
-        track = track_tip_path(tree.robot, tree.q[keys[i]], np.array([keys[i], goal]), step_mm=o["step_mm"],
-                               tol_mm=o["tol_mm"], stop_on_failure=True)
-        if not (track.success and bool(np.all(tree.scene.collision_free(tree.robot, track.q[1:],
-                                                                        o["points_per_segment"])))):
-            continue
-        c["goal_connect_valid"] += 1
-        x = np.array([*chain, tuple(goal)])
-        length = float(np.sum(np.linalg.norm(np.diff(x, axis=0), axis=-1)))
+        length = float(np.sum(np.linalg.norm(np.diff(np.array([*chain, tuple(goal)]), axis=0), axis=-1)))
         if best is None or length < best[0]:
-            best = (length, chain, track.q[-1])
+            best = (length, chain, q_goal)
+    c = tree.counters
     timings = {**result.timings, "goal_connect_s": time.perf_counter() - t0}
     if best is None:
         return replace(result, timings=timings, counters=dict(c), time_s=time.perf_counter() - t_call)
@@ -451,8 +460,8 @@ def connect_to_goal(tree: StateChecks, result: RRTStarResult, goal: np.ndarray,
     return replace(result, x=np.array([*chain, tuple(goal)]), configurations=configurations, fun=length,
                    success=True, exact=True, counters=dict(c), timings=timings,
                    message=f"exact solution after a final connect to the goal from the tree node "
-                           f"{dist[keys.index(chain[-1])]:.1f} mm from it, {len(chain) + 1} waypoints, "
-                           f"{length:.1f} mm ({result.message})",
+                           f"{np.linalg.norm(np.array(chain[-1]) - goal):.1f} mm from it, {len(chain) + 1} "
+                           f"waypoints, {length:.1f} mm ({result.message})",
                    time_s=time.perf_counter() - t_call)
 
 
