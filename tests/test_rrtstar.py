@@ -43,7 +43,10 @@ def one_obstacle_scene(radius: float = 12.0) -> Scene:
 @pytest.fixture(scope="module")
 def solved():
     scene = one_obstacle_scene()
-    result = solve_rrtstar(ROBOT, scene, rng=3, time_budget_s=120.0, max_iterations=300)
+    # The paper's range and goal bias: at seed 3 their 300-iteration tree certifies (at the tuned
+    # defaults' 20 mm edges this one's path comes within 1.95 mm, a plan rightly refused).
+    result = solve_rrtstar(ROBOT, scene, rng=3, time_budget_s=120.0, max_iterations=300, range_mm=10.0,
+                           goal_bias=0.05)
     return scene, result, plan_from_result(ROBOT, scene, result, seed=3)
 
 
@@ -219,7 +222,7 @@ def test_cli_plan_rrtstar_writes_a_checked_plan_file(tmp_path, capsys):
     assert plan.method == "rrtstar" and plan.seed == 7
     assert plan.info["exact"] is True and plan.verdict == Verdict(True, "")
     assert plan.info["time_budget_s"] == 6.0
-    assert plan.info["settings"]["range_mm"] == 10.0 and plan.info["settings"]["margin_mm"] == 50.0
+    assert plan.info["settings"]["range_mm"] == 20.0 and plan.info["settings"]["margin_mm"] == 50.0
     assert '"method": "rrtstar"' in captured.out
 
 
@@ -272,19 +275,19 @@ def test_defaults_scale_with_the_robot_and_explicit_options_override():
     big = _doubled(ROBOT)
     scene = Scene(start_configuration=Q_START, goal=big.tip_position(Q_START + [0.1, 0.0, 0.1, 0.0, 5.0]))
     d = scaled_defaults(big)
-    assert (d["range_mm"], d["step_mm"], d["margin_mm"]) == (20.0, 4.0, 100.0)
+    assert (d["range_mm"], d["step_mm"], d["margin_mm"]) == (40.0, 4.0, 100.0)
     assert d["goal_threshold_mm"] == 0.5 and d["tol_mm"] == DEFAULTS["tol_mm"]  # accuracies, not sizes
     r = solve_rrtstar(big, scene, rng=1, time_budget_s=30.0, max_iterations=3)
     s = r.settings
-    assert (s["range_mm"], s["step_mm"], s["margin_mm"], s["length_scale"]) == (20.0, 4.0, 100.0, 2.0)
+    assert (s["range_mm"], s["step_mm"], s["margin_mm"], s["length_scale"]) == (40.0, 4.0, 100.0, 2.0)
     assert s["goal_threshold_mm"] == 0.5
     plan = plan_from_result(big, scene, r)
-    assert plan.info["range_mm"] == 20.0 and plan.info["settings"]["margin_mm"] == 100.0
+    assert plan.info["range_mm"] == 40.0 and plan.info["settings"]["margin_mm"] == 100.0
     r = solve_rrtstar(big, scene, rng=1, time_budget_s=30.0, max_iterations=3, range_mm=7.0, step_mm=1.5,
                       margin_mm=30.0)
     assert (r.settings["range_mm"], r.settings["step_mm"], r.settings["margin_mm"]) == (7.0, 1.5, 30.0)
     r = solve_rrtstar(ROBOT, one_obstacle_scene(), rng=1, time_budget_s=30.0, max_iterations=3)
-    assert (r.settings["range_mm"], r.settings["step_mm"], r.settings["margin_mm"]) == (10.0, 2.0, 50.0)
+    assert (r.settings["range_mm"], r.settings["step_mm"], r.settings["margin_mm"]) == (20.0, 2.0, 50.0)
 
 
 @pytest.mark.parametrize(("argv", "message"), [

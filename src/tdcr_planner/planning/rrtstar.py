@@ -87,9 +87,10 @@ __all__ = ["RRTStarResult", "TipTrack", "solve_rrtstar", "plan_rrtstar", "plan_f
            "DEFAULTS", "SCALED_DEFAULTS", "REFERENCE_LENGTH_MM"]
 
 #: Default settings of :func:`solve_rrtstar` for the default robot (mm, s); the lengths of
-#: :data:`SCALED_DEFAULTS` scale with the robot (:func:`scaled_defaults`).
+#: :data:`SCALED_DEFAULTS` scale with the robot (:func:`scaled_defaults`). Range and goal bias
+#: were tuned on generated scenes (``benchmarks/README.md``); the paper's RRT* used 10 mm and 0.05.
 DEFAULTS: dict[str, Any] = {
-    "time_budget_s": 10.0, "range_mm": 10.0, "goal_bias": 0.05, "goal_threshold_mm": 0.5,
+    "time_budget_s": 10.0, "range_mm": 20.0, "goal_bias": 0.2, "goal_threshold_mm": 0.5,
     "step_mm": 2.0, "tol_mm": 0.1, "margin_mm": 50.0, "rewire_tolerance": 0.05,
     "points_per_segment": 12, "goal_connect": True,
 }
@@ -336,7 +337,7 @@ def solve_rrtstar(robot: Robot, scene: Scene, *, rng: int | np.random.Generator 
         Wall time of this call, s, the set-up's start and goal IK included (as other methods'
         total times); RRT* keeps improving its path until it runs out.
     range_mm : float, optional
-        RRT*'s maximum edge length, mm (10 mm for the default robot, scaled: :func:`scaled_defaults`).
+        RRT*'s maximum edge length, mm (20 mm for the default robot, scaled: :func:`scaled_defaults`).
     goal_bias : float
         Probability of sampling the goal.
     goal_threshold_mm : float
