@@ -24,7 +24,8 @@ the share of the wall time spent certifying. Each family has its own seed.
 (``--budgets``: every OMPL method at each budget, one line per method and
 budget: its success vs time budget curve.)
 
-(``--methods all`` runs every entry of ``METHODS``.)
+(``--methods all`` runs every entry of ``METHODS``; ``rrtstar-paper`` is the
+paper's RRT* that ``reproduce table3`` runs, ``rrtstar`` the tuned default.)
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ from scipy.spatial.transform import Rotation  # noqa: E402
 
 from tdcr_planner import Robot  # noqa: E402
 from tdcr_planner.campaign.generator import generate_scenes  # noqa: E402
+from tdcr_planner.experiments.table3 import PAPER_RRTSTAR  # noqa: E402
 from tdcr_planner.planning.planner import plan  # noqa: E402
 
 #: label -> (method, options); the OMPL planners get the default planner's time budget.
@@ -51,6 +53,7 @@ METHODS = {
     "paper": ("code", {"preset": "paper"}),
     "de": ("de", {"preset": "paper"}),
     "rrtstar": ("rrtstar", {"budget": True}),
+    "rrtstar-paper": ("rrtstar", {"budget": True, **PAPER_RRTSTAR}),  # Table 3's: untuned, no final connect
     "informedrrtstar": ("informedrrtstar", {"budget": True}),
     "sorrtstar": ("sorrtstar", {"budget": True}),
     "bitstar": ("bitstar", {"budget": True}),
