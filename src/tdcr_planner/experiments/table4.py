@@ -37,8 +37,12 @@ from ..io.files import atomic_write_text, write_json
 from ..io.wording import plural
 from ..link.sim import SimLink
 from ..model.robot import Robot
+from . import reports_progress
 
-__all__ = ["run", "measure", "run_id", "record_calibration_log"]
+__all__ = ["run", "OUTPUTS", "measure", "run_id", "record_calibration_log"]
+
+#: The files :func:`run` writes into its folder (globs; ``reproduce`` refuses a folder holding them).
+OUTPUTS = ("table4.md", "table4.json", "fig9.png", "fig10.png")
 
 PAPER = {"MinE_mm": 1.20, "MaxE_mm": 2.64, "MAE_mm": 1.90, "RMSE_mm": 1.94, "RMSE_percent": 1.18,
          "ukf_step_ms": 3.7}
@@ -215,6 +219,7 @@ def calibrate_on_run(robot: Robot, n_configurations: int, seed: int, plant: str 
     return fit_shape_model(robot, log, runs=[data["run_id"]])
 
 
+@reports_progress("table4")
 def run(out_dir: Path, runs: int | None, quick: bool, progress: Callable[[float, str], None],
         engine: Engine | None = None, plant: str | None = None) -> dict:
     """Reproduce Table 4 into out_dir (table4.md, table4.json, fig9.png, fig10.png).

@@ -127,6 +127,12 @@ FILE_RANGES: dict[str, dict[str, Range | tuple[Range, ...]]] = {
         "rotation": Range(-1, 1), "rpy_deg": Range(-360, 360, "deg"),
         "scale": Range(0, 1e4, lo_open=True),
     },
+    "scene [[obstacle]] motion": {
+        "velocity": Range(-1e4, 1e4, "mm/s"), "start_s": Range(0, 1e6, "s"),
+        "stop_s": Range(0, 1e6, "s", lo_open=True), "times_s": Range(0, 1e6, "s"),
+        "offsets": Range(-_WORLD, _WORLD, "mm"), "amplitude": Range(-_WORLD, _WORLD, "mm"),
+        "period_s": Range(0, 1e6, "s", lo_open=True), "phase_deg": Range(-360, 360, "deg"),
+    },
     "plan": {
         "seed": Range(0, 2**63 - 1, integer=True), "key_frames": CONFIGURATION,
         "configurations": CONFIGURATION, "actuations": _ACTUATION, "tip_path": _POSITION,
@@ -163,6 +169,9 @@ FLAG_RANGES: dict[str, Range] = {
     "--tol-mm": Range(0, 1e3, "mm", lo_open=True),
     "--confidence": Range(0.5, 1, lo_open=True, hi_open=True), "--settle-s": Range(0, 60, "s"),
     "--recover-s": Range(0, 600, "s", lo_open=True),
+    "--tracker-latency-ms": Range(0, 10000, "ms"), "--tracker-noise-mm": Range(0, 1000, "mm"),
+    "--replan-ms": Range(0, 60000, "ms", lo_open=True),
+    "--replan-timeout-s": Range(0, 3600, "s", lo_open=True),
 }
 
 

@@ -54,7 +54,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="wall time of the search, s (code/de default preset: 5, restarts stop when it "
                    "runs out; paper preset: none; the OMPL methods, rrtstar, bitstar, ...: 10)")
     p.add_argument("--out", type=Path, required=True, help="plan file to write (JSON)")
-    p.add_argument("--plot", type=Path, default=None, help="also write the plan figure (PNG)")
+    p.add_argument("--plot", type=Path, default=None,
+                   help="also write the plan figure: PNG, or vector output by its suffix (plan.pdf, .svg)")
     add_robot_option(p)
     add_quiet_option(p)
     p.set_defaults(func=run)
@@ -121,6 +122,10 @@ def run(args: argparse.Namespace) -> int:
     start = None if args.start is None else parse_vector(args.start, 3, "--start")
     goal = None if args.goal is None else parse_vector(args.goal, 3, "--goal")
     scene = scene.with_endpoints(start, goal)
+    moving = int(scene.moving.sum())
+    if moving:  # plan() plans for the t = 0 snapshot; the plan file keeps the motion for runs
+        print(f"tdcr-planner: {moving} of the scene's {scene.n_obstacles} obstacles move: planning for "
+              "where they are at t = 0 (the plan keeps their motion)", file=sys.stderr)
     if args.seed is not None:
         seed = args.seed
     else:
