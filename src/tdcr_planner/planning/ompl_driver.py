@@ -71,6 +71,8 @@ class SearchSettings(TypedDict, total=False):
     points_per_segment: int
     #: Largest weighted configuration change a rewire may make to a node with children (rad).
     rewire_tolerance: float
+    #: Whether a workspace tree is joined to the goal's IK at the end (the paper's RRT* is not).
+    goal_connect: bool
     #: Maximum edge length, mm, and probability of sampling the goal.
     range_mm: float
     goal_bias: float
