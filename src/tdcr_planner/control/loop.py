@@ -660,7 +660,7 @@ class ClosedLoop:
         self._observe(self.cycle)
         est = self._estimate()
         if self.world is not None:  # before the timing: in simulation a due replan runs here
-            margin = float(self.k_sigma * est.sigma.max()) if est.sigma.size else 0.0
+            margin = self.k_sigma * est.sigma  # per obstacle: how far below the estimated gap it may be
             deformation = self._deformation(est)
             spliced = self.world.replan(self.cycle, self.progress, self.reference, margin, deformation)
             self.reference = self.reference if spliced is None else spliced

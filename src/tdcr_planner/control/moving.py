@@ -134,12 +134,12 @@ class MovingWorld:
         """Predicted velocity of each obstacle (zero for the still ones), (K, 3) mm/s."""
         return np.where(self.moving[:, None], self.predictor.velocity, 0.0)
 
-    def replan(self, cycle: int, progress: int, reference: Reference, margin_mm: float,
+    def replan(self, cycle: int, progress: int, reference: Reference, margin_mm: np.ndarray,
                deformation: tuple[np.ndarray, np.ndarray]) -> Reference | None:
         """One cycle of replanning: take a due answer (:class:`~tdcr_planner.control.replan.Replanner`),
         then ask again, for a remainder whose body (the model's plus the estimated ``deformation``,
-        arc lengths (m,) and offsets (m, 3) mm) keeps the clearance plus ``margin_mm`` (the
-        estimate's uncertainty, mm).
+        arc lengths (m,) and offsets (m, 3) mm) keeps the clearance from each moving obstacle plus
+        its ``margin_mm`` (K,) (the uncertainty of the estimated gap to it, mm).
 
         Returns the spliced reference when a new remainder was taken (its progress is
         ``progress``), else None. ClearanceLostError when no certified remainder has been found for
@@ -157,16 +157,16 @@ class MovingWorld:
             self._ask(cycle, progress, spliced or reference, margin_mm, deformation)
         return spliced
 
-    def _ask(self, cycle: int, progress: int, reference: Reference, margin_mm: float,
+    def _ask(self, cycle: int, progress: int, reference: Reference, margin_mm: np.ndarray,
              deformation: tuple[np.ndarray, np.ndarray]) -> None:
         period = self.link.period
         ahead = progress if self.blocked else min(progress + self._lag, reference.cycles - 1)
-        balls = PredictedBalls(self.predictor.frozen(), self.scene, self.moving)
+        balls = PredictedBalls(self.predictor.frozen(), self.scene, self.moving, margin_mm)
         deadline = time.monotonic() + 1e-3 * self.settings.deadline_ms
         self.replanner.submit(ReplanRequest(  # type: ignore[union-attr]
             cycle=cycle, apply_cycle=cycle + self._lag, t_apply=(cycle + self._lag) * period,
             progress=ahead, reference=reference, robot=self.robot, balls=balls,
-            clearance_mm=self.scene.clearance + margin_mm, deadline=deadline, deformation=deformation))
+            clearance_mm=self.scene.clearance, deadline=deadline, deformation=deformation))
 
     def _take(self, out: ReplanOutcome, cycle: int, progress: int, reference: Reference) -> Reference | None:
         self.stats.checks += 1

@@ -127,10 +127,10 @@ class PredictionSettings:
         obstacle is predicted to stay there (a crossing obstacle does not cross forever).
     """
 
-    window_s: float = 0.5
+    window_s: float = 1.0
     noise_mm: float = 0.5
     k_sigma: float = 3.6
-    horizon_s: float = 2.0
+    horizon_s: float = 6.0
 
     def __post_init__(self) -> None:
         for name in ("window_s", "noise_mm", "k_sigma", "horizon_s"):
@@ -265,12 +265,16 @@ class ScheduledBalls:
 
 class PredictedBalls:
     """The balls of a tracker's prediction (:meth:`ObstaclePredictor.balls`) for the obstacles
-    ``moving`` (K,) bool marks, plus each shape's bounding radius."""
+    ``moving`` (K,) bool marks, plus each shape's bounding radius and ``margin`` (K,) mm (the
+    uncertainty of the robot's body's gap to it, say; default 0)."""
 
-    def __init__(self, predictor: ObstaclePredictor, scene: Scene, moving: ArrayLike) -> None:
+    def __init__(self, predictor: ObstaclePredictor, scene: Scene, moving: ArrayLike,
+                 margin: ArrayLike | None = None) -> None:
         self.predictor = predictor
         self.obstacles = np.flatnonzero(np.asarray(moving, dtype=bool))
-        self._radius = np.array([scene.obstacles[k].bounding_radius for k in self.obstacles])
+        extra = np.zeros(scene.n_obstacles) if margin is None else np.asarray(margin, dtype=float)
+        self._radius = np.array([scene.obstacles[k].bounding_radius for k in self.obstacles]) \
+            + extra[self.obstacles]
 
     def balls(self, t0: np.ndarray, t1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         centres, radii = self.predictor.balls(t0, t1)
