@@ -45,7 +45,8 @@ from tdcr_planner.link.sim import SimLink
 from tdcr_planner.planning.plan import Plan
 
 PLAN = Path(__file__).resolve().parent.parent / "tests" / "data" / "case3_plan_seed1.json"
-HONEST_RUNS = int(sys.argv[1]) if len(sys.argv) > 1 else 100
+#: Honest runs counted for false faults (the first command-line argument overrides it).
+HONEST_RUNS = 100
 PERIOD = 0.04
 ONSETS = (25, 45, 65)
 BIASES = ((5, 0, 0), (-5, 0, 0), (0, 5, 0), (0, 0, -5), (10, 0, 0), (0, -10, 0))
@@ -140,9 +141,10 @@ def _finite(x):
 
 
 def main():
+    runs = int(sys.argv[1]) if len(sys.argv) > 1 else HONEST_RUNS
     plan = Plan.load(PLAN)
     t0 = time.perf_counter()
-    honest = [_run(plan, seed) for seed in range(HONEST_RUNS)]
+    honest = [_run(plan, seed) for seed in range(runs)]
     biased = [(round(float(np.linalg.norm(b))), onset, _run(plan, seed, b, onset))
               for seed in range(3) for onset in ONSETS for b in BIASES]
     dist = lambda est: [d for *_, d in est.record]  # noqa: E731
@@ -157,7 +159,7 @@ def main():
             hit = np.flatnonzero(stat(dist(est))[onset:] > bound)
             caught.append((size, hit[0] * PERIOD if hit.size else np.inf))
         out[name] = {"bound": round(float(bound), 2), "latency": _latencies(caught)}
-    print(json.dumps({"bench": "consistency", "honest_runs": HONEST_RUNS, "tests": out,
+    print(json.dumps({"bench": "consistency", "honest_runs": runs, "tests": out,
                       "honest_drift_mm": round(max(_drift(e) for e in honest), 2),
                       "goal": {"latency_s": 1.0, "honest_false_faults": 0},
                       "wall_s": round(time.perf_counter() - t0, 1)}))

@@ -37,7 +37,8 @@ from tdcr_planner.sim.sensors import Sensors
 
 PLAN = Path(__file__).resolve().parent.parent / "tests" / "data" / "case3_plan_seed1.json"
 ONSET = 25  # feedbacks (1 s at 25 Hz) before the fault starts; the robot is moving by then
-HONEST_RUNS = int(sys.argv[1]) if len(sys.argv) > 1 else 100
+#: Honest runs counted for false faults (the first command-line argument overrides it).
+HONEST_RUNS = 100
 PERIOD = 0.04
 RAMP = 0.015  # s of delay per s, the delay ramp's
 #: The delay ramp is measured from when its delay reaches PROTOCOL.md's 0.2 s (stale), not its start.
@@ -150,19 +151,20 @@ def honest_runs(plan, n):
 
 
 def main():
+    runs = int(sys.argv[1]) if len(sys.argv) > 1 else HONEST_RUNS
     plan = Plan.load(PLAN)
     faults = {}
     with tempfile.TemporaryDirectory() as tmp:
         for mode in ["stuck", *CORRUPT]:
             faults[mode] = fault_run(plan, mode, Path(tmp) / f"{mode}.csv")
     t = time.perf_counter()
-    false = honest_runs(plan, HONEST_RUNS)
+    false = honest_runs(plan, runs)
     goal = {m: (1.0 if m.startswith("tip_bias") else 0.5) for m in faults}
     print(json.dumps({"faults": faults,
                       "within_goal": sorted(m for m, r in faults.items()
                                             if r["caught"] and r.get("latency_s") is not None
                                             and r["latency_s"] <= goal[m]),
-                      "honest_runs": HONEST_RUNS, "honest_false_faults": false,
+                      "honest_runs": runs, "honest_false_faults": false,
                       "honest_s": round(time.perf_counter() - t, 1)}))
 
 

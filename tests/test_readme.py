@@ -57,3 +57,35 @@ def test_the_readmes_cli_example_runs(tmp_path, monkeypatch, capsys):
             json.loads(out.strip().splitlines()[-1])  # the result, as one JSON object
     for name in ("plan.json", "plan.png", "run.csv", "run.png", "run.html", "run.gif"):
         assert (tmp_path / name).stat().st_size > 0, name
+
+
+def test_the_make_targets_and_install_the_readme_names_exist():
+    """``make docs``, ``make bench`` and ``pip install -e .`` in the README's prose: the Makefile has
+    the targets (``make test`` runs the docs build) and installs the package the same way."""
+    makefile = (ROOT / "Makefile").read_text()
+    for target in ("test", "demo", "docs", "bench"):
+        assert re.search(rf"^{target}:", makefile, re.M), target
+    assert re.search(r"pip install .*-e", makefile)
+    for name in re.findall(r"`make (\w+)`", README):
+        assert re.search(rf"^{name}:", makefile, re.M), name
+
+
+def test_every_benchmark_make_bench_runs_imports(monkeypatch):
+    """``make bench`` runs every ``benchmarks/bench_*.py``: each one imports (what a refactor of the
+    package breaks first) without running (its work is under ``__main__``)."""
+    import importlib.util
+    import sys
+
+    scripts = sorted((ROOT / "benchmarks").glob("bench_*.py"))
+    assert len(scripts) >= 10
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))  # as a script's own folder is, some import others
+    for script in scripts:
+        name = f"_bench_{script.stem}"
+        spec = importlib.util.spec_from_file_location(name, script)
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module  # dataclasses look their module up there
+        try:
+            spec.loader.exec_module(module)
+        finally:
+            del sys.modules[name]
+        assert callable(getattr(module, "main", None)) or "__main__" in script.read_text(), script.name
