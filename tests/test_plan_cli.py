@@ -239,7 +239,7 @@ def test_unknown_preset_and_options_are_refused(tmp_path, capsys):
     with pytest.raises(ValueError, match=r"unknown preset 'fast' \(valid: paper, default\)"):
         plan(Robot.default(), load_scene("case1"), "code", preset="fast")
     # An unknown option is the user's bad value (an InputError), and the message lists the valid ones.
-    with pytest.raises(InputError, match=r"unknown option 'generations' of code \(valid: callback, "
+    with pytest.raises(InputError, match=r"unknown option 'generations' of code \(valid: anytime, callback, "
                                          r"key_frames, margin_mm, maxiter, mutation, patience, "):
         plan(Robot.default(), load_scene("case1"), "code", generations=3)
     assert main(["plan", "--scene", "case1", "--preset", "fast", "--out", str(tmp_path / "p.json")]) == 2
