@@ -206,3 +206,24 @@ def test_a_breathing_obstacle_is_tracked_and_kept_clear(plan):
 def test_a_still_scene_runs_as_before(plan):
     run = tp.simulate(plan, seed=0, settings=tp.SimulationSettings(max_cycles=5))
     assert run.replan is None and "replans" not in run.summary().to_dict()
+
+
+@pytest.mark.slow
+def test_an_mcap_recording_draws_a_moving_obstacle_where_it_was_tracked(plan, tmp_path):
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    scene = _crossing(plan)
+    short = tp.SimulationSettings(max_cycles=150)
+    tp.simulate(plan, scene, seed=0, mcap=tmp_path / "run.mcap", settings=short)
+    with open(tmp_path / "run.mcap", "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        moving, still = [], []
+        for _, _, _, msg in reader.iter_decoded_messages(topics=["/tdcr/scene"]):
+            for e in msg.entities:
+                if e.id in ("obstacle/5", "obstacle/0"):
+                    p = e.spheres[0].pose.position
+                    (moving if e.id == "obstacle/5" else still).append([p.x, p.y, p.z])
+    assert len(moving) >= 140 and len(still) < len(moving)  # the moving one every cycle
+    assert 1e3 * np.linalg.norm(np.subtract(moving[-1], moving[0])) > 30.0
+    np.testing.assert_allclose(still[0], still[-1])

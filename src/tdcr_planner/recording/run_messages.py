@@ -96,10 +96,12 @@ class RunMessages:
     robot : Robot
         For the planned body (the backbone of the row's reference actuation ``ref_*``).
     scene : Scene
-        Its obstacles are drawn in their shapes; its clearance is the required one.
+        Its obstacles are drawn in their shapes; its clearance is the required one. A row that
+        holds an obstacle's tracked position (``obs_j_x..z``, a run among moving obstacles) draws
+        that obstacle there, every cycle.
     period : float
-        Control period, s: the obstacles are sent again every ``refresh_s`` of run time (a viewer
-        that joins late, or seeks in a recording, sees them), the bodies every cycle.
+        Control period, s: the still obstacles are sent again every ``refresh_s`` of run time (a
+        viewer that joins late, or seeks in a recording, sees them), the bodies every cycle.
     refresh_s : float
     """
 
@@ -159,8 +161,14 @@ class RunMessages:
             "scale_invariant": False, "points": [_point(p) for p in pts],
             "color": dict(zip("rgba", _BODY_COLORS[name], strict=True))}])
             for name, pts in bodies.items() if np.all(np.isfinite(pts))]
+        tracked = {j: _xyz(row, f"obs_{j}") for j in range(self.scene.n_obstacles) if f"obs_{j}_x" in row}
+        # Only the obstacles that are not where the scene has them (a still one's log repeats it).
+        tracked = {j: p for j, p in tracked.items() if np.all(np.isfinite(p))
+                   and not np.allclose(p, self.scene.obstacles[j].position, rtol=0.0, atol=1e-9)}
         if round(_value(row, "cycle")) % self.every == 0:
-            entities += [{**e, "timestamp": stamp} for e in self._obstacles]
+            entities += [{**e, "timestamp": stamp} for j, e in enumerate(self._obstacles) if j not in tracked]
+        entities += [{**_obstacle_entity(j, self.scene.obstacles[j].placed(p)), "timestamp": stamp}
+                     for j, p in tracked.items()]
         return entities
 
 
