@@ -202,3 +202,15 @@ def test_a_reproduced_table_draws_its_own_bar_on_a_terminal(tty_stderr, tmp_path
     run(tmp_path, 2, False, False)
     run(tmp_path, 2, False, lambda fraction, text: calls.append((fraction, text)))
     assert stream.getvalue() == before and calls == [(0.5, "half way"), (1.0, "done")]
+
+
+def test_simulate_reports_its_cycles_to_a_progress_callable():
+    import tdcr_planner as tp
+
+    plan = tp.Plan.load("tests/data/case3_plan_seed1.json")
+    seen = []
+    run = tp.simulate(plan, seed=0, settings=tp.SimulationSettings(
+        max_cycles=8, progress=lambda fraction, text: seen.append((fraction, text))))
+    assert len(seen) == run.cycles == 8
+    fractions = [f for f, _ in seen]
+    assert fractions == sorted(fractions) and 0 < fractions[0] and seen[-1][1] == "cycle 8"

@@ -29,6 +29,7 @@ from .control.loop import ClosedLoop, LoopSettings, RunRecorder, RunResult
 from .control.reference import DEFAULT_SPEED, DEFAULT_TIP_SPEED
 from .errors import InputError, NotCertifiedError
 from .estimation.calibration import parse_arc_lengths
+from .io.progress import Progress, ProgressOption, reporting
 from .link import LINKS, link_scheme, open_robot_link
 from .link.base import REAL_ROBOT_MARKERS
 from .model.robot import Robot
@@ -81,6 +82,9 @@ class SimulationSettings(LoopSettings):
     recover_s : float or None
         How long a gap's lower bound may stay below the clearance while the reference is held
         (:class:`LoopSettings`; here 2 s by default).
+    progress : bool, callable or None
+        A ``tqdm.auto`` bar of the cycles in a terminal or a notebook (``True``), none
+        (``False``/None), or ``progress(fraction, text)`` called instead (:mod:`tdcr_planner.io.progress`).
     tracker_latency_ms, tracker_noise_mm : float
         The simulated obstacle tracker of a scene with moving obstacles on the simulated robot:
         the age of its reports, ms, and each coordinate's noise, mm (``run --tracker-latency-ms``,
@@ -102,6 +106,7 @@ class SimulationSettings(LoopSettings):
     recover_s: float | None = 2.0
     tracker_latency_ms: float = 40.0
     tracker_noise_mm: float = 0.5
+    progress: ProgressOption = True
     live: str | None = None
 
     def simulated_tracker(self, scene: Scene, seed: int) -> SimulatedTracker:
@@ -194,7 +199,7 @@ def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller =
     """Execute ``plan`` in closed loop (UKF shape estimate + refiner) on a simulated or real robot.
 
     Certifies the plan's motion in ``scene`` and timed at the control period, then runs a
-    :class:`~tdcr_planner.control.loop.ClosedLoop` session.
+    :class:`~tdcr_planner.control.loop.ClosedLoop` session; the result holds both certificates.
 
     Parameters
     ----------
@@ -233,7 +238,6 @@ def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller =
     Returns
     -------
     RunResult
-        With the two certificates checked before moving; ``result.summary()`` is ``run --json``.
 
     Raises
     ------
@@ -259,10 +263,12 @@ def simulate(plan: Plan, scene: Scene | None = None, refiner: str | Controller =
     plan_cert, reference, ref_cert = _certified_reference(plan, still, period, settings, force)
     controller = CONTROLLERS[refiner](plan.robot, still, period, **dict(settings.refiner_options)) \
         if isinstance(refiner, str) else refiner
-    recorder = _recorder(log, settings.overwrite, markers, callback, mcap, settings.live)
     link, tracker = _link_and_tracker(link, tracker, plan, scene, seed, period, settings, markers)
-    result = ClosedLoop(plan, link, controller, estimator, reference=reference, scene=scene,
-                        settings=settings, recorder=recorder, force=force, tracker=tracker).run()
+    with reporting(settings.progress, "simulate") as report:
+        recorder = _recorder(log, settings.overwrite, markers, _reported(callback, report, reference.cycles),
+                             mcap, settings.live)
+        result = ClosedLoop(plan, link, controller, estimator, reference=reference, scene=scene,
+                            settings=settings, recorder=recorder, force=force, tracker=tracker).run()
     return dataclasses.replace(result, plan_certificate=plan_cert, reference_certificate=ref_cert)
 
 
@@ -298,6 +304,20 @@ def _link_and_tracker(link: RobotLink | str | None, tracker: Tracker | None, pla
     if tracker is None and scene.moving.any() and not link.realtime:
         tracker = settings.simulated_tracker(scene, seed)
     return link, tracker
+
+
+def _reported(callback: Callable[[int, LogRow], None] | None, report: Progress | None,
+              cycles: int) -> Callable[[int, LogRow], None] | None:
+    """``callback`` (k, row) that also reports cycle k + 1 of ``cycles`` to ``report`` (none: itself)."""
+    if report is None:
+        return callback
+
+    def both(k: int, row: LogRow) -> None:
+        report(min(1.0, (k + 1) / cycles), f"cycle {k + 1}")  # a replanned reference may run longer
+        if callback is not None:
+            callback(k, row)
+
+    return both
 
 
 def _recorder(log: str | Path | RunRecorder | None, overwrite: bool, markers: np.ndarray | None,

@@ -442,7 +442,7 @@ def _run_closed(first: _Session, scene: Scene, link: RobotLink, refiner: str | C
             callback(k + 1, first.cycles)
 
     run = simulate(first.route, scene, refiner, link, estimator=estimator, callback=progress,
-                   settings=SimulationSettings(speed=first.speed))
+                   settings=SimulationSettings(speed=first.speed, progress=progress is None))
     if run.interrupted:  # the loop told the robot to hold and said bye: it stays there
         raise KeyboardInterrupt
     return run

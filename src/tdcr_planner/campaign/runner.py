@@ -84,6 +84,18 @@ def _record(results: ResultsDB, spec: RunSpec, res: TaskResult, ids: tuple[int, 
     return outcome
 
 
+def _pending(results: ResultsDB, unique: list[RunSpec], runs: int, resume: bool,
+             db: Path) -> tuple[list[RunSpec], list[tuple[int, int]]]:
+    """The runs of ``unique`` not yet in ``results`` and their (experiment, planner) ids; ConfigError
+    for a database that holds runs when not ``resume``: two campaigns never mix by accident."""
+    done = results.finished_keys()
+    if done and not resume:
+        raise ConfigError(f"--db {db}: holds {results.count_runs()} runs already; pass --resume to "
+                          "continue that campaign or give another --db")
+    todo = [s for s in unique if s.key not in done]
+    return todo, [(results.experiment_id(s, runs), results.planner_id(s)) for s in todo]
+
+
 def run_campaign(robot: Robot, scenes: Sequence[Scene], methods: Sequence[MethodConfig], db: str | Path, *,
                  runs: int = 1, time_budget_s: float | None = None, seed: int = 0,
                  engine: Engine | None = None, resume: bool = False, plans_dir: str | Path | None = None,
@@ -104,14 +116,12 @@ def run_campaign(robot: Robot, scenes: Sequence[Scene], methods: Sequence[Method
     runs : int
         Seeds per scene and method.
     time_budget_s : float, optional
-        Every method's ``time_budget_s`` (None: each method's default), but the paper preset's
-        (``code:preset=paper``, ``de:preset=paper``): that is the paper's one full search, uncut
-        (:attr:`MethodConfig.full_search <tdcr_planner.campaign.spec.MethodConfig.full_search>`).
+        Every method's ``time_budget_s`` (None: its default) but the paper preset's, the paper's one
+        full search (:attr:`MethodConfig.full_search <tdcr_planner.campaign.spec.MethodConfig.full_search>`).
     seed : int
         First seed.
     engine : Engine, optional
-        Where runs execute (default ``Engine()``: a LocalCluster of this
-        machine's cores); entered and left here.
+        Where runs execute (default ``Engine()``: a LocalCluster of this machine's cores).
     resume : bool
         Skip runs whose key is already in ``db``. Without it, a database that
         holds runs is refused (ConfigError), so two campaigns never mix by accident.
@@ -131,6 +141,13 @@ def run_campaign(robot: Robot, scenes: Sequence[Scene], methods: Sequence[Method
     CampaignResult
         Every run is in ``db``; a run's failure (a bad scene, a dead worker,
         a timeout) is a row there, not an exception.
+
+    Examples
+    --------
+    Two methods on 10 sparse scenes (minutes: not a doctest; test_campaign runs small ones):
+
+    >>> scenes = generate_scenes(robot, "sparse", 10, rng=0)  # doctest: +SKIP
+    >>> out = tp.run_campaign(robot, scenes, parse_methods("default,rrtstar"), "r.db")  # doctest: +SKIP
     """
     t0 = time.perf_counter()
     db = Path(db)
@@ -139,12 +156,7 @@ def run_campaign(robot: Robot, scenes: Sequence[Scene], methods: Sequence[Method
     unique = list({s.key: s for s in specs}.values())  # a scene given twice is one scene
     engine = engine if engine is not None else Engine()
     with ResultsDB(db) as results:
-        done = results.finished_keys()
-        if done and not resume:
-            raise ConfigError(f"--db {db}: holds {results.count_runs()} runs already; pass --resume to "
-                              "continue that campaign or give another --db")
-        todo = [s for s in unique if s.key not in done]
-        ids = [(results.experiment_id(s, runs), results.planner_id(s)) for s in todo]
+        todo, ids = _pending(results, unique, runs, resume, db)
         ran = failed = retried = crashed = 0
         if on_start is not None:
             on_start(len(todo), len(unique) - len(todo))

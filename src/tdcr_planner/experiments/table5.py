@@ -91,7 +91,7 @@ def _run_one(plan: Plan, controller: str, seed: int, log_path: Path, plant: str 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UncertifiedMotionWarning)
         res = simulate(plan, refiner=controller, seed=seed, log=log_path, force=True,
-                       settings=SimulationSettings(plant=plant, recover_s=None))
+                       settings=SimulationSettings(plant=plant, recover_s=None, progress=None))
     s = {k: v for k, v in res.summary().to_dict().items()
          if k not in ("plan_certified_clearance_mm", "reference_certified_clearance_mm")}
     s["intruded_count"] = len(res.intruded)

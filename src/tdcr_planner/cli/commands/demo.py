@@ -75,7 +75,7 @@ def _run_case3(out: Path, plan_code: int, quiet: bool) -> int:
     from ...control.loop import EXIT_COLLIDED
     from ...io.files import atomic_write_text
     from ...io.runlog import read_run_log
-    from ...pipeline import simulate
+    from ...pipeline import SimulationSettings, simulate
     from ...planning.plan import Plan
     from ...viz.interactive import write_html
     from ...viz.run_plots import figure13, plot_run
@@ -88,7 +88,7 @@ def _run_case3(out: Path, plan_code: int, quiet: bool) -> int:
             bar.update(1)
 
         res = simulate(plan, refiner="mpc", seed=0, log=out / "run_case3.csv", force=True,
-                       callback=cycle_done)
+                       callback=cycle_done, settings=SimulationSettings(progress=None))
     s = res.summary()
     log = read_run_log(out / "run_case3.csv")
     plot_run(log, plan.scene, out / "run_case3.png", title=f"hybrid loop on case3 ({s.result})")

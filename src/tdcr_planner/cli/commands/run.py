@@ -243,7 +243,8 @@ def _settings(args: argparse.Namespace, markers: Iterable[float] | None) -> Simu
                               overwrite=args.overwrite, markers=None if markers is None else tuple(markers),
                               confidence=args.confidence, settle_s=args.settle_s, recover_s=args.recover_s,
                               tracker_latency_ms=args.tracker_latency_ms,
-                              tracker_noise_mm=args.tracker_noise_mm, replan=replan, live=args.live)
+                              tracker_noise_mm=args.tracker_noise_mm, replan=replan, live=args.live,
+                              progress=None)  # the command draws its own bar
 
 
 def _add_moving_options(p: argparse.ArgumentParser) -> None:
