@@ -659,17 +659,17 @@ class ClosedLoop:
         fb = self.feedback
         self._observe(self.cycle)
         est = self._estimate()
+        margin = self.k_sigma * est.sigma  # per obstacle: how far below the estimated gap it may be
         if self.world is not None:  # before the timing: in simulation a due replan runs here
-            margin = self.k_sigma * est.sigma  # per obstacle: how far below the estimated gap it may be
-            deformation = self._deformation(est)
-            spliced = self.world.replan(self.cycle, self.progress, self.reference, margin, deformation)
+            spliced = self.world.replan(self.cycle, self.progress, self.reference, margin,
+                                        lambda: self._deformation(est))
             self.reference = self.reference if spliced is None else spliced
         t1 = time.perf_counter()
         window = self.reference.window(self.progress, self.controller.horizon)
         self._held = self._keep_clearance(est) or (self.world is not None and self.world.blocked)
         if self._held:
             window = window.held()
-        self.controller.gap_margin = self.k_sigma * est.sigma
+        self.controller.gap_margin = margin
         res = self.controller.step(self.encoders, est.body, window)
         t2 = time.perf_counter()
         true_gap, true_body = self._truth(self.cycle)

@@ -123,8 +123,8 @@ class MovingWorld:
             off = np.linalg.norm(np.where(seen[:, None], report.positions, self._home) - self._home, axis=1)
             self.moving |= seen & (off > STILL_TOLERANCE_MM) & ~self.scene.moving
         now = np.where((self.moving & self.predictor.seen)[:, None], self.predictor.predict(t), self._home)
-        now = np.where(self.scene.moving[:, None] & ~self.predictor.seen[:, None],
-                       np.array([ob.at(t).position for ob in self.scene.obstacles]).reshape(-1, 3), now)
+        for k in np.flatnonzero(self.scene.moving & ~self.predictor.seen):  # no report of it yet
+            now[k] = self.scene.obstacles[k].at(t).position
         self.positions = now
         self.known = self.scene.placed(now)
         return self.known
@@ -135,11 +135,12 @@ class MovingWorld:
         return np.where(self.moving[:, None], self.predictor.velocity, 0.0)
 
     def replan(self, cycle: int, progress: int, reference: Reference, margin_mm: np.ndarray,
-               deformation: tuple[np.ndarray, np.ndarray]) -> Reference | None:
+               deformation: Callable[[], tuple[np.ndarray, np.ndarray]]) -> Reference | None:
         """One cycle of replanning: take a due answer (:class:`~tdcr_planner.control.replan.Replanner`),
-        then ask again, for a remainder whose body (the model's plus the estimated ``deformation``,
-        arc lengths (m,) and offsets (m, 3) mm) keeps the clearance from each moving obstacle plus
-        its ``margin_mm`` (K,) (the uncertainty of the estimated gap to it, mm).
+        then ask again, for a remainder whose body (the model's plus the estimated deformation,
+        arc lengths (m,) and offsets (m, 3) mm, which ``deformation()`` computes when a request is
+        made) keeps the clearance from each moving obstacle plus its ``margin_mm`` (K,) (the
+        uncertainty of the estimated gap to it, mm).
 
         Returns the spliced reference when a new remainder was taken (its progress is
         ``progress``), else None. ClearanceLostError when no certified remainder has been found for
@@ -158,7 +159,7 @@ class MovingWorld:
         return spliced
 
     def _ask(self, cycle: int, progress: int, reference: Reference, margin_mm: np.ndarray,
-             deformation: tuple[np.ndarray, np.ndarray]) -> None:
+             deformation: Callable[[], tuple[np.ndarray, np.ndarray]]) -> None:
         period = self.link.period
         ahead = progress if self.blocked else min(progress + self._lag, reference.cycles - 1)
         balls = PredictedBalls(self.predictor.frozen(), self.scene, self.moving, margin_mm)
@@ -166,7 +167,7 @@ class MovingWorld:
         self.replanner.submit(ReplanRequest(  # type: ignore[union-attr]
             cycle=cycle, apply_cycle=cycle + self._lag, t_apply=(cycle + self._lag) * period,
             progress=ahead, reference=reference, robot=self.robot, balls=balls,
-            clearance_mm=self.scene.clearance, deadline=deadline, deformation=deformation))
+            clearance_mm=self.scene.clearance, deadline=deadline, deformation=deformation()))
 
     def _take(self, out: ReplanOutcome, cycle: int, progress: int, reference: Reference) -> Reference | None:
         self.stats.checks += 1
