@@ -109,8 +109,9 @@ def test_a_healthy_robot_with_noise_jitter_and_dropouts_passes():
      5, r"ack_seq: the robot has acknowledged no command \(only the hello\) for 5 feedbacks while commands "
         r"up to 4 were sent"),
     ("delay ramp", lambda k, fb: dataclasses.replace(fb, t=fb.t - 0.015 * fb.t),
-     # the feedback's delay grows by 0.015 s per s: 0.2 s plus the drift allowance after 14.3 s
-     360, r"robot_clock: the robot's timestamps fell 0\.2\d+ s behind the controller's clock for 3 "),
+     # the feedback's delay grows by 0.015 s per s: 0.2 s plus the drift allowance (0.2 ms/s) after
+     # 13.5 s, and 3 in a row
+     340, r"robot_clock: the robot's timestamps fell 0\.2\d+ s behind the controller's clock for 3 "),
     ("estop bit", at(2, status=STATUS_ESTOP),
      3, r"status: the robot reports estop \(bit 0\) \(status 1\)"),
     ("limit bit", at(2, status=STATUS_LIMIT),
@@ -122,6 +123,20 @@ def test_each_fault_stops_the_run_with_its_name_and_cycle(mode, fault, cycle, me
     with pytest.raises(RobotFault, match=rf"^robot fault at cycle {cycle}: {message}") as info:
         drive(RobotChecks(ROBOT), 400, fault)
     assert info.value.cycle == cycle and info.value.fault == message.split(":")[0]
+
+
+@pytest.mark.parametrize(("ppm", "stale"), [(150, False), (300, True)])
+def test_a_robot_clock_within_200_ppm_of_the_controllers_is_not_stale(ppm, stale):
+    # two crystal clocks differ by up to 200 ppm: allowed; a tight stale_s (5 ms) makes it matter
+    # within 1500 cycles (60 s): 300 ppm is 100 ppm beyond the allowance, 5 ms behind after 50 s
+    def slow(k, fb):
+        return dataclasses.replace(fb, t=fb.t * (1 - ppm * 1e-6))
+    checks = RobotChecks(ROBOT, CheckSettings(stale_s=0.005))
+    if stale:
+        with pytest.raises(RobotFault, match=r"robot_clock: the robot's timestamps fell 0\.005\d* s behind"):
+            drive(checks, 1500, slow)
+    else:
+        assert all(fb is not None for fb in drive(checks, 1500, slow))
 
 
 def test_acknowledgements_lagging_ever_more_commands_are_a_fault():

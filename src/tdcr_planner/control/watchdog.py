@@ -120,7 +120,9 @@ class CheckSettings:
     following_fraction : float
         Least part (0..1) of the commanded motion the encoders must make over that window.
     clock_drift : float
-        Largest rate difference between the robot's clock and the controller's, s per s.
+        Largest rate difference between the robot's clock and the controller's, s per s (the
+        default, 200 ppm, covers two crystal clocks of 50-100 ppm each; a larger allowance lets a
+        growing delay pass longer before it is stale).
     ack_lag_max : int
         Most commands the acknowledged one may lag behind the last one sent.
     consistency_window : int
@@ -140,7 +142,7 @@ class CheckSettings:
     reach_margin_mm: float = REACH_MARGIN_MM
     following_periods: int = 10
     following_fraction: float = 0.25
-    clock_drift: float = 1e-3
+    clock_drift: float = 2e-4
     ack_lag_max: int = 12
     consistency_window: int = 20
     consistency_p: float = 1e-6
