@@ -14,7 +14,15 @@ fault off, and the tests are replayed on them offline:
 - ``window_at_honest_max`` and ``cusum_at_honest_max``: the same mean, and Page's CUSUM of the
   capped normalised innovation squared less 3, each against 1.1 times its largest value over the
   honest runs: the fastest either test can be with no false fault in these runs, its bound fitted
-  to them (a lower bound on the latency, not a design).
+  to them (a lower bound on the latency, not a design);
+- ``step_at_honest_max`` and ``step_unexplained_at_honest_max``: the bias is a step, so a
+  two-window change-point test on the residual (the measured tip pose less the model's at the
+  encoders, each measurement's increment taken at one state, the prior's): the change of its mean
+  over the last ``STEP_W`` measurements from the ``STEP_W`` before, its position part (mm), and
+  the part of that change no change of the estimator's state explains (weighted least squares
+  through the measurement model's Jacobian, position over ``STEP_SIGMA`` mm and direction over
+  ``STEP_SIGMA_DIR``: a tip that really moves turns too, a biased tracker's does not), each
+  against 1.1 times its honest maximum, as above.
 
 Per test: honest false faults, and per bias size the latency from the onset (median, max, part
 within 1 s; a bias never caught counts as infinite, printed null). ``honest_drift_mm``: over the
@@ -54,6 +62,8 @@ BIASES = ((5, 0, 0), (-5, 0, 0), (0, 5, 0), (0, 0, -5), (10, 0, 0), (0, -10, 0))
 OFF = CheckSettings(consistency_p=1e-300)
 CAP = float(chi2.ppf(1 - CheckSettings().consistency_p, 6))
 LAG = 6  # measurements: the honest drift's window
+STEP_W = 3  # measurements per window of the step tests
+STEP_SIGMA, STEP_SIGMA_DIR = 1.0, 0.01  # weights of the unexplained step: mm, unit vector
 
 
 class RecordingEstimator(ShapeEstimator):
@@ -61,12 +71,12 @@ class RecordingEstimator(ShapeEstimator):
 
     def __init__(self, robot):
         super().__init__(robot)
-        self.record = []  # (x_prior (4,), encoders (5,), tip (3,), Mahalanobis distance)
+        self.record = []  # (x_prior (4,), encoders (5,), z (6,), Mahalanobis distance)
 
     def update(self, z, encoders):
         super().update(z, encoders)
         if z is not None:
-            self.record.append((self.x_prior.copy(), self.encoders.copy(), np.asarray(z, float)[:3],
+            self.record.append((self.x_prior.copy(), self.encoders.copy(), np.asarray(z, float).copy(),
                                 self.mahalanobis))
 
 
@@ -116,12 +126,35 @@ def _cusum(distances, k=3.0):
     return np.array(out)
 
 
+def _steps(estimator):
+    """Per measurement (n,): the two windows' change of the residual's mean, its position part (mm)
+    and its part no change of state explains (weighted, see the module docstring)."""
+    rec, model = estimator.record, estimator.model
+    inc = [np.zeros(6)]
+    for (_, enc0, z0, _), (x, enc, z, _) in zip(rec[:-1], rec[1:], strict=True):
+        h = model.measure(np.stack([enc0, enc]), np.repeat(x[None], 2, axis=0))
+        inc.append((z - z0) - (h[1] - h[0]))
+    r = np.cumsum(inc, axis=0)
+    w = np.array([1 / STEP_SIGMA] * 3 + [1 / STEP_SIGMA_DIR] * 3)
+    position, unexplained = np.zeros(len(r)), np.zeros(len(r))
+    for j in range(2 * STEP_W - 1, len(r)):
+        change = r[j - STEP_W + 1:j + 1].mean(axis=0) - r[j - 2 * STEP_W + 1:j - STEP_W + 1].mean(axis=0)
+        x, enc = rec[j - STEP_W][0], rec[j - STEP_W][1]
+        states = x[None] + np.vstack([np.zeros(len(x)), 1e-4 * np.eye(len(x))])
+        h = model.measure(enc, states)
+        jac = w[:, None] * ((h[1:] - h[0]) / 1e-4).T  # (6, n), weighted
+        fit = np.linalg.lstsq(jac, w * change, rcond=None)[0]
+        position[j] = np.linalg.norm(change[:3])
+        unexplained[j] = np.linalg.norm(w * change - jac @ fit)
+    return position, unexplained
+
+
 def _drift(estimator):
     """Largest mean distance, mm, between the measured tip and the lagged estimate's (LAG measurements)."""
     rec, worst = estimator.record, 0.0
     for n in range(10, len(rec) - LAG + 1):  # after the filter's first convergence
         x0 = rec[n][0][None]
-        r = [tip - estimator.model.measure(enc, x0)[0][:3] for _, enc, tip, _ in rec[n:n + LAG]]
+        r = [z[:3] - estimator.model.measure(enc, x0)[0][:3] for _, enc, z, _ in rec[n:n + LAG]]
         worst = max(worst, float(np.linalg.norm(np.mean(r, axis=0))))
     return worst
 
@@ -148,15 +181,19 @@ def main():
     biased = [(round(float(np.linalg.norm(b))), onset, _run(plan, seed, b, onset))
               for seed in range(3) for onset in ONSETS for b in BIASES]
     dist = lambda est: [d for *_, d in est.record]  # noqa: E731
-    tests = {"window_at_honest_max": _window, "cusum_at_honest_max": _cusum}
+    steps = {id(e): _steps(e) for e in honest + [est for *_, est in biased]}
+    tests = {"window_at_honest_max": lambda e: _window(dist(e)),
+             "cusum_at_honest_max": lambda e: _cusum(dist(e)),
+             "step_at_honest_max": lambda e: steps[id(e)][0],
+             "step_unexplained_at_honest_max": lambda e: steps[id(e)][1]}
     out = {"current": {"honest_false_faults": sum(_current(plan.robot, dist(e)) is not None for e in honest),
                        "latency": _latencies([(s, np.inf if (k := _current(plan.robot, dist(e))) is None
                                                else max(0, k - on) * PERIOD) for s, on, e in biased])}}
     for name, stat in tests.items():
-        bound = 1.1 * max(stat(dist(e)).max() for e in honest)
+        bound = 1.1 * max(stat(e).max() for e in honest)
         caught = []
         for size, onset, est in biased:
-            hit = np.flatnonzero(stat(dist(est))[onset:] > bound)
+            hit = np.flatnonzero(stat(est)[onset:] > bound)
             caught.append((size, hit[0] * PERIOD if hit.size else np.inf))
         out[name] = {"bound": round(float(bound), 2), "latency": _latencies(caught)}
     print(json.dumps({"bench": "consistency", "honest_runs": runs, "tests": out,
