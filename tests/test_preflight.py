@@ -139,6 +139,61 @@ def test_settle_and_confidence_are_checked(plan):
             tp.SimulationSettings(**bad)
 
 
+
+#: A friction robot far from the estimator's model (friction, twist and stiffness spread at
+#: bench_safety.py's upper ends): at rest the estimate of its body is worst near the junction.
+_UNSEEN = {"model": "friction", "friction_coefficient": 0.4, "joint_stiffness": 30.0, "twist": 0.3,
+           "tendon_stiffness": 250.0, "stiffness_spread": 0.25}
+
+
+def _beside(plan: tp.Plan, s_mm: float):
+    """A sphere 1.9 mm from the unseen robot's true body at the plan's start at arc length ``s_mm``,
+    beyond it from the model's body (which it leaves certified clear), the robot's link (seed 0),
+    and the true gap, mm."""
+    from tdcr_planner.link import open_robot_link
+
+    robot = tp.Robot(plant=_UNSEEN, source="<unseen friction robot>")
+    link = open_robot_link("sim", robot, period=0.04, start=plan.actuations[0], seed=0)
+    s = plan.robot.backbone_arc_lengths(20)
+    true = link.true_body(s)
+    model = plan.robot.body_points(plan.robot.to_configuration(plan.actuations[0]), s)
+    k = int(np.argmin(np.abs(s - s_mm)))
+    away = (true[k] - model[k]) / np.linalg.norm(true[k] - model[k])
+    centre = true[k] + away * (2.0 + 0.5 * plan.robot.outer_diameter + 1.9)
+    scene = tp.Scene(centers=[centre], radii=[2.0], clearance=2.0, name="beside-the-junction")
+    return scene, link, float(scene.geometry.gaps(true, 0.5 * plan.robot.outer_diameter)[0])
+
+
+def _refusal(plan, scene, link, **settings) -> tp.StartNotClearError:
+    with pytest.raises(tp.StartNotClearError) as info:
+        tp.simulate(plan, scene, link=link, settings=tp.SimulationSettings(**settings))
+    return info.value
+
+
+def test_truly_unsafe_starts_beside_the_junction_of_an_unseen_robot_are_refused(plan):
+    g = plan.robot.geometry
+    for s_mm in (g.L1, g.L1 + g.Lmid + 0.1 * g.L2):  # the junction's weight about 1 at both
+        scene, link, true_gap = _beside(plan, s_mm)
+        assert plan.certify(scene).collision_free and true_gap < scene.clearance  # truly unsafe
+        refusal = _refusal(plan, scene, link)
+        assert refusal.obstacle == 0 and refusal.gap_lower_mm[0] <= true_gap  # and the bound covers it
+
+
+def test_the_settled_bound_adds_the_model_error_at_rest_in_quadrature(plan):
+    # One seeded window judged three ways: the same mean gap, and sigma^2 differing by
+    # settled_sigma_mm^2 + (settled_junction_sigma_mm w)^2 alone (LoopSettings).
+    s_mm = plan.robot.geometry.L1
+    bare = _refusal(plan, *_beside(plan, s_mm)[:2], settled_sigma_mm=0.0, settled_junction_sigma_mm=0.0)
+    unit = _refusal(plan, *_beside(plan, s_mm)[:2], settled_sigma_mm=0.0, settled_junction_sigma_mm=1.0)
+    default = _refusal(plan, *_beside(plan, s_mm)[:2])
+    np.testing.assert_allclose(default.gap_mm, bare.gap_mm)
+    w2 = unit.gap_sigma_mm[0] ** 2 - bare.gap_sigma_mm[0] ** 2  # the junction's weight, squared
+    assert 0.25 < w2 <= 1.0 + 1e-9
+    settings = tp.LoopSettings()
+    assert default.gap_sigma_mm[0] ** 2 - bare.gap_sigma_mm[0] ** 2 == pytest.approx(
+        settings.settled_sigma_mm ** 2 + settings.settled_junction_sigma_mm ** 2 * w2, rel=1e-9)
+    np.testing.assert_allclose(default.gap_lower_mm, default.gap_mm - settings.k_sigma * default.gap_sigma_mm)
+
 @pytest.mark.slow
 def test_over_udp_a_start_not_clear_is_refused_before_any_command(plan, monkeypatch):
     from link_helpers import wait_for

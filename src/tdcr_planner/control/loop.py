@@ -373,7 +373,10 @@ class LoopSettings:
         (settled_junction_sigma_mm w)^2 + s_w^2 / n)``, ``s_w`` the gap's standard deviation over
         the window's n estimates (the cycle-to-cycle noise that ``model_sigma_mm`` covers in a
         single estimate) and ``w`` the junction's weight as above. The two are the part of the
-        model error that does not average out at rest, before any motion built up hysteresis.
+        model error that does not average out at rest, before any motion built up hysteresis;
+        they are set by the measured coverage of the true settled gap by this bound at the nearest
+        obstacle, on held starts of simulated robots other than the benchmark's (user guide,
+        command-line tour, "Uncertainty and the pre-flight").
     settle_s : float
         The pre-flight: the start is held this long (whole periods, rounded) with the estimator
         running before the first motion command, and then each obstacle's settled gap lower
@@ -403,7 +406,7 @@ class LoopSettings:
     model_sigma_mm: float = 0.7
     junction_sigma_mm: float = 1.6
     settled_sigma_mm: float = 0.15
-    settled_junction_sigma_mm: float = 0.4
+    settled_junction_sigma_mm: float = 0.6
     replan: ReplanSettings = field(default_factory=ReplanSettings)
     prediction: PredictionSettings = field(default_factory=PredictionSettings)
 
