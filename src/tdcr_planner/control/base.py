@@ -108,6 +108,12 @@ class Controller(abc.ABC):
     scene: Scene | None = None
     #: Set by the loop when the world moves: each obstacle's predicted velocity (K, 3), mm/s.
     obstacle_velocity: np.ndarray | None = None
+    #: Set by the loop while the reference holds its goal (its final hold): the tip position
+    #: (3,) mm to steer from, the settled measured tip (:attr:`LoopSettings.goal_filter_s
+    #: <tdcr_planner.control.loop.LoopSettings.goal_filter_s>`); None: the estimated body's tip.
+    #: A controller that tracks the tip steers it to the goal from there and keeps the rest of the
+    #: body where it is: the goal is the tip's.
+    settled_tip: np.ndarray | None = None
     #: Whether it pushes the body away from obstacles on its own while the reference is held
     #: (the loop then holds the reference while a gap's lower bound is below the clearance).
     restores_clearance: bool = False

@@ -388,6 +388,14 @@ class LoopSettings:
         (the refiner pushes away) and resumes once it is restored; not restored within this many
         seconds, :class:`~tdcr_planner.errors.ClearanceLostError` (hold, bye). None (a session
         built by hand) never holds; ``simulate`` and ``run``: 2 s.
+    goal_filter_s : float
+        While the reference holds its goal (its final hold), the controller steers from the
+        measured tip, filtered with this time constant, s (an exponential average of its offset
+        from the model tip of the encoders, started at the estimate's, taking the measurements the
+        estimator accepted), and not from the estimated body's tip. At rest the measurement's
+        average is the tip, where the estimate's few shape parameters fit position and direction
+        together and leave up to 1-2 mm of position bias, and its noise (0.5 mm) steered
+        unfiltered makes the tip wander by as much.
     replan : ReplanSettings
         Checking the reference's remainder among moving obstacles and replacing it
         (:mod:`~tdcr_planner.control.replan`; only when the world moves).
@@ -404,6 +412,7 @@ class LoopSettings:
     junction_sigma_mm: float = 1.6
     settled_sigma_mm: float = 0.15
     settled_junction_sigma_mm: float = 0.4
+    goal_filter_s: float = 0.4
     replan: ReplanSettings = field(default_factory=ReplanSettings)
     prediction: PredictionSettings = field(default_factory=PredictionSettings)
 
@@ -422,6 +431,8 @@ class LoopSettings:
                                                and 0.0 < self.recover_s <= 600.0):
             raise InputError(f"recover_s must be None or a number of seconds in (0, 600], "
                              f"got {self.recover_s!r}")
+        if not (isinstance(self.goal_filter_s, int | float) and 0.0 < self.goal_filter_s <= 60.0):
+            raise InputError(f"goal_filter_s must be a number of seconds in (0, 60], got {self.goal_filter_s!r}")
         if not (isinstance(self.settle_s, int | float) and 0.0 <= self.settle_s <= 60.0):
             raise InputError(f"settle_s must be a number of seconds in [0, 60], got {self.settle_s!r}")
 
@@ -524,6 +535,7 @@ class ClosedLoop:
         self._result: RunResult | None = None
         self.known = self.scene
         self._held = False  # this cycle held the reference's progress
+        self._tip_offset: np.ndarray | None = None  # at the goal: the filtered measured tip less the model's
         self.world: MovingWorld | None = None
         if tracker is not None or self.scene.moving.any():
             track = None if tracker is None else as_tracker(tracker, self.scene.n_obstacles)
@@ -670,6 +682,7 @@ class ClosedLoop:
         if self._held:
             window = window.held()
         self.controller.gap_margin = margin
+        self.controller.settled_tip = self._settled_tip(est)
         res = self.controller.step(self.encoders, est.body, window)
         t2 = time.perf_counter()
         true_gap, true_body = self._truth(self.cycle)
@@ -679,6 +692,20 @@ class ClosedLoop:
                      true_gaps=true_gap, estimator_ms=est.ms, refiner_ms=1e3 * (t2 - t1),
                      est_gap_sigma=est.sigma, est_gap_lower=est.lower,
                      obstacles=None if self.world is None else self.world.positions.copy())
+
+    def _settled_tip(self, est: _Estimate) -> np.ndarray | None:
+        """While the reference holds its goal, the measured tip filtered over
+        ``settings.goal_filter_s`` (3,) mm (:class:`LoopSettings`); before it, None."""
+        if self.progress < self.reference.motion_cycles:
+            self._tip_offset = None
+            return None
+        model = self.robot.tip_position(self.robot.to_configuration(self.encoders))
+        if self._tip_offset is None:
+            self._tip_offset = est.body[-1] - model
+        if est.z is not None and self.estimator.last_update_status == "ok":
+            a = min(1.0, self.link.period / self.settings.goal_filter_s)
+            self._tip_offset = self._tip_offset + a * (est.z[:3] - model - self._tip_offset)
+        return model + self._tip_offset
 
     def _deformation(self, est: _Estimate) -> tuple[np.ndarray, np.ndarray]:
         """The estimated body less the model body of the encoders: arc lengths (m,) and offsets

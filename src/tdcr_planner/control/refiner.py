@@ -36,6 +36,16 @@ the shape's own gap and normal at the current shape. Below
 ``rho_f = sqrt(eps / 3)`` (where |phi'| peaks) phi is continued linearly so
 that the push never fades inside an obstacle.
 
+At the goal (the reference's final hold, :attr:`Controller.settled_tip` set) the tip is steered
+from the settled measured tip, the mid's error is left out (the deformed body cannot meet the
+model's mid and tip together, and the trade held the tip off its goal; the mid's weight then keeps
+the body where it is), and the barrier acts only within ``influence_mm`` beyond the scene's
+clearance: 0 past ``rho_0`` = clearance + influence, continued there with its value and slope
+(``phi(rho) - phi(rho_0) - phi'(rho_0) (rho - rho_0)``), as Khatib's (1986) potential fields act
+within an influence distance. Without it every obstacle, however far, pushes on every step, and
+the sum of those pushes held the tip 1-2 mm off its goal. During the motion the barrier is the
+paper's, everywhere, as the gaps' uncertainty was calibrated with it.
+
 Units of k_obs: the paper's 9e4 belongs to units the paper does not state. In
 mm it dominates the tracking terms at every distance: on case 3 it held the
 tip 9 mm off the goal and the mid 8 mm off its path with every obstacle more
@@ -110,6 +120,9 @@ class MPCSettings:
         Diagonal of R for the per-cycle actuation increment, 1/mm^2.
     k_obs : float
         Obstacle penalty weight, mm^2 (the paper's 9e4 is in unstated units).
+    influence_mm : float
+        At the goal, how far beyond the scene's clearance the obstacle penalty acts, mm
+        (``math.inf``: at any distance, as during the motion).
     epsilon : float
         Regulariser of 1 / (rho^2 + eps), mm^2 (not given by the paper).
     max_iterations : int
@@ -127,6 +140,7 @@ class MPCSettings:
     r_weights: tuple = (20.0, 20.0, 20.0, 20.0, 6.0)
     k_obs: float = 1e3
     epsilon: float = 1.0
+    influence_mm: float = 4.0
     max_iterations: int = 3
     tolerance: float = 1e-3
     osqp_eps: float = 1e-5
@@ -143,6 +157,8 @@ class MPCSettings:
             raise InputError(f"r_weights must be 5 numbers > 0, got {self.r_weights!r}")
         if self.k_obs < 0 or self.epsilon <= 0:
             raise InputError(f"need k_obs >= 0 and epsilon > 0, got {self.k_obs!r}, {self.epsilon!r}")
+        if not self.influence_mm > 0:
+            raise InputError(f"influence_mm must be > 0 (math.inf: everywhere), got {self.influence_mm!r}")
         if self.max_iterations < 1:
             raise InputError(f"max_iterations must be >= 1, got {self.max_iterations!r}")
 
@@ -197,8 +213,10 @@ class CondensedProblem:
     margin: np.ndarray | None = None
 
 
-def barrier(rho: ArrayLike, epsilon: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """phi(rho) = 1 / (rho^2 + eps), continued linearly below sqrt(eps / 3).
+def barrier(rho: ArrayLike, epsilon: float, influence: float = math.inf
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """phi(rho) = 1 / (rho^2 + eps), continued linearly below sqrt(eps / 3), 0 from ``influence``
+    (mm of rho) on, less its value and slope there below it (the module docstring).
 
     Returns
     -------
@@ -215,7 +233,12 @@ def barrier(rho: ArrayLike, epsilon: float) -> tuple[np.ndarray, np.ndarray, np.
     below = rho < rf
     phi = np.where(below, phi + dphi * (rho - rf), phi)
     d2phi = np.where(below, 0.0, d2phi)
-    return phi, dphi, d2phi
+    if not math.isfinite(influence):
+        return phi, dphi, d2phi
+    p0, d0, _ = barrier(max(influence, rf), epsilon)
+    inside = rho < influence
+    return (np.where(inside, phi - p0 - d0 * (rho - influence), 0.0), np.where(inside, dphi - d0, 0.0),
+            np.where(inside, d2phi, 0.0))
 
 
 class MPCRefiner(Controller):
@@ -291,6 +314,9 @@ class MPCRefiner(Controller):
         robot, scene, T = self.robot, self.scene, self.period
         points = np.asarray(points, dtype=float)
         x0 = self.shape_state(points)
+        goal = self.settled_tip is not None  # the reference holds its goal: steer the settled tip there
+        if goal:
+            x0 = np.concatenate([np.asarray(self.settled_tip, dtype=float), x0[3:]])
         clr = scene.clearance_of_points(points, self.arc_lengths, 0.5 * robot.outer_diameter)
         _, J = robot.actuation_jacobian(q_a, np.concatenate([self._jac_s, clr.closest_arc_length]))
         B = T * np.concatenate([J[0], J[1]], axis=0)  # (6, 5)
@@ -301,7 +327,11 @@ class MPCRefiner(Controller):
         U_ref = window.rate
         # Errors with dU = 0: the reference's own motion moves the state as the plan says (exact on the
         # plan, where B's constant linearisation would drift over the horizon), the corrections by B.
-        E = np.broadcast_to(x0 - window.current, window.state.shape)
+        # At the goal the mid's error is left out (the module docstring): its weight then keeps the
+        # body where it is, its error being its motion from now.
+        E = np.broadcast_to(np.concatenate([x0[:3] - window.current[:3],
+                                            np.zeros(3) if goal else x0[3:] - window.current[3:]]),
+                            window.state.shape)
         f = (self._C.T @ (E * self._Q) @ B).reshape(-1)
         centre = clr.closest_point - (clr.per_obstacle + self._gap_offset)[:, None] * clr.normal
         v = self.obstacle_velocity
@@ -334,7 +364,8 @@ class MPCRefiner(Controller):
         d = prob.closest + moved - prob.centre  # (N, K, 3)
         dist = np.sqrt(np.einsum("ikc,ikc->ik", d, d))
         rho = dist - self._gap_offset - (0.0 if prob.margin is None else prob.margin)
-        phi, dphi, d2phi = barrier(rho, s.epsilon)
+        influence = math.inf if self.settled_tip is None else self.scene.clearance + s.influence_mm
+        phi, dphi, d2phi = barrier(rho, s.epsilon, influence)
         value = s.k_obs * float(phi.sum())
         if not derivatives:
             return value, rho
