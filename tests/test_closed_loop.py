@@ -249,3 +249,33 @@ def test_run_plant_reaches_the_simulated_robot_and_udp_refuses_it(tmp_path, caps
                  "--log", str(tmp_path / "udp.csv"), "--quiet"])
     assert code == 2 and "plant does not apply to link 'udp://127.0.0.1:9'" in capsys.readouterr().err
     assert not (tmp_path / "udp.csv").exists()
+
+
+def test_in_the_final_hold_the_controller_steers_the_settled_measured_tip_to_the_goal(plan):
+    """During the motion the controller steers from the estimated body; from the reference's final
+    hold on, from the measured tip filtered over ``goal_filter_s``; the friction robot's true tip
+    then ends well within 1 mm of the goal (the estimate's own tip is about 1 mm off it here)."""
+    period = 1.0 / 25.0
+    link = open_link("sim", plan, seed=0, period=period)
+    controller = CONTROLLERS["mpc"](plan.robot, plan.scene, period)
+    reference = Reference.from_plan(plan, period)
+    seen = []
+    with tp.ClosedLoop(plan, link, controller, reference=reference, settings=tp.LoopSettings()) as loop:
+        loop.start()
+        while not loop.done:
+            progress = loop.progress
+            loop.step()
+            seen.append((progress, None if controller.settled_tip is None else controller.settled_tip.copy()))
+        result = loop.finish()
+    motion = reference.motion_cycles
+    assert all(tip is None for k, tip in seen if k < motion)
+    settled = np.array([tip for k, tip in seen if k >= motion])
+    assert len(settled) == reference.cycles - motion
+    # filtered: from cycle to cycle it moves far less than the 0.5 mm measurement noise
+    assert np.median(np.linalg.norm(np.diff(settled[5:], axis=0), axis=1)) < 0.15
+    assert result.safe and result.final_tip_error_mm < 0.6
+
+
+def test_goal_filter_s_is_validated():
+    with pytest.raises(ValueError, match=r"^goal_filter_s must be a number of seconds in \(0, 60\], got 0$"):
+        tp.LoopSettings(goal_filter_s=0)

@@ -103,6 +103,48 @@ def test_barrier_is_continuous_with_its_linear_extension():
     assert barrier(-5.0, eps)[0] > barrier(0.0, eps)[0] > barrier(rf, eps)[0]  # pushes out even inside
 
 
+def test_barrier_with_an_influence_distance_vanishes_past_it_with_its_slope():
+    eps, r0 = 1.0, 6.0
+    rho = np.array([-1.0, 0.2, 2.0, 5.0, r0 - 1e-7, r0 + 1e-7, 9.0, 50.0])
+    phi, dphi, d2phi = barrier(rho, eps, r0)
+    full, dfull, d2full = barrier(rho, eps)
+    assert np.all(phi[-3:] == 0.0) and np.all(dphi[-3:] == 0.0) and np.all(d2phi[-3:] == 0.0)
+    assert phi[4] == pytest.approx(0.0, abs=1e-10) and dphi[4] == pytest.approx(0.0, abs=1e-7)  # C1 at r0
+    p0, d0, _ = barrier(r0, eps)
+    np.testing.assert_allclose(phi[:5], full[:5] - p0 - d0 * (rho[:5] - r0))
+    np.testing.assert_allclose(dphi[:5], dfull[:5] - d0)
+    np.testing.assert_allclose(d2phi[:5], d2full[:5])
+    assert np.all(np.diff(phi[:6]) < 0)  # still a push away everywhere inside
+
+
+def test_at_the_goal_the_tip_is_steered_from_the_settled_tip_and_the_mid_is_free(robot, case1_plan):
+    """In the final hold the MPC steers from ``settled_tip``, leaves the mid's error out, and a far
+    obstacle's barrier is off; during the motion a far obstacle still pushes (the paper's barrier)."""
+    ref = Reference.from_plan(case1_plan)
+    k = ref.cycles - 1
+    a = ref.actuation[k]
+    far = Scene(centers=[ref.tip[k] + [0.0, 0.0, 14.0]], radii=[1.0], clearance=2.0, name="far")
+    ctl = MPCRefiner(robot, far)
+    points = cc_points(robot, ctl, a)
+    points[:] += [0.0, 3.0, 0.0]  # a deformed body: tip and mid both 3 mm off their references
+    window = ref.window(k, ctl.horizon)
+    moving = ctl.linearise(a, points, window)
+    assert np.linalg.norm(moving.f) > 0 and ctl.penalty(moving, np.zeros(5 * ctl.control_horizon))[0] > 0
+    tip = ref.tip[k] + [1.0, 0.0, 0.0]
+    ctl.settled_tip = tip
+    goal = ctl.linearise(a, points, window)
+    np.testing.assert_allclose(goal.x0[:3], tip)
+    E = np.concatenate([tip - window.current[:3], np.zeros(3)])
+    np.testing.assert_allclose(goal.f, (ctl._C.T @ (np.broadcast_to(E, window.state.shape) * ctl._Q) @ goal.B)
+                               .reshape(-1))
+    assert ctl.penalty(goal, np.zeros(5 * ctl.control_horizon))[0] == 0.0  # 14 mm away: past 2 + 4 mm
+    res = ctl.step(a, points, window)
+    assert res.success
+    # the commanded move takes the tip back towards the goal along x, not towards the mid's reference
+    moved = ctl.shape_state(cc_points(robot, ctl, res.command)) - ctl.shape_state(cc_points(robot, ctl, a))
+    assert moved[0] < -0.05 and abs(moved[1]) < abs(moved[0])
+
+
 def test_sqp_solution_matches_an_independent_solver(robot, case1_plan):
     s = MPCSettings(max_iterations=40, tolerance=1e-14, osqp_eps=1e-9, osqp_max_iter=20000)
     ctl = MPCRefiner(robot, case1_plan.scene, s)
@@ -182,6 +224,8 @@ def test_invalid_qp_data_falls_back_without_osqp_printing(robot, case1_plan, cap
 def test_settings_are_validated():
     with pytest.raises(ValueError, match=r"^q_weights must be 6 numbers >= 0, got \(1, 2\)$"):
         MPCSettings(q_weights=(1, 2))
+    with pytest.raises(ValueError, match=r"^influence_mm must be > 0 \(math.inf: everywhere\), got 0$"):
+        MPCSettings(influence_mm=0)
     with pytest.raises(ValueError, match="^horizon must be a positive integer, got 0$"):
         MPCSettings(horizon=0)
 
