@@ -16,8 +16,17 @@ inside an obstacle (a run stopped because it could not keep clearance is no succ
 share whose true body kept the scene's clearance throughout; intrusions; stops (exit 6). For the
 replanning runs: replans per run, their latency p50/p99 over all replans, how many were used, and
 the loop's compute p99 as a fraction of the 40 ms period (the median over the runs, and the
-largest); per method the runs that did not succeed (plant, scene, result, goal error mm). Prints
-one JSON line.
+largest); per method the runs that did not succeed (plant, scene, result, goal error mm).
+
+``blocking``: the same plans once more, each scene given one more sphere (:func:`blocking_sphere`)
+on a collision course with the plan's own run: moving from t = 0 at 5-30 mm/s, it passes through a
+backbone point of the reference (past 0.3 robot lengths, in the middle half of the motion) when the
+robot does at the reference's nominal timing, so that going on at that timing collides; and a robot
+that waits at its start for one of the replanner's waits (0.4-4 s) and then runs the reference
+keeps a certified clearance + 3 mm from it and from the scene's other moving spheres. It starts
+clear of the whole swept body and leaves the workspace. A scene where no such sphere was found in
+200 draws is left out (counted). The moving family's spheres mostly cross behind the robot; these
+show what replanning is for. Prints one JSON line.
 """
 
 from __future__ import annotations
@@ -29,10 +38,15 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 import tdcr_planner as tp
-from tdcr_planner.campaign.generator import generate_scenes
+from tdcr_planner.campaign.generator import generate_scenes, timed_clearance
+from tdcr_planner.control.reference import Reference
 from tdcr_planner.control.replan import ReplanSettings
+from tdcr_planner.pipeline import DEFAULT_RATE_HZ
+from tdcr_planner.world.motion import LinearMotion
+from tdcr_planner.world.obstacles import Sphere
 
 METHODS = {"replan": ("mpc", True), "no_replan": ("mpc", False), "nsp": ("nsp", False),
            "none": ("none", False)}
@@ -60,12 +74,13 @@ class Outcome:
         return self.result == "safe" and self.goal_mm <= GOAL_MM
 
 
-def run_one(plan: tp.Plan, method: str, plant: str) -> Outcome:
+def run_one(plan: tp.Plan, method: str, plant: str, scene: tp.Scene | None = None) -> Outcome:
     refiner, replan = METHODS[method]
     settings = tp.SimulationSettings(plant=plant, replan=ReplanSettings(enabled=replan))
-    out = Outcome(method, plant, plan.scene.name, "")
+    scene = plan.scene if scene is None else scene
+    out = Outcome(method, plant, scene.name, "")
     try:
-        res = tp.simulate(plan, refiner=refiner, seed=0, settings=settings)
+        res = tp.simulate(plan, scene, refiner=refiner, seed=0, settings=settings)
     except tp.ClearanceLostError:
         out.result = "stopped"
         return out
@@ -74,12 +89,59 @@ def run_one(plan: tp.Plan, method: str, plant: str) -> Outcome:
         return out
     s = res.summary()
     out.result, out.goal_mm = s.result, s.final_tip_error_mm
-    out.kept = s.result == "safe" and s.min_true_clearance_mm >= plan.scene.clearance
+    out.kept = s.result == "safe" and s.min_true_clearance_mm >= scene.clearance
     if res.replan is not None:
         out.replans, out.used = res.replan.replans, res.replan.used
         out.latencies = [x for x in res.replan.latencies_ms if np.isfinite(x)]
     out.compute_p99_fraction = s.compute_ms_p99 / 40.0
     return out
+
+
+def blocking_sphere(plan: tp.Plan, gen: np.random.Generator, draws: int = 200) -> Sphere | None:
+    """A sphere on a collision course with ``plan``'s reference at its nominal timing that a robot
+    waiting at its start avoids (module docstring), or None when ``draws`` candidates gave none."""
+    robot, scene = plan.robot, plan.scene
+    settings = tp.SimulationSettings()
+    ref = Reference.from_plan(plan, 1.0 / DEFAULT_RATE_HZ, speed=settings.speed, tip_speed=settings.tip_speed,
+                              hold_s=0.0)
+    q = robot.to_configuration(ref.actuation)
+    t = ref.period * np.arange(len(q))
+    body = robot.backbone(q, 12)  # (M, P, 3)
+    tree = cKDTree(body.reshape(-1, 3))
+    L, body_r = robot.total_length, 0.5 * robot.outer_diameter
+    s = robot.backbone_arc_lengths(12)
+    axis = np.array([[0.0, 0.0, robot.base_length + z] for z in (robot.z_min, robot.z_max)])
+    reach = np.arange(0.0, 3.0 * L, 2.0)
+    M = len(q)
+    for _ in range(draws):
+        i, j = int(gen.integers(M // 4, 3 * M // 4)), int(gen.choice(np.flatnonzero(s >= 0.3 * L)))
+        d = gen.normal(size=3)
+        d /= np.linalg.norm(d)
+        speed, radius = gen.uniform(5.0, 30.0), gen.uniform(8.0, 14.0)
+        start = body[i, j] - t[i] * speed * d  # where it is at t = 0, moving from then on
+        if tree.query(start)[0] - radius - body_r < scene.clearance + 5.0:
+            continue
+        ahead = body[i, j] + reach[:, None] * d
+        u = np.clip((ahead - axis[0]) @ (axis[1] - axis[0]) / np.sum((axis[1] - axis[0]) ** 2), 0.0, 1.0)
+        out = np.linalg.norm(ahead - (axis[0] + u[:, None] * (axis[1] - axis[0])), axis=1) - radius
+        exits = np.flatnonzero(out >= L + body_r + scene.clearance)
+        if not len(exits):
+            continue
+        sphere = Sphere(start, radius=float(radius),
+                           motion=LinearMotion(speed * d, 0.0, float(t[i] + reach[exits[0]] / speed)))
+        alone = tp.Scene(obstacles=[sphere], clearance=scene.clearance)
+        if timed_clearance(robot, alone, q, t, target_mm=0.0) >= 0.0:
+            continue  # not blocking after all (it cannot be: it meets the backbone point)
+        # the wait must keep clear of the scene's other moving spheres too, which cross behind a
+        # robot on time and so meet one that is late
+        moving = tp.Scene(obstacles=[*(ob for ob in scene.obstacles if ob.motion is not None), sphere],
+                          clearance=scene.clearance)
+        for wait in ReplanSettings().waits_s:
+            waited = timed_clearance(robot, moving, np.vstack([q[:1], q]), np.concatenate([[0.0], t + wait]),
+                                     target_mm=scene.clearance + 3.0)
+            if waited >= scene.clearance + 3.0:
+                return sphere
+    return None
 
 
 def summarize(outcomes: list[Outcome]) -> dict:
@@ -118,12 +180,28 @@ def bench(n_scenes: int, seed: int) -> dict:
             left_out += 1
     planning_s = time.perf_counter() - t0
     outcomes = [run_one(plan, method, plant) for plan in plans for plant in PLANTS for method in METHODS]
+    gen = np.random.default_rng(seed)
+    blocked = []
+    for plan in plans:
+        sphere = blocking_sphere(plan, gen)
+        if sphere is not None:
+            scene = plan.scene
+            blocked.append((plan, tp.Scene(obstacles=[*scene.obstacles, sphere], clearance=scene.clearance,
+                                           name=f"{scene.name}-blocked")))
+    t1 = time.perf_counter()
+    blocking = [run_one(plan, method, plant, scene) for plan, scene in blocked for plant in PLANTS
+                for method in METHODS]
     out = {"bench": "dynamic", "scenes": n_scenes, "planned": len(plans), "left_out_not_certified": left_out,
-           "planning_s": round(planning_s, 1), "runs_s": round(time.perf_counter() - t0 - planning_s, 1),
+           "planning_s": round(planning_s, 1), "runs_s": round(t1 - t0 - planning_s, 1),
            "methods": summarize(outcomes)}
     m = out["methods"]
-    ratio = (m["replan"]["success"] / m["no_replan"]["success"]) if m["no_replan"]["success"] else None
+    ratio = _ratio(m)
     out["success_ratio_replan_to_no_replan"] = None if ratio is None else round(ratio, 2)
+    b = summarize(blocking)
+    ratio_b = _ratio(b)
+    out["blocking"] = {"scenes": len(blocked), "left_out_no_sphere": len(plans) - len(blocked),
+                       "runs_s": round(time.perf_counter() - t1, 1), "methods": b,
+                       "success_ratio_replan_to_no_replan": None if ratio_b is None else round(ratio_b, 2)}
     out["targets"] = dict(TARGETS)
     out["met"] = {"replan_success": (m["replan"]["success"] or 0) >= TARGETS["replan_success_min"],
                   "success_ratio": ratio is not None and ratio >= TARGETS["success_ratio_min"],
@@ -131,6 +209,12 @@ def bench(n_scenes: int, seed: int) -> dict:
                   "loop_p99": (m["replan"].get("loop_p99_fraction") or 0) <= TARGETS["loop_p99_fraction_max"]}
     out["load_average"] = [round(x, 2) for x in os.getloadavg()]
     return out
+
+
+def _ratio(methods: dict) -> float | None:
+    """Success with replanning over success without (None when the latter is 0)."""
+    base = methods["no_replan"]["success"]
+    return methods["replan"]["success"] / base if base else None
 
 
 def main() -> None:
