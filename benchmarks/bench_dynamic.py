@@ -44,6 +44,7 @@ import tdcr_planner as tp
 from tdcr_planner.campaign.generator import generate_scenes, timed_clearance
 from tdcr_planner.control.reference import Reference
 from tdcr_planner.control.replan import ReplanSettings
+from tdcr_planner.control.watchdog import RobotFault
 from tdcr_planner.pipeline import DEFAULT_RATE_HZ
 from tdcr_planner.world.motion import LinearMotion
 from tdcr_planner.world.obstacles import Sphere
@@ -61,7 +62,7 @@ class Outcome:
     method: str
     plant: str
     scene: str
-    result: str  # safe, collided, stopped (could not keep clearance), not_certified
+    result: str  # safe, collided, stopped (could not keep clearance), not_certified, fault: <kind>
     goal_mm: float = float("nan")
     kept: bool = False
     replans: int = 0
@@ -86,6 +87,9 @@ def run_one(plan: tp.Plan, method: str, plant: str, scene: tp.Scene | None = Non
         return out
     except tp.NotCertifiedError:
         out.result = "not_certified"
+        return out
+    except RobotFault as e:  # a check of the robot stopped it (hold, bye): on a simulated one, falsely
+        out.result = f"fault: {e.fault}"
         return out
     s = res.summary()
     out.result, out.goal_mm = s.result, s.final_tip_error_mm
@@ -153,7 +157,8 @@ def summarize(outcomes: list[Outcome]) -> dict:
                        "success": round(sum(o.success for o in runs) / n, 3) if n else None,
                        "kept": round(sum(o.kept for o in runs) / n, 3) if n else None,
                        "intrusions": sum(o.result == "collided" for o in runs),
-                       "stopped": sum(o.result == "stopped" for o in runs)}
+                       "stopped": sum(o.result == "stopped" for o in runs),
+                       "faults": sum(o.result.startswith("fault") for o in runs)}
         if method == "replan" and n:
             lat = [x for o in runs for x in o.latencies]
             p99s = [o.compute_p99_fraction for o in runs]
