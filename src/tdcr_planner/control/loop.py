@@ -435,7 +435,8 @@ class LoopSettings:
             raise InputError(f"recover_s must be None or a number of seconds in (0, 600], "
                              f"got {self.recover_s!r}")
         if not (isinstance(self.goal_filter_s, int | float) and 0.0 < self.goal_filter_s <= 60.0):
-            raise InputError(f"goal_filter_s must be a number of seconds in (0, 60], got {self.goal_filter_s!r}")
+            raise InputError(f"goal_filter_s must be a number of seconds in (0, 60], "
+                             f"got {self.goal_filter_s!r}")
         if not (isinstance(self.settle_s, int | float) and 0.0 <= self.settle_s <= 60.0):
             raise InputError(f"settle_s must be a number of seconds in [0, 60], got {self.settle_s!r}")
 
