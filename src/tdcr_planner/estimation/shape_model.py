@@ -231,3 +231,8 @@ class VariableCurvatureModel:
     def parameters(self, encoders: np.ndarray, states: np.ndarray) -> np.ndarray:
         """The shape parameters (k, 4): psi itself."""
         return np.array(states[:, :len(self.state_names)], dtype=float)
+
+    def plausible(self, states: np.ndarray) -> np.ndarray:
+        """Whether each of states (k, 4) is a tendon robot's shape (k,) bool: no segment's azimuth
+        drifts by more than a quarter turn along it (``|sigma_k| <= pi / 2``)."""
+        return np.all(np.abs(np.asarray(states, dtype=float)[:, 1::2]) <= 0.5 * np.pi, axis=1)

@@ -32,10 +32,22 @@ table-4 configurations (7743 updates) it rejected no clean measurement. So
 that a persistent change (say a robot moved by hand) cannot lock the filter
 out, the measurement is accepted anyway after ``max_gated`` consecutive
 rejections.
+
+Restart: the state is a random walk, and where the measurements say little about
+part of it (the azimuth drift ``sigma_k`` of a nearly straight segment) it can
+wander into a far branch that fits for a while (``sigma_k`` near pi: the segment's
+bending plane turning half a turn along it) and then holds the filter in a local
+minimum whose innovations keep growing, a fault for the consistency check although
+the robot and its sensors are honest. A model may say which states are
+``plausible`` (the paper's: ``|sigma_k| <= pi / 2``); a filter whose prior is not
+re-initialises (``x0``, ``P0``) and updates from there when that estimate is
+plausible and explains the measurement at least as well (``restart``). A
+plausible state never restarts, so a biased sensor is not explained away by it.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, NamedTuple
 
@@ -153,6 +165,7 @@ class _Correction(NamedTuple):
     S: np.ndarray
     K: np.ndarray
     d2: np.ndarray
+    restarted: np.ndarray
 
 
 def _matrix(value: ArrayLike, n: int, name: str) -> np.ndarray:
@@ -193,6 +206,11 @@ class ShapeEstimator:
         The shape model of ``robot`` (default the paper's,
         :class:`~tdcr_planner.estimation.shape_model.VariableCurvatureModel`); TypeError
         naming what it lacks when it is not an ``EstimatorModel``.
+    restart : float or None
+        A prior the model finds implausible (its optional ``plausible(states) -> bool``)
+        re-initialises when the restarted estimate misses the measurement by at most this
+        ratio (0..1] of the running one's squared distance (None: never; see the module
+        docstring).
 
     Attributes
     ----------
@@ -209,6 +227,8 @@ class ShapeEstimator:
         ``sqrt(y^T (S + M)^-1 y)`` of the last measurement (the gated distance).
     last_update_status : str
         ``"ok"``, ``"missing"``, ``"outlier-gated"`` or ``"accepted-after-gating"``.
+    restarts : int
+        Restarts so far.
     """
 
     dim_z = 6
@@ -217,7 +237,7 @@ class ShapeEstimator:
                  alpha: float = 0.01, beta: float = 2.0, kappa: float = 0.0, x0: ArrayLike | None = None,
                  P0: ArrayLike | None = None, gate: float | None = 1 - 1e-6,
                  gate_margin: ArrayLike | None = None, max_gated: int = 5, *,
-                 model: EstimatorModel | None = None) -> None:
+                 model: EstimatorModel | None = None, restart: float | None = 1.0) -> None:
         self.robot = robot
         self.model: EstimatorModel = VariableCurvatureModel(robot) if model is None else _checked(model)
         self.dim_x, self.state_names = int(self.model.dim_x), tuple(self.model.state_names)
@@ -236,6 +256,7 @@ class ShapeEstimator:
             raise InputError(f"x0 must have the model's dim_x = {n} numbers, got shape {x.shape}")
         self.x = x.reshape(n)
         self.P = _matrix(self.model.P0 if P0 is None else P0, n, "P0")
+        self._start = (self.x.copy(), self.P.copy())  # what a restart re-initialises to
         if gate is not None and not 0.0 < gate < 1.0:
             raise InputError(f"gate must be a probability in (0, 1) or None, got {gate!r}")
         self.gate = gate
@@ -243,6 +264,10 @@ class ShapeEstimator:
         self.gate_margin = _matrix(np.array([2.0, 2.0, 2.0, 2e-4, 2e-4, 2e-4])
                                    if gate_margin is None else gate_margin, 6, "gate_margin")
         self.max_gated = int(max_gated)
+        if restart is not None and not 0.0 < restart <= 1.0:
+            raise InputError(f"restart must be a ratio in (0, 1] or None, got {restart!r}")
+        self.restart = restart
+        self.restarts = 0
         self._gated_in_row = 0
         self.encoders = np.array([0.0, 0.0, 0.0, 0.0, robot.z_min])
         self.x_prior, self.P_prior = self.x.copy(), self.P.copy()
@@ -299,6 +324,7 @@ class ShapeEstimator:
         self.y, self.S = c.y[0], c.S[0]
         self.mahalanobis = float(np.sqrt(max(float(c.d2[0]), 0.0)))
         self._gated_in_row = int(c.gated[0])
+        self.restarts += int(c.restarted[0])
         status = int(c.status[0])
         if status != _GATED:
             self.K = c.K[0]
@@ -307,11 +333,14 @@ class ShapeEstimator:
         self.last_update_status = STATUSES[status]
 
     def _correct(self, x: np.ndarray, P: np.ndarray, sigmas: np.ndarray, z: np.ndarray, encoders: np.ndarray,
-                 gated: np.ndarray) -> _Correction:
-        """Measurement update with the outlier gate of k lanes that each have a measurement.
+                 gated: np.ndarray, restart: bool = True) -> _Correction:
+        """Measurement update with the outlier gate and the restart test of k lanes that each have a
+        measurement.
 
         x (k, n), P (k, n, n), sigmas (k, 2 n + 1, n) the prior's, z (k, 6), encoders
-        (k, 5), gated (k,). A gated lane keeps its prior x and P.
+        (k, 5), gated (k,). A gated lane keeps its prior x and P. With ``restart`` (and
+        :attr:`restart` set), lanes whose prior the model finds implausible may restart
+        (:meth:`_restarted`).
         """
         k, m = sigmas.shape[:2]
         # One lane (the online filter) measures all its sigma points at one set of encoders: given once,
@@ -331,8 +360,46 @@ class ShapeEstimator:
         x_new = x + (K @ y[..., None])[..., 0]
         P_new = P - K @ (S @ np.swapaxes(K, 1, 2))
         P_new = _keep_positive(0.5 * (P_new + np.swapaxes(P_new, 1, 2)))
-        return _Correction(np.where(gate[:, None], x, x_new), np.where(gate[:, None, None], P, P_new),
-                           np.where(gate, gated + 1, 0), status, y, S, K, d2)
+        c = _Correction(np.where(gate[:, None], x, x_new), np.where(gate[:, None, None], P, P_new),
+                        np.where(gate, gated + 1, 0), status, y, S, K, d2, np.zeros(k, bool))
+        plausible = getattr(self.model, "plausible", None)
+        if not (restart and self.restart is not None and plausible):
+            return c
+        return self._restarted(c, plausible, np.flatnonzero(~plausible(x)), z, encoders, gated)
+
+    def _restarted(self, c: _Correction, plausible: Callable[[np.ndarray], np.ndarray], lanes: np.ndarray,
+                   z: np.ndarray, encoders: np.ndarray, gated: np.ndarray) -> _Correction:
+        """The correction ``c`` of k lanes, with those of ``lanes`` (j,) (whose prior is not
+        ``plausible``, the model's test of states (j, n) -> (j,) bool) restarted where that explains
+        their measurement as well.
+
+        A restart re-initialises the lane (the filter's ``x0``, ``P0``) and updates it with its z
+        (k, 6) at encoders (k, 5), gated (k,); it is taken when its estimate is plausible, not
+        gated, and misses the measurement by at most :attr:`restart` times the running update's
+        squared distance (over ``R`` plus the gate margin). The innovation, its covariance and its
+        distance stay the running filter's: what the measurement said about the filter as it was.
+        """
+        if not len(lanes):
+            return c
+        j, n = len(lanes), self.dim_x
+        x = np.repeat(self._start[0][None], j, axis=0)
+        P = np.repeat(self._start[1][None], j, axis=0)
+        r = self._correct(x, P, self._sigma_stack(x, P), z[lanes], encoders[lanes], gated[lanes], False)
+        at = encoders[lanes[0]] if len(z) == 1 else np.repeat(encoders[lanes], 2, axis=0)
+        h = self.model.measure(at, np.stack([c.x[lanes], r.x], axis=1).reshape(2 * j, n)).reshape(j, 2, -1)
+        miss = z[lanes][:, None] - h
+        RM = self.R + self.gate_margin
+        d2 = np.einsum("jai,jai->ja", miss, np.linalg.solve(RM, miss[..., None])[..., 0])
+        better = plausible(r.x) & (d2[:, 1] <= self.restart * d2[:, 0]) & (r.status != _GATED)
+        if not better.any():
+            return c
+        take = lanes[better]
+        fields = c._asdict()
+        for name in ("x", "P", "gated", "status"):
+            fields[name] = fields[name].copy()
+            fields[name][take] = getattr(r, name)[better]
+        fields["restarted"] = np.isin(np.arange(len(z)), take)
+        return _Correction(**fields)
 
     def lanes(self, k: int) -> LaneState:
         """k lanes, each a copy of the current state."""
