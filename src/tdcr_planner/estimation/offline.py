@@ -90,7 +90,9 @@ def filter_rows(est: ShapeEstimator, state: LaneState, fresh: LaneState, z: np.n
     status = np.empty(n, dtype=int)
     cur = LaneState(np.concatenate([state.x, np.repeat(fresh.x, lanes - 1, axis=0)]),
                     np.concatenate([state.P, np.repeat(fresh.P, lanes - 1, axis=0)]),
-                    np.concatenate([state.gated, np.repeat(fresh.gated, lanes - 1)]))
+                    np.concatenate([state.gated, np.repeat(fresh.gated, lanes - 1)]),
+                    None if state.encoders is None else np.concatenate(
+                        [state.encoders, np.full((lanes - 1, 5), np.nan)]))
     seam = cur
     for i in range(lead + min(n, lane_rows)):
         rows = first - lead + i
@@ -105,17 +107,17 @@ def filter_rows(est: ShapeEstimator, state: LaneState, fresh: LaneState, z: np.n
     refiltered = np.zeros(n, dtype=bool)
     for k in range(1, lanes):
         b = int(first[k])
-        at = LaneState(X[b - 1:b], P[b - 1:b], gated[b - 1:b])
+        at = LaneState(X[b - 1:b], P[b - 1:b], gated[b - 1:b], encoders[b - 1:b])
         if _agree(at, seam.lane(k)):
             continue
         for j in range(b, min(b + lane_rows, n)):
             at, codes = est.step_lanes(at, z[j:j + 1], encoders[j:j + 1], np.ones(1, bool))
             refiltered[j] = True
-            agreed = _agree(at, LaneState(X[j:j + 1], P[j:j + 1], gated[j:j + 1]))
+            agreed = _agree(at, LaneState(X[j:j + 1], P[j:j + 1], gated[j:j + 1], encoders[j:j + 1]))
             X[j], P[j], gated[j], status[j] = at.x[0], at.P[0], at.gated[0], codes[0]
             if agreed:
                 break
-    end = LaneState(X[-1:], P[-1:], gated[-1:]) if n else state
+    end = LaneState(X[-1:], P[-1:], gated[-1:], encoders[-1:]) if n else state
     return Filtered(X, status, refiltered, end)
 
 

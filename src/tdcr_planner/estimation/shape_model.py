@@ -232,6 +232,27 @@ class VariableCurvatureModel:
         """The shape parameters (k, 4): psi itself."""
         return np.array(states[:, :len(self.state_names)], dtype=float)
 
+    def carry(self, before: np.ndarray, after: np.ndarray, states: np.ndarray,
+              P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """States (k, 4) and covariances (k, 4, 4) at encoders ``before`` (k, 5), expressed at
+        encoders ``after`` (k, 5).
+
+        ``eta_k`` bends in the segment's nominal plane, whose azimuth ``phi_bar_k`` (from the
+        encoders, ``theta_bar_k >= 0``) turns by pi where the segment passes through straight:
+        ``(theta, phi, eta, sigma)`` and ``(-theta, phi + pi, -eta, sigma)`` are one shape. So
+        where the azimuth turns by more than a quarter turn between two updates, ``eta_k``
+        changes sign (and its covariances with it): the estimated deviation stays on the side
+        of the body it was on, instead of jumping to the other.
+        """
+        turn = kin.wrap_angles(self.robot.to_configuration(after)[:, 1:4:2]
+                               - self.robot.to_configuration(before)[:, 1:4:2])
+        flip = np.abs(turn) > 0.5 * np.pi  # (k, 2)
+        if not flip.any():
+            return states, P
+        sign = np.ones(np.shape(states))
+        sign[:, 0::2] = np.where(flip, -1.0, 1.0)
+        return states * sign, P * sign[:, :, None] * sign[:, None, :]
+
     def plausible(self, states: np.ndarray) -> np.ndarray:
         """Whether each of states (k, 4) is a tendon robot's shape (k,) bool: no segment's azimuth
         drifts by more than a quarter turn along it (``|sigma_k| <= pi / 2``)."""

@@ -43,6 +43,12 @@ the robot and its sensors are honest. A model may say which states are
 re-initialises (``x0``, ``P0``) and updates from there when that estimate is
 plausible and explains the measurement at least as well (``restart``). A
 plausible state never restarts, so a biased sensor is not explained away by it.
+
+Carry: a model may express its state relative to the encoders' nominal shape in a
+way that jumps where the encoders cross a singularity (the paper's ``eta_k`` bends in
+the nominal plane, whose azimuth turns by pi where a segment passes through straight);
+its optional ``carry(before, after, x, P)`` re-expresses the state at the new
+encoders, before each update (online and in lanes).
 """
 
 from __future__ import annotations
@@ -139,19 +145,23 @@ class LaneState:
     """The state of k independent filters ("lanes") of one :class:`ShapeEstimator`.
 
     ``x`` (k, n) and ``P`` (k, n, n) estimate and covariance; ``gated`` (k,)
-    consecutive outlier-gated measurements (the gate's memory).
+    consecutive outlier-gated measurements (the gate's memory); ``encoders`` (k, 5) those of
+    each lane's last step, mm (None or a NaN row: not known, the next step carries nothing
+    over; see the model's optional ``carry``).
     """
 
     x: np.ndarray
     P: np.ndarray
     gated: np.ndarray
+    encoders: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.x)
 
     def lane(self, k: int) -> LaneState:
         """Lane k alone (a state of one lane)."""
-        return LaneState(self.x[k:k + 1], self.P[k:k + 1], self.gated[k:k + 1])
+        return LaneState(self.x[k:k + 1], self.P[k:k + 1], self.gated[k:k + 1],
+                         None if self.encoders is None else self.encoders[k:k + 1])
 
 
 class _Correction(NamedTuple):
@@ -270,6 +280,8 @@ class ShapeEstimator:
         self.restarts = 0
         self._gated_in_row = 0
         self.encoders = np.array([0.0, 0.0, 0.0, 0.0, robot.z_min])
+        self._have_encoders = False  # the encoders above are a placeholder: nothing to carry from
+        self._carry = getattr(self.model, "carry", None)
         self.x_prior, self.P_prior = self.x.copy(), self.P.copy()
         self.x_post, self.P_post = self.x.copy(), self.P.copy()
         self.sigmas_f = self.sigma_points(self.x, self.P)
@@ -311,7 +323,13 @@ class ShapeEstimator:
         enc = np.array(encoders, dtype=float).reshape(5)
         if not np.all(np.isfinite(enc)):
             raise InputError(f"encoders must be 5 finite numbers, got {encoders!r}")
-        self.encoders = enc
+        if self._carry is not None and self._have_encoders:
+            prior = self.x[None]
+            x, P = self._carry(self.encoders[None], enc[None], prior, self.P[None])
+            if x is not prior:
+                self.x, self.P = x[0], P[0]
+                self.sigmas_f = self.sigma_points(self.x, self.P)
+        self.encoders, self._have_encoders = enc, True
         if z is None:
             self.x_post, self.P_post = self.x.copy(), self.P.copy()
             self.last_update_status = "missing"
@@ -404,7 +422,8 @@ class ShapeEstimator:
     def lanes(self, k: int) -> LaneState:
         """k lanes, each a copy of the current state."""
         return LaneState(np.repeat(self.x[None], k, axis=0), np.repeat(self.P[None], k, axis=0),
-                         np.full(k, self._gated_in_row))
+                         np.full(k, self._gated_in_row),
+                         np.repeat(self.encoders[None], k, axis=0) if self._have_encoders else None)
 
     def step_lanes(self, state: LaneState, z: np.ndarray, encoders: np.ndarray,
                    active: np.ndarray) -> tuple[LaneState, np.ndarray]:
@@ -415,6 +434,11 @@ class ShapeEstimator:
         lane's status code (index into :data:`STATUSES`; inactive lanes: missing).
         """
         x_pred, P_pred = self.model.transition(state.x, state.P, self.Q)
+        # the encoders each lane last saw (NaN: none, nothing to carry over), then this step's
+        last = np.full(encoders.shape, np.nan) if state.encoders is None else state.encoders
+        seen = np.where(active[:, None], encoders, last)
+        if self._carry is not None:  # as update does after predict
+            x_pred, P_pred = self._carry(last, seen, x_pred, P_pred)
         P = np.where(active[:, None, None], P_pred, state.P)
         x, gated = np.where(active[:, None], x_pred, state.x), state.gated.copy()
         status = np.full(len(x), _MISSING)
@@ -423,7 +447,7 @@ class ShapeEstimator:
             sigmas = self._sigma_stack(x[idx], P[idx])
             c = self._correct(x[idx], P[idx], sigmas, z[idx], encoders[idx], gated[idx])
             x[idx], P[idx], gated[idx], status[idx] = c.x, c.P, c.gated, c.status
-        return LaneState(x, P, gated), status
+        return LaneState(x, P, gated, seen), status
 
     def _keep_positive(self, P: np.ndarray) -> np.ndarray:
         """Guard against round-off making P (n, n) indefinite: lift the smallest eigenvalues to 1e-12."""
