@@ -65,3 +65,35 @@ def test_one_glitch_weighs_little_and_missing_measurements_do_not_count():
         checks.innovation(k, 1e6 if k == 50 else (None if k % 3 else 1.0))
     with pytest.raises(InputError, match=r"consistency_p = 0 must be in \(0, 1\)"):
         CheckSettings(consistency_p=0)
+
+
+# bench_safety's Cosserat parameter sets 0 and 2 (seed 0): a plant far from the estimator's model.
+_COSSERAT = ({"friction_coefficient": 0.0676, "bending_stiffness": 170.4225, "tendon_stiffness": 231.2192,
+              "pretension": 0.4499, "routing_wrap_per_mm": 0.0027, "routing_helix_per_mm": 0.0001},
+             {"friction_coefficient": 0.1481, "bending_stiffness": 157.9879, "tendon_stiffness": 247.5689,
+              "pretension": 0.6442, "routing_wrap_per_mm": 0.0026, "routing_helix_per_mm": 0.0004})
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("scene", "plant", "refiner", "seed"), [
+    # segment 1 sweeps its bending plane through straight: the azimuth drift ran away to about pi
+    ("bent1", 0, "none", 10008),
+    # segment 2 passes through straight between two updates: its nominal azimuth turns by pi
+    ("sparse1", 1, "nsp", 1008),
+])
+def test_honest_cosserat_runs_through_straight_raise_no_consistency_fault(scene, plant, refiner, seed):
+    # Generated scenes (bench_safety's, seed 0) whose runs the consistency check used to stop.
+    import tdcr_planner as tp
+    from tdcr_planner.estimation.ukf import ShapeEstimator
+    from tdcr_planner.link import open_robot_link
+
+    plan = Plan.load(Path(__file__).parent / "data" / f"generated_{scene}_plan.json")
+    robot = tp.Robot(plant={"model": "cosserat", **_COSSERAT[plant]}, source="<cosserat>")
+    link = open_robot_link("sim", robot, period=0.04, start=plan.actuations[0], seed=seed)
+    estimator = ShapeEstimator(plan.robot)
+    try:
+        result = tp.simulate(plan, plan.scene, refiner=refiner, link=link, estimator=estimator)
+    finally:
+        link.close()
+    assert not result.interrupted
+    assert np.all(estimator.model.plausible(estimator.x[None]))

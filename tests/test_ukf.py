@@ -144,3 +144,56 @@ def test_covariance_stays_symmetric_positive_definite():
     fixed = est._keep_positive(bad)
     np.testing.assert_allclose(fixed, np.diag([1.0, 1.0, 1.0, 1e-12]), atol=1e-15)
     np.linalg.cholesky(fixed)
+
+
+# A segment 2 passing through straight between two updates (a Cosserat run's encoders, mm).
+_BEFORE = np.array([3.262, 4.375, 0.128, 0.022, 7.381])
+_AFTER = np.array([3.332, 4.367, -0.158, -0.023, 7.534])
+_PSI = np.array([-0.169, -0.034, 0.237, -0.307])
+
+
+def test_the_state_is_carried_across_a_straight_crossing():
+    est = ShapeEstimator(Robot.default())
+    model = est.model
+    x, P = model.carry(_BEFORE[None], _AFTER[None], _PSI[None], np.diag([1.0, 2, 3, 4])[None] + 0.1)
+    assert x[0].tolist() == [-0.169, -0.034, -0.237, -0.307]  # eta2 flips, nothing else
+    assert P[0, 2, 2] == 3.1 and P[0, 2, 0] == -0.1 and P[0, 1, 0] == 0.1
+    # the same shape deviation: the tip moves about as the nominal one (1.1 mm), instead of 8 mm
+    before = model.measure(_BEFORE, _PSI[None])[0, :3]
+    carried = np.linalg.norm(model.measure(_AFTER, x)[0, :3] - before)
+    kept = np.linalg.norm(model.measure(_AFTER, _PSI[None])[0, :3] - before)
+    assert carried < 2.0 and kept > 4.0 * carried
+    states = _PSI[None]
+    assert model.carry(_BEFORE[None], _BEFORE[None] + 0.1, states, P)[0] is states  # no turn: as it was
+    # the online filter carries before its update; the first encoders have nothing to carry from
+    est.x = _PSI.copy()
+    est.update(None, _BEFORE)
+    assert est.x[2] == pytest.approx(0.237)
+    est.update(None, _AFTER)
+    assert est.x[2] == pytest.approx(-0.237)
+
+
+def test_an_implausible_state_restarts_and_a_plausible_one_never_does():
+    robot = Robot.default()
+    enc = np.array([2.0, -1.0, 1.5, 0.5, 20.0])
+    truth = np.array([0.05, -0.1, -0.1, 0.02])
+    z = np.concatenate(shape_tip_pose(robot, enc, truth))
+    est = ShapeEstimator(robot)
+    est.x = np.array([-1.3, -3.3, -0.3, 0.0])  # the runaway: segment 1's azimuth drifting half a turn
+    est.P = 1e-4 * np.eye(4)
+    est.step(z, enc)
+    assert est.restarts == 1 and est.model.plausible(est.x[None])[0]
+    assert np.abs(est.x - truth).max() < 0.1
+    assert est.mahalanobis > 3.0  # the measurement's distance from the filter as it was
+    plausible = ShapeEstimator(robot)
+    plausible.x, plausible.P = np.array([0.4, 1.5, -0.4, -1.5]), 1e-4 * np.eye(4)
+    for _ in range(5):
+        plausible.step(z, enc)
+    assert plausible.restarts == 0
+    never = ShapeEstimator(robot, restart=None)
+    never.x, never.P = np.array([-1.3, -3.3, -0.3, 0.0]), 1e-4 * np.eye(4)
+    never.step(z, enc)
+    assert never.restarts == 0 and never.x[1] < -3.0
+    for bad in (0.0, 1.5):
+        with pytest.raises(Exception, match="restart must be a ratio in"):
+            ShapeEstimator(robot, restart=bad)
