@@ -166,6 +166,12 @@ class EstimatorModel(Protocol):
         Measurement noise, mm^2 and unit-vector^2.
 
     ``x0``, ``P0``, ``Q`` and ``R`` are the filter's defaults: its own arguments replace them.
+
+    Two members are optional (the filter does without): ``plausible(states (k, n)) -> (k,)
+    bool``, whether a state is a robot's shape (the filter restarts from an implausible one
+    when that explains the measurement as well), and ``carry(before (k, 5), after (k, 5),
+    states (k, n), P (k, n, n)) -> (states, P)``, the state re-expressed at new encoders where
+    its meaning jumps with them; :class:`VariableCurvatureModel` has both.
     """
 
     dim_x: int
