@@ -166,6 +166,12 @@ class EstimatorModel(Protocol):
         Measurement noise, mm^2 and unit-vector^2.
 
     ``x0``, ``P0``, ``Q`` and ``R`` are the filter's defaults: its own arguments replace them.
+
+    Two members are optional (the filter does without): ``plausible(states (k, n)) -> (k,)
+    bool``, whether a state is a robot's shape (the filter restarts from an implausible one
+    when that explains the measurement as well), and ``carry(before (k, 5), after (k, 5),
+    states (k, n), P (k, n, n)) -> (states, P)``, the state re-expressed at new encoders where
+    its meaning jumps with them; :class:`VariableCurvatureModel` has both.
     """
 
     dim_x: int
@@ -231,3 +237,29 @@ class VariableCurvatureModel:
     def parameters(self, encoders: np.ndarray, states: np.ndarray) -> np.ndarray:
         """The shape parameters (k, 4): psi itself."""
         return np.array(states[:, :len(self.state_names)], dtype=float)
+
+    def carry(self, before: np.ndarray, after: np.ndarray, states: np.ndarray,
+              P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """States (k, 4) and covariances (k, 4, 4) at encoders ``before`` (k, 5), expressed at
+        encoders ``after`` (k, 5).
+
+        ``eta_k`` bends in the segment's nominal plane, whose azimuth ``phi_bar_k`` (from the
+        encoders, ``theta_bar_k >= 0``) turns by pi where the segment passes through straight:
+        ``(theta, phi, eta, sigma)`` and ``(-theta, phi + pi, -eta, sigma)`` are one shape. So
+        where the azimuth turns by more than a quarter turn between two updates, ``eta_k``
+        changes sign (and its covariances with it): the estimated deviation stays on the side
+        of the body it was on, instead of jumping to the other.
+        """
+        turn = kin.wrap_angles(self.robot.to_configuration(after)[:, 1:4:2]
+                               - self.robot.to_configuration(before)[:, 1:4:2])
+        flip = np.abs(turn) > 0.5 * np.pi  # (k, 2)
+        if not flip.any():
+            return states, P
+        sign = np.ones(np.shape(states))
+        sign[:, 0::2] = np.where(flip, -1.0, 1.0)
+        return states * sign, P * sign[:, :, None] * sign[:, None, :]
+
+    def plausible(self, states: np.ndarray) -> np.ndarray:
+        """Whether each of states (k, 4) is a tendon robot's shape (k,) bool: no segment's azimuth
+        drifts by more than a quarter turn along it (``|sigma_k| <= pi / 2``)."""
+        return np.all(np.abs(np.asarray(states, dtype=float)[:, 1::2]) <= 0.5 * np.pi, axis=1)

@@ -32,10 +32,28 @@ table-4 configurations (7743 updates) it rejected no clean measurement. So
 that a persistent change (say a robot moved by hand) cannot lock the filter
 out, the measurement is accepted anyway after ``max_gated`` consecutive
 rejections.
+
+Restart: the state is a random walk, and where the measurements say little about
+part of it (the azimuth drift ``sigma_k`` of a nearly straight segment) it can
+wander into a far branch that fits for a while (``sigma_k`` near pi: the segment's
+bending plane turning half a turn along it) and then holds the filter in a local
+minimum whose innovations keep growing, a fault for the consistency check although
+the robot and its sensors are honest. A model may say which states are
+``plausible`` (the paper's: ``|sigma_k| <= pi / 2``); a filter whose prior is not
+re-initialises (``x0``, ``P0``) and updates from there when that estimate is
+plausible and explains the measurement at least as well (``restart``). A
+plausible state never restarts, so a biased sensor is not explained away by it.
+
+Carry: a model may express its state relative to the encoders' nominal shape in a
+way that jumps where the encoders cross a singularity (the paper's ``eta_k`` bends in
+the nominal plane, whose azimuth turns by pi where a segment passes through straight);
+its optional ``carry(before, after, x, P)`` re-expresses the state at the new
+encoders, before each update (online and in lanes).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, NamedTuple
 
@@ -127,19 +145,23 @@ class LaneState:
     """The state of k independent filters ("lanes") of one :class:`ShapeEstimator`.
 
     ``x`` (k, n) and ``P`` (k, n, n) estimate and covariance; ``gated`` (k,)
-    consecutive outlier-gated measurements (the gate's memory).
+    consecutive outlier-gated measurements (the gate's memory); ``encoders`` (k, 5) those of
+    each lane's last step, mm (None or a NaN row: not known, the next step carries nothing
+    over; see the model's optional ``carry``).
     """
 
     x: np.ndarray
     P: np.ndarray
     gated: np.ndarray
+    encoders: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.x)
 
     def lane(self, k: int) -> LaneState:
         """Lane k alone (a state of one lane)."""
-        return LaneState(self.x[k:k + 1], self.P[k:k + 1], self.gated[k:k + 1])
+        return LaneState(self.x[k:k + 1], self.P[k:k + 1], self.gated[k:k + 1],
+                         None if self.encoders is None else self.encoders[k:k + 1])
 
 
 class _Correction(NamedTuple):
@@ -153,6 +175,7 @@ class _Correction(NamedTuple):
     S: np.ndarray
     K: np.ndarray
     d2: np.ndarray
+    restarted: np.ndarray
 
 
 def _matrix(value: ArrayLike, n: int, name: str) -> np.ndarray:
@@ -193,6 +216,11 @@ class ShapeEstimator:
         The shape model of ``robot`` (default the paper's,
         :class:`~tdcr_planner.estimation.shape_model.VariableCurvatureModel`); TypeError
         naming what it lacks when it is not an ``EstimatorModel``.
+    restart : float or None
+        A prior the model finds implausible (its optional ``plausible(states) -> bool``)
+        re-initialises when the restarted estimate misses the measurement by at most this
+        ratio (0..1] of the running one's squared distance (None: never; see the module
+        docstring).
 
     Attributes
     ----------
@@ -209,6 +237,8 @@ class ShapeEstimator:
         ``sqrt(y^T (S + M)^-1 y)`` of the last measurement (the gated distance).
     last_update_status : str
         ``"ok"``, ``"missing"``, ``"outlier-gated"`` or ``"accepted-after-gating"``.
+    restarts : int
+        Restarts so far.
     """
 
     dim_z = 6
@@ -217,7 +247,7 @@ class ShapeEstimator:
                  alpha: float = 0.01, beta: float = 2.0, kappa: float = 0.0, x0: ArrayLike | None = None,
                  P0: ArrayLike | None = None, gate: float | None = 1 - 1e-6,
                  gate_margin: ArrayLike | None = None, max_gated: int = 5, *,
-                 model: EstimatorModel | None = None) -> None:
+                 model: EstimatorModel | None = None, restart: float | None = 1.0) -> None:
         self.robot = robot
         self.model: EstimatorModel = VariableCurvatureModel(robot) if model is None else _checked(model)
         self.dim_x, self.state_names = int(self.model.dim_x), tuple(self.model.state_names)
@@ -236,6 +266,7 @@ class ShapeEstimator:
             raise InputError(f"x0 must have the model's dim_x = {n} numbers, got shape {x.shape}")
         self.x = x.reshape(n)
         self.P = _matrix(self.model.P0 if P0 is None else P0, n, "P0")
+        self._start = (self.x.copy(), self.P.copy())  # what a restart re-initialises to
         if gate is not None and not 0.0 < gate < 1.0:
             raise InputError(f"gate must be a probability in (0, 1) or None, got {gate!r}")
         self.gate = gate
@@ -243,8 +274,14 @@ class ShapeEstimator:
         self.gate_margin = _matrix(np.array([2.0, 2.0, 2.0, 2e-4, 2e-4, 2e-4])
                                    if gate_margin is None else gate_margin, 6, "gate_margin")
         self.max_gated = int(max_gated)
+        if restart is not None and not 0.0 < restart <= 1.0:
+            raise InputError(f"restart must be a ratio in (0, 1] or None, got {restart!r}")
+        self.restart = restart
+        self.restarts = 0
         self._gated_in_row = 0
         self.encoders = np.array([0.0, 0.0, 0.0, 0.0, robot.z_min])
+        self._have_encoders = False  # the encoders above are a placeholder: nothing to carry from
+        self._carry = getattr(self.model, "carry", None)
         self.x_prior, self.P_prior = self.x.copy(), self.P.copy()
         self.x_post, self.P_post = self.x.copy(), self.P.copy()
         self.sigmas_f = self.sigma_points(self.x, self.P)
@@ -286,7 +323,13 @@ class ShapeEstimator:
         enc = np.array(encoders, dtype=float).reshape(5)
         if not np.all(np.isfinite(enc)):
             raise InputError(f"encoders must be 5 finite numbers, got {encoders!r}")
-        self.encoders = enc
+        if self._carry is not None and self._have_encoders:
+            prior = self.x[None]
+            x, P = self._carry(self.encoders[None], enc[None], prior, self.P[None])
+            if x is not prior:
+                self.x, self.P = x[0], P[0]
+                self.sigmas_f = self.sigma_points(self.x, self.P)
+        self.encoders, self._have_encoders = enc, True
         if z is None:
             self.x_post, self.P_post = self.x.copy(), self.P.copy()
             self.last_update_status = "missing"
@@ -299,6 +342,7 @@ class ShapeEstimator:
         self.y, self.S = c.y[0], c.S[0]
         self.mahalanobis = float(np.sqrt(max(float(c.d2[0]), 0.0)))
         self._gated_in_row = int(c.gated[0])
+        self.restarts += int(c.restarted[0])
         status = int(c.status[0])
         if status != _GATED:
             self.K = c.K[0]
@@ -307,11 +351,14 @@ class ShapeEstimator:
         self.last_update_status = STATUSES[status]
 
     def _correct(self, x: np.ndarray, P: np.ndarray, sigmas: np.ndarray, z: np.ndarray, encoders: np.ndarray,
-                 gated: np.ndarray) -> _Correction:
-        """Measurement update with the outlier gate of k lanes that each have a measurement.
+                 gated: np.ndarray, restart: bool = True) -> _Correction:
+        """Measurement update with the outlier gate and the restart test of k lanes that each have a
+        measurement.
 
         x (k, n), P (k, n, n), sigmas (k, 2 n + 1, n) the prior's, z (k, 6), encoders
-        (k, 5), gated (k,). A gated lane keeps its prior x and P.
+        (k, 5), gated (k,). A gated lane keeps its prior x and P. With ``restart`` (and
+        :attr:`restart` set), lanes whose prior the model finds implausible may restart
+        (:meth:`_restarted`).
         """
         k, m = sigmas.shape[:2]
         # One lane (the online filter) measures all its sigma points at one set of encoders: given once,
@@ -331,13 +378,52 @@ class ShapeEstimator:
         x_new = x + (K @ y[..., None])[..., 0]
         P_new = P - K @ (S @ np.swapaxes(K, 1, 2))
         P_new = _keep_positive(0.5 * (P_new + np.swapaxes(P_new, 1, 2)))
-        return _Correction(np.where(gate[:, None], x, x_new), np.where(gate[:, None, None], P, P_new),
-                           np.where(gate, gated + 1, 0), status, y, S, K, d2)
+        c = _Correction(np.where(gate[:, None], x, x_new), np.where(gate[:, None, None], P, P_new),
+                        np.where(gate, gated + 1, 0), status, y, S, K, d2, np.zeros(k, bool))
+        plausible = getattr(self.model, "plausible", None)
+        if not (restart and self.restart is not None and plausible):
+            return c
+        return self._restarted(c, plausible, np.flatnonzero(~plausible(x)), z, encoders, gated)
+
+    def _restarted(self, c: _Correction, plausible: Callable[[np.ndarray], np.ndarray], lanes: np.ndarray,
+                   z: np.ndarray, encoders: np.ndarray, gated: np.ndarray) -> _Correction:
+        """The correction ``c`` of k lanes, with those of ``lanes`` (j,) (whose prior is not
+        ``plausible``, the model's test of states (j, n) -> (j,) bool) restarted where that explains
+        their measurement as well.
+
+        A restart re-initialises the lane (the filter's ``x0``, ``P0``) and updates it with its z
+        (k, 6) at encoders (k, 5), gated (k,); it is taken when its estimate is plausible, not
+        gated, and misses the measurement by at most :attr:`restart` times the running update's
+        squared distance (over ``R`` plus the gate margin). The innovation, its covariance and its
+        distance stay the running filter's: what the measurement said about the filter as it was.
+        """
+        if not len(lanes):
+            return c
+        j, n = len(lanes), self.dim_x
+        x = np.repeat(self._start[0][None], j, axis=0)
+        P = np.repeat(self._start[1][None], j, axis=0)
+        r = self._correct(x, P, self._sigma_stack(x, P), z[lanes], encoders[lanes], gated[lanes], False)
+        at = encoders[lanes[0]] if len(z) == 1 else np.repeat(encoders[lanes], 2, axis=0)
+        h = self.model.measure(at, np.stack([c.x[lanes], r.x], axis=1).reshape(2 * j, n)).reshape(j, 2, -1)
+        miss = z[lanes][:, None] - h
+        RM = self.R + self.gate_margin
+        d2 = np.einsum("jai,jai->ja", miss, np.linalg.solve(RM, miss[..., None])[..., 0])
+        better = plausible(r.x) & (d2[:, 1] <= self.restart * d2[:, 0]) & (r.status != _GATED)
+        if not better.any():
+            return c
+        take = lanes[better]
+        fields = c._asdict()
+        for name in ("x", "P", "gated", "status"):
+            fields[name] = fields[name].copy()
+            fields[name][take] = getattr(r, name)[better]
+        fields["restarted"] = np.isin(np.arange(len(z)), take)
+        return _Correction(**fields)
 
     def lanes(self, k: int) -> LaneState:
         """k lanes, each a copy of the current state."""
         return LaneState(np.repeat(self.x[None], k, axis=0), np.repeat(self.P[None], k, axis=0),
-                         np.full(k, self._gated_in_row))
+                         np.full(k, self._gated_in_row),
+                         np.repeat(self.encoders[None], k, axis=0) if self._have_encoders else None)
 
     def step_lanes(self, state: LaneState, z: np.ndarray, encoders: np.ndarray,
                    active: np.ndarray) -> tuple[LaneState, np.ndarray]:
@@ -348,6 +434,11 @@ class ShapeEstimator:
         lane's status code (index into :data:`STATUSES`; inactive lanes: missing).
         """
         x_pred, P_pred = self.model.transition(state.x, state.P, self.Q)
+        # the encoders each lane last saw (NaN: none, nothing to carry over), then this step's
+        last = np.full(encoders.shape, np.nan) if state.encoders is None else state.encoders
+        seen = np.where(active[:, None], encoders, last)
+        if self._carry is not None:  # as update does after predict
+            x_pred, P_pred = self._carry(last, seen, x_pred, P_pred)
         P = np.where(active[:, None, None], P_pred, state.P)
         x, gated = np.where(active[:, None], x_pred, state.x), state.gated.copy()
         status = np.full(len(x), _MISSING)
@@ -356,7 +447,7 @@ class ShapeEstimator:
             sigmas = self._sigma_stack(x[idx], P[idx])
             c = self._correct(x[idx], P[idx], sigmas, z[idx], encoders[idx], gated[idx])
             x[idx], P[idx], gated[idx], status[idx] = c.x, c.P, c.gated, c.status
-        return LaneState(x, P, gated), status
+        return LaneState(x, P, gated, seen), status
 
     def _keep_positive(self, P: np.ndarray) -> np.ndarray:
         """Guard against round-off making P (n, n) indefinite: lift the smallest eigenvalues to 1e-12."""
