@@ -16,9 +16,13 @@ from tdcr_planner import PAPER_GOAL, PAPER_START, Robot
 from tdcr_planner.cli import main
 from tdcr_planner.io.files import to_jsonable
 from tdcr_planner.planning.plan import Plan, Verdict
+from tdcr_planner.model import kinematics as kin
+from tdcr_planner.model.ik import UV_WEIGHTS
+from tdcr_planner.planning import rrtstar
 from tdcr_planner.planning.rrtstar import (
     DEFAULTS,
     REFERENCE_LENGTH_MM,
+    TOWARD_STEP,
     RRTStarResult,
     plan_from_result,
     scaled_defaults,
@@ -320,7 +324,8 @@ def test_an_infinite_rrtstar_budget_is_refused_not_run_forever(capsys):
 def test_a_search_that_stops_short_is_completed_by_a_final_connect_to_the_goal():
     scene = Scene(clearance=2.0, start_configuration=Q_START, goal=PAPER_GOAL, name="free")
     result = solve_rrtstar(ROBOT, scene, rng=1, time_budget_s=60.0, max_iterations=3, goal_bias=0.0)
-    assert result.exact and result.counters["goal_connect_valid"] >= 1, result.message
+    valid = result.counters.get("goal_connect_valid", 0) + result.counters.get("goal_connect_toward_valid", 0)
+    assert result.exact and valid >= 1, result.message
     assert result.message.startswith("exact solution after a final connect to the goal")
     assert np.array_equal(result.x[-1], PAPER_GOAL) and "goal_connect_s" in result.timings
     plan = plan_from_result(ROBOT, scene, result, seed=1)
@@ -334,3 +339,62 @@ def test_the_papers_rrtstar_has_no_final_connect_to_the_goal():
     assert not paper.exact and paper.settings["goal_connect"] is False
     assert "goal_connect_tried" not in paper.counters and "goal_connect_s" not in paper.timings
     assert not plan_from_result(ROBOT, scene, paper, seed=1).ok
+
+
+def test_a_continuation_resolved_toward_a_configuration_arrives_at_it_whatever_the_step():
+    from tdcr_planner.planning.cspace import goal_configurations
+
+    solutions = goal_configurations(ROBOT, Scene(start_configuration=Q_START, goal=PAPER_GOAL))
+    near = solutions[np.argmin(np.max(np.abs(solutions - Q_START), axis=-1))]
+    far = solutions[np.argmax(np.max(np.abs(solutions - near), axis=-1))]  # the same goal tip, other body
+    for toward in (near, far):
+        coarse = track_tip_path(ROBOT, Q_START, [PAPER_START, PAPER_GOAL], step_mm=2.0, tol_mm=1e-3,
+                                toward=toward)
+        fine = track_tip_path(ROBOT, Q_START, [PAPER_START, PAPER_GOAL], step_mm=0.5, tol_mm=1e-3,
+                              toward=toward)
+        assert coarse.success and fine.success
+        assert np.allclose(coarse.q[-1], toward, atol=1e-3) and np.allclose(fine.q[-1], toward, atol=1e-3)
+        # The reference, not the step, fixes the body: the coarse track's configurations are the fine one's.
+        on_fine = [np.argmin(np.linalg.norm(fine.targets - t, axis=-1)) for t in coarse.targets]
+        w, w_fine = (kin.configuration_to_uv(t.q) / UV_WEIGHTS for t in (coarse, fine))
+        assert np.max(np.abs(w - w_fine[on_fine])) < 0.01
+        # The reference moves at most TOWARD_STEP between two targets.
+        assert len(coarse.q) > np.max(np.abs(w[-1] - w[0])) / TOWARD_STEP
+
+
+@pytest.fixture(scope="module")
+def blocked_near_the_goal():
+    """A generated sparse scene where the bodies the 50-iteration tree carries near the goal have no
+    plain continuation to it."""
+    from tdcr_planner.campaign.generator import generate_scenes
+
+    return generate_scenes(ROBOT, "sparse", 1, rng=[0, 0])[0]
+
+
+@pytest.mark.slow
+def test_the_final_connect_resolves_the_continuation_toward_a_goal_ik_solution(blocked_near_the_goal,
+                                                                                  monkeypatch):
+    scene = blocked_near_the_goal
+    result = solve_rrtstar(ROBOT, scene, rng=1, time_budget_s=60.0, max_iterations=50)
+    assert result.exact and result.counters["goal_connect_toward_valid"] >= 1, result.message
+    assert result.goal_configuration is not None
+    assert np.allclose(ROBOT.tip_position(result.goal_configuration), scene.goal, atol=1e-2)
+    plan = plan_from_result(ROBOT, scene, result, seed=1)
+    assert plan.ok, plan.failure_reason
+    # The plan's continuation arrives where the connect's did: at that goal configuration.
+    assert np.allclose(plan.configurations[-1], result.goal_configuration, atol=1e-2)
+    assert plan.info["goal_configuration"] == result.goal_configuration.tolist()
+    # The plain continuation alone (the carried bodies) does not get there.
+    monkeypatch.setattr(rrtstar, "GOAL_CONNECT_CONFIGURATIONS", 0)
+    plain = solve_rrtstar(ROBOT, scene, rng=1, time_budget_s=60.0, max_iterations=50)
+    assert not plain.exact and plain.goal_configuration is None
+    assert "goal_connect_toward_tried" not in plain.counters and plain.counters["goal_connect_tried"] >= 1
+
+
+def test_a_search_with_the_final_connect_leaves_it_a_share_of_the_budget():
+    scene = Scene(clearance=2.0, start_configuration=Q_START, goal=PAPER_GOAL, name="free")
+    tuned = solve_rrtstar(ROBOT, scene, rng=1, time_budget_s=10.0, max_iterations=3, goal_bias=0.0)
+    paper = solve_rrtstar(ROBOT, scene, rng=1, time_budget_s=10.0, max_iterations=3, goal_bias=0.0,
+                          goal_connect=False)
+    assert tuned.settings["reserve_s"] == pytest.approx(rrtstar.GOAL_CONNECT_SHARE * 10.0)
+    assert paper.settings["reserve_s"] == 0.0

@@ -73,6 +73,8 @@ class SearchSettings(TypedDict, total=False):
     rewire_tolerance: float
     #: Whether a workspace tree is joined to the goal's IK at the end (the paper's RRT* is not).
     goal_connect: bool
+    #: The budget's end, s, that a search still without an exact path leaves to that final connect.
+    reserve_s: float
     #: Maximum edge length, mm, and probability of sampling the goal.
     range_mm: float
     goal_bias: float
@@ -157,6 +159,11 @@ class RRTStarResult:
         (None for a planner that counts none) and the length of the best
         exact path in the state space (the path-length objective; None
         before the first).
+    goal_configuration : ndarray, shape (5,), or None
+        The goal configuration a final connect to the goal
+        (:func:`~tdcr_planner.planning.rrtstar.connect_to_goal`) resolved its
+        last edge's continuation towards (None: the last edge is the tree's own,
+        tracked as every edge is).
     """
 
     x: np.ndarray
@@ -175,6 +182,7 @@ class RRTStarResult:
     settings: SearchSettings = field(default_factory=SearchSettings)
     snapshots: list[RRTStarResult] = field(default_factory=list)
     progress: list[tuple[float, int | None, float | None]] = field(default_factory=list)
+    goal_configuration: np.ndarray | None = None
 
 
 class StateChecks(abc.ABC):
@@ -391,13 +399,14 @@ def _solve_once(ss: Any, clock: _Clock) -> tuple[Any, float, float, float | None
 
 
 def _solve_until(ss: Any, clock: _Clock, stop: float, timed: bool, first_exact: float | None,
-                 first_solution: bool = False) -> tuple[Any, float, float, float | None]:
+                 first_solution: bool = False,
+                 give_up: float = math.inf) -> tuple[Any, float, float, float | None]:
     """A resumable planner: half-second ``solve`` chunks until ``stop`` s from the call, the iteration
-    cap or (``first_solution``) the first exact path; returns what :func:`_solve_once` does
-    (``first_exact`` carried over from earlier chunks)."""
+    cap, (``first_solution``) the first exact path or ``give_up`` s from the call without one;
+    returns what :func:`_solve_once` does (``first_exact`` carried over from earlier chunks)."""
     solve_s = 0.0
     while True:
-        chunk_end = min(stop, clock.elapsed() + 0.5)
+        chunk_end = min(stop, clock.elapsed() + 0.5, give_up if first_exact is None else math.inf)
 
         def done(end: float = chunk_end) -> bool:
             return time.perf_counter() - clock.t0 >= end or clock.hit_max()
@@ -412,7 +421,8 @@ def _solve_until(ss: Any, clock: _Clock, stop: float, timed: bool, first_exact: 
             first_exact = elapsed
         clock.report(elapsed)
         clock.record(ss, elapsed)
-        if elapsed >= stop or clock.hit_max() or (first_solution and first_exact is not None):
+        if (elapsed >= stop or clock.hit_max() or (first_solution and first_exact is not None)
+                or (first_exact is None and elapsed >= give_up)):
             return status, solve_s, elapsed, first_exact
 
 
@@ -433,8 +443,9 @@ def run_search(configs: StateChecks, goal: np.ndarray, lo: np.ndarray, hi: np.nd
     seed : int
         OMPL's seed, set before any planner object exists.
     settings : SearchSettings
-        ``time_budget_s``, ``goal_threshold_mm``, ``max_iterations``, ``simplify_s`` (a planner
-        that simplifies) and what ``planner.make`` reads; stored in the result.
+        ``time_budget_s``, ``goal_threshold_mm``, ``max_iterations``, ``simplify_s`` (a planner that
+        simplifies), ``reserve_s`` (a search without an exact path ends that much earlier, for the
+        caller's final step) and what ``planner.make`` reads; stored in the result.
     checkpoints : sequence of float
         Times (s from the call) with a snapshot each; those below the budget count, for
         resumable planners only.
@@ -465,6 +476,7 @@ def run_search(configs: StateChecks, goal: np.ndarray, lo: np.ndarray, hi: np.nd
     clock = _Clock(live, planner, settings, t0, progress, configs.counters)
     budget = settings["time_budget_s"]
     search_end = budget - settings.get("simplify_s", 0.0) if planner.simplify else budget
+    give_up = search_end - settings.get("reserve_s", 0.0)  # no exact path by then: the caller's turn
     stops = ([*sorted(t for t in checkpoints if 0 < t < search_end), search_end] if planner.resumable
              else [search_end])
     setup_s = time.perf_counter() - t0
@@ -473,11 +485,12 @@ def run_search(configs: StateChecks, goal: np.ndarray, lo: np.ndarray, hi: np.nd
     for stop in stops:
         if planner.resumable:
             status, chunk_s, elapsed, first_exact = _solve_until(ss, clock, stop, planner.timed_termination,
-                                                                 first_exact, planner.first_solution)
+                                                                 first_exact, planner.first_solution, give_up)
         else:
             status, chunk_s, elapsed, first_exact = _solve_once(ss, clock)
         solve_s += chunk_s
-        done = clock.hit_max() or (planner.first_solution and first_exact is not None) or stop == search_end
+        done = (clock.hit_max() or (planner.first_solution and first_exact is not None) or stop == search_end
+                or (first_exact is None and elapsed >= give_up))
         if done and planner.simplify:
             simplify_s, elapsed = _simplify(ss, clock, budget)
         timings = {"setup_s": setup_s, "solve_s": solve_s, "motion_check_s": configs.check_s,

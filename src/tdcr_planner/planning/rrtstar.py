@@ -32,12 +32,15 @@ and ``margin_mm`` (:data:`DEFAULTS`, for the default robot) are multiplied by
 goal threshold and the IK tolerance are accuracies and stay in mm.
 
 A search that ends short of the goal gets one more chance (``goal_connect``,
-on by default): a straight tip edge to the goal from one of the tree nodes
-nearest to it, checked like any other edge (:func:`connect_to_goal`); OMPL's
-RRT* itself extends towards a goal sample from the nearest node only, which
-a body pressed against an obstacle may block for good. A path that still
-stops short says by how much. ``goal_connect=False`` is the paper's RRT*
-(``reproduce table3`` runs it).
+on by default; the search then leaves it the budget's last
+:data:`GOAL_CONNECT_SHARE`): a straight tip edge to the goal from one of the
+tree nodes nearest to it, checked like any other edge (:func:`connect_to_goal`),
+its continuation's redundancy resolved towards one of the goal's IK
+solutions (the configuration-space goal region's) or, as the tree's, not at
+all; OMPL's RRT* itself extends towards a goal sample from the nearest node
+only, which a body pressed against an obstacle may block for good. A path
+that still stops short says by how much. ``goal_connect=False`` is the
+paper's RRT* (``reproduce table3`` runs it).
 
 The final path's configuration sequence is recomputed independently: the
 same continuation, from the start configuration, along the whole path at a
@@ -64,11 +67,12 @@ import numpy as np
 from numpy.typing import ArrayLike
 from ompl import geometric as og
 
-from ..errors import InputError
+from ..errors import InputError, UnreachableError
 from ..model import kinematics as kin
 from ..model.ik import UV_WEIGHTS, dls_step
 from ..model.robot import Robot
 from ..world.scene import Scene
+from .cspace import goal_configurations
 from .endpoints import endpoints, resolved_start
 from .ompl_driver import (
     OMPLPlanner,
@@ -185,9 +189,48 @@ def _densify(waypoints: np.ndarray, step_mm: float) -> tuple[np.ndarray, np.ndar
     return np.concatenate(out), np.array(index)
 
 
+#: Largest change of the reference configuration between two targets of a continuation resolved
+#: ``toward`` a configuration (:func:`track_tip_path`), weighted rad: it bounds how far the body
+#: moves between the configurations an edge check samples, not only the tip.
+TOWARD_STEP = 0.02
+def _reach(robot: Robot, w: np.ndarray, tip: tuple[np.ndarray, np.ndarray], target: np.ndarray,
+           ref: np.ndarray | None, tol_mm: float, max_iter: int) -> tuple[np.ndarray, tuple, float]:
+    """Damped least-squares steps from bending vectors ``w`` (5,) until the tip is within ``tol_mm``
+    of ``target`` (3,), mm; with ``ref`` (5,) at least one, whose null-space part moves ``w`` to
+    the configuration nearest to ``ref`` (in weighted bending vectors) among those reaching the
+    target, to first order (``ref`` moves little between targets).
+
+    ``tip`` is ``(points, jacobian)`` of :func:`~tdcr_planner.model.kinematics.body_jacobian_uv` at
+    ``w``; returns the new ``w``, its ``tip`` and the tip error, mm.
+    """
+    geom = robot.geometry
+    pts, J = tip
+    for it in range(max_iter + 1):
+        e = target - pts[0]
+        err = float(np.sqrt(e @ e))
+        if it == max_iter or (err <= tol_mm and (ref is None or it > 0)):
+            break
+        grad = None if ref is None else (w - ref) / UV_WEIGHTS
+        dx = dls_step(robot, w, J[0], e, weight=UV_WEIGHTS, grad=grad, step=1.0)
+        w = robot.clip_uv(w + dx * UV_WEIGHTS)
+        pts, J = kin.body_jacobian_uv(geom, w, [geom.total_length])
+    return w, (pts, J), err
+
+
+def _references(w0: np.ndarray, toward: ArrayLike | None, targets: np.ndarray) -> list[np.ndarray | None]:
+    """The reference bending vectors (5,) of each target: None without ``toward``, else the straight
+    blend from ``w0`` to ``toward``'s by the targets' arc-length fraction along the polyline."""
+    if toward is None:
+        return [None] * len(targets)
+    w1 = kin.configuration_to_uv(np.asarray(toward, dtype=float))
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(targets, axis=0), axis=-1))])
+    s = arc / arc[-1] if arc[-1] > 0 else np.ones(len(targets))
+    return list(w0 + s[:, None] * (w1 - w0))
+
+
 def track_tip_path(robot: Robot, q0: ArrayLike, waypoints: ArrayLike, *, step_mm: float = 1.0,
                    tol_mm: float = 0.01, accept_mm: float | None = None, max_iter: int = 6,
-                   stop_on_failure: bool = False) -> TipTrack:
+                   stop_on_failure: bool = False, toward: ArrayLike | None = None) -> TipTrack:
     """Jacobian IK continuation of ``q0`` along a tip polyline.
 
     The polyline is cut into targets at most ``step_mm`` apart; each is reached
@@ -195,6 +238,13 @@ def track_tip_path(robot: Robot, q0: ArrayLike, waypoints: ArrayLike, *, step_mm
     weighted by ``UV_WEIGHTS``) in the bending vectors from the previous
     configuration (the minimum-norm, i.e. nearest, solution of the redundant
     robot), clipped to the joint limits (z_T frozen at an active bound).
+    With ``toward`` the redundancy is resolved instead towards a reference
+    that moves straight from ``q0`` to ``toward`` in bending vectors with the
+    tip's progress along the polyline: at each target, the configuration
+    reaching it nearest to the reference (null-space steps), which does not
+    depend on the step; the targets are then also close enough for the
+    reference to move at most :data:`TOWARD_STEP` between two. A ``toward``
+    that reaches the polyline's end is where the continuation arrives.
 
     Parameters
     ----------
@@ -212,6 +262,8 @@ def track_tip_path(robot: Robot, q0: ArrayLike, waypoints: ArrayLike, *, step_mm
         Newton steps allowed per target.
     stop_on_failure : bool
         Return at the first target missed (the returned arrays end there).
+    toward : array_like, shape (5,), optional
+        Configuration the redundancy is resolved towards (above).
 
     Returns
     -------
@@ -223,19 +275,18 @@ def track_tip_path(robot: Robot, q0: ArrayLike, waypoints: ArrayLike, *, step_mm
         raise InputError(f"track_tip_path needs waypoints, step_mm > 0 and tol_mm > 0 (got "
                          f"{len(waypoints)} waypoints, step_mm={step_mm}, tol_mm={tol_mm})")
     accept_mm = tol_mm if accept_mm is None else max(accept_mm, tol_mm)
-    targets, index = _densify(waypoints, step_mm)
     w = robot.clip_uv(kin.configuration_to_uv(np.asarray(q0, dtype=float)))
-    pts, J = kin.body_jacobian_uv(geom, w, [geom.total_length])
+    if toward is not None:  # the reference's largest change over the path sets the number of targets
+        turn = float(np.max(np.abs(kin.configuration_to_uv(np.asarray(toward, float)) - w) / UV_WEIGHTS))
+        length = float(np.sum(np.linalg.norm(np.diff(waypoints, axis=0), axis=-1)))
+        step_mm = min(step_mm, length / max(np.ceil(turn / TOWARD_STEP), 1.0)) if length > 0 else step_mm
+    targets, index = _densify(waypoints, step_mm)
+    refs = _references(w, toward, targets)
+    tip = kin.body_jacobian_uv(geom, w, [geom.total_length])
     ws, res = np.empty((len(targets), 5)), np.empty(len(targets))
     first_miss = None
     for i, target in enumerate(targets):
-        for it in range(max_iter + 1):
-            e = target - pts[0]
-            err = float(np.sqrt(e @ e))
-            if err <= tol_mm or it == max_iter:
-                break
-            w = robot.clip_uv(w + dls_step(robot, w, J[0], e, weight=UV_WEIGHTS) * UV_WEIGHTS)
-            pts, J = kin.body_jacobian_uv(geom, w, [geom.total_length])
+        w, tip, err = _reach(robot, w, tip, target, refs[i], tol_mm, max_iter)
         ws[i], res[i] = w, err
         if err > accept_mm and first_miss is None:
             first_miss = i
@@ -306,15 +357,18 @@ class _TreeConfigurations(StateChecks):
         finally:
             self.check_s += time.perf_counter() - t0
 
-    def edge(self, q1: np.ndarray, p1: ArrayLike, p2: ArrayLike) -> np.ndarray | None:
-        """The configurations (n, 5) along the straight tip edge ``p1 -> p2`` (mm), tracked from ``q1``,
-        or None when the continuation misses a step or a step's body breaks the clearance."""
+    def edge(self, q1: np.ndarray, p1: ArrayLike, p2: ArrayLike, toward: np.ndarray | None = None,
+             margin_mm: float = 0.0) -> np.ndarray | None:
+        """The configurations (n, 5) along the straight tip edge ``p1 -> p2`` (mm), tracked from ``q1``
+        (resolved ``toward`` a configuration: :func:`track_tip_path`), or None when the continuation
+        misses a step or a step's body breaks the clearance (plus ``margin_mm``, mm)."""
         o = self.opts
         track = track_tip_path(self.robot, q1, np.array([p1, p2]), step_mm=o["step_mm"], tol_mm=o["tol_mm"],
-                               stop_on_failure=True)
+                               stop_on_failure=True, toward=toward)
         q = track.q[1:]
         self.counters["configurations_checked"] += len(q)
-        if track.success and bool(np.all(self.scene.collision_free(self.robot, q, o["points_per_segment"]))):
+        if track.success and bool(np.all(self.scene.collision_free(self.robot, q, o["points_per_segment"],
+                                                                   margin_mm))):
             return q
         return None
 
@@ -414,16 +468,25 @@ def solve_rrtstar(robot: Robot, scene: Scene, *, rng: int | np.random.Generator 
                               range_mm=float(range_mm), goal_bias=float(goal_bias),
                               goal_threshold_mm=float(goal_threshold_mm), margin_mm=float(margin_mm),
                               length_scale=robot.total_length / REFERENCE_LENGTH_MM,
-                              max_iterations=max_iterations, bounds_low=lo, bounds_high=hi, **opts)
+                              max_iterations=max_iterations, bounds_low=lo, bounds_high=hi,
+                              reserve_s=GOAL_CONNECT_SHARE * float(time_budget_s) if goal_connect else 0.0,
+                              **opts)
     set_log_level(verbose)
     result = run_search(tree, goal, lo, hi, seed, settings, checkpoints, progress, t_call, _RRTSTAR)
     return connect_to_goal(tree, result, goal, t_call)
 
 
-#: Tree nodes nearest to the goal that :func:`connect_to_goal` tries, and the share of the time
-#: budget after which it stops trying (an edge check of a long tip segment costs a second).
+#: Tree nodes nearest to the goal that :func:`connect_to_goal` tries, the goal configurations it
+#: resolves each node's edge towards (those nearest to the node's configuration, after the plain
+#: edge), and the share of the time budget after which it stops trying (an edge check of a long
+#: tip segment costs a tenth of a second).
 GOAL_CONNECT_NODES = 20
+GOAL_CONNECT_CONFIGURATIONS = 2
 GOAL_CONNECT_SHARE = 0.1
+#: Clearance above the scene's that the goal configurations and the sampled bodies of an edge
+#: resolved towards one keep, mm: a goal configuration at the clearance itself leaves the
+#: certificate of the continuous motion no room.
+GOAL_CONNECT_MARGIN_MM = 0.1
 
 
 def _branch(tree: _TreeConfigurations, key: tuple) -> list[tuple]:
@@ -437,20 +500,55 @@ def _branch(tree: _TreeConfigurations, key: tuple) -> list[tuple]:
     return chain[::-1]
 
 
-def _nearest_goal_edges(tree: _TreeConfigurations, goal: np.ndarray, stop: float) -> dict[tuple, np.ndarray]:
-    """The valid goal edges from the :data:`GOAL_CONNECT_NODES` nodes nearest to the goal, nearest
-    first, tried until ``stop`` (``time.perf_counter()``): node -> the goal's configuration."""
+def _goal_set(tree: _TreeConfigurations) -> np.ndarray:
+    """Bending vectors (G, 5) of the goal's collision-free IK solutions (the configuration-space goal
+    region's, :func:`~.cspace.goal_configurations`); none when no solution keeps the clearance."""
+    try:
+        return kin.configuration_to_uv(goal_configurations(tree.robot, tree.scene,
+                                                           points_per_segment=tree.opts["points_per_segment"],
+                                                           margin_mm=GOAL_CONNECT_MARGIN_MM))
+    except UnreachableError:
+        return np.empty((0, 5))
+
+
+def _nearest_goal_edges(tree: _TreeConfigurations, goal: np.ndarray,
+                        stop: float) -> dict[tuple, tuple[np.ndarray, np.ndarray | None]]:
+    """The valid goal edges from the :data:`GOAL_CONNECT_NODES` nodes nearest to the goal, tried
+    until ``stop`` (``time.perf_counter()``): node -> (the configuration (5,) the edge arrives at,
+    the goal configuration (5,) its continuation was resolved towards, or None).
+
+    In rounds over the nodes, those whose configuration is nearest to a goal
+    IK solution first (kept :data:`GOAL_CONNECT_MARGIN_MM` above the
+    clearance; weighted bending vectors): the continuation resolved towards
+    the node's nearest, second nearest, ... goal configuration (up to
+    :data:`GOAL_CONNECT_CONFIGURATIONS`), then the plain one, which keeps the
+    body the node carries; near an obstacle that body may have no way to the
+    goal. Whether an edge is valid depends more on the node than on the goal
+    configuration, hence rounds over nodes before more tries of one.
+    """
     keys = list(tree.q)
-    dist = np.linalg.norm(np.array(keys) - goal, axis=-1)
-    out = {}
-    for i in np.argsort(dist)[:GOAL_CONNECT_NODES]:
-        if time.perf_counter() > stop:
-            break
-        tree.counters["goal_connect_tried"] += 1
-        q = tree.edge(tree.q[keys[i]], keys[i], goal)
-        if q is not None:
-            tree.counters["goal_connect_valid"] += 1
-            out[keys[i]] = q[-1]
+    nodes = np.argsort(np.linalg.norm(np.array(keys) - goal, axis=-1))[:GOAL_CONNECT_NODES]
+    w_goal = _goal_set(tree)
+    w_nodes = kin.configuration_to_uv(np.array([tree.q[keys[i]] for i in nodes]))
+    far = np.max(np.abs(w_goal[None] - w_nodes[:, None]) / UV_WEIGHTS, axis=-1)  # (nodes, goals)
+    ranked = np.argsort(far, axis=1)[:, :GOAL_CONNECT_CONFIGURATIONS]
+    order = np.argsort(far.min(axis=1, initial=np.inf))
+    out: dict[tuple, tuple[np.ndarray, np.ndarray | None]] = {}
+    for r in range(ranked.shape[1] + 1):
+        for n in order:
+            key = keys[nodes[n]]
+            if key in out:
+                continue
+            if time.perf_counter() > stop:
+                return out
+            toward = kin.uv_to_configuration(w_goal[ranked[n, r]]) if r < ranked.shape[1] else None
+            kind = "goal_connect" if toward is None else "goal_connect_toward"
+            tree.counters[f"{kind}_tried"] += 1
+            q = tree.edge(tree.q[key], key, goal, toward=toward,
+                          margin_mm=0.0 if toward is None else GOAL_CONNECT_MARGIN_MM)
+            if q is not None:
+                tree.counters[f"{kind}_valid"] += 1
+                out[key] = (q[-1], toward)
     return out
 
 
@@ -461,7 +559,9 @@ def connect_to_goal(tree: StateChecks, result: RRTStarResult, goal: np.ndarray,
     The edges from the :data:`GOAL_CONNECT_NODES` tree nodes nearest to the
     goal are tried, nearest first, for at most :data:`GOAL_CONNECT_SHARE` of
     the time budget, each checked like the tree's own (IK continuation from the node's configuration along
-    the straight tip segment, clearance at every step). Of the valid edges
+    the straight tip segment, clearance at every step), the continuation
+    resolved as the tree's or towards one of the goal's IK solutions
+    (:func:`_nearest_goal_edges`; the result's ``goal_configuration``). Of the valid edges
     the one with the shortest tip path from the start wins. An exact
     result, or one without a valid edge, is returned as it was
     (``counters`` say what was tried), as is the result of a search with
@@ -474,22 +574,22 @@ def connect_to_goal(tree: StateChecks, result: RRTStarResult, goal: np.ndarray,
         return result
     t0 = time.perf_counter()
     edges = _nearest_goal_edges(tree, goal, t0 + GOAL_CONNECT_SHARE * result.settings["time_budget_s"])
-    best: tuple[float, list[tuple], np.ndarray] | None = None
-    for key, q_goal in edges.items():
+    best: tuple[float, list[tuple], np.ndarray, np.ndarray | None] | None = None
+    for key, (q_goal, toward) in edges.items():
         chain = _branch(tree, key)
         if not chain:
             continue
         length = float(np.sum(np.linalg.norm(np.diff(np.array([*chain, tuple(goal)]), axis=0), axis=-1)))
         if best is None or length < best[0]:
-            best = (length, chain, q_goal)
+            best = (length, chain, q_goal, toward)
     c = tree.counters
     timings = {**result.timings, "goal_connect_s": time.perf_counter() - t0}
     if best is None:
         return replace(result, timings=timings, counters=dict(c), time_s=time.perf_counter() - t_call)
-    length, chain, q_goal = best
+    length, chain, q_goal, toward = best
     configurations = np.array([*(tree.q[k] for k in chain), q_goal])
     return replace(result, x=np.array([*chain, tuple(goal)]), configurations=configurations, fun=length,
-                   success=True, exact=True, counters=dict(c), timings=timings,
+                   success=True, exact=True, counters=dict(c), timings=timings, goal_configuration=toward,
                    message=f"exact solution after a final connect to the goal from the tree node "
                            f"{np.linalg.norm(np.array(chain[-1]) - goal):.1f} mm from it, {len(chain) + 1} "
                            f"waypoints, {length:.1f} mm ({result.message})",
@@ -507,9 +607,10 @@ def _make_rrtstar(si: Any, settings: SearchSettings) -> Any:
 _RRTSTAR = OMPLPlanner(_make_rrtstar, num_iterations)
 
 
-def _track_edges(robot: Robot, configurations: np.ndarray, x: np.ndarray,
+def _track_edges(robot: Robot, configurations: np.ndarray, x: np.ndarray, toward: np.ndarray | None = None,
                  **track) -> tuple[TipTrack, np.ndarray]:
-    """The continuation of every edge from its first waypoint's configuration, concatenated.
+    """The continuation of every edge from its first waypoint's configuration, concatenated (the last
+    edge's resolved ``toward`` a configuration, when given: :func:`track_tip_path`).
 
     Returns the concatenated track (its ``waypoint_index``: the row where each
     waypoint's own configuration starts its edge, the last row for the last)
@@ -517,7 +618,8 @@ def _track_edges(robot: Robot, configurations: np.ndarray, x: np.ndarray,
     """
     if len(x) == 1:
         return track_tip_path(robot, configurations[0], x, **track), np.zeros(1, dtype=int)
-    parts = [track_tip_path(robot, configurations[i], x[i:i + 2], **track) for i in range(len(x) - 1)]
+    parts = [track_tip_path(robot, configurations[i], x[i:i + 2], toward=toward if i == len(x) - 2 else None,
+                            **track) for i in range(len(x) - 1)]
     sizes = np.array([len(t.q) for t in parts])
     starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
     arrived = np.concatenate([[0], starts + sizes - 1])
@@ -527,6 +629,22 @@ def _track_edges(robot: Robot, configurations: np.ndarray, x: np.ndarray,
                       np.concatenate([t.residual_mm for t in parts]), np.append(starts, arrived[-1]),
                       not missed, message)
     return joined, arrived
+
+
+def _track_path(robot: Robot, q0: np.ndarray, x: np.ndarray, toward: np.ndarray | None, **track) -> TipTrack:
+    """The continuation from ``q0`` along the whole tip path ``x`` (K, 3), mm, its last edge resolved
+    ``toward`` a configuration when given (:func:`track_tip_path`), as one track."""
+    if toward is None or len(x) < 2:
+        return track_tip_path(robot, q0, x, **track)
+    head = track_tip_path(robot, q0, x[:-1], **track)
+    tail = track_tip_path(robot, head.q[-1], x[-2:], toward=toward, **track)
+    # The tail starts where the head arrived: its first row is the head's last.
+    message = head.message if not head.success else (
+        tail.message if tail.success else f"last edge: {tail.message}")
+    return TipTrack(np.concatenate([head.q, tail.q[1:]]), np.concatenate([head.targets, tail.targets[1:]]),
+                    np.concatenate([head.residual_mm, tail.residual_mm[1:]]),
+                    np.append(head.waypoint_index, len(head.q) + len(tail.q) - 2),
+                    head.success and tail.success, message)
 
 
 def _search_info(result: RRTStarResult, track: TipTrack, arrived: np.ndarray, check_s: float,
@@ -543,6 +661,7 @@ def _search_info(result: RRTStarResult, track: TipTrack, arrived: np.ndarray, ch
         "nodes": result.nodes, "iterations": result.nit, "message": result.message,
         "timings": {**result.timings, "continuation_check_s": check_s}, "counters": result.counters,
         "settings": dict(s), "progress": [list(row) for row in result.progress],
+        "goal_configuration": None if (g := result.goal_configuration) is None else g.tolist(),
         "ik_continuation": {
             "ok": track.success, "message": track.message, **continuation,
             "max_tip_error_mm": float(np.max(track.residual_mm)),
@@ -570,8 +689,10 @@ def plan_from_result(robot: Robot, scene: Scene, result: RRTStarResult, seed: in
     :mod:`~tdcr_planner.planning.ompl_planners`); where one edge arrived and
     the next starts, the configuration changes by up to the planner's match
     tolerance in one step, at the tip's waypoint, a step the certificate
-    covers like any other. Its ``time_s`` is the search's wall time plus this
-    recomputation. ``method`` names the plan's method. The plan's ``info``
+    covers like any other. A last edge that :func:`connect_to_goal` resolved
+    towards a goal configuration (``result.goal_configuration``, kept in
+    ``info["goal_configuration"]``) is tracked towards it again. Its
+    ``time_s`` is the search's wall time plus this recomputation. ``method`` names the plan's method. The plan's ``info``
     says whether the path is exact, whether the continuation reached every
     target and how far from the waypoints' configurations it arrived
     (``max_deviation_from_tree``) and the settings the search resolved
@@ -587,11 +708,12 @@ def plan_from_result(robot: Robot, scene: Scene, result: RRTStarResult, seed: in
     s = result.settings
     accept_mm = s.get("tol_mm", DEFAULTS["tol_mm"])
     opts: dict[str, Any] = {"step_mm": dense_step_mm, "tol_mm": tol_mm, "accept_mm": accept_mm}
+    toward = result.goal_configuration
     if restart_at_waypoints:
-        track, arrived = _track_edges(robot, result.configurations, result.x, **opts)
+        track, arrived = _track_edges(robot, result.configurations, result.x, toward, **opts)
     else:
         # The first waypoint is the start, its configuration the scene's start configuration.
-        track = track_tip_path(robot, result.configurations[0], result.x, **opts)
+        track = _track_path(robot, result.configurations[0], result.x, toward, **opts)
         arrived = track.waypoint_index
     check_s = time.perf_counter() - t0
     key_frames = track.q[track.waypoint_index]

@@ -315,10 +315,13 @@ class Scene:
         s = robot.backbone_arc_lengths(points_per_segment)
         return self.clearance_of_points(robot.body_points(q, s), s, 0.5 * robot.outer_diameter)
 
-    def collision_free(self, robot: Robot, q: ArrayLike, points_per_segment: int = 12) -> np.ndarray:
-        """Whether each configuration keeps at least ``clearance`` to every obstacle, shape (...)."""
+    def collision_free(self, robot: Robot, q: ArrayLike, points_per_segment: int = 12,
+                       margin_mm: float = 0.0) -> np.ndarray:
+        """Whether each configuration keeps at least ``clearance`` (plus ``margin_mm``, mm) to every
+        obstacle, shape (...)."""
         s = robot.backbone_arc_lengths(points_per_segment)
-        return self.geometry.keeps(robot.body_points(q, s), 0.5 * robot.outer_diameter, self.clearance)
+        return self.geometry.keeps(robot.body_points(q, s), 0.5 * robot.outer_diameter,
+                                   self.clearance + margin_mm)
 
 
 def _frozen(value: ArrayLike | None, size: int | None = None) -> np.ndarray | None:
