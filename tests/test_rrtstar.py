@@ -15,10 +15,10 @@ from helpers import error_line, one_line_error, run_cli
 from tdcr_planner import PAPER_GOAL, PAPER_START, Robot
 from tdcr_planner.cli import main
 from tdcr_planner.io.files import to_jsonable
-from tdcr_planner.planning.plan import Plan, Verdict
 from tdcr_planner.model import kinematics as kin
 from tdcr_planner.model.ik import UV_WEIGHTS
 from tdcr_planner.planning import rrtstar
+from tdcr_planner.planning.plan import Plan, Verdict
 from tdcr_planner.planning.rrtstar import (
     DEFAULTS,
     REFERENCE_LENGTH_MM,
@@ -398,3 +398,16 @@ def test_a_search_with_the_final_connect_leaves_it_a_share_of_the_budget():
                           goal_connect=False)
     assert tuned.settings["reserve_s"] == pytest.approx(rrtstar.GOAL_CONNECT_SHARE * 10.0)
     assert paper.settings["reserve_s"] == 0.0
+
+
+def test_the_edge_checks_keep_a_margin_above_the_clearance_except_the_papers():
+    from tdcr_planner.experiments.table3 import PAPER_RRTSTAR
+
+    scene = one_obstacle_scene()
+    q = np.array([Q_START])
+    gap = float(scene.clearance_of(ROBOT, q).minimum[0])
+    assert scene.collision_free(ROBOT, q, margin_mm=gap - scene.clearance - 0.01)[0]
+    assert not scene.collision_free(ROBOT, q, margin_mm=gap - scene.clearance + 0.01)[0]
+    assert DEFAULTS["check_margin_mm"] > 0 and PAPER_RRTSTAR["check_margin_mm"] == 0.0
+    with pytest.raises(ValueError, match=r"^check_margin_mm must be >= 0, got -0.1$"):
+        solve_rrtstar(ROBOT, scene, check_margin_mm=-0.1)

@@ -71,14 +71,17 @@ RRT_BUDGET_S = 20.0
 QUICK_RRT_BUDGET_S = 4.0
 QUICK_CODE_ITERATIONS = 20
 #: The paper's W-Space RRT* (``rrtstar``'s options, lengths for the default robot of the cases): the
-#: goal bias and range it was reproduced with, and no connect to the goal beyond its own samples.
+#: goal bias and range it was reproduced with, no connect to the goal beyond its own samples, and
+#: its edges checked at the clearance itself.
 class _RRTStarOptions(TypedDict):
     goal_bias: float
     range_mm: float
     goal_connect: bool
+    check_margin_mm: float
 
 
-PAPER_RRTSTAR: _RRTStarOptions = {"goal_bias": 0.05, "range_mm": 10.0, "goal_connect": False}
+PAPER_RRTSTAR: _RRTStarOptions = {"goal_bias": 0.05, "range_mm": 10.0, "goal_connect": False,
+                                  "check_margin_mm": 0.0}
 #: The paper's Table 3: tip path length (mm), gamma (1/mm), time (s), kappa.
 PAPER = {
     "case1": {"rrtstar": (210.8, 2.5e-2, 11.2, 4.23), "code": (201.9, 2e-3, 18.4, 2.69)},

@@ -71,6 +71,8 @@ class SearchSettings(TypedDict, total=False):
     points_per_segment: int
     #: Largest weighted configuration change a rewire may make to a node with children (rad).
     rewire_tolerance: float
+    #: Clearance above the scene's that a workspace tree's edge checks keep, mm (RRT*; 0: the paper's).
+    check_margin_mm: float
     #: Whether a workspace tree is joined to the goal's IK at the end (the paper's RRT* is not).
     goal_connect: bool
     #: The budget's end, s, that a search still without an exact path leaves to that final connect.

@@ -99,8 +99,9 @@ class RRTStarDefaults(TypedDict):
     ``step_mm`` (IK continuation step of the edge checks), ``tol_mm`` (their tip
     tolerance) and ``margin_mm`` (growth of the sampling box), mm; ``goal_bias``
     a probability; ``rewire_tolerance`` weighted configuration change (rad);
-    ``points_per_segment`` backbone samples of the edge collision checks; ``goal_connect`` whether
-    the tree is joined to the goal's IK at the end (the paper's RRT* is not).
+    ``points_per_segment`` backbone samples of the edge collision checks; ``check_margin_mm``
+    what their sampled bodies keep above the clearance, mm; ``goal_connect`` whether the tree is
+    joined to the goal's IK at the end (the paper's RRT* is not).
     """
 
     time_budget_s: float
@@ -112,16 +113,19 @@ class RRTStarDefaults(TypedDict):
     margin_mm: float
     rewire_tolerance: float
     points_per_segment: int
+    check_margin_mm: float
     goal_connect: bool
 
 
 #: Default settings of :func:`solve_rrtstar` for the default robot (mm, s); the lengths of
 #: :data:`SCALED_DEFAULTS` scale with the robot (:func:`scaled_defaults`). Range and goal bias
-#: were tuned on generated scenes (``benchmarks/README.md``); the paper's RRT* used 10 mm and 0.05.
+#: were tuned on generated scenes (``benchmarks/README.md``); the paper's RRT* used 10 mm and 0.05,
+#: and checked its edges' sampled bodies at the clearance itself (``check_margin_mm`` 0): between
+#: samples the body comes closer, which the certificate of the continuous motion then refuses.
 DEFAULTS: RRTStarDefaults = {
     "time_budget_s": 10.0, "range_mm": 20.0, "goal_bias": 0.2, "goal_threshold_mm": 0.5,
     "step_mm": 2.0, "tol_mm": 0.1, "margin_mm": 50.0, "rewire_tolerance": 0.05,
-    "points_per_segment": 12, "goal_connect": True,
+    "points_per_segment": 12, "check_margin_mm": 0.2, "goal_connect": True,
 }
 #: The defaults that are proportional to the robot's size (edge length, IK step, box margin).
 SCALED_DEFAULTS: tuple[Literal["range_mm", "step_mm", "margin_mm"], ...] = ("range_mm", "step_mm",
@@ -381,7 +385,9 @@ class _TreeConfigurations(StateChecks):
             return False
         kind = "extend" if k2 not in self.q else ("parent" if k2 == self.newest else "rewire")
         c[kind] += 1
-        q = self.edge(q1, k1, k2) if self.tip_free(np.array(k2)) else None
+        # The other tree planners of .ompl_planners set no margin: they check at the clearance.
+        margin = self.opts.get("check_margin_mm", 0.0)
+        q = self.edge(q1, k1, k2, margin_mm=margin) if self.tip_free(np.array(k2)) else None
         ok = q is not None
         if q is not None and kind == "rewire" and self.children[k2] > 0:
             d = (kin.configuration_to_uv(q[-1]) - kin.configuration_to_uv(self.q[k2])) / UV_WEIGHTS
@@ -405,8 +411,8 @@ def solve_rrtstar(robot: Robot, scene: Scene, *, rng: int | np.random.Generator 
                   margin_mm: float | None = None, rewire_tolerance: float = DEFAULTS["rewire_tolerance"],
                   goal_connect: bool = DEFAULTS["goal_connect"],
                   points_per_segment: int = DEFAULTS["points_per_segment"],
-                  max_iterations: int | None = None, checkpoints: Sequence[float] = (),
-                  progress: Callable[[float, str], None] | None = None,
+                  check_margin_mm: float = DEFAULTS["check_margin_mm"], max_iterations: int | None = None,
+                  checkpoints: Sequence[float] = (), progress: Callable[[float, str], None] | None = None,
                   verbose: bool = False) -> RRTStarResult:
     """Plan the tip path from the scene's start to its goal with W-Space RRT* on OMPL.
 
@@ -436,8 +442,9 @@ def solve_rrtstar(robot: Robot, scene: Scene, *, rng: int | np.random.Generator 
     goal_connect : bool
         Join the goal by a straight tip edge when the tree stops short
         (:func:`connect_to_goal`); False: the paper's RRT* (``reproduce table3``).
-    points_per_segment : int
-        Backbone sampling of the edge collision checks.
+    points_per_segment, check_margin_mm : int, float
+        Backbone sampling of the edge collision checks; the clearance above the scene's their sampled
+        bodies keep, mm (0: the paper's).
     max_iterations : int, optional
         Also stop after this many RRT* iterations (repeatable runs).
     checkpoints : sequence of float
@@ -458,19 +465,21 @@ def solve_rrtstar(robot: Robot, scene: Scene, *, rng: int | np.random.Generator 
                                          "goal_threshold_mm": goal_threshold_mm}, max_iterations)
     if not 0.0 <= goal_bias <= 1.0:
         raise InputError(f"goal_bias must be in [0, 1], got {goal_bias}")
+    if not check_margin_mm >= 0.0:
+        raise InputError(f"check_margin_mm must be >= 0, got {check_margin_mm}")
     q_start, goal = endpoints(robot, scene)
     seed = ompl_seed(rng)
     opts: SearchSettings = {"step_mm": step_mm, "tol_mm": tol_mm, "rewire_tolerance": rewire_tolerance,
-                            "points_per_segment": points_per_segment, "goal_connect": bool(goal_connect)}
+                            "points_per_segment": points_per_segment, "goal_connect": bool(goal_connect),
+                            "check_margin_mm": float(check_margin_mm)}
     tree = _TreeConfigurations(robot, scene, q_start, opts)
     lo, hi = workspace_bounds(robot, np.array([tree.start_key, goal]), margin_mm)
     settings = SearchSettings(planner="RRTstar", ompl_seed=seed, time_budget_s=float(time_budget_s),
                               range_mm=float(range_mm), goal_bias=float(goal_bias),
                               goal_threshold_mm=float(goal_threshold_mm), margin_mm=float(margin_mm),
                               length_scale=robot.total_length / REFERENCE_LENGTH_MM,
-                              max_iterations=max_iterations, bounds_low=lo, bounds_high=hi,
-                              reserve_s=GOAL_CONNECT_SHARE * float(time_budget_s) if goal_connect else 0.0,
-                              **opts)
+                              max_iterations=max_iterations, bounds_low=lo, bounds_high=hi, **opts,
+                              reserve_s=GOAL_CONNECT_SHARE * float(time_budget_s) if goal_connect else 0.0)
     set_log_level(verbose)
     result = run_search(tree, goal, lo, hi, seed, settings, checkpoints, progress, t_call, _RRTSTAR)
     return connect_to_goal(tree, result, goal, t_call)
@@ -480,7 +489,7 @@ def solve_rrtstar(robot: Robot, scene: Scene, *, rng: int | np.random.Generator 
 #: resolves each node's edge towards (those nearest to the node's configuration, after the plain
 #: edge), and the share of the time budget after which it stops trying (an edge check of a long
 #: tip segment costs a tenth of a second).
-GOAL_CONNECT_NODES = 20
+GOAL_CONNECT_NODES = 40
 GOAL_CONNECT_CONFIGURATIONS = 2
 GOAL_CONNECT_SHARE = 0.1
 #: Clearance above the scene's that the goal configurations and the sampled bodies of an edge
@@ -692,9 +701,10 @@ def plan_from_result(robot: Robot, scene: Scene, result: RRTStarResult, seed: in
     covers like any other. A last edge that :func:`connect_to_goal` resolved
     towards a goal configuration (``result.goal_configuration``, kept in
     ``info["goal_configuration"]``) is tracked towards it again. Its
-    ``time_s`` is the search's wall time plus this recomputation. ``method`` names the plan's method. The plan's ``info``
-    says whether the path is exact, whether the continuation reached every
-    target and how far from the waypoints' configurations it arrived
+    ``time_s`` is the search's wall time plus this recomputation. ``method``
+    names the plan's method. The plan's ``info`` says whether the path is
+    exact, whether the continuation reached every target and how far from
+    the waypoints' configurations it arrived
     (``max_deviation_from_tree``) and the settings the search resolved
     (``settings``); its :attr:`~tdcr_planner.planning.plan.Plan.verdict` is
     valid when all checks passed, with the reason otherwise:
