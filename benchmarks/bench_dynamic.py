@@ -210,6 +210,7 @@ def bench(n_scenes: int, seed: int) -> dict:
     out["targets"] = dict(TARGETS)
     out["met"] = {"replan_success": (m["replan"]["success"] or 0) >= TARGETS["replan_success_min"],
                   "success_ratio": ratio is not None and ratio >= TARGETS["success_ratio_min"],
+                  "blocking_success_ratio": ratio_b is not None and ratio_b >= TARGETS["success_ratio_min"],
                   "replan_p99": (m["replan"].get("replan_ms_p99") or 0) <= TARGETS["replan_p99_ms_max"],
                   "loop_p99": (m["replan"].get("loop_p99_fraction") or 0) <= TARGETS["loop_p99_fraction_max"]}
     out["load_average"] = [round(x, 2) for x in os.getloadavg()]
