@@ -53,45 +53,57 @@ def _quadrature(g: kin.Geometry, s: tuple[float, ...]) -> tuple[np.ndarray, ...]
     """What the arc lengths s (m,) fix, kept for the next call (the UKF asks for the tip every step).
 
     Returns the split ``s1, sl, s2, st`` (m,) of
-    :func:`~tdcr_planner.model.kinematics.split_arc_lengths`, the monomials ``(tau, tau^2, tau^3)``
-    (2, m, G, 3) of the quadrature nodes ``tau`` on ``[0, t]`` of both segments (``t = s_k / L_k``)
-    and the quadrature weights times ``L_k t`` (2, m, G), mm.
+    :func:`~tdcr_planner.model.kinematics.split_arc_lengths`; per segment its M distinct
+    normalised arc lengths ``t = s_k / L_k``, the shorter list padded with its last value (the
+    points past a segment's end share its t = 1 and those before its start t = 0, so each segment
+    is integrated at about half a body's points); the monomials ``(tau, tau^2, tau^3)``
+    (2, M G, 3) of the quadrature nodes ``tau`` on ``[0, t]`` of both segments, node-major per
+    distinct t; the quadrature weights times ``L_k t`` (2, M, G), mm; and which distinct t each
+    arc length has, ``index`` (2, m).
     """
     s1, sl, s2, st = kin.split_arc_lengths(g, np.array(s))
     lengths = np.array([g.L1, g.L2])
-    t = np.stack([s1, s2]) / lengths[:, None]
+    distinct = [np.unique(s1 / g.L1, return_inverse=True), np.unique(s2 / g.L2, return_inverse=True)]
+    n_distinct = max(len(d) for d, _ in distinct)
+    t = np.stack([np.pad(d, (0, n_distinct - len(d)), mode="edge") for d, _ in distinct])
     tau = t[..., None] * _X01
-    powers = np.stack([tau, tau * tau, tau**3], axis=-1)
+    powers = np.stack([tau, tau * tau, tau**3], axis=-1).reshape(2, -1, 3)
     weights = (lengths[:, None] * t)[..., None] * _W01
-    out = (s1, sl, s2, st, powers, weights)
+    out = (s1, sl, s2, st, powers, weights, np.stack([i.reshape(-1) for _, i in distinct]))
     for a in out:  # shared by every later call with these arc lengths
         a.flags.writeable = False
     return out
 
 
 def _segments(theta_bar: np.ndarray, phi_bar: np.ndarray, coef: np.ndarray, powers: np.ndarray,
-              weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+              weights: np.ndarray, index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Both segments of n bodies at once (one pass of array operations: the UKF calls it per step).
 
     theta_bar, phi_bar (n, 2); coef (n, 2, 6) = (a1, a2, a3, b1, b2, b3) per segment; powers,
-    weights of :func:`_quadrature`. Returns local positions (n, 2, m, 3) and end rotations
-    (n, 2, 3, 3).
+    weights, index of :func:`_quadrature`. Returns local positions (2, m, n, 3) and end rotations
+    (2, n, 3, 3), segment first.
     """
-    # The polynomial's coefficients in the bending plane's frame, (n, 2, 3, 2): (a_i, b_i), the
-    # constant-curvature term joining the linear one. The positions are integrated in that frame and
-    # turned by Rot_z(phi_bar) at the end: fewer operations than turning the coefficients first.
-    vec = coef.reshape(-1, 2, 2, 3).swapaxes(-1, -2).copy()
-    vec[..., 0, 0] += theta_bar
-    # (2, m, G, 3) @ (n, 2, 1, 3, 2) -> (n, 2, m, G, 2)
-    w = powers @ vec[:, :, None]
-    mag = np.hypot(w[..., 0], w[..., 1])
-    sinc = np.sinc(mag / np.pi)  # sin|w| / |w| through the straight body without a division by zero
-    plane = np.einsum("nkmg,nkmgd->nkmd", weights * sinc, w)  # (n, 2, m, 2)
-    c, s = np.cos(phi_bar)[..., None], np.sin(phi_bar)[..., None]
-    pos = np.stack([c * plane[..., 0] - s * plane[..., 1], s * plane[..., 0] + c * plane[..., 1],
-                    np.einsum("kmg,nkmg->nkm", weights, np.cos(mag))], axis=-1)
-    u, v = vec.sum(axis=2).transpose(2, 0, 1)  # the end's bending vector in the plane frame
-    return pos, kin.bending_rotation_uv(c[..., 0] * u - s[..., 0] * v, s[..., 0] * u + c[..., 0] * v)
+    n = len(coef)
+    # The polynomial's coefficients in the bending plane's frame, (2, 3, 2 n): per segment and power,
+    # the in-plane a_i of the n bodies then their out-of-plane b_i, the constant-curvature term
+    # joining the linear one; then one matrix product per segment gives every body's bending
+    # vector at every node. The positions are integrated in that frame and turned by
+    # Rot_z(phi_bar) at the end: fewer operations than turning the coefficients first.
+    vec = coef.reshape(n, 2, 2, 3).transpose(1, 3, 2, 0).copy().reshape(2, 3, 2 * n)
+    vec[:, 0, :n] += theta_bar.T
+    # (2, M G, 3) @ (2, 3, 2 n) -> (2, M, G, 2, n): (a, b) components of the bending vector
+    w = (powers @ vec).reshape(*weights.shape, 2, n)
+    mag = np.sqrt(w[..., 0, :] ** 2 + w[..., 1, :] ** 2)
+    # sin|w| / |w|, 1 on the straight body without a division by zero
+    sinc = np.divide(np.sin(mag), mag, out=np.ones_like(mag), where=mag > 0.0)
+    plane = np.einsum("kmg,kmgdn->kmdn", weights, sinc[..., None, :] * w)  # (2, M, 2, n)
+    height = np.einsum("kmg,kmgn->kmn", weights, np.cos(mag))
+    c, s = np.cos(phi_bar).T[:, None], np.sin(phi_bar).T[:, None]  # (2, 1, n)
+    pos = np.stack([c * plane[:, :, 0] - s * plane[:, :, 1], s * plane[:, :, 0] + c * plane[:, :, 1],
+                    height], axis=-1)  # (2, M, n, 3)
+    u, v = vec.sum(axis=1).reshape(2, 2, n).transpose(1, 0, 2)  # the end's bending vector in the plane frame
+    c, s = c[:, 0], s[:, 0]
+    return pos[np.arange(2)[:, None], index], kin.bending_rotation_uv(c * u - s * v, s * u + c * v)
 
 
 def cubic_frames(robot: Robot, q_a: ArrayLike, beta: ArrayLike,
@@ -127,12 +139,12 @@ def frames_of_configuration(robot: Robot, config: np.ndarray, beta: ArrayLike,
     config = np.broadcast_to(config, (n, 5))
     g = robot.geometry
     s_key = tuple(np.atleast_1d(np.asarray(s, dtype=float)).tolist())
-    s1, sl, s2, st, powers, weights = _quadrature(g, s_key)
-    p, R = _segments(config[:, 0:4:2], config[:, 1:4:2], beta.reshape(n, 2, 6), powers, weights)
-    p1, p2, R1, R2 = p[:, 0], p[:, 1], R[:, 0], R[:, 1]
+    s1, sl, s2, st, powers, weights, index = _quadrature(g, s_key)
+    p, R = _segments(config[:, 0:4:2], config[:, 1:4:2], beta.reshape(n, 2, 6), powers, weights, index)
+    p1, p2, R1, R2 = p[0].swapaxes(0, 1), p[1].swapaxes(0, 1), R[0], R[1]
     # As in shape_model: before the end of segment 1, s2 = st = sl = 0 and the R1 term vanishes.
     inner = p2 + R2[:, None, :, 2] * st[:, None]
     inner[..., 2] += sl
-    pts = p1 + np.einsum("nij,nmj->nmi", R1, inner)
+    pts = p1 + inner @ R1.swapaxes(1, 2)  # R1 turns each of the m points of its body
     pts[..., 2] += (g.L0 + config[:, 4])[:, None]
     return pts, R1 @ R2
