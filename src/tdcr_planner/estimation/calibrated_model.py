@@ -211,6 +211,24 @@ def _array(table: FileTable, key: str, shape: tuple[int, ...], where: str) -> np
     return a
 
 
+def _state_maps() -> tuple[np.ndarray, np.ndarray]:
+    """How :data:`ROBOT_STATES` act on ``beta`` (:class:`CalibratedModel`): ``G`` (5, 12), the columns
+    each gain scales, and ``T_k`` (2, 5, 12), what each state adds per radian of ``theta_bar_k``."""
+    r = len(ROBOT_STATES)
+    gain, by_theta = np.zeros((r, N_PARAMETERS)), np.zeros((2, r, N_PARAMETERS))
+    for k, first in enumerate((0, 6)):
+        # In-plane bending (theta_bar + a1) t + a2 t^2 + a3 t^3, scaled by 1 + g (beta holds a1, the
+        # part beyond theta_bar).
+        gain[k, first:first + 3] = 1.0
+        by_theta[k, k, first] = 1.0
+    by_theta[0, 2, :2] = -1.0, 1.0  # profile1: a1, a2 of segment 1 by theta_bar_1 (t^2 - t)
+    by_theta[0, 3, 4] = by_theta[1, 4, 10] = 1.0  # twist_k: b2 of segment k by theta_bar_k t^2
+    return gain, by_theta
+
+
+_GAIN, _BY_THETA = _state_maps()
+
+
 class CalibratedModel:
     """The UKF's model of a calibrated robot (an :class:`~.shape_model.EstimatorModel`): the residual
     ``delta`` (12,) of the cubic-bending parameters from a calibrated prior, and five persistent
@@ -281,20 +299,15 @@ class CalibratedModel:
         return self._cached[1], self._cached[2]
 
     def _parameters(self, config: np.ndarray, prior: np.ndarray, states: np.ndarray) -> np.ndarray:
-        """``beta`` (k, 12) of states (k, 17) at a configuration (5,) and its prior (12,)."""
-        beta = prior + states[:, :N_PARAMETERS]
-        gain1, gain2, profile1, twist1, twist2 = states[:, N_PARAMETERS:].T
-        th1, th2 = config[0], config[2]
-        for first, theta_bar, g in ((0, th1, gain1), (6, th2, gain2)):
-            # In-plane bending (theta_bar + a1) t + a2 t^2 + a3 t^3, scaled by 1 + g (beta holds a1,
-            # the part beyond theta_bar).
-            beta[:, first:first + 3] *= (1.0 + g)[:, None]
-            beta[:, first] += g * theta_bar
-        beta[:, 0] -= profile1 * th1  # a1, a2 of segment 1: theta_bar_1 (t^2 - t)
-        beta[:, 1] += profile1 * th1
-        beta[:, 4] += twist1 * th1  # b2 of each segment: theta_bar_k t^2
-        beta[:, 10] += twist2 * th2
-        return beta
+        """``beta`` (k, 12) of states (k, 17) at a configuration (5,) and its prior (12,).
+
+        ``(prior + delta) (1 + h G) + h (theta_bar_1 T_1 + theta_bar_2 T_2)`` for the robot's states
+        ``h`` (k, 5) with the maps of :data:`_GAIN`, :data:`_BY_THETA`: two matrix products over
+        all the sigma points instead of a column operation per state.
+        """
+        h = states[:, N_PARAMETERS:]
+        by_theta = config[0] * _BY_THETA[0] + config[2] * _BY_THETA[1]
+        return (prior + states[:, :N_PARAMETERS]) * (1.0 + h @ _GAIN) + h @ by_theta
 
     def _by_encoders(self, encoders: ArrayLike, states: np.ndarray,
                      at: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]) -> np.ndarray:
