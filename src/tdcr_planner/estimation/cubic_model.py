@@ -135,8 +135,12 @@ def frames_of_configuration(robot: Robot, config: np.ndarray, beta: ArrayLike,
     """:func:`cubic_frames` from the encoders' constant-curvature configuration (n or 1, 5) instead."""
     beta = np.atleast_2d(np.asarray(beta, dtype=float))
     n = max(len(beta), len(config))
-    beta = np.broadcast_to(beta, (n, N_PARAMETERS))
-    config = np.broadcast_to(config, (n, 5))
+    # One configuration broadcasts over the n bodies in the array operations (the UKF's sigma points
+    # share their encoders); a mismatched count fails in broadcast_to.
+    if len(beta) != n:
+        beta = np.broadcast_to(beta, (n, N_PARAMETERS))
+    if len(config) != 1:
+        config = np.broadcast_to(config, (n, 5))
     g = robot.geometry
     s_key = tuple(np.atleast_1d(np.asarray(s, dtype=float)).tolist())
     s1, sl, s2, st, powers, weights, index = _quadrature(g, s_key)
