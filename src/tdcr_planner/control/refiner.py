@@ -198,6 +198,9 @@ class CondensedProblem:
     margin : ndarray, shape (K,)
         Per obstacle, what the penalty's gap leaves out below the body's: the uncertainty
         margin k sigma (:attr:`Controller.gap_margin`), so that rho is the gap's lower bound, mm.
+    influence : float
+        The rho from which the barrier is 0 (:func:`barrier`): the scene's clearance plus
+        ``influence_mm`` at the goal, ``math.inf`` during the motion, mm.
     """
 
     H: np.ndarray
@@ -211,6 +214,7 @@ class CondensedProblem:
     centre: np.ndarray
     Jc: np.ndarray
     margin: np.ndarray | None = None
+    influence: float = math.inf
 
 
 def barrier(rho: ArrayLike, epsilon: float, influence: float = math.inf
@@ -329,9 +333,10 @@ class MPCRefiner(Controller):
         # plan, where B's constant linearisation would drift over the horizon), the corrections by B.
         # At the goal the mid's error is left out (the module docstring): its weight then keeps the
         # body where it is, its error being its motion from now.
-        E = np.broadcast_to(np.concatenate([x0[:3] - window.current[:3],
-                                            np.zeros(3) if goal else x0[3:] - window.current[3:]]),
-                            window.state.shape)
+        error = x0 - window.current
+        if goal:
+            error[3:] = 0.0
+        E = np.broadcast_to(error, window.state.shape)
         f = (self._C.T @ (E * self._Q) @ B).reshape(-1)
         centre = clr.closest_point - (clr.per_obstacle + self._gap_offset)[:, None] * clr.normal
         v = self.obstacle_velocity
@@ -340,7 +345,8 @@ class MPCRefiner(Controller):
         return CondensedProblem(
             H=H, f=f, const=float(np.sum(E * E * self._Q)), B=B, x0=x0, U_ref=U_ref,
             ref_sum=np.cumsum(U_ref, axis=0), closest=clr.closest_point, centre=centre,
-            Jc=T * J[2:], margin=self._margin(len(clr.per_obstacle)))
+            Jc=T * J[2:], margin=self._margin(len(clr.per_obstacle)),
+            influence=scene.clearance + self.settings.influence_mm if goal else math.inf)
 
     @overload
     def penalty(self, prob: CondensedProblem, dU: ArrayLike,
@@ -364,8 +370,7 @@ class MPCRefiner(Controller):
         d = prob.closest + moved - prob.centre  # (N, K, 3)
         dist = np.sqrt(np.einsum("ikc,ikc->ik", d, d))
         rho = dist - self._gap_offset - (0.0 if prob.margin is None else prob.margin)
-        influence = math.inf if self.settled_tip is None else self.scene.clearance + s.influence_mm
-        phi, dphi, d2phi = barrier(rho, s.epsilon, influence)
+        phi, dphi, d2phi = barrier(rho, s.epsilon, prob.influence)
         value = s.k_obs * float(phi.sum())
         if not derivatives:
             return value, rho
