@@ -282,6 +282,7 @@ class ShapeEstimator:
         self.encoders = np.array([0.0, 0.0, 0.0, 0.0, robot.z_min])
         self._have_encoders = False  # the encoders above are a placeholder: nothing to carry from
         self._carry = getattr(self.model, "carry", None)
+        self._plausible = getattr(self.model, "plausible", None)
         self.x_prior, self.P_prior = self.x.copy(), self.P.copy()
         self.x_post, self.P_post = self.x.copy(), self.P.copy()
         self.sigmas_f = self.sigma_points(self.x, self.P)
@@ -380,7 +381,7 @@ class ShapeEstimator:
         P_new = _keep_positive(0.5 * (P_new + np.swapaxes(P_new, 1, 2)))
         c = _Correction(np.where(gate[:, None], x, x_new), np.where(gate[:, None, None], P, P_new),
                         np.where(gate, gated + 1, 0), status, y, S, K, d2, np.zeros(k, bool))
-        plausible = getattr(self.model, "plausible", None)
+        plausible = self._plausible
         if not (restart and self.restart is not None and plausible):
             return c
         return self._restarted(c, plausible, np.flatnonzero(~plausible(x)), z, encoders, gated)
