@@ -41,7 +41,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 import tdcr_planner as tp
-from tdcr_planner.campaign.generator import generate_scenes, timed_clearance
+from tdcr_planner.campaign.generator import _segment_distance, generate_scenes, timed_clearance
 from tdcr_planner.control.reference import Reference
 from tdcr_planner.control.replan import ReplanSettings
 from tdcr_planner.control.watchdog import RobotFault
@@ -126,8 +126,9 @@ def blocking_sphere(plan: tp.Plan, gen: np.random.Generator, draws: int = 200) -
         if tree.query(start)[0] - radius - body_r < scene.clearance + 5.0:
             continue
         ahead = body[i, j] + reach[:, None] * d
-        u = np.clip((ahead - axis[0]) @ (axis[1] - axis[0]) / np.sum((axis[1] - axis[0]) ** 2), 0.0, 1.0)
-        out = np.linalg.norm(ahead - (axis[0] + u[:, None] * (axis[1] - axis[0])), axis=1) - radius
+        # out of reach, as the generator's moving spheres leave: every point of the bending segments
+        # lies within a robot length of the stem tops' axis
+        out = _segment_distance(ahead, *axis) - radius
         exits = np.flatnonzero(out >= L + body_r + scene.clearance)
         if not len(exits):
             continue
