@@ -1,35 +1,33 @@
-"""How soon can a biased tip pose be told from an honest one? The consistency check's latency and why.
+"""How soon can a biased tip pose be told from an honest one? The consistency checks' latency.
 
     python benchmarks/bench_consistency.py [HONEST_RUNS]     (default 100)
 
 Runs the case-3 plan open loop on the in-process simulated robot with ``bench_faults``' reference
-(full speed, 80 mm/s at the tip): ``HONEST_RUNS`` honest runs (seeds 0..) and biased ones, seeds 0-2,
-each bias (5 mm along +x, -x, +y, -z; 10 mm along +x, -y) added to the tip position from the
-25th, 45th or 65th measurement on. The estimator's innovations are recorded with the consistency
-fault off, and the tests are replayed on them offline:
+(full speed, 80 mm/s at the tip, where the friction robot's body lags its encoders most):
+``HONEST_RUNS`` honest runs (seeds 0..) and biased ones, seeds 0-2, each bias (5 mm along +x, -x,
++y, -z; 10 mm along +x, -y) added to the tip position from the 25th, 45th or 65th measurement on.
+The estimator's measurements and innovations are recorded with the consistency fault off, and
+the tests are replayed on them offline:
 
-- ``current``: :meth:`RobotChecks.innovation <tdcr_planner.control.watchdog.RobotChecks.innovation>`
-  with the default settings (the mean of the capped normalised innovation squared over 20
-  measurements against its chi-square bound);
+- ``default``: both of :class:`RobotChecks <tdcr_planner.control.watchdog.RobotChecks>`' consistency
+  tests with the default settings, whichever fires first;
+- ``step``: the step test alone (:mod:`tdcr_planner.control.tipjump`: two line fits of the tip's
+  offset from the model's tip at the encoders); ``honest_step_ratio_max`` is the largest step
+  over its bound in the honest runs (below 1: no false fault; the margin left);
+- ``window``: the windowed test alone (:meth:`RobotChecks.innovation
+  <tdcr_planner.control.watchdog.RobotChecks.innovation>`: the mean of the capped normalised
+  innovation squared over 20 measurements against its chi-square bound);
 - ``window_at_honest_max`` and ``cusum_at_honest_max``: the same mean, and Page's CUSUM of the
   capped normalised innovation squared less 3, each against 1.1 times its largest value over the
-  honest runs: the fastest either test can be with no false fault in these runs, its bound fitted
-  to them (a lower bound on the latency, not a design);
-- ``step_at_honest_max`` and ``step_unexplained_at_honest_max``: the bias is a step, so a
-  two-window change-point test on the residual (the measured tip pose less the model's at the
-  encoders, each measurement's increment taken at one state, the prior's): the change of its mean
-  over the last ``STEP_W`` measurements from the ``STEP_W`` before, its position part (mm), and
-  the part of that change no change of the estimator's state explains (weighted least squares
-  through the measurement model's Jacobian, position over ``STEP_SIGMA`` mm and direction over
-  ``STEP_SIGMA_DIR``: a tip that really moves turns too, a biased tracker's does not), each
-  against 1.1 times its honest maximum, as above.
+  honest runs: the fastest either innovation test can be with no false fault in these runs, its
+  bound fitted to them (a lower bound on their latency, not a design).
 
 Per test: honest false faults, and per bias size the latency from the onset (median, max, part
 within 1 s; a bias never caught counts as infinite, printed null). ``honest_drift_mm``: over the
 honest runs, the largest distance between the measured tip and the tip the estimate of 6
 measurements earlier gives at the current encoders, averaged over those 6: how far the tip pose
 and the encoders move apart within a quarter second in an honest run (the friction robot at the
-z_T reversal), the size of a bias the estimator's innovations cannot tell from honest motion.
+z_T reversal), what the innovations alone cannot tell from a bias.
 Goal (issue 31): each bias within 1 s, no false fault. Prints one JSON line.
 """
 
@@ -47,7 +45,7 @@ from scipy.stats import chi2
 from tdcr_planner.control import OpenLoop
 from tdcr_planner.control.loop import ClosedLoop, LoopSettings
 from tdcr_planner.control.reference import Reference
-from tdcr_planner.control.watchdog import CheckSettings, RobotChecks, RobotFault
+from tdcr_planner.control.watchdog import CheckSettings, RobotChecks, RobotFault, tip_jump_test
 from tdcr_planner.estimation.ukf import ShapeEstimator
 from tdcr_planner.link.sim import SimLink
 from tdcr_planner.planning.plan import Plan
@@ -62,8 +60,6 @@ BIASES = ((5, 0, 0), (-5, 0, 0), (0, 5, 0), (0, 0, -5), (10, 0, 0), (0, -10, 0))
 OFF = CheckSettings(consistency_p=1e-300)
 CAP = float(chi2.ppf(1 - CheckSettings().consistency_p, 6))
 LAG = 6  # measurements: the honest drift's window
-STEP_W = 3  # measurements per window of the step tests
-STEP_SIGMA, STEP_SIGMA_DIR = 1.0, 0.01  # weights of the unexplained step: mm, unit vector
 
 
 class RecordingEstimator(ShapeEstimator):
@@ -101,7 +97,7 @@ def _run(plan, seed, bias=None, onset=0):
 
 
 def _current(robot, distances):
-    """The measurement at which the default consistency check faults (None: never)."""
+    """The measurement at which the windowed innovation test faults (None: never)."""
     checks = RobotChecks(robot)
     for k, d in enumerate(distances):
         try:
@@ -126,27 +122,22 @@ def _cusum(distances, k=3.0):
     return np.array(out)
 
 
-def _steps(estimator):
-    """Per measurement (n,): the two windows' change of the residual's mean, its position part (mm)
-    and its part no change of state explains (weighted, see the module docstring)."""
-    rec, model = estimator.record, estimator.model
-    inc = [np.zeros(6)]
-    for (_, enc0, z0, _), (x, enc, z, _) in zip(rec[:-1], rec[1:], strict=True):
-        h = model.measure(np.stack([enc0, enc]), np.repeat(x[None], 2, axis=0))
-        inc.append((z - z0) - (h[1] - h[0]))
-    r = np.cumsum(inc, axis=0)
-    w = np.array([1 / STEP_SIGMA] * 3 + [1 / STEP_SIGMA_DIR] * 3)
-    position, unexplained = np.zeros(len(r)), np.zeros(len(r))
-    for j in range(2 * STEP_W - 1, len(r)):
-        change = r[j - STEP_W + 1:j + 1].mean(axis=0) - r[j - 2 * STEP_W + 1:j - STEP_W + 1].mean(axis=0)
-        x, enc = rec[j - STEP_W][0], rec[j - STEP_W][1]
-        states = x[None] + np.vstack([np.zeros(len(x)), 1e-4 * np.eye(len(x))])
-        h = model.measure(enc, states)
-        jac = w[:, None] * ((h[1:] - h[0]) / 1e-4).T  # (6, n), weighted
-        fit = np.linalg.lstsq(jac, w * change, rcond=None)[0]
-        position[j] = np.linalg.norm(change[:3])
-        unexplained[j] = np.linalg.norm(w * change - jac @ fit)
-    return position, unexplained
+def _step_ratios(robot, estimator):
+    """Per measurement (n,): the step test's step over its bound (0 where it does not judge)."""
+    test, out = tip_jump_test(robot), []
+    for k, (_, enc, z, _) in enumerate(estimator.record):
+        step = test.add(k * PERIOD, enc, z[:3])
+        out.append(0.0 if step is None else step.size_mm / step.bound_mm)
+    return np.array(out)
+
+
+def _step_first(robot, estimator):
+    """The measurement at which the step test faults (None: never)."""
+    test = tip_jump_test(robot)
+    for k, (_, enc, z, _) in enumerate(estimator.record):
+        if test.add(k * PERIOD, enc, z[:3]) is not None:
+            return k
+    return None
 
 
 def _drift(estimator):
@@ -181,15 +172,20 @@ def main():
     biased = [(round(float(np.linalg.norm(b))), onset, _run(plan, seed, b, onset))
               for seed in range(3) for onset in ONSETS for b in BIASES]
     dist = lambda est: [d for *_, d in est.record]  # noqa: E731
-    steps = {id(e): _steps(e) for e in honest + [est for *_, est in biased]}
-    tests = {"window_at_honest_max": lambda e: _window(dist(e)),
-             "cusum_at_honest_max": lambda e: _cusum(dist(e)),
-             "step_at_honest_max": lambda e: steps[id(e)][0],
-             "step_unexplained_at_honest_max": lambda e: steps[id(e)][1]}
-    out = {"current": {"honest_false_faults": sum(_current(plan.robot, dist(e)) is not None for e in honest),
-                       "latency": _latencies([(s, np.inf if (k := _current(plan.robot, dist(e))) is None
-                                               else max(0, k - on) * PERIOD) for s, on, e in biased])}}
-    for name, stat in tests.items():
+    robot = plan.robot
+    window = lambda e: _current(robot, dist(e))  # noqa: E731
+    step = lambda e: _step_first(robot, e)  # noqa: E731
+    firsts = {"window": window, "step": step,
+              "default": lambda e: min((k for k in (window(e), step(e)) if k is not None), default=None)}
+    out = {}
+    for name, first in firsts.items():
+        caught = [(s, np.inf if (k := first(e)) is None else max(0, k - on) * PERIOD) for s, on, e in biased]
+        out[name] = {"honest_false_faults": sum(first(e) is not None for e in honest),
+                     "latency": _latencies(caught)}
+    out["step"]["honest_step_ratio_max"] = round(max(float(_step_ratios(robot, e).max()) for e in honest), 3)
+    fitted = {"window_at_honest_max": lambda e: _window(dist(e)),
+              "cusum_at_honest_max": lambda e: _cusum(dist(e))}
+    for name, stat in fitted.items():
         bound = 1.1 * max(stat(e).max() for e in honest)
         caught = []
         for size, onset, est in biased:

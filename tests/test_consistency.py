@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from tdcr_planner.control import OpenLoop
-from tdcr_planner.control.loop import run_closed_loop
+from tdcr_planner.control.loop import ClosedLoop, LoopSettings
+from tdcr_planner.control.recorder import RunRecorder
 from tdcr_planner.control.reference import Reference
 from tdcr_planner.control.watchdog import CheckSettings, RobotChecks, RobotFault
 from tdcr_planner.errors import InputError
@@ -26,7 +27,7 @@ def plan():
     return Plan.load(PLAN)
 
 
-def _run(plan, bias_mm, seed, log_path=None):
+def _run(plan, bias_mm, seed, log_path=None, checks=None):
     link = SimLink(plan.robot, rng=seed, q_a0=plan.actuations[0])
     measure, count = link.sensors.measure, [0]
 
@@ -39,7 +40,9 @@ def _run(plan, bias_mm, seed, log_path=None):
 
     link.sensors.measure = biased
     reference = Reference.from_plan(plan, 0.04, speed=1.0, tip_speed=80.0, hold_s=0.5)
-    return run_closed_loop(plan, link, OpenLoop(plan.robot), reference=reference, log_path=log_path)
+    settings = LoopSettings(checks=CheckSettings() if checks is None else checks)
+    return ClosedLoop(plan, link, OpenLoop(plan.robot), reference=reference, settings=settings,
+                      recorder=RunRecorder(log_path)).run()
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2, 3])
@@ -48,14 +51,23 @@ def test_honest_runs_raise_no_consistency_fault(plan, seed):
 
 
 @pytest.mark.parametrize("bias_mm", [5.0, 10.0])
-def test_a_biased_tip_pose_is_a_fault_before_the_run_ends(plan, bias_mm, tmp_path):
+def test_a_biased_tip_pose_is_a_step_fault_within_a_second(plan, bias_mm, tmp_path):
+    # At full speed (80 mm/s at the tip), where the friction robot's body lags its encoders most.
+    with pytest.raises(RobotFault, match=r"consistency: tip pose inconsistent with the encoders for 5 "
+                                         r"cycles \(the tip position's offset from the model's tip at the "
+                                         r"encoders stepped by") as info:
+        _run(plan, bias_mm, 0, log_path=tmp_path / "run.csv")
+    assert 0 < (info.value.cycle - ONSET) * 0.04 <= 1.0
+    assert len(read_run_log(tmp_path / "run.csv")["cycle"]) == info.value.cycle  # nothing logged lost
+
+
+def test_the_window_sees_a_bias_the_step_test_lets_pass(plan, tmp_path):
     # The filter first absorbs a bias into its shape estimate (its innovations shrink again), so
     # the window's mean crosses the bound when the motion shows the disagreement, not at once.
     with pytest.raises(RobotFault, match=r"consistency: tip pose inconsistent with the encoders for 20 "
                                          r"cycles \(mean normalised innovation squared") as info:
-        _run(plan, bias_mm, 0, log_path=tmp_path / "run.csv")
+        _run(plan, 10.0, 0, log_path=tmp_path / "run.csv", checks=CheckSettings(jump_floor_mm=1e6))
     assert (info.value.cycle - ONSET) * 0.04 <= 4.0
-    assert len(read_run_log(tmp_path / "run.csv")["cycle"]) == info.value.cycle  # nothing logged lost
 
 
 def test_one_glitch_weighs_little_and_missing_measurements_do_not_count():

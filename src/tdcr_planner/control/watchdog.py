@@ -32,7 +32,12 @@ holds, says bye and exits 5) naming the fault and the cycle when:
   measurement), each capped at its own chi-square quantile so that one glitch weighs little,
   averaged over the last ``consistency_window`` measurements, is above the chi-square bound of
   that many at false-alarm probability ``consistency_p``: the tip pose and the encoders disagree
-  persistently (a biased tracker, a slipped marker, a moved base). See :meth:`RobotChecks.innovation`;
+  persistently (a biased tracker, a slipped marker, a moved base). See :meth:`RobotChecks.innovation`.
+  Also ``consistency``: the tip position's offset from the model's tip at the encoders steps by
+  more than an honest body's offset bends as it moves (:mod:`~tdcr_planner.control.tipjump`:
+  two line fits over ``jump_window`` measurements each, bounded by the tracker's own noise,
+  ``jump_floor_mm`` and the motion's own bends); the windowed test would see such a bias late,
+  once the estimator has taken it up into its shape;
 - ``nonphysical``: ``invalid_periods`` feedbacks in a row whose encoders are not finite or whose
   tip position is not finite or farther from the base than the robot can reach. Such a value never
   reaches the estimator: the feedback (encoders) or the tip pose alone is treated as missing.
@@ -52,11 +57,12 @@ from ..errors import InputError
 from ..link.base import STATUS_ESTOP, STATUS_LIMIT, STATUS_REJECTED, Feedback, LinkError
 from ..link.protocol import SEQ_MOD, seq_after
 from ..model.plausibility import ACTUATION_TOL_MM, REACH_MARGIN_MM, actuation_excess, reach_mm, reachable
+from .tipjump import TipJumpTest
 
 if TYPE_CHECKING:
     from ..model.robot import Robot
 
-__all__ = ["RobotChecks", "CheckSettings", "RobotFault", "FAULTS"]
+__all__ = ["RobotChecks", "CheckSettings", "RobotFault", "FAULTS", "tip_jump_test"]
 
 #: Fault names, as :attr:`RobotFault.fault` gives them.
 FAULTS = ("encoder_limits", "tracking", "robot_clock", "ack_seq", "status", "nonphysical", "following",
@@ -128,7 +134,19 @@ class CheckSettings:
     consistency_window : int
         Tip measurements over which the normalised innovation squared is averaged.
     consistency_p : float
-        False-alarm probability of one window of a consistent filter (0..1).
+        False-alarm probability of one window of a consistent filter (0..1); also that of one
+        step test from the tracker's noise.
+    jump_window : int
+        Tip measurements per line of the step test (:mod:`~tdcr_planner.control.tipjump`), >= 3.
+    jump_floor_mm : float
+        How far an honest offset of the tip from the model's may bend within the step test's
+        windows while the motion goes straight, mm.
+    jump_motion_share : float
+        The part of the motion's own departure from straight lines (the model's tip, mm, and the
+        encoders times ``jump_encoder_gain``) that an honest offset may step by.
+    jump_encoder_gain : float
+        Millimetres of tip offset allowed per millimetre of the encoders' departure from
+        straight lines (an actuation that reverses moves a friction robot's body after a lag).
     """
 
     limit_tol_mm: float = ACTUATION_TOL_MM
@@ -146,9 +164,14 @@ class CheckSettings:
     ack_lag_max: int = 12
     consistency_window: int = 20
     consistency_p: float = 1e-6
+    jump_window: int = 5
+    jump_floor_mm: float = 1.0
+    jump_motion_share: float = 0.6
+    jump_encoder_gain: float = 2.0
 
     def __post_init__(self) -> None:
-        for name in ("limit_tol_mm", "tracking_tol_mm", "stale_s", "reach_margin_mm", "clock_drift"):
+        for name in ("limit_tol_mm", "tracking_tol_mm", "stale_s", "reach_margin_mm", "clock_drift",
+                     "jump_floor_mm", "jump_motion_share", "jump_encoder_gain"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise InputError(f"{name} = {value!r} must be a positive number")
@@ -161,6 +184,16 @@ class CheckSettings:
             value = getattr(self, name)
             if not (isinstance(value, int) and 1 <= value <= 1000):
                 raise InputError(f"{name} = {value!r} must be an integer in 1..1000")
+        if not (isinstance(self.jump_window, int) and 3 <= self.jump_window <= 1000):
+            raise InputError(f"jump_window = {self.jump_window!r} must be an integer in 3..1000")
+
+
+def tip_jump_test(robot: Robot, settings: CheckSettings | None = None) -> TipJumpTest:
+    """The step test of ``consistency`` (:class:`~tdcr_planner.control.tipjump.TipJumpTest`) with
+    the ``jump_*`` and ``consistency_p`` settings (default: :class:`CheckSettings`' defaults)."""
+    s = CheckSettings() if settings is None else settings
+    return TipJumpTest(robot, window=s.jump_window, floor_mm=s.jump_floor_mm,
+                       motion_share=s.jump_motion_share, encoder_gain=s.jump_encoder_gain, p=s.consistency_p)
 
 
 class RobotChecks:
@@ -194,6 +227,7 @@ class RobotChecks:
         self._d2_cap = float(chi2.ppf(1 - self.settings.consistency_p, _TIP_DOF))
         self._d2_bound = float(chi2.ppf(1 - self.settings.consistency_p, _TIP_DOF * n)) / n
         self._acks = True
+        self._jump = tip_jump_test(robot, self.settings)
 
     # ------------------------------------------------------------------ inputs
     def start(self, first: Feedback | None, t_ctrl: float, acks: bool = True) -> Feedback:
@@ -257,6 +291,7 @@ class RobotChecks:
             if fb.tip_direction is not None and not np.all(np.isfinite(fb.tip_direction)):
                 self._count_invalid(cycle, "tip direction not finite")
                 return replace(fb, tip_position=None, tip_direction=None)
+            self._check_jump(cycle, float(fb.t), encoders, tip)
         self._invalid = 0
         return fb
 
@@ -277,6 +312,15 @@ class RobotChecks:
                              "or a moved base?")
 
     # ------------------------------------------------------------------ checks
+    def _check_jump(self, cycle: int, t: float, encoders: np.ndarray, tip: np.ndarray) -> None:
+        jump = self._jump.add(t, encoders, tip)
+        if jump is not None:
+            raise RobotFault("consistency", cycle,
+                             f"tip pose inconsistent with the encoders for {jump.since} cycles (the tip "
+                             f"position's offset from the model's tip at the encoders stepped by "
+                             f"{jump.size_mm:.3g} mm, bound {jump.bound_mm:.3g} mm): a biased tracker, a "
+                             "slipped marker or a moved base?")
+
     def _count_invalid(self, cycle: int, what: str) -> None:
         self._invalid += 1
         if self._invalid >= self.settings.invalid_periods:

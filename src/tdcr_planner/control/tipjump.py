@@ -1,0 +1,143 @@
+"""A step in the tip pose that the encoders do not explain: a change-point test for :class:`RobotChecks`.
+
+A tracker whose markers slip, or a link that adds a bias, moves the measured tip by a step. The
+estimator takes such a step up into its shape state within an update or two, and what is left
+of it in the innovations is of the size honest runs show (a friction robot's body lags its
+encoders by millimetres where they reverse), so the windowed innovation test sees a bias late.
+A step is still plain in the *offset* of the measured tip from the model's tip at the encoders
+(the nominal, undeformed model: no estimated state, whose meaning turns with the bending plane):
+an honest body deforms continuously as it moves, so its offset bends over time but does not jump.
+
+Per fresh tip measurement, the last ``2 m`` offsets (``m`` = ``CheckSettings.jump_window``) are
+fitted by two straight lines in time, one through the first ``m`` and one through the last ``m``;
+the step is the difference of the two lines at the boundary. It is compared with
+
+``B = hypot(floor, c * sigma * g) + share * (A_tip + gain * A_enc)``
+
+- ``sigma``: the tracker's noise, mm, the median of the two fits' residual scatter over recent
+  windows (the robot's own, whatever its tracker), ``g`` the fits' extrapolation gain (the step's
+  standard deviation over ``sigma``) and ``c`` the 3-degree-of-freedom chi quantile at
+  ``consistency_p``;
+- ``floor`` (``jump_floor_mm``): how much an honest offset bends within a window when the
+  motion does not;
+- ``A_tip`` and ``A_enc``: how far the model's tip (mm) and the encoders (mm) depart from two
+  straight lines themselves over the same windows (their step plus their largest residual), with
+  ``share`` (``jump_motion_share``) and ``gain`` (``jump_encoder_gain``, mm of tip offset per mm of
+  actuation): a command that jumps or reverses (a refiner pushing off, a retreat, a z_T reversal)
+  bends the honest offset in proportion, a tracker's bias does not move the encoders at all.
+
+A window whose own scatter is over three times ``sigma`` (a single outlier) is not judged;
+neither is one spanning more than twice the usual time (a dropout's gap). A step beyond ``B`` is
+the ``consistency`` fault.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+from scipy.stats import chi2
+
+if TYPE_CHECKING:
+    from ..model.robot import Robot
+
+__all__ = ["TipJumpTest", "TipJump"]
+
+_HISTORY = 50  # windows whose scatter and spacing make the reference
+_MIN_HISTORY = 10  # windows seen before the first judgement
+_OUTLIER = 3.0  # a window scattered this many times the reference is not judged
+_SPAN = 2.0  # nor one spanning this many times the usual time
+_SCATTER_FLOOR_MM = 0.05  # the reference's least value for that comparison (an exact tracker)
+
+
+@dataclass(frozen=True)
+class TipJump:
+    """A step found by :class:`TipJumpTest`: its size and bound, mm, and the tip measurements
+    since it (the test's window)."""
+
+    size_mm: float
+    bound_mm: float
+    since: int
+
+
+def _two_lines(t: np.ndarray, y: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray, float]:
+    """Lines through the first m and the last len(t) - m rows of y (n, k) at times t (n,) s.
+
+    Returns the step at the boundary (k,), the residuals (n, k) and the step's variance gain
+    (its variance over that of one sample's noise)."""
+    tb = 0.5 * (t[m - 1] + t[m])
+    steps, residuals, gain = [], [], 0.0
+    for part in (slice(0, m), slice(m, None)):
+        a = np.stack([np.ones(len(t[part])), t[part] - tb], axis=1)
+        coef, *_ = np.linalg.lstsq(a, y[part], rcond=None)
+        steps.append(coef[0])
+        residuals.append(y[part] - a @ coef)
+        gain += float(np.linalg.inv(a.T @ a)[0, 0])
+    return steps[1] - steps[0], np.vstack(residuals), gain
+
+
+def _departure(step: np.ndarray, residuals: np.ndarray) -> float:
+    """How far a motion departs from two straight lines: its step (k,) plus its largest residual
+    (n, k), in their unit."""
+    return float(np.linalg.norm(step) + np.max(np.linalg.norm(residuals, axis=1)))
+
+
+class TipJumpTest:
+    """The streaming test of the module docstring, for one run.
+
+    Parameters
+    ----------
+    robot : Robot
+        The model whose tip at the encoders the offsets are taken from.
+    window : int
+        Measurements per line, ``m`` (``CheckSettings.jump_window``).
+    floor_mm, motion_share, encoder_gain : float
+        ``floor``, ``share`` and ``gain`` of the bound (``CheckSettings.jump_floor_mm``,
+        ``jump_motion_share``, ``jump_encoder_gain``).
+    p : float
+        False-alarm probability of one step from the tracker's noise (``consistency_p``).
+
+    :func:`tdcr_planner.control.watchdog.tip_jump_test` builds one from a ``CheckSettings``.
+    """
+
+    def __init__(self, robot: Robot, *, window: int, floor_mm: float, motion_share: float,
+                 encoder_gain: float, p: float) -> None:
+        self.robot = robot
+        self._m = window
+        self._floor, self._share, self._gain = floor_mm, motion_share, encoder_gain
+        self._rows: deque[tuple[float, np.ndarray]] = deque(maxlen=2 * self._m)  # (t s, (11,))
+        self._scatter: deque[float] = deque(maxlen=_HISTORY)
+        self._span: deque[float] = deque(maxlen=_HISTORY)
+        self._c = math.sqrt(float(chi2.ppf(1.0 - p, 3)))
+
+    def add(self, t: float, encoders: np.ndarray, tip: np.ndarray) -> TipJump | None:
+        """Take a fresh measurement: robot time t s, encoders (5,) mm, tip position (3,) mm.
+
+        Returns the step when it is beyond its bound, else None. A measurement no later than
+        the last one (a repeat of its time) is ignored."""
+        if self._rows and t <= self._rows[-1][0]:
+            return None
+        nominal = self.robot.tip_position(self.robot.to_configuration(encoders))
+        self._rows.append((float(t), np.concatenate([np.asarray(tip, float) - nominal, nominal, encoders])))
+        if len(self._rows) < 2 * self._m:
+            return None
+        times = np.array([r[0] for r in self._rows])
+        step, res, gain = _two_lines(times, np.array([r[1] for r in self._rows]), self._m)
+        scatter = math.sqrt(float(np.sum(res[:, :3] ** 2)) / (3 * (2 * self._m - 4)))
+        span = float(times[-1] - times[0])
+        judged = len(self._scatter) >= _MIN_HISTORY
+        sigma = float(np.median(self._scatter)) if judged else 0.0
+        if judged:
+            usual = float(np.median(self._span))
+            judged = scatter <= _OUTLIER * max(sigma, _SCATTER_FLOOR_MM) and span <= _SPAN * usual
+        self._scatter.append(scatter)
+        self._span.append(span)
+        if not judged:
+            return None
+        motion = _departure(step[3:6], res[:, 3:6]) + self._gain * _departure(step[6:], res[:, 6:])
+        bound = math.hypot(self._floor, self._c * sigma * math.sqrt(gain)) + self._share * motion
+        size = float(np.linalg.norm(step[:3]))
+        return TipJump(size, bound, self._m) if size > bound else None

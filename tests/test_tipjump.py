@@ -1,0 +1,76 @@
+"""The step test of the tip pose's offset from the model (control/tipjump.py) on synthetic streams."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tdcr_planner.control.watchdog import CheckSettings, tip_jump_test
+from tdcr_planner.errors import InputError
+from tdcr_planner.planning.plan import Plan
+
+PLAN = Path(__file__).parent / "data" / "case3_plan_seed1.json"
+PERIOD, N = 0.04, 300
+
+
+@pytest.fixture(scope="module")
+def stream():
+    """Encoders along the plan (N, 5), their model tips (N, 3), and an honest offset (N, 3) that
+    bends smoothly, 3 mm at 0.5 Hz: a body lagging its model as the motion goes on."""
+    plan = Plan.load(PLAN)
+    u = np.linspace(0.0, 1.0, N)
+    s = np.linspace(0.0, 1.0, len(plan.actuations))
+    enc = np.stack([np.interp(u, s, plan.actuations[:, j]) for j in range(5)], axis=1)
+    tips = np.array([plan.robot.tip_position(plan.robot.to_configuration(e)) for e in enc])
+    t = PERIOD * np.arange(N)
+    offset = 3.0 * np.stack([np.sin(np.pi * t), np.cos(np.pi * t), np.sin(0.5 * np.pi * t)], axis=1)
+    return plan.robot, t, enc, tips + offset
+
+
+def _first(robot, t, enc, tip, settings=None):
+    """The first measurement whose step test fires and its step (None, None: none)."""
+    test = tip_jump_test(robot, settings)
+    for k in range(len(t)):
+        jump = test.add(t[k], enc[k], tip[k])
+        if jump is not None:
+            return k, jump
+    return None, None
+
+
+@pytest.mark.parametrize("sigma", [0.0, 0.1, 0.5])
+def test_an_honest_offset_that_bends_is_no_step(stream, sigma):
+    robot, t, enc, tip = stream
+    noisy = tip + sigma * np.random.default_rng(0).standard_normal(tip.shape)
+    assert _first(robot, t, enc, noisy) == (None, None)
+
+
+@pytest.mark.parametrize(("sigma", "size"), [(0.0, 5.0), (0.5, 5.0), (0.5, 10.0)])
+def test_a_step_is_found_once_the_window_after_it_is_full(stream, sigma, size):
+    robot, t, enc, tip = stream
+    noisy = tip + sigma * np.random.default_rng(1).standard_normal(tip.shape)
+    noisy[150:] += size * np.array([0.0, 0.6, -0.8])
+    k, jump = _first(robot, t, enc, noisy)
+    assert k is not None and 150 + 4 <= k <= 150 + 8  # the line after the step needs its 5 samples
+    assert jump.size_mm == pytest.approx(size, abs=1.5) and jump.size_mm > jump.bound_mm
+    assert jump.since == 5
+
+
+def test_one_outlier_and_repeated_times_are_no_step(stream):
+    robot, t, enc, tip = stream
+    noisy = tip + 0.5 * np.random.default_rng(2).standard_normal(tip.shape)
+    noisy[150] += np.array([20.0, 0.0, 0.0])  # one glitch of the tracker
+    assert _first(robot, t, enc, noisy) == (None, None)
+    test = tip_jump_test(robot)
+    for k in range(40):
+        assert test.add(t[k], enc[k], noisy[k]) is None
+    # a repeat of the last measurement's time is not a new measurement: a jump there is ignored
+    assert test.add(t[39], enc[39], noisy[39] + 50.0) is None
+
+
+def test_settings_are_checked():
+    with pytest.raises(InputError, match=r"jump_window = 2 must be an integer in 3..1000"):
+        CheckSettings(jump_window=2)
+    with pytest.raises(InputError, match=r"jump_floor_mm = -1.0 must be a positive number"):
+        CheckSettings(jump_floor_mm=-1.0)
