@@ -126,8 +126,10 @@ def _step_ratios(robot, estimator):
     """Per measurement (n,): the step test's step over its bound (0 where it does not judge)."""
     test, out = tip_jump_test(robot), []
     for k, (_, enc, z, _) in enumerate(estimator.record):
-        step = test.add(k * PERIOD, enc, z[:3])
-        out.append(0.0 if step is None else step.size_mm / step.bound_mm)
+        before = test.last
+        test.add(k * PERIOD, enc, z[:3])
+        judged = test.last is not before and test.last is not None
+        out.append(test.last.size_mm / test.last.bound_mm if judged else 0.0)
     return np.array(out)
 
 

@@ -6,7 +6,9 @@ fault is caught when the run stops with a :class:`LinkError` (``tdcr-planner run
 that names it; ``latency_s`` is from the first faulty feedback sent to the stop (the delay ramp's:
 from when its delay reaches 0.2 s). ``held_bye``:
 the robot got the controller's bye and holds a target the controller sent; ``log_complete``:
-the log has every cycle before the stop. Honest runs (the in-process simulated robot, the same
+the log has every cycle before the stop (a robot fault's cycle; for a link's own error, which
+names none, every row the recorder reported written, as ``run`` counts them to name the cycle).
+Honest runs (the in-process simulated robot, the same
 checks) count any fault at all. Goals (issue 31): each fault within 0.5 s (a tip bias within
 1 s), no false fault in 100 honest runs. Prints one JSON line.
 """
@@ -119,10 +121,12 @@ def fault_run(plan, mode, log):
     reference = Reference.from_plan(plan, PERIOD, speed=1.0, tip_speed=80.0,
                                     hold_s=RAMP_STALE_S + 3.0 if ramp else 2.0)
     out = {"caught": False}
+    logged = []  # cycles the recorder reported written (the CLI names a link error's cycle so)
     with server:
         link = UdpLink(robot, *server.address, period=PERIOD, start=q0)
         try:
-            run_closed_loop(plan, link, OpenLoop(robot), reference=reference, log_path=log)
+            run_closed_loop(plan, link, OpenLoop(robot), reference=reference, log_path=log,
+                            callback=lambda i, row: logged.append(i))
         except LinkError as exc:
             stopped = time.monotonic()
             fault = getattr(exc, "fault", None)
@@ -133,8 +137,10 @@ def fault_run(plan, mode, log):
             while server.state().peer is not None and time.monotonic() < deadline:
                 time.sleep(0.01)
             out["held_bye"] = server.state().peer is None
-            if log.exists() and getattr(exc, "cycle", None) is not None:
-                out["log_complete"] = len(read_run_log(log)["cycle"]) == exc.cycle
+            if log.exists():
+                cycle = getattr(exc, "cycle", None)  # a link's own error names none: the rows reported
+                out["log_complete"] = len(read_run_log(log)["cycle"]) == (len(logged) if cycle is None
+                                                                          else cycle)
     return out
 
 

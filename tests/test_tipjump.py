@@ -44,6 +44,13 @@ def test_an_honest_offset_that_bends_is_no_step(stream, sigma):
     robot, t, enc, tip = stream
     noisy = tip + sigma * np.random.default_rng(0).standard_normal(tip.shape)
     assert _first(robot, t, enc, noisy) == (None, None)
+    test = tip_jump_test(robot)
+    ratios = []
+    for k in range(N):
+        test.add(t[k], enc[k], noisy[k])
+        if test.last is not None:
+            ratios.append(test.last.size_mm / test.last.bound_mm)
+    assert len(ratios) > N - 40 and max(ratios) < 1.0  # judged from its 20th or so measurement on
 
 
 @pytest.mark.parametrize(("sigma", "size"), [(0.0, 5.0), (0.5, 5.0), (0.5, 10.0)])

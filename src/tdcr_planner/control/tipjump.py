@@ -112,6 +112,8 @@ class TipJumpTest:
         self._scatter: deque[float] = deque(maxlen=_HISTORY)
         self._span: deque[float] = deque(maxlen=_HISTORY)
         self._c = math.sqrt(float(chi2.ppf(1.0 - p, 3)))
+        #: The last window judged (its step and bound, beyond it or not); None before the first.
+        self.last: TipJump | None = None
 
     def add(self, t: float, encoders: np.ndarray, tip: np.ndarray) -> TipJump | None:
         """Take a fresh measurement: robot time t s, encoders (5,) mm, tip position (3,) mm.
@@ -139,5 +141,5 @@ class TipJumpTest:
             return None
         motion = _departure(step[3:6], res[:, 3:6]) + self._gain * _departure(step[6:], res[:, 6:])
         bound = math.hypot(self._floor, self._c * sigma * math.sqrt(gain)) + self._share * motion
-        size = float(np.linalg.norm(step[:3]))
-        return TipJump(size, bound, self._m) if size > bound else None
+        self.last = TipJump(float(np.linalg.norm(step[:3])), bound, self._m)
+        return self.last if self.last.size_mm > bound else None
