@@ -179,3 +179,25 @@ def test_the_cli_says_an_estop_came_in_the_pre_flight(plan, tmp_path, capsys):
     assert code == 5
     assert re.match(r"tdcr-planner: error: run stopped in the pre-flight, holding at the start: robot at .* "
                     r"is in its safe state \(estop", err), err
+
+
+def _slow_tracker(every):
+    """A tracker at 1/``every`` of the feedback rate: each pose sent ``every`` times, stamped with
+    its own measurement time (``mocap_t_ns``)."""
+    held = {}
+
+    def fault(m):
+        if not held or held["count"] % every == 0:
+            held.update(pose=(m.tip_position, m.tip_direction, m.mocap_t_ns))
+        held["count"] = held.get("count", 0) + 1
+        position, direction, stamp = held["pose"]
+        return dataclasses.replace(m, tip_position=position, tip_direction=direction, mocap_t_ns=stamp)
+    return fault
+
+
+def test_a_tracker_slower_than_the_feedback_is_no_fault(plan):
+    # At 80 mm/s a pose sent again three times trails the encoders by up to 6 mm: compared as a
+    # new measurement with the encoders of each feedback it would be a step every third one.
+    links = []
+    _run(plan, _slow_tracker(3), links)
+    assert links[0].corrupted_seen > 50

@@ -76,6 +76,31 @@ def test_one_outlier_and_repeated_times_are_no_step(stream):
     assert test.add(t[39], enc[39], noisy[39] + 50.0) is None
 
 
+def test_a_slower_trackers_pose_is_taken_once_at_its_own_time(stream):
+    # A tracker at a third of the feedback rate: each pose sent three times with its time. Taken
+    # as three measurements at the feedbacks' encoders, the offset would be a staircase.
+    robot, t, enc, tip = stream
+    noisy = tip + 0.2 * np.random.default_rng(3).standard_normal(tip.shape)
+    noisy[150:] += np.array([5.0, 0.0, 0.0])
+    measured = 3 * (np.arange(N) // 3)  # the sample each feedback's pose was measured at
+    test, found = tip_jump_test(robot), None
+    for k in range(N):
+        step = test.add(t[k], enc[k], noisy[measured[k]], tip_t=t[measured[k]])
+        if step is not None:
+            found = found or k
+    assert found is not None and 150 <= found <= 150 + 3 * 5 + 2  # 5 poses after the step
+    # the same poses, each measured half a period before its feedback: compared with the
+    # encoders interpolated to that time, an honest stream is no step
+    late = tip + 0.2 * np.random.default_rng(4).standard_normal(tip.shape)
+    test = tip_jump_test(robot)
+    for k in range(1, N):
+        half = 0.5 * (enc[k - 1] + enc[k])
+        pose = late[k] + robot.tip_position(robot.to_configuration(half)) - robot.tip_position(
+            robot.to_configuration(enc[k]))
+        assert test.add(t[k], enc[k], pose, tip_t=t[k] - 0.5 * PERIOD) is None
+    assert test.last is not None and test.last.size_mm < 0.5 * test.last.bound_mm
+
+
 def test_settings_are_checked():
     with pytest.raises(InputError, match=r"jump_window = 2 must be an integer in 3..1000"):
         CheckSettings(jump_window=2)

@@ -531,6 +531,7 @@ class ClosedLoop:
         self._settled = 0  # the settling window's periods
         self._short = 0  # consecutive cycles whose gap lower bound was below the clearance
         self.feedback: Feedback | None = None
+        self._tip_t: float | None = None  # robot time of the last tip pose the estimator took, s
         self.encoders = np.asarray(plan.actuations[0], dtype=float)
         self.interrupted = False
         self._state = "new"  # -> "running" (start) -> "closed" (finish, or an exception)
@@ -651,9 +652,12 @@ class ClosedLoop:
         fb = self.feedback
         if fb is not None:
             self.encoders = np.asarray(fb.encoders, dtype=float)
-            if fb.tip_position is not None and fb.tip_direction is not None:
+            # a tracker slower than the feedback sends a pose again, with its own time: taken once
+            again = fb.tip_t is not None and self._tip_t is not None and fb.tip_t <= self._tip_t
+            if fb.tip_position is not None and fb.tip_direction is not None and not again:
                 # a direction far from unit length is no measurement (prediction only)
                 z, _ = tip_measurement(fb.tip_position, fb.tip_direction)
+                self._tip_t = fb.tip_t
         t0 = time.perf_counter()
         self.estimator.predict()
         self.estimator.update(z, self.encoders)

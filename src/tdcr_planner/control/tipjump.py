@@ -50,6 +50,7 @@ _HISTORY = 50  # windows whose scatter and spacing make the reference
 _MIN_HISTORY = 10  # windows seen before the first judgement
 _OUTLIER = 3.0  # a window scattered this many times the reference is not judged
 _SPAN = 2.0  # nor one spanning this many times the usual time
+_ENCODERS_KEPT = 16  # feedbacks whose encoders a late tip pose may be compared with
 _SCATTER_FLOOR_MM = 0.05  # the reference's least value for that comparison (an exact tracker)
 
 
@@ -109,21 +110,42 @@ class TipJumpTest:
         self._m = window
         self._floor, self._share, self._gain = floor_mm, motion_share, encoder_gain
         self._rows: deque[tuple[float, np.ndarray]] = deque(maxlen=2 * self._m)  # (t s, (11,))
+        self._encoders: deque[tuple[float, np.ndarray]] = deque(maxlen=_ENCODERS_KEPT)  # (t s, (5,))
         self._scatter: deque[float] = deque(maxlen=_HISTORY)
         self._span: deque[float] = deque(maxlen=_HISTORY)
         self._c = math.sqrt(float(chi2.ppf(1.0 - p, 3)))
         #: The last window judged (its step and bound, beyond it or not); None before the first.
         self.last: TipJump | None = None
 
-    def add(self, t: float, encoders: np.ndarray, tip: np.ndarray) -> TipJump | None:
-        """Take a fresh measurement: robot time t s, encoders (5,) mm, tip position (3,) mm.
+    def add(self, t: float, encoders: np.ndarray, tip: np.ndarray | None,
+            tip_t: float | None = None) -> TipJump | None:
+        """Take a fresh feedback: robot time t s, encoders (5,) mm, and its tip position (3,) mm
+        (None: none) measured at robot time ``tip_t`` s (None: at t).
 
-        Returns the step when it is beyond its bound, else None. A measurement no later than
-        the last one (a repeat of its time) is ignored."""
-        if self._rows and t <= self._rows[-1][0]:
+        Returns the step when it is beyond its bound, else None. A tip pose no later than the
+        last one taken (a slower tracker's pose sent again) is not a new measurement: it is
+        ignored. One older than ``t`` is compared with the encoders interpolated to its time
+        (the feedbacks' encoders are kept for that); one older than those kept is ignored."""
+        if self._encoders and t <= self._encoders[-1][0]:
+            self._encoders.pop()  # one time, one reading: the interpolation needs increasing times
+        self._encoders.append((float(t), np.asarray(encoders, dtype=float)))
+        at = float(t) if tip_t is None or not math.isfinite(tip_t) else min(float(tip_t), float(t))
+        if tip is None or (self._rows and at <= self._rows[-1][0]):
             return None
+        enc = self._encoders_at(at)
+        return None if enc is None else self._take(at, enc, np.asarray(tip, dtype=float))
+
+    def _encoders_at(self, t: float) -> np.ndarray | None:
+        """The encoders (5,) at robot time t, linear between the kept feedbacks (None: before them)."""
+        times = np.array([e[0] for e in self._encoders])
+        if t < times[0]:
+            return None
+        values = np.array([e[1] for e in self._encoders])
+        return np.array([np.interp(t, times, values[:, j]) for j in range(values.shape[1])])
+
+    def _take(self, t: float, encoders: np.ndarray, tip: np.ndarray) -> TipJump | None:
         nominal = self.robot.tip_position(self.robot.to_configuration(encoders))
-        self._rows.append((float(t), np.concatenate([np.asarray(tip, float) - nominal, nominal, encoders])))
+        self._rows.append((t, np.concatenate([tip - nominal, nominal, encoders])))
         if len(self._rows) < 2 * self._m:
             return None
         times = np.array([r[0] for r in self._rows])

@@ -291,7 +291,7 @@ class RobotChecks:
             if fb.tip_direction is not None and not np.all(np.isfinite(fb.tip_direction)):
                 self._count_invalid(cycle, "tip direction not finite")
                 return replace(fb, tip_position=None, tip_direction=None)
-            self._check_jump(cycle, float(fb.t), encoders, tip)
+        self._check_jump(cycle, fb, encoders, tip)
         self._invalid = 0
         return fb
 
@@ -312,8 +312,8 @@ class RobotChecks:
                              "or a moved base?")
 
     # ------------------------------------------------------------------ checks
-    def _check_jump(self, cycle: int, t: float, encoders: np.ndarray, tip: np.ndarray) -> None:
-        jump = self._jump.add(t, encoders, tip)
+    def _check_jump(self, cycle: int, fb: Feedback, encoders: np.ndarray, tip: np.ndarray | None) -> None:
+        jump = self._jump.add(float(fb.t), encoders, tip, fb.tip_t)
         if jump is not None:
             raise RobotFault("consistency", cycle,
                              f"tip pose inconsistent with the encoders for {jump.since} cycles (the tip "

@@ -40,6 +40,9 @@ class Feedback:
         Bit field of ``STATUS_*``.
     ack_seq : int
         Sequence number of the last command the robot applied (-1: none yet).
+    tip_t : float or None
+        Robot's clock when the tip pose was measured, s (the wire's ``mocap_t_ns``; a tracker
+        slower than the feedback sends one pose in several feedbacks); None: at ``t``.
     """
 
     t: float
@@ -48,6 +51,7 @@ class Feedback:
     tip_direction: np.ndarray | None
     status: int = 0
     ack_seq: int = -1
+    tip_t: float | None = None
 
 
 @dataclass

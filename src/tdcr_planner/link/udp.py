@@ -486,8 +486,10 @@ class UdpLink(RobotLink):
         # The answer to a re-sent hello may acknowledge an earlier one of the hand-shake (version 2
         # answers a re-sent hello as the first): "no command yet" either way.
         ack = -1 if msg.ack_seq in self._hello_seqs else msg.ack_seq
+        # mocap_t_ns 0: a robot that does not stamp its tip poses (taken as measured at t_ns)
+        tip_t = msg.mocap_t_ns * 1e-9 if msg.mocap_t_ns else None
         return Feedback(t=msg.t_ns * 1e-9, encoders=msg.encoders, tip_position=msg.tip_position,
-                        tip_direction=msg.tip_direction, status=msg.status, ack_seq=ack)
+                        tip_direction=msg.tip_direction, status=msg.status, ack_seq=ack, tip_t=tip_t)
 
 
 def local_address_for(peer: tuple[str, int]) -> str:
