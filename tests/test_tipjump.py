@@ -106,3 +106,14 @@ def test_settings_are_checked():
         CheckSettings(jump_window=2)
     with pytest.raises(InputError, match=r"jump_floor_mm = -1.0 must be a positive number"):
         CheckSettings(jump_floor_mm=-1.0)
+
+
+def test_a_few_outliers_close_together_are_no_step(stream):
+    # Each glitch spreads over the 2 m windows that hold it: four of them within 40 measurements
+    # leave most of the last 50 windows scattered, and a reference taken as the median of the
+    # windows' scatter would grow with them until a glitch at a line's end looks like a step.
+    robot, t, enc, tip = stream
+    noisy = tip + 0.5 * np.random.default_rng(5).standard_normal(tip.shape)
+    for k, sign in zip((140, 151, 162, 173, 184), (1, -1, 1, -1, 1), strict=True):
+        noisy[k] += sign * np.array([20.0, 0.0, 0.0])
+    assert _first(robot, t, enc, noisy) == (None, None)

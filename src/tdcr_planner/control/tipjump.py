@@ -14,10 +14,11 @@ the step is the difference of the two lines at the boundary. It is compared with
 
 ``B = hypot(floor, c * sigma * g) + share * (A_tip + gain * A_enc)``
 
-- ``sigma``: the tracker's noise, mm, the median of the two fits' residual scatter over recent
-  windows (the robot's own, whatever its tracker), ``g`` the fits' extrapolation gain (the step's
-  standard deviation over ``sigma``) and ``c`` the 3-degree-of-freedom chi quantile at
-  ``consistency_p``;
+- ``sigma``: the tracker's noise, mm, the median over recent windows of each window's typical
+  residual (the median residual's length, scaled to a standard deviation: a glitch, which stays
+  in 2 m windows, moves it little; the robot's own, whatever its tracker), ``g`` the fits'
+  extrapolation gain (the step's standard deviation over ``sigma``) and ``c`` the
+  3-degree-of-freedom chi quantile at ``consistency_p``;
 - ``floor`` (``jump_floor_mm``): how much an honest offset bends within a window when the
   motion does not;
 - ``A_tip`` and ``A_enc``: how far the model's tip (mm) and the encoders (mm) depart from two
@@ -26,7 +27,8 @@ the step is the difference of the two lines at the boundary. It is compared with
   actuation): a command that jumps or reverses (a refiner pushing off, a retreat, a z_T reversal)
   bends the honest offset in proportion, a tracker's bias does not move the encoders at all.
 
-A window whose own scatter is over three times ``sigma`` (a single outlier) is not judged;
+A window whose own scatter (the root mean square of its residuals) is over three times ``sigma``
+(a single outlier) is not judged;
 neither is one spanning more than twice the usual time (a dropout's gap). A step beyond ``B`` is
 the ``consistency`` fault.
 """
@@ -52,6 +54,7 @@ _OUTLIER = 3.0  # a window scattered this many times the reference is not judged
 _SPAN = 2.0  # nor one spanning this many times the usual time
 _ENCODERS_KEPT = 16  # feedbacks whose encoders a late tip pose may be compared with
 _SCATTER_FLOOR_MM = 0.05  # the reference's least value for that comparison (an exact tracker)
+_CHI3_MEDIAN = math.sqrt(float(chi2.ppf(0.5, 3)))  # median length of a 3-D standard normal vector
 
 
 @dataclass(frozen=True)
@@ -151,13 +154,16 @@ class TipJumpTest:
         times = np.array([r[0] for r in self._rows])
         step, res, gain = _two_lines(times, np.array([r[1] for r in self._rows]), self._m)
         scatter = math.sqrt(float(np.sum(res[:, :3] ** 2)) / (3 * (2 * self._m - 4)))
+        # a residual of a line through m points has (m - 2) / m of a sample's variance on average
+        typical = float(np.median(np.linalg.norm(res[:, :3], axis=1))) / (
+            _CHI3_MEDIAN * math.sqrt(1.0 - 2.0 / self._m))
         span = float(times[-1] - times[0])
         judged = len(self._scatter) >= _MIN_HISTORY
         sigma = float(np.median(self._scatter)) if judged else 0.0
         if judged:
             usual = float(np.median(self._span))
             judged = scatter <= _OUTLIER * max(sigma, _SCATTER_FLOOR_MM) and span <= _SPAN * usual
-        self._scatter.append(scatter)
+        self._scatter.append(typical)
         self._span.append(span)
         if not judged:
             return None
