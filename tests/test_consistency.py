@@ -109,3 +109,49 @@ def test_honest_cosserat_runs_through_straight_raise_no_consistency_fault(scene,
         link.close()
     assert not result.interrupted
     assert np.all(estimator.model.plausible(estimator.x[None]))
+
+
+def _stamped(plan, stamp):
+    """A simulated robot whose k-th feedback (its first is the 0-th) has its tip pose stamped
+    ``stamp(k, t)`` s, and an estimator counting the tip measurements it took after the 40th."""
+    from tdcr_planner.estimation.ukf import ShapeEstimator
+
+    class Stamped(SimLink):
+        count = 0
+
+        def _measure(self):
+            fb = super()._measure()
+            Stamped.count += 1
+            return dataclasses.replace(fb, tip_t=stamp(Stamped.count - 1, fb.t))
+
+    class Counting(ShapeEstimator):
+        taken = 0
+
+        def update(self, z, encoders):
+            super().update(z, encoders)
+            Counting.taken += z is not None and Stamped.count > 40
+
+    link = Stamped(plan.robot, rng=0, q_a0=plan.actuations[0])
+    reference = Reference.from_plan(plan, 0.04, speed=1.0, tip_speed=80.0, hold_s=0.5)
+    ClosedLoop(plan, link, OpenLoop(plan.robot), Counting(plan.robot), reference=reference).run()
+    return Counting.taken, Stamped.count - 41
+
+
+def test_a_tip_pose_stamped_after_its_feedback_is_taken_at_the_feedbacks_time(plan):
+    # One pose stamped far in the future (PROTOCOL.md: at most t_ns): later poses are no repeats.
+    taken, fresh = _stamped(plan, lambda k, t: 1e9 if k == 30 else t)
+    assert fresh > 50 and taken == fresh
+
+
+def test_a_stale_tip_pose_is_missing_for_the_estimator_and_the_step_test(plan):
+    # A tracker whose stamps lag 10 s (another clock, or a replay) is not compared with the
+    # encoders of the time it claims; the estimator must not take what the step test cannot check.
+    taken, fresh = _stamped(plan, lambda k, t: t - 10.0)
+    assert fresh > 50 and taken == 0
+    checks = RobotChecks(plan.robot)
+    fb = SimLink(plan.robot, rng=0, q_a0=plan.actuations[0]).open()
+    checks.start(fb, 0.0, acks=False)
+    late = dataclasses.replace(fb, t=0.04, tip_t=0.04 - 1.5 * checks.settings.stale_s)
+    assert checks.check(1, late, 0.04).tip_position is None
+    ahead = dataclasses.replace(fb, t=0.08, tip_t=float("inf"))
+    assert checks.check(2, ahead, 0.08).tip_t == 0.08

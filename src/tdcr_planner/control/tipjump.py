@@ -52,7 +52,7 @@ _HISTORY = 50  # windows whose scatter and spacing make the reference
 _MIN_HISTORY = 10  # windows seen before the first judgement
 _OUTLIER = 3.0  # a window scattered this many times the reference is not judged
 _SPAN = 2.0  # nor one spanning this many times the usual time
-_ENCODERS_KEPT = 16  # feedbacks whose encoders a late tip pose may be compared with
+_ENCODERS_KEPT = 64  # feedbacks whose encoders a late tip pose may be compared with (0.2 s, up to 300 Hz)
 _SCATTER_FLOOR_MM = 0.05  # the reference's least value for that comparison (an exact tracker)
 _CHI3_MEDIAN = math.sqrt(float(chi2.ppf(0.5, 3)))  # median length of a 3-D standard normal vector
 

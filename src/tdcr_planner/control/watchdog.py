@@ -38,6 +38,8 @@ holds, says bye and exits 5) naming the fault and the cycle when:
   two line fits over ``jump_window`` measurements each, bounded by the tracker's own noise,
   ``jump_floor_mm`` and the motion's own bends); the windowed test would see such a bias late,
   once the estimator has taken it up into its shape;
+  A tip pose measured (``Feedback.tip_t``) more than ``stale_s`` before its feedback is
+  stale and treated as missing; one stamped after it is taken as measured at its time;
 - ``nonphysical``: ``invalid_periods`` feedbacks in a row whose encoders are not finite or whose
   tip position is not finite or farther from the base than the robot can reach. Such a value never
   reaches the estimator: the feedback (encoders) or the tip pose alone is treated as missing.
@@ -228,6 +230,7 @@ class RobotChecks:
         self._d2_bound = float(chi2.ppf(1 - self.settings.consistency_p, _TIP_DOF * n)) / n
         self._acks = True
         self._jump = tip_jump_test(robot, self.settings)
+        self._unstamped: tuple[np.ndarray, float] | None = None  # last unstamped tip (3,) mm, first seen s
 
     # ------------------------------------------------------------------ inputs
     def start(self, first: Feedback | None, t_ctrl: float, acks: bool = True) -> Feedback:
@@ -291,7 +294,8 @@ class RobotChecks:
             if fb.tip_direction is not None and not np.all(np.isfinite(fb.tip_direction)):
                 self._count_invalid(cycle, "tip direction not finite")
                 return replace(fb, tip_position=None, tip_direction=None)
-        self._check_jump(cycle, fb, encoders, tip)
+        fb = self._tip_time(fb)
+        self._check_jump(cycle, fb, encoders, None if fb.tip_position is None else tip)
         self._invalid = 0
         return fb
 
@@ -312,6 +316,28 @@ class RobotChecks:
                              "or a moved base?")
 
     # ------------------------------------------------------------------ checks
+    def _tip_time(self, fb: Feedback) -> Feedback:
+        """``fb`` with its tip pose's time as the estimator and the step test both take it: one
+        stamped after ``t`` (PROTOCOL.md: at most ``t_ns``) or not finite is taken at ``t``, so that
+        later poses are not taken for repeats of it; one measured more than ``stale_s`` before
+        ``t`` is stale, the pose missing (the step test keeps the encoders of that long only). An
+        unstamped pose (None) is measured at ``t``, unless it is the last one sent again unchanged:
+        a slower tracker's repeat, measured when it was first seen."""
+        if fb.tip_position is None:
+            return fb
+        t, tip_t = float(fb.t), fb.tip_t
+        if tip_t is None:
+            position = np.asarray(fb.tip_position, dtype=float)
+            if self._unstamped is None or not np.array_equal(position, self._unstamped[0]):
+                self._unstamped = (position.copy(), t)
+            return replace(fb, tip_t=self._unstamped[1])
+        tip_t = float(tip_t)
+        if not math.isfinite(tip_t) or tip_t > t:
+            return replace(fb, tip_t=t)
+        if t - tip_t > self.settings.stale_s:
+            return replace(fb, tip_position=None, tip_direction=None)
+        return fb
+
     def _check_jump(self, cycle: int, fb: Feedback, encoders: np.ndarray, tip: np.ndarray | None) -> None:
         jump = self._jump.add(float(fb.t), encoders, tip, fb.tip_t)
         if jump is not None:
