@@ -143,11 +143,14 @@ def test_a_tip_pose_stamped_after_its_feedback_is_taken_at_the_feedbacks_time(pl
     assert fresh > 50 and taken == fresh
 
 
-def test_a_stale_tip_pose_is_missing_for_the_estimator_and_the_step_test(plan):
+def test_stale_tip_poses_are_missing_then_a_clock_fault(plan):
     # A tracker whose stamps lag 10 s (another clock, or a replay) is not compared with the
-    # encoders of the time it claims; the estimator must not take what the step test cannot check.
-    taken, fresh = _stamped(plan, lambda k, t: t - 10.0)
-    assert fresh > 50 and taken == 0
+    # encoders of the time it claims, and the estimator does not take what the step test cannot
+    # check: a stale pose is missing, and stale_periods of them in a row say why.
+    with pytest.raises(RobotFault, match=r"robot_clock: the tip poses were measured 10.000 s before "
+                                         r"their feedback for 3 feedbacks in a row .*is mocap_t_ns on the "
+                                         r"robot's clock"):
+        _stamped(plan, lambda k, t: t - 10.0 if k >= 40 else t)
     checks = RobotChecks(plan.robot)
     fb = SimLink(plan.robot, rng=0, q_a0=plan.actuations[0]).open()
     checks.start(fb, 0.0, acks=False)
@@ -155,3 +158,27 @@ def test_a_stale_tip_pose_is_missing_for_the_estimator_and_the_step_test(plan):
     assert checks.check(1, late, 0.04).tip_position is None
     ahead = dataclasses.replace(fb, t=0.08, tip_t=float("inf"))
     assert checks.check(2, ahead, 0.08).tip_t == 0.08
+
+
+def test_an_exact_tracker_at_rest_is_taken_at_every_feedback(plan):
+    # An unstamped pose that repeats bit for bit (an exact or quantised tracker at rest) is a new
+    # measurement for the estimator: taking it once and predicting after left the pre-flight's
+    # body uncertain (sigma 5 mm) and refused the start.
+    import tdcr_planner as tp
+    from tdcr_planner.estimation.ukf import ShapeEstimator
+    from tdcr_planner.sim.sensors import SensorParams, Sensors
+
+    class Counting(ShapeEstimator):
+        taken = updates = 0
+
+        def update(self, z, encoders):
+            super().update(z, encoders)
+            Counting.taken += z is not None
+            Counting.updates += 1
+
+    exact = Sensors(SensorParams(mocap_sigma_mm=0.0, direction_sigma=0.0, encoder_resolution_mm=0.0), rng=0)
+    link = SimLink(plan.robot, sensors=exact, rng=0, q_a0=plan.actuations[0])
+    estimator = Counting(plan.robot)
+    result = tp.simulate(plan, plan.scene, refiner="none", link=link, estimator=estimator,
+                         settings=tp.SimulationSettings(settle_s=1.0))
+    assert not result.interrupted and Counting.updates > 100 and Counting.taken == Counting.updates

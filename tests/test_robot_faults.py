@@ -201,12 +201,3 @@ def test_a_tracker_slower_than_the_feedback_is_no_fault(plan):
     links = []
     _run(plan, _slow_tracker(3), links)
     assert links[0].corrupted_seen > 50
-
-
-def test_an_unstamped_tracker_slower_than_the_feedback_is_no_fault(plan):
-    # mocap_t_ns 0 (PROTOCOL.md: unstamped): a pose sent again unchanged is still a repeat, not
-    # a new measurement at each feedback's encoders (a staircase the step test sees as steps).
-    slow = _slow_tracker(3)
-    links = []
-    _run(plan, lambda m: dataclasses.replace(slow(m), mocap_t_ns=0), links)
-    assert links[0].corrupted_seen > 50

@@ -117,3 +117,32 @@ def test_a_few_outliers_close_together_are_no_step(stream):
     for k, sign in zip((140, 151, 162, 173, 184), (1, -1, 1, -1, 1), strict=True):
         noisy[k] += sign * np.array([20.0, 0.0, 0.0])
     assert _first(robot, t, enc, noisy) == (None, None)
+
+
+def test_a_late_pose_is_compared_with_the_encoders_of_its_own_time():
+    # The tracker's latency grows from 20 to 140 ms at 2.4 s (its pipeline slowed): compared with
+    # each feedback's own encoders its offset would step by the motion of those 120 ms.
+    plan = Plan.load(PLAN)
+    robot, n, period = plan.robot, 150, PERIOD
+    s = np.linspace(0.0, 1.0, len(plan.actuations))
+    duration = n * period
+
+    def enc_at(t):
+        return np.array([np.interp(t / duration, s, plan.actuations[:, j]) for j in range(5)])
+
+    def tip_at(t):
+        return robot.tip_position(robot.to_configuration(enc_at(t)))
+
+    t = period * np.arange(n)
+    latency = np.where(t < 2.4, 0.02, 0.14)
+    noise = 0.1 * np.random.default_rng(5).standard_normal((n, 3))
+    poses = np.array([tip_at(max(tk - lk, 0.0)) for tk, lk in zip(t, latency, strict=True)]) + noise
+    stepped = np.linalg.norm(poses[60] - tip_at(t[60]) - (poses[59] - tip_at(t[59])))
+    assert stepped > 3.0  # what a comparison at the feedback's encoders would see
+    timed, untimed = tip_jump_test(robot), tip_jump_test(robot)
+    faults = {"timed": None, "untimed": None}
+    for k in range(n):
+        for name, test, at in (("timed", timed, t[k] - latency[k]), ("untimed", untimed, None)):
+            if test.add(t[k], enc_at(t[k]), poses[k], tip_t=at) is not None and faults[name] is None:
+                faults[name] = k
+    assert faults["timed"] is None and faults["untimed"] is not None

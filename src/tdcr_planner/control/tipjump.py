@@ -43,6 +43,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy.stats import chi2
 
+from ..errors import InputError
+
 if TYPE_CHECKING:
     from ..model.robot import Robot
 
@@ -52,7 +54,7 @@ _HISTORY = 50  # windows whose scatter and spacing make the reference
 _MIN_HISTORY = 10  # windows seen before the first judgement
 _OUTLIER = 3.0  # a window scattered this many times the reference is not judged
 _SPAN = 2.0  # nor one spanning this many times the usual time
-_ENCODERS_KEPT = 64  # feedbacks whose encoders a late tip pose may be compared with (0.2 s, up to 300 Hz)
+_ENCODERS_CAP = 4096  # feedbacks kept at most for a late tip pose (a bound on memory)
 _SCATTER_FLOOR_MM = 0.05  # the reference's least value for that comparison (an exact tracker)
 _CHI3_MEDIAN = math.sqrt(float(chi2.ppf(0.5, 3)))  # median length of a 3-D standard normal vector
 
@@ -103,17 +105,21 @@ class TipJumpTest:
         ``jump_motion_share``, ``jump_encoder_gain``).
     p : float
         False-alarm probability of one step from the tracker's noise (``consistency_p``).
+    keep_s : float
+        How long the feedbacks' encoders are kept for a late tip pose, s (``stale_s``: a pose
+        older than that is stale and never reaches the test).
 
     :func:`tdcr_planner.control.watchdog.tip_jump_test` builds one from a ``CheckSettings``.
     """
 
     def __init__(self, robot: Robot, *, window: int, floor_mm: float, motion_share: float,
-                 encoder_gain: float, p: float) -> None:
+                 encoder_gain: float, p: float, keep_s: float = 0.2) -> None:
         self.robot = robot
         self._m = window
         self._floor, self._share, self._gain = floor_mm, motion_share, encoder_gain
         self._rows: deque[tuple[float, np.ndarray]] = deque(maxlen=2 * self._m)  # (t s, (11,))
-        self._encoders: deque[tuple[float, np.ndarray]] = deque(maxlen=_ENCODERS_KEPT)  # (t s, (5,))
+        self._encoders: deque[tuple[float, np.ndarray]] = deque(maxlen=_ENCODERS_CAP)  # (t s, (5,))
+        self._keep_s = keep_s
         self._scatter: deque[float] = deque(maxlen=_HISTORY)
         self._span: deque[float] = deque(maxlen=_HISTORY)
         self._c = math.sqrt(float(chi2.ppf(1.0 - p, 3)))
@@ -129,9 +135,13 @@ class TipJumpTest:
         last one taken (a slower tracker's pose sent again) is not a new measurement: it is
         ignored. One older than ``t`` is compared with the encoders interpolated to its time
         (the feedbacks' encoders are kept for that); one older than those kept is ignored."""
-        if self._encoders and t <= self._encoders[-1][0]:
+        if self._encoders and t < self._encoders[-1][0]:
+            raise InputError(f"feedback time {t!r} s is before the last one's, {self._encoders[-1][0]!r} s")
+        if self._encoders and t == self._encoders[-1][0]:
             self._encoders.pop()  # one time, one reading: the interpolation needs increasing times
         self._encoders.append((float(t), np.asarray(encoders, dtype=float)))
+        while self._encoders[0][0] < t - 2.0 * self._keep_s and len(self._encoders) > 2:  # with room
+            self._encoders.popleft()
         at = float(t) if tip_t is None or not math.isfinite(tip_t) else min(float(tip_t), float(t))
         if tip is None or (self._rows and at <= self._rows[-1][0]):
             return None

@@ -37,9 +37,12 @@ holds, says bye and exits 5) naming the fault and the cycle when:
   more than an honest body's offset bends as it moves (:mod:`~tdcr_planner.control.tipjump`:
   two line fits over ``jump_window`` measurements each, bounded by the tracker's own noise,
   ``jump_floor_mm`` and the motion's own bends); the windowed test would see such a bias late,
-  once the estimator has taken it up into its shape;
-  A tip pose measured (``Feedback.tip_t``) more than ``stale_s`` before its feedback is
-  stale and treated as missing; one stamped after it is taken as measured at its time;
+  once the estimator has taken it up into its shape. A tip pose stamped (``Feedback.tip_t``)
+  after its feedback, or not finite, is taken as measured at the feedback's time; one measured
+  more than ``stale_s`` before it is stale and treated as missing, and ``stale_periods`` such
+  feedbacks in a row are a ``robot_clock`` fault (is ``mocap_t_ns`` on the robot's clock?). An
+  unstamped pose is taken by the estimator at the feedback's time; the step test takes one sent
+  again unchanged once;
 - ``nonphysical``: ``invalid_periods`` feedbacks in a row whose encoders are not finite or whose
   tip position is not finite or farther from the base than the robot can reach. Such a value never
   reaches the estimator: the feedback (encoders) or the tip pose alone is treated as missing.
@@ -195,7 +198,8 @@ def tip_jump_test(robot: Robot, settings: CheckSettings | None = None) -> TipJum
     the ``jump_*`` and ``consistency_p`` settings (default: :class:`CheckSettings`' defaults)."""
     s = CheckSettings() if settings is None else settings
     return TipJumpTest(robot, window=s.jump_window, floor_mm=s.jump_floor_mm,
-                       motion_share=s.jump_motion_share, encoder_gain=s.jump_encoder_gain, p=s.consistency_p)
+                       motion_share=s.jump_motion_share, encoder_gain=s.jump_encoder_gain, p=s.consistency_p,
+                       keep_s=s.stale_s)
 
 
 class RobotChecks:
@@ -231,6 +235,7 @@ class RobotChecks:
         self._acks = True
         self._jump = tip_jump_test(robot, self.settings)
         self._unstamped: tuple[np.ndarray, float] | None = None  # last unstamped tip (3,) mm, first seen s
+        self._stale_tips = 0
 
     # ------------------------------------------------------------------ inputs
     def start(self, first: Feedback | None, t_ctrl: float, acks: bool = True) -> Feedback:
@@ -294,7 +299,7 @@ class RobotChecks:
             if fb.tip_direction is not None and not np.all(np.isfinite(fb.tip_direction)):
                 self._count_invalid(cycle, "tip direction not finite")
                 return replace(fb, tip_position=None, tip_direction=None)
-        fb = self._tip_time(fb)
+        fb = self._tip_time(cycle, fb)
         self._check_jump(cycle, fb, encoders, None if fb.tip_position is None else tip)
         self._invalid = 0
         return fb
@@ -316,30 +321,35 @@ class RobotChecks:
                              "or a moved base?")
 
     # ------------------------------------------------------------------ checks
-    def _tip_time(self, fb: Feedback) -> Feedback:
+    def _tip_time(self, cycle: int, fb: Feedback) -> Feedback:
         """``fb`` with its tip pose's time as the estimator and the step test both take it: one
         stamped after ``t`` (PROTOCOL.md: at most ``t_ns``) or not finite is taken at ``t``, so that
         later poses are not taken for repeats of it; one measured more than ``stale_s`` before
-        ``t`` is stale, the pose missing (the step test keeps the encoders of that long only). An
-        unstamped pose (None) is measured at ``t``, unless it is the last one sent again unchanged:
-        a slower tracker's repeat, measured when it was first seen."""
-        if fb.tip_position is None:
+        ``t`` is stale, the pose missing (the step test keeps the encoders of that long only), and
+        ``stale_periods`` stale poses in a row are a ``robot_clock`` fault. An unstamped pose (None)
+        stays None: measured at ``t``."""
+        if fb.tip_position is None or fb.tip_t is None:
             return fb
-        t, tip_t = float(fb.t), fb.tip_t
-        if tip_t is None:
-            position = np.asarray(fb.tip_position, dtype=float)
-            if self._unstamped is None or not np.array_equal(position, self._unstamped[0]):
-                self._unstamped = (position.copy(), t)
-            return replace(fb, tip_t=self._unstamped[1])
-        tip_t = float(tip_t)
+        t, tip_t = float(fb.t), float(fb.tip_t)
         if not math.isfinite(tip_t) or tip_t > t:
             return replace(fb, tip_t=t)
-        if t - tip_t > self.settings.stale_s:
-            return replace(fb, tip_position=None, tip_direction=None)
-        return fb
+        self._stale_tips = self._stale_tips + 1 if t - tip_t > self.settings.stale_s else 0
+        if self._stale_tips >= self.settings.stale_periods:
+            raise RobotFault("robot_clock", cycle,
+                             f"the tip poses were measured {t - tip_t:.3f} s before their feedback for "
+                             f"{self._stale_tips} feedbacks in a row (more than {self.settings.stale_s:g} s: "
+                             "is mocap_t_ns on the robot's clock?)")
+        return replace(fb, tip_position=None, tip_direction=None) if self._stale_tips else fb
 
     def _check_jump(self, cycle: int, fb: Feedback, encoders: np.ndarray, tip: np.ndarray | None) -> None:
-        jump = self._jump.add(float(fb.t), encoders, tip, fb.tip_t)
+        tip_t = fb.tip_t
+        if tip is not None and tip_t is None:
+            # unstamped: a pose sent again unchanged (a slower tracker's) is not a new measurement
+            # for the step test, which would see the staircase as steps
+            if self._unstamped is None or not np.array_equal(tip, self._unstamped[0]):
+                self._unstamped = (tip.copy(), float(fb.t))
+            tip_t = self._unstamped[1]
+        jump = self._jump.add(float(fb.t), encoders, tip, tip_t)
         if jump is not None:
             raise RobotFault("consistency", cycle,
                              f"tip pose inconsistent with the encoders for {jump.since} cycles (the tip "
