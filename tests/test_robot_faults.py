@@ -195,9 +195,14 @@ def _slow_tracker(every):
     return fault
 
 
-def test_a_tracker_slower_than_the_feedback_is_no_fault(plan):
+def test_a_tracker_slower_than_the_feedback_is_no_fault(plan, tmp_path):
     # At 80 mm/s a pose sent again three times trails the encoders by up to 6 mm: compared as a
     # new measurement with the encoders of each feedback it would be a step every third one.
     links = []
-    _run(plan, _slow_tracker(3), links)
+    _run(plan, _slow_tracker(3), links, log_path=tmp_path / "run.csv")
     assert links[0].corrupted_seen > 50
+    # the log holds the poses the estimator took, a repeat as missing: `estimate` replaying it
+    # takes what the run took
+    log = read_run_log(tmp_path / "run.csv")
+    tips = np.array([log[f"tip_{c}"] for c in "xyz"], dtype=float).T
+    assert 0.25 < np.isfinite(tips[:, 0]).mean() < 0.45  # a third of the rows: one pose in three feedbacks
