@@ -56,7 +56,7 @@ from __future__ import annotations
 import time
 import warnings
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal, NamedTuple, Self
 
@@ -531,7 +531,6 @@ class ClosedLoop:
         self._settled = 0  # the settling window's periods
         self._short = 0  # consecutive cycles whose gap lower bound was below the clearance
         self.feedback: Feedback | None = None
-        self._tip_t: float | None = None  # robot time of the last tip pose the estimator took, s
         self.encoders = np.asarray(plan.actuations[0], dtype=float)
         self.interrupted = False
         self._state = "new"  # -> "running" (start) -> "closed" (finish, or an exception)
@@ -652,15 +651,9 @@ class ClosedLoop:
         fb = self.feedback
         if fb is not None:
             self.encoders = np.asarray(fb.encoders, dtype=float)
-            # a tracker slower than the feedback sends a pose again, with its own time: taken once,
-            # and a repeat is a missing pose for everything after (the log, so that `estimate`
-            # replaying it takes what the run took)
-            if fb.tip_t is not None and self._tip_t is not None and fb.tip_t <= self._tip_t:
-                self.feedback = fb = replace(fb, tip_position=None, tip_direction=None)
             if fb.tip_position is not None and fb.tip_direction is not None:
                 # a direction far from unit length is no measurement (prediction only)
                 z, _ = tip_measurement(fb.tip_position, fb.tip_direction)
-                self._tip_t = fb.tip_t
         t0 = time.perf_counter()
         self.estimator.predict()
         self.estimator.update(z, self.encoders)
@@ -679,9 +672,9 @@ class ClosedLoop:
 
     def _cycle(self) -> Cycle:
         """Estimate and refine from the current feedback; nothing is sent yet."""
+        fb = self.feedback
         self._observe(self.cycle)
         est = self._estimate()
-        fb = self.feedback  # as the estimator took it (a repeated tip pose is missing)
         margin = self.k_sigma * est.sigma  # per obstacle: how far below the estimated gap it may be
         if self.world is not None:  # before the timing: in simulation a due replan runs here
             spliced = self.world.replan(self.cycle, self.progress, self.reference, margin,
@@ -800,8 +793,7 @@ class ClosedLoop:
     def _settle(self, index: int, hold: np.ndarray) -> _Estimate:
         """One cycle of the settling window (``index`` < 0): estimate, log, send ``hold`` (5,) mm."""
         self._observe(index)
-        est = self._estimate()
-        fb = self.feedback  # as the estimator took it (a repeated tip pose is missing)
+        fb, est = self.feedback, self._estimate()
         res = RefinerResult(x=np.zeros((1, 5)), fun=0.0, nit=0, status="settle", success=True,
                             message="pre-flight: holding the start", solve_time=0.0, command=hold,
                             rate=np.zeros(5))

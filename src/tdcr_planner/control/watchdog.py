@@ -40,7 +40,8 @@ holds, says bye and exits 5) naming the fault and the cycle when:
   once the estimator has taken it up into its shape. A tip pose stamped (``Feedback.tip_t``)
   after its feedback, or not finite, is taken as measured at the feedback's time; one measured
   more than ``stale_s`` before it is stale and treated as missing, and ``stale_periods`` such
-  feedbacks in a row are a ``robot_clock`` fault (is ``mocap_t_ns`` on the robot's clock?). An
+  feedbacks in a row are a ``robot_clock`` fault (is ``mocap_t_ns`` on the robot's clock?); one
+  stamped no later than the last one passed on (a slower tracker's repeat) is missing too. An
   unstamped pose is taken by the estimator at the feedback's time; the step test takes one sent
   again unchanged once;
 - ``nonphysical``: ``invalid_periods`` feedbacks in a row whose encoders are not finite or whose
@@ -236,6 +237,7 @@ class RobotChecks:
         self._jump = tip_jump_test(robot, self.settings)
         self._unstamped: tuple[np.ndarray, float] | None = None  # last unstamped tip (3,) mm, first seen s
         self._stale_tips = 0
+        self._tip_t: float | None = None  # robot time of the last stamped tip pose passed on, s
 
     # ------------------------------------------------------------------ inputs
     def start(self, first: Feedback | None, t_ctrl: float, acks: bool = True) -> Feedback:
@@ -322,24 +324,29 @@ class RobotChecks:
 
     # ------------------------------------------------------------------ checks
     def _tip_time(self, cycle: int, fb: Feedback) -> Feedback:
-        """``fb`` with its tip pose's time as the estimator and the step test both take it: one
-        stamped after ``t`` (PROTOCOL.md: at most ``t_ns``) or not finite is taken at ``t``, so that
-        later poses are not taken for repeats of it; one measured more than ``stale_s`` before
+        """``fb`` with its tip pose's time as the estimator, the step test and the log all take it:
+        one stamped after ``t`` (PROTOCOL.md: at most ``t_ns``) or not finite is taken at ``t``, so
+        that later poses are not taken for repeats of it; one measured more than ``stale_s`` before
         ``t`` is stale, the pose missing (the step test keeps the encoders of that long only), and
-        ``stale_periods`` stale poses in a row are a ``robot_clock`` fault. An unstamped pose (None)
-        stays None: measured at ``t``."""
+        ``stale_periods`` stale poses in a row are a ``robot_clock`` fault; one stamped no later
+        than the last one passed on (a slower tracker's pose sent again) is missing too, so that
+        `estimate` replaying the log takes what the run took. An unstamped pose (None) stays None:
+        measured at ``t``."""
         if fb.tip_position is None or fb.tip_t is None:
             return fb
         t, tip_t = float(fb.t), float(fb.tip_t)
         if not math.isfinite(tip_t) or tip_t > t:
-            return replace(fb, tip_t=t)
+            fb, tip_t = replace(fb, tip_t=t), t
         self._stale_tips = self._stale_tips + 1 if t - tip_t > self.settings.stale_s else 0
         if self._stale_tips >= self.settings.stale_periods:
             raise RobotFault("robot_clock", cycle,
                              f"the tip poses were measured {t - tip_t:.3f} s before their feedback for "
                              f"{self._stale_tips} feedbacks in a row (more than {self.settings.stale_s:g} s: "
                              "is mocap_t_ns on the robot's clock?)")
-        return replace(fb, tip_position=None, tip_direction=None) if self._stale_tips else fb
+        if self._stale_tips or (self._tip_t is not None and tip_t <= self._tip_t):
+            return replace(fb, tip_position=None, tip_direction=None)
+        self._tip_t = tip_t
+        return fb
 
     def _check_jump(self, cycle: int, fb: Feedback, encoders: np.ndarray, tip: np.ndarray | None) -> None:
         tip_t = fb.tip_t
