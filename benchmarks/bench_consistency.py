@@ -133,15 +133,6 @@ def _step_ratios(robot, estimator):
     return np.array(out)
 
 
-def _step_first(robot, estimator):
-    """The measurement at which the step test faults (None: never)."""
-    test = tip_jump_test(robot)
-    for k, (_, enc, z, _) in enumerate(estimator.record):
-        if test.add(k * PERIOD, enc, z[:3]) is not None:
-            return k
-    return None
-
-
 def _drift(estimator):
     """Largest mean distance, mm, between the measured tip and the lagged estimate's (LAG measurements)."""
     rec, worst = estimator.record, 0.0
@@ -176,7 +167,9 @@ def main():
     dist = lambda est: [d for *_, d in est.record]  # noqa: E731
     robot = plan.robot
     window = lambda e: _current(robot, dist(e))  # noqa: E731
-    step = lambda e: _step_first(robot, e)  # noqa: E731
+    # the step test faults where its step first exceeds its bound (None: never)
+    ratios = {id(e): _step_ratios(robot, e) for e in honest + [est for *_, est in biased]}
+    step = lambda e: next((int(k) for k in np.flatnonzero(ratios[id(e)] > 1.0)), None)  # noqa: E731
     firsts = {"window": window, "step": step,
               "default": lambda e: min((k for k in (window(e), step(e)) if k is not None), default=None)}
     out = {}
@@ -184,7 +177,7 @@ def main():
         caught = [(s, np.inf if (k := first(e)) is None else max(0, k - on) * PERIOD) for s, on, e in biased]
         out[name] = {"honest_false_faults": sum(first(e) is not None for e in honest),
                      "latency": _latencies(caught)}
-    out["step"]["honest_step_ratio_max"] = round(max(float(_step_ratios(robot, e).max()) for e in honest), 3)
+    out["step"]["honest_step_ratio_max"] = round(max(float(ratios[id(e)].max()) for e in honest), 3)
     fitted = {"window_at_honest_max": lambda e: _window(dist(e)),
               "cusum_at_honest_max": lambda e: _cusum(dist(e))}
     for name, stat in fitted.items():
