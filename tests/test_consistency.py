@@ -182,3 +182,52 @@ def test_an_exact_tracker_at_rest_is_taken_at_every_feedback(plan):
     result = tp.simulate(plan, plan.scene, refiner="none", link=link, estimator=estimator,
                          settings=tp.SimulationSettings(settle_s=1.0))
     assert not result.interrupted and Counting.updates > 100 and Counting.taken == Counting.updates
+
+
+class _Late(SimLink):
+    """A simulated robot whose tracker is ``lag`` feedbacks late: each feedback carries the tip
+    pose measured then, stamped with its own time."""
+
+    lag = 2
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._past: list = []
+
+    def _measure(self):
+        fb = super()._measure()
+        self._past = (self._past + [fb])[-(self.lag + 1):]
+        old = self._past[0]
+        return dataclasses.replace(fb, tip_position=old.tip_position, tip_direction=old.tip_direction,
+                                   tip_t=float(old.t))
+
+
+@pytest.mark.parametrize("lag", [2, 3])
+def test_a_late_stamped_tracker_is_compared_with_the_encoders_of_its_time(plan, lag, tmp_path):
+    # A tracker 80 or 120 ms late at 80 mm/s: its pose paired with the feedback's encoders is 6-10
+    # mm off the model, which the windowed test took for a biased tracker at cycle 10 of every
+    # run; the estimator now takes the encoders at the pose's stamp, which the log keeps for replay.
+    from tdcr_planner.estimation.csvlog import iter_log_chunks
+    from tdcr_planner.estimation.offline import estimate_chunks
+
+    link = type("Late", (_Late,), {"lag": lag})(plan.robot, rng=0, q_a0=plan.actuations[0])
+    reference = Reference.from_plan(plan, 0.04, speed=1.0, tip_speed=80.0, hold_s=0.5)
+    log = tmp_path / "late.csv"
+    result = ClosedLoop(plan, link, OpenLoop(plan.robot), reference=reference,
+                        recorder=RunRecorder(log)).run()
+    assert not result.interrupted
+    with log.open("rb") as fh:
+        chunks = list(iter_log_chunks(fh, str(log), plan.robot))
+    pose = np.concatenate([c.pose_encoders for c in chunks])
+    encoders = np.concatenate([c.encoders for c in chunks])
+    moving = np.linalg.norm(pose - encoders, axis=1) > 0.05
+    assert moving.mean() > 0.5  # the encoders of the pose's time, not the feedback's
+    logged = read_run_log(log)
+    psi = np.stack([logged[c] for c in ("psi_eta1", "psi_sigma1", "psi_eta2", "psi_sigma2")], axis=1)
+    s = np.array([plan.robot.total_length])
+    replayed = np.concatenate([b.numbers[:, :4] for b in estimate_chunks(plan.robot, chunks, s)])
+    unposed = [dataclasses.replace(c, pose_encoders=None) for c in chunks]
+    at_feedback = np.concatenate([b.numbers[:, :4] for b in estimate_chunks(plan.robot, unposed, s)])
+    # replayed as the run took it, to the log's digits; with the feedbacks' encoders, far off
+    np.testing.assert_allclose(replayed, psi, atol=1e-4)
+    assert np.abs(at_feedback - psi).max() > 0.1

@@ -13,6 +13,8 @@ from tdcr_planner.cli import main
 from tdcr_planner.errors import ConfigError
 from tdcr_planner.estimation.csvlog import (
     LOG_COLUMNS,
+    POSE_COLUMNS,
+    iter_log_chunks,
     read_experiment_log,
     shapes_header,
     write_experiment_log,
@@ -134,6 +136,29 @@ def test_columns_in_any_order_and_extra_columns(tmp_path):
     for a, b in zip(parsed, reference[:5], strict=True):
         np.testing.assert_array_equal(a.encoders, b.encoders)
         assert a.t == b.t and a.line == b.line
+
+
+def test_pose_encoders_are_read_where_given_else_the_rows_own(tmp_path):
+    # A late tracker's pose goes with the encoders of its own time (the run log's pose_ columns);
+    # an empty pose cell is the row's encoders, a bad one skips the row like a bad encoder.
+    rows = _read(EXAMPLE)[:4]
+    log = tmp_path / "posed.csv"
+    with open(log, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(list(LOG_COLUMNS) + list(POSE_COLUMNS))
+        for k, r in enumerate(rows):
+            enc = [float(r[c]) for c in LOG_COLUMNS[1:6]]
+            pose = [[str(v + 0.5) for v in enc], [""] * 5, ["1.0", "nan", "", "", ""],
+                    [str(v) for v in enc]][k]
+            w.writerow([r[c] for c in LOG_COLUMNS] + pose)
+    with log.open("rb") as fh:
+        (chunk,) = list(iter_log_chunks(fh, str(log)))
+    assert [p.line for p in chunk.problems] == [4] and chunk.problems[0].skipped
+    assert "pose_q12" in chunk.problems[0].message
+    np.testing.assert_allclose(chunk.pose_encoders[0], chunk.encoders[0] + 0.5)
+    np.testing.assert_array_equal(chunk.pose_encoders[1:], chunk.encoders[1:])
+    with EXAMPLE.open("rb") as fh:  # a log without them
+        assert next(iter_log_chunks(fh, str(EXAMPLE))).pose_encoders is None
 
 
 def test_simulated_experiment_log_round_trip_and_estimate(tmp_path, capsys):

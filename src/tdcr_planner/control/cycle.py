@@ -53,6 +53,10 @@ class Cycle:
         The UKF's tip measurement (position mm, unit direction); None: prediction only.
     encoders : ndarray, shape (5,)
         Measured actuation it used (the last one when feedback was missing), mm.
+    pose_encoders : ndarray, shape (5,) or None
+        The actuation at the time its tip pose was measured, which the estimator's update
+        compared the pose with (the feedbacks' encoders interpolated to a late pose's stamp;
+        ``encoders`` for an unstamped pose or none), mm; None: ``encoders``.
     est_body : ndarray, shape (m, 3)
         Estimated body points at the controller's arc lengths, mm.
     window : ReferenceWindow
@@ -93,3 +97,4 @@ class Cycle:
     est_gap_sigma: np.ndarray | None = None
     est_gap_lower: np.ndarray | None = None
     obstacles: np.ndarray | None = None
+    pose_encoders: np.ndarray | None = None

@@ -532,6 +532,7 @@ class ClosedLoop:
         self._short = 0  # consecutive cycles whose gap lower bound was below the clearance
         self.feedback: Feedback | None = None
         self.encoders = np.asarray(plan.actuations[0], dtype=float)
+        self.pose_encoders = self.encoders  # (5,) mm: what the estimator's update took (_estimate)
         self.interrupted = False
         self._state = "new"  # -> "running" (start) -> "closed" (finish, or an exception)
         self._t_start = self._t_motion = time.monotonic()
@@ -654,9 +655,12 @@ class ClosedLoop:
             if fb.tip_position is not None and fb.tip_direction is not None:
                 # a direction far from unit length is no measurement (prediction only)
                 z, _ = tip_measurement(fb.tip_position, fb.tip_direction)
+        # a late pose is the body of its own time: the update takes the encoders of then; the body
+        # below is the state's at the current encoders
+        self.pose_encoders = self.encoders if z is None or fb is None else self.checks.pose_encoders(fb)
         t0 = time.perf_counter()
         self.estimator.predict()
-        self.estimator.update(z, self.encoders)
+        self.estimator.update(z, self.pose_encoders)
         self.checks.innovation(self.cycle, None if z is None else self.estimator.mahalanobis)
         bodies = self.estimator.body_sigma_points(self.controller.arc_lengths, self.encoders)
         radius = 0.5 * self.robot.outer_diameter
@@ -691,7 +695,8 @@ class ClosedLoop:
         t2 = time.perf_counter()
         true_gap, true_body = self._truth(self.cycle)
         return Cycle(index=self.cycle, progress=self.progress, feedback=fb, measurement=est.z,
-                     encoders=self.encoders, est_body=est.body, window=window, result=res,
+                     encoders=self.encoders, pose_encoders=self.pose_encoders, est_body=est.body,
+                     window=window, result=res,
                      sent=self.link.limit(res.command), est_gaps=est.gaps, true_body=true_body,
                      true_gaps=true_gap, estimator_ms=est.ms, refiner_ms=1e3 * (t2 - t1),
                      est_gap_sigma=est.sigma, est_gap_lower=est.lower,
@@ -708,7 +713,8 @@ class ClosedLoop:
             self._tip_offset = est.body[-1] - model
         if est.z is not None and self.estimator.last_update_status == "ok":
             a = min(1.0, self.link.period / self.settings.goal_filter_s)
-            self._tip_offset = self._tip_offset + a * (est.z[:3] - model - self._tip_offset)
+            at_pose = self.robot.tip_position(self.robot.to_configuration(self.pose_encoders))
+            self._tip_offset = self._tip_offset + a * (est.z[:3] - at_pose - self._tip_offset)
         return model + self._tip_offset
 
     def _deformation(self, est: _Estimate) -> tuple[np.ndarray, np.ndarray]:
@@ -799,6 +805,7 @@ class ClosedLoop:
                             rate=np.zeros(5))
         true_gap, true_body = self._truth(index)
         cycle = Cycle(index=index, progress=0, feedback=fb, measurement=est.z, encoders=self.encoders,
+                      pose_encoders=self.pose_encoders,
                       est_body=est.body, window=self.reference.window(0, self.controller.horizon), result=res,
                       sent=self.link.limit(hold), est_gaps=est.gaps, true_body=true_body, true_gaps=true_gap,
                       estimator_ms=est.ms, refiner_ms=0.0, est_gap_sigma=est.sigma, est_gap_lower=est.lower,

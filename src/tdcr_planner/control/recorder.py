@@ -185,4 +185,5 @@ class RunRecorder:
             est_gaps=cycle.est_gaps, true_body=cycle.true_body, true_gaps=cycle.true_gaps,
             estimator_ms=cycle.estimator_ms, refiner_ms=cycle.refiner_ms, markers=markers,
             est_gap_sigma=cycle.est_gap_sigma, est_gap_lower=cycle.est_gap_lower, obstacles=cycle.obstacles,
-            remainders=None if loop.world is None else loop.world.stats.used)
+            remainders=None if loop.world is None else loop.world.stats.used,
+            pose_encoders=cycle.pose_encoders)

@@ -145,11 +145,14 @@ class TipJumpTest:
         at = float(t) if tip_t is None or not math.isfinite(tip_t) else min(float(tip_t), float(t))
         if tip is None or (self._rows and at <= self._rows[-1][0]):
             return None
-        enc = self._encoders_at(at)
+        enc = self.encoders_at(at)
         return None if enc is None else self._take(at, enc, np.asarray(tip, dtype=float))
 
-    def _encoders_at(self, t: float) -> np.ndarray | None:
-        """The encoders (5,) at robot time t, linear between the kept feedbacks (None: before them)."""
+    def encoders_at(self, t: float) -> np.ndarray | None:
+        """The encoders (5,) mm at robot time t s, linear between the kept feedbacks, the last
+        ones after them (None: before them, or none kept)."""
+        if not self._encoders:
+            return None
         times = np.array([e[0] for e in self._encoders])
         if t < times[0]:
             return None

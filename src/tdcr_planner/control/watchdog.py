@@ -306,6 +306,18 @@ class RobotChecks:
         self._invalid = 0
         return fb
 
+    def pose_encoders(self, fb: Feedback) -> np.ndarray:
+        """The encoders (5,) mm at the time ``fb``'s tip pose was measured (``fb`` as :meth:`check`
+        passed it on): interpolated between the feedbacks' encoders for a pose stamped before
+        ``fb.t`` (a tracker's latency), else ``fb``'s own. The estimator compares the pose with
+        the model at these, so that a late pose of a moving robot is not taken for an
+        inconsistent one."""
+        encoders = np.asarray(fb.encoders, dtype=float)
+        if fb.tip_position is None or fb.tip_t is None or fb.tip_t >= fb.t:
+            return encoders
+        at = self._jump.encoders_at(float(fb.tip_t))
+        return encoders if at is None else at
+
     def innovation(self, cycle: int, distance: float | None) -> None:
         """Take the estimator's Mahalanobis distance of this cycle's tip measurement (None: no
         measurement); RobotFault ``consistency`` when the window's mean of its square is beyond bound."""

@@ -6,7 +6,11 @@ it is not the closed-loop run log of :mod:`tdcr_planner.control.runlog`.
 Input contract: a header row naming at least the columns of :data:`LOG_COLUMNS`
 (``t`` s; ``q11 q12 q21 q22 z_T`` encoder actuation, mm; ``tip_x tip_y tip_z``
 mm; ``dir_x dir_y dir_z`` unit tip direction), in any order; other columns
-are ignored. Six empty tip cells mean the tracker had no sample (a missing
+are ignored, but for the optional ``pose_q11 pose_q12 pose_q21 pose_q22 pose_z_T``
+(:data:`POSE_COLUMNS`, the run log writes them): the encoders at the time the row's tip
+pose was measured, which the filter's update then compares the pose with (the output
+shape is at the row's encoders); where empty or absent, the row's own encoders. Six empty
+tip cells mean the tracker had no sample (a missing
 measurement). UTF-8 with or without a BOM (or UTF-16 with one), any line
 endings. A row with a bad time or encoder value (not a finite number, beyond
 :data:`~tdcr_planner.model.plausibility.ABSURD_MM`, or, given the robot, outside its
@@ -51,11 +55,15 @@ from .ukf import tip_measurements
 if TYPE_CHECKING:
     from ..model.robot import Robot
 
-__all__ = ["LOG_COLUMNS", "LogRow", "LogProblem", "LogChunk", "read_experiment_log", "iter_experiment_log",
-           "iter_log_chunks", "write_experiment_log", "shapes_header", "format_shape_rows",
-           "observation_arc_lengths", "marker_columns"]
+__all__ = ["LOG_COLUMNS", "POSE_COLUMNS", "LogRow", "LogProblem", "LogChunk", "read_experiment_log",
+           "iter_experiment_log", "iter_log_chunks", "write_experiment_log", "shapes_header",
+           "format_shape_rows", "observation_arc_lengths", "marker_columns"]
 
 LOG_COLUMNS = ("t", "q11", "q12", "q21", "q22", "z_T", "tip_x", "tip_y", "tip_z", "dir_x", "dir_y", "dir_z")
+#: Optional: the encoders at the tip pose's measurement time (module docstring).
+POSE_COLUMNS = ("pose_q11", "pose_q12", "pose_q21", "pose_q22", "pose_z_T")
+#: Values parsed per row (the pose's are the row's encoders when the log has none).
+_WIDTH = len(LOG_COLUMNS) + len(POSE_COLUMNS)
 #: Rows per :class:`LogChunk` (about 7 MB of a typical log).
 CHUNK_ROWS = 1 << 16
 
@@ -89,7 +97,8 @@ class LogChunk:
 
     ``line`` (n,) 1-based line numbers, ``t`` (n,) s, ``encoders`` (n, 5) mm, ``z``
     (n, 6) tip position mm and unit direction, a NaN row for a missing measurement;
-    ``problems`` in line order.
+    ``problems`` in line order; ``pose_encoders`` (n, 5) mm the encoders at each tip pose's
+    time (:data:`POSE_COLUMNS`; None: ``encoders``).
     """
 
     line: np.ndarray
@@ -97,6 +106,7 @@ class LogChunk:
     encoders: np.ndarray
     z: np.ndarray
     problems: list[LogProblem]
+    pose_encoders: np.ndarray | None = None
 
     def items(self) -> Iterator[LogRow | LogProblem]:
         """The rows and problems one at a time, in line order (a row's problem before the row)."""
@@ -199,8 +209,11 @@ def iter_log_chunks(raw: IO[bytes], name: str = "<log>", robot: Robot | None = N
         raise ConfigError(f"{path}: missing column(s) {', '.join(missing)} "
                           f"(required: {', '.join(LOG_COLUMNS)})")
     index = [header.index(c) for c in LOG_COLUMNS]
+    posed = all(c in header for c in POSE_COLUMNS)
+    if posed:
+        index += [header.index(c) for c in POSE_COLUMNS]
     lines: list[int] = []
-    values = np.empty((rows, 12))  # a list of rows would hold 12 float objects a row, 5 times the memory
+    values = np.empty((rows, _WIDTH))  # a list of rows would hold 12 float objects a row, 5 times the memory
     problems: list[LogProblem] = []
     while True:
         line = reader.line_num + 1  # where the next record starts
@@ -220,25 +233,42 @@ def iter_log_chunks(raw: IO[bytes], name: str = "<log>", robot: Robot | None = N
             values[len(lines)] = row
             lines.append(line)
             if len(lines) == rows:
-                yield _chunk(lines, values, problems, robot)
-                lines, values, problems = [], np.empty((rows, 12)), []
+                yield _chunk(lines, values, problems, robot, posed)
+                lines, values, problems = [], np.empty((rows, _WIDTH)), []
     if lines or problems:
-        yield _chunk(lines, values[:len(lines)], problems, robot)
+        yield _chunk(lines, values[:len(lines)], problems, robot, posed)
 
 
 def _parse_row(cells: list[str], index: list[int], width: int, line: int
                ) -> tuple[list[float] | None, LogProblem | None]:
-    """The 12 values read (the tip NaN where it is missing or bad), or None for a skipped row,
-    and the row's problem if any; the robot's limits are checked later, chunk by chunk."""
+    """The :data:`_WIDTH` values read (the tip NaN where it is missing or bad; the pose's encoders
+    the row's where their cells are absent or empty), or None for a skipped row, and the row's
+    problem if any; the robot's limits are checked later, chunk by chunk."""
     # Extra cells may be empty (a trailing delimiter); missing ones only beyond the columns read.
     if (len(cells) > width and any(c.strip() for c in cells[width:])) or len(cells) <= max(index):
         return None, LogProblem(line, f"{len(cells)} cells, the header has {width}", True)
-    try:  # the common row: twelve ordinary numbers (a NaN or inf makes the sum non-finite)
+    try:  # the common row: ordinary numbers only (a NaN or inf makes the sum non-finite)
         row = [float(cells[i]) for i in index]
         if math.isfinite(sum(row)) and -ABSURD_MM <= min(row[1:]) and max(row[1:]) <= ABSURD_MM:
-            return row, None
+            return row + row[1:6] if len(index) == len(LOG_COLUMNS) else row, None
     except ValueError:
         pass
+    values, problem = _parse_slow(cells, index[:len(LOG_COLUMNS)], line)
+    if values is None or len(index) == len(LOG_COLUMNS):
+        return None if values is None else values + values[1:6], problem
+    pose: list[float] = []
+    for name, i in zip(POSE_COLUMNS, index[len(LOG_COLUMNS):], strict=True):
+        text = cells[i].strip()
+        value, why = _number(name, text) if text else (values[1 + len(pose)], "")
+        if value is None:  # an encoder reading, as bad as a bad encoder
+            return None, LogProblem(line, why, True)
+        pose.append(value)
+    return values + pose, problem
+
+
+def _parse_slow(cells: list[str], index: list[int], line: int
+                ) -> tuple[list[float] | None, LogProblem | None]:
+    """The 12 values of :data:`LOG_COLUMNS` of a row with some cell that is not an ordinary number."""
     texts = [cells[i].strip() for i in index]
     head = []
     for name, text in zip(LOG_COLUMNS[:6], texts[:6], strict=True):
@@ -258,8 +288,10 @@ def _parse_row(cells: list[str], index: list[int], width: int, line: int
     return head + tip, None
 
 
-def _chunk(lines: list[int], v: np.ndarray, problems: list[LogProblem], robot: Robot | None) -> LogChunk:
-    """The chunk of parsed rows (n, 12), after the checks against the robot (vectorised over the rows)."""
+def _chunk(lines: list[int], v: np.ndarray, problems: list[LogProblem], robot: Robot | None,
+           posed: bool) -> LogChunk:
+    """The chunk of parsed rows (n, :data:`_WIDTH`), after the checks against the robot (vectorised
+    over the rows); ``posed``: the log has the :data:`POSE_COLUMNS`."""
     line = np.array(lines, dtype=int)
     keep = np.ones(len(v), dtype=bool)
     by_line = {p.line: p for p in problems}
@@ -284,7 +316,8 @@ def _chunk(lines: list[int], v: np.ndarray, problems: list[LogProblem], robot: R
         if w:
             by_line[line[i]] = LogProblem(int(line[i]), w, False)
     problems = sorted(by_line.values(), key=lambda p: p.line)
-    return LogChunk(line[keep], v[keep, 0], v[keep, 1:6], z[keep], problems)
+    pose = v[keep, len(LOG_COLUMNS):] if posed else None
+    return LogChunk(line[keep], v[keep, 0], v[keep, 1:6], z[keep], problems, pose)
 
 
 def write_experiment_log(path: str | Path, t: ArrayLike, encoders: ArrayLike, tips: ArrayLike,

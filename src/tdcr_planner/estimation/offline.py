@@ -148,7 +148,9 @@ def estimate_chunks(robot: Robot, chunks: Iterable[LogChunk], s: np.ndarray,
     state = fresh = est.lanes(1)
     block = max(1, _POINTS_PER_BLOCK // len(s))
     for chunk in chunks:
-        f = filter_rows(est, state, fresh, chunk.z, chunk.encoders, lane_rows, burn_in)
+        # the update compares each pose with the encoders of its own time (the output: the rows')
+        pose = chunk.encoders if chunk.pose_encoders is None else chunk.pose_encoders
+        f = filter_rows(est, state, fresh, chunk.z, pose, lane_rows, burn_in)
         state = f.state
         for a in range(0, len(chunk.line), block):
             sl = slice(a, a + block)

@@ -58,6 +58,10 @@ def log_columns(n_obstacles: int, n_markers: int = 0, tracked: bool = False) -> 
     ``obs_j_x, obs_j_y, obs_j_z`` hold where the loop had it that cycle (tracked and predicted to
     the cycle's time, mm), and ``remainders`` how many replanned remainders it had spliced in.
 
+    ``pose_q11 .. pose_z_T`` are the encoders at the time the row's tip pose was measured, which
+    the estimator compared it with (interpolated to a late pose's stamp; the row's encoders for an
+    unstamped pose or none), mm: what ``tdcr-planner estimate`` replaying the log takes.
+
     Per obstacle j, ``est_gap_sigma_j`` and ``est_gap_lo_j`` are the estimated gap's standard
     deviation and its lower bound ``est_gap_j - k est_gap_sigma_j`` (mm, k of the run's
     confidence: :class:`~tdcr_planner.control.loop.LoopSettings`). The markers' columns
@@ -82,6 +86,7 @@ def log_columns(n_obstacles: int, n_markers: int = 0, tracked: bool = False) -> 
     cols += [f"est_gap_lo_{j}" for j in range(n_obstacles)]
     if tracked:
         cols += [f"obs_{j}_{c}" for j in range(n_obstacles) for c in _XYZ] + ["remainders"]
+    cols += [f"pose_{a}" for a in act]
     if n_markers:
         cols += marker_columns(n_markers)
     return cols
@@ -108,6 +113,9 @@ class CycleRecord:
     sqp_iterations : int
     encoders : ndarray, shape (5,)
         Measured actuation used this cycle (the last one when feedback was missing).
+    pose_encoders : ndarray, shape (5,) or None
+        The actuation at the time the tip pose was measured (:attr:`Cycle.pose_encoders
+        <tdcr_planner.control.cycle.Cycle.pose_encoders>`); None: ``encoders``.
     command, reference : ndarray, shape (5,)
         Actuation the controller asked for, and the reference actuation of this cycle.
     ukf_status : str
@@ -155,6 +163,7 @@ class CycleRecord:
     est_gap_lower: np.ndarray | None = None
     obstacles: np.ndarray | None = None  # (K, 3) mm: where the loop had each obstacle (a moving world)
     remainders: int | None = None  # replanned remainders spliced in so far (a moving world)
+    pose_encoders: np.ndarray | None = None
 
 
 def _even(points: np.ndarray) -> np.ndarray:
@@ -211,6 +220,8 @@ def log_row(rec: CycleRecord) -> LogRow:
         row.update({f"obs_{j}_{c}": float(v) for j, p in enumerate(np.asarray(rec.obstacles, dtype=float))
                     for c, v in zip(_XYZ, p, strict=True)})
         row["remainders"] = rec.remainders
+    row.update(_named("pose", ACTUATION_COLUMNS, rec.encoders if rec.pose_encoders is None
+                      else rec.pose_encoders))
     if rec.markers is not None:
         values = np.asarray(rec.markers, dtype=float).ravel().tolist()
         row.update(zip(marker_columns(len(rec.markers)), values, strict=True))
