@@ -184,33 +184,17 @@ def test_an_exact_tracker_at_rest_is_taken_at_every_feedback(plan):
     assert not result.interrupted and Counting.updates > 100 and Counting.taken == Counting.updates
 
 
-class _Late(SimLink):
-    """A simulated robot whose tracker is ``lag`` feedbacks late: each feedback carries the tip
-    pose measured then, stamped with its own time."""
-
-    lag = 2
-
-    def __init__(self, *args, **kwargs):
-        super().__init__(*args, **kwargs)
-        self._past: list = []
-
-    def _measure(self):
-        fb = super()._measure()
-        self._past = (self._past + [fb])[-(self.lag + 1):]
-        old = self._past[0]
-        return dataclasses.replace(fb, tip_position=old.tip_position, tip_direction=old.tip_direction,
-                                   tip_t=float(old.t))
-
-
-@pytest.mark.parametrize("lag", [2, 3])
-def test_a_late_stamped_tracker_is_compared_with_the_encoders_of_its_time(plan, lag, tmp_path):
+@pytest.mark.parametrize("latency_s", [0.08, 0.12])
+def test_a_late_stamped_tracker_is_compared_with_the_encoders_of_its_time(plan, latency_s, tmp_path):
     # A tracker 80 or 120 ms late at 80 mm/s: its pose paired with the feedback's encoders is 6-10
     # mm off the model, which the windowed test took for a biased tracker at cycle 10 of every
     # run; the estimator now takes the encoders at the pose's stamp, which the log keeps for replay.
     from tdcr_planner.estimation.csvlog import iter_log_chunks
     from tdcr_planner.estimation.offline import estimate_chunks
+    from tdcr_planner.sim.sensors import SensorParams, Sensors
 
-    link = type("Late", (_Late,), {"lag": lag})(plan.robot, rng=0, q_a0=plan.actuations[0])
+    late = Sensors(SensorParams(mocap_latency_s=latency_s), rng=0)
+    link = SimLink(plan.robot, sensors=late, rng=0, q_a0=plan.actuations[0])
     reference = Reference.from_plan(plan, 0.04, speed=1.0, tip_speed=80.0, hold_s=0.5)
     log = tmp_path / "late.csv"
     result = ClosedLoop(plan, link, OpenLoop(plan.robot), reference=reference,
@@ -231,3 +215,26 @@ def test_a_late_stamped_tracker_is_compared_with_the_encoders_of_its_time(plan, 
     # replayed as the run took it, to the log's digits; with the feedbacks' encoders, far off
     np.testing.assert_allclose(replayed, psi, atol=1e-4)
     assert np.abs(at_feedback - psi).max() > 0.1
+
+
+def test_a_late_tracker_over_udp_is_stamped_and_no_fault(plan, tmp_path):
+    # sim-server sends a late pose's own time as mocap_t_ns; the controller compares the pose with
+    # the encoders of that time, as in process.
+    from tdcr_planner.control.loop import run_closed_loop
+    from tdcr_planner.link.server import SimServer
+    from tdcr_planner.link.udp import UdpLink
+    from tdcr_planner.sim.plant import FrictionPlant
+    from tdcr_planner.sim.sensors import SensorParams, Sensors
+
+    robot, q0 = plan.robot, plan.actuations[0]
+    server = SimServer(robot, FrictionPlant(robot, rng=1, q_a0=q0),
+                       Sensors(SensorParams(mocap_latency_s=0.08), rng=2), rate=25.0)
+    reference = Reference.from_plan(plan, 0.04, speed=1.0, tip_speed=80.0, hold_s=0.2)
+    log = tmp_path / "udp.csv"
+    with server:
+        link = UdpLink(robot, *server.address, period=0.04, start=q0)
+        run_closed_loop(plan, link, OpenLoop(robot), reference=reference, log_path=log)
+    logged = read_run_log(log)
+    pose = np.stack([logged[f"pose_{a}"] for a in ("q11", "q12", "q21", "q22", "z_T")], axis=1)
+    encoders = np.stack([logged[a] for a in ("q11", "q12", "q21", "q22", "z_T")], axis=1)
+    assert (np.linalg.norm(pose - encoders, axis=1) > 0.05).mean() > 0.5

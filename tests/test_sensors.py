@@ -66,6 +66,25 @@ def test_bad_params():
         SensorParams(mocap_sigma_mm=-1)
 
 
+def test_a_late_tracker_delivers_each_pose_later_with_its_own_stamp(plant):
+    # 80 ms of latency at 25 Hz: each feedback carries the pose of two samples before, stamped then.
+    now, late = Sensors(rng=4), Sensors(SensorParams(mocap_latency_s=0.08), rng=4)
+    poses, delivered = [], []
+    for k in range(6):
+        plant.step(plant.q_a + 0.2, 0.04)
+        poses.append(now.measure(plant, 0.04 * k))
+        delivered.append(late.measure(plant, 0.04 * k))
+    assert all(f.tip_position is None and f.status & STATUS_SENSOR_INVALID for f in delivered[:2])
+    for k in range(2, 6):
+        np.testing.assert_array_equal(delivered[k].tip_position, poses[k - 2].tip_position)
+        np.testing.assert_array_equal(delivered[k].encoders, poses[k].encoders)
+        assert delivered[k].tip_t == pytest.approx(0.04 * (k - 2))
+        assert delivered[k].t == pytest.approx(0.04 * k)
+    assert poses[-1].tip_t is None
+    with pytest.raises(ValueError, match=r"SensorParams.mocap_latency_s must be in \[0, 10\] s, got -0.1"):
+        SensorParams(mocap_latency_s=-0.1)
+
+
 def test_sim_link_cycle():
     from tdcr_planner.link.base import LinkError
     from tdcr_planner.link.sim import SimLink

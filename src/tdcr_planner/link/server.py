@@ -780,8 +780,10 @@ class SimServer:
             ack, nonces, peer = ((self._last_seq, self._nonces, self._peer) if pending is None
                                  else (pending.hello_seq, pending.nonces, pending.addr))
             self._reported = np.asarray(fb.encoders, dtype=float)
+            # a pose the sensors stamped earlier (a tracker's latency) keeps its own time
+            mocap_t_ns = t_ns if fb.tip_t is None else max(1, t_ns - round((fb.t - fb.tip_t) * 1e9))
             msg = p.FeedbackMessage(self._seq, t_ns, ack, status, np.asarray(fb.encoders),
-                                    fb.tip_position, fb.tip_direction, t_ns, nonces)
+                                    fb.tip_position, fb.tip_direction, mocap_t_ns, nonces)
             self._seq = p.next_seq(self._seq)
         if peer is not None:
             self._network("out", p.encode(msg, self.key), peer, now)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -35,6 +36,10 @@ class SensorParams:
         Probability that the tip position jumps by ``outlier_mm`` in a random direction.
     outlier_mm : float
         Size of an outlier, mm.
+    mocap_latency_s : float
+        The tracker's latency, s: each feedback carries the newest tip pose measured at least
+        this long before it, stamped with its own time (``Feedback.tip_t``; over UDP
+        ``mocap_t_ns``); none before the first such pose (0: measured with the encoders).
     """
 
     mocap_sigma_mm: float = 0.5
@@ -43,12 +48,16 @@ class SensorParams:
     dropout_prob: float = 0.0
     outlier_prob: float = 0.0
     outlier_mm: float = 20.0
+    mocap_latency_s: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("mocap_sigma_mm", "direction_sigma", "encoder_resolution_mm", "outlier_mm"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0):
                 raise InputError(f"SensorParams.{name} must be a finite number >= 0, got {value!r}")
+        latency = self.mocap_latency_s
+        if not (np.isfinite(latency) and 0.0 <= latency <= 10.0):
+            raise InputError(f"SensorParams.mocap_latency_s must be in [0, 10] s, got {latency!r}")
         for name in ("dropout_prob", "outlier_prob"):
             value = getattr(self, name)
             if not (0.0 <= value <= 1.0):
@@ -69,6 +78,7 @@ class Sensors:
                  rng: int | np.random.Generator | None = None) -> None:
         self.params = SensorParams() if params is None else params
         self._rng = np.random.default_rng(rng)
+        self._poses: deque[tuple[float, np.ndarray, np.ndarray]] = deque()  # (t s, tip, direction)
 
     def measure(self, plant: Plant, t: float) -> Feedback:
         """One sample of the plant at time t (s).
@@ -85,13 +95,30 @@ class Sensors:
         noise = rng.standard_normal(6)
         events = rng.random(2)
         jump = rng.standard_normal(3)
-        if events[0] < p.dropout_prob:
-            return Feedback(float(t), enc, None, None, status | STATUS_SENSOR_INVALID)
-        tip, direction = plant.tip_pose()
-        tip = tip + p.mocap_sigma_mm * noise[:3]
-        if events[1] < p.outlier_prob:
-            tip = tip + p.outlier_mm * jump / np.linalg.norm(jump)
-        tilt = p.direction_sigma * noise[3:]
-        tilt -= direction * (tilt @ direction)  # small rotation: perturb normal to the direction
-        direction = direction + tilt
-        return Feedback(float(t), enc, tip, direction / np.linalg.norm(direction), status)
+        if events[0] >= p.dropout_prob:
+            tip, direction = plant.tip_pose()
+            tip = tip + p.mocap_sigma_mm * noise[:3]
+            if events[1] < p.outlier_prob:
+                tip = tip + p.outlier_mm * jump / np.linalg.norm(jump)
+            tilt = p.direction_sigma * noise[3:]
+            tilt -= direction * (tilt @ direction)  # small rotation: perturb normal to the direction
+            direction = direction + tilt
+            self._poses.append((float(t), tip, direction / np.linalg.norm(direction)))
+        return self._delivered(float(t), enc, status)
+
+    def _delivered(self, t: float, enc: np.ndarray, status: int) -> Feedback:
+        """The feedback at t s: the pose just measured, or the newest at least the latency old
+        (None: dropped, or none that old yet)."""
+        latency = self.params.mocap_latency_s
+        if latency == 0.0:
+            if not self._poses:  # dropped
+                return Feedback(t, enc, None, None, status | STATUS_SENSOR_INVALID)
+            _, tip, direction = self._poses.pop()
+            return Feedback(t, enc, tip, direction, status)
+        due = t - latency + 1e-9  # a latency of whole periods meets the sample times exactly
+        while len(self._poses) > 1 and self._poses[1][0] <= due:
+            self._poses.popleft()
+        if not self._poses or self._poses[0][0] > due:
+            return Feedback(t, enc, None, None, status | STATUS_SENSOR_INVALID)
+        t_pose, tip, direction = self._poses[0]
+        return Feedback(t, enc, tip, direction, status, tip_t=t_pose)

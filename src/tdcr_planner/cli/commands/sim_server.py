@@ -70,6 +70,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "(default 40)")
     p.add_argument("--tracker-noise-mm", type=flag("--tracker-noise-mm"), default=0.5, metavar="MM",
                    help="standard deviation of each reported obstacle coordinate, mm (default 0.5)")
+    p.add_argument("--mocap-latency-ms", type=flag("--mocap-latency-ms"), default=0.0, metavar="MS",
+                   help="the tip tracker's latency: each feedback carries the newest tip pose measured "
+                        "at least MS before it, with its own time as mocap_t_ns, ms (default 0)")
     p.add_argument("--max-seconds", type=flag("--max-seconds"), default=None, metavar="T",
                    help="stop after T seconds (default: until Ctrl-C / SIGTERM)")
     p.add_argument("--report", type=Path, default=None, metavar="FILE",
@@ -101,7 +104,7 @@ def run(args: argparse.Namespace) -> int:
     from ...link.server import SimServer
     from ...link.udp import DEFAULT_PORT
     from ...sim.factory import make_plant
-    from ...sim.sensors import Sensors
+    from ...sim.sensors import SensorParams, Sensors
     from ...world.scene import load_scene
 
     robot = load_robot(args.robot)
@@ -113,7 +116,8 @@ def run(args: argparse.Namespace) -> int:
     q_a0 = start_actuation(robot, scene)
     plant_rng, sensor_rng, net_rng = np.random.SeedSequence(args.seed).spawn(3)
     plant = make_plant(robot, args.plant, rng=np.random.default_rng(plant_rng), q_a0=q_a0)
-    sensors = Sensors(rng=np.random.default_rng(sensor_rng))
+    sensors = Sensors(SensorParams(mocap_latency_s=1e-3 * args.mocap_latency_ms),
+                      rng=np.random.default_rng(sensor_rng))
     server: SimServer | None = None
 
     def session_ended(entry: SessionReport) -> None:
