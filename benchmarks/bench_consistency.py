@@ -23,7 +23,10 @@ the tests are replayed on them offline:
   bound fitted to them (a lower bound on their latency, not a design).
 
 Per test: honest false faults, and per bias size the latency from the onset (median, max, part
-within 1 s; a bias never caught counts as infinite, printed null). ``honest_drift_mm``: over the
+within 1 s; a bias never caught counts as infinite, printed null). ``mpc``: the same tests (but the
+fitted ones) on the hybrid loop as ``run`` runs it (``tp.simulate``, refiner ``mpc``, the default
+speed and pre-flight), the same seeds, onsets and biases: the refiner's commands chatter with the
+tracker's noise, which the step test's bound takes for motion. ``honest_drift_mm``: over the
 honest runs, the largest distance between the measured tip and the tip the estimate of 6
 measurements earlier gives at the current encoders, averaged over those 6: how far the tip pose
 and the encoders move apart within a quarter second in an honest run (the friction robot at the
@@ -42,6 +45,7 @@ from pathlib import Path
 import numpy as np
 from scipy.stats import chi2
 
+import tdcr_planner as tp
 from tdcr_planner.control import OpenLoop
 from tdcr_planner.control.loop import ClosedLoop, LoopSettings
 from tdcr_planner.control.reference import Reference
@@ -76,7 +80,8 @@ class RecordingEstimator(ShapeEstimator):
                                 self.mahalanobis))
 
 
-def _run(plan, seed, bias=None, onset=0):
+def _run(plan, seed, bias=None, onset=0, refiner=None):
+    """The recording estimator of one run: open loop at 80 mm/s, or (``refiner``) ``tp.simulate``'s."""
     link = SimLink(plan.robot, rng=seed, q_a0=plan.actuations[0])
     if bias is not None:
         measure, count = link.sensors.measure, [0]
@@ -90,6 +95,10 @@ def _run(plan, seed, bias=None, onset=0):
 
         link.sensors.measure = biased
     estimator = RecordingEstimator(plan.robot)
+    if refiner is not None:
+        tp.simulate(plan, refiner=refiner, link=link, estimator=estimator,
+                    settings=tp.SimulationSettings(checks=OFF))
+        return estimator
     reference = Reference.from_plan(plan, PERIOD, speed=1.0, tip_speed=80.0, hold_s=0.5)
     ClosedLoop(plan, link, OpenLoop(plan.robot), estimator, reference=reference,
                settings=LoopSettings(checks=OFF)).run()
@@ -157,15 +166,10 @@ def _finite(x):
     return round(float(x), 2) if np.isfinite(x) else None
 
 
-def main():
-    runs = int(sys.argv[1]) if len(sys.argv) > 1 else HONEST_RUNS
-    plan = Plan.load(PLAN)
-    t0 = time.perf_counter()
-    honest = [_run(plan, seed) for seed in range(runs)]
-    biased = [(round(float(np.linalg.norm(b))), onset, _run(plan, seed, b, onset))
-              for seed in range(3) for onset in ONSETS for b in BIASES]
+def _judge(robot, honest, biased, fitted=True):
+    """Per test, its honest false faults and latencies (the module docstring) over the recorded
+    runs: ``honest`` estimators, ``biased`` (size mm, onset, estimator)."""
     dist = lambda est: [d for *_, d in est.record]  # noqa: E731
-    robot = plan.robot
     window = lambda e: _current(robot, dist(e))  # noqa: E731
     # the step test faults where its step first exceeds its bound (None: never)
     ratios = {id(e): _step_ratios(robot, e) for e in honest + [est for *_, est in biased]}
@@ -178,17 +182,38 @@ def main():
         out[name] = {"honest_false_faults": sum(first(e) is not None for e in honest),
                      "latency": _latencies(caught)}
     out["step"]["honest_step_ratio_max"] = round(max(float(ratios[id(e)].max()) for e in honest), 3)
-    fitted = {"window_at_honest_max": lambda e: _window(dist(e)),
-              "cusum_at_honest_max": lambda e: _cusum(dist(e))}
-    for name, stat in fitted.items():
+    if not fitted:
+        return out
+    stats = {"window_at_honest_max": lambda e: _window(dist(e)),
+             "cusum_at_honest_max": lambda e: _cusum(dist(e))}
+    for name, stat in stats.items():
         bound = 1.1 * max(stat(e).max() for e in honest)
         caught = []
         for size, onset, est in biased:
             hit = np.flatnonzero(stat(est)[onset:] > bound)
             caught.append((size, hit[0] * PERIOD if hit.size else np.inf))
         out[name] = {"bound": round(float(bound), 2), "latency": _latencies(caught)}
+    return out
+
+
+def _runs(plan, runs, refiner=None):
+    """Honest recorded runs (seeds 0..runs-1) and biased ones (size mm, onset, estimator)."""
+    honest = [_run(plan, seed, refiner=refiner) for seed in range(runs)]
+    biased = [(round(float(np.linalg.norm(b))), onset, _run(plan, seed, b, onset, refiner))
+              for seed in range(3) for onset in ONSETS for b in BIASES]
+    return honest, biased
+
+
+def main():
+    runs = int(sys.argv[1]) if len(sys.argv) > 1 else HONEST_RUNS
+    plan = Plan.load(PLAN)
+    t0 = time.perf_counter()
+    honest, biased = _runs(plan, runs)
+    out = _judge(plan.robot, honest, biased)
+    drift = round(max(_drift(e) for e in honest), 2)
+    mpc = _judge(plan.robot, *_runs(plan, runs, "mpc"), fitted=False)
     print(json.dumps({"bench": "consistency", "honest_runs": runs, "tests": out,
-                      "honest_drift_mm": round(max(_drift(e) for e in honest), 2),
+                      "honest_drift_mm": drift, "mpc": {"tests": mpc},
                       "goal": {"latency_s": 1.0, "honest_false_faults": 0},
                       "wall_s": round(time.perf_counter() - t0, 1)}))
 

@@ -9,8 +9,10 @@ the robot got the controller's bye and holds a target the controller sent; ``log
 the log has every cycle before the stop (a robot fault's cycle; for a link's own error, which
 names none, every row the recorder reported written, as ``run`` counts them to name the cycle).
 Honest runs (the in-process simulated robot, the same
-checks) count any fault at all. Goals (issue 31): each fault within 0.5 s (a tip bias within
-1 s), no false fault in 100 honest runs. Prints one JSON line.
+checks) count any fault at all; ``honest_late_tracker``: the same with a tip tracker 40-160 ms
+late (``SensorParams.mocap_latency_s``, each pose stamped with its own time), ``LATE_RUNS`` runs
+per latency. Goals (issue 31): each fault within 0.5 s (a tip bias within 1 s), no false fault in
+100 honest runs. Prints one JSON line.
 """
 
 from __future__ import annotations
@@ -35,12 +37,14 @@ from tdcr_planner.link.sim import SimLink
 from tdcr_planner.link.udp import UdpLink
 from tdcr_planner.planning.plan import Plan
 from tdcr_planner.sim.plant import FrictionPlant
-from tdcr_planner.sim.sensors import Sensors
+from tdcr_planner.sim.sensors import SensorParams, Sensors
 
 PLAN = Path(__file__).resolve().parent.parent / "tests" / "data" / "case3_plan_seed1.json"
 ONSET = 25  # feedbacks (1 s at 25 Hz) before the fault starts; the robot is moving by then
 #: Honest runs counted for false faults (the first command-line argument overrides it).
 HONEST_RUNS = 100
+#: Honest runs per tracker latency (ms) of ``honest_late_tracker``.
+LATE_RUNS, LATENCIES_MS = 20, (40, 80, 120, 160)
 PERIOD = 0.04
 RAMP = 0.015  # s of delay per s, the delay ramp's
 #: The delay ramp is measured from when its delay reaches PROTOCOL.md's 0.2 s (stale), not its start.
@@ -144,10 +148,13 @@ def fault_run(plan, mode, log):
     return out
 
 
-def honest_runs(plan, n):
+def honest_runs(plan, n, latency_s=0.0):
+    """False faults in ``n`` honest runs (seeds 0..n-1), the tip tracker ``latency_s`` late."""
     false = 0
     for seed in range(n):
-        link = SimLink(plan.robot, rng=seed, q_a0=plan.actuations[0])
+        sensors = None if latency_s == 0.0 else Sensors(SensorParams(mocap_latency_s=latency_s),
+                                                        rng=np.random.default_rng([seed, 1]))
+        link = SimLink(plan.robot, sensors=sensors, rng=seed, q_a0=plan.actuations[0])
         reference = Reference.from_plan(plan, PERIOD, speed=1.0, tip_speed=80.0, hold_s=0.5)
         try:
             run_closed_loop(plan, link, OpenLoop(plan.robot), reference=reference)
@@ -165,12 +172,14 @@ def main():
             faults[mode] = fault_run(plan, mode, Path(tmp) / f"{mode}.csv")
     t = time.perf_counter()
     false = honest_runs(plan, runs)
+    late = {f"{ms}ms": honest_runs(plan, LATE_RUNS, 1e-3 * ms) for ms in LATENCIES_MS}
     goal = {m: (1.0 if m.startswith("tip_bias") else 0.5) for m in faults}
     print(json.dumps({"faults": faults,
                       "within_goal": sorted(m for m, r in faults.items()
                                             if r["caught"] and r.get("latency_s") is not None
                                             and r["latency_s"] <= goal[m]),
                       "honest_runs": runs, "honest_false_faults": false,
+                      "honest_late_tracker": {"runs_each": LATE_RUNS, "false_faults": late},
                       "honest_s": round(time.perf_counter() - t, 1)}))
 
 
