@@ -10,7 +10,8 @@ import pytest
 
 import tdcr_planner as tp
 from helpers import one_line_error, run_cli
-from tdcr_planner.control.loop import StartNotClearWarning, junction_weight
+from tdcr_planner.control import CONTROLLERS
+from tdcr_planner.control.loop import ClosedLoop, StartNotClearWarning, junction_weight
 from tdcr_planner.io.runlog import read_run_log
 from tdcr_planner.link.sim import SimLink
 
@@ -108,7 +109,16 @@ def test_a_start_inside_an_obstacle_by_the_plants_deformation_is_refused_before_
     assert forced.cycles == 3
 
 
-def test_run_refuses_a_start_not_clear_with_exit_3(plan, tmp_path, capsys):
+def test_run_refuses_a_start_not_clear_with_exit_3(plan, tmp_path, capsys, monkeypatch):
+    anchored = []  # the window's gaps to obstacle 0 as judged
+    judge = ClosedLoop._tip_anchored_gaps
+
+    def spy(self, est):
+        gaps = judge(self, est)
+        anchored.append(float(gaps[0]))
+        return gaps
+
+    monkeypatch.setattr(ClosedLoop, "_tip_anchored_gaps", spy)
     scene_file = tmp_path / "scene.toml"
     scene_file.write_text(_deformed_start_scene(plan).to_toml())
     code, out, err = run_cli(capsys, "run", "--plan", PLAN, "--scene", scene_file,
@@ -119,9 +129,10 @@ def test_run_refuses_a_start_not_clear_with_exit_3(plan, tmp_path, capsys):
     log = read_run_log(tmp_path / "run.csv")  # the settling window's rows: every command that left
     assert len(log["t"]) == 12 and set(log["status"]) == {"settle"} and np.all(log["t"] < 0)
     np.testing.assert_allclose(log["sent_q11"], log["q11"][0], atol=1e-6)  # nothing moved
-    # judged on the window's mean estimate, not on its last one
+    # judged on the window's mean estimate (its body anchored at the measured tip), not on its last one
     judged = float(re.search(r"the estimated gap (-?\d+\.\d+) mm, its mean over the settling window", err)[1])
-    assert judged == pytest.approx(np.mean(log["est_gap_0"]), abs=0.006)
+    assert judged == pytest.approx(np.mean(anchored), abs=0.006)
+    assert len(anchored) == 12 and np.std(anchored) > 0.01
 
 
 def test_the_junction_between_the_segments_carries_the_model_error(plan):
@@ -177,6 +188,46 @@ def test_truly_unsafe_starts_beside_the_junction_of_an_unseen_robot_are_refused(
         assert plan.certify(scene).collision_free and true_gap < scene.clearance  # truly unsafe
         refusal = _refusal(plan, scene, link)
         assert refusal.obstacle == 0 and refusal.gap_lower_mm[0] <= true_gap  # and the bound covers it
+
+
+def test_a_truly_unsafe_start_beside_a_tip_the_estimate_leaves_off_is_refused():
+    # At rest the estimate's tip can stay a millimetre off the measured one (its shape parameters
+    # fit position and direction together): here a friction robot of bench_safety.py's ranges at
+    # a generated plan's start, the estimate's tip 1.35 mm from the true one. A sphere 1.9 mm from
+    # the true tip on the side the estimate leaves it: the estimated body's own window mean put
+    # the lower bound above the clearance and the robot moved; anchored at the measured tip the
+    # start is refused, the bound below the true gap.
+    from tdcr_planner.campaign.generator import generate_scenes
+    from tdcr_planner.estimation.ukf import tip_measurement
+    from tdcr_planner.link import open_robot_link
+
+    model = tp.Robot.default()
+    plan = tp.plan(model, generate_scenes(model, "dense", 2, rng=0)[1], rng=0)
+    robot = tp.Robot(plant={"model": "friction", "friction_coefficient": 0.3738, "joint_stiffness": 42.1327,
+                            "twist": 0.2188, "tendon_stiffness": 231.5437, "stiffness_spread": 0.2338},
+                     source="<unseen friction robot>")
+    link = open_robot_link("sim", robot, period=0.04, start=plan.actuations[0], seed=1)
+    fb, est, tips = link.open(), tp.ShapeEstimator(model), []
+    for _ in range(12):  # the settling window's estimates of the tip
+        est.predict()
+        est.update(tip_measurement(fb.tip_position, fb.tip_direction)[0], np.asarray(fb.encoders))
+        tips.append(est.tip_pose(fb.encoders)[0])
+        link.send(plan.actuations[0])
+        fb = link.receive()
+    true_tip = link.true_body([model.total_length])[0]
+    off = np.mean(tips, axis=0) - true_tip
+    assert np.linalg.norm(off) > 1.0
+    centre = true_tip - off / np.linalg.norm(off) * (2.0 + 0.5 * model.outer_diameter + 1.9)
+    scene = tp.Scene(centers=[centre], radii=[2.0], clearance=2.0, name="beside-the-tip")
+    link = open_robot_link("sim", robot, period=0.04, start=plan.actuations[0], seed=1)
+    true_gap = float(scene.geometry.gaps(link.truth().backbone, 0.5 * model.outer_diameter)[0])
+    assert true_gap == pytest.approx(1.9, abs=0.01)  # truly unsafe
+    loop = ClosedLoop(plan, link, CONTROLLERS["mpc"](model, scene, 0.04), scene=scene,
+                      settings=tp.LoopSettings(settle_s=0.5))
+    with loop, pytest.raises(tp.StartNotClearError) as info:
+        loop.start()
+    assert info.value.gap_lower_mm[0] <= true_gap  # the bound covers the true gap
+    assert abs(info.value.gap_mm[0] - true_gap) < 0.2
 
 
 def test_the_settled_bound_adds_the_model_error_at_rest_in_quadrature(plan):

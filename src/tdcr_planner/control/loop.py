@@ -37,7 +37,8 @@ says bye.
 Pre-flight (:meth:`ClosedLoop.start`): before the first motion command the start is held for
 ``settle_s`` with the estimator running (log rows of negative cycle index and time, status
 ``"settle"``; they are not cycles of the run), then each obstacle's settled gap lower bound (the
-window's mean estimate, whose noise the window averages, less k of its sigma: :class:`LoopSettings`)
+window's mean estimate, its body anchored at the measured tip, whose noise the window averages,
+less k of its sigma: :class:`LoopSettings`)
 is compared with the scene's clearance: below it, :class:`~tdcr_planner.errors.StartNotClearError`,
 after a hold and bye, unless forced.
 
@@ -369,14 +370,17 @@ class LoopSettings:
         the pre-flight's bound: a robot holding its start has not moved.
     settled_sigma_mm, settled_junction_sigma_mm : float
         The pre-flight's model error, mm: the robot holds still over the settling window, so the
-        window's mean estimated gap is judged, its sigma ``sqrt(sigma_P^2 + settled_sigma_mm^2 +
-        (settled_junction_sigma_mm w)^2 + s_w^2 / n)``, ``s_w`` the gap's standard deviation over
-        the window's n estimates (the cycle-to-cycle noise that ``model_sigma_mm`` covers in a
-        single estimate) and ``w`` the junction's weight as above. The two are the part of the
-        model error that does not average out at rest, before any motion built up hysteresis;
-        they are set by the measured coverage of the true settled gap by this bound at the nearest
-        obstacle, on held starts of simulated robots other than the benchmark's (user guide,
-        command-line tour, "Uncertainty and the pre-flight").
+        window's mean estimated gap is judged, each estimate's body first anchored at the tip
+        position it measured (moved by s / L times the measured tip less the estimate's: the
+        estimate's tip stays off the measured one at rest, a bias the window does not average out),
+        its sigma ``sqrt(sigma_P^2 + settled_sigma_mm^2 + (settled_junction_sigma_mm w)^2 +
+        s_w^2 / n)``, ``s_w`` the anchored gap's standard deviation over the window's n estimates
+        (the cycle-to-cycle noise, of the measured tip where it is anchored, that
+        ``model_sigma_mm`` covers in a single estimate) and ``w`` the junction's weight as above.
+        The two are the part of the model error that does not average out at rest, before any
+        motion built up hysteresis; they are set by the measured coverage of the true settled gap
+        by this bound at the nearest obstacle, on held starts of simulated robots other than the
+        benchmark's (user guide, command-line tour, "Uncertainty and the pre-flight").
     settle_s : float
         The pre-flight: the start is held this long (whole periods, rounded) with the estimator
         running before the first motion command, and then each obstacle's settled gap lower
@@ -413,7 +417,7 @@ class LoopSettings:
     recover_s: float | None = None
     model_sigma_mm: float = 0.7
     junction_sigma_mm: float = 1.6
-    settled_sigma_mm: float = 0.15
+    settled_sigma_mm: float = 0.05
     settled_junction_sigma_mm: float = 0.6
     goal_filter_s: float = 0.4
     replan: ReplanSettings = field(default_factory=ReplanSettings)
@@ -773,7 +777,8 @@ class ClosedLoop:
         j = int(np.argmin(lower))
         message = (f"the robot's estimated body at the start is {lower[j]:.2f} mm from obstacle #{j} "
                    f"(required {required:g} mm; the estimated gap {gaps[j]:.2f} mm, its mean over the "
-                   f"settling window, less {self.k_sigma:.2f} sigma of {sigma[j]:.2f} mm, confidence "
+                   f"settling window with the body anchored at the measured tip, less {self.k_sigma:.2f} "
+                   f"sigma of {sigma[j]:.2f} mm, confidence "
                    f"{self.settings.confidence:g})")
         if not self.force:
             raise StartNotClearError(f"{message}; nothing moved", j, lower, gaps, sigma, required)
@@ -784,12 +789,13 @@ class ClosedLoop:
 
         The robot holds still, so its estimates differ by the estimate's noise alone: their mean,
         with the settled sigma of :class:`LoopSettings` (the last estimate's covariance and
-        junction weight). One estimate measures no noise: its own gap and sigma.
+        junction weight). The window's estimates are :meth:`_settle`'s, their gaps those of the
+        body anchored at the measured tip. One estimate measures no noise: its own gap and sigma.
         """
         last = window[-1]
         if len(window) < 2:
             return last.gaps, last.sigma
-        gaps = np.array([e.gaps for e in window])  # (n, K)
+        gaps = np.array([e.gaps for e in window])  # (n, K), each anchored at its measured tip
         noise = gaps.var(axis=0, ddof=1) / len(window)
         settings = self.settings
         model = np.hypot(settings.settled_sigma_mm, settings.settled_junction_sigma_mm * last.junction)
@@ -797,9 +803,13 @@ class ClosedLoop:
         return gaps.mean(axis=0), sigma
 
     def _settle(self, index: int, hold: np.ndarray) -> _Estimate:
-        """One cycle of the settling window (``index`` < 0): estimate, log, send ``hold`` (5,) mm."""
+        """One cycle of the settling window (``index`` < 0): estimate, log, send ``hold`` (5,) mm.
+
+        Returns the estimate with the gaps of :meth:`_tip_anchored_gaps` (the log keeps the
+        estimate's own)."""
         self._observe(index)
         fb, est = self.feedback, self._estimate()
+        anchored = self._tip_anchored_gaps(est)
         res = RefinerResult(x=np.zeros((1, 5)), fun=0.0, nit=0, status="settle", success=True,
                             message="pre-flight: holding the start", solve_time=0.0, command=hold,
                             rate=np.zeros(5))
@@ -816,7 +826,27 @@ class ClosedLoop:
         if seq is not None:
             self.checks.sent(seq, cycle.sent)
         self._next_feedback(index + 1)
-        return est
+        return est._replace(gaps=anchored)
+
+    def _tip_anchored_gaps(self, est: _Estimate) -> np.ndarray:
+        """Each obstacle's gap (K,) mm of the estimated body moved onto the measured tip, each
+        point at arc length s by s / L times the measured tip position less the estimate's (the
+        base is clamped; L the backbone's length); without a measurement the estimator accepted,
+        the estimate's own gaps.
+
+        At rest the estimate's few shape parameters fit the tip's position and direction
+        together and leave its tip off the measured one, a bias the settling window does not
+        average out, while the measurement's noise does: over the held starts of bench_safety.py's
+        seeds 1-30, at the obstacles nearest the tip, the window's mean gap less the true one had
+        a standard deviation of 0.20 mm (up to 1.6 mm) from the estimated body, 0.13 mm (up to
+        0.35 mm) from this one (user guide, "Uncertainty and the pre-flight").
+        """
+        if est.z is None or self.estimator.last_update_status != "ok":
+            return est.gaps
+        tip, _ = self.estimator.tip_pose(self.encoders)
+        s = np.asarray(self.controller.arc_lengths, dtype=float)
+        body = est.body + np.clip(s / self.robot.total_length, 0.0, 1.0)[:, None] * (est.z[:3] - tip)
+        return self.known.geometry.gaps(body, 0.5 * self.robot.outer_diameter)
 
     def _next_feedback(self, cycle: int) -> None:
         """Wait for the next period (on a realtime link) and take its checked feedback; ``cycle``
