@@ -370,7 +370,9 @@ def test_a_replayed_hello_neither_replaces_the_offer_nor_uses_up_the_allowance()
         assert server.counters()["commands"] == 5 and server.state().peer == link._sock.getsockname()
         link.close()
         # a new session starts while the replayer keeps replaying the old hello
-        with UdpLink(ROBOT, *server.address, period=0.02, key=KEY) as again:
+        # (1 s of silence before the link gives up: the test is of the handshake, not of timing,
+        # and a loaded machine once starved the server's thread for 0.26 s)
+        with UdpLink(ROBOT, *server.address, period=0.02, key=KEY, max_missing=50) as again:
             replayer.send(sent[0])
             again.open()
             replayer.send(sent[0])
