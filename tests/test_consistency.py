@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import time
 from pathlib import Path
 
 import numpy as np
@@ -215,6 +216,39 @@ def test_a_late_stamped_tracker_is_compared_with_the_encoders_of_its_time(plan, 
     # replayed as the run took it, to the log's digits; with the feedbacks' encoders, far off
     np.testing.assert_allclose(replayed, psi, atol=1e-4)
     assert np.abs(at_feedback - psi).max() > 0.1
+
+
+@pytest.mark.parametrize(("latency_s", "dropout"), [(0.12, 0.3), (0.2, 0.0)])
+def test_a_late_tracker_with_dropouts_or_at_the_stale_limit_is_no_fault(plan, latency_s, dropout):
+    # A lost sample once made the sensors resend the last pose, which the checks counted as stale
+    # once 0.2 s old (3 of them: a clock fault); 5 periods of 40 ms are not over 0.2 s either.
+    from tdcr_planner.sim.sensors import SensorParams, Sensors
+
+    for seed in range(3):
+        late = Sensors(SensorParams(mocap_latency_s=latency_s, dropout_prob=dropout), rng=seed)
+        link = SimLink(plan.robot, sensors=late, rng=seed, q_a0=plan.actuations[0])
+        reference = Reference.from_plan(plan, 0.04, speed=1.0, tip_speed=80.0, hold_s=0.5)
+        assert not ClosedLoop(plan, link, OpenLoop(plan.robot), reference=reference).run().interrupted
+
+
+def test_a_second_session_with_a_late_tracker_gets_no_pose_of_the_first(plan):
+    # sim-server resets its sensors at a new session: the late tracker's queue held the last
+    # session's poses, seconds old when the next session (`move`, then `run`) started.
+    from tdcr_planner.link.server import SimServer
+    from tdcr_planner.link.udp import UdpLink
+    from tdcr_planner.sim.plant import FrictionPlant
+    from tdcr_planner.sim.sensors import SensorParams, Sensors
+
+    robot, q0 = plan.robot, plan.actuations[0]
+    server = SimServer(robot, FrictionPlant(robot, rng=1, q_a0=q0),
+                       Sensors(SensorParams(mocap_latency_s=0.08), rng=2), rate=25.0)
+    with server:
+        for _ in range(2):
+            link = UdpLink(robot, *server.address, period=0.04, start=q0)
+            with ClosedLoop(plan, link, OpenLoop(robot), settings=LoopSettings(settle_s=0.5)) as loop:
+                loop.start()  # the pre-flight: 12 feedbacks, no stale pose among them
+                loop.finish()
+            time.sleep(0.5)
 
 
 def test_a_late_tracker_over_udp_is_stamped_and_no_fault(plan, tmp_path):

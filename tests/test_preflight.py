@@ -14,6 +14,7 @@ from tdcr_planner.control import CONTROLLERS
 from tdcr_planner.control.loop import ClosedLoop, StartNotClearWarning, junction_weight
 from tdcr_planner.io.runlog import read_run_log
 from tdcr_planner.link.sim import SimLink
+from tdcr_planner.sim.sensors import SensorParams, Sensors
 
 PLAN = Path(__file__).parent / "data" / "case3_plan_seed1.json"
 
@@ -190,7 +191,8 @@ def test_truly_unsafe_starts_beside_the_junction_of_an_unseen_robot_are_refused(
         assert refusal.obstacle == 0 and refusal.gap_lower_mm[0] <= true_gap  # and the bound covers it
 
 
-def test_a_truly_unsafe_start_beside_a_tip_the_estimate_leaves_off_is_refused():
+@pytest.mark.parametrize("latency_s", [0.0, 0.16])
+def test_a_truly_unsafe_start_beside_a_tip_the_estimate_leaves_off_is_refused(latency_s):
     # At rest the estimate's tip can stay a millimetre off the measured one (its shape parameters
     # fit position and direction together): here a friction robot of bench_safety.py's ranges at
     # a generated plan's start, the estimate's tip 1.35 mm from the true one. A sphere 1.9 mm from
@@ -219,7 +221,10 @@ def test_a_truly_unsafe_start_beside_a_tip_the_estimate_leaves_off_is_refused():
     assert np.linalg.norm(off) > 1.0
     centre = true_tip - off / np.linalg.norm(off) * (2.0 + 0.5 * model.outer_diameter + 1.9)
     scene = tp.Scene(centers=[centre], radii=[2.0], clearance=2.0, name="beside-the-tip")
-    link = open_robot_link("sim", robot, period=0.04, start=plan.actuations[0], seed=1)
+    # a tracker 0.16 s late: the window's first 4 estimates took no pose (the prior's body, 12 mm
+    # from the sphere), which the window's mean once took in and let the start move
+    sensors = Sensors(SensorParams(mocap_latency_s=latency_s), rng=np.random.default_rng(1).spawn(2)[1])
+    link = SimLink(robot, sensors=sensors, rng=1, q_a0=plan.actuations[0])
     true_gap = float(scene.geometry.gaps(link.truth().backbone, 0.5 * model.outer_diameter)[0])
     assert true_gap == pytest.approx(1.9, abs=0.01)  # truly unsafe
     loop = ClosedLoop(plan, link, CONTROLLERS["mpc"](model, scene, 0.04), scene=scene,

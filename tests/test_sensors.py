@@ -85,6 +85,17 @@ def test_a_late_tracker_delivers_each_pose_later_with_its_own_stamp(plant):
         SensorParams(mocap_latency_s=-0.1)
 
 
+def test_a_late_trackers_dropout_is_no_pose_and_reset_forgets_the_samples(plant):
+    # A sample the tracker lost is a feedback without a pose when it falls due, not the previous
+    # pose again; reset() (a new session) forgets the samples not yet delivered.
+    late = Sensors(SensorParams(mocap_latency_s=0.04, dropout_prob=0.5), rng=7)
+    fbs = [late.measure(plant, 0.04 * k) for k in range(40)]
+    stamps = [f.tip_t for f in fbs if f.tip_position is not None]
+    assert 5 < len(stamps) < 35 and len(set(stamps)) == len(stamps)  # each pose delivered once
+    late.reset()
+    assert late.measure(plant, 10.0).tip_position is None  # nothing from before the reset
+
+
 def test_sim_link_cycle():
     from tdcr_planner.link.base import LinkError
     from tdcr_planner.link.sim import SimLink

@@ -790,8 +790,11 @@ class ClosedLoop:
         The robot holds still, so its estimates differ by the estimate's noise alone: their mean,
         with the settled sigma of :class:`LoopSettings` (the last estimate's covariance and
         junction weight). The window's estimates are :meth:`_settle`'s, their gaps those of the
-        body anchored at the measured tip. One estimate measures no noise: its own gap and sigma.
+        body anchored at the measured tip; those that took no measurement (a late tracker's first
+        periods, a dropout, a gated pose: the prior's body) are left out, unless none took one.
+        One estimate measures no noise: its own gap and sigma.
         """
+        window = [e for e in window if e.z is not None] or window[-1:]
         last = window[-1]
         if len(window) < 2:
             return last.gaps, last.sigma
@@ -806,10 +809,11 @@ class ClosedLoop:
         """One cycle of the settling window (``index`` < 0): estimate, log, send ``hold`` (5,) mm.
 
         Returns the estimate with the gaps of :meth:`_tip_anchored_gaps` (the log keeps the
-        estimate's own)."""
+        estimate's own), its measurement None unless the estimator accepted one."""
         self._observe(index)
         fb, est = self.feedback, self._estimate()
         anchored = self._tip_anchored_gaps(est)
+        accepted = est.z is not None and self.estimator.last_update_status == "ok"
         res = RefinerResult(x=np.zeros((1, 5)), fun=0.0, nit=0, status="settle", success=True,
                             message="pre-flight: holding the start", solve_time=0.0, command=hold,
                             rate=np.zeros(5))
@@ -826,7 +830,7 @@ class ClosedLoop:
         if seq is not None:
             self.checks.sent(seq, cycle.sent)
         self._next_feedback(index + 1)
-        return est._replace(gaps=anchored)
+        return est._replace(gaps=anchored, z=est.z if accepted else None)
 
     def _tip_anchored_gaps(self, est: _Estimate) -> np.ndarray:
         """Each obstacle's gap (K,) mm of the estimated body moved onto the measured tip, each

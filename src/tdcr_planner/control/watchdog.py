@@ -238,6 +238,7 @@ class RobotChecks:
         self._unstamped: tuple[np.ndarray, float] | None = None  # last unstamped tip (3,) mm, first seen s
         self._stale_tips = 0
         self._tip_t: float | None = None  # robot time of the last stamped tip pose passed on, s
+        self._seen_tip_t: float | None = None  # and of the last one seen, passed on or not
 
     # ------------------------------------------------------------------ inputs
     def start(self, first: Feedback | None, t_ctrl: float, acks: bool = True) -> Feedback:
@@ -340,16 +341,23 @@ class RobotChecks:
         one stamped after ``t`` (PROTOCOL.md: at most ``t_ns``) or not finite is taken at ``t``, so
         that later poses are not taken for repeats of it; one measured more than ``stale_s`` before
         ``t`` is stale, the pose missing (the step test keeps the encoders of that long only), and
-        ``stale_periods`` stale poses in a row are a ``robot_clock`` fault; one stamped no later
-        than the last one passed on (a slower tracker's pose sent again) is missing too, so that
-        `estimate` replaying the log takes what the run took. An unstamped pose (None) stays None:
+        ``stale_periods`` stale poses in a row are a ``robot_clock`` fault (a pose sent again with
+        the same stamp, a slower tracker's, is no new one: it does not count); one stamped no
+        later than the last one passed on (such a repeat) is missing too, so that `estimate`
+        replaying the log takes what the run took. An unstamped pose (None) stays None:
         measured at ``t``."""
         if fb.tip_position is None or fb.tip_t is None:
             return fb
         t, tip_t = float(fb.t), float(fb.tip_t)
         if not math.isfinite(tip_t) or tip_t > t:
             fb, tip_t = replace(fb, tip_t=t), t
-        self._stale_tips = self._stale_tips + 1 if t - tip_t > self.settings.stale_s else 0
+        if tip_t == self._seen_tip_t:
+            # the last pose sent again (a slower tracker's): missing, however old it has grown, and
+            # no new evidence of a clock apart
+            return replace(fb, tip_position=None, tip_direction=None)
+        self._seen_tip_t = tip_t
+        # a nanosecond's slack: a latency of whole periods is not stale by the clocks' rounding
+        self._stale_tips = self._stale_tips + 1 if t - tip_t > self.settings.stale_s + 1e-9 else 0
         if self._stale_tips >= self.settings.stale_periods:
             raise RobotFault("robot_clock", cycle,
                              f"the tip poses were measured {t - tip_t:.3f} s before their feedback for "

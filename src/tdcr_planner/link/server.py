@@ -229,7 +229,8 @@ class SimServer:
     plant : object
         Simulated robot, already at its initial actuation ``plant.q_a`` (5,) mm.
     sensors : object
-        ``measure(plant, t) -> Feedback``.
+        ``measure(plant, t) -> Feedback``; its ``reset()``, if it has one, is called when a new
+        session starts (:meth:`Sensors.reset <tdcr_planner.sim.sensors.Sensors.reset>`).
     host, port : str, int
         Address to bind (port 0: any free port; see :attr:`address`).
     rate : float
@@ -644,6 +645,9 @@ class SimServer:
                 self._session = (self._new_record(), {
                     "session": len(self._sessions) + 1, "peer": f"{addr[0]}:{addr[1]}",
                     "cycles": self._counters["ticks"], "commands_applied": self._counters["commands"]})
+                reset = getattr(self.sensors, "reset", None)
+                if reset is not None:  # a late tracker's samples of the last session are not this one's
+                    reset()
             self._peer, self._streaming, self._estop = addr, True, False
             self._nonces, self._pending = nonces, None
             self._last_seq, self._last_valid = msg.seq, now

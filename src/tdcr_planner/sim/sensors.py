@@ -37,9 +37,12 @@ class SensorParams:
     outlier_mm : float
         Size of an outlier, mm.
     mocap_latency_s : float
-        The tracker's latency, s: each feedback carries the newest tip pose measured at least
-        this long before it, stamped with its own time (``Feedback.tip_t``; over UDP
-        ``mocap_t_ns``); none before the first such pose (0: measured with the encoders).
+        The tracker's latency, s: each feedback carries the tip pose of the newest sample taken
+        at least this long before it, stamped with that sample's time (``Feedback.tip_t``; over
+        UDP ``mocap_t_ns``); none before the first such sample, or when that sample was a
+        dropout (0: measured with the encoders). The tracker samples at each feedback, so its
+        poses are ``ceil(latency / period)`` periods old, which the controller takes as stale
+        beyond ``CheckSettings.stale_s`` (0.2 s).
     """
 
     mocap_sigma_mm: float = 0.5
@@ -78,7 +81,13 @@ class Sensors:
                  rng: int | np.random.Generator | None = None) -> None:
         self.params = SensorParams() if params is None else params
         self._rng = np.random.default_rng(rng)
-        self._poses: deque[tuple[float, np.ndarray, np.ndarray]] = deque()  # (t s, tip, direction)
+        # the tracker's samples not yet delivered: (t s, tip, direction), None for a dropout
+        self._poses: deque[tuple[float, np.ndarray | None, np.ndarray | None]] = deque()
+
+    def reset(self) -> None:
+        """Forget the samples not yet delivered (a late tracker's): a new session's feedback does
+        not carry a pose from before it (:class:`~tdcr_planner.link.server.SimServer` calls it)."""
+        self._poses.clear()
 
     def measure(self, plant: Plant, t: float) -> Feedback:
         """One sample of the plant at time t (s).
@@ -95,7 +104,9 @@ class Sensors:
         noise = rng.standard_normal(6)
         events = rng.random(2)
         jump = rng.standard_normal(3)
-        if events[0] >= p.dropout_prob:
+        if events[0] < p.dropout_prob:
+            self._poses.append((float(t), None, None))
+        else:
             tip, direction = plant.tip_pose()
             tip = tip + p.mocap_sigma_mm * noise[:3]
             if events[1] < p.outlier_prob:
@@ -107,18 +118,15 @@ class Sensors:
         return self._delivered(float(t), enc, status)
 
     def _delivered(self, t: float, enc: np.ndarray, status: int) -> Feedback:
-        """The feedback at t s: the pose just measured, or the newest at least the latency old
-        (None: dropped, or none that old yet)."""
+        """The feedback at t s: the sample just taken, or the newest at least the latency old
+        (no pose: a dropout, or no sample that old yet)."""
         latency = self.params.mocap_latency_s
-        if latency == 0.0:
-            if not self._poses:  # dropped
-                return Feedback(t, enc, None, None, status | STATUS_SENSOR_INVALID)
-            _, tip, direction = self._poses.pop()
-            return Feedback(t, enc, tip, direction, status)
         due = t - latency + 1e-9  # a latency of whole periods meets the sample times exactly
         while len(self._poses) > 1 and self._poses[1][0] <= due:
             self._poses.popleft()
         if not self._poses or self._poses[0][0] > due:
             return Feedback(t, enc, None, None, status | STATUS_SENSOR_INVALID)
-        t_pose, tip, direction = self._poses[0]
-        return Feedback(t, enc, tip, direction, status, tip_t=t_pose)
+        t_pose, tip, direction = self._poses.popleft()  # delivered once
+        if tip is None:
+            return Feedback(t, enc, None, None, status | STATUS_SENSOR_INVALID)
+        return Feedback(t, enc, tip, direction, status, tip_t=None if latency == 0.0 else t_pose)
