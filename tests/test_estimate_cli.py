@@ -159,6 +159,22 @@ def test_pose_encoders_are_read_where_given_else_the_rows_own(tmp_path):
     np.testing.assert_array_equal(chunk.pose_encoders[1:], chunk.encoders[1:])
     with EXAMPLE.open("rb") as fh:  # a log without them
         assert next(iter_log_chunks(fh, str(EXAMPLE))).pose_encoders is None
+    lines = log.read_text().splitlines()
+    far = tmp_path / "far.csv"  # checked against the robot's limits as the encoders are
+    cells = lines[4].split(",")
+    cells[len(LOG_COLUMNS)] = "999"  # pose_q11
+    far.write_text("\n".join([lines[0], ",".join(cells)]) + "\n")
+    with far.open("rb") as fh:
+        (chunk,) = list(iter_log_chunks(fh, str(far), ROBOT))
+    assert len(chunk.line) == 0 and chunk.problems[0].skipped
+    message = chunk.problems[0].message
+    assert "pose_q11 = 999 is" in message and "outside the robot's actuation limits" in message
+    partial = tmp_path / "partial.csv"
+    partial.write_text("\n".join([",".join(lines[0].split(",")[:-1])] + [",".join(r.split(",")[:-1])
+                                                                         for r in lines[1:]]) + "\n")
+    with partial.open("rb") as fh, pytest.raises(ConfigError, match="has pose_q11, pose_q12, pose_q21, "
+                                                 "pose_q22 but not pose_z_T: .* all five or none"):
+        next(iter_log_chunks(fh, str(partial)))
 
 
 def test_simulated_experiment_log_round_trip_and_estimate(tmp_path, capsys):

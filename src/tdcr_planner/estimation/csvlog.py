@@ -209,7 +209,12 @@ def iter_log_chunks(raw: IO[bytes], name: str = "<log>", robot: Robot | None = N
         raise ConfigError(f"{path}: missing column(s) {', '.join(missing)} "
                           f"(required: {', '.join(LOG_COLUMNS)})")
     index = [header.index(c) for c in LOG_COLUMNS]
-    posed = all(c in header for c in POSE_COLUMNS)
+    given = [c for c in POSE_COLUMNS if c in header]
+    if given and len(given) < len(POSE_COLUMNS):
+        absent = [c for c in POSE_COLUMNS if c not in header]
+        raise ConfigError(f"{path}: has {', '.join(given)} but not {', '.join(absent)}: the encoders "
+                          "at the tip pose's time are all five or none")
+    posed = bool(given)
     if posed:
         index += [header.index(c) for c in POSE_COLUMNS]
     lines: list[int] = []
@@ -295,13 +300,15 @@ def _chunk(lines: list[int], v: np.ndarray, problems: list[LogProblem], robot: R
     line = np.array(lines, dtype=int)
     keep = np.ones(len(v), dtype=bool)
     by_line = {p.line: p for p in problems}
-    if robot is not None:
-        off = actuation_excess(robot, v[:, 1:6])
+    # the encoders, then those of the tip pose's time (the same limits, the same rule)
+    checked = [(LOG_COLUMNS[1:6], 1)] + ([(POSE_COLUMNS, len(LOG_COLUMNS))] if posed else [])
+    for names, first in checked if robot is not None else []:
+        off = actuation_excess(robot, v[:, first:first + 5])
         worst = np.argmax(off, axis=1)
-        for i in np.flatnonzero(off[np.arange(len(v)), worst] > ACTUATION_TOL_MM):
+        for i in np.flatnonzero(keep & (off[np.arange(len(v)), worst] > ACTUATION_TOL_MM)):
             k = worst[i]
             keep[i] = False
-            by_line[line[i]] = LogProblem(int(line[i]), f"{LOG_COLUMNS[k + 1]} = {v[i, k + 1]:g} is "
+            by_line[line[i]] = LogProblem(int(line[i]), f"{names[k]} = {v[i, first + k]:g} is "
                                           f"{off[i, k]:.3g} mm outside the robot's actuation limits", True)
     tip = keep & ~np.isnan(v[:, 6])
     if robot is not None:
