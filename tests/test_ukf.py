@@ -197,3 +197,27 @@ def test_an_implausible_state_restarts_and_a_plausible_one_never_does():
     for bad in (0.0, 1.5):
         with pytest.raises(Exception, match="restart must be a ratio in"):
             ShapeEstimator(robot, restart=bad)
+
+
+def test_the_body_at_other_encoders_is_the_state_carried_there():
+    # The update takes a late tip pose's encoders; the body is drawn at the current ones. Where a
+    # segment passes through straight between the two, its azimuth turns by pi and eta's sign
+    # with it: drawn uncarried, the deviation lands on the other side (5.7 mm here at eta1 0.05).
+    robot = Robot.default()
+    pose = np.array([0.06, 0.03, -1.0, -0.8, 15.0])  # segment 1 just before straight
+    now = np.array([-0.06, -0.03, -1.0, -0.8, 15.0])  # just after
+    est = ShapeEstimator(robot)
+    est.update(None, pose)
+    est.x = np.array([0.05, 0.0, 0.0, 0.0])
+    s = np.linspace(0.0, robot.total_length, 11)
+    moved = ShapeEstimator(robot)
+    moved.update(None, pose)
+    moved.x = est.x.copy()
+    moved.update(None, now)  # the filter's own carry, as at the next update
+    np.testing.assert_allclose(est.backbone(s, now), moved.backbone(s), atol=1e-9)
+    np.testing.assert_allclose(est.body_sigma_points(s, now)[0], moved.backbone(s), atol=1e-9)
+    np.testing.assert_allclose(est.tip_pose(now)[0], moved.tip_pose()[0], atol=1e-9)
+    uncarried = est.model.body_points(now, est.x[None], s)[0]
+    assert np.linalg.norm(uncarried - moved.backbone(s), axis=1).max() > 3.0
+    np.testing.assert_allclose(est.states_at(est.x[None], pose[None], now[None])[0], moved.x)
+    np.testing.assert_array_equal(est.x, [0.05, 0.0, 0.0, 0.0])  # the filter itself is not changed

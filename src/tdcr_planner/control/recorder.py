@@ -176,11 +176,14 @@ class RunRecorder:
         x_est = loop.controller.shape_state(cycle.est_body)
         kk = min(max(cycle.progress, 0), ref.cycles - 1)
         markers = None if self.markers is None else loop.link.true_body(self.markers)
+        est = loop.estimator
+        # the state at the row's encoders, as its est_body (the update took a late pose's encoders)
+        psi = est.states_at(est.x[None], est.encoders[None], np.asarray(cycle.encoders)[None])[0]
         return CycleRecord(
             cycle=cycle.index, t=cycle.index * ref.period, feedback=cycle.feedback, status=res.status,
             message=None if res.success else res.message, sqp_iterations=res.nit, encoders=cycle.encoders,
             command=res.command, sent=cycle.sent, reference=cycle.window.actuation[0],
-            ukf_status=loop.estimator.last_update_status, psi=loop.estimator.x, est_body=cycle.est_body,
+            ukf_status=est.last_update_status, psi=psi, est_body=cycle.est_body,
             est_tip=x_est[:3], est_mid=x_est[3:], ref_tip=ref.tip[kk], ref_mid=ref.mid[kk],
             est_gaps=cycle.est_gaps, true_body=cycle.true_body, true_gaps=cycle.true_gaps,
             estimator_ms=cycle.estimator_ms, refiner_ms=cycle.refiner_ms, markers=markers,

@@ -301,8 +301,10 @@ def _chunk(lines: list[int], v: np.ndarray, problems: list[LogProblem], robot: R
     keep = np.ones(len(v), dtype=bool)
     by_line = {p.line: p for p in problems}
     # the encoders, then those of the tip pose's time (the same limits, the same rule)
-    checked = [(LOG_COLUMNS[1:6], 1)] + ([(POSE_COLUMNS, len(LOG_COLUMNS))] if posed else [])
-    for names, first in checked if robot is not None else []:
+    checked = [] if robot is None else [(LOG_COLUMNS[1:6], 1)] + (
+        [(POSE_COLUMNS, len(LOG_COLUMNS))] if posed else [])
+    for names, first in checked:
+        assert robot is not None
         off = actuation_excess(robot, v[:, first:first + 5])
         worst = np.argmax(off, axis=1)
         for i in np.flatnonzero(keep & (off[np.arange(len(v)), worst] > ACTUATION_TOL_MM)):

@@ -155,9 +155,10 @@ def estimate_chunks(robot: Robot, chunks: Iterable[LogChunk], s: np.ndarray,
         for a in range(0, len(chunk.line), block):
             sl = slice(a, a + block)
             enc = chunk.encoders[sl]
-            shape = est.model.body_points(enc, f.x[sl], s)
+            x = f.x[sl] if chunk.pose_encoders is None else est.states_at(f.x[sl], pose[sl], enc)
+            shape = est.model.body_points(enc, x, s)
             cc = robot.body_points(robot.to_configuration(enc), s)
-            numbers = np.concatenate([est.model.parameters(enc, f.x[sl]), shape.reshape(len(enc), -1),
+            numbers = np.concatenate([est.model.parameters(enc, x), shape.reshape(len(enc), -1),
                                       cc.reshape(len(enc), -1)], axis=1)
             yield ShapeBlock(chunk.line[sl], chunk.t[sl], [STATUSES[c] for c in f.status[sl]], numbers,
                              int(f.refiltered[sl].sum()))

@@ -465,10 +465,34 @@ class ShapeEstimator:
         """The estimated shape parameters (:attr:`state_names`) at the latest encoders."""
         return self.model.parameters(self.encoders[None], self.x[None])[0]
 
+    def states_at(self, states: ArrayLike, before: ArrayLike, after: ArrayLike) -> np.ndarray:
+        """States (k, n) of the filter at encoders ``before`` (k, 5) mm, expressed at encoders
+        ``after`` (k, 5) mm, as :meth:`update` carries its state to new encoders (the paper
+        model's ``eta_k`` changes sign where segment k passes through straight); unchanged for a
+        model that has no ``carry``. The body at encoders other than those of the last update
+        (a late tip pose's: :meth:`update` took the encoders of its time) is that of these."""
+        x = np.asarray(states, dtype=float)
+        if self._carry is None:
+            return x
+        n = x.shape[-1]
+        return self._carry(np.asarray(before, dtype=float), np.asarray(after, dtype=float), x,
+                           np.zeros((len(x), n, n)))[0]
+
+    def _at(self, encoders: ArrayLike | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The encoders (5,) (the latest when None), and the state (n,) and covariance (n, n)
+        expressed at them (:meth:`states_at`; the filter itself is not changed)."""
+        if encoders is None or not self._have_encoders:
+            return self.encoders if encoders is None else np.asarray(encoders, dtype=float), self.x, self.P
+        enc = np.asarray(encoders, dtype=float)
+        if self._carry is None or np.array_equal(enc, self.encoders):
+            return enc, self.x, self.P
+        x, P = self._carry(self.encoders[None], enc[None], self.x[None], self.P[None])
+        return enc, x[0], P[0]
+
     def backbone(self, s: ArrayLike, encoders: ArrayLike | None = None) -> np.ndarray:
         """Estimated body points (m, 3) mm at arc lengths s (m,), for the latest (or given) encoders."""
-        enc = self.encoders if encoders is None else encoders
-        return self.model.body_points(enc, self.x[None], s)[0]
+        enc, x, _ = self._at(encoders)
+        return self.model.body_points(enc, x[None], s)[0]
 
     def body_sigma_points(self, s: ArrayLike, encoders: ArrayLike | None = None) -> np.ndarray:
         """The body (2 n + 1, m, 3) mm of each sigma point of the current estimate at arc lengths s
@@ -477,8 +501,8 @@ class ShapeEstimator:
         What :meth:`spread` turns any function of the body (a gap per obstacle) into a mean and a
         standard deviation of.
         """
-        enc = self.encoders if encoders is None else encoders
-        return self.model.body_points(enc, self.sigma_points(self.x, self.P), s)
+        enc, x, P = self._at(encoders)
+        return self.model.body_points(enc, self.sigma_points(x, P), s)
 
     def spread(self, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Mean and standard deviation (d,) of a function of the state from its values (2 n + 1, d)
@@ -496,8 +520,8 @@ class ShapeEstimator:
 
     def tip_pose(self, encoders: ArrayLike | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Estimated tip position (3,) and direction (3,) for the latest (or given) encoders."""
-        enc = self.encoders if encoders is None else np.asarray(encoders, dtype=float)
-        z = self.model.measure(enc, self.x[None])[0]
+        enc, x, _ = self._at(encoders)
+        z = self.model.measure(enc, x[None])[0]
         return z[:3], z[3:]
 
 
