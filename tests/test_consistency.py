@@ -161,6 +161,16 @@ def test_stale_tip_poses_are_missing_then_a_clock_fault(plan):
     assert checks.check(2, ahead, 0.08).tip_t == 0.08
 
 
+def test_a_frozen_tracker_is_a_clock_fault_a_slow_one_is_not(plan):
+    # The same pose sent again with its stamp is a slower tracker's, however old up to twice
+    # stale_s; beyond that the tracker is frozen, and 3 such feedbacks are the fault.
+    with pytest.raises(RobotFault, match=r"robot_clock: the tip poses were measured 0.520 s before "
+                                         r"their feedback .*the tracker not frozen"):
+        _stamped(plan, lambda k, t: 0.04 * 40 if k >= 40 else t)
+    taken, fresh = _stamped(plan, lambda k, t: 0.04 * (k - k % 9) if k >= 40 else t)  # 9 periods
+    assert 0 < taken < fresh / 5  # 0.32 s old at most: one pose in nine taken, no fault
+
+
 def test_an_exact_tracker_at_rest_is_taken_at_every_feedback(plan):
     # An unstamped pose that repeats bit for bit (an exact or quantised tracker at rest) is a new
     # measurement for the estimator: taking it once and predicting after left the pre-flight's

@@ -41,7 +41,8 @@ holds, says bye and exits 5) naming the fault and the cycle when:
   after its feedback, or not finite, is taken as measured at the feedback's time; one measured
   more than ``stale_s`` before it is stale and treated as missing, and ``stale_periods`` such
   feedbacks in a row are a ``robot_clock`` fault (is ``mocap_t_ns`` on the robot's clock?); one
-  stamped no later than the last one passed on (a slower tracker's repeat) is missing too. An
+  stamped no later than the last one passed on (a slower tracker's repeat) is missing too, and a
+  repeat counts as stale only once more than twice ``stale_s`` old (a frozen tracker). An
   unstamped pose is taken by the estimator at the feedback's time; the step test takes one sent
   again unchanged once;
 - ``nonphysical``: ``invalid_periods`` feedbacks in a row whose encoders are not finite or whose
@@ -342,27 +343,29 @@ class RobotChecks:
         that later poses are not taken for repeats of it; one measured more than ``stale_s`` before
         ``t`` is stale, the pose missing (the step test keeps the encoders of that long only), and
         ``stale_periods`` stale poses in a row are a ``robot_clock`` fault (a pose sent again with
-        the same stamp, a slower tracker's, is no new one: it does not count); one stamped no
-        later than the last one passed on (such a repeat) is missing too, so that `estimate`
-        replaying the log takes what the run took. An unstamped pose (None) stays None:
+        the same stamp, a slower tracker's, is no new one: it counts only once it is more than
+        twice ``stale_s`` old, a frozen tracker's); one stamped no later than the last one passed
+        on (such a repeat) is missing too, so that `estimate` replaying the log takes what the
+        run took. An unstamped pose (None) stays None:
         measured at ``t``."""
         if fb.tip_position is None or fb.tip_t is None:
             return fb
         t, tip_t = float(fb.t), float(fb.tip_t)
         if not math.isfinite(tip_t) or tip_t > t:
             fb, tip_t = replace(fb, tip_t=t), t
-        if tip_t == self._seen_tip_t:
-            # the last pose sent again (a slower tracker's): missing, however old it has grown, and
-            # no new evidence of a clock apart
+        if tip_t != self._seen_tip_t:
+            self._seen_tip_t = tip_t
+        elif t - tip_t <= 2.0 * self.settings.stale_s + 1e-9:
+            # the last pose sent again (a slower tracker's, a dropout's): missing, and no evidence
+            # of a clock apart; one grown older than twice stale_s is a frozen tracker's, as stale
             return replace(fb, tip_position=None, tip_direction=None)
-        self._seen_tip_t = tip_t
         # a nanosecond's slack: a latency of whole periods is not stale by the clocks' rounding
         self._stale_tips = self._stale_tips + 1 if t - tip_t > self.settings.stale_s + 1e-9 else 0
         if self._stale_tips >= self.settings.stale_periods:
             raise RobotFault("robot_clock", cycle,
                              f"the tip poses were measured {t - tip_t:.3f} s before their feedback for "
                              f"{self._stale_tips} feedbacks in a row (more than {self.settings.stale_s:g} s: "
-                             "is mocap_t_ns on the robot's clock?)")
+                             "is mocap_t_ns on the robot's clock, and the tracker not frozen?)")
         if self._stale_tips or (self._tip_t is not None and tip_t <= self._tip_t):
             return replace(fb, tip_position=None, tip_direction=None)
         self._tip_t = tip_t
