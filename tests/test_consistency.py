@@ -241,24 +241,45 @@ def test_a_late_tracker_with_dropouts_or_at_the_stale_limit_is_no_fault(plan, la
         assert not ClosedLoop(plan, link, OpenLoop(plan.robot), reference=reference).run().interrupted
 
 
-def test_a_second_session_with_a_late_tracker_gets_no_pose_of_the_first(plan):
-    # sim-server resets its sensors at a new session: the late tracker's queue held the last
-    # session's poses, seconds old when the next session (`move`, then `run`) started.
+@pytest.mark.parametrize("keyed", [False, True])
+def test_a_second_session_with_a_late_tracker_gets_no_pose_of_the_first(plan, keyed, monkeypatch):
+    # The server resets its sensors at a new session: the late tracker's queue held the last
+    # session's poses, seconds old when the next session (`move`, then `run`) started; with a key
+    # the hello's answer is measured before the session starts, so the reset comes before it.
+    import secrets
+
     from tdcr_planner.link.server import SimServer
     from tdcr_planner.link.udp import UdpLink
     from tdcr_planner.sim.plant import FrictionPlant
     from tdcr_planner.sim.sensors import SensorParams, Sensors
 
-    robot, q0 = plan.robot, plan.actuations[0]
+    firsts = []
+    start = RobotChecks.start
+    monkeypatch.setattr(RobotChecks, "start",
+                        lambda self, fb, t, acks=True: (firsts.append(fb), start(self, fb, t, acks))[1])
+    robot, q0, key = plan.robot, plan.actuations[0], secrets.token_bytes(32) if keyed else None
     server = SimServer(robot, FrictionPlant(robot, rng=1, q_a0=q0),
-                       Sensors(SensorParams(mocap_latency_s=0.08), rng=2), rate=25.0)
+                       Sensors(SensorParams(mocap_latency_s=0.08), rng=2), rate=25.0, key=key)
     with server:
         for _ in range(2):
-            link = UdpLink(robot, *server.address, period=0.04, start=q0)
+            link = UdpLink(robot, *server.address, period=0.04, start=q0, key=key)
             with ClosedLoop(plan, link, OpenLoop(robot), settings=LoopSettings(settle_s=0.5)) as loop:
                 loop.start()  # the pre-flight: 12 feedbacks, no stale pose among them
                 loop.finish()
             time.sleep(0.5)
+    assert len(firsts) == 2 and all(fb.tip_position is None for fb in firsts)  # nothing due yet
+
+
+def test_a_reused_sim_link_starts_its_late_tracker_afresh(plan):
+    from tdcr_planner.sim.sensors import SensorParams, Sensors
+
+    link = SimLink(plan.robot, sensors=Sensors(SensorParams(mocap_latency_s=0.08), rng=0), rng=0,
+                   q_a0=plan.actuations[0])
+    for _ in range(2):
+        fbs = [link.open()] + [(link.send(plan.actuations[0]), link.receive())[1] for _ in range(30)]
+        link.close()
+        assert [fb.tip_position is not None for fb in fbs[:3]] == [False, False, True]
+        assert fbs[2].tip_t == pytest.approx(0.0)
 
 
 def test_a_late_tracker_over_udp_is_stamped_and_no_fault(plan, tmp_path):

@@ -64,6 +64,9 @@ class SimLink(RobotLink):
         """Start the session: feedback of the initial state at t = 0, acknowledging no command."""
         self._open = True
         self.t = 0.0
+        reset = getattr(self.sensors, "reset", None)
+        if reset is not None:  # a late tracker's samples of an earlier session are not this one's
+            reset()
         self._target = self.plant.encoders()
         self._seq = -1  # a new session numbers its commands afresh, as a robot on UDP answers a hello
         return self._measure()

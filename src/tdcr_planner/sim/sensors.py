@@ -42,7 +42,8 @@ class SensorParams:
         UDP ``mocap_t_ns``); none before the first such sample, or when that sample was a
         dropout (0: measured with the encoders). The tracker samples at each feedback, so its
         poses are ``ceil(latency / period)`` periods old, which the controller takes as stale
-        beyond ``CheckSettings.stale_s`` (0.2 s).
+        beyond ``CheckSettings.stale_s`` (0.2 s); on a real-time link (``sim-server``) the
+        periods jitter, so keep the latency a period below that.
     """
 
     mocap_sigma_mm: float = 0.5

@@ -72,7 +72,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="standard deviation of each reported obstacle coordinate, mm (default 0.5)")
     p.add_argument("--mocap-latency-ms", type=flag("--mocap-latency-ms"), default=0.0, metavar="MS",
                    help="the tip tracker's latency: each feedback carries the newest tip pose measured "
-                        "at least MS before it, with its own time as mocap_t_ns, ms (default 0)")
+                        "at least MS before it, with its own time as mocap_t_ns, ms (default 0; the "
+                        "controller takes a pose over 200 ms old as stale: keep it a period below)")
     p.add_argument("--max-seconds", type=flag("--max-seconds"), default=None, metavar="T",
                    help="stop after T seconds (default: until Ctrl-C / SIGTERM)")
     p.add_argument("--report", type=Path, default=None, metavar="FILE",
