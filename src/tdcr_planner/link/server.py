@@ -66,6 +66,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..model.rate_limit import limit_step
+from ..sim.sensors import reset_sensors
 from ..sim.truth import GapFields, GapRecord, true_gaps
 from ..world.tracking import SimulatedTracker
 from . import protocol as p
@@ -587,7 +588,7 @@ class SimServer:
             else:
                 self._pending = _Pending(addr, nonce_c + secrets.token_bytes(p.NONCE_SIZE), msg.seq)
                 if self._peer is None:  # the answer is the offered session's first feedback
-                    self._reset_sensors()
+                    reset_sensors(self.sensors)
                 self._send_feedback(now, self._pending)
         elif isinstance(msg, p.Bye):
             if in_session:
@@ -637,12 +638,6 @@ class SimServer:
             assert isinstance(msg, p.Command)  # accept= let only command, hello and bye through
             self._command(msg, now)
 
-    def _reset_sensors(self) -> None:
-        """A new session's sensors: a late tracker's samples of the last session are not its own."""
-        reset = getattr(self.sensors, "reset", None)
-        if reset is not None:
-            reset()
-
     def _hello(self, msg: p.Hello, addr, now: float, nonces: bytes = b"", answer: bool = True) -> None:
         with self._lock:
             self._count_locked("hellos")
@@ -653,7 +648,7 @@ class SimServer:
                 self._session = (self._new_record(), {
                     "session": len(self._sessions) + 1, "peer": f"{addr[0]}:{addr[1]}",
                     "cycles": self._counters["ticks"], "commands_applied": self._counters["commands"]})
-                self._reset_sensors()
+                reset_sensors(self.sensors)
             self._peer, self._streaming, self._estop = addr, True, False
             self._nonces, self._pending = nonces, None
             self._last_seq, self._last_valid = msg.seq, now

@@ -10,7 +10,7 @@ from numpy.typing import ArrayLike
 
 from ..errors import InputError
 from ..sim.factory import make_plant
-from ..sim.sensors import Sensors
+from ..sim.sensors import Sensors, reset_sensors
 from .base import Feedback, LinkError, RobotLink, TrueState
 
 if TYPE_CHECKING:
@@ -64,9 +64,7 @@ class SimLink(RobotLink):
         """Start the session: feedback of the initial state at t = 0, acknowledging no command."""
         self._open = True
         self.t = 0.0
-        reset = getattr(self.sensors, "reset", None)
-        if reset is not None:  # a late tracker's samples of an earlier session are not this one's
-            reset()
+        reset_sensors(self.sensors)
         self._target = self.plant.encoders()
         self._seq = -1  # a new session numbers its commands afresh, as a robot on UDP answers a hello
         return self._measure()

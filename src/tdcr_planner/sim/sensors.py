@@ -14,7 +14,7 @@ from ..io.feedback import STATUS_LIMIT, STATUS_SENSOR_INVALID, Feedback
 if TYPE_CHECKING:
     from .factory import Plant
 
-__all__ = ["SensorParams", "Sensors"]
+__all__ = ["SensorParams", "Sensors", "reset_sensors"]
 
 
 @dataclass(frozen=True)
@@ -131,3 +131,12 @@ class Sensors:
         if tip is None:
             return Feedback(t, enc, None, None, status | STATUS_SENSOR_INVALID)
         return Feedback(t, enc, tip, direction, status, tip_t=None if latency == 0.0 else t_pose)
+
+
+def reset_sensors(sensors: object) -> None:
+    """Call ``sensors.reset()`` if it has one (:meth:`Sensors.reset`; a sensors object of a user's
+    own may not): what a simulated robot does when a new session starts, so that a late
+    tracker's samples of the last session are not the new one's."""
+    reset = getattr(sensors, "reset", None)
+    if reset is not None:
+        reset()
