@@ -715,11 +715,16 @@ class ClosedLoop:
         model = self.robot.tip_position(self.robot.to_configuration(self.encoders))
         if self._tip_offset is None:
             self._tip_offset = est.body[-1] - model
-        if est.z is not None and self.estimator.last_update_status == "ok":
+        z = self._accepted(est)
+        if z is not None:
             a = min(1.0, self.link.period / self.settings.goal_filter_s)
             at_pose = self.robot.tip_position(self.robot.to_configuration(self.pose_encoders))
-            self._tip_offset = self._tip_offset + a * (est.z[:3] - at_pose - self._tip_offset)
+            self._tip_offset = self._tip_offset + a * (z[:3] - at_pose - self._tip_offset)
         return model + self._tip_offset
+
+    def _accepted(self, est: _Estimate) -> np.ndarray | None:
+        """This cycle's tip measurement (6,) if the estimator accepted it; None: missing or gated."""
+        return est.z if self.estimator.last_update_status == "ok" else None
 
     def _deformation(self, est: _Estimate) -> tuple[np.ndarray, np.ndarray]:
         """The estimated body less the model body of the encoders: arc lengths (m,) and offsets
@@ -813,7 +818,7 @@ class ClosedLoop:
         self._observe(index)
         fb, est = self.feedback, self._estimate()
         anchored = self._tip_anchored_gaps(est)
-        accepted = est.z is not None and self.estimator.last_update_status == "ok"
+        accepted = self._accepted(est)
         res = RefinerResult(x=np.zeros((1, 5)), fun=0.0, nit=0, status="settle", success=True,
                             message="pre-flight: holding the start", solve_time=0.0, command=hold,
                             rate=np.zeros(5))
@@ -830,7 +835,7 @@ class ClosedLoop:
         if seq is not None:
             self.checks.sent(seq, cycle.sent)
         self._next_feedback(index + 1)
-        return est._replace(gaps=anchored, z=est.z if accepted else None)
+        return est._replace(gaps=anchored, z=accepted)
 
     def _tip_anchored_gaps(self, est: _Estimate) -> np.ndarray:
         """Each obstacle's gap (K,) mm of the estimated body moved onto the measured tip, each
@@ -845,11 +850,12 @@ class ClosedLoop:
         a standard deviation of 0.20 mm (up to 1.6 mm) from the estimated body, 0.13 mm (up to
         0.35 mm) from this one (user guide, "Uncertainty and the pre-flight").
         """
-        if est.z is None or self.estimator.last_update_status != "ok":
+        z = self._accepted(est)
+        if z is None:
             return est.gaps
         tip, _ = self.estimator.tip_pose(self.encoders)
         s = np.asarray(self.controller.arc_lengths, dtype=float)
-        body = est.body + np.clip(s / self.robot.total_length, 0.0, 1.0)[:, None] * (est.z[:3] - tip)
+        body = est.body + np.clip(s / self.robot.total_length, 0.0, 1.0)[:, None] * (z[:3] - tip)
         return self.known.geometry.gaps(body, 0.5 * self.robot.outer_diameter)
 
     def _next_feedback(self, cycle: int) -> None:
