@@ -218,7 +218,7 @@ def iter_log_chunks(raw: IO[bytes], name: str = "<log>", robot: Robot | None = N
     if posed:
         index += [header.index(c) for c in POSE_COLUMNS]
     lines: list[int] = []
-    values = np.empty((rows, _WIDTH))  # a list of rows would hold 12 float objects a row, 5 times the memory
+    values = np.empty((rows, _WIDTH))  # a list of rows would hold a float object a value, 5 times the memory
     problems: list[LogProblem] = []
     while True:
         line = reader.line_num + 1  # where the next record starts
@@ -300,18 +300,16 @@ def _chunk(lines: list[int], v: np.ndarray, problems: list[LogProblem], robot: R
     line = np.array(lines, dtype=int)
     keep = np.ones(len(v), dtype=bool)
     by_line = {p.line: p for p in problems}
-    # the encoders, then those of the tip pose's time (the same limits, the same rule)
-    checked = [] if robot is None else [(LOG_COLUMNS[1:6], 1)] + (
-        [(POSE_COLUMNS, len(LOG_COLUMNS))] if posed else [])
-    for names, first in checked:
-        assert robot is not None
-        off = actuation_excess(robot, v[:, first:first + 5])
-        worst = np.argmax(off, axis=1)
-        for i in np.flatnonzero(keep & (off[np.arange(len(v)), worst] > ACTUATION_TOL_MM)):
-            k = worst[i]
-            keep[i] = False
-            by_line[line[i]] = LogProblem(int(line[i]), f"{names[k]} = {v[i, first + k]:g} is "
-                                          f"{off[i, k]:.3g} mm outside the robot's actuation limits", True)
+    if robot is not None:  # the encoders, then those of the tip pose's time: the same limits and rule
+        for names, first in [(LOG_COLUMNS[1:6], 1)] + ([(POSE_COLUMNS, len(LOG_COLUMNS))] if posed else []):
+            off = actuation_excess(robot, v[:, first:first + 5])
+            worst = np.argmax(off, axis=1)
+            for i in np.flatnonzero(keep & (off[np.arange(len(v)), worst] > ACTUATION_TOL_MM)):
+                k = worst[i]
+                keep[i] = False
+                bad = f"{names[k]} = {v[i, first + k]:g} is {off[i, k]:.3g} mm outside the robot's " \
+                      "actuation limits"
+                by_line[line[i]] = LogProblem(int(line[i]), bad, True)
     tip = keep & ~np.isnan(v[:, 6])
     if robot is not None:
         far = tip & ~reachable_mask(robot, np.where(tip[:, None], v[:, 6:9], 0.0))
