@@ -346,8 +346,7 @@ class RobotChecks:
         the same stamp, a slower tracker's, is no new one: it counts only once it is more than
         twice ``stale_s`` old, a frozen tracker's); one stamped no later than the last one passed
         on (such a repeat) is missing too, so that `estimate` replaying the log takes what the
-        run took. An unstamped pose (None) stays None:
-        measured at ``t``."""
+        run took. An unstamped pose (None) stays None: measured at ``t``."""
         if fb.tip_position is None or fb.tip_t is None:
             return fb
         t, tip_t = float(fb.t), float(fb.tip_t)
