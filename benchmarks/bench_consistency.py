@@ -25,8 +25,9 @@ the tests are replayed on them offline:
 Per test: honest false faults, and per bias size the latency from the onset (median, max, part
 within 1 s; a bias never caught counts as infinite, printed null). ``mpc``: the same tests (but the
 fitted ones) on the hybrid loop as ``run`` runs it (``tp.simulate``, refiner ``mpc``, the default
-speed and pre-flight), the same seeds, onsets and biases: the refiner's commands chatter with the
-tracker's noise, which the step test's bound takes for motion. ``honest_drift_mm``: over the
+speed and pre-flight), the same seeds, onsets and biases; ``mpc_paper_tracking``: the same with the
+refiner steering the estimate as it is (``tracking_filter_s = 0``, the paper's), whose commands
+chatter with the tracker's noise, which the step test's bound takes for motion. ``honest_drift_mm``: over the
 honest runs, the largest distance between the measured tip and the tip the estimate of 6
 measurements earlier gives at the current encoders, averaged over those 6: how far the tip pose
 and the encoders move apart within a quarter second in an honest run (the friction robot at the
@@ -80,8 +81,9 @@ class RecordingEstimator(ShapeEstimator):
                                 self.mahalanobis))
 
 
-def _run(plan, seed, bias=None, onset=0, refiner=None):
-    """The recording estimator of one run: open loop at 80 mm/s, or (``refiner``) ``tp.simulate``'s."""
+def _run(plan, seed, bias=None, onset=0, refiner=None, options=None):
+    """The recording estimator of one run: open loop at 80 mm/s, or (``refiner``) ``tp.simulate``'s
+    with the refiner's ``options``."""
     link = SimLink(plan.robot, rng=seed, q_a0=plan.actuations[0])
     if bias is not None:
         measure, count = link.sensors.measure, [0]
@@ -97,7 +99,7 @@ def _run(plan, seed, bias=None, onset=0, refiner=None):
     estimator = RecordingEstimator(plan.robot)
     if refiner is not None:
         tp.simulate(plan, refiner=refiner, link=link, estimator=estimator,
-                    settings=tp.SimulationSettings(checks=OFF))
+                    settings=tp.SimulationSettings(checks=OFF, refiner_options=options or {}))
         return estimator
     reference = Reference.from_plan(plan, PERIOD, speed=1.0, tip_speed=80.0, hold_s=0.5)
     ClosedLoop(plan, link, OpenLoop(plan.robot), estimator, reference=reference,
@@ -196,10 +198,10 @@ def _judge(robot, honest, biased, fitted=True):
     return out
 
 
-def _runs(plan, runs, refiner=None):
+def _runs(plan, runs, refiner=None, options=None):
     """Honest recorded runs (seeds 0..runs-1) and biased ones (size mm, onset, estimator)."""
-    honest = [_run(plan, seed, refiner=refiner) for seed in range(runs)]
-    biased = [(round(float(np.linalg.norm(b))), onset, _run(plan, seed, b, onset, refiner))
+    honest = [_run(plan, seed, refiner=refiner, options=options) for seed in range(runs)]
+    biased = [(round(float(np.linalg.norm(b))), onset, _run(plan, seed, b, onset, refiner, options))
               for seed in range(3) for onset in ONSETS for b in BIASES]
     return honest, biased
 
@@ -212,8 +214,9 @@ def main():
     out = _judge(plan.robot, honest, biased)
     drift = round(max(_drift(e) for e in honest), 2)
     mpc = _judge(plan.robot, *_runs(plan, runs, "mpc"), fitted=False)
+    paper = _judge(plan.robot, *_runs(plan, runs, "mpc", {"tracking_filter_s": 0.0}), fitted=False)
     print(json.dumps({"bench": "consistency", "honest_runs": runs, "tests": out,
-                      "honest_drift_mm": drift, "mpc": {"tests": mpc},
+                      "honest_drift_mm": drift, "mpc": {"tests": mpc}, "mpc_paper_tracking": {"tests": paper},
                       "goal": {"latency_s": 1.0, "honest_false_faults": 0},
                       "wall_s": round(time.perf_counter() - t0, 1)}))
 

@@ -11,7 +11,8 @@ names none, every row the recorder reported written, as ``run`` counts them to n
 Honest runs (the in-process simulated robot, the same
 checks) count any fault at all; ``honest_late_tracker``: the same with a tip tracker 40-160 ms
 late (``SensorParams.mocap_latency_s``, each pose stamped with its own time), ``LATE_RUNS`` runs
-per latency. Goals (issue 31): each fault within 0.5 s (a tip bias within 1 s), no false fault in
+per latency. The tip biases (:data:`HYBRID`) run once more under the hybrid (``*_mpc``: the
+``mpc`` refiner instead of open loop). Goals (issue 31): each fault within 0.5 s (a tip bias within 1 s), no false fault in
 100 honest runs. Prints one JSON line.
 """
 
@@ -26,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tdcr_planner.control import OpenLoop
+from tdcr_planner.control import MPCRefiner, OpenLoop
 from tdcr_planner.control.loop import run_closed_loop
 from tdcr_planner.control.reference import Reference
 from tdcr_planner.io.runlog import read_run_log
@@ -46,6 +47,10 @@ HONEST_RUNS = 100
 #: Honest runs per tracker latency (ms) of ``honest_late_tracker``.
 LATE_RUNS, LATENCIES_MS = 20, (40, 80, 120, 160)
 PERIOD = 0.04
+#: Faults run once more under the hybrid (the ``mpc`` refiner), as ``run`` runs by default: the
+#: refiner answers a biased tip by moving the robot, which the consistency check must not take for
+#: the body's own motion.
+HYBRID = ("tip_bias_5mm", "tip_bias_10mm")
 RAMP = 0.015  # s of delay per s, the delay ramp's
 #: The delay ramp is measured from when its delay reaches PROTOCOL.md's 0.2 s (stale), not its start.
 RAMP_STALE_S = 0.2 / RAMP
@@ -118,7 +123,8 @@ def _encode(msg, key):
     return p.frame(p.KIND_FEEDBACK, msg.seq, body, key=key, nonces=msg.nonces)
 
 
-def fault_run(plan, mode, log):
+def fault_run(plan, mode, log, controller=None):
+    """One fault run of ``mode`` (a key of CORRUPT, or "stuck"), open loop unless ``controller``."""
     robot, q0 = plan.robot, plan.actuations[0]
     server = FaultyServer(robot, q0, mode)
     ramp = mode == "delay_ramp"
@@ -129,7 +135,7 @@ def fault_run(plan, mode, log):
     with server:
         link = UdpLink(robot, *server.address, period=PERIOD, start=q0)
         try:
-            run_closed_loop(plan, link, OpenLoop(robot), reference=reference, log_path=log,
+            run_closed_loop(plan, link, controller or OpenLoop(robot), reference=reference, log_path=log,
                             callback=lambda i, row: logged.append(i))
         except LinkError as exc:
             stopped = time.monotonic()
@@ -170,6 +176,9 @@ def main():
     with tempfile.TemporaryDirectory() as tmp:
         for mode in ["stuck", *CORRUPT]:
             faults[mode] = fault_run(plan, mode, Path(tmp) / f"{mode}.csv")
+        for mode in HYBRID:
+            faults[f"{mode}_mpc"] = fault_run(plan, mode, Path(tmp) / f"{mode}_mpc.csv",
+                                              MPCRefiner(plan.robot, plan.scene, period=PERIOD))
     t = time.perf_counter()
     false = honest_runs(plan, runs)
     late = {f"{ms}ms": honest_runs(plan, LATE_RUNS, 1e-3 * ms) for ms in LATENCIES_MS}

@@ -278,3 +278,60 @@ def test_refiner_solves_a_full_speed_reference_that_reverses_within_its_horizon(
         res = ctl.step(act[k], points, ref.window(k, ctl.horizon))
         assert res.success and res.status != "fallback", res.message
         np.testing.assert_allclose(res.command, act[k + 1], atol=1e-6)
+
+
+def _noisy_commands(robot, plan, settings, seed):
+    """Commands (n, 5) mm of a perfect actuator on the model whose estimated body is the model's
+    plus 0.5 mm of white noise per cycle, as a tracker's noise reaches the estimate."""
+    ctl = MPCRefiner(robot, Scene(name="empty"), settings)
+    ref = Reference.from_plan(plan)
+    rng = np.random.default_rng(seed)
+    a, out = ref.actuation[0].copy(), []
+    for k in range(ref.motion_cycles):
+        noisy = cc_points(robot, ctl, a) + 0.5 * rng.standard_normal(3)
+        a = ctl.step(a, noisy, ref.window(k, ctl.horizon)).command
+        out.append(a)
+    return np.array(out), ref
+
+
+def test_the_tracking_filter_keeps_the_estimates_noise_from_the_commands(robot, case1_plan):
+    # Steering the estimate as it is (the paper's, tracking_filter_s = 0) sends its noise to the
+    # actuators: the commands' second difference is several times the filtered one's.
+    chatter = {}
+    for tau in (0.0, MPCSettings().tracking_filter_s):
+        cmd, ref = _noisy_commands(robot, case1_plan, MPCSettings(tracking_filter_s=tau), 3)
+        chatter[tau] = float(np.median(np.linalg.norm(np.diff(cmd, 2, axis=0), axis=1)))
+        # either way the motion follows the plan
+        assert np.linalg.norm(cmd[-1] - ref.actuation[ref.motion_cycles]) < 1.0
+    assert MPCSettings().tracking_filter_s > 0
+    assert chatter[MPCSettings().tracking_filter_s] < 0.5 * chatter[0.0]
+
+
+def test_the_tracking_state_smooths_the_offset_from_the_nominal_body(robot, case1_plan):
+    ctl = MPCRefiner(robot, Scene(name="empty"), MPCSettings(tracking_filter_s=0.2), period=0.04)
+    a = case1_plan.actuations[3]
+    nominal = ctl.shape_state(cc_points(robot, ctl, a))
+    offset = np.array([1.0, -2.0, 0.5])
+    first = ctl.tracking_state(a, cc_points(robot, ctl, a) + offset)  # the first takes it whole
+    np.testing.assert_allclose(first, nominal + np.tile(offset, 2), atol=1e-9)
+    # then a change is smoothed twice: s1 = 1 - 2 w, s2 = 1 - 2 w^2 of the offset, 2 s1 - s2 taken
+    later = ctl.tracking_state(a, cc_points(robot, ctl, a) - offset)
+    w = 1.0 - np.exp(-0.04 / 0.2)
+    np.testing.assert_allclose(later, nominal + np.tile(offset * (1 - 4 * w + 2 * w * w), 2), atol=1e-9)
+    # a steady change of the offset is followed without lag once the smoothing has settled
+    for k in range(200):
+        ramp = ctl.tracking_state(a, cc_points(robot, ctl, a) + 0.01 * k * offset)
+    np.testing.assert_allclose(ramp, nominal + np.tile(0.01 * 199 * offset, 2), atol=1e-6)
+    ctl.reset()  # a new run forgets it
+    np.testing.assert_allclose(ctl.tracking_state(a, cc_points(robot, ctl, a)), nominal, atol=1e-9)
+    # 0 is the estimated body's own tip and mid
+    raw = MPCRefiner(robot, Scene(name="empty"), MPCSettings(tracking_filter_s=0.0))
+    pts = cc_points(robot, raw, a) + offset
+    raw.tracking_state(a, cc_points(robot, raw, a))
+    np.testing.assert_allclose(raw.tracking_state(a, pts), raw.shape_state(pts))
+
+
+@pytest.mark.parametrize("tau", [-0.1, float("nan"), 61.0, "0.1"])
+def test_a_tracking_filter_outside_its_range_is_refused(tau):
+    with pytest.raises(ValueError, match="tracking_filter_s"):
+        MPCSettings(tracking_filter_s=tau)

@@ -60,6 +60,10 @@ def test_open_loop_collides_with_exit_code_4(plan_file, tmp_path, capsys):
     (["--link", "serial"], "unknown link 'serial' (valid: sim, udp)"),
     (["--speed", "1.5"], "tdcr-planner run: error: argument --speed: 1.5 is out of range (allowed: (0, 1])"),
     (["--refiner", "nsp", "--k-obs", "10"], "--k-obs applies to the mpc refiner only, not nsp"),
+    (["--refiner", "none", "--tracking-filter-s", "0"],
+     "--tracking-filter-s applies to the mpc refiner only, not none"),
+    (["--tracking-filter-s", "-1"], "tdcr-planner run: error: argument --tracking-filter-s: -1 is out of "
+        "range (allowed: [0, 60] s)"),
     (["--rate", "0"], "tdcr-planner run: error: argument --rate: 0 is out of range (allowed: (0, 1000] Hz)"),
     (["--rate", "inf"], "tdcr-planner run: error: argument --rate: inf is not a finite number"
         " (allowed: (0, 1000] Hz)"),
@@ -69,6 +73,21 @@ def test_bad_options_are_reported_in_one_line(plan_file, tmp_path, capsys, argv,
     assert code == 2
     assert capsys.readouterr().err.strip() == error_line(message)
     assert not (tmp_path / "x.csv").exists()
+
+
+def test_refiner_flags_reach_the_refiner(plan_file, tmp_path, monkeypatch):
+    import tdcr_planner.pipeline as pipeline
+
+    seen = {}
+
+    def spy(plan, scene, refiner, *args, settings, **kwargs):
+        seen.update(settings.refiner_options)
+        raise KeyboardInterrupt  # nothing more to run
+
+    monkeypatch.setattr(pipeline, "simulate", spy)
+    main(["run", "--plan", str(plan_file), "--log", str(tmp_path / "x.csv"), "--tracking-filter-s", "0",
+          "--k-obs", "500"])
+    assert seen == {"tracking_filter_s": 0.0, "k_obs": 500.0}
 
 
 def test_missing_plan_file(tmp_path, capsys):

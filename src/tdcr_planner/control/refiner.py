@@ -36,6 +36,20 @@ the shape's own gap and normal at the current shape. Below
 ``rho_f = sqrt(eps / 3)`` (where |phi'| peaks) phi is continued linearly so
 that the push never fades inside an obstacle.
 
+Tracking state: with ``MPCSettings.tracking_filter_s`` = tau > 0 (the default), the x(k) that the
+tracking term steers is the nominal (constant-curvature) tip and mid at the measured actuation
+plus the estimated body's offset from them, smoothed by Brown's double exponential smoothing
+with time constant tau: ``s1 += w (offset - s1)``, ``s2 += w (s1 - s2)``, ``w = 1 - exp(-T /
+tau)``, the offset taken as ``2 s1 - s2``, which follows a steady change of the offset without
+the lag of a single average (the body's deformation grows as it moves; lagging it, the body
+strayed towards the obstacles that the plan passes). The estimate follows the tracker's noise almost
+fully, and a refiner steering it sends that noise, amplified, to the actuators: commands that
+chatter cycle to cycle, a model tip whose acceleration hides a tip sensor's bias from the
+consistency check (:mod:`.tipjump`), and actuator wear. The deformation the offset stands for
+changes as the robot moves, slowly against the noise; the obstacle terms keep the estimated
+body as it is, unfiltered, and its gaps' lower bounds. 0 steers the estimate as it is (the
+paper's).
+
 At the goal (the reference's final hold, :attr:`Controller.settled_tip` set) the tip is steered
 from the settled measured tip, the mid's error is left out (the deformed body cannot meet the
 model's mid and tip together, and the trade held the tip off its goal; the mid's weight then keeps
@@ -132,6 +146,9 @@ class MPCSettings:
     osqp_eps : float
         OSQP absolute and relative tolerance.
     osqp_max_iter : int
+    tracking_filter_s : float
+        Time constant of the tracking state's filter, s (the module docstring, "Tracking
+        state"); 0: the paper's, the estimated body's tip and mid as they are.
     """
 
     horizon: int = 10
@@ -145,6 +162,7 @@ class MPCSettings:
     tolerance: float = 1e-3
     osqp_eps: float = 1e-5
     osqp_max_iter: int = 4000
+    tracking_filter_s: float = 0.2
 
     def __post_init__(self) -> None:
         if int(self.horizon) != self.horizon or self.horizon < 1:
@@ -161,6 +179,9 @@ class MPCSettings:
             raise InputError(f"influence_mm must be > 0 (math.inf: everywhere), got {self.influence_mm!r}")
         if self.max_iterations < 1:
             raise InputError(f"max_iterations must be >= 1, got {self.max_iterations!r}")
+        if not (isinstance(self.tracking_filter_s, int | float) and 0.0 <= self.tracking_filter_s <= 60.0):
+            raise InputError(f"tracking_filter_s must be a number of seconds in [0, 60], "
+                             f"got {self.tracking_filter_s!r}")
 
 
 @dataclass(frozen=True)
@@ -183,7 +204,8 @@ class CondensedProblem:
     B : ndarray, shape (6, 5)
         ``J_q T``: how one period's actuation rate moves the state (tip, mid), mm per mm/s.
     x0 : ndarray, shape (6,)
-        The state: tip and mid of the estimated shape, mm.
+        The state the tracking term steers: tip and mid of the estimated shape, or the tracking
+        state (:meth:`MPCRefiner.tracking_state`), mm.
     U_ref : ndarray, shape (N, 5)
         The plan's actuation rate over the horizon, mm/s.
     ref_sum : ndarray, shape (N, 5)
@@ -307,17 +329,44 @@ class MPCRefiner(Controller):
                            warm_starting=True, verbose=False, eps_abs=s.osqp_eps, eps_rel=s.osqp_eps,
                            max_iter=s.osqp_max_iter, polishing=False)
         self._previous: np.ndarray = np.zeros((Nc, 5))
+        n = self.points_per_segment
+        self._state_s = self.arc_lengths[[-1, n - 1, n]]  # the tip and the rigid link's two ends
+        # the tracking state's offset smoothed once and twice, (6,) each, mm
+        self._smoothed: tuple[np.ndarray, np.ndarray] | None = None
 
     def reset(self) -> None:
         self._previous = np.zeros((self.control_horizon, 5))
+        self._smoothed = None
+
+    def tracking_state(self, q_a: ArrayLike, points: ArrayLike) -> np.ndarray:
+        """The state x(k) = (tip, mid) (6,) mm the tracking term steers, from the measured actuation
+        ``q_a`` (5,) mm and the estimated body ``points`` (P, 3) mm; one call per cycle, as it
+        advances the filter (the module docstring, "Tracking state")."""
+        x = self.shape_state(np.asarray(points, dtype=float))
+        tau = self.settings.tracking_filter_s
+        if tau == 0:
+            return x
+        tip, a, b = self.robot.body_points(self.robot.to_configuration(q_a), self._state_s)
+        nominal = np.concatenate([tip, 0.5 * (a + b)])
+        offset = x - nominal
+        if self._smoothed is None:
+            self._smoothed = (offset, offset.copy())
+        else:
+            w = -math.expm1(-self.period / tau)
+            s1 = self._smoothed[0] + w * (offset - self._smoothed[0])
+            self._smoothed = (s1, self._smoothed[1] + w * (s1 - self._smoothed[1]))
+        return nominal + 2.0 * self._smoothed[0] - self._smoothed[1]
 
     # --------------------------------------------------------------- problem
-    def linearise(self, q_a: ArrayLike, points: ArrayLike, window: ReferenceWindow) -> CondensedProblem:
+    def linearise(self, q_a: ArrayLike, points: ArrayLike, window: ReferenceWindow,
+                  state: ArrayLike | None = None) -> CondensedProblem:
         """The cycle's condensed problem in the moves dU (Nc, 5), mm/s, at actuation ``q_a`` (5,) mm
-        and estimated body ``points`` (P, 3) mm. Exposed for tests and diagnostics."""
+        and estimated body ``points`` (P, 3) mm, tracking ``state`` (6,) mm (None: the body's tip
+        and mid, :meth:`shape_state`; :meth:`step` passes :meth:`tracking_state`). Exposed for
+        tests and diagnostics."""
         robot, scene, T = self.robot, self.scene, self.period
         points = np.asarray(points, dtype=float)
-        x0 = self.shape_state(points)
+        x0 = self.shape_state(points) if state is None else np.asarray(state, dtype=float)
         goal = self.settled_tip is not None  # the reference holds its goal: steer the settled tip there
         if goal:
             x0 = np.concatenate([np.asarray(self.settled_tip, dtype=float), x0[3:]])
@@ -443,7 +492,7 @@ class MPCRefiner(Controller):
         if window.horizon != N:
             raise InputError(f"reference window has {window.horizon} steps, the refiner needs {N}")
         q_a = np.asarray(q_a, dtype=float)
-        prob = self.linearise(q_a, points, window)
+        prob = self.linearise(q_a, points, window, self.tracking_state(q_a, points))
         lo, hi, Ax = self._bounds(q_a, prob)
         # OSQP refuses such data with a message printed on stdout (its C library's printf), which
         # would corrupt the CLI's JSON output: check here and fall back with the reason instead.

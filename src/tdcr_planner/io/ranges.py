@@ -161,7 +161,7 @@ FLAG_RANGES: dict[str, Range] = {
     "--rate": Range(0, 1000, "Hz", lo_open=True), "--speed": Range(0, 1, lo_open=True),
     "--tip-speed": Range(0, 1e4, "mm/s", lo_open=True), "--max-speed": Range(0, 1e4, "mm/s", lo_open=True),
     "--hold": Range(0, 3600, "s"),
-    "--k-obs": Range(0, 1e6), "--port": Range(0, 65535, integer=True),
+    "--k-obs": Range(0, 1e6), "--tracking-filter-s": Range(0, 60, "s"), "--port": Range(0, 65535, integer=True),
     "--watchdog-s": Range(0, 60, "s", lo_open=True), "--loss": Range(0, 1, hi_open=True),
     "--latency-ms": Range(0, 1e4, "ms"), "--jitter-ms": Range(0, 1e4, "ms"),
     "--max-seconds": Range(0, 1e7, "s", lo_open=True), "--count": Range(1, 1e6, integer=True),

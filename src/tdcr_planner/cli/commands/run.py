@@ -134,6 +134,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    default=1.0, help="time the goal is held after the motion, s")
     p.add_argument("--k-obs", type=flag("--k-obs"), default=None,
                    help="obstacle weight of the mpc refiner (default 1e3)")
+    p.add_argument("--tracking-filter-s", type=flag("--tracking-filter-s"), default=None,
+                   help="time constant of the mpc refiner's tracking state, the estimated body's offset "
+                        "from the model's averaged over it, s (default 0.2; 0: the paper's, the estimate "
+                        "as it is)")
     p.add_argument("--confidence", type=flag("--confidence"), default=0.99,
                    help="one-sided confidence of each estimated gap's lower bound, mean - k sigma with "
                         "k = Phi^-1(confidence), the standard normal quantile (default 0.99: k = 2.33); "
@@ -239,12 +243,18 @@ def _settings(args: argparse.Namespace, markers: Iterable[float] | None) -> Simu
     replan = ReplanSettings(enabled=not args.no_replan, deadline_ms=args.replan_ms,
                             timeout_s=args.replan_timeout_s)
     return SimulationSettings(speed=args.speed, tip_speed=args.tip_speed, hold_s=args.hold,
-                              refiner_options={} if args.k_obs is None else {"k_obs": args.k_obs},
+                              refiner_options=_refiner_options(args),
                               overwrite=args.overwrite, markers=None if markers is None else tuple(markers),
                               confidence=args.confidence, settle_s=args.settle_s, recover_s=args.recover_s,
                               tracker_latency_ms=args.tracker_latency_ms,
                               tracker_noise_mm=args.tracker_noise_mm, replan=replan, live=args.live,
                               progress=None)  # the command draws its own bar
+
+
+def _refiner_options(args: argparse.Namespace) -> dict[str, float]:
+    """The mpc refiner's settings given by flags (``MPCSettings`` fields)."""
+    return {name: getattr(args, name) for name in ("k_obs", "tracking_filter_s")
+            if getattr(args, name) is not None}
 
 
 def _add_moving_options(p: argparse.ArgumentParser) -> None:
@@ -270,15 +280,17 @@ def _stamp(path: Path) -> int | None:
 
 
 def _check_link_options(args: argparse.Namespace) -> None:
-    """CliError for options that do not fit: a key for the simulated robot, ``--k-obs`` without mpc.
+    """CliError for options that do not fit: a key for the simulated robot, ``--k-obs`` or
+    ``--tracking-filter-s`` without mpc.
 
     Whether the link takes ``--plant`` is its factory's to say (:data:`tdcr_planner.LINKS`), and
     whether it can record ``--markers`` its ``true_body``'s (:func:`_link`): a scheme of the
     user's can simulate a robot too."""
     if args.key_file is not None and args.link == "sim":
         raise CliError("--key-file applies to a udp:// link only, not --link sim")
-    if args.k_obs is not None and args.refiner != "mpc":
-        raise CliError(f"--k-obs applies to the mpc refiner only, not {args.refiner}")
+    for name in ("k_obs", "tracking_filter_s"):
+        if getattr(args, name) is not None and args.refiner != "mpc":
+            raise CliError(f"--{name.replace('_', '-')} applies to the mpc refiner only, not {args.refiner}")
 
 
 def _link(args: argparse.Namespace, plan) -> RobotLink:
