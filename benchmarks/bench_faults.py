@@ -12,8 +12,8 @@ Honest runs (the in-process simulated robot, the same
 checks) count any fault at all; ``honest_late_tracker``: the same with a tip tracker 40-160 ms
 late (``SensorParams.mocap_latency_s``, each pose stamped with its own time), ``LATE_RUNS`` runs
 per latency. The tip biases (:data:`HYBRID`) run once more under the hybrid (``*_mpc``: the
-``mpc`` refiner instead of open loop). Goals (issue 31): each fault within 0.5 s (a tip bias within 1 s), no false fault in
-100 honest runs. Prints one JSON line.
+``mpc`` refiner instead of open loop). Goals (issue 31): each fault within 0.5 s (a tip bias
+within 1 s), no false fault in 100 honest runs. Prints one JSON line.
 """
 
 from __future__ import annotations
@@ -47,9 +47,9 @@ HONEST_RUNS = 100
 #: Honest runs per tracker latency (ms) of ``honest_late_tracker``.
 LATE_RUNS, LATENCIES_MS = 20, (40, 80, 120, 160)
 PERIOD = 0.04
-#: Faults run once more under the hybrid (the ``mpc`` refiner), as ``run`` runs by default: the
-#: refiner answers a biased tip by moving the robot, which the consistency check must not take for
-#: the body's own motion.
+#: Faults run once more under the hybrid (the ``mpc`` refiner, with this benchmark's reference and
+#: checks): the refiner answers a biased tip by moving the robot, and its commands must not hide
+#: the bias from the consistency check.
 HYBRID = ("tip_bias_5mm", "tip_bias_10mm")
 RAMP = 0.015  # s of delay per s, the delay ramp's
 #: The delay ramp is measured from when its delay reaches PROTOCOL.md's 0.2 s (stale), not its start.

@@ -23,7 +23,10 @@ plan's start, read from the link before ``simulate`` runs it, closer to an obsta
 clearance; the coverage of the true gap by the log's ``est_gap_lo_K`` columns over every
 (row, obstacle) pair and over each row's nearest obstacle (null with a note when the log has no
 such columns); compute per cycle (estimator + controller, mean and p99, as a fraction of the
-period). ``near_start_mpc``: the hybrid once more on each plan and plant, its scene given one more
+period). ``mpc_paper_tracking`` (:data:`VARIANTS`): the hybrid once more on the same runs with the
+refiner steering the estimate as it is (``tracking_filter_s = 0``, the paper's), and per run the
+default hybrid's least true gap less its (``mpc_min_true_less_this_mm``). ``near_start_mpc``:
+the hybrid once more on each plan and plant, its scene given one more
 sphere near the start where the plant's true body leaves the model's (:func:`near_start`), so
 that about half the starts are truly unsafe though the plan is certified: ``preflight_mpc``
 counts the refusals of truly unsafe and of safe starts over these and the hybrid's runs.
@@ -59,6 +62,8 @@ FAMILIES = ("sparse", "dense", "narrow", "bent")
 #: near_start: backbone points tried, and the gap added for the certificate's bound, mm.
 _NEAR_TRIES, _NEAR_TOLERANCE_MM = 6, 0.5
 REFINERS = ("mpc", "nsp", "none")
+#: Run beside the refiners, as they are: a name, and the refiner and its options.
+VARIANTS = {"mpc_paper_tracking": ("mpc", {"tracking_filter_s": 0.0})}
 #: Targets of the issue: hybrid runs keeping the clearance, pre-flight refusals of truly unsafe
 #: (at least) and of safe starts (at most), coverage of the true gap by the lower bound, and the
 #: hybrid's mean compute as a fraction of the 25 Hz period.
@@ -108,14 +113,18 @@ def planned_scenes(robot: tp.Robot, per_family: int,
 
 
 def run_one(plan: tp.Plan, family: str, plant: str, index: int, params: dict[str, float], refiner: str,
-            seed: int, rate: float, scene: tp.Scene | None = None) -> Run:
-    """Run ``plan`` in ``scene`` (default its own) on the plant ``params`` with ``refiner``; the true
-    start read from the link first."""
+            seed: int, rate: float, scene: tp.Scene | None = None, variant: str | None = None) -> Run:
+    """Run ``plan`` in ``scene`` (default its own) on the plant ``params`` with ``refiner`` (or the
+    :data:`VARIANTS` entry ``variant``, its name then the run's refiner); the true start read from
+    the link first."""
+    options: dict[str, float] = {}
+    if variant is not None:
+        refiner, options = VARIANTS[variant]
     scene = plan.scene if scene is None else scene
     robot = tp.Robot(plant={"model": plant, **params}, source=f"<{plant} set {index}>")
     link = open_robot_link("sim", robot, period=1.0 / rate, start=plan.actuations[0], seed=seed)
     start = float(true_gaps(scene, plan.robot, link.truth().backbone).min())
-    run = Run(family, plant, index, refiner, "started", scene.clearance, start)
+    run = Run(family, plant, index, variant or refiner, "started", scene.clearance, start)
     lower: list[list[float]] = []
     true: list[list[float]] = []
     k = scene.n_obstacles
@@ -126,7 +135,8 @@ def run_one(plan: tp.Plan, family: str, plant: str, index: int, params: dict[str
             true.append([row[f"true_gap_{j}"] for j in range(k)])
 
     try:
-        res = tp.simulate(plan, scene, refiner=refiner, link=link, callback=record)
+        res = tp.simulate(plan, scene, refiner=refiner, link=link, callback=record,
+                          settings=tp.SimulationSettings(refiner_options=options))
     except tp.NotCertifiedError as exc:  # the plan timed at the control period, not the plan
         run.outcome, run.message = "not_certified", str(exc)
         return run
@@ -254,6 +264,10 @@ def bench(per_family: int, n_sets: int, seed: int, rate: float = 25.0) -> dict:
     runs = [run_one(plan, family, plant, i % n_sets, draws[i % n_sets], refiner, 1000 * n + i, rate)
             for n, (family, i, plan) in enumerate(plans)
             for plant, draws in sets.items() for refiner in REFINERS]
+    variants = [run_one(plan, family, plant, i % n_sets, draws[i % n_sets], "mpc", 1000 * n + i, rate,
+                        variant=name)
+                for n, (family, i, plan) in enumerate(plans)
+                for plant, draws in sets.items() for name in VARIANTS]
     near_runs, near_left_out = [], 0
     near_rng = np.random.default_rng([seed, 1])
     for n, (family, i, plan) in enumerate(plans):
@@ -266,7 +280,7 @@ def bench(per_family: int, n_sets: int, seed: int, rate: float = 25.0) -> dict:
             near_runs.append(run_one(plan, family, plant, i % n_sets, draws[i % n_sets], "mpc", run_seed,
                                      rate, scene=near))
     out: dict = {"scenes_per_family": per_family, "plans": len(plans), "plans_not_certified": left_out,
-                 "runs": len(runs) + len(near_runs), "parameter_sets": sets}
+                 "runs": len(runs) + len(variants) + len(near_runs), "parameter_sets": sets}
     for refiner in REFINERS:
         mine = [r for r in runs if r.refiner == refiner]
         per_plant = {p: summarize([r for r in mine if r.plant == p]) for p in sets}
@@ -275,6 +289,18 @@ def bench(per_family: int, n_sets: int, seed: int, rate: float = 25.0) -> dict:
                                                                   "intrusions", "refused")}
                                       for p, v in per_plant.items()},
                         "kept_per_family": {f: _kept([r for r in mine if r.family == f]) for f in FAMILIES}}
+    hybrid = {(r.family, r.plant, r.parameter_set): r.min_true_mm for r in runs if r.refiner == "mpc"}
+    for name in VARIANTS:
+        mine = [r for r in variants if r.refiner == name]
+        # per run, the default hybrid's least true gap less this one's, mm (> 0: the default kept more)
+        gain = np.array([hybrid[(r.family, r.plant, r.parameter_set)] - r.min_true_mm for r in mine])
+        gain = gain[np.isfinite(gain)]
+        out[name] = {**summarize(mine), "kept_per_family": {f: _kept([r for r in mine if r.family == f])
+                                                            for f in FAMILIES},
+                     "mpc_min_true_less_this_mm": None if not gain.size else {
+                         "mean": round(float(gain.mean()), 3), "min": round(float(gain.min()), 3),
+                         "max": round(float(gain.max()), 3), "mpc_kept_more": int(np.sum(gain > 0)),
+                         "runs": int(gain.size)}}
     out["near_start_mpc"] = {**summarize(near_runs), "scenes_not_certified": near_left_out}
     preflight = summarize([r for r in runs if r.refiner == "mpc"] + near_runs)
     out["preflight_mpc"] = {key: preflight[key] for key in (

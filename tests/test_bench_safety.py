@@ -98,3 +98,18 @@ def test_near_start_adds_one_sphere_the_plan_stays_certified_in(plan):
     run = bench.run_one(plan, "bent", "friction", 0, params, "none", seed=0, rate=25.0, scene=near)
     assert run.true.shape[1:] in ((0,), (near.n_obstacles,))  # the run was judged in the near scene
     assert run.outcome in ("started", "refused")
+
+
+def test_a_variant_runs_its_refiner_with_its_options(plan, monkeypatch):
+    seen = {}
+
+    def spy(*args, refiner, settings, **kwargs):
+        seen.update(refiner=refiner, **settings.refiner_options)
+        raise tp.StartNotClearError("refused", 0, np.array([0.7]), np.array([1.9]), np.array([0.5]), 2.0)
+
+    monkeypatch.setattr(bench.tp, "simulate", spy)
+    params = bench.draw_sets(np.random.default_rng(0), 1)["friction"][0]
+    run = bench.run_one(plan, "bent", "friction", 0, params, "mpc", seed=0, rate=25.0,
+                        variant="mpc_paper_tracking")
+    assert seen == {"refiner": "mpc", "tracking_filter_s": 0.0}
+    assert run.refiner == "mpc_paper_tracking" and run.outcome == "refused"

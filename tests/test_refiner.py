@@ -335,3 +335,19 @@ def test_the_tracking_state_smooths_the_offset_from_the_nominal_body(robot, case
 def test_a_tracking_filter_outside_its_range_is_refused(tau):
     with pytest.raises(ValueError, match="tracking_filter_s"):
         MPCSettings(tracking_filter_s=tau)
+
+
+def test_a_non_finite_estimate_falls_back_once_and_the_filter_recovers(robot, case1_plan):
+    # One cycle whose estimated tip is NaN falls back; the next ones solve (the filter keeps
+    # what it had, and no NaN stays in it).
+    ctl = MPCRefiner(robot, case1_plan.scene)
+    ref = Reference.from_plan(case1_plan)
+    statuses = []
+    for k in range(3, 9):
+        a = ref.actuation[k]
+        points = cc_points(robot, ctl, a)
+        if k == 4:
+            points[-1] = np.nan
+        statuses.append(ctl.step(a, points, ref.window(k, ctl.horizon)).status)
+    assert statuses[1] == "fallback"
+    assert "fallback" not in statuses[:1] + statuses[2:]

@@ -728,7 +728,8 @@ class ClosedLoop:
 
     def _deformation(self, est: _Estimate) -> tuple[np.ndarray, np.ndarray]:
         """The estimated body less the model body of the encoders: arc lengths (m,) and offsets
-        (m, 3), mm (what a replanned remainder's body is taken to keep, as the refiner does)."""
+        (m, 3), mm (what a replanned remainder's body is taken to keep, as the refiner's obstacle
+        terms do)."""
         s = self.controller.arc_lengths
         return s, est.body - self.robot.body_points(self.robot.to_configuration(self.encoders), s)
 

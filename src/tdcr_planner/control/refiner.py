@@ -6,7 +6,8 @@ around the measured actuation q_A(k):
 
     x(k+i+1) = x(k+i) + B u(k+i),   B = J_q T,   J_q = d(tip, mid)/d q_A   (analytic)
 
-with x(k) the tip and mid of the *estimated* shape. The inputs are
+with x(k) the tip and mid of the *estimated* shape (by default its tracking state: "Tracking
+state" below). The inputs are
 u = u_ref + Delta u, u_ref the rate of the timed plan (:mod:`.reference`).
 The reference part of the motion is taken from the plan itself,
 ``x(k+i) = x(k) + (x_ref(k+i) - x_ref(k)) + B sum_{l<i} Delta u(k+l)``, so
@@ -48,7 +49,10 @@ chatter cycle to cycle, a model tip whose acceleration hides a tip sensor's bias
 consistency check (:mod:`.tipjump`), and actuator wear. The deformation the offset stands for
 changes as the robot moves, slowly against the noise; the obstacle terms keep the estimated
 body as it is, unfiltered, and its gaps' lower bounds. 0 steers the estimate as it is (the
-paper's).
+paper's). The price is the response to a jump of the estimate (a tracker back after a dropout):
+a third of it the first cycle, all of it after about 1.2 tau, then an overshoot of about 11 %
+at 2.2 tau (for T / tau = 0.2) that decays; the tracking term alone sees it. The log's ``est_tip``
+and ``est_mid`` are the estimate's, not the tracking state.
 
 At the goal (the reference's final hold, :attr:`Controller.settled_tip` set) the tip is steered
 from the settled measured tip, the mid's error is left out (the deformed body cannot meet the
@@ -349,6 +353,8 @@ class MPCRefiner(Controller):
         tip, a, b = self.robot.body_points(self.robot.to_configuration(q_a), self._state_s)
         nominal = np.concatenate([tip, 0.5 * (a + b)])
         offset = x - nominal
+        if not np.all(np.isfinite(offset)):  # this cycle falls back; the filter keeps what it had
+            return x
         if self._smoothed is None:
             self._smoothed = (offset, offset.copy())
         else:
@@ -362,8 +368,9 @@ class MPCRefiner(Controller):
                   state: ArrayLike | None = None) -> CondensedProblem:
         """The cycle's condensed problem in the moves dU (Nc, 5), mm/s, at actuation ``q_a`` (5,) mm
         and estimated body ``points`` (P, 3) mm, tracking ``state`` (6,) mm (None: the body's tip
-        and mid, :meth:`shape_state`; :meth:`step` passes :meth:`tracking_state`). Exposed for
-        tests and diagnostics."""
+        and mid, :meth:`shape_state`; :meth:`step` passes :meth:`tracking_state`, so that a
+        call after a step rebuilds its problem only given the same state). Exposed for tests and
+        diagnostics."""
         robot, scene, T = self.robot, self.scene, self.period
         points = np.asarray(points, dtype=float)
         x0 = self.shape_state(points) if state is None else np.asarray(state, dtype=float)
