@@ -29,7 +29,9 @@ default hybrid's least true gap less its (``mpc_min_true_less_this_mm``). ``near
 the hybrid once more on each plan and plant, its scene given one more
 sphere near the start where the plant's true body leaves the model's (:func:`near_start`), so
 that about half the starts are truly unsafe though the plan is certified: ``preflight_mpc``
-counts the refusals of truly unsafe and of safe starts over these and the hybrid's runs.
+counts the refusals of truly unsafe and of safe starts over these and the hybrid's runs, and the
+safe starts and their refusals by how far the true start lies above the clearance
+(``safe_by_true_margin_mm``).
 ``--quick``: one scene per family and one parameter set per plant. Prints one JSON line.
 """
 
@@ -247,6 +249,20 @@ def summarize(runs: Sequence[Run]) -> dict:
     }
 
 
+#: Bands of a safe start's true margin (true start gap less the clearance), mm.
+MARGIN_BANDS = ((0.0, 0.1), (0.1, 0.2), (0.2, 0.5), (0.5, float("inf")))
+
+
+def _by_margin(runs: Sequence[Run]) -> dict[str, dict[str, int]]:
+    """Safe starts and the refused ones among them per band of :data:`MARGIN_BANDS`: a bound that
+    covers the estimate's error at rest must refuse those closest to the clearance."""
+    out = {}
+    for lo, hi in MARGIN_BANDS:
+        band = [r for r in runs if lo <= r.true_start_mm - r.clearance_mm < hi]
+        out[f"{lo:g}-{hi:g}"] = {"safe": len(band), "refused": sum(r.outcome == "refused" for r in band)}
+    return out
+
+
 def _kept(runs: Sequence[Run]) -> float | None:
     started = [r for r in runs if r.outcome in ("started", "lost")]
     return _ratio(sum(r.min_true_mm >= r.clearance_mm for r in started), len(started))
@@ -302,10 +318,12 @@ def bench(per_family: int, n_sets: int, seed: int, rate: float = 25.0) -> dict:
                          "max": round(float(gain.max()), 3), "mpc_kept_more": int(np.sum(gain > 0)),
                          "runs": int(gain.size)}}
     out["near_start_mpc"] = {**summarize(near_runs), "scenes_not_certified": near_left_out}
-    preflight = summarize([r for r in runs if r.refiner == "mpc"] + near_runs)
+    pool = [r for r in runs if r.refiner == "mpc"] + near_runs
+    preflight = summarize(pool)
     out["preflight_mpc"] = {key: preflight[key] for key in (
         "runs", "refused", "refused_truly_unsafe", "started_truly_unsafe", "refused_fraction_of_unsafe",
         "refused_fraction_of_safe")}
+    out["preflight_mpc"]["safe_by_true_margin_mm"] = _by_margin(pool)
     out["refusals"] = [{"family": r.family, "plant": r.plant, "set": r.parameter_set, "refiner": r.refiner,
                         "true_start_mm": round(r.true_start_mm, 3), "message": r.message}
                        for r in runs + near_runs if r.outcome == "refused"]

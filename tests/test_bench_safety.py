@@ -113,3 +113,12 @@ def test_a_variant_runs_its_refiner_with_its_options(plan, monkeypatch):
                         variant="mpc_paper_tracking")
     assert seen == {"refiner": "mpc", "tracking_filter_s": 0.0}
     assert run.refiner == "mpc_paper_tracking" and run.outcome == "refused"
+
+
+def test_safe_starts_are_counted_by_their_true_margin():
+    runs = [bench.Run("bent", "friction", 0, "mpc", outcome, 2.0, true)
+            for outcome, true in (("refused", 2.05), ("started", 2.15), ("refused", 2.15), ("started", 9.0),
+                                  ("refused", 1.5))]
+    assert bench._by_margin(runs) == {
+        "0-0.1": {"safe": 1, "refused": 1}, "0.1-0.2": {"safe": 2, "refused": 1},
+        "0.2-0.5": {"safe": 0, "refused": 0}, "0.5-inf": {"safe": 1, "refused": 0}}
