@@ -124,11 +124,11 @@ def test_the_closed_loop_timing_is_certified_before_any_command(plan, monkeypatc
 
 
 def test_a_closed_loop_that_ends_within_the_tolerance_where_the_model_is_not_clear_stays(plan):
-    # The refiner held the robot 0.38 mm off this target to keep the estimated body's gap lower
+    # The refiner held the robot 0.41 mm off this target to keep the estimated body's gap lower
     # bounds clear; the model's body there is inside obstacle 0: the settle's motion is not
     # certified, and not needed.
     target = np.array([-2.147, -2.403, -3.439, -5.254, 40.263])
-    link = CountingLink(plan.robot, rng=1743, q_a0=plan.actuations[0])
+    link = CountingLink(plan.robot, rng=86, q_a0=plan.actuations[0])
     result = tp.move(target, link, scene=plan.scene)
     assert len(link.sessions) == 3 and link.sessions[2] == 0 and result.commands == link.sessions[1]
     assert 0.3 < result.final_error_mm <= START_TOLERANCE_MM and result.moved
