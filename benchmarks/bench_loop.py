@@ -73,8 +73,11 @@ def stepping(plan, rate: float) -> dict:
     simulate_s = time.perf_counter() - t
     link = open_link("sim", plan, seed=0, period=period)
     controller = CONTROLLERS["mpc"](plan.robot, plan.scene, period)
+    # simulate's settings (its pre-flight, recovery) and reference timing, so that both run one session
+    s = tp.SimulationSettings(progress=None)
+    reference = Reference.from_plan(plan, period, speed=s.speed, tip_speed=s.tip_speed, hold_s=s.hold_s)
     t = time.perf_counter()
-    with tp.ClosedLoop(plan, link, controller, reference=Reference.from_plan(plan, period)) as loop:
+    with tp.ClosedLoop(plan, link, controller, reference=reference, settings=s) as loop:
         loop.start()
         while not loop.done:
             loop.step()
