@@ -333,8 +333,6 @@ class MPCRefiner(Controller):
                            warm_starting=True, verbose=False, eps_abs=s.osqp_eps, eps_rel=s.osqp_eps,
                            max_iter=s.osqp_max_iter, polishing=False)
         self._previous: np.ndarray = np.zeros((Nc, 5))
-        n = self.points_per_segment
-        self._state_s = self.arc_lengths[[-1, n - 1, n]]  # the tip and the rigid link's two ends
         # the tracking state's offset smoothed once and twice, (6,) each, mm
         self._smoothed: tuple[np.ndarray, np.ndarray] | None = None
 
@@ -350,8 +348,8 @@ class MPCRefiner(Controller):
         tau = self.settings.tracking_filter_s
         if tau == 0:
             return x
-        tip, a, b = self.robot.body_points(self.robot.to_configuration(q_a), self._state_s)
-        nominal = np.concatenate([tip, 0.5 * (a + b)])
+        # the model's tip and mid, the points whose Jacobian B is (the mid: the rigid link's centre)
+        nominal = self.robot.body_points(self.robot.to_configuration(q_a), self._jac_s).reshape(6)
         offset = x - nominal
         if not np.all(np.isfinite(offset)):  # this cycle falls back; the filter keeps what it had
             return x
