@@ -114,8 +114,8 @@ def test_run_refuses_a_start_not_clear_with_exit_3(plan, tmp_path, capsys, monke
     anchored = []  # the window's gaps to obstacle 0 as judged
     judge = ClosedLoop._tip_anchored_gaps
 
-    def spy(self, est):
-        gaps = judge(self, est)
+    def spy(self, est, z):
+        gaps = judge(self, est, z)
         anchored.append(float(gaps[0]))
         return gaps
 

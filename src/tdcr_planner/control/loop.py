@@ -818,8 +818,8 @@ class ClosedLoop:
         estimate's own), its measurement None unless the estimator accepted one."""
         self._observe(index)
         fb, est = self.feedback, self._estimate()
-        anchored = self._tip_anchored_gaps(est)
         accepted = self._accepted(est)
+        anchored = self._tip_anchored_gaps(est, accepted)
         res = RefinerResult(x=np.zeros((1, 5)), fun=0.0, nit=0, status="settle", success=True,
                             message="pre-flight: holding the start", solve_time=0.0, command=hold,
                             rate=np.zeros(5))
@@ -838,11 +838,11 @@ class ClosedLoop:
         self._next_feedback(index + 1)
         return est._replace(gaps=anchored, z=accepted)
 
-    def _tip_anchored_gaps(self, est: _Estimate) -> np.ndarray:
-        """Each obstacle's gap (K,) mm of the estimated body moved onto the measured tip, each
-        point at arc length s by s / L times the measured tip position less the estimate's (the
-        base is clamped; L the backbone's length); without a measurement the estimator accepted,
-        the estimate's own gaps.
+    def _tip_anchored_gaps(self, est: _Estimate, z: np.ndarray | None) -> np.ndarray:
+        """Each obstacle's gap (K,) mm of the estimated body moved onto the measured tip of ``z``
+        (6,), the measurement the estimator accepted (:meth:`_accepted`), each point at arc
+        length s by s / L times the measured tip position less the estimate's (the base is
+        clamped; L the backbone's length); without one (None), the estimate's own gaps.
 
         At rest the estimate's few shape parameters fit the tip's position and direction
         together and leave its tip off the measured one, a bias the settling window does not
@@ -851,7 +851,6 @@ class ClosedLoop:
         a standard deviation of 0.20 mm (up to 1.6 mm) from the estimated body, 0.13 mm (up to
         0.35 mm) from this one (user guide, "Uncertainty and the pre-flight").
         """
-        z = self._accepted(est)
         if z is None:
             return est.gaps
         tip, _ = self.estimator.tip_pose(self.encoders)
