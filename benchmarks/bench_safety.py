@@ -31,7 +31,9 @@ sphere near the start where the plant's true body leaves the model's (:func:`nea
 that about half the starts are truly unsafe though the plan is certified: ``preflight_mpc``
 counts the refusals of truly unsafe and of safe starts over these and the hybrid's runs, and the
 safe starts and their refusals by how far the true start lies above the clearance
-(``safe_by_true_margin_mm``).
+(``safe_by_true_margin_mm``), and the refusals of the same safe starts expected of a pre-flight
+whose only error is the settling window's tracker noise (``noise_floor_refused_fraction_of_safe``,
+:func:`noise_floor`): what the estimator's model error adds is the difference.
 ``--quick``: one scene per family and one parameter set per plant. Prints one JSON line.
 """
 
@@ -45,10 +47,12 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.stats import norm
 
 import tdcr_planner as tp
 from tdcr_planner.campaign.generator import generate_scenes
 from tdcr_planner.link import open_robot_link
+from tdcr_planner.sim.sensors import SensorParams
 from tdcr_planner.sim.truth import true_gaps
 
 #: Ranges the parameter sets are drawn from (uniform), per plant model; each contains the plant's
@@ -85,6 +89,7 @@ class Run:
     outcome: str
     clearance_mm: float
     true_start_mm: float
+    start_arc_mm: float = float("nan")  # arc length of the true start body's point nearest an obstacle
     min_true_mm: float = float("nan")
     verdict: str = ""
     message: str = ""
@@ -126,7 +131,11 @@ def run_one(plan: tp.Plan, family: str, plant: str, index: int, params: dict[str
     robot = tp.Robot(plant={"model": plant, **params}, source=f"<{plant} set {index}>")
     link = open_robot_link("sim", robot, period=1.0 / rate, start=plan.actuations[0], seed=seed)
     start = float(true_gaps(scene, plan.robot, link.truth().backbone).min())
-    run = Run(family, plant, index, variant or refiner, "started", scene.clearance, start)
+    s = plan.robot.backbone_arc_lengths(40)
+    point_gaps = scene.geometry.point_gaps(link.true_body(s))  # (m, K), to the body's axis
+    nearest = int(np.argmin(point_gaps.min(axis=0)))
+    run = Run(family, plant, index, variant or refiner, "started", scene.clearance, start,
+              float(s[np.argmin(point_gaps[:, nearest])]))
     lower: list[list[float]] = []
     true: list[list[float]] = []
     k = scene.n_obstacles
@@ -263,6 +272,29 @@ def _by_margin(runs: Sequence[Run]) -> dict[str, dict[str, int]]:
     return out
 
 
+def noise_floor(runs: Sequence[Run], rate: float, robot: tp.Robot) -> float | None:
+    """The expected fraction of the safe starts among ``runs`` that a pre-flight would refuse if it
+    knew the body's shape exactly and, as the anchoring does, located it by the measured tip.
+
+    Its settled gap at the nearest obstacle is then the true one plus the window's mean of the
+    tracker's noise moved by s / L (s the arc length of the true body's point nearest it): a
+    normal error of sigma ``(s / L) sigma_tip / sqrt(n)`` (``sigma_tip`` the simulated tracker's
+    per coordinate, n the settling window's estimates), so a start ``m`` mm above the clearance is
+    refused with probability ``Phi(k - m / sigma)`` at the default confidence. A lower bound of
+    what any such pre-flight refuses: the window's first poses may come late, and the other
+    obstacles are left out.
+    """
+    settings, tip = tp.SimulationSettings(), SensorParams().mocap_sigma_mm
+    n = round(settings.settle_s * rate)
+    safe = [r for r in runs if r.outcome != "not_certified" and r.true_start_mm >= r.clearance_mm]
+    if not safe or n == 0:
+        return None
+    sigma = np.array([r.start_arc_mm / robot.total_length * tip / np.sqrt(n) for r in safe])
+    margin = np.array([r.true_start_mm - r.clearance_mm for r in safe])
+    z = np.divide(margin, sigma, out=np.full_like(margin, np.inf), where=sigma > 0)
+    return round(float(np.mean(norm.cdf(settings.k_sigma - z))), 4)
+
+
 def _kept(runs: Sequence[Run]) -> float | None:
     started = [r for r in runs if r.outcome in ("started", "lost")]
     return _ratio(sum(r.min_true_mm >= r.clearance_mm for r in started), len(started))
@@ -324,6 +356,7 @@ def bench(per_family: int, n_sets: int, seed: int, rate: float = 25.0) -> dict:
         "runs", "refused", "refused_truly_unsafe", "started_truly_unsafe", "refused_fraction_of_unsafe",
         "refused_fraction_of_safe")}
     out["preflight_mpc"]["safe_by_true_margin_mm"] = _by_margin(pool)
+    out["preflight_mpc"]["noise_floor_refused_fraction_of_safe"] = noise_floor(pool, rate, tp.Robot.default())
     out["refusals"] = [{"family": r.family, "plant": r.plant, "set": r.parameter_set, "refiner": r.refiner,
                         "true_start_mm": round(r.true_start_mm, 3), "message": r.message}
                        for r in runs + near_runs if r.outcome == "refused"]

@@ -122,3 +122,23 @@ def test_safe_starts_are_counted_by_their_true_margin():
     assert bench._by_margin(runs) == {
         "0-0.1": {"safe": 1, "refused": 1}, "0.1-0.2": {"safe": 2, "refused": 1},
         "0.2-0.5": {"safe": 0, "refused": 0}, "0.5-inf": {"safe": 1, "refused": 0}}
+
+
+def test_the_noise_floor_is_the_refusal_a_perfectly_shaped_tip_anchored_body_expects():
+    robot, rate = tp.Robot.default(), 25.0
+    k = tp.SimulationSettings().k_sigma
+
+    def start(margin, arc, outcome="started"):
+        return bench.Run("bent", "friction", 0, "mpc", outcome, 2.0, 2.0 + margin, arc)
+
+    # at the clearance at the tip: refused with the bound's own confidence
+    assert bench.noise_floor([start(0.0, robot.total_length)], rate, robot) == pytest.approx(0.99, abs=1e-4)
+    # a start m above it at the tip: Phi(k - m / sigma), sigma the window's mean of the tracker's noise
+    sigma = 0.5 / np.sqrt(12)
+    from scipy.stats import norm
+    assert bench.noise_floor([start(0.2, robot.total_length)], rate, robot) == pytest.approx(
+        norm.cdf(k - 0.2 / sigma), abs=1e-4)
+    # at the clamped base the measured tip moves nothing; far above the clearance nothing is refused;
+    # unsafe starts and uncertified plans are not safe starts
+    assert bench.noise_floor([start(0.0, 0.0), start(3.0, robot.total_length)], rate, robot) == 0.0
+    assert bench.noise_floor([start(-0.1, 80.0), start(0.0, 80.0, "not_certified")], rate, robot) is None
