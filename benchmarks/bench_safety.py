@@ -248,8 +248,9 @@ def summarize(runs: Sequence[Run]) -> dict:
         "refused": len(refused), "refused_truly_unsafe": unsafe_refused,
         "started_truly_unsafe": unsafe_started,
         "refused_fraction_of_unsafe": _ratio(unsafe_refused, unsafe_refused + unsafe_started),
+        # safe starts the pre-flight judged: a reference not certified never reached it
         "refused_fraction_of_safe": _ratio(len(refused) - unsafe_refused,
-                                           len(runs) - unsafe_refused - unsafe_started),
+                                           len(started) + len(refused) - unsafe_refused - unsafe_started),
         "not_certified": sum(r.outcome == "not_certified" for r in runs),
         "coverage": _coverage(started),
         "compute_fraction_of_period": None if not fractions.size else {

@@ -78,6 +78,8 @@ def test_refusals_and_uncertified_references_are_counted_not_raised(plan, monkey
     assert out["started"] == 0 and out["refused"] == 1 and out["not_certified"] == 1
     safe_start = refused.true_start_mm >= refused.clearance_mm
     assert out["refused_truly_unsafe"] == int(not safe_start)
+    # the uncertified reference never reached the pre-flight: not a safe start it let move
+    assert out["refused_fraction_of_safe"] == (1.0 if safe_start else None)
     assert out["kept_clearance_fraction"] is None and out["compute_fraction_of_period"] is None
 
 
