@@ -33,7 +33,7 @@ counts the refusals of truly unsafe and of safe starts over these and the hybrid
 safe starts and their refusals by how far the true start lies above the clearance
 (``safe_by_true_margin_mm``), and the refusals of the same safe starts expected of a pre-flight
 whose only error is the settling window's tracker noise (``noise_floor_refused_fraction_of_safe``,
-:func:`noise_floor`): what the estimator's model error adds is the difference.
+:func:`noise_floor`): the estimator's model error and the bound's allowance for it add the rest.
 ``--quick``: one scene per family and one parameter set per plant. Prints one JSON line.
 """
 
@@ -131,7 +131,7 @@ def run_one(plan: tp.Plan, family: str, plant: str, index: int, params: dict[str
     robot = tp.Robot(plant={"model": plant, **params}, source=f"<{plant} set {index}>")
     link = open_robot_link("sim", robot, period=1.0 / rate, start=plan.actuations[0], seed=seed)
     start = float(true_gaps(scene, plan.robot, link.truth().backbone).min())
-    s = plan.robot.backbone_arc_lengths(40)
+    s = plan.robot.backbone_arc_lengths(20)  # the points of the plants' own backbone
     point_gaps = scene.geometry.point_gaps(link.true_body(s))  # (m, K), to the body's axis
     nearest = int(np.argmin(point_gaps.min(axis=0)))
     run = Run(family, plant, index, variant or refiner, "started", scene.clearance, start,
@@ -267,28 +267,30 @@ def _by_margin(runs: Sequence[Run]) -> dict[str, dict[str, int]]:
     """Safe starts and the refused ones among them per band of :data:`MARGIN_BANDS`: a bound that
     covers the estimate's error at rest must refuse those closest to the clearance."""
     out = {}
+    judged = [r for r in runs if r.outcome != "not_certified"]  # those that reached the pre-flight
     for lo, hi in MARGIN_BANDS:
-        band = [r for r in runs if lo <= r.true_start_mm - r.clearance_mm < hi]
+        band = [r for r in judged if lo <= r.true_start_mm - r.clearance_mm < hi]
         out[f"{lo:g}-{hi:g}"] = {"safe": len(band), "refused": sum(r.outcome == "refused" for r in band)}
     return out
 
 
 def noise_floor(runs: Sequence[Run], rate: float, robot: tp.Robot) -> float | None:
     """The expected fraction of the safe starts among ``runs`` that a pre-flight would refuse if it
-    knew the body's shape exactly and, as the anchoring does, located it by the measured tip.
+    knew the body's shape exactly and, as the anchoring does, located it wholly by the measured tip
+    (s / L of the tip's error at arc length s), its bound's sigma the window's noise, known.
 
     Its settled gap at the nearest obstacle is then the true one plus the window's mean of the
     tracker's noise moved by s / L (s the arc length of the true body's point nearest it): a
     normal error of sigma ``(s / L) sigma_tip / sqrt(n)`` (``sigma_tip`` the simulated tracker's
     per coordinate, n the settling window's estimates), so a start ``m`` mm above the clearance is
-    refused with probability ``Phi(k - m / sigma)`` at the default confidence. A lower bound of
-    what any such pre-flight refuses: the window's first poses may come late, and the other
-    obstacles are left out.
+    refused with probability ``Phi(k - m / sigma)`` at the default confidence. To first order:
+    late first poses, dropouts, gated poses and the other obstacles only add refusals. None when
+    no safe start, or one without the arc length of its nearest point.
     """
     settings, tip = tp.SimulationSettings(), SensorParams().mocap_sigma_mm
-    n = round(settings.settle_s * rate)
+    n = round(settings.settle_s / (1.0 / rate))  # as the loop counts the window's periods
     safe = [r for r in runs if r.outcome != "not_certified" and r.true_start_mm >= r.clearance_mm]
-    if not safe or n == 0:
+    if not safe or n == 0 or not all(np.isfinite(r.start_arc_mm) for r in safe):
         return None
     sigma = np.array([r.start_arc_mm / robot.total_length * tip / np.sqrt(n) for r in safe])
     margin = np.array([r.true_start_mm - r.clearance_mm for r in safe])

@@ -35,6 +35,7 @@ def test_one_run_is_started_and_summarized(plan):
     run = bench.run_one(plan, "bent", "friction", 0, params, "none", seed=0, rate=25.0)
     assert run.outcome == "started" and run.true_start_mm > run.clearance_mm
     assert run.verdict and np.isfinite(run.min_true_mm) and run.fractions.size > 0
+    assert 0.0 <= run.start_arc_mm <= plan.robot.total_length
     out = bench.summarize([run])
     assert out["runs"] == out["started"] == 1 and out["refused"] == 0
     assert out["kept_clearance_fraction"] == float(run.min_true_mm >= run.clearance_mm)
@@ -144,3 +145,7 @@ def test_the_noise_floor_is_the_refusal_a_perfectly_shaped_tip_anchored_body_exp
     # unsafe starts and uncertified plans are not safe starts
     assert bench.noise_floor([start(0.0, 0.0), start(3.0, robot.total_length)], rate, robot) == 0.0
     assert bench.noise_floor([start(-0.1, 80.0), start(0.0, 80.0, "not_certified")], rate, robot) is None
+    assert bench.noise_floor([start(0.3, float("nan"))], rate, robot) is None  # nothing to judge it by
+    # the margin bands count the starts the pre-flight judged, as refused_fraction_of_safe does
+    bands = bench._by_margin([start(0.05, 80.0, "not_certified"), start(0.05, 80.0, "refused")])
+    assert bands["0-0.1"] == {"safe": 1, "refused": 1}
