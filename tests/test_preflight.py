@@ -115,9 +115,9 @@ def test_run_refuses_a_start_not_clear_with_exit_3(plan, tmp_path, capsys, monke
     judge = ClosedLoop._tip_anchored_gaps
 
     def spy(self, est, z):
-        gaps = judge(self, est, z)
+        gaps, sigma, residual = judge(self, est, z)
         anchored.append(float(gaps[0]))
-        return gaps
+        return gaps, sigma, residual
 
     monkeypatch.setattr(ClosedLoop, "_tip_anchored_gaps", spy)
     scene_file = tmp_path / "scene.toml"
@@ -146,7 +146,8 @@ def test_the_junction_between_the_segments_carries_the_model_error(plan):
 def test_settle_and_confidence_are_checked(plan):
     for bad in ({"confidence": 0.4}, {"confidence": 1.0}, {"settle_s": -1.0}, {"model_sigma_mm": -0.1},
                 {"junction_sigma_mm": float("nan")}, {"settled_sigma_mm": 200.0},
-                {"settled_junction_sigma_mm": "1"}):
+                {"settled_junction_sigma_mm": "1"}, {"settle_max_s": -1.0}, {"settle_max_s": "2"},
+                {"settled_residual_factor": -0.5}):
         with pytest.raises(tp.InputError, match=next(iter(bad))):
             tp.SimulationSettings(**bad)
 
@@ -236,19 +237,85 @@ def test_a_truly_unsafe_start_beside_a_tip_the_estimate_leaves_off_is_refused(la
 
 
 def test_the_settled_bound_adds_the_model_error_at_rest_in_quadrature(plan):
-    # One seeded window judged three ways: the same mean gap, and sigma^2 differing by
-    # settled_sigma_mm^2 + (settled_junction_sigma_mm w)^2 alone (LoopSettings).
+    # One seeded window judged four ways (one window each: settle_max_s None): the same mean gap, and
+    # sigma^2 differing by settled_sigma_mm^2 + (settled_junction_sigma_mm w)^2 +
+    # (settled_residual_factor r w)^2 alone (LoopSettings).
     s_mm = plan.robot.geometry.L1
-    bare = _refusal(plan, *_beside(plan, s_mm)[:2], settled_sigma_mm=0.0, settled_junction_sigma_mm=0.0)
-    unit = _refusal(plan, *_beside(plan, s_mm)[:2], settled_sigma_mm=0.0, settled_junction_sigma_mm=1.0)
-    default = _refusal(plan, *_beside(plan, s_mm)[:2])
+    none = {"settled_sigma_mm": 0.0, "settled_junction_sigma_mm": 0.0, "settled_residual_factor": 0.0,
+            "settle_max_s": None}
+    bare = _refusal(plan, *_beside(plan, s_mm)[:2], **none)
+    unit = _refusal(plan, *_beside(plan, s_mm)[:2], **{**none, "settled_junction_sigma_mm": 1.0})
+    fit = _refusal(plan, *_beside(plan, s_mm)[:2], **{**none, "settled_residual_factor": 1.0})
+    default = _refusal(plan, *_beside(plan, s_mm)[:2], settle_max_s=None)
     np.testing.assert_allclose(default.gap_mm, bare.gap_mm)
     w2 = unit.gap_sigma_mm[0] ** 2 - bare.gap_sigma_mm[0] ** 2  # the junction's weight, squared
     assert 0.25 < w2 <= 1.0 + 1e-9
+    rw2 = fit.gap_sigma_mm[0] ** 2 - bare.gap_sigma_mm[0] ** 2  # (tip residual x weight)^2, mm^2
+    assert rw2 > 0.01 ** 2  # this robot's shape is one the estimate cannot fit at rest
     settings = tp.LoopSettings()
     assert default.gap_sigma_mm[0] ** 2 - bare.gap_sigma_mm[0] ** 2 == pytest.approx(
-        settings.settled_sigma_mm ** 2 + settings.settled_junction_sigma_mm ** 2 * w2, rel=1e-9)
+        settings.settled_sigma_mm ** 2 + settings.settled_junction_sigma_mm ** 2 * w2
+        + settings.settled_residual_factor ** 2 * rw2, rel=1e-9)
     np.testing.assert_allclose(default.gap_lower_mm, default.gap_mm - settings.k_sigma * default.gap_sigma_mm)
+
+
+def test_the_tip_residual_is_the_length_of_its_mean_less_its_noise():
+    from tdcr_planner.control.loop import _less_noise
+
+    rng = np.random.default_rng(0)
+    noise = rng.normal(0.0, 0.5, (2000, 3))
+    assert _less_noise(noise) < 0.05  # pure noise: nothing the shape cannot fit
+    assert _less_noise(noise + [0.6, 0.0, 0.8]) == pytest.approx(1.0, abs=0.03)
+    assert _less_noise(np.array([[1.0, 0, 0], [1.0, 0, 0]])) == pytest.approx(1.0)
+
+
+def test_an_undecided_start_is_held_on_and_its_rows_end_at_minus_one(plan, tmp_path, monkeypatch):
+    # The bound judged per window is stubbed: undecided after the first window, then decided either
+    # way; the rows of every window are logged, numbered back from -1, before the first motion cycle.
+    from tdcr_planner.control import loop as loop_module
+
+    def judged(verdicts):
+        calls = []
+
+        def settled(self, window):
+            calls.append(len(window))
+            mean = verdicts[min(len(calls), len(verdicts)) - 1]
+            return np.full(self.scene.n_obstacles, mean), np.full(self.scene.n_obstacles, 0.1)
+        return calls, settled
+
+    k = tp.LoopSettings().k_sigma
+    clear, undecided, unsafe = 2.0 + k * 0.1 + 0.01, 2.0, 2.0 - k * 0.1 - 0.01
+    for verdicts, windows, moves in (([undecided, clear], 2, True), ([undecided, unsafe], 2, False),
+                                     ([unsafe], 1, False), ([undecided], 4, False)):
+        calls, settled = judged(verdicts)
+        monkeypatch.setattr(loop_module.ClosedLoop, "_settled_gaps", settled)
+        log = tmp_path / f"run{len(verdicts)}{windows}{moves}.csv"
+        settings = tp.SimulationSettings(max_cycles=2)
+        if moves:
+            res = tp.simulate(plan, seed=0, log=log, settings=settings)
+            assert res.cycles == 2
+        else:
+            with pytest.raises(tp.StartNotClearError, match=rf"settling window of {windows * 0.48:.2f} s"):
+                tp.simulate(plan, seed=0, log=log, settings=settings)
+        assert calls == [12 * (i + 1) for i in range(windows)]  # judged on all the windows so far
+        rows = read_run_log(log)
+        settle = np.asarray(rows["status"]) == "settle"
+        np.testing.assert_array_equal(np.asarray(rows["cycle"])[settle], np.arange(-12 * windows, 0))
+        assert np.all(np.asarray(rows["t"])[settle] < 0) and settle.sum() == 12 * windows
+        assert settle.all() != moves  # motion rows follow only a start that was let move
+    # held on only by settle_max_s: one window without it, or shorter than two, and among moving
+    # obstacles (whose clock the settling rows' indices are)
+    monkeypatch.setattr(loop_module.ClosedLoop, "_settled_gaps", judged([undecided])[1])
+    for most in (None, 0.9):
+        with pytest.raises(tp.StartNotClearError, match=r"settling window of 0.48 s"):
+            tp.simulate(plan, seed=0, settings=tp.SimulationSettings(settle_max_s=most))
+    link = SimLink(plan.robot, rng=0, q_a0=plan.actuations[0])
+    loop = ClosedLoop(plan, link, CONTROLLERS["mpc"](plan.robot, plan.scene, 0.04),
+                      settings=tp.SimulationSettings())
+    assert loop._settling_windows(12) == 4
+    loop.world = object()  # a moving world
+    assert loop._settling_windows(12) == 1
+
 
 @pytest.mark.slow
 def test_over_udp_a_start_not_clear_is_refused_before_any_command(plan, monkeypatch):
@@ -313,3 +380,22 @@ def test_run_stops_with_exit_6_when_the_clearance_is_not_restored_in_time(plan, 
             tp.simulate(plan, _deformed_start_scene(plan), seed=0, force=True,
                         settings=tp.SimulationSettings(recover_s=0.01))
     assert not isinstance(info.value, ValueError) and info.value.obstacle == 0 and info.value.cycle == 0
+
+
+def test_the_settled_covariance_is_that_of_the_anchored_body(plan):
+    # Each sigma point's body is moved onto the measured tip as the estimate's is: beside the tip the
+    # filter's covariance then says little of the gap, which the measured tip locates.
+    scene, link, _ = _beside(plan, plan.robot.total_length)
+    loop = ClosedLoop(plan, link, CONTROLLERS["mpc"](plan.robot, scene, 0.04), scene=scene)
+    with loop:
+        loop.start()
+        est = loop._estimate()
+        z = loop._accepted(est)
+        gaps, sigma, residual = loop._tip_anchored_gaps(est, z)
+    tip, _ = loop.estimator.tip_pose(loop.encoders)
+    s = np.asarray(loop.controller.arc_lengths)
+    moved = est.body + (s / plan.robot.total_length)[:, None] * (z[:3] - tip)
+    np.testing.assert_allclose(gaps, scene.geometry.gaps(moved, 0.5 * plan.robot.outer_diameter), atol=1e-9)
+    np.testing.assert_allclose(residual, z[:3] - tip, atol=1e-9)
+    assert 0.0 <= sigma[0] < 0.2 * est.sigma_p[0]
+    assert loop._tip_anchored_gaps(est, None)[1] is est.sigma_p  # no measurement: the estimate's own

@@ -64,6 +64,8 @@ def test_open_loop_collides_with_exit_code_4(plan_file, tmp_path, capsys):
      "--tracking-filter-s applies to the mpc refiner only, not none"),
     (["--tracking-filter-s", "-1"], "tdcr-planner run: error: argument --tracking-filter-s: -1 is out of "
         "range (allowed: [0, 60] s)"),
+    (["--settle-max-s", "-0.5"], "tdcr-planner run: error: argument --settle-max-s: -0.5 is out of "
+        "range (allowed: [0, 60] s)"),
     (["--rate", "0"], "tdcr-planner run: error: argument --rate: 0 is out of range (allowed: (0, 1000] Hz)"),
     (["--rate", "inf"], "tdcr-planner run: error: argument --rate: inf is not a finite number"
         " (allowed: (0, 1000] Hz)"),
@@ -88,6 +90,21 @@ def test_refiner_flags_reach_the_refiner(plan_file, tmp_path, monkeypatch):
     main(["run", "--plan", str(plan_file), "--log", str(tmp_path / "x.csv"), "--tracking-filter-s", "0",
           "--k-obs", "500"])
     assert seen == {"tracking_filter_s": 0.0, "k_obs": 500.0}
+
+
+def test_settling_flags_reach_the_pre_flight(plan_file, tmp_path, monkeypatch):
+    import tdcr_planner.pipeline as pipeline
+
+    seen = []
+
+    def spy(plan, scene, refiner, *args, settings, **kwargs):
+        seen.append((settings.settle_s, settings.settle_max_s))
+        raise KeyboardInterrupt  # nothing more to run
+
+    monkeypatch.setattr(pipeline, "simulate", spy)
+    for argv in ([], ["--settle-s", "1", "--settle-max-s", "3"]):
+        main(["run", "--plan", str(plan_file), "--log", str(tmp_path / "x.csv"), *argv])
+    assert seen == [(0.5, 2.0), (1.0, 3.0)]
 
 
 def test_missing_plan_file(tmp_path, capsys):

@@ -40,7 +40,9 @@ Pre-flight (:meth:`ClosedLoop.start`): before the first motion command the start
 window's mean estimate, its body anchored at the measured tip, whose noise the window averages,
 less k of its sigma: :class:`LoopSettings`)
 is compared with the scene's clearance: below it, :class:`~tdcr_planner.errors.StartNotClearError`,
-after a hold and bye, unless forced.
+after a hold and bye, unless forced; undecided (the lower bound below the clearance, the upper
+bound above it), held on by further windows up to ``settle_max_s``. The settling's rows are
+logged when it ends, numbered back from -1.
 
 The cycle counter and the reference's progress are apart (:attr:`ClosedLoop.cycle`,
 :attr:`ClosedLoop.progress`): with ``recover_s`` set and a controller that restores clearance,
@@ -57,7 +59,7 @@ from __future__ import annotations
 import time
 import warnings
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal, NamedTuple, Self
 
@@ -298,7 +300,8 @@ class _Estimate(NamedTuple):
     """One estimator cycle (:meth:`ClosedLoop._estimate`): the tip measurement (6,) or None, the
     estimated body (m, 3) mm, per obstacle the gap, its sigma and its lower bound (K,) mm, the
     compute time, ms, and per obstacle the part of its sigma from the filter's covariance, mm, and
-    the junction's weight (:func:`junction_weight`) at its nearest body point (K,)."""
+    the junction's weight (:func:`junction_weight`) at its nearest body point (K,); in the settling
+    window also the accepted measurement's tip less the estimate's (:meth:`ClosedLoop._settle`)."""
 
     z: np.ndarray | None
     body: np.ndarray
@@ -308,6 +311,7 @@ class _Estimate(NamedTuple):
     ms: float
     sigma_p: np.ndarray
     junction: np.ndarray
+    tip_residual: np.ndarray | None = None  # the settling window's: measured tip less the estimate's (3,) mm
 
 
 def junction_weight(robot: Robot, s: ArrayLike) -> np.ndarray:
@@ -334,6 +338,15 @@ def _true_gaps(
                                                "parameters or state are out of any physical range)")
     return true_gaps(scene, robot, pts), pts
 
+
+
+def _less_noise(residuals: np.ndarray) -> float:
+    """The length of the mean of residuals (n, 3) less what their noise gives it: ``sqrt(max(0,
+    |mean|^2 - trace(cov) / n))``, mm (the expected squared length of a mean of pure noise is
+    ``trace(cov) / n``)."""
+    mean = residuals.mean(axis=0)
+    noise = residuals.var(axis=0, ddof=1).sum() / len(residuals)
+    return float(np.sqrt(max(0.0, float(mean @ mean) - noise)))
 
 
 @dataclass(frozen=True)
@@ -368,19 +381,25 @@ class LoopSettings:
         in quadrature, with ``w`` 1 over the rigid link between the segments, falling linearly to
         0 at the base and at the middle of segment 2 (:func:`junction_weight`), mm. Not part of
         the pre-flight's bound: a robot holding its start has not moved.
-    settled_sigma_mm, settled_junction_sigma_mm : float
-        The pre-flight's model error, mm: the robot holds still over the settling window, so the
+    settled_sigma_mm, settled_junction_sigma_mm, settled_residual_factor : float
+        The pre-flight's model error: the robot holds still over the settling window, so the
         window's mean estimated gap is judged, each estimate's body first anchored at the tip
         position it measured (moved by s / L times the measured tip less the estimate's: the
         estimate's tip stays off the measured one at rest, a bias the window does not average out),
-        its sigma ``sqrt(sigma_P^2 + settled_sigma_mm^2 + (settled_junction_sigma_mm w)^2 +
-        s_w^2 / n)``, ``s_w`` the anchored gap's standard deviation over the window's n estimates
-        (the cycle-to-cycle noise, of the measured tip where it is anchored, that
-        ``model_sigma_mm`` covers in a single estimate) and ``w`` the junction's weight as above.
-        The two are the part of the model error that does not average out at rest, before any
-        motion built up hysteresis; they are set by the measured coverage of the true settled gap
-        by this bound at the nearest obstacle, on held starts of simulated robots other than the
-        benchmark's (user guide, command-line tour, "Uncertainty and the pre-flight").
+        its sigma ``sqrt(sigma_A^2 + settled_sigma_mm^2 + (settled_junction_sigma_mm w)^2 +
+        (settled_residual_factor r w)^2 + s_w^2 / n)``: ``sigma_A`` the filter's covariance pushed
+        through the anchored body (each sigma point's body anchored at the same measured tip, the
+        last estimate's), ``w`` the junction's weight as above, ``r`` the tip residual, mm: the
+        length of the window's mean measured tip less the estimate's, less its noise
+        (``sqrt(max(0, |mean|^2 - trace(cov) / n))``), what the estimate's shape cannot fit, which
+        grows with its error between the segments (on friction robots far from the model, the
+        correlation of the two was 0.84), and ``s_w`` the anchored gap's standard deviation over
+        the window's n estimates (the cycle-to-cycle noise, of the measured tip where it is
+        anchored, that ``model_sigma_mm`` covers in a single estimate). mm, mm and a factor:
+        the part of the model error that does not average out at rest, before any motion built
+        up hysteresis; set by the measured coverage of the true settled gap by this bound at the
+        nearest obstacle, on held starts of simulated robots other than the benchmark's
+        (``benchmarks/README.md``, "The pre-flight's refusals of safe starts").
     settle_s : float
         The pre-flight: the start is held this long (whole periods, rounded) with the estimator
         running before the first motion command, and then each obstacle's settled gap lower
@@ -389,6 +408,13 @@ class LoopSettings:
         0 (the default of a session built by hand, which starts as its caller decides) skips the
         settling and the check; :class:`~tdcr_planner.pipeline.SimulationSettings`, and so
         :func:`tdcr_planner.simulate`, ``run`` and ``move``, settle 0.5 s.
+    settle_max_s : float or None
+        While the pre-flight is undecided after a window (an obstacle's lower bound below the
+        clearance, and every obstacle's upper bound ``mean + k sigma`` above it), the start is held
+        for one more window of ``settle_s`` and judged on all of them, up to this many seconds in
+        all (whole windows); an obstacle whose upper bound is below the clearance refuses at
+        once. None, or less than two windows: one window. Among moving obstacles one window
+        always (the world does not wait). :class:`~tdcr_planner.pipeline.SimulationSettings`: 2 s.
     recover_s : float or None
         With a controller that restores clearance (:attr:`Controller.restores_clearance`, the MPC):
         while a gap's lower bound is below the scene's clearance the reference's progress is held
@@ -414,11 +440,13 @@ class LoopSettings:
     checks: CheckSettings = field(default_factory=CheckSettings)
     confidence: float = 0.99
     settle_s: float = 0.0
+    settle_max_s: float | None = None
     recover_s: float | None = None
     model_sigma_mm: float = 0.7
     junction_sigma_mm: float = 1.6
-    settled_sigma_mm: float = 0.05
+    settled_sigma_mm: float = 0.1
     settled_junction_sigma_mm: float = 0.6
+    settled_residual_factor: float = 1.0
     goal_filter_s: float = 0.4
     replan: ReplanSettings = field(default_factory=ReplanSettings)
     prediction: PredictionSettings = field(default_factory=PredictionSettings)
@@ -430,10 +458,11 @@ class LoopSettings:
         if not (isinstance(self.confidence, int | float) and 0.5 < self.confidence < 1.0):
             raise InputError(f"confidence must be a probability in (0.5, 1), got {self.confidence!r}")
         for name in ("model_sigma_mm", "junction_sigma_mm", "settled_sigma_mm",
-                     "settled_junction_sigma_mm"):
+                     "settled_junction_sigma_mm", "settled_residual_factor"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and 0.0 <= value <= 100.0):
-                raise InputError(f"{name} must be a number of mm in [0, 100], got {value!r}")
+                unit = "" if name == "settled_residual_factor" else " of mm"
+                raise InputError(f"{name} must be a number{unit} in [0, 100], got {value!r}")
         if self.recover_s is not None and not (isinstance(self.recover_s, int | float)
                                                and 0.0 < self.recover_s <= 600.0):
             raise InputError(f"recover_s must be None or a number of seconds in (0, 600], "
@@ -443,6 +472,10 @@ class LoopSettings:
                              f"got {self.goal_filter_s!r}")
         if not (isinstance(self.settle_s, int | float) and 0.0 <= self.settle_s <= 60.0):
             raise InputError(f"settle_s must be a number of seconds in [0, 60], got {self.settle_s!r}")
+        if self.settle_max_s is not None and not (isinstance(self.settle_max_s, int | float)
+                                                  and 0.0 <= self.settle_max_s <= 60.0):
+            raise InputError(f"settle_max_s must be None or a number of seconds in [0, 60], "
+                             f"got {self.settle_max_s!r}")
 
     @property
     def k_sigma(self) -> float:
@@ -767,38 +800,63 @@ class ClosedLoop:
 
     def _preflight(self) -> None:
         """Hold the start for ``settings.settle_s`` with the estimator running, then check each
-        obstacle's settled gap lower bound against the scene's clearance (:class:`StartNotClearError`)."""
+        obstacle's settled gap lower bound against the scene's clearance (:class:`StartNotClearError`);
+        held on by further windows while undecided (``settings.settle_max_s``).
+
+        The rows of the settling are logged once it ends, so that their negative cycle indices
+        end at -1 before the first motion cycle however long it held (their commands all hold
+        the start); an exception ends it too, and its rows are logged before it propagates.
+        """
         n = round(self.settings.settle_s / self.link.period)
         if n == 0:
             return
+        looks = self._settling_windows(n)
         hold = self.encoders.copy()  # where the robot stands: holding it moves nothing
-        window = []
-        for i in range(-n, 0):
-            window.append(self._settle(i, hold))
-            self._settled += 1
-        gaps, sigma = self._settled_gaps(window)
-        lower, required = gaps - self.k_sigma * sigma, self.scene.clearance
-        if not lower.size or lower.min() >= required:
-            return
+        window: list[_Estimate] = []
+        rows: list[Cycle] = []
+        required = self.scene.clearance
+        try:
+            for _ in range(looks):
+                for _ in range(n):
+                    # provisional index: final with one window (a moving world's clock), else renumbered
+                    window.append(self._settle(len(rows) - n * looks, hold, rows))
+                    self._settled += 1
+                gaps, sigma = self._settled_gaps(window)
+                lower, upper = gaps - self.k_sigma * sigma, gaps + self.k_sigma * sigma
+                if not lower.size or lower.min() >= required:
+                    return
+                if upper.min() < required:
+                    break
+        finally:
+            for i, cycle in enumerate(rows):
+                self.recorder.settling(replace(cycle, index=i - len(rows)))
         j = int(np.argmin(lower))
         message = (f"the robot's estimated body at the start is {lower[j]:.2f} mm from obstacle #{j} "
                    f"(required {required:g} mm; the estimated gap {gaps[j]:.2f} mm, its mean over the "
-                   f"settling window with the body anchored at the measured tip, less {self.k_sigma:.2f} "
-                   f"sigma of {sigma[j]:.2f} mm, confidence "
+                   f"settling window of {len(rows) * self.link.period:.2f} s with the body anchored at "
+                   f"the measured tip, less {self.k_sigma:.2f} sigma of {sigma[j]:.2f} mm, confidence "
                    f"{self.settings.confidence:g})")
         if not self.force:
             raise StartNotClearError(f"{message}; nothing moved", j, lower, gaps, sigma, required)
         warnings.warn(f"moving anyway: {message}", StartNotClearWarning, stacklevel=4)
 
+    def _settling_windows(self, n: int) -> int:
+        """How many windows of n periods the pre-flight may hold (``settings.settle_max_s``)."""
+        most = self.settings.settle_max_s
+        if most is None or self.world is not None:
+            return 1
+        return max(1, round(most / self.link.period) // n)
+
     def _settled_gaps(self, window: list[_Estimate]) -> tuple[np.ndarray, np.ndarray]:
         """Each obstacle's gap at the held start and its sigma (K,) mm, from the settling window.
 
         The robot holds still, so its estimates differ by the estimate's noise alone: their mean,
-        with the settled sigma of :class:`LoopSettings` (the last estimate's covariance and
-        junction weight). The window's estimates are :meth:`_settle`'s, their gaps those of the
-        body anchored at the measured tip; those that took no measurement (a late tracker's first
-        periods, a dropout, a gated pose: the prior's body) are left out, unless none took one.
-        One estimate measures no noise: its own gap and sigma.
+        with the settled sigma of :class:`LoopSettings` (the last estimate's anchored covariance
+        and junction weight, the window's tip residual). The window's estimates are
+        :meth:`_settle`'s, their gaps those of the body anchored at the measured tip; those that
+        took no measurement (a late tracker's first periods, a dropout, a gated pose: the
+        prior's body) are left out, unless none took one. One estimate measures no noise: its
+        own gap and sigma.
         """
         window = [e for e in window if e.z is not None] or window[-1:]
         last = window[-1]
@@ -807,19 +865,23 @@ class ClosedLoop:
         gaps = np.array([e.gaps for e in window])  # (n, K), each anchored at its measured tip
         noise = gaps.var(axis=0, ddof=1) / len(window)
         settings = self.settings
-        model = np.hypot(settings.settled_sigma_mm, settings.settled_junction_sigma_mm * last.junction)
+        residual = _less_noise(np.array([e.tip_residual for e in window]))
+        junction = np.hypot(settings.settled_junction_sigma_mm, settings.settled_residual_factor * residual)
+        model = np.hypot(settings.settled_sigma_mm, junction * last.junction)
         sigma = np.sqrt(last.sigma_p ** 2 + model ** 2 + noise)
         return gaps.mean(axis=0), sigma
 
-    def _settle(self, index: int, hold: np.ndarray) -> _Estimate:
-        """One cycle of the settling window (``index`` < 0): estimate, log, send ``hold`` (5,) mm.
+    def _settle(self, index: int, hold: np.ndarray, rows: list[Cycle]) -> _Estimate:
+        """One cycle of the settling window (``index`` < 0): estimate, send ``hold`` (5,) mm; the
+        cycle is put in ``rows`` before its command leaves, for :meth:`_preflight` to log.
 
-        Returns the estimate with the gaps of :meth:`_tip_anchored_gaps` (the log keeps the
-        estimate's own), its measurement None unless the estimator accepted one."""
+        Returns the estimate with the gaps and covariance of :meth:`_tip_anchored_gaps` and its
+        tip residual (the cycle's row keeps the estimate's own), its measurement None unless the
+        estimator accepted one."""
         self._observe(index)
         fb, est = self.feedback, self._estimate()
         accepted = self._accepted(est)
-        anchored = self._tip_anchored_gaps(est, accepted)
+        anchored, sigma_a, residual = self._tip_anchored_gaps(est, accepted)
         res = RefinerResult(x=np.zeros((1, 5)), fun=0.0, nit=0, status="settle", success=True,
                             message="pre-flight: holding the start", solve_time=0.0, command=hold,
                             rate=np.zeros(5))
@@ -830,19 +892,23 @@ class ClosedLoop:
                       sent=self.link.limit(hold), est_gaps=est.gaps, true_body=true_body, true_gaps=true_gap,
                       estimator_ms=est.ms, refiner_ms=0.0, est_gap_sigma=est.sigma, est_gap_lower=est.lower,
                       obstacles=None if self.world is None else self.world.positions.copy())
-        self.recorder.settling(cycle)  # logged before it leaves, as every command
+        rows.append(cycle)
         self.link.send(hold)
         seq = self.link.sent_seq
         if seq is not None:
             self.checks.sent(seq, cycle.sent)
         self._next_feedback(index + 1)
-        return est._replace(gaps=anchored, z=accepted)
+        return est._replace(gaps=anchored, z=accepted, sigma_p=sigma_a, tip_residual=residual)
 
-    def _tip_anchored_gaps(self, est: _Estimate, z: np.ndarray | None) -> np.ndarray:
+    def _tip_anchored_gaps(self, est: _Estimate, z: np.ndarray | None
+                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """Each obstacle's gap (K,) mm of the estimated body moved onto the measured tip of ``z``
         (6,), the measurement the estimator accepted (:meth:`_accepted`), each point at arc
         length s by s / L times the measured tip position less the estimate's (the base is
-        clamped; L the backbone's length); without one (None), the estimate's own gaps.
+        clamped; L the backbone's length); the filter's covariance of it (K,) mm, each sigma
+        point's body moved onto the same measured tip from its own; and the measured tip less the
+        estimate's (3,) mm. Without a measurement (None): the estimate's own gaps and covariance,
+        and no residual.
 
         At rest the estimate's few shape parameters fit the tip's position and direction
         together and leave its tip off the measured one, a bias the settling window does not
@@ -852,11 +918,14 @@ class ClosedLoop:
         0.35 mm) from this one (user guide, "Uncertainty and the pre-flight").
         """
         if z is None:
-            return est.gaps
-        tip, _ = self.estimator.tip_pose(self.encoders)
+            return est.gaps, est.sigma_p, None
         s = np.asarray(self.controller.arc_lengths, dtype=float)
-        body = est.body + np.clip(s / self.robot.total_length, 0.0, 1.0)[:, None] * (z[:3] - tip)
-        return self.known.geometry.gaps(body, 0.5 * self.robot.outer_diameter)
+        length = self.robot.total_length
+        bodies = self.estimator.body_sigma_points(np.append(s, length), self.encoders)  # row 0: the estimate
+        tips, bodies = bodies[:, -1], bodies[:, :-1]
+        moved = bodies + np.clip(s / length, 0.0, 1.0)[None, :, None] * (z[:3] - tips)[:, None, :]
+        gaps, sigma = self.estimator.spread(self.known.geometry.gaps(moved, 0.5 * self.robot.outer_diameter))
+        return gaps, sigma, z[:3] - tips[0]
 
     def _next_feedback(self, cycle: int) -> None:
         """Wait for the next period (on a realtime link) and take its checked feedback; ``cycle``

@@ -169,6 +169,7 @@ FLAG_RANGES: dict[str, Range] = {
     "--obstacles": Range(0, 1e4, integer=True), "--clearance": Range(0, 1000, "mm"),
     "--tol-mm": Range(0, 1e3, "mm", lo_open=True),
     "--confidence": Range(0.5, 1, lo_open=True, hi_open=True), "--settle-s": Range(0, 60, "s"),
+    "--settle-max-s": Range(0, 60, "s"),
     "--recover-s": Range(0, 600, "s", lo_open=True),
     "--tracker-latency-ms": Range(0, 10000, "ms"), "--tracker-noise-mm": Range(0, 1000, "mm"),
     "--mocap-latency-ms": Range(0, 10000, "ms"),

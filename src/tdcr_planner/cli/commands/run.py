@@ -12,7 +12,8 @@ the user is asked first (yes runs it, as ``--force`` would), elsewhere the messa
 Pre-flight: before the first motion command the start is held for ``--settle-s`` (default
 0.5 s) with the estimator running; then, when an obstacle's settled gap lower bound (the
 window's mean estimated gap - k sigma, k = Phi^-1(``--confidence``)) is below the scene's
-clearance, the run is refused with
+clearance (held on by further windows while its upper bound is above it, up to
+``--settle-max-s``, default 2 s), the run is refused with
 exit 3 ("the robot's estimated body at the start is X mm from obstacle #k (required E mm)";
 hold and bye sent, nothing moved) unless ``--force``.
 
@@ -146,6 +147,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="pre-flight: hold the start this long with the estimator running, then refuse to "
                         f"move (exit {EXIT_NOT_CERTIFIED}) when an obstacle's gap lower bound is below the "
                         "scene's clearance (default 0.5 s; 0 skips the check)")
+    p.add_argument("--settle-max-s", type=flag("--settle-max-s"), default=2.0,
+                   help="pre-flight: while undecided (a lower bound below the clearance, every upper bound "
+                        "above it) hold the start for further windows of --settle-s, up to this long in all "
+                        "(default 2 s; less than two windows: one; among moving obstacles always one)")
     p.add_argument("--recover-s", type=flag("--recover-s"), default=2.0,
                    help="with --refiner mpc: while an obstacle's gap lower bound is below the clearance the "
                         "plan's progress is held as the refiner pushes away; not restored within this long, "
@@ -245,7 +250,8 @@ def _settings(args: argparse.Namespace, markers: Iterable[float] | None) -> Simu
     return SimulationSettings(speed=args.speed, tip_speed=args.tip_speed, hold_s=args.hold,
                               refiner_options=_refiner_options(args),
                               overwrite=args.overwrite, markers=None if markers is None else tuple(markers),
-                              confidence=args.confidence, settle_s=args.settle_s, recover_s=args.recover_s,
+                              confidence=args.confidence, settle_s=args.settle_s,
+                              settle_max_s=args.settle_max_s, recover_s=args.recover_s,
                               tracker_latency_ms=args.tracker_latency_ms,
                               tracker_noise_mm=args.tracker_noise_mm, replan=replan, live=args.live,
                               progress=None)  # the command draws its own bar
