@@ -274,28 +274,51 @@ def _by_margin(runs: Sequence[Run]) -> dict[str, dict[str, int]]:
     return out
 
 
-def noise_floor(runs: Sequence[Run], rate: float, robot: tp.Robot) -> float | None:
+def noise_floor(runs: Sequence[Run], rate: float, robot: tp.Robot,
+                settings: tp.SimulationSettings | None = None, draws: int = 4000) -> float | None:
     """The expected fraction of the safe starts among ``runs`` that a pre-flight would refuse if it
     knew the body's shape exactly and, as the anchoring does, located it wholly by the measured tip
     (s / L of the tip's error at arc length s), its bound's sigma the window's noise, known.
 
-    Its settled gap at the nearest obstacle is then the true one plus the window's mean of the
-    tracker's noise moved by s / L (s the arc length of the true body's point nearest it): a
-    normal error of sigma ``(s / L) sigma_tip / sqrt(n)`` (``sigma_tip`` the simulated tracker's
-    per coordinate, n the settling window's estimates), so a start ``m`` mm above the clearance is
-    refused with probability ``Phi(k - m / sigma)`` at the default confidence. To first order:
-    late first poses, dropouts, gated poses and the other obstacles only add refusals. None when
-    no safe start, or one without the arc length of its nearest point.
+    Its settled gap at the nearest obstacle is then the true one plus the mean of the tracker's
+    noise over the poses so far, moved by s / L (s the arc length of the true body's point nearest
+    it): a normal error of sigma ``(s / L) sigma_tip / sqrt(n)`` (``sigma_tip`` the simulated
+    tracker's per coordinate, n the poses), judged as the loop judges it (``settings``, default
+    :class:`~tdcr_planner.SimulationSettings`: the lower bound mean - k sigma at least the clearance
+    moves; with ``settle_max_s`` an undecided start, neither that nor the upper bound below the
+    clearance, is held for further windows). With one window a start ``m`` mm above the clearance
+    is refused with probability ``Phi(k - m / sigma)``; held on, the windows' means are drawn
+    (``draws`` per start, seeded). To first order: late first poses, dropouts, gated poses and the
+    other obstacles only add refusals. None when no safe start, or one without the arc length of its
+    nearest point.
     """
-    settings, tip = tp.SimulationSettings(), SensorParams().mocap_sigma_mm
+    settings = tp.SimulationSettings() if settings is None else settings
+    tip, k = SensorParams().mocap_sigma_mm, settings.k_sigma
     n = round(settings.settle_s / (1.0 / rate))  # as the loop counts the window's periods
     safe = [r for r in runs if r.outcome != "not_certified" and r.true_start_mm >= r.clearance_mm]
     if not safe or n == 0 or not all(np.isfinite(r.start_arc_mm) for r in safe):
         return None
-    sigma = np.array([r.start_arc_mm / robot.total_length * tip / np.sqrt(n) for r in safe])
-    margin = np.array([r.true_start_mm - r.clearance_mm for r in safe])
-    z = np.divide(margin, sigma, out=np.full_like(margin, np.inf), where=sigma > 0)
-    return round(float(np.mean(norm.cdf(settings.k_sigma - z))), 4)
+    most = settings.settle_max_s
+    looks = 1 if most is None else max(1, round(most / (1.0 / rate)) // n)
+    rng = np.random.default_rng(0)
+    refused = []
+    for r in safe:
+        margin, pose = r.true_start_mm - r.clearance_mm, r.start_arc_mm / robot.total_length * tip
+        if pose == 0.0:  # at the clamped base the measured tip moves nothing: the gap exactly
+            refused.append(0.0)
+            continue
+        if looks == 1:
+            refused.append(float(norm.cdf(k - margin / (pose / np.sqrt(n)))))
+            continue
+        count = n * np.arange(1, looks + 1)
+        mean = margin + np.cumsum(rng.normal(0.0, pose, (draws, n * looks)), axis=1)[:, count - 1] / count
+        half = k * pose / np.sqrt(count)  # (looks,)
+        go, out = mean - half >= 0.0, mean + half < 0.0
+        decided = go | out
+        decided[:, -1] = True  # the last window decides
+        first = np.argmax(decided, axis=1)
+        refused.append(float(np.mean(~go[np.arange(draws), first])))
+    return round(float(np.mean(refused)), 4)
 
 
 def _kept(runs: Sequence[Run]) -> float | None:

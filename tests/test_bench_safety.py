@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.stats import norm
 
 import tdcr_planner as tp
 from tdcr_planner.campaign.generator import generate_scene
@@ -134,18 +135,27 @@ def test_the_noise_floor_is_the_refusal_a_perfectly_shaped_tip_anchored_body_exp
     def start(margin, arc, outcome="started"):
         return bench.Run("bent", "friction", 0, "mpc", outcome, 2.0, 2.0 + margin, arc)
 
-    # at the clearance at the tip: refused with the bound's own confidence
-    assert bench.noise_floor([start(0.0, robot.total_length)], rate, robot) == pytest.approx(0.99, abs=1e-4)
+    # one window, at the clearance at the tip: refused with the bound's own confidence
+    assert bench.noise_floor([start(0.0, robot.total_length)], rate, robot,
+                             tp.SimulationSettings(settle_max_s=None)) == pytest.approx(0.99, abs=1e-4)
     # a start m above it at the tip: Phi(k - m / sigma), sigma the window's mean of the tracker's noise
     sigma = 0.5 / np.sqrt(12)
-    from scipy.stats import norm
-    assert bench.noise_floor([start(0.2, robot.total_length)], rate, robot) == pytest.approx(
+    one = tp.SimulationSettings(settle_max_s=None)
+    assert bench.noise_floor([start(0.2, robot.total_length)], rate, robot, one) == pytest.approx(
         norm.cdf(k - 0.2 / sigma), abs=1e-4)
     # at the clamped base the measured tip moves nothing; far above the clearance nothing is refused;
     # unsafe starts and uncertified plans are not safe starts
     assert bench.noise_floor([start(0.0, 0.0), start(3.0, robot.total_length)], rate, robot) == 0.0
     assert bench.noise_floor([start(-0.1, 80.0), start(0.0, 80.0, "not_certified")], rate, robot) is None
     assert bench.noise_floor([start(0.3, float("nan"))], rate, robot) is None  # nothing to judge it by
+    # held on while undecided (the default, 2 s in windows of 0.5 s): the windows' means drawn. Starts
+    # within the one-window bound of the clearance move in a later window in some draws, so fewer
+    # are refused than in one window.
+    at_tip = [start(m, robot.total_length) for m in (0.0, 0.2)]
+    held, single = bench.noise_floor(at_tip, rate, robot), bench.noise_floor(at_tip, rate, robot, one)
+    assert single == pytest.approx(np.mean([0.99, norm.cdf(k - 0.2 / sigma)]), abs=1e-4)
+    assert 0.5 < held < single
+    assert bench.noise_floor(at_tip, rate, robot) == held  # seeded
     # the margin bands count the starts the pre-flight judged, as refused_fraction_of_safe does
     bands = bench._by_margin([start(0.05, 80.0, "not_certified"), start(0.05, 80.0, "refused")])
     assert bands["0-0.1"] == {"safe": 1, "refused": 1}
