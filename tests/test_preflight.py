@@ -399,3 +399,38 @@ def test_the_settled_covariance_is_that_of_the_anchored_body(plan):
     np.testing.assert_allclose(residual, z[:3] - tip, atol=1e-9)
     assert 0.0 <= sigma[0] < 0.2 * est.sigma_p[0]
     assert loop._tip_anchored_gaps(est, None)[1] is est.sigma_p  # no measurement: the estimate's own
+
+
+def test_a_fault_while_held_on_logs_the_rows_before_the_cycle_it_names(plan, tmp_path, monkeypatch):
+    # The robot's encoders leave their limits at the k-th feedback of the settling, in its first
+    # window or in a further one the undecided start is held for: the rows logged end just before
+    # the cycle the fault names, negative as every settling row.
+    import dataclasses
+
+    from tdcr_planner.control import loop as loop_module
+    from tdcr_planner.control.watchdog import RobotFault
+
+    monkeypatch.setattr(loop_module.ClosedLoop, "_settled_gaps",
+                        lambda self, window: (np.full(self.scene.n_obstacles, 2.0),
+                                              np.full(self.scene.n_obstacles, 0.1)))
+
+    class Faulty(SimLink):
+        def __init__(self, *args, at, **kwargs):
+            super().__init__(*args, **kwargs)
+            self.at, self.count = at, 0
+
+        def receive(self):
+            fb = super().receive()
+            self.count += 1
+            if fb is None or self.count < self.at:
+                return fb
+            return dataclasses.replace(fb, encoders=np.array([30.0, 0, 0, 0, 100.0]))
+
+    for at, named in ((8, -4), (18, 0)):
+        link = Faulty(plan.robot, rng=0, q_a0=plan.actuations[0], at=at)
+        log = tmp_path / f"fault{at}.csv"
+        with pytest.raises(RobotFault, match="encoder_limits") as info:
+            tp.simulate(plan, link=link, log=log, settings=tp.SimulationSettings())
+        assert info.value.cycle == named
+        cycles = np.asarray(read_run_log(log)["cycle"])
+        np.testing.assert_array_equal(cycles, np.arange(named - at, named))  # every hold that left

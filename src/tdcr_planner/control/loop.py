@@ -805,7 +805,10 @@ class ClosedLoop:
 
         The rows of the settling are logged once it ends, so that their negative cycle indices
         end at -1 before the first motion cycle however long it held (their commands all hold
-        the start); an exception ends it too, and its rows are logged before it propagates.
+        the start); an exception ends it too, and its rows are logged before it propagates, the
+        last before the cycle a :class:`RobotFault` names. The first window's cycles are
+        numbered -n .. -1 as they run (a moving world's clock, and the cycle a fault in it
+        names), a further window's each -1 (a fault in it names cycle 0).
         """
         n = round(self.settings.settle_s / self.link.period)
         if n == 0:
@@ -815,11 +818,11 @@ class ClosedLoop:
         window: list[_Estimate] = []
         rows: list[Cycle] = []
         required = self.scene.clearance
+        end = 0  # the rows end before this cycle
         try:
             for _ in range(looks):
                 for _ in range(n):
-                    # provisional index: final with one window (a moving world's clock), else renumbered
-                    window.append(self._settle(len(rows) - n * looks, hold, rows))
+                    window.append(self._settle(min(len(rows) - n, -1), hold, rows))
                     self._settled += 1
                 gaps, sigma = self._settled_gaps(window)
                 lower, upper = gaps - self.k_sigma * sigma, gaps + self.k_sigma * sigma
@@ -827,9 +830,12 @@ class ClosedLoop:
                     return
                 if upper.min() < required:
                     break
+        except RobotFault as fault:
+            end = fault.cycle
+            raise
         finally:
             for i, cycle in enumerate(rows):
-                self.recorder.settling(replace(cycle, index=i - len(rows)))
+                self.recorder.settling(replace(cycle, index=end - len(rows) + i))
         j = int(np.argmin(lower))
         message = (f"the robot's estimated body at the start is {lower[j]:.2f} mm from obstacle #{j} "
                    f"(required {required:g} mm; the estimated gap {gaps[j]:.2f} mm, its mean over the "
