@@ -51,6 +51,7 @@ from scipy.stats import norm
 
 import tdcr_planner as tp
 from tdcr_planner.campaign.generator import generate_scenes
+from tdcr_planner.control.loop import sequential_k, settling_windows
 from tdcr_planner.link import open_robot_link
 from tdcr_planner.sim.sensors import SensorParams
 from tdcr_planner.sim.truth import true_gaps
@@ -286,20 +287,19 @@ def noise_floor(runs: Sequence[Run], rate: float, robot: tp.Robot,
     tracker's per coordinate, n the poses), judged as the loop judges it (``settings``, default
     :class:`~tdcr_planner.SimulationSettings`: the lower bound mean - k sigma at least the clearance
     moves; with ``settle_max_s`` an undecided start, neither that nor the upper bound below the
-    clearance, is held for further windows). With one window a start ``m`` mm above the clearance
+    clearance, is held for further windows, each judged with :func:`sequential_k`'s k). With one
+    window a start ``m`` mm above the clearance
     is refused with probability ``Phi(k - m / sigma)``; held on, the windows' means are drawn
     (``draws`` per start, seeded). To first order: late first poses, dropouts, gated poses and the
     other obstacles only add refusals. None when no safe start, or one without the arc length of its
     nearest point.
     """
     settings = tp.SimulationSettings() if settings is None else settings
-    tip, k = SensorParams().mocap_sigma_mm, settings.k_sigma
-    n = round(settings.settle_s / (1.0 / rate))  # as the loop counts the window's periods
+    n, looks = settling_windows(settings, 1.0 / rate)  # as the loop counts them
+    tip, k, k_go = SensorParams().mocap_sigma_mm, settings.k_sigma, sequential_k(settings.confidence, looks)
     safe = [r for r in runs if r.outcome != "not_certified" and r.true_start_mm >= r.clearance_mm]
     if not safe or n == 0 or not all(np.isfinite(r.start_arc_mm) for r in safe):
         return None
-    most = settings.settle_max_s
-    looks = 1 if most is None else max(1, round(most / (1.0 / rate)) // n)
     rng = np.random.default_rng(0)
     refused = []
     for r in safe:
@@ -312,8 +312,8 @@ def noise_floor(runs: Sequence[Run], rate: float, robot: tp.Robot,
             continue
         count = n * np.arange(1, looks + 1)
         mean = margin + np.cumsum(rng.normal(0.0, pose, (draws, n * looks)), axis=1)[:, count - 1] / count
-        half = k * pose / np.sqrt(count)  # (looks,)
-        go, out = mean - half >= 0.0, mean + half < 0.0
+        sigma = pose / np.sqrt(count)  # (looks,)
+        go, out = mean - k_go * sigma >= 0.0, mean + k * sigma < 0.0
         decided = go | out
         decided[:, -1] = True  # the last window decides
         first = np.argmax(decided, axis=1)

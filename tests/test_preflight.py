@@ -11,7 +11,7 @@ import pytest
 import tdcr_planner as tp
 from helpers import one_line_error, run_cli
 from tdcr_planner.control import CONTROLLERS
-from tdcr_planner.control.loop import ClosedLoop, StartNotClearWarning, junction_weight
+from tdcr_planner.control.loop import ClosedLoop, StartNotClearWarning, junction_weight, sequential_k
 from tdcr_planner.io.runlog import read_run_log
 from tdcr_planner.link.sim import SimLink
 from tdcr_planner.sim.sensors import SensorParams, Sensors
@@ -283,8 +283,8 @@ def test_an_undecided_start_is_held_on_and_its_rows_end_at_minus_one(plan, tmp_p
             return np.full(self.scene.n_obstacles, mean), np.full(self.scene.n_obstacles, 0.1)
         return calls, settled
 
-    k = tp.LoopSettings().k_sigma
-    clear, undecided, unsafe = 2.0 + k * 0.1 + 0.01, 2.0, 2.0 - k * 0.1 - 0.01
+    k, k_held = tp.LoopSettings().k_sigma, sequential_k(0.99, 4)  # 4 windows of 0.48 s in 2 s
+    clear, undecided, unsafe = 2.0 + k_held * 0.1 + 0.01, 2.0, 2.0 - k * 0.1 - 0.01
     for verdicts, windows, moves in (([undecided, clear], 2, True), ([undecided, unsafe], 2, False),
                                      ([unsafe], 1, False), ([undecided], 4, False)):
         calls, settled = judged(verdicts)
@@ -309,12 +309,13 @@ def test_an_undecided_start_is_held_on_and_its_rows_end_at_minus_one(plan, tmp_p
     for most in (None, 0.9):
         with pytest.raises(tp.StartNotClearError, match=r"settling window of 0.48 s"):
             tp.simulate(plan, seed=0, settings=tp.SimulationSettings(settle_max_s=most))
-    link = SimLink(plan.robot, rng=0, q_a0=plan.actuations[0])
-    loop = ClosedLoop(plan, link, CONTROLLERS["mpc"](plan.robot, plan.scene, 0.04),
-                      settings=tp.SimulationSettings())
-    assert loop._settling_windows(12) == 4
-    loop.world = object()  # a moving world
-    assert loop._settling_windows(12) == 1
+    from tdcr_planner.control.loop import settling_windows
+
+    held = tp.SimulationSettings()
+    assert settling_windows(held, 0.04) == (12, 4) and settling_windows(held, 0.04, moving=True) == (12, 1)
+    assert settling_windows(tp.SimulationSettings(settle_max_s=0.95), 0.04) == (12, 1)  # never past it
+    assert settling_windows(tp.SimulationSettings(settle_s=0.1, settle_max_s=10.0), 0.04) == (2, 4)
+    assert settling_windows(tp.SimulationSettings(settle_s=0.0), 0.04) == (0, 1)
 
 
 @pytest.mark.slow
@@ -434,3 +435,40 @@ def test_a_fault_while_held_on_logs_the_rows_before_the_cycle_it_names(plan, tmp
         assert info.value.cycle == named
         cycles = np.asarray(read_run_log(log)["cycle"])
         np.testing.assert_array_equal(cycles, np.arange(named - at, named))  # every hold that left
+
+
+def test_the_held_on_bound_keeps_its_confidence_over_all_windows():
+    # A gap exactly at the limit, judged after each of 4 windows on the running mean of its noise:
+    # with k = 2.33 at each it passes in 2.7 % of draws; with sequential_k in 1 %, as one window does.
+    from scipy.stats import norm
+
+    assert sequential_k(0.99, 1) == pytest.approx(norm.ppf(0.99))
+    rng = np.random.default_rng(0)
+    n, windows, draws = 12, 4, 200_000
+    count = n * np.arange(1, windows + 1)
+    z = np.cumsum(rng.normal(size=(draws, n * windows)), axis=1)[:, count - 1] / np.sqrt(count)
+    for k, passed in ((norm.ppf(0.99), 0.027), (sequential_k(0.99, windows), 0.01)):
+        assert np.mean((z >= k).any(axis=1)) == pytest.approx(passed, abs=0.0015)
+    assert sequential_k(0.99, 2) < sequential_k(0.99, 4) < norm.ppf(1 - 0.01 / 4)  # below Bonferroni's
+
+
+def test_a_short_window_is_one_period_not_none(plan):
+    # settle_s below half a period once rounded to no window, and the pre-flight was skipped
+    scene = _deformed_start_scene(plan)
+    with pytest.raises(tp.StartNotClearError, match=r"settling window of 0.04 s"):
+        tp.simulate(plan, scene, seed=0, settings=tp.SimulationSettings(settle_s=0.01))
+
+
+def test_a_fault_of_the_innovations_in_the_settling_names_its_cycle(plan, monkeypatch):
+    from tdcr_planner.control.watchdog import RobotChecks
+
+    named = []
+    innovation = RobotChecks.innovation
+
+    def spy(self, cycle, value):
+        named.append(cycle)
+        return innovation(self, cycle, value)
+
+    monkeypatch.setattr(RobotChecks, "innovation", spy)
+    tp.simulate(plan, seed=0, settings=tp.SimulationSettings(max_cycles=2))
+    assert named[:12] == list(range(-12, 0)) and named[12:] == [0, 1]

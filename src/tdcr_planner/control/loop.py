@@ -60,12 +60,14 @@ import time
 import warnings
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
+from functools import lru_cache
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal, NamedTuple, Self
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy.stats import norm
+from scipy.optimize import brentq
+from scipy.stats import multivariate_normal, norm
 
 from ..errors import ClearanceLostError, InputError, StartNotClearError
 from ..estimation.ukf import ShapeEstimator, tip_measurement
@@ -340,13 +342,52 @@ def _true_gaps(
 
 
 
+#: The most windows the pre-flight holds an undecided start for: each further look raises the k
+#: that keeps the confidence over all of them (:func:`sequential_k`: 2.33, 2.53, 2.64, 2.70 for 1-4
+#: at 0.99), so more and shorter ones buy little.
+MAX_SETTLING_WINDOWS = 4
+
+
+def settling_windows(settings: LoopSettings, period: float, moving: bool = False) -> tuple[int, int]:
+    """The pre-flight's window, periods (0: none; a ``settle_s`` shorter than a period is one), and
+    how many of them it may hold an undecided start for (``settle_max_s`` in whole windows, at most
+    :data:`MAX_SETTLING_WINDOWS`; one among ``moving`` obstacles), at a control period of ``period`` s."""
+    n = 0 if settings.settle_s == 0 else max(1, round(settings.settle_s / period))
+    most = settings.settle_max_s
+    if n == 0 or most is None or moving:
+        return n, 1
+    return n, min(MAX_SETTLING_WINDOWS, max(1, int(most / period + 1e-9) // n))
+
+
+@lru_cache(maxsize=32)
+def sequential_k(confidence: float, windows: int) -> float:
+    """The k of a lower bound ``mean - k sigma`` judged after each of ``windows`` equal windows,
+    their estimates pooled, so that a gap exactly at the limit passes at any of them with
+    probability ``1 - confidence`` in all (Pocock's constant boundary of a group-sequential test):
+    each look's statistic is a running mean's, correlated with an earlier one's by
+    ``sqrt(i / j)``. One window: ``Phi^-1(confidence)``; 4 windows at 0.99: 2.704.
+
+    Judging 4 windows each at 2.33 would let such a gap pass with probability 0.027.
+    """
+    k1 = float(norm.ppf(confidence))
+    if windows <= 1:
+        return k1
+    i = np.arange(1, windows + 1)
+    corr = np.sqrt(np.minimum.outer(i, i) / np.maximum.outer(i, i))
+    none_pass = multivariate_normal(np.zeros(windows), corr, seed=0)  # seeded: the same k every time
+    # between one window's k and the Bonferroni bound's, which passes it at most 1 - confidence
+    bonferroni = float(norm.ppf(1.0 - (1.0 - confidence) / windows))
+    return float(brentq(lambda k: 1.0 - none_pass.cdf(np.full(windows, k)) - (1.0 - confidence),
+                        k1, bonferroni + 0.01, xtol=1e-4))
+
+
 def _less_noise(residuals: np.ndarray) -> float:
     """The length of the mean of residuals (n, 3) less what their noise gives it: ``sqrt(max(0,
     |mean|^2 - trace(cov) / n))``, mm (the expected squared length of a mean of pure noise is
     ``trace(cov) / n``)."""
     mean = residuals.mean(axis=0)
     noise = residuals.var(axis=0, ddof=1).sum() / len(residuals)
-    return float(np.sqrt(max(0.0, float(mean @ mean) - noise)))
+    return float(np.sqrt(np.maximum(0.0, mean @ mean - noise)))  # NaN stays NaN
 
 
 @dataclass(frozen=True)
@@ -412,9 +453,12 @@ class LoopSettings:
         While the pre-flight is undecided after a window (an obstacle's lower bound below the
         clearance, and every obstacle's upper bound ``mean + k sigma`` above it), the start is held
         for one more window of ``settle_s`` and judged on all of them, up to this many seconds in
-        all (whole windows); an obstacle whose upper bound is below the clearance refuses at
-        once. None, or less than two windows: one window. Among moving obstacles one window
-        always (the world does not wait). :class:`~tdcr_planner.pipeline.SimulationSettings`: 2 s.
+        all (whole windows, at most :data:`MAX_SETTLING_WINDOWS`); an obstacle whose upper bound is
+        below the clearance refuses at once. Each window's lower bound is judged with the k that
+        keeps ``confidence`` over all the windows (:func:`sequential_k`; one window:
+        ``Phi^-1(confidence)``). None, or less than two windows: one window. Among moving
+        obstacles one window always (the world does not wait).
+        :class:`~tdcr_planner.pipeline.SimulationSettings`: 2 s.
     recover_s : float or None
         With a controller that restores clearance (:attr:`Controller.restores_clearance`, the MPC):
         while a gap's lower bound is below the scene's clearance the reference's progress is held
@@ -583,6 +627,11 @@ class ClosedLoop:
             track = None if tracker is None else as_tracker(tracker, self.scene.n_obstacles)
             self.world = MovingWorld(self.scene, self.robot, link, track, self.settings.prediction,
                                      self.settings.replan)
+        self._window, self._windows = settling_windows(self.settings, link.period, self.world is not None)
+        # before the link opens: the boundary's integral takes a fraction of a second the first time
+        self.k_settled = sequential_k(self.settings.confidence, self._windows)
+        self._settle_rows: list[Cycle] = []  # the pre-flight's, logged when it ends (_log_settling)
+        self._settle_end = 0  # ... numbered to end before this cycle
 
     @property
     def done(self) -> bool:
@@ -682,9 +731,10 @@ class ClosedLoop:
             self._close(hold=True)
         return False
 
-    def _estimate(self) -> _Estimate:
+    def _estimate(self, cycle: int | None = None) -> _Estimate:
         """The estimator's cycle on the current feedback: predict, update, and the estimated body
-        with each obstacle's gap, its sigma and its lower bound (:class:`LoopSettings`)."""
+        with each obstacle's gap, its sigma and its lower bound (:class:`LoopSettings`); ``cycle``
+        names it in a fault's message (default: :attr:`cycle`)."""
         z = None
         fb = self.feedback
         if fb is not None:
@@ -698,7 +748,8 @@ class ClosedLoop:
         t0 = time.perf_counter()
         self.estimator.predict()
         self.estimator.update(z, self.pose_encoders)
-        self.checks.innovation(self.cycle, None if z is None else self.estimator.mahalanobis)
+        self.checks.innovation(self.cycle if cycle is None else cycle,
+                               None if z is None else self.estimator.mahalanobis)
         bodies = self.estimator.body_sigma_points(self.controller.arc_lengths, self.encoders)
         radius = 0.5 * self.robot.outer_diameter
         geometry = self.known.geometry
@@ -801,57 +852,62 @@ class ClosedLoop:
     def _preflight(self) -> None:
         """Hold the start for ``settings.settle_s`` with the estimator running, then check each
         obstacle's settled gap lower bound against the scene's clearance (:class:`StartNotClearError`);
-        held on by further windows while undecided (``settings.settle_max_s``).
+        held on by further windows while undecided (``settings.settle_max_s``), each judged with
+        :attr:`k_settled`.
 
-        The rows of the settling are logged once it ends, so that their negative cycle indices
-        end at -1 before the first motion cycle however long it held (their commands all hold
-        the start); an exception ends it too, and its rows are logged before it propagates, the
-        last before the cycle a :class:`RobotFault` names. The first window's cycles are
-        numbered -n .. -1 as they run (a moving world's clock, and the cycle a fault in it
-        names), a further window's each -1 (a fault in it names cycle 0).
+        The first window's cycles are numbered -n .. -1 as they run (a moving world's clock, and
+        the cycle a fault names) and a further window's each -1 (a fault in it names cycle 0, or
+        -1 from the true body); the rows are logged when the settling ends (:meth:`_log_settling`),
+        as they ran if it ended in its first window, else numbered to end at -1, or just before
+        the cycle a :class:`RobotFault` names.
         """
-        n = round(self.settings.settle_s / self.link.period)
+        n = self._window
         if n == 0:
             return
-        looks = self._settling_windows(n)
         hold = self.encoders.copy()  # where the robot stands: holding it moves nothing
         window: list[_Estimate] = []
-        rows: list[Cycle] = []
-        required = self.scene.clearance
-        end = 0  # the rows end before this cycle
+        rows = self._settle_rows
+        required, k = self.scene.clearance, self.k_settled
         try:
-            for _ in range(looks):
+            for _ in range(self._windows):
                 for _ in range(n):
                     window.append(self._settle(min(len(rows) - n, -1), hold, rows))
                     self._settled += 1
                 gaps, sigma = self._settled_gaps(window)
-                lower, upper = gaps - self.k_sigma * sigma, gaps + self.k_sigma * sigma
+                lower, upper = gaps - k * sigma, gaps + self.k_sigma * sigma
                 if not lower.size or lower.min() >= required:
-                    return
+                    break
                 if upper.min() < required:
                     break
         except RobotFault as fault:
-            end = fault.cycle
+            self._settle_end = fault.cycle
             raise
-        finally:
-            for i, cycle in enumerate(rows):
-                self.recorder.settling(replace(cycle, index=end - len(rows) + i))
+        if not lower.size or lower.min() >= required:
+            self._log_settling()
+            return
         j = int(np.argmin(lower))
+        windows = f"{len(window) // n} windows" if len(window) > n else "1 window"
         message = (f"the robot's estimated body at the start is {lower[j]:.2f} mm from obstacle #{j} "
                    f"(required {required:g} mm; the estimated gap {gaps[j]:.2f} mm, its mean over the "
                    f"settling window of {len(rows) * self.link.period:.2f} s with the body anchored at "
-                   f"the measured tip, less {self.k_sigma:.2f} sigma of {sigma[j]:.2f} mm, confidence "
-                   f"{self.settings.confidence:g})")
+                   f"the measured tip, less {k:.2f} sigma of {sigma[j]:.2f} mm, confidence "
+                   f"{self.settings.confidence:g} over {windows})")
         if not self.force:
             raise StartNotClearError(f"{message}; nothing moved", j, lower, gaps, sigma, required)
         warnings.warn(f"moving anyway: {message}", StartNotClearWarning, stacklevel=4)
+        self._log_settling()
 
-    def _settling_windows(self, n: int) -> int:
-        """How many windows of n periods the pre-flight may hold (``settings.settle_max_s``)."""
-        most = self.settings.settle_max_s
-        if most is None or self.world is not None:
-            return 1
-        return max(1, round(most / self.link.period) // n)
+    def _log_settling(self) -> None:
+        """Log the pre-flight's rows (once): as they ran within one window, else numbered to end
+        just before ``_settle_end``. After a go the deadlines are counted from now, so that the
+        writing does not make the first motion cycles late (on a realtime link)."""
+        rows, n = self._settle_rows, self._window
+        self._settle_rows = []
+        first = self._settle_end - len(rows)
+        for i, cycle in enumerate(rows):
+            self.recorder.settling(cycle if len(rows) <= n else replace(cycle, index=first + i))
+        if rows and self.link.realtime:
+            self._t_start = time.monotonic() - self._ticks * self.link.period
 
     def _settled_gaps(self, window: list[_Estimate]) -> tuple[np.ndarray, np.ndarray]:
         """Each obstacle's gap at the held start and its sigma (K,) mm, from the settling window.
@@ -885,7 +941,7 @@ class ClosedLoop:
         tip residual (the cycle's row keeps the estimate's own), its measurement None unless the
         estimator accepted one."""
         self._observe(index)
-        fb, est = self.feedback, self._estimate()
+        fb, est = self.feedback, self._estimate(index)
         accepted = self._accepted(est)
         anchored, sigma_a, residual = self._tip_anchored_gaps(est, accepted)
         res = RefinerResult(x=np.zeros((1, 5)), fun=0.0, nit=0, status="settle", success=True,
@@ -968,6 +1024,7 @@ class ClosedLoop:
         finally:
             self._elapsed = time.monotonic() - self._t_motion
             try:
+                self._log_settling()  # a pre-flight ended by an exception: after the hold went out
                 self.recorder.close()
             finally:
                 self.link.close()
