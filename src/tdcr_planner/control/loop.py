@@ -440,7 +440,11 @@ class LoopSettings:
         the part of the model error that does not average out at rest, before any motion built
         up hysteresis; set by the measured coverage of the true settled gap by this bound at the
         nearest obstacle, on held starts of simulated robots other than the benchmark's
-        (``benchmarks/README.md``, "The pre-flight's refusals of safe starts").
+        (``benchmarks/README.md``, "The pre-flight's refusals of safe starts"). The bound covers
+        the tracker's noise, not a bias of its registration to the robot's base: where the
+        measured tip locates the body (an obstacle beside the tip) such a bias moves the settled
+        gap one to one and only ``settled_sigma_mm`` stands for it; raise it to the tracker's
+        registration accuracy.
     settle_s : float
         The pre-flight: the start is held this long (whole periods, rounded) with the estimator
         running before the first motion command, and then each obstacle's settled gap lower

@@ -133,8 +133,8 @@ class RunRecorder:
 
     def settling(self, cycle: Cycle) -> LogRow:
         """One cycle of the pre-flight's settling window (negative index; its command holds the
-        start): a log row, before its command leaves, but none of the run's numbers (nor the
-        callback's). Returns the row."""
+        start): a log row, but none of the run's numbers (nor the callback's). The pre-flight logs
+        its rows when it ends, however long it held (``ClosedLoop._preflight``). Returns the row."""
         row = log_row(self._cycle_record(cycle))
         if self._log is not None:
             self._log.write(row)
