@@ -301,9 +301,10 @@ class RunResult:
 class _Estimate(NamedTuple):
     """One estimator cycle (:meth:`ClosedLoop._estimate`): the tip measurement (6,) or None, the
     estimated body (m, 3) mm, per obstacle the gap, its sigma and its lower bound (K,) mm, the
-    compute time, ms, and per obstacle the part of its sigma from the filter's covariance, mm, and
-    the junction's weight (:func:`junction_weight`) at its nearest body point (K,); in the settling
-    window also the accepted measurement's tip less the estimate's (:meth:`ClosedLoop._settle`)."""
+    compute time, ms, per obstacle the part of its sigma from the filter's covariance, mm, and
+    the junction's weight (:func:`junction_weight`) at its nearest body point (K,), and the body of
+    each sigma point (2 n + 1, m, 3) mm (row 0: the estimated body); in the settling window also
+    the accepted measurement's tip less the estimate's (:meth:`ClosedLoop._settle`)."""
 
     z: np.ndarray | None
     body: np.ndarray
@@ -313,6 +314,7 @@ class _Estimate(NamedTuple):
     ms: float
     sigma_p: np.ndarray
     junction: np.ndarray
+    bodies: np.ndarray
     tip_residual: np.ndarray | None = None  # the settling window's: measured tip less the estimate's (3,) mm
 
 
@@ -764,7 +766,7 @@ class ClosedLoop:
         model = np.hypot(self.settings.model_sigma_mm, self.settings.junction_sigma_mm * w)
         sigma = np.hypot(sigma_p, model)
         ms = 1e3 * (time.perf_counter() - t0)
-        return _Estimate(z, bodies[0], gaps, sigma, gaps - self.k_sigma * sigma, ms, sigma_p, w)
+        return _Estimate(z, bodies[0], gaps, sigma, gaps - self.k_sigma * sigma, ms, sigma_p, w, bodies)
 
     def _cycle(self) -> Cycle:
         """Estimate and refine from the current feedback; nothing is sent yet."""
@@ -879,14 +881,13 @@ class ClosedLoop:
                     self._settled += 1
                 gaps, sigma = self._settled_gaps(window)
                 lower, upper = gaps - k * sigma, gaps + self.k_sigma * sigma
-                if not lower.size or lower.min() >= required:
-                    break
-                if upper.min() < required:
+                go = not lower.size or lower.min() >= required
+                if go or upper.min() < required:  # decided either way
                     break
         except RobotFault as fault:
             self._settle_end = fault.cycle
             raise
-        if not lower.size or lower.min() >= required:
+        if go:
             self._log_settling()
             return
         j = int(np.argmin(lower))
@@ -987,9 +988,8 @@ class ClosedLoop:
             return est.gaps, est.sigma_p, None
         s = np.asarray(self.controller.arc_lengths, dtype=float)
         length = self.robot.total_length
-        bodies = self.estimator.body_sigma_points(np.append(s, length), self.encoders)  # row 0: the estimate
-        tips, bodies = bodies[:, -1], bodies[:, :-1]
-        moved = bodies + np.clip(s / length, 0.0, 1.0)[None, :, None] * (z[:3] - tips)[:, None, :]
+        tips = self.estimator.body_sigma_points([length], self.encoders)[:, 0]  # each sigma point's tip
+        moved = est.bodies + np.clip(s / length, 0.0, 1.0)[None, :, None] * (z[:3] - tips)[:, None, :]
         gaps, sigma = self.estimator.spread(self.known.geometry.gaps(moved, 0.5 * self.robot.outer_diameter))
         return gaps, sigma, z[:3] - tips[0]
 
