@@ -51,7 +51,7 @@ from scipy.stats import norm
 
 import tdcr_planner as tp
 from tdcr_planner.campaign.generator import generate_scenes
-from tdcr_planner.control.loop import sequential_k, settling_windows
+from tdcr_planner.control.loop import sequential_k, settling_looks
 from tdcr_planner.link import open_robot_link
 from tdcr_planner.sim.sensors import SensorParams
 from tdcr_planner.sim.truth import true_gaps
@@ -287,18 +287,19 @@ def noise_floor(runs: Sequence[Run], rate: float, robot: tp.Robot,
     tracker's per coordinate, n the poses), judged as the loop judges it (``settings``, default
     :class:`~tdcr_planner.SimulationSettings`: the lower bound mean - k sigma at least the clearance
     moves; with ``settle_max_s`` an undecided start, neither that nor the upper bound below the
-    clearance, is held for further windows, each judged with :func:`sequential_k`'s k). With one
-    window a start ``m`` mm above the clearance
-    is refused with probability ``Phi(k - m / sigma)``; held on, the windows' means are drawn
-    (``draws`` per start, seeded). To first order: late first poses, dropouts, gated poses and the
+    clearance, is held and judged again at each look of :func:`settling_looks`, with its k of
+    :func:`sequential_k`). With one look a start ``m`` mm above the clearance is refused with
+    probability ``Phi(k - m / sigma)``; held on, the looks' means are drawn (``draws`` per start,
+    seeded). To first order: late first poses, dropouts, gated poses and the
     other obstacles only add refusals. None when no safe start, or one without the arc length of its
     nearest point.
     """
     settings = tp.SimulationSettings() if settings is None else settings
-    n, looks = settling_windows(settings, 1.0 / rate)  # as the loop counts them
-    tip, k, k_go = SensorParams().mocap_sigma_mm, settings.k_sigma, sequential_k(settings.confidence, looks)
+    at = settling_looks(settings, 1.0 / rate)  # as the loop takes them
+    looks, k_go = np.array(at, dtype=int), np.array(sequential_k(settings.confidence, at))
+    tip, k = SensorParams().mocap_sigma_mm, settings.k_sigma
     safe = [r for r in runs if r.outcome != "not_certified" and r.true_start_mm >= r.clearance_mm]
-    if not safe or n == 0 or not all(np.isfinite(r.start_arc_mm) for r in safe):
+    if not safe or not looks.size or not all(np.isfinite(r.start_arc_mm) for r in safe):
         return None
     rng = np.random.default_rng(0)
     refused = []
@@ -307,15 +308,14 @@ def noise_floor(runs: Sequence[Run], rate: float, robot: tp.Robot,
         if pose == 0.0:  # at the clamped base the measured tip moves nothing: the gap exactly
             refused.append(0.0)
             continue
-        if looks == 1:
-            refused.append(float(norm.cdf(k - margin / (pose / np.sqrt(n)))))
+        sigma = pose / np.sqrt(looks)  # (looks,)
+        if looks.size == 1:
+            refused.append(float(norm.cdf(k_go[0] - margin / sigma[0])))
             continue
-        count = n * np.arange(1, looks + 1)
-        mean = margin + np.cumsum(rng.normal(0.0, pose, (draws, n * looks)), axis=1)[:, count - 1] / count
-        sigma = pose / np.sqrt(count)  # (looks,)
+        mean = margin + np.cumsum(rng.normal(0.0, pose, (draws, looks[-1])), axis=1)[:, looks - 1] / looks
         go, out = mean - k_go * sigma >= 0.0, mean + k * sigma < 0.0
         decided = go | out
-        decided[:, -1] = True  # the last window decides
+        decided[:, -1] = True  # the last look decides
         first = np.argmax(decided, axis=1)
         refused.append(float(np.mean(~go[np.arange(draws), first])))
     return round(float(np.mean(refused)), 4)

@@ -283,25 +283,33 @@ def test_an_undecided_start_is_held_on_and_its_rows_end_at_minus_one(plan, tmp_p
             return np.full(self.scene.n_obstacles, mean), np.full(self.scene.n_obstacles, 0.1)
         return calls, settled
 
-    k, k_held = tp.LoopSettings().k_sigma, sequential_k(0.99, 4)  # 4 windows of 0.48 s in 2 s
+    k = tp.LoopSettings().k_sigma
+    k_held = max(sequential_k(0.99, (12, 24, 36, 48)))  # looks every 0.48 s up to 2 s
     clear, undecided, unsafe = 2.0 + k_held * 0.1 + 0.01, 2.0, 2.0 - k * 0.1 - 0.01
-    for verdicts, windows, moves in (([undecided, clear], 2, True), ([undecided, unsafe], 2, False),
-                                     ([unsafe], 1, False), ([undecided], 4, False)):
+    for verdicts, looks, most, moves in (([undecided, clear], [12, 24], 2.0, True),
+                                         ([undecided, unsafe], [12, 24], 2.0, False),
+                                         ([unsafe], [12], 2.0, False),
+                                         ([undecided], [12, 24, 36, 48], 2.0, False),
+                                         ([undecided], [12, 41, 71, 100], 4.0, False)):  # spread over 4 s
         calls, settled = judged(verdicts)
         monkeypatch.setattr(loop_module.ClosedLoop, "_settled_gaps", settled)
-        log = tmp_path / f"run{len(verdicts)}{windows}{moves}.csv"
-        settings = tp.SimulationSettings(max_cycles=2)
+        log = tmp_path / f"run{len(verdicts)}{len(looks)}{most}{moves}.csv"
+        settings = tp.SimulationSettings(max_cycles=2, settle_max_s=most)
         if moves:
             res = tp.simulate(plan, seed=0, log=log, settings=settings)
             assert res.cycles == 2
         else:
-            with pytest.raises(tp.StartNotClearError, match=rf"settling window of {windows * 0.48:.2f} s"):
+            held = rf"settling window of {looks[-1] * 0.04:.2f} s"
+            with pytest.raises(tp.StartNotClearError, match=held) as e:
                 tp.simulate(plan, seed=0, log=log, settings=settings)
-        assert calls == [12 * (i + 1) for i in range(windows)]  # judged on all the windows so far
+            # refused at the last look on its lower bound, or at once on its upper bound
+            why = f"over {len(looks)} looks" if verdicts[-1] == undecided else "upper bound below the"
+            assert why in str(e.value)
+        assert calls == looks  # judged on all the estimates so far
         rows = read_run_log(log)
         settle = np.asarray(rows["status"]) == "settle"
-        np.testing.assert_array_equal(np.asarray(rows["cycle"])[settle], np.arange(-12 * windows, 0))
-        assert np.all(np.asarray(rows["t"])[settle] < 0) and settle.sum() == 12 * windows
+        np.testing.assert_array_equal(np.asarray(rows["cycle"])[settle], np.arange(-looks[-1], 0))
+        assert np.all(np.asarray(rows["t"])[settle] < 0) and settle.sum() == looks[-1]
         assert settle.all() != moves  # motion rows follow only a start that was let move
     # held on only by settle_max_s: one window without it, or shorter than two, and among moving
     # obstacles (whose clock the settling rows' indices are)
@@ -309,13 +317,15 @@ def test_an_undecided_start_is_held_on_and_its_rows_end_at_minus_one(plan, tmp_p
     for most in (None, 0.9):
         with pytest.raises(tp.StartNotClearError, match=r"settling window of 0.48 s"):
             tp.simulate(plan, seed=0, settings=tp.SimulationSettings(settle_max_s=most))
-    from tdcr_planner.control.loop import settling_windows
+    from tdcr_planner.control.loop import settling_looks
 
     held = tp.SimulationSettings()
-    assert settling_windows(held, 0.04) == (12, 4) and settling_windows(held, 0.04, moving=True) == (12, 1)
-    assert settling_windows(tp.SimulationSettings(settle_max_s=0.95), 0.04) == (12, 1)  # never past it
-    assert settling_windows(tp.SimulationSettings(settle_s=0.1, settle_max_s=10.0), 0.04) == (2, 4)
-    assert settling_windows(tp.SimulationSettings(settle_s=0.0), 0.04) == (0, 1)
+    assert settling_looks(held, 0.04) == (12, 24, 36, 48) and settling_looks(held, 0.04, moving=True) == (12,)
+    assert settling_looks(tp.SimulationSettings(settle_max_s=0.95), 0.04) == (12,)  # never past it
+    assert settling_looks(tp.SimulationSettings(settle_max_s=1.0), 0.04) == (12, 24)
+    # more windows than MAX_SETTLING_WINDOWS: that many looks, spread up to settle_max_s
+    assert settling_looks(tp.SimulationSettings(settle_s=0.1, settle_max_s=10.0), 0.04) == (2, 85, 167, 250)
+    assert settling_looks(tp.SimulationSettings(settle_s=0.0), 0.04) == ()
 
 
 @pytest.mark.slow
@@ -437,19 +447,26 @@ def test_a_fault_while_held_on_logs_the_rows_before_the_cycle_it_names(plan, tmp
         np.testing.assert_array_equal(cycles, np.arange(named - at, named))  # every hold that left
 
 
-def test_the_held_on_bound_keeps_its_confidence_over_all_windows():
-    # A gap exactly at the limit, judged after each of 4 windows on the running mean of its noise:
-    # with k = 2.33 at each it passes in 2.7 % of draws; with sequential_k in 1 %, as one window does.
+def test_the_held_on_bound_keeps_its_confidence_over_all_looks():
+    # A gap exactly at the limit, judged at each look on the running mean of its noise: with
+    # k = 2.33 at each of 4 equal looks it passes in 2.7 % of draws; with sequential_k's boundary in
+    # 1 %, as one look does, and so with looks spread unevenly over a longer hold.
     from scipy.stats import norm
 
-    assert sequential_k(0.99, 1) == pytest.approx(norm.ppf(0.99))
+    k1 = norm.ppf(0.99)
+    assert sequential_k(0.99, (12,)) == pytest.approx((k1,)) and sequential_k(0.99, ()) == ()
     rng = np.random.default_rng(0)
-    n, windows, draws = 12, 4, 200_000
-    count = n * np.arange(1, windows + 1)
-    z = np.cumsum(rng.normal(size=(draws, n * windows)), axis=1)[:, count - 1] / np.sqrt(count)
-    for k, passed in ((norm.ppf(0.99), 0.027), (sequential_k(0.99, windows), 0.01)):
-        assert np.mean((z >= k).any(axis=1)) == pytest.approx(passed, abs=0.0015)
-    assert sequential_k(0.99, 2) < sequential_k(0.99, 4) < norm.ppf(1 - 0.01 / 4)  # below Bonferroni's
+    draws = 200_000
+    for looks in ((12, 24, 36, 48), (12, 41, 71, 100), (12, 24)):
+        at = np.array(looks)
+        z = np.cumsum(rng.normal(size=(draws, at[-1])), axis=1)[:, at - 1] / np.sqrt(at)
+        ks = np.array(sequential_k(0.99, looks))
+        assert np.mean((z >= ks).any(axis=1)) == pytest.approx(0.01, abs=0.0015)
+        # O'Brien and Fleming's shape: strict early, near one look's k at the last
+        np.testing.assert_allclose(ks, ks[-1] * np.sqrt(at[-1] / at), rtol=1e-12)
+        assert k1 < ks[-1] < norm.ppf(1 - 0.01 / len(looks))  # above one look's, below Bonferroni's
+        if looks == (12, 24, 36, 48):
+            assert np.mean((z >= k1).any(axis=1)) == pytest.approx(0.027, abs=0.0015)
 
 
 def test_a_short_window_is_one_period_not_none(plan):

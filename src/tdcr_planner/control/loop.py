@@ -344,43 +344,57 @@ def _true_gaps(
 
 
 
-#: The most windows the pre-flight holds an undecided start for: each further look raises the k
-#: that keeps the confidence over all of them (:func:`sequential_k`: 2.33, 2.53, 2.64, 2.70 for 1-4
-#: at 0.99), so more and shorter ones buy little.
+#: The most looks the pre-flight takes at a held start: a longer ``settle_max_s`` spreads them
+#: out rather than adding more (each further look raises the boundary a little and the integral
+#: behind it costs seconds past 6).
 MAX_SETTLING_WINDOWS = 4
 
 
-def settling_windows(settings: LoopSettings, period: float, moving: bool = False) -> tuple[int, int]:
-    """The pre-flight's window, periods (0: none; a ``settle_s`` shorter than a period is one), and
-    how many of them it may hold an undecided start for (``settle_max_s`` in whole windows, at most
-    :data:`MAX_SETTLING_WINDOWS`; one among ``moving`` obstacles), at a control period of ``period`` s."""
+def settling_looks(settings: LoopSettings, period: float, moving: bool = False) -> tuple[int, ...]:
+    """When the pre-flight judges a held start: the periods held by each look, increasing (``()``:
+    no settling and no check; a ``settle_s`` shorter than a period is one).
+
+    The first look is after ``settle_s``; while undecided, further ones every ``settle_s`` up to
+    ``settle_max_s`` (never past it), or, when that would be more than
+    :data:`MAX_SETTLING_WINDOWS` looks, that many spread evenly from the first to ``settle_max_s``.
+    One look with ``settle_max_s`` None, shorter than two windows, or among ``moving`` obstacles
+    (the world does not wait). At a control period of ``period`` s.
+    """
     n = 0 if settings.settle_s == 0 else max(1, round(settings.settle_s / period))
-    most = settings.settle_max_s
-    if n == 0 or most is None or moving:
-        return n, 1
-    return n, min(MAX_SETTLING_WINDOWS, max(1, int(most / period + 1e-9) // n))
+    if n == 0:
+        return ()
+    most = 0 if settings.settle_max_s is None or moving else int(settings.settle_max_s / period + 1e-9)
+    if most < 2 * n:
+        return (n,)
+    if most // n <= MAX_SETTLING_WINDOWS:
+        return tuple(n * np.arange(1, most // n + 1))
+    return tuple(int(x) for x in np.round(np.linspace(n, most, MAX_SETTLING_WINDOWS)))
 
 
 @lru_cache(maxsize=32)
-def sequential_k(confidence: float, windows: int) -> float:
-    """The k of a lower bound ``mean - k sigma`` judged after each of ``windows`` equal windows,
-    their estimates pooled, so that a gap exactly at the limit passes at any of them with
-    probability ``1 - confidence`` in all (Pocock's constant boundary of a group-sequential test):
-    each look's statistic is a running mean's, correlated with an earlier one's by
-    ``sqrt(i / j)``. One window: ``Phi^-1(confidence)``; 4 windows at 0.99: 2.704.
-
-    Judging 4 windows each at 2.33 would let such a gap pass with probability 0.027.
+def sequential_k(confidence: float, looks: tuple[int, ...]) -> tuple[float, ...]:
+    """The k of the lower bound ``mean - k sigma`` at each look of :func:`settling_looks` (the
+    estimates held by then pooled), so that a gap exactly at the limit passes at any of them with
+    probability ``1 - confidence`` in all: O'Brien and Fleming's boundary of a group-sequential
+    test, ``k_i = c sqrt(N / n_i)`` (``n_i`` the look's estimates, ``N`` the last's), the running
+    means correlated by ``sqrt(n_i / n_j)``. It is strict at the early looks, where a start far
+    from the clearance passes anyway, and close to ``Phi^-1(confidence)`` at the last, where the
+    starts near the clearance are decided: 2.33 for one look, 4.74, 3.35, 2.74, 2.37 for 4 equal
+    ones at 0.99. (A constant k, Pocock's, is 2.70 at each of 4; 2.33 at each of 4 would let such
+    a gap pass with probability 0.027.)
     """
     k1 = float(norm.ppf(confidence))
-    if windows <= 1:
-        return k1
-    i = np.arange(1, windows + 1)
-    corr = np.sqrt(np.minimum.outer(i, i) / np.maximum.outer(i, i))
-    none_pass = multivariate_normal(np.zeros(windows), corr, seed=0)  # seeded: the same k every time
-    # between one window's k and the Bonferroni bound's, which passes it at most 1 - confidence
-    bonferroni = float(norm.ppf(1.0 - (1.0 - confidence) / windows))
-    return float(brentq(lambda k: 1.0 - none_pass.cdf(np.full(windows, k)) - (1.0 - confidence),
-                        k1, bonferroni + 0.01, xtol=1e-4))
+    if len(looks) <= 1:
+        return (k1,) * len(looks)
+    n = np.asarray(looks, dtype=float)
+    corr = np.sqrt(np.minimum.outer(n, n) / np.maximum.outer(n, n))
+    shape = np.sqrt(n[-1] / n)
+    none_pass = multivariate_normal(np.zeros(len(n)), corr, seed=0)  # seeded: the same k every time
+    # c is between one look's k and the Bonferroni bound's, which passes it at most 1 - confidence
+    bonferroni = float(norm.ppf(1.0 - (1.0 - confidence) / len(n)))
+    c = brentq(lambda c: 1.0 - none_pass.cdf(c * shape) - (1.0 - confidence), k1, bonferroni + 0.01,
+               xtol=1e-4)
+    return tuple(float(x) for x in c * shape)
 
 
 def _less_noise(residuals: np.ndarray) -> float:
@@ -456,14 +470,14 @@ class LoopSettings:
         settling and the check; :class:`~tdcr_planner.pipeline.SimulationSettings`, and so
         :func:`tdcr_planner.simulate`, ``run`` and ``move``, settle 0.5 s.
     settle_max_s : float or None
-        While the pre-flight is undecided after a window (an obstacle's lower bound below the
+        While the pre-flight is undecided after a look (an obstacle's lower bound below the
         clearance, and every obstacle's upper bound ``mean + k sigma`` above it), the start is held
-        for one more window of ``settle_s`` and judged on all of them, up to this many seconds in
-        all (whole windows, at most :data:`MAX_SETTLING_WINDOWS`); an obstacle whose upper bound is
-        below the clearance refuses at once. Each window's lower bound is judged with the k that
-        keeps ``confidence`` over all the windows (:func:`sequential_k`; one window:
-        ``Phi^-1(confidence)``). None, or less than two windows: one window. Among moving
-        obstacles one window always (the world does not wait).
+        and judged again on all its estimates, every ``settle_s`` up to this many seconds in all
+        (at most :data:`MAX_SETTLING_WINDOWS` looks, spread evenly over a longer hold:
+        :func:`settling_looks`); an obstacle whose upper bound is below the clearance refuses at
+        once. Each look's lower bound is judged with the k that keeps ``confidence`` over all the
+        looks (:func:`sequential_k`; one look: ``Phi^-1(confidence)``). None, or less than two
+        windows: one look. Among moving obstacles one look always (the world does not wait).
         :class:`~tdcr_planner.pipeline.SimulationSettings`: 2 s.
     recover_s : float or None
         With a controller that restores clearance (:attr:`Controller.restores_clearance`, the MPC):
@@ -593,6 +607,9 @@ class ClosedLoop:
         The tracked obstacles, their prediction and the replanner (None: a still world, no tracker).
     known : Scene
         The scene as the loop knows it this cycle (the tracked obstacles where predicted now).
+    k_settled : tuple of float
+        The k of the pre-flight's lower bound at each of its looks (:func:`sequential_k`; empty
+        without a settling).
     """
 
     def __init__(self, plan: Plan, link: RobotLink, controller: Controller,
@@ -633,9 +650,9 @@ class ClosedLoop:
             track = None if tracker is None else as_tracker(tracker, self.scene.n_obstacles)
             self.world = MovingWorld(self.scene, self.robot, link, track, self.settings.prediction,
                                      self.settings.replan)
-        self._window, self._windows = settling_windows(self.settings, link.period, self.world is not None)
+        self._looks = settling_looks(self.settings, link.period, self.world is not None)
         # before the link opens: the boundary's integral takes a fraction of a second the first time
-        self.k_settled = sequential_k(self.settings.confidence, self._windows)
+        self.k_settled = sequential_k(self.settings.confidence, self._looks)
         self._settle_rows: list[Cycle] = []  # the pre-flight's, logged when it ends (_log_settling)
         self._settle_end = 0  # ... numbered to end before this cycle
 
@@ -858,8 +875,8 @@ class ClosedLoop:
     def _preflight(self) -> None:
         """Hold the start for ``settings.settle_s`` with the estimator running, then check each
         obstacle's settled gap lower bound against the scene's clearance (:class:`StartNotClearError`);
-        held on by further windows while undecided (``settings.settle_max_s``), each judged with
-        :attr:`k_settled`.
+        held on while undecided (``settings.settle_max_s``) and judged again at each look of
+        :func:`settling_looks`, with its k of :attr:`k_settled` (:func:`sequential_k`).
 
         The first window's cycles are numbered -n .. -1 as they run (a moving world's clock, and
         the cycle a fault names) and a further window's each -1 (a fault in it names cycle 0, or
@@ -867,16 +884,16 @@ class ClosedLoop:
         as they ran if it ended in its first window, else numbered to end at -1, or just before
         the cycle a :class:`RobotFault` names.
         """
-        n = self._window
-        if n == 0:
+        if not self._looks:
             return
+        n = self._looks[0]
         hold = self.encoders.copy()  # where the robot stands: holding it moves nothing
         window: list[_Estimate] = []
         rows = self._settle_rows
-        required, k = self.scene.clearance, self.k_settled
+        required = self.scene.clearance
         try:
-            for _ in range(self._windows):
-                for _ in range(n):
+            for look, k in zip(self._looks, self.k_settled, strict=True):
+                while len(window) < look:
                     window.append(self._settle(min(len(rows) - n, -1), hold, rows))
                     self._settled += 1
                 gaps, sigma = self._settled_gaps(window)
@@ -890,13 +907,17 @@ class ClosedLoop:
         if go:
             self._log_settling()
             return
+        looks = self._looks.index(len(window)) + 1
+        how = f" over {looks} looks" if looks > 1 else " over 1 look"
+        if upper.min() < required:  # refused on an upper bound: the lower stated at one look's k
+            k, how = self.k_sigma, ", its upper bound below the clearance too"
+            lower = gaps - k * sigma
         j = int(np.argmin(lower))
-        windows = f"{len(window) // n} windows" if len(window) > n else "1 window"
         message = (f"the robot's estimated body at the start is {lower[j]:.2f} mm from obstacle #{j} "
                    f"(required {required:g} mm; the estimated gap {gaps[j]:.2f} mm, its mean over the "
                    f"settling window of {len(rows) * self.link.period:.2f} s with the body anchored at "
                    f"the measured tip, less {k:.2f} sigma of {sigma[j]:.2f} mm, confidence "
-                   f"{self.settings.confidence:g} over {windows})")
+                   f"{self.settings.confidence:g}{how})")
         if not self.force:
             raise StartNotClearError(f"{message}; nothing moved", j, lower, gaps, sigma, required)
         warnings.warn(f"moving anyway: {message}", StartNotClearWarning, stacklevel=4)
@@ -906,7 +927,7 @@ class ClosedLoop:
         """Log the pre-flight's rows (once): as they ran within one window, else numbered to end
         just before ``_settle_end``. After a go the deadlines are counted from now, so that the
         writing does not make the first motion cycles late (on a realtime link)."""
-        rows, n = self._settle_rows, self._window
+        rows, n = self._settle_rows, self._looks[0] if self._looks else 0
         self._settle_rows = []
         first = self._settle_end - len(rows)
         for i, cycle in enumerate(rows):
