@@ -312,7 +312,9 @@ def noise_floor(runs: Sequence[Run], rate: float, robot: tp.Robot,
         if looks.size == 1:
             refused.append(float(norm.cdf(k_go[0] - margin / sigma[0])))
             continue
-        mean = margin + np.cumsum(rng.normal(0.0, pose, (draws, looks[-1])), axis=1)[:, looks - 1] / looks
+        # the noise summed up to each look, one normal per look: its increments are independent
+        steps = rng.normal(0.0, 1.0, (draws, looks.size)) * pose * np.sqrt(np.diff(looks, prepend=0))
+        mean = margin + np.cumsum(steps, axis=1) / looks
         go, out = mean - k_go * sigma >= 0.0, mean + k * sigma < 0.0
         decided = go | out
         decided[:, -1] = True  # the last look decides

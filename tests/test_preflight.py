@@ -11,7 +11,13 @@ import pytest
 import tdcr_planner as tp
 from helpers import one_line_error, run_cli
 from tdcr_planner.control import CONTROLLERS
-from tdcr_planner.control.loop import ClosedLoop, StartNotClearWarning, junction_weight, sequential_k
+from tdcr_planner.control.loop import (
+    FIRST_LOOK_K_RATIO,
+    ClosedLoop,
+    StartNotClearWarning,
+    junction_weight,
+    sequential_k,
+)
 from tdcr_planner.io.runlog import read_run_log
 from tdcr_planner.link.sim import SimLink
 from tdcr_planner.sim.sensors import SensorParams, Sensors
@@ -290,7 +296,7 @@ def test_an_undecided_start_is_held_on_and_its_rows_end_at_minus_one(plan, tmp_p
                                          ([undecided, unsafe], [12, 24], 2.0, False),
                                          ([unsafe], [12], 2.0, False),
                                          ([undecided], [12, 24, 36, 48], 2.0, False),
-                                         ([undecided], [12, 41, 71, 100], 4.0, False)):  # spread over 4 s
+                                         ([undecided], [12, 24, 49, 100], 4.0, False)):  # spread over 4 s
         calls, settled = judged(verdicts)
         monkeypatch.setattr(loop_module.ClosedLoop, "_settled_gaps", settled)
         log = tmp_path / f"run{len(verdicts)}{len(looks)}{most}{moves}.csv"
@@ -324,8 +330,27 @@ def test_an_undecided_start_is_held_on_and_its_rows_end_at_minus_one(plan, tmp_p
     assert settling_looks(tp.SimulationSettings(settle_max_s=0.95), 0.04) == (12,)  # never past it
     assert settling_looks(tp.SimulationSettings(settle_max_s=1.0), 0.04) == (12, 24)
     # more windows than MAX_SETTLING_WINDOWS: that many looks, spread up to settle_max_s
-    assert settling_looks(tp.SimulationSettings(settle_s=0.1, settle_max_s=10.0), 0.04) == (2, 85, 167, 250)
+    assert settling_looks(tp.SimulationSettings(settle_s=0.1, settle_max_s=10.0), 0.04) == (2, 10, 50, 250)
+    assert settling_looks(tp.SimulationSettings(settle_s=0.04, settle_max_s=0.2), 0.04) == (1, 2, 3, 5)
     assert settling_looks(tp.SimulationSettings(settle_s=0.0), 0.04) == ()
+
+
+def test_a_refusal_on_an_upper_bound_names_that_obstacle(plan, monkeypatch):
+    # Obstacle 0's upper bound is below the clearance (1.5 + 2.33 x 0.1); obstacle 1 is undecided,
+    # its sigma large: its lower bound is the smaller, but it is obstacle 0 that refused.
+    from tdcr_planner.control import loop as loop_module
+
+    def settled(self, window):
+        gaps, sigma = np.full(self.scene.n_obstacles, 10.0), np.full(self.scene.n_obstacles, 0.1)
+        gaps[:2], sigma[:2] = (1.5, 1.9), (0.1, 0.5)
+        return gaps, sigma
+
+    monkeypatch.setattr(loop_module.ClosedLoop, "_settled_gaps", settled)
+    with pytest.raises(tp.StartNotClearError, match=r"from obstacle #0 .*upper bound below") as e:
+        tp.simulate(plan, seed=0, settings=tp.SimulationSettings(max_cycles=2, progress=False))
+    assert e.value.obstacle == 0 and e.value.required_mm == 2.0
+    k = tp.LoopSettings().k_sigma
+    np.testing.assert_allclose(e.value.gap_lower_mm[:2], (1.5 - k * 0.1, 1.9 - k * 0.5))
 
 
 @pytest.mark.slow
@@ -457,16 +482,23 @@ def test_the_held_on_bound_keeps_its_confidence_over_all_looks():
     assert sequential_k(0.99, (12,)) == pytest.approx((k1,)) and sequential_k(0.99, ()) == ()
     rng = np.random.default_rng(0)
     draws = 200_000
-    for looks in ((12, 24, 36, 48), (12, 41, 71, 100), (12, 24)):
+    for looks in ((12, 24, 36, 48), (12, 24, 49, 100), (12, 24), (2, 10, 50, 250)):
         at = np.array(looks)
         z = np.cumsum(rng.normal(size=(draws, at[-1])), axis=1)[:, at - 1] / np.sqrt(at)
         ks = np.array(sequential_k(0.99, looks))
         assert np.mean((z >= ks).any(axis=1)) == pytest.approx(0.01, abs=0.0015)
-        # O'Brien and Fleming's shape: strict early, near one look's k at the last
-        np.testing.assert_allclose(ks, ks[-1] * np.sqrt(at[-1] / at), rtol=1e-12)
+        # O'Brien and Fleming's shape, strict early and near one look's k at the last, while the
+        # first look's k is within twice the last's; beyond, that ratio exactly
+        ratio = min(np.sqrt(at[-1] / at[0]), FIRST_LOOK_K_RATIO)
+        np.testing.assert_allclose(ks, ks[-1] * (at[-1] / at) ** (np.log(ratio) / np.log(at[-1] / at[0])),
+                                   rtol=1e-12)
         assert k1 < ks[-1] < norm.ppf(1 - 0.01 / len(looks))  # above one look's, below Bonferroni's
         if looks == (12, 24, 36, 48):
             assert np.mean((z >= k1).any(axis=1)) == pytest.approx(0.027, abs=0.0015)
+    # at the confidences allowed, up to nearly 1, where the early looks add next to nothing
+    for confidence in (0.51, 0.9999999):
+        for looks in ((12, 24, 36), (1, 5, 8, 12), (12, 24, 36, 48)):
+            assert sequential_k(confidence, looks)[-1] >= norm.ppf(confidence)
 
 
 def test_a_short_window_is_one_period_not_none(plan):

@@ -76,7 +76,9 @@ class StartNotClearError(SafetyError):
     Attributes
     ----------
     obstacle : int
-        The obstacle (index in the scene) with the smallest gap lower bound.
+        The obstacle (index in the scene) that refused: the smallest gap lower bound's, or, when
+        the start was refused on an upper bound ``gap + k sigma`` below the clearance, the
+        smallest lower bound's of those.
     gap_lower_mm : ndarray, shape (K,)
         Each obstacle's estimated gap lower bound at the start, mm.
     gap_mm, gap_sigma_mm : ndarray, shape (K,)

@@ -41,8 +41,8 @@ window's mean estimate, its body anchored at the measured tip, whose noise the w
 less k of its sigma: :class:`LoopSettings`)
 is compared with the scene's clearance: below it, :class:`~tdcr_planner.errors.StartNotClearError`,
 after a hold and bye, unless forced; undecided (the lower bound below the clearance, the upper
-bound above it), held on by further windows up to ``settle_max_s``. The settling's rows are
-logged when it ends, numbered back from -1.
+bound above it), held on and judged again up to ``settle_max_s`` (:func:`settling_looks`,
+:func:`sequential_k`). The settling's rows are logged when it ends, numbered back from -1.
 
 The cycle counter and the reference's progress are apart (:attr:`ClosedLoop.cycle`,
 :attr:`ClosedLoop.progress`): with ``recover_s`` set and a controller that restores clearance,
@@ -348,6 +348,11 @@ def _true_gaps(
 #: out rather than adding more (each further look raises the boundary a little and the integral
 #: behind it costs seconds past 6).
 MAX_SETTLING_WINDOWS = 4
+#: The most the first look's k may be above the last's: over a hold more than 4 times the first
+#: window the boundary's exponent is lowered from O'Brien and Fleming's 1/2 to keep it
+#: (:func:`sequential_k`). Much of the settled sigma, the model error, does not average down, so
+#: a first look stricter still would only hold starts that are clear.
+FIRST_LOOK_K_RATIO = 2.0
 
 
 def settling_looks(settings: LoopSettings, period: float, moving: bool = False) -> tuple[int, ...]:
@@ -356,9 +361,10 @@ def settling_looks(settings: LoopSettings, period: float, moving: bool = False) 
 
     The first look is after ``settle_s``; while undecided, further ones every ``settle_s`` up to
     ``settle_max_s`` (never past it), or, when that would be more than
-    :data:`MAX_SETTLING_WINDOWS` looks, that many spread evenly from the first to ``settle_max_s``.
-    One look with ``settle_max_s`` None, shorter than two windows, or among ``moving`` obstacles
-    (the world does not wait). At a control period of ``period`` s.
+    :data:`MAX_SETTLING_WINDOWS` looks, that many spaced geometrically from the first to
+    ``settle_max_s`` (each a constant factor more estimates than the one before). One look with
+    ``settle_max_s`` None, shorter than two windows, or among ``moving`` obstacles (the world does
+    not wait). At a control period of ``period`` s.
     """
     n = 0 if settings.settle_s == 0 else max(1, round(settings.settle_s / period))
     if n == 0:
@@ -367,34 +373,40 @@ def settling_looks(settings: LoopSettings, period: float, moving: bool = False) 
     if most < 2 * n:
         return (n,)
     if most // n <= MAX_SETTLING_WINDOWS:
-        return tuple(n * np.arange(1, most // n + 1))
-    return tuple(int(x) for x in np.round(np.linspace(n, most, MAX_SETTLING_WINDOWS)))
+        return tuple(int(n * i) for i in range(1, most // n + 1))
+    # the factor is above 4^(1/3) = 1.59 from at least one period: rounded, the looks stay apart
+    return tuple(int(x) for x in np.round(np.geomspace(n, most, MAX_SETTLING_WINDOWS)))
 
 
 @lru_cache(maxsize=32)
 def sequential_k(confidence: float, looks: tuple[int, ...]) -> tuple[float, ...]:
     """The k of the lower bound ``mean - k sigma`` at each look of :func:`settling_looks` (the
     estimates held by then pooled), so that a gap exactly at the limit passes at any of them with
-    probability ``1 - confidence`` in all: O'Brien and Fleming's boundary of a group-sequential
-    test, ``k_i = c sqrt(N / n_i)`` (``n_i`` the look's estimates, ``N`` the last's), the running
-    means correlated by ``sqrt(n_i / n_j)``. It is strict at the early looks, where a start far
-    from the clearance passes anyway, and close to ``Phi^-1(confidence)`` at the last, where the
-    starts near the clearance are decided: 2.33 for one look, 4.74, 3.35, 2.74, 2.37 for 4 equal
-    ones at 0.99. (A constant k, Pocock's, is 2.70 at each of 4; 2.33 at each of 4 would let such
-    a gap pass with probability 0.027.)
+    probability ``1 - confidence`` in all: a group-sequential test's boundary of Wang and
+    Tsiatis's family, ``k_i = c (N / n_i)^p`` (``n_i`` the look's estimates, ``N`` the last's;
+    the running means correlated by ``sqrt(n_i / n_j)``), with O'Brien and Fleming's ``p = 1/2``
+    as long as the first look's k stays within :data:`FIRST_LOOK_K_RATIO` times the last's, and
+    the p that keeps it there over a longer hold. It is strict at the early looks, where a start
+    far from the clearance passes anyway, and close to ``Phi^-1(confidence)`` at the last, where
+    the starts near the clearance are decided: 2.33 for one look; 4.74, 3.35, 2.74, 2.37 for 4
+    equal ones at 0.99. (A constant k, Pocock's, is 2.70 at each of 4; 2.33 at each of 4 would
+    let such a gap pass with probability 0.027.)
     """
     k1 = float(norm.ppf(confidence))
     if len(looks) <= 1:
         return (k1,) * len(looks)
     n = np.asarray(looks, dtype=float)
     corr = np.sqrt(np.minimum.outer(n, n) / np.maximum.outer(n, n))
-    shape = np.sqrt(n[-1] / n)
+    p = min(0.5, np.log(FIRST_LOOK_K_RATIO) / np.log(n[-1] / n[0]))
+    shape = (n[-1] / n) ** p
     none_pass = multivariate_normal(np.zeros(len(n)), corr, seed=0)  # seeded: the same k every time
-    # c is between one look's k and the Bonferroni bound's, which passes it at most 1 - confidence
+    # c is at least k1 (the last look alone passes it at 1 - confidence) and at most the Bonferroni
+    # bound's (which passes it at most that). The bracket starts below k1: there the early looks,
+    # strict, add so little that the integral's rounding can take the difference below zero.
     bonferroni = float(norm.ppf(1.0 - (1.0 - confidence) / len(n)))
-    c = brentq(lambda c: 1.0 - none_pass.cdf(c * shape) - (1.0 - confidence), k1, bonferroni + 0.01,
-               xtol=1e-4)
-    return tuple(float(x) for x in c * shape)
+    c = brentq(lambda c: 1.0 - none_pass.cdf(c * shape) - (1.0 - confidence), k1 - 0.05,
+               bonferroni + 0.01, xtol=1e-4)
+    return tuple(float(x) for x in max(c, k1) * shape)
 
 
 def _less_noise(residuals: np.ndarray) -> float:
@@ -473,7 +485,7 @@ class LoopSettings:
         While the pre-flight is undecided after a look (an obstacle's lower bound below the
         clearance, and every obstacle's upper bound ``mean + k sigma`` above it), the start is held
         and judged again on all its estimates, every ``settle_s`` up to this many seconds in all
-        (at most :data:`MAX_SETTLING_WINDOWS` looks, spread evenly over a longer hold:
+        (at most :data:`MAX_SETTLING_WINDOWS` looks, spaced geometrically over a longer hold:
         :func:`settling_looks`); an obstacle whose upper bound is below the clearance refuses at
         once. Each look's lower bound is judged with the k that keeps ``confidence`` over all the
         looks (:func:`sequential_k`; one look: ``Phi^-1(confidence)``). None, or less than two
@@ -909,10 +921,11 @@ class ClosedLoop:
             return
         looks = self._looks.index(len(window)) + 1
         how = f" over {looks} looks" if looks > 1 else " over 1 look"
-        if upper.min() < required:  # refused on an upper bound: the lower stated at one look's k
+        refusing = upper < required
+        if refusing.any():  # refused on an upper bound: that obstacle, its lower at one look's k
             k, how = self.k_sigma, ", its upper bound below the clearance too"
             lower = gaps - k * sigma
-        j = int(np.argmin(lower))
+        j = int(np.argmin(np.where(refusing, lower, np.inf) if refusing.any() else lower))
         message = (f"the robot's estimated body at the start is {lower[j]:.2f} mm from obstacle #{j} "
                    f"(required {required:g} mm; the estimated gap {gaps[j]:.2f} mm, its mean over the "
                    f"settling window of {len(rows) * self.link.period:.2f} s with the body anchored at "

@@ -12,8 +12,9 @@ the user is asked first (yes runs it, as ``--force`` would), elsewhere the messa
 Pre-flight: before the first motion command the start is held for ``--settle-s`` (default
 0.5 s) with the estimator running; then, when an obstacle's settled gap lower bound (the
 window's mean estimated gap - k sigma, k = Phi^-1(``--confidence``)) is below the scene's
-clearance (held on by further windows while its upper bound is above it, up to
-``--settle-max-s``, default 2 s), the run is refused with
+clearance (held on and judged again while its upper bound is above it, up to
+``--settle-max-s``, default 2 s, k then keeping the confidence over all the looks), the run is
+refused with
 exit 3 ("the robot's estimated body at the start is X mm from obstacle #k (required E mm)";
 hold and bye sent, nothing moved) unless ``--force``.
 
@@ -149,8 +150,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "scene's clearance (default 0.5 s; 0 skips the check)")
     p.add_argument("--settle-max-s", type=flag("--settle-max-s"), default=2.0,
                    help="pre-flight: while undecided (a lower bound below the clearance, every upper bound "
-                        "above it) hold the start for further windows of --settle-s, up to this long in all "
-                        "(default 2 s; less than two windows: one; among moving obstacles always one)")
+                        "above it) hold the start and judge it again every --settle-s, up to this long in "
+                        "all (default 2 s; at most 4 looks, spaced geometrically over a longer hold; less "
+                        "than two windows: one; among moving obstacles always one)")
     p.add_argument("--recover-s", type=flag("--recover-s"), default=2.0,
                    help="with --refiner mpc: while an obstacle's gap lower bound is below the clearance the "
                         "plan's progress is held as the refiner pushes away; not restored within this long, "
