@@ -28,12 +28,14 @@ refiner steering the estimate as it is (``tracking_filter_s = 0``, the paper's),
 default hybrid's least true gap less its (``mpc_min_true_less_this_mm``). ``near_start_mpc``:
 the hybrid once more on each plan and plant, its scene given one more
 sphere near the start where the plant's true body leaves the model's (:func:`near_start`), so
-that about half the starts are truly unsafe though the plan is certified: ``preflight_mpc``
-counts the refusals of truly unsafe and of safe starts over these and the hybrid's runs, and the
-safe starts and their refusals by how far the true start lies above the clearance
-(``safe_by_true_margin_mm``), and the refusals of the same safe starts expected of a pre-flight
-whose only error is the settling window's tracker noise (``noise_floor_refused_fraction_of_safe``,
-:func:`noise_floor`): the estimator's model error and the bound's allowance for it add the rest.
+that most of those starts are truly unsafe though the plan is certified: ``preflight_mpc``
+counts the refusals of truly unsafe and of safe starts over these and the hybrid's runs, the
+refusals of safe starts among the plans' own starts and among the near starts apart
+(``refused_fraction_of_safe_by_start``), the safe starts and their refusals by how far the true
+start lies above the clearance (``safe_by_true_margin_mm``), and the refusals of the same safe
+starts expected of a pre-flight whose only error is the settling window's tracker noise
+(``noise_floor_refused_fraction_of_safe``, :func:`noise_floor`): the estimator's model error and
+the bound's allowance for it add the rest.
 ``--quick``: one scene per family and one parameter set per plant. Prints one JSON line.
 """
 
@@ -176,8 +178,10 @@ def near_start(plan: tp.Plan, plant: str, index: int, params: dict[str, float], 
     At the backbone point where the true start body is farthest from the model's across the
     plan's first step (by d mm, the part of the deviation perpendicular to that point's motion),
     a sphere is put on the true body's side, its gap to the model body the clearance plus an
-    offset drawn in [0, d] mm (plus the certificate's tolerance): the true body is closer than the
-    clearance about half the time. The next largest deviations are tried while the plan is not
+    offset drawn in [0, d] mm (plus the certificate's tolerance): the true body's gap is then the
+    clearance plus at most that tolerance, and less by up to d, so it is closer than the clearance
+    in most of these scenes (891 of 1267 over seeds 1-60) and its safe ones lie mostly within
+    0.5 mm of it. The next largest deviations are tried while the plan is not
     certified in that scene; None when none of ``_NEAR_TRIES`` is. ``seed`` must be the run's: it
     draws the plant.
     """
@@ -383,6 +387,9 @@ def bench(per_family: int, n_sets: int, seed: int, rate: float = 25.0) -> dict:
     out["preflight_mpc"] = {key: preflight[key] for key in (
         "runs", "refused", "refused_truly_unsafe", "started_truly_unsafe", "refused_fraction_of_unsafe",
         "refused_fraction_of_safe")}
+    out["preflight_mpc"]["refused_fraction_of_safe_by_start"] = {
+        "plan": summarize([r for r in runs if r.refiner == "mpc"])["refused_fraction_of_safe"],
+        "near": summarize(near_runs)["refused_fraction_of_safe"]}
     out["preflight_mpc"]["safe_by_true_margin_mm"] = _by_margin(pool)
     out["preflight_mpc"]["noise_floor_refused_fraction_of_safe"] = noise_floor(pool, rate, tp.Robot.default())
     out["refusals"] = [{"family": r.family, "plant": r.plant, "set": r.parameter_set, "refiner": r.refiner,

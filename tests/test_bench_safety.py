@@ -159,3 +159,23 @@ def test_the_noise_floor_is_the_refusal_a_perfectly_shaped_tip_anchored_body_exp
     # the margin bands count the starts the pre-flight judged, as refused_fraction_of_safe does
     bands = bench._by_margin([start(0.05, 80.0, "not_certified"), start(0.05, 80.0, "refused")])
     assert bands["0-0.1"] == {"safe": 1, "refused": 1}
+
+
+def test_the_pre_flight_is_counted_over_plan_and_near_starts_and_apart(plan, monkeypatch):
+    # bench() with its planning and runs stubbed: a plan start that is safe and let move, and a
+    # near start that is safe and refused; pooled 1 of 2 safe starts refused, apart 0 and 1.
+    monkeypatch.setattr(bench, "planned_scenes", lambda robot, per_family, seed: ([("sparse", 0, plan)], 0))
+    monkeypatch.setattr(bench, "near_start", lambda plan, *args: plan.scene)
+
+    def run_one(plan, family, plant, index, params, refiner, seed, rate, scene=None, variant=None):
+        near = scene is not None
+        return bench.Run(family, plant, index, variant or refiner, "refused" if near else "started", 2.0,
+                         2.1 if near else 6.0, 100.0, min_true_mm=5.0)
+
+    monkeypatch.setattr(bench, "run_one", run_one)
+    monkeypatch.setattr(bench, "noise_floor", lambda *args, **kwargs: 0.0)
+    out = bench.bench(1, 1, seed=0)["preflight_mpc"]
+    assert out["runs"] == 4 and out["refused"] == 2 and out["refused_truly_unsafe"] == 0  # 2 plants
+    assert out["refused_fraction_of_safe"] == 0.5
+    assert out["refused_fraction_of_safe_by_start"] == {"plan": 0.0, "near": 1.0}
+    assert out["safe_by_true_margin_mm"]["0.1-0.2"] == {"safe": 2, "refused": 2}
