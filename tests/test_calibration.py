@@ -22,6 +22,7 @@ from tdcr_planner.estimation.calibrated_model import (
 from tdcr_planner.estimation.calibration import (
     CalibrationLog,
     fit_shape_model,
+    fit_shape_parameters,
     parse_arc_lengths,
     read_calibration_log,
 )
@@ -327,3 +328,44 @@ def test_offline_lanes_give_the_calibrated_filter_row_by_row(robot, tmp_path):
     np.testing.assert_allclose(lanes[:, :serial_rows.shape[1]], serial_rows, atol=1e-6)
     # it does not forget its start within a burn-in, so it runs as one lane: nothing filtered twice
     assert sum(b.refiltered for b in blocks) == 0
+
+
+def test_a_late_tip_pose_is_compared_with_the_model_where_the_robot_was(robot):
+    # A smooth motion, its tip poses 3 rows late (a tracker's latency; the log's pose_* columns give
+    # the encoders they were measured at) and markers on segment 1 only, so that the tip pose is
+    # what fits segment 2. Compared with the model at the row's own encoders, the late pose pulls
+    # the fitted body toward where the robot was; at the pose's encoders it fits where it is.
+    rng = np.random.default_rng(5)
+    way = _random_actuation(robot, rng, 4)
+    enc = np.concatenate([np.linspace(a, b, 200, endpoint=False)
+                          for a, b in zip(way[:-1], way[1:], strict=True)])
+    late, L = 3, robot.total_length
+    pose = np.vstack([np.repeat(enc[:1], late, axis=0), enc[:-late]])
+    beta = np.tile(0.05 * np.linspace(-1.0, 1.0, 12), (len(enc), 1))  # the shape's own parameters steady
+    s = S_MARKERS[:2]
+    markers, _ = cubic_frames(robot, enc, beta, s)
+    tip, R = cubic_frames(robot, pose, beta, [L])
+    tips = np.concatenate([tip[:, 0], R[:, :, 2]], axis=1)
+    true_tip = cubic_frames(robot, enc, beta, [L])[0][:, 0]
+
+    def tip_error(pose_encoders):
+        fitted = fit_shape_parameters(robot, enc, markers, s, tips, pose_encoders=pose_encoders)
+        return np.linalg.norm(cubic_frames(robot, enc, fitted, [L])[0][:, 0] - true_tip, axis=1)
+
+    paired_late, at_pose = tip_error(None), tip_error(pose)
+    assert np.median(paired_late) > 1.0 and np.median(at_pose) < 0.01 and np.max(at_pose) < 0.05  # mm
+
+
+def test_the_calibration_log_reads_the_encoders_of_each_tip_pose(robot, tmp_path):
+    # A log with the pose_* columns (what run writes: the encoders when the pose was measured)
+    # gives them to the fit; one without gives the rows' own encoders.
+    log, _ = _synthetic_log(robot, 30, seed=1, noise=0.0)
+    path = write_experiment_log(tmp_path / "cal.csv", log.t, log.encoders, log.tips, log.markers)
+    read = read_calibration_log(path, robot, S_MARKERS)
+    assert np.array_equal(read.pose_encoders, read.encoders)
+    pose = np.vstack([log.encoders[:1], log.encoders[:-1]])  # one row late
+    header, *rows = path.read_text().splitlines()
+    text = [header + "," + ",".join(f"pose_{c}" for c in ("q11", "q12", "q21", "q22", "z_T"))]
+    text += [row + "," + ",".join(f"{v:.6f}" for v in p) for row, p in zip(rows, pose, strict=True)]
+    path.write_text("\n".join(text) + "\n")
+    np.testing.assert_allclose(read_calibration_log(path, robot, S_MARKERS).pose_encoders, pose, atol=1e-6)

@@ -100,7 +100,10 @@ class CalibrationLog:
     lines : ndarray (n,) int, file lines; t : (n,) s; encoders : (n, 5) mm;
     tips : (n, 6) tip position mm and unit direction, NaN where missing;
     markers : (n, K, 3) mm, NaN where not seen; arc_lengths : (K,) mm;
-    problems : list of LogProblem (rows skipped or tip pose dropped).
+    problems : list of LogProblem (rows skipped or tip pose dropped);
+    pose_encoders : (n, 5) mm, the encoders when each tip pose was measured (a tracker's latency:
+    the log's ``pose_*`` columns), or None: ``encoders``. The markers are the body at the row's
+    encoders; the tip pose is compared with the model at these.
     """
 
     lines: np.ndarray
@@ -110,6 +113,7 @@ class CalibrationLog:
     markers: np.ndarray
     arc_lengths: np.ndarray
     problems: list[LogProblem]
+    pose_encoders: np.ndarray | None = None
 
 
 def read_calibration_log(path: str | Path, robot: Robot, arc_lengths: ArrayLike) -> CalibrationLog:
@@ -161,7 +165,7 @@ def read_calibration_log(path: str | Path, robot: Robot, arc_lengths: ArrayLike)
                 marks_at[line] = _markers(path, line, cells, m_index, cols)
     # The time, encoder and tip cells are read as estimate reads them (the same problems, the same
     # line numbers), and joined to the markers by line.
-    lines, ts, encs, tips, marks, problems = [], [], [], [], [], []
+    lines, ts, encs, poses, tips, marks, problems = [], [], [], [], [], [], []
     with path.open("rb") as fh:
         for item in iter_experiment_log(fh, str(path), robot):
             if isinstance(item, LogProblem):
@@ -170,6 +174,7 @@ def read_calibration_log(path: str | Path, robot: Robot, arc_lengths: ArrayLike)
             lines.append(item.line)
             ts.append(item.t)
             encs.append(item.encoders)
+            poses.append(item.encoders if item.pose_encoders is None else item.pose_encoders)
             tips.append(np.full(6, np.nan) if item.z is None else item.z)
             marks.append(marks_at[item.line])
     if not lines:
@@ -182,7 +187,8 @@ def read_calibration_log(path: str | Path, robot: Robot, arc_lengths: ArrayLike)
     if seen.any(axis=1).sum() < MIN_ROWS:
         raise ConfigError(f"{path}: only {int(seen.any(axis=1).sum())} rows with a marker seen "
                           f"(a calibration needs at least {MIN_ROWS})")
-    return CalibrationLog(np.array(lines), np.array(ts), np.array(encs), np.array(tips), markers, s, problems)
+    return CalibrationLog(np.array(lines), np.array(ts), np.array(encs), np.array(tips), markers, s, problems,
+                          np.array(poses))
 
 
 def _markers(path: Path, line: int, cells: list[str], index: list[int], names: list[str]) -> np.ndarray:
@@ -208,19 +214,39 @@ def _markers(path: Path, line: int, cells: list[str], index: list[int], names: l
     return out
 
 
+def _model_tips(robot: Robot, encoders: np.ndarray, beta: np.ndarray,
+                pose_encoders: np.ndarray | None) -> np.ndarray:
+    """The model's tip pose (n, 6), position mm and direction, at each row's tip pose time: at
+    ``pose_encoders`` (n, 5) mm with the row's parameters ``beta`` (n, 12), or at ``encoders``."""
+    pts, R = cubic_frames(robot, encoders if pose_encoders is None else pose_encoders, beta,
+                          [robot.total_length])
+    return np.concatenate([pts[:, 0], R[:, :, 2]], axis=1)
+
+
 def _fit_residuals(robot: Robot, encoders: np.ndarray, beta: np.ndarray, markers: np.ndarray,
-                   s: np.ndarray, tips: np.ndarray, ridge: float) -> np.ndarray:
+                   s: np.ndarray, tips: np.ndarray, ridge: float,
+                   pose_encoders: np.ndarray | None = None) -> np.ndarray:
     """Weighted residuals (n, 3 K + 6 + 12) of the per-row fit; unseen markers and missing tips give 0."""
-    pts, R = cubic_frames(robot, encoders, beta, np.append(s, robot.total_length))
-    r_m = np.nan_to_num(pts[:, :-1] - markers).reshape(len(beta), -1)
-    r_tip = np.nan_to_num(np.concatenate([pts[:, -1] - tips[:, :3],
-                                          DIRECTION_WEIGHT_MM * (R[:, :, 2] - tips[:, 3:])], axis=1))
+    if pose_encoders is None:  # the poses are the rows' own: markers and tip in one evaluation
+        pts, R = cubic_frames(robot, encoders, beta, np.append(s, robot.total_length))
+        pts, model = pts[:, :-1], np.concatenate([pts[:, -1], R[:, :, 2]], axis=1)
+    else:
+        pts, _ = cubic_frames(robot, encoders, beta, s)
+        model = _model_tips(robot, encoders, beta, pose_encoders)
+    r_m = np.nan_to_num(pts - markers).reshape(len(beta), -1)
+    d = model - tips
+    r_tip = np.nan_to_num(np.concatenate([d[:, :3], DIRECTION_WEIGHT_MM * d[:, 3:]], axis=1))
     return np.concatenate([r_m, r_tip, math.sqrt(ridge) * beta], axis=1)
 
 
 def fit_shape_parameters(robot: Robot, encoders: np.ndarray, markers: np.ndarray, s: np.ndarray,
-                         tips: np.ndarray, iterations: int = 30, ridge: float = FIT_RIDGE) -> np.ndarray:
+                         tips: np.ndarray, iterations: int = 30, ridge: float = FIT_RIDGE,
+                         pose_encoders: np.ndarray | None = None) -> np.ndarray:
     """Per-row cubic-bending parameters (n, 12) fitted to markers (n, K, 3) at s (K,) and tips (n, 6).
+
+    The markers are compared with the body at ``encoders`` (n, 5) mm, the tips with the model at
+    ``pose_encoders`` (n, 5) mm, the encoders when each pose was measured (None: ``encoders``), with
+    the row's parameters: a late pose of a moving robot is the tip of where it was then.
 
     ``ridge`` (mm^2 per rad^2) holds the combinations the markers barely see near 0: it biases
     them (on a synthetic body, 4 markers and ridge 1 leave the parameters 0.3 rad off, the
@@ -233,11 +259,12 @@ def fit_shape_parameters(robot: Robot, encoders: np.ndarray, markers: np.ndarray
     n = len(encoders)
     beta = np.zeros((n, N_PARAMETERS))
     damping = np.full(n, 1e-3)
-    r = _fit_residuals(robot, encoders, beta, markers, s, tips, ridge)
+    r = _fit_residuals(robot, encoders, beta, markers, s, tips, ridge, pose_encoders)
     cost = np.einsum("ni,ni->n", r, r)
     h = 1e-6
     for _ in range(iterations):
-        J = np.stack([(_fit_residuals(robot, encoders, beta + h * e, markers, s, tips, ridge) - r) / h
+        J = np.stack([(_fit_residuals(robot, encoders, beta + h * e, markers, s, tips, ridge, pose_encoders)
+                       - r) / h
                       for e in np.eye(N_PARAMETERS)], axis=2)  # (n, m, 12)
         JtJ = np.einsum("nmi,nmj->nij", J, J)
         g = np.einsum("nmi,nm->ni", J, r)
@@ -245,7 +272,7 @@ def fit_shape_parameters(robot: Robot, encoders: np.ndarray, markers: np.ndarray
         A = JtJ + (damping[:, None] * (diag + 1e-9))[:, :, None] * np.eye(N_PARAMETERS)
         step = -np.linalg.solve(A, g[..., None])[..., 0]
         trial = beta + step
-        r_new = _fit_residuals(robot, encoders, trial, markers, s, tips, ridge)
+        r_new = _fit_residuals(robot, encoders, trial, markers, s, tips, ridge, pose_encoders)
         cost_new = np.einsum("ni,ni->n", r_new, r_new)
         better = cost_new < cost
         beta = np.where(better[:, None], trial, beta)
@@ -305,15 +332,16 @@ def _autoregression(body: np.ndarray, delta: np.ndarray, rows: np.ndarray) -> tu
     return float(np.clip((g2 / g1) ** (1.0 / DECAY_LAG), 0.0, 0.999)), C
 
 
-def _tip_noise(robot: Robot, encoders: np.ndarray, beta: np.ndarray, tips: np.ndarray) -> np.ndarray:
+def _tip_noise(robot: Robot, encoders: np.ndarray, beta: np.ndarray, tips: np.ndarray,
+               pose_encoders: np.ndarray | None = None) -> np.ndarray:
     """R (6,): the tracker's noise plus the model's error at the tip, per group (position, direction).
 
     The noise from second differences ``d2`` of consecutive tip samples (``var = E[d2^2] / 6`` for
     white noise; a smooth motion cancels in them); the model's error from the tip's residual against the
-    fitted body, which is at most that (the fit used the tip pose).
+    fitted body at the pose's time (``pose_encoders``, as :func:`fit_shape_parameters`), which is at
+    most that (the fit used the tip pose).
     """
-    pts, R_tip = cubic_frames(robot, encoders, beta, [robot.total_length])
-    model = np.concatenate([pts[:, 0], R_tip[:, :, 2]], axis=1)
+    model = _model_tips(robot, encoders, beta, pose_encoders)
     d2 = tips[2:] - 2 * tips[1:-1] + tips[:-2]
     d2 = d2[np.all(np.isfinite(d2), axis=1)]
     res = (model - tips)[np.all(np.isfinite(tips), axis=1)]
@@ -333,7 +361,8 @@ def fit_shape_model(robot: Robot, log: CalibrationLog, runs: list[str] | None = 
     ``fit_ridge`` goes to :func:`fit_shape_parameters`.
     """
     enc, s, markers, tips = log.encoders, log.arc_lengths, log.markers, log.tips
-    beta = fit_shape_parameters(robot, enc, markers, s, tips, ridge=fit_ridge)
+    pose = None if log.pose_encoders is None or np.array_equal(log.pose_encoders, enc) else log.pose_encoders
+    beta = fit_shape_parameters(robot, enc, markers, s, tips, ridge=fit_ridge, pose_encoders=pose)
     x = actuation_features(robot, enc)
     fit_rmse = _marker_rmse(robot, enc, beta, markers, s)
     use = np.isfinite(markers[..., 0]).any(axis=1)
@@ -357,7 +386,7 @@ def fit_shape_model(robot: Robot, log: CalibrationLog, runs: list[str] | None = 
             - cubic_frames(robot, enc[rows], prior[rows], s)[0]).reshape(len(rows), -1)
     decay, C = _autoregression(body, (beta - prior)[rows], rows)
     Q = (1.0 - decay**2) * C + 1e-10 * np.eye(N_PARAMETERS)
-    R = _tip_noise(robot, enc, beta, tips)
+    R = _tip_noise(robot, enc, beta, tips, pose)
     calibration = {
         "rows": int(len(rows)), "marker_arc_lengths_mm": [float(v) for v in s],
         "runs": list(runs or []), "marker_fit_rmse_mm": fit_rmse, "prior_cv_rmse_mm": best,

@@ -70,12 +70,14 @@ CHUNK_ROWS = 1 << 16
 
 @dataclass(frozen=True)
 class LogRow:
-    """One usable row: its 1-based line number, time (s), encoders (5,) mm, tip pose (6,) or None."""
+    """One usable row: its 1-based line number, time (s), encoders (5,) mm, tip pose (6,) or None,
+    and the encoders (5,) mm at the tip pose's time (:data:`POSE_COLUMNS`; None: ``encoders``)."""
 
     line: int
     t: float
     encoders: np.ndarray
     z: np.ndarray | None
+    pose_encoders: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -117,7 +119,8 @@ class LogChunk:
                 yield nxt
                 nxt = next(problems, None)
             z = None if np.isnan(self.z[k, 0]) else self.z[k].copy()
-            yield LogRow(line, float(self.t[k]), self.encoders[k].copy(), z)
+            pose = None if self.pose_encoders is None else self.pose_encoders[k].copy()
+            yield LogRow(line, float(self.t[k]), self.encoders[k].copy(), z, pose)
         if nxt is not None:
             yield nxt
         yield from problems
