@@ -15,7 +15,10 @@ differ from the calibration's. Prints one JSON line: per plant and method the
 MAE, RMSE and max point error (mm and % of the length) pooled over the
 evaluated sets, the per-point MAE (6 points, base to tip), the mean
 estimator step (predict + update, ``time.perf_counter`` around the two calls
-in every cycle of the evaluation runs), the targets and the parameter sets.
+in every cycle of the evaluation runs), the targets and the parameter sets. ``late_tracker``: the
+calibration run once more with its tip poses :data:`LATE_ROWS` periods late, calibrated with each
+pose compared with the model at the encoders it was measured at and at its row's own (what
+``calibrate`` did before it read the ``pose_*`` columns), each evaluated on the same sets.
 
 ``python benchmarks/bench_shape.py [--sets N] [--configurations N] [--calibration-configurations N]
 [--seed S]``
@@ -30,8 +33,12 @@ import time
 
 import numpy as np
 
-from tdcr_planner.experiments.table4 import CALIBRATION_SEED, calibrate_on_run, measure
+from tdcr_planner.estimation.calibration import CalibrationLog, ShapeModel, fit_shape_model
+from tdcr_planner.experiments.table4 import CALIBRATION_SEED, MARKER_ARC_LENGTHS, calibrate_on_run, measure
 from tdcr_planner.model.robot import Robot
+
+#: The late tracker's calibrations: the calibration run's tip poses this many rows (periods) late.
+LATE_ROWS = 2
 
 #: Ranges the parameter sets are drawn from (uniform), per plant model.
 RANGES = {
@@ -49,6 +56,24 @@ def _metrics(errors: np.ndarray, length: float) -> dict:
     return {"MAE_mm": round(mae, 3), "RMSE_mm": round(rmse, 3), "max_mm": round(worst, 3),
             "MAE_percent": round(100 * mae / length, 3), "RMSE_percent": round(100 * rmse / length, 3),
             "per_point_MAE_mm": [round(float(v), 3) for v in errors.mean(axis=0)]}
+
+
+def late_calibrations(robot: Robot, n_configurations: int, lag: int) -> dict[str, ShapeModel]:
+    """The calibration run (:func:`calibrate_on_run`'s) with its tip poses ``lag`` rows late, as a
+    tracker's latency makes them, calibrated with each pose compared with the model at the
+    encoders it was measured at (``late_at_pose``: what ``calibrate`` reads from a log's
+    ``pose_*`` columns) and at its row's own (``late_at_row``: what it did before)."""
+    data = measure(robot, n_configurations, CALIBRATION_SEED, markers=MARKER_ARC_LENGTHS)
+    rec = data["log"]
+    enc = rec["encoders"]
+    tips = np.vstack([np.full((lag, 6), np.nan), rec["tips"][:-lag]])
+    at_pose = np.vstack([np.repeat(enc[:1], lag, axis=0), enc[:-lag]])
+    s = np.asarray(MARKER_ARC_LENGTHS, dtype=float)
+
+    def fit(pose: np.ndarray | None) -> ShapeModel:
+        log = CalibrationLog(np.arange(len(enc)), rec["t"], enc, tips, rec["markers"], s, [], pose)
+        return fit_shape_model(robot, log, runs=[data["run_id"]])
+    return {"late_at_pose": fit(at_pose), "late_at_row": fit(None)}
 
 
 def main() -> None:
@@ -74,15 +99,19 @@ def main() -> None:
         assert calibration_set not in sets  # evaluated on robots it was not calibrated on
         robot = Robot(plant={"model": model, **calibration_set}, source=f"<{model} calibration set>")
         shape_model = calibrate_on_run(robot, args.calibration_configurations, CALIBRATION_SEED)
-        errors: dict[str, list] = {"ukf": [], "cc": [], "cal": []}
+        late = late_calibrations(robot, args.calibration_configurations, LATE_ROWS)
+        errors: dict[str, list] = {"ukf": [], "cc": [], "cal": [], **{name: [] for name in late}}
         steps: dict[str, list] = {"ukf": [], "cal": []}
         for k, params in enumerate(sets):
             robot = Robot(plant={"model": model, **params}, source=f"<{model} set {k}>")
             data = measure(robot, args.configurations, seed=100 + k, shape_model=shape_model)
-            for name in errors:
+            for name in ("ukf", "cc", "cal"):
                 errors[name].append(data[f"{name}_errors"])
             for name in steps:
                 steps[name].append(data[f"{name}_step_ms"])
+            for name, late_model in late.items():  # the same robot, trajectory and noise
+                errors[name].append(measure(robot, args.configurations, seed=100 + k,
+                                            shape_model=late_model)["cal_errors"])
         result = {name: _metrics(np.concatenate(errors[key]), length)
                   for name, key in (("constant_curvature", "cc"), ("ukf", "ukf"), ("calibrated", "cal"))}
         cal, ukf = result["calibrated"], result["ukf"]
@@ -98,6 +127,9 @@ def main() -> None:
                                       "decay": round(shape_model.decay, 4),
                                       "prior_cv_rmse_mm": round(float(shape_model.calibration[
                                           "prior_cv_rmse_mm"]), 3)},
+                      "late_tracker": {"rows_late": LATE_ROWS, **{
+                          f"calibrated_{name}_MAE_mm": round(float(np.concatenate(errors[name]).mean()), 3)
+                          for name in late}},
                       "parameter_sets": sets}
     out.update(wall_s=round(time.perf_counter() - t0, 1),
                load_average_1min=[round(load_before, 2), round(os.getloadavg()[0], 2)], cpus=os.cpu_count())
