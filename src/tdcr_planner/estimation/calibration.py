@@ -13,7 +13,11 @@ Fitting, in three steps:
    best fit the markers seen and the tip pose (batched Levenberg-Marquardt
    over all rows at once; the tip direction weighted by
    :data:`DIRECTION_WEIGHT_MM`, a tiny ridge :data:`FIT_RIDGE` keeping the
-   parameters of a straight segment, which no marker observes, at 0).
+   parameters of a straight segment, which no marker observes, at 0). The
+   markers are compared with the body at the row's encoders, the tip pose
+   with the model at the encoders it was measured at (the log's optional
+   ``pose_*`` columns, which ``run`` writes: a tracker's latency), with the
+   row's ``beta``.
 2. The prior ``beta(q_a)``: ridge regression on the monomials of
    :func:`~.calibrated_model.actuation_features`, degree (1..3) and ridge weight
    chosen by 5-fold cross-validation over contiguous blocks of rows (blocks,
