@@ -330,30 +330,50 @@ def test_offline_lanes_give_the_calibrated_filter_row_by_row(robot, tmp_path):
     assert sum(b.refiltered for b in blocks) == 0
 
 
-def test_a_late_tip_pose_is_compared_with_the_model_where_the_robot_was(robot):
-    # A smooth motion, its tip poses 3 rows late (a tracker's latency; the log's pose_* columns give
-    # the encoders they were measured at) and markers on segment 1 only, so that the tip pose is
-    # what fits segment 2. Compared with the model at the row's own encoders, the late pose pulls
-    # the fitted body toward where the robot was; at the pose's encoders it fits where it is.
+def _late_motion(robot: Robot, late: int = 3) -> tuple[CalibrationLog, np.ndarray]:
+    """A smooth motion of a robot of steady shape parameters, its tip poses ``late`` rows late
+    (a tracker's latency; the log's pose_* columns give the encoders they were measured at) and
+    markers on segment 1 only, so that the tip pose is what fits segment 2: the log, and the true
+    tip at each row's encoders (n, 3) mm."""
     rng = np.random.default_rng(5)
     way = _random_actuation(robot, rng, 4)
     enc = np.concatenate([np.linspace(a, b, 200, endpoint=False)
                           for a, b in zip(way[:-1], way[1:], strict=True)])
-    late, L = 3, robot.total_length
     pose = np.vstack([np.repeat(enc[:1], late, axis=0), enc[:-late]])
-    beta = np.tile(0.05 * np.linspace(-1.0, 1.0, 12), (len(enc), 1))  # the shape's own parameters steady
-    s = S_MARKERS[:2]
-    markers, _ = cubic_frames(robot, enc, beta, s)
-    tip, R = cubic_frames(robot, pose, beta, [L])
+    beta = np.tile(0.05 * np.linspace(-1.0, 1.0, 12), (len(enc), 1))
+    markers, _ = cubic_frames(robot, enc, beta, S_MARKERS[:2])
+    tip, R = cubic_frames(robot, pose, beta, [robot.total_length])
     tips = np.concatenate([tip[:, 0], R[:, :, 2]], axis=1)
-    true_tip = cubic_frames(robot, enc, beta, [L])[0][:, 0]
+    log = CalibrationLog(np.arange(len(enc)), 0.04 * np.arange(len(enc)), enc, tips, markers, S_MARKERS[:2],
+                         [], pose)
+    return log, cubic_frames(robot, enc, beta, [robot.total_length])[0][:, 0]
+
+
+def test_a_late_tip_pose_is_compared_with_the_model_where_the_robot_was(robot):
+    # Compared with the model at the row's own encoders, the late pose pulls the fitted body toward
+    # where the robot was; at the pose's encoders it fits where it is.
+    log, true_tip = _late_motion(robot)
 
     def tip_error(pose_encoders):
-        fitted = fit_shape_parameters(robot, enc, markers, s, tips, pose_encoders=pose_encoders)
-        return np.linalg.norm(cubic_frames(robot, enc, fitted, [L])[0][:, 0] - true_tip, axis=1)
+        fitted = fit_shape_parameters(robot, log.encoders, log.markers, log.arc_lengths, log.tips,
+                                      pose_encoders=pose_encoders)
+        tip = cubic_frames(robot, log.encoders, fitted, [robot.total_length])[0][:, 0]
+        return np.linalg.norm(tip - true_tip, axis=1)
 
-    paired_late, at_pose = tip_error(None), tip_error(pose)
+    paired_late, at_pose = tip_error(None), tip_error(log.pose_encoders)
     assert np.median(paired_late) > 1.0 and np.median(at_pose) < 0.01 and np.max(at_pose) < 0.05  # mm
+
+
+def test_the_calibrated_model_takes_the_late_poses_where_they_were_measured(robot):
+    # fit_shape_model passes the poses' encoders to the fit and to the tip noise R: a noise-free
+    # tracker gives R's floor, 1e-4 mm^2, where the late poses paired with the rows' encoders
+    # read the motion over the latency as tracker noise.
+    log, _ = _late_motion(robot)
+    at_pose = fit_shape_model(robot, log)
+    paired = fit_shape_model(robot, dataclasses.replace(log, pose_encoders=None))
+    assert at_pose.R[0] < 1e-3 and paired.R[0] > 1e-2  # mm^2
+    assert at_pose.calibration["late_tip_pose_rows"] == len(log.t) - 1  # all but the first
+    assert paired.calibration["late_tip_pose_rows"] == 0
 
 
 def test_the_calibration_log_reads_the_encoders_of_each_tip_pose(robot, tmp_path):

@@ -140,8 +140,8 @@ def test_columns_in_any_order_and_extra_columns(tmp_path):
 
 def test_pose_encoders_are_read_where_given_else_the_rows_own(tmp_path):
     # A late tracker's pose goes with the encoders of its own time (the run log's pose_ columns);
-    # an empty pose cell is the row's encoders, a bad one skips the row like a bad encoder.
-    rows = _read(EXAMPLE)[:4]
+    # empty pose cells are the row's encoders, a bad one skips the row like a bad encoder.
+    rows = _read(EXAMPLE)[:5]
     log = tmp_path / "posed.csv"
     with open(log, "w", newline="") as fh:
         w = csv.writer(fh)
@@ -149,14 +149,17 @@ def test_pose_encoders_are_read_where_given_else_the_rows_own(tmp_path):
         for k, r in enumerate(rows):
             enc = [float(r[c]) for c in LOG_COLUMNS[1:6]]
             pose = [[str(v + 0.5) for v in enc], [""] * 5, ["1.0", "nan", "", "", ""],
-                    [str(v) for v in enc]][k]
+                    [str(v) for v in enc], [str(v + 0.5) for v in enc[:4]] + [""]][k]
             w.writerow([r[c] for c in LOG_COLUMNS] + pose)
     with log.open("rb") as fh:
         (chunk,) = list(iter_log_chunks(fh, str(log)))
-    assert [p.line for p in chunk.problems] == [4] and chunk.problems[0].skipped
+    assert [p.line for p in chunk.problems] == [4, 6] and chunk.problems[0].skipped
     assert "pose_q12" in chunk.problems[0].message
     np.testing.assert_allclose(chunk.pose_encoders[0], chunk.encoders[0] + 0.5)
     np.testing.assert_array_equal(chunk.pose_encoders[1:], chunk.encoders[1:])
+    # some of a row's pose cells empty: no encoders to compare its pose with, so no pose
+    assert not chunk.problems[1].skipped and "pose_z_T empty but not the rest" in chunk.problems[1].message
+    assert np.isnan(chunk.z[-1]).all() and not np.isnan(chunk.z[:-1]).any()
     with EXAMPLE.open("rb") as fh:  # a log without them
         assert next(iter_log_chunks(fh, str(EXAMPLE))).pose_encoders is None
     lines = log.read_text().splitlines()

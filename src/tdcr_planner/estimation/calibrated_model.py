@@ -34,7 +34,7 @@ prior's covariance is what makes the richer model observable.
                                         their random walk per step (one calibration cannot measure
                                         them: stated defaults 0.15^2, 0.002^2)
     [calibration]                       what it was fitted on and how well (informative)
-    log, robot, rows, marker_arc_lengths_mm, runs, marker_fit_rmse_mm,
+    log, robot, rows, late_tip_pose_rows, marker_arc_lengths_mm, runs, marker_fit_rmse_mm,
     prior_cv_rmse_mm, cv_degree, cv_ridge, cv_rmse_mm
 
 The process step is one row of the calibration log: a model calibrated at

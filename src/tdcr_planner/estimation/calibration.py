@@ -395,7 +395,9 @@ def fit_shape_model(robot: Robot, log: CalibrationLog, runs: list[str] | None = 
         "rows": int(len(rows)), "marker_arc_lengths_mm": [float(v) for v in s],
         "runs": list(runs or []), "marker_fit_rmse_mm": fit_rmse, "prior_cv_rmse_mm": best,
         "cv_degree": [d for _, d, _ in scores], "cv_ridge": [float(v) for _, _, v in scores],
-        "cv_rmse_mm": [float(v) for v, _, _ in scores]}
+        "cv_rmse_mm": [float(v) for v, _, _ in scores],
+        # the rows whose tip pose was compared with the model at other encoders than the row's
+        "late_tip_pose_rows": 0 if pose is None else int(np.sum(np.any(pose != enc, axis=1)))}
     return ShapeModel(degree=degree, ridge=lam, feature_mean=mean, feature_scale=scale, intercept=y0,
                       coefficients=W, decay=decay, P0=C, Q=Q, R=R, calibration=calibration)
 

@@ -250,8 +250,9 @@ def iter_log_chunks(raw: IO[bytes], name: str = "<log>", robot: Robot | None = N
 def _parse_row(cells: list[str], index: list[int], width: int, line: int
                ) -> tuple[list[float] | None, LogProblem | None]:
     """The :data:`_WIDTH` values read (the tip NaN where it is missing or bad; the pose's encoders
-    the row's where their cells are absent or empty), or None for a skipped row, and the row's
-    problem if any; the robot's limits are checked later, chunk by chunk."""
+    the row's where their cells are absent or all empty, and where some of them are empty, the
+    tip then missing too), or None for a skipped row, and the row's problem if any; the robot's
+    limits are checked later, chunk by chunk."""
     # Extra cells may be empty (a trailing delimiter); missing ones only beyond the columns read.
     if (len(cells) > width and any(c.strip() for c in cells[width:])) or len(cells) <= max(index):
         return None, LogProblem(line, f"{len(cells)} cells, the header has {width}", True)
@@ -262,15 +263,19 @@ def _parse_row(cells: list[str], index: list[int], width: int, line: int
     except ValueError:
         pass
     values, problem = _parse_slow(cells, index[:len(LOG_COLUMNS)], line)
-    if values is None or len(index) == len(LOG_COLUMNS):
+    texts = [cells[i].strip() for i in index[len(LOG_COLUMNS):]]
+    if values is None or not any(texts):
         return None if values is None else values + values[1:6], problem
     pose: list[float] = []
-    for name, i in zip(POSE_COLUMNS, index[len(LOG_COLUMNS):], strict=True):
-        text = cells[i].strip()
-        value, why = _number(name, text) if text else (values[1 + len(pose)], "")
+    for name, text in zip(POSE_COLUMNS, texts, strict=True):
+        value, why = _number(name, text) if text else (math.nan, "")
         if value is None:  # an encoder reading, as bad as a bad encoder
             return None, LogProblem(line, why, True)
         pose.append(value)
+    if not all(texts):  # no such encoders: the pose cannot be compared with anything
+        empty = ", ".join(name for name, text in zip(POSE_COLUMNS, texts, strict=True) if not text)
+        return values[:6] + [math.nan] * 6 + values[1:6], problem or LogProblem(
+            line, f"{empty} empty but not the rest of the tip pose's encoders", False)
     return values + pose, problem
 
 
