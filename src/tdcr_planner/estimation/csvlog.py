@@ -9,7 +9,8 @@ mm; ``dir_x dir_y dir_z`` unit tip direction), in any order; other columns
 are ignored, but for the optional ``pose_q11 pose_q12 pose_q21 pose_q22 pose_z_T``
 (:data:`POSE_COLUMNS`, the run log writes them): the encoders at the time the row's tip
 pose was measured, which the filter's update then compares the pose with (the output
-shape is at the row's encoders); where empty or absent, the row's own encoders. Six empty
+shape is at the row's encoders); where absent or all five empty, the row's own encoders, and
+where only some are empty, the row's tip pose is missing (a problem of the row). Six empty
 tip cells mean the tracker had no sample (a missing
 measurement). UTF-8 with or without a BOM (or UTF-16 with one), any line
 endings. A row with a bad time or encoder value (not a finite number, beyond
