@@ -259,18 +259,26 @@ def test_in_the_final_hold_the_controller_steers_the_settled_measured_tip_to_the
     link = open_link("sim", plan, seed=0, period=period)
     controller = CONTROLLERS["mpc"](plan.robot, plan.scene, period)
     reference = Reference.from_plan(plan, period)
-    seen = []
+    seen, steered, jump = [], None, None
     with tp.ClosedLoop(plan, link, controller, reference=reference, settings=tp.LoopSettings()) as loop:
         loop.start()
         while not loop.done:
             progress = loop.progress
             loop.step()
             seen.append((progress, None if controller.settled_tip is None else controller.settled_tip.copy()))
+            if progress < reference.motion_cycles:
+                steered = controller.tracking_offset[:3].copy()  # the tip steered, less the model's
+            elif jump is None:  # the first cycle at the goal
+                model = plan.robot.tip_position(plan.robot.to_configuration(loop.encoders))
+                jump = float(np.linalg.norm(controller.settled_tip - (model + steered)))
         result = loop.finish()
     motion = reference.motion_cycles
     assert all(tip is None for k, tip in seen if k < motion)
     settled = np.array([tip for k, tip in seen if k >= motion])
     assert len(settled) == reference.cycles - motion
+    # the settled tip starts where the controller steered the tip: no step at the goal but the
+    # filter's first update (seeded from the estimate's own tip, it stepped 0.4-1.2 mm, seeds 0-5)
+    assert jump < 0.2
     # filtered: from cycle to cycle it moves far less than the 0.5 mm measurement noise
     assert np.median(np.linalg.norm(np.diff(settled[5:], axis=0), axis=1)) < 0.15
     assert result.safe and result.final_tip_error_mm < 0.6

@@ -126,6 +126,13 @@ class Controller(abc.ABC):
         self.points_per_segment = int(points_per_segment)
         self.arc_lengths = robot.backbone_arc_lengths(points_per_segment)
 
+    @property
+    def tracking_offset(self) -> np.ndarray | None:
+        """The tip and mid (6,) mm this controller last steered, less the model's at that cycle's
+        actuation; None: it steers the estimated body as it is (the loop seeds the goal's settled
+        tip from it, so that the tip steered does not step at the goal)."""
+        return None
+
     def shape_state(self, points: np.ndarray) -> np.ndarray:
         """State x = (tip, mid) (6,) of body points at :attr:`arc_lengths`.
 

@@ -500,11 +500,12 @@ class LoopSettings:
     goal_filter_s : float
         While the reference holds its goal (its final hold), the controller steers from the
         measured tip, filtered with this time constant, s (an exponential average of its offset
-        from the model tip of the encoders, started at the estimate's, taking the measurements the
-        estimator accepted), and not from the estimated body's tip. At rest the measurement's
-        average is the tip, where the estimate's few shape parameters fit position and direction
-        together and leave up to 1-2 mm of position bias, and its noise (0.5 mm) steered
-        unfiltered makes the tip wander by as much.
+        from the model tip of the encoders, started where the controller steered the tip (its
+        :attr:`~tdcr_planner.control.base.Controller.tracking_offset`, else the estimate's),
+        taking the measurements the estimator accepted), and not from the estimated body's tip.
+        At rest the measurement's average is the tip, where the estimate's few shape parameters
+        fit position and direction together and leave up to 1-2 mm of position bias, and its
+        noise (0.5 mm) steered unfiltered makes the tip wander by as much.
     replan : ReplanSettings
         Checking the reference's remainder among moving obstacles and replacing it
         (:mod:`~tdcr_planner.control.replan`; only when the world moves).
@@ -832,8 +833,9 @@ class ClosedLoop:
             self._tip_offset = None
             return None
         model = self.robot.tip_position(self.robot.to_configuration(self.encoders))
-        if self._tip_offset is None:
-            self._tip_offset = est.body[-1] - model
+        if self._tip_offset is None:  # from where the controller steered the tip: no step at the goal
+            steered = self.controller.tracking_offset
+            self._tip_offset = est.body[-1] - model if steered is None else steered[:3].copy()
         z = self._accepted(est)
         if z is not None:
             a = min(1.0, self.link.period / self.settings.goal_filter_s)

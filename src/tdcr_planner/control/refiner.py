@@ -340,6 +340,12 @@ class MPCRefiner(Controller):
         self._previous = np.zeros((self.control_horizon, 5))
         self._smoothed = None
 
+    @property
+    def tracking_offset(self) -> np.ndarray | None:
+        """The last tracking state less the model's tip and mid (6,) mm (:meth:`tracking_state`;
+        None before its first call, or with ``tracking_filter_s`` 0: the estimate as it is)."""
+        return None if self._smoothed is None else 2.0 * self._smoothed[0] - self._smoothed[1]
+
     def tracking_state(self, q_a: ArrayLike, points: ArrayLike) -> np.ndarray:
         """The state x(k) = (tip, mid) (6,) mm the tracking term steers, from the measured actuation
         ``q_a`` (5,) mm and the estimated body ``points`` (P, 3) mm; one call per cycle, as it
