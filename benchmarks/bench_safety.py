@@ -387,9 +387,9 @@ def bench(per_family: int, n_sets: int, seed: int, rate: float = 25.0) -> dict:
     out["preflight_mpc"] = {key: preflight[key] for key in (
         "runs", "refused", "refused_truly_unsafe", "started_truly_unsafe", "refused_fraction_of_unsafe",
         "refused_fraction_of_safe")}
-    out["preflight_mpc"]["refused_fraction_of_safe_by_start"] = {
-        "plan": summarize([r for r in runs if r.refiner == "mpc"])["refused_fraction_of_safe"],
-        "near": summarize(near_runs)["refused_fraction_of_safe"]}
+    out["preflight_mpc"]["refused_fraction_of_safe_by_start"] = {  # the two pools' own summaries
+        "plan": out["mpc"]["refused_fraction_of_safe"],
+        "near": out["near_start_mpc"]["refused_fraction_of_safe"]}
     out["preflight_mpc"]["safe_by_true_margin_mm"] = _by_margin(pool)
     out["preflight_mpc"]["noise_floor_refused_fraction_of_safe"] = noise_floor(pool, rate, tp.Robot.default())
     out["refusals"] = [{"family": r.family, "plant": r.plant, "set": r.parameter_set, "refiner": r.refiner,

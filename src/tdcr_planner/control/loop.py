@@ -927,7 +927,9 @@ class ClosedLoop:
         if refusing.any():  # refused on an upper bound: that obstacle, its lower at one look's k
             k, how = self.k_sigma, ", its upper bound below the clearance too"
             lower = gaps - k * sigma
-        j = int(np.argmin(np.where(refusing, lower, np.inf) if refusing.any() else lower))
+            j = int(np.argmin(np.where(refusing, lower, np.inf)))
+        else:
+            j = int(np.argmin(lower))
         message = (f"the robot's estimated body at the start is {lower[j]:.2f} mm from obstacle #{j} "
                    f"(required {required:g} mm; the estimated gap {gaps[j]:.2f} mm, its mean over the "
                    f"settling window of {len(rows) * self.link.period:.2f} s with the body anchored at "
@@ -1023,9 +1025,9 @@ class ClosedLoop:
         if z is None:
             return est.gaps, est.sigma_p, None
         s = np.asarray(self.controller.arc_lengths, dtype=float)
-        length = self.robot.total_length
-        tips = self.estimator.body_sigma_points([length], self.encoders)[:, 0]  # each sigma point's tip
-        moved = est.bodies + np.clip(s / length, 0.0, 1.0)[None, :, None] * (z[:3] - tips)[:, None, :]
+        tips = est.bodies[:, -1]  # each sigma point's tip: a controller's arc lengths end there
+        moved = est.bodies + np.clip(s / self.robot.total_length, 0.0, 1.0)[None, :, None] \
+            * (z[:3] - tips)[:, None, :]
         gaps, sigma = self.estimator.spread(self.known.geometry.gaps(moved, 0.5 * self.robot.outer_diameter))
         return gaps, sigma, z[:3] - tips[0]
 
