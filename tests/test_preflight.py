@@ -325,8 +325,10 @@ def test_an_undecided_start_is_held_on_and_its_rows_end_at_minus_one(plan, tmp_p
             tp.simulate(plan, seed=0, settings=tp.SimulationSettings(settle_max_s=most))
     from tdcr_planner.control.loop import settling_looks
 
-    held = tp.SimulationSettings()
-    assert settling_looks(held, 0.04) == (12, 24, 36, 48) and settling_looks(held, 0.04, moving=True) == (12,)
+    held = tp.SimulationSettings()  # 0.5 s, held on up to 4 s: 4 looks spread over it
+    assert settling_looks(held, 0.04) == (12, 24, 49, 100)
+    assert settling_looks(held, 0.04, moving=True) == (12,)
+    assert settling_looks(tp.SimulationSettings(settle_max_s=2.0), 0.04) == (12, 24, 36, 48)
     assert settling_looks(tp.SimulationSettings(settle_max_s=0.95), 0.04) == (12,)  # never past it
     assert settling_looks(tp.SimulationSettings(settle_max_s=1.0), 0.04) == (12, 24)
     # more windows than MAX_SETTLING_WINDOWS: that many looks, spread up to settle_max_s

@@ -8,6 +8,7 @@ import sys
 
 import pytest
 
+import tdcr_planner as tp
 from control_plans import CASE1_TIGHT_VIA, via_plan
 from helpers import error_line
 from tdcr_planner import Robot, Scene
@@ -66,6 +67,8 @@ def test_open_loop_collides_with_exit_code_4(plan_file, tmp_path, capsys):
         "range (allowed: [0, 60] s)"),
     (["--settle-max-s", "-0.5"], "tdcr-planner run: error: argument --settle-max-s: -0.5 is out of "
         "range (allowed: [0, 60] s)"),
+    (["--mocap-registration-mm", "nan"], "tdcr-planner run: error: argument --mocap-registration-mm: nan "
+        "is not a finite number (allowed: [0, 100] mm)"),
     (["--rate", "0"], "tdcr-planner run: error: argument --rate: 0 is out of range (allowed: (0, 1000] Hz)"),
     (["--rate", "inf"], "tdcr-planner run: error: argument --rate: inf is not a finite number"
         " (allowed: (0, 1000] Hz)"),
@@ -98,13 +101,16 @@ def test_settling_flags_reach_the_pre_flight(plan_file, tmp_path, monkeypatch):
     seen = []
 
     def spy(plan, scene, refiner, *args, settings, **kwargs):
-        seen.append((settings.settle_s, settings.settle_max_s))
+        seen.append((settings.settle_s, settings.settle_max_s, settings.settled_sigma_mm))
         raise KeyboardInterrupt  # nothing more to run
 
     monkeypatch.setattr(pipeline, "simulate", spy)
-    for argv in ([], ["--settle-s", "1", "--settle-max-s", "3"]):
+    for argv in ([], ["--settle-s", "1", "--settle-max-s", "3", "--mocap-registration-mm", "0.3"]):
         main(["run", "--plan", str(plan_file), "--log", str(tmp_path / "x.csv"), *argv])
-    assert seen == [(0.5, 2.0), (1.0, 3.0)]
+    # the defaults are the library's own
+    defaults = tp.SimulationSettings()
+    assert seen == [(0.5, defaults.settle_max_s, defaults.settled_sigma_mm), (1.0, 3.0, 0.3)]
+    assert seen[0][1:] == (4.0, 0.0)
 
 
 def test_missing_plan_file(tmp_path, capsys):

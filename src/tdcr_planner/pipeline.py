@@ -81,7 +81,7 @@ class SimulationSettings(LoopSettings):
         The pre-flight's settling window, s (:class:`LoopSettings`; here 0.5 by default).
     settle_max_s : float or None
         How long in all the pre-flight may hold an undecided start, s (:class:`LoopSettings`; here
-        2 by default).
+        4 by default).
     recover_s : float or None
         How long a gap's lower bound may stay below the clearance while the reference is held
         (:class:`LoopSettings`; here 2 s by default).
@@ -106,7 +106,7 @@ class SimulationSettings(LoopSettings):
     plant: str | None = None
     markers: tuple[float, ...] | None = None
     settle_s: float = 0.5
-    settle_max_s: float | None = 2.0
+    settle_max_s: float | None = 4.0
     recover_s: float | None = 2.0
     tracker_latency_ms: float = 40.0
     tracker_noise_mm: float = 0.5

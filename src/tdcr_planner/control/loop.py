@@ -468,11 +468,13 @@ class LoopSettings:
         the part of the model error that does not average out at rest, before any motion built
         up hysteresis; set by the measured coverage of the true settled gap by this bound at the
         nearest obstacle, on held starts of simulated robots other than the benchmark's
-        (``benchmarks/README.md``, "The pre-flight's refusals of safe starts"). The bound covers
-        the tracker's noise, not a bias of its registration to the robot's base: where the
-        measured tip locates the body (an obstacle beside the tip) such a bias moves the settled
-        gap one to one and only ``settled_sigma_mm`` stands for it; raise it to the tracker's
-        registration accuracy.
+        (``benchmarks/README.md``, "The pre-flight's refusals of safe starts"): there the
+        junction terms and the filter's covariance cover it, and ``settled_sigma_mm`` is 0. The
+        bound covers the tracker's noise, not a bias of its registration to the robot's base
+        (the simulated trackers have none): where the measured tip locates the body (an obstacle
+        beside the tip) such a bias moves the settled gap one to one and only
+        ``settled_sigma_mm`` stands for it; on a real rig set it to the tracker's registration
+        accuracy (``run --mocap-registration-mm``).
     settle_s : float
         The pre-flight: the start is held this long (whole periods, rounded) with the estimator
         running before the first motion command, and then each obstacle's settled gap lower
@@ -490,7 +492,7 @@ class LoopSettings:
         once. Each look's lower bound is judged with the k that keeps ``confidence`` over all the
         looks (:func:`sequential_k`; one look: ``Phi^-1(confidence)``). None, or less than two
         windows: one look. Among moving obstacles one look always (the world does not wait).
-        :class:`~tdcr_planner.pipeline.SimulationSettings`: 2 s.
+        :class:`~tdcr_planner.pipeline.SimulationSettings`: 4 s.
     recover_s : float or None
         With a controller that restores clearance (:attr:`Controller.restores_clearance`, the MPC):
         while a gap's lower bound is below the scene's clearance the reference's progress is held
@@ -521,7 +523,7 @@ class LoopSettings:
     recover_s: float | None = None
     model_sigma_mm: float = 0.7
     junction_sigma_mm: float = 1.6
-    settled_sigma_mm: float = 0.1
+    settled_sigma_mm: float = 0.0
     settled_junction_sigma_mm: float = 0.6
     settled_residual_factor: float = 1.0
     goal_filter_s: float = 0.4

@@ -172,7 +172,7 @@ FLAG_RANGES: dict[str, Range] = {
     "--settle-max-s": Range(0, 60, "s"),
     "--recover-s": Range(0, 600, "s", lo_open=True),
     "--tracker-latency-ms": Range(0, 10000, "ms"), "--tracker-noise-mm": Range(0, 1000, "mm"),
-    "--mocap-latency-ms": Range(0, 10000, "ms"),
+    "--mocap-latency-ms": Range(0, 10000, "ms"), "--mocap-registration-mm": Range(0, 100, "mm"),
     "--replan-ms": Range(0, 60000, "ms", lo_open=True),
     "--replan-timeout-s": Range(0, 3600, "s", lo_open=True),
 }

@@ -13,10 +13,12 @@ Pre-flight: before the first motion command the start is held for ``--settle-s``
 0.5 s) with the estimator running; then, when an obstacle's settled gap lower bound (the
 window's mean estimated gap - k sigma, k = Phi^-1(``--confidence``)) is below the scene's
 clearance (held on and judged again while its upper bound is above it, up to
-``--settle-max-s``, default 2 s, k then keeping the confidence over all the looks), the run is
+``--settle-max-s``, default 4 s, k then keeping the confidence over all the looks), the run is
 refused with
 exit 3 ("the robot's estimated body at the start is X mm from obstacle #k (required E mm)";
-hold and bye sent, nothing moved) unless ``--force``.
+hold and bye sent, nothing moved) unless ``--force``. The bound covers the tip tracker's noise;
+``--mocap-registration-mm`` adds its registration accuracy to the robot's base (default 0: the
+simulated trackers have none; set it on a real rig).
 
 Exit codes: 0 the run finished and the true body never entered an obstacle
 (or the link gives no ground truth); 3 the plan is not certified
@@ -148,11 +150,15 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="pre-flight: hold the start this long with the estimator running, then refuse to "
                         f"move (exit {EXIT_NOT_CERTIFIED}) when an obstacle's gap lower bound is below the "
                         "scene's clearance (default 0.5 s; 0 skips the check)")
-    p.add_argument("--settle-max-s", type=flag("--settle-max-s"), default=2.0,
+    p.add_argument("--settle-max-s", type=flag("--settle-max-s"), default=4.0,
                    help="pre-flight: while undecided (a lower bound below the clearance, every upper bound "
                         "above it) hold the start and judge it again every --settle-s, up to this long in "
-                        "all (default 2 s; at most 4 looks, spaced geometrically over a longer hold; less "
+                        "all (default 4 s; at most 4 looks, spaced geometrically over a longer hold; less "
                         "than two windows: one; among moving obstacles always one)")
+    p.add_argument("--mocap-registration-mm", type=flag("--mocap-registration-mm"), default=0.0,
+                   help="pre-flight: the tip tracker's registration accuracy to the robot's base, mm (one "
+                        "sigma), a bias the settling window does not average out (default 0: the "
+                        "simulated trackers have none; set it on a real rig)")
     p.add_argument("--recover-s", type=flag("--recover-s"), default=2.0,
                    help="with --refiner mpc: while an obstacle's gap lower bound is below the clearance the "
                         "plan's progress is held as the refiner pushes away; not restored within this long, "
@@ -254,6 +260,7 @@ def _settings(args: argparse.Namespace, markers: Iterable[float] | None) -> Simu
                               overwrite=args.overwrite, markers=None if markers is None else tuple(markers),
                               confidence=args.confidence, settle_s=args.settle_s,
                               settle_max_s=args.settle_max_s, recover_s=args.recover_s,
+                              settled_sigma_mm=args.mocap_registration_mm,
                               tracker_latency_ms=args.tracker_latency_ms,
                               tracker_noise_mm=args.tracker_noise_mm, replan=replan, live=args.live,
                               progress=None)  # the command draws its own bar
