@@ -1,6 +1,7 @@
 """Does the real body keep its clearance? Default plans of unseen scenes, run on unseen simulated robots.
 
     python benchmarks/bench_safety.py [--quick] [--scenes N] [--sets N] [--seed S] [--rate HZ]
+                                      [--preflight-seeds M]
 
 Scenes: ``N`` (default 3) generated scenes (``tdcr-planner scenes``, seed ``S``, 2 mm clearance)
 of each family sparse, dense, narrow and bent, each planned once by the default planner (``tp.plan``, rng 0)
@@ -35,8 +36,14 @@ refusals of safe starts among the plans' own starts and among the near starts ap
 start lies above the clearance (``safe_by_true_margin_mm``), and the refusals of the same safe
 starts expected of a pre-flight whose only error is the settling window's tracker noise
 (``noise_floor_refused_fraction_of_safe``, :func:`noise_floor`): the estimator's model error and
-the bound's allowance for it add the rest.
-``--quick``: one scene per family and one parameter set per plant. Prints one JSON line.
+the bound's allowance for it add the rest. A seed's 24 plan starts and 20-odd near starts hold
+about 30 safe starts, too few to tell 5 % of them refused from 10 % (2 of 32: 95 % interval
+0.017-0.20), so ``preflight_mpc`` also pools the pre-flight alone (:func:`held_starts`: held, judged,
+no motion) at the same kinds of start of ``--preflight-seeds`` more scene seeds (default 10, from
+``seed`` + :data:`HELD_SEED_OFFSET`), with the 95 % Wilson intervals of its two fractions;
+``this_seed`` gives the figures over the seed's own runs alone, and the targets are judged on
+the pooled ones.
+``--quick``: one scene per family and one parameter set per plant, no more seeds. Prints one JSON line.
 """
 
 from __future__ import annotations
@@ -49,12 +56,13 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.stats import norm
+from scipy.stats import binomtest, norm
 
 import tdcr_planner as tp
 from tdcr_planner.campaign.generator import generate_scenes
 from tdcr_planner.control.loop import sequential_k, settling_looks
 from tdcr_planner.link import open_robot_link
+from tdcr_planner.link.base import RobotLink
 from tdcr_planner.sim.sensors import SensorParams
 from tdcr_planner.sim.truth import true_gaps
 
@@ -71,6 +79,9 @@ FAMILIES = ("sparse", "dense", "narrow", "bent")
 #: near_start: backbone points tried, and the gap added for the certificate's bound, mm.
 _NEAR_TRIES, _NEAR_TOLERANCE_MM = 6, 0.5
 REFINERS = ("mpc", "nsp", "none")
+#: The held starts of ``--preflight-seeds`` are those of scene seeds ``seed + this``, ``+ 1``, ...:
+#: apart from the seed's own and from the seeds 1-60 the pre-flight's settings were chosen on.
+HELD_SEED_OFFSET = 100
 #: Run beside the refiners, as they are: a name, and the refiner and its options.
 VARIANTS = {"mpc_paper_tracking": ("mpc", {"tracking_filter_s": 0.0})}
 #: Targets of the issue: hybrid runs keeping the clearance, pre-flight refusals of truly unsafe
@@ -93,6 +104,7 @@ class Run:
     clearance_mm: float
     true_start_mm: float
     start_arc_mm: float = float("nan")  # arc length of the true start body's point nearest an obstacle
+    start: str = "plan"  # "plan": the plan's own scene; "near": its near_start scene
     min_true_mm: float = float("nan")
     verdict: str = ""
     message: str = ""
@@ -122,6 +134,20 @@ def planned_scenes(robot: tp.Robot, per_family: int,
     return plans, left_out
 
 
+def _open(plan: tp.Plan, scene: tp.Scene, family: str, plant: str, index: int, params: dict[str, float],
+          name: str, seed: int, rate: float) -> tuple[RobotLink, Run]:
+    """The simulated robot of ``params`` at the plan's start, and its Run ("started") with the true
+    start read from the link."""
+    robot = tp.Robot(plant={"model": plant, **params}, source=f"<{plant} set {index}>")
+    link = open_robot_link("sim", robot, period=1.0 / rate, start=plan.actuations[0], seed=seed)
+    start = float(true_gaps(scene, plan.robot, link.truth().backbone).min())
+    s = plan.robot.backbone_arc_lengths(20)  # the points of the plants' own backbone
+    point_gaps = scene.geometry.point_gaps(link.true_body(s))  # (m, K), to the body's axis
+    nearest = int(np.argmin(point_gaps.min(axis=0)))
+    return link, Run(family, plant, index, name, "started", scene.clearance, start,
+                     float(s[np.argmin(point_gaps[:, nearest])]), "plan" if scene is plan.scene else "near")
+
+
 def run_one(plan: tp.Plan, family: str, plant: str, index: int, params: dict[str, float], refiner: str,
             seed: int, rate: float, scene: tp.Scene | None = None, variant: str | None = None) -> Run:
     """Run ``plan`` in ``scene`` (default its own) on the plant ``params`` with ``refiner`` (or the
@@ -131,14 +157,7 @@ def run_one(plan: tp.Plan, family: str, plant: str, index: int, params: dict[str
     if variant is not None:
         refiner, options = VARIANTS[variant]
     scene = plan.scene if scene is None else scene
-    robot = tp.Robot(plant={"model": plant, **params}, source=f"<{plant} set {index}>")
-    link = open_robot_link("sim", robot, period=1.0 / rate, start=plan.actuations[0], seed=seed)
-    start = float(true_gaps(scene, plan.robot, link.truth().backbone).min())
-    s = plan.robot.backbone_arc_lengths(20)  # the points of the plants' own backbone
-    point_gaps = scene.geometry.point_gaps(link.true_body(s))  # (m, K), to the body's axis
-    nearest = int(np.argmin(point_gaps.min(axis=0)))
-    run = Run(family, plant, index, variant or refiner, "started", scene.clearance, start,
-              float(s[np.argmin(point_gaps[:, nearest])]))
+    link, run = _open(plan, scene, family, plant, index, params, variant or refiner, seed, rate)
     lower: list[list[float]] = []
     true: list[list[float]] = []
     k = scene.n_obstacles
@@ -212,6 +231,55 @@ def near_start(plan: tp.Plan, plant: str, index: int, params: dict[str, float], 
         if plan.certify(near).collision_free:
             return near
     return None
+
+
+def held_start(plan: tp.Plan, family: str, plant: str, index: int, params: dict[str, float], seed: int,
+               rate: float, scene: tp.Scene | None = None) -> Run:
+    """The hybrid's pre-flight alone at the start of ``plan`` in ``scene`` (default its own), as
+    :func:`run_one` would meet it: "refused", or "started" when it let the motion begin (none
+    runs), or "not_certified"."""
+    scene = plan.scene if scene is None else scene
+    link, run = _open(plan, scene, family, plant, index, params, "mpc", seed, rate)
+    try:
+        tp.simulate(plan, scene, refiner="mpc", link=link, settings=tp.SimulationSettings(max_cycles=0))
+    except tp.NotCertifiedError as exc:
+        run.outcome, run.message = "not_certified", str(exc)
+    except tp.StartNotClearError as exc:
+        run.outcome, run.message = "refused", str(exc)
+    finally:
+        link.close()
+    return run
+
+
+def _cases(seed: int, per_family: int, n_sets: int, rate: float) -> tuple[dict, int, int, list, list]:
+    """What a seed's benchmark runs: its parameter sets, its certified plans and those left out,
+    their starts (family, scene index, plan, plant, set index, parameters, run seed), and the
+    same with each one's near-start scene (:func:`near_start`) appended, where it has one.
+
+    Scene i of a family runs on set ``i mod n_sets``: with as many scenes per family as sets, each
+    family meets every set."""
+    sets = draw_sets(np.random.default_rng(seed), n_sets)
+    plans, left_out = planned_scenes(tp.Robot.default(), per_family, seed)
+    starts = [(family, i, plan, plant, i % n_sets, draws[i % n_sets], 1000 * n + i)
+              for n, (family, i, plan) in enumerate(plans) for plant, draws in sets.items()]
+    near_rng = np.random.default_rng([seed, 1])
+    nears = []
+    for case in starts:
+        family, i, plan, plant, index, params, run_seed = case
+        near = near_start(plan, plant, index, params, run_seed, rate, near_rng)
+        if near is not None:
+            nears.append((*case, near))
+    return sets, len(plans), left_out, starts, nears
+
+
+def held_starts(seed: int, per_family: int, n_sets: int, rate: float) -> list[Run]:
+    """The pre-flight alone (:func:`held_start`) at every start the benchmark of scene seed ``seed``
+    would run the hybrid from: its plans' starts and their near starts."""
+    _, _, _, starts, nears = _cases(seed, per_family, n_sets, rate)
+    return ([held_start(plan, family, plant, index, params, run_seed, rate)
+             for family, _, plan, plant, index, params, run_seed in starts]
+            + [held_start(plan, family, plant, index, params, run_seed, rate, scene=near)
+               for family, _, plan, plant, index, params, run_seed, near in nears])
 
 
 def _ratio(num: int, den: int) -> float | None:
@@ -327,39 +395,50 @@ def noise_floor(runs: Sequence[Run], rate: float, robot: tp.Robot,
     return round(float(np.mean(refused)), 4)
 
 
+def _wilson(num: int, den: int) -> list[float] | None:
+    """The 95 % Wilson score interval of the fraction ``num / den``."""
+    if den == 0:
+        return None
+    ci = binomtest(num, den).proportion_ci(0.95, method="wilson")
+    return [round(ci.low, 4), round(ci.high, 4)]
+
+
+def preflight_figures(runs: Sequence[Run], rate: float) -> dict:
+    """The pre-flight's figures over the hybrid's starts ``runs`` (the module docstring)."""
+    out = summarize(runs)
+    fig = {key: out[key] for key in ("runs", "refused", "refused_truly_unsafe", "started_truly_unsafe",
+                                     "refused_fraction_of_unsafe", "refused_fraction_of_safe")}
+    judged = [r for r in runs if r.outcome != "not_certified"]
+    unsafe = sum(r.true_start_mm < r.clearance_mm for r in judged)
+    fig["refused_fraction_of_unsafe_ci95"] = _wilson(out["refused_truly_unsafe"], unsafe)
+    fig["refused_fraction_of_safe_ci95"] = _wilson(out["refused"] - out["refused_truly_unsafe"],
+                                                   len(judged) - unsafe)
+    fig["refused_fraction_of_safe_by_start"] = {
+        start: summarize([r for r in runs if r.start == start])["refused_fraction_of_safe"]
+        for start in ("plan", "near")}
+    fig["safe_by_true_margin_mm"] = _by_margin(runs)
+    fig["noise_floor_refused_fraction_of_safe"] = noise_floor(runs, rate, tp.Robot.default())
+    return fig
+
+
 def _kept(runs: Sequence[Run]) -> float | None:
     started = [r for r in runs if r.outcome in ("started", "lost")]
     return _ratio(sum(r.min_true_mm >= r.clearance_mm for r in started), len(started))
 
 
-def bench(per_family: int, n_sets: int, seed: int, rate: float = 25.0) -> dict:
-    """Every certified plan on one parameter set of each plant with each refiner (the module docstring).
-
-    Scene i of a family runs on set ``i mod n_sets``: with as many scenes per family as sets, each
-    family meets every set.
-    """
-    rng = np.random.default_rng(seed)
-    sets = draw_sets(rng, n_sets)
-    plans, left_out = planned_scenes(tp.Robot.default(), per_family, seed)
-    runs = [run_one(plan, family, plant, i % n_sets, draws[i % n_sets], refiner, 1000 * n + i, rate)
-            for n, (family, i, plan) in enumerate(plans)
-            for plant, draws in sets.items() for refiner in REFINERS]
-    variants = [run_one(plan, family, plant, i % n_sets, draws[i % n_sets], "mpc", 1000 * n + i, rate,
-                        variant=name)
-                for n, (family, i, plan) in enumerate(plans)
-                for plant, draws in sets.items() for name in VARIANTS]
-    near_runs, near_left_out = [], 0
-    near_rng = np.random.default_rng([seed, 1])
-    for n, (family, i, plan) in enumerate(plans):
-        for plant, draws in sets.items():
-            run_seed = 1000 * n + i
-            near = near_start(plan, plant, i % n_sets, draws[i % n_sets], run_seed, rate, near_rng)
-            if near is None:
-                near_left_out += 1
-                continue
-            near_runs.append(run_one(plan, family, plant, i % n_sets, draws[i % n_sets], "mpc", run_seed,
-                                     rate, scene=near))
-    out: dict = {"scenes_per_family": per_family, "plans": len(plans), "plans_not_certified": left_out,
+def bench(per_family: int, n_sets: int, seed: int, rate: float = 25.0, preflight_seeds: int = 0) -> dict:
+    """Every certified plan on one parameter set of each plant with each refiner (the module
+    docstring); the pre-flight's figures also over the held starts of ``preflight_seeds`` more
+    scene seeds (:func:`held_starts`)."""
+    sets, n_plans, left_out, starts, nears = _cases(seed, per_family, n_sets, rate)
+    runs = [run_one(plan, family, plant, index, params, refiner, run_seed, rate)
+            for family, _, plan, plant, index, params, run_seed in starts for refiner in REFINERS]
+    variants = [run_one(plan, family, plant, index, params, "mpc", run_seed, rate, variant=name)
+                for family, _, plan, plant, index, params, run_seed in starts for name in VARIANTS]
+    near_runs = [run_one(plan, family, plant, index, params, "mpc", run_seed, rate, scene=near)
+                 for family, _, plan, plant, index, params, run_seed, near in nears]
+    near_left_out = len(starts) - len(nears)
+    out: dict = {"scenes_per_family": per_family, "plans": n_plans, "plans_not_certified": left_out,
                  "runs": len(runs) + len(variants) + len(near_runs), "parameter_sets": sets}
     for refiner in REFINERS:
         mine = [r for r in runs if r.refiner == refiner]
@@ -383,15 +462,10 @@ def bench(per_family: int, n_sets: int, seed: int, rate: float = 25.0) -> dict:
                          "runs": int(gain.size)}}
     out["near_start_mpc"] = {**summarize(near_runs), "scenes_not_certified": near_left_out}
     pool = [r for r in runs if r.refiner == "mpc"] + near_runs
-    preflight = summarize(pool)
-    out["preflight_mpc"] = {key: preflight[key] for key in (
-        "runs", "refused", "refused_truly_unsafe", "started_truly_unsafe", "refused_fraction_of_unsafe",
-        "refused_fraction_of_safe")}
-    out["preflight_mpc"]["refused_fraction_of_safe_by_start"] = {  # the two pools' own summaries
-        "plan": out["mpc"]["refused_fraction_of_safe"],
-        "near": out["near_start_mpc"]["refused_fraction_of_safe"]}
-    out["preflight_mpc"]["safe_by_true_margin_mm"] = _by_margin(pool)
-    out["preflight_mpc"]["noise_floor_refused_fraction_of_safe"] = noise_floor(pool, rate, tp.Robot.default())
+    seeds = [seed + HELD_SEED_OFFSET + j for j in range(preflight_seeds)]
+    held = [r for other in seeds for r in held_starts(other, per_family, n_sets, rate)]
+    out["preflight_mpc"] = {**preflight_figures(pool + held, rate), "held_start_seeds": seeds,
+                            "this_seed": preflight_figures(pool, rate)}
     out["refusals"] = [{"family": r.family, "plant": r.plant, "set": r.parameter_set, "refiner": r.refiner,
                         "true_start_mm": round(r.true_start_mm, 3), "message": r.message}
                        for r in runs + near_runs if r.outcome == "refused"]
@@ -423,13 +497,17 @@ def main() -> None:
     ap.add_argument("--sets", type=int, default=None, help="parameter sets per plant (default 3; --quick 1)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the scenes and parameter sets (default 0)")
     ap.add_argument("--rate", type=float, default=25.0, help="control rate, Hz (default 25)")
+    ap.add_argument("--preflight-seeds", type=int, default=None,
+                    help=f"the pre-flight's figures also over the held starts of this many more scene seeds, "
+                         f"seed + {HELD_SEED_OFFSET} on (default 10; --quick 0)")
     args = ap.parse_args()
     per_family = args.scenes if args.scenes is not None else (1 if args.quick else 3)
     n_sets = args.sets if args.sets is not None else (1 if args.quick else 3)
+    held = args.preflight_seeds if args.preflight_seeds is not None else (0 if args.quick else 10)
     load_before = os.getloadavg()[0]
     t0 = time.perf_counter()
     out = {"bench": "safety", "quick": args.quick, "seed": args.seed, "rate_hz": args.rate,
-           **bench(per_family, n_sets, args.seed, args.rate)}
+           **bench(per_family, n_sets, args.seed, args.rate, held)}
     out["targets"] = _targets(out, args.rate)
     out.update(wall_s=round(time.perf_counter() - t0, 1),
                load_average_1min=[round(load_before, 2), round(os.getloadavg()[0], 2)], cpus=os.cpu_count())

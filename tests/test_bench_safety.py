@@ -163,19 +163,43 @@ def test_the_noise_floor_is_the_refusal_a_perfectly_shaped_tip_anchored_body_exp
 
 def test_the_pre_flight_is_counted_over_plan_and_near_starts_and_apart(plan, monkeypatch):
     # bench() with its planning and runs stubbed: a plan start that is safe and let move, and a
-    # near start that is safe and refused; pooled 1 of 2 safe starts refused, apart 0 and 1.
+    # near start that is safe and refused; pooled 1 of 2 safe starts refused, apart 0 and 1. One
+    # more seed's held starts: a safe plan start let move, a truly unsafe near start refused.
     monkeypatch.setattr(bench, "planned_scenes", lambda robot, per_family, seed: ([("sparse", 0, plan)], 0))
     monkeypatch.setattr(bench, "near_start", lambda plan, *args: plan.scene)
 
+    def start(near, outcome, true, name="mpc"):
+        return bench.Run("sparse", "friction", 0, name, outcome, 2.0, true, 100.0, "near" if near else "plan",
+                         min_true_mm=5.0)
+
     def run_one(plan, family, plant, index, params, refiner, seed, rate, scene=None, variant=None):
         near = scene is not None
-        return bench.Run(family, plant, index, variant or refiner, "refused" if near else "started", 2.0,
-                         2.1 if near else 6.0, 100.0, min_true_mm=5.0)
+        return start(near, "refused" if near else "started", 2.1 if near else 6.0, variant or refiner)
+
+    held = []
+
+    def held_start(plan, family, plant, index, params, seed, rate, scene=None):
+        held.append(seed)
+        near = scene is not None
+        return start(near, "refused" if near else "started", 1.5 if near else 6.0)
 
     monkeypatch.setattr(bench, "run_one", run_one)
+    monkeypatch.setattr(bench, "held_start", held_start)
     monkeypatch.setattr(bench, "noise_floor", lambda *args, **kwargs: 0.0)
-    out = bench.bench(1, 1, seed=0)["preflight_mpc"]
-    assert out["runs"] == 4 and out["refused"] == 2 and out["refused_truly_unsafe"] == 0  # 2 plants
-    assert out["refused_fraction_of_safe"] == 0.5
+    alone = bench.bench(1, 1, seed=0)["preflight_mpc"]
+    assert held == [] and alone["held_start_seeds"] == []
+    pooled = {k: v for k, v in alone.items() if k not in ("this_seed", "held_start_seeds")}
+    assert pooled == alone["this_seed"]
+    out = bench.bench(1, 1, seed=0, preflight_seeds=1)["preflight_mpc"]
+    assert len(held) == 4 and out["held_start_seeds"] == [bench.HELD_SEED_OFFSET]  # 2 plants, plan and near
+    mine = out["this_seed"]
+    assert mine["runs"] == 4 and mine["refused"] == 2 and mine["refused_truly_unsafe"] == 0
+    assert mine["refused_fraction_of_safe"] == 0.5 and mine["refused_fraction_of_unsafe"] is None
+    assert mine["refused_fraction_of_safe_by_start"] == {"plan": 0.0, "near": 1.0}
+    assert mine["safe_by_true_margin_mm"]["0.1-0.2"] == {"safe": 2, "refused": 2}
+    # pooled: 2 of 6 safe starts refused, 2 of 2 truly unsafe ones
+    assert out["runs"] == 8 and out["refused"] == 4 and out["refused_truly_unsafe"] == 2
+    assert out["refused_fraction_of_safe"] == round(2 / 6, 4) and out["refused_fraction_of_unsafe"] == 1.0
+    low, high = out["refused_fraction_of_safe_ci95"]
+    assert 0.0 < low < 2 / 6 < high < 1.0 and out["refused_fraction_of_unsafe_ci95"][1] == 1.0
     assert out["refused_fraction_of_safe_by_start"] == {"plan": 0.0, "near": 1.0}
-    assert out["safe_by_true_margin_mm"]["0.1-0.2"] == {"safe": 2, "refused": 2}
