@@ -39,10 +39,11 @@ starts expected of a pre-flight whose only error is the settling window's tracke
 the bound's allowance for it add the rest. A seed's 24 plan starts and 20-odd near starts hold
 about 30 safe starts, too few to tell 5 % of them refused from 10 % (2 of 32: 95 % interval
 0.017-0.20), so ``preflight_mpc`` also pools the pre-flight alone (:func:`held_starts`: held, judged,
-no motion) at the same kinds of start of ``--preflight-seeds`` more scene seeds (default 10, from
-``seed`` + :data:`HELD_SEED_OFFSET`), with the 95 % Wilson intervals of its two fractions;
-``this_seed`` gives the figures over the seed's own runs alone, and the targets are judged on
-the pooled ones.
+no motion) at the same kinds of start of ``--preflight-seeds`` more scene seeds (default 20, from
+``seed`` + :data:`HELD_SEED_OFFSET`; their robots seeded apart), with the 95 % Wilson intervals of
+its two fractions and the safe held starts it refused (``held_safe_refusals``); ``this_seed``
+gives the figures over the seed's own runs alone, and the targets are judged on the pooled ones
+(point estimates: the intervals say how far to trust them).
 ``--quick``: one scene per family and one parameter set per plant, no more seeds. Prints one JSON line.
 """
 
@@ -80,7 +81,8 @@ FAMILIES = ("sparse", "dense", "narrow", "bent")
 _NEAR_TRIES, _NEAR_TOLERANCE_MM = 6, 0.5
 REFINERS = ("mpc", "nsp", "none")
 #: The held starts of ``--preflight-seeds`` are those of scene seeds ``seed + this``, ``+ 1``, ...:
-#: apart from the seed's own and from the seeds 1-60 the pre-flight's settings were chosen on.
+#: scenes and parameter sets apart from the seed's own and from those of the seeds 1-60 the
+#: pre-flight's settings were chosen on (whose robots were seeded as every seed's own runs are).
 HELD_SEED_OFFSET = 100
 #: Run beside the refiners, as they are: a name, and the refiner and its options.
 VARIANTS = {"mpc_paper_tracking": ("mpc", {"tracking_filter_s": 0.0})}
@@ -105,6 +107,7 @@ class Run:
     true_start_mm: float
     start_arc_mm: float = float("nan")  # arc length of the true start body's point nearest an obstacle
     start: str = "plan"  # "plan": the plan's own scene; "near": its near_start scene
+    scene_seed: int | None = None  # a held start's scene seed (held_starts); None: the benchmark's seed
     min_true_mm: float = float("nan")
     verdict: str = ""
     message: str = ""
@@ -251,16 +254,18 @@ def held_start(plan: tp.Plan, family: str, plant: str, index: int, params: dict[
     return run
 
 
-def _cases(seed: int, per_family: int, n_sets: int, rate: float) -> tuple[dict, int, int, list, list]:
+def _cases(seed: int, per_family: int, n_sets: int, rate: float,
+           run_seeds: int = 0) -> tuple[dict, int, int, list, list]:
     """What a seed's benchmark runs: its parameter sets, its certified plans and those left out,
-    their starts (family, scene index, plan, plant, set index, parameters, run seed), and the
-    same with each one's near-start scene (:func:`near_start`) appended, where it has one.
+    their starts (family, scene index, plan, plant, set index, parameters, run seed: ``run_seeds``
+    + 1000 n + i for the n-th plan, i-th of its family), and the same with each one's near-start
+    scene (:func:`near_start`) appended, where it has one.
 
     Scene i of a family runs on set ``i mod n_sets``: with as many scenes per family as sets, each
     family meets every set."""
     sets = draw_sets(np.random.default_rng(seed), n_sets)
     plans, left_out = planned_scenes(tp.Robot.default(), per_family, seed)
-    starts = [(family, i, plan, plant, i % n_sets, draws[i % n_sets], 1000 * n + i)
+    starts = [(family, i, plan, plant, i % n_sets, draws[i % n_sets], run_seeds + 1000 * n + i)
               for n, (family, i, plan) in enumerate(plans) for plant, draws in sets.items()]
     near_rng = np.random.default_rng([seed, 1])
     nears = []
@@ -274,12 +279,17 @@ def _cases(seed: int, per_family: int, n_sets: int, rate: float) -> tuple[dict, 
 
 def held_starts(seed: int, per_family: int, n_sets: int, rate: float) -> list[Run]:
     """The pre-flight alone (:func:`held_start`) at every start the benchmark of scene seed ``seed``
-    would run the hybrid from: its plans' starts and their near starts."""
-    _, _, _, starts, nears = _cases(seed, per_family, n_sets, rate)
-    return ([held_start(plan, family, plant, index, params, run_seed, rate)
+    would run the hybrid from: its plans' starts and their near starts, each Run's ``scene_seed``
+    ``seed``. Their robots are seeded apart from every seed's own runs (run seeds from
+    ``100000 seed``), so that their plants' draws and the tracker's noise are new as well."""
+    _, _, _, starts, nears = _cases(seed, per_family, n_sets, rate, run_seeds=100_000 * seed)
+    runs = ([held_start(plan, family, plant, index, params, run_seed, rate)
              for family, _, plan, plant, index, params, run_seed in starts]
             + [held_start(plan, family, plant, index, params, run_seed, rate, scene=near)
                for family, _, plan, plant, index, params, run_seed, near in nears])
+    for run in runs:
+        run.scene_seed = seed
+    return runs
 
 
 def _ratio(num: int, den: int) -> float | None:
@@ -395,6 +405,13 @@ def noise_floor(runs: Sequence[Run], rate: float, robot: tp.Robot,
     return round(float(np.mean(refused)), 4)
 
 
+def _refusal(r: Run) -> dict:
+    """A refused start, as the JSON line lists it."""
+    where = {} if r.scene_seed is None else {"scene_seed": r.scene_seed, "start": r.start}
+    return {**where, "family": r.family, "plant": r.plant, "set": r.parameter_set, "refiner": r.refiner,
+            "true_start_mm": round(r.true_start_mm, 3), "message": r.message}
+
+
 def _wilson(num: int, den: int) -> list[float] | None:
     """The 95 % Wilson score interval of the fraction ``num / den``."""
     if den == 0:
@@ -465,10 +482,10 @@ def bench(per_family: int, n_sets: int, seed: int, rate: float = 25.0, preflight
     seeds = [seed + HELD_SEED_OFFSET + j for j in range(preflight_seeds)]
     held = [r for other in seeds for r in held_starts(other, per_family, n_sets, rate)]
     out["preflight_mpc"] = {**preflight_figures(pool + held, rate), "held_start_seeds": seeds,
-                            "this_seed": preflight_figures(pool, rate)}
-    out["refusals"] = [{"family": r.family, "plant": r.plant, "set": r.parameter_set, "refiner": r.refiner,
-                        "true_start_mm": round(r.true_start_mm, 3), "message": r.message}
-                       for r in runs + near_runs if r.outcome == "refused"]
+                            "this_seed": preflight_figures(pool, rate),
+                            "held_safe_refusals": [_refusal(r) for r in held if r.outcome == "refused"
+                                                   and r.true_start_mm >= r.clearance_mm]}
+    out["refusals"] = [_refusal(r) for r in runs + near_runs if r.outcome == "refused"]
     return out
 
 
@@ -499,11 +516,11 @@ def main() -> None:
     ap.add_argument("--rate", type=float, default=25.0, help="control rate, Hz (default 25)")
     ap.add_argument("--preflight-seeds", type=int, default=None,
                     help=f"the pre-flight's figures also over the held starts of this many more scene seeds, "
-                         f"seed + {HELD_SEED_OFFSET} on (default 10; --quick 0)")
+                         f"seed + {HELD_SEED_OFFSET} on (default 20; --quick 0)")
     args = ap.parse_args()
     per_family = args.scenes if args.scenes is not None else (1 if args.quick else 3)
     n_sets = args.sets if args.sets is not None else (1 if args.quick else 3)
-    held = args.preflight_seeds if args.preflight_seeds is not None else (0 if args.quick else 10)
+    held = args.preflight_seeds if args.preflight_seeds is not None else (0 if args.quick else 20)
     load_before = os.getloadavg()[0]
     t0 = time.perf_counter()
     out = {"bench": "safety", "quick": args.quick, "seed": args.seed, "rate_hz": args.rate,

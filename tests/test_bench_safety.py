@@ -179,7 +179,7 @@ def test_the_pre_flight_is_counted_over_plan_and_near_starts_and_apart(plan, mon
     held = []
 
     def held_start(plan, family, plant, index, params, seed, rate, scene=None):
-        held.append(seed)
+        held.append(seed)  # the run seed
         near = scene is not None
         return start(near, "refused" if near else "started", 1.5 if near else 6.0)
 
@@ -188,10 +188,13 @@ def test_the_pre_flight_is_counted_over_plan_and_near_starts_and_apart(plan, mon
     monkeypatch.setattr(bench, "noise_floor", lambda *args, **kwargs: 0.0)
     alone = bench.bench(1, 1, seed=0)["preflight_mpc"]
     assert held == [] and alone["held_start_seeds"] == []
-    pooled = {k: v for k, v in alone.items() if k not in ("this_seed", "held_start_seeds")}
+    apart = ("this_seed", "held_start_seeds", "held_safe_refusals")
+    pooled = {k: v for k, v in alone.items() if k not in apart}
     assert pooled == alone["this_seed"]
     out = bench.bench(1, 1, seed=0, preflight_seeds=1)["preflight_mpc"]
-    assert len(held) == 4 and out["held_start_seeds"] == [bench.HELD_SEED_OFFSET]  # 2 plants, plan and near
+    assert out["held_start_seeds"] == [bench.HELD_SEED_OFFSET]
+    # 2 plants, plan and near; their robots seeded apart from the seed's own runs' (run seed 0)
+    assert held == [100_000 * bench.HELD_SEED_OFFSET] * 4
     mine = out["this_seed"]
     assert mine["runs"] == 4 and mine["refused"] == 2 and mine["refused_truly_unsafe"] == 0
     assert mine["refused_fraction_of_safe"] == 0.5 and mine["refused_fraction_of_unsafe"] is None
@@ -203,3 +206,6 @@ def test_the_pre_flight_is_counted_over_plan_and_near_starts_and_apart(plan, mon
     low, high = out["refused_fraction_of_safe_ci95"]
     assert 0.0 < low < 2 / 6 < high < 1.0 and out["refused_fraction_of_unsafe_ci95"][1] == 1.0
     assert out["refused_fraction_of_safe_by_start"] == {"plan": 0.0, "near": 1.0}
+    # the held refusals of safe starts are listed with their scene seed; there are none here (the
+    # held near starts refused are truly unsafe), and the seed's own are in "refusals"
+    assert out["held_safe_refusals"] == []
