@@ -211,3 +211,21 @@ def test_examples_pipeline_runs(tmp_path):
     assert "plan ok: True" in out.stdout and "run safe" in out.stdout
     assert {p.name for p in tmp_path.iterdir()} >= {"plan.json", "run.csv", "run.meta.json", "run.html"}
     assert tp.Plan.load(tmp_path / "plan.json").ok
+
+
+def test_a_run_log_keeps_the_loop_settings_it_ran_with(case1_plan, tmp_path):
+    # what a log's reader needs to judge it (the confidence, the pre-flight's allowance), beside
+    # the robot and scene; a replanner's callable by its repr, simulate's own timing left out
+    def planner(request, settings):
+        raise AssertionError("not a moving world: never asked")
+
+    settings = tp.SimulationSettings(max_cycles=2, confidence=0.95, settled_sigma_mm=0.2,
+                                     replan=tp.ReplanSettings(planner=planner))
+    tp.simulate(case1_plan, seed=0, log=tmp_path / "run.csv", settings=settings)
+    meta = json.loads((tmp_path / "run.meta.json").read_text())
+    loop = meta["loop_settings"]
+    assert loop == json.loads(json.dumps(settings.to_dict()))
+    assert loop["confidence"] == 0.95 and loop["settled_sigma_mm"] == 0.2 and loop["settle_max_s"] == 4.0
+    assert loop["checks"]["stale_s"] == settings.checks.stale_s
+    assert loop["replan"]["waits_s"] == list(settings.replan.waits_s) and "planner" in loop["replan"]["planner"]
+    assert "speed" not in loop and "progress" not in loop

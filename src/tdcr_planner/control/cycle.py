@@ -18,6 +18,7 @@ if TYPE_CHECKING:
     from ..planning.plan import Plan
     from ..world.scene import Scene
     from .base import Controller, RefinerResult
+    from .loop import LoopSettings
     from .moving import MovingWorld
     from .reference import Reference, ReferenceWindow
 
@@ -34,6 +35,7 @@ class LoopView(Protocol):
     reference: Reference
     estimator: ShapeEstimator
     world: MovingWorld | None
+    settings: LoopSettings
 
 
 @dataclass(frozen=True)

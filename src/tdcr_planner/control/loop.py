@@ -59,7 +59,7 @@ from __future__ import annotations
 import time
 import warnings
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, is_dataclass, replace
 from functools import lru_cache
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal, NamedTuple, Self
@@ -555,6 +555,22 @@ class LoopSettings:
                                                   and 0.0 <= self.settle_max_s <= 60.0):
             raise InputError(f"settle_max_s must be None or a number of seconds in [0, 60], "
                              f"got {self.settle_max_s!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """These settings as a run's ``.meta.json`` keeps them (``loop_settings``): the fields of
+        :class:`LoopSettings` (a subclass's own, such as ``simulate``'s timing, are left out), a
+        nested settings class as a table, a tuple as a list, a value JSON cannot hold (a
+        replanner's callable) by its repr."""
+        def plain(value: Any) -> Any:
+            if is_dataclass(value) and not isinstance(value, type):
+                return {f.name: plain(getattr(value, f.name)) for f in fields(value)}
+            if isinstance(value, tuple | list):
+                return [plain(v) for v in value]
+            if value is None or isinstance(value, bool | int | float | str):
+                return value
+            return repr(value)
+
+        return {f.name: plain(getattr(self, f.name)) for f in fields(LoopSettings)}
 
     @property
     def k_sigma(self) -> float:

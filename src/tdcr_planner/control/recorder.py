@@ -108,7 +108,8 @@ class RunRecorder:
                                    "realtime_link": link.realtime, "plan_method": plan.method,
                                    "plan_seed": plan.seed, "plan_metrics": plan.metrics.to_dict(),
                                    "robot": plan.robot.to_dict(), "scene": loop.scene.to_dict(),
-                                   "body_points": BODY_POINTS, **marked})
+                                   "body_points": BODY_POINTS, "loop_settings": loop.settings.to_dict(),
+                                   **marked})
 
     def record(self, cycle: Cycle) -> None:
         """One cycle, before its command leaves (so the log holds every command that left)."""

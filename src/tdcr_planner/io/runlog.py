@@ -11,8 +11,9 @@ system as soon as it is written, so a run that is killed keeps every
 completed cycle; :func:`read_run_log` ignores a last line cut off mid-write.
 
 ``run.meta.json`` (:func:`meta_path`, ``format = "tdcr-run"``, version 1): the
-robot, scene and settings of the run, so that a log can be viewed and
-replayed on its own.
+robot, scene and settings of the run (``loop_settings``:
+:meth:`LoopSettings.to_dict <tdcr_planner.control.loop.LoopSettings.to_dict>`), so that a log can
+be viewed, replayed and judged on its own.
 
 The loop (:mod:`tdcr_planner.control.loop`) hands each cycle over as a
 :class:`CycleRecord`; :func:`log_row` turns it into a row.
