@@ -227,5 +227,6 @@ def test_a_run_log_keeps_the_loop_settings_it_ran_with(case1_plan, tmp_path):
     assert loop == json.loads(json.dumps(settings.to_dict()))
     assert loop["confidence"] == 0.95 and loop["settled_sigma_mm"] == 0.2 and loop["settle_max_s"] == 4.0
     assert loop["checks"]["stale_s"] == settings.checks.stale_s
-    assert loop["replan"]["waits_s"] == list(settings.replan.waits_s) and "planner" in loop["replan"]["planner"]
+    assert loop["replan"]["waits_s"] == list(settings.replan.waits_s)
+    assert "planner" in loop["replan"]["planner"]  # its repr
     assert "speed" not in loop and "progress" not in loop
