@@ -41,7 +41,8 @@ about 30 safe starts, too few to tell 5 % of them refused from 10 % (2 of 32: 95
 0.017-0.20), so ``preflight_mpc`` also pools the pre-flight alone (:func:`held_starts`: held, judged,
 no motion) at the same kinds of start of ``--preflight-seeds`` more scene seeds (default 20, from
 ``seed`` + :data:`HELD_SEED_OFFSET`; their robots seeded apart), with the 95 % Wilson intervals of
-its two fractions and the safe held starts it refused (``held_safe_refusals``); ``this_seed``
+its two fractions, the safe held starts it refused (``held_safe_refusals``) and the truly unsafe
+ones it let move (``held_unsafe_let_move``: held only, they did not move); ``this_seed``
 gives the figures over the seed's own runs alone, and the targets are judged on the pooled ones
 (point estimates: the intervals say how far to trust them).
 ``--quick``: one scene per family and one parameter set per plant, no more seeds. Prints one JSON line.
@@ -406,7 +407,7 @@ def noise_floor(runs: Sequence[Run], rate: float, robot: tp.Robot,
 
 
 def _refusal(r: Run) -> dict:
-    """A refused start, as the JSON line lists it."""
+    """A refused start (or one let move), as the JSON line lists it."""
     where = {} if r.scene_seed is None else {"scene_seed": r.scene_seed, "start": r.start}
     return {**where, "family": r.family, "plant": r.plant, "set": r.parameter_set, "refiner": r.refiner,
             "true_start_mm": round(r.true_start_mm, 3), "message": r.message}
@@ -484,7 +485,9 @@ def bench(per_family: int, n_sets: int, seed: int, rate: float = 25.0, preflight
     out["preflight_mpc"] = {**preflight_figures(pool + held, rate), "held_start_seeds": seeds,
                             "this_seed": preflight_figures(pool, rate),
                             "held_safe_refusals": [_refusal(r) for r in held if r.outcome == "refused"
-                                                   and r.true_start_mm >= r.clearance_mm]}
+                                                   and r.true_start_mm >= r.clearance_mm],
+                            "held_unsafe_let_move": [_refusal(r) for r in held if r.outcome == "started"
+                                                     and r.true_start_mm < r.clearance_mm]}
     out["refusals"] = [_refusal(r) for r in runs + near_runs if r.outcome == "refused"]
     return out
 

@@ -188,7 +188,7 @@ def test_the_pre_flight_is_counted_over_plan_and_near_starts_and_apart(plan, mon
     monkeypatch.setattr(bench, "noise_floor", lambda *args, **kwargs: 0.0)
     alone = bench.bench(1, 1, seed=0)["preflight_mpc"]
     assert held == [] and alone["held_start_seeds"] == []
-    apart = ("this_seed", "held_start_seeds", "held_safe_refusals")
+    apart = ("this_seed", "held_start_seeds", "held_safe_refusals", "held_unsafe_let_move")
     pooled = {k: v for k, v in alone.items() if k not in apart}
     assert pooled == alone["this_seed"]
     out = bench.bench(1, 1, seed=0, preflight_seeds=1)["preflight_mpc"]
@@ -208,4 +208,4 @@ def test_the_pre_flight_is_counted_over_plan_and_near_starts_and_apart(plan, mon
     assert out["refused_fraction_of_safe_by_start"] == {"plan": 0.0, "near": 1.0}
     # the held refusals of safe starts are listed with their scene seed; there are none here (the
     # held near starts refused are truly unsafe), and the seed's own are in "refusals"
-    assert out["held_safe_refusals"] == []
+    assert out["held_safe_refusals"] == [] and out["held_unsafe_let_move"] == []
