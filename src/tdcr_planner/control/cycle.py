@@ -18,11 +18,16 @@ if TYPE_CHECKING:
     from ..planning.plan import Plan
     from ..world.scene import Scene
     from .base import Controller, RefinerResult
-    from .loop import LoopSettings
     from .moving import MovingWorld
     from .reference import Reference, ReferenceWindow
 
-__all__ = ["Cycle", "LoopView"]
+__all__ = ["Cycle", "LoopView", "SettingsView"]
+
+
+class SettingsView(Protocol):
+    """What a recorder reads of the loop's settings (:class:`~tdcr_planner.control.loop.LoopSettings`)."""
+
+    def to_dict(self) -> dict[str, object]: ...
 
 
 class LoopView(Protocol):
@@ -35,7 +40,9 @@ class LoopView(Protocol):
     reference: Reference
     estimator: ShapeEstimator
     world: MovingWorld | None
-    settings: LoopSettings
+
+    @property
+    def settings(self) -> SettingsView: ...  # read-only, so that any settings with to_dict() will do
 
 
 @dataclass(frozen=True)

@@ -556,7 +556,7 @@ class LoopSettings:
             raise InputError(f"settle_max_s must be None or a number of seconds in [0, 60], "
                              f"got {self.settle_max_s!r}")
 
-    def to_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, object]:
         """These settings as a run's ``.meta.json`` keeps them (``loop_settings``): the fields of
         :class:`LoopSettings` (a subclass's own, such as ``simulate``'s timing, are left out), a
         nested settings class as a table, a tuple as a list, a value JSON cannot hold (a
