@@ -214,8 +214,8 @@ def test_examples_pipeline_runs(tmp_path):
 
 
 def test_a_run_log_keeps_the_loop_settings_it_ran_with(case1_plan, tmp_path):
-    # what a log's reader needs to judge it (the confidence, the pre-flight's allowance), beside
-    # the robot and scene; a replanner's callable by its repr, simulate's own timing left out
+    # what a log's reader needs to judge it (the confidence, the pre-flight's allowance, simulate's
+    # timing and simulated tracker), beside the robot and scene; a replanner's callable by its repr
     def planner(request, settings):
         raise AssertionError("not a moving world: never asked")
 
@@ -229,4 +229,5 @@ def test_a_run_log_keeps_the_loop_settings_it_ran_with(case1_plan, tmp_path):
     assert loop["checks"]["stale_s"] == settings.checks.stale_s
     assert loop["replan"]["waits_s"] == list(settings.replan.waits_s)
     assert "planner" in loop["replan"]["planner"]  # its repr
-    assert "speed" not in loop and "progress" not in loop
+    assert loop["speed"] == settings.speed and loop["tracker_noise_mm"] == settings.tracker_noise_mm
+    assert loop["refiner_options"] == {} and loop["markers"] is None

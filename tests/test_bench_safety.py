@@ -181,7 +181,9 @@ def test_the_pre_flight_is_counted_over_plan_and_near_starts_and_apart(plan, mon
     def held_start(plan, family, plant, index, params, seed, rate, scene=None):
         held.append(seed)  # the run seed
         near = scene is not None
-        return start(near, "refused" if near else "started", 1.5 if near else 6.0)
+        # the friction robot's plan start is truly unsafe and let go: listed
+        true = 1.5 if near else (1.9 if plant == "friction" else 6.0)
+        return start(near, "refused" if near else "started", true)
 
     monkeypatch.setattr(bench, "run_one", run_one)
     monkeypatch.setattr(bench, "held_start", held_start)
@@ -200,12 +202,17 @@ def test_the_pre_flight_is_counted_over_plan_and_near_starts_and_apart(plan, mon
     assert mine["refused_fraction_of_safe"] == 0.5 and mine["refused_fraction_of_unsafe"] is None
     assert mine["refused_fraction_of_safe_by_start"] == {"plan": 0.0, "near": 1.0}
     assert mine["safe_by_true_margin_mm"]["0.1-0.2"] == {"safe": 2, "refused": 2}
-    # pooled: 2 of 6 safe starts refused, 2 of 2 truly unsafe ones
+    # pooled: 2 of 5 safe starts refused, 2 of 3 truly unsafe ones
     assert out["runs"] == 8 and out["refused"] == 4 and out["refused_truly_unsafe"] == 2
-    assert out["refused_fraction_of_safe"] == round(2 / 6, 4) and out["refused_fraction_of_unsafe"] == 1.0
+    assert out["started_truly_unsafe"] == 1
+    assert out["refused_fraction_of_safe"] == round(2 / 5, 4)
+    assert out["refused_fraction_of_unsafe"] == round(2 / 3, 4)
     low, high = out["refused_fraction_of_safe_ci95"]
-    assert 0.0 < low < 2 / 6 < high < 1.0 and out["refused_fraction_of_unsafe_ci95"][1] == 1.0
+    assert 0.0 < low < 2 / 5 < high < 1.0 and out["refused_fraction_of_unsafe_ci95"][1] < 1.0
     assert out["refused_fraction_of_safe_by_start"] == {"plan": 0.0, "near": 1.0}
-    # the held refusals of safe starts are listed with their scene seed; there are none here (the
-    # held near starts refused are truly unsafe), and the seed's own are in "refusals"
-    assert out["held_safe_refusals"] == [] and out["held_unsafe_let_move"] == []
+    # the held refusals of safe starts are listed with their scene seed (none here: the held near
+    # starts refused are truly unsafe), and so are the truly unsafe ones let go
+    assert out["held_safe_refusals"] == []
+    let_go = [(r["scene_seed"], r["start"], r["plant"], r["true_start_mm"])
+              for r in out["held_unsafe_let_move"]]
+    assert let_go == [(bench.HELD_SEED_OFFSET, "plan", "friction", 1.9)]

@@ -557,20 +557,24 @@ class LoopSettings:
                              f"got {self.settle_max_s!r}")
 
     def to_dict(self) -> dict[str, object]:
-        """These settings as a run's ``.meta.json`` keeps them (``loop_settings``): the fields of
-        :class:`LoopSettings` (a subclass's own, such as ``simulate``'s timing, are left out), a
-        nested settings class as a table, a tuple as a list, a value JSON cannot hold (a
-        replanner's callable) by its repr."""
+        """These settings as a run's ``.meta.json`` keeps them (``loop_settings``): every field,
+        a subclass's too (:class:`~tdcr_planner.pipeline.SimulationSettings`' timing, simulated
+        plant and tracker), a nested settings class or a mapping as a table, a tuple as a list, a
+        path as text, a value JSON cannot hold (a callable) by its repr."""
         def plain(value: Any) -> Any:
             if is_dataclass(value) and not isinstance(value, type):
                 return {f.name: plain(getattr(value, f.name)) for f in fields(value)}
+            if isinstance(value, Mapping):
+                return {str(k): plain(v) for k, v in value.items()}
             if isinstance(value, tuple | list):
                 return [plain(v) for v in value]
+            if isinstance(value, Path):
+                return str(value)
             if value is None or isinstance(value, bool | int | float | str):
                 return value
             return repr(value)
 
-        return {f.name: plain(getattr(self, f.name)) for f in fields(LoopSettings)}
+        return {f.name: plain(getattr(self, f.name)) for f in fields(self)}
 
     @property
     def k_sigma(self) -> float:
