@@ -426,11 +426,11 @@ def preflight_figures(runs: Sequence[Run], rate: float) -> dict:
     out = summarize(runs)
     fig = {key: out[key] for key in ("runs", "refused", "refused_truly_unsafe", "started_truly_unsafe",
                                      "refused_fraction_of_unsafe", "refused_fraction_of_safe")}
-    judged = [r for r in runs if r.outcome != "not_certified"]
-    unsafe = sum(r.true_start_mm < r.clearance_mm for r in judged)
+    # the fractions' own numerators and denominators (summarize's): the starts the pre-flight judged
+    unsafe = out["refused_truly_unsafe"] + out["started_truly_unsafe"]
     fig["refused_fraction_of_unsafe_ci95"] = _wilson(out["refused_truly_unsafe"], unsafe)
     fig["refused_fraction_of_safe_ci95"] = _wilson(out["refused"] - out["refused_truly_unsafe"],
-                                                   len(judged) - unsafe)
+                                                   out["started"] + out["refused"] - unsafe)
     fig["refused_fraction_of_safe_by_start"] = {
         start: summarize([r for r in runs if r.start == start])["refused_fraction_of_safe"]
         for start in ("plan", "near")}
